@@ -1,0 +1,50 @@
+"""Typed errors. Library code raises these; the CLI renders them without a traceback."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+class HibridgeError(Exception):
+    """Base class of every error hibridge raises for a user mistake or bad input."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem in an input file, reported as ``file:line: message``."""
+
+    file: str
+    line: int | None
+    message: str
+
+    def __str__(self) -> str:
+        where = self.file if self.line is None else f"{self.file}:{self.line}"
+        return f"{where}: {self.message}"
+
+
+class DataError(HibridgeError):
+    """Invalid input data; carries every problem found, not just the first."""
+
+    def __init__(self, problems: list[Problem] | Problem | str):
+        if isinstance(problems, str):
+            problems = [Problem("<input>", None, problems)]
+        elif isinstance(problems, Problem):
+            problems = [problems]
+        self.problems: list[Problem] = list(problems)
+        shown = "\n".join(str(p) for p in self.problems[:50])
+        more = len(self.problems) - 50
+        if more > 0:
+            shown += f"\n... and {more} more problems"
+        super().__init__(shown)
+
+
+class ConfigError(HibridgeError):
+    """A bad hyperparameter file, option or setting."""
+
+
+class BundleError(HibridgeError):
+    """A model bundle that is missing, tampered with, truncated or foreign."""
+
+
+class ServiceError(HibridgeError):
+    """An external service (LLM endpoint, robot) failed or is not configured."""

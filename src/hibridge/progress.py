@@ -1,0 +1,14 @@
+"""Progress reporting without printing: library code calls a callback, the CLI draws bars."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+#: ``progress(task, done, total)``: ``task`` names the job (e.g. ``"fold 3 flat-bayesian"``),
+#: ``done`` of ``total`` units are finished. Library functions take ``progress=None``.
+ProgressCallback = Callable[[str, int, int], None]
+
+
+def noop_progress(task: str, done: int, total: int) -> None:
+    """The default callback: report nothing."""
+    return None
