@@ -5,7 +5,16 @@ Column names and order are part of every file format (features CSV, bundles, sur
 
 from __future__ import annotations
 
-from hibridge.taxonomy import FINE_ACTS
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hibridge.data.schema import DEFAULT_ROBOT, MAX_HUMANS, Conversation, Dataset, Turn
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.progress import ProgressCallback
+from hibridge.taxonomy import ALL, FINE_ACTS, JOINT_CLASSES, behaviour_index
 
 #: Window of the most recent turns (position 0 = oldest, WINDOW-1 = most recent).
 WINDOW = 6
@@ -39,3 +48,433 @@ NUMERIC_FEATURES: tuple[str, ...] = tuple(
     if n.startswith(("seq_chunk_duration_", "seq_chunk_silence_", "global_"))
 )
 assert N_FEATURES == 158, N_FEATURES
+
+
+# --------------------------------------------------------------------------------------
+# Layout of one window position (23 columns) and of the graph block (20 columns)
+# --------------------------------------------------------------------------------------
+
+#: Columns per window position: 4 speaker + 5 addressee + 11 act + present + duration + silence.
+POSITION_WIDTH = len(SPEAKER_VALUES) + len(ADDRESSEE_VALUES) + len(FINE_ACTS) + 3
+_OFF_SPEAKER = 0
+_OFF_ADDRESSEE = len(SPEAKER_VALUES)
+_OFF_ACT = _OFF_ADDRESSEE + len(ADDRESSEE_VALUES)
+_OFF_PRESENT = _OFF_ACT + len(FINE_ACTS)
+_OFF_DURATION = _OFF_PRESENT + 1
+_OFF_SILENCE = _OFF_PRESENT + 2
+#: Addressee one-hot index of ALL (after the 4 participant slots).
+_ADDR_ALL = N_SLOTS
+WINDOW_WIDTH = WINDOW * POSITION_WIDTH
+_GRAPH_START = WINDOW_WIDTH
+#: Ordered (i, j) pairs of the 12 edge columns.
+EDGES: tuple[tuple[int, int], ...] = tuple(
+    (i, j) for i in range(N_SLOTS) for j in range(N_SLOTS) if i != j)
+_EDGE_COL = np.full((N_SLOTS, N_SLOTS), -1, dtype=np.int64)
+for _e, (_i, _j) in enumerate(EDGES):
+    _EDGE_COL[_i, _j] = _GRAPH_START + _e
+_IN_START = _GRAPH_START + len(EDGES)
+_OUT_START = _IN_START + N_SLOTS
+_ACT_INDEX: dict[str, int] = {a: i for i, a in enumerate(FINE_ACTS)}
+
+assert FEATURE_NAMES[_OFF_PRESENT] == "seq_chunk_present_0"
+assert FEATURE_NAMES[_EDGE_COL[0, 1]] == "global_time_edge_0_1"
+assert FEATURE_NAMES[_IN_START] == "global_in_degree_0"
+assert FEATURE_NAMES[_OUT_START] == "global_out_degree_0"
+
+
+def _too_many_humans(names: Sequence[str], where: str) -> DataError:
+    return DataError(
+        f"{where} has more than {MAX_HUMANS} humans ({', '.join(names)}); hibridge models "
+        f"groups of at most {MAX_HUMANS} people plus the robot")
+
+
+def _act_index(act: str, where: str) -> int:
+    try:
+        return _ACT_INDEX[act]
+    except KeyError:
+        raise DataError(
+            f"{where}: unknown dialogue act {act!r}; expected one of {', '.join(FINE_ACTS)}"
+        ) from None
+
+
+# --------------------------------------------------------------------------------------
+# Incremental state (live robot, simulator)
+# --------------------------------------------------------------------------------------
+
+
+class ConversationState:
+    """Incremental 158-feature state after the turns seen so far.
+
+    Constant work per turn: the window is shifted in place inside one preallocated vector
+    and the interaction graph is kept as running totals, so a live robot (and the simulator)
+    never re-scans the history. ``features()`` returns the RAW (unstandardised) vector.
+    """
+
+    def __init__(self, robot: str = DEFAULT_ROBOT,
+                 participants: Sequence[str] | None = None) -> None:
+        self.robot = robot
+        self.n_turns = 0
+        self._slots: dict[str, int] = {robot: 0}
+        self._humans: list[str] = []
+        for name in participants or ():
+            self._add_human(name)
+        self._x = np.zeros(N_FEATURES, dtype=np.float64)
+        self._prev_end: float | None = None
+
+    # -- participants -------------------------------------------------------------------
+
+    def _add_human(self, name: str) -> int:
+        if name == ALL:
+            raise DataError("ALL cannot be a participant name")
+        if name in self._slots:
+            return self._slots[name]
+        if len(self._humans) == MAX_HUMANS:
+            raise _too_many_humans([*self._humans, name], "the conversation")
+        self._humans.append(name)
+        self._slots[name] = len(self._humans)
+        return len(self._humans)
+
+    @property
+    def humans(self) -> tuple[str, ...]:
+        """Known humans in slot order."""
+        return tuple(self._humans)
+
+    def slot_of(self, name: str) -> int:
+        """Participant slot of ``name`` (0 = robot, 1..3 = humans by first appearance)."""
+        try:
+            return self._slots[name]
+        except KeyError:
+            raise DataError(f"{name!r} has not taken part in the conversation yet") from None
+
+    # -- updates ------------------------------------------------------------------------
+
+    def update(self, turn: Turn) -> None:
+        """Add one finished turn to the state. Raises DataError on a 4th human or bad act."""
+        slots = self._slots
+        s = slots.get(turn.speaker)
+        if s is None:
+            s = self._add_human(turn.speaker)
+        addr = turn.addressee
+        if addr is None:
+            a = -1
+        elif addr == ALL:
+            a = _ADDR_ALL
+        else:
+            a = slots.get(addr)
+            if a is None:
+                a = self._add_human(addr)
+        act = _act_index(turn.dialogue_act, f"turn {turn.turn}")
+        start, end = turn.start, turn.end
+        duration = end - start
+        prev = self._prev_end
+        silence = 0.0 if prev is None else max(0.0, start - prev)
+        self._prev_end = end
+
+        x = self._x
+        last = WINDOW_WIDTH - POSITION_WIDTH
+        x[:last] = x[POSITION_WIDTH:WINDOW_WIDTH]
+        x[last:WINDOW_WIDTH] = 0.0
+        x[last + _OFF_SPEAKER + s] = 1.0
+        if a >= 0:
+            x[last + _OFF_ADDRESSEE + a] = 1.0
+        x[last + _OFF_ACT + act] = 1.0
+        x[last + _OFF_PRESENT] = 1.0
+        x[last + _OFF_DURATION] = duration
+        x[last + _OFF_SILENCE] = silence
+
+        x[_OUT_START + s] += duration
+        if a == _ADDR_ALL:
+            for j in range(len(self._humans) + 1):
+                if j != s:
+                    x[_EDGE_COL[s, j]] += duration
+                    x[_IN_START + j] += duration
+        elif a >= 0 and a != s:
+            x[_EDGE_COL[s, a]] += duration
+            x[_IN_START + a] += duration
+        self.n_turns += 1
+
+    def features(self) -> np.ndarray:
+        """(158,) float64 raw feature vector of the current state (a copy)."""
+        return self._x.copy()
+
+    def features_into(self, out: np.ndarray) -> None:
+        """Write the current raw feature vector into ``out`` (no allocation)."""
+        out[:] = self._x
+
+
+# --------------------------------------------------------------------------------------
+# Batch encoder (training data): vectorised, independent of ConversationState
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class _Columns:
+    speaker: np.ndarray     # (T,) slot
+    addressee: np.ndarray   # (T,) slot, 4 = ALL, -1 unknown
+    act: np.ndarray         # (T,)
+    duration: np.ndarray    # (T,)
+    silence: np.ndarray     # (T,)
+    n_known: int            # robot + humans
+
+
+def _columns(conv: Conversation) -> _Columns:
+    humans = conv.humans
+    if len(humans) > MAX_HUMANS:
+        raise _too_many_humans(humans, f"conversation {conv.conversation_id!r}")
+    slot = {conv.robot: 0, **{h: i + 1 for i, h in enumerate(humans)}, ALL: _ADDR_ALL}
+    turns = conv.turns
+    where = f"conversation {conv.conversation_id!r}"
+    speaker = np.fromiter((slot[t.speaker] for t in turns), dtype=np.int64, count=len(turns))
+    addressee = np.fromiter(
+        (-1 if t.addressee is None else slot[t.addressee] for t in turns),
+        dtype=np.int64, count=len(turns))
+    act = np.fromiter((_act_index(t.dialogue_act, where) for t in turns), dtype=np.int64,
+                      count=len(turns))
+    start = np.fromiter((t.start for t in turns), dtype=np.float64, count=len(turns))
+    end = np.fromiter((t.end for t in turns), dtype=np.float64, count=len(turns))
+    duration = end - start
+    silence = np.zeros(len(turns))
+    if len(turns) > 1:
+        silence[1:] = np.maximum(0.0, start[1:] - end[:-1])
+    return _Columns(speaker, addressee, act, duration, silence, len(humans) + 1)
+
+
+class FeatureEncoder:
+    """Vectorised batch featuriser: one numpy pass per conversation.
+
+    Deliberately a separate code path from ``ConversationState`` (one-hot matrix + sliding
+    window view + cumulative sums), so the test "incremental == batch" checks something.
+    """
+
+    def encode_conversation(self, conv: Conversation) -> np.ndarray:
+        """(len(conv), 158) raw features; row t = state after the first t turns."""
+        c = _columns(conv)
+        n = len(conv.turns)
+        out = np.zeros((n, N_FEATURES), dtype=np.float64)
+        if n == 0:
+            return out
+        rows = np.zeros((n + WINDOW, POSITION_WIDTH), dtype=np.float64)
+        r = np.arange(WINDOW, n + WINDOW)
+        rows[r, _OFF_SPEAKER + c.speaker] = 1.0
+        known = c.addressee >= 0
+        rows[r[known], _OFF_ADDRESSEE + c.addressee[known]] = 1.0
+        rows[r, _OFF_ACT + c.act] = 1.0
+        rows[r, _OFF_PRESENT] = 1.0
+        rows[r, _OFF_DURATION] = c.duration
+        rows[r, _OFF_SILENCE] = c.silence
+        # Row t of the output holds turns t-6 .. t-1 = rows[t : t+6] of the padded matrix.
+        win = np.lib.stride_tricks.sliding_window_view(rows, WINDOW, axis=0)  # (n+1, 23, 6)
+        out[:, :WINDOW_WIDTH] = win[:n].transpose(0, 2, 1).reshape(n, WINDOW_WIDTH)
+
+        # Per-turn graph contributions, then running totals shifted by one turn.
+        contrib = np.zeros((n, N_FEATURES - WINDOW_WIDTH), dtype=np.float64)
+        idx = np.arange(n)
+        contrib[idx, _OUT_START - _GRAPH_START + c.speaker] = c.duration
+        to_all = c.addressee == _ADDR_ALL
+        for j in range(c.n_known):
+            m = to_all & (c.speaker != j)
+            cols = _EDGE_COL[c.speaker[m], j] - _GRAPH_START
+            contrib[idx[m], cols] = c.duration[m]
+            contrib[idx[m], _IN_START - _GRAPH_START + j] = c.duration[m]
+        single = known & ~to_all & (c.addressee != c.speaker)
+        cols = _EDGE_COL[c.speaker[single], c.addressee[single]] - _GRAPH_START
+        contrib[idx[single], cols] = c.duration[single]
+        contrib[idx[single], _IN_START - _GRAPH_START + c.addressee[single]] = c.duration[single]
+        if n > 1:
+            out[1:, _GRAPH_START:] = np.cumsum(contrib[:-1], axis=0)
+        return out
+
+
+# --------------------------------------------------------------------------------------
+# Decision points
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class DecisionPoints:
+    """Every moment a dialogue manager decides: the state after t turns and what followed."""
+
+    X: np.ndarray                #: (n, 158) float64 raw features
+    speak: np.ndarray            #: (n,) int64, 1 = the next turn is the robot's
+    behaviour: np.ndarray        #: (n,) int64 index into JOINT_CLASSES, -1 = none
+    conversation_id: np.ndarray  #: (n,) object (str)
+    after_turn: np.ndarray       #: (n,) int64, number of turns seen
+
+    def __len__(self) -> int:
+        return int(self.speak.shape[0])
+
+    def subset(self, idx: np.ndarray | Sequence[int] | slice) -> DecisionPoints:
+        """Rows ``idx`` (indices, boolean mask or slice) as a new DecisionPoints."""
+        if not isinstance(idx, slice):
+            idx = np.asarray(idx)
+        return DecisionPoints(self.X[idx], self.speak[idx], self.behaviour[idx],
+                              self.conversation_id[idx], self.after_turn[idx])
+
+    @property
+    def behaviour_mask(self) -> np.ndarray:
+        """Rows with a behaviour label (the robot speaks next and its addressee is known)."""
+        return self.behaviour >= 0
+
+    def behaviour_label(self, i: int) -> str:
+        """``"Leaf|ALL"`` / ``"Leaf|INDIVIDUAL"``, or ``""`` when row ``i`` has none."""
+        b = int(self.behaviour[i])
+        return JOINT_CLASSES[b] if b >= 0 else ""
+
+    @classmethod
+    def empty(cls) -> DecisionPoints:
+        return cls(np.zeros((0, N_FEATURES)), np.zeros(0, dtype=np.int64),
+                   np.zeros(0, dtype=np.int64), np.zeros(0, dtype=object),
+                   np.zeros(0, dtype=np.int64))
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[DecisionPoints]) -> DecisionPoints:
+        if not parts:
+            return cls.empty()
+        return cls(np.concatenate([p.X for p in parts]),
+                   np.concatenate([p.speak for p in parts]),
+                   np.concatenate([p.behaviour for p in parts]),
+                   np.concatenate([p.conversation_id for p in parts]),
+                   np.concatenate([p.after_turn for p in parts]))
+
+
+def turn_labels(conv: Conversation) -> tuple[np.ndarray, np.ndarray]:
+    """(speak, behaviour) label of every turn: speak = the robot spoke it; behaviour = its
+    joint class when the robot spoke it to a known addressee, else -1."""
+    n = len(conv.turns)
+    speak = np.zeros(n, dtype=np.int64)
+    behaviour = np.full(n, -1, dtype=np.int64)
+    for i, t in enumerate(conv.turns):
+        if t.speaker == conv.robot:
+            speak[i] = 1
+            if t.addressee is not None:
+                behaviour[i] = behaviour_index(t.dialogue_act, t.addressee == ALL)
+    return speak, behaviour
+
+
+def decision_points(data: Dataset | Iterable[Conversation],
+                    progress: ProgressCallback | None = None) -> DecisionPoints:
+    """All decision points of a dataset: for a conversation of T turns, point t = 0..T-1 is
+    the state after t turns, labelled with what turn t was."""
+    convs = list(data)
+    enc = FeatureEncoder()
+    X = np.zeros((sum(len(c) for c in convs), N_FEATURES), dtype=np.float64)
+    speak = np.zeros(X.shape[0], dtype=np.int64)
+    behaviour = np.full(X.shape[0], -1, dtype=np.int64)
+    cid = np.empty(X.shape[0], dtype=object)
+    after = np.zeros(X.shape[0], dtype=np.int64)
+    row = 0
+    for k, conv in enumerate(convs):
+        n = len(conv)
+        X[row:row + n] = enc.encode_conversation(conv)
+        speak[row:row + n], behaviour[row:row + n] = turn_labels(conv)
+        cid[row:row + n] = conv.conversation_id
+        after[row:row + n] = np.arange(n)
+        row += n
+        if progress is not None:
+            progress("features", k + 1, len(convs))
+    return DecisionPoints(X, speak, behaviour, cid, after)
+
+
+# --------------------------------------------------------------------------------------
+# Standardisation (training rows only)
+# --------------------------------------------------------------------------------------
+
+NUMERIC_INDEX: np.ndarray = np.array([FEATURE_INDEX[n] for n in NUMERIC_FEATURES], dtype=np.int64)
+#: For each numeric column, the column of its window position's ``present`` flag, or -1 for
+#: graph columns (always present).
+_NUMERIC_PRESENT: np.ndarray = np.array(
+    [FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"] if n.startswith("seq_chunk_")
+     else -1 for n in NUMERIC_FEATURES], dtype=np.int64)
+_STANDARDIZER_VERSION = 1
+
+
+def _check_matrix(X: np.ndarray) -> np.ndarray:
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != N_FEATURES:
+        raise DataError(f"expected a feature matrix of shape (n, {N_FEATURES}), got {X.shape}")
+    return X
+
+
+class Standardizer:
+    """z-scores of the 32 numeric columns with statistics of the TRAINING rows only.
+
+    Window columns use only rows where that position is present (padding must not drag the
+    mean to 0), and missing positions stay exactly 0 after transform, as DESIGN.md requires.
+    One-hot / binary columns pass through unchanged.
+    """
+
+    def __init__(self) -> None:
+        self.mean_: np.ndarray | None = None
+        self.std_: np.ndarray | None = None
+
+    def fit(self, X: np.ndarray) -> Standardizer:
+        """Learn mean and std (ddof=0; a constant column gets std 1)."""
+        X = _check_matrix(X)
+        mean = np.zeros(len(NUMERIC_INDEX))
+        std = np.ones(len(NUMERIC_INDEX))
+        for k, (col, pres) in enumerate(zip(NUMERIC_INDEX, _NUMERIC_PRESENT, strict=True)):
+            v = X[:, col] if pres < 0 else X[X[:, pres] > 0.5, col]
+            if v.size:
+                mean[k] = v.mean()
+                s = v.std()
+                std[k] = s if s > 0 and np.isfinite(s) else 1.0
+        self.mean_, self.std_ = mean, std
+        return self
+
+    def _fitted(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.mean_ is None or self.std_ is None:
+            raise ConfigError("the Standardizer is not fitted; call fit(X_train) first")
+        return self.mean_, self.std_
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        """float32 copy with numeric columns standardised; missing window positions -> 0."""
+        mean, std = self._fitted()
+        X = _check_matrix(X)
+        out = X.astype(np.float32, copy=True)
+        z = (X[:, NUMERIC_INDEX] - mean) / std
+        win = _NUMERIC_PRESENT >= 0
+        z[:, win] *= X[:, _NUMERIC_PRESENT[win]] > 0.5
+        out[:, NUMERIC_INDEX] = z
+        return out
+
+    def fit_transform(self, X: np.ndarray) -> np.ndarray:
+        return self.fit(X).transform(X)
+
+    def inverse_numeric(self, name: str, value: float) -> float:
+        """A standardised value of numeric column ``name`` back in seconds (explanations)."""
+        mean, std = self._fitted()
+        try:
+            k = NUMERIC_FEATURES.index(name)
+        except ValueError:
+            raise ConfigError(f"{name!r} is not a numeric feature") from None
+        return float(value) * float(std[k]) + float(mean[k])
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe description (floats as Python floats; exact round trip via repr)."""
+        mean, std = self._fitted()
+        return {"format": "hibridge-standardizer", "version": _STANDARDIZER_VERSION,
+                "columns": list(NUMERIC_FEATURES),
+                "mean": [float(v) for v in mean], "std": [float(v) for v in std]}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Standardizer:
+        """Rebuild a fitted Standardizer; a foreign or damaged description is a BundleError."""
+        try:
+            if d.get("format") != "hibridge-standardizer":
+                raise BundleError("not a hibridge standardizer description")
+            if d.get("version") != _STANDARDIZER_VERSION:
+                raise BundleError(f"unsupported standardizer version {d.get('version')!r} "
+                                  f"(this hibridge reads version {_STANDARDIZER_VERSION})")
+            if list(d["columns"]) != list(NUMERIC_FEATURES):
+                raise BundleError("standardizer columns do not match this hibridge's features")
+            mean = np.asarray(d["mean"], dtype=np.float64)
+            std = np.asarray(d["std"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise BundleError(f"bad standardizer description: {e}") from e
+        if mean.shape != (len(NUMERIC_FEATURES),) or std.shape != mean.shape or \
+                not np.all(np.isfinite(mean)) or not np.all(std > 0):
+            raise BundleError("bad standardizer description: mean/std must be 32 finite "
+                              "numbers with std > 0")
+        s = cls()
+        s.mean_, s.std_ = mean, std
+        return s

@@ -1,0 +1,269 @@
+"""Features: hand-computed rows, incremental == batch, decision points, Standardizer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hibridge.data.schema import Conversation, Turn
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.features import (
+    FEATURE_INDEX,
+    FEATURE_NAMES,
+    NUMERIC_FEATURES,
+    ConversationState,
+    DecisionPoints,
+    FeatureEncoder,
+    Standardizer,
+    decision_points,
+)
+from hibridge.taxonomy import ALL, FINE_ACTS, JOINT_INDEX
+
+
+def _t(i: int, spk: str, addr: str | None, act: str, start: float, end: float) -> Turn:
+    return Turn(i, spk, addr, act, start, end, f"utterance {i}")
+
+
+#: ann speaks first (slot 1) to bob (slot 2, addressee after speaker); cat appears only at t3
+#: (slot 3). t2 overlaps t1 (silence clipped to 0); t3 has an unknown addressee.
+SMALL = Conversation("small", [
+    _t(0, "ann", "bob", "Opinion Question", 0.0, 1.5),
+    _t(1, "bob", "robot", "Small Talk", 2.0, 3.0),
+    _t(2, "robot", ALL, "Statement", 2.8, 4.8),
+    _t(3, "cat", None, "Comment", 5.0, 5.5),
+    _t(4, "robot", "cat", "Positive Answer", 6.0, 7.0),
+    _t(5, "ann", ALL, "Follow Up", 7.0, 8.0),
+    _t(6, "bob", "ann", "Opinion", 8.5, 9.0),
+    _t(7, "robot", "bob", "Offer", 9.0, 10.0),
+])
+
+
+def _row(values: dict[str, float]) -> np.ndarray:
+    out = np.zeros(len(FEATURE_NAMES))
+    for name, v in values.items():
+        out[FEATURE_INDEX[name]] = v
+    return out
+
+
+def _pos(k: int, speaker: str, addressee: str | None, act: str, dur: float,
+         sil: float) -> dict[str, float]:
+    d = {f"seq_chunk_speaker_{k}_{speaker}": 1.0, f"seq_chunk_utterance_type_{k}_{act}": 1.0,
+         f"seq_chunk_present_{k}": 1.0, f"seq_chunk_duration_{k}": dur,
+         f"seq_chunk_silence_{k}": sil}
+    if addressee is not None:
+        d[f"seq_chunk_addressee_{k}_{addressee}"] = 1.0
+    return d
+
+
+# State after t0..t2: three turns in the MOST RECENT positions 3..5, 0..2 padding.
+ROW3 = _row({
+    **_pos(3, "part_1", "part_2", "Opinion Question", 1.5, 0.0),
+    **_pos(4, "part_2", "ROBOT", "Small Talk", 1.0, 0.5),
+    **_pos(5, "ROBOT", "ALL", "Statement", 2.0, 0.0),          # overlap -> silence 0
+    "global_time_edge_1_2": 1.5, "global_time_edge_2_0": 1.0,
+    # robot -> ALL feeds every other participant of the conversation, cat (slot 3) included
+    "global_time_edge_0_1": 2.0, "global_time_edge_0_2": 2.0, "global_time_edge_0_3": 2.0,
+    "global_in_degree_0": 1.0, "global_in_degree_1": 2.0, "global_in_degree_2": 3.5,
+    "global_in_degree_3": 2.0,
+    "global_out_degree_0": 2.0, "global_out_degree_1": 1.5, "global_out_degree_2": 1.0,
+})
+
+# State after t0..t6: the window has shifted, position 0 = t1, position 5 = t6.
+ROW7 = _row({
+    **_pos(0, "part_2", "ROBOT", "Small Talk", 1.0, 0.5),
+    **_pos(1, "ROBOT", "ALL", "Statement", 2.0, 0.0),
+    **_pos(2, "part_3", None, "Comment", 0.5, 0.2),            # unknown addressee: no one-hot
+    **_pos(3, "ROBOT", "part_3", "Positive Answer", 1.0, 0.5),
+    **_pos(4, "part_1", "ALL", "Follow Up", 1.0, 0.0),
+    **_pos(5, "part_2", "part_1", "Opinion", 0.5, 0.5),
+    "global_time_edge_0_1": 2.0, "global_time_edge_0_2": 2.0, "global_time_edge_0_3": 3.0,
+    "global_time_edge_1_0": 1.0, "global_time_edge_1_2": 2.5, "global_time_edge_1_3": 1.0,
+    "global_time_edge_2_0": 1.0, "global_time_edge_2_1": 0.5,
+    "global_in_degree_0": 2.0, "global_in_degree_1": 2.5, "global_in_degree_2": 4.5,
+    "global_in_degree_3": 4.0,
+    # cat's unknown-addressee Comment feeds no edge but counts as time spoken
+    "global_out_degree_0": 3.0, "global_out_degree_1": 2.5, "global_out_degree_2": 1.5,
+    "global_out_degree_3": 0.5,
+})
+
+
+def test_hand_computed_rows_batch() -> None:
+    X = FeatureEncoder().encode_conversation(SMALL)
+    assert X.shape == (8, 158)
+    np.testing.assert_array_equal(X[0], np.zeros(158))        # nothing seen yet
+    np.testing.assert_allclose(X[3], ROW3, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(X[7], ROW7, rtol=0, atol=1e-12)
+    # after one turn: only position 5 present
+    assert X[1, FEATURE_INDEX["seq_chunk_present_5"]] == 1.0
+    assert X[1, [FEATURE_INDEX[f"seq_chunk_present_{k}"] for k in range(5)]].sum() == 0
+
+
+def test_hand_computed_rows_incremental() -> None:
+    state = ConversationState("robot", participants=SMALL.humans)
+    rows = []
+    for turn in SMALL:
+        rows.append(state.features())
+        state.update(turn)
+    np.testing.assert_allclose(rows[3], ROW3, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows[7], ROW7, rtol=0, atol=1e-12)
+    assert state.n_turns == 8
+    assert [state.slot_of(n) for n in ("robot", "ann", "bob", "cat")] == [0, 1, 2, 3]
+
+
+def test_all_feeds_only_known_participants_when_none_given() -> None:
+    """A live robot that has not seen cat yet cannot address cat through ALL."""
+    state = ConversationState("robot")
+    for turn in SMALL.turns[:3]:
+        state.update(turn)
+    x = state.features()
+    assert x[FEATURE_INDEX["global_time_edge_0_1"]] == 2.0
+    assert x[FEATURE_INDEX["global_time_edge_0_2"]] == 2.0
+    assert x[FEATURE_INDEX["global_time_edge_0_3"]] == 0.0
+    assert state.humans == ("ann", "bob")
+
+
+def test_fourth_human_is_an_error() -> None:
+    state = ConversationState("robot")
+    for i, name in enumerate(["a", "b", "c"]):
+        state.update(_t(i, name, "robot", "Statement", i, i + 0.5))
+    with pytest.raises(DataError, match=r"more than 3 humans \(a, b, c, d\)"):
+        state.update(_t(3, "d", "robot", "Statement", 3, 3.5))
+    conv = Conversation("big", [_t(i, n, ALL, "Statement", i, i + 1)
+                                for i, n in enumerate("abcd")])
+    with pytest.raises(DataError, match=r"conversation 'big' has more than 3 humans"):
+        FeatureEncoder().encode_conversation(conv)
+
+
+def test_decision_points_labels() -> None:
+    dp = decision_points([SMALL, Conversation("empty", [])])
+    assert len(dp) == 8
+    assert dp.speak.tolist() == [0, 0, 1, 0, 1, 0, 0, 1]
+    b = dp.behaviour.tolist()
+    assert b[2] == JOINT_INDEX["Statement|ALL"]
+    assert b[4] == JOINT_INDEX["Answer|INDIVIDUAL"]
+    assert b[7] == JOINT_INDEX["Question|INDIVIDUAL"]
+    assert [x for i, x in enumerate(b) if i not in (2, 4, 7)] == [-1] * 5
+    assert dp.after_turn.tolist() == list(range(8))
+    assert set(dp.conversation_id) == {"small"}
+    assert [dp.behaviour_label(i) for i in (0, 2, 4)] == ["", "Statement|ALL",
+                                                         "Answer|INDIVIDUAL"]
+    sub = dp.subset(dp.behaviour_mask)
+    assert len(sub) == 3 and sub.after_turn.tolist() == [2, 4, 7]
+    np.testing.assert_array_equal(sub.X[2], dp.X[7])
+
+
+def test_robot_turn_with_unknown_addressee_has_no_behaviour() -> None:
+    conv = Conversation("c", [_t(0, "ann", "robot", "Factual Question", 0, 1),
+                              _t(1, "robot", None, "Positive Answer", 1, 2)])
+    dp = decision_points([conv])
+    assert dp.speak.tolist() == [0, 1] and dp.behaviour.tolist() == [-1, -1]
+
+
+def test_progress_callback() -> None:
+    calls: list[tuple[str, int, int]] = []
+    decision_points([SMALL, SMALL], progress=lambda *a: calls.append(a))
+    assert calls == [("features", 1, 2), ("features", 2, 2)]
+
+
+# ------------------------------------------------------------------ incremental == batch
+
+_NAMES = ("robot", "h1", "h2", "h3")
+
+
+@st.composite
+def conversations(draw: st.DrawFn) -> Conversation:
+    n = draw(st.integers(0, 15))
+    n_humans = draw(st.integers(1, 3))
+    people = _NAMES[: n_humans + 1]
+    turns, clock = [], 0.0
+    for i in range(n):
+        spk = draw(st.sampled_from(people))
+        addr = draw(st.sampled_from([None, ALL, *[p for p in people if p != spk]]))
+        act = draw(st.sampled_from(FINE_ACTS))
+        gap = draw(st.floats(-1.0, 3.0, allow_nan=False))
+        dur = draw(st.floats(0.0, 8.0, allow_nan=False))
+        start = max(0.0, clock + gap)
+        turns.append(Turn(i, spk, addr, act, start, start + dur))
+        clock = start + dur
+    return Conversation("h", turns)
+
+
+def _incremental(conv: Conversation, given: bool = True) -> np.ndarray:
+    state = ConversationState(conv.robot, conv.humans if given else None)
+    rows = []
+    for t in conv:
+        rows.append(state.features())
+        state.update(t)
+    return np.array(rows).reshape(len(conv), 158)
+
+
+@settings(max_examples=150, deadline=None)
+@given(conversations())
+def test_incremental_equals_batch(conv: Conversation) -> None:
+    np.testing.assert_array_equal(_incremental(conv), FeatureEncoder().encode_conversation(conv))
+
+
+# ------------------------------------------------------------------ Standardizer
+
+
+def test_standardizer_uses_train_rows_and_present_positions_only() -> None:
+    X = FeatureEncoder().encode_conversation(SMALL)
+    train = X[:4]                     # rows 0..3: position 5 present in rows 1..3
+    s = Standardizer().fit(train)
+    k = NUMERIC_FEATURES.index("seq_chunk_duration_5")
+    # durations at position 5 in rows 1..3: 1.5, 1.0, 2.0 (row 0 is padding, ignored)
+    assert s.mean_[k] == pytest.approx(1.5)
+    assert s.std_[k] == pytest.approx(np.std([1.5, 1.0, 2.0]))
+    # position 0 never present in the training rows -> mean 0, std 1
+    k0 = NUMERIC_FEATURES.index("seq_chunk_duration_0")
+    assert (s.mean_[k0], s.std_[k0]) == (0.0, 1.0)
+    # graph columns use every training row; a constant column gets std 1
+    ke = NUMERIC_FEATURES.index("global_time_edge_3_0")
+    assert (s.mean_[ke], s.std_[ke]) == (0.0, 1.0)
+    ko = NUMERIC_FEATURES.index("global_out_degree_1")
+    assert s.mean_[ko] == pytest.approx(np.mean([0, 1.5, 1.5, 1.5]))
+
+    Z = s.transform(X)
+    assert Z.dtype == np.float32 and Z.shape == X.shape
+    # padding stays exactly 0 for numeric columns of missing positions
+    for k in range(6):
+        absent = X[:, FEATURE_INDEX[f"seq_chunk_present_{k}"]] == 0
+        for col in (f"seq_chunk_duration_{k}", f"seq_chunk_silence_{k}"):
+            assert np.all(Z[absent, FEATURE_INDEX[col]] == 0)
+    # one-hots untouched
+    onehot = [i for i, n in enumerate(FEATURE_NAMES) if n not in NUMERIC_FEATURES]
+    np.testing.assert_array_equal(Z[:, onehot], X[:, onehot].astype(np.float32))
+    # z-score of row 7's position-5 duration 0.5 s: (0.5 - 1.5) / std
+    c = FEATURE_INDEX["seq_chunk_duration_5"]
+    assert Z[7, c] == pytest.approx((0.5 - 1.5) / np.std([1.5, 1.0, 2.0]), rel=1e-6)
+    assert s.inverse_numeric("seq_chunk_duration_5", float(Z[7, c])) == pytest.approx(0.5)
+
+
+def test_standardizer_round_trip_and_errors() -> None:
+    X = FeatureEncoder().encode_conversation(SMALL)
+    s = Standardizer().fit(X)
+    d = json.loads(json.dumps(s.to_dict()))
+    s2 = Standardizer.from_dict(d)
+    np.testing.assert_array_equal(s2.transform(X), s.transform(X))
+    with pytest.raises(ConfigError, match="not fitted"):
+        Standardizer().transform(X)
+    with pytest.raises(DataError, match=r"shape \(n, 158\)"):
+        s.transform(X[:, :10])
+    with pytest.raises(BundleError, match="not a hibridge standardizer"):
+        Standardizer.from_dict({"mean": []})
+    bad = dict(d, std=[0.0] * 32)
+    with pytest.raises(BundleError, match="std > 0"):
+        Standardizer.from_dict(bad)
+    with pytest.raises(ConfigError, match="not a numeric feature"):
+        s.inverse_numeric("seq_chunk_present_0", 1.0)
+
+
+def test_decision_points_concatenate() -> None:
+    a = decision_points([SMALL])
+    both = DecisionPoints.concatenate([a, a])
+    assert len(both) == 16 and both.after_turn.tolist() == list(range(8)) * 2
+    assert len(DecisionPoints.concatenate([])) == 0
