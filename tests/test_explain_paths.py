@@ -1,0 +1,148 @@
+"""Decision paths: equal to scikit-learn's decision_path, rendered in the paper's format."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from sklearn.tree import DecisionTreeClassifier
+
+from hibridge.errors import BundleError
+from hibridge.explain.paths import (
+    DASHES,
+    Decision,
+    DecisionPath,
+    Explanation,
+    TreeModel,
+    display_label,
+    extract_path,
+)
+from hibridge.features import FEATURE_INDEX, FEATURE_NAMES
+
+
+def appendix_c_tree() -> TreeModel:
+    """A hand-built tree whose path reproduces the paper's Appendix C first head."""
+    n = 46
+    left = np.full(n, -1)
+    right = np.full(n, -1)
+    feature = np.full(n, -2)
+    thr = np.full(n, -2.0)
+    value = np.tile([[0.0, 1.0]], (n, 1))  # leaves predict INDIVIDUAL by default
+    splits = {  # node: (feature, threshold, left child, right child)
+        0: ("seq_chunk_speaker_3_ROBOT", 0.5, 1, 2),
+        1: ("seq_chunk_addressee_2_ALL", 0.5, 3, 35),
+        35: ("seq_chunk_utterance_type_4_Follow Up", 0.5, 36, 4),
+        36: ("seq_chunk_utterance_type_3_Comment", 0.5, 37, 5),
+        37: ("global_in_degree_2", 1.065, 6, 45),
+    }
+    for node, (f, t, lc, rc) in splits.items():
+        feature[node], thr[node], left[node], right[node] = FEATURE_INDEX[f], t, lc, rc
+    value[45] = [0.9, 0.1]
+    return TreeModel(name="SPEAK", classes=("ALL", "INDIVIDUAL"), children_left=left,
+                     children_right=right, feature=feature, threshold=thr, value=value,
+                     n_node_samples=np.full(n, 10), impurity=np.zeros(n))
+
+
+def appendix_c_point() -> np.ndarray:
+    x = np.zeros(len(FEATURE_NAMES), dtype=np.float32)
+    x[FEATURE_INDEX["seq_chunk_addressee_2_ALL"]] = 1.0
+    x[FEATURE_INDEX["global_in_degree_2"]] = 1.163
+    return x
+
+
+def test_render_matches_appendix_c_line_by_line() -> None:
+    path = extract_path(appendix_c_tree(), appendix_c_point(), choice="ALL")
+    assert path.render_text().splitlines() == [
+        "Decision path for head 'SPEAK':",
+        "Predicted class: ALL",
+        "----------------------------------------",
+        "Node 0: seq_chunk_speaker_3_ROBOT = 0.000 <= 0.500 -> go left",
+        "Node 1: seq_chunk_addressee_2_ALL = 1.000 > 0.500 -> go right",
+        "Node 35: seq_chunk_utterance_type_4_Follow Up = 0.000 <= 0.500 -> go left",
+        "Node 36: seq_chunk_utterance_type_3_Comment = 0.000 <= 0.500 -> go left",
+        "Node 37: global_in_degree_2 = 1.163 > 1.065 -> go right",
+        "=> Leaf node 45: predict class ALL",
+    ]
+    assert DASHES == "-" * 40
+    assert path.agrees and path.leaf == 45
+
+
+def test_units_variant_shows_seconds_for_numeric_only() -> None:
+    path = extract_path(appendix_c_tree(), appendix_c_point(), choice="ALL",
+                        raw=lambda name, z: 10.0 + 2.0 * z)
+    lines = path.render_text(units=True).splitlines()
+    assert lines[3] == "Node 0: seq_chunk_speaker_3_ROBOT = 0.000 <= 0.500 -> go left"
+    assert lines[7] == ("Node 37: global_in_degree_2 = 1.163 (= 12.3 s) > 1.065 (= 12.1 s)"
+                        " -> go right")
+    step = path.steps[-1]
+    assert step.raw_value == pytest.approx(10.0 + 2.0 * float(np.float32(1.163)))
+    assert step.raw_threshold == pytest.approx(12.13)
+
+
+def test_flat_label_and_header() -> None:
+    assert display_label("Follow-up|ALL") == "FOLLOW UP/ALL"
+    assert display_label("Follow-up") == "FOLLOW UP"
+    assert display_label("Acknowledgement|INDIVIDUAL") == "ACKNOWLEDGEMENT/INDIVIDUAL"
+    assert display_label("RESPONSIVE") == "RESPONSIVE"
+    tree = appendix_c_tree()
+    tree = TreeModel(**{**tree.__dict__, "classes": ("Follow-up|ALL", "Question|INDIVIDUAL")})
+    p = extract_path(tree, appendix_c_point(), choice="Follow-up|ALL")
+    exp = Explanation(decision=Decision(0.8, True, "Follow-up|ALL", (("Follow-up|ALL", 0.6),),
+                                        1.0, 0.0),
+                      structure="flat", paths=(p,), speaker_list=("left", "right", "robot"),
+                      participant_names={"part_1": "left"})
+    lines = exp.render_text().splitlines()
+    assert lines[0] == "Predicted class: FOLLOW UP/ALL"
+    assert lines[-1] == "=> Leaf node 45: predict class FOLLOW UP/ALL"
+
+
+def test_hierarchical_render_blank_line_between_heads_and_json_round_trip() -> None:
+    tree = appendix_c_tree()
+    p1 = extract_path(tree, appendix_c_point(), choice="ALL")
+    p2 = extract_path(tree, np.zeros(158), head="ALL", choice="INDIVIDUAL")
+    exp = Explanation(decision=Decision(0.7, True, "Answer|ALL", (("Answer|ALL", 0.5),
+                                                                  ("Question|ALL", 0.3)), 1.2, 0.1),
+                      structure="addressee-first", paths=(p1, p2),
+                      speaker_list=("left", "robot"), participant_names={"part_1": "left"},
+                      conversation_id="c1", after_turn=3)
+    text = exp.render_text()
+    assert text == p1.render_text() + "\n\n" + p2.render_text()
+    assert "Decision path for head 'ALL':" in text
+    back = Explanation.from_dict(json.loads(exp.to_json()))
+    assert back == exp
+    assert DecisionPath.from_dict(p2.to_dict()) == p2
+
+
+def test_paths_equal_sklearn_decision_path_on_fitted_trees() -> None:
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(300, 158)).astype(np.float32)
+    X[:, :20] = (X[:, :20] > 0).astype(np.float32)
+    y = (X[:, 5] > 0.5).astype(int) * 2 + (X[:, 140] > 0.3)
+    sk = DecisionTreeClassifier(max_depth=5, random_state=0).fit(X, y)
+    tm = TreeModel.from_sklearn("t", sk, ["a", "b", "c", "d"])
+    dp = sk.decision_path(X).toarray()
+    assert np.array_equal(tm.decision_path(X), dp)
+    assert np.array_equal(tm.apply(X), sk.apply(X))
+    assert list(tm.predict(X)) == [["a", "b", "c", "d"][k] for k in sk.predict(X)]
+    for i in range(30):
+        path = extract_path(tm, X[i])
+        visited = list(np.nonzero(dp[i])[0])
+        assert [s.node for s in path.steps] == visited[:-1]  # the leaf is skipped
+        assert path.leaf == visited[-1]
+        for s, nxt in zip(path.steps, visited[1:], strict=True):
+            assert s.went_left == (nxt == sk.tree_.children_left[s.node])
+            assert s.went_left == (X[i, FEATURE_INDEX[s.feature]] <= s.threshold)
+
+
+def test_tree_model_rejects_broken_arrays() -> None:
+    tree = appendix_c_tree()
+    bad = dict(tree.__dict__)
+    bad["children_left"] = tree.children_left.copy()
+    bad["children_left"][0] = 99
+    with pytest.raises(BundleError, match="broken child links"):
+        TreeModel(**bad)
+    bad = dict(tree.__dict__)
+    bad["value"] = tree.value[:, :1]
+    with pytest.raises(BundleError, match="value has shape"):
+        TreeModel(**bad)
