@@ -8,6 +8,7 @@ downstream (features, models) trusts them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -143,7 +144,8 @@ def estimate_timings(turns: Sequence[Turn], words_per_second: float = WORDS_PER_
 def check_conversation(conv: Conversation, file: str = "<memory>",
                        lines: Sequence[int] | None = None) -> list[Problem]:
     """Semantic checks shared by every reader and importer: canonical acts, strictly increasing
-    turn numbers, end >= start, at most 3 humans, robot does not address itself.
+    turn numbers, finite non-negative times, end >= start, starts in time order, at most 3
+    humans, no speaker ALL, nobody (robot included) addresses themself.
     ``lines`` gives the source line of each turn for messages."""
     problems: list[Problem] = []
 
@@ -155,13 +157,25 @@ def check_conversation(conv: Conversation, file: str = "<memory>",
     cid = conv.conversation_id
     for i, t in enumerate(conv.turns):
         if t.dialogue_act not in FINE_ACTS:
-            problems.append(Problem(file, at(i), f"unknown dialogue act {t.dialogue_act!r}"))
+            problems.append(Problem(
+                file, at(i),
+                f"unknown dialogue act {t.dialogue_act!r}; allowed: {', '.join(FINE_ACTS)}"))
         if prev is not None and t.turn <= prev.turn:
             problems.append(Problem(
                 file, at(i),
                 f"turn {t.turn} of conversation {cid!r} does not increase (previous {prev.turn})"))
+        if not (math.isfinite(t.start) and math.isfinite(t.end)):
+            problems.append(Problem(file, at(i), "start and end must be finite numbers"))
+        elif t.start < 0:
+            problems.append(Problem(
+                file, at(i), f"start {t.start} is negative (seconds from the conversation start)"))
         if t.end < t.start:
             problems.append(Problem(file, at(i), f"end {t.end} < start {t.start}"))
+        if prev is not None and t.start < prev.start:
+            problems.append(Problem(
+                file, at(i),
+                f"start {t.start} is before the previous turn's start {prev.start}; "
+                f"turns of a conversation must be in time order"))
         if t.speaker == ALL:
             problems.append(Problem(file, at(i), "speaker cannot be ALL"))
         if t.addressee is not None and t.addressee == t.speaker:
