@@ -1,0 +1,304 @@
+"""Hyperparameters: the paper's best configurations as defaults, overridable from a file or CLI.
+
+Defaults come from the paper's Appendix tables ``tab:hparams-det`` (speak gate and the three
+deterministic models) and ``tab:hparams-bayes`` (the three Bayesian models). Where the paper is
+silent (deterministic learning rate, batch size, learning-rate decay, gradient clipping, the
+validation fraction, Monte-Carlo sample counts) the value is ours and marked "not in the paper"
+in ``KEYS``.
+
+Keys (all plain JSON values):
+
+========================  =====  ==================================================================
+key                       type   meaning
+========================  =====  ==================================================================
+hidden_layers             int    hidden layers per embedding block
+hidden_units              int    neurons per hidden layer
+dropout                   float  dropout rate after each hidden activation
+lr                        float  Adam learning rate
+weight_decay              float  L2 strength (Adam's coupled weight decay); deterministic only
+class_weighted            bool   inverse-frequency class weights in the cross-entropy
+ce_weight                 float  weight of the cross-entropy term of the loss
+max_class_weight          float  cap of a class weight when class_weighted
+aug_copies                int    noisy copies of every training row (originals are kept)
+aug_noise                 float  std of the Gaussian noise on standardised numeric features
+lambda_h                  float  weight of the hierarchical penalty E_p[d_H(pred, target)]
+prior_std_weight          float  std of the zero-mean Gaussian prior on weights (Bayesian)
+prior_std_bias            float  std of the zero-mean Gaussian prior on biases (Bayesian)
+batch_size                int    minibatch size
+max_epochs                int    epoch cap
+patience                  int    early-stopping patience in epochs (validation loss)
+lr_decay                  float  multiplicative learning-rate decay per epoch (1 = none)
+grad_clip                 float  max gradient L2 norm (0 = no clipping)
+val_fraction              float  class-stratified validation fraction when none is given
+predictive_samples        int    weight samples S of the posterior predictive (Bayesian)
+========================  =====  ==================================================================
+
+A params file (JSON or YAML) is either *flat* (keys above; they apply to the behaviour model)
+or has *sections*: ``gate``, ``behaviour`` (any behaviour model) and model names such as
+``flat-deterministic`` or ``addressee-first-bayesian`` (more specific wins).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from hibridge.errors import ConfigError
+from hibridge.taxonomy import STRUCTURES
+
+INFERENCES: tuple[str, ...] = ("deterministic", "bayesian")
+KINDS: tuple[str, ...] = ("gate", "behaviour")
+
+#: key -> (type, description)
+KEYS: dict[str, tuple[type, str]] = {
+    "hidden_layers": (int, "hidden layers per embedding block"),
+    "hidden_units": (int, "neurons per hidden layer"),
+    "dropout": (float, "dropout rate in [0, 1)"),
+    "lr": (float, "Adam learning rate (deterministic: not in the paper, 1e-3)"),
+    "weight_decay": (float, "L2 regularisation strength"),
+    "class_weighted": (bool, "class-weighted cross-entropy"),
+    "ce_weight": (float, "weight of the cross-entropy term"),
+    "max_class_weight": (float, "cap of the class weights"),
+    "aug_copies": (int, "noisy copies per training row"),
+    "aug_noise": (float, "std of the augmentation noise"),
+    "lambda_h": (float, "hierarchical penalty coefficient"),
+    "prior_std_weight": (float, "prior std of weights"),
+    "prior_std_bias": (float, "prior std of biases"),
+    "batch_size": (int, "minibatch size (not in the paper, 64)"),
+    "max_epochs": (int, "maximum number of epochs"),
+    "patience": (int, "early-stopping patience in epochs"),
+    "lr_decay": (float, "per-epoch learning-rate decay factor (not in the paper)"),
+    "grad_clip": (float, "max gradient norm, 0 = off (not in the paper, 5.0)"),
+    "val_fraction": (float, "validation fraction (paper: 0.2)"),
+    "predictive_samples": (int, "posterior predictive weight samples (not in the paper, 100)"),
+}
+
+# Shared training defaults that the paper does not state (documented above).
+_DET_TRAINING: dict[str, Any] = {
+    "lr": 1e-3, "batch_size": 64, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
+    "grad_clip": 5.0, "val_fraction": 0.2,
+}
+_BAYES_TRAINING: dict[str, Any] = {
+    "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
+    "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100,
+}
+
+#: Speak/no-speak gate (tab:hparams-det, first column).
+GATE_DEFAULTS: dict[str, Any] = {
+    "hidden_layers": 1, "hidden_units": 75, "dropout": 0.2, "weight_decay": 0.1,
+    "aug_copies": 3, "aug_noise": 0.05, **_DET_TRAINING,
+}
+
+_DET_TABLE: dict[str, dict[str, Any]] = {
+    "flat": {"hidden_layers": 1, "hidden_units": 25, "dropout": 0.6, "weight_decay": 0.1,
+             "class_weighted": False, "ce_weight": 0.5, "max_class_weight": 2.0,
+             "aug_copies": 3, "aug_noise": 0.05, "lambda_h": 0.0},
+    "addressee-first": {"hidden_layers": 1, "hidden_units": 50, "dropout": 0.4,
+                        "weight_decay": 1e-4, "class_weighted": False, "ce_weight": 0.5,
+                        "max_class_weight": 2.0, "aug_copies": 3, "aug_noise": 0.02,
+                        "lambda_h": 0.0},
+    "dialogue-act-first": {"hidden_layers": 1, "hidden_units": 50, "dropout": 0.4,
+                           "weight_decay": 1e-4, "class_weighted": False, "ce_weight": 0.5,
+                           "max_class_weight": 2.0, "aug_copies": 3, "aug_noise": 0.02,
+                           "lambda_h": 0.0},
+}
+
+_BAYES_TABLE: dict[str, dict[str, Any]] = {
+    "flat": {"hidden_layers": 1, "hidden_units": 50, "dropout": 0.6, "lr": 1e-3,
+             "prior_std_weight": 4.0, "prior_std_bias": 2.0, "aug_copies": 2,
+             "aug_noise": 0.04, "ce_weight": 1.0, "lambda_h": 4.0},
+    "addressee-first": {"hidden_layers": 2, "hidden_units": 75, "dropout": 0.2, "lr": 1e-4,
+                        "prior_std_weight": 3.0, "prior_std_bias": 5.0, "aug_copies": 3,
+                        "aug_noise": 0.04, "ce_weight": 0.5, "lambda_h": 8.0},
+    "dialogue-act-first": {"hidden_layers": 2, "hidden_units": 25, "dropout": 0.4, "lr": 2e-4,
+                           "prior_std_weight": 3.0, "prior_std_bias": 2.0, "aug_copies": 2,
+                           "aug_noise": 0.04, "ce_weight": 1.0, "lambda_h": 8.0},
+}
+# Class weighting is not in the Bayesian table: off by default, available (not in the paper).
+_BAYES_EXTRA: dict[str, Any] = {"class_weighted": False, "max_class_weight": 2.0}
+
+#: The fallback for user-defined hierarchies: the hierarchical (addressee-first) settings.
+_CUSTOM_STRUCTURE = "addressee-first"
+
+
+def model_name(structure: str, inference: str) -> str:
+    """``"flat-deterministic"``, ``"addressee-first-bayesian"``, ..."""
+    return f"{structure}-{inference}"
+
+
+#: Section names allowed in a params file.
+SECTIONS: tuple[str, ...] = ("gate", "behaviour") + tuple(
+    model_name(s, i) for s in STRUCTURES for i in INFERENCES)
+
+
+def default_params(kind: str, structure: str | None = None,
+                   inference: str = "deterministic") -> dict[str, Any]:
+    """A fresh copy of the defaults of the gate or of one behaviour model. A structure that is
+    not built in (a user-defined hierarchy) gets the hierarchical defaults."""
+    if kind == "gate":
+        return dict(GATE_DEFAULTS)
+    if kind != "behaviour":
+        raise ConfigError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
+    if inference not in INFERENCES:
+        raise ConfigError(
+            f"unknown inference {inference!r}; choose one of {', '.join(INFERENCES)}")
+    key = structure if structure in STRUCTURES else _CUSTOM_STRUCTURE
+    if inference == "deterministic":
+        return {**_DET_TABLE[key], **_DET_TRAINING}
+    return {**_BAYES_TABLE[key], **_BAYES_EXTRA, **_BAYES_TRAINING}
+
+
+def _coerce(key: str, value: Any, where: str) -> Any:
+    typ = KEYS[key][0]
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+    elif typ is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+    elif typ is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):  # YAML 1.1 reads "1e-3" as a string
+            try:
+                return float(value)
+            except ValueError:
+                pass
+    raise ConfigError(f"{where}: {key} must be {typ.__name__}, got {value!r}")
+
+
+def _check_range(key: str, value: Any, where: str) -> None:
+    bad = None
+    if key == "dropout" and not 0.0 <= value < 1.0:
+        bad = "in [0, 1)"
+    elif key == "val_fraction" and not 0.0 < value < 1.0:
+        bad = "in (0, 1)"
+    elif key in ("hidden_layers", "hidden_units", "batch_size", "max_epochs", "patience",
+                 "predictive_samples") and value < 1:
+        bad = ">= 1"
+    elif key in ("lr", "prior_std_weight", "prior_std_bias", "max_class_weight") and value <= 0:
+        bad = "> 0"
+    elif key == "lr_decay" and not 0.0 < value <= 1.0:
+        bad = "in (0, 1]"
+    elif key in ("weight_decay", "aug_copies", "aug_noise", "lambda_h", "grad_clip",
+                 "ce_weight") and value < 0:
+        bad = ">= 0"
+    if bad:
+        raise ConfigError(f"{where}: {key} must be {bad}, got {value!r}")
+
+
+def validate_params(values: Mapping[str, Any], allowed: Iterable[str],
+                    where: str = "params") -> dict[str, Any]:
+    """Type-check and range-check ``values``; unknown keys name the allowed ones."""
+    allowed = list(allowed)
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if key not in allowed:
+            raise ConfigError(f"{where}: unknown hyperparameter {key!r}; allowed: "
+                              f"{', '.join(allowed)}")
+        v = _coerce(key, value, where)
+        _check_range(key, v, where)
+        out[key] = v
+    return out
+
+
+def load_params(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a JSON or YAML params file into sections ``{section: {key: value}}``.
+
+    A flat file becomes the ``behaviour`` section. Every key is checked against the keys any
+    model knows (the model-specific check happens in ``resolve_params``)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: params file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: cannot read params file: {e}") from e
+    try:
+        if p.suffix.lower() == ".json":
+            data = json.loads(text)
+        else:
+            data = yaml.safe_load(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{p}:{e.lineno}: invalid JSON: {e.msg}") from e
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{p}{line}: invalid YAML: {getattr(e, 'problem', e)}") from e
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{p}: a params file must hold a mapping of hyperparameters")
+    return normalise_sections(data, str(p))
+
+
+def normalise_sections(data: Mapping[str, Any], where: str = "params"
+                       ) -> dict[str, dict[str, Any]]:
+    """Flat mapping -> ``{"behaviour": ...}``; sectioned mapping checked section by section."""
+    if not data:
+        return {}
+    sectioned = [k for k in data if k in SECTIONS]
+    if sectioned and len(sectioned) != len(data):
+        odd = [k for k in data if k not in SECTIONS]
+        raise ConfigError(f"{where}: mixes sections and plain keys ({', '.join(map(str, odd))}); "
+                          f"put every key in a section: {', '.join(SECTIONS)}")
+    if not sectioned:
+        data = {"behaviour": data}
+    out: dict[str, dict[str, Any]] = {}
+    for section, values in data.items():
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"{where}: section {section!r} must be a mapping")
+        allowed = GATE_DEFAULTS if section == "gate" else list(KEYS)
+        out[section] = validate_params(values, allowed, f"{where} [{section}]")
+    return out
+
+
+def resolve_params(kind: str, structure: str | None = None, inference: str = "deterministic",
+                   overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults of one model updated by ``overrides``.
+
+    ``overrides`` is a flat mapping of keys, or the sections returned by ``load_params``
+    (``gate`` for the gate; ``behaviour`` then the model's own section for a behaviour
+    model). Keys the model does not use are a ConfigError naming the allowed ones."""
+    params = default_params(kind, structure, inference)
+    if not overrides:
+        return params
+    if all(k in SECTIONS for k in overrides):
+        if kind == "gate":
+            chosen = [overrides.get("gate", {})]
+        else:
+            chosen = [overrides.get("behaviour", {})]
+            if structure is not None:
+                chosen.append(overrides.get(model_name(structure, inference), {}))
+    else:
+        chosen = [overrides]
+    label = "gate" if kind == "gate" else model_name(structure or "custom", inference)
+    for values in chosen:
+        params.update(validate_params(values, params, f"params for {label}"))
+    return params
+
+
+def parse_set(items: Iterable[str]) -> dict[str, Any]:
+    """CLI ``--set key=value`` pairs; values are parsed as YAML scalars (``64``, ``0.1``,
+    ``true``)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set expects key=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+        if key not in KEYS:
+            raise ConfigError(f"--set: unknown hyperparameter {key!r}; allowed: "
+                              f"{', '.join(KEYS)}")
+        out[key] = _coerce(key, value, "--set")
+    return out

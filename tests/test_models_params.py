@@ -1,0 +1,106 @@
+"""Hyperparameter defaults (paper Appendix tables), params files and CLI overrides."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hibridge.errors import ConfigError
+from hibridge.models.params import (
+    default_params,
+    load_params,
+    parse_set,
+    resolve_params,
+)
+
+
+def test_defaults_are_the_papers_best():
+    g = default_params("gate")
+    assert (g["hidden_layers"], g["hidden_units"], g["dropout"], g["weight_decay"],
+            g["aug_copies"], g["aug_noise"]) == (1, 75, 0.2, 0.1, 3, 0.05)
+    f = default_params("behaviour", "flat", "deterministic")
+    assert (f["hidden_units"], f["dropout"], f["weight_decay"], f["ce_weight"],
+            f["max_class_weight"], f["lambda_h"], f["patience"], f["max_epochs"]) == (
+        25, 0.6, 0.1, 0.5, 2.0, 0.0, 15, 1000)
+    a = default_params("behaviour", "addressee-first", "deterministic")
+    assert (a["hidden_units"], a["dropout"], a["weight_decay"], a["aug_noise"]) == (
+        50, 0.4, 1e-4, 0.02)
+    b = default_params("behaviour", "addressee-first", "bayesian")
+    assert (b["hidden_layers"], b["hidden_units"], b["lr"], b["prior_std_weight"],
+            b["prior_std_bias"], b["ce_weight"], b["lambda_h"], b["patience"]) == (
+        2, 75, 1e-4, 3.0, 5.0, 0.5, 8.0, 100)
+    d = default_params("behaviour", "dialogue-act-first", "bayesian")
+    assert (d["hidden_units"], d["lr"], d["aug_copies"], d["predictive_samples"]) == (
+        25, 2e-4, 2, 100)
+    assert "weight_decay" not in b and "prior_std_weight" not in f
+    # user-defined hierarchies get the hierarchical defaults
+    assert default_params("behaviour", "participant-first") == a
+
+
+def test_defaults_are_copies():
+    default_params("gate")["hidden_units"] = 1
+    assert default_params("gate")["hidden_units"] == 75
+
+
+def test_flat_and_sectioned_files(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text("hidden_units: 64\nlr: 1e-3\n")
+    secs = load_params(p)
+    assert secs == {"behaviour": {"hidden_units": 64, "lr": 0.001}}
+    r = resolve_params("behaviour", "flat", "deterministic", secs)
+    assert r["hidden_units"] == 64 and r["dropout"] == 0.6
+    assert resolve_params("gate", overrides=secs)["hidden_units"] == 75
+
+    q = tmp_path / "q.json"
+    q.write_text(json.dumps({"gate": {"dropout": 0.1}, "behaviour": {"hidden_units": 10},
+                             "flat-deterministic": {"hidden_units": 12}}))
+    secs = load_params(q)
+    assert resolve_params("gate", overrides=secs)["dropout"] == 0.1
+    assert resolve_params("behaviour", "flat", "deterministic", secs)["hidden_units"] == 12
+    assert resolve_params("behaviour", "addressee-first", "deterministic",
+                          secs)["hidden_units"] == 10
+
+
+def test_unknown_key_names_allowed_ones(tmp_path):
+    p = tmp_path / "p.json"
+    p.write_text('{"hiden_units": 3}')
+    with pytest.raises(ConfigError, match=r"unknown hyperparameter 'hiden_units'; allowed: "
+                       r"hidden_layers, hidden_units"):
+        load_params(p)
+    with pytest.raises(ConfigError, match="unknown hyperparameter 'weight_decay'"):
+        resolve_params("behaviour", "flat", "bayesian", {"weight_decay": 0.1})
+    with pytest.raises(ConfigError, match=r"\[gate\]: unknown hyperparameter 'lambda_h'"):
+        load_params_from(tmp_path, {"gate": {"lambda_h": 1.0}})
+
+
+def load_params_from(tmp_path, obj):
+    p = tmp_path / "x.json"
+    p.write_text(json.dumps(obj))
+    return load_params(p)
+
+
+def test_wrong_types_and_ranges(tmp_path):
+    with pytest.raises(ConfigError, match="hidden_units must be int, got 'many'"):
+        load_params_from(tmp_path, {"hidden_units": "many"})
+    with pytest.raises(ConfigError, match="class_weighted must be bool, got 1"):
+        load_params_from(tmp_path, {"class_weighted": 1})
+    with pytest.raises(ConfigError, match=r"dropout must be in \[0, 1\), got 1.5"):
+        load_params_from(tmp_path, {"dropout": 1.5})
+    with pytest.raises(ConfigError, match="mixes sections and plain keys"):
+        load_params_from(tmp_path, {"gate": {}, "lr": 0.1})
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"lr": 0.1,,}')
+    with pytest.raises(ConfigError, match=r"bad.json:1: invalid JSON"):
+        load_params(bad)
+    with pytest.raises(ConfigError, match="params file not found"):
+        load_params(tmp_path / "nope.yaml")
+
+
+def test_parse_set():
+    assert parse_set(["hidden_units=64", "class_weighted=true", "lr=1e-4"]) == {
+        "hidden_units": 64, "class_weighted": True, "lr": 1e-4}
+    with pytest.raises(ConfigError, match="--set expects key=value"):
+        parse_set(["hidden_units"])
+    with pytest.raises(ConfigError, match="unknown hyperparameter 'foo'"):
+        parse_set(["foo=1"])
