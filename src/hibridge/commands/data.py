@@ -1,8 +1,178 @@
-"""CLI commands (filled in by its area)."""
+"""Data commands: ``validate``, ``import spring``, ``import ami`` and ``stats``."""
+
+from __future__ import annotations
+
+import inspect
+import json
+from pathlib import Path
 
 import typer
+from rich.table import Table
+
+from hibridge.commands._console import console, err_console, progress_bars
+from hibridge.data.schema import DEFAULT_ROBOT, MIN_DURATION, WORDS_PER_SECOND, Dataset
+
+_ROBOT_HELP = "Name of the robot in the file's speaker/addressee columns."
+
+
+def validate(
+    file: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
+    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help=_ROBOT_HELP),
+) -> None:
+    """Check a conversation table and list EVERY problem as file:line: message.
+
+    Exit code 0 and "ok: N conversations, M turns" when the file is valid, 1 otherwise.
+    """
+    from hibridge.data.io import read_dataset
+    from hibridge.errors import DataError
+
+    try:
+        ds = read_dataset(file, robot=robot)
+    except DataError as e:
+        problems = e.problems
+        for p in problems:
+            console.print(str(p), markup=False, highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {len(problems)} problem"
+                          f"{'s' if len(problems) != 1 else ''} in {file}", highlight=False)
+        raise typer.Exit(1) from None
+    console.print(f"ok: {len(ds)} conversations, {ds.n_turns} turns", highlight=False)
+
+
+def _wrote(ds: Dataset, out: Path) -> None:
+    from hibridge.data.io import meta_path
+
+    robot = sum(c.robot_turns for c in ds)
+    console.print(f"wrote {out}: {len(ds)} conversations, {ds.n_turns} turns, "
+                  f"{robot} robot turns", highlight=False, soft_wrap=True)
+    if meta_path(out).exists():
+        console.print(f"notes in {meta_path(out)}:", highlight=False, soft_wrap=True)
+        for n in ds.notes:
+            console.print(f"  {n}", highlight=False, markup=False, soft_wrap=True)
+
+
+def import_spring_cmd(
+    dialogue_dir: Path = typer.Argument(..., help="Folder of dialogue_NN.txt files."),
+    acts: Path = typer.Option(..., "--acts", help="dialogue_acts.csv "
+                              "(dialogue,turn,speaker,addressee,dialogue_act)."),
+    out: Path = typer.Option(..., "--out", help="Output table (.csv or .jsonl)."),
+    words_per_second: float = typer.Option(
+        WORDS_PER_SECOND, "--words-per-second", min=0.01,
+        help="Speaking rate used to estimate durations."),
+    min_duration: float = typer.Option(MIN_DURATION, "--min-duration", min=0.0,
+                                       help="Shortest estimated duration (s)."),
+    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help="Name written for ARI."),
+) -> None:
+    """Import the SPRING hospital corpus (2 people + the ARI robot).
+
+    One conversation per file (conversation_id = file stem), ARI -> the robot, Pat+Com -> ALL,
+    the @...$ goal tag stripped, dialogue acts joined from --acts (a missing or contradicting row
+    is an error). THE CORPUS IS UNTIMED: each turn's duration is estimated as
+    max(MIN_DURATION, words / WORDS_PER_SECOND) seconds (words = whitespace-separated tokens;
+    defaults 0.3 s and 2.5 words/s) and the silence before it as 0 s. The estimate is recorded in
+    OUT.meta.json beside the output.
+    """
+    from hibridge.data.importers.spring import import_spring
+    from hibridge.data.io import write_dataset
+
+    with progress_bars() as cb:
+        ds = import_spring(dialogue_dir, acts, robot=robot, words_per_second=words_per_second,
+                           min_duration=min_duration, progress=cb)
+    write_dataset(ds, out)
+    _wrote(ds, out)
+
+
+def import_ami_cmd(
+    annotation_dir: Path = typer.Argument(
+        ..., help="AMI NXT folder with words/, dialogueActs/, ontologies/, corpusResources/."),
+    out: Path = typer.Option(..., "--out", help="Output table (.csv or .jsonl)."),
+    robot_role: str = typer.Option("PM", "--robot-role",
+                                   help="Meeting role (meetings.xml) that plays the robot."),
+    act_map: Path | None = typer.Option(
+        None, "--act-map",
+        help='JSON overriding the AMI act mapping, e.g. {"inf": "Statement", "stl": null, '
+        '"answers": {"POS": "Positive Answer"}}.'),
+    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help="Name written for the robot."),
+) -> None:
+    """Import AMI meetings (real timings from the word alignments; one conversation per meeting).
+
+    The --robot-role participant becomes the robot; others keep their agent letter. AMI acts map
+    to HiBRIDGE acts by a documented table (hibridge.data.importers.ami.AMI_ACT_MAP; inf becomes
+    an answer when it responds to an elicit act). A turn = consecutive acts of one speaker
+    (backchannels, stalls and fragments of others in between ignored); its act is its last act,
+    its addressee its last labelled addressee (2-3 people = ALL).
+    """
+    from hibridge.data.importers.ami import import_ami, load_act_map
+    from hibridge.data.io import write_dataset
+
+    amap, answers = load_act_map(act_map) if act_map is not None else (None, None)
+    with progress_bars() as cb:
+        ds = import_ami(annotation_dir, robot_role=robot_role, robot=robot, act_map=amap,
+                        answer_map=answers, progress=cb)
+    write_dataset(ds, out)
+    _wrote(ds, out)
+
+
+def stats(
+    file: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
+    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help=_ROBOT_HELP),
+    truth: Path | None = typer.Option(
+        None, "--truth", help="Simulator truth JSONL: also print the Bayes-optimal Hit@1/3/5."),
+    as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+) -> None:
+    """Print conversations, turns, robot turns, the speak ratio (robot turns / turns = share of
+    decision points labelled speak) and the counts of the 10 joint behaviour classes (robot turns
+    with a known addressee)."""
+    from hibridge.data.io import read_dataset
+    from hibridge.data.stats import dataset_stats
+
+    ds = read_dataset(file, robot=robot)
+    st = dataset_stats(ds)
+    hits: dict[str, float] | None = None
+    if truth is not None:
+        from hibridge.data.simulate import bayes_optimal_hits
+
+        hits = bayes_optimal_hits(truth, dataset=ds)
+    if as_json:
+        d = st.to_dict()
+        if hits is not None:
+            d["bayes_optimal"] = hits
+        console.print_json(json.dumps(d))
+        return
+    console.print(f"conversations: {st.conversations}", highlight=False)
+    console.print(f"turns: {st.turns}", highlight=False)
+    console.print(f"robot turns: {st.robot_turns}", highlight=False)
+    console.print(f"speak ratio: {st.speak_ratio:.4f}", highlight=False)
+    console.print(f"robot turns with a behaviour label: {st.labelled_robot_turns}",
+                  highlight=False)
+    if st.estimated_timing:
+        console.print(f"conversations with estimated timings: {st.estimated_timing}",
+                      highlight=False)
+    table = Table(title="joint behaviour classes")
+    table.add_column("class")
+    table.add_column("count", justify="right")
+    table.add_column("share", justify="right")
+    for name, n in st.class_counts.items():
+        share = n / st.labelled_robot_turns if st.labelled_robot_turns else 0.0
+        table.add_row(name, str(n), f"{share:.3f}")
+    console.print(table)
+    if hits is not None:
+        for k, v in hits.items():
+            console.print(f"bayes-optimal {k}: {v:.4f}", highlight=False)
+
+
+def _help(fn: object) -> str:
+    """A docstring with its hard line wraps removed (paragraphs kept), so that --help reflows
+    it to the terminal width instead of breaking lines twice."""
+    doc = inspect.cleandoc(getattr(fn, "__doc__", None) or "")
+    return "\n\n".join(" ".join(par.split()) for par in doc.split("\n\n"))
 
 
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to ``app``."""
-    return None
+    """Add ``validate``, ``import spring|ami`` and ``stats`` to ``app``."""
+    app.command("validate", help=_help(validate))(validate)
+    app.command("stats", help=_help(stats))(stats)
+    imp = typer.Typer(help="Import a corpus (SPRING, AMI) into the canonical conversation table.",
+                      no_args_is_help=True)
+    imp.command("spring", help=_help(import_spring_cmd))(import_spring_cmd)
+    imp.command("ami", help=_help(import_ami_cmd))(import_ami_cmd)
+    app.add_typer(imp, name="import")
