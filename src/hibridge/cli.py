@@ -52,7 +52,7 @@ for _name in COMMAND_MODULES:
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app, turning library errors into a message and exit code 1."""
     try:
-        app(args=argv, standalone_mode=False)
+        rv = app(args=argv, standalone_mode=False)
     except HibridgeError as e:
         from hibridge.commands._console import err_console
         err_console.print(f"[bold red]error:[/] {e}", highlight=False, markup=True)
@@ -64,12 +64,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as e:  # click usage errors
-        import click
-        if isinstance(e, click.ClickException):
+        try:
+            from click import ClickException
+        except ImportError:  # typer >= 0.20 vendors click
+            from typer._click.exceptions import ClickException
+        if isinstance(e, ClickException):
             e.show()
             return e.exit_code
         raise
-    return 0
+    # In non-standalone mode an explicit ``typer.Exit(code)`` comes back as the return value.
+    return rv if isinstance(rv, int) else 0
 
 
 if __name__ == "__main__":
