@@ -1,0 +1,17 @@
+"""Shared pytest fixtures. Areas append their own fixtures here; keep existing ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
+
+
+@pytest.fixture(scope="session")
+def datasets_dir() -> Path:
+    """The real datasets beside the repository (``../shared/datasets``); skip when absent."""
+    if not DATASETS.is_dir():
+        pytest.skip(f"real datasets not found at {DATASETS}")
+    return DATASETS
