@@ -13,7 +13,8 @@ from hibridge.errors import HibridgeError
 
 #: Command modules, each exposing ``register(app: typer.Typer) -> None``.
 COMMAND_MODULES: tuple[str, ...] = (
-    "data",        # validate, import, simulate, stats
+    "data",        # validate, import, stats
+    "simulate",    # simulate
     "features",    # features
     "models",      # train, predict
     "evaluate",    # evaluate, report
