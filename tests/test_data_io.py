@@ -1,0 +1,289 @@
+"""Canonical table IO: round trips, timing estimation, and one exact message per bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hibridge.data.io import meta_path, read_dataset, validate_file, write_dataset
+from hibridge.data.schema import COLUMNS, Conversation, Dataset, Turn
+from hibridge.errors import DataError
+from hibridge.taxonomy import FINE_ACTS
+
+H = ",".join(COLUMNS)
+ACTS = ", ".join(FINE_ACTS)
+GOOD = [
+    "c1,1,robot,ALL,offer,0,1.5,\"Hello, how can I help?\"",
+    "c1,2,Ann,robot,factual  QUESTION,1.6,3,Where is it?",
+    "c2,1,Bob,robot,Statement,,,hi there you",
+    "c1,3,robot,Ann,Positive Answer,3.1,4,Over there.",
+    "c2,2,robot,Bob,Comment,,,",
+    "c1,4,Cid,,Comment,4.5,5,",
+]
+
+
+def write(tmp_path: Path, lines: list[str] | str, name: str = "t.csv") -> Path:
+    p = tmp_path / name
+    p.write_text(lines if isinstance(lines, str) else "\n".join(lines) + "\n", encoding="utf-8")
+    return p
+
+
+def problems(path: Path, robot: str = "robot") -> list[str]:
+    return [str(p) for p in validate_file(path, robot=robot)]
+
+
+# ---------------------------------------------------------------- reading good files
+
+
+def test_read_interleaved_case_insensitive_and_estimated(tmp_path: Path) -> None:
+    ds = read_dataset(write(tmp_path, [H, *GOOD]))
+    assert [c.conversation_id for c in ds] == ["c1", "c2"]
+    c1, c2 = ds.conversations
+    assert [t.turn for t in c1] == [1, 2, 3, 4]
+    assert c1.turns[1].dialogue_act == "Factual Question"
+    assert c1.turns[0].dialogue_act == "Offer"
+    assert c1.turns[3].addressee is None  # empty addressee = unknown
+    assert c1.turns[0].text == "Hello, how can I help?"
+    assert c1.timing == "recorded" and c1.turns[1].end == 3.0
+    # untimed conversation: durations max(0.3, words / 2.5), back to back
+    assert c2.timing == "estimated"
+    assert c2.turns[0].start == 0.0 and c2.turns[0].end == pytest.approx(3 / 2.5)
+    assert c2.turns[1].start == pytest.approx(1.2)
+    assert c2.turns[1].end == pytest.approx(1.2 + 0.3)
+    assert c1.humans == ("Ann", "Cid")
+
+
+def test_columns_without_times_and_in_any_order(tmp_path: Path) -> None:
+    p = write(tmp_path, ["speaker,turn,conversation_id,dialogue_act,addressee",
+                         "robot,1,a,Offer,ALL", "Ann,2,a,Comment,robot"])
+    ds = read_dataset(p)
+    assert ds.conversations[0].timing == "estimated"
+    assert [t.speaker for t in ds.conversations[0]] == ["robot", "Ann"]
+
+
+def test_bom_blank_lines_crlf_accepted(tmp_path: Path) -> None:
+    p = tmp_path / "b.csv"
+    p.write_bytes(b"\xef\xbb\xbf" + "\r\n".join([H, GOOD[0], "", GOOD[1]]).encode() + b"\r\n")
+    assert problems(p) == []
+    assert read_dataset(p).n_turns == 2
+
+
+def test_csv_and_jsonl_round_trips_are_identical(tmp_path: Path) -> None:
+    ds = read_dataset(write(tmp_path, [H, *GOOD]))
+    a_csv, a_jsonl = tmp_path / "a.csv", tmp_path / "a.jsonl"
+    write_dataset(ds, a_csv)
+    write_dataset(ds, a_jsonl)
+    for p in (a_csv, a_jsonl):
+        back = read_dataset(p)
+        assert back.conversations == ds.conversations  # turns, timing flags and robot
+    # writing what was read gives the same bytes again, in both formats
+    b_csv, b_jsonl = tmp_path / "b.csv", tmp_path / "b.jsonl"
+    write_dataset(read_dataset(a_jsonl), b_csv)
+    write_dataset(read_dataset(a_csv), b_jsonl)
+    assert b_csv.read_bytes() == a_csv.read_bytes()
+    assert b_jsonl.read_bytes() == a_jsonl.read_bytes()
+    header = a_csv.read_text().splitlines()[0]
+    assert header == H
+    first = json.loads(a_jsonl.read_text().splitlines()[0])
+    assert tuple(first) == COLUMNS
+    last_c1 = json.loads(a_jsonl.read_text().splitlines()[3])
+    assert last_c1["addressee"] is None and last_c1["dialogue_act"] == "Comment"
+
+
+def test_round_trip_keeps_text_with_quotes_newlines_and_unicode(tmp_path: Path) -> None:
+    text = 'She said "hi",\nthen: ça va? — 😀'
+    conv = Conversation("x", [Turn(1, "robot", "ALL", "Statement", 0.0, 0.1 + 0.2, text),
+                              Turn(2, "Zoë", "robot", "Comment", 1 / 3, 2.0, "")])
+    ds = Dataset([conv])
+    for suffix in (".csv", ".jsonl"):
+        p = tmp_path / f"u{suffix}"
+        write_dataset(ds, p)
+        back = read_dataset(p).conversations[0]
+        assert back.turns == conv.turns  # floats exact (repr), text unchanged
+
+
+def test_sidecar_keeps_notes_and_is_ignored_when_stale(tmp_path: Path) -> None:
+    ds = read_dataset(write(tmp_path, [H, *GOOD]))
+    ds.notes = ["timings estimated from words"]
+    out = tmp_path / "o.csv"
+    write_dataset(ds, out)
+    assert meta_path(out).is_file()
+    back = read_dataset(out)
+    assert back.notes == ["timings estimated from words"]
+    assert [c.timing for c in back] == ["recorded", "estimated"]
+    # the table changes under the sidecar: the sidecar no longer applies
+    out.write_text(out.read_text().replace("hi there you", "hello"), encoding="utf-8")
+    stale = read_dataset(out)
+    assert stale.notes == [] and [c.timing for c in stale] == ["recorded", "recorded"]
+    # a dataset without notes/estimates removes an old sidecar
+    write_dataset(Dataset([ds.conversations[0]]), out)
+    assert not meta_path(out).exists()
+
+
+# ---------------------------------------------------------------- bad inputs, exact messages
+
+ROBOT_ROW = "c,1,robot,ALL,Offer,0,1,hi"
+
+BAD_CSV: list[tuple[str, list[str], int | None, str]] = [
+    ("missing column", ["conversation_id,turn,speaker,addressee,start,end", "c,1,robot,ALL,0,1"],
+     1, "missing required column 'dialogue_act' (required: conversation_id, turn, speaker, "
+        "addressee, dialogue_act; optional: start, end, text)"),
+    ("duplicate column", ["conversation_id,turn,speaker,addressee,dialogue_act,turn",
+                          "c,1,robot,ALL,Offer,1"], 1, "duplicate column 'turn'"),
+    ("unknown act", [H, ROBOT_ROW, "c,2,Ann,robot,Greeting,1,2,x"],
+     3, f"unknown dialogue act 'Greeting'; allowed: {ACTS}"),
+    ("empty act", [H, ROBOT_ROW, "c,2,Ann,robot,,1,2,x"],
+     3, f"empty dialogue_act; allowed: {ACTS}"),
+    ("non-integer turn", [H, ROBOT_ROW, "c,2b,Ann,robot,Comment,1,2,x"],
+     3, "turn '2b' is not an integer"),
+    ("empty turn", [H, ROBOT_ROW, "c,,Ann,robot,Comment,1,2,x"], 3, "empty turn number"),
+    ("non-increasing turn", [H, "c,5,robot,ALL,Offer,0,1,hi", "c,3,Ann,robot,Comment,1,2,x"],
+     3, "turn 3 of conversation 'c' does not increase (previous 5)"),
+    ("duplicate turn", [H, ROBOT_ROW, "c,1,Ann,robot,Comment,1,2,x"],
+     3, "duplicate turn 1 of conversation 'c' (first at line 2)"),
+    ("non-numeric start", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,soon,2,x"],
+     3, "start 'soon' is not a number (seconds)"),
+    ("non-numeric end", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,1,2s,x"],
+     3, "end '2s' is not a number (seconds)"),
+    ("non-finite start", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,nan,2,x"],
+     3, "start 'nan' is not a finite number"),
+    ("end before start", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,2,1.5,x"],
+     3, "end 1.5 < start 2.0"),
+    ("negative start", ["conversation_id,turn,speaker,addressee,dialogue_act,start,end",
+                        "c,1,robot,ALL,Offer,-1,1"],
+     2, "start -1.0 is negative (seconds from the conversation start)"),
+    ("time order", [H, "c,1,robot,ALL,Offer,5,6,hi", "c,2,Ann,robot,Comment,1,2,x"],
+     3, "start 1.0 is before the previous turn's start 5.0; turns of a conversation must be in "
+        "time order"),
+    ("start without end", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,1,,x"],
+     3, "start given without end; give both or neither"),
+    ("end without start", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,,2,x"],
+     3, "end given without start; give both or neither"),
+    ("mixed timing", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,,,x"],
+     3, "conversation 'c' mixes timed and untimed turns: this turn has no start/end but its "
+        "first turn (line 2) has; give start and end for every turn of a conversation or for "
+        "none"),
+    ("more than 3 humans", [H, ROBOT_ROW, "c,2,A,B,Comment,1,2,x", "c,3,C,robot,Comment,2,3,x",
+                            "c,4,robot,D,Comment,3,4,x"],
+     5, "conversation 'c' has more than 3 humans (A, B, C, D); hibridge models groups of at "
+        "most 3 people plus the robot"),
+    ("empty conversation id", [H, ROBOT_ROW, ",2,Ann,robot,Comment,1,2,x"],
+     3, "empty conversation_id"),
+    ("empty speaker", [H, ROBOT_ROW, "c,2,,robot,Comment,1,2,x"], 3, "empty speaker"),
+    ("speaker ALL", [H, ROBOT_ROW, "c,2,ALL,robot,Comment,1,2,x"], 3, "speaker cannot be ALL"),
+    ("self-address", [H, ROBOT_ROW, "c,2,Ann,Ann,Comment,1,2,x"], 3, "'Ann' addresses themself"),
+    ("robot self-address", [H, "c,1,robot,robot,Offer,0,1,hi"], 2, "'robot' addresses themself"),
+    ("wrong field count", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,1,2,x,y"],
+     3, "expected 8 fields (as in the header), got 9; quote fields that contain commas"),
+    ("empty file", [], 1, "empty file: expected a header line with the columns "
+     "conversation_id, turn, speaker, addressee, dialogue_act, start, end, text"),
+    ("header only", [H], 1, "no turns: the file has a header but no rows"),
+    ("no robot", [H, "c,1,Ann,Bob,Comment,0,1,x"], None,
+     "no turn involves the robot 'robot' as speaker or addressee; give the robot's name as it "
+     "appears in the file (--robot NAME)"),
+]
+
+
+@pytest.mark.parametrize(("case", "lines", "line", "message"), BAD_CSV, ids=[c[0] for c in BAD_CSV])
+def test_bad_csv_gives_exactly_its_message(tmp_path: Path, case: str, lines: list[str],
+                                          line: int | None, message: str) -> None:
+    p = write(tmp_path, lines) if lines else write(tmp_path, "")
+    where = str(p) if line is None else f"{p}:{line}"
+    assert problems(p) == [f"{where}: {message}"]
+    with pytest.raises(DataError) as ei:
+        read_dataset(p)
+    assert str(ei.value) == f"{where}: {message}"
+
+
+def test_every_problem_is_reported_in_line_order(tmp_path: Path) -> None:
+    p = write(tmp_path, [H, ROBOT_ROW, "c,2,Ann,robot,Nope,1,2,x", "c,3,Ann,Ann,Comment,2,3,x",
+                         "c,x,Ann,robot,Comment,3,4,x", "d,1,robot,Bob,Comment,9,8,x"])
+    got = problems(p)
+    assert got == [f"{p}:3: unknown dialogue act 'Nope'; allowed: {ACTS}",
+                   f"{p}:4: 'Ann' addresses themself",
+                   f"{p}:5: turn 'x' is not an integer",
+                   f"{p}:6: end 8.0 < start 9.0"]
+
+
+def test_bad_encoding_names_line_and_byte(tmp_path: Path) -> None:
+    p = tmp_path / "latin.csv"
+    body = (H + "\n" + ROBOT_ROW + "\n").encode() + "c,2,Ann,robot,Comment,1,2,café\n".encode(
+        "latin-1")
+    p.write_bytes(body)
+    offset = body.index(b"\xe9")
+    col = len("c,2,Ann,robot,Comment,1,2,caf") + 1
+    assert problems(p) == [
+        f"{p}:3: not valid UTF-8: byte 0xe9 at byte {offset} of the file (column {col} of the "
+        f"line); save the file as UTF-8"]
+
+
+BAD_JSONL: list[tuple[str, list[str], int, str]] = [
+    ("malformed JSON", ['{"conversation_id": "c", "turn": 1 "speaker": "robot"}'],
+     1, "malformed JSON: Expecting ',' delimiter (column 36)"),
+    ("not an object", ['["c", 1]'], 1, "expected a JSON object per line, got list"),
+    ("missing keys", ['{"conversation_id": "c", "turn": 1, "speaker": "robot"}'],
+     1, "missing required keys 'addressee', 'dialogue_act' (required: conversation_id, turn, "
+        "speaker, addressee, dialogue_act)"),
+    ("boolean turn", ['{"conversation_id": "c", "turn": true, "speaker": "robot", '
+                      '"addressee": "ALL", "dialogue_act": "Offer"}'],
+     1, "turn True is not an integer"),
+    ("string start", ['{"conversation_id": "c", "turn": 1, "speaker": "robot", "addressee": '
+                      'null, "dialogue_act": "Offer", "start": "x", "end": 1}'],
+     1, "start 'x' is not a number (seconds)"),
+]
+
+
+@pytest.mark.parametrize(("case", "lines", "line", "message"), BAD_JSONL,
+                         ids=[c[0] for c in BAD_JSONL])
+def test_bad_jsonl_gives_its_message(tmp_path: Path, case: str, lines: list[str], line: int,
+                                     message: str) -> None:
+    p = write(tmp_path, lines, name="t.jsonl")
+    got = problems(p)
+    assert got[0] == f"{p}:{line}: {message}"
+
+
+def test_jsonl_reads_nulls_and_skips_blank_lines(tmp_path: Path) -> None:
+    recs = [{"conversation_id": "c", "turn": 1, "speaker": "robot", "addressee": "ALL",
+             "dialogue_act": "offer", "start": 0, "end": 1.25},
+            {"conversation_id": "c", "turn": 2, "speaker": "Ann", "addressee": None,
+             "dialogue_act": "Comment", "start": 1.5, "end": 2, "text": None}]
+    p = write(tmp_path, "\n\n".join(json.dumps(r) for r in recs) + "\n", name="n.jsonl")
+    c = read_dataset(p).conversations[0]
+    assert c.turns[0].dialogue_act == "Offer" and c.turns[0].end == 1.25
+    assert c.turns[1].addressee is None and c.turns[1].text == ""
+
+
+def test_file_level_errors(tmp_path: Path) -> None:
+    assert problems(tmp_path / "none.csv") == [f"{tmp_path / 'none.csv'}: file not found"]
+    txt = write(tmp_path, [H], name="t.txt")
+    assert problems(txt) == [
+        f"{txt}: unsupported file type '.txt': use a .csv or .jsonl file (the canonical "
+        f"conversation table)"]
+    assert problems(tmp_path) == [f"{tmp_path}: is a directory, expected a .csv or .jsonl file"]
+    empty = write(tmp_path, "", name="e.jsonl")
+    assert problems(empty) == [f"{empty}:1: empty file: expected one JSON object per turn"]
+
+
+def test_robot_name_option(tmp_path: Path) -> None:
+    p = write(tmp_path, [H, "c,1,ARI,ALL,Offer,0,1,hi", "c,2,Pat,ARI,Comment,1,2,ok"])
+    assert len(problems(p)) == 1  # default robot name 'robot' appears nowhere
+    ds = read_dataset(p, robot="ARI")
+    assert ds.conversations[0].robot == "ARI" and ds.conversations[0].humans == ("Pat",)
+
+
+# ---------------------------------------------------------------- nothing written on failure
+
+
+def test_writer_refuses_invalid_dataset_and_leaves_target_untouched(tmp_path: Path) -> None:
+    out = tmp_path / "out.csv"
+    out.write_text("previous content\n")
+    bad = Dataset([Conversation("c", [Turn(1, "robot", "ALL", "Offer", 2.0, 1.0)])])
+    with pytest.raises(DataError, match=r"end 1.0 < start 2.0"):
+        write_dataset(bad, out)
+    assert out.read_text() == "previous content\n"
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["out.csv"]  # no temp file left
+    with pytest.raises(DataError, match="unsupported file type '.tsv'"):
+        write_dataset(bad, tmp_path / "out.tsv")
+    assert not (tmp_path / "out.tsv").exists()
