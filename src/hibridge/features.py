@@ -5,12 +5,16 @@ Column names and order are part of every file format (features CSV, bundles, sur
 
 from __future__ import annotations
 
+import csv
+import io
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from hibridge._atomic import atomic_open
 from hibridge.data.schema import DEFAULT_ROBOT, MAX_HUMANS, Conversation, Dataset, Turn
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.progress import ProgressCallback
@@ -433,7 +437,7 @@ class Standardizer:
         out = X.astype(np.float32, copy=True)
         z = (X[:, NUMERIC_INDEX] - mean) / std
         win = _NUMERIC_PRESENT >= 0
-        z[:, win] *= X[:, _NUMERIC_PRESENT[win]] > 0.5
+        z[:, win] = np.where(X[:, _NUMERIC_PRESENT[win]] > 0.5, z[:, win], 0.0)
         out[:, NUMERIC_INDEX] = z
         return out
 
@@ -478,3 +482,40 @@ class Standardizer:
         s = cls()
         s.mean_, s.std_ = mean, std
         return s
+
+
+# --------------------------------------------------------------------------------------
+# Feature table (``hibridge features``)
+# --------------------------------------------------------------------------------------
+
+#: Leading columns of a feature table, before the 158 features.
+TABLE_KEY_COLUMNS: tuple[str, ...] = ("conversation_id", "after_turn", "speak", "behaviour")
+
+
+def write_feature_table(dp: DecisionPoints, path: str | os.PathLike[str],
+                        standardizer: Standardizer | None = None,
+                        progress: ProgressCallback | None = None) -> None:
+    """Write one CSV row per decision point: ``TABLE_KEY_COLUMNS`` then the 158 features.
+
+    Raw values (``standardizer=None``) are written as the shortest exact float repr; standardised
+    float32 values with 9 significant digits (an exact float32 round trip). Atomic: a failure
+    leaves no file behind.
+    """
+    X = dp.X if standardizer is None else standardizer.transform(dp.X)
+    n = len(dp)
+    fmt = ",".join(["%.9g"] * N_FEATURES)
+    step = max(1, n // 100)
+    with atomic_open(path, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow((*TABLE_KEY_COLUMNS, *FEATURE_NAMES))
+        for i in range(n):
+            row = X[i]
+            values = ",".join(map(repr, row.tolist())) if standardizer is None \
+                else fmt % tuple(row.tolist())
+            key = io.StringIO()
+            csv.writer(key, lineterminator="").writerow(
+                (dp.conversation_id[i], int(dp.after_turn[i]), int(dp.speak[i]),
+                 dp.behaviour_label(i)))
+            fh.write(key.getvalue() + "," + values + "\n")
+            if progress is not None and ((i + 1) % step == 0 or i + 1 == n):
+                progress("writing", i + 1, n)

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from hibridge.commands._console import console, progress_bars
+from hibridge.commands.data import _help
 
 
 def simulate_cmd(
@@ -51,4 +52,4 @@ def simulate_cmd(
 
 def register(app: typer.Typer) -> None:
     """Add ``simulate`` to ``app``."""
-    app.command("simulate", help=simulate_cmd.__doc__)(simulate_cmd)
+    app.command("simulate", help=_help(simulate_cmd))(simulate_cmd)
