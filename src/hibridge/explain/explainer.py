@@ -1,0 +1,153 @@
+"""Build an :class:`~hibridge.explain.paths.Explanation` for one decision point.
+
+Follows the paper's Algorithm 1: speak probability from the gate, the behaviour model's joint
+distribution, its argmax path through the hierarchy, and the surrogate paths of the heads along
+that path (root first), combined into one explanation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.explain.paths import (
+    GATE,
+    Decision,
+    DecisionPath,
+    Explanation,
+    RawConverter,
+    extract_path,
+)
+from hibridge.explain.surrogates import SurrogateSet, check_fresh, load_surrogates
+from hibridge.features import FEATURE_INDEX, N_FEATURES, SPEAKER_VALUES, WINDOW, ConversationState
+from hibridge.taxonomy import Hierarchy
+
+
+def participant_names(conversation: Any, names: Sequence[str] | None = None) -> dict[str, str]:
+    """Feature slot -> the name the user knows. Without ``names`` the data's own names are used
+    (``Pat``, ``Com``); with ``names`` (e.g. ``["left", "right"]``) humans in slot order (first
+    appearance) take them. The robot is always ``robot``."""
+    humans = tuple(conversation.humans)
+    out = {SPEAKER_VALUES[0]: "robot"}
+    if names is not None:
+        names = [n.strip() for n in names]
+        if any(not n for n in names):
+            raise ConfigError("--names must be a comma-separated list of non-empty names, "
+                              "e.g. left,right")
+        if len(set(names)) != len(names):
+            raise ConfigError(f"--names repeats a name: {','.join(names)}")
+        if len(names) < len(humans):
+            raise ConfigError(
+                f"conversation {conversation.conversation_id!r} has {len(humans)} people "
+                f"({', '.join(humans)}, in order of first appearance) but --names gives "
+                f"{len(names)}; give one name per person")
+        if len(names) > len(SPEAKER_VALUES) - 1:
+            raise ConfigError(f"--names gives {len(names)} names; a conversation has at most "
+                              f"{len(SPEAKER_VALUES) - 1} people")
+        for k, n in enumerate(names, start=1):
+            out[SPEAKER_VALUES[k]] = n
+    else:
+        for k, n in enumerate(humans, start=1):
+            out[SPEAKER_VALUES[k]] = n
+    return out
+
+
+def explain_features(x: np.ndarray, model: Any, surrogates: SurrogateSet, *,
+                     gate: Any | None = None, raw: RawConverter | None = None, k: int = 3,
+                     speaker_list: Sequence[str] = (),
+                     names: Mapping[str, str] | None = None, conversation_id: str | None = None,
+                     after_turn: int | None = None) -> Explanation:
+    """Explanation of one standardised feature vector ``x`` (158,)."""
+    x = np.asarray(x, dtype=np.float32).reshape(-1)
+    if x.shape[0] != N_FEATURES:
+        raise DataError(f"expected {N_FEATURES} features, got {x.shape[0]}")
+    X = x[None, :]
+    h: Hierarchy = model.hierarchy
+    if surrogates.hierarchy != h:
+        raise BundleError(f"the surrogates were fitted for hierarchy {surrogates.hierarchy.name!r}"
+                          f" but the model uses {h.name!r}; run hibridge surrogates again")
+    pred = model.predict(X)
+    proba = np.asarray(pred.proba, dtype=np.float64)[0]
+    order = np.argsort(-proba, kind="stable")
+    top = tuple((h.classes[int(j)], float(proba[int(j)])) for j in order[:max(1, k)])
+    chosen = h.classes[int(order[0])]
+    if gate is not None:
+        p_speak = float(np.asarray(gate.predict_proba(X)).reshape(-1)[0])
+        thr = float(getattr(gate, "threshold", 0.5))
+    else:
+        p_speak, thr = float("nan"), 0.5
+    decision = Decision(p_speak=p_speak, speak=bool(p_speak >= thr), behaviour=chosen, top=top,
+                        entropy=float(pred.entropy[0]),
+                        mutual_information=float(pred.mutual_information[0]), threshold=thr)
+    paths: list[DecisionPath] = []
+    head_p: dict[str, dict[str, float]] = {}
+    heads = pred.head_proba or model.head_proba(X)
+    for head, child in h.decisions(chosen):
+        label = h.nodes[h.nodes[head].children[child]].label
+        paths.append(extract_path(surrogates.tree(head), x, head=head, choice=label, raw=raw))
+        if head in heads:
+            kids = h.nodes[head].children
+            head_p[head] = {h.nodes[c].label: float(heads[head][0, i])
+                            for i, c in enumerate(kids)}
+    gate_path = None
+    if gate is not None and GATE in surrogates.trees:
+        gate_path = extract_path(surrogates.trees[GATE], x, head=GATE,
+                                 choice="SPEAK" if decision.speak else "SILENT", raw=raw)
+    return Explanation(decision=decision, structure=h.name, paths=tuple(paths),
+                       speaker_list=tuple(speaker_list),
+                       participant_names=dict(names or {SPEAKER_VALUES[0]: "robot"}),
+                       gate_path=gate_path, conversation_id=conversation_id,
+                       after_turn=after_turn,
+                       extras={"head_proba": head_p,
+                               "proba": {c: float(p) for c, p in zip(h.classes, proba,
+                                                                      strict=True)},
+                               "present": [float(x[FEATURE_INDEX[f"seq_chunk_present_{j}"]])
+                                           for j in range(WINDOW)],
+                               "x": [float(v) for v in x]})
+
+
+def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: int, *,
+                  surrogates: SurrogateSet | None = None, names: Sequence[str] | None = None,
+                  k: int = 3) -> Explanation:
+    """Explain the decision of ``bundle`` after ``after_turn`` turns of a conversation.
+
+    ``after_turn`` = t means the state after the first t turns (0 = before anyone spoke, T =
+    after the last turn), the same numbering as the decision points."""
+    conv = None
+    for c in dataset:
+        if c.conversation_id == conversation_id:
+            conv = c
+            break
+    if conv is None:
+        ids = [c.conversation_id for c in dataset]
+        shown = ", ".join(ids[:10]) + (" ..." if len(ids) > 10 else "")
+        raise DataError(f"unknown conversation {conversation_id!r}; the data has {len(ids)} "
+                        f"conversations: {shown}")
+    n = len(conv.turns)
+    if not isinstance(after_turn, int) or not 0 <= after_turn <= n:
+        raise DataError(f"--after-turn {after_turn} is out of range: conversation "
+                        f"{conversation_id!r} has {n} turns, so it must be between 0 and {n}")
+    if surrogates is None:
+        directory = getattr(bundle, "directory", None)
+        if directory is None:
+            raise BundleError("the bundle has no directory to read surrogates from; run "
+                              "hibridge surrogates first")
+        surrogates = load_surrogates(directory, bundle.model.hierarchy)
+        if not check_fresh(surrogates, directory):
+            raise BundleError(f"{directory}: the surrogate trees are older than the model "
+                              f"(the bundle changed since); run `hibridge surrogates "
+                              f"{directory} DATA` again")
+    state = ConversationState(conv.robot, conv.humans)
+    for t in conv.turns[:after_turn]:
+        state.update(t)
+    xs = bundle.standardizer.transform(state.features()[None, :])[0]
+    pnames = participant_names(conv, names)
+    recent = conv.turns[max(0, after_turn - WINDOW):after_turn]
+    speakers = [pnames.get(SPEAKER_VALUES[conv.slot_of(t.speaker)], t.speaker) for t in recent]
+    return explain_features(xs, bundle.model, surrogates, gate=getattr(bundle, "gate", None),
+                            raw=bundle.standardizer.inverse_numeric, k=k,
+                            speaker_list=speakers, names=pnames,
+                            conversation_id=conversation_id, after_turn=after_turn)

@@ -1,0 +1,91 @@
+"""A tiny stand-in behaviour model and gate for the explanation tests (no training needed).
+
+Each head's conditional probabilities are a softmax of a fixed linear function of a few
+features, so the network is a smooth, known function that shallow trees can imitate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hibridge.features import FEATURE_INDEX, N_FEATURES
+from hibridge.models.base import BehaviourModel, Prediction, entropy
+from hibridge.taxonomy import Hierarchy, builtin_hierarchy
+
+#: The features the stand-in heads look at (one-hots and numerics).
+USED = ("seq_chunk_speaker_5_part_1", "seq_chunk_addressee_5_ROBOT",
+        "seq_chunk_utterance_type_5_Factual Question", "global_in_degree_0",
+        "seq_chunk_duration_5")
+
+
+class StubModel(BehaviourModel):
+    """Deterministic stand-in with the BehaviourModel interface."""
+
+    def __init__(self, structure: str | Hierarchy = "addressee-first", seed: int = 0,
+                 sharpness: float = 4.0):
+        self.hierarchy = (builtin_hierarchy(structure) if isinstance(structure, str)
+                          else structure)
+        self.name = f"stub-{self.hierarchy.name}"
+        rng = np.random.default_rng(seed)
+        cols = [FEATURE_INDEX[f] for f in USED]
+        self.W: dict[str, np.ndarray] = {}
+        for head in self.hierarchy.internal_nodes:
+            k = len(self.hierarchy.nodes[head].children)
+            w = np.zeros((N_FEATURES, k))
+            w[cols] = rng.normal(scale=sharpness, size=(len(cols), k))
+            self.W[head] = w
+
+    def fit(self, X, y, *, X_val=None, y_val=None, progress=None):  # noqa: ANN001
+        return self
+
+    def head_proba(self, X: np.ndarray) -> dict[str, np.ndarray]:
+        out = {}
+        for head, w in self.W.items():
+            z = np.asarray(X, dtype=np.float64) @ w
+            z -= z.max(axis=1, keepdims=True)
+            e = np.exp(z)
+            out[head] = e / e.sum(axis=1, keepdims=True)
+        return out
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        heads = self.head_proba(X)
+        h = self.hierarchy
+        p = np.ones((len(X), len(h.classes)))
+        for ci, c in enumerate(h.classes):
+            for head, child in h.decisions(c):
+                p[:, ci] *= heads[head][:, child]
+        return p
+
+    def predict(self, X: np.ndarray) -> Prediction:
+        pred = super().predict(X)
+        pred.mutual_information = 0.05 * entropy(pred.proba)
+        return pred
+
+    def save(self, directory) -> None:  # noqa: ANN001
+        raise NotImplementedError("the test stand-in is never saved")
+
+    @classmethod
+    def load(cls, directory):  # noqa: ANN001, ANN206
+        raise NotImplementedError("the test stand-in is never loaded")
+
+
+class StubGate:
+    """p(speak) = sigmoid of the robot-addressed flag and the last speaker."""
+
+    threshold = 0.5
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        z = (3.0 * X[:, FEATURE_INDEX["seq_chunk_addressee_5_ROBOT"]]
+             - 2.0 * X[:, FEATURE_INDEX["seq_chunk_speaker_5_ROBOT"]] - 0.5)
+        return 1.0 / (1.0 + np.exp(-z))
+
+
+def synthetic_X(n: int = 600, seed: int = 0) -> np.ndarray:
+    """Standardised-looking features: one-hots 0/1, numerics ~ N(0, 1)."""
+    from hibridge.features import NUMERIC_INDEX
+
+    rng = np.random.default_rng(seed)
+    X = (rng.random((n, N_FEATURES)) < 0.3).astype(np.float32)
+    X[:, NUMERIC_INDEX] = rng.normal(size=(n, len(NUMERIC_INDEX))).astype(np.float32)
+    return X
