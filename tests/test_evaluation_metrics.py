@@ -1,0 +1,136 @@
+"""Metrics against hand-computed values and scikit-learn."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score, top_k_accuracy_score
+
+from hibridge.errors import DataError
+from hibridge.evaluation import metrics as M
+from hibridge.taxonomy import JOINT_INDEX, builtin_hierarchy
+
+
+def test_hit_at_k_hand_computed_with_ties_by_class_order():
+    proba = np.array([
+        [0.1, 0.5, 0.4, 0.0],    # ranking 1, 2, 0, 3
+        [0.25, 0.25, 0.25, 0.25],  # uniform: ties -> 0, 1, 2, 3
+        [0.0, 0.3, 0.3, 0.4],    # ranking 3, 1, 2, 0 (1 before 2 on the tie)
+    ])
+    y = np.array([0, 2, 2])
+    assert M.hit_at_k(proba, y, 1) == 0.0
+    assert M.hit_at_k(proba, y, 2) == pytest.approx(0.0)  # row1: {0,1}; row2: {3,1}
+    assert M.hit_at_k(proba, y, 3) == pytest.approx(1.0)
+    assert M.hit_at_k(proba, y, 10) == 1.0
+    assert M.ranking(proba)[1].tolist() == [0, 1, 2, 3]
+    assert M.ranking(proba)[2].tolist() == [3, 1, 2, 0]
+
+
+def test_hit_at_k_matches_sklearn_when_fold_lacks_classes():
+    rng = np.random.default_rng(0)
+    proba = rng.dirichlet(np.ones(10), size=200)
+    y = rng.choice([0, 3, 4, 8], size=200)  # 6 of the 10 classes absent from this fold
+    for k in (1, 3, 5):
+        ref = top_k_accuracy_score(y, proba, k=k, labels=np.arange(10))
+        assert M.hit_at_k(proba, y, k) == pytest.approx(ref)
+
+
+def test_hit_at_k_rejects_unlabelled_rows():
+    with pytest.raises(DataError, match="drop unlabelled"):
+        M.hit_at_k(np.full((2, 10), 0.1), np.array([1, -1]), 1)
+
+
+def test_ece_hand_computed():
+    proba = np.array([[0.85, 0.15], [0.85, 0.15], [0.35, 0.65], [0.65, 0.35], [0.05, 0.95]])
+    y = np.array([0, 1, 1, 0, 1])
+    # bins of width 0.1: conf .85 -> acc .5 (gap .35, 2 rows); .65 -> acc 1 (gap .35, 2 rows);
+    # .95 -> acc 1 (gap .05, 1 row). ECE = (2*.35 + 2*.35 + .05) / 5 = 0.29
+    assert M.ece(proba, y, bins=10) == pytest.approx(0.29)
+    curve = M.reliability_curve(proba, y, bins=10)
+    assert curve.count.tolist() == [0, 0, 0, 0, 0, 0, 2, 0, 2, 1]
+    assert curve.accuracy[8] == pytest.approx(0.5)
+    assert np.isnan(curve.accuracy[0])
+    assert M.ece(np.array([[1.0, 0.0]]), np.array([0])) == 0.0
+
+
+def test_brier_and_nll_hand_computed():
+    proba = np.array([[0.7, 0.2, 0.1], [0.5, 0.5, 0.0]])
+    y = np.array([0, 2])
+    assert M.brier(proba, y) == pytest.approx((0.14 + 1.5) / 2)
+    assert M.nll(proba, y) == pytest.approx(-(math.log(0.7) + math.log(M.NLL_EPS)) / 2)
+    out = M.behaviour_metrics(proba, y, ks=(1, 2))
+    assert set(out) == {"hit@1", "hit@2", "ece", "brier", "nll"}
+    assert out["hit@1"] == 0.5 and out["hit@2"] == 0.5
+
+
+def test_head_accuracy_addressee_first():
+    h = builtin_hierarchy("addressee-first")
+    assert h.internal_nodes[:3] == ("SPEAK", "ALL", "INDIVIDUAL")
+    y = np.array([JOINT_INDEX["Answer|INDIVIDUAL"], JOINT_INDEX["Question|ALL"],
+                  JOINT_INDEX["Statement|ALL"]])
+    n = y.size
+    heads = {head: np.full((n, len(h.nodes[head].children)), 1.0 / len(h.nodes[head].children))
+             for head in h.internal_nodes}
+    # SPEAK: children (ALL, INDIVIDUAL). Rows: predict INDIVIDUAL, ALL, INDIVIDUAL -> 2/3 right
+    heads["SPEAK"] = np.array([[0.2, 0.8], [0.9, 0.1], [0.4, 0.6]])
+    # ALL head (INITIATIVE, RESPONSIVE): rows 1 and 2 pass; both INITIATIVE; predict I, R
+    heads["ALL"] = np.array([[0.5, 0.5], [0.6, 0.4], [0.3, 0.7]])
+    # ALL/INITIATIVE (Question, Statement): row 1 Question (right), row 2 Statement (wrong)
+    heads["ALL/INITIATIVE"] = np.array([[0.5, 0.5], [0.8, 0.2], [0.9, 0.1]])
+    acc = M.head_accuracy(heads, y, h)
+    assert acc["SPEAK"] == pytest.approx(2 / 3)
+    assert acc["ALL"] == pytest.approx(0.5)
+    assert acc["ALL/INITIATIVE"] == pytest.approx(0.5)
+    # INDIVIDUAL head: row 0 (RESPONSIVE) with a tie -> first child (INITIATIVE) -> wrong
+    assert acc["INDIVIDUAL"] == 0.0
+    assert math.isnan(acc["ALL/RESPONSIVE"])  # no true path passes there
+
+
+def test_joint_head_proba_inverts_path_products():
+    h = builtin_hierarchy("dialogue-act-first")
+    rng = np.random.default_rng(2)
+    n = 7
+    heads = {hd: rng.dirichlet(np.ones(len(h.nodes[hd].children)), size=n)
+             for hd in h.internal_nodes}
+    joint = np.ones((n, len(h.classes)))
+    for ci, c in enumerate(h.classes):
+        for head, child in h.decisions(c):
+            joint[:, ci] *= heads[head][:, child]
+    assert np.allclose(joint.sum(axis=1), 1.0)
+    back = M.joint_head_proba(joint, h)
+    for hd in h.internal_nodes:
+        assert np.allclose(back[hd], heads[hd])
+
+
+def test_gate_metrics_match_sklearn_and_degenerate_folds():
+    rng = np.random.default_rng(3)
+    speak = rng.integers(0, 2, 100)
+    p = np.clip(speak * 0.3 + rng.random(100) * 0.7, 0, 1)
+    pred = M.speaks(p, 0.5)
+    out = M.gate_metrics(p, speak, 0.5)
+    assert out["balanced_accuracy"] == pytest.approx(balanced_accuracy_score(speak, pred))
+    assert out["f1"] == pytest.approx(f1_score(speak, pred))
+    assert out["roc_auc"] == pytest.approx(roc_auc_score(speak, p))
+    one = M.gate_metrics(np.array([0.2, 0.9]), np.array([1, 1]), 0.5)
+    assert math.isnan(one["roc_auc"]) and math.isnan(one["balanced_accuracy"])
+    assert one["f1"] == pytest.approx(2 / 3)
+    assert M.speaks(np.array([0.5, 0.49]), 0.5).tolist() == [1, 0]
+
+
+def test_end_to_end_hand_computed():
+    speak = np.array([0, 0, 1, 1, 1, 1])
+    y = np.array([-1, -1, 2, 5, -1, 0])
+    p_speak = np.array([0.1, 0.8, 0.9, 0.7, 0.6, 0.2])
+    proba = np.zeros((6, 10))
+    proba[:, 0] = 1.0          # silent rows: anything
+    proba[2, :] = 0.0
+    proba[2, 2] = 1.0          # right behaviour
+    proba[3, :] = 0.0
+    proba[3, 4] = 1.0          # wrong behaviour (5 expected)
+    # row 0 right (silent), row 1 wrong (spoke), row 2 right, row 3 wrong, row 4 right (spoke,
+    # behaviour unknown), row 5 wrong (stayed silent although top-1 would be right) -> 3/6
+    assert M.end_to_end(p_speak, 0.5, proba, speak, y) == pytest.approx(0.5)
+    with pytest.raises(DataError, match="silent decision point"):
+        M.end_to_end(p_speak, 0.5, proba, speak, np.array([1, -1, 2, 5, -1, 0]))
