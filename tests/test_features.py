@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hibridge.data.schema import Conversation, Turn
+from hibridge.data.simulate import SCENARIOS, simulate
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import (
     FEATURE_INDEX,
@@ -204,6 +205,13 @@ def _incremental(conv: Conversation, given: bool = True) -> np.ndarray:
 @settings(max_examples=150, deadline=None)
 @given(conversations())
 def test_incremental_equals_batch(conv: Conversation) -> None:
+    np.testing.assert_array_equal(_incremental(conv), FeatureEncoder().encode_conversation(conv))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(SCENARIOS), st.integers(0, 2**32 - 1))
+def test_incremental_equals_batch_on_simulated(scenario: str, seed: int) -> None:
+    conv = simulate(scenario, 1, seed=seed)[0].conversations[0]
     np.testing.assert_array_equal(_incremental(conv), FeatureEncoder().encode_conversation(conv))
 
 

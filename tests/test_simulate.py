@@ -1,0 +1,190 @@
+"""Simulator: determinism, exact truth, feature-only policy, model-free frequency checks."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hibridge.cli import main
+from hibridge.data.io import read_dataset, write_dataset
+from hibridge.data.simulate import (
+    SCENARIOS,
+    TruthRow,
+    bayes_optimal_hits,
+    policy_probabilities,
+    read_truth,
+    simulate,
+    write_truth,
+)
+from hibridge.errors import ConfigError, DataError
+from hibridge.features import FEATURE_NAMES, decision_points
+from hibridge.taxonomy import JOINT_CLASSES
+
+
+@pytest.fixture(scope="module")
+def mall() -> tuple:
+    ds, truth = simulate("mall", 150, seed=7)
+    return ds, truth, decision_points(ds)
+
+
+def test_fixed_seed_gives_identical_bytes(tmp_path: Path) -> None:
+    outs = []
+    for k, seed in enumerate((5, 5, 6)):
+        ds, truth = simulate("moderator", 8, seed=seed)
+        write_dataset(ds, tmp_path / f"d{k}.csv")
+        write_truth(truth, tmp_path / f"t{k}.jsonl")
+        outs.append(((tmp_path / f"d{k}.csv").read_bytes(),
+                     (tmp_path / f"t{k}.jsonl").read_bytes()))
+    assert outs[0] == outs[1]
+    assert outs[0][0] != outs[2][0] and outs[0][1] != outs[2][1]
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_truth_rows_are_distributions_for_every_decision_point(scenario: str) -> None:
+    ds, truth = simulate(scenario, 12, seed=1)
+    dp = decision_points(ds)
+    assert [(r.conversation_id, r.after_turn) for r in truth] == \
+        list(zip(dp.conversation_id, dp.after_turn, strict=True))
+    P = np.array([r.p_behaviour for r in truth])
+    ps = np.array([r.p_speak for r in truth])
+    assert P.shape == (len(dp), 10)
+    np.testing.assert_allclose(P.sum(axis=1), 1.0, atol=1e-12)
+    assert P.min() >= 0 and P.max() <= 1 and ps.min() >= 0 and ps.max() <= 1
+    # the sampled labels recorded in the truth are the dataset's labels
+    assert [r.speak for r in truth] == dp.speak.tolist()
+    assert [r.behaviour for r in truth] == dp.behaviour.tolist()
+    # group sizes as the scenario says
+    sizes = {len(c.humans) for c in ds}
+    assert sizes <= ({2} if scenario == "clinic" else {2, 3})
+
+
+def test_policy_depends_only_on_features(tmp_path: Path, mall: tuple) -> None:
+    """Recomputing the policy from the features of the file READ BACK gives the truth, so equal
+    feature vectors necessarily get equal truth rows."""
+    ds, truth, _ = mall
+    write_dataset(ds, tmp_path / "m.jsonl")
+    dp = decision_points(read_dataset(tmp_path / "m.jsonl"))
+    ps, pc = policy_probabilities("mall", dp.X)
+    np.testing.assert_allclose(ps, [r.p_speak for r in truth], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pc, [r.p_behaviour for r in truth], rtol=0, atol=1e-12)
+    # explicit check on repeated states (every conversation's empty start, and more)
+    seen: dict[bytes, TruthRow] = {}
+    repeats = 0
+    for x, r in zip(dp.X, truth, strict=True):
+        key = x.tobytes()
+        if key in seen:
+            repeats += 1
+            assert seen[key].p_speak == r.p_speak and seen[key].p_behaviour == r.p_behaviour
+        seen[key] = r
+    assert repeats >= 149
+
+
+def test_empirical_frequencies_match_truth(mall: tuple) -> None:
+    """Model-free: given the visited states, each label is a draw from the truth, so
+    count - sum(p) has standard deviation sqrt(sum p(1-p)); we allow 4 of them."""
+    _, truth, dp = mall
+    ps = np.array([r.p_speak for r in truth])
+    sd = math.sqrt(float((ps * (1 - ps)).sum()))
+    assert abs(dp.speak.sum() - ps.sum()) <= 4 * sd
+    speak = dp.speak == 1
+    P = np.array([r.p_behaviour for r in truth])[speak]
+    counts = np.bincount(dp.behaviour[speak], minlength=10)
+    for c in range(10):
+        p = P[:, c]
+        sd = math.sqrt(float((p * (1 - p)).sum()))
+        assert abs(counts[c] - p.sum()) <= 4 * sd + 1, (JOINT_CLASSES[c], counts[c], p.sum())
+
+
+def test_mall_is_varied_and_not_trivial(mall: tuple) -> None:
+    ds, truth, dp = mall
+    counts = np.bincount(dp.behaviour[dp.behaviour_mask], minlength=10)
+    assert counts.min() > 0                      # all 10 joint classes occur
+    assert counts.max() / counts.sum() < 0.36     # none dominates
+    hits = bayes_optimal_hits(truth, ds)
+    assert 0.5 <= hits["hit@1"] <= 0.7
+    assert hits["hit@1"] < hits["hit@3"] < hits["hit@5"] <= 1
+    assert abs(hits["empirical_hit@1"] - hits["hit@1"]) < 0.05
+    # the truth alone (its sampled labels) gives the same expected figures
+    alone = bayes_optimal_hits(truth)
+    assert alone["hit@1"] == pytest.approx(hits["hit@1"], abs=1e-12)
+    assert "empirical_hit@1" not in alone
+
+
+def test_bayes_optimal_hits_by_hand() -> None:
+    p1 = (0.5, 0.3, 0.2) + (0.0,) * 7
+    p2 = (0.1,) * 10
+    rows = [TruthRow("c", 0, 0.9, p1, 1, 1), TruthRow("c", 1, 0.2, p2, 0, -1),
+            TruthRow("c", 2, 0.8, p2, 1, 4)]
+    hits = bayes_optimal_hits(rows, ks=(1, 3))
+    assert hits["hit@1"] == pytest.approx((0.5 + 0.1) / 2)
+    assert hits["hit@3"] == pytest.approx((1.0 + 0.3) / 2)
+    with pytest.raises(DataError, match="pass the dataset"):
+        bayes_optimal_hits([TruthRow("c", 0, 0.5, p2, -1, -1)])
+
+
+def test_truth_file_round_trip_and_errors(tmp_path: Path) -> None:
+    _, truth = simulate("clinic", 3, seed=2)
+    path = tmp_path / "t.jsonl"
+    write_truth(truth, path)
+    assert read_truth(path) == truth
+    first = json.loads(path.read_text().splitlines()[0])
+    assert list(first["p_behaviour"]) == list(JOINT_CLASSES)
+    # the list form is accepted too
+    first["p_behaviour"] = list(first["p_behaviour"].values())
+    (tmp_path / "list.jsonl").write_text(json.dumps(first) + "\n")
+    assert read_truth(tmp_path / "list.jsonl")[0] == truth[0]
+    bad = dict(first, p_behaviour=[0.5] * 10)
+    (tmp_path / "bad.jsonl").write_text(json.dumps(first) + "\n" + json.dumps(bad) + "\n")
+    with pytest.raises(DataError, match=r"bad\.jsonl:2: bad truth row: probabilities must lie "
+                                        r"in \[0, 1\] and p_behaviour sum to 1"):
+        read_truth(tmp_path / "bad.jsonl")
+    (tmp_path / "miss.jsonl").write_text('{"conversation_id": "x"}\n')
+    with pytest.raises(DataError, match=r"miss\.jsonl:1: bad truth row: missing field"):
+        read_truth(tmp_path / "miss.jsonl")
+
+
+def test_truth_must_cover_the_dataset() -> None:
+    ds, truth = simulate("mall", 3, seed=3)
+    with pytest.raises(DataError, match="the truth has no row for decision point"):
+        bayes_optimal_hits(truth[:-1], ds)
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ConfigError, match="unknown scenario 'zoo'; choose one of mall, clinic, "
+                                          "moderator"):
+        simulate("zoo", 3)
+    with pytest.raises(ConfigError, match="at least 1"):
+        simulate("mall", 0)
+
+
+def test_cli_simulate_then_features(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data, truth, table = tmp_path / "d.csv", tmp_path / "t.jsonl", tmp_path / "f.csv"
+    assert main(["simulate", "--scenario", "mall", "--conversations", "6", "--seed", "4",
+                 "--out", str(data), "--truth", str(truth)]) == 0
+    ds = read_dataset(data)
+    assert len(ds) == 6 and len(read_truth(truth)) == ds.n_turns
+    assert main(["features", str(data), "--out", str(table), "--raw"]) == 0
+    lines = table.read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[:4] == ["conversation_id", "after_turn", "speak", "behaviour"]
+    assert tuple(header[4:]) == FEATURE_NAMES
+    dp = decision_points(ds)
+    assert len(lines) == len(dp) + 1
+    for i in (0, 1, len(dp) - 1):
+        cells = lines[i + 1].split(",")
+        assert cells[0] == dp.conversation_id[i] and int(cells[1]) == dp.after_turn[i]
+        assert int(cells[2]) == dp.speak[i] and cells[3] == dp.behaviour_label(i)
+        np.testing.assert_array_equal(np.array(cells[4:], dtype=float), dp.X[i])  # exact
+    assert main(["features", str(data), "--out", str(table)]) == 0
+    Z = np.loadtxt(table, delimiter=",", skiprows=1, usecols=range(4, 162))
+    from hibridge.features import FEATURE_INDEX, Standardizer
+    np.testing.assert_array_equal(Z.astype(np.float32), Standardizer().fit_transform(dp.X))
+    d = FEATURE_INDEX["global_out_degree_0"]
+    assert abs(Z[:, d].mean()) < 1e-6 and Z[:, d].std() == pytest.approx(1, abs=1e-5)
+    assert main(["simulate", "--scenario", "zoo", "--out", str(tmp_path / "z.csv")]) == 1
+    assert "unknown scenario 'zoo'" in capsys.readouterr().err
+    assert not (tmp_path / "z.csv").exists()
