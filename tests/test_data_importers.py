@@ -1,0 +1,210 @@
+"""SPRING and AMI importers: hand-built corpora for every rule, then the real datasets."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from _helpers_data import ACTS, PAIRS, build_ami, build_spring
+
+from hibridge.data.importers.ami import AMI_ACT_MAP, import_ami, load_act_map
+from hibridge.data.importers.spring import import_spring
+from hibridge.data.io import read_dataset, validate_file, write_dataset
+from hibridge.data.schema import Turn
+from hibridge.data.stats import dataset_stats
+from hibridge.errors import ConfigError, DataError
+from hibridge.taxonomy import FINE_ACTS, JOINT_CLASSES
+
+# ---------------------------------------------------------------- SPRING, synthetic
+
+
+def test_spring_rules(tmp_path: Path) -> None:
+    ddir, acts = build_spring(tmp_path)
+    ds = import_spring(ddir, acts)
+    assert [c.conversation_id for c in ds] == ["dialogue_01", "dialogue_02"]
+    c = ds.conversations[0]
+    assert c.timing == "estimated"
+    t1, t2, t3, t4 = c.turns
+    assert (t1.speaker, t1.addressee, t1.dialogue_act) == ("robot", "ALL", "Offer")
+    assert t1.text == "Hello, my name is ARI. How can I help you?"  # goal tag stripped
+    # only the first ': ' ends the header, so the utterance keeps its own colon
+    assert t2.text == "Where is the cafeteria: near here?"
+    assert (t2.speaker, t2.addressee) == ("Pat", "robot")
+    assert (t4.speaker, t4.addressee, t4.dialogue_act) == ("Com", "Pat", "Comment")
+    # durations max(0.3, words / 2.5), no silence: 10 words -> 4.0 s, then 6 words -> 2.4 s
+    assert (t1.start, t1.end) == (0.0, pytest.approx(4.0))
+    assert (t2.start, t2.end) == (pytest.approx(4.0), pytest.approx(6.4))
+    assert t4.end - t4.start == pytest.approx(0.4)  # "Ok." = 1 word
+    assert ds.conversations[1].turns[1].dialogue_act == "Statement"  # case-insensitive label
+    assert "untimed" in ds.notes[0] and "max(0.3, words / 2.5)" in ds.notes[0]
+
+
+def test_spring_duration_constants_are_parameters(tmp_path: Path) -> None:
+    ddir, acts = build_spring(tmp_path)
+    ds = import_spring(ddir, acts, words_per_second=3.0, min_duration=0.5, robot="ARI")
+    t = ds.conversations[0].turns
+    assert t[0].end == pytest.approx(10 / 3) and t[3].end - t[3].start == pytest.approx(0.5)
+    assert t[0].speaker == "ARI" and ds.conversations[0].robot == "ARI"
+
+
+@pytest.mark.parametrize(("edit", "expected"), [
+    (lambda a: [r for r in a if not r.startswith("01,03,")],
+     "{d}/dialogue_01.txt:3: no dialogue act for turn 03 in {acts} (dialogue 1)"),
+    (lambda a: [r.replace("01,03,ARI,Pat,", "01,03,ARI,Com,") for r in a],
+     "{d}/dialogue_01.txt:3: turn 03 is ARI->Pat but {acts}:4 says ARI->Com"),
+    (lambda a: [*a, "01,07,Pat,ARI,Comment"],
+     "{acts}:9: row for dialogue 1 turn 7 matches no line of that dialogue"),
+    (lambda a: [*a, "02,02,ARI,Com,Comment"],
+     "{acts}:9: duplicate row for dialogue 02 turn 02 (first at line 7)"),
+    (lambda a: [r.replace("Positive Answer", "Answer") for r in a],
+     "{acts}:4: unknown dialogue act 'Answer'; allowed: " + ", ".join(FINE_ACTS)),
+])
+def test_spring_join_errors(tmp_path: Path, edit, expected: str) -> None:
+    from _helpers_data import SPRING_ACTS
+
+    ddir, acts = build_spring(tmp_path, acts=edit(list(SPRING_ACTS)))
+    with pytest.raises(DataError) as ei:
+        import_spring(ddir, acts)
+    assert expected.format(d=ddir, acts=acts) in [str(p) for p in ei.value.problems]
+
+
+def test_spring_malformed_line_and_bad_turn_order(tmp_path: Path) -> None:
+    ddir, acts = build_spring(tmp_path, dialogues={
+        "dialogue_02": ["02 ARI->Com: Hello! @-$", "01 Com->ARI: Hello ARI. @-$", "garbage"]})
+    with pytest.raises(DataError) as ei:
+        import_spring(ddir, acts)
+    got = [str(p) for p in ei.value.problems]
+    assert got == [
+        f"{ddir}/dialogue_02.txt:3: expected 'NN Speaker->Addressee: utterance @goal$'",
+        f"{ddir}/dialogue_02.txt:2: turn 1 of conversation 'dialogue_02' does not increase "
+        f"(previous 2)",
+    ]
+
+
+# ---------------------------------------------------------------- AMI, synthetic
+
+
+def _turns(ds) -> list[tuple]:
+    return [(t.turn, t.speaker, t.addressee, t.dialogue_act, t.start, t.end, t.text)
+            for t in ds.conversations[0].turns]
+
+
+def test_ami_turn_construction_act_mapping_and_answer_rule(tmp_path: Path) -> None:
+    ds = import_ami(build_ami(tmp_path))
+    assert [c.conversation_id for c in ds] == ["XX0001a"]
+    assert ds.conversations[0].timing == "recorded"
+    assert _turns(ds) == [
+        # B's backchannel inside the PM's turn is ignored; the act is the turn's last act,
+        # the addressee its last labelled one
+        (1, "robot", "B", "Factual Question", 0.0, 3.0, "Hello team. What now?"),
+        # inf answering an elicit act with a POS pair -> Positive Answer; A is the robot
+        (2, "B", "robot", "Positive Answer", 3.5, 5.0, "Yes"),
+        # C's lone fragment is no turn; a two-person subgroup is ALL
+        (3, "D", "ALL", "Statement", 5.5, 6.0, "Let's go"),
+        # a standalone backchannel is a Comment turn with unknown addressee
+        (4, "C", None, "Comment", 6.5, 6.7, "yeah"),
+        # inf answering a non-elicit act stays a Statement
+        (5, "robot", "C", "Statement", 7.0, 8.0, "Fine"),
+        (6, "B", "robot", "Opinion Question", 8.5, 9.0, "Good?"),
+        (7, "robot", "B", "Negative Answer", 9.2, 10.0, "No"),
+        # D's unlabelled act and C's untimed act make no turn
+    ]
+    assert validate_file(_write(ds, tmp_path / "x.csv")) == []
+
+
+def _write(ds, path: Path) -> Path:
+    write_dataset(ds, path)
+    return path
+
+
+def test_ami_other_robot_role_and_act_map_override(tmp_path: Path) -> None:
+    root = build_ami(tmp_path)
+    ds = import_ami(root, robot_role="ID")
+    turns = _turns(ds)
+    assert turns[0][1:3] == ("A", "robot")  # B (ID) is now the robot, A a human
+    assert turns[1][1:3] == ("robot", "A")
+    mapping = tmp_path / "map.json"
+    mapping.write_text(json.dumps({"bck": None, "inf": "Comment",
+                                   "answers": {"POS": "other answer"}}))
+    amap, answers = load_act_map(mapping)
+    assert amap["bck"] is None and amap["inf"] == "Comment" and amap["sug"] == "Statement"
+    assert answers == {"POS": "Other Answer", "NEG": "Negative Answer", "*": "Other Answer"}
+    ds2 = import_ami(root, act_map=amap, answer_map=answers)
+    acts = [(t[1], t[3]) for t in _turns(ds2)]
+    assert ("C", "Comment") not in acts  # the standalone backchannel is now dropped
+    assert acts[1] == ("B", "Other Answer")
+    assert acts[3] == ("robot", "Comment")  # inf -> Comment when not an answer
+    assert AMI_ACT_MAP["bck"] == "Comment"  # the default table is not mutated
+
+
+def test_ami_act_map_errors(tmp_path: Path) -> None:
+    bad = tmp_path / "m.json"
+    bad.write_text(json.dumps({"inf": "Chat"}))
+    with pytest.raises(ConfigError, match="'inf' maps to 'Chat', not a dialogue act; allowed: "):
+        load_act_map(bad)
+    bad.write_text(json.dumps({"xyz": "Comment"}))
+    with pytest.raises(ConfigError, match="unknown AMI act 'xyz'; known: el.inf"):
+        load_act_map(bad)
+    bad.write_text("{nope")
+    with pytest.raises(ConfigError, match="not a valid JSON file"):
+        load_act_map(bad)
+
+
+def test_ami_missing_role_and_not_a_corpus(tmp_path: Path) -> None:
+    root = build_ami(tmp_path)
+    with pytest.raises(DataError) as ei:
+        import_ami(root, robot_role="CEO")
+    assert str(ei.value) == (
+        f"{root}/corpusResources/meetings.xml: meeting XX0001a has 0 speakers with role 'CEO' "
+        f"(roles: A=PM, B=ID, C=UI, D=ME); choose another --robot-role")
+    with pytest.raises(DataError, match="not an AMI annotation directory"):
+        import_ami(tmp_path / "words")
+
+
+def test_ami_broken_xml_names_file_and_line(tmp_path: Path) -> None:
+    root = build_ami(tmp_path, acts=ACTS, pairs=PAIRS)
+    f = root / "dialogueActs" / "XX0001a.B.dialog-act.xml"
+    f.write_text(f.read_text(encoding="latin-1") + "<oops", encoding="latin-1")
+    with pytest.raises(DataError, match=rf"{f}:\d+: malformed XML"):
+        import_ami(root)
+
+
+# ---------------------------------------------------------------- the real datasets
+
+
+def test_real_spring(datasets_dir: Path, tmp_path: Path) -> None:
+    d = datasets_dir / "spring-hospital"
+    ds = import_spring(d / "dialogues", d / "dialogue_acts.csv")
+    st = dataset_stats(ds)
+    assert (st.conversations, st.turns, st.robot_turns) == (25, 790, 288)
+    assert st.labelled_robot_turns == 288  # every ARI turn has an addressee
+    assert ds.conversations[0].conversation_id == "dialogue_02"
+    assert all(len(c.humans) == 2 and c.timing == "estimated" for c in ds)
+    assert all("@" not in t.text for c in ds for t in c)
+    out = tmp_path / "spring.csv"
+    write_dataset(ds, out)
+    assert validate_file(out) == []
+    assert read_dataset(out).conversations == ds.conversations
+
+
+def test_real_ami(datasets_dir: Path, tmp_path: Path) -> None:
+    ds = import_ami(datasets_dir / "ami")
+    st = dataset_stats(ds)
+    assert st.conversations == 13
+    assert {c.conversation_id for c in ds} >= {"ES2008a", "IS1000a", "TS3005a"}
+    assert all(c.timing == "recorded" and c.robot_turns > 0 for c in ds)
+    assert all(len(c.humans) == 3 for c in ds)
+    assert all(t.end > t.start >= 0 for c in ds for t in c)
+    assert st.labelled_robot_turns >= 300  # hundreds of PM turns with a behaviour label
+    counts = Counter({k: v for k, v in st.class_counts.items() if v})
+    assert len(counts) == len(JOINT_CLASSES)  # every joint class occurs
+    assert (st.turns, st.robot_turns, st.labelled_robot_turns) == (3289, 979, 884)
+    out = tmp_path / "ami.jsonl"
+    write_dataset(ds, out)
+    assert validate_file(out) == []
+    back = read_dataset(out)
+    assert back.conversations == ds.conversations
+    first: Turn = ds.by_id("ES2008a").turns[1]
+    assert first.speaker == "robot" and first.start == 32.58  # the PM's 'Okay.' at 32.58 s
