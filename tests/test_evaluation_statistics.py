@@ -1,0 +1,249 @@
+"""The paper's statistics against scipy / statsmodels on fixed data."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+from statsmodels.formula.api import ols
+from statsmodels.stats.anova import anova_lm
+from statsmodels.stats.multitest import multipletests
+
+from hibridge.evaluation import statistics as S
+
+# Fixed samples (10 folds each).
+NORMAL_A = np.array([0.61, 0.64, 0.58, 0.66, 0.63, 0.60, 0.65, 0.62, 0.59, 0.67])
+NORMAL_B = np.array([0.55, 0.58, 0.52, 0.60, 0.57, 0.54, 0.59, 0.56, 0.53, 0.61])
+SKEWED = np.array([0.50, 0.50, 0.51, 0.50, 0.52, 0.50, 0.50, 0.51, 0.50, 0.90])
+
+
+def test_welch_chosen_for_normal_equal_variance_samples():
+    assert stats.shapiro(NORMAL_A).pvalue > 0.05 and stats.shapiro(NORMAL_B).pvalue > 0.05
+    assert stats.levene(NORMAL_A, NORMAL_B, center="mean").pvalue > 0.05
+    r = S.compare_samples(NORMAL_A, NORMAL_B, alternative="greater", label_a="ours",
+                          label_b="base", metric="hit@1")
+    ref = stats.ttest_ind(NORMAL_A, NORMAL_B, equal_var=False, alternative="greater")
+    assert r.test == "welch" and r.applicable
+    assert r.statistic == pytest.approx(ref.statistic)
+    assert r.p_value == pytest.approx(ref.pvalue)
+    assert r.shapiro_p_a == pytest.approx(stats.shapiro(NORMAL_A).pvalue)
+    assert r.levene_p == pytest.approx(stats.levene(NORMAL_A, NORMAL_B, center="mean").pvalue)
+    assert r.mean_a == pytest.approx(NORMAL_A.mean()) and r.sd_b == pytest.approx(
+        NORMAL_B.std(ddof=1))
+
+
+def test_mann_whitney_chosen_when_normality_fails():
+    assert stats.shapiro(SKEWED).pvalue <= 0.05
+    r = S.compare_samples(NORMAL_A, SKEWED, alternative="greater")
+    ref = stats.mannwhitneyu(NORMAL_A, SKEWED, alternative="greater", method="auto")
+    assert r.test == "mann-whitney"
+    assert r.statistic == pytest.approx(ref.statistic)
+    assert r.p_value == pytest.approx(ref.pvalue)
+    assert "Shapiro" in r.reason
+
+
+def test_mann_whitney_chosen_when_levene_rejects_equal_variances():
+    rng = np.random.default_rng(4)
+    wide = np.round(rng.normal(0.5, 0.2, 10), 4)
+    narrow = np.round(rng.normal(0.5, 0.01, 10), 4)
+    assert stats.shapiro(wide).pvalue > 0.05 and stats.shapiro(narrow).pvalue > 0.05
+    assert stats.levene(wide, narrow, center="mean").pvalue <= 0.05
+    r = S.compare_samples(wide, narrow, alternative="two-sided")
+    assert r.test == "mann-whitney" and "Levene" in r.reason
+    assert r.p_value == pytest.approx(stats.mannwhitneyu(wide, narrow,
+                                                         alternative="two-sided").pvalue)
+
+
+def test_degenerate_samples_do_not_crash():
+    same = S.compare_samples([0.5] * 10, [0.5] * 10)
+    assert not same.applicable and same.test is None and "identical" in same.reason
+    # constant but different: normality not testable -> Mann-Whitney still works
+    diff = S.compare_samples([0.8] * 10, [0.5] * 10)
+    assert diff.test == "mann-whitney" and diff.applicable
+    assert diff.p_value == pytest.approx(stats.mannwhitneyu([0.8] * 10, [0.5] * 10,
+                                                            alternative="greater").pvalue)
+    empty = S.compare_samples([float("nan")] * 3, [0.5, 0.6])
+    assert not empty.applicable and "no finite scores" in empty.reason
+    json.dumps(same.to_dict(), allow_nan=False)
+
+
+def test_bh_matches_statsmodels_and_skips_not_applicable():
+    p = [0.01, 0.04, None, 0.03, 0.2, 0.001]
+    ref = multipletests([0.01, 0.04, 0.03, 0.2, 0.001], method="fdr_bh")[1]
+    out = S.bh_adjust(p)
+    assert out[2] is None
+    assert np.allclose([out[i] for i in (0, 1, 3, 4, 5)], ref)
+
+
+def _scores():
+    rng = np.random.default_rng(7)
+    sc: dict[str, dict[str, np.ndarray]] = {}
+    for s in ("flat", "addressee-first", "dialogue-act-first"):
+        for inf, mu in (("deterministic", 0.50), ("bayesian", 0.60)):
+            sc[f"{s}-{inf}"] = {f"hit@{k}": np.round(rng.normal(mu + 0.1 * j, 0.03, 10), 4)
+                                for j, k in enumerate((1, 3, 5))}
+    sc["gillet"] = {f"hit@{k}": np.round(rng.normal(0.48 + 0.1 * j, 0.03, 10), 4)
+                    for j, k in enumerate((1, 3, 5))}
+    sc["majority"] = {f"hit@{k}": np.full(10, 0.2 + 0.1 * j) for j, k in enumerate((1, 3, 5))}
+    return sc
+
+
+def test_baseline_comparison_family_bh_and_stars():
+    sc = _scores()
+    cmp = S.compare_with_baselines(sc, [m for m in sc if S.is_proposed(m)],
+                                   ["gillet", "majority"])
+    assert len(cmp.tests) == 6 * 2 * 3
+    raw = [t.p_value for t in cmp.tests]
+    ref = multipletests(raw, method="fdr_bh")[1]
+    assert np.allclose([t.p_adjusted for t in cmp.tests], ref)
+    for model, by_metric in cmp.stars.items():
+        for metric, entry in by_metric.items():
+            mine = [t for t in cmp.tests if t.a == model and t.metric == metric]
+            worst = max(t.p_adjusted for t in mine)
+            assert entry["p_worst"] == pytest.approx(worst)
+            assert entry["stars"] == S.stars(worst)
+    # per-metric families: each metric's 12 tests corrected alone
+    per = S.compare_with_baselines(sc, [m for m in sc if S.is_proposed(m)],
+                                   ["gillet", "majority"], family="per-metric")
+    h1 = [t for t in per.tests if t.metric == "hit@1"]
+    assert np.allclose([t.p_adjusted for t in h1],
+                       multipletests([t.p_value for t in h1], method="fdr_bh")[1])
+
+
+def test_stars_thresholds():
+    assert [S.stars(p) for p in (0.0005, 0.001, 0.009, 0.049, 0.05, None)] == [
+        "***", "**", "**", "*", "", ""]
+
+
+def test_srh_one_factor_equals_kruskal_with_ties():
+    y = np.array([3, 1, 4, 1, 5, 9, 2, 6, 5, 3, 5, 8, 9, 7, 9, 3, 2, 3, 8, 4], dtype=float)
+    g = np.array(list("aaaaaaabbbbbbbcccccc"))
+    effects, d = S.scheirer_ray_hare(y, {"g": g})
+    ref = stats.kruskal(*(y[g == k] for k in "abc"))
+    assert len(effects) == 1
+    assert effects[0].statistic == pytest.approx(ref.statistic)
+    assert effects[0].p_value == pytest.approx(ref.pvalue)
+    _, counts = np.unique(y, return_counts=True)
+    assert d == pytest.approx(1 - (counts**3 - counts).sum() / (y.size**3 - y.size))
+    assert d < 1
+
+
+def test_srh_two_factors_hand_computed_balanced():
+    # balanced 2x3 with 2 per cell, no ties: H_effect = SS_effect(ranks) / (N(N+1)/12)
+    y = np.array([1.0, 2, 5, 6, 9, 10, 3, 4, 7, 8, 11, 12])
+    a = np.array(["d"] * 6 + ["b"] * 6)
+    b = np.array(["x", "x", "y", "y", "z", "z"] * 2)
+    effects, d = S.scheirer_ray_hare(y, {"inference": a, "structure": b})
+    r = stats.rankdata(y)
+    n = y.size
+    ms = n * (n + 1) / 12
+    ss_a = sum(6 * (r[a == k].mean() - r.mean()) ** 2 for k in "db")
+    ss_b = sum(4 * (r[b == k].mean() - r.mean()) ** 2 for k in "xyz")
+    by = {e.name: e for e in effects}
+    assert d == 1.0
+    assert by["inference"].statistic == pytest.approx(ss_a / ms)
+    assert by["structure"].statistic == pytest.approx(ss_b / ms)
+    assert by["inference"].p_value == pytest.approx(stats.chi2.sf(ss_a / ms, 1))
+    assert by["structure"].df == 2 and by["inference:structure"].df == 2
+
+
+def _long(sc, metric):
+    rows = []
+    for m, by in sc.items():
+        parsed = S.parse_proposed(m)
+        if parsed:
+            rows += [(v, parsed[1], parsed[0]) for v in by[metric]]
+    return pd.DataFrame(rows, columns=["y", "inf", "st"])
+
+
+def test_factorial_anova_matches_statsmodels_and_post_hoc():
+    sc = _scores()
+    fr = S.factorial_from_scores(sc, "hit@1")
+    df = _long(sc, "hit@1")
+    ref = anova_lm(ols("y ~ C(inf) * C(st)", data=df).fit(), typ=2)
+    fit = ols("y ~ C(inf) * C(st)", data=df).fit()
+    assert fr.applicable and fr.n == 60 and set(fr.cells.values()) == {10}
+    by = {e.name: e for e in fr.anova}
+    assert by["inference"].statistic == pytest.approx(ref.loc["C(inf)", "F"])
+    assert by["structure"].p_value == pytest.approx(ref.loc["C(st)", "PR(>F)"])
+    assert by["inference:structure"].sum_sq == pytest.approx(ref.loc["C(inf):C(st)", "sum_sq"])
+    assert fr.shapiro_residuals_p == pytest.approx(stats.shapiro(fit.resid).pvalue)
+    cells = [g["y"].to_numpy() for _, g in df.groupby(["inf", "st"])]
+    assert fr.levene_p == pytest.approx(stats.levene(*cells, center="mean").pvalue)
+    assert fr.method == ("anova" if fr.assumptions_met else "scheirer-ray-hare")
+    assert fr.significant("inference")
+    # post hoc: Bayesian > deterministic within each of the 3 structures (one-sided)
+    ph = S.post_hoc({m: v for m, v in sc.items() if S.is_proposed(m)}, {"hit@1": fr})
+    inf_tests = [t for t in ph if t.family.startswith("post hoc inference")]
+    assert len(inf_tests) == 3
+    t = next(t for t in inf_tests if t.a == "flat-bayesian")
+    ref_t = S.compare_samples(sc["flat-bayesian"]["hit@1"], sc["flat-deterministic"]["hit@1"])
+    assert t.b == "flat-deterministic" and t.p_value == pytest.approx(ref_t.p_value)
+    assert t.alternative == "greater"
+
+
+def test_structure_post_hoc_three_pairs_bh_within_inference():
+    rng = np.random.default_rng(11)
+    sc = {}
+    for s, mu in (("flat", 0.4), ("addressee-first", 0.6), ("dialogue-act-first", 0.8)):
+        v = np.round(rng.normal(mu, 0.02, 10), 4)
+        for inf in ("deterministic", "bayesian"):  # same scores: no inference effect
+            sc[f"{s}-{inf}"] = {"hit@1": v}
+    fr = S.factorial_from_scores(sc, "hit@1")
+    assert fr.significant("structure") and not fr.significant("inference")
+    ph = S.post_hoc(sc, {"hit@1": fr})
+    assert len(ph) == 6 and all(t.alternative == "two-sided" for t in ph)
+    det = [t for t in ph if t.family == "post hoc structure deterministic hit@1"]
+    assert len(det) == 3
+    assert np.allclose([t.p_adjusted for t in det],
+                       multipletests([t.p_value for t in det], method="fdr_bh")[1])
+
+
+def test_srh_used_when_assumptions_fail():
+    rng = np.random.default_rng(5)
+    vals, inf, st = [], [], []
+    for i in ("deterministic", "bayesian"):
+        for s in ("flat", "addressee-first", "dialogue-act-first"):
+            v = rng.exponential(0.05, 10) + (0.1 if i == "bayesian" else 0.0)
+            v[0] += 1.0  # an outlier in every cell: residuals far from normal
+            vals += v.tolist()
+            inf += [i] * 10
+            st += [s] * 10
+    fr = S.factorial_test(vals, inf, st, metric="hit@3")
+    assert fr.method == "scheirer-ray-hare" and not fr.assumptions_met
+    assert fr.effect("inference") is fr.srh[0]
+
+
+def test_factorial_degenerate_inputs():
+    same = S.factorial_test([0.5] * 12, ["d", "b"] * 6, ["x", "y", "z"] * 4)
+    assert not same.applicable and "identical" in same.reason
+    missing = S.factorial_test([0.1, 0.2, 0.3, 0.4], ["d", "d", "b", "b"], ["x", "x", "y", "y"])
+    assert not missing.applicable and "cells" in missing.reason
+    one_level = S.factorial_test([0.1, 0.2, 0.3, 0.5, 0.6, 0.7], ["d"] * 6, list("xxxyyy"))
+    assert one_level.applicable and [e.name for e in one_level.srh] == ["structure"]
+    assert one_level.srh[0].statistic == pytest.approx(
+        stats.kruskal([0.1, 0.2, 0.3], [0.5, 0.6, 0.7]).statistic)
+    # every cell constant but cells differ: no residual variance -> ANOVA n/a, SRH chosen
+    const = S.factorial_test([0.1] * 3 + [0.2] * 3 + [0.3] * 3 + [0.4] * 3,
+                             ["d"] * 6 + ["b"] * 6, (["x"] * 3 + ["y"] * 3) * 2)
+    assert const.method == "scheirer-ray-hare" and const.anova[0].statistic is None
+    json.dumps(const.to_dict(), allow_nan=False)
+
+
+def test_run_statistics_serialises_to_strict_json():
+    sc = _scores()
+    sc["gate"] = {"roc_auc": np.full(10, 0.8)}
+    rep = S.run_statistics(sc)
+    d = rep.to_dict()
+    text = json.dumps(d, allow_nan=False)
+    assert "gate" not in {t["b"] for t in d["baselines"]["tests"]}
+    assert set(d["factorial"]) == {"hit@1", "hit@3", "hit@5"}
+    assert d["baselines"]["stars"]["flat-bayesian"]["hit@1"]["stars"] in ("*", "**", "***")
+    assert math.isfinite(json.loads(text)["alpha"])
+    # no baselines at all: a note, no crash
+    only = S.run_statistics({m: v for m, v in sc.items() if S.is_proposed(m)})
+    assert only.baselines.tests == [] and any("no baselines" in n for n in only.notes)
