@@ -55,8 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rv = app(args=argv, standalone_mode=False)
     except HibridgeError as e:
+        from rich.markup import escape
+
         from hibridge.commands._console import err_console
-        err_console.print(f"[bold red]error:[/] {e}", highlight=False, markup=True)
+        # soft_wrap: keep each "file:line: message" on one line (greppable, clickable).
+        err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, markup=True,
+                          soft_wrap=True)
         return 1
     except typer.Exit as e:
         return int(e.exit_code or 0)

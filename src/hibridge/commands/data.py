@@ -157,7 +157,7 @@ def stats(
     console.print(table)
     if hits is not None:
         for k, v in hits.items():
-            console.print(f"bayes-optimal {k}: {v:.4f}", highlight=False)
+            console.print(f"bayes-optimal {k.replace('_', ' ')}: {v:.4f}", highlight=False)
 
 
 def _help(fn: object) -> str:
