@@ -1,0 +1,249 @@
+"""Template narrator and contrastive explanations."""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _helpers_explain import StubGate, StubModel, synthetic_X  # noqa: E402
+from test_explain_paths import appendix_c_point, appendix_c_tree  # noqa: E402
+
+from hibridge.errors import DataError  # noqa: E402
+from hibridge.explain import (  # noqa: E402
+    WHAT_HEADING,
+    WHO_HEADING,
+    Decision,
+    Explanation,
+    Narrator,
+    PathStep,
+    TemplateNarrator,
+    contrast,
+    explain_features,
+    extract_path,
+    fit_surrogates,
+    nearest_leaf,
+)
+from hibridge.explain.narrate import amount, phrase  # noqa: E402
+from hibridge.features import FEATURE_INDEX, FEATURE_NAMES  # noqa: E402
+
+NAMES = {"ROBOT": "robot", "part_1": "left", "part_2": "right"}
+#: Words the text must never show (model labels, feature names, slots).
+FORBIDDEN = re.compile(r"\b(SPEAK|INITIATIVE|RESPONSIVE|INDIVIDUAL|ALL|ROBOT|part_\d|"
+                       r"seq_chunk\w*|global_\w*|[A-Z]{2,}/[A-Z]+)\b")
+
+
+def step(feature: str, value: float, thr: float = 0.5, raw: float | None = None,
+         decrease: float = 0.1, depth: int = 0) -> PathStep:
+    numeric = feature.startswith(("seq_chunk_duration", "seq_chunk_silence", "global_"))
+    return PathStep(node=depth, feature=feature, value=value, threshold=thr,
+                    raw_value=value if raw is None else raw, raw_threshold=thr,
+                    went_left=value <= thr, numeric=numeric, impurity_decrease=decrease,
+                    depth=depth)
+
+
+@pytest.mark.parametrize(("feature", "value", "raw", "expected"), [
+    ("seq_chunk_speaker_5_part_2", 1.0, None, "the right participant had just spoken"),
+    ("seq_chunk_speaker_5_ROBOT", 0.0, None, "the robot itself had not just spoken"),
+    ("seq_chunk_speaker_4_part_1", 1.0, None, "the left participant spoke two turns ago"),
+    ("seq_chunk_addressee_5_ROBOT", 1.0, None, "the last turn was addressed to the robot"),
+    ("seq_chunk_addressee_3_ALL", 0.0, None,
+     "the turn three turns ago was not addressed to the whole group"),
+    ("seq_chunk_utterance_type_5_Follow Up", 0.0, None,
+     "the last turn was not a follow-up question"),
+    ("seq_chunk_utterance_type_4_Comment", 1.0, None, "the turn two turns ago was a comment"),
+    ("seq_chunk_present_0", 1.0, None, "the conversation had already gone on for at least six "
+     "turns"),
+    ("seq_chunk_present_3", 0.0, None, "the conversation had had fewer than three turns so far"),
+    ("seq_chunk_duration_5", 1.4, 6.25, "the last turn was much longer than usual (6.2 s)"),
+    ("seq_chunk_silence_5", -0.5, 0.2, "the pause before the last turn was shorter than usual "
+     "(0.2 s)"),
+    ("global_time_edge_0_2", -0.549, 12.0,
+     "the robot had spoken to the right participant less than usual (12.0 s in total)"),
+    ("global_in_degree_0", 2.014, 80.0,
+     "the robot had been addressed much more than usual (80.0 s in total)"),
+    ("global_out_degree_1", 0.1, 30.0,
+     "the left participant had spoken about as much as usual (30.0 s in total)"),
+])
+def test_phrase_for_every_feature_family(feature: str, value: float, raw: float | None,
+                                         expected: str) -> None:
+    assert phrase(step(feature, value, raw=raw), NAMES) == expected
+
+
+def test_names_as_the_user_calls_them() -> None:
+    s = step("seq_chunk_speaker_5_part_1", 1.0)
+    assert phrase(s, {"part_1": "Pat"}) == "Pat had just spoken"
+    assert phrase(s, {}) == "the first participant had just spoken"
+    assert amount(-1.2) == "much less than usual" and amount(0.3) == "more than usual"
+
+
+def test_missing_window_position_is_not_called_usual() -> None:
+    s = step("seq_chunk_duration_1", 0.0, raw=0.0)
+    assert phrase(s, NAMES, present=[0, 0, 1, 1, 1, 1]) == "there had not been five turns yet"
+
+
+def hand_explanation(flat: bool = False) -> Explanation:
+    """An addressee-first explanation with known paths (or its flat counterpart)."""
+    who = (step("seq_chunk_addressee_2_ALL", 1.0, decrease=0.05, depth=1),
+           step("global_in_degree_2", 1.163, 1.065, raw=41.0, decrease=0.2, depth=4),
+           step("seq_chunk_speaker_3_ROBOT", 0.0, decrease=0.01, depth=0))
+    act1 = (step("global_in_degree_0", 2.014, -0.904, raw=80.0, decrease=0.3, depth=1),
+            step("seq_chunk_speaker_3_part_2", 1.0, decrease=0.02, depth=6))
+    act2 = (step("seq_chunk_utterance_type_4_Follow Up", 0.0, decrease=0.01, depth=0),
+            step("seq_chunk_speaker_5_part_2", 1.0, decrease=0.15, depth=1),
+            step("seq_chunk_duration_4", 0.276, 0.302, raw=2.4, decrease=0.12, depth=3))
+    from hibridge.explain.paths import DecisionPath
+    top = (("Follow-up|ALL", 0.6), ("Answer|ALL", 0.2), ("Question|ALL", 0.1))
+    d = Decision(0.9, True, "Follow-up|ALL", top, 1.1, 0.05)
+    if flat:
+        p = DecisionPath("SPEAK", "FOLLOW UP/ALL", "Follow-up|ALL", who + act1 + act2, 99,
+                         "FOLLOW UP/ALL")
+        return Explanation(d, "flat", (p,), ("left", "right", "robot"), NAMES)
+    paths = (DecisionPath("SPEAK", "ALL", "ALL", who, 45, "ALL"),
+             DecisionPath("ALL", "RESPONSIVE", "RESPONSIVE", act1, 17, "RESPONSIVE"),
+             DecisionPath("ALL/RESPONSIVE", "FOLLOW UP", "Follow-up", act2, 7, "FOLLOW UP"))
+    return Explanation(d, "addressee-first", paths, ("left", "right", "robot"), NAMES,
+                       extras={"head_proba": {"SPEAK": {"ALL": 0.7, "INDIVIDUAL": 0.3},
+                                              "ALL": {"INITIATIVE": 0.2, "RESPONSIVE": 0.8}}})
+
+
+def test_template_text_hand_checked() -> None:
+    n = TemplateNarrator().narrate(hand_explanation())
+    assert isinstance(TemplateNarrator(), Narrator)
+    assert n.source == "template" and n.fallback_reason is None
+    assert n.text.splitlines() == [
+        WHO_HEADING,
+        "The robot decided to address both participants because the right participant had "
+        "been addressed much more than usual (41.0 s in total) and the turn four turns ago was "
+        "addressed to the whole group.",
+        "",
+        WHAT_HEADING,
+        "The robot decided to continue the current topic by asking a follow-up question because "
+        "the robot had been addressed much more than usual (80.0 s in total) and the right "
+        "participant had just spoken.",
+    ]
+    assert WHO_HEADING == "How did the robot decide who to address?"
+    assert WHAT_HEADING == "How did the robot decide what to say?"
+
+
+def test_flat_text_splits_addressee_features_to_who() -> None:
+    who, what = TemplateNarrator().select(hand_explanation(flat=True))
+    assert [s.feature for s in who] == ["global_in_degree_0", "global_in_degree_2"]
+    assert [s.feature for s in what] == ["seq_chunk_speaker_5_part_2", "seq_chunk_duration_4"]
+
+
+def test_disagreeing_surrogate_is_flagged() -> None:
+    e = hand_explanation()
+    from dataclasses import replace
+    bad = replace(e.paths[0], leaf_class="INDIVIDUAL")
+    e = replace(e, paths=(bad, *e.paths[1:]))
+    text = TemplateNarrator().narrate(e).text
+    assert text.splitlines()[1].endswith("would have chosen differently here.")
+    assert "approximate" not in text.splitlines()[4]
+
+
+@pytest.mark.parametrize("structure", ["flat", "addressee-first", "dialogue-act-first"])
+def test_narrator_mentions_only_path_features_and_no_labels(structure: str) -> None:
+    X = synthetic_X(400, seed=5)
+    m = StubModel(structure, seed=3)
+    ss = fit_surrogates(X, m, StubGate(), max_depth=5)
+    narrator = TemplateNarrator()
+    for i in range(0, 400, 20):
+        e = explain_features(X[i], m, ss, gate=StubGate(), raw=lambda n, z: 10 + 3 * z,
+                             names=NAMES)
+        who, what = narrator.select(e)
+        on_path = {s for p in e.paths for s in p.steps}
+        assert set(who) | set(what) <= on_path
+        assert len(who) <= 2 and len(what) <= 2
+        text = narrator.narrate(e).text
+        lines = text.splitlines()
+        assert lines[0] == WHO_HEADING and lines[2] == "" and lines[3] == WHAT_HEADING
+        assert len(lines) == 5
+        assert not FORBIDDEN.search(text), text
+        # every reason is the phrase of a selected split: nothing else is mentioned
+        for line, chosen in ((lines[1], who), (lines[4], what)):
+            reasons = line.split(" because ", 1)[1].split(". These reasons")[0].rstrip(".")
+            expected = [phrase(s, NAMES, e.extras["present"]) for s in chosen]
+            if expected:
+                assert reasons == (" and ".join(expected) if len(expected) < 3 else reasons)
+        for f in FEATURE_NAMES:
+            assert f not in text
+
+
+def test_contrast_on_hand_built_tree() -> None:
+    tree = appendix_c_tree()
+    leaf, splits = nearest_leaf(tree, appendix_c_point(), "INDIVIDUAL")
+    # flipping node 37 (1.163 > 1.065) is the cheapest way to an INDIVIDUAL leaf
+    assert leaf == 6
+    assert [(s.step.node, s.needed) for s in splits] == [(37, "left")]
+    assert splits[0].render() == ("Node 37: global_in_degree_2 = 1.163, would need <= 1.065 "
+                                  "-> go left")
+    leaf, splits = nearest_leaf(tree, appendix_c_point(), "NOBODY")
+    assert leaf is None and splits == []
+
+
+@pytest.mark.parametrize("structure", ["flat", "addressee-first", "dialogue-act-first"])
+def test_contrast_flips_lead_to_the_runner_up(structure: str) -> None:
+    X = synthetic_X(400, seed=6)
+    m = StubModel(structure, seed=4)
+    ss = fit_surrogates(X, m, None, max_depth=4)
+    h = m.hierarchy
+    for i in range(0, 400, 40):
+        e = explain_features(X[i], m, ss, names=NAMES)
+        c = contrast(e, ss)
+        assert c.chosen == e.decision.top[0][0] and c.alternative == e.decision.top[1][0]
+        assert c.p_chosen >= c.p_alternative
+        da, db = h.decisions(c.chosen), h.decisions(c.alternative)
+        parting = next(a[0] for a, b in zip(da, db, strict=False) if a != b)
+        assert c.head == parting
+        if structure == "flat":
+            assert c.head == "SPEAK"
+        tree = ss.trees[c.head]
+        if c.target_leaf is None:
+            assert c.alternative_branch not in {tree.node_class(n) for n in range(tree.n_nodes)
+                                                if tree.is_leaf(n)}
+            continue
+        x = X[i].copy()
+        for s in c.splits:  # apply the flips: the point must land in the target leaf
+            f = FEATURE_INDEX[s.step.feature]
+            x[f] = s.step.threshold - 0.01 if s.needed == "left" else s.step.threshold + 0.01
+        assert tree.node_path(x)[-1] == c.target_leaf
+        assert tree.node_class(c.target_leaf) == c.alternative_branch
+        text = c.narrate(NAMES)
+        assert not FORBIDDEN.search(text), text
+        assert c.render_text().startswith("Why ")
+
+
+def test_contrast_errors() -> None:
+    e = hand_explanation()
+    X = synthetic_X(100, seed=1)
+    ss = fit_surrogates(X, StubModel("addressee-first"), None, max_depth=2)
+    with pytest.raises(DataError, match="carries no feature vector"):
+        contrast(e, ss)
+    e2 = explain_features(X[0], StubModel("addressee-first"), ss)
+    with pytest.raises(DataError, match="unknown behaviour 'Nope'"):
+        contrast(e2, ss, alternative="Nope")
+    with pytest.raises(DataError, match="is the chosen behaviour"):
+        contrast(e2, ss, alternative=e2.decision.behaviour)
+
+
+def test_explanation_from_features_uses_argmax_path() -> None:
+    X = synthetic_X(300, seed=2)
+    m = StubModel("dialogue-act-first", seed=1)
+    ss = fit_surrogates(X, m, StubGate(), max_depth=3)
+    e = explain_features(X[7], m, ss, gate=StubGate(), names=NAMES, k=3)
+    proba = m.predict_proba(X[7:8])[0]
+    best = m.classes[int(np.argmax(proba))]
+    assert e.decision.behaviour == best
+    assert [p.head for p in e.paths] == [h for h, _ in m.hierarchy.decisions(best)]
+    assert e.decision.top[0] == (best, pytest.approx(float(proba.max())))
+    assert len(e.decision.top) == 3
+    assert e.gate_path is not None and e.gate_path.head == "GATE"
+    p_speak = float(StubGate().predict_proba(X[7:8])[0])
+    assert e.decision.p_speak == pytest.approx(p_speak)
+    assert e.decision.mutual_information == pytest.approx(0.05 * e.decision.entropy)
+    assert extract_path(ss.trees[e.paths[0].head], X[7]).steps == e.paths[0].steps
