@@ -85,6 +85,8 @@ class FakeLLMServer:
 
         class Handler(BaseHTTPRequestHandler):
             protocol_version = "HTTP/1.1"
+            disable_nagle_algorithm = True   # no 40 ms delayed-ACK stall per reply
+            wbufsize = 1 << 16               # headers and body leave in one write
 
             def log_message(self, format: str, *args: Any) -> None:  # noqa: A002
                 return None

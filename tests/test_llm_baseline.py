@@ -298,3 +298,40 @@ def test_end_to_end_against_local_server():
         assert [m["role"] for m in body["messages"]] == ["system", "user"]
         # per point: 2 good answers, 1 repeat re-asked once, then give up = 4 requests
         assert len(server.requests) == 8 and model.n_repeats_ == 4
+
+
+# -- real data (SPRING hospital) ----------------------------------------------------------
+
+def test_real_spring_prompts_and_rankings(datasets_dir):
+    from hibridge.baselines.llm_baseline import render_turn
+    from hibridge.data.importers.spring import import_spring
+    from hibridge.features import decision_points
+
+    root = datasets_dir / "spring-hospital"
+    ds = import_spring(root / "dialogues", root / "dialogue_acts.csv")
+    dp = decision_points(ds)
+    labelled = np.flatnonzero(dp.behaviour_mask)
+    train, test = labelled[:150], labelled[150:170]
+    options = ["INDIVIDUAL | Answer", "ALL | Statement", "INDIVIDUAL | Acknowledgement",
+               "ALL | Question", "INDIVIDUAL | Follow-up"]
+
+    def reply(request):
+        avoid = request["messages"][1]["content"].split(H_AVOID)[1]
+        return next(o for o in options if f"- {o}" not in avoid)
+
+    with FakeLLMServer(default=reply) as server:
+        client = LLMClient(LLMConfig(server.url, model="m"))
+        model = LLMBaseline(client, ds, context="clinic").fit(
+            None, dp.behaviour[train], keys=dp.subset(train))
+        proba = model.predict_proba(None, keys=dp.subset(test))
+    assert proba.shape == (20, 10)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+    assert model.rankings_ == [[parse_reply(o) for o in options]] * 20
+    assert model.n_queries_ == 100 and model.n_invalid_ == 0
+    for i in test[:5]:   # the prompt shows the 5 real turns before the point, as roles
+        cid, t = dp.conversation_id[i], int(dp.after_turn[i])
+        conv = ds.by_id(cid)
+        user = model.messages(cid, t)[1]["content"]
+        shown = user.split(H_HISTORY)[1].split(H_AVOID)[0].strip().splitlines()[2:]
+        assert shown == [render_turn(conv, turn) for turn in conv.turns[max(0, t - 5):t]]
+        assert all(line.startswith(("Robot ->", "Person 1 ->", "Person 2 ->")) for line in shown)
