@@ -120,6 +120,36 @@ def policy_features(X: np.ndarray) -> np.ndarray:
     return out
 
 
+_R = {k: int(v) for k, v in FEATURE_INDEX.items()}
+_RQ5, _RQ4 = _C_Q5.tolist(), _C_Q4.tolist()
+_RANS5, _RACK5, _RTOH5 = _C_ANS5.tolist(), _C_ACK5.tolist(), _C_TO_HUMAN5.tolist()
+_RPRES, _RROBOT = _C_PRESENT.tolist(), _C_ROBOT_SPOKE.tolist()
+
+
+def _policy_features_row(x: np.ndarray) -> list[float]:
+    """``policy_features`` of ONE raw state in plain Python (the simulator's hot path; the
+    test suite checks it against the vectorised reference)."""
+    v = x.tolist()
+    out0 = [1.0, 1.0 - v[_RPRES[-1]], 1.0 - sum(v[i] for i in _RPRES) / 6.0,
+            v[_R[f"seq_chunk_addressee_{_LAST}_ROBOT"]], v[_R[f"seq_chunk_addressee_{_LAST}_ALL"]],
+            sum(v[i] for i in _RTOH5), v[_R[f"seq_chunk_speaker_{_LAST}_ROBOT"]],
+            sum(v[i] for i in _RQ5), sum(v[i] for i in _RANS5), sum(v[i] for i in _RACK5),
+            v[_R[f"seq_chunk_utterance_type_{_LAST}_Statement"]],
+            v[_R[f"seq_chunk_utterance_type_{_LAST}_Follow Up"]],
+            v[_R["seq_chunk_speaker_4_ROBOT"]] * sum(v[i] for i in _RQ4)]
+    oh = [v[_R[f"global_out_degree_{k}"]] for k in (1, 2, 3)]
+    total = v[_R["global_out_degree_0"]] + oh[0] + oh[1] + oh[2]
+    active = [o for o in oh if o > 0]
+    spread = max(active) - min(active) if len(active) >= 2 else 0.0
+    return [*out0,
+            v[_R["global_out_degree_0"]] / total if total > 0 else 0.0,
+            spread / (oh[0] + oh[1] + oh[2] + 1.0),
+            min(v[_R[f"seq_chunk_silence_{_LAST}"]], 3.0) / 3.0,
+            min(v[_R[f"seq_chunk_duration_{_LAST}"]], 10.0) / 10.0,
+            sum(v[i] for i in _RROBOT) / 6.0,
+            min(total / 120.0, 1.0)]
+
+
 @dataclass(frozen=True)
 class Policy:
     """Hand-set logistic speak gate and softmax over the 10 joint classes."""
@@ -136,6 +166,14 @@ class Policy:
         logits -= logits.max(axis=1, keepdims=True)
         e = np.exp(logits)
         return p_speak, e / e.sum(axis=1, keepdims=True)
+
+    def row(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``probabilities`` of one raw state, fast (the simulator calls it every turn)."""
+        phi = np.array(_policy_features_row(x))
+        p_speak = 1.0 / (1.0 + float(np.exp(-(phi @ self.speak_w))))
+        logits = self.sharpness * (self.class_w @ phi)
+        e = np.exp(logits - logits.max())
+        return p_speak, e / e.sum()
 
 
 def _vec(weights: Mapping[str, float]) -> np.ndarray:
@@ -472,22 +510,43 @@ class TruthRow:
                 "speak": self.speak, "behaviour": self.behaviour}
 
 
+def _sample(rng: np.random.Generator, p: Sequence[float]) -> int:
+    """Index drawn with probabilities proportional to ``p`` (one uniform draw)."""
+    r = rng.random() * sum(p)
+    acc = 0.0
+    for i, w in enumerate(p):
+        acc += w
+        if r < acc:
+            return i
+    return max(i for i, w in enumerate(p) if w > 0)
+
+
 def _choice(rng: np.random.Generator, weights: Mapping[str, float]) -> str:
     keys = list(weights)
-    p = np.fromiter(weights.values(), dtype=np.float64, count=len(keys))
-    return keys[int(rng.choice(len(keys), p=p / p.sum()))]
+    return keys[_sample(rng, list(weights.values()))]
 
 
 def _pick(rng: np.random.Generator, seq: Sequence[str]) -> str:
     return seq[int(rng.integers(len(seq)))]
 
 
+class _Fills(dict):  # type: ignore[type-arg]
+    """Template slots drawn on first use (``{shop}``, and ``{shop2}`` for a second draw)."""
+
+    def __init__(self, fills: Mapping[str, Sequence[str]], rng: np.random.Generator) -> None:
+        super().__init__()
+        self._fills, self._rng = fills, rng
+
+    def __missing__(self, key: str) -> str:
+        value = _pick(self._rng, self._fills[key.rstrip("2")])
+        self[key] = value
+        return value
+
+
 def _text(scn: _Scenario, who: str, act: str, rng: np.random.Generator,
           name: str | None) -> str:
     tpl = _pick(rng, scn.templates[f"{who}:{act}"])
-    fills = {k: _pick(rng, v) for k, v in scn.fills.items()}
-    fills.update({f"{k}2": _pick(rng, v) for k, v in scn.fills.items()})
-    text = tpl.format(**fills)
+    text = tpl.format_map(_Fills(scn.fills, rng))
     if name is not None and who == "robot" and rng.random() < 0.5:
         text = f"{name}, {text[0].lower()}{text[1:]}"
     return text
@@ -606,22 +665,22 @@ def _conversation(scenario: str, index: int, rng: np.random.Generator,
     t = 0
     while t < length or ctx.appeared < size:
         x = state.features()
-        p_speak_a, p_class_a = policy.probabilities(x)
-        p_speak, p_class = float(p_speak_a[0]), p_class_a[0]
+        p_speak, p_class = policy.row(x)
         if rng.random() < p_speak:
-            b = int(rng.choice(len(JOINT_CLASSES), p=p_class))
+            probs = p_class.tolist()
+            b = _sample(rng, probs)
             leaf, addr_class = JOINT_CLASSES[b].split("|")
             acts = scn.robot_acts[leaf] if leaf in scn.robot_acts else {LEAF_ACT[leaf]: 1.0}
             act = _choice(rng, acts)
             addressee = ALL if addr_class == ALL else _robot_addressee(scn, ctx, rng)
             speaker = DEFAULT_ROBOT
             text = _text(scn, "robot", act, rng, None if addressee == ALL else addressee)
-            truth.append(TruthRow(cid, t, p_speak, tuple(float(v) for v in p_class), 1, b))
+            truth.append(TruthRow(cid, t, p_speak, tuple(probs), 1, b))
         else:
             speaker, addressee, act = _human_move(scenario, scn, ctx, rng,
                                                   must_join=t >= length - 2)
             text = _text(scn, "human", act, rng, None)
-            truth.append(TruthRow(cid, t, p_speak, tuple(float(v) for v in p_class), 0, -1))
+            truth.append(TruthRow(cid, t, p_speak, tuple(p_class.tolist()), 0, -1))
         robot = speaker == DEFAULT_ROBOT
         ctx.mark(speaker)
         ctx.mark(addressee)
