@@ -186,6 +186,8 @@ def test_malformed_and_repeated_replies_are_counted_and_reasked():
     model.predict_proba(None, keys=(["d1"], [1]))
     assert model.rankings_ == [["Question|ALL", "Answer|INDIVIDUAL"]]
     assert (model.n_invalid_, model.n_repeats_) == (4, 1)
+    assert model.run_stats() == {"queries": 7, "cache_hits": 0, "invalid_replies": 4,
+                                 "repeated_replies": 1, "short_rankings": 1}
     assert len(llm.calls) == 7          # 2 good + 5 failures (= max_failures + the last one)
     # a malformed reply is re-asked with the same answers to avoid
     first, second = (c["messages"] for c in llm.calls[:2])

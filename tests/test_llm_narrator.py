@@ -130,6 +130,9 @@ def client_for(server, timeout=2.0) -> LLMClient:
 def test_system_prompt_is_the_papers_word_for_word():
     paper = paper_verbatim(r"\subsection{System Prompt}")
     assert words(SYSTEM_PROMPT_TEMPLATE) == words(paper)
+    # same blank-line-separated blocks, each with the same words
+    blocks = [words(b) for b in re.split(r"\n\s*\n", SYSTEM_PROMPT_TEMPLATE)]
+    assert blocks == [words(b) for b in re.split(r"\n\s*\n", paper.strip())]
     # line structure kept: headings and list items are their own lines
     lines = SYSTEM_PROMPT_TEMPLATE.splitlines()
     for line in ("FORMAT (MANDATORY -- must follow exactly)",
@@ -250,3 +253,13 @@ def test_bad_settings():
         LLMNarrator(None, n_words=0, fallback=FakeTemplate())
     with pytest.raises(ConfigError, match="timeout must be > 0"):
         LLMNarrator(None, timeout=0, fallback=FakeTemplate())
+
+
+def test_falls_back_when_a_custom_backend_raises():
+    class Broken:
+        def chat(self, messages, temperature=1.0, top_p=1.0, max_tokens=40):
+            raise ConnectionError("socket closed")
+
+    out = LLMNarrator(Broken(), fallback=FakeTemplate()).narrate(explanation())
+    assert out.source == "template"
+    assert out.fallback_reason == "LLM backend error (ConnectionError: socket closed)"

@@ -482,6 +482,14 @@ class LLMBaseline(FlatBaseline):
                 ranked.append(parsed)
         return ranked
 
+    def run_stats(self) -> dict[str, int]:
+        """Counters of this run, for reports: queries sent, cache hits, malformed and repeated
+        replies, and rows whose ranking stayed shorter than ``top_k``."""
+        short = sum(1 for r in self.rankings_ if len(r) < self.params["top_k"])
+        return {"queries": self.n_queries_, "cache_hits": self.n_cache_hits_,
+                "invalid_replies": self.n_invalid_, "repeated_replies": self.n_repeats_,
+                "short_rankings": short}
+
     # -- prediction ---------------------------------------------------------------------
 
     def rankings(self, X: np.ndarray | None, *, keys: Keys = None,

@@ -280,6 +280,8 @@ class LLMNarrator:
             reply = self._ask(self.messages(explanation))
         except ServiceError as e:
             return self._fall_back(explanation, f"LLM request failed: {e}")
+        except Exception as e:  # a user-supplied backend failing its own way: still fall back
+            return self._fall_back(explanation, f"LLM backend error ({type(e).__name__}: {e})")
         try:
             who, what = parse_narration(reply)
         except ValueError as e:
