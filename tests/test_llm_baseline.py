@@ -131,8 +131,15 @@ def test_start_of_conversation_and_custom_context():
     system, user = (m["content"] for m in model.messages("d2", 0))
     assert "A robot greets two visitors at a museum entrance." in system
     assert "(the conversation has not started yet)" in user
-    with pytest.raises(ConfigError, match="unknown LLM context 'zoo'; use one of mall, clinic"):
+    with pytest.raises(ConfigError, match="unknown LLM context 'zoo'; use auto, mall, clinic"):
         LLMBaseline(ScriptedLLM(), DATASET, context="zoo")
+
+
+def test_auto_context_from_dataset_name():
+    assert LLMBaseline(ScriptedLLM(), DATASET).context_text == CONTEXTS["generic"]
+    for name, key in (("sim-mall", "mall"), ("spring-hospital", "clinic"), ("ami", "meeting")):
+        ds = Dataset(DATASET.conversations, name=name)
+        assert LLMBaseline(ScriptedLLM(), ds).context_text == CONTEXTS[key]
 
 
 def test_examples_are_deterministic_by_seed_and_cover_classes():
@@ -323,13 +330,14 @@ def test_real_spring_prompts_and_rankings(datasets_dir):
 
     with FakeLLMServer(default=reply) as server:
         client = LLMClient(LLMConfig(server.url, model="m"))
-        model = LLMBaseline(client, ds, context="clinic").fit(
+        model = LLMBaseline(client, ds).fit(
             None, dp.behaviour[train], keys=dp.subset(train))
         proba = model.predict_proba(None, keys=dp.subset(test))
     assert proba.shape == (20, 10)
     np.testing.assert_allclose(proba.sum(axis=1), 1.0)
     assert model.rankings_ == [[parse_reply(o) for o in options]] * 20
     assert model.n_queries_ == 100 and model.n_invalid_ == 0
+    assert model.context_text == CONTEXTS["clinic"]
     for i in test[:5]:   # the prompt shows the 5 real turns before the point, as roles
         cid, t = dp.conversation_id[i], int(dp.after_turn[i])
         conv = ds.by_id(cid)

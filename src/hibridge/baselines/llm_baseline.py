@@ -62,10 +62,25 @@ CONTEXTS: dict[str, str] = {
         "participants decide how and at what price to sublet the rooms of a shared apartment, "
         "and the robot (two robots acting as one conversational agent) moderates the "
         "discussion (as in the Spitale dataset)."),
+    "meeting": (
+        "The conversations are design-team meetings of four people (as in the AMI meeting "
+        "corpus); the project manager plays the role of the robot, leading the meeting with "
+        "the three other members."),
     "generic": (
         "The conversations are between a social robot and a small group of two or three "
         "people."),
 }
+
+#: Dataset names (importers, simulator) -> context, used by ``context="auto"``.
+_AUTO_CONTEXT = {"sim-mall": "mall", "sim-clinic": "clinic", "sim-moderator": "moderator",
+                 "spring-hospital": "clinic", "ami": "meeting"}
+
+
+def context_for(dataset: Dataset | Sequence[Conversation]) -> str:
+    """The context key matching a dataset from our importers or simulator, else "generic"."""
+    name = getattr(dataset, "name", "")
+    return _AUTO_CONTEXT.get(str(name), "generic")
+
 
 TASK = (
     "You will read the most recent turns of a multi-party conversation between the robot and "
@@ -333,6 +348,8 @@ def _keys(keys: Keys, n: int | None, what: str) -> list[tuple[str, int]]:
 class LLMBaseline(FlatBaseline):
     """Prompted LLM over the flat hierarchy (the 10 joint classes), BehaviourModel-like.
 
+    ``context`` is a key of ``CONTEXTS``, ``"auto"`` (from the dataset's name: simulator
+    scenarios, SPRING -> clinic, AMI -> meeting, else generic) or a sentence of your own.
     ``fit`` only picks the ``n_examples`` prompt examples from the training rows (one per
     class first, in a seed-determined order); ``predict_proba`` asks the LLM. Counters
     ``n_queries_``, ``n_invalid_``, ``n_repeats_``, ``n_cache_hits_`` and ``rankings_`` (the
@@ -342,12 +359,12 @@ class LLMBaseline(FlatBaseline):
     #: fit/predict_proba need ``keys=(conversation_ids, after_turns)`` besides X.
     needs_keys: ClassVar[bool] = True
     defaults: ClassVar[dict[str, Any]] = {
-        "context": "generic", "n_examples": 3, "history": 5, "top_k": 5, "max_failures": 3,
+        "context": "auto", "n_examples": 3, "history": 5, "top_k": 5, "max_failures": 3,
         "show_acts": True, "temperature": 1.0, "top_p": 1.0, "max_tokens": 40,
     }
 
     def __init__(self, client: ChatBackend | None, dataset: Dataset | Sequence[Conversation], *,
-                 context: str = "generic", n_examples: int = 3, history: int = 5,
+                 context: str = "auto", n_examples: int = 3, history: int = 5,
                  top_k: int = 5, max_failures: int = 3, show_acts: bool = True, seed: int = 0,
                  params: dict[str, Any] | None = None):
         merged = {"context": context, "n_examples": n_examples, "history": history,
@@ -364,7 +381,10 @@ class LLMBaseline(FlatBaseline):
         self.client = client
         self._conversations = {c.conversation_id: c for c in dataset}
         p = self.params
-        self.context_text = self._context_text(str(p["context"]))
+        context_key = str(p["context"])
+        if context_key == "auto":
+            context_key = context_for(dataset)
+        self.context_text = self._context_text(context_key)
         for key, low, high in (("n_examples", 0, 20), ("history", 1, 50), ("top_k", 1, N_CLASSES),
                                ("max_failures", 0, 50), ("max_tokens", 1, 4096)):
             v = p[key]
@@ -380,7 +400,7 @@ class LLMBaseline(FlatBaseline):
         if context in CONTEXTS:
             return CONTEXTS[context]
         if len(context.split()) < 4:
-            raise ConfigError(f"unknown LLM context {context!r}; use one of "
+            raise ConfigError(f"unknown LLM context {context!r}; use auto, "
                               f"{', '.join(CONTEXTS)} or a sentence describing the setting")
         return context
 
