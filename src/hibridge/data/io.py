@@ -221,6 +221,47 @@ def _check_header(names: list[str], file: str, problems: list[Problem]) -> bool:
     return ok
 
 
+def _fast_csv(names: list[str]):
+    """A parser for regular CSV rows (the common case) that returns None at the first
+    irregularity, so ``_parse_record`` re-parses that row and reports the problem. It makes
+    reading several times faster without a second definition of what is valid."""
+    i_cid, i_turn, i_spk, i_adr, i_act = (names.index(c) for c in REQUIRED_COLUMNS)
+    i_start = names.index("start") if "start" in names else None
+    i_end = names.index("end") if "end" in names else None
+    i_text = names.index("text") if "text" in names else None
+    acts: dict[str, str | None] = {}
+    isfinite = math.isfinite
+
+    def parse(f: list[str], line: int) -> _Row | None:
+        cid, spk = f[i_cid].strip(), f[i_spk].strip()
+        raw_act = f[i_act]
+        act = acts.get(raw_act)
+        if act is None:
+            act = acts[raw_act] = canonical_act(raw_act)
+        if not cid or not spk or act is None:
+            return None
+        try:
+            turn = int(f[i_turn])
+        except ValueError:
+            return None
+        s = f[i_start].strip() if i_start is not None else ""
+        e = f[i_end].strip() if i_end is not None else ""
+        start = end = None
+        if s or e:
+            if not (s and e):
+                return None
+            try:
+                start, end = float(s), float(e)
+            except ValueError:
+                return None
+            if not (isfinite(start) and isfinite(end)):
+                return None
+        return _Row(line, cid, turn, spk, f[i_adr].strip() or None, act, start, end,
+                    f[i_text] if i_text is not None else "")
+
+    return parse
+
+
 def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
     reader = csv.reader(io.StringIO(text, newline=""))
     try:
@@ -240,6 +281,7 @@ def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
     if not _check_header(names, file, problems):
         return []
     width = len(names)
+    fast = _fast_csv(names)
     rows: list[_Row] = []
     last = reader.line_num
     n_records = 0
@@ -261,7 +303,9 @@ def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
                 f"expected {width} fields (as in the header), got {len(fields)}; "
                 f"quote fields that contain commas"))
             continue
-        row = _parse_record(dict(zip(names, fields, strict=True)), file, line, problems)
+        row = fast(fields, line)
+        if row is None:  # something is irregular: the full checks say what
+            row = _parse_record(dict(zip(names, fields, strict=True)), file, line, problems)
         if row is not None:
             rows.append(row)
     if n_records == 0:
