@@ -275,3 +275,21 @@ def test_decision_points_concatenate() -> None:
     both = DecisionPoints.concatenate([a, a])
     assert len(both) == 16 and both.after_turn.tolist() == list(range(8)) * 2
     assert len(DecisionPoints.concatenate([])) == 0
+
+
+def test_unknown_act_is_a_data_error() -> None:
+    state = ConversationState()
+    with pytest.raises(DataError, match="turn 4: unknown dialogue act 'Joke'"):
+        state.update(_t(4, "ann", "robot", "Joke", 0, 1))
+    assert state.n_turns == 0
+
+
+def test_features_cli_bad_input_writes_nothing(tmp_path, capsys) -> None:
+    from hibridge.cli import main
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("conversation_id,turn,speaker,addressee,dialogue_act\nc,1,ann,robot,Joke\n")
+    out = tmp_path / "f.csv"
+    assert main(["features", str(bad), "--out", str(out)]) == 1
+    assert "unknown dialogue act" in capsys.readouterr().err
+    assert not out.exists() and list(tmp_path.iterdir()) == [bad]

@@ -188,3 +188,9 @@ def test_cli_simulate_then_features(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["simulate", "--scenario", "zoo", "--out", str(tmp_path / "z.csv")]) == 1
     assert "unknown scenario 'zoo'" in capsys.readouterr().err
     assert not (tmp_path / "z.csv").exists()
+
+
+def test_progress_callback() -> None:
+    calls: list[tuple[str, int, int]] = []
+    simulate("clinic", 3, seed=0, progress=lambda *a: calls.append(a))
+    assert calls == [("simulate", 1, 3), ("simulate", 2, 3), ("simulate", 3, 3)]

@@ -331,7 +331,7 @@ _MALL_TEMPLATES: dict[str, tuple[str, ...]] = {
                            "Go past the {place} and the {shop} is on your left.",
                            "The answer was {country}."),
     "human:Factual Question": ("Where is the {shop}?", "Which floor is the {shop} on?",
-                               "Is there a {shop} in this mall?"),
+                               "Is the {shop} in this mall?"),
     "human:Opinion Question": ("What do you think about {thing}?", "Do you like it here?"),
     "human:Offer": ("Shall we go to the {shop} after this?", "Do you want a coffee?"),
     "human:Small Talk": ("Hello robot!", "Hi, what is your name?", "Nice weather today."),
@@ -481,6 +481,14 @@ _HUMAN_ACTS: dict[str, dict[str, dict[str, float]]] = {
 }
 
 
+#: Replies to offers and small talk (any scenario), instead of the generic "asked" table.
+_REPLIES: dict[str, dict[str, float]] = {
+    "Offer": {"Positive Answer": 0.6, "Negative Answer": 0.3, "Comment": 0.1},
+    "Small Talk": {"Small Talk": 0.35, "Other Answer": 0.25, "Positive Answer": 0.15,
+                   "Comment": 0.25},
+}
+
+
 def _scenario(name: str) -> Policy:
     if name not in POLICIES:
         raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
@@ -623,7 +631,10 @@ def _human_move(scenario: str, scn: _Scenario, ctx: _Ctx, rng: np.random.Generat
             leaf, "robot_other")
     else:
         ctx_key = "human"
-    act = _choice(rng, acts[ctx_key])
+    table = acts[ctx_key]
+    if ctx_key == "asked" and last is not None and last.dialogue_act in _REPLIES:
+        table = _REPLIES[last.dialogue_act]       # yes/no to an offer, chat back to small talk
+    act = _choice(rng, table)
     # to whom
     others = [p for p in present if p != speaker]
     if rng.random() < 0.04:
