@@ -6,6 +6,8 @@ import json
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from hibridge.data.io import meta_path, read_dataset, validate_file, write_dataset
 from hibridge.data.schema import COLUMNS, Conversation, Dataset, Turn
@@ -287,3 +289,40 @@ def test_writer_refuses_invalid_dataset_and_leaves_target_untouched(tmp_path: Pa
     with pytest.raises(DataError, match="unsupported file type '.tsv'"):
         write_dataset(bad, tmp_path / "out.tsv")
     assert not (tmp_path / "out.tsv").exists()
+
+
+# ---------------------------------------------------------------- property: valid data round-trips
+
+_names = st.sampled_from(["robot", "Ann", "Bob", "Cid"])
+_text = st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=30)
+
+
+@st.composite
+def _conversation(draw, cid: str) -> Conversation:
+    n = draw(st.integers(1, 8))
+    turns, clock, number = [], 0.0, 0
+    for _ in range(n):
+        number += draw(st.integers(1, 3))
+        spk = draw(_names)
+        adr = draw(st.one_of(st.none(), st.just("ALL"), _names.filter(lambda a, s=spk: a != s)))
+        start = clock + draw(st.floats(0, 5, allow_nan=False))
+        end = start + draw(st.floats(0, 10, allow_nan=False))
+        clock = start
+        turns.append(Turn(number, spk, adr, draw(st.sampled_from(FINE_ACTS)), start, end,
+                          draw(_text)))
+    return Conversation(cid, turns)
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(convs=st.lists(st.integers(0, 999), min_size=1, max_size=4, unique=True).flatmap(
+    lambda ids: st.tuples(*[_conversation(f"conv {i}") for i in ids])))
+def test_any_valid_dataset_round_trips(tmp_path: Path, convs: tuple[Conversation, ...]) -> None:
+    if not any(t.speaker == "robot" or t.addressee == "robot" for c in convs for t in c):
+        convs[0].turns[0] = Turn(convs[0].turns[0].turn, "robot", None, "Offer",
+                                 convs[0].turns[0].start, convs[0].turns[0].end)
+    ds = Dataset(list(convs))
+    for suffix in (".csv", ".jsonl"):
+        p = tmp_path / f"prop{suffix}"
+        write_dataset(ds, p)
+        assert read_dataset(p).conversations == ds.conversations
