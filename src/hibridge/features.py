@@ -250,11 +250,16 @@ class FeatureEncoder:
     window view + cumulative sums), so the test "incremental == batch" checks something.
     """
 
-    def encode_conversation(self, conv: Conversation) -> np.ndarray:
-        """(len(conv), 158) raw features; row t = state after the first t turns."""
+    def encode_conversation(self, conv: Conversation,
+                            out: np.ndarray | None = None) -> np.ndarray:
+        """(len(conv), 158) raw features; row t = state after the first t turns.
+        ``out``: an optional zero-filled (len(conv), 158) float64 array to fill in place."""
         c = _columns(conv)
         n = len(conv.turns)
-        out = np.zeros((n, N_FEATURES), dtype=np.float64)
+        if out is None:
+            out = np.zeros((n, N_FEATURES), dtype=np.float64)
+        elif out.shape != (n, N_FEATURES):
+            raise ValueError(f"out must have shape {(n, N_FEATURES)}, not {out.shape}")
         if n == 0:
             return out
         rows = np.zeros((n + WINDOW, POSITION_WIDTH), dtype=np.float64)
@@ -369,7 +374,7 @@ def decision_points(data: Dataset | Iterable[Conversation],
     row = 0
     for k, conv in enumerate(convs):
         n = len(conv)
-        X[row:row + n] = enc.encode_conversation(conv)
+        enc.encode_conversation(conv, out=X[row:row + n])
         speak[row:row + n], behaviour[row:row + n] = turn_labels(conv)
         cid[row:row + n] = conv.conversation_id
         after[row:row + n] = np.arange(n)
