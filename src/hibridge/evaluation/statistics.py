@@ -57,7 +57,9 @@ Scores = Mapping[str, Mapping[str, Sequence[float]]]
 RULE = ("Welch's t-test when both samples pass Shapiro-Wilk (p > {a}) and Levene's test "
         "(center=mean) does not reject equal variances (p > {a}); otherwise Mann-Whitney U. "
         "Proposed vs baseline and Bayesian vs deterministic: one-sided (greater); architecture "
-        "pairs: two-sided. Benjamini-Hochberg (fdr_bh) over the {family} family.")
+        "pairs: two-sided. Benjamini-Hochberg (fdr_bh) over {family}.")
+_FAMILY_TEXT = {"all": "all proposed x baseline x metric comparisons",
+                "per-metric": "the proposed x baseline comparisons of each metric"}
 
 
 def stars(p: float | None) -> str:
@@ -518,5 +520,5 @@ def run_statistics(scores: Scores, *, proposed: Sequence[str] | None = None,
                                         family=family)
     factorial = {m: factorial_from_scores(scores, m, proposed, alpha=alpha) for m in metrics}
     ph = post_hoc({m: scores[m] for m in proposed}, factorial, alpha=alpha)
-    return StatisticsReport(alpha, RULE.format(a=alpha, family=family), comparison, factorial,
-                            ph, notes)
+    rule = RULE.format(a=alpha, family=_FAMILY_TEXT[family])
+    return StatisticsReport(alpha, rule, comparison, factorial, ph, notes)

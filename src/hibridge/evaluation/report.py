@@ -1,0 +1,452 @@
+"""Render a results directory into a publishable report.
+
+``render_report(dir)`` reads ``results.json`` (and ``predictions.npz`` when present) and writes
+
+* ``report.md`` - the paper's Table-1 layout (baselines, then ours; Hit@1/3/5 as mean with the
+  SD in parentheses; stars for "significantly better than all baselines"; best per column in
+  bold), then the gate, end-to-end, calibration and head-accuracy tables, the statistics
+  (pairwise tests, ANOVA / Scheirer-Ray-Hare, post hoc), settings that differ from the paper,
+  timings, and links to the figures;
+* ``table.tex`` - Table 1 as a booktabs LaTeX table;
+* ``plots/hit_at_k_boxplot.png``, ``plots/reliability_<model>.png`` per behaviour model and
+  ``plots/gate_roc.png`` (the last two need ``predictions.npz``).
+
+"Best" is decided on the values as displayed (4 decimals), so two models that print the same
+number are both bold; lower is better for ECE, Brier and NLL. Plots use matplotlib's Agg canvas
+directly (no pyplot global state), so rendering works headless and inside a server.
+"""
+
+from __future__ import annotations
+
+import inspect
+import io
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hibridge._atomic import atomic_write_bytes, atomic_write_text
+from hibridge.evaluation import names as N
+from hibridge.evaluation.metrics import ECE_BINS, reliability_curve
+from hibridge.evaluation.results import Predictions, Results, load_predictions, load_results
+from hibridge.evaluation.statistics import run_statistics
+from hibridge.progress import ProgressCallback
+
+DECIMALS = 4
+PLOTS_DIR = "plots"
+
+
+def _fmt(v: float | None, decimals: int = DECIMALS) -> str:
+    if v is None or not np.isfinite(v):
+        return "n/a"
+    return f"{v:.{decimals}f}"
+
+
+def _p(v: float | None) -> str:
+    if v is None or not np.isfinite(v):
+        return "n/a"
+    return "<.001" if v < 0.001 else f"{v:.3f}"
+
+
+def _num(v: float | None) -> str:
+    if v is None or not np.isfinite(v):
+        return "n/a"
+    return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3g}"
+
+
+def _stars(stats: Mapping[str, Any], model: str, metric: str) -> str:
+    try:
+        return str(stats["baselines"]["stars"][model][metric]["stars"])
+    except (KeyError, TypeError):
+        return ""
+
+
+def best_models(results: Results, models: Sequence[str], metric: str) -> set[str]:
+    """Models with the best displayed mean of ``metric`` (highest, or lowest for calibration
+    metrics); ties at the displayed precision are all best. Empty when fewer than two models
+    have a value or all of them tie (bold would single out nothing)."""
+    summ = results.summary()
+    vals = {}
+    for m in models:
+        s = summ.get(m, {}).get(metric)
+        if s is not None and np.isfinite(s["mean"]):
+            vals[m] = round(float(s["mean"]), DECIMALS)
+    if len(vals) < 2 or len(set(vals.values())) == 1:
+        return set()  # nothing to single out
+    best = min(vals.values()) if metric in N.LOWER_IS_BETTER else max(vals.values())
+    return {m for m, v in vals.items() if v == best}
+
+
+def _cell(results: Results, model: str, metric: str, bold: bool, star: str) -> str:
+    s = results.summary().get(model, {}).get(metric)
+    if s is None or not np.isfinite(s["mean"]):
+        return "n/a"
+    mean = _fmt(s["mean"])
+    mean = f"**{mean}**" if bold else mean
+    sup = f"<sup>{star}</sup>" if star else ""
+    return f"{mean}{sup} ({_fmt(s['sd'])})"
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _behaviour_models(results: Results) -> list[str]:
+    return N.order_models([m for m in results.models() if m != N.GATE])
+
+
+def table1_markdown(results: Results, statistics: Mapping[str, Any] | None = None,
+                    metrics: Sequence[str] = N.HIT_METRICS) -> str:
+    """The paper's Table 1 as Markdown: Group | Model | Hit@1 | Hit@3 | Hit@5."""
+    stats = statistics if statistics is not None else results.statistics
+    models = [m for m in _behaviour_models(results)
+              if any(k in results.metrics(m) for k in metrics)]
+    best = {k: best_models(results, models, k) for k in metrics}
+    rows, last_group = [], None
+    for m in models:
+        group = "Ours" if N.is_proposed(m) else "Baselines"
+        label = group if group != last_group else ""
+        last_group = group
+        rows.append([label, N.display_name(m)] + [
+            _cell(results, m, k, m in best[k], _stars(stats, m, k)) for k in metrics])
+    header = ["", "Model"] + [k.replace("hit@", "Hit@") for k in metrics]
+    return _md_table(header, rows)
+
+
+def metric_table_markdown(results: Results, models: Sequence[str], metrics: Sequence[str],
+                          headers: Sequence[str] | None = None) -> str:
+    """A mean (SD) table with the best value per column in bold."""
+    best = {k: best_models(results, models, k) for k in metrics}
+    rows = [[N.display_name(m)] + [_cell(results, m, k, m in best[k], "") for k in metrics]
+            for m in models]
+    return _md_table(["Model", *(headers or metrics)], rows)
+
+
+def _tex(s: str) -> str:
+    rep = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+           "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\^{}"}
+    out = "".join(rep.get(c, c) for c in s)
+    return out.replace("\u2192", r"$\rightarrow$")
+
+
+def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
+                 metrics: Sequence[str] = N.HIT_METRICS, caption: str | None = None) -> str:
+    """Table 1 as a booktabs table (mean row, SD row in parentheses, stars as superscripts)."""
+    stats = statistics if statistics is not None else results.statistics
+    models = [m for m in _behaviour_models(results)
+              if any(k in results.metrics(m) for k in metrics)]
+    best = {k: best_models(results, models, k) for k in metrics}
+    summ = results.summary()
+    cap = caption or (
+        "Offline evaluation: mean Hit@k (standard deviation in parentheses) over the folds; "
+        "bold marks the best result per column. $^{*}p<.05$, $^{**}p<.01$, $^{***}p<.001$ "
+        "(Welch's $t$-test, or Mann--Whitney $U$ where normality/variance assumptions were "
+        "violated; Benjamini--Hochberg corrected): the model significantly outperforms all "
+        "baselines, reflecting the least significant comparison.")
+    lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{cap}}}",
+             r"\label{tab:offline_results}", r"\begin{tabular}{l" + "c" * len(metrics) + "}",
+             r"\toprule",
+             "Model & " + " & ".join(k.replace("hit@", "Hit@") for k in metrics) + r" \\",
+             r"\midrule"]
+    last_group = None
+    for m in models:
+        group = "Ours" if N.is_proposed(m) else "Baselines"
+        if group != last_group:
+            if last_group is not None:
+                lines.append(r"\midrule")
+            lines.append(rf"\multicolumn{{{len(metrics) + 1}}}{{l}}{{\textit{{{group}}}}} \\")
+            last_group = group
+        means, sds = [], []
+        for k in metrics:
+            s = summ.get(m, {}).get(k)
+            if s is None or not np.isfinite(s["mean"]):
+                means.append("n/a")
+                sds.append("")
+                continue
+            v = _fmt(s["mean"])
+            v = rf"\textbf{{{v}}}" if m in best[k] else v
+            st = _stars(stats, m, k)
+            means.append(v + (rf"$^{{{st}}}$" if st else ""))
+            sds.append(f"({_fmt(s['sd'])})")
+        lines.append(_tex(N.display_name(m)) + " & " + " & ".join(means) + r" \\")
+        lines.append(" & " + " & ".join(sds) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+# -- statistics sections --------------------------------------------------------------------
+
+
+def _pairwise_rows(tests: Sequence[Mapping[str, Any]]) -> list[list[str]]:
+    rows = []
+    for t in tests:
+        test = {"welch": "Welch t", "mann-whitney": "Mann-Whitney U"}.get(t.get("test") or "",
+                                                                         "not applicable")
+        rows.append([N.display_name(t["a"]), N.display_name(t["b"]), t["metric"], test,
+                     _num(t.get("statistic")), _p(t.get("p_value")), _p(t.get("p_adjusted")),
+                     t.get("alternative", ""), t.get("reason", "")])
+    return rows
+
+
+_PAIR_HEADER = ["A", "B", "Metric", "Test", "Statistic", "p", "p adj. (BH)", "Alternative",
+                "Why"]
+
+
+def statistics_markdown(stats: Mapping[str, Any]) -> str:
+    """The statistics sections of ``report.md`` from ``StatisticsReport.to_dict()``."""
+    if not stats:
+        return "No statistics were computed (need proposed models and baselines).\n"
+    out = [f"Rule: {stats.get('rule', '')}", ""]
+    for note in stats.get("notes", []):
+        out.append(f"- {note}")
+    tests = stats.get("baselines", {}).get("tests", [])
+    out += ["", "### Proposed models vs baselines", ""]
+    out.append(_md_table(_PAIR_HEADER, _pairwise_rows(tests)) if tests else "No comparisons.")
+    out += ["", "### Factorial analysis (inference x structure)", ""]
+    for metric, fr in stats.get("factorial", {}).items():
+        out.append(f"**{metric}**: ")
+        if not fr.get("applicable"):
+            out[-1] += f"not applicable ({fr.get('reason', '')})."
+            out.append("")
+            continue
+        method = "2x3 ANOVA" if fr["method"] == "anova" else "Scheirer-Ray-Hare"
+        out[-1] += (f"{method} chosen ({fr.get('reason', '')}; Shapiro-Wilk on residuals "
+                    f"p = {_p(fr.get('shapiro_residuals_p'))}, Levene across cells "
+                    f"p = {_p(fr.get('levene_p'))}; N = {fr.get('n')}).")
+        out.append("")
+        rows = []
+        srh = {e["name"]: e for e in fr.get("srh", [])}
+        for e in fr.get("anova", []):
+            h = srh.get(e["name"], {})
+            rows.append([e["name"], _num(e.get("df")), _num(e.get("statistic")),
+                         _p(e.get("p_value")), _num(h.get("statistic")), _p(h.get("p_value"))])
+        out.append(_md_table(["Effect", "df", "F", "p (ANOVA)", "H", "p (SRH)"], rows))
+        out.append("")
+    ph = stats.get("post_hoc", [])
+    out += ["### Post hoc comparisons", ""]
+    out.append(_md_table(_PAIR_HEADER, _pairwise_rows(ph)) if ph else
+               "None: no main effect was significant.")
+    return "\n".join(out) + "\n"
+
+
+# -- plots ------------------------------------------------------------------------------------
+
+
+def _figure(width: float, height: float) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Any, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def _horizontal_box_kwargs(ax: Any, labels: list[str]) -> dict[str, Any]:
+    """Box plot keywords across matplotlib versions (``orientation`` / ``tick_labels`` are
+    3.10 / 3.9 names; older releases use ``vert`` / ``labels``)."""
+    params = inspect.signature(ax.boxplot).parameters
+    kw: dict[str, Any] = ({"orientation": "horizontal"} if "orientation" in params
+                          else {"vert": False})
+    kw["tick_labels" if "tick_labels" in params else "labels"] = labels
+    return kw
+
+
+def plot_hit_boxplots(results: Results, path: Path,
+                      metrics: Sequence[str] = N.HIT_METRICS) -> Path | None:
+    """One box plot panel per Hit@k, one box (per-fold values) per model."""
+    models = [m for m in _behaviour_models(results) if any(k in results.metrics(m)
+                                                           for k in metrics)]
+    if not models:
+        return None
+    fig = _figure(4.0 * len(metrics), 0.35 * len(models) + 3.0)
+    for i, k in enumerate(metrics):
+        ax = fig.add_subplot(1, len(metrics), i + 1)
+        data = []
+        for m in models:
+            v = results.values(m, k)
+            data.append(v[np.isfinite(v)])
+        ax.boxplot(data, **_horizontal_box_kwargs(ax, [N.display_name(m) for m in models]))
+        ax.set_title(k.replace("hit@", "Hit@"))
+        ax.set_xlim(0.0, 1.0)
+        ax.invert_yaxis()
+        if i:
+            ax.set_yticklabels([])
+        ax.grid(axis="x", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_reliability(pred: Predictions, model: str, path: Path, bins: int = ECE_BINS
+                     ) -> Path | None:
+    """Reliability diagram (accuracy vs confidence per bin) of one model's out-of-fold
+    predictions on the labelled decision points."""
+    proba = pred.proba.get(model)
+    if proba is None:
+        return None
+    rows = (pred.behaviour >= 0) & np.isfinite(proba).all(axis=1)
+    if not rows.any():
+        return None
+    curve = reliability_curve(proba[rows], pred.behaviour[rows], bins)
+    n = curve.count.sum()
+    used = curve.count > 0
+    ece = float((curve.count[used] * np.abs(curve.accuracy[used] - curve.confidence[used])
+                 ).sum() / n)
+    fig = _figure(4.5, 4.5)
+    ax = fig.add_subplot(1, 1, 1)
+    width = 1.0 / bins
+    centers = curve.edges[:-1] + width / 2
+    ax.bar(centers[used], curve.accuracy[used], width=width * 0.9, alpha=0.7,
+           label="accuracy", edgecolor="black")
+    ax.plot(curve.confidence[used], curve.accuracy[used], "o", color="C1", label="mean conf.")
+    ax.plot([0, 1], [0, 1], "--", color="grey", label="perfect calibration")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("confidence (top-1 probability)")
+    ax.set_ylabel("accuracy")
+    ax.set_title(f"{N.display_name(model)}\nECE = {ece:.4f} (n = {int(n)})")
+    ax.legend(loc="upper left", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_gate_roc(pred: Predictions, path: Path) -> Path | None:
+    """ROC curve of the speak gate's pooled out-of-fold ``p(speak)``."""
+    from sklearn.metrics import roc_auc_score, roc_curve
+
+    rows = np.isfinite(pred.p_speak)
+    if not rows.any() or np.unique(pred.speak[rows]).size < 2:
+        return None
+    fpr, tpr, _ = roc_curve(pred.speak[rows], pred.p_speak[rows])
+    auc = roc_auc_score(pred.speak[rows], pred.p_speak[rows])
+    fig = _figure(4.5, 4.5)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(fpr, tpr, label=f"speak gate (AUC = {auc:.3f})")
+    ax.plot([0, 1], [0, 1], "--", color="grey", label="chance")
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_title("Speak gate ROC (pooled out-of-fold)")
+    ax.legend(loc="lower right", fontsize=8)
+    return _save(fig, path)
+
+
+# -- the whole report -----------------------------------------------------------------------
+
+
+def _kv_list(d: Mapping[str, Any]) -> list[str]:
+    return [f"- {k}: {v}" for k, v in d.items()]
+
+
+def report_markdown(results: Results, statistics: Mapping[str, Any],
+                    figures: Sequence[Path], directory: Path,
+                    missing_figures: Sequence[str] = ()) -> str:
+    """The full ``report.md`` text."""
+    models = _behaviour_models(results)
+    out = ["# hibridge offline evaluation report", ""]
+    out.append(f"Created {results.created} with hibridge {results.version}.")
+    if results.dataset:
+        out += ["", "## Dataset", "", *_kv_list(results.dataset)]
+    if results.settings:
+        out += ["", "## Settings", "", *_kv_list(results.settings)]
+    out += ["", "## Behaviour prediction (Table 1 layout)", "",
+            "Mean over folds with the SD in parentheses; bold = best per column; "
+            "<sup>\\*</sup> p < .05, <sup>\\*\\*</sup> p < .01, <sup>\\*\\*\\*</sup> p < .001: "
+            "significantly better than all baselines (least significant comparison, "
+            "BH-corrected).", "", table1_markdown(results, statistics)]
+    if N.GATE in results.models():
+        out += ["", "## Speak gate", "",
+                metric_table_markdown(results, [N.GATE], [m for m in N.GATE_METRICS
+                                                          if m in results.metrics(N.GATE)],
+                                      ["Balanced accuracy", "F1", "ROC-AUC"])]
+    e2e = [m for m in models if N.END_TO_END in results.metrics(m)]
+    if e2e:
+        out += ["", "## End to end (not in the paper)", "",
+                "Share of decision points where the system is right: silent when it should "
+                "be, or speaking with the right top-1 behaviour (points with an unknown robot "
+                "behaviour count on the speak decision only).", "",
+                metric_table_markdown(results, e2e, [N.END_TO_END], ["End to end"])]
+    cal = [m for m in models if any(k in results.metrics(m) for k in N.CALIBRATION_METRICS)]
+    if cal:
+        out += ["", "## Calibration", "", "Top-label ECE (15 bins), multi-class Brier score and "
+                "NLL; lower is better.", "",
+                metric_table_markdown(results, cal, list(N.CALIBRATION_METRICS),
+                                      ["ECE", "Brier", "NLL"])]
+    heads = []
+    summ = results.summary()
+    for m in models:
+        for k in results.metrics(m):
+            if k.startswith(N.HEAD_PREFIX):
+                s = summ[m][k]
+                heads.append([N.display_name(m), k[len(N.HEAD_PREFIX):],
+                              f"{_fmt(s['mean'])} ({_fmt(s['sd'])})"])
+    if heads:
+        out += ["", "## Accuracy of each hierarchical head", "",
+                "On the decision points whose true path passes through the head.", "",
+                _md_table(["Model", "Head", "Accuracy"], heads)]
+    out += ["", "## Statistics (paper Sec. 5.4)", "", statistics_markdown(statistics)]
+    out += ["## Settings that differ from the paper", ""]
+    out += [f"- {d}" for d in results.deviations_from_paper] or ["- none"]
+    if results.timings:
+        out += ["", "## Timings", "", *_kv_list(results.timings)]
+    out += ["", "## Figures", ""]
+    out += [f"- [{p.name}]({p.relative_to(directory).as_posix()})" for p in figures]
+    out += [f"- {m}" for m in missing_figures]
+    return "\n".join(out) + "\n"
+
+
+def render_report(results_dir: str | Path, *, progress: ProgressCallback | None = None
+                  ) -> list[Path]:
+    """Write ``report.md``, ``table.tex`` and every figure of a results directory; return
+    the written paths. Statistics come from ``results.json``; when it has none (a results
+    file assembled by hand) they are computed from the per-fold numbers."""
+    d = Path(results_dir)
+    results = load_results(d)
+    pred = load_predictions(d)
+    stats = results.statistics
+    if not stats and any(N.is_proposed(m) for m in results.models()):
+        stats = run_statistics(results.scores()).to_dict()
+    plots = d / PLOTS_DIR
+    models = _behaviour_models(results)
+    steps = 3 + (len(models) if pred is not None else 0)
+    done = 0
+
+    def tick() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress("report", done, steps)
+
+    figures: list[Path] = []
+    missing: list[str] = []
+    box = plot_hit_boxplots(results, plots / "hit_at_k_boxplot.png")
+    if box is not None:
+        figures.append(box)
+    tick()
+    if pred is None:
+        missing.append("reliability diagrams and the gate ROC need predictions.npz "
+                       "(not in this results directory)")
+    else:
+        for m in models:
+            p = plot_reliability(pred, m, plots / f"reliability_{m}.png")
+            if p is not None:
+                figures.append(p)
+            tick()
+        roc = plot_gate_roc(pred, plots / "gate_roc.png")
+        if roc is not None:
+            figures.append(roc)
+        else:
+            missing.append("gate ROC: no gate predictions with both classes")
+    tick()
+    tex = d / "table.tex"
+    atomic_write_text(tex, table1_latex(results, stats))
+    md = d / "report.md"
+    atomic_write_text(md, report_markdown(results, stats, figures, d, missing))
+    tick()
+    return [md, tex, *figures]

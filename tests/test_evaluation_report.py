@@ -1,0 +1,178 @@
+"""report.md / table.tex / plots from a fabricated results directory, and `hibridge report`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hibridge.evaluation.names import PROPOSED
+from hibridge.evaluation.report import render_report, table1_markdown
+from hibridge.evaluation.results import Predictions, Results, load_results, save_results
+from hibridge.evaluation.statistics import run_statistics
+
+STEP = np.arange(10) / 100  # 0.00 .. 0.09
+
+
+def _fabricated() -> Results:
+    """Per-fold numbers chosen so the Table-1 marks can be worked out by hand:
+
+    * hit@1: flat-bayesian = 0.60..0.69 lies above every value of both baselines (majority
+      0.20, gillet 0.40..0.49), so every test against them is decisive (p < .001 after BH):
+      ``***`` and the best mean (0.6450, SD 0.0303) -> bold. flat-deterministic has exactly
+      gillet's values (one-sided p ~ .5): no star.
+    * hit@3: addressee-first-bayesian 0.90..0.99 is best -> bold.
+    * hit@5: flat-bayesian and dialogue-act-first-bayesian share the best values -> both bold.
+    """
+    rng = np.random.default_rng(0)
+    r = Results(settings={"folds": 10, "split": "conversation"},
+                dataset={"name": "fabricated", "conversations": 40})
+    hit = {
+        "majority": (np.full(10, 0.20), np.full(10, 0.40), np.full(10, 0.60)),
+        "gillet": (0.40 + STEP, 0.50 + STEP, 0.60 + STEP),
+    }
+    for m in PROPOSED:
+        hit[m] = (0.50 + rng.uniform(0, 0.08, 10), 0.70 + rng.uniform(0, 0.1, 10),
+                  0.80 + rng.uniform(0, 0.05, 10))
+    hit["flat-bayesian"] = (0.60 + STEP, hit["flat-bayesian"][1], 0.90 + STEP)
+    hit["flat-deterministic"] = (0.40 + STEP, *hit["flat-deterministic"][1:])
+    hit["addressee-first-bayesian"] = (hit["addressee-first-bayesian"][0], 0.90 + STEP,
+                                       hit["addressee-first-bayesian"][2])
+    hit["dialogue-act-first-bayesian"] = (*hit["dialogue-act-first-bayesian"][:2], 0.90 + STEP)
+    for m, (h1, h3, h5) in hit.items():
+        for f in range(10):
+            r.add(m, f, {"hit@1": h1[f], "hit@3": h3[f], "hit@5": h5[f],
+                         "ece": 0.1 + 0.01 * f, "brier": 0.5, "nll": 1.2,
+                         "end_to_end": 0.7})
+    for f in range(10):
+        r.add("addressee-first-bayesian", f, {"head_acc:SPEAK": 0.8, "head_acc:ALL": 0.6})
+        r.add("gate", f, {"balanced_accuracy": 0.8, "f1": 0.7, "roc_auc": 0.85 + 0.01 * f})
+    r.deviations_from_paper = ["folds are grouped by conversation (paper: by turn)"]
+    r.timings = {"total_seconds": 42.0}
+    return r
+
+
+def _predictions(n: int = 400) -> Predictions:
+    rng = np.random.default_rng(1)
+    fold = rng.integers(0, 10, n)
+    speak = rng.integers(0, 2, n)
+    behaviour = np.where(speak == 1, rng.integers(0, 10, n), -1)
+    pred = Predictions.empty(fold, speak, behaviour, [f"c{i % 40}" for i in range(n)], 10)
+    for m in ("gillet", "flat-bayesian"):
+        pred.set_proba(m, np.arange(n), rng.dirichlet(np.ones(10), n))
+    pred.p_speak[:] = np.clip(0.3 * speak + 0.7 * rng.random(n), 0, 1)
+    pred.threshold[:] = 0.5
+    return pred
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """One rendered results directory shared by the tests (plots are slow to draw)."""
+    d = tmp_path_factory.mktemp("results")
+    save_results(_fabricated(), d, _predictions())
+    calls: list[tuple[str, int, int]] = []
+    written = render_report(d, progress=lambda t, done, n: calls.append((t, done, n)))
+    return d, written, calls
+
+
+@pytest.fixture(scope="module")
+def results_dir(rendered):
+    return rendered[0]
+
+
+def _row(md: str, name: str) -> str:
+    return next(line for line in md.splitlines() if f"| {name} |" in line)
+
+
+def test_render_writes_every_file(rendered):
+    results_dir, written, calls = rendered
+    names = {p.relative_to(results_dir).as_posix() for p in written}
+    assert names == {"report.md", "table.tex", "plots/hit_at_k_boxplot.png",
+                     "plots/reliability_gillet.png", "plots/reliability_flat-bayesian.png",
+                     "plots/gate_roc.png"}
+    for p in written:
+        assert p.stat().st_size > 0
+        if p.suffix == ".png":
+            assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert calls[-1][1] == calls[-1][2]  # progress reaches its total
+
+
+def test_table1_stars_and_bold_hand_computed(results_dir):
+    md = (results_dir / "report.md").read_text()
+    flat_b = _row(md, "Flat Bayesian NN")
+    assert flat_b.startswith("|  | Flat Bayesian NN | **0.6450**<sup>***</sup> (0.0303) |")
+    assert flat_b.endswith("| **0.9450**<sup>***</sup> (0.0303) |")
+    flat_d = _row(md, "Flat NN")
+    assert flat_d.startswith("| Ours | Flat NN |")  # first proposed row opens the group
+    assert "| 0.4450 (0.0303) |" in flat_d and "<sup>" not in flat_d.split("|")[3]
+    addr_b = _row(md, "Hierarchical Bayesian NN (ADDR\u2192DACT)")
+    assert addr_b.split("|")[4].strip().startswith("**0.9450**")
+    dact_b = _row(md, "Hierarchical Bayesian NN (DACT\u2192ADDR)")
+    assert dact_b.split("|")[5].strip().startswith("**0.9450**")
+    # calibration: ECE is equal for everyone -> no bold; lower-is-better handled elsewhere
+    assert "| Majority class | 0.1450 (0.0303) | 0.5000 (0.0000) | 1.2000 (0.0000) |" in md
+    assert _row(md, "Majority class").startswith("| Baselines | Majority class | 0.2000 (0.0000)")
+    # exactly one bold cell in the Hit@1 column, two in the Hit@5 column
+    rows = [line for line in md.split("## Behaviour prediction")[1].split("##")[0].splitlines()
+            if line.startswith("| ") and "Model" not in line]
+    assert sum(r.split("|")[3].strip().startswith("**") for r in rows) == 1
+    assert sum(r.split("|")[5].strip().startswith("**") for r in rows) == 2
+    # the stars shown are the ones the statistics module computes
+    stats = run_statistics(load_results(results_dir).scores()).to_dict()
+    assert stats["baselines"]["stars"]["flat-bayesian"]["hit@1"]["stars"] == "***"
+    assert stats["baselines"]["stars"]["flat-deterministic"]["hit@1"]["stars"] == ""
+    for section in ("## Speak gate", "## Calibration", "## End to end",
+                    "## Accuracy of each hierarchical head", "### Proposed models vs baselines",
+                    "### Factorial analysis", "### Post hoc comparisons",
+                    "## Settings that differ from the paper",
+                    "- folds are grouped by conversation (paper: by turn)"):
+        assert section in md
+    assert "| Speak gate | 0.8000 (0.0000) | 0.7000 (0.0000) | 0.8950 (0.0303) |" in md
+
+
+def test_latex_table(results_dir):
+    tex = (results_dir / "table.tex").read_text()
+    assert r"\toprule" in tex and r"\bottomrule" in tex and r"\midrule" in tex
+    assert r"Flat Bayesian NN & \textbf{0.6450}$^{***}$ &" in tex
+    assert r"Hierarchical Bayesian NN (ADDR$\rightarrow$DACT)" in tex
+    assert r" & (0.0303) &" in tex
+    assert r"\multicolumn{4}{l}{\textit{Baselines}}" in tex
+
+
+def test_stored_statistics_take_precedence():
+    r = _fabricated()
+    r.statistics = {"baselines": {"stars": {"flat-deterministic": {"hit@1": {"stars": "**"}}}}}
+    md = table1_markdown(r)
+    assert "0.4450<sup>**</sup> (0.0303)" in _row(md, "Flat NN")
+    assert "<sup>" not in _row(md, "Flat Bayesian NN")
+
+
+def test_report_without_predictions(tmp_path):
+    save_results(_fabricated(), tmp_path)
+    written = render_report(tmp_path)
+    assert {p.name for p in written} == {"report.md", "table.tex", "hit_at_k_boxplot.png"}
+    assert "need predictions.npz" in (tmp_path / "report.md").read_text()
+
+
+def test_cli_report(results_dir, capsys):
+    from hibridge.cli import main
+
+    assert main(["report", str(results_dir), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "Flat Bayesian NN" in out and f"report: {results_dir / 'report.md'}" in out
+    assert main(["report", str(results_dir / "missing")]) == 1
+    assert "no such results directory" in capsys.readouterr().err
+
+
+def test_best_models_lower_is_better_and_ties():
+    from hibridge.evaluation.report import best_models
+
+    r = Results(settings={"folds": 2})
+    for f in range(2):
+        r.add("gillet", f, {"ece": 0.2, "hit@1": 0.5})
+        r.add("flat-bayesian", f, {"ece": 0.1, "hit@1": 0.500001})  # same at 4 decimals
+        r.add("flat-deterministic", f, {"ece": 0.3, "hit@1": 0.4})
+    assert best_models(r, ["gillet", "flat-bayesian", "flat-deterministic"], "ece") == {
+        "flat-bayesian"}
+    assert best_models(r, ["gillet", "flat-bayesian", "flat-deterministic"], "hit@1") == {
+        "gillet", "flat-bayesian"}
+    assert best_models(r, ["gillet"], "hit@1") == set()
