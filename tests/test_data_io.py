@@ -326,3 +326,14 @@ def test_any_valid_dataset_round_trips(tmp_path: Path, convs: tuple[Conversation
         p = tmp_path / f"prop{suffix}"
         write_dataset(ds, p)
         assert read_dataset(p).conversations == ds.conversations
+
+
+def test_carriage_returns_inside_text_and_bare_cr_files(tmp_path: Path) -> None:
+    for text in ("\r", "a\rb", "a\r\nb", "x\u2028y"):
+        conv = Conversation("c", [Turn(1, "robot", None, "Statement", 0.0, 0.0, text)])
+        write_dataset(Dataset([conv]), tmp_path / "cr.csv")
+        assert read_dataset(tmp_path / "cr.csv").conversations[0].turns[0].text == text
+    p = tmp_path / "mac.csv"
+    p.write_bytes((H + "\r" + ROBOT_ROW + "\r").encode())
+    assert problems(p) == [f"{p}:1: line endings are bare CR (old Mac style); save the file "
+                           f"with LF or CRLF line endings"]

@@ -263,7 +263,14 @@ def _fast_csv(names: list[str]):
 
 
 def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
-    reader = csv.reader(io.StringIO(text, newline=""))
+    if "\r" in text and "\n" not in text:
+        problems.append(Problem(
+            file, 1, "line endings are bare CR (old Mac style); save the file with LF or CRLF "
+            "line endings"))
+        return []
+    # newline="\n": physical lines end at LF only, so a CR inside a quoted field survives and
+    # line numbers agree with the encoding check and with editors.
+    reader = csv.reader(io.StringIO(text, newline="\n"))
     try:
         header = next(reader)
     except StopIteration:
@@ -492,10 +499,14 @@ def write_dataset(dataset: Dataset, path: str | os.PathLike[str]) -> None:
     buf = io.StringIO(newline="")
     if fmt == "csv":
         w = csv.writer(buf, lineterminator="\n")
+        # QUOTE_MINIMAL only quotes characters of the line terminator ("\n"): a row with a bare
+        # CR is written fully quoted, or the reader would take the CR for a line break.
+        w_cr = csv.writer(buf, lineterminator="\n", quoting=csv.QUOTE_ALL)
         w.writerow(COLUMNS)
         for conv, t in _records(dataset):
-            w.writerow((conv.conversation_id, t.turn, t.speaker, t.addressee or "",
-                        t.dialogue_act, _num(t.start), _num(t.end), t.text))
+            row = (conv.conversation_id, t.turn, t.speaker, t.addressee or "",
+                   t.dialogue_act, _num(t.start), _num(t.end), t.text)
+            (w_cr if "\r" in t.text or "\r" in conv.conversation_id else w).writerow(row)
     else:
         for conv, t in _records(dataset):
             rec = {"conversation_id": conv.conversation_id, "turn": t.turn,
