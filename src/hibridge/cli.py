@@ -69,10 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as e:  # click usage errors
-        try:
-            from click import ClickException
-        except ImportError:  # typer >= 0.20 vendors click
+        try:  # typer >= 0.20 vendors click (a separately installed click is not the same class)
             from typer._click.exceptions import ClickException
+        except ImportError:
+            from click import ClickException
         if isinstance(e, ClickException):
             e.show()
             return e.exit_code
