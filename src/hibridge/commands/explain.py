@@ -1,8 +1,188 @@
-"""CLI commands (filled in by its area)."""
+"""Explanation commands: ``surrogates`` (fit and store the surrogate trees of a bundle) and
+``explain`` (decision, paths, narration and contrast for one decision point)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
 
 import typer
+from rich.markup import escape
+from rich.table import Table
+
+from hibridge.commands._console import console, err_console, progress_bars
+from hibridge.data.schema import DEFAULT_ROBOT
+
+_ROBOT_HELP = "Name of the robot in the data's speaker/addressee columns."
+
+
+def _pct(v: float) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.1%}"
+
+
+def _read(data: Path, robot: str) -> Any:
+    from hibridge.data.io import read_dataset
+    return read_dataset(data, robot=robot)
+
+
+def _load_bundle(bundle: Path) -> Any:
+    from hibridge.models.bundle import load_bundle
+    return load_bundle(bundle)
+
+
+def surrogates_cmd(
+    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
+    data: Path = typer.Argument(..., help="Conversation table (.csv/.jsonl) to fit the trees "
+                                "on: the bundle's training data."),
+    max_depth: int = typer.Option(5, "--max-depth", min=1, max=30,
+                                  help="Depth of the stored trees (readability vs fidelity)."),
+    out: Path | None = typer.Option(None, "--out", help="Bundle directory to write "
+                                    "surrogates/ into (default: BUNDLE)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the 75/25 split and the trees."),
+    holdout: float = typer.Option(0.25, "--holdout", min=0.05, max=0.5,
+                                  help="Fraction of decision points held out for fidelity."),
+    all_points: bool = typer.Option(False, "--all-points", help="Fit the behaviour trees on "
+                                    "every decision point, not only where the robot speaks."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw each tree as a PNG."),
+    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help=_ROBOT_HELP),
+    as_json: bool = typer.Option(False, "--json", help="Print the fidelity report as JSON."),
+) -> None:
+    """Fit decision-tree surrogates to a bundle's own predictions and store them in it.
+
+    One tree per head of the behaviour model (named by its decision node: SPEAK, ALL,
+    INDIVIDUAL/RESPONSIVE, ...; a flat model has one) plus GATE for the speak gate. Trees are
+    fitted on 75 % of the decision points; FIDELITY is their agreement with the network on the
+    other 25 %. A depth-vs-fidelity table (depths 1-8) shows what deeper trees would buy.
+    Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
+    pickle; PNG drawings).
+    """
+    from hibridge.explain.surrogates import depth_table, fit_bundle_surrogates
+
+    b = _load_bundle(bundle)
+    ds = _read(data, robot)
+    with progress_bars(not as_json) as cb:
+        ss = fit_bundle_surrogates(b, ds, max_depth=max_depth, seed=seed, holdout=holdout,
+                                   behaviour_rows="all" if all_points else "speak", progress=cb)
+        target = ss.save(out or bundle, plots=plots, progress=cb)
+    if as_json:
+        doc = ss.manifest(tensor_sha="")
+        doc.pop("tensors_sha256", None)
+        doc["directory"] = str(target)
+        console.print_json(json.dumps(doc))
+        return
+    t = Table(title=f"surrogate fidelity (held-out {holdout:.0%} of the decision points)")
+    for col in ("tree", "classes", "depth", "leaves", "held-out fidelity", "on its path",
+                "train fidelity", "train / held-out rows"):
+        t.add_column(col, justify="left" if col in ("tree", "classes") else "right")
+    for name, r in ss.reports.items():
+        t.add_row(escape(name), escape(", ".join(r.classes)), str(r.depth), str(r.n_leaves),
+                  _pct(r.fidelity), _pct(r.routed_fidelity), _pct(r.train_fidelity),
+                  f"{r.n_train} / {r.n_holdout}")
+    console.print(t)
+    if len(ss.heads) > 1:
+        console.print(f"joint fidelity (following the head trees from the root reaches the "
+                      f"network's behaviour): {_pct(ss.joint_fidelity)}", highlight=False)
+    dt = Table(title="depth vs held-out fidelity")
+    dt.add_column("depth", justify="right")
+    for name in ss.reports:
+        dt.add_column(escape(name), justify="right")
+    for d, row in depth_table(ss):
+        mark = " *" if d == max_depth else ""
+        dt.add_row(f"{d}{mark}", *(_pct(row[n]) for n in ss.reports))
+    console.print(dt)
+    console.print(f"* = --max-depth {max_depth} (stored). wrote {target}", highlight=False,
+                  soft_wrap=True)
+
+
+def explain_cmd(
+    bundle: Path = typer.Argument(..., help="Bundle directory with surrogates "
+                                  "(hibridge surrogates)."),
+    data: Path = typer.Argument(..., help="Conversation table (.csv/.jsonl)."),
+    conversation: str = typer.Option(..., "--conversation", help="conversation_id to explain."),
+    after_turn: int = typer.Option(..., "--after-turn", help="Explain the decision after the "
+                                   "first T turns (0 = before anyone spoke)."),
+    narrator: str = typer.Option("template", "--narrator", help="template (offline) or llm "
+                                 "(HIBRIDGE_LLM_* endpoint; falls back to template)."),
+    contrastive: bool = typer.Option(False, "--contrastive",
+                                     help="Also explain why not the runner-up behaviour."),
+    names: str | None = typer.Option(None, "--names", help="How to call the people, in order "
+                                     "of first appearance, e.g. left,right."),
+    units: bool = typer.Option(True, "--units/--no-units", help="Show seconds beside z-scores "
+                               "in the paths."),
+    gate_path: bool = typer.Option(False, "--gate-path", help="Also show the speak gate's "
+                                   "surrogate path."),
+    top_k: int = typer.Option(3, "--top-k", min=2, max=10, help="Behaviours listed."),
+    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help=_ROBOT_HELP),
+    as_json: bool = typer.Option(False, "--json", help="Print everything as one JSON object."),
+) -> None:
+    """Explain one decision: speak probability, top behaviours with probabilities,
+    uncertainty (entropy, mutual information), the surrogate decision paths along the predicted
+    hierarchy path (paper Appendix C format) and a two-part plain-language explanation."""
+    from hibridge.errors import ConfigError
+    from hibridge.explain import TemplateNarrator, contrast, explain_point, load_surrogates
+    from hibridge.explain.surrogates import check_fresh
+
+    if narrator not in ("template", "llm"):
+        raise ConfigError(f"unknown --narrator {narrator!r}; choose template or llm")
+    b = _load_bundle(bundle)
+    ds = _read(data, robot)
+    ss = load_surrogates(bundle, b.model.hierarchy)
+    if not check_fresh(ss, bundle):
+        err_console.print("[yellow]warning:[/] the bundle changed after its surrogates were "
+                          "fitted; run hibridge surrogates again", highlight=False)
+    name_list = None if names is None else names.split(",")
+    e = explain_point(b, ds, conversation, after_turn, surrogates=ss, names=name_list, k=top_k)
+    if narrator == "llm":
+        from hibridge.explain.llm_narrator import LLMNarrator
+        narr = LLMNarrator.from_env()
+    else:
+        narr = TemplateNarrator()
+    n = narr.narrate(e)
+    c = contrast(e, ss, raw=b.standardizer.inverse_numeric) if contrastive else None
+    if as_json:
+        doc = e.to_dict()
+        doc["extras"].pop("x", None)
+        doc["narration"] = n.to_dict()
+        if c is not None:
+            doc["contrast"] = {**c.to_dict(), "text": c.narrate(e.participant_names)}
+        console.print_json(json.dumps(doc))
+        return
+    d = e.decision
+    if n.fallback_reason:
+        err_console.print(f"[yellow]note:[/] {escape(n.fallback_reason)}; using the template "
+                          "narrator", highlight=False)
+    say = "speak" if d.speak else "stay silent"
+    console.print(f"[bold]conversation {escape(conversation)}, after turn {after_turn}[/]  "
+                  f"recent speakers: {escape(', '.join(e.speaker_list) or '-')}",
+                  highlight=False)
+    console.print(f"p(speak) = {d.p_speak:.3f} (threshold {d.threshold:.2f}) -> {say}",
+                  highlight=False)
+    t = Table(title="behaviour (if the robot speaks)")
+    t.add_column("rank", justify="right")
+    t.add_column("behaviour")
+    t.add_column("probability", justify="right")
+    for i, (cls, p) in enumerate(d.top, start=1):
+        t.add_row(str(i), escape(cls), f"{p:.3f}")
+    console.print(t)
+    console.print(f"uncertainty: entropy {d.entropy:.3f} nats, mutual information "
+                  f"{d.mutual_information:.3f} nats", highlight=False)
+    console.print()
+    if gate_path and e.gate_path is not None:
+        console.print(escape(e.gate_path.render_text(units=units)), highlight=False,
+                      soft_wrap=True)
+        console.print()
+    console.print(escape(e.render_text(units=units)), highlight=False, soft_wrap=True)
+    console.print()
+    console.print(escape(n.text), highlight=False, soft_wrap=True)
+    if c is not None:
+        console.print()
+        console.print(escape(c.render_text(units=units)), highlight=False, soft_wrap=True)
+        console.print(escape(c.narrate(e.participant_names)), highlight=False, soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to ``app``."""
-    return None
+    """Add ``surrogates`` and ``explain`` to ``app``."""
+    app.command("surrogates")(surrogates_cmd)
+    app.command("explain")(explain_cmd)

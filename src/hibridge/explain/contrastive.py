@@ -24,6 +24,7 @@ from hibridge.explain.paths import (
     PathStep,
     RawConverter,
     TreeModel,
+    _secs,
     display_label,
 )
 from hibridge.explain.surrogates import SurrogateSet
@@ -43,8 +44,8 @@ class ContrastSplit:
         s = self.step
         v, t = f"{s.value:.3f}", f"{s.threshold:.3f}"
         if units and s.numeric:
-            v += f" (= {s.raw_value:.1f} s)"
-            t += f" (= {s.raw_threshold:.1f} s)"
+            v += f" (= {_secs(s.raw_value)})"
+            t += f" (= {_secs(s.raw_threshold)})"
         op = "<=" if self.needed == "left" else ">"
         return (f"Node {s.node}: {s.feature} = {v}, would need {op} {t} "
                 f"-> go {self.needed}")

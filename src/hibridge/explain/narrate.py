@@ -31,6 +31,7 @@ from hibridge.explain.paths import (
     Explanation,
     Narration,
     PathStep,
+    _secs,
 )
 from hibridge.features import SPEAKER_VALUES, WINDOW
 from hibridge.taxonomy import ALL, INDIVIDUAL, INITIATIVE, LEAVES, LEVEL1, RESPONSIVE
@@ -51,7 +52,7 @@ _ACT_NOUN = {
     "Follow Up": "a follow-up question",
     "Positive Answer": "a positive answer",
     "Negative Answer": "a negative answer",
-    "Other Answer": "an answer",
+    "Other Answer": "an answer other than yes or no",
 }
 
 #: What the robot does, for each dialogue-act decision (leaves and first-level classes).
@@ -115,7 +116,7 @@ def amount(z: float, more: str = "more", less: str = "less", same: str = "as muc
 
 
 def _seconds(s: float) -> str:
-    return f"{s:.1f} s"
+    return _secs(s)
 
 
 # --------------------------------------------------------------------------------------

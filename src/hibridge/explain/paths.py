@@ -30,7 +30,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from hibridge.errors import BundleError
-from hibridge.features import FEATURE_NAMES, NUMERIC_FEATURES
+from hibridge.features import FEATURE_INDEX, FEATURE_NAMES, NUMERIC_FEATURES
 from hibridge.taxonomy import LEAVES
 
 #: Separator line under "Predicted class: ..." (the paper prints 40 dashes).
@@ -38,7 +38,15 @@ DASHES = "-" * 40
 #: Name of the surrogate of the speak gate (the behaviour root keeps the paper's name ``SPEAK``).
 GATE = "GATE"
 _NUMERIC = frozenset(NUMERIC_FEATURES)
+#: numeric window column -> column of its position's ``present`` flag
+_PRESENT_COL = {n: FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"]
+                for n in NUMERIC_FEATURES if n.startswith("seq_chunk_")}
 _LEAF_UPPER = {leaf: leaf.upper().replace("-", " ") for leaf in LEAVES}
+
+
+def _secs(v: float) -> str:
+    """Seconds with one decimal, never ``-0.0``."""
+    return f"{v + 0.0:.1f} s" if round(v, 1) != 0 else "0.0 s"
 
 
 def display_label(label: str) -> str:
@@ -250,8 +258,8 @@ class PathStep:
         """``Node 3: seq_chunk_duration_4 = 0.276 <= 0.302 -> go left`` (paper format)."""
         v, t = f"{self.value:.3f}", f"{self.threshold:.3f}"
         if units and self.numeric:
-            v += f" (= {self.raw_value:.1f} s)"
-            t += f" (= {self.raw_threshold:.1f} s)"
+            v += f" (= {_secs(self.raw_value)})"
+            t += f" (= {_secs(self.raw_threshold)})"
         return f"Node {self.node}: {self.feature} = {v} {self.op} {t} -> go {self.direction}"
 
     def to_dict(self) -> dict[str, Any]:
@@ -343,6 +351,8 @@ def extract_path(tree: TreeModel, x: np.ndarray, *, head: str | None = None,
         numeric = name in _NUMERIC
         if numeric and raw is not None:
             raw_v, raw_t = float(raw(name, xf)), float(raw(name, thr))
+            if name.startswith("seq_chunk_") and x[_PRESENT_COL[name]] < 0.5:
+                raw_v = 0.0  # a window position with no turn yet: nothing lasted any time
         else:
             raw_v, raw_t = xf, thr
         left, right = int(tree.children_left[node]), int(tree.children_right[node])
