@@ -276,6 +276,22 @@ def test_make_llm_baseline_without_endpoint(monkeypatch):
         make_llm_baseline(DATASET)
 
 
+def test_protocol_constructor_uses_the_environment(monkeypatch):
+    from hibridge.baselines.llm_baseline import make_llm_baseline_for
+
+    with FakeLLMServer(default="INDIVIDUAL | Answer") as server:
+        monkeypatch.setenv("HIBRIDGE_LLM_BASE_URL", server.url)
+        monkeypatch.setenv("HIBRIDGE_LLM_MODEL", "env-model")
+        model = make_llm_baseline_for(DATASET, seed=2, params={"top_k": 1, "context": "mall"})
+        c, t, y = robot_points(("d1",))
+        model.fit(np.zeros((len(y), 158), np.float32), y, keys=(np.array(c), np.array(t)))
+        p = model.predict_proba(np.zeros((1, 158), np.float32), keys=(np.array(["d2"]),
+                                                                     np.array([3])))
+        assert server.requests[0].json["model"] == "env-model"
+    assert model.seed == 2 and model.context_text == CONTEXTS["mall"]
+    assert p[0].argmax() == JOINT_INDEX["Answer|INDIVIDUAL"]
+
+
 def test_save_load_round_trip(tmp_path):
     model = fitted(ScriptedLLM(), context="mall", seed=4)
     model.save(tmp_path / "llm")

@@ -594,3 +594,10 @@ def make_llm_baseline(dataset: Dataset | Sequence[Conversation], *,
         cfg = config if config is not None else LLMConfig.from_env()
         client = None if cfg is None else LLMClient(cfg)
     return LLMBaseline(client, dataset, seed=seed, params=params)
+
+
+def make_llm_baseline_for(dataset: Dataset | Sequence[Conversation], *, seed: int = 0,
+                          params: dict[str, Any] | None = None) -> LLMBaseline:
+    """The evaluation protocol's constructor (one per fold): the environment's endpoint, the
+    fold's seed and the user's ``--params`` for ``llm``. Re-exported by ``hibridge.baselines``."""
+    return make_llm_baseline(dataset, seed=seed, params=params)
