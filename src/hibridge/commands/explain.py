@@ -15,15 +15,19 @@ from rich.table import Table
 from hibridge.commands._console import console, err_console, progress_bars
 from hibridge.data.schema import DEFAULT_ROBOT
 
-_ROBOT_HELP = "Name of the robot in the data's speaker/addressee columns."
+_ROBOT_HELP = ("Name of the robot in the data's speaker/addressee columns (default: the robot "
+               "of the bundle's training data, else 'robot').")
 
 
-def _pct(v: float) -> str:
-    return "-" if v is None or not math.isfinite(v) else f"{v:.1%}"
+def _pct(v: float, digits: int = 1) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}%}"
 
 
-def _read(data: Path, robot: str) -> Any:
+def _read(data: Path, robot: str | None, bundle: Any) -> Any:
     from hibridge.data.io import read_dataset
+    if robot is None:
+        trained = (getattr(bundle, "config", None) or {}).get("training_data") or {}
+        robot = str(trained.get("robot") or DEFAULT_ROBOT)
     return read_dataset(data, robot=robot)
 
 
@@ -46,7 +50,7 @@ def surrogates_cmd(
     all_points: bool = typer.Option(False, "--all-points", help="Fit the behaviour trees on "
                                     "every decision point, not only where the robot speaks."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw each tree as a PNG."),
-    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help=_ROBOT_HELP),
+    robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the fidelity report as JSON."),
 ) -> None:
     """Fit decision-tree surrogates to a bundle's own predictions and store them in it.
@@ -61,7 +65,7 @@ def surrogates_cmd(
     from hibridge.explain.surrogates import depth_table, fit_bundle_surrogates
 
     b = _load_bundle(bundle)
-    ds = _read(data, robot)
+    ds = _read(data, robot, b)
     with progress_bars(not as_json) as cb:
         ss = fit_bundle_surrogates(b, ds, max_depth=max_depth, seed=seed, holdout=holdout,
                                    behaviour_rows="all" if all_points else "speak", progress=cb)
@@ -72,28 +76,26 @@ def surrogates_cmd(
         doc["directory"] = str(target)
         console.print_json(json.dumps(doc))
         return
-    t = Table(title=f"surrogate fidelity (held-out {holdout:.0%} of the decision points)")
-    for col in ("tree", "classes", "depth", "leaves", "held-out fidelity", "on its path",
-                "train fidelity", "train / held-out rows"):
-        t.add_column(col, justify="left" if col in ("tree", "classes") else "right")
+    t = Table(title=f"surrogate fidelity (agreement with the network on the held-out "
+                    f"{holdout:.0%})")
+    for col in ("tree", "depth", "leaves", "held-out", "on path", "train", "fit/held"):
+        t.add_column(col, justify="left" if col == "tree" else "right", no_wrap=True)
     for name, r in ss.reports.items():
-        t.add_row(escape(name), escape(", ".join(r.classes)), str(r.depth), str(r.n_leaves),
-                  _pct(r.fidelity), _pct(r.routed_fidelity), _pct(r.train_fidelity),
-                  f"{r.n_train} / {r.n_holdout}")
+        t.add_row(escape(name), str(r.depth), str(r.n_leaves), _pct(r.fidelity),
+                  _pct(r.routed_fidelity), _pct(r.train_fidelity), f"{r.n_train}/{r.n_holdout}")
     console.print(t)
     if len(ss.heads) > 1:
         console.print(f"joint fidelity (following the head trees from the root reaches the "
                       f"network's behaviour): {_pct(ss.joint_fidelity)}", highlight=False)
-    dt = Table(title="depth vs held-out fidelity")
-    dt.add_column("depth", justify="right")
+    rows = depth_table(ss)
+    dt = Table(title="held-out fidelity by tree depth (* = stored, --max-depth)")
+    dt.add_column("tree", no_wrap=True)
+    for d, _ in rows:
+        dt.add_column(f"{d}{'*' if d == max_depth else ''}", justify="right", no_wrap=True)
     for name in ss.reports:
-        dt.add_column(escape(name), justify="right")
-    for d, row in depth_table(ss):
-        mark = " *" if d == max_depth else ""
-        dt.add_row(f"{d}{mark}", *(_pct(row[n]) for n in ss.reports))
+        dt.add_row(escape(name), *(_pct(row[name], 0) for _, row in rows))
     console.print(dt)
-    console.print(f"* = --max-depth {max_depth} (stored). wrote {target}", highlight=False,
-                  soft_wrap=True)
+    console.print(f"wrote {target} ({len(ss.trees)} trees)", highlight=False, soft_wrap=True)
 
 
 def explain_cmd(
@@ -114,7 +116,7 @@ def explain_cmd(
     gate_path: bool = typer.Option(False, "--gate-path", help="Also show the speak gate's "
                                    "surrogate path."),
     top_k: int = typer.Option(3, "--top-k", min=2, max=10, help="Behaviours listed."),
-    robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help=_ROBOT_HELP),
+    robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print everything as one JSON object."),
 ) -> None:
     """Explain one decision: speak probability, top behaviours with probabilities,
@@ -127,7 +129,7 @@ def explain_cmd(
     if narrator not in ("template", "llm"):
         raise ConfigError(f"unknown --narrator {narrator!r}; choose template or llm")
     b = _load_bundle(bundle)
-    ds = _read(data, robot)
+    ds = _read(data, robot, b)
     ss = load_surrogates(bundle, b.model.hierarchy)
     if not check_fresh(ss, bundle):
         err_console.print("[yellow]warning:[/] the bundle changed after its surrogates were "

@@ -51,6 +51,9 @@ FORMAT = "hibridge-surrogates"
 VERSION = 1
 #: Depths of the depth-vs-fidelity table (plus the chosen ``max_depth``).
 TABLE_DEPTHS: tuple[int, ...] = tuple(range(1, 9))
+#: Smallest leaf (scikit-learn's default; 5 and 10 measured no better held-out fidelity on
+#: simulated mall data, so depth alone controls readability, as in the paper).
+MIN_SAMPLES_LEAF = 1
 #: Class names of the gate surrogate.
 GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
 _FEATURES_SHA = hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest()
@@ -286,7 +289,8 @@ def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
 def _fit_tree(X: np.ndarray, y: np.ndarray, depth: int, seed: int) -> Any:
     from sklearn.tree import DecisionTreeClassifier
 
-    return DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(X, y)
+    return DecisionTreeClassifier(max_depth=depth, random_state=seed,
+                                  min_samples_leaf=MIN_SAMPLES_LEAF).fit(X, y)
 
 
 def _fit_one(name: str, X: np.ndarray, y: np.ndarray, labels: Sequence[str], tr: np.ndarray,
@@ -392,8 +396,13 @@ def fit_surrogates(X: np.ndarray, model: Any, gate: Any | None = None, *,
 
 
 def bundle_fingerprint(bundle_dir: str | os.PathLike[str]) -> str | None:
-    """SHA-256 over the bundle's files outside ``surrogates/`` (detects a retrained bundle)."""
+    """Identity of the bundle the surrogates belong to (detects a retrained bundle): the
+    SHA-256 of its ``bundle.json`` (which checksums every model file), else of all its files
+    outside ``surrogates/``."""
     root = Path(bundle_dir)
+    manifest = root / "bundle.json"
+    if manifest.is_file():
+        return hashlib.sha256(manifest.read_bytes()).hexdigest()
     files = sorted(p for p in root.rglob("*") if p.is_file()
                    and SURROGATE_DIR not in p.relative_to(root).parts[:1]
                    and not p.name.startswith("."))

@@ -1,0 +1,155 @@
+"""End to end on real (small, shallow) networks trained on simulated data: ``hibridge
+surrogates`` and ``hibridge explain`` through ``hibridge.cli.main``."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hibridge.cli import main
+from hibridge.data.io import write_dataset
+from hibridge.data.simulate import simulate
+from hibridge.explain import WHAT_HEADING, WHO_HEADING, load_surrogates
+from hibridge.explain.surrogates import SURROGATE_DIR
+from hibridge.models.bundle import load_bundle, train_bundle
+
+pytestmark = pytest.mark.slow
+
+#: shallow, briefly trained nets: enough to be a real model, fast enough for CI on 2 cores
+PARAMS = {"gate": {"max_epochs": 12, "hidden_units": 16, "aug_copies": 0},
+          "behaviour": {"max_epochs": 12, "hidden_units": 16, "aug_copies": 0}}
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("explain_cli")
+    ds, _ = simulate("mall", 16, seed=3)
+    data = root / "mall.csv"
+    write_dataset(ds, data)
+    out = {"data": data}
+    for structure in ("flat", "addressee-first"):
+        b = train_bundle(ds, structure, "deterministic", PARAMS, seed=0)
+        b.save(root / structure)
+        out[structure] = root / structure
+    return out
+
+
+def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    code = main(argv)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def test_explain_without_surrogates_says_what_to_do(world: dict[str, Path],
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run(["explain", str(world["flat"]), str(world["data"]),
+                        "--conversation", "mall-00000", "--after-turn", "3"], capsys)
+    assert code == 1
+    assert "the bundle has no surrogate trees; run `hibridge surrogates" in " ".join(err.split())
+
+
+@pytest.mark.parametrize("structure", ["flat", "addressee-first"])
+def test_surrogates_command_reports_held_out_fidelity(world: dict[str, Path], structure: str,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    bundle = world[structure]
+    code, out, _ = run(["surrogates", str(bundle), str(world["data"]), "--max-depth", "3",
+                        "--no-plots"], capsys)
+    assert code == 0, out
+    assert "surrogate fidelity" in out and "held-out fidelity by tree depth" in out
+    assert re.search(r"wrote .*surrogates \(\d+ trees\)", out)
+    ss = load_surrogates(bundle, load_bundle(bundle).hierarchy)
+    heads = ["SPEAK"] if structure == "flat" else list(load_bundle(bundle).hierarchy
+                                                       .internal_nodes)
+    assert list(ss.trees) == ["GATE", *heads]
+    gate = ss.reports["GATE"]
+    # held-out rows are a quarter of the decision points, disjoint from the fitted ones
+    assert gate.n_holdout == pytest.approx(0.25 * ss.n_points, abs=1)
+    assert gate.n_train + gate.n_holdout == ss.n_points
+    # measured on this config: gate 0.87-0.90, SPEAK 0.55 (flat, 10 classes) / 0.82-0.89
+    # (addressee-first root), other heads 0.6-0.95; thresholds leave headroom
+    assert gate.fidelity >= 0.8
+    if structure == "flat":
+        assert ss.reports["SPEAK"].fidelity >= 0.4
+    else:
+        assert ss.reports["SPEAK"].fidelity >= 0.7
+        assert np.mean([ss.reports[h].fidelity for h in heads]) >= 0.6
+    for r in ss.reports.values():
+        assert sorted(r.depth_table) == list(range(1, 9))
+        assert r.depth_table[3] == pytest.approx(r.fidelity)
+        assert r.depth <= 3
+
+
+@pytest.mark.parametrize("structure", ["flat", "addressee-first"])
+def test_explain_prints_decision_paths_and_narration(world: dict[str, Path], structure: str,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    bundle = world[structure]
+    if not (bundle / SURROGATE_DIR).exists():
+        assert main(["surrogates", str(bundle), str(world["data"]), "--no-plots"]) == 0
+        capsys.readouterr()
+    code, out, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
+                          "mall-00001", "--after-turn", "4", "--contrastive", "--names",
+                          "left,right"], capsys)
+    assert code == 0, err
+    assert re.search(r"p\(speak\) = \d\.\d{3} \(threshold \d\.\d\d\) -> (speak|stay silent)",
+                     out)
+    assert re.search(r"uncertainty: entropy \d\.\d{3} nats, mutual information 0\.000 nats",
+                     out)
+    lines = out.splitlines()
+    assert "Predicted class: " in out and "-" * 40 in lines
+    assert any(re.fullmatch(r"=> Leaf node \d+: predict class [A-Z /]+", ln) for ln in lines)
+    if structure == "flat":
+        assert "Decision path for head" not in out
+    else:
+        assert "Decision path for head 'SPEAK':" in lines
+    i = lines.index(WHO_HEADING)
+    assert lines[i + 3] == WHAT_HEADING
+    assert lines[i + 1].startswith(("The robot decided to ", "Had it spoken, the robot"))
+    assert "Why " in out and "rather than" in out
+
+
+def test_explain_json_and_llm_fallback(world: dict[str, Path], capsys: pytest.CaptureFixture[str],
+                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    bundle = world["addressee-first"]
+    if not (bundle / SURROGATE_DIR).exists():
+        assert main(["surrogates", str(bundle), str(world["data"]), "--no-plots"]) == 0
+        capsys.readouterr()
+    for var in [v for v in __import__("os").environ if v.startswith("HIBRIDGE_LLM")]:
+        monkeypatch.delenv(var)
+    code, out, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
+                          "mall-00002", "--after-turn", "5", "--json", "--narrator", "llm",
+                          "--contrastive"], capsys)
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["conversation_id"] == "mall-00002" and doc["after_turn"] == 5
+    assert [p["head"] for p in doc["paths"]][0] == "SPEAK"
+    assert len(doc["decision"]["top"]) == 3
+    assert 0.0 <= doc["decision"]["p_speak"] <= 1.0
+    assert doc["narration"]["source"] == "template"
+    assert "no LLM endpoint configured" in doc["narration"]["fallback_reason"]
+    assert doc["contrast"]["chosen"] == doc["decision"]["top"][0]["class"]
+    assert doc["gate_path"]["head"] == "GATE"
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--conversation", "nope", "--after-turn", "1"], "unknown conversation 'nope'"),
+    (["--conversation", "mall-00000", "--after-turn", "999"],
+     "--after-turn 999 is out of range: conversation 'mall-00000' has"),
+    (["--conversation", "mall-00000", "--after-turn", "2", "--narrator", "gpt"],
+     "unknown --narrator 'gpt'"),
+    (["--conversation", "mall-00000", "--after-turn", "2", "--names", "left"],
+     "but --names gives 1; give one name per person"),
+])
+def test_explain_errors(world: dict[str, Path], capsys: pytest.CaptureFixture[str],
+                        args: list[str], message: str) -> None:
+    bundle = world["addressee-first"]
+    if not (bundle / SURROGATE_DIR).exists():
+        assert main(["surrogates", str(bundle), str(world["data"]), "--no-plots"]) == 0
+        capsys.readouterr()
+    code, _, err = run(["explain", str(bundle), str(world["data"]), *args], capsys)
+    assert code == 1
+    assert message in " ".join(err.split())
