@@ -153,3 +153,38 @@ def test_explain_errors(world: dict[str, Path], capsys: pytest.CaptureFixture[st
     code, _, err = run(["explain", str(bundle), str(world["data"]), *args], capsys)
     assert code == 1
     assert message in " ".join(err.split())
+
+
+def test_real_spring_dialogues_end_to_end(datasets_dir: Path, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """The real SPRING hospital triads (Pat, Com and the ARI robot): surrogates and an
+    explanation that calls the people by their names in the data, or as the user names them."""
+    from hibridge.data.importers.spring import import_spring
+
+    root = datasets_dir / "spring-hospital"
+    ds = import_spring(root / "dialogues", root / "dialogue_acts.csv")
+    data = tmp_path / "spring.csv"
+    write_dataset(ds, data)
+    b = train_bundle(ds, "addressee-first", "deterministic", PARAMS, seed=0)
+    b.save(tmp_path / "b")
+    code, out, err = run(["surrogates", str(tmp_path / "b"), str(data), "--no-plots"], capsys)
+    assert code == 0, err
+    ss = load_surrogates(tmp_path / "b")
+    assert ss.reports["SPEAK"].n_train + ss.reports["SPEAK"].n_holdout == \
+        int(sum(c.robot_turns for c in ds))
+    conv = ds.conversations[0]
+    code, out, err = run(["explain", str(tmp_path / "b"), str(data), "--conversation",
+                          conv.conversation_id, "--after-turn", "4", "--json"], capsys)
+    assert code == 0, err
+    doc = json.loads(out)
+    humans = list(conv.humans)
+    assert set(doc["participant_names"].values()) == {"robot", *humans}
+    assert set(doc["speaker_list"]) <= {"robot", *humans}
+    assert len(doc["speaker_list"]) == 4
+    code, out, err = run(["explain", str(tmp_path / "b"), str(data), "--conversation",
+                          conv.conversation_id, "--after-turn", "4", "--names", "left,right"],
+                         capsys)
+    assert code == 0, err
+    text = out[out.index(WHO_HEADING):]
+    for h in humans:
+        assert h not in text.split("Why ")[0]

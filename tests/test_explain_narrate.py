@@ -247,3 +247,27 @@ def test_explanation_from_features_uses_argmax_path() -> None:
     assert e.decision.p_speak == pytest.approx(p_speak)
     assert e.decision.mutual_information == pytest.approx(0.05 * e.decision.entropy)
     assert extract_path(ss.trees[e.paths[0].head], X[7]).steps == e.paths[0].steps
+
+
+def test_user_hierarchy_with_participants_names_the_person() -> None:
+    from hibridge.taxonomy import participant_hierarchy
+
+    m = StubModel(participant_hierarchy(("part_1", "part_2")), seed=0)
+    X = synthetic_X(300, seed=9)
+    ss = fit_surrogates(X, m, None, max_depth=3)
+    seen = set()
+    for i in range(40):
+        e = explain_features(X[i], m, ss, names=NAMES)
+        addr = e.decision.behaviour.split("|")[1]
+        seen.add(addr)
+        who_line = TemplateNarrator().narrate(e).text.splitlines()[1]
+        expected = {"ALL": "address both participants", "part_1": "address the left participant",
+                    "part_2": "address the right participant"}[addr]
+        assert who_line.startswith(f"The robot decided to {expected} because ")
+        assert not FORBIDDEN.search(who_line)
+    assert len(seen) >= 2
+
+
+def test_first_turn_phrase() -> None:
+    s = step("seq_chunk_silence_5", 0.0, raw=0.0)
+    assert phrase(s, NAMES, present=[0] * 6) == "nobody had spoken yet"

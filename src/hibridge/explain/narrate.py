@@ -177,7 +177,8 @@ def phrase(step: PathStep, names: dict[str, str] | None = None,
         k = int(args[0])
         if present is not None and k < len(present) and present[k] < 0.5:
             n = _turns_ago(k)
-            return f"there had not been {_NUMBER_WORDS[n - 1]} turns yet"
+            return ("nobody had spoken yet" if n == 1
+                    else f"there had not been {_NUMBER_WORDS[n - 1]} turns yet")
         how = amount(step.value, "longer", "shorter", "as long")
         if fam == "duration":
             return f"{_turn_ref(k)} was {how} ({_seconds(step.raw_value)})"

@@ -1,0 +1,64 @@
+"""Explanation speed: fitting surrogates, and the latency of one explanation (features ->
+decision -> surrogate paths -> template narration -> contrast), as a live robot would need it.
+
+Run: .venv/bin/python benchmarks/explain_latency.py [--conversations N]
+Prints one line per structure: surrogate fit seconds (all trees, depth table included),
+save seconds (no PNGs / with PNGs), median and p95 milliseconds per explanation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hibridge.data.simulate import simulate
+from hibridge.explain import TemplateNarrator, contrast, explain_point, fit_bundle_surrogates
+from hibridge.models.bundle import train_bundle
+
+PARAMS = {"gate": {"max_epochs": 20, "hidden_units": 25, "aug_copies": 0},
+          "behaviour": {"max_epochs": 20, "hidden_units": 25, "aug_copies": 0}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--conversations", type=int, default=30)
+    ap.add_argument("--explanations", type=int, default=100)
+    args = ap.parse_args()
+    ds, _ = simulate("mall", args.conversations, seed=0)
+    points = [(c.conversation_id, t) for c in ds for t in range(len(c) + 1)]
+    rng = np.random.default_rng(0)
+    pick = [points[i] for i in rng.choice(len(points), size=args.explanations)]
+    narrator = TemplateNarrator()
+    for structure in ("flat", "addressee-first", "dialogue-act-first"):
+        b = train_bundle(ds, structure, "deterministic", PARAMS, seed=0)
+        with tempfile.TemporaryDirectory() as tmp:
+            b.save(Path(tmp) / "b")
+            t0 = time.perf_counter()
+            ss = fit_bundle_surrogates(b, ds, max_depth=5)
+            fit_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            ss.save(b.directory, plots=False)
+            save_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            ss.save(b.directory, plots=True)
+            png_s = time.perf_counter() - t0
+            ms = []
+            for cid, t in pick:
+                t0 = time.perf_counter()
+                e = explain_point(b, ds, cid, t, surrogates=ss)
+                narrator.narrate(e)
+                contrast(e, ss, raw=b.standardizer.inverse_numeric)
+                ms.append(1000 * (time.perf_counter() - t0))
+        fid = np.mean([r.fidelity for n, r in ss.reports.items() if n != "GATE"])
+        print(f"{structure:20s} trees={len(ss.trees):2d} fit={fit_s:6.2f}s "
+              f"save={save_s:5.2f}s save+png={png_s:5.2f}s "
+              f"explain median={np.median(ms):6.2f}ms p95={np.percentile(ms, 95):6.2f}ms "
+              f"mean head fidelity={fid:.3f} joint={ss.joint_fidelity:.3f}")
+
+
+if __name__ == "__main__":
+    main()
