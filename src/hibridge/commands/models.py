@@ -1,8 +1,165 @@
-"""CLI commands (filled in by its area)."""
+"""``hibridge train`` and ``hibridge predict``: build a bundle from a conversation table and
+use it on another one."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
+from hibridge.commands._console import console, progress_bars
+from hibridge.commands.data import _help
+from hibridge.data.schema import DEFAULT_ROBOT
+from hibridge.errors import ConfigError
+
+if TYPE_CHECKING:
+    from hibridge.features import DecisionPoints
+    from hibridge.models.bundle import Bundle
+
+
+def train_cmd(
+    data: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
+    structure: str = typer.Option("addressee-first", "--structure", "-s",
+                                  help="flat, addressee-first or dialogue-act-first."),
+    bayesian: bool = typer.Option(False, "--bayesian/--deterministic",
+                                  help="Bayesian (Pyro, SVI) or deterministic (PyTorch) model."),
+    params: Path | None = typer.Option(None, "--params", help="JSON or YAML hyperparameter "
+                                       "file: flat keys (behaviour model) or sections gate, "
+                                       "behaviour, <structure>-<inference>."),
+    set_: list[str] = typer.Option([], "--set", help="Override one behaviour-model "
+                                   "hyperparameter, e.g. --set hidden_units=64 (repeatable)."),
+    seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same model)."),
+    robot: str = typer.Option(DEFAULT_ROBOT, "--robot",
+                              help="Name of the robot in the file's speaker/addressee columns."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output bundle directory."),
+) -> None:
+    """Train the speak gate and one behaviour model on ALL of DATA and save one bundle
+    directory (bundle.json, standardizer.json, gate/, model/).
+
+    Defaults are the paper's best hyperparameters; early stopping uses a class-stratified 80/20
+    validation split of DATA. The numeric features are standardised with statistics of DATA.
+    """
+    from hibridge.data.io import read_dataset
+    from hibridge.models.bundle import train_bundle
+    from hibridge.models.params import load_params, normalise_sections, parse_set
+    from hibridge.taxonomy import builtin_hierarchy
+
+    builtin_hierarchy(structure)  # fail fast on a bad --structure
+    sections = load_params(params) if params else {}
+    overrides = parse_set(set_)
+    if overrides:
+        sections = {**sections, "behaviour": {**sections.get("behaviour", {}), **overrides}}
+        sections = normalise_sections(sections, "--set")
+    inference = "bayesian" if bayesian else "deterministic"
+    ds = read_dataset(data, robot=robot)
+    with progress_bars() as cb:
+        bundle = train_bundle(ds, structure, inference, sections, seed, progress=cb,
+                              source=str(data))
+        bundle.save(out)
+    cfg = bundle.config
+    td, val = cfg["training_data"], cfg["validation"]
+    gh, mh = val["gate"]["history"] or {}, val["model"]["history"] or {}
+    console.print(f"[bold]trained[/] {cfg['model_name']} + speak gate on {data}: "
+                  f"{td['conversations']} conversations, {td['decision_points']} decision "
+                  f"points, {td['speak_points']} robot turns, {td['behaviour_points']} with a "
+                  "behaviour label", highlight=False, soft_wrap=True)
+    console.print(f"  gate:  {gh.get('epochs_run', '?')} epochs (best {gh.get('best_epoch', '?')})"
+                  f", validation loss {gh.get('best_val_loss', float('nan')):.4f}, balanced "
+                  f"accuracy {val['gate']['balanced_accuracy']:.3f} at threshold "
+                  f"{val['gate']['threshold']:.2f}", highlight=False, soft_wrap=True)
+    console.print(f"  model: {mh.get('epochs_run', '?')} epochs (best "
+                  f"{mh.get('best_epoch', '?')}), validation loss "
+                  f"{mh.get('best_val_loss', float('nan')):.4f}, Hit@1 "
+                  f"{val['model']['hit@1']:.3f} on {val['model']['rows']} rows",
+                  highlight=False, soft_wrap=True)
+    console.print(f"saved bundle to {out}", highlight=False, soft_wrap=True)
+
+
+def predict_rows(bundle: Bundle, dp: DecisionPoints) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the prediction table (one row per decision point)."""
+    out = bundle.predict(dp.X)
+    header = (["conversation_id", "after_turn", "speak", "behaviour", "p_speak"]
+              + [f"p_{c}" for c in bundle.classes] + ["entropy", "mutual_information"])
+    rows = []
+    pr = out.behaviour
+    for i in range(len(dp)):
+        rows.append([str(dp.conversation_id[i]), str(int(dp.after_turn[i])),
+                     str(int(dp.speak[i])), dp.behaviour_label(i), repr(float(out.p_speak[i]))]
+                    + [repr(float(v)) for v in pr.proba[i]]
+                    + [repr(float(pr.entropy[i])), repr(float(pr.mutual_information[i]))])
+    return header, rows
+
+
+def predict_cmd(
+    bundle_dir: Path = typer.Argument(..., metavar="BUNDLE",
+                                      help="Bundle directory written by `hibridge train`."),
+    data: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Write a CSV with one row per "
+                                    "decision point instead of printing a table."),
+    robot: str | None = typer.Option(None, "--robot", help="Name of the robot in DATA "
+                                     "(default: the one the bundle was trained with)."),
+    limit: int = typer.Option(50, "--limit", help="Rows to print without --out (0 = all)."),
+) -> None:
+    """Predict every decision point of DATA with a bundle: p(speak), the joint behaviour
+    distribution over the classes, its entropy and mutual information (epistemic uncertainty,
+    0 for deterministic models).
+
+    With --out the CSV columns are conversation_id, after_turn, speak, behaviour (the true
+    labels, as `hibridge features` writes them), p_speak, p_<class> for every class in order,
+    entropy, mutual_information. Without --out a readable top-3 per decision point is printed.
+    """
+    from rich.table import Table
+
+    from hibridge._atomic import atomic_write_text
+    from hibridge.data.io import read_dataset
+    from hibridge.features import decision_points
+    from hibridge.models.bundle import load_bundle
+
+    if limit < 0:
+        raise ConfigError("--limit must be >= 0")
+    bundle = load_bundle(bundle_dir)
+    robot = robot or bundle.config.get("training_data", {}).get("robot") or DEFAULT_ROBOT
+    ds = read_dataset(data, robot=robot)
+    with progress_bars() as cb:
+        dp = decision_points(ds, progress=cb)
+    header, rows = predict_rows(bundle, dp)
+    if out is not None:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(header)
+        w.writerows(rows)
+        atomic_write_text(out, buf.getvalue())
+        console.print(f"wrote {out}: {len(rows)} decision points, "
+                      f"{len(bundle.classes)} classes ({bundle.config['model_name']})",
+                      highlight=False, soft_wrap=True)
+        return
+    n_cls = len(bundle.classes)
+    table = Table(title=f"{bundle.config['model_name']} on {data}")
+    for col, kw in (("conversation", {"overflow": "fold"}), ("t", {"justify": "right"}),
+                    ("p(speak)", {"justify": "right"}), ("true next", {"overflow": "fold"}),
+                    ("top-3 behaviours", {"no_wrap": True}), ("H", {"justify": "right"}),
+                    ("MI", {"justify": "right"})):
+        table.add_column(col, **kw)
+    shown = rows if limit == 0 else rows[:limit]
+    for r in shown:
+        probs = [(bundle.classes[j], float(r[5 + j])) for j in range(n_cls)]
+        probs.sort(key=lambda t: -t[1])
+        top = "\n".join(f"{p:.2f} {c}" for c, p in probs[:3])
+        true = r[3] if r[3] else ("speak" if r[2] == "1" else "silent")
+        table.add_row(r[0], r[1], f"{float(r[4]):.2f}", true, top,
+                      f"{float(r[5 + n_cls]):.2f}", f"{float(r[6 + n_cls]):.3f}")
+    console.print(table)
+    console.print("t = turns seen; H = predictive entropy (nats); MI = mutual information "
+                  "(epistemic uncertainty)", highlight=False)
+    if len(shown) < len(rows):
+        console.print(f"... {len(rows) - len(shown)} more decision points (use --limit 0 or "
+                      "--out FILE.csv)", highlight=False)
+
 
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to ``app``."""
-    return None
+    """Add ``train`` and ``predict`` to ``app``."""
+    app.command("train", help=_help(train_cmd))(train_cmd)
+    app.command("predict", help=_help(predict_cmd))(predict_cmd)

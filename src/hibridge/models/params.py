@@ -68,7 +68,7 @@ KEYS: dict[str, tuple[type, str]] = {
     "lambda_h": (float, "hierarchical penalty coefficient"),
     "prior_std_weight": (float, "prior std of weights"),
     "prior_std_bias": (float, "prior std of biases"),
-    "batch_size": (int, "minibatch size (not in the paper, 64)"),
+    "batch_size": (int, "minibatch size (not in the paper: 128 deterministic, 64 Bayesian)"),
     "max_epochs": (int, "maximum number of epochs"),
     "patience": (int, "early-stopping patience in epochs"),
     "lr_decay": (float, "per-epoch learning-rate decay factor (not in the paper)"),
@@ -79,7 +79,7 @@ KEYS: dict[str, tuple[type, str]] = {
 
 # Shared training defaults that the paper does not state (documented above).
 _DET_TRAINING: dict[str, Any] = {
-    "lr": 1e-3, "batch_size": 64, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
+    "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2,
 }
 _BAYES_TRAINING: dict[str, Any] = {

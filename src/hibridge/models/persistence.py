@@ -67,6 +67,9 @@ def atomic_directory(target: str | Path) -> Iterator[Path]:
                               "hibridge model directory; choose another output directory")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would hide the bundle from other users
     try:
         yield tmp
         old: Path | None = None

@@ -8,6 +8,7 @@ seed gives the same model.
 
 from __future__ import annotations
 
+import contextlib
 import random
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -40,6 +41,19 @@ def seed_everything(seed: int) -> torch.Generator:
     g = torch.Generator()
     g.manual_seed(seed)
     return g
+
+
+@contextlib.contextmanager
+def single_thread() -> Iterator[None]:
+    """Run torch on one intra-op thread for the duration. The networks are tiny: extra
+    threads only add synchronisation (measured 8x slower training with 2 threads on a busy
+    2-core machine) and results are identical either way."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def noise_mask(X: np.ndarray) -> np.ndarray:

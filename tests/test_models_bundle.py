@@ -1,0 +1,132 @@
+"""Bundles: train on a dataset, save one directory, reload identically, refuse damage."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from hibridge.data.simulate import simulate
+from hibridge.errors import BundleError, ConfigError
+from hibridge.features import FEATURE_NAMES, decision_points
+from hibridge.models.bundle import load_bundle, train_bundle
+from hibridge.taxonomy import JOINT_CLASSES
+
+QUICK = {"gate": {"max_epochs": 3, "aug_copies": 1},
+         "behaviour": {"max_epochs": 3, "aug_copies": 1}}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    ds, _ = simulate("mall", 12, seed=4)
+    b = train_bundle(ds, "dialogue-act-first", "deterministic", QUICK, seed=1)
+    d = tmp_path_factory.mktemp("bundles") / "b"
+    b.save(d)
+    return ds, b, d
+
+
+def test_bundle_contents(trained):
+    ds, b, d = trained
+    assert sorted(p.name for p in d.iterdir()) == ["bundle.json", "gate", "model",
+                                                   "standardizer.json"]
+    cfg = json.loads((d / "bundle.json").read_text())
+    assert cfg["format"] == "hibridge-bundle/1"
+    assert cfg["structure"] == "dialogue-act-first" and cfg["inference"] == "deterministic"
+    assert cfg["feature_names"] == list(FEATURE_NAMES) and cfg["classes"] == list(JOINT_CLASSES)
+    dp = decision_points(ds)
+    td = cfg["training_data"]
+    assert td["decision_points"] == len(dp) and td["conversations"] == 12
+    assert td["behaviour_points"] == int(dp.behaviour_mask.sum())
+    assert sum(td["class_counts"].values()) == td["behaviour_points"]
+    assert cfg["params"]["behaviour"]["max_epochs"] == 3
+    assert cfg["params"]["behaviour"]["hidden_units"] == 50  # paper default kept
+    assert cfg["validation"]["model"]["history"]["epochs_run"] == 3
+
+
+def test_reloaded_bundle_predicts_identically(trained):
+    ds, b, d = trained
+    X = decision_points(ds).X
+    before = b.predict(X)
+    back = load_bundle(d)
+    after = back.predict(X)
+    np.testing.assert_array_equal(before.p_speak, after.p_speak)
+    np.testing.assert_array_equal(before.behaviour.proba, after.behaviour.proba)
+    np.testing.assert_array_equal(before.behaviour.entropy, after.behaviour.entropy)
+    dec = back.decide(X[5])
+    assert len(dec.top) == 3 and dec.top[0][1] >= dec.top[1][1] >= dec.top[2][1]
+    assert dec.p_speak == pytest.approx(float(after.p_speak[5]))
+    assert back.hierarchy.name == "dialogue-act-first" and back.directory == d
+
+
+def _copy(d, tmp_path, name="c"):
+    c = tmp_path / name
+    shutil.copytree(d, c)
+    return c
+
+
+def test_surrogates_folder_does_not_break_loading(trained, tmp_path):
+    _, _, d = trained
+    c = _copy(d, tmp_path)
+    (c / "surrogates").mkdir()
+    (c / "surrogates" / "tree.json").write_text("{}")
+    load_bundle(c)
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("edit_bundle", "was modified: checksum mismatch for bundle.json"),
+    ("edit_model_json", "checksum mismatch for model/model.json"),
+    ("truncate_weights", "modified or truncated: checksum mismatch for weights.safetensors"),
+    ("missing_standardizer", "standardizer.json is missing"),
+    ("newer_format", "written by a newer format"),
+    ("not_json", "bundle.json is damaged"),
+])
+def test_damaged_bundles_rejected(trained, tmp_path, damage, message):
+    _, _, d = trained
+    c = _copy(d, tmp_path)
+    doc = json.loads((c / "bundle.json").read_text())
+    if damage == "edit_bundle":
+        doc["structure"] = "flat"
+        (c / "bundle.json").write_text(json.dumps(doc))
+    elif damage == "edit_model_json":
+        m = json.loads((c / "model" / "model.json").read_text())
+        m["config"]["params"]["dropout"] = 0.1
+        (c / "model" / "model.json").write_text(json.dumps(m))
+    elif damage == "truncate_weights":
+        w = c / "gate" / "weights.safetensors"
+        w.write_bytes(w.read_bytes()[:100])
+    elif damage == "missing_standardizer":
+        (c / "standardizer.json").unlink()
+    elif damage == "newer_format":
+        doc["format"] = "hibridge-bundle/2"
+        (c / "bundle.json").write_text(json.dumps(doc))
+    elif damage == "not_json":
+        (c / "bundle.json").write_text(json.dumps(doc)[:50])
+    with pytest.raises(BundleError, match=message):
+        load_bundle(c)
+
+
+def test_foreign_and_model_dirs_rejected(trained, tmp_path):
+    _, _, d = trained
+    f = tmp_path / "foreign"
+    f.mkdir()
+    (f / "x.txt").write_text("x")
+    with pytest.raises(BundleError, match="is not a hibridge bundle directory: bundle.json is "
+                       "missing"):
+        load_bundle(f)
+    with pytest.raises(BundleError, match="is a single model directory, not a bundle"):
+        load_bundle(d / "model")
+    with pytest.raises(BundleError, match="does not exist"):
+        load_bundle(tmp_path / "nope")
+
+
+def test_train_bundle_errors():
+    ds, _ = simulate("mall", 12, seed=4)
+    with pytest.raises(ConfigError, match="unknown structure 'tree'"):
+        train_bundle(ds, "tree")
+    with pytest.raises(ConfigError, match="unknown hyperparameter 'hidden'"):
+        train_bundle(ds, "flat", params={"hidden": 3})
+    from hibridge.taxonomy import participant_hierarchy
+    with pytest.raises(ConfigError, match="must have the 10 joint classes"):
+        train_bundle(ds, participant_hierarchy())
