@@ -208,8 +208,9 @@ class SurrogateSet:
         from safetensors.numpy import save as st_save
 
         bundle = Path(bundle_dir)
-        if not bundle.is_dir():
-            raise BundleError(f"{bundle}: not a bundle directory")
+        if bundle.exists() and not bundle.is_dir():
+            raise BundleError(f"{bundle}: not a directory; give the bundle directory")
+        bundle.mkdir(parents=True, exist_ok=True)
         tensors: dict[str, np.ndarray] = {}
         for i, name in enumerate(self.trees):
             for key, arr in self.trees[name].arrays().items():
