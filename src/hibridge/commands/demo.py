@@ -1,8 +1,95 @@
-"""CLI commands (filled in by its area)."""
+"""``hibridge demo``: the main job on built-in data (what ``make demo`` runs).
+
+simulate -> validate -> stats -> features -> the full evaluation protocol (gate, six models,
+offline baselines, statistics) -> report, printing what it did at each step.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
 
 import typer
 
+from hibridge.commands._console import console, progress_bars
+
+
+def demo(
+    out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo "
+                             "writes (data, truth, features, results, report)."),
+    scenario: str = typer.Option("mall", help="Simulator scenario: mall, clinic or moderator."),
+    conversations: int = typer.Option(60, min=10, help="Conversations to simulate."),
+    folds: int = typer.Option(10, min=2, help="Cross-validation folds (the paper: 10)."),
+    workers: int = typer.Option(2, min=1, help="Worker processes for the protocol."),
+    seed: int = typer.Option(0, help="Seed of the simulator and of the protocol."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
+) -> None:
+    """Run the whole offline pipeline on simulated data and print the paper's Table 1.
+
+    Needs no downloads. A crashed or interrupted demo resumes from its finished folds when run
+    again with the same options.
+    """
+    from hibridge.data.io import read_dataset, validate_file, write_dataset
+    from hibridge.data.simulate import bayes_optimal_hits, simulate, write_truth
+    from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
+    from hibridge.evaluation.report import render_report, table1_markdown
+    from hibridge.features import decision_points, write_feature_table
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    data_path, truth_path = out / "data.csv", out / "truth.jsonl"
+    features_path, results_dir = out / "features.csv", out / "results"
+
+    def step(msg: str) -> None:
+        console.print(f"[bold cyan]>>[/] {msg}", highlight=False)
+
+    step(f"simulate: {conversations} '{scenario}' conversations (seed {seed})")
+    dataset, truth = simulate(scenario, conversations, seed)
+    write_dataset(dataset, data_path)
+    write_truth(truth, truth_path)
+    console.print(f"   wrote {data_path} and {truth_path}", highlight=False)
+
+    step(f"validate {data_path}")
+    problems = validate_file(data_path)
+    if problems:
+        for p in problems:
+            console.print(f"   {p}", highlight=False)
+        raise typer.Exit(1)
+    dataset = read_dataset(data_path)
+    console.print(f"   ok: {len(dataset)} conversations, {dataset.n_turns} turns", highlight=False)
+
+    step("stats")
+    dp = decision_points(dataset)
+    labelled = int((dp.behaviour >= 0).sum())
+    console.print(f"   decision points {len(dp)}, robot turns {int(dp.speak.sum())} "
+                  f"(speak ratio {dp.speak.mean():.3f}), with a behaviour label {labelled}",
+                  highlight=False)
+    best = bayes_optimal_hits(truth_path)
+    console.print("   Bayes-optimal (the simulator's own policy): " + ", ".join(
+        f"{k} {v:.3f}" for k, v in best.items() if not k.startswith("empirical")),
+        highlight=False)
+
+    step(f"features -> {features_path} (158 columns, standardised)")
+    from hibridge.features import Standardizer
+
+    write_feature_table(dp, features_path, standardizer=Standardizer().fit(dp.X))
+
+    settings = ProtocolSettings(n_folds=folds, seed=seed, workers=workers)
+    step(f"evaluate: {folds} folds x ({', '.join(settings.models)}) with {workers} workers")
+    for d in settings.deviations_from_paper():
+        console.print(f"   differs from the paper: {d}", highlight=False)
+    with progress_bars(enabled=not quiet) as cb:
+        results = run_protocol(dataset, settings, results_dir, progress=cb)
+        written = render_report(results_dir)
+    console.print()
+    console.print(table1_markdown(results), markup=False, highlight=False, soft_wrap=True)
+    console.print()
+    console.print(f"Bayes-optimal Hit@1/3/5 on this data: {best['hit@1']:.3f} / "
+                  f"{best['hit@3']:.3f} / {best['hit@5']:.3f}", highlight=False)
+    console.print(f"report: {written[0]}  (plots and table.tex beside it)", highlight=False)
+    console.print(f"demo finished in {time.perf_counter() - t0:.0f} s", highlight=False)
+
 
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to ``app``."""
-    return None
+    """Add ``demo``."""
+    app.command("demo")(demo)
