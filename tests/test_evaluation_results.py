@@ -145,3 +145,21 @@ def test_checkpoints_resume_and_settings_guard(tmp_path):
         Checkpoints(tmp_path, {"folds": 2, "seed": 1})
     with pytest.raises(ConfigError, match="model name"):
         again.path(0, "bad/name")
+
+
+def test_names_agree_with_the_models_package():
+    from hibridge.evaluation import names
+    from hibridge.models import MODEL_NAMES
+    from hibridge.models.params import INFERENCES, model_name
+
+    assert names.INFERENCES == INFERENCES
+    assert set(names.PROPOSED) == set(MODEL_NAMES)
+    assert names.proposed_name("addressee-first", "bayesian") == model_name("addressee-first",
+                                                                            "bayesian")
+    assert names.parse_proposed("dialogue-act-first-deterministic") == (
+        "dialogue-act-first", "deterministic")
+    assert names.parse_proposed("gillet") is None
+    assert names.display_name("addressee-first-bayesian") == \
+        "Hierarchical Bayesian NN (ADDR\u2192DACT)"
+    assert names.order_models(["gate", "flat-bayesian", "gillet", "zzz", "flat-deterministic"]) \
+        == ["gillet", "zzz", "flat-deterministic", "flat-bayesian"]

@@ -6,8 +6,8 @@ A proposed model is named ``<structure>-<inference>`` (``flat-bayesian``,
 
 from __future__ import annotations
 
-from hibridge.taxonomy import STRUCTURES
-
+#: Same values and order as ``hibridge.models.params.INFERENCES`` (kept here so that reading
+#: results never imports torch; a test checks they agree).
 INFERENCES: tuple[str, ...] = ("deterministic", "bayesian")
 #: The speak gate's model name.
 GATE = "gate"
@@ -87,7 +87,3 @@ def order_models(names: list[str] | tuple[str, ...] | set[str]) -> list[str]:
     prop = [p for p in PROPOSED if p in names]
     prop += sorted(n for n in names if is_proposed(n) and n not in PROPOSED)
     return base + prop
-
-
-def structure_known(structure: str) -> bool:
-    return structure in STRUCTURES

@@ -55,6 +55,12 @@ def _num(v: float | None) -> str:
     return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3g}"
 
 
+def _df(v: float | None) -> str:
+    if v is None or not np.isfinite(v):
+        return "n/a"
+    return str(int(v)) if float(v).is_integer() else f"{v:.2f}"
+
+
 def _stars(stats: Mapping[str, Any], model: str, metric: str) -> str:
     try:
         return str(stats["baselines"]["stars"][model][metric]["stars"])
@@ -89,8 +95,11 @@ def _cell(results: Results, model: str, metric: str, bold: bool, star: str) -> s
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    out += ["| " + " | ".join(r) + " |" for r in rows]
+    def line(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+    out = [line(header), "|" + "|".join("---" for _ in header) + "|"]
+    out += [line(r) for r in rows]
     return "\n".join(out)
 
 
@@ -212,7 +221,7 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
             out[-1] += f"not applicable ({fr.get('reason', '')})."
             out.append("")
             continue
-        method = "2x3 ANOVA" if fr["method"] == "anova" else "Scheirer-Ray-Hare"
+        method = "ANOVA" if fr["method"] == "anova" else "Scheirer-Ray-Hare"
         out[-1] += (f"{method} chosen ({fr.get('reason', '')}; Shapiro-Wilk on residuals "
                     f"p = {_p(fr.get('shapiro_residuals_p'))}, Levene across cells "
                     f"p = {_p(fr.get('levene_p'))}; N = {fr.get('n')}).")
@@ -221,7 +230,7 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
         srh = {e["name"]: e for e in fr.get("srh", [])}
         for e in fr.get("anova", []):
             h = srh.get(e["name"], {})
-            rows.append([e["name"], _num(e.get("df")), _num(e.get("statistic")),
+            rows.append([e["name"], _df(e.get("df")), _num(e.get("statistic")),
                          _p(e.get("p_value")), _num(h.get("statistic")), _p(h.get("p_value"))])
         out.append(_md_table(["Effect", "df", "F", "p (ANOVA)", "H", "p (SRH)"], rows))
         out.append("")
@@ -312,7 +321,7 @@ def plot_reliability(pred: Predictions, model: str, path: Path, bins: int = ECE_
     ax.set_ylim(0, 1)
     ax.set_xlabel("confidence (top-1 probability)")
     ax.set_ylabel("accuracy")
-    ax.set_title(f"{N.display_name(model)}\nECE = {ece:.4f} (n = {int(n)})")
+    ax.set_title(f"{N.display_name(model)} (pooled out-of-fold)\nECE = {ece:.4f} (n = {int(n)})")
     ax.legend(loc="upper left", fontsize=8)
     return _save(fig, path)
 
