@@ -90,7 +90,9 @@ def test_class_weighted_loss_upweights_rare_class():
 
 def test_same_seed_same_model_and_round_trip(tmp_path):
     X, y = synthetic(200)
+    rng_state = torch.get_rng_state()
     a = make_model("dialogue-act-first", "deterministic", QUICK, seed=3).fit(X, y)
+    assert torch.equal(torch.get_rng_state(), rng_state)  # caller's RNG untouched
     b = make_model("dialogue-act-first", "deterministic", QUICK, seed=3).fit(X, y)
     c = make_model("dialogue-act-first", "deterministic", QUICK, seed=4).fit(X, y)
     np.testing.assert_array_equal(a.predict_proba(X), b.predict_proba(X))

@@ -15,6 +15,7 @@ from hibridge.models.training import (
     prepare_data,
     run_epochs,
     seed_everything,
+    single_thread,
     stratified_split,
 )
 
@@ -105,3 +106,10 @@ def test_prepare_data_splits_then_augments():
     assert d.n_train_original == 16 and len(d.X_train) == 48 and len(d.X_val) == 4
     assert d.X_train.dtype == torch.float32 and d.y_val.dtype == torch.int64
     assert np.bincount(d.y_val.numpy()).tolist() == [2, 2]
+
+
+def test_single_thread_restores_thread_count():
+    before = torch.get_num_threads()
+    with single_thread():
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before

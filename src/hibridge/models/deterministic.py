@@ -48,7 +48,7 @@ from hibridge.models.training import (
     single_thread,
 )
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import Hierarchy
+from hibridge.taxonomy import Hierarchy, builtin_hierarchy
 
 KIND = "deterministic"
 #: Rows per forward pass at prediction time (bounds memory, not results).
@@ -155,8 +155,10 @@ class DeterministicModel(BehaviourModel):
     Hyperparameters (``params``) default to the paper's best for the hierarchy's structure
     (``hibridge.models.params``); learned state lives in attributes ending in ``_``."""
 
-    def __init__(self, hierarchy: Hierarchy, params: Mapping[str, Any] | None = None,
+    def __init__(self, hierarchy: Hierarchy | str, params: Mapping[str, Any] | None = None,
                  seed: int = 0):
+        if isinstance(hierarchy, str):
+            hierarchy = builtin_hierarchy(hierarchy)
         self.hierarchy = hierarchy
         self.params = resolve_params("behaviour", hierarchy.name, KIND, params)
         self.seed = int(seed)
@@ -198,13 +200,15 @@ class DeterministicModel(BehaviourModel):
         if X_val is not None:
             X_val = check_features(X_val, X.shape[1], "X_val")
             y_val = check_labels(y_val, len(self.classes), len(X_val), "y_val")
-        g = seed_everything(self.seed)
         data = prepare_data(X, y, X_val, y_val, self.params, self.seed)
         p = self.params
         spec = NetSpec.from_hierarchy(self.hierarchy, X.shape[1], int(p["hidden_layers"]),
                                       int(p["hidden_units"]), float(p["dropout"]))
-        weights, net, hist = train_functional(
-            spec, data, self._loss_fn(data.y_train.numpy()), p, g, progress, f"train {self.name}")
+        with torch.random.fork_rng(devices=[]):  # the caller's global RNG is left untouched
+            g = seed_everything(self.seed)
+            weights, net, hist = train_functional(
+                spec, data, self._loss_fn(data.y_train.numpy()), p, g, progress,
+                f"train {self.name}")
         self.spec_ = spec
         self.weights_ = {k: v.detach().clone() for k, v in weights.items()}
         self.net_ = net.eval()

@@ -69,7 +69,6 @@ class SpeakGate:
         if X_val is not None:
             X_val = check_features(X_val, X.shape[1], "X_val")
             s_val = check_labels(s_val, 2, len(X_val), "s_val")
-        g = seed_everything(self.seed)
         data = prepare_data(X, s, X_val, s_val, self.params, self.seed)
         p = self.params
         spec = NetSpec.gate(X.shape[1], int(p["hidden_layers"]), int(p["hidden_units"]),
@@ -78,7 +77,10 @@ class SpeakGate:
         def loss(logits: dict[str, Tensor], y: Tensor) -> Tensor:
             return F.binary_cross_entropy_with_logits(logits[GATE_HEAD][..., 0], y.float())
 
-        weights, net, hist = train_functional(spec, data, loss, p, g, progress, "train gate")
+        with torch.random.fork_rng(devices=[]):  # the caller's global RNG is left untouched
+            g = seed_everything(self.seed)
+            weights, net, hist = train_functional(spec, data, loss, p, g, progress,
+                                                  "train gate")
         self.spec_ = spec
         self.weights_ = {k: v.detach().clone() for k, v in weights.items()}
         self.net_ = net.eval()

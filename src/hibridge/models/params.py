@@ -31,6 +31,8 @@ lr_decay                  float  multiplicative learning-rate decay per epoch (1
 grad_clip                 float  max gradient L2 norm (0 = no clipping)
 val_fraction              float  class-stratified validation fraction when none is given
 predictive_samples        int    weight samples S of the posterior predictive (Bayesian)
+sample_seed               int    seed of the predictive's weight draws (Bayesian)
+init_scale                float  initial std of the mean-field guide (Bayesian)
 ========================  =====  ==================================================================
 
 A params file (JSON or YAML) is either *flat* (keys above; they apply to the behaviour model)
@@ -75,6 +77,8 @@ KEYS: dict[str, tuple[type, str]] = {
     "grad_clip": (float, "max gradient norm, 0 = off (not in the paper, 5.0)"),
     "val_fraction": (float, "validation fraction (paper: 0.2)"),
     "predictive_samples": (int, "posterior predictive weight samples (not in the paper, 100)"),
+    "sample_seed": (int, "seed of the posterior predictive's weight draws (not in the paper)"),
+    "init_scale": (float, "initial guide std (not in the paper, 0.01)"),
 }
 
 # Shared training defaults that the paper does not state (documented above).
@@ -84,7 +88,8 @@ _DET_TRAINING: dict[str, Any] = {
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
-    "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100,
+    "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
+    "init_scale": 0.01,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
@@ -182,12 +187,13 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key in ("hidden_layers", "hidden_units", "batch_size", "max_epochs", "patience",
                  "predictive_samples") and value < 1:
         bad = ">= 1"
-    elif key in ("lr", "prior_std_weight", "prior_std_bias", "max_class_weight") and value <= 0:
+    elif key in ("lr", "prior_std_weight", "prior_std_bias", "max_class_weight",
+                 "init_scale") and value <= 0:
         bad = "> 0"
     elif key == "lr_decay" and not 0.0 < value <= 1.0:
         bad = "in (0, 1]"
     elif key in ("weight_decay", "aug_copies", "aug_noise", "lambda_h", "grad_clip",
-                 "ce_weight") and value < 0:
+                 "ce_weight", "sample_seed") and value < 0:
         bad = ">= 0"
     if bad:
         raise ConfigError(f"{where}: {key} must be {bad}, got {value!r}")
