@@ -1,0 +1,680 @@
+"""Gillet et al.'s graph-network baseline (paper Sec. 5.2, Appendix table ``tab:hparams-gillet``).
+
+The authors' code is not available here, so this re-implements the published description:
+
+* **Graph per decision point**: 4 nodes (robot = slot 0, ``part_1..3``). Node features = time the
+  participant spoke and time they were addressed (``global_out_degree_i``,
+  ``global_in_degree_i``); edge i -> j carries the time i addressed j (``global_time_edge_i_j``);
+  everything else is global: the 138 window features (speaker / addressee / act one-hots,
+  presence, durations, silences) plus the robot's speaking and addressed times.
+* **Graph-network layer**: message MLP on ``[x_src, edge, x_dst, global]``, max aggregation over
+  incoming edges, node MLP on ``[x, message, global]``. Layer sizes are the MLP widths of the
+  table: message ``8-16``, node ``8-16-4``; the addressee network adds a second layer (message
+  ``8-16``, node ``4-2``) whose 2 outputs per node are the "not addressed / addressed" logits.
+* **Addressee model** (who): per-participant binary, cross-entropy over the present humans.
+  Training converts an ALL instance into one copy per present human, each copy supervising that
+  human as addressed (the paper's duplication; a copy supervises only its own human, so the copies
+  together say "everyone is addressed" instead of contradicting each other). Inference follows
+  Gillet et al.: ALL when every present human is predicted addressed, else INDIVIDUAL, addressed
+  to the most probable human.
+* **Act model** (what): its own one-layer graph network; an MLP on ``[addressee node embedding;
+  group embedding; ALL flag]`` predicts the 5 leaves. The addressee embedding is the addressed
+  human's node (ALL: the mean of the present humans' nodes); the group embedding is the max over
+  all present nodes. The ALL flag lets the act head tell the two addressee classes apart, as the
+  original second network is conditioned on the first's output.
+
+**Joint probability** (ranking, Hit@k): ``p(leaf, ALL) = p(ALL) p(leaf | ALL)`` and
+``p(leaf, INDIVIDUAL) = (1 - p(ALL)) p(leaf | the most probable human)`` with
+``p(ALL) = min over present humans of p(addressed)``: the probability that the least likely
+human is addressed. So ``p(ALL) > 0.5`` exactly when every present human is predicted addressed,
+the paper's rule (a product over humans would assume independence and almost never pick ALL for
+three people).
+
+**Who is present** (the features are standardised; raw seconds are recovered with the fitted
+``Standardizer`` the factory receives): human slot s is present when it appears as speaker or
+addressee anywhere in the window, or has a nonzero raw speaking/addressed time (> 1 ms). A group
+has at least two people, so when fewer than two humans are observed the next unobserved slots are
+added up to two. Without a Standardizer, X's numeric columns are taken as raw seconds.
+
+**Which human an INDIVIDUAL turn addressed** is not part of the joint labels ``y``. Pass
+``addressee=`` (slot 1..3 per row, e.g. from :func:`addressee_slots`) to ``fit`` for the exact
+targets; without it the most recent human speaker in the window is used (the robot mostly answers
+whoever spoke last), then the most recent human addressee, then ``part_1``.
+
+Two implementations of the same message passing exist: the dense batched one used for training
+(4 nodes, 12 directed edges, masked max) and :class:`PygGraphLayer`, the ``torch_geometric``
+``MessagePassing(aggr="max")`` reference, with identical weights; tests check they agree.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, ClassVar, Self
+
+import numpy as np
+import torch
+from torch import nn
+
+from hibridge.baselines._base import FlatBaseline, check_X, check_y, stratified_split
+from hibridge.data.schema import Dataset
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.features import (
+    ADDRESSEE_VALUES,
+    FEATURE_INDEX,
+    FEATURE_NAMES,
+    N_SLOTS,
+    NUMERIC_FEATURES,
+    SPEAKER_VALUES,
+    WINDOW,
+    DecisionPoints,
+    Standardizer,
+)
+from hibridge.progress import ProgressCallback
+from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class
+
+# --------------------------------------------------------------------------------------
+# Graph view of the 158 features
+# --------------------------------------------------------------------------------------
+
+#: (4, 2) feature columns of each node: [time spoken, time addressed].
+NODE_COLUMNS: np.ndarray = np.array(
+    [[FEATURE_INDEX[f"global_out_degree_{i}"], FEATURE_INDEX[f"global_in_degree_{i}"]]
+     for i in range(N_SLOTS)], dtype=np.int64)
+#: (12, 2) directed edges (src, dst), i != j, in feature order.
+EDGES: np.ndarray = np.array(
+    [(i, j) for i in range(N_SLOTS) for j in range(N_SLOTS) if i != j], dtype=np.int64)
+#: (12,) column of each edge's feature: the time src addressed dst.
+EDGE_COLUMNS: np.ndarray = np.array(
+    [FEATURE_INDEX[f"global_time_edge_{i}_{j}"] for i, j in EDGES], dtype=np.int64)
+#: Global feature columns: the window features and the robot's speaking/addressed times.
+GLOBAL_COLUMNS: np.ndarray = np.array(
+    [k for k, n in enumerate(FEATURE_NAMES) if n.startswith("seq_chunk_")]
+    + [FEATURE_INDEX["global_out_degree_0"], FEATURE_INDEX["global_in_degree_0"]],
+    dtype=np.int64)
+N_NODE_FEATURES, N_EDGE_FEATURES, N_GLOBAL_FEATURES = 2, 1, len(GLOBAL_COLUMNS)
+
+_NUMERIC_COLUMNS = np.array([FEATURE_INDEX[n] for n in NUMERIC_FEATURES], dtype=np.int64)
+#: Window presence column of each numeric column (-1 for graph columns).
+_NUMERIC_PRESENT = np.array(
+    [FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"] if n.startswith("seq_chunk_")
+     else -1 for n in NUMERIC_FEATURES], dtype=np.int64)
+#: Raw seconds above which a participant counts as having spoken / been addressed.
+PRESENCE_EPS = 1e-3
+
+
+def raw_seconds(X: np.ndarray, standardizer: Standardizer | None) -> np.ndarray:
+    """The 32 numeric columns of (standardised) X back in seconds, in NUMERIC_FEATURES order."""
+    Z = np.asarray(X, dtype=np.float64)[:, _NUMERIC_COLUMNS]
+    if standardizer is None:
+        return Z
+    stats = standardizer.to_dict()
+    return Z * np.asarray(stats["std"]) + np.asarray(stats["mean"])
+
+
+def present_humans(X: np.ndarray, standardizer: Standardizer | None) -> np.ndarray:
+    """(n, 4) bool: which slots take part at each decision point (slot 0, the robot, always).
+
+    Rule (see the module docstring): in the window as speaker/addressee, or raw time > 1 ms;
+    then padded with the next unobserved slots up to two humans."""
+    X = np.asarray(X, dtype=np.float64)
+    raw = raw_seconds(X, standardizer)
+    num_pos = {n: k for k, n in enumerate(NUMERIC_FEATURES)}
+    pres = np.zeros((len(X), N_SLOTS), dtype=bool)
+    pres[:, 0] = True
+    for s in range(1, N_SLOTS):
+        name = SPEAKER_VALUES[s]
+        cols = [FEATURE_INDEX[f"seq_chunk_speaker_{k}_{name}"] for k in range(WINDOW)]
+        cols += [FEATURE_INDEX[f"seq_chunk_addressee_{k}_{ADDRESSEE_VALUES[s]}"]
+                 for k in range(WINDOW)]
+        in_window = (X[:, cols] > 0.5).any(axis=1)
+        timed = (raw[:, num_pos[f"global_out_degree_{s}"]] > PRESENCE_EPS) | \
+                (raw[:, num_pos[f"global_in_degree_{s}"]] > PRESENCE_EPS)
+        pres[:, s] = in_window | timed
+    for s in range(1, N_SLOTS):  # at least two humans: fill the first missing slots
+        short = pres[:, 1:].sum(axis=1) < 2
+        pres[short & ~pres[:, s], s] = True
+    return pres
+
+
+def last_human(X: np.ndarray) -> np.ndarray:
+    """(n,) slot 1..3 of the most recent human speaker in the window, else the most recent
+    human addressee, else 1: the fallback target of an INDIVIDUAL turn."""
+    X = np.asarray(X)
+    found = {}
+    for kind, values in (("speaker", SPEAKER_VALUES), ("addressee", ADDRESSEE_VALUES)):
+        slot = np.zeros(len(X), dtype=np.int64)
+        for k in range(WINDOW):  # later (more recent) positions overwrite earlier ones
+            for s in range(1, N_SLOTS):
+                col = FEATURE_INDEX[f"seq_chunk_{kind}_{k}_{values[s]}"]
+                slot = np.where(X[:, col] > 0.5, s, slot)
+        found[kind] = slot
+    out = np.where(found["speaker"] > 0, found["speaker"], found["addressee"])
+    return np.where(out > 0, out, 1)
+
+
+def addressee_slots(dataset: Dataset, points: DecisionPoints) -> np.ndarray:
+    """(n,) slot 1..3 of the human the robot addressed at each decision point, -1 when the
+    next turn is not the robot's, is addressed to ALL or to nobody known. This is the exact
+    per-participant target of the Gillet addressee model (``fit(..., addressee=...)``)."""
+    convs = {c.conversation_id: c for c in dataset}
+    out = np.full(len(points), -1, dtype=np.int64)
+    for r in range(len(points)):
+        conv = convs.get(points.conversation_id[r])
+        if conv is None:
+            raise DataError(f"decision point {r}: conversation {points.conversation_id[r]!r} "
+                            "is not in the dataset")
+        t = int(points.after_turn[r])
+        if t >= len(conv.turns):
+            continue
+        turn = conv.turns[t]
+        if turn.speaker == conv.robot and turn.addressee not in (None, ALL, conv.robot):
+            out[r] = conv.slot_of(turn.addressee)
+    return out
+
+
+def graph_arrays(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Node (n, 4, 2), edge (n, 4, 4, 1; [src, dst], diagonal 0) and global (n, 140) arrays of
+    the (standardised) feature matrix."""
+    X = np.asarray(X, dtype=np.float32)
+    nodes = X[:, NODE_COLUMNS]
+    edges = np.zeros((len(X), N_SLOTS, N_SLOTS, 1), dtype=np.float32)
+    edges[:, EDGES[:, 0], EDGES[:, 1], 0] = X[:, EDGE_COLUMNS]
+    return nodes, edges, X[:, GLOBAL_COLUMNS]
+
+
+# --------------------------------------------------------------------------------------
+# Graph-network layers
+# --------------------------------------------------------------------------------------
+
+
+def mlp(in_dim: int, sizes: Sequence[int], dropout: float, final_activation: bool) -> nn.Sequential:
+    """Linear layers of the given widths with ReLU + dropout between them (and after the last
+    one when ``final_activation``)."""
+    layers: list[nn.Module] = []
+    d = in_dim
+    for k, w in enumerate(sizes):
+        layers.append(nn.Linear(d, int(w)))
+        if k < len(sizes) - 1 or final_activation:
+            layers += [nn.ReLU(), nn.Dropout(dropout)]
+        d = int(w)
+    return nn.Sequential(*layers)
+
+
+class GraphLayer(nn.Module):
+    """One graph-network layer, dense over the 4-node complete graph (the fast path).
+
+    Message for edge i -> j: ``msg([x_i, e_ij, x_j, u])``; node j aggregates the max over its
+    present senders (0 when it has none, like PyG); update ``node([x_j, m_j, u])``."""
+
+    def __init__(self, node_in: int, edge_in: int, global_in: int, message: Sequence[int],
+                 node: Sequence[int], dropout: float, final_activation: bool = True):
+        super().__init__()
+        self.message = mlp(2 * node_in + edge_in + global_in, message, dropout, True)
+        self.node = mlp(node_in + int(message[-1]) + global_in, node, dropout, final_activation)
+        self.out_dim = int(node[-1])
+
+    def forward(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
+                mask: torch.Tensor) -> torch.Tensor:
+        """x (B, N, F), e (B, N, N, Fe) with e[:, i, j] = edge i -> j, u (B, G), mask (B, N).
+
+        The first Linear of each MLP is applied part by part (W [a; b] = W_a a + W_b b), so
+        the global vector is projected once per graph instead of once per edge: the same
+        numbers as concatenating, ~10x less work."""
+        n, f = x.shape[1], x.shape[2]
+        fe = e.shape[-1]
+        first = self.message[0]
+        w, bias = first.weight, first.bias
+        pre = (nn.functional.linear(x, w[:, :f])[:, :, None, :]            # source
+               + nn.functional.linear(e, w[:, f:f + fe])                   # edge
+               + nn.functional.linear(x, w[:, f + fe:2 * f + fe])[:, None, :, :]  # target
+               + nn.functional.linear(u, w[:, 2 * f + fe:], bias)[:, None, None, :])
+        m = self.message[1:](pre)  # (B, src, dst, H)
+        eye = torch.eye(n, dtype=torch.bool, device=x.device)
+        valid = mask[:, :, None] & mask[:, None, :] & ~eye  # (B, src, dst)
+        m = m.masked_fill(~valid[..., None], float("-inf"))
+        agg = m.amax(dim=1)  # over senders -> (B, dst, H)
+        agg = torch.where(valid.any(dim=1)[..., None], agg, torch.zeros_like(agg))
+        first = self.node[0]
+        w, bias = first.weight, first.bias
+        h = agg.shape[-1]
+        pre = (nn.functional.linear(x, w[:, :f]) + nn.functional.linear(agg, w[:, f:f + h])
+               + nn.functional.linear(u, w[:, f + h:], bias)[:, None, :])
+        return self.node[1:](pre)
+
+
+class PygGraphLayer:
+    """The reference implementation of :class:`GraphLayer` with ``torch_geometric``'s
+    ``MessagePassing(aggr="max")`` on explicit sparse graphs of the present nodes, sharing the
+    dense layer's weights. Slower; used to check the dense path."""
+
+    def __init__(self, layer: GraphLayer):
+        from torch_geometric.nn import MessagePassing
+
+        class _Conv(MessagePassing):
+            def __init__(self) -> None:
+                super().__init__(aggr="max", flow="source_to_target")
+
+            def forward(self, x: torch.Tensor, edge_index: torch.Tensor,
+                        edge_attr: torch.Tensor, u_edge: torch.Tensor) -> torch.Tensor:
+                return self.propagate(edge_index, x=x, edge_attr=edge_attr, u_edge=u_edge)
+
+            def message(self, x_i: torch.Tensor, x_j: torch.Tensor, edge_attr: torch.Tensor,
+                        u_edge: torch.Tensor) -> torch.Tensor:
+                # x_j = source, x_i = target: [x_src, edge, x_dst, global]
+                return layer.message(torch.cat([x_j, edge_attr, x_i, u_edge], dim=-1))
+
+        self.layer = layer
+        self.conv = _Conv()
+
+    def __call__(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
+                 mask: torch.Tensor) -> torch.Tensor:
+        """Same inputs/outputs as the dense layer (absent nodes' outputs are computed too but
+        receive no messages and send none)."""
+        from torch_geometric.data import Batch, Data
+
+        graphs = []
+        for g in range(x.shape[0]):
+            keep = [(i, j) for i, j in EDGES.tolist() if bool(mask[g, i]) and bool(mask[g, j])]
+            ei = torch.tensor(keep, dtype=torch.long).reshape(-1, 2).t().contiguous()
+            ea = e[g, ei[0], ei[1]] if keep else e.new_zeros((0, e.shape[-1]))
+            graphs.append(Data(x=x[g], edge_index=ei, edge_attr=ea, u=u[g][None, :]))
+        batch = Batch.from_data_list(graphs)
+        u_edge = batch.u[batch.batch[batch.edge_index[0]]]
+        agg = self.conv(batch.x, batch.edge_index, batch.edge_attr, u_edge)
+        out = self.layer.node(torch.cat([batch.x, agg, batch.u[batch.batch]], dim=-1))
+        return out.reshape(x.shape[0], x.shape[1], -1)
+
+
+class AddresseeNet(nn.Module):
+    """Who: graph network whose last layer gives (not addressed, addressed) logits per node."""
+
+    def __init__(self, p: dict[str, Any]):
+        super().__init__()
+        d = float(p["addressee_dropout"])
+        self.layer1 = GraphLayer(N_NODE_FEATURES, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
+                                 p["addressee_message"], p["addressee_node"], d)
+        self.second = bool(p["addressee_second_layer"])
+        if self.second:
+            self.layer2 = GraphLayer(self.layer1.out_dim, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
+                                     p["addressee_message2"], p["addressee_node2"], d,
+                                     final_activation=False)
+            last = self.layer2.out_dim
+        else:
+            last = self.layer1.out_dim
+        # the table's node widths end in 2 logits when the second layer is used
+        self.out = nn.Identity() if last == 2 and self.second else nn.Linear(last, 2)
+
+    def forward(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
+                mask: torch.Tensor) -> torch.Tensor:
+        h = self.layer1(x, e, u, mask)
+        if self.second:
+            h = self.layer2(h, e, u, mask)
+        return self.out(h)
+
+
+class ActNet(nn.Module):
+    """What: graph network embeddings + MLP on [addressee embedding; group embedding; ALL]."""
+
+    def __init__(self, p: dict[str, Any]):
+        super().__init__()
+        d = float(p["act_dropout"])
+        self.layer1 = GraphLayer(N_NODE_FEATURES, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
+                                 p["act_message"], p["act_node"], d)
+        self.second = bool(p["act_second_layer"])
+        emb = self.layer1.out_dim
+        if self.second:
+            self.layer2 = GraphLayer(emb, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
+                                     p["act_message2"], p["act_node2"], d)
+            emb = self.layer2.out_dim
+        self.head = mlp(2 * emb + 1, [*p["act_head"], len(LEAVES)], d, False)
+
+    def embed(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
+              mask: torch.Tensor) -> torch.Tensor:
+        h = self.layer1(x, e, u, mask)
+        return self.layer2(h, e, u, mask) if self.second else h
+
+    def logits(self, h: torch.Tensor, mask: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Leaf logits for addressee ``target`` per row (slot 1..3, or 0 = ALL)."""
+        humans = mask.clone()
+        humans[:, 0] = False
+        w = humans.to(h.dtype)[..., None]
+        group_all = (h * w).sum(dim=1) / w.sum(dim=1).clamp_min(1.0)
+        idx = target.clamp_min(1)
+        one = h[torch.arange(len(h)), idx]
+        is_all = (target == 0)[:, None]
+        addressee = torch.where(is_all, group_all, one)
+        group = h.masked_fill(~mask[..., None], float("-inf")).amax(dim=1)
+        return self.head(torch.cat([addressee, group, is_all.to(h.dtype)], dim=-1))
+
+
+# --------------------------------------------------------------------------------------
+# The baseline
+# --------------------------------------------------------------------------------------
+
+
+@contextmanager
+def _one_thread() -> Iterator[None]:
+    """Run torch single-threaded: these nets are tiny, and intra-op threads only add
+    contention (measured 10-20x slower epochs on a busy 2-core machine). Restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _is_all(y: np.ndarray) -> np.ndarray:
+    return np.array([JOINT_CLASSES[int(c)].endswith(f"|{ALL}") for c in y], dtype=bool)
+
+
+def _leaf(y: np.ndarray) -> np.ndarray:
+    return np.array([LEAVES.index(JOINT_CLASSES[int(c)].split("|")[0]) for c in y],
+                    dtype=np.int64)
+
+
+def _to_list(v: Any, name: str) -> list[int]:
+    try:
+        out = [int(w) for w in v]
+    except (TypeError, ValueError):
+        raise ConfigError(f"gillet parameter {name!r} must be a list of layer widths") from None
+    if not out or min(out) < 1:
+        raise ConfigError(f"gillet parameter {name!r} must be non-empty positive widths")
+    return out
+
+
+class GilletGNN(FlatBaseline):
+    """Gillet et al.'s two graph networks (who, then what) as one BehaviourModel.
+
+    Params (defaults = the paper's table; widths are lists): ``batch_size`` 64,
+    ``replications`` 2 (noisy copies added to the original training rows), ``noise`` 0.4 (std
+    of Gaussian noise on standardised numeric features), ``max_epochs`` 1000, ``patience`` 15,
+    ``addressee_message`` [8, 16], ``addressee_node`` [8, 16, 4], ``addressee_second_layer``
+    True, ``addressee_message2`` [8, 16], ``addressee_node2`` [4, 2], ``addressee_dropout`` 0.5,
+    ``addressee_lr`` 0.0004, ``act_message`` [8, 16], ``act_node`` [8, 16, 4],
+    ``act_second_layer`` False, ``act_message2`` [8, 16], ``act_node2`` [4, 2], ``act_dropout``
+    0.2, ``act_lr`` 0.0008, ``act_head`` [16] (hidden widths of the act MLP; not in the table).
+    """
+
+    name: ClassVar[str] = "gillet"
+    defaults: ClassVar[dict[str, Any]] = {
+        "batch_size": 64, "replications": 2, "noise": 0.4, "max_epochs": 1000, "patience": 15,
+        "addressee_message": [8, 16], "addressee_node": [8, 16, 4],
+        "addressee_second_layer": True, "addressee_message2": [8, 16],
+        "addressee_node2": [4, 2], "addressee_dropout": 0.5, "addressee_lr": 0.0004,
+        "act_message": [8, 16], "act_node": [8, 16, 4], "act_second_layer": False,
+        "act_message2": [8, 16], "act_node2": [4, 2], "act_dropout": 0.2, "act_lr": 0.0008,
+        "act_head": [16],
+    }
+    _WIDTHS: ClassVar[tuple[str, ...]] = (
+        "addressee_message", "addressee_node", "addressee_message2", "addressee_node2",
+        "act_message", "act_node", "act_message2", "act_node2", "act_head")
+
+    def __init__(self, *, seed: int = 0, params: dict[str, Any] | None = None,
+                 standardizer: Standardizer | None = None):
+        super().__init__(seed=seed, params=params)
+        for k in self._WIDTHS:
+            self.params[k] = _to_list(self.params[k], k)
+        for k in ("batch_size", "replications", "max_epochs", "patience"):
+            self.params[k] = int(self.params[k])
+            if self.params[k] < (0 if k == "replications" else 1):
+                raise ConfigError(f"gillet parameter {k!r} must be a positive integer")
+        self.standardizer = standardizer
+        self.addressee_net_ = AddresseeNet(self.params)
+        self.act_net_ = ActNet(self.params)
+        self.history_: dict[str, list[float]] = {"addressee": [], "act": []}
+
+    # -- data preparation ---------------------------------------------------------------
+
+    def _tensors(self, X: np.ndarray) -> tuple[torch.Tensor, ...]:
+        nodes, edges, glob = graph_arrays(X)
+        mask = present_humans(X, self.standardizer)
+        return (torch.from_numpy(nodes), torch.from_numpy(edges), torch.from_numpy(glob),
+                torch.from_numpy(mask))
+
+    def _augment(self, X: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The original rows plus ``replications`` copies with Gaussian noise on the numeric
+        columns (window positions that are absent stay 0, as the Standardizer leaves them)."""
+        copies = [X]
+        win = _NUMERIC_PRESENT >= 0
+        for _ in range(self.params["replications"]):
+            Xc = X.copy()
+            noise = rng.normal(0.0, float(self.params["noise"]),
+                               size=(len(X), len(_NUMERIC_COLUMNS)))
+            noise[:, win] *= X[:, _NUMERIC_PRESENT[win]] > 0.5
+            Xc[:, _NUMERIC_COLUMNS] += noise
+            copies.append(Xc)
+        return np.concatenate(copies)
+
+    def _targets(self, X: np.ndarray, y: np.ndarray, addressee: np.ndarray | None,
+                 mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per row: present mask (4,) (the addressed human always counts as present), node
+        targets (4,), node loss mask (4,) and the act model's addressee (0 = ALL, else slot).
+
+        The paper duplicates an ALL instance once per present human, each copy marking that
+        human as addressed. Summed over the copies this is exactly the loss of one instance in
+        which every present human is marked addressed, which is what is computed (one graph
+        pass instead of one per copy; the mean is taken over supervised nodes, so the copies'
+        weight is kept)."""
+        is_all = _is_all(y)
+        slot = last_human(X)
+        if addressee is not None:
+            given = (addressee >= 1) & (addressee < N_SLOTS)
+            slot = np.where(given & ~is_all, addressee, slot)
+        act_target = np.where(is_all, 0, slot).astype(np.int64)
+        present = mask.copy()
+        rows = np.arange(len(X))
+        present[rows[~is_all], slot[~is_all]] = True
+        humans = present.copy()
+        humans[:, 0] = False
+        target = np.where(is_all[:, None], humans, False).astype(np.int64)
+        target[rows[~is_all], slot[~is_all]] = 1
+        return present, target, humans, act_target
+
+    # -- training -----------------------------------------------------------------------
+
+    def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
+            y_val: np.ndarray | None = None, progress: ProgressCallback | None = None,
+            addressee: np.ndarray | None = None,
+            addressee_val: np.ndarray | None = None) -> Self:
+        """Train the addressee and act networks, each with its own learning rate and early
+        stopping on the validation rows (the class-stratified 80/20 split when ``X_val`` is not
+        given). Both share the batches of one loop (cheaper than two loops; the networks share
+        no weights, so this is the same as training them one after the other).
+
+        ``addressee``/``addressee_val``: optional (n,) slot 1..3 of the addressed human per
+        row (-1 = unknown); see :func:`addressee_slots`."""
+        X = check_X(X)
+        y = check_y(y, len(X))
+        if len(y) < 2:
+            raise DataError("gillet: needs at least 2 labelled decision points to train")
+        if addressee is not None:
+            addressee = np.asarray(addressee, dtype=np.int64).reshape(-1)
+            if addressee.shape != (len(X),):
+                raise DataError(f"addressee must have shape ({len(X)},); got {addressee.shape}")
+        if X_val is None or y_val is None:
+            tr, va = stratified_split(y, self.seed)
+            X_val, y_val = X[va], y[va]
+            addressee_val = addressee[va] if addressee is not None else None
+            X, y = X[tr], y[tr]
+            addressee = addressee[tr] if addressee is not None else None
+        else:
+            X_val = check_X(X_val, "X_val")
+            y_val = check_y(y_val, len(X_val), "y_val")
+            if addressee_val is not None:
+                addressee_val = np.asarray(addressee_val, dtype=np.int64).reshape(-1)
+        with torch.random.fork_rng(devices=[]), _one_thread():
+            torch.manual_seed(self.seed)
+            rng = np.random.default_rng(self.seed)
+            self.addressee_net_ = AddresseeNet(self.params)
+            self.act_net_ = ActNet(self.params)
+            n0 = len(X)
+            Xa = self._augment(X, rng)
+            reps = len(Xa) // n0
+            # presence and fallback targets come from the clean rows: noise must not invent
+            # or remove participants
+            mask_clean = present_humans(X, self.standardizer)
+            train = self._prepared(Xa, np.tile(y, reps),
+                                   np.tile(addressee, reps) if addressee is not None else None,
+                                   np.tile(mask_clean, (reps, 1)), X_clean=np.tile(X, (reps, 1)))
+            val = self._prepared(X_val, y_val, addressee_val,
+                                 present_humans(X_val, self.standardizer))
+            self._train(train, val, rng, progress)
+        self.fitted_ = True
+        return self
+
+    def _prepared(self, X: np.ndarray, y: np.ndarray, addressee: np.ndarray | None,
+                  mask: np.ndarray, X_clean: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        present, target, lmask, act_target = self._targets(
+            X if X_clean is None else X_clean, y, addressee, mask)
+        nodes, edges, glob = graph_arrays(X)
+        return {"x": torch.from_numpy(nodes), "e": torch.from_numpy(edges),
+                "u": torch.from_numpy(glob), "mask": torch.from_numpy(present),
+                "node_target": torch.from_numpy(target), "node_mask": torch.from_numpy(lmask),
+                "act_target": torch.from_numpy(act_target), "leaf": torch.from_numpy(_leaf(y))}
+
+    def _losses(self, d: dict[str, torch.Tensor], idx: torch.Tensor,
+                which: Sequence[str]) -> dict[str, torch.Tensor]:
+        """Mean cross-entropy of each network in ``which`` on rows ``idx``: the addressee
+        model's over the supervised (present human) nodes, the act model's over rows."""
+        x, e, u, mask = d["x"][idx], d["e"][idx], d["u"][idx], d["mask"][idx]
+        out: dict[str, torch.Tensor] = {}
+        if "addressee" in which:
+            logits = self.addressee_net_(x, e, u, mask)
+            sel = d["node_mask"][idx]
+            out["addressee"] = nn.functional.cross_entropy(
+                logits[sel], d["node_target"][idx][sel], reduction="sum") / sel.sum().clamp_min(1)
+        if "act" in which:
+            h = self.act_net_.embed(x, e, u, mask)
+            logits = self.act_net_.logits(h, mask, d["act_target"][idx])
+            out["act"] = nn.functional.cross_entropy(logits, d["leaf"][idx])
+        return out
+
+    def _train(self, train: dict[str, torch.Tensor], val: dict[str, torch.Tensor],
+               rng: np.random.Generator, progress: ProgressCallback | None) -> None:
+        """Adam (one learning rate per network), batch 64, early stopping per network on its
+        validation loss; each keeps its best weights."""
+        nets = {"addressee": self.addressee_net_, "act": self.act_net_}
+        opts = {k: torch.optim.Adam(net.parameters(), lr=float(self.params[f"{k}_lr"]))
+                for k, net in nets.items()}
+        n_train, n_val = len(train["leaf"]), len(val["leaf"])
+        check = val if n_val else train
+        bs, max_epochs, patience = (self.params["batch_size"], self.params["max_epochs"],
+                                    self.params["patience"])
+        best = {k: float("inf") for k in nets}
+        best_state: dict[str, dict[str, torch.Tensor]] = {}
+        wait = {k: 0 for k in nets}
+        active = list(nets)
+        self.history_ = {k: [] for k in nets}
+        for epoch in range(max_epochs):
+            for k in active:
+                nets[k].train()
+            order = torch.from_numpy(rng.permutation(n_train))
+            for start in range(0, n_train, bs):
+                losses = self._losses(train, order[start:start + bs], active)
+                for k in active:
+                    opts[k].zero_grad(set_to_none=True)
+                sum(losses.values()).backward()  # type: ignore[union-attr]
+                for k in active:
+                    opts[k].step()
+            for net in nets.values():
+                net.eval()
+            with torch.no_grad():
+                vl = self._losses(check, torch.arange(len(check["leaf"])), active)
+            for k in list(active):
+                v = float(vl[k])
+                self.history_[k].append(v)
+                if v < best[k] - 1e-7:
+                    best[k], wait[k] = v, 0
+                    best_state[k] = {n: t.detach().clone()
+                                     for n, t in nets[k].state_dict().items()}
+                else:
+                    wait[k] += 1
+                    if wait[k] >= patience:
+                        active.remove(k)
+            if progress is not None:
+                progress("gillet", epoch + 1, max_epochs)
+            if not active:
+                break
+        for k, state in best_state.items():
+            nets[k].load_state_dict(state)
+        for net in nets.values():
+            net.eval()
+        if progress is not None:
+            progress("gillet", max_epochs, max_epochs)
+
+    # -- prediction ---------------------------------------------------------------------
+
+    @torch.no_grad()
+    def addressee_proba(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(p(addressed) per slot (n, 4), present mask (n, 4)); the robot's entry is 0."""
+        self._check_fitted()
+        X = check_X(X)
+        x, e, u, mask = self._tensors(X)
+        self.addressee_net_.eval()
+        p = torch.softmax(self.addressee_net_(x, e, u, mask), dim=-1)[..., 1].double().numpy()
+        p[:, 0] = 0.0
+        return p, mask.numpy()
+
+    def predict_addressee(self, X: np.ndarray) -> list[str]:
+        """Gillet et al.'s rule: ``"ALL"`` when every present human is predicted addressed
+        (p > 0.5), else the most probable human's slot name (``part_k``)."""
+        p, mask = self.addressee_proba(X)
+        out = []
+        for r in range(len(p)):
+            humans = np.flatnonzero(mask[r, 1:]) + 1
+            if (p[r, humans] > 0.5).all():
+                out.append(ALL)
+            else:
+                out.append(SPEAKER_VALUES[int(humans[np.argmax(p[r, humans])])])
+        return out
+
+    def _proba(self, X: np.ndarray) -> np.ndarray:
+        with torch.no_grad(), _one_thread():
+            return self._joint(X)
+
+    def _joint(self, X: np.ndarray) -> np.ndarray:
+        x, e, u, mask = self._tensors(X)
+        self.addressee_net_.eval()
+        self.act_net_.eval()
+        p = torch.softmax(self.addressee_net_(x, e, u, mask), dim=-1)[..., 1].double()
+        humans = mask.clone()
+        humans[:, 0] = False
+        p_all = p.masked_fill(~humans, float("inf")).amin(dim=1)  # (n,)
+        best = p.masked_fill(~humans, float("-inf")).argmax(dim=1)
+        h = self.act_net_.embed(x, e, u, mask)
+        leaf_all = torch.softmax(
+            self.act_net_.logits(h, mask, torch.zeros_like(best)), dim=-1).double()
+        leaf_one = torch.softmax(self.act_net_.logits(h, mask, best), dim=-1).double()
+        out = np.zeros((len(X), len(JOINT_CLASSES)))
+        pa = p_all.numpy()[:, None]
+        for li, leaf in enumerate(LEAVES):
+            out[:, JOINT_CLASSES.index(joint_class(leaf, ALL))] = pa[:, 0] * leaf_all[:, li].numpy()
+            out[:, JOINT_CLASSES.index(joint_class(leaf, "INDIVIDUAL"))] = (
+                (1.0 - pa[:, 0]) * leaf_one[:, li].numpy())
+        return out
+
+    # -- persistence --------------------------------------------------------------------
+
+    def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        arrays = {f"addressee.{k}": v.detach().cpu().numpy()
+                  for k, v in self.addressee_net_.state_dict().items()}
+        arrays.update({f"act.{k}": v.detach().cpu().numpy()
+                       for k, v in self.act_net_.state_dict().items()})
+        meta = {"standardizer": self.standardizer.to_dict() if self.standardizer else None,
+                "history": self.history_}
+        return meta, arrays
+
+    def _set_state(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        std = meta.get("standardizer")
+        self.standardizer = Standardizer.from_dict(std) if std else None
+        self.history_ = meta.get("history", {"addressee": [], "act": []})
+        for prefix, net in (("addressee.", self.addressee_net_), ("act.", self.act_net_)):
+            sd = {k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
+                  if k.startswith(prefix)}
+            try:
+                net.load_state_dict(sd, strict=True)
+            except RuntimeError as e:
+                raise BundleError(f"saved gillet weights do not match its config: {e}") from e
+            net.eval()

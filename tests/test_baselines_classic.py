@@ -1,0 +1,182 @@
+"""Majority, prior, logistic regression and boosting baselines: exact numbers on hand data,
+probabilities over all 10 classes when training lacks some, persistence, the factory."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hibridge.baselines import (
+    BASELINES,
+    REGISTRY,
+    BoostingBaseline,
+    LogRegBaseline,
+    MajorityBaseline,
+    PriorBaseline,
+    load_baseline,
+    make_baseline,
+    register_baseline,
+)
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.features import N_FEATURES
+from hibridge.models.base import BehaviourModel
+from hibridge.taxonomy import JOINT_CLASSES, SPEAK
+
+
+def _hand():
+    X = np.zeros((6, N_FEATURES), dtype=np.float32)
+    y = np.array([3, 1, 3, 1, 7, 0])
+    return X, y
+
+
+def test_majority_exact_and_ties_by_class_order():
+    X, y = _hand()
+    m = MajorityBaseline().fit(X, y)  # 1 and 3 tie with 2 each -> class 1
+    p = m.predict_proba(X[:2])
+    expected = np.zeros((2, 10))
+    expected[:, 1] = 1.0
+    np.testing.assert_array_equal(p, expected)
+    assert m.top_k(X[:1], k=2)[0][0] == (JOINT_CLASSES[1], 1.0)
+
+
+def test_prior_exact_frequencies_for_every_row():
+    X, y = _hand()
+    m = PriorBaseline().fit(X, y)
+    p = m.predict_proba(np.ones((3, N_FEATURES)))
+    expected = np.zeros(10)
+    expected[[0, 1, 3, 7]] = [1 / 6, 2 / 6, 2 / 6, 1 / 6]
+    np.testing.assert_allclose(p, np.tile(expected, (3, 1)), atol=1e-15)
+    pred = m.predict(X[:1])
+    h = -(expected[expected > 0] * np.log(expected[expected > 0])).sum()
+    assert pred.entropy[0] == pytest.approx(h)
+    assert pred.mutual_information[0] == 0.0
+    assert set(m.head_proba(X[:1])) == {SPEAK}
+
+
+def _learnable(n=300, seed=0, classes=(0, 2, 5)):
+    rng = np.random.default_rng(seed)
+    X = np.zeros((n, N_FEATURES), dtype=np.float32)
+    X[:, :8] = rng.normal(size=(n, 8))  # a few informative/noise columns keep fits fast
+    y = np.array(classes)[np.digitize(X[:, 0], [-0.5, 0.5])]
+    flip = rng.random(n) < 0.05  # not separable: keeps lbfgs from running to max_iter
+    y[flip] = np.array(classes)[rng.integers(0, len(classes), flip.sum())]
+    return X, y
+
+
+@pytest.mark.parametrize("cls", [LogRegBaseline, BoostingBaseline])
+def test_learners_score_all_ten_classes_when_training_lacks_some(cls):
+    X, y = _learnable()
+    m = cls(seed=0).fit(X, y)
+    p = m.predict_proba(X)
+    assert p.shape == (300, 10)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0)
+    missing = [c for c in range(10) if c not in (0, 2, 5)]
+    assert np.all(p[:, missing] == 0.0)
+    assert (p.argmax(axis=1) == y).mean() > 0.85  # the rule on column 0 is learnt
+
+
+@pytest.mark.parametrize("cls", [LogRegBaseline, BoostingBaseline])
+def test_learners_binary_and_single_class(cls):
+    X, y = _learnable(classes=(4, 4, 9))
+    p = cls().fit(X, y).predict_proba(X)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0)
+    assert np.all(p[:, [c for c in range(10) if c not in (4, 9)]] == 0)
+    assert (p.argmax(axis=1) == y).mean() > 0.85
+    p1 = cls().fit(X, np.full(len(X), 6)).predict_proba(X[:3])
+    np.testing.assert_array_equal(p1, np.eye(10)[[6, 6, 6]])
+
+
+def test_logreg_equals_sklearn():
+    from sklearn.linear_model import LogisticRegression
+
+    X, y = _learnable()
+    X = X.astype(np.float64)  # the baseline fits in float64
+    ref = LogisticRegression(C=0.5, max_iter=2000, random_state=0).fit(X, y)
+    p = LogRegBaseline(params={"C": 0.5}).fit(X, y).predict_proba(X)
+    np.testing.assert_allclose(p[:, ref.classes_], ref.predict_proba(X), atol=1e-10)
+
+
+def test_boosting_tree_traversal_equals_sklearn():
+    """The saved node tables reproduce scikit-learn's predict_proba (no pickle needed)."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    from hibridge.baselines._base import stratified_split
+
+    X, y = _learnable(n=400, seed=1)
+    X = X.astype(np.float64)
+    tr, va = stratified_split(y, 0)
+    d = BoostingBaseline.defaults
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        ref = HistGradientBoostingClassifier(
+            learning_rate=d["learning_rate"], max_iter=d["max_iter"],
+            max_leaf_nodes=d["max_leaf_nodes"], l2_regularization=d["l2_regularization"],
+            n_iter_no_change=d["n_iter_no_change"], early_stopping=True, random_state=0,
+        ).fit(X[tr], y[tr], X_val=X[va], y_val=y[va])
+    p = BoostingBaseline(seed=0).fit(X, y).predict_proba(X)
+    np.testing.assert_allclose(p[:, ref.classes_], ref.predict_proba(X), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["majority", "prior", "logreg", "boosting"])
+def test_save_load_round_trip_without_pickle(tmp_path, name):
+    X, y = _learnable(n=200)
+    m = make_baseline(name, seed=2).fit(X, y)
+    m.save(tmp_path / name)
+    files = sorted(p.name for p in (tmp_path / name).iterdir())
+    assert files == ["config.json", "tensors.safetensors"]
+    again = load_baseline(tmp_path / name)
+    assert type(again) is type(m)
+    np.testing.assert_array_equal(again.predict_proba(X), m.predict_proba(X))
+
+
+def test_load_errors(tmp_path):
+    with pytest.raises(BundleError, match="not a saved baseline"):
+        load_baseline(tmp_path)
+    X, y = _learnable(n=100)
+    PriorBaseline().fit(X, y).save(tmp_path / "p")
+    with pytest.raises(BundleError, match="holds baseline 'prior', not 'logreg'"):
+        LogRegBaseline.load(tmp_path / "p")
+    cfg = tmp_path / "p" / "config.json"
+    c = json.loads(cfg.read_text())
+    c["format_version"] = 99
+    cfg.write_text(json.dumps(c))
+    with pytest.raises(BundleError, match="format version 99 is not supported"):
+        load_baseline(tmp_path / "p")
+    (tmp_path / "p" / "tensors.safetensors").write_bytes(b"garbage")
+    c["format_version"] = 1
+    cfg.write_text(json.dumps(c))
+    with pytest.raises(BundleError, match="corrupt tensors file"):
+        load_baseline(tmp_path / "p")
+
+
+def test_factory_registry_and_params():
+    assert BASELINES == ("majority", "prior", "logreg", "boosting", "gillet")
+    for name in BASELINES:
+        m = make_baseline(name)
+        assert isinstance(m, BehaviourModel)
+        assert m.classes == JOINT_CLASSES and m.hierarchy.name == "flat"
+    assert make_baseline("logreg", params={"C": 0.1}).params["C"] == 0.1
+    with pytest.raises(ConfigError, match="unknown baseline 'nope'; choose one of majority"):
+        make_baseline("nope")
+    with pytest.raises(ConfigError, match="unknown parameter 'depth' for baseline 'boosting'"):
+        make_baseline("boosting", params={"depth": 3})
+    register_baseline("prior2", lambda **kw: PriorBaseline(seed=kw["seed"]))
+    try:
+        assert isinstance(make_baseline("prior2", seed=4), PriorBaseline)
+    finally:
+        REGISTRY.pop("prior2")
+
+
+def test_bad_input_is_a_clear_error():
+    m = PriorBaseline()
+    with pytest.raises(ConfigError, match="not fitted"):
+        m.predict_proba(np.zeros((1, N_FEATURES)))
+    with pytest.raises(DataError, match=r"X must have shape \(n, 158\)"):
+        m.fit(np.zeros((2, 5)), np.array([0, 1]))
+    with pytest.raises(DataError, match="class indices 0..9"):
+        m.fit(np.zeros((2, N_FEATURES)), np.array([0, -1]))
+    with pytest.raises(DataError, match="zero labelled decision points"):
+        m.fit(np.zeros((0, N_FEATURES)), np.zeros(0, dtype=int))
