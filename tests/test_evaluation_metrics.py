@@ -134,3 +134,30 @@ def test_end_to_end_hand_computed():
     assert M.end_to_end(p_speak, 0.5, proba, speak, y) == pytest.approx(0.5)
     with pytest.raises(DataError, match="silent decision point"):
         M.end_to_end(p_speak, 0.5, proba, speak, np.array([1, -1, 2, 5, -1, 0]))
+
+
+def test_fold_metrics_combines_everything_on_the_right_rows():
+    h = builtin_hierarchy("addressee-first")
+    rng = np.random.default_rng(9)
+    n = 40
+    speak = rng.integers(0, 2, n)
+    behaviour = np.where(speak == 1, rng.integers(0, 10, n), -1)
+    behaviour[:3] = np.where(speak[:3] == 1, -1, behaviour[:3])  # unknown robot behaviour
+    heads = {hd: rng.dirichlet(np.ones(len(h.nodes[hd].children)), size=n)
+             for hd in h.internal_nodes}
+    proba = np.ones((n, 10))
+    for ci, c in enumerate(h.classes):
+        for head, child in h.decisions(c):
+            proba[:, ci] *= heads[head][:, child]
+    p_speak = rng.random(n)
+    out = M.fold_metrics(proba, behaviour, speak, p_speak=p_speak, threshold=0.5,
+                         head_proba=heads, hierarchy=h)
+    lab = behaviour >= 0
+    assert out["hit@3"] == M.hit_at_k(proba[lab], behaviour[lab], 3)
+    assert out["nll"] == M.nll(proba[lab], behaviour[lab])
+    assert out["head_acc:SPEAK"] == M.head_accuracy(
+        {k: v[lab] for k, v in heads.items()}, behaviour[lab], h)["SPEAK"]
+    assert out["end_to_end"] == M.end_to_end(p_speak, 0.5, proba, speak, behaviour)
+    flat = M.fold_metrics(proba, behaviour, speak, head_proba={"SPEAK": proba},
+                          hierarchy=builtin_hierarchy("flat"))
+    assert not any(k.startswith("head_acc:") for k in flat) and "end_to_end" not in flat

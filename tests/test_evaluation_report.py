@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hibridge.evaluation.names import PROPOSED
-from hibridge.evaluation.report import render_report, table1_markdown
+from hibridge.evaluation.report import render_report, table1_markdown, table1_rows
 from hibridge.evaluation.results import Predictions, Results, load_results, save_results
 from hibridge.evaluation.statistics import run_statistics
 
@@ -144,6 +144,9 @@ def test_stored_statistics_take_precedence():
     md = table1_markdown(r)
     assert "0.4450<sup>**</sup> (0.0303)" in _row(md, "Flat NN")
     assert "<sup>" not in _row(md, "Flat Bayesian NN")
+    rows = {m: cells for _, m, cells in table1_rows(r)}
+    assert rows["flat-deterministic"][0].plain() == "0.4450** (0.0303)"
+    assert rows["flat-bayesian"][0].best and not rows["flat-deterministic"][0].best
 
 
 def test_report_without_predictions(tmp_path):
@@ -158,7 +161,8 @@ def test_cli_report(results_dir, capsys):
 
     assert main(["report", str(results_dir), "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "Flat Bayesian NN" in out and f"report: {results_dir / 'report.md'}" in out
+    assert "0.6450***" in out and f"report: {results_dir / 'report.md'}" in out
+    assert "folds are grouped by conversation (paper: by turn)" in out
     assert main(["report", str(results_dir / "missing")]) == 1
     assert "no such results directory" in capsys.readouterr().err
 

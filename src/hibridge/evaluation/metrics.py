@@ -285,3 +285,34 @@ def end_to_end(p_speak: np.ndarray, threshold: float, proba: np.ndarray, speak: 
     if known.any():
         right[known] &= top1(p[known]) == yy[known]
     return float(right.mean())
+
+
+def fold_metrics(proba: np.ndarray, behaviour: np.ndarray, speak: np.ndarray, *,
+                 p_speak: np.ndarray | None = None, threshold: float | None = None,
+                 head_proba: Mapping[str, np.ndarray] | None = None,
+                 hierarchy: Hierarchy | None = None, ks: Sequence[int] = HIT_KS,
+                 bins: int = ECE_BINS) -> dict[str, float]:
+    """Every per-fold number of one behaviour model on one test fold, under the ``folds.csv``
+    names, so every caller scores models the same way.
+
+    ``proba`` (and each ``head_proba`` array) has one row per test decision point, labelled or
+    not; Hit@k, calibration and ``head_acc:<head>`` use the rows with a behaviour label
+    (``behaviour >= 0``), ``end_to_end`` uses all rows and needs the gate's ``p_speak`` and
+    ``threshold``. Head accuracies are reported only for hierarchies with more than one head
+    (a flat model's single head is Hit@1).
+    """
+    p = np.asarray(proba, dtype=np.float64)
+    b = np.asarray(behaviour).astype(np.int64)
+    if p.ndim != 2 or p.shape[0] != b.size:
+        raise DataError(f"proba has shape {p.shape}, expected ({b.size}, classes)")
+    lab = b >= 0
+    out = behaviour_metrics(p[lab], b[lab], ks, bins)
+    if head_proba is not None and hierarchy is not None and len(hierarchy.internal_nodes) > 1:
+        acc = head_accuracy({h: np.asarray(v)[lab] for h, v in head_proba.items()}, b[lab],
+                            hierarchy)
+        out.update({f"head_acc:{h}": v for h, v in acc.items()})
+    if p_speak is not None:
+        if threshold is None:
+            raise DataError("end_to_end needs the gate's threshold with p_speak")
+        out["end_to_end"] = end_to_end(p_speak, threshold, p, speak, b)
+    return out

@@ -21,6 +21,7 @@ from __future__ import annotations
 import inspect
 import io
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +69,14 @@ def _stars(stats: Mapping[str, Any], model: str, metric: str) -> str:
         return ""
 
 
+def statistics_of(results: Results) -> dict[str, Any]:
+    """The stored statistics, or - for a results file without them (assembled by hand) - the
+    statistics computed from its per-fold numbers."""
+    if results.statistics or not any(N.is_proposed(m) for m in results.models()):
+        return dict(results.statistics)
+    return run_statistics(results.scores()).to_dict()
+
+
 def best_models(results: Results, models: Sequence[str], metric: str) -> set[str]:
     """Models with the best displayed mean of ``metric`` (highest, or lowest for calibration
     metrics); ties at the displayed precision are all best. Empty when fewer than two models
@@ -107,20 +116,54 @@ def _behaviour_models(results: Results) -> list[str]:
     return N.order_models([m for m in results.models() if m != N.GATE])
 
 
-def table1_markdown(results: Results, statistics: Mapping[str, Any] | None = None,
-                    metrics: Sequence[str] = N.HIT_METRICS) -> str:
-    """The paper's Table 1 as Markdown: Group | Model | Hit@1 | Hit@3 | Hit@5."""
-    stats = statistics if statistics is not None else results.statistics
+@dataclass(frozen=True)
+class Table1Cell:
+    """One Table-1 cell: mean and SD (None when the model has no value), stars, best flag."""
+
+    mean: float | None
+    sd: float | None
+    stars: str
+    best: bool
+
+    def plain(self) -> str:
+        """``0.6450*** (0.0303)`` - for terminals and plain text."""
+        if self.mean is None:
+            return "n/a"
+        return f"{_fmt(self.mean)}{self.stars} ({_fmt(self.sd)})"
+
+
+def table1_rows(results: Results, statistics: Mapping[str, Any] | None = None,
+                metrics: Sequence[str] = N.HIT_METRICS
+                ) -> list[tuple[str, str, list[Table1Cell]]]:
+    """Table 1 as data: (group "Baselines"/"Ours", model name, one cell per metric), in the
+    report's order. Renderers (Markdown, LaTeX, the CLI's rich table) all start from this."""
+    stats = statistics if statistics is not None else statistics_of(results)
     models = [m for m in _behaviour_models(results)
               if any(k in results.metrics(m) for k in metrics)]
     best = {k: best_models(results, models, k) for k in metrics}
-    rows, last_group = [], None
+    summ = results.summary()
+    out = []
     for m in models:
-        group = "Ours" if N.is_proposed(m) else "Baselines"
+        cells = []
+        for k in metrics:
+            s = summ.get(m, {}).get(k)
+            ok = s is not None and np.isfinite(s["mean"])
+            cells.append(Table1Cell(float(s["mean"]) if ok else None,  # type: ignore[index]
+                                    float(s["sd"]) if ok else None,  # type: ignore[index]
+                                    _stars(stats, m, k), m in best[k]))
+        out.append(("Ours" if N.is_proposed(m) else "Baselines", m, cells))
+    return out
+
+
+def table1_markdown(results: Results, statistics: Mapping[str, Any] | None = None,
+                    metrics: Sequence[str] = N.HIT_METRICS) -> str:
+    """The paper's Table 1 as Markdown: Group | Model | Hit@1 | Hit@3 | Hit@5."""
+    rows, last_group = [], None
+    for group, m, cells in table1_rows(results, statistics, metrics):
         label = group if group != last_group else ""
         last_group = group
         rows.append([label, N.display_name(m)] + [
-            _cell(results, m, k, m in best[k], _stars(stats, m, k)) for k in metrics])
+            _cell(results, m, k, c.best, c.stars) for k, c in zip(metrics, cells, strict=True)])
     header = ["", "Model"] + [k.replace("hit@", "Hit@") for k in metrics]
     return _md_table(header, rows)
 
@@ -144,7 +187,7 @@ def _tex(s: str) -> str:
 def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
                  metrics: Sequence[str] = N.HIT_METRICS, caption: str | None = None) -> str:
     """Table 1 as a booktabs table (mean row, SD row in parentheses, stars as superscripts)."""
-    stats = statistics if statistics is not None else results.statistics
+    stats = statistics if statistics is not None else statistics_of(results)
     models = [m for m in _behaviour_models(results)
               if any(k in results.metrics(m) for k in metrics)]
     best = {k: best_models(results, models, k) for k in metrics}
@@ -418,9 +461,7 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
     d = Path(results_dir)
     results = load_results(d)
     pred = load_predictions(d)
-    stats = results.statistics
-    if not stats and any(N.is_proposed(m) for m in results.models()):
-        stats = run_statistics(results.scores()).to_dict()
+    stats = statistics_of(results)
     plots = d / PLOTS_DIR
     models = _behaviour_models(results)
     steps = 3 + (len(models) if pred is not None else 0)
