@@ -130,3 +130,18 @@ def test_train_bundle_errors():
     from hibridge.taxonomy import participant_hierarchy
     with pytest.raises(ConfigError, match="must have the 10 joint classes"):
         train_bundle(ds, participant_hierarchy())
+
+
+def test_bayesian_bundle_round_trip(tmp_path):
+    ds, _ = simulate("mall", 8, seed=5)
+    params = {"gate": {"max_epochs": 2, "aug_copies": 0},
+              "behaviour": {"max_epochs": 2, "aug_copies": 0, "predictive_samples": 20}}
+    b = train_bundle(ds, "flat", "bayesian", params, seed=0)
+    b.save(tmp_path / "bb")
+    back = load_bundle(tmp_path / "bb")
+    assert back.config["inference"] == "bayesian"
+    X = decision_points(ds).X
+    before, after = b.predict(X).behaviour, back.predict(X).behaviour
+    np.testing.assert_array_equal(before.proba, after.proba)
+    np.testing.assert_array_equal(before.mutual_information, after.mutual_information)
+    assert (after.mutual_information > 0).all()
