@@ -164,13 +164,3 @@ def test_names_agree_with_the_models_package():
     assert names.order_models(["gate", "flat-bayesian", "gillet", "zzz", "flat-deterministic"]) \
         == ["gillet", "zzz", "flat-deterministic", "flat-bayesian"]
 
-
-def test_protocol_deviations():
-    from hibridge.evaluation.results import protocol_deviations
-
-    conv = protocol_deviations("conversation", 5, ["max_epochs 50 instead of 1000"])
-    assert conv[0].startswith("folds are grouped by conversation")
-    assert "5 folds instead of the paper's 10" in conv
-    assert conv[-1] == "max_epochs 50 instead of 1000"
-    turn = protocol_deviations("turn", 10)
-    assert not any("grouped" in d or "folds instead" in d for d in turn)

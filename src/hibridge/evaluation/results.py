@@ -163,24 +163,6 @@ class Results:
             raise DataError(Problem(source, None, f"malformed results file: {e}")) from e
 
 
-def protocol_deviations(unit: str, n_folds: int, extra: Iterable[str] = ()) -> list[str]:
-    """The standard ``deviations_from_paper`` entries of a run with these split settings,
-    followed by ``extra`` (e.g. shortened training); the report lists them verbatim."""
-    out = []
-    if unit == "conversation":
-        out.append("folds are grouped by conversation (no conversation in two folds); the "
-                   "paper split by turn (use --split turn to reproduce it)")
-    if n_folds != 10:
-        out.append(f"{n_folds} folds instead of the paper's 10")
-    out.append("numeric features are standardised with each fold's training rows only (the "
-               "paper used whole-dataset statistics)")
-    out.append("folds are built over all decision points, stratified by behaviour class with "
-               "one extra stratum for silent / unlabelled points, so the speak gate is "
-               "evaluated on the same folds")
-    out.extend(extra)
-    return out
-
-
 # -- folds.csv --------------------------------------------------------------------------------
 
 
