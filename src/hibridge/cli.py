@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluate",    # evaluate, report
     "explain",     # surrogates, explain
     "demo",        # demo (the main job)
+    "runtime",     # shell, serve (live dialogue manager)
 )
 
 app = typer.Typer(

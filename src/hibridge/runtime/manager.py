@@ -1,0 +1,218 @@
+"""The dialogue manager loop (paper Sec. 7, HARMONI-style): perception -> state -> speak gate ->
+behaviour model -> utterance generation -> robot.
+
+Two ways in:
+
+- ``handle_utterance(speaker, text)``: one complete human turn (a typed line, an HTTP request):
+  the turn is perceived, observed, and the manager decides at once (the line's end stands for
+  the 2 s end-of-turn silence);
+- ``hear(...)`` + ``tick(now)``: a live stream of finalised speech-to-text utterances with
+  timestamps; the ``TurnTaker`` decides when a turn is over (2 s silence) and when the floor
+  is open again after the robot spoke (3 s window), and the manager acts on its events.
+
+When the robot speaks: chest light red -> gaze (the addressee, or the group midpoint) ->
+the act's gesture -> speech -> light green; the robot's turn is fed back into the session.
+All public methods are thread-safe (one lock per manager).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from hibridge.data.schema import Turn, estimated_duration
+from hibridge.errors import DataError
+from hibridge.runtime.generation import GenerationRequest, Generator, TemplateGenerator
+from hibridge.runtime.perception import Perceived, Perception, RuleBasedPerception
+from hibridge.runtime.robots import LISTENING, SPEAKING, RecordingRobot, Robot, gaze_target
+from hibridge.runtime.session import Decision, Session, turn_to_dict
+from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
+
+
+@dataclass(frozen=True)
+class RobotTurn:
+    """What the robot did: its utterance, the fine act, whom it addressed, where it looked and
+    which gesture it made; ``source`` / ``fallback_reason`` come from the generator."""
+
+    turn: Turn
+    gaze: str
+    gesture: str
+    source: str
+    fallback_reason: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**turn_to_dict(self.turn), "gaze": self.gaze, "gesture": self.gesture,
+                "source": self.source, "fallback_reason": self.fallback_reason}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The result of one decision point: the human turn that ended it (None after the robot's
+    own floor window), its perception, the decision, and the robot's turn if it spoke."""
+
+    human: Turn | None
+    perceived: Perceived | None
+    decision: Decision | None
+    robot: RobotTurn | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "human": None if self.human is None else {
+                **turn_to_dict(self.human),
+                "perception": None if self.perceived is None else {
+                    "source": self.perceived.source,
+                    "fallback_reason": self.perceived.fallback_reason}},
+            "decision": None if self.decision is None else self.decision.to_dict(),
+            "robot": None if self.robot is None else self.robot.to_dict(),
+        }
+
+
+Listener = Callable[[Outcome], None]
+
+
+@dataclass
+class DialogueManager:
+    """Glues a ``Session`` to perception, generation, a robot and a turn taker."""
+
+    session: Session
+    perception: Perception = field(default_factory=RuleBasedPerception)
+    generator: Generator = field(default_factory=TemplateGenerator)
+    robot: Robot = field(default_factory=RecordingRobot)
+    turn_taking: TurnTaker = field(default_factory=TurnTaker)
+    scenario: str = "generic"
+
+    def __post_init__(self) -> None:
+        self._lock = threading.RLock()
+        self._listeners: list[Listener] = []
+        self.outcomes: list[Outcome] = []
+        self._light(LISTENING)
+
+    def subscribe(self, listener: Listener) -> Callable[[], None]:
+        """Call ``listener(outcome)`` after each decision; returns an unsubscribe function."""
+        with self._lock:
+            self._listeners.append(listener)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if listener in self._listeners:
+                    self._listeners.remove(listener)
+        return unsubscribe
+
+    def _light(self, state: str) -> None:
+        self.robot.set_light(state)
+
+    # -- the steps ----------------------------------------------------------------------
+
+    def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
+        s = self.session
+        text = u.text.strip()
+        if not text:
+            raise DataError(f"{u.speaker}: empty utterance")
+        if u.speaker == s.robot:
+            raise DataError(f"{u.speaker!r} is the robot's name; a human turn needs a human "
+                            f"speaker")
+        participants = [s.robot, *s.humans]
+        if u.speaker not in participants:
+            participants.append(u.speaker)
+        p = self.perception.perceive(u.speaker, text, tuple(s.transcript), participants,
+                                     s.robot)
+        addressee = p.addressee
+        if addressee == u.speaker:
+            addressee = None
+        turn = s.make_turn(u.speaker, text, p.dialogue_act, addressee, u.start, u.end)
+        return turn, p
+
+    def _speak(self, d: Decision, at: float | None) -> RobotTurn:
+        s = self.session
+        request = GenerationRequest(leaf=d.leaf, addressee_class=d.addressee_class,
+                                    addressee=d.addressee, speakers=s.humans,
+                                    history=tuple(s.transcript), robot=s.robot,
+                                    scenario=self.scenario)
+        g = self.generator.generate(request)
+        gaze = gaze_target(g.addressee)
+        from hibridge.runtime.robots import gesture_for
+
+        self._light(SPEAKING)
+        try:
+            self.robot.look_at(gaze)
+            self.robot.gesture(d.leaf)
+            self.robot.say(g.text, g.addressee, d.leaf)
+        finally:
+            self._light(LISTENING)
+        start = at if at is not None else max(s.now(), s.transcript[-1].end
+                                              if s.transcript else 0.0)
+        end = start + estimated_duration(g.text)
+        turn = s.robot_said(g.text, g.dialogue_act, g.addressee, start, end)
+        self.turn_taking.robot_spoke(start, end)
+        return RobotTurn(turn, gaze, gesture_for(d.leaf).name, g.source, g.fallback_reason)
+
+    def _decide_and_act(self, human: Turn | None, perceived: Perceived | None,
+                        at: float | None) -> Outcome:
+        d = self.session.decide()
+        robot_turn = self._speak(d, at) if d.speak else None
+        out = Outcome(human, perceived, d, robot_turn)
+        self._emit(out)
+        return out
+
+    def _emit(self, out: Outcome) -> None:
+        self.outcomes.append(out)
+        for listener in list(self._listeners):
+            listener(out)
+
+    # -- public API ---------------------------------------------------------------------
+
+    def handle_utterance(self, speaker: str, text: str, start: float | None = None,
+                         end: float | None = None) -> Outcome:
+        """One complete human turn: perceive, observe, decide, and speak if the gate says so.
+        Missing times are the session clock and a text-based duration."""
+        with self._lock:
+            s = self.session
+            if start is None:
+                start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
+            if end is None:
+                end = start + estimated_duration(text)
+            u = Utterance(speaker, text, float(start), float(end))
+            turn, perceived = self._perceive(u)
+            self.turn_taking.end_turn(u.end)
+            s.observe(turn)
+            return self._decide_and_act(turn, perceived, u.end + self.turn_taking.end_of_turn)
+
+    def _handle(self, events: list[Any]) -> list[Outcome]:
+        outs: list[Outcome] = []
+        for e in events:
+            if isinstance(e, TurnEnded):
+                turn, perceived = self._perceive(e.utterance)
+                self.session.observe(turn)
+                if e.decide:
+                    outs.append(self._decide_and_act(turn, perceived, e.at))
+                else:
+                    out = Outcome(turn, perceived, None)
+                    self._emit(out)
+                    outs.append(out)
+            elif isinstance(e, FloorOpen):
+                outs.append(self._decide_and_act(None, None, e.at))
+        return outs
+
+    def hear(self, speaker: str, text: str, start: float, end: float) -> list[Outcome]:
+        """A finalised STT utterance (live mode); returns the outcomes it triggered."""
+        with self._lock:
+            return self._handle(self.turn_taking.hear(Utterance(speaker, text, start, end)))
+
+    def speech_started(self, speaker: str, t: float) -> list[Outcome]:
+        """A voice onset (live mode): holds the end-of-turn timer."""
+        with self._lock:
+            return self._handle(self.turn_taking.speech_started(speaker, t))
+
+    def tick(self, now: float) -> list[Outcome]:
+        """Advance the clock (live mode): closes turns after the silence window and decides."""
+        with self._lock:
+            return self._handle(self.turn_taking.tick(now))
+
+    def to_dict(self) -> dict[str, Any]:
+        with self._lock:
+            return {**self.session.to_dict(), "scenario": self.scenario,
+                    "turn_taking": {"state": self.turn_taking.state,
+                                    "end_of_turn": self.turn_taking.end_of_turn,
+                                    "robot_floor": self.turn_taking.robot_floor}}

@@ -1,0 +1,268 @@
+"""Robot adapters: one small ``Robot`` protocol, and the embodiment rules of the paper's
+in-person study (Sec. 7, Misty II): gaze towards the addressed participant, or the midpoint
+between the participants when addressing the group; one fixed arm gesture per dialogue act;
+a chest light green while listening and red while speaking.
+
+Adapters: ``RecordingRobot`` (records commands; tests, dry runs, the web service),
+``ConsoleRobot`` (writes one line per command through a callable the CLI gives it) and
+``HTTPRobot`` (posts JSON commands to a robot's REST API).
+
+``HTTPRobot`` payloads (``dialect="misty"``, the Misty II REST API; ``base_url`` e.g.
+``http://192.168.1.20``)::
+
+    POST {base}/api/led        {"red": 0, "green": 255, "blue": 0}
+    POST {base}/api/head       {"Pitch": 0, "Roll": 0, "Yaw": <deg>, "Velocity": 60,
+                                "Units": "degrees"}
+    POST {base}/api/arms/set   {"LeftArmPosition": <deg>, "RightArmPosition": <deg>,
+                                "LeftArmVelocity": 60, "RightArmVelocity": 60,
+                                "Units": "degrees"}
+    POST {base}/api/tts/speak  {"Text": "...", "Flush": false, "UtteranceId": "hibridge-<n>"}
+
+``dialect="hibridge"`` (a neutral format for any robot bridge; one endpoint per command)::
+
+    POST {base}/say      {"text": "...", "addressee": "left" | "ALL", "act": "Question"}
+    POST {base}/look_at  {"target": "left" | "GROUP", "yaw": <deg or null>}
+    POST {base}/gesture  {"act": "Question", "gesture": "raise_right_arm",
+                          "left_arm": <deg>, "right_arm": <deg>}
+    POST {base}/light    {"state": "listening" | "speaking", "rgb": [r, g, b]}
+
+Yaw angles come from ``positions`` (participant name -> head yaw in degrees, e.g. the seat
+layout ``{"left": 30, "right": -30}``); a participant without a position gets yaw null
+(hibridge dialect) or 0 (Misty).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import httpx
+
+from hibridge.errors import ConfigError, ServiceError
+from hibridge.taxonomy import ALL, LEAVES
+
+#: Gaze target meaning "the midpoint between the participants" (group address).
+GROUP = "GROUP"
+LISTENING = "listening"
+SPEAKING = "speaking"
+LIGHT_STATES: tuple[str, ...] = (LISTENING, SPEAKING)
+#: Chest light colours (paper: green while listening, red while speaking).
+LIGHT_RGB: dict[str, tuple[int, int, int]] = {LISTENING: (0, 255, 0), SPEAKING: (255, 0, 0)}
+
+
+@dataclass(frozen=True)
+class Gesture:
+    """A fixed arm pose. Angles in the Misty convention: -90 = arm straight up, 0 = forward,
+    90 = down along the body."""
+
+    name: str
+    left_arm: float
+    right_arm: float
+
+
+#: One gesture per dialogue act (leaf). As in the paper these only add movement; they are not
+#: meant to be told apart by the participants.
+GESTURES: dict[str, Gesture] = {
+    "Question": Gesture("raise_right_arm", 90.0, -45.0),
+    "Statement": Gesture("both_arms_forward", 0.0, 0.0),
+    "Acknowledgement": Gesture("both_arms_low", 45.0, 45.0),
+    "Follow-up": Gesture("raise_left_arm", -45.0, 90.0),
+    "Answer": Gesture("both_arms_high", -60.0, -60.0),
+}
+assert set(GESTURES) == set(LEAVES)
+REST_ARMS = Gesture("rest", 90.0, 90.0)
+
+
+def gesture_for(act: str) -> Gesture:
+    """The gesture of a leaf dialogue act (``Question`` ...); a fine act is mapped to its leaf."""
+    from hibridge.taxonomy import FINE_TO_LEAF
+
+    leaf = act if act in GESTURES else FINE_TO_LEAF.get(act)
+    if leaf is None:
+        raise ConfigError(f"no gesture for dialogue act {act!r}; expected one of "
+                          f"{', '.join(LEAVES)}")
+    return GESTURES[leaf]
+
+
+def gaze_target(addressee: str) -> str:
+    """Where the robot looks while speaking: the addressed person, or ``GROUP`` (the midpoint
+    between the participants) for the whole group."""
+    return GROUP if addressee == ALL else addressee
+
+
+def group_yaw(positions: Mapping[str, float], participants: Sequence[str]) -> float | None:
+    """Yaw of the midpoint between the participants that have a known position."""
+    yaws = [float(positions[p]) for p in participants if p in positions]
+    if not yaws:
+        return None
+    return (min(yaws) + max(yaws)) / 2.0
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """What the dialogue manager asks a robot to do."""
+
+    def say(self, text: str, addressee: str, act: str) -> None: ...
+
+    def look_at(self, target: str) -> None: ...
+
+    def gesture(self, act: str) -> None: ...
+
+    def set_light(self, state: str) -> None: ...
+
+
+def _check_light(state: str) -> None:
+    if state not in LIGHT_STATES:
+        raise ConfigError(f"unknown light state {state!r}; expected one of "
+                          f"{', '.join(LIGHT_STATES)}")
+
+
+@dataclass(frozen=True)
+class Command:
+    """One recorded robot command (``kind`` in say / look_at / gesture / light)."""
+
+    kind: str
+    args: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, **self.args}
+
+
+@dataclass
+class RecordingRobot:
+    """Keeps every command in ``commands`` (thread-safe); used by tests, dry runs and the web
+    service, which returns the commands of each robot turn to the client."""
+
+    commands: list[Command] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def _add(self, kind: str, **args: Any) -> None:
+        with self._lock:
+            self.commands.append(Command(kind, args))
+
+    def say(self, text: str, addressee: str, act: str) -> None:
+        self._add("say", text=text, addressee=addressee, act=act)
+
+    def look_at(self, target: str) -> None:
+        self._add("look_at", target=target)
+
+    def gesture(self, act: str) -> None:
+        self._add("gesture", act=act, gesture=gesture_for(act).name)
+
+    def set_light(self, state: str) -> None:
+        _check_light(state)
+        self._add("light", state=state)
+
+    def take(self) -> list[Command]:
+        """Return and forget the commands recorded so far."""
+        with self._lock:
+            out, self.commands = self.commands, []
+        return out
+
+
+class ConsoleRobot:
+    """Writes each command as one line through ``write`` (the CLI passes a rich printer);
+    library code never prints."""
+
+    def __init__(self, write: Callable[[str], None]):
+        self.write = write
+
+    def say(self, text: str, addressee: str, act: str) -> None:
+        self.write(f"robot -> {addressee} [{act}]: {text}")
+
+    def look_at(self, target: str) -> None:
+        self.write(f"(looks at {'the group' if target == GROUP else target})")
+
+    def gesture(self, act: str) -> None:
+        self.write(f"(gesture {gesture_for(act).name})")
+
+    def set_light(self, state: str) -> None:
+        _check_light(state)
+        self.write(f"(light {'green' if state == LISTENING else 'red'})")
+
+
+DIALECTS: tuple[str, ...] = ("misty", "hibridge")
+
+
+class HTTPRobot:
+    """Posts JSON commands to a robot's REST endpoint (payloads in the module docstring).
+
+    ``positions`` maps participant names to head yaw (degrees) for the gaze rule. A failed
+    request raises ``ServiceError`` naming the URL and status, so a live run shows what broke.
+    """
+
+    def __init__(self, base_url: str, *, dialect: str = "misty",
+                 positions: Mapping[str, float] | None = None,
+                 participants: Sequence[str] = (), timeout: float = 5.0,
+                 transport: httpx.BaseTransport | None = None):
+        url = str(base_url).strip().rstrip("/")
+        if not url.startswith(("http://", "https://")):
+            raise ConfigError(f"robot URL {base_url!r} must start with http:// or https://")
+        if dialect not in DIALECTS:
+            raise ConfigError(f"unknown robot dialect {dialect!r}; choose one of "
+                              f"{', '.join(DIALECTS)}")
+        self.base_url = url
+        self.dialect = dialect
+        self.positions = {str(k): float(v) for k, v in (positions or {}).items()}
+        self.participants = list(participants) or list(self.positions)
+        self._http = httpx.Client(timeout=timeout, transport=transport)
+        self._n_utterances = 0
+        self._lock = threading.Lock()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _post(self, path: str, payload: dict[str, Any]) -> None:
+        url = f"{self.base_url}{path}"
+        try:
+            r = self._http.post(url, json=payload)
+        except httpx.HTTPError as e:
+            raise ServiceError(f"robot at {url} is unreachable ({type(e).__name__}: {e}); "
+                               f"check the robot URL and that the robot is on") from e
+        if r.status_code >= 400:
+            raise ServiceError(f"robot at {url} answered HTTP {r.status_code}: "
+                               f"{r.text[:200]}")
+
+    def yaw_of(self, target: str) -> float | None:
+        if target == GROUP:
+            return group_yaw(self.positions, self.participants)
+        return self.positions.get(target)
+
+    def say(self, text: str, addressee: str, act: str) -> None:
+        with self._lock:
+            self._n_utterances += 1
+            n = self._n_utterances
+        if self.dialect == "misty":
+            self._post("/api/tts/speak", {"Text": text, "Flush": False,
+                                          "UtteranceId": f"hibridge-{n}"})
+        else:
+            self._post("/say", {"text": text, "addressee": addressee, "act": act})
+
+    def look_at(self, target: str) -> None:
+        yaw = self.yaw_of(target)
+        if self.dialect == "misty":
+            self._post("/api/head", {"Pitch": 0, "Roll": 0, "Yaw": 0.0 if yaw is None else yaw,
+                                     "Velocity": 60, "Units": "degrees"})
+        else:
+            self._post("/look_at", {"target": target, "yaw": yaw})
+
+    def gesture(self, act: str) -> None:
+        g = gesture_for(act)
+        if self.dialect == "misty":
+            self._post("/api/arms/set", {"LeftArmPosition": g.left_arm,
+                                         "RightArmPosition": g.right_arm,
+                                         "LeftArmVelocity": 60, "RightArmVelocity": 60,
+                                         "Units": "degrees"})
+        else:
+            self._post("/gesture", {"act": act, "gesture": g.name, "left_arm": g.left_arm,
+                                    "right_arm": g.right_arm})
+
+    def set_light(self, state: str) -> None:
+        _check_light(state)
+        r, g, b = LIGHT_RGB[state]
+        if self.dialect == "misty":
+            self._post("/api/led", {"red": r, "green": g, "blue": b})
+        else:
+            self._post("/light", {"state": state, "rgb": [r, g, b]})

@@ -1,0 +1,172 @@
+"""Event-driven turn segmentation with the paper's fixed silence windows (Sec. 7).
+
+- A participant's turn ends after ``end_of_turn`` seconds (default 2 s) of silence; then the
+  dialogue manager decides whether the robot speaks.
+- A speaker change ends the previous turn at once, without a decision (someone else already
+  has the floor).
+- After the robot's own turn, a ``robot_floor`` window (default 3 s) lets a human take the
+  floor; if nobody speaks in it, the robot may decide again (``FloorOpen``).
+
+Pure logic driven by timestamps (seconds on any monotonic clock), so it is tested without
+sleeping: the caller feeds finalised speech-to-text utterances (``hear``), optional voice
+onsets (``speech_started``), the robot's turns (``robot_spoke``) and the time (``tick``), and
+acts on the returned events. Consecutive utterances of one speaker separated by less than
+``end_of_turn`` seconds are merged into one turn (STT finalises on a shorter 1 s pause).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from hibridge.errors import ConfigError, DataError
+
+#: The paper's windows (seconds).
+END_OF_TURN_SILENCE = 2.0
+ROBOT_FLOOR_WINDOW = 3.0
+
+
+@dataclass(frozen=True)
+class Utterance:
+    """A finalised human utterance (speech-to-text output, or a typed line)."""
+
+    speaker: str
+    text: str
+    start: float
+    end: float
+
+    def __post_init__(self) -> None:
+        if not str(self.speaker).strip():
+            raise DataError("an utterance needs a speaker name")
+        if not (math.isfinite(self.start) and math.isfinite(self.end)):
+            raise DataError("utterance start and end must be finite numbers of seconds")
+        if self.end < self.start:
+            raise DataError(f"utterance end {self.end} < start {self.start}")
+
+
+@dataclass(frozen=True)
+class TurnEnded:
+    """A human turn is over. ``decide``: the floor is free (silence), so the manager decides;
+    False when another person took the floor straight away. ``at``: when it was known."""
+
+    utterance: Utterance
+    decide: bool
+    at: float
+
+
+@dataclass(frozen=True)
+class FloorOpen:
+    """Nobody took the floor within the window after the robot's turn: decide again."""
+
+    at: float
+
+
+Event = TurnEnded | FloorOpen
+
+
+class TurnTaker:
+    """Turn segmenter (see the module docstring). Not thread-safe on its own; the
+    ``DialogueManager`` serialises calls."""
+
+    def __init__(self, end_of_turn: float = END_OF_TURN_SILENCE,
+                 robot_floor: float = ROBOT_FLOOR_WINDOW):
+        for name, v in (("end_of_turn", end_of_turn), ("robot_floor", robot_floor)):
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name} must be a number of seconds >= 0, got {v!r}")
+        self.end_of_turn = float(end_of_turn)
+        self.robot_floor = float(robot_floor)
+        self.pending: Utterance | None = None
+        self.floor_until: float | None = None
+        self._talking: set[str] = set()
+
+    @property
+    def state(self) -> str:
+        """``human_turn`` (a turn is open), ``robot_floor`` (window after the robot spoke) or
+        ``idle``."""
+        if self.pending is not None or self._talking:
+            return "human_turn"
+        if self.floor_until is not None:
+            return "robot_floor"
+        return "idle"
+
+    def next_deadline(self) -> float | None:
+        """The time at which ``tick`` may next produce an event (None: only new input can)."""
+        times: list[float] = []
+        if self.pending is not None and not self._talking:
+            times.append(self.pending.end + self.end_of_turn)
+        if self.floor_until is not None and self.pending is None and not self._talking:
+            times.append(self.floor_until)
+        return min(times) if times else None
+
+    def speech_started(self, speaker: str, t: float) -> list[Event]:
+        """A voice onset (VAD): holds the end-of-turn timer; inside the robot's window it means
+        a human takes the floor."""
+        events = self._close_if_silent(t)
+        self._talking.add(speaker)
+        if self.floor_until is not None and t <= self.floor_until:
+            self.floor_until = None
+        return events
+
+    def hear(self, utterance: Utterance) -> list[Event]:
+        """A finalised utterance; returns the events it causes (a previous turn ending)."""
+        u = utterance
+        events: list[Event] = []
+        p = self.pending
+        if p is not None:
+            gap = u.start - p.end
+            if gap >= self.end_of_turn:
+                events.append(TurnEnded(p, True, p.end + self.end_of_turn))
+                p = None
+            elif u.speaker != p.speaker:
+                events.append(TurnEnded(p, False, u.start))
+                p = None
+        if self.floor_until is not None:
+            if u.start <= self.floor_until:
+                self.floor_until = None  # a human took the floor
+            elif not events:
+                events.append(FloorOpen(self.floor_until))
+                self.floor_until = None
+        if p is None:
+            self.pending = u
+        else:
+            text = f"{p.text} {u.text}".strip() if u.text else p.text
+            self.pending = replace(p, text=text, end=max(p.end, u.end))
+        self._talking.discard(u.speaker)
+        return events
+
+    def _close_if_silent(self, now: float) -> list[Event]:
+        events: list[Event] = []
+        p = self.pending
+        if p is not None and not self._talking and now - p.end >= self.end_of_turn:
+            events.append(TurnEnded(p, True, p.end + self.end_of_turn))
+            self.pending = None
+        if self.pending is None and not self._talking and self.floor_until is not None \
+                and now >= self.floor_until:
+            events.append(FloorOpen(self.floor_until))
+            self.floor_until = None
+        return events
+
+    def tick(self, now: float) -> list[Event]:
+        """Advance the clock to ``now``; returns the turn ends / open floors that happened."""
+        return self._close_if_silent(now)
+
+    def end_turn(self, now: float) -> list[Event]:
+        """Close the open turn now, as if the silence window had passed (typed input, where a
+        line is a complete turn)."""
+        events: list[Event] = []
+        if self.pending is not None:
+            events.append(TurnEnded(self.pending, True, now))
+            self.pending = None
+        self._talking.clear()
+        self.floor_until = None
+        return events
+
+    def robot_spoke(self, start: float, end: float) -> list[Event]:
+        """The robot spoke from ``start`` to ``end``; opens the floor window after it. A human
+        turn still open is closed without a decision."""
+        events: list[Event] = []
+        if self.pending is not None:
+            events.append(TurnEnded(self.pending, False, start))
+            self.pending = None
+        self.floor_until = end + self.robot_floor
+        return events

@@ -1,0 +1,109 @@
+"""Rule-based and LLM perception of act + addressee, and the LLM fallback."""
+
+from __future__ import annotations
+
+import pytest
+from _helpers_runtime import FakeChat
+
+from hibridge.data.schema import Turn
+from hibridge.errors import ServiceError
+from hibridge.llm import LLMClient, LLMConfig
+from hibridge.runtime.perception import LLMPerception, RuleBasedPerception
+
+PEOPLE = ["robot", "Alice", "Bruno"]
+
+
+def turn(speaker: str, addressee: str | None, act: str, text: str = "", n: int = 0) -> Turn:
+    return Turn(n, speaker, addressee, act, float(n), float(n) + 1.0, text)
+
+
+@pytest.mark.parametrize("text, history, act", [
+    ("Hello robot!", [], "Small Talk"),
+    ("Good morning.", [], "Small Talk"),
+    ("Where is the pharmacy?", [], "Factual Question"),
+    ("which floor is the bookshop on", [], "Factual Question"),
+    ("Do you think it will take long?", [], "Opinion Question"),
+    ("Would you like a coffee?", [], "Offer"),
+    ("Shall we go to the cinema after this?", [], "Offer"),
+    ("We are looking for a present.", [], "Statement"),
+    ("I think that is funny.", [], "Opinion"),
+    ("Okay.", [], "Comment"),
+    ("Oh, I see.", [], "Comment"),
+    ("Tell me more about it.", [], "Follow Up"),
+    ("And how do I get there?", [turn("robot", "Alice", "Other Answer")], "Follow Up"),
+    ("Yes, please.", [turn("robot", "Alice", "Offer")], "Positive Answer"),
+    ("Sure, go ahead.", [turn("robot", "ALL", "Offer")], "Positive Answer"),
+    ("No, thank you.", [turn("robot", "Alice", "Offer")], "Negative Answer"),
+    ("Not really.", [turn("robot", "Alice", "Opinion Question")], "Negative Answer"),
+    ("I think it is Peru.", [turn("robot", "Alice", "Factual Question")], "Other Answer"),
+    ("Maybe the bakery", [turn("robot", "ALL", "Factual Question")], "Other Answer"),
+    # a question addressed to someone else is not answered by Alice
+    ("Okay.", [turn("robot", "Bruno", "Factual Question")], "Comment"),
+])
+def test_rule_acts(text: str, history: list[Turn], act: str) -> None:
+    p = RuleBasedPerception().perceive("Alice", text, history, PEOPLE, "robot")
+    assert p.dialogue_act == act and p.source == "rules"
+
+
+@pytest.mark.parametrize("text, history, addressee", [
+    ("What do you all think?", [], "ALL"),
+    ("Hi everyone.", [], "ALL"),
+    ("Bruno, do you want a coffee?", [], "Bruno"),
+    ("Robot, where is the bank?", [], "robot"),
+    ("Where is the bank?", [], "robot"),  # nothing else applies: talking to the robot
+    ("Yes.", [turn("Bruno", "Alice", "Offer")], "Bruno"),  # replies go back to the asker
+    ("Yes.", [turn("Bruno", "ALL", "Offer")], "Bruno"),
+    ("Okay.", [turn("robot", "Alice", "Statement")], "robot"),
+    ("Okay.", [turn("Bruno", "robot", "Statement")], "robot"),
+])
+def test_rule_addressees(text: str, history: list[Turn], addressee: str) -> None:
+    p = RuleBasedPerception().perceive("Alice", text, history, PEOPLE, "robot")
+    assert p.addressee == addressee
+
+
+def test_two_names_address_the_group() -> None:
+    p = RuleBasedPerception().perceive("Alice", "Bruno and Chiara, come here", [],
+                                       ["robot", "Alice", "Bruno", "Chiara"], "robot")
+    assert p.addressee == "ALL"
+
+
+def test_llm_perception_parses_and_prompts_with_the_transcript() -> None:
+    chat = FakeChat("Opinion Question | Bruno")
+    hist = [turn("robot", "ALL", "Small Talk", "Hello there!")]
+    p = LLMPerception(chat).perceive("Alice", "Bruno, do you like it?", hist, PEOPLE, "robot")
+    assert (p.dialogue_act, p.addressee, p.source, p.fallback_reason) == \
+        ("Opinion Question", "Bruno", "llm", None)
+    user = chat.calls[0][1]["content"]
+    assert "robot (to ALL, Small Talk): Hello there!" in user
+    assert "Alice: Bruno, do you like it?" in user
+    assert "ACT | ADDRESSEE" in chat.calls[0][0]["content"]
+
+
+@pytest.mark.parametrize("reply, reason", [
+    (ServiceError("LLM endpoint down"), "LLM endpoint down"),
+    ("I am not sure", "no 'ACT | ADDRESSEE' line"),
+    ("Greeting | robot", "unknown dialogue act 'Greeting'"),
+    ("Statement | Zoe", "addressee 'Zoe' is not another participant"),
+    ("Statement | Alice", "addressee 'Alice' is not another participant"),  # herself
+])
+def test_llm_perception_falls_back_to_rules(reply: object, reason: str) -> None:
+    p = LLMPerception(FakeChat(reply)).perceive("Alice", "Where is the bank?", [], PEOPLE,
+                                                "robot")
+    assert (p.dialogue_act, p.addressee, p.source) == ("Factual Question", "robot", "rules")
+    assert p.fallback_reason is not None and reason in p.fallback_reason
+    assert p.fallback_reason.endswith("used the rules")
+
+
+def test_llm_perception_over_http_with_the_real_client() -> None:
+    from _llm_server import FakeLLMServer, Reply
+
+    with FakeLLMServer() as server:
+        server.queue("Positive Answer | robot", Reply(status=400, body="bad request"))
+        client = LLMClient(LLMConfig(server.url, model="test", timeout=2.0, max_retries=0))
+        lp = LLMPerception(client)
+        hist = [turn("robot", "Alice", "Offer", "Would you like a joke?")]
+        ok = lp.perceive("Alice", "Yes!", hist, PEOPLE, "robot")
+        assert (ok.dialogue_act, ok.addressee, ok.source) == ("Positive Answer", "robot", "llm")
+        bad = lp.perceive("Alice", "Yes!", hist, PEOPLE, "robot")
+        assert bad.source == "rules" and "HTTP 400" in (bad.fallback_reason or "")
+        assert server.requests[0].json["max_tokens"] == 30

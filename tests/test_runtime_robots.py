@@ -1,0 +1,133 @@
+"""Robot adapters: gaze rule, gesture table, light states, and the HTTP adapter's payloads
+against a local server."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+import pytest
+
+from hibridge.errors import ConfigError, ServiceError
+from hibridge.runtime.robots import (
+    GESTURES,
+    GROUP,
+    ConsoleRobot,
+    HTTPRobot,
+    RecordingRobot,
+    gaze_target,
+    gesture_for,
+    group_yaw,
+)
+from hibridge.taxonomy import LEAVES
+
+
+class _Robot(BaseHTTPRequestHandler):
+    def do_POST(self) -> None:  # noqa: N802
+        n = int(self.headers.get("Content-Length", 0))
+        self.server.received.append((self.path, json.loads(self.rfile.read(n))))  # type: ignore[attr-defined]
+        status = 500 if self.path == "/fail" or self.server.fail else 200  # type: ignore[attr-defined]
+        self.send_response(status)
+        self.send_header("Content-Length", "2")
+        self.end_headers()
+        self.wfile.write(b"{}")
+
+    def log_message(self, *args: Any) -> None:
+        pass
+
+
+@pytest.fixture
+def robot_server() -> Iterator[ThreadingHTTPServer]:
+    srv = ThreadingHTTPServer(("127.0.0.1", 0), _Robot)
+    srv.received = []  # type: ignore[attr-defined]
+    srv.fail = False  # type: ignore[attr-defined]
+    t = threading.Thread(target=srv.serve_forever, daemon=True)
+    t.start()
+    yield srv
+    srv.shutdown()
+    srv.server_close()
+
+
+def test_gaze_rule_and_gestures() -> None:
+    assert gaze_target("ALL") == GROUP and gaze_target("left") == "left"
+    assert set(GESTURES) == set(LEAVES)
+    assert len({g.name for g in GESTURES.values()}) == 5  # one distinct gesture per act
+    assert gesture_for("Offer") == GESTURES["Question"]  # fine acts map to their leaf
+    with pytest.raises(ConfigError, match="no gesture for dialogue act 'Dance'"):
+        gesture_for("Dance")
+    assert group_yaw({"left": 30, "right": -30, "mid": 0}, ["left", "right"]) == 0.0
+    assert group_yaw({"left": 40, "right": 10}, ["left", "right"]) == 25.0
+    assert group_yaw({}, ["left"]) is None
+
+
+def test_recording_and_console_robots() -> None:
+    r = RecordingRobot()
+    r.set_light("speaking")
+    r.look_at(GROUP)
+    r.gesture("Answer")
+    r.say("Hello both", "ALL", "Question")
+    assert [c.to_dict() for c in r.take()] == [
+        {"kind": "light", "state": "speaking"}, {"kind": "look_at", "target": "GROUP"},
+        {"kind": "gesture", "act": "Answer", "gesture": "both_arms_high"},
+        {"kind": "say", "text": "Hello both", "addressee": "ALL", "act": "Question"}]
+    assert r.commands == []
+    with pytest.raises(ConfigError, match="unknown light state 'blue'"):
+        r.set_light("blue")
+    lines: list[str] = []
+    c = ConsoleRobot(lines.append)
+    c.set_light("listening")
+    c.look_at(GROUP)
+    c.say("Hi", "left", "Question")
+    assert lines == ["(light green)", "(looks at the group)", "robot -> left [Question]: Hi"]
+
+
+def test_http_robot_misty_payloads(robot_server: ThreadingHTTPServer) -> None:
+    url = f"http://127.0.0.1:{robot_server.server_address[1]}"
+    r = HTTPRobot(url, positions={"left": 30, "right": -10}, participants=["left", "right"])
+    r.set_light("speaking")
+    r.look_at("left")
+    r.look_at(GROUP)
+    r.gesture("Follow-up")
+    r.say("Hello left", "left", "Question")
+    r.set_light("listening")
+    r.close()
+    assert robot_server.received == [  # type: ignore[attr-defined]
+        ("/api/led", {"red": 255, "green": 0, "blue": 0}),
+        ("/api/head", {"Pitch": 0, "Roll": 0, "Yaw": 30.0, "Velocity": 60, "Units": "degrees"}),
+        ("/api/head", {"Pitch": 0, "Roll": 0, "Yaw": 10.0, "Velocity": 60, "Units": "degrees"}),
+        ("/api/arms/set", {"LeftArmPosition": -45.0, "RightArmPosition": 90.0,
+                           "LeftArmVelocity": 60, "RightArmVelocity": 60, "Units": "degrees"}),
+        ("/api/tts/speak", {"Text": "Hello left", "Flush": False, "UtteranceId": "hibridge-1"}),
+        ("/api/led", {"red": 0, "green": 255, "blue": 0}),
+    ]
+
+
+def test_http_robot_hibridge_dialect_and_errors(robot_server: ThreadingHTTPServer) -> None:
+    url = f"http://127.0.0.1:{robot_server.server_address[1]}/"
+    r = HTTPRobot(url, dialect="hibridge")
+    r.look_at("left")
+    r.say("Hi", "ALL", "Statement")
+    r.gesture("Statement")
+    r.set_light("listening")
+    assert robot_server.received == [  # type: ignore[attr-defined]
+        ("/look_at", {"target": "left", "yaw": None}),
+        ("/say", {"text": "Hi", "addressee": "ALL", "act": "Statement"}),
+        ("/gesture", {"act": "Statement", "gesture": "both_arms_forward", "left_arm": 0.0,
+                      "right_arm": 0.0}),
+        ("/light", {"state": "listening", "rgb": [0, 255, 0]}),
+    ]
+    robot_server.fail = True  # type: ignore[attr-defined]
+    with pytest.raises(ServiceError, match=r"robot at http://127\.0\.0\.1:\d+/say answered "
+                                           r"HTTP 500"):
+        r.say("Hi", "ALL", "Statement")
+    r.close()
+    with pytest.raises(ConfigError, match="unknown robot dialect 'nao'"):
+        HTTPRobot(url, dialect="nao")
+    with pytest.raises(ConfigError, match="must start with http"):
+        HTTPRobot("192.168.1.2")
+    dead = HTTPRobot("http://127.0.0.1:9", timeout=0.5)
+    with pytest.raises(ServiceError, match="is unreachable"):
+        dead.set_light("listening")

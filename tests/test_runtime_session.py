@@ -1,0 +1,147 @@
+"""Session: live incremental decisions equal the offline bundle's, addressee rule, feedback of
+the robot's own turns, JSON safety, explanations from stored surrogates."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from _helpers_runtime import simulated, trained_bundle
+
+from hibridge.data.schema import Turn
+from hibridge.errors import BundleError, DataError
+from hibridge.features import decision_points
+from hibridge.runtime.session import Session
+from hibridge.taxonomy import JOINT_CLASSES
+
+
+@pytest.fixture(scope="session")
+def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
+
+
+def t(n: int, speaker: str, addressee: str | None, act: str, start: float, end: float,
+      text: str = "") -> Turn:
+    return Turn(n, speaker, addressee, act, start, end, text)
+
+
+def test_live_decisions_equal_the_offline_bundle(det_bundle: Any) -> None:
+    conv = simulated().conversations[0]
+    dp = decision_points([conv])
+    offline = det_bundle.predict(dp.X)
+    # the participants must be known up front, as offline: an ALL turn adds to the edges
+    # towards everyone in the conversation, including people who have not spoken yet
+    s = Session(det_bundle, conv.humans, robot=conv.robot)
+    for i, turn in enumerate(conv.turns):
+        d = s.decide()
+        assert d.after_turn == i
+        assert d.p_speak == pytest.approx(float(offline.p_speak[i]), abs=1e-6)
+        probs = dict(d.ranking)
+        for j, c in enumerate(det_bundle.model.classes):
+            assert probs[c] == pytest.approx(float(offline.behaviour.proba[i, j]), abs=1e-6)
+        s.observe(turn)
+    assert s.n_turns == len(conv.turns) and [x.turn for x in s.transcript] == \
+        [x.turn for x in conv.turns]
+
+
+def test_decision_shape_sorting_and_json(det_bundle: Any) -> None:
+    s = Session(det_bundle, ["left", "right"])
+    s.observe(t(0, "left", "robot", "Factual Question", 0.0, 1.5, "where is the bank?"))
+    d = s.decide()
+    probs = [p for _, p in d.ranking]
+    assert probs == sorted(probs, reverse=True) and len(d.top) == 3
+    assert d.top == d.ranking[:3] and sorted(c for c, _ in d.ranking) == sorted(JOINT_CLASSES)
+    assert sum(probs) == pytest.approx(1.0)
+    assert d.behaviour == d.top[0][0] == f"{d.leaf}|{d.addressee_class}"
+    assert d.speak == (d.p_speak >= d.threshold)
+    assert set(d.heads) == set(det_bundle.model.hierarchy.internal_nodes)
+    for head, children in d.heads.items():
+        assert sum(children.values()) == pytest.approx(1.0), head
+    root = d.heads["SPEAK"]
+    assert set(root) == {"ALL", "INDIVIDUAL"}
+    p_all = sum(p for c, p in d.ranking if c.endswith("|ALL"))
+    assert root["ALL"] == pytest.approx(p_all)  # addressee-first: root = addressee marginal
+    assert d.mutual_information == 0.0 and d.latency_ms > 0
+    doc = json.loads(json.dumps(d.to_dict()))
+    assert doc["top"][0] == {"class": d.top[0][0], "probability": d.top[0][1]}
+    assert doc["explanation"] is None and s.last_decision is d
+    assert "no surrogate trees" in (s.explain_reason or "")
+
+
+def test_addressee_rule(det_bundle: Any) -> None:
+    s = Session(det_bundle, ["Alice", "Bruno", "Chiara"])
+    # nobody addressed the robot: least active (never spoke) first, in slot order
+    assert s.resolve_addressee() == ("Alice", "least-active participant")
+    s.observe(t(0, "Alice", "Bruno", "Statement", 0.0, 4.0))
+    s.observe(t(1, "Bruno", "Alice", "Comment", 4.0, 5.0))
+    assert s.resolve_addressee() == ("Chiara", "least-active participant")
+    s.observe(t(2, "Chiara", "ALL", "Statement", 5.0, 6.0))
+    # Bruno and Chiara both spoke 1 s: Bruno spoke less recently
+    assert s.resolve_addressee() == ("Bruno", "least-active participant")
+    s.observe(t(3, "Alice", "robot", "Factual Question", 6.0, 7.0))
+    s.observe(t(4, "Bruno", "Alice", "Comment", 7.0, 8.0))
+    assert s.resolve_addressee() == ("Alice", "last human who addressed the robot")
+
+
+def test_robot_said_and_make_turn(det_bundle: Any) -> None:
+    clock = iter([100.0, 101.0, 102.0, 103.0, 104.0]).__next__
+    s = Session(det_bundle, ["left"], clock=clock)  # t0 = 100
+    turn = s.robot_said("Hello there!", "Question", "ALL")
+    assert turn == Turn(0, "robot", "ALL", "Factual Question", 1.0, 1.8, "Hello there!")
+    assert s.state.features()[[i for i in range(4)]].tolist() == [0, 0, 0, 0]  # oldest empty
+    nxt = s.make_turn("left", "hi", "Small Talk", "robot")
+    assert nxt.turn == 1 and nxt.start == 2.0  # never before the previous end
+
+
+def test_bad_turns_are_refused_without_changing_the_state(det_bundle: Any) -> None:
+    s = Session(det_bundle, ["a", "b", "c"])
+    x0 = s.state.features()
+    with pytest.raises(DataError, match=r"d would make more than 3 people \(already a, b, c\)"):
+        s.observe(t(0, "d", "a", "Statement", 0.0, 1.0))
+    with pytest.raises(DataError, match="unknown dialogue act 'Joke'"):
+        s.observe(t(0, "a", "b", "Joke", 0.0, 1.0))
+    with pytest.raises(DataError, match="'a' cannot address themself"):
+        s.observe(t(0, "a", "a", "Statement", 0.0, 1.0))
+    s.observe(t(0, "a", "b", "Statement", 5.0, 6.0))
+    with pytest.raises(DataError, match="before the previous turn's start 5.0"):
+        s.observe(t(1, "b", "a", "Statement", 4.0, 6.5))
+    assert s.n_turns == 1 and not np.array_equal(x0, s.state.features())
+    with pytest.raises(DataError, match="participant names cannot include the robot"):
+        Session(det_bundle, ["robot"])
+    with pytest.raises(BundleError, match="is not a hibridge bundle"):
+        Session(object())
+
+
+def test_no_human_yet_individual_falls_back_to_group(det_bundle: Any) -> None:
+    s = Session(det_bundle)
+    with pytest.raises(DataError, match="no human has joined"):
+        s.resolve_addressee()
+    d = s.decide()
+    assert d.addressee == "ALL" if d.addressee_class == "INDIVIDUAL" else True
+
+
+def test_explanations_from_surrogates(det_bundle: Any, tmp_path: Path) -> None:
+    from hibridge.explain import fit_bundle_surrogates
+    from hibridge.models.bundle import load_bundle
+
+    d = tmp_path / "b"
+    shutil.copytree(det_bundle.directory, d)
+    b = load_bundle(d)
+    fit_bundle_surrogates(b, simulated(), max_depth=3).save(d, plots=False)
+    s = Session(b, ["Alice", "Bruno"])
+    assert s.explains
+    s.observe(t(0, "Alice", "robot", "Factual Question", 0.0, 1.0, "where is the bank?"))
+    dec = s.decide()
+    e = dec.explanation
+    assert e is not None and dec.explanation_ms is not None
+    assert "How did the robot decide who to address?" in e["text"]
+    assert "How did the robot decide what to say?" in e["text"]
+    assert "Decision path for head 'SPEAK'" in e["paths"]
+    json.dumps(dec.to_dict())
+    assert Session(b, explain=False).explains is False
+    with pytest.raises(BundleError, match="has no surrogate trees"):
+        Session(det_bundle, explain=True)

@@ -1,0 +1,102 @@
+"""The turn segmenter: the paper's 2 s end-of-turn and 3 s robot-floor windows, by timestamps."""
+
+from __future__ import annotations
+
+import pytest
+
+from hibridge.errors import ConfigError, DataError
+from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
+
+
+def test_turn_ends_after_two_seconds_of_silence() -> None:
+    tt = TurnTaker()
+    assert tt.hear(Utterance("left", "where is", 0.0, 1.0)) == []
+    assert tt.next_deadline() == 3.0
+    assert tt.tick(2.99) == []
+    (e,) = tt.tick(3.0)
+    assert isinstance(e, TurnEnded) and e.decide and e.at == 3.0
+    assert e.utterance == Utterance("left", "where is", 0.0, 1.0)
+    assert tt.state == "idle" and tt.tick(10.0) == []
+
+
+def test_same_speaker_chunks_merge_within_the_window() -> None:
+    tt = TurnTaker()
+    tt.hear(Utterance("left", "where is", 0.0, 1.0))
+    assert tt.hear(Utterance("left", "the pharmacy?", 2.5, 3.5)) == []  # 1.5 s pause < 2 s
+    (e,) = tt.tick(5.5)
+    assert e.utterance == Utterance("left", "where is the pharmacy?", 0.0, 3.5)
+
+
+def test_gap_of_two_seconds_ends_the_turn_even_without_a_tick() -> None:
+    tt = TurnTaker()
+    tt.hear(Utterance("left", "hello", 0.0, 1.0))
+    (e,) = tt.hear(Utterance("left", "anyone?", 3.0, 4.0))
+    assert e.decide and e.utterance.text == "hello" and e.at == 3.0
+    assert tt.pending == Utterance("left", "anyone?", 3.0, 4.0)
+
+
+def test_speaker_change_ends_the_turn_without_a_decision() -> None:
+    tt = TurnTaker()
+    tt.hear(Utterance("left", "shall we go?", 0.0, 1.0))
+    (e,) = tt.hear(Utterance("right", "yes", 1.5, 2.0))
+    assert e == TurnEnded(Utterance("left", "shall we go?", 0.0, 1.0), False, 1.5)
+    (e2,) = tt.tick(4.0)
+    assert e2.decide and e2.utterance.speaker == "right"
+
+
+def test_voice_onset_holds_the_timer() -> None:
+    tt = TurnTaker()
+    tt.hear(Utterance("left", "so", 0.0, 1.0))
+    tt.speech_started("left", 2.0)
+    assert tt.tick(5.0) == [] and tt.next_deadline() is None
+    tt.hear(Utterance("left", "what now?", 2.0, 6.0))
+    (e,) = tt.tick(8.0)
+    assert e.utterance.text == "so what now?"
+
+
+def test_robot_floor_window_opens_after_three_silent_seconds() -> None:
+    tt = TurnTaker()
+    tt.robot_spoke(10.0, 12.0)
+    assert tt.state == "robot_floor" and tt.next_deadline() == 15.0
+    assert tt.tick(14.9) == []
+    assert tt.tick(15.0) == [FloorOpen(15.0)]
+    assert tt.tick(20.0) == []  # once per robot turn
+
+
+def test_a_human_inside_the_window_takes_the_floor() -> None:
+    tt = TurnTaker()
+    tt.robot_spoke(10.0, 12.0)
+    assert tt.hear(Utterance("right", "thanks", 13.0, 13.5)) == []
+    (e,) = tt.tick(15.5)
+    assert isinstance(e, TurnEnded) and e.decide  # no FloorOpen: the human had the floor
+    assert tt.tick(30.0) == []
+
+
+def test_onset_inside_the_window_cancels_the_floor() -> None:
+    tt = TurnTaker()
+    tt.robot_spoke(0.0, 1.0)
+    tt.speech_started("left", 2.0)
+    assert tt.tick(10.0) == []
+
+
+def test_late_utterance_after_the_window_reports_the_open_floor_first() -> None:
+    tt = TurnTaker()
+    tt.robot_spoke(0.0, 1.0)
+    assert tt.hear(Utterance("left", "hi", 9.0, 9.5)) == [FloorOpen(4.0)]
+
+
+def test_configurable_windows_and_validation() -> None:
+    tt = TurnTaker(end_of_turn=0.5, robot_floor=1.0)
+    tt.hear(Utterance("a", "x", 0.0, 1.0))
+    assert tt.tick(1.5)[0].at == 1.5
+    with pytest.raises(ConfigError, match="end_of_turn must be a number of seconds >= 0"):
+        TurnTaker(end_of_turn=-1)
+    with pytest.raises(DataError, match="utterance end 1.0 < start 2.0"):
+        Utterance("a", "x", 2.0, 1.0)
+
+
+def test_end_turn_closes_at_once() -> None:
+    tt = TurnTaker()
+    tt.hear(Utterance("a", "typed line", 0.0, 1.0))
+    (e,) = tt.end_turn(1.0)
+    assert e.decide and e.at == 1.0 and tt.state == "idle"
