@@ -41,6 +41,12 @@ def train_cmd(
 
     Defaults are the paper's best hyperparameters; early stopping uses a class-stratified 80/20
     validation split of DATA. The numeric features are standardised with statistics of DATA.
+
+    Hyperparameter keys: hidden_layers, hidden_units, dropout, lr, weight_decay,
+    class_weighted, ce_weight, max_class_weight, aug_copies, aug_noise, lambda_h,
+    prior_std_weight, prior_std_bias, batch_size, max_epochs, patience, lr_decay, grad_clip,
+    val_fraction, predictive_samples, sample_seed, init_scale (each model accepts those it
+    uses; hibridge.models.params documents them and their defaults).
     """
     from hibridge.data.io import read_dataset
     from hibridge.models.bundle import train_bundle
