@@ -29,10 +29,11 @@ def demo(
     Needs no downloads. A crashed or interrupted demo resumes from its finished folds when run
     again with the same options.
     """
+    from hibridge.commands.evaluate import print_table1
     from hibridge.data.io import read_dataset, validate_file, write_dataset
     from hibridge.data.simulate import bayes_optimal_hits, simulate, write_truth
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
-    from hibridge.evaluation.report import render_report, table1_markdown
+    from hibridge.evaluation.report import render_report
     from hibridge.features import decision_points, write_feature_table
 
     t0 = time.perf_counter()
@@ -82,7 +83,7 @@ def demo(
         results = run_protocol(dataset, settings, results_dir, progress=cb)
         written = render_report(results_dir)
     console.print()
-    console.print(table1_markdown(results), markup=False, highlight=False, soft_wrap=True)
+    print_table1(results)
     console.print()
     console.print(f"Bayes-optimal Hit@1/3/5 on this data: {best['hit@1']:.3f} / "
                   f"{best['hit@3']:.3f} / {best['hit@5']:.3f}", highlight=False)

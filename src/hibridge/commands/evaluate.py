@@ -66,8 +66,91 @@ def report(
         console.print(f"  wrote {p}", highlight=False, soft_wrap=True)
 
 
+def _csv_option(value: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
+    from hibridge.errors import ConfigError
+
+    if value.strip().lower() == "all":
+        return allowed
+    if value.strip().lower() in ("", "none"):
+        return ()
+    items = tuple(v.strip() for v in value.split(",") if v.strip())
+    bad = [v for v in items if v not in allowed]
+    if bad:
+        raise ConfigError(f"unknown {what} {', '.join(bad)}; choose from {', '.join(allowed)} "
+                          "(comma-separated, or 'all')")
+    return items
+
+
+def evaluate(
+    data: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
+    out: Path = typer.Option(..., "--out", help="Results directory (created; an existing run "
+                             "with the same settings is resumed)."),
+    structures: str = typer.Option("all", help="Structures: flat, addressee-first, "
+                                   "dialogue-act-first (comma-separated) or 'all'."),
+    inference: str = typer.Option("deterministic,bayesian", help="Inferences: deterministic, "
+                                  "bayesian (comma-separated) or 'all'."),
+    folds: int = typer.Option(10, min=2, help="Stratified cross-validation folds."),
+    split: str = typer.Option("conversation", help="Split unit: 'conversation' (grouped, no "
+                              "conversation in two folds) or 'turn' (the paper's)."),
+    baselines: str = typer.Option(
+        "offline", help="Baselines: majority, prior, logreg, boosting, gillet, llm "
+        "(comma-separated), 'offline' (all but llm), 'all' or 'none'. llm needs an endpoint "
+        "(HIBRIDGE_LLM_BASE_URL, HIBRIDGE_LLM_MODEL, HIBRIDGE_LLM_API_KEY)."),
+    params: Path | None = typer.Option(None, "--params", help="JSON/YAML hyperparameters: "
+                                       "sections gate, behaviour, or a model name such as "
+                                       "flat-bayesian (see `hibridge train --help`)."),
+    no_gate: bool = typer.Option(False, "--no-gate", help="Skip the speak gate."),
+    seed: int = typer.Option(0, help="Seed of the folds and of every model."),
+    workers: int = typer.Option(2, min=1, help="Worker processes (one torch thread each)."),
+    robot: str = typer.Option("robot", help="The robot's name in DATA."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
+) -> None:
+    """Run the paper's offline protocol: k-fold CV of the speak gate, the six models and the
+    baselines; Hit@1/3/5, head accuracies, calibration, gate metrics, end-to-end; the paper's
+    statistics; report.md, table.tex and plots in OUT.
+
+    Inside every fold an 80/20 train/validation split (early stopping) and a standardiser fitted
+    on the fold's training rows only. Finished (fold, model) pairs are checkpointed: run the
+    same command again to resume an interrupted run.
+    """
+    from hibridge.data.io import read_dataset
+    from hibridge.evaluation.names import BASELINES, INFERENCES
+    from hibridge.evaluation.protocol import OFFLINE_BASELINES, ProtocolSettings, run_protocol
+    from hibridge.evaluation.report import render_report
+    from hibridge.models.params import load_params
+    from hibridge.taxonomy import STRUCTURES
+
+    chosen_baselines = (OFFLINE_BASELINES if baselines.strip().lower() == "offline"
+                        else _csv_option(baselines, BASELINES, "baseline"))
+    settings = ProtocolSettings(
+        structures=_csv_option(structures, STRUCTURES, "structure"),
+        inferences=_csv_option(inference, INFERENCES, "inference"),
+        baselines=chosen_baselines, n_folds=folds, unit=split, seed=seed, gate=not no_gate,
+        params=load_params(params) if params else {}, workers=workers)
+    if "llm" in settings.baselines:
+        from hibridge.errors import ConfigError
+        from hibridge.llm import LLMConfig
+
+        if LLMConfig.from_env() is None:
+            raise ConfigError("the llm baseline needs an OpenAI-compatible endpoint: set "
+                              "HIBRIDGE_LLM_BASE_URL (and HIBRIDGE_LLM_MODEL, "
+                              "HIBRIDGE_LLM_API_KEY), or leave llm out of --baselines")
+    dataset = read_dataset(data, robot=robot)
+    console.print(f"{data}: {len(dataset)} conversations, {dataset.n_turns} turns; "
+                  f"{folds} folds by {split}; models: {', '.join(settings.models)}",
+                  highlight=False, soft_wrap=True)
+    with progress_bars(enabled=not quiet) as cb:
+        results = run_protocol(dataset, settings, out, progress=cb)
+        written = render_report(out)
+    print_table1(results)
+    console.print(f"\nreport: {written[0]}  (finished in "
+                  f"{results.timings.get('run_seconds', 0):.0f} s)", highlight=False,
+                  soft_wrap=True)
+
+
 #: (command name, function) pairs registered on the app, in help order.
 COMMANDS: list[tuple[str, Callable[..., Any]]] = [
+    ("evaluate", evaluate),
     ("report", report),
 ]
 

@@ -59,8 +59,8 @@ class ProtocolSettings:
     unit: str = "conversation"
     seed: int = 0
     gate: bool = True
-    #: hyperparameter overrides: ``{"gate": {...}, "flat-bayesian": {...}, "deterministic": {...},
-    #: "bayesian": {...}, "gillet": {...}}`` (model name > inference > all)
+    #: hyperparameter overrides by section: ``gate``, ``behaviour`` (every proposed model), a
+    #: model name such as ``flat-bayesian`` (more specific wins), or a baseline name
     params: dict[str, Any] = field(default_factory=dict)
     val_fraction: float = 0.2
     workers: int = 1
@@ -124,13 +124,14 @@ class ProtocolSettings:
 
 
 def model_params(settings_params: Mapping[str, Any], model: str) -> dict[str, Any]:
-    """Overrides for one model: ``all`` < inference section < the model's own section."""
-    out: dict[str, Any] = dict(settings_params.get("all", {}))
-    parsed = parse_proposed(model)
-    if parsed is not None:
-        out.update(settings_params.get(parsed[1], {}))
-    out.update(settings_params.get(model, {}))
-    return out
+    """Overrides for one model. The gate and the proposed models get the sections of
+    ``hibridge.models.params`` (``gate``, ``behaviour``, ``<model name>``; the model resolves
+    which apply); a baseline gets its own section."""
+    if model == GATE or parse_proposed(model) is not None:
+        from hibridge.models.params import SECTIONS
+
+        return {k: dict(v) for k, v in settings_params.items() if k in SECTIONS}
+    return dict(settings_params.get(model, {}))
 
 
 def dataset_fingerprint(dp: DecisionPoints) -> str:
