@@ -1,0 +1,516 @@
+"""Bayesian behaviour models (paper Sec. 4.3, "Bayesian formulation"; Algorithm 1).
+
+One class, ``BayesianModel``, serves every hierarchy (flat, addressee-first, dialogue-act-first
+or user-defined): the network is the shared ``FunctionalNet`` and the hierarchy only decides the
+heads. Design decisions, and why:
+
+* **Pyro model.** Every weight and bias tensor is one ``pyro.sample`` site with a zero-mean
+  Gaussian prior (``prior_std_weight`` / ``prior_std_bias`` chosen by the name suffix,
+  ``.to_event`` over the tensor). The sampled dictionary runs through ``FunctionalNet`` in
+  training mode (dropout and batch norm, the paper's configuration). Inside
+  ``pyro.plate("data", size=N, subsample=idx)`` the categorical likelihood of the observed path
+  is scaled by ``ce_weight`` with ``poutine.scale`` (a real ``obs`` site, so Pyro's
+  ``Predictive`` can also draw behaviours), and the hierarchical penalty
+  ``lambda_h * E_p[d_H(pred, y)]`` enters as ``pyro.factor(-penalty)``: the ELBO loss grows by
+  exactly the penalty. The plate scales both terms by ``N / batch`` so a minibatch is an
+  unbiased estimate of the full-data objective.
+* **Guide.** A hand-written mean-field Normal, not ``AutoNormal``: its ``loc``/``rho`` tensors
+  are plain attributes of the model object (never ``pyro.param``), so nothing is ever written to
+  Pyro's global parameter store and two models fitted in one process cannot interfere; it is also
+  cheaper per step than an autoguide and gives direct access to ``loc``/``scale`` for the batched
+  predictive. Means start at PyTorch's default initialisation, ``scale = softplus(rho)`` at
+  ``init_scale`` = 0.1 (AutoNormal's default). Measured on simulator data (mall, 1,000 training
+  points, flat, 60 epochs): 0.01 behaves like an unregularised point estimate (validation NLL
+  turns up after ~12 epochs, Hit@1 0.577, mutual information ~0.01 nats) while 0.1 keeps
+  improving to Hit@1 0.594 (Bayes-optimal 0.616) with real epistemic spread; the scales move
+  slowly from their start, so this is the main knob of how "Bayesian" the fit is.
+* **Optimisation.** ``Trace_ELBO().differentiable_loss`` divided by the training-set size (so
+  ``lr`` and ``grad_clip`` mean the same as for the deterministic models), Adam with gradient
+  L2-norm clipping and a per-epoch learning-rate decay. Early stopping watches the validation
+  NLL of the posterior-predictive mean with a few weight samples drawn with fixed random numbers
+  (comparable across epochs), keeping the best variational parameters and batch-norm statistics.
+  Training runs inside ``torch.random.fork_rng`` seeded from ``seed``: identical results for a
+  seed, and the caller's global RNG is left untouched.
+* **Prediction.** The posterior predictive mean of the *path* probabilities over ``S`` weight
+  samples in one batched pass; two exact samplers:
+
+  - ``"weights"``: draw all weights at once (``loc + scale * eps`` with a leading ``S``
+    dimension) and run ``FunctionalNet`` once with the sampled dictionary. Rows share weight
+    draws, so a row's result does not depend on the other rows of the batch.
+  - ``"local"``: the local reparameterisation. For a fixed layer input ``h`` the pre-activation
+    ``W h + b`` under a mean-field Normal posterior is exactly Normal with mean
+    ``mu_W h + mu_b`` and variance ``sigma_W^2 h^2 + sigma_b^2``, and layers are independent,
+    so drawing pre-activations instead of weights gives every row exactly the same predictive
+    distribution (hence the same mean, entropy and mutual information) at the cost of
+    ``S x units`` instead of ``S x weights`` random numbers: what makes a live decision with
+    ``S = 100`` take well under a millisecond.
+  - ``"auto"`` (default) picks the cheaper one for the batch size.
+
+  Each call uses its own generator seeded with ``seed`` (default: the ``sample_seed`` given at
+  construction) so predictions are reproducible; a live runtime passes a fresh seed per
+  decision to sample fresh weights.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyro
+import pyro.distributions as dist
+import torch
+import torch.nn.functional as F
+from pyro import poutine
+from pyro.infer import Trace_ELBO
+from torch import Tensor
+
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.models import persistence, training
+from hibridge.models.base import BehaviourModel, Prediction
+from hibridge.models.nets import (
+    BN_EPS,
+    FunctionalNet,
+    NetSpec,
+    PathIndex,
+    expected_tree_distance,
+    init_params,
+)
+from hibridge.models.params import KEYS, resolve_params
+from hibridge.progress import ProgressCallback
+from hibridge.taxonomy import STRUCTURES, Hierarchy, builtin_hierarchy
+
+#: Weight samples used for the early-stopping validation NLL (cheap, common random numbers).
+VAL_SAMPLES = 8
+#: Initial posterior std of every weight (softplus of the initial ``rho``).
+DEFAULT_INIT_SCALE = 0.1
+SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
+#: ``kind`` recorded in a saved model directory.
+KIND = "bayesian"
+#: The ELBO estimator (Pyro's Trace_ELBO: Monte-Carlo KL, one particle per step).
+ELBO_CLASS = Trace_ELBO
+#: Hyperparameters of this model that the paper's table does not cover (ours).
+_EXTRA_DEFAULTS: dict[str, Any] = {"sample_seed": 0, "init_scale": DEFAULT_INIT_SCALE}
+
+
+def _softplus_inv(y: float) -> float:
+    return y + math.log(-math.expm1(-y))
+
+
+class BayesianModel(BehaviourModel):
+    """Mean-field Bayesian network over any ``Hierarchy``, trained with Pyro SVI.
+
+    ``params`` overrides the paper's defaults for the structure (``models.params``); a
+    user-defined hierarchy gets the hierarchical defaults. Learned state (attributes ending in
+    ``_``): ``spec_``, ``net_`` (batch-norm statistics), ``loc_``/``rho_`` (variational
+    parameters), ``history_`` (per-epoch train loss and validation NLL), ``best_epoch_``.
+    """
+
+    def __init__(self, hierarchy: Hierarchy | str = "flat",
+                 params: Mapping[str, Any] | None = None, seed: int = 0):
+        if isinstance(hierarchy, str):
+            hierarchy = builtin_hierarchy(hierarchy)
+        self.hierarchy = hierarchy
+        self.seed = int(seed)
+        self.name = f"{hierarchy.name}-bayesian"
+        overrides = dict(params or {})
+        # keys params.py may not know (yet): taken out before its validation
+        extra = {k: overrides.pop(k) for k in list(overrides)
+                 if k in _EXTRA_DEFAULTS and k not in KEYS}
+        structure = hierarchy.name if hierarchy.name in STRUCTURES else None
+        self.params: dict[str, Any] = resolve_params("behaviour", structure, "bayesian",
+                                                     overrides)
+        for key, default in _EXTRA_DEFAULTS.items():
+            value = extra.get(key, self.params.get(key, default))
+            if key == "sample_seed":
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise ConfigError(f"sample_seed must be an integer, got {value!r}")
+            elif not isinstance(value, int | float) or isinstance(value, bool) or value <= 0:
+                raise ConfigError(f"{key} must be a number > 0, got {value!r}")
+            self.params[key] = type(default)(value)
+        self._path = PathIndex(hierarchy)
+        self._head_sizes = [len(hierarchy.nodes[h].children) for h in self._path.heads]
+        self._segments = torch.zeros(sum(self._head_sizes), len(self._head_sizes))
+        for j, head in enumerate(self._path.heads):
+            lo = self._path.offsets[head]
+            self._segments[lo:lo + self._head_sizes[j], j] = 1.0
+        self._distance = torch.as_tensor(hierarchy.distance_matrix, dtype=torch.float32)
+        self.fitted_ = False
+
+    # ------------------------------------------------------------------------------------
+    # Pyro model and guide
+    # ------------------------------------------------------------------------------------
+
+    def _build(self, n_inputs: int) -> None:
+        p = self.params
+        self.spec_ = NetSpec.from_hierarchy(self.hierarchy, n_inputs, p["hidden_layers"],
+                                            p["hidden_units"], p["dropout"])
+        self.net_ = FunctionalNet(self.spec_)
+        self._shapes = self.spec_.param_shapes()
+        self._priors = {}
+        for name, shape in self._shapes.items():
+            std = p["prior_std_weight"] if name.endswith(".weight") else p["prior_std_bias"]
+            self._priors[name] = dist.Normal(torch.zeros(shape), std).to_event(len(shape))
+
+    def model(self, X: Tensor, y: Tensor | None, idx: Tensor, size: int,
+              train: bool = True) -> Tensor:
+        """Priors -> network -> path likelihood (+ penalty) for rows ``idx`` of ``X``.
+
+        ``size`` is the full training-set size: the plate rescales the minibatch to it. Without
+        ``y`` nothing is observed (posterior predictive use); the path probabilities are
+        recorded as the deterministic site ``path_proba``."""
+        params = {name: pyro.sample(name, prior) for name, prior in self._priors.items()}
+        with pyro.plate("data", size=size, subsample=idx):
+            logits = self.net_(params, X[idx], train=train)
+            log_p = self._path.log_proba(logits)
+            pyro.deterministic("path_proba", log_p.exp(), event_dim=1)
+            target = None if y is None else y[idx]
+            with poutine.scale(scale=self.params["ce_weight"]):
+                pyro.sample("obs", dist.Categorical(logits=log_p), obs=target)
+            if target is not None and self.params["lambda_h"] > 0:
+                penalty = expected_tree_distance(log_p.exp(), target, self._distance)
+                pyro.factor("hier_penalty", -self.params["lambda_h"] * penalty)
+        return log_p
+
+    def guide(self, X: Tensor, y: Tensor | None, idx: Tensor, size: int,
+              train: bool = True) -> None:
+        """Mean-field Normal over every parameter tensor, from module-local ``loc_``/``rho_``."""
+        for name, shape in self._shapes.items():
+            pyro.sample(name, dist.Normal(self.loc_[name], F.softplus(self.rho_[name]))
+                        .to_event(len(shape)))
+
+    # ------------------------------------------------------------------------------------
+    # Training
+    # ------------------------------------------------------------------------------------
+
+    def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
+            y_val: np.ndarray | None = None,
+            progress: ProgressCallback | None = None) -> BayesianModel:
+        """SVI on the ELBO (+ hierarchical penalty) with early stopping on validation NLL."""
+        X, y = self._check_xy(X, y, "training")
+        if X_val is not None and y_val is not None:
+            X_val, y_val = self._check_xy(X_val, y_val, "validation")
+        p = self.params
+        data = training.prepare_data(X, y, X_val, y_val, p, self.seed)
+        Xt, yt, Xv, yv = data.X_train, data.y_train, data.X_val, data.y_val
+        n = len(Xt)
+        # Pyro's argument validation costs ~30% of a step and checks nothing our own input
+        # checks do not; it is switched off for this fit only.
+        with torch.random.fork_rng(devices=[]), pyro.validation_enabled(False):
+            gen = training.seed_everything(self.seed)
+            self._build(Xt.shape[1])
+            init = init_params(self.spec_, gen)
+            rho0 = _softplus_inv(p["init_scale"])
+            self.loc_ = {k: v.clone().requires_grad_(True) for k, v in init.items()}
+            self.rho_ = {k: torch.full_like(v, rho0).requires_grad_(True)
+                         for k, v in init.items()}
+            leaves = list(self.loc_.values()) + list(self.rho_.values())
+            opt = training.make_optimizer(leaves, p["lr"])
+            sched = training.make_scheduler(opt, p["lr_decay"])
+            elbo = ELBO_CLASS()
+
+            def train_epoch(epoch: int) -> float:
+                total = 0.0
+                for idx in training.minibatches(n, p["batch_size"], gen):
+                    # ELBO loss per training row: lr and grad_clip as for the other models.
+                    loss = elbo.differentiable_loss(self.model, self.guide, Xt, yt, idx, n,
+                                                    True) / n
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    training.clip_gradients(leaves, p["grad_clip"])
+                    opt.step()
+                    total += float(loss.detach()) * len(idx)
+                sched.step()
+                return total / n
+
+            self.history_ = training.run_epochs(
+                train_epoch, lambda: self._val_nll(Xv, yv), self._state, self._set_state,
+                max_epochs=p["max_epochs"], patience=p["patience"], progress=progress,
+                task=self.name)
+        self.n_train_ = data.n_train_original
+        self.fitted_ = True
+        return self
+
+    def _state(self) -> dict[str, Tensor]:
+        """Every learned tensor under one flat namespace (early stopping, persistence)."""
+        out = {f"loc.{k}": v for k, v in self.loc_.items()}
+        out.update({f"rho.{k}": v for k, v in self.rho_.items()})
+        out.update({f"bn.{k}": v for k, v in self.net_.state_dict().items()})
+        return out
+
+    def _set_state(self, state: Mapping[str, Tensor]) -> None:
+        self.loc_ = {k: state[f"loc.{k}"].detach().clone() for k in self._shapes}
+        self.rho_ = {k: state[f"rho.{k}"].detach().clone() for k in self._shapes}
+        self.net_.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("bn.")})
+        self._prepare()
+
+    def _prepare(self) -> None:
+        """Cache posterior means, scales and variances (not samples) for fast prediction:
+        per layer the transposed mean and variance matrices (x part and parent part split),
+        per level the heads stacked into one matrix, and the batch-norm affine maps."""
+        spec = self.spec_
+        with torch.no_grad():
+            self.scale_ = {k: F.softplus(v.detach()) for k, v in self.rho_.items()}
+            loc = {k: v.detach() for k, v in self.loc_.items()}
+            var = {k: s.square() for k, s in self.scale_.items()}
+            d = spec.n_inputs
+            levels = []
+            for k, level_heads in enumerate(spec.heads):
+                layers = []
+                for layer in range(spec.hidden_layers):
+                    pre = f"level{k}.layer{layer}"
+                    w, wv = loc[pre + ".weight"], var[pre + ".weight"]
+                    split = d if layer == 0 else 0
+                    rv = getattr(self.net_, f"rv_{k}_{layer}")
+                    inv = torch.rsqrt(rv + BN_EPS)
+                    layers.append((
+                        w[:, :split].T.contiguous() if split else None,   # x part, mean
+                        wv[:, :split].T.contiguous() if split else None,  # x part, variance
+                        w[:, split:].T.contiguous() if w.shape[1] > split else None,
+                        wv[:, split:].T.contiguous() if w.shape[1] > split else None,
+                        loc[pre + ".bias"], var[pre + ".bias"],
+                        getattr(self.net_, f"rm_{k}_{layer}") * inv, inv))
+                heads = [h for h, _ in level_heads]
+                hw = torch.cat([loc[f"head.{h}.weight"] for h in heads]).T.contiguous()
+                hwv = torch.cat([var[f"head.{h}.weight"] for h in heads]).T.contiguous()
+                hb = torch.cat([loc[f"head.{h}.bias"] for h in heads])
+                hbv = torch.cat([var[f"head.{h}.bias"] for h in heads])
+                sizes = [n for _, n in level_heads]
+                levels.append((layers, hw, hwv, hb, hbv, heads, sizes))
+            self._fast = levels
+        self._n_weights = sum(v.numel() for v in self.loc_.values())
+        self._n_units = spec.n_levels * spec.hidden_layers * spec.hidden_units + sum(
+            n for level in spec.heads for _, n in level)
+
+    def _val_nll(self, Xv: Tensor, yv: Tensor) -> float:
+        """Validation NLL of the posterior-predictive mean (common random numbers)."""
+        with torch.no_grad():
+            self._prepare()
+            gen = torch.Generator().manual_seed(self.seed + 7919)
+            log_p = self._log_path_weights(Xv, VAL_SAMPLES, gen)
+            lp = torch.logsumexp(log_p, dim=0) - math.log(VAL_SAMPLES)
+            return float(-lp.gather(1, yv[:, None]).mean())
+
+    # ------------------------------------------------------------------------------------
+    # Batched posterior predictive
+    # ------------------------------------------------------------------------------------
+
+    def _sample_weights(self, S: int, gen: torch.Generator) -> dict[str, Tensor]:
+        out = {}
+        for name, loc in self.loc_.items():
+            eps = torch.randn((S, *loc.shape), generator=gen)
+            out[name] = torch.addcmul(loc.detach(), self.scale_[name], eps)
+        return out
+
+    def _logits_weights(self, X: Tensor, S: int, gen: torch.Generator) -> dict[str, Tensor]:
+        return self.net_(self._sample_weights(S, gen), X, train=False)
+
+    def _log_path_weights(self, X: Tensor, S: int, gen: torch.Generator) -> Tensor:
+        return self._path.log_proba(self._logits_weights(X, S, gen))
+
+    def _logits_local(self, X: Tensor, S: int, gen: torch.Generator) -> dict[str, Tensor]:
+        """Per-head logits (S, n, k) by the local reparameterisation (see module docstring):
+        per layer one mean and one variance matrix product and one Normal draw for all S
+        samples; the heads of a level are stacked into one product."""
+        n = X.shape[0]
+        X2 = X.square()
+        out: dict[str, Tensor] = {}
+        prev: Tensor | None = None  # (S*n, H) embedding of the parent level
+        for layers, hw, hwv, hb, hbv, heads, sizes in self._fast:
+            h: Tensor | None = None
+            for li, (wx, wvx, wh, wvh, b, bv, shift, inv) in enumerate(layers):
+                if li == 0:
+                    # the x part is shared by all samples: (n, H), broadcast over S
+                    m = torch.addmm(b, X, wx)
+                    v = torch.addmm(bv, X2, wvx)
+                    if prev is None:
+                        eps = torch.randn((S, *m.shape), generator=gen)
+                        z = torch.addcmul(m, v.sqrt_(), eps).view(S * n, -1)
+                    else:
+                        m = (m.unsqueeze(0) + (prev @ wh).view(S, n, -1)).view(S * n, -1)
+                        v = (v.unsqueeze(0) + (prev.square() @ wvh).view(S, n, -1)
+                             ).view(S * n, -1)
+                        z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen))
+                else:
+                    assert h is not None
+                    m = torch.addmm(b, h, wh)
+                    v = torch.addmm(bv, h.square(), wvh)
+                    z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen))
+                h = torch.relu_(z).mul_(inv).sub_(shift)   # eval batch norm: (h - rm) / sd
+            assert h is not None
+            m = torch.addmm(hb, h, hw)
+            v = torch.addmm(hbv, h.square(), hwv)
+            z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen)).view(S, n, -1)
+            for head, part in zip(heads, z.split(sizes, dim=-1), strict=True):
+                out[head] = part
+            prev = h
+        return out
+
+    def _choose(self, sampler: str, n: int) -> str:
+        if sampler not in SAMPLERS:
+            raise ConfigError(f"unknown sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
+        if sampler != "auto":
+            return sampler
+        return "local" if n * self._n_units < self._n_weights else "weights"
+
+    def sample_logits(self, X: np.ndarray | Tensor, n_samples: int | None = None,
+                      seed: int | None = None, sampler: str = "auto") -> dict[str, Tensor]:
+        """Per-head logits (S, n, k) under S posterior weight draws, in one batched pass."""
+        self._check_fitted()
+        Xt = self._as_tensor(X)
+        S = self._n_samples(n_samples)
+        gen = torch.Generator().manual_seed(self.params["sample_seed"] if seed is None
+                                            else int(seed))
+        with torch.inference_mode():
+            if self._choose(sampler, len(Xt)) == "local":
+                return self._logits_local(Xt, S, gen)
+            return self._logits_weights(Xt, S, gen)
+
+    def predict_proba(self, X: np.ndarray, n_samples: int | None = None,
+                      seed: int | None = None, sampler: str = "auto") -> np.ndarray:
+        """Posterior-predictive mean of the path probabilities, (n, C), rows sum to 1."""
+        logits = self.sample_logits(X, n_samples, seed, sampler)
+        with torch.inference_mode():
+            proba = self._path.log_proba(logits).exp().mean(0)
+        return _normalise(proba.double().numpy())
+
+    def head_proba(self, X: np.ndarray, n_samples: int | None = None,
+                   seed: int | None = None, sampler: str = "auto") -> dict[str, np.ndarray]:
+        """Posterior-predictive mean of each head's conditional distribution."""
+        return self.predict(X, n_samples, seed, sampler).head_proba
+
+    def predict(self, X: np.ndarray, n_samples: int | None = None,
+                seed: int | None = None, sampler: str = "auto") -> Prediction:
+        """Probabilities plus predictive entropy and mutual information (H[E p] - E H[p]),
+        overall and per head, from one set of S weight draws."""
+        logits = self.sample_logits(X, n_samples, seed, sampler)
+        path = self._path
+        with torch.inference_mode():
+            cat = torch.cat([torch.log_softmax(logits[h], dim=-1) for h in path.heads], dim=-1)
+            proba, ent, mi = _uncertainty(cat @ path.incidence)
+            # all heads at once: the (children x heads) 0/1 matrix sums within each head
+            p = cat.exp()
+            mean = p.mean(0).double()
+            h_each = ((p * cat) @ self._segments).double().mean(0).neg_()
+            h_mean = (mean * torch.log(mean.clamp_min(1e-300))) @ self._segments.double()
+            h_mean = h_mean.neg_()
+            mi_heads = (h_mean - h_each).clamp_min_(0.0).numpy()
+            h_mean_np = h_mean.numpy()
+            mean_np = mean.numpy()
+        hp, he, hm = {}, {}, {}
+        for j, head in enumerate(path.heads):
+            lo = path.offsets[head]
+            part = mean_np[:, lo:lo + self._head_sizes[j]]
+            hp[head] = part / part.sum(axis=1, keepdims=True)
+            he[head] = h_mean_np[:, j]
+            hm[head] = mi_heads[:, j]
+        return Prediction(proba=proba, entropy=ent, mutual_information=mi, head_proba=hp,
+                          head_entropy=he, head_mutual_information=hm)
+
+    def top_k(self, X: np.ndarray, k: int = 3, n_samples: int | None = None,
+              seed: int | None = None) -> list[list[tuple[str, float]]]:
+        proba = self.predict_proba(X, n_samples, seed)
+        order = np.argsort(-proba, axis=1, kind="stable")[:, :k]
+        return [[(self.classes[j], float(proba[i, j])) for j in row] for i, row in enumerate(order)]
+
+    # ------------------------------------------------------------------------------------
+    # Validation helpers
+    # ------------------------------------------------------------------------------------
+
+    def _n_samples(self, n_samples: int | None) -> int:
+        S = self.params["predictive_samples"] if n_samples is None else int(n_samples)
+        if S < 1:
+            raise ConfigError(f"n_samples must be >= 1, got {S}")
+        return S
+
+    def _check_fitted(self) -> None:
+        if not self.fitted_:
+            raise ConfigError(f"{self.name} is not fitted; call fit() or load() first")
+
+    def _as_tensor(self, X: np.ndarray | Tensor) -> Tensor:
+        if isinstance(X, Tensor):
+            Xt = X.to(torch.float32)
+        else:
+            Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+        if Xt.dim() == 1:
+            Xt = Xt.unsqueeze(0)
+        if Xt.dim() != 2 or Xt.shape[1] != self.spec_.n_inputs:
+            raise DataError(f"{self.name}: expected a feature matrix with "
+                            f"{self.spec_.n_inputs} columns, got shape {tuple(Xt.shape)}")
+        return Xt
+
+    def _check_xy(self, X: np.ndarray, y: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+        X = np.asarray(X, dtype=np.float32)
+        y = np.asarray(y)
+        if X.ndim != 2:
+            raise DataError(f"{self.name}: {what} X must be a 2-D matrix, got shape {X.shape}")
+        if len(X) != len(y):
+            raise DataError(f"{self.name}: {what} X has {len(X)} rows but y has {len(y)}")
+        if len(X) < 2:
+            raise DataError(f"{self.name}: {what} data needs at least 2 rows, got {len(X)}")
+        if not np.isfinite(X).all():
+            raise DataError(f"{self.name}: {what} X contains NaN or infinite values")
+        if not np.issubdtype(y.dtype, np.integer) or y.min() < 0 or y.max() >= len(self.classes):
+            raise DataError(f"{self.name}: {what} labels must be integers in "
+                            f"0..{len(self.classes) - 1} (indices into classes)")
+        return X, y.astype(np.int64)
+
+    # ------------------------------------------------------------------------------------
+    # Persistence
+    # ------------------------------------------------------------------------------------
+
+    def save(self, directory: str | Path) -> None:
+        """Variational parameters + batch-norm statistics (safetensors) and a checksummed
+        JSON config (``models.persistence``); a reload predicts exactly the same."""
+        self._check_fitted()
+        config = {
+            "name": self.name,
+            "hierarchy": self.hierarchy.to_dict(),
+            "params": dict(self.params),
+            "seed": self.seed,
+            "spec": self.spec_.to_dict(),
+            "n_train": int(self.n_train_),
+            "history": self.history_.to_dict(),
+        }
+        persistence.save_model_dir(directory, KIND, config, self._state())
+
+    @classmethod
+    def load(cls, directory: str | Path) -> BayesianModel:
+        """Read a directory written by ``save``; anything else is a BundleError."""
+        _, config, tensors = persistence.load_model_dir(directory, KIND)
+        where = str(directory)
+        try:
+            hierarchy = Hierarchy.from_dict(config["hierarchy"])
+            model = cls(hierarchy, config["params"], int(config["seed"]))
+            spec = NetSpec.from_dict(config["spec"])
+            model.history_ = training.TrainingHistory.from_dict(config.get("history", {}))
+            model.n_train_ = int(config.get("n_train", 0))
+        except (KeyError, TypeError, ValueError, ConfigError) as e:
+            raise BundleError(f"{where}: the Bayesian model config is damaged: {e}") from e
+        model._build(spec.n_inputs)
+        if model.spec_ != spec:
+            raise BundleError(f"{where}: the network description does not match its "
+                              "hyperparameters")
+        shapes = {f"{kind}.{k}": v for kind in ("loc", "rho") for k, v in model._shapes.items()}
+        shapes.update({f"bn.{k}": tuple(v.shape) for k, v in model.net_.state_dict().items()})
+        persistence.check_tensors(tensors, shapes, where)
+        model._set_state(persistence.to_float32(tensors))
+        model.fitted_ = True
+        return model
+
+
+def _normalise(p: np.ndarray) -> np.ndarray:
+    return p / p.sum(axis=-1, keepdims=True)
+
+
+def _uncertainty(log_p: Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean distribution, predictive entropy and mutual information from (S, n, k) log probs."""
+    p = log_p.exp()
+    mean = p.mean(0).double()
+    mean = mean / mean.sum(-1, keepdim=True)
+    h_mean = -(mean * torch.log(mean.clamp_min(1e-300))).sum(-1)
+    h_each = -(p * log_p).sum(-1).double().mean(0)
+    mi = (h_mean - h_each).clamp_min(0.0)
+    return mean.numpy(), h_mean.numpy(), mi.numpy()

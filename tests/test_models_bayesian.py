@@ -1,0 +1,239 @@
+"""Bayesian behaviour models: batched posterior predictive vs Pyro's Predictive, uncertainty,
+reproducibility, persistence, isolation between fits. (Learning on simulator data is in
+``test_models_bayesian_learning.py``.)"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyro
+import pytest
+import torch
+from pyro.infer import Predictive
+
+from hibridge.data.simulate import simulate
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.features import FEATURE_INDEX, NUMERIC_FEATURES, Standardizer, decision_points
+from hibridge.models import load_model, make_model
+from hibridge.models.bayesian import BayesianModel
+from hibridge.taxonomy import JOINT_CLASSES, builtin_hierarchy, participant_hierarchy
+
+TINY = {"hidden_units": 12, "max_epochs": 4, "patience": 4, "batch_size": 64}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    """Small nets are fastest (and least disturbed by a busy machine) on one thread."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _toy(n: int = 240, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Standardised-looking features; the label depends on two columns."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, 158)).astype(np.float32)
+    y = (X[:, 0] > 0).astype(np.int64) * 2 + (X[:, 1] > 0) + 4 * (X[:, 2] > 1.0)
+    return X, y
+
+
+@pytest.fixture(scope="module")
+def toy() -> tuple[np.ndarray, np.ndarray]:
+    return _toy()
+
+
+@pytest.fixture(scope="module")
+def fitted(toy) -> dict[str, BayesianModel]:
+    X, y = toy
+    # A wider initial posterior so the sample spread (and thus the Monte-Carlo test) is real.
+    return {s: BayesianModel(s, {**TINY, "init_scale": 0.3}, seed=0).fit(X, y)
+            for s in ("flat", "addressee-first")}
+
+
+@pytest.mark.parametrize("structure", ["flat", "addressee-first"])
+def test_batched_predictive_equals_pyro_predictive(fitted, toy, structure):
+    """Both batched samplers agree with pyro.infer.Predictive over the same guide within
+    Monte-Carlo error: |mean_ours - mean_pyro| <= 5 standard errors for every entry."""
+    model = fitted[structure]
+    Xq = toy[0][:8]
+    S = 300
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        pyro.set_rng_seed(123)
+        pred = Predictive(model.model, guide=model.guide, num_samples=S,
+                          return_sites=["path_proba"])
+        ref = pred(torch.as_tensor(Xq), None, torch.arange(len(Xq)), len(Xq), False)
+    ref_p = ref["path_proba"].double()
+    assert ref_p.shape == (S, 8, 10)
+    assert float(ref_p.std(0).mean()) > 0.01  # the posterior really is spread out
+    for sampler in ("weights", "local"):
+        logits = model.sample_logits(Xq, S, seed=7, sampler=sampler)
+        ours = model._path.log_proba(logits).exp().double()
+        assert ours.shape == (S, 8, 10)
+        se = torch.sqrt(ref_p.var(0) / S + ours.var(0) / S) + 1e-9
+        z = (ours.mean(0) - ref_p.mean(0)).abs() / se
+        assert float(z.max()) < 5.0, (sampler, float(z.max()))
+        # and the per-sample spread is the same distribution (std within 25%)
+        ratio = ours.std(0).mean() / ref_p.std(0).mean()
+        assert 0.75 < float(ratio) < 1.25, (sampler, float(ratio))
+        # predict_proba is exactly the mean of these samples
+        mean = model.predict_proba(Xq, n_samples=S, seed=7, sampler=sampler)
+        np.testing.assert_allclose(mean, ours.mean(0).numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_prediction_shapes_and_uncertainty_identities(fitted, toy):
+    model = fitted["addressee-first"]
+    X = toy[0][:30]
+    pr = model.predict(X, n_samples=50)
+    assert pr.proba.shape == (30, 10) and pr.proba.dtype == np.float64
+    np.testing.assert_allclose(pr.proba.sum(1), 1.0, atol=1e-12)
+    assert set(pr.head_proba) == set(model.hierarchy.internal_nodes)
+    for head, hp in pr.head_proba.items():
+        np.testing.assert_allclose(hp.sum(1), 1.0, atol=1e-9)
+        assert hp.shape == (30, len(model.hierarchy.nodes[head].children))
+        assert np.all(pr.head_mutual_information[head] >= 0)
+        assert np.all(pr.head_mutual_information[head] <= pr.head_entropy[head] + 1e-9)
+    # H[mean] = -sum p log p of the returned proba; 0 <= MI <= H
+    h = -(pr.proba * np.log(pr.proba)).sum(1)
+    np.testing.assert_allclose(pr.entropy, h, rtol=1e-6)
+    assert np.all(pr.mutual_information >= 0) and np.all(pr.mutual_information <= h + 1e-9)
+    # one weight sample: no disagreement, MI exactly 0
+    one = model.predict(X, n_samples=1)
+    np.testing.assert_allclose(one.mutual_information, 0.0, atol=1e-6)
+    top = model.top_k(X[:2], k=3)
+    assert len(top[0]) == 3 and top[0][0][0] in JOINT_CLASSES
+    assert top[0][0][1] >= top[0][1][1] >= top[0][2][1]
+
+
+def test_predictions_reproducible_per_seed_and_weights_sampler_batch_invariant(fitted, toy):
+    model = fitted["flat"]
+    X = toy[0][:20]
+    a = model.predict_proba(X)
+    b = model.predict_proba(X)
+    np.testing.assert_array_equal(a, b)
+    c = model.predict_proba(X, seed=99)
+    assert np.abs(a - c).max() > 0
+    # shared weight draws: a row's prediction does not depend on the rest of the batch
+    full = model.predict_proba(X, sampler="weights")
+    alone = model.predict_proba(X[5:6], sampler="weights")
+    np.testing.assert_allclose(full[5:6], alone, rtol=1e-5, atol=1e-7)
+    # "auto" picks the local sampler for one row, the weight sampler for a large batch
+    assert model._choose("auto", 1) == "local"
+    assert model._choose("auto", 100_000) == "weights"
+
+
+def test_uncertainty_higher_out_of_distribution():
+    """Mutual information and predictive entropy are much higher when the numeric features
+    (durations, silences, interaction graph) lie 20 sd outside the training range.
+    Measured (this data, seed 0): MI 0.10 -> 1.59 nats, entropy 0.99 -> 1.93 nats."""
+    ds, _ = simulate("mall", 40, seed=1)
+    dp = decision_points(ds)
+    mask = dp.behaviour_mask
+    X = Standardizer().fit(dp.X[mask]).transform(dp.X[mask])
+    model = BayesianModel("flat", {"max_epochs": 20, "patience": 20, "lr": 3e-3},
+                          seed=0).fit(X, dp.behaviour[mask])
+    numeric = np.isin(np.arange(X.shape[1]), [FEATURE_INDEX[n] for n in NUMERIC_FEATURES])
+    X_ood = np.where(numeric, 20.0, X).astype(np.float32)
+    p_in, p_out = model.predict(X), model.predict(X_ood)
+    assert p_out.mutual_information.mean() > 4 * p_in.mutual_information.mean()
+    assert p_out.entropy.mean() > 1.3 * p_in.entropy.mean()
+    for head in model.hierarchy.internal_nodes:
+        assert (p_out.head_mutual_information[head].mean()
+                > p_in.head_mutual_information[head].mean())
+
+
+def test_same_seed_same_model_different_seed_differs(toy):
+    X, y = toy
+    a = BayesianModel("dialogue-act-first", TINY, seed=5).fit(X, y)
+    b = BayesianModel("dialogue-act-first", TINY, seed=5).fit(X, y)
+    c = BayesianModel("dialogue-act-first", TINY, seed=6).fit(X, y)
+    for k in a.loc_:
+        assert torch.equal(a.loc_[k], b.loc_[k]) and torch.equal(a.rho_[k], b.rho_[k])
+    np.testing.assert_array_equal(a.predict_proba(X[:10]), b.predict_proba(X[:10]))
+    assert a.history_.val_loss == b.history_.val_loss
+    assert any(not torch.equal(a.loc_[k], c.loc_[k]) for k in a.loc_)
+
+
+def test_no_state_leaks_between_fits(toy):
+    """A fit in between (other data, other hierarchy) does not change a refit's result, and
+    nothing is left in Pyro's global parameter store or the caller's RNG."""
+    X, y = toy
+    pyro.clear_param_store()
+    torch.manual_seed(2024)
+    expected_next = torch.rand(3)
+    torch.manual_seed(2024)
+    first = BayesianModel("flat", TINY, seed=1).fit(X, y)
+    assert torch.equal(torch.rand(3), expected_next)  # global RNG untouched by fit
+    X2, y2 = _toy(200, seed=9)
+    BayesianModel("addressee-first", TINY, seed=2).fit(X2, (y2 + 3) % 10)
+    again = BayesianModel("flat", TINY, seed=1).fit(X, y)
+    assert len(pyro.get_param_store()) == 0
+    np.testing.assert_array_equal(first.predict_proba(X[:10]), again.predict_proba(X[:10]))
+    # the earlier object is unaffected by the later fits
+    for k in first.loc_:
+        assert torch.equal(first.loc_[k], again.loc_[k])
+
+
+def test_save_load_round_trip_identical(fitted, toy, tmp_path):
+    model = fitted["addressee-first"]
+    X = toy[0][:25]
+    d = tmp_path / "m"
+    model.save(d)
+    loaded = BayesianModel.load(d)
+    assert type(load_model(d)) is BayesianModel
+    for sampler in ("weights", "local"):
+        np.testing.assert_array_equal(model.predict_proba(X, sampler=sampler),
+                                      loaded.predict_proba(X, sampler=sampler))
+    p1, p2 = model.predict(X), loaded.predict(X)
+    np.testing.assert_array_equal(p1.mutual_information, p2.mutual_information)
+    assert loaded.hierarchy == model.hierarchy and loaded.params == model.params
+    assert loaded.history_.best_epoch == model.history_.best_epoch
+
+
+def test_tampered_or_foreign_directory_rejected(fitted, tmp_path):
+    d = tmp_path / "m"
+    fitted["flat"].save(d)
+    doc = json.loads((d / "model.json").read_text())
+    doc["config"]["params"]["hidden_units"] = 99
+    (d / "model.json").write_text(json.dumps(doc))
+    with pytest.raises(BundleError, match="modified"):
+        BayesianModel.load(d)
+    fitted["flat"].save(d)
+    data = (d / "weights.safetensors").read_bytes()
+    (d / "weights.safetensors").write_bytes(data[: len(data) // 2])
+    with pytest.raises(BundleError, match="checksum mismatch"):
+        BayesianModel.load(d)
+    with pytest.raises(BundleError, match="is missing"):
+        BayesianModel.load(tmp_path)
+
+
+def test_user_defined_hierarchy_trains(toy):
+    h = participant_hierarchy()
+    X, y = toy
+    model = make_model(h, "bayesian", {**TINY, "max_epochs": 2}, seed=0)
+    assert isinstance(model, BayesianModel)
+    model.fit(X, y % len(h.classes))
+    pr = model.predict(X[:5])
+    assert pr.proba.shape == (5, len(h.classes))
+    assert set(pr.head_proba) == set(h.internal_nodes)
+    np.testing.assert_allclose(pr.proba.sum(1), 1.0, atol=1e-12)
+
+
+def test_clear_errors(toy):
+    X, y = toy
+    model = BayesianModel("flat", TINY)
+    with pytest.raises(ConfigError, match="not fitted"):
+        model.predict_proba(X)
+    with pytest.raises(DataError, match="labels must be integers in 0..9"):
+        model.fit(X, y + 10)
+    with pytest.raises(DataError, match="240 rows but y has 239"):
+        model.fit(X, y[:-1])
+    with pytest.raises(ConfigError, match="unknown hyperparameter 'hiden_units'"):
+        BayesianModel("flat", {"hiden_units": 3})
+    model.fit(X, y)
+    with pytest.raises(DataError, match="expected a feature matrix with 158 columns"):
+        model.predict_proba(X[:, :10])
+    with pytest.raises(ConfigError, match="unknown sampler 'fast'"):
+        model.predict_proba(X[:2], sampler="fast")
+    assert model.hierarchy == builtin_hierarchy("flat")
