@@ -158,17 +158,19 @@ def _hits(p: np.ndarray, y: np.ndarray, k: int) -> float:
     return float((top == y[:, None]).any(axis=1).mean())
 
 
-@pytest.mark.slow
 def test_gillet_learns_on_simulated_data():
-    """Trained on 150 simulated mall conversations, Gillet beats the class prior clearly."""
+    """Trained on 60 simulated mall conversations, Gillet beats the class prior clearly. To stay
+    fast: 30 epochs at 10x the paper's learning rates, no noisy replications (the paper's
+    settings are measured by benchmarks/baselines.py)."""
     from hibridge.baselines import PriorBaseline
 
-    ds, pts = _points(150, seed=0)
+    ds, pts = _points(60, seed=0)
     _, test = _points(40, seed=1)
     std = Standardizer().fit(pts.X)
     X, Xt = std.transform(pts.X), std.transform(test.X)
     prior = PriorBaseline().fit(X, pts.behaviour).predict_proba(Xt)
-    m = GilletGNN(seed=0, standardizer=std, params={"max_epochs": 60})
+    m = GilletGNN(seed=0, standardizer=std, params={
+        "max_epochs": 30, "addressee_lr": 0.004, "act_lr": 0.008, "replications": 0})
     m.fit(X, pts.behaviour, addressee=addressee_slots(ds, pts))
     p = m.predict_proba(Xt)
     assert _hits(p, test.behaviour, 1) > _hits(prior, test.behaviour, 1) + 0.1

@@ -7,7 +7,10 @@ so the evaluation code treats it like any model::
     model.fit(X_train, y_train)             # standardised X, joint-class indices
     model.predict_proba(X_test)             # (n, 10)
 
-``BASELINES`` lists the offline ones (no external service). Others (the LLM prompt baseline)
+``BASELINES`` lists the offline ones (no external service); :func:`available_baselines` adds
+``llm``, the prompt baseline of :mod:`hibridge.baselines.llm_baseline`, which needs the dataset
+(the conversation turns) and an endpoint, so it is built with ``make_llm_baseline_for(dataset,
+seed=..., params=...)`` (re-exported here) rather than :func:`make_baseline`. Further baselines
 plug in through :func:`register_baseline`: a name and a constructor taking
 ``(seed=..., standardizer=..., params=...)``.
 """
@@ -64,6 +67,17 @@ _CLASSES: dict[str, type[FlatBaseline]] = {
 }
 
 
+#: Baselines built outside the registry (they need more than features), see the module docstring.
+LLM_BASELINE = "llm"
+
+
+def available_baselines() -> tuple[str, ...]:
+    """Every baseline name the evaluation accepts: the offline ones, ``llm``, then any
+    registered extension."""
+    extra = tuple(n for n in REGISTRY if n not in BASELINES)
+    return (*BASELINES, LLM_BASELINE, *extra)
+
+
 def register_baseline(name: str, factory: BaselineFactory) -> None:
     """Add (or replace) a baseline constructor under ``name``."""
     REGISTRY[name] = factory
@@ -73,6 +87,9 @@ def make_baseline(name: str, *, seed: int = 0, standardizer: Standardizer | None
                   params: dict[str, Any] | None = None) -> BehaviourModel:
     """A fresh, unfitted baseline. ``standardizer`` is the fold's fitted Standardizer (Gillet
     uses it to recover raw seconds and decide who is present); ``params`` overrides defaults."""
+    if name == LLM_BASELINE and name not in REGISTRY:
+        raise ConfigError("the llm baseline needs the conversations: build it with "
+                          "hibridge.baselines.make_llm_baseline_for(dataset, seed=..., params=...)")
     try:
         factory = REGISTRY[name]
     except KeyError:
@@ -90,8 +107,17 @@ def load_baseline(directory: str | Path) -> BehaviourModel:
     return cls.load(directory)
 
 
+def __getattr__(name: str) -> Any:
+    """Lazy re-exports of the LLM baseline (keeps ``import hibridge.baselines`` light)."""
+    if name in ("make_llm_baseline_for", "make_llm_baseline", "LLMBaseline"):
+        from hibridge.baselines import llm_baseline
+
+        return getattr(llm_baseline, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 __all__ = [
-    "BASELINES", "REGISTRY", "BoostingBaseline", "FlatBaseline", "GilletGNN", "LogRegBaseline",
-    "MajorityBaseline", "PriorBaseline", "addressee_slots", "load_baseline", "make_baseline",
-    "register_baseline",
+    "BASELINES", "LLM_BASELINE", "REGISTRY", "BoostingBaseline", "FlatBaseline", "GilletGNN",
+    "LogRegBaseline", "MajorityBaseline", "PriorBaseline", "addressee_slots",
+    "available_baselines", "load_baseline", "make_baseline", "register_baseline",
 ]

@@ -7,10 +7,18 @@ The authors' code is not available here, so this re-implements the published des
   ``global_in_degree_i``); edge i -> j carries the time i addressed j (``global_time_edge_i_j``);
   everything else is global: the 138 window features (speaker / addressee / act one-hots,
   presence, durations, silences) plus the robot's speaking and addressed times.
+  Each node also carries its slot one-hot (``node_identity``, default on): the global features
+  name participants by slot ("part_2 spoke last"), and without its identity a node cannot tell
+  that such a feature is about itself. Measured on simulated mall data: without it the
+  addressee network cannot tell the addressed human from the others (addressee accuracy below
+  the majority rate).
 * **Graph-network layer**: message MLP on ``[x_src, edge, x_dst, global]``, max aggregation over
   incoming edges, node MLP on ``[x, message, global]``. Layer sizes are the MLP widths of the
   table: message ``8-16``, node ``8-16-4``; the addressee network adds a second layer (message
   ``8-16``, node ``4-2``) whose 2 outputs per node are the "not addressed / addressed" logits.
+  ReLU + dropout follow every message layer and every hidden node layer; a node MLP's last layer
+  is linear (embedding or logits). A ReLU there left 4-wide embeddings half dead and near equal
+  across nodes in our runs (Hit@1 0.44 -> 0.55 on 60 simulated mall conversations without it).
 * **Addressee model** (who): per-participant binary, cross-entropy over the present humans.
   Training converts an ALL instance into one copy per present human, each copy supervising that
   human as addressed (the paper's duplication; a copy supervises only its own human, so the copies
@@ -173,11 +181,15 @@ def addressee_slots(dataset: Dataset, points: DecisionPoints) -> np.ndarray:
     return out
 
 
-def graph_arrays(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def graph_arrays(X: np.ndarray, identity: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Node (n, 4, 2), edge (n, 4, 4, 1; [src, dst], diagonal 0) and global (n, 140) arrays of
-    the (standardised) feature matrix."""
+    the (standardised) feature matrix. ``identity`` appends each node's slot one-hot (n, 4, 6)."""
     X = np.asarray(X, dtype=np.float32)
     nodes = X[:, NODE_COLUMNS]
+    if identity:
+        eye = np.broadcast_to(np.eye(N_SLOTS, dtype=np.float32), (len(X), N_SLOTS, N_SLOTS))
+        nodes = np.concatenate([nodes, eye], axis=-1)
     edges = np.zeros((len(X), N_SLOTS, N_SLOTS, 1), dtype=np.float32)
     edges[:, EDGES[:, 0], EDGES[:, 1], 0] = X[:, EDGE_COLUMNS]
     return nodes, edges, X[:, GLOBAL_COLUMNS]
@@ -190,7 +202,7 @@ def graph_arrays(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def mlp(in_dim: int, sizes: Sequence[int], dropout: float, final_activation: bool) -> nn.Sequential:
     """Linear layers of the given widths with ReLU + dropout between them (and after the last
-    one when ``final_activation``)."""
+    one when ``final_activation``: message MLPs; node MLPs end linear)."""
     layers: list[nn.Module] = []
     d = in_dim
     for k, w in enumerate(sizes):
@@ -208,7 +220,7 @@ class GraphLayer(nn.Module):
     present senders (0 when it has none, like PyG); update ``node([x_j, m_j, u])``."""
 
     def __init__(self, node_in: int, edge_in: int, global_in: int, message: Sequence[int],
-                 node: Sequence[int], dropout: float, final_activation: bool = True):
+                 node: Sequence[int], dropout: float, final_activation: bool = False):
         super().__init__()
         self.message = mlp(2 * node_in + edge_in + global_in, message, dropout, True)
         self.node = mlp(node_in + int(message[-1]) + global_in, node, dropout, final_activation)
@@ -286,13 +298,17 @@ class PygGraphLayer:
         return out.reshape(x.shape[0], x.shape[1], -1)
 
 
+def _node_in(p: dict[str, Any]) -> int:
+    return N_NODE_FEATURES + (N_SLOTS if p["node_identity"] else 0)
+
+
 class AddresseeNet(nn.Module):
     """Who: graph network whose last layer gives (not addressed, addressed) logits per node."""
 
     def __init__(self, p: dict[str, Any]):
         super().__init__()
         d = float(p["addressee_dropout"])
-        self.layer1 = GraphLayer(N_NODE_FEATURES, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
+        self.layer1 = GraphLayer(_node_in(p), N_EDGE_FEATURES, N_GLOBAL_FEATURES,
                                  p["addressee_message"], p["addressee_node"], d)
         self.second = bool(p["addressee_second_layer"])
         if self.second:
@@ -319,7 +335,7 @@ class ActNet(nn.Module):
     def __init__(self, p: dict[str, Any]):
         super().__init__()
         d = float(p["act_dropout"])
-        self.layer1 = GraphLayer(N_NODE_FEATURES, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
+        self.layer1 = GraphLayer(_node_in(p), N_EDGE_FEATURES, N_GLOBAL_FEATURES,
                                  p["act_message"], p["act_node"], d)
         self.second = bool(p["act_second_layer"])
         emb = self.layer1.out_dim
@@ -394,7 +410,9 @@ class GilletGNN(FlatBaseline):
     True, ``addressee_message2`` [8, 16], ``addressee_node2`` [4, 2], ``addressee_dropout`` 0.5,
     ``addressee_lr`` 0.0004, ``act_message`` [8, 16], ``act_node`` [8, 16, 4],
     ``act_second_layer`` False, ``act_message2`` [8, 16], ``act_node2`` [4, 2], ``act_dropout``
-    0.2, ``act_lr`` 0.0008, ``act_head`` [16] (hidden widths of the act MLP; not in the table).
+    0.2, ``act_lr`` 0.0008, ``act_head`` [16] (hidden widths of the act MLP; not in the table),
+    ``node_identity`` True (append the slot one-hot to the node features; see the module
+    docstring; False = the literal two node features).
     """
 
     name: ClassVar[str] = "gillet"
@@ -405,7 +423,7 @@ class GilletGNN(FlatBaseline):
         "addressee_node2": [4, 2], "addressee_dropout": 0.5, "addressee_lr": 0.0004,
         "act_message": [8, 16], "act_node": [8, 16, 4], "act_second_layer": False,
         "act_message2": [8, 16], "act_node2": [4, 2], "act_dropout": 0.2, "act_lr": 0.0008,
-        "act_head": [16],
+        "act_head": [16], "node_identity": True,
     }
     _WIDTHS: ClassVar[tuple[str, ...]] = (
         "addressee_message", "addressee_node", "addressee_message2", "addressee_node2",
@@ -428,7 +446,7 @@ class GilletGNN(FlatBaseline):
     # -- data preparation ---------------------------------------------------------------
 
     def _tensors(self, X: np.ndarray) -> tuple[torch.Tensor, ...]:
-        nodes, edges, glob = graph_arrays(X)
+        nodes, edges, glob = graph_arrays(X, bool(self.params["node_identity"]))
         mask = present_humans(X, self.standardizer)
         return (torch.from_numpy(nodes), torch.from_numpy(edges), torch.from_numpy(glob),
                 torch.from_numpy(mask))
@@ -528,7 +546,7 @@ class GilletGNN(FlatBaseline):
                   mask: np.ndarray, X_clean: np.ndarray | None = None) -> dict[str, torch.Tensor]:
         present, target, lmask, act_target = self._targets(
             X if X_clean is None else X_clean, y, addressee, mask)
-        nodes, edges, glob = graph_arrays(X)
+        nodes, edges, glob = graph_arrays(X, bool(self.params["node_identity"]))
         return {"x": torch.from_numpy(nodes), "e": torch.from_numpy(edges),
                 "u": torch.from_numpy(glob), "mask": torch.from_numpy(present),
                 "node_target": torch.from_numpy(target), "node_mask": torch.from_numpy(lmask),

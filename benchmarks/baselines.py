@@ -1,0 +1,67 @@
+"""Baselines on simulated data: Hit@1/3/5 of every offline baseline and its fit time.
+
+    .venv/bin/python benchmarks/baselines.py [--conversations 150] [--scenario mall]
+        [--baselines majority,prior,logreg,boosting,gillet] [--gillet-epochs 1000] [--seed 0]
+
+Trains on ``--conversations`` simulated conversations (seed S) and tests on half as many fresh
+ones (seed S+1); the standardiser is fitted on the training rows only. Gillet gets the exact
+addressed participants (``addressee_slots``) unless ``--gillet-heuristic``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from hibridge.baselines import BASELINES, addressee_slots, make_baseline
+from hibridge.data.simulate import simulate
+from hibridge.features import Standardizer, decision_points
+
+
+def _hits(p: np.ndarray, y: np.ndarray, k: int) -> float:
+    top = np.argsort(-p, axis=1, kind="stable")[:, :k]
+    return float((top == y[:, None]).any(axis=1).mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--conversations", type=int, default=150)
+    ap.add_argument("--scenario", default="mall")
+    ap.add_argument("--baselines", default=",".join(BASELINES))
+    ap.add_argument("--gillet-epochs", type=int, default=1000)
+    ap.add_argument("--gillet-heuristic", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+
+    train_ds, _ = simulate(a.scenario, a.conversations, seed=a.seed)
+    test_ds, _ = simulate(a.scenario, max(a.conversations // 2, 10), seed=a.seed + 1)
+    tr = decision_points(train_ds)
+    tr = tr.subset(tr.behaviour_mask)
+    te = decision_points(test_ds)
+    te = te.subset(te.behaviour_mask)
+    std = Standardizer().fit(tr.X)
+    X, Xt = std.transform(tr.X), std.transform(te.X)
+    print(f"{a.scenario}: {a.conversations} training conversations ({len(tr)} labelled points), "
+          f"{len(te)} test points")
+    print(f"{'baseline':<10} {'hit@1':>6} {'hit@3':>6} {'hit@5':>6} {'fit s':>8}  notes")
+    for name in a.baselines.split(","):
+        params = {"max_epochs": a.gillet_epochs} if name == "gillet" else None
+        model = make_baseline(name, seed=a.seed, standardizer=std, params=params)
+        kw = {}
+        if name == "gillet" and not a.gillet_heuristic:
+            kw["addressee"] = addressee_slots(train_ds, tr)
+        t0 = time.perf_counter()
+        model.fit(X, tr.behaviour, **kw)
+        dt = time.perf_counter() - t0
+        p = model.predict_proba(Xt)
+        h = [_hits(p, te.behaviour, k) for k in (1, 3, 5)]
+        notes = ""
+        if name == "gillet":
+            notes = "epochs " + ", ".join(f"{k} {len(v)}" for k, v in model.history_.items())
+        print(f"{name:<10} {h[0]:6.3f} {h[1]:6.3f} {h[2]:6.3f} {dt:8.1f}  {notes}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
