@@ -117,7 +117,7 @@ def shell_cmd(
     explain: bool = typer.Option(True, "--explain/--no-explain", help="Show explanations when "
                                  "the bundle has surrogate trees."),
 ) -> None:
-    """Talk to a bundle: type lines as `left: how do I get to the pharmacy?`.
+    """Talk to a bundle: type lines as `name: text`, e.g. `left: where is the pharmacy?`.
 
     Each line is one finished turn of that participant: its dialogue act and addressee are
     inferred, the speak gate decides whether the robot talks, and if so the behaviour model

@@ -1,0 +1,140 @@
+"""Runtime latency: per-decision ``Session.observe + decide`` (p50/p99) for a deterministic and a
+Bayesian bundle on one core, and HTTP round trips on loopback (``POST /sessions/{id}/utterances``
+through a real uvicorn server).
+
+    .venv/bin/python benchmarks/runtime.py [--decisions 400] [--requests 200]
+        [--bundle-det DIR] [--bundle-bayes DIR]
+
+Without bundle directories it trains small ones on simulated mall conversations with the
+paper's architectures (the default hyperparameters) but only a few epochs: latency depends on
+the network's size, not on how long it was trained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q))
+
+
+def _bundle(directory: str | None, inference: str, tmp: Path) -> Any:
+    from hibridge.data.simulate import simulate
+    from hibridge.models.bundle import load_bundle, train_bundle
+
+    if directory:
+        return load_bundle(directory)
+    ds, _ = simulate("mall", 20, 0)
+    params = {"gate": {"max_epochs": 3}, "behaviour": {"max_epochs": 3}}
+    b = train_bundle(ds, "addressee-first", inference, params, seed=0)
+    b.save(tmp / inference)
+    return load_bundle(tmp / inference)
+
+
+def decision_latency(bundle: Any, n: int) -> dict[str, float]:
+    """ms per observe(turn) + decide() over replayed simulated conversations."""
+    from hibridge.data.simulate import simulate
+    from hibridge.runtime.session import Session
+
+    ds, _ = simulate("mall", 40, 1)
+    times: list[float] = []
+    decide_ms: list[float] = []
+    # warm-up (first calls allocate)
+    warm = Session(bundle, ds.conversations[0].humans)
+    for t in ds.conversations[0].turns[:5]:
+        warm.observe(t)
+        warm.decide()
+    for conv in ds.conversations:
+        s = Session(bundle, conv.humans, robot=conv.robot, explain=False)
+        for t in conv.turns:
+            t0 = time.perf_counter()
+            s.observe(t)
+            d = s.decide()
+            times.append((time.perf_counter() - t0) * 1000.0)
+            decide_ms.append(d.latency_ms)
+            if len(times) >= n:
+                break
+        if len(times) >= n:
+            break
+    return {"n": len(times), "p50": _pct(times, 50), "p99": _pct(times, 99),
+            "mean": statistics.fmean(times), "decide_p50": _pct(decide_ms, 50)}
+
+
+def http_latency(bundle: Any, n: int) -> dict[str, float]:
+    """ms per HTTP round trip of one utterance on 127.0.0.1 (bounded to ``n`` requests)."""
+    import httpx
+    import uvicorn
+
+    from hibridge.runtime.server import create_app, ws_protocol
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = int(sock.getsockname()[1])
+    server = uvicorn.Server(uvicorn.Config(create_app(bundle, scenario="mall"), host="127.0.0.1",
+                                           port=port, log_level="error", ws=ws_protocol()))
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    deadline = time.monotonic() + 30
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.05)
+    lines = [("left", "Hello robot!"), ("right", "Where is the pharmacy?"),
+             ("left", "Okay."), ("right", "And how do I get there?"), ("left", "Thanks!")]
+    times: list[float] = []
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
+            assert c.get("/health").status_code == 200
+            sid = ""
+            for i in range(n):
+                if i % 50 == 0:  # fresh sessions keep conversations realistic in length
+                    sid = c.post("/sessions", json={"participants": ["left", "right"]}).json()[
+                        "id"]
+                speaker, text = lines[i % len(lines)]
+                t0 = time.perf_counter()
+                r = c.post(f"/sessions/{sid}/utterances", json={"speaker": speaker,
+                                                                "text": text})
+                times.append((time.perf_counter() - t0) * 1000.0)
+                r.raise_for_status()
+    finally:
+        server.should_exit = True
+        th.join(timeout=10)
+    return {"n": len(times), "p50": _pct(times, 50), "p99": _pct(times, 99),
+            "mean": statistics.fmean(times)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--decisions", type=int, default=400)
+    ap.add_argument("--requests", type=int, default=200)
+    ap.add_argument("--bundle-det")
+    ap.add_argument("--bundle-bayes")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        det = _bundle(args.bundle_det, "deterministic", Path(tmp))
+        bayes = _bundle(args.bundle_bayes, "bayesian", Path(tmp))
+        print("one core (torch.set_num_threads(1)); milliseconds")
+        print(f"{'what':<46} {'n':>5} {'p50':>8} {'p99':>8} {'mean':>8}")
+        for b in (det, bayes):
+            r = decision_latency(b, args.decisions)
+            s = b.model.params.get("predictive_samples")
+            label = f"observe+decide {b.config['model_name']}" + (f" (S={s})" if s else "")
+            print(f"{label:<46} {r['n']:>5} {r['p50']:>8.2f} {r['p99']:>8.2f} "
+                  f"{r['mean']:>8.2f}")
+        r = http_latency(det, args.requests)
+        print(f"{'HTTP POST utterance (deterministic, loopback)':<46} {r['n']:>5} "
+              f"{r['p50']:>8.2f} {r['p99']:>8.2f} {r['mean']:>8.2f}")
+
+
+if __name__ == "__main__":
+    main()

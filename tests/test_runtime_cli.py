@@ -1,0 +1,116 @@
+"""``hibridge shell`` (scripted through stdin) and ``hibridge serve`` (a real uvicorn server
+on 127.0.0.1)."""
+
+from __future__ import annotations
+
+import io
+import json
+import socket
+import sys
+import threading
+import time
+from typing import Any
+
+import httpx
+import pytest
+from _helpers_runtime import trained_bundle
+
+from hibridge.cli import main
+
+
+@pytest.fixture(scope="session")
+def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
+
+
+def run(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], stdin: str,
+        *args: str) -> tuple[int, str, str]:
+    monkeypatch.setattr(sys, "stdin", io.StringIO(stdin))
+    rc = main(list(args))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_shell_json_on_stdin(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,
+                             capsys: pytest.CaptureFixture[str]) -> None:
+    script = ("# a comment\nleft: Hello robot!\n\nright: Where is the pharmacy?\n/quit\n"
+              "left: never read\n")
+    rc, out, err = run(monkeypatch, capsys, script, "shell", str(det_bundle.directory),
+                       "--names", "left,right", "--json", "--scenario", "mall")
+    assert rc == 0 and err == ""
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert [d["human"]["speaker"] for d in docs] == ["left", "right"]
+    assert docs[0]["human"]["dialogue_act"] == "Small Talk"
+    assert docs[1]["human"]["dialogue_act"] == "Factual Question"
+    assert docs[1]["decision"]["after_turn"] == 2 + (docs[0]["robot"] is not None)
+    for d in docs:
+        assert (d["robot"] is not None) == d["decision"]["speak"]
+
+
+def test_shell_human_output_and_line_errors(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out, err = run(monkeypatch, capsys, "left: Where is the bank?\nno colon here\n"
+                       "a: x\nb: y\nc: z\n", "shell", str(det_bundle.directory))
+    assert rc == 1  # scripted input with bad lines fails
+    assert "p(speak) =" in out and "perceived: Factual Question -> robot" in out
+    assert "line 2: expected `name: text`, got 'no colon here'" in err
+    assert "line 5:" in err and "more than 3 people" in err
+
+
+def test_shell_and_serve_option_errors(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture[str], tmp_path: Any) -> None:
+    rc, _, err = run(monkeypatch, capsys, "", "shell", str(det_bundle.directory),
+                     "--perception", "magic")
+    assert rc == 1 and "--perception 'magic': choose one of rules, llm" in err
+    monkeypatch.delenv("HIBRIDGE_LLM_BASE_URL", raising=False)
+    rc, _, err = run(monkeypatch, capsys, "", "shell", str(det_bundle.directory),
+                     "--generation", "llm")
+    assert rc == 1 and "--generation llm needs an LLM endpoint" in err
+    rc, _, err = run(monkeypatch, capsys, "", "shell", str(tmp_path / "missing"))
+    assert rc == 1 and "is not a hibridge bundle directory" in err
+    rc, _, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory),
+                     "--positions", "left:30")
+    assert rc == 1 and "expected name=degrees pairs" in err
+    rc, _, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory),
+                     "--robot-url", "misty.local")
+    assert rc == 1 and "must start with http" in err
+
+
+def test_help_texts(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out, _ = run(monkeypatch, capsys, "", "shell", "--help")
+    assert rc == 0 and "name: text" in out and "--perception" in out
+    rc, out, _ = run(monkeypatch, capsys, "", "serve", "--help")
+    assert rc == 0 and "/sessions/{id}/utterances" in out and "--robot-url" in out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_real_server_on_loopback(det_bundle: Any) -> None:
+    import uvicorn
+
+    from hibridge.runtime.server import create_app, ws_protocol
+
+    port = _free_port()
+    server = uvicorn.Server(uvicorn.Config(create_app(det_bundle), host="127.0.0.1", port=port,
+                                           log_level="error", ws=ws_protocol()))
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    try:
+        deadline = time.monotonic() + 20
+        while not server.started and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert server.started
+        base = f"http://127.0.0.1:{port}"
+        with httpx.Client(base_url=base, timeout=10) as c:
+            assert c.get("/health").json()["status"] == "ok"
+            sid = c.post("/sessions", json={"participants": ["left", "right"]}).json()["id"]
+            out = c.post(f"/sessions/{sid}/utterances",
+                         json={"speaker": "left", "text": "hello"}).json()
+            assert out["human"]["dialogue_act"] == "Small Talk"
+    finally:
+        server.should_exit = True
+        th.join(timeout=10)

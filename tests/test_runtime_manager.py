@@ -1,0 +1,147 @@
+"""DialogueManager: the perception -> decision -> generation -> robot loop, live timing, and
+thread safety."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import threading
+from typing import Any
+
+import pytest
+from _helpers_runtime import FakeChat, trained_bundle
+
+from hibridge.errors import DataError
+from hibridge.runtime.generation import LLMGenerator, TemplateGenerator
+from hibridge.runtime.manager import DialogueManager
+from hibridge.runtime.perception import LLMPerception
+from hibridge.runtime.robots import RecordingRobot
+from hibridge.runtime.session import Session
+from hibridge.taxonomy import FINE_TO_LEAF
+
+
+@pytest.fixture(scope="session")
+def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
+
+
+def with_threshold(bundle: Any, threshold: float) -> Any:
+    """The same bundle with a gate that always (0) or never (> 1) speaks."""
+    gate = copy.copy(bundle.gate)
+    gate.threshold = threshold
+    return dataclasses.replace(bundle, gate=gate)
+
+
+def manager(bundle: Any, names: tuple[str, ...] = ("left", "right"), **kw: Any) -> \
+        DialogueManager:
+    return DialogueManager(Session(bundle, list(names)), robot=RecordingRobot(),
+                           generator=TemplateGenerator("mall"), scenario="mall", **kw)
+
+
+def test_speaking_turn_drives_light_gaze_gesture_and_speech(det_bundle: Any) -> None:
+    m = manager(with_threshold(det_bundle, 0.0))
+    out = m.handle_utterance("left", "Where is the pharmacy?", 0.0, 1.5)
+    assert out.human is not None and out.human.dialogue_act == "Factual Question"
+    assert out.human.addressee == "robot"
+    d, r = out.decision, out.robot
+    assert d is not None and d.speak and r is not None
+    gaze = "GROUP" if d.addressee_class == "ALL" else d.addressee
+    kinds = [(c.kind, c.args.get("state") or c.args.get("target") or c.args.get("act"))
+             for c in m.robot.commands]
+    assert kinds == [("light", "listening"), ("light", "speaking"), ("look_at", gaze),
+                     ("gesture", d.leaf), ("say", d.leaf), ("light", "listening")]
+    assert m.robot.commands[4].args["text"] == r.turn.text
+    assert r.turn.speaker == "robot" and r.turn.addressee == d.addressee == (
+        "ALL" if d.addressee_class == "ALL" else "left")  # left addressed the robot
+    assert FINE_TO_LEAF[r.turn.dialogue_act] == d.leaf
+    assert r.turn.start == 3.5  # after the 2 s end-of-turn silence
+    assert [t.speaker for t in m.session.transcript] == ["left", "robot"]
+    assert m.turn_taking.state == "robot_floor"
+    doc = json.loads(json.dumps(out.to_dict()))
+    assert doc["robot"]["gaze"] == gaze and doc["human"]["perception"]["source"] == "rules"
+
+
+def test_silent_decision_does_nothing(det_bundle: Any) -> None:
+    m = manager(with_threshold(det_bundle, 1.01))
+    out = m.handle_utterance("right", "Okay.")
+    assert out.decision is not None and not out.decision.speak and out.robot is None
+    assert [c.kind for c in m.robot.commands] == ["light"]
+    assert len(m.session.transcript) == 1
+
+
+def test_live_mode_uses_the_silence_windows(det_bundle: Any) -> None:
+    m = manager(with_threshold(det_bundle, 0.0))
+    seen: list[Any] = []
+    unsubscribe = m.subscribe(seen.append)
+    assert m.hear("left", "hello", 0.0, 1.0) == []
+    assert m.tick(2.9) == []
+    (o1,) = m.tick(3.0)
+    assert o1.human is not None and o1.human.text == "hello" and o1.robot is not None
+    assert o1.robot.turn.start == 3.0
+    end = o1.robot.turn.end
+    assert m.tick(end + 2.9) == []
+    (o2,) = m.tick(end + 3.0)  # nobody took the floor: the robot decides again
+    assert o2.human is None and o2.decision is not None and o2.decision.after_turn == 2
+    # a quick speaker change: the first turn is observed without a decision
+    t0 = o2.robot.turn.end + 0.5 if o2.robot else end + 3.5
+    m.hear("left", "shall we go?", t0, t0 + 1.0)
+    (o3,) = m.hear("right", "yes", t0 + 1.2, t0 + 1.6)
+    assert o3.decision is None and o3.human is not None and o3.human.speaker == "left"
+    assert seen == [o1, o2, o3]
+    unsubscribe()
+    m.tick(t0 + 10.0)
+    assert len(seen) == 3 and len(m.outcomes) == 4
+
+
+def test_llm_adapters_and_their_fallbacks_flow_through(det_bundle: Any) -> None:
+    chat = FakeChat("Factual Question | robot", "ADDRESSEE: ALL\nUTTERANCE: Hello you two!",
+                    "garbage", "garbage")
+    m = DialogueManager(Session(with_threshold(det_bundle, 0.0), ["left", "right"]),
+                        perception=LLMPerception(chat), generator=LLMGenerator(chat))
+    out = m.handle_utterance("left", "hm, the bank?")
+    assert out.perceived is not None and out.perceived.source == "llm"
+    assert out.human is not None and out.human.dialogue_act == "Factual Question"
+    assert out.robot is not None and out.decision is not None
+    assert out.robot.turn.text == "Hello you two!" and out.robot.source == "llm"
+    assert out.robot.turn.addressee == out.decision.addressee
+    out2 = m.handle_utterance("right", "Okay.")
+    assert out2.perceived is not None and out2.perceived.source == "rules"
+    assert out2.robot is not None and out2.robot.source == "templates"
+    assert "LLM generation failed" in (out2.robot.fallback_reason or "")
+
+
+def test_bad_utterances(det_bundle: Any) -> None:
+    m = manager(det_bundle)
+    with pytest.raises(DataError, match="left: empty utterance"):
+        m.handle_utterance("left", "   ")
+    with pytest.raises(DataError, match="'robot' is the robot's name"):
+        m.handle_utterance("robot", "hello")
+    m3 = manager(det_bundle, ("a", "b", "c"))
+    with pytest.raises(DataError, match="more than 3 people"):
+        m3.handle_utterance("d", "hello")
+    assert m3.session.transcript == []
+
+
+def test_concurrent_utterances_are_serialised(det_bundle: Any) -> None:
+    m = manager(det_bundle, ("a", "b", "c"))
+    errors: list[BaseException] = []
+
+    def talk(name: str) -> None:
+        try:
+            for i in range(5):
+                m.handle_utterance(name, f"message {i} from {name}")
+        except BaseException as e:  # pragma: no cover - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=talk, args=(n,)) for n in ("a", "b", "c")]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert errors == []
+    tr = m.session.transcript
+    assert [t.turn for t in tr] == list(range(len(tr)))
+    assert all(x.start <= y.start for x, y in zip(tr, tr[1:], strict=False))
+    assert sum(1 for t in tr if t.speaker != "robot") == 15 and len(m.outcomes) == 15
+    assert m.session.n_turns == len(tr)
