@@ -120,3 +120,33 @@ def test_websocket_streams_snapshot_and_outcomes(client: TestClient) -> None:
         assert ws.receive_json()["type"] == "error"
     assert [t["speaker"] for t in client.get(f"/sessions/{sid}").json()["turns"]] == \
         ["Alice", "robot", "Bruno", "robot"]
+
+
+def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
+    sid = client.post("/sessions").json()["id"]
+
+    def ev(**body: Any) -> dict[str, Any]:
+        r = client.post(f"/sessions/{sid}/events", json=body)
+        assert r.status_code == 200, r.text
+        return r.json()
+
+    r = ev(event="utterance", speaker="left", text="where is", start=0.0, end=1.0)
+    assert r["outcomes"] == [] and r["next_deadline"] == 3.0 and r["state"] == "human_turn"
+    assert ev(event="utterance", speaker="left", text="the bank?", start=1.5,
+              end=2.0)["outcomes"] == []
+    assert ev(event="tick", now=3.9)["outcomes"] == []
+    r = ev(event="tick", now=4.0)
+    (out,) = r["outcomes"]
+    assert out["human"]["text"] == "where is the bank?"
+    assert out["human"]["dialogue_act"] == "Factual Question"
+    assert out["robot"]["start"] == 4.0 and r["state"] == "robot_floor"
+    assert r["next_deadline"] == pytest.approx(out["robot"]["end"] + 3.0)
+    assert [c["kind"] for c in r["commands"]][-1] == "light"
+    r = ev(event="onset", speaker="right", t=out["robot"]["end"] + 1.0)
+    assert r["state"] == "human_turn" and r["next_deadline"] is None
+    for body, msg in [({"event": "dance"}, "unknown event 'dance'"),
+                      ({"event": "tick"}, "'now' must be a number of seconds"),
+                      ({"event": "utterance", "speaker": "left", "text": "x", "start": 9},
+                       "'end' must be a number of seconds")]:
+        bad = client.post(f"/sessions/{sid}/events", json=body)
+        assert bad.status_code == 400 and msg in bad.json()["error"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +101,18 @@ def _render(out: Any, console_: Any) -> None:
         console_.print("  [dim]" + escape(d.explanation["text"]).replace("\n", "\n  ") + "[/]")
 
 
+def _lines(interactive: bool) -> Iterator[str]:
+    """Typed lines with a prompt on a terminal, else stdin as it comes."""
+    if not interactive:
+        yield from sys.stdin
+        return
+    while True:
+        try:
+            yield console.input("[bold]> [/]")
+        except (EOFError, KeyboardInterrupt):
+            return
+
+
 def shell_cmd(
     bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
     names: str | None = typer.Option(None, "--names", help="Participants in order, e.g. "
@@ -145,7 +158,7 @@ def shell_cmd(
         if session.explain_reason and explain:
             console.print(f"[dim]{escape(session.explain_reason)}[/]")
     n_errors = 0
-    for lineno, raw in enumerate(sys.stdin, start=1):
+    for lineno, raw in enumerate(_lines(interactive), start=1):
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
@@ -196,7 +209,9 @@ def serve_cmd(
     """Serve a bundle over HTTP + WebSocket, with a live browser page at /.
 
     Endpoints: GET / (page), GET /version, GET /health, POST /sessions, GET /sessions/{id},
-    POST /sessions/{id}/utterances, WS /sessions/{id}/ws. Without --robot-url the robot's
+    POST /sessions/{id}/utterances (a complete turn), POST /sessions/{id}/events (live
+    speech-to-text with timestamps: the 2 s end-of-turn and 3 s robot-floor windows decide
+    when the robot decides), WS /sessions/{id}/ws. Without --robot-url the robot's
     commands (gaze, gesture, light, speech) are returned in each response instead of sent.
     """
     from hibridge.models.bundle import load_bundle

@@ -13,6 +13,13 @@ Endpoints (JSON unless noted; errors are ``{"error": "..."}`` with 400 / 404 / 5
 ``POST /sessions/{id}/utterances``          a human turn ``{"speaker", "text", "start"?,
                                             "end"?}`` -> the decision and, if the robot speaks,
                                             its utterance and robot commands
+``POST /sessions/{id}/events``              live speech-to-text stream, with timestamps (s):
+                                            ``{"event": "utterance", "speaker", "text",
+                                            "start", "end"}``, ``{"event": "onset",
+                                            "speaker", "t"}`` or ``{"event": "tick", "now"}``
+                                            -> ``{"outcomes": [...], "next_deadline": t}``;
+                                            the 2 s / 3 s silence windows decide when the
+                                            robot decides
 ``WS   /sessions/{id}/ws``                  streams ``{"type": "snapshot"|"outcome", ...}``;
                                             accepts ``{"type": "utterance", "speaker", "text"}``
 ==========================================  =====================================================
@@ -251,6 +258,46 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         msg = await run_in_threadpool(_handle, entry, speaker, text, start, end)
         await _broadcast(entry, msg)
         return msg
+
+    def _events(entry: _Entry, body: Any) -> dict[str, Any]:
+        if not isinstance(body, dict):
+            raise ApiError(400, "the body must be a JSON object with an 'event'")
+        kind = body.get("event")
+
+        def num(key: str) -> float:
+            v = body.get(key)
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ApiError(400, f"'{key}' must be a number of seconds")
+            return float(v)
+
+        m = entry.manager
+        with m._lock:
+            if kind == "utterance":
+                speaker, text, _, _ = _utterance(body)
+                outs = m.hear(speaker, text, num("start"), num("end"))
+            elif kind == "onset":
+                speaker = body.get("speaker")
+                if not isinstance(speaker, str) or not speaker.strip():
+                    raise ApiError(400, "'speaker' must be a non-empty string")
+                outs = m.speech_started(speaker.strip(), num("t"))
+            elif kind == "tick":
+                outs = m.tick(num("now"))
+            else:
+                raise ApiError(400, f"unknown event {kind!r}; expected utterance, onset or "
+                                    f"tick")
+            take = getattr(m.robot, "take", None)
+            commands = [c.to_dict() for c in take()] if callable(take) else None
+            return {"outcomes": [outcome_message(o) for o in outs], "commands": commands,
+                    "next_deadline": m.turn_taking.next_deadline(),
+                    "state": m.turn_taking.state}
+
+    @app.post("/sessions/{sid}/events")
+    async def events(sid: str, request: Request) -> dict[str, Any]:
+        entry = store.get(sid)
+        result = await run_in_threadpool(_events, entry, await _json(request))
+        for msg in result["outcomes"]:
+            await _broadcast(entry, msg)
+        return result
 
     @app.websocket("/sessions/{sid}/ws")
     async def stream(websocket: WebSocket, sid: str) -> None:

@@ -16,6 +16,11 @@ person; the session says *whom*):
    as a moderator would.
 
 An LLM generator may still re-resolve the individual from the list of speakers (paper Step 7).
+
+Give the ``participants`` up front when they are known (the people in front of the robot): a
+turn addressed to ALL adds its duration to the edges towards everyone in the conversation, so
+a person who has not spoken yet must already be known for the live features to equal the
+offline ones (which see the whole conversation).
 """
 
 from __future__ import annotations
@@ -280,8 +285,10 @@ class Session:
                 addressee, reason = self.resolve_addressee()
             elif addr_class == INDIVIDUAL:
                 addressee, reason = ALL, "nobody has joined yet, so the robot addresses everyone"
-            else:  # a user hierarchy whose classes name participants directly
-                addressee, reason = addr_class, "named by the model's class"
+            else:  # a user hierarchy whose classes name participant slots (Leaf|part_2)
+                names = self.participant_names()
+                addressee = names.get(addr_class, addr_class)
+                reason = f"named by the model's class ({addr_class})"
             latency = (self.clock() - t_start) * 1000.0
             explanation, expl_ms = None, None
             if self._surrogates is not None:

@@ -1,0 +1,105 @@
+"""Headless check of the browser page: run ``app.js`` under node with a minimal DOM, feed it the
+real messages of the service, and read what it renders (skipped without node)."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+from _helpers_runtime import trained_bundle
+from fastapi.testclient import TestClient
+
+from hibridge.runtime.server import create_app
+
+NODE = shutil.which("node")
+
+HARNESS = r"""
+const fs = require("fs");
+const [appPath, versionPath, msgsPath] = process.argv.slice(2);
+function El(tag) {
+  return {tag, className: "", textContent: "", children: [], style: {}, value: "",
+          listeners: {}, scrollTop: 0, scrollHeight: 0,
+          append(...els) { this.children.push(...els); },
+          replaceChildren(...els) { this.children = els; },
+          addEventListener(type, fn) { this.listeners[type] = fn; }};
+}
+const ids = {};
+global.document = {
+  getElementById: (id) => (ids[id] = ids[id] || El("div#" + id)),
+  createElement: (tag) => El(tag),
+};
+global.location = {protocol: "http:", host: "127.0.0.1:5005"};
+const posted = [];
+global.fetch = async (path, opts) => {
+  posted.push([opts.method, path, opts.body ? JSON.parse(opts.body) : null]);
+  const body = path === "/version" ? JSON.parse(fs.readFileSync(versionPath, "utf8"))
+             : path === "/sessions" ? {id: "abc"} : {};
+  return {ok: true, statusText: "OK", json: async () => body};
+};
+let sock = null;
+global.WebSocket = class { constructor(url) { this.url = url; sock = this; } close() {} };
+ids["names"] = El("input"); ids["names"].value = "left,right";
+eval(fs.readFileSync(appPath, "utf8"));
+function text(e) { return [e.textContent, ...e.children.map(text)].filter(Boolean).join(""); }
+setTimeout(async () => {
+  const msgs = JSON.parse(fs.readFileSync(msgsPath, "utf8"));
+  for (const m of msgs) sock.onmessage({data: JSON.stringify(m)});
+  document.getElementById("text").value = "where is the bank?";
+  document.getElementById("speaker").value = "right";
+  await ids["say"].listeners.submit({preventDefault() {}});
+  const bars = ids["decision"].children.filter((c) => c.className === "bar")
+    .map((b) => b.children[0].textContent);
+  console.log(JSON.stringify({
+    url: sock.url, model: ids["model"].textContent,
+    transcript: ids["transcript"].children.map(text),
+    speakers: ids["speaker"].children.map((o) => o.value),
+    decision: text(ids["decision"]), bars, explanation: text(ids["explanation"]),
+    light: ids["light"].className, posted}));
+}, 20);
+"""
+
+
+@pytest.fixture(scope="session")
+def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
+
+
+@pytest.mark.skipif(NODE is None, reason="node is not installed")
+def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
+    gate = copy.copy(det_bundle.gate)
+    gate.threshold = 0.0
+    client = TestClient(create_app(dataclasses.replace(det_bundle, gate=gate)))
+    sid = client.post("/sessions", json={"participants": ["left", "right"]}).json()["id"]
+    with client.websocket_connect(f"/sessions/{sid}/ws") as ws:
+        snapshot = ws.receive_json()
+        out = client.post(f"/sessions/{sid}/utterances",
+                          json={"speaker": "left", "text": "Hello robot!"}).json()
+        ws.receive_json()
+    (tmp_path / "version.json").write_text(json.dumps(client.get("/version").json()))
+    (tmp_path / "msgs.json").write_text(json.dumps([snapshot, out]))
+    (tmp_path / "h.js").write_text(HARNESS)
+    app_js = Path(__file__).resolve().parents[1] / "src/hibridge/runtime/web/app.js"
+    r = subprocess.run([NODE, str(tmp_path / "h.js"), str(app_js), str(tmp_path / "version.json"),
+                        str(tmp_path / "msgs.json")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    page = json.loads(r.stdout)
+    assert page["url"] == "ws://127.0.0.1:5005/sessions/abc/ws"
+    assert page["model"] == "hibridge 0.1.0 · addressee-first-deterministic"
+    assert page["speakers"] == ["left", "right"]
+    human, robot = page["transcript"]
+    assert human.startswith("left → robot: Hello robot!") and "[Small Talk]" in human
+    assert robot.startswith(f"robot → {out['robot']['addressee']}: {out['robot']['text']}")
+    d = out["decision"]
+    assert page["bars"] == ["p(speak)"] + [t["class"] for t in d["top"]]  # sorted by value
+    assert page["decision"].startswith(f"Speak — {d['leaf']} to ")
+    assert f"{100 * d['top'][0]['probability']:.1f}%" in page["decision"]
+    assert "No explanation for this bundle" in page["explanation"]
+    assert page["light"] == "light speaking"
+    assert page["posted"][-1] == ["POST", "/sessions/abc/utterances",
+                                  {"speaker": "right", "text": "where is the bank?"}]
