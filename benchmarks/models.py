@@ -147,8 +147,11 @@ def main() -> None:
                     help="hierarchical Bayesian model used for the live decision")
     ap.add_argument("--skip-sim-training", action="store_true",
                     help="train only on SPRING (the live benchmark uses the SPRING models)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads for training (small nets: 1 is fastest)")
     args = ap.parse_args()
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} training threads, "
           f"load average {os.getloadavg()[0]:.1f}, max_epochs={args.max_epochs or 'paper'}")
     sets = load_sets(args.sim_points)
     rows: list[tuple] = []

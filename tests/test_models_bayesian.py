@@ -12,9 +12,8 @@ import pytest
 import torch
 from pyro.infer import Predictive
 
-from hibridge.data.simulate import simulate
 from hibridge.errors import BundleError, ConfigError, DataError
-from hibridge.features import FEATURE_INDEX, NUMERIC_FEATURES, Standardizer, decision_points
+from hibridge.features import FEATURE_INDEX, NUMERIC_FEATURES
 from hibridge.models import load_model, make_model
 from hibridge.models.bayesian import BayesianModel
 from hibridge.taxonomy import JOINT_CLASSES, builtin_hierarchy, participant_hierarchy
@@ -126,21 +125,27 @@ def test_predictions_reproducible_per_seed_and_weights_sampler_batch_invariant(f
 def test_uncertainty_higher_out_of_distribution():
     """Mutual information and predictive entropy are much higher when the numeric features
     (durations, silences, interaction graph) lie 20 sd outside the training range.
-    Measured (this data, seed 0): MI 0.10 -> 1.59 nats, entropy 0.99 -> 1.93 nats."""
-    ds, _ = simulate("mall", 40, seed=1)
-    dp = decision_points(ds)
-    mask = dp.behaviour_mask
-    X = Standardizer().fit(dp.X[mask]).transform(dp.X[mask])
-    model = BayesianModel("flat", {"max_epochs": 20, "patience": 20, "lr": 3e-3},
-                          seed=0).fit(X, dp.behaviour[mask])
-    numeric = np.isin(np.arange(X.shape[1]), [FEATURE_INDEX[n] for n in NUMERIC_FEATURES])
-    X_ood = np.where(numeric, 20.0, X).astype(np.float32)
-    p_in, p_out = model.predict(X), model.predict(X_ood)
-    assert p_out.mutual_information.mean() > 4 * p_in.mutual_information.mean()
-    assert p_out.entropy.mean() > 1.3 * p_in.entropy.mean()
-    for head in model.hierarchy.internal_nodes:
-        assert (p_out.head_mutual_information[head].mean()
-                > p_in.head_mutual_information[head].mean())
+
+    Binary one-hot-like columns, standard-normal numeric columns, and a label that is a
+    deterministic function of two binary columns (so in-distribution uncertainty can be low).
+    Measured (seed 0): accuracy 0.99; MI 0.012 -> 1.54 nats, entropy 0.14 -> 1.88 nats."""
+    numeric = np.isin(np.arange(158), [FEATURE_INDEX[n] for n in NUMERIC_FEATURES])
+    rng = np.random.default_rng(0)
+    X = (rng.random((600, 158)) < 0.15).astype(np.float32)
+    X[:, numeric] = rng.normal(size=(600, int(numeric.sum())))
+    a, b = np.flatnonzero(~numeric)[:2]
+    y = (X[:, a] * 2 + X[:, b]).astype(np.int64)
+    model = BayesianModel("flat", {"max_epochs": 25, "patience": 25, "lr": 3e-3},
+                          seed=0).fit(X, y)
+    p_in = model.predict(X[:300])
+    assert (p_in.proba.argmax(1) == y[:300]).mean() > 0.95
+    X_ood = np.where(numeric, 20.0, X[:300]).astype(np.float32)
+    p_out = model.predict(X_ood)
+    assert p_out.mutual_information.mean() > 20 * p_in.mutual_information.mean()
+    assert p_out.entropy.mean() > 5 * p_in.entropy.mean()
+    root = model.hierarchy.root
+    assert (p_out.head_mutual_information[root].mean()
+            > 20 * p_in.head_mutual_information[root].mean())
 
 
 def test_same_seed_same_model_different_seed_differs(toy):

@@ -24,13 +24,16 @@ from hibridge.features import Standardizer, decision_points
 from hibridge.models.bayesian import BayesianModel
 from hibridge.taxonomy import STRUCTURES
 
-FAST = {"max_epochs": 30, "patience": 10, "batch_size": 256, "lr": 3e-3}
-#: measured expected Hit@1 under FAST (seed 0): flat 0.535, addressee-first 0.366 -> see MARGIN
-MARGIN = {"flat": 0.15, "addressee-first": 0.30, "dialogue-act-first": 0.20}
+#: Capped budget; the learning rate per structure is the highest that was stable (measured).
+FAST = {"max_epochs": 30, "patience": 10, "batch_size": 256}
+LR = {"flat": 3e-3, "addressee-first": 1e-3, "dialogue-act-first": 3e-3}
+#: Measured expected Hit@1 under this budget (seed 0): flat 0.553, addressee-first 0.516,
+#: dialogue-act-first 0.539 (Bayes-optimal 0.618); margins = measured gap + ~0.06 headroom.
+MARGIN = {"flat": 0.12, "addressee-first": 0.17, "dialogue-act-first": 0.14}
 
 
-@pytest.fixture(scope="module")
-def sim() -> dict:
+def simulated_split() -> dict:
+    """The documented train/test split of the simulated data (see module docstring)."""
     ds, truth = simulate("mall", 100, seed=0)
     dp = decision_points(ds)
     conv = np.asarray(dp.conversation_id)
@@ -52,6 +55,11 @@ def sim() -> dict:
     }
 
 
+@pytest.fixture(scope="module")
+def sim() -> dict:
+    return simulated_split()
+
+
 def test_simulated_split_is_the_documented_one(sim):
     assert len(sim["y_tr"]) == 939 and len(sim["y_te"]) == 463
     assert sim["prior_hit1"] == pytest.approx(0.321, abs=0.001)
@@ -64,13 +72,14 @@ def test_bayesian_model_learns_the_policy(sim, structure):
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        model = BayesianModel(structure, FAST, seed=0).fit(sim["X_tr"], sim["y_tr"])
+        model = BayesianModel(structure, {**FAST, "lr": LR[structure]}, seed=0)
+        model.fit(sim["X_tr"], sim["y_tr"])
         pred = model.predict(sim["X_te"])
     finally:
         torch.set_num_threads(before)
     top = pred.proba.argmax(1)
     expected_hit1 = float(sim["P_te"][np.arange(len(top)), top].mean())
-    assert expected_hit1 > sim["prior_hit1"] + 0.04, expected_hit1
+    assert expected_hit1 > sim["prior_hit1"] + 0.12, expected_hit1
     assert expected_hit1 >= sim["bayes_hit1"] - MARGIN[structure], expected_hit1
     # the model is uncertain where the policy is: more entropy on wrong top-1 predictions
     wrong = top != sim["y_te"]

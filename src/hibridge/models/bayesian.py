@@ -19,11 +19,12 @@ heads. Design decisions, and why:
   Pyro's global parameter store and two models fitted in one process cannot interfere; it is also
   cheaper per step than an autoguide and gives direct access to ``loc``/``scale`` for the batched
   predictive. Means start at PyTorch's default initialisation, ``scale = softplus(rho)`` at
-  ``init_scale`` = 0.1 (AutoNormal's default). Measured on simulator data (mall, 1,000 training
-  points, flat, 60 epochs): 0.01 behaves like an unregularised point estimate (validation NLL
-  turns up after ~12 epochs, Hit@1 0.577, mutual information ~0.01 nats) while 0.1 keeps
-  improving to Hit@1 0.594 (Bayes-optimal 0.616) with real epistemic spread; the scales move
-  slowly from their start, so this is the main knob of how "Bayesian" the fit is.
+  ``init_scale`` = 0.03. The scales move slowly from their start, so this is the main knob of
+  how "Bayesian" the fit is. Measured on simulator data (mall, ~1,000 training points, capped
+  budgets): 0.01 behaves like an unregularised point estimate (validation NLL turns up after
+  ~12 epochs, mutual information ~0.01 nats); AutoNormal's 0.1 is too noisy for the 2-layer,
+  3-level hierarchical nets (noise of 6 stacked layers swamps the signal: addressee-first
+  expected Hit@1 0.37 vs 0.52 at 0.03); 0.03 was best or close to best for all three.
 * **Optimisation.** ``Trace_ELBO().differentiable_loss`` divided by the training-set size (so
   ``lr`` and ``grad_clip`` mean the same as for the deterministic models), Adam with gradient
   L2-norm clipping and a per-epoch learning-rate decay. Early stopping watches the validation
@@ -85,7 +86,7 @@ from hibridge.taxonomy import STRUCTURES, Hierarchy, builtin_hierarchy
 #: Weight samples used for the early-stopping validation NLL (cheap, common random numbers).
 VAL_SAMPLES = 8
 #: Initial posterior std of every weight (softplus of the initial ``rho``).
-DEFAULT_INIT_SCALE = 0.1
+DEFAULT_INIT_SCALE = 0.03
 SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
 #: ``kind`` recorded in a saved model directory.
 KIND = "bayesian"

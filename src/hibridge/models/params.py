@@ -78,7 +78,7 @@ KEYS: dict[str, tuple[type, str]] = {
     "val_fraction": (float, "validation fraction (paper: 0.2)"),
     "predictive_samples": (int, "posterior predictive weight samples (not in the paper, 100)"),
     "sample_seed": (int, "seed of the posterior predictive's weight draws (not in the paper)"),
-    "init_scale": (float, "initial guide std (not in the paper, 0.01)"),
+    "init_scale": (float, "initial guide std (not in the paper, 0.03)"),
 }
 
 # Shared training defaults that the paper does not state (documented above).
@@ -89,7 +89,7 @@ _DET_TRAINING: dict[str, Any] = {
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
-    "init_scale": 0.01,
+    "init_scale": 0.03,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
