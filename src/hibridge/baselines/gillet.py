@@ -9,9 +9,8 @@ The authors' code is not available here, so this re-implements the published des
   presence, durations, silences) plus the robot's speaking and addressed times.
   Each node also carries its slot one-hot (``node_identity``, default on): the global features
   name participants by slot ("part_2 spoke last"), and without its identity a node cannot tell
-  that such a feature is about itself. Measured on simulated mall data: without it the
-  addressee network cannot tell the addressed human from the others (addressee accuracy below
-  the majority rate).
+  that such a feature is about itself. Measured on 60 simulated mall conversations: ALL vs
+  INDIVIDUAL accuracy 0.49 without it (below the 0.69 majority rate), 0.74 with it.
 * **Graph-network layer**: message MLP on ``[x_src, edge, x_dst, global]``, max aggregation over
   incoming edges, node MLP on ``[x, message, global]``. Layer sizes are the MLP widths of the
   table: message ``8-16``, node ``8-16-4``; the addressee network adds a second layer (message
@@ -20,9 +19,11 @@ The authors' code is not available here, so this re-implements the published des
   is linear (embedding or logits). A ReLU there left 4-wide embeddings half dead and near equal
   across nodes in our runs (Hit@1 0.44 -> 0.55 on 60 simulated mall conversations without it).
 * **Addressee model** (who): per-participant binary, cross-entropy over the present humans.
-  Training converts an ALL instance into one copy per present human, each copy supervising that
-  human as addressed (the paper's duplication; a copy supervises only its own human, so the copies
-  together say "everyone is addressed" instead of contradicting each other). Inference follows
+  The paper converts an ALL instance into one copy per present human, each marking that human
+  as addressed; a copy supervises only its own human, so the copies together say "everyone is
+  addressed" instead of contradicting each other. Summed, the copies' loss is the loss of one
+  instance with every present human marked addressed, which is what is computed (one graph pass
+  instead of one per copy, same weight per supervised node). Inference follows
   Gillet et al.: ALL when every present human is predicted addressed, else INDIVIDUAL, addressed
   to the most probable human.
 * **Act model** (what): its own one-layer graph network; an MLP on ``[addressee node embedding;
