@@ -242,3 +242,19 @@ def test_clear_errors(toy):
     with pytest.raises(ConfigError, match="unknown sampler 'fast'"):
         model.predict_proba(X[:2], sampler="fast")
     assert model.hierarchy == builtin_hierarchy("flat")
+
+
+def test_chunked_prediction_equals_one_pass(fitted, toy, monkeypatch):
+    """Chunking large inputs (memory bound) does not change weight-sampler results."""
+    import hibridge.models.bayesian as bayesian
+
+    model = fitted["addressee-first"]
+    X = toy[0][:50]
+    one = model.predict(X, n_samples=20, sampler="weights")
+    monkeypatch.setattr(bayesian, "CHUNK_ELEMENTS", 20 * 12 * 7)  # 7 rows per chunk
+    chunked = model.predict(X, n_samples=20, sampler="weights")
+    np.testing.assert_allclose(chunked.proba, one.proba, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(chunked.mutual_information, one.mutual_information, atol=1e-6)
+    for head in one.head_proba:
+        np.testing.assert_allclose(chunked.head_proba[head], one.head_proba[head], atol=1e-6)
+    assert model.predict(X[:0]).proba.shape == (0, 10)

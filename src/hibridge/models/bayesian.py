@@ -55,7 +55,7 @@ heads. Design decisions, and why:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +88,8 @@ VAL_SAMPLES = 8
 #: Initial posterior std of every weight (softplus of the initial ``rho``).
 DEFAULT_INIT_SCALE = 0.03
 SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
+#: Floats of one chunk's largest activation (S x rows x units): bounds prediction memory.
+CHUNK_ELEMENTS = 1 << 22
 #: ``kind`` recorded in a saved model directory.
 KIND = "bayesian"
 #: The ELBO estimator (Pyro's Trace_ELBO: Monte-Carlo KL, one particle per step).
@@ -316,6 +318,8 @@ class BayesianModel(BehaviourModel):
         per layer one mean and one variance matrix product and one Normal draw for all S
         samples; the heads of a level are stacked into one product."""
         n = X.shape[0]
+        if n == 0:
+            return {h: torch.zeros(S, 0, k) for level in self.spec_.heads for h, k in level}
         X2 = X.square()
         out: dict[str, Tensor] = {}
         prev: Tensor | None = None  # (S*n, H) embedding of the parent level
@@ -356,26 +360,46 @@ class BayesianModel(BehaviourModel):
             return sampler
         return "local" if n * self._n_units < self._n_weights else "weights"
 
-    def sample_logits(self, X: np.ndarray | Tensor, n_samples: int | None = None,
-                      seed: int | None = None, sampler: str = "auto") -> dict[str, Tensor]:
-        """Per-head logits (S, n, k) under S posterior weight draws, in one batched pass."""
+    def _map_chunks(self, X: np.ndarray | Tensor, n_samples: int | None, seed: int | None,
+                    sampler: str, fn: Callable[[dict[str, Tensor]], Any]) -> list[Any]:
+        """Apply ``fn`` to the per-head logits (S, rows, k) of consecutive row chunks.
+
+        One pass per chunk; chunks only bound memory (S x rows x units floats) for large
+        inputs. With the weight sampler every chunk uses the same weight draws, so results do
+        not depend on the chunking."""
         self._check_fitted()
         Xt = self._as_tensor(X)
         S = self._n_samples(n_samples)
         gen = torch.Generator().manual_seed(self.params["sample_seed"] if seed is None
                                             else int(seed))
+        n = len(Xt)
+        width = max(self.spec_.hidden_units, len(self.classes))
+        rows = max(1, CHUNK_ELEMENTS // (S * width))
+        out = []
         with torch.inference_mode():
-            if self._choose(sampler, len(Xt)) == "local":
-                return self._logits_local(Xt, S, gen)
-            return self._logits_weights(Xt, S, gen)
+            weights = self._sample_weights(S, gen) if self._choose(sampler, n) == "weights" \
+                else None
+            for start in range(0, max(n, 1), rows):
+                xc = Xt[start:start + rows]
+                if weights is not None:
+                    logits = self.net_(weights, xc, train=False)
+                else:
+                    logits = self._logits_local(xc, S, gen)
+                out.append(fn(logits))
+        return out
+
+    def sample_logits(self, X: np.ndarray | Tensor, n_samples: int | None = None,
+                      seed: int | None = None, sampler: str = "auto") -> dict[str, Tensor]:
+        """Per-head logits (S, n, k) under S posterior weight draws (batched passes)."""
+        parts = self._map_chunks(X, n_samples, seed, sampler, lambda lg: lg)
+        return {h: torch.cat([p[h] for p in parts], dim=1) for h in self._path.heads}
 
     def predict_proba(self, X: np.ndarray, n_samples: int | None = None,
                       seed: int | None = None, sampler: str = "auto") -> np.ndarray:
         """Posterior-predictive mean of the path probabilities, (n, C), rows sum to 1."""
-        logits = self.sample_logits(X, n_samples, seed, sampler)
-        with torch.inference_mode():
-            proba = self._path.log_proba(logits).exp().mean(0)
-        return _normalise(proba.double().numpy())
+        parts = self._map_chunks(X, n_samples, seed, sampler,
+                                 lambda lg: self._path.log_proba(lg).exp().mean(0))
+        return _normalise(torch.cat(parts).double().numpy())
 
     def head_proba(self, X: np.ndarray, n_samples: int | None = None,
                    seed: int | None = None, sampler: str = "auto") -> dict[str, np.ndarray]:
@@ -386,29 +410,31 @@ class BayesianModel(BehaviourModel):
                 seed: int | None = None, sampler: str = "auto") -> Prediction:
         """Probabilities plus predictive entropy and mutual information (H[E p] - E H[p]),
         overall and per head, from one set of S weight draws."""
-        logits = self.sample_logits(X, n_samples, seed, sampler)
+        parts = self._map_chunks(X, n_samples, seed, sampler, self._chunk_stats)
+        proba, ent, mi, mean, h_mean, mi_heads = (
+            np.concatenate([p[i] for p in parts]) for i in range(6))
         path = self._path
-        with torch.inference_mode():
-            cat = torch.cat([torch.log_softmax(logits[h], dim=-1) for h in path.heads], dim=-1)
-            proba, ent, mi = _uncertainty(cat @ path.incidence)
-            # all heads at once: the (children x heads) 0/1 matrix sums within each head
-            p = cat.exp()
-            mean = p.mean(0).double()
-            h_each = ((p * cat) @ self._segments).double().mean(0).neg_()
-            h_mean = (mean * torch.log(mean.clamp_min(1e-300))) @ self._segments.double()
-            h_mean = h_mean.neg_()
-            mi_heads = (h_mean - h_each).clamp_min_(0.0).numpy()
-            h_mean_np = h_mean.numpy()
-            mean_np = mean.numpy()
         hp, he, hm = {}, {}, {}
         for j, head in enumerate(path.heads):
             lo = path.offsets[head]
-            part = mean_np[:, lo:lo + self._head_sizes[j]]
+            part = mean[:, lo:lo + self._head_sizes[j]]
             hp[head] = part / part.sum(axis=1, keepdims=True)
-            he[head] = h_mean_np[:, j]
+            he[head] = h_mean[:, j]
             hm[head] = mi_heads[:, j]
         return Prediction(proba=proba, entropy=ent, mutual_information=mi, head_proba=hp,
                           head_entropy=he, head_mutual_information=hm)
+
+    def _chunk_stats(self, logits: Mapping[str, Tensor]) -> tuple[np.ndarray, ...]:
+        path = self._path
+        cat = torch.cat([torch.log_softmax(logits[h], dim=-1) for h in path.heads], dim=-1)
+        proba, ent, mi = _uncertainty(cat @ path.incidence)
+        # all heads at once: the (children x heads) 0/1 matrix sums within each head
+        p = cat.exp()
+        mean = p.mean(0).double()
+        h_each = ((p * cat) @ self._segments).double().mean(0).neg_()
+        h_mean = ((mean * torch.log(mean.clamp_min(1e-300))) @ self._segments.double()).neg_()
+        mi_heads = (h_mean - h_each).clamp_min_(0.0)
+        return proba, ent, mi, mean.numpy(), h_mean.numpy(), mi_heads.numpy()
 
     def top_k(self, X: np.ndarray, k: int = 3, n_samples: int | None = None,
               seed: int | None = None) -> list[list[tuple[str, float]]]:
