@@ -12,6 +12,7 @@ from hibridge.baselines.gillet import (
     GLOBAL_COLUMNS,
     GraphLayer,
     PygGraphLayer,
+    all_probability,
     graph_arrays,
     last_human,
     present_humans,
@@ -100,24 +101,37 @@ def _points(n_conv=12, seed=0):
     return ds, pts
 
 
-def test_joint_probabilities_and_the_all_rule():
+def test_all_probability_rules_by_hand():
+    p = np.array([[0, 0.9, 0.8, 0.0], [0, 0.9, 0.2, 0.7], [0, 0.6, 0.3, 0.0]])
+    humans = np.array([[0, 1, 1, 0], [0, 1, 1, 1], [0, 1, 1, 0]], dtype=bool)
+    # marginal: (sum - 1) / (k - 1), clipped
+    np.testing.assert_allclose(all_probability(p, humans), [0.7, 0.4, 0.0])
+    np.testing.assert_allclose(all_probability(p, humans, "min"), [0.8, 0.2, 0.3])
+    with pytest.raises(ConfigError, match="p_all must be one of marginal, min"):
+        all_probability(p, humans, "product")
+
+
+@pytest.mark.parametrize("rule", ["marginal", "min"])
+def test_joint_probabilities_and_the_all_rule(rule):
     ds, pts = _points()
     std = Standardizer().fit(pts.X)
     X = std.transform(pts.X)
-    m = GilletGNN(seed=0, standardizer=std, params=FAST).fit(X, pts.behaviour)
+    m = GilletGNN(seed=0, standardizer=std, params={**FAST, "p_all": rule})
+    m.fit(X, pts.behaviour)
     p = m.predict_proba(X)
     assert p.shape == (len(X), 10)
     np.testing.assert_allclose(p.sum(axis=1), 1.0)
     pa, mask = m.addressee_proba(X)
     humans = mask.copy()
     humans[:, 0] = False
-    p_all = np.where(humans, pa, np.inf).min(axis=1)
     all_cols = [JOINT_INDEX[c] for c in JOINT_INDEX if c.endswith("|ALL")]
-    np.testing.assert_allclose(p[:, all_cols].sum(axis=1), p_all, rtol=1e-6)
-    # the rule: ALL exactly when every present human is predicted addressed (p_all > 0.5)
-    rule = m.predict_addressee(X)
-    assert [r == ALL for r in rule] == list(p_all > 0.5)
-    assert all(r == ALL or r.startswith("part_") for r in rule)
+    np.testing.assert_allclose(p[:, all_cols].sum(axis=1), all_probability(pa, humans, rule),
+                               rtol=1e-6, atol=1e-12)
+    # the hard rule: ALL exactly when every present human is predicted addressed
+    rule_out = m.predict_addressee(X)
+    expected = (np.where(humans, pa, np.inf).min(axis=1) > 0.5).tolist()
+    assert [r == ALL for r in rule_out] == expected
+    assert all(r == ALL or r.startswith("part_") for r in rule_out)
 
 
 def test_seeded_fit_save_load(tmp_path):

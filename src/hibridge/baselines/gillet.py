@@ -33,11 +33,16 @@ The authors' code is not available here, so this re-implements the published des
   original second network is conditioned on the first's output.
 
 **Joint probability** (ranking, Hit@k): ``p(leaf, ALL) = p(ALL) p(leaf | ALL)`` and
-``p(leaf, INDIVIDUAL) = (1 - p(ALL)) p(leaf | the most probable human)`` with
-``p(ALL) = min over present humans of p(addressed)``: the probability that the least likely
-human is addressed. So ``p(ALL) > 0.5`` exactly when every present human is predicted addressed,
-the paper's rule (a product over humans would assume independence and almost never pick ALL for
-three people).
+``p(leaf, INDIVIDUAL) = (1 - p(ALL)) p(leaf | the most probable human)``. p(ALL) comes from the
+per-human p(addressed) (:func:`all_probability`, param ``p_all``): by default the per-human
+outputs are read as marginals of "everyone, or exactly one human, is addressed", which gives
+``p(ALL) = (sum_i p_i - 1) / (k - 1)`` over the k present humans. The alternative ``min``
+(p(ALL) = the least likely human's p_i, so that p(ALL) > 0.5 exactly when the hard rule says
+ALL) over-states ALL whenever the network is unsure which individual is meant; measured on 40
+simulated mall conversations (seeds 3 and 5) it fell below the class prior (Hit@1 0.28 and 0.26
+vs prior 0.33 and 0.32) where ``marginal`` gave 0.51 and 0.48. The hard decision of Gillet et
+al. is :meth:`GilletGNN.predict_addressee`. (A product over humans would assume independence
+and almost never give ALL for three people.)
 
 **Who is present** (the features are standardised; raw seconds are recovered with the fitted
 ``Standardizer`` the factory receives): human slot s is present when it appears as speaker or
@@ -369,6 +374,30 @@ class ActNet(nn.Module):
 # The baseline
 # --------------------------------------------------------------------------------------
 
+#: How p(ALL) is derived from the per-human p(addressed); see :func:`all_probability`.
+P_ALL_RULES: tuple[str, ...] = ("marginal", "min")
+
+
+def all_probability(p: np.ndarray, humans: np.ndarray, rule: str = "marginal") -> np.ndarray:
+    """p(ALL) per row from per-slot p(addressed) ``p`` (n, 4) over the present ``humans``.
+
+    ``marginal`` (default): the network's per-human outputs are marginals of "everyone is
+    addressed (ALL) or exactly one human is", so p_i = p(ALL) + p(INDIVIDUAL to i) and
+    sum_i p_i = k p(ALL) + 1 - p(ALL): p(ALL) = (sum_i p_i - 1) / (k - 1), clipped to [0, 1]
+    (k present humans). ``min``: the least likely human's p_i, so p(ALL) > 0.5 exactly when
+    every human is predicted addressed (the hard rule) -- but it over-states ALL whenever the
+    network is unsure which individual is meant (each p_i then stays high)."""
+    p = np.asarray(p, dtype=np.float64)
+    humans = np.asarray(humans, dtype=bool)
+    if rule == "min":
+        return np.where(humans, p, np.inf).min(axis=1)
+    if rule != "marginal":
+        raise ConfigError(f"gillet p_all must be one of {', '.join(P_ALL_RULES)}; got {rule!r}")
+    k = humans.sum(axis=1)
+    total = np.where(humans, p, 0.0).sum(axis=1)
+    return np.clip((total - 1.0) / np.maximum(k - 1, 1), 0.0, 1.0)
+
+
 
 @contextmanager
 def _one_thread() -> Iterator[None]:
@@ -413,7 +442,8 @@ class GilletGNN(FlatBaseline):
     ``act_second_layer`` False, ``act_message2`` [8, 16], ``act_node2`` [4, 2], ``act_dropout``
     0.2, ``act_lr`` 0.0008, ``act_head`` [16] (hidden widths of the act MLP; not in the table),
     ``node_identity`` True (append the slot one-hot to the node features; see the module
-    docstring; False = the literal two node features).
+    docstring; False = the literal two node features), ``p_all`` "marginal" (how p(ALL) is
+    derived for ranking: "marginal" or "min", see :func:`all_probability`).
     """
 
     name: ClassVar[str] = "gillet"
@@ -424,7 +454,7 @@ class GilletGNN(FlatBaseline):
         "addressee_node2": [4, 2], "addressee_dropout": 0.5, "addressee_lr": 0.0004,
         "act_message": [8, 16], "act_node": [8, 16, 4], "act_second_layer": False,
         "act_message2": [8, 16], "act_node2": [4, 2], "act_dropout": 0.2, "act_lr": 0.0008,
-        "act_head": [16], "node_identity": True,
+        "act_head": [16], "node_identity": True, "p_all": "marginal",
     }
     _WIDTHS: ClassVar[tuple[str, ...]] = (
         "addressee_message", "addressee_node", "addressee_message2", "addressee_node2",
@@ -439,6 +469,9 @@ class GilletGNN(FlatBaseline):
             self.params[k] = int(self.params[k])
             if self.params[k] < (0 if k == "replications" else 1):
                 raise ConfigError(f"gillet parameter {k!r} must be a positive integer")
+        if self.params["p_all"] not in P_ALL_RULES:
+            raise ConfigError(f"gillet parameter 'p_all' must be one of "
+                              f"{', '.join(P_ALL_RULES)}; got {self.params['p_all']!r}")
         self.standardizer = standardizer
         self.addressee_net_ = AddresseeNet(self.params)
         self.act_net_ = ActNet(self.params)
@@ -660,7 +693,8 @@ class GilletGNN(FlatBaseline):
         p = torch.softmax(self.addressee_net_(x, e, u, mask), dim=-1)[..., 1].double()
         humans = mask.clone()
         humans[:, 0] = False
-        p_all = p.masked_fill(~humans, float("inf")).amin(dim=1)  # (n,)
+        p_all = torch.from_numpy(all_probability(p.numpy(), humans.numpy(),
+                                                 str(self.params["p_all"])))
         best = p.masked_fill(~humans, float("-inf")).argmax(dim=1)
         h = self.act_net_.embed(x, e, u, mask)
         leaf_all = torch.softmax(
