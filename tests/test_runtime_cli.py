@@ -40,8 +40,12 @@ def test_shell_json_on_stdin(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,
     assert rc == 0 and err == ""
     docs = [json.loads(line) for line in out.splitlines()]
     assert [d["human"]["speaker"] for d in docs] == ["left", "right"]
-    assert docs[0]["human"]["dialogue_act"] == "Small Talk"
-    assert docs[1]["human"]["dialogue_act"] == "Factual Question"
+    assert docs[0]["human"]["dialogue_act"] == "Statement"  # a greeting
+    robot0 = docs[0]["robot"]
+    after_answer = robot0 is not None and robot0["dialogue_act"].endswith("Answer")
+    # a question right after the robot's answer continues its thread (the guideline)
+    assert docs[1]["human"]["dialogue_act"] == ("Follow Up" if after_answer
+                                                else "Factual Question")
     assert docs[1]["decision"]["after_turn"] == 2 + (docs[0]["robot"] is not None)
     for d in docs:
         assert (d["robot"] is not None) == d["decision"]["speak"]
@@ -110,7 +114,7 @@ def test_real_server_on_loopback(det_bundle: Any) -> None:
             sid = c.post("/sessions", json={"participants": ["left", "right"]}).json()["id"]
             out = c.post(f"/sessions/{sid}/utterances",
                          json={"speaker": "left", "text": "hello"}).json()
-            assert out["human"]["dialogue_act"] == "Small Talk"
+            assert out["human"]["dialogue_act"] == "Statement"
     finally:
         server.should_exit = True
         th.join(timeout=10)

@@ -93,7 +93,7 @@ def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
     assert page["model"] == "hibridge 0.1.0 · addressee-first-deterministic"
     assert page["speakers"] == ["left", "right"]
     human, robot = page["transcript"]
-    assert human.startswith("left → robot: Hello robot!") and "[Small Talk]" in human
+    assert human.startswith("left → robot: Hello robot!") and "[Statement]" in human
     assert robot.startswith(f"robot → {out['robot']['addressee']}: {out['robot']['text']}")
     d = out["decision"]
     assert page["bars"] == ["p(speak)"] + [t["class"] for t in d["top"]]  # sorted by value

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 from _helpers_runtime import FakeChat
 
@@ -18,8 +20,19 @@ def turn(speaker: str, addressee: str | None, act: str, text: str = "", n: int =
 
 
 @pytest.mark.parametrize("text, history, act", [
-    ("Hello robot!", [], "Small Talk"),
-    ("Good morning.", [], "Small Talk"),
+    # greetings are Statements, phatic questions Small Talk (the annotation guideline)
+    ("Hello robot!", [], "Statement"),
+    ("Good morning.", [], "Statement"),
+    ("How are you?", [], "Small Talk"),
+    ("How can I help you?", [], "Offer"),
+    ("Can you tell me where room 17 is", [], "Factual Question"),
+    ("Where is the reception? How do I get there?", [], "Factual Question"),
+    ("At 3 o'clock?", [turn("robot", "Alice", "Statement")], "Follow Up"),
+    ("Is it for women?", [turn("robot", "Alice", "Positive Answer")], "Follow Up"),
+    ("And where is the lift?", [turn("Alice", "robot", "Comment")], "Follow Up"),
+    ("Ok, thank you, we'll wait for the nurse then.", [], "Comment"),
+    ("Oh, that's a shame.", [], "Opinion"),
+    ("Um...", [], "Comment"),
     ("Where is the pharmacy?", [], "Factual Question"),
     ("which floor is the bookshop on", [], "Factual Question"),
     ("Do you think it will take long?", [], "Opinion Question"),
@@ -35,7 +48,9 @@ def turn(speaker: str, addressee: str | None, act: str, text: str = "", n: int =
     ("Sure, go ahead.", [turn("robot", "ALL", "Offer")], "Positive Answer"),
     ("No, thank you.", [turn("robot", "Alice", "Offer")], "Negative Answer"),
     ("Not really.", [turn("robot", "Alice", "Opinion Question")], "Negative Answer"),
-    ("I think it is Peru.", [turn("robot", "Alice", "Factual Question")], "Other Answer"),
+    # giving the requested information is a Positive Answer (the guideline)
+    ("I think it is Peru.", [turn("robot", "Alice", "Factual Question")], "Positive Answer"),
+    ("Oh, but I don't know.", [turn("robot", "ALL", "Factual Question")], "Negative Answer"),
     ("Maybe the bakery", [turn("robot", "ALL", "Factual Question")], "Other Answer"),
     # a question addressed to someone else is not answered by Alice
     ("Okay.", [turn("robot", "Bruno", "Factual Question")], "Comment"),
@@ -107,3 +122,26 @@ def test_llm_perception_over_http_with_the_real_client() -> None:
         bad = lp.perceive("Alice", "Yes!", hist, PEOPLE, "robot")
         assert bad.source == "rules" and "HTTP 400" in (bad.fallback_reason or "")
         assert server.requests[0].json["max_tokens"] == 30
+
+
+def test_rules_on_the_real_spring_dialogues(datasets_dir: Any) -> None:
+    """Agreement of the rules with the human annotation of every SPRING human turn
+    (measured: fine act 0.723, leaf 0.769, addressee 0.755 over 502 turns)."""
+    from hibridge.data.importers.spring import import_spring
+    from hibridge.taxonomy import FINE_TO_LEAF
+
+    d = datasets_dir / "spring-hospital"
+    ds = import_spring(d / "dialogues", d / "dialogue_acts.csv")
+    rules = RuleBasedPerception()
+    n = fine = leaf = addr = 0
+    for c in ds:
+        for i, t in enumerate(c.turns):
+            if t.speaker == c.robot:
+                continue
+            p = rules.perceive(t.speaker, t.text, c.turns[:i], [c.robot, *c.humans], c.robot)
+            n += 1
+            fine += p.dialogue_act == t.dialogue_act
+            leaf += FINE_TO_LEAF[p.dialogue_act] == FINE_TO_LEAF[t.dialogue_act]
+            addr += p.addressee == t.addressee
+    assert n == 502
+    assert fine / n >= 0.70 and leaf / n >= 0.74 and addr / n >= 0.74

@@ -13,30 +13,36 @@ Addressee
   4. the previous turn was the robot's -> the robot;
   5. otherwise -> the robot (people in front of a robot mostly talk to it).
 
-Dialogue act (text lower-cased, punctuation kept for "?")
-  - Small Talk: greetings / phatic openers ("hello", "hi", "good morning", "how are you",
-    "nice to meet you", "bye", "what is your name") ;
-  - a question (ends with "?" or starts with a wh-word / auxiliary):
-    Follow Up when it continues the previous exchange ("and ...", "what about", "what else",
-    "why", "really", "say that again", "which one", "sorry, ...") right after another
-    speaker's turn; Offer ("would you like", "do you want", "shall i/we", "can i get",
-    "want me to", "let me"); Opinion Question ("do you think", "what do you think", "do you
-    like", "do you agree", "should we", "prefer", "your view", "how do you feel");
-    otherwise Factual Question;
-  - after a question by someone else (Factual/Opinion Question, Offer, Small Talk, Follow Up)
-    addressed to this speaker, the group or nobody in particular: Positive Answer (starts with
-    yes / yeah / yep / sure / of course / absolutely / definitely / ok / okay / please / i do /
-    i agree), Negative Answer (starts with no / nope / nah / not / never / i don't / i do not /
-    i can't), otherwise Other Answer — unless it is a clear opinion ("i think it is
-    great" after an Opinion Question is still an answer; after a Factual Question "I think it
-    is Peru" is an Other Answer too);
-  - Follow Up statements: "tell me more", "go on", "say that again";
-  - Opinion: "i think", "i believe", "i feel", "in my opinion", "i like", "i love", "i hate",
-    "i prefer", "i agree", "i do not agree", "that is (too) ...", "sounds", "seems", "funny",
-    "good one", "great idea", "fair";
-  - Comment: a short acknowledgement (<= 4 words) such as "okay", "ok", "right", "i see",
-    "oh", "ah", "hmm", "ha ha", "cool", "nice", "wow", "thanks", "thank you", "interesting";
-  - otherwise Statement.
+Dialogue act (text lower-cased; follows the project's annotation guideline,
+``shared/datasets/spring-hospital/ANNOTATION_GUIDELINES.md``), first match wins:
+
+  1. a question — a "?" anywhere, a first word that is a wh-word or an auxiliary, or an
+     indirect request ("could you tell", "can you ask", "i'd like to know", "do you know"):
+     Offer ("would you like", "do you want", "can i help", "how can i help", "shall i/we",
+     "want me to"); Small Talk ("how are you", "are you enjoying", "how is your day",
+     "what is your name"); Follow Up when it continues the current thread — it starts with
+     "and" / "but" / "so" / "or" / "what about" / "what else" / "why" / "really" / "sorry"
+     or asks "is that right" (after any earlier turn), or, by another speaker, it is
+     elliptical (at most 3 words, not opening with a wh-word) or comes right after an
+     answer; Opinion Question ("do you think",
+     "what do you think", "do you like", "do you agree", "don't you want", "how was",
+     "prefer", "your view"); else Factual Question;
+  2. a reply to a question by someone else (Factual/Opinion Question, Offer, Small Talk,
+     Follow Up) addressed to this speaker, the group or nobody in particular:
+     Negative Answer (starts with no / nope / nah / not / never, or "i don't know",
+     "can't help", "i'm afraid", "sorry, i don't"); Other Answer ("maybe", "perhaps",
+     "it depends", "not sure"); Positive Answer otherwise (yes, or the requested
+     information, as the guideline says);
+  3. Follow Up statements: "tell me more", "go on", "say that again";
+  4. Comment: a short acknowledgement (<= 5 words, or any length with "thank") starting
+     with "ok", "okay", "thanks",
+     "thank you", "right", "i see", "oh", "ah", "um", "hmm", "yes", "yeah", "well",
+     "cool", "nice", "wow", "alright", "never mind", "you're welcome" — unless it evaluates
+     (then Opinion); a trailing-off fragment ("Um...", "In the...") is a Comment too;
+  5. Opinion: evaluative words ("i think", "i like", "i love", "that's nice", "a shame",
+     "lovely", "great", "too expensive", "funny", "fair", "sounds", "seems");
+  6. Statement otherwise — greetings and farewells included ("Hello ARI.", "Goodbye"),
+     as the guideline says.
 
 ``LLMPerception`` asks an OpenAI-compatible model (``hibridge.llm``) for both labels from the
 transcript so far and falls back to the rules on any failure (network, timeout, bad reply),
@@ -63,30 +69,38 @@ _GROUP = re.compile(r"\b(everyone|everybody|you all|y'all|all of you|both of you
 _WH = ("what", "where", "when", "who", "whom", "whose", "why", "which", "how")
 _AUX = ("is", "are", "am", "was", "were", "do", "does", "did", "can", "could", "will", "would",
         "shall", "should", "may", "might", "have", "has", "must")
-_GREETING = re.compile(
-    r"^(hello|hi|hey|hiya|good (morning|afternoon|evening)|goodbye|bye|see you|nice to meet|"
-    r"welcome)\b|\b(how are you|how is your day|how's your day|how is it going|how's it going|"
-    r"what is your name|what's your name|nice to meet you|nice weather|lovely day|"
-    r"this is fun)\b")
-_FOLLOW_Q = re.compile(r"^(and\b|so\b|then\b|what about\b|how about\b|what else\b|why\b|"
-                       r"really\b|sorry\b|which one\b|can you say that again|"
-                       r"could you repeat|what do you mean|pardon)")
+_INDIRECT = re.compile(r"\b(could you tell|can you tell|could you please tell|can you ask|"
+                       r"could you ask|i'd like to know|i would like to know|we'd like to know|"
+                       r"we would like to know|do you know|could you help|can you help)\b")
+_SMALL_TALK = re.compile(r"\b(how are you|how's it going|how is it going|how is your day|"
+                         r"how's your day|are you enjoying|what is your name|what's your name|"
+                         r"how do you do)\b")
+_FOLLOW_Q = re.compile(r"^(and\b|but\b|so\b|or\b|then\b|what about\b|how about\b|"
+                       r"what else\b|why\b|really\b|sorry\b|which one\b|pardon|"
+                       r"can you say that again|could you repeat|what do you mean)|"
+                       r"\bis that right\b")
 _OFFER = re.compile(r"\b(would you like|do you want|shall i|shall we|can i get|can i help|"
-                    r"want me to|let me|i can take care|what if we|i could)\b")
+                    r"how can i help|how can i assist|anything else i can|want me to|"
+                    r"may i help)\b")
 _OPINION_Q = re.compile(r"\b(do you think|what do you think|what does everyone think|"
-                        r"do you like|do you agree|should we|prefer|your view|your opinion|"
-                        r"how do you feel|is it a good idea|do you enjoy|are you enjoying)\b")
-_POSITIVE = re.compile(r"^(yes|yeah|yep|yup|sure|of course|absolutely|definitely|certainly|"
-                       r"ok\b|okay|please|i do\b|i agree|i would|correct|right\b|fine)")
-_NEGATIVE = re.compile(r"^(no\b|nope|nah|not\b|never|i don't|i do not|i can't|i cannot|"
-                       r"i haven't|no,)")
+                        r"do you like|do you agree|don't you want|how was|should we|prefer|"
+                        r"your view|your opinion|how do you feel|is it a good idea)\b")
+_NEGATIVE = re.compile(r"^(no\b|nope|nah|not\b|never)|\b(i don't know|i do not know|"
+                       r"can't help|cannot help|i'm afraid|i am afraid|sorry, i don't|"
+                       r"i don't have)\b")
+_OTHER_ANSWER = re.compile(r"^(maybe|perhaps|it depends|i'm not sure|i am not sure|not sure|"
+                           r"who knows)\b")
 _FOLLOW_S = re.compile(r"\b(tell me more|go on|say that again|and then)\b")
-_OPINION = re.compile(r"\b(i think|i believe|i feel|in my opinion|i like|i love|i hate|"
-                      r"i prefer|i agree|i do not agree|i don't agree|that is (too |very |so )?"
-                      r"\w+|that's (too |very |so )?\w+|sounds|seems|funny|good one|"
-                      r"great idea|fair)\b")
-_COMMENT = re.compile(r"^(okay|ok|right|i see|oh|ah|hmm+|ha( ha)*|cool|nice|wow|thanks|"
-                      r"thank you|interesting|alright|great|good|mhm|uh huh|got it)\b")
+_EVALUATIVE = re.compile(r"\b(i think|i believe|i feel|in my opinion|i like|i love|i hate|"
+                         r"i prefer|i agree|i do not agree|i don't agree|nice|lovely|great|"
+                         r"shame|wonderful|awful|terrible|amazing|perfect|good|bad|funny|fair|"
+                         r"too \w+|sounds|seems|simple|easy|interesting|beautiful|boring)\b")
+_COMMENT = re.compile(r"^(okay|ok|right|i see|oh|ah|um+|uh+|hmm+|mm+|ha( ha)*|yes|yeah|well|"
+                      r"cool|wow|thanks|thank you|alright|all right|got it|mhm|uh huh|"
+                      r"never mind|you're welcome|fine)\b")
+_GREETING = re.compile(r"^(hello|hi|hey|hiya|good (morning|afternoon|evening|night)|goodbye|"
+                       r"bye|see you|have a nice day|nice to meet you|welcome)\b")
+_ANSWERS = frozenset({"Positive Answer", "Negative Answer", "Other Answer"})
 
 
 @dataclass(frozen=True)
@@ -113,9 +127,9 @@ def _normal(text: str) -> str:
 
 
 def _is_question(t: str) -> bool:
-    if t.endswith("?"):
+    if "?" in t or _INDIRECT.search(t):
         return True
-    first = re.split(r"[\s,]+", t, maxsplit=1)[0] if t else ""
+    first = re.split(r"[\s,.!]+", t, maxsplit=1)[0] if t else ""
     return first in _WH or first in _AUX
 
 
@@ -156,33 +170,34 @@ class RuleBasedPerception:
         by_other = prev is not None and prev.speaker != speaker
         asked = (by_other and prev is not None and prev.dialogue_act in QUESTIONS
                  and prev.addressee in (speaker, ALL, None))
-        if _GREETING.search(t):
-            if not (asked and (_POSITIVE.search(t) or _NEGATIVE.search(t))):
-                return "Small Talk"
-        if _is_question(t):
+        words = len(t.split())
+        if _is_question(t) and not (asked and "?" not in t and not _INDIRECT.search(t)):
             if _OFFER.search(t):
                 return "Offer"
-            if by_other and _FOLLOW_Q.search(t):
+            if _SMALL_TALK.search(t):
+                return "Small Talk"
+            if (prev is not None and _FOLLOW_Q.search(t)) or (by_other and (
+                    (words <= 3 and t.split()[0] not in _WH)
+                    or (prev is not None and prev.dialogue_act in _ANSWERS))):
                 return "Follow Up"
             if _OPINION_Q.search(t):
                 return "Opinion Question"
-            if asked and not t.endswith("?"):
-                pass  # e.g. "is it Peru" without a question mark after a quiz: an answer
-            else:
-                return "Factual Question"
-        if _OFFER.search(t) and not asked:
-            return "Offer"
+            return "Factual Question"
         if asked:
-            if _POSITIVE.search(t):
-                return "Positive Answer"
             if _NEGATIVE.search(t):
                 return "Negative Answer"
-            return "Other Answer"
+            if _OTHER_ANSWER.search(t):
+                return "Other Answer"
+            return "Positive Answer"
         if _FOLLOW_S.search(t):
             return "Follow Up"
-        if _COMMENT.search(t) and len(t.split()) <= 4:
+        if _GREETING.search(t):
+            return "Statement"
+        if _COMMENT.search(t) and (words <= 5 or "thank" in t):
+            return "Opinion" if _EVALUATIVE.search(t) else "Comment"
+        if t.endswith("...") and words <= 3:
             return "Comment"
-        if _OPINION.search(t):
+        if _EVALUATIVE.search(t) and not re.search(r"\b(i'd|i would|i need|i have|we have)\b", t):
             return "Opinion"
         return "Statement"
 
