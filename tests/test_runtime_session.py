@@ -3,6 +3,7 @@ the robot's own turns, JSON safety, explanations from stored surrogates."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -145,3 +146,44 @@ def test_explanations_from_surrogates(det_bundle: Any, tmp_path: Path) -> None:
     assert Session(b, explain=False).explains is False
     with pytest.raises(BundleError, match="has no surrogate trees"):
         Session(det_bundle, explain=True)
+
+
+def test_live_equals_offline_on_real_spring_dialogues(det_bundle: Any,
+                                                      datasets_dir: Path) -> None:
+    from hibridge.data.importers.spring import import_spring
+
+    d = datasets_dir / "spring-hospital"
+    ds = import_spring(d / "dialogues", d / "dialogue_acts.csv")
+    for conv in ds.conversations[:3]:
+        dp = decision_points([conv])
+        offline = det_bundle.predict(dp.X)
+        s = Session(det_bundle, conv.humans, robot=conv.robot, explain=False)
+        live_p, live_proba = [], []
+        for turn in conv.turns:
+            dec = s.decide()
+            live_p.append(dec.p_speak)
+            live_proba.append([dict(dec.ranking)[c] for c in det_bundle.model.classes])
+            s.observe(turn)
+        np.testing.assert_allclose(live_p, offline.p_speak, atol=1e-6)
+        np.testing.assert_allclose(live_proba, offline.behaviour.proba, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_bayesian_bundle_reports_epistemic_uncertainty(tmp_path_factory: pytest.TempPathFactory
+                                                       ) -> None:
+    b = trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"),
+                       inference="bayesian")
+    conv = simulated().conversations[1]
+    X = decision_points([conv]).X
+    s = Session(b, conv.humans, robot=conv.robot)
+    for i, turn in enumerate(conv.turns[:8]):
+        d = s.decide()
+        assert d == dataclasses.replace(s.decide(), latency_ms=d.latency_ms)  # same state
+        # the weight samples depend on the batch, so compare with the same row alone
+        offline = b.predict(X[i:i + 1])
+        assert d.mutual_information == pytest.approx(
+            float(offline.behaviour.mutual_information[0]), abs=1e-6)
+        assert d.p_speak == pytest.approx(float(offline.p_speak[0]), abs=1e-6)
+        assert 0.0 < d.mutual_information <= d.entropy
+        assert set(d.head_mutual_information) == set(d.heads)
+        s.observe(turn)
