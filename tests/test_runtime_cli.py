@@ -118,3 +118,32 @@ def test_real_server_on_loopback(det_bundle: Any) -> None:
     finally:
         server.should_exit = True
         th.join(timeout=10)
+
+
+def test_shell_with_llm_perception_and_generation(det_bundle: Any, tmp_path: Any,
+                                                  monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    from _llm_server import FakeLLMServer
+
+    def reply(request: Any) -> str:
+        prompt = request["messages"][-1]["content"]
+        if "Last utterance:" in prompt:
+            return "Opinion Question | right"
+        return "ADDRESSEE: right\nUTTERANCE: What do you both like best here?"
+
+    with FakeLLMServer(default=reply) as server:
+        cfg = tmp_path / "llm.yaml"
+        cfg.write_text(f"base_url: {server.url}\nmodel: test\nmax_retries: 0\n")
+        rc, out, err = run(monkeypatch, capsys, "left: hm\nright: yes\n", "shell",
+                           str(det_bundle.directory), "--names", "left,right", "--json",
+                           "--perception", "llm", "--generation", "llm", "--llm-config",
+                           str(cfg))
+    assert rc == 0, err
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert docs[0]["human"]["dialogue_act"] == "Opinion Question"
+    assert docs[0]["human"]["addressee"] == "right"
+    assert docs[0]["human"]["perception"] == {"source": "llm", "fallback_reason": None}
+    spoken = [d["robot"] for d in docs if d["robot"] is not None]
+    assert spoken and all(r["text"] == "What do you both like best here?"
+                          and r["source"] == "llm"
+               for r in spoken)
