@@ -145,5 +145,4 @@ def test_shell_with_llm_perception_and_generation(det_bundle: Any, tmp_path: Any
     assert docs[0]["human"]["perception"] == {"source": "llm", "fallback_reason": None}
     spoken = [d["robot"] for d in docs if d["robot"] is not None]
     assert spoken and all(r["text"] == "What do you both like best here?"
-                          and r["source"] == "llm"
-               for r in spoken)
+                          and r["source"] == "llm" for r in spoken)
