@@ -258,3 +258,18 @@ def test_chunked_prediction_equals_one_pass(fitted, toy, monkeypatch):
     for head in one.head_proba:
         np.testing.assert_allclose(chunked.head_proba[head], one.head_proba[head], atol=1e-6)
     assert model.predict(X[:0]).proba.shape == (0, 10)
+
+
+def test_class_weighted_likelihood_scales_rare_classes(toy):
+    """class_weighted: each row's likelihood is scaled by its capped inverse-frequency
+    weight (the ELBO changes, training still works)."""
+    X, y = toy
+    model = BayesianModel("flat", {**TINY, "class_weighted": True, "max_class_weight": 3.0})
+    model.fit(X, y)
+    counts = np.bincount(y, minlength=10)
+    w = model._class_weights.numpy()
+    present = counts > 0
+    assert w.max() <= 3.0 and np.all(w[~present] == 1.0)
+    rare, common = np.argmin(np.where(present, counts, 10**9)), np.argmax(counts)
+    assert w[rare] > w[common]
+    assert BayesianModel("flat", TINY).fit(X, y)._class_weights is None

@@ -9,7 +9,8 @@ heads. Design decisions, and why:
   ``.to_event`` over the tensor). The sampled dictionary runs through ``FunctionalNet`` in
   training mode (dropout and batch norm, the paper's configuration). Inside
   ``pyro.plate("data", size=N, subsample=idx)`` the categorical likelihood of the observed path
-  is scaled by ``ce_weight`` with ``poutine.scale`` (a real ``obs`` site, so Pyro's
+  is scaled by ``ce_weight`` (times the capped inverse-frequency class weight of the row when
+  ``class_weighted``) with ``poutine.scale`` (a real ``obs`` site, so Pyro's
   ``Predictive`` can also draw behaviours), and the hierarchical penalty
   ``lambda_h * E_p[d_H(pred, y)]`` enters as ``pyro.factor(-penalty)``: the ELBO loss grows by
   exactly the penalty. The plate scales both terms by ``N / batch`` so a minibatch is an
@@ -108,7 +109,8 @@ class BayesianModel(BehaviourModel):
     ``params`` overrides the paper's defaults for the structure (``models.params``); a
     user-defined hierarchy gets the hierarchical defaults. Learned state (attributes ending in
     ``_``): ``spec_``, ``net_`` (batch-norm statistics), ``loc_``/``rho_`` (variational
-    parameters), ``history_`` (per-epoch train loss and validation NLL), ``best_epoch_``.
+    parameters), ``history_`` (a ``TrainingHistory``: per-epoch ELBO loss per row, validation
+    NLL, best epoch), ``n_train_``.
     """
 
     def __init__(self, hierarchy: Hierarchy | str = "flat",
@@ -140,6 +142,7 @@ class BayesianModel(BehaviourModel):
             lo = self._path.offsets[head]
             self._segments[lo:lo + self._head_sizes[j], j] = 1.0
         self._distance = torch.as_tensor(hierarchy.distance_matrix, dtype=torch.float32)
+        self._class_weights: Tensor | None = None
         self.fitted_ = False
 
     # ------------------------------------------------------------------------------------
@@ -170,7 +173,10 @@ class BayesianModel(BehaviourModel):
             log_p = self._path.log_proba(logits)
             pyro.deterministic("path_proba", log_p.exp(), event_dim=1)
             target = None if y is None else y[idx]
-            with poutine.scale(scale=self.params["ce_weight"]):
+            scale: float | Tensor = self.params["ce_weight"]
+            if target is not None and self._class_weights is not None:
+                scale = scale * self._class_weights[target]   # per-row weights
+            with poutine.scale(scale=scale):
                 pyro.sample("obs", dist.Categorical(logits=log_p), obs=target)
             if target is not None and self.params["lambda_h"] > 0:
                 penalty = expected_tree_distance(log_p.exp(), target, self._distance)
@@ -199,6 +205,11 @@ class BayesianModel(BehaviourModel):
         data = training.prepare_data(X, y, X_val, y_val, p, self.seed)
         Xt, yt, Xv, yv = data.X_train, data.y_train, data.X_val, data.y_val
         n = len(Xt)
+        self._class_weights = None
+        if p["class_weighted"]:
+            self._class_weights = torch.as_tensor(training.class_weights(
+                data.y_train.numpy(), len(self.classes), p["max_class_weight"]),
+                dtype=torch.float32)
         # Pyro's argument validation costs ~30% of a step and checks nothing our own input
         # checks do not; it is switched off for this fit only.
         with torch.random.fork_rng(devices=[]), pyro.validation_enabled(False):
