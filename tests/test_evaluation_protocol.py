@@ -1,0 +1,134 @@
+"""The protocol runner end to end on small simulated data: every report file, resume after a
+crash gives the same numbers, grouped folds, and the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hibridge.cli import main
+from hibridge.data.io import write_dataset
+from hibridge.data.simulate import simulate
+from hibridge.errors import ConfigError
+from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
+from hibridge.evaluation.report import render_report
+from hibridge.evaluation.results import read_folds_csv
+
+#: tiny training budgets: the protocol's plumbing is under test here, not the models
+FAST = {"gate": {"max_epochs": 4}, "behaviour": {"max_epochs": 4, "patience": 2}}
+
+
+@pytest.fixture(scope="module")
+def small():
+    dataset, _ = simulate("mall", 24, seed=5)
+    return dataset
+
+
+def _settings(**kw) -> ProtocolSettings:
+    base = dict(structures=("flat", "addressee-first"), inferences=("deterministic", "bayesian"),
+                baselines=("majority", "logreg"), n_folds=3, seed=1, params=FAST, workers=1)
+    base.update(kw)
+    return ProtocolSettings(**base)
+
+
+class _Crash(RuntimeError):
+    pass
+
+
+def _rows(directory: Path) -> list[tuple[str, int, str, float]]:
+    return sorted(read_folds_csv(directory / "folds.csv"))
+
+
+def test_run_writes_every_report_file_and_resume_after_crash_is_identical(small, tmp_path):
+    settings = _settings()
+    clean = tmp_path / "clean"
+    results = run_protocol(small, settings, clean)
+    written = render_report(clean)
+    for name in ("results.json", "folds.csv", "predictions.npz", "report.md", "table.tex"):
+        assert (clean / name).exists(), name
+    pngs = {p.name for p in (clean / "plots").glob("*.png")}
+    assert "hit_at_k_boxplot.png" in pngs and "gate_roc.png" in pngs
+    assert any(n.startswith("reliability_") for n in pngs)
+    assert written[0].name == "report.md"
+
+    # every (model, fold) scored; hierarchical head accuracies and end-to-end present
+    models = set(settings.models)
+    rows = _rows(clean)
+    assert {r[0] for r in rows} == models
+    assert {r[1] for r in rows} == {0, 1, 2}
+    metrics = {(r[0], r[2]) for r in rows}
+    assert ("addressee-first-bayesian", "head_acc:ALL/INITIATIVE") in metrics
+    assert ("flat-deterministic", "end_to_end") in metrics
+    assert ("gate", "roc_auc") in metrics
+    stats = json.loads((clean / "results.json").read_text())["statistics"]
+    assert stats["baselines"] and stats["factorial"]
+    assert results.summary()["gate"]["roc_auc"]["n"] == 3
+
+    # crash after 5 finished tasks, then resume in the same directory
+    crashed = tmp_path / "crashed"
+    calls = {"n": 0}
+
+    def crash(task: str, done: int, total: int) -> None:
+        if task == "protocol" and done >= 5:
+            calls["n"] += 1
+            raise _Crash("simulated crash")
+
+    with pytest.raises(_Crash):
+        run_protocol(small, settings, crashed, progress=crash)
+    finished = list((crashed / "checkpoints").glob("fold*__*.json"))
+    assert len(finished) == 5
+    assert not (crashed / "results.json").exists()
+    seen: list[int] = []
+    run_protocol(small, settings, crashed,
+                 progress=lambda t, d, n: seen.append(d) if t == "protocol" else None)
+    assert seen[0] == 5  # resumed, not restarted
+    assert _rows(crashed) == rows
+
+
+def test_resume_refuses_different_settings(small, tmp_path):
+    run_protocol(small, _settings(structures=("flat",), inferences=("deterministic",),
+                                  baselines=("majority",)), tmp_path)
+    with pytest.raises(ConfigError, match="different settings"):
+        run_protocol(small, _settings(structures=("flat",), inferences=("deterministic",),
+                                      baselines=("majority",), seed=2), tmp_path)
+
+
+def test_conversation_folds_never_share_a_conversation(small, tmp_path):
+    run_protocol(small, _settings(structures=("flat",), inferences=("deterministic",),
+                                  baselines=("prior",)), tmp_path)
+    z = np.load(tmp_path / "predictions.npz", allow_pickle=False)
+    fold, conv = z["fold"], z["conversation"]
+    for c in np.unique(conv):
+        assert np.unique(fold[conv == c]).size == 1
+
+
+def test_settings_errors_name_the_choices():
+    with pytest.raises(ConfigError, match="unknown baseline 'gnn'"):
+        ProtocolSettings(baselines=("gnn",))
+    with pytest.raises(ConfigError, match="unknown structure"):
+        ProtocolSettings(structures=("tree",))
+    devs = " ".join(ProtocolSettings(n_folds=5, params=FAST).deviations_from_paper())
+    assert "5 folds" in devs and "grouped by conversation" in devs and "max_epochs=4" in devs
+
+
+def test_evaluate_cli_end_to_end(small, tmp_path, capsys):
+    data = tmp_path / "data.csv"
+    write_dataset(small, data)
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps(FAST))
+    out = tmp_path / "res"
+    code = main(["evaluate", str(data), "--out", str(out), "--structures", "flat",
+                 "--inference", "deterministic", "--baselines", "prior", "--folds", "3",
+                 "--params", str(params), "--workers", "1", "--quiet"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "Flat NN" in text and "report:" in text
+    assert (out / "report.md").exists()
+    # a bad baseline name is a one-line error, exit 1, nothing written
+    code = main(["evaluate", str(data), "--out", str(tmp_path / "bad"), "--baselines", "gnn"])
+    assert code == 1
+    assert "unknown baseline gnn" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
