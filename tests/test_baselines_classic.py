@@ -102,11 +102,12 @@ def test_boosting_tree_traversal_equals_sklearn():
     """The saved node tables reproduce scikit-learn's predict_proba (no pickle needed)."""
     from sklearn.ensemble import HistGradientBoostingClassifier
 
-    from hibridge.baselines._base import stratified_split
+    from hibridge.baselines._base import VAL_FRACTION
+    from hibridge.models.training import stratified_split
 
     X, y = _learnable(n=400, seed=1)
     X = X.astype(np.float64)
-    tr, va = stratified_split(y, 0)
+    tr, va = stratified_split(y, VAL_FRACTION, 0)
     d = BoostingBaseline.defaults
     from threadpoolctl import threadpool_limits
 

@@ -310,6 +310,24 @@ def _flat_spec() -> dict[str, Any]:
 
 #: Built-in structure names accepted everywhere (CLI ``--structure``).
 STRUCTURES: tuple[str, ...] = ("flat", "addressee-first", "dialogue-act-first")
+#: The two inference strategies of every structure.
+INFERENCES: tuple[str, ...] = ("deterministic", "bayesian")
+
+
+def model_name(structure: str, inference: str) -> str:
+    """Name of a proposed model: ``("flat", "bayesian")`` -> ``"flat-bayesian"``."""
+    return f"{structure}-{inference}"
+
+
+def split_model_name(name: str) -> tuple[str, str] | None:
+    """``"addressee-first-bayesian"`` -> ``("addressee-first", "bayesian")``; None when the
+    name is not ``<structure>-<inference>`` (baselines, the gate). Any structure name is
+    accepted, so models over user hierarchies are named the same way."""
+    for inference in INFERENCES:
+        suffix = f"-{inference}"
+        if name.endswith(suffix) and len(name) > len(suffix):
+            return name[: -len(suffix)], inference
+    return None
 
 
 def builtin_hierarchy(structure: str) -> Hierarchy:

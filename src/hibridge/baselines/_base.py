@@ -28,6 +28,8 @@ FORMAT = "hibridge-baseline"
 FORMAT_VERSION = 1
 CONFIG_FILE = "config.json"
 TENSORS_FILE = "tensors.safetensors"
+#: validation share of the internal early-stopping split when fit gets no X_val (paper: 80/20)
+VAL_FRACTION = 0.2
 
 
 def check_X(X: Any, name: str = "X") -> np.ndarray:
@@ -51,27 +53,6 @@ def check_y(y: Any, n: int, name: str = "y") -> np.ndarray:
             f"{name} must hold class indices 0..{len(JOINT_CLASSES) - 1} (rows without a "
             "behaviour label, -1, must be removed before fitting)")
     return y.astype(np.int64)
-
-
-def stratified_split(y: np.ndarray, seed: int, val_fraction: float = 0.2
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Class-stratified train/validation indices, as the paper's 80/20 split inside a fold.
-
-    Classes with a single example stay in training (they cannot be stratified)."""
-    rng = np.random.default_rng(seed)
-    train: list[np.ndarray] = []
-    val: list[np.ndarray] = []
-    for c in np.unique(y):
-        idx = rng.permutation(np.flatnonzero(y == c))
-        n_val = int(round(len(idx) * val_fraction)) if len(idx) >= 2 else 0
-        n_val = min(n_val, len(idx) - 1)
-        val.append(idx[:n_val])
-        train.append(idx[n_val:])
-    tr = np.sort(np.concatenate(train)) if train else np.zeros(0, np.int64)
-    va = np.sort(np.concatenate(val)) if val else np.zeros(0, np.int64)
-    if len(va) == 0 and len(tr) >= 2:  # tiny data: keep at least one validation row
-        va, tr = tr[-1:], tr[:-1]
-    return tr, va
 
 
 def expand_columns(proba: np.ndarray, present: np.ndarray, n_classes: int) -> np.ndarray:

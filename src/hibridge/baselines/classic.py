@@ -15,13 +15,14 @@ from typing import Any, ClassVar, Self
 import numpy as np
 
 from hibridge.baselines._base import (
+    VAL_FRACTION,
     FlatBaseline,
     check_X,
     check_y,
     expand_columns,
-    stratified_split,
 )
 from hibridge.errors import BundleError, DataError
+from hibridge.models.training import stratified_split
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import JOINT_CLASSES
 
@@ -193,7 +194,7 @@ class BoostingBaseline(FlatBaseline):
         y = check_y(y, len(X))
         _require_rows(y, self.name)
         if X_val is None or y_val is None:
-            tr, va = stratified_split(y, self.seed)
+            tr, va = stratified_split(y, VAL_FRACTION, self.seed)
             X, X_val, y, y_val = X[tr], X[va], y[tr], y[va]
         else:
             X_val = check_X(X_val, "X_val")

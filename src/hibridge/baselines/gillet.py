@@ -62,15 +62,14 @@ Two implementations of the same message passing exist: the dense batched one use
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from typing import Any, ClassVar, Self
 
 import numpy as np
 import torch
 from torch import nn
 
-from hibridge.baselines._base import FlatBaseline, check_X, check_y, stratified_split
+from hibridge.baselines._base import VAL_FRACTION, FlatBaseline, check_X, check_y
 from hibridge.data.schema import Dataset
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import (
@@ -84,6 +83,7 @@ from hibridge.features import (
     DecisionPoints,
     Standardizer,
 )
+from hibridge.models.training import single_thread, stratified_split
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class
 
@@ -399,18 +399,6 @@ def all_probability(p: np.ndarray, humans: np.ndarray, rule: str = "marginal") -
 
 
 
-@contextmanager
-def _one_thread() -> Iterator[None]:
-    """Run torch single-threaded: these nets are tiny, and intra-op threads only add
-    contention (measured 10-20x slower epochs on a busy 2-core machine). Restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def _is_all(y: np.ndarray) -> np.ndarray:
     return np.array([JOINT_CLASSES[int(c)].endswith(f"|{ALL}") for c in y], dtype=bool)
 
@@ -546,7 +534,7 @@ class GilletGNN(FlatBaseline):
             if addressee.shape != (len(X),):
                 raise DataError(f"addressee must have shape ({len(X)},); got {addressee.shape}")
         if X_val is None or y_val is None:
-            tr, va = stratified_split(y, self.seed)
+            tr, va = stratified_split(y, VAL_FRACTION, self.seed)
             X_val, y_val = X[va], y[va]
             addressee_val = addressee[va] if addressee is not None else None
             X, y = X[tr], y[tr]
@@ -556,7 +544,7 @@ class GilletGNN(FlatBaseline):
             y_val = check_y(y_val, len(X_val), "y_val")
             if addressee_val is not None:
                 addressee_val = np.asarray(addressee_val, dtype=np.int64).reshape(-1)
-        with torch.random.fork_rng(devices=[]), _one_thread():
+        with torch.random.fork_rng(devices=[]), single_thread():
             torch.manual_seed(self.seed)
             rng = np.random.default_rng(self.seed)
             self.addressee_net_ = AddresseeNet(self.params)
@@ -683,7 +671,7 @@ class GilletGNN(FlatBaseline):
         return out
 
     def _proba(self, X: np.ndarray) -> np.ndarray:
-        with torch.no_grad(), _one_thread():
+        with torch.no_grad(), single_thread():
             return self._joint(X)
 
     def _joint(self, X: np.ndarray) -> np.ndarray:

@@ -6,9 +6,10 @@ A proposed model is named ``<structure>-<inference>`` (``flat-bayesian``,
 
 from __future__ import annotations
 
-#: Same values and order as ``hibridge.models.params.INFERENCES`` (kept here so that reading
-#: results never imports torch; a test checks they agree).
-INFERENCES: tuple[str, ...] = ("deterministic", "bayesian")
+from hibridge.taxonomy import INFERENCES, model_name, split_model_name
+
+__all__ = ["INFERENCES"]
+
 #: The speak gate's model name.
 GATE = "gate"
 #: Baselines in report order (offline ones first); any other non-proposed name is a baseline too.
@@ -41,9 +42,8 @@ _DISPLAY_BASELINE = {
 }
 
 
-def proposed_name(structure: str, inference: str) -> str:
-    """``("flat", "bayesian")`` -> ``"flat-bayesian"``."""
-    return f"{structure}-{inference}"
+#: ``("flat", "bayesian")`` -> ``"flat-bayesian"`` (the taxonomy's model naming).
+proposed_name = model_name
 
 
 #: The six proposed models in the paper's Table 1 order (deterministic block first).
@@ -51,14 +51,8 @@ PROPOSED: tuple[str, ...] = tuple(
     proposed_name(s, i) for i in INFERENCES for s in TABLE_STRUCTURES)
 
 
-def parse_proposed(name: str) -> tuple[str, str] | None:
-    """``"addressee-first-bayesian"`` -> ``("addressee-first", "bayesian")``; None for
-    baselines and the gate. Any structure name (user hierarchies too) is accepted."""
-    for inf in INFERENCES:
-        suffix = f"-{inf}"
-        if name.endswith(suffix) and len(name) > len(suffix):
-            return name[: -len(suffix)], inf
-    return None
+#: ``"addressee-first-bayesian"`` -> ``("addressee-first", "bayesian")``; None otherwise.
+parse_proposed = split_model_name
 
 
 def is_proposed(name: str) -> bool:

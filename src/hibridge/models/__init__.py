@@ -15,8 +15,14 @@ from hibridge.errors import ConfigError
 from hibridge.models.base import BehaviourModel, Prediction
 from hibridge.models.deterministic import DeterministicModel
 from hibridge.models.gate import SpeakGate
-from hibridge.models.params import INFERENCES, model_name
-from hibridge.taxonomy import STRUCTURES, Hierarchy, builtin_hierarchy
+from hibridge.taxonomy import (
+    INFERENCES,
+    STRUCTURES,
+    Hierarchy,
+    builtin_hierarchy,
+    model_name,
+    split_model_name,
+)
 
 #: The six proposed models, e.g. ``flat-deterministic``, ``addressee-first-bayesian``.
 MODEL_NAMES: tuple[str, ...] = tuple(model_name(s, i) for s in STRUCTURES for i in INFERENCES)
@@ -27,10 +33,9 @@ __all__ = ["BehaviourModel", "DeterministicModel", "MODEL_NAMES", "Prediction", 
 
 def parse_model_name(name: str) -> tuple[str, str]:
     """``"addressee-first-bayesian"`` -> ``("addressee-first", "bayesian")``."""
-    for inference in INFERENCES:
-        suffix = f"-{inference}"
-        if name.endswith(suffix) and name[: -len(suffix)] in STRUCTURES:
-            return name[: -len(suffix)], inference
+    parsed = split_model_name(name)
+    if parsed is not None and parsed[0] in STRUCTURES:
+        return parsed
     raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)}")
 
 

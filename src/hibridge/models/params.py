@@ -50,9 +50,8 @@ from typing import Any
 import yaml
 
 from hibridge.errors import ConfigError
-from hibridge.taxonomy import STRUCTURES
+from hibridge.taxonomy import INFERENCES, STRUCTURES, model_name
 
-INFERENCES: tuple[str, ...] = ("deterministic", "bayesian")
 KINDS: tuple[str, ...] = ("gate", "behaviour")
 
 #: key -> (type, description)
@@ -128,11 +127,6 @@ _BAYES_EXTRA: dict[str, Any] = {"class_weighted": False, "max_class_weight": 2.0
 
 #: The fallback for user-defined hierarchies: the hierarchical (addressee-first) settings.
 _CUSTOM_STRUCTURE = "addressee-first"
-
-
-def model_name(structure: str, inference: str) -> str:
-    """``"flat-deterministic"``, ``"addressee-first-bayesian"``, ..."""
-    return f"{structure}-{inference}"
 
 
 #: Section names allowed in a params file.

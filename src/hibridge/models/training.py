@@ -102,6 +102,8 @@ def stratified_split(y: np.ndarray, fraction: float, seed: int
         n_val = min(int(round(fraction * len(idx))), len(idx) - 1)
         val.append(idx[:n_val])
     val_idx = np.sort(np.concatenate(val)) if val else np.zeros(0, dtype=np.int64)
+    if val_idx.size == 0 and len(y) >= 2:  # tiny data: keep one validation row
+        val_idx = np.array([int(rng.integers(len(y)))], dtype=np.int64)
     train_mask = np.ones(len(y), dtype=bool)
     train_mask[val_idx] = False
     return np.flatnonzero(train_mask), val_idx.astype(np.int64)
