@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import inspect
 from collections.abc import Iterator
 
 from rich.console import Console
@@ -31,3 +32,10 @@ def progress_bars(enabled: bool = True) -> Iterator[ProgressCallback]:
 
     with bars:
         yield cb
+
+
+def help_text(fn: object) -> str:
+    """A docstring with its hard line wraps removed (paragraphs kept), so that --help reflows
+    it to the terminal width instead of breaking lines twice."""
+    doc = inspect.cleandoc(getattr(fn, "__doc__", None) or "")
+    return "\n\n".join(" ".join(par.split()) for par in doc.split("\n\n"))

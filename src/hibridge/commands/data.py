@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import json
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import typer
 from rich.table import Table
 
 from hibridge.commands._console import console, err_console, progress_bars
+from hibridge.commands._console import help_text as _help
 from hibridge.data.schema import DEFAULT_ROBOT, MIN_DURATION, WORDS_PER_SECOND, Dataset
 
 _ROBOT_HELP = "Name of the robot in the file's speaker/addressee columns."
@@ -158,13 +158,6 @@ def stats(
     if hits is not None:
         for k, v in hits.items():
             console.print(f"bayes-optimal {k.replace('_', ' ')}: {v:.4f}", highlight=False)
-
-
-def _help(fn: object) -> str:
-    """A docstring with its hard line wraps removed (paragraphs kept), so that --help reflows
-    it to the terminal width instead of breaking lines twice."""
-    doc = inspect.cleandoc(getattr(fn, "__doc__", None) or "")
-    return "\n\n".join(" ".join(par.split()) for par in doc.split("\n\n"))
 
 
 def register(app: typer.Typer) -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from hibridge.commands._console import console, progress_bars
+from hibridge.commands._console import console, help_text, progress_bars
 
 
 def demo(
@@ -93,4 +93,4 @@ def demo(
 
 def register(app: typer.Typer) -> None:
     """Add ``demo``."""
-    app.command("demo")(demo)
+    app.command("demo", help=help_text(demo))(demo)

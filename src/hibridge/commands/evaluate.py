@@ -12,7 +12,7 @@ from typing import Any
 
 import typer
 
-from hibridge.commands._console import console, progress_bars
+from hibridge.commands._console import console, help_text, progress_bars
 
 
 def print_table1(results: Any, title: str = "Behaviour prediction (Table 1 layout)") -> None:
@@ -158,4 +158,4 @@ COMMANDS: list[tuple[str, Callable[..., Any]]] = [
 def register(app: typer.Typer) -> None:
     """Add this area's commands to ``app``."""
     for name, fn in COMMANDS:
-        app.command(name)(fn)
+        app.command(name, help=help_text(fn))(fn)

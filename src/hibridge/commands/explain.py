@@ -186,7 +186,7 @@ def explain_cmd(
 
 def register(app: typer.Typer) -> None:
     """Add ``surrogates`` and ``explain`` to ``app``."""
-    from hibridge.commands.data import _help  # the one docstring -> --help reflow helper
+    from hibridge.commands._console import help_text as _help
 
     app.command("surrogates", help=_help(surrogates_cmd))(surrogates_cmd)
     app.command("explain", help=_help(explain_cmd))(explain_cmd)

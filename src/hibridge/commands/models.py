@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from hibridge.commands._console import console, progress_bars
-from hibridge.commands.data import _help
+from hibridge.commands._console import help_text as _help
 from hibridge.data.schema import DEFAULT_ROBOT
 from hibridge.errors import ConfigError
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from hibridge.commands._console import console, progress_bars
-from hibridge.commands.data import _help
+from hibridge.commands._console import help_text as _help
 
 
 def simulate_cmd(
