@@ -248,5 +248,7 @@ def serve_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("shell")(shell_cmd)
-    app.command("serve")(serve_cmd)
+    from hibridge.commands._console import help_text
+
+    app.command("shell", help=help_text(shell_cmd))(shell_cmd)
+    app.command("serve", help=help_text(serve_cmd))(serve_cmd)
