@@ -26,7 +26,19 @@ heads. Design decisions, and why:
   ~12 epochs, mutual information ~0.01 nats); AutoNormal's 0.1 is too noisy for the 2-layer,
   3-level hierarchical nets (noise of 6 stacked layers swamps the signal: addressee-first
   expected Hit@1 0.37 vs 0.52 at 0.03); 0.03 was best or close to best for all three.
-* **Optimisation.** ``Trace_ELBO().differentiable_loss`` divided by the training-set size (so
+* **Fused SVI step** (``svi = "fused"``, the default; ``"pyro"`` runs the Pyro model/guide
+  above through ``Trace_ELBO``). Pyro traces 2 x 26 sample sites per step for addressee-first,
+  and that bookkeeping, not arithmetic, dominated training. The fused step keeps ALL
+  variational parameters in one flat ``loc`` and one flat ``rho`` vector (``loc_``/``rho_``
+  hold per-tensor views of them), draws one ``eps``, forms ``w = loc + softplus(rho) * eps``,
+  splits it into views and runs the same ``FunctionalNet``/``PathIndex`` code. Its loss is
+  *exactly* ``TraceMeanField_ELBO().differentiable_loss(model, guide)`` (tested, values and
+  gradients, same random draws): the same scaled likelihood and penalty, and the closed-form
+  KL between the mean-field Normal and the zero-mean Normal prior (registered below for
+  ``ZeroMeanNormal``) instead of ``Trace_ELBO``'s single-sample ``log q - log p``, which
+  has lower variance and trained at least as well (see ``tests/test_models_bayesian_fused``).
+  The Pyro model and guide stay the definition of the model.
+* **Optimisation.** The ELBO loss divided by the training-set size (so
   ``lr`` and ``grad_clip`` mean the same as for the deterministic models), Adam with gradient
   L2-norm clipping and a per-epoch learning-rate decay. Early stopping watches the validation
   NLL of the posterior-predictive mean with a few weight samples drawn with fixed random numbers
@@ -66,7 +78,7 @@ import pyro.distributions as dist
 import torch
 import torch.nn.functional as F
 from pyro import poutine
-from pyro.infer import Trace_ELBO
+from pyro.infer import Trace_ELBO, TraceMeanField_ELBO
 from torch import Tensor
 from torch.distributions import constraints
 
@@ -94,8 +106,10 @@ SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
 CHUNK_ELEMENTS = 1 << 22
 #: ``kind`` recorded in a saved model directory.
 KIND = "bayesian"
-#: The ELBO estimator (Pyro's Trace_ELBO: Monte-Carlo KL, one particle per step).
+#: The ELBO estimator of ``svi="pyro"`` (Pyro's Trace_ELBO: Monte-Carlo KL, one particle).
 ELBO_CLASS = Trace_ELBO
+#: The Pyro ELBO the fused step equals exactly (closed-form KL, one particle for the data).
+FUSED_ELBO_CLASS = TraceMeanField_ELBO
 #: Hyperparameters of this model that the paper's table does not cover (ours).
 _EXTRA_DEFAULTS: dict[str, Any] = {"sample_seed": 0, "init_scale": DEFAULT_INIT_SCALE}
 
@@ -128,6 +142,18 @@ class ZeroMeanNormal(dist.TorchDistribution):
 
     def log_prob(self, value: Tensor) -> Tensor:
         return value.square().sum(self._dims) * -self._half_precision + self._const
+
+
+@torch.distributions.kl.register_kl(dist.Independent, ZeroMeanNormal)
+def _kl_normal_zero_mean(q: dist.Independent, p: ZeroMeanNormal) -> Tensor:
+    """Closed-form ``KL(N(loc, s) || N(0, std))`` summed over the tensor: what Pyro's
+    ``TraceMeanField_ELBO`` uses for the guide/prior pair (the fused step's definition)."""
+    base = q.base_dist
+    loc, scale = base.loc, base.scale
+    dims = tuple(range(-len(p.event_shape), 0))
+    per = (math.log(p.std) - scale.log() + (scale.square() + loc.square()) * (0.5 / p.std ** 2)
+           - 0.5)
+    return per.sum(dims)
 
 
 class BayesianModel(BehaviourModel):
@@ -183,9 +209,57 @@ class BayesianModel(BehaviourModel):
         self.net_ = FunctionalNet(self.spec_)
         self._shapes = self.spec_.param_shapes()
         self._priors = {}
+        self._slices: dict[str, tuple[int, int, tuple[int, ...]]] = {}
+        stds = []
+        start = 0
         for name, shape in self._shapes.items():
             std = p["prior_std_weight"] if name.endswith(".weight") else p["prior_std_bias"]
             self._priors[name] = ZeroMeanNormal(shape, std)
+            size = math.prod(shape)
+            self._slices[name] = (start, start + size, shape)
+            stds.append(torch.full((size,), float(std)))
+            start += size
+        self._n_flat = start
+        prior_std = torch.cat(stds)
+        # per-element constants of the closed-form KL (fused step)
+        self._half_prior_precision = 0.5 / prior_std.square()
+        self._kl_const = float(prior_std.log().sum()) - 0.5 * start
+
+    def _views(self, flat: Tensor) -> dict[str, Tensor]:
+        """Per-tensor views (no copies) of a flat parameter vector, in ``param_shapes`` order."""
+        return {name: flat[a:b].view(shape) for name, (a, b, shape) in self._slices.items()}
+
+    def _flatten(self, tensors: Mapping[str, Tensor]) -> Tensor:
+        return torch.cat([tensors[name].reshape(-1) for name in self._slices])
+
+    def fused_loss(self, loc: Tensor, rho: Tensor, X: Tensor, y: Tensor, idx: Tensor,
+                   size: int, eps: Tensor | None = None) -> Tensor:
+        """Negative ELBO (+ penalty) of rows ``idx`` from flat ``loc``/``rho`` in one pass.
+
+        Equals ``TraceMeanField_ELBO().differentiable_loss(self.model, self.guide, X, y, idx,
+        size, True)`` when the guide draws ``loc + softplus(rho) * eps`` (tested): the
+        minibatch likelihood (x ``ce_weight``, x class weight) and penalty scaled by
+        ``size / batch``, plus the closed-form KL to the prior. ``eps`` defaults to a fresh
+        standard-normal draw from the global RNG."""
+        scale = F.softplus(rho)
+        if eps is None:
+            eps = torch.randn(self._n_flat)
+        w = torch.addcmul(loc, scale, eps)
+        logits = self.net_(self._views(w), X[idx], train=True)
+        log_p = self._path.log_proba(logits)
+        target = y[idx]
+        ll = log_p.gather(1, target[:, None]).squeeze(1)
+        p = self.params
+        if self._class_weights is not None:
+            data = -(self._class_weights[target] * ll).sum() * p["ce_weight"]
+        else:
+            data = -ll.sum() * p["ce_weight"]
+        if p["lambda_h"] > 0:
+            data = data + p["lambda_h"] * expected_tree_distance(
+                log_p.exp(), target, self._distance).sum()
+        kl = ((scale.square() + loc.square()) * self._half_prior_precision).sum() \
+            - scale.log().sum() + self._kl_const
+        return data * (size / len(idx)) + kl
 
     def model(self, X: Tensor, y: Tensor | None, idx: Tensor, size: int,
               train: bool = True) -> Tensor:
@@ -244,20 +318,33 @@ class BayesianModel(BehaviourModel):
             self._build(Xt.shape[1])
             init = init_params(self.spec_, gen)
             rho0 = _softplus_inv(p["init_scale"])
-            self.loc_ = {k: v.clone().requires_grad_(True) for k, v in init.items()}
-            self.rho_ = {k: torch.full_like(v, rho0).requires_grad_(True)
-                         for k, v in init.items()}
-            leaves = list(self.loc_.values()) + list(self.rho_.values())
+            fused = p.get("svi", "fused") == "fused"
+            if fused:
+                loc_flat = self._flatten(init).requires_grad_(True)
+                rho_flat = torch.full_like(loc_flat, rho0).requires_grad_(True)
+                # views sharing the flat leaves' storage: always the current parameters
+                self.loc_ = self._views(loc_flat.detach())
+                self.rho_ = self._views(rho_flat.detach())
+                leaves = [loc_flat, rho_flat]
+            else:
+                self.loc_ = {k: v.clone().requires_grad_(True) for k, v in init.items()}
+                self.rho_ = {k: torch.full_like(v, rho0).requires_grad_(True)
+                             for k, v in init.items()}
+                leaves = list(self.loc_.values()) + list(self.rho_.values())
             opt = training.make_optimizer(leaves, p["lr"])
             sched = training.make_scheduler(opt, p["lr_decay"])
             elbo = ELBO_CLASS()
+
+            def step_loss(idx: Tensor) -> Tensor:
+                if fused:
+                    return self.fused_loss(loc_flat, rho_flat, Xt, yt, idx, n)
+                return elbo.differentiable_loss(self.model, self.guide, Xt, yt, idx, n, True)
 
             def train_epoch(epoch: int) -> float:
                 total = 0.0
                 for idx in training.minibatches(n, p["batch_size"], gen):
                     # ELBO loss per training row: lr and grad_clip as for the other models.
-                    loss = elbo.differentiable_loss(self.model, self.guide, Xt, yt, idx, n,
-                                                    True) / n
+                    loss = step_loss(idx) / n
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     training.clip_gradients(leaves, p["grad_clip"])

@@ -33,6 +33,7 @@ val_fraction              float  class-stratified validation fraction when none 
 predictive_samples        int    weight samples S of the posterior predictive (Bayesian)
 sample_seed               int    seed of the predictive's weight draws (Bayesian)
 init_scale                float  initial std of the mean-field guide (Bayesian)
+svi                       str    Bayesian training step: "fused" (default) or "pyro"
 ========================  =====  ==================================================================
 
 A params file (JSON or YAML) is either *flat* (keys above; they apply to the behaviour model)
@@ -78,7 +79,12 @@ KEYS: dict[str, tuple[type, str]] = {
     "predictive_samples": (int, "posterior predictive weight samples (not in the paper, 100)"),
     "sample_seed": (int, "seed of the posterior predictive's weight draws (not in the paper)"),
     "init_scale": (float, "initial guide std (not in the paper, 0.03)"),
+    "svi": (str, "Bayesian SVI step: fused (one flat-vector step, closed-form KL) or pyro "
+                 "(Pyro Trace_ELBO per site); not in the paper, fused"),
 }
+
+#: Allowed values of the string-valued keys.
+CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro")}
 
 # Shared training defaults that the paper does not state (documented above).
 _DET_TRAINING: dict[str, Any] = {
@@ -88,7 +94,7 @@ _DET_TRAINING: dict[str, Any] = {
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
-    "init_scale": 0.03,
+    "init_scale": 0.03, "svi": "fused",
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
@@ -161,6 +167,9 @@ def _coerce(key: str, value: Any, where: str) -> Any:
             return value
         if isinstance(value, float) and value.is_integer():
             return int(value)
+    elif typ is str:
+        if isinstance(value, str):
+            return value
     elif typ is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
             return float(value)
@@ -189,6 +198,8 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key in ("weight_decay", "aug_copies", "aug_noise", "lambda_h", "grad_clip",
                  "ce_weight", "sample_seed") and value < 0:
         bad = ">= 0"
+    elif key in CHOICES and value not in CHOICES[key]:
+        bad = f"one of {', '.join(CHOICES[key])}"
     if bad:
         raise ConfigError(f"{where}: {key} must be {bad}, got {value!r}")
 
