@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "explain",     # surrogates, explain
     "demo",        # demo (the main job)
     "runtime",     # shell, serve (live dialogue manager)
+    "tune",        # tune (Optuna hyperparameter search)
 )
 
 app = typer.Typer(

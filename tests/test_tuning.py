@@ -1,0 +1,282 @@
+"""Optuna tuning (``hibridge.tuning``, ``hibridge tune``): search spaces, the objective (the
+evaluation protocol's own per-fold scores), reproducibility, shared journal studies, storage
+checks and the CLI. Tiny budgets: 20 simulated conversations, 2-3 folds, 2-3 trials, 3 epochs."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+
+from hibridge.baselines.gillet import GilletGNN
+from hibridge.cli import main
+from hibridge.data.io import write_dataset
+from hibridge.data.simulate import simulate
+from hibridge.errors import ConfigError
+from hibridge.features import decision_points
+from hibridge.models.params import default_params, load_params, resolve_params
+from hibridge.taxonomy import split_model_name
+from hibridge.tuning import (
+    TUNABLE_MODELS,
+    TuneSettings,
+    check_storage,
+    make_objective,
+    run_study,
+    suggest_params,
+    trials_path,
+    tuning_data,
+    write_outputs,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST = {"n_folds": 2, "max_epochs": 3}
+
+
+@pytest.fixture(scope="module")
+def sim():
+    ds, _ = simulate("mall", 20, 0)
+    return ds, decision_points(ds)
+
+
+@pytest.fixture(scope="module")
+def sim_file(sim, tmp_path_factory):
+    p = tmp_path_factory.mktemp("tune") / "mall.csv"
+    write_dataset(sim[0], p)
+    return p
+
+
+def _check_accepted(model: str, params: dict) -> None:
+    """The params a trial samples are accepted by the model they are for."""
+    if model == "gillet":
+        GilletGNN(params=params)
+    elif model == "gate":
+        assert resolve_params("gate", overrides=params).items() >= params.items()
+    else:
+        s, i = split_model_name(model)
+        assert resolve_params("behaviour", s, i, {model: params})[
+            "hidden_units"] == params["hidden_units"]
+
+
+@pytest.mark.parametrize("model", TUNABLE_MODELS)
+def test_search_space_samples_valid_params(model):
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+    seen_layers = set()
+    for _ in range(25):
+        params = suggest_params(study.ask(), model)
+        _check_accepted(model, params)
+        seen_layers.add(params.get("hidden_layers", params.get("batch_size")))
+    assert len(seen_layers) > 1  # it really searches
+
+
+def _paper_values(model: str) -> dict:
+    """The paper's best values (the defaults) of the keys the search space tunes."""
+    if model == "gillet":
+        d = GilletGNN.defaults
+        out = {k: d[k] for k in ("batch_size", "replications", "noise")}
+        for net in ("addressee", "act"):
+            for k in ("message", "node", "message2", "node2"):
+                out[f"{net}_{k}"] = "-".join(map(str, d[f"{net}_{k}"]))
+            for k in ("second_layer", "dropout", "lr"):
+                out[f"{net}_{k}"] = d[f"{net}_{k}"]
+        return out
+    if model == "gate":
+        return default_params("gate")
+    s, i = split_model_name(model)
+    return default_params("behaviour", s, i)
+
+
+@pytest.mark.parametrize("model", TUNABLE_MODELS)
+def test_paper_best_values_lie_in_the_search_space(model):
+    paper = _paper_values(model)
+    with warnings.catch_warnings():
+        # FixedTrial warns when a value is outside a distribution: make that a failure
+        warnings.simplefilter("error")
+        got = suggest_params(optuna.trial.FixedTrial(paper), model)
+    for k, v in got.items():
+        want = paper[k]
+        if model == "gillet" and isinstance(v, list):
+            want = [int(w) for w in want.split("-")]
+        assert v == pytest.approx(want), k
+
+
+def test_search_space_is_the_papers_per_family():
+    fam = {m: set(suggest_params(optuna.trial.FixedTrial(_paper_values(m)), m))
+           for m in ("gate", "flat-deterministic", "flat-bayesian")}
+    assert fam["gate"] == {"hidden_layers", "hidden_units", "dropout", "weight_decay",
+                           "aug_copies", "aug_noise"}
+    # class_weighted False in the paper: the cap is then not sampled
+    assert fam["flat-deterministic"] == fam["gate"] | {"class_weighted", "ce_weight", "lambda_h"}
+    assert fam["flat-bayesian"] == {"hidden_layers", "hidden_units", "dropout", "lr",
+                                    "prior_std_weight", "prior_std_bias", "aug_copies",
+                                    "aug_noise", "ce_weight", "lambda_h"}
+
+
+def test_study_best_file_is_read_by_load_params_and_matches_evaluate(sim, tmp_path):
+    ds, dp = sim
+    settings = TuneSettings("flat-deterministic", **FAST)
+    result = run_study(dp, settings, 2)
+    assert len(result.trials) == 2 and result.added == 2
+    best, table = write_outputs(result, tmp_path / "best.yaml")
+    assert table == tmp_path / "best.trials.csv" == trials_path(best)
+    sections = load_params(best)
+    assert sections == {"flat-deterministic": result.best_params}
+    assert "max_epochs" not in result.best_params  # the cap is not a tuned value
+    assert result.best_value == max(t.value for t in result.trials)
+
+    rows = list(csv.DictReader(table.open()))
+    assert [r["state"] for r in rows] == ["COMPLETE", "COMPLETE"]
+    for r, t in zip(rows, result.trials, strict=True):
+        assert float(r["value"]) == t.value
+        assert float(r["value"]) == pytest.approx((float(r["fold_0"]) + float(r["fold_1"])) / 2)
+        assert int(r["param_hidden_layers"]) == t.params["hidden_layers"]
+
+    # the trial's value is exactly what `hibridge evaluate` computes with these params
+    from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
+
+    proto = ProtocolSettings(structures=("flat",), inferences=("deterministic",), baselines=(),
+                             n_folds=2, gate=False,
+                             params={"flat-deterministic": {**sections["flat-deterministic"],
+                                                            "max_epochs": 3}})
+    res = run_protocol(ds, proto, tmp_path / "eval")
+    hits = res.scores()["flat-deterministic"]["hit@1"]
+    assert np.mean(hits) == pytest.approx(result.best_value, abs=1e-12)
+
+
+def test_same_seed_same_trials(sim):
+    _, dp = sim
+    a = run_study(dp, TuneSettings("gate", **FAST), 3)
+    b = run_study(dp, TuneSettings("gate", **FAST), 3)
+    c = run_study(dp, TuneSettings("gate", seed=1, **FAST), 3)
+    assert [(t.params, t.value) for t in a.trials] == [(t.params, t.value) for t in b.trials]
+    assert [t.params for t in a.trials] != [t.params for t in c.trials]
+
+
+def test_each_fold_is_reported_and_the_pruner_can_stop_a_trial(sim):
+    _, dp = sim
+    settings = TuneSettings("gate", n_folds=3, max_epochs=2)
+    study = optuna.create_study(direction="maximize",
+                                pruner=optuna.pruners.ThresholdPruner(lower=1.5))
+    study.optimize(make_objective(tuning_data(dp, settings), settings), n_trials=1)
+    (t,) = study.trials
+    assert t.state == optuna.trial.TrialState.PRUNED
+    assert list(t.intermediate_values) == [0]  # stopped after the first fold
+    assert t.intermediate_values[0] == t.user_attrs["fold_scores"][0]
+
+    study = optuna.create_study(direction="maximize")
+    study.optimize(make_objective(tuning_data(dp, settings), settings), n_trials=1)
+    (t,) = study.trials
+    scores = t.user_attrs["fold_scores"]
+    assert len(scores) == 3
+    assert [t.intermediate_values[k] for k in range(3)] == pytest.approx(
+        [np.mean(scores[:k + 1]) for k in range(3)])
+    assert t.value == pytest.approx(np.mean(scores))
+
+
+def test_storage_checks():
+    msg = "SQLite cannot serve parallel workers"
+    for kw in ({"workers": 2}, {"join": True}):
+        with pytest.raises(ConfigError, match=msg) as e:
+            check_storage("sqlite:///study.db", **kw)
+        assert "journal:PATH" in str(e.value) and "postgresql://" in str(e.value)
+    assert check_storage("sqlite:///study.db") == "sqlite:///study.db"  # one process is fine
+    with pytest.raises(ConfigError, match="needs a storage the processes share"):
+        check_storage(None, workers=3)
+    with pytest.raises(ConfigError, match="unknown storage"):
+        check_storage("study.db")
+    assert check_storage("journal:/tmp/x.log", workers=4) == "journal:/tmp/x.log"
+    assert check_storage("postgresql://u:p@db/hb", join=True) == "postgresql://u:p@db/hb"
+
+
+def test_join_rules(sim, tmp_path):
+    _, dp = sim
+    spec = f"journal:{tmp_path / 'study.log'}"
+    with pytest.raises(ConfigError, match="no study 'hibridge-gate'"):
+        run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec, join=True)
+    run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec)
+    with pytest.raises(ConfigError, match="already exists .* pass --join"):
+        run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec)
+    with pytest.raises(ConfigError, match=r"other settings \(n_folds: study 2 vs yours 3\)"):
+        run_study(dp, TuneSettings("gate", n_folds=3, max_epochs=3), 1, storage=spec, join=True)
+    joined = run_study(dp, TuneSettings("gate", **FAST), 2, storage=spec, join=True)
+    assert len(joined.trials) == 3 and joined.added == 2
+    # a joining process draws other configurations than the first one did
+    assert joined.trials[1].params != joined.trials[0].params
+
+
+@pytest.mark.slow
+def test_processes_sharing_a_journal_study_add_up(sim, sim_file, tmp_path):
+    _, dp = sim
+    journal = tmp_path / "shared.log"
+    spec = f"journal:{journal}"
+    first = run_study(dp, TuneSettings("gate", **FAST), 3, storage=spec, workers=2)
+    assert first.added == 3 and len(first.trials) == 3
+    assert len({str(t.params) for t in first.trials}) == 3
+    # another process (as on another machine) joins the same study through the CLI
+    out = tmp_path / "joined.yaml"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hibridge.cli", "tune", str(sim_file), "--model", "gate",
+         "--trials", "2", "--folds", "2", "--max-epochs", "3", "--storage", spec, "--join",
+         "--quiet", "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "2 added" in proc.stdout and "5 complete" in proc.stdout
+    rows = list(csv.DictReader(trials_path(out).open()))
+    assert [int(r["number"]) for r in rows] == [0, 1, 2, 3, 4]
+    assert all(r["state"] == "COMPLETE" for r in rows)
+
+
+def test_cli_end_to_end_and_train_accepts_the_file(sim_file, tmp_path, capsys):
+    best = tmp_path / "BEST.yaml"
+    rc = main(["tune", str(sim_file), "--model", "flat-bayesian", "--trials", "2", "--folds",
+               "2", "--max-epochs", "2", "--quiet", "--out", str(best)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "best mean Hit@1" in text and "Top 2 trials by mean Hit@1" in text
+    assert "differs from the paper: training capped at 2 epochs" in text
+    assert best.read_text().startswith("# hibridge tune: best of 2 trials")
+    assert (tmp_path / "BEST.trials.csv").is_file()
+    assert set(load_params(best)) == {"flat-bayesian"}
+
+    bundle = tmp_path / "bundle"
+    rc = main(["train", str(sim_file), "--structure", "flat", "--bayesian", "--params",
+               str(best), "--set", "max_epochs=1", "--out", str(bundle)])
+    assert rc == 0, capsys.readouterr().out
+    from hibridge.models.bundle import load_bundle
+
+    saved = load_bundle(bundle).model.params
+    for k, v in load_params(best)["flat-bayesian"].items():
+        assert saved[k] == pytest.approx(v), k
+
+
+def test_cli_errors_write_nothing(sim_file, tmp_path, capsys):
+    out = tmp_path / "best.yaml"
+    rc = main(["tune", str(sim_file), "--model", "gate", "--trials", "2", "--folds", "2",
+               "--storage", "sqlite:///" + str(tmp_path / "s.db"), "--workers", "2",
+               "--out", str(out)])
+    assert rc == 1
+    assert "error: SQLite cannot serve parallel workers" in capsys.readouterr().err
+    rc = main(["tune", str(sim_file), "--model", "flat", "--out", str(out)])
+    assert rc == 1
+    assert "cannot tune 'flat'; choose one of gate, flat-deterministic" in capsys.readouterr().err
+    rc = main(["tune", str(sim_file), "--model", "gate", "--out", str(tmp_path / "best.txt")])
+    assert rc == 1
+    assert "use a .yaml, .yml or .json file" in capsys.readouterr().err
+    rc = main(["tune", str(sim_file), "--model", "gate", "--folds", "30", "--out", str(out)])
+    assert rc == 1
+    assert "cannot fill 30 conversation-grouped folds" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_gillet_best_params_build_the_baseline(sim, tmp_path):
+    _, dp = sim
+    result = run_study(dp, TuneSettings("gillet", **FAST), 1)
+    best, _ = write_outputs(result, tmp_path / "gillet.json")
+    import json
+    section = json.loads(best.read_text())["gillet"]
+    assert isinstance(section["addressee_message"], list)
+    assert GilletGNN(params=section).params["addressee_lr"] == section["addressee_lr"]
