@@ -26,7 +26,8 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
 bench: $(STAMP)
-	$(PY) benchmarks/features.py
+	for b in features data_io models baselines runtime explain_latency protocol; do \
+		echo "== benchmarks/$$b.py"; $(PY) benchmarks/$$b.py || exit 1; done
 
 clean-venv:
 	rm -rf $(VENV)
