@@ -203,6 +203,9 @@ def test_join_rules(sim, tmp_path):
         run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec)
     with pytest.raises(ConfigError, match=r"other settings \(n_folds: study 2 vs yours 3\)"):
         run_study(dp, TuneSettings("gate", n_folds=3, max_epochs=3), 1, storage=spec, join=True)
+    other = decision_points(simulate("mall", 20, 1)[0])
+    with pytest.raises(ConfigError, match="started on different data"):
+        run_study(other, TuneSettings("gate", **FAST), 1, storage=spec, join=True)
     joined = run_study(dp, TuneSettings("gate", **FAST), 2, storage=spec, join=True)
     assert len(joined.trials) == 3 and joined.added == 2
     # a joining process draws other configurations than the first one did

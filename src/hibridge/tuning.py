@@ -293,7 +293,10 @@ def open_storage(spec: str | None) -> optuna.storages.BaseStorage | None:
                           f"installed ({e.name}); for PostgreSQL: pip install psycopg2-binary"
                           ) from e
     except Exception as e:  # sqlalchemy / driver errors: unreachable server, bad credentials
-        raise ConfigError(f"cannot open storage {_redact(spec)}: {e}") from e
+        hint = ""
+        if spec.startswith("postgres") and "import" in str(e).lower():
+            hint = " (the PostgreSQL driver is missing: pip install psycopg2-binary)"
+        raise ConfigError(f"cannot open storage {_redact(spec)}: {e}{hint}") from e
 
 
 def _redact(url: str) -> str:

@@ -41,8 +41,9 @@ def tune_cmd(
                               "--storage (started by another process or machine with the same "
                               "settings)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Local processes sharing the "
-                                "study (needs --storage journal:PATH or an RDB URL; default "
-                                "journal beside --out)."),
+                                "study (needs --storage journal:PATH or an RDB URL; without "
+                                "--storage: journal:OUT-stem.journal beside --out, kept so "
+                                "the study can be extended with --join)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the folds, the models and the TPE "
                              "sampler (same seed, same trials in one process)."),
     max_epochs: int | None = typer.Option(None, "--max-epochs", min=1, help="Cap training "
