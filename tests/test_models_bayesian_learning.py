@@ -27,8 +27,9 @@ from hibridge.taxonomy import STRUCTURES
 #: Capped budget; the learning rate per structure is the highest that was stable (measured).
 FAST = {"max_epochs": 30, "patience": 10, "batch_size": 256}
 LR = {"flat": 3e-3, "addressee-first": 1e-3, "dialogue-act-first": 3e-3}
-#: Measured expected Hit@1 under this budget (seed 0): flat 0.553, addressee-first 0.516,
-#: dialogue-act-first 0.539 (Bayes-optimal 0.618); margins = measured gap + ~0.06 headroom.
+#: Measured expected Hit@1 under this budget (seed 0), fused SVI step (default): flat 0.553,
+#: addressee-first 0.502, dialogue-act-first 0.521 (Pyro Trace_ELBO path: 0.553, 0.516,
+#: 0.539; Bayes-optimal 0.618); margins leave >= 0.04 headroom.
 MARGIN = {"flat": 0.12, "addressee-first": 0.17, "dialogue-act-first": 0.14}
 
 

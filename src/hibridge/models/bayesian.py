@@ -35,9 +35,14 @@ heads. Design decisions, and why:
   *exactly* ``TraceMeanField_ELBO().differentiable_loss(model, guide)`` (tested, values and
   gradients, same random draws): the same scaled likelihood and penalty, and the closed-form
   KL between the mean-field Normal and the zero-mean Normal prior (registered below for
-  ``ZeroMeanNormal``) instead of ``Trace_ELBO``'s single-sample ``log q - log p``, which
-  has lower variance and trained at least as well (see ``tests/test_models_bayesian_fused``).
-  The Pyro model and guide stay the definition of the model.
+  ``ZeroMeanNormal``) instead of ``Trace_ELBO``'s single-sample ``log q - log p``: exact
+  rather than estimated, and measured to train as well (learning test budget, seeds 0 and 1,
+  mean expected Hit@1 closed-form vs Monte-Carlo KL: flat 0.548 / 0.557, addressee-first
+  0.505 / 0.502, dialogue-act-first 0.510 / 0.530, Pyro Trace_ELBO 0.552 / 0.497 / 0.513 -
+  all within seed noise; the Monte-Carlo KL's gradient noise is negligible next to the
+  likelihood's: the total gradient variance of the two agrees to 4 significant digits).
+  The Pyro model and guide stay the definition of the model (equivalence tested in
+  ``tests/test_models_bayesian_fused.py``).
 * **Optimisation.** The ELBO loss divided by the training-set size (so
   ``lr`` and ``grad_clip`` mean the same as for the deterministic models), Adam with gradient
   L2-norm clipping and a per-epoch learning-rate decay. Early stopping watches the validation
