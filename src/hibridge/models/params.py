@@ -254,20 +254,33 @@ def normalise_sections(data: Mapping[str, Any], where: str = "params"
     """Flat mapping -> ``{"behaviour": ...}``; sectioned mapping checked section by section."""
     if not data:
         return {}
-    sectioned = [k for k in data if k in SECTIONS]
+    baselines = _baseline_sections()
+    known = (*SECTIONS, *baselines)
+    sectioned = [k for k in data if k in known]
     if sectioned and len(sectioned) != len(data):
-        odd = [k for k in data if k not in SECTIONS]
+        odd = [k for k in data if k not in known]
         raise ConfigError(f"{where}: mixes sections and plain keys ({', '.join(map(str, odd))}); "
-                          f"put every key in a section: {', '.join(SECTIONS)}")
+                          f"put every key in a section: {', '.join(known)}")
     if not sectioned:
         data = {"behaviour": data}
     out: dict[str, dict[str, Any]] = {}
     for section, values in data.items():
         if not isinstance(values, Mapping):
             raise ConfigError(f"{where}: section {section!r} must be a mapping")
+        if section in baselines:  # checked against the baseline's own defaults when built
+            out[section] = dict(values)
+            continue
         allowed = GATE_DEFAULTS if section == "gate" else list(KEYS)
         out[section] = validate_params(values, allowed, f"{where} [{section}]")
     return out
+
+
+def _baseline_sections() -> tuple[str, ...]:
+    """Baseline names, also allowed as params-file sections (e.g. ``gillet:`` from
+    ``hibridge tune``); imported lazily because the baselines import this module."""
+    from hibridge.baselines import available_baselines
+
+    return available_baselines()
 
 
 def resolve_params(kind: str, structure: str | None = None, inference: str = "deterministic",
@@ -280,7 +293,7 @@ def resolve_params(kind: str, structure: str | None = None, inference: str = "de
     params = default_params(kind, structure, inference)
     if not overrides:
         return params
-    if all(k in SECTIONS for k in overrides):
+    if all(k in SECTIONS or k in _baseline_sections() for k in overrides):
         if kind == "gate":
             chosen = [overrides.get("gate", {})]
         else:
