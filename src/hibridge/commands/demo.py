@@ -10,8 +10,14 @@ import time
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 
 from hibridge.commands._console import console, help_text, progress_bars
+
+
+def say(msg: str = "", markup: bool = False) -> None:
+    """Print one line without hard wrapping (the output is often piped to a log)."""
+    console.print(msg, highlight=False, soft_wrap=True, markup=markup)
 
 
 def demo(
@@ -42,33 +48,31 @@ def demo(
     features_path, results_dir = out / "features.csv", out / "results"
 
     def step(msg: str) -> None:
-        console.print(f"[bold cyan]>>[/] {msg}", highlight=False)
+        say(f"[bold cyan]>>[/] {escape(msg)}", markup=True)
 
     step(f"simulate: {conversations} '{scenario}' conversations (seed {seed})")
     dataset, truth = simulate(scenario, conversations, seed)
     write_dataset(dataset, data_path)
     write_truth(truth, truth_path)
-    console.print(f"   wrote {data_path} and {truth_path}", highlight=False)
+    say(f"   wrote {data_path} and {truth_path}")
 
     step(f"validate {data_path}")
     problems = validate_file(data_path)
     if problems:
         for p in problems:
-            console.print(f"   {p}", highlight=False)
+            say(f"   {p}")
         raise typer.Exit(1)
     dataset = read_dataset(data_path)
-    console.print(f"   ok: {len(dataset)} conversations, {dataset.n_turns} turns", highlight=False)
+    say(f"   ok: {len(dataset)} conversations, {dataset.n_turns} turns")
 
     step("stats")
     dp = decision_points(dataset)
     labelled = int((dp.behaviour >= 0).sum())
-    console.print(f"   decision points {len(dp)}, robot turns {int(dp.speak.sum())} "
-                  f"(speak ratio {dp.speak.mean():.3f}), with a behaviour label {labelled}",
-                  highlight=False)
+    say(f"   decision points {len(dp)}, robot turns {int(dp.speak.sum())} "
+        f"(speak ratio {dp.speak.mean():.3f}), with a behaviour label {labelled}")
     best = bayes_optimal_hits(truth_path)
-    console.print("   Bayes-optimal (the simulator's own policy): " + ", ".join(
-        f"{k} {v:.3f}" for k, v in best.items() if not k.startswith("empirical")),
-        highlight=False)
+    say("   Bayes-optimal (the simulator's own policy): " + ", ".join(
+        f"{k} {v:.3f}" for k, v in best.items() if not k.startswith("empirical")))
 
     step(f"features -> {features_path} (158 columns, standardised)")
     from hibridge.features import Standardizer
@@ -78,17 +82,17 @@ def demo(
     settings = ProtocolSettings(n_folds=folds, seed=seed, workers=workers)
     step(f"evaluate: {folds} folds x ({', '.join(settings.models)}) with {workers} workers")
     for d in settings.deviations_from_paper():
-        console.print(f"   differs from the paper: {d}", highlight=False)
+        say(f"   differs from the paper: {d}")
     with progress_bars(enabled=not quiet) as cb:
         results = run_protocol(dataset, settings, results_dir, progress=cb)
         written = render_report(results_dir)
-    console.print()
+    say()
     print_table1(results)
-    console.print()
-    console.print(f"Bayes-optimal Hit@1/3/5 on this data: {best['hit@1']:.3f} / "
-                  f"{best['hit@3']:.3f} / {best['hit@5']:.3f}", highlight=False)
-    console.print(f"report: {written[0]}  (plots and table.tex beside it)", highlight=False)
-    console.print(f"demo finished in {time.perf_counter() - t0:.0f} s", highlight=False)
+    say()
+    say(f"Bayes-optimal Hit@1/3/5 on this data: {best['hit@1']:.3f} / "
+                  f"{best['hit@3']:.3f} / {best['hit@5']:.3f}")
+    say(f"report: {written[0]}  (plots and table.tex beside it)")
+    say(f"demo finished in {time.perf_counter() - t0:.0f} s")
 
 
 def register(app: typer.Typer) -> None:
