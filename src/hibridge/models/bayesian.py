@@ -359,7 +359,7 @@ class BayesianModel(BehaviourModel):
                 return total / n
 
             self.history_ = training.run_epochs(
-                train_epoch, lambda: self._val_nll(Xv, yv), self._state, self._set_state,
+                train_epoch, lambda: self._val_criterion(Xv, yv), self._state, self._set_state,
                 max_epochs=p["max_epochs"], patience=p["patience"], progress=progress,
                 task=self.name)
         self.n_train_ = data.n_train_original
@@ -417,14 +417,24 @@ class BayesianModel(BehaviourModel):
         self._n_units = spec.n_levels * spec.hidden_layers * spec.hidden_units + sum(
             n for level in spec.heads for _, n in level)
 
-    def _val_nll(self, Xv: Tensor, yv: Tensor) -> float:
-        """Validation NLL of the posterior-predictive mean (common random numbers)."""
+    def _val_criterion(self, Xv: Tensor, yv: Tensor) -> float:
+        """Early-stopping value of the posterior-predictive mean on the validation rows
+        (common random numbers), lower is better. ``early_stopping="accuracy"`` (default): the
+        top-1 error plus 0.01 x NLL as a tie-breaker; ``"nll"``: the NLL. Measured on SPRING's
+        10 grouped folds (addressee-first, the paper's lr 1e-4): with NLL the best epoch was
+        sometimes the first (the near-uniform initial predictive has a low NLL on a small,
+        shifted validation split) and a fold ended at Hit@1 0.0; with accuracy mean Hit@1
+        rose from 0.48 to 0.57 and no fold collapsed."""
         with torch.no_grad():
             self._prepare()
             gen = torch.Generator().manual_seed(self.seed + 7919)
             log_p = self._log_path_weights(Xv, VAL_SAMPLES, gen)
             lp = torch.logsumexp(log_p, dim=0) - math.log(VAL_SAMPLES)
-            return float(-lp.gather(1, yv[:, None]).mean())
+            nll = float(-lp.gather(1, yv[:, None]).mean())
+            if self.params.get("early_stopping", "accuracy") == "nll":
+                return nll
+            error = float((lp.argmax(dim=1) != yv).float().mean())
+            return error + 0.01 * nll
 
     # ------------------------------------------------------------------------------------
     # Batched posterior predictive

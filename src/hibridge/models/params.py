@@ -34,6 +34,7 @@ predictive_samples        int    weight samples S of the posterior predictive (B
 sample_seed               int    seed of the predictive's weight draws (Bayesian)
 init_scale                float  initial std of the mean-field guide (Bayesian)
 svi                       str    Bayesian training step: "fused" (default) or "pyro"
+early_stopping            str    Bayesian stopping criterion: "accuracy" (default) or "nll"
 ========================  =====  ==================================================================
 
 A params file (JSON or YAML) is either *flat* (keys above; they apply to the behaviour model)
@@ -81,10 +82,15 @@ KEYS: dict[str, tuple[type, str]] = {
     "init_scale": (float, "initial guide std (not in the paper, 0.03)"),
     "svi": (str, "Bayesian SVI step: fused (one flat-vector step, closed-form KL) or pyro "
                  "(Pyro Trace_ELBO per site); not in the paper, fused"),
+    "early_stopping": (str, "Bayesian early-stopping criterion on the validation split: "
+                            "accuracy (top-1 error of the predictive mean, NLL breaks ties) or "
+                            "nll; not in the paper, accuracy (measured: nll can stop at the "
+                            "initialisation on small folds)"),
 }
 
 #: Allowed values of the string-valued keys.
-CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro")}
+CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro"),
+                                        "early_stopping": ("accuracy", "nll")}
 
 # Shared training defaults that the paper does not state (documented above).
 _DET_TRAINING: dict[str, Any] = {
@@ -94,7 +100,7 @@ _DET_TRAINING: dict[str, Any] = {
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
-    "init_scale": 0.03, "svi": "fused",
+    "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy",
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
