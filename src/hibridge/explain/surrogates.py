@@ -28,8 +28,6 @@ import hashlib
 import io
 import json
 import os
-import shutil
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from hibridge._atomic import atomic_write_bytes, atomic_write_text
+from hibridge._atomic import atomic_directory, atomic_write_bytes, atomic_write_text
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.explain.paths import GATE, TreeModel
 from hibridge.features import FEATURE_NAMES, N_FEATURES
@@ -216,9 +214,8 @@ class SurrogateSet:
             for key, arr in self.trees[name].arrays().items():
                 tensors[f"tree{i}.{key}"] = np.ascontiguousarray(arr)
         data = st_save(tensors)
-        tmp = Path(tempfile.mkdtemp(prefix=".surrogates.", dir=bundle))
-        try:
-            os.chmod(tmp, 0o755)  # mkdtemp makes it private; the bundle is meant to be shared
+        target = bundle / SURROGATE_DIR
+        with atomic_directory(target) as tmp:
             atomic_write_bytes(tmp / TENSORS, data)
             if plots:
                 names = list(self.trees)
@@ -230,17 +227,6 @@ class SurrogateSet:
                         progress("drawing trees", i + 1, len(names))
             atomic_write_text(tmp / MANIFEST,
                               json.dumps(self.manifest(_sha256(data)), indent=2) + "\n")
-            target = bundle / SURROGATE_DIR
-            old = None
-            if target.exists():
-                old = bundle / f".surrogates.old.{os.getpid()}"
-                os.replace(target, old)
-            os.replace(tmp, target)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return target
 
     def _draw(self, name: str) -> bytes:

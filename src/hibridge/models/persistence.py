@@ -13,9 +13,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -24,6 +21,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
+from hibridge._atomic import atomic_directory as _atomic_directory
 from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError
 
@@ -55,9 +53,8 @@ def sha256_json(obj: Any) -> str:
 
 @contextlib.contextmanager
 def atomic_directory(target: str | Path) -> Iterator[Path]:
-    """Yield an empty temporary directory beside ``target``; on success it replaces
-    ``target``. An existing ``target`` is only replaced if it is empty or a hibridge model or
-    bundle directory (never a user's unrelated folder)."""
+    """``hibridge._atomic.atomic_directory`` that only replaces an existing ``target`` if it is
+    empty or a hibridge model or bundle directory (never a user's unrelated folder)."""
     target = Path(target)
     if target.exists():
         if not target.is_dir():
@@ -65,25 +62,8 @@ def atomic_directory(target: str | Path) -> Iterator[Path]:
         if any(target.iterdir()) and not any((target / m).exists() for m in KNOWN_MARKERS):
             raise BundleError(f"refusing to overwrite {target}: it is not empty and not a "
                               "hibridge model directory; choose another output directory")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would hide the bundle from other users
-    try:
+    with _atomic_directory(target) as tmp:
         yield tmp
-        old: Path | None = None
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old",
-                                        dir=target.parent))
-            os.rmdir(old)
-            os.replace(target, old)
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_model_files(directory: str | Path, kind: str, config: Mapping[str, Any],
