@@ -62,11 +62,11 @@ class StubModel(BehaviourModel):
         return pred
 
     def save(self, directory) -> None:  # noqa: ANN001
-        raise NotImplementedError("the test stand-in is never saved")
+        raise RuntimeError("the test stand-in is never saved")
 
     @classmethod
     def load(cls, directory):  # noqa: ANN001, ANN206
-        raise NotImplementedError("the test stand-in is never loaded")
+        raise RuntimeError("the test stand-in is never loaded")
 
 
 class StubGate:
