@@ -78,12 +78,33 @@ def check_labels(y: np.ndarray, n_classes: int, n_rows: int, what: str = "y") ->
 
 def train_functional(spec: NetSpec, data: PreparedData,
                      loss_fn: Callable[[dict[str, Tensor], Tensor], Tensor],
-                     params: Mapping[str, Any], generator: torch.Generator,
+                     params: Mapping[str, Any], seed: int,
                      progress: ProgressCallback | None, task: str
-                     ) -> tuple[dict[str, nn.Parameter], FunctionalNet, TrainingHistory]:
+                     ) -> tuple[dict[str, Tensor], FunctionalNet, TrainingHistory]:
     """Adam + L2 + gradient clipping + per-epoch LR decay + early stopping on the validation
-    objective (``loss_fn`` in eval mode), restoring the best epoch. Shared by the behaviour
-    models and the speak gate."""
+    objective (``loss_fn`` in eval mode), restoring the best epoch. Seeded from ``seed``
+    without touching the caller's global RNG. Returns detached weights, the net in eval mode
+    and the history. Shared by the behaviour models and the speak gate."""
+    with torch.random.fork_rng(devices=[]):
+        generator = seed_everything(seed)
+        weights, net, hist = _train(spec, data, loss_fn, params, generator, progress, task)
+    return {k: v.detach().clone() for k, v in weights.items()}, net.eval(), hist
+
+
+def forward_chunks(net: FunctionalNet, weights: Mapping[str, Tensor],
+                   X: Tensor) -> dict[str, Tensor]:
+    """Eval-mode logits per head, in row chunks of ``PREDICT_CHUNK`` (bounded memory)."""
+    with torch.no_grad():
+        parts = [net(weights, X[i:i + PREDICT_CHUNK], train=False)
+                 for i in range(0, max(len(X), 1), PREDICT_CHUNK)]
+    return {h: torch.cat([p[h] for p in parts]) for h in parts[0]}
+
+
+def _train(spec: NetSpec, data: PreparedData,
+           loss_fn: Callable[[dict[str, Tensor], Tensor], Tensor],
+           params: Mapping[str, Any], generator: torch.Generator,
+           progress: ProgressCallback | None, task: str
+           ) -> tuple[dict[str, nn.Parameter], FunctionalNet, TrainingHistory]:
     net = FunctionalNet(spec)
     weights = {k: nn.Parameter(v) for k, v in init_params(spec, generator).items()}
     opt = make_optimizer(list(weights.values()), float(params["lr"]),
@@ -204,15 +225,10 @@ class DeterministicModel(BehaviourModel):
         p = self.params
         spec = NetSpec.from_hierarchy(self.hierarchy, X.shape[1], int(p["hidden_layers"]),
                                       int(p["hidden_units"]), float(p["dropout"]))
-        with torch.random.fork_rng(devices=[]):  # the caller's global RNG is left untouched
-            g = seed_everything(self.seed)
-            weights, net, hist = train_functional(
-                spec, data, self._loss_fn(data.y_train.numpy()), p, g, progress,
-                f"train {self.name}")
+        self.weights_, self.net_, self.history_ = train_functional(
+            spec, data, self._loss_fn(data.y_train.numpy()), p, self.seed, progress,
+            f"train {self.name}")
         self.spec_ = spec
-        self.weights_ = {k: v.detach().clone() for k, v in weights.items()}
-        self.net_ = net.eval()
-        self.history_ = hist
         return self
 
     # -- prediction ---------------------------------------------------------------------
@@ -224,11 +240,7 @@ class DeterministicModel(BehaviourModel):
 
     def _logits(self, X: np.ndarray) -> dict[str, Tensor]:
         spec, weights, net = self._fitted()
-        Xt = torch.from_numpy(check_features(X, spec.n_inputs))
-        with torch.no_grad():
-            parts = [net(weights, Xt[i:i + PREDICT_CHUNK], train=False)
-                     for i in range(0, max(len(Xt), 1), PREDICT_CHUNK)]
-        return {h: torch.cat([p[h] for p in parts]) for h in parts[0]}
+        return forward_chunks(net, weights, torch.from_numpy(check_features(X, spec.n_inputs)))
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(n, C) path probabilities (float64, rows sum to 1)."""

@@ -18,9 +18,9 @@ from torch import Tensor
 
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.models.deterministic import (
-    PREDICT_CHUNK,
     check_features,
     check_labels,
+    forward_chunks,
     net_tensors,
     restore_net,
     train_functional,
@@ -28,7 +28,7 @@ from hibridge.models.deterministic import (
 from hibridge.models.nets import GATE_HEAD, FunctionalNet, NetSpec
 from hibridge.models.params import resolve_params
 from hibridge.models.persistence import load_model_dir, save_model_dir
-from hibridge.models.training import TrainingHistory, prepare_data, seed_everything
+from hibridge.models.training import TrainingHistory, prepare_data
 from hibridge.progress import ProgressCallback
 
 KIND = "gate"
@@ -77,14 +77,9 @@ class SpeakGate:
         def loss(logits: dict[str, Tensor], y: Tensor) -> Tensor:
             return F.binary_cross_entropy_with_logits(logits[GATE_HEAD][..., 0], y.float())
 
-        with torch.random.fork_rng(devices=[]):  # the caller's global RNG is left untouched
-            g = seed_everything(self.seed)
-            weights, net, hist = train_functional(spec, data, loss, p, g, progress,
-                                                  "train gate")
+        self.weights_, self.net_, self.history_ = train_functional(
+            spec, data, loss, p, self.seed, progress, "train gate")
         self.spec_ = spec
-        self.weights_ = {k: v.detach().clone() for k, v in weights.items()}
-        self.net_ = net.eval()
-        self.history_ = hist
         return self
 
     def _fitted(self) -> tuple[NetSpec, dict[str, Tensor], FunctionalNet]:
@@ -95,11 +90,8 @@ class SpeakGate:
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(n,) float64 probability that the robot speaks next."""
         spec, weights, net = self._fitted()
-        Xt = torch.from_numpy(check_features(X, spec.n_inputs))
-        with torch.no_grad():
-            out = [net(weights, Xt[i:i + PREDICT_CHUNK])[GATE_HEAD][:, 0]
-                   for i in range(0, max(len(Xt), 1), PREDICT_CHUNK)]
-        return torch.sigmoid(torch.cat(out).double()).numpy()
+        logits = forward_chunks(net, weights, torch.from_numpy(check_features(X, spec.n_inputs)))
+        return torch.sigmoid(logits[GATE_HEAD][:, 0].double()).numpy()
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """(n,) 0/1 decisions at ``threshold``."""
