@@ -278,7 +278,6 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
     report("protocol", done_count, total)
 
     use_pool = settings.workers > 1 and len(pending) > 1
-    llm_dataset = dataset if "llm" in models else None
     if use_pool:
         ctx = get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=settings.workers, mp_context=ctx)
@@ -296,10 +295,11 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
                             store.save(fut.result())
                             done_count += 1
                             report("protocol", done_count, total)
-                    running.add(pool.submit(_run_task, task, llm_dataset))
+                    running.add(pool.submit(_run_task, task,
+                                            dataset if task.model == "llm" else None))
                 else:
                     report(f"fold {fold + 1}/{len(folds)} {task.model}", 0, 1)
-                    store.save(_run_task(task, llm_dataset))
+                    store.save(_run_task(task, dataset if task.model == "llm" else None))
                     report(f"fold {fold + 1}/{len(folds)} {task.model}", 1, 1)
                     done_count += 1
                     report("protocol", done_count, total)
