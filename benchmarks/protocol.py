@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 
 from hibridge.data.importers.spring import import_spring
-from hibridge.evaluation.protocol import OFFLINE_BASELINES, ProtocolSettings, run_protocol
+from hibridge.evaluation.names import OFFLINE_BASELINES
+from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 SPRING = ROOT.parent / "shared" / "datasets" / "spring-hospital"

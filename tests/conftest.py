@@ -15,3 +15,12 @@ def datasets_dir() -> Path:
     if not DATASETS.is_dir():
         pytest.skip(f"real datasets not found at {DATASETS}")
     return DATASETS
+
+
+@pytest.fixture(scope="session")
+def spring_dataset(datasets_dir: Path):
+    """The 25 SPRING dialogues as a Dataset (imported once per test session)."""
+    from hibridge.data.importers.spring import import_spring
+
+    root = datasets_dir / "spring-hospital"
+    return import_spring(root / "dialogues", root / "dialogue_acts.csv")

@@ -29,10 +29,11 @@ def trained(tmp_path_factory):
 
 def test_bundle_contents(trained):
     ds, b, d = trained
-    assert sorted(p.name for p in d.iterdir()) == ["bundle.json", "gate", "model",
-                                                   "standardizer.json"]
+    assert sorted(p.name for p in d.iterdir()) == ["bundle.json", "gate", "model"]
+    assert sorted(p.name for p in (d / "model").iterdir()) == ["engine", "estimator.json"]
     cfg = json.loads((d / "bundle.json").read_text())
-    assert cfg["format"] == "hibridge-bundle/1"
+    assert cfg["format"] == "hibridge-bundle/2"
+    assert cfg["preset"] == "ours"
     assert cfg["structure"] == "dialogue-act-first" and cfg["inference"] == "deterministic"
     assert cfg["feature_names"] == list(FEATURE_NAMES) and cfg["classes"] == list(JOINT_CLASSES)
     dp = decision_points(ds)
@@ -43,6 +44,10 @@ def test_bundle_contents(trained):
     assert cfg["params"]["behaviour"]["max_epochs"] == 3
     assert cfg["params"]["behaviour"]["hidden_units"] == 50  # paper default kept
     assert cfg["validation"]["model"]["history"]["epochs_run"] == 3
+    # the early-stopping split is grouped by conversation (no conversation on both sides)
+    assert cfg["validation"]["model"]["unit"] == "conversation"
+    assert cfg["validation"]["model"]["rows"] + cfg["validation"]["model"]["train_rows"] \
+        == td["behaviour_points"]
 
 
 def test_reloaded_bundle_predicts_identically(trained):
@@ -54,9 +59,7 @@ def test_reloaded_bundle_predicts_identically(trained):
     np.testing.assert_array_equal(before.p_speak, after.p_speak)
     np.testing.assert_array_equal(before.behaviour.proba, after.behaviour.proba)
     np.testing.assert_array_equal(before.behaviour.entropy, after.behaviour.entropy)
-    dec = back.decide(X[5])
-    assert len(dec.top) == 3 and dec.top[0][1] >= dec.top[1][1] >= dec.top[2][1]
-    assert dec.p_speak == pytest.approx(float(after.p_speak[5]))
+    assert back.gate.threshold == b.gate.threshold
     assert back.hierarchy.name == "dialogue-act-first" and back.directory == d
 
 
@@ -76,9 +79,9 @@ def test_surrogates_folder_does_not_break_loading(trained, tmp_path):
 
 @pytest.mark.parametrize("damage, message", [
     ("edit_bundle", "was modified: checksum mismatch for bundle.json"),
-    ("edit_model_json", "checksum mismatch for model/model.json"),
-    ("truncate_weights", "modified or truncated: checksum mismatch for weights.safetensors"),
-    ("missing_standardizer", "standardizer.json is missing"),
+    ("edit_model_json", "checksum mismatch for model/estimator.json"),
+    ("truncate_weights", "modified or truncated: checksum mismatch for engine/weights.safetensors"),
+    ("missing_estimator", "estimator.json is missing"),
     ("newer_format", "written by a newer format"),
     ("not_json", "bundle.json is damaged"),
 ])
@@ -90,16 +93,16 @@ def test_damaged_bundles_rejected(trained, tmp_path, damage, message):
         doc["structure"] = "flat"
         (c / "bundle.json").write_text(json.dumps(doc))
     elif damage == "edit_model_json":
-        m = json.loads((c / "model" / "model.json").read_text())
+        m = json.loads((c / "model" / "estimator.json").read_text())
         m["config"]["params"]["dropout"] = 0.1
-        (c / "model" / "model.json").write_text(json.dumps(m))
+        (c / "model" / "estimator.json").write_text(json.dumps(m))
     elif damage == "truncate_weights":
-        w = c / "gate" / "weights.safetensors"
+        w = c / "gate" / "engine" / "weights.safetensors"
         w.write_bytes(w.read_bytes()[:100])
-    elif damage == "missing_standardizer":
-        (c / "standardizer.json").unlink()
+    elif damage == "missing_estimator":
+        (c / "gate" / "estimator.json").unlink()
     elif damage == "newer_format":
-        doc["format"] = "hibridge-bundle/2"
+        doc["format"] = "hibridge-bundle/3"
         (c / "bundle.json").write_text(json.dumps(doc))
     elif damage == "not_json":
         (c / "bundle.json").write_text(json.dumps(doc)[:50])
@@ -125,7 +128,7 @@ def test_train_bundle_errors():
     ds, _ = simulate("mall", 12, seed=4)
     with pytest.raises(ConfigError, match="unknown structure 'tree'"):
         train_bundle(ds, "tree")
-    with pytest.raises(ConfigError, match="unknown hyperparameter 'hidden'"):
+    with pytest.raises(ConfigError, match="unknown hyperparameter .hidden."):
         train_bundle(ds, "flat", params={"hidden": 3})
     from hibridge.taxonomy import participant_hierarchy
     with pytest.raises(ConfigError, match="must have the 10 joint classes"):

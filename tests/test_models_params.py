@@ -109,18 +109,17 @@ def test_parse_set():
 def test_baseline_sections_pass_through_to_the_baseline(tmp_path):
     """A `gillet:` section (as `hibridge tune --model gillet` writes) is accepted by
     load_params and reaches the baseline, which checks its own keys."""
-    from hibridge.baselines import make_baseline
     from hibridge.errors import ConfigError
-    from hibridge.evaluation.protocol import model_params
+    from hibridge.estimators import hyperparameters_for, make_estimator
     from hibridge.models.params import load_params
 
     p = tmp_path / "best.yaml"
     p.write_text("gillet:\n  max_epochs: 7\nflat-bayesian:\n  max_epochs: 5\n")
     sections = load_params(p)
     assert sections["gillet"] == {"max_epochs": 7}
-    assert model_params(sections, "gillet") == {"max_epochs": 7}
-    assert "gillet" not in model_params(sections, "flat-bayesian")
-    assert make_baseline("gillet", params=model_params(sections, "gillet")).params[
-        "max_epochs"] == 7
+    assert hyperparameters_for("gillet", sections) == {"max_epochs": 7}
+    assert hyperparameters_for("flat-bayesian", sections) == {"max_epochs": 5}
+    assert make_estimator("gillet", **hyperparameters_for("gillet", sections)
+                          ).get_params()["max_epochs"] == 7
     with pytest.raises(ConfigError):
-        make_baseline("gillet", params={"no_such_key": 1})
+        make_estimator("gillet", no_such_key=1)

@@ -251,7 +251,7 @@ def test_cli_end_to_end_and_train_accepts_the_file(sim_file, tmp_path, capsys):
     assert rc == 0, capsys.readouterr().out
     from hibridge.models.bundle import load_bundle
 
-    saved = load_bundle(bundle).model.params
+    saved = load_bundle(bundle).model.params_
     for k, v in load_params(best)["flat-bayesian"].items():
         assert saved[k] == pytest.approx(v), k
 

@@ -449,6 +449,17 @@ class Standardizer:
     def fit_transform(self, X: np.ndarray) -> np.ndarray:
         return self.fit(X).transform(X)
 
+    def inverse_transform(self, Z: np.ndarray) -> np.ndarray:
+        """Raw float64 features back from standardised ones (missing positions stay 0)."""
+        mean, std = self._fitted()
+        Z = _check_matrix(Z)
+        out = Z.copy()
+        x = Z[:, NUMERIC_INDEX] * std + mean
+        win = _NUMERIC_PRESENT >= 0
+        x[:, win] = np.where(Z[:, _NUMERIC_PRESENT[win]] > 0.5, x[:, win], 0.0)
+        out[:, NUMERIC_INDEX] = x
+        return out
+
     def inverse_numeric(self, name: str, value: float) -> float:
         """A standardised value of numeric column ``name`` back in seconds (explanations)."""
         mean, std = self._fitted()

@@ -65,6 +65,11 @@ ADDRESSEE_CLASSES: tuple[str, ...] = (ALL, INDIVIDUAL)
 #: Root of every behaviour hierarchy (the robot has decided to speak).
 SPEAK = "SPEAK"
 
+#: The speak gate's one name (model name, results key, surrogate tree).
+GATE = "gate"
+#: The speak gate's two classes, in ``predict_proba`` column order.
+GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
+
 
 def joint_class(leaf: str, addressee_class: str) -> str:
     """Name of a joint class, e.g. ``"Answer|INDIVIDUAL"``."""

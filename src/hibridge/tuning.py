@@ -89,9 +89,10 @@ from hibridge.evaluation.names import GATE
 from hibridge.evaluation.splits import SPLIT_UNITS, stratified_folds
 from hibridge.features import DecisionPoints, decision_points
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import INFERENCES, STRUCTURES, model_name, split_model_name
+from hibridge.taxonomy import INFERENCES, STRUCTURES, model_name
 
-#: Every model ``tune`` accepts: the gate, the six proposed models and Gillet et al.'s baseline.
+#: Every model ``tune`` accepts: the gate, the six proposed models and Gillet et al.'s baseline
+#: (the keys of ``SEARCH_SPACES``, in this order).
 TUNABLE_MODELS: tuple[str, ...] = (
     (GATE,) + tuple(model_name(s, i) for i in INFERENCES for s in STRUCTURES) + ("gillet",))
 
@@ -134,45 +135,64 @@ def _augmentation(trial: optuna.Trial) -> dict[str, Any]:
             "aug_noise": trial.suggest_float("aug_noise", 0.0, 0.1, step=0.01)}
 
 
+def _space_gate(trial: optuna.Trial) -> dict[str, Any]:
+    return {**_common(trial), "weight_decay": trial.suggest_categorical("weight_decay", _L2),
+            **_augmentation(trial)}
+
+
+def _space_gillet(trial: optuna.Trial) -> dict[str, Any]:
+    p = {"batch_size": trial.suggest_categorical("batch_size", (32, 64, 128)),
+         "replications": trial.suggest_int("replications", 0, 4),
+         "noise": trial.suggest_float("noise", 0.0, 0.6, step=0.1)}
+    for net in ("addressee", "act"):
+        p[f"{net}_message"] = trial.suggest_categorical(f"{net}_message", _MESSAGES)
+        p[f"{net}_node"] = trial.suggest_categorical(f"{net}_node", _NODES)
+        second = trial.suggest_categorical(f"{net}_second_layer", (False, True))
+        p[f"{net}_second_layer"] = second
+        if second:
+            p[f"{net}_message2"] = trial.suggest_categorical(f"{net}_message2", _MESSAGES2)
+            p[f"{net}_node2"] = trial.suggest_categorical(f"{net}_node2", _NODES2)
+        p[f"{net}_dropout"] = trial.suggest_float(f"{net}_dropout", 0.0, 0.6, step=0.1)
+        p[f"{net}_lr"] = trial.suggest_float(f"{net}_lr", 1e-4, 1e-2, log=True)
+    return p
+
+
+def _space_deterministic(trial: optuna.Trial) -> dict[str, Any]:
+    p = _common(trial)
+    p["weight_decay"] = trial.suggest_categorical("weight_decay", _L2)
+    p["class_weighted"] = trial.suggest_categorical("class_weighted", (False, True))
+    p["ce_weight"] = trial.suggest_categorical("ce_weight", _CE_WEIGHTS)
+    if p["class_weighted"]:
+        p["max_class_weight"] = trial.suggest_float("max_class_weight", 1.0, 5.0, step=0.5)
+    p.update(_augmentation(trial))
+    p["lambda_h"] = trial.suggest_float("lambda_h", 0.0, 10.0, step=0.5)
+    return p
+
+
+def _space_bayesian(trial: optuna.Trial) -> dict[str, Any]:
+    p = _common(trial)
+    p["lr"] = trial.suggest_float("lr", 5e-5, 1e-2, log=True)
+    p["prior_std_weight"] = trial.suggest_float("prior_std_weight", 0.5, 6.0, step=0.5)
+    p["prior_std_bias"] = trial.suggest_float("prior_std_bias", 0.5, 6.0, step=0.5)
+    p["ce_weight"] = trial.suggest_categorical("ce_weight", _CE_WEIGHTS)
+    p.update(_augmentation(trial))
+    p["lambda_h"] = trial.suggest_float("lambda_h", 0.0, 10.0, step=0.5)
+    return p
+
+
+#: model name -> its search space (module docstring): the one table the tuner reads.
+SEARCH_SPACES: dict[str, Callable[[optuna.Trial], dict[str, Any]]] = {
+    GATE: _space_gate,
+    **{model_name(s, i): (_space_bayesian if i == "bayesian" else _space_deterministic)
+       for i in INFERENCES for s in STRUCTURES},
+    "gillet": _space_gillet,
+}
+
+
 def suggest_params(trial: optuna.Trial, model: str) -> dict[str, Any]:
     """Sample one configuration of ``model``'s search space (module docstring) and return it
-    as the model's own params (the keys ``resolve_params`` or the Gillet baseline accept)."""
-    check_model(model)
-    if model == GATE:
-        p = {**_common(trial), "weight_decay": trial.suggest_categorical("weight_decay", _L2),
-             **_augmentation(trial)}
-    elif model == "gillet":
-        p = {"batch_size": trial.suggest_categorical("batch_size", (32, 64, 128)),
-             "replications": trial.suggest_int("replications", 0, 4),
-             "noise": trial.suggest_float("noise", 0.0, 0.6, step=0.1)}
-        for net in ("addressee", "act"):
-            p[f"{net}_message"] = trial.suggest_categorical(f"{net}_message", _MESSAGES)
-            p[f"{net}_node"] = trial.suggest_categorical(f"{net}_node", _NODES)
-            second = trial.suggest_categorical(f"{net}_second_layer", (False, True))
-            p[f"{net}_second_layer"] = second
-            if second:
-                p[f"{net}_message2"] = trial.suggest_categorical(f"{net}_message2", _MESSAGES2)
-                p[f"{net}_node2"] = trial.suggest_categorical(f"{net}_node2", _NODES2)
-            p[f"{net}_dropout"] = trial.suggest_float(f"{net}_dropout", 0.0, 0.6, step=0.1)
-            p[f"{net}_lr"] = trial.suggest_float(f"{net}_lr", 1e-4, 1e-2, log=True)
-    else:
-        _, inference = split_model_name(model)  # type: ignore[misc]
-        p = _common(trial)
-        if inference == "deterministic":
-            p["weight_decay"] = trial.suggest_categorical("weight_decay", _L2)
-            p["class_weighted"] = trial.suggest_categorical("class_weighted", (False, True))
-            p["ce_weight"] = trial.suggest_categorical("ce_weight", _CE_WEIGHTS)
-            if p["class_weighted"]:
-                p["max_class_weight"] = trial.suggest_float("max_class_weight", 1.0, 5.0,
-                                                            step=0.5)
-        else:
-            p["lr"] = trial.suggest_float("lr", 5e-5, 1e-2, log=True)
-            p["prior_std_weight"] = trial.suggest_float("prior_std_weight", 0.5, 6.0, step=0.5)
-            p["prior_std_bias"] = trial.suggest_float("prior_std_bias", 0.5, 6.0, step=0.5)
-            p["ce_weight"] = trial.suggest_categorical("ce_weight", _CE_WEIGHTS)
-        p.update(_augmentation(trial))
-        p["lambda_h"] = trial.suggest_float("lambda_h", 0.0, 10.0, step=0.5)
-    return to_model_params(model, p)
+    as the model's own hyperparameters."""
+    return to_model_params(model, SEARCH_SPACES[check_model(model)](trial))
 
 
 def to_model_params(model: str, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -180,7 +200,7 @@ def to_model_params(model: str, values: Mapping[str, Any]) -> dict[str, Any]:
     lists, floats on a grid are rounded (0.30000000000000004 -> 0.3)."""
     out: dict[str, Any] = {}
     for k, v in values.items():
-        if model == "gillet" and k in _GILLET_WIDTHS:
+        if k in _GILLET_WIDTHS:
             out[k] = [int(w) for w in str(v).split("-")]
         elif isinstance(v, float):
             out[k] = float(f"{v:.12g}")
@@ -346,17 +366,23 @@ def fold_score(data: TuningData, settings: TuneSettings, fold: int, params: Mapp
         params["max_epochs"] = settings.max_epochs
     model = settings.model
     proto = ProtocolSettings(baselines=(), n_folds=settings.n_folds, unit=settings.unit,
-                             seed=settings.seed, params={section_of(model): params},
-                             val_fraction=settings.val_fraction)
+                             seed=settings.seed, val_fraction=settings.val_fraction)
     train, test = data.folds[fold]
-    (task,) = _tasks_for_fold(data.dp, fold, train, test, proto, [model])
+    (task,) = _tasks_for_fold(data.dp, fold, train, test, proto, [model], params=params)
     entry = _run_task(task)
-    value = entry.metrics["balanced_accuracy" if model == GATE else "hit@1"]
-    return float(value)
+    return float(entry.metrics[metric_key(task.estimator)])
+
+
+def metric_key(estimator: Any) -> str:
+    """The metric a tuning trial maximises: balanced accuracy for a gate, else Hit@1."""
+    return "balanced_accuracy" if estimator.hibridge_tags().task == "gate" else "hit@1"
 
 
 def metric_name(model: str) -> str:
-    return "balanced accuracy" if model == GATE else "Hit@1"
+    from hibridge.estimators import make_estimator
+
+    return "balanced accuracy" if metric_key(make_estimator(model)) == "balanced_accuracy" \
+        else "Hit@1"
 
 
 def make_objective(data: TuningData, settings: TuneSettings) -> Callable[[optuna.Trial], float]:

@@ -21,6 +21,11 @@ def progress_bars(enabled: bool = True) -> Iterator[ProgressCallback]:
     if not enabled:
         yield lambda task, done, total: None
         return
+    if not err_console.is_terminal:  # a log file: plain lines, at most every few seconds
+        from hibridge.commands._progress import ProgressLines
+
+        yield ProgressLines(err_console.file)
+        return
     bars = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), console=err_console, transient=False)
     ids: dict[str, int] = {}

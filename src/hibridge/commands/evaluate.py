@@ -114,8 +114,8 @@ def evaluate(
     same command again to resume an interrupted run.
     """
     from hibridge.data.io import read_dataset
-    from hibridge.evaluation.names import BASELINES, INFERENCES
-    from hibridge.evaluation.protocol import OFFLINE_BASELINES, ProtocolSettings, run_protocol
+    from hibridge.evaluation.names import BASELINES, INFERENCES, OFFLINE_BASELINES
+    from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
     from hibridge.models.params import load_params
     from hibridge.taxonomy import STRUCTURES

@@ -142,7 +142,7 @@ def explain_cmd(
     else:
         narr = TemplateNarrator()
     n = narr.narrate(e)
-    c = contrast(e, ss, raw=b.standardizer.inverse_numeric) if contrastive else None
+    c = contrast(e, ss, raw=b.model.standardizer_.inverse_numeric) if contrastive else None
     if as_json:
         doc = e.to_dict()
         doc["extras"].pop("x", None)

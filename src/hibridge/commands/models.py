@@ -37,7 +37,7 @@ def train_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="Output bundle directory."),
 ) -> None:
     """Train the speak gate and one behaviour model on ALL of DATA and save one bundle
-    directory (bundle.json, standardizer.json, gate/, model/).
+    directory (bundle.json, gate/, model/).
 
     Defaults are the paper's best hyperparameters; early stopping uses a class-stratified 80/20
     validation split of DATA. The numeric features are standardised with statistics of DATA.
@@ -73,13 +73,14 @@ def train_cmd(
                   f"points, {td['speak_points']} robot turns, {td['behaviour_points']} with a "
                   "behaviour label", highlight=False, soft_wrap=True)
     console.print(f"  gate:  {gh.get('epochs_run', '?')} epochs (best {gh.get('best_epoch', '?')})"
-                  f", validation loss {gh.get('best_val_loss', float('nan')):.4f}, balanced "
-                  f"accuracy {val['gate']['balanced_accuracy']:.3f} at threshold "
-                  f"{val['gate']['threshold']:.2f}", highlight=False, soft_wrap=True)
+                  f", balanced accuracy {val['gate'].get('balanced_accuracy', float('nan')):.3f}"
+                  f" at threshold {val['gate']['threshold']:.2f} on {val['gate']['rows']} "
+                  f"validation points ({val['gate']['unit']}-grouped split)",
+                  highlight=False, soft_wrap=True)
     console.print(f"  model: {mh.get('epochs_run', '?')} epochs (best "
-                  f"{mh.get('best_epoch', '?')}), validation loss "
-                  f"{mh.get('best_val_loss', float('nan')):.4f}, Hit@1 "
-                  f"{val['model']['hit@1']:.3f} on {val['model']['rows']} rows",
+                  f"{mh.get('best_epoch', '?')}), Hit@1 "
+                  f"{val['model'].get('hit@1', float('nan')):.3f} on {val['model']['rows']} "
+                  f"validation points ({val['model']['unit']}-grouped split)",
                   highlight=False, soft_wrap=True)
     console.print(f"saved bundle to {out}", highlight=False, soft_wrap=True)
 

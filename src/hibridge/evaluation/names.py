@@ -6,14 +6,14 @@ A proposed model is named ``<structure>-<inference>`` (``flat-bayesian``,
 
 from __future__ import annotations
 
-from hibridge.taxonomy import INFERENCES, model_name, split_model_name
+from hibridge.taxonomy import GATE, INFERENCES, model_name, split_model_name
 
-__all__ = ["INFERENCES"]
+__all__ = ["GATE", "INFERENCES"]
 
-#: The speak gate's model name.
-GATE = "gate"
+#: Baselines that need no external service (the default set), in report order.
+OFFLINE_BASELINES: tuple[str, ...] = ("majority", "prior", "logreg", "boosting", "gillet")
 #: Baselines in report order (offline ones first); any other non-proposed name is a baseline too.
-BASELINES: tuple[str, ...] = ("majority", "prior", "logreg", "boosting", "gillet", "llm")
+BASELINES: tuple[str, ...] = (*OFFLINE_BASELINES, "llm")
 #: The paper's Table 1 order of structures (flat, dialogue-act-first, addressee-first).
 TABLE_STRUCTURES: tuple[str, ...] = ("flat", "dialogue-act-first", "addressee-first")
 

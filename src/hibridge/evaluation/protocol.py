@@ -30,8 +30,9 @@ import numpy as np
 
 from hibridge.data.schema import Dataset
 from hibridge.errors import ConfigError
+from hibridge.estimators.frames import DecisionBatch
 from hibridge.evaluation import metrics as M
-from hibridge.evaluation.names import GATE, INFERENCES, parse_proposed, proposed_name
+from hibridge.evaluation.names import GATE, INFERENCES, OFFLINE_BASELINES, proposed_name
 from hibridge.evaluation.results import (
     CheckpointEntry,
     Checkpoints,
@@ -39,13 +40,11 @@ from hibridge.evaluation.results import (
     Results,
     save_results,
 )
-from hibridge.evaluation.splits import fold_summary, stratified_folds, train_validation_split
-from hibridge.features import DecisionPoints, Standardizer, decision_points
+from hibridge.evaluation.splits import fold_summary, stratified_folds
+from hibridge.features import DecisionPoints, decision_points
+from hibridge.models.params import DEFAULT_PRESET, PRESETS
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import JOINT_CLASSES, STRUCTURES
-
-#: Baselines that need no external service (the default set).
-OFFLINE_BASELINES: tuple[str, ...] = ("majority", "prior", "logreg", "boosting", "gillet")
+from hibridge.taxonomy import GATE_CLASSES, JOINT_CLASSES, STRUCTURES
 
 
 @dataclass
@@ -64,6 +63,8 @@ class ProtocolSettings:
     params: dict[str, Any] = field(default_factory=dict)
     val_fraction: float = 0.2
     workers: int = 1
+    #: hyperparameter defaults: ``ours`` (selected across datasets) or ``paper``
+    preset: str = DEFAULT_PRESET
 
     def __post_init__(self) -> None:
         self.structures = tuple(self.structures)
@@ -75,14 +76,17 @@ class ProtocolSettings:
         for s in self.structures:
             if s not in STRUCTURES:
                 raise ConfigError(f"unknown structure {s!r}; choose from {', '.join(STRUCTURES)}")
-        from hibridge.baselines import available_baselines
+        from hibridge.estimators import baseline_names
 
-        known = available_baselines()
+        known = baseline_names()
         for b in self.baselines:
             if b not in known:
                 raise ConfigError(f"unknown baseline {b!r}; choose from {', '.join(known)}")
         if self.workers < 1:
             raise ConfigError("workers must be >= 1")
+        if self.preset not in PRESETS:
+            raise ConfigError(f"unknown preset {self.preset!r}; choose one of "
+                              f"{', '.join(PRESETS)}")
 
     @property
     def proposed(self) -> tuple[str, ...]:
@@ -106,6 +110,10 @@ class ProtocolSettings:
                        "paper split by turn (use --split turn to reproduce it)")
         if self.n_folds != 10:
             out.append(f"{self.n_folds} folds instead of the paper's 10")
+        if self.preset != "paper":
+            out.append(f"default hyperparameters: preset {self.preset!r} (selected across "
+                       "several datasets, see the README); --preset paper uses the paper's "
+                       "Appendix tables")
         out.append("numeric features are standardised with statistics of each fold's training "
                    "rows; the paper used whole-dataset statistics")
         for key, over in sorted(self.params.items()):
@@ -123,17 +131,6 @@ class ProtocolSettings:
         return out
 
 
-def model_params(settings_params: Mapping[str, Any], model: str) -> dict[str, Any]:
-    """Overrides for one model. The gate and the proposed models get the sections of
-    ``hibridge.models.params`` (``gate``, ``behaviour``, ``<model name>``; the model resolves
-    which apply); a baseline gets its own section."""
-    if model == GATE or parse_proposed(model) is not None:
-        from hibridge.models.params import SECTIONS
-
-        return {k: dict(v) for k, v in settings_params.items() if k in SECTIONS}
-    return dict(settings_params.get(model, {}))
-
-
 def dataset_fingerprint(dp: DecisionPoints) -> str:
     """Hash of the decision points, so a resume on different data is refused."""
     h = hashlib.sha256()
@@ -149,112 +146,74 @@ def dataset_fingerprint(dp: DecisionPoints) -> str:
 
 @dataclass
 class _Task:
+    """One (fold, model): an unfitted estimator and its raw training and test rows."""
+
     fold: int
     model: str
-    X_train: np.ndarray
-    X_val: np.ndarray
-    X_test: np.ndarray
-    s_train: np.ndarray
-    s_val: np.ndarray
+    estimator: Any
+    X_train: DecisionBatch
     y_train: np.ndarray
-    y_val: np.ndarray
-    test_rows: np.ndarray       # indices into the whole dataset
-    s_test: np.ndarray
+    X_test: DecisionBatch
     y_test: np.ndarray
-    params: dict[str, Any]
-    seed: int
-    standardizer: dict[str, Any]
-    keys_train: tuple[np.ndarray, np.ndarray] | None = None
-    keys_test: tuple[np.ndarray, np.ndarray] | None = None
+    test_rows: np.ndarray       # indices into the whole dataset
 
 
-def _run_task(task: _Task, dataset: Dataset | None = None) -> CheckpointEntry:
+def _run_task(task: _Task) -> CheckpointEntry:
     """Train and score one model on one fold (runs in a worker process)."""
-    import torch
+    from hibridge.estimators import fit_and_score
 
-    torch.set_num_threads(1)
-    t0 = time.perf_counter()
-    if task.model == GATE:
-        from hibridge.models import SpeakGate
-
-        gate = SpeakGate(params=task.params or None, seed=task.seed)
-        gate.fit(task.X_train, task.s_train, X_val=task.X_val, s_val=task.s_val)
-        p = gate.predict_proba(task.X_test)
-        metrics = M.gate_metrics(p, task.s_test, gate.threshold)
-        return CheckpointEntry(GATE, task.fold, metrics, time.perf_counter() - t0,
-                               rows=task.test_rows, arrays={"p_speak": p},
-                               threshold=float(gate.threshold))
-
-    lab_tr, lab_va, lab_te = task.y_train >= 0, task.y_val >= 0, task.y_test >= 0
-    Xtr, ytr = task.X_train[lab_tr], task.y_train[lab_tr]
-    Xva, yva = task.X_val[lab_va], task.y_val[lab_va]
-    Xte, yte = task.X_test[lab_te], task.y_test[lab_te]
-    rows = task.test_rows[lab_te]
-    parsed = parse_proposed(task.model)
-    arrays: dict[str, np.ndarray] = {}
-    if parsed is not None:
-        from hibridge.models import make_model
-
-        model = make_model(parsed[0], parsed[1], params=task.params or None, seed=task.seed)
-        model.fit(Xtr, ytr, X_val=Xva if len(yva) else None, y_val=yva if len(yva) else None)
-        pred = model.predict(Xte)
-        proba = pred.proba
-        arrays["entropy"] = pred.entropy
-        if parsed[1] == "bayesian":
-            arrays["mutual_information"] = pred.mutual_information
-        heads = pred.head_proba
-    else:
-        from hibridge.baselines import make_baseline
-
-        std = Standardizer.from_dict(task.standardizer)
-        if task.model == "llm":
-            from hibridge.baselines import make_llm_baseline_for
-
-            model = make_llm_baseline_for(dataset, seed=task.seed, params=task.params or None)
-            ktr = tuple(k[lab_tr] for k in task.keys_train)  # type: ignore[union-attr]
-            kte = tuple(k[lab_te] for k in task.keys_test)  # type: ignore[union-attr]
-            model.fit(Xtr, ytr, keys=ktr)
-            proba = model.predict_proba(Xte, keys=kte)
-            heads = {model.hierarchy.root: proba}
-        else:
-            model = make_baseline(task.model, seed=task.seed, standardizer=std,
-                                  params=task.params or None)
-            model.fit(Xtr, ytr, X_val=Xva if len(yva) else None, y_val=yva if len(yva) else None)
-            proba = model.predict_proba(Xte)
-            heads = model.head_proba(Xte)
-    arrays["proba"] = proba
-    metrics = M.behaviour_metrics(proba, yte)
-    if parsed is not None and len(model.hierarchy.internal_nodes) > 1:
-        for head, acc in M.head_accuracy(heads, yte, model.hierarchy).items():
-            metrics[f"head_acc:{head}"] = acc
-    return CheckpointEntry(task.model, task.fold, metrics, time.perf_counter() - t0,
-                           rows=rows, arrays=arrays)
+    result = fit_and_score(task.estimator, task.X_train, task.y_train, task.X_test,
+                           task.y_test)
+    return CheckpointEntry(task.model, task.fold, result.metrics, result.seconds,
+                           rows=task.test_rows, arrays=result.arrays,
+                           threshold=result.threshold)
 
 
 # -- the protocol ------------------------------------------------------------------------------
 
 
+def build_estimator(settings: ProtocolSettings, model: str, fold: int,
+                    params: Mapping[str, Any] | None = None) -> Any:
+    """The unfitted estimator of ``model`` for ``fold``: the run's preset, seed, split unit,
+    validation fraction and the params-file sections that apply to it (or ``params``)."""
+    from hibridge.estimators import hyperparameters_for, make_estimator
+
+    hyper = dict(hyperparameters_for(model, settings.params) if params is None else params)
+    est = make_estimator(model, **hyper)
+    given = est.get_params(deep=False)
+    common = {"seed": settings.seed * 1000 + fold, "val_unit": settings.unit,
+              "preset": settings.preset, "n_threads": 1}
+    if settings.val_fraction != 0.2:
+        common["val_fraction"] = settings.val_fraction
+    est.set_params(**{k: v for k, v in common.items() if k in given and k not in hyper})
+    return est
+
+
 def _tasks_for_fold(dp: DecisionPoints, fold: int, train: np.ndarray, test: np.ndarray,
-                    settings: ProtocolSettings, todo: Sequence[str]) -> list[_Task]:
-    groups = dp.conversation_id
-    tr_pos, va_pos = train_validation_split(dp.behaviour[train], groups[train],
-                                            fraction=settings.val_fraction,
-                                            seed=settings.seed + fold, unit=settings.unit)
-    tr, va = train[tr_pos], train[va_pos]
-    std = Standardizer().fit(dp.X[train])
-    Xtr, Xva, Xte = std.transform(dp.X[tr]), std.transform(dp.X[va]), std.transform(dp.X[test])
-    std_d = std.to_dict()
+                    settings: ProtocolSettings, todo: Sequence[str],
+                    dataset: Dataset | None = None,
+                    params: Mapping[str, Any] | None = None) -> list[_Task]:
+    """Tasks of one fold. The gate trains on every training point; behaviour models on the
+    ones with a behaviour label; a model that reads the text gets the dataset."""
     out = []
     for model in todo:
-        out.append(_Task(
-            fold=fold, model=model, X_train=Xtr, X_val=Xva, X_test=Xte,
-            s_train=dp.speak[tr], s_val=dp.speak[va], y_train=dp.behaviour[tr],
-            y_val=dp.behaviour[va], test_rows=test, s_test=dp.speak[test],
-            y_test=dp.behaviour[test], params=model_params(settings.params, model),
-            seed=settings.seed * 1000 + fold, standardizer=std_d,
-            keys_train=(dp.conversation_id[tr], dp.after_turn[tr]) if model == "llm" else None,
-            keys_test=(dp.conversation_id[test], dp.after_turn[test]) if model == "llm" else None,
-        ))
+        est = build_estimator(settings, model, fold, params)
+        tags = est.hibridge_tags()
+        ds = dataset if tags.needs_text else None
+        if tags.task == "gate":
+            tr, te = train, test
+            labels = np.asarray([GATE_CLASSES[int(v)] for v in dp.speak], dtype=object)
+        else:
+            tr, te = train[dp.behaviour[train] >= 0], test[dp.behaviour[test] >= 0]
+            labels = np.asarray([JOINT_CLASSES[b] if b >= 0 else "" for b in dp.behaviour],
+                                dtype=object)
+        out.append(_Task(fold=fold, model=model, estimator=est,
+                         X_train=DecisionBatch(dp.X[tr], dp.conversation_id[tr],
+                                               dp.after_turn[tr], ds),
+                         y_train=labels[tr],
+                         X_test=DecisionBatch(dp.X[te], dp.conversation_id[te],
+                                              dp.after_turn[te], ds),
+                         y_test=labels[te], test_rows=te))
     return out
 
 
@@ -287,7 +246,7 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
             todo = [m for m in models if (fold, m) in pending]
             if not todo:
                 continue
-            for task in _tasks_for_fold(dp, fold, train, test, settings, todo):
+            for task in _tasks_for_fold(dp, fold, train, test, settings, todo, dataset):
                 if use_pool:
                     while len(running) >= 2 * settings.workers:
                         finished, running = wait(running, return_when=FIRST_COMPLETED)
@@ -295,11 +254,10 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
                             store.save(fut.result())
                             done_count += 1
                             report("protocol", done_count, total)
-                    running.add(pool.submit(_run_task, task,
-                                            dataset if task.model == "llm" else None))
+                    running.add(pool.submit(_run_task, task))
                 else:
                     report(f"fold {fold + 1}/{len(folds)} {task.model}", 0, 1)
-                    store.save(_run_task(task, dataset if task.model == "llm" else None))
+                    store.save(_run_task(task))
                     report(f"fold {fold + 1}/{len(folds)} {task.model}", 1, 1)
                     done_count += 1
                     report("protocol", done_count, total)

@@ -55,6 +55,41 @@ def participant_names(conversation: Any, names: Sequence[str] | None = None) -> 
     return out
 
 
+class ScaledView:
+    """A fitted estimator seen on the scale of ``standardizer`` (the surrogate trees work on
+    the behaviour model's standardised features): ``predict``/``predict_proba``/``head_proba``
+    take standardised rows, map them back to raw and ask the estimator. A gate's
+    ``predict_proba`` is p(speak) and it has a ``threshold``."""
+
+    def __init__(self, estimator: Any, standardizer: Any):
+        self.estimator = estimator
+        self.standardizer = standardizer
+        self.is_gate = estimator.hibridge_tags().task == "gate"
+        self.name = getattr(estimator, "name", "model")
+        if self.is_gate:
+            self.threshold = float(estimator.threshold_)
+        else:
+            self.hierarchy = estimator.hierarchy
+
+    def predict(self, X: np.ndarray) -> Any:
+        raw = self.standardizer.inverse_transform(np.asarray(X, dtype=np.float64))
+        return self.estimator.predict_uncertainty(raw)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        p = self.predict(X).proba
+        return p[:, 1] if self.is_gate else p
+
+    def head_proba(self, X: np.ndarray) -> dict[str, np.ndarray]:
+        return self.predict(X).head_proba
+
+
+def scaled_views(bundle: Any) -> tuple[ScaledView, ScaledView | None]:
+    """(model, gate) of a bundle on the behaviour model's standardised scale."""
+    std = bundle.model.standardizer_
+    gate = getattr(bundle, "gate", None)
+    return ScaledView(bundle.model, std), (None if gate is None else ScaledView(gate, std))
+
+
 def explain_features(x: np.ndarray, model: Any, surrogates: SurrogateSet, *,
                      gate: Any | None = None, raw: RawConverter | None = None, k: int = 3,
                      speaker_list: Sequence[str] = (),
@@ -135,7 +170,7 @@ def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: i
         if directory is None:
             raise BundleError("the bundle has no directory to read surrogates from; run "
                               "hibridge surrogates first")
-        surrogates = load_surrogates(directory, bundle.model.hierarchy)
+        surrogates = load_surrogates(directory, bundle.hierarchy)
         if not check_fresh(surrogates, directory):
             raise BundleError(f"{directory}: the surrogate trees are older than the model "
                               f"(the bundle changed since); run `hibridge surrogates "
@@ -143,11 +178,12 @@ def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: i
     state = ConversationState(conv.robot, conv.humans)
     for t in conv.turns[:after_turn]:
         state.update(t)
-    xs = bundle.standardizer.transform(state.features()[None, :])[0]
+    model, gate = scaled_views(bundle)
+    xs = model.standardizer.transform(state.features()[None, :])[0]
     pnames = participant_names(conv, names)
     recent = conv.turns[max(0, after_turn - WINDOW):after_turn]
     speakers = [pnames.get(SPEAKER_VALUES[conv.slot_of(t.speaker)], t.speaker) for t in recent]
-    return explain_features(xs, bundle.model, surrogates, gate=getattr(bundle, "gate", None),
-                            raw=bundle.standardizer.inverse_numeric, k=k,
+    return explain_features(xs, model, surrogates, gate=gate,
+                            raw=model.standardizer.inverse_numeric, k=k,
                             speaker_list=speakers, names=pnames,
                             conversation_id=conversation_id, after_turn=after_turn)

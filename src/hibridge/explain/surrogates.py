@@ -40,7 +40,7 @@ from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.explain.paths import GATE, TreeModel
 from hibridge.features import FEATURE_NAMES, N_FEATURES
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import Hierarchy
+from hibridge.taxonomy import GATE_CLASSES, Hierarchy
 
 SURROGATE_DIR = "surrogates"
 MANIFEST = "manifest.json"
@@ -53,7 +53,6 @@ TABLE_DEPTHS: tuple[int, ...] = tuple(range(1, 9))
 #: simulated mall data, so depth alone controls readability, as in the paper).
 MIN_SAMPLES_LEAF = 1
 #: Class names of the gate surrogate.
-GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
 _FEATURES_SHA = hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest()
 
 
@@ -411,8 +410,11 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = 5, seed
     dp = decision_points(dataset, progress=progress)
     if len(dp) == 0:
         raise DataError("the dataset has no decision points")
-    Xs = bundle.standardizer.transform(dp.X)
-    out = fit_surrogates(Xs, bundle.model, getattr(bundle, "gate", None), speak=dp.speak,
+    from hibridge.explain.explainer import scaled_views
+
+    model, gate = scaled_views(bundle)
+    Xs = model.standardizer.transform(dp.X)
+    out = fit_surrogates(Xs, model, gate, speak=dp.speak,
                          max_depth=max_depth, seed=seed, holdout=holdout,
                          behaviour_rows=behaviour_rows, progress=progress)
     directory = getattr(bundle, "directory", None)

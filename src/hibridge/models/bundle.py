@@ -1,21 +1,23 @@
 """Bundles: everything a dialogue manager needs, trained together and saved in ONE directory.
 
-``train_bundle`` turns a dataset into decision points, fits the Standardizer on them (they are
-the training rows), trains the speak gate on every point and the behaviour model on the points
-with a behaviour label, each with a class-stratified 80/20 validation split for early stopping.
+``train_bundle`` turns a dataset into decision points and fits two estimators
+(:mod:`hibridge.estimators`) with :func:`~hibridge.estimators.fit_and_score`: the speak gate on
+every point and the behaviour model on the points with a behaviour label. Each estimator owns
+its standardiser (fitted on its own training rows) and early-stops on a validation split
+grouped by conversation, exactly as ``hibridge evaluate`` trains it.
 
-Directory layout::
+Directory layout (format 2)::
 
-    bundle.json         format, created, hibridge version, structure, inference, params,
+    bundle.json         format, created, hibridge version, structure, inference, preset, params,
                         feature names, classes + hierarchy, training-data summary, checksums
-    standardizer.json   the fitted Standardizer
-    gate/               the speak gate (model.json + weights.safetensors)
-    model/              the behaviour model (model.json + weights.safetensors)
+    gate/               the speak gate estimator (estimator.json + engine/)
+    model/              the behaviour estimator (estimator.json + engine/)
     surrogates/         optional, written later by the explanation code (ignored here)
 
-``load_bundle`` verifies the format, every checksum (the standardiser, the gate's and the
-model's ``model.json`` which in turn checksum their tensors) and that the features and classes
-are the ones this hibridge computes, so a tampered, truncated or foreign directory is refused.
+Format-1 bundles (one ``standardizer.json`` shared by gate and model) still load: both
+estimators get that standardiser. ``load_bundle`` verifies the format and every checksum, and
+that the features and classes are the ones this hibridge computes, so a tampered, truncated or
+foreign directory is refused.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +35,10 @@ from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge.data.schema import Dataset
 from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.estimators.base import ESTIMATOR_FILE
 from hibridge.features import FEATURE_NAMES, DecisionPoints, Standardizer, decision_points
-from hibridge.models.base import BehaviourModel, Prediction
-from hibridge.models.gate import SpeakGate
-from hibridge.models.params import normalise_sections
+from hibridge.models.base import Prediction
+from hibridge.models.params import DEFAULT_PRESET, normalise_sections
 from hibridge.models.persistence import (
     CONFIG_FILE,
     atomic_directory,
@@ -45,12 +47,11 @@ from hibridge.models.persistence import (
     sha256_file,
     sha256_json,
 )
-from hibridge.models.training import stratified_split
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import JOINT_CLASSES, Hierarchy, builtin_hierarchy
+from hibridge.taxonomy import GATE_CLASSES, JOINT_CLASSES, Hierarchy, builtin_hierarchy
 
 BUNDLE_FORMAT_NAME = "hibridge-bundle"
-BUNDLE_FORMAT_VERSION = 1
+BUNDLE_FORMAT_VERSION = 2
 BUNDLE_FILE = "bundle.json"
 STANDARDIZER_FILE = "standardizer.json"
 GATE_DIR = "gate"
@@ -68,68 +69,43 @@ class BundlePrediction:
 
 
 @dataclass
-class Decision:
-    """One live decision: whether to speak, and the top behaviours with uncertainty."""
-
-    speak: bool
-    p_speak: float
-    top: list[tuple[str, float]]
-    entropy: float
-    mutual_information: float
-    head_proba: dict[str, np.ndarray] = field(default_factory=dict)
-
-
-@dataclass
 class Bundle:
-    """A trained gate + behaviour model + standardiser and the config describing them."""
+    """A trained gate + behaviour estimator and the config describing them. Both take RAW
+    decision points (they own their standardisation)."""
 
-    gate: SpeakGate
-    model: BehaviourModel
-    standardizer: Standardizer
+    gate: Any            #: hibridge.estimators.SpeakGateNet (fitted)
+    model: Any           #: a fitted behaviour estimator (one of the six, or a baseline)
     config: dict[str, Any]
     directory: Path | None = None
 
     @property
     def hierarchy(self) -> Hierarchy:
-        return self.model.hierarchy
+        h = getattr(self.model, "hierarchy", None)
+        return h if isinstance(h, Hierarchy) else builtin_hierarchy("flat")
 
     @property
     def classes(self) -> tuple[str, ...]:
-        return self.model.classes
+        return tuple(self.model.classes_)
 
-    def transform(self, X_raw: np.ndarray) -> np.ndarray:
-        """Raw (n, 158) features -> standardised float32, with this bundle's statistics."""
-        return self.standardizer.transform(X_raw)
+    @property
+    def threshold(self) -> float:
+        return float(self.gate.threshold_)
 
     def predict(self, X_raw: np.ndarray) -> BundlePrediction:
-        """Gate and behaviour predictions for raw feature rows."""
-        X = self.transform(X_raw)
-        p = self.gate.predict_proba(X)
-        return BundlePrediction(p, (p >= self.gate.threshold).astype(np.int64),
-                                self.model.predict(X))
-
-    def decide(self, x_raw: np.ndarray, k: int = 3) -> Decision:
-        """One decision from one raw feature row (158,)."""
-        x = np.asarray(x_raw, dtype=np.float64).reshape(1, -1)
-        out = self.predict(x)
-        pr = out.behaviour
-        order = np.argsort(-pr.proba[0], kind="stable")[:k]
-        return Decision(bool(out.speak[0]), float(out.p_speak[0]),
-                        [(self.classes[j], float(pr.proba[0, j])) for j in order],
-                        float(pr.entropy[0]), float(pr.mutual_information[0]),
-                        {h: v[0] for h, v in pr.head_proba.items()})
+        """Gate and behaviour predictions for raw feature rows (n, 158)."""
+        p = self.gate.p_speak(X_raw)
+        return BundlePrediction(p, (p >= self.threshold).astype(np.int64),
+                                self.model.predict_uncertainty(X_raw))
 
     def save(self, directory: str | Path) -> None:
         """Write the bundle atomically into ``directory`` (replacing an older bundle)."""
         d = Path(directory)
         with atomic_directory(d) as tmp:
-            atomic_write_text(tmp / STANDARDIZER_FILE,
-                              json.dumps(self.standardizer.to_dict(), indent=1) + "\n")
             self.gate.save(tmp / GATE_DIR)
             self.model.save(tmp / MODEL_DIR)
-            files = {STANDARDIZER_FILE: sha256_file(tmp / STANDARDIZER_FILE),
-                     f"{GATE_DIR}/{CONFIG_FILE}": sha256_file(tmp / GATE_DIR / CONFIG_FILE),
-                     f"{MODEL_DIR}/{CONFIG_FILE}": sha256_file(tmp / MODEL_DIR / CONFIG_FILE)}
+            files = {f"{GATE_DIR}/{ESTIMATOR_FILE}": sha256_file(tmp / GATE_DIR / ESTIMATOR_FILE),
+                     f"{MODEL_DIR}/{ESTIMATOR_FILE}": sha256_file(tmp / MODEL_DIR
+                                                                  / ESTIMATOR_FILE)}
             cfg = dict(self.config)
             doc = {"format": f"{BUNDLE_FORMAT_NAME}/{BUNDLE_FORMAT_VERSION}", **cfg,
                    "config_sha256": sha256_json(cfg), "files": files}
@@ -155,8 +131,8 @@ def _summary(ds: Dataset, dp: DecisionPoints, classes: tuple[str, ...],
             "class_counts": {c: int(n) for c, n in zip(classes, counts, strict=True)}}
 
 
-def _history(model: Any) -> dict[str, Any] | None:
-    h = getattr(model, "history_", None)
+def _history(engine: Any) -> dict[str, Any] | None:
+    h = getattr(engine, "history_", None)
     if h is None:
         return None
     d = h.to_dict() if hasattr(h, "to_dict") else dict(h)
@@ -167,12 +143,18 @@ def _history(model: Any) -> dict[str, Any] | None:
 def train_bundle(dataset: Dataset, structure: str | Hierarchy = "addressee-first",
                  inference: str = "deterministic", params: Mapping[str, Any] | None = None,
                  seed: int = 0, progress: ProgressCallback | None = None,
-                 source: str | None = None) -> Bundle:
+                 source: str | None = None, preset: str = DEFAULT_PRESET) -> Bundle:
     """Train the gate and one behaviour model on all of ``dataset``.
 
     ``params`` is a flat mapping (applies to the behaviour model) or the sections of a params
     file (``gate``, ``behaviour``, ``<structure>-<inference>``)."""
-    from hibridge.models import make_model
+    from hibridge.estimators import (
+        BehaviourNet,
+        DecisionBatch,
+        SpeakGateNet,
+        fit_and_score,
+        hyperparameters_for,
+    )
 
     hierarchy = _hierarchy_of(structure)
     sections = normalise_sections(params or {}, "params")
@@ -182,67 +164,88 @@ def train_bundle(dataset: Dataset, structure: str | Hierarchy = "addressee-first
         raise DataError(f"{source or dataset.source or dataset.name}: too little data to train "
                         f"({len(dp)} decision points, {int(dp.speak.sum())} robot turns, "
                         f"{int(mask.sum())} with a behaviour label; need >= 10 labelled)")
-    std = Standardizer().fit(dp.X)
-    X = std.transform(dp.X)
+    batch = DecisionBatch(dp.X, dp.conversation_id, dp.after_turn, dataset)
+    name = f"{hierarchy.name}-{inference}"
+    gate = SpeakGateNet(seed=seed, preset=preset, **hyperparameters_for("gate", sections))
+    speak = np.asarray([GATE_CLASSES[int(v)] for v in dp.speak], dtype=object)
+    fit_and_score(gate, batch, speak, progress=progress)
 
-    gate = SpeakGate(sections, seed)
-    gtr, gva = stratified_split(dp.speak, gate.params["val_fraction"], seed)
-    gate.fit(X[gtr], dp.speak[gtr], X_val=X[gva], s_val=dp.speak[gva], progress=progress)
-    p_val = gate.predict_proba(X[gva])
-    s_val = dp.speak[gva]
-    tpr = float(np.mean(p_val[s_val == 1] >= gate.threshold)) if (s_val == 1).any() else 0.0
-    tnr = float(np.mean(p_val[s_val == 0] < gate.threshold)) if (s_val == 0).any() else 0.0
+    model = BehaviourNet(structure=hierarchy, bayesian=inference == "bayesian", seed=seed,
+                         preset=preset, **hyperparameters_for(name, sections))
+    y = dp.behaviour[mask]
+    labels = np.asarray([JOINT_CLASSES[b] for b in y], dtype=object)
+    fit_and_score(model, batch[mask], labels, progress=progress)
+    classes = tuple(model.classes_)
+    y_model = np.array([classes.index(JOINT_CLASSES[b]) for b in y], dtype=np.int64)
 
-    model = make_model(hierarchy, inference, sections, seed)
-    y = np.array([hierarchy.class_index[JOINT_CLASSES[b]] for b in dp.behaviour[mask]],
-                 dtype=np.int64)
-    Xb = X[mask]
-    val_fraction = float(getattr(model, "params", {}).get("val_fraction", 0.2))
-    btr, bva = stratified_split(y, val_fraction, seed)
-    model.fit(Xb[btr], y[btr], X_val=Xb[bva], y_val=y[bva], progress=progress)
-    hit1 = float(np.mean(model.predict_proba(Xb[bva]).argmax(1) == y[bva])) if len(bva) else 0.0
-
-    structure_name = hierarchy.name
     config = {
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "hibridge_version": __version__,
-        "structure": structure_name,
+        "structure": hierarchy.name,
         "inference": inference,
-        "model_name": f"{structure_name}-{inference}",
+        "model_name": name,
+        "preset": preset,
         "seed": int(seed),
-        "params": {"gate": dict(gate.params), "behaviour": dict(model.get_params())},
+        "params": {"gate": dict(gate.params_), "behaviour": dict(model.params_)},
         "feature_names": list(FEATURE_NAMES),
-        "classes": list(hierarchy.classes),
+        "classes": list(classes),
         "hierarchy": hierarchy.to_dict(),
-        "training_data": _summary(dataset, dp, hierarchy.classes, y, source),
+        "training_data": _summary(dataset, dp, classes, y_model, source),
         "validation": {
-            "gate": {"rows": int(len(gva)), "balanced_accuracy": 0.5 * (tpr + tnr),
-                     "threshold": gate.threshold, "history": _history(gate)},
-            "model": {"rows": int(len(bva)), "hit@1": hit1, "history": _history(model)},
+            "gate": {**gate.validation_, "threshold": gate.threshold_,
+                     "history": _history(gate.engine_)},
+            "model": {**model.validation_, "history": _history(model.engine_)},
         },
     }
-    return Bundle(gate, model, std, config)
+    return Bundle(gate, model, config)
+
+
+def _load_v1(d: Path, cfg: Mapping[str, Any]) -> tuple[Any, Any]:
+    """Gate and model of a format-1 bundle (one shared standardizer.json), as estimators."""
+    from hibridge.estimators import BehaviourNet, SpeakGateNet
+    from hibridge.estimators.base import restore
+    from hibridge.models import load_model
+    from hibridge.models.gate import SpeakGate
+
+    try:
+        std = Standardizer.from_dict(json.loads((d / STANDARDIZER_FILE).read_text("utf-8")))
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        raise BundleError(f"{d / STANDARDIZER_FILE} is damaged: {e}") from e
+    g_engine = load_model(d / GATE_DIR)
+    m_engine = load_model(d / MODEL_DIR)
+    if not isinstance(g_engine, SpeakGate) or isinstance(m_engine, SpeakGate):
+        raise BundleError(f"{d}: gate/ and model/ hold the wrong kinds of model")
+    gate = restore(SpeakGateNet(threshold=g_engine.threshold, preset="paper"), g_engine, std)
+    gate.params_ = dict(g_engine.params)
+    model = restore(BehaviourNet(structure=m_engine.hierarchy, preset="paper",
+                                 bayesian=cfg.get("inference") == "bayesian"), m_engine, std)
+    model.params_ = dict(m_engine.params)
+    return gate, model
 
 
 def load_bundle(directory: str | Path) -> Bundle:
-    """Read and verify a bundle written by ``Bundle.save``."""
-    from hibridge.models import load_model
+    """Read and verify a bundle written by ``Bundle.save`` (format 2, or format 1)."""
+    from hibridge.estimators import load_estimator
 
     d = Path(directory)
     if not d.is_dir():
         raise BundleError(f"{d} is not a hibridge bundle directory (it does not exist)")
-    if not (d / BUNDLE_FILE).exists() and (d / CONFIG_FILE).exists():
+    if not (d / BUNDLE_FILE).exists() and ((d / CONFIG_FILE).exists()
+                                           or (d / ESTIMATOR_FILE).exists()):
         raise BundleError(f"{d} is a single model directory, not a bundle; give the directory "
                           "written by `hibridge train`")
     doc = read_json(d / BUNDLE_FILE, "hibridge bundle")
     check_format(doc.get("format"), str(d / BUNDLE_FILE), BUNDLE_FORMAT_NAME,
                  BUNDLE_FORMAT_VERSION)
+    version = int(str(doc["format"]).split("/", 1)[1])
     cfg = {k: v for k, v in doc.items() if k not in ("format", "config_sha256", "files")}
     if sha256_json(cfg) != doc.get("config_sha256"):
         raise BundleError(f"{d} was modified: checksum mismatch for {BUNDLE_FILE}")
+    expected = ({STANDARDIZER_FILE, f"{GATE_DIR}/{CONFIG_FILE}", f"{MODEL_DIR}/{CONFIG_FILE}"}
+                if version == 1 else
+                {f"{GATE_DIR}/{ESTIMATOR_FILE}", f"{MODEL_DIR}/{ESTIMATOR_FILE}"})
     files = doc.get("files")
-    if not isinstance(files, Mapping) or set(files) != {
-            STANDARDIZER_FILE, f"{GATE_DIR}/{CONFIG_FILE}", f"{MODEL_DIR}/{CONFIG_FILE}"}:
+    if not isinstance(files, Mapping) or set(files) != expected:
         raise BundleError(f"{d / BUNDLE_FILE} is damaged: file checksums missing")
     for name, digest in files.items():
         p = d / name
@@ -253,14 +256,13 @@ def load_bundle(directory: str | Path) -> Bundle:
     if cfg.get("feature_names") != list(FEATURE_NAMES):
         raise BundleError(f"{d}: the bundle's feature names differ from this hibridge's; "
                           "retrain it with this version")
-    try:
-        std = Standardizer.from_dict(json.loads((d / STANDARDIZER_FILE).read_text("utf-8")))
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-        raise BundleError(f"{d / STANDARDIZER_FILE} is damaged: {e}") from e
-    gate = load_model(d / GATE_DIR)
-    model = load_model(d / MODEL_DIR)
-    if not isinstance(gate, SpeakGate) or not isinstance(model, BehaviourModel):
+    if version == 1:
+        gate, model = _load_v1(d, cfg)
+    else:
+        gate = load_estimator(d / GATE_DIR)
+        model = load_estimator(d / MODEL_DIR)
+    if gate.hibridge_tags().task != "gate" or model.hibridge_tags().task != "behaviour":
         raise BundleError(f"{d}: gate/ and model/ hold the wrong kinds of model")
-    if list(model.classes) != cfg.get("classes"):
+    if list(model.classes_) != cfg.get("classes"):
         raise BundleError(f"{d}: the model's classes differ from {BUNDLE_FILE}")
-    return Bundle(gate, model, std, cfg, d)
+    return Bundle(gate, model, cfg, d)

@@ -82,6 +82,10 @@ KEYS: dict[str, tuple[type, str]] = {
     "init_scale": (float, "initial guide std (not in the paper, 0.03)"),
     "svi": (str, "Bayesian SVI step: fused (one flat-vector step, closed-form KL) or pyro "
                  "(Pyro Trace_ELBO per site); not in the paper, fused"),
+    "n_members": (int, "ensemble members, each trained on its own grouped validation fold "
+                       "and averaged (not in the paper: 1)"),
+    "prior_mix": (bool, "mix the prediction with the class prior, weight fitted on the "
+                        "members' held-out validation predictions (not in the paper: off)"),
     "early_stopping": (str, "Bayesian early-stopping criterion on the validation split: "
                             "accuracy (top-1 error of the predictive mean, NLL breaks ties) or "
                             "nll; not in the paper, accuracy (measured: nll can stop at the "
@@ -95,12 +99,13 @@ CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro"),
 # Shared training defaults that the paper does not state (documented above).
 _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
-    "grad_clip": 5.0, "val_fraction": 0.2,
+    "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
-    "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy",
+    "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy", "n_members": 1,
+    "prior_mix": False,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
@@ -194,7 +199,7 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key == "val_fraction" and not 0.0 < value < 1.0:
         bad = "in (0, 1)"
     elif key in ("hidden_layers", "hidden_units", "batch_size", "max_epochs", "patience",
-                 "predictive_samples") and value < 1:
+                 "predictive_samples", "n_members") and value < 1:
         bad = ">= 1"
     elif key in ("lr", "prior_std_weight", "prior_std_bias", "max_class_weight",
                  "init_scale") and value <= 0:
@@ -332,3 +337,28 @@ def parse_set(items: Iterable[str]) -> dict[str, Any]:
                               f"{', '.join(KEYS)}")
         out[key] = _coerce(key, value, "--set")
     return out
+
+
+# -- presets ---------------------------------------------------------------------------------
+
+#: ``paper``: the paper's Appendix tables exactly; ``ours``: chosen by the documented selection
+#: of ``benchmarks/defaults.py`` over several datasets (README, "Choosing the defaults").
+PRESETS: tuple[str, ...] = ("ours", "paper")
+DEFAULT_PRESET = "ours"
+
+#: What ``ours`` changes relative to ``paper``, by (kind, inference); applied to every structure
+#: unless a structure-specific entry exists under (kind, inference, structure).
+_OURS: dict[tuple[str, ...], dict[str, Any]] = {}
+
+
+def preset_params(preset: str, kind: str, structure: str | None = None,
+                  inference: str = "deterministic") -> dict[str, Any]:
+    """The defaults of one model under ``preset`` (a fresh dict)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    params = default_params(kind, structure, inference)
+    if preset == "ours":
+        key = structure if structure in STRUCTURES else _CUSTOM_STRUCTURE
+        params.update(_OURS.get((kind, inference), {}))
+        params.update(_OURS.get((kind, inference, key), {}))
+    return params

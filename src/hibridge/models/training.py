@@ -223,6 +223,7 @@ def run_epochs(train_epoch: Callable[[int], float], val_loss: Callable[[], float
     learned tensors (parameters and buffers)."""
     stopper = EarlyStopping(patience)
     hist = TrainingHistory()
+    detail = getattr(progress, "detail", None)  # e.g. the CLI's log lines show the metric
     for epoch in range(max_epochs):
         hist.train_loss.append(float(train_epoch(epoch)))
         v = float(val_loss())
@@ -230,6 +231,9 @@ def run_epochs(train_epoch: Callable[[int], float], val_loss: Callable[[], float
         hist.epochs_run = epoch + 1
         stop = stopper.step(epoch, v, get_state())
         if progress is not None:
+            if detail is not None:
+                detail(task, f"epoch {epoch + 1}, validation {v:.4f} (best {stopper.best_loss:.4f}"
+                             f" at epoch {stopper.best_epoch + 1})")
             progress(task, epoch + 1, max_epochs)
         if stop:
             hist.stopped_early = True

@@ -118,7 +118,7 @@ class Session:
     last_decision: Decision | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
-        for attr in ("gate", "model", "standardizer"):
+        for attr in ("gate", "model", "predict"):
             if not hasattr(self.bundle, attr):
                 raise BundleError(f"{self.bundle!r} is not a hibridge bundle (no .{attr}); "
                                   f"load one with hibridge.models.bundle.load_bundle")
@@ -152,7 +152,7 @@ class Session:
                 raise BundleError(f"the bundle{'' if directory is None else ' ' + str(directory)}"
                                   f" has no surrogate trees; run `hibridge surrogates BUNDLE "
                                   f"DATA` to get explanations")
-            sur = load_surrogates(directory, self.bundle.model.hierarchy)
+            sur = load_surrogates(directory, self.bundle.hierarchy)
             if not check_fresh(sur, directory):
                 raise BundleError(f"{directory}: the surrogate trees are older than the model; "
                                   f"run `hibridge surrogates` again")
@@ -269,12 +269,12 @@ class Session:
                 out = self.bundle.predict(x_raw)
             pred = out.behaviour
             proba = np.asarray(pred.proba, dtype=np.float64)[0]
-            classes = self.bundle.model.classes
+            classes = self.bundle.classes
             order = np.argsort(-proba, kind="stable")
             ranking = tuple((classes[int(j)], float(proba[int(j)])) for j in order)
             behaviour = ranking[0][0]
             leaf, addr_class = behaviour.split("|", 1) if "|" in behaviour else (behaviour, "")
-            h = self.bundle.model.hierarchy
+            h = self.bundle.hierarchy
             heads: dict[str, dict[str, float]] = {}
             for head, p in pred.head_proba.items():
                 kids = h.nodes[head].children if head in h.nodes else ()
@@ -298,7 +298,7 @@ class Session:
             p_speak = float(out.p_speak[0])
             d = Decision(
                 after_turn=self.state.n_turns, p_speak=p_speak, speak=bool(out.speak[0]),
-                threshold=float(self.bundle.gate.threshold), top=ranking[:TOP_K],
+                threshold=float(self.bundle.threshold), top=ranking[:TOP_K],
                 ranking=ranking, entropy=float(pred.entropy[0]),
                 mutual_information=float(pred.mutual_information[0]), heads=heads,
                 head_entropy={k: float(v[0]) for k, v in pred.head_entropy.items()},
@@ -319,13 +319,15 @@ class Session:
 
     def _explain(self, x_raw: np.ndarray) -> dict[str, Any]:
         from hibridge.explain import explain_features
+        from hibridge.explain.explainer import scaled_views
 
-        std = self.bundle.standardizer
+        model, gate = scaled_views(self.bundle)
+        std = model.standardizer
         xs = std.transform(x_raw)[0]
         speakers = [t.speaker for t in self.transcript[-WINDOW:]]
         with _PREDICT_LOCK:
-            expl = explain_features(xs, self.bundle.model, self._surrogates,
-                                    gate=self.bundle.gate, raw=std.inverse_numeric,
+            expl = explain_features(xs, model, self._surrogates,
+                                    gate=gate, raw=std.inverse_numeric,
                                     speaker_list=speakers, names=self.participant_names(),
                                     after_turn=self.state.n_turns)
         narration = self._narrator.narrate(expl)

@@ -1,0 +1,232 @@
+"""hibridge.estimators: every model as a scikit-learn estimator on raw decision points.
+
+    >>> from hibridge.estimators import behaviour_frame, make_estimator
+    >>> X, y, groups = behaviour_frame("spring.csv")
+    >>> model = make_estimator("addressee-first-bayesian", max_epochs=50).fit(X, y)
+    >>> model.predict_proba(X[:3])           # columns in model.classes_ order
+
+``make_estimator(name, **hyperparameters)`` knows every name ``hibridge evaluate`` knows (the
+six models, ``gate`` and the baselines) plus whatever :func:`register_estimator` adds;
+:func:`load_estimator` reads any saved estimator back. :func:`fit_and_score` is the one way
+``hibridge train``, the protocol and the tuner fit and score a model.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hibridge.errors import BundleError, ConfigError
+from hibridge.estimators.base import (
+    ENGINE_DIR,
+    HibridgeEstimator,
+    NotFittedError,
+    Tags,
+    bounded_threads,
+    read_estimator_config,
+    restore,
+)
+from hibridge.estimators.baselines import (
+    BoostingClassifier,
+    GilletClassifier,
+    LLMClassifier,
+    LogRegClassifier,
+    MajorityClassifier,
+    PriorClassifier,
+)
+from hibridge.estimators.frames import (
+    DecisionBatch,
+    as_batch,
+    behaviour_frame,
+    decision_batch,
+    encode_labels,
+    gate_frame,
+)
+from hibridge.estimators.networks import BehaviourNet, SpeakGateNet
+from hibridge.evaluation.names import OFFLINE_BASELINES
+from hibridge.features import Standardizer
+from hibridge.progress import ProgressCallback
+from hibridge.taxonomy import GATE, INFERENCES, STRUCTURES, Hierarchy, model_name
+
+#: Constructor of a registered estimator: ``factory(**hyperparameters)``.
+EstimatorFactory = Callable[..., HibridgeEstimator]
+
+
+def _net(structure: str, inference: str) -> EstimatorFactory:
+    def make(**hyper: Any) -> HibridgeEstimator:
+        return BehaviourNet(structure=structure, bayesian=inference == "bayesian", **hyper)
+    return make
+
+
+#: The six proposed models, in the report's order of structures within each inference.
+PROPOSED: tuple[str, ...] = tuple(model_name(s, i) for i in INFERENCES for s in STRUCTURES)
+
+#: name -> factory: the one registry of model names.
+REGISTRY: dict[str, EstimatorFactory] = {
+    GATE: SpeakGateNet,
+    **{model_name(s, i): _net(s, i) for i in INFERENCES for s in STRUCTURES},
+    "majority": MajorityClassifier,
+    "prior": PriorClassifier,
+    "logreg": LogRegClassifier,
+    "boosting": BoostingClassifier,
+    "gillet": GilletClassifier,
+    "llm": LLMClassifier,
+}
+_CLASSES: dict[str, type[HibridgeEstimator]] = {c.__name__: c for c in (
+    SpeakGateNet, BehaviourNet, MajorityClassifier, PriorClassifier, LogRegClassifier,
+    BoostingClassifier, GilletClassifier, LLMClassifier)}
+
+
+def estimator_names() -> tuple[str, ...]:
+    """Every registered name (gate, the six, the baselines, then extensions)."""
+    return tuple(REGISTRY)
+
+
+def baseline_names() -> tuple[str, ...]:
+    """Registered names that are neither the gate nor a proposed model."""
+    return tuple(n for n in REGISTRY if n != GATE and n not in PROPOSED)
+
+
+def register_estimator(name: str, factory: EstimatorFactory) -> None:
+    """Add (or replace) an estimator under ``name``; ``hibridge evaluate --baselines`` and the
+    Python API then accept it. ``factory(**hyperparameters)`` must return a fitted-on-demand
+    estimator following the contract (a :class:`HibridgeEstimator` subclass is simplest)."""
+    REGISTRY[name] = factory
+    if isinstance(factory, type):
+        _CLASSES[factory.__name__] = factory
+
+
+def make_estimator(name: str, **hyperparameters: Any) -> HibridgeEstimator:
+    """A fresh, unfitted estimator by registry name, e.g.
+    ``make_estimator("flat-bayesian", max_epochs=20)``."""
+    try:
+        factory = REGISTRY[name]
+    except KeyError:
+        raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(REGISTRY)}"
+                          ) from None
+    try:
+        return factory(**hyperparameters)
+    except TypeError as e:
+        raise ConfigError(f"{name}: {e}") from None
+
+
+def hyperparameters_for(name: str, sections: Mapping[str, Mapping[str, Any]] | None
+                        ) -> dict[str, Any]:
+    """The hyperparameters of estimator ``name`` from the sections of a params file: the gate
+    gets ``gate``; a proposed model ``behaviour`` then its own section (more specific wins); a
+    baseline its own section."""
+    sections = sections or {}
+    if name == GATE:
+        return dict(sections.get(GATE, {}))
+    if name in PROPOSED or name.endswith(("-deterministic", "-bayesian")):
+        return {**sections.get("behaviour", {}), **sections.get(name, {})}
+    return dict(sections.get(name, {}))
+
+
+def _params_from_json(params: Mapping[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in params.items():
+        out[k] = Hierarchy.from_dict(v["hierarchy"]) if isinstance(v, dict) and \
+            set(v) == {"hierarchy"} else v
+    return out
+
+
+def load_estimator(directory: str | Path) -> HibridgeEstimator:
+    """Read an estimator written by ``save``; a damaged or foreign directory is a BundleError."""
+    from hibridge.baselines import load_baseline
+    from hibridge.models import load_model
+
+    d = Path(directory)
+    cfg = read_estimator_config(d)
+    cls = _CLASSES.get(str(cfg.get("class")))
+    if cls is None:
+        raise BundleError(f"{d}: unknown estimator class {cfg.get('class')!r} (written by "
+                          "another hibridge version, or an extension that is not registered)")
+    try:
+        est = cls(**_params_from_json(cfg.get("params", {})))
+        std = Standardizer.from_dict(cfg["standardizer"])
+    except (TypeError, KeyError, ValueError, ConfigError) as e:
+        raise BundleError(f"{d}: damaged estimator config ({e}); retrain it") from e
+    kind = str(cfg.get("engine_kind"))
+    load_one = load_baseline if kind.endswith("baseline") else load_model
+    if kind.startswith("ensemble:"):
+        from hibridge.estimators.ensemble import EnsembleEngine
+
+        engine: Any = EnsembleEngine.load(d / ENGINE_DIR, load_one)
+    else:
+        engine = load_one(d / ENGINE_DIR)
+    if hasattr(est, "resolved_params"):
+        est.params_ = dict(getattr(engine, "params", {}) or est.resolved_params())
+    return restore(est, engine, std, cfg.get("validation"))
+
+
+# -- fitting and scoring: the one training path ------------------------------------------------
+
+
+@dataclass
+class FitResult:
+    """A fitted estimator, its test metrics (empty without test data), test-row arrays
+    (``proba``/``p_speak``, ``entropy``, ``mutual_information``) and the fit time."""
+
+    estimator: HibridgeEstimator
+    metrics: dict[str, float] = field(default_factory=dict)
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    seconds: float = 0.0
+    threshold: float | None = None
+
+
+def score(estimator: HibridgeEstimator, X: Any, y: Any) -> tuple[dict[str, float],
+                                                               dict[str, np.ndarray]]:
+    """Metrics and per-row arrays of a fitted estimator on labelled rows: gate metrics for a
+    gate, Hit@k + calibration (+ per-head accuracy with heads) for a behaviour model."""
+    from hibridge.evaluation import metrics as M
+
+    tags = estimator.hibridge_tags()
+    pred = estimator.predict_uncertainty(X)
+    yi = encode_labels(y, estimator.classes)
+    if tags.task == "gate":
+        p = pred.proba[:, 1]
+        return (M.gate_metrics(p, yi, estimator.threshold_),  # type: ignore[attr-defined]
+                {"p_speak": p})
+    metrics = M.behaviour_metrics(pred.proba, yi)
+    arrays = {"proba": pred.proba, "entropy": pred.entropy}
+    if tags.bayesian:
+        arrays["mutual_information"] = pred.mutual_information
+    if tags.has_heads:
+        hierarchy = estimator.hierarchy  # type: ignore[attr-defined]
+        for head, acc in M.head_accuracy(pred.head_proba, yi, hierarchy).items():
+            metrics[f"head_acc:{head}"] = acc
+    return metrics, arrays
+
+
+def fit_and_score(estimator: HibridgeEstimator, X_train: Any, y_train: Any,
+                  X_test: Any = None, y_test: Any = None, *,
+                  progress: ProgressCallback | None = None) -> FitResult:
+    """Fit on the training rows (the estimator makes its grouped early-stopping split) and,
+    when test rows are given, score on them. Used by ``hibridge train``, the protocol and the
+    tuner, so all three train a model the same way."""
+    t0 = time.perf_counter()
+    estimator.fit(X_train, y_train, progress=progress)
+    result = FitResult(estimator)
+    if X_test is not None and y_test is not None and len(y_test):
+        result.metrics, result.arrays = score(estimator, X_test, y_test)
+    if estimator.hibridge_tags().task == "gate":
+        result.threshold = float(estimator.threshold_)  # type: ignore[attr-defined]
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+__all__ = [
+    "OFFLINE_BASELINES", "PROPOSED", "REGISTRY", "BehaviourNet", "BoostingClassifier",
+    "DecisionBatch", "FitResult", "GilletClassifier", "HibridgeEstimator", "LLMClassifier",
+    "LogRegClassifier", "MajorityClassifier", "NotFittedError", "PriorClassifier",
+    "SpeakGateNet", "Tags", "as_batch", "baseline_names", "behaviour_frame", "bounded_threads",
+    "decision_batch", "estimator_names", "fit_and_score", "gate_frame", "hyperparameters_for",
+    "load_estimator",
+    "make_estimator", "register_estimator", "score",
+]

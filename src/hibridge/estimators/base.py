@@ -1,0 +1,389 @@
+"""The one estimator contract every hibridge model follows (gate, the six, every baseline).
+
+Like scikit-learn's classifiers: hyperparameters are constructor arguments (``get_params`` /
+``set_params``, so ``sklearn.base.clone`` works), ``fit(X, y)`` takes raw decision points and
+string labels, ``classes_`` fixes the column order of ``predict_proba``, ``predict`` returns
+labels, learned state ends in ``_``. One extra method, ``predict_uncertainty``, returns the
+probabilities with entropy, mutual information and per-head probabilities. Capability tags
+(:class:`Tags`) tell the protocol, the tuner and the explainer what a model can do, so none of
+them looks at a model's name.
+
+Inside, an estimator owns a :class:`~hibridge.features.Standardizer` fitted on its training
+rows, makes its early-stopping split itself (grouped by conversation when the input carries the
+conversation key, with the one splitter :func:`hibridge.evaluation.splits.train_validation_split`)
+and drives an *engine*: the tensor-level model that works on standardised rows and label indices
+(``hibridge.models`` and ``hibridge.baselines``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import json
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.exceptions import NotFittedError as _SkNotFitted
+
+from hibridge import __version__
+from hibridge._atomic import atomic_write_text
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
+from hibridge.evaluation.splits import train_validation_split
+from hibridge.features import N_FEATURES, Standardizer
+from hibridge.models.base import Prediction, entropy
+from hibridge.progress import ProgressCallback
+
+ESTIMATOR_FILE = "estimator.json"
+ENGINE_DIR = "engine"
+FORMAT_NAME = "hibridge-estimator"
+FORMAT_VERSION = 1
+VAL_UNITS: tuple[str, ...] = ("conversation", "turn")
+
+
+class NotFittedError(_SkNotFitted, ConfigError):
+    """Predicting with an estimator that has not been fitted (scikit-learn's error, and a
+    hibridge error so the CLI renders it as a message)."""
+
+
+class ParameterError(ConfigError, TypeError):
+    """An estimator was given a hyperparameter it does not have (a TypeError, as Python
+    raises for unknown keyword arguments, and a ConfigError the CLI renders)."""
+
+
+@dataclass(frozen=True)
+class Tags:
+    """What an estimator can do; read instead of its name.
+
+    ``task``: ``"behaviour"`` (the 10 joint classes) or ``"gate"`` (SILENT/SPEAK);
+    ``bayesian``: its mutual information is epistemic uncertainty;
+    ``has_heads``: a hierarchy with more than one head (per-head accuracy is meaningful);
+    ``needs_text``: it reads the conversations, so ``fit``/``predict`` need a DecisionBatch
+    carrying the dataset; ``calibrated``: its probabilities are probabilities (not ranks)."""
+
+    task: str = "behaviour"
+    bayesian: bool = False
+    has_heads: bool = False
+    needs_text: bool = False
+    calibrated: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"task": self.task, "bayesian": self.bayesian, "has_heads": self.has_heads,
+                "needs_text": self.needs_text, "calibrated": self.calibrated}
+
+
+def with_parameters(params: Mapping[str, Any]) -> Any:
+    """Class decorator: an ``__init__`` taking exactly ``params`` (keyword, with defaults) and
+    storing each unchanged, with a real signature (scikit-learn reads it; so do ``help`` and
+    IDEs). Generated because the networks have ~30 hyperparameters defined once in
+    ``hibridge.models.params``."""
+    names = tuple(params)
+
+    def decorate(cls: type) -> type:
+        def __init__(self: Any, **kwargs: Any) -> None:
+            unknown = [k for k in kwargs if k not in params]
+            if unknown:
+                raise ParameterError(f"{cls.__name__}() got unexpected hyperparameter(s) "
+                                f"{', '.join(unknown)}; allowed: {', '.join(names)}")
+            for k, default in params.items():
+                setattr(self, k, kwargs.get(k, default))
+
+        sig = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+        sig += [inspect.Parameter(k, inspect.Parameter.KEYWORD_ONLY, default=v)
+                for k, v in params.items()]
+        __init__.__signature__ = inspect.Signature(sig)  # type: ignore[attr-defined]
+        __init__.__doc__ = f"Hyperparameters: {', '.join(names)}."
+        __init__.__qualname__ = f"{cls.__name__}.__init__"
+        cls.__init__ = __init__  # type: ignore[misc]
+        cls._parameter_defaults = dict(params)  # type: ignore[attr-defined]
+        return cls
+
+    return decorate
+
+
+@contextlib.contextmanager
+def bounded_threads(n: int | None) -> Iterator[None]:
+    """At most ``n`` torch and BLAS/OpenMP threads for the duration (None = no bound). The
+    networks are tiny: extra threads only contend, and on a busy machine they made training
+    up to 30x slower."""
+    if n is None:
+        yield
+        return
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    n = max(1, int(n))
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        with threadpool_limits(n):
+            yield
+    finally:
+        torch.set_num_threads(before)
+
+
+class HibridgeEstimator(ClassifierMixin, BaseEstimator):
+    """Base of every estimator (module docstring). Subclasses set ``classes`` / ``tags`` and
+    implement ``_make_engine`` (and, for an unusual engine, the ``_engine_*`` hooks)."""
+
+    #: class labels in ``predict_proba`` column order
+    classes: ClassVar[tuple[str, ...]] = ()
+    tags: ClassVar[Tags] = Tags()
+    #: filled by ``with_parameters``
+    _parameter_defaults: ClassVar[dict[str, Any]] = {}
+    #: whether the engine wants standardised rows (majority/prior do not care; harmless)
+    standardise: ClassVar[bool] = True
+
+    # -- scikit-learn plumbing -----------------------------------------------------------
+
+    def __sklearn_tags__(self) -> Any:
+        t = super().__sklearn_tags__()
+        t.input_tags.allow_nan = False
+        return t
+
+    @property
+    def name(self) -> str:
+        """Registry name of this estimator (e.g. ``addressee-first-bayesian``)."""
+        return type(self).__name__
+
+    def hibridge_tags(self) -> Tags:
+        return self.tags
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "engine_"):
+            raise NotFittedError(f"this {self.name} estimator is not fitted; call fit(X, y) "
+                                 "or load it first")
+
+    @property
+    def n_threads_(self) -> int | None:
+        return getattr(self, "n_threads", 1)
+
+    # -- engine hooks --------------------------------------------------------------------
+
+    def _make_engine(self, seed: int) -> Any:  # pragma: no cover - every subclass overrides
+        raise TypeError(f"{type(self).__name__} does not define its engine")
+
+    def _engine_fit(self, engine: Any, Xs: np.ndarray, y: np.ndarray, Xv: np.ndarray | None,
+                    yv: np.ndarray | None, batch: DecisionBatch,
+                    progress: ProgressCallback | None) -> None:
+        engine.fit(Xs, y, X_val=Xv, y_val=yv, progress=progress)
+
+    def _engine_predict(self, engine: Any, Xs: np.ndarray, batch: DecisionBatch) -> Prediction:
+        return engine.predict(Xs)
+
+    # -- fitting -------------------------------------------------------------------------
+
+    def _check_input(self, X: Any) -> DecisionBatch:
+        batch = as_batch(X)
+        if not np.isfinite(batch.X).all():
+            bad = int((~np.isfinite(batch.X)).any(axis=1).sum())
+            raise DataError(f"{self.name}: {bad} row(s) of the features contain NaN or infinite "
+                            "values")
+        if self.tags.needs_text and batch.dataset is None:
+            raise DataError(f"{self.name} reads the conversations: pass a DecisionBatch with the "
+                            "dataset (hibridge.estimators.decision_batch(table)), not a bare "
+                            "feature frame")
+        return batch
+
+    def _validation_split(self, y: np.ndarray, batch: DecisionBatch, fraction: float,
+                          seed: int) -> tuple[np.ndarray, np.ndarray]:
+        unit = getattr(self, "val_unit", "conversation")
+        if unit not in VAL_UNITS:
+            raise ConfigError(f"val_unit must be one of {', '.join(VAL_UNITS)}, got {unit!r}")
+        groups = batch.groups
+        if unit == "turn" or groups is None:
+            return train_validation_split(y, None, fraction, seed, "turn")
+        return train_validation_split(y, groups, fraction, seed, "conversation")
+
+    def _fraction(self) -> float:
+        return 0.2
+
+    def fit(self, X: Any, y: Any, progress: ProgressCallback | None = None
+            ) -> HibridgeEstimator:
+        """Fit on raw decision points ``X`` and string labels ``y`` (see ``classes``)."""
+        batch = self._check_input(X)
+        yi = encode_labels(y, self.classes)
+        if len(yi) != len(batch):
+            raise DataError(f"{self.name}: X has {len(batch)} rows but y has {len(yi)}")
+        if len(yi) < 2:
+            raise DataError(f"{self.name}: needs at least 2 training rows, got {len(yi)}")
+        with bounded_threads(self.n_threads_):
+            std = Standardizer().fit(batch.X)
+            Xs = std.transform(batch.X)
+            self.standardizer_ = std
+            engine, val, oof = self._fit_engines(Xs, yi, batch, progress)
+            self.engine_ = engine
+            self.classes_ = np.asarray(self.classes, dtype=object)
+            self.n_features_in_ = batch.X.shape[1]
+            self.validation_ = {"rows": int(len(val)), "train_rows": int(len(yi) - len(val)),
+                                "unit": "conversation" if batch.groups is not None
+                                and getattr(self, "val_unit", "conversation") == "conversation"
+                                else "turn",
+                                **self._validation_metric(oof, yi[val])}
+        return self
+
+    def _n_members(self) -> int:
+        return 1
+
+    def _prior_mix(self) -> bool:
+        return False
+
+    def _fit_engines(self, Xs: np.ndarray, yi: np.ndarray, batch: DecisionBatch,
+                     progress: ProgressCallback | None
+                     ) -> tuple[Any, np.ndarray, np.ndarray | None]:
+        """(engine, validation positions, their out-of-sample probabilities). One engine on
+        one grouped split, or an ensemble of ``_n_members()`` engines each validated on its
+        own fold (``hibridge.estimators.ensemble``)."""
+        from hibridge.estimators.ensemble import EnsembleEngine, fit_prior_mix, member_splits
+
+        seed = int(getattr(self, "seed", 0))
+        k = self._n_members()
+        if k <= 1:
+            tr, va = self._validation_split(yi, batch, self._fraction(), seed)
+            if len(va) == 0 or len(tr) < 2:
+                tr, va = np.arange(len(yi)), np.zeros(0, dtype=np.int64)
+            splits, seeds = [(tr, va)], [seed]
+        else:
+            grouped = batch.groups is not None and getattr(self, "val_unit",
+                                                           "conversation") == "conversation"
+            splits = member_splits(yi, batch.groups if grouped else None, k, seed)
+            seeds = [seed + 7919 * m for m in range(k)]
+        members, val_rows, oof = [], [], []
+        for (tr, va), s in zip(splits, seeds, strict=True):
+            engine = self._make_engine(s)
+            self._bind_engine(engine)
+            self._engine_fit(engine, Xs[tr], yi[tr], Xs[va] if len(va) else None,
+                             yi[va] if len(va) else None, batch[tr], progress)
+            members.append(engine)
+            if len(va) and not self.tags.needs_text:
+                val_rows.append(va)
+                oof.append(self._engine_predict(engine, Xs[va], batch[va]).proba)
+        val = np.concatenate(val_rows) if val_rows else np.zeros(0, dtype=np.int64)
+        proba = np.concatenate(oof) if oof else None
+        if k <= 1 and not self._prior_mix():
+            return members[0], val, proba
+        prior = np.bincount(yi, minlength=len(self.classes)).astype(np.float64)
+        prior /= prior.sum()
+        mix = fit_prior_mix(proba, yi[val], prior) if self._prior_mix() and proba is not None \
+            else 0.0
+        ens = EnsembleEngine(members, prior, mix)
+        if proba is not None and mix > 0:
+            proba = (1 - mix) * proba + mix * prior[None, :]
+        return ens, val, proba
+
+    def _validation_metric(self, proba: np.ndarray | None, yv: np.ndarray) -> dict[str, float]:
+        """The early-stopping rows' score, for people (out-of-sample for every member):
+        Hit@1 (behaviour) or balanced accuracy (gate); empty without validation rows."""
+        if proba is None or len(yv) == 0:
+            return {}
+        from hibridge.evaluation import metrics as M
+
+        if self.tags.task == "gate":
+            t = float(getattr(self, "threshold", 0.5))
+            return {"balanced_accuracy": M.balanced_accuracy(yv, M.speaks(proba[:, 1], t))}
+        return {"hit@1": M.hit_at_k(proba, yv, 1)}
+
+    def _bind_engine(self, engine: Any) -> None:
+        """Hook for engines that need the fitted standardiser (Gillet reads raw seconds)."""
+
+    # -- prediction ----------------------------------------------------------------------
+
+    def _transform(self, X: Any) -> tuple[np.ndarray, DecisionBatch]:
+        self._check_fitted()
+        batch = self._check_input(X)
+        return self.standardizer_.transform(batch.X), batch
+
+    def predict_uncertainty(self, X: Any) -> Prediction:
+        """Probabilities (columns in ``classes_`` order) with predictive entropy, mutual
+        information (0 unless Bayesian) and per-head probabilities, entropies and MI."""
+        Xs, batch = self._transform(X)
+        with bounded_threads(self.n_threads_):
+            return self._engine_predict(self.engine_, Xs, batch)
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """(n, len(classes_)) probabilities; rows sum to 1."""
+        return self.predict_uncertainty(X).proba
+
+    def predict(self, X: Any) -> np.ndarray:
+        """The most probable label per row (ties: the earlier class)."""
+        proba = self.predict_proba(X)
+        return self.classes_[np.argmax(proba, axis=1)]
+
+    def head_proba(self, X: Any) -> dict[str, np.ndarray]:
+        """Per-head conditional probabilities (a flat model: its root head)."""
+        return self.predict_uncertainty(X).head_proba
+
+    # -- persistence ---------------------------------------------------------------------
+
+    def _json_params(self) -> dict[str, Any]:
+        from hibridge.taxonomy import Hierarchy
+
+        out = {}
+        for k, v in self.get_params(deep=False).items():
+            out[k] = {"hierarchy": v.to_dict()} if isinstance(v, Hierarchy) else v
+        return out
+
+    def _engine_kind(self) -> str:
+        from hibridge.estimators.ensemble import EnsembleEngine
+
+        return "ensemble:model" if isinstance(self.engine_, EnsembleEngine) else "model"
+
+    def save(self, directory: str | Path) -> None:
+        """Write the estimator atomically: ``estimator.json`` (format, class, hyperparameters,
+        classes, standardiser, checksums) + ``engine/`` (tensors, never a pickle)."""
+        from hibridge.models.persistence import atomic_directory, sha256_file, sha256_json
+
+        self._check_fitted()
+        d = Path(directory)
+        with atomic_directory(d) as tmp:
+            self.engine_.save(tmp / ENGINE_DIR)
+            engine_files = {p.relative_to(tmp).as_posix(): sha256_file(p)
+                            for p in sorted((tmp / ENGINE_DIR).rglob("*")) if p.is_file()}
+            cfg = {"class": type(self).__name__, "hibridge_version": __version__,
+                   "params": self._json_params(), "classes": list(self.classes),
+                   "tags": self.tags.to_dict(), "engine_kind": self._engine_kind(),
+                   "standardizer": self.standardizer_.to_dict(),
+                   "validation": getattr(self, "validation_", None),
+                   "engine_files": engine_files}
+            doc = {"format": f"{FORMAT_NAME}/{FORMAT_VERSION}", "config": cfg,
+                   "config_sha256": sha256_json(cfg)}
+            atomic_write_text(tmp / ESTIMATOR_FILE, json.dumps(doc, indent=2, sort_keys=True,
+                                                               allow_nan=True) + "\n")
+
+
+def read_estimator_config(directory: Path) -> dict[str, Any]:
+    """The verified config of a saved estimator (format, checksums of it and its engine)."""
+    from hibridge.models.persistence import check_format, read_json, sha256_json, verify_files
+
+    doc = read_json(directory / ESTIMATOR_FILE, "hibridge estimator")
+    check_format(doc.get("format"), str(directory / ESTIMATOR_FILE), FORMAT_NAME, FORMAT_VERSION)
+    cfg = doc.get("config")
+    if not isinstance(cfg, dict) or sha256_json(cfg) != doc.get("config_sha256"):
+        raise BundleError(f"{directory} was modified: checksum mismatch for {ESTIMATOR_FILE}")
+    verify_files(directory, cfg.get("engine_files"))
+    return cfg
+
+
+def restore(est: HibridgeEstimator, engine: Any, standardizer: Standardizer,
+            validation: Mapping[str, Any] | None = None) -> HibridgeEstimator:
+    """Attach a loaded engine and standardiser: the estimator is then fitted."""
+    est.standardizer_ = standardizer
+    est._bind_engine(engine)
+    est.engine_ = engine
+    est.classes_ = np.asarray(est.classes, dtype=object)
+    est.n_features_in_ = N_FEATURES
+    if validation is not None:
+        est.validation_ = dict(validation)
+    return est
+
+
+def flat_prediction(proba: np.ndarray, head: str) -> Prediction:
+    """A Prediction for a model without weight samples: entropy, zero MI, one head."""
+    zeros = np.zeros(len(proba))
+    return Prediction(proba=proba, entropy=entropy(proba), mutual_information=zeros,
+                      head_proba={head: proba}, head_entropy={head: entropy(proba)},
+                      head_mutual_information={head: zeros.copy()})

@@ -1,0 +1,139 @@
+"""The baselines as estimators: majority, class prior, logistic regression, gradient boosting,
+Gillet et al.'s GNN and the LLM prompt baseline (paper Sec. 5.2).
+
+Each wraps the engine of ``hibridge.baselines`` (which works on standardised rows and class
+indices); its hyperparameters are the engine's ``defaults``, as constructor arguments.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hibridge.baselines.classic import (
+    BoostingBaseline,
+    LogRegBaseline,
+    MajorityBaseline,
+    PriorBaseline,
+)
+from hibridge.baselines.gillet import GilletGNN
+from hibridge.estimators.base import HibridgeEstimator, Tags, with_parameters
+from hibridge.estimators.frames import DecisionBatch
+from hibridge.models.base import Prediction
+from hibridge.progress import ProgressCallback
+from hibridge.taxonomy import JOINT_CLASSES
+
+
+class BaselineEstimator(HibridgeEstimator):
+    """Base of the baseline estimators: ``engine_class`` and its ``defaults``."""
+
+    classes = JOINT_CLASSES
+    engine_class: ClassVar[type] = MajorityBaseline
+    baseline_name: ClassVar[str] = ""
+
+    @property
+    def name(self) -> str:
+        return self.baseline_name
+
+    def _engine_params(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.engine_class.defaults}
+
+    def _make_engine(self, seed: int) -> Any:
+        return self.engine_class(seed=int(seed), params=self._engine_params())
+
+    def _engine_kind(self) -> str:
+        return "baseline"
+
+
+def _baseline(engine_class: type, tags: Tags = Tags(), **extra: Any) -> Any:
+    """A BaselineEstimator subclass whose hyperparameters are the engine's defaults."""
+    params = {"seed": 0, "n_threads": 1, "val_unit": "conversation",
+              **dict(engine_class.defaults), **extra}
+
+    def decorate(cls: type) -> type:
+        cls.engine_class = engine_class
+        cls.baseline_name = engine_class.name
+        cls.tags = tags
+        return with_parameters(params)(cls)
+
+    return decorate
+
+
+@_baseline(MajorityBaseline)
+class MajorityClassifier(BaselineEstimator):
+    """Always the training majority class."""
+
+
+@_baseline(PriorBaseline)
+class PriorClassifier(BaselineEstimator):
+    """The training class frequencies for every row."""
+
+
+@_baseline(LogRegBaseline)
+class LogRegClassifier(BaselineEstimator):
+    """Multinomial logistic regression on the standardised features."""
+
+
+@_baseline(BoostingBaseline)
+class BoostingClassifier(BaselineEstimator):
+    """Histogram gradient boosting with early stopping on the grouped validation split."""
+
+
+@_baseline(GilletGNN)
+class GilletClassifier(BaselineEstimator):
+    """Gillet et al.'s graph network over the participant graph."""
+
+    def _make_engine(self, seed: int) -> Any:
+        return GilletGNN(seed=int(seed), params=self._engine_params())
+
+    def _bind_engine(self, engine: Any) -> None:
+        engine.standardizer = self.standardizer_   # raw seconds decide who is present
+
+
+def _llm_defaults() -> dict[str, Any]:
+    from hibridge.baselines.llm_baseline import LLMBaseline
+
+    return dict(LLMBaseline.defaults)
+
+
+class LLMClassifier(BaselineEstimator):
+    """The paper's LLM prompt baseline; reads the conversations (``needs_text``) and an
+    OpenAI-compatible endpoint from the environment. Its scores are ranks."""
+
+    baseline_name = "llm"
+    tags = Tags(needs_text=True, calibrated=False)
+
+    def _make_engine(self, seed: int) -> Any:
+        return _PendingLLM(self)
+
+    def _engine_fit(self, engine: Any, Xs: np.ndarray, y: np.ndarray, Xv: np.ndarray | None,
+                    yv: np.ndarray | None, batch: DecisionBatch,
+                    progress: ProgressCallback | None) -> None:
+        from hibridge.baselines.llm_baseline import make_llm_baseline_for
+
+        params = {k: getattr(self, k) for k in _llm_defaults()}
+        real = make_llm_baseline_for(batch.dataset, seed=int(self.seed), params=params)
+        real.fit(None, y, keys=(batch.conversation_id, batch.after_turn))
+        engine.real = real
+
+    def _engine_predict(self, engine: Any, Xs: np.ndarray, batch: DecisionBatch) -> Prediction:
+        return engine.real.predict(None, keys=(batch.conversation_id, batch.after_turn))
+
+    def _validation_split(self, y: np.ndarray, batch: DecisionBatch, fraction: float,
+                          seed: int) -> tuple[np.ndarray, np.ndarray]:
+        return np.arange(len(y)), np.zeros(0, dtype=np.int64)   # no early stopping
+
+
+class _PendingLLM:
+    """Holds the LLM baseline built at fit time (it needs the fit's dataset)."""
+
+    def __init__(self, owner: LLMClassifier):
+        self.real: Any = None
+
+    def save(self, directory: Any) -> None:
+        self.real.save(directory)
+
+
+LLMClassifier = with_parameters({"seed": 0, "n_threads": 1, "val_unit": "conversation",
+                                 **_llm_defaults()})(LLMClassifier)

@@ -1,0 +1,142 @@
+"""Ensembles of independently trained members, mixed into one predictive distribution.
+
+Member k is initialised from its own seed and early-stops on its own *grouped* validation part
+(fold k of a stratified group k-fold over the training rows), so together the members train on
+every row and each stopping decision stays honest. Their predictions are averaged: for
+deterministic members a deep ensemble, for Bayesian members one posterior predictive made of
+all K x S weight samples, so mutual information (H[mean] - mean H) still measures epistemic
+uncertainty — between members as well as within each posterior.
+
+The members' out-of-sample predictions on their own validation rows are then used once more:
+``prior_mix`` fits the weight ``a`` of a mixture ``(1 - a) p + a prior`` with the training class
+frequencies (by validation NLL over a grid), so the ranking of unlikely classes falls back to
+their frequencies instead of a network's noise (the tail that Hit@5 reads).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hibridge._atomic import atomic_write_text
+from hibridge.errors import BundleError
+from hibridge.models.base import Prediction, entropy
+
+ENSEMBLE_FILE = "ensemble.json"
+#: Mixture weights tried for the class prior.
+MIX_GRID: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
+
+
+def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed: int
+                  ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train, validation) positions of each member: fold k of a stratified (group) k-fold
+    with ``max(n_members, 5)`` folds (so each validation part is at most a fifth)."""
+    from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
+
+    n_splits = max(int(n_members), 5)
+    idx = np.arange(len(y))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        if groups is not None and len(np.unique(groups)) >= n_splits:
+            codes = np.unique(np.asarray(groups).astype(str), return_inverse=True)[1]
+            folds = list(StratifiedGroupKFold(n_splits, shuffle=True, random_state=seed)
+                         .split(idx, y, codes))
+        else:
+            k = min(n_splits, max(2, int(np.bincount(y).max())))
+            folds = list(StratifiedKFold(k, shuffle=True, random_state=seed).split(idx, y)) \
+                if np.bincount(y).max() >= k else [
+                    (np.setdiff1d(idx, v), v) for v in np.array_split(
+                        np.random.default_rng(seed).permutation(idx), k)]
+    out = [(np.sort(tr), np.sort(va)) for tr, va in folds]
+    return [out[k % len(out)] for k in range(int(n_members))]
+
+
+def fit_prior_mix(proba: np.ndarray, y: np.ndarray, prior: np.ndarray) -> float:
+    """The grid weight minimising the NLL of ``(1 - a) proba + a prior`` on (y)."""
+    best_a, best = 0.0, np.inf
+    rows = np.arange(len(y))
+    for a in MIX_GRID:
+        p = (1 - a) * proba[rows, y] + a * prior[y]
+        nll = float(-np.log(np.clip(p, 1e-12, None)).mean())
+        if nll < best - 1e-9:
+            best_a, best = a, nll
+    return best_a
+
+
+class EnsembleEngine:
+    """K fitted engines (same class) + the prior mixture; predicts like one engine."""
+
+    def __init__(self, members: Sequence[Any], prior: np.ndarray | None = None,
+                 mix: float = 0.0):
+        self.members = list(members)
+        self.prior = None if prior is None else np.asarray(prior, dtype=np.float64)
+        self.mix = float(mix)
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return dict(getattr(self.members[0], "params", {}))
+
+    @property
+    def history_(self) -> Any:
+        return getattr(self.members[0], "history_", None)
+
+    @property
+    def threshold(self) -> float:
+        return float(getattr(self.members[0], "threshold", 0.5))
+
+    def predict(self, X: np.ndarray) -> Prediction:
+        preds = [m.predict(X) for m in self.members]
+        proba = np.mean([p.proba for p in preds], axis=0)
+        # E over all weight samples of H[p_s]: per member H[mean_k] - MI_k
+        expected_h = np.mean([p.entropy - p.mutual_information for p in preds], axis=0)
+        heads: dict[str, np.ndarray] = {}
+        head_h: dict[str, np.ndarray] = {}
+        head_mi: dict[str, np.ndarray] = {}
+        for h in preds[0].head_proba:
+            hp = np.mean([p.head_proba[h] for p in preds], axis=0)
+            eh = np.mean([p.head_entropy[h] - p.head_mutual_information[h] for p in preds],
+                         axis=0)
+            heads[h], head_h[h] = hp, entropy(hp)
+            head_mi[h] = np.clip(head_h[h] - eh, 0.0, None)
+        mi = np.clip(entropy(proba) - expected_h, 0.0, None)
+        if self.prior is not None and self.mix > 0:
+            proba = (1.0 - self.mix) * proba + self.mix * self.prior[None, :]
+        proba = proba / proba.sum(axis=1, keepdims=True)
+        return Prediction(proba=proba, entropy=entropy(proba), mutual_information=mi,
+                          head_proba=heads, head_entropy=head_h, head_mutual_information=head_mi)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """The members' mean ``predict_proba`` (p(speak) for gates; no prior mixture)."""
+        return np.mean([m.predict_proba(X) for m in self.members], axis=0)
+
+    def save(self, directory: str | Path) -> None:
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        for k, m in enumerate(self.members):
+            m.save(d / f"member{k}")
+        atomic_write_text(d / ENSEMBLE_FILE, json.dumps({
+            "format": "hibridge-ensemble/1", "members": len(self.members),
+            "prior": None if self.prior is None else [float(v) for v in self.prior],
+            "mix": self.mix}, indent=1, sort_keys=True) + "\n")
+
+    @classmethod
+    def load(cls, directory: str | Path, load_member: Callable[[Path], Any]) -> EnsembleEngine:
+        d = Path(directory)
+        try:
+            doc = json.loads((d / ENSEMBLE_FILE).read_text("utf-8"))
+            n = int(doc["members"])
+            if doc.get("format") != "hibridge-ensemble/1" or not 1 <= n <= 64:
+                raise ValueError(f"format {doc.get('format')!r}, {n} members")
+            prior = doc.get("prior")
+            mix = float(doc.get("mix", 0.0))
+            if not 0.0 <= mix <= 1.0:
+                raise ValueError(f"mixture weight {mix}")
+        except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
+            raise BundleError(f"{d / ENSEMBLE_FILE} is damaged: {e}") from e
+        members = [load_member(d / f"member{k}") for k in range(n)]
+        return cls(members, None if prior is None else np.asarray(prior), mix)

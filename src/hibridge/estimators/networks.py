@@ -1,0 +1,165 @@
+"""The speak gate and the six behaviour networks as estimators.
+
+``BehaviourNet(structure="addressee-first", bayesian=True, max_epochs=50)`` is one of the six
+HiBRIDGE models (or any user-defined ``Hierarchy`` passed as ``structure``); ``SpeakGateNet`` is
+the speak-or-silence gate. Every hyperparameter of ``hibridge.models.params`` is a constructor
+argument; ``None`` means "the preset's value for this structure and inference" (``preset="ours"``
+by default, ``"paper"`` for the paper's Appendix tables), resolved at ``fit`` time and kept in
+``params_``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from hibridge.errors import ConfigError
+from hibridge.estimators.base import HibridgeEstimator, Tags, with_parameters
+from hibridge.estimators.frames import DecisionBatch
+from hibridge.models.base import Prediction, entropy
+from hibridge.models.params import (
+    DEFAULT_PRESET,
+    GATE_DEFAULTS,
+    KEYS,
+    preset_params,
+    validate_params,
+)
+from hibridge.progress import ProgressCallback
+from hibridge.taxonomy import (
+    GATE,
+    GATE_CLASSES,
+    JOINT_CLASSES,
+    STRUCTURES,
+    Hierarchy,
+    builtin_hierarchy,
+    model_name,
+)
+
+_COMMON = {"preset": DEFAULT_PRESET, "seed": 0, "n_threads": 1, "val_unit": "conversation"}
+
+
+def _overrides(est: Any, keys: Any) -> dict[str, Any]:
+    return {k: getattr(est, k) for k in keys if getattr(est, k) is not None}
+
+
+@with_parameters({"structure": "addressee-first", "bayesian": False, **_COMMON,
+                  **{k: None for k in KEYS}})
+class BehaviourNet(HibridgeEstimator):
+    """A flat or hierarchical network (deterministic PyTorch or Bayesian Pyro) over the 10
+    joint behaviour classes (see the module docstring)."""
+
+    classes = JOINT_CLASSES
+
+    @property
+    def hierarchy(self) -> Hierarchy:
+        s = self.structure
+        if isinstance(s, Hierarchy):
+            return s
+        if isinstance(s, dict) and "hierarchy" in s:
+            return Hierarchy.from_dict(s["hierarchy"])
+        return builtin_hierarchy(str(s))
+
+    @property
+    def inference(self) -> str:
+        return "bayesian" if self.bayesian else "deterministic"
+
+    @property
+    def name(self) -> str:
+        return model_name(self.hierarchy.name, self.inference)
+
+    @property
+    def tags(self) -> Tags:  # type: ignore[override]
+        return Tags(task="behaviour", bayesian=bool(self.bayesian),
+                    has_heads=len(self.hierarchy.internal_nodes) > 1)
+
+    def resolved_params(self) -> dict[str, Any]:
+        """The hyperparameters fit will use: the preset's defaults updated by every argument
+        that is not None (checked: unknown or out-of-range values are a ConfigError)."""
+        h = self.hierarchy
+        if sorted(h.classes) != sorted(JOINT_CLASSES):
+            raise ConfigError(f"hierarchy {h.name!r} must have the 10 joint classes as leaves")
+        structure = h.name if h.name in STRUCTURES else None
+        params = preset_params(self.preset, "behaviour", structure, self.inference)
+        params.update(validate_params(_overrides(self, KEYS), params,
+                                      f"hyperparameters of {self.name}"))
+        return params
+
+    def _fraction(self) -> float:
+        return float(self.resolved_params()["val_fraction"])
+
+    def _make_engine(self, seed: int) -> Any:
+        from hibridge.models import make_model
+
+        self.params_ = self.resolved_params()
+        return make_model(self.hierarchy, self.inference, self.params_, int(seed))
+
+    def _n_members(self) -> int:
+        return int(self.resolved_params()["n_members"])
+
+    def _prior_mix(self) -> bool:
+        return bool(self.resolved_params()["prior_mix"])
+
+
+@with_parameters({"threshold": 0.5, **_COMMON, **{k: None for k in GATE_DEFAULTS}})
+class SpeakGateNet(HibridgeEstimator):
+    """p(the robot speaks next): a feed-forward net with a sigmoid output (paper Sec. 4.2).
+    ``predict`` says SPEAK when p(speak) >= ``threshold``."""
+
+    classes = GATE_CLASSES
+    tags = Tags(task="gate")
+
+    @property
+    def name(self) -> str:
+        return GATE
+
+    def resolved_params(self) -> dict[str, Any]:
+        params = preset_params(self.preset, "gate")
+        params.update(validate_params(_overrides(self, GATE_DEFAULTS), params,
+                                      "hyperparameters of the speak gate"))
+        return params
+
+    def _fraction(self) -> float:
+        return float(self.resolved_params()["val_fraction"])
+
+    def _n_members(self) -> int:
+        return int(self.resolved_params()["n_members"])
+
+    def _make_engine(self, seed: int) -> Any:
+        from hibridge.models.gate import SpeakGate
+
+        t = float(self.threshold)
+        if not 0.0 <= t <= 1.0:
+            raise ConfigError(f"threshold must be in [0, 1], got {self.threshold!r}")
+        self.params_ = self.resolved_params()
+        return SpeakGate(self.params_, int(seed), t)
+
+    def _engine_fit(self, engine: Any, Xs: np.ndarray, y: np.ndarray, Xv: np.ndarray | None,
+                    yv: np.ndarray | None, batch: DecisionBatch,
+                    progress: ProgressCallback | None) -> None:
+        engine.fit(Xs, y, X_val=Xv, s_val=yv, progress=progress)
+
+    def _engine_predict(self, engine: Any, Xs: np.ndarray, batch: DecisionBatch) -> Prediction:
+        p = engine.predict_proba(Xs)
+        proba = np.stack([1.0 - p, p], axis=1)
+        zeros = np.zeros(len(p))
+        ent = entropy(proba)
+        return Prediction(proba=proba, entropy=ent, mutual_information=zeros,
+                          head_proba={GATE: proba}, head_entropy={GATE: ent},
+                          head_mutual_information={GATE: zeros.copy()})
+
+    @property
+    def threshold_(self) -> float:
+        """The decision threshold on p(speak) in use (the ``threshold`` hyperparameter, which
+        may be changed after fitting with ``set_params``)."""
+        self._check_fitted()
+        return float(self.threshold)
+
+    def p_speak(self, X: Any) -> np.ndarray:
+        """(n,) p(the robot speaks next)."""
+        return self.predict_proba(X)[:, 1]
+
+    def predict(self, X: Any) -> np.ndarray:
+        """SPEAK where p(speak) >= the threshold, else SILENT."""
+        p = self.p_speak(X)
+        return self.classes_[(p >= self.threshold_).astype(np.int64)]

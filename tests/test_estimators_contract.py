@@ -1,0 +1,144 @@
+"""The estimator contract, checked on every registered estimator (in the spirit of
+scikit-learn's ``parametrize_with_checks``): clone, fit on string labels, ``classes_``,
+probability rows summing to 1, seeded determinism, save/load round trip, NaN refused, and use
+inside ``cross_val_score`` with ``GroupKFold``. Real SPRING data where it exists."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+from sklearn.model_selection import GroupKFold, cross_val_score
+
+from hibridge.errors import ConfigError, DataError
+from hibridge.estimators import (
+    REGISTRY,
+    DecisionBatch,
+    NotFittedError,
+    behaviour_frame,
+    gate_frame,
+    load_estimator,
+    make_estimator,
+)
+from hibridge.taxonomy import GATE, GATE_CLASSES, JOINT_CLASSES
+
+#: Tiny budgets: the contract, not the quality, is under test.
+SMALL: dict[str, dict] = {
+    "gate": {"max_epochs": 3, "aug_copies": 0},
+    "gillet": {"max_epochs": 2},
+    **{n: {"max_epochs": 3, "aug_copies": 0, "predictive_samples": 8}
+       for n in REGISTRY if n.endswith("-bayesian")},
+    **{n: {"max_epochs": 3, "aug_copies": 0}
+       for n in REGISTRY if n.endswith("-deterministic")},
+    "boosting": {"max_iter": 10},
+}
+NAMES = [n for n in REGISTRY if n != "llm"]
+
+
+@pytest.fixture(scope="module")
+def spring_frames(spring_dataset):
+    return behaviour_frame(spring_dataset), gate_frame(spring_dataset)
+
+
+def _data(name, frames):
+    (Xb, yb, gb), (Xg, yg, gg) = frames
+    return (Xg, yg, gg) if name == GATE else (Xb, yb, gb)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_contract(name, spring_frames, tmp_path):
+    X, y, groups = _data(name, spring_frames)
+    est = make_estimator(name, **SMALL.get(name, {}))
+    # clone: same class and hyperparameters, unfitted
+    c = clone(est)
+    assert type(c) is type(est) and c.get_params() == est.get_params()
+    with pytest.raises(NotFittedError):
+        c.predict(X[:2])
+    est.fit(X, y)
+    assert not hasattr(c, "engine_")
+    classes = GATE_CLASSES if name == GATE else JOINT_CLASSES
+    assert list(est.classes_) == list(classes)
+    proba = est.predict_proba(X[:40])
+    assert proba.shape == (40, len(classes))
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0, atol=1e-9)
+    assert (proba >= 0).all()
+    pred = est.predict(X[:40])
+    assert set(pred) <= set(est.classes_)
+    if name != GATE:  # the gate decides at its threshold, the others by argmax
+        np.testing.assert_array_equal(pred, est.classes_[proba.argmax(axis=1)])
+    unc = est.predict_uncertainty(X[:40])
+    np.testing.assert_allclose(unc.proba, proba)
+    assert unc.entropy.shape == (40,) and (unc.mutual_information >= 0).all()
+    if not est.hibridge_tags().bayesian:
+        assert (unc.mutual_information == 0).all()
+    # the same seed gives the same model
+    again = clone(est).fit(X, y)
+    np.testing.assert_allclose(again.predict_proba(X[:40]), proba, atol=1e-12)
+    # save / load round trip predicts exactly the same
+    est.save(tmp_path / "m")
+    back = load_estimator(tmp_path / "m")
+    assert type(back) is type(est) and back.get_params() == est.get_params()
+    np.testing.assert_array_equal(back.predict_proba(X[:40]), proba)
+    # NaN input is refused with a clear error, before anything is trained
+    bad = X.iloc[:10].copy()
+    bad.iloc[3, 5] = np.nan
+    with pytest.raises(DataError, match="NaN or infinite"):
+        clone(est).fit(bad, y[:10])
+    with pytest.raises(DataError, match="NaN or infinite"):
+        est.predict(bad)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_cross_val_score_with_groups(name, spring_frames):
+    X, y, groups = _data(name, spring_frames)
+    scores = cross_val_score(make_estimator(name, **SMALL.get(name, {})), X, y, groups=groups,
+                             cv=GroupKFold(3))
+    assert scores.shape == (3,) and np.isfinite(scores).all()
+    assert ((scores >= 0) & (scores <= 1)).all()
+
+
+def test_frames_are_raw_and_grouped(spring_dataset):
+    X, y, groups = behaviour_frame(spring_dataset)
+    assert X.shape == (288, 158) and len(y) == len(groups) == 288
+    assert set(y) <= set(JOINT_CLASSES)
+    assert list(X.index.names) == ["conversation_id", "after_turn"]
+    assert (X.index.get_level_values("conversation_id") == groups).all()
+    # raw seconds, not z-scores: durations are >= 0 and the graph totals only grow
+    assert (X.filter(like="seq_chunk_duration_").to_numpy() >= 0).all()
+    Xg, yg, _ = gate_frame(spring_dataset)
+    assert set(yg) == set(GATE_CLASSES) and (yg == "SPEAK").sum() >= 288
+
+
+def test_early_stopping_split_is_grouped(spring_frames):
+    (X, y, groups), _ = spring_frames
+    est = make_estimator("flat-deterministic", max_epochs=2).fit(X, y)
+    v = est.validation_
+    assert v["unit"] == "conversation" and v["rows"] + v["train_rows"] == len(y)
+    # the same estimator on a plain array has no conversation key: split by turn
+    est2 = make_estimator("flat-deterministic", max_epochs=2).fit(X.to_numpy(), y)
+    assert est2.validation_["unit"] == "turn"
+
+
+def test_bad_labels_and_hyperparameters(spring_frames):
+    (X, y, _), _ = spring_frames
+    with pytest.raises(DataError, match="is not one of the classes"):
+        make_estimator("logreg").fit(X[:5], ["Answer|ALL", "nope", "Answer|ALL",
+                                             "Answer|ALL", "Answer|ALL"])
+    with pytest.raises(ConfigError, match="unexpected hyperparameter"):
+        make_estimator("flat-bayesian", hiden_units=3)
+    with pytest.raises(ConfigError, match="unknown model"):
+        make_estimator("deep-forest")
+    with pytest.raises(ConfigError, match="dropout must be in"):
+        make_estimator("flat-deterministic", dropout=1.5).fit(X, y)
+
+
+def test_tags_replace_names(spring_frames):
+    assert make_estimator("gate").hibridge_tags().task == "gate"
+    assert make_estimator("addressee-first-bayesian").hibridge_tags().bayesian
+    assert make_estimator("addressee-first-bayesian").hibridge_tags().has_heads
+    assert not make_estimator("flat-deterministic").hibridge_tags().has_heads
+    assert make_estimator("llm").hibridge_tags().needs_text
+    (X, y, _), _ = spring_frames
+    with pytest.raises(DataError, match="reads the conversations"):
+        make_estimator("llm").fit(X, y)
+    assert isinstance(DecisionBatch(X.to_numpy())[np.arange(3)], DecisionBatch)

@@ -1,0 +1,35 @@
+"""Progress for logs: plain lines, rate-limited, with the training detail."""
+
+from __future__ import annotations
+
+import io
+
+from hibridge.commands._progress import ProgressLines
+from hibridge.models.training import run_epochs
+
+
+def test_lines_are_rate_limited_and_finish_once():
+    t = [0.0]
+    out = io.StringIO()
+    p = ProgressLines(out, interval=5.0, clock=lambda: t[0])
+    for i in range(1, 11):
+        t[0] = float(i)          # one unit per second
+        p("train gate", i, 10)
+    p("train gate", 10, 10)      # repeated completion: not printed again
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("train gate: 1/10 (10%), 0.0 s")
+    assert lines[1].startswith("train gate: 6/10 (60%), 5.0 s")
+    assert lines[-1] == "train gate: 10/10 (100%), 9.0 s - done"
+    assert len(lines) == 3
+
+
+def test_training_loop_reports_the_validation_metric():
+    out = io.StringIO()
+    p = ProgressLines(out, interval=0.0)
+    losses = iter([3.0, 2.0, 2.5, 2.6])
+    run_epochs(lambda e: 1.0, lambda: next(losses), lambda: {}, lambda s: None,
+               max_epochs=4, patience=2, progress=p, task="train m")
+    text = out.getvalue()
+    assert "train m: 1/4 (25%)" in text and "validation 3.0000 (best 3.0000 at epoch 1)" in text
+    assert "epoch 4, validation 2.6000 (best 2.0000 at epoch 2)" in text
+    assert text.rstrip().endswith("- done")
