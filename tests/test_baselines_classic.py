@@ -10,14 +10,12 @@ import pytest
 
 from hibridge.baselines import (
     BASELINES,
-    REGISTRY,
     BoostingBaseline,
     LogRegBaseline,
     MajorityBaseline,
     PriorBaseline,
     load_baseline,
     make_baseline,
-    register_baseline,
 )
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import N_FEATURES
@@ -153,7 +151,7 @@ def test_load_errors(tmp_path):
         load_baseline(tmp_path / "p")
 
 
-def test_factory_registry_and_params():
+def test_factory_and_params():
     assert BASELINES == ("majority", "prior", "logreg", "boosting", "gillet")
     for name in BASELINES:
         m = make_baseline(name)
@@ -164,9 +162,16 @@ def test_factory_registry_and_params():
         make_baseline("nope")
     with pytest.raises(ConfigError, match="unknown parameter 'depth' for baseline 'boosting'"):
         make_baseline("boosting", params={"depth": 3})
-    register_baseline("prior2", lambda **kw: PriorBaseline(seed=kw["seed"]))
+
+
+def test_registered_estimator_reaches_evaluate_and_the_api():
+    from hibridge.estimators import REGISTRY, PriorClassifier, make_estimator, register_estimator
+    from hibridge.evaluation.protocol import ProtocolSettings
+
+    register_estimator("prior2", PriorClassifier)
     try:
-        assert isinstance(make_baseline("prior2", seed=4), PriorBaseline)
+        assert isinstance(make_estimator("prior2", seed=4), PriorClassifier)
+        assert ProtocolSettings(baselines=("prior2",)).baselines == ("prior2",)
     finally:
         REGISTRY.pop("prior2")
 

@@ -1,23 +1,15 @@
-"""Baselines the proposed models are compared with (paper Sec. 5.2, DESIGN.md "Baselines").
+"""The baselines' engines (paper Sec. 5.2, DESIGN.md "Baselines").
 
-Every baseline is a flat :class:`hibridge.models.base.BehaviourModel` over the 10 joint classes,
-so the evaluation code treats it like any model::
-
-    model = make_baseline("gillet", seed=3, standardizer=fold_standardizer)
-    model.fit(X_train, y_train)             # standardised X, joint-class indices
-    model.predict_proba(X_test)             # (n, 10)
-
-``BASELINES`` lists the offline ones (no external service); :func:`available_baselines` adds
-``llm``, the prompt baseline of :mod:`hibridge.baselines.llm_baseline`, which needs the dataset
-(the conversation turns) and an endpoint, so it is built with ``make_llm_baseline_for(dataset,
-seed=..., params=...)`` (re-exported here) rather than :func:`make_baseline`. Further baselines
-plug in through :func:`register_baseline`: a name and a constructor taking
-``(seed=..., standardizer=..., params=...)``.
+Each is a flat :class:`hibridge.models.base.BehaviourModel` over the 10 joint classes working on
+standardised rows and class indices. Users and the protocol do not build these directly: the
+estimators of :mod:`hibridge.estimators` (``make_estimator("gillet")``) own the standardiser, the
+validation split and the labels, and wrap them. ``make_baseline`` builds an engine by name for
+tests and benchmarks; ``load_baseline`` reads a saved one. The LLM prompt baseline lives in
+:mod:`hibridge.baselines.llm_baseline` (it needs the conversations and an endpoint).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,78 +22,32 @@ from hibridge.baselines.classic import (
 )
 from hibridge.baselines.gillet import GilletGNN, addressee_slots
 from hibridge.errors import BundleError, ConfigError
+from hibridge.evaluation.names import OFFLINE_BASELINES as BASELINES
 from hibridge.features import Standardizer
-from hibridge.models.base import BehaviourModel
 
-#: Constructor signature of a registered baseline.
-BaselineFactory = Callable[..., BehaviourModel]
-
-
-def _classic(cls: type[FlatBaseline]) -> BaselineFactory:
-    def make(*, seed: int = 0, standardizer: Standardizer | None = None,
-             params: dict[str, Any] | None = None) -> BehaviourModel:
-        return cls(seed=seed, params=params)  # classic baselines need no raw seconds
-    return make
-
-
-def _gillet(*, seed: int = 0, standardizer: Standardizer | None = None,
-            params: dict[str, Any] | None = None) -> BehaviourModel:
-    return GilletGNN(seed=seed, params=params, standardizer=standardizer)
-
-
-#: name -> constructor. The extension point: ``register_baseline("llm", make_llm_baseline)``.
-REGISTRY: dict[str, BaselineFactory] = {
-    "majority": _classic(MajorityBaseline),
-    "prior": _classic(PriorBaseline),
-    "logreg": _classic(LogRegBaseline),
-    "boosting": _classic(BoostingBaseline),
-    "gillet": _gillet,
-}
-#: The baselines that need no external service, in report order.
-BASELINES: tuple[str, ...] = ("majority", "prior", "logreg", "boosting", "gillet")
-
-#: name -> class, for loading saved baselines.
-_CLASSES: dict[str, type[FlatBaseline]] = {
+#: engine name -> class (what ``load_baseline`` dispatches on).
+ENGINES: dict[str, type[FlatBaseline]] = {
     c.name: c for c in (MajorityBaseline, PriorBaseline, LogRegBaseline, BoostingBaseline,
                         GilletGNN)
 }
 
 
-#: Baselines built outside the registry (they need more than features), see the module docstring.
-LLM_BASELINE = "llm"
-
-
-def available_baselines() -> tuple[str, ...]:
-    """Every baseline name the evaluation accepts: the offline ones, ``llm``, then any
-    registered extension."""
-    extra = tuple(n for n in REGISTRY if n not in BASELINES)
-    return (*BASELINES, LLM_BASELINE, *extra)
-
-
-def register_baseline(name: str, factory: BaselineFactory) -> None:
-    """Add (or replace) a baseline constructor under ``name``."""
-    REGISTRY[name] = factory
-
-
 def make_baseline(name: str, *, seed: int = 0, standardizer: Standardizer | None = None,
-                  params: dict[str, Any] | None = None) -> BehaviourModel:
-    """A fresh, unfitted baseline. ``standardizer`` is the fold's fitted Standardizer (Gillet
-    uses it to recover raw seconds and decide who is present); ``params`` overrides defaults."""
-    if name == LLM_BASELINE and name not in REGISTRY:
-        raise ConfigError("the llm baseline needs the conversations: build it with "
-                          "hibridge.baselines.make_llm_baseline_for(dataset, seed=..., params=...)")
-    try:
-        factory = REGISTRY[name]
-    except KeyError:
-        raise ConfigError(
-            f"unknown baseline {name!r}; choose one of {', '.join(REGISTRY)}") from None
-    return factory(seed=seed, standardizer=standardizer, params=params)
+                  params: dict[str, Any] | None = None) -> FlatBaseline:
+    """A fresh offline baseline engine (standardised input; Gillet reads raw seconds through
+    ``standardizer``)."""
+    cls = ENGINES.get(name)
+    if cls is None:
+        raise ConfigError(f"unknown baseline {name!r}; choose one of {', '.join(ENGINES)}")
+    if cls is GilletGNN:
+        return GilletGNN(seed=seed, params=params, standardizer=standardizer)
+    return cls(seed=seed, params=params)
 
 
-def load_baseline(directory: str | Path) -> BehaviourModel:
-    """Load any saved offline baseline, whatever its kind."""
+def load_baseline(directory: str | Path) -> FlatBaseline:
+    """Load any saved offline baseline engine, whatever its kind."""
     config, _ = read_saved(directory)
-    cls = _CLASSES.get(str(config.get("baseline")))
+    cls = ENGINES.get(str(config.get("baseline")))
     if cls is None:
         raise BundleError(f"{directory}: unknown baseline kind {config.get('baseline')!r}")
     return cls.load(directory)
@@ -117,7 +63,6 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "BASELINES", "LLM_BASELINE", "REGISTRY", "BoostingBaseline", "FlatBaseline", "GilletGNN",
-    "LogRegBaseline", "MajorityBaseline", "PriorBaseline", "addressee_slots",
-    "available_baselines", "load_baseline", "make_baseline", "register_baseline",
+    "BASELINES", "ENGINES", "BoostingBaseline", "FlatBaseline", "GilletGNN", "LogRegBaseline",
+    "MajorityBaseline", "PriorBaseline", "addressee_slots", "load_baseline", "make_baseline",
 ]

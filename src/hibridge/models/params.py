@@ -289,9 +289,9 @@ def normalise_sections(data: Mapping[str, Any], where: str = "params"
 def _baseline_sections() -> tuple[str, ...]:
     """Baseline names, also allowed as params-file sections (e.g. ``gillet:`` from
     ``hibridge tune``); imported lazily because the baselines import this module."""
-    from hibridge.baselines import available_baselines
+    from hibridge.estimators import baseline_names
 
-    return available_baselines()
+    return baseline_names()
 
 
 def resolve_params(kind: str, structure: str | None = None, inference: str = "deterministic",
