@@ -101,6 +101,10 @@ def evaluate(
                                        "flat-bayesian (see `hibridge train --help`)."),
     no_gate: bool = typer.Option(False, "--no-gate", help="Skip the speak gate."),
     seed: int = typer.Option(0, help="Seed of the folds and of every model."),
+    preset: str = typer.Option("ours", "--preset", help="Default hyperparameters: 'ours' "
+                               "(selected across SPRING, AMI and the simulator; README, "
+                               "'Choosing the defaults') or 'paper' (the paper's Appendix "
+                               "tables, to reproduce it)."),
     workers: int = typer.Option(2, min=1, help="Worker processes (one torch thread each)."),
     robot: str = typer.Option("robot", help="The robot's name in DATA."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
@@ -126,7 +130,7 @@ def evaluate(
         structures=_csv_option(structures, STRUCTURES, "structure"),
         inferences=_csv_option(inference, INFERENCES, "inference"),
         baselines=chosen_baselines, n_folds=folds, unit=split, seed=seed, gate=not no_gate,
-        params=load_params(params) if params else {}, workers=workers)
+        params=load_params(params) if params else {}, workers=workers, preset=preset)
     if "llm" in settings.baselines:
         from hibridge.errors import ConfigError
         from hibridge.llm import LLMConfig
@@ -137,7 +141,8 @@ def evaluate(
                               "HIBRIDGE_LLM_API_KEY), or leave llm out of --baselines")
     dataset = read_dataset(data, robot=robot)
     console.print(f"{data}: {len(dataset)} conversations, {dataset.n_turns} turns; "
-                  f"{folds} folds by {split}; models: {', '.join(settings.models)}",
+                  f"{folds} folds by {split}; preset {preset}; "
+                  f"models: {', '.join(settings.models)}",
                   highlight=False, soft_wrap=True)
     with progress_bars(enabled=not quiet) as cb:
         results = run_protocol(dataset, settings, out, progress=cb)

@@ -32,6 +32,9 @@ def train_cmd(
     set_: list[str] = typer.Option([], "--set", help="Override one behaviour-model "
                                    "hyperparameter, e.g. --set hidden_units=64 (repeatable)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same model)."),
+    preset: str = typer.Option("ours", "--preset", help="Default hyperparameters: 'ours' "
+                               "(selected across datasets; README, 'Choosing the defaults') "
+                               "or 'paper' (the paper's Appendix tables)."),
     robot: str = typer.Option(DEFAULT_ROBOT, "--robot",
                               help="Name of the robot in the file's speaker/addressee columns."),
     out: Path = typer.Option(..., "--out", "-o", help="Output bundle directory."),
@@ -39,13 +42,15 @@ def train_cmd(
     """Train the speak gate and one behaviour model on ALL of DATA and save one bundle
     directory (bundle.json, gate/, model/).
 
-    Defaults are the paper's best hyperparameters; early stopping uses a class-stratified 80/20
-    validation split of DATA. The numeric features are standardised with statistics of DATA.
+    Defaults come from --preset (ours, or the paper's best hyperparameters); early stopping uses
+    a validation split of DATA grouped by conversation (stratified by class), as `hibridge
+    evaluate` does. Each model standardises the numeric features with its own training rows.
 
     Hyperparameter keys: hidden_layers, hidden_units, dropout, lr, weight_decay,
     class_weighted, ce_weight, max_class_weight, aug_copies, aug_noise, lambda_h,
     prior_std_weight, prior_std_bias, batch_size, max_epochs, patience, lr_decay, grad_clip,
-    val_fraction, predictive_samples, sample_seed, init_scale (each model accepts those it
+    val_fraction, predictive_samples, sample_seed, init_scale, n_members, prior_mix (each
+    model accepts those it
     uses; hibridge.models.params documents them and their defaults).
     """
     from hibridge.data.io import read_dataset
@@ -63,7 +68,7 @@ def train_cmd(
     ds = read_dataset(data, robot=robot)
     with progress_bars() as cb:
         bundle = train_bundle(ds, structure, inference, sections, seed, progress=cb,
-                              source=str(data))
+                              source=str(data), preset=preset)
         bundle.save(out)
     cfg = bundle.config
     td, val = cfg["training_data"], cfg["validation"]

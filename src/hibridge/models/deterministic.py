@@ -146,7 +146,8 @@ def _train(spec: NetSpec, data: PreparedData,
     with single_thread():
         hist = run_epochs(train_epoch, val_loss, get_state, set_state,
                           max_epochs=int(params["max_epochs"]),
-                          patience=int(params["patience"]), progress=progress, task=task)
+                          patience=int(params["patience"]), progress=progress, task=task,
+                          stop_early=bool(params.get("stop_early", True)))
     return weights, net, hist
 
 

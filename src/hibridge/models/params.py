@@ -82,6 +82,9 @@ KEYS: dict[str, tuple[type, str]] = {
     "init_scale": (float, "initial guide std (not in the paper, 0.03)"),
     "svi": (str, "Bayesian SVI step: fused (one flat-vector step, closed-form KL) or pyro "
                  "(Pyro Trace_ELBO per site); not in the paper, fused"),
+    "stop_early": (bool, "early stopping on the validation split (restoring the best epoch); "
+                         "off = a fixed budget of max_epochs, keeping the last epoch (not in "
+                         "the paper: on)"),
     "n_members": (int, "ensemble members, each trained on its own grouped validation fold "
                        "and averaged (not in the paper: 1)"),
     "prior_mix": (bool, "mix the prediction with the class prior, weight fitted on the "
@@ -100,12 +103,13 @@ CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro"),
 _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
+    "stop_early": True,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
     "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy", "n_members": 1,
-    "prior_mix": False,
+    "prior_mix": False, "stop_early": True,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).

@@ -215,12 +215,13 @@ def run_epochs(train_epoch: Callable[[int], float], val_loss: Callable[[], float
                get_state: Callable[[], Mapping[str, Tensor]],
                set_state: Callable[[Mapping[str, Tensor]], None], *, max_epochs: int,
                patience: int, progress: ProgressCallback | None = None,
-               task: str = "training") -> TrainingHistory:
+               task: str = "training", stop_early: bool = True) -> TrainingHistory:
     """The epoch loop with early stopping and best-state restore.
 
     ``train_epoch(epoch)`` runs one epoch and returns its mean training loss; ``val_loss()``
     evaluates the validation objective; ``get_state``/``set_state`` read and write the
-    learned tensors (parameters and buffers)."""
+    learned tensors (parameters and buffers). ``stop_early=False`` trains all ``max_epochs``
+    and keeps the last state (a fixed budget; the validation loss is still recorded)."""
     stopper = EarlyStopping(patience)
     hist = TrainingHistory()
     detail = getattr(progress, "detail", None)  # e.g. the CLI's log lines show the metric
@@ -235,12 +236,12 @@ def run_epochs(train_epoch: Callable[[int], float], val_loss: Callable[[], float
                 detail(task, f"epoch {epoch + 1}, validation {v:.4f} (best {stopper.best_loss:.4f}"
                              f" at epoch {stopper.best_epoch + 1})")
             progress(task, epoch + 1, max_epochs)
-        if stop:
+        if stop and stop_early:
             hist.stopped_early = True
             break
     if progress is not None and hist.epochs_run < max_epochs:
         progress(task, max_epochs, max_epochs)
-    if stopper.best_state is not None:
+    if stopper.best_state is not None and stop_early:
         set_state(stopper.best_state)
     hist.best_epoch, hist.best_val_loss = stopper.best_epoch, stopper.best_loss
     return hist

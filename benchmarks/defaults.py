@@ -1,0 +1,204 @@
+"""Choose the ``ours`` preset: candidates x datasets, on held-out conversations only.
+
+    .venv/bin/python benchmarks/defaults.py [--candidates a,b] [--models flat-deterministic,...]
+                                            [--datasets spring,ami,mall20,...] [--final]
+                                            [--workers 2] [--json out.json]
+
+Every candidate is a set of hyperparameters applied on top of the paper's tables
+(``preset="paper"``); every model is fitted exactly as ``hibridge evaluate`` fits it
+(``hibridge.estimators.fit_and_score``: its own standardiser and a validation split grouped by
+conversation inside the training part). Datasets:
+
+* ``spring``, ``ami``: grouped (by conversation) stratified 5-fold CV of the real data;
+* ``<scenario><n>`` (mall/clinic/moderator at 20 and 200 training conversations): train on one
+  simulated dataset and test on another of 60 conversations simulated with a different seed.
+  The score is the *expected* Hit@1 under the simulator's true policy (the true probability of
+  the class the model ranks first, averaged over the test behaviour points) divided by the
+  Bayes-optimal expected Hit@1, which is far less noisy than the sampled labels.
+
+Selection seeds are 101/102 (train/test) for the simulator and fold seed 0 for the real data;
+``--final`` uses seeds 201/202 and fold seed 1, kept aside for the final check of the winner
+(README, "Choosing the defaults"). The table prints mean Hit@1 (or the ratio) per dataset and
+the candidates' mean over datasets; the winner is the candidate with the best mean whose every
+model's Hit@5 is at least the class prior's on every dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "datasets"
+
+#: Candidate hyperparameters (on top of the paper's tables). "paper" is the reference.
+_FIXED_DET = {"hidden_layers": 1, "hidden_units": 32, "dropout": 0.3, "lr": 1e-2,
+              "lr_decay": 1.0, "ce_weight": 1.0, "lambda_h": 0.0, "aug_copies": 0,
+              "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
+              "prior_mix": True}
+_FIXED_BAYES = {"hidden_layers": 1, "hidden_units": 32, "dropout": 0.0, "lr": 1e-2,
+                "lr_decay": 1.0, "ce_weight": 1.0, "lambda_h": 0.0, "aug_copies": 0,
+                "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
+                "prior_mix": True, "prior_std_weight": 1.0, "prior_std_bias": 1.0,
+                "init_scale": 0.05}
+CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {"deterministic": {}, "bayesian": {}},
+    # early stopping on small grouped folds under-fits: a fixed budget with L2 of logistic
+    # regression's size, 5 members each held out on its own fold, prior mixing
+    "fixed-l2": {"deterministic": {**_FIXED_DET, "weight_decay": 0.03},
+                 "bayesian": dict(_FIXED_BAYES)},
+    "fixed-l2-weak": {"deterministic": {**_FIXED_DET, "weight_decay": 0.01},
+                      "bayesian": {**_FIXED_BAYES, "prior_std_weight": 2.0}},
+    "ens5-early": {"deterministic": {"n_members": 5, "prior_mix": True},
+                   "bayesian": {"n_members": 5, "prior_mix": True}},
+}
+PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
+            "dialogue-act-first-deterministic", "flat-bayesian", "addressee-first-bayesian",
+            "dialogue-act-first-bayesian")
+BASELINES = ("prior", "logreg", "boosting")
+SIM = tuple(f"{s}{n}" for s in ("mall", "clinic", "moderator") for n in (20, 200))
+DATASETS = ("spring", "ami", *SIM)
+
+
+@functools.lru_cache(maxsize=4)
+def _load(name: str, final: bool) -> dict[str, Any]:
+    """Frames of one dataset: ``folds`` (real data) or ``test`` + true policy (simulator)."""
+    from hibridge.data.importers.ami import import_ami
+    from hibridge.data.importers.spring import import_spring
+    from hibridge.data.simulate import simulate
+    from hibridge.estimators import behaviour_frame
+
+    if name in ("spring", "ami"):
+        from sklearn.model_selection import StratifiedGroupKFold
+
+        if name == "spring":
+            root = DATA / "spring-hospital"
+            ds = import_spring(root / "dialogues", root / "dialogue_acts.csv")
+        else:
+            ds = import_ami(DATA / "ami", robot_role="PM")
+        X, y, g = behaviour_frame(ds)
+        codes = np.unique(g.astype(str), return_inverse=True)[1]
+        folds = list(StratifiedGroupKFold(5, shuffle=True, random_state=1 if final else 0)
+                     .split(np.zeros(len(y)), y, codes))
+        return {"X": X, "y": y, "folds": folds}
+    scenario, n = name.rstrip("0123456789"), int(name[len(name.rstrip("0123456789")):])
+    train_seed, test_seed = (201, 202) if final else (101, 102)
+    ds, _ = simulate(scenario, n, seed=train_seed)
+    test, truth = simulate(scenario, 60, seed=test_seed)
+    X, y, _ = behaviour_frame(ds)
+    Xt, yt, _ = behaviour_frame(test)
+    P = {(r.conversation_id, r.after_turn): r.p_behaviour for r in truth}
+    Ptrue = np.array([P[(c, int(a))] for c, a in Xt.index], dtype=np.float64)
+    return {"X": X, "y": y, "Xt": Xt, "yt": yt, "P": Ptrue}
+
+
+def _estimator(model: str, candidate: str, seed: int) -> Any:
+    from hibridge.estimators import make_estimator
+
+    if model in BASELINES:
+        return make_estimator(model, seed=seed)
+    over = CANDIDATES[candidate]["bayesian" if model.endswith("bayesian") else "deterministic"]
+    return make_estimator(model, preset="paper", seed=seed, **over)
+
+
+def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
+    """One (dataset, candidate, model): mean metrics over folds (or the simulated test)."""
+    from hibridge.estimators import fit_and_score
+    from hibridge.taxonomy import JOINT_CLASSES
+
+    dname, candidate, model, final = job
+    d = _load(dname, final)
+    t0 = time.perf_counter()
+    if "folds" in d:
+        ms = [fit_and_score(_estimator(model, candidate, k), d["X"].iloc[tr], d["y"][tr],
+                            d["X"].iloc[te], d["y"][te]).metrics
+              for k, (tr, te) in enumerate(d["folds"])]
+        out = {k: float(np.mean([m[k] for m in ms])) for k in ("hit@1", "hit@3", "hit@5")}
+    else:
+        res = fit_and_score(_estimator(model, candidate, 0), d["X"], d["y"], d["Xt"], d["yt"])
+        out = dict(res.metrics)
+        proba = res.arrays["proba"]
+        classes = list(res.estimator.classes_)
+        order = [classes.index(c) for c in JOINT_CLASSES]
+        expected = d["P"][np.arange(len(proba)), np.asarray(order)[proba.argmax(1)]] \
+            if classes != list(JOINT_CLASSES) else d["P"][np.arange(len(proba)), proba.argmax(1)]
+        out["ratio"] = float(expected.mean() / d["P"].max(axis=1).mean())
+        out = {k: out[k] for k in ("hit@1", "hit@3", "hit@5", "ratio")}
+    out.update(dataset=dname, candidate=candidate, model=model,
+               seconds=round(time.perf_counter() - t0, 1))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--candidates", default=",".join(CANDIDATES))
+    ap.add_argument("--models", default=",".join(PROPOSED))
+    ap.add_argument("--datasets", default=",".join(DATASETS))
+    ap.add_argument("--final", action="store_true", help="the held-out seeds (final check)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None, help="also write every row here")
+    a = ap.parse_args()
+    cands, models = a.candidates.split(","), a.models.split(",")
+    dsets = a.datasets.split(",")
+    jobs = [(d, c, m, a.final) for d in dsets for c in cands for m in models]
+    jobs += [(d, "-", b, a.final) for d in dsets for b in BASELINES]
+    rows: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+        for r in pool.map(_run, jobs):
+            rows.append(r)
+            print(f"[{time.perf_counter() - t0:6.0f} s] {r['dataset']:12s} {r['candidate']:12s} "
+                  f"{r['model']:34s} hit@1 {r['hit@1']:.3f} hit@3 {r['hit@3']:.3f} "
+                  f"hit@5 {r['hit@5']:.3f}" + (f" ratio {r['ratio']:.3f}" if "ratio" in r
+                                               else "") + f" ({r['seconds']} s)",
+                  file=sys.stderr, flush=True)
+    if a.json:
+        a.json.write_text(json.dumps(rows, indent=1) + "\n")
+    _table(rows, cands, models, dsets)
+
+
+def _score(r: dict[str, Any]) -> float:
+    return r.get("ratio", r["hit@1"])
+
+
+def _table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
+           dsets: list[str]) -> None:
+    by = {(r["dataset"], r["candidate"], r["model"]): r for r in rows}
+    print("\nHit@1 (simulator: fraction of the Bayes-optimal expected Hit@1), best model per "
+          "candidate; '!' = some model's Hit@5 below the class prior's")
+    print(f"{'candidate':14s} " + " ".join(f"{d:>10s}" for d in dsets) + "      mean")
+    means = {}
+    for c in ["-", *cands]:
+        cells, vals = [], []
+        for d in dsets:
+            ms = BASELINES[1:] if c == "-" else models
+            best = max((by[(d, c, m)] for m in ms if (d, c, m) in by), key=_score)
+            prior = by.get((d, "-", "prior"))
+            low = c != "-" and prior is not None and any(
+                by[(d, c, m)]["hit@5"] < prior["hit@5"] - 1e-9 for m in ms if (d, c, m) in by)
+            cells.append(f"{_score(best):9.3f}{'!' if low else ' '}")
+            vals.append(_score(best))
+        means[c] = float(np.mean(vals))
+        print(f"{'baselines' if c == '-' else c:14s} " + " ".join(cells) + f"  {means[c]:.3f}")
+    print("\nper model (mean over datasets of Hit@1 / ratio):")
+    for c in cands:
+        print(f"  {c}: " + ", ".join(
+            f"{m} {np.mean([_score(by[(d, c, m)]) for d in dsets]):.3f}" for m in models))
+    winner = max(cands, key=lambda c: means[c])
+    print(f"\nwinner: {winner} (mean {means[winner]:.3f}; best baseline per dataset, mean "
+          f"{means['-']:.3f})")
+
+
+if __name__ == "__main__":
+    main()
