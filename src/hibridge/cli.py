@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "demo",        # demo (the main job)
     "runtime",     # shell, serve (live dialogue manager)
     "tune",        # tune (Optuna hyperparameter search)
+    "replay",      # replay, train-tagger (live loop measured end to end, trainable perception)
 )
 
 app = typer.Typer(

@@ -52,7 +52,7 @@ recording the reason.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -293,3 +293,32 @@ class LLMPerception:
             return Perceived(fb.dialogue_act, fb.addressee, fb.source,
                              f"LLM perception failed ({e}); used the rules")
         return Perceived(act, addr, "llm")
+
+
+#: The perception names every command accepts (besides a tagger directory).
+PERCEPTION_NAMES: tuple[str, ...] = ("rules", "llm")
+
+
+def perception_factory(spec: str, llm_client: Callable[[], ChatBackend] | None = None
+                       ) -> Callable[[], Perception]:
+    """A factory of fresh perceptions for ``--perception SPEC``: ``rules``, ``llm`` (needs
+    ``llm_client``, called once, now) or the directory of a tagger trained by
+    ``hibridge train-tagger`` (loaded and verified once, now)."""
+    from pathlib import Path
+
+    from hibridge.errors import ConfigError
+
+    if spec == "rules":
+        return RuleBasedPerception
+    if spec == "llm":
+        if llm_client is None:
+            raise ConfigError("--perception llm needs an LLM endpoint")
+        client = llm_client()
+        return lambda: LLMPerception(client)
+    from hibridge.runtime.tagger import is_tagger_dir, load_tagger
+
+    if Path(spec).is_dir() and is_tagger_dir(spec):
+        tagger = load_tagger(spec)
+        return lambda: tagger
+    raise ConfigError(f"--perception {spec!r}: choose {' | '.join(PERCEPTION_NAMES)} or the "
+                      f"directory of a tagger (hibridge train-tagger DATA --out DIR)")
