@@ -20,7 +20,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluate",    # evaluate, report
     "explain",     # surrogates, explain
     "demo",        # demo (the main job)
-    "runtime",     # shell, serve (live dialogue manager)
+    "runtime",     # serve (live dialogue manager)
+    "shell",       # shell (talk to a bundle in the terminal)
     "tune",        # tune (Optuna hyperparameter search)
     "replay",      # replay, train-tagger (live loop measured end to end, trainable perception)
 )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import re
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -29,69 +30,283 @@ SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator", "generic")
 
 _T = tuple[tuple[str, str], ...]  # (fine act, template)
 
+# Templates: ``{V}, `` at the start is a leading vocative ("Alice, ..."), ``, {v}`` before
+# the final punctuation a trailing one ("..., Alice."). Without a usable name the vocative is
+# dropped; for the group a trailing vocative becomes "both of you" / "all of you" and a
+# leading one is dropped (the robot's gaze already takes in the group).
 _TEMPLATES: dict[str, dict[str, _T]] = {
     "mall": {
-        "Question": (("Factual Question", "{To}, quiz time! What is the capital of Japan?"),
-                     ("Opinion Question", "{To}, what do you think about the new cinema?"),
-                     ("Offer", "{To}, would you like me to show you the way to a shop?"),
-                     ("Small Talk", "{To}, are you enjoying your visit to the mall?")),
-        "Statement": (("Statement", "{To}, today the bookshop has a special offer on "
+        "Question": (("Factual Question", "{V}, quiz time! What is the capital of Japan?"),
+                     ("Opinion Question", "What do you think about the new cinema, {v}?"),
+                     ("Offer", "Would you like me to show you the way to a shop, {v}?"),
+                     ("Small Talk", "Are you enjoying your visit to the mall, {v}?")),
+        "Statement": (("Statement", "{V}, today the bookshop has a special offer on "
                                     "everything."),
-                      ("Statement", "{To}, I can give directions, quizzes and jokes.")),
-        "Acknowledgement": (("Comment", "I see, thank you {to}."),
-                            ("Opinion", "That sounds like a great idea, {to}.")),
-        "Follow-up": (("Follow Up", "{To}, can you tell me more about that?"),
-                      ("Follow Up", "And what about you, {to}?")),
-        "Answer": (("Other Answer", "{To}, it is on the first floor, next to the "
-                                    "escalators."),
-                   ("Positive Answer", "Yes, {to}, that is right!"),
-                   ("Other Answer", "{To}, go past the fountain and it is on your left.")),
+                      ("Statement", "I can give directions, quizzes and jokes, {v}.")),
+        "Acknowledgement": (("Comment", "I see, thank you, {v}."),
+                            ("Opinion", "That sounds like a great idea, {v}.")),
+        "Follow-up": (("Follow Up", "Can you tell me more about that, {v}?"),
+                      ("Follow Up", "And what about you, {v}?")),
+        "Answer": (("Positive Answer", "Yes, that is right, {v}."),
+                   ("Other Answer", "I am not sure about that, {v}, but I can find out.")),
     },
     "clinic": {
-        "Question": (("Factual Question", "{To}, do you have your appointment letter with "
-                                          "you?"),
-                     ("Opinion Question", "{To}, how are you feeling today?"),
-                     ("Offer", "{To}, shall I show you where the waiting room is?")),
-        "Statement": (("Statement", "{To}, the doctor will see you in about twenty "
-                                    "minutes."),
-                      ("Statement", "{To}, I can answer questions about the clinic and "
-                                    "your appointment.")),
-        "Acknowledgement": (("Comment", "I understand, thank you {to}."),
-                            ("Opinion", "I am glad to hear that, {to}.")),
-        "Follow-up": (("Follow Up", "{To}, is there anything else I can help you with?"),),
-        "Answer": (("Other Answer", "{To}, it is on the ground floor, next to reception."),
-                   ("Positive Answer", "Yes, {to}, you can wait here.")),
+        "Question": (("Factual Question", "Do you have your appointment letter with you, "
+                                          "{v}?"),
+                     ("Opinion Question", "How are you feeling today, {v}?"),
+                     ("Offer", "Shall I show you where the waiting room is, {v}?")),
+        "Statement": (("Statement", "{V}, the doctor will come and get you when it is your "
+                                    "turn."),
+                      ("Statement", "I can answer questions about the hospital and your "
+                                    "appointment, {v}.")),
+        "Acknowledgement": (("Comment", "I understand, thank you, {v}."),
+                            ("Opinion", "I am glad to hear that, {v}.")),
+        "Follow-up": (("Follow Up", "Is there anything else I can help you with, {v}?"),
+                      ("Follow Up", "Could you tell me a little more, {v}?")),
+        "Answer": (("Positive Answer", "Yes, that is right, {v}."),
+                   ("Other Answer", "I am not sure about that, {v}, but I can find out.")),
     },
     "moderator": {
-        "Question": (("Opinion Question", "{To}, what is your view on the rent?"),
-                     ("Factual Question", "{To}, who should take care of the bills?"),
-                     ("Offer", "{To}, shall we move on to the deposit?")),
-        "Statement": (("Statement", "{To}, we still have to decide about the cleaning "
-                                    "rota."),
-                      ("Statement", "{To}, your task is to agree how and at what price to "
+        "Question": (("Opinion Question", "What is your view on the rent, {v}?"),
+                     ("Factual Question", "Who should take care of the bills, {v}?"),
+                     ("Offer", "Shall we move on to the deposit, {v}?")),
+        "Statement": (("Statement", "We still have to decide about the cleaning rota, {v}."),
+                      ("Statement", "{V}, your task is to agree how and at what price to "
                                     "sublet the rooms.")),
-        "Acknowledgement": (("Opinion", "Good point, {to}."),
-                            ("Comment", "Thank you for sharing, {to}.")),
-        "Follow-up": (("Follow Up", "{To}, can you explain why?"),
-                      ("Follow Up", "{To}, what would you offer instead?")),
-        "Answer": (("Positive Answer", "Yes, {to}, we agreed on that."),
-                   ("Other Answer", "{To}, the budget is 400 euros per month.")),
+        "Acknowledgement": (("Opinion", "Good point, {v}."),
+                            ("Comment", "Thank you for sharing, {v}.")),
+        "Follow-up": (("Follow Up", "Can you explain why, {v}?"),
+                      ("Follow Up", "What would you offer instead, {v}?")),
+        "Answer": (("Positive Answer", "Yes, we agreed on that, {v}."),
+                   ("Other Answer", "I am not sure, {v}; let us check the notes together.")),
     },
     "generic": {
-        "Question": (("Opinion Question", "{To}, what do you think?"),
-                     ("Factual Question", "{To}, can you tell me a bit about yourselves?"),
-                     ("Offer", "{To}, would you like me to help with anything?")),
-        "Statement": (("Statement", "{To}, I am here to help with your questions."),),
-        "Acknowledgement": (("Comment", "I see, thank you {to}."),
-                            ("Opinion", "That sounds good, {to}.")),
-        "Follow-up": (("Follow Up", "{To}, could you tell me more?"),),
-        "Answer": (("Other Answer", "{To}, let me answer that as best I can."),
-                   ("Positive Answer", "Yes, {to}, that is right.")),
+        "Question": (("Opinion Question", "What do you think, {v}?"),
+                     ("Factual Question", "Can you tell me a bit about yourself, {v}?"),
+                     ("Offer", "Would you like me to help with anything, {v}?")),
+        "Statement": (("Statement", "I am here to help with your questions, {v}."),
+                      ("Statement", "{V}, you can ask me anything about this place.")),
+        "Acknowledgement": (("Comment", "I see, thank you, {v}."),
+                            ("Opinion", "That sounds good, {v}.")),
+        "Follow-up": (("Follow Up", "Could you tell me more, {v}?"),
+                      ("Follow Up", "What do you mean by that, {v}?")),
+        "Answer": (("Positive Answer", "Yes, that is right, {v}."),
+                   ("Other Answer", "I am not sure about that, {v}, but I can find out.")),
     },
 }
 assert all(set(v) == set(LEAVES) for v in _TEMPLATES.values())
 assert all(FINE_TO_LEAF[a] == leaf for v in _TEMPLATES.values() for leaf, ts in v.items()
            for a, _ in ts)
+
+# -- answers to questions --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Fact:
+    """Something the scenario knows: ``keywords`` (regular expressions, matched on the
+    lower-cased question; the score is how many match), ``answers`` (phrasings, used in
+    turn) and ``requires`` (expressions that must all match too)."""
+
+    topic: str
+    keywords: tuple[str, ...]
+    answers: tuple[str, ...]
+    requires: tuple[str, ...] = ()
+
+    def score(self, text: str) -> int:
+        if not all(re.search(r, text) for r in self.requires):
+            return 0
+        hits = sum(len({m.group(0) for m in re.finditer(k, text)}) for k in self.keywords)
+        return hits + len(self.requires) if hits else 0
+
+
+#: The SPRING hospital facts (what the robot says in the corpus's memory clinic dialogues);
+#: the ``clinic`` scenario answers with them. Most specific topics first (ties keep order).
+HOSPITAL_FACTS: tuple[Fact, ...] = (
+    Fact("cafeteria hours", (r"\b(open|close|closed|opening|hours)\b",),
+         ("The cafeteria is open from 11 AM to 3 PM.",
+          "The cafeteria opens at 11 AM and closes at 3 PM."),
+         requires=(r"\b(cafeteria|canteen)\b",)),
+    Fact("menu", (r"\bmenu\b", r"\btoday'?s (lunch|meal|dish)\b", r"\bwhat'?s for lunch\b"),
+         ("Today we have an endive salad to start, then a ham and cheese escalope with "
+          "mashed potato, and a fruit compote for dessert.",
+          "Today's menu is an endive salad, a ham and cheese escalope with mashed potato, "
+          "and a fruit compote.")),
+    Fact("drinks", (r"\b(coffee|tea|hot chocolate|drink|drinks|water|thirsty|vending|"
+                    r"machine|coca|cola)\b",),
+         ("There's a coffee machine in the hallway entrance, and the cafeteria on the ground "
+          "floor serves hot and cold drinks.",
+          "You can get a drink from the coffee machine in the hallway entrance or at the "
+          "cafeteria on the ground floor.")),
+    Fact("meals", (r"\b(cafeteria|canteen|restaurant|bar|eat|eating|food|meal|hungry|lunch|"
+                   r"snack|sandwich|sandwiches|breakfast|croissant)\b",),
+         ("There's a cafeteria on the ground floor, near the courtyard. You can order hot or "
+          "cold sandwiches as well as drinks.",
+          "The cafeteria is on the ground floor, near the courtyard. Lunch is offered at "
+          "midday if you have afternoon appointments.")),
+    Fact("toilets", (r"\b(toilet|toilets|restroom|restrooms|bathroom|loo|wc|lavatory)\b",),
+         ("The toilets are down the corridor at the end of the room, the second door on the "
+          "right.",
+          "Go to the corridor at the end of the room: the toilets are the second door on the "
+          "right.")),
+    Fact("lifts", (r"\b(lift|lifts|elevator|elevators|upstairs|next floor|stairs)\b",),
+         ("The lifts are at the entrance, on the left.",
+          "You will find the lifts on the left at the entrance.")),
+    Fact("room 17", (r"\broom (17|seventeen)\b",),
+         ("Room 17 is on the second floor: go to the counter on the left and a nurse will "
+          "take care of you.",
+          "Take the lift to the second floor; room 17 is by the counter on the left.")),
+    Fact("rheumatology", (r"\brheumatolog",),
+         ("The rheumatology department is on the second floor. You can take the lift or the "
+          "stairs.",
+          "Rheumatology is on the second floor; the lifts are at the entrance on the left.")),
+    Fact("geriatric ward", (r"\b(geriatric|geriatrics|ward|department|consultation room)\b",),
+         ("Enter the second building behind you; then it's the second door on the left.",
+          "It is in the second building behind you, the second door on the left.")),
+    Fact("appointment time", (r"\b(appointment|consultation|doctor|nurse)\b",),
+         ("I cannot see the appointment times, but the reception just behind me can tell "
+          "you.",
+          "The reception just behind me has the appointment times; take a ticket on your "
+          "right."), requires=(r"\b(what time|when)\b",)),
+    Fact("appointments", (r"\b(appointment|appointments|consultation|schedule|doctor|"
+                          r"geriatrician|neuropsychologist|how does it work)\b",),
+         ("You will see several health professionals: first a nurse, then a "
+          "neuropsychologist, then a geriatrician, who will suggest a follow-up.",
+          "There are at least three appointments: a nurse, a neuropsychologist and then a "
+          "geriatrician.")),
+    Fact("reception", (r"\b(reception|information|informations|ticket|register)\b",),
+         ("The reception is just behind me. Remember to take a ticket on your right.",
+          "Just behind me is the reception; please take a ticket on your right.")),
+    Fact("waiting", (r"\b(wait|waiting|my turn|our turn|how long)\b",),
+         ("The doctor will come and get you when it's your turn.",
+          "Please wait here; the doctor will come and get you when it's your turn.")),
+)
+
+#: A few mall facts (the simulator's mall).
+MALL_FACTS: tuple[Fact, ...] = (
+    Fact("toilets", (r"\b(toilet|toilets|restroom|restrooms|bathroom|loo|wc)\b",),
+         ("The toilets are on the ground floor, next to the information desk.",
+          "You will find the toilets next to the information desk on the ground floor.")),
+    Fact("pharmacy", (r"\bpharmacy\b",),
+         ("The pharmacy is on the first floor, next to the escalators.",
+          "Take the escalators to the first floor; the pharmacy is right there.")),
+    Fact("food", (r"\b(food|eat|restaurant|cafe|coffee|hungry|lunch|bakery)\b",),
+         ("The food court is on the second floor, past the fountain.",
+          "Go past the fountain and up to the second floor for the food court.")),
+    Fact("bank", (r"\b(bank|cash|atm|money)\b",),
+         ("The bank is on the ground floor, by the main entrance.",
+          "There is a bank with a cash machine by the main entrance.")),
+    Fact("cinema", (r"\bcinema\b",),
+         ("The cinema is on the third floor.", "Take the lift to the third floor for the "
+                                                "cinema.")),
+)
+
+SCENARIO_FACTS: dict[str, tuple[Fact, ...]] = {
+    "mall": MALL_FACTS, "clinic": HOSPITAL_FACTS, "moderator": (), "generic": (),
+}
+
+QUESTION_ACTS = frozenset({"Factual Question", "Opinion Question", "Offer", "Small Talk",
+                           "Follow Up"})
+_AUX_START = re.compile(r"^(is|are|am|was|were|do|does|did|can|could|will|would|shall|should|"
+                        r"may|might|have|has)\b")
+_WH_ANY = re.compile(r"\b(what|where|when|who|which|how|why)\b")
+_NOT_SURE = ("I am not sure about that, {v}; I will find out for you.",
+             "I don't know that yet, {v}, but I will find out.")
+
+
+def find_fact(text: str, facts: Sequence[Fact]) -> Fact | None:
+    """The fact whose keywords match ``text`` best (None when none matches)."""
+    t = " ".join(text.lower().replace("’", "'").split())
+    best, best_score = None, 0
+    for f in facts:
+        sc = f.score(t)
+        if sc > best_score:
+            best, best_score = f, sc
+    return best
+
+
+def pending_question(history: Sequence[Turn], robot: str, addressee: str | None = None,
+                     window: int = 6) -> Turn | None:
+    """The most recent human question in the last ``window`` turns that the robot has not
+    answered yet (a question by ``addressee`` is preferred when given)."""
+    found: list[Turn] = []
+    for t in reversed(history[-window:]):
+        if t.speaker == robot:
+            if FINE_TO_LEAF.get(t.dialogue_act) == "Answer":
+                break  # everything before was answered
+            continue
+        if t.dialogue_act in QUESTION_ACTS or t.text.rstrip().endswith("?"):
+            found.append(t)
+    if addressee not in (None, ALL):
+        for t in found:
+            if t.speaker == addressee:
+                return t
+    return found[0] if found else None
+
+
+def _topic_text(question: Turn, history: Sequence[Turn], facts: Sequence[Fact],
+                robot: str) -> Fact | None:
+    """The fact a question asks about; an elliptical follow-up ("and where is it?") takes
+    its topic from the turns just before it."""
+    f = find_fact(question.text, facts)
+    if f is not None:
+        return f
+    words = question.text.lower().split()
+    elliptical = question.dialogue_act == "Follow Up" or (
+        len(words) <= 7 and re.search(r"\b(it|there|that|they|them|this|one)\b",
+                                      " ".join(words)) is not None)
+    if not elliptical:
+        return None
+    idx = next((i for i in range(len(history) - 1, -1, -1) if history[i] is question), None)
+    before = history[:idx] if idx is not None else history
+    for t in reversed(before[-4:]):
+        f = find_fact(f"{t.text} {question.text}", facts)
+        if f is not None:
+            return f
+    return None
+
+
+# -- names ---------------------------------------------------------------------------------
+
+#: Participant labels that are roles or slots, not names, so the robot does not say them.
+ROLE_LABELS = frozenset({
+    "com", "pat", "patient", "companion", "left", "right", "middle", "centre", "center",
+    "user", "human", "person", "speaker", "visitor", "guest", "someone", "unknown", "robot",
+    "customer", "client", "moderator", "participant", "me", "you",
+})
+_SLOT = re.compile(r"^(p|part|participant|speaker|spk|user|human|person|guest|visitor|s)"
+                   r"[ _-]?\d+$", re.I)
+
+
+def vocative(name: str) -> str | None:
+    """How the robot calls ``name``: the name capitalised ("alice" -> "Alice"), or None for
+    a role or slot label ("Com", "left", "part_2", "B") that is not a person's name."""
+    n = name.strip()
+    if (len(n) < 2 or n.lower() in ROLE_LABELS or _SLOT.match(n)
+            or not re.fullmatch(r"[^\W\d_][\w'\- .]*", n)):
+        return None
+    return n[:1].upper() + n[1:]
+
+
+def render(template: str, addressee: str, n_people: int) -> str:
+    """Fill a template's vocative slots (see ``_TEMPLATES``) for ``addressee``."""
+    if addressee == ALL:
+        lead, trail = None, group_phrase(n_people)
+    else:
+        lead = trail = vocative(addressee)
+    text = template
+    if "{V}" in text:
+        if lead:
+            text = text.replace("{V}", lead)
+        else:
+            text = text.replace("{V}, ", "").replace("{V} ", "").replace("{V}", "")
+            text = text[:1].upper() + text[1:]
+    if "{v}" in text:
+        text = text.replace("{v}", trail) if trail else re.sub(r",? \{v\}", "", text)
+    return text
+
+
+def _first_lower(text: str) -> str:
+    return text if text[:2] in ("I ", "I'") else text[:1].lower() + text[1:]
 
 
 @dataclass(frozen=True)
@@ -141,10 +356,22 @@ def _check(request: GenerationRequest) -> None:
 
 @dataclass
 class TemplateGenerator:
-    """Offline generator: rotating templates per (scenario, leaf), naming the addressee."""
+    """Offline generator: templates per (scenario, leaf) that fit what was said.
+
+    - An **Answer** answers the pending question (``pending_question``): small talk gets a
+      social reply, an offer a polite decline, an opinion question an opinion, and a factual
+      question or follow-up the scenario's fact about its topic (``SCENARIO_FACTS``, matched
+      by keywords, an elliptical follow-up taking the topic from the turns before) — "Yes."
+      first for a yes/no question — or, when the scenario does not know, that the robot will
+      find out. "Yes, that is right" is only said when no question is pending.
+    - The addressee is called by name only when the name is a person's name (``vocative``),
+      capitalised; the group by "both of you" / "all of you".
+    - The same leaf never produces the same sentence twice in a row (templates rotate; a
+      repeated fact is rephrased)."""
 
     scenario: str = "generic"
     _next: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
+    _last: dict[tuple[str, str], str] = field(default_factory=dict, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def __post_init__(self) -> None:
@@ -154,22 +381,74 @@ class TemplateGenerator:
 
     source = "templates"
 
+    def _turn(self, key: tuple[str, str], n: int) -> int:
+        i = self._next.get(key, 0)
+        self._next[key] = i + 1
+        return i % n if n else 0
+
+    def _answer(self, request: GenerationRequest, scenario: str, n: int
+                ) -> list[tuple[str, str]] | None:
+        """Candidate (act, text) answers to the pending question, best first (None: no
+        question is pending)."""
+        q = pending_question(request.history, request.robot, request.addressee)
+        if q is None:
+            return None
+        to = request.addressee
+        t = " ".join(q.text.lower().split())
+        if q.dialogue_act == "Small Talk":
+            return [("Positive Answer", render(x, to, n)) for x in
+                    ("I am very well, thank you, {v}.", "I am fine, thank you for asking, {v}.")]
+        if q.dialogue_act == "Offer" and not _WH_ANY.search(t):
+            return [("Negative Answer", render(x, to, n)) for x in
+                    ("No, thank you, {v}; that is kind of you.", "That is kind, but no, "
+                     "thank you, {v}.")]
+        if q.dialogue_act == "Opinion Question":
+            return [("Other Answer", render(x, to, n)) for x in
+                    ("I think it is a good idea, {v}, but you know best.",
+                     "It sounds reasonable to me, {v}.")]
+        fact = _topic_text(q, request.history, SCENARIO_FACTS.get(scenario, ()),
+                           request.robot)
+        if fact is None:
+            return [("Other Answer", render(x, to, n)) for x in _NOT_SURE]
+        yes_no = bool(_AUX_START.match(t)) and not _WH_ANY.search(t.split("?")[0][:40])
+        voc = vocative(to) if to != ALL else None
+        out = []
+        for a in fact.answers:
+            body = f"Yes. {a}" if yes_no else a
+            if voc:
+                body = f"{voc}, {_first_lower(body)}"
+            out.append(("Positive Answer", body))
+        return out
+
     def generate(self, request: GenerationRequest) -> Generated:
         _check(request)
         scenario = request.scenario if request.scenario in SCENARIOS else self.scenario
-        options = _TEMPLATES[scenario][request.leaf]
+        n = len(request.speakers)
         key = (scenario, request.leaf)
         with self._lock:
-            i = self._next.get(key, 0)
-            self._next[key] = i + 1
-        act, tpl = options[i % len(options)]
-        if request.addressee == ALL:
-            to = group_phrase(len(request.speakers))
-        else:
-            to = request.addressee
-        text = tpl.replace("{To}", to[:1].upper() + to[1:]).replace("{to}", to)
+            candidates: list[tuple[str, str]] | None = None
+            if request.leaf == "Answer":
+                candidates = self._answer(request, scenario, n)
+            if candidates is None:
+                options = [(a, tpl) for a, tpl in _TEMPLATES[scenario][request.leaf]]
+                if request.leaf == "Answer" and not pending_question(
+                        request.history, request.robot):
+                    # nothing was asked: a fact the last human turn mentions, if any
+                    last = next((t for t in reversed(request.history)
+                                 if t.speaker != request.robot), None)
+                    fact = None if last is None else find_fact(
+                        last.text, SCENARIO_FACTS.get(scenario, ()))
+                    if fact is not None:
+                        options = [("Positive Answer", a) for a in fact.answers]
+                i = self._turn(key, len(options))
+                options = options[i:] + options[:i]
+                candidates = [(a, render(tpl, request.addressee, n)) for a, tpl in options]
+            last_text = self._last.get(key)
+            act, text = next(((a, x) for a, x in candidates if x != last_text), candidates[0])
+            if text == last_text:  # a single phrasing: say so instead of repeating it
+                text = "As I said, " + _first_lower(text)
+            self._last[key] = text
         return Generated(text, act, request.addressee, "templates")
-
 
 # --------------------------------------------------------------------------------------
 # LLM generation

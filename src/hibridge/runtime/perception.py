@@ -320,5 +320,5 @@ def perception_factory(spec: str, llm_client: Callable[[], ChatBackend] | None =
     if Path(spec).is_dir() and is_tagger_dir(spec):
         tagger = load_tagger(spec)
         return lambda: tagger
-    raise ConfigError(f"--perception {spec!r}: choose {' | '.join(PERCEPTION_NAMES)} or the "
-                      f"directory of a tagger (hibridge train-tagger DATA --out DIR)")
+    raise ConfigError(f"--perception {spec!r}: choose one of {', '.join(PERCEPTION_NAMES)} "
+                      f"or the directory of a tagger (hibridge train-tagger DATA --out DIR)")

@@ -1,0 +1,280 @@
+"""``hibridge shell``: talk to a bundle in the terminal (line editing and history through
+readline), or script it through stdin; ``/help`` lists the slash commands."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.markup import escape
+
+from hibridge.commands._console import console, err_console
+from hibridge.errors import HibridgeError
+
+HELP = """\
+Type one finished turn per line as `name: text`, e.g. `alice: where is the cafeteria?`.
+Slash commands:
+  /help           this help
+  /why            the explanation of the last decision
+  /undo           take back the last human turn (and the robot's reply to it)
+  /state          the transcript and the last decision as JSON
+  /export FILE    write the session as a canonical table FILE (.csv or .jsonl) + decisions
+  /quit, /exit    end the session (Ctrl+D too)
+Up/down arrows recall earlier lines; the history is kept in ~/.hibridge_history."""
+
+HISTORY_FILE = Path(os.environ.get("HIBRIDGE_HISTORY", "~/.hibridge_history")).expanduser()
+
+
+def _render(out: Any, console_: Any) -> None:
+    d = out.decision
+    if out.human is not None:
+        h = out.human
+        console_.print(f"  [dim]perceived:[/] {escape(h.dialogue_act)} -> "
+                       f"{escape(h.addressee or '?')}"
+                       + (f" [yellow]({escape(out.perceived.fallback_reason)})[/]"
+                          if out.perceived and out.perceived.fallback_reason else ""))
+    if d is None:
+        return
+    verdict = "[bold green]speak[/]" if d.speak else "[dim]stay silent[/]"
+    console_.print(f"  p(speak) = {d.p_speak:.3f} (threshold {d.threshold:.2f}) -> {verdict}"
+                   f"   [dim]{d.latency_ms:.1f} ms[/]")
+    for cls, p in d.top:
+        width = int(round(p * 30))
+        console_.print(f"    {escape(cls):<24} {'█' * width:<30} {p:6.1%}")
+    console_.print(f"    [dim]entropy {d.entropy:.3f} nats, mutual information "
+                   f"{d.mutual_information:.3f} nats[/]")
+    if d.speak and out.robot is not None:
+        r = out.robot
+        console_.print(f"  [bold red]{escape(r.turn.speaker)}[/] -> {escape(r.turn.addressee)}"
+                       f" [{escape(d.leaf)}]: {escape(r.turn.text)}")
+        if d.addressee_class == "INDIVIDUAL":
+            console_.print(f"    [dim]addressee {escape(d.addressee)}: "
+                           f"{escape(d.addressee_reason)}[/]")
+        if r.fallback_reason:
+            console_.print(f"    [yellow]{escape(r.fallback_reason)}[/]")
+    if d.explanation:
+        console_.print("  [dim]" + escape(d.explanation["text"]).replace("\n", "\n  ") + "[/]")
+
+
+def why_text(manager: Any) -> str:
+    """The explanation of the last decision: the surrogate explanation when the bundle has
+    one, else the decision's own numbers (gate vs threshold, top behaviours, addressee rule)."""
+    d = manager.session.last_decision
+    if d is None:
+        return "No decision yet: type a turn first."
+    lines = [f"After {d.after_turn} turns: p(speak) = {d.p_speak:.3f} "
+             f"{'>=' if d.speak else '<'} threshold {d.threshold:.2f}, so the robot "
+             f"{'spoke' if d.speak else 'stayed silent'}."]
+    lines.append("Most likely behaviours: " + ", ".join(f"{c} {p:.0%}" for c, p in d.top)
+                 + f" (entropy {d.entropy:.2f} nats, mutual information "
+                 f"{d.mutual_information:.3f}).")
+    if d.speak:
+        lines.append(f"It addressed {d.addressee}: {d.addressee_reason}.")
+    if d.explanation:
+        lines.append(d.explanation["text"])
+        if d.explanation.get("paths"):
+            lines.append(d.explanation["paths"])
+    elif manager.session.explain_reason:
+        lines.append(f"(No surrogate explanation: {manager.session.explain_reason})")
+    return "\n".join(lines)
+
+
+def undo(manager: Any) -> Any:
+    """A manager whose session holds the transcript without the last human turn and what
+    followed it (the robot's reply); perception, generator and robot are kept."""
+    from hibridge.runtime.manager import DialogueManager
+    from hibridge.runtime.session import Session
+
+    old = manager.session
+    turns = list(old.transcript)
+    idx = next((i for i in range(len(turns) - 1, -1, -1) if turns[i].speaker != old.robot),
+               None)
+    if idx is None:
+        raise HibridgeError("nothing to undo: no human turn yet")
+    session = Session(old.bundle, list(old.participants or ()), robot=old.robot,
+                      clock=old.clock, explain=old.explain)
+    for t in turns[:idx]:
+        session.observe(t)
+    new = DialogueManager(session, perception=manager.perception,
+                          generator=manager.generator, robot=manager.robot,
+                          turn_taking=manager.turn_taking, scenario=manager.scenario)
+    new.outcomes = [o for o in manager.outcomes
+                    if o.decision is not None and o.decision.after_turn <= idx
+                    and (o.robot is None or o.robot.turn.turn < idx)]
+    if new.outcomes and new.outcomes[-1].decision is not None:
+        session.last_decision = new.outcomes[-1].decision
+    return new
+
+
+def _setup_readline() -> Any:
+    """Line editing + persistent history on a terminal (None when readline is missing)."""
+    try:
+        import readline
+    except ImportError:  # e.g. Windows without pyreadline
+        return None
+    try:
+        readline.read_history_file(HISTORY_FILE)
+    except (FileNotFoundError, OSError):
+        pass
+    readline.set_history_length(1000)
+    return readline
+
+
+def _lines(interactive: bool) -> Iterator[str]:
+    """Typed lines (readline-edited, with a prompt) on a terminal, else stdin as it comes."""
+    if not interactive:
+        yield from sys.stdin
+        return
+    rl = _setup_readline()
+    try:
+        while True:
+            try:
+                yield input("> ")
+            except (EOFError, KeyboardInterrupt):
+                console.print()
+                return
+    finally:
+        if rl is not None:
+            try:
+                rl.write_history_file(HISTORY_FILE)
+            except OSError:
+                pass
+
+
+def shell_cmd(
+    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
+    names: str | None = typer.Option(None, "--names", help="Participants in order, e.g. "
+                                     "left,right (others join as they speak, up to 3)."),
+    perception: str = typer.Option("rules", "--perception", help="How dialogue act and "
+                                   "addressee of a typed line are inferred: rules | llm | "
+                                   "TAGGER_DIR (hibridge train-tagger)."),
+    generation: str = typer.Option("templates", "--generation", help="How the robot's "
+                                   "utterance is written: templates | llm."),
+    scenario: str = typer.Option("generic", "--scenario", help="Template / prompt context: "
+                                 "mall | clinic | moderator | generic."),
+    llm_config: Path | None = typer.Option(None, "--llm-config", help="YAML/JSON LLM endpoint "
+                                           "file (else HIBRIDGE_LLM_* variables)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object per decision "
+                                 "(for scripts)."),
+    explain: bool = typer.Option(True, "--explain/--no-explain", help="Show explanations when "
+                                 "the bundle has surrogate trees."),
+    record: Path | None = typer.Option(None, "--record", help="Keep the session in this "
+                                       "canonical table (.csv or .jsonl, rewritten after every "
+                                       "turn) + FILE-stem.decisions.jsonl, for training."),
+) -> None:
+    """Talk to a bundle: type lines as `name: text`, e.g. `left: where is the pharmacy?`.
+
+    Each line is one finished turn of that participant: its dialogue act and addressee are
+    inferred, the speak gate decides whether the robot talks, and if so the behaviour model
+    picks act and addressee and the robot answers. Reads stdin, so it also works in scripts
+    (`printf 'left: hello\\n' | hibridge shell BUNDLE --json`). On a terminal the line can
+    be edited and earlier lines recalled with the arrow keys. Slash commands: /help, /why
+    (explain the last decision), /undo (take back the last turn), /state (JSON),
+    /export FILE (the session as a canonical table + decisions), /quit.
+    """
+    from hibridge.commands.runtime import _adapters, _names, _robot_name
+    from hibridge.models.bundle import load_bundle
+    from hibridge.runtime.export import decisions_path, export_session
+    from hibridge.runtime.manager import DialogueManager
+    from hibridge.runtime.robots import RecordingRobot
+    from hibridge.runtime.session import Session
+
+    b = load_bundle(bundle)
+    make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
+    session = Session(b, _names(names), robot=_robot_name(b), explain="auto" if explain
+                      else False)
+    manager = DialogueManager(session, perception=make_perception(),
+                              generator=make_generator(scenario), robot=RecordingRobot(),
+                              scenario=scenario)
+    if record is not None:
+        from hibridge.data.io import FORMATS
+
+        if record.suffix.lower() not in FORMATS:
+            raise HibridgeError(f"--record {record}: use a .csv or .jsonl file name")
+    interactive = sys.stdin.isatty() and not as_json
+    if interactive:
+        people = ", ".join(session.humans) or "anyone (up to 3 people)"
+        console.print(f"[bold]hibridge shell[/] — {escape(str(b.config.get('model_name')))}; "
+                      f"participants: {escape(people)}. Type `name: text`; /help for "
+                      f"commands, /quit to end.")
+        if session.explain_reason and explain:
+            console.print(f"[dim]{escape(session.explain_reason)}[/]")
+    n_errors = 0
+
+    def say(text: str) -> None:
+        if as_json:
+            sys.stdout.write(json.dumps({"message": text}) + "\n")
+            sys.stdout.flush()
+        else:
+            console.print(escape(text), highlight=False)
+
+    def fail(lineno: int, message: str) -> None:
+        nonlocal n_errors
+        err_console.print(f"[red]line {lineno}:[/] {escape(message)}", highlight=False)
+        n_errors += 1
+
+    for lineno, raw in enumerate(_lines(interactive), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.startswith("/"):
+            cmd, _, arg = line.partition(" ")
+            arg = arg.strip()
+            if cmd in ("/quit", "/exit"):
+                break
+            if cmd == "/help":
+                say(HELP)
+            elif cmd == "/state":
+                console.print_json(json.dumps(manager.to_dict()))
+            elif cmd == "/why":
+                say(why_text(manager))
+            elif cmd == "/undo":
+                try:
+                    manager = undo(manager)
+                except HibridgeError as e:
+                    fail(lineno, str(e))
+                    continue
+                say(f"undone; {manager.session.n_turns} turns remain")
+            elif cmd == "/export":
+                if not arg:
+                    fail(lineno, "/export needs a file name, e.g. /export session.csv")
+                    continue
+                try:
+                    exp = export_session(manager, Path(arg))
+                except HibridgeError as e:
+                    fail(lineno, str(e))
+                    continue
+                say(f"wrote {arg} ({len(exp.dataset.conversations[0].turns)} turns) and "
+                    f"{decisions_path(arg)} ({len(exp.decisions)} decisions)")
+            else:
+                fail(lineno, f"unknown command {cmd!r}; /help lists the commands")
+            continue
+        speaker, sep, text = line.partition(":")
+        if not sep or not speaker.strip() or not text.strip():
+            fail(lineno, f"expected `name: text`, got {line!r} (/help lists the commands)")
+            continue
+        try:
+            out = manager.handle_utterance(speaker.strip(), text.strip())
+        except HibridgeError as e:
+            fail(lineno, str(e))
+            continue
+        if as_json:
+            sys.stdout.write(json.dumps(out.to_dict()) + "\n")
+            sys.stdout.flush()
+        else:
+            _render(out, console)
+        if record is not None:
+            export_session(manager, record)
+    if n_errors and not interactive:
+        raise typer.Exit(1)
+
+
+def register(app: typer.Typer) -> None:
+    from hibridge.commands._console import help_text
+
+    app.command("shell", help=help_text(shell_cmd))(shell_cmd)

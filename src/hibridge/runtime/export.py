@@ -1,0 +1,125 @@
+"""Export a live session as training data: its transcript as a canonical table (one
+conversation; ``hibridge validate`` accepts it and ``hibridge train`` learns from it) plus a
+decisions file (one JSON object per decision the robot took: what the model decided, with
+probabilities and uncertainty, and what the robot said), so what the robot meets in the
+field comes back into training.
+
+``session_export(source, conversation_id)`` builds both in memory (for an HTTP endpoint);
+``export_session(source, path, conversation_id)`` writes ``path`` (``.csv`` or ``.jsonl``)
+and ``<path stem>.decisions.jsonl`` beside it, atomically. ``source`` is a
+``DialogueManager`` (decisions from its outcomes) or a bare ``Session`` (its last decision).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hibridge.data.schema import Conversation, Dataset
+from hibridge.errors import DataError
+
+
+@dataclass(frozen=True)
+class SessionExport:
+    """A session as a canonical ``dataset`` (one conversation) and its ``decisions``."""
+
+    dataset: Dataset
+    decisions: list[dict[str, Any]]
+
+    def table(self, fmt: str = "csv") -> str:
+        """The canonical table as CSV or JSONL text (the bytes ``write_dataset`` writes)."""
+        import tempfile
+
+        from hibridge.data.io import write_dataset
+
+        if fmt not in ("csv", "jsonl"):
+            raise DataError(f"unknown table format {fmt!r}; expected csv or jsonl")
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / f"session.{fmt}"
+            write_dataset(self.dataset, p)
+            return p.read_text(encoding="utf-8")
+
+    def decisions_jsonl(self) -> str:
+        buf = io.StringIO()
+        for d in self.decisions:
+            buf.write(json.dumps(d, ensure_ascii=False) + "\n")
+        return buf.getvalue()
+
+    def to_dict(self, fmt: str = "csv") -> dict[str, Any]:
+        """JSON-safe: ``{"conversation_id", "format", "table", "decisions"}``."""
+        return {"conversation_id": self.dataset.conversations[0].conversation_id,
+                "format": fmt, "table": self.table(fmt), "decisions": self.decisions}
+
+
+def _parts(source: Any) -> tuple[Any, list[Any]]:
+    """(session, outcomes) of a DialogueManager or a Session."""
+    if hasattr(source, "session") and hasattr(source, "outcomes"):
+        return source.session, list(source.outcomes)
+    if hasattr(source, "transcript") and hasattr(source, "state"):
+        return source, []
+    raise DataError(f"cannot export {type(source).__name__}: expected a DialogueManager or a "
+                    f"Session")
+
+
+def session_export(source: Any, conversation_id: str = "live-session") -> SessionExport:
+    """The session's transcript as a one-conversation canonical dataset, and its decisions
+    (module docstring). Turn numbers are the transcript's; times are the session clock's."""
+    cid = str(conversation_id).strip()
+    if not cid:
+        raise DataError("the conversation id of an export cannot be empty")
+    session, outcomes = _parts(source)
+    with session._lock:
+        turns = list(session.transcript)
+        last = session.last_decision
+    decisions: list[dict[str, Any]] = []
+    if outcomes:
+        for o in outcomes:
+            if o.decision is None:
+                continue
+            d = o.decision.to_dict()
+            d.pop("explanation", None)
+            decisions.append({
+                "conversation_id": cid, "after_turn": o.decision.after_turn,
+                "human_turn": None if o.human is None else o.human.turn,
+                "perception": None if o.perceived is None else o.perceived.source,
+                "robot_turn": None if o.robot is None else o.robot.turn.turn,
+                "robot_text": None if o.robot is None else o.robot.turn.text,
+                "robot_act": None if o.robot is None else o.robot.turn.dialogue_act,
+                "decision": d,
+                "explanation": None if o.decision.explanation is None
+                else o.decision.explanation.get("text")})
+    elif last is not None:
+        d = last.to_dict()
+        d.pop("explanation", None)
+        decisions.append({"conversation_id": cid, "after_turn": last.after_turn,
+                          "human_turn": None, "perception": None, "robot_turn": None,
+                          "robot_text": None, "robot_act": None, "decision": d,
+                          "explanation": None if last.explanation is None
+                          else last.explanation.get("text")})
+    conv = Conversation(cid, turns, robot=session.robot, timing="recorded")
+    return SessionExport(Dataset([conv], name=cid, source="hibridge live session"), decisions)
+
+
+def decisions_path(path: str | Path) -> Path:
+    """Where ``export_session`` writes the decisions of a table at ``path``."""
+    p = Path(path)
+    return p.with_name(p.stem + ".decisions.jsonl")
+
+
+def export_session(source: Any, path: str | Path, conversation_id: str = "live-session"
+                   ) -> SessionExport:
+    """Write the session as a canonical table at ``path`` (.csv or .jsonl) and its decisions
+    at ``decisions_path(path)``; both atomically (nothing is written if the table is
+    invalid). Returns what was written."""
+    from hibridge._atomic import atomic_write_text
+    from hibridge.data.io import write_dataset
+
+    exp = session_export(source, conversation_id)
+    if not exp.dataset.conversations[0].turns:
+        raise DataError("the session has no turns yet; nothing to export")
+    write_dataset(exp.dataset, path)
+    atomic_write_text(decisions_path(path), exp.decisions_jsonl())
+    return exp

@@ -1,0 +1,150 @@
+"""``hibridge.runtime.export`` and the shell's /export, /undo, /why, /help, --record: a live
+session comes back as a canonical table that validate accepts and train learns from."""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from _helpers_runtime import SMALL_PARAMS, trained_bundle
+
+from hibridge.cli import main
+from hibridge.commands.shell import undo, why_text
+from hibridge.data.io import read_dataset, validate_file
+from hibridge.errors import DataError
+from hibridge.models.bundle import train_bundle
+from hibridge.runtime.export import decisions_path, export_session, session_export
+from hibridge.runtime.generation import TemplateGenerator
+from hibridge.runtime.manager import DialogueManager
+from hibridge.runtime.session import Session
+
+LINES = [("alice", "Hello robot!"), ("bob", "Where is the cafeteria?"),
+         ("alice", "And where are the toilets?"), ("bob", "Thank you."),
+         ("alice", "What do you think, bob?"), ("bob", "I think it is nice."),
+         ("alice", "How are you, robot?"), ("bob", "Okay, bye everyone.")]
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
+
+
+def _manager(bundle: Any) -> DialogueManager:
+    s = Session(bundle, ["alice", "bob"], explain=False)
+    return DialogueManager(s, generator=TemplateGenerator("clinic"), scenario="clinic")
+
+
+def test_export_validate_train_round_trip(bundle: Any, tmp_path: Path) -> None:
+    m = _manager(bundle)
+    for speaker, text in LINES * 2:
+        m.handle_utterance(speaker, text)
+    path = tmp_path / "session.csv"
+    exp = export_session(m, path, "field-001")
+    assert validate_file(path) == []
+    ds = read_dataset(path)
+    conv = ds.conversations[0]
+    assert conv.conversation_id == "field-001"
+    assert [(t.speaker, t.text, t.dialogue_act, t.addressee) for t in conv.turns] == [
+        (t.speaker, t.text, t.dialogue_act, t.addressee) for t in m.session.transcript]
+    robot_turns = [t for t in conv.turns if t.speaker == "robot"]
+    assert robot_turns, "the small bundle should speak at least once"
+    docs = [json.loads(x) for x in decisions_path(path).read_text().splitlines()]
+    assert len(docs) == len(exp.decisions) == len(LINES) * 2  # one decision per typed line
+    spoken = [d for d in docs if d["robot_turn"] is not None]
+    assert [d["robot_text"] for d in spoken] == [t.text for t in robot_turns]
+    assert all(d["decision"]["speak"] == (d["robot_turn"] is not None) for d in docs)
+    # train learns from it (the tiny budget of the runtime tests)
+    b = train_bundle(ds, "addressee-first", "deterministic", SMALL_PARAMS, seed=0)
+    assert b.config["training_data"]["speak_points"] == len(robot_turns)
+    # JSONL too, and the in-memory form an HTTP endpoint returns
+    export_session(m, tmp_path / "session.jsonl")
+    assert validate_file(tmp_path / "session.jsonl") == []
+    d = session_export(m, "s1").to_dict("jsonl")
+    assert d["conversation_id"] == "s1" and d["table"].count("\n") == len(conv.turns)
+
+
+def test_export_errors(bundle: Any, tmp_path: Path) -> None:
+    m = _manager(bundle)
+    with pytest.raises(DataError, match="no turns yet"):
+        export_session(m, tmp_path / "x.csv")
+    m.handle_utterance("alice", "Hello")
+    with pytest.raises(DataError, match="unsupported file type '.txt'"):
+        export_session(m, tmp_path / "x.txt")
+    assert not (tmp_path / "x.txt").exists()
+    with pytest.raises(DataError, match="cannot be empty"):
+        session_export(m, " ")
+    with pytest.raises(DataError, match="expected a DialogueManager or a Session"):
+        session_export(object())
+    # a bare Session exports its transcript and last decision
+    s = m.session
+    exp = session_export(s)
+    assert len(exp.dataset.conversations[0].turns) == s.n_turns
+    assert len(exp.decisions) == 1
+
+
+def test_undo_and_why(bundle: Any) -> None:
+    m = _manager(bundle)
+    assert "No decision yet" in why_text(m)
+    for speaker, text in LINES[:3]:
+        m.handle_utterance(speaker, text)
+    before = [t.text for t in m.session.transcript]
+    x_before = m.session.state.features()
+    n_out = len(m.outcomes)
+    m.handle_utterance("bob", "Thank you.")
+    m2 = undo(m)
+    assert [t.text for t in m2.session.transcript] == before
+    assert len(m2.outcomes) == n_out
+    # the rebuilt state is exactly the state of those turns
+    assert np.array_equal(m2.session.state.features(), x_before)
+    w = why_text(m2)
+    assert "p(speak) =" in w and "threshold" in w and "Most likely behaviours" in w
+    empty = _manager(bundle)
+    with pytest.raises(Exception, match="nothing to undo"):
+        undo(empty)
+
+
+def run(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], stdin: str,
+        *args: str) -> tuple[int, str, str]:
+    monkeypatch.setattr(sys, "stdin", io.StringIO(stdin))
+    rc = main(list(args))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_shell_slash_commands_and_record(bundle: Any, tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    rec = tmp_path / "rec.csv"
+    exp = tmp_path / "exp.jsonl"
+    script = ("/help\nalice: Hello robot!\nbob: Where is the cafeteria?\n/why\n/undo\n"
+              f"bob: Where are the toilets?\n/export {exp}\n/quit\n")
+    rc, out, err = run(monkeypatch, capsys, script, "shell", str(bundle.directory),
+                       "--names", "alice,bob", "--scenario", "clinic", "--record", str(rec))
+    assert rc == 0 and err == ""
+    assert "/undo" in out and "/export FILE" in out  # the help
+    assert "Most likely behaviours" in out  # /why
+    assert "undone;" in out and f"wrote {exp}" in out
+    table = read_dataset(rec).conversations[0]
+    texts = [t.text for t in table.turns if t.speaker != "robot"]
+    assert texts == ["Hello robot!", "Where are the toilets?"]  # the undone turn is gone
+    assert validate_file(exp) == [] and decisions_path(exp).is_file()
+    assert decisions_path(rec).is_file()
+
+
+def test_shell_command_errors(bundle: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                              capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out, err = run(monkeypatch, capsys, "/undo\n/frobnicate\n/export\nhello\n", "shell",
+                       str(bundle.directory))
+    assert rc == 1
+    assert "line 1: nothing to undo" in err
+    assert "line 2: unknown command '/frobnicate'; /help lists the commands" in err
+    assert "line 3: /export needs a file name" in err
+    assert "line 4: expected `name: text`, got 'hello'" in err
+    rc, _, err = run(monkeypatch, capsys, "", "shell", str(bundle.directory), "--record",
+                     str(tmp_path / "r.txt"))
+    assert rc == 1 and "use a .csv or .jsonl file name" in err

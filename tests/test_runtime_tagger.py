@@ -1,0 +1,167 @@
+"""``hibridge.runtime.tagger``: a trained act + addressee classifier used as perception."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from _helpers_runtime import simulated, trained_bundle
+
+from hibridge.cli import main
+from hibridge.data.io import write_dataset
+from hibridge.data.schema import Turn
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.runtime.perception import Perception, RuleBasedPerception, perception_factory
+from hibridge.runtime.replay import replay
+from hibridge.runtime.tagger import (
+    ALL_ROLE,
+    LAST_ROLE,
+    OTHER_ROLE,
+    ROBOT_ROLE,
+    addressee_role,
+    cross_validate,
+    human_turns,
+    load_tagger,
+    normalise_text,
+    role_to_name,
+    score,
+    train_tagger,
+)
+
+
+def _t(i: int, speaker: str, addressee: str | None, act: str = "Statement",
+       text: str = "x") -> Turn:
+    return Turn(i, speaker, addressee, act, float(i), float(i) + 1.0, text)
+
+
+HIST = (_t(0, "robot", "ALL"), _t(1, "ann", "robot"), _t(2, "bob", "ann"))
+PEOPLE = ("robot", "ann", "bob", "cy")
+
+
+def test_roles_are_relative_and_map_back_to_names() -> None:
+    # for cy: the last other human is bob
+    assert addressee_role("cy", "bob", HIST, "robot") == LAST_ROLE
+    assert addressee_role("cy", "ann", HIST, "robot") == OTHER_ROLE
+    assert addressee_role("cy", "robot", HIST, "robot") == ROBOT_ROLE
+    assert addressee_role("cy", "ALL", HIST, "robot") == ALL_ROLE
+    assert addressee_role("cy", None, HIST, "robot") is None
+    assert addressee_role("cy", "cy", HIST, "robot") is None
+    # for bob the last other human is ann
+    assert addressee_role("bob", "ann", HIST, "robot") == LAST_ROLE
+    for speaker in ("ann", "bob", "cy"):
+        for name in ("robot", "ALL", *(p for p in PEOPLE[1:] if p != speaker)):
+            role = addressee_role(speaker, name, HIST, "robot")
+            back = role_to_name(str(role), speaker, HIST, PEOPLE, "robot")
+            if role != OTHER_ROLE:  # OTHER is ambiguous among several others
+                assert back == name
+    assert role_to_name(OTHER_ROLE, "cy", HIST, PEOPLE, "robot") == "ann"
+    # nobody else spoke yet: LAST falls back to the first other participant
+    assert role_to_name(LAST_ROLE, "ann", (), ("robot", "ann", "bob"), "robot") == "bob"
+
+
+def test_names_become_role_tokens() -> None:
+    t = normalise_text("cy", "Bob, ask Ann or the ROBOT, please", HIST, PEOPLE, "robot")
+    assert t == "__last__, ask __other__ or the __robot__, please"
+
+
+@pytest.fixture(scope="module")
+def tagger_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("tagger") / "t"
+    train_tagger(simulated(8)).save(d)
+    return d
+
+
+def test_trained_tagger_is_a_perception_and_round_trips(tagger_dir: Path) -> None:
+    ds = simulated(8)
+    fresh = train_tagger(ds)
+    loaded = load_tagger(tagger_dir)
+    assert isinstance(loaded, Perception)
+    ex = human_turns(list(ds))
+    items = [(e.speaker, e.text, e.history, e.participants, e.robot) for e in ex[:40]]
+    a1, r1 = fresh.predict_proba(items)
+    a2, r2 = loaded.predict_proba(items)
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(r1, r2)
+    np.testing.assert_allclose(a1.sum(1), 1.0)
+    # it learns its training data well (simulated texts are templated)
+    s = score(loaded, ex)
+    assert s["fine_act"] > 0.9 and s["addressee"] > 0.6
+    p = loaded.perceive("Jonas", "Where is the pharmacy?", (), ["robot", "Jonas", "Farid"],
+                        "robot")
+    assert p.source == "tagger" and p.dialogue_act in ("Factual Question", "Follow Up")
+    assert p.addressee in ("robot", "Farid", "ALL")
+    # nothing pickled: JSON + safetensors only
+    assert sorted(x.name for x in tagger_dir.iterdir()) == ["tagger.json",
+                                                           "weights.safetensors"]
+
+
+def test_tampered_or_foreign_tagger_is_refused(tagger_dir: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for f in tagger_dir.iterdir():
+        (bad / f.name).write_bytes(f.read_bytes())
+    doc = json.loads((bad / "tagger.json").read_text())
+    doc["config"]["act_classes"][0] = "Opinion"
+    (bad / "tagger.json").write_text(json.dumps(doc))
+    with pytest.raises(BundleError, match="modified"):
+        load_tagger(bad)
+    with pytest.raises(BundleError, match="does not exist"):
+        load_tagger(tmp_path / "missing")
+    with pytest.raises(ConfigError, match="choose one of rules, llm or the directory of a tagger"):
+        perception_factory(str(tmp_path))
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(BundleError, match="refusing to overwrite"):
+        train_tagger(simulated(8)).save(other)
+
+
+def test_tagger_needs_text() -> None:
+    from hibridge.data.schema import Conversation, Dataset
+
+    ds = Dataset([Conversation("c", [_t(0, "ann", "robot", text="")])])
+    with pytest.raises(DataError, match="human turns with text"):
+        train_tagger(ds)
+
+
+def test_grouped_cross_validation_scores_rules_and_tagger() -> None:
+    ds = simulated(8)
+    res = cross_validate(ds, {"rules": lambda tr: RuleBasedPerception(),
+                              "tagger": lambda tr: train_tagger(tr)}, folds=4)
+    n = len(human_turns(list(ds)))
+    for name in ("rules", "tagger"):
+        r = res[name]
+        assert len(r["folds"]) == 4 and r["turns"] == n  # every human turn tested once
+        assert 0.0 <= r["fine_act"] <= r["leaf_act"] <= 1.0
+    # the rules score is independent of the folds: pooled == scoring all turns at once
+    whole = score(RuleBasedPerception(), human_turns(list(ds)))
+    assert res["rules"]["pooled_fine_act"] == pytest.approx(whole["fine_act"])
+    with pytest.raises(ConfigError):
+        cross_validate(ds, {}, folds=1)
+
+
+def test_train_tagger_cli_and_use_as_perception(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "d.csv"
+    write_dataset(simulated(8), data)
+    out = tmp_path / "tg"
+    assert main(["train-tagger", str(data), "--out", str(out), "--folds", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "grouped 3-fold cross-validation" in text and "rules" in text and "tagger" in text
+    report = json.loads((out / "tagger.json").read_text())["config"]["report"]
+    assert report["cross_validation"]["grouped_by"] == "conversation"
+    assert 0 < report["cross_validation"]["tagger"]["leaf_act"] <= 1
+    make = perception_factory(str(out))
+    assert make().source == "tagger"
+    assert main(["train-tagger", str(data), "--out", str(out), "--folds", "1"]) == 1
+
+
+def test_replay_with_a_tagger(tagger_dir: Path, tmp_path_factory: pytest.TempPathFactory
+                              ) -> None:
+    bundle: Any = trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
+    res = replay(bundle, simulated(), load_tagger(tagger_dir), perception_name="tagger")
+    s = res.summary()
+    assert res.perception == "tagger" and s["perception_fine_act"] > 0.8
