@@ -258,7 +258,11 @@ def _topic_text(question: Turn, history: Sequence[Turn], facts: Sequence[Fact],
         return None
     idx = next((i for i in range(len(history) - 1, -1, -1) if history[i] is question), None)
     before = history[:idx] if idx is not None else history
-    for t in reversed(before[-4:]):
+    recent = list(reversed(before[-4:]))
+    # what people said first, then the robot's own statements and answers (not its questions)
+    context = [t for t in recent if t.speaker != robot] + [
+        t for t in recent if t.speaker == robot and t.dialogue_act not in QUESTION_ACTS]
+    for t in context:
         f = find_fact(f"{t.text} {question.text}", facts)
         if f is not None:
             return f
