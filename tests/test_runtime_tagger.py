@@ -165,3 +165,13 @@ def test_replay_with_a_tagger(tagger_dir: Path, tmp_path_factory: pytest.TempPat
     res = replay(bundle, simulated(), load_tagger(tagger_dir), perception_name="tagger")
     s = res.summary()
     assert res.perception == "tagger" and s["perception_fine_act"] > 0.8
+
+
+def test_shell_and_serve_adapters_accept_a_tagger_directory(tagger_dir: Path) -> None:
+    from hibridge.commands.runtime import _adapters
+
+    make_perception, make_generator = _adapters(str(tagger_dir), "templates", "clinic", None)
+    p = make_perception()
+    assert p.source == "tagger"
+    assert p.perceive("ann", "Where are the toilets?", (), ["robot", "ann", "bob"],
+                      "robot").dialogue_act in ("Factual Question", "Follow Up")

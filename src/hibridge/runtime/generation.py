@@ -125,7 +125,7 @@ HOSPITAL_FACTS: tuple[Fact, ...] = (
     Fact("cafeteria hours", (r"\b(open|close|closed|opening|hours)\b",),
          ("The cafeteria is open from 11 AM to 3 PM.",
           "The cafeteria opens at 11 AM and closes at 3 PM."),
-         requires=(r"\b(cafeteria|canteen)\b",)),
+         requires=(r"\b(cafeteria|canteen|eat|food|lunch|restaurant)\b",)),
     Fact("menu", (r"\bmenu\b", r"\btoday'?s (lunch|meal|dish)\b", r"\bwhat'?s for lunch\b"),
          ("Today we have an endive salad to start, then a ham and cheese escalope with "
           "mashed potato, and a fruit compote for dessert.",

@@ -201,6 +201,11 @@ class _Featuriser:
     char_idf: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def _counters(self) -> tuple[Any, Any]:
+        """Count vectorisers (cached once the vocabularies are known: building them costs
+        more than featurising one utterance)."""
+        cached = self.__dict__.get("_cache")
+        if cached is not None and cached[0] is self.word_vocab and cached[1] is self.char_vocab:
+            return cached[2], cached[3]
         from sklearn.feature_extraction.text import CountVectorizer
 
         c = self.config
@@ -210,6 +215,8 @@ class _Featuriser:
         char = CountVectorizer(analyzer="char_wb", ngram_range=tuple(c.char_ngrams),
                                lowercase=False, vocabulary=self.char_vocab or None,
                                min_df=c.min_df)
+        if self.word_vocab and self.char_vocab:
+            self.__dict__["_cache"] = (self.word_vocab, self.char_vocab, word, char)
         return word, char
 
     def fit(self, texts: Sequence[str], contexts: Sequence[list[str]]) -> None:
