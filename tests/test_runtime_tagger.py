@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _helpers_runtime import simulated, trained_bundle
+from _helpers_runtime import SMALL_PARAMS, simulated, trained_bundle
 
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
@@ -175,3 +175,45 @@ def test_shell_and_serve_adapters_accept_a_tagger_directory(tagger_dir: Path) ->
     assert p.source == "tagger"
     assert p.perceive("ann", "Where are the toilets?", (), ["robot", "ann", "bob"],
                       "robot").dialogue_act in ("Factual Question", "Follow Up")
+
+
+@pytest.mark.slow
+def test_tagger_beats_the_rules_on_spring_leaf_acts(datasets_dir: Path) -> None:
+    """The issue's bar, on the real SPRING dialogues by 5 folds grouped by conversation
+    (measured: leaf act rules 0.770, tagger 0.784; fine act 0.723 / 0.756; addressee
+    0.761 / 0.810)."""
+    from hibridge.data.importers.spring import import_spring
+
+    d = datasets_dir / "spring-hospital"
+    ds = import_spring(d / "dialogues", d / "dialogue_acts.csv")
+    res = cross_validate(ds, {"rules": lambda tr: RuleBasedPerception(),
+                              "tagger": lambda tr: train_tagger(tr)}, folds=5, seed=0)
+    assert res["tagger"]["leaf_act"] > res["rules"]["leaf_act"]
+    assert res["rules"]["leaf_act"] == pytest.approx(0.770, abs=0.005)
+    assert res["tagger"]["fine_act"] > res["rules"]["fine_act"]
+    assert res["tagger"]["addressee"] > res["rules"]["addressee"]
+
+
+@pytest.mark.slow
+def test_gold_replay_of_spring_equals_predict(datasets_dir: Path,
+                                             tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Every SPRING dev dialogue through the live session with gold labels: the decisions of
+    `predict` (a small bundle; float32 rounding only)."""
+    from hibridge.commands.models import predict_rows
+    from hibridge.data.importers.spring import import_spring
+    from hibridge.features import decision_points
+
+    from hibridge.models.bundle import train_bundle
+
+    d = datasets_dir / "spring-hospital"
+    ds = import_spring(d / "dialogues", d / "dialogue_acts.csv")
+
+    b = train_bundle(ds, "addressee-first", "deterministic", SMALL_PARAMS, seed=0)
+    res = replay(b, ds)
+    header, rows = predict_rows(b, decision_points(ds))
+    assert len(res.points) == len(rows) == 790
+    p_col = header.index("p_speak")
+    got = np.array([p.decision.p_speak for p in res.points])
+    np.testing.assert_allclose(got, [float(r[p_col]) for r in rows], atol=2e-6)
+    rules = replay(b, ds, RuleBasedPerception()).summary()
+    assert rules["perception_leaf_act"] < 1.0

@@ -44,6 +44,10 @@ Dialogue act (text lower-cased; follows the project's annotation guideline,
   6. Statement otherwise — greetings and farewells included ("Hello ARI.", "Goodbye"),
      as the guideline says.
 
+A third kind is trained from annotated data: ``hibridge.runtime.tagger.Tagger`` (``hibridge
+train-tagger``). ``perception_factory(spec)`` resolves the ``--perception`` option of every
+command (``rules``, ``llm`` or a tagger directory).
+
 ``LLMPerception`` asks an OpenAI-compatible model (``hibridge.llm``) for both labels from the
 transcript so far and falls back to the rules on any failure (network, timeout, bad reply),
 recording the reason.
