@@ -202,7 +202,6 @@ def test_gold_replay_of_spring_equals_predict(datasets_dir: Path,
     from hibridge.commands.models import predict_rows
     from hibridge.data.importers.spring import import_spring
     from hibridge.features import decision_points
-
     from hibridge.models.bundle import train_bundle
 
     d = datasets_dir / "spring-hospital"
