@@ -240,6 +240,8 @@ def shell_cmd(
                     fail(lineno, str(e))
                     continue
                 say(f"undone; {manager.session.n_turns} turns remain")
+                if record is not None and manager.session.n_turns:
+                    export_session(manager, record)
             elif cmd == "/export":
                 if not arg:
                     fail(lineno, "/export needs a file name, e.g. /export session.csv")
