@@ -12,8 +12,10 @@ session decides (``Session.decide``), then turn t is observed:
   earlier human turns carry *perceived* labels, as they would live).
 
 With gold labels the decisions equal ``hibridge predict`` on the same points (same encoder,
-standardiser and models; a test asserts it), so the difference between a gold and a
-perceived replay is what perception costs the decisions.
+standardiser and models; a test asserts it) — exactly up to float32 rounding for a
+deterministic bundle; a Bayesian bundle's posterior predictive draws its Monte Carlo samples
+per call, so one row at a time differs from a batch by that sampling noise. The difference
+between a gold and a perceived replay is what perception costs the decisions.
 
 **Silence windows.** For conversations with recorded timing, a ``TurnTaker`` with the paper's
 windows (2 s end of turn, 3 s robot floor) is fed the same turns, and each decision point is
