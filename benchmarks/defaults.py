@@ -54,12 +54,18 @@ _FIXED_BAYES = {"hidden_layers": 1, "hidden_units": 32, "dropout": 0.0, "lr": 1e
                 "init_scale": 0.05}
 CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {"deterministic": {}, "bayesian": {}},
+    # the shipped default (hibridge.models.params._OURS), for the final check (--final)
+    "ours": {"deterministic": {}, "bayesian": {}},
     # early stopping on small grouped folds under-fits: a fixed budget with L2 of logistic
     # regression's size, 5 members each held out on its own fold, prior mixing
     "fixed-l2": {"deterministic": {**_FIXED_DET, "weight_decay": 0.03},
                  "bayesian": dict(_FIXED_BAYES)},
     "fixed-l2-weak": {"deterministic": {**_FIXED_DET, "weight_decay": 0.01},
                       "bayesian": {**_FIXED_BAYES, "prior_std_weight": 2.0}},
+    # a tempered ELBO (KL x 0.1 = likelihood x 10) with a tighter prior
+    "bayes-kl0.1": {"deterministic": {**_FIXED_DET, "weight_decay": 0.01},
+                    "bayesian": {**_FIXED_BAYES, "ce_weight": 10.0, "prior_std_weight": 0.5,
+                                 "prior_std_bias": 0.5, "grad_clip": 50.0}},
     "ens5-early": {"deterministic": {"n_members": 5, "prior_mix": True},
                    "bayesian": {"n_members": 5, "prior_mix": True}},
 }
@@ -108,6 +114,8 @@ def _estimator(model: str, candidate: str, seed: int) -> Any:
 
     if model in BASELINES:
         return make_estimator(model, seed=seed)
+    if candidate in ("ours", "paper"):  # the presets as shipped
+        return make_estimator(model, preset=candidate, seed=seed)
     over = CANDIDATES[candidate]["bayesian" if model.endswith("bayesian") else "deterministic"]
     return make_estimator(model, preset="paper", seed=seed, **over)
 
@@ -158,13 +166,13 @@ def main() -> None:
     with ProcessPoolExecutor(max_workers=a.workers) as pool:
         for r in pool.map(_run, jobs):
             rows.append(r)
+            if a.json:  # every row as soon as it is known (a long run can be read early)
+                a.json.write_text(json.dumps(rows, indent=1) + "\n")
             print(f"[{time.perf_counter() - t0:6.0f} s] {r['dataset']:12s} {r['candidate']:12s} "
                   f"{r['model']:34s} hit@1 {r['hit@1']:.3f} hit@3 {r['hit@3']:.3f} "
                   f"hit@5 {r['hit@5']:.3f}" + (f" ratio {r['ratio']:.3f}" if "ratio" in r
                                                else "") + f" ({r['seconds']} s)",
                   file=sys.stderr, flush=True)
-    if a.json:
-        a.json.write_text(json.dumps(rows, indent=1) + "\n")
     _table(rows, cands, models, dsets)
 
 

@@ -132,3 +132,28 @@ def test_evaluate_cli_end_to_end(small, tmp_path, capsys):
     assert code == 1
     assert "unknown baseline gnn" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_tuning_inside_each_training_fold(tmp_path):
+    """--tune N: an inner study per (fold, model) on the fold's training part only; the best
+    values are used for that fold and reported."""
+    from hibridge.data.simulate import simulate
+    from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
+    from hibridge.evaluation.report import render_report
+
+    ds, _ = simulate("mall", 12, seed=3)
+    settings = ProtocolSettings(structures=("flat",), inferences=("deterministic",),
+                                baselines=("prior",), n_folds=2, gate=False, tune=2,
+                                tune_folds=2,
+                                params={"behaviour": {"max_epochs": 2, "n_members": 1}})
+    results = run_protocol(ds, settings, tmp_path / "r")
+    tuned = results.tuned["flat-deterministic"]
+    assert sorted(tuned) == ["0", "1"]
+    for t in tuned.values():
+        assert t["trials"] == 2 and 0.0 <= t["value"] <= 1.0
+        assert {"hidden_units", "dropout", "weight_decay"} <= set(t["params"])
+    assert "prior" not in results.tuned  # nothing to tune there
+    assert any("tuned inside each training fold" in d for d in results.deviations_from_paper)
+    report = (render_report(tmp_path / "r")[0]).read_text()
+    assert "## Hyperparameters tuned inside each training fold" in report
+    assert "| flat-deterministic | 1 |" in report

@@ -231,6 +231,8 @@ class TuneSettings:
     #: epoch cap per training run; None = the model's default (the paper's 1000)
     max_epochs: int | None = None
     val_fraction: float = 0.2
+    #: the defaults the searched values are applied on (``ours`` or ``paper``)
+    preset: str = "ours"
 
     def __post_init__(self) -> None:
         check_model(self.model)
@@ -245,7 +247,7 @@ class TuneSettings:
     def identity(self) -> dict[str, Any]:
         return {"model": self.model, "n_folds": self.n_folds, "unit": self.unit,
                 "seed": self.seed, "max_epochs": self.max_epochs,
-                "val_fraction": self.val_fraction}
+                "val_fraction": self.val_fraction, "preset": self.preset}
 
     def deviations_from_paper(self) -> list[str]:
         out = []
@@ -366,7 +368,8 @@ def fold_score(data: TuningData, settings: TuneSettings, fold: int, params: Mapp
         params["max_epochs"] = settings.max_epochs
     model = settings.model
     proto = ProtocolSettings(baselines=(), n_folds=settings.n_folds, unit=settings.unit,
-                             seed=settings.seed, val_fraction=settings.val_fraction)
+                             seed=settings.seed, val_fraction=settings.val_fraction,
+                             preset=settings.preset)
     train, test = data.folds[fold]
     (task,) = _tasks_for_fold(data.dp, fold, train, test, proto, [model], params=params)
     entry = _run_task(task)

@@ -25,7 +25,9 @@ def demo(
                              "writes (data, truth, features, results, report)."),
     scenario: str = typer.Option("mall", help="Simulator scenario: mall, clinic or moderator."),
     conversations: int = typer.Option(60, min=10, help="Conversations to simulate."),
-    folds: int = typer.Option(10, min=2, help="Cross-validation folds (the paper: 10)."),
+    folds: int = typer.Option(5, min=2, help="Cross-validation folds (the paper: 10; 5 keep "
+                              "the demo well under 15 minutes on 2 cores with the ensembles of "
+                              "the 'ours' preset)."),
     workers: int = typer.Option(2, min=1, help="Worker processes for the protocol."),
     seed: int = typer.Option(0, help="Seed of the simulator and of the protocol."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),

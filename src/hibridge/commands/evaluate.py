@@ -105,6 +105,10 @@ def evaluate(
                                "(selected across SPRING, AMI and the simulator; README, "
                                "'Choosing the defaults') or 'paper' (the paper's Appendix "
                                "tables, to reproduce it)."),
+    tune: int = typer.Option(0, "--tune", min=0, help="Optuna trials per fold and tunable "
+                             "model, run on that fold's training part only (grouped inner "
+                             "folds), so the test folds never inform the hyperparameters; the "
+                             "tuned values per fold go into the report."),
     workers: int = typer.Option(2, min=1, help="Worker processes (one torch thread each)."),
     robot: str = typer.Option("robot", help="The robot's name in DATA."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
@@ -130,7 +134,8 @@ def evaluate(
         structures=_csv_option(structures, STRUCTURES, "structure"),
         inferences=_csv_option(inference, INFERENCES, "inference"),
         baselines=chosen_baselines, n_folds=folds, unit=split, seed=seed, gate=not no_gate,
-        params=load_params(params) if params else {}, workers=workers, preset=preset)
+        params=load_params(params) if params else {}, workers=workers, preset=preset,
+        tune=tune)
     if "llm" in settings.baselines:
         from hibridge.errors import ConfigError
         from hibridge.llm import LLMConfig

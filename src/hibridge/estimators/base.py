@@ -219,7 +219,10 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             self.engine_ = engine
             self.classes_ = np.asarray(self.classes, dtype=object)
             self.n_features_in_ = batch.X.shape[1]
-            self.validation_ = {"rows": int(len(val)), "train_rows": int(len(yi) - len(val)),
+            members = self._n_members()
+            self.validation_ = {"rows": int(len(val)), "members": members,
+                                "train_rows": int(len(yi) - len(val) if members <= 1
+                                                  else len(yi)),
                                 "unit": "conversation" if batch.groups is not None
                                 and getattr(self, "val_unit", "conversation") == "conversation"
                                 else "turn",

@@ -65,6 +65,10 @@ class ProtocolSettings:
     workers: int = 1
     #: hyperparameter defaults: ``ours`` (selected across datasets) or ``paper``
     preset: str = DEFAULT_PRESET
+    #: Optuna trials per (fold, tunable model), run on the fold's training part only
+    tune: int = 0
+    #: grouped inner folds of that study
+    tune_folds: int = 3
 
     def __post_init__(self) -> None:
         self.structures = tuple(self.structures)
@@ -84,6 +88,8 @@ class ProtocolSettings:
                 raise ConfigError(f"unknown baseline {b!r}; choose from {', '.join(known)}")
         if self.workers < 1:
             raise ConfigError("workers must be >= 1")
+        if self.tune < 0 or self.tune_folds < 2:
+            raise ConfigError("tune must be >= 0 trials and tune_folds >= 2")
         if self.preset not in PRESETS:
             raise ConfigError(f"unknown preset {self.preset!r}; choose one of "
                               f"{', '.join(PRESETS)}")
@@ -110,6 +116,10 @@ class ProtocolSettings:
                        "paper split by turn (use --split turn to reproduce it)")
         if self.n_folds != 10:
             out.append(f"{self.n_folds} folds instead of the paper's 10")
+        if self.tune:
+            out.append(f"hyperparameters tuned inside each training fold ({self.tune} Optuna "
+                       f"trials, {self.tune_folds} grouped inner folds); the paper tuned once "
+                       "on the whole data")
         if self.preset != "paper":
             out.append(f"default hyperparameters: preset {self.preset!r} (selected across "
                        "several datasets, see the README); --preset paper uses the paper's "
@@ -156,17 +166,32 @@ class _Task:
     X_test: DecisionBatch
     y_test: np.ndarray
     test_rows: np.ndarray       # indices into the whole dataset
+    #: inner study (``settings.tune`` > 0): the fold's training points and its settings
+    tune_points: DecisionPoints | None = None
+    tune_settings: Any = None
+    tune_trials: int = 0
+
+
+def _tune(task: _Task) -> dict[str, Any]:
+    """An Optuna study on the fold's training points only (grouped inner folds); the best
+    parameters are set on the task's estimator."""
+    from hibridge.tuning import run_study
+
+    res = run_study(task.tune_points, task.tune_settings, task.tune_trials)
+    task.estimator.set_params(**res.best_params)
+    return {"params": res.best_params, "value": res.best_value, "trials": res.added}
 
 
 def _run_task(task: _Task) -> CheckpointEntry:
-    """Train and score one model on one fold (runs in a worker process)."""
+    """(Tune,) train and score one model on one fold (runs in a worker process)."""
     from hibridge.estimators import fit_and_score
 
+    info = {"tuned": _tune(task)} if task.tune_trials > 0 else {}
     result = fit_and_score(task.estimator, task.X_train, task.y_train, task.X_test,
                            task.y_test)
     return CheckpointEntry(task.model, task.fold, result.metrics, result.seconds,
                            rows=task.test_rows, arrays=result.arrays,
-                           threshold=result.threshold)
+                           threshold=result.threshold, info=info)
 
 
 # -- the protocol ------------------------------------------------------------------------------
@@ -207,7 +232,17 @@ def _tasks_for_fold(dp: DecisionPoints, fold: int, train: np.ndarray, test: np.n
             tr, te = train[dp.behaviour[train] >= 0], test[dp.behaviour[test] >= 0]
             labels = np.asarray([JOINT_CLASSES[b] if b >= 0 else "" for b in dp.behaviour],
                                 dtype=object)
-        out.append(_Task(fold=fold, model=model, estimator=est,
+        tune: dict[str, Any] = {}
+        if settings.tune > 0:
+            from hibridge.tuning import SEARCH_SPACES, TuneSettings
+
+            if model in SEARCH_SPACES:
+                tune = {"tune_points": dp.subset(train), "tune_trials": settings.tune,
+                        "tune_settings": TuneSettings(model, n_folds=settings.tune_folds,
+                                                      unit=settings.unit,
+                                                      seed=settings.seed * 1000 + fold,
+                                                      preset=settings.preset)}
+        out.append(_Task(fold=fold, model=model, estimator=est, **tune,
                          X_train=DecisionBatch(dp.X[tr], dp.conversation_id[tr],
                                                dp.after_turn[tr], ds),
                          y_train=labels[tr],
@@ -292,6 +327,8 @@ def collect(dataset: Dataset, dp: DecisionPoints, folds: Sequence[tuple[np.ndarr
         if entry.model not in settings.models or entry.fold >= len(folds):
             continue
         results.add(entry.model, entry.fold, entry.metrics)
+        if entry.info.get("tuned"):
+            results.tuned.setdefault(entry.model, {})[str(entry.fold)] = entry.info["tuned"]
         preds.absorb(entry, gate_model=GATE)
         seconds[entry.model] = seconds.get(entry.model, 0.0) + entry.seconds
     if settings.gate:

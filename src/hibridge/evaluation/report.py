@@ -407,6 +407,14 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
         out += ["", "## Dataset", "", *_kv_list(results.dataset)]
     if results.settings:
         out += ["", "## Settings", "", *_kv_list(results.settings)]
+    if results.tuned:
+        out += ["", "## Hyperparameters tuned inside each training fold", "",
+                "| model | fold | inner-CV score | trials | tuned values |", "|---|---|---|---|---|"]
+        for model, folds in sorted(results.tuned.items()):
+            for fold, t in sorted(folds.items(), key=lambda kv: int(kv[0])):
+                shown = ", ".join(f"{k}={v}" for k, v in sorted(t.get("params", {}).items()))
+                out.append(f"| {model} | {fold} | {float(t.get('value', float('nan'))):.4f} | "
+                           f"{t.get('trials', '')} | {shown} |")
     out += ["", "## Behaviour prediction (Table 1 layout)", "",
             "Mean over folds with the SD in parentheses; bold = best per column; "
             "<sup>\\*</sup> p < .05, <sup>\\*\\*</sup> p < .01, <sup>\\*\\*\\*</sup> p < .001: "

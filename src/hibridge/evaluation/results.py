@@ -68,6 +68,8 @@ class Results:
     deviations_from_paper: list[str] = field(default_factory=list)
     timings: dict[str, Any] = field(default_factory=dict)
     folds: list[dict[str, Any]] = field(default_factory=list)  # per-fold sizes (fold_summary)
+    #: ``tuned[model][fold] = {params, value, trials}`` when the run tuned inside each fold
+    tuned: dict[str, dict[str, Any]] = field(default_factory=dict)
     created: str = field(default_factory=lambda: time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                time.gmtime()))
     version: str = __version__
@@ -140,6 +142,7 @@ class Results:
             "settings": self.settings, "dataset": self.dataset, "folds": self.folds,
             "per_fold": per_fold, "summary": self.summary(), "statistics": self.statistics,
             "deviations_from_paper": self.deviations_from_paper, "timings": self.timings,
+            "tuned": self.tuned,
         })
 
     @classmethod
@@ -158,6 +161,7 @@ class Results:
                        per_fold=per_fold, statistics=dict(d.get("statistics") or {}),
                        deviations_from_paper=[str(s) for s in d.get("deviations_from_paper", [])],
                        timings=dict(d.get("timings", {})), folds=list(d.get("folds", [])),
+                       tuned={str(k): dict(v) for k, v in (d.get("tuned") or {}).items()},
                        created=str(d.get("created", "")), version=str(d.get("hibridge", "")))
         except (AttributeError, TypeError, ValueError) as e:
             raise DataError(Problem(source, None, f"malformed results file: {e}")) from e

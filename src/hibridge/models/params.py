@@ -352,7 +352,25 @@ DEFAULT_PRESET = "ours"
 
 #: What ``ours`` changes relative to ``paper``, by (kind, inference); applied to every structure
 #: unless a structure-specific entry exists under (kind, inference, structure).
-_OURS: dict[tuple[str, ...], dict[str, Any]] = {}
+#: Why (README, "Choosing the defaults"): early stopping on the small grouped validation folds
+#: of HRI corpora stops the paper's nets after ~20 epochs, under-fitted; a fixed budget with an
+#: L2 of logistic regression's size, an ensemble whose members are each held out on their own
+#: grouped fold, and a prior mixture fitted on those held-out predictions generalised better
+#: on SPRING, AMI and the simulator. Bayesian: a tempered ELBO (likelihood x 10, i.e. KL x 0.1)
+#: with a N(0, 0.5^2) prior.
+_OURS_COMMON: dict[str, Any] = {
+    "hidden_layers": 1, "hidden_units": 32, "lr": 1e-2, "lr_decay": 1.0, "lambda_h": 0.0,
+    "aug_copies": 0, "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
+    "prior_mix": True,
+}
+_OURS: dict[tuple[str, ...], dict[str, Any]] = {
+    ("behaviour", "deterministic"): {**_OURS_COMMON, "dropout": 0.3, "weight_decay": 0.01,
+                                     "ce_weight": 1.0, "class_weighted": False},
+    ("behaviour", "bayesian"): {**_OURS_COMMON, "dropout": 0.0, "ce_weight": 10.0,
+                                "prior_std_weight": 0.5, "prior_std_bias": 0.5,
+                                "init_scale": 0.05, "grad_clip": 50.0,
+                                "class_weighted": False},
+}
 
 
 def preset_params(preset: str, kind: str, structure: str | None = None,
