@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from hibridge.baselines import BASELINES, addressee_slots, make_baseline
-from hibridge.data.simulate import simulate
 from hibridge.features import Standardizer, decision_points
+from hibridge.simulation import simulate
 
 
 def _hits(p: np.ndarray, y: np.ndarray, k: int) -> float:

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hibridge.data.simulate import simulate
 from hibridge.explain import TemplateNarrator, contrast, explain_point, fit_bundle_surrogates
 from hibridge.models.bundle import train_bundle
+from hibridge.simulation import simulate
 
 PARAMS = {"gate": {"max_epochs": 20, "hidden_units": 25, "aug_copies": 0},
           "behaviour": {"max_epochs": 20, "hidden_units": 25, "aug_copies": 0}}

@@ -17,8 +17,8 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hibridge.data.schema import Dataset  # noqa: E402
-from hibridge.data.simulate import simulate  # noqa: E402
 from hibridge.features import N_FEATURES, ConversationState, decision_points  # noqa: E402
+from hibridge.simulation import simulate  # noqa: E402
 
 
 def _dataset(turns: int, scenario: str) -> Dataset:

@@ -27,10 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from hibridge.data.importers.spring import import_spring  # noqa: E402
-from hibridge.data.simulate import simulate  # noqa: E402
 from hibridge.features import ConversationState, Standardizer, decision_points  # noqa: E402
 from hibridge.models import SpeakGate, make_model  # noqa: E402
 from hibridge.models.params import INFERENCES  # noqa: E402
+from hibridge.simulation import simulate  # noqa: E402
 from hibridge.taxonomy import STRUCTURES  # noqa: E402
 
 SPRING = ROOT.parent / "shared" / "datasets" / "spring-hospital"

@@ -30,8 +30,8 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def _bundle(directory: str | None, inference: str, tmp: Path) -> Any:
-    from hibridge.data.simulate import simulate
     from hibridge.models.bundle import load_bundle, train_bundle
+    from hibridge.simulation import simulate
 
     if directory:
         return load_bundle(directory)
@@ -44,8 +44,8 @@ def _bundle(directory: str | None, inference: str, tmp: Path) -> Any:
 
 def decision_latency(bundle: Any, n: int) -> dict[str, float]:
     """ms per observe(turn) + decide() over replayed simulated conversations."""
-    from hibridge.data.simulate import simulate
     from hibridge.runtime.session import Session
+    from hibridge.simulation import simulate
 
     ds, _ = simulate("mall", 40, 1)
     times: list[float] = []

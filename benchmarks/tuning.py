@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from hibridge.data.importers.spring import import_spring  # noqa: E402
-from hibridge.data.simulate import simulate  # noqa: E402
 from hibridge.features import decision_points  # noqa: E402
+from hibridge.simulation import simulate  # noqa: E402
 from hibridge.tuning import TuneSettings, run_study  # noqa: E402
 
 SPRING = ROOT.parent / "shared" / "datasets" / "spring-hospital"

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hibridge.data.simulate import bayes_optimal_hits, simulate
 from hibridge.features import DecisionPoints, Standardizer, decision_points
+from hibridge.simulation import bayes_optimal_hits, simulate
 
 
 @dataclass

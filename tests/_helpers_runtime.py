@@ -17,7 +17,7 @@ SMALL_PARAMS: dict[str, Any] = {
 
 @functools.cache
 def simulated(n: int = 8, seed: int = 0) -> Any:
-    from hibridge.data.simulate import simulate
+    from hibridge.simulation import simulate
 
     ds, _ = simulate("mall", n, seed)
     return ds

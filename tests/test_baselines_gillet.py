@@ -93,7 +93,7 @@ def test_dense_message_passing_equals_pyg(seed):
 
 
 def _points(n_conv=12, seed=0):
-    from hibridge.data.simulate import simulate
+    from hibridge.simulation import simulate
 
     ds, _ = simulate("mall", n_conv, seed=seed)
     pts = decision_points(ds)

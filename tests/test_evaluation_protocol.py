@@ -11,11 +11,11 @@ import pytest
 
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
-from hibridge.data.simulate import simulate
 from hibridge.errors import ConfigError
 from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
 from hibridge.evaluation.report import render_report
 from hibridge.evaluation.results import read_folds_csv
+from hibridge.simulation import simulate
 
 #: tiny training budgets: the protocol's plumbing is under test here, not the models
 FAST = {"gate": {"max_epochs": 4}, "behaviour": {"max_epochs": 4, "patience": 2}}

@@ -12,10 +12,10 @@ import pytest
 
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
-from hibridge.data.simulate import simulate
 from hibridge.explain import WHAT_HEADING, WHO_HEADING, load_surrogates
 from hibridge.explain.surrogates import SURROGATE_DIR
 from hibridge.models.bundle import load_bundle, train_bundle
+from hibridge.simulation import simulate
 
 pytestmark = pytest.mark.slow
 

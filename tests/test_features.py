@@ -10,7 +10,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hibridge.data.schema import Conversation, Turn
-from hibridge.data.simulate import SCENARIOS, simulate
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import (
     FEATURE_INDEX,
@@ -22,6 +21,7 @@ from hibridge.features import (
     Standardizer,
     decision_points,
 )
+from hibridge.simulation import SCENARIOS, simulate
 from hibridge.taxonomy import ALL, FINE_ACTS, JOINT_INDEX
 
 

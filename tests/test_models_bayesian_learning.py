@@ -19,9 +19,9 @@ import pytest
 import torch
 
 from hibridge.data.schema import Dataset
-from hibridge.data.simulate import bayes_optimal_hits, simulate
 from hibridge.features import Standardizer, decision_points
 from hibridge.models.bayesian import BayesianModel
+from hibridge.simulation import bayes_optimal_hits, simulate
 from hibridge.taxonomy import STRUCTURES
 
 #: Capped budget; the learning rate per structure is the highest that was stable (measured).

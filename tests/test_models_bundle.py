@@ -8,10 +8,10 @@ import shutil
 import numpy as np
 import pytest
 
-from hibridge.data.simulate import simulate
 from hibridge.errors import BundleError, ConfigError
 from hibridge.features import FEATURE_NAMES, decision_points
 from hibridge.models.bundle import load_bundle, train_bundle
+from hibridge.simulation import simulate
 from hibridge.taxonomy import JOINT_CLASSES
 
 QUICK = {"gate": {"max_epochs": 3, "aug_copies": 1},

@@ -9,8 +9,8 @@ import pytest
 
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
-from hibridge.data.simulate import simulate
 from hibridge.features import decision_points
+from hibridge.simulation import simulate
 from hibridge.taxonomy import JOINT_CLASSES
 
 

@@ -11,7 +11,9 @@ import pytest
 
 from hibridge.cli import main
 from hibridge.data.io import read_dataset, write_dataset
-from hibridge.data.simulate import (
+from hibridge.errors import ConfigError, DataError
+from hibridge.features import FEATURE_NAMES, decision_points
+from hibridge.simulation import (
     SCENARIOS,
     TruthRow,
     bayes_optimal_hits,
@@ -20,8 +22,6 @@ from hibridge.data.simulate import (
     simulate,
     write_truth,
 )
-from hibridge.errors import ConfigError, DataError
-from hibridge.features import FEATURE_NAMES, decision_points
 from hibridge.taxonomy import JOINT_CLASSES
 
 

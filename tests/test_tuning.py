@@ -17,10 +17,10 @@ import pytest
 from hibridge.baselines.gillet import GilletGNN
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
-from hibridge.data.simulate import simulate
 from hibridge.errors import ConfigError
 from hibridge.features import decision_points
 from hibridge.models.params import default_params, load_params, resolve_params
+from hibridge.simulation import simulate
 from hibridge.taxonomy import split_model_name
 from hibridge.tuning import (
     TUNABLE_MODELS,

@@ -129,7 +129,7 @@ def stats(
     st = dataset_stats(ds)
     hits: dict[str, float] | None = None
     if truth is not None:
-        from hibridge.data.simulate import bayes_optimal_hits
+        from hibridge.simulation import bayes_optimal_hits
 
         hits = bayes_optimal_hits(truth, dataset=ds)
     if as_json:

@@ -37,10 +37,10 @@ def demo(
     """
     from hibridge.commands.evaluate import print_table1
     from hibridge.data.io import read_dataset, validate_file, write_dataset
-    from hibridge.data.simulate import bayes_optimal_hits, simulate, write_truth
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
     from hibridge.features import decision_points, write_feature_table
+    from hibridge.simulation import bayes_optimal_hits, simulate, write_truth
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)

@@ -35,7 +35,7 @@ def simulate_cmd(
     p(joint class) are known exactly at every decision point (--truth).
     """
     from hibridge.data.io import write_dataset
-    from hibridge.data.simulate import simulate, write_truth
+    from hibridge.simulation import simulate, write_truth
 
     with progress_bars() as cb:
         ds, rows = simulate(scenario, conversations, seed, progress=cb)

@@ -1,0 +1,252 @@
+"""The robot's policy: a stochastic function of the raw 158-feature state ONLY.
+
+``p(speak | x)`` is a logistic function and ``p(joint class | x)`` a softmax, both over hand-set
+weights on interpretable functions of ``x`` (``policy_features``), one weight set per scenario.
+Because the policy reads nothing but the features, the exact probabilities at every decision
+point are known (the *truth*, see ``hibridge.simulation.truth``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from hibridge.errors import ConfigError
+from hibridge.features import FEATURE_INDEX
+from hibridge.simulation.scenarios import SCENARIOS
+from hibridge.taxonomy import FINE_ACTS, FINE_TO_LEAF, JOINT_CLASSES
+
+_QUESTION_ACTS = tuple(a for a in FINE_ACTS if FINE_TO_LEAF[a] == "Question")
+_ANSWER_ACTS = tuple(a for a in FINE_ACTS if FINE_TO_LEAF[a] == "Answer")
+_ACK_ACTS = tuple(a for a in FINE_ACTS if FINE_TO_LEAF[a] == "Acknowledgement")
+
+
+def _cols(*names: str) -> np.ndarray:
+    return np.array([FEATURE_INDEX[n] for n in names], dtype=np.int64)
+
+
+_LAST = 5
+_C_PRESENT = _cols(*(f"seq_chunk_present_{k}" for k in range(6)))
+_C_ROBOT_SPOKE = _cols(*(f"seq_chunk_speaker_{k}_ROBOT" for k in range(6)))
+_C_Q5 = _cols(*(f"seq_chunk_utterance_type_{_LAST}_{a}" for a in _QUESTION_ACTS))
+_C_Q4 = _cols(*(f"seq_chunk_utterance_type_4_{a}" for a in _QUESTION_ACTS))
+_C_ANS5 = _cols(*(f"seq_chunk_utterance_type_{_LAST}_{a}" for a in _ANSWER_ACTS))
+_C_ACK5 = _cols(*(f"seq_chunk_utterance_type_{_LAST}_{a}" for a in _ACK_ACTS))
+_C_TO_HUMAN5 = _cols(*(f"seq_chunk_addressee_{_LAST}_part_{k}" for k in (1, 2, 3)))
+_C_OUT_H = _cols(*(f"global_out_degree_{k}" for k in (1, 2, 3)))
+_C_OUT = _cols(*(f"global_out_degree_{k}" for k in range(4)))
+_I = FEATURE_INDEX
+
+#: Names of the policy's inputs, all functions of the raw feature vector only.
+POLICY_FEATURES: tuple[str, ...] = (
+    "bias",          # 1
+    "start",         # no turn yet
+    "early",         # share of the 6 window positions still empty
+    "to_robot",      # the last turn addressed the robot
+    "to_all",        # ... addressed the whole group
+    "to_human",      # ... addressed one human
+    "by_robot",      # the robot spoke the last turn
+    "question",      # the last act is a question (Question leaf)
+    "answer",        # ... an answer
+    "ack",           # ... an acknowledgement (opinion / comment)
+    "statement",     # ... a statement
+    "followup",      # ... a follow-up
+    "robot_asked",   # the robot asked a question one turn earlier (last turn = the reply)
+    "robot_share",   # robot's share of all seconds spoken
+    "imbalance",     # (most - least active human seconds) / (human seconds + 1)
+    "pause",         # silence before the last turn, min(s, 3) / 3
+    "long_turn",     # duration of the last turn, min(d, 10) / 10
+    "robot_recent",  # robot turns among the window positions / 6
+    "elapsed",       # seconds spoken so far, min(t / 120, 1)
+)
+_PF = {n: i for i, n in enumerate(POLICY_FEATURES)}
+
+
+def policy_features(X: np.ndarray) -> np.ndarray:
+    """(n, len(POLICY_FEATURES)) interpretable inputs of the robot policy from raw (n, 158)."""
+    X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+    n = X.shape[0]
+    out = np.empty((n, len(POLICY_FEATURES)))
+    present = X[:, _C_PRESENT]
+    out[:, 0] = 1.0
+    out[:, 1] = 1.0 - present[:, _LAST]
+    out[:, 2] = 1.0 - present.mean(axis=1)
+    out[:, 3] = X[:, _I[f"seq_chunk_addressee_{_LAST}_ROBOT"]]
+    out[:, 4] = X[:, _I[f"seq_chunk_addressee_{_LAST}_ALL"]]
+    out[:, 5] = X[:, _C_TO_HUMAN5].sum(axis=1)
+    out[:, 6] = X[:, _I[f"seq_chunk_speaker_{_LAST}_ROBOT"]]
+    out[:, 7] = X[:, _C_Q5].sum(axis=1)
+    out[:, 8] = X[:, _C_ANS5].sum(axis=1)
+    out[:, 9] = X[:, _C_ACK5].sum(axis=1)
+    out[:, 10] = X[:, _I[f"seq_chunk_utterance_type_{_LAST}_Statement"]]
+    out[:, 11] = X[:, _I[f"seq_chunk_utterance_type_{_LAST}_Follow Up"]]
+    out[:, 12] = X[:, _I["seq_chunk_speaker_4_ROBOT"]] * X[:, _C_Q4].sum(axis=1)
+    total = X[:, _C_OUT].sum(axis=1)
+    out[:, 13] = np.divide(X[:, _I["global_out_degree_0"]], total,
+                           out=np.zeros(n), where=total > 0)
+    oh = X[:, _C_OUT_H]
+    active = oh > 0
+    hi = np.where(active, oh, -np.inf).max(axis=1)
+    lo = np.where(active, oh, np.inf).min(axis=1)
+    spread = np.where(active.sum(axis=1) >= 2, hi - lo, 0.0)
+    out[:, 14] = spread / (oh.sum(axis=1) + 1.0)
+    out[:, 15] = np.minimum(X[:, _I[f"seq_chunk_silence_{_LAST}"]], 3.0) / 3.0
+    out[:, 16] = np.minimum(X[:, _I[f"seq_chunk_duration_{_LAST}"]], 10.0) / 10.0
+    out[:, 17] = X[:, _C_ROBOT_SPOKE].sum(axis=1) / 6.0
+    out[:, 18] = np.minimum(total / 120.0, 1.0)
+    return out
+
+
+_R = {k: int(v) for k, v in FEATURE_INDEX.items()}
+_RQ5, _RQ4 = _C_Q5.tolist(), _C_Q4.tolist()
+_RANS5, _RACK5, _RTOH5 = _C_ANS5.tolist(), _C_ACK5.tolist(), _C_TO_HUMAN5.tolist()
+_RPRES, _RROBOT = _C_PRESENT.tolist(), _C_ROBOT_SPOKE.tolist()
+
+
+def _policy_features_row(x: np.ndarray) -> list[float]:
+    """``policy_features`` of ONE raw state in plain Python (the simulator's hot path; the
+    test suite checks it against the vectorised reference)."""
+    v = x.tolist()
+    out0 = [1.0, 1.0 - v[_RPRES[-1]], 1.0 - sum(v[i] for i in _RPRES) / 6.0,
+            v[_R[f"seq_chunk_addressee_{_LAST}_ROBOT"]], v[_R[f"seq_chunk_addressee_{_LAST}_ALL"]],
+            sum(v[i] for i in _RTOH5), v[_R[f"seq_chunk_speaker_{_LAST}_ROBOT"]],
+            sum(v[i] for i in _RQ5), sum(v[i] for i in _RANS5), sum(v[i] for i in _RACK5),
+            v[_R[f"seq_chunk_utterance_type_{_LAST}_Statement"]],
+            v[_R[f"seq_chunk_utterance_type_{_LAST}_Follow Up"]],
+            v[_R["seq_chunk_speaker_4_ROBOT"]] * sum(v[i] for i in _RQ4)]
+    oh = [v[_R[f"global_out_degree_{k}"]] for k in (1, 2, 3)]
+    total = v[_R["global_out_degree_0"]] + oh[0] + oh[1] + oh[2]
+    active = [o for o in oh if o > 0]
+    spread = max(active) - min(active) if len(active) >= 2 else 0.0
+    return [*out0,
+            v[_R["global_out_degree_0"]] / total if total > 0 else 0.0,
+            spread / (oh[0] + oh[1] + oh[2] + 1.0),
+            min(v[_R[f"seq_chunk_silence_{_LAST}"]], 3.0) / 3.0,
+            min(v[_R[f"seq_chunk_duration_{_LAST}"]], 10.0) / 10.0,
+            sum(v[i] for i in _RROBOT) / 6.0,
+            min(total / 120.0, 1.0)]
+
+
+@dataclass(frozen=True)
+class Policy:
+    """Hand-set logistic speak gate and softmax over the 10 joint classes."""
+
+    speak_w: np.ndarray      # (F,)
+    class_w: np.ndarray      # (10, F)
+    sharpness: float = 1.0   # multiplies the class logits (tunes the Bayes-optimal Hit@1)
+
+    def probabilities(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ``p(speak | x)`` (n,) and ``p(joint class | x)`` (n, 10) for raw states X."""
+        phi = policy_features(X)
+        p_speak = 1.0 / (1.0 + np.exp(-(phi @ self.speak_w)))
+        logits = self.sharpness * (phi @ self.class_w.T)
+        logits -= logits.max(axis=1, keepdims=True)
+        e = np.exp(logits)
+        return p_speak, e / e.sum(axis=1, keepdims=True)
+
+    def row(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``probabilities`` of one raw state, fast (the simulator calls it every turn)."""
+        phi = np.array(_policy_features_row(x))
+        p_speak = 1.0 / (1.0 + float(np.exp(-(phi @ self.speak_w))))
+        logits = self.sharpness * (self.class_w @ phi)
+        e = np.exp(logits - logits.max())
+        return p_speak, e / e.sum()
+
+
+def _vec(weights: Mapping[str, float]) -> np.ndarray:
+    v = np.zeros(len(POLICY_FEATURES))
+    for k, w in weights.items():
+        v[_PF[k]] = w
+    return v
+
+
+def _policy(speak: Mapping[str, float], classes: Mapping[str, Mapping[str, float]],
+            sharpness: float) -> Policy:
+    assert set(classes) == set(JOINT_CLASSES)
+    return Policy(_vec(speak), np.stack([_vec(classes[c]) for c in JOINT_CLASSES]), sharpness)
+
+
+_MALL = _policy(
+    speak={"bias": -1.0, "start": 3.0, "to_robot": 2.4, "to_all": 1.0, "to_human": -1.3,
+           "by_robot": -2.2, "question": 0.6, "answer": 0.6, "robot_asked": 0.5, "pause": 1.0,
+           "robot_share": -1.5, "robot_recent": -0.5},
+    classes={
+        "Question|ALL": {"bias": 0.5, "start": 2.0, "early": 0.5, "to_all": 0.3, "ack": 0.9,
+                         "statement": 0.5, "question": -1.6, "answer": -0.3},
+        "Question|INDIVIDUAL": {"bias": 0.1, "imbalance": 2.5, "ack": 0.6, "by_robot": 0.6,
+                                "question": -1.6, "to_human": 0.4},
+        "Statement|ALL": {"bias": 0.2, "start": 1.2, "by_robot": 1.0, "ack": 0.6,
+                          "elapsed": 0.8, "question": -1.0, "statement": 0.4},
+        "Statement|INDIVIDUAL": {"bias": -0.2, "question": 0.7, "to_robot": 0.4,
+                                 "followup": 0.8, "long_turn": 0.8},
+        "Acknowledgement|ALL": {"bias": -0.7, "to_all": 1.2, "answer": 1.0,
+                                "robot_asked": 0.7},
+        "Acknowledgement|INDIVIDUAL": {"bias": -0.3, "answer": 1.5, "to_robot": 0.5,
+                                       "robot_asked": 0.9, "ack": 0.4},
+        "Follow-up|ALL": {"bias": -0.7, "to_all": 1.0, "ack": 1.2, "robot_asked": 0.4},
+        "Follow-up|INDIVIDUAL": {"bias": -0.6, "ack": 1.0, "answer": 0.7, "to_robot": 0.5,
+                                 "long_turn": 0.5},
+        "Answer|ALL": {"bias": -1.6, "question": 2.6, "to_all": 1.6, "to_robot": -0.4},
+        "Answer|INDIVIDUAL": {"bias": -1.5, "question": 2.6, "to_robot": 1.5},
+    },
+    sharpness=1.6,
+)
+
+_CLINIC = _policy(
+    speak={"bias": -1.6, "start": 2.5, "to_robot": 3.0, "to_all": 0.4, "to_human": -1.5,
+           "by_robot": -2.0, "question": 1.0, "pause": 0.8, "robot_share": -0.8},
+    classes={
+        "Question|ALL": {"bias": -0.8, "start": 1.5, "pause": 0.6, "ack": 0.4},
+        "Question|INDIVIDUAL": {"bias": -0.6, "followup": 0.8, "ack": 0.5, "imbalance": 0.8},
+        "Statement|ALL": {"bias": -0.3, "start": 1.8, "by_robot": 0.8, "statement": 0.3},
+        "Statement|INDIVIDUAL": {"bias": -0.2, "question": 0.8, "to_robot": 0.6,
+                                 "long_turn": 0.6},
+        "Acknowledgement|ALL": {"bias": -1.5, "to_all": 1.0, "ack": 0.8},
+        "Acknowledgement|INDIVIDUAL": {"bias": -0.6, "ack": 1.0, "answer": 1.2,
+                                       "robot_asked": 0.8},
+        "Follow-up|ALL": {"bias": -2.0, "to_all": 0.8, "answer": 0.6},
+        "Follow-up|INDIVIDUAL": {"bias": -1.0, "answer": 1.0, "robot_asked": 1.0},
+        "Answer|ALL": {"bias": -1.0, "question": 2.4, "to_all": 1.8, "to_robot": -0.5},
+        "Answer|INDIVIDUAL": {"bias": -0.2, "question": 2.8, "to_robot": 1.5},
+    },
+    sharpness=1.4,
+)
+
+_MODERATOR = _policy(
+    speak={"bias": -1.4, "start": 3.0, "to_robot": 2.2, "to_all": 0.6, "to_human": -1.0,
+           "by_robot": -2.4, "pause": 1.4, "imbalance": 2.0, "robot_share": -2.0,
+           "question": 0.3, "long_turn": 0.6},
+    classes={
+        "Question|ALL": {"bias": 0.6, "start": 1.6, "pause": 0.8, "ack": 0.6, "statement": 0.4},
+        "Question|INDIVIDUAL": {"bias": 0.2, "imbalance": 3.5, "to_human": 0.5,
+                                "question": -0.8},
+        "Statement|ALL": {"bias": 0.3, "start": 2.0, "elapsed": 1.2, "long_turn": 0.6,
+                          "question": -1.0},
+        "Statement|INDIVIDUAL": {"bias": -0.8, "to_robot": 0.6, "statement": 0.5},
+        "Acknowledgement|ALL": {"bias": -0.4, "to_all": 1.2, "ack": 0.6, "robot_asked": 0.6},
+        "Acknowledgement|INDIVIDUAL": {"bias": -0.2, "answer": 1.2, "robot_asked": 1.0,
+                                       "to_robot": 0.4},
+        "Follow-up|ALL": {"bias": -0.6, "ack": 0.8, "to_all": 0.6, "long_turn": 0.8},
+        "Follow-up|INDIVIDUAL": {"bias": -0.4, "answer": 0.8, "to_robot": 0.6,
+                                 "robot_asked": 0.6},
+        "Answer|ALL": {"bias": -1.6, "question": 2.2, "to_all": 1.4},
+        "Answer|INDIVIDUAL": {"bias": -1.2, "question": 2.4, "to_robot": 1.6},
+    },
+    sharpness=1.5,
+)
+
+POLICIES: dict[str, Policy] = {"mall": _MALL, "clinic": _CLINIC, "moderator": _MODERATOR}
+
+
+def scenario_policy(name: str) -> Policy:
+    """The policy of scenario ``name``; a clear ``ConfigError`` for an unknown name."""
+    if name not in POLICIES:
+        raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    return POLICIES[name]
+
+
+def policy_probabilities(scenario: str, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The exact robot policy of ``scenario`` at raw states X: (p_speak (n,), p_class (n, 10))."""
+    return scenario_policy(scenario).probabilities(X)
