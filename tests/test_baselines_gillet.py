@@ -6,17 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from _gillet_reference import PygGraphLayer
 
 from hibridge.baselines import GilletGNN, addressee_slots, load_baseline, make_baseline
-from hibridge.baselines.gillet import (
+from hibridge.baselines.gillet import all_probability
+from hibridge.baselines.gillet_graph import (
     GLOBAL_COLUMNS,
-    GraphLayer,
-    PygGraphLayer,
-    all_probability,
     graph_arrays,
     last_human,
     present_humans,
 )
+from hibridge.baselines.gillet_nets import GraphLayer
 from hibridge.data.schema import Conversation, Dataset, Turn
 from hibridge.errors import ConfigError
 from hibridge.features import FEATURE_INDEX, N_FEATURES, Standardizer, decision_points

@@ -55,9 +55,11 @@ added up to two. Without a Standardizer, X's numeric columns are taken as raw se
 targets; without it the most recent human speaker in the window is used (the robot mostly answers
 whoever spoke last), then the most recent human addressee, then ``part_1``.
 
-Two implementations of the same message passing exist: the dense batched one used for training
-(4 nodes, 12 directed edges, masked max) and :class:`PygGraphLayer`, the ``torch_geometric``
-``MessagePassing(aggr="max")`` reference, with identical weights; tests check they agree.
+Layout: the graph view of the features is :mod:`hibridge.baselines.gillet_graph`, the dense
+graph networks (4 nodes, 12 directed edges, masked max) :mod:`hibridge.baselines.gillet_nets`,
+and this module the estimator engine. The ``torch_geometric`` ``MessagePassing(aggr="max")``
+reference of the dense layer is a test oracle only (``tests/_gillet_reference.py``), so
+torch-geometric is a test extra, not a dependency.
 """
 
 from __future__ import annotations
@@ -70,309 +72,23 @@ import torch
 from torch import nn
 
 from hibridge.baselines._base import VAL_FRACTION, FlatBaseline, check_X, check_y
-from hibridge.data.schema import Dataset
-from hibridge.errors import BundleError, ConfigError, DataError
-from hibridge.features import (
-    ADDRESSEE_VALUES,
-    FEATURE_INDEX,
-    FEATURE_NAMES,
-    N_SLOTS,
-    NUMERIC_FEATURES,
-    SPEAKER_VALUES,
-    WINDOW,
-    DecisionPoints,
-    Standardizer,
+from hibridge.baselines.gillet_graph import (
+    NUMERIC_COLUMNS,
+    NUMERIC_PRESENT,
+    addressee_slots,
+    graph_arrays,
+    last_human,
+    present_humans,
 )
+from hibridge.baselines.gillet_nets import ActNet, AddresseeNet
+from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.features import N_SLOTS, SPEAKER_VALUES, Standardizer
 from hibridge.models.training import single_thread, stratified_split
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class
 
-# --------------------------------------------------------------------------------------
-# Graph view of the 158 features
-# --------------------------------------------------------------------------------------
+__all__ = ["P_ALL_RULES", "GilletGNN", "addressee_slots", "all_probability"]
 
-#: (4, 2) feature columns of each node: [time spoken, time addressed].
-NODE_COLUMNS: np.ndarray = np.array(
-    [[FEATURE_INDEX[f"global_out_degree_{i}"], FEATURE_INDEX[f"global_in_degree_{i}"]]
-     for i in range(N_SLOTS)], dtype=np.int64)
-#: (12, 2) directed edges (src, dst), i != j, in feature order.
-EDGES: np.ndarray = np.array(
-    [(i, j) for i in range(N_SLOTS) for j in range(N_SLOTS) if i != j], dtype=np.int64)
-#: (12,) column of each edge's feature: the time src addressed dst.
-EDGE_COLUMNS: np.ndarray = np.array(
-    [FEATURE_INDEX[f"global_time_edge_{i}_{j}"] for i, j in EDGES], dtype=np.int64)
-#: Global feature columns: the window features and the robot's speaking/addressed times.
-GLOBAL_COLUMNS: np.ndarray = np.array(
-    [k for k, n in enumerate(FEATURE_NAMES) if n.startswith("seq_chunk_")]
-    + [FEATURE_INDEX["global_out_degree_0"], FEATURE_INDEX["global_in_degree_0"]],
-    dtype=np.int64)
-N_NODE_FEATURES, N_EDGE_FEATURES, N_GLOBAL_FEATURES = 2, 1, len(GLOBAL_COLUMNS)
-
-_NUMERIC_COLUMNS = np.array([FEATURE_INDEX[n] for n in NUMERIC_FEATURES], dtype=np.int64)
-#: Window presence column of each numeric column (-1 for graph columns).
-_NUMERIC_PRESENT = np.array(
-    [FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"] if n.startswith("seq_chunk_")
-     else -1 for n in NUMERIC_FEATURES], dtype=np.int64)
-#: Raw seconds above which a participant counts as having spoken / been addressed.
-PRESENCE_EPS = 1e-3
-
-
-def raw_seconds(X: np.ndarray, standardizer: Standardizer | None) -> np.ndarray:
-    """The 32 numeric columns of (standardised) X back in seconds, in NUMERIC_FEATURES order."""
-    Z = np.asarray(X, dtype=np.float64)[:, _NUMERIC_COLUMNS]
-    if standardizer is None:
-        return Z
-    stats = standardizer.to_dict()
-    return Z * np.asarray(stats["std"]) + np.asarray(stats["mean"])
-
-
-def present_humans(X: np.ndarray, standardizer: Standardizer | None) -> np.ndarray:
-    """(n, 4) bool: which slots take part at each decision point (slot 0, the robot, always).
-
-    Rule (see the module docstring): in the window as speaker/addressee, or raw time > 1 ms;
-    then padded with the next unobserved slots up to two humans."""
-    X = np.asarray(X, dtype=np.float64)
-    raw = raw_seconds(X, standardizer)
-    num_pos = {n: k for k, n in enumerate(NUMERIC_FEATURES)}
-    pres = np.zeros((len(X), N_SLOTS), dtype=bool)
-    pres[:, 0] = True
-    for s in range(1, N_SLOTS):
-        name = SPEAKER_VALUES[s]
-        cols = [FEATURE_INDEX[f"seq_chunk_speaker_{k}_{name}"] for k in range(WINDOW)]
-        cols += [FEATURE_INDEX[f"seq_chunk_addressee_{k}_{ADDRESSEE_VALUES[s]}"]
-                 for k in range(WINDOW)]
-        in_window = (X[:, cols] > 0.5).any(axis=1)
-        timed = (raw[:, num_pos[f"global_out_degree_{s}"]] > PRESENCE_EPS) | \
-                (raw[:, num_pos[f"global_in_degree_{s}"]] > PRESENCE_EPS)
-        pres[:, s] = in_window | timed
-    for s in range(1, N_SLOTS):  # at least two humans: fill the first missing slots
-        short = pres[:, 1:].sum(axis=1) < 2
-        pres[short & ~pres[:, s], s] = True
-    return pres
-
-
-def last_human(X: np.ndarray) -> np.ndarray:
-    """(n,) slot 1..3 of the most recent human speaker in the window, else the most recent
-    human addressee, else 1: the fallback target of an INDIVIDUAL turn."""
-    X = np.asarray(X)
-    found = {}
-    for kind, values in (("speaker", SPEAKER_VALUES), ("addressee", ADDRESSEE_VALUES)):
-        slot = np.zeros(len(X), dtype=np.int64)
-        for k in range(WINDOW):  # later (more recent) positions overwrite earlier ones
-            for s in range(1, N_SLOTS):
-                col = FEATURE_INDEX[f"seq_chunk_{kind}_{k}_{values[s]}"]
-                slot = np.where(X[:, col] > 0.5, s, slot)
-        found[kind] = slot
-    out = np.where(found["speaker"] > 0, found["speaker"], found["addressee"])
-    return np.where(out > 0, out, 1)
-
-
-def addressee_slots(dataset: Dataset, points: DecisionPoints) -> np.ndarray:
-    """(n,) slot 1..3 of the human the robot addressed at each decision point, -1 when the
-    next turn is not the robot's, is addressed to ALL or to nobody known. This is the exact
-    per-participant target of the Gillet addressee model (``fit(..., addressee=...)``)."""
-    convs = {c.conversation_id: c for c in dataset}
-    out = np.full(len(points), -1, dtype=np.int64)
-    for r in range(len(points)):
-        conv = convs.get(points.conversation_id[r])
-        if conv is None:
-            raise DataError(f"decision point {r}: conversation {points.conversation_id[r]!r} "
-                            "is not in the dataset")
-        t = int(points.after_turn[r])
-        if t >= len(conv.turns):
-            continue
-        turn = conv.turns[t]
-        if turn.speaker == conv.robot and turn.addressee not in (None, ALL, conv.robot):
-            out[r] = conv.slot_of(turn.addressee)
-    return out
-
-
-def graph_arrays(X: np.ndarray, identity: bool = False
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Node (n, 4, 2), edge (n, 4, 4, 1; [src, dst], diagonal 0) and global (n, 140) arrays of
-    the (standardised) feature matrix. ``identity`` appends each node's slot one-hot (n, 4, 6)."""
-    X = np.asarray(X, dtype=np.float32)
-    nodes = X[:, NODE_COLUMNS]
-    if identity:
-        eye = np.broadcast_to(np.eye(N_SLOTS, dtype=np.float32), (len(X), N_SLOTS, N_SLOTS))
-        nodes = np.concatenate([nodes, eye], axis=-1)
-    edges = np.zeros((len(X), N_SLOTS, N_SLOTS, 1), dtype=np.float32)
-    edges[:, EDGES[:, 0], EDGES[:, 1], 0] = X[:, EDGE_COLUMNS]
-    return nodes, edges, X[:, GLOBAL_COLUMNS]
-
-
-# --------------------------------------------------------------------------------------
-# Graph-network layers
-# --------------------------------------------------------------------------------------
-
-
-def mlp(in_dim: int, sizes: Sequence[int], dropout: float, final_activation: bool) -> nn.Sequential:
-    """Linear layers of the given widths with ReLU + dropout between them (and after the last
-    one when ``final_activation``: message MLPs; node MLPs end linear)."""
-    layers: list[nn.Module] = []
-    d = in_dim
-    for k, w in enumerate(sizes):
-        layers.append(nn.Linear(d, int(w)))
-        if k < len(sizes) - 1 or final_activation:
-            layers += [nn.ReLU(), nn.Dropout(dropout)]
-        d = int(w)
-    return nn.Sequential(*layers)
-
-
-class GraphLayer(nn.Module):
-    """One graph-network layer, dense over the 4-node complete graph (the fast path).
-
-    Message for edge i -> j: ``msg([x_i, e_ij, x_j, u])``; node j aggregates the max over its
-    present senders (0 when it has none, like PyG); update ``node([x_j, m_j, u])``."""
-
-    def __init__(self, node_in: int, edge_in: int, global_in: int, message: Sequence[int],
-                 node: Sequence[int], dropout: float, final_activation: bool = False):
-        super().__init__()
-        self.message = mlp(2 * node_in + edge_in + global_in, message, dropout, True)
-        self.node = mlp(node_in + int(message[-1]) + global_in, node, dropout, final_activation)
-        self.out_dim = int(node[-1])
-
-    def forward(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
-                mask: torch.Tensor) -> torch.Tensor:
-        """x (B, N, F), e (B, N, N, Fe) with e[:, i, j] = edge i -> j, u (B, G), mask (B, N).
-
-        The first Linear of each MLP is applied part by part (W [a; b] = W_a a + W_b b), so
-        the global vector is projected once per graph instead of once per edge: the same
-        numbers as concatenating, ~10x less work."""
-        n, f = x.shape[1], x.shape[2]
-        fe = e.shape[-1]
-        first = self.message[0]
-        w, bias = first.weight, first.bias
-        pre = (nn.functional.linear(x, w[:, :f])[:, :, None, :]            # source
-               + nn.functional.linear(e, w[:, f:f + fe])                   # edge
-               + nn.functional.linear(x, w[:, f + fe:2 * f + fe])[:, None, :, :]  # target
-               + nn.functional.linear(u, w[:, 2 * f + fe:], bias)[:, None, None, :])
-        m = self.message[1:](pre)  # (B, src, dst, H)
-        eye = torch.eye(n, dtype=torch.bool, device=x.device)
-        valid = mask[:, :, None] & mask[:, None, :] & ~eye  # (B, src, dst)
-        m = m.masked_fill(~valid[..., None], float("-inf"))
-        agg = m.amax(dim=1)  # over senders -> (B, dst, H)
-        agg = torch.where(valid.any(dim=1)[..., None], agg, torch.zeros_like(agg))
-        first = self.node[0]
-        w, bias = first.weight, first.bias
-        h = agg.shape[-1]
-        pre = (nn.functional.linear(x, w[:, :f]) + nn.functional.linear(agg, w[:, f:f + h])
-               + nn.functional.linear(u, w[:, f + h:], bias)[:, None, :])
-        return self.node[1:](pre)
-
-
-class PygGraphLayer:
-    """The reference implementation of :class:`GraphLayer` with ``torch_geometric``'s
-    ``MessagePassing(aggr="max")`` on explicit sparse graphs of the present nodes, sharing the
-    dense layer's weights. Slower; used to check the dense path."""
-
-    def __init__(self, layer: GraphLayer):
-        from torch_geometric.nn import MessagePassing
-
-        class _Conv(MessagePassing):
-            def __init__(self) -> None:
-                super().__init__(aggr="max", flow="source_to_target")
-
-            def forward(self, x: torch.Tensor, edge_index: torch.Tensor,
-                        edge_attr: torch.Tensor, u_edge: torch.Tensor) -> torch.Tensor:
-                return self.propagate(edge_index, x=x, edge_attr=edge_attr, u_edge=u_edge)
-
-            def message(self, x_i: torch.Tensor, x_j: torch.Tensor, edge_attr: torch.Tensor,
-                        u_edge: torch.Tensor) -> torch.Tensor:
-                # x_j = source, x_i = target: [x_src, edge, x_dst, global]
-                return layer.message(torch.cat([x_j, edge_attr, x_i, u_edge], dim=-1))
-
-        self.layer = layer
-        self.conv = _Conv()
-
-    def __call__(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
-                 mask: torch.Tensor) -> torch.Tensor:
-        """Same inputs/outputs as the dense layer (absent nodes' outputs are computed too but
-        receive no messages and send none)."""
-        from torch_geometric.data import Batch, Data
-
-        graphs = []
-        for g in range(x.shape[0]):
-            keep = [(i, j) for i, j in EDGES.tolist() if bool(mask[g, i]) and bool(mask[g, j])]
-            ei = torch.tensor(keep, dtype=torch.long).reshape(-1, 2).t().contiguous()
-            ea = e[g, ei[0], ei[1]] if keep else e.new_zeros((0, e.shape[-1]))
-            graphs.append(Data(x=x[g], edge_index=ei, edge_attr=ea, u=u[g][None, :]))
-        batch = Batch.from_data_list(graphs)
-        u_edge = batch.u[batch.batch[batch.edge_index[0]]]
-        agg = self.conv(batch.x, batch.edge_index, batch.edge_attr, u_edge)
-        out = self.layer.node(torch.cat([batch.x, agg, batch.u[batch.batch]], dim=-1))
-        return out.reshape(x.shape[0], x.shape[1], -1)
-
-
-def _node_in(p: dict[str, Any]) -> int:
-    return N_NODE_FEATURES + (N_SLOTS if p["node_identity"] else 0)
-
-
-class AddresseeNet(nn.Module):
-    """Who: graph network whose last layer gives (not addressed, addressed) logits per node."""
-
-    def __init__(self, p: dict[str, Any]):
-        super().__init__()
-        d = float(p["addressee_dropout"])
-        self.layer1 = GraphLayer(_node_in(p), N_EDGE_FEATURES, N_GLOBAL_FEATURES,
-                                 p["addressee_message"], p["addressee_node"], d)
-        self.second = bool(p["addressee_second_layer"])
-        if self.second:
-            self.layer2 = GraphLayer(self.layer1.out_dim, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
-                                     p["addressee_message2"], p["addressee_node2"], d,
-                                     final_activation=False)
-            last = self.layer2.out_dim
-        else:
-            last = self.layer1.out_dim
-        # the table's node widths end in 2 logits when the second layer is used
-        self.out = nn.Identity() if last == 2 and self.second else nn.Linear(last, 2)
-
-    def forward(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
-                mask: torch.Tensor) -> torch.Tensor:
-        h = self.layer1(x, e, u, mask)
-        if self.second:
-            h = self.layer2(h, e, u, mask)
-        return self.out(h)
-
-
-class ActNet(nn.Module):
-    """What: graph network embeddings + MLP on [addressee embedding; group embedding; ALL]."""
-
-    def __init__(self, p: dict[str, Any]):
-        super().__init__()
-        d = float(p["act_dropout"])
-        self.layer1 = GraphLayer(_node_in(p), N_EDGE_FEATURES, N_GLOBAL_FEATURES,
-                                 p["act_message"], p["act_node"], d)
-        self.second = bool(p["act_second_layer"])
-        emb = self.layer1.out_dim
-        if self.second:
-            self.layer2 = GraphLayer(emb, N_EDGE_FEATURES, N_GLOBAL_FEATURES,
-                                     p["act_message2"], p["act_node2"], d)
-            emb = self.layer2.out_dim
-        self.head = mlp(2 * emb + 1, [*p["act_head"], len(LEAVES)], d, False)
-
-    def embed(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
-              mask: torch.Tensor) -> torch.Tensor:
-        h = self.layer1(x, e, u, mask)
-        return self.layer2(h, e, u, mask) if self.second else h
-
-    def logits(self, h: torch.Tensor, mask: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """Leaf logits for addressee ``target`` per row (slot 1..3, or 0 = ALL)."""
-        humans = mask.clone()
-        humans[:, 0] = False
-        w = humans.to(h.dtype)[..., None]
-        group_all = (h * w).sum(dim=1) / w.sum(dim=1).clamp_min(1.0)
-        idx = target.clamp_min(1)
-        one = h[torch.arange(len(h)), idx]
-        is_all = (target == 0)[:, None]
-        addressee = torch.where(is_all, group_all, one)
-        group = h.masked_fill(~mask[..., None], float("-inf")).amax(dim=1)
-        return self.head(torch.cat([addressee, group, is_all.to(h.dtype)], dim=-1))
-
-
-# --------------------------------------------------------------------------------------
-# The baseline
-# --------------------------------------------------------------------------------------
 
 #: How p(ALL) is derived from the per-human p(addressed); see :func:`all_probability`.
 P_ALL_RULES: tuple[str, ...] = ("marginal", "min")
@@ -477,13 +193,13 @@ class GilletGNN(FlatBaseline):
         """The original rows plus ``replications`` copies with Gaussian noise on the numeric
         columns (window positions that are absent stay 0, as the Standardizer leaves them)."""
         copies = [X]
-        win = _NUMERIC_PRESENT >= 0
+        win = NUMERIC_PRESENT >= 0
         for _ in range(self.params["replications"]):
             Xc = X.copy()
             noise = rng.normal(0.0, float(self.params["noise"]),
-                               size=(len(X), len(_NUMERIC_COLUMNS)))
-            noise[:, win] *= X[:, _NUMERIC_PRESENT[win]] > 0.5
-            Xc[:, _NUMERIC_COLUMNS] += noise
+                               size=(len(X), len(NUMERIC_COLUMNS)))
+            noise[:, win] *= X[:, NUMERIC_PRESENT[win]] > 0.5
+            Xc[:, NUMERIC_COLUMNS] += noise
             copies.append(Xc)
         return np.concatenate(copies)
 
