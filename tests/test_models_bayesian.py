@@ -246,12 +246,12 @@ def test_clear_errors(toy):
 
 def test_chunked_prediction_equals_one_pass(fitted, toy, monkeypatch):
     """Chunking large inputs (memory bound) does not change weight-sampler results."""
-    import hibridge.models.bayesian as bayesian
+    import hibridge.models.predictive as predictive
 
     model = fitted["addressee-first"]
     X = toy[0][:50]
     one = model.predict(X, n_samples=20, sampler="weights")
-    monkeypatch.setattr(bayesian, "CHUNK_ELEMENTS", 20 * 12 * 7)  # 7 rows per chunk
+    monkeypatch.setattr(predictive, "CHUNK_ELEMENTS", 20 * 12 * 7)  # 7 rows per chunk
     chunked = model.predict(X, n_samples=20, sampler="weights")
     np.testing.assert_allclose(chunked.proba, one.proba, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(chunked.mutual_information, one.mutual_information, atol=1e-6)

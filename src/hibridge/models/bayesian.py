@@ -50,30 +50,16 @@ heads. Design decisions, and why:
   (comparable across epochs), keeping the best variational parameters and batch-norm statistics.
   Training runs inside ``torch.random.fork_rng`` seeded from ``seed``: identical results for a
   seed, and the caller's global RNG is left untouched.
-* **Prediction.** The posterior predictive mean of the *path* probabilities over ``S`` weight
-  samples in one batched pass; two exact samplers:
-
-  - ``"weights"``: draw all weights at once (``loc + scale * eps`` with a leading ``S``
-    dimension) and run ``FunctionalNet`` once with the sampled dictionary. Rows share weight
-    draws, so a row's result does not depend on the other rows of the batch.
-  - ``"local"``: the local reparameterisation. For a fixed layer input ``h`` the pre-activation
-    ``W h + b`` under a mean-field Normal posterior is exactly Normal with mean
-    ``mu_W h + mu_b`` and variance ``sigma_W^2 h^2 + sigma_b^2``, and layers are independent,
-    so drawing pre-activations instead of weights gives every row exactly the same predictive
-    distribution (hence the same mean, entropy and mutual information) at the cost of
-    ``S x units`` instead of ``S x weights`` random numbers: what makes a live decision with
-    ``S = 100`` take well under a millisecond.
-  - ``"auto"`` (default) picks the cheaper one for the batch size.
-
-  Each call uses its own generator seeded with ``seed`` (default: the ``sample_seed`` given at
-  construction) so predictions are reproducible; a live runtime passes a fresh seed per
-  decision to sample fresh weights.
+* **Prediction.** The batched posterior predictive (two exact samplers: whole weight draws, or
+  the local reparameterisation for small batches; chunked; entropy and mutual information) is
+  its own concern: ``hibridge.models.predictive.PosteriorPredictive``, which this class
+  inherits.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -89,9 +75,8 @@ from torch.distributions import constraints
 
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.models import persistence, training
-from hibridge.models.base import BehaviourModel, Prediction
+from hibridge.models.base import BehaviourModel
 from hibridge.models.nets import (
-    BN_EPS,
     FunctionalNet,
     NetSpec,
     PathIndex,
@@ -99,6 +84,7 @@ from hibridge.models.nets import (
     init_params,
 )
 from hibridge.models.params import KEYS, resolve_params
+from hibridge.models.predictive import PosteriorPredictive
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import STRUCTURES, Hierarchy, builtin_hierarchy
 
@@ -106,9 +92,6 @@ from hibridge.taxonomy import STRUCTURES, Hierarchy, builtin_hierarchy
 VAL_SAMPLES = 8
 #: Initial posterior std of every weight (softplus of the initial ``rho``).
 DEFAULT_INIT_SCALE = 0.03
-SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
-#: Floats of one chunk's largest activation (S x rows x units): bounds prediction memory.
-CHUNK_ELEMENTS = 1 << 22
 #: ``kind`` recorded in a saved model directory.
 KIND = "bayesian"
 #: The ELBO estimator of ``svi="pyro"`` (Pyro's Trace_ELBO: Monte-Carlo KL, one particle).
@@ -161,7 +144,7 @@ def _kl_normal_zero_mean(q: dist.Independent, p: ZeroMeanNormal) -> Tensor:
     return per.sum(dims)
 
 
-class BayesianModel(BehaviourModel):
+class BayesianModel(PosteriorPredictive, BehaviourModel):
     """Mean-field Bayesian network over any ``Hierarchy``, trained with Pyro SVI.
 
     ``params`` overrides the paper's defaults for the structure (``models.params``); a
@@ -379,44 +362,6 @@ class BayesianModel(BehaviourModel):
         self.net_.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("bn.")})
         self._prepare()
 
-    def _prepare(self) -> None:
-        """Cache posterior means, scales and variances (not samples) for fast prediction:
-        per layer the transposed mean and variance matrices (x part and parent part split),
-        per level the heads stacked into one matrix, and the batch-norm affine maps."""
-        spec = self.spec_
-        with torch.no_grad():
-            self.scale_ = {k: F.softplus(v.detach()) for k, v in self.rho_.items()}
-            loc = {k: v.detach() for k, v in self.loc_.items()}
-            var = {k: s.square() for k, s in self.scale_.items()}
-            d = spec.n_inputs
-            levels = []
-            for k, level_heads in enumerate(spec.heads):
-                layers = []
-                for layer in range(spec.hidden_layers):
-                    pre = f"level{k}.layer{layer}"
-                    w, wv = loc[pre + ".weight"], var[pre + ".weight"]
-                    split = d if layer == 0 else 0
-                    rv = getattr(self.net_, f"rv_{k}_{layer}")
-                    inv = torch.rsqrt(rv + BN_EPS)
-                    layers.append((
-                        w[:, :split].T.contiguous() if split else None,   # x part, mean
-                        wv[:, :split].T.contiguous() if split else None,  # x part, variance
-                        w[:, split:].T.contiguous() if w.shape[1] > split else None,
-                        wv[:, split:].T.contiguous() if w.shape[1] > split else None,
-                        loc[pre + ".bias"], var[pre + ".bias"],
-                        getattr(self.net_, f"rm_{k}_{layer}") * inv, inv))
-                heads = [h for h, _ in level_heads]
-                hw = torch.cat([loc[f"head.{h}.weight"] for h in heads]).T.contiguous()
-                hwv = torch.cat([var[f"head.{h}.weight"] for h in heads]).T.contiguous()
-                hb = torch.cat([loc[f"head.{h}.bias"] for h in heads])
-                hbv = torch.cat([var[f"head.{h}.bias"] for h in heads])
-                sizes = [n for _, n in level_heads]
-                levels.append((layers, hw, hwv, hb, hbv, heads, sizes))
-            self._fast = levels
-        self._n_weights = sum(v.numel() for v in self.loc_.values())
-        self._n_units = spec.n_levels * spec.hidden_layers * spec.hidden_units + sum(
-            n for level in spec.heads for _, n in level)
-
     def _val_criterion(self, Xv: Tensor, yv: Tensor) -> float:
         """Early-stopping value of the posterior-predictive mean on the validation rows
         (common random numbers), lower is better. ``early_stopping="accuracy"`` (default): the
@@ -437,177 +382,8 @@ class BayesianModel(BehaviourModel):
             return error + 0.01 * nll
 
     # ------------------------------------------------------------------------------------
-    # Batched posterior predictive
-    # ------------------------------------------------------------------------------------
-
-    def _sample_weights(self, S: int, gen: torch.Generator) -> dict[str, Tensor]:
-        out = {}
-        for name, loc in self.loc_.items():
-            eps = torch.randn((S, *loc.shape), generator=gen)
-            out[name] = torch.addcmul(loc.detach(), self.scale_[name], eps)
-        return out
-
-    def _logits_weights(self, X: Tensor, S: int, gen: torch.Generator) -> dict[str, Tensor]:
-        return self.net_(self._sample_weights(S, gen), X, train=False)
-
-    def _log_path_weights(self, X: Tensor, S: int, gen: torch.Generator) -> Tensor:
-        return self._path.log_proba(self._logits_weights(X, S, gen))
-
-    def _logits_local(self, X: Tensor, S: int, gen: torch.Generator) -> dict[str, Tensor]:
-        """Per-head logits (S, n, k) by the local reparameterisation (see module docstring):
-        per layer one mean and one variance matrix product and one Normal draw for all S
-        samples; the heads of a level are stacked into one product."""
-        n = X.shape[0]
-        if n == 0:
-            return {h: torch.zeros(S, 0, k) for level in self.spec_.heads for h, k in level}
-        X2 = X.square()
-        out: dict[str, Tensor] = {}
-        prev: Tensor | None = None  # (S*n, H) embedding of the parent level
-        for layers, hw, hwv, hb, hbv, heads, sizes in self._fast:
-            h: Tensor | None = None
-            for li, (wx, wvx, wh, wvh, b, bv, shift, inv) in enumerate(layers):
-                if li == 0:
-                    # the x part is shared by all samples: (n, H), broadcast over S
-                    m = torch.addmm(b, X, wx)
-                    v = torch.addmm(bv, X2, wvx)
-                    if prev is None:
-                        eps = torch.randn((S, *m.shape), generator=gen)
-                        z = torch.addcmul(m, v.sqrt_(), eps).view(S * n, -1)
-                    else:
-                        m = (m.unsqueeze(0) + (prev @ wh).view(S, n, -1)).view(S * n, -1)
-                        v = (v.unsqueeze(0) + (prev.square() @ wvh).view(S, n, -1)
-                             ).view(S * n, -1)
-                        z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen))
-                else:
-                    assert h is not None
-                    m = torch.addmm(b, h, wh)
-                    v = torch.addmm(bv, h.square(), wvh)
-                    z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen))
-                h = torch.relu_(z).mul_(inv).sub_(shift)   # eval batch norm: (h - rm) / sd
-            assert h is not None
-            m = torch.addmm(hb, h, hw)
-            v = torch.addmm(hbv, h.square(), hwv)
-            z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen)).view(S, n, -1)
-            for head, part in zip(heads, z.split(sizes, dim=-1), strict=True):
-                out[head] = part
-            prev = h
-        return out
-
-    def _choose(self, sampler: str, n: int) -> str:
-        if sampler not in SAMPLERS:
-            raise ConfigError(f"unknown sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
-        if sampler != "auto":
-            return sampler
-        return "local" if n * self._n_units < self._n_weights else "weights"
-
-    def _map_chunks(self, X: np.ndarray | Tensor, n_samples: int | None, seed: int | None,
-                    sampler: str, fn: Callable[[dict[str, Tensor]], Any]) -> list[Any]:
-        """Apply ``fn`` to the per-head logits (S, rows, k) of consecutive row chunks.
-
-        One pass per chunk; chunks only bound memory (S x rows x units floats) for large
-        inputs. With the weight sampler every chunk uses the same weight draws, so results do
-        not depend on the chunking."""
-        self._check_fitted()
-        Xt = self._as_tensor(X)
-        S = self._n_samples(n_samples)
-        gen = torch.Generator().manual_seed(self.params["sample_seed"] if seed is None
-                                            else int(seed))
-        n = len(Xt)
-        width = max(self.spec_.hidden_units, len(self.classes))
-        rows = max(1, CHUNK_ELEMENTS // (S * width))
-        out = []
-        with torch.inference_mode():
-            weights = self._sample_weights(S, gen) if self._choose(sampler, n) == "weights" \
-                else None
-            for start in range(0, max(n, 1), rows):
-                xc = Xt[start:start + rows]
-                if weights is not None:
-                    logits = self.net_(weights, xc, train=False)
-                else:
-                    logits = self._logits_local(xc, S, gen)
-                out.append(fn(logits))
-        return out
-
-    def sample_logits(self, X: np.ndarray | Tensor, n_samples: int | None = None,
-                      seed: int | None = None, sampler: str = "auto") -> dict[str, Tensor]:
-        """Per-head logits (S, n, k) under S posterior weight draws (batched passes)."""
-        parts = self._map_chunks(X, n_samples, seed, sampler, lambda lg: lg)
-        return {h: torch.cat([p[h] for p in parts], dim=1) for h in self._path.heads}
-
-    def predict_proba(self, X: np.ndarray, n_samples: int | None = None,
-                      seed: int | None = None, sampler: str = "auto") -> np.ndarray:
-        """Posterior-predictive mean of the path probabilities, (n, C), rows sum to 1."""
-        parts = self._map_chunks(X, n_samples, seed, sampler,
-                                 lambda lg: self._path.log_proba(lg).exp().mean(0))
-        return _normalise(torch.cat(parts).double().numpy())
-
-    def head_proba(self, X: np.ndarray, n_samples: int | None = None,
-                   seed: int | None = None, sampler: str = "auto") -> dict[str, np.ndarray]:
-        """Posterior-predictive mean of each head's conditional distribution."""
-        return self.predict(X, n_samples, seed, sampler).head_proba
-
-    def predict(self, X: np.ndarray, n_samples: int | None = None,
-                seed: int | None = None, sampler: str = "auto") -> Prediction:
-        """Probabilities plus predictive entropy and mutual information (H[E p] - E H[p]),
-        overall and per head, from one set of S weight draws."""
-        parts = self._map_chunks(X, n_samples, seed, sampler, self._chunk_stats)
-        proba, ent, mi, mean, h_mean, mi_heads = (
-            np.concatenate([p[i] for p in parts]) for i in range(6))
-        path = self._path
-        hp, he, hm = {}, {}, {}
-        for j, head in enumerate(path.heads):
-            lo = path.offsets[head]
-            part = mean[:, lo:lo + self._head_sizes[j]]
-            hp[head] = part / part.sum(axis=1, keepdims=True)
-            he[head] = h_mean[:, j]
-            hm[head] = mi_heads[:, j]
-        return Prediction(proba=proba, entropy=ent, mutual_information=mi, head_proba=hp,
-                          head_entropy=he, head_mutual_information=hm)
-
-    def _chunk_stats(self, logits: Mapping[str, Tensor]) -> tuple[np.ndarray, ...]:
-        path = self._path
-        cat = torch.cat([torch.log_softmax(logits[h], dim=-1) for h in path.heads], dim=-1)
-        proba, ent, mi = _uncertainty(cat @ path.incidence)
-        # all heads at once: the (children x heads) 0/1 matrix sums within each head
-        p = cat.exp()
-        mean = p.mean(0).double()
-        h_each = ((p * cat) @ self._segments).double().mean(0).neg_()
-        h_mean = ((mean * torch.log(mean.clamp_min(1e-300))) @ self._segments.double()).neg_()
-        mi_heads = (h_mean - h_each).clamp_min_(0.0)
-        return proba, ent, mi, mean.numpy(), h_mean.numpy(), mi_heads.numpy()
-
-    def top_k(self, X: np.ndarray, k: int = 3, n_samples: int | None = None,
-              seed: int | None = None) -> list[list[tuple[str, float]]]:
-        proba = self.predict_proba(X, n_samples, seed)
-        order = np.argsort(-proba, axis=1, kind="stable")[:, :k]
-        return [[(self.classes[j], float(proba[i, j])) for j in row] for i, row in enumerate(order)]
-
-    # ------------------------------------------------------------------------------------
     # Validation helpers
     # ------------------------------------------------------------------------------------
-
-    def _n_samples(self, n_samples: int | None) -> int:
-        S = self.params["predictive_samples"] if n_samples is None else int(n_samples)
-        if S < 1:
-            raise ConfigError(f"n_samples must be >= 1, got {S}")
-        return S
-
-    def _check_fitted(self) -> None:
-        if not self.fitted_:
-            raise ConfigError(f"{self.name} is not fitted; call fit() or load() first")
-
-    def _as_tensor(self, X: np.ndarray | Tensor) -> Tensor:
-        if isinstance(X, Tensor):
-            Xt = X.to(torch.float32)
-        else:
-            Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
-        if Xt.dim() == 1:
-            Xt = Xt.unsqueeze(0)
-        if Xt.dim() != 2 or Xt.shape[1] != self.spec_.n_inputs:
-            raise DataError(f"{self.name}: expected a feature matrix with "
-                            f"{self.spec_.n_inputs} columns, got shape {tuple(Xt.shape)}")
-        return Xt
-
     def _check_xy(self, X: np.ndarray, y: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
         X = np.asarray(X, dtype=np.float32)
         y = np.asarray(y)
@@ -666,18 +442,3 @@ class BayesianModel(BehaviourModel):
         model._set_state(persistence.to_float32(tensors))
         model.fitted_ = True
         return model
-
-
-def _normalise(p: np.ndarray) -> np.ndarray:
-    return p / p.sum(axis=-1, keepdims=True)
-
-
-def _uncertainty(log_p: Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean distribution, predictive entropy and mutual information from (S, n, k) log probs."""
-    p = log_p.exp()
-    mean = p.mean(0).double()
-    mean = mean / mean.sum(-1, keepdim=True)
-    h_mean = -(mean * torch.log(mean.clamp_min(1e-300))).sum(-1)
-    h_each = -(p * log_p).sum(-1).double().mean(0)
-    mi = (h_mean - h_each).clamp_min(0.0)
-    return mean.numpy(), h_mean.numpy(), mi.numpy()
