@@ -1,0 +1,137 @@
+"""What defines a study, and where it lives.
+
+Storage (DESIGN.md "Scale"): in memory by default (one process); ``journal:PATH`` is an
+``optuna.storages.JournalStorage`` over a ``JournalFileBackend`` file that several processes on
+one machine share; any RDB URL (``postgresql://user:pass@host/db``) serves many machines.
+SQLite is refused for parallel workers: concurrent writers lock the file and trials fail.
+``trials`` is the number of trials *this call* adds (split over its local workers); to spread
+75 trials over 5 machines, run ``--trials 15 --join`` on each after the study exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+from hibridge.errors import ConfigError
+from hibridge.evaluation.splits import SPLIT_UNITS
+from hibridge.tuning.spaces import check_model
+
+#: The paper's budget (Sec. 5.3).
+PAPER_TRIALS = 75
+PAPER_FOLDS = 10
+
+
+@dataclass
+class TuneSettings:
+    """What defines a study (stored in the study so that joining processes agree)."""
+
+    model: str
+    n_folds: int = PAPER_FOLDS
+    unit: str = "conversation"
+    seed: int = 0
+    #: epoch cap per training run; None = the model's default (the paper's 1000)
+    max_epochs: int | None = None
+    val_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        check_model(self.model)
+        if self.n_folds < 2:
+            raise ConfigError(f"folds must be at least 2, got {self.n_folds}")
+        if self.unit not in SPLIT_UNITS:
+            raise ConfigError(f"unknown split unit {self.unit!r}; choose 'conversation' or "
+                              "'turn'")
+        if self.max_epochs is not None and self.max_epochs < 1:
+            raise ConfigError(f"max_epochs must be >= 1, got {self.max_epochs}")
+
+    def identity(self) -> dict[str, Any]:
+        return {"model": self.model, "n_folds": self.n_folds, "unit": self.unit,
+                "seed": self.seed, "max_epochs": self.max_epochs,
+                "val_fraction": self.val_fraction}
+
+    def deviations_from_paper(self) -> list[str]:
+        out = []
+        if self.max_epochs is not None:
+            out.append(f"training capped at {self.max_epochs} epochs per fold (the paper "
+                       "trained up to 1000 with early stopping)")
+        if self.n_folds != PAPER_FOLDS:
+            out.append(f"{self.n_folds} folds instead of the paper's {PAPER_FOLDS}")
+        if self.unit == "conversation":
+            out.append("folds grouped by conversation (the paper split by turn)")
+        return out
+
+
+def is_parallel(workers: int, join: bool) -> bool:
+    return workers > 1 or join
+
+
+def check_storage(storage: str | None, workers: int = 1, join: bool = False) -> str | None:
+    """Validate a storage spec before any work: ``None``/``memory`` (one process),
+    ``journal:PATH`` or an RDB URL. SQLite with parallel workers is refused, with why."""
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
+    spec = (storage or "").strip()
+    if spec in ("", "memory"):
+        if is_parallel(workers, join):
+            what = "--join" if join else f"--workers {workers}"
+            raise ConfigError(f"{what} needs a storage the processes share; an in-memory study "
+                              "lives in one process: use --storage journal:PATH (processes on "
+                              "one machine) or --storage postgresql://user:pass@host/db "
+                              "(many machines)")
+        return None
+    if spec.startswith("journal:"):
+        if not spec[len("journal:"):].strip():
+            raise ConfigError("--storage journal:PATH needs a file path after 'journal:'")
+        return spec
+    if spec.startswith("sqlite:"):
+        if is_parallel(workers, join):
+            raise ConfigError("SQLite cannot serve parallel workers: concurrent writers lock "
+                              "the database file and trials fail with 'database is locked'. "
+                              "Use --storage journal:PATH for several processes on one machine "
+                              "or an RDB server such as --storage postgresql://user:pass@host/db "
+                              "for many machines")
+        return spec
+    if "://" in spec:
+        return spec
+    raise ConfigError(f"unknown storage {storage!r}: use journal:PATH, an RDB URL such as "
+                      "postgresql://user:pass@host/db, or leave it out (in memory)")
+
+
+def open_storage(spec: str | None) -> optuna.storages.BaseStorage | None:
+    """An Optuna storage for a spec accepted by :func:`check_storage`."""
+    if spec is None:
+        return None
+    if spec.startswith("journal:"):
+        from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+        path = Path(spec[len("journal:"):]).expanduser()
+        if path.parent and not path.parent.is_dir():
+            raise ConfigError(f"journal storage {path}: directory {path.parent} does not exist")
+        return JournalStorage(JournalFileBackend(str(path)))
+    try:
+        return optuna.storages.RDBStorage(spec)
+    except ModuleNotFoundError as e:
+        raise ConfigError(f"storage {spec.split('://')[0]}://...: the database driver is not "
+                          f"installed ({e.name}); for PostgreSQL: pip install psycopg2-binary"
+                          ) from e
+    except Exception as e:  # sqlalchemy / driver errors: unreachable server, bad credentials
+        hint = ""
+        if spec.startswith("postgres") and "import" in str(e).lower():
+            hint = " (the PostgreSQL driver is missing: pip install psycopg2-binary)"
+        raise ConfigError(f"cannot open storage {redact(spec)}: {e}{hint}") from e
+
+
+def redact(url: str) -> str:
+    """The URL without its password (errors must not print credentials)."""
+    if "://" in url and "@" in url:
+        scheme, rest = url.split("://", 1)
+        cred, host = rest.rsplit("@", 1)
+        return f"{scheme}://{cred.split(':', 1)[0]}:***@{host}"
+    return url
+
+
+def default_study_name(model: str) -> str:
+    return f"hibridge-{model}"

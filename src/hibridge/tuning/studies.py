@@ -1,0 +1,295 @@
+"""The objective (one configuration scored with the protocol's own per-fold training) and
+the Optuna studies that run it, in one process or several sharing a storage."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from typing import Any
+
+import numpy as np
+import optuna
+
+from hibridge.data.schema import Dataset
+from hibridge.errors import ConfigError, DataError
+from hibridge.evaluation.splits import stratified_folds
+from hibridge.features import DecisionPoints, decision_points
+from hibridge.progress import ProgressCallback
+from hibridge.tuning.settings import (
+    PAPER_TRIALS,
+    TuneSettings,
+    check_storage,
+    default_study_name,
+    open_storage,
+    redact,
+)
+from hibridge.tuning.spaces import section_of, suggest_params, to_model_params
+
+
+@dataclass
+class TuningData:
+    """Decision points, their folds (fixed for the whole study) and a data fingerprint."""
+
+    dp: DecisionPoints
+    folds: list[tuple[np.ndarray, np.ndarray]]
+    fingerprint: str
+
+
+def tuning_data(dp: DecisionPoints, settings: TuneSettings) -> TuningData:
+    """Build the study's folds once (a too-small dataset fails here, before any trial)."""
+    from hibridge.evaluation.protocol import dataset_fingerprint
+
+    if len(dp) == 0 or not (dp.behaviour >= 0).any():
+        raise DataError("no decision point has a robot behaviour label: nothing to tune on")
+    folds = stratified_folds(dp.behaviour, dp.conversation_id, settings.n_folds,
+                             settings.seed, settings.unit)  # type: ignore[arg-type]
+    return TuningData(dp, folds, dataset_fingerprint(dp))
+
+
+def fold_score(data: TuningData, settings: TuneSettings, fold: int, params: Mapping[str, Any]
+               ) -> float:
+    """Train ``settings.model`` with ``params`` on one fold exactly as ``hibridge evaluate``
+    does and return its validation metric (Hit@1, or balanced accuracy for the gate)."""
+    from hibridge.evaluation.protocol import ProtocolSettings, _run_task, _tasks_for_fold
+
+    params = dict(params)
+    if settings.max_epochs is not None:
+        params["max_epochs"] = settings.max_epochs
+    model = settings.model
+    proto = ProtocolSettings(baselines=(), n_folds=settings.n_folds, unit=settings.unit,
+                             seed=settings.seed, val_fraction=settings.val_fraction)
+    train, test = data.folds[fold]
+    (task,) = _tasks_for_fold(data.dp, fold, train, test, proto, [model], params=params)
+    entry = _run_task(task)
+    return float(entry.metrics[metric_key(task.estimator)])
+
+
+def metric_key(estimator: Any) -> str:
+    """The metric a tuning trial maximises: balanced accuracy for a gate, else Hit@1."""
+    return "balanced_accuracy" if estimator.hibridge_tags().task == "gate" else "hit@1"
+
+
+def metric_name(model: str) -> str:
+    from hibridge.estimators import make_estimator
+
+    return "balanced accuracy" if metric_key(make_estimator(model)) == "balanced_accuracy" \
+        else "Hit@1"
+
+
+def make_objective(data: TuningData, settings: TuneSettings) -> Callable[[optuna.Trial], float]:
+    """The Optuna objective: mean metric over the folds, reported after each fold so the
+    pruner can stop a trial early."""
+
+    def objective(trial: optuna.Trial) -> float:
+        params = suggest_params(trial, settings.model)
+        scores: list[float] = []
+        for k in range(len(data.folds)):
+            s = fold_score(data, settings, k, params)
+            scores.append(s if math.isfinite(s) else 0.0)
+            trial.set_user_attr("fold_scores", scores)
+            mean = float(np.mean(scores))
+            trial.report(mean, k)
+            if k < len(data.folds) - 1 and trial.should_prune():
+                raise optuna.TrialPruned(f"pruned after fold {k + 1}: mean {mean:.4f}")
+        return float(np.mean(scores))
+
+    return objective
+
+
+def make_sampler(seed: int) -> optuna.samplers.TPESampler:
+    return optuna.samplers.TPESampler(seed=seed)
+
+
+def make_pruner() -> optuna.pruners.MedianPruner:
+    """Median pruning once 5 trials finished, from the second fold on."""
+    return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=1)
+
+
+# -- studies -----------------------------------------------------------------------------------
+
+
+_IDENTITY_ATTR = "hibridge_settings"
+_DATA_ATTR = "hibridge_data"
+
+
+def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage | None,
+                    study_name: str, join: bool, fingerprint: str, sampler_seed: int,
+                    where: str) -> optuna.Study:
+    sampler, pruner = make_sampler(sampler_seed), make_pruner()
+    if join:
+        try:
+            study = optuna.load_study(study_name=study_name, storage=storage, sampler=sampler,
+                                      pruner=pruner)
+        except KeyError:
+            raise ConfigError(f"--join: no study {study_name!r} in {where}; start it without "
+                              "--join first (or check --study-name)") from None
+        theirs = study.user_attrs.get(_IDENTITY_ATTR)
+        mine = settings.identity()
+        if theirs is not None and theirs != mine:
+            diff = ", ".join(f"{k}: study {theirs.get(k)!r} vs yours {v!r}"
+                             for k, v in mine.items() if theirs.get(k) != v)
+            raise ConfigError(f"--join: study {study_name!r} was started with other settings "
+                              f"({diff}); use the same --model/--folds/--split/--seed/"
+                              "--max-epochs or another --study-name")
+        if study.user_attrs.get(_DATA_ATTR) not in (None, fingerprint):
+            raise ConfigError(f"--join: study {study_name!r} was started on different data; "
+                              "every worker must tune on the same file")
+        return study
+    try:
+        study = optuna.create_study(study_name=study_name, storage=storage, sampler=sampler,
+                                    pruner=pruner, direction="maximize")
+    except optuna.exceptions.DuplicatedStudyError:
+        raise ConfigError(f"study {study_name!r} already exists in {where}: pass --join to add "
+                          "trials to it, or choose another --study-name") from None
+    study.set_user_attr(_IDENTITY_ATTR, settings.identity())
+    study.set_user_attr(_DATA_ATTR, fingerprint)
+    return study
+
+
+def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: str,
+            n_trials: int, sampler_seed: int) -> None:
+    """One local worker process: join the shared study and run its share of trials."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    data = tuning_data(dp, settings)
+    study = _create_or_load(settings, open_storage(spec), study_name, True, data.fingerprint,
+                            sampler_seed, spec)
+    study.optimize(make_objective(data, settings), n_trials=n_trials)
+
+
+@dataclass
+class TrialRow:
+    number: int
+    state: str
+    value: float | None
+    seconds: float | None
+    params: dict[str, Any]
+    fold_scores: list[float] = field(default_factory=list)
+
+
+@dataclass
+class TuneResult:
+    """The outcome of a (possibly shared) study."""
+
+    settings: TuneSettings
+    study_name: str
+    storage: str
+    best_value: float
+    best_number: int
+    best_params: dict[str, Any]
+    trials: list[TrialRow]
+    added: int
+    seconds: float
+
+    @property
+    def seconds_per_trial(self) -> float:
+        return self.seconds / self.added if self.added else float("nan")
+
+    def sections(self) -> dict[str, dict[str, Any]]:
+        """BEST.yaml content: ``{section: params}`` in the ``load_params`` format."""
+        return {section_of(self.settings.model): dict(self.best_params)}
+
+    def top(self, n: int = 10) -> list[TrialRow]:
+        done = [t for t in self.trials if t.state == "COMPLETE" and t.value is not None]
+        return sorted(done, key=lambda t: (-float(t.value), t.number))[:n]  # type: ignore[arg-type]
+
+
+def _rows(study: optuna.Study, model: str) -> list[TrialRow]:
+    out = []
+    for t in study.get_trials(deepcopy=False):
+        secs = (t.datetime_complete - t.datetime_start).total_seconds() \
+            if t.datetime_complete and t.datetime_start else None
+        value = t.value if t.value is not None else (
+            t.intermediate_values[max(t.intermediate_values)] if t.intermediate_values else None)
+        out.append(TrialRow(t.number, t.state.name, value, secs,
+                            to_model_params(model, t.params),
+                            list(t.user_attrs.get("fold_scores", []))))
+    return out
+
+
+def _finished(study: optuna.Study) -> int:
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED,
+              optuna.trial.TrialState.FAIL)
+    return len(study.get_trials(deepcopy=False, states=states))
+
+
+def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: int = PAPER_TRIALS,
+              *, storage: str | None = None, study_name: str | None = None, join: bool = False,
+              workers: int = 1, progress: ProgressCallback | None = None) -> TuneResult:
+    """Add ``n_trials`` trials to a study of ``settings.model`` and return its best result.
+
+    ``storage``: see :func:`check_storage`. ``workers > 1`` spawns that many local processes
+    sharing the (journal or RDB) study, each running its share of ``n_trials``. ``join`` adds
+    trials to an existing study (started by another process or machine with the same
+    settings). Per-process sampler seeds are ``seed + 1000 * (trials already in the study) +
+    worker``, so a fresh single-process study is reproducible and parallel workers do not draw
+    the same configurations."""
+    if n_trials < 1:
+        raise ConfigError(f"trials must be >= 1, got {n_trials}")
+    spec = check_storage(storage, workers, join)
+    name = study_name or default_study_name(settings.model)
+    report = progress or (lambda task, done, total: None)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # library code never prints
+    dp = data if isinstance(data, DecisionPoints) else decision_points(data)
+    prepared = tuning_data(dp, settings)
+    where = redact(spec) if spec else "memory"
+    st = open_storage(spec)
+    t0 = time.perf_counter()
+    if join:
+        probe = _create_or_load(settings, st, name, True, prepared.fingerprint, settings.seed,
+                                where)
+    else:
+        probe = _create_or_load(settings, st, name, False, prepared.fingerprint,
+                                settings.seed, where)
+    start = len(probe.get_trials(deepcopy=False))
+    base_seed = settings.seed + 1000 * start
+    before = _finished(probe)
+    report("trials", 0, n_trials)
+    if workers == 1:
+        study = probe if start == 0 else _create_or_load(
+            settings, st, name, True, prepared.fingerprint, base_seed, where)
+        done = [0]
+
+        def on_trial(_s: optuna.Study, _t: optuna.trial.FrozenTrial) -> None:
+            done[0] += 1
+            report("trials", done[0], n_trials)
+
+        study.optimize(make_objective(prepared, settings), n_trials=n_trials,
+                       callbacks=[on_trial])
+    else:
+        assert spec is not None
+        shares = [n_trials // workers + (1 if i < n_trials % workers else 0)
+                  for i in range(workers)]
+        ctx = get_context("spawn")
+        procs = [ctx.Process(target=_worker, args=(dp, settings, spec, name, k, base_seed + i),
+                             daemon=False)
+                 for i, k in enumerate(shares) if k > 0]
+        for p in procs:
+            p.start()
+        try:
+            while any(p.is_alive() for p in procs):
+                report("trials", min(n_trials, _finished(probe) - before), n_trials)
+                time.sleep(0.5)
+        finally:
+            for p in procs:
+                p.join()
+        bad = [p.exitcode for p in procs if p.exitcode != 0]
+        if bad:
+            raise ConfigError(f"{len(bad)} of {len(procs)} tuning workers failed (exit codes "
+                              f"{bad}); run with --workers 1 to see the error")
+        study = probe
+        report("trials", min(n_trials, _finished(study) - before), n_trials)
+    seconds = time.perf_counter() - t0
+    rows = _rows(study, settings.model)
+    complete = [t for t in rows if t.state == "COMPLETE"]
+    if not complete:
+        raise ConfigError(f"study {name!r} has no completed trial (all pruned or failed); run "
+                          "more trials")
+    best = study.best_trial
+    return TuneResult(settings=settings, study_name=name, storage=where,
+                      best_value=float(best.value),  # type: ignore[arg-type]
+                      best_number=best.number,
+                      best_params=to_model_params(settings.model, best.params), trials=rows,
+                      added=_finished(study) - before, seconds=seconds)
