@@ -99,6 +99,21 @@ def split_joint(name: str) -> tuple[str, str]:
     return leaf, addr
 
 
+def ranking(proba: np.ndarray) -> np.ndarray:
+    """Class indices from most to least probable along the last axis (one row or a matrix);
+    ties by lower class index first. The one ranking rule of every model, metric and runtime."""
+    return np.argsort(-np.asarray(proba, dtype=np.float64), axis=-1, kind="stable")
+
+
+def top_k(proba: np.ndarray, classes: Sequence[str],
+          k: int | None = None) -> list[list[tuple[str, float]]]:
+    """The ``k`` most probable ``(class, probability)`` pairs of each row of ``proba`` (a row
+    or an (n, C) matrix), most probable first, ties in class order; ``k=None``: every class."""
+    p = np.atleast_2d(np.asarray(proba))
+    order = ranking(p)[:, :k]
+    return [[(classes[int(j)], float(p[i, j])) for j in row] for i, row in enumerate(order)]
+
+
 def behaviour_index(fine_act: str, addressee_is_all: bool) -> int:
     """Joint class index of a robot turn with ``fine_act`` addressed to ALL or one person."""
     leaf = FINE_TO_LEAF[fine_act]

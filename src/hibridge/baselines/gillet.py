@@ -85,7 +85,7 @@ from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import N_SLOTS, SPEAKER_VALUES, Standardizer
 from hibridge.models.training import single_thread, stratified_split
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class
+from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class, split_joint
 
 __all__ = ["P_ALL_RULES", "GilletGNN", "addressee_slots", "all_probability"]
 
@@ -116,11 +116,11 @@ def all_probability(p: np.ndarray, humans: np.ndarray, rule: str = "marginal") -
 
 
 def _is_all(y: np.ndarray) -> np.ndarray:
-    return np.array([JOINT_CLASSES[int(c)].endswith(f"|{ALL}") for c in y], dtype=bool)
+    return np.array([split_joint(JOINT_CLASSES[int(c)])[1] == ALL for c in y], dtype=bool)
 
 
 def _leaf(y: np.ndarray) -> np.ndarray:
-    return np.array([LEAVES.index(JOINT_CLASSES[int(c)].split("|")[0]) for c in y],
+    return np.array([LEAVES.index(split_joint(JOINT_CLASSES[int(c)])[0]) for c in y],
                     dtype=np.int64)
 
 

@@ -50,7 +50,7 @@ from hibridge.errors import BundleError, ConfigError, DataError, ServiceError
 from hibridge.llm import ChatBackend, LLMClient, LLMConfig
 from hibridge.models.base import Prediction, entropy
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import JOINT_CLASSES, JOINT_INDEX
+from hibridge.taxonomy import JOINT_CLASSES, JOINT_INDEX, top_k
 
 #: The prompt-building names are re-exported here (their home is ``llm_prompt``).
 __all__ = [
@@ -292,10 +292,7 @@ class LLMBaseline(FlatBaseline):
 
     def top_k(self, X: np.ndarray | None, k: int = 3, *,
               keys: Keys = None) -> list[list[tuple[str, float]]]:
-        proba = self.predict_proba(X, keys=keys)
-        order = np.argsort(-proba, axis=1, kind="stable")[:, :k]
-        return [[(JOINT_CLASSES[j], float(proba[i, j])) for j in row]
-                for i, row in enumerate(order)]
+        return top_k(self.predict_proba(X, keys=keys), JOINT_CLASSES, k)
 
     # -- persistence (examples and settings; the replies are not a model) -----------------
 

@@ -22,6 +22,7 @@ from hibridge.taxonomy import (
     JOINT_INDEX,
     LEAVES,
     joint_class,
+    split_joint,
 )
 
 N_CLASSES = len(JOINT_CLASSES)
@@ -105,7 +106,7 @@ H_ANSWER = "## Your answer"
 
 def answer_text(class_name: str) -> str:
     """``"Answer|INDIVIDUAL"`` -> ``"INDIVIDUAL | Answer"`` (the format the LLM is asked for)."""
-    leaf, addr = class_name.split("|")
+    leaf, addr = split_joint(class_name)
     return f"{addr} | {leaf}"
 
 

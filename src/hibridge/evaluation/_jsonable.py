@@ -1,38 +1,6 @@
-"""Turn results (dataclasses, numpy scalars/arrays, NaN) into strict JSON values."""
+"""Moved: the JSON-safe helpers are ``hibridge._json`` (one for the whole package); this
+module only re-exports them for code that still imports it from here."""
 
-from __future__ import annotations
+from hibridge._json import finite_or_none, jsonable, nan_if_none
 
-import dataclasses
-import math
-from collections.abc import Mapping
-from typing import Any
-
-import numpy as np
-
-
-def jsonable(obj: Any) -> Any:
-    """A JSON-safe copy of ``obj``: NaN/inf -> None, numpy -> Python, dataclasses -> dicts,
-    tuples -> lists. ``json.dumps(jsonable(x), allow_nan=False)`` never fails."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        if hasattr(obj, "to_dict"):
-            return jsonable(obj.to_dict())
-        return {f.name: jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
-        return [jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    return obj
-
-
-def nan_if_none(v: Any) -> float:
-    """Inverse of the NaN -> None mapping for numbers read back from JSON."""
-    return float("nan") if v is None else float(v)
+__all__ = ["finite_or_none", "jsonable", "nan_if_none"]

@@ -19,10 +19,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
+from sklearn.metrics import roc_auc_score
 
+from hibridge._json import finite_or_none
 from hibridge.errors import DataError
-from hibridge.taxonomy import Hierarchy
+from hibridge.taxonomy import Hierarchy, ranking
 
 #: Default cut-offs of Hit@k (paper Table 1).
 HIT_KS: tuple[int, ...] = (1, 3, 5)
@@ -48,11 +49,6 @@ def _check(proba: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if not np.isfinite(p).all():
         raise DataError("proba contains NaN or infinite values")
     return p, t
-
-
-def ranking(proba: np.ndarray) -> np.ndarray:
-    """Classes per row from most to least probable; ties by lower class index first."""
-    return np.argsort(-np.asarray(proba, dtype=np.float64), axis=1, kind="stable")
 
 
 def top1(proba: np.ndarray) -> np.ndarray:
@@ -148,7 +144,7 @@ class ReliabilityCurve:
 
     def to_dict(self) -> dict[str, list[float | None] | list[int]]:
         def f(a: np.ndarray) -> list[float | None]:
-            return [None if not np.isfinite(v) else float(v) for v in a]
+            return [finite_or_none(v) for v in a]
         return {"edges": f(self.edges), "confidence": f(self.confidence),
                 "accuracy": f(self.accuracy), "count": [int(c) for c in self.count]}
 
@@ -222,12 +218,32 @@ def _binary(y: np.ndarray, name: str) -> np.ndarray:
     return a.astype(np.int64)
 
 
+#: The gate metrics :func:`binary_score` computes (a threshold is tuned on either).
+BINARY_METRICS: tuple[str, ...] = ("balanced_accuracy", "f1")
+
+
+def binary_score(metric: str, speak: np.ndarray, predicted: np.ndarray) -> float:
+    """Balanced accuracy (mean of the recalls of "speak" and "stay silent") or F1 of "speak"
+    from 0/1 arrays, by counting (fast enough to score every candidate threshold). A class
+    without rows contributes a recall of 0, and F1 with nothing to count is 0: the raw value,
+    without the ``nan`` rules of :func:`balanced_accuracy` and :func:`f1`."""
+    tp = float(np.sum((predicted == 1) & (speak == 1)))
+    tn = float(np.sum((predicted == 0) & (speak == 0)))
+    fp = float(np.sum((predicted == 1) & (speak == 0)))
+    fn = float(np.sum((predicted == 0) & (speak == 1)))
+    if metric == "f1":
+        return 2 * tp / (2 * tp + fp + fn) if tp + fp + fn > 0 else 0.0
+    tpr = tp / (tp + fn) if tp + fn > 0 else 0.0
+    tnr = tn / (tn + fp) if tn + fp > 0 else 0.0
+    return 0.5 * (tpr + tnr)
+
+
 def balanced_accuracy(speak: np.ndarray, predicted: np.ndarray) -> float:
     """Mean of the recall of "speak" and of "stay silent"; ``nan`` if only one class is present."""
     t, p = _binary(speak, "speak"), _binary(predicted, "predicted")
     if t.size == 0 or np.unique(t).size < 2:
         return float("nan")
-    return float(balanced_accuracy_score(t, p))
+    return binary_score("balanced_accuracy", t, p)
 
 
 def f1(speak: np.ndarray, predicted: np.ndarray) -> float:
@@ -235,7 +251,7 @@ def f1(speak: np.ndarray, predicted: np.ndarray) -> float:
     t, p = _binary(speak, "speak"), _binary(predicted, "predicted")
     if t.size == 0:
         return float("nan")
-    return float(f1_score(t, p, zero_division=0.0))
+    return binary_score("f1", t, p)
 
 
 def roc_auc(speak: np.ndarray, p_speak: np.ndarray) -> float:

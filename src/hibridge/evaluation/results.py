@@ -32,8 +32,8 @@ import numpy as np
 
 from hibridge import __version__
 from hibridge._atomic import atomic_open, atomic_write_text
+from hibridge._json import jsonable, nan_if_none
 from hibridge.errors import ConfigError, DataError, Problem
-from hibridge.evaluation._jsonable import jsonable, nan_if_none
 from hibridge.taxonomy import JOINT_CLASSES
 
 RESULTS_FORMAT = 1
@@ -340,7 +340,7 @@ def _encode_array(a: np.ndarray) -> dict[str, Any]:
 def _decode_array(d: Mapping[str, Any]) -> np.ndarray:
     if d["dtype"] == "int":
         return np.asarray(d["data"], dtype=np.int64).reshape(d["shape"])
-    vals = [np.nan if v is None else v for v in d["data"]]
+    vals = [nan_if_none(v) for v in d["data"]]
     return np.asarray(vals, dtype=np.float64).reshape(d["shape"])
 
 

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from hibridge.evaluation._jsonable import jsonable
+from hibridge._json import finite_or_none, jsonable
 from hibridge.evaluation.names import HIT_METRICS, INFERENCES, is_proposed, parse_proposed
 
 ALPHA = 0.05
@@ -74,21 +74,13 @@ def _clean(x: Sequence[float] | np.ndarray) -> np.ndarray:
     return a[np.isfinite(a)]
 
 
-def _fnone(v: Any) -> float | None:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return None
-    return f if np.isfinite(f) else None
-
-
 def shapiro_p(x: np.ndarray) -> float | None:
     """Shapiro-Wilk p-value, or None when the test cannot run (n < 3 or zero range)."""
     if x.size < 3 or np.ptp(x) == 0:
         return None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return _fnone(stats.shapiro(x).pvalue)
+        return finite_or_none(stats.shapiro(x).pvalue)
 
 
 def levene_p(*samples: np.ndarray) -> float | None:
@@ -100,7 +92,7 @@ def levene_p(*samples: np.ndarray) -> float | None:
         return None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return _fnone(stats.levene(*samples, center="mean").pvalue)
+        return finite_or_none(stats.levene(*samples, center="mean").pvalue)
 
 
 @dataclass
@@ -173,7 +165,7 @@ def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str 
             if not equal_var:
                 why.append("equal variances rejected or not testable (Levene)")
             r.reason = "; ".join(why)
-    r.statistic, r.p_value = _fnone(res.statistic), _fnone(res.pvalue)
+    r.statistic, r.p_value = finite_or_none(res.statistic), finite_or_none(res.pvalue)
     r.applicable = r.p_value is not None
     if not r.applicable:
         r.test = None
@@ -368,7 +360,8 @@ def scheirer_ray_hare(values: Sequence[float], factors: Mapping[str, Sequence[st
         h = float(row["sum_sq"]) / ms_total if ms_total > 0 else float("nan")
         dfe = float(row["df"])
         p = float(stats.chi2.sf(h, dfe)) if np.isfinite(h) else float("nan")
-        effects.append(Effect(str(name), _fnone(row["sum_sq"]), dfe, _fnone(h), _fnone(p)))
+        effects.append(Effect(str(name), finite_or_none(row["sum_sq"]), dfe, finite_or_none(h),
+                              finite_or_none(p)))
     return effects, d
 
 
@@ -413,9 +406,9 @@ def factorial_test(values: Sequence[float], inference: Sequence[str], structure:
     for name, row in table.iterrows():
         if name == "Residual":
             continue
-        F = _fnone(row["F"]) if resid_ok else None
-        p = _fnone(row["PR(>F)"]) if resid_ok else None
-        res.anova.append(Effect(str(name), _fnone(row["sum_sq"]), float(row["df"]), F, p,
+        F = finite_or_none(row["F"]) if resid_ok else None
+        p = finite_or_none(row["PR(>F)"]) if resid_ok else None
+        res.anova.append(Effect(str(name), finite_or_none(row["sum_sq"]), float(row["df"]), F, p,
                                 float(table.loc["Residual", "df"])))
     res.shapiro_residuals_p = shapiro_p(resid) if resid_ok else None
     cell_keys = [tuple(v[i] for v in factors.values()) for i in range(y.size)]

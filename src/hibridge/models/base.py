@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import Hierarchy
+from hibridge.taxonomy import Hierarchy, top_k
 
 
 def entropy(p: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -84,9 +84,7 @@ class BehaviourModel(abc.ABC):
 
     def top_k(self, X: np.ndarray, k: int = 3) -> list[list[tuple[str, float]]]:
         """The k most probable classes per row, most probable first (ties: class order)."""
-        proba = self.predict_proba(X)
-        order = np.argsort(-proba, axis=1, kind="stable")[:, :k]
-        return [[(self.classes[j], float(proba[i, j])) for j in row] for i, row in enumerate(order)]
+        return top_k(self.predict_proba(X), self.classes, k)
 
     @abc.abstractmethod
     def save(self, directory: str | Path) -> None:

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.evaluation.metrics import BINARY_METRICS, binary_score
 from hibridge.models.deterministic import (
     check_features,
     check_labels,
@@ -32,19 +33,7 @@ from hibridge.models.training import TrainingHistory, prepare_data
 from hibridge.progress import ProgressCallback
 
 KIND = "gate"
-THRESHOLD_METRICS: tuple[str, ...] = ("balanced_accuracy", "f1")
-
-
-def _score(metric: str, s: np.ndarray, pred: np.ndarray) -> float:
-    tp = float(np.sum((pred == 1) & (s == 1)))
-    tn = float(np.sum((pred == 0) & (s == 0)))
-    fp = float(np.sum((pred == 1) & (s == 0)))
-    fn = float(np.sum((pred == 0) & (s == 1)))
-    if metric == "f1":
-        return 2 * tp / (2 * tp + fp + fn) if tp + fp + fn > 0 else 0.0
-    tpr = tp / (tp + fn) if tp + fn > 0 else 0.0
-    tnr = tn / (tn + fp) if tn + fp > 0 else 0.0
-    return 0.5 * (tpr + tnr)
+THRESHOLD_METRICS: tuple[str, ...] = BINARY_METRICS
 
 
 class SpeakGate:
@@ -109,7 +98,7 @@ class SpeakGate:
         cands = np.unique(np.concatenate([p, [0.5]]))
         best_t, best = 0.5, -1.0
         for t in cands:
-            sc = _score(metric, s, (p >= t).astype(np.int64))
+            sc = binary_score(metric, s, (p >= t).astype(np.int64))
             if sc > best + 1e-12 or (abs(sc - best) <= 1e-12 and abs(t - 0.5) < abs(best_t - 0.5)):
                 best_t, best = float(t), sc
         self.threshold = best_t

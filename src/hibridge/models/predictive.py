@@ -34,6 +34,7 @@ from torch import Tensor
 from hibridge.errors import ConfigError, DataError
 from hibridge.models.base import Prediction
 from hibridge.models.nets import BN_EPS, FunctionalNet, NetSpec, PathIndex
+from hibridge.taxonomy import top_k
 
 SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
 #: Floats of one chunk's largest activation (S x rows x units): bounds prediction memory.
@@ -237,9 +238,7 @@ class PosteriorPredictive:
 
     def top_k(self, X: np.ndarray, k: int = 3, n_samples: int | None = None,
               seed: int | None = None) -> list[list[tuple[str, float]]]:
-        proba = self.predict_proba(X, n_samples, seed)
-        order = np.argsort(-proba, axis=1, kind="stable")[:, :k]
-        return [[(self.classes[j], float(proba[i, j])) for j in row] for i, row in enumerate(order)]
+        return top_k(self.predict_proba(X, n_samples, seed), self.classes, k)
 
     # -- input checks ------------------------------------------------------------------
 

@@ -37,7 +37,7 @@ import numpy as np
 from hibridge.data.schema import DEFAULT_ROBOT, MAX_HUMANS, Turn, estimated_duration
 from hibridge.errors import BundleError, DataError
 from hibridge.features import SPEAKER_VALUES, WINDOW, ConversationState
-from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF, INDIVIDUAL
+from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF, INDIVIDUAL, top_k
 
 #: Serialises model calls across sessions sharing one bundle (torch / Pyro RNG state).
 _PREDICT_LOCK = threading.RLock()
@@ -270,8 +270,7 @@ class Session:
             pred = out.behaviour
             proba = np.asarray(pred.proba, dtype=np.float64)[0]
             classes = self.bundle.classes
-            order = np.argsort(-proba, kind="stable")
-            ranking = tuple((classes[int(j)], float(proba[int(j)])) for j in order)
+            ranking = tuple(top_k(proba, classes)[0])
             behaviour = ranking[0][0]
             leaf, addr_class = behaviour.split("|", 1) if "|" in behaviour else (behaviour, "")
             h = self.bundle.hierarchy

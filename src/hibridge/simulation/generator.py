@@ -26,7 +26,7 @@ from hibridge.simulation.scenarios import (
     Scenario,
 )
 from hibridge.simulation.truth import TruthRow
-from hibridge.taxonomy import ALL, FINE_TO_LEAF, JOINT_CLASSES
+from hibridge.taxonomy import ALL, FINE_TO_LEAF, JOINT_CLASSES, split_joint
 
 
 def _sample(rng: np.random.Generator, p: Sequence[float]) -> int:
@@ -191,7 +191,7 @@ def _conversation(scenario: str, index: int, rng: np.random.Generator,
         if rng.random() < p_speak:
             probs = p_class.tolist()
             b = _sample(rng, probs)
-            leaf, addr_class = JOINT_CLASSES[b].split("|")
+            leaf, addr_class = split_joint(JOINT_CLASSES[b])
             acts = scn.robot_acts[leaf] if leaf in scn.robot_acts else {LEAF_ACT[leaf]: 1.0}
             act = _choice(rng, acts)
             addressee = ALL if addr_class == ALL else _robot_addressee(scn, ctx, rng)

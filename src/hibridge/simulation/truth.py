@@ -15,7 +15,7 @@ from hibridge._atomic import atomic_open
 from hibridge.data.schema import Dataset
 from hibridge.errors import DataError, Problem
 from hibridge.features import decision_points
-from hibridge.taxonomy import JOINT_CLASSES
+from hibridge.taxonomy import JOINT_CLASSES, ranking
 
 
 @dataclass(frozen=True)
@@ -117,7 +117,7 @@ def bayes_optimal_hits(truth: str | os.PathLike[str] | Sequence[TruthRow],
     if not mask.any():
         raise DataError("the robot never speaks in these decision points")
     Ps = P[mask]
-    order = np.argsort(-Ps, axis=1, kind="stable")
+    order = ranking(Ps)
     sorted_p = np.take_along_axis(Ps, order, axis=1)
     out: dict[str, float] = {}
     for k in ks:
