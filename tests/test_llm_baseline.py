@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from _llm_server import FakeLLMServer
 
-from hibridge.baselines.llm_baseline import (
+from hibridge.baselines.llm_baseline import LLMBaseline, make_llm_baseline
+from hibridge.baselines.llm_prompt import (
     CONTEXTS,
     H_ANSWER,
     H_AVOID,
@@ -14,8 +15,6 @@ from hibridge.baselines.llm_baseline import (
     H_HISTORY,
     H_LABELS,
     H_TASK,
-    LLMBaseline,
-    make_llm_baseline,
     parse_reply,
     rank_scores,
 )
@@ -328,7 +327,7 @@ def test_end_to_end_against_local_server():
 # -- real data (SPRING hospital) ----------------------------------------------------------
 
 def test_real_spring_prompts_and_rankings(datasets_dir):
-    from hibridge.baselines.llm_baseline import render_turn
+    from hibridge.baselines.llm_prompt import render_turn
     from hibridge.data.importers.spring import import_spring
     from hibridge.features import decision_points
 

@@ -29,19 +29,12 @@ import numpy as np
 from hibridge.baselines._base import FlatBaseline, check_y, read_saved
 from hibridge.baselines.llm_prompt import (
     CONTEXTS,
-    H_ANSWER,
-    H_AVOID,
-    H_EXAMPLES,
-    H_HISTORY,
-    H_LABELS,
-    H_TASK,
     N_CLASSES,
     Example,
     context_for,
     parse_reply,
     rank_scores,
     render_history,
-    render_turn,
     system_prompt,
     user_prompt,
 )
@@ -51,14 +44,6 @@ from hibridge.llm import ChatBackend, LLMClient, LLMConfig
 from hibridge.models.base import Prediction, entropy
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import JOINT_CLASSES, JOINT_INDEX, top_k
-
-#: The prompt-building names are re-exported here (their home is ``llm_prompt``).
-__all__ = [
-    "CONTEXTS", "H_ANSWER", "H_AVOID", "H_EXAMPLES", "H_HISTORY", "H_LABELS", "H_TASK",
-    "N_CLASSES", "Example", "LLMBaseline", "context_for", "make_llm_baseline",
-    "make_llm_baseline_for", "parse_reply", "rank_scores", "render_history", "render_turn",
-    "system_prompt", "user_prompt",
-]
 
 # --------------------------------------------------------------------------------------
 # The baseline

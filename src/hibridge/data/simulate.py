@@ -4,23 +4,5 @@ This module only re-exports its public names so that ``from hibridge.data.simula
 simulate`` keeps working; new code imports from ``hibridge.simulation``.
 """
 
-from hibridge.simulation import (
-    LEAF_ACT,
-    POLICIES,
-    POLICY_FEATURES,
-    SCENARIOS,
-    Policy,
-    TruthRow,
-    bayes_optimal_hits,
-    policy_features,
-    policy_probabilities,
-    read_truth,
-    simulate,
-    write_truth,
-)
-
-__all__ = [
-    "LEAF_ACT", "POLICIES", "POLICY_FEATURES", "SCENARIOS", "Policy", "TruthRow",
-    "bayes_optimal_hits", "policy_features", "policy_probabilities", "read_truth",
-    "simulate", "write_truth",
-]
+from hibridge.simulation import *  # noqa: F403
+from hibridge.simulation import __all__  # noqa: F401

@@ -32,7 +32,7 @@ from hibridge.evaluation import names as N
 from hibridge.evaluation.metrics import ECE_BINS, reliability_curve
 from hibridge.evaluation.results import Predictions, Results, load_predictions, load_results
 from hibridge.evaluation.statistics import run_statistics
-from hibridge.progress import ProgressCallback
+from hibridge.progress import ProgressCallback, ticker
 
 DECIMALS = 4
 PLOTS_DIR = "plots"
@@ -465,13 +465,7 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
     plots = d / PLOTS_DIR
     models = _behaviour_models(results)
     steps = 3 + (len(models) if pred is not None else 0)
-    done = 0
-
-    def tick() -> None:
-        nonlocal done
-        done += 1
-        if progress is not None:
-            progress("report", done, steps)
+    tick = ticker(progress, "report", steps)
 
     figures: list[Path] = []
     missing: list[str] = []
