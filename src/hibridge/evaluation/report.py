@@ -409,7 +409,8 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
         out += ["", "## Settings", "", *_kv_list(results.settings)]
     if results.tuned:
         out += ["", "## Hyperparameters tuned inside each training fold", "",
-                "| model | fold | inner-CV score | trials | tuned values |", "|---|---|---|---|---|"]
+                "| model | fold | inner-CV score | trials | tuned values |",
+                "|---|---|---|---|---|"]
         for model, folds in sorted(results.tuned.items()):
             for fold, t in sorted(folds.items(), key=lambda kv: int(kv[0])):
                 shown = ", ".join(f"{k}={v}" for k, v in sorted(t.get("params", {}).items()))
