@@ -51,7 +51,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 e = explain_point(b, ds, cid, t, surrogates=ss)
                 narrator.narrate(e)
-                contrast(e, ss, raw=b.standardizer.inverse_numeric)
+                contrast(e, ss)
                 ms.append(1000 * (time.perf_counter() - t0))
         fid = np.mean([r.fidelity for n, r in ss.reports.items() if n != "GATE"])
         print(f"{structure:20s} trees={len(ss.trees):2d} fit={fit_s:6.2f}s "

@@ -89,3 +89,21 @@ def synthetic_X(n: int = 600, seed: int = 0) -> np.ndarray:
     X = (rng.random((n, N_FEATURES)) < 0.3).astype(np.float32)
     X[:, NUMERIC_INDEX] = rng.normal(size=(n, len(NUMERIC_INDEX))).astype(np.float32)
     return X
+
+
+class IdentityStandardizer:
+    """The stand-in's features are already model units: standardisation does nothing."""
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        return np.asarray(X, dtype=np.float32)
+
+
+class StubBundle:
+    """A bundle-shaped holder of a stand-in model and gate (what hibridge.explain._access
+    reads)."""
+
+    def __init__(self, model: StubModel, gate: StubGate | None = None):
+        self.model = model
+        self.gate = gate
+        self.standardizer = IdentityStandardizer()
+        self.directory = None

@@ -70,8 +70,8 @@ def test_surrogates_command_reports_held_out_fidelity(world: dict[str, Path], st
     # held-out rows are a quarter of the decision points, disjoint from the fitted ones
     assert gate.n_holdout == pytest.approx(0.25 * ss.n_points, abs=1)
     assert gate.n_train + gate.n_holdout == ss.n_points
-    # measured on this config: gate 0.87-0.90, SPEAK 0.55 (flat, 10 classes) / 0.82-0.89
-    # (addressee-first root), other heads 0.6-0.95; thresholds leave headroom
+    # measured on this config (distilled trees): gate ~0.9, SPEAK 0.55-0.7 (flat, 10 classes) /
+    # 0.8-0.9 (addressee-first root), other heads 0.6-0.95; thresholds leave headroom
     assert gate.fidelity >= 0.8
     if structure == "flat":
         assert ss.reports["SPEAK"].fidelity >= 0.4
@@ -80,8 +80,8 @@ def test_surrogates_command_reports_held_out_fidelity(world: dict[str, Path], st
         assert np.mean([ss.reports[h].fidelity for h in heads]) >= 0.6
     for r in ss.reports.values():
         assert sorted(r.depth_table) == list(range(1, 9))
-        assert r.depth_table[3] == pytest.approx(r.fidelity)
-        assert r.depth <= 3
+        assert r.depth_table[r.depth] == pytest.approx(r.fidelity)
+        assert r.depth <= 3 and r.n_synthetic > 0
 
 
 @pytest.mark.parametrize("structure", ["flat", "addressee-first"])
@@ -93,7 +93,7 @@ def test_explain_prints_decision_paths_and_narration(world: dict[str, Path], str
         capsys.readouterr()
     code, out, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
                           "mall-00001", "--after-turn", "4", "--contrastive", "--names",
-                          "left,right"], capsys)
+                          "left,right", "--format", "paper"], capsys)
     assert code == 0, err
     assert re.search(r"p\(speak\) = \d\.\d{3} \(threshold \d\.\d\d\) -> (speak|stay silent)",
                      out)
@@ -110,6 +110,51 @@ def test_explain_prints_decision_paths_and_narration(world: dict[str, Path], str
     assert lines[i + 3] == WHAT_HEADING
     assert lines[i + 1].startswith(("The robot decided to ", "Had it spoken, the robot"))
     assert "Why " in out and "rather than" in out
+    assert "z-score" not in out and "= 0.000 <=" not in out  # raw values, in real units
+
+
+def test_default_text_is_for_a_person(world: dict[str, Path],
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    bundle = world["addressee-first"]
+    if not (bundle / SURROGATE_DIR).exists():
+        assert main(["surrogates", str(bundle), str(world["data"]), "--no-plots"]) == 0
+        capsys.readouterr()
+    for turn in (3, 6, 9):
+        code, out, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
+                              "mall-00002", "--after-turn", str(turn)], capsys)
+        assert code == 0, err
+        lines = out.splitlines()
+        assert lines[0] == f"conversation mall-00002, after turn {turn}"
+        assert lines[1].startswith("recent speakers (oldest first): ")
+        assert not lines[1].rstrip().endswith(",")
+        assert [ln.split("?")[0] for ln in lines[3:]] == ["Who", "What",
+                                                          "Why not the runner-up"]
+        assert not re.search(r"seq_chunk|global_|part_\d|\bROBOT\b|INDIVIDUAL|RESPONSIVE|"
+                             r"INITIATIVE|Predicted class", out)
+
+
+def test_explain_refuses_a_looping_surrogate_tree(world: dict[str, Path], tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """A crafted surrogate file whose child links loop is refused at load (exit 1, one clear
+    line), instead of making explain hang."""
+    import shutil
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_explain_surrogates import forge
+
+    bundle = world["addressee-first"]
+    if not (bundle / SURROGATE_DIR).exists():
+        assert main(["surrogates", str(bundle), str(world["data"]), "--no-plots"]) == 0
+        capsys.readouterr()
+    copy = tmp_path / "b"
+    shutil.copytree(bundle, copy)
+    forge(copy / SURROGATE_DIR, "ancestor")
+    code, _, err = run(["explain", str(copy), str(world["data"]), "--conversation",
+                        "mall-00002", "--after-turn", "5"], capsys)
+    assert code == 1
+    assert "the child links loop or join" in " ".join(err.split())
+    assert "Traceback" not in err
 
 
 def test_explain_json_and_llm_fallback(world: dict[str, Path], capsys: pytest.CaptureFixture[str],
@@ -182,8 +227,8 @@ def test_real_spring_dialogues_end_to_end(datasets_dir: Path, tmp_path: Path,
     assert set(doc["speaker_list"]) <= {"robot", *humans}
     assert len(doc["speaker_list"]) == 4
     code, out, err = run(["explain", str(tmp_path / "b"), str(data), "--conversation",
-                          conv.conversation_id, "--after-turn", "4", "--names", "left,right"],
-                         capsys)
+                          conv.conversation_id, "--after-turn", "4", "--names", "left,right",
+                          "--format", "paper"], capsys)
     assert code == 0, err
     text = out[out.index(WHO_HEADING):]
     for h in humans:

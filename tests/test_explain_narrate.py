@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _helpers_explain import StubGate, StubModel, synthetic_X  # noqa: E402
+from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
 from test_explain_paths import appendix_c_point, appendix_c_tree  # noqa: E402
 
 from hibridge.errors import DataError  # noqa: E402
@@ -28,7 +28,7 @@ from hibridge.explain import (  # noqa: E402
     fit_surrogates,
     nearest_leaf,
 )
-from hibridge.explain.narrate import amount, phrase  # noqa: E402
+from hibridge.explain.narrate import phrase  # noqa: E402
 from hibridge.features import FEATURE_INDEX, FEATURE_NAMES  # noqa: E402
 
 NAMES = {"ROBOT": "robot", "part_1": "left", "part_2": "right"}
@@ -37,65 +37,67 @@ FORBIDDEN = re.compile(r"\b(SPEAK|INITIATIVE|RESPONSIVE|INDIVIDUAL|ALL|ROBOT|par
                        r"seq_chunk\w*|global_\w*|[A-Z]{2,}/[A-Z]+)\b")
 
 
-def step(feature: str, value: float, thr: float = 0.5, raw: float | None = None,
-         decrease: float = 0.1, depth: int = 0) -> PathStep:
+def step(feature: str, value: float, thr: float = 0.5, decrease: float = 0.1,
+         depth: int = 0) -> PathStep:
     numeric = feature.startswith(("seq_chunk_duration", "seq_chunk_silence", "global_"))
     return PathStep(node=depth, feature=feature, value=value, threshold=thr,
-                    raw_value=value if raw is None else raw, raw_threshold=thr,
                     went_left=value <= thr, numeric=numeric, impurity_decrease=decrease,
                     depth=depth)
 
 
-@pytest.mark.parametrize(("feature", "value", "raw", "expected"), [
-    ("seq_chunk_speaker_5_part_2", 1.0, None, "the right participant had just spoken"),
-    ("seq_chunk_speaker_5_ROBOT", 0.0, None, "the robot itself had not just spoken"),
-    ("seq_chunk_speaker_4_part_1", 1.0, None, "the left participant spoke two turns ago"),
-    ("seq_chunk_addressee_5_ROBOT", 1.0, None, "the last turn was addressed to the robot"),
-    ("seq_chunk_addressee_3_ALL", 0.0, None,
+@pytest.mark.parametrize(("feature", "value", "thr", "expected"), [
+    ("seq_chunk_speaker_5_part_2", 1.0, 0.5, "the right participant had just spoken"),
+    ("seq_chunk_speaker_5_ROBOT", 0.0, 0.5, "the robot itself had not just spoken"),
+    ("seq_chunk_speaker_4_part_1", 1.0, 0.5, "the left participant spoke two turns ago"),
+    ("seq_chunk_addressee_5_ROBOT", 1.0, 0.5, "the last turn was addressed to the robot"),
+    ("seq_chunk_addressee_3_ALL", 0.0, 0.5,
      "the turn three turns ago was not addressed to the whole group"),
-    ("seq_chunk_utterance_type_5_Follow Up", 0.0, None,
+    ("seq_chunk_utterance_type_5_Follow Up", 0.0, 0.5,
      "the last turn was not a follow-up question"),
-    ("seq_chunk_utterance_type_4_Comment", 1.0, None, "the turn two turns ago was a comment"),
-    ("seq_chunk_present_0", 1.0, None, "the conversation had already gone on for at least six "
-     "turns"),
-    ("seq_chunk_present_3", 0.0, None, "the conversation had had fewer than three turns so far"),
-    ("seq_chunk_duration_5", 1.4, 6.25, "the last turn was much longer than usual (6.2 s)"),
-    ("seq_chunk_silence_5", -0.5, 0.2, "the pause before the last turn was shorter than usual "
-     "(0.2 s)"),
-    ("global_time_edge_0_2", -0.549, 12.0,
-     "the robot had spoken to the right participant less than usual (12.0 s in total)"),
-    ("global_in_degree_0", 2.014, 80.0,
-     "the robot had been addressed much more than usual (80.0 s in total)"),
-    ("global_out_degree_1", 0.1, 30.0,
-     "the left participant had spoken about as much as usual (30.0 s in total)"),
+    ("seq_chunk_utterance_type_4_Comment", 1.0, 0.5, "the turn two turns ago was a comment"),
+    ("seq_chunk_present_0", 1.0, 0.5, "the conversation had already had at least six turns"),
+    ("seq_chunk_present_3", 0.0, 0.5, "the conversation had had fewer than three turns"),
+    ("seq_chunk_duration_5", 6.25, 3.1, "the last turn lasted 6.2 s (more than 3.1 s)"),
+    ("seq_chunk_silence_5", 0.2, 0.45, "the pause before the last turn was 0.2 s (at most "
+     "0.5 s)"),
+    ("seq_chunk_duration_5", 1.6, 1.59, "the last turn lasted 1.60 s (more than 1.59 s)"),
+    ("global_time_edge_0_2", 12.0, 20.0,
+     "the robot had spoken to the right participant for 12.0 s in all (at most 20.0 s)"),
+    ("global_in_degree_0", 80.0, 41.5,
+     "the robot had been spoken to for 80.0 s in all (more than 41.5 s)"),
+    ("global_out_degree_1", 30.0, 30.5,
+     "the left participant had spoken for 30.0 s in all (at most 30.5 s)"),
 ])
-def test_phrase_for_every_feature_family(feature: str, value: float, raw: float | None,
+def test_phrase_for_every_feature_family(feature: str, value: float, thr: float,
                                          expected: str) -> None:
-    assert phrase(step(feature, value, raw=raw), NAMES) == expected
+    s = step(feature, value, thr)
+    assert phrase(s, NAMES) == expected
+    x = np.zeros(158)
+    x[FEATURE_INDEX[feature]] = value
+    assert s.condition().holds(x)  # the phrase states a condition true of the point
 
 
 def test_names_as_the_user_calls_them() -> None:
     s = step("seq_chunk_speaker_5_part_1", 1.0)
     assert phrase(s, {"part_1": "Pat"}) == "Pat had just spoken"
     assert phrase(s, {}) == "the first participant had just spoken"
-    assert amount(-1.2) == "much less than usual" and amount(0.3) == "more than usual"
 
 
 def test_missing_window_position_is_not_called_usual() -> None:
-    s = step("seq_chunk_duration_1", 0.0, raw=0.0)
+    s = step("seq_chunk_duration_1", 0.0)
     assert phrase(s, NAMES, present=[0, 0, 1, 1, 1, 1]) == "there had not been five turns yet"
 
 
 def hand_explanation(flat: bool = False) -> Explanation:
     """An addressee-first explanation with known paths (or its flat counterpart)."""
     who = (step("seq_chunk_addressee_2_ALL", 1.0, decrease=0.05, depth=1),
-           step("global_in_degree_2", 1.163, 1.065, raw=41.0, decrease=0.2, depth=4),
+           step("global_in_degree_2", 41.0, 30.5, decrease=0.2, depth=4),
            step("seq_chunk_speaker_3_ROBOT", 0.0, decrease=0.01, depth=0))
-    act1 = (step("global_in_degree_0", 2.014, -0.904, raw=80.0, decrease=0.3, depth=1),
+    act1 = (step("global_in_degree_0", 80.0, 12.25, decrease=0.3, depth=1),
             step("seq_chunk_speaker_3_part_2", 1.0, decrease=0.02, depth=6))
     act2 = (step("seq_chunk_utterance_type_4_Follow Up", 0.0, decrease=0.01, depth=0),
             step("seq_chunk_speaker_5_part_2", 1.0, decrease=0.15, depth=1),
-            step("seq_chunk_duration_4", 0.276, 0.302, raw=2.4, decrease=0.12, depth=3))
+            step("seq_chunk_duration_4", 2.4, 3.0, decrease=0.12, depth=3))
     from hibridge.explain.paths import DecisionPath
     top = (("Follow-up|ALL", 0.6), ("Answer|ALL", 0.2), ("Question|ALL", 0.1))
     d = Decision(0.9, True, "Follow-up|ALL", top, 1.1, 0.05)
@@ -111,23 +113,45 @@ def hand_explanation(flat: bool = False) -> Explanation:
                                               "ALL": {"INITIATIVE": 0.2, "RESPONSIVE": 0.8}}})
 
 
-def test_template_text_hand_checked() -> None:
-    n = TemplateNarrator().narrate(hand_explanation())
+def test_paper_text_hand_checked() -> None:
+    n = TemplateNarrator(style="paper").narrate(hand_explanation())
     assert isinstance(TemplateNarrator(), Narrator)
     assert n.source == "template" and n.fallback_reason is None
     assert n.text.splitlines() == [
         WHO_HEADING,
         "The robot decided to address both participants because the right participant had "
-        "been addressed much more than usual (41.0 s in total) and the turn four turns ago was "
+        "been spoken to for 41.0 s in all (more than 30.5 s) and the turn four turns ago was "
         "addressed to the whole group.",
         "",
         WHAT_HEADING,
         "The robot decided to continue the current topic by asking a follow-up question because "
-        "the robot had been addressed much more than usual (80.0 s in total) and the right "
+        "the robot had been spoken to for 80.0 s in all (more than 12.2 s) and the right "
         "participant had just spoken.",
     ]
     assert WHO_HEADING == "How did the robot decide who to address?"
     assert WHAT_HEADING == "How did the robot decide what to say?"
+    assert n.stated == {"behaviour": "Follow-up|ALL", "speak": True, "act": "Follow-up",
+                        "addressee": "ALL"}
+    assert [f.conditions[0].features[0] for f in n.facts] == [
+        "global_in_degree_2", "seq_chunk_addressee_2_ALL", "global_in_degree_0",
+        "seq_chunk_speaker_5_part_2"]
+
+
+def test_person_text_hand_checked() -> None:
+    n = TemplateNarrator().narrate(hand_explanation())
+    assert n.text.splitlines() == [
+        "Who? The robot speaks now (its model gives 90% for speaking; it speaks from 50%). The "
+        "robot speaks to everyone (the left participant and the right participant). It "
+        "addresses the group rather than one person because the right participant had been "
+        "spoken to for 41.0 s in all (more than 30.5 s) and the turn four turns ago was "
+        "addressed to the whole group.",
+        "What? It will continue the current topic by asking a follow-up question. Its model "
+        "chose this because the robot had been spoken to for 80.0 s in all (more than 12.2 s) "
+        "and the right participant had just spoken.",
+        "Why not the runner-up? The next most likely choice, at 20% against 60%, was to address "
+        "both participants and respond by answering the question.",
+    ]
+    assert not FORBIDDEN.search(n.text)
 
 
 def test_flat_text_splits_addressee_features_to_who() -> None:
@@ -136,42 +160,49 @@ def test_flat_text_splits_addressee_features_to_who() -> None:
     assert [s.feature for s in what] == ["seq_chunk_speaker_5_part_2", "seq_chunk_duration_4"]
 
 
-def test_disagreeing_surrogate_is_flagged() -> None:
+def test_disagreeing_head_is_said_plainly_and_unmet_steps_are_not_reasons() -> None:
     e = hand_explanation()
     from dataclasses import replace
-    bad = replace(e.paths[0], leaf_class="INDIVIDUAL")
+    unmet = replace(e.paths[0].steps[1], holds=False)  # the in-degree step is not met here
+    bad = replace(e.paths[0], agrees=False, steps=(e.paths[0].steps[0], unmet,
+                                                   e.paths[0].steps[2]))
     e = replace(e, paths=(bad, *e.paths[1:]))
-    text = TemplateNarrator().narrate(e).text
-    assert text.splitlines()[1].endswith("would have chosen differently here.")
-    assert "approximate" not in text.splitlines()[4]
+    for style in ("person", "paper"):
+        n = TemplateNarrator(style=style).narrate(e)
+        who = [ln for ln in n.text.splitlines() if "because" in ln][0]
+        assert ("On whether to address the group or one person, the simplified rules disagree "
+                "with the robot's model at this moment") in who
+        assert "41.0 s" not in n.text  # the unmet condition is never given as a reason
+        what = [ln for ln in n.text.splitlines() if "follow-up question because" in ln
+                or "follow-up question. Its" in ln][0]
+        assert "disagree" not in what
 
 
 @pytest.mark.parametrize("structure", ["flat", "addressee-first", "dialogue-act-first"])
-def test_narrator_mentions_only_path_features_and_no_labels(structure: str) -> None:
+def test_narrator_states_only_holding_path_conditions_and_no_labels(structure: str) -> None:
     X = synthetic_X(400, seed=5)
-    m = StubModel(structure, seed=3)
-    ss = fit_surrogates(X, m, StubGate(), max_depth=5)
+    b = StubBundle(StubModel(structure, seed=3), StubGate())
+    ss = fit_surrogates(X, b, max_depth=5)
     narrator = TemplateNarrator()
     for i in range(0, 400, 20):
-        e = explain_features(X[i], m, ss, gate=StubGate(), raw=lambda n, z: 10 + 3 * z,
-                             names=NAMES)
+        e = explain_features(X[i], b, ss, names=NAMES)
         who, what = narrator.select(e)
         on_path = {s for p in e.paths for s in p.steps}
         assert set(who) | set(what) <= on_path
+        assert all(s.holds for s in (*who, *what))
         assert len(who) <= 2 and len(what) <= 2
-        text = narrator.narrate(e).text
-        lines = text.splitlines()
-        assert lines[0] == WHO_HEADING and lines[2] == "" and lines[3] == WHAT_HEADING
-        assert len(lines) == 5
-        assert not FORBIDDEN.search(text), text
-        # every reason is the phrase of a selected split: nothing else is mentioned
-        for line, chosen in ((lines[1], who), (lines[4], what)):
-            reasons = line.split(" because ", 1)[1].split(". These reasons")[0].rstrip(".")
-            expected = [phrase(s, NAMES, e.extras["present"]) for s in chosen]
-            if expected:
-                assert reasons == (" and ".join(expected) if len(expected) < 3 else reasons)
+        n = narrator.narrate(e)
+        assert n.stated["behaviour"] == e.decision.behaviour
+        lines = n.text.splitlines()
+        assert [ln.split("?")[0] for ln in lines] == ["Who", "What", "Why not the runner-up"]
+        assert not FORBIDDEN.search(n.text), n.text
+        for f in n.facts:
+            assert f.text in n.text
+            assert all(c.holds(X[i]) for c in f.conditions), f
         for f in FEATURE_NAMES:
-            assert f not in text
+            assert f not in n.text
+        for p in e.paths:  # a shown path never ends in another class than the decision
+            assert p.leaf < 0 or p.leaf_class == p.predicted
 
 
 def test_contrast_on_hand_built_tree() -> None:
@@ -180,7 +211,7 @@ def test_contrast_on_hand_built_tree() -> None:
     # flipping node 37 (1.163 > 1.065) is the cheapest way to an INDIVIDUAL leaf
     assert leaf == 6
     assert [(s.step.node, s.needed) for s in splits] == [(37, "left")]
-    assert splits[0].render() == ("Node 37: global_in_degree_2 = 1.163, would need <= 1.065 "
+    assert splits[0].render() == ("Node 37: global_in_degree_2 = 12.3 s, would need <= 12.1 s "
                                   "-> go left")
     leaf, splits = nearest_leaf(tree, appendix_c_point(), "NOBODY")
     assert leaf is None and splits == []
@@ -190,10 +221,10 @@ def test_contrast_on_hand_built_tree() -> None:
 def test_contrast_flips_lead_to_the_runner_up(structure: str) -> None:
     X = synthetic_X(400, seed=6)
     m = StubModel(structure, seed=4)
-    ss = fit_surrogates(X, m, None, max_depth=4)
+    ss = fit_surrogates(X, StubBundle(m), max_depth=4)
     h = m.hierarchy
     for i in range(0, 400, 40):
-        e = explain_features(X[i], m, ss, names=NAMES)
+        e = explain_features(X[i], StubBundle(m), ss, names=NAMES)
         c = contrast(e, ss)
         assert c.chosen == e.decision.top[0][0] and c.alternative == e.decision.top[1][0]
         assert c.p_chosen >= c.p_alternative
@@ -221,10 +252,11 @@ def test_contrast_flips_lead_to_the_runner_up(structure: str) -> None:
 def test_contrast_errors() -> None:
     e = hand_explanation()
     X = synthetic_X(100, seed=1)
-    ss = fit_surrogates(X, StubModel("addressee-first"), None, max_depth=2)
+    b = StubBundle(StubModel("addressee-first"))
+    ss = fit_surrogates(X, b, max_depth=2)
     with pytest.raises(DataError, match="carries no feature vector"):
         contrast(e, ss)
-    e2 = explain_features(X[0], StubModel("addressee-first"), ss)
+    e2 = explain_features(X[0], b, ss)
     with pytest.raises(DataError, match="unknown behaviour 'Nope'"):
         contrast(e2, ss, alternative="Nope")
     with pytest.raises(DataError, match="is the chosen behaviour"):
@@ -234,8 +266,8 @@ def test_contrast_errors() -> None:
 def test_explanation_from_features_uses_argmax_path() -> None:
     X = synthetic_X(300, seed=2)
     m = StubModel("dialogue-act-first", seed=1)
-    ss = fit_surrogates(X, m, StubGate(), max_depth=3)
-    e = explain_features(X[7], m, ss, gate=StubGate(), names=NAMES, k=3)
+    ss = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=3)
+    e = explain_features(X[7], StubBundle(m, StubGate()), ss, names=NAMES, k=3)
     proba = m.predict_proba(X[7:8])[0]
     best = m.classes[int(np.argmax(proba))]
     assert e.decision.behaviour == best
@@ -246,7 +278,9 @@ def test_explanation_from_features_uses_argmax_path() -> None:
     p_speak = float(StubGate().predict_proba(X[7:8])[0])
     assert e.decision.p_speak == pytest.approx(p_speak)
     assert e.decision.mutual_information == pytest.approx(0.05 * e.decision.entropy)
-    assert extract_path(ss.trees[e.paths[0].head], X[7]).steps == e.paths[0].steps
+    first = e.paths[0]
+    if first.agrees:
+        assert extract_path(ss.trees[first.head], X[7]).steps == first.steps
 
 
 def test_user_hierarchy_with_participants_names_the_person() -> None:
@@ -254,13 +288,13 @@ def test_user_hierarchy_with_participants_names_the_person() -> None:
 
     m = StubModel(participant_hierarchy(("part_1", "part_2")), seed=0)
     X = synthetic_X(300, seed=9)
-    ss = fit_surrogates(X, m, None, max_depth=3)
+    ss = fit_surrogates(X, StubBundle(m), max_depth=3)
     seen = set()
     for i in range(40):
-        e = explain_features(X[i], m, ss, names=NAMES)
+        e = explain_features(X[i], StubBundle(m), ss, names=NAMES)
         addr = e.decision.behaviour.split("|")[1]
         seen.add(addr)
-        who_line = TemplateNarrator().narrate(e).text.splitlines()[1]
+        who_line = TemplateNarrator(style="paper").narrate(e).text.splitlines()[1]
         expected = {"ALL": "address both participants", "part_1": "address the left participant",
                     "part_2": "address the right participant"}[addr]
         assert who_line.startswith(f"The robot decided to {expected} because ")
@@ -269,5 +303,5 @@ def test_user_hierarchy_with_participants_names_the_person() -> None:
 
 
 def test_first_turn_phrase() -> None:
-    s = step("seq_chunk_silence_5", 0.0, raw=0.0)
+    s = step("seq_chunk_silence_5", 0.0)
     assert phrase(s, NAMES, present=[0] * 6) == "nobody had spoken yet"

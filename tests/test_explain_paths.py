@@ -1,4 +1,5 @@
-"""Decision paths: equal to scikit-learn's decision_path, rendered in the paper's format."""
+"""Decision paths: equal to scikit-learn's decision_path, rendered in the paper's format (raw
+units), never ending in another class than the network's choice; trees are checked on load."""
 
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ def appendix_c_tree() -> TreeModel:
         1: ("seq_chunk_addressee_2_ALL", 0.5, 3, 35),
         35: ("seq_chunk_utterance_type_4_Follow Up", 0.5, 36, 4),
         36: ("seq_chunk_utterance_type_3_Comment", 0.5, 37, 5),
-        37: ("global_in_degree_2", 1.065, 6, 45),
+        37: ("global_in_degree_2", 12.13, 6, 45),
     }
     for node, (f, t, lc, rc) in splits.items():
         feature[node], thr[node], left[node], right[node] = FEATURE_INDEX[f], t, lc, rc
@@ -47,7 +48,7 @@ def appendix_c_tree() -> TreeModel:
 def appendix_c_point() -> np.ndarray:
     x = np.zeros(len(FEATURE_NAMES), dtype=np.float32)
     x[FEATURE_INDEX["seq_chunk_addressee_2_ALL"]] = 1.0
-    x[FEATURE_INDEX["global_in_degree_2"]] = 1.163
+    x[FEATURE_INDEX["global_in_degree_2"]] = 12.3
     return x
 
 
@@ -57,27 +58,54 @@ def test_render_matches_appendix_c_line_by_line() -> None:
         "Decision path for head 'SPEAK':",
         "Predicted class: ALL",
         "----------------------------------------",
-        "Node 0: seq_chunk_speaker_3_ROBOT = 0.000 <= 0.500 -> go left",
-        "Node 1: seq_chunk_addressee_2_ALL = 1.000 > 0.500 -> go right",
-        "Node 35: seq_chunk_utterance_type_4_Follow Up = 0.000 <= 0.500 -> go left",
-        "Node 36: seq_chunk_utterance_type_3_Comment = 0.000 <= 0.500 -> go left",
-        "Node 37: global_in_degree_2 = 1.163 > 1.065 -> go right",
+        "Node 0: seq_chunk_speaker_3_ROBOT = 0 <= 0.5 -> go left",
+        "Node 1: seq_chunk_addressee_2_ALL = 1 > 0.5 -> go right",
+        "Node 35: seq_chunk_utterance_type_4_Follow Up = 0 <= 0.5 -> go left",
+        "Node 36: seq_chunk_utterance_type_3_Comment = 0 <= 0.5 -> go left",
+        "Node 37: global_in_degree_2 = 12.3 s > 12.1 s -> go right",
         "=> Leaf node 45: predict class ALL",
     ]
     assert DASHES == "-" * 40
     assert path.agrees and path.leaf == 45
+    assert all(s.holds and s.condition().holds(appendix_c_point()) for s in path.steps)
 
 
-def test_units_variant_shows_seconds_for_numeric_only() -> None:
-    path = extract_path(appendix_c_tree(), appendix_c_point(), choice="ALL",
-                        raw=lambda name, z: 10.0 + 2.0 * z)
-    lines = path.render_text(units=True).splitlines()
+def test_plain_numbers_without_units() -> None:
+    path = extract_path(appendix_c_tree(), appendix_c_point(), choice="ALL")
+    lines = path.render_text(units=False).splitlines()
     assert lines[3] == "Node 0: seq_chunk_speaker_3_ROBOT = 0.000 <= 0.500 -> go left"
-    assert lines[7] == ("Node 37: global_in_degree_2 = 1.163 (= 12.3 s) > 1.065 (= 12.1 s)"
-                        " -> go right")
-    step = path.steps[-1]
-    assert step.raw_value == pytest.approx(10.0 + 2.0 * float(np.float32(1.163)))
-    assert step.raw_threshold == pytest.approx(12.13)
+    assert lines[7] == "Node 37: global_in_degree_2 = 12.300 > 12.130 -> go right"
+
+
+def test_disagreeing_surrogate_shows_the_nearest_agreeing_path() -> None:
+    """The network chose INDIVIDUAL but the point's own leaf (45) predicts ALL: the shown path
+    goes to the nearest INDIVIDUAL leaf (6: one failed condition), says so, and marks the step
+    the point does not meet."""
+    x = appendix_c_point()
+    path = extract_path(appendix_c_tree(), x, choice="INDIVIDUAL")
+    assert not path.agrees and path.surrogate_leaf == 45 and path.surrogate_class == "ALL"
+    assert path.leaf == 6 and path.leaf_class == "INDIVIDUAL"
+    lines = path.render_text().splitlines()
+    assert lines[1] == "Predicted class: INDIVIDUAL"
+    assert lines[2].startswith("Note: the surrogate tree disagrees with the network here "
+                               "(its own leaf 45 predicts ALL)")
+    assert lines[-2] == ("Node 37: global_in_degree_2 = 12.3 s <= 12.1 s -> go left"
+                         "  (not met here)")
+    assert lines[-1] == "=> Leaf node 6: predict class INDIVIDUAL"
+    assert [s.holds for s in path.steps] == [True, True, True, True, False]
+    assert [s.node for s in path.holding_steps] == [0, 1, 35, 36]
+    assert not path.steps[-1].condition().holds(x)
+    assert "predict class ALL" not in path.render_text()
+
+
+def test_a_class_the_surrogate_never_predicts_shows_no_conditions() -> None:
+    tree = appendix_c_tree()
+    tree = TreeModel(**{**tree.__dict__, "classes": ("ALL", "INDIVIDUAL")})
+    only_all = TreeModel(**{**tree.__dict__, "value": np.tile([[1.0, 0.0]], (tree.n_nodes, 1))})
+    path = extract_path(only_all, appendix_c_point(), choice="INDIVIDUAL")
+    assert path.steps == () and path.leaf == -1 and not path.agrees
+    assert path.render_text().splitlines()[-1] == ("=> no leaf of this surrogate predicts "
+                                                  "INDIVIDUAL")
 
 
 def test_flat_label_and_header() -> None:
@@ -101,6 +129,7 @@ def test_hierarchical_render_blank_line_between_heads_and_json_round_trip() -> N
     tree = appendix_c_tree()
     p1 = extract_path(tree, appendix_c_point(), choice="ALL")
     p2 = extract_path(tree, np.zeros(158), head="ALL", choice="INDIVIDUAL")
+    assert p2.agrees
     exp = Explanation(decision=Decision(0.7, True, "Answer|ALL", (("Answer|ALL", 0.5),
                                                                   ("Question|ALL", 0.3)), 1.2, 0.1),
                       structure="addressee-first", paths=(p1, p2),
@@ -146,3 +175,55 @@ def test_tree_model_rejects_broken_arrays() -> None:
     bad["value"] = tree.value[:, :1]
     with pytest.raises(BundleError, match="value has shape"):
         TreeModel(**bad)
+
+
+@pytest.mark.parametrize(("node", "side", "child", "message"), [
+    (37, "children_right", 1, "the child links loop or join"),    # back to an ancestor
+    (36, "children_left", 36, "the child links loop or join"),    # to itself
+    (35, "children_left", 4, "the child links loop or join"),     # both children node 4
+    (37, "children_left", -1, "broken child links"),              # out of range
+    (37, "children_right", 46, "broken child links"),
+])
+def test_looping_or_out_of_range_children_are_refused(node: int, side: str, child: int,
+                                                      message: str) -> None:
+    tree = appendix_c_tree()
+    bad = dict(tree.__dict__)
+    bad[side] = getattr(tree, side).copy()
+    bad[side][node] = child
+    with pytest.raises(BundleError, match=message):
+        TreeModel(**bad)
+
+
+def test_nan_thresholds_are_refused() -> None:
+    tree = appendix_c_tree()
+    bad = dict(tree.__dict__)
+    bad["feature"] = tree.feature.copy()
+    bad["feature"][3] = 0  # node 3 becomes a split whose children are two unused leaves
+    bad["children_left"], bad["children_right"] = tree.children_left.copy(), \
+        tree.children_right.copy()
+    bad["children_left"][3], bad["children_right"][3] = 7, 8
+    bad["threshold"] = tree.threshold.copy()
+    bad["threshold"][3] = 0.5
+    TreeModel(**bad)  # still a tree: fine
+    bad["threshold"][3] = float("nan")
+    with pytest.raises(BundleError, match="non-finite"):
+        TreeModel(**bad)
+
+
+def test_truncated_tree_cuts_and_drops_useless_splits() -> None:
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(400, 158)).astype(np.float32)
+    y = (X[:, 140] > 0).astype(int) + (X[:, 141] > 1.0)
+    sk = DecisionTreeClassifier(max_depth=8, random_state=0).fit(X, y)
+    tm = TreeModel.from_sklearn("t", sk, ["a", "b", "c"])
+    for d in (1, 2, 3, 5):
+        cut = tm.truncated(d)
+        assert cut.depth <= d
+        sk_d = DecisionTreeClassifier(max_depth=d, random_state=0).fit(X, y)
+        # same greedy splits: the cut tree predicts like a tree grown to depth d
+        assert np.mean(cut.predict(X) == np.asarray(["a", "b", "c"], dtype=object)[
+            sk_d.predict(X)]) > 0.98
+        for node in range(cut.n_nodes):  # no split whose two leaves predict the same class
+            lc, rc = cut.children_left[node], cut.children_right[node]
+            if lc >= 0 and cut.is_leaf(lc) and cut.is_leaf(rc):
+                assert cut.node_class(lc) != cut.node_class(rc)

@@ -1,4 +1,5 @@
-"""Surrogate trees: held-out fidelity, safe storage, exact reload, PNGs, atomic replacement."""
+"""Surrogate trees: held-out fidelity, depth chosen by the target, distillation kept away from
+the held-out points, safe storage (loops refused), exact reload, PNGs, atomic replacement."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _helpers_explain import StubGate, StubModel, synthetic_X  # noqa: E402
+from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
 
 from hibridge.errors import BundleError, ConfigError, DataError  # noqa: E402
 from hibridge.explain.paths import GATE  # noqa: E402
@@ -33,7 +34,7 @@ def X() -> np.ndarray:
 @pytest.fixture(scope="module")
 def hier(X: np.ndarray) -> tuple[StubModel, SurrogateSet]:
     m = StubModel("addressee-first", seed=2)
-    return m, fit_surrogates(X, m, StubGate(), max_depth=4, seed=0)
+    return m, fit_surrogates(X, StubBundle(m, StubGate()), max_depth=4, target=1.0, seed=0)
 
 
 def test_one_tree_per_head_plus_gate(hier: tuple[StubModel, SurrogateSet]) -> None:
@@ -48,7 +49,7 @@ def test_one_tree_per_head_plus_gate(hier: tuple[StubModel, SurrogateSet]) -> No
 
 def test_flat_model_has_one_behaviour_tree(X: np.ndarray) -> None:
     m = StubModel("flat", seed=0)
-    ss = fit_surrogates(X, m, None, max_depth=3)
+    ss = fit_surrogates(X, StubBundle(m), max_depth=3)
     assert list(ss.trees) == ["SPEAK"]
     assert set(ss.trees["SPEAK"].classes) <= set(m.classes)
 
@@ -57,9 +58,11 @@ def test_fidelity_is_agreement_on_held_out_rows(X: np.ndarray,
                                                 hier: tuple[StubModel, SurrogateSet]) -> None:
     m, ss = hier
     joint = np.argmax(m.predict_proba(X), axis=1)
-    tr, ho = _split(joint, 0.25, 0)
+    gate_y = (StubGate().predict_proba(X) >= 0.5).astype(int)
+    strata = joint.copy()  # every row is a behaviour row here (no speak column)
+    tr, ho = _split(strata, 0.25, 0)
     assert len(ho) == 125 and not set(tr) & set(ho)
-    targets = head_targets(m, X)
+    targets = head_targets(StubBundle(m), X)
     for head in m.hierarchy.internal_nodes:
         y, labels = targets[head]
         tree = ss.trees[head]
@@ -68,31 +71,68 @@ def test_fidelity_is_agreement_on_held_out_rows(X: np.ndarray,
         rep = ss.reports[head]
         assert rep.fidelity == pytest.approx(expected)
         assert rep.n_holdout == 125 and rep.n_train == 375
-        assert rep.depth_table[4] == pytest.approx(rep.fidelity)
+        assert rep.depth_table[rep.depth] == pytest.approx(rep.fidelity)
         assert sorted(rep.depth_table) == list(range(1, 9))
+        assert rep.depth <= 4 and not rep.reached  # target 1.0: the deepest allowed
+    assert ss.reports[GATE].fidelity == pytest.approx(float(np.mean(
+        ss.trees[GATE].predict(X[ho]) == np.asarray(["SILENT", "SPEAK"], dtype=object)[
+            gate_y[ho]])))
     # the shallow stand-in network is easy to imitate: every head above 75 % held out
     assert min(r.fidelity for r in ss.reports.values()) > 0.75
     assert ss.reports[GATE].fidelity > 0.95
     rows = depth_table(ss)
     assert [d for d, _ in rows] == list(range(1, 9))
-    assert rows[3][1]["SPEAK"] == pytest.approx(ss.reports["SPEAK"].fidelity)
+    assert rows[3][1]["SPEAK"] == pytest.approx(ss.reports["SPEAK"].depth_table[4])
+
+
+def test_depth_is_the_smallest_reaching_the_target(X: np.ndarray) -> None:
+    m = StubModel("flat", seed=0)
+    ss = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=6, target=0.9)
+    gate = ss.reports[GATE]  # the gate is a 2-feature rule: depth 2 reaches 90 %
+    reached = [d for d, v in gate.validation_table.items() if v >= 0.9]
+    assert gate.reached and gate.depth == min(reached) <= 2
+    assert ss.trees[GATE].depth == gate.depth
+
+
+def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:
+    from hibridge.explain.distill import Synthetic
+
+    m = StubModel("addressee-first", seed=2)
+    asked: list[np.ndarray] = []
+
+    def synth(seeds: np.ndarray, n: int, rng: np.random.Generator) -> Synthetic:
+        asked.append(np.asarray(seeds))
+        pick = rng.choice(seeds, size=n)
+        Xs = X[pick] + rng.normal(scale=0.05, size=(n, X.shape[1])).astype(np.float32)
+        return Synthetic(Xs, pick, np.ones(n, dtype=np.int8))
+
+    ss = fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
+                        n_synthetic=800, n_gate_synthetic=300)
+    joint = np.argmax(m.predict_proba(X), axis=1)
+    _, ho = _split(joint, 0.25, 0)
+    assert len(asked) == 2 and all(not set(a) & set(ho) for a in asked)
+    assert ss.n_synthetic == 1100
+    assert ss.reports["SPEAK"].n_synthetic == 800 and ss.reports[GATE].n_synthetic == 300
+    assert ss.reports["SPEAK"].n_holdout == 125  # fidelity on real held-out rows only
 
 
 def test_behaviour_rows_follow_speak(X: np.ndarray) -> None:
     m = StubModel("addressee-first", seed=2)
     speak = np.zeros(len(X), dtype=int)
     speak[:200] = 1
-    ss = fit_surrogates(X, m, StubGate(), speak=speak, max_depth=3)
+    ss = fit_surrogates(X, StubBundle(m, StubGate()), speak=speak, max_depth=3)
     assert ss.reports["SPEAK"].n_train + ss.reports["SPEAK"].n_holdout == 200
     assert ss.reports[GATE].n_train + ss.reports[GATE].n_holdout == len(X)
-    ss_all = fit_surrogates(X, m, None, speak=speak, max_depth=3, behaviour_rows="all")
+    ss_all = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, behaviour_rows="all")
     assert ss_all.reports["SPEAK"].n_train + ss_all.reports["SPEAK"].n_holdout == len(X)
 
 
 def test_bad_arguments(X: np.ndarray) -> None:
-    m = StubModel("flat")
+    m = StubBundle(StubModel("flat"))
     with pytest.raises(ConfigError, match="--max-depth must be an integer between 1 and 30"):
         fit_surrogates(X, m, max_depth=0)
+    with pytest.raises(ConfigError, match="--target must be a fidelity"):
+        fit_surrogates(X, m, target=1.5)
     with pytest.raises(DataError, match=r"only 3 decision points"):
         fit_surrogates(X[:3], m)
     with pytest.raises(DataError, match=r"shape \(n, 158\)"):
@@ -108,13 +148,12 @@ def test_save_load_round_trip_predicts_like_sklearn(tmp_path: Path, X: np.ndarra
     back = load_surrogates(tmp_path, m.hierarchy)
     assert list(back.trees) == list(ss.trees)
     for name, tree in back.trees.items():
-        sk = ss._sklearn[name]
-        assert np.array_equal(tree.apply(X), sk.apply(X))
-        assert np.array_equal(tree.decision_path(X[:50]), sk.decision_path(X[:50]).toarray())
-        labels = np.asarray(tree.classes, dtype=object)
-        assert np.array_equal(tree.predict(X), labels[np.searchsorted(sk.classes_,
-                                                                      sk.predict(X))])
+        orig = ss.trees[name]
+        assert np.array_equal(tree.apply(X), orig.apply(X))
+        assert np.array_equal(tree.decision_path(X[:50]), orig.decision_path(X[:50]))
+        assert list(tree.predict(X)) == list(orig.predict(X))
         assert back.reports[name].fidelity == pytest.approx(ss.reports[name].fidelity)
+        assert back.reports[name].validation_table == ss.reports[name].validation_table
     assert back.joint_fidelity == pytest.approx(ss.joint_fidelity)
     assert np.array_equal(back.follow(X[:40]), ss.follow(X[:40]))
 
@@ -141,20 +180,73 @@ def test_tampered_or_missing_surrogates_are_clear_errors(tmp_path: Path,
     man.write_text(json.dumps(doc))
     with pytest.raises(BundleError, match="unsupported surrogate format version 99"):
         load_surrogates(tmp_path)
+    doc["version"] = 1
+    man.write_text(json.dumps(doc))
+    with pytest.raises(BundleError, match="fitted by an older hibridge on standardised"):
+        load_surrogates(tmp_path)
+
+
+def forge(folder: Path, mode: str) -> None:
+    """Rewrite one child link of the first behaviour tree deep enough (SPEAK for the stand-in)
+    in trees.safetensors and re-sign the manifest, as a crafted (not damaged) file would be."""
+    import hashlib
+
+    from safetensors.numpy import load, save
+
+    t = folder / "trees.safetensors"
+    arrays = dict(load(t.read_bytes()))
+    k = 1
+    while True:  # the first behaviour tree with two splits below the root
+        left = arrays[f"tree{k}.children_left"].copy()
+        right = arrays[f"tree{k}.children_right"].copy()
+        feature = arrays[f"tree{k}.feature"]
+        inner = [i for i in range(1, len(left)) if feature[i] >= 0 and feature[left[i]] >= 0]
+        if inner:
+            break
+        k += 1
+    parent = inner[0]
+    child = int(left[parent])
+    if mode == "self":
+        left[child] = child
+    elif mode == "ancestor":
+        right[child] = parent
+    else:
+        left[child] = len(left) + 7
+    arrays[f"tree{k}.children_left"], arrays[f"tree{k}.children_right"] = left, right
+    data = save(arrays)
+    t.write_bytes(data)
+    man = folder / "manifest.json"
+    doc = json.loads(man.read_text())
+    doc["tensors_sha256"] = hashlib.sha256(data).hexdigest()
+    man.write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize(("mode", "message"), [
+    ("self", "the child links loop or join"),
+    ("ancestor", "the child links loop or join"),
+    ("range", "broken child links"),
+])
+def test_crafted_looping_tree_is_refused_at_load(tmp_path: Path, mode: str, message: str,
+                                                 hier: tuple[StubModel, SurrogateSet]) -> None:
+    m, ss = hier
+    ss.save(tmp_path, plots=False)
+    forge(tmp_path / SURROGATE_DIR, mode)
+    with pytest.raises(BundleError, match=f"surrogate tree 'SPEAK': {message}"):
+        load_surrogates(tmp_path, m.hierarchy)
 
 
 def test_pngs_and_atomic_replacement(tmp_path: Path, X: np.ndarray,
                                      monkeypatch: pytest.MonkeyPatch) -> None:
     m = StubModel("flat", seed=0)
-    ss = fit_surrogates(X, m, StubGate(), max_depth=2)
+    ss = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=2)
     ss.save(tmp_path)
     folder = tmp_path / SURROGATE_DIR
     pngs = sorted(p.name for p in folder.glob("*.png"))
-    assert pngs == ["tree_00_GATE.png", "tree_01_SPEAK.png"]
+    assert pngs == ["fidelity_by_depth.png", "tree_00_GATE.png", "tree_01_SPEAK.png"]
     assert all((folder / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     before = {p.name: p.read_bytes() for p in folder.iterdir()}
 
-    ss2 = fit_surrogates(X, m, StubGate(), max_depth=3)
+    ss2 = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=3)
 
     def boom(self: SurrogateSet, name: str) -> bytes:
         raise RuntimeError("drawing failed")

@@ -49,7 +49,7 @@ def paper_verbatim(after: str, index: int = 0) -> str:
 
 def step(node, feature, value, threshold, left):
     return PathStep(node=node, feature=feature, value=value, threshold=threshold,
-                    raw_value=value, raw_threshold=threshold, went_left=left,
+                    went_left=left,
                     numeric=feature.startswith(("global_", "seq_chunk_duration")))
 
 
@@ -157,26 +157,38 @@ def test_user_prompt_is_the_papers():
 @pytest.mark.parametrize(("paths", "example"), [((FLAT_PATH,), "Example 2: Flat Decision Path"),
                                                 (HIER_PATHS, "Example 1: Hierarchical")])
 def test_user_prompt_reproduces_appendix_c_inputs(paths, example):
-    narrator = LLMNarrator(None, fallback=FakeTemplate())
+    """With plain numbers (units=False) the paths are the paper's Appendix C inputs; the
+    narrator adds the decision and the facts the template narrator states."""
+    narrator = LLMNarrator(None, fallback=FakeTemplate(), units=False)
     system, user = narrator.messages(explanation(paths))
     assert system["content"] == system_prompt(150)
-    assert words(user["content"]) == words(paper_verbatim(example))
+    content = user["content"]
+    added = re.search(r"\n\nThe robot's decision: .*?(?= and this is the speaker list)", content,
+                      flags=re.S)
+    assert added is not None
+    assert added.group(0).startswith("\n\nThe robot's decision: address both participants "
+                                     "and continue the current topic by asking a follow-up "
+                                     "question.\nFacts that hold at this moment:\n- ")
+    paper_part = content[:added.start()] + content[added.end():]
+    assert words(paper_part) == words(paper_verbatim(example))
 
 
 def test_sends_the_prompts_and_uses_a_good_reply(llm_server):
     fallback = FakeTemplate()
     narrator = LLMNarrator(client_for(llm_server), n_words=120, fallback=fallback)
     out = narrator.narrate(explanation())
-    assert out == Narration(
+    assert (out.text, out.source) == (
         f"{WHO_HEADING}\nThe robot decided to address both participants because it had just "
         f"spoken to both.\n\n{WHAT_HEADING}\nThe robot decided to ask a follow-up question "
-        "because the topic was still going.", source="llm")
+        "because the topic was still going.", "llm")
+    assert out.stated["behaviour"] == "Follow-up|ALL" and out.facts
     assert fallback.calls == 0
     (req,) = llm_server.requests
     assert req.json["messages"] == [
         {"role": "system", "content": system_prompt(120)},
-        {"role": "user", "content": user_prompt(explanation().render_text(),
-                                                ["left", "right", "robot"])}]
+        narrator.messages(explanation())[1]]
+    assert narrator.messages(explanation())[1]["content"].startswith(
+        "This is the model explanation: " + explanation().render_text(units=True))
     assert req.json["model"] == "gpt-5.4" and req.json["max_tokens"] >= 256
 
 

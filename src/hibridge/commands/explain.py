@@ -40,8 +40,14 @@ def surrogates_cmd(
     bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
     data: Path = typer.Argument(..., help="Conversation table (.csv/.jsonl) to fit the trees "
                                 "on: the bundle's training data."),
-    max_depth: int = typer.Option(5, "--max-depth", min=1, max=30,
-                                  help="Depth of the stored trees (readability vs fidelity)."),
+    max_depth: int = typer.Option(6, "--max-depth", min=1, max=30,
+                                  help="Deepest tree allowed (readability vs fidelity); each "
+                                  "tree takes the smallest depth reaching --target."),
+    target: float = typer.Option(0.90, "--target", min=0.01, max=1.0,
+                                 help="Fidelity each tree aims for (on validation points)."),
+    synthetic: int = typer.Option(8000, "--synthetic", min=0, max=1_000_000,
+                                  help="Synthetic points the network labels for the behaviour "
+                                  "trees (distillation; 0 = real points only)."),
     out: Path | None = typer.Option(None, "--out", help="Bundle directory to write "
                                     "surrogates/ into (default: BUNDLE)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the 75/25 split and the trees."),
@@ -53,12 +59,16 @@ def surrogates_cmd(
     robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the fidelity report as JSON."),
 ) -> None:
-    """Fit decision-tree surrogates to a bundle's own predictions and store them in it.
+    """Fit decision-tree surrogates to a bundle's own decisions and store them in it.
 
     One tree per head of the behaviour model (named by its decision node: SPEAK, ALL,
-    INDIVIDUAL/RESPONSIVE, ...; a flat model has one) plus GATE for the speak gate. Trees are
-    fitted on 75 % of the decision points; FIDELITY is their agreement with the network on the
-    other 25 %. A depth-vs-fidelity table (depths 1-8) shows what deeper trees would buy.
+    INDIVIDUAL/RESPONSIVE, ...; a flat model has one) plus GATE for the speak gate, on the raw
+    features (thresholds in seconds). Distillation: the trees are fitted on 75 % of the
+    decision points plus synthetic points drawn around them (re-timed conversations,
+    re-sampled turns, simulated continuations) labelled by the network; FIDELITY is their
+    agreement with the network on the other 25 % (real points only). Each tree takes the
+    smallest depth up to --max-depth that reaches --target on validation points; the
+    depth-vs-fidelity table (depths 1-8) is the curve, also drawn in fidelity_by_depth.png.
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).
     """
@@ -67,17 +77,19 @@ def surrogates_cmd(
     b = _load_bundle(bundle)
     ds = _read(data, robot, b)
     with progress_bars(not as_json) as cb:
-        ss = fit_bundle_surrogates(b, ds, max_depth=max_depth, seed=seed, holdout=holdout,
+        ss = fit_bundle_surrogates(b, ds, max_depth=max_depth, target=target, seed=seed,
+                                   holdout=holdout, n_synthetic=synthetic,
+                                   n_gate_synthetic=0 if synthetic == 0 else 20000,
                                    behaviour_rows="all" if all_points else "speak", progress=cb)
-        target = ss.save(out or bundle, plots=plots, progress=cb)
+        where = ss.save(out or bundle, plots=plots, progress=cb)
     if as_json:
         doc = ss.manifest(tensor_sha="")
         doc.pop("tensors_sha256", None)
-        doc["directory"] = str(target)
+        doc["directory"] = str(where)
         console.print_json(json.dumps(doc))
         return
     t = Table(title=f"surrogate fidelity (agreement with the network on the held-out "
-                    f"{holdout:.0%})")
+                    f"{holdout:.0%} of the real points; {ss.n_synthetic} synthetic points)")
     for col in ("tree", "depth", "leaves", "held-out", "on path", "train", "fit/held"):
         t.add_column(col, justify="left" if col == "tree" else "right", no_wrap=True)
     for name, r in ss.reports.items():
@@ -88,14 +100,16 @@ def surrogates_cmd(
         console.print(f"joint fidelity (following the head trees from the root reaches the "
                       f"network's behaviour): {_pct(ss.joint_fidelity)}", highlight=False)
     rows = depth_table(ss)
-    dt = Table(title="held-out fidelity by tree depth (* = stored, --max-depth)")
+    dt = Table(title=f"held-out fidelity by tree depth (* = the stored depth: the smallest "
+                     f"reaching {target:.0%} on validation points, at most {max_depth})")
     dt.add_column("tree", no_wrap=True)
     for d, _ in rows:
-        dt.add_column(f"{d}{'*' if d == max_depth else ''}", justify="right", no_wrap=True)
-    for name in ss.reports:
-        dt.add_row(escape(name), *(_pct(row[name], 0) for _, row in rows))
+        dt.add_column(str(d), justify="right", no_wrap=True)
+    for name, r in ss.reports.items():
+        dt.add_row(escape(name), *(_pct(row[name], 0) + ("*" if d == r.depth else "")
+                                   for d, row in rows))
     console.print(dt)
-    console.print(f"wrote {target} ({len(ss.trees)} trees)", highlight=False, soft_wrap=True)
+    console.print(f"wrote {where} ({len(ss.trees)} trees)", highlight=False, soft_wrap=True)
 
 
 def explain_cmd(
@@ -111,23 +125,30 @@ def explain_cmd(
                                      help="Also explain why not the runner-up behaviour."),
     names: str | None = typer.Option(None, "--names", help="How to call the people, in order "
                                      "of first appearance, e.g. left,right."),
-    units: bool = typer.Option(True, "--units/--no-units", help="Show seconds beside z-scores "
-                               "in the paths."),
+    fmt: str = typer.Option("person", "--format", help="person (plain paragraphs: Who? What? "
+                            "Why not the runner-up?) or paper (the paper's Appendix C: decision "
+                            "paths and the two-part text)."),
+    units: bool = typer.Option(True, "--units/--no-units", help="Paper format: values in "
+                               "seconds (else plain numbers)."),
     gate_path: bool = typer.Option(False, "--gate-path", help="Also show the speak gate's "
                                    "surrogate path."),
     top_k: int = typer.Option(3, "--top-k", min=2, max=10, help="Behaviours listed."),
     robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print everything as one JSON object."),
 ) -> None:
-    """Explain one decision: speak probability, top behaviours with probabilities,
-    uncertainty (entropy, mutual information), the surrogate decision paths along the predicted
-    hierarchy path (paper Appendix C format) and a two-part plain-language explanation."""
+    """Explain one decision. Default: three short paragraphs for a person (whom the robot
+    addresses and why, what it does and why, why not the runner-up), in names, words and
+    seconds. --format paper: speak probability, top behaviours, uncertainty, the surrogate
+    decision paths (paper Appendix C, raw units) and the two-part text. The explanation always
+    states the model's own decision."""
     from hibridge.errors import ConfigError
     from hibridge.explain import TemplateNarrator, contrast, explain_point, load_surrogates
     from hibridge.explain.surrogates import check_fresh
 
     if narrator not in ("template", "llm"):
         raise ConfigError(f"unknown --narrator {narrator!r}; choose template or llm")
+    if fmt not in ("person", "paper"):
+        raise ConfigError(f"unknown --format {fmt!r}; choose person or paper")
     b = _load_bundle(bundle)
     ds = _read(data, robot, b)
     ss = load_surrogates(bundle, b.model.hierarchy)
@@ -136,18 +157,18 @@ def explain_cmd(
                           "fitted; run hibridge surrogates again", highlight=False)
     name_list = None if names is None else names.split(",")
     e = explain_point(b, ds, conversation, after_turn, surrogates=ss, names=name_list, k=top_k)
+    c = contrast(e, ss) if len(e.decision.top) >= 2 else None
     if narrator == "llm":
         from hibridge.explain.llm_narrator import LLMNarrator
-        narr = LLMNarrator.from_env()
+        narr: Any = LLMNarrator.from_env(fallback=TemplateNarrator(style=fmt))
     else:
-        narr = TemplateNarrator()
-    n = narr.narrate(e)
-    c = contrast(e, ss, raw=b.standardizer.inverse_numeric) if contrastive else None
+        narr = TemplateNarrator(style=fmt)
+    n = narr.narrate(e, c)
     if as_json:
         doc = e.to_dict()
         doc["extras"].pop("x", None)
         doc["narration"] = n.to_dict()
-        if c is not None:
+        if c is not None and (contrastive or fmt == "person"):
             doc["contrast"] = {**c.to_dict(), "text": c.narrate(e.participant_names)}
         console.print_json(json.dumps(doc))
         return
@@ -155,10 +176,17 @@ def explain_cmd(
     if n.fallback_reason:
         err_console.print(f"[yellow]note:[/] {escape(n.fallback_reason)}; using the template "
                           "narrator", highlight=False)
+    console.print(f"[bold]conversation {escape(conversation)}, after turn {after_turn}[/]",
+                  highlight=False, soft_wrap=True)
+    console.print(f"recent speakers (oldest first): "
+                  f"{escape(', '.join(e.speaker_list) or 'nobody yet')}",
+                  highlight=False, soft_wrap=True)
+    if fmt == "person":
+        console.print()
+        for para in n.text.split("\n"):
+            console.print(escape(para), highlight=False, soft_wrap=True)
+        return
     say = "speak" if d.speak else "stay silent"
-    console.print(f"[bold]conversation {escape(conversation)}, after turn {after_turn}[/]  "
-                  f"recent speakers: {escape(', '.join(e.speaker_list) or '-')}",
-                  highlight=False)
     console.print(f"p(speak) = {d.p_speak:.3f} (threshold {d.threshold:.2f}) -> {say}",
                   highlight=False)
     t = Table(title="behaviour (if the robot speaks)")
@@ -178,7 +206,7 @@ def explain_cmd(
     console.print(escape(e.render_text(units=units)), highlight=False, soft_wrap=True)
     console.print()
     console.print(escape(n.text), highlight=False, soft_wrap=True)
-    if c is not None:
+    if c is not None and contrastive:
         console.print()
         console.print(escape(c.render_text(units=units)), highlight=False, soft_wrap=True)
         console.print(escape(c.narrate(e.participant_names)), highlight=False, soft_wrap=True)

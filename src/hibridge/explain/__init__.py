@@ -2,15 +2,22 @@
 paper's text format, narrators (template offline, LLM) and contrastive explanations."""
 
 from hibridge.explain.contrastive import Contrast, ContrastSplit, contrast, nearest_leaf
-from hibridge.explain.explainer import explain_features, explain_point, participant_names
+from hibridge.explain.explainer import (
+    explain_features,
+    explain_point,
+    participant_names,
+    resolve_point,
+)
 from hibridge.explain.narrate import TemplateNarrator
 from hibridge.explain.paths import (
     GATE,
     WHAT_HEADING,
     WHO_HEADING,
+    Condition,
     Decision,
     DecisionPath,
     Explanation,
+    Fact,
     Narration,
     Narrator,
     PathStep,
@@ -28,9 +35,10 @@ from hibridge.explain.surrogates import (
 )
 
 __all__ = [
-    "GATE", "WHAT_HEADING", "WHO_HEADING", "Contrast", "ContrastSplit", "Decision",
+    "GATE", "WHAT_HEADING", "WHO_HEADING", "Condition", "Contrast", "ContrastSplit",
+    "Decision", "Fact",
     "DecisionPath", "Explanation", "Narration", "Narrator", "PathStep", "SurrogateSet",
     "TemplateNarrator", "TreeModel", "TreeReport", "contrast", "depth_table", "display_label",
     "explain_features", "explain_point", "extract_path", "fit_bundle_surrogates",
-    "fit_surrogates", "load_surrogates", "nearest_leaf", "participant_names",
+    "fit_surrogates", "load_surrogates", "nearest_leaf", "participant_names", "resolve_point",
 ]

@@ -5,7 +5,7 @@ The two behaviours' hierarchy paths share a prefix and part at one head (for a f
 root). At that head's surrogate tree we look for the *nearest* leaf predicting the runner-up's
 branch: among all leaves predicting it, the one whose root-to-leaf conditions the point violates
 fewest times (ties: smallest total distance of the point's values to the violated thresholds, in
-z units). The violated conditions are the splits that separate the two behaviours: change those
+raw units). The violated conditions are the splits that separate the two behaviours: change those
 features past their thresholds and the surrogate would choose the alternative.
 """
 
@@ -22,10 +22,10 @@ from hibridge.explain.narrate import act_phrase, addressee_phrase, condition_phr
 from hibridge.explain.paths import (
     Explanation,
     PathStep,
-    RawConverter,
     TreeModel,
-    _secs,
+    _fmt,
     display_label,
+    nearest_route,
 )
 from hibridge.explain.surrogates import SurrogateSet
 from hibridge.features import NUMERIC_FEATURES
@@ -40,12 +40,14 @@ class ContrastSplit:
     step: PathStep  # the split as the point takes it now
     needed: str  # "left" or "right"
 
-    def render(self, units: bool = False) -> str:
+    def render(self, units: bool = True) -> str:
         s = self.step
-        v, t = f"{s.value:.3f}", f"{s.threshold:.3f}"
-        if units and s.numeric:
-            v += f" (= {_secs(s.raw_value)})"
-            t += f" (= {_secs(s.raw_threshold)})"
+        if units:
+            v, t = _fmt(s.feature, s.value), _fmt(s.feature, s.threshold)
+            if not s.numeric:
+                t = f"{s.threshold:.1f}"
+        else:
+            v, t = f"{s.value:.3f}", f"{s.threshold:.3f}"
         op = "<=" if self.needed == "left" else ">"
         return (f"Node {s.node}: {s.feature} = {v}, would need {op} {t} "
                 f"-> go {self.needed}")
@@ -77,11 +79,11 @@ class Contrast:
     target_leaf: int | None
     splits: tuple[ContrastSplit, ...]
 
-    def render_text(self, units: bool = False) -> str:
+    def render_text(self, units: bool = True) -> str:
         lines = [
             f"Why {display_label(self.chosen)} rather than {display_label(self.alternative)}?",
             f"Joint probabilities: {self.p_chosen:.3f} vs {self.p_alternative:.3f}",
-            f"The paths part at head '{self.head}': {display_label(self.chosen_branch)} "
+            f"They part at head '{self.head}': {display_label(self.chosen_branch)} "
             f"(p = {self.head_p_chosen:.3f}) vs {display_label(self.alternative_branch)} "
             f"(p = {self.head_p_alternative:.3f})",
         ]
@@ -128,51 +130,32 @@ class Contrast:
                 "target_leaf": self.target_leaf, "splits": [s.to_dict() for s in self.splits]}
 
 
-def _step(tree: TreeModel, node: int, x: np.ndarray, raw: RawConverter | None,
-          depth: int) -> PathStep:
+def _step(tree: TreeModel, node: int, x: np.ndarray, depth: int) -> PathStep:
     f = int(tree.feature[node])
     name = tree.feature_names[f]
     v = float(np.float32(x[f]))
     thr = float(tree.threshold[node])
-    numeric = name in _NUMERIC
-    rv, rt = (raw(name, v), raw(name, thr)) if (numeric and raw is not None) else (v, thr)
-    return PathStep(node=node, feature=name, value=v, threshold=thr, raw_value=float(rv),
-                    raw_threshold=float(rt), went_left=v <= thr, numeric=numeric, depth=depth)
+    return PathStep(node=node, feature=name, value=v, threshold=thr, went_left=v <= thr,
+                    numeric=name in _NUMERIC, depth=depth)
 
 
-def nearest_leaf(tree: TreeModel, x: np.ndarray, target: str, raw: RawConverter | None = None
+def nearest_leaf(tree: TreeModel, x: np.ndarray, target: str
                  ) -> tuple[int | None, list[ContrastSplit]]:
     """The leaf predicting ``target`` reachable by changing the fewest splits, and those splits
     (root first)."""
-    xf = np.asarray(x, dtype=np.float32).astype(np.float64)
-    best: tuple[int, float, int] | None = None
-    best_splits: list[ContrastSplit] = []
-    stack: list[tuple[int, list[tuple[int, str, int]]]] = [(0, [])]
-    while stack:
-        node, conds = stack.pop()
-        if tree.is_leaf(node):
-            if tree.node_class(node) != target:
-                continue
-            violated = [(n, d, depth) for n, d, depth in conds
-                        if (xf[tree.feature[n]] <= tree.threshold[n]) != (d == "left")]
-            gap = float(sum(abs(xf[tree.feature[n]] - tree.threshold[n])
-                            for n, _, _ in violated))
-            key = (len(violated), gap, node)
-            if best is None or key < best:
-                best = key
-                best_splits = [ContrastSplit(_step(tree, n, xf, raw, depth), d)
-                               for n, d, depth in violated]
-            continue
-        depth = len(conds)
-        stack.append((int(tree.children_right[node]), [*conds, (node, "right", depth)]))
-        stack.append((int(tree.children_left[node]), [*conds, (node, "left", depth)]))
-    if best is None:
+    near = nearest_route(tree, x, target)
+    if near is None:
         return None, []
-    return best[2], best_splits
+    leaf, route, _ = near
+    xf = np.asarray(x, dtype=np.float32).astype(np.float64)
+    splits = [ContrastSplit(_step(tree, n, xf, depth), "left" if left else "right")
+              for depth, (n, left) in enumerate(route)
+              if (xf[tree.feature[n]] <= tree.threshold[n]) != left]
+    return leaf, splits
 
 
 def contrast(explanation: Explanation, surrogates: SurrogateSet, *,
-             alternative: str | None = None, raw: RawConverter | None = None) -> Contrast:
+             alternative: str | None = None) -> Contrast:
     """Why the explanation's chosen behaviour rather than ``alternative`` (default: the
     runner-up of its top-k)."""
     d = explanation.decision
@@ -203,7 +186,7 @@ def contrast(explanation: Explanation, surrogates: SurrogateSet, *,
         target_leaf: int | None = leaf
         splits: list[ContrastSplit] = []
     else:
-        target_leaf, splits = nearest_leaf(tree, x, branch_b, raw)
+        target_leaf, splits = nearest_leaf(tree, x, branch_b)
     return Contrast(chosen=d.behaviour, alternative=alternative,
                     p_chosen=float(probs.get(d.behaviour, float("nan"))),
                     p_alternative=float(probs.get(alternative, float("nan"))), head=head,

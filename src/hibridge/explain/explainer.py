@@ -13,17 +13,11 @@ from typing import Any
 import numpy as np
 
 from hibridge.errors import BundleError, ConfigError, DataError
-from hibridge.explain.paths import (
-    GATE,
-    Decision,
-    DecisionPath,
-    Explanation,
-    RawConverter,
-    extract_path,
-)
+from hibridge.explain import _access
+from hibridge.explain.paths import GATE, Decision, DecisionPath, Explanation, extract_path
 from hibridge.explain.surrogates import SurrogateSet, check_fresh, load_surrogates
 from hibridge.features import FEATURE_INDEX, N_FEATURES, SPEAKER_VALUES, WINDOW, ConversationState
-from hibridge.taxonomy import Hierarchy
+from hibridge.taxonomy import INDIVIDUAL, Hierarchy
 
 
 def participant_names(conversation: Any, names: Sequence[str] | None = None) -> dict[str, str]:
@@ -55,28 +49,31 @@ def participant_names(conversation: Any, names: Sequence[str] | None = None) -> 
     return out
 
 
-def explain_features(x: np.ndarray, model: Any, surrogates: SurrogateSet, *,
-                     gate: Any | None = None, raw: RawConverter | None = None, k: int = 3,
-                     speaker_list: Sequence[str] = (),
+def explain_features(x_raw: np.ndarray, bundle: Any, surrogates: SurrogateSet, *,
+                     k: int = 3, speaker_list: Sequence[str] = (),
                      names: Mapping[str, str] | None = None, conversation_id: str | None = None,
-                     after_turn: int | None = None) -> Explanation:
-    """Explanation of one standardised feature vector ``x`` (158,)."""
-    x = np.asarray(x, dtype=np.float32).reshape(-1)
+                     after_turn: int | None = None, addressee_slot: str | None = None,
+                     addressee_rule: str | None = None) -> Explanation:
+    """Explanation of one RAW feature vector ``x_raw`` (158,) for ``bundle``.
+
+    ``addressee_slot``/``addressee_rule``: the person an INDIVIDUAL decision addresses, as the
+    runtime resolves it (:func:`hibridge.runtime.addressee.resolve_individual`)."""
+    x = np.asarray(x_raw, dtype=np.float64).reshape(-1)
     if x.shape[0] != N_FEATURES:
         raise DataError(f"expected {N_FEATURES} features, got {x.shape[0]}")
     X = x[None, :]
-    h: Hierarchy = model.hierarchy
+    h: Hierarchy = _access.hierarchy(bundle)
     if surrogates.hierarchy != h:
         raise BundleError(f"the surrogates were fitted for hierarchy {surrogates.hierarchy.name!r}"
                           f" but the model uses {h.name!r}; run hibridge surrogates again")
-    pred = model.predict(X)
+    pred = _access.behaviour_prediction(bundle, X)
     proba = np.asarray(pred.proba, dtype=np.float64)[0]
     order = np.argsort(-proba, kind="stable")
     top = tuple((h.classes[int(j)], float(proba[int(j)])) for j in order[:max(1, k)])
     chosen = h.classes[int(order[0])]
-    if gate is not None:
-        p_speak = float(np.asarray(gate.predict_proba(X)).reshape(-1)[0])
-        thr = float(getattr(gate, "threshold", 0.5))
+    if _access.has_gate(bundle):
+        p_speak = float(_access.gate_probabilities(bundle, X)[0])
+        thr = _access.gate_threshold(bundle)
     else:
         p_speak, thr = float("nan"), 0.5
     decision = Decision(p_speak=p_speak, speak=bool(p_speak >= thr), behaviour=chosen, top=top,
@@ -84,18 +81,20 @@ def explain_features(x: np.ndarray, model: Any, surrogates: SurrogateSet, *,
                         mutual_information=float(pred.mutual_information[0]), threshold=thr)
     paths: list[DecisionPath] = []
     head_p: dict[str, dict[str, float]] = {}
-    heads = pred.head_proba or model.head_proba(X)
+    heads = pred.head_proba or _access.head_probabilities(bundle, X)
     for head, child in h.decisions(chosen):
         label = h.nodes[h.nodes[head].children[child]].label
-        paths.append(extract_path(surrogates.tree(head), x, head=head, choice=label, raw=raw))
-        if head in heads:
+        paths.append(extract_path(surrogates.tree(head), x, head=head, choice=label))
+    for head in heads:
+        if head in h.nodes:
             kids = h.nodes[head].children
-            head_p[head] = {h.nodes[c].label: float(heads[head][0, i])
+            head_p[head] = {h.nodes[c].label: float(np.asarray(heads[head])[0, i])
                             for i, c in enumerate(kids)}
     gate_path = None
-    if gate is not None and GATE in surrogates.trees:
+    if _access.has_gate(bundle) and GATE in surrogates.trees:
         gate_path = extract_path(surrogates.trees[GATE], x, head=GATE,
-                                 choice="SPEAK" if decision.speak else "SILENT", raw=raw)
+                                 choice="SPEAK" if decision.speak else "SILENT")
+    individual = chosen.partition("|")[2] == INDIVIDUAL
     return Explanation(decision=decision, structure=h.name, paths=tuple(paths),
                        speaker_list=tuple(speaker_list),
                        participant_names=dict(names or {SPEAKER_VALUES[0]: "robot"}),
@@ -106,7 +105,21 @@ def explain_features(x: np.ndarray, model: Any, surrogates: SurrogateSet, *,
                                                                       strict=True)},
                                "present": [float(x[FEATURE_INDEX[f"seq_chunk_present_{j}"]])
                                            for j in range(WINDOW)],
-                               "x": [float(v) for v in x]})
+                               "x": [float(v) for v in x],
+                               "individual_slot": addressee_slot},
+                       addressee_slot=addressee_slot if individual else None,
+                       addressee_rule=addressee_rule if individual else None)
+
+
+def resolve_point(conv: Any, after_turn: int) -> tuple[str, str, str]:
+    """(name, feature slot, rule) of the person an INDIVIDUAL decision after ``after_turn``
+    turns of ``conv`` addresses, by the live session's rule."""
+    from hibridge.runtime.addressee import activity, resolve_individual
+
+    turns = conv.turns[:after_turn]
+    seconds, last = activity(turns, conv.robot)
+    name, rule = resolve_individual(turns[-WINDOW:], conv.humans, conv.robot, seconds, last)
+    return name, SPEAKER_VALUES[conv.slot_of(name)], rule
 
 
 def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: int, *,
@@ -135,7 +148,7 @@ def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: i
         if directory is None:
             raise BundleError("the bundle has no directory to read surrogates from; run "
                               "hibridge surrogates first")
-        surrogates = load_surrogates(directory, bundle.model.hierarchy)
+        surrogates = load_surrogates(directory, _access.hierarchy(bundle))
         if not check_fresh(surrogates, directory):
             raise BundleError(f"{directory}: the surrogate trees are older than the model "
                               f"(the bundle changed since); run `hibridge surrogates "
@@ -143,11 +156,12 @@ def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: i
     state = ConversationState(conv.robot, conv.humans)
     for t in conv.turns[:after_turn]:
         state.update(t)
-    xs = bundle.standardizer.transform(state.features()[None, :])[0]
     pnames = participant_names(conv, names)
     recent = conv.turns[max(0, after_turn - WINDOW):after_turn]
     speakers = [pnames.get(SPEAKER_VALUES[conv.slot_of(t.speaker)], t.speaker) for t in recent]
-    return explain_features(xs, bundle.model, surrogates, gate=getattr(bundle, "gate", None),
-                            raw=bundle.standardizer.inverse_numeric, k=k,
-                            speaker_list=speakers, names=pnames,
-                            conversation_id=conversation_id, after_turn=after_turn)
+    slot = rule = None
+    if conv.humans:
+        _, slot, rule = resolve_point(conv, after_turn)
+    return explain_features(state.features(), bundle, surrogates, k=k, speaker_list=speakers,
+                            names=pnames, conversation_id=conversation_id,
+                            after_turn=after_turn, addressee_slot=slot, addressee_rule=rule)

@@ -23,7 +23,14 @@ from dataclasses import replace
 from typing import Any
 
 from hibridge.errors import ConfigError, ServiceError
-from hibridge.explain.paths import WHAT_HEADING, WHO_HEADING, Explanation, Narration, Narrator
+from hibridge.explain.paths import (
+    WHAT_HEADING,
+    WHO_HEADING,
+    Explanation,
+    Fact,
+    Narration,
+    Narrator,
+)
 from hibridge.llm import ChatBackend, LLMClient, LLMConfig
 
 #: Appendix B system prompt; ``{n_words}`` is its only variable.
@@ -235,7 +242,7 @@ class LLMNarrator:
     def __init__(self, client: ChatBackend | None, n_words: int = DEFAULT_N_WORDS,
                  timeout: float = 15.0, fallback: Narrator | None = None, *,
                  max_retries: int = 1, temperature: float = 1.0, top_p: float = 1.0,
-                 max_tokens: int | None = None, units: bool = False):
+                 max_tokens: int | None = None, units: bool = True):
         if not isinstance(n_words, int) or isinstance(n_words, bool) or n_words < 10:
             raise ConfigError(f"n_words must be an integer >= 10, got {n_words!r}")
         if not timeout > 0:
@@ -257,9 +264,29 @@ class LLMNarrator:
         config = LLMConfig.from_env()
         return cls(None if config is None else LLMClient(config), **kwargs)
 
+    def _facts(self, explanation: Explanation) -> tuple[list[Fact], dict[str, Any]]:
+        from hibridge.explain.narrate import TemplateNarrator
+
+        t = TemplateNarrator()
+        groups = t.facts(explanation)
+        return [f for g in ("whom", "who", "what") for f in groups[g]], t.stated(explanation)
+
     def messages(self, explanation: Explanation) -> list[dict[str, str]]:
-        """The system and user messages for ``explanation`` (paper Appendix B)."""
+        """The system and user messages for ``explanation`` (paper Appendix B). The
+        ``{decision_tree_path}`` carries the paths in raw units plus the same facts the
+        template narrator states: the decision, whom it addresses and why, and the reasons
+        that hold at this moment."""
+        from hibridge.explain.narrate import act_phrase, addressee_phrase, decision_parts
+
+        facts, _ = self._facts(explanation)
+        act, addr = decision_parts(explanation.decision.behaviour)
+        names = dict(explanation.participant_names)
         path = explanation.render_text(units=self.units)
+        whom = addressee_phrase(addr, names, explanation.addressee_slot)
+        path += f"\n\nThe robot's decision: {whom} and {act_phrase(act)}."
+        if facts:
+            path += "\nFacts that hold at this moment:\n" + "\n".join(f"- {f.text}"
+                                                                       for f in facts)
         return [{"role": "system", "content": system_prompt(self.n_words)},
                 {"role": "user", "content": user_prompt(path, explanation.speaker_list)}]
 
@@ -271,23 +298,32 @@ class LLMNarrator:
         return self.client.chat(messages, temperature=self.temperature, top_p=self.top_p,
                                 max_tokens=self.max_tokens, **kwargs)
 
-    def narrate(self, explanation: Explanation) -> Narration:
-        """The LLM's two-part explanation, or the fallback's with ``fallback_reason`` set."""
+    def narrate(self, explanation: Explanation, contrast: Any | None = None) -> Narration:
+        """The LLM's two-part explanation, or the fallback's with ``fallback_reason`` set;
+        ``facts``/``stated`` are the template narrator's (the facts the LLM was given)."""
         if self.client is None:
             return self._fall_back(explanation, "no LLM endpoint configured (set "
-                                                "HIBRIDGE_LLM_BASE_URL and HIBRIDGE_LLM_MODEL)")
+                                                "HIBRIDGE_LLM_BASE_URL and HIBRIDGE_LLM_MODEL)",
+                                   contrast)
         try:
             reply = self._ask(self.messages(explanation))
         except ServiceError as e:
-            return self._fall_back(explanation, f"LLM request failed: {e}")
+            return self._fall_back(explanation, f"LLM request failed: {e}", contrast)
         except Exception as e:  # a user-supplied backend failing its own way: still fall back
-            return self._fall_back(explanation, f"LLM backend error ({type(e).__name__}: {e})")
+            return self._fall_back(explanation, f"LLM backend error ({type(e).__name__}: {e})",
+                                   contrast)
         try:
             who, what = parse_narration(reply)
         except ValueError as e:
-            return self._fall_back(explanation, f"malformed LLM reply: {e}")
-        return Narration(render_narration(who, what), source=self.source)
+            return self._fall_back(explanation, f"malformed LLM reply: {e}", contrast)
+        facts, stated = self._facts(explanation)
+        return Narration(render_narration(who, what), source=self.source, facts=tuple(facts),
+                         stated=stated)
 
-    def _fall_back(self, explanation: Explanation, reason: str) -> Narration:
-        result = self.fallback.narrate(explanation)
+    def _fall_back(self, explanation: Explanation, reason: str,
+                   contrast: Any | None = None) -> Narration:
+        try:
+            result = self.fallback.narrate(explanation, contrast)  # type: ignore[call-arg]
+        except TypeError:
+            result = self.fallback.narrate(explanation)
         return replace(result, fallback_reason=reason)

@@ -1,34 +1,39 @@
-"""The offline template narrator: the paper's two-part explanation without an LLM.
+"""The offline template narrator: explanations a person reads, and the paper's two-part form.
 
-Output (the headings are fixed; Appendix C's output form -- Appendix B's prompt spells them
-"How the robot decided who to address?", the produced explanations use the "How did ..." form)::
+Two styles, the same facts:
 
-    How did the robot decide who to address?
-    The robot decided to address both participants because <reason> and <reason>.
+- ``person`` (the default): names instead of slots, act names in words, seconds, no feature
+  identifiers, one short paragraph per question::
 
-    How did the robot decide what to say?
-    The robot decided to continue the current topic by asking a follow-up question because ...
+      Who? The robot speaks to Chiara on their own. Chiara was the last person to speak to the
+      robot: 2 turns ago they asked it a factual question, and they last spoke 3.1 s ago. ...
+      What? It answers the question. Its model chose this because the last turn was ...
+      Why not the runner-up? The next most likely choice (21 %, against 54 %) was to ...
 
-Which splits: the "who" part uses the paths of the addressee heads (heads choosing between ALL
-and INDIVIDUAL or between people), the "what" part the paths of the dialogue-act heads; a flat
-model's single path serves both, addressee-related features (addressees, graph edges,
-in-degrees) going to "who" and the rest to "what". At most two splits per part, the most
-*relevant* ones: relevance = the split's weighted impurity decrease in its tree (how much of the
-tree's separating work it does, comparable across trees because it is normalised by the root's
-sample count), ties broken by closeness to the root. Every phrase comes from a split on the path,
-so the text mentions only features on the path; it never uses model labels (SPEAK, INITIATIVE,
-RESPONSIVE, INDIVIDUAL, ALL, feature names) and calls participants as the user names them.
+- ``paper``: the paper's Appendix C output, under its two headings
+  (``How did the robot decide who to address?`` / ``... what to say?``).
+
+Faithfulness rules (tested on SPRING and simulated decisions): the stated decision is the
+network's (argmax joint class; the person an INDIVIDUAL decision addresses is resolved by the
+runtime's rule, :mod:`hibridge.runtime.addressee`); every reason is a condition that holds on
+the decision point's raw features (a split on the shown path that the point meets, or a fact
+about the addressed person's slot); where a head's surrogate disagrees with the network the
+text says so for that head and reasons only from the nearest agreeing path. Each sentence's
+conditions are returned as structured :class:`~hibridge.explain.paths.Fact` objects.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 from hibridge.explain.paths import (
     WHAT_HEADING,
     WHO_HEADING,
+    Condition,
     DecisionPath,
     Explanation,
+    Fact,
     Narration,
     PathStep,
     _secs,
@@ -36,6 +41,7 @@ from hibridge.explain.paths import (
 from hibridge.features import SPEAKER_VALUES, WINDOW
 from hibridge.taxonomy import ALL, INDIVIDUAL, INITIATIVE, LEAVES, LEVEL1, RESPONSIVE
 
+STYLES = ("person", "paper")
 #: Names that are positions, said as "the left participant".
 _POSITIONS = frozenset({"left", "right", "middle", "centre", "center", "front", "back"})
 _NUMBER_WORDS = ("one", "two", "three", "four", "five", "six", "seven")
@@ -66,6 +72,16 @@ ACT_PHRASE = {
     RESPONSIVE: "continue the current topic",
 }
 
+#: How the text names the choice a head makes (its children, in words).
+_CHOICE_WORDS = {
+    frozenset({ALL, INDIVIDUAL}): "whether to address the group or one person",
+    frozenset({INITIATIVE, RESPONSIVE}): "whether to start a new topic or continue the "
+                                         "current one",
+    frozenset({"Question", "Statement"}): "whether to ask a question or make a statement",
+    frozenset({"Acknowledgement", "Follow-up", "Answer"}): "whether to acknowledge, follow "
+                                                           "up or answer",
+}
+
 _ACT_LABELS = frozenset(LEAVES) | frozenset(LEVEL1)
 
 
@@ -74,7 +90,7 @@ _ACT_LABELS = frozenset(LEAVES) | frozenset(LEVEL1)
 # --------------------------------------------------------------------------------------
 
 
-def person(slot: str, names: dict[str, str] | None) -> str:
+def person(slot: str, names: Mapping[str, str] | None) -> str:
     """How the text calls the participant in feature slot ``slot``."""
     if slot == SPEAKER_VALUES[0]:
         return "the robot"
@@ -85,6 +101,10 @@ def person(slot: str, names: dict[str, str] | None) -> str:
     if name.casefold() in _POSITIONS:
         return f"the {name} participant"
     return name
+
+
+def _cap(s: str) -> str:
+    return s[:1].upper() + s[1:]
 
 
 def _turns_ago(k: int) -> int:
@@ -99,29 +119,15 @@ def _turn_ref(k: int) -> str:
 
 def _when(k: int) -> str:
     n = _turns_ago(k)
-    return "just" if n == 1 else f"{_NUMBER_WORDS[n - 1]} turns ago"
+    return "in the last turn" if n == 1 else f"{_NUMBER_WORDS[n - 1]} turns ago"
 
 
-def amount(z: float, more: str = "more", less: str = "less", same: str = "as much") -> str:
-    """Words for a z-score: its sign and size relative to the training data."""
-    if z >= 1.0:
-        return f"much {more} than usual"
-    if z >= 0.25:
-        return f"{more} than usual"
-    if z > -0.25:
-        return f"about {same} as usual"
-    if z > -1.0:
-        return f"{less} than usual"
-    return f"much {less} than usual"
-
-
-def _seconds(s: float) -> str:
-    return _secs(s)
-
-
-# --------------------------------------------------------------------------------------
-# Feature phrases
-# --------------------------------------------------------------------------------------
+def _pair(value: float, threshold: float) -> tuple[str, str]:
+    """Seconds for a value and a threshold, with two decimals when one would make them look
+    equal ("1.6 s (more than 1.6 s)")."""
+    if round(value, 1) == round(threshold, 1) and value != threshold:
+        return f"{value + 0.0:.2f} s", f"{threshold + 0.0:.2f} s"
+    return _secs(value), _secs(threshold)
 
 
 def _parse(feature: str) -> tuple[str, list[str]]:
@@ -146,11 +152,16 @@ def family(feature: str) -> str:
     return _parse(feature)[0]
 
 
-def phrase(step: PathStep, names: dict[str, str] | None = None,
+# --------------------------------------------------------------------------------------
+# Feature phrases (every phrase states a condition that holds at the point)
+# --------------------------------------------------------------------------------------
+
+
+def phrase(step: PathStep, names: Mapping[str, str] | None = None,
            present: Sequence[float] | None = None) -> str:
-    """A plain-language statement of what a split on the path says about this moment."""
+    """Plain words for a split on the path, as it is true of this moment (``step.holds``)."""
     fam, args = _parse(step.feature)
-    on = step.value > 0.5
+    on = not step.went_left  # one-hot flags split at 0.5: right = the flag is set
     if fam == "speaker":
         k, slot = int(args[0]), args[1]
         who = person(slot, names)
@@ -158,7 +169,7 @@ def phrase(step: PathStep, names: dict[str, str] | None = None,
             who = "the robot itself"
         if _turns_ago(k) == 1:
             return f"{who} had just spoken" if on else f"{who} had not just spoken"
-        return (f"{who} spoke {_when(k)}" if on else f"{who} did not speak {_when(k)}")
+        return f"{who} spoke {_when(k)}" if on else f"{who} did not speak {_when(k)}"
     if fam == "addressee":
         k, target = int(args[0]), args[1]
         to = "the whole group" if target == ALL else person(target, names)
@@ -170,57 +181,55 @@ def phrase(step: PathStep, names: dict[str, str] | None = None,
         return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
     if fam == "present":
         n = _turns_ago(int(args[0]))
-        return (f"the conversation had already gone on for at least {_NUMBER_WORDS[n - 1]} "
-                f"turns" if on else
-                f"the conversation had had fewer than {_NUMBER_WORDS[n - 1]} turns so far")
+        return (f"the conversation had already had at least {_NUMBER_WORDS[n - 1]} turns"
+                if on else f"the conversation had had fewer than {_NUMBER_WORDS[n - 1]} turns")
+    v, t = _pair(step.value, step.threshold)
+    bound = f"at most {t}" if step.went_left else f"more than {t}"
     if fam in ("duration", "silence"):
         k = int(args[0])
         if present is not None and k < len(present) and present[k] < 0.5:
             n = _turns_ago(k)
             return ("nobody had spoken yet" if n == 1
                     else f"there had not been {_NUMBER_WORDS[n - 1]} turns yet")
-        how = amount(step.value, "longer", "shorter", "as long")
         if fam == "duration":
-            return f"{_turn_ref(k)} was {how} ({_seconds(step.raw_value)})"
-        return f"the pause before {_turn_ref(k)} was {how} ({_seconds(step.raw_value)})"
+            return f"{_turn_ref(k)} lasted {v} ({bound})"
+        return f"the pause before {_turn_ref(k)} was {v} ({bound})"
     if fam == "time_edge":
         i, j = (SPEAKER_VALUES[int(a)] for a in args)
-        return (f"{person(i, names)} had spoken to {person(j, names)} {amount(step.value)} "
-                f"({_seconds(step.raw_value)} in total)")
+        return f"{person(i, names)} had spoken to {person(j, names)} for {v} in all ({bound})"
     if fam == "in_degree":
         who = person(SPEAKER_VALUES[int(args[0])], names)
-        return (f"{who} had been addressed {amount(step.value)} "
-                f"({_seconds(step.raw_value)} in total)")
+        return f"{who} had been spoken to for {v} in all ({bound})"
     if fam == "out_degree":
         who = person(SPEAKER_VALUES[int(args[0])], names)
-        return f"{who} had spoken {amount(step.value)} ({_seconds(step.raw_value)} in total)"
+        return f"{who} had spoken for {v} in all ({bound})"
     return "of the recent course of the conversation"
 
 
-def condition_phrase(step: PathStep, go_left: bool, names: dict[str, str] | None = None) -> str:
+def condition_phrase(step: PathStep, go_left: bool,
+                     names: Mapping[str, str] | None = None) -> str:
     """A hypothetical: what would have had to be true to go ``left``/``right`` at this split
-    (used by contrastive explanations)."""
+    (contrastive explanations), with the value it has now."""
     fam, args = _parse(step.feature)
     if not step.numeric:
-        want_on = not go_left  # one-hots split at 0.5: right = the feature is present
-        hypo = PathStep(step.node, step.feature, 1.0 if want_on else 0.0, step.threshold,
-                        1.0 if want_on else 0.0, step.raw_threshold, go_left, False)
+        hypo = PathStep(step.node, step.feature, 0.0 if go_left else 1.0, step.threshold,
+                        go_left, False)
         return phrase(hypo, names)
     bound = "at most" if go_left else "more than"
-    t = _seconds(step.raw_threshold)
+    v, t = _pair(step.value, step.threshold)
     if fam == "duration":
-        return f"{_turn_ref(int(args[0]))} had lasted {bound} {t}"
+        return f"{_turn_ref(int(args[0]))} had lasted {bound} {t} (it lasted {v})"
     if fam == "silence":
-        return f"the pause before {_turn_ref(int(args[0]))} had lasted {bound} {t}"
+        return f"the pause before {_turn_ref(int(args[0]))} had been {bound} {t} (it was {v})"
     if fam == "time_edge":
         i, j = (person(SPEAKER_VALUES[int(a)], names) for a in args)
-        return f"{i} had spoken to {j} for {bound} {t} in total"
+        return f"{i} had spoken to {j} for {bound} {t} in all (it was {v})"
     if fam == "in_degree":
-        return (f"{person(SPEAKER_VALUES[int(args[0])], names)} had been addressed for {bound} "
-                f"{t} in total")
+        return (f"{person(SPEAKER_VALUES[int(args[0])], names)} had been spoken to for "
+                f"{bound} {t} in all (it was {v})")
     if fam == "out_degree":
         return (f"{person(SPEAKER_VALUES[int(args[0])], names)} had spoken for {bound} {t} "
-                f"in total")
+                f"in all (it was {v})")
     return f"the conversation had been different ({bound} {t})"
 
 
@@ -229,20 +238,24 @@ def condition_phrase(step: PathStep, go_left: bool, names: dict[str, str] | None
 # --------------------------------------------------------------------------------------
 
 
-def _n_people(names: dict[str, str] | None) -> int:
-    return sum(1 for s in (names or {}) if s != SPEAKER_VALUES[0])
+def _humans(names: Mapping[str, str] | None) -> list[str]:
+    return [s for s in (names or {}) if s != SPEAKER_VALUES[0]]
 
 
-def addressee_phrase(addressee: str, names: dict[str, str] | None = None) -> str:
-    """``ALL`` -> "address both participants"; a slot -> "address the left participant"."""
+def addressee_phrase(addressee: str, names: Mapping[str, str] | None = None,
+                     slot: str | None = None) -> str:
+    """``ALL`` -> "address both participants"; INDIVIDUAL with a resolved ``slot`` -> "address
+    Chiara on their own"."""
     if addressee == ALL:
-        n = _n_people(names)
+        n = len(_humans(names))
         if n == 2:
             return "address both participants"
         if n == 3:
             return "address all three participants"
         return "address the whole group"
     if addressee == INDIVIDUAL:
+        if slot is not None:
+            return f"address {person(slot, names)} on their own"
         return "address one participant on their own"
     if addressee.startswith("part_"):
         return f"address {person(addressee, names)}"
@@ -270,6 +283,127 @@ def is_addressee_head(path: DecisionPath, explanation: Explanation) -> bool:
     return not (labels & _ACT_LABELS)
 
 
+def choice_words(path: DecisionPath, explanation: Explanation) -> str:
+    """What a head decides, in words ("whether to address the group or one person")."""
+    head_p = explanation.extras.get("head_proba", {}) if explanation.extras else {}
+    labels = frozenset(head_p.get(path.head, {})) or frozenset({path.choice})
+    if "|" in path.choice:
+        return "whom to address and what to say"
+    return _CHOICE_WORDS.get(labels, "its choice here")
+
+
+# --------------------------------------------------------------------------------------
+# Facts about the addressed person (consistent with that person's slot features)
+# --------------------------------------------------------------------------------------
+
+
+def _x(explanation: Explanation) -> list[float] | None:
+    return (explanation.extras or {}).get("x")
+
+
+def _flag(x: Sequence[float], name: str) -> bool:
+    from hibridge.features import FEATURE_INDEX
+    return x[FEATURE_INDEX[name]] > 0.5
+
+
+def _value(x: Sequence[float], name: str) -> float:
+    from hibridge.features import FEATURE_INDEX
+    return float(x[FEATURE_INDEX[name]])
+
+
+def _act_at(x: Sequence[float], k: int) -> str | None:
+    from hibridge.taxonomy import FINE_ACTS
+    for a in FINE_ACTS:
+        if _flag(x, f"seq_chunk_utterance_type_{k}_{a}"):
+            return a
+    return None
+
+
+def _addressee_at(x: Sequence[float], k: int) -> str | None:
+    from hibridge.features import ADDRESSEE_VALUES
+    for a in ADDRESSEE_VALUES:
+        if _flag(x, f"seq_chunk_addressee_{k}_{a}"):
+            return a
+    return None
+
+
+def whom_facts(explanation: Explanation) -> list[Fact]:
+    """Why this person (INDIVIDUAL decisions): the runtime's rule and the addressed person's
+    own features (their last turn, whom they addressed, how long since they spoke)."""
+    slot, rule = explanation.addressee_slot, explanation.addressee_rule
+    x = _x(explanation)
+    if slot is None or x is None:
+        return []
+    from hibridge.runtime.addressee import ADDRESSED_ROBOT
+
+    names = dict(explanation.participant_names)
+    who = person(slot, names)
+    facts: list[Fact] = []
+    mine = [k for k in range(WINDOW) if _flag(x, f"seq_chunk_speaker_{k}_{slot}")]
+    last = max(mine) if mine else None
+    if rule == ADDRESSED_ROBOT:
+        k = max(k for k in mine if _flag(x, f"seq_chunk_addressee_{k}_ROBOT"))
+        act = _act_at(x, k)
+        conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5),
+                 Condition((f"seq_chunk_addressee_{k}_ROBOT",), ">", 0.5)]
+        text = f"{who} was the last person to speak to the robot, {_when(k)}"
+        if act is not None:
+            conds.append(Condition((f"seq_chunk_utterance_type_{k}_{act}",), ">", 0.5))
+            text += f" ({_ACT_NOUN.get(act, 'a turn')})"
+        if k == last:
+            conds_t, ago_text = _since(x, k)
+            text += ago_text
+            conds += conds_t
+            last = None  # said already
+        facts.append(Fact(text, tuple(conds), "whom"))
+    else:
+        out_col = f"global_out_degree_{SPEAKER_VALUES.index(slot)}"
+        mine_s = _value(x, out_col)
+        others = [s for s in _humans(names) if s != slot]
+        conds = [Condition((out_col,), "==", round(mine_s, 1))]
+        parts = []
+        for o in others:
+            o_col = f"global_out_degree_{SPEAKER_VALUES.index(o)}"
+            conds.append(Condition((out_col,), "<=", other=(o_col,)))
+            parts.append(f"{_secs(_value(x, o_col))} for {person(o, names)}")
+        if mine_s == 0.0:
+            text = f"nobody has spoken to the robot recently and {who} has not spoken yet"
+        else:
+            text = (f"nobody has spoken to the robot recently and {who} has spoken least so far "
+                    f"({_secs(mine_s)}")
+            text += (", against " + _join(parts) + ")") if parts else ")"
+        facts.append(Fact(text, tuple(conds), "whom"))
+    if last is not None:
+        k = last
+        to = _addressee_at(x, k)
+        conds_t, ago_text = _since(x, k)
+        conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5), *conds_t]
+        text = f"{who} last spoke {_when(k)}{ago_text}"
+        if to is not None:
+            conds.append(Condition((f"seq_chunk_addressee_{k}_{to}",), ">", 0.5))
+            target = ("the whole group" if to == ALL else "the robot" if to == "ROBOT"
+                      else person(to, names))
+            text += f", to {target}"
+        facts.append(Fact(text, tuple(conds), "whom"))
+    elif not mine and rule != ADDRESSED_ROBOT and _value(
+            x, f"global_out_degree_{SPEAKER_VALUES.index(slot)}") > 0:
+        conds = tuple(Condition((f"seq_chunk_speaker_{k}_{slot}",), "<=", 0.5)
+                      for k in range(WINDOW))
+        facts.append(Fact(f"{who} has not spoken in the last {_NUMBER_WORDS[WINDOW - 1]} turns",
+                          conds, "whom"))
+    return facts
+
+
+def _since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
+    """How long ago the turn at window position ``k`` ended: the pauses and turns after it."""
+    cols = tuple(c for j in range(k + 1, WINDOW)
+                 for c in (f"seq_chunk_silence_{j}", f"seq_chunk_duration_{j}"))
+    if not cols:
+        return [], ""
+    ago = sum(_value(x, c) for c in cols)
+    return [Condition(cols, "==", round(ago, 1))], f", {_secs(ago)} ago"
+
+
 # --------------------------------------------------------------------------------------
 # The narrator
 # --------------------------------------------------------------------------------------
@@ -283,7 +417,7 @@ def _top(steps: Iterable[PathStep], k: int, used: set[str] | None = None) -> lis
     out: list[PathStep] = []
     seen = set(used or ())
     for s in _ranked(steps):
-        if s.feature in seen:
+        if s.feature in seen or not s.holds:
             continue
         seen.add(s.feature)
         out.append(s)
@@ -303,70 +437,173 @@ def _join(parts: Sequence[str]) -> str:
 class TemplateNarrator:
     """Offline narrator (the default): deterministic, instant, no network.
 
-    ``max_features`` is the number of splits per part (the paper's prompt: at most 2)."""
+    ``max_features`` is the number of splits per part (the paper's prompt: at most 2);
+    ``style`` is ``person`` (default) or ``paper``."""
 
     source = "template"
 
-    def __init__(self, max_features: int = 2):
+    def __init__(self, max_features: int = 2, style: str = "person"):
         if max_features < 1:
             raise ValueError("max_features must be at least 1")
+        if style not in STYLES:
+            raise ValueError(f"style must be one of {STYLES}, got {style!r}")
         self.max_features = max_features
+        self.style = style
 
-    def select(self, explanation: Explanation) -> tuple[list[PathStep], list[PathStep]]:
-        """The splits the two parts will mention: (who, what)."""
+    def _who_paths(self, e: Explanation) -> list[DecisionPath]:
+        if e.flat:
+            return list(e.paths)
+        return [p for p in e.paths if is_addressee_head(p, e)]
+
+    def _what_paths(self, e: Explanation) -> list[DecisionPath]:
+        if e.flat:
+            return list(e.paths)
+        return [p for p in e.paths if not is_addressee_head(p, e)]
+
+    def select(self, e: Explanation) -> tuple[list[PathStep], list[PathStep]]:
+        """The splits the two parts will mention (who, what): only steps that hold here."""
         k = self.max_features
-        if explanation.flat:
-            steps = list(explanation.paths[0].steps)
-            who_pool = [s for s in steps if family(s.feature) in ADDRESSEE_FAMILIES]
-            what_pool = [s for s in steps if family(s.feature) not in ADDRESSEE_FAMILIES]
-            who = _top(who_pool, k)
+        if e.flat:
+            steps = [s for s in e.paths[0].steps if s.holds]
+            who = _top([s for s in steps if family(s.feature) in ADDRESSEE_FAMILIES], k)
             if len(who) < k:
                 who += _top([s for s in steps if s not in who], k - len(who),
                             {s.feature for s in who})
-            what = _top(what_pool, k, {s.feature for s in who})
+            what = _top([s for s in steps if family(s.feature) not in ADDRESSEE_FAMILIES], k,
+                        {s.feature for s in who})
             if len(what) < k:
                 what += _top(steps, k - len(what), {s.feature for s in who + what})
             return who, what
-        who_steps: list[PathStep] = []
-        what_steps: list[PathStep] = []
-        for p in explanation.paths:
-            (who_steps if is_addressee_head(p, explanation) else what_steps).extend(p.steps)
+        who_steps = [s for p in self._who_paths(e) for s in p.steps]
+        what_steps = [s for p in self._what_paths(e) for s in p.steps]
         who = _top(who_steps, k)
-        what = _top(what_steps, k)
-        return who, what
+        return who, _top(what_steps, k, {s.feature for s in who})
 
-    def _who_paths(self, explanation: Explanation) -> list[DecisionPath]:
-        if explanation.flat:
-            return list(explanation.paths)
-        return [p for p in explanation.paths if is_addressee_head(p, explanation)]
+    def _reason_facts(self, steps: Sequence[PathStep], e: Explanation) -> list[Fact]:
+        names = dict(e.participant_names)
+        present = (e.extras or {}).get("present")
+        return [Fact(phrase(s, names, present), (s.condition(),)) for s in steps]
 
-    def _what_paths(self, explanation: Explanation) -> list[DecisionPath]:
-        if explanation.flat:
-            return list(explanation.paths)
-        return [p for p in explanation.paths if not is_addressee_head(p, explanation)]
+    def _disagreement(self, paths: Sequence[DecisionPath], e: Explanation) -> str:
+        bad = [p for p in paths if not p.agrees]
+        if not bad:
+            return ""
+        what = _join([choice_words(p, e) for p in bad])
+        return (f" On {what}, the simplified rules disagree with the robot's model at this "
+                f"moment, so the reasons given come from the closest rule that agrees with the "
+                f"model (only the parts of it that hold here).")
 
-    def _sentence(self, decision: str, steps: Sequence[PathStep], paths: Sequence[DecisionPath],
-                  explanation: Explanation) -> str:
-        names = dict(explanation.participant_names)
-        present = explanation.extras.get("present") if explanation.extras else None
-        d = explanation.decision
+    def facts(self, e: Explanation) -> dict[str, list[Fact]]:
+        """The facts of each part: ``whom`` (the addressed person), ``who`` and ``what``
+        (reasons from the shown paths)."""
+        who_steps, what_steps = self.select(e)
+        return {"whom": whom_facts(e), "who": self._reason_facts(who_steps, e),
+                "what": self._reason_facts(what_steps, e)}
+
+    def stated(self, e: Explanation) -> dict[str, Any]:
+        """The decision the narration states (always the model's)."""
+        act, addr = decision_parts(e.decision.behaviour)
+        name = None
+        if addr == INDIVIDUAL and e.addressee_slot is not None:
+            name = e.participant_names.get(e.addressee_slot, e.addressee_slot)
+        return {"behaviour": e.decision.behaviour, "speak": e.decision.speak, "act": act,
+                "addressee": ALL if addr == ALL else name}
+
+    def narrate(self, explanation: Explanation, contrast: Any | None = None) -> Narration:
+        e = explanation
+        facts = self.facts(e)
+        if self.style == "paper":
+            text = self._paper(e, facts)
+            extra: list[Fact] = []
+        else:
+            text, extra = self._person(e, facts, contrast)
+        all_facts = (*facts["whom"], *facts["who"], *facts["what"], *extra)
+        return Narration(text=text, source=self.source, facts=tuple(all_facts),
+                         stated=self.stated(e))
+
+    # -- the paper's two-part form ------------------------------------------------------
+
+    def _paper(self, e: Explanation, facts: Mapping[str, list[Fact]]) -> str:
+        act, addr = decision_parts(e.decision.behaviour)
+        names = dict(e.participant_names)
+        d = e.decision
         spoke = d.speak or d.p_speak != d.p_speak  # NaN p_speak = no gate: narrate the decision
         lead = "The robot decided to" if spoke else "Had it spoken, the robot would have decided to"
-        reasons = [phrase(s, names, present) for s in steps]
-        because = _join(reasons) if reasons else "this is its usual choice in situations like this"
-        text = f"{lead} {decision} because {because}."
-        if any(not p.agrees for p in paths):
-            text += (" These reasons are only approximate: the simplified rules that describe "
-                     "the robot's model would have chosen differently here.")
-        return text
 
-    def narrate(self, explanation: Explanation) -> Narration:
-        act, addr = decision_parts(explanation.decision.behaviour)
-        names = dict(explanation.participant_names)
-        who_steps, what_steps = self.select(explanation)
-        who = self._sentence(addressee_phrase(addr, names), who_steps,
-                             self._who_paths(explanation), explanation)
-        what = self._sentence(act_phrase(act), what_steps, self._what_paths(explanation),
-                              explanation)
-        text = f"{WHO_HEADING}\n{who}\n\n{WHAT_HEADING}\n{what}"
-        return Narration(text=text, source=self.source)
+        def sentence(decision: str, fs: Sequence[Fact], paths: Sequence[DecisionPath]) -> str:
+            because = _join([f.text for f in fs]) or \
+                "this is its usual choice in situations like this"
+            return f"{lead} {decision} because {because}.{self._disagreement(paths, e)}"
+
+        who = sentence(addressee_phrase(addr, names, e.addressee_slot),
+                       [*facts["whom"], *facts["who"]], self._who_paths(e))
+        what = sentence(act_phrase(act), facts["what"], self._what_paths(e))
+        return f"{WHO_HEADING}\n{who}\n\n{WHAT_HEADING}\n{what}"
+
+    # -- for a person ---------------------------------------------------------------------
+
+    def _person(self, e: Explanation, facts: Mapping[str, list[Fact]],
+                contrast: Any | None) -> tuple[str, list[Fact]]:
+        act, addr = decision_parts(e.decision.behaviour)
+        names = dict(e.participant_names)
+        d = e.decision
+        no_gate = d.p_speak != d.p_speak
+        if no_gate or d.speak:
+            opening = "" if no_gate else (f"The robot speaks now (its model gives "
+                                          f"{d.p_speak:.0%} for speaking; it speaks from "
+                                          f"{d.threshold:.0%}). ")
+            subject, would = "The robot speaks to", False
+        else:
+            opening = (f"The robot stays silent now (its model gives {d.p_speak:.0%} for "
+                       f"speaking; it speaks from {d.threshold:.0%}). ")
+            subject, would = "If it spoke, the robot would speak to", True
+        if addr == ALL:
+            humans = [person(s, names) for s in _humans(names)]
+            whom = "everyone" + (f" ({_join(humans)})" if humans else "")
+            why_group = "It addresses the group rather than one person"
+        elif addr == INDIVIDUAL and e.addressee_slot is not None:
+            whom = f"{person(e.addressee_slot, names)} on their own"
+            why_group = "It addresses one person rather than the group"
+        else:
+            whom = "one person on their own"
+            why_group = "It addresses one person rather than the group"
+        who = f"Who? {opening}{subject} {whom}."
+        if facts["whom"]:
+            who += " " + _cap(_join([f.text for f in facts["whom"]])) + "."
+        reasons = _join([f.text for f in facts["who"]])
+        who += (f" {why_group} because {reasons}." if reasons else
+                f" {why_group}; the simplified rules give no reason that holds at this moment.")
+        who += self._disagreement(self._who_paths(e), e)
+        what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
+        reasons = _join([f.text for f in facts["what"]])
+        what += (f" Its model chose this because {reasons}." if reasons else
+                 " The simplified rules give no reason that holds at this moment.")
+        what += self._disagreement(self._what_paths(e), e)
+        text = f"{who}\n{what}"
+        extra: list[Fact] = []
+        if len(d.top) >= 2:
+            runner, extra = self._runner_up(e, contrast)
+            text += f"\n{runner}"
+        return text, extra
+
+    def _runner_up(self, e: Explanation, c: Any | None) -> tuple[str, list[Fact]]:
+        names = dict(e.participant_names)
+        d = e.decision
+        alt, p_alt = d.top[1]
+        act, addr = decision_parts(alt)
+        alt_slot = (e.extras or {}).get("individual_slot") if addr == INDIVIDUAL else None
+        alt_words = f"{addressee_phrase(addr, names, alt_slot)} and {act_phrase(act)}"
+        text = (f"Why not the runner-up? The next most likely choice, at {p_alt:.0%} against "
+                f"{d.top[0][1]:.0%}, was to {alt_words}.")
+        facts: list[Fact] = []
+        if c is not None and c.alternative == alt:
+            if c.target_leaf is None:
+                text += " The simplified rules never make that choice."
+            elif c.splits:
+                conds = [condition_phrase(s.step, s.needed == "left", names) for s in c.splits]
+                text += f" The robot would have chosen it if {_join(conds)}."
+                facts = [Fact(condition_phrase(s.step, s.needed == "left", names),
+                              (s.step.condition(),), "counterfactual") for s in c.splits]
+            else:
+                text += " The simplified rules already lean that way here; the model does not."
+        return text, facts

@@ -8,13 +8,15 @@ Paths render in the paper's Appendix C text format::
     Decision path for head 'SPEAK':
     Predicted class: ALL
     ----------------------------------------
-    Node 0: seq_chunk_speaker_3_ROBOT = 0.000 <= 0.500 -> go left
+    Node 0: seq_chunk_speaker_5_ROBOT = 0 <= 0.5 -> go left
+    Node 4: seq_chunk_duration_5 = 2.4 s > 1.9 s -> go right
     ...
     => Leaf node 45: predict class ALL
 
-Values are shown in model units (z-scores for the standardised numeric features, 0/1 for
-one-hots), as the paper does; ``units=True`` adds the value in the user's units, e.g.
-``(= 2.4 s)``, because z-scores mean nothing to a person reading an explanation.
+The trees split RAW features, so values are in real units (seconds for durations, pauses and
+the interaction graph; 0/1 for the one-hot flags). A shown path never ends in another class
+than the network's decision: where a head's surrogate disagrees, the path to the nearest
+agreeing leaf is shown, with a note, and its steps the point does not meet are marked.
 
 Narrators (``hibridge.explain.narrate.TemplateNarrator``, ``hibridge.explain.llm_narrator``) all
 implement :class:`Narrator`: ``narrate(explanation) -> Narration``.
@@ -39,8 +41,6 @@ DASHES = "-" * 40
 GATE = "GATE"
 _NUMERIC = frozenset(NUMERIC_FEATURES)
 #: numeric window column -> column of its position's ``present`` flag
-_PRESENT_COL = {n: FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"]
-                for n in NUMERIC_FEATURES if n.startswith("seq_chunk_")}
 _LEAF_UPPER = {leaf: leaf.upper().replace("-", " ") for leaf in LEAVES}
 
 
@@ -114,13 +114,69 @@ class TreeModel:
         internal = self.feature >= 0
         if np.any(self.feature[internal] >= len(self.feature_names)):
             raise BundleError(f"surrogate tree {self.name!r}: a split uses an unknown feature")
+        if n == 0:
+            raise BundleError(f"surrogate tree {self.name!r}: has no nodes")
         kids = np.concatenate([self.children_left[internal], self.children_right[internal]])
         if np.any(kids <= 0) or np.any(kids >= n):
-            raise BundleError(f"surrogate tree {self.name!r}: broken child links")
+            raise BundleError(f"surrogate tree {self.name!r}: broken child links (a child "
+                              f"index outside 1..{n - 1})")
+        # a tree: no node is reached twice from the root (no loop, no shared child), so
+        # walking it always ends at a leaf (nodes never reached are harmless)
+        seen = np.zeros(n, dtype=bool)
+        stack = [0]
+        while stack:
+            node = stack.pop()
+            if seen[node]:
+                raise BundleError(f"surrogate tree {self.name!r}: the child links loop or "
+                                  f"join (node {node} is reached twice); the file is not a "
+                                  "tree")
+            seen[node] = True
+            if self.feature[node] >= 0:
+                stack += [int(self.children_left[node]), int(self.children_right[node])]
+        if not np.all(np.isfinite(self.threshold[internal])) or \
+                not np.all(np.isfinite(self.value)):
+            raise BundleError(f"surrogate tree {self.name!r}: non-finite thresholds or values")
 
     @property
     def n_nodes(self) -> int:
         return len(self.children_left)
+
+    def truncated(self, max_depth: int) -> TreeModel:
+        """This greedy tree cut at ``max_depth`` splits (a cut node becomes a leaf predicting
+        its majority), dropping every split whose two sides predict the same class, so each
+        split on a path changes the prediction somewhere below it."""
+        cl: list[int] = []
+        cr: list[int] = []
+        keep: list[int] = []  # old node of each new node
+
+        def build(node: int, depth: int) -> int:
+            new = len(keep)
+            keep.append(node)
+            cl.append(-1)
+            cr.append(-1)
+            if self.feature[node] < 0 or depth >= max_depth:
+                return new
+            left = build(int(self.children_left[node]), depth + 1)
+            right = build(int(self.children_right[node]), depth + 1)
+            leafy = cl[left] < 0 and cl[right] < 0
+            same = leafy and self.node_class(keep[left]) == self.node_class(keep[right]) == \
+                self.node_class(node)
+            if same:
+                del keep[left:], cl[left:], cr[left:]
+                return new
+            cl[new], cr[new] = left, right
+            return new
+
+        build(0, 0)
+        idx = np.asarray(keep, dtype=np.int64)
+        left = np.asarray(cl, dtype=np.int64)
+        feature = np.where(left >= 0, self.feature[idx], -2)
+        threshold = np.where(left >= 0, self.threshold[idx], -2.0)
+        return TreeModel(name=self.name, classes=self.classes, children_left=left,
+                         children_right=np.asarray(cr, dtype=np.int64), feature=feature,
+                         threshold=threshold, value=self.value[idx].copy(),
+                         n_node_samples=self.n_node_samples[idx].copy(),
+                         impurity=self.impurity[idx].copy(), feature_names=self.feature_names)
 
     @property
     def depth(self) -> int:
@@ -218,33 +274,113 @@ class TreeModel:
 
 
 # --------------------------------------------------------------------------------------
+# Conditions (structured facts that tests check against the data)
+# --------------------------------------------------------------------------------------
+
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    "<=": lambda a, b: a <= b, ">": lambda a, b: a > b, "<": lambda a, b: a < b,
+    ">=": lambda a, b: a >= b, "==": lambda a, b: abs(a - b) <= 0.05,
+}
+
+
+@dataclass(frozen=True)
+class Condition:
+    """A checkable statement about one decision point's RAW features: the sum of
+    ``features`` compared (``op``) with ``value``, or with the sum of ``other`` when given.
+    ``==`` allows 0.05 (values are printed with one decimal)."""
+
+    features: tuple[str, ...]
+    op: str
+    value: float = 0.0
+    other: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.op not in _OPS:
+            raise ValueError(f"unknown comparison {self.op!r}")
+        for f in (*self.features, *self.other):
+            if f not in FEATURE_INDEX:
+                raise ValueError(f"unknown feature {f!r}")
+
+    def lhs(self, x: np.ndarray) -> float:
+        return float(sum(float(np.float32(x[FEATURE_INDEX[f]])) for f in self.features))
+
+    def rhs(self, x: np.ndarray) -> float:
+        if self.other:
+            return float(sum(float(np.float32(x[FEATURE_INDEX[f]])) for f in self.other))
+        return float(self.value)
+
+    def holds(self, x: np.ndarray) -> bool:
+        """Whether the statement is true of the raw feature vector ``x`` (158,)."""
+        return bool(_OPS[self.op](self.lhs(x), self.rhs(x)))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"features": list(self.features), "op": self.op, "value": self.value,
+                "other": list(self.other)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Condition:
+        return cls(tuple(d["features"]), str(d["op"]), float(d.get("value", 0.0)),
+                   tuple(d.get("other", ())))
+
+
+@dataclass(frozen=True)
+class Fact:
+    """One sentence of a narration and the conditions on the data it states."""
+
+    text: str
+    conditions: tuple[Condition, ...] = ()
+    kind: str = "reason"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"text": self.text, "kind": self.kind,
+                "conditions": [c.to_dict() for c in self.conditions]}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Fact:
+        return cls(str(d["text"]), tuple(Condition.from_dict(c) for c in d["conditions"]),
+                   str(d.get("kind", "reason")))
+
+
+# --------------------------------------------------------------------------------------
 # Paths
 # --------------------------------------------------------------------------------------
 
-#: Converts a standardised numeric feature back to user units: ``(name, z) -> seconds``.
-RawConverter = Callable[[str, float], float]
+
+def _fmt(name: str, v: float) -> str:
+    """A raw value as a person reads it: seconds for numeric features, 0/1 for flags."""
+    if name in _NUMERIC:
+        return _secs(v)
+    return f"{v:.0f}" if v in (0.0, 1.0) else f"{v:.3f}"
 
 
 @dataclass(frozen=True)
 class PathStep:
-    """One split on a decision path.
+    """One split on a shown decision path, in RAW units (seconds, 0/1 flags).
 
-    ``value``/``threshold`` are in model units (z-scores for numeric features);
-    ``raw_value``/``raw_threshold`` in the user's units (seconds for numeric, 0/1 for one-hots).
-    """
+    ``went_left`` is the direction the shown path takes; ``holds`` whether the point itself
+    satisfies it (False only on the nearest agreeing path of a head whose surrogate disagrees
+    with the network). ``raw_value``/``raw_threshold`` equal ``value``/``threshold`` (kept
+    for readers of older JSON)."""
 
     node: int
     feature: str
     value: float
     threshold: float
-    raw_value: float
-    raw_threshold: float
     went_left: bool
     numeric: bool
     #: Weighted impurity decrease of this split (a relevance score for narrators).
     impurity_decrease: float = 0.0
     #: Number of splits above this one (0 = the root).
     depth: int = 0
+    holds: bool = True
+
+    @property
+    def raw_value(self) -> float:
+        return self.value
+
+    @property
+    def raw_threshold(self) -> float:
+        return self.threshold
 
     @property
     def direction(self) -> str:
@@ -254,43 +390,50 @@ class PathStep:
     def op(self) -> str:
         return "<=" if self.went_left else ">"
 
-    def render(self, units: bool = False) -> str:
-        """``Node 3: seq_chunk_duration_4 = 0.276 <= 0.302 -> go left`` (paper format)."""
-        v, t = f"{self.value:.3f}", f"{self.threshold:.3f}"
-        if units and self.numeric:
-            v += f" (= {_secs(self.raw_value)})"
-            t += f" (= {_secs(self.raw_threshold)})"
-        return f"Node {self.node}: {self.feature} = {v} {self.op} {t} -> go {self.direction}"
+    def condition(self) -> Condition:
+        """The split as a checkable statement (true of the point when ``holds``)."""
+        return Condition((self.feature,), self.op, float(self.threshold))
+
+    def render(self, units: bool = True) -> str:
+        """``Node 3: seq_chunk_duration_4 = 2.4 s <= 3.1 s -> go left`` (paper format, raw
+        values); a step the point does not satisfy is marked ``(not met here)``."""
+        if units:
+            v, t = _fmt(self.feature, self.value), _fmt(self.feature, self.threshold)
+            if not self.numeric:
+                t = f"{self.threshold:.1f}"
+        else:
+            v, t = f"{self.value:.3f}", f"{self.threshold:.3f}"
+        mark = "" if self.holds else "  (not met here)"
+        return f"Node {self.node}: {self.feature} = {v} {self.op} {t} -> go {self.direction}{mark}"
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "node": self.node, "feature": self.feature, "value": self.value,
-            "threshold": self.threshold, "raw_value": self.raw_value,
-            "raw_threshold": self.raw_threshold, "direction": self.direction,
+            "threshold": self.threshold, "direction": self.direction,
             "numeric": self.numeric, "impurity_decrease": self.impurity_decrease,
-            "depth": self.depth,
+            "depth": self.depth, "holds": self.holds,
         }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> PathStep:
         return cls(node=int(d["node"]), feature=str(d["feature"]), value=float(d["value"]),
-                   threshold=float(d["threshold"]), raw_value=float(d["raw_value"]),
-                   raw_threshold=float(d["raw_threshold"]), went_left=d["direction"] == "left",
+                   threshold=float(d["threshold"]), went_left=d["direction"] == "left",
                    numeric=bool(d["numeric"]),
                    impurity_decrease=float(d.get("impurity_decrease", 0.0)),
-                   depth=int(d.get("depth", 0)))
+                   depth=int(d.get("depth", 0)), holds=bool(d.get("holds", True)))
 
 
 @dataclass(frozen=True)
 class DecisionPath:
-    """The path one decision point takes through the surrogate tree of one head.
+    """The path shown for one head: the point's own path through the head's surrogate when
+    the surrogate agrees with the network there, else the path to the NEAREST leaf that
+    predicts the network's choice (fewest conditions the point fails), so a shown path never
+    ends in another class than the decision.
 
-    ``head`` is the head id (``SPEAK``, ``ALL``, ``INDIVIDUAL/RESPONSIVE``, ``GATE``);
-    ``predicted`` the model's choice at this head as the paper prints it (``ALL``, ``FOLLOW UP``,
-    flat ``FOLLOW UP/ALL``); ``choice`` the same choice as a raw child label / class name;
-    ``leaf_class`` what the surrogate's leaf predicts (equal to ``predicted`` whenever the
-    surrogate agrees with the network at this point).
-    """
+    ``predicted``/``choice``: the network's choice at this head (display / raw label);
+    ``leaf``/``leaf_class``: the shown path's leaf; ``agrees``: whether the surrogate itself
+    predicts the choice at this point; ``surrogate_leaf``/``surrogate_class``: where the point
+    itself lands and what that leaf predicts."""
 
     head: str
     predicted: str
@@ -298,75 +441,136 @@ class DecisionPath:
     steps: tuple[PathStep, ...]
     leaf: int
     leaf_class: str
-
-    @property
-    def agrees(self) -> bool:
-        """Whether the surrogate predicts the network's choice at this point."""
-        return self.leaf_class == self.predicted
+    agrees: bool = True
+    surrogate_leaf: int | None = None
+    surrogate_class: str | None = None
 
     @property
     def features(self) -> tuple[str, ...]:
         return tuple(s.feature for s in self.steps)
 
-    def render_text(self, units: bool = False, header: bool = True) -> str:
+    @property
+    def holding_steps(self) -> tuple[PathStep, ...]:
+        """The shown steps that are true of the point (the only ones a narrator states)."""
+        return tuple(s for s in self.steps if s.holds)
+
+    def render_text(self, units: bool = True, header: bool = True) -> str:
         """The paper's Appendix C format; ``header=False`` omits the ``Decision path for head``
         line, as the paper does for a flat model's single path."""
         lines = [f"Decision path for head '{self.head}':"] if header else []
-        lines += [f"Predicted class: {self.predicted}", DASHES]
+        lines += [f"Predicted class: {self.predicted}"]
+        if not self.agrees:
+            own = ("" if self.surrogate_class is None else
+                   f" (its own leaf {self.surrogate_leaf} predicts {self.surrogate_class})")
+            lines.append(f"Note: the surrogate tree disagrees with the network here{own}; "
+                         f"shown is the nearest path to a leaf predicting {self.predicted}.")
+        lines.append(DASHES)
         lines += [s.render(units) for s in self.steps]
-        lines.append(f"=> Leaf node {self.leaf}: predict class {self.leaf_class}")
+        if self.leaf < 0:
+            lines.append(f"=> no leaf of this surrogate predicts {self.predicted}")
+        else:
+            lines.append(f"=> Leaf node {self.leaf}: predict class {self.leaf_class}")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
         return {"head": self.head, "predicted": self.predicted, "choice": self.choice,
                 "steps": [s.to_dict() for s in self.steps], "leaf": self.leaf,
-                "leaf_class": self.leaf_class}
+                "leaf_class": self.leaf_class, "agrees": self.agrees,
+                "surrogate_leaf": self.surrogate_leaf, "surrogate_class": self.surrogate_class}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DecisionPath:
         return cls(head=str(d["head"]), predicted=str(d["predicted"]), choice=str(d["choice"]),
                    steps=tuple(PathStep.from_dict(s) for s in d["steps"]), leaf=int(d["leaf"]),
-                   leaf_class=str(d["leaf_class"]))
+                   leaf_class=str(d["leaf_class"]), agrees=bool(d.get("agrees", True)),
+                   surrogate_leaf=d.get("surrogate_leaf"),
+                   surrogate_class=d.get("surrogate_class"))
 
 
-def extract_path(tree: TreeModel, x: np.ndarray, *, head: str | None = None,
-                 choice: str | None = None, raw: RawConverter | None = None) -> DecisionPath:
-    """The decision path of one point ``x`` (158 standardised features) through ``tree``.
+def leaf_routes(tree: TreeModel) -> list[tuple[int, list[tuple[int, bool]]]]:
+    """Every leaf with its route from the root: [(node, goes_left), ...]."""
+    out: list[tuple[int, list[tuple[int, bool]]]] = []
+    stack: list[tuple[int, list[tuple[int, bool]]]] = [(0, [])]
+    while stack:
+        node, route = stack.pop()
+        if tree.is_leaf(node):
+            out.append((node, route))
+            continue
+        stack.append((int(tree.children_right[node]), [*route, (node, False)]))
+        stack.append((int(tree.children_left[node]), [*route, (node, True)]))
+    return out
 
-    ``choice`` is the model's choice at this head (a raw label of ``tree.classes``); it defaults
-    to the surrogate's own leaf class. ``raw`` converts numeric z-scores to seconds (usually
-    ``Standardizer.inverse_numeric``); without it raw values equal model values.
-    """
-    x = np.asarray(x, dtype=np.float64).reshape(-1)
-    if x.shape[0] != len(tree.feature_names):
-        raise ValueError(f"expected {len(tree.feature_names)} features, got {x.shape[0]}")
-    nodes = tree.node_path(x)
+
+def nearest_route(tree: TreeModel, x: np.ndarray, target: str
+                  ) -> tuple[int, list[tuple[int, bool]], int] | None:
+    """The leaf predicting ``target`` whose route the point fails least often (ties: smallest
+    total distance of the point's values to the failed thresholds, then node id), as
+    (leaf, route, number of failed conditions); None if no leaf predicts ``target``."""
+    xf = TreeModel._as_float32(np.asarray(x).reshape(1, -1))[0]
+    best: tuple[int, float, int] | None = None
+    best_route: list[tuple[int, bool]] = []
+    for leaf, route in leaf_routes(tree):
+        if tree.node_class(leaf) != target:
+            continue
+        failed = [(n, left) for n, left in route
+                  if (xf[tree.feature[n]] <= tree.threshold[n]) != left]
+        gap = float(sum(abs(xf[tree.feature[n]] - tree.threshold[n]) for n, _ in failed))
+        key = (len(failed), gap, leaf)
+        if best is None or key < best:
+            best, best_route = key, route
+    if best is None:
+        return None
+    return best[2], best_route, best[0]
+
+
+def _steps(tree: TreeModel, x: np.ndarray, route: Sequence[tuple[int, bool]]
+           ) -> tuple[PathStep, ...]:
     total = float(tree.n_node_samples[0])
+    xf = TreeModel._as_float32(np.asarray(x).reshape(1, -1))[0]
     steps: list[PathStep] = []
-    for depth, (node, nxt) in enumerate(zip(nodes[:-1], nodes[1:], strict=True)):
+    for depth, (node, left_) in enumerate(route):
         f = int(tree.feature[node])
         name = tree.feature_names[f]
-        xf = float(np.float32(x[f]))
+        v = float(np.float32(x[f]))
         thr = float(tree.threshold[node])
-        numeric = name in _NUMERIC
-        if numeric and raw is not None:
-            raw_v, raw_t = float(raw(name, xf)), float(raw(name, thr))
-            if name.startswith("seq_chunk_") and x[_PRESENT_COL[name]] < 0.5:
-                raw_v = 0.0  # a window position with no turn yet: nothing lasted any time
-        else:
-            raw_v, raw_t = xf, thr
         left, right = int(tree.children_left[node]), int(tree.children_right[node])
         n, nl, nr = (float(tree.n_node_samples[i]) for i in (node, left, right))
         decrease = (n * tree.impurity[node] - nl * tree.impurity[left]
                     - nr * tree.impurity[right]) / total
-        steps.append(PathStep(node=node, feature=name, value=xf, threshold=thr, raw_value=raw_v,
-                              raw_threshold=raw_t, went_left=nxt == left, numeric=numeric,
-                              impurity_decrease=float(decrease), depth=depth))
-    leaf = nodes[-1]
-    leaf_class = tree.node_class(leaf)
-    chosen = leaf_class if choice is None else str(choice)
+        steps.append(PathStep(node=node, feature=name, value=v, threshold=thr, went_left=left_,
+                              numeric=name in _NUMERIC, impurity_decrease=float(decrease),
+                              depth=depth, holds=bool((xf[f] <= thr) == left_)))
+    return tuple(steps)
+
+
+def extract_path(tree: TreeModel, x: np.ndarray, *, head: str | None = None,
+                 choice: str | None = None) -> DecisionPath:
+    """The path shown for one point ``x`` (158 RAW features) at one head (see
+    :class:`DecisionPath`). ``choice`` is the network's choice at this head (a label of the
+    head's children); it defaults to the surrogate's own leaf class."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1)
+    if x.shape[0] != len(tree.feature_names):
+        raise ValueError(f"expected {len(tree.feature_names)} features, got {x.shape[0]}")
+    nodes = tree.node_path(x)
+    own_leaf = nodes[-1]
+    own_class = tree.node_class(own_leaf)
+    chosen = own_class if choice is None else str(choice)
+    route = [(n, nxt == int(tree.children_left[n])) for n, nxt in zip(nodes[:-1], nodes[1:],
+                                                                       strict=True)]
+    leaf, agrees = own_leaf, own_class == chosen
+    if not agrees:
+        near = nearest_route(tree, x, chosen)
+        if near is not None:
+            leaf, route, _ = near
+        else:  # the surrogate never predicts the choice: show no conditions
+            leaf, route = own_leaf, []
+    if not agrees and not route:
+        leaf = -1
+    leaf_class = tree.node_class(leaf) if leaf >= 0 else chosen
     return DecisionPath(head=head or tree.name, predicted=display_label(chosen), choice=chosen,
-                        steps=tuple(steps), leaf=leaf, leaf_class=display_label(leaf_class))
+                        steps=_steps(tree, x, route), leaf=leaf,
+                        leaf_class=display_label(leaf_class), agrees=agrees,
+                        surrogate_leaf=own_leaf, surrogate_class=display_label(own_class))
 
 
 # --------------------------------------------------------------------------------------
@@ -425,15 +629,20 @@ class Explanation:
     gate_path: DecisionPath | None = None
     conversation_id: str | None = None
     after_turn: int | None = None
-    #: Raw feature values of the point (model units), so narrators can read context.
+    #: Context for narrators: head probabilities, joint probabilities, the RAW features ``x``.
     extras: Mapping[str, Any] = field(default_factory=dict)
+    #: For an INDIVIDUAL decision: the person the robot addresses (feature slot, e.g.
+    #: ``part_2``) and the rule that chose them (hibridge.runtime.addressee), as the runtime
+    #: resolves it; None otherwise or when unknown.
+    addressee_slot: str | None = None
+    addressee_rule: str | None = None
 
     @property
     def flat(self) -> bool:
         """A flat model has one head deciding addressee and act at once."""
         return len(self.paths) == 1 and "|" in self.paths[0].choice
 
-    def render_text(self, units: bool = False) -> str:
+    def render_text(self, units: bool = True) -> str:
         """The behaviour paths in the paper's Appendix C format (blank line between heads); a
         flat model's single path has no ``Decision path for head`` line, as in the paper."""
         flat = self.flat
@@ -452,6 +661,7 @@ class Explanation:
             "speaker_list": list(self.speaker_list),
             "participant_names": dict(self.participant_names),
             "extras": _jsonable(self.extras),
+            "addressee_slot": self.addressee_slot, "addressee_rule": self.addressee_rule,
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -466,7 +676,9 @@ class Explanation:
                    participant_names=dict(d.get("participant_names", {})),
                    gate_path=None if gp is None else DecisionPath.from_dict(gp),
                    conversation_id=d.get("conversation_id"), after_turn=d.get("after_turn"),
-                   extras=dict(d.get("extras", {})))
+                   extras=dict(d.get("extras", {})),
+                   addressee_slot=d.get("addressee_slot"),
+                   addressee_rule=d.get("addressee_rule"))
 
 
 def _jsonable(v: Any) -> Any:
@@ -499,9 +711,15 @@ class Narration:
     text: str
     source: str
     fallback_reason: str | None = None
+    #: The facts the text states (structured, so tests can check them against the data).
+    facts: tuple[Fact, ...] = ()
+    #: The decision the text states: joint class, whether the robot speaks, and whom it
+    #: addresses (a person's name, or ALL).
+    stated: Mapping[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"text": self.text, "source": self.source, "fallback_reason": self.fallback_reason}
+        return {"text": self.text, "source": self.source, "fallback_reason": self.fallback_reason,
+                "facts": [f.to_dict() for f in self.facts], "stated": dict(self.stated)}
 
 
 @runtime_checkable

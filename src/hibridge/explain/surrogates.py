@@ -1,31 +1,39 @@
-"""Decision-tree surrogates of a behaviour model and its speak gate (paper Sec. 4.4).
+"""Decision-tree surrogates of a behaviour model and its speak gate, fitted by distillation.
 
-A network gives no feature-level reasons, so we fit scikit-learn decision trees on the 158
-standardised features to the *network's own predictions*: one tree for a flat model (target =
-its argmax joint class), one per head of a hierarchical model (target = that head's argmax
-child; tree named by the head id: ``SPEAK``, ``ALL``, ``INDIVIDUAL/RESPONSIVE`` ...), and one for
-the speak gate (``GATE``; target = the gate's decision at its threshold).
+A network gives no feature-level reasons, so we fit decision trees on the 158 RAW features (so
+every threshold is in real units: seconds, 0/1 flags) to the *network's own decisions*: one
+tree for a flat model (target = its argmax joint class), one per head of a hierarchical model
+(target = that head's argmax child; tree named by the head id: ``SPEAK``, ``ALL``,
+``INDIVIDUAL/RESPONSIVE`` ...), and one for the speak gate (``GATE``; target = the gate's
+decision at its threshold).
 
-Fidelity is the tree's agreement with the network on *held-out* decision points (a seeded,
-stratified 75/25 split of the given data; the stored tree is the one fitted on the 75 %, so the
-reported number describes it honestly). A depth-vs-fidelity table (depths 1..8 and the chosen
-depth) shows what a deeper, less readable tree would buy.
+**Distillation.** The real decision points are split (seeded, stratified) into a fitting part
+and a held-out part (25 %). The trees are fitted on the fitting part *plus* many synthetic
+points drawn around it and labelled by the network (:mod:`hibridge.explain.distill`: re-timed
+conversations, re-sampled window turns, simulated continuations); nothing drawn around a
+held-out point is used. **Fidelity** is the tree's agreement with the network on the held-out
+*real* points only.
+
+**Depth.** Each tree's depth is the smallest (up to ``max_depth``) whose fidelity reaches the
+``target``, judged on a validation part of the fitting points (a tree fitted without them and
+everything drawn around them), so the held-out points never choose the depth. The reported
+depth table (held-out fidelity at depths 1..8 of the same greedy tree, cut at each depth) is
+the fidelity-vs-depth curve; ``fidelity_by_depth.png`` draws it per tree. A cut tree drops
+splits whose two sides predict the same class, so every split on a path matters.
 
 Which rows: behaviour heads are fitted on the decision points where the robot speaks next (the
 distribution the behaviour model was trained on and whose behaviour we explain; pass
 ``behaviour_rows="all"`` to use every point); the gate tree on every decision point.
 
-Storage (``BUNDLE/surrogates/``, no pickle): ``trees.safetensors`` holds every tree's arrays
-(``tree_`` children, feature, threshold, value, n_node_samples, impurity), ``manifest.json`` the
-names, classes, fidelities, depth table and the SHA-256 of the tensor file, and one PNG drawing per
-tree. Trees load back into :class:`~hibridge.explain.paths.TreeModel`, which predicts and gives
-decision paths identically to scikit-learn.
+Storage (``BUNDLE/surrogates/``, no pickle): ``trees.safetensors`` holds every tree's arrays,
+``manifest.json`` the names, classes, fidelities, depth tables and the SHA-256 of the tensor
+file, one PNG drawing per tree and the fidelity-vs-depth PNG. Trees load back into
+:class:`~hibridge.explain.paths.TreeModel`, which checks their structure (a tree, no loops).
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -37,6 +45,8 @@ import numpy as np
 
 from hibridge._atomic import atomic_directory, atomic_write_bytes, atomic_write_text
 from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.explain import _access
+from hibridge.explain.distill import Synthetic, synthesize
 from hibridge.explain.paths import GATE, TreeModel
 from hibridge.features import FEATURE_NAMES, N_FEATURES
 from hibridge.progress import ProgressCallback
@@ -45,13 +55,22 @@ from hibridge.taxonomy import Hierarchy
 SURROGATE_DIR = "surrogates"
 MANIFEST = "manifest.json"
 TENSORS = "trees.safetensors"
+CURVE_PNG = "fidelity_by_depth.png"
 FORMAT = "hibridge-surrogates"
-VERSION = 1
-#: Depths of the depth-vs-fidelity table (plus the chosen ``max_depth``).
+#: 2 = fitted on raw features by distillation (version 1 trees split standardised values).
+VERSION = 2
+#: Depths of the depth-vs-fidelity table.
 TABLE_DEPTHS: tuple[int, ...] = tuple(range(1, 9))
-#: Smallest leaf (scikit-learn's default; 5 and 10 measured no better held-out fidelity on
-#: simulated mall data, so depth alone controls readability, as in the paper).
-MIN_SAMPLES_LEAF = 1
+#: Default deepest tree and fidelity target (issue 12: depth <= 6, fidelity >= 0.90).
+DEFAULT_MAX_DEPTH = 6
+DEFAULT_TARGET = 0.90
+#: Default number of synthetic points for the behaviour trees and for the gate tree.
+DEFAULT_SYNTHETIC = 8000
+DEFAULT_GATE_SYNTHETIC = 20000
+#: Fraction of the fitting points that choose the depth (validation).
+VALIDATION = 0.2
+#: Weight of a real fitting point relative to a synthetic one.
+REAL_WEIGHT = 1.0
 #: Class names of the gate surrogate.
 GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
 _FEATURES_SHA = hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest()
@@ -66,28 +85,34 @@ def _sha256(data: bytes) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def head_targets(model: Any, X: np.ndarray) -> dict[str, tuple[np.ndarray, tuple[str, ...]]]:
-    """For each head of ``model``: (argmax child index per row, child labels).
+def head_targets(bundle: Any, X_raw: np.ndarray
+                 ) -> dict[str, tuple[np.ndarray, tuple[str, ...]]]:
+    """For each head of the bundle's model: (argmax child index per row, child labels).
 
     A flat model's single head is the root over the joint classes (target = argmax class)."""
-    h: Hierarchy = model.hierarchy
-    heads = model.head_proba(X)
+    h: Hierarchy = _access.hierarchy(bundle)
+    heads = _access.head_probabilities(bundle, X_raw)
     out: dict[str, tuple[np.ndarray, tuple[str, ...]]] = {}
     for head in h.internal_nodes:
         if head not in heads:
-            raise ConfigError(f"model {getattr(model, 'name', '?')!r} gives no probabilities for "
-                              f"head {head!r}")
+            raise ConfigError(f"the model gives no probabilities for head {head!r}")
         p = np.asarray(heads[head], dtype=np.float64)
         labels = tuple(h.nodes[c].label for c in h.nodes[head].children)
-        if p.shape != (len(X), len(labels)):
+        if p.shape != (len(X_raw), len(labels)):
             raise ConfigError(f"head {head!r}: probabilities of shape {p.shape}, expected "
-                              f"{(len(X), len(labels))}")
+                              f"{(len(X_raw), len(labels))}")
         out[head] = (np.argmax(p, axis=1), labels)
     return out
 
 
+def gate_targets(bundle: Any, X_raw: np.ndarray) -> np.ndarray:
+    """The gate's decision (1 = speak) per row, at its threshold."""
+    p = _access.gate_probabilities(bundle, X_raw)
+    return (p >= _access.gate_threshold(bundle)).astype(np.int64)
+
+
 # --------------------------------------------------------------------------------------
-# Fitting
+# Reports
 # --------------------------------------------------------------------------------------
 
 
@@ -95,10 +120,11 @@ def head_targets(model: Any, X: np.ndarray) -> dict[str, tuple[np.ndarray, tuple
 class TreeReport:
     """Fidelity of one surrogate tree.
 
-    ``fidelity`` = agreement with the network on held-out rows; ``train_fidelity`` on the rows
-    it was fitted on; ``routed_fidelity`` on held-out rows whose predicted hierarchy path passes
-    through this head (the rows where its path is shown; NaN when there are none or for the
-    gate)."""
+    ``fidelity`` = agreement with the network on held-out real rows; ``train_fidelity`` on the
+    real rows it was fitted on; ``routed_fidelity`` on held-out rows whose predicted hierarchy
+    path passes through this head (the rows where its path is shown; NaN when there are none
+    or for the gate). ``depth_table`` = held-out fidelity per depth (the curve);
+    ``validation_table`` = the validation fidelity that chose ``depth``."""
 
     name: str
     classes: tuple[str, ...]
@@ -112,6 +138,10 @@ class TreeReport:
     n_routed: int
     depth_table: dict[int, float]
     png: str | None = None
+    n_synthetic: int = 0
+    validation_table: dict[int, float] = field(default_factory=dict)
+    target: float = DEFAULT_TARGET
+    reached: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "classes": list(self.classes), "depth": self.depth,
@@ -119,7 +149,11 @@ class TreeReport:
                 "train_fidelity": _num(self.train_fidelity),
                 "routed_fidelity": _num(self.routed_fidelity), "n_train": self.n_train,
                 "n_holdout": self.n_holdout, "n_routed": self.n_routed,
+                "n_synthetic": self.n_synthetic, "target": self.target,
+                "target_reached_on_validation": self.reached,
                 "depth_table": {str(k): _num(v) for k, v in self.depth_table.items()},
+                "validation_table": {str(k): _num(v)
+                                     for k, v in self.validation_table.items()},
                 "png": self.png}
 
     @classmethod
@@ -130,10 +164,14 @@ class TreeReport:
                    routed_fidelity=_flt(d["routed_fidelity"]), n_train=int(d["n_train"]),
                    n_holdout=int(d["n_holdout"]), n_routed=int(d["n_routed"]),
                    depth_table={int(k): _flt(v) for k, v in d["depth_table"].items()},
-                   png=d.get("png"))
+                   png=d.get("png"), n_synthetic=int(d.get("n_synthetic", 0)),
+                   validation_table={int(k): _flt(v)
+                                     for k, v in d.get("validation_table", {}).items()},
+                   target=float(d.get("target", DEFAULT_TARGET)),
+                   reached=bool(d.get("target_reached_on_validation", False)))
 
 
-def _num(v: float) -> float | None:
+def _num(v: float | None) -> float | None:
     return None if v is None or not np.isfinite(v) else float(v)
 
 
@@ -141,12 +179,17 @@ def _flt(v: Any) -> float:
     return float("nan") if v is None else float(v)
 
 
+# --------------------------------------------------------------------------------------
+# The set of trees
+# --------------------------------------------------------------------------------------
+
+
 @dataclass
 class SurrogateSet:
     """The surrogate trees of one bundle: ``trees`` keyed by name (``GATE`` first, then the
     heads in the hierarchy's breadth-first order), their fidelity reports, and how they were
     fitted. ``joint_fidelity`` = how often following the head trees from the root reaches the
-    network's argmax joint class on held-out rows."""
+    network's argmax joint class on held-out real rows."""
 
     hierarchy: Hierarchy
     trees: dict[str, TreeModel]
@@ -158,8 +201,9 @@ class SurrogateSet:
     joint_fidelity: float
     n_points: int
     bundle_fingerprint: str | None = None
-    #: fitted sklearn trees (only right after fitting; used to draw the PNGs)
-    _sklearn: dict[str, Any] = field(default_factory=dict, repr=False)
+    target: float = DEFAULT_TARGET
+    n_synthetic: int = 0
+    fit_seconds: float | None = None
 
     @property
     def heads(self) -> tuple[str, ...]:
@@ -172,29 +216,41 @@ class SurrogateSet:
             raise BundleError(f"no surrogate tree {name!r}; the bundle's surrogates have "
                               f"{list(self.trees)}; run hibridge surrogates again") from None
 
-    def follow(self, X: np.ndarray) -> np.ndarray:
+    def follow(self, X_raw: np.ndarray) -> np.ndarray:
         """Joint class index reached by following the head trees from the root, per row."""
         h = self.hierarchy
-        out = np.empty(len(X), dtype=np.int64)
-        for i, x in enumerate(np.atleast_2d(X)):
-            node = h.root
-            while not h.nodes[node].is_leaf:
-                t = self.tree(node)
-                label = t.classes[int(t.predict_index(x[None])[0])]
-                node = next(c for c in h.nodes[node].children if h.nodes[c].label == label)
-            out[i] = h.class_index[h.nodes[node].class_label]  # type: ignore[index]
+        X = np.atleast_2d(X_raw)
+        node = np.full(len(X), h.root, dtype=object)
+        out = np.full(len(X), -1, dtype=np.int64)
+        pending = np.ones(len(X), dtype=bool)
+        while pending.any():
+            for head in {str(n) for n in node[pending]}:
+                rows = np.nonzero(pending & (node == head))[0]
+                t = self.tree(head)
+                labels = np.asarray(t.classes, dtype=object)[t.predict_index(X[rows])]
+                by_label = {h.nodes[c].label: c for c in h.nodes[head].children}
+                for r, lab in zip(rows, labels, strict=True):
+                    child = by_label[lab]
+                    if h.nodes[child].is_leaf:
+                        out[r] = h.class_index[h.nodes[child].class_label]  # type: ignore[index]
+                        pending[r] = False
+                    node[r] = child
         return out
 
     # -- persistence ------------------------------------------------------------------------
 
     def manifest(self, tensor_sha: str) -> dict[str, Any]:
         return {
-            "format": FORMAT, "version": VERSION, "hierarchy": self.hierarchy.to_dict(),
+            "format": FORMAT, "version": VERSION, "features": "raw",
+            "hierarchy": self.hierarchy.to_dict(),
             "feature_names_sha256": _FEATURES_SHA, "n_features": N_FEATURES,
-            "max_depth": self.max_depth, "seed": self.seed, "holdout": self.holdout,
-            "behaviour_rows": self.behaviour_rows, "n_points": self.n_points,
+            "max_depth": self.max_depth, "target": self.target, "seed": self.seed,
+            "holdout": self.holdout, "behaviour_rows": self.behaviour_rows,
+            "n_points": self.n_points, "n_synthetic": self.n_synthetic,
             "joint_fidelity": _num(self.joint_fidelity),
+            "fit_seconds": self.fit_seconds,
             "bundle_fingerprint": self.bundle_fingerprint,
+            "curve_png": CURVE_PNG,
             "trees": [self.reports[n].to_dict() for n in self.trees],
             "tensors": TENSORS, "tensors_sha256": tensor_sha,
         }
@@ -225,35 +281,29 @@ class SurrogateSet:
                     self.reports[name].png = png
                     if progress is not None:
                         progress("drawing trees", i + 1, len(names))
+                atomic_write_bytes(tmp / CURVE_PNG, self.draw_curve())
             atomic_write_text(tmp / MANIFEST,
                               json.dumps(self.manifest(_sha256(data)), indent=2) + "\n")
         return target
 
     def _draw(self, name: str) -> bytes:
-        import matplotlib
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-        from sklearn.tree import plot_tree
+        from hibridge.explain.drawing import draw_tree
 
-        clf = self._sklearn.get(name)
-        if clf is None:
-            raise BundleError(f"cannot draw tree {name!r}: it was loaded, not fitted")
-        tree = self.trees[name]
-        n_leaves = int(np.sum(tree.feature < 0))
-        width = min(60.0, max(8.0, 1.6 * n_leaves))
-        height = min(30.0, max(4.0, 2.0 * (tree.depth + 1)))
-        fig, ax = plt.subplots(figsize=(width, height))
-        try:
-            plot_tree(clf, feature_names=list(FEATURE_NAMES), class_names=list(tree.classes),
-                      filled=True, impurity=False, rounded=True, fontsize=7, ax=ax)
-            rep = self.reports[name]
-            ax.set_title(f"surrogate '{name}' (depth {tree.depth}, held-out fidelity "
-                         f"{rep.fidelity:.1%})")
-            buf = io.BytesIO()
-            fig.savefig(buf, format="png", dpi=80, bbox_inches="tight")
-        finally:
-            plt.close(fig)
-        return buf.getvalue()
+        rep = self.reports[name]
+        return draw_tree(self.trees[name], f"surrogate '{name}' (depth {rep.depth}, held-out "
+                                           f"fidelity {rep.fidelity:.1%})")
+
+    def draw_curve(self) -> bytes:
+        """PNG of held-out fidelity vs depth, one line per tree, chosen depths marked."""
+        from hibridge.explain.drawing import draw_curve
+
+        return draw_curve(self.reports, self.target, self.max_depth,
+                          joint=self.joint_fidelity if len(self.heads) > 1 else None)
+
+
+# --------------------------------------------------------------------------------------
+# Fitting
+# --------------------------------------------------------------------------------------
 
 
 def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -265,7 +315,7 @@ def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
     values, counts = np.unique(strata, return_counts=True)
     rare = values[counts < 2]
     if len(rare):
-        strata[np.isin(strata, rare)] = -1
+        strata[np.isin(strata, rare)] = -99
     try:
         tr, ho = train_test_split(idx, test_size=holdout, random_state=seed, stratify=strata)
     except ValueError:
@@ -273,107 +323,195 @@ def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
     return np.sort(tr), np.sort(ho)
 
 
-def _fit_tree(X: np.ndarray, y: np.ndarray, depth: int, seed: int) -> Any:
+def _fit_tree(X: np.ndarray, y: np.ndarray, w: np.ndarray | None, depth: int, seed: int) -> Any:
     from sklearn.tree import DecisionTreeClassifier
 
-    return DecisionTreeClassifier(max_depth=depth, random_state=seed,
-                                  min_samples_leaf=MIN_SAMPLES_LEAF).fit(X, y)
+    return DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(
+        X.astype(np.float32), y, sample_weight=w)
 
 
-def _fit_one(name: str, X: np.ndarray, y: np.ndarray, labels: Sequence[str], tr: np.ndarray,
-             ho: np.ndarray, max_depth: int, seed: int,
-             routed: np.ndarray | None) -> tuple[TreeModel, TreeReport, Any]:
-    depths = sorted(set(TABLE_DEPTHS) | {max_depth})
-    table: dict[int, float] = {}
-    chosen = None
-    for d in depths:
-        clf = _fit_tree(X[tr], y[tr], d, seed)
-        table[d] = float(np.mean(clf.predict(X[ho]) == y[ho])) if len(ho) else float("nan")
-        if d == max_depth:
-            chosen = clf
-    assert chosen is not None
-    tree = TreeModel.from_sklearn(name, chosen, [labels[int(c)] for c in chosen.classes_])
-    train_fid = float(np.mean(chosen.predict(X[tr]) == y[tr]))
+def _agree(tree: TreeModel, labels: Sequence[str], X: np.ndarray, y: np.ndarray) -> float:
+    if len(y) == 0:
+        return float("nan")
+    want = np.asarray(labels, dtype=object)[y]
+    return float(np.mean(tree.predict(X) == want))
+
+
+@dataclass
+class _Rows:
+    """Fitting rows of one tree: real fitting rows first, then synthetic ones."""
+
+    X: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+    seed: np.ndarray  # real row each was drawn around (itself for a real row)
+
+
+def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarray,
+             real_val: tuple[np.ndarray, np.ndarray], holdout: tuple[np.ndarray, np.ndarray],
+             real_fit: tuple[np.ndarray, np.ndarray], max_depth: int, target: float,
+             seed: int, routed: tuple[np.ndarray, np.ndarray] | None,
+             n_synthetic: int) -> tuple[TreeModel, TreeReport]:
+    top = max(max(TABLE_DEPTHS), max_depth)
+    full = _fit_tree(rows.X, rows.y, rows.w, top, seed)
+    cls_names = [labels[int(c)] for c in full.classes_]
+    full_tree = TreeModel.from_sklearn(name, full, cls_names)
+    keep = ~np.isin(rows.seed, val_seeds)
+    val_table: dict[int, float] = {}
+    Xv, yv = real_val
+    if len(yv) and keep.any() and len(np.unique(rows.y[keep])) >= 1:
+        sub = _fit_tree(rows.X[keep], rows.y[keep], rows.w[keep], top, seed)
+        sub_tree = TreeModel.from_sklearn(name, sub, [labels[int(c)] for c in sub.classes_])
+        for d in range(1, max_depth + 1):
+            val_table[d] = _agree(sub_tree.truncated(d), labels, Xv, yv)
+    table = {d: _agree(full_tree.truncated(d), labels, *holdout) for d in TABLE_DEPTHS}
+    reached = [d for d, v in val_table.items() if v >= target]
+    # the smallest depth reaching the target; else the deepest allowed (the most faithful on
+    # average: a small validation set is too noisy to prefer a shallower tree)
+    depth = min(reached) if reached else max_depth
+    tree = full_tree.truncated(depth)
+    if depth not in table:
+        table[depth] = _agree(tree, labels, *holdout)
     if routed is not None:
-        r = ho[routed[ho]]
-        routed_fid = float(np.mean(chosen.predict(X[r]) == y[r])) if len(r) else float("nan")
-        n_routed = int(len(r))
+        routed_fid, n_routed = _agree(tree, labels, *routed), int(len(routed[1]))
     else:
         routed_fid, n_routed = float("nan"), 0
     rep = TreeReport(name=name, classes=tree.classes, depth=tree.depth,
-                     n_leaves=int(np.sum(tree.feature < 0)), fidelity=table[max_depth],
-                     train_fidelity=train_fid, routed_fidelity=routed_fid, n_train=int(len(tr)),
-                     n_holdout=int(len(ho)), n_routed=n_routed, depth_table=table)
-    return tree, rep, chosen
+                     n_leaves=int(np.sum(tree.feature < 0)), fidelity=table[depth],
+                     train_fidelity=_agree(tree, labels, *real_fit),
+                     routed_fidelity=routed_fid, n_train=int(len(real_fit[1])),
+                     n_holdout=int(len(holdout[1])), n_routed=n_routed, depth_table=table,
+                     n_synthetic=n_synthetic, validation_table=val_table, target=target,
+                     reached=bool(reached))
+    return tree, rep
 
 
-def fit_surrogates(X: np.ndarray, model: Any, gate: Any | None = None, *,
-                   speak: np.ndarray | None = None, max_depth: int = 5, seed: int = 0,
-                   holdout: float = 0.25, behaviour_rows: str = "speak",
-                   progress: ProgressCallback | None = None) -> SurrogateSet:
-    """Fit the surrogate trees of ``model`` (and ``gate``) on standardised features ``X``.
-
-    ``speak`` (0/1 per row, whether the robot spoke next) selects the behaviour rows when
-    ``behaviour_rows="speak"``; without it every row is used.
-    """
+def _check_args(max_depth: int, holdout: float, behaviour_rows: str, target: float) -> None:
     if not isinstance(max_depth, int) or not 1 <= max_depth <= 30:
         raise ConfigError(f"--max-depth must be an integer between 1 and 30, got {max_depth!r}")
     if not 0.05 <= holdout <= 0.5:
         raise ConfigError(f"holdout fraction must be between 0.05 and 0.5, got {holdout}")
     if behaviour_rows not in ("speak", "all"):
         raise ConfigError(f"behaviour_rows must be 'speak' or 'all', got {behaviour_rows!r}")
-    X = np.asarray(X, dtype=np.float32)
+    if not 0.0 < target <= 1.0:
+        raise ConfigError(f"--target must be a fidelity in (0, 1], got {target}")
+
+
+def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None = None,
+                   synthesizer: Any | None = None, max_depth: int = DEFAULT_MAX_DEPTH,
+                   target: float = DEFAULT_TARGET, seed: int = 0, holdout: float = 0.25,
+                   behaviour_rows: str = "speak", n_synthetic: int = DEFAULT_SYNTHETIC,
+                   n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
+                   progress: ProgressCallback | None = None) -> SurrogateSet:
+    """Fit the surrogate trees of ``bundle`` (its behaviour model and, when it has one, its
+    gate) on raw decision points ``X_raw``.
+
+    ``speak`` (0/1 per row, whether the robot spoke next) selects the behaviour rows when
+    ``behaviour_rows="speak"``; without it every row is used. ``synthesizer(seeds, n, rng)``
+    returns :class:`~hibridge.explain.distill.Synthetic` points drawn around the real rows
+    ``seeds`` (without one, the trees are fitted on the real rows only).
+    """
+    import time
+
+    t0 = time.perf_counter()
+    _check_args(max_depth, holdout, behaviour_rows, target)
+    X = np.asarray(X_raw, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != N_FEATURES:
-        raise DataError(f"expected standardised features of shape (n, {N_FEATURES}), got "
-                        f"{X.shape}")
-    rows = np.ones(len(X), dtype=bool)
+        raise DataError(f"expected raw features of shape (n, {N_FEATURES}), got {X.shape}")
+    n = len(X)
+    behaviour = np.ones(n, dtype=bool)
     if behaviour_rows == "speak" and speak is not None:
-        rows = np.asarray(speak).astype(bool)
-    Xb = X[rows]
-    if len(Xb) < 8:
-        raise DataError(f"only {len(Xb)} decision points to fit surrogates on (need at least 8); "
-                        "use more conversations")
-    h: Hierarchy = model.hierarchy
-    n_jobs = len(h.internal_nodes) + (gate is not None)
+        behaviour = np.asarray(speak).astype(bool)
+    b_idx = np.nonzero(behaviour)[0]
+    if len(b_idx) < 8:
+        raise DataError(f"only {len(b_idx)} decision points to fit surrogates on (need at "
+                        "least 8); use more conversations")
+    h: Hierarchy = _access.hierarchy(bundle)
+    gate = _access.has_gate(bundle)
+    rng = np.random.default_rng(seed)
+    n_jobs = 2 + len(h.internal_nodes) + int(gate)
     done = 0
 
-    def tick() -> None:
+    def tick(what: str = "fitting surrogates") -> None:
         nonlocal done
         done += 1
         if progress is not None:
-            progress("fitting surrogates", done, n_jobs)
+            progress(what, done, n_jobs)
+
+    # one split of the real points: behaviour rows stratified by the network's joint class
+    joint = np.argmax(_access.joint_probabilities(bundle, X[b_idx]), axis=1)
+    strata = np.full(n, -1, dtype=np.int64)
+    strata[b_idx] = joint
+    yg_real = gate_targets(bundle, X) if gate else np.zeros(n, dtype=np.int64)
+    strata[~behaviour] = -2 - yg_real[~behaviour]
+    tr, ho = _split(strata, holdout, seed)
+    tr_set = np.zeros(n, dtype=bool)
+    tr_set[tr] = True
+    val = rng.permutation(tr)[: max(1, int(round(VALIDATION * len(tr))))]
+    val_mask = np.zeros(n, dtype=bool)
+    val_mask[val] = True
 
     trees: dict[str, TreeModel] = {}
     reports: dict[str, TreeReport] = {}
-    sk: dict[str, Any] = {}
-    if gate is not None:
-        p = np.asarray(gate.predict_proba(X), dtype=np.float64).reshape(-1)
-        yg = (p >= float(getattr(gate, "threshold", 0.5))).astype(np.int64)
-        tr_g, ho_g = _split(yg, holdout, seed)
-        trees[GATE], reports[GATE], sk[GATE] = _fit_one(GATE, X, yg, GATE_CLASSES, tr_g, ho_g,
-                                                        max_depth, seed, None)
-        tick()
+    total_syn = 0
 
-    proba = np.asarray(model.predict_proba(Xb), dtype=np.float64)
-    joint = np.argmax(proba, axis=1)  # the model's behaviour decision
-    tr, ho = _split(joint, holdout, seed)
-    targets = head_targets(model, Xb)
-    # rows whose predicted (argmax joint) path passes through each head
-    through = {head: np.zeros(len(Xb), dtype=bool) for head in h.internal_nodes}
+    # -- behaviour heads ------------------------------------------------------------------
+    b_tr = b_idx[tr_set[b_idx]]
+    syn = (synthesizer(b_tr, n_synthetic, rng) if synthesizer is not None and n_synthetic > 0
+           else None)
+    tick("drawing synthetic points")
+    Xs = syn.X if syn is not None else np.zeros((0, N_FEATURES))
+    seeds_s = syn.seed if syn is not None else np.zeros(0, dtype=np.int64)
+    total_syn += len(Xs)
+    X_b = np.concatenate([X[b_idx], Xs])
+    targets = head_targets(bundle, X_b)
+    pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
+    fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
+    ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
+    val_rows = np.array([pos[int(r)] for r in b_tr if val_mask[r]], dtype=np.int64)
+    syn_rows = np.arange(len(b_idx), len(X_b))
+    rows_idx = np.concatenate([fit_rows, syn_rows])
+    w = np.concatenate([np.full(len(fit_rows), REAL_WEIGHT), np.ones(len(syn_rows))])
+    seed_of = np.concatenate([b_tr, seeds_s])
+    joint_ho = joint[ho_rows]
+    through = {head: np.zeros(len(ho_rows), dtype=bool) for head in h.internal_nodes}
     for ci, cname in enumerate(h.classes):
-        m = joint == ci
+        m = joint_ho == ci
         for head, _ in h.decisions(cname):
             through[head] |= m
     for head in h.internal_nodes:
         y, labels = targets[head]
-        trees[head], reports[head], sk[head] = _fit_one(head, Xb, y, labels, tr, ho, max_depth,
-                                                        seed, through[head])
+        rows = _Rows(X_b[rows_idx], y[rows_idx], w, seed_of)
+        trees[head], reports[head] = _fit_one(
+            head, rows, labels, val, (X_b[val_rows], y[val_rows]),
+            (X_b[ho_rows], y[ho_rows]), (X_b[fit_rows], y[fit_rows]), max_depth, target,
+            seed, (X_b[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows))
         tick()
+
+    # -- the gate -------------------------------------------------------------------------
+    if gate:
+        gsyn = (synthesizer(tr, n_gate_synthetic, rng)
+                if synthesizer is not None and n_gate_synthetic > 0 else None)
+        gX = gsyn.X if gsyn is not None else np.zeros((0, N_FEATURES))
+        g_seed = gsyn.seed if gsyn is not None else np.zeros(0, dtype=np.int64)
+        total_syn += len(gX)
+        yg_syn = gate_targets(bundle, gX) if len(gX) else np.zeros(0, dtype=np.int64)
+        rows = _Rows(np.concatenate([X[tr], gX]), np.concatenate([yg_real[tr], yg_syn]),
+                     np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(gX))]),
+                     np.concatenate([tr, g_seed]))
+        trees[GATE], reports[GATE] = _fit_one(
+            GATE, rows, GATE_CLASSES, val, (X[val], yg_real[val]), (X[ho], yg_real[ho]),
+            (X[tr], yg_real[tr]), max_depth, target, seed, None, len(gX))
+        trees = {GATE: trees.pop(GATE), **trees}
+        reports = {GATE: reports.pop(GATE), **reports}
+    tick()
     out = SurrogateSet(hierarchy=h, trees=trees, reports=reports, max_depth=max_depth,
                        seed=seed, holdout=holdout, behaviour_rows=behaviour_rows,
-                       joint_fidelity=float("nan"), n_points=int(len(X)), _sklearn=sk)
-    if len(ho):
-        out.joint_fidelity = float(np.mean(out.follow(Xb[ho]) == joint[ho]))
+                       joint_fidelity=float("nan"), n_points=n, target=target,
+                       n_synthetic=total_syn)
+    if len(ho_rows):
+        out.joint_fidelity = float(np.mean(out.follow(X_b[ho_rows]) == joint_ho))
+    out.fit_seconds = round(time.perf_counter() - t0, 2)
     return out
 
 
@@ -395,26 +533,42 @@ def bundle_fingerprint(bundle_dir: str | os.PathLike[str]) -> str | None:
                    and not p.name.startswith("."))
     if not files:
         return None
-    h = hashlib.sha256()
+    hsh = hashlib.sha256()
     for p in files:
-        h.update(str(p.relative_to(root)).encode())
-        h.update(hashlib.sha256(p.read_bytes()).digest())
-    return h.hexdigest()
+        hsh.update(str(p.relative_to(root)).encode())
+        hsh.update(hashlib.sha256(p.read_bytes()).digest())
+    return hsh.hexdigest()
 
 
-def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = 5, seed: int = 0,
-                          holdout: float = 0.25, behaviour_rows: str = "speak",
-                          progress: ProgressCallback | None = None) -> SurrogateSet:
-    """Surrogates of a loaded bundle (``.model``, ``.gate``, ``.standardizer``) on a dataset."""
+def dataset_synthesizer(dataset: Any) -> tuple[Any, Any]:
+    """(decision points, synthesizer) of a dataset, for :func:`fit_surrogates`."""
     from hibridge.features import decision_points
 
-    dp = decision_points(dataset, progress=progress)
+    convs = list(dataset)
+    dp = decision_points(convs)
+    offsets = np.concatenate([[0], np.cumsum([len(c) for c in convs])[:-1]]).astype(np.int64)
+
+    def synth(seeds: np.ndarray, n: int, rng: np.random.Generator) -> Synthetic:
+        return synthesize(convs, offsets, seeds, n_target=n, rng=rng)
+
+    return dp, synth
+
+
+def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT_MAX_DEPTH,
+                          target: float = DEFAULT_TARGET, seed: int = 0,
+                          holdout: float = 0.25, behaviour_rows: str = "speak",
+                          n_synthetic: int = DEFAULT_SYNTHETIC,
+                          n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
+                          progress: ProgressCallback | None = None) -> SurrogateSet:
+    """Surrogates of a loaded bundle on a dataset, by distillation (module docstring)."""
+    _check_args(max_depth, holdout, behaviour_rows, target)
+    dp, synth = dataset_synthesizer(dataset)
     if len(dp) == 0:
         raise DataError("the dataset has no decision points")
-    Xs = bundle.standardizer.transform(dp.X)
-    out = fit_surrogates(Xs, bundle.model, getattr(bundle, "gate", None), speak=dp.speak,
-                         max_depth=max_depth, seed=seed, holdout=holdout,
-                         behaviour_rows=behaviour_rows, progress=progress)
+    out = fit_surrogates(dp.X, bundle, speak=dp.speak, synthesizer=synth, max_depth=max_depth,
+                         target=target, seed=seed, holdout=holdout,
+                         behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
+                         n_gate_synthetic=n_gate_synthetic, progress=progress)
     directory = getattr(bundle, "directory", None)
     if directory is not None:
         out.bundle_fingerprint = bundle_fingerprint(directory)
@@ -423,7 +577,8 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = 5, seed
 
 def load_surrogates(bundle_dir: str | os.PathLike[str],
                     hierarchy: Hierarchy | None = None) -> SurrogateSet:
-    """Read ``bundle_dir/surrogates/``; checks format, hash, features and hierarchy."""
+    """Read ``bundle_dir/surrogates/``; checks format, hash, features, hierarchy and that every
+    tree is a tree (valid child links, no loops)."""
     from safetensors import SafetensorError
     from safetensors.numpy import load as st_load
 
@@ -439,6 +594,10 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
                           "surrogates again") from None
     if not isinstance(man, dict) or man.get("format") != FORMAT:
         raise BundleError(f"{man_path}: not a hibridge surrogate manifest")
+    if man.get("version") == 1:
+        raise BundleError(f"{man_path}: these surrogates were fitted by an older hibridge on "
+                          f"standardised features; run `hibridge surrogates {bundle_dir} DATA` "
+                          "again")
     if man.get("version") != VERSION:
         raise BundleError(f"{man_path}: unsupported surrogate format version "
                           f"{man.get('version')!r} (this hibridge reads {VERSION})")
@@ -471,13 +630,22 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
         missing = [n for n in h.internal_nodes if n not in trees]
         if missing:
             raise BundleError(f"{man_path}: no surrogate for heads {missing}")
+        for head in h.internal_nodes:
+            labels = {h.nodes[c].label for c in h.nodes[head].children}
+            extra = set(trees[head].classes) - labels
+            if extra:
+                raise BundleError(f"{man_path}: surrogate {head!r} predicts {sorted(extra)}, "
+                                  f"which are not children of that head")
         return SurrogateSet(hierarchy=h, trees=trees, reports=reports,
                             max_depth=int(man["max_depth"]), seed=int(man["seed"]),
                             holdout=float(man["holdout"]),
                             behaviour_rows=str(man["behaviour_rows"]),
                             joint_fidelity=_flt(man.get("joint_fidelity")),
                             n_points=int(man["n_points"]),
-                            bundle_fingerprint=man.get("bundle_fingerprint"))
+                            bundle_fingerprint=man.get("bundle_fingerprint"),
+                            target=float(man.get("target", DEFAULT_TARGET)),
+                            n_synthetic=int(man.get("n_synthetic", 0)),
+                            fit_seconds=man.get("fit_seconds"))
     except (KeyError, TypeError, ValueError, SafetensorError) as e:
         raise BundleError(f"{man_path}: damaged surrogate description ({e}); run hibridge "
                           "surrogates again") from None

@@ -162,7 +162,8 @@ class Session:
             self.explain_reason = str(e)
             return
         self._surrogates = sur
-        self._narrator = TemplateNarrator()
+        self._narrator = TemplateNarrator(style="paper")
+        self._person_narrator = TemplateNarrator()
 
     @property
     def explains(self) -> bool:
@@ -249,16 +250,12 @@ class Session:
 
     def resolve_addressee(self) -> tuple[str, str]:
         """(name, rule) of the individual the robot addresses (module docstring)."""
-        humans = self.state.humans
-        if not humans:
-            raise DataError("no human has joined the conversation yet, so the robot cannot "
-                            "address an individual; give participant names")
-        for t in reversed(self.transcript[-WINDOW:]):
-            if t.speaker != self.robot and t.addressee == self.robot:
-                return t.speaker, "last human who addressed the robot"
+        from hibridge.runtime.addressee import resolve_individual
+
         act = self._activity
-        name = min(humans, key=lambda h: (act[h].seconds, act[h].last_turn, humans.index(h)))
-        return name, "least-active participant"
+        return resolve_individual(self.transcript[-WINDOW:], self.state.humans, self.robot,
+                                  {h: a.seconds for h, a in act.items()},
+                                  {h: a.last_turn for h, a in act.items()})
 
     def decide(self) -> Decision:
         """The decision for the current state (gate, behaviour model, addressee, latency)."""
@@ -293,7 +290,7 @@ class Session:
             explanation, expl_ms = None, None
             if self._surrogates is not None:
                 t1 = self.clock()
-                explanation = self._explain(x_raw)
+                explanation = self._explain(x_raw, addressee, reason)
                 expl_ms = (self.clock() - t1) * 1000.0
             p_speak = float(out.p_speak[0])
             d = Decision(
@@ -317,19 +314,22 @@ class Session:
             out[SPEAKER_VALUES[k]] = name
         return out
 
-    def _explain(self, x_raw: np.ndarray) -> dict[str, Any]:
-        from hibridge.explain import explain_features
+    def _explain(self, x_raw: np.ndarray, addressee: str, reason: str) -> dict[str, Any]:
+        from hibridge.explain import contrast, explain_features
 
-        std = self.bundle.standardizer
-        xs = std.transform(x_raw)[0]
+        names = self.participant_names()
+        slot = next((s for s, n in names.items() if n == addressee and s != "ROBOT"), None)
+        rule = reason if slot is not None else None
         speakers = [t.speaker for t in self.transcript[-WINDOW:]]
         with _PREDICT_LOCK:
-            expl = explain_features(xs, self.bundle.model, self._surrogates,
-                                    gate=self.bundle.gate, raw=std.inverse_numeric,
-                                    speaker_list=speakers, names=self.participant_names(),
-                                    after_turn=self.state.n_turns)
-        narration = self._narrator.narrate(expl)
+            expl = explain_features(x_raw[0], self.bundle, self._surrogates,
+                                    speaker_list=speakers, names=names,
+                                    after_turn=self.state.n_turns, addressee_slot=slot,
+                                    addressee_rule=rule)
+        c = contrast(expl, self._surrogates) if len(expl.decision.top) >= 2 else None
+        narration = self._narrator.narrate(expl, c)
         return {"text": narration.text, "source": narration.source,
+                "person": self._person_narrator.narrate(expl, c).text,
                 "paths": expl.render_text(units=True),
                 "gate_path": None if expl.gate_path is None
                 else expl.gate_path.render_text(units=True)}

@@ -1,0 +1,120 @@
+"""PNG drawings of the surrogates: one tree, and held-out fidelity vs depth for every tree.
+
+Drawn from :class:`~hibridge.explain.paths.TreeModel` itself (not from a scikit-learn object),
+so a stored, cut tree is drawn exactly as it is used. Thresholds are raw: seconds for the
+numeric features, 0/1 flags for the others.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from hibridge.explain.paths import TreeModel
+from hibridge.features import NUMERIC_FEATURES
+
+_NUMERIC = frozenset(NUMERIC_FEATURES)
+
+
+def _plt() -> Any:
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _png(fig: Any, dpi: int = 90) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _split_text(tree: TreeModel, node: int) -> str:
+    name = tree.feature_names[int(tree.feature[node])]
+    thr = float(tree.threshold[node])
+    if name in _NUMERIC:
+        return f"{name}\n<= {thr:.2f} s"
+    return f"{name}\n= 0 (no)"
+
+
+def draw_tree(tree: TreeModel, title: str) -> bytes:
+    """One tree, root on top, left branch = condition true."""
+    plt = _plt()
+    pos: dict[int, tuple[float, int]] = {}
+    order = [0]
+
+    def place(node: int, depth: int) -> float:
+        if tree.is_leaf(node):
+            x = float(order[0])
+            order[0] += 1
+        else:
+            xl = place(int(tree.children_left[node]), depth + 1)
+            xr = place(int(tree.children_right[node]), depth + 1)
+            x = (xl + xr) / 2
+        pos[node] = (x, depth)
+        return x
+
+    place(0, 0)
+    n_leaves = order[0]
+    depth = max(d for _, d in pos.values())
+    fig, ax = plt.subplots(figsize=(min(60.0, max(6.0, 1.9 * n_leaves)),
+                                    min(30.0, max(3.0, 1.6 * (depth + 1)))))
+    try:
+        ax.set_axis_off()
+        colours = plt.get_cmap("tab10")
+        for node, (x, d) in pos.items():
+            if not tree.is_leaf(node):
+                for child, lab in ((int(tree.children_left[node]), "yes"),
+                                   (int(tree.children_right[node]), "no")):
+                    cx, cd = pos[child]
+                    ax.plot([x, cx], [-d, -cd], color="0.6", lw=0.8, zorder=1)
+                    ax.text((x + cx) / 2, -(d + cd) / 2, lab, fontsize=6, color="0.4",
+                            ha="center", va="center")
+        for node, (x, d) in pos.items():
+            if tree.is_leaf(node):
+                k = int(np.argmax(tree.value[node]))
+                text = f"{tree.classes[k]}\nn={int(tree.n_node_samples[node])}"
+                face = colours(k % 10)
+            else:
+                text = _split_text(tree, node)
+                face = "white"
+            ax.text(x, -d, text, fontsize=6, ha="center", va="center", zorder=2,
+                    bbox={"boxstyle": "round", "fc": face, "alpha": 0.35 if face != "white"
+                          else 1.0, "ec": "0.5"})
+        ax.set_xlim(-0.7, n_leaves - 0.3)
+        ax.set_ylim(-depth - 0.6, 0.6)
+        ax.set_title(title, fontsize=9)
+        return _png(fig)
+    finally:
+        plt.close(fig)
+
+
+def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
+               joint: float | None = None) -> bytes:
+    """Held-out fidelity vs depth, one line per tree, the stored depth marked with a dot."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    try:
+        for name, rep in reports.items():
+            ds = sorted(rep.depth_table)
+            line, = ax.plot(ds, [rep.depth_table[d] for d in ds], marker=".", lw=1.2,
+                            label=f"{name} (depth {rep.depth}: {rep.fidelity:.0%})")
+            ax.plot([rep.depth], [rep.fidelity], "o", ms=8, mfc="none",
+                    color=line.get_color())
+        ax.axhline(target, color="0.3", ls="--", lw=0.8, label=f"target {target:.0%}")
+        ax.axvline(max_depth, color="0.6", ls=":", lw=0.8, label=f"max depth {max_depth}")
+        title = "surrogate fidelity on held-out real decision points"
+        if joint is not None and np.isfinite(joint):
+            title += f" (joint {joint:.0%})"
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("tree depth")
+        ax.set_ylabel("agreement with the network")
+        ax.set_ylim(min(0.5, ax.get_ylim()[0]), 1.0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+        return _png(fig, dpi=110)
+    finally:
+        plt.close(fig)
