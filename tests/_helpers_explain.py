@@ -107,3 +107,73 @@ class StubBundle:
         self.gate = gate
         self.standardizer = IdentityStandardizer()
         self.directory = None
+
+
+def check_faithful(bundle, dataset, surrogates, points, names=None) -> dict[str, int]:  # noqa: ANN001
+    """Explain every (conversation_id, after_turn) of ``points`` and check it against the model
+    and the data; returns counts and raises AssertionError on the first unfaithful one.
+
+    Checked: the stated decision is the network's argmax joint class and the gate's decision;
+    an INDIVIDUAL explanation names the person a live ``Session`` replaying the same turns
+    addresses, in its Who paragraph; every stated fact's conditions hold on the point's raw
+    features; no shown path ends in another class than the network's choice at its head."""
+    from hibridge.explain import TemplateNarrator, contrast, explain_point
+    from hibridge.features import ConversationState
+    from hibridge.runtime.session import Session
+    from hibridge.taxonomy import INDIVIDUAL
+
+    person, paper = TemplateNarrator(), TemplateNarrator(style="paper")
+    by_id = {c.conversation_id: c for c in dataset}
+    counts = {"decisions": 0, "individual": 0, "named": 0, "facts": 0, "disagreeing_heads": 0}
+    for cid, t in points:
+        conv = by_id[cid]
+        state = ConversationState(conv.robot, conv.humans)
+        for turn in conv.turns[:t]:
+            state.update(turn)
+        x = state.features()
+        out = bundle.predict(x[None, :])
+        best = bundle.model.classes[int(np.argmax(out.behaviour.proba[0]))]
+        e = explain_point(bundle, dataset, cid, t, surrogates=surrogates, names=names)
+        c = contrast(e, surrogates)
+        session = Session(bundle, conv.humans, robot=conv.robot, explain=False)
+        for turn in conv.turns[:t]:
+            session.observe(turn)
+        live = session.decide()
+        for narrator in (person, paper):
+            n = narrator.narrate(e, c)
+            where = f"{cid} after turn {t} ({narrator.style}): {n.text}"
+            assert n.stated["behaviour"] == best == live.behaviour, where
+            assert n.stated["speak"] == bool(out.speak[0]) == live.speak, where
+            for f in n.facts:
+                said = f.text in n.text or (f.text[:1].upper() + f.text[1:]) in n.text
+                assert said, (f.text, where)
+                for cond in f.conditions:
+                    assert cond.holds(x), (f.text, cond, where)
+            if best.endswith("|" + INDIVIDUAL):
+                who = e.participant_names[e.addressee_slot]
+                live_name = e.participant_names[f"part_{conv.humans.index(live.addressee) + 1}"]
+                assert n.stated["addressee"] == who == live_name, where
+                first = n.text.split("What?")[0] if narrator is person else \
+                    n.text.split("\n\n")[0]
+                assert who in first, where
+        for p in e.paths:
+            assert p.leaf < 0 or p.leaf_class == p.predicted, p
+            counts["disagreeing_heads"] += int(not p.agrees)
+        counts["decisions"] += 1
+        counts["facts"] += len(person.narrate(e, c).facts)
+        if best.endswith("|" + INDIVIDUAL):
+            counts["individual"] += 1
+            counts["named"] += 1
+    return counts
+
+
+def sample_points(dataset, n: int, seed: int = 0) -> list[tuple[str, int]]:  # noqa: ANN001
+    """``n`` seeded decision points (conversation_id, after_turn) where the robot speaks next
+    (the decisions a behaviour explanation is about), or any point if there are too few."""
+    rng = np.random.default_rng(seed)
+    speak = [(c.conversation_id, i) for c in dataset for i, t in enumerate(c.turns)
+             if t.speaker == c.robot]
+    pool = speak if len(speak) >= n else [(c.conversation_id, i) for c in dataset
+                                          for i in range(len(c.turns) + 1)]
+    pick = rng.choice(len(pool), size=min(n, len(pool)), replace=False)
+    return [pool[int(i)] for i in sorted(pick)]

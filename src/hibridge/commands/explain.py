@@ -72,14 +72,19 @@ def surrogates_cmd(
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).
     """
-    from hibridge.explain.surrogates import depth_table, fit_bundle_surrogates
+    from hibridge.explain.surrogates import (
+        DEFAULT_GATE_SYNTHETIC,
+        depth_table,
+        fit_bundle_surrogates,
+    )
 
     b = _load_bundle(bundle)
     ds = _read(data, robot, b)
     with progress_bars(not as_json) as cb:
         ss = fit_bundle_surrogates(b, ds, max_depth=max_depth, target=target, seed=seed,
                                    holdout=holdout, n_synthetic=synthetic,
-                                   n_gate_synthetic=0 if synthetic == 0 else 20000,
+                                   n_gate_synthetic=(0 if synthetic == 0
+                                                     else DEFAULT_GATE_SYNTHETIC),
                                    behaviour_rows="all" if all_points else "speak", progress=cb)
         where = ss.save(out or bundle, plots=plots, progress=cb)
     if as_json:

@@ -114,7 +114,7 @@ def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
         ax.set_ylabel("agreement with the network")
         ax.set_ylim(min(0.5, ax.get_ylim()[0]), 1.0)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         return _png(fig, dpi=110)
     finally:
         plt.close(fig)

@@ -66,7 +66,7 @@ DEFAULT_MAX_DEPTH = 6
 DEFAULT_TARGET = 0.90
 #: Default number of synthetic points for the behaviour trees and for the gate tree.
 DEFAULT_SYNTHETIC = 8000
-DEFAULT_GATE_SYNTHETIC = 20000
+DEFAULT_GATE_SYNTHETIC = 10000
 #: Fraction of the fitting points that choose the depth (validation).
 VALIDATION = 0.2
 #: Weight of a real fitting point relative to a synthetic one.
@@ -360,7 +360,7 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
     val_table: dict[int, float] = {}
     Xv, yv = real_val
     if len(yv) and keep.any() and len(np.unique(rows.y[keep])) >= 1:
-        sub = _fit_tree(rows.X[keep], rows.y[keep], rows.w[keep], top, seed)
+        sub = _fit_tree(rows.X[keep], rows.y[keep], rows.w[keep], max_depth, seed)
         sub_tree = TreeModel.from_sklearn(name, sub, [labels[int(c)] for c in sub.classes_])
         for d in range(1, max_depth + 1):
             val_table[d] = _agree(sub_tree.truncated(d), labels, Xv, yv)
