@@ -2,8 +2,9 @@
 decision -> surrogate paths -> template narration -> contrast), as a live robot would need it.
 
 Run: .venv/bin/python benchmarks/explain_latency.py [--conversations N]
-Prints one line per structure: surrogate fit seconds (all trees, depth table included),
-save seconds (no PNGs / with PNGs), median and p95 milliseconds per explanation.
+Prints one line per structure: surrogate fit seconds (distillation: synthetic points, network
+labels, all trees and the depth curve), save seconds (no PNGs / with PNGs), median and p95
+milliseconds per explanation (person text + contrast).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             b.save(Path(tmp) / "b")
             t0 = time.perf_counter()
-            ss = fit_bundle_surrogates(b, ds, max_depth=5)
+            ss = fit_bundle_surrogates(b, ds)
             fit_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             ss.save(b.directory, plots=False)
@@ -50,11 +51,11 @@ def main() -> None:
             for cid, t in pick:
                 t0 = time.perf_counter()
                 e = explain_point(b, ds, cid, t, surrogates=ss)
-                narrator.narrate(e)
-                contrast(e, ss)
+                narrator.narrate(e, contrast(e, ss))
                 ms.append(1000 * (time.perf_counter() - t0))
         fid = np.mean([r.fidelity for n, r in ss.reports.items() if n != "GATE"])
-        print(f"{structure:20s} trees={len(ss.trees):2d} fit={fit_s:6.2f}s "
+        print(f"{structure:20s} trees={len(ss.trees):2d} synthetic={ss.n_synthetic} "
+              f"fit={fit_s:6.2f}s "
               f"save={save_s:5.2f}s save+png={png_s:5.2f}s "
               f"explain median={np.median(ms):6.2f}ms p95={np.percentile(ms, 95):6.2f}ms "
               f"mean head fidelity={fid:.3f} joint={ss.joint_fidelity:.3f}")
