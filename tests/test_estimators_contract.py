@@ -69,8 +69,15 @@ def test_contract(name, spring_frames, tmp_path):
     unc = est.predict_uncertainty(X[:40])
     np.testing.assert_allclose(unc.proba, proba)
     assert unc.entropy.shape == (40,) and (unc.mutual_information >= 0).all()
-    if not est.hibridge_tags().bayesian:
+    single = getattr(est, "params_", {}).get("n_members", 1) == 1
+    if not est.hibridge_tags().bayesian and single:
         assert (unc.mutual_information == 0).all()
+    if est.hibridge_tags().has_heads:  # heads are the conditionals of the joint
+        h = est.hierarchy
+        root = unc.head_proba[h.root]
+        for j, kid in enumerate(h.nodes[h.root].children):
+            cols = [i for i, c in enumerate(est.classes_) if kid in h.path(c)]
+            np.testing.assert_allclose(root[:, j], proba[:, cols].sum(axis=1), atol=1e-6)
     # the same seed gives the same model
     again = clone(est).fit(X, y)
     np.testing.assert_allclose(again.predict_proba(X[:40]), proba, atol=1e-12)

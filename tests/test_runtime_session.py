@@ -66,7 +66,8 @@ def test_decision_shape_sorting_and_json(det_bundle: Any) -> None:
     assert set(root) == {"ALL", "INDIVIDUAL"}
     p_all = sum(p for c, p in d.ranking if c.endswith("|ALL"))
     assert root["ALL"] == pytest.approx(p_all)  # addressee-first: root = addressee marginal
-    assert d.mutual_information == 0.0 and d.latency_ms > 0
+    # a deterministic ensemble: MI is the members' disagreement (0 for a single net)
+    assert d.mutual_information >= 0.0 and d.latency_ms > 0
     doc = json.loads(json.dumps(d.to_dict()))
     assert doc["top"][0] == {"class": d.top[0][0], "probability": d.top[0][1]}
     assert doc["explanation"] is None and s.last_decision is d

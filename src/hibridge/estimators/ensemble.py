@@ -25,6 +25,7 @@ import numpy as np
 
 from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError
+from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.models.base import Prediction, entropy
 
 ENSEMBLE_FILE = "ensemble.json"
@@ -94,19 +95,19 @@ class EnsembleEngine:
         proba = np.mean([p.proba for p in preds], axis=0)
         # E over all weight samples of H[p_s]: per member H[mean_k] - MI_k
         expected_h = np.mean([p.entropy - p.mutual_information for p in preds], axis=0)
-        heads: dict[str, np.ndarray] = {}
-        head_h: dict[str, np.ndarray] = {}
-        head_mi: dict[str, np.ndarray] = {}
-        for h in preds[0].head_proba:
-            hp = np.mean([p.head_proba[h] for p in preds], axis=0)
-            eh = np.mean([p.head_entropy[h] - p.head_mutual_information[h] for p in preds],
-                         axis=0)
-            heads[h], head_h[h] = hp, entropy(hp)
-            head_mi[h] = np.clip(head_h[h] - eh, 0.0, None)
         mi = np.clip(entropy(proba) - expected_h, 0.0, None)
         if self.prior is not None and self.mix > 0:
             proba = (1.0 - self.mix) * proba + self.mix * self.prior[None, :]
         proba = proba / proba.sum(axis=1, keepdims=True)
+        # heads implied by the final joint (so they agree with it); their MI from the members
+        heads = joint_head_proba(proba, self.members[0].hierarchy)
+        head_h = {h: entropy(p) for h, p in heads.items()}
+        head_mi = {}
+        for h in heads:
+            eh = np.mean([p.head_entropy[h] - p.head_mutual_information[h] for p in preds],
+                         axis=0)
+            mean_h = entropy(np.mean([p.head_proba[h] for p in preds], axis=0))
+            head_mi[h] = np.clip(mean_h - eh, 0.0, None)
         return Prediction(proba=proba, entropy=entropy(proba), mutual_information=mi,
                           head_proba=heads, head_entropy=head_h, head_mutual_information=head_mi)
 
