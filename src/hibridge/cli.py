@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+from pathlib import Path
 
 import typer
 
@@ -52,17 +54,45 @@ for _name in COMMAND_MODULES:
     importlib.import_module(f"hibridge.commands.{_name}").register(app)
 
 
+def _error(message: str) -> None:
+    from rich.markup import escape
+
+    from hibridge.commands._console import err_console
+    # soft_wrap: keep each "file:line: message" on one line (greppable, clickable).
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, markup=True,
+                      soft_wrap=True)
+
+
+def _save_traceback(exc: BaseException) -> Path | None:
+    """Write the traceback of an unexpected exception to a file in the temp dir."""
+    import tempfile
+    import traceback
+
+    try:
+        fd, name = tempfile.mkstemp(prefix="hibridge-crash-", suffix=".txt")
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(f"hibridge {__version__}\nargv: {sys.argv!r}\n\n")
+            fh.write("".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+        return Path(name)
+    except OSError:
+        return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the app, turning library errors into a message and exit code 1."""
+    """Entry point: run the app, turning library errors into a message and exit code 1.
+
+    Every failure is ONE line on stderr: a library error (``HibridgeError``) or an OS error
+    (``error: <file>: <problem>``) as it is; anything unexpected as a one-line summary plus the
+    path of a file holding the traceback (no user ever sees a raw traceback)."""
+    from hibridge.outputs import os_error_message
+
     try:
         rv = app(args=argv, standalone_mode=False)
     except HibridgeError as e:
-        from rich.markup import escape
-
-        from hibridge.commands._console import err_console
-        # soft_wrap: keep each "file:line: message" on one line (greppable, clickable).
-        err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, markup=True,
-                          soft_wrap=True)
+        msg = str(e)
+        if msg.startswith("<input>: "):  # no file known: the placeholder says nothing
+            msg = msg[len("<input>: "):]
+        _error(msg)
         return 1
     except typer.Exit as e:
         return int(e.exit_code or 0)
@@ -70,7 +100,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except KeyboardInterrupt:
         return 130
-    except Exception as e:  # click usage errors
+    except OSError as e:
+        _error(os_error_message(e))
+        return 1
+    except Exception as e:  # click usage errors, then anything unexpected
         try:  # typer >= 0.20 vendors click (a separately installed click is not the same class)
             from typer._click.exceptions import ClickException
         except ImportError:
@@ -78,7 +111,11 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(e, ClickException):
             e.show()
             return e.exit_code
-        raise
+        saved = _save_traceback(e)
+        first = (str(e).strip().splitlines() or [""])[0][:300]
+        where = f"; the traceback is in {saved}" if saved else ""
+        _error(f"unexpected {type(e).__name__}: {first}{where} (please report it)")
+        return 1
     # In non-standalone mode an explicit ``typer.Exit(code)`` comes back as the return value.
     return rv if isinstance(rv, int) else 0
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import typer
@@ -38,6 +39,43 @@ def validate(
     console.print(f"ok: {len(ds)} conversations, {ds.n_turns} turns", highlight=False)
 
 
+def write_validated(ds: Dataset, out: Path, robot: str) -> None:
+    """Write ``ds`` to ``out`` only if the written file passes the same validator as
+    ``hibridge validate`` (an importer never leaves a file that ``validate`` rejects).
+
+    The table (and its ``.meta.json`` sidecar) is written into a temporary directory beside
+    ``out``, validated there, then renamed into place; on a problem nothing is left behind."""
+    import os
+    import shutil
+    import tempfile
+
+    from hibridge.data.io import meta_path, validate_file, write_dataset
+    from hibridge.errors import DataError, Problem
+
+    parent = out.parent if str(out.parent) else Path(".")
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent))
+    try:
+        staged = tmp / out.name
+        write_dataset(ds, staged)
+        problems = validate_file(staged, robot=robot)
+        if problems:
+            hint = ""
+            if any("field larger than field limit" in p.message for p in problems):
+                hint = (" (a CSV field is limited to 131,072 characters: write .jsonl to keep "
+                        "such long utterances)")
+            raise DataError([Problem(str(out), p.line, f"the imported table would not pass "
+                                     f"`hibridge validate`: {p.message}{hint}")
+                             for p in problems])
+        if meta_path(staged).exists():
+            os.replace(meta_path(staged), meta_path(out))
+        elif meta_path(out).exists():
+            meta_path(out).unlink()
+        os.replace(staged, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def _wrote(ds: Dataset, out: Path) -> None:
     from hibridge.data.io import meta_path
 
@@ -48,6 +86,11 @@ def _wrote(ds: Dataset, out: Path) -> None:
         console.print(f"notes in {meta_path(out)}:", highlight=False, soft_wrap=True)
         for n in ds.notes:
             console.print(f"  {n}", highlight=False, markup=False, soft_wrap=True)
+
+
+def _summary(summary: object) -> None:
+    console.print(summary.line(), highlight=False, markup=False,  # type: ignore[attr-defined]
+                  soft_wrap=True)
 
 
 def import_spring_cmd(
@@ -71,14 +114,18 @@ def import_spring_cmd(
     defaults 0.3 s and 2.5 words/s) and the silence before it as 0 s. The estimate is recorded in
     OUT.meta.json beside the output.
     """
+    from hibridge.data.importers import ImportSummary
     from hibridge.data.importers.spring import import_spring
-    from hibridge.data.io import write_dataset
+    from hibridge.outputs import check_output_file
 
+    check_output_file(out, "output table", suffixes=(".csv", ".jsonl"))
+    summary = ImportSummary()
     with progress_bars() as cb:
         ds = import_spring(dialogue_dir, acts, robot=robot, words_per_second=words_per_second,
-                           min_duration=min_duration, progress=cb)
-    write_dataset(ds, out)
+                           min_duration=min_duration, progress=cb, summary=summary)
+    write_validated(ds, out, robot)
     _wrote(ds, out)
+    _summary(summary)
 
 
 def import_ami_cmd(
@@ -101,15 +148,19 @@ def import_ami_cmd(
     (backchannels, stalls and fragments of others in between ignored); its act is its last act,
     its addressee its last labelled addressee (2-3 people = ALL).
     """
+    from hibridge.data.importers import ImportSummary
     from hibridge.data.importers.ami import import_ami, load_act_map
-    from hibridge.data.io import write_dataset
+    from hibridge.outputs import check_output_file
 
+    check_output_file(out, "output table", suffixes=(".csv", ".jsonl"))
     amap, answers = load_act_map(act_map) if act_map is not None else (None, None)
+    summary = ImportSummary()
     with progress_bars() as cb:
         ds = import_ami(annotation_dir, robot_role=robot_role, robot=robot, act_map=amap,
-                        answer_map=answers, progress=cb)
-    write_dataset(ds, out)
+                        answer_map=answers, progress=cb, summary=summary)
+    write_validated(ds, out, robot)
     _wrote(ds, out)
+    _summary(summary)
 
 
 def stats(
@@ -136,7 +187,8 @@ def stats(
         d = st.to_dict()
         if hits is not None:
             d["bayes_optimal"] = hits
-        console.print_json(json.dumps(d))
+        sys.stdout.write(json.dumps(d, indent=2) + "\n")
+        sys.stdout.flush()
         return
     console.print(f"conversations: {st.conversations}", highlight=False)
     console.print(f"turns: {st.turns}", highlight=False)
@@ -155,9 +207,17 @@ def stats(
         share = n / st.labelled_robot_turns if st.labelled_robot_turns else 0.0
         table.add_row(name, str(n), f"{share:.3f}")
     console.print(table)
+    console.print("speak ratio = robot turns / turns (the share of decision points where the "
+                  "robot spoke next); share = count / robot turns with a behaviour label.",
+                  highlight=False, soft_wrap=True)
     if hits is not None:
         for k, v in hits.items():
             console.print(f"bayes-optimal {k.replace('_', ' ')}: {v:.4f}", highlight=False)
+        console.print("bayes-optimal hit@k = the expected Hit@k of ranking the classes by the "
+                      "simulator's exact policy (mean of its k largest probabilities over robot "
+                      "turns); bayes-optimal empirical hit@k = that same ranking scored against "
+                      "the behaviours actually sampled in this file. Either is the ceiling a "
+                      "model can reach on this data.", highlight=False, soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

@@ -57,7 +57,9 @@ def report(
     """
     from hibridge.evaluation.report import render_report
     from hibridge.evaluation.results import load_results
+    from hibridge.outputs import check_output_dir
 
+    check_output_dir(directory, "results directory")
     with progress_bars(enabled=not quiet) as cb:
         written = render_report(directory, progress=cb)
     print_table1(load_results(directory))
@@ -118,8 +120,10 @@ def evaluate(
     from hibridge.evaluation.protocol import OFFLINE_BASELINES, ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
     from hibridge.models.params import load_params
+    from hibridge.outputs import check_output_dir
     from hibridge.taxonomy import STRUCTURES
 
+    check_output_dir(out, "results directory")
     chosen_baselines = (OFFLINE_BASELINES if baselines.strip().lower() == "offline"
                         else _csv_option(baselines, BASELINES, "baseline"))
     settings = ProtocolSettings(

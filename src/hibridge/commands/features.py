@@ -30,7 +30,9 @@ def features_cmd(
     """
     from hibridge.data.io import read_dataset
     from hibridge.features import Standardizer, decision_points, write_feature_table
+    from hibridge.outputs import check_output_file
 
+    check_output_file(out, "feature table")
     ds = read_dataset(file, robot=robot)
     with progress_bars() as cb:
         dp = decision_points(ds, progress=cb)

@@ -51,9 +51,11 @@ def train_cmd(
     from hibridge.data.io import read_dataset
     from hibridge.models.bundle import train_bundle
     from hibridge.models.params import load_params, normalise_sections, parse_set
+    from hibridge.outputs import check_output_dir
     from hibridge.taxonomy import builtin_hierarchy
 
     builtin_hierarchy(structure)  # fail fast on a bad --structure
+    check_output_dir(out, "bundle directory")
     sections = load_params(params) if params else {}
     overrides = parse_set(set_)
     if overrides:
@@ -123,9 +125,12 @@ def predict_cmd(
     from hibridge.data.io import read_dataset
     from hibridge.features import decision_points
     from hibridge.models.bundle import load_bundle
+    from hibridge.outputs import check_output_file
 
     if limit < 0:
         raise ConfigError("--limit must be >= 0")
+    if out is not None:
+        check_output_file(out, "predictions table")
     bundle = load_bundle(bundle_dir)
     robot = robot or bundle.config.get("training_data", {}).get("robot") or DEFAULT_ROBOT
     ds = read_dataset(data, robot=robot)

@@ -36,7 +36,11 @@ def simulate_cmd(
     """
     from hibridge.data.io import write_dataset
     from hibridge.data.simulate import simulate, write_truth
+    from hibridge.outputs import check_output_file
 
+    check_output_file(out, "output table", suffixes=(".csv", ".jsonl"))
+    if truth is not None:
+        check_output_file(truth, "truth file")
     with progress_bars() as cb:
         ds, rows = simulate(scenario, conversations, seed, progress=cb)
     write_dataset(ds, out)

@@ -83,7 +83,11 @@ def tune_cmd(
 
     settings = TuneSettings(model=model, n_folds=folds, unit=split, seed=seed,
                             max_epochs=max_epochs)
+    from hibridge.outputs import check_output_file
+
     out = check_out(out)
+    check_output_file(out, "params file")
+    check_output_file(out.with_name(out.stem + ".trials.csv"), "trials table")
     if workers > 1 and not storage:
         storage = f"journal:{out.with_name(out.stem + '.journal')}"
     check_storage(storage, workers, join)

@@ -45,6 +45,7 @@ or has *sections*: ``gate``, ``behaviour`` (any behaviour model) and model names
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -177,18 +178,33 @@ def _coerce(key: str, value: Any, where: str) -> Any:
         if isinstance(value, str):
             return value
     elif typ is float:
+        out: float | None = None
         if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):  # YAML 1.1 reads "1e-3" as a string
+            out = float(value)
+        elif isinstance(value, str):  # YAML 1.1 reads "1e-3" as a string
             try:
-                return float(value)
+                out = float(value)
             except ValueError:
                 pass
+        if out is not None:
+            if not math.isfinite(out):
+                raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}")
+            return out
     raise ConfigError(f"{where}: {key} must be {typ.__name__}, got {value!r}")
+
+
+#: Upper bounds of the size hyperparameters: far above any sensible setting, low enough that a
+#: typo (or a forged file) is refused before it tries to allocate gigabytes.
+MAX_SIZES: dict[str, int] = {
+    "hidden_layers": 64, "hidden_units": 65_536, "batch_size": 1_000_000, "aug_copies": 1_000,
+    "predictive_samples": 100_000, "max_epochs": 1_000_000, "patience": 1_000_000,
+}
 
 
 def _check_range(key: str, value: Any, where: str) -> None:
     bad = None
+    if key in MAX_SIZES and isinstance(value, int) and value > MAX_SIZES[key]:
+        raise ConfigError(f"{where}: {key} must be <= {MAX_SIZES[key]:,}, got {value!r}")
     if key == "dropout" and not 0.0 <= value < 1.0:
         bad = "in [0, 1)"
     elif key == "val_fraction" and not 0.0 < value < 1.0:

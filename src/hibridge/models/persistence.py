@@ -13,12 +13,14 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
+import struct
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 from torch import Tensor
 
 from hibridge._atomic import atomic_directory as _atomic_directory
@@ -66,13 +68,149 @@ def atomic_directory(target: str | Path) -> Iterator[Path]:
         yield tmp
 
 
+#: torch dtype -> safetensors dtype tag.
+_DTYPES: dict[torch.dtype, str] = {
+    torch.float64: "F64", torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16",
+    torch.int64: "I64", torch.int32: "I32", torch.int16: "I16", torch.int8: "I8",
+    torch.uint8: "U8", torch.bool: "BOOL",
+}
+_ITEMSIZE: dict[str, int] = {"F64": 8, "F32": 4, "F16": 2, "BF16": 2, "I64": 8, "I32": 4,
+                             "I16": 2, "I8": 1, "U8": 1, "BOOL": 1}
+#: Largest safetensors header we read (a real one is a few kB).
+MAX_HEADER_BYTES = 16 << 20
+#: Largest total number of tensor elements in one model file (2**31 floats = 8 GB).
+MAX_ELEMENTS = 1 << 31
+#: Config keys that size a network, with their upper bounds (see models.params.MAX_SIZES).
+SIZE_LIMITS: dict[str, int] = {
+    "hidden_units": 65_536, "hidden_layers": 64, "n_inputs": 100_000,
+    "predictive_samples": 100_000, "batch_size": 1_000_000, "aug_copies": 1_000,
+}
+
+
+def safetensors_bytes(tensors: Mapping[str, Tensor], metadata: Mapping[str, str]) -> bytes:
+    """A safetensors file as bytes that depend only on the tensors and the metadata: names and
+    metadata keys sorted, so equal models give byte-identical files and equal checksums (the
+    safetensors library orders the metadata by a randomised hash map)."""
+    header: dict[str, Any] = {"__metadata__": {str(k): str(v) for k, v in
+                                                sorted(metadata.items())}}
+    chunks: list[bytes] = []
+    offset = 0
+    for name in sorted(tensors):
+        t = tensors[name].detach().to("cpu").contiguous()
+        if t.dtype not in _DTYPES:
+            raise BundleError(f"cannot store tensor {name} of dtype {t.dtype}")
+        raw = t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b""
+        header[name] = {"dtype": _DTYPES[t.dtype], "shape": list(t.shape),
+                        "data_offsets": [offset, offset + len(raw)]}
+        chunks.append(raw)
+        offset += len(raw)
+    head = json.dumps(header, separators=(",", ":"), sort_keys=False).encode("utf-8")
+    head += b" " * (-len(head) % 8)
+    return struct.pack("<Q", len(head)) + head + b"".join(chunks)
+
+
+def read_safetensors_header(path: Path) -> dict[str, Any]:
+    """The JSON header of a safetensors file, checked for sane sizes BEFORE any tensor is
+    allocated: header length, dtypes, shapes and offsets consistent with the file size."""
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        first = fh.read(8)
+        if len(first) < 8:
+            raise BundleError(f"{path} is truncated (no safetensors header)")
+        n = struct.unpack("<Q", first)[0]
+        if n > MAX_HEADER_BYTES or n + 8 > size:
+            raise BundleError(f"{path}: implausible safetensors header of {n} bytes")
+        try:
+            header = json.loads(fh.read(n))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise BundleError(f"{path}: damaged safetensors header ({e})") from None
+    if not isinstance(header, dict):
+        raise BundleError(f"{path}: damaged safetensors header")
+    total = 0
+    for name, info in header.items():
+        if name == "__metadata__":
+            continue
+        try:
+            dtype, shape = info["dtype"], [int(x) for x in info["shape"]]
+            begin, end = (int(x) for x in info["data_offsets"])
+        except (KeyError, TypeError, ValueError):
+            raise BundleError(f"{path}: damaged entry for tensor {name!r}") from None
+        if dtype not in _ITEMSIZE or any(x < 0 for x in shape):
+            raise BundleError(f"{path}: tensor {name!r} has dtype {dtype!r} / shape {shape}")
+        numel = math.prod(shape)
+        total += numel
+        if total > MAX_ELEMENTS or end - begin != numel * _ITEMSIZE[dtype] or \
+                not 0 <= begin <= end <= size - 8 - n:
+            raise BundleError(f"{path}: tensor {name!r} (shape {shape}) does not fit the file")
+    header["__total_elements__"] = total
+    return header
+
+
+def _size_values(obj: Any, key: str = "") -> Iterator[tuple[str, Any]]:
+    if isinstance(obj, Mapping):
+        for k, v in obj.items():
+            yield from _size_values(v, str(k))
+    elif isinstance(obj, list | tuple) and key not in ("heads",):
+        for v in obj:
+            yield from _size_values(v, key)
+    elif key in SIZE_LIMITS:
+        yield key, obj
+
+
+def check_architecture(config: Mapping[str, Any], total_elements: int, where: str) -> None:
+    """Refuse a config whose recorded architecture is absurd or larger than its weights file,
+    BEFORE the network is built (a forged ``hidden_units: 2000000000`` would try to allocate
+    gigabytes): every size key within ``SIZE_LIMITS``, and the smallest network the sizes imply
+    (one block: inputs -> hidden layers) must fit in the elements the file holds."""
+    for scope in ("params", "spec"):
+        sub = config.get(scope)
+        if sub is None:
+            continue
+        for key, value in _size_values(sub):
+            if isinstance(value, bool) or not isinstance(value, int | float) or \
+                    not math.isfinite(value) or value < 0 or value > SIZE_LIMITS[key]:
+                raise BundleError(f"{where}: recorded {key} = {value!r} is outside the sane "
+                                  f"range 0..{SIZE_LIMITS[key]:,} (forged or damaged config)")
+    spec = config.get("spec")
+    if isinstance(spec, Mapping):
+        hu = int(spec.get("hidden_units", 0) or 0)
+        hl = int(spec.get("hidden_layers", 0) or 0)
+        n_in = int(spec.get("n_inputs", 0) or 0)
+        if hl > 0 and hu > 0:
+            smallest = n_in * hu + (hl - 1) * hu * hu
+            if smallest > total_elements:
+                raise BundleError(
+                    f"{where}: the recorded architecture ({n_in} inputs, {hl} x {hu} hidden) "
+                    f"needs at least {smallest:,} weights but the file holds "
+                    f"{total_elements:,} (forged or damaged config)")
+    threshold = config.get("threshold")
+    if threshold is not None and (not isinstance(threshold, int | float)
+                                  or not math.isfinite(threshold)):
+        raise BundleError(f"{where}: recorded threshold {threshold!r} is not a finite number")
+    params = config.get("params")
+    if isinstance(params, Mapping):
+        for k, v in params.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                raise BundleError(f"{where}: recorded hyperparameter {k} = {v!r} is not finite")
+
+
+def check_finite(tensors: Mapping[str, Tensor], where: str) -> None:
+    """Every floating-point tensor holds only finite numbers (NaN weights would give NaN
+    probabilities with exit code 0)."""
+    for name, t in tensors.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise BundleError(f"{where}: tensor {name} holds {bad} non-finite value"
+                              f"{'s' if bad != 1 else ''} (NaN or infinity); the bundle is "
+                              "damaged or forged: train it again")
+
+
 def write_model_files(directory: str | Path, kind: str, config: Mapping[str, Any],
                       tensors: Mapping[str, Tensor]) -> None:
     """Write ``model.json`` + ``weights.safetensors`` into an existing (temporary) directory."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    plain = {k: v.detach().to("cpu").contiguous().clone() for k, v in tensors.items()}
-    save_file(plain, str(d / WEIGHTS_FILE), metadata={"format": FORMAT, "kind": kind})
+    (d / WEIGHTS_FILE).write_bytes(safetensors_bytes(tensors, {"format": FORMAT, "kind": kind}))
     doc = {
         "format": FORMAT,
         "kind": kind,
@@ -152,10 +290,13 @@ def load_model_dir(directory: str | Path, expected_kind: str | tuple[str, ...] |
         raise BundleError(f"{d} was modified: checksum mismatch for the config in "
                           f"{CONFIG_FILE}")
     verify_files(d, doc.get("files"))
+    header = read_safetensors_header(d / WEIGHTS_FILE)
+    check_architecture(config, int(header["__total_elements__"]), str(d))
     try:
         tensors = load_file(str(d / WEIGHTS_FILE))
     except Exception as e:  # safetensors raises its own error types
         raise BundleError(f"{d / WEIGHTS_FILE} cannot be read: {e}") from e
+    check_finite(tensors, str(d))
     return kind, config, tensors
 
 

@@ -38,6 +38,7 @@ are 1..n in time order.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import xml.etree.ElementTree as ET
@@ -45,6 +46,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hibridge.data.importers import ImportSummary, round_time
 from hibridge.data.schema import DEFAULT_ROBOT, Conversation, Dataset, Turn, check_conversation
 from hibridge.errors import ConfigError, DataError, Problem
 from hibridge.progress import ProgressCallback
@@ -152,13 +154,28 @@ class _Words:
     punc: list[bool]
 
 
-def _words(path: Path) -> _Words:
+def _time(value: str | None, what: str, wid: str, path: Path,
+          problems: list[Problem]) -> float | None:
+    if value in (None, ""):
+        return None
+    try:
+        t = float(value)
+    except ValueError:
+        t = math.nan
+    if not math.isfinite(t) or t < 0:
+        problems.append(Problem(str(path), None, f"word {wid}: {what}={value!r} is not a "
+                                "time in seconds"))
+        return None
+    return t
+
+
+def _words(path: Path, problems: list[Problem]) -> _Words:
     w = _Words({}, [], [], [], [])
     for i, el in enumerate(_parse(path)):
-        w.index[el.get(f"{NITE}id", "")] = i
-        s, e = el.get("starttime"), el.get("endtime")
-        w.start.append(float(s) if s not in (None, "") else None)
-        w.end.append(float(e) if e not in (None, "") else None)
+        wid = el.get(f"{NITE}id", "")
+        w.index[wid] = i
+        w.start.append(_time(el.get("starttime"), "starttime", wid, path, problems))
+        w.end.append(_time(el.get("endtime"), "endtime", wid, path, problems))
         is_word = el.tag == "w"
         w.token.append((el.text or "").strip() if is_word else None)
         w.punc.append(is_word and el.get("punc") == "true")
@@ -223,7 +240,8 @@ def _addressee(raw: str | None, speaker: str) -> frozenset[str] | None:
     return agents or None
 
 
-def _turns(acts: list[_Act], agent_name: Mapping[str, str]) -> list[Turn]:
+def _turns(acts: list[_Act], agent_name: Mapping[str, str],
+           summary: ImportSummary | None = None) -> list[Turn]:
     runs: list[_Run] = []
     for act in sorted(acts, key=lambda a: (a.start, a.end, a.order)):
         if runs and runs[-1].agent == act.agent:
@@ -233,6 +251,9 @@ def _turns(acts: list[_Act], agent_name: Mapping[str, str]) -> list[Turn]:
         while j >= 0 and runs[j].minor_only:
             j -= 1
         if j >= 0 and runs[j].agent == act.agent:
+            if summary is not None:
+                summary.add("minor acts of others inside a speaker's turn (ignored)",
+                            sum(1 for r in runs[j + 1:] for x in r.acts if x.fine is not None))
             del runs[j + 1:]  # minor acts of others inside this speaker's turn: ignored
             runs[j].acts.append(act)
             continue
@@ -256,7 +277,7 @@ def _turns(acts: list[_Act], agent_name: Mapping[str, str]) -> list[Turn]:
 def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str, robot: str,
              da_types: Mapping[str, str], ap_types: Mapping[str, str],
              act_map: Mapping[str, str | None], answer_map: Mapping[str, str],
-             problems: list[Problem]) -> Conversation | None:
+             problems: list[Problem], summary: ImportSummary) -> Conversation | None:
     robots = [a for a, r in roles.items() if r == robot_role]
     if len(robots) != 1:
         problems.append(Problem(
@@ -275,15 +296,17 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
             problems.append(Problem(str(da_file), None,
                                     f"agent {agent!r} of {meeting} is not in meetings.xml"))
             continue
-        words = _words(root / "words" / f"{meeting}.{agent}.words.xml")
+        words = _words(root / "words" / f"{meeting}.{agent}.words.xml", problems)
         for dact in _parse(da_file).iter("dact"):
             order += 1
             did = dact.get(f"{NITE}id", "")
             dtype: str | None = None
+            type_id: str | None = None
             span: list[str] = []
             for ch in dact:
                 if ch.tag == f"{NITE}pointer" and ch.get("role") == "da-aspect":
                     ids = _href(ch.get("href", ""))[1]
+                    type_id = ids[0] if ids else ""
                     dtype = da_types.get(ids[0]) if ids else None
                 elif ch.tag == f"{NITE}child":
                     span = _href(ch.get("href", ""))[1]
@@ -295,10 +318,28 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
             starts = [s for s in words.start[a:b + 1] if s is not None]
             ends = [e for e in words.end[a:b + 1] if e is not None]
             if not starts or not ends:
-                continue  # untimed act: cannot be placed in time
+                summary.add("untimed acts (cannot be placed in time)")
+                continue
+            addressee = _addressee(dact.get("addressee"), agent)
+            unknown = sorted((addressee or frozenset()) - set(agent_name))
+            if unknown:
+                problems.append(Problem(
+                    str(da_file), None,
+                    f"dialogue act {did}: addressee {', '.join(unknown)} is not a participant "
+                    f"of meeting {meeting} in {root / 'corpusResources' / 'meetings.xml'}"))
+                continue
+            if type_id is None:
+                summary.add("acts without a type (dropped)")
+            elif dtype is None:
+                summary.add(f"acts with unknown type id {type_id!r} (not in da-types.xml; "
+                            "dropped)")
+            elif dtype not in act_map:
+                summary.add(f"acts of type {dtype!r} not in the act map (dropped)")
+            elif act_map[dtype] is None:
+                summary.add(f"acts of type {dtype} (mapped to nothing; dropped)")
             fine = act_map.get(dtype) if dtype is not None else None
-            acts[did] = _Act(did, agent, dtype, fine, _addressee(dact.get("addressee"), agent),
-                             starts[0], ends[-1], _text(words, a, b), order)
+            acts[did] = _Act(did, agent, dtype, fine, addressee, round_time(starts[0]),
+                             round_time(ends[-1]), _text(words, a, b), order)
     if not acts:
         problems.append(Problem(str(da_dir), None, f"meeting {meeting} has no timed dialogue acts"))
         return None
@@ -316,7 +357,7 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
             ap_type = ap_types.get((ptr.get("type") or [""])[0], "")
             tgt.fine = answer_map.get(ap_type, answer_map.get("*", "Other Answer"))
             answered.add(tgt.id)
-    turns = _turns(list(acts.values()), agent_name)
+    turns = _turns(list(acts.values()), agent_name, summary)
     conv = Conversation(meeting, turns, robot=robot, timing="recorded")
     problems.extend(check_conversation(conv, f"{meeting} (constructed turns)"))
     return conv
@@ -325,12 +366,15 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
 def import_ami(annotation_dir: str | os.PathLike[str], *, robot_role: str = "PM",
                robot: str = DEFAULT_ROBOT, act_map: Mapping[str, str | None] | None = None,
                answer_map: Mapping[str, str] | None = None,
-               progress: ProgressCallback | None = None) -> Dataset:
+               progress: ProgressCallback | None = None,
+               summary: ImportSummary | None = None) -> Dataset:
     """Import every meeting of an AMI NXT annotation directory (see the module docstring).
 
     ``act_map``/``answer_map`` replace ``AMI_ACT_MAP``/``AMI_ANSWER_MAP`` (see ``load_act_map``).
-    Raises ``DataError`` listing every problem.
+    Raises ``DataError`` listing every problem. ``summary`` (if given) receives the count of
+    every act left out (untimed, without a type, of an unknown type id, mapped to nothing).
     """
+    summary = ImportSummary() if summary is None else summary
     root = Path(annotation_dir)
     if not (root / "dialogueActs").is_dir():
         raise DataError(Problem(
@@ -358,7 +402,7 @@ def import_ami(annotation_dir: str | os.PathLike[str], *, robot_role: str = "PM"
                                     f"meeting {meeting} is not listed"))
             continue
         conv = _meeting(root, meeting, roles[meeting], robot_role, robot, da_types, ap_types,
-                        act_map, answer_map, problems)
+                        act_map, answer_map, problems, summary)
         if conv is not None:
             conversations.append(conv)
         if progress is not None:

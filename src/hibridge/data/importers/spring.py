@@ -26,8 +26,10 @@ from __future__ import annotations
 import csv
 import os
 import re
+from dataclasses import replace
 from pathlib import Path
 
+from hibridge.data.importers import ImportSummary, round_time
 from hibridge.data.schema import (
     DEFAULT_ROBOT,
     MIN_DURATION,
@@ -72,7 +74,10 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
     except UnicodeDecodeError as e:
         raise DataError(Problem(file, None, f"not valid UTF-8 (byte {e.start})")) from None
     reader = csv.reader(text.splitlines())
-    header = [h.strip().lower() for h in next(reader, [])]
+    try:
+        header = [h.strip().lower() for h in next(reader, [])]
+    except csv.Error as e:
+        raise DataError(Problem(file, 1, f"malformed CSV header: {e}")) from None
     missing = [c for c in _ACT_COLUMNS if c not in header]
     if missing:
         raise DataError(Problem(
@@ -80,7 +85,16 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
             f"(expected {','.join(_ACT_COLUMNS)})"))
     idx = {c: header.index(c) for c in _ACT_COLUMNS}
     out: dict[tuple[str, int], tuple[int, str, str, str]] = {}
-    for line, row in enumerate(reader, start=2):
+    line = 1
+    while True:
+        line += 1
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as e:  # e.g. a field over the csv module's 131,072-character limit
+            problems.append(Problem(file, line, f"malformed CSV: {e}"))
+            continue
         if not row or not any(f.strip() for f in row):
             continue
         if len(row) != len(header):
@@ -111,11 +125,15 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
 def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathLike[str],
                   *, robot: str = DEFAULT_ROBOT, words_per_second: float = WORDS_PER_SECOND,
                   min_duration: float = MIN_DURATION,
-                  progress: ProgressCallback | None = None) -> Dataset:
+                  progress: ProgressCallback | None = None,
+                  summary: ImportSummary | None = None) -> Dataset:
     """Import every ``*.txt`` dialogue of ``dialogue_dir`` with acts from ``acts_csv``.
 
-    Raises ``DataError`` listing every problem (file:line) across all files.
+    Raises ``DataError`` listing every problem (file:line) across all files. ``summary`` (if
+    given) receives the counts of what was left out: goal tags stripped from the text and
+    act rows of dialogues not in the directory. Times are rounded to microseconds.
     """
+    summary = ImportSummary() if summary is None else summary
     if words_per_second <= 0 or min_duration < 0:
         raise DataError("words_per_second must be > 0 and min_duration >= 0")
     ddir = Path(dialogue_dir)
@@ -155,6 +173,8 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
             num, spk, adr, utt = m.groups()
             tno = int(num)
             text = _GOAL.sub("", utt).strip()
+            if text != utt.strip():
+                summary.add("goal tags @...$ stripped from the text")
             key = (dnum, tno)
             row = acts.get(key)
             if row is None:
@@ -171,14 +191,17 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
                 continue
             turns.append(Turn(tno, _name(spk, robot), _name(adr, robot), act, 0.0, 0.0, text))
             src_lines.append(lineno)
-        turns = estimate_timings(turns, words_per_second, min_duration)
+        turns = [replace(t, start=round_time(t.start), end=round_time(t.end))
+                 for t in estimate_timings(turns, words_per_second, min_duration)]
         conv = Conversation(path.stem, turns, robot=robot, timing="estimated")
         problems.extend(check_conversation(conv, file, src_lines))
         conversations.append(conv)
         if progress is not None:
             progress("import spring", n + 1, len(files))
     for key, (csv_line, *_rest) in acts.items():
-        if key[0] in imported and key not in used:
+        if key[0] not in imported:
+            summary.add("dialogue-act rows of dialogues not in the directory (ignored)")
+        elif key not in used:
             problems.append(Problem(
                 str(acts_csv), csv_line,
                 f"row for dialogue {key[0]} turn {key[1]} matches no line of that dialogue"))

@@ -1,0 +1,455 @@
+"""Issue 11: every command keeps its promise. Each test reproduces one failure a new user hit
+(a traceback, a late failure, a silent drop, a forged file accepted) and checks it is now one
+clean ``error: <file>: <problem>`` line with exit 1, or the documented behaviour."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from _helpers_data import build_ami, build_spring
+
+from hibridge.cli import main
+from hibridge.data.io import read_dataset, validate_file
+from hibridge.errors import BundleError, ConfigError
+from hibridge.models.params import load_params, parse_set
+
+# ------------------------------------------------------------------------------------------
+# shared fixtures
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("sim")
+    out = d / "data.csv"
+    assert main(["simulate", "--conversations", "8", "--seed", "3", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def bundle_dir(tmp_path_factory: pytest.TempPathFactory, sim_csv: Path) -> Path:
+    d = tmp_path_factory.mktemp("bundle") / "b"
+    assert main(["train", str(sim_csv), "--out", str(d), "--set", "max_epochs=2"]) == 0
+    return d
+
+
+def _one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip() and "━" not in ln]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+# ------------------------------------------------------------------------------------------
+# 1. outputs are checked before the long work; OS errors are one line
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("case", ["sys", "under-file", "is-dir"])
+def test_simulate_bad_out_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                      case: str) -> None:
+    (tmp_path / "plain").write_text("x")
+    (tmp_path / "adir").mkdir()
+    out = {"sys": "/sys/hibridge-test.csv", "under-file": str(tmp_path / "plain" / "o.csv"),
+           "is-dir": str(tmp_path / "adir")}[case]
+    assert main(["simulate", "--conversations", "2", "--out", out]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"error: {out}: ")
+    assert {"sys": "system directory", "under-file": "is a file, not a directory",
+            "is-dir": "is a directory"}[case] in line
+
+
+def test_train_refuses_bad_out_before_training(sim_csv: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "plain").write_text("x")
+    for out in ("/sys/kernel/hibridge-bundle", str(tmp_path / "plain"),
+                str(tmp_path / "plain" / "sub")):
+        t0 = time.perf_counter()
+        assert main(["train", str(sim_csv), "--out", out]) == 1
+        assert time.perf_counter() - t0 < 5.0  # refused up front, not after training
+        line = _one_error_line(capsys.readouterr().err)
+        assert line.startswith(f"error: {out}: ")
+
+
+@pytest.mark.parametrize("argv", [
+    ["features", "{data}", "--out", "/sys/f.csv"],
+    ["predict", "{bundle}", "{data}", "--out", "{tmp}"],
+    ["evaluate", "{data}", "--out", "{tmp}/plain"],
+    ["tune", "{data}", "--model", "gate", "--out", "/sys/best.yaml"],
+    ["report", "{tmp}/plain"],
+    ["simulate", "--out", "{tmp}/ok.csv", "--truth", "/proc/truth.jsonl"],
+])
+def test_every_writer_checks_its_output(argv: list[str], sim_csv: Path, bundle_dir: Path,
+                                        tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "plain").write_text("x")
+    args = [a.format(data=sim_csv, bundle=bundle_dir, tmp=tmp_path) for a in argv]
+    assert main(args) == 1
+    _one_error_line(capsys.readouterr().err)
+    assert not (tmp_path / "ok.csv").exists()  # nothing written on failure
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into read-only directories")
+def test_read_only_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        assert main(["simulate", "--conversations", "2", "--out", str(ro / "x.csv")]) == 1
+        assert "cannot write in" in _one_error_line(capsys.readouterr().err)
+    finally:
+        ro.chmod(0o755)
+
+
+def test_os_error_mid_write_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    import hibridge.data.io as io_mod
+
+    def boom(*a: object, **k: object) -> None:
+        raise PermissionError(13, "Permission denied", str(tmp_path / "x.csv"))
+
+    monkeypatch.setattr(io_mod, "write_dataset", boom)
+    assert main(["simulate", "--conversations", "2", "--out", str(tmp_path / "x.csv")]) == 1
+    assert _one_error_line(capsys.readouterr().err) == \
+        f"error: {tmp_path / 'x.csv'}: Permission denied"
+
+
+def test_unexpected_exception_saves_traceback(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import hibridge.data.simulate as sim_mod
+
+    def boom(*a: object, **k: object) -> None:
+        raise ZeroDivisionError("a bug somewhere")
+
+    monkeypatch.setattr(sim_mod, "simulate", boom)
+    assert main(["simulate", "--conversations", "2", "--out", str(tmp_path / "x.csv")]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    m = re.search(r"unexpected ZeroDivisionError: a bug somewhere; the traceback is in (\S+)",
+                  line)
+    assert m, line
+    saved = Path(m.group(1))
+    try:
+        text = saved.read_text()
+        assert "Traceback" in text and "ZeroDivisionError" in text and "boom" in text
+    finally:
+        saved.unlink()
+
+
+def test_input_placeholder_is_never_shown(bundle_dir: Path, sim_csv: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    from hibridge.errors import DataError
+    from hibridge.outputs import input_file
+
+    with pytest.raises(DataError) as ei, input_file("data.csv"):
+        raise DataError("no conversation 'x'")
+    assert str(ei.value) == "data.csv: no conversation 'x'"
+    # A CLI error whose origin is not a file: no "<input>:" prefix either.
+    assert main(["explain", str(bundle_dir), str(sim_csv), "--conversation", "nope",
+                 "--after-turn", "1"]) == 1
+    assert "<input>" not in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------
+# 2. importers
+# ------------------------------------------------------------------------------------------
+
+
+def _ami(tmp_path: Path) -> Path:
+    return build_ami(tmp_path / "ami")
+
+
+def test_ami_bad_starttime_is_a_problem(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    root = _ami(tmp_path)
+    f = root / "words" / "XX0001a.A.words.xml"
+    f.write_text(f.read_text(encoding="latin-1").replace('starttime="1.0"', 'starttime="abc"', 1),
+                 encoding="latin-1")
+    out = tmp_path / "ami.csv"
+    assert main(["import", "ami", str(root), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert f"{f}: word XX0001a.A.words1: starttime='abc' is not a time in seconds" in err
+    assert not out.exists()
+
+
+def test_ami_addressee_missing_from_meetings(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    root = _ami(tmp_path)
+    f = root / "dialogueActs" / "XX0001a.A.dialog-act.xml"
+    f.write_text(f.read_text(encoding="latin-1").replace('addressee="C"', 'addressee="Q"'),
+                 encoding="latin-1")
+    assert main(["import", "ami", str(root), "--out", str(tmp_path / "a.csv")]) == 1
+    err = capsys.readouterr().err
+    assert "KeyError" not in err and "Traceback" not in err
+    assert "addressee Q is not a participant of meeting XX0001a" in err
+
+
+def test_ami_unknown_type_id_is_reported(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from hibridge.data.importers import ImportSummary
+    from hibridge.data.importers.ami import import_ami
+
+    root = _ami(tmp_path)
+    f = root / "dialogueActs" / "XX0001a.D.dialog-act.xml"
+    f.write_text(f.read_text(encoding="latin-1").replace("ami_da_6", "ami_da_99"),
+                 encoding="latin-1")
+    summary = ImportSummary()
+    import_ami(root, summary=summary)
+    # d1 (sug -> unknown id), c0 fra (mapped to nothing), c2 untimed, d2 without a type
+    assert summary.counts["acts with unknown type id 'ami_da_99' (not in da-types.xml; "
+                          "dropped)"] == 1
+    assert summary.counts["acts of type fra (mapped to nothing; dropped)"] == 1
+    assert summary.counts["untimed acts (cannot be placed in time)"] == 1
+    assert summary.counts["acts without a type (dropped)"] == 1
+    out = tmp_path / "a.csv"
+    assert main(["import", "ami", str(root), "--out", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert "dropped or unmapped:" in stdout and "'ami_da_99'" in stdout
+    assert validate_file(out) == []
+
+
+def _spring(tmp_path: Path, **kw: object) -> tuple[Path, Path]:
+    return build_spring(tmp_path / "spring", **kw)
+
+
+def test_spring_huge_acts_field_is_a_problem(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    ddir, acts = _spring(tmp_path)
+    lines = acts.read_text().splitlines()
+    lines.insert(3, "01,99,ARI,Pat," + "x" * 140_000)
+    acts.write_text("\n".join(lines) + "\n")
+    assert main(["import", "spring", str(ddir), "--acts", str(acts), "--out",
+                 str(tmp_path / "s.csv")]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and f"{acts}:4: malformed CSV: field larger" in err
+
+
+def test_spring_10mb_utterance_never_writes_an_invalid_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from _helpers_data import SPRING_DIALOGUES
+
+    dialogues = {k: list(v) for k, v in SPRING_DIALOGUES.items()}
+    dialogues["dialogue_02"][0] = "01 Com->ARI: " + "word " * 2_000_000 + "@-$"
+    ddir, acts = _spring(tmp_path, dialogues=dialogues)
+    out = tmp_path / "s.csv"
+    assert main(["import", "spring", str(ddir), "--acts", str(acts), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "would not pass `hibridge validate`" in err and "write .jsonl" in err
+    assert not out.exists() and not list(tmp_path.glob(".s.csv*"))
+    # JSONL has no field limit: the same import is valid there
+    outj = tmp_path / "s.jsonl"
+    assert main(["import", "spring", str(ddir), "--acts", str(acts), "--out", str(outj)]) == 0
+    assert validate_file(outj) == []
+
+
+def test_spring_times_have_no_float_noise(tmp_path: Path) -> None:
+    from _helpers_data import SPRING_DIALOGUES
+
+    dialogues = {k: list(v) for k, v in SPRING_DIALOGUES.items()}
+    # 0.1 s steps: a sum of 0.1s gives 0.30000000000000004 without rounding
+    dialogues["dialogue_01"] = [f"0{i} {'ARI->Pat' if i % 2 else 'Pat->ARI'}: w @-$"
+                                for i in range(1, 5)]
+    acts = ["dialogue,turn,speaker,addressee,dialogue_act"] + [
+        f"01,0{i},{'ARI,Pat' if i % 2 else 'Pat,ARI'},Comment" for i in range(1, 5)] + [
+        "02,01,Com,ARI,Statement", "02,02,ARI,Com,statement"]
+    ddir, acts_csv = _spring(tmp_path, dialogues=dialogues, acts=acts)
+    out = tmp_path / "s.csv"
+    assert main(["import", "spring", str(ddir), "--acts", str(acts_csv), "--out", str(out),
+                 "--words-per-second", "10", "--min-duration", "0.1"]) == 0
+    text = out.read_text()
+    assert "0.30000000000000004" not in text and "0.3," in text
+    for num in re.findall(r",(\d+\.\d+),", text):
+        assert len(num.split(".")[1]) <= 6, num
+    assert read_dataset(out).n_turns == 6
+
+
+# ------------------------------------------------------------------------------------------
+# 3. hyperparameters: non-finite and absurd sizes refused at parse time
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("item", ["lr=nan", "lr=.nan", "lr=inf", "dropout=-.inf"])
+def test_set_non_finite_is_a_config_error(item: str) -> None:
+    with pytest.raises(ConfigError, match="must be a finite number"):
+        parse_set([item])
+
+
+def test_yaml_nan_is_a_config_error(tmp_path: Path) -> None:
+    p = tmp_path / "p.yaml"
+    p.write_text("lr: .nan\n")
+    with pytest.raises(ConfigError, match="lr must be a finite number"):
+        load_params(p)
+
+
+def test_train_set_nan_fails_before_training(sim_csv: Path, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    t0 = time.perf_counter()
+    assert main(["train", str(sim_csv), "--out", str(tmp_path / "b"), "--set", "lr=nan"]) == 1
+    assert time.perf_counter() - t0 < 5.0
+    assert "lr must be a finite number" in _one_error_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("item", ["hidden_units=2000000000", "hidden_layers=1000",
+                                  "batch_size=10000000000", "aug_copies=100000",
+                                  "predictive_samples=1000000000"])
+def test_absurd_sizes_are_refused(sim_csv: Path, tmp_path: Path, item: str,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", str(sim_csv), "--out", str(tmp_path / "b"), "--set", item]) == 1
+    assert "must be <=" in _one_error_line(capsys.readouterr().err)
+
+
+# ------------------------------------------------------------------------------------------
+# 5. forged bundles
+# ------------------------------------------------------------------------------------------
+
+
+def _forge(model_dir: Path, edit_config=None, edit_tensors=None) -> None:
+    """Rewrite a model directory with valid checksums (a crafted file, not damage)."""
+    from safetensors.torch import load_file
+
+    from hibridge.models.persistence import (
+        CONFIG_FILE,
+        WEIGHTS_FILE,
+        safetensors_bytes,
+        sha256_file,
+        sha256_json,
+    )
+
+    doc = json.loads((model_dir / CONFIG_FILE).read_text())
+    if edit_config:
+        edit_config(doc["config"])
+    if edit_tensors:
+        t = load_file(str(model_dir / WEIGHTS_FILE))
+        edit_tensors(t)
+        (model_dir / WEIGHTS_FILE).write_bytes(safetensors_bytes(t, {"kind": doc["kind"]}))
+    doc["config_sha256"] = sha256_json(doc["config"])
+    doc["files"] = {WEIGHTS_FILE: sha256_file(model_dir / WEIGHTS_FILE)}
+    (model_dir / CONFIG_FILE).write_text(json.dumps(doc))
+    bundle_json = model_dir.parent / "bundle.json"
+    top = json.loads(bundle_json.read_text())
+    top["files"][f"{model_dir.name}/{CONFIG_FILE}"] = sha256_file(model_dir / CONFIG_FILE)
+    bundle_json.write_text(json.dumps(top))
+
+
+def _copy(bundle_dir: Path, tmp_path: Path) -> Path:
+    import shutil
+
+    dst = tmp_path / "forged"
+    shutil.copytree(bundle_dir, dst)
+    return dst
+
+
+def test_nan_weights_are_refused(bundle_dir: Path, sim_csv: Path, tmp_path: Path,
+                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from hibridge.models.bundle import load_bundle
+
+    b = _copy(bundle_dir, tmp_path)
+
+    def poison(t: dict[str, torch.Tensor]) -> None:
+        k = next(k for k in sorted(t) if k.startswith("param."))
+        t[k] = t[k].clone()
+        t[k].view(-1)[0] = float("nan")
+
+    _forge(b / "model", edit_tensors=poison)
+    with pytest.raises(BundleError, match="non-finite value"):
+        load_bundle(b)
+    assert main(["predict", str(b), str(sim_csv)]) == 1
+    assert "NaN or infinity" in _one_error_line(capsys.readouterr().err)
+
+
+def test_huge_hidden_units_refused_before_allocating(bundle_dir: Path, tmp_path: Path) -> None:
+    from hibridge.models.bundle import load_bundle
+
+    b = _copy(bundle_dir, tmp_path)
+
+    def huge(cfg: dict) -> None:
+        cfg["params"]["hidden_units"] = 2_000_000_000
+        cfg["spec"]["hidden_units"] = 2_000_000_000
+
+    _forge(b / "model", edit_config=huge)
+    t0 = time.perf_counter()
+    with pytest.raises(BundleError, match="hidden_units = 2000000000 is outside"):
+        load_bundle(b)
+    assert time.perf_counter() - t0 < 2.0
+
+
+def test_architecture_larger_than_its_weights_is_refused(bundle_dir: Path,
+                                                         tmp_path: Path) -> None:
+    from hibridge.models.bundle import load_bundle
+
+    b = _copy(bundle_dir, tmp_path)
+
+    def bigger(cfg: dict) -> None:
+        cfg["params"]["hidden_units"] = 60_000
+        cfg["spec"]["hidden_units"] = 60_000
+        cfg["spec"]["hidden_layers"] = 3
+        cfg["params"]["hidden_layers"] = 3
+
+    _forge(b / "gate", edit_config=bigger)
+    with pytest.raises(BundleError, match="needs at least"):
+        load_bundle(b)
+
+
+def test_weight_files_are_byte_reproducible(tmp_path: Path) -> None:
+    """Equal tensors -> identical bytes and checksums (safetensors' own writer orders the
+    metadata by a randomised hash map); each save is a fresh process in the issue's report,
+    so vary the insertion order and call save twice."""
+    from safetensors.torch import load_file
+
+    from hibridge.models.persistence import write_model_files
+
+    t1 = {"b": torch.ones(3), "a": torch.arange(6.0).reshape(2, 3), "c": torch.zeros(0)}
+    t2 = {"c": torch.zeros(0), "a": torch.arange(6.0).reshape(2, 3), "b": torch.ones(3)}
+    write_model_files(tmp_path / "m1", "gate", {"x": 1}, t1)
+    write_model_files(tmp_path / "m2", "gate", {"x": 1}, t2)
+    b1 = (tmp_path / "m1" / "weights.safetensors").read_bytes()
+    b2 = (tmp_path / "m2" / "weights.safetensors").read_bytes()
+    assert b1 == b2
+    assert hashlib.sha256(b1).hexdigest() == hashlib.sha256(b2).hexdigest()
+    assert (tmp_path / "m1" / "model.json").read_bytes() == \
+        (tmp_path / "m2" / "model.json").read_bytes()
+    back = load_file(str(tmp_path / "m1" / "weights.safetensors"))
+    assert torch.equal(back["a"], t1["a"]) and back["c"].shape == (0,)
+
+
+def test_saving_a_bundle_twice_gives_equal_checksums(bundle_dir: Path, tmp_path: Path) -> None:
+    from hibridge.models.bundle import load_bundle
+
+    b = load_bundle(bundle_dir)
+    b.save(tmp_path / "one")
+    b.save(tmp_path / "two")
+    for part in ("gate", "model"):
+        assert (tmp_path / "one" / part / "weights.safetensors").read_bytes() == \
+            (tmp_path / "two" / part / "weights.safetensors").read_bytes()
+
+
+# ------------------------------------------------------------------------------------------
+# 7. output for people
+# ------------------------------------------------------------------------------------------
+
+
+def test_stats_json_ends_with_newline(sim_csv: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    assert main(["stats", str(sim_csv), "--json"]) == 0
+    out = capfd.readouterr().out
+    assert out.endswith("}\n")
+    json.loads(out)
+
+
+def test_stats_explains_its_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data, truth = tmp_path / "d.csv", tmp_path / "t.jsonl"
+    assert main(["simulate", "--conversations", "3", "--out", str(data), "--truth",
+                 str(truth)]) == 0
+    capsys.readouterr()
+    assert main(["stats", str(data), "--truth", str(truth)]) == 0
+    out = capsys.readouterr().out
+    assert "bayes-optimal empirical hit@1:" in out
+    assert "bayes-optimal empirical hit@k = that same ranking scored against" in out
+    assert "speak ratio = robot turns / turns" in out
