@@ -43,6 +43,9 @@ class Reply:
     body: bytes | str | None = None
     delay: float = 0.0
     headers: dict[str, str] = field(default_factory=dict)
+    #: > 0: send the body one byte every ``drip`` seconds (a slow-drip endpoint: never trips a
+    #: per-read timeout, only a whole-call deadline).
+    drip: float = 0.0
 
 
 @dataclass
@@ -81,6 +84,7 @@ class FakeLLMServer:
         self.requests: list[RecordedRequest] = []
         self._queue: deque[Reply] = deque()
         self._lock = threading.Lock()
+        self._closing = False
         server = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -119,7 +123,16 @@ class FakeLLMServer:
                     for k, v in reply.headers.items():
                         self.send_header(k, v)
                     self.end_headers()
-                    self.wfile.write(body)
+                    if reply.drip > 0:
+                        self.wfile.flush()
+                        for i in range(len(body)):
+                            if server._closing:
+                                return
+                            self.wfile.write(body[i:i + 1])
+                            self.wfile.flush()
+                            time.sleep(reply.drip)
+                    else:
+                        self.wfile.write(body)
                 except (BrokenPipeError, ConnectionResetError):  # client gave up (timeout)
                     pass
 
@@ -162,6 +175,7 @@ class FakeLLMServer:
             return len(self._queue)
 
     def close(self) -> None:
+        self._closing = True
         self._httpd.shutdown()
         self._httpd.server_close()
 

@@ -53,7 +53,7 @@ def test_retries_on_5xx_and_429_with_backoff(llm_server):
 def test_retry_after_header_is_honoured_and_capped(llm_server):
     llm_server.queue(Reply(status=429, headers={"Retry-After": "3"}),
                      Reply(status=503, headers={"Retry-After": "600"}), "ok")
-    client, sleeps = make_client(llm_server)
+    client, sleeps = make_client(llm_server, deadline=30.0)  # 13 s of waits: over the default
     assert client.chat(MSGS) == "ok"
     assert sleeps == [3.0, 10.0]
 
@@ -66,7 +66,8 @@ def test_persistent_500_raises_service_error(llm_server):
     assert str(e.value) == (
         f"LLM endpoint {llm_server.url}/chat/completions (model 'test-model') answered HTTP 500 "
         '({"error": {"message": "scripted 500"}}) (2 attempts); check that the server is running '
-        "and reachable, or raise HIBRIDGE_LLM_TIMEOUT / HIBRIDGE_LLM_MAX_RETRIES")
+        "and reachable, or raise HIBRIDGE_LLM_DEADLINE / HIBRIDGE_LLM_TIMEOUT / "
+        "HIBRIDGE_LLM_MAX_RETRIES")
     assert len(llm_server.requests) == 2
 
 

@@ -7,14 +7,26 @@ uses an LLM has an offline default when none is configured (``LLMConfig.from_env
 Configuration (later sources override earlier ones in ``LLMConfig.resolve``):
 
 - environment: ``HIBRIDGE_LLM_BASE_URL``, ``HIBRIDGE_LLM_API_KEY``, ``HIBRIDGE_LLM_MODEL``,
-  ``HIBRIDGE_LLM_TIMEOUT``, ``HIBRIDGE_LLM_MAX_RETRIES``;
+  ``HIBRIDGE_LLM_TIMEOUT``, ``HIBRIDGE_LLM_MAX_RETRIES``, ``HIBRIDGE_LLM_DEADLINE``,
+  ``HIBRIDGE_LLM_COOLDOWN``;
 - a file (YAML or JSON) with keys ``base_url``, ``api_key``, ``model``, ``timeout``,
-  ``max_retries``;
+  ``max_retries``, ``deadline``, ``cooldown``;
 - explicit arguments.
 
 ``base_url`` is the API root that ``/chat/completions`` is appended to, e.g.
 ``https://api.openai.com/v1`` or ``http://localhost:8000/v1`` (vLLM, llama.cpp, Ollama...).
 The API key is never logged, never shown in ``repr`` and never put into an error message.
+
+**Bounded waits.** ``timeout`` is per HTTP read (httpx's meaning), which an endpoint that
+sends one byte per second never trips. So every ``chat`` call also has ONE deadline covering
+connect, every read, all retries and the backoff between them: ``deadline`` seconds
+(``HIBRIDGE_LLM_DEADLINE``; when unset, the caller's choice: ``OFFLINE_DEADLINE`` = 10 s for
+offline jobs, ``LIVE_DEADLINE`` = 2.5 s on the live robot's path). The request runs in a worker
+thread that checks the deadline between chunks, and the caller waits no longer than the
+deadline. **Circuit breaker**: after a call fails in a way that cost waiting time (its last
+attempt timed out, hit the deadline or could not connect), the client refuses further calls
+at once for ``cooldown`` seconds (``HIBRIDGE_LLM_COOLDOWN``, default 30 s), so a live session does not pay
+the wait on every turn; callers fall back exactly as for any other ``ServiceError``.
 """
 
 from __future__ import annotations
@@ -22,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -37,8 +50,20 @@ ENV_API_KEY = "HIBRIDGE_LLM_API_KEY"
 ENV_MODEL = "HIBRIDGE_LLM_MODEL"
 ENV_TIMEOUT = "HIBRIDGE_LLM_TIMEOUT"
 ENV_MAX_RETRIES = "HIBRIDGE_LLM_MAX_RETRIES"
+ENV_DEADLINE = "HIBRIDGE_LLM_DEADLINE"
+ENV_COOLDOWN = "HIBRIDGE_LLM_COOLDOWN"
 
-_CONFIG_KEYS = ("base_url", "api_key", "model", "timeout", "max_retries")
+#: Default whole-call deadline of offline paths (LLM baseline, narrator), seconds.
+OFFLINE_DEADLINE = 10.0
+#: Default whole-call deadline on the live robot's path (shell, serve), seconds.
+LIVE_DEADLINE = 2.5
+#: Seconds the client stops calling an endpoint after a failure.
+DEFAULT_COOLDOWN = 30.0
+#: Largest response body read (a chat completion is a few kB).
+MAX_RESPONSE_BYTES = 8 << 20
+
+_CONFIG_KEYS = ("base_url", "api_key", "model", "timeout", "max_retries", "deadline",
+                "cooldown")
 #: Longest wait between retries, whatever the server's Retry-After says.
 MAX_BACKOFF = 10.0
 
@@ -66,6 +91,9 @@ class LLMConfig:
     timeout: float = 20.0
     max_retries: int = 2
     backoff: float = 0.5
+    #: Whole-call deadline in seconds; None = the client's (caller's) default.
+    deadline: float | None = None
+    cooldown: float = DEFAULT_COOLDOWN
 
     def __post_init__(self) -> None:
         url = str(self.base_url).strip()
@@ -84,6 +112,15 @@ class LLMConfig:
                               f"got {self.timeout!r}")
         if not isinstance(self.max_retries, int) or self.max_retries < 0:
             raise ConfigError(f"LLM max_retries must be an integer >= 0, got {self.max_retries!r}")
+        if self.deadline is not None and not (
+                isinstance(self.deadline, int | float) and math.isfinite(self.deadline)
+                and self.deadline > 0):
+            raise ConfigError(f"LLM deadline must be a positive number of seconds, "
+                              f"got {self.deadline!r}")
+        if not (isinstance(self.cooldown, int | float) and math.isfinite(self.cooldown)
+                and self.cooldown >= 0):
+            raise ConfigError(f"LLM cooldown must be a number of seconds >= 0, "
+                              f"got {self.cooldown!r}")
         if self.backoff < 0:
             raise ConfigError(f"LLM backoff must be >= 0, got {self.backoff!r}")
         if self.api_key is not None and not str(self.api_key).strip():
@@ -104,7 +141,8 @@ class LLMConfig:
         env = os.environ if env is None else env
         out: dict[str, Any] = {}
         names = {"base_url": ENV_BASE_URL, "api_key": ENV_API_KEY, "model": ENV_MODEL,
-                 "timeout": ENV_TIMEOUT, "max_retries": ENV_MAX_RETRIES}
+                 "timeout": ENV_TIMEOUT, "max_retries": ENV_MAX_RETRIES,
+                 "deadline": ENV_DEADLINE, "cooldown": ENV_COOLDOWN}
         for key, var in names.items():
             value = env.get(var)
             if value is not None and value.strip():
@@ -146,8 +184,9 @@ class LLMConfig:
 def _coerce(values: dict[str, Any], source: str) -> dict[str, Any]:
     out = dict(values)
     try:
-        if "timeout" in out:
-            out["timeout"] = float(out["timeout"])
+        for key in ("timeout", "deadline", "cooldown"):
+            if key in out:
+                out[key] = float(out[key])
         if "max_retries" in out:
             out["max_retries"] = int(out["max_retries"])
     except (TypeError, ValueError) as e:
@@ -185,17 +224,31 @@ def _read_file(path: Path) -> dict[str, Any]:
     return _coerce({k: v for k, v in data.items() if v is not None}, source=str(path))
 
 
+class _Deadline(Exception):
+    """The whole-call deadline passed while a response was being read."""
+
+
 class LLMClient:
-    """Synchronous chat-completions client with timeouts, retries and clear errors.
+    """Synchronous chat-completions client with timeouts, one deadline per call, retries, a
+    circuit breaker and clear errors.
+
+    ``deadline`` is the whole-call deadline used when the configuration gives none (callers
+    choose: ``OFFLINE_DEADLINE`` or ``LIVE_DEADLINE``).
 
     >>> client = LLMClient(LLMConfig("http://localhost:8000/v1", model="m"))  # doctest: +SKIP
     >>> client.chat([{"role": "user", "content": "hi"}])                      # doctest: +SKIP
     """
 
     def __init__(self, config: LLMConfig, *, transport: httpx.BaseTransport | None = None,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep,
+                 deadline: float = OFFLINE_DEADLINE,
+                 clock: Callable[[], float] = time.monotonic):
         self.config = config
         self._sleep = sleep
+        self._clock = clock
+        self.deadline = float(config.deadline if config.deadline is not None else deadline)
+        if not (math.isfinite(self.deadline) and self.deadline > 0):
+            raise ConfigError(f"LLM deadline must be > 0 seconds, got {deadline!r}")
         headers = {"Content-Type": "application/json", "Accept": "application/json"}
         if config.api_key:
             headers["Authorization"] = f"Bearer {config.api_key}"
@@ -203,6 +256,10 @@ class LLMClient:
                                   timeout=httpx.Timeout(config.timeout))
         #: HTTP attempts made (successful or not), for reports and tests.
         self.n_requests = 0
+        #: Calls refused at once because the circuit breaker was open.
+        self.n_skipped = 0
+        self._open_until = -math.inf
+        self._open_reason = ""
 
     def __repr__(self) -> str:
         return f"LLMClient(model={self.config.model!r}, base_url={self.config.base_url!r})"
@@ -217,18 +274,34 @@ class LLMClient:
         self._http.close()
 
     @classmethod
-    def from_env(cls) -> LLMClient | None:
+    def from_env(cls, deadline: float = OFFLINE_DEADLINE) -> LLMClient | None:
         """A client for the endpoint in the environment, or None when none is configured."""
         config = LLMConfig.from_env()
-        return None if config is None else cls(config)
+        return None if config is None else cls(config, deadline=deadline)
+
+    @property
+    def available(self) -> bool:
+        """False while the circuit breaker is open (the endpoint failed recently)."""
+        return self._clock() >= self._open_until
+
+    def reset(self) -> None:
+        """Close the circuit breaker: the next call tries the endpoint again."""
+        self._open_until = -math.inf
+
+    def _trip(self, reason: str) -> None:
+        if self.config.cooldown > 0:
+            self._open_until = self._clock() + self.config.cooldown
+            self._open_reason = reason
 
     def chat(self, messages: Sequence[Message], temperature: float = 1.0, top_p: float = 1.0,
              max_tokens: int = 40, *, timeout: float | None = None,
-             max_retries: int | None = None) -> str:
+             max_retries: int | None = None, deadline: float | None = None) -> str:
         """Send ``messages`` and return the first choice's text.
 
         Retries 429 / 5xx / timeouts / connection errors ``max_retries`` times with exponential
-        backoff (honouring a numeric Retry-After, capped at 10 s), then raises ServiceError.
+        backoff (honouring a numeric Retry-After, capped at 10 s), all within ONE deadline
+        (``deadline`` s, default the client's), then raises ServiceError and opens the circuit
+        breaker for ``config.cooldown`` s (calls in that time raise ServiceError at once).
         Other HTTP errors and malformed responses raise ServiceError at once."""
         payload = {
             "model": self.config.model,
@@ -237,39 +310,113 @@ class LLMClient:
             "top_p": float(top_p),
             "max_tokens": int(max_tokens),
         }
+        where = f"LLM endpoint {self.config.endpoint} (model {self.config.model!r})"
+        now = self._clock()
+        if now < self._open_until:
+            self.n_skipped += 1
+            raise ServiceError(
+                f"{where} is not called for {self._open_until - now:.0f} more s after a "
+                f"failure ({self._open_reason})")
         retries = self.config.max_retries if max_retries is None else int(max_retries)
         per_try = self.config.timeout if timeout is None else float(timeout)
-        where = f"LLM endpoint {self.config.endpoint} (model {self.config.model!r})"
+        budget = self.deadline if deadline is None else float(deadline)
+        t_end = now + budget
+        extra = 0.0  # sleeps that took less real time than asked (an injected fake sleep)
+
+        def remaining() -> float:
+            return t_end - self._clock() - extra
+
         last_problem = ""
         last_retry_after: float | None = None
+        tries = 0
+        slow = False  # a failure that cost waiting time (timeout, deadline, no connection)
         for attempt in range(retries + 1):
             if attempt:
-                self._sleep(min(MAX_BACKOFF, self._delay(attempt, last_retry_after)))
+                delay = min(MAX_BACKOFF, self._delay(attempt, last_retry_after))
+                if delay >= remaining():
+                    last_problem += (f"; no time for another attempt within the {budget:g} s "
+                                     "deadline")
+                    break
+                s0 = self._clock()
+                self._sleep(delay)
+                extra += max(0.0, delay - (self._clock() - s0))
             last_retry_after = None
+            left = remaining()
+            if left <= 0:
+                last_problem = f"did not answer within the {budget:g} s deadline"
+                slow = True
+                break
             self.n_requests += 1
+            tries += 1
             try:
-                response = self._http.post(self.config.endpoint, json=payload,
-                                           timeout=httpx.Timeout(per_try))
+                status, body, headers = self._post(payload, min(per_try, left), t_end - extra)
+            except _Deadline:
+                last_problem = f"did not answer within the {budget:g} s deadline"
+                slow = True
+                break
             except httpx.TimeoutException:
-                last_problem = f"timed out after {per_try:g} s"
+                last_problem = f"timed out after {min(per_try, left):g} s"
+                slow = True
                 continue
             except httpx.TransportError as e:
                 last_problem = f"could not connect ({type(e).__name__}: {self._redact(str(e))})"
+                slow = True
                 continue
-            status = response.status_code
+            response = httpx.Response(status, headers=headers, content=body)
             if status == 429 or status >= 500:
                 last_problem = f"answered HTTP {status}{self._snippet(response)}"
                 last_retry_after = _retry_after(response)
+                slow = False
                 continue
             if status >= 400:
                 raise ServiceError(f"{where} answered HTTP {status}{self._snippet(response)}; "
                                    f"{_hint(status)}")
             return self._content(response, where)
-        tries = retries + 1
+        if slow:  # a quick HTTP error costs nothing to try again; a hanging endpoint does
+            self._trip(last_problem.split(";")[0])
         raise ServiceError(
             f"{where} {last_problem} ({tries} attempt{'s' if tries != 1 else ''}); check that "
-            f"the server is running and reachable, or raise {ENV_TIMEOUT} / "
+            f"the server is running and reachable, or raise {ENV_DEADLINE} / {ENV_TIMEOUT} / "
             f"{ENV_MAX_RETRIES}")
+
+    def _post(self, payload: dict[str, Any], per_try: float, t_end: float
+              ) -> tuple[int, bytes, httpx.Headers]:
+        """One attempt, run in a worker thread so that the caller never waits past ``t_end``;
+        the worker itself stops between chunks once ``t_end`` has passed."""
+        result: dict[str, Any] = {}
+        done = threading.Event()
+
+        def work() -> None:
+            try:
+                request = self._http.build_request("POST", self.config.endpoint, json=payload,
+                                                   timeout=httpx.Timeout(per_try))
+                response = self._http.send(request, stream=True)
+                try:
+                    chunks: list[bytes] = []
+                    size = 0
+                    for chunk in response.iter_bytes():
+                        chunks.append(chunk)
+                        size += len(chunk)
+                        if self._clock() > t_end:
+                            raise _Deadline()
+                        if size > MAX_RESPONSE_BYTES:
+                            raise ServiceError(f"LLM endpoint {self.config.endpoint} sent more "
+                                               f"than {MAX_RESPONSE_BYTES} bytes")
+                    result["ok"] = (response.status_code, b"".join(chunks), response.headers)
+                finally:
+                    response.close()
+            except BaseException as e:  # handed to the caller
+                result["error"] = e
+            finally:
+                done.set()
+
+        worker = threading.Thread(target=work, name="hibridge-llm", daemon=True)
+        worker.start()
+        if not done.wait(max(0.0, t_end - self._clock())):
+            raise _Deadline()
+        if "error" in result:
+            raise result["error"]
+        return result["ok"]
 
     # -- helpers ------------------------------------------------------------------------
 

@@ -30,13 +30,13 @@ def _names(names: str | None) -> list[str]:
 
 
 def _llm_client(config: Path | None, what: str) -> Any:
-    from hibridge.llm import LLMClient, LLMConfig
+    from hibridge.llm import LIVE_DEADLINE, LLMClient, LLMConfig
 
     cfg = LLMConfig.resolve(config)
     if cfg is None:
         raise ConfigError(f"--{what} llm needs an LLM endpoint: set HIBRIDGE_LLM_BASE_URL and "
                           f"HIBRIDGE_LLM_MODEL or pass --llm-config FILE")
-    return LLMClient(cfg)
+    return LLMClient(cfg, deadline=LIVE_DEADLINE)  # the live robot cannot wait longer
 
 
 def _adapters(perception: str, generation: str, scenario: str,
