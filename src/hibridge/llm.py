@@ -26,7 +26,8 @@ thread that checks the deadline between chunks, and the caller waits no longer t
 deadline. **Circuit breaker**: after a call fails in a way that cost waiting time (its last
 attempt timed out, hit the deadline or could not connect), the client refuses further calls
 at once for ``cooldown`` seconds (``HIBRIDGE_LLM_COOLDOWN``, default 30 s), so a live
-session does not pay the wait on every turn; callers fall back exactly as for any other ``ServiceError``.
+session does not pay the wait on every turn; callers fall back exactly as for any other
+``ServiceError``.
 """
 
 from __future__ import annotations
