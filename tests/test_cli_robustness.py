@@ -453,3 +453,121 @@ def test_stats_explains_its_figures(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "bayes-optimal empirical hit@1:" in out
     assert "bayes-optimal empirical hit@k = that same ranking scored against" in out
     assert "speak ratio = robot turns / turns" in out
+
+
+# ------------------------------------------------------------------------------------------
+# 6. no silent overwrite; models/ default and the latest bundle
+# ------------------------------------------------------------------------------------------
+
+
+def test_retrain_refuses_to_replace_a_bundle_and_its_surrogates(
+        sim_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
+    b = tmp_path / "b"
+    assert main(["train", str(sim_csv), "--out", str(b), "--set", "max_epochs=2"]) == 0
+    (b / "surrogates").mkdir()
+    (b / "surrogates" / "SPEAK.png").write_bytes(b"png")
+    capsys.readouterr()
+    before = (b / "bundle.json").read_bytes()
+    assert main(["train", str(sim_csv), "--out", str(b), "--set", "max_epochs=2"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert "already holds a trained addressee-first-deterministic bundle" in line
+    assert "surrogate trees" in line and "--force" in line
+    assert (b / "bundle.json").read_bytes() == before and (b / "surrogates").is_dir()
+    assert main(["train", str(sim_csv), "--out", str(b), "--set", "max_epochs=2",
+                 "--force"]) == 0
+    assert not (b / "surrogates").exists()
+    # a folder hibridge did not write is never replaced, even with --force
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep")
+    assert main(["train", str(sim_csv), "--out", str(other), "--force"]) == 1
+    assert (other / "mine.txt").read_text() == "keep"
+    shutil.rmtree(b)
+
+
+def test_evaluate_refuses_a_foreign_non_empty_out(sim_csv: Path, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "res"
+    out.mkdir()
+    (out / "paper.tex").write_text("x")
+    t0 = time.perf_counter()
+    assert main(["evaluate", str(sim_csv), "--out", str(out), "--folds", "2"]) == 1
+    assert time.perf_counter() - t0 < 5.0
+    line = _one_error_line(capsys.readouterr().err)
+    assert "is not empty (paper.tex) and is not a hibridge results directory" in line
+
+
+def test_surrogates_refuse_a_foreign_out(bundle_dir: Path, sim_csv: Path, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "elsewhere"
+    out.mkdir()
+    (out / "x.txt").write_text("x")
+    assert main(["surrogates", str(bundle_dir), str(sim_csv), "--out", str(out),
+                 "--no-plots"]) == 1
+    assert "is not a hibridge bundle" in _one_error_line(capsys.readouterr().err)
+
+
+def test_train_without_out_and_the_latest_bundle(sim_csv: Path, tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    assert main(["predict", str(sim_csv)]) == 1
+    assert "no trained bundle under models/" in _one_error_line(capsys.readouterr().err)
+    assert main(["train", str(sim_csv), "--set", "max_epochs=2"]) == 0
+    assert main(["train", str(sim_csv), "--set", "max_epochs=2", "--bayesian"]) == 0
+    made = sorted(p.name for p in (tmp_path / "models").iterdir())
+    assert len(made) == 2
+    assert all(re.fullmatch(r"\d{8}-\d{6}-addressee-first-(deterministic|bayesian)(-\d+)?", n)
+               for n in made), made
+    capsys.readouterr()
+    # the latest (the Bayesian one, trained second) is used when BUNDLE is omitted
+    from hibridge.commands._bundles import latest_bundle
+
+    assert latest_bundle().name.endswith("bayesian") or latest_bundle().name.endswith("-2")
+    assert main(["predict", str(sim_csv), "--limit", "1"]) == 0
+    assert "addressee-first-bayesian" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------------------
+# 7. output for people
+# ------------------------------------------------------------------------------------------
+
+
+def test_piped_tables_are_not_cut(bundle_dir: Path, sim_csv: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    env.pop("COLUMNS", None)
+    r = subprocess.run([sys.executable, "-m", "hibridge.cli", "predict", str(bundle_dir),
+                        str(sim_csv), "--limit", "3"], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "mall-00000" in r.stdout and "Statement|INDIVIDUAL" in r.stdout
+    assert max(len(x) for x in r.stdout.splitlines()) > 80
+
+
+def test_predict_json(bundle_dir: Path, sim_csv: Path,
+                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["predict", str(bundle_dir), str(sim_csv), "--json", "--limit", "2"]) == 0
+    recs = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(recs) == 2 and recs[0]["conversation_id"] == "mall-00000"
+    assert abs(sum(v for k, v in recs[0].items() if k.startswith("p_") and k != "p_speak")
+               - 1.0) < 1e-5
+
+
+def test_help_shows_real_metavars(capsys: pytest.CaptureFixture[str]) -> None:
+    for cmd in (["train"], ["explain"], ["evaluate"], ["import", "ami"], ["shell"]):
+        assert main([*cmd, "--help"]) == 0
+        out = capsys.readouterr().out
+        for bad in ("<bool>", "<str>", "<int>", "<path>", "<list[str]>", "{data}", "{file}"):
+            assert bad not in out, (cmd, bad)
+    assert main(["train", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "train [OPTIONS] DATA" in out
+    assert "KEY=VALUE" in out and "INTEGER" in out
+    assert main(["explain", "--help"]) == 0
+    assert "[OPTIONS] [BUNDLE] DATA" in capsys.readouterr().out

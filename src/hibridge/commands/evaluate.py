@@ -106,6 +106,8 @@ def evaluate(
     workers: int = typer.Option(2, min=1, help="Worker processes (one torch thread each)."),
     robot: str = typer.Option("robot", help="The robot's name in DATA."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
+    force: bool = typer.Option(False, "--force", help="Write into a non-empty --out that is "
+                               "not a results directory."),
 ) -> None:
     """Run the paper's offline protocol: k-fold CV of the speak gate, the six models and the
     baselines; Hit@1/3/5, head accuracies, calibration, gate metrics, end-to-end; the paper's
@@ -115,6 +117,7 @@ def evaluate(
     on the fold's training rows only. Finished (fold, model) pairs are checkpointed: run the
     same command again to resume an interrupted run.
     """
+    from hibridge.commands._bundles import check_results_out
     from hibridge.data.io import read_dataset
     from hibridge.evaluation.names import BASELINES, INFERENCES
     from hibridge.evaluation.protocol import OFFLINE_BASELINES, ProtocolSettings, run_protocol
@@ -124,6 +127,7 @@ def evaluate(
     from hibridge.taxonomy import STRUCTURES
 
     check_output_dir(out, "results directory")
+    check_results_out(out, force)
     chosen_baselines = (OFFLINE_BASELINES if baselines.strip().lower() == "offline"
                         else _csv_option(baselines, BASELINES, "baseline"))
     settings = ProtocolSettings(

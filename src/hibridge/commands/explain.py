@@ -37,9 +37,12 @@ def _load_bundle(bundle: Path) -> Any:
 
 
 def surrogates_cmd(
-    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
-    data: Path = typer.Argument(..., help="Conversation table (.csv/.jsonl) to fit the trees "
-                                "on: the bundle's training data."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Trained bundle directory (hibridge train; "
+                                         "default: the latest under models/)."),
+    data: Path | None = typer.Argument(None, metavar="DATA", show_default=False,
+                                       help="Conversation table (.csv/.jsonl) to fit the trees "
+                                       "on: the bundle's training data."),
     max_depth: int = typer.Option(5, "--max-depth", min=1, max=30,
                                   help="Depth of the stored trees (readability vs fidelity)."),
     out: Path | None = typer.Option(None, "--out", help="Bundle directory to write "
@@ -52,6 +55,8 @@ def surrogates_cmd(
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw each tree as a PNG."),
     robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the fidelity report as JSON."),
+    force: bool = typer.Option(False, "--force", help="Write into an --out that is not a "
+                               "bundle directory."),
 ) -> None:
     """Fit decision-tree surrogates to a bundle's own predictions and store them in it.
 
@@ -62,8 +67,13 @@ def surrogates_cmd(
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).
     """
+    from hibridge.commands._bundles import check_surrogates_out, resolve_bundle_and_data
     from hibridge.explain.surrogates import depth_table, fit_bundle_surrogates
+    from hibridge.outputs import check_output_dir
 
+    bundle, data = resolve_bundle_and_data(bundle, data)
+    check_output_dir(out or bundle, "bundle directory")
+    check_surrogates_out(out or bundle, force)
     b = _load_bundle(bundle)
     ds = _read(data, robot, b)
     with progress_bars(not as_json) as cb:
@@ -99,9 +109,11 @@ def surrogates_cmd(
 
 
 def explain_cmd(
-    bundle: Path = typer.Argument(..., help="Bundle directory with surrogates "
-                                  "(hibridge surrogates)."),
-    data: Path = typer.Argument(..., help="Conversation table (.csv/.jsonl)."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Bundle directory with surrogates (hibridge "
+                                         "surrogates; default: the latest under models/)."),
+    data: Path | None = typer.Argument(None, metavar="DATA", show_default=False,
+                                       help="Conversation table (.csv/.jsonl)."),
     conversation: str = typer.Option(..., "--conversation", help="conversation_id to explain."),
     after_turn: int = typer.Option(..., "--after-turn", help="Explain the decision after the "
                                    "first T turns (0 = before anyone spoke)."),
@@ -122,12 +134,14 @@ def explain_cmd(
     """Explain one decision: speak probability, top behaviours with probabilities,
     uncertainty (entropy, mutual information), the surrogate decision paths along the predicted
     hierarchy path (paper Appendix C format) and a two-part plain-language explanation."""
+    from hibridge.commands._bundles import resolve_bundle_and_data
     from hibridge.errors import ConfigError
     from hibridge.explain import TemplateNarrator, contrast, explain_point, load_surrogates
     from hibridge.explain.surrogates import check_fresh
 
     if narrator not in ("template", "llm"):
         raise ConfigError(f"unknown --narrator {narrator!r}; choose template or llm")
+    bundle, data = resolve_bundle_and_data(bundle, data)
     b = _load_bundle(bundle)
     ds = _read(data, robot, b)
     ss = load_surrogates(bundle, b.model.hierarchy)

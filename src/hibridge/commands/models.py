@@ -29,12 +29,18 @@ def train_cmd(
     params: Path | None = typer.Option(None, "--params", help="JSON or YAML hyperparameter "
                                        "file: flat keys (behaviour model) or sections gate, "
                                        "behaviour, <structure>-<inference>."),
-    set_: list[str] = typer.Option([], "--set", help="Override one behaviour-model "
-                                   "hyperparameter, e.g. --set hidden_units=64 (repeatable)."),
+    set_: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
+                                   help="Override one behaviour-model hyperparameter, e.g. "
+                                   "--set hidden_units=64 (repeatable)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same model)."),
     robot: str = typer.Option(DEFAULT_ROBOT, "--robot",
                               help="Name of the robot in the file's speaker/addressee columns."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output bundle directory."),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Output bundle directory (default: "
+        "models/<YYYYMMDD-HHMMSS>-<model name>/, which commands taking a BUNDLE use when it "
+        "is omitted)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing bundle in --out "
+                               "(its model and surrogates are lost)."),
 ) -> None:
     """Train the speak gate and one behaviour model on ALL of DATA and save one bundle
     directory (bundle.json, standardizer.json, gate/, model/).
@@ -48,14 +54,19 @@ def train_cmd(
     val_fraction, predictive_samples, sample_seed, init_scale (each model accepts those it
     uses; hibridge.models.params documents them and their defaults).
     """
+    from hibridge.commands._bundles import check_train_out, default_bundle_out
     from hibridge.data.io import read_dataset
     from hibridge.models.bundle import train_bundle
     from hibridge.models.params import load_params, normalise_sections, parse_set
     from hibridge.outputs import check_output_dir
-    from hibridge.taxonomy import builtin_hierarchy
+    from hibridge.taxonomy import builtin_hierarchy, model_name
 
     builtin_hierarchy(structure)  # fail fast on a bad --structure
+    if out is None:
+        out = default_bundle_out(model_name(structure, "bayesian" if bayesian
+                                            else "deterministic"))
     check_output_dir(out, "bundle directory")
+    check_train_out(out, force)
     sections = load_params(params) if params else {}
     overrides = parse_set(set_)
     if overrides:
@@ -102,14 +113,19 @@ def predict_rows(bundle: Bundle, dp: DecisionPoints) -> tuple[list[str], list[li
 
 
 def predict_cmd(
-    bundle_dir: Path = typer.Argument(..., metavar="BUNDLE",
-                                      help="Bundle directory written by `hibridge train`."),
-    data: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
+    bundle_dir: Path | None = typer.Argument(
+        None, metavar="BUNDLE", show_default=False,
+        help="Bundle directory written by `hibridge train` (default: the latest under "
+        "models/)."),
+    data: Path | None = typer.Argument(None, metavar="DATA", show_default=False,
+                                       help="Canonical conversation table (.csv or .jsonl)."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Write a CSV with one row per "
                                     "decision point instead of printing a table."),
     robot: str | None = typer.Option(None, "--robot", help="Name of the robot in DATA "
                                      "(default: the one the bundle was trained with)."),
     limit: int = typer.Option(50, "--limit", help="Rows to print without --out (0 = all)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object per decision "
+                                 "point (the --out columns) instead of a table."),
 ) -> None:
     """Predict every decision point of DATA with a bundle: p(speak), the joint behaviour
     distribution over the classes, its entropy and mutual information (epistemic uncertainty,
@@ -129,6 +145,9 @@ def predict_cmd(
 
     if limit < 0:
         raise ConfigError("--limit must be >= 0")
+    from hibridge.commands._bundles import resolve_bundle_and_data
+
+    bundle_dir, data = resolve_bundle_and_data(bundle_dir, data)
     if out is not None:
         check_output_file(out, "predictions table")
     bundle = load_bundle(bundle_dir)
@@ -146,6 +165,18 @@ def predict_cmd(
         console.print(f"wrote {out}: {len(rows)} decision points, "
                       f"{len(bundle.classes)} classes ({bundle.config['model_name']})",
                       highlight=False, soft_wrap=True)
+        return
+    if as_json:
+        import json
+        import sys
+
+        shown = rows if limit == 0 else rows[:limit]
+        for r in shown:
+            rec: dict[str, object] = dict(zip(header[:4], r[:4], strict=True))
+            rec["after_turn"], rec["speak"] = int(r[1]), int(r[2])
+            rec.update({h: float(v) for h, v in zip(header[4:], r[4:], strict=True)})
+            sys.stdout.write(json.dumps(rec) + "\n")
+        sys.stdout.flush()
         return
     n_cls = len(bundle.classes)
     table = Table(title=f"{bundle.config['model_name']} on {data}")

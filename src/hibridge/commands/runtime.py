@@ -114,7 +114,9 @@ def _lines(interactive: bool) -> Iterator[str]:
 
 
 def shell_cmd(
-    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Trained bundle directory (hibridge train; "
+                                         "default: the latest under models/)."),
     names: str | None = typer.Option(None, "--names", help="Participants in order, e.g. "
                                      "left,right (others join as they speak, up to 3)."),
     perception: str = typer.Option("rules", "--perception", help="How dialogue act and "
@@ -138,11 +140,13 @@ def shell_cmd(
     (`printf 'left: hello\\n' | hibridge shell BUNDLE --json`). `/quit` ends; `/state` prints
     the transcript as JSON.
     """
+    from hibridge.commands._bundles import resolve_bundle
     from hibridge.models.bundle import load_bundle
     from hibridge.runtime.manager import DialogueManager
     from hibridge.runtime.robots import RecordingRobot
     from hibridge.runtime.session import Session
 
+    bundle = resolve_bundle(bundle)
     b = load_bundle(bundle)
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
     session = Session(b, _names(names), robot=_robot_name(b), explain="auto" if explain
@@ -189,7 +193,9 @@ def shell_cmd(
 
 
 def serve_cmd(
-    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Trained bundle directory (hibridge train; "
+                                         "default: the latest under models/)."),
     host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on."),
     port: int = typer.Option(5005, "--port", min=1, max=65535, help="TCP port."),
     names: str | None = typer.Option(None, "--names", help="Default participants of new "
@@ -214,10 +220,12 @@ def serve_cmd(
     when the robot decides), WS /sessions/{id}/ws. Without --robot-url the robot's
     commands (gaze, gesture, light, speech) are returned in each response instead of sent.
     """
+    from hibridge.commands._bundles import resolve_bundle
     from hibridge.models.bundle import load_bundle
     from hibridge.runtime.robots import HTTPRobot
     from hibridge.runtime.server import create_app, serve
 
+    bundle = resolve_bundle(bundle)
     b = load_bundle(bundle)
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
     yaw: dict[str, float] = {}
