@@ -571,3 +571,18 @@ def test_help_shows_real_metavars(capsys: pytest.CaptureFixture[str]) -> None:
     assert "KEY=VALUE" in out and "INTEGER" in out
     assert main(["explain", "--help"]) == 0
     assert "[OPTIONS] [BUNDLE] DATA" in capsys.readouterr().out
+
+
+def test_serve_reports_a_taken_port_before_announcing(bundle_dir: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["serve", str(bundle_dir), "--port", str(port)]) == 1
+    err = capsys.readouterr().err
+    assert "serving" not in err
+    assert f"cannot listen on 127.0.0.1:{port}: Address already in use" in \
+        _one_error_line(err)

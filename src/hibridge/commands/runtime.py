@@ -250,9 +250,28 @@ def serve_cmd(
 
     app = create_app(b, names=_names(names), scenario=scenario, perception=make_perception,
                      generator=make_generator, robot=robot_factory)
+    _check_bind(host, port)
     err_console.print(f"hibridge serving {escape(str(b.config.get('model_name')))} on "
                       f"http://{host}:{port}/ (Ctrl+C to stop)")
     serve(app, host=host, port=port)
+
+
+def _check_bind(host: str, port: int) -> None:
+    """Bind (and release) host:port first, so "serving on ..." is printed only when the
+    server can listen there; a taken port or unknown host is one clear error."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise ConfigError(f"--host {host}: cannot resolve it ({e.strerror})") from None
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(addr)
+        except OSError as e:
+            raise ConfigError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
 
 
 def register(app: typer.Typer) -> None:
