@@ -86,9 +86,9 @@ def _row(md: str, name: str) -> str:
 def test_render_writes_every_file(rendered):
     results_dir, written, calls = rendered
     names = {p.relative_to(results_dir).as_posix() for p in written}
-    assert names == {"report.md", "table.tex", "plots/hit_at_k_boxplot.png",
-                     "plots/reliability_gillet.png", "plots/reliability_flat-bayesian.png",
-                     "plots/gate_roc.png"}
+    figures = {f"plots/{f}.{ext}" for f in ("hit_at_k_boxplot", "reliability_grid", "gate_roc")
+               for ext in ("png", "pdf", "svg")}
+    assert names == {"report.md", "table.tex", *figures}
     for p in written:
         assert p.stat().st_size > 0
         if p.suffix == ".png":
@@ -152,7 +152,8 @@ def test_stored_statistics_take_precedence():
 def test_report_without_predictions(tmp_path):
     save_results(_fabricated(), tmp_path)
     written = render_report(tmp_path)
-    assert {p.name for p in written} == {"report.md", "table.tex", "hit_at_k_boxplot.png"}
+    assert {p.name for p in written} == {"report.md", "table.tex", "hit_at_k_boxplot.png",
+                                         "hit_at_k_boxplot.pdf", "hit_at_k_boxplot.svg"}
     assert "need predictions.npz" in (tmp_path / "report.md").read_text()
 
 
@@ -180,3 +181,58 @@ def test_best_models_lower_is_better_and_ties():
     assert best_models(r, ["gillet", "flat-bayesian", "flat-deterministic"], "hit@1") == {
         "gillet", "flat-bayesian"}
     assert best_models(r, ["gillet"], "hit@1") == set()
+
+
+def test_figures_are_paper_ready(rendered):
+    """300 dpi PNGs, vector PDF and SVG of every figure, one reliability grid (not one plot
+    per model), all embedded in report.md; vector files carry no date (reproducible)."""
+    import struct
+
+    results_dir, written, _ = rendered
+    plots = results_dir / "plots"
+    assert not [p for p in plots.glob("reliability_*.png") if p.stem != "reliability_grid"]
+    for stem in ("hit_at_k_boxplot", "reliability_grid", "gate_roc"):
+        png = (plots / f"{stem}.png").read_bytes()
+        width, height = struct.unpack(">II", png[16:24])
+        assert min(width, height) >= 750, (stem, width, height)  # was 420 px at 100 dpi
+        phys = png.find(b"pHYs")
+        assert phys > 0
+        ppm = struct.unpack(">I", png[phys + 4:phys + 8])[0]
+        assert round(ppm * 0.0254) == 300
+        assert (plots / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
+        svg = (plots / f"{stem}.svg").read_text()
+        assert "<svg" in svg and "<dc:date>" not in svg
+        assert b"CreationDate" not in (plots / f"{stem}.pdf").read_bytes()
+    md = (results_dir / "report.md").read_text()
+    assert "![Reliability of every behaviour model" in md
+    assert "](plots/reliability_grid.png)" in md and "[PDF](plots/gate_roc.pdf)" in md
+
+
+def test_rerender_gives_identical_vector_files(rendered):
+    results_dir, _, _ = rendered
+    plots = results_dir / "plots"
+    before = {p.name: p.read_bytes() for p in plots.iterdir() if p.suffix in (".pdf", ".svg")}
+    render_report(results_dir)
+    after = {p.name: p.read_bytes() for p in plots.iterdir() if p.suffix in (".pdf", ".svg")}
+    assert before == after
+
+
+def test_dataset_and_settings_are_tables_not_dict_reprs(results_dir):
+    md = (results_dir / "report.md").read_text()
+    assert "{'" not in md and "['" not in md  # no Python reprs anywhere
+    assert "## Settings\n\n| Setting | Value |" in md
+    assert "## Dataset\n\n|  | Value |" in md
+
+
+def test_pairwise_summary_beside_the_full_table(results_dir):
+    md = (results_dir / "report.md").read_text()
+    section = md.split("### Proposed models vs baselines")[1].split("###")[0]
+    summary, full = section.split("All comparisons:")
+    assert "| Model | Hit@1 | Hit@3 | Hit@5 |" in summary
+    row = next(x for x in summary.splitlines() if x.startswith("| Flat Bayesian NN |"))
+    stats = run_statistics(load_results(results_dir).scores()).to_dict()
+    tests = [t for t in stats["baselines"]["tests"]
+             if t["a"] == "flat-bayesian" and t["metric"] == "hit@1"]
+    sig = sum(t["p_adjusted"] < 0.05 for t in tests)
+    assert row.split("|")[2].strip().startswith(f"{sig}/{len(tests)} (max p ")
+    assert "| A | B | Metric |" in full

@@ -8,8 +8,10 @@
   (pairwise tests, ANOVA / Scheirer-Ray-Hare, post hoc), settings that differ from the paper,
   timings, and links to the figures;
 * ``table.tex`` - Table 1 as a booktabs LaTeX table;
-* ``plots/hit_at_k_boxplot.png``, ``plots/reliability_<model>.png`` per behaviour model and
-  ``plots/gate_roc.png`` (the last two need ``predictions.npz``).
+* ``plots/hit_at_k_boxplot``, ``plots/reliability_grid`` (one panel per behaviour model) and
+  ``plots/gate_roc`` (the last two need ``predictions.npz``), each as a 300 dpi PNG, a PDF and
+  an SVG (vector, for a paper); PDF and SVG carry no date, so equal results give equal files.
+  ``report.md`` embeds the PNGs and links the vector files.
 
 "Best" is decided on the values as displayed (4 decimals), so two models that print the same
 number are both bold; lower is better for ECE, Brier and NLL. Plots use matplotlib's Agg canvas
@@ -256,7 +258,14 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
         out.append(f"- {note}")
     tests = stats.get("baselines", {}).get("tests", [])
     out += ["", "### Proposed models vs baselines", ""]
-    out.append(_md_table(_PAIR_HEADER, _pairwise_rows(tests)) if tests else "No comparisons.")
+    if tests:
+        alpha = float(stats.get("alpha", 0.05) or 0.05)
+        out += [f"Summary: baselines each model beats significantly (one-sided, BH-adjusted "
+                f"p < {alpha:g}) out of those compared, and the largest adjusted p.", "",
+                pairwise_summary_markdown(tests, alpha), "", "All comparisons:", "",
+                _md_table(_PAIR_HEADER, _pairwise_rows(tests))]
+    else:
+        out.append("No comparisons.")
     out += ["", "### Factorial analysis (inference x structure)", ""]
     for metric, fr in stats.get("factorial", {}).items():
         out.append(f"**{metric}**: ")
@@ -287,20 +296,60 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
 # -- plots ------------------------------------------------------------------------------------
 
 
+#: Resolution of the PNG figures (print quality).
+PNG_DPI = 300
+#: Every figure is written in these formats (PNG for the Markdown report, PDF/SVG for papers).
+FIGURE_FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
+#: A paper-like style: readable at column width, no chart junk.
+_STYLE: dict[str, Any] = {
+    "font.size": 9, "axes.titlesize": 9.5, "axes.labelsize": 9, "xtick.labelsize": 8,
+    "ytick.labelsize": 8, "legend.fontsize": 7.5, "axes.spines.top": False,
+    "axes.spines.right": False, "axes.grid": True, "grid.alpha": 0.25, "grid.linewidth": 0.6,
+    "svg.hashsalt": "hibridge", "svg.fonttype": "none", "pdf.fonttype": 42,
+}
+_BLUE, _ORANGE, _GREY, _RED = "#3b6ea8", "#e08a2c", "#8c8c8c", "#c44e52"
+
+
 def _figure(width: float, height: float) -> Any:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), dpi=100)
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
 def _save(fig: Any, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    """Write ``path`` (the PNG, 300 dpi) and its PDF and SVG siblings; return the PNG path."""
+    import matplotlib
+
+    meta = {"png": {"Software": None}, "pdf": {"CreationDate": None, "Producer": None},
+            "svg": {"Date": None}}
+    with matplotlib.rc_context({"svg.hashsalt": "hibridge"}):
+        for fmt in FIGURE_FORMATS:
+            buf = io.BytesIO()
+            fig.savefig(buf, format=fmt, dpi=PNG_DPI, metadata=meta[fmt])
+            atomic_write_bytes(path.with_suffix(f".{fmt}"), buf.getvalue())
+    return path.with_suffix(".png")
+
+
+def figure_files(png: Path) -> list[Path]:
+    """The files of one figure (PNG, PDF, SVG)."""
+    return [png.with_suffix(f".{fmt}") for fmt in FIGURE_FORMATS]
+
+
+def _styled(fn: Any) -> Any:
+    """Run a plotting function under the report's matplotlib style."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        import matplotlib
+
+        with matplotlib.rc_context(_STYLE):
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def _horizontal_box_kwargs(ax: Any, labels: list[str]) -> dict[str, Any]:
@@ -313,27 +362,56 @@ def _horizontal_box_kwargs(ax: Any, labels: list[str]) -> dict[str, Any]:
     return kw
 
 
+@_styled
 def plot_hit_boxplots(results: Results, path: Path,
                       metrics: Sequence[str] = N.HIT_METRICS) -> Path | None:
-    """One box plot panel per Hit@k, one box (per-fold values) per model."""
+    """One panel per Hit@k, one box (per-fold values, every fold drawn as a dot) per model;
+    baselines grey, our models blue, the best mean per panel marked."""
     models = [m for m in _behaviour_models(results) if any(k in results.metrics(m)
                                                            for k in metrics)]
     if not models:
         return None
-    fig = _figure(4.0 * len(metrics), 0.35 * len(models) + 3.0)
-    for i, k in enumerate(metrics):
-        ax = fig.add_subplot(1, len(metrics), i + 1)
+    fig = _figure(2.35 * len(metrics) + 1.9, 0.27 * len(models) + 0.9)
+    axes = fig.subplots(1, len(metrics), sharey=True, squeeze=False)[0]
+    labels = [N.display_name(m) for m in models]
+    ys = np.arange(1, len(models) + 1)
+    summ = results.summary()
+    for i, (ax, k) in enumerate(zip(axes, metrics, strict=True)):
         data = []
         for m in models:
             v = results.values(m, k)
             data.append(v[np.isfinite(v)])
-        ax.boxplot(data, **_horizontal_box_kwargs(ax, [N.display_name(m) for m in models]))
+        bp = ax.boxplot(data, positions=ys, widths=0.6, patch_artist=True, showfliers=False,
+                        **_horizontal_box_kwargs(ax, labels))
+        for box, m in zip(bp["boxes"], models, strict=True):
+            colour = _BLUE if N.is_proposed(m) else _GREY
+            box.set(facecolor=colour, alpha=0.35, edgecolor=colour, linewidth=0.8)
+        for part in ("whiskers", "caps"):
+            for line in bp[part]:
+                line.set(color="#555555", linewidth=0.8)
+        for line in bp["medians"]:
+            line.set(color="black", linewidth=1.1)
+        rng = np.random.default_rng(0)
+        for y, v in zip(ys, data, strict=True):
+            ax.scatter(v, y + rng.uniform(-0.12, 0.12, v.size), s=6, color="black",
+                       alpha=0.55, linewidths=0, zorder=3)
+        means = [summ.get(m, {}).get(k, {}).get("mean", np.nan) for m in models]
+        if np.isfinite(means).any():
+            best = int(np.nanargmax(means))
+            ax.scatter([means[best]], [ys[best]], marker="D", s=18, color=_ORANGE, zorder=4,
+                       label="best mean")
         ax.set_title(k.replace("hit@", "Hit@"))
         ax.set_xlim(0.0, 1.0)
-        ax.invert_yaxis()
-        if i:
-            ax.set_yticklabels([])
-        ax.grid(axis="x", alpha=0.3)
+        ax.set_xlabel("per-fold value")
+        ax.grid(axis="y", visible=False)
+        if i == 0:
+            ax.set_ylim(len(models) + 0.6, 0.4)
+        else:
+            ax.tick_params(axis="y", left=False)
+    n_base = sum(not N.is_proposed(m) for m in models)
+    if 0 < n_base < len(models):
+        for ax in axes:
+            ax.axhline(n_base + 0.5, color="#bbbbbb", linewidth=0.7, linestyle=":")
     return _save(fig, path)
 
 
@@ -369,6 +447,66 @@ def plot_reliability(pred: Predictions, model: str, path: Path, bins: int = ECE_
     return _save(fig, path)
 
 
+@_styled
+def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
+                          bins: int = ECE_BINS) -> Path | None:
+    """Reliability diagrams of every behaviour model in ONE figure (a panel per model, shared
+    axes): accuracy per confidence bin (bars), the gap to the diagonal (red), the share of
+    points per bin (grey steps) and the ECE."""
+    panels = []
+    for m in models:
+        proba = pred.proba.get(m)
+        if proba is None:
+            continue
+        rows = (pred.behaviour >= 0) & np.isfinite(proba).all(axis=1)
+        if rows.any():
+            panels.append((m, reliability_curve(proba[rows], pred.behaviour[rows], bins)))
+    if not panels:
+        return None
+    ncols = min(4, len(panels))
+    nrows = -(-len(panels) // ncols)
+    fig = _figure(1.9 * ncols + 0.5, 2.1 * nrows + 0.7)
+    axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
+    width = 1.0 / bins
+    for idx, ax in enumerate(axes.flat):
+        if idx >= len(panels):
+            ax.set_visible(False)
+            continue
+        m, curve = panels[idx]
+        n = curve.count.sum()
+        used = curve.count > 0
+        ece = float((curve.count[used] * np.abs(curve.accuracy[used] - curve.confidence[used])
+                     ).sum() / n)
+        left = curve.edges[:-1]
+        ax.bar(left[used], curve.accuracy[used], width=width, align="edge",
+               color=_BLUE if N.is_proposed(m) else _GREY, alpha=0.75, edgecolor="white",
+               linewidth=0.4, label="accuracy")
+        gap_lo = np.minimum(curve.accuracy[used], curve.confidence[used])
+        gap = np.abs(curve.accuracy[used] - curve.confidence[used])
+        ax.bar(left[used], gap, bottom=gap_lo, width=width, align="edge", color=_RED,
+               alpha=0.3, linewidth=0, label="gap to calibration")
+        share = curve.count / n
+        ax.step(curve.edges, np.r_[share, share[-1]], where="post", color="#444444",
+                linewidth=0.7, alpha=0.7, label="share of points")
+        ax.plot([0, 1], [0, 1], "--", color="black", linewidth=0.7, label="perfect")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_aspect("equal")
+        ax.set_title(N.display_name(m).replace(" (", "\n("), fontsize=8)
+        ax.text(0.04, 0.95, f"ECE {ece:.3f}\nn = {int(n)}", transform=ax.transAxes,
+                va="top", ha="left", fontsize=7,
+                bbox={"boxstyle": "round,pad=0.25", "facecolor": "white", "alpha": 0.8,
+                      "linewidth": 0})
+        ax.grid(False)
+    fig.supxlabel("confidence (top-1 probability)", fontsize=9)
+    fig.supylabel("accuracy", fontsize=9)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside upper center", ncols=4, frameon=False,
+               fontsize=7.5)
+    return _save(fig, path)
+
+
+@_styled
 def plot_gate_roc(pred: Predictions, path: Path) -> Path | None:
     """ROC curve of the speak gate's pooled out-of-fold ``p(speak)``."""
     from sklearn.metrics import roc_auc_score, roc_curve
@@ -378,14 +516,25 @@ def plot_gate_roc(pred: Predictions, path: Path) -> Path | None:
         return None
     fpr, tpr, _ = roc_curve(pred.speak[rows], pred.p_speak[rows])
     auc = roc_auc_score(pred.speak[rows], pred.p_speak[rows])
-    fig = _figure(4.5, 4.5)
+    fig = _figure(3.3, 3.3)
     ax = fig.add_subplot(1, 1, 1)
-    ax.plot(fpr, tpr, label=f"speak gate (AUC = {auc:.3f})")
-    ax.plot([0, 1], [0, 1], "--", color="grey", label="chance")
+    ax.fill_between(fpr, tpr, step="post", color=_BLUE, alpha=0.12, linewidth=0)
+    ax.step(fpr, tpr, where="post", color=_BLUE, linewidth=1.4,
+            label=f"speak gate (AUC = {auc:.3f})")
+    ax.plot([0, 1], [0, 1], "--", color=_GREY, linewidth=0.8, label="chance")
+    thr = float(np.nanmedian(pred.threshold)) if np.isfinite(pred.threshold).any() else None
+    if thr is not None:
+        y, s = pred.speak[rows], pred.p_speak[rows] >= thr
+        tp, fp = (s & (y == 1)).sum(), (s & (y == 0)).sum()
+        ax.plot([fp / max(1, (y == 0).sum())], [tp / max(1, (y == 1).sum())], "o",
+                color=_ORANGE, markersize=5, label=f"threshold {thr:.2f} (median of folds)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.01)
+    ax.set_aspect("equal")
     ax.set_xlabel("false positive rate")
     ax.set_ylabel("true positive rate")
-    ax.set_title("Speak gate ROC (pooled out-of-fold)")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"Speak gate ROC\n(pooled out-of-fold, n = {int(rows.sum())})")
+    ax.legend(loc="lower right")
     return _save(fig, path)
 
 
@@ -396,6 +545,106 @@ def _kv_list(d: Mapping[str, Any]) -> list[str]:
     return [f"- {k}: {v}" for k, v in d.items()]
 
 
+def _value_text(v: Any) -> str:
+    """A setting's value for a table cell: lists comma-separated, mappings ``k = v; ...``,
+    floats without noise."""
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list | tuple):
+        return ", ".join(_value_text(x) for x in v) if v else "none"
+    if isinstance(v, Mapping):
+        if not v:
+            return "none"
+        return "; ".join(f"{k}: {_value_text(x)}" if isinstance(x, Mapping)
+                         else f"{k} = {_value_text(x)}" for k, x in v.items())
+    return "" if v is None else str(v)
+
+
+_LABELS = {
+    "name": "Name", "source": "Source", "conversations": "Conversations", "turns": "Turns",
+    "decision_points": "Decision points", "speak_points": "Robot turns (speak)",
+    "behaviour_points": "Robot turns with a behaviour label", "structures": "Structures",
+    "inferences": "Inferences", "baselines": "Baselines", "n_folds": "Folds",
+    "unit": "Fold unit", "seed": "Seed", "gate": "Speak gate", "params": "Hyperparameters "
+    "(overrides)", "val_fraction": "Validation fraction (early stopping)",
+    "workers": "Worker processes",
+}
+
+
+def kv_table_markdown(d: Mapping[str, Any], header: Sequence[str] = ("Setting", "Value"),
+                      skip: Sequence[str] = ()) -> str:
+    """A two-column Markdown table of a flat-ish mapping (readable labels and values)."""
+    rows = [[_LABELS.get(k, k.replace("_", " ")), _value_text(v)] for k, v in d.items()
+            if k not in skip]
+    return _md_table(list(header), rows)
+
+
+def dataset_markdown(dataset: Mapping[str, Any]) -> str:
+    """The dataset as a table, its joint-class counts as a second table."""
+    out = [kv_table_markdown(dataset, ("", "Value"), skip=("class_counts",))]
+    counts = dataset.get("class_counts")
+    if isinstance(counts, Mapping) and counts:
+        total = sum(int(v) for v in counts.values()) or 1
+        out += ["", _md_table(["Joint class", "Robot turns", "Share"],
+                              [[k, str(v), f"{int(v) / total:.1%}"] for k, v in counts.items()])]
+    return "\n".join(out)
+
+
+def timings_markdown(timings: Mapping[str, Any]) -> str:
+    """Timings: scalars as a table, per-model seconds as a model | seconds table."""
+    scalar = {k: v for k, v in timings.items() if not isinstance(v, Mapping)}
+    parts = [kv_table_markdown(scalar, ("", "Seconds"))] if scalar else []
+    for k, v in timings.items():
+        if isinstance(v, Mapping):
+            parts.append(_md_table(["Model", k.replace("_", " ")],
+                                   [[N.display_name(m), _num(x)]
+                                    for m, x in sorted(v.items(),
+                                                       key=lambda t: N.order_models([t[0]]))]))
+    return "\n\n".join(parts)
+
+
+def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float = 0.05
+                              ) -> str:
+    """One line per proposed model and metric: against how many baselines it is significantly
+    better (BH-adjusted p < alpha) and the largest adjusted p (the least significant
+    comparison, which decides the stars)."""
+    cells: dict[str, dict[str, list[float]]] = {}
+    metrics: list[str] = []
+    for t in tests:
+        a, k = str(t["a"]), str(t["metric"])
+        if k not in metrics:
+            metrics.append(k)
+        p = t.get("p_adjusted")
+        cells.setdefault(a, {}).setdefault(k, []).append(
+            float(p) if p is not None and np.isfinite(p) else np.nan)
+    rows = []
+    for a in N.order_models(list(cells)):
+        row = [N.display_name(a)]
+        for k in metrics:
+            ps = cells[a].get(k, [])
+            if not ps:
+                row.append("-")
+                continue
+            sig = sum(1 for p in ps if np.isfinite(p) and p < alpha)
+            worst = max((p for p in ps if np.isfinite(p)), default=np.nan)
+            row.append(f"{sig}/{len(ps)} (max p {_p(worst)})")
+        rows.append(row)
+    return _md_table(["Model", *(k.replace("hit@", "Hit@") for k in metrics)], rows)
+
+
+#: Figure stem -> caption in report.md.
+FIGURE_CAPTIONS: dict[str, str] = {
+    "hit_at_k_boxplot": "Hit@k per fold (box = quartiles, dots = folds, diamond = best mean; "
+                        "grey = baselines, blue = our models)",
+    "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
+                        "predictions): accuracy per confidence bin, gap to the diagonal in red, "
+                        "share of points per bin as grey steps",
+    "gate_roc": "ROC of the speak gate (pooled out-of-fold p(speak))",
+}
+
+
 def report_markdown(results: Results, statistics: Mapping[str, Any],
                     figures: Sequence[Path], directory: Path,
                     missing_figures: Sequence[str] = ()) -> str:
@@ -404,9 +653,9 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
     out = ["# hibridge offline evaluation report", ""]
     out.append(f"Created {results.created} with hibridge {results.version}.")
     if results.dataset:
-        out += ["", "## Dataset", "", *_kv_list(results.dataset)]
+        out += ["", "## Dataset", "", dataset_markdown(results.dataset)]
     if results.settings:
-        out += ["", "## Settings", "", *_kv_list(results.settings)]
+        out += ["", "## Settings", "", kv_table_markdown(results.settings)]
     out += ["", "## Behaviour prediction (Table 1 layout)", "",
             "Mean over folds with the SD in parentheses; bold = best per column; "
             "<sup>\\*</sup> p < .05, <sup>\\*\\*</sup> p < .01, <sup>\\*\\*\\*</sup> p < .001: "
@@ -446,9 +695,14 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
     out += ["## Settings that differ from the paper", ""]
     out += [f"- {d}" for d in results.deviations_from_paper] or ["- none"]
     if results.timings:
-        out += ["", "## Timings", "", *_kv_list(results.timings)]
+        out += ["", "## Timings", "", timings_markdown(results.timings)]
     out += ["", "## Figures", ""]
-    out += [f"- [{p.name}]({p.relative_to(directory).as_posix()})" for p in figures]
+    for p in figures:
+        rel = p.relative_to(directory).as_posix()
+        caption = FIGURE_CAPTIONS.get(p.stem, p.stem.replace("_", " "))
+        vectors = ", ".join(f"[{f.suffix[1:].upper()}]({f.relative_to(directory).as_posix()})"
+                            for f in figure_files(p)[1:])
+        out += [f"![{caption}]({rel})", "", f"*{caption}* ({vectors})", ""]
     out += [f"- {m}" for m in missing_figures]
     return "\n".join(out) + "\n"
 
@@ -464,7 +718,7 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
     stats = statistics_of(results)
     plots = d / PLOTS_DIR
     models = _behaviour_models(results)
-    steps = 3 + (len(models) if pred is not None else 0)
+    steps = 4
     done = 0
 
     def tick() -> None:
@@ -483,11 +737,10 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
         missing.append("reliability diagrams and the gate ROC need predictions.npz "
                        "(not in this results directory)")
     else:
-        for m in models:
-            p = plot_reliability(pred, m, plots / f"reliability_{m}.png")
-            if p is not None:
-                figures.append(p)
-            tick()
+        grid = plot_reliability_grid(pred, models, plots / "reliability_grid.png")
+        if grid is not None:
+            figures.append(grid)
+        tick()
         roc = plot_gate_roc(pred, plots / "gate_roc.png")
         if roc is not None:
             figures.append(roc)
@@ -499,4 +752,13 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
     md = d / "report.md"
     atomic_write_text(md, report_markdown(results, stats, figures, d, missing))
     tick()
-    return [md, tex, *figures]
+    _remove_stale_plots(plots, figures)
+    return [md, tex, *figures, *(f for p in figures for f in figure_files(p)[1:])]
+
+
+def _remove_stale_plots(plots: Path, figures: Sequence[Path]) -> None:
+    """Drop the per-model reliability PNGs of older versions (now one grid figure)."""
+    keep = {f for p in figures for f in figure_files(p)}
+    for old in plots.glob("reliability_*.png"):
+        if old not in keep and old.stem != "reliability_grid":
+            old.unlink(missing_ok=True)
