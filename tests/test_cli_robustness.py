@@ -152,9 +152,14 @@ def test_input_placeholder_is_never_shown(bundle_dir: Path, sim_csv: Path,
         raise DataError("no conversation 'x'")
     assert str(ei.value) == "data.csv: no conversation 'x'"
     # A CLI error whose origin is not a file: no "<input>:" prefix either.
+    # explain on an unknown conversation: the message names the data file
+    assert main(["surrogates", str(bundle_dir), str(sim_csv), "--no-plots",
+                 "--max-depth", "2"]) == 0
+    capsys.readouterr()
     assert main(["explain", str(bundle_dir), str(sim_csv), "--conversation", "nope",
                  "--after-turn", "1"]) == 1
-    assert "<input>" not in capsys.readouterr().err
+    line = _one_error_line(capsys.readouterr().err)
+    assert "<input>" not in line and line.startswith(f"error: {sim_csv}: ")
 
 
 # ------------------------------------------------------------------------------------------

@@ -182,7 +182,10 @@ def stats(
     if truth is not None:
         from hibridge.data.simulate import bayes_optimal_hits
 
-        hits = bayes_optimal_hits(truth, dataset=ds)
+        from hibridge.outputs import input_file
+
+        with input_file(truth):
+            hits = bayes_optimal_hits(truth, dataset=ds)
     if as_json:
         d = st.to_dict()
         if hits is not None:

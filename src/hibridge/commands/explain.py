@@ -149,7 +149,11 @@ def explain_cmd(
         err_console.print("[yellow]warning:[/] the bundle changed after its surrogates were "
                           "fitted; run hibridge surrogates again", highlight=False)
     name_list = None if names is None else names.split(",")
-    e = explain_point(b, ds, conversation, after_turn, surrogates=ss, names=name_list, k=top_k)
+    from hibridge.outputs import input_file
+
+    with input_file(data):  # "unknown conversation ..." names the data file
+        e = explain_point(b, ds, conversation, after_turn, surrogates=ss, names=name_list,
+                          k=top_k)
     if narrator == "llm":
         from hibridge.explain.llm_narrator import LLMNarrator
         narr = LLMNarrator.from_env()
