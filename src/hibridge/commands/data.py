@@ -181,7 +181,6 @@ def stats(
     hits: dict[str, float] | None = None
     if truth is not None:
         from hibridge.data.simulate import bayes_optimal_hits
-
         from hibridge.outputs import input_file
 
         with input_file(truth):
