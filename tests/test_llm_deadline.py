@@ -157,3 +157,20 @@ def test_shell_llm_pays_the_wait_once(server: FakeLLMServer,
     # one live deadline (2.5 s) for the first turn, then the breaker: no more waits
     assert took < LIVE_DEADLINE + 4.0, took
     assert len(server.requests) == 1
+
+
+def test_shell_announces_the_fallback_once(server: FakeLLMServer,
+                                           bundle_with_surrogates: tuple[Path, Path],
+                                           monkeypatch: pytest.MonkeyPatch,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    bundle, _ = bundle_with_surrogates
+    server.default = Reply(content="late", delay=30.0)  # a hanging endpoint
+    _env(monkeypatch, server, HIBRIDGE_LLM_DEADLINE="1")
+    monkeypatch.setattr(sys, "stdin", io.StringIO("left: hello\nright: hi\nleft: where?\n"))
+    capsys.readouterr()
+    t0 = time.perf_counter()
+    assert main(["shell", str(bundle), "--names", "left,right", "--perception", "llm"]) == 0
+    assert time.perf_counter() - t0 < 6.0
+    out = " ".join(capsys.readouterr().out.split())
+    assert out.count("did not answer within the 1 s deadline") == 1
+    assert out.count("perception: LLM unavailable, fallback used") == 2

@@ -70,14 +70,26 @@ def _robot_name(bundle: Any) -> str:
     return str((bundle.config.get("training_data") or {}).get("robot") or "robot")
 
 
-def _render(out: Any, console_: Any) -> None:
+def _once(reason: str, what: str, announced: set[str] | None) -> str:
+    """The full fallback reason the first time ``what`` falls back, then a short tag (the
+    LLM client's circuit breaker makes every later turn fall back at once)."""
+    if announced is None:
+        return reason
+    if what in announced:
+        return f"{what}: LLM unavailable, fallback used"
+    announced.add(what)
+    return reason
+
+
+def _render(out: Any, console_: Any, announced: set[str] | None = None) -> None:
     d = out.decision
     if out.human is not None:
         h = out.human
+        why = out.perceived.fallback_reason if out.perceived else None
+        note = escape(_once(why, "perception", announced)) if why else ""
         console_.print(f"  [dim]perceived:[/] {escape(h.dialogue_act)} -> "
                        f"{escape(h.addressee or '?')}"
-                       + (f" [yellow]({escape(out.perceived.fallback_reason)})[/]"
-                          if out.perceived and out.perceived.fallback_reason else ""))
+                       + (f" [yellow]({note})[/]" if note else ""))
     if d is None:
         return
     verdict = "[bold green]speak[/]" if d.speak else "[dim]stay silent[/]"
@@ -96,7 +108,8 @@ def _render(out: Any, console_: Any) -> None:
             console_.print(f"    [dim]addressee {escape(d.addressee)}: "
                            f"{escape(d.addressee_reason)}[/]")
         if r.fallback_reason:
-            console_.print(f"    [yellow]{escape(r.fallback_reason)}[/]")
+            note = escape(_once(r.fallback_reason, "generation", announced))
+            console_.print(f"    [yellow]{note}[/]")
     if d.explanation:
         console_.print("  [dim]" + escape(d.explanation["text"]).replace("\n", "\n  ") + "[/]")
 
@@ -162,6 +175,7 @@ def shell_cmd(
         if session.explain_reason and explain:
             console.print(f"[dim]{escape(session.explain_reason)}[/]")
     n_errors = 0
+    announced: set[str] = set()
     for lineno, raw in enumerate(_lines(interactive), start=1):
         line = raw.strip()
         if not line or line.startswith("#"):
@@ -187,7 +201,7 @@ def shell_cmd(
             sys.stdout.write(json.dumps(out.to_dict()) + "\n")
             sys.stdout.flush()
         else:
-            _render(out, console)
+            _render(out, console, announced)
     if n_errors and not interactive:
         raise typer.Exit(1)
 
