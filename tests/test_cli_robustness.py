@@ -534,6 +534,8 @@ def test_train_without_out_and_the_latest_bundle(sim_csv: Path, tmp_path: Path,
     assert latest_bundle().name.endswith("bayesian") or latest_bundle().name.endswith("-2")
     assert main(["predict", str(sim_csv), "--limit", "1"]) == 0
     assert "addressee-first-bayesian" in capsys.readouterr().out
+    assert main(["predict", str(latest_bundle())]) == 1  # a bundle but no DATA
+    assert "missing argument DATA" in _one_error_line(capsys.readouterr().err)
 
 
 # ------------------------------------------------------------------------------------------

@@ -56,7 +56,7 @@ def resolve_bundle(bundle: Path | None) -> Path:
 def resolve_bundle_and_data(bundle: Path | None, data: Path | None) -> tuple[Path, Path]:
     """For ``CMD [BUNDLE] DATA``: one positional argument is DATA (bundle = the latest)."""
     if data is None:
-        if bundle is None:
+        if bundle is None or (bundle / BUNDLE_MARKER).is_file():
             raise ConfigError("missing argument DATA (a conversation table .csv or .jsonl)")
         return latest_bundle(), bundle
     return resolve_bundle(bundle), data
