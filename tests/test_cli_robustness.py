@@ -86,12 +86,18 @@ def test_train_refuses_bad_out_before_training(sim_csv: Path, tmp_path: Path,
     ["tune", "{data}", "--model", "gate", "--out", "/sys/best.yaml"],
     ["report", "{tmp}/plain"],
     ["simulate", "--out", "{tmp}/ok.csv", "--truth", "/proc/truth.jsonl"],
+    ["import", "ami", "{ami}", "--out", "{tmp}/plain/ami.csv"],
+    ["import", "spring", "{spring}", "--acts", "{acts}", "--out", "/sys/spring.csv"],
+    ["import", "spring", "{spring}", "--acts", "{acts}", "--out", "{tmp}/spring.txt"],
 ])
 def test_every_writer_checks_its_output(argv: list[str], sim_csv: Path, bundle_dir: Path,
                                         tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "plain").write_text("x")
-    args = [a.format(data=sim_csv, bundle=bundle_dir, tmp=tmp_path) for a in argv]
+    spring, acts = build_spring(tmp_path / "spring")
+    ami = build_ami(tmp_path / "ami")
+    args = [a.format(data=sim_csv, bundle=bundle_dir, tmp=tmp_path, ami=ami, spring=spring,
+                     acts=acts) for a in argv]
     assert main(args) == 1
     _one_error_line(capsys.readouterr().err)
     assert not (tmp_path / "ok.csv").exists()  # nothing written on failure
