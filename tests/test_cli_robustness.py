@@ -16,6 +16,10 @@ import torch
 from _helpers_data import build_ami, build_spring
 
 from hibridge.cli import main
+
+#: Cap the gate's and the model's epochs: these tests check the CLI, not the training.
+_PARAMS = Path(__file__).with_name("_fast_params.yaml")
+FAST = ["--params", str(_PARAMS)]
 from hibridge.data.io import read_dataset, validate_file
 from hibridge.errors import BundleError, ConfigError
 from hibridge.models.params import load_params, parse_set
@@ -36,7 +40,7 @@ def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def bundle_dir(tmp_path_factory: pytest.TempPathFactory, sim_csv: Path) -> Path:
     d = tmp_path_factory.mktemp("bundle") / "b"
-    assert main(["train", str(sim_csv), "--out", str(d), "--set", "max_epochs=2"]) == 0
+    assert main(["train", str(sim_csv), "--out", str(d), *FAST]) == 0
     return d
 
 
@@ -476,17 +480,17 @@ def test_retrain_refuses_to_replace_a_bundle_and_its_surrogates(
     import shutil
 
     b = tmp_path / "b"
-    assert main(["train", str(sim_csv), "--out", str(b), "--set", "max_epochs=2"]) == 0
+    assert main(["train", str(sim_csv), "--out", str(b), *FAST]) == 0
     (b / "surrogates").mkdir()
     (b / "surrogates" / "SPEAK.png").write_bytes(b"png")
     capsys.readouterr()
     before = (b / "bundle.json").read_bytes()
-    assert main(["train", str(sim_csv), "--out", str(b), "--set", "max_epochs=2"]) == 1
+    assert main(["train", str(sim_csv), "--out", str(b), *FAST]) == 1
     line = _one_error_line(capsys.readouterr().err)
     assert "already holds a trained addressee-first-deterministic bundle" in line
     assert "surrogate trees" in line and "--force" in line
     assert (b / "bundle.json").read_bytes() == before and (b / "surrogates").is_dir()
-    assert main(["train", str(sim_csv), "--out", str(b), "--set", "max_epochs=2",
+    assert main(["train", str(sim_csv), "--out", str(b), *FAST,
                  "--force"]) == 0
     assert not (b / "surrogates").exists()
     # a folder hibridge did not write is never replaced, even with --force
@@ -527,8 +531,8 @@ def test_train_without_out_and_the_latest_bundle(sim_csv: Path, tmp_path: Path,
     capsys.readouterr()
     assert main(["predict", str(sim_csv)]) == 1
     assert "no trained bundle under models/" in _one_error_line(capsys.readouterr().err)
-    assert main(["train", str(sim_csv), "--set", "max_epochs=2"]) == 0
-    assert main(["train", str(sim_csv), "--set", "max_epochs=2", "--bayesian"]) == 0
+    assert main(["train", str(sim_csv), *FAST]) == 0
+    assert main(["train", str(sim_csv), *FAST, "--bayesian"]) == 0
     made = sorted(p.name for p in (tmp_path / "models").iterdir())
     assert len(made) == 2
     assert all(re.fullmatch(r"\d{8}-\d{6}-addressee-first-(deterministic|bayesian)(-\d+)?", n)

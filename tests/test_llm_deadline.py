@@ -15,6 +15,10 @@ import pytest
 from _llm_server import FakeLLMServer, Reply
 
 from hibridge.cli import main
+
+#: Cap the gate's and the model's epochs: these tests check the CLI, not the training.
+_PARAMS = Path(__file__).with_name("_fast_params.yaml")
+FAST = ["--params", str(_PARAMS)]
 from hibridge.errors import ServiceError
 from hibridge.llm import LIVE_DEADLINE, LLMClient, LLMConfig
 
@@ -104,7 +108,7 @@ def bundle_with_surrogates(tmp_path_factory: pytest.TempPathFactory) -> tuple[Pa
     d = tmp_path_factory.mktemp("llmcli")
     data, bundle = d / "data.csv", d / "b"
     assert main(["simulate", "--conversations", "6", "--seed", "1", "--out", str(data)]) == 0
-    assert main(["train", str(data), "--out", str(bundle), "--set", "max_epochs=2"]) == 0
+    assert main(["train", str(data), "--out", str(bundle), *FAST]) == 0
     assert main(["surrogates", str(bundle), str(data), "--no-plots", "--max-depth", "3"]) == 0
     return bundle, data
 
@@ -172,5 +176,5 @@ def test_shell_announces_the_fallback_once(server: FakeLLMServer,
     assert main(["shell", str(bundle), "--names", "left,right", "--perception", "llm"]) == 0
     assert time.perf_counter() - t0 < 6.0
     out = " ".join(capsys.readouterr().out.split())
-    assert out.count("did not answer within the 1 s deadline") == 1
+    assert out.count("LLM perception failed") == 1  # the full reason, once
     assert out.count("perception: LLM unavailable, fallback used") == 2

@@ -1,0 +1,4 @@
+gate:
+  max_epochs: 2
+behaviour:
+  max_epochs: 2
