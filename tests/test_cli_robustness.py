@@ -16,13 +16,13 @@ import torch
 from _helpers_data import build_ami, build_spring
 
 from hibridge.cli import main
+from hibridge.data.io import read_dataset, validate_file
+from hibridge.errors import BundleError, ConfigError
+from hibridge.models.params import load_params, parse_set
 
 #: Cap the gate's and the model's epochs: these tests check the CLI, not the training.
 _PARAMS = Path(__file__).with_name("_fast_params.yaml")
 FAST = ["--params", str(_PARAMS)]
-from hibridge.data.io import read_dataset, validate_file
-from hibridge.errors import BundleError, ConfigError
-from hibridge.models.params import load_params, parse_set
 
 # ------------------------------------------------------------------------------------------
 # shared fixtures

@@ -15,12 +15,12 @@ import pytest
 from _llm_server import FakeLLMServer, Reply
 
 from hibridge.cli import main
+from hibridge.errors import ServiceError
+from hibridge.llm import LIVE_DEADLINE, LLMClient, LLMConfig
 
 #: Cap the gate's and the model's epochs: these tests check the CLI, not the training.
 _PARAMS = Path(__file__).with_name("_fast_params.yaml")
 FAST = ["--params", str(_PARAMS)]
-from hibridge.errors import ServiceError
-from hibridge.llm import LIVE_DEADLINE, LLMClient, LLMConfig
 
 MSGS = [{"role": "user", "content": "hello"}]
 LONG = "ALL | Question " * 40  # a ~600-byte body: minutes at one byte per 0.2 s
