@@ -395,7 +395,7 @@ class LLMClient:
                 try:
                     chunks: list[bytes] = []
                     size = 0
-                    for chunk in response.iter_bytes():
+                    for chunk in response.iter_raw():  # decoded once, by _content
                         chunks.append(chunk)
                         size += len(chunk)
                         if self._clock() > t_end:
