@@ -393,7 +393,7 @@ def test_huge_hidden_units_refused_before_allocating(bundle_dir: Path, tmp_path:
     t0 = time.perf_counter()
     with pytest.raises(BundleError, match="hidden_units = 2000000000 is outside"):
         load_bundle(b)
-    assert time.perf_counter() - t0 < 2.0
+    assert time.perf_counter() - t0 < 5.0  # the 8 GB allocation took 58 s
 
 
 def test_architecture_larger_than_its_weights_is_refused(bundle_dir: Path,

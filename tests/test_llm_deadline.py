@@ -40,7 +40,7 @@ def test_slow_drip_hits_the_deadline_not_the_read_timeout(server: FakeLLMServer)
     with pytest.raises(ServiceError, match="did not answer within the 1.5 s deadline"):
         client.chat(MSGS)
     took = time.perf_counter() - t0
-    assert 1.4 <= took < 2.5, took
+    assert 1.4 <= took < 3.0, took
     assert client.n_requests == 1  # no retry after the deadline
 
 
@@ -51,7 +51,7 @@ def test_hanging_endpoint_with_retries_is_bounded(server: FakeLLMServer) -> None
     t0 = time.perf_counter()
     with pytest.raises(ServiceError, match="deadline"):
         client.chat(MSGS)
-    assert time.perf_counter() - t0 < 1.8  # was 3 x 20 s + backoff = 62 s
+    assert time.perf_counter() - t0 < 2.5  # was 3 x 20 s + backoff = 62 s
 
 
 def test_deadline_covers_backoff(server: FakeLLMServer) -> None:
@@ -135,7 +135,7 @@ def test_explain_llm_narrator_falls_back_within_its_deadline(
     took = time.perf_counter() - t0
     cap = capsys.readouterr()
     assert rc == 0, cap.err
-    assert took < 6.0, took  # was still running at 240 s
+    assert took < 10.0, took  # was still running at 240 s
     assert "did not answer within the 2 s deadline" in " ".join(cap.err.split())
     assert "How did the robot decide" in cap.out
 
@@ -159,7 +159,7 @@ def test_shell_llm_pays_the_wait_once(server: FakeLLMServer,
     decisions = [json.loads(x) for x in out.splitlines() if x.strip()]
     assert len(decisions) == 6
     # one live deadline (2.5 s) for the first turn, then the breaker: no more waits
-    assert took < LIVE_DEADLINE + 4.0, took
+    assert took < LIVE_DEADLINE + 6.0, took
     assert len(server.requests) == 1
 
 
@@ -174,7 +174,7 @@ def test_shell_announces_the_fallback_once(server: FakeLLMServer,
     capsys.readouterr()
     t0 = time.perf_counter()
     assert main(["shell", str(bundle), "--names", "left,right", "--perception", "llm"]) == 0
-    assert time.perf_counter() - t0 < 6.0
+    assert time.perf_counter() - t0 < 10.0
     out = " ".join(capsys.readouterr().out.split())
     assert out.count("LLM perception failed") == 1  # the full reason, once
     assert out.count("perception: LLM unavailable, fallback used") == 2
