@@ -37,9 +37,12 @@ def _load_bundle(bundle: Path) -> Any:
 
 
 def surrogates_cmd(
-    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
-    data: Path = typer.Argument(..., help="Conversation table (.csv/.jsonl) to fit the trees "
-                                "on: the bundle's training data."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Trained bundle directory (hibridge train; "
+                                         "default: the latest under models/)."),
+    data: Path | None = typer.Argument(None, metavar="DATA", show_default=False,
+                                       help="Conversation table (.csv/.jsonl) to fit the trees "
+                                       "on: the bundle's training data."),
     max_depth: int = typer.Option(6, "--max-depth", min=1, max=30,
                                   help="Deepest tree allowed (readability vs fidelity); each "
                                   "tree takes the smallest depth reaching --target."),
@@ -58,6 +61,8 @@ def surrogates_cmd(
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw each tree as a PNG."),
     robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the fidelity report as JSON."),
+    force: bool = typer.Option(False, "--force", help="Write into an --out that is not a "
+                               "bundle directory."),
 ) -> None:
     """Fit decision-tree surrogates to a bundle's own decisions and store them in it.
 
@@ -72,12 +77,17 @@ def surrogates_cmd(
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).
     """
+    from hibridge.commands._bundles import check_surrogates_out, resolve_bundle_and_data
     from hibridge.explain.surrogates import (
         DEFAULT_GATE_SYNTHETIC,
         depth_table,
         fit_bundle_surrogates,
     )
+    from hibridge.outputs import check_output_dir
 
+    bundle, data = resolve_bundle_and_data(bundle, data)
+    check_output_dir(out or bundle, "bundle directory")
+    check_surrogates_out(out or bundle, force)
     b = _load_bundle(bundle)
     ds = _read(data, robot, b)
     with progress_bars(not as_json) as cb:
@@ -118,9 +128,11 @@ def surrogates_cmd(
 
 
 def explain_cmd(
-    bundle: Path = typer.Argument(..., help="Bundle directory with surrogates "
-                                  "(hibridge surrogates)."),
-    data: Path = typer.Argument(..., help="Conversation table (.csv/.jsonl)."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Bundle directory with surrogates (hibridge "
+                                         "surrogates; default: the latest under models/)."),
+    data: Path | None = typer.Argument(None, metavar="DATA", show_default=False,
+                                       help="Conversation table (.csv/.jsonl)."),
     conversation: str = typer.Option(..., "--conversation", help="conversation_id to explain."),
     after_turn: int = typer.Option(..., "--after-turn", help="Explain the decision after the "
                                    "first T turns (0 = before anyone spoke)."),
@@ -146,6 +158,7 @@ def explain_cmd(
     seconds. --format paper: speak probability, top behaviours, uncertainty, the surrogate
     decision paths (paper Appendix C, raw units) and the two-part text. The explanation always
     states the model's own decision."""
+    from hibridge.commands._bundles import resolve_bundle_and_data
     from hibridge.errors import ConfigError
     from hibridge.explain import TemplateNarrator, contrast, explain_point, load_surrogates
     from hibridge.explain.surrogates import check_fresh
@@ -154,6 +167,7 @@ def explain_cmd(
         raise ConfigError(f"unknown --narrator {narrator!r}; choose template or llm")
     if fmt not in ("person", "paper"):
         raise ConfigError(f"unknown --format {fmt!r}; choose person or paper")
+    bundle, data = resolve_bundle_and_data(bundle, data)
     b = _load_bundle(bundle)
     ds = _read(data, robot, b)
     ss = load_surrogates(bundle, b.model.hierarchy)
@@ -161,7 +175,11 @@ def explain_cmd(
         err_console.print("[yellow]warning:[/] the bundle changed after its surrogates were "
                           "fitted; run hibridge surrogates again", highlight=False)
     name_list = None if names is None else names.split(",")
-    e = explain_point(b, ds, conversation, after_turn, surrogates=ss, names=name_list, k=top_k)
+    from hibridge.outputs import input_file
+
+    with input_file(data):  # "unknown conversation ..." names the data file
+        e = explain_point(b, ds, conversation, after_turn, surrogates=ss, names=name_list,
+                          k=top_k)
     c = contrast(e, ss) if len(e.decision.top) >= 2 else None
     if narrator == "llm":
         from hibridge.explain.llm_narrator import LLMNarrator

@@ -26,13 +26,13 @@ def _names(names: str | None) -> list[str]:
 
 
 def _llm_client(config: Path | None, what: str) -> Any:
-    from hibridge.llm import LLMClient, LLMConfig
+    from hibridge.llm import LIVE_DEADLINE, LLMClient, LLMConfig
 
     cfg = LLMConfig.resolve(config)
     if cfg is None:
         raise ConfigError(f"--{what} llm needs an LLM endpoint: set HIBRIDGE_LLM_BASE_URL and "
                           f"HIBRIDGE_LLM_MODEL or pass --llm-config FILE")
-    return LLMClient(cfg)
+    return LLMClient(cfg, deadline=LIVE_DEADLINE)  # the live robot cannot wait longer
 
 
 def _adapters(perception: str, generation: str, scenario: str,
@@ -65,7 +65,9 @@ def _robot_name(bundle: Any) -> str:
 
 
 def serve_cmd(
-    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Trained bundle directory (hibridge train; "
+                                         "default: the latest under models/)."),
     host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on."),
     port: int = typer.Option(5005, "--port", min=1, max=65535, help="TCP port."),
     names: str | None = typer.Option(None, "--names", help="Default participants of new "
@@ -90,10 +92,12 @@ def serve_cmd(
     when the robot decides), WS /sessions/{id}/ws. Without --robot-url the robot's
     commands (gaze, gesture, light, speech) are returned in each response instead of sent.
     """
+    from hibridge.commands._bundles import resolve_bundle
     from hibridge.models.bundle import load_bundle
     from hibridge.runtime.robots import HTTPRobot
     from hibridge.runtime.server import create_app, serve
 
+    bundle = resolve_bundle(bundle)
     b = load_bundle(bundle)
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
     yaw: dict[str, float] = {}
@@ -118,9 +122,28 @@ def serve_cmd(
 
     app = create_app(b, names=_names(names), scenario=scenario, perception=make_perception,
                      generator=make_generator, robot=robot_factory)
+    _check_bind(host, port)
     err_console.print(f"hibridge serving {escape(str(b.config.get('model_name')))} on "
                       f"http://{host}:{port}/ (Ctrl+C to stop)")
     serve(app, host=host, port=port)
+
+
+def _check_bind(host: str, port: int) -> None:
+    """Bind (and release) host:port first, so "serving on ..." is printed only when the
+    server can listen there; a taken port or unknown host is one clear error."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise ConfigError(f"--host {host}: cannot resolve it ({e.strerror})") from None
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(addr)
+        except OSError as e:
+            raise ConfigError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
 
 
 def register(app: typer.Typer) -> None:

@@ -30,14 +30,26 @@ Up/down arrows recall earlier lines; the history is kept in ~/.hibridge_history.
 HISTORY_FILE = Path(os.environ.get("HIBRIDGE_HISTORY", "~/.hibridge_history")).expanduser()
 
 
-def _render(out: Any, console_: Any) -> None:
+def _once(reason: str, what: str, announced: set[str] | None) -> str:
+    """The full fallback reason the first time ``what`` falls back, then a short tag (the
+    LLM client's circuit breaker makes every later turn fall back at once)."""
+    if announced is None:
+        return reason
+    if what in announced:
+        return f"{what}: LLM unavailable, fallback used"
+    announced.add(what)
+    return reason
+
+
+def _render(out: Any, console_: Any, announced: set[str] | None = None) -> None:
     d = out.decision
     if out.human is not None:
         h = out.human
+        why = out.perceived.fallback_reason if out.perceived else None
+        note = escape(_once(why, "perception", announced)) if why else ""
         console_.print(f"  [dim]perceived:[/] {escape(h.dialogue_act)} -> "
                        f"{escape(h.addressee or '?')}"
-                       + (f" [yellow]({escape(out.perceived.fallback_reason)})[/]"
-                          if out.perceived and out.perceived.fallback_reason else ""))
+                       + (f" [yellow]({note})[/]" if note else ""))
     if d is None:
         return
     verdict = "[bold green]speak[/]" if d.speak else "[dim]stay silent[/]"
@@ -56,7 +68,8 @@ def _render(out: Any, console_: Any) -> None:
             console_.print(f"    [dim]addressee {escape(d.addressee)}: "
                            f"{escape(d.addressee_reason)}[/]")
         if r.fallback_reason:
-            console_.print(f"    [yellow]{escape(r.fallback_reason)}[/]")
+            note = escape(_once(r.fallback_reason, "generation", announced))
+            console_.print(f"    [yellow]{note}[/]")
     if d.explanation:
         console_.print("  [dim]" + escape(d.explanation["text"]).replace("\n", "\n  ") + "[/]")
 
@@ -147,7 +160,9 @@ def _lines(interactive: bool) -> Iterator[str]:
 
 
 def shell_cmd(
-    bundle: Path = typer.Argument(..., help="Trained bundle directory (hibridge train)."),
+    bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
+                                         help="Trained bundle directory (hibridge train; "
+                                         "default: the latest under models/)."),
     names: str | None = typer.Option(None, "--names", help="Participants in order, e.g. "
                                      "left,right (others join as they speak, up to 3)."),
     perception: str = typer.Option("rules", "--perception", help="How dialogue act and "
@@ -177,6 +192,7 @@ def shell_cmd(
     (explain the last decision), /undo (take back the last turn), /state (JSON),
     /export FILE (the session as a canonical table + decisions), /quit.
     """
+    from hibridge.commands._bundles import resolve_bundle
     from hibridge.commands.runtime import _adapters, _names, _robot_name
     from hibridge.models.bundle import load_bundle
     from hibridge.runtime.export import decisions_path, export_session
@@ -184,7 +200,8 @@ def shell_cmd(
     from hibridge.runtime.robots import RecordingRobot
     from hibridge.runtime.session import Session
 
-    b = load_bundle(bundle)
+    b = load_bundle(resolve_bundle(bundle))
+    announced: set[str] = set()
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
     session = Session(b, _names(names), robot=_robot_name(b), explain="auto" if explain
                       else False)
@@ -269,7 +286,7 @@ def shell_cmd(
             sys.stdout.write(json.dumps(out.to_dict()) + "\n")
             sys.stdout.flush()
         else:
-            _render(out, console)
+            _render(out, console, announced)
         if record is not None:
             export_session(manager, record)
     if n_errors and not interactive:

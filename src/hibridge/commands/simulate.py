@@ -35,8 +35,12 @@ def simulate_cmd(
     p(joint class) are known exactly at every decision point (--truth).
     """
     from hibridge.data.io import write_dataset
+    from hibridge.outputs import check_output_file
     from hibridge.simulation import simulate, write_truth
 
+    check_output_file(out, "output table", suffixes=(".csv", ".jsonl"))
+    if truth is not None:
+        check_output_file(truth, "truth file")
     with progress_bars() as cb:
         ds, rows = simulate(scenario, conversations, seed, progress=cb)
     write_dataset(ds, out)
