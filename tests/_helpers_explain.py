@@ -98,15 +98,49 @@ class IdentityStandardizer:
         return np.asarray(X, dtype=np.float32)
 
 
+class _StubEstimator:
+    """The estimator face (raw rows in, ``predict_uncertainty``) of a stand-in model."""
+
+    def __init__(self, model: StubModel):
+        self.engine = model
+        self.hierarchy = model.hierarchy
+        self.classes = model.classes
+        self.classes_ = np.asarray(model.classes, dtype=object)
+
+    def predict_uncertainty(self, X: np.ndarray) -> Prediction:
+        return self.engine.predict(X)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        return self.engine.predict(X).proba
+
+
+class _StubGateEstimator:
+    """The estimator face of a stand-in gate: ``p_speak`` and ``threshold``."""
+
+    def __init__(self, gate: StubGate):
+        self.engine = gate
+        self.threshold = gate.threshold
+
+    def p_speak(self, X: np.ndarray) -> np.ndarray:
+        return self.engine.predict_proba(X)
+
+
 class StubBundle:
     """A bundle-shaped holder of a stand-in model and gate (what hibridge.explain._access
-    reads)."""
+    reads: estimators on raw rows)."""
 
     def __init__(self, model: StubModel, gate: StubGate | None = None):
-        self.model = model
-        self.gate = gate
-        self.standardizer = IdentityStandardizer()
+        self.model = _StubEstimator(model)
+        self.gate = None if gate is None else _StubGateEstimator(gate)
         self.directory = None
+
+    @property
+    def hierarchy(self):  # noqa: ANN201
+        return self.model.hierarchy
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        return tuple(self.model.classes)
 
 
 def check_faithful(bundle, dataset, surrogates, points, names=None) -> dict[str, int]:  # noqa: ANN001

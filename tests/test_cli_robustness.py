@@ -134,7 +134,7 @@ def test_os_error_mid_write_is_one_line(tmp_path: Path, capsys: pytest.CaptureFi
 
 def test_unexpected_exception_saves_traceback(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    import hibridge.data.simulate as sim_mod
+    import hibridge.simulation as sim_mod
 
     def boom(*a: object, **k: object) -> None:
         raise ZeroDivisionError("a bug somewhere")
@@ -326,8 +326,9 @@ def test_absurd_sizes_are_refused(sim_csv: Path, tmp_path: Path, item: str,
 # ------------------------------------------------------------------------------------------
 
 
-def _forge(model_dir: Path, edit_config=None, edit_tensors=None) -> None:
-    """Rewrite a model directory with valid checksums (a crafted file, not damage)."""
+def _forge(est_dir: Path, edit_config=None, edit_tensors=None) -> None:
+    """Rewrite the (first) network of an estimator directory with valid checksums all the way
+    up (engine, estimator.json, bundle.json): a crafted file, not damage."""
     from safetensors.torch import load_file
 
     from hibridge.models.persistence import (
@@ -338,6 +339,8 @@ def _forge(model_dir: Path, edit_config=None, edit_tensors=None) -> None:
         sha256_json,
     )
 
+    engine = est_dir / "engine"
+    model_dir = engine / "member0" if (engine / "member0").is_dir() else engine
     doc = json.loads((model_dir / CONFIG_FILE).read_text())
     if edit_config:
         edit_config(doc["config"])
@@ -348,9 +351,14 @@ def _forge(model_dir: Path, edit_config=None, edit_tensors=None) -> None:
     doc["config_sha256"] = sha256_json(doc["config"])
     doc["files"] = {WEIGHTS_FILE: sha256_file(model_dir / WEIGHTS_FILE)}
     (model_dir / CONFIG_FILE).write_text(json.dumps(doc))
-    bundle_json = model_dir.parent / "bundle.json"
+    est = json.loads((est_dir / "estimator.json").read_text())
+    est["config"]["engine_files"] = {p.relative_to(est_dir).as_posix(): sha256_file(p)
+                                     for p in sorted(engine.rglob("*")) if p.is_file()}
+    est["config_sha256"] = sha256_json(est["config"])
+    (est_dir / "estimator.json").write_text(json.dumps(est))
+    bundle_json = est_dir.parent / "bundle.json"
     top = json.loads(bundle_json.read_text())
-    top["files"][f"{model_dir.name}/{CONFIG_FILE}"] = sha256_file(model_dir / CONFIG_FILE)
+    top["files"][f"{est_dir.name}/estimator.json"] = sha256_file(est_dir / "estimator.json")
     bundle_json.write_text(json.dumps(top))
 
 
@@ -441,9 +449,14 @@ def test_saving_a_bundle_twice_gives_equal_checksums(bundle_dir: Path, tmp_path:
     b = load_bundle(bundle_dir)
     b.save(tmp_path / "one")
     b.save(tmp_path / "two")
-    for part in ("gate", "model"):
-        assert (tmp_path / "one" / part / "weights.safetensors").read_bytes() == \
-            (tmp_path / "two" / part / "weights.safetensors").read_bytes()
+    one = sorted(p.relative_to(tmp_path / "one") for p in (tmp_path / "one").rglob("*.safetensors"))
+    assert len(one) >= 2  # the gate's and the model's weights at least
+    for rel in one:
+        assert (tmp_path / "one" / rel).read_bytes() == (tmp_path / "two" / rel).read_bytes()
+    for part in ("gate", "model"):  # so the checksums of the estimators agree as well
+        a = json.loads((tmp_path / "one" / part / "estimator.json").read_text())
+        b2 = json.loads((tmp_path / "two" / part / "estimator.json").read_text())
+        assert a["config"]["engine_files"] == b2["config"]["engine_files"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -563,7 +576,9 @@ def test_piped_tables_are_not_cut(bundle_dir: Path, sim_csv: Path, tmp_path: Pat
                         str(sim_csv), "--limit", "3"], capture_output=True, text=True, env=env,
                        timeout=120)
     assert r.returncode == 0, r.stderr
-    assert "mall-00000" in r.stdout and "Statement|INDIVIDUAL" in r.stdout
+    assert "mall-00000" in r.stdout
+    assert re.search(r"(Question|Statement|Answer|Acknowledgement|Follow-up)\|(ALL|INDIVIDUAL)",
+                     r.stdout)
     assert max(len(x) for x in r.stdout.splitlines()) > 80
 
 

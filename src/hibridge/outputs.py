@@ -59,17 +59,23 @@ def _nearest_existing(p: Path, target: Path) -> Path:
     return cur
 
 
-def check_output_file(path: str | os.PathLike[str], what: str = "output file",
-                      suffixes: tuple[str, ...] | None = None) -> Path:
-    """``path`` can be (re)written as a file: not a directory, not under a regular file or a
-    system directory, its directory writable (missing parents will be created).
-    ``suffixes`` (lower case, with the dot) restricts the file type."""
+def _outside_system_dirs(path: str | os.PathLike[str], what: str) -> tuple[Path, Path]:
+    """(absolute path, path as given); an OutputError when it lies under /sys, /proc, ..."""
     p = Path(os.path.abspath(os.fspath(path)))
     shown = Path(path)
     sysdir = _under_system_dir(p)
     if sysdir is not None:
         raise OutputError(f"{shown}: {sysdir} is a system directory; write the {what} "
                           "elsewhere")
+    return p, shown
+
+
+def check_output_file(path: str | os.PathLike[str], what: str = "output file",
+                      suffixes: tuple[str, ...] | None = None) -> Path:
+    """``path`` can be (re)written as a file: not a directory, not under a regular file or a
+    system directory, its directory writable (missing parents will be created).
+    ``suffixes`` (lower case, with the dot) restricts the file type."""
+    p, shown = _outside_system_dirs(path, what)
     if p.is_dir():
         raise OutputError(f"{shown}: is a directory, but the {what} is a file; give a "
                           "file name")
@@ -85,12 +91,7 @@ def check_output_file(path: str | os.PathLike[str], what: str = "output file",
 def check_output_dir(path: str | os.PathLike[str], what: str = "output directory") -> Path:
     """``path`` can be created (or replaced) as a directory: not an existing regular file, not
     under a regular file or a system directory, and its parent writable."""
-    p = Path(os.path.abspath(os.fspath(path)))
-    shown = Path(path)
-    sysdir = _under_system_dir(p)
-    if sysdir is not None:
-        raise OutputError(f"{shown}: {sysdir} is a system directory; write the {what} "
-                          "elsewhere")
+    p, shown = _outside_system_dirs(path, what)
     if p.exists() and not p.is_dir():
         raise OutputError(f"{shown}: is a file, but the {what} is a directory; give "
                           "another path")

@@ -1,6 +1,6 @@
-"""Progress as plain lines for logs (stderr is not a terminal): at most one line every few
-seconds per task, plus the task's last line when it finishes, so a long run redirected to a
-file still says what it is doing."""
+"""Progress as plain lines for logs (stderr is not a terminal): a task that runs longer than a
+few seconds gets one line every few seconds and a last line when it finishes, so a long run
+redirected to a file still says what it is doing (and a quick command prints nothing extra)."""
 
 from __future__ import annotations
 
@@ -34,11 +34,13 @@ class ProgressLines:
         now = self.clock()
         start = self._start.setdefault(task, now)
         finished = total > 0 and done >= total
-        last = self._last.get(task)
-        if not finished and last is not None and now - last < self.interval:
-            return
-        if finished and last == -1.0:
+        last = self._last.get(task, start)
+        if last == -1.0:
             return  # already reported as finished
+        if finished and task not in self._last:
+            return  # finished before its first line was due: nothing to report
+        if not finished and now - last < self.interval:
+            return
         self._last[task] = -1.0 if finished else now
         pct = f" ({100.0 * done / total:.0f}%)" if total > 0 else ""
         extra = self._details.get(task)

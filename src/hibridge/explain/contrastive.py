@@ -23,7 +23,6 @@ from hibridge.explain.paths import (
     Explanation,
     PathStep,
     TreeModel,
-    _fmt,
     display_label,
     nearest_route,
 )
@@ -42,12 +41,7 @@ class ContrastSplit:
 
     def render(self, units: bool = True) -> str:
         s = self.step
-        if units:
-            v, t = _fmt(s.feature, s.value), _fmt(s.feature, s.threshold)
-            if not s.numeric:
-                t = f"{s.threshold:.1f}"
-        else:
-            v, t = f"{s.value:.3f}", f"{s.threshold:.3f}"
+        v, t = s.shown(units)
         op = "<=" if self.needed == "left" else ">"
         return (f"Node {s.node}: {s.feature} = {v}, would need {op} {t} "
                 f"-> go {self.needed}")

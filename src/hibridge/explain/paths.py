@@ -394,15 +394,17 @@ class PathStep:
         """The split as a checkable statement (true of the point when ``holds``)."""
         return Condition((self.feature,), self.op, float(self.threshold))
 
+    def shown(self, units: bool = True) -> tuple[str, str]:
+        """(value, threshold) as printed: real units, or plain numbers."""
+        if not units:
+            return f"{self.value:.3f}", f"{self.threshold:.3f}"
+        t = _fmt(self.feature, self.threshold) if self.numeric else f"{self.threshold:.1f}"
+        return _fmt(self.feature, self.value), t
+
     def render(self, units: bool = True) -> str:
         """``Node 3: seq_chunk_duration_4 = 2.4 s <= 3.1 s -> go left`` (paper format, raw
         values); a step the point does not satisfy is marked ``(not met here)``."""
-        if units:
-            v, t = _fmt(self.feature, self.value), _fmt(self.feature, self.threshold)
-            if not self.numeric:
-                t = f"{self.threshold:.1f}"
-        else:
-            v, t = f"{self.value:.3f}", f"{self.threshold:.3f}"
+        v, t = self.shown(units)
         mark = "" if self.holds else "  (not met here)"
         return f"Node {self.node}: {self.feature} = {v} {self.op} {t} -> go {self.direction}{mark}"
 
