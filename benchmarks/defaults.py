@@ -16,8 +16,9 @@ conversation inside the training part). Datasets:
   the class the model ranks first, averaged over the test behaviour points) divided by the
   Bayes-optimal expected Hit@1, which is far less noisy than the sampled labels.
 
-Selection seeds are 101/102 (train/test) for the simulator and fold seed 0 for the real data;
-``--final`` uses seeds 201/202 and fold seed 1, kept aside for the final check of the winner
+Selection seeds are 101/102 (train/test) for the simulator and stratified grouped folds for the
+real data; ``--final`` uses seeds 201/202 and another (random, grouped) partition of the
+conversations, kept aside for the final check of the winner
 (README, "Choosing the defaults"). The table prints mean Hit@1 (or the ratio) per dataset and
 the candidates' mean over datasets; the winner is the candidate with the best mean whose every
 model's Hit@5 is at least the class prior's on every dataset.
@@ -95,8 +96,15 @@ def _load(name: str, final: bool) -> dict[str, Any]:
             ds = import_ami(DATA / "ami", robot_role="PM")
         X, y, g = behaviour_frame(ds)
         codes = np.unique(g.astype(str), return_inverse=True)[1]
-        folds = list(StratifiedGroupKFold(5, shuffle=True, random_state=1 if final else 0)
-                     .split(np.zeros(len(y)), y, codes))
+        if final:  # another partition of the conversations (StratifiedGroupKFold's seed
+            # barely changes its greedy assignment): each conversation to a random fold
+            order = np.random.default_rng(1).permutation(codes.max() + 1)
+            fold_of = order[codes] % 5
+            folds = [(np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k))
+                     for k in range(5)]
+        else:
+            folds = list(StratifiedGroupKFold(5, shuffle=True, random_state=0)
+                         .split(np.zeros(len(y)), y, codes))
         return {"X": X, "y": y, "folds": folds}
     scenario, n = name.rstrip("0123456789"), int(name[len(name.rstrip("0123456789")):])
     train_seed, test_seed = (201, 202) if final else (101, 102)

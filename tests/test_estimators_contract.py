@@ -118,12 +118,23 @@ def test_frames_are_raw_and_grouped(spring_dataset):
 
 def test_early_stopping_split_is_grouped(spring_frames):
     (X, y, groups), _ = spring_frames
-    est = make_estimator("flat-deterministic", max_epochs=2).fit(X, y)
+    est = make_estimator("flat-deterministic", max_epochs=2, n_members=1).fit(X, y)
     v = est.validation_
     assert v["unit"] == "conversation" and v["rows"] + v["train_rows"] == len(y)
     # the same estimator on a plain array has no conversation key: split by turn
-    est2 = make_estimator("flat-deterministic", max_epochs=2).fit(X.to_numpy(), y)
+    est2 = make_estimator("flat-deterministic", max_epochs=2, n_members=1).fit(X.to_numpy(), y)
     assert est2.validation_["unit"] == "turn"
+    # an ensemble: every member held out on its own grouped fold; members' validation rows
+    # are disjoint conversations, so together they cover the data once
+    from hibridge.estimators.ensemble import member_splits
+
+    codes = np.asarray(groups)
+    splits = member_splits(np.unique(y, return_inverse=True)[1], codes, 5, 0)
+    held = [set(codes[va]) for _, va in splits]
+    assert all(not (h & set(codes[tr])) for h, (tr, _) in zip(held, splits, strict=True))
+    assert sum(len(h) for h in held) == len(set(codes))
+    ens = make_estimator("flat-deterministic", max_epochs=2, n_members=5).fit(X, y)
+    assert ens.validation_["members"] == 5 and ens.validation_["rows"] == len(y)
 
 
 def test_bad_labels_and_hyperparameters(spring_frames):
