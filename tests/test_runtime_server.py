@@ -1,17 +1,23 @@
-"""The HTTP + WebSocket service, through FastAPI's TestClient (no network)."""
+"""The HTTP + WebSocket service, through FastAPI's TestClient (no network): endpoints,
+validation before state, durability across app instances, LRU cap / TTL / quotas, token,
+Origin and size limits."""
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import json
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from _helpers_runtime import trained_bundle
 from fastapi.testclient import TestClient
 
 from hibridge import __version__
-from hibridge.runtime.server import create_app
+from hibridge.runtime.server import MAX_TEXT_CHARS, create_app
+from hibridge.runtime.store import SessionDB
 
 
 @pytest.fixture(scope="session")
@@ -19,33 +25,59 @@ def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
     return trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
 
 
-@pytest.fixture
-def client(det_bundle: Any) -> TestClient:
+@pytest.fixture(scope="session")
+def speaking_bundle(det_bundle: Any) -> Any:
     gate = copy.copy(det_bundle.gate)
     gate.threshold = 0.0  # always speak, so every response has a robot turn
-    app = create_app(dataclasses.replace(det_bundle, gate=gate), names=["left", "right"],
-                     scenario="mall", max_sessions=2)
+    return dataclasses.replace(det_bundle, gate=gate)
+
+
+@pytest.fixture
+def client(speaking_bundle: Any) -> TestClient:
+    app = create_app(speaking_bundle, names=["left", "right"], scenario="mall", max_sessions=2)
     return TestClient(app)
+
+
+def _features(client: TestClient, sid: str) -> np.ndarray:
+    entry = client.app.state.store.get(sid)  # type: ignore[attr-defined]
+    return entry.manager.session.state.features().copy()
 
 
 def test_page_version_health(client: TestClient) -> None:
     r = client.get("/")
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
-    assert '<script src="app.js"></script>' in r.text and "http" not in r.text.split(
-        "<script")[1]  # nothing loaded from elsewhere
+    script = r.text.split("<script>")[1]
+    assert "/sessions/" in script and "http://" not in script and "https://" not in script
     js = client.get("/app.js")
     assert js.status_code == 200 and "javascript" in js.headers["content-type"]
     assert "/sessions/" in js.text and "cdn" not in js.text.lower()
     v = client.get("/version").json()
     assert v["version"] == __version__ and v["model"]["model_name"] == \
         "addressee-first-deterministic" and v["threshold"] == 0.0
-    assert client.get("/health").json() == {"status": "ok", "sessions": 0}
+    assert client.get("/health").json() == {
+        "status": "ok", "sessions": 0, "max_sessions": 2, "max_sessions_per_client": 2,
+        "session_ttl_s": 3600.0, "database": "sqlite"}
+
+
+def test_openapi_documents_bodies_and_responses(client: TestClient) -> None:
+    spec = client.get("/openapi.json").json()
+    post = spec["paths"]["/sessions/{sid}/utterances"]["post"]
+    ref = post["requestBody"]["content"]["application/json"]["schema"]["$ref"]
+    assert ref.endswith("/UtteranceIn")
+    schemas = spec["components"]["schemas"]
+    assert {"speaker", "text", "start", "end"} <= set(schemas["UtteranceIn"]["properties"])
+    assert schemas["UtteranceIn"]["properties"]["text"]["description"].startswith("What was")
+    assert post["responses"]["200"]["content"]["application/json"]["schema"]["$ref"] \
+        .endswith("/OutcomeOut")
+    assert "413" in post["responses"] and "p_speak" in schemas["DecisionOut"]["properties"]
+    ev = spec["paths"]["/sessions/{sid}/events"]["post"]["requestBody"]
+    assert "oneOf" in str(ev) or "discriminator" in str(spec["components"])
 
 
 def test_session_utterance_and_transcript(client: TestClient) -> None:
     s = client.post("/sessions", json={}).json()
     sid = s["id"]
-    assert s["participants"] == ["left", "right"] and s["turns"] == []
+    assert s["participants"] == ["left", "right"] and s["turns"] == [] and s["history"] == []
     r = client.post(f"/sessions/{sid}/utterances",
                     json={"speaker": "left", "text": "Where is the bank?", "start": 0.0,
                           "end": 1.2})
@@ -62,24 +94,76 @@ def test_session_utterance_and_transcript(client: TestClient) -> None:
     got = client.get(f"/sessions/{sid}").json()
     assert [t["speaker"] for t in got["turns"]] == ["left", "robot"]
     assert got["last_decision"] == d and got["scenario"] == "mall"
-    # the second request's commands are only its own
     out2 = client.post(f"/sessions/{sid}/utterances",
                        json={"speaker": "right", "text": "Thanks!"}).json()
     assert [c["kind"] for c in out2["commands"]] == ["light", "look_at", "gesture", "say",
                                                       "light"]
+    assert client.get(f"/sessions/{sid}").json()["history"] == [d, out2["decision"]]
 
 
-@pytest.mark.parametrize("body, message", [
-    ({"text": "hi"}, "'speaker' must be a non-empty string"),
-    ({"speaker": "left", "text": ""}, "'text' must be a non-empty string"),
-    ({"speaker": "left", "text": "hi", "start": "soon"}, "'start' must be a number"),
-    (["left", "hi"], "the body must be a JSON object"),
-    ({"speaker": "robot", "text": "hi"}, "'robot' is the robot's name"),
+@pytest.mark.parametrize("body, status, message", [
+    ({"text": "hi"}, 400, "'speaker' must be a non-empty string"),
+    ({"speaker": "left", "text": ""}, 400, "'text' must be a non-empty string"),
+    ({"speaker": "left", "text": "  "}, 400, "'text' must be a non-empty string"),
+    ({"speaker": "left", "text": "hi", "start": "soon"}, 400, "'start' must be a number"),
+    (["left", "hi"], 400, "the body must be a JSON object"),
+    ({"speaker": "robot", "text": "hi"}, 400, "'robot' is the robot's name"),
+    ({"speaker": "ALL", "text": "hi"}, 400, "other than ALL"),
+    ({"speaker": "left", "text": "x", "start": 1e300, "end": 1e300}, 400,
+     "'start' must be a number of seconds between 0 and 1e+10"),
+    ({"speaker": "left", "text": "x", "start": -1}, 400, "'start' must be a number"),
+    ({"speaker": "left", "text": "x", "start": 5, "end": 4}, 400, "'end' is before 'start'"),
+    ({"speaker": "left", "text": "bad \ud800"}, 400, "not valid unicode"),
+    ({"speaker": "l\ud800", "text": "hi"}, 400, "not valid unicode"),
+    ({"speaker": "left", "text": "x" * (MAX_TEXT_CHARS + 1)}, 413, "longer than 2000"),
+    ({"speaker": "x" * 65, "text": "hi"}, 400, "longer than 64"),
+    ({"speaker": "carol", "text": "hi", "mood": "happy"}, 400, "unknown field 'mood'"),
+    ({"speaker": "carol", "text": "hi", "start": True}, 400, "'start' must be a number"),
 ])
-def test_bad_utterances_are_400(client: TestClient, body: Any, message: str) -> None:
+def test_bad_utterances_leave_the_session_as_it_was(client: TestClient, body: Any, status: int,
+                                                    message: str) -> None:
     sid = client.post("/sessions").json()["id"]
-    r = client.post(f"/sessions/{sid}/utterances", json=body)
-    assert r.status_code == 400 and message in r.json()["error"]
+    client.post(f"/sessions/{sid}/utterances", json={"speaker": "left", "text": "hello",
+                                                     "start": 0, "end": 1})
+    before, feats = client.get(f"/sessions/{sid}").json(), _features(client, sid)
+    r = client.post(f"/sessions/{sid}/utterances", content=json.dumps(body),
+                    headers={"content-type": "application/json"})  # \ud800 escaped
+    assert r.status_code == status and message in r.json()["error"], r.text
+    assert client.get(f"/sessions/{sid}").json() == before
+    assert np.array_equal(_features(client, sid), feats)
+    ok = client.post(f"/sessions/{sid}/utterances", json={"speaker": "right", "text": "ok"})
+    assert ok.status_code == 200 and ok.json()["decision"]["after_turn"] == 3
+
+
+@pytest.mark.parametrize("raw, message", [
+    (b'{"speaker": "left", "text": "x", "start": 1' + b"0" * 400 + b"}", "'start' must be"),
+    (b'{"speaker": "left", "text": "x", "start": 1' + b"0" * 5000 + b"}", "not valid JSON"),
+    (b"[" * 30_000 + b"]" * 30_000, "not valid JSON"),
+    (b'{"speaker": "left", "text": "x", "start": NaN}', "'start' must be"),
+    (b'{"speaker": "left", "text": "x", "start": 1e400}', "'start' must be"),
+    (b"\xff\xfe{", "not valid JSON"),
+    (b'{"speaker": "left", "text": "bad \\ud800"}', "not valid unicode"),
+])
+def test_hostile_bodies_are_400_never_500(client: TestClient, raw: bytes, message: str) -> None:
+    sid = client.post("/sessions").json()["id"]
+    r = client.post(f"/sessions/{sid}/utterances", content=raw,
+                    headers={"content-type": "application/json"})
+    assert r.status_code == 400 and message in r.json()["error"], r.text
+    assert client.get(f"/sessions/{sid}").json()["turns"] == []
+
+
+def test_fourth_person_and_time_order_rejected_before_state(client: TestClient) -> None:
+    sid = client.post("/sessions", json={"participants": ["a", "b", "c"]}).json()["id"]
+    assert client.post(f"/sessions/{sid}/utterances",
+                       json={"speaker": "a", "text": "hi", "start": 10, "end": 11}
+                       ).status_code == 200
+    before = client.get(f"/sessions/{sid}").json()
+    r = client.post(f"/sessions/{sid}/utterances", json={"speaker": "d", "text": "me too"})
+    assert r.status_code == 400 and "d would make more than 3 people" in r.json()["error"]
+    r = client.post(f"/sessions/{sid}/utterances",
+                    json={"speaker": "b", "text": "earlier", "start": 1, "end": 2})
+    assert r.status_code == 400 and "turns must arrive in time order" in r.json()["error"]
+    assert client.get(f"/sessions/{sid}").json() == before
 
 
 def test_errors(client: TestClient) -> None:
@@ -92,32 +176,103 @@ def test_errors(client: TestClient) -> None:
     assert r.status_code == 400 and "participants must be a list" in r.json()["error"]
     r = client.post("/sessions", json={"participants": ["a", "b", "c", "d"]})
     assert r.status_code == 400 and "more than 3" in r.json()["error"]
+    r = client.post("/sessions", json={"participants": ["a", "a"]})
+    assert r.status_code == 400 and "distinct" in r.json()["error"]
     r = client.post("/sessions", json={"scenario": "zoo"})
     assert r.status_code == 400 and "unknown scenario 'zoo'" in r.json()["error"]
+    assert client.get("/nowhere").json() == {"error": "Not Found"}
+    assert client.get("/health").json()["sessions"] == 0
 
 
-def test_sessions_are_bounded(client: TestClient) -> None:
-    ids = [client.post("/sessions").json()["id"] for _ in range(3)]
+def test_cap_evicts_the_least_recently_used(client: TestClient) -> None:
+    a, b = (client.post("/sessions").json()["id"] for _ in range(2))
+    client.post(f"/sessions/{a}/utterances", json={"speaker": "left", "text": "hi"})
+    c = client.post("/sessions").json()["id"]  # b is the least recently used, not a
     assert client.get("/health").json()["sessions"] == 2
-    assert client.get(f"/sessions/{ids[0]}").status_code == 404  # oldest idle evicted
-    assert client.get(f"/sessions/{ids[2]}").status_code == 200
+    assert client.get(f"/sessions/{b}").status_code == 404
+    assert client.get(f"/sessions/{a}").status_code == 200
+    d = client.post("/sessions").json()["id"]  # c now least recently used (a was just read)
+    assert client.get(f"/sessions/{c}").status_code == 404
+    assert {client.get(f"/sessions/{x}").status_code for x in (a, d)} == {200}
 
 
-def test_websocket_streams_snapshot_and_outcomes(client: TestClient) -> None:
+def test_one_client_cannot_evict_another(speaking_bundle: Any) -> None:
+    app = create_app(speaking_bundle, names=["left"], max_sessions=4,
+                     max_sessions_per_client=2)
+    alice = TestClient(app, client=("10.0.0.1", 1000))
+    mallory = TestClient(app, client=("10.0.0.2", 1000))
+    mine = [alice.post("/sessions").json()["id"] for _ in range(2)]
+    theirs = [mallory.post("/sessions").json()["id"] for _ in range(20)]
+    assert all(alice.get(f"/sessions/{s}").status_code == 200 for s in mine)
+    assert [mallory.get(f"/sessions/{s}").status_code for s in theirs[-2:]] == [200, 200]
+    assert mallory.get(f"/sessions/{theirs[0]}").status_code == 404
+    assert alice.get("/health").json()["sessions"] == 4
+
+
+def test_idle_sessions_expire(speaking_bundle: Any) -> None:
+    now = [1000.0]
+    app = create_app(speaking_bundle, names=["left"], session_ttl=60, clock=lambda: now[0])
+    c = TestClient(app)
+    old, kept = c.post("/sessions").json()["id"], c.post("/sessions").json()["id"]
+    now[0] += 50
+    assert c.get(f"/sessions/{kept}").status_code == 200  # a read is a use
+    now[0] += 20
+    r = c.get(f"/sessions/{old}")
+    assert r.status_code == 404 and "expired after 60 s idle" in r.json()["error"]
+    assert c.get(f"/sessions/{kept}").status_code == 200
+    assert c.get("/health").json()["session_ttl_s"] == 60
+
+
+def test_sessions_survive_a_new_app_on_the_same_database(speaking_bundle: Any,
+                                                          tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    first = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    sid = first.post("/sessions").json()["id"]
+    for k, (who, text) in enumerate([("left", "Where is the bank?"), ("right", "Thanks!"),
+                                     ("left", "And the pharmacy?")]):
+        first.post(f"/sessions/{sid}/utterances",
+                   json={"speaker": who, "text": text, "start": 10.0 * k, "end": 10.0 * k + 1})
+    first.post(f"/sessions/{sid}/events", json={"event": "utterance", "speaker": "right",
+                                                "text": "hm", "start": 24.5, "end": 25})
+    before, feats = first.get(f"/sessions/{sid}").json(), _features(first, sid)
+    second = TestClient(create_app(speaking_bundle, names=["somebody"], db=url))
+    assert second.get(f"/sessions/{sid}").json() == before
+    assert np.array_equal(_features(second, sid), feats)
+    # the pending live utterance survived too: a tick closes it
+    r = second.post(f"/sessions/{sid}/events", json={"event": "tick", "now": 27.5}).json()
+    assert [o["human"]["text"] for o in r["outcomes"]] == ["hm"]
+    # and the first app, now stale, catches up from the database before it writes
+    out = first.post(f"/sessions/{sid}/utterances", json={"speaker": "left", "text": "ok"})
+    assert out.json()["decision"]["after_turn"] == len(before["turns"]) + 3
+    assert first.get(f"/sessions/{sid}").json() == second.get(f"/sessions/{sid}").json()
+    assert len(SessionDB(url).load(sid).turns) == len(before["turns"]) + 4
+
+
+def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
     sid = client.post("/sessions", json={"participants": ["Alice", "Bruno"]}).json()["id"]
     with client.websocket_connect(f"/sessions/{sid}/ws") as ws:
         snap = ws.receive_json()
         assert snap["type"] == "snapshot" and snap["participants"] == ["Alice", "Bruno"]
-        # a turn posted over HTTP is broadcast to the socket
         client.post(f"/sessions/{sid}/utterances", json={"speaker": "Alice", "text": "Hi!"})
         msg = ws.receive_json()
         assert msg["type"] == "outcome" and msg["human"]["text"] == "Hi!"
-        # a turn sent over the socket comes back as an outcome
+        for bad, message in [('{"type": "hello"}', "send {\"type\": \"utterance\""),
+                             ("not json", "not valid JSON"),
+                             ("[" * 50_000, "nested too deeply"),
+                             ('{"type": "utterance", "speaker": "Bruno", "text": "x\\ud800"}',
+                              "not valid unicode"),
+                             ('{"type": "utterance", "speaker": "Bruno", "text": "x", '
+                              '"start": 1' + "0" * 400 + "}", "'start' must be"),
+                             ('{"type": "utterance", "speaker": "Carl", "text": "x", '
+                              '"start": 0.1}', "time order")]:
+            ws.send_text(bad)
+            err = ws.receive_json()
+            assert err["type"] == "error" and message in err["error"], (bad[:40], err)
+        ws.send_bytes(b"\x00\x01")
+        assert "binary frames are not accepted" in ws.receive_json()["error"]
         ws.send_json({"type": "utterance", "speaker": "Bruno", "text": "Where is the bank?"})
         msg = ws.receive_json()
         assert msg["human"]["speaker"] == "Bruno" and msg["robot"] is not None
-        ws.send_json({"type": "hello"})
-        assert ws.receive_json()["type"] == "error"
     assert [t["speaker"] for t in client.get(f"/sessions/{sid}").json()["turns"]] == \
         ["Alice", "robot", "Bruno", "robot"]
 
@@ -144,9 +299,82 @@ def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
     assert [c["kind"] for c in r["commands"]][-1] == "light"
     r = ev(event="onset", speaker="right", t=out["robot"]["end"] + 1.0)
     assert r["state"] == "human_turn" and r["next_deadline"] is None
-    for body, msg in [({"event": "dance"}, "unknown event 'dance'"),
-                      ({"event": "tick"}, "'now' must be a number of seconds"),
-                      ({"event": "utterance", "speaker": "left", "text": "x", "start": 9},
-                       "'end' must be a number of seconds")]:
-        bad = client.post(f"/sessions/{sid}/events", json=body)
-        assert bad.status_code == 400 and msg in bad.json()["error"]
+    before = client.get(f"/sessions/{sid}").json()
+    for raw, msg in [(b'{"event": "dance"}', "unknown event 'dance'"),
+                     (b'{"event": "tick"}', "'now' must be a number of seconds"),
+                     (b'{"event": "tick", "now": NaN}', "'now' must be a number"),
+                     (b'{"event": "tick", "now": Infinity}', "'now' must be a number"),
+                     (b'{"event": "onset", "speaker": "x", "t": -Infinity}', "'t' must be"),
+                     (b'{"event": "utterance", "speaker": "left", "text": "x", "start": 9}',
+                      "'end' must be a number of seconds"),
+                     (b'{"speaker": "left"}', "with an 'event'")]:
+        bad = client.post(f"/sessions/{sid}/events", content=raw,
+                          headers={"content-type": "application/json"})
+        assert bad.status_code == 400 and msg in bad.json()["error"], bad.text
+    assert client.get(f"/sessions/{sid}").json() == before
+
+
+def test_a_fourth_person_in_the_live_stream_is_refused_at_once(client: TestClient) -> None:
+    sid = client.post("/sessions", json={"participants": ["a", "b"]}).json()["id"]
+
+    def ev(body: dict[str, Any]) -> Any:
+        return client.post(f"/sessions/{sid}/events", json=body)
+
+    assert ev({"event": "utterance", "speaker": "c", "text": "hi", "start": 0,
+               "end": 1}).status_code == 200  # c is pending: the third person
+    r = ev({"event": "utterance", "speaker": "d", "text": "me", "start": 1.2, "end": 2})
+    assert r.status_code == 400 and "more than 3 people" in r.json()["error"]
+    r = ev({"event": "tick", "now": 3.0})  # the pending turn is intact and closes normally
+    assert r.status_code == 200 and [o["human"]["speaker"] for o in r.json()["outcomes"]] \
+        == ["c"]
+
+
+# -- safety ---------------------------------------------------------------------------------
+
+
+def test_token_guards_every_request_and_socket(speaking_bundle: Any) -> None:
+    app = create_app(speaking_bundle, names=["left"], token="s3cret-token")
+    c = TestClient(app)
+    for path in ("/", "/health", "/version", "/openapi.json", "/app.js"):
+        r = c.get(path)
+        assert r.status_code == 401 and "s3cret" not in r.text
+        assert r.headers["www-authenticate"] == "Bearer"
+    assert c.get("/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
+    auth = {"Authorization": "Bearer s3cret-token"}
+    sid = c.post("/sessions", headers=auth).json()["id"]
+    assert c.get("/?token=s3cret-token").status_code == 200
+    with pytest.raises(Exception):  # noqa: B017 - the handshake is refused
+        with c.websocket_connect(f"/sessions/{sid}/ws") as ws:
+            ws.receive_json()
+    with c.websocket_connect(f"/sessions/{sid}/ws?token=s3cret-token") as ws:
+        assert ws.receive_json()["type"] == "snapshot"
+    out = c.post(f"/sessions/{sid}/utterances", headers=auth,
+                 json={"speaker": "left", "text": "hi"})
+    assert out.status_code == 200 and "s3cret" not in out.text
+
+
+def test_origin_content_type_and_size_limits(client: TestClient) -> None:
+    evil = {"Origin": "http://evil.example"}
+    r = client.post("/sessions", headers=evil, json={})
+    assert r.status_code == 403 and "cross-origin" in r.json()["error"]
+    assert client.get("/health", headers={"Origin": "http://testserver"}).status_code == 200
+    sid = client.post("/sessions").json()["id"]
+    with pytest.raises(Exception):  # noqa: B017
+        with client.websocket_connect(f"/sessions/{sid}/ws", headers=evil) as ws:
+            ws.receive_json()
+    with client.websocket_connect(f"/sessions/{sid}/ws",
+                                  headers={"Origin": "http://testserver"}) as ws:
+        assert ws.receive_json()["type"] == "snapshot"
+    r = client.post(f"/sessions/{sid}/utterances", content=b'{"speaker":"left","text":"hi"}',
+                    headers={"content-type": "text/plain"})
+    assert r.status_code == 415 and "application/json" in r.json()["error"]
+    r = client.post(f"/sessions/{sid}/utterances",
+                    json={"speaker": "left", "text": "x" * 10_000_000})
+    assert r.status_code == 413 and "larger than 65536 bytes" in r.json()["error"]
+    assert client.get(f"/sessions/{sid}").json()["turns"] == []
+
+
+def test_allowed_origins(speaking_bundle: Any) -> None:
+    c = TestClient(create_app(speaking_bundle, allow_origins=["https://lab.example"]))
+    assert c.get("/health", headers={"Origin": "https://lab.example"}).status_code == 200
+    assert c.get("/health", headers={"Origin": "https://lab.example.evil"}).status_code == 403

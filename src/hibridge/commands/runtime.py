@@ -205,8 +205,29 @@ def serve_cmd(
                                       help="Robot payload format: misty | hibridge."),
     positions: str | None = typer.Option(None, "--positions", help="Head yaw per participant "
                                          "for gaze, e.g. left=30,right=-30 (degrees)."),
+    db: str | None = typer.Option(None, "--db", help="Session database: a SQLite file (default "
+                                  "hibridge-sessions.sqlite beside the bundle, else in the "
+                                  "working directory) or postgresql://user:pass@host/db, which "
+                                  "several replicas can share."),
+    token: str | None = typer.Option(None, "--token", envvar="HIBRIDGE_TOKEN",
+                                     show_envvar=True, help="Require 'Authorization: Bearer "
+                                     "TOKEN' on every request (needed beyond loopback). The "
+                                     "page takes it as /?token=TOKEN."),
+    allow_origin: str | None = typer.Option(None, "--allow-origin", help="Comma-separated "
+                                            "browser origins allowed besides the server's own, "
+                                            "e.g. https://lab.example."),
+    max_sessions: int = typer.Option(256, "--max-sessions", min=1, help="Live sessions kept; "
+                                     "past it the least recently used one is evicted."),
+    max_sessions_per_client: int = typer.Option(64, "--max-sessions-per-client", min=1,
+                                                help="Sessions one client address may hold."),
+    session_ttl: float = typer.Option(3600.0, "--session-ttl", min=1.0, help="Seconds after "
+                                      "which an idle session expires."),
 ) -> None:
     """Serve a bundle over HTTP + WebSocket, with a live browser page at /.
+
+    Sessions are durable: every acknowledged turn is in the --db database before the reply,
+    and a restart (or another replica on the same PostgreSQL database) continues them. Loopback
+    only unless a --token is given.
 
     Endpoints: GET / (page), GET /version, GET /health, POST /sessions, GET /sessions/{id},
     POST /sessions/{id}/utterances (a complete turn), POST /sessions/{id}/events (live
@@ -216,7 +237,8 @@ def serve_cmd(
     """
     from hibridge.models.bundle import load_bundle
     from hibridge.runtime.robots import HTTPRobot
-    from hibridge.runtime.server import create_app, serve
+    from hibridge.runtime.server import bind, check_exposure, create_app, serve
+    from hibridge.runtime.store import SessionDB, database_url
 
     b = load_bundle(bundle)
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
@@ -240,11 +262,25 @@ def serve_cmd(
             return HTTPRobot(robot_url, dialect=robot_dialect, positions=yaw,
                              participants=participants)
 
+    check_exposure(host, token)
+    session_db = SessionDB(database_url(db, bundle))
     app = create_app(b, names=_names(names), scenario=scenario, perception=make_perception,
-                     generator=make_generator, robot=robot_factory)
+                     generator=make_generator, robot=robot_factory, db=session_db,
+                     token=token or None,
+                     allow_origins=[o.strip() for o in (allow_origin or "").split(",")
+                                    if o.strip()],
+                     max_sessions=max_sessions, max_sessions_per_client=max_sessions_per_client,
+                     session_ttl=session_ttl)
+    sock = bind(host, port)  # fails here, before anything claims to be serving
+    shown = f"[{host}]" if ":" in host else host
     err_console.print(f"hibridge serving {escape(str(b.config.get('model_name')))} on "
-                      f"http://{host}:{port}/ (Ctrl+C to stop)")
-    serve(app, host=host, port=port)
+                      f"http://{shown}:{port}/{'?token=…' if token else ''} (Ctrl+C to stop); "
+                      f"sessions in {escape(session_db.describe())}", highlight=False)
+    try:
+        serve(app, host=host, port=port, sock=sock)
+    finally:
+        sock.close()
+        session_db.close()
 
 
 def register(app: typer.Typer) -> None:

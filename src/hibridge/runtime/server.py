@@ -1,15 +1,17 @@
 """HTTP + WebSocket service for live dialogue management (``hibridge serve``), Rasa-style.
 
-Endpoints (JSON unless noted; errors are ``{"error": "..."}`` with 400 / 404 / 503):
+Endpoints (JSON; every body and response is a pydantic model, so ``/openapi.json`` and
+``/docs`` document them; errors are ``{"error": "..."}`` with 400 / 401 / 403 / 404 / 413 /
+415 / 429 / 503):
 
 ==========================================  =====================================================
-``GET  /``                                  the browser page (HTML; everything served locally)
+``GET  /``                                  the browser page (HTML, script inlined)
 ``GET  /app.js``                            the page's script
 ``GET  /version``                           hibridge version + the bundle's model description
-``GET  /health``                            ``{"status": "ok", "sessions": n}``
+``GET  /health``                            sessions, the session cap, quota and idle TTL
 ``POST /sessions``                          new session; body ``{"participants": ["left",
                                             "right"], "scenario": "mall"}`` (both optional)
-``GET  /sessions/{id}``                     transcript + last decision
+``GET  /sessions/{id}``                     transcript, last decision, decision history
 ``POST /sessions/{id}/utterances``          a human turn ``{"speaker", "text", "start"?,
                                             "end"?}`` -> the decision and, if the robot speaks,
                                             its utterance and robot commands
@@ -17,43 +19,92 @@ Endpoints (JSON unless noted; errors are ``{"error": "..."}`` with 400 / 404 / 5
                                             ``{"event": "utterance", "speaker", "text",
                                             "start", "end"}``, ``{"event": "onset",
                                             "speaker", "t"}`` or ``{"event": "tick", "now"}``
-                                            -> ``{"outcomes": [...], "next_deadline": t}``;
-                                            the 2 s / 3 s silence windows decide when the
-                                            robot decides
-``WS   /sessions/{id}/ws``                  streams ``{"type": "snapshot"|"outcome", ...}``;
+                                            -> ``{"outcomes": [...], "next_deadline": t}``
+``WS   /sessions/{id}/ws``                  streams ``{"type": "snapshot"|"outcome"|"error"}``;
                                             accepts ``{"type": "utterance", "speaker", "text"}``
 ==========================================  =====================================================
 
-Every session has its own ``DialogueManager`` over the one loaded bundle. Model calls run in a
-worker thread so the event loop keeps serving; sessions are thread-safe.
+Durability: every acknowledged step (its turns, decisions and the turn taker's state) is
+committed to the session database (:mod:`hibridge.runtime.store`) *before* the reply; a
+session missing from memory (a restart, another replica wrote it) is rebuilt by replaying its
+stored turns. Validation comes first: a request is checked completely (pydantic models, then
+the checks that need the session: admissible speaker, at most 3 humans, time order) before it
+touches the session; if anything still fails half-way, the in-memory session is dropped and
+rebuilt from the database, so a rejected request leaves the session exactly as it was.
+
+Safety: loopback by default; an optional bearer token (``Authorization: Bearer``, or
+``?token=`` for the page and its socket) guards every request; cross-origin browser requests
+and sockets are refused unless allowed; bodies, texts and names are bounded; each client (IP)
+has a session and socket quota, and when the cap is reached a client only evicts its own least
+recently used session, or that of the client holding the most.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hmac
+import ipaddress
+import json
+import math
 import threading
+import time
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import Any
+from typing import Annotated, Any, Literal
+from urllib.parse import parse_qs, urlsplit
 
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    Strict,
+    TypeAdapter,
+    ValidationError,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
-from hibridge.errors import HibridgeError
+from hibridge.data.schema import MAX_HUMANS, estimated_duration
+from hibridge.errors import ConfigError, HibridgeError
 from hibridge.runtime.generation import SCENARIOS, Generator, TemplateGenerator
 from hibridge.runtime.manager import DialogueManager, Outcome
 from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
-from hibridge.runtime.session import Session
+from hibridge.runtime.session import Decision, Session
+from hibridge.runtime.store import SessionDB, StoredSession
+from hibridge.runtime.turn_taking import TurnTaker, Utterance
+from hibridge.taxonomy import ALL
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 5005
-MAX_SESSIONS = 100
+#: Live sessions in the database (all clients); least recently used evicted past it.
+MAX_SESSIONS = 256
+#: Sessions one client (IP address) may hold; its own least recently used goes past it.
+MAX_SESSIONS_PER_CLIENT = 64
+#: Idle seconds after which a session expires.
+SESSION_TTL = 3600.0
+#: Open WebSockets per client.
+MAX_SOCKETS_PER_CLIENT = 64
+#: Request bodies and WebSocket messages (bytes).
+MAX_BODY_BYTES = 64 * 1024
+#: One utterance (characters) and one name.
+MAX_TEXT_CHARS = 2000
+MAX_NAME_CHARS = 64
+#: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps).
+MAX_TIME = 1e10
+#: Decisions in a snapshot's history.
+HISTORY = 50
 
 PerceptionFactory = Callable[[], Perception]
 GeneratorFactory = Callable[[str], Generator]
@@ -61,88 +112,464 @@ RobotFactory = Callable[[Sequence[str]], Robot]
 
 
 class ApiError(Exception):
+    """An error reply: HTTP status (or WebSocket error frame) with a message."""
+
     def __init__(self, status: int, message: str):
         super().__init__(message)
         self.status = status
         self.message = message
 
 
-@dataclass
+# -- request and response models ----------------------------------------------------------------
+
+
+def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
+    def check(v: str) -> str:
+        v = v.strip()
+        if not v:
+            raise PydanticCustomError("empty", "must be a non-empty string ({what})",
+                                      {"what": kind})
+        try:
+            v.encode("utf-8")
+        except UnicodeEncodeError:
+            raise PydanticCustomError("unicode", "is not valid unicode (a lone surrogate "
+                                      "such as \\ud800)") from None
+        if len(v) > limit:
+            raise PydanticCustomError("too_long" if status_413 else "name_too_long",
+                                      "is longer than {limit} characters", {"limit": limit})
+        if kind == "a name" and (any(ord(c) < 32 for c in v) or v == ALL):
+            raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
+        return v
+    return check
+
+
+Name = Annotated[str, AfterValidator(_clean("a name", MAX_NAME_CHARS, False)),
+                 Field(description="A participant's name.", examples=["left"])]
+Text = Annotated[str, AfterValidator(_clean("what they said", MAX_TEXT_CHARS, True)),
+                 Field(description=f"What was said (at most {MAX_TEXT_CHARS} characters).",
+                       examples=["Where is the pharmacy?"])]
+Seconds = Annotated[float, Strict(), Field(ge=0, le=MAX_TIME, allow_inf_nan=False,
+                                 description="Seconds on the conversation's clock.")]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False)
+
+
+class NewSessionIn(_In):
+    """A new session; without participants, the server's ``--names``."""
+
+    participants: list[Name] = Field(default_factory=list, max_length=MAX_HUMANS)
+    scenario: Literal["mall", "clinic", "moderator", "generic"] | None = None
+
+    @model_validator(mode="after")
+    def _distinct(self) -> NewSessionIn:
+        if len(set(self.participants)) != len(self.participants):
+            raise PydanticCustomError("distinct", "participant names must be distinct")
+        return self
+
+
+class _Timed(_In):
+    @model_validator(mode="after")
+    def _order(self) -> Any:
+        start, end = getattr(self, "start", None), getattr(self, "end", None)
+        if start is not None and end is not None and end < start:
+            raise PydanticCustomError("order", "'end' is before 'start'")
+        return self
+
+
+class UtteranceIn(_Timed):
+    """One complete human turn; missing times: it starts now and lasts a text estimate."""
+
+    speaker: Name
+    text: Text
+    start: Seconds | None = None
+    end: Seconds | None = None
+
+
+class UtteranceEvent(_Timed):
+    event: Literal["utterance"]
+    speaker: Name
+    text: Text
+    start: Seconds
+    end: Seconds
+
+
+class OnsetEvent(_In):
+    event: Literal["onset"]
+    speaker: Name
+    t: Seconds
+
+
+class TickEvent(_In):
+    event: Literal["tick"]
+    now: Seconds
+
+
+EventIn = Annotated[UtteranceEvent | OnsetEvent | TickEvent, Field(discriminator="event")]
+
+
+class SocketUtterance(UtteranceIn):
+    type: Literal["utterance"]
+
+
+_SOCKET_MESSAGE = TypeAdapter(SocketUtterance)
+
+
+class ErrorOut(BaseModel):
+    error: str
+
+
+class Ranked(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+    class_: str = Field(alias="class", serialization_alias="class")
+    probability: float
+
+
+class ExplanationOut(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    text: str
+    source: str
+    paths: str
+    gate_path: str | None = None
+
+
+class DecisionOut(BaseModel):
+    after_turn: int
+    p_speak: float
+    speak: bool
+    threshold: float
+    top: list[Ranked]
+    ranking: list[Ranked]
+    entropy: float
+    mutual_information: float
+    heads: dict[str, dict[str, float]]
+    head_entropy: dict[str, float]
+    head_mutual_information: dict[str, float]
+    behaviour: str
+    leaf: str
+    addressee_class: str
+    addressee: str
+    addressee_reason: str
+    latency_ms: float
+    explanation: ExplanationOut | None = None
+    explanation_ms: float | None = None
+
+
+class TurnOut(BaseModel):
+    turn: int
+    speaker: str
+    addressee: str | None
+    dialogue_act: str
+    start: float
+    end: float
+    text: str
+
+
+class PerceptionOut(BaseModel):
+    source: str
+    fallback_reason: str | None = None
+
+
+class HumanTurnOut(TurnOut):
+    perception: PerceptionOut | None = None
+
+
+class RobotTurnOut(TurnOut):
+    gaze: str
+    gesture: str
+    source: str
+    fallback_reason: str | None = None
+
+
+class OutcomeOut(BaseModel):
+    type: Literal["outcome"] = "outcome"
+    human: HumanTurnOut | None
+    decision: DecisionOut | None
+    robot: RobotTurnOut | None
+    commands: list[dict[str, Any]] | None = None
+
+
+class TurnTakingOut(BaseModel):
+    state: str
+    end_of_turn: float
+    robot_floor: float
+
+
+class SessionOut(BaseModel):
+    id: str
+    robot: str
+    participants: list[str]
+    turns: list[TurnOut]
+    last_decision: DecisionOut | None
+    history: list[DecisionOut] = Field(description=f"The last {HISTORY} decisions, oldest "
+                                       f"first.")
+    explanations: bool
+    explain_reason: str | None
+    scenario: str
+    turn_taking: TurnTakingOut
+
+
+class EventsOut(BaseModel):
+    outcomes: list[OutcomeOut]
+    commands: list[dict[str, Any]] | None
+    next_deadline: float | None
+    state: str
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok"]
+    sessions: int
+    max_sessions: int
+    max_sessions_per_client: int
+    session_ttl_s: float
+    database: str
+
+
+class VersionOut(BaseModel):
+    version: str
+    model: dict[str, Any]
+    threshold: float
+
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorOut} for code in (400, 401, 403, 404, 413, 415, 429, 503)}
+
+
+# -- validation messages --------------------------------------------------------------------
+
+
+def _where(loc: Sequence[Any]) -> str:
+    parts = [str(p) for p in loc if not isinstance(p, int)
+             and p not in ("body", "utterance", "onset", "tick")]
+    return parts[-1] if parts else ""
+
+
+def _messages(errors: Sequence[dict[str, Any]]) -> tuple[int, str]:
+    """(status, one readable line) for pydantic errors; never echoes the input."""
+    status, out = 400, []
+    for e in errors:
+        kind, where = e.get("type", ""), _where(e.get("loc", ()))
+        if kind == "too_long" or (kind == "string_too_long" and where == "text"):
+            status = 413
+        if kind in ("empty",) and where == "speaker":
+            msg = "'speaker' must be a non-empty string (who is talking)"
+        elif kind in ("empty",) and where == "text":
+            msg = "'text' must be a non-empty string (what they said)"
+        elif kind == "missing" and where in ("speaker", "text"):
+            msg = f"'{where}' must be a non-empty string ({'who is talking' if where == 'speaker' else 'what they said'})"  # noqa: E501
+        elif where in ("start", "end", "t", "now") and kind.startswith(
+                ("float", "finite", "greater", "less", "missing", "int")):
+            msg = (f"'{where}' must be a number of seconds between 0 and {MAX_TIME:g}"
+                   f"{' (it is missing)' if kind == 'missing' else ''}")
+        elif kind == "union_tag_invalid":
+            msg = (f"unknown event {e.get('ctx', {}).get('tag', '?')!r}; expected utterance, "
+                   f"onset or tick")
+        elif kind == "union_tag_not_found":
+            msg = "the body must be a JSON object with an 'event' (utterance, onset or tick)"
+        elif kind in ("model_attributes_type", "model_type", "dict_type"):
+            msg = "the body must be a JSON object"
+        elif where == "participants" and kind == "too_long":
+            msg = f"more than {MAX_HUMANS} participants"
+        elif where == "participants" or (kind == "list_type"):
+            msg = (f"participants must be a list of names, e.g. [\"left\", \"right\"] "
+                   f"({e.get('msg', '')})")
+        elif where == "scenario":
+            msg = (f"unknown scenario {_shown(e.get('input'))}; choose one of "
+                   f"{', '.join(SCENARIOS)}")
+        elif kind == "extra_forbidden":
+            msg = f"unknown field {where!r}"
+        elif kind == "json_invalid":
+            msg = "the body is not valid JSON"
+        else:
+            msg = f"'{where}' {e.get('msg', 'is invalid')}" if where else e.get("msg", "")
+        if where == "participants" and kind == "too_long":
+            status = 400
+        out.append(msg)
+    seen: list[str] = []
+    for m in out:
+        if m not in seen:
+            seen.append(m)
+    return status, "; ".join(seen)
+
+
+def _shown(value: Any) -> str:
+    """A short, always-encodable rendering of a bad value for an error message."""
+    text = repr(value)[:40]
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def _parse_json(raw: str | bytes) -> Any:
+    try:
+        return json.loads(raw)
+    except (ValueError, RecursionError) as e:  # also int digit limits and deep nesting
+        what = "nested too deeply" if isinstance(e, RecursionError) else str(e)[:120]
+        raise ApiError(400, f"the message is not valid JSON ({what})") from None
+
+
+# -- live sessions --------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
 class _Entry:
+    sid: str
+    client: str
     manager: DialogueManager
+    version: int
+    decisions: list[dict[str, Any]]
+    lock: threading.RLock = field(default_factory=threading.RLock)
     sockets: set[WebSocket] = field(default_factory=set)
 
 
-def _web_file(name: str) -> str:
-    return resources.files("hibridge.runtime").joinpath("web", name).read_text("utf-8")
+def _tt_state(tt: TurnTaker) -> dict[str, Any]:
+    p = tt.pending
+    return {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
+            "floor_until": tt.floor_until, "talking": sorted(tt._talking)}
+
+
+def _tt_restore(tt: TurnTaker, st: dict[str, Any]) -> None:
+    p = st.get("pending")
+    tt.pending = None if p is None else Utterance(str(p[0]), str(p[1]), float(p[2]),
+                                                  float(p[3]))
+    tt.floor_until = st.get("floor_until")
+    tt._talking = set(st.get("talking") or ())
 
 
 class SessionStore:
-    """Live sessions by id (oldest idle session evicted past ``max_sessions``)."""
+    """Sessions by id: the database is the truth, memory a cache of rebuilt managers."""
 
-    def __init__(self, make: Callable[[list[str], str], DialogueManager],
-                 max_sessions: int = MAX_SESSIONS):
+    def __init__(self, make: Callable[[list[str], str | None, float], DialogueManager],
+                 db: SessionDB, *, max_sessions: int = MAX_SESSIONS,
+                 max_per_client: int = MAX_SESSIONS_PER_CLIENT, ttl: float = SESSION_TTL,
+                 clock: Callable[[], float] = time.time):
+        if max_sessions < 1 or max_per_client < 1 or not (ttl > 0):
+            raise ConfigError("the session cap and quota must be >= 1 and the TTL > 0")
         self._make = make
+        self.db = db
         self.max_sessions = max_sessions
-        self._entries: OrderedDict[str, _Entry] = OrderedDict()
+        self.max_per_client = min(max_per_client, max_sessions)
+        self.ttl = float(ttl)
+        self.clock = clock
+        self._cache: OrderedDict[str, _Entry] = OrderedDict()
         self._lock = threading.Lock()
+        self.evicted: list[_Entry] = []  # entries whose sockets the event loop must close
 
     def __len__(self) -> int:
-        return len(self._entries)
+        return self.db.count()
 
-    def create(self, participants: list[str], scenario: str) -> tuple[str, _Entry]:
-        manager = self._make(participants, scenario)
-        sid = uuid.uuid4().hex[:12]
+    def _remember(self, entry: _Entry) -> None:
         with self._lock:
-            while len(self._entries) >= self.max_sessions:
-                idle = next((k for k, e in self._entries.items() if not e.sockets), None)
-                if idle is None:
-                    raise ApiError(503, f"too many live sessions ({self.max_sessions}); "
-                                        f"close some and try again")
-                del self._entries[idle]
-            entry = _Entry(manager)
-            self._entries[sid] = entry
-        return sid, entry
+            old = self._cache.pop(entry.sid, None)
+            if old is not None and old is not entry:
+                entry.sockets |= old.sockets
+            self._cache[entry.sid] = entry
+            while len(self._cache) > self.max_sessions:
+                self._cache.popitem(last=False)
 
-    def get(self, sid: str) -> _Entry:
+    def _forget(self, sid: str) -> _Entry | None:
         with self._lock:
-            entry = self._entries.get(sid)
-        if entry is None:
-            raise ApiError(404, f"no session {sid!r}; create one with POST /sessions")
+            return self._cache.pop(sid, None)
+
+    def create(self, client: str, participants: list[str], scenario: str | None
+               ) -> _Entry:
+        now = self.clock()
+        manager = self._make(participants, scenario, now)
+        sid = uuid.uuid4().hex[:16]
+        config = {"participants": list(manager.session.humans), "scenario": manager.scenario}
+        evicted = self.db.create(sid, client, now, config, _tt_state(manager.turn_taking),
+                                 cap=self.max_sessions, per_client=self.max_per_client,
+                                 ttl=self.ttl)
+        for e in evicted:
+            gone = self._forget(e)
+            if gone is not None and gone.sockets:
+                self.evicted.append(gone)
+        entry = _Entry(sid, client, manager, 0, [])
+        self._remember(entry)
         return entry
 
+    def _rebuild(self, stored: StoredSession) -> _Entry:
+        cfg = stored.config
+        m = self._make(list(cfg.get("participants") or []), cfg.get("scenario"),
+                       stored.created)
+        last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
+        m.session.replay(stored.turns, last)
+        _tt_restore(m.turn_taking, stored.turn_taking)
+        return _Entry(stored.id, stored.client, m, stored.version, stored.decisions)
 
-def _participants(body: Any) -> tuple[list[str], str | None]:
-    if body is None:
-        return [], None
-    if not isinstance(body, dict):
-        raise ApiError(400, "the body must be a JSON object")
-    raw = body.get("participants", [])
-    if not isinstance(raw, list) or not all(isinstance(p, str) for p in raw):
-        raise ApiError(400, "participants must be a list of names, e.g. [\"left\", \"right\"]")
-    scenario = body.get("scenario")
-    if scenario is not None and scenario not in SCENARIOS:
-        raise ApiError(400, f"unknown scenario {scenario!r}; choose one of "
-                            f"{', '.join(SCENARIOS)}")
-    return [p.strip() for p in raw], scenario
+    def get(self, sid: str) -> _Entry:
+        """The live session, rebuilt from the database when memory is stale or empty."""
+        head = self.db.head(sid)
+        if head is None:
+            self._forget(sid)
+            raise ApiError(404, f"no session {sid!r}; create one with POST /sessions")
+        version, last_used = head
+        if self.clock() - last_used > self.ttl:
+            self.db.delete(sid)
+            self._forget(sid)
+            raise ApiError(404, f"session {sid!r} expired after {self.ttl:g} s idle; create "
+                                f"a new one with POST /sessions")
+        with self._lock:
+            entry = self._cache.get(sid)
+            if entry is not None:
+                self._cache.move_to_end(sid)
+        if entry is not None and entry.version == version:
+            return entry
+        stored = self.db.load(sid)
+        if stored is None:
+            raise ApiError(404, f"no session {sid!r}; create one with POST /sessions")
+        fresh = self._rebuild(stored)
+        self._remember(fresh)
+        return fresh
+
+    def discard_socket(self, sid: str, ws: WebSocket) -> None:
+        with self._lock:
+            entry = self._cache.get(sid)
+        if entry is not None:
+            entry.sockets.discard(ws)
+
+    def snapshot(self, sid: str) -> dict[str, Any]:
+        entry = self.get(sid)
+        self.db.touch(sid, self.clock())
+        with entry.lock:
+            return _snapshot(entry)
+
+    def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+        """Run ``fn`` (validate, then act) on the session and commit what it added before
+        returning; on a failure after the session changed, or a write conflict with another
+        replica, the session is rebuilt from the database (and the step retried on a
+        conflict)."""
+        for _ in range(5):
+            entry = self.get(sid)
+            with entry.lock:
+                m = entry.manager
+                n_turns, n_out = len(m.session.transcript), len(m.outcomes)
+                try:
+                    result = fn(entry)
+                except BaseException:
+                    if len(m.session.transcript) != n_turns or len(m.outcomes) != n_out:
+                        self._forget(sid)
+                    raise
+                new_turns = m.session.transcript[n_turns:]
+                new_decisions = [o.decision.to_dict() for o in m.outcomes[n_out:]
+                                 if o.decision is not None]
+                seqs = list(enumerate(new_decisions, start=len(entry.decisions)))
+                try:
+                    ok = self.db.append(sid, entry.version, self.clock(), new_turns, seqs,
+                                        _tt_state(m.turn_taking))
+                except BaseException:
+                    self._forget(sid)
+                    raise
+                if ok:
+                    entry.version += 1
+                    entry.decisions.extend(new_decisions)
+                    return entry, result
+                self._forget(sid)  # another replica wrote first: re-read and retry
+        raise ApiError(503, f"session {sid!r} is being written by another replica; retry")
 
 
-def _utterance(body: Any) -> tuple[str, str, float | None, float | None]:
-    if not isinstance(body, dict):
-        raise ApiError(400, "the body must be a JSON object like "
-                            "{\"speaker\": \"left\", \"text\": \"hello\"}")
-    speaker, text = body.get("speaker"), body.get("text")
-    if not isinstance(speaker, str) or not speaker.strip():
-        raise ApiError(400, "'speaker' must be a non-empty string (who is talking)")
-    if not isinstance(text, str) or not text.strip():
-        raise ApiError(400, "'text' must be a non-empty string (what they said)")
-    times: list[float | None] = []
-    for key in ("start", "end"):
-        v = body.get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
-            raise ApiError(400, f"'{key}' must be a number of seconds")
-        times.append(None if v is None else float(v))
-    return speaker.strip(), text.strip(), times[0], times[1]
+def _snapshot(entry: _Entry) -> dict[str, Any]:
+    return {"id": entry.sid, **entry.manager.to_dict(),
+            "history": entry.decisions[-HISTORY:]}
 
 
 def outcome_message(out: Outcome, commands: list[dict[str, Any]] | None = None) -> dict[str, Any]:
@@ -153,23 +580,240 @@ def outcome_message(out: Outcome, commands: list[dict[str, Any]] | None = None) 
     return msg
 
 
+def _admit(session: Session, speakers: Sequence[str]) -> None:
+    """Refuse speakers the session cannot take, before anything changes."""
+    for sp in speakers:
+        if sp == session.robot:
+            raise ApiError(400, f"{sp!r} is the robot's name; a human turn needs a human "
+                                f"speaker")
+    humans = set(session.humans)
+    new = sorted({s for s in speakers if s not in humans})
+    if len(humans) + len(new) > MAX_HUMANS:
+        raise ApiError(400, f"{', '.join(new)} would make more than {MAX_HUMANS} people "
+                            f"(already {', '.join(session.humans)}); hibridge models groups "
+                            f"of at most {MAX_HUMANS} people plus the robot")
+
+
+def _in_order(session: Session, start: float, pending: Utterance | None = None) -> None:
+    prev = session.transcript[-1].start if session.transcript else None
+    if pending is not None:
+        prev = pending.start if prev is None else max(prev, pending.start)
+    if prev is not None and start < prev:
+        raise ApiError(400, f"the turn starts at {start:g} s, before the previous turn's "
+                            f"start {prev:g} s; turns must arrive in time order")
+
+
+def _take(m: DialogueManager) -> list[dict[str, Any]] | None:
+    take = getattr(m.robot, "take", None)
+    return [c.to_dict() for c in take()] if callable(take) else None
+
+
+def _utterance_step(body: UtteranceIn) -> Callable[[_Entry], dict[str, Any]]:
+    def run(entry: _Entry) -> dict[str, Any]:
+        m = entry.manager
+        s = m.session
+        _admit(s, [body.speaker])
+        start = body.start
+        if start is None:
+            start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
+            if body.end is not None:
+                start = min(start, body.end)
+        end = body.end if body.end is not None else start + estimated_duration(body.text)
+        if not (math.isfinite(start) and math.isfinite(end)) or end > MAX_TIME:
+            raise ApiError(400, f"'end' must be a number of seconds between 0 and "
+                                f"{MAX_TIME:g}")
+        _in_order(s, start)
+        out = m.handle_utterance(body.speaker, body.text, start, end)
+        return outcome_message(out, _take(m))
+    return run
+
+
+def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent
+                ) -> Callable[[_Entry], dict[str, Any]]:
+    def run(entry: _Entry) -> dict[str, Any]:
+        m = entry.manager
+        s = m.session
+        if isinstance(body, UtteranceEvent):
+            pending = m.turn_taking.pending
+            _admit(s, [body.speaker] + ([pending.speaker] if pending else []))
+            _in_order(s, body.start, pending)
+            outs = m.hear(body.speaker, body.text, body.start, body.end)
+        elif isinstance(body, OnsetEvent):
+            if body.speaker == s.robot:
+                raise ApiError(400, f"{body.speaker!r} is the robot's name")
+            outs = m.speech_started(body.speaker, body.t)
+        else:
+            outs = m.tick(body.now)
+        return {"outcomes": [outcome_message(o) for o in outs], "commands": _take(m),
+                "next_deadline": m.turn_taking.next_deadline(),
+                "state": m.turn_taking.state}
+    return run
+
+
+# -- guard: token, origin, content type, body size -----------------------------------------------
+
+
+def _is_loopback(host: str) -> bool:
+    if host in ("localhost", "ip6-localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_exposure(host: str, token: str | None) -> None:
+    """Refuse to listen beyond loopback without a token (anyone on the network could drive the
+    robot and read every conversation)."""
+    if not _is_loopback(host) and not token:
+        raise ConfigError(f"--host {host} exposes the service beyond this machine; give a "
+                          f"token with --token or HIBRIDGE_TOKEN (clients then send "
+                          f"'Authorization: Bearer TOKEN'), or listen on 127.0.0.1")
+
+
+class _Guard:
+    """ASGI middleware run before routing, for HTTP and WebSocket alike."""
+
+    def __init__(self, app: ASGIApp, token: str | None, origins: Sequence[str],
+                 max_body: int):
+        self.app = app
+        self.token = token.encode() if token else None
+        self.origins = {o.rstrip("/").lower() for o in origins}
+        self.max_body = max_body
+
+    async def _reject(self, scope: Scope, send: Send, status: int, message: str,
+                      ws_code: int) -> None:
+        if scope["type"] == "websocket":
+            await send({"type": "websocket.close", "code": ws_code, "reason": message[:100]})
+            return
+        body = json.dumps({"error": message}).encode()
+        headers = [(b"content-type", b"application/json"),
+                   (b"content-length", str(len(body)).encode())]
+        if status == 401:
+            headers.append((b"www-authenticate", b"Bearer"))
+        await send({"type": "http.response.start", "status": status, "headers": headers})
+        await send({"type": "http.response.body", "body": body})
+
+    def _authorised(self, scope: Scope, headers: dict[bytes, bytes]) -> bool:
+        if self.token is None:
+            return True
+        auth = headers.get(b"authorization", b"")
+        if auth[:7].lower() == b"bearer " and hmac.compare_digest(auth[7:].strip(), self.token):
+            return True
+        query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
+        return any(hmac.compare_digest(t.encode("utf-8", "replace"), self.token)
+                   for t in query.get("token", []))
+
+    def _origin_ok(self, headers: dict[bytes, bytes]) -> bool:
+        origin = headers.get(b"origin")
+        if origin is None:
+            return True  # not a browser (curl, a robot, a script)
+        o = origin.decode("latin-1").rstrip("/").lower()
+        if o in self.origins:
+            return True
+        host = headers.get(b"host", b"").decode("latin-1").lower()
+        return bool(host) and urlsplit(o).netloc == host
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers") or [])
+        if scope["type"] == "websocket":
+            # the handshake must be read before closing, or the client sees a reset
+            if not self._authorised(scope, headers) or not self._origin_ok(headers):
+                msg = await receive()
+                if msg["type"] == "websocket.connect":
+                    await self._reject(scope, send, 403, "forbidden", 4403)
+                return
+            await self.app(scope, receive, send)
+            return
+        if not self._authorised(scope, headers):
+            await self._reject(scope, send, 401, "missing or wrong token: send "
+                               "'Authorization: Bearer TOKEN' (or ?token= for the page)", 4401)
+            return
+        if not self._origin_ok(headers):
+            await self._reject(scope, send, 403, "cross-origin request refused (the Origin "
+                               "is not this server's; see --allow-origin)", 4403)
+            return
+        length = headers.get(b"content-length")
+        try:
+            declared = int(length) if length is not None else None
+        except ValueError:
+            await self._reject(scope, send, 400, "bad Content-Length", 4400)
+            return
+        if declared is not None and declared > self.max_body:
+            await self._reject(scope, send, 413, f"the body is larger than {self.max_body} "
+                               f"bytes", 4413)
+            return
+        chunks, size = [], 0
+        while True:
+            msg = await receive()
+            if msg["type"] == "http.disconnect":
+                return
+            chunk = msg.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body:
+                await self._reject(scope, send, 413, f"the body is larger than "
+                                   f"{self.max_body} bytes", 4413)
+                return
+            chunks.append(chunk)
+            if not msg.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        if body.strip() and scope["method"] in ("POST", "PUT", "PATCH"):
+            ctype = headers.get(b"content-type", b"").split(b";")[0].strip().lower()
+            if ctype != b"application/json":
+                await self._reject(scope, send, 415, "send the body as application/json",
+                                   4415)
+                return
+        sent = False
+
+        async def replay() -> Message:
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+
+# -- the app ------------------------------------------------------------------------------------
+
+
+def _web_file(name: str) -> str:
+    return resources.files("hibridge.runtime").joinpath("web", name).read_text("utf-8")
+
+
+def _client(request: Request | WebSocket) -> str:
+    return (request.client.host if request.client else "unknown")[:128]
+
+
 def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "generic",
                perception: PerceptionFactory | None = None,
                generator: GeneratorFactory | None = None,
                robot: RobotFactory | None = None, max_sessions: int = MAX_SESSIONS,
-               explain: bool | str = "auto") -> FastAPI:
+               max_sessions_per_client: int = MAX_SESSIONS_PER_CLIENT,
+               session_ttl: float = SESSION_TTL, explain: bool | str = "auto",
+               db: SessionDB | str | None = None, token: str | None = None,
+               allow_origins: Sequence[str] = (), max_body: int = MAX_BODY_BYTES,
+               max_sockets_per_client: int = MAX_SOCKETS_PER_CLIENT,
+               clock: Callable[[], float] = time.time) -> FastAPI:
     """The FastAPI app serving ``bundle``. Factories build per-session adapters (defaults:
-    rule-based perception, templates, a RecordingRobot whose commands are returned)."""
+    rule-based perception, templates, a RecordingRobot whose commands are returned). ``db``: a
+    :class:`SessionDB` or SQLAlchemy URL (default: a private in-memory SQLite database, so
+    nothing survives the process)."""
     if scenario not in SCENARIOS:
         raise HibridgeError(f"unknown scenario {scenario!r}; choose one of "
                             f"{', '.join(SCENARIOS)}")
     default_names = list(names)
+    robot_name = str((bundle.config.get("training_data") or {}).get("robot") or "robot")
+    Session(bundle, default_names, robot=robot_name, explain=explain)  # check names now
 
-    def make(participants: list[str], scn: str | None) -> DialogueManager:
-        session = Session(bundle, participants or default_names,
-                          robot=str(bundle.config.get("training_data", {}).get("robot")
-                                    or "robot"),
-                          explain=explain)
+    def make(participants: list[str], scn: str | None, started: float) -> DialogueManager:
+        session = Session(bundle, participants or default_names, robot=robot_name,
+                          explain=explain, clock=clock, started_at=started)
         s = scn or scenario
         return DialogueManager(
             session,
@@ -178,11 +822,16 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
             robot=robot(session.humans) if robot else RecordingRobot(),
             scenario=s)
 
-    store = SessionStore(make, max_sessions)
+    database = db if isinstance(db, SessionDB) else SessionDB(db or "sqlite://")
+    store = SessionStore(make, database, max_sessions=max_sessions,
+                         max_per_client=max_sessions_per_client, ttl=session_ttl, clock=clock)
     app = FastAPI(title="hibridge", version=__version__,
-                  description="Live group-robot dialogue management (HiBRIDGE).")
+                  description="Live group-robot dialogue management (HiBRIDGE). With a token, "
+                              "send `Authorization: Bearer TOKEN` on every request.")
     app.state.store = store
     app.state.bundle = bundle
+    app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body)
+    sockets_by_client: dict[str, int] = {}
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -192,15 +841,33 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     async def _lib_error(request: Request, exc: HibridgeError) -> JSONResponse:
         return JSONResponse({"error": str(exc)}, status_code=400)
 
-    @app.get("/", response_class=HTMLResponse)
-    async def index() -> HTMLResponse:
-        return HTMLResponse(_web_file("index.html"))
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        status, msg = _messages(exc.errors())
+        return JSONResponse({"error": msg}, status_code=status)
 
-    @app.get("/app.js")
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        msg = "the body is not valid JSON" if exc.status_code == 400 else str(exc.detail)
+        return JSONResponse({"error": msg}, status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(RecursionError)
+    async def _deep(request: Request, exc: RecursionError) -> JSONResponse:
+        return JSONResponse({"error": "the body is nested too deeply"}, status_code=400)
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    async def index() -> HTMLResponse:
+        html = _web_file("index.html").replace('<script src="app.js"></script>',
+                                               "<script>\n" + _web_file("app.js") + "</script>")
+        return HTMLResponse(html, headers={"Cache-Control": "no-store",
+                                           "Referrer-Policy": "no-referrer"})
+
+    @app.get("/app.js", include_in_schema=False)
     async def app_js() -> Response:
         return Response(_web_file("app.js"), media_type="text/javascript")
 
-    @app.get("/version")
+    @app.get("/version", response_model=VersionOut)
     async def version() -> dict[str, Any]:
         cfg = bundle.config
         return {"version": __version__, "model": {
@@ -208,138 +875,152 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                                     "hibridge_version", "classes")},
             "threshold": float(bundle.gate.threshold)}
 
-    @app.get("/health")
+    @app.get("/health", response_model=HealthOut)
     async def health() -> dict[str, Any]:
-        return {"status": "ok", "sessions": len(store)}
+        n = await run_in_threadpool(store.db.count)
+        return {"status": "ok", "sessions": n, "max_sessions": store.max_sessions,
+                "max_sessions_per_client": store.max_per_client,
+                "session_ttl_s": store.ttl, "database": store.db.dialect}
 
-    async def _json(request: Request) -> Any:
-        raw = await request.body()
-        if not raw.strip():
-            return None
-        try:
-            return await request.json()
-        except ValueError as e:
-            raise ApiError(400, f"the body is not valid JSON ({e})") from e
+    async def _close_evicted() -> None:
+        while store.evicted:
+            entry = store.evicted.pop()
+            for ws in list(entry.sockets):
+                try:
+                    await ws.send_json({"type": "error", "error": "this session was evicted "
+                                        "(the session cap); start a new one"})
+                    await ws.close(code=4410)
+                except (RuntimeError, WebSocketDisconnect):
+                    pass
 
-    @app.post("/sessions", status_code=201)
-    async def new_session(request: Request) -> dict[str, Any]:
-        participants, scn = _participants(await _json(request))
-        sid, entry = await run_in_threadpool(store.create, participants, scn)
-        return {"id": sid, **entry.manager.to_dict()}
+    @app.post("/sessions", status_code=201, response_model=SessionOut, responses=_ERRORS)
+    async def new_session(request: Request, body: NewSessionIn | None = None
+                          ) -> dict[str, Any]:
+        body = body or NewSessionIn()
+        entry = await run_in_threadpool(store.create, _client(request), body.participants,
+                                        body.scenario)
+        await _close_evicted()
+        return _snapshot(entry)
 
-    @app.get("/sessions/{sid}")
-    async def get_session(sid: str) -> dict[str, Any]:
-        entry = store.get(sid)
-        return {"id": sid, **await run_in_threadpool(entry.manager.to_dict)}
+    @app.get("/sessions/{sid}", response_model=SessionOut, responses=_ERRORS)
+    async def get_session(sid: Annotated[str, Field(max_length=64)]) -> dict[str, Any]:
+        return await run_in_threadpool(store.snapshot, sid)
 
-    def _handle(entry: _Entry, speaker: str, text: str, start: float | None,
-                end: float | None) -> dict[str, Any]:
-        m = entry.manager
-        with m._lock:  # the outcome and its robot commands belong together
-            out = m.handle_utterance(speaker, text, start, end)
-            take = getattr(m.robot, "take", None)
-            commands = [c.to_dict() for c in take()] if callable(take) else None
-        return outcome_message(out, commands)
-
-    async def _broadcast(entry: _Entry, msg: dict[str, Any]) -> None:
+    async def _broadcast(entry: _Entry, msgs: Sequence[dict[str, Any]]) -> None:
+        if not entry.sockets or not msgs:
+            return
         dead = []
         for ws in list(entry.sockets):
             try:
-                await ws.send_json(msg)
+                for msg in msgs:
+                    await ws.send_json(msg)
             except (RuntimeError, WebSocketDisconnect):
                 dead.append(ws)
         for ws in dead:
             entry.sockets.discard(ws)
 
-    @app.post("/sessions/{sid}/utterances")
-    async def utterance(sid: str, request: Request) -> dict[str, Any]:
-        entry = store.get(sid)
-        speaker, text, start, end = _utterance(await _json(request))
-        msg = await run_in_threadpool(_handle, entry, speaker, text, start, end)
-        await _broadcast(entry, msg)
+    @app.post("/sessions/{sid}/utterances", response_model=OutcomeOut,
+              response_model_exclude_unset=False, responses=_ERRORS)
+    async def utterance(sid: str, body: UtteranceIn) -> dict[str, Any]:
+        entry, msg = await run_in_threadpool(store.step, sid, _utterance_step(body))
+        await _broadcast(entry, [msg])
         return msg
 
-    def _events(entry: _Entry, body: Any) -> dict[str, Any]:
-        if not isinstance(body, dict):
-            raise ApiError(400, "the body must be a JSON object with an 'event'")
-        kind = body.get("event")
-
-        def num(key: str) -> float:
-            v = body.get(key)
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise ApiError(400, f"'{key}' must be a number of seconds")
-            return float(v)
-
-        m = entry.manager
-        with m._lock:
-            if kind == "utterance":
-                speaker, text, _, _ = _utterance(body)
-                outs = m.hear(speaker, text, num("start"), num("end"))
-            elif kind == "onset":
-                speaker = body.get("speaker")
-                if not isinstance(speaker, str) or not speaker.strip():
-                    raise ApiError(400, "'speaker' must be a non-empty string")
-                outs = m.speech_started(speaker.strip(), num("t"))
-            elif kind == "tick":
-                outs = m.tick(num("now"))
-            else:
-                raise ApiError(400, f"unknown event {kind!r}; expected utterance, onset or "
-                                    f"tick")
-            take = getattr(m.robot, "take", None)
-            commands = [c.to_dict() for c in take()] if callable(take) else None
-            return {"outcomes": [outcome_message(o) for o in outs], "commands": commands,
-                    "next_deadline": m.turn_taking.next_deadline(),
-                    "state": m.turn_taking.state}
-
-    @app.post("/sessions/{sid}/events")
-    async def events(sid: str, request: Request) -> dict[str, Any]:
-        entry = store.get(sid)
-        result = await run_in_threadpool(_events, entry, await _json(request))
-        for msg in result["outcomes"]:
-            await _broadcast(entry, msg)
+    @app.post("/sessions/{sid}/events", response_model=EventsOut, responses=_ERRORS)
+    async def events(sid: str, body: EventIn) -> dict[str, Any]:
+        entry, result = await run_in_threadpool(store.step, sid, _event_step(body))
+        await _broadcast(entry, result["outcomes"])
         return result
 
     @app.websocket("/sessions/{sid}/ws")
     async def stream(websocket: WebSocket, sid: str) -> None:
+        client = _client(websocket)
         try:
-            entry = store.get(sid)
+            entry = await run_in_threadpool(store.get, sid)
         except ApiError:
             await websocket.close(code=4404)
             return
+        if sockets_by_client.get(client, 0) >= max_sockets_per_client:
+            await websocket.close(code=4429, reason="too many open sockets from this client")
+            return
         await websocket.accept()
+        sockets_by_client[client] = sockets_by_client.get(client, 0) + 1
         entry.sockets.add(websocket)
+
+        async def error(message: str) -> None:
+            await websocket.send_json({"type": "error", "error": message})
+
         try:
-            snapshot = await run_in_threadpool(entry.manager.to_dict)
-            await websocket.send_json({"type": "snapshot", "id": sid, **snapshot})
+            snapshot = await run_in_threadpool(store.snapshot, sid)
+            await websocket.send_json({"type": "snapshot", **snapshot})
             while True:
-                data = await websocket.receive_json()
+                frame = await websocket.receive()
+                if frame["type"] == "websocket.disconnect":
+                    break
+                if frame.get("text") is None:
+                    await error("binary frames are not accepted; send JSON text like "
+                                "{\"type\": \"utterance\", \"speaker\": \"left\", "
+                                "\"text\": \"hello\"}")
+                    continue
+                text = frame["text"]
+                if len(text) > max_body:
+                    await error(f"the message is larger than {max_body} bytes")
+                    continue
                 try:
+                    data = _parse_json(text)
                     if not isinstance(data, dict) or data.get("type") != "utterance":
                         raise ApiError(400, "send {\"type\": \"utterance\", \"speaker\": ..., "
                                             "\"text\": ...}")
-                    speaker, text, start, end = _utterance(data)
-                    msg = await run_in_threadpool(_handle, entry, speaker, text, start, end)
+                    try:
+                        msg_in = _SOCKET_MESSAGE.validate_python(data)
+                    except ValidationError as e:
+                        raise ApiError(*_messages(e.errors())) from None
+                    entry, msg = await run_in_threadpool(
+                        store.step, sid, _utterance_step(msg_in))
                 except (ApiError, HibridgeError) as e:
-                    await websocket.send_json({"type": "error",
-                                               "error": getattr(e, "message", str(e))})
+                    await error(getattr(e, "message", str(e)))
                     continue
-                await _broadcast(entry, msg)
+                entry.sockets.add(websocket)  # the entry may have been rebuilt
+                await _broadcast(entry, [msg])
         except (WebSocketDisconnect, RuntimeError):
             pass
         except asyncio.CancelledError:  # server shutting down
             raise
         finally:
+            sockets_by_client[client] = max(0, sockets_by_client.get(client, 1) - 1)
             entry.sockets.discard(websocket)
+            store.discard_socket(sid, websocket)
 
     return app
 
 
+def bind(host: str, port: int) -> Any:
+    """A listening socket on ``host:port`` (ConfigError with the reason when it cannot)."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host.strip("[]"), port))
+        sock.listen(2048)
+    except OSError as e:
+        sock.close()
+        raise ConfigError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
+    sock.set_inheritable(True)
+    return sock
+
+
 def serve(app: FastAPI, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-          log_level: str = "warning") -> None:
-    """Run the app with uvicorn until interrupted."""
+          log_level: str = "warning", sock: Any = None) -> None:
+    """Run the app with uvicorn until interrupted (no access log: URLs may carry a token)."""
     import uvicorn
 
-    uvicorn.run(app, host=host, port=port, log_level=log_level, ws=ws_protocol())
+    config = uvicorn.Config(app, host=host, port=port, log_level=log_level,
+                            ws=ws_protocol(), access_log=False, ws_max_size=MAX_BODY_BYTES,
+                            timeout_graceful_shutdown=2)
+    server = uvicorn.Server(config)
+    server.run(sockets=[sock] if sock is not None else None)
 
 
 def ws_protocol() -> str:

@@ -92,6 +92,14 @@ class Decision:
             "explanation": self.explanation, "explanation_ms": self.explanation_ms,
         }
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Decision:
+        """The inverse of :meth:`to_dict` (a stored decision, e.g. after a restart)."""
+        def pairs(rows: Any) -> tuple[tuple[str, float], ...]:
+            return tuple((str(r["class"]), float(r["probability"])) for r in rows)
+
+        return cls(**{**d, "top": pairs(d["top"]), "ranking": pairs(d["ranking"])})
+
 
 @dataclass
 class _Activity:
@@ -106,13 +114,15 @@ class Session:
     ``participants``: human names known in advance, in slot order (others join as they speak,
     up to 3). ``clock``: seconds (monotonic) for latencies and default timestamps.
     ``explain``: ``"auto"`` (explain when the bundle has fresh surrogates), True (require them)
-    or False."""
+    or False. ``started_at``: the clock reading at which the conversation started (default:
+    now), so that a session rebuilt after a restart keeps its conversation clock."""
 
     bundle: Any
     participants: Sequence[str] | None = None
     robot: str = DEFAULT_ROBOT
     clock: Callable[[], float] = time.perf_counter
     explain: bool | str = "auto"
+    started_at: float | None = None
     state: ConversationState = field(init=False)
     transcript: list[Turn] = field(init=False, default_factory=list)
     last_decision: Decision | None = field(init=False, default=None)
@@ -131,7 +141,7 @@ class Session:
         self.state = ConversationState(self.robot, names)
         self._activity: dict[str, _Activity] = {h: _Activity() for h in self.state.humans}
         self._lock = threading.RLock()
-        self._t0 = self.clock()
+        self._t0 = self.clock() if self.started_at is None else float(self.started_at)
         self._surrogates: Any = None
         self.explain_reason: str | None = None
         self._narrator: Any = None
@@ -230,6 +240,14 @@ class Session:
             for h in self.state.humans:
                 self._activity.setdefault(h, _Activity())
             self.transcript.append(turn)
+
+    def replay(self, turns: Sequence[Turn], last_decision: Decision | None = None) -> None:
+        """Rebuild from stored turns (in order), e.g. after a restart: the state, and so the
+        features, equal the ones of the session that saw them live."""
+        for turn in turns:
+            self.observe(turn)
+        if last_decision is not None:
+            self.last_decision = last_decision
 
     def robot_said(self, text: str, act: str, addressee: str, start: float | None = None,
                    end: float | None = None) -> Turn:

@@ -1,0 +1,343 @@
+"""Durable sessions for ``hibridge serve``: every acknowledged turn and decision, in SQL.
+
+One database (SQLAlchemy URL) holds three tables:
+
+- ``hibridge_sessions``: id, owning client, creation and last-use time (seconds since the
+  epoch), a version counter (one per acknowledged write), the session's configuration
+  (participants given up front, scenario) and the turn taker's state (JSON);
+- ``hibridge_turns``: the transcript, one row per turn (human and robot), as the canonical table;
+- ``hibridge_decisions``: every decision, as the JSON the service returned.
+
+A live session is rebuilt by replaying its stored turns through a fresh ``Session`` (the
+features are a function of the turns, so they equal the ones before a restart). Writes are
+optimistic: ``append`` commits only if the version is still the one the caller read, so two
+replicas sharing one PostgreSQL database never interleave half-turns; the loser re-reads and
+retries. SQLite (the default, one host) runs in WAL mode with ``synchronous=FULL``: a commit
+survives SIGKILL and a power cut.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import threading
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import (
+    Column,
+    Double,
+    Integer,
+    MetaData,
+    String,
+    Table,
+    Text,
+    create_engine,
+    delete,
+    event,
+    func,
+    insert,
+    select,
+    update,
+)
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import ArgumentError, NoSuchModuleError, SQLAlchemyError
+
+from hibridge.data.schema import Turn
+from hibridge.errors import ConfigError
+
+DEFAULT_DB_NAME = "hibridge-sessions.sqlite"
+
+_metadata = MetaData()
+sessions_table = Table(
+    "hibridge_sessions", _metadata,
+    Column("id", String(32), primary_key=True),
+    Column("client", String(128), nullable=False, index=True),
+    Column("created", Double, nullable=False),
+    Column("last_used", Double, nullable=False, index=True),
+    Column("version", Integer, nullable=False),
+    Column("config", Text, nullable=False),
+    Column("turn_taking", Text, nullable=False),
+)
+turns_table = Table(
+    "hibridge_turns", _metadata,
+    Column("session_id", String(32), primary_key=True),
+    Column("idx", Integer, primary_key=True, autoincrement=False),
+    Column("speaker", Text, nullable=False),
+    Column("addressee", Text, nullable=True),
+    Column("dialogue_act", Text, nullable=False),
+    Column("start", Double, nullable=False),
+    Column("end", Double, nullable=False),
+    Column("text", Text, nullable=False),
+)
+decisions_table = Table(
+    "hibridge_decisions", _metadata,
+    Column("session_id", String(32), primary_key=True),
+    Column("seq", Integer, primary_key=True, autoincrement=False),
+    Column("data", Text, nullable=False),
+)
+
+
+class StoreError(ConfigError):
+    """The session database cannot be opened or used."""
+
+
+@dataclass
+class StoredSession:
+    """One session as stored (the input of a rebuild)."""
+
+    id: str
+    client: str
+    created: float
+    last_used: float
+    version: int
+    config: dict[str, Any]
+    turn_taking: dict[str, Any]
+    turns: list[Turn] = field(default_factory=list)
+    decisions: list[dict[str, Any]] = field(default_factory=list)
+
+
+def redact(url: str) -> str:
+    """``url`` without its password (for messages and logs)."""
+    return re.sub(r"(://[^:/@]*):[^@]*@", r"\1:***@", url)
+
+
+def database_url(db: str | None, bundle_dir: str | Path | None = None) -> str:
+    """The SQLAlchemy URL for ``--db``: a URL as is, a file path as SQLite, and by default
+    ``hibridge-sessions.sqlite`` beside the bundle when that directory is writable, else in
+    the working directory."""
+    if db and "://" in db:
+        return db
+    if db:
+        path = Path(db).expanduser()
+    else:
+        path = Path(DEFAULT_DB_NAME)
+        if bundle_dir is not None:
+            beside = Path(bundle_dir).resolve().parent
+            if _writable(beside):
+                path = beside / DEFAULT_DB_NAME
+    if not path.parent.is_dir():
+        raise StoreError(f"--db {path}: directory {path.parent} does not exist")
+    return f"sqlite:///{path.resolve()}"
+
+
+def _writable(directory: Path) -> bool:
+    import os
+
+    return directory.is_dir() and os.access(directory, os.W_OK)
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, ensure_ascii=True, allow_nan=False, separators=(",", ":"))
+
+
+class SessionDB:
+    """The session tables in one database (see the module docstring). Thread-safe: each call
+    uses its own connection from the engine's pool."""
+
+    def __init__(self, url: str):
+        self.url = url
+        self.dialect = url.split(":", 1)[0].split("+", 1)[0]
+        # SQLite has one writer at a time anyway: queue in-process rather than on its lock
+        self._lock: Any = threading.Lock() if self.dialect == "sqlite" else nullcontext()
+        try:
+            if self.dialect == "sqlite":
+                self.engine = self._sqlite(url)
+            else:
+                self.engine = create_engine(url, pool_pre_ping=True, pool_size=8,
+                                            max_overflow=16)
+            _metadata.create_all(self.engine)
+        except (ArgumentError, NoSuchModuleError) as e:
+            raise StoreError(f"--db {redact(url)}: not a database URL SQLAlchemy can open "
+                             f"({e.__class__.__name__}); use a file path (SQLite) or "
+                             f"postgresql://user:pass@host/db") from None
+        except ModuleNotFoundError as e:
+            raise StoreError(f"--db {redact(url)}: the database driver is not installed "
+                             f"({e.name}); for PostgreSQL: pip install 'psycopg[binary]'"
+                             ) from None
+        except SQLAlchemyError as e:
+            raise StoreError(f"cannot open the session database {redact(url)}: "
+                             f"{_short(e)}") from None
+
+    @staticmethod
+    def _sqlite(url: str) -> Engine:
+        from sqlalchemy.pool import StaticPool
+
+        memory = url in ("sqlite://", "sqlite:///:memory:")
+        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False},
+                               **({"poolclass": StaticPool} if memory else {}))
+
+        @event.listens_for(engine, "connect")
+        def _connect(dbapi_conn: Any, _record: Any) -> None:
+            dbapi_conn.isolation_level = None  # SQLAlchemy emits BEGIN itself (below)
+            cur = dbapi_conn.cursor()
+            cur.execute("PRAGMA journal_mode=WAL")
+            cur.execute("PRAGMA synchronous=FULL")
+            cur.execute("PRAGMA busy_timeout=30000")
+            cur.close()
+
+        @event.listens_for(engine, "begin")
+        def _begin(conn: Any) -> None:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")  # writers queue instead of deadlocking
+
+        return engine
+
+    @contextmanager
+    def _tx(self) -> Iterator[Any]:
+        with self._lock, self.engine.begin() as conn:
+            yield conn
+
+    @contextmanager
+    def _read(self) -> Iterator[Any]:
+        with self._lock, self.engine.connect() as conn:
+            yield conn
+
+    def describe(self) -> str:
+        """The database without credentials (for /health and messages)."""
+        return redact(self.url)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    # -- sessions -------------------------------------------------------------------------
+
+    def create(self, sid: str, client: str, now: float, config: dict[str, Any],
+               turn_taking: dict[str, Any], *, cap: int, per_client: int,
+               ttl: float) -> list[str]:
+        """Insert a new session; first drop expired ones, then make room: a client at its
+        quota loses its own least recently used session; when the database is full, the
+        least recently used session of the client holding the most sessions goes (so one
+        client never pushes another below its share). Returns the evicted ids."""
+        evicted: list[str] = []
+        s = sessions_table
+        with self._tx() as conn:
+            expired = [r[0] for r in conn.execute(
+                select(s.c.id).where(s.c.last_used < now - ttl))]
+            evicted += expired
+            self._delete(conn, expired)
+            own = conn.execute(select(func.count()).select_from(s).where(
+                s.c.client == client)).scalar_one()
+            while own >= per_client:
+                victim = conn.execute(select(s.c.id).where(s.c.client == client)
+                                      .order_by(s.c.last_used).limit(1)).scalar_one()
+                self._delete(conn, [victim])
+                evicted.append(victim)
+                own -= 1
+            total = conn.execute(select(func.count()).select_from(s)).scalar_one()
+            while total >= cap:
+                heavy = conn.execute(select(s.c.client).group_by(s.c.client)
+                                     .order_by(func.count().desc(), func.min(s.c.last_used))
+                                     .limit(1)).scalar_one()
+                victim = conn.execute(select(s.c.id).where(s.c.client == heavy)
+                                      .order_by(s.c.last_used).limit(1)).scalar_one()
+                self._delete(conn, [victim])
+                evicted.append(victim)
+                total -= 1
+            conn.execute(insert(s).values(id=sid, client=client, created=now, last_used=now,
+                                          version=0, config=_dumps(config),
+                                          turn_taking=_dumps(turn_taking)))
+        return evicted
+
+    @staticmethod
+    def _delete(conn: Any, ids: Sequence[str]) -> None:
+        if not ids:
+            return
+        for t, col in ((turns_table, turns_table.c.session_id),
+                       (decisions_table, decisions_table.c.session_id),
+                       (sessions_table, sessions_table.c.id)):
+            conn.execute(delete(t).where(col.in_(list(ids))))
+
+    def delete(self, sid: str) -> None:
+        with self._tx() as conn:
+            self._delete(conn, [sid])
+
+    def expire(self, now: float, ttl: float) -> list[str]:
+        """Delete sessions idle for longer than ``ttl`` seconds; returns their ids."""
+        s = sessions_table
+        with self._tx() as conn:
+            ids = [r[0] for r in conn.execute(select(s.c.id).where(s.c.last_used < now - ttl))]
+            self._delete(conn, ids)
+        return ids
+
+    def count(self) -> int:
+        with self._read() as conn:
+            return int(conn.execute(select(func.count()).select_from(sessions_table))
+                       .scalar_one())
+
+    def head(self, sid: str) -> tuple[int, float] | None:
+        """(version, last_used) of a session, None when it does not exist."""
+        s = sessions_table
+        with self._read() as conn:
+            row = conn.execute(select(s.c.version, s.c.last_used).where(s.c.id == sid)).first()
+        return None if row is None else (int(row[0]), float(row[1]))
+
+    def touch(self, sid: str, now: float) -> None:
+        """Mark a session used now (reads count as use for the LRU cap and the TTL)."""
+        s = sessions_table
+        with self._tx() as conn:
+            conn.execute(update(s).where(s.c.id == sid, s.c.last_used < now)
+                         .values(last_used=now))
+
+    def load(self, sid: str) -> StoredSession | None:
+        """The session with its turns and decisions, in order (None when absent)."""
+        s, t, d = sessions_table, turns_table, decisions_table
+        with self._read() as conn:
+            row = conn.execute(select(s).where(s.c.id == sid)).first()
+            if row is None:
+                return None
+            turns = [Turn(int(r.idx), r.speaker, r.addressee, r.dialogue_act, float(r.start),
+                          float(r.end), r.text)
+                     for r in conn.execute(select(t).where(t.c.session_id == sid)
+                                           .order_by(t.c.idx))]
+            decisions = [json.loads(r.data) for r in conn.execute(
+                select(d.c.data).where(d.c.session_id == sid).order_by(d.c.seq))]
+        return StoredSession(row.id, row.client, float(row.created), float(row.last_used),
+                             int(row.version), json.loads(row.config),
+                             json.loads(row.turn_taking), turns, decisions)
+
+    def append(self, sid: str, version: int, now: float, turns: Iterable[Turn],
+               decisions: Iterable[tuple[int, dict[str, Any]]],
+               turn_taking: dict[str, Any]) -> bool:
+        """Commit one acknowledged step (new turns, new ``(seq, decision)`` rows, the turn
+        taker) if the session is still at ``version``; False when another writer got there
+        first (or the session is gone): nothing is written then."""
+        s = sessions_table
+        turn_rows = [{"session_id": sid, "idx": x.turn, "speaker": x.speaker,
+                      "addressee": x.addressee, "dialogue_act": x.dialogue_act,
+                      "start": _finite(x.start), "end": _finite(x.end), "text": x.text}
+                     for x in turns]
+        decision_rows = [{"session_id": sid, "seq": seq, "data": _dumps(dec)}
+                         for seq, dec in decisions]
+        try:
+            with self._tx() as conn:
+                res = conn.execute(update(s).where(s.c.id == sid, s.c.version == version)
+                                   .values(version=version + 1, last_used=now,
+                                           turn_taking=_dumps(turn_taking)))
+                if res.rowcount != 1:
+                    raise _Conflict
+                if turn_rows:
+                    conn.execute(insert(turns_table), turn_rows)
+                if decision_rows:
+                    conn.execute(insert(decisions_table), decision_rows)
+        except _Conflict:
+            return False
+        return True
+
+
+class _Conflict(Exception):
+    """Another writer advanced the session first (rolls the transaction back)."""
+
+
+def _finite(x: float) -> float:
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite time {x!r}")
+    return float(x)
+
+
+def _short(e: BaseException) -> str:
+    text = str(getattr(e, "orig", None) or e).strip().splitlines()
+    return redact(text[0] if text else e.__class__.__name__)
