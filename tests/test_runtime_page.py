@@ -26,6 +26,7 @@ function El(tag) {
   return {tag, className: "", textContent: "", children: [], style: {}, value: "",
           listeners: {}, scrollTop: 0, scrollHeight: 0,
           append(...els) { this.children.push(...els); },
+          prepend(...els) { this.children.unshift(...els); },
           replaceChildren(...els) { this.children = els; },
           addEventListener(type, fn) { this.listeners[type] = fn; }};
 }
@@ -34,7 +35,7 @@ global.document = {
   getElementById: (id) => (ids[id] = ids[id] || El("div#" + id)),
   createElement: (tag) => El(tag),
 };
-global.location = {protocol: "http:", host: "127.0.0.1:5005"};
+global.location = {protocol: "http:", host: "127.0.0.1:5005", search: ""};
 const posted = [];
 global.fetch = async (path, opts) => {
   posted.push([opts.method, path, opts.body ? JSON.parse(opts.body) : null]);
@@ -44,7 +45,7 @@ global.fetch = async (path, opts) => {
 };
 let sock = null;
 global.WebSocket = class { constructor(url) { this.url = url; sock = this; } close() {} };
-ids["names"] = El("input"); ids["names"].value = "left,right";
+ids["names"] = El("input");
 eval(fs.readFileSync(appPath, "utf8"));
 function text(e) { return [e.textContent, ...e.children.map(text)].filter(Boolean).join(""); }
 setTimeout(async () => {
@@ -53,12 +54,13 @@ setTimeout(async () => {
   document.getElementById("text").value = "where is the bank?";
   document.getElementById("speaker").value = "right";
   await ids["say"].listeners.submit({preventDefault() {}});
-  const bars = ids["decision"].children.filter((c) => c.className === "bar")
-    .map((b) => b.children[0].textContent);
+  const bars = ids["decision"].children.filter((c) => c.className.startsWith("bar"))
+    .map((b) => b.children[0].textContent.replace("\u200b", ""));
   console.log(JSON.stringify({
     url: sock.url, model: ids["model"].textContent,
     transcript: ids["transcript"].children.map(text),
-    speakers: ids["speaker"].children.map((o) => o.value),
+    speakers: ids["people-list"].children.map((o) => o.value), speaker: ids["speaker"].value,
+    history: ids["history"].children.map(text),
     decision: text(ids["decision"]), bars, explanation: text(ids["explanation"]),
     light: ids["light"].className, posted}));
 }, 20);
@@ -91,7 +93,8 @@ def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
     page = json.loads(r.stdout)
     assert page["url"] == "ws://127.0.0.1:5005/sessions/abc/ws"
     assert page["model"] == "hibridge 0.1.0 · addressee-first-deterministic"
-    assert page["speakers"] == ["left", "right"]
+    assert page["speakers"] == ["left", "right"] and page["speaker"] == "right"
+    assert len(page["history"]) == 1 and page["history"][0].startswith("after turn 1: speak")
     human, robot = page["transcript"]
     assert human.startswith("left → robot: Hello robot!") and "[Statement]" in human
     assert robot.startswith(f"robot → {out['robot']['addressee']}: {out['robot']['text']}")
@@ -101,5 +104,6 @@ def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
     assert f"{100 * d['top'][0]['probability']:.1f}%" in page["decision"]
     assert "No explanation for this bundle" in page["explanation"]
     assert page["light"] == "light speaking"
+    assert page["posted"][1] == ["POST", "/sessions", {}]  # the server's --names
     assert page["posted"][-1] == ["POST", "/sessions/abc/utterances",
                                   {"speaker": "right", "text": "where is the bank?"}]

@@ -330,6 +330,10 @@ class VersionOut(BaseModel):
     version: str
     model: dict[str, Any]
     threshold: float
+    participants: list[str] = Field(description="The default participants of new sessions "
+                                    "(``--names``).")
+    explanations: bool = Field(description="Whether decisions carry surrogate explanations.")
+    explain_reason: str | None = None
 
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
@@ -809,7 +813,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                             f"{', '.join(SCENARIOS)}")
     default_names = list(names)
     robot_name = str((bundle.config.get("training_data") or {}).get("robot") or "robot")
-    Session(bundle, default_names, robot=robot_name, explain=explain)  # check names now
+    probe = Session(bundle, default_names, robot=robot_name, explain=explain)  # check names
 
     def make(participants: list[str], scn: str | None, started: float) -> DialogueManager:
         session = Session(bundle, participants or default_names, robot=robot_name,
@@ -873,7 +877,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         return {"version": __version__, "model": {
             k: cfg.get(k) for k in ("model_name", "structure", "inference", "created",
                                     "hibridge_version", "classes")},
-            "threshold": float(bundle.gate.threshold)}
+            "threshold": float(bundle.gate.threshold), "participants": default_names,
+            "explanations": probe.explains, "explain_reason": probe.explain_reason}
 
     @app.get("/health", response_model=HealthOut)
     async def health() -> dict[str, Any]:

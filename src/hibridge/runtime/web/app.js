@@ -1,7 +1,10 @@
 // hibridge live page: no build step, no external resources.
 "use strict";
 const $ = (id) => document.getElementById(id);
-let sid = null, ws = null;
+// With `hibridge serve --token`, open the page as /?token=TOKEN: it sends the token on every
+// request (Authorization header) and on its socket (query parameter).
+const TOKEN = new URLSearchParams(location.search || "").get("token");
+let sid = null, ws = null, explains = false, explainReason = null, people = [];
 
 function el(tag, cls, text) {
   const e = document.createElement(tag);
@@ -13,9 +16,12 @@ function el(tag, cls, text) {
 function showError(msg) { $("err").textContent = msg || ""; }
 
 async function api(method, path, body) {
-  const r = await fetch(path, {method, headers: {"Content-Type": "application/json"},
+  const headers = {"Content-Type": "application/json"};
+  if (TOKEN) headers["Authorization"] = "Bearer " + TOKEN;
+  const r = await fetch(path, {method, headers,
                               body: body === undefined ? undefined : JSON.stringify(body)});
-  const data = await r.json();
+  let data = {};
+  try { data = await r.json(); } catch (e) { data = {}; }
   if (!r.ok) throw new Error(data.error || r.statusText);
   return data;
 }
@@ -29,87 +35,120 @@ function addTurn(t, robot) {
   $("transcript").scrollTop = $("transcript").scrollHeight;
 }
 
-function bar(label, p) {
-  const row = el("div", "bar");
-  row.append(el("span", "", label));
+function pct(p) { return (100 * p).toFixed(1) + "%"; }
+
+function bar(label, p, cls) {
+  const row = el("div", "bar" + (cls ? " " + cls : ""));
+  row.append(el("span", "label", label.replace("|", "|\u200b")));  // may wrap after |
   const track = el("div", "track"), fill = el("div", "fill");
-  fill.style.width = (100 * p).toFixed(1) + "%";
+  fill.style.width = pct(p);
   track.append(fill);
-  row.append(track, el("span", "", (100 * p).toFixed(1) + "%"));
+  row.append(track, el("span", "value", pct(p)));
   return row;
 }
 
+function addressee(d) { return d.addressee === "ALL" ? "the group" : d.addressee; }
+
+function explanationNotice() {
+  return explains ? "Explanations appear with the first decision."
+                  : "No explanation for this bundle: " +
+                    (explainReason || "it has no surrogate trees (run hibridge surrogates).");
+}
+
 function showDecision(d, robot) {
-  const box = $("decision");
+  const box = $("decision"), ex = $("explanation");
   box.replaceChildren();
-  if (!d) return;
-  const verdict = d.speak ? el("p", "speak", "Speak — " + d.leaf + " to " +
-      (d.addressee === "ALL" ? "the group" : d.addressee))
-                          : el("p", "silent", "Stay silent");
-  box.append(verdict);
-  box.append(bar("p(speak)", d.p_speak));
+  ex.replaceChildren();
+  if (!d) {
+    box.append(el("p", "silent", "No decision yet: type an utterance."));
+    ex.append(el("p", "silent", explanationNotice()));
+    return;
+  }
+  box.append(d.speak ? el("p", "speak", "Speak — " + d.leaf + " to " + addressee(d))
+                     : el("p", "silent", "Stay silent"));
+  box.append(bar("p(speak)", d.p_speak, "speak"));
   box.append(el("p", "tag", "threshold " + d.threshold.toFixed(2) + " · entropy " +
       d.entropy.toFixed(3) + " nats · mutual information " + d.mutual_information.toFixed(3) +
       " nats · " + d.latency_ms.toFixed(1) + " ms"));
   box.append(el("h2", "", "Top 3 behaviours"));
   for (const t of d.top) box.append(bar(t.class, t.probability));
-  if (d.addressee_class === "INDIVIDUAL")
-    box.append(el("p", "tag", "addressee " + d.addressee + ": " + d.addressee_reason));
-  const ex = $("explanation");
-  ex.replaceChildren();
+  box.append(el("p", "tag", "addressee " + addressee(d) + ": " + d.addressee_reason));
   if (d.explanation) {
     ex.append(el("pre", "", d.explanation.text));
     const det = el("details"); det.append(el("summary", "", "decision paths"));
     det.append(el("pre", "", d.explanation.paths));
     ex.append(det);
   } else {
-    ex.append(el("p", "silent", "No explanation for this bundle (run hibridge surrogates)."));
+    ex.append(el("p", "silent", explains ? "This decision has no explanation."
+                                        : explanationNotice()));
   }
   $("light").className = "light" + (robot ? " speaking" : "");
   if (robot) setTimeout(() => { $("light").className = "light"; }, 1500);
 }
 
+function addHistory(d) {
+  if (!d) return;
+  const text = "after turn " + d.after_turn + ": " +
+      (d.speak ? "speak — " + d.leaf + " to " + addressee(d) : "stay silent") +
+      " (p(speak) " + pct(d.p_speak) + ", top " + d.top[0].class + " " +
+      pct(d.top[0].probability) + ")";
+  const li = el("li", d.speak ? "speak" : "silent", text);
+  $("history").prepend(li);
+}
+
+function setSpeakers(names) {
+  people = names.slice();
+  const list = $("people-list");
+  list.replaceChildren();
+  for (const n of names) { const o = el("option", "", n); o.value = n; list.append(o); }
+  if (!$("speaker").value && names.length) $("speaker").value = names[0];
+}
+
 function onMessage(msg) {
   if (msg.type === "snapshot") {
     $("transcript").replaceChildren();
-    for (const t of msg.turns) addTurn(t, t.speaker === msg.robot);
-    setSpeakers(msg.participants);
+    $("history").replaceChildren();
+    for (const t of (msg.turns || [])) addTurn(t, t.speaker === msg.robot);
+    if (typeof msg.explanations === "boolean") {
+      explains = msg.explanations; explainReason = msg.explain_reason;
+    }
+    setSpeakers(msg.participants || []);
+    for (const d of (msg.history || [])) addHistory(d);
     showDecision(msg.last_decision, null);
   } else if (msg.type === "outcome") {
-    if (msg.human) addTurn(msg.human, false);
+    if (msg.human) {
+      addTurn(msg.human, false);
+      if (!people.includes(msg.human.speaker)) setSpeakers([...people, msg.human.speaker]);
+    }
     if (msg.robot) addTurn(msg.robot, true);
-    showDecision(msg.decision, msg.robot);
+    if (msg.decision) { showDecision(msg.decision, msg.robot); addHistory(msg.decision); }
   } else if (msg.type === "error") {
     showError(msg.error);
   }
 }
 
-function setSpeakers(names) {
-  const sel = $("speaker"), cur = sel.value;
-  sel.replaceChildren();
-  for (const n of names) { const o = el("option", "", n); o.value = n; sel.append(o); }
-  if (names.includes(cur)) sel.value = cur;
-}
-
 async function newSession(names) {
   showError("");
-  const s = await api("POST", "/sessions", {participants: names});
+  const s = await api("POST", "/sessions", names.length ? {participants: names} : {});
   sid = s.id;
   $("sid").textContent = "(" + sid + ")";
-  if (ws) ws.close();
+  $("speaker").value = "";
+  if (ws) { ws.onclose = null; ws.close(); }
+  onMessage({type: "snapshot", ...s});
   const proto = location.protocol === "https:" ? "wss://" : "ws://";
-  ws = new WebSocket(proto + location.host + "/sessions/" + sid + "/ws");
+  const q = TOKEN ? "?token=" + encodeURIComponent(TOKEN) : "";
+  ws = new WebSocket(proto + location.host + "/sessions/" + sid + "/ws" + q);
   ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
   ws.onclose = () => { ws = null; };
 }
 
 $("say").addEventListener("submit", async (ev) => {
   ev.preventDefault();
-  const text = $("text").value.trim();
-  if (!text || !sid) return;
+  const text = $("text").value.trim(), speaker = $("speaker").value.trim();
+  if (!text || !speaker || !sid) return;
   showError("");
   try {
-    await api("POST", "/sessions/" + sid + "/utterances", {speaker: $("speaker").value, text});
+    await api("POST", "/sessions/" + sid + "/utterances", {speaker, text});
     $("text").value = "";
   } catch (e) { showError(e.message); }
 });
@@ -124,6 +163,8 @@ $("people").addEventListener("submit", async (ev) => {
   try {
     const v = await api("GET", "/version");
     $("model").textContent = "hibridge " + v.version + " · " + (v.model.model_name || "model");
-    await newSession($("names").value.split(",").map((s) => s.trim()).filter(Boolean));
+    explains = !!v.explanations; explainReason = v.explain_reason || null;
+    $("names").value = (v.participants || []).join(",");
+    await newSession(v.participants || []);
   } catch (e) { showError(e.message); }
 })();

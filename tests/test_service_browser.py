@@ -1,0 +1,104 @@
+"""The live page in a real browser: Debian's chromium driven by Playwright against a real
+``hibridge serve`` process (``--names``, a bundle with surrogate trees, a token). Skips with the
+reason when there is no browser; ``.ci/run`` installs chromium with apt so CI runs it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+from _helpers_service import Served, bundle_with_surrogates
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover - the test extra installs it
+    sync_playwright = None  # type: ignore[assignment]
+
+pytestmark = [
+    pytest.mark.skipif(sync_playwright is None, reason="the playwright package is not "
+                       "installed (pip install -e '.[test]')"),
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium on this machine (apt-get install "
+                       "chromium; .ci/run does it)"),
+    pytest.mark.slow,
+]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    root = tmp_path_factory.getbasetemp() / "runtime_bundles"
+    bundle = bundle_with_surrogates(str(root))
+    db = tmp_path_factory.mktemp("browser") / "sessions.sqlite"
+    with Served(bundle, "--names", "Ana,Ben", "--db", str(db), "--scenario", "mall",
+                token="page-token") as s:
+        yield s
+
+
+def _artifacts(tmp_path: Path) -> Path:
+    d = Path(os.environ.get("HIBRIDGE_ARTIFACTS") or tmp_path)
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def test_conversation_in_chromium(served: Served, tmp_path: Path) -> None:
+    problems: list[str] = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        ctx = browser.new_context(viewport={"width": 1200, "height": 900})
+        page = ctx.new_page()
+        page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}")
+                if m.type == "error" else None)
+        page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+        page.goto(f"{served.base}/?token=page-token")
+        page.wait_for_function("document.getElementById('sid').textContent.length > 2")
+        # the speaker menu lists the --names people, the first is preselected
+        assert page.eval_on_selector_all("#people-list option", "os => os.map(o => o.value)") \
+            == ["Ana", "Ben"]
+        assert page.input_value("#speaker") == "Ana"
+        assert page.input_value("#names") == "Ana,Ben"
+        # first load: a placeholder, and the right explanation notice (the bundle has trees)
+        assert "No decision yet" in page.inner_text("#decision")
+        assert "appear with the first decision" in page.inner_text("#explanation")
+        lines = [("Ana", "Hello robot, where is the pharmacy?"),
+                 ("Ben", "And is there a cafe near it?"),
+                 ("Ana", "Thank you, that helps a lot.")]
+        for k, (who, text) in enumerate(lines, start=1):
+            page.fill("#speaker", who)
+            page.fill("#text", text)
+            page.click("#say button")
+            page.wait_for_function(f"document.querySelectorAll('#history li').length >= {k}")
+        transcript = page.inner_text("#transcript")
+        for who, text in lines:
+            assert f"{who} → " in transcript and text in transcript
+        decision = page.inner_text("#decision")
+        assert "p(speak)" in decision and "Top 3 behaviours" in decision
+        assert "addressee " in decision
+        assert len(page.query_selector_all("#decision .bar")) == 4  # p(speak) + top 3
+        explanation = page.inner_text("#explanation pre")
+        assert len(explanation) > 20
+        history = page.eval_on_selector_all("#history li", "ls => ls.map(l => l.textContent)")
+        assert len(history) == 3 and history[0].startswith("after turn ")
+        out = _artifacts(tmp_path)
+        page.screenshot(path=str(out / "page-1200.png"), full_page=True)
+        # at 420 px: one column, bars still visible, labels not clipped
+        page.set_viewport_size({"width": 420, "height": 900})
+        widths = page.eval_on_selector_all(
+            "#decision .bar .track", "ts => ts.map(t => t.getBoundingClientRect().width)")
+        assert len(widths) == 4 and min(widths) > 30, widths
+        clipped = page.eval_on_selector_all(
+            "#decision .bar .label, #decision .bar .value",
+            "ls => ls.filter(l => l.scrollWidth > l.clientWidth + 1).map(l => l.textContent)")
+        assert clipped == []
+        assert page.evaluate("document.documentElement.scrollWidth") <= 421
+        page.screenshot(path=str(out / "page-420.png"), full_page=True)
+        browser.close()
+    assert problems == []
+    with served.client() as c:  # what the page showed is what the service stored
+        sessions = c.get("/health").json()["sessions"]
+        assert sessions >= 1
