@@ -50,8 +50,9 @@ class Served:
         self.port = port or free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.token = token
-        full_env = {**os.environ, "PYTHONPATH": f"{ROOT / 'src'}:{os.environ.get('PYTHONPATH', '')}",
-                    "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **(env or {})}
+        path = f"{ROOT / 'src'}:{os.environ.get('PYTHONPATH', '')}"
+        full_env = {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1",
+                    "MKL_NUM_THREADS": "1", **(env or {})}
         self.cmd = [sys.executable, "-m", "hibridge.cli", "serve", str(bundle), "--port",
                     str(self.port), *args]
         self.proc = subprocess.Popen(self.cmd, env=full_env, stdout=subprocess.PIPE,
@@ -81,12 +82,12 @@ class Served:
         return httpx.Client(base_url=self.base, headers=self.headers(), timeout=30, **kw)
 
     def kill(self) -> None:
+        """SIGKILL (no shutdown hook runs); keeps what it printed in ``output``."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(timeout=30)
-        for f in (self.proc.stdout, self.proc.stderr):
-            if f is not None:
-                f.close()
+        if not hasattr(self, "output"):
+            out, err = self.proc.communicate(timeout=30)
+            self.output = (out or "") + (err or "")
 
     def __enter__(self) -> Served:
         return self

@@ -15,3 +15,16 @@ def datasets_dir() -> Path:
     if not DATASETS.is_dir():
         pytest.skip(f"real datasets not found at {DATASETS}")
     return DATASETS
+
+
+@pytest.fixture(scope="session")
+def postgres():  # noqa: ANN201 - returns tests/_postgres.Cluster
+    """A PostgreSQL server for the whole test session (tests/_postgres.py): the one in
+    HIBRIDGE_TEST_POSTGRES_URL, else a throwaway cluster; skips with the reason otherwise."""
+    from _postgres import start
+
+    cluster = start()
+    if isinstance(cluster, str):
+        pytest.skip(cluster)
+    yield cluster
+    cluster.stop()
