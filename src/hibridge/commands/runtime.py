@@ -209,6 +209,9 @@ def serve_cmd(
                                   "hibridge-sessions.sqlite beside the bundle, else in the "
                                   "working directory) or postgresql://user:pass@host/db, which "
                                   "several replicas can share."),
+    db_sync: str = typer.Option("normal", "--db-sync", help="SQLite only: normal (a commit "
+                                "survives a killed process) or full (also a power cut: an "
+                                "fsync per turn)."),
     token: str | None = typer.Option(None, "--token", envvar="HIBRIDGE_TOKEN",
                                      show_envvar=True, help="Require 'Authorization: Bearer "
                                      "TOKEN' on every request (needed beyond loopback). The "
@@ -263,14 +266,17 @@ def serve_cmd(
                              participants=participants)
 
     check_exposure(host, token)
-    session_db = SessionDB(database_url(db, bundle))
+    session_db = SessionDB(database_url(db, bundle), sqlite_sync=db_sync)
     app = create_app(b, names=_names(names), scenario=scenario, perception=make_perception,
                      generator=make_generator, robot=robot_factory, db=session_db,
                      token=token or None,
                      allow_origins=[o.strip() for o in (allow_origin or "").split(",")
                                     if o.strip()],
                      max_sessions=max_sessions, max_sessions_per_client=max_sessions_per_client,
-                     session_ttl=session_ttl)
+                     session_ttl=session_ttl,
+                     # the steps run on one FIFO thread unless LLM / robot calls block on I/O
+                     workers=1 if (perception, generation, robot_url) == ("rules", "templates",
+                                                                         None) else 8)
     sock = bind(host, port)  # fails here, before anything claims to be serving
     shown = f"[{host}]" if ":" in host else host
     err_console.print(f"hibridge serving {escape(str(b.config.get('model_name')))} on "

@@ -70,7 +70,6 @@ from pydantic import (
     model_validator,
 )
 from pydantic_core import PydanticCustomError
-from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -423,6 +422,8 @@ class _Entry:
     decisions: list[dict[str, Any]]
     lock: threading.RLock = field(default_factory=threading.RLock)
     sockets: set[WebSocket] = field(default_factory=set)
+    #: decisions of steps applied in memory but not committed yet (group commit)
+    pending: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _tt_state(tt: TurnTaker) -> dict[str, Any]:
@@ -545,30 +546,175 @@ class SessionStore:
         for _ in range(5):
             entry = self.get(sid)
             with entry.lock:
-                m = entry.manager
-                n_turns, n_out = len(m.session.transcript), len(m.outcomes)
+                result, write = self._run(entry, fn, entry.version)
                 try:
-                    result = fn(entry)
-                except BaseException:
-                    if len(m.session.transcript) != n_turns or len(m.outcomes) != n_out:
-                        self._forget(sid)
-                    raise
-                new_turns = m.session.transcript[n_turns:]
-                new_decisions = [o.decision.to_dict() for o in m.outcomes[n_out:]
-                                 if o.decision is not None]
-                seqs = list(enumerate(new_decisions, start=len(entry.decisions)))
-                try:
-                    ok = self.db.append(sid, entry.version, self.clock(), new_turns, seqs,
-                                        _tt_state(m.turn_taking))
+                    ok = self.db.append(*write)
                 except BaseException:
                     self._forget(sid)
                     raise
                 if ok:
-                    entry.version += 1
-                    entry.decisions.extend(new_decisions)
+                    self._done(entry, write)
                     return entry, result
                 self._forget(sid)  # another replica wrote first: re-read and retry
         raise ApiError(503, f"session {sid!r} is being written by another replica; retry")
+
+    def _run(self, entry: _Entry, fn: Callable[[_Entry], Any], version: int) -> tuple[Any, Any]:
+        """Apply ``fn`` in memory; returns its result and the database write it needs."""
+        m = entry.manager
+        n_turns, n_out = len(m.session.transcript), len(m.outcomes)
+        n_dec = len(entry.decisions) + len(entry.pending)
+        try:
+            result = fn(entry)
+        except BaseException:
+            if len(m.session.transcript) != n_turns or len(m.outcomes) != n_out:
+                self._forget(entry.sid)
+            raise
+        new_turns = list(m.session.transcript[n_turns:])
+        new_decisions = [o.decision.to_dict() for o in m.outcomes[n_out:]
+                         if o.decision is not None]
+        seqs = list(enumerate(new_decisions, start=n_dec))
+        return result, (entry.sid, version, self.clock(), new_turns, seqs,
+                        _tt_state(m.turn_taking))
+
+    def _done(self, entry: _Entry, write: Any) -> None:
+        entry.version = write[1] + 1
+        entry.decisions.extend(d for _, d in write[4])
+
+    def step_many(self, jobs: Sequence[tuple[str, Callable[[_Entry], Any]]]
+                  ) -> list[tuple[bool, Any]]:
+        """Several steps, committed together in one transaction (group commit: one fsync
+        for the lot). Returns (ok, (entry, result) or the exception) per job, in order. When
+        the batch cannot commit (another replica wrote one of its sessions), every session of
+        the batch is rebuilt from the database and the jobs run one by one."""
+        if len(jobs) == 1:
+            sid, fn = jobs[0]
+            try:
+                return [(True, self.step(sid, fn))]
+            except Exception as e:  # noqa: BLE001 - handed to the caller's request
+                return [(False, e)]
+        out: list[tuple[bool, Any]] = []
+        writes: list[Any] = []
+        owners: list[tuple[int, _Entry, Any]] = []
+        versions: dict[str, tuple[_Entry, int]] = {}
+        for sid, fn in jobs:
+            try:
+                entry, version = versions[sid] if sid in versions else (self.get(sid), -1)
+                version = entry.version if version < 0 else version
+                result, write = self._run(entry, fn, version)
+                entry.pending.extend(d for _, d in write[4])
+                versions[sid] = (entry, version + 1)
+                owners.append((len(out), entry, write))
+                writes.append(write)
+                out.append((True, (entry, result)))
+            except Exception as e:  # noqa: BLE001
+                versions.pop(sid, None)
+                out.append((False, e))
+        for _, entry, _ in owners:
+            entry.pending.clear()
+        try:
+            ok = self.db.append_many(writes) if writes else True
+        except Exception:  # noqa: BLE001 - fall back to one by one below
+            ok = False
+        if ok:
+            for _, entry, write in owners:
+                self._done(entry, write)
+            return out
+        for _, entry, _ in owners:
+            self._forget(entry.sid)
+        return [(ok_, res) if not ok_ else self._retry(sid, fn)
+                for (sid, fn), (ok_, res) in zip(jobs, out, strict=True)]
+
+    def _retry(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[bool, Any]:
+        try:
+            return True, self.step(sid, fn)
+        except Exception as e:  # noqa: BLE001
+            return False, e
+
+
+class _Worker:
+    """One thread that owns the session store: requests queue here in arrival order (FIFO,
+    so no request starves behind a lock), and the steps waiting together commit together."""
+
+    def __init__(self, store: SessionStore, batch: int = 64):
+        import queue
+
+        self.store = store
+        self.batch = batch
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._loop, name="hibridge-sessions",
+                                        daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        import queue
+
+        while True:
+            first = self._q.get()
+            items = [first]
+            while len(items) < self.batch:
+                try:
+                    items.append(self._q.get_nowait())
+                except queue.Empty:
+                    break
+            steps = [(i, it) for i, it in enumerate(items) if it[0] == "step"]
+            results: dict[int, tuple[bool, Any]] = {}
+            if steps:
+                for (i, _), res in zip(steps, self.store.step_many(
+                        [(it[1], it[2]) for _, it in steps]), strict=True):
+                    results[i] = res
+            for i, it in enumerate(items):
+                if it[0] == "call":
+                    try:
+                        results[i] = (True, it[1](*it[2]))
+                    except Exception as e:  # noqa: BLE001
+                        results[i] = (False, e)
+            for i, it in enumerate(items):
+                loop, fut = it[-2], it[-1]
+                ok, value = results[i]
+                loop.call_soon_threadsafe(_settle, fut, ok, value)
+
+    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        self._q.put(("step", sid, fn, loop, fut))
+        return await fut
+
+    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        self._q.put(("call", fn, args, loop, fut))
+        return await fut
+
+
+class _Workers:
+    """``n`` workers; a session always goes to the same one, so its steps stay in order.
+    Local adapters need one (model calls are serialised anyway); LLM perception/generation or
+    a real robot block on the network, so those apps get several."""
+
+    def __init__(self, store: SessionStore, n: int):
+        self._all = [_Worker(store) for _ in range(max(1, n))]
+        self._next = 0
+
+    def _of(self, sid: str) -> _Worker:
+        return self._all[hash(sid) % len(self._all)]
+
+    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+        return await self._of(sid).step(sid, fn)
+
+    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        if args and isinstance(args[0], str):
+            return await self._of(args[0]).call(fn, *args)
+        self._next = (self._next + 1) % len(self._all)
+        return await self._all[self._next].call(fn, *args)
+
+
+def _settle(fut: asyncio.Future[Any], ok: bool, value: Any) -> None:
+    if fut.done():
+        return
+    if ok:
+        fut.set_result(value)
+    else:
+        fut.set_exception(value)
 
 
 def _snapshot(entry: _Entry) -> dict[str, Any]:
@@ -803,11 +949,12 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                db: SessionDB | str | None = None, token: str | None = None,
                allow_origins: Sequence[str] = (), max_body: int = MAX_BODY_BYTES,
                max_sockets_per_client: int = MAX_SOCKETS_PER_CLIENT,
-               clock: Callable[[], float] = time.time) -> FastAPI:
+               clock: Callable[[], float] = time.time, workers: int | None = None) -> FastAPI:
     """The FastAPI app serving ``bundle``. Factories build per-session adapters (defaults:
     rule-based perception, templates, a RecordingRobot whose commands are returned). ``db``: a
     :class:`SessionDB` or SQLAlchemy URL (default: a private in-memory SQLite database, so
-    nothing survives the process)."""
+    nothing survives the process). ``workers``: threads that run the sessions' steps (default 1
+    with the local adapters, 8 when a factory is given: LLM or robot calls block)."""
     if scenario not in SCENARIOS:
         raise HibridgeError(f"unknown scenario {scenario!r}; choose one of "
                             f"{', '.join(SCENARIOS)}")
@@ -833,6 +980,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                   description="Live group-robot dialogue management (HiBRIDGE). With a token, "
                               "send `Authorization: Bearer TOKEN` on every request.")
     app.state.store = store
+    local = perception is None and generator is None and robot is None
+    worker = _Workers(store, workers or (1 if local else 8))
     app.state.bundle = bundle
     app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body)
     sockets_by_client: dict[str, int] = {}
@@ -882,7 +1031,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.get("/health", response_model=HealthOut)
     async def health() -> dict[str, Any]:
-        n = await run_in_threadpool(store.db.count)
+        n = await worker.call(store.db.count)
         return {"status": "ok", "sessions": n, "max_sessions": store.max_sessions,
                 "max_sessions_per_client": store.max_per_client,
                 "session_ttl_s": store.ttl, "database": store.db.dialect}
@@ -902,14 +1051,14 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     async def new_session(request: Request, body: NewSessionIn | None = None
                           ) -> dict[str, Any]:
         body = body or NewSessionIn()
-        entry = await run_in_threadpool(store.create, _client(request), body.participants,
+        entry = await worker.call(store.create, _client(request), body.participants,
                                         body.scenario)
         await _close_evicted()
         return _snapshot(entry)
 
     @app.get("/sessions/{sid}", response_model=SessionOut, responses=_ERRORS)
     async def get_session(sid: Annotated[str, Field(max_length=64)]) -> dict[str, Any]:
-        return await run_in_threadpool(store.snapshot, sid)
+        return await worker.call(store.snapshot, sid)
 
     async def _broadcast(entry: _Entry, msgs: Sequence[dict[str, Any]]) -> None:
         if not entry.sockets or not msgs:
@@ -927,13 +1076,13 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     @app.post("/sessions/{sid}/utterances", response_model=OutcomeOut,
               response_model_exclude_unset=False, responses=_ERRORS)
     async def utterance(sid: str, body: UtteranceIn) -> dict[str, Any]:
-        entry, msg = await run_in_threadpool(store.step, sid, _utterance_step(body))
+        entry, msg = await worker.step(sid, _utterance_step(body))
         await _broadcast(entry, [msg])
         return msg
 
     @app.post("/sessions/{sid}/events", response_model=EventsOut, responses=_ERRORS)
     async def events(sid: str, body: EventIn) -> dict[str, Any]:
-        entry, result = await run_in_threadpool(store.step, sid, _event_step(body))
+        entry, result = await worker.step(sid, _event_step(body))
         await _broadcast(entry, result["outcomes"])
         return result
 
@@ -941,7 +1090,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     async def stream(websocket: WebSocket, sid: str) -> None:
         client = _client(websocket)
         try:
-            entry = await run_in_threadpool(store.get, sid)
+            entry = await worker.call(store.get, sid)
         except ApiError:
             await websocket.close(code=4404)
             return
@@ -956,7 +1105,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
             await websocket.send_json({"type": "error", "error": message})
 
         try:
-            snapshot = await run_in_threadpool(store.snapshot, sid)
+            snapshot = await worker.call(store.snapshot, sid)
             await websocket.send_json({"type": "snapshot", **snapshot})
             while True:
                 frame = await websocket.receive()
@@ -980,8 +1129,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                         msg_in = _SOCKET_MESSAGE.validate_python(data)
                     except ValidationError as e:
                         raise ApiError(*_messages(e.errors())) from None
-                    entry, msg = await run_in_threadpool(
-                        store.step, sid, _utterance_step(msg_in))
+                    entry, msg = await worker.step(sid, _utterance_step(msg_in))
                 except (ApiError, HibridgeError) as e:
                     await error(getattr(e, "message", str(e)))
                     continue
@@ -1004,9 +1152,12 @@ def bind(host: str, port: int) -> Any:
     import socket
 
     family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # IPPROTO_TCP explicitly: asyncio only sets TCP_NODELAY on accepted sockets whose proto
+    # says TCP, and without it every response waits ~40 ms for the client's delayed ACK
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.bind((host.strip("[]"), port))
         sock.listen(2048)
     except OSError as e:
@@ -1018,8 +1169,17 @@ def bind(host: str, port: int) -> Any:
 
 def serve(app: FastAPI, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
           log_level: str = "warning", sock: Any = None) -> None:
-    """Run the app with uvicorn until interrupted (no access log: URLs may carry a token)."""
+    """Run the app with uvicorn until interrupted (no access log: URLs may carry a token).
+
+    The objects loaded so far (torch, the bundle) are frozen out of the garbage collector:
+    otherwise every full collection walks them, and the allocation-heavy request path triggers
+    one every few requests (measured: 11 -> 7.7 ms per turn)."""
+    import gc
+
     import uvicorn
+
+    gc.collect()
+    gc.freeze()
 
     config = uvicorn.Config(app, host=host, port=port, log_level=log_level,
                             ws=ws_protocol(), access_log=False, ws_max_size=MAX_BODY_BYTES,

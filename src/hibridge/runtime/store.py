@@ -12,8 +12,10 @@ A live session is rebuilt by replaying its stored turns through a fresh ``Sessio
 features are a function of the turns, so they equal the ones before a restart). Writes are
 optimistic: ``append`` commits only if the version is still the one the caller read, so two
 replicas sharing one PostgreSQL database never interleave half-turns; the loser re-reads and
-retries. SQLite (the default, one host) runs in WAL mode with ``synchronous=FULL``: a commit
-survives SIGKILL and a power cut.
+retries. SQLite (the default, one host) runs in WAL mode; with ``synchronous="normal"`` (the
+default) a commit is in the WAL file before the reply, so it survives the process being killed
+(SIGKILL, a crash) but a power cut may lose the last few; ``"full"`` also fsyncs every commit
+(a few ms each), as PostgreSQL does by default.
 """
 
 from __future__ import annotations
@@ -139,14 +141,17 @@ class SessionDB:
     """The session tables in one database (see the module docstring). Thread-safe: each call
     uses its own connection from the engine's pool."""
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, sqlite_sync: str = "normal"):
+        if sqlite_sync.lower() not in ("normal", "full"):
+            raise StoreError(f"SQLite sync mode {sqlite_sync!r}: choose normal or full")
         self.url = url
+        self.sqlite_sync = sqlite_sync.upper()
         self.dialect = url.split(":", 1)[0].split("+", 1)[0]
         # SQLite has one writer at a time anyway: queue in-process rather than on its lock
         self._lock: Any = threading.Lock() if self.dialect == "sqlite" else nullcontext()
         try:
             if self.dialect == "sqlite":
-                self.engine = self._sqlite(url)
+                self.engine = self._sqlite(url, self.sqlite_sync)
             else:
                 self.engine = create_engine(url, pool_pre_ping=True, pool_size=8,
                                             max_overflow=16)
@@ -164,7 +169,7 @@ class SessionDB:
                              f"{_short(e)}") from None
 
     @staticmethod
-    def _sqlite(url: str) -> Engine:
+    def _sqlite(url: str, sync: str) -> Engine:
         from sqlalchemy.pool import StaticPool
 
         memory = url in ("sqlite://", "sqlite:///:memory:")
@@ -176,7 +181,7 @@ class SessionDB:
             dbapi_conn.isolation_level = None  # SQLAlchemy emits BEGIN itself (below)
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
-            cur.execute("PRAGMA synchronous=FULL")
+            cur.execute(f"PRAGMA synchronous={sync}")
             cur.execute("PRAGMA busy_timeout=30000")
             cur.close()
 
@@ -319,6 +324,37 @@ class SessionDB:
                                            turn_taking=_dumps(turn_taking)))
                 if res.rowcount != 1:
                     raise _Conflict
+                if turn_rows:
+                    conn.execute(insert(turns_table), turn_rows)
+                if decision_rows:
+                    conn.execute(insert(decisions_table), decision_rows)
+        except _Conflict:
+            return False
+        return True
+
+
+    def append_many(self, steps: Sequence[tuple[str, int, float, Sequence[Turn],
+                                                Sequence[tuple[int, dict[str, Any]]],
+                                                dict[str, Any]]]) -> bool:
+        """Commit several steps (``append``'s arguments each) in ONE transaction (one fsync):
+        all or nothing; False when any session moved on meanwhile."""
+        s = sessions_table
+        turn_rows: list[dict[str, Any]] = []
+        decision_rows: list[dict[str, Any]] = []
+        try:
+            with self._tx() as conn:
+                for sid, version, now, turns, decisions, tt in steps:
+                    res = conn.execute(update(s).where(s.c.id == sid, s.c.version == version)
+                                       .values(version=version + 1, last_used=now,
+                                               turn_taking=_dumps(tt)))
+                    if res.rowcount != 1:
+                        raise _Conflict
+                    turn_rows += [{"session_id": sid, "idx": x.turn, "speaker": x.speaker,
+                                   "addressee": x.addressee, "dialogue_act": x.dialogue_act,
+                                   "start": _finite(x.start), "end": _finite(x.end),
+                                   "text": x.text} for x in turns]
+                    decision_rows += [{"session_id": sid, "seq": seq, "data": _dumps(dec)}
+                                      for seq, dec in decisions]
                 if turn_rows:
                     conn.execute(insert(turns_table), turn_rows)
                 if decision_rows:

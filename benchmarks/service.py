@@ -1,0 +1,173 @@
+"""Load on ``hibridge serve`` over loopback: N concurrent sessions x M turns, per database.
+
+    .venv/bin/python benchmarks/service.py [--sessions 50] [--turns 20] [--single 200]
+        [--bundle DIR] [--postgres URL | --no-postgres] [--think 0]
+
+For each database (SQLite WAL file; PostgreSQL: ``--postgres URL``, else
+``HIBRIDGE_TEST_POSTGRES_URL``, else a throwaway cluster as the tests start one) it runs a real
+``hibridge serve`` process and measures, in the same run:
+
+1. one client alone: ``--single`` sequential ``POST /sessions/{id}/utterances``, p50/p99;
+2. ``--sessions`` clients at once, each creating its session and sending ``--turns`` turns
+   one after another (no pause unless ``--think`` seconds), then reading its transcript back.
+
+Prints errors, requests/s, p50/p99, whether every turn is in every transcript, and the load
+p99 as a multiple of the single-client p99 (the goal: under 10x). Without ``--bundle`` it
+trains a small deterministic bundle (latency depends on the network's size, not training).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bundle(directory: str | None, tmp: Path) -> Path:
+    if directory:
+        return Path(directory)
+    from hibridge.data.simulate import simulate
+    from hibridge.models.bundle import train_bundle
+
+    ds, _ = simulate("mall", 20, 0)
+    b = train_bundle(ds, "addressee-first", "deterministic",
+                     {"gate": {"max_epochs": 3}, "behaviour": {"max_epochs": 3}}, seed=0)
+    b.save(tmp / "bundle")
+    return tmp / "bundle"
+
+
+def _pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(xs), q)) if xs else float("nan")
+
+
+async def _single(base: str, n: int) -> list[float]:
+    async with httpx.AsyncClient(base_url=base, timeout=60) as c:
+        sid = (await c.post("/sessions", json={"participants": ["left", "right"]})).json()["id"]
+        times = []
+        for k in range(n + 10):
+            t0 = time.perf_counter()
+            r = await c.post(f"/sessions/{sid}/utterances",
+                             json={"speaker": ("left", "right")[k % 2], "text": f"hello {k}",
+                                   "start": 5.0 * k, "end": 5.0 * k + 1})
+            r.raise_for_status()
+            if k >= 10:  # warm-up
+                times.append((time.perf_counter() - t0) * 1000)
+        return times
+
+
+async def _load(base: str, sessions: int, turns: int, think: float) -> dict[str, Any]:
+    limits = httpx.Limits(max_connections=sessions + 10, max_keepalive_connections=sessions + 10)
+    latencies: list[float] = []
+    errors: list[str] = []
+    complete = 0
+
+    async with httpx.AsyncClient(base_url=base, timeout=120, limits=limits) as c:
+        async def one(i: int) -> None:
+            nonlocal complete
+            try:
+                r = await c.post("/sessions", json={"participants": ["left", "right"]})
+                r.raise_for_status()
+                sid = r.json()["id"]
+                for k in range(turns):
+                    t0 = time.perf_counter()
+                    r = await c.post(f"/sessions/{sid}/utterances", json={
+                        "speaker": ("left", "right")[k % 2], "text": f"s{i} turn {k}",
+                        "start": 5.0 * k, "end": 5.0 * k + 1})
+                    latencies.append((time.perf_counter() - t0) * 1000)
+                    if r.status_code != 200:
+                        errors.append(f"{r.status_code} {r.text[:80]}")
+                    if think:
+                        await asyncio.sleep(think)
+                got = (await c.get(f"/sessions/{sid}")).json()
+                said = [t["text"] for t in got["turns"] if t["speaker"] != got["robot"]]
+                if said == [f"s{i} turn {k}" for k in range(turns)]:
+                    complete += 1
+                else:
+                    errors.append(f"session {sid}: {len(said)} of {turns} turns stored")
+            except httpx.HTTPError as e:
+                errors.append(f"{type(e).__name__}: {e}")
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(one(i) for i in range(sessions)))
+        wall = time.perf_counter() - t0
+    n_requests = sessions * (turns + 2)
+    return {"latencies": latencies, "errors": errors, "complete": complete, "wall": wall,
+            "rps": n_requests / wall}
+
+
+def _serve(bundle: Path, db: str) -> Any:
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _helpers_service import Served
+
+    return Served(bundle, "--db", db, "--max-sessions", "1000", "--max-sessions-per-client",
+                  "500")
+
+
+def run(name: str, bundle: Path, db: str, args: argparse.Namespace) -> dict[str, Any]:
+    with _serve(bundle, db) as s:
+        single = asyncio.run(_single(s.base, args.single))
+        load = asyncio.run(_load(s.base, args.sessions, args.turns, args.think))
+    lat = load["latencies"]
+    res = {"db": name, "single_p50": _pct(single, 50), "single_p99": _pct(single, 99),
+           "p50": _pct(lat, 50), "p99": _pct(lat, 99), "rps": load["rps"],
+           "errors": len(load["errors"]), "complete": load["complete"]}
+    print(f"{name:<10} single client: p50 {res['single_p50']:.1f} ms, p99 "
+          f"{res['single_p99']:.1f} ms | {args.sessions} sessions x {args.turns} turns: "
+          f"{res['errors']} errors, {res['complete']}/{args.sessions} transcripts complete, "
+          f"{res['rps']:.0f} requests/s, p50 {res['p50']:.1f} ms, p99 {res['p99']:.1f} ms "
+          f"({res['p99'] / res['single_p99']:.1f}x the single-client p99)", flush=True)
+    for e in load["errors"][:5]:
+        print(f"    {e}")
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sessions", type=int, default=50)
+    ap.add_argument("--turns", type=int, default=20)
+    ap.add_argument("--single", type=int, default=200)
+    ap.add_argument("--think", type=float, default=0.0)
+    ap.add_argument("--bundle")
+    ap.add_argument("--postgres")
+    ap.add_argument("--no-postgres", action="store_true")
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    with tempfile.TemporaryDirectory() as tmp:
+        bundle = _bundle(args.bundle, Path(tmp))
+        print(f"hibridge serve over loopback, bundle {bundle.name}; {os.cpu_count()} CPUs",
+              flush=True)
+        results = [run("sqlite", bundle, str(Path(tmp) / "bench.sqlite"), args)]
+        if not args.no_postgres:
+            url, cluster = args.postgres or os.environ.get("HIBRIDGE_TEST_POSTGRES_URL"), None
+            if not url:
+                sys.path.insert(0, str(ROOT / "tests"))
+                from _postgres import start
+
+                cluster = start()
+                if isinstance(cluster, str):
+                    print(f"postgresql skipped: {cluster}")
+                    cluster = None
+                else:
+                    url = cluster.database()
+            if url:
+                try:
+                    results.append(run("postgresql", bundle, url, args))
+                finally:
+                    if cluster is not None:
+                        cluster.stop()
+    ok = all(r["errors"] == 0 and r["complete"] == args.sessions for r in results)
+    sys.exit(0 if ok else 1)
+
+
+if __name__ == "__main__":
+    main()
