@@ -46,6 +46,7 @@ import hmac
 import ipaddress
 import json
 import math
+import sys
 import threading
 import time
 import uuid
@@ -686,6 +687,55 @@ class _Worker:
         return await fut
 
 
+class _InlineWorker:
+    """The local-adapter worker: the steps run on the event loop itself, in arrival order, a
+    batch at a time (group commit), with no thread hand-off (each hand-off between two
+    CPU-bound threads waits for the GIL)."""
+
+    def __init__(self, store: SessionStore, batch: int = 64):
+        self.store = store
+        self.batch = batch
+        self._q: asyncio.Queue[Any] | None = None
+        self._task: asyncio.Task[None] | None = None
+
+    def _start(self) -> asyncio.Queue[Any]:
+        loop = asyncio.get_running_loop()  # a test client may run each request in a new loop
+        if self._q is None or self._task is None or self._task.done() or \
+                self._task.get_loop() is not loop:
+            self._q = asyncio.Queue()
+            self._task = loop.create_task(self._loop(self._q))
+        return self._q
+
+    async def _loop(self, q: asyncio.Queue[Any]) -> None:
+        while True:
+            items = [await q.get()]
+            await asyncio.sleep(0)  # let requests that arrived together join the batch
+            while len(items) < self.batch and not q.empty():
+                items.append(q.get_nowait())
+            steps = [it for it in items if it[0] == "step"]
+            results = iter(self.store.step_many([(it[1], it[2]) for it in steps])
+                           if steps else [])
+            for it in items:
+                if it[0] == "step":
+                    ok, value = next(results)
+                else:
+                    try:
+                        ok, value = True, it[1](*it[2])
+                    except Exception as e:  # noqa: BLE001
+                        ok, value = False, e
+                _settle(it[-1], ok, value)
+
+    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+        fut = asyncio.get_running_loop().create_future()
+        self._start().put_nowait(("step", sid, fn, fut))
+        return await fut
+
+    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        fut = asyncio.get_running_loop().create_future()
+        self._start().put_nowait(("call", fn, args, fut))
+        return await fut
+
+
 class _Workers:
     """``n`` workers; a session always goes to the same one, so its steps stay in order.
     Local adapters need one (model calls are serialised anyway); LLM perception/generation or
@@ -932,6 +982,14 @@ class _Guard:
 # -- the app ------------------------------------------------------------------------------------
 
 
+def _json(body: Any, status: int = 200) -> Response:
+    """The reply as JSON, serialised once (the response models document the shape; FastAPI's
+    validate-then-encode of every reply cost more than the decision itself)."""
+    return Response(json.dumps(body, ensure_ascii=False, allow_nan=False,
+                               separators=(",", ":")).encode("utf-8"), status_code=status,
+                    media_type="application/json")
+
+
 def _web_file(name: str) -> str:
     return resources.files("hibridge.runtime").joinpath("web", name).read_text("utf-8")
 
@@ -981,7 +1039,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                               "send `Authorization: Bearer TOKEN` on every request.")
     app.state.store = store
     local = perception is None and generator is None and robot is None
-    worker = _Workers(store, workers or (1 if local else 8))
+    n_workers = workers or (1 if local else 8)
+    worker: Any = _InlineWorker(store) if n_workers == 1 else _Workers(store, n_workers)
     app.state.bundle = bundle
     app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body)
     sockets_by_client: dict[str, int] = {}
@@ -1048,17 +1107,16 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                     pass
 
     @app.post("/sessions", status_code=201, response_model=SessionOut, responses=_ERRORS)
-    async def new_session(request: Request, body: NewSessionIn | None = None
-                          ) -> dict[str, Any]:
+    async def new_session(request: Request, body: NewSessionIn | None = None) -> Response:
         body = body or NewSessionIn()
         entry = await worker.call(store.create, _client(request), body.participants,
                                         body.scenario)
         await _close_evicted()
-        return _snapshot(entry)
+        return _json(_snapshot(entry), 201)
 
     @app.get("/sessions/{sid}", response_model=SessionOut, responses=_ERRORS)
-    async def get_session(sid: Annotated[str, Field(max_length=64)]) -> dict[str, Any]:
-        return await worker.call(store.snapshot, sid)
+    async def get_session(sid: Annotated[str, Field(max_length=64)]) -> Response:
+        return _json(await worker.call(store.snapshot, sid))
 
     async def _broadcast(entry: _Entry, msgs: Sequence[dict[str, Any]]) -> None:
         if not entry.sockets or not msgs:
@@ -1075,16 +1133,16 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.post("/sessions/{sid}/utterances", response_model=OutcomeOut,
               response_model_exclude_unset=False, responses=_ERRORS)
-    async def utterance(sid: str, body: UtteranceIn) -> dict[str, Any]:
+    async def utterance(sid: str, body: UtteranceIn) -> Response:
         entry, msg = await worker.step(sid, _utterance_step(body))
         await _broadcast(entry, [msg])
-        return msg
+        return _json(msg)
 
     @app.post("/sessions/{sid}/events", response_model=EventsOut, responses=_ERRORS)
-    async def events(sid: str, body: EventIn) -> dict[str, Any]:
+    async def events(sid: str, body: EventIn) -> Response:
         entry, result = await worker.step(sid, _event_step(body))
         await _broadcast(entry, result["outcomes"])
-        return result
+        return _json(result)
 
     @app.websocket("/sessions/{sid}/ws")
     async def stream(websocket: WebSocket, sid: str) -> None:
@@ -1180,10 +1238,14 @@ def serve(app: FastAPI, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
 
     gc.collect()
     gc.freeze()
+    # the session worker and the event loop hand requests to each other: a short GIL switch
+    # interval keeps each hand-off from waiting out the default 5 ms
+    sys.setswitchinterval(0.0005)
 
     config = uvicorn.Config(app, host=host, port=port, log_level=log_level,
                             ws=ws_protocol(), access_log=False, ws_max_size=MAX_BODY_BYTES,
-                            timeout_graceful_shutdown=2)
+                            timeout_graceful_shutdown=2, timeout_keep_alive=75,
+                            backlog=2048)
     server = uvicorn.Server(config)
     server.run(sockets=[sock] if sock is not None else None)
 
