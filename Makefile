@@ -26,7 +26,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
 bench: $(STAMP)
-	for b in features data_io models baselines runtime explain_latency protocol; do \
+	for b in features data_io models baselines runtime service explain_latency protocol; do \
 		echo "== benchmarks/$$b.py"; $(PY) benchmarks/$$b.py || exit 1; done
 
 clean-venv:

@@ -9,7 +9,9 @@ For each database (SQLite WAL file; PostgreSQL: ``--postgres URL``, else
 
 1. one client alone: ``--single`` sequential ``POST /sessions/{id}/utterances``, p50/p99;
 2. ``--sessions`` clients at once, each creating its session and sending ``--turns`` turns
-   one after another (no pause unless ``--think`` seconds), then reading its transcript back.
+   one after another, then reading its transcript back. With ``--think T`` each conversation
+   starts at a random moment in [0, T] s and pauses U(0.5 T, 1.5 T) s between turns (people
+   talking); without it the clients send back to back (a closed loop: the worst case).
 
 Prints errors, requests/s, p50/p99, whether every turn is in every transcript, and the load
 p99 as a multiple of the single-client p99 (the goal: under 10x). Without ``--bundle`` it
@@ -72,9 +74,15 @@ async def _load(base: str, sessions: int, turns: int, think: float) -> dict[str,
     complete = 0
 
     async with httpx.AsyncClient(base_url=base, timeout=120, limits=limits) as c:
+        rng = np.random.default_rng(0)
+        offsets = rng.uniform(0, think, sessions) if think else np.zeros(sessions)
+        pauses = rng.uniform(0.5 * think, 1.5 * think, (sessions, turns))
+
         async def one(i: int) -> None:
             nonlocal complete
             try:
+                if think:  # conversations do not start in lockstep
+                    await asyncio.sleep(float(offsets[i]))
                 r = await c.post("/sessions", json={"participants": ["left", "right"]})
                 r.raise_for_status()
                 sid = r.json()["id"]
@@ -87,7 +95,7 @@ async def _load(base: str, sessions: int, turns: int, think: float) -> dict[str,
                     if r.status_code != 200:
                         errors.append(f"{r.status_code} {r.text[:80]}")
                     if think:
-                        await asyncio.sleep(think)
+                        await asyncio.sleep(float(pauses[i, k]))
                 got = (await c.get(f"/sessions/{sid}")).json()
                 said = [t["text"] for t in got["turns"] if t["speaker"] != got["robot"]]
                 if said == [f"s{i} turn {k}" for k in range(turns)]:

@@ -91,7 +91,9 @@ def test_default_database_lives_beside_the_bundle(tmp_path: Path) -> None:
     bundle.mkdir(parents=True)
     assert database_url(None, bundle) == \
         f"sqlite:///{(tmp_path / 'lab' / 'hibridge-sessions.sqlite').resolve()}"
-    assert database_url("postgresql://u:p@h/db") == "postgresql://u:p@h/db"
+    assert database_url("postgresql://u:p@h/db") in ("postgresql://u:p@h/db",
+                                                      "postgresql+psycopg://u:p@h/db")
+    assert database_url("sqlite:///x.db") == "sqlite:///x.db"
     with pytest.raises(Exception, match="directory .* does not exist"):
         database_url(str(tmp_path / "nope" / "x.sqlite"))
 

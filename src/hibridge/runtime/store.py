@@ -113,7 +113,7 @@ def database_url(db: str | None, bundle_dir: str | Path | None = None) -> str:
     ``hibridge-sessions.sqlite`` beside the bundle when that directory is writable, else in
     the working directory."""
     if db and "://" in db:
-        return db
+        return _driver(db)
     if db:
         path = Path(db).expanduser()
     else:
@@ -125,6 +125,17 @@ def database_url(db: str | None, bundle_dir: str | Path | None = None) -> str:
     if not path.parent.is_dir():
         raise StoreError(f"--db {path}: directory {path.parent} does not exist")
     return f"sqlite:///{path.resolve()}"
+
+
+def _driver(url: str) -> str:
+    """``postgresql://`` means psycopg2 to SQLAlchemy; use psycopg (3) when only it is here."""
+    import importlib.util
+
+    if url.startswith(("postgresql://", "postgres://")) and \
+            importlib.util.find_spec("psycopg2") is None and \
+            importlib.util.find_spec("psycopg") is not None:
+        return "postgresql+psycopg://" + url.split("://", 1)[1]
+    return url
 
 
 def _writable(directory: Path) -> bool:
