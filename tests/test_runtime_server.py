@@ -378,3 +378,15 @@ def test_allowed_origins(speaking_bundle: Any) -> None:
     c = TestClient(create_app(speaking_bundle, allow_origins=["https://lab.example"]))
     assert c.get("/health", headers={"Origin": "https://lab.example"}).status_code == 200
     assert c.get("/health", headers={"Origin": "https://lab.example.evil"}).status_code == 403
+
+
+def test_socket_quota_per_client(speaking_bundle: Any) -> None:
+    c = TestClient(create_app(speaking_bundle, names=["left"], max_sockets_per_client=1))
+    sid = c.post("/sessions").json()["id"]
+    with c.websocket_connect(f"/sessions/{sid}/ws") as first:
+        assert first.receive_json()["type"] == "snapshot"
+        with pytest.raises(Exception):  # noqa: B017 - closed with 4429 before accept
+            with c.websocket_connect(f"/sessions/{sid}/ws") as second:
+                second.receive_json()
+    with c.websocket_connect(f"/sessions/{sid}/ws") as again:  # the slot was given back
+        assert again.receive_json()["type"] == "snapshot"
