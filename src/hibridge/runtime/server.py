@@ -103,6 +103,8 @@ MAX_TEXT_CHARS = 2000
 MAX_NAME_CHARS = 64
 #: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps).
 MAX_TIME = 1e10
+#: Attempts of a step when other replicas keep writing the same session.
+_RETRIES = 25
 #: Decisions in a snapshot's history.
 HISTORY = 50
 
@@ -544,7 +546,11 @@ class SessionStore:
         returning; on a failure after the session changed, or a write conflict with another
         replica, the session is rebuilt from the database (and the step retried on a
         conflict)."""
-        for _ in range(5):
+        import random
+
+        for attempt in range(_RETRIES):
+            if attempt:  # another replica is writing this session right now: back off a bit
+                time.sleep(random.uniform(0.001, 0.004) * min(attempt, 8))
             entry = self.get(sid)
             with entry.lock:
                 result, write = self._run(entry, fn, entry.version)
