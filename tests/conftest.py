@@ -24,3 +24,16 @@ def spring_dataset(datasets_dir: Path):
 
     root = datasets_dir / "spring-hospital"
     return import_spring(root / "dialogues", root / "dialogue_acts.csv")
+
+
+@pytest.fixture(scope="session")
+def postgres():  # noqa: ANN201 - returns tests/_postgres.Cluster
+    """A PostgreSQL server for the whole test session (tests/_postgres.py): the one in
+    HIBRIDGE_TEST_POSTGRES_URL, else a throwaway cluster; skips with the reason otherwise."""
+    from _postgres import start
+
+    cluster = start()
+    if isinstance(cluster, str):
+        pytest.skip(cluster)
+    yield cluster
+    cluster.stop()
