@@ -80,7 +80,10 @@ def test_surrogates_command_reports_held_out_fidelity(world: dict[str, Path], st
         assert np.mean([ss.reports[h].fidelity for h in heads]) >= 0.6
     for r in ss.reports.values():
         assert sorted(r.depth_table) == list(range(1, 9))
-        assert r.depth_table[r.depth] == pytest.approx(r.fidelity)
+        if r.depth == 0:  # the network never varies this head here: a one-leaf tree
+            assert r.n_leaves == 1
+        else:
+            assert r.depth_table[r.depth] == pytest.approx(r.fidelity)
         assert r.depth <= 3 and r.n_synthetic > 0
 
 

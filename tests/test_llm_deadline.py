@@ -131,7 +131,7 @@ def test_explain_llm_narrator_falls_back_within_its_deadline(
     capsys.readouterr()
     t0 = time.perf_counter()
     rc = main(["explain", str(bundle), str(data), "--conversation", "mall-00000",
-               "--after-turn", "3", "--narrator", "llm"])
+               "--after-turn", "3", "--narrator", "llm", "--format", "paper"])
     took = time.perf_counter() - t0
     cap = capsys.readouterr()
     assert rc == 0, cap.err

@@ -42,12 +42,15 @@ def test_bundle_contents(trained):
     assert td["behaviour_points"] == int(dp.behaviour_mask.sum())
     assert sum(td["class_counts"].values()) == td["behaviour_points"]
     assert cfg["params"]["behaviour"]["max_epochs"] == 3
-    assert cfg["params"]["behaviour"]["hidden_units"] == 50  # paper default kept
+    from hibridge.models.params import preset_params
+    ours = preset_params("ours", "behaviour", "dialogue-act-first", "deterministic")
+    assert cfg["params"]["behaviour"]["hidden_units"] == ours["hidden_units"]  # preset kept
     assert cfg["validation"]["model"]["history"]["epochs_run"] == 3
     # the early-stopping split is grouped by conversation (no conversation on both sides)
     assert cfg["validation"]["model"]["unit"] == "conversation"
-    assert cfg["validation"]["model"]["rows"] + cfg["validation"]["model"]["train_rows"] \
-        == td["behaviour_points"]
+    # 5 members (preset ours), each held out on its own fold: every point predicted once
+    assert cfg["validation"]["model"]["members"] == 5
+    assert cfg["validation"]["model"]["rows"] == td["behaviour_points"]
 
 
 def test_reloaded_bundle_predicts_identically(trained):

@@ -49,7 +49,8 @@ def test_train_then_predict(data_file, tmp_path, capsys):
     assert [r[3] for r in body] == [dp.behaviour_label(i) for i in range(len(dp))]
     P = np.array([[float(v) for v in r[5:15]] for r in body])
     np.testing.assert_allclose(P.sum(1), 1.0, atol=1e-9)
-    assert all(float(r[16]) == 0.0 for r in body)  # deterministic: no epistemic part
+    # deterministic: the ensemble members' disagreement only (no weight posterior)
+    assert all(float(r[16]) >= 0.0 for r in body)
     capsys.readouterr()
 
     assert main(["predict", str(out), str(csv_path), "--limit", "2"]) == 0

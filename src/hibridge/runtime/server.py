@@ -42,6 +42,7 @@ recently used session, or that of the client holding the most.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import hmac
 import ipaddress
 import json
@@ -1130,7 +1131,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         entry = store.get(sid)
         out = session_export(entry.manager, sid)
         if not out.decisions:  # a session rebuilt from the database keeps its decisions there
-            out.decisions = [{"conversation_id": sid, **d} for d in entry.decisions]
+            out = dataclasses.replace(out, decisions=[{"conversation_id": sid, **d}
+                                                      for d in entry.decisions])
         return out.to_dict(fmt)
 
     @app.get("/sessions/{sid}/export", responses=_ERRORS)
