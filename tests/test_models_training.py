@@ -9,13 +9,13 @@ from hibridge.features import FEATURE_INDEX, N_FEATURES, NUMERIC_FEATURES
 from hibridge.models.training import (
     EarlyStopping,
     augment,
+    bounded_threads,
     class_weights,
     minibatches,
     noise_mask,
     prepare_data,
     run_epochs,
     seed_everything,
-    single_thread,
     stratified_split,
 )
 
@@ -110,6 +110,6 @@ def test_prepare_data_splits_then_augments():
 
 def test_single_thread_restores_thread_count():
     before = torch.get_num_threads()
-    with single_thread():
+    with bounded_threads(1):
         assert torch.get_num_threads() == 1
     assert torch.get_num_threads() == before

@@ -17,10 +17,9 @@ and drives an *engine*: the tensor-level model that works on standardised rows a
 
 from __future__ import annotations
 
-import contextlib
 import inspect
 import json
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -36,6 +35,7 @@ from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import train_validation_split
 from hibridge.features import N_FEATURES, Standardizer
 from hibridge.models.base import Prediction, entropy
+from hibridge.models.training import bounded_threads
 from hibridge.progress import ProgressCallback
 
 ESTIMATOR_FILE = "estimator.json"
@@ -105,27 +105,6 @@ def with_parameters(params: Mapping[str, Any]) -> Any:
     return decorate
 
 
-@contextlib.contextmanager
-def bounded_threads(n: int | None) -> Iterator[None]:
-    """At most ``n`` torch and BLAS/OpenMP threads for the duration (None = no bound). The
-    networks are tiny: extra threads only contend, and on a busy machine they made training
-    up to 30x slower."""
-    if n is None:
-        yield
-        return
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    n = max(1, int(n))
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        with threadpool_limits(n):
-            yield
-    finally:
-        torch.set_num_threads(before)
-
-
 class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     """Base of every estimator (module docstring). Subclasses set ``classes`` / ``tags`` and
     implement ``_make_engine`` (and, for an unusual engine, the ``_engine_*`` hooks)."""
@@ -135,8 +114,6 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     tags: ClassVar[Tags] = Tags()
     #: filled by ``with_parameters``
     _parameter_defaults: ClassVar[dict[str, Any]] = {}
-    #: whether the engine wants standardised rows (majority/prior do not care; harmless)
-    standardise: ClassVar[bool] = True
 
     # -- scikit-learn plumbing -----------------------------------------------------------
 

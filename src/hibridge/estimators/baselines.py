@@ -105,7 +105,7 @@ class LLMClassifier(BaselineEstimator):
     tags = Tags(needs_text=True, calibrated=False)
 
     def _make_engine(self, seed: int) -> Any:
-        return _PendingLLM(self)
+        return _PendingLLM()
 
     def _engine_fit(self, engine: Any, Xs: np.ndarray, y: np.ndarray, Xv: np.ndarray | None,
                     yv: np.ndarray | None, batch: DecisionBatch,
@@ -128,7 +128,7 @@ class LLMClassifier(BaselineEstimator):
 class _PendingLLM:
     """Holds the LLM baseline built at fit time (it needs the fit's dataset)."""
 
-    def __init__(self, owner: LLMClassifier):
+    def __init__(self) -> None:
         self.real: Any = None
 
     def save(self, directory: Any) -> None:

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 
 from hibridge.errors import ConfigError
-from hibridge.estimators.base import HibridgeEstimator, Tags, with_parameters
+from hibridge.estimators.base import HibridgeEstimator, Tags, flat_prediction, with_parameters
 from hibridge.estimators.frames import DecisionBatch
-from hibridge.models.base import Prediction, entropy
+from hibridge.models.base import Prediction
 from hibridge.models.params import (
     DEFAULT_PRESET,
     GATE_DEFAULTS,
@@ -141,12 +141,7 @@ class SpeakGateNet(HibridgeEstimator):
 
     def _engine_predict(self, engine: Any, Xs: np.ndarray, batch: DecisionBatch) -> Prediction:
         p = engine.predict_proba(Xs)
-        proba = np.stack([1.0 - p, p], axis=1)
-        zeros = np.zeros(len(p))
-        ent = entropy(proba)
-        return Prediction(proba=proba, entropy=ent, mutual_information=zeros,
-                          head_proba={GATE: proba}, head_entropy={GATE: ent},
-                          head_mutual_information={GATE: zeros.copy()})
+        return flat_prediction(np.stack([1.0 - p, p], axis=1), GATE)
 
     @property
     def threshold_(self) -> float:

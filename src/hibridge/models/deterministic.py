@@ -37,6 +37,7 @@ from hibridge.models.persistence import (
 from hibridge.models.training import (
     PreparedData,
     TrainingHistory,
+    bounded_threads,
     class_weights,
     clip_gradients,
     make_optimizer,
@@ -45,7 +46,6 @@ from hibridge.models.training import (
     prepare_data,
     run_epochs,
     seed_everything,
-    single_thread,
 )
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import Hierarchy, builtin_hierarchy
@@ -143,7 +143,7 @@ def _train(spec: NetSpec, data: PreparedData,
         net.load_state_dict({k[len("buffer."):]: v for k, v in state.items()
                              if k.startswith("buffer.")})
 
-    with single_thread():
+    with bounded_threads(1):
         hist = run_epochs(train_epoch, val_loss, get_state, set_state,
                           max_epochs=int(params["max_epochs"]),
                           patience=int(params["patience"]), progress=progress, task=task,

@@ -44,14 +44,21 @@ def seed_everything(seed: int) -> torch.Generator:
 
 
 @contextlib.contextmanager
-def single_thread() -> Iterator[None]:
-    """Run torch on one intra-op thread for the duration. The networks are tiny: extra
-    threads only add synchronisation (measured 8x slower training with 2 threads on a busy
+def bounded_threads(n: int | None) -> Iterator[None]:
+    """At most ``n`` torch and BLAS/OpenMP threads for the duration (None = no bound). The
+    networks are tiny: extra threads only contend (measured up to 30x slower training on a busy
     2-core machine) and results are identical either way."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    if n is None:
         yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    n = max(1, int(n))
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        with threadpool_limits(n):
+            yield
     finally:
         torch.set_num_threads(before)
 
