@@ -69,6 +69,15 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
                                  "prior_std_bias": 0.5, "grad_clip": 50.0}},
     "ens5-early": {"deterministic": {"n_members": 5, "prior_mix": True},
                    "bayesian": {"n_members": 5, "prior_mix": True}},
+    # on top of `ours` with recency 1: older window turns weighted recency**age
+    **{f"ours-rec{r}": {"preset": "ours", "deterministic": {"recency": r, "aug_permute": False},
+                        "bayesian": {"recency": r, "aug_permute": False}}
+       for r in (1.0, 0.5, 0.35, 0.2)},
+    # ... and trained on the human slots renumbered at random each epoch
+    **{f"ours-rec{r}-perm": {"preset": "ours",
+                             "deterministic": {"recency": r, "aug_permute": True},
+                             "bayesian": {"recency": r, "aug_permute": True}}
+       for r in (1.0, 0.5, 0.35, 0.2)},
 }
 PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
             "dialogue-act-first-deterministic", "flat-bayesian", "addressee-first-bayesian",
@@ -124,8 +133,9 @@ def _estimator(model: str, candidate: str, seed: int) -> Any:
         return make_estimator(model, seed=seed)
     if candidate in ("ours", "paper"):  # the presets as shipped
         return make_estimator(model, preset=candidate, seed=seed)
-    over = CANDIDATES[candidate]["bayesian" if model.endswith("bayesian") else "deterministic"]
-    return make_estimator(model, preset="paper", seed=seed, **over)
+    cand = CANDIDATES[candidate]
+    over = cand["bayesian" if model.endswith("bayesian") else "deterministic"]
+    return make_estimator(model, preset=cand.get("preset", "paper"), seed=seed, **over)
 
 
 def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:

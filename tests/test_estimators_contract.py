@@ -160,3 +160,37 @@ def test_tags_replace_names(spring_frames):
     with pytest.raises(DataError, match="reads the conversations"):
         make_estimator("llm").fit(X, y)
     assert isinstance(DecisionBatch(X.to_numpy())[np.arange(3)], DecisionBatch)
+
+
+def test_aug_permute_trains_on_standardised_renumbered_rows(spring_frames, monkeypatch):
+    """Each member's engine gets, as views, its own training rows standardised after the
+    humans were renumbered (view 0 = the rows as they are), and recency travels with the
+    standardiser into the saved estimator."""
+    from hibridge.features import HUMAN_PERMUTATIONS
+    from hibridge.models.deterministic import DeterministicModel
+
+    (X, y, _), _ = spring_frames
+    seen = []
+    real_fit = DeterministicModel.fit
+
+    def spy(self, Xs, yy, **kw):
+        seen.append((np.array(Xs), kw.get("views")))
+        return real_fit(self, Xs, yy, **kw)
+
+    monkeypatch.setattr(DeterministicModel, "fit", spy)
+    est = make_estimator("flat-deterministic", max_epochs=2, n_members=2, aug_permute=True,
+                         recency=0.5).fit(X, y)
+    assert len(seen) == 2 and est.standardizer_.recency == 0.5
+    raw = X.to_numpy(dtype=np.float64)
+    for Xs, views in seen:
+        assert views.shape == (6, *Xs.shape)
+        np.testing.assert_array_equal(views[0], Xs)
+        # find the member's rows in the full frame and check one renumbered view exactly
+        rows = [int(np.flatnonzero((est.standardizer_.transform(raw) == r).all(axis=1))[0])
+                for r in Xs[:5]]
+        np.testing.assert_allclose(
+            views[3][:5], est.standardizer_.transform(raw[rows][:, HUMAN_PERMUTATIONS[3]]))
+    seen.clear()
+    make_estimator("flat-deterministic", preset="paper", max_epochs=2).fit(X, y)
+    assert seen[0][1] is None  # the paper trains on the rows as they are
+    assert make_estimator("flat-deterministic").resolved_params()["aug_permute"] is True

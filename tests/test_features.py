@@ -14,12 +14,14 @@ from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import (
     FEATURE_INDEX,
     FEATURE_NAMES,
+    HUMAN_PERMUTATIONS,
     NUMERIC_FEATURES,
     ConversationState,
     DecisionPoints,
     FeatureEncoder,
     Standardizer,
     decision_points,
+    recency_weights,
 )
 from hibridge.simulation import SCENARIOS, simulate
 from hibridge.taxonomy import ALL, FINE_ACTS, JOINT_INDEX
@@ -268,6 +270,52 @@ def test_standardizer_round_trip_and_errors() -> None:
         Standardizer.from_dict(bad)
     with pytest.raises(ConfigError, match="not a numeric feature"):
         s.inverse_numeric("seq_chunk_present_0", 1.0)
+
+
+def test_standardizer_recency_weights_older_turns_geometrically() -> None:
+    X = FeatureEncoder().encode_conversation(SMALL)
+    plain, rec = Standardizer().fit(X), Standardizer(recency=0.5).fit(X)
+    Z, Zr = plain.transform(X), rec.transform(X)
+    # the last turn (position 5) and the graph columns are untouched; position 4 is halved,
+    # position 0 (five turns older) weighted 0.5**5
+    for name, w in (("seq_chunk_duration_5", 1.0), ("seq_chunk_speaker_5_ROBOT", 1.0),
+                    ("global_out_degree_1", 1.0), ("seq_chunk_duration_4", 0.5),
+                    ("seq_chunk_addressee_4_ALL", 0.5), ("seq_chunk_present_0", 1 / 32)):
+        c = FEATURE_INDEX[name]
+        np.testing.assert_allclose(Zr[:, c], w * Z[:, c], rtol=1e-6)
+        assert recency_weights(0.5)[c] == w
+    # the same statistics; the weight travels with the description (version 2), and a
+    # recency-1 description stays version 1 (readable by older hibridge)
+    np.testing.assert_array_equal(rec.mean_, plain.mean_)
+    d = json.loads(json.dumps(rec.to_dict()))
+    assert (d["version"], d["recency"]) == (2, 0.5) and plain.to_dict()["version"] == 1
+    np.testing.assert_array_equal(Standardizer.from_dict(d).transform(X), Zr)
+    with pytest.raises(BundleError, match="recency 1.5 is not in"):
+        Standardizer.from_dict(dict(d, recency=1.5))
+    with pytest.raises(ConfigError, match=r"recency must be in \(0, 1\]"):
+        Standardizer(recency=0.0)
+
+
+def test_human_permutations_renumber_every_slot_column_consistently() -> None:
+    X = FeatureEncoder().encode_conversation(SMALL)
+    assert len(HUMAN_PERMUTATIONS) == 6
+    np.testing.assert_array_equal(HUMAN_PERMUTATIONS[0], np.arange(len(FEATURE_NAMES)))
+    swap = X[:, HUMAN_PERMUTATIONS[2]]                 # humans 1 and 2 exchanged
+    f = FEATURE_INDEX
+    for a, b in (("seq_chunk_speaker_5_part_1", "seq_chunk_speaker_5_part_2"),
+                 ("seq_chunk_addressee_3_part_2", "seq_chunk_addressee_3_part_1"),
+                 ("global_out_degree_1", "global_out_degree_2"),
+                 ("global_in_degree_2", "global_in_degree_1"),
+                 ("global_time_edge_1_2", "global_time_edge_2_1"),
+                 ("global_time_edge_0_1", "global_time_edge_0_2"),
+                 ("global_time_edge_3_1", "global_time_edge_3_2")):
+        np.testing.assert_array_equal(swap[:, f[a]], X[:, f[b]])
+    for same in ("seq_chunk_speaker_5_ROBOT", "seq_chunk_addressee_4_ALL", "global_in_degree_0",
+                 "global_out_degree_3", "seq_chunk_duration_5", "global_time_edge_0_3"):
+        np.testing.assert_array_equal(swap[:, f[same]], X[:, f[same]])
+    # a relabelling keeps every row's totals, and applying it twice is the identity
+    np.testing.assert_array_equal(swap.sum(axis=1), X.sum(axis=1))
+    np.testing.assert_array_equal(swap[:, HUMAN_PERMUTATIONS[2]], X)
 
 
 def test_decision_points_concatenate() -> None:

@@ -113,3 +113,37 @@ def test_single_thread_restores_thread_count():
     with bounded_threads(1):
         assert torch.get_num_threads() == 1
     assert torch.get_num_threads() == before
+
+
+def test_views_follow_the_split_and_one_is_drawn_per_row_and_epoch():
+    X = _rows(20)
+    X[:, 0] = np.arange(20)
+    y = np.array([0] * 10 + [1] * 10)
+    views = np.stack([X, X + 1000.0])              # view 1 = the row shifted by 1000
+    d = prepare_data(X, y, None, None, {"val_fraction": 0.2}, seed=0, views=views)
+    assert d.views is not None and tuple(d.views.shape) == (2, 16, N_FEATURES)
+    # the views were split with the rows: view 0 is the training part itself
+    np.testing.assert_array_equal(d.views[0].numpy(), d.X_train.numpy())
+    gen = torch.Generator().manual_seed(0)
+    seen = np.zeros((16, 2), dtype=bool)
+    for _ in range(20):
+        rows = d.epoch_rows(gen).numpy()
+        shifted = rows[:, 0] >= 1000.0
+        # every row is its own (row order kept), in one of its views
+        np.testing.assert_array_equal(rows[:, 0] - 1000.0 * shifted, d.X_train[:, 0].numpy())
+        seen[np.arange(16), shifted.astype(int)] = True
+    assert seen.all()                              # over 20 epochs each row met both views
+    no_views = prepare_data(X, y, None, None, {"val_fraction": 0.2}, seed=0)
+    assert no_views.epoch_rows(gen) is no_views.X_train
+
+
+def test_views_refuse_bad_shapes_and_noise_copies():
+    import pytest
+
+    from hibridge.errors import ConfigError, DataError
+
+    X, y = _rows(10), np.array([0, 1] * 5)
+    with pytest.raises(DataError, match=r"views \(2, 9, 158\) do not match X \(10, 158\)"):
+        prepare_data(X, y, X, y, {}, seed=0, views=np.zeros((2, 9, N_FEATURES)))
+    with pytest.raises(ConfigError, match="aug_copies and views"):
+        prepare_data(X, y, X, y, {"aug_copies": 1}, seed=0, views=np.stack([X, X]))

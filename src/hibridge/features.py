@@ -86,6 +86,32 @@ assert FEATURE_NAMES[_IN_START] == "global_in_degree_0"
 assert FEATURE_NAMES[_OUT_START] == "global_out_degree_0"
 
 
+def _human_permutation(order: Sequence[int]) -> np.ndarray:
+    """Column index array that relabels human slot s as ``order[s - 1]`` (robot fixed)."""
+    slot = (0, *order)
+    idx = np.arange(N_FEATURES)
+    for k in range(WINDOW):
+        base = k * POSITION_WIDTH
+        for s in range(1, N_SLOTS):
+            idx[base + _OFF_SPEAKER + slot[s]] = base + _OFF_SPEAKER + s
+            idx[base + _OFF_ADDRESSEE + slot[s]] = base + _OFF_ADDRESSEE + s
+    for i in range(N_SLOTS):
+        for j in range(N_SLOTS):
+            if i != j:
+                idx[_EDGE_COL[slot[i], slot[j]]] = _EDGE_COL[i, j]
+        idx[_IN_START + slot[i]] = _IN_START + i
+        idx[_OUT_START + slot[i]] = _OUT_START + i
+    return idx
+
+
+#: The 6 relabellings of the three human slots (the identity first), as column index arrays:
+#: ``X[:, HUMAN_PERMUTATIONS[k]]`` is the same situation with the humans renumbered. The joint
+#: behaviour labels (act x group/individual) do not depend on the numbering.
+HUMAN_PERMUTATIONS: tuple[np.ndarray, ...] = tuple(
+    _human_permutation(o) for o in ((1, 2, 3), (1, 3, 2), (2, 1, 3), (2, 3, 1), (3, 1, 2),
+                                    (3, 2, 1)))
+
+
 def _too_many_humans(names: Sequence[str], where: str) -> DataError:
     return DataError(
         f"{where} has more than {MAX_HUMANS} humans ({', '.join(names)}); hibridge models "
@@ -394,7 +420,19 @@ NUMERIC_INDEX: np.ndarray = np.array([FEATURE_INDEX[n] for n in NUMERIC_FEATURES
 _NUMERIC_PRESENT: np.ndarray = np.array(
     [FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"] if n.startswith("seq_chunk_")
      else -1 for n in NUMERIC_FEATURES], dtype=np.int64)
-_STANDARDIZER_VERSION = 1
+_STANDARDIZER_VERSION = 2
+
+
+def recency_weights(recency: float) -> np.ndarray:
+    """(158,) input weights: ``recency**k`` for the columns of the window turn k positions
+    before the last one (position 5), 1 for the graph columns. Multiplying standardised inputs
+    by them is the same as a prior whose scale on the first-layer weights reading older turns
+    shrinks geometrically: with a few hundred labelled turns, the model then needs evidence
+    before it relies on turns long past."""
+    w = np.ones(N_FEATURES)
+    for k in range(WINDOW):
+        w[k * POSITION_WIDTH:(k + 1) * POSITION_WIDTH] = float(recency) ** (WINDOW - 1 - k)
+    return w
 
 
 def _check_matrix(X: np.ndarray) -> np.ndarray:
@@ -409,10 +447,15 @@ class Standardizer:
 
     Window columns use only rows where that position is present (padding must not drag the
     mean to 0), and missing positions stay exactly 0 after transform, as DESIGN.md requires.
-    One-hot / binary columns pass through unchanged.
+    One-hot / binary columns pass through unchanged. With ``recency`` r < 1 every column of the
+    window turn k positions before the last one is then multiplied by r**k (see
+    ``recency_weights``).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, recency: float = 1.0) -> None:
+        if not 0.0 < float(recency) <= 1.0:
+            raise ConfigError(f"recency must be in (0, 1], got {recency!r}")
+        self.recency = float(recency)
         self.mean_: np.ndarray | None = None
         self.std_: np.ndarray | None = None
 
@@ -444,6 +487,8 @@ class Standardizer:
         win = _NUMERIC_PRESENT >= 0
         z[:, win] = np.where(X[:, _NUMERIC_PRESENT[win]] > 0.5, z[:, win], 0.0)
         out[:, NUMERIC_INDEX] = z
+        if self.recency != 1.0:
+            out *= recency_weights(self.recency)[None, :]
         return out
 
     def fit_transform(self, X: np.ndarray) -> np.ndarray:
@@ -461,9 +506,12 @@ class Standardizer:
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe description (floats as Python floats; exact round trip via repr)."""
         mean, std = self._fitted()
-        return {"format": "hibridge-standardizer", "version": _STANDARDIZER_VERSION,
-                "columns": list(NUMERIC_FEATURES),
-                "mean": [float(v) for v in mean], "std": [float(v) for v in std]}
+        d: dict[str, Any] = {"format": "hibridge-standardizer", "version": 1,
+                             "columns": list(NUMERIC_FEATURES),
+                             "mean": [float(v) for v in mean], "std": [float(v) for v in std]}
+        if self.recency != 1.0:  # version 2 only when it matters: older readers refuse it
+            d.update(version=_STANDARDIZER_VERSION, recency=self.recency)
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Standardizer:
@@ -471,20 +519,24 @@ class Standardizer:
         try:
             if d.get("format") != "hibridge-standardizer":
                 raise BundleError("not a hibridge standardizer description")
-            if d.get("version") != _STANDARDIZER_VERSION:
+            if d.get("version") not in (1, _STANDARDIZER_VERSION):
                 raise BundleError(f"unsupported standardizer version {d.get('version')!r} "
-                                  f"(this hibridge reads version {_STANDARDIZER_VERSION})")
+                                  f"(this hibridge reads versions 1 to {_STANDARDIZER_VERSION})")
             if list(d["columns"]) != list(NUMERIC_FEATURES):
                 raise BundleError("standardizer columns do not match this hibridge's features")
             mean = np.asarray(d["mean"], dtype=np.float64)
             std = np.asarray(d["std"], dtype=np.float64)
+            recency = float(d.get("recency", 1.0))
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise BundleError(f"bad standardizer description: {e}") from e
         if mean.shape != (len(NUMERIC_FEATURES),) or std.shape != mean.shape or \
                 not np.all(np.isfinite(mean)) or not np.all(std > 0):
             raise BundleError("bad standardizer description: mean/std must be 32 finite "
                               "numbers with std > 0")
-        s = cls()
+        if not 0.0 < recency <= 1.0:
+            raise BundleError(f"bad standardizer description: recency {recency!r} is not in "
+                              "(0, 1]")
+        s = cls(recency)
         s.mean_, s.std_ = mean, std
         return s
 

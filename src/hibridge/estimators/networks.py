@@ -17,6 +17,7 @@ import numpy as np
 from hibridge.errors import ConfigError
 from hibridge.estimators.base import HibridgeEstimator, Tags, flat_prediction, with_parameters
 from hibridge.estimators.frames import DecisionBatch
+from hibridge.features import HUMAN_PERMUTATIONS
 from hibridge.models.base import Prediction
 from hibridge.models.params import (
     DEFAULT_PRESET,
@@ -96,6 +97,16 @@ class BehaviourNet(HibridgeEstimator):
 
     def _n_members(self) -> int:
         return int(self.resolved_params()["n_members"])
+
+    def _engine_fit(self, engine: Any, Xs: np.ndarray, y: np.ndarray, Xv: np.ndarray | None,
+                    yv: np.ndarray | None, batch: DecisionBatch,
+                    progress: ProgressCallback | None) -> None:
+        views = None
+        if self.params_.get("aug_permute"):  # the standardised rows with humans renumbered
+            views = np.stack([self.standardizer_.transform(batch.X[:, perm])
+                              for perm in HUMAN_PERMUTATIONS])
+        extra = {} if views is None else {"views": views}
+        engine.fit(Xs, y, X_val=Xv, y_val=yv, progress=progress, **extra)
 
     def _prior_mix(self) -> bool:
         return bool(self.resolved_params()["prior_mix"])

@@ -284,15 +284,17 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
     # ------------------------------------------------------------------------------------
 
     def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
-            y_val: np.ndarray | None = None,
-            progress: ProgressCallback | None = None) -> BayesianModel:
-        """SVI on the ELBO (+ hierarchical penalty) with early stopping on validation NLL."""
+            y_val: np.ndarray | None = None, progress: ProgressCallback | None = None,
+            views: np.ndarray | None = None) -> BayesianModel:
+        """SVI on the ELBO (+ hierarchical penalty) with early stopping on validation NLL;
+        ``views`` (V, n, d): alternative encodings of X's rows, one drawn per row and epoch."""
         X, y = self._check_xy(X, y, "training")
         if X_val is not None and y_val is not None:
             X_val, y_val = self._check_xy(X_val, y_val, "validation")
         p = self.params
-        data = training.prepare_data(X, y, X_val, y_val, p, self.seed)
+        data = training.prepare_data(X, y, X_val, y_val, p, self.seed, views=views)
         Xt, yt, Xv, yv = data.X_train, data.y_train, data.X_val, data.y_val
+        rows = [Xt]  # this epoch's encoding of the training rows (see epoch_rows)
         n = len(Xt)
         self._class_weights = None
         if p["class_weighted"]:
@@ -325,11 +327,13 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
 
             def step_loss(idx: Tensor) -> Tensor:
                 if fused:
-                    return self.fused_loss(loc_flat, rho_flat, Xt, yt, idx, n)
-                return elbo.differentiable_loss(self.model, self.guide, Xt, yt, idx, n, True)
+                    return self.fused_loss(loc_flat, rho_flat, rows[0], yt, idx, n)
+                return elbo.differentiable_loss(self.model, self.guide, rows[0], yt, idx, n,
+                                                True)
 
             def train_epoch(epoch: int) -> float:
                 total = 0.0
+                rows[0] = data.epoch_rows(gen)
                 for idx in training.minibatches(n, p["batch_size"], gen):
                     # ELBO loss per training row: lr and grad_clip as for the other models.
                     loss = step_loss(idx) / n

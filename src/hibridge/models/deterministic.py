@@ -116,9 +116,10 @@ def _train(spec: NetSpec, data: PreparedData,
 
     def train_epoch(epoch: int) -> float:
         total, count = 0.0, 0
+        rows = data.epoch_rows(generator)
         for idx in minibatches(n, bs, generator):
             opt.zero_grad(set_to_none=True)
-            loss = loss_fn(net(weights, data.X_train[idx], train=True), data.y_train[idx])
+            loss = loss_fn(net(weights, rows[idx], train=True), data.y_train[idx])
             loss.backward()
             clip_gradients(list(weights.values()), clip)
             opt.step()
@@ -214,15 +215,16 @@ class DeterministicModel(BehaviourModel):
         return loss
 
     def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
-            y_val: np.ndarray | None = None,
-            progress: ProgressCallback | None = None) -> DeterministicModel:
-        """Train with early stopping on (X_val, y_val) or an internal stratified split."""
+            y_val: np.ndarray | None = None, progress: ProgressCallback | None = None,
+            views: np.ndarray | None = None) -> DeterministicModel:
+        """Train with early stopping on (X_val, y_val) or an internal stratified split;
+        ``views`` (V, n, d): alternative encodings of X's rows, one drawn per row and epoch."""
         X = check_features(X, None)
         y = check_labels(y, len(self.classes), len(X))
         if X_val is not None:
             X_val = check_features(X_val, X.shape[1], "X_val")
             y_val = check_labels(y_val, len(self.classes), len(X_val), "y_val")
-        data = prepare_data(X, y, X_val, y_val, self.params, self.seed)
+        data = prepare_data(X, y, X_val, y_val, self.params, self.seed, views=views)
         p = self.params
         spec = NetSpec.from_hierarchy(self.hierarchy, X.shape[1], int(p["hidden_layers"]),
                                       int(p["hidden_units"]), float(p["dropout"]))

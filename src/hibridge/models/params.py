@@ -35,6 +35,11 @@ sample_seed               int    seed of the predictive's weight draws (Bayesian
 init_scale                float  initial std of the mean-field guide (Bayesian)
 svi                       str    Bayesian training step: "fused" (default) or "pyro"
 early_stopping            str    Bayesian stopping criterion: "accuracy" (default) or "nll"
+stop_early                bool   early stopping (off = a fixed budget of max_epochs)
+n_members                 int    ensemble members, each held out on its own grouped fold
+prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
+recency                   float  input weight recency**k of the window turn k turns before the last
+aug_permute               bool   train on the human slots renumbered at random each epoch
 ========================  =====  ==================================================================
 
 A params file (JSON or YAML) is either *flat* (keys above; they apply to the behaviour model)
@@ -90,6 +95,12 @@ KEYS: dict[str, tuple[type, str]] = {
                        "and averaged (not in the paper: 1)"),
     "prior_mix": (bool, "mix the prediction with the class prior, weight fitted on the "
                         "members' held-out validation predictions (not in the paper: off)"),
+    "recency": (float, "input weight of a window turn k turns older than the last one is "
+                       "recency**k (after standardisation; a prior that older turns matter "
+                       "less); 1 = all turns alike (not in the paper: 1)"),
+    "aug_permute": (bool, "each epoch, every training row with its human slots renumbered at "
+                          "random (the numbering is arbitrary; same cost per epoch); not in the "
+                          "paper: off"),
     "early_stopping": (str, "Bayesian early-stopping criterion on the validation split: "
                             "accuracy (top-1 error of the predictive mean, NLL breaks ties) or "
                             "nll; not in the paper, accuracy (measured: nll can stop at the "
@@ -104,13 +115,13 @@ CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro"),
 _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
-    "stop_early": True,
+    "stop_early": True, "recency": 1.0, "aug_permute": False,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
     "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy", "n_members": 1,
-    "prior_mix": False, "stop_early": True,
+    "prior_mix": False, "stop_early": True, "recency": 1.0, "aug_permute": False,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
@@ -224,7 +235,7 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key in ("lr", "prior_std_weight", "prior_std_bias", "max_class_weight",
                  "init_scale") and value <= 0:
         bad = "> 0"
-    elif key == "lr_decay" and not 0.0 < value <= 1.0:
+    elif key in ("lr_decay", "recency") and not 0.0 < value <= 1.0:
         bad = "in (0, 1]"
     elif key in ("weight_decay", "aug_copies", "aug_noise", "lambda_h", "grad_clip",
                  "ce_weight", "sample_seed") and value < 0:
@@ -373,11 +384,12 @@ DEFAULT_PRESET = "ours"
 #: L2 of logistic regression's size, an ensemble whose members are each held out on their own
 #: grouped fold, and a prior mixture fitted on those held-out predictions generalised better
 #: on SPRING, AMI and the simulator. Bayesian: a tempered ELBO (likelihood x 10, i.e. KL x 0.1)
-#: with a N(0, 0.5^2) prior.
+#: with a N(0, 0.5^2) prior. Older window turns weighted recency**age (0.35) and the human
+#: slots renumbered at random each epoch (their numbering is arbitrary) helped on every dataset.
 _OURS_COMMON: dict[str, Any] = {
     "hidden_layers": 1, "hidden_units": 32, "lr": 1e-2, "lr_decay": 1.0, "lambda_h": 0.0,
     "aug_copies": 0, "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
-    "prior_mix": True,
+    "prior_mix": True, "recency": 0.35, "aug_permute": True,
 }
 _OURS: dict[tuple[str, ...], dict[str, Any]] = {
     ("behaviour", "deterministic"): {**_OURS_COMMON, "dropout": 0.3, "weight_decay": 0.01,

@@ -263,17 +263,34 @@ class PreparedData:
     X_val: Tensor
     y_val: Tensor
     n_train_original: int
+    #: (V, n, d) alternative encodings of the training rows (e.g. the human slots renumbered,
+    #: ``aug_permute``), or None; ``epoch_rows`` draws one per row for each epoch.
+    views: Tensor | None = None
+
+    def epoch_rows(self, generator: torch.Generator) -> Tensor:
+        """The training rows of one epoch: ``X_train``, or one random view per row."""
+        if self.views is None:
+            return self.X_train
+        pick = torch.randint(len(self.views), (self.views.shape[1],), generator=generator)
+        return self.views[pick, torch.arange(self.views.shape[1])]
 
 
 def prepare_data(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None,
                  y_val: np.ndarray | None, params: Mapping[str, Any], seed: int,
-                 stratify: bool = True) -> PreparedData:
+                 stratify: bool = True, views: np.ndarray | None = None) -> PreparedData:
     """Validation split (class-stratified, ``val_fraction``) when no validation set is given,
-    then noise augmentation of the training part only (``aug_copies`` x ``aug_noise``)."""
+    then noise augmentation of the training part only (``aug_copies`` x ``aug_noise``).
+    ``views`` (V, n, d): alternative encodings of the rows of X, drawn per epoch."""
     X = np.asarray(X, dtype=np.float32)
     y = np.asarray(y, dtype=np.int64)
     if X.ndim != 2 or len(X) != len(y):
         raise DataError(f"X {X.shape} and y {y.shape} do not match")
+    if views is not None:
+        views = np.asarray(views, dtype=np.float32)
+        if views.ndim != 3 or views.shape[1:] != X.shape:
+            raise DataError(f"views {views.shape} do not match X {X.shape}")
+        if int(params.get("aug_copies", 0)) > 0:
+            raise ConfigError("aug_copies and views (aug_permute) do not combine; use one")
     if len(X) < 2:
         raise DataError(f"need at least 2 training rows, got {len(X)}")
     if (X_val is None) != (y_val is None):
@@ -284,6 +301,7 @@ def prepare_data(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None,
         if len(va) == 0:
             raise DataError(f"too few rows ({len(X)}) for a validation split")
         X, X_val, y, y_val = X[tr], X[va], y[tr], y[va]
+        views = views[:, tr] if views is not None else None
     X_val = np.asarray(X_val, dtype=np.float32)
     y_val = np.asarray(y_val, dtype=np.int64)
     rng = np.random.default_rng(seed + 1)
@@ -293,4 +311,5 @@ def prepare_data(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None,
     return PreparedData(torch.from_numpy(np.ascontiguousarray(Xa, dtype=np.float32)),
                         torch.from_numpy(np.ascontiguousarray(ya, dtype=np.int64)),
                         torch.from_numpy(np.ascontiguousarray(X_val)),
-                        torch.from_numpy(np.ascontiguousarray(y_val)), n0)
+                        torch.from_numpy(np.ascontiguousarray(y_val)), n0,
+                        None if views is None else torch.from_numpy(np.ascontiguousarray(views)))
