@@ -137,13 +137,24 @@ def test_views_follow_the_split_and_one_is_drawn_per_row_and_epoch():
     assert no_views.epoch_rows(gen) is no_views.X_train
 
 
-def test_views_refuse_bad_shapes_and_noise_copies():
+def test_views_refuse_bad_shapes_and_get_the_same_noisy_copies():
     import pytest
 
-    from hibridge.errors import ConfigError, DataError
+    from hibridge.errors import DataError
 
     X, y = _rows(10), np.array([0, 1] * 5)
+    X[:, FEATURE_INDEX["seq_chunk_duration_5"]] = np.arange(10)
     with pytest.raises(DataError, match=r"views \(2, 9, 158\) do not match X \(10, 158\)"):
         prepare_data(X, y, X, y, {}, seed=0, views=np.zeros((2, 9, N_FEATURES)))
-    with pytest.raises(ConfigError, match="aug_copies and views"):
-        prepare_data(X, y, X, y, {"aug_copies": 1}, seed=0, views=np.stack([X, X]))
+    shifted = X.copy()
+    shifted[:, 0] += 5.0                      # a column the noise never touches
+    d = prepare_data(X, y, X, y, {"aug_copies": 2, "aug_noise": 0.1}, seed=0,
+                     views=np.stack([X, shifted]))
+    assert tuple(d.views.shape) == (2, 30, N_FEATURES)
+    np.testing.assert_array_equal(d.views[0].numpy(), d.X_train.numpy())
+    # view 1 = view 0 shifted, noise and all: the copies line up row for row
+    diff = d.views[1].numpy() - d.views[0].numpy()
+    np.testing.assert_allclose(diff[:, 0], 5.0)
+    np.testing.assert_allclose(np.delete(diff, 0, axis=1), 0.0)
+    c = FEATURE_INDEX["seq_chunk_duration_5"]
+    assert not np.allclose(d.X_train[10:, c].numpy(), np.tile(np.arange(10), 2))  # noisy

@@ -289,8 +289,6 @@ def prepare_data(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None,
         views = np.asarray(views, dtype=np.float32)
         if views.ndim != 3 or views.shape[1:] != X.shape:
             raise DataError(f"views {views.shape} do not match X {X.shape}")
-        if int(params.get("aug_copies", 0)) > 0:
-            raise ConfigError("aug_copies and views (aug_permute) do not combine; use one")
     if len(X) < 2:
         raise DataError(f"need at least 2 training rows, got {len(X)}")
     if (X_val is None) != (y_val is None):
@@ -304,10 +302,13 @@ def prepare_data(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None,
         views = views[:, tr] if views is not None else None
     X_val = np.asarray(X_val, dtype=np.float32)
     y_val = np.asarray(y_val, dtype=np.int64)
-    rng = np.random.default_rng(seed + 1)
     n0 = len(X)
-    Xa, ya = augment(X, y, int(params.get("aug_copies", 0)), float(params.get("aug_noise", 0.0)),
-                     noise_mask(X), rng)
+    copies, noise, mask = int(params.get("aug_copies", 0)), float(params.get("aug_noise", 0.0)), \
+        noise_mask(X)
+    Xa, ya = augment(X, y, copies, noise, mask, np.random.default_rng(seed + 1))
+    if views is not None and copies > 0:  # the same noisy copies of every view
+        views = np.stack([augment(v, y, copies, noise, mask, np.random.default_rng(seed + 1))[0]
+                          for v in views])
     return PreparedData(torch.from_numpy(np.ascontiguousarray(Xa, dtype=np.float32)),
                         torch.from_numpy(np.ascontiguousarray(ya, dtype=np.int64)),
                         torch.from_numpy(np.ascontiguousarray(X_val)),
