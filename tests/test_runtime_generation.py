@@ -55,6 +55,28 @@ def test_templates_rotate_and_group_phrase() -> None:
         g.generate(req("Joke"))
 
 
+def test_template_rotation_survives_a_json_round_trip() -> None:
+    import json
+
+    g = TemplateGenerator("mall")
+    texts = [g.generate(req("Question", "Bruno")).text for _ in range(2)]
+    g.generate(req("Acknowledgement", "ALL"))
+    saved = json.loads(json.dumps(g.state()))  # as the session database keeps it
+    assert sorted(saved["next"]) == [["mall", "Acknowledgement", 1], ["mall", "Question", 2]]
+    fresh, restored = TemplateGenerator("mall"), TemplateGenerator("mall")
+    restored.restore(saved)
+    assert restored.state() == g.state()
+    # the restored one goes on with the third question, a fresh one starts again at the first
+    assert restored.generate(req("Question", "Bruno")).text == \
+        g.generate(req("Question", "Bruno")).text != texts[0]
+    assert fresh.generate(req("Question", "Bruno")).text == texts[0]
+    restored.restore(None)
+    assert restored.state() == {"next": [], "last": []}
+    llm = LLMGenerator(FakeChat(), fallback=TemplateGenerator("mall"))
+    llm.restore(saved)
+    assert llm.state() == llm.fallback.state() == saved
+
+
 @pytest.mark.parametrize(("name", "said"), [
     ("alice", "Alice"), ("Bruno", "Bruno"), ("Anne-Marie", "Anne-Marie"), ("com", None),
     ("Pat", None), ("left", None), ("part_2", None), ("P1", None), ("B", None), ("42", None),

@@ -75,15 +75,14 @@ def test_sigkill_and_restart_keep_every_acknowledged_turn(det_bundle: Any,
         ref_tick = reference.post(f"/sessions/{ref_sid}/events",
                                   json={"event": "tick", "now": t0 + 3.5}).json()
         assert [o["human"]["text"] for o in tick["outcomes"]] == ["one more"]
-        if _strip(tick["outcomes"][0]["decision"]) != _strip(ref_tick["outcomes"][0]["decision"]):
-            # every acknowledged turn survived (asserted above); the decision on the pending
-            # live turn after the restart differs slightly from the never-restarted reference
-            # since the generation/session changes were merged: open in issue 10
-            pytest.xfail("decision after restart differs from the reference (issue 10)")
+        assert [_strip(o["decision"]) for o in tick["outcomes"]] == \
+            [_strip(o["decision"]) for o in ref_tick["outcomes"]]
+        assert [o["robot"] for o in tick["outcomes"]] == \
+            [o["robot"] for o in ref_tick["outcomes"]]
         nxt = _say(c, sid, 9, *LINES[4])
         ref = _say(reference, ref_sid, 9, *LINES[4])
-        if _strip(nxt["decision"]) != _strip(ref["decision"]):
-            pytest.xfail("decision after restart differs from the reference (issue 10)")
+        assert _strip(nxt["decision"]) == _strip(ref["decision"])
+        assert nxt["robot"] == ref["robot"]
         assert nxt["decision"]["after_turn"] == len(after["turns"]) + 1 + len(
             [o for o in tick["outcomes"] if o["robot"]]) + 1
 
@@ -148,3 +147,36 @@ def test_token_from_the_environment_never_appears(det_bundle: Any, tmp_path: Pat
         s.kill()
     assert all(secret not in b for b in bodies) and secret not in s.output
     assert "?token=…" in s.output
+
+
+def test_a_rebuilt_session_has_the_live_state_features_and_decisions(det_bundle: Any,
+                                                                     tmp_path: Path) -> None:
+    """A restart (a second app on the same database) rebuilds the session with the features,
+    the turn taker AND the template rotation of the live one, so it goes on deciding and
+    speaking exactly as a never-restarted session: the robot's sentences rotate, and the
+    next sentence's duration feeds the features."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    live = create_app(copy.copy(det_bundle), names=["left", "right"], db=url)
+    reference = create_app(copy.copy(det_bundle), names=["left", "right"])
+    cl, cr = TestClient(live), TestClient(reference)
+    sid, ref_sid = cl.post("/sessions").json()["id"], cr.post("/sessions").json()["id"]
+    for k in range(6):
+        who, text = LINES[k % 4]
+        assert _strip(_say(cl, sid, k, who, text)["decision"]) == \
+            _strip(_say(cr, ref_sid, k, who, text)["decision"])
+    before = live.state.store.get(sid).manager
+    assert before.generator.state()["next"], "the robot spoke: the rotation moved"
+    restarted = create_app(copy.copy(det_bundle), names=["left", "right"], db=url)
+    after = restarted.state.store.get(sid).manager
+    assert after is not before
+    assert after.generator.state() == before.generator.state()
+    assert (after.session.state.features() == before.session.state.features()).all()
+    with TestClient(restarted) as c2:
+        for k in range(6, 10):
+            who, text = LINES[k % 4]
+            got, ref = _say(c2, sid, k, who, text), _say(cr, ref_sid, k, who, text)
+            assert _strip(got["decision"]) == _strip(ref["decision"])
+            assert got["robot"] == ref["robot"]
+    spoken = [t["text"] for t in cr.get(f"/sessions/{ref_sid}").json()["turns"]
+              if t["speaker"] == "robot"]
+    assert len(spoken) >= 2

@@ -19,7 +19,7 @@ import re
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from hibridge.data.schema import Turn
 from hibridge.errors import ConfigError, HibridgeError
@@ -385,6 +385,21 @@ class TemplateGenerator:
 
     source = "templates"
 
+    def state(self) -> dict[str, Any]:
+        """The template rotation (JSON-safe): what a session rebuilt after a restart must get
+        back (:meth:`restore`), since the robot's next sentence, and so its turn's duration
+        and the features after it, depend on it."""
+        with self._lock:
+            return {"next": [[s, leaf, i] for (s, leaf), i in self._next.items()],
+                    "last": [[s, leaf, t] for (s, leaf), t in self._last.items()]}
+
+    def restore(self, state: dict[str, Any] | None) -> None:
+        """Set the rotation saved by :meth:`state` (None or {}: a fresh generator)."""
+        state = state or {}
+        with self._lock:
+            self._next = {(str(s), str(leaf)): int(i) for s, leaf, i in state.get("next", ())}
+            self._last = {(str(s), str(leaf)): str(t) for s, leaf, t in state.get("last", ())}
+
     def _turn(self, key: tuple[str, str], n: int) -> int:
         i = self._next.get(key, 0)
         self._next[key] = i + 1
@@ -490,6 +505,13 @@ class LLMGenerator:
         self.fallback = fallback or TemplateGenerator()
         self.max_tokens = max_tokens
         self.temperature = temperature
+
+    def state(self) -> dict[str, Any]:
+        """The fallback templates' rotation (the LLM itself keeps no state)."""
+        return self.fallback.state()
+
+    def restore(self, state: dict[str, Any] | None) -> None:
+        self.fallback.restore(state)
 
     def messages(self, r: GenerationRequest) -> list[dict[str, str]]:
         transcript = "\n".join(f"{t.speaker}: {t.text}" for t in r.history[-LLM_HISTORY:]

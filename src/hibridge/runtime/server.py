@@ -84,7 +84,7 @@ from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
 from hibridge.runtime.session import Decision, Session
 from hibridge.runtime.store import SessionDB, StoredSession
-from hibridge.runtime.turn_taking import TurnTaker, Utterance
+from hibridge.runtime.turn_taking import Utterance
 from hibridge.taxonomy import ALL
 
 DEFAULT_HOST = "127.0.0.1"
@@ -430,18 +430,30 @@ class _Entry:
     pending: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _tt_state(tt: TurnTaker) -> dict[str, Any]:
+def _tt_state(m: DialogueManager) -> dict[str, Any]:
+    """The manager's state that the transcript does not determine (JSON-safe): the turn
+    taker's open turn, floor window and talkers, and the generator's template rotation (the
+    robot's next sentence, hence its duration and the features after it, depends on it)."""
+    tt = m.turn_taking
     p = tt.pending
-    return {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
-            "floor_until": tt.floor_until, "talking": sorted(tt._talking)}
+    out: dict[str, Any] = {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
+                           "floor_until": tt.floor_until, "talking": sorted(tt._talking)}
+    state = getattr(m.generator, "state", None)
+    if callable(state):
+        out["generator"] = state()
+    return out
 
 
-def _tt_restore(tt: TurnTaker, st: dict[str, Any]) -> None:
+def _tt_restore(m: DialogueManager, st: dict[str, Any]) -> None:
+    tt = m.turn_taking
     p = st.get("pending")
     tt.pending = None if p is None else Utterance(str(p[0]), str(p[1]), float(p[2]),
                                                   float(p[3]))
     tt.floor_until = st.get("floor_until")
     tt._talking = set(st.get("talking") or ())
+    restore = getattr(m.generator, "restore", None)
+    if callable(restore):
+        restore(st.get("generator"))
 
 
 class SessionStore:
@@ -485,7 +497,7 @@ class SessionStore:
         manager = self._make(participants, scenario, now)
         sid = uuid.uuid4().hex[:16]
         config = {"participants": list(manager.session.humans), "scenario": manager.scenario}
-        evicted = self.db.create(sid, client, now, config, _tt_state(manager.turn_taking),
+        evicted = self.db.create(sid, client, now, config, _tt_state(manager),
                                  cap=self.max_sessions, per_client=self.max_per_client,
                                  ttl=self.ttl)
         for e in evicted:
@@ -502,7 +514,7 @@ class SessionStore:
                        stored.created)
         last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
         m.session.replay(stored.turns, last)
-        _tt_restore(m.turn_taking, stored.turn_taking)
+        _tt_restore(m, stored.turn_taking)
         return _Entry(stored.id, stored.client, m, stored.version, stored.decisions)
 
     def get(self, sid: str) -> _Entry:
@@ -582,7 +594,7 @@ class SessionStore:
                          if o.decision is not None]
         seqs = list(enumerate(new_decisions, start=n_dec))
         return result, (entry.sid, version, self.clock(), new_turns, seqs,
-                        _tt_state(m.turn_taking))
+                        _tt_state(m))
 
     def _done(self, entry: _Entry, write: Any) -> None:
         entry.version = write[1] + 1

@@ -4,7 +4,8 @@ One database (SQLAlchemy URL) holds three tables:
 
 - ``hibridge_sessions``: id, owning client, creation and last-use time (seconds since the
   epoch), a version counter (one per acknowledged write), the session's configuration
-  (participants given up front, scenario) and the turn taker's state (JSON);
+  (participants given up front, scenario) and the state the turns do not determine (JSON:
+  the turn taker's open turn and floor window, the template generator's rotation);
 - ``hibridge_turns``: the transcript, one row per turn (human and robot), as the canonical table;
 - ``hibridge_decisions``: every decision, as the JSON the service returned.
 
