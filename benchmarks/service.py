@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import sys
 import tempfile
@@ -29,7 +30,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,62 +52,101 @@ def _pct(xs: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(xs), q)) if xs else float("nan")
 
 
+class _Client:
+    """A minimal HTTP/1.1 keep-alive JSON client on one asyncio stream (one connection per
+    simulated conversation). The load must come from a client cheaper than the server:
+    with 50 concurrent requests, httpx's AsyncClient itself queued requests for seconds
+    (measured: server-side p99 129 ms while httpx saw p99 4.0 s)."""
+
+    def __init__(self, base: str):
+        host, port = base.split("//", 1)[1].split(":")
+        self.host, self.port = host, int(port)
+        self._rw: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+
+    async def request(self, method: str, path: str, body: Any = None) -> tuple[int, Any]:
+        if self._rw is None:
+            self._rw = await asyncio.open_connection(self.host, self.port)
+        reader, writer = self._rw
+        data = b"" if body is None else json.dumps(body).encode()
+        writer.write(f"{method} {path} HTTP/1.1\r\nHost: {self.host}:{self.port}\r\n"
+                     f"Content-Type: application/json\r\nContent-Length: {len(data)}\r\n"
+                     f"\r\n".encode() + data)
+        status = int((await reader.readline()).split()[1])
+        length = 0
+        while (line := await reader.readline()) not in (b"\r\n", b""):
+            name, _, value = line.decode("latin-1").partition(":")
+            if name.strip().lower() == "content-length":
+                length = int(value)
+        raw = await reader.readexactly(length)
+        return status, json.loads(raw) if raw else None
+
+    async def close(self) -> None:
+        if self._rw is not None:
+            self._rw[1].close()
+            self._rw = None
+
+
 async def _single(base: str, n: int) -> list[float]:
-    async with httpx.AsyncClient(base_url=base, timeout=60) as c:
-        sid = (await c.post("/sessions", json={"participants": ["left", "right"]})).json()["id"]
-        times = []
-        for k in range(n + 10):
-            t0 = time.perf_counter()
-            r = await c.post(f"/sessions/{sid}/utterances",
-                             json={"speaker": ("left", "right")[k % 2], "text": f"hello {k}",
-                                   "start": 5.0 * k, "end": 5.0 * k + 1})
-            r.raise_for_status()
-            if k >= 10:  # warm-up
-                times.append((time.perf_counter() - t0) * 1000)
-        return times
+    c = _Client(base)
+    _, made = await c.request("POST", "/sessions", {"participants": ["left", "right"]})
+    sid = made["id"]
+    times = []
+    for k in range(n + 10):
+        t0 = time.perf_counter()
+        status, _ = await c.request("POST", f"/sessions/{sid}/utterances", {
+            "speaker": ("left", "right")[k % 2], "text": f"hello {k}", "start": 5.0 * k,
+            "end": 5.0 * k + 1})
+        if status != 200:
+            raise RuntimeError(f"single client: HTTP {status}")
+        if k >= 10:  # warm-up
+            times.append((time.perf_counter() - t0) * 1000)
+    await c.close()
+    return times
 
 
 async def _load(base: str, sessions: int, turns: int, think: float) -> dict[str, Any]:
-    limits = httpx.Limits(max_connections=sessions + 10, max_keepalive_connections=sessions + 10)
     latencies: list[float] = []
     errors: list[str] = []
     complete = 0
+    rng = np.random.default_rng(0)
+    offsets = rng.uniform(0, think, sessions) if think else np.zeros(sessions)
+    pauses = rng.uniform(0.5 * think, 1.5 * think, (sessions, turns))
 
-    async with httpx.AsyncClient(base_url=base, timeout=120, limits=limits) as c:
-        rng = np.random.default_rng(0)
-        offsets = rng.uniform(0, think, sessions) if think else np.zeros(sessions)
-        pauses = rng.uniform(0.5 * think, 1.5 * think, (sessions, turns))
+    async def one(i: int) -> None:
+        nonlocal complete
+        c = _Client(base)
+        try:
+            if think:  # conversations do not start in lockstep
+                await asyncio.sleep(float(offsets[i]))
+            status, made = await c.request("POST", "/sessions",
+                                           {"participants": ["left", "right"]})
+            if status != 201:
+                raise RuntimeError(f"POST /sessions: HTTP {status} {made}")
+            sid = made["id"]
+            for k in range(turns):
+                t0 = time.perf_counter()
+                status, got = await c.request("POST", f"/sessions/{sid}/utterances", {
+                    "speaker": ("left", "right")[k % 2], "text": f"s{i} turn {k}",
+                    "start": 5.0 * k, "end": 5.0 * k + 1})
+                latencies.append((time.perf_counter() - t0) * 1000)
+                if status != 200:
+                    errors.append(f"{status} {str(got)[:80]}")
+                if think:
+                    await asyncio.sleep(float(pauses[i, k]))
+            _, got = await c.request("GET", f"/sessions/{sid}")
+            said = [t["text"] for t in got["turns"] if t["speaker"] != got["robot"]]
+            if said == [f"s{i} turn {k}" for k in range(turns)]:
+                complete += 1
+            else:
+                errors.append(f"session {sid}: {len(said)} of {turns} turns stored")
+        except (OSError, RuntimeError, ValueError, asyncio.IncompleteReadError) as e:
+            errors.append(f"{type(e).__name__}: {e}")
+        finally:
+            await c.close()
 
-        async def one(i: int) -> None:
-            nonlocal complete
-            try:
-                if think:  # conversations do not start in lockstep
-                    await asyncio.sleep(float(offsets[i]))
-                r = await c.post("/sessions", json={"participants": ["left", "right"]})
-                r.raise_for_status()
-                sid = r.json()["id"]
-                for k in range(turns):
-                    t0 = time.perf_counter()
-                    r = await c.post(f"/sessions/{sid}/utterances", json={
-                        "speaker": ("left", "right")[k % 2], "text": f"s{i} turn {k}",
-                        "start": 5.0 * k, "end": 5.0 * k + 1})
-                    latencies.append((time.perf_counter() - t0) * 1000)
-                    if r.status_code != 200:
-                        errors.append(f"{r.status_code} {r.text[:80]}")
-                    if think:
-                        await asyncio.sleep(float(pauses[i, k]))
-                got = (await c.get(f"/sessions/{sid}")).json()
-                said = [t["text"] for t in got["turns"] if t["speaker"] != got["robot"]]
-                if said == [f"s{i} turn {k}" for k in range(turns)]:
-                    complete += 1
-                else:
-                    errors.append(f"session {sid}: {len(said)} of {turns} turns stored")
-            except httpx.HTTPError as e:
-                errors.append(f"{type(e).__name__}: {e}")
-
-        t0 = time.perf_counter()
-        await asyncio.gather(*(one(i) for i in range(sessions)))
-        wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    await asyncio.gather(*(one(i) for i in range(sessions)))
+    wall = time.perf_counter() - t0
     n_requests = sessions * (turns + 2)
     return {"latencies": latencies, "errors": errors, "complete": complete, "wall": wall,
             "rps": n_requests / wall}

@@ -13,22 +13,48 @@ Two ways in:
 When the robot speaks: chest light red -> gaze (the addressee, or the group midpoint) ->
 the act's gesture -> speech -> light green; the robot's turn is fed back into the session.
 All public methods are thread-safe (one lock per manager).
+
+Each public step also exists as a generator (``handle_utterance_steps``, ``hear_steps``,
+``speech_started_steps``, ``tick_steps``) that yields the feature row of every decision it
+needs and expects the row's prediction back (``Session.predictor``): the service runs the
+steps of many sessions side by side and predicts all their rows in one batched model pass
+(:func:`run_steps` drives one alone, which is what the plain methods do).
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
+
+import numpy as np
 
 from hibridge.data.schema import Turn, estimated_duration
 from hibridge.errors import DataError
-from hibridge.runtime.generation import GenerationRequest, Generator, TemplateGenerator
+from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
+from hibridge.runtime.generation import Generator as UtteranceGenerator
 from hibridge.runtime.perception import Perceived, Perception, RuleBasedPerception
 from hibridge.runtime.robots import LISTENING, SPEAKING, RecordingRobot, Robot, gaze_target
-from hibridge.runtime.session import Decision, Session, turn_to_dict
+from hibridge.runtime.session import Decision, Predicted, Session, turn_to_dict
 from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
+
+T = TypeVar("T")
+#: A step that yields each decision's (1, 158) feature row, gets its ``Predicted`` back and
+#: finally returns its result.
+Steps = Generator[np.ndarray, Predicted, T]
+
+
+def run_steps(steps: Steps[T], session: Session) -> T:
+    """Drive ``steps`` alone: each row is predicted by the session's predictor as it comes."""
+    try:
+        row = next(steps)
+        while True:
+            row = steps.send(session.predictor.predict(row)[0])
+    except StopIteration as done:
+        return done.value  # type: ignore[no-any-return]
+    finally:
+        steps.close()
 
 
 @dataclass(frozen=True)
@@ -78,7 +104,7 @@ class DialogueManager:
 
     session: Session
     perception: Perception = field(default_factory=RuleBasedPerception)
-    generator: Generator = field(default_factory=TemplateGenerator)
+    generator: UtteranceGenerator = field(default_factory=TemplateGenerator)
     robot: Robot = field(default_factory=RecordingRobot)
     turn_taking: TurnTaker = field(default_factory=TurnTaker)
     scenario: str = "generic"
@@ -149,8 +175,9 @@ class DialogueManager:
         return RobotTurn(turn, gaze, gesture_for(d.leaf).name, g.source, g.fallback_reason)
 
     def _decide_and_act(self, human: Turn | None, perceived: Perceived | None,
-                        at: float | None) -> Outcome:
-        d = self.session.decide()
+                        at: float | None) -> Steps[Outcome]:
+        predicted = yield self.session.decision_row()
+        d = self.session.decide(predicted)
         robot_turn = self._speak(d, at) if d.speak else None
         out = Outcome(human, perceived, d, robot_turn)
         self._emit(out)
@@ -167,6 +194,11 @@ class DialogueManager:
                          end: float | None = None) -> Outcome:
         """One complete human turn: perceive, observe, decide, and speak if the gate says so.
         Missing times are the session clock and a text-based duration."""
+        return run_steps(self.handle_utterance_steps(speaker, text, start, end), self.session)
+
+    def handle_utterance_steps(self, speaker: str, text: str, start: float | None = None,
+                               end: float | None = None) -> Steps[Outcome]:
+        """:meth:`handle_utterance` as steps (module docstring)."""
         with self._lock:
             s = self.session
             if start is None:
@@ -177,38 +209,50 @@ class DialogueManager:
             turn, perceived = self._perceive(u)
             self.turn_taking.end_turn(u.end)
             s.observe(turn)
-            return self._decide_and_act(turn, perceived, u.end + self.turn_taking.end_of_turn)
+            return (yield from self._decide_and_act(turn, perceived,
+                                                    u.end + self.turn_taking.end_of_turn))
 
-    def _handle(self, events: list[Any]) -> list[Outcome]:
+    def _handle(self, events: list[Any]) -> Steps[list[Outcome]]:
         outs: list[Outcome] = []
         for e in events:
             if isinstance(e, TurnEnded):
                 turn, perceived = self._perceive(e.utterance)
                 self.session.observe(turn)
                 if e.decide:
-                    outs.append(self._decide_and_act(turn, perceived, e.at))
+                    outs.append((yield from self._decide_and_act(turn, perceived, e.at)))
                 else:
                     out = Outcome(turn, perceived, None)
                     self._emit(out)
                     outs.append(out)
             elif isinstance(e, FloorOpen):
-                outs.append(self._decide_and_act(None, None, e.at))
+                outs.append((yield from self._decide_and_act(None, None, e.at)))
         return outs
 
     def hear(self, speaker: str, text: str, start: float, end: float) -> list[Outcome]:
         """A finalised STT utterance (live mode); returns the outcomes it triggered."""
+        return run_steps(self.hear_steps(speaker, text, start, end), self.session)
+
+    def hear_steps(self, speaker: str, text: str, start: float, end: float
+                   ) -> Steps[list[Outcome]]:
         with self._lock:
-            return self._handle(self.turn_taking.hear(Utterance(speaker, text, start, end)))
+            return (yield from self._handle(
+                self.turn_taking.hear(Utterance(speaker, text, start, end))))
 
     def speech_started(self, speaker: str, t: float) -> list[Outcome]:
         """A voice onset (live mode): holds the end-of-turn timer."""
+        return run_steps(self.speech_started_steps(speaker, t), self.session)
+
+    def speech_started_steps(self, speaker: str, t: float) -> Steps[list[Outcome]]:
         with self._lock:
-            return self._handle(self.turn_taking.speech_started(speaker, t))
+            return (yield from self._handle(self.turn_taking.speech_started(speaker, t)))
 
     def tick(self, now: float) -> list[Outcome]:
         """Advance the clock (live mode): closes turns after the silence window and decides."""
+        return run_steps(self.tick_steps(now), self.session)
+
+    def tick_steps(self, now: float) -> Steps[list[Outcome]]:
         with self._lock:
-            return self._handle(self.turn_taking.tick(now))
+            return (yield from self._handle(self.turn_taking.tick(now)))
 
     def to_dict(self) -> dict[str, Any]:
         with self._lock:

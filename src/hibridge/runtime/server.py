@@ -44,6 +44,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import hmac
+import inspect
 import ipaddress
 import json
 import math
@@ -58,6 +59,7 @@ from importlib import resources
 from typing import Annotated, Any, Literal
 from urllib.parse import parse_qs, urlsplit
 
+import numpy as np
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
@@ -79,7 +81,7 @@ from hibridge import __version__
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import ConfigError, HibridgeError
 from hibridge.runtime.generation import SCENARIOS, Generator, TemplateGenerator
-from hibridge.runtime.manager import DialogueManager, Outcome
+from hibridge.runtime.manager import DialogueManager, Outcome, Steps
 from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
 from hibridge.runtime.session import Decision, Session
@@ -108,6 +110,10 @@ MAX_TIME = 1e10
 _RETRIES = 25
 #: Decisions in a snapshot's history.
 HISTORY = 50
+#: Longest wait (s) of a batch for requests still being read (see _InlineWorker).
+BATCH_LINGER = 0.02
+_ARRIVAL = "hibridge.arrival"
+_STEP_PATHS = ("/utterances", "/events")
 
 PerceptionFactory = Callable[[], Perception]
 GeneratorFactory = Callable[[str], Generator]
@@ -417,6 +423,13 @@ def _parse_json(raw: str | bytes) -> Any:
 # -- live sessions --------------------------------------------------------------------------
 
 
+#: A session step: validates, then acts on the session's entry; a generator that yields the
+#: feature row of each decision it needs (``hibridge.runtime.manager.Steps``), or a plain
+#: function.
+StepFn = Callable[["_Entry"], Any]
+_NO_HEAD = object()
+
+
 @dataclass(eq=False)
 class _Entry:
     sid: str
@@ -517,9 +530,12 @@ class SessionStore:
         _tt_restore(m, stored.turn_taking)
         return _Entry(stored.id, stored.client, m, stored.version, stored.decisions)
 
-    def get(self, sid: str) -> _Entry:
-        """The live session, rebuilt from the database when memory is stale or empty."""
-        head = self.db.head(sid)
+    def get(self, sid: str, head: Any = _NO_HEAD) -> _Entry:
+        """The live session, rebuilt from the database when memory is stale or empty.
+        ``head``: its ``SessionDB.head`` when the caller read it already (None: absent;
+        default: read it now)."""
+        if head is _NO_HEAD:
+            head = self.db.head(sid)
         if head is None:
             self._forget(sid)
             raise ApiError(404, f"no session {sid!r}; create one with POST /sessions")
@@ -554,7 +570,7 @@ class SessionStore:
         with entry.lock:
             return _snapshot(entry)
 
-    def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
         """Run ``fn`` (validate, then act) on the session and commit what it added before
         returning; on a failure after the session changed, or a write conflict with another
         replica, the session is rebuilt from the database (and the step retried on a
@@ -566,7 +582,15 @@ class SessionStore:
                 time.sleep(random.uniform(0.001, 0.004) * min(attempt, 8))
             entry = self.get(sid)
             with entry.lock:
-                result, write = self._run(entry, fn, entry.version)
+                job = _Job(entry, fn, entry.version)
+                try:
+                    while not job.done:
+                        job.advance(None if job.row is None else
+                                    entry.manager.session.predictor.predict(job.row)[0])
+                except BaseException:
+                    self._failed(job)
+                    raise
+                write = job.write(self.clock())
                 try:
                     ok = self.db.append(*write)
                 except BaseException:
@@ -574,61 +598,72 @@ class SessionStore:
                     raise
                 if ok:
                     self._done(entry, write)
-                    return entry, result
+                    return entry, job.result
                 self._forget(sid)  # another replica wrote first: re-read and retry
         raise ApiError(503, f"session {sid!r} is being written by another replica; retry")
 
-    def _run(self, entry: _Entry, fn: Callable[[_Entry], Any], version: int) -> tuple[Any, Any]:
-        """Apply ``fn`` in memory; returns its result and the database write it needs."""
-        m = entry.manager
-        n_turns, n_out = len(m.session.transcript), len(m.outcomes)
-        n_dec = len(entry.decisions) + len(entry.pending)
-        try:
-            result = fn(entry)
-        except BaseException:
-            if len(m.session.transcript) != n_turns or len(m.outcomes) != n_out:
-                self._forget(entry.sid)
-            raise
-        new_turns = list(m.session.transcript[n_turns:])
-        new_decisions = [o.decision.to_dict() for o in m.outcomes[n_out:]
-                         if o.decision is not None]
-        seqs = list(enumerate(new_decisions, start=n_dec))
-        return result, (entry.sid, version, self.clock(), new_turns, seqs,
-                        _tt_state(m))
+    def _failed(self, job: _Job) -> None:
+        """A step raised: a session it already changed is rebuilt from the database."""
+        job.steps_close()
+        if job.changed():
+            self._forget(job.entry.sid)
 
     def _done(self, entry: _Entry, write: Any) -> None:
         entry.version = write[1] + 1
         entry.decisions.extend(d for _, d in write[4])
 
-    def step_many(self, jobs: Sequence[tuple[str, Callable[[_Entry], Any]]]
-                  ) -> list[tuple[bool, Any]]:
+    def step_many(self, jobs: Sequence[tuple[str, StepFn]]) -> list[tuple[bool, Any]]:
         """Several steps, committed together in one transaction (group commit: one fsync
-        for the lot). Returns (ok, (entry, result) or the exception) per job, in order. When
-        the batch cannot commit (another replica wrote one of its sessions), every session of
-        the batch is rebuilt from the database and the jobs run one by one."""
+        for the lot), their decisions predicted together (one batched model pass per round:
+        the steps run side by side and each waits at its decision for the others'). Returns
+        (ok, (entry, result) or the exception) per job, in order. A session's second step of
+        the batch runs after its first (in the next wave). When the batch cannot commit
+        (another replica wrote one of its sessions), every session of the batch is rebuilt
+        from the database and the jobs run one by one."""
         if len(jobs) == 1:
             sid, fn = jobs[0]
             try:
                 return [(True, self.step(sid, fn))]
             except Exception as e:  # noqa: BLE001 - handed to the caller's request
                 return [(False, e)]
-        out: list[tuple[bool, Any]] = []
+        out: list[tuple[bool, Any] | None] = [None] * len(jobs)
+        waves: list[list[int]] = []
+        seen: dict[str, int] = {}
+        for i, (sid, _) in enumerate(jobs):
+            k = seen.get(sid, 0)
+            seen[sid] = k + 1
+            if k == len(waves):
+                waves.append([])
+            waves[k].append(i)
+        heads = self.db.heads(list(seen))
         writes: list[Any] = []
         owners: list[tuple[int, _Entry, Any]] = []
         versions: dict[str, tuple[_Entry, int]] = {}
-        for sid, fn in jobs:
-            try:
-                entry, version = versions[sid] if sid in versions else (self.get(sid), -1)
-                version = entry.version if version < 0 else version
-                result, write = self._run(entry, fn, version)
-                entry.pending.extend(d for _, d in write[4])
-                versions[sid] = (entry, version + 1)
-                owners.append((len(out), entry, write))
+        for wave in waves:
+            running: list[tuple[int, _Job]] = []
+            for i in wave:
+                sid, fn = jobs[i]
+                try:
+                    if sid in versions:
+                        entry, version = versions[sid]
+                    else:
+                        entry = self.get(sid, heads.get(sid))
+                        version = entry.version
+                    job = _Job(entry, fn, version)
+                    running.append((i, job))
+                except Exception as e:  # noqa: BLE001
+                    versions.pop(sid, None)
+                    out[i] = (False, e)
+            self._advance_all(running, out, versions)
+            for i, job in running:
+                if out[i] is not None:
+                    continue
+                write = job.write(self.clock())
+                job.entry.pending.extend(d for _, d in write[4])
+                versions[job.entry.sid] = (job.entry, job.version + 1)
+                owners.append((i, job.entry, write))
                 writes.append(write)
-                out.append((True, (entry, result)))
-            except Exception as e:  # noqa: BLE001
-                versions.pop(sid, None)
-                out.append((False, e))
+                out[i] = (True, (job.entry, job.result))
         for _, entry, _ in owners:
             entry.pending.clear()
         try:
@@ -638,17 +673,121 @@ class SessionStore:
         if ok:
             for _, entry, write in owners:
                 self._done(entry, write)
-            return out
+            return [r for r in out if r is not None]
         for _, entry, _ in owners:
             self._forget(entry.sid)
-        return [(ok_, res) if not ok_ else self._retry(sid, fn)
-                for (sid, fn), (ok_, res) in zip(jobs, out, strict=True)]
+        return [res if res is not None and not res[0] else self._retry(sid, fn)
+                for (sid, fn), res in zip(jobs, out, strict=True)]
 
-    def _retry(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[bool, Any]:
+    def _advance_all(self, running: list[tuple[int, _Job]],
+                     out: list[tuple[bool, Any] | None],
+                     versions: dict[str, tuple[_Entry, int]]) -> None:
+        """Run the jobs of one wave to completion, predicting the rows they wait on together
+        (a row the batch cannot predict, e.g. non-finite features, fails only its job)."""
+        def fail(i: int, job: _Job, e: Exception) -> None:
+            self._failed(job)
+            versions.pop(job.entry.sid, None)
+            out[i] = (False, e)
+
+        waiting: list[tuple[int, _Job, Any]] = [(i, job, None) for i, job in running]
+        while waiting:
+            still: list[tuple[int, _Job]] = []
+            for i, job, value in waiting:
+                try:
+                    job.advance(value)
+                except Exception as e:  # noqa: BLE001
+                    fail(i, job, e)
+                    continue
+                if not job.done:
+                    still.append((i, job))
+            if not still:
+                return
+            waiting = []
+            by_predictor: dict[int, list[tuple[int, _Job]]] = {}
+            for i, job in still:
+                by_predictor.setdefault(id(job.predictor), []).append((i, job))
+            for group in by_predictor.values():
+                predictor = group[0][1].predictor
+                try:
+                    preds = predictor.predict(np.concatenate([job.row for _, job in group]))
+                except Exception:  # noqa: BLE001 - find the row(s) at fault: one by one
+                    preds = []
+                    for _, job in group:
+                        try:
+                            preds.append(predictor.predict(job.row)[0])
+                        except Exception as e:  # noqa: BLE001
+                            preds.append(e)
+                for (i, job), p in zip(group, preds, strict=True):
+                    if isinstance(p, Exception):
+                        job.throw(p)
+                        fail(i, job, p)
+                    else:
+                        waiting.append((i, job, p))
+
+    def _retry(self, sid: str, fn: StepFn) -> tuple[bool, Any]:
         try:
             return True, self.step(sid, fn)
         except Exception as e:  # noqa: BLE001
             return False, e
+
+
+class _Job:
+    """One step in flight on one session: its generator (``StepFn``), the decision row it
+    waits on, and what the session held before it (so its write is what it added)."""
+
+    def __init__(self, entry: _Entry, fn: StepFn, version: int):
+        m = entry.manager
+        self.entry, self.version = entry, version
+        self.predictor = m.session.predictor
+        self.n_turns, self.n_out = len(m.session.transcript), len(m.outcomes)
+        self.n_dec = len(entry.decisions) + len(entry.pending)
+        self._fn: StepFn | None = fn
+        self._steps: Any = None
+        self.row: np.ndarray | None = None
+        self.result: Any = None
+        self.done = False
+
+    def advance(self, value: Any = None) -> None:
+        """Run to the next decision row (``row``) or to the end (``done``, ``result``);
+        ``value``: the ``Predicted`` of the row it waited on."""
+        try:
+            if self._fn is not None:
+                fn, self._fn = self._fn, None
+                steps = fn(self.entry)
+                if not inspect.isgenerator(steps):  # a plain function: already done
+                    self.done, self.result = True, steps
+                    return
+                self._steps = steps
+                self.row = next(steps)
+            else:
+                self.row = self._steps.send(value)
+        except StopIteration as stop:
+            self.done, self.result, self.row = True, stop.value, None
+
+    def throw(self, e: Exception) -> None:
+        """The row could not be predicted: end the step with ``e`` (its own handlers run)."""
+        if self._steps is not None:
+            try:
+                self._steps.throw(e)
+            except BaseException:  # noqa: BLE001 - the step is over either way
+                pass
+
+    def steps_close(self) -> None:
+        if self._steps is not None:
+            self._steps.close()
+
+    def changed(self) -> bool:
+        m = self.entry.manager
+        return len(m.session.transcript) != self.n_turns or len(m.outcomes) != self.n_out
+
+    def write(self, now: float) -> tuple[Any, ...]:
+        """The database write of what the step added (``SessionDB.append``'s arguments)."""
+        m = self.entry.manager
+        new_turns = list(m.session.transcript[self.n_turns:])
+        new_decisions = [o.decision.to_dict() for o in m.outcomes[self.n_out:]
+                         if o.decision is not None]
+        seqs = list(enumerate(new_decisions, start=self.n_dec))
+        return (self.entry.sid, self.version, now, new_turns, seqs, _tt_state(m))
 
 
 class _Worker:
@@ -693,7 +832,7 @@ class _Worker:
                 ok, value = results[i]
                 loop.call_soon_threadsafe(_settle, fut, ok, value)
 
-    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
         self._q.put(("step", sid, fn, loop, fut))
@@ -706,13 +845,32 @@ class _Worker:
         return await fut
 
 
+class _Arrivals:
+    """Step requests (utterances, events) that the server has begun to read but that have not
+    reached a worker yet: the inline worker waits for them before it runs a batch."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def enter(self) -> list[bool]:
+        self.n += 1
+        return [True]
+
+    def leave(self, mark: list[bool] | None) -> None:
+        """``mark`` has arrived (or given up); idempotent."""
+        if mark and mark[0]:
+            mark[0] = False
+            self.n -= 1
+
+
 class _InlineWorker:
     """The local-adapter worker: the steps run on the event loop itself, in arrival order, a
     batch at a time (group commit), with no thread hand-off (each hand-off between two
     CPU-bound threads waits for the GIL)."""
 
-    def __init__(self, store: SessionStore, batch: int = 64):
+    def __init__(self, store: SessionStore, arrivals: _Arrivals, batch: int = 64):
         self.store = store
+        self.arrivals = arrivals
         self.batch = batch
         self._q: asyncio.Queue[Any] | None = None
         self._task: asyncio.Task[None] | None = None
@@ -726,11 +884,20 @@ class _InlineWorker:
         return self._q
 
     async def _loop(self, q: asyncio.Queue[Any]) -> None:
+        loop = asyncio.get_running_loop()
         while True:
             items = [await q.get()]
-            await asyncio.sleep(0)  # let requests that arrived together join the batch
-            while len(items) < self.batch and not q.empty():
-                items.append(q.get_nowait())
+            # linger while requests are still on their way in (read, parsed, validated) so
+            # that turns arriving together are decided in one model pass and one commit;
+            # alone, this costs one loop iteration
+            start, quiet = loop.time(), 0
+            while len(items) < self.batch:
+                while len(items) < self.batch and not q.empty():
+                    items.append(q.get_nowait())
+                quiet = 0 if self.arrivals.n else quiet + 1
+                if quiet >= 2 or loop.time() - start > BATCH_LINGER:
+                    break
+                await asyncio.sleep(0)
             steps = [it for it in items if it[0] == "step"]
             results = iter(self.store.step_many([(it[1], it[2]) for it in steps])
                            if steps else [])
@@ -744,7 +911,7 @@ class _InlineWorker:
                         ok, value = False, e
                 _settle(it[-1], ok, value)
 
-    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
         fut = asyncio.get_running_loop().create_future()
         self._start().put_nowait(("step", sid, fn, fut))
         return await fut
@@ -767,7 +934,7 @@ class _Workers:
     def _of(self, sid: str) -> _Worker:
         return self._all[hash(sid) % len(self._all)]
 
-    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
         return await self._of(sid).step(sid, fn)
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -827,8 +994,8 @@ def _take(m: DialogueManager) -> list[dict[str, Any]] | None:
     return [c.to_dict() for c in take()] if callable(take) else None
 
 
-def _utterance_step(body: UtteranceIn) -> Callable[[_Entry], dict[str, Any]]:
-    def run(entry: _Entry) -> dict[str, Any]:
+def _utterance_step(body: UtteranceIn) -> StepFn:
+    def run(entry: _Entry) -> Steps[dict[str, Any]]:
         m = entry.manager
         s = m.session
         _admit(s, [body.speaker])
@@ -842,27 +1009,26 @@ def _utterance_step(body: UtteranceIn) -> Callable[[_Entry], dict[str, Any]]:
             raise ApiError(400, f"'end' must be a number of seconds between 0 and "
                                 f"{MAX_TIME:g}")
         _in_order(s, start)
-        out = m.handle_utterance(body.speaker, body.text, start, end)
+        out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
         return outcome_message(out, _take(m))
     return run
 
 
-def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent
-                ) -> Callable[[_Entry], dict[str, Any]]:
-    def run(entry: _Entry) -> dict[str, Any]:
+def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
+    def run(entry: _Entry) -> Steps[dict[str, Any]]:
         m = entry.manager
         s = m.session
         if isinstance(body, UtteranceEvent):
             pending = m.turn_taking.pending
             _admit(s, [body.speaker] + ([pending.speaker] if pending else []))
             _in_order(s, body.start, pending)
-            outs = m.hear(body.speaker, body.text, body.start, body.end)
+            outs = yield from m.hear_steps(body.speaker, body.text, body.start, body.end)
         elif isinstance(body, OnsetEvent):
             if body.speaker == s.robot:
                 raise ApiError(400, f"{body.speaker!r} is the robot's name")
-            outs = m.speech_started(body.speaker, body.t)
+            outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
-            outs = m.tick(body.now)
+            outs = yield from m.tick_steps(body.now)
         return {"outcomes": [outcome_message(o) for o in outs], "commands": _take(m),
                 "next_deadline": m.turn_taking.next_deadline(),
                 "state": m.turn_taking.state}
@@ -894,8 +1060,9 @@ class _Guard:
     """ASGI middleware run before routing, for HTTP and WebSocket alike."""
 
     def __init__(self, app: ASGIApp, token: str | None, origins: Sequence[str],
-                 max_body: int):
+                 max_body: int, arrivals: _Arrivals | None = None):
         self.app = app
+        self.arrivals = arrivals
         self.token = token.encode() if token else None
         self.origins = {o.rstrip("/").lower() for o in origins}
         self.max_body = max_body
@@ -934,6 +1101,18 @@ class _Guard:
         return bool(host) and urlsplit(o).netloc == host
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and self.arrivals is not None and \
+                scope["method"] == "POST" and scope["path"].endswith(_STEP_PATHS):
+            mark = self.arrivals.enter()
+            scope[_ARRIVAL] = mark
+            try:
+                await self._call(scope, receive, send)
+            finally:
+                self.arrivals.leave(mark)
+            return
+        await self._call(scope, receive, send)
+
+    async def _call(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
@@ -1059,9 +1238,12 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     app.state.store = store
     local = perception is None and generator is None and robot is None
     n_workers = workers or (1 if local else 8)
-    worker: Any = _InlineWorker(store) if n_workers == 1 else _Workers(store, n_workers)
+    arrivals = _Arrivals()
+    worker: Any = _InlineWorker(store, arrivals) if n_workers == 1 else \
+        _Workers(store, n_workers)
     app.state.bundle = bundle
-    app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body)
+    app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body,
+                       arrivals=arrivals)
     sockets_by_client: dict[str, int] = {}
 
     @app.exception_handler(ApiError)
@@ -1169,13 +1351,15 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.post("/sessions/{sid}/utterances", response_model=OutcomeOut,
               response_model_exclude_unset=False, responses=_ERRORS)
-    async def utterance(sid: str, body: UtteranceIn) -> Response:
+    async def utterance(sid: str, body: UtteranceIn, request: Request) -> Response:
+        arrivals.leave(request.scope.get(_ARRIVAL))
         entry, msg = await worker.step(sid, _utterance_step(body))
         await _broadcast(entry, [msg])
         return _json(msg)
 
     @app.post("/sessions/{sid}/events", response_model=EventsOut, responses=_ERRORS)
-    async def events(sid: str, body: EventIn) -> Response:
+    async def events(sid: str, body: EventIn, request: Request) -> Response:
+        arrivals.leave(request.scope.get(_ARRIVAL))
         entry, result = await worker.step(sid, _event_step(body))
         await _broadcast(entry, result["outcomes"])
         return _json(result)

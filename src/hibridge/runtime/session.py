@@ -25,9 +25,11 @@ offline ones (which see the whole conversation).
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,12 +38,166 @@ import numpy as np
 
 from hibridge.data.schema import DEFAULT_ROBOT, MAX_HUMANS, Turn, estimated_duration
 from hibridge.errors import BundleError, DataError
-from hibridge.features import SPEAKER_VALUES, WINDOW, ConversationState
+from hibridge.features import N_FEATURES, SPEAKER_VALUES, WINDOW, ConversationState
 from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF, INDIVIDUAL, top_k
 
 #: Serialises model calls across sessions sharing one bundle (torch / Pyro RNG state).
 _PREDICT_LOCK = threading.RLock()
 TOP_K = 3
+#: Rows of every model pass: a single decision is padded to this many, so that the BLAS
+#: kernels (which pick their blocking by the row count) compute a row the same way whether it
+#: is alone or one of many sessions' rows predicted together (bitwise equal decisions).
+MIN_BATCH_ROWS = 16
+
+
+@dataclass(frozen=True)
+class Predicted:
+    """A one-row ``BundlePrediction`` for one session's decision point, and the model time
+    it took (a batch's time is shared by all its rows)."""
+
+    prediction: Any
+    model_ms: float
+
+
+class Predictor:
+    """Gate + behaviour predictions of one bundle for many rows at once (one per session):
+    what lets the service run one batched model pass for all the turns that arrived together.
+
+    A row's prediction is the same whatever else is in the batch: every pass has at least
+    ``MIN_BATCH_ROWS`` rows (a lone row is repeated), and a model whose prediction of a row
+    still depends on the batch (a Bayesian model drawing per-row noise, the local
+    reparameterisation) is found by a probe when the predictor is made and is then called
+    one row at a time, exactly as ``Bundle.predict`` of that row alone. The estimators'
+    per-call thread bound (``threadpoolctl``, which rescans the loaded libraries on every
+    call: ~3 ms) is replaced by one cheap ``torch.set_num_threads`` around the pass; the
+    results are identical."""
+
+    def __init__(self, bundle: Any):
+        self.bundle, self.gate, self.model = bundle, bundle.gate, bundle.model
+        self._gate, gate_threads = _unbounded(bundle.gate)
+        self._model, model_threads = _unbounded(bundle.model)
+        self._threads = min((t for t in (gate_threads, model_threads) if t), default=None)
+        with _PREDICT_LOCK, _torch_threads(self._threads):
+            #: per part: whether it is called with many (padded) rows at once
+            self.batched = {part: self._probe(part) for part in ("gate", "model")}
+
+    def _pass(self, part: str, X: np.ndarray, pad: bool) -> Any:
+        n = len(X)
+        if pad and n < MIN_BATCH_ROWS:
+            X = np.concatenate([X, np.repeat(X[-1:], MIN_BATCH_ROWS - n, axis=0)])
+        if part == "gate":
+            return np.asarray(self._gate.p_speak(X), dtype=np.float64)[:n]
+        return _rows(self._model.predict_uncertainty(X), slice(0, n))
+
+    def _probe(self, part: str) -> bool:
+        """Whether ``part`` predicts a row in a batch bitwise as it predicts it alone (padded):
+        then the service may batch it. Probed on a few fixed made-up rows."""
+        n_features = int(getattr(self._model, "n_features_in_", 0) or N_FEATURES)
+        rows = np.random.default_rng(0).normal(size=(3, n_features))
+        rows = np.concatenate([rows, rows[::-1]])
+        try:
+            together = self._pass(part, rows, True)
+            alone = [self._pass(part, r[None, :], True) for r in rows]
+        except Exception:  # noqa: BLE001 - a model that needs more than rows: one at a time
+            return False
+        if part == "gate":
+            return bool(np.array_equal(together, np.concatenate(alone)))
+        return all(_same(_rows(together, slice(i, i + 1)), a) for i, a in enumerate(alone))
+
+    def _run(self, part: str, X: np.ndarray) -> list[Any]:
+        if not self.batched[part]:  # exactly as a lone Bundle.predict of the row
+            return [self._pass(part, X[i:i + 1], False) for i in range(len(X))]
+        out = self._pass(part, X, True)
+        return [out[i:i + 1] if part == "gate" else _rows(out, slice(i, i + 1))
+                for i in range(len(X))]
+
+    def predict(self, X_raw: np.ndarray) -> list[Predicted]:
+        """One ``Predicted`` per row of ``X_raw`` (n, 158), in order."""
+        from hibridge.models.bundle import BundlePrediction
+
+        X = np.asarray(X_raw, dtype=np.float64)
+        if X.ndim != 2 or len(X) == 0:
+            raise DataError(f"expected (n, features) rows to predict, got shape {X.shape}")
+        t0 = time.perf_counter()
+        with _PREDICT_LOCK, _torch_threads(self._threads):
+            gate = self._run("gate", X)
+            model = self._run("model", X)
+        ms = (time.perf_counter() - t0) * 1000.0
+        thr = float(self.bundle.threshold)
+        return [Predicted(BundlePrediction(p, (p >= thr).astype(np.int64), m), ms)
+                for p, m in zip(gate, model, strict=True)]
+
+
+def predictor_for(bundle: Any) -> Predictor:
+    """The bundle's shared :class:`Predictor` (kept on the bundle object; a new one when its
+    gate or model was replaced since)."""
+    with _PREDICT_LOCK:
+        p = getattr(bundle, _PREDICTOR_ATTR, None)
+        if isinstance(p, Predictor) and p.bundle is bundle and p.gate is bundle.gate and \
+                p.model is bundle.model:
+            return p
+        p = Predictor(bundle)
+        try:
+            setattr(bundle, _PREDICTOR_ATTR, p)
+        except (AttributeError, TypeError):  # a bundle-like object without a __dict__
+            pass
+        return p
+
+
+_PREDICTOR_ATTR = "_hibridge_predictor"
+
+
+def _unbounded(estimator: Any) -> tuple[Any, int | None]:
+    """A shallow copy of ``estimator`` that skips its per-call thread bound, and the bound."""
+    import copy
+
+    threads = getattr(estimator, "n_threads_", None)
+    if not hasattr(estimator, "n_threads"):
+        return estimator, threads
+    try:
+        fast = copy.copy(estimator)
+        fast.n_threads = None
+    except Exception:  # noqa: BLE001 - an estimator we cannot copy keeps its own bound
+        return estimator, None
+    return fast, threads
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int | None) -> Iterator[None]:
+    if n is None:
+        yield
+        return
+    import torch
+
+    before = torch.get_num_threads()
+    if before != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if before != n:
+            torch.set_num_threads(before)
+
+
+def _rows(pred: Any, rows: slice) -> Any:
+    """The rows ``rows`` of a behaviour ``Prediction``."""
+    return dataclasses.replace(
+        pred, proba=pred.proba[rows], entropy=pred.entropy[rows],
+        mutual_information=pred.mutual_information[rows],
+        head_proba={k: v[rows] for k, v in pred.head_proba.items()},
+        head_entropy={k: v[rows] for k, v in pred.head_entropy.items()},
+        head_mutual_information={k: v[rows] for k, v in pred.head_mutual_information.items()})
+
+
+def _same(a: Any, b: Any) -> bool:
+    def eq(x: Any, y: Any) -> bool:
+        return bool(np.array_equal(np.asarray(x), np.asarray(y)))
+
+    return eq(a.proba, b.proba) and eq(a.entropy, b.entropy) and \
+        eq(a.mutual_information, b.mutual_information) and \
+        all(set(getattr(a, f)) == set(getattr(b, f)) and
+            all(eq(getattr(a, f)[k], getattr(b, f)[k]) for k in getattr(a, f))
+            for f in ("head_proba", "head_entropy", "head_mutual_information"))
 
 
 @dataclass(frozen=True)
@@ -52,7 +208,8 @@ class Decision:
     ``heads`` maps each head id of the hierarchy to {child label: conditional probability};
     ``behaviour`` = the argmax joint class, split into ``leaf`` and ``addressee_class``;
     ``addressee`` is ALL or the resolved person's name (``addressee_reason`` says which rule);
-    ``latency_ms`` times features + standardisation + gate + behaviour model;
+    ``latency_ms`` times features + standardisation + gate + behaviour model (for a batched
+    prediction, the whole batch's model pass);
     ``explanation`` is the surrogate explanation (dict with ``text``) when the bundle has
     surrogates, else None."""
 
@@ -146,6 +303,7 @@ class Session:
         self.explain_reason: str | None = None
         self._narrator: Any = None
         self._load_surrogates()
+        self.predictor = predictor_for(self.bundle)
 
     # -- explanations -------------------------------------------------------------------
 
@@ -275,13 +433,23 @@ class Session:
                                   {h: a.seconds for h, a in act.items()},
                                   {h: a.last_turn for h, a in act.items()})
 
-    def decide(self) -> Decision:
-        """The decision for the current state (gate, behaviour model, addressee, latency)."""
+    def decision_row(self) -> np.ndarray:
+        """The (1, 158) raw feature row of the current decision point (what :meth:`decide`
+        predicts; a caller batching several sessions predicts it with ``predictor``)."""
+        with self._lock:
+            return self.state.features()[None, :]
+
+    def decide(self, predicted: Predicted | None = None) -> Decision:
+        """The decision for the current state (gate, behaviour model, addressee, latency).
+        ``predicted``: this state's :meth:`decision_row` already predicted by
+        ``self.predictor`` (with other sessions' rows); by default it is predicted here."""
         with self._lock:
             t_start = self.clock()
             x_raw = self.state.features()[None, :]
-            with _PREDICT_LOCK:
-                out = self.bundle.predict(x_raw)
+            given_ms = 0.0 if predicted is None else predicted.model_ms
+            if predicted is None:
+                predicted = self.predictor.predict(x_raw)[0]
+            out = predicted.prediction
             pred = out.behaviour
             proba = np.asarray(pred.proba, dtype=np.float64)[0]
             classes = self.bundle.classes
@@ -303,7 +471,7 @@ class Session:
                 names = self.participant_names()
                 addressee = names.get(addr_class, addr_class)
                 reason = f"named by the model's class ({addr_class})"
-            latency = (self.clock() - t_start) * 1000.0
+            latency = (self.clock() - t_start) * 1000.0 + given_ms
             explanation, expl_ms = None, None
             if self._surrogates is not None:
                 t1 = self.clock()

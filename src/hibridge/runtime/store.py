@@ -292,6 +292,14 @@ class SessionDB:
             row = conn.execute(select(s.c.version, s.c.last_used).where(s.c.id == sid)).first()
         return None if row is None else (int(row[0]), float(row[1]))
 
+    def heads(self, sids: Sequence[str]) -> dict[str, tuple[int, float]]:
+        """:meth:`head` of several sessions in one query (absent ones are left out)."""
+        s = sessions_table
+        with self._read() as conn:
+            rows = conn.execute(select(s.c.id, s.c.version, s.c.last_used)
+                                .where(s.c.id.in_(list(sids)))).all()
+        return {str(r[0]): (int(r[1]), float(r[2])) for r in rows}
+
     def touch(self, sid: str, now: float) -> None:
         """Mark a session used now (reads count as use for the LRU cap and the TTL)."""
         s = sessions_table
