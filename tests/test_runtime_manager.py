@@ -94,6 +94,43 @@ def test_live_mode_uses_the_silence_windows(det_bundle: Any) -> None:
     assert len(seen) == 3 and len(m.outcomes) == 4
 
 
+def test_a_live_utterance_after_the_floor_window_is_kept_and_observed(det_bundle: Any
+                                                                     ) -> None:
+    """No tick came in the robot's floor window; the next utterance reveals that the floor
+    opened (the robot decides and speaks at the window's end), and the utterance itself is
+    the human's next turn: kept open, then observed and decided when its silence ends."""
+    m = manager(with_threshold(det_bundle, 0.0))
+    m.hear("left", "Where is the pharmacy?", 0.0, 1.0)
+    (o1,) = m.tick(3.0)
+    assert o1.robot is not None
+    window = o1.robot.turn.end + 3.0
+    (o2,) = m.hear("right", "and the cafe?", window + 5.0, window + 6.0)
+    assert o2.human is None and o2.robot is not None and o2.robot.turn.start == window
+    assert m.turn_taking.pending is not None and m.turn_taking.state == "human_turn"
+    assert m.tick(window + 7.9) == []
+    (o3,) = m.tick(window + 8.0)
+    assert o3.human is not None and o3.human.speaker == "right"
+    assert o3.human.text == "and the cafe?" and o3.decision is not None
+    assert o3.decision.after_turn == 4 and o3.robot is not None
+    said = [(t.speaker, t.text) for t in m.session.transcript]
+    assert said[3] == ("right", "and the cafe?") and len(said) == 5
+    starts = [t.start for t in m.session.transcript]
+    assert starts == sorted(starts)
+
+
+def test_an_utterance_after_a_silence_is_kept_when_the_robot_answers_the_turn_before(
+        det_bundle: Any) -> None:
+    m = manager(with_threshold(det_bundle, 0.0))
+    m.hear("left", "Where is the pharmacy?", 0.0, 1.0)
+    (o1,) = m.hear("left", "hello?", 10.0, 11.0)  # 9 s later, and no tick in between
+    assert o1.human is not None and o1.human.text == "Where is the pharmacy?"
+    assert o1.robot is not None and o1.robot.turn.start == 3.0
+    (o2,) = m.tick(13.0)
+    assert o2.human is not None and o2.human.text == "hello?" and o2.decision is not None
+    assert [t.text for t in m.session.transcript if t.speaker == "left"] == [
+        "Where is the pharmacy?", "hello?"]
+
+
 def test_llm_adapters_and_their_fallbacks_flow_through(det_bundle: Any) -> None:
     chat = FakeChat("Factual Question | robot", "ADDRESSEE: ALL\nUTTERANCE: Hello you two!",
                     "garbage", "garbage")

@@ -85,6 +85,19 @@ def test_late_utterance_after_the_window_reports_the_open_floor_first() -> None:
     assert tt.hear(Utterance("left", "hi", 9.0, 9.5)) == [FloorOpen(4.0)]
 
 
+def test_the_robot_keeps_a_later_human_turn_open_and_closes_one_it_cut_into() -> None:
+    tt = TurnTaker()
+    tt.robot_spoke(0.0, 1.0)
+    assert tt.hear(Utterance("left", "hi", 9.0, 9.5)) == [FloorOpen(4.0)]
+    assert tt.robot_spoke(4.0, 6.0) == []  # the robot spoke at the open floor, before "hi"
+    assert tt.pending == Utterance("left", "hi", 9.0, 9.5) and tt.floor_until is None
+    assert tt.tick(11.5) == [TurnEnded(Utterance("left", "hi", 9.0, 9.5), True, 11.5)]
+    tt.hear(Utterance("right", "so", 20.0, 21.0))
+    (cut,) = tt.robot_spoke(20.5, 22.0)  # the robot cut in: that turn ends, undecided
+    assert cut == TurnEnded(Utterance("right", "so", 20.0, 21.0), False, 20.5)
+    assert tt.pending is None and tt.floor_until == 25.0
+
+
 def test_configurable_windows_and_validation() -> None:
     tt = TurnTaker(end_of_turn=0.5, robot_floor=1.0)
     tt.hear(Utterance("a", "x", 0.0, 1.0))

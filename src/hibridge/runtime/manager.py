@@ -170,8 +170,14 @@ class DialogueManager:
         start = at if at is not None else max(s.now(), s.transcript[-1].end
                                               if s.transcript else 0.0)
         end = start + estimated_duration(g.text)
+        # a human turn the robot cut into comes first in the transcript (observed, never
+        # dropped); a human utterance heard after this decision point stays open
+        for e in self.turn_taking.robot_spoke(start, end):
+            if isinstance(e, TurnEnded):
+                turn, perceived = self._perceive(e.utterance)
+                s.observe(turn)
+                self._emit(Outcome(turn, perceived, None))
         turn = s.robot_said(g.text, g.dialogue_act, g.addressee, start, end)
-        self.turn_taking.robot_spoke(start, end)
         return RobotTurn(turn, gaze, gesture_for(d.leaf).name, g.source, g.fallback_reason)
 
     def _decide_and_act(self, human: Turn | None, perceived: Perceived | None,

@@ -162,11 +162,17 @@ class TurnTaker:
         return events
 
     def robot_spoke(self, start: float, end: float) -> list[Event]:
-        """The robot spoke from ``start`` to ``end``; opens the floor window after it. A human
-        turn still open is closed without a decision."""
+        """The robot spoke from ``start`` to ``end``; opens the floor window after it.
+
+        A human utterance still open that began before ``start`` is closed without a
+        decision (the robot cut in) and returned, for the caller to observe. One that began at
+        or after ``start`` is the human's next turn (heard after the decision point that made
+        the robot speak, e.g. a late utterance that revealed the open floor): it stays open,
+        and since that human has the floor, no window opens."""
         events: list[Event] = []
-        if self.pending is not None:
-            events.append(TurnEnded(self.pending, False, start))
+        p = self.pending
+        if p is not None and p.start < start:
+            events.append(TurnEnded(p, False, start))
             self.pending = None
-        self.floor_until = end + self.robot_floor
+        self.floor_until = None if self.pending is not None else end + self.robot_floor
         return events
