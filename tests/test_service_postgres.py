@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import subprocess
 import sys
 import threading
@@ -68,6 +69,44 @@ def test_two_replicas_share_sessions(postgres: Any, det_bundle: Any) -> None:
         stored = SessionDB(url).load(sid)
         assert stored is not None and len(stored.turns) == len(final["turns"])
         assert len(stored.decisions) == 6 + 16
+
+
+def test_sockets_on_every_replica_get_every_turn(postgres: Any, det_bundle: Any) -> None:
+    """Turns made through either replica (HTTP or a socket) reach the sockets of both, once,
+    in order, as the same messages the replica that made them sent."""
+    from websockets.sync.client import connect
+
+    url = postgres.database()
+    args = ("--db", url, "--names", "left,right")
+    with Served(det_bundle.directory, *args) as a, Served(det_bundle.directory, *args) as b, \
+            a.client() as ca, b.client() as cb:
+        sid = ca.post("/sessions").json()["id"]
+        ca.post(f"/sessions/{sid}/utterances", json={"speaker": "left", "text": "before",
+                                                     "start": 0.0, "end": 1.0})
+        with connect(f"ws://127.0.0.1:{a.port}/sessions/{sid}/ws") as wa, \
+                connect(f"ws://127.0.0.1:{b.port}/sessions/{sid}/ws") as wb:
+            snaps = [json.loads(w.recv(timeout=30)) for w in (wa, wb)]
+            assert [s["type"] for s in snaps] == ["snapshot", "snapshot"]
+            assert snaps[0]["turns"] == snaps[1]["turns"] and snaps[0]["turns"][0]["text"] == \
+                "before"
+            replies = []
+            for k in range(1, 5):  # alternate replicas, as a load balancer would
+                r = (ca, cb)[k % 2].post(f"/sessions/{sid}/utterances", json={
+                    "speaker": ("left", "right")[k % 2], "text": f"line {k}",
+                    "start": 10.0 * k, "end": 10.0 * k + 1})
+                assert r.status_code == 200, r.text
+                replies.append(r.json())
+            wb.send(json.dumps({"type": "utterance", "speaker": "left", "text": "by socket",
+                                "start": 60.0, "end": 61.0}))
+            got = [[json.loads(w.recv(timeout=30)) for _ in range(5)] for w in (wa, wb)]
+            assert got[0] == got[1]
+            assert [m["human"]["text"] for m in got[0]] == [
+                "line 1", "line 2", "line 3", "line 4", "by socket"]
+            assert got[0][:4] == replies  # what each replica replied is what every socket got
+            # nothing more (no duplicates from the poll)
+            for w in (wa, wb):
+                with pytest.raises(TimeoutError):
+                    w.recv(timeout=1.0)
 
 
 def test_tune_workers_share_one_postgres_study(postgres: Any, tmp_path: Path) -> None:

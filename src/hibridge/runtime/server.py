@@ -110,6 +110,10 @@ MAX_TIME = 1e10
 _RETRIES = 25
 #: Decisions in a snapshot's history.
 HISTORY = 50
+#: Seconds between two looks for other replicas' steps in sessions with sockets here.
+REMOTE_POLL_S = 0.25
+_EVICTED = "this session was evicted (the session cap); start a new one"
+_GONE = "this session is gone (expired, evicted or deleted); start a new one"
 #: Longest wait (s) of a batch for requests still being read (see _InlineWorker).
 BATCH_LINGER = 0.02
 _ARRIVAL = "hibridge.arrival"
@@ -438,7 +442,6 @@ class _Entry:
     version: int
     decisions: list[dict[str, Any]]
     lock: threading.RLock = field(default_factory=threading.RLock)
-    sockets: set[WebSocket] = field(default_factory=set)
     #: decisions of steps applied in memory but not committed yet (group commit)
     pending: list[dict[str, Any]] = field(default_factory=list)
 
@@ -486,16 +489,14 @@ class SessionStore:
         self.clock = clock
         self._cache: OrderedDict[str, _Entry] = OrderedDict()
         self._lock = threading.Lock()
-        self.evicted: list[_Entry] = []  # entries whose sockets the event loop must close
+        self.evicted: list[str] = []  # sessions whose sockets the event loop must close
 
     def __len__(self) -> int:
         return self.db.count()
 
     def _remember(self, entry: _Entry) -> None:
         with self._lock:
-            old = self._cache.pop(entry.sid, None)
-            if old is not None and old is not entry:
-                entry.sockets |= old.sockets
+            self._cache.pop(entry.sid, None)
             self._cache[entry.sid] = entry
             while len(self._cache) > self.max_sessions:
                 self._cache.popitem(last=False)
@@ -514,9 +515,8 @@ class SessionStore:
                                  cap=self.max_sessions, per_client=self.max_per_client,
                                  ttl=self.ttl)
         for e in evicted:
-            gone = self._forget(e)
-            if gone is not None and gone.sockets:
-                self.evicted.append(gone)
+            self._forget(e)
+        self.evicted.extend(evicted)
         entry = _Entry(sid, client, manager, 0, [])
         self._remember(entry)
         return entry
@@ -558,23 +558,21 @@ class SessionStore:
         self._remember(fresh)
         return fresh
 
-    def discard_socket(self, sid: str, ws: WebSocket) -> None:
-        with self._lock:
-            entry = self._cache.get(sid)
-        if entry is not None:
-            entry.sockets.discard(ws)
-
     def snapshot(self, sid: str) -> dict[str, Any]:
+        return self.snapshot_at(sid)[0]
+
+    def snapshot_at(self, sid: str) -> tuple[dict[str, Any], int]:
+        """The session's snapshot and the version (acknowledged steps) it shows."""
         entry = self.get(sid)
         self.db.touch(sid, self.clock())
         with entry.lock:
-            return _snapshot(entry)
+            return _snapshot(entry), entry.version
 
-    def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
+    def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         """Run ``fn`` (validate, then act) on the session and commit what it added before
-        returning; on a failure after the session changed, or a write conflict with another
-        replica, the session is rebuilt from the database (and the step retried on a
-        conflict)."""
+        returning (the entry, ``fn``'s result and the version the step made); on a failure
+        after the session changed, or a write conflict with another replica, the session is
+        rebuilt from the database (and the step retried on a conflict)."""
         import random
 
         for attempt in range(_RETRIES):
@@ -598,7 +596,7 @@ class SessionStore:
                     raise
                 if ok:
                     self._done(entry, write)
-                    return entry, job.result
+                    return entry, job.result, write[1] + 1
                 self._forget(sid)  # another replica wrote first: re-read and retry
         raise ApiError(503, f"session {sid!r} is being written by another replica; retry")
 
@@ -663,7 +661,7 @@ class SessionStore:
                 versions[job.entry.sid] = (job.entry, job.version + 1)
                 owners.append((i, job.entry, write))
                 writes.append(write)
-                out[i] = (True, (job.entry, job.result))
+                out[i] = (True, (job.entry, job.result, job.version + 1))
         for _, entry, _ in owners:
             entry.pending.clear()
         try:
@@ -787,7 +785,8 @@ class _Job:
         new_decisions = [o.decision.to_dict() for o in m.outcomes[self.n_out:]
                          if o.decision is not None]
         seqs = list(enumerate(new_decisions, start=self.n_dec))
-        return (self.entry.sid, self.version, now, new_turns, seqs, _tt_state(m))
+        msgs = self.result.broadcast if isinstance(self.result, _Reply) else []
+        return (self.entry.sid, self.version, now, new_turns, seqs, _tt_state(m), msgs)
 
 
 class _Worker:
@@ -832,7 +831,7 @@ class _Worker:
                 ok, value = results[i]
                 loop.call_soon_threadsafe(_settle, fut, ok, value)
 
-    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
         self._q.put(("step", sid, fn, loop, fut))
@@ -911,7 +910,7 @@ class _InlineWorker:
                         ok, value = False, e
                 _settle(it[-1], ok, value)
 
-    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         fut = asyncio.get_running_loop().create_future()
         self._start().put_nowait(("step", sid, fn, fut))
         return await fut
@@ -934,7 +933,7 @@ class _Workers:
     def _of(self, sid: str) -> _Worker:
         return self._all[hash(sid) % len(self._all)]
 
-    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         return await self._of(sid).step(sid, fn)
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -942,6 +941,116 @@ class _Workers:
             return await self._of(args[0]).call(fn, *args)
         self._next = (self._next + 1) % len(self._all)
         return await self._all[self._next].call(fn, *args)
+
+
+@dataclass(eq=False)
+class _Subscribers:
+    sockets: set[WebSocket]
+    sent: int  #: the last step (session version) these sockets got
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+
+
+class _Hub:
+    """This replica's WebSockets by session. Every step's messages reach every socket of the
+    session once and in order, whichever replica made the step: a local step's messages go
+    out at once; steps another replica made (its messages are in the database,
+    ``hibridge_messages``) are fetched when a local step skips a version, and by a poll of
+    the sessions' versions every ``poll`` seconds (one query for all the sessions with
+    sockets here)."""
+
+    def __init__(self, store: SessionStore, worker: Any, poll: float):
+        self.store, self.worker, self.poll = store, worker, float(poll)
+        self.subs: dict[str, _Subscribers] = {}
+        self._task: asyncio.Task[None] | None = None
+
+    async def subscribe(self, sid: str, ws: WebSocket, version: int,
+                        first: dict[str, Any]) -> None:
+        """Add ``ws`` with the snapshot ``first`` it gets before any later step's message
+        (the snapshot shows the session at ``version``)."""
+        sub = self.subs.get(sid)
+        if sub is None:
+            sub = self.subs[sid] = _Subscribers(set(), version)
+        async with sub.lock:
+            if version > sub.sent:  # the others were behind the database
+                await self._catch_up(sid, sub, version)
+            await ws.send_json(first)
+            if version < sub.sent:  # the snapshot is older than what the others have
+                for v, msgs in await self.worker.call(self.store.db.messages_after, sid,
+                                                      version):
+                    for msg in msgs if v <= sub.sent else ():
+                        await ws.send_json(msg)
+            sub.sockets.add(ws)
+        if self.poll > 0 and (self._task is None or self._task.done()):
+            self._task = asyncio.get_running_loop().create_task(self._poll())
+
+    def unsubscribe(self, sid: str, ws: WebSocket) -> None:
+        sub = self.subs.get(sid)
+        if sub is not None:
+            sub.sockets.discard(ws)
+            if not sub.sockets:
+                self.subs.pop(sid, None)
+
+    async def publish(self, sid: str, version: int, msgs: Sequence[dict[str, Any]]) -> None:
+        """The step that made ``version`` (here) sent ``msgs``."""
+        sub = self.subs.get(sid)
+        if sub is None:
+            return
+        async with sub.lock:
+            if version == sub.sent + 1:
+                await self._send(sub, msgs)
+                sub.sent = version
+            elif version > sub.sent:
+                await self._catch_up(sid, sub, version)
+
+    async def _catch_up(self, sid: str, sub: _Subscribers, version: int) -> None:
+        for v, msgs in await self.worker.call(self.store.db.messages_after, sid, sub.sent):
+            await self._send(sub, msgs)
+            sub.sent = v
+        sub.sent = max(sub.sent, version)  # steps without messages have no row
+
+    async def _send(self, sub: _Subscribers, msgs: Sequence[dict[str, Any]]) -> None:
+        dead = []
+        for ws in list(sub.sockets):
+            try:
+                for msg in msgs:
+                    await ws.send_json(msg)
+            except (RuntimeError, WebSocketDisconnect, OSError):
+                dead.append(ws)
+        for ws in dead:
+            sub.sockets.discard(ws)
+
+    async def close(self, sid: str, reason: str) -> None:
+        """Tell the session's sockets it is gone, and close them."""
+        sub = self.subs.pop(sid, None)
+        for ws in list(sub.sockets) if sub is not None else []:
+            try:
+                await ws.send_json({"type": "error", "error": reason})
+                await ws.close(code=4410)
+            except (RuntimeError, WebSocketDisconnect, OSError):
+                pass
+
+    async def _poll(self) -> None:
+        while self.subs:
+            await asyncio.sleep(self.poll)
+            sids = list(self.subs)
+            if not sids:
+                break
+            try:
+                heads = await self.worker.call(self.store.db.heads, sids)
+            except Exception:  # noqa: BLE001 - the database is away for now: try again
+                continue
+            for sid in sids:
+                sub = self.subs.get(sid)
+                if sub is None:
+                    continue
+                if sid not in heads:
+                    await self.close(sid, _GONE)
+                elif heads[sid][0] > sub.sent:
+                    async with sub.lock:
+                        try:
+                            await self._catch_up(sid, sub, heads[sid][0])
+                        except Exception:  # noqa: BLE001
+                            continue
 
 
 def _settle(fut: asyncio.Future[Any], ok: bool, value: Any) -> None:
@@ -994,8 +1103,16 @@ def _take(m: DialogueManager) -> list[dict[str, Any]] | None:
     return [c.to_dict() for c in take()] if callable(take) else None
 
 
+@dataclass(frozen=True)
+class _Reply:
+    """A step's HTTP reply and the messages the session's sockets get (on every replica)."""
+
+    body: Any
+    broadcast: list[dict[str, Any]]
+
+
 def _utterance_step(body: UtteranceIn) -> StepFn:
-    def run(entry: _Entry) -> Steps[dict[str, Any]]:
+    def run(entry: _Entry) -> Steps[_Reply]:
         m = entry.manager
         s = m.session
         _admit(s, [body.speaker])
@@ -1010,12 +1127,13 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
                                 f"{MAX_TIME:g}")
         _in_order(s, start)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
-        return outcome_message(out, _take(m))
+        msg = outcome_message(out, _take(m))
+        return _Reply(msg, [msg])
     return run
 
 
 def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
-    def run(entry: _Entry) -> Steps[dict[str, Any]]:
+    def run(entry: _Entry) -> Steps[_Reply]:
         m = entry.manager
         s = m.session
         if isinstance(body, UtteranceEvent):
@@ -1029,9 +1147,10 @@ def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
             outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
             outs = yield from m.tick_steps(body.now)
-        return {"outcomes": [outcome_message(o) for o in outs], "commands": _take(m),
-                "next_deadline": m.turn_taking.next_deadline(),
-                "state": m.turn_taking.state}
+        result = {"outcomes": [outcome_message(o) for o in outs], "commands": _take(m),
+                  "next_deadline": m.turn_taking.next_deadline(),
+                  "state": m.turn_taking.state}
+        return _Reply(result, result["outcomes"])
     return run
 
 
@@ -1205,12 +1324,15 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                db: SessionDB | str | None = None, token: str | None = None,
                allow_origins: Sequence[str] = (), max_body: int = MAX_BODY_BYTES,
                max_sockets_per_client: int = MAX_SOCKETS_PER_CLIENT,
-               clock: Callable[[], float] = time.time, workers: int | None = None) -> FastAPI:
+               clock: Callable[[], float] = time.time, workers: int | None = None,
+               poll_interval: float = REMOTE_POLL_S) -> FastAPI:
     """The FastAPI app serving ``bundle``. Factories build per-session adapters (defaults:
     rule-based perception, templates, a RecordingRobot whose commands are returned). ``db``: a
     :class:`SessionDB` or SQLAlchemy URL (default: a private in-memory SQLite database, so
     nothing survives the process). ``workers``: threads that run the sessions' steps (default 1
-    with the local adapters, 8 when a factory is given: LLM or robot calls block)."""
+    with the local adapters, 8 when a factory is given: LLM or robot calls block).
+    ``poll_interval``: seconds between two looks at the database for steps that other
+    replicas made in sessions with sockets here (0: never; one database)."""
     if scenario not in SCENARIOS:
         raise HibridgeError(f"unknown scenario {scenario!r}; choose one of "
                             f"{', '.join(SCENARIOS)}")
@@ -1245,6 +1367,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body,
                        arrivals=arrivals)
     sockets_by_client: dict[str, int] = {}
+    hub = _Hub(store, worker, poll_interval)
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -1298,14 +1421,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     async def _close_evicted() -> None:
         while store.evicted:
-            entry = store.evicted.pop()
-            for ws in list(entry.sockets):
-                try:
-                    await ws.send_json({"type": "error", "error": "this session was evicted "
-                                        "(the session cap); start a new one"})
-                    await ws.close(code=4410)
-                except (RuntimeError, WebSocketDisconnect):
-                    pass
+            await hub.close(store.evicted.pop(), _EVICTED)
 
     @app.post("/sessions", status_code=201, response_model=SessionOut, responses=_ERRORS)
     async def new_session(request: Request, body: NewSessionIn | None = None) -> Response:
@@ -1336,39 +1452,26 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         validate` accepts and `hibridge train` learns from) plus its decisions."""
         return _json(await worker.call(_export, sid, format))
 
-    async def _broadcast(entry: _Entry, msgs: Sequence[dict[str, Any]]) -> None:
-        if not entry.sockets or not msgs:
-            return
-        dead = []
-        for ws in list(entry.sockets):
-            try:
-                for msg in msgs:
-                    await ws.send_json(msg)
-            except (RuntimeError, WebSocketDisconnect):
-                dead.append(ws)
-        for ws in dead:
-            entry.sockets.discard(ws)
-
     @app.post("/sessions/{sid}/utterances", response_model=OutcomeOut,
               response_model_exclude_unset=False, responses=_ERRORS)
     async def utterance(sid: str, body: UtteranceIn, request: Request) -> Response:
         arrivals.leave(request.scope.get(_ARRIVAL))
-        entry, msg = await worker.step(sid, _utterance_step(body))
-        await _broadcast(entry, [msg])
-        return _json(msg)
+        _, reply, version = await worker.step(sid, _utterance_step(body))
+        await hub.publish(sid, version, reply.broadcast)
+        return _json(reply.body)
 
     @app.post("/sessions/{sid}/events", response_model=EventsOut, responses=_ERRORS)
     async def events(sid: str, body: EventIn, request: Request) -> Response:
         arrivals.leave(request.scope.get(_ARRIVAL))
-        entry, result = await worker.step(sid, _event_step(body))
-        await _broadcast(entry, result["outcomes"])
-        return _json(result)
+        _, reply, version = await worker.step(sid, _event_step(body))
+        await hub.publish(sid, version, reply.broadcast)
+        return _json(reply.body)
 
     @app.websocket("/sessions/{sid}/ws")
     async def stream(websocket: WebSocket, sid: str) -> None:
         client = _client(websocket)
         try:
-            entry = await worker.call(store.get, sid)
+            snapshot, version = await worker.call(store.snapshot_at, sid)
         except ApiError:
             await websocket.close(code=4404)
             return
@@ -1377,14 +1480,12 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
             return
         await websocket.accept()
         sockets_by_client[client] = sockets_by_client.get(client, 0) + 1
-        entry.sockets.add(websocket)
 
         async def error(message: str) -> None:
             await websocket.send_json({"type": "error", "error": message})
 
         try:
-            snapshot = await worker.call(store.snapshot, sid)
-            await websocket.send_json({"type": "snapshot", **snapshot})
+            await hub.subscribe(sid, websocket, version, {"type": "snapshot", **snapshot})
             while True:
                 frame = await websocket.receive()
                 if frame["type"] == "websocket.disconnect":
@@ -1407,20 +1508,18 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                         msg_in = _SOCKET_MESSAGE.validate_python(data)
                     except ValidationError as e:
                         raise ApiError(*_messages(e.errors())) from None
-                    entry, msg = await worker.step(sid, _utterance_step(msg_in))
+                    _, reply, version = await worker.step(sid, _utterance_step(msg_in))
                 except (ApiError, HibridgeError) as e:
                     await error(getattr(e, "message", str(e)))
                     continue
-                entry.sockets.add(websocket)  # the entry may have been rebuilt
-                await _broadcast(entry, [msg])
+                await hub.publish(sid, version, reply.broadcast)
         except (WebSocketDisconnect, RuntimeError):
             pass
         except asyncio.CancelledError:  # server shutting down
             raise
         finally:
             sockets_by_client[client] = max(0, sockets_by_client.get(client, 1) - 1)
-            entry.sockets.discard(websocket)
-            store.discard_socket(sid, websocket)
+            hub.unsubscribe(sid, websocket)
 
     return app
 

@@ -7,7 +7,10 @@ One database (SQLAlchemy URL) holds three tables:
   (participants given up front, scenario) and the state the turns do not determine (JSON:
   the turn taker's open turn and floor window, the template generator's rotation);
 - ``hibridge_turns``: the transcript, one row per turn (human and robot), as the canonical table;
-- ``hibridge_decisions``: every decision, as the JSON the service returned.
+- ``hibridge_decisions``: every decision, as the JSON the service returned;
+- ``hibridge_messages``: per acknowledged step (by the version it made), the messages its
+  WebSocket subscribers got, so that every replica forwards them to its own sockets (the
+  last ``KEEP_MESSAGES`` steps of each session).
 
 A live session is rebuilt by replaying its stored turns through a fresh ``Session`` (the
 features are a function of the turns, so they equal the ones before a restart). Writes are
@@ -83,6 +86,15 @@ decisions_table = Table(
     Column("seq", Integer, primary_key=True, autoincrement=False),
     Column("data", Text, nullable=False),
 )
+messages_table = Table(
+    "hibridge_messages", _metadata,
+    Column("session_id", String(32), primary_key=True),
+    Column("version", Integer, primary_key=True, autoincrement=False),
+    Column("data", Text, nullable=False),
+)
+#: Steps whose socket messages are kept per session (enough for any replica's poll to catch
+#: up; older ones are pruned as new ones come).
+KEEP_MESSAGES = 200
 
 
 class StoreError(ConfigError):
@@ -265,6 +277,7 @@ class SessionDB:
             return
         for t, col in ((turns_table, turns_table.c.session_id),
                        (decisions_table, decisions_table.c.session_id),
+                       (messages_table, messages_table.c.session_id),
                        (sessions_table, sessions_table.c.id)):
             conn.execute(delete(t).where(col.in_(list(ids))))
 
@@ -326,44 +339,26 @@ class SessionDB:
 
     def append(self, sid: str, version: int, now: float, turns: Iterable[Turn],
                decisions: Iterable[tuple[int, dict[str, Any]]],
-               turn_taking: dict[str, Any]) -> bool:
+               turn_taking: dict[str, Any],
+               messages: Sequence[dict[str, Any]] = ()) -> bool:
         """Commit one acknowledged step (new turns, new ``(seq, decision)`` rows, the turn
-        taker) if the session is still at ``version``; False when another writer got there
-        first (or the session is gone): nothing is written then."""
-        s = sessions_table
-        turn_rows = [{"session_id": sid, "idx": x.turn, "speaker": x.speaker,
-                      "addressee": x.addressee, "dialogue_act": x.dialogue_act,
-                      "start": _finite(x.start), "end": _finite(x.end), "text": x.text}
-                     for x in turns]
-        decision_rows = [{"session_id": sid, "seq": seq, "data": _dumps(dec)}
-                         for seq, dec in decisions]
-        try:
-            with self._tx() as conn:
-                res = conn.execute(update(s).where(s.c.id == sid, s.c.version == version)
-                                   .values(version=version + 1, last_used=now,
-                                           turn_taking=_dumps(turn_taking)))
-                if res.rowcount != 1:
-                    raise _Conflict
-                if turn_rows:
-                    conn.execute(insert(turns_table), turn_rows)
-                if decision_rows:
-                    conn.execute(insert(decisions_table), decision_rows)
-        except _Conflict:
-            return False
-        return True
+        taker, the socket messages it sent) if the session is still at ``version``; False
+        when another writer got there first (or the session is gone): nothing is written
+        then."""
+        return self.append_many([(sid, version, now, list(turns), list(decisions),
+                                  turn_taking, messages)])
 
-
-    def append_many(self, steps: Sequence[tuple[str, int, float, Sequence[Turn],
-                                                Sequence[tuple[int, dict[str, Any]]],
-                                                dict[str, Any]]]) -> bool:
+    def append_many(self, steps: Sequence[tuple[Any, ...]]) -> bool:
         """Commit several steps (``append``'s arguments each) in ONE transaction (one fsync):
         all or nothing; False when any session moved on meanwhile."""
         s = sessions_table
         turn_rows: list[dict[str, Any]] = []
         decision_rows: list[dict[str, Any]] = []
+        message_rows: list[dict[str, Any]] = []
+        pruned: list[tuple[str, int]] = []
         try:
             with self._tx() as conn:
-                for sid, version, now, turns, decisions, tt in steps:
+                for sid, version, now, turns, decisions, tt, *rest in steps:
                     res = conn.execute(update(s).where(s.c.id == sid, s.c.version == version)
                                        .values(version=version + 1, last_used=now,
                                                turn_taking=_dumps(tt)))
@@ -375,13 +370,33 @@ class SessionDB:
                                    "text": x.text} for x in turns]
                     decision_rows += [{"session_id": sid, "seq": seq, "data": _dumps(dec)}
                                       for seq, dec in decisions]
+                    msgs = rest[0] if rest else ()
+                    if msgs:
+                        message_rows.append({"session_id": sid, "version": version + 1,
+                                             "data": _dumps(list(msgs))})
+                    if (version + 1) % KEEP_MESSAGES == 0:
+                        pruned.append((sid, version + 1 - KEEP_MESSAGES))
                 if turn_rows:
                     conn.execute(insert(turns_table), turn_rows)
                 if decision_rows:
                     conn.execute(insert(decisions_table), decision_rows)
+                if message_rows:
+                    conn.execute(insert(messages_table), message_rows)
+                m = messages_table
+                for sid, upto in pruned:
+                    conn.execute(delete(m).where(m.c.session_id == sid, m.c.version <= upto))
         except _Conflict:
             return False
         return True
+
+    def messages_after(self, sid: str, version: int
+                       ) -> list[tuple[int, list[dict[str, Any]]]]:
+        """(version, messages) of the session's steps after ``version``, in order."""
+        m = messages_table
+        with self._read() as conn:
+            rows = conn.execute(select(m.c.version, m.c.data).where(
+                m.c.session_id == sid, m.c.version > version).order_by(m.c.version)).all()
+        return [(int(r[0]), json.loads(r[1])) for r in rows]
 
 
 class _Conflict(Exception):
