@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import json
 from typing import Any
 
 import numpy as np
@@ -116,7 +117,7 @@ def test_batched_steps_decide_as_each_session_alone(det_bundle: Any) -> None:
             assert calls == [5, 1]  # one pass for the five sessions, one for the second step
             assert [ok for ok, _ in results] == [True, True, False, True, True, True, True]
             assert "robot's name" in str(results[2][1])
-            got = [r[1][1].body for i, r in enumerate(results) if i != 2]
+            got = [json.loads(r[1][1].body) for i, r in enumerate(results) if i != 2]
             want = [ref.handle_utterance("left", f"turn {k}", t, t + 1) for ref in refs]
             want.append(refs[1].handle_utterance("right", "again", t + 6, t + 7))
             for g, w in zip(got, want, strict=True):
@@ -175,6 +176,6 @@ def test_the_inline_worker_batches_requests_that_arrive_together(det_bundle: Any
         return await asyncio.gather(*(request(i) for i in range(len(sids))))
 
     out = asyncio.run(main())
-    assert sizes == [4] and [o[1].body["human"]["text"] for o in out] == [f"hi {i}"
+    assert sizes == [4] and [json.loads(o[1].body)["human"]["text"] for o in out] == [f"hi {i}"
                                                                     for i in range(4)]
     assert arrivals.n == 0

@@ -978,7 +978,7 @@ class _Hub:
                 for v, msgs in await self.worker.call(self.store.db.messages_after, sid,
                                                       version):
                     for msg in msgs if v <= sub.sent else ():
-                        await ws.send_json(msg)
+                        await ws.send_text(msg)
             sub.sockets.add(ws)
         if self.poll > 0 and (self._task is None or self._task.done()):
             self._task = asyncio.get_running_loop().create_task(self._poll())
@@ -990,8 +990,8 @@ class _Hub:
             if not sub.sockets:
                 self.subs.pop(sid, None)
 
-    async def publish(self, sid: str, version: int, msgs: Sequence[dict[str, Any]]) -> None:
-        """The step that made ``version`` (here) sent ``msgs``."""
+    async def publish(self, sid: str, version: int, msgs: Sequence[str]) -> None:
+        """The step that made ``version`` (here) sent ``msgs`` (JSON texts)."""
         sub = self.subs.get(sid)
         if sub is None:
             return
@@ -1008,12 +1008,12 @@ class _Hub:
             sub.sent = v
         sub.sent = max(sub.sent, version)  # steps without messages have no row
 
-    async def _send(self, sub: _Subscribers, msgs: Sequence[dict[str, Any]]) -> None:
+    async def _send(self, sub: _Subscribers, msgs: Sequence[str]) -> None:
         dead = []
         for ws in list(sub.sockets):
             try:
                 for msg in msgs:
-                    await ws.send_json(msg)
+                    await ws.send_text(msg)
             except (RuntimeError, WebSocketDisconnect, OSError):
                 dead.append(ws)
         for ws in dead:
@@ -1105,10 +1105,18 @@ def _take(m: DialogueManager) -> list[dict[str, Any]] | None:
 
 @dataclass(frozen=True)
 class _Reply:
-    """A step's HTTP reply and the messages the session's sockets get (on every replica)."""
+    """A step's HTTP reply and the messages the session's sockets get (on every replica),
+    each encoded once (JSON text) for the reply, the sockets and the database."""
 
-    body: Any
-    broadcast: list[dict[str, Any]]
+    body: str
+    broadcast: list[str]
+
+    @classmethod
+    def of(cls, body: Any, broadcast: Sequence[dict[str, Any]]) -> _Reply:
+        if len(broadcast) == 1 and broadcast[0] is body:
+            text = _dumps(body)
+            return cls(text, [text])
+        return cls(_dumps(body), [_dumps(m) for m in broadcast])
 
 
 def _utterance_step(body: UtteranceIn) -> StepFn:
@@ -1128,7 +1136,7 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
         _in_order(s, start)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
         msg = outcome_message(out, _take(m))
-        return _Reply(msg, [msg])
+        return _Reply.of(msg, [msg])
     return run
 
 
@@ -1150,7 +1158,7 @@ def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
         result = {"outcomes": [outcome_message(o) for o in outs], "commands": _take(m),
                   "next_deadline": m.turn_taking.next_deadline(),
                   "state": m.turn_taking.state}
-        return _Reply(result, result["outcomes"])
+        return _Reply.of(result, result["outcomes"])
     return run
 
 
@@ -1299,12 +1307,16 @@ class _Guard:
 # -- the app ------------------------------------------------------------------------------------
 
 
+def _dumps(body: Any) -> str:
+    return json.dumps(body, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+
+
 def _json(body: Any, status: int = 200) -> Response:
     """The reply as JSON, serialised once (the response models document the shape; FastAPI's
-    validate-then-encode of every reply cost more than the decision itself)."""
-    return Response(json.dumps(body, ensure_ascii=False, allow_nan=False,
-                               separators=(",", ":")).encode("utf-8"), status_code=status,
-                    media_type="application/json")
+    validate-then-encode of every reply cost more than the decision itself); ``body`` may be
+    JSON text already."""
+    text = body if isinstance(body, str) else _dumps(body)
+    return Response(text.encode("utf-8"), status_code=status, media_type="application/json")
 
 
 def _web_file(name: str) -> str:

@@ -42,6 +42,7 @@ from sqlalchemy import (
     String,
     Table,
     Text,
+    bindparam,
     create_engine,
     delete,
     event,
@@ -339,31 +340,33 @@ class SessionDB:
 
     def append(self, sid: str, version: int, now: float, turns: Iterable[Turn],
                decisions: Iterable[tuple[int, dict[str, Any]]],
-               turn_taking: dict[str, Any],
-               messages: Sequence[dict[str, Any]] = ()) -> bool:
+               turn_taking: dict[str, Any], messages: Sequence[str] = ()) -> bool:
         """Commit one acknowledged step (new turns, new ``(seq, decision)`` rows, the turn
-        taker, the socket messages it sent) if the session is still at ``version``; False
-        when another writer got there first (or the session is gone): nothing is written
-        then."""
+        taker, the socket messages it sent, as JSON texts) if the session is still at
+        ``version``; False when another writer got there first (or the session is gone):
+        nothing is written then."""
         return self.append_many([(sid, version, now, list(turns), list(decisions),
                                   turn_taking, messages)])
 
     def append_many(self, steps: Sequence[tuple[Any, ...]]) -> bool:
         """Commit several steps (``append``'s arguments each) in ONE transaction (one fsync):
         all or nothing; False when any session moved on meanwhile."""
-        s = sessions_table
         turn_rows: list[dict[str, Any]] = []
         decision_rows: list[dict[str, Any]] = []
         message_rows: list[dict[str, Any]] = []
         pruned: list[tuple[str, int]] = []
+        heads = [{"b_id": step[0], "b_version": step[1], "b_new": step[1] + 1,
+                  "b_used": step[2], "b_tt": _dumps(step[5])} for step in steps]
         try:
             with self._tx() as conn:
-                for sid, version, now, turns, decisions, tt, *rest in steps:
-                    res = conn.execute(update(s).where(s.c.id == sid, s.c.version == version)
-                                       .values(version=version + 1, last_used=now,
-                                               turn_taking=_dumps(tt)))
-                    if res.rowcount != 1:
+                if len(heads) > 1 and self.engine.dialect.supports_sane_multi_rowcount:
+                    if conn.execute(_BUMP, heads).rowcount != len(heads):  # one executemany
                         raise _Conflict
+                else:
+                    for h in heads:
+                        if conn.execute(_BUMP, h).rowcount != 1:
+                            raise _Conflict
+                for sid, version, _, turns, decisions, _, *rest in steps:
                     turn_rows += [{"session_id": sid, "idx": x.turn, "speaker": x.speaker,
                                    "addressee": x.addressee, "dialogue_act": x.dialogue_act,
                                    "start": _finite(x.start), "end": _finite(x.end),
@@ -373,7 +376,7 @@ class SessionDB:
                     msgs = rest[0] if rest else ()
                     if msgs:
                         message_rows.append({"session_id": sid, "version": version + 1,
-                                             "data": _dumps(list(msgs))})
+                                             "data": "[" + ",".join(msgs) + "]"})
                     if (version + 1) % KEEP_MESSAGES == 0:
                         pruned.append((sid, version + 1 - KEEP_MESSAGES))
                 if turn_rows:
@@ -389,14 +392,23 @@ class SessionDB:
             return False
         return True
 
-    def messages_after(self, sid: str, version: int
-                       ) -> list[tuple[int, list[dict[str, Any]]]]:
-        """(version, messages) of the session's steps after ``version``, in order."""
+    def messages_after(self, sid: str, version: int) -> list[tuple[int, list[str]]]:
+        """(version, messages as JSON texts) of the session's steps after ``version``, in
+        order."""
         m = messages_table
         with self._read() as conn:
             rows = conn.execute(select(m.c.version, m.c.data).where(
                 m.c.session_id == sid, m.c.version > version).order_by(m.c.version)).all()
-        return [(int(r[0]), json.loads(r[1])) for r in rows]
+        return [(int(r[0]), [json.dumps(x, ensure_ascii=False, separators=(",", ":"))
+                             for x in json.loads(r[1])]) for r in rows]
+
+
+#: A session's version moves on by one, if it still is the one the writer read.
+_BUMP = update(sessions_table).where(
+    sessions_table.c.id == bindparam("b_id"),
+    sessions_table.c.version == bindparam("b_version")).values(
+    version=bindparam("b_new"), last_used=bindparam("b_used"),
+    turn_taking=bindparam("b_tt"))
 
 
 class _Conflict(Exception):
