@@ -127,7 +127,7 @@ def main() -> None:
         print(f"{'what':<46} {'n':>5} {'p50':>8} {'p99':>8} {'mean':>8}")
         for b in (det, bayes):
             r = decision_latency(b, args.decisions)
-            s = b.model.params.get("predictive_samples")
+            s = (getattr(b.model, "params_", None) or {}).get("predictive_samples")
             label = f"observe+decide {b.config['model_name']}" + (f" (S={s})" if s else "")
             print(f"{label:<46} {r['n']:>5} {r['p50']:>8.2f} {r['p99']:>8.2f} "
                   f"{r['mean']:>8.2f}")
