@@ -179,3 +179,34 @@ def test_the_inline_worker_batches_requests_that_arrive_together(det_bundle: Any
     assert sizes == [4] and [json.loads(o[1].body)["human"]["text"] for o in out] == [f"hi {i}"
                                                                     for i in range(4)]
     assert arrivals.n == 0
+
+
+def test_an_explanation_uses_the_decision_s_own_prediction(
+        tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The explainer gets the decision point's known outputs instead of predicting the row
+    again: the same explanation (paths, texts), with the decision's own numbers."""
+    from _helpers_service import bundle_with_surrogates
+
+    from hibridge.models.bundle import load_bundle
+
+    b = load_bundle(bundle_with_surrogates(str(tmp_path_factory.getbasetemp()
+                                               / "runtime_bundles")))
+    s = Session(b, ["left", "right"])
+    calls: list[int] = []
+    real = b.model.predict_uncertainty
+
+    def counted(X: Any) -> Any:
+        calls.append(len(X))
+        return real(X)
+
+    for k, (who, text) in enumerate([("left", "Where is the pharmacy?"),
+                                     ("right", "Thanks a lot."), ("left", "And a cafe?")]):
+        s.observe(s.make_turn(who, text, "Factual Question", "robot", 5.0 * k, 5.0 * k + 1))
+        b.model.predict_uncertainty = counted  # the explainer must not predict again
+        try:
+            d = s.decide()
+        finally:
+            del b.model.predict_uncertainty
+        assert calls == [] and d.explanation is not None
+        again = s._explain(s.decision_row(), d.addressee, d.addressee_reason)  # predicts
+        assert d.explanation == again

@@ -475,7 +475,7 @@ class Session:
             explanation, expl_ms = None, None
             if self._surrogates is not None:
                 t1 = self.clock()
-                explanation = self._explain(x_raw, addressee, reason)
+                explanation = self._explain(x_raw, addressee, reason, out)
                 expl_ms = (self.clock() - t1) * 1000.0
             p_speak = float(out.p_speak[0])
             d = Decision(
@@ -499,7 +499,8 @@ class Session:
             out[SPEAKER_VALUES[k]] = name
         return out
 
-    def _explain(self, x_raw: np.ndarray, addressee: str, reason: str) -> dict[str, Any]:
+    def _explain(self, x_raw: np.ndarray, addressee: str, reason: str,
+                 prediction: Any = None) -> dict[str, Any]:
         from hibridge.explain import contrast, explain_features
 
         names = self.participant_names()
@@ -507,7 +508,8 @@ class Session:
         rule = reason if slot is not None else None
         speakers = [t.speaker for t in self.transcript[-WINDOW:]]
         with _PREDICT_LOCK:
-            expl = explain_features(x_raw[0], self.bundle, self._surrogates,
+            known = self.bundle if prediction is None else _Known(self.bundle, x_raw, prediction)
+            expl = explain_features(x_raw[0], known, self._surrogates,
                                     speaker_list=speakers, names=names,
                                     after_turn=self.state.n_turns, addressee_slot=slot,
                                     addressee_rule=rule)
@@ -529,6 +531,39 @@ class Session:
                 else self.last_decision.to_dict(),
                 "explanations": self.explains, "explain_reason": self.explain_reason,
             }
+
+
+class _Known:
+    """The bundle as the explainer sees it, with this decision point's gate and behaviour
+    outputs already known: the explainer predicts the row again otherwise (measured: 14 of the
+    15 ms an explanation took), and the explanation then shows exactly the decision's
+    numbers. Other rows and attributes go to the bundle."""
+
+    def __init__(self, bundle: Any, x_raw: np.ndarray, prediction: Any):
+        self._bundle = bundle
+        self.gate = _KnownPart(bundle.gate, x_raw, "p_speak", prediction.p_speak)
+        self.model = _KnownPart(bundle.model, x_raw, "predict_uncertainty",
+                                prediction.behaviour)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bundle, name)
+
+
+class _KnownPart:
+    def __init__(self, part: Any, x_raw: np.ndarray, method: str, value: Any):
+        self._part, self._x, self._method, self._value = part, x_raw, method, value
+
+    def _known(self, X: Any) -> bool:
+        X = np.asarray(X)
+        return X.shape == self._x.shape and bool(np.array_equal(X, self._x))
+
+    def __getattr__(self, name: str) -> Any:
+        real = getattr(self._part, name)
+        if name == "predict_proba" and self._method == "predict_uncertainty":
+            return lambda X: self._value.proba if self._known(X) else real(X)
+        if name != self._method:
+            return real
+        return lambda X: self._value if self._known(X) else real(X)
 
 
 def turn_to_dict(t: Turn) -> dict[str, Any]:
