@@ -191,8 +191,8 @@ def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     with tempfile.TemporaryDirectory() as tmp:
         bundle = _bundle(args.bundle, Path(tmp))
-        print(f"hibridge serve over loopback, bundle {bundle.name}; {os.cpu_count()} CPUs",
-              flush=True)
+        print(f"hibridge serve over loopback, bundle {bundle.name}; {os.cpu_count()} CPUs, "
+              f"load average {os.getloadavg()[0]:.2f} (other jobs share them)", flush=True)
         results = [run("sqlite", bundle, str(Path(tmp) / "bench.sqlite"), args)]
         if not args.no_postgres:
             url, cluster = args.postgres or os.environ.get("HIBRIDGE_TEST_POSTGRES_URL"), None
