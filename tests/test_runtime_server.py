@@ -277,6 +277,43 @@ def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
         ["Alice", "robot", "Bruno", "robot"]
 
 
+def test_an_evicted_session_tells_its_socket_and_closes_it(speaking_bundle: Any) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    c = TestClient(create_app(speaking_bundle, names=["left"], max_sessions=1))
+    sid = c.post("/sessions").json()["id"]
+    with c.websocket_connect(f"/sessions/{sid}/ws") as ws:
+        assert ws.receive_json()["type"] == "snapshot"
+        c.post("/sessions")  # the cap is 1: the first session goes
+        err = ws.receive_json()
+        assert err["type"] == "error" and "evicted" in err["error"]
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+        assert closed.value.code == 4410
+    assert c.get(f"/sessions/{sid}").status_code == 404
+
+
+def test_a_socket_gets_the_steps_another_app_made_on_the_same_database(
+        speaking_bundle: Any, tmp_path: Path) -> None:
+    """Two apps on one database (two replicas): a socket on the second gets the turn the
+    first made (from the database), then its own, in order and once each."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    one = TestClient(create_app(speaking_bundle, names=["left"], db=url))
+    two = TestClient(create_app(speaking_bundle, names=["left"], db=url, poll_interval=0))
+    sid = one.post("/sessions").json()["id"]
+    with two.websocket_connect(f"/sessions/{sid}/ws") as ws:
+        assert ws.receive_json()["turns"] == []
+        by_one = one.post(f"/sessions/{sid}/utterances",
+                          json={"speaker": "left", "text": "first", "start": 0.0, "end": 1.0})
+        by_two = two.post(f"/sessions/{sid}/utterances",
+                          json={"speaker": "left", "text": "second", "start": 9.0, "end": 10.0})
+        # without polling, the second app's own step finds the version it skipped
+        assert ws.receive_json() == by_one.json()
+        assert ws.receive_json() == by_two.json()
+        ws.send_json({"type": "utterance", "speaker": "left", "text": "third"})
+        assert ws.receive_json()["human"]["text"] == "third"
+
+
 def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
     sid = client.post("/sessions").json()["id"]
 
