@@ -210,3 +210,19 @@ def test_an_explanation_uses_the_decision_s_own_prediction(
         assert calls == [] and d.explanation is not None
         again = s._explain(s.decision_row(), d.addressee, d.addressee_reason)  # predicts
         assert d.explanation == again
+
+
+def test_a_batch_survives_a_failed_read_of_its_versions(det_bundle: Any) -> None:
+    app = create_app(det_bundle, names=["left", "right"])
+    store = app.state.store
+    sids = [store.create("c", [], None).sid for _ in range(3)]
+
+    def broken(_: Any) -> Any:
+        raise OSError("the database went away for a moment")
+
+    store.db.heads = broken  # type: ignore[method-assign]
+    out = store.step_many([(sid, _utterance_step(UtteranceIn(speaker="left", text="hi",
+                                                             start=1.0, end=2.0)))
+                           for sid in sids])
+    assert [ok for ok, _ in out] == [True, True, True]
+    assert all(len(store.get(sid).manager.session.transcript) >= 1 for sid in sids)

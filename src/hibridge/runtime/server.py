@@ -633,7 +633,10 @@ class SessionStore:
             if k == len(waves):
                 waves.append([])
             waves[k].append(i)
-        heads = self.db.heads(list(seen))
+        try:
+            heads: dict[str, Any] | None = self.db.heads(list(seen))
+        except Exception:  # noqa: BLE001 - each job reads its own (and fails on its own)
+            heads = None
         writes: list[Any] = []
         owners: list[tuple[int, _Entry, Any]] = []
         versions: dict[str, tuple[_Entry, int]] = {}
@@ -645,7 +648,7 @@ class SessionStore:
                     if sid in versions:
                         entry, version = versions[sid]
                     else:
-                        entry = self.get(sid, heads.get(sid))
+                        entry = self.get(sid, _NO_HEAD if heads is None else heads.get(sid))
                         version = entry.version
                     job = _Job(entry, fn, version)
                     running.append((i, job))
@@ -817,8 +820,11 @@ class _Worker:
             steps = [(i, it) for i, it in enumerate(items) if it[0] == "step"]
             results: dict[int, tuple[bool, Any]] = {}
             if steps:
-                for (i, _), res in zip(steps, self.store.step_many(
-                        [(it[1], it[2]) for _, it in steps]), strict=True):
+                try:
+                    done = self.store.step_many([(it[1], it[2]) for _, it in steps])
+                except Exception as e:  # noqa: BLE001 - never let the thread die
+                    done = [(False, e)] * len(steps)
+                for (i, _), res in zip(steps, done, strict=True):
                     results[i] = res
             for i, it in enumerate(items):
                 if it[0] == "call":
@@ -898,8 +904,12 @@ class _InlineWorker:
                     break
                 await asyncio.sleep(0)
             steps = [it for it in items if it[0] == "step"]
-            results = iter(self.store.step_many([(it[1], it[2]) for it in steps])
-                           if steps else [])
+            try:
+                done = self.store.step_many([(it[1], it[2]) for it in steps]) if steps \
+                    else []
+            except Exception as e:  # noqa: BLE001 - never let the loop die: fail the batch
+                done = [(False, e)] * len(steps)
+            results = iter(done)
             for it in items:
                 if it[0] == "step":
                     ok, value = next(results)
