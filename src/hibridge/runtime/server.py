@@ -32,6 +32,12 @@ the checks that need the session: admissible speaker, at most 3 humans, time ord
 touches the session; if anything still fails half-way, the in-memory session is dropped and
 rebuilt from the database, so a rejected request leaves the session exactly as it was.
 
+Load: the steps that arrive together run side by side and their decisions are predicted in
+one batched model pass (:class:`hibridge.runtime.session.Predictor`; a batched decision is the
+one the session makes alone) and committed in one transaction. Sockets: every step's messages
+are stored with the version it made, so a session's sockets on every replica get them, once
+and in order (:class:`_Hub`).
+
 Safety: loopback by default; an optional bearer token (``Authorization: Bearer``, or
 ``?token=`` for the page and its socket) guards every request; cross-origin browser requests
 and sockets are refused unless allowed; bodies, texts and names are bounded; each client (IP)
