@@ -129,6 +129,16 @@ def test_an_utterance_after_a_silence_is_kept_when_the_robot_answers_the_turn_be
     assert o2.human is not None and o2.human.text == "hello?" and o2.decision is not None
     assert [t.text for t in m.session.transcript if t.speaker == "left"] == [
         "Where is the pharmacy?", "hello?"]
+    # exactly at the end of the silence: the robot starts with it and cuts it off, but the
+    # utterance is observed (before the robot's turn), not dropped
+    m2 = manager(with_threshold(det_bundle, 0.0))
+    m2.hear("left", "Where is the pharmacy?", 0.0, 1.0)
+    cut, o = m2.hear("right", "hm", 3.0, 3.5)
+    assert cut.human is not None and cut.human.text == "hm" and cut.decision is None
+    assert o.robot is not None and o.robot.turn.start == 3.0
+    assert [(t.speaker, t.text) for t in m2.session.transcript][:3] == [
+        ("left", "Where is the pharmacy?"), ("right", "hm"), ("robot", o.robot.turn.text)]
+    assert m2.turn_taking.pending is None
 
 
 def test_llm_adapters_and_their_fallbacks_flow_through(det_bundle: Any) -> None:

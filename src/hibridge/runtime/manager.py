@@ -219,20 +219,20 @@ class DialogueManager:
                                                     u.end + self.turn_taking.end_of_turn))
 
     def _handle(self, events: list[Any]) -> Steps[list[Outcome]]:
-        outs: list[Outcome] = []
+        """Act on the turn taker's events; returns every outcome emitted, in order (a turn the
+        robot cut into comes before the decision that made it speak)."""
+        n = len(self.outcomes)
         for e in events:
             if isinstance(e, TurnEnded):
                 turn, perceived = self._perceive(e.utterance)
                 self.session.observe(turn)
                 if e.decide:
-                    outs.append((yield from self._decide_and_act(turn, perceived, e.at)))
+                    yield from self._decide_and_act(turn, perceived, e.at)
                 else:
-                    out = Outcome(turn, perceived, None)
-                    self._emit(out)
-                    outs.append(out)
+                    self._emit(Outcome(turn, perceived, None))
             elif isinstance(e, FloorOpen):
-                outs.append((yield from self._decide_and_act(None, None, e.at)))
-        return outs
+                yield from self._decide_and_act(None, None, e.at)
+        return self.outcomes[n:]
 
     def hear(self, speaker: str, text: str, start: float, end: float) -> list[Outcome]:
         """A finalised STT utterance (live mode); returns the outcomes it triggered."""

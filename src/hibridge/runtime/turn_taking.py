@@ -164,14 +164,14 @@ class TurnTaker:
     def robot_spoke(self, start: float, end: float) -> list[Event]:
         """The robot spoke from ``start`` to ``end``; opens the floor window after it.
 
-        A human utterance still open that began before ``start`` is closed without a
-        decision (the robot cut in) and returned, for the caller to observe. One that began at
-        or after ``start`` is the human's next turn (heard after the decision point that made
-        the robot speak, e.g. a late utterance that revealed the open floor): it stays open,
-        and since that human has the floor, no window opens."""
+        A human utterance still open that began before ``start`` (or with it) is closed
+        without a decision (the robot cut in) and returned, for the caller to observe. One that
+        began after ``start`` is the human's next turn (heard after the decision point that
+        made the robot speak, e.g. a late utterance that revealed the open floor): it stays
+        open, and since that human has the floor, no window opens."""
         events: list[Event] = []
         p = self.pending
-        if p is not None and p.start < start:
+        if p is not None and p.start <= start:
             events.append(TurnEnded(p, False, start))
             self.pending = None
         self.floor_until = None if self.pending is not None else end + self.robot_floor
