@@ -32,6 +32,12 @@ the checks that need the session: admissible speaker, at most 3 humans, time ord
 touches the session; if anything still fails half-way, the in-memory session is dropped and
 rebuilt from the database, so a rejected request leaves the session exactly as it was.
 
+Load: the steps that arrive together run side by side and their decisions are predicted in
+one batched model pass (:class:`hibridge.runtime.session.Predictor`; a batched decision is the
+one the session makes alone) and committed in one transaction. Sockets: every step's messages
+are stored with the version it made, so a session's sockets on every replica get them, once
+and in order (:class:`_Hub`).
+
 Safety: loopback by default; an optional bearer token (``Authorization: Bearer``, or
 ``?token=`` for the page and its socket) guards every request; cross-origin browser requests
 and sockets are refused unless allowed; bodies, texts and names are bounded; each client (IP)
@@ -44,6 +50,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import hmac
+import inspect
 import ipaddress
 import json
 import math
@@ -58,6 +65,7 @@ from importlib import resources
 from typing import Annotated, Any, Literal
 from urllib.parse import parse_qs, urlsplit
 
+import numpy as np
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
@@ -79,12 +87,12 @@ from hibridge import __version__
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import ConfigError, HibridgeError
 from hibridge.runtime.generation import SCENARIOS, Generator, TemplateGenerator
-from hibridge.runtime.manager import DialogueManager, Outcome
+from hibridge.runtime.manager import DialogueManager, Outcome, Steps
 from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
 from hibridge.runtime.session import Decision, Session
 from hibridge.runtime.store import SessionDB, StoredSession
-from hibridge.runtime.turn_taking import TurnTaker, Utterance
+from hibridge.runtime.turn_taking import Utterance
 from hibridge.taxonomy import ALL
 
 DEFAULT_HOST = "127.0.0.1"
@@ -108,6 +116,14 @@ MAX_TIME = 1e10
 _RETRIES = 25
 #: Decisions in a snapshot's history.
 HISTORY = 50
+#: Seconds between two looks for other replicas' steps in sessions with sockets here.
+REMOTE_POLL_S = 0.25
+_EVICTED = "this session was evicted (the session cap); start a new one"
+_GONE = "this session is gone (expired, evicted or deleted); start a new one"
+#: Longest wait (s) of a batch for requests still being read (see _InlineWorker).
+BATCH_LINGER = 0.02
+_ARRIVAL = "hibridge.arrival"
+_STEP_PATHS = ("/utterances", "/events")
 
 PerceptionFactory = Callable[[], Perception]
 GeneratorFactory = Callable[[str], Generator]
@@ -417,6 +433,13 @@ def _parse_json(raw: str | bytes) -> Any:
 # -- live sessions --------------------------------------------------------------------------
 
 
+#: A session step: validates, then acts on the session's entry; a generator that yields the
+#: feature row of each decision it needs (``hibridge.runtime.manager.Steps``), or a plain
+#: function.
+StepFn = Callable[["_Entry"], Any]
+_NO_HEAD = object()
+
+
 @dataclass(eq=False)
 class _Entry:
     sid: str
@@ -425,23 +448,34 @@ class _Entry:
     version: int
     decisions: list[dict[str, Any]]
     lock: threading.RLock = field(default_factory=threading.RLock)
-    sockets: set[WebSocket] = field(default_factory=set)
     #: decisions of steps applied in memory but not committed yet (group commit)
     pending: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _tt_state(tt: TurnTaker) -> dict[str, Any]:
+def _tt_state(m: DialogueManager) -> dict[str, Any]:
+    """The manager's state that the transcript does not determine (JSON-safe): the turn
+    taker's open turn, floor window and talkers, and the generator's template rotation (the
+    robot's next sentence, hence its duration and the features after it, depends on it)."""
+    tt = m.turn_taking
     p = tt.pending
-    return {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
-            "floor_until": tt.floor_until, "talking": sorted(tt._talking)}
+    out: dict[str, Any] = {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
+                           "floor_until": tt.floor_until, "talking": sorted(tt._talking)}
+    state = getattr(m.generator, "state", None)
+    if callable(state):
+        out["generator"] = state()
+    return out
 
 
-def _tt_restore(tt: TurnTaker, st: dict[str, Any]) -> None:
+def _tt_restore(m: DialogueManager, st: dict[str, Any]) -> None:
+    tt = m.turn_taking
     p = st.get("pending")
     tt.pending = None if p is None else Utterance(str(p[0]), str(p[1]), float(p[2]),
                                                   float(p[3]))
     tt.floor_until = st.get("floor_until")
     tt._talking = set(st.get("talking") or ())
+    restore = getattr(m.generator, "restore", None)
+    if callable(restore):
+        restore(st.get("generator"))
 
 
 class SessionStore:
@@ -461,16 +495,14 @@ class SessionStore:
         self.clock = clock
         self._cache: OrderedDict[str, _Entry] = OrderedDict()
         self._lock = threading.Lock()
-        self.evicted: list[_Entry] = []  # entries whose sockets the event loop must close
+        self.evicted: list[str] = []  # sessions whose sockets the event loop must close
 
     def __len__(self) -> int:
         return self.db.count()
 
     def _remember(self, entry: _Entry) -> None:
         with self._lock:
-            old = self._cache.pop(entry.sid, None)
-            if old is not None and old is not entry:
-                entry.sockets |= old.sockets
+            self._cache.pop(entry.sid, None)
             self._cache[entry.sid] = entry
             while len(self._cache) > self.max_sessions:
                 self._cache.popitem(last=False)
@@ -485,13 +517,12 @@ class SessionStore:
         manager = self._make(participants, scenario, now)
         sid = uuid.uuid4().hex[:16]
         config = {"participants": list(manager.session.humans), "scenario": manager.scenario}
-        evicted = self.db.create(sid, client, now, config, _tt_state(manager.turn_taking),
+        evicted = self.db.create(sid, client, now, config, _tt_state(manager),
                                  cap=self.max_sessions, per_client=self.max_per_client,
                                  ttl=self.ttl)
         for e in evicted:
-            gone = self._forget(e)
-            if gone is not None and gone.sockets:
-                self.evicted.append(gone)
+            self._forget(e)
+        self.evicted.extend(evicted)
         entry = _Entry(sid, client, manager, 0, [])
         self._remember(entry)
         return entry
@@ -502,12 +533,15 @@ class SessionStore:
                        stored.created)
         last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
         m.session.replay(stored.turns, last)
-        _tt_restore(m.turn_taking, stored.turn_taking)
+        _tt_restore(m, stored.turn_taking)
         return _Entry(stored.id, stored.client, m, stored.version, stored.decisions)
 
-    def get(self, sid: str) -> _Entry:
-        """The live session, rebuilt from the database when memory is stale or empty."""
-        head = self.db.head(sid)
+    def get(self, sid: str, head: Any = _NO_HEAD) -> _Entry:
+        """The live session, rebuilt from the database when memory is stale or empty.
+        ``head``: its ``SessionDB.head`` when the caller read it already (None: absent;
+        default: read it now)."""
+        if head is _NO_HEAD:
+            head = self.db.head(sid)
         if head is None:
             self._forget(sid)
             raise ApiError(404, f"no session {sid!r}; create one with POST /sessions")
@@ -530,23 +564,21 @@ class SessionStore:
         self._remember(fresh)
         return fresh
 
-    def discard_socket(self, sid: str, ws: WebSocket) -> None:
-        with self._lock:
-            entry = self._cache.get(sid)
-        if entry is not None:
-            entry.sockets.discard(ws)
-
     def snapshot(self, sid: str) -> dict[str, Any]:
+        return self.snapshot_at(sid)[0]
+
+    def snapshot_at(self, sid: str) -> tuple[dict[str, Any], int]:
+        """The session's snapshot and the version (acknowledged steps) it shows."""
         entry = self.get(sid)
         self.db.touch(sid, self.clock())
         with entry.lock:
-            return _snapshot(entry)
+            return _snapshot(entry), entry.version
 
-    def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         """Run ``fn`` (validate, then act) on the session and commit what it added before
-        returning; on a failure after the session changed, or a write conflict with another
-        replica, the session is rebuilt from the database (and the step retried on a
-        conflict)."""
+        returning (the entry, ``fn``'s result and the version the step made); on a failure
+        after the session changed, or a write conflict with another replica, the session is
+        rebuilt from the database (and the step retried on a conflict)."""
         import random
 
         for attempt in range(_RETRIES):
@@ -554,7 +586,15 @@ class SessionStore:
                 time.sleep(random.uniform(0.001, 0.004) * min(attempt, 8))
             entry = self.get(sid)
             with entry.lock:
-                result, write = self._run(entry, fn, entry.version)
+                job = _Job(entry, fn, entry.version)
+                try:
+                    while not job.done:
+                        job.advance(None if job.row is None else
+                                    entry.manager.session.predictor.predict(job.row)[0])
+                except BaseException:
+                    self._failed(job)
+                    raise
+                write = job.write(self.clock())
                 try:
                     ok = self.db.append(*write)
                 except BaseException:
@@ -562,61 +602,75 @@ class SessionStore:
                     raise
                 if ok:
                     self._done(entry, write)
-                    return entry, result
+                    return entry, job.result, write[1] + 1
                 self._forget(sid)  # another replica wrote first: re-read and retry
         raise ApiError(503, f"session {sid!r} is being written by another replica; retry")
 
-    def _run(self, entry: _Entry, fn: Callable[[_Entry], Any], version: int) -> tuple[Any, Any]:
-        """Apply ``fn`` in memory; returns its result and the database write it needs."""
-        m = entry.manager
-        n_turns, n_out = len(m.session.transcript), len(m.outcomes)
-        n_dec = len(entry.decisions) + len(entry.pending)
-        try:
-            result = fn(entry)
-        except BaseException:
-            if len(m.session.transcript) != n_turns or len(m.outcomes) != n_out:
-                self._forget(entry.sid)
-            raise
-        new_turns = list(m.session.transcript[n_turns:])
-        new_decisions = [o.decision.to_dict() for o in m.outcomes[n_out:]
-                         if o.decision is not None]
-        seqs = list(enumerate(new_decisions, start=n_dec))
-        return result, (entry.sid, version, self.clock(), new_turns, seqs,
-                        _tt_state(m.turn_taking))
+    def _failed(self, job: _Job) -> None:
+        """A step raised: a session it already changed is rebuilt from the database."""
+        job.steps_close()
+        if job.changed():
+            self._forget(job.entry.sid)
 
     def _done(self, entry: _Entry, write: Any) -> None:
         entry.version = write[1] + 1
         entry.decisions.extend(d for _, d in write[4])
 
-    def step_many(self, jobs: Sequence[tuple[str, Callable[[_Entry], Any]]]
-                  ) -> list[tuple[bool, Any]]:
+    def step_many(self, jobs: Sequence[tuple[str, StepFn]]) -> list[tuple[bool, Any]]:
         """Several steps, committed together in one transaction (group commit: one fsync
-        for the lot). Returns (ok, (entry, result) or the exception) per job, in order. When
-        the batch cannot commit (another replica wrote one of its sessions), every session of
-        the batch is rebuilt from the database and the jobs run one by one."""
+        for the lot), their decisions predicted together (one batched model pass per round:
+        the steps run side by side and each waits at its decision for the others'). Returns
+        (ok, (entry, result) or the exception) per job, in order. A session's second step of
+        the batch runs after its first (in the next wave). When the batch cannot commit
+        (another replica wrote one of its sessions), every session of the batch is rebuilt
+        from the database and the jobs run one by one."""
         if len(jobs) == 1:
             sid, fn = jobs[0]
             try:
                 return [(True, self.step(sid, fn))]
             except Exception as e:  # noqa: BLE001 - handed to the caller's request
                 return [(False, e)]
-        out: list[tuple[bool, Any]] = []
+        out: list[tuple[bool, Any] | None] = [None] * len(jobs)
+        waves: list[list[int]] = []
+        seen: dict[str, int] = {}
+        for i, (sid, _) in enumerate(jobs):
+            k = seen.get(sid, 0)
+            seen[sid] = k + 1
+            if k == len(waves):
+                waves.append([])
+            waves[k].append(i)
+        try:
+            heads: dict[str, Any] | None = self.db.heads(list(seen))
+        except Exception:  # noqa: BLE001 - each job reads its own (and fails on its own)
+            heads = None
         writes: list[Any] = []
         owners: list[tuple[int, _Entry, Any]] = []
         versions: dict[str, tuple[_Entry, int]] = {}
-        for sid, fn in jobs:
-            try:
-                entry, version = versions[sid] if sid in versions else (self.get(sid), -1)
-                version = entry.version if version < 0 else version
-                result, write = self._run(entry, fn, version)
-                entry.pending.extend(d for _, d in write[4])
-                versions[sid] = (entry, version + 1)
-                owners.append((len(out), entry, write))
+        for wave in waves:
+            running: list[tuple[int, _Job]] = []
+            for i in wave:
+                sid, fn = jobs[i]
+                try:
+                    if sid in versions:
+                        entry, version = versions[sid]
+                    else:
+                        entry = self.get(sid, _NO_HEAD if heads is None else heads.get(sid))
+                        version = entry.version
+                    job = _Job(entry, fn, version)
+                    running.append((i, job))
+                except Exception as e:  # noqa: BLE001
+                    versions.pop(sid, None)
+                    out[i] = (False, e)
+            self._advance_all(running, out, versions)
+            for i, job in running:
+                if out[i] is not None:
+                    continue
+                write = job.write(self.clock())
+                job.entry.pending.extend(d for _, d in write[4])
+                versions[job.entry.sid] = (job.entry, job.version + 1)
+                owners.append((i, job.entry, write))
                 writes.append(write)
-                out.append((True, (entry, result)))
-            except Exception as e:  # noqa: BLE001
-                versions.pop(sid, None)
-                out.append((False, e))
+                out[i] = (True, (job.entry, job.result, job.version + 1))
         for _, entry, _ in owners:
             entry.pending.clear()
         try:
@@ -626,17 +680,122 @@ class SessionStore:
         if ok:
             for _, entry, write in owners:
                 self._done(entry, write)
-            return out
+            return [r for r in out if r is not None]
         for _, entry, _ in owners:
             self._forget(entry.sid)
-        return [(ok_, res) if not ok_ else self._retry(sid, fn)
-                for (sid, fn), (ok_, res) in zip(jobs, out, strict=True)]
+        return [res if res is not None and not res[0] else self._retry(sid, fn)
+                for (sid, fn), res in zip(jobs, out, strict=True)]
 
-    def _retry(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[bool, Any]:
+    def _advance_all(self, running: list[tuple[int, _Job]],
+                     out: list[tuple[bool, Any] | None],
+                     versions: dict[str, tuple[_Entry, int]]) -> None:
+        """Run the jobs of one wave to completion, predicting the rows they wait on together
+        (a row the batch cannot predict, e.g. non-finite features, fails only its job)."""
+        def fail(i: int, job: _Job, e: Exception) -> None:
+            self._failed(job)
+            versions.pop(job.entry.sid, None)
+            out[i] = (False, e)
+
+        waiting: list[tuple[int, _Job, Any]] = [(i, job, None) for i, job in running]
+        while waiting:
+            still: list[tuple[int, _Job]] = []
+            for i, job, value in waiting:
+                try:
+                    job.advance(value)
+                except Exception as e:  # noqa: BLE001
+                    fail(i, job, e)
+                    continue
+                if not job.done:
+                    still.append((i, job))
+            if not still:
+                return
+            waiting = []
+            by_predictor: dict[int, list[tuple[int, _Job]]] = {}
+            for i, job in still:
+                by_predictor.setdefault(id(job.predictor), []).append((i, job))
+            for group in by_predictor.values():
+                predictor = group[0][1].predictor
+                try:
+                    preds = predictor.predict(np.concatenate([job.row for _, job in group]))
+                except Exception:  # noqa: BLE001 - find the row(s) at fault: one by one
+                    preds = []
+                    for _, job in group:
+                        try:
+                            preds.append(predictor.predict(job.row)[0])
+                        except Exception as e:  # noqa: BLE001
+                            preds.append(e)
+                for (i, job), p in zip(group, preds, strict=True):
+                    if isinstance(p, Exception):
+                        job.throw(p)
+                        fail(i, job, p)
+                    else:
+                        waiting.append((i, job, p))
+
+    def _retry(self, sid: str, fn: StepFn) -> tuple[bool, Any]:
         try:
             return True, self.step(sid, fn)
         except Exception as e:  # noqa: BLE001
             return False, e
+
+
+class _Job:
+    """One step in flight on one session: its generator (``StepFn``), the decision row it
+    waits on, and what the session held before it (so its write is what it added)."""
+
+    def __init__(self, entry: _Entry, fn: StepFn, version: int):
+        m = entry.manager
+        self.entry, self.version = entry, version
+        self.predictor = m.session.predictor
+        self.n_turns, self.n_out = len(m.session.transcript), len(m.outcomes)
+        self.n_dec = len(entry.decisions) + len(entry.pending)
+        self._fn: StepFn | None = fn
+        self._steps: Any = None
+        self.row: np.ndarray | None = None
+        self.result: Any = None
+        self.done = False
+
+    def advance(self, value: Any = None) -> None:
+        """Run to the next decision row (``row``) or to the end (``done``, ``result``);
+        ``value``: the ``Predicted`` of the row it waited on."""
+        try:
+            if self._fn is not None:
+                fn, self._fn = self._fn, None
+                steps = fn(self.entry)
+                if not inspect.isgenerator(steps):  # a plain function: already done
+                    self.done, self.result = True, steps
+                    return
+                self._steps = steps
+                self.row = next(steps)
+            else:
+                self.row = self._steps.send(value)
+        except StopIteration as stop:
+            self.done, self.result, self.row = True, stop.value, None
+
+    def throw(self, e: Exception) -> None:
+        """The row could not be predicted: end the step with ``e`` (its own handlers run)."""
+        if self._steps is not None:
+            try:
+                self._steps.throw(e)
+            except BaseException:  # noqa: BLE001 - the step is over either way
+                pass
+
+    def steps_close(self) -> None:
+        if self._steps is not None:
+            self._steps.close()
+
+    def changed(self) -> bool:
+        m = self.entry.manager
+        return len(m.session.transcript) != self.n_turns or len(m.outcomes) != self.n_out
+
+    def write(self, now: float) -> tuple[Any, ...]:
+        """The database write of what the step added (``SessionDB.append``'s arguments)."""
+        m = self.entry.manager
+        new_turns = list(m.session.transcript[self.n_turns:])
+        new_decisions = [o.decision.to_dict() for o in m.outcomes[self.n_out:]
+                         if o.decision is not None]
+        seqs = list(enumerate(new_decisions, start=self.n_dec))
+        msgs = self.result.broadcast if isinstance(self.result, _Reply) else []
+        return (self.entry.sid, self.version, now, new_turns, seqs, _tt_state(m), msgs)
 
 
 class _Worker:
@@ -667,8 +826,11 @@ class _Worker:
             steps = [(i, it) for i, it in enumerate(items) if it[0] == "step"]
             results: dict[int, tuple[bool, Any]] = {}
             if steps:
-                for (i, _), res in zip(steps, self.store.step_many(
-                        [(it[1], it[2]) for _, it in steps]), strict=True):
+                try:
+                    done = self.store.step_many([(it[1], it[2]) for _, it in steps])
+                except Exception as e:  # noqa: BLE001 - never let the thread die
+                    done = [(False, e)] * len(steps)
+                for (i, _), res in zip(steps, done, strict=True):
                     results[i] = res
             for i, it in enumerate(items):
                 if it[0] == "call":
@@ -681,7 +843,7 @@ class _Worker:
                 ok, value = results[i]
                 loop.call_soon_threadsafe(_settle, fut, ok, value)
 
-    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
         self._q.put(("step", sid, fn, loop, fut))
@@ -694,13 +856,32 @@ class _Worker:
         return await fut
 
 
+class _Arrivals:
+    """Step requests (utterances, events) that the server has begun to read but that have not
+    reached a worker yet: the inline worker waits for them before it runs a batch."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def enter(self) -> list[bool]:
+        self.n += 1
+        return [True]
+
+    def leave(self, mark: list[bool] | None) -> None:
+        """``mark`` has arrived (or given up); idempotent."""
+        if mark and mark[0]:
+            mark[0] = False
+            self.n -= 1
+
+
 class _InlineWorker:
     """The local-adapter worker: the steps run on the event loop itself, in arrival order, a
     batch at a time (group commit), with no thread hand-off (each hand-off between two
     CPU-bound threads waits for the GIL)."""
 
-    def __init__(self, store: SessionStore, batch: int = 64):
+    def __init__(self, store: SessionStore, arrivals: _Arrivals, batch: int = 64):
         self.store = store
+        self.arrivals = arrivals
         self.batch = batch
         self._q: asyncio.Queue[Any] | None = None
         self._task: asyncio.Task[None] | None = None
@@ -714,14 +895,27 @@ class _InlineWorker:
         return self._q
 
     async def _loop(self, q: asyncio.Queue[Any]) -> None:
+        loop = asyncio.get_running_loop()
         while True:
             items = [await q.get()]
-            await asyncio.sleep(0)  # let requests that arrived together join the batch
-            while len(items) < self.batch and not q.empty():
-                items.append(q.get_nowait())
+            # linger while requests are still on their way in (read, parsed, validated) so
+            # that turns arriving together are decided in one model pass and one commit;
+            # alone, this costs one loop iteration
+            start, quiet = loop.time(), 0
+            while len(items) < self.batch:
+                while len(items) < self.batch and not q.empty():
+                    items.append(q.get_nowait())
+                quiet = 0 if self.arrivals.n else quiet + 1
+                if quiet >= 2 or loop.time() - start > BATCH_LINGER:
+                    break
+                await asyncio.sleep(0)
             steps = [it for it in items if it[0] == "step"]
-            results = iter(self.store.step_many([(it[1], it[2]) for it in steps])
-                           if steps else [])
+            try:
+                done = self.store.step_many([(it[1], it[2]) for it in steps]) if steps \
+                    else []
+            except Exception as e:  # noqa: BLE001 - never let the loop die: fail the batch
+                done = [(False, e)] * len(steps)
+            results = iter(done)
             for it in items:
                 if it[0] == "step":
                     ok, value = next(results)
@@ -732,7 +926,7 @@ class _InlineWorker:
                         ok, value = False, e
                 _settle(it[-1], ok, value)
 
-    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         fut = asyncio.get_running_loop().create_future()
         self._start().put_nowait(("step", sid, fn, fut))
         return await fut
@@ -755,7 +949,7 @@ class _Workers:
     def _of(self, sid: str) -> _Worker:
         return self._all[hash(sid) % len(self._all)]
 
-    async def step(self, sid: str, fn: Callable[[_Entry], Any]) -> tuple[_Entry, Any]:
+    async def step(self, sid: str, fn: StepFn) -> tuple[_Entry, Any, int]:
         return await self._of(sid).step(sid, fn)
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -763,6 +957,116 @@ class _Workers:
             return await self._of(args[0]).call(fn, *args)
         self._next = (self._next + 1) % len(self._all)
         return await self._all[self._next].call(fn, *args)
+
+
+@dataclass(eq=False)
+class _Subscribers:
+    sockets: set[WebSocket]
+    sent: int  #: the last step (session version) these sockets got
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+
+
+class _Hub:
+    """This replica's WebSockets by session. Every step's messages reach every socket of the
+    session once and in order, whichever replica made the step: a local step's messages go
+    out at once; steps another replica made (its messages are in the database,
+    ``hibridge_messages``) are fetched when a local step skips a version, and by a poll of
+    the sessions' versions every ``poll`` seconds (one query for all the sessions with
+    sockets here)."""
+
+    def __init__(self, store: SessionStore, worker: Any, poll: float):
+        self.store, self.worker, self.poll = store, worker, float(poll)
+        self.subs: dict[str, _Subscribers] = {}
+        self._task: asyncio.Task[None] | None = None
+
+    async def subscribe(self, sid: str, ws: WebSocket, version: int,
+                        first: dict[str, Any]) -> None:
+        """Add ``ws`` with the snapshot ``first`` it gets before any later step's message
+        (the snapshot shows the session at ``version``)."""
+        sub = self.subs.get(sid)
+        if sub is None:
+            sub = self.subs[sid] = _Subscribers(set(), version)
+        async with sub.lock:
+            if version > sub.sent:  # the others were behind the database
+                await self._catch_up(sid, sub, version)
+            await ws.send_json(first)
+            if version < sub.sent:  # the snapshot is older than what the others have
+                for v, msgs in await self.worker.call(self.store.db.messages_after, sid,
+                                                      version):
+                    for msg in msgs if v <= sub.sent else ():
+                        await ws.send_text(msg)
+            sub.sockets.add(ws)
+        if self.poll > 0 and (self._task is None or self._task.done()):
+            self._task = asyncio.get_running_loop().create_task(self._poll())
+
+    def unsubscribe(self, sid: str, ws: WebSocket) -> None:
+        sub = self.subs.get(sid)
+        if sub is not None:
+            sub.sockets.discard(ws)
+            if not sub.sockets:
+                self.subs.pop(sid, None)
+
+    async def publish(self, sid: str, version: int, msgs: Sequence[str]) -> None:
+        """The step that made ``version`` (here) sent ``msgs`` (JSON texts)."""
+        sub = self.subs.get(sid)
+        if sub is None:
+            return
+        async with sub.lock:
+            if version == sub.sent + 1:
+                await self._send(sub, msgs)
+                sub.sent = version
+            elif version > sub.sent:
+                await self._catch_up(sid, sub, version)
+
+    async def _catch_up(self, sid: str, sub: _Subscribers, version: int) -> None:
+        for v, msgs in await self.worker.call(self.store.db.messages_after, sid, sub.sent):
+            await self._send(sub, msgs)
+            sub.sent = v
+        sub.sent = max(sub.sent, version)  # steps without messages have no row
+
+    async def _send(self, sub: _Subscribers, msgs: Sequence[str]) -> None:
+        dead = []
+        for ws in list(sub.sockets):
+            try:
+                for msg in msgs:
+                    await ws.send_text(msg)
+            except (RuntimeError, WebSocketDisconnect, OSError):
+                dead.append(ws)
+        for ws in dead:
+            sub.sockets.discard(ws)
+
+    async def close(self, sid: str, reason: str) -> None:
+        """Tell the session's sockets it is gone, and close them."""
+        sub = self.subs.pop(sid, None)
+        for ws in list(sub.sockets) if sub is not None else []:
+            try:
+                await ws.send_json({"type": "error", "error": reason})
+                await ws.close(code=4410)
+            except (RuntimeError, WebSocketDisconnect, OSError):
+                pass
+
+    async def _poll(self) -> None:
+        while self.subs:
+            await asyncio.sleep(self.poll)
+            sids = list(self.subs)
+            if not sids:
+                break
+            try:
+                heads = await self.worker.call(self.store.db.heads, sids)
+            except Exception:  # noqa: BLE001 - the database is away for now: try again
+                continue
+            for sid in sids:
+                sub = self.subs.get(sid)
+                if sub is None:
+                    continue
+                if sid not in heads:
+                    await self.close(sid, _GONE)
+                elif heads[sid][0] > sub.sent:
+                    async with sub.lock:
+                        try:
+                            await self._catch_up(sid, sub, heads[sid][0])
+                        except Exception:  # noqa: BLE001
+                            continue
 
 
 def _settle(fut: asyncio.Future[Any], ok: bool, value: Any) -> None:
@@ -815,8 +1119,24 @@ def _take(m: DialogueManager) -> list[dict[str, Any]] | None:
     return [c.to_dict() for c in take()] if callable(take) else None
 
 
-def _utterance_step(body: UtteranceIn) -> Callable[[_Entry], dict[str, Any]]:
-    def run(entry: _Entry) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Reply:
+    """A step's HTTP reply and the messages the session's sockets get (on every replica),
+    each encoded once (JSON text) for the reply, the sockets and the database."""
+
+    body: str
+    broadcast: list[str]
+
+    @classmethod
+    def of(cls, body: Any, broadcast: Sequence[dict[str, Any]]) -> _Reply:
+        if len(broadcast) == 1 and broadcast[0] is body:
+            text = _dumps(body)
+            return cls(text, [text])
+        return cls(_dumps(body), [_dumps(m) for m in broadcast])
+
+
+def _utterance_step(body: UtteranceIn) -> StepFn:
+    def run(entry: _Entry) -> Steps[_Reply]:
         m = entry.manager
         s = m.session
         _admit(s, [body.speaker])
@@ -830,30 +1150,31 @@ def _utterance_step(body: UtteranceIn) -> Callable[[_Entry], dict[str, Any]]:
             raise ApiError(400, f"'end' must be a number of seconds between 0 and "
                                 f"{MAX_TIME:g}")
         _in_order(s, start)
-        out = m.handle_utterance(body.speaker, body.text, start, end)
-        return outcome_message(out, _take(m))
+        out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
+        msg = outcome_message(out, _take(m))
+        return _Reply.of(msg, [msg])
     return run
 
 
-def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent
-                ) -> Callable[[_Entry], dict[str, Any]]:
-    def run(entry: _Entry) -> dict[str, Any]:
+def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
+    def run(entry: _Entry) -> Steps[_Reply]:
         m = entry.manager
         s = m.session
         if isinstance(body, UtteranceEvent):
             pending = m.turn_taking.pending
             _admit(s, [body.speaker] + ([pending.speaker] if pending else []))
             _in_order(s, body.start, pending)
-            outs = m.hear(body.speaker, body.text, body.start, body.end)
+            outs = yield from m.hear_steps(body.speaker, body.text, body.start, body.end)
         elif isinstance(body, OnsetEvent):
             if body.speaker == s.robot:
                 raise ApiError(400, f"{body.speaker!r} is the robot's name")
-            outs = m.speech_started(body.speaker, body.t)
+            outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
-            outs = m.tick(body.now)
-        return {"outcomes": [outcome_message(o) for o in outs], "commands": _take(m),
-                "next_deadline": m.turn_taking.next_deadline(),
-                "state": m.turn_taking.state}
+            outs = yield from m.tick_steps(body.now)
+        result = {"outcomes": [outcome_message(o) for o in outs], "commands": _take(m),
+                  "next_deadline": m.turn_taking.next_deadline(),
+                  "state": m.turn_taking.state}
+        return _Reply.of(result, result["outcomes"])
     return run
 
 
@@ -882,8 +1203,9 @@ class _Guard:
     """ASGI middleware run before routing, for HTTP and WebSocket alike."""
 
     def __init__(self, app: ASGIApp, token: str | None, origins: Sequence[str],
-                 max_body: int):
+                 max_body: int, arrivals: _Arrivals | None = None):
         self.app = app
+        self.arrivals = arrivals
         self.token = token.encode() if token else None
         self.origins = {o.rstrip("/").lower() for o in origins}
         self.max_body = max_body
@@ -922,6 +1244,18 @@ class _Guard:
         return bool(host) and urlsplit(o).netloc == host
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and self.arrivals is not None and \
+                scope["method"] == "POST" and scope["path"].endswith(_STEP_PATHS):
+            mark = self.arrivals.enter()
+            scope[_ARRIVAL] = mark
+            try:
+                await self._call(scope, receive, send)
+            finally:
+                self.arrivals.leave(mark)
+            return
+        await self._call(scope, receive, send)
+
+    async def _call(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
@@ -989,12 +1323,16 @@ class _Guard:
 # -- the app ------------------------------------------------------------------------------------
 
 
+def _dumps(body: Any) -> str:
+    return json.dumps(body, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+
+
 def _json(body: Any, status: int = 200) -> Response:
     """The reply as JSON, serialised once (the response models document the shape; FastAPI's
-    validate-then-encode of every reply cost more than the decision itself)."""
-    return Response(json.dumps(body, ensure_ascii=False, allow_nan=False,
-                               separators=(",", ":")).encode("utf-8"), status_code=status,
-                    media_type="application/json")
+    validate-then-encode of every reply cost more than the decision itself); ``body`` may be
+    JSON text already."""
+    text = body if isinstance(body, str) else _dumps(body)
+    return Response(text.encode("utf-8"), status_code=status, media_type="application/json")
 
 
 def _web_file(name: str) -> str:
@@ -1014,12 +1352,15 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                db: SessionDB | str | None = None, token: str | None = None,
                allow_origins: Sequence[str] = (), max_body: int = MAX_BODY_BYTES,
                max_sockets_per_client: int = MAX_SOCKETS_PER_CLIENT,
-               clock: Callable[[], float] = time.time, workers: int | None = None) -> FastAPI:
+               clock: Callable[[], float] = time.time, workers: int | None = None,
+               poll_interval: float = REMOTE_POLL_S) -> FastAPI:
     """The FastAPI app serving ``bundle``. Factories build per-session adapters (defaults:
     rule-based perception, templates, a RecordingRobot whose commands are returned). ``db``: a
     :class:`SessionDB` or SQLAlchemy URL (default: a private in-memory SQLite database, so
     nothing survives the process). ``workers``: threads that run the sessions' steps (default 1
-    with the local adapters, 8 when a factory is given: LLM or robot calls block)."""
+    with the local adapters, 8 when a factory is given: LLM or robot calls block).
+    ``poll_interval``: seconds between two looks at the database for steps that other
+    replicas made in sessions with sockets here (0: never; one database)."""
     if scenario not in SCENARIOS:
         raise HibridgeError(f"unknown scenario {scenario!r}; choose one of "
                             f"{', '.join(SCENARIOS)}")
@@ -1047,10 +1388,14 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     app.state.store = store
     local = perception is None and generator is None and robot is None
     n_workers = workers or (1 if local else 8)
-    worker: Any = _InlineWorker(store) if n_workers == 1 else _Workers(store, n_workers)
+    arrivals = _Arrivals()
+    worker: Any = _InlineWorker(store, arrivals) if n_workers == 1 else \
+        _Workers(store, n_workers)
     app.state.bundle = bundle
-    app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body)
+    app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body,
+                       arrivals=arrivals)
     sockets_by_client: dict[str, int] = {}
+    hub = _Hub(store, worker, poll_interval)
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -1104,14 +1449,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     async def _close_evicted() -> None:
         while store.evicted:
-            entry = store.evicted.pop()
-            for ws in list(entry.sockets):
-                try:
-                    await ws.send_json({"type": "error", "error": "this session was evicted "
-                                        "(the session cap); start a new one"})
-                    await ws.close(code=4410)
-                except (RuntimeError, WebSocketDisconnect):
-                    pass
+            await hub.close(store.evicted.pop(), _EVICTED)
 
     @app.post("/sessions", status_code=201, response_model=SessionOut, responses=_ERRORS)
     async def new_session(request: Request, body: NewSessionIn | None = None) -> Response:
@@ -1142,37 +1480,26 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         validate` accepts and `hibridge train` learns from) plus its decisions."""
         return _json(await worker.call(_export, sid, format))
 
-    async def _broadcast(entry: _Entry, msgs: Sequence[dict[str, Any]]) -> None:
-        if not entry.sockets or not msgs:
-            return
-        dead = []
-        for ws in list(entry.sockets):
-            try:
-                for msg in msgs:
-                    await ws.send_json(msg)
-            except (RuntimeError, WebSocketDisconnect):
-                dead.append(ws)
-        for ws in dead:
-            entry.sockets.discard(ws)
-
     @app.post("/sessions/{sid}/utterances", response_model=OutcomeOut,
               response_model_exclude_unset=False, responses=_ERRORS)
-    async def utterance(sid: str, body: UtteranceIn) -> Response:
-        entry, msg = await worker.step(sid, _utterance_step(body))
-        await _broadcast(entry, [msg])
-        return _json(msg)
+    async def utterance(sid: str, body: UtteranceIn, request: Request) -> Response:
+        arrivals.leave(request.scope.get(_ARRIVAL))
+        _, reply, version = await worker.step(sid, _utterance_step(body))
+        await hub.publish(sid, version, reply.broadcast)
+        return _json(reply.body)
 
     @app.post("/sessions/{sid}/events", response_model=EventsOut, responses=_ERRORS)
-    async def events(sid: str, body: EventIn) -> Response:
-        entry, result = await worker.step(sid, _event_step(body))
-        await _broadcast(entry, result["outcomes"])
-        return _json(result)
+    async def events(sid: str, body: EventIn, request: Request) -> Response:
+        arrivals.leave(request.scope.get(_ARRIVAL))
+        _, reply, version = await worker.step(sid, _event_step(body))
+        await hub.publish(sid, version, reply.broadcast)
+        return _json(reply.body)
 
     @app.websocket("/sessions/{sid}/ws")
     async def stream(websocket: WebSocket, sid: str) -> None:
         client = _client(websocket)
         try:
-            entry = await worker.call(store.get, sid)
+            snapshot, version = await worker.call(store.snapshot_at, sid)
         except ApiError:
             await websocket.close(code=4404)
             return
@@ -1181,14 +1508,12 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
             return
         await websocket.accept()
         sockets_by_client[client] = sockets_by_client.get(client, 0) + 1
-        entry.sockets.add(websocket)
 
         async def error(message: str) -> None:
             await websocket.send_json({"type": "error", "error": message})
 
         try:
-            snapshot = await worker.call(store.snapshot, sid)
-            await websocket.send_json({"type": "snapshot", **snapshot})
+            await hub.subscribe(sid, websocket, version, {"type": "snapshot", **snapshot})
             while True:
                 frame = await websocket.receive()
                 if frame["type"] == "websocket.disconnect":
@@ -1211,20 +1536,18 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                         msg_in = _SOCKET_MESSAGE.validate_python(data)
                     except ValidationError as e:
                         raise ApiError(*_messages(e.errors())) from None
-                    entry, msg = await worker.step(sid, _utterance_step(msg_in))
+                    _, reply, version = await worker.step(sid, _utterance_step(msg_in))
                 except (ApiError, HibridgeError) as e:
                     await error(getattr(e, "message", str(e)))
                     continue
-                entry.sockets.add(websocket)  # the entry may have been rebuilt
-                await _broadcast(entry, [msg])
+                await hub.publish(sid, version, reply.broadcast)
         except (WebSocketDisconnect, RuntimeError):
             pass
         except asyncio.CancelledError:  # server shutting down
             raise
         finally:
             sockets_by_client[client] = max(0, sockets_by_client.get(client, 1) - 1)
-            entry.sockets.discard(websocket)
-            store.discard_socket(sid, websocket)
+            hub.unsubscribe(sid, websocket)
 
     return app
 

@@ -4,9 +4,13 @@ One database (SQLAlchemy URL) holds three tables:
 
 - ``hibridge_sessions``: id, owning client, creation and last-use time (seconds since the
   epoch), a version counter (one per acknowledged write), the session's configuration
-  (participants given up front, scenario) and the turn taker's state (JSON);
+  (participants given up front, scenario) and the state the turns do not determine (JSON:
+  the turn taker's open turn and floor window, the template generator's rotation);
 - ``hibridge_turns``: the transcript, one row per turn (human and robot), as the canonical table;
-- ``hibridge_decisions``: every decision, as the JSON the service returned.
+- ``hibridge_decisions``: every decision, as the JSON the service returned;
+- ``hibridge_messages``: per acknowledged step (by the version it made), the messages its
+  WebSocket subscribers got, so that every replica forwards them to its own sockets (the
+  last ``KEEP_MESSAGES`` steps of each session).
 
 A live session is rebuilt by replaying its stored turns through a fresh ``Session`` (the
 features are a function of the turns, so they equal the ones before a restart). Writes are
@@ -38,6 +42,7 @@ from sqlalchemy import (
     String,
     Table,
     Text,
+    bindparam,
     create_engine,
     delete,
     event,
@@ -82,6 +87,15 @@ decisions_table = Table(
     Column("seq", Integer, primary_key=True, autoincrement=False),
     Column("data", Text, nullable=False),
 )
+messages_table = Table(
+    "hibridge_messages", _metadata,
+    Column("session_id", String(32), primary_key=True),
+    Column("version", Integer, primary_key=True, autoincrement=False),
+    Column("data", Text, nullable=False),
+)
+#: Steps whose socket messages are kept per session (enough for any replica's poll to catch
+#: up; older ones are pruned as new ones come).
+KEEP_MESSAGES = 200
 
 
 class StoreError(ConfigError):
@@ -264,6 +278,7 @@ class SessionDB:
             return
         for t, col in ((turns_table, turns_table.c.session_id),
                        (decisions_table, decisions_table.c.session_id),
+                       (messages_table, messages_table.c.session_id),
                        (sessions_table, sessions_table.c.id)):
             conn.execute(delete(t).where(col.in_(list(ids))))
 
@@ -291,6 +306,14 @@ class SessionDB:
             row = conn.execute(select(s.c.version, s.c.last_used).where(s.c.id == sid)).first()
         return None if row is None else (int(row[0]), float(row[1]))
 
+    def heads(self, sids: Sequence[str]) -> dict[str, tuple[int, float]]:
+        """:meth:`head` of several sessions in one query (absent ones are left out)."""
+        s = sessions_table
+        with self._read() as conn:
+            rows = conn.execute(select(s.c.id, s.c.version, s.c.last_used)
+                                .where(s.c.id.in_(list(sids)))).all()
+        return {str(r[0]): (int(r[1]), float(r[2])) for r in rows}
+
     def touch(self, sid: str, now: float) -> None:
         """Mark a session used now (reads count as use for the LRU cap and the TTL)."""
         s = sessions_table
@@ -317,62 +340,75 @@ class SessionDB:
 
     def append(self, sid: str, version: int, now: float, turns: Iterable[Turn],
                decisions: Iterable[tuple[int, dict[str, Any]]],
-               turn_taking: dict[str, Any]) -> bool:
+               turn_taking: dict[str, Any], messages: Sequence[str] = ()) -> bool:
         """Commit one acknowledged step (new turns, new ``(seq, decision)`` rows, the turn
-        taker) if the session is still at ``version``; False when another writer got there
-        first (or the session is gone): nothing is written then."""
-        s = sessions_table
-        turn_rows = [{"session_id": sid, "idx": x.turn, "speaker": x.speaker,
-                      "addressee": x.addressee, "dialogue_act": x.dialogue_act,
-                      "start": _finite(x.start), "end": _finite(x.end), "text": x.text}
-                     for x in turns]
-        decision_rows = [{"session_id": sid, "seq": seq, "data": _dumps(dec)}
-                         for seq, dec in decisions]
-        try:
-            with self._tx() as conn:
-                res = conn.execute(update(s).where(s.c.id == sid, s.c.version == version)
-                                   .values(version=version + 1, last_used=now,
-                                           turn_taking=_dumps(turn_taking)))
-                if res.rowcount != 1:
-                    raise _Conflict
-                if turn_rows:
-                    conn.execute(insert(turns_table), turn_rows)
-                if decision_rows:
-                    conn.execute(insert(decisions_table), decision_rows)
-        except _Conflict:
-            return False
-        return True
+        taker, the socket messages it sent, as JSON texts) if the session is still at
+        ``version``; False when another writer got there first (or the session is gone):
+        nothing is written then."""
+        return self.append_many([(sid, version, now, list(turns), list(decisions),
+                                  turn_taking, messages)])
 
-
-    def append_many(self, steps: Sequence[tuple[str, int, float, Sequence[Turn],
-                                                Sequence[tuple[int, dict[str, Any]]],
-                                                dict[str, Any]]]) -> bool:
+    def append_many(self, steps: Sequence[tuple[Any, ...]]) -> bool:
         """Commit several steps (``append``'s arguments each) in ONE transaction (one fsync):
         all or nothing; False when any session moved on meanwhile."""
-        s = sessions_table
         turn_rows: list[dict[str, Any]] = []
         decision_rows: list[dict[str, Any]] = []
+        message_rows: list[dict[str, Any]] = []
+        pruned: list[tuple[str, int]] = []
+        heads = [{"b_id": step[0], "b_version": step[1], "b_new": step[1] + 1,
+                  "b_used": step[2], "b_tt": _dumps(step[5])} for step in steps]
         try:
             with self._tx() as conn:
-                for sid, version, now, turns, decisions, tt in steps:
-                    res = conn.execute(update(s).where(s.c.id == sid, s.c.version == version)
-                                       .values(version=version + 1, last_used=now,
-                                               turn_taking=_dumps(tt)))
-                    if res.rowcount != 1:
+                if len(heads) > 1 and self.engine.dialect.supports_sane_multi_rowcount:
+                    if conn.execute(_BUMP, heads).rowcount != len(heads):  # one executemany
                         raise _Conflict
+                else:
+                    for h in heads:
+                        if conn.execute(_BUMP, h).rowcount != 1:
+                            raise _Conflict
+                for sid, version, _, turns, decisions, _, *rest in steps:
                     turn_rows += [{"session_id": sid, "idx": x.turn, "speaker": x.speaker,
                                    "addressee": x.addressee, "dialogue_act": x.dialogue_act,
                                    "start": _finite(x.start), "end": _finite(x.end),
                                    "text": x.text} for x in turns]
                     decision_rows += [{"session_id": sid, "seq": seq, "data": _dumps(dec)}
                                       for seq, dec in decisions]
+                    msgs = rest[0] if rest else ()
+                    if msgs:
+                        message_rows.append({"session_id": sid, "version": version + 1,
+                                             "data": "[" + ",".join(msgs) + "]"})
+                    if (version + 1) % KEEP_MESSAGES == 0:
+                        pruned.append((sid, version + 1 - KEEP_MESSAGES))
                 if turn_rows:
                     conn.execute(insert(turns_table), turn_rows)
                 if decision_rows:
                     conn.execute(insert(decisions_table), decision_rows)
+                if message_rows:
+                    conn.execute(insert(messages_table), message_rows)
+                m = messages_table
+                for sid, upto in pruned:
+                    conn.execute(delete(m).where(m.c.session_id == sid, m.c.version <= upto))
         except _Conflict:
             return False
         return True
+
+    def messages_after(self, sid: str, version: int) -> list[tuple[int, list[str]]]:
+        """(version, messages as JSON texts) of the session's steps after ``version``, in
+        order."""
+        m = messages_table
+        with self._read() as conn:
+            rows = conn.execute(select(m.c.version, m.c.data).where(
+                m.c.session_id == sid, m.c.version > version).order_by(m.c.version)).all()
+        return [(int(r[0]), [json.dumps(x, ensure_ascii=False, separators=(",", ":"))
+                             for x in json.loads(r[1])]) for r in rows]
+
+
+#: A session's version moves on by one, if it still is the one the writer read.
+_BUMP = update(sessions_table).where(
+    sessions_table.c.id == bindparam("b_id"),
+    sessions_table.c.version == bindparam("b_version")).values(
+    version=bindparam("b_new"), last_used=bindparam("b_used"),
+    turn_taking=bindparam("b_tt"))
 
 
 class _Conflict(Exception):
