@@ -25,9 +25,36 @@ def behaviour_prediction(bundle: Any, X_raw: np.ndarray) -> Any:
 
 
 def head_probabilities(bundle: Any, X_raw: np.ndarray) -> dict[str, np.ndarray]:
-    """Head id -> (n, children) conditional probabilities of the behaviour model."""
-    heads = behaviour_prediction(bundle, X_raw).head_proba
-    return {k: np.asarray(v, dtype=np.float64) for k, v in heads.items()}
+    """Head id -> (n, children) conditional probabilities of the behaviour model, columns in
+    the order of ``hierarchy(bundle)``'s children (see :func:`heads_from_joint`)."""
+    return heads_from_joint(bundle, joint_probabilities(bundle, X_raw))
+
+
+def heads_from_joint(bundle: Any, proba: np.ndarray) -> dict[str, np.ndarray]:
+    """p(child | head) implied by the joint distribution ``proba`` (n, classes), columns in the
+    order of ``hierarchy(bundle)``'s children.
+
+    Why not the model's own ``head_proba``: its columns follow the children order of the
+    hierarchy the network was built with, which can differ from the order of the hierarchy a
+    loaded bundle reports (a bundle's JSON stores the tree with sorted keys: a flat model's
+    root lists the classes alphabetically, ``ALL/RESPONSIVE`` lists Answer before
+    Follow-up), so reading them by position mislabels children. The joint is in
+    ``classes(bundle)`` order by contract, and for the ensembles (the default preset) the
+    model's heads are computed from it in exactly this way."""
+    from hibridge.evaluation.metrics import joint_head_proba
+
+    return joint_head_proba(in_hierarchy_order(bundle, proba), hierarchy(bundle))
+
+
+def in_hierarchy_order(bundle: Any, proba: np.ndarray) -> np.ndarray:
+    """Joint probabilities (columns in ``classes(bundle)`` order) with their columns in the
+    order of ``hierarchy(bundle).classes`` (the same order in every built-in bundle)."""
+    p = np.atleast_2d(np.asarray(proba, dtype=np.float64))
+    h = hierarchy(bundle)
+    cls = classes(bundle)
+    if tuple(cls) != tuple(h.classes) and sorted(cls) == sorted(h.classes):
+        p = p[:, [cls.index(c) for c in h.classes]]
+    return p
 
 
 def joint_probabilities(bundle: Any, X_raw: np.ndarray) -> np.ndarray:

@@ -81,7 +81,7 @@ def explain_features(x_raw: np.ndarray, bundle: Any, surrogates: SurrogateSet, *
                         mutual_information=float(pred.mutual_information[0]), threshold=thr)
     paths: list[DecisionPath] = []
     head_p: dict[str, dict[str, float]] = {}
-    heads = pred.head_proba or _access.head_probabilities(bundle, X)
+    heads = _access.heads_from_joint(bundle, proba[None, :])
     for head, child in h.decisions(chosen):
         label = h.nodes[h.nodes[head].children[child]].label
         paths.append(extract_path(surrogates.tree(head), x, head=head, choice=label))

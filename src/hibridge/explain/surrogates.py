@@ -71,6 +71,13 @@ DEFAULT_GATE_SYNTHETIC = 10000
 VALIDATION = 0.2
 #: Weight of a real fitting point relative to a synthetic one.
 REAL_WEIGHT = 1.0
+#: Regression trees on the network's probabilities (True) or classification trees on its
+#: decisions (False); and how a head's rows are weighted ("none", or "mass": by the
+#: probability of reaching the head, floored at ``_MASS_FLOOR``). Measured with
+#: ``benchmarks/fidelity.py`` (README, "Explanations").
+SOFT = False
+WEIGHTING = "none"
+_MASS_FLOOR = 0.2
 #: Class names of the gate surrogate.
 GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
 _FEATURES_SHA = hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest()
@@ -85,14 +92,34 @@ def _sha256(data: bytes) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def head_targets(bundle: Any, X_raw: np.ndarray
-                 ) -> dict[str, tuple[np.ndarray, tuple[str, ...]]]:
-    """For each head of the bundle's model: (argmax child index per row, child labels).
+@dataclass
+class HeadTarget:
+    """What one head's tree imitates: ``y`` = the network's decision at the head per row (an
+    index into ``labels``), ``proba`` = its conditional probabilities (n, len(labels)) and
+    ``mass`` = the network's probability of reaching the head at all (n,)."""
 
-    A flat model's single head is the root over the joint classes (target = argmax class)."""
+    y: np.ndarray
+    labels: tuple[str, ...]
+    proba: np.ndarray
+    mass: np.ndarray
+
+
+def network_heads(bundle: Any, X_raw: np.ndarray) -> dict[str, HeadTarget]:
+    """The network's decision, probabilities and path mass at every head, per row.
+
+    The decision at a head on the path to the network's chosen joint class (its argmax) is the
+    child on that path; elsewhere it is the head's own argmax. The two differ only where the
+    greedy walk down the heads misses the joint argmax (1-2 % of the points of an ensemble),
+    and the explanation always states the joint argmax, so the trees imitate that."""
     h: Hierarchy = _access.hierarchy(bundle)
-    heads = _access.head_probabilities(bundle, X_raw)
-    out: dict[str, tuple[np.ndarray, tuple[str, ...]]] = {}
+    joint = _access.in_hierarchy_order(bundle, _access.joint_probabilities(bundle, X_raw))
+    heads = _access.heads_from_joint(bundle, joint)
+    chosen = np.argmax(joint, axis=1)
+    below: dict[str, list[int]] = {}
+    for ci, c in enumerate(h.classes):
+        for node in h.path(c):
+            below.setdefault(node, []).append(ci)
+    out: dict[str, HeadTarget] = {}
     for head in h.internal_nodes:
         if head not in heads:
             raise ConfigError(f"the model gives no probabilities for head {head!r}")
@@ -101,8 +128,22 @@ def head_targets(bundle: Any, X_raw: np.ndarray
         if p.shape != (len(X_raw), len(labels)):
             raise ConfigError(f"head {head!r}: probabilities of shape {p.shape}, expected "
                               f"{(len(X_raw), len(labels))}")
-        out[head] = (np.argmax(p, axis=1), labels)
+        out[head] = HeadTarget(np.argmax(p, axis=1), labels, p,
+                               joint[:, below[head]].sum(axis=1))
+    for ci, c in enumerate(h.classes):
+        rows = chosen == ci
+        for head, child in h.decisions(c):
+            out[head].y[rows] = child
     return out
+
+
+def head_targets(bundle: Any, X_raw: np.ndarray
+                 ) -> dict[str, tuple[np.ndarray, tuple[str, ...]]]:
+    """For each head of the bundle's model: (the network's decision there per row, as a child
+    index; child labels); see :func:`network_heads`.
+
+    A flat model's single head is the root over the joint classes (target = argmax class)."""
+    return {k: (t.y, t.labels) for k, t in network_heads(bundle, X_raw).items()}
 
 
 def gate_targets(bundle: Any, X_raw: np.ndarray) -> np.ndarray:
@@ -204,6 +245,8 @@ class SurrogateSet:
     target: float = DEFAULT_TARGET
     n_synthetic: int = 0
     fit_seconds: float | None = None
+    #: The held-out real rows of the last fit (behaviour, gate), for diagnostics; not saved.
+    holdout_points: dict[str, np.ndarray] | None = field(default=None, repr=False)
 
     @property
     def heads(self) -> tuple[str, ...]:
@@ -323,11 +366,45 @@ def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
     return np.sort(tr), np.sort(ho)
 
 
-def _fit_tree(X: np.ndarray, y: np.ndarray, w: np.ndarray | None, depth: int, seed: int) -> Any:
-    from sklearn.tree import DecisionTreeClassifier
+def _fit_tree(name: str, X: np.ndarray, y: np.ndarray, soft: np.ndarray | None,
+              w: np.ndarray | None, depth: int, seed: int, labels: Sequence[str]) -> TreeModel:
+    """A greedy tree on the rows: a classification tree on the decisions ``y``, or, with
+    ``soft`` (n, len(labels)) probabilities, a multi-output regression tree on them (each
+    leaf predicts its mean probability vector's argmax): a split is then chosen by how much it
+    explains of the network's probabilities, not only of its argmax, which spends the depth
+    on the boundaries the network actually draws."""
+    Xf = X.astype(np.float32)
+    if soft is None:
+        from sklearn.tree import DecisionTreeClassifier
 
-    return DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(
-        X.astype(np.float32), y, sample_weight=w)
+        sk = DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(
+            Xf, y, sample_weight=w)
+        return TreeModel.from_sklearn(name, sk, [labels[int(c)] for c in sk.classes_])
+    from sklearn.tree import DecisionTreeRegressor
+
+    sk = DecisionTreeRegressor(max_depth=depth, random_state=seed).fit(Xf, soft, sample_weight=w)
+    t = sk.tree_
+    value = np.asarray(t.value, dtype=np.float64).reshape(t.node_count, -1)
+    return TreeModel(name=name, classes=tuple(labels),
+                     children_left=np.asarray(t.children_left, dtype=np.int64).copy(),
+                     children_right=np.asarray(t.children_right, dtype=np.int64).copy(),
+                     feature=np.asarray(t.feature, dtype=np.int64).copy(),
+                     threshold=np.asarray(t.threshold, dtype=np.float64).copy(),
+                     value=value, n_node_samples=np.asarray(t.n_node_samples,
+                                                            dtype=np.int64).copy(),
+                     impurity=np.asarray(t.impurity, dtype=np.float64).copy(),
+                     feature_names=FEATURE_NAMES)
+
+
+def _soft_target(proba: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The probabilities a regression tree fits: the network's, except where its decision at
+    the head is not the head's argmax (see :func:`network_heads`), where it is the decision."""
+    p = np.asarray(proba, dtype=np.float64).copy()
+    off = np.argmax(p, axis=1) != y
+    if off.any():
+        p[off] = 0.0
+        p[np.nonzero(off)[0], y[off]] = 1.0
+    return p
 
 
 def _agree(tree: TreeModel, labels: Sequence[str], X: np.ndarray, y: np.ndarray) -> float:
@@ -339,12 +416,14 @@ def _agree(tree: TreeModel, labels: Sequence[str], X: np.ndarray, y: np.ndarray)
 
 @dataclass
 class _Rows:
-    """Fitting rows of one tree: real fitting rows first, then synthetic ones."""
+    """Fitting rows of one tree: real fitting rows first, then synthetic ones; ``soft`` = the
+    probability targets of a regression tree (None: a classification tree on ``y``)."""
 
     X: np.ndarray
     y: np.ndarray
     w: np.ndarray
     seed: np.ndarray  # real row each was drawn around (itself for a real row)
+    soft: np.ndarray | None = None
 
 
 def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarray,
@@ -353,15 +432,14 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
              seed: int, routed: tuple[np.ndarray, np.ndarray] | None,
              n_synthetic: int) -> tuple[TreeModel, TreeReport]:
     top = max(max(TABLE_DEPTHS), max_depth)
-    full = _fit_tree(rows.X, rows.y, rows.w, top, seed)
-    cls_names = [labels[int(c)] for c in full.classes_]
-    full_tree = TreeModel.from_sklearn(name, full, cls_names)
+    full_tree = _fit_tree(name, rows.X, rows.y, rows.soft, rows.w, top, seed, labels)
     keep = ~np.isin(rows.seed, val_seeds)
     val_table: dict[int, float] = {}
     Xv, yv = real_val
     if len(yv) and keep.any() and len(np.unique(rows.y[keep])) >= 1:
-        sub = _fit_tree(rows.X[keep], rows.y[keep], rows.w[keep], max_depth, seed)
-        sub_tree = TreeModel.from_sklearn(name, sub, [labels[int(c)] for c in sub.classes_])
+        sub_tree = _fit_tree(name, rows.X[keep], rows.y[keep],
+                             None if rows.soft is None else rows.soft[keep], rows.w[keep],
+                             max_depth, seed, labels)
         for d in range(1, max_depth + 1):
             val_table[d] = _agree(sub_tree.truncated(d), labels, Xv, yv)
     table = {d: _agree(full_tree.truncated(d), labels, *holdout) for d in TABLE_DEPTHS}
@@ -401,10 +479,16 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                    synthesizer: Any | None = None, max_depth: int = DEFAULT_MAX_DEPTH,
                    target: float = DEFAULT_TARGET, seed: int = 0, holdout: float = 0.25,
                    behaviour_rows: str = "speak", n_synthetic: int = DEFAULT_SYNTHETIC,
-                   n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
+                   n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC, soft: bool | None = None,
+                   weighting: str | None = None,
                    progress: ProgressCallback | None = None) -> SurrogateSet:
     """Fit the surrogate trees of ``bundle`` (its behaviour model and, when it has one, its
     gate) on raw decision points ``X_raw``.
+
+    ``soft`` fits regression trees on the network's probabilities instead of classification
+    trees on its decisions (default :data:`SOFT`); ``weighting="mass"`` weights each row of a
+    head's tree by the network's probability of reaching that head (default
+    :data:`WEIGHTING`).
 
     ``speak`` (0/1 per row, whether the robot spoke next) selects the behaviour rows when
     ``behaviour_rows="speak"``; without it every row is used. ``synthesizer(seeds, n, rng)``
@@ -415,6 +499,10 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
 
     t0 = time.perf_counter()
     _check_args(max_depth, holdout, behaviour_rows, target)
+    soft = SOFT if soft is None else bool(soft)
+    weighting = WEIGHTING if weighting is None else weighting
+    if weighting not in ("none", "mass"):
+        raise ConfigError(f"weighting must be 'none' or 'mass', got {weighting!r}")
     X = np.asarray(X_raw, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != N_FEATURES:
         raise DataError(f"expected raw features of shape (n, {N_FEATURES}), got {X.shape}")
@@ -439,10 +527,13 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
             progress(what, done, n_jobs)
 
     # one split of the real points: behaviour rows stratified by the network's joint class
-    joint = np.argmax(_access.joint_probabilities(bundle, X[b_idx]), axis=1)
+    joint = np.argmax(_access.in_hierarchy_order(
+        bundle, _access.joint_probabilities(bundle, X[b_idx])), axis=1)
     strata = np.full(n, -1, dtype=np.int64)
     strata[b_idx] = joint
-    yg_real = gate_targets(bundle, X) if gate else np.zeros(n, dtype=np.int64)
+    pg_real = _access.gate_probabilities(bundle, X) if gate else np.zeros(n)
+    yg_real = ((pg_real >= _access.gate_threshold(bundle)).astype(np.int64) if gate
+               else np.zeros(n, dtype=np.int64))
     strata[~behaviour] = -2 - yg_real[~behaviour]
     tr, ho = _split(strata, holdout, seed)
     tr_set = np.zeros(n, dtype=bool)
@@ -464,7 +555,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     seeds_s = syn.seed if syn is not None else np.zeros(0, dtype=np.int64)
     total_syn += len(Xs)
     X_b = np.concatenate([X[b_idx], Xs])
-    targets = head_targets(bundle, X_b)
+    targets = network_heads(bundle, X_b)
     pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
     fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
     ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
@@ -480,8 +571,12 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         for head, _ in h.decisions(cname):
             through[head] |= m
     for head in h.internal_nodes:
-        y, labels = targets[head]
-        rows = _Rows(X_b[rows_idx], y[rows_idx], w, seed_of)
+        tg = targets[head]
+        y, labels = tg.y, tg.labels
+        wh = w * _MASS_FLOOR + w * (1 - _MASS_FLOOR) * tg.mass[rows_idx] \
+            if weighting == "mass" else w
+        rows = _Rows(X_b[rows_idx], y[rows_idx], wh, seed_of,
+                     _soft_target(tg.proba, y)[rows_idx] if soft else None)
         trees[head], reports[head] = _fit_one(
             head, rows, labels, val, (X_b[val_rows], y[val_rows]),
             (X_b[ho_rows], y[ho_rows]), (X_b[fit_rows], y[fit_rows]), max_depth, target,
@@ -495,10 +590,16 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         gX = gsyn.X if gsyn is not None else np.zeros((0, N_FEATURES))
         g_seed = gsyn.seed if gsyn is not None else np.zeros(0, dtype=np.int64)
         total_syn += len(gX)
-        yg_syn = gate_targets(bundle, gX) if len(gX) else np.zeros(0, dtype=np.int64)
-        rows = _Rows(np.concatenate([X[tr], gX]), np.concatenate([yg_real[tr], yg_syn]),
+        pg_syn = (_access.gate_probabilities(bundle, gX) if len(gX)
+                  else np.zeros(0, dtype=np.float64))
+        pg = np.concatenate([pg_real[tr], pg_syn])
+        thr = _access.gate_threshold(bundle)
+        # soft: the regression on p(speak) with a constant threshold column, so a leaf says
+        # SPEAK exactly when its mean p(speak) reaches the gate's threshold
+        rows = _Rows(np.concatenate([X[tr], gX]), (pg >= thr).astype(np.int64),
                      np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(gX))]),
-                     np.concatenate([tr, g_seed]))
+                     np.concatenate([tr, g_seed]),
+                     np.stack([np.full(len(pg), thr), pg], axis=1) if soft else None)
         trees[GATE], reports[GATE] = _fit_one(
             GATE, rows, GATE_CLASSES, val, (X[val], yg_real[val]), (X[ho], yg_real[ho]),
             (X[tr], yg_real[tr]), max_depth, target, seed, None, len(gX))
@@ -511,6 +612,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                        n_synthetic=total_syn)
     if len(ho_rows):
         out.joint_fidelity = float(np.mean(out.follow(X_b[ho_rows]) == joint_ho))
+    out.holdout_points = {"behaviour": X_b[ho_rows], "gate": X[ho]}
     out.fit_seconds = round(time.perf_counter() - t0, 2)
     return out
 
@@ -559,6 +661,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                           holdout: float = 0.25, behaviour_rows: str = "speak",
                           n_synthetic: int = DEFAULT_SYNTHETIC,
                           n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
+                          soft: bool | None = None, weighting: str | None = None,
                           progress: ProgressCallback | None = None) -> SurrogateSet:
     """Surrogates of a loaded bundle on a dataset, by distillation (module docstring)."""
     _check_args(max_depth, holdout, behaviour_rows, target)
@@ -568,7 +671,8 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
     out = fit_surrogates(dp.X, bundle, speak=dp.speak, synthesizer=synth, max_depth=max_depth,
                          target=target, seed=seed, holdout=holdout,
                          behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
-                         n_gate_synthetic=n_gate_synthetic, progress=progress)
+                         n_gate_synthetic=n_gate_synthetic, soft=soft, weighting=weighting,
+                         progress=progress)
     directory = getattr(bundle, "directory", None)
     if directory is not None:
         out.bundle_fingerprint = bundle_fingerprint(directory)

@@ -1,0 +1,228 @@
+"""Surrogate fidelity of the six default bundles, on SPRING and the 60-conversation simulator
+(and AMI with ``--ami``): the numbers issue 12's done-when asks for.
+
+Run: .venv/bin/python benchmarks/fidelity.py [--ami] [--work /tmp/hibridge-fidelity]
+
+For each dataset it imports / simulates the data (cached under ``--work``), trains the six
+default bundles with the CLI exactly as a user would (``hibridge train DATA --structure S
+[--bayesian]``, default preset; cached and retrained when any model / estimator / feature
+source file changes), fits the surrogates with the same function ``hibridge surrogates`` calls
+(defaults unless overridden with ``--synthetic`` / ``--max-depth``) and prints one row per
+bundle: joint fidelity, worst head (name and fidelity), mean head fidelity, gate fidelity,
+the chosen depths and the fit seconds. Fidelity is always measured on the held-out REAL
+decision points only (``hibridge surrogates --json``: ``joint_fidelity``, per-tree
+``fidelity``). ``--json FILE`` also writes every report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED = Path("/work/shared/datasets")
+MODELS = [("flat", False, "Flat NN"), ("addressee-first", False, "Hier. NN (ADDR→DACT)"),
+          ("dialogue-act-first", False, "Hier. NN (DACT→ADDR)"), ("flat", True, "Flat BNN"),
+          ("addressee-first", True, "Hier. BNN (ADDR→DACT)"),
+          ("dialogue-act-first", True, "Hier. BNN (DACT→ADDR)")]
+#: Targets of issue 12 (depth <= 6).
+HEAD_TARGET, JOINT_TARGET = 0.90, 0.85
+
+
+def _hibridge() -> list[str]:
+    """The ``hibridge`` console script of this interpreter's environment."""
+    return [str(Path(sys.executable).with_name("hibridge"))]
+
+
+def _run(args: list[str]) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    r = subprocess.run(_hibridge() + args, env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"hibridge {' '.join(args)} failed:\n{r.stdout}\n{r.stderr}")
+
+
+def _model_code_sha() -> str:
+    """Identity of the code that trains a default bundle (everything but explanations and the
+    CLI's rendering): a retrained model follows any change of the lead's defaults."""
+    h = hashlib.sha256()
+    src = ROOT / "src" / "hibridge"
+    for p in sorted(src.rglob("*.py")):
+        rel = p.relative_to(src)
+        if rel.parts[0] in ("explain", "commands", "runtime", "service"):
+            continue
+        h.update(str(rel).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def dataset(name: str, work: Path) -> Path:
+    """The canonical table of ``name`` (spring, mall, ami), made once."""
+    work.mkdir(parents=True, exist_ok=True)
+    out = work / f"{name}.csv"
+    if out.is_file():
+        return out
+    if name == "spring":
+        base = SHARED / "spring-hospital"
+        _run(["import", "spring", str(base / "dialogues"), "--acts",
+              str(base / "dialogue_acts.csv"), "--out", str(out)])
+    elif name == "mall":
+        _run(["simulate", "--scenario", "mall", "--conversations", "60", "--seed", "0",
+              "--out", str(out)])
+    elif name == "ami":
+        _run(["import", "ami", str(SHARED / "ami"), "--robot-role", "PM", "--out", str(out)])
+    else:
+        raise SystemExit(f"unknown dataset {name!r}")
+    return out
+
+
+def bundle(data: Path, structure: str, bayesian: bool, work: Path, code: str) -> Path:
+    """The default bundle of (structure, inference) trained on ``data``, cached per code sha."""
+    inf = "bayesian" if bayesian else "deterministic"
+    out = work / f"bundles-{code}" / data.stem / f"{structure}-{inf}"
+    if (out / "bundle.json").is_file():
+        return out
+    args = ["train", str(data), "--structure", structure, "--out", str(out), "--force"]
+    if bayesian:
+        args.append("--bayesian")
+    t0 = time.perf_counter()
+    _run(args)
+    print(f"  trained {data.stem} {structure} {inf} in {time.perf_counter() - t0:.0f} s",
+          file=sys.stderr, flush=True)
+    return out
+
+
+def measure(bundle_dir: Path, data: Path, **kwargs: Any) -> dict[str, Any]:
+    """The surrogate report (the manifest ``hibridge surrogates --json`` prints)."""
+    from hibridge.data.io import read_dataset
+    from hibridge.explain.surrogates import fit_bundle_surrogates
+    from hibridge.models.bundle import load_bundle
+
+    ceiling = kwargs.pop("ceiling", False)
+    b = load_bundle(bundle_dir)
+    ds = read_dataset(data, robot="robot")
+    ss = fit_bundle_surrogates(b, ds, **kwargs)
+    man = ss.manifest("")
+    if ceiling:
+        man["ceiling"] = ceiling_of(b, ss)
+    return man
+
+
+def ceiling_of(b: Any, ss: Any, depth: int = 6) -> dict[str, float]:
+    """What a depth-``depth`` tree can reach at best on the held-out points: the agreement of
+    trees fitted ON those points themselves (an upper bound for any honest fit), per tree and
+    joint (following those trees)."""
+    from sklearn.tree import DecisionTreeClassifier
+
+    from hibridge.explain import _access
+    from hibridge.explain.paths import GATE, TreeModel
+    from hibridge.explain.surrogates import SurrogateSet, gate_targets, network_heads
+
+    Xb = ss.holdout_points["behaviour"]
+    heads = network_heads(b, Xb)
+    trees, out = {}, {}
+    for head, t in heads.items():
+        sk = DecisionTreeClassifier(max_depth=depth, random_state=0).fit(
+            Xb.astype(np.float32), t.y)
+        trees[head] = TreeModel.from_sklearn(head, sk, [t.labels[int(c)] for c in sk.classes_])
+        out[head] = float(np.mean(trees[head].predict(Xb)
+                                  == np.asarray(t.labels, dtype=object)[t.y]))
+    tmp = SurrogateSet(hierarchy=ss.hierarchy, trees=trees, reports={}, max_depth=depth,
+                       seed=0, holdout=ss.holdout, behaviour_rows="speak",
+                       joint_fidelity=float("nan"), n_points=0)
+    joint = np.argmax(_access.in_hierarchy_order(b, _access.joint_probabilities(b, Xb)), 1)
+    out["joint"] = float(np.mean(tmp.follow(Xb) == joint))
+    if GATE in ss.trees:
+        Xg = ss.holdout_points["gate"]
+        yg = gate_targets(b, Xg)
+        sk = DecisionTreeClassifier(max_depth=depth, random_state=0).fit(Xg.astype(np.float32),
+                                                                         yg)
+        out[GATE] = float(sk.score(Xg.astype(np.float32), yg))
+    return out
+
+
+def row(man: dict[str, Any]) -> dict[str, Any]:
+    trees = {t["name"]: t for t in man["trees"]}
+    heads = {n: t for n, t in trees.items() if n != "GATE"}
+    worst = min(heads, key=lambda n: heads[n]["fidelity"])
+    joint = man["joint_fidelity"]
+    if joint is None or len(heads) == 1:
+        joint = heads[worst]["fidelity"]
+    ok = (joint >= JOINT_TARGET and all(t["fidelity"] >= HEAD_TARGET for t in trees.values())
+          and all(t["depth"] <= 6 for t in trees.values()))
+    return {"joint": joint, "worst": worst, "worst_fid": heads[worst]["fidelity"],
+            "mean": float(np.mean([t["fidelity"] for t in heads.values()])),
+            "gate": trees["GATE"]["fidelity"] if "GATE" in trees else float("nan"),
+            "depths": ",".join(str(heads[n]["depth"]) for n in heads),
+            "gate_depth": trees["GATE"]["depth"] if "GATE" in trees else None,
+            "fit_s": man["fit_seconds"], "met": ok,
+            "n_holdout": heads[worst]["n_holdout"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/hibridge-fidelity"))
+    ap.add_argument("--ami", action="store_true", help="also AMI (PM as the robot)")
+    ap.add_argument("--data", nargs="*", default=None,
+                    help="datasets to run (spring, mall, ami; default spring mall [ami])")
+    ap.add_argument("--models", nargs="*", type=int, default=None,
+                    help="indices 0-5 of the six models to run (default: all)")
+    ap.add_argument("--synthetic", type=int, default=None)
+    ap.add_argument("--max-depth", type=int, default=None)
+    ap.add_argument("--soft", type=int, choices=(0, 1), default=None,
+                    help="1: regression trees on the network's probabilities, 0: on decisions")
+    ap.add_argument("--weighting", choices=("none", "mass"), default=None)
+    ap.add_argument("--ceiling", action="store_true",
+                    help="also fit depth-6 trees on the held-out points themselves (the "
+                         "best any tree of that depth can do there)")
+    ap.add_argument("--json", type=Path, default=None, help="write every report here")
+    args = ap.parse_args()
+    names = args.data or (["spring", "mall"] + (["ami"] if args.ami else []))
+    kwargs: dict[str, Any] = {}
+    if args.synthetic is not None:
+        kwargs["n_synthetic"] = args.synthetic
+    if args.max_depth is not None:
+        kwargs["max_depth"] = args.max_depth
+    if args.soft is not None:
+        kwargs["soft"] = bool(args.soft)
+    if args.weighting is not None:
+        kwargs["weighting"] = args.weighting
+    code = _model_code_sha()
+    reports: list[dict[str, Any]] = []
+    print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"
+          " met |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name in names:
+        data = dataset(name, args.work)
+        for i, (structure, bayes, label) in enumerate(MODELS):
+            if args.models is not None and i not in args.models:
+                continue
+            bdir = bundle(data, structure, bayes, args.work, code)
+            man = measure(bdir, data, ceiling=args.ceiling, **kwargs)
+            r = row(man)
+            reports.append({"data": name, "model": label, "bundle": str(bdir), **r,
+                            "manifest": man})
+            cw = (min(v for k, v in man["ceiling"].items() if k not in ("joint", "GATE"))
+                  if args.ceiling else 0.0)
+            print(f"| {name} | {label} | {r['joint']:.2f} | {r['worst']} {r['worst_fid']:.2f}"
+                  f" | {r['mean']:.2f} | {r['gate']:.2f} | {r['depths']} ({r['gate_depth']}) "
+                  f"| {r['fit_s']:.0f} | {'yes' if r['met'] else 'no'} |"
+                  + (f" ceiling: joint {man['ceiling']['joint']:.2f}, worst head "
+                     f"{cw:.2f}"
+                     f", gate {man['ceiling'].get('GATE', float('nan')):.2f}"
+                     if args.ceiling else ""), flush=True)
+    if args.json is not None:
+        args.json.write_text(json.dumps(reports, indent=1, default=str) + "\n")
+
+
+if __name__ == "__main__":
+    main()
