@@ -107,13 +107,43 @@ def measure(bundle_dir: Path, data: Path, **kwargs: Any) -> dict[str, Any]:
     from hibridge.models.bundle import load_bundle
 
     ceiling = kwargs.pop("ceiling", False)
+    fresh = kwargs.pop("fresh", 0)
     b = load_bundle(bundle_dir)
     ds = read_dataset(data, robot="robot")
     ss = fit_bundle_surrogates(b, ds, **kwargs)
     man = ss.manifest("")
     if ceiling:
         man["ceiling"] = ceiling_of(b, ss)
+    if fresh and data.stem == "mall":
+        man["fresh"] = fresh_of(b, ss, fresh)
     return man
+
+
+def fresh_of(b: Any, ss: Any, n_conversations: int, depth: int = 6) -> dict[str, float]:
+    """Held-out fidelity of depth-``depth`` trees fitted on the robot decisions of
+    ``n_conversations`` FRESH conversations of the same simulator (seed 1000, so none is a
+    held-out one), labelled by the network: what as much on-manifold data as one likes buys."""
+    from hibridge.explain import _access
+    from hibridge.explain.surrogates import SurrogateSet, _fit_tree, network_heads
+    from hibridge.features import decision_points
+    from hibridge.simulation import simulate
+
+    sim, _ = simulate("mall", n_conversations, seed=1000)
+    dp = decision_points(list(sim))
+    Xf = dp.X[np.asarray(dp.speak).astype(bool)]
+    tf = network_heads(b, Xf)
+    Xh = ss.holdout_points["behaviour"]
+    th = network_heads(b, Xh)
+    trees = {h: _fit_tree(h, Xf, t.y, None, None, depth, 0, t.labels) for h, t in tf.items()}
+    out = {h: float(np.mean(trees[h].predict(Xh) == np.asarray(th[h].labels, dtype=object)[
+        th[h].y])) for h in trees}
+    tmp = SurrogateSet(hierarchy=ss.hierarchy, trees=trees, reports={}, max_depth=depth,
+                       seed=0, holdout=ss.holdout, behaviour_rows="speak",
+                       joint_fidelity=float("nan"), n_points=0)
+    joint = np.argmax(_access.in_hierarchy_order(b, _access.joint_probabilities(b, Xh)), 1)
+    out["joint"] = float(np.mean(tmp.follow(Xh) == joint))
+    out["n_points"] = float(len(Xf))
+    return out
 
 
 def ceiling_of(b: Any, ss: Any, depth: int = 6) -> dict[str, float]:
@@ -147,6 +177,10 @@ def ceiling_of(b: Any, ss: Any, depth: int = 6) -> dict[str, float]:
                                                                          yg)
         out[GATE] = float(sk.score(Xg.astype(np.float32), yg))
     return out
+
+
+def _worst(d: dict[str, float]) -> float:
+    return min(v for k, v in d.items() if k not in ("joint", "n_points", "GATE"))
 
 
 def row(man: dict[str, Any]) -> dict[str, Any]:
@@ -184,6 +218,9 @@ def main() -> None:
     ap.add_argument("--ceiling", action="store_true",
                     help="also fit depth-6 trees on the held-out points themselves (the "
                          "best any tree of that depth can do there)")
+    ap.add_argument("--fresh", type=int, default=0, metavar="N",
+                    help="mall only: also fit depth-6 trees on the robot decisions of N fresh "
+                         "simulated conversations (the most on-manifold data can do)")
     ap.add_argument("--json", type=Path, default=None, help="write every report here")
     args = ap.parse_args()
     names = args.data or (["spring", "mall"] + (["ami"] if args.ami else []))
@@ -207,19 +244,22 @@ def main() -> None:
             if args.models is not None and i not in args.models:
                 continue
             bdir = bundle(data, structure, bayes, args.work, code)
-            man = measure(bdir, data, ceiling=args.ceiling, **kwargs)
+            man = measure(bdir, data, ceiling=args.ceiling, fresh=args.fresh, **kwargs)
             r = row(man)
             reports.append({"data": name, "model": label, "bundle": str(bdir), **r,
                             "manifest": man})
-            cw = (min(v for k, v in man["ceiling"].items() if k not in ("joint", "GATE"))
-                  if args.ceiling else 0.0)
+            cw = _worst(man["ceiling"]) if args.ceiling else 0.0
             print(f"| {name} | {label} | {r['joint']:.2f} | {r['worst']} {r['worst_fid']:.2f}"
                   f" | {r['mean']:.2f} | {r['gate']:.2f} | {r['depths']} ({r['gate_depth']}) "
                   f"| {r['fit_s']:.0f} | {'yes' if r['met'] else 'no'} |"
                   + (f" ceiling: joint {man['ceiling']['joint']:.2f}, worst head "
                      f"{cw:.2f}"
                      f", gate {man['ceiling'].get('GATE', float('nan')):.2f}"
-                     if args.ceiling else ""), flush=True)
+                     if args.ceiling else "")
+                  + (f" fresh: joint {man['fresh']['joint']:.2f}, worst head "
+                     f"{_worst(man['fresh']):.2f}"
+                     f" ({man['fresh']['n_points']:.0f} points)" if "fresh" in man else ""),
+                  flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps(reports, indent=1, default=str) + "\n")
 

@@ -256,3 +256,107 @@ def test_pngs_and_atomic_replacement(tmp_path: Path, X: np.ndarray,
         ss2.save(tmp_path)
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".surrogates")]
+
+
+class _SortedHierarchyBundle(StubBundle):
+    """A bundle as it comes back from disk: its JSON stores the hierarchy with sorted keys, so
+    the hierarchy it reports lists some children in another order than the network's own
+    heads (ALL/RESPONSIVE: Answer before Follow-up; flat: the classes alphabetically)."""
+
+    @property
+    def hierarchy(self):  # noqa: ANN201
+        from hibridge.taxonomy import Hierarchy
+
+        h = self.model.hierarchy
+        return Hierarchy.from_dict(json.loads(json.dumps(h.to_dict(), sort_keys=True)))
+
+
+@pytest.mark.parametrize("structure", ["addressee-first", "flat"])
+def test_head_probabilities_follow_the_reported_hierarchy(X: np.ndarray, structure: str) -> None:
+    from hibridge.explain import _access
+
+    m = StubModel(structure, seed=2)
+    b = _SortedHierarchyBundle(m)
+    h_net, h_rep = m.hierarchy, b.hierarchy
+    moved = [n for n in h_net.internal_nodes
+             if h_net.nodes[n].children != h_rep.nodes[n].children]
+    assert moved  # the situation of a loaded bundle
+    own = m.head_proba(X)
+    got = _access.head_probabilities(b, X)
+    for head in h_rep.internal_nodes:
+        for i, child in enumerate(h_rep.nodes[head].children):
+            j = h_net.nodes[head].children.index(child)
+            np.testing.assert_allclose(got[head][:, i], own[head][:, j], atol=1e-9)
+
+
+@pytest.mark.parametrize("structure", ["addressee-first", "flat"])
+def test_fidelity_does_not_depend_on_the_children_order(X: np.ndarray, structure: str) -> None:
+    m = StubModel(structure, seed=2)
+    a = fit_surrogates(X, StubBundle(m), max_depth=4, seed=0)
+    b = fit_surrogates(X, _SortedHierarchyBundle(m), max_depth=4, seed=0)
+    assert b.joint_fidelity == pytest.approx(a.joint_fidelity)
+    assert a.joint_fidelity > 0.6
+    for head in a.trees:
+        assert b.reports[head].fidelity == pytest.approx(a.reports[head].fidelity)
+        # the same tree, its leaves naming the same children
+        Xt = X[:100]
+        assert list(b.trees[head].predict(Xt)) == list(a.trees[head].predict(Xt))
+
+
+def test_head_targets_follow_the_networks_decision_path() -> None:
+    from hibridge.explain.surrogates import network_heads
+
+    X = synthetic_X(3000, seed=5)
+    m = StubModel("addressee-first", seed=3, sharpness=1.0)
+    h = m.hierarchy
+    b = StubBundle(m)
+    targets = network_heads(b, X)
+    chosen = np.argmax(m.predict_proba(X), axis=1)
+    greedy_differs = 0
+    for r in range(len(X)):
+        cls = h.classes[int(chosen[r])]
+        for head, child in h.decisions(cls):
+            assert targets[head].y[r] == child
+        greedy_differs += int(any(np.argmax(targets[head].proba[r]) != child
+                                  for head, child in h.decisions(cls)))
+    assert greedy_differs > 0  # rows where the heads' own argmax walk misses the joint argmax
+    # off the path: the head's own argmax; mass = the probability of reaching the head
+    p = m.predict_proba(X)
+    below = [i for i, c in enumerate(h.classes) if "INDIVIDUAL" in h.path(c)]
+    np.testing.assert_allclose(targets["INDIVIDUAL"].mass, p[:, below].sum(axis=1))
+    off = ~np.isin(chosen, below)
+    assert np.array_equal(targets["INDIVIDUAL"].y[off],
+                          np.argmax(targets["INDIVIDUAL"].proba[off], axis=1))
+
+
+def test_soft_trees_fit_probabilities_and_round_trip(tmp_path: Path, X: np.ndarray) -> None:
+    m = StubModel("addressee-first", seed=2)
+    b = StubBundle(m, StubGate())
+    ss = fit_surrogates(X, b, max_depth=4, seed=0, soft=True, weighting="mass")
+    hard = fit_surrogates(X, b, max_depth=4, seed=0)
+    for head in m.hierarchy.internal_nodes:
+        t = ss.trees[head]
+        # a regression tree's leaves hold mean probabilities over all the head's children
+        assert t.classes == tuple(m.hierarchy.nodes[c].label
+                                  for c in m.hierarchy.nodes[head].children)
+        leaves = t.feature < 0
+        np.testing.assert_allclose(t.value[leaves].sum(axis=1), 1.0, atol=1e-6)
+        assert ss.reports[head].fidelity > 0.6
+    assert ss.joint_fidelity > hard.joint_fidelity - 0.15
+    # the gate's soft tree: each leaf holds (threshold, mean p(speak) of its fitting rows),
+    # so it says SPEAK exactly where that mean exceeds the gate's threshold
+    g = ss.trees[GATE]
+    held = {r.tobytes() for r in ss.holdout_points["gate"]}
+    fit_X = np.array([r for r in X.astype(np.float64) if r.tobytes() not in held])
+    assert len(fit_X) == len(X) - len(held)
+    p = StubGate().predict_proba(fit_X)
+    leaf_of = g.apply(fit_X)
+    for leaf in np.unique(leaf_of):
+        assert g.value[leaf, 0] == pytest.approx(StubGate.threshold)
+        assert g.value[leaf, 1] == pytest.approx(float(np.mean(p[leaf_of == leaf])), abs=1e-6)
+    ss.save(tmp_path / "b", plots=False)
+    back = load_surrogates(tmp_path / "b", m.hierarchy)
+    for name in ss.trees:
+        assert list(back.trees[name].predict(X)) == list(ss.trees[name].predict(X))
+    with pytest.raises(ConfigError, match="weighting"):
+        fit_surrogates(X, b, weighting="path")
