@@ -75,7 +75,11 @@ def test_surrogates_command_reports_held_out_fidelity(world: dict[str, Path], st
     assert gate.fidelity >= 0.8
     if structure == "flat":
         assert ss.reports["SPEAK"].fidelity >= 0.4
+        # a loaded bundle lists its classes in another order than the network's columns:
+        # the one tree's labels must still be the network's (joint = that tree's fidelity)
+        assert ss.joint_fidelity == pytest.approx(ss.reports["SPEAK"].fidelity)
     else:
+        assert ss.joint_fidelity >= 0.5
         assert ss.reports["SPEAK"].fidelity >= 0.7
         assert np.mean([ss.reports[h].fidelity for h in heads]) >= 0.6
     for r in ss.reports.values():

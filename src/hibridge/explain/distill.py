@@ -35,10 +35,18 @@ from hibridge.taxonomy import ALL
 #: Kinds of synthetic point (``Synthetic.kind``).
 RETIMED, RESAMPLED, CONTINUED = 1, 2, 3
 #: Spread of the log-normal re-timing factors, share of re-sampled turns, continuations per
-#: point (measured on SPRING and simulated data; see the README's explanation section).
+#: point and the longest continuation (each has 1..that many turns) (measured on SPRING and
+#: simulated data; see the README's explanation section).
 SIGMA = 0.4
 RESAMPLE_P = 0.15
 CONTINUATIONS = 1
+CONTINUATION_TURNS = 2
+#: The same for a hierarchical model's trees: its lower heads decide in contexts the real
+#: prefixes rarely reach, which longer and more continuations supply (benchmarks/fidelity.py:
+#: +0.05 to +0.10 joint fidelity on the simulator's Bayesian bundles; a flat model's single
+#: tree loses 0.02-0.05 with them, so it keeps the defaults above).
+HIER_CONTINUATIONS = 4
+HIER_CONTINUATION_TURNS = 3
 
 
 @dataclass
@@ -145,8 +153,8 @@ def _continue_turn(tpl: _Template, conv: Conversation, humans: Sequence[str], n:
 
 def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.ndarray, *,
                n_target: int, rng: np.random.Generator, sigma: float | None = None,
-               resample_p: float | None = None, continuations: int | None = None
-               ) -> Synthetic:
+               resample_p: float | None = None, continuations: int | None = None,
+               continuation_turns: int | None = None) -> Synthetic:
     """About ``n_target`` synthetic rows drawn around the real decision points ``seeds``.
 
     ``offsets[k]`` is the row of conversation ``k``'s first decision point in the real matrix
@@ -155,6 +163,7 @@ def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.nda
     sigma = SIGMA if sigma is None else sigma
     resample_p = RESAMPLE_P if resample_p is None else resample_p
     continuations = CONTINUATIONS if continuations is None else continuations
+    turns_max = CONTINUATION_TURNS if continuation_turns is None else continuation_turns
     seeds = np.unique(np.asarray(seeds, dtype=np.int64))
     empty = Synthetic(np.zeros((0, N_FEATURES)), np.zeros(0, dtype=np.int64),
                       np.zeros(0, dtype=np.int8))
@@ -170,7 +179,7 @@ def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.nda
     for key in (True, False):
         if not acts[key]:
             acts[key] = [tp.act for tp in tpls]
-    n_cont = continuations * len(seeds) * 2  # up to two turns each
+    n_cont = continuations * len(seeds) * turns_max  # up to that many turns each
     copies = max(1, int(np.ceil(max(0, n_target - n_cont) / len(seeds))))
     enc = FeatureEncoder()
     X: list[np.ndarray] = []
@@ -203,7 +212,7 @@ def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.nda
                 for _ in range(continuations):
                     s = copy.deepcopy(state)
                     prev_end = conv.turns[t - 1].end if t > 0 else 0.0
-                    for j in range(int(rng.integers(1, 3))):
+                    for j in range(int(rng.integers(1, turns_max + 1))):
                         tpl = tpls[int(rng.integers(len(tpls)))]
                         turn = _continue_turn(tpl, conv, humans, t + j, prev_end, rng)
                         s.update(turn)

@@ -642,16 +642,23 @@ def bundle_fingerprint(bundle_dir: str | os.PathLike[str]) -> str | None:
     return hsh.hexdigest()
 
 
-def dataset_synthesizer(dataset: Any) -> tuple[Any, Any]:
-    """(decision points, synthesizer) of a dataset, for :func:`fit_surrogates`."""
+def dataset_synthesizer(dataset: Any, hierarchy: Hierarchy | None = None) -> tuple[Any, Any]:
+    """(decision points, synthesizer) of a dataset, for :func:`fit_surrogates`; for a
+    hierarchical ``hierarchy`` the synthesizer plays more and longer continuations
+    (:data:`hibridge.explain.distill.HIER_CONTINUATIONS`)."""
+    from hibridge.explain import distill
     from hibridge.features import decision_points
 
     convs = list(dataset)
     dp = decision_points(convs)
     offsets = np.concatenate([[0], np.cumsum([len(c) for c in convs])[:-1]]).astype(np.int64)
+    deep = hierarchy is not None and len(hierarchy.internal_nodes) > 1
+    cont = distill.HIER_CONTINUATIONS if deep else None
+    turns = distill.HIER_CONTINUATION_TURNS if deep else None
 
     def synth(seeds: np.ndarray, n: int, rng: np.random.Generator) -> Synthetic:
-        return synthesize(convs, offsets, seeds, n_target=n, rng=rng)
+        return synthesize(convs, offsets, seeds, n_target=n, rng=rng, continuations=cont,
+                          continuation_turns=turns)
 
     return dp, synth
 
@@ -665,7 +672,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                           progress: ProgressCallback | None = None) -> SurrogateSet:
     """Surrogates of a loaded bundle on a dataset, by distillation (module docstring)."""
     _check_args(max_depth, holdout, behaviour_rows, target)
-    dp, synth = dataset_synthesizer(dataset)
+    dp, synth = dataset_synthesizer(dataset, _access.hierarchy(bundle))
     if len(dp) == 0:
         raise DataError("the dataset has no decision points")
     out = fit_surrogates(dp.X, bundle, speak=dp.speak, synthesizer=synth, max_depth=max_depth,
