@@ -188,7 +188,7 @@ def row(man: dict[str, Any]) -> dict[str, Any]:
     heads = {n: t for n, t in trees.items() if n != "GATE"}
     worst = min(heads, key=lambda n: heads[n]["fidelity"])
     joint = man["joint_fidelity"]
-    if joint is None or len(heads) == 1:
+    if joint is None:
         joint = heads[worst]["fidelity"]
     ok = (joint >= JOINT_TARGET and all(t["fidelity"] >= HEAD_TARGET for t in trees.values())
           and all(t["depth"] <= 6 for t in trees.values()))
@@ -212,8 +212,9 @@ def main() -> None:
                     help="indices 0-5 of the six models to run (default: all)")
     ap.add_argument("--synthetic", type=int, default=None)
     ap.add_argument("--max-depth", type=int, default=None)
-    ap.add_argument("--soft", type=int, choices=(0, 1), default=None,
-                    help="1: regression trees on the network's probabilities, 0: on decisions")
+    ap.add_argument("--soft", choices=("0", "1", "auto"), default=None,
+                    help="1: regression trees on the network's probabilities, 0: on decisions, "
+                         "auto: per tree, the better on validation points")
     ap.add_argument("--weighting", choices=("none", "mass"), default=None)
     ap.add_argument("--ceiling", action="store_true",
                     help="also fit depth-6 trees on the held-out points themselves (the "
@@ -230,7 +231,7 @@ def main() -> None:
     if args.max_depth is not None:
         kwargs["max_depth"] = args.max_depth
     if args.soft is not None:
-        kwargs["soft"] = bool(args.soft)
+        kwargs["soft"] = "auto" if args.soft == "auto" else args.soft == "1"
     if args.weighting is not None:
         kwargs["weighting"] = args.weighting
     code = _model_code_sha()

@@ -12,8 +12,9 @@ an edited real conversation, encoded by the same feature code as the data):
 - **re-sampled turns**: a few turns get another dialogue act (drawn from the acts that kind of
   speaker uses in the data) or another valid addressee (the robot, the group or a person who has
   already taken part, never the speaker), then the conversation is re-encoded;
-- **continuations**: from a real prefix, one or two more turns drawn from the data's own turns
-  (speaker role, act, whom they address, duration, pause) are played through
+- **continuations**: from a real prefix, one or two more turns (for a hierarchical model's
+  trees four continuations of one to three turns) drawn from the data's own turns (speaker
+  role, act, whom they address, duration, pause) are played through
   :class:`~hibridge.features.ConversationState`, the live robot's incremental state.
 
 Every synthetic point records the real decision point it was drawn around (``seed``), so the
@@ -43,8 +44,8 @@ CONTINUATIONS = 1
 CONTINUATION_TURNS = 2
 #: The same for a hierarchical model's trees: its lower heads decide in contexts the real
 #: prefixes rarely reach, which longer and more continuations supply (benchmarks/fidelity.py:
-#: +0.05 to +0.10 joint fidelity on the simulator's Bayesian bundles; a flat model's single
-#: tree loses 0.02-0.05 with them, so it keeps the defaults above).
+#: +0.05 to +0.11 joint fidelity on the simulator's Bayesian bundles; a flat model's single
+#: tree loses 0.01-0.05 with them, so it keeps the defaults above).
 HIER_CONTINUATIONS = 4
 HIER_CONTINUATION_TURNS = 3
 

@@ -109,7 +109,8 @@ def network_heads(bundle: Any, X_raw: np.ndarray) -> dict[str, HeadTarget]:
 
     The decision at a head on the path to the network's chosen joint class (its argmax) is the
     child on that path; elsewhere it is the head's own argmax. The two differ only where the
-    greedy walk down the heads misses the joint argmax (1-2 % of the points of an ensemble),
+    greedy walk down the heads misses the joint argmax (0.7-7 % of the robot decisions of the
+    default bundles on SPRING and the simulator, 23 % for the deterministic ones on AMI),
     and the explanation always states the joint argmax, so the trees imitate that."""
     h: Hierarchy = _access.hierarchy(bundle)
     joint = _access.in_hierarchy_order(bundle, _access.joint_probabilities(bundle, X_raw))
@@ -430,18 +431,27 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
              real_val: tuple[np.ndarray, np.ndarray], holdout: tuple[np.ndarray, np.ndarray],
              real_fit: tuple[np.ndarray, np.ndarray], max_depth: int, target: float,
              seed: int, routed: tuple[np.ndarray, np.ndarray] | None,
-             n_synthetic: int) -> tuple[TreeModel, TreeReport]:
+             n_synthetic: int, auto: bool = False) -> tuple[TreeModel, TreeReport]:
     top = max(max(TABLE_DEPTHS), max_depth)
-    full_tree = _fit_tree(name, rows.X, rows.y, rows.soft, rows.w, top, seed, labels)
     keep = ~np.isin(rows.seed, val_seeds)
     val_table: dict[int, float] = {}
     Xv, yv = real_val
+    soft = rows.soft
     if len(yv) and keep.any() and len(np.unique(rows.y[keep])) >= 1:
-        sub_tree = _fit_tree(name, rows.X[keep], rows.y[keep],
-                             None if rows.soft is None else rows.soft[keep], rows.w[keep],
-                             max_depth, seed, labels)
-        for d in range(1, max_depth + 1):
-            val_table[d] = _agree(sub_tree.truncated(d), labels, Xv, yv)
+        # auto: the soft (probability) tree only where it beats the hard one on validation
+        kinds = [None, soft] if auto and soft is not None else [soft]
+        best = -1.0
+        for kind in kinds:
+            sub_tree = _fit_tree(name, rows.X[keep], rows.y[keep],
+                                 None if kind is None else kind[keep], rows.w[keep],
+                                 max_depth, seed, labels)
+            vt = {d: _agree(sub_tree.truncated(d), labels, Xv, yv)
+                  for d in range(1, max_depth + 1)}
+            if vt[max_depth] > best:
+                best, val_table, soft = vt[max_depth], vt, kind
+    elif auto:
+        soft = None
+    full_tree = _fit_tree(name, rows.X, rows.y, soft, rows.w, top, seed, labels)
     table = {d: _agree(full_tree.truncated(d), labels, *holdout) for d in TABLE_DEPTHS}
     reached = [d for d, v in val_table.items() if v >= target]
     # the smallest depth reaching the target; else the deepest allowed (the most faithful on
@@ -479,14 +489,16 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                    synthesizer: Any | None = None, max_depth: int = DEFAULT_MAX_DEPTH,
                    target: float = DEFAULT_TARGET, seed: int = 0, holdout: float = 0.25,
                    behaviour_rows: str = "speak", n_synthetic: int = DEFAULT_SYNTHETIC,
-                   n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC, soft: bool | None = None,
+                   n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
+                   soft: bool | str | None = None,
                    weighting: str | None = None,
                    progress: ProgressCallback | None = None) -> SurrogateSet:
     """Fit the surrogate trees of ``bundle`` (its behaviour model and, when it has one, its
     gate) on raw decision points ``X_raw``.
 
     ``soft`` fits regression trees on the network's probabilities instead of classification
-    trees on its decisions (default :data:`SOFT`); ``weighting="mass"`` weights each row of a
+    trees on its decisions (``"auto"``: per tree, whichever is more faithful on the
+    validation points; default :data:`SOFT`); ``weighting="mass"`` weights each row of a
     head's tree by the network's probability of reaching that head (default
     :data:`WEIGHTING`).
 
@@ -499,7 +511,11 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
 
     t0 = time.perf_counter()
     _check_args(max_depth, holdout, behaviour_rows, target)
-    soft = SOFT if soft is None else bool(soft)
+    soft = SOFT if soft is None else soft
+    soft_auto = soft == "auto"
+    if soft not in (True, False, "auto"):
+        raise ConfigError(f"soft must be True, False or 'auto', got {soft!r}")
+    soft = bool(soft)
     weighting = WEIGHTING if weighting is None else weighting
     if weighting not in ("none", "mass"):
         raise ConfigError(f"weighting must be 'none' or 'mass', got {weighting!r}")
@@ -580,7 +596,8 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         trees[head], reports[head] = _fit_one(
             head, rows, labels, val, (X_b[val_rows], y[val_rows]),
             (X_b[ho_rows], y[ho_rows]), (X_b[fit_rows], y[fit_rows]), max_depth, target,
-            seed, (X_b[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows))
+            seed, (X_b[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows),
+            auto=soft_auto)
         tick()
 
     # -- the gate -------------------------------------------------------------------------
@@ -602,7 +619,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                      np.stack([np.full(len(pg), thr), pg], axis=1) if soft else None)
         trees[GATE], reports[GATE] = _fit_one(
             GATE, rows, GATE_CLASSES, val, (X[val], yg_real[val]), (X[ho], yg_real[ho]),
-            (X[tr], yg_real[tr]), max_depth, target, seed, None, len(gX))
+            (X[tr], yg_real[tr]), max_depth, target, seed, None, len(gX), auto=soft_auto)
         trees = {GATE: trees.pop(GATE), **trees}
         reports = {GATE: reports.pop(GATE), **reports}
     tick()
@@ -668,7 +685,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                           holdout: float = 0.25, behaviour_rows: str = "speak",
                           n_synthetic: int = DEFAULT_SYNTHETIC,
                           n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
-                          soft: bool | None = None, weighting: str | None = None,
+                          soft: bool | str | None = None, weighting: str | None = None,
                           progress: ProgressCallback | None = None) -> SurrogateSet:
     """Surrogates of a loaded bundle on a dataset, by distillation (module docstring)."""
     _check_args(max_depth, holdout, behaviour_rows, target)
