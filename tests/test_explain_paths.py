@@ -227,3 +227,15 @@ def test_truncated_tree_cuts_and_drops_useless_splits() -> None:
             lc, rc = cut.children_left[node], cut.children_right[node]
             if lc >= 0 and cut.is_leaf(lc) and cut.is_leaf(rc):
                 assert cut.node_class(lc) != cut.node_class(rc)
+
+
+def test_split_modules_keep_the_old_import_paths() -> None:
+    import hibridge.explain.paths as paths
+    from hibridge.explain import explanation, trees
+
+    for name in ("Decision", "Explanation", "Narration", "Narrator", "WHO_HEADING",
+                 "WHAT_HEADING"):
+        assert getattr(paths, name) is getattr(explanation, name)
+    assert paths.TreeModel is trees.TreeModel
+    with pytest.raises(AttributeError, match="no attribute 'Nope'"):
+        _ = paths.Nope

@@ -8,20 +8,21 @@ from hibridge.explain.explainer import (
     participant_names,
     resolve_point,
 )
+from hibridge.explain.explanation import (
+    WHAT_HEADING,
+    WHO_HEADING,
+    Decision,
+    Explanation,
+    Narration,
+    Narrator,
+)
 from hibridge.explain.narrate import TemplateNarrator
 from hibridge.explain.paths import (
     GATE,
-    WHAT_HEADING,
-    WHO_HEADING,
     Condition,
-    Decision,
     DecisionPath,
-    Explanation,
     Fact,
-    Narration,
-    Narrator,
     PathStep,
-    TreeModel,
     display_label,
     extract_path,
 )
@@ -33,6 +34,7 @@ from hibridge.explain.surrogates import (
     fit_surrogates,
     load_surrogates,
 )
+from hibridge.explain.trees import TreeModel
 
 __all__ = [
     "GATE", "WHAT_HEADING", "WHO_HEADING", "Condition", "Contrast", "ContrastSplit",

@@ -18,15 +18,11 @@ from typing import Any
 import numpy as np
 
 from hibridge.errors import DataError
+from hibridge.explain.explanation import Explanation
 from hibridge.explain.narrate import act_phrase, addressee_phrase, condition_phrase, decision_parts
-from hibridge.explain.paths import (
-    Explanation,
-    PathStep,
-    TreeModel,
-    display_label,
-    nearest_route,
-)
+from hibridge.explain.paths import PathStep, display_label, nearest_route
 from hibridge.explain.surrogates import SurrogateSet
+from hibridge.explain.trees import TreeModel
 from hibridge.features import NUMERIC_FEATURES
 
 _NUMERIC = frozenset(NUMERIC_FEATURES)

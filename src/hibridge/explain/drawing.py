@@ -1,6 +1,6 @@
 """PNG drawings of the surrogates: one tree, and held-out fidelity vs depth for every tree.
 
-Drawn from :class:`~hibridge.explain.paths.TreeModel` itself (not from a scikit-learn object),
+Drawn from :class:`~hibridge.explain.trees.TreeModel` itself (not from a scikit-learn object),
 so a stored, cut tree is drawn exactly as it is used. Thresholds are raw: seconds for the
 numeric features, 0/1 flags for the others.
 """
@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from hibridge.explain.paths import TreeModel
+from hibridge.explain.trees import TreeModel
 from hibridge.features import NUMERIC_FEATURES
 
 _NUMERIC = frozenset(NUMERIC_FEATURES)

@@ -1,4 +1,4 @@
-"""Build an :class:`~hibridge.explain.paths.Explanation` for one decision point.
+"""Build an :class:`~hibridge.explain.explanation.Explanation` for one decision point.
 
 Follows the paper's Algorithm 1: speak probability from the gate, the behaviour model's joint
 distribution, its argmax path through the hierarchy, and the surrogate paths of the heads along
@@ -14,7 +14,8 @@ import numpy as np
 
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.explain import _access
-from hibridge.explain.paths import GATE, Decision, DecisionPath, Explanation, extract_path
+from hibridge.explain.explanation import Decision, Explanation
+from hibridge.explain.paths import GATE, DecisionPath, extract_path
 from hibridge.explain.surrogates import SurrogateSet, check_fresh, load_surrogates
 from hibridge.features import FEATURE_INDEX, N_FEATURES, SPEAKER_VALUES, WINDOW, ConversationState
 from hibridge.taxonomy import INDIVIDUAL, Hierarchy

@@ -23,14 +23,14 @@ from dataclasses import replace
 from typing import Any
 
 from hibridge.errors import ConfigError, ServiceError
-from hibridge.explain.paths import (
+from hibridge.explain.explanation import (
     WHAT_HEADING,
     WHO_HEADING,
     Explanation,
-    Fact,
     Narration,
     Narrator,
 )
+from hibridge.explain.paths import Fact
 from hibridge.llm import ChatBackend, LLMClient, LLMConfig
 
 #: Appendix B system prompt; ``{n_words}`` is its only variable.

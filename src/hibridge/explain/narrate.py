@@ -27,17 +27,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-from hibridge.explain.paths import (
-    WHAT_HEADING,
-    WHO_HEADING,
-    Condition,
-    DecisionPath,
-    Explanation,
-    Fact,
-    Narration,
-    PathStep,
-    _secs,
-)
+from hibridge.explain.explanation import WHAT_HEADING, WHO_HEADING, Explanation, Narration
+from hibridge.explain.paths import Condition, DecisionPath, Fact, PathStep, _secs
 from hibridge.features import SPEAKER_VALUES, WINDOW
 from hibridge.taxonomy import ALL, INDIVIDUAL, INITIATIVE, LEAVES, LEVEL1, RESPONSIVE
 

@@ -28,7 +28,7 @@ distribution the behaviour model was trained on and whose behaviour we explain; 
 Storage (``BUNDLE/surrogates/``, no pickle): ``trees.safetensors`` holds every tree's arrays,
 ``manifest.json`` the names, classes, fidelities, depth tables and the SHA-256 of the tensor
 file, one PNG drawing per tree and the fidelity-vs-depth PNG. Trees load back into
-:class:`~hibridge.explain.paths.TreeModel`, which checks their structure (a tree, no loops).
+:class:`~hibridge.explain.trees.TreeModel`, which checks their structure (a tree, no loops).
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ from hibridge._atomic import atomic_directory, atomic_write_bytes, atomic_write_
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.explain import _access
 from hibridge.explain.distill import Synthetic, synthesize
-from hibridge.explain.paths import GATE, TreeModel
+from hibridge.explain.paths import GATE
+from hibridge.explain.trees import TreeModel
 from hibridge.features import FEATURE_NAMES, N_FEATURES
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import Hierarchy
