@@ -16,6 +16,7 @@ from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noq
 from hibridge.errors import BundleError, ConfigError, DataError  # noqa: E402
 from hibridge.explain.paths import GATE  # noqa: E402
 from hibridge.explain.surrogates import (  # noqa: E402
+    DEPTH_TOLERANCE,
     SURROGATE_DIR,
     SurrogateSet,
     _split,
@@ -92,6 +93,29 @@ def test_depth_is_the_smallest_reaching_the_target(X: np.ndarray) -> None:
     reached = [d for d, v in gate.validation_table.items() if v >= 0.9]
     assert gate.reached and gate.depth == min(reached) <= 2
     assert ss.trees[GATE].depth == gate.depth
+    # every tree: the smallest depth reaching the target AND near the best validation depth
+    for rep in ss.reports.values():
+        vt = rep.validation_table
+        good = [d for d, v in vt.items() if v >= 0.9 and v >= max(vt.values()) - DEPTH_TOLERANCE]
+        # (a cut tree can be shallower than its depth: splits with equal sides are dropped)
+        assert rep.depth <= (min(good) if good else 6)
+
+
+def test_a_shallow_depth_is_not_kept_when_a_deeper_one_is_clearly_better() -> None:
+    from hibridge.explain.surrogates import _fit_one, _Rows
+
+    rng = np.random.default_rng(0)
+    X = rng.random((4000, 158)).round(2)
+    # depth 1 gets 90 % (x0), depth 2 gets 100 % (x0 and x1)
+    y = (X[:, 0] > 0.1).astype(int) * (X[:, 1] <= 0.9)
+    seeds = np.arange(len(X))
+    val = seeds[:800]
+    rows = _Rows(X, y, np.ones(len(X)), seeds)
+    tree, rep = _fit_one("T", rows, ("no", "yes"), val, (X[val], y[val]), (X[:500], y[:500]),
+                         (X, y), 6, 0.85, 0, None, 0)
+    assert rep.validation_table[1] >= 0.85  # depth 1 reaches the target ...
+    assert rep.validation_table[2] > rep.validation_table[1] + DEPTH_TOLERANCE
+    assert rep.depth == 2 and tree.depth == 2  # ... but depth 2 is kept
 
 
 def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:

@@ -45,7 +45,8 @@ def surrogates_cmd(
                                        "on: the bundle's training data."),
     max_depth: int = typer.Option(6, "--max-depth", min=1, max=30,
                                   help="Deepest tree allowed (readability vs fidelity); each "
-                                  "tree takes the smallest depth reaching --target."),
+                                  "tree takes the smallest depth reaching --target (and "
+                                  "within 0.02 of its best depth)."),
     target: float = typer.Option(0.90, "--target", min=0.01, max=1.0,
                                  help="Fidelity each tree aims for (on validation points)."),
     synthetic: int = typer.Option(8000, "--synthetic", min=0, max=1_000_000,
@@ -72,7 +73,8 @@ def surrogates_cmd(
     decision points plus synthetic points drawn around them (re-timed conversations,
     re-sampled turns, simulated continuations) labelled by the network; FIDELITY is their
     agreement with the network on the other 25 % (real points only). Each tree takes the
-    smallest depth up to --max-depth that reaches --target on validation points; the
+    smallest depth up to --max-depth that reaches --target on validation points (and is
+    within 0.02 of the best depth there); the
     depth-vs-fidelity table (depths 1-8) is the curve, also drawn in fidelity_by_depth.png.
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).
@@ -116,7 +118,8 @@ def surrogates_cmd(
                       f"network's behaviour): {_pct(ss.joint_fidelity)}", highlight=False)
     rows = depth_table(ss)
     dt = Table(title=f"held-out fidelity by tree depth (* = the stored depth: the smallest "
-                     f"reaching {target:.0%} on validation points, at most {max_depth})")
+                     f"reaching {target:.0%} on validation points and near the best there, at "
+                     f"most {max_depth})")
     dt.add_column("tree", no_wrap=True)
     for d, _ in rows:
         dt.add_column(str(d), justify="right", no_wrap=True)

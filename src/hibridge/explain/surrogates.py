@@ -15,8 +15,9 @@ held-out point is used. **Fidelity** is the tree's agreement with the network on
 *real* points only.
 
 **Depth.** Each tree's depth is the smallest (up to ``max_depth``) whose fidelity reaches the
-``target``, judged on a validation part of the fitting points (a tree fitted without them and
-everything drawn around them), so the held-out points never choose the depth. The reported
+``target`` and is within :data:`DEPTH_TOLERANCE` of the best depth's, judged on a validation
+part of the fitting points (a tree fitted without them and everything drawn around them), so
+the held-out points never choose the depth. The reported
 depth table (held-out fidelity at depths 1..8 of the same greedy tree, cut at each depth) is
 the fidelity-vs-depth curve; ``fidelity_by_depth.png`` draws it per tree. A cut tree drops
 splits whose two sides predict the same class, so every split on a path matters.
@@ -70,6 +71,9 @@ DEFAULT_SYNTHETIC = 8000
 DEFAULT_GATE_SYNTHETIC = 10000
 #: Fraction of the fitting points that choose the depth (validation).
 VALIDATION = 0.2
+#: A depth reaching the target is kept only if its validation fidelity is within this of the
+#: best depth's (up to ``max_depth``).
+DEPTH_TOLERANCE = 0.02
 #: Weight of a real fitting point relative to a synthetic one.
 REAL_WEIGHT = 1.0
 #: Regression trees on the network's probabilities (True) or classification trees on its
@@ -455,9 +459,13 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
     full_tree = _fit_tree(name, rows.X, rows.y, soft, rows.w, top, seed, labels)
     table = {d: _agree(full_tree.truncated(d), labels, *holdout) for d in TABLE_DEPTHS}
     reached = [d for d, v in val_table.items() if v >= target]
-    # the smallest depth reaching the target; else the deepest allowed (the most faithful on
-    # average: a small validation set is too noisy to prefer a shallower tree)
-    depth = min(reached) if reached else max_depth
+    # the smallest depth reaching the target and within DEPTH_TOLERANCE of the best validation
+    # fidelity (a depth-1 tree at 0.93 is not kept when depth 2 gives 0.98); else the deepest
+    # allowed (the most faithful on average: a small validation set is too noisy to prefer a
+    # shallower tree)
+    best = max(val_table.values()) if val_table else float("nan")
+    good = [d for d in reached if val_table[d] >= best - DEPTH_TOLERANCE]
+    depth = min(good) if good else max_depth
     tree = full_tree.truncated(depth)
     if depth not in table:
         table[depth] = _agree(tree, labels, *holdout)
