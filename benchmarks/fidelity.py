@@ -1,7 +1,8 @@
 """Surrogate fidelity of the six default bundles, on SPRING and the 60-conversation simulator
 (and AMI with ``--ami``): the numbers issue 12's done-when asks for.
 
-Run: .venv/bin/python benchmarks/fidelity.py [--ami] [--work /tmp/hibridge-fidelity]
+Run: .venv/bin/python benchmarks/fidelity.py [--ami] [--ceiling] [--fresh 600] [--faithful 200]
+     [--work /tmp/hibridge-fidelity] [--json FILE]
 
 For each dataset it imports / simulates the data (cached under ``--work``), trains the six
 default bundles with the CLI exactly as a user would (``hibridge train DATA --structure S
@@ -11,7 +12,10 @@ source file changes), fits the surrogates with the same function ``hibridge surr
 bundle: joint fidelity, worst head (name and fidelity), mean head fidelity, gate fidelity,
 the chosen depths and the fit seconds. Fidelity is always measured on the held-out REAL
 decision points only (``hibridge surrogates --json``: ``joint_fidelity``, per-tree
-``fidelity``). ``--json FILE`` also writes every report.
+``fidelity``). Diagnostics: ``--ceiling`` (depth-6 trees fitted on the held-out points
+themselves: an upper bound), ``--fresh N`` (mall: trees fitted on N new simulated
+conversations: what unlimited on-manifold data buys), ``--faithful N`` (the faithfulness
+suite's check on N sampled decisions per bundle). ``--json FILE`` also writes every report.
 """
 
 from __future__ import annotations
@@ -108,10 +112,17 @@ def measure(bundle_dir: Path, data: Path, **kwargs: Any) -> dict[str, Any]:
 
     ceiling = kwargs.pop("ceiling", False)
     fresh = kwargs.pop("fresh", 0)
+    faithful = kwargs.pop("faithful", 0)
     b = load_bundle(bundle_dir)
     ds = read_dataset(data, robot="robot")
     ss = fit_bundle_surrogates(b, ds, **kwargs)
     man = ss.manifest("")
+    if faithful:
+        # the faithfulness suite's own check (tests/_helpers_explain.py), on this bundle
+        sys.path.insert(0, str(ROOT / "tests"))
+        from _helpers_explain import check_faithful, sample_points
+
+        man["faithful"] = check_faithful(b, ds, ss, sample_points(ds, faithful, seed=0))
     if ceiling:
         man["ceiling"] = ceiling_of(b, ss)
     if fresh and data.stem == "mall":
@@ -222,6 +233,10 @@ def main() -> None:
     ap.add_argument("--fresh", type=int, default=0, metavar="N",
                     help="mall only: also fit depth-6 trees on the robot decisions of N fresh "
                          "simulated conversations (the most on-manifold data can do)")
+    ap.add_argument("--faithful", type=int, default=0, metavar="N",
+                    help="also run the faithfulness check of tests/test_explain_faithfulness.py "
+                         "on N sampled robot decisions per bundle (raises on the first "
+                         "unfaithful explanation)")
     ap.add_argument("--json", type=Path, default=None, help="write every report here")
     args = ap.parse_args()
     names = args.data or (["spring", "mall"] + (["ami"] if args.ami else []))
@@ -245,7 +260,8 @@ def main() -> None:
             if args.models is not None and i not in args.models:
                 continue
             bdir = bundle(data, structure, bayes, args.work, code)
-            man = measure(bdir, data, ceiling=args.ceiling, fresh=args.fresh, **kwargs)
+            man = measure(bdir, data, ceiling=args.ceiling, fresh=args.fresh,
+                          faithful=args.faithful, **kwargs)
             r = row(man)
             reports.append({"data": name, "model": label, "bundle": str(bdir), **r,
                             "manifest": man})
@@ -259,7 +275,8 @@ def main() -> None:
                      if args.ceiling else "")
                   + (f" fresh: joint {man['fresh']['joint']:.2f}, worst head "
                      f"{_worst(man['fresh']):.2f}"
-                     f" ({man['fresh']['n_points']:.0f} points)" if "fresh" in man else ""),
+                     f" ({man['fresh']['n_points']:.0f} points)" if "fresh" in man else "")
+                  + (f" faithful: {man['faithful']}" if "faithful" in man else ""),
                   flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps(reports, indent=1, default=str) + "\n")
