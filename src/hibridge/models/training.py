@@ -51,16 +51,28 @@ def bounded_threads(n: int | None) -> Iterator[None]:
     if n is None:
         yield
         return
-    from threadpoolctl import threadpool_limits
-
     n = max(1, int(n))
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:
-        with threadpool_limits(n):
+        with _threadpools().limit(limits=n):
             yield
     finally:
         torch.set_num_threads(before)
+
+
+_CONTROLLER: Any = None
+
+
+def _threadpools() -> Any:
+    """One ``threadpoolctl.ThreadpoolController`` per process: building one scans every loaded
+    library (measured 2.5 ms, more than a whole prediction of a small network)."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER
 
 
 def noise_mask(X: np.ndarray) -> np.ndarray:
