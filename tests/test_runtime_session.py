@@ -188,3 +188,24 @@ def test_bayesian_bundle_reports_epistemic_uncertainty(tmp_path_factory: pytest.
         assert 0.0 < d.mutual_information <= d.entropy
         assert set(d.head_mutual_information) == set(d.heads)
         s.observe(turn)
+
+
+@pytest.mark.parametrize("structure", ["flat", "dialogue-act-first"])
+def test_heads_of_a_loaded_bundle_name_the_right_children(tmp_path: Path, structure: str
+                                                          ) -> None:
+    """A bundle loaded from disk lists its hierarchy's children in the order of its JSON (sorted
+    keys), not always the order the network was built in; every head's probabilities must
+    still belong to the child they are named after, i.e. equal the joint's marginals."""
+    b = trained_bundle(str(tmp_path), structure)
+    s = Session(b, ["left", "right"])
+    s.observe(t(0, "left", "robot", "Factual Question", 0.0, 1.5, "where is the bank?"))
+    d = s.decide()
+    probs = dict(d.ranking)
+    h = b.model.hierarchy
+    for head, children in d.heads.items():
+        for label, p in children.items():
+            node = next(c for c in h.nodes[head].children if h.nodes[c].label == label)
+            below = [c for c in h.classes if node in h.path(c)]
+            mass = sum(probs[c] for c in h.classes if head in h.path(c))
+            assert p == pytest.approx(sum(probs[c] for c in below) / mass, abs=1e-9), \
+                (head, label)

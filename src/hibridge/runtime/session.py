@@ -38,6 +38,7 @@ import numpy as np
 
 from hibridge.data.schema import DEFAULT_ROBOT, MAX_HUMANS, Turn, estimated_duration
 from hibridge.errors import BundleError, DataError
+from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.features import N_FEATURES, SPEAKER_VALUES, WINDOW, ConversationState
 from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF, INDIVIDUAL, top_k
 
@@ -457,10 +458,12 @@ class Session:
             behaviour = ranking[0][0]
             leaf, addr_class = behaviour.split("|", 1) if "|" in behaviour else (behaviour, "")
             h = self.bundle.hierarchy
-            heads: dict[str, dict[str, float]] = {}
-            for head, p in pred.head_proba.items():
-                kids = h.nodes[head].children if head in h.nodes else ()
-                heads[head] = {h.nodes[c].label: float(p[0, i]) for i, c in enumerate(kids)}
+            # p(child | head) implied by the joint, keyed by the bundle's hierarchy: a loaded
+            # engine's head columns may follow another child order than that hierarchy's
+            heads = {head: {h.nodes[c].label: float(p[0, i])
+                            for i, c in enumerate(h.nodes[head].children)}
+                     for head, p in joint_head_proba(
+                         proba[None, [list(classes).index(c) for c in h.classes]], h).items()}
             if addr_class == ALL:
                 addressee, reason = ALL, "the model chose the whole group"
             elif addr_class == INDIVIDUAL and self.state.humans:
