@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import dataclasses
 import json
 from typing import Any
 
@@ -15,7 +16,13 @@ from _helpers_runtime import simulated, trained_bundle
 from hibridge.features import decision_points
 from hibridge.runtime.manager import DialogueManager, run_steps
 from hibridge.runtime.server import UtteranceIn, _utterance_step, create_app
-from hibridge.runtime.session import MIN_BATCH_ROWS, Predictor, Session, predictor_for
+from hibridge.runtime.session import (
+    MAX_BATCH_ROWS,
+    MIN_BATCH_ROWS,
+    Predictor,
+    Session,
+    predictor_for,
+)
 
 
 @pytest.fixture(scope="session")
@@ -60,19 +67,52 @@ def test_a_row_is_predicted_the_same_alone_and_in_any_batch(det_bundle: Any) -> 
 
 
 @pytest.mark.slow
-def test_a_model_whose_rows_depend_on_the_batch_is_called_one_row_at_a_time(
+def test_a_bayesian_bundle_is_batched_and_decides_each_row_as_alone(
         tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The local sampler draws each row's noise from that row's own generator, so a Bayesian
+    model is batched too; passes stay below the size where it would switch to shared weight
+    draws."""
     bayes = trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"),
                            inference="bayesian")
     p = Predictor(bayes)
-    assert p.batched == {"gate": True, "model": False}  # per-row noise (local sampler)
+    assert p.batched == {"gate": True, "model": True}
+    X = _rows(MAX_BATCH_ROWS + 40)              # two passes
+    together = p.predict(X)
+    for i in (0, 7, MIN_BATCH_ROWS, MAX_BATCH_ROWS, len(X) - 1):
+        alone = p.predict(X[i:i + 1])[0].prediction.behaviour
+        got = together[i].prediction.behaviour
+        # the same draws: equal up to the rounding of the sampled products (1e-7 = the
+        # Predictor's PROBE_TOLERANCE; without per-row noise they differ by ~1e-2)
+        np.testing.assert_allclose(got.proba, alone.proba, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(got.mutual_information, alone.mutual_information, rtol=0,
+                                   atol=1e-7)
+        ref = bayes.predict(X[i:i + 1]).behaviour   # a lone Bundle.predict of the row
+        np.testing.assert_allclose(got.proba, ref.proba, atol=1e-6)
+        np.testing.assert_allclose(got.mutual_information, ref.mutual_information, atol=1e-6)
+
+
+def test_a_model_whose_rows_depend_on_the_batch_is_called_one_row_at_a_time(
+        det_bundle: Any) -> None:
+    class BatchDependent:
+        """The deterministic model, nudged by the other rows (a model the probe must catch)."""
+
+        def __init__(self, inner: Any):
+            self.inner = inner
+
+        def predict_uncertainty(self, X: np.ndarray) -> Any:
+            pred = self.inner.predict_uncertainty(X)
+            nudge = 1e-3 * float(np.abs(X).sum())
+            proba = pred.proba * (1.0 + nudge * np.arange(pred.proba.shape[1]))
+            return dataclasses.replace(pred, proba=proba / proba.sum(axis=1, keepdims=True))
+
+    b = copy.copy(det_bundle)
+    b.model = BatchDependent(det_bundle.model)
+    p = Predictor(b)
+    assert p.batched == {"gate": True, "model": False}
     X = _rows(5)
     for i, got in enumerate(p.predict(X)):
-        ref = bayes.predict(X[i:i + 1])  # exactly a lone Bundle.predict of the row
-        assert got.prediction.behaviour.proba.tolist() == ref.behaviour.proba.tolist()
-        assert got.prediction.behaviour.mutual_information.tolist() == \
-            ref.behaviour.mutual_information.tolist()
-        assert got.prediction.p_speak[0] == pytest.approx(float(ref.p_speak[0]), abs=1e-6)
+        ref = b.model.predict_uncertainty(X[i:i + 1])  # exactly the row alone
+        assert got.prediction.behaviour.proba.tolist() == ref.proba.tolist()
 
 
 def test_batched_steps_decide_as_each_session_alone(det_bundle: Any) -> None:

@@ -23,6 +23,7 @@ decision to sample fresh weights.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -37,6 +38,24 @@ from hibridge.models.nets import BN_EPS, FunctionalNet, NetSpec, PathIndex
 from hibridge.taxonomy import top_k
 
 SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
+
+
+class _RowNoise:
+    """Standard-normal draws of the local sampler, (S, n, k) per call, with row i's draws
+    from its own generator seeded by the call's generator and the row's bytes: a row's
+    prediction is then the same alone or in any batch (the live service batches the turns of
+    many sessions into one pass and must decide each as if alone)."""
+
+    def __init__(self, X: Tensor, S: int, gen: torch.Generator):
+        base = int(torch.randint(0, 2**62, (1,), generator=gen))
+        rows = np.ascontiguousarray(X.detach().cpu().numpy())
+        self.S = S
+        self.gens = [torch.Generator().manual_seed(
+            (base ^ int.from_bytes(hashlib.blake2b(r.tobytes(), digest_size=8).digest(),
+                                   "little")) % 2**63) for r in rows]
+
+    def __call__(self, k: int) -> Tensor:
+        return torch.stack([torch.randn((self.S, k), generator=g) for g in self.gens], dim=1)
 #: Floats of one chunk's largest activation (S x rows x units): bounds prediction memory.
 CHUNK_ELEMENTS = 1 << 22
 
@@ -120,6 +139,7 @@ class PosteriorPredictive:
         n = X.shape[0]
         if n == 0:
             return {h: torch.zeros(S, 0, k) for level in self.spec_.heads for h, k in level}
+        noise = _RowNoise(X, S, gen)
         X2 = X.square()
         out: dict[str, Tensor] = {}
         prev: Tensor | None = None  # (S*n, H) embedding of the parent level
@@ -131,23 +151,22 @@ class PosteriorPredictive:
                     m = torch.addmm(b, X, wx)
                     v = torch.addmm(bv, X2, wvx)
                     if prev is None:
-                        eps = torch.randn((S, *m.shape), generator=gen)
-                        z = torch.addcmul(m, v.sqrt_(), eps).view(S * n, -1)
+                        z = torch.addcmul(m, v.sqrt_(), noise(m.shape[-1])).view(S * n, -1)
                     else:
                         m = (m.unsqueeze(0) + (prev @ wh).view(S, n, -1)).view(S * n, -1)
                         v = (v.unsqueeze(0) + (prev.square() @ wvh).view(S, n, -1)
                              ).view(S * n, -1)
-                        z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen))
+                        z = torch.addcmul(m, v.sqrt_(), noise(m.shape[-1]).view(S * n, -1))
                 else:
                     assert h is not None
                     m = torch.addmm(b, h, wh)
                     v = torch.addmm(bv, h.square(), wvh)
-                    z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen))
+                    z = torch.addcmul(m, v.sqrt_(), noise(m.shape[-1]).view(S * n, -1))
                 h = torch.relu_(z).mul_(inv).sub_(shift)   # eval batch norm: (h - rm) / sd
             assert h is not None
             m = torch.addmm(hb, h, hw)
             v = torch.addmm(hbv, h.square(), hwv)
-            z = torch.addcmul(m, v.sqrt_(), torch.randn(m.shape, generator=gen)).view(S, n, -1)
+            z = torch.addcmul(m, v.sqrt_(), noise(m.shape[-1]).view(S * n, -1)).view(S, n, -1)
             for head, part in zip(heads, z.split(sizes, dim=-1), strict=True):
                 out[head] = part
             prev = h

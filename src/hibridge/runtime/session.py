@@ -49,6 +49,12 @@ TOP_K = 3
 #: kernels (which pick their blocking by the row count) compute a row the same way whether it
 #: is alone or one of many sessions' rows predicted together (bitwise equal decisions).
 MIN_BATCH_ROWS = 16
+#: Most rows in one pass (a Bayesian model's "auto" sampler would switch from the per-row
+#: local reparameterisation to shared weight draws for big batches).
+MAX_BATCH_ROWS = 64
+#: Largest difference between a row's batched and lone prediction that still counts as the
+#: same (float rounding of a Bayesian model's sampled products; the deterministic nets: 0).
+PROBE_TOLERANCE = 1e-7
 
 
 @dataclass(frozen=True)
@@ -91,26 +97,35 @@ class Predictor:
         return _rows(self._model.predict_uncertainty(X), slice(0, n))
 
     def _probe(self, part: str) -> bool:
-        """Whether ``part`` predicts a row in a batch bitwise as it predicts it alone (padded):
-        then the service may batch it. Probed on a few fixed made-up rows."""
+        """Whether ``part`` predicts a row in a batch as it predicts it alone (one padded
+        pass), at the largest and an odd pass size: bitwise for the deterministic nets, to
+        float rounding (``PROBE_TOLERANCE``) for the Bayesian ones, whose local sampler draws
+        each row's noise from that row's own generator. Then the service may batch it; a model
+        whose rows depend on each other is called one row at a time. Probed on fixed made-up
+        rows."""
         n_features = int(getattr(self._model, "n_features_in_", 0) or N_FEATURES)
-        rows = np.random.default_rng(0).normal(size=(3, n_features))
-        rows = np.concatenate([rows, rows[::-1]])
+        rows = np.random.default_rng(0).normal(size=(MAX_BATCH_ROWS, n_features))
         try:
-            together = self._pass(part, rows, True)
-            alone = [self._pass(part, r[None, :], True) for r in rows]
+            alone = [self._pass(part, rows[i:i + 1], True) for i in range(4)]
+            outs = [self._chunks(part, r) for r in (rows, rows[:MIN_BATCH_ROWS + 7])]
         except Exception:  # noqa: BLE001 - a model that needs more than rows: one at a time
             return False
-        if part == "gate":
-            return bool(np.array_equal(together, np.concatenate(alone)))
-        return all(_same(_rows(together, slice(i, i + 1)), a) for i, a in enumerate(alone))
+        return all(_same_row(part, out[i], a) for out in outs for i, a in enumerate(alone))
+
+    def _chunks(self, part: str, X: np.ndarray) -> list[Any]:
+        """One result per row of X, from padded passes of at most ``MAX_BATCH_ROWS`` rows."""
+        res: list[Any] = []
+        for start in range(0, len(X), MAX_BATCH_ROWS):
+            part_rows = X[start:start + MAX_BATCH_ROWS]
+            out = self._pass(part, part_rows, True)
+            res += [out[i:i + 1] if part == "gate" else _rows(out, slice(i, i + 1))
+                    for i in range(len(part_rows))]
+        return res
 
     def _run(self, part: str, X: np.ndarray) -> list[Any]:
         if not self.batched[part]:  # exactly as a lone Bundle.predict of the row
             return [self._pass(part, X[i:i + 1], False) for i in range(len(X))]
-        out = self._pass(part, X, True)
-        return [out[i:i + 1] if part == "gate" else _rows(out, slice(i, i + 1))
-                for i in range(len(X))]
+        return self._chunks(part, X)
 
     def predict(self, X_raw: np.ndarray) -> list[Predicted]:
         """One ``Predicted`` per row of ``X_raw`` (n, 158), in order."""
@@ -192,13 +207,20 @@ def _rows(pred: Any, rows: slice) -> Any:
 
 def _same(a: Any, b: Any) -> bool:
     def eq(x: Any, y: Any) -> bool:
-        return bool(np.array_equal(np.asarray(x), np.asarray(y)))
+        x, y = np.asarray(x), np.asarray(y)
+        return x.shape == y.shape and bool(np.all(np.abs(x - y) <= PROBE_TOLERANCE))
 
     return eq(a.proba, b.proba) and eq(a.entropy, b.entropy) and \
         eq(a.mutual_information, b.mutual_information) and \
         all(set(getattr(a, f)) == set(getattr(b, f)) and
             all(eq(getattr(a, f)[k], getattr(b, f)[k]) for k in getattr(a, f))
             for f in ("head_proba", "head_entropy", "head_mutual_information"))
+
+
+def _same_row(part: str, a: Any, b: Any) -> bool:
+    if part == "gate":
+        return a.shape == b.shape and bool(np.all(np.abs(a - b) <= PROBE_TOLERANCE))
+    return _same(a, b)
 
 
 @dataclass(frozen=True)
