@@ -194,3 +194,18 @@ def test_aug_permute_trains_on_standardised_renumbered_rows(spring_frames, monke
     make_estimator("flat-deterministic", preset="paper", max_epochs=2).fit(X, y)
     assert seen[0][1] is None  # the paper trains on the rows as they are
     assert make_estimator("flat-deterministic").resolved_params()["aug_permute"] is True
+
+
+def test_presets_set_the_recency_prior_of_gate_and_models(spring_frames):
+    """`ours` weights older window turns 0.35**age in the gate and in every behaviour model;
+    `paper` weights all turns alike (its Appendix tables), so its bundles stay format 1."""
+    (Xb, yb, _), (Xg, yg, _) = spring_frames
+    for name, X, y in (("gate", Xg, yg), ("flat-bayesian", Xb, yb)):
+        ours = make_estimator(name, max_epochs=1, n_members=1, predictive_samples=4) \
+            if name != "gate" else make_estimator(name, max_epochs=1)
+        assert ours.resolved_params()["recency"] == 0.35
+        assert ours.fit(X, y).standardizer_.to_dict()["recency"] == 0.35
+        paper = make_estimator(name, preset="paper")
+        assert paper.resolved_params()["recency"] == 1.0
+    paper_gate = make_estimator("gate", preset="paper", max_epochs=1).fit(Xg, yg)
+    assert paper_gate.standardizer_.to_dict()["version"] == 1

@@ -392,6 +392,10 @@ _OURS_COMMON: dict[str, Any] = {
     "prior_mix": True, "recency": 0.35, "aug_permute": True,
 }
 _OURS: dict[tuple[str, ...], dict[str, Any]] = {
+    # the gate keeps the paper's settings but for the recency prior (ROC-AUC up on SPRING,
+    # AMI and mall/moderator/clinic at 20 conversations; balanced accuracy within 0.005 on the
+    # real data, +0.02-0.03 on the simulator)
+    ("gate", "deterministic"): {"recency": 0.35},
     ("behaviour", "deterministic"): {**_OURS_COMMON, "dropout": 0.3, "weight_decay": 0.01,
                                      "ce_weight": 1.0, "class_weighted": False},
     ("behaviour", "bayesian"): {**_OURS_COMMON, "dropout": 0.0, "ce_weight": 10.0,
