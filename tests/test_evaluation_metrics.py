@@ -161,3 +161,16 @@ def test_fold_metrics_combines_everything_on_the_right_rows():
     flat = M.fold_metrics(proba, behaviour, speak, head_proba={"SPEAK": proba},
                           hierarchy=builtin_hierarchy("flat"))
     assert not any(k.startswith("head_acc:") for k in flat) and "end_to_end" not in flat
+
+
+def test_joint_head_proba_reads_columns_in_the_given_class_order():
+    from hibridge.taxonomy import Hierarchy
+
+    h = Hierarchy.from_spec("toy", {"R": {"A": "a", "B": {"B1": "b1", "B2": "b2"}}})
+    joint = np.array([[0.5, 0.3, 0.2]])                 # a, b1, b2
+    reordered = joint[:, [2, 0, 1]]                      # columns b2, a, b1
+    heads = M.joint_head_proba(reordered, h, classes=("b2", "a", "b1"))
+    np.testing.assert_allclose(heads["R"], [[0.5, 0.5]])
+    np.testing.assert_allclose(heads["B"], [[0.6, 0.4]])  # b1 0.3 / 0.5, b2 0.2 / 0.5
+    with pytest.raises(DataError, match="are not 'toy'"):
+        M.joint_head_proba(joint, h, classes=("a", "b1", "c"))

@@ -104,17 +104,25 @@ def head_accuracy(head_proba: Mapping[str, np.ndarray], y: np.ndarray,
     return out
 
 
-def joint_head_proba(proba: np.ndarray, hierarchy: Hierarchy) -> dict[str, np.ndarray]:
-    """Conditional head probabilities implied by a joint distribution over the classes.
+def joint_head_proba(proba: np.ndarray, hierarchy: Hierarchy,
+                     classes: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """Conditional head probabilities implied by a joint distribution over the classes, each
+    head's columns in the order of ``hierarchy``'s children.
 
     For any model (flat ones and baselines included) this gives, e.g., the addressee
     decision of the addressee-first tree, so head accuracies are comparable across models.
-    Rows where a head's subtree has zero mass get a uniform distribution.
+    ``classes``: the column order of ``proba`` when it is not ``hierarchy.classes`` (e.g. a
+    bundle's ``classes``). Rows where a head's subtree has zero mass get a uniform distribution.
     """
     p = np.asarray(proba, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != len(hierarchy.classes):
         raise DataError(
             f"proba must be (n, {len(hierarchy.classes)}) over {hierarchy.name!r}'s classes")
+    if classes is not None and tuple(classes) != tuple(hierarchy.classes):
+        if sorted(classes) != sorted(hierarchy.classes):
+            raise DataError(f"classes {list(classes)} are not {hierarchy.name!r}'s classes")
+        cols = list(classes)
+        p = p[:, [cols.index(c) for c in hierarchy.classes]]
     below: dict[str, list[int]] = {}
     for ci, c in enumerate(hierarchy.classes):
         for node in hierarchy.path(c):

@@ -43,7 +43,8 @@ def heads_from_joint(bundle: Any, proba: np.ndarray) -> dict[str, np.ndarray]:
     model's heads are computed from it in exactly this way."""
     from hibridge.evaluation.metrics import joint_head_proba
 
-    return joint_head_proba(in_hierarchy_order(bundle, proba), hierarchy(bundle))
+    return joint_head_proba(np.atleast_2d(np.asarray(proba, dtype=np.float64)),
+                            hierarchy(bundle), classes(bundle))
 
 
 def in_hierarchy_order(bundle: Any, proba: np.ndarray) -> np.ndarray:

@@ -118,8 +118,9 @@ def network_heads(bundle: Any, X_raw: np.ndarray) -> dict[str, HeadTarget]:
     default bundles on SPRING and the simulator, 23 % for the deterministic ones on AMI),
     and the explanation always states the joint argmax, so the trees imitate that."""
     h: Hierarchy = _access.hierarchy(bundle)
-    joint = _access.in_hierarchy_order(bundle, _access.joint_probabilities(bundle, X_raw))
-    heads = _access.heads_from_joint(bundle, joint)
+    raw_joint = _access.joint_probabilities(bundle, X_raw)   # in classes(bundle) order
+    joint = _access.in_hierarchy_order(bundle, raw_joint)
+    heads = _access.heads_from_joint(bundle, raw_joint)
     chosen = np.argmax(joint, axis=1)
     below: dict[str, list[int]] = {}
     for ci, c in enumerate(h.classes):

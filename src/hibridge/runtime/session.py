@@ -484,8 +484,7 @@ class Session:
             # engine's head columns may follow another child order than that hierarchy's
             heads = {head: {h.nodes[c].label: float(p[0, i])
                             for i, c in enumerate(h.nodes[head].children)}
-                     for head, p in joint_head_proba(
-                         proba[None, [list(classes).index(c) for c in h.classes]], h).items()}
+                     for head, p in joint_head_proba(proba[None, :], h, classes).items()}
             if addr_class == ALL:
                 addressee, reason = ALL, "the model chose the whole group"
             elif addr_class == INDIVIDUAL and self.state.humans:
