@@ -87,38 +87,53 @@ SIM = tuple(f"{s}{n}" for s in ("mall", "clinic", "moderator") for n in (20, 200
 DATASETS = ("spring", "ami", *SIM)
 
 
-@functools.lru_cache(maxsize=4)
-def _load(name: str, final: bool) -> dict[str, Any]:
-    """Frames of one dataset: ``folds`` (real data) or ``test`` + true policy (simulator)."""
+def real_dataset(name: str) -> Any:
+    """SPRING (``spring``) or AMI with the project manager as the robot (``ami``)."""
     from hibridge.data.importers.ami import import_ami
     from hibridge.data.importers.spring import import_spring
+
+    if name == "spring":
+        root = DATA / "spring-hospital"
+        return import_spring(root / "dialogues", root / "dialogue_acts.csv")
+    return import_ami(DATA / "ami", robot_role="PM")
+
+
+def grouped_folds(y: np.ndarray, groups: np.ndarray, final: bool
+                  ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """5 folds grouped by conversation: stratified for the selection, a random assignment of
+    the conversations for the final check (``final``)."""
+    from sklearn.model_selection import StratifiedGroupKFold
+
+    codes = np.unique(groups.astype(str), return_inverse=True)[1]
+    if final:  # another partition of the conversations (StratifiedGroupKFold's seed
+        # barely changes its greedy assignment): each conversation to a random fold
+        order = np.random.default_rng(1).permutation(codes.max() + 1)
+        fold_of = order[codes] % 5
+        return [(np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k)) for k in range(5)]
+    return list(StratifiedGroupKFold(5, shuffle=True, random_state=0)
+                .split(np.zeros(len(y)), y, codes))
+
+
+def simulated(name: str, final: bool) -> tuple[Any, Any, Any]:
+    """``<scenario><n>``: (n training conversations, 60 test conversations, their truth)."""
     from hibridge.data.simulate import simulate
-    from hibridge.estimators import behaviour_frame
 
-    if name in ("spring", "ami"):
-        from sklearn.model_selection import StratifiedGroupKFold
-
-        if name == "spring":
-            root = DATA / "spring-hospital"
-            ds = import_spring(root / "dialogues", root / "dialogue_acts.csv")
-        else:
-            ds = import_ami(DATA / "ami", robot_role="PM")
-        X, y, g = behaviour_frame(ds)
-        codes = np.unique(g.astype(str), return_inverse=True)[1]
-        if final:  # another partition of the conversations (StratifiedGroupKFold's seed
-            # barely changes its greedy assignment): each conversation to a random fold
-            order = np.random.default_rng(1).permutation(codes.max() + 1)
-            fold_of = order[codes] % 5
-            folds = [(np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k))
-                     for k in range(5)]
-        else:
-            folds = list(StratifiedGroupKFold(5, shuffle=True, random_state=0)
-                         .split(np.zeros(len(y)), y, codes))
-        return {"X": X, "y": y, "folds": folds}
     scenario, n = name.rstrip("0123456789"), int(name[len(name.rstrip("0123456789")):])
     train_seed, test_seed = (201, 202) if final else (101, 102)
     ds, _ = simulate(scenario, n, seed=train_seed)
     test, truth = simulate(scenario, 60, seed=test_seed)
+    return ds, test, truth
+
+
+@functools.lru_cache(maxsize=4)
+def _load(name: str, final: bool) -> dict[str, Any]:
+    """Frames of one dataset: ``folds`` (real data) or ``test`` + true policy (simulator)."""
+    from hibridge.estimators import behaviour_frame
+
+    if name in ("spring", "ami"):
+        X, y, g = behaviour_frame(real_dataset(name))
+        return {"X": X, "y": y, "folds": grouped_folds(y, g, final)}
+    ds, test, truth = simulated(name, final)
     X, y, _ = behaviour_frame(ds)
     Xt, yt, _ = behaviour_frame(test)
     P = {(r.conversation_id, r.after_turn): r.p_behaviour for r in truth}

@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/gate_defaults.py [--datasets spring,mall20,moderator20,clinic20,ami]
                                                  [--recency 1.0,0.35]
 
-SPRING and AMI: stratified 5-fold CV grouped by conversation (the same folds as
-``benchmarks/defaults.py``); ``<scenario><n>``: trained on n simulated conversations (seed 101),
+SPRING and AMI: stratified 5-fold CV grouped by conversation (``benchmarks/defaults.py``'s
+data and folds); ``<scenario><n>``: trained on n simulated conversations (seed 101),
 tested on 60 others (seed 102). Every fit is ``fit_and_score``. Prints balanced accuracy, F1
 and ROC-AUC per dataset and recency (README, "Choosing the defaults").
 """
@@ -15,38 +15,18 @@ import argparse
 import os
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
 METRICS = ("balanced_accuracy", "f1", "roc_auc")
 
 
-def _folds(name: str) -> tuple[object, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
-    from sklearn.model_selection import StratifiedGroupKFold
-
-    from hibridge.data.importers.ami import import_ami
-    from hibridge.data.importers.spring import import_spring
-    from hibridge.estimators import gate_frame
-
-    if name == "spring":
-        root = DATA / "spring-hospital"
-        ds = import_spring(root / "dialogues", root / "dialogue_acts.csv")
-    else:
-        ds = import_ami(DATA / "ami", robot_role="PM")
-    X, y, g = gate_frame(ds)
-    codes = np.unique(g.astype(str), return_inverse=True)[1]
-    folds = list(StratifiedGroupKFold(5, shuffle=True, random_state=0)
-                 .split(np.zeros(len(y)), y, codes))
-    return X, y, folds
-
-
 def main() -> None:
+    from defaults import grouped_folds, real_dataset, simulated  # benchmarks/defaults.py
+
     from hibridge.estimators import fit_and_score, gate_frame, make_estimator
-    from hibridge.simulation import simulate
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", default="spring,mall20,moderator20,clinic20,ami")
@@ -58,15 +38,14 @@ def main() -> None:
     for name in a.datasets.split(","):
         for r in values:
             if name in ("spring", "ami"):
-                X, y, folds = _folds(name)
+                X, y, g = gate_frame(real_dataset(name))
+                folds = grouped_folds(y, g, final=False)
                 ms = [fit_and_score(make_estimator("gate", seed=k, recency=r), X.iloc[tr],
                                     y[tr], X.iloc[te], y[te]).metrics
                       for k, (tr, te) in enumerate(folds)]
                 row = {m: float(np.mean([x[m] for x in ms])) for m in METRICS}
             else:
-                scenario = name.rstrip("0123456789")
-                train, _ = simulate(scenario, int(name[len(scenario):]), seed=101)
-                test, _ = simulate(scenario, 60, seed=102)
+                train, test, _ = simulated(name, final=False)
                 (X, y, _), (Xt, yt, _) = gate_frame(train), gate_frame(test)
                 met = fit_and_score(make_estimator("gate", seed=0, recency=r), X, y, Xt,
                                     yt).metrics

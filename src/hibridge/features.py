@@ -456,6 +456,7 @@ class Standardizer:
         if not 0.0 < float(recency) <= 1.0:
             raise ConfigError(f"recency must be in (0, 1], got {recency!r}")
         self.recency = float(recency)
+        self._weights = recency_weights(self.recency) if self.recency != 1.0 else None
         self.mean_: np.ndarray | None = None
         self.std_: np.ndarray | None = None
 
@@ -487,8 +488,8 @@ class Standardizer:
         win = _NUMERIC_PRESENT >= 0
         z[:, win] = np.where(X[:, _NUMERIC_PRESENT[win]] > 0.5, z[:, win], 0.0)
         out[:, NUMERIC_INDEX] = z
-        if self.recency != 1.0:
-            out *= recency_weights(self.recency)[None, :]
+        if self._weights is not None:
+            out *= self._weights[None, :]
         return out
 
     def fit_transform(self, X: np.ndarray) -> np.ndarray:
