@@ -53,6 +53,8 @@ _FIXED_BAYES = {"hidden_layers": 1, "hidden_units": 32, "dropout": 0.0, "lr": 1e
                 "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
                 "prior_mix": True, "prior_std_weight": 1.0, "prior_std_bias": 1.0,
                 "init_scale": 0.05}
+#: Round 1's `ours`: the shipped preset without the later additions.
+_ROUND1 = {"recency": 1.0, "aug_permute": False, "participation": False}
 CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {"deterministic": {}, "bayesian": {}},
     # the shipped default (hibridge.models.params._OURS), for the final check (--final)
@@ -69,15 +71,21 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
                                  "prior_std_bias": 0.5, "grad_clip": 50.0}},
     "ens5-early": {"deterministic": {"n_members": 5, "prior_mix": True},
                    "bayesian": {"n_members": 5, "prior_mix": True}},
-    # on top of `ours` with recency 1: older window turns weighted recency**age
-    **{f"ours-rec{r}": {"preset": "ours", "deterministic": {"recency": r, "aug_permute": False},
-                        "bayesian": {"recency": r, "aug_permute": False}}
+    # round 2, on top of round 1's `ours` (recency 1): older window turns weighted
+    # recency**age
+    **{f"ours-rec{r}": {"preset": "ours", "deterministic": _ROUND1 | {"recency": r},
+                        "bayesian": _ROUND1 | {"recency": r}}
        for r in (1.0, 0.5, 0.35, 0.2)},
     # ... and trained on the human slots renumbered at random each epoch
     **{f"ours-rec{r}-perm": {"preset": "ours",
-                             "deterministic": {"recency": r, "aug_permute": True},
-                             "bayesian": {"recency": r, "aug_permute": True}}
+                             "deterministic": _ROUND1 | {"recency": r, "aug_permute": True},
+                             "bayesian": _ROUND1 | {"recency": r, "aug_permute": True}}
        for r in (1.0, 0.5, 0.35, 0.2)},
+    # round 3: round 2's winner without / with the participation summaries as inputs
+    "ours-nopart": {"preset": "ours", "deterministic": {"participation": False},
+                    "bayesian": {"participation": False}},
+    "ours-part": {"preset": "ours", "deterministic": {"participation": True},
+                  "bayesian": {"participation": True}},
 }
 PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
             "dialogue-act-first-deterministic", "flat-bayesian", "addressee-first-bayesian",

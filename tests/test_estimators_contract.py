@@ -207,5 +207,8 @@ def test_presets_set_the_recency_prior_of_gate_and_models(spring_frames):
         assert ours.fit(X, y).standardizer_.to_dict()["recency"] == 0.35
         paper = make_estimator(name, preset="paper")
         assert paper.resolved_params()["recency"] == 1.0
+        # the participation summaries are model inputs of `ours` behaviour models only
+        assert ours.standardizer_.participation is (name != "gate")
+        assert paper.resolved_params()["participation"] is False
     paper_gate = make_estimator("gate", preset="paper", max_epochs=1).fit(Xg, yg)
     assert paper_gate.standardizer_.to_dict()["version"] == 1

@@ -15,12 +15,15 @@ from hibridge.features import (
     FEATURE_INDEX,
     FEATURE_NAMES,
     HUMAN_PERMUTATIONS,
+    N_PARTICIPATION,
     NUMERIC_FEATURES,
+    PARTICIPATION_FEATURES,
     ConversationState,
     DecisionPoints,
     FeatureEncoder,
     Standardizer,
     decision_points,
+    participation_features,
     recency_weights,
 )
 from hibridge.simulation import SCENARIOS, simulate
@@ -341,3 +344,64 @@ def test_features_cli_bad_input_writes_nothing(tmp_path, capsys) -> None:
     assert main(["features", str(bad), "--out", str(out)]) == 1
     assert "unknown dialogue act" in capsys.readouterr().err
     assert not out.exists() and list(tmp_path.iterdir()) == [bad]
+
+
+def test_participation_summaries_by_hand_and_in_the_standardizer() -> None:
+    """After SMALL's first four turns the robot spoke 2 s, ann 1.5, bob 1, cat 0.5 (5 s in all);
+    bob was addressed 1.5 + 2 s, ann 2 s (the robot's turn to ALL, before cat joined), the
+    robot 1 s (6.5 s in all)."""
+    state = ConversationState()
+    for t in SMALL.turns[:4]:
+        state.update(t)
+    x = state.features()[None, :]
+    got = dict(zip(PARTICIPATION_FEATURES, participation_features(x)[0], strict=True))
+    want = {"share_spoken_0": 0.4, "share_spoken_1": 0.3, "share_spoken_2": 0.2,
+            "share_spoken_3": 0.1, "share_addressed_0": 1 / 6.5, "share_addressed_1": 2 / 6.5,
+            "share_addressed_2": 3.5 / 6.5, "share_addressed_3": 0.0,
+            "human_share_first": 0.3, "human_share_second": 0.2, "human_share_third": 0.1,
+            "humans_spoken": 3.0, "human_spread": (1.5 - 0.5) / (3.0 + 1.0),
+            "seconds_spoken": 5.0}
+    assert got == pytest.approx(want)
+    # an empty state has no shares (no division by zero) and one human has no spread
+    empty = participation_features(np.zeros((1, len(FEATURE_NAMES))))[0]
+    assert not empty.any()
+    one = np.zeros((1, len(FEATURE_NAMES)))
+    one[0, FEATURE_INDEX["global_out_degree_2"]] = 4.0
+    row = dict(zip(PARTICIPATION_FEATURES, participation_features(one)[0], strict=True))
+    assert (row["human_spread"], row["humans_spoken"], row["human_share_first"]) == (0, 1, 1)
+    # renumbering the humans moves their shares with them and leaves the summaries alone
+    perm = participation_features(x[:, HUMAN_PERMUTATIONS[5]])[0]
+    np.testing.assert_allclose(perm[1:4], participation_features(x)[0][[3, 2, 1]])
+    np.testing.assert_allclose(perm[8:], participation_features(x)[0][8:])
+
+    X = FeatureEncoder().encode_conversation(SMALL)
+    s = Standardizer(recency=0.5, participation=True).fit(X)
+    Z = s.transform(X)
+    assert Z.shape == (len(X), s.n_outputs) == (len(X), len(FEATURE_NAMES) + N_PARTICIPATION)
+    np.testing.assert_array_equal(Z[:, :len(FEATURE_NAMES)],
+                                  Standardizer(recency=0.5).fit(X).transform(X))
+    B = participation_features(X)
+    B[:, -1] = np.log1p(B[:, -1])  # seconds spoken enter as log(1 + s)
+    sd = np.where(B.std(axis=0) > 0, B.std(axis=0), 1.0)
+    np.testing.assert_allclose(Z[:, len(FEATURE_NAMES):], (B - B.mean(axis=0)) / sd, atol=1e-6)
+    d = json.loads(json.dumps(s.to_dict()))
+    assert d["version"] == 3 and d["participation"]["columns"] == list(PARTICIPATION_FEATURES)
+    np.testing.assert_array_equal(Standardizer.from_dict(d).transform(X), Z)
+    bad = dict(d, participation=dict(d["participation"], std=[0.0] * N_PARTICIPATION))
+    with pytest.raises(BundleError, match="participation mean/std must be 14 finite"):
+        Standardizer.from_dict(bad)
+    with pytest.raises(ConfigError, match="not fitted"):
+        Standardizer(participation=True).transform(X)
+
+
+def test_participation_summaries_of_impossible_negative_seconds_stay_finite() -> None:
+    """Perturbed points (the explanations' distillation) can carry negative seconds; they
+    count as 0, so the model never sees NaN."""
+    x = np.zeros((1, len(FEATURE_NAMES)))
+    x[0, FEATURE_INDEX["global_out_degree_0"]] = -3.0
+    x[0, FEATURE_INDEX["global_out_degree_1"]] = 2.0
+    x[0, FEATURE_INDEX["global_in_degree_1"]] = -1.0
+    row = dict(zip(PARTICIPATION_FEATURES, participation_features(x)[0], strict=True))
+    assert (row["share_spoken_0"], row["share_spoken_1"], row["seconds_spoken"]) == (0, 1, 2)
+    z = Standardizer(participation=True).fit(np.vstack([x, 2 * np.abs(x)])).transform(x)
+    assert np.isfinite(z).all()

@@ -112,6 +112,52 @@ HUMAN_PERMUTATIONS: tuple[np.ndarray, ...] = tuple(
                                     (3, 2, 1)))
 
 
+# --------------------------------------------------------------------------------------
+# Participation summaries (not in the paper): who has held the floor, who was spoken to
+# --------------------------------------------------------------------------------------
+
+#: Functions of the graph block that a small network cannot form from a few hundred turns:
+#: each slot's share of the seconds spoken and of the seconds addressed so far, the humans'
+#: shares of the seconds spoken sorted (largest first, 0 for humans who have not spoken),
+#: how many humans have spoken, the spread between the most and the least active of them
+#: ((most - least seconds) / (human seconds + 1)), and the seconds spoken in all. Balanced
+#: participation is what group-robot interaction is most often about, and these read it
+#: whatever the slot numbering. Shares and the spread are fractions, the rest counts/seconds.
+PARTICIPATION_FEATURES: tuple[str, ...] = (
+    *(f"share_spoken_{k}" for k in range(N_SLOTS)),
+    *(f"share_addressed_{k}" for k in range(N_SLOTS)),
+    "human_share_first", "human_share_second", "human_share_third",
+    "humans_spoken", "human_spread", "seconds_spoken",
+)
+N_PARTICIPATION = len(PARTICIPATION_FEATURES)
+
+
+def participation_features(X: np.ndarray) -> np.ndarray:
+    """(n, ``N_PARTICIPATION``) participation summaries of raw (n, 158) features."""
+    X = _check_matrix(X)
+    # seconds are never negative; perturbed points (explanations' distillation) may be
+    spoken = np.clip(X[:, _OUT_START:_OUT_START + N_SLOTS], 0.0, None)
+    addressed = np.clip(X[:, _IN_START:_IN_START + N_SLOTS], 0.0, None)
+    total = spoken.sum(axis=1, keepdims=True)
+    total_in = addressed.sum(axis=1, keepdims=True)
+    share = np.divide(spoken, total, out=np.zeros_like(spoken), where=total > 0)
+    share_in = np.divide(addressed, total_in, out=np.zeros_like(addressed), where=total_in > 0)
+    human = spoken[:, 1:]
+    active = human > 0
+    n_active = active.sum(axis=1)
+    most = human.max(axis=1)
+    least = np.where(active, human, np.inf).min(axis=1)
+    spread = np.where(n_active >= 2, most - np.where(np.isfinite(least), least, 0.0), 0.0)
+    ranked = -np.sort(-share[:, 1:], axis=1)
+    return np.hstack([share, share_in, ranked, n_active[:, None].astype(np.float64),
+                      (spread / (human.sum(axis=1) + 1.0))[:, None], total])
+
+
+#: Columns of ``participation_features`` that the standardiser takes the log1p of first
+#: (seconds grow with the conversation; their log does not swamp the other inputs).
+_PARTICIPATION_LOG = np.array([n == "seconds_spoken" for n in PARTICIPATION_FEATURES])
+
+
 def _too_many_humans(names: Sequence[str], where: str) -> DataError:
     return DataError(
         f"{where} has more than {MAX_HUMANS} humans ({', '.join(names)}); hibridge models "
@@ -420,7 +466,7 @@ NUMERIC_INDEX: np.ndarray = np.array([FEATURE_INDEX[n] for n in NUMERIC_FEATURES
 _NUMERIC_PRESENT: np.ndarray = np.array(
     [FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"] if n.startswith("seq_chunk_")
      else -1 for n in NUMERIC_FEATURES], dtype=np.int64)
-_STANDARDIZER_VERSION = 2
+_STANDARDIZER_VERSION = 3
 
 
 def recency_weights(recency: float) -> np.ndarray:
@@ -449,16 +495,31 @@ class Standardizer:
     mean to 0), and missing positions stay exactly 0 after transform, as DESIGN.md requires.
     One-hot / binary columns pass through unchanged. With ``recency`` r < 1 every column of the
     window turn k positions before the last one is then multiplied by r**k (see
-    ``recency_weights``).
+    ``recency_weights``). With ``participation`` the output gets the ``N_PARTICIPATION``
+    participation summaries appended, z-scored too (``seconds_spoken`` after a log1p).
     """
 
-    def __init__(self, recency: float = 1.0) -> None:
+    def __init__(self, recency: float = 1.0, participation: bool = False) -> None:
         if not 0.0 < float(recency) <= 1.0:
             raise ConfigError(f"recency must be in (0, 1], got {recency!r}")
         self.recency = float(recency)
+        self.participation = bool(participation)
         self._weights = recency_weights(self.recency) if self.recency != 1.0 else None
         self.mean_: np.ndarray | None = None
         self.std_: np.ndarray | None = None
+        self.participation_mean_: np.ndarray | None = None
+        self.participation_std_: np.ndarray | None = None
+
+    @property
+    def n_outputs(self) -> int:
+        """Columns of ``transform``'s output (the model's inputs)."""
+        return N_FEATURES + (N_PARTICIPATION if self.participation else 0)
+
+    @staticmethod
+    def _participation_raw(X: np.ndarray) -> np.ndarray:
+        B = participation_features(X)
+        B[:, _PARTICIPATION_LOG] = np.log1p(B[:, _PARTICIPATION_LOG])
+        return B
 
     def fit(self, X: np.ndarray) -> Standardizer:
         """Learn mean and std (ddof=0; a constant column gets std 1)."""
@@ -472,10 +533,16 @@ class Standardizer:
                 s = v.std()
                 std[k] = s if s > 0 and np.isfinite(s) else 1.0
         self.mean_, self.std_ = mean, std
+        if self.participation:
+            B = self._participation_raw(X)
+            bstd = B.std(axis=0)
+            self.participation_mean_ = B.mean(axis=0)
+            self.participation_std_ = np.where((bstd > 0) & np.isfinite(bstd), bstd, 1.0)
         return self
 
     def _fitted(self) -> tuple[np.ndarray, np.ndarray]:
-        if self.mean_ is None or self.std_ is None:
+        if self.mean_ is None or self.std_ is None or (self.participation and (
+                self.participation_mean_ is None or self.participation_std_ is None)):
             raise ConfigError("the Standardizer is not fitted; call fit(X_train) first")
         return self.mean_, self.std_
 
@@ -490,6 +557,10 @@ class Standardizer:
         out[:, NUMERIC_INDEX] = z
         if self._weights is not None:
             out *= self._weights[None, :]
+        if self.participation:
+            B = (self._participation_raw(X) - self.participation_mean_) \
+                / self.participation_std_  # type: ignore[operator]
+            out = np.hstack([out, B.astype(np.float32)])
         return out
 
     def fit_transform(self, X: np.ndarray) -> np.ndarray:
@@ -511,7 +582,12 @@ class Standardizer:
                              "columns": list(NUMERIC_FEATURES),
                              "mean": [float(v) for v in mean], "std": [float(v) for v in std]}
         if self.recency != 1.0:  # version 2 only when it matters: older readers refuse it
-            d.update(version=_STANDARDIZER_VERSION, recency=self.recency)
+            d.update(version=2, recency=self.recency)
+        if self.participation:  # version 3 likewise
+            d.update(version=_STANDARDIZER_VERSION, recency=self.recency, participation={
+                "columns": list(PARTICIPATION_FEATURES),
+                "mean": [float(v) for v in self.participation_mean_],  # type: ignore[union-attr]
+                "std": [float(v) for v in self.participation_std_]})  # type: ignore[union-attr]
         return d
 
     @classmethod
@@ -520,7 +596,7 @@ class Standardizer:
         try:
             if d.get("format") != "hibridge-standardizer":
                 raise BundleError("not a hibridge standardizer description")
-            if d.get("version") not in (1, _STANDARDIZER_VERSION):
+            if d.get("version") not in range(1, _STANDARDIZER_VERSION + 1):
                 raise BundleError(f"unsupported standardizer version {d.get('version')!r} "
                                   f"(this hibridge reads versions 1 to {_STANDARDIZER_VERSION})")
             if list(d["columns"]) != list(NUMERIC_FEATURES):
@@ -528,6 +604,17 @@ class Standardizer:
             mean = np.asarray(d["mean"], dtype=np.float64)
             std = np.asarray(d["std"], dtype=np.float64)
             recency = float(d.get("recency", 1.0))
+            part = d.get("participation")
+            if part is not None:
+                if list(part["columns"]) != list(PARTICIPATION_FEATURES):
+                    raise BundleError("standardizer participation columns do not match this "
+                                      "hibridge's")
+                pmean = np.asarray(part["mean"], dtype=np.float64)
+                pstd = np.asarray(part["std"], dtype=np.float64)
+                if pmean.shape != (N_PARTICIPATION,) or pstd.shape != pmean.shape or \
+                        not np.all(np.isfinite(pmean)) or not np.all(pstd > 0):
+                    raise BundleError(f"bad standardizer description: participation mean/std "
+                                      f"must be {N_PARTICIPATION} finite numbers with std > 0")
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise BundleError(f"bad standardizer description: {e}") from e
         if mean.shape != (len(NUMERIC_FEATURES),) or std.shape != mean.shape or \
@@ -537,8 +624,10 @@ class Standardizer:
         if not 0.0 < recency <= 1.0:
             raise BundleError(f"bad standardizer description: recency {recency!r} is not in "
                               "(0, 1]")
-        s = cls(recency)
+        s = cls(recency, participation=part is not None)
         s.mean_, s.std_ = mean, std
+        if part is not None:
+            s.participation_mean_, s.participation_std_ = pmean, pstd
         return s
 
 

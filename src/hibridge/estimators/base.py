@@ -189,7 +189,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         if len(yi) < 2:
             raise DataError(f"{self.name}: needs at least 2 training rows, got {len(yi)}")
         with bounded_threads(self.n_threads_):
-            std = Standardizer(self._recency()).fit(batch.X)
+            std = self._standardizer().fit(batch.X)
             Xs = std.transform(batch.X)
             self.standardizer_ = std
             engine, val, oof = self._fit_engines(Xs, yi, batch, progress)
@@ -209,10 +209,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _n_members(self) -> int:
         return 1
 
-    def _recency(self) -> float:
-        """The standardiser's ``recency`` (1 = every window turn weighted alike)."""
+    def _standardizer(self) -> Standardizer:
+        """An unfitted standardiser with the parameters' ``recency`` (1 = every window turn
+        weighted alike) and ``participation`` (append the participation summaries)."""
         resolved = getattr(self, "resolved_params", None)
-        return float(resolved().get("recency", 1.0)) if resolved else 1.0
+        p = resolved() if resolved else {}
+        return Standardizer(float(p.get("recency", 1.0)),
+                            participation=bool(p.get("participation", False)))
 
     def _prior_mix(self) -> bool:
         return False

@@ -39,6 +39,7 @@ stop_early                bool   early stopping (off = a fixed budget of max_epo
 n_members                 int    ensemble members, each held out on its own grouped fold
 prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
 recency                   float  input weight recency**k of the window turn k turns before the last
+participation             bool   append participation summaries (speaking-time shares) to the inputs
 aug_permute               bool   train on the human slots renumbered at random each epoch
 ========================  =====  ==================================================================
 
@@ -98,6 +99,11 @@ KEYS: dict[str, tuple[type, str]] = {
     "recency": (float, "input weight of a window turn k turns older than the last one is "
                        "recency**k (after standardisation; a prior that older turns matter "
                        "less); 1 = all turns alike (not in the paper: 1)"),
+    "participation": (bool, "append participation summaries to the inputs: each participant's "
+                            "share of the seconds spoken and addressed, the humans' shares "
+                            "sorted, how many have spoken, the spread between the most and "
+                            "least active (hibridge.features.PARTICIPATION_FEATURES); not in "
+                            "the paper: off"),
     "aug_permute": (bool, "each epoch, every training row with its human slots renumbered at "
                           "random (the numbering is arbitrary; same cost per epoch); not in the "
                           "paper: off"),
@@ -115,13 +121,14 @@ CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro"),
 _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
-    "stop_early": True, "recency": 1.0, "aug_permute": False,
+    "stop_early": True, "recency": 1.0, "aug_permute": False, "participation": False,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
     "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy", "n_members": 1,
     "prior_mix": False, "stop_early": True, "recency": 1.0, "aug_permute": False,
+    "participation": False,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
@@ -385,11 +392,12 @@ DEFAULT_PRESET = "ours"
 #: grouped fold, and a prior mixture fitted on those held-out predictions generalised better
 #: on SPRING, AMI and the simulator. Bayesian: a tempered ELBO (likelihood x 10, i.e. KL x 0.1)
 #: with a N(0, 0.5^2) prior. Older window turns weighted recency**age (0.35) and the human
-#: slots renumbered at random each epoch (their numbering is arbitrary) helped on every dataset.
+#: slots renumbered at random each epoch (their numbering is arbitrary) helped on every dataset,
+#: and so did the participation summaries (shares of speaking time) as extra inputs.
 _OURS_COMMON: dict[str, Any] = {
     "hidden_layers": 1, "hidden_units": 32, "lr": 1e-2, "lr_decay": 1.0, "lambda_h": 0.0,
     "aug_copies": 0, "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
-    "prior_mix": True, "recency": 0.35, "aug_permute": True,
+    "prior_mix": True, "recency": 0.35, "aug_permute": True, "participation": True,
 }
 _OURS: dict[tuple[str, ...], dict[str, Any]] = {
     # the gate keeps the paper's settings but for the recency prior (ROC-AUC up on SPRING,

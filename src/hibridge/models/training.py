@@ -19,7 +19,13 @@ import torch
 from torch import Tensor
 
 from hibridge.errors import ConfigError, DataError
-from hibridge.features import FEATURE_INDEX, FEATURE_NAMES, N_FEATURES, NUMERIC_FEATURES
+from hibridge.features import (
+    FEATURE_INDEX,
+    FEATURE_NAMES,
+    N_FEATURES,
+    N_PARTICIPATION,
+    NUMERIC_FEATURES,
+)
 from hibridge.progress import ProgressCallback
 
 #: (158,) True for the numeric (standardised) columns.
@@ -78,14 +84,16 @@ def _threadpools() -> Any:
 def noise_mask(X: np.ndarray) -> np.ndarray:
     """(n, d) mask of the cells augmentation may perturb: numeric columns, and for window
     columns only where that position is present (padding must stay exactly 0). For a matrix
-    that is not the 158-feature layout every column is numeric."""
+    that is neither the 158-feature layout nor it followed by the participation summaries
+    (which are numeric) every column is numeric."""
     X = np.asarray(X)
     if X.ndim != 2:
         raise DataError(f"expected a 2-D feature matrix, got shape {X.shape}")
-    if X.shape[1] != N_FEATURES:
+    if X.shape[1] not in (N_FEATURES, N_FEATURES + N_PARTICIPATION):
         return np.ones(X.shape, dtype=bool)
-    mask = np.broadcast_to(NUMERIC_MASK, X.shape).copy()
-    win = _PRESENT_OF >= 0
+    mask = np.ones(X.shape, dtype=bool)
+    mask[:, :N_FEATURES] = NUMERIC_MASK
+    win = np.flatnonzero(_PRESENT_OF >= 0)
     mask[:, win] &= X[:, _PRESENT_OF[win]] > 0.5
     return mask
 
