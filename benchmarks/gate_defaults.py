@@ -1,12 +1,13 @@
-"""The speak gate's ``recency`` for the ``ours`` preset: paper settings with recency 1 vs 0.35.
+"""The speak gate's ``recency`` and ``participation`` for the ``ours`` preset, on top of the
+paper's settings (round 2: recency 1 vs 0.35; round 3: the participation summaries off/on).
 
     .venv/bin/python benchmarks/gate_defaults.py [--datasets spring,mall20,moderator20,clinic20,ami]
-                                                 [--recency 1.0,0.35]
+                                                 [--recency 1.0,0.35] [--participation off,on]
 
 SPRING and AMI: stratified 5-fold CV grouped by conversation (``benchmarks/defaults.py``'s
 data and folds); ``<scenario><n>``: trained on n simulated conversations (seed 101),
 tested on 60 others (seed 102). Every fit is ``fit_and_score``. Prints balanced accuracy, F1
-and ROC-AUC per dataset and recency (README, "Choosing the defaults").
+and ROC-AUC per dataset and setting (README, "Choosing the defaults").
 """
 
 from __future__ import annotations
@@ -31,27 +32,32 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", default="spring,mall20,moderator20,clinic20,ami")
     ap.add_argument("--recency", default="1.0,0.35")
+    ap.add_argument("--participation", default="off", help="off, on or off,on")
     a = ap.parse_args()
-    values = [float(v) for v in a.recency.split(",")]
+    values = [(float(r), p == "on") for r in a.recency.split(",")
+              for p in a.participation.split(",")]
     warnings.filterwarnings("ignore", category=UserWarning)
-    print(f"{'dataset':12s} {'recency':>7s} " + " ".join(f"{m:>17s}" for m in METRICS))
+    print(f"{'dataset':12s} {'recency':>7s} {'part.':>5s} "
+          + " ".join(f"{m:>17s}" for m in METRICS))
     for name in a.datasets.split(","):
-        for r in values:
+        for r, part in values:
             if name in ("spring", "ami"):
                 X, y, g = gate_frame(real_dataset(name))
                 folds = grouped_folds(y, g, final=False)
-                ms = [fit_and_score(make_estimator("gate", seed=k, recency=r), X.iloc[tr],
-                                    y[tr], X.iloc[te], y[te]).metrics
+                ms = [fit_and_score(make_estimator("gate", seed=k, recency=r,
+                                                   participation=part),
+                                    X.iloc[tr], y[tr], X.iloc[te], y[te]).metrics
                       for k, (tr, te) in enumerate(folds)]
                 row = {m: float(np.mean([x[m] for x in ms])) for m in METRICS}
             else:
                 train, test, _ = simulated(name, final=False)
                 (X, y, _), (Xt, yt, _) = gate_frame(train), gate_frame(test)
-                met = fit_and_score(make_estimator("gate", seed=0, recency=r), X, y, Xt,
-                                    yt).metrics
+                met = fit_and_score(make_estimator("gate", seed=0, recency=r,
+                                                   participation=part),
+                                    X, y, Xt, yt).metrics
                 row = {m: float(met[m]) for m in METRICS}
-            print(f"{name:12s} {r:7.2f} " + " ".join(f"{row[m]:17.4f}" for m in METRICS),
-                  flush=True)
+            print(f"{name:12s} {r:7.2f} {'on' if part else 'off':>5s} "
+                  + " ".join(f"{row[m]:17.4f}" for m in METRICS), flush=True)
     sys.stdout.flush()
 
 
