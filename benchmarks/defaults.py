@@ -86,6 +86,16 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
                     "bayesian": {"participation": False}},
     "ours-part": {"preset": "ours", "deterministic": {"participation": True},
                   "bayesian": {"participation": True}},
+    # ... and round 1's capacity / regularisation / budget re-checked with the new inputs
+    "ours-h64": {"preset": "ours", "deterministic": {"hidden_units": 64},
+                 "bayesian": {"hidden_units": 64}},
+    "ours-weak": {"preset": "ours", "deterministic": {"weight_decay": 0.003},
+                  "bayesian": {"prior_std_weight": 1.0}},
+    "ours-e200": {"preset": "ours", "deterministic": {"max_epochs": 200},
+                  "bayesian": {"max_epochs": 200}},
+    # a colder tempered posterior for the Bayesian nets (likelihood x 30, i.e. KL / 30)
+    "ours-cold": {"preset": "ours", "deterministic": {},
+                  "bayesian": {"ce_weight": 30.0, "grad_clip": 150.0}},
 }
 PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
             "dialogue-act-first-deterministic", "flat-bayesian", "addressee-first-bayesian",

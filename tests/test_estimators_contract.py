@@ -5,8 +5,6 @@ inside ``cross_val_score`` with ``GroupKFold``. Real SPRING data where it exists
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from sklearn.base import clone
@@ -214,50 +212,3 @@ def test_presets_set_the_recency_prior_of_gate_and_models(spring_frames):
         assert paper.resolved_params()["participation"] is False
     paper_gate = make_estimator("gate", preset="paper", max_epochs=1).fit(Xg, yg)
     assert paper_gate.standardizer_.to_dict()["version"] == 1
-
-
-def test_prior_tail_spreads_the_mass_below_the_nucleus_by_the_class_frequencies():
-    """Hand-computed, nucleus 0.85: a row whose top two classes hold 0.9 keeps them; the 0.1
-    left goes to the other three in proportion 0.5 : 0.3 : 0.2 of their frequencies (0.05 :
-    0.03 : 0.02), whatever order the network gave them. A row whose top class alone holds 0.95
-    keeps only that one."""
-    from hibridge.estimators.ensemble import fit_prior_tail, prior_tail
-
-    prior = np.array([0.1, 0.2, 0.35, 0.21, 0.14])
-    proba = np.array([[0.6, 0.3, 0.01, 0.03, 0.06], [0.01, 0.95, 0.01, 0.02, 0.01]])
-    got = prior_tail(proba, prior, nucleus=0.85)
-    np.testing.assert_allclose(got[0], [0.6, 0.3, 0.05, 0.03, 0.02])
-    np.testing.assert_allclose(got[1], [0.05 * 0.1 / 0.8, 0.95, 0.05 * 0.35 / 0.8,
-                                        0.05 * 0.21 / 0.8, 0.05 * 0.14 / 0.8])
-    np.testing.assert_allclose(got.sum(axis=1), 1.0)
-    # switched on only where held-out rows are ranked strictly better at Hit@5 (10 classes):
-    # the network ranks class 9 (frequent) last on every row, the tail puts it back in the top 5
-    prior10 = np.array([0.3, 0.01, 0.01, 0.01, 0.01, 0.01, 0.05, 0.1, 0.2, 0.3])
-    p10 = np.tile([0.85, 0.05, 0.04, 0.02, 0.015, 0.01, 0.008, 0.004, 0.002, 0.001], (4, 1))
-    p10 /= p10.sum(axis=1, keepdims=True)
-    assert fit_prior_tail(p10, np.array([9, 9, 0, 8]), prior10)
-    assert not fit_prior_tail(p10, np.array([1, 2, 0, 3]), prior10)  # the network was right
-
-
-def test_ours_fits_the_prior_tail_and_saved_ensembles_keep_it(spring_frames, tmp_path):
-    from hibridge.estimators.ensemble import EnsembleEngine
-
-    (X, y, _), _ = spring_frames
-    est = make_estimator("flat-deterministic", max_epochs=2, n_members=2)
-    assert est.resolved_params()["tail_prior"] is True
-    assert make_estimator("flat-deterministic", preset="paper").resolved_params()[
-        "tail_prior"] is False
-    est.fit(X, y)
-    eng = est.engine_
-    assert isinstance(eng, EnsembleEngine)
-    eng.tail = True  # whatever the fit chose, the saved file carries it
-    eng.save(tmp_path / "e")
-    doc = json.loads((tmp_path / "e" / "ensemble.json").read_text())
-    assert doc["tail"] is True
-    loaded = EnsembleEngine.load(tmp_path / "e", type(eng.members[0]).load)
-    assert loaded.tail is True
-    Xs = est.standardizer_.transform(X.to_numpy(dtype=np.float64))
-    np.testing.assert_allclose(loaded.predict(Xs).proba, eng.predict(Xs).proba)
-    del doc["tail"]  # written before the prior tail: off
-    (tmp_path / "e" / "ensemble.json").write_text(json.dumps(doc))
-    assert EnsembleEngine.load(tmp_path / "e", type(eng.members[0]).load).tail is False

@@ -220,22 +220,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _prior_mix(self) -> bool:
         return False
 
-    def _prior_tail(self) -> bool:
-        return False
-
     def _fit_engines(self, Xs: np.ndarray, yi: np.ndarray, batch: DecisionBatch,
                      progress: ProgressCallback | None
                      ) -> tuple[Any, np.ndarray, np.ndarray | None]:
         """(engine, validation positions, their out-of-sample probabilities). One engine on
         one grouped split, or an ensemble of ``_n_members()`` engines each validated on its
         own fold (``hibridge.estimators.ensemble``)."""
-        from hibridge.estimators.ensemble import (
-            EnsembleEngine,
-            fit_prior_mix,
-            fit_prior_tail,
-            member_splits,
-            prior_tail,
-        )
+        from hibridge.estimators.ensemble import EnsembleEngine, fit_prior_mix, member_splits
 
         seed = int(getattr(self, "seed", 0))
         k = self._n_members()
@@ -267,12 +258,10 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         prior /= prior.sum()
         mix = fit_prior_mix(proba, yi[val], prior) if self._prior_mix() and proba is not None \
             else 0.0
+        ens = EnsembleEngine(members, prior, mix)
         if proba is not None and mix > 0:
             proba = (1 - mix) * proba + mix * prior[None, :]
-        tail = proba is not None and self._prior_tail() and fit_prior_tail(proba, yi[val], prior)
-        if tail:
-            proba = prior_tail(proba, prior)
-        return EnsembleEngine(members, prior, mix, tail), val, proba
+        return ens, val, proba
 
     def _validation_metric(self, proba: np.ndarray | None, yv: np.ndarray) -> dict[str, float]:
         """The early-stopping rows' score, for people (out-of-sample for every member):

@@ -10,12 +10,7 @@ uncertainty — between members as well as within each posterior.
 The members' out-of-sample predictions on their own validation rows are then used once more:
 ``prior_mix`` fits the weight ``a`` of a mixture ``(1 - a) p + a prior`` with the training class
 frequencies (by validation NLL over a grid), so the ranking of unlikely classes falls back to
-their frequencies instead of a network's noise (the tail that Hit@5 reads). ``tail_prior`` goes
-one step further where the held-out rows say so: below the smallest set of classes holding
-``TAIL_NUCLEUS`` of a row's probability, the network is trusted only for the total mass left,
-which is spread over the remaining classes by their frequencies. It is switched on for a fit
-only when it ranks the members' held-out rows strictly better at Hit@5 (so with plenty of data,
-where a network's 4th and 5th choices are informative, it stays off).
+their frequencies instead of a network's noise (the tail that Hit@5 reads).
 """
 
 from __future__ import annotations
@@ -36,8 +31,6 @@ from hibridge.models.base import Prediction, entropy
 ENSEMBLE_FILE = "ensemble.json"
 #: Mixture weights tried for the class prior.
 MIX_GRID: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
-#: Probability mass of the classes a network ranks itself when ``tail_prior`` is on.
-TAIL_NUCLEUS = 0.9
 
 
 def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed: int
@@ -76,44 +69,14 @@ def fit_prior_mix(proba: np.ndarray, y: np.ndarray, prior: np.ndarray) -> float:
     return best_a
 
 
-def prior_tail(proba: np.ndarray, prior: np.ndarray, nucleus: float = TAIL_NUCLEUS
-               ) -> np.ndarray:
-    """Each row's smallest set of top classes holding ``nucleus`` of its probability keeps its
-    probabilities; the mass left is spread over the other classes by ``prior``. Rows sum to 1
-    still; a row whose top class alone reaches ``nucleus`` keeps only that class's rank."""
-    proba = np.asarray(proba, dtype=np.float64)
-    order = np.argsort(-proba, axis=1, kind="stable")
-    cum = np.cumsum(np.take_along_axis(proba, order, axis=1), axis=1)
-    kept = 1 + (cum[:, :-1] < nucleus).sum(axis=1)  # prefix length reaching the nucleus
-    in_tail = np.zeros(proba.shape, dtype=bool)
-    np.put_along_axis(in_tail, order, np.arange(proba.shape[1])[None, :] >= kept[:, None],
-                      axis=1)
-    weight = np.where(in_tail, np.asarray(prior, dtype=np.float64)[None, :], 0.0)
-    total = weight.sum(axis=1, keepdims=True)
-    mass = np.where(in_tail, proba, 0.0).sum(axis=1, keepdims=True)
-    spread = np.divide(weight * mass, total, out=np.zeros_like(weight), where=total > 0)
-    return np.where(in_tail & (total > 0), spread, proba)
-
-
-def fit_prior_tail(proba: np.ndarray, y: np.ndarray, prior: np.ndarray) -> bool:
-    """True when ``prior_tail`` ranks the held-out rows (proba, y) strictly better at Hit@5."""
-    from hibridge.evaluation.metrics import hit_at_k
-
-    if len(y) == 0 or proba.shape[1] <= 5:
-        return False
-    return hit_at_k(prior_tail(proba, prior), y, 5) > hit_at_k(proba, y, 5) + 1e-12
-
-
 class EnsembleEngine:
-    """K fitted engines (same class) + the prior mixture and, if fitted on, the prior tail
-    (``prior_tail``); predicts like one engine."""
+    """K fitted engines (same class) + the prior mixture; predicts like one engine."""
 
     def __init__(self, members: Sequence[Any], prior: np.ndarray | None = None,
-                 mix: float = 0.0, tail: bool = False):
+                 mix: float = 0.0):
         self.members = list(members)
         self.prior = None if prior is None else np.asarray(prior, dtype=np.float64)
         self.mix = float(mix)
-        self.tail = bool(tail)
 
     @property
     def params(self) -> dict[str, Any]:
@@ -135,8 +98,6 @@ class EnsembleEngine:
         mi = np.clip(entropy(proba) - expected_h, 0.0, None)
         if self.prior is not None and self.mix > 0:
             proba = (1.0 - self.mix) * proba + self.mix * self.prior[None, :]
-        if self.prior is not None and self.tail:
-            proba = prior_tail(proba, self.prior)
         proba = proba / proba.sum(axis=1, keepdims=True)
         # heads implied by the final joint (so they agree with it); their MI from the members
         heads = joint_head_proba(proba, self.members[0].hierarchy)
@@ -162,7 +123,7 @@ class EnsembleEngine:
         atomic_write_text(d / ENSEMBLE_FILE, json.dumps({
             "format": "hibridge-ensemble/1", "members": len(self.members),
             "prior": None if self.prior is None else [float(v) for v in self.prior],
-            "mix": self.mix, "tail": self.tail}, indent=1, sort_keys=True) + "\n")
+            "mix": self.mix}, indent=1, sort_keys=True) + "\n")
 
     @classmethod
     def load(cls, directory: str | Path, load_member: Callable[[Path], Any]) -> EnsembleEngine:
@@ -176,10 +137,7 @@ class EnsembleEngine:
             mix = float(doc.get("mix", 0.0))
             if not 0.0 <= mix <= 1.0:
                 raise ValueError(f"mixture weight {mix}")
-            tail = doc.get("tail", False)  # absent in files written before the prior tail
-            if not isinstance(tail, bool):
-                raise ValueError(f"tail {tail!r} is not true/false")
         except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
             raise BundleError(f"{d / ENSEMBLE_FILE} is damaged: {e}") from e
         members = [load_member(d / f"member{k}") for k in range(n)]
-        return cls(members, None if prior is None else np.asarray(prior), mix, tail)
+        return cls(members, None if prior is None else np.asarray(prior), mix)

@@ -111,9 +111,6 @@ class BehaviourNet(HibridgeEstimator):
     def _prior_mix(self) -> bool:
         return bool(self.resolved_params()["prior_mix"])
 
-    def _prior_tail(self) -> bool:
-        return bool(self.resolved_params().get("tail_prior", False))
-
 
 @with_parameters({"threshold": 0.5, **_COMMON, **{k: None for k in GATE_DEFAULTS}})
 class SpeakGateNet(HibridgeEstimator):

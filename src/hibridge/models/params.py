@@ -38,7 +38,6 @@ early_stopping            str    Bayesian stopping criterion: "accuracy" (defaul
 stop_early                bool   early stopping (off = a fixed budget of max_epochs)
 n_members                 int    ensemble members, each held out on its own grouped fold
 prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
-tail_prior                bool   rank below a row's top 90% by class frequency (if held-out gain)
 recency                   float  input weight recency**k of the window turn k turns before the last
 participation             bool   append participation summaries (speaking-time shares) to the inputs
 aug_permute               bool   train on the human slots renumbered at random each epoch
@@ -97,10 +96,6 @@ KEYS: dict[str, tuple[type, str]] = {
                        "and averaged (not in the paper: 1)"),
     "prior_mix": (bool, "mix the prediction with the class prior, weight fitted on the "
                         "members' held-out validation predictions (not in the paper: off)"),
-    "tail_prior": (bool, "below the smallest set of classes holding 90% of a row's "
-                         "probability, spread the mass left by the class frequencies; fitted "
-                         "on only when that ranks the members' held-out rows better at Hit@5 "
-                         "(not in the paper: off)"),
     "recency": (float, "input weight of a window turn k turns older than the last one is "
                        "recency**k (after standardisation; a prior that older turns matter "
                        "less); 1 = all turns alike (not in the paper: 1)"),
@@ -127,14 +122,13 @@ _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
     "stop_early": True, "recency": 1.0, "aug_permute": False, "participation": False,
-    "tail_prior": False,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
     "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy", "n_members": 1,
     "prior_mix": False, "stop_early": True, "recency": 1.0, "aug_permute": False,
-    "participation": False, "tail_prior": False,
+    "participation": False,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
@@ -399,14 +393,11 @@ DEFAULT_PRESET = "ours"
 #: on SPRING, AMI and the simulator. Bayesian: a tempered ELBO (likelihood x 10, i.e. KL x 0.1)
 #: with a N(0, 0.5^2) prior. Older window turns weighted recency**age (0.35) and the human
 #: slots renumbered at random each epoch (their numbering is arbitrary) helped on every dataset,
-#: and so did the participation summaries (shares of speaking time) as extra inputs. The prior
-#: tail (fitted on only where the held-out rows gain) lifted SPRING's Hit@5 to the prior's and
-#: left every simulated scenario unchanged.
+#: and so did the participation summaries (shares of speaking time) as extra inputs.
 _OURS_COMMON: dict[str, Any] = {
     "hidden_layers": 1, "hidden_units": 32, "lr": 1e-2, "lr_decay": 1.0, "lambda_h": 0.0,
     "aug_copies": 0, "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
     "prior_mix": True, "recency": 0.35, "aug_permute": True, "participation": True,
-    "tail_prior": True,
 }
 _OURS: dict[tuple[str, ...], dict[str, Any]] = {
     # the gate keeps the paper's settings but for the recency prior (ROC-AUC up on SPRING,
