@@ -11,6 +11,8 @@ gate               dropout                         0.0..0.7 step 0.1          0.
 gate               weight_decay (L2)               {1e-5,1e-4,1e-3,1e-2,1e-1}  0.1
 gate               aug_copies                      int 0..5                   3
 gate               aug_noise                       0.0..0.1 step 0.01         0.05
+gate               recency (not in the paper)      {1, 0.5, 0.35, 0.2}        1
+gate               participation (not in paper)    {False, True}              False
 deterministic      hidden_layers                   int 1..3                   1
 deterministic      hidden_units                    25..100 step 25            25, 50
 deterministic      dropout                         0.0..0.7 step 0.1          0.6, 0.4
@@ -21,6 +23,8 @@ deterministic      max_class_weight (if weighted)  1.0..5.0 step 0.5          2.
 deterministic      aug_copies                      int 0..5                   3
 deterministic      aug_noise                       0.0..0.1 step 0.01         0.05, 0.02
 deterministic      lambda_h                        0.0..10.0 step 0.5         0
+deterministic      recency, participation          as the gate                1, False
+deterministic      aug_permute (not in the paper)  {False, True}              False
 bayesian           hidden_layers                   int 1..3                   1, 2
 bayesian           hidden_units                    25..100 step 25            50, 75, 25
 bayesian           dropout                         0.0..0.7 step 0.1          0.6, 0.2, 0.4
@@ -31,6 +35,8 @@ bayesian           aug_copies                      int 0..5                   2,
 bayesian           aug_noise                       0.0..0.1 step 0.01         0.04
 bayesian           ce_weight                       {0.25, 0.5, 0.75, 1.0}     1.0, 0.5
 bayesian           lambda_h                        0.0..10.0 step 0.5         4, 8
+bayesian           recency, participation,         as the deterministic nets  1, False, False
+                   aug_permute
 gillet             batch_size                      {32, 64, 128}              64
 gillet             replications                    int 0..4                   2
 gillet             noise                           0.0..0.6 step 0.1          0.4
@@ -43,9 +49,12 @@ gillet             {addressee,act}_dropout         0.0..0.6 step 0.1          0.
 gillet             {addressee,act}_lr              log 1e-4..1e-2             4e-4 / 8e-4
 =================  ==============================  =========================  ==================
 
-The deterministic learning rate is not tuned (the paper does not list it); Gillet's loss
-(cross-entropy) and "use decision threshold" (False) are fixed, as in the paper's best settings
-and our implementation. Unlisted keys keep their defaults (``hibridge.models.params``).
+The three input keys that are not in the paper (``hibridge.models.params``; ``ours`` uses
+recency 0.35, renumbering and the participation summaries) are searched too, so a study can
+confirm or overturn that choice on its own data. The deterministic learning rate is not tuned
+(the paper does not list it); Gillet's loss (cross-entropy) and "use decision threshold"
+(False) are fixed, as in the paper's best settings and our implementation. Unlisted keys keep
+their defaults (``hibridge.models.params``).
 """
 
 from __future__ import annotations
@@ -68,6 +77,7 @@ TUNABLE_MODELS: tuple[str, ...] = (
 _UNITS = tuple(range(25, 101, 25))
 _L2 = (1e-5, 1e-4, 1e-3, 1e-2, 1e-1)
 _CE_WEIGHTS = (0.25, 0.5, 0.75, 1.0)
+_RECENCY = (1.0, 0.5, 0.35, 0.2)
 _MESSAGES = ("8-16", "16-32", "8-16-32")
 _NODES = ("8-16-4", "16-16-4", "8-8-4")
 _MESSAGES2 = ("8-16", "16-32")
@@ -100,8 +110,19 @@ def _augmentation(trial: optuna.Trial) -> dict[str, Any]:
             "aug_noise": trial.suggest_float("aug_noise", 0.0, 0.1, step=0.01)}
 
 
+def _inputs(trial: optuna.Trial, behaviour: bool) -> dict[str, Any]:
+    """The input choices beyond the paper (the window's recency prior, the participation
+    summaries and, for behaviour models, training on renumbered human slots)."""
+    p = {"recency": trial.suggest_categorical("recency", _RECENCY),
+         "participation": trial.suggest_categorical("participation", (False, True))}
+    if behaviour:
+        p["aug_permute"] = trial.suggest_categorical("aug_permute", (False, True))
+    return p
+
+
 def _space_gate(trial: optuna.Trial) -> dict[str, Any]:
-    return {**_common(trial), "weight_decay": trial.suggest_categorical("weight_decay", _L2),
+    return {**_common(trial), **_inputs(trial, behaviour=False),
+            "weight_decay": trial.suggest_categorical("weight_decay", _L2),
             **_augmentation(trial)}
 
 
@@ -131,6 +152,7 @@ def _space_deterministic(trial: optuna.Trial) -> dict[str, Any]:
         p["max_class_weight"] = trial.suggest_float("max_class_weight", 1.0, 5.0, step=0.5)
     p.update(_augmentation(trial))
     p["lambda_h"] = trial.suggest_float("lambda_h", 0.0, 10.0, step=0.5)
+    p.update(_inputs(trial, behaviour=True))
     return p
 
 
@@ -142,6 +164,7 @@ def _space_bayesian(trial: optuna.Trial) -> dict[str, Any]:
     p["ce_weight"] = trial.suggest_categorical("ce_weight", _CE_WEIGHTS)
     p.update(_augmentation(trial))
     p["lambda_h"] = trial.suggest_float("lambda_h", 0.0, 10.0, step=0.5)
+    p.update(_inputs(trial, behaviour=True))
     return p
 
 
