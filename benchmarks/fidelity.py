@@ -227,6 +227,9 @@ def main() -> None:
                     help="1: regression trees on the network's probabilities, 0: on decisions, "
                          "auto: per tree, the better on validation points")
     ap.add_argument("--weighting", choices=("none", "mass"), default=None)
+    ap.add_argument("--participation", choices=("0", "1"), default=None,
+                    help="1: the trees also split the participation summaries (default), "
+                         "0: the 158 raw features only")
     ap.add_argument("--ceiling", action="store_true",
                     help="also fit depth-6 trees on the held-out points themselves (the "
                          "best any tree of that depth can do there)")
@@ -249,6 +252,8 @@ def main() -> None:
         kwargs["soft"] = "auto" if args.soft == "auto" else args.soft == "1"
     if args.weighting is not None:
         kwargs["weighting"] = args.weighting
+    if args.participation is not None:
+        kwargs["participation"] = args.participation == "1"
     code = _model_code_sha()
     reports: list[dict[str, Any]] = []
     print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"

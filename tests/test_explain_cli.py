@@ -108,7 +108,9 @@ def test_explain_prints_decision_paths_and_narration(world: dict[str, Path], str
                      out)
     lines = out.splitlines()
     assert "Predicted class: " in out and "-" * 40 in lines
-    assert any(re.fullmatch(r"=> Leaf node \d+: predict class [A-Z /]+", ln) for ln in lines)
+    # a shown path ends in a leaf of the decision's class, or says the (depth-3) tree has none
+    assert any(re.fullmatch(r"=> (Leaf node \d+: predict class|no leaf of this surrogate "
+                            r"predicts) [A-Z /]+", ln) for ln in lines), out
     if structure == "flat":
         assert "Decision path for head" not in out
     else:

@@ -28,6 +28,7 @@ from hibridge.explain import (  # noqa: E402
     fit_surrogates,
     nearest_leaf,
 )
+from hibridge.explain.inputs import TREE_INDEX  # noqa: E402
 from hibridge.explain.narrate import phrase  # noqa: E402
 from hibridge.features import FEATURE_INDEX, FEATURE_NAMES  # noqa: E402
 
@@ -238,9 +239,9 @@ def test_contrast_flips_lead_to_the_runner_up(structure: str) -> None:
             assert c.alternative_branch not in {tree.node_class(n) for n in range(tree.n_nodes)
                                                 if tree.is_leaf(n)}
             continue
-        x = X[i].copy()
+        x = tree.inputs(X[i]).copy()  # in the tree's inputs (raw + participation summaries)
         for s in c.splits:  # apply the flips: the point must land in the target leaf
-            f = FEATURE_INDEX[s.step.feature]
+            f = TREE_INDEX[s.step.feature]
             x[f] = s.step.threshold - 0.01 if s.needed == "left" else s.step.threshold + 0.01
         assert tree.node_path(x)[-1] == c.target_leaf
         assert tree.node_class(c.target_leaf) == c.alternative_branch

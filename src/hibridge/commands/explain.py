@@ -69,7 +69,8 @@ def surrogates_cmd(
 
     One tree per head of the behaviour model (named by its decision node: SPEAK, ALL,
     INDIVIDUAL/RESPONSIVE, ...; a flat model has one) plus GATE for the speak gate, on the raw
-    features (thresholds in seconds). Distillation: the trees are fitted on 75 % of the
+    features and the participation summaries computed from them (thresholds in seconds,
+    shares of the speaking time, counts). Distillation: the trees are fitted on 75 % of the
     decision points plus synthetic points drawn around them (re-timed conversations,
     re-sampled turns, simulated continuations) labelled by the network; FIDELITY is their
     agreement with the network on the other 25 % (real points only). Each tree takes the

@@ -19,13 +19,11 @@ import numpy as np
 
 from hibridge.errors import DataError
 from hibridge.explain.explanation import Explanation
+from hibridge.explain.inputs import is_numeric
 from hibridge.explain.narrate import act_phrase, addressee_phrase, condition_phrase, decision_parts
 from hibridge.explain.paths import PathStep, display_label, nearest_route
 from hibridge.explain.surrogates import SurrogateSet
 from hibridge.explain.trees import TreeModel
-from hibridge.features import NUMERIC_FEATURES
-
-_NUMERIC = frozenset(NUMERIC_FEATURES)
 
 
 @dataclass(frozen=True)
@@ -126,7 +124,7 @@ def _step(tree: TreeModel, node: int, x: np.ndarray, depth: int) -> PathStep:
     v = float(np.float32(x[f]))
     thr = float(tree.threshold[node])
     return PathStep(node=node, feature=name, value=v, threshold=thr, went_left=v <= thr,
-                    numeric=name in _NUMERIC, depth=depth)
+                    numeric=is_numeric(name), depth=depth)
 
 
 def nearest_leaf(tree: TreeModel, x: np.ndarray, target: str
@@ -137,7 +135,7 @@ def nearest_leaf(tree: TreeModel, x: np.ndarray, target: str
     if near is None:
         return None, []
     leaf, route, _ = near
-    xf = np.asarray(x, dtype=np.float32).astype(np.float64)
+    xf = TreeModel._as_float32(tree.inputs(np.asarray(x, dtype=np.float64).reshape(-1)))
     splits = [ContrastSplit(_step(tree, n, xf, depth), "left" if left else "right")
               for depth, (n, left) in enumerate(route)
               if (xf[tree.feature[n]] <= tree.threshold[n]) != left]

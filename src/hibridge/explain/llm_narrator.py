@@ -168,7 +168,9 @@ _WHAT = re.compile(r"how\s+(?:did\s+)?the\s+robot\s+decided?\s+what\s+to\s+say\s
 #: Model labels and raw feature names a narration must not show (the prompt forbids them).
 _FORBIDDEN = re.compile(
     r"\b(?:SPEAK|INITIATIVE|RESPONSIVE|INDIVIDUAL|ALL-INDIVIDUAL)\b"
-    r"|\b(?:seq_chunk|global_(?:time_edge|in_degree|out_degree)|token_last)_\w*")
+    r"|\b(?:seq_chunk|global_(?:time_edge|in_degree|out_degree)|token_last)_\w*"
+    r"|\b(?:share_(?:spoken|addressed)_\d|human_share_\w+|humans_spoken|human_spread"
+    r"|seconds_spoken)\b")
 
 
 def _heading_kind(line: str) -> str | None:

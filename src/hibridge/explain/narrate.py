@@ -28,6 +28,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from hibridge.explain.explanation import WHAT_HEADING, WHO_HEADING, Explanation, Narration
+from hibridge.explain.inputs import format_pair, value_of
 from hibridge.explain.paths import Condition, DecisionPath, Fact, PathStep, _secs
 from hibridge.features import SPEAKER_VALUES, WINDOW
 from hibridge.taxonomy import ALL, INDIVIDUAL, INITIATIVE, LEAVES, LEVEL1, RESPONSIVE
@@ -113,16 +114,26 @@ def _when(k: int) -> str:
     return "in the last turn" if n == 1 else f"{_NUMBER_WORDS[n - 1]} turns ago"
 
 
-def _pair(value: float, threshold: float) -> tuple[str, str]:
-    """Seconds for a value and a threshold, with two decimals when one would make them look
-    equal ("1.6 s (more than 1.6 s)")."""
-    if round(value, 1) == round(threshold, 1) and value != threshold:
-        return f"{value + 0.0:.2f} s", f"{threshold + 0.0:.2f} s"
-    return _secs(value), _secs(threshold)
+def _pair(value: float, threshold: float, feature: str = "seq_chunk_duration_5"
+          ) -> tuple[str, str]:
+    """A value and a threshold in the feature's unit (seconds by default), with more decimals
+    when fewer would make them look equal ("1.62 s (more than 1.64 s)")."""
+    return format_pair(feature, value, threshold)
+
+
+#: The participation summaries' families (hibridge.features.PARTICIPATION_FEATURES).
+_RANKS = {"first": 0, "second": 1, "third": 2}
+_RANK_WORDS = ("the person who has spoken most", "the person who has spoken second most",
+               "the person who has spoken third most")
 
 
 def _parse(feature: str) -> tuple[str, list[str]]:
     """(family, arguments) of a feature name."""
+    for fam in ("share_spoken_", "share_addressed_", "human_share_"):
+        if feature.startswith(fam):
+            return fam.rstrip("_"), [feature[len(fam):]]
+    if feature in ("humans_spoken", "human_spread", "seconds_spoken"):
+        return feature, []
     for fam in ("seq_chunk_utterance_type_", "seq_chunk_speaker_", "seq_chunk_addressee_"):
         if feature.startswith(fam):
             k, _, rest = feature[len(fam):].partition("_")
@@ -135,8 +146,46 @@ def _parse(feature: str) -> tuple[str, list[str]]:
     return "unknown", [feature]
 
 
-#: Feature families that are about whom people address (used for "who" in a flat model).
-ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree"})
+#: Feature families that are about whom people address or who holds the floor (used for "who"
+#: in a flat model).
+ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree", "share_spoken",
+                                "share_addressed", "human_share", "humans_spoken",
+                                "human_spread"})
+
+
+def _people(n: int) -> str:
+    return "nobody" if n == 0 else "1 person" if n == 1 else f"{n} people"
+
+
+def _ranked_slot(x: Sequence[float], rank: int) -> str | None:
+    """The human slot holding rank ``rank`` (0 = most) of the seconds spoken, when exactly one
+    human has that share and it is not 0."""
+    shares = [value_of(x, f"share_spoken_{k}") for k in range(1, len(SPEAKER_VALUES))]
+    r = value_of(x, ("human_share_first", "human_share_second", "human_share_third")[rank])
+    holders = [k for k, v in enumerate(shares, start=1) if v == r]
+    return SPEAKER_VALUES[holders[0]] if r > 0 and len(holders) == 1 else None
+
+
+def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
+              present: Sequence[float] | None = None,
+              x: Sequence[float] | None = None) -> Fact:
+    """A split on the path as one stated fact: its words (:func:`phrase`) and every
+    condition they claim (the split; for the participation summaries also the value stated
+    and, for a rank named after a person, that the person holds it)."""
+    text = phrase(step, names, present, x)
+    conds = [step.condition()]
+    fam, args = _parse(step.feature)
+    if fam == "humans_spoken":
+        conds.append(Condition((step.feature,), "==", float(round(step.value))))
+    if fam == "human_share" and step.value == 0:
+        conds.append(Condition(("humans_spoken",), "<", float(_RANKS[args[0]] + 1)))
+    elif fam == "human_share" and x is not None:
+        slot = _ranked_slot(x, _RANKS[args[0]])
+        if slot is not None:
+            own = f"share_spoken_{SPEAKER_VALUES.index(slot)}"
+            conds += [Condition((own,), ">=", other=(step.feature,)),
+                      Condition((own,), "<=", other=(step.feature,))]
+    return Fact(text, tuple(conds))
 
 
 def family(feature: str) -> str:
@@ -149,8 +198,9 @@ def family(feature: str) -> str:
 
 
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
-           present: Sequence[float] | None = None) -> str:
-    """Plain words for a split on the path, as it is true of this moment (``step.holds``)."""
+           present: Sequence[float] | None = None, x: Sequence[float] | None = None) -> str:
+    """Plain words for a split on the path, as it is true of this moment (``step.holds``).
+    With the point's raw features ``x``, a rank of the speaking time names its holder."""
     fam, args = _parse(step.feature)
     on = not step.went_left  # one-hot flags split at 0.5: right = the flag is set
     if fam == "speaker":
@@ -174,8 +224,31 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         n = _turns_ago(int(args[0]))
         return (f"the conversation had already had at least {_NUMBER_WORDS[n - 1]} turns"
                 if on else f"the conversation had had fewer than {_NUMBER_WORDS[n - 1]} turns")
-    v, t = _pair(step.value, step.threshold)
+    if fam == "humans_spoken":
+        n = int(round(step.value))
+        return ("nobody has spoken yet" if n == 0 else
+                f"{_people(n)} {'has' if n == 1 else 'have'} spoken so far")
+    v, t = _pair(step.value, step.threshold, step.feature)
     bound = f"at most {t}" if step.went_left else f"more than {t}"
+    if fam == "share_spoken":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return f"{who} has had {v} of the speaking time so far ({bound})"
+    if fam == "share_addressed":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return f"{who} has been spoken to for {v} of the time anyone was addressed ({bound})"
+    if fam == "human_share" and step.value == 0:  # fewer than rank + 1 humans have spoken
+        return f"fewer than {_NUMBER_WORDS[_RANKS[args[0]]]} people have spoken so far"
+    if fam == "human_share":
+        rank = _RANKS[args[0]]
+        slot = _ranked_slot(x, rank) if x is not None else None
+        who = _RANK_WORDS[rank] if slot is None else \
+            f"{person(slot, names)}, {_RANK_WORDS[rank].removeprefix('the person ')},"
+        return f"{who} has had {v} of the speaking time so far ({bound})"
+    if fam == "human_spread":
+        return (f"the most and the least active person's speaking times differ by {v} of "
+                f"the people's speaking time ({bound})")
+    if fam == "seconds_spoken":
+        return f"everyone together has spoken for {v} so far ({bound})"
     if fam in ("duration", "silence"):
         k = int(args[0])
         if present is not None and k < len(present) and present[k] < 0.5:
@@ -207,7 +280,27 @@ def condition_phrase(step: PathStep, go_left: bool,
                         go_left, False)
         return phrase(hypo, names)
     bound = "at most" if go_left else "more than"
-    v, t = _pair(step.value, step.threshold)
+    if fam == "humans_spoken":
+        k = int(step.threshold)  # counts split at k + 0.5
+        now = int(round(step.value))
+        need = f"at most {_people(k)}" if go_left else f"at least {_people(k + 1)}"
+        return f"{need} had spoken so far ({_people(now)} {'has' if now == 1 else 'have'})"
+    v, t = _pair(step.value, step.threshold, step.feature)
+    if fam == "share_spoken":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return f"{who} had had {bound} {t} of the speaking time (it is {v})"
+    if fam == "share_addressed":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return (f"{who} had been spoken to for {bound} {t} of the time anyone was addressed "
+                f"(it is {v})")
+    if fam == "human_share":
+        return (f"{_RANK_WORDS[_RANKS[args[0]]]} had had {bound} {t} of the speaking time "
+                f"(it is {v})")
+    if fam == "human_spread":
+        return (f"the most and the least active person's speaking times had differed by "
+                f"{bound} {t} of the people's speaking time (it is {v})")
+    if fam == "seconds_spoken":
+        return f"everyone together had spoken for {bound} {t} (it is {v})"
     if fam == "duration":
         return f"{_turn_ref(int(args[0]))} had lasted {bound} {t} (it lasted {v})"
     if fam == "silence":
@@ -473,7 +566,7 @@ class TemplateNarrator:
     def _reason_facts(self, steps: Sequence[PathStep], e: Explanation) -> list[Fact]:
         names = dict(e.participant_names)
         present = (e.extras or {}).get("present")
-        return [Fact(phrase(s, names, present), (s.condition(),)) for s in steps]
+        return [step_fact(s, names, present, _x(e)) for s in steps]
 
     def _disagreement(self, paths: Sequence[DecisionPath], e: Explanation) -> str:
         bad = [p for p in paths if not p.agrees]

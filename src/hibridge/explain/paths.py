@@ -13,8 +13,10 @@ Paths render in the paper's Appendix C text format::
     ...
     => Leaf node 45: predict class ALL
 
-The trees split RAW features, so values are in real units (seconds for durations, pauses and
-the interaction graph; 0/1 for the one-hot flags). A shown path never ends in another class
+The trees split RAW features and the participation summaries derived from them
+(:mod:`hibridge.explain.inputs`), so values are in real units (seconds for durations, pauses and
+the interaction graph; percentages for shares of the speaking time; counts; 0/1 for the one-hot
+flags). A shown path never ends in another class
 than the network's decision: where a head's surrogate disagrees, the path to the nearest
 agreeing leaf is shown, with a note, and its steps the point does not meet are marked.
 
@@ -32,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from hibridge.explain.inputs import N_FEATURES, TREE_INDEX, format_pair, format_value, is_numeric
 from hibridge.explain.trees import TreeModel
-from hibridge.features import FEATURE_INDEX, NUMERIC_FEATURES
 from hibridge.taxonomy import LEAVES
 
 __all__ = ["DASHES", "GATE", "Condition", "DecisionPath", "Fact", "PathStep", "TreeModel",
@@ -46,7 +48,6 @@ _MOVED = frozenset({"Decision", "Explanation", "Narration", "Narrator", "WHO_HEA
 DASHES = "-" * 40
 #: Name of the surrogate of the speak gate (the behaviour root keeps the paper's name ``SPEAK``).
 GATE = "GATE"
-_NUMERIC = frozenset(NUMERIC_FEATURES)
 #: numeric window column -> column of its position's ``present`` flag
 _LEAF_UPPER = {leaf: leaf.upper().replace("-", " ") for leaf in LEAVES}
 
@@ -77,7 +78,9 @@ _OPS: dict[str, Callable[[float, float], bool]] = {
 class Condition:
     """A checkable statement about one decision point's RAW features: the sum of
     ``features`` compared (``op``) with ``value``, or with the sum of ``other`` when given.
-    ``==`` allows 0.05 (values are printed with one decimal)."""
+    A feature is a raw one or a participation summary, which is computed from the raw values
+    (:func:`hibridge.explain.inputs.value_of`). ``==`` allows 0.05 (values are printed with
+    one decimal: seconds, counts; shares are printed as percentages)."""
 
     features: tuple[str, ...]
     op: str
@@ -88,15 +91,23 @@ class Condition:
         if self.op not in _OPS:
             raise ValueError(f"unknown comparison {self.op!r}")
         for f in (*self.features, *self.other):
-            if f not in FEATURE_INDEX:
+            if f not in TREE_INDEX:
                 raise ValueError(f"unknown feature {f!r}")
 
+    @staticmethod
+    def _sum(x: np.ndarray, names: Sequence[str]) -> float:
+        from hibridge.explain.inputs import value_of
+
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        return float(sum(float(np.float32(x[TREE_INDEX[f]] if TREE_INDEX[f] < N_FEATURES
+                                          else value_of(x, f))) for f in names))
+
     def lhs(self, x: np.ndarray) -> float:
-        return float(sum(float(np.float32(x[FEATURE_INDEX[f]])) for f in self.features))
+        return self._sum(x, self.features)
 
     def rhs(self, x: np.ndarray) -> float:
         if self.other:
-            return float(sum(float(np.float32(x[FEATURE_INDEX[f]])) for f in self.other))
+            return self._sum(x, self.other)
         return float(self.value)
 
     def holds(self, x: np.ndarray) -> bool:
@@ -137,15 +148,13 @@ class Fact:
 
 
 def _fmt(name: str, v: float) -> str:
-    """A raw value as a person reads it: seconds for numeric features, 0/1 for flags."""
-    if name in _NUMERIC:
-        return _secs(v)
-    return f"{v:.0f}" if v in (0.0, 1.0) else f"{v:.3f}"
+    """A raw value as a person reads it: seconds, percentages, counts, 0/1 for flags."""
+    return format_value(name, v)
 
 
 @dataclass(frozen=True)
 class PathStep:
-    """One split on a shown decision path, in RAW units (seconds, 0/1 flags).
+    """One split on a shown decision path, in RAW units (seconds, shares, counts, 0/1 flags).
 
     ``went_left`` is the direction the shown path takes; ``holds`` whether the point itself
     satisfies it (False only on the nearest agreeing path of a head whose surrogate disagrees
@@ -188,8 +197,9 @@ class PathStep:
         """(value, threshold) as printed: real units, or plain numbers."""
         if not units:
             return f"{self.value:.3f}", f"{self.threshold:.3f}"
-        t = _fmt(self.feature, self.threshold) if self.numeric else f"{self.threshold:.1f}"
-        return _fmt(self.feature, self.value), t
+        if self.numeric:
+            return format_pair(self.feature, self.value, self.threshold)
+        return _fmt(self.feature, self.value), f"{self.threshold:.1f}"
 
     def render(self, units: bool = True) -> str:
         """``Node 3: seq_chunk_duration_4 = 2.4 s <= 3.1 s -> go left`` (paper format, raw
@@ -298,7 +308,7 @@ def nearest_route(tree: TreeModel, x: np.ndarray, target: str
     """The leaf predicting ``target`` whose route the point fails least often (ties: smallest
     total distance of the point's values to the failed thresholds, then node id), as
     (leaf, route, number of failed conditions); None if no leaf predicts ``target``."""
-    xf = TreeModel._as_float32(np.asarray(x).reshape(1, -1))[0]
+    xf = TreeModel._as_float32(tree.inputs(np.asarray(x).reshape(1, -1)))[0]
     best: tuple[int, float, int] | None = None
     best_route: list[tuple[int, bool]] = []
     for leaf, route in leaf_routes(tree):
@@ -318,7 +328,8 @@ def nearest_route(tree: TreeModel, x: np.ndarray, target: str
 def _steps(tree: TreeModel, x: np.ndarray, route: Sequence[tuple[int, bool]]
            ) -> tuple[PathStep, ...]:
     total = float(tree.n_node_samples[0])
-    xf = TreeModel._as_float32(np.asarray(x).reshape(1, -1))[0]
+    x = tree.inputs(np.asarray(x, dtype=np.float64).reshape(-1))
+    xf = TreeModel._as_float32(x.reshape(1, -1))[0]
     steps: list[PathStep] = []
     for depth, (node, left_) in enumerate(route):
         f = int(tree.feature[node])
@@ -330,7 +341,7 @@ def _steps(tree: TreeModel, x: np.ndarray, route: Sequence[tuple[int, bool]]
         decrease = (n * tree.impurity[node] - nl * tree.impurity[left]
                     - nr * tree.impurity[right]) / total
         steps.append(PathStep(node=node, feature=name, value=v, threshold=thr, went_left=left_,
-                              numeric=name in _NUMERIC, impurity_decrease=float(decrease),
+                              numeric=is_numeric(name), impurity_decrease=float(decrease),
                               depth=depth, holds=bool((xf[f] <= thr) == left_)))
     return tuple(steps)
 
@@ -340,9 +351,7 @@ def extract_path(tree: TreeModel, x: np.ndarray, *, head: str | None = None,
     """The path shown for one point ``x`` (158 RAW features) at one head (see
     :class:`DecisionPath`). ``choice`` is the network's choice at this head (a label of the
     head's children); it defaults to the surrogate's own leaf class."""
-    x = np.asarray(x, dtype=np.float64).reshape(-1)
-    if x.shape[0] != len(tree.feature_names):
-        raise ValueError(f"expected {len(tree.feature_names)} features, got {x.shape[0]}")
+    x = tree.inputs(np.asarray(x, dtype=np.float64).reshape(-1))
     nodes = tree.node_path(x)
     own_leaf = nodes[-1]
     own_class = tree.node_class(own_leaf)

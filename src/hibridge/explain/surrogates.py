@@ -1,7 +1,9 @@
 """Decision-tree surrogates of a behaviour model and its speak gate, fitted by distillation.
 
-A network gives no feature-level reasons, so we fit decision trees on the 158 RAW features (so
-every threshold is in real units: seconds, 0/1 flags) to the *network's own decisions*: one
+A network gives no feature-level reasons, so we fit decision trees on the 158 RAW features and
+the 14 participation summaries derived from them (:mod:`hibridge.explain.inputs`; so every
+threshold is in real units: seconds, 0/1 flags, shares of the speaking time, counts) to the
+*network's own decisions*: one
 tree for a flat model (target = its argmax joint class), one per head of a hierarchical model
 (target = that head's argmax child; tree named by the head id: ``SPEAK``, ``ALL``,
 ``INDIVIDUAL/RESPONSIVE`` ...), and one for the speak gate (``GATE``; target = the gate's
@@ -48,6 +50,7 @@ from hibridge._atomic import atomic_directory, atomic_write_bytes, atomic_write_
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.explain import _access
 from hibridge.explain.distill import Synthetic, synthesize
+from hibridge.explain.inputs import TREE_FEATURES, tree_inputs
 from hibridge.explain.paths import GATE
 from hibridge.explain.trees import TreeModel
 from hibridge.features import FEATURE_NAMES, N_FEATURES
@@ -59,8 +62,11 @@ MANIFEST = "manifest.json"
 TENSORS = "trees.safetensors"
 CURVE_PNG = "fidelity_by_depth.png"
 FORMAT = "hibridge-surrogates"
-#: 2 = fitted on raw features by distillation (version 1 trees split standardised values).
-VERSION = 2
+#: 3 = the trees split the raw features and the participation summaries; 2 = the raw 158
+#: features only (still read: those trees predict on the 158 raw columns); version 1 trees
+#: split standardised values (refused).
+VERSION = 3
+_RAW_ONLY_VERSION = 2
 #: Depths of the depth-vs-fidelity table.
 TABLE_DEPTHS: tuple[int, ...] = tuple(range(1, 9))
 #: Default deepest tree and fidelity target (issue 12: depth <= 6, fidelity >= 0.90).
@@ -85,7 +91,11 @@ WEIGHTING = "none"
 _MASS_FLOOR = 0.2
 #: Class names of the gate surrogate.
 GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
-_FEATURES_SHA = hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest()
+#: Whether the trees split the participation summaries too (the default; off = version 2).
+PARTICIPATION = True
+_FEATURES_SHA = {_RAW_ONLY_VERSION: hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest(),
+                 VERSION: hashlib.sha256("\n".join(TREE_FEATURES).encode()).hexdigest()}
+_FEATURE_LISTS = {_RAW_ONLY_VERSION: FEATURE_NAMES, VERSION: TREE_FEATURES}
 
 
 def _sha256(data: bytes) -> str:
@@ -289,11 +299,19 @@ class SurrogateSet:
 
     # -- persistence ------------------------------------------------------------------------
 
+    @property
+    def version(self) -> int:
+        """Format version of these trees: 2 when they split the 158 raw features only."""
+        names = {t.feature_names for t in self.trees.values()}
+        return _RAW_ONLY_VERSION if names <= {FEATURE_NAMES} else VERSION
+
     def manifest(self, tensor_sha: str) -> dict[str, Any]:
+        v = self.version
         return {
-            "format": FORMAT, "version": VERSION, "features": "raw",
+            "format": FORMAT, "version": v,
+            "features": "raw" if v == _RAW_ONLY_VERSION else "raw+participation",
             "hierarchy": self.hierarchy.to_dict(),
-            "feature_names_sha256": _FEATURES_SHA, "n_features": N_FEATURES,
+            "feature_names_sha256": _FEATURES_SHA[v], "n_features": len(_FEATURE_LISTS[v]),
             "max_depth": self.max_depth, "target": self.target, "seed": self.seed,
             "holdout": self.holdout, "behaviour_rows": self.behaviour_rows,
             "n_points": self.n_points, "n_synthetic": self.n_synthetic,
@@ -374,19 +392,24 @@ def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
 
 
 def _fit_tree(name: str, X: np.ndarray, y: np.ndarray, soft: np.ndarray | None,
-              w: np.ndarray | None, depth: int, seed: int, labels: Sequence[str]) -> TreeModel:
-    """A greedy tree on the rows: a classification tree on the decisions ``y``, or, with
+              w: np.ndarray | None, depth: int, seed: int, labels: Sequence[str],
+              feature_names: Sequence[str] | None = None) -> TreeModel:
+    """A greedy tree on the rows ``X`` (raw 158 columns, or already one column per input of
+    ``feature_names``, default :data:`TREE_FEATURES`; the raw ones get the participation
+    summaries appended): a classification tree on the decisions ``y``, or, with
     ``soft`` (n, len(labels)) probabilities, a multi-output regression tree on them (each
     leaf predicts its mean probability vector's argmax): a split is then chosen by how much it
     explains of the network's probabilities, not only of its argmax, which spends the depth
     on the boundaries the network actually draws."""
-    Xf = X.astype(np.float32)
+    names = tuple(TREE_FEATURES if feature_names is None else feature_names)
+    Xf = tree_inputs(X, names).astype(np.float32)
     if soft is None:
         from sklearn.tree import DecisionTreeClassifier
 
         sk = DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(
             Xf, y, sample_weight=w)
-        return TreeModel.from_sklearn(name, sk, [labels[int(c)] for c in sk.classes_])
+        return TreeModel.from_sklearn(name, sk, [labels[int(c)] for c in sk.classes_],
+                                      feature_names=names)
     from sklearn.tree import DecisionTreeRegressor
 
     sk = DecisionTreeRegressor(max_depth=depth, random_state=seed).fit(Xf, soft, sample_weight=w)
@@ -400,7 +423,7 @@ def _fit_tree(name: str, X: np.ndarray, y: np.ndarray, soft: np.ndarray | None,
                      value=value, n_node_samples=np.asarray(t.n_node_samples,
                                                             dtype=np.int64).copy(),
                      impurity=np.asarray(t.impurity, dtype=np.float64).copy(),
-                     feature_names=FEATURE_NAMES)
+                     feature_names=names)
 
 
 def _soft_target(proba: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -437,7 +460,8 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
              real_val: tuple[np.ndarray, np.ndarray], holdout: tuple[np.ndarray, np.ndarray],
              real_fit: tuple[np.ndarray, np.ndarray], max_depth: int, target: float,
              seed: int, routed: tuple[np.ndarray, np.ndarray] | None,
-             n_synthetic: int, auto: bool = False) -> tuple[TreeModel, TreeReport]:
+             n_synthetic: int, auto: bool = False,
+             feature_names: Sequence[str] = TREE_FEATURES) -> tuple[TreeModel, TreeReport]:
     top = max(max(TABLE_DEPTHS), max_depth)
     keep = ~np.isin(rows.seed, val_seeds)
     val_table: dict[int, float] = {}
@@ -450,14 +474,14 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
         for kind in kinds:
             sub_tree = _fit_tree(name, rows.X[keep], rows.y[keep],
                                  None if kind is None else kind[keep], rows.w[keep],
-                                 max_depth, seed, labels)
+                                 max_depth, seed, labels, feature_names)
             vt = {d: _agree(sub_tree.truncated(d), labels, Xv, yv)
                   for d in range(1, max_depth + 1)}
             if vt[max_depth] > best:
                 best, val_table, soft = vt[max_depth], vt, kind
     elif auto:
         soft = None
-    full_tree = _fit_tree(name, rows.X, rows.y, soft, rows.w, top, seed, labels)
+    full_tree = _fit_tree(name, rows.X, rows.y, soft, rows.w, top, seed, labels, feature_names)
     table = {d: _agree(full_tree.truncated(d), labels, *holdout) for d in TABLE_DEPTHS}
     reached = [d for d, v in val_table.items() if v >= target]
     # the smallest depth reaching the target and within DEPTH_TOLERANCE of the best validation
@@ -501,10 +525,14 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                    behaviour_rows: str = "speak", n_synthetic: int = DEFAULT_SYNTHETIC,
                    n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                    soft: bool | str | None = None,
-                   weighting: str | None = None,
+                   weighting: str | None = None, participation: bool | None = None,
                    progress: ProgressCallback | None = None) -> SurrogateSet:
     """Fit the surrogate trees of ``bundle`` (its behaviour model and, when it has one, its
     gate) on raw decision points ``X_raw``.
+
+    ``participation`` (default :data:`PARTICIPATION`): the trees also split the participation
+    summaries of each raw row (:mod:`hibridge.explain.inputs`); off, the 158 raw features
+    only (the version-2 trees).
 
     ``soft`` fits regression trees on the network's probabilities instead of classification
     trees on its decisions (``"auto"``: per tree, whichever is more faithful on the
@@ -529,6 +557,8 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     weighting = WEIGHTING if weighting is None else weighting
     if weighting not in ("none", "mass"):
         raise ConfigError(f"weighting must be 'none' or 'mass', got {weighting!r}")
+    participation = PARTICIPATION if participation is None else bool(participation)
+    names = TREE_FEATURES if participation else FEATURE_NAMES
     X = np.asarray(X_raw, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != N_FEATURES:
         raise DataError(f"expected raw features of shape (n, {N_FEATURES}), got {X.shape}")
@@ -582,6 +612,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     total_syn += len(Xs)
     X_b = np.concatenate([X[b_idx], Xs])
     targets = network_heads(bundle, X_b)
+    Xi = tree_inputs(X_b, names)  # the trees' inputs (raw rows stay raw for the network)
     pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
     fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
     ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
@@ -601,13 +632,13 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         y, labels = tg.y, tg.labels
         wh = w * _MASS_FLOOR + w * (1 - _MASS_FLOOR) * tg.mass[rows_idx] \
             if weighting == "mass" else w
-        rows = _Rows(X_b[rows_idx], y[rows_idx], wh, seed_of,
+        rows = _Rows(Xi[rows_idx], y[rows_idx], wh, seed_of,
                      _soft_target(tg.proba, y)[rows_idx] if soft else None)
         trees[head], reports[head] = _fit_one(
-            head, rows, labels, val, (X_b[val_rows], y[val_rows]),
-            (X_b[ho_rows], y[ho_rows]), (X_b[fit_rows], y[fit_rows]), max_depth, target,
-            seed, (X_b[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows),
-            auto=soft_auto)
+            head, rows, labels, val, (Xi[val_rows], y[val_rows]),
+            (Xi[ho_rows], y[ho_rows]), (Xi[fit_rows], y[fit_rows]), max_depth, target,
+            seed, (Xi[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows),
+            auto=soft_auto, feature_names=names)
         tick()
 
     # -- the gate -------------------------------------------------------------------------
@@ -623,13 +654,16 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         thr = _access.gate_threshold(bundle)
         # soft: the regression on p(speak) with a constant threshold column, so a leaf says
         # SPEAK exactly when its mean p(speak) reaches the gate's threshold
-        rows = _Rows(np.concatenate([X[tr], gX]), (pg >= thr).astype(np.int64),
+        Xg = tree_inputs(X, names)
+        rows = _Rows(np.concatenate([Xg[tr], tree_inputs(gX, names)]),
+                     (pg >= thr).astype(np.int64),
                      np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(gX))]),
                      np.concatenate([tr, g_seed]),
                      np.stack([np.full(len(pg), thr), pg], axis=1) if soft else None)
         trees[GATE], reports[GATE] = _fit_one(
-            GATE, rows, GATE_CLASSES, val, (X[val], yg_real[val]), (X[ho], yg_real[ho]),
-            (X[tr], yg_real[tr]), max_depth, target, seed, None, len(gX), auto=soft_auto)
+            GATE, rows, GATE_CLASSES, val, (Xg[val], yg_real[val]), (Xg[ho], yg_real[ho]),
+            (Xg[tr], yg_real[tr]), max_depth, target, seed, None, len(gX), auto=soft_auto,
+            feature_names=names)
         trees = {GATE: trees.pop(GATE), **trees}
         reports = {GATE: reports.pop(GATE), **reports}
     tick()
@@ -696,6 +730,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                           n_synthetic: int = DEFAULT_SYNTHETIC,
                           n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                           soft: bool | str | None = None, weighting: str | None = None,
+                          participation: bool | None = None,
                           progress: ProgressCallback | None = None) -> SurrogateSet:
     """Surrogates of a loaded bundle on a dataset, by distillation (module docstring)."""
     _check_args(max_depth, holdout, behaviour_rows, target)
@@ -706,7 +741,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                          target=target, seed=seed, holdout=holdout,
                          behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
                          n_gate_synthetic=n_gate_synthetic, soft=soft, weighting=weighting,
-                         progress=progress)
+                         participation=participation, progress=progress)
     directory = getattr(bundle, "directory", None)
     if directory is not None:
         out.bundle_fingerprint = bundle_fingerprint(directory)
@@ -736,10 +771,12 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
         raise BundleError(f"{man_path}: these surrogates were fitted by an older hibridge on "
                           f"standardised features; run `hibridge surrogates {bundle_dir} DATA` "
                           "again")
-    if man.get("version") != VERSION:
+    version = man.get("version")
+    if version not in _FEATURES_SHA:
         raise BundleError(f"{man_path}: unsupported surrogate format version "
-                          f"{man.get('version')!r} (this hibridge reads {VERSION})")
-    if man.get("feature_names_sha256") != _FEATURES_SHA:
+                          f"{version!r} (this hibridge reads {_RAW_ONLY_VERSION} and {VERSION})")
+    feature_names = _FEATURE_LISTS[version]
+    if man.get("feature_names_sha256") != _FEATURES_SHA[version]:
         raise BundleError(f"{man_path}: the surrogates were fitted on different features; run "
                           "hibridge surrogates again")
     tpath = folder / str(man.get("tensors", TENSORS))
@@ -763,7 +800,7 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
             rep = TreeReport.from_dict(rd)
             prefix = f"tree{i}."
             arr = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
-            trees[rep.name] = TreeModel.from_arrays(rep.name, rep.classes, arr)
+            trees[rep.name] = TreeModel.from_arrays(rep.name, rep.classes, arr, feature_names)
             reports[rep.name] = rep
         missing = [n for n in h.internal_nodes if n not in trees]
         if missing:

@@ -153,6 +153,14 @@ class TreeModel:
         """The class a node predicts (majority of its training samples)."""
         return self.classes[int(np.argmax(self.value[node]))]
 
+    def inputs(self, X_raw: np.ndarray) -> np.ndarray:
+        """The rows in this tree's input space: raw rows (158 features) get the participation
+        summaries appended when the tree splits on them (:mod:`hibridge.explain.inputs`); rows
+        that already have one column per input pass through."""
+        from hibridge.explain.inputs import tree_inputs
+
+        return tree_inputs(X_raw, self.feature_names)
+
     @staticmethod
     def _as_float32(X: np.ndarray) -> np.ndarray:
         # scikit-learn compares float32 features with float64 thresholds; do the same so every
@@ -160,8 +168,8 @@ class TreeModel:
         return np.asarray(X, dtype=np.float32).astype(np.float64)
 
     def apply(self, X: np.ndarray) -> np.ndarray:
-        """Leaf index of each row of ``X`` (n, n_features)."""
-        Xf = self._as_float32(np.atleast_2d(X))
+        """Leaf index of each row of ``X`` (n, 158 raw features, or n, n_inputs)."""
+        Xf = self._as_float32(self.inputs(np.atleast_2d(X)))
         node = np.zeros(len(Xf), dtype=np.int64)
         active = self.feature[node] >= 0
         while np.any(active):
@@ -182,7 +190,7 @@ class TreeModel:
 
     def node_path(self, x: np.ndarray) -> list[int]:
         """Node ids visited by one point, root first, leaf last (sklearn's ``decision_path``)."""
-        xf = self._as_float32(np.asarray(x).reshape(1, -1))[0]
+        xf = self._as_float32(self.inputs(np.asarray(x).reshape(1, -1)))[0]
         out, node = [0], 0
         while self.feature[node] >= 0:
             f = int(self.feature[node])

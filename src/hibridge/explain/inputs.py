@@ -1,0 +1,112 @@
+"""What the surrogate trees split on: the 158 raw features and the participation summaries.
+
+The trees see the raw features (seconds, 0/1 flags) plus the 14 participation summaries the
+default behaviour networks also take (:data:`hibridge.features.PARTICIPATION_FEATURES`: each
+slot's share of the seconds spoken and addressed, the humans' shares sorted, how many humans
+have spoken, the spread between the most and the least active, the seconds spoken in all),
+computed from the raw row by :func:`hibridge.features.participation_features`, in real units
+(fractions, a count, seconds). A decision point is always handed around as its 158 raw
+features; :func:`tree_inputs` appends the summaries wherever a tree, a condition or a path
+reads a value, so a derived value is never stored apart from the raw values it comes from.
+
+This module is the one place that knows each input's unit (:func:`unit_of`) and prints values
+(:func:`format_value`); paths, narrators and contrasts go through it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from hibridge.features import (
+    FEATURE_NAMES,
+    N_FEATURES,
+    NUMERIC_FEATURES,
+    PARTICIPATION_FEATURES,
+    participation_features,
+)
+
+#: Every input a surrogate tree can split on, in column order.
+TREE_FEATURES: tuple[str, ...] = (*FEATURE_NAMES, *PARTICIPATION_FEATURES)
+N_TREE_FEATURES = len(TREE_FEATURES)
+TREE_INDEX: dict[str, int] = {n: i for i, n in enumerate(TREE_FEATURES)}
+DERIVED: frozenset[str] = frozenset(PARTICIPATION_FEATURES)
+_SECONDS = frozenset(NUMERIC_FEATURES) | {"seconds_spoken"}
+_SHARES = frozenset(n for n in PARTICIPATION_FEATURES if n.startswith(("share_", "human_share_"))
+                    ) | {"human_spread"}
+_COUNTS = frozenset({"humans_spoken"})
+
+
+def tree_inputs(X_raw: np.ndarray, names: Sequence[str] = TREE_FEATURES) -> np.ndarray:
+    """The columns ``names`` (a prefix-compatible feature list: the 158 raw features, then
+    optionally the participation summaries) of raw rows ``X_raw`` (n, 158) or (158,); rows that
+    already have ``len(names)`` columns are returned as they are."""
+    X = np.asarray(X_raw, dtype=np.float64)
+    one = X.ndim == 1
+    X = np.atleast_2d(X)
+    width = len(names)
+    if X.shape[1] == width:
+        out = X
+    elif X.shape[1] == N_FEATURES and width == N_TREE_FEATURES:
+        out = np.hstack([X, participation_features(X)])
+    else:
+        raise ValueError(f"expected {N_FEATURES} raw features (or {width}), got {X.shape[1]}")
+    return out[0] if one else out
+
+
+def value_of(x_raw: Sequence[float] | np.ndarray, name: str) -> float:
+    """The value of input ``name`` (raw or derived) at one raw decision point (158,)."""
+    x = np.asarray(x_raw, dtype=np.float64).reshape(-1)
+    i = TREE_INDEX.get(name)
+    if i is None:
+        raise ValueError(f"unknown feature {name!r}")
+    if i < N_FEATURES:
+        return float(x[i])
+    return float(tree_inputs(x[:N_FEATURES])[i])
+
+
+def unit_of(name: str) -> str:
+    """``seconds``, ``share`` (a fraction, printed as a percentage), ``count`` or ``flag``."""
+    if name in _SECONDS:
+        return "seconds"
+    if name in _SHARES:
+        return "share"
+    if name in _COUNTS:
+        return "count"
+    return "flag"
+
+
+def is_numeric(name: str) -> bool:
+    """Whether the input is a quantity (seconds, shares, counts), not a 0/1 flag."""
+    return unit_of(name) != "flag"
+
+
+def _secs(v: float, digits: int = 1) -> str:
+    v = round(float(v), digits) + 0.0
+    return f"{v:.{digits}f} s"
+
+
+def format_value(name: str, v: float, digits: int | None = None) -> str:
+    """A value of input ``name`` in its real unit: ``2.4 s``, ``12.5%``, ``3``, ``0``/``1``."""
+    u = unit_of(name)
+    if u == "seconds":
+        return _secs(v, 1 if digits is None else digits)
+    if u == "share":
+        d = 1 if digits is None else digits
+        return f"{round(100.0 * float(v), d) + 0.0:.{d}f}%"
+    if u == "count":
+        return f"{float(v):.0f}" if float(v).is_integer() else f"{float(v):.1f}"
+    return f"{v:.0f}" if v in (0.0, 1.0) else f"{v:.3f}"
+
+
+def format_pair(name: str, value: float, threshold: float) -> tuple[str, str]:
+    """(value, threshold) in real units, with one more decimal when the shorter form would make
+    two different numbers look equal (``1.62 s`` vs ``1.64 s``, ``15.12%`` vs ``15.18%``)."""
+    v, t = format_value(name, value), format_value(name, threshold)
+    if v == t and value != threshold and unit_of(name) in ("seconds", "share"):
+        d = 2
+        while d < 5 and format_value(name, value, d) == format_value(name, threshold, d):
+            d += 1
+        return format_value(name, value, d), format_value(name, threshold, d)
+    return v, t

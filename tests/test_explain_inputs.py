@@ -1,0 +1,225 @@
+"""The surrogates' inputs beyond the raw features: the participation summaries, in real units,
+through trees, paths, conditions, the person text, contrasts and storage (old files too)."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
+
+from hibridge.explain.inputs import (  # noqa: E402
+    N_TREE_FEATURES,
+    TREE_FEATURES,
+    TREE_INDEX,
+    format_pair,
+    format_value,
+    tree_inputs,
+    unit_of,
+    value_of,
+)
+from hibridge.explain.narrate import condition_phrase, phrase, step_fact  # noqa: E402
+from hibridge.explain.paths import Condition, PathStep, extract_path  # noqa: E402
+from hibridge.explain.surrogates import (  # noqa: E402
+    SURROGATE_DIR,
+    _fit_tree,
+    fit_surrogates,
+    load_surrogates,
+)
+from hibridge.explain.trees import TreeModel  # noqa: E402
+from hibridge.features import FEATURE_INDEX, FEATURE_NAMES, PARTICIPATION_FEATURES  # noqa: E402
+
+NAMES = {"ROBOT": "robot", "part_1": "Chiara", "part_2": "Luca", "part_3": "Anna"}
+#: feature identifiers of every kind (a person's text shows none)
+IDENTIFIER = re.compile(r"\b(seq_chunk\w*|global_\w*|share_\w+|human_\w+|humans_spoken|"
+                        r"seconds_spoken|part_\d|ROBOT)\b")
+
+
+def point(spoken: tuple[float, float, float, float] = (10.0, 30.0, 10.0, 0.0),
+          addressed: tuple[float, float, float, float] = (20.0, 20.0, 10.0, 0.0)
+          ) -> np.ndarray:
+    """A raw decision point whose only non-zero values are the seconds spoken/addressed."""
+    x = np.zeros(158)
+    for k in range(4):
+        x[FEATURE_INDEX[f"global_out_degree_{k}"]] = spoken[k]
+        x[FEATURE_INDEX[f"global_in_degree_{k}"]] = addressed[k]
+    return x
+
+
+def step(feature: str, value: float, thr: float) -> PathStep:
+    return PathStep(node=0, feature=feature, value=value, threshold=thr, went_left=value <= thr,
+                    numeric=True, impurity_decrease=0.1)
+
+
+def test_tree_inputs_are_the_raw_features_then_the_hand_computed_summaries() -> None:
+    assert TREE_FEATURES == (*FEATURE_NAMES, *PARTICIPATION_FEATURES) and N_TREE_FEATURES == 172
+    x = point()
+    z = tree_inputs(x)
+    assert z.shape == (172,) and np.array_equal(z[:158], x)
+    # 50 s spoken: robot 10, Chiara 30, Luca 10, Anna 0; 50 s addressed: 20, 20, 10, 0
+    want = {"share_spoken_0": 0.2, "share_spoken_1": 0.6, "share_spoken_2": 0.2,
+            "share_spoken_3": 0.0, "share_addressed_0": 0.4, "share_addressed_1": 0.4,
+            "share_addressed_2": 0.2, "human_share_first": 0.6, "human_share_second": 0.2,
+            "human_share_third": 0.0, "humans_spoken": 2.0,
+            "human_spread": (30 - 10) / (40 + 1), "seconds_spoken": 50.0}
+    for name, v in want.items():
+        assert z[TREE_INDEX[name]] == pytest.approx(v)
+        assert value_of(x, name) == pytest.approx(v)
+    assert value_of(x, "global_out_degree_1") == 30.0
+    Z = tree_inputs(np.stack([x, x]))
+    assert Z.shape == (2, 172) and np.array_equal(tree_inputs(Z), Z)  # already inputs: as is
+    assert tree_inputs(x, FEATURE_NAMES).shape == (158,)
+    with pytest.raises(ValueError, match="expected 158 raw features"):
+        tree_inputs(np.zeros(10))
+
+
+def test_units_and_printing() -> None:
+    assert [unit_of(n) for n in ("seq_chunk_duration_5", "seconds_spoken", "share_spoken_1",
+                                 "human_spread", "humans_spoken", "seq_chunk_present_0")] == \
+        ["seconds", "seconds", "share", "share", "count", "flag"]
+    assert format_value("share_spoken_1", 0.123) == "12.3%"
+    assert format_value("humans_spoken", 3.0) == "3"
+    assert format_value("seconds_spoken", 85.04) == "85.0 s"
+    assert format_pair("share_spoken_1", 0.15121, 0.15139) == ("15.12%", "15.14%")
+    assert format_pair("share_spoken_1", 0.151, 0.152) == ("15.1%", "15.2%")
+    assert format_pair("humans_spoken", 2.0, 1.5) == ("2", "1.5")
+
+
+def test_conditions_on_summaries_are_checked_against_the_raw_values() -> None:
+    x = point()
+    assert Condition(("share_spoken_1",), ">", 0.5).holds(x)
+    assert not Condition(("share_spoken_1",), "<=", 0.5).holds(x)
+    assert Condition(("humans_spoken",), "==", 2.0).holds(x)
+    assert Condition(("share_spoken_2",), "<=", other=("share_spoken_1",)).holds(x)
+    with pytest.raises(ValueError, match="unknown feature"):
+        Condition(("share_spoken_9",), ">", 0.5)
+    x2 = point(spoken=(10.0, 5.0, 10.0, 0.0))  # the raw values decide, nothing cached
+    assert not Condition(("share_spoken_1",), ">", 0.5).holds(x2)
+
+
+def test_a_tree_on_the_summaries_predicts_and_renders_from_raw_rows() -> None:
+    rng = np.random.default_rng(0)
+    X = np.zeros((300, 158))
+    out = [FEATURE_INDEX[f"global_out_degree_{k}"] for k in range(4)]
+    X[:, out] = rng.exponential(20.0, size=(300, 4))
+    Z = tree_inputs(X)
+    y = (Z[:, TREE_INDEX["share_spoken_1"]] > 0.3).astype(np.int64)  # a ratio: one split
+    tree = _fit_tree("SPEAK", X, y, None, None, 2, 0, ["ALL", "INDIVIDUAL"])
+    assert tree.feature_names == TREE_FEATURES
+    assert tree.feature_names[int(tree.feature[0])] == "share_spoken_1"
+    assert np.array_equal(tree.predict(X), tree.predict(Z))  # raw rows get the summaries
+    assert np.mean(tree.predict(X) == np.where(y == 1, "INDIVIDUAL", "ALL")) == 1.0
+    x = point()  # Chiara 60 %
+    p = extract_path(tree, x, head="SPEAK")
+    s = p.steps[0]
+    assert (s.feature, s.numeric, s.holds, s.went_left) == ("share_spoken_1", True, True, False)
+    assert re.fullmatch(r"Node 0: share_spoken_1 = 60\.0% > 30\.\d% -> go right", s.render())
+    assert s.condition().holds(x)
+
+
+@pytest.mark.parametrize(("feature", "value", "thr", "expected"), [
+    ("share_spoken_1", 0.6, 0.45, "Chiara has had 60.0% of the speaking time so far (more "
+     "than 45.0%)"),
+    ("share_spoken_0", 0.2, 0.25, "the robot has had 20.0% of the speaking time so far (at "
+     "most 25.0%)"),
+    ("share_addressed_2", 0.2, 0.3, "Luca has been spoken to for 20.0% of the time anyone "
+     "was addressed (at most 30.0%)"),
+    ("humans_spoken", 2.0, 1.5, "2 people have spoken so far"),
+    ("human_share_first", 0.6, 0.5, "Chiara, who has spoken most, has had 60.0% of the "
+     "speaking time so far (more than 50.0%)"),
+    ("human_share_third", 0.0, 0.05, "fewer than three people have spoken so far"),
+    ("human_spread", 20 / 41, 0.3, "the most and the least active person's speaking times "
+     "differ by 48.8% of the people's speaking time (more than 30.0%)"),
+    ("seconds_spoken", 50.0, 42.25, "everyone together has spoken for 50.0 s so far (more "
+     "than 42.2 s)"),
+])
+def test_person_words_for_every_summary_and_their_conditions_hold(
+        feature: str, value: float, thr: float, expected: str) -> None:
+    x = point()
+    assert value_of(x, feature) == pytest.approx(value)
+    s = step(feature, value_of(x, feature), thr)
+    assert phrase(s, NAMES, x=x) == expected
+    f = step_fact(s, NAMES, None, x)
+    assert f.text == expected and not IDENTIFIER.search(f.text)
+    assert f.conditions and all(c.holds(x) for c in f.conditions)
+
+
+def test_rank_is_named_only_when_one_person_holds_it() -> None:
+    x = point(spoken=(10.0, 20.0, 20.0, 0.0))  # Chiara and Luca tie for most
+    s = step("human_share_first", value_of(x, "human_share_first"), 0.3)
+    assert phrase(s, NAMES, x=x).startswith("the person who has spoken most has had 40.0%")
+    f = step_fact(s, NAMES, None, x)
+    assert len(f.conditions) == 1 and f.conditions[0].holds(x)
+    # a named holder adds the claim that their share is the rank's, checked on the data
+    x1 = point()
+    f1 = step_fact(step("human_share_first", 0.6, 0.5), NAMES, None, x1)
+    assert [c.features for c in f1.conditions[1:]] == [("share_spoken_1",)] * 2
+    assert not all(c.holds(point(spoken=(10.0, 5.0, 30.0, 0.0))) for c in f1.conditions[1:])
+
+
+@pytest.mark.parametrize(("feature", "value", "thr", "left", "expected"), [
+    ("share_spoken_1", 0.6, 0.45, True, "Chiara had had at most 45.0% of the speaking time "
+     "(it is 60.0%)"),
+    ("humans_spoken", 2.0, 1.5, True, "at most 1 person had spoken so far (2 people have)"),
+    ("humans_spoken", 2.0, 2.5, False, "at least 3 people had spoken so far (2 people have)"),
+    ("seconds_spoken", 50.0, 60.0, False, "everyone together had spoken for more than 60.0 s "
+     "(it is 50.0 s)"),
+])
+def test_contrastive_words_for_summaries(feature: str, value: float, thr: float, left: bool,
+                                         expected: str) -> None:
+    text = condition_phrase(step(feature, value, thr), left, NAMES)
+    assert text == expected and not IDENTIFIER.search(text)
+
+
+def test_llm_reply_showing_a_summary_name_is_refused() -> None:
+    from hibridge.explain.llm_narrator import parse_narration
+
+    ok = ("How did the robot decide who to address?\nChiara has had 60% of the speaking time."
+          "\nHow did the robot decide what to say?\nIt answers.")
+    assert parse_narration(ok)[0].startswith("Chiara")
+    with pytest.raises(ValueError, match="share_spoken_1"):
+        parse_narration(ok.replace("Chiara has had", "share_spoken_1 has had"))
+
+
+def test_version_3_files_split_summaries_and_version_2_files_still_load(tmp_path: Path) -> None:
+    X = synthetic_X(300, seed=4)
+    m = StubModel("addressee-first", seed=2)
+    new = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=3, seed=0)
+    old = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=3, seed=0,
+                         participation=False)
+    assert all(t.feature_names == TREE_FEATURES for t in new.trees.values())
+    assert all(t.feature_names == FEATURE_NAMES for t in old.trees.values())
+    for ss, folder, version, width in ((new, tmp_path / "new", 3, 172),
+                                       (old, tmp_path / "old", 2, 158)):
+        ss.save(folder, plots=False)
+        doc = json.loads((folder / SURROGATE_DIR / "manifest.json").read_text())
+        assert (doc["version"], doc["n_features"]) == (version, width)
+        back = load_surrogates(folder, m.hierarchy)
+        for name, tree in back.trees.items():
+            assert tree.feature_names == ss.trees[name].feature_names
+            assert list(tree.predict(X)) == list(ss.trees[name].predict(X))  # 158 columns in
+        assert np.array_equal(back.follow(X[:50]), ss.follow(X[:50]))
+    # an old file whose feature list is not the one of its version is refused
+    man = tmp_path / "old" / SURROGATE_DIR / "manifest.json"
+    doc = json.loads(man.read_text())
+    doc["version"] = 3
+    man.write_text(json.dumps(doc))
+    from hibridge.errors import BundleError
+
+    with pytest.raises(BundleError, match="fitted on different features"):
+        load_surrogates(tmp_path / "old")
+
+
+def test_tree_model_feature_names_default_to_the_raw_features() -> None:
+    t = TreeModel(name="t", classes=("a",), children_left=np.array([-1]),
+                  children_right=np.array([-1]), feature=np.array([-2]),
+                  threshold=np.array([-2.0]), value=np.array([[1.0]]),
+                  n_node_samples=np.array([1]), impurity=np.array([0.0]))
+    assert t.feature_names == FEATURE_NAMES
+    assert list(t.predict(np.zeros((2, 158)))) == ["a", "a"]
