@@ -223,6 +223,18 @@ def main() -> None:
                     help="indices 0-5 of the six models to run (default: all)")
     ap.add_argument("--synthetic", type=int, default=None)
     ap.add_argument("--max-depth", type=int, default=None)
+    ap.add_argument("--target", type=float, default=None,
+                    help="fidelity target that chooses each tree's depth (1.0: always the "
+                         "deepest allowed)")
+    ap.add_argument("--gate-synthetic", type=int, default=None)
+    ap.add_argument("--validation", choices=("real", "pooled"), default=None,
+                    help="points that choose the depth (hibridge.explain.surrogates."
+                         "VALIDATION_POINTS)")
+    ap.add_argument("--tolerance", type=float, default=None,
+                    help="hibridge.explain.surrogates.DEPTH_TOLERANCE")
+    ap.add_argument("--n-inputs", type=int, default=None,
+                    help="experiment: the trees split only the first N of "
+                         "hibridge.explain.inputs.TREE_FEATURES")
     ap.add_argument("--soft", choices=("0", "1", "auto"), default=None,
                     help="1: regression trees on the network's probabilities, 0: on decisions, "
                          "auto: per tree, the better on validation points")
@@ -248,12 +260,27 @@ def main() -> None:
         kwargs["n_synthetic"] = args.synthetic
     if args.max_depth is not None:
         kwargs["max_depth"] = args.max_depth
+    if args.target is not None:
+        kwargs["target"] = args.target
+    if args.gate_synthetic is not None:
+        kwargs["n_gate_synthetic"] = args.gate_synthetic
     if args.soft is not None:
         kwargs["soft"] = "auto" if args.soft == "auto" else args.soft == "1"
     if args.weighting is not None:
         kwargs["weighting"] = args.weighting
     if args.participation is not None:
         kwargs["participation"] = args.participation == "1"
+    if args.n_inputs is not None:
+        from hibridge.explain import inputs, surrogates
+
+        surrogates.TREE_FEATURES = inputs.TREE_FEATURES[:args.n_inputs]
+    if args.validation is not None or args.tolerance is not None:
+        from hibridge.explain import surrogates as _s
+
+        if args.validation is not None:
+            _s.VALIDATION_POINTS = args.validation
+        if args.tolerance is not None:
+            _s.DEPTH_TOLERANCE = args.tolerance
     code = _model_code_sha()
     reports: list[dict[str, Any]] = []
     print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"

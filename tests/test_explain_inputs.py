@@ -37,7 +37,7 @@ from hibridge.features import FEATURE_INDEX, FEATURE_NAMES, PARTICIPATION_FEATUR
 
 NAMES = {"ROBOT": "robot", "part_1": "Chiara", "part_2": "Luca", "part_3": "Anna"}
 #: feature identifiers of every kind (a person's text shows none)
-IDENTIFIER = re.compile(r"\b(seq_chunk\w*|global_\w*|share_\w+|human_\w+|humans_spoken|"
+IDENTIFIER = re.compile(r"\b(seq_chunk\w*|global_\w*|share_\w+|human_\w+|humans_spoken|group_\w+|"
                         r"seconds_spoken|part_\d|ROBOT)\b")
 
 
@@ -58,10 +58,13 @@ def step(feature: str, value: float, thr: float) -> PathStep:
 
 
 def test_tree_inputs_are_the_raw_features_then_the_hand_computed_summaries() -> None:
-    assert TREE_FEATURES == (*FEATURE_NAMES, *PARTICIPATION_FEATURES) and N_TREE_FEATURES == 172
+    from hibridge.explain.inputs import GROUP_FEATURES
+
+    assert TREE_FEATURES == (*FEATURE_NAMES, *PARTICIPATION_FEATURES, *GROUP_FEATURES)
+    assert N_TREE_FEATURES == 187
     x = point()
     z = tree_inputs(x)
-    assert z.shape == (172,) and np.array_equal(z[:158], x)
+    assert z.shape == (187,) and np.array_equal(z[:158], x)
     # 50 s spoken: robot 10, Chiara 30, Luca 10, Anna 0; 50 s addressed: 20, 20, 10, 0
     want = {"share_spoken_0": 0.2, "share_spoken_1": 0.6, "share_spoken_2": 0.2,
             "share_spoken_3": 0.0, "share_addressed_0": 0.4, "share_addressed_1": 0.4,
@@ -73,8 +76,9 @@ def test_tree_inputs_are_the_raw_features_then_the_hand_computed_summaries() -> 
         assert value_of(x, name) == pytest.approx(v)
     assert value_of(x, "global_out_degree_1") == 30.0
     Z = tree_inputs(np.stack([x, x]))
-    assert Z.shape == (2, 172) and np.array_equal(tree_inputs(Z), Z)  # already inputs: as is
+    assert Z.shape == (2, 187) and np.array_equal(tree_inputs(Z), Z)  # already inputs: as is
     assert tree_inputs(x, FEATURE_NAMES).shape == (158,)
+    assert np.array_equal(tree_inputs(x, TREE_FEATURES[:172]), z[:172])  # a prefix of them
     with pytest.raises(ValueError, match="expected 158 raw features"):
         tree_inputs(np.zeros(10))
 
@@ -195,7 +199,7 @@ def test_version_3_files_split_summaries_and_version_2_files_still_load(tmp_path
                          participation=False)
     assert all(t.feature_names == TREE_FEATURES for t in new.trees.values())
     assert all(t.feature_names == FEATURE_NAMES for t in old.trees.values())
-    for ss, folder, version, width in ((new, tmp_path / "new", 3, 172),
+    for ss, folder, version, width in ((new, tmp_path / "new", 3, 187),
                                        (old, tmp_path / "old", 2, 158)):
         ss.save(folder, plots=False)
         doc = json.loads((folder / SURROGATE_DIR / "manifest.json").read_text())
@@ -223,3 +227,41 @@ def test_tree_model_feature_names_default_to_the_raw_features() -> None:
                   n_node_samples=np.array([1]), impurity=np.array([0.0]))
     assert t.feature_names == FEATURE_NAMES
     assert list(t.predict(np.zeros((2, 158)))) == ["a", "a"]
+
+
+def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> None:
+    from hibridge.explain.inputs import GROUP_COLUMNS, GROUP_FEATURES
+
+    assert len(GROUP_FEATURES) == 15 and all(n in TREE_INDEX for n in GROUP_FEATURES)
+    assert GROUP_COLUMNS["group_act_5_Answer"] == tuple(
+        f"seq_chunk_utterance_type_5_{a}" for a in ("Positive Answer", "Negative Answer",
+                                                    "Other Answer"))
+    x = point()
+    for col in ("seq_chunk_speaker_5_part_2", "seq_chunk_addressee_5_part_1",
+                "seq_chunk_utterance_type_5_Offer", "seq_chunk_speaker_4_ROBOT"):
+        x[FEATURE_INDEX[col]] = 1.0
+    assert value_of(x, "group_speaker_human_5") == 1.0
+    assert value_of(x, "group_speaker_human_4") == 0.0  # the robot is not one of the people
+    assert value_of(x, "group_addressee_human_5") == 1.0
+    assert value_of(x, "group_act_5_Question") == 1.0 and value_of(x, "group_act_5_Answer") == 0
+    assert unit_of("group_act_5_Question") == "flag"
+    cases = [("group_speaker_human_5", 1.0, "Luca had just spoken"),
+             ("group_speaker_human_4", 0.0, "the turn two turns ago was not by one of the "
+              "people"),
+             ("group_addressee_human_5", 1.0, "the last turn was addressed to Chiara alone"),
+             ("group_act_5_Question", 1.0, "the last turn was a question, an offer or small "
+              "talk"),
+             ("group_act_5_Answer", 0.0, "the last turn was not an answer")]
+    for feature, v, expected in cases:
+        s = PathStep(node=0, feature=feature, value=v, threshold=0.5, went_left=v <= 0.5,
+                     numeric=False)
+        f = step_fact(s, NAMES, None, x)
+        assert f.text == expected and not IDENTIFIER.search(f.text)
+        assert all(c.holds(x) for c in f.conditions)
+    # naming the speaker claims their own flag, which the data must show
+    named = step_fact(PathStep(0, "group_speaker_human_5", 1.0, 0.5, False, False), NAMES,
+                      None, x)
+    assert named.conditions[-1].features == ("seq_chunk_speaker_5_part_2",)
+    hypo = condition_phrase(PathStep(0, "group_act_5_Answer", 0.0, 0.5, True, False), False,
+                            NAMES)
+    assert hypo == "the last turn was an answer"

@@ -132,6 +132,12 @@ def _parse(feature: str) -> tuple[str, list[str]]:
     for fam in ("share_spoken_", "share_addressed_", "human_share_"):
         if feature.startswith(fam):
             return fam.rstrip("_"), [feature[len(fam):]]
+    for fam in ("group_speaker_human_", "group_addressee_human_"):
+        if feature.startswith(fam):
+            return fam.rstrip("_"), [feature[len(fam):]]
+    if feature.startswith("group_act_"):
+        k, _, leaf = feature[len("group_act_"):].partition("_")
+        return "group_act", [k, leaf]
     if feature in ("humans_spoken", "human_spread", "seconds_spoken"):
         return feature, []
     for fam in ("seq_chunk_utterance_type_", "seq_chunk_speaker_", "seq_chunk_addressee_"):
@@ -150,7 +156,21 @@ def _parse(feature: str) -> tuple[str, list[str]]:
 #: in a flat model).
 ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree", "share_spoken",
                                 "share_addressed", "human_share", "humans_spoken",
-                                "human_spread"})
+                                "human_spread", "group_addressee_human"})
+#: The leaves a grouped act flag stands for, in words (hibridge.explain.inputs.GROUP_LEAVES).
+_GROUP_NOUN = {"Question": "a question, an offer or small talk", "Answer": "an answer",
+               "Acknowledgement": "an opinion or a comment"}
+
+
+def _human_at(x: Sequence[float] | None, family_: str, k: int) -> str | None:
+    """The human slot that spoke (``speaker``) / was addressed (``addressee``) at window
+    position ``k`` of the raw point ``x``."""
+    if x is None:
+        return None
+    for s in SPEAKER_VALUES[1:]:
+        if _flag(x, f"seq_chunk_{family_}_{k}_{s}"):
+            return s
+    return None
 
 
 def _people(n: int) -> str:
@@ -177,6 +197,11 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
     fam, args = _parse(step.feature)
     if fam == "humans_spoken":
         conds.append(Condition((step.feature,), "==", float(round(step.value))))
+    if fam in ("group_speaker_human", "group_addressee_human") and not step.went_left:
+        slot = _human_at(x, fam.split("_")[1], int(args[0]))
+        if slot is not None:
+            conds.append(Condition((f"seq_chunk_{fam.split('_')[1]}_{args[0]}_{slot}",), ">",
+                                   0.5))
     if fam == "human_share" and step.value == 0:
         conds.append(Condition(("humans_spoken",), "<", float(_RANKS[args[0]] + 1)))
     elif fam == "human_share" and x is not None:
@@ -219,6 +244,23 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
     if fam == "utterance_type":
         k, act = int(args[0]), args[1]
         noun = _ACT_NOUN.get(act, "that kind of utterance")
+        return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
+    if fam == "group_speaker_human":
+        k = int(args[0])
+        slot = _human_at(x, "speaker", k) if on else None
+        who = person(slot, names) if slot is not None else "one of the people"
+        if not on:
+            return f"{_turn_ref(k)} was not by one of the people"
+        return f"{who} had just spoken" if _turns_ago(k) == 1 else f"{who} spoke {_when(k)}"
+    if fam == "group_addressee_human":
+        k = int(args[0])
+        slot = _human_at(x, "addressee", k) if on else None
+        if not on:
+            return f"{_turn_ref(k)} was not addressed to one of the people alone"
+        to = person(slot, names) if slot is not None else "one of the people"
+        return f"{_turn_ref(k)} was addressed to {to} alone"
+    if fam == "group_act":
+        k, noun = int(args[0]), _GROUP_NOUN.get(args[1], "that kind of utterance")
         return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
     if fam == "present":
         n = _turns_ago(int(args[0]))

@@ -77,6 +77,10 @@ DEFAULT_SYNTHETIC = 8000
 DEFAULT_GATE_SYNTHETIC = 10000
 #: Fraction of the fitting points that choose the depth (validation).
 VALIDATION = 0.2
+#: Which points judge the depth: "real" (the validation part of the real fitting points) or
+#: "pooled" (those and every synthetic point drawn around them: the same points a tree fitted
+#: without them never saw, 40x more of them, so the choice is less noisy).
+VALIDATION_POINTS = "real"
 #: A depth reaching the target is kept only if its validation fidelity is within this of the
 #: best depth's (up to ``max_depth``).
 DEPTH_TOLERANCE = 0.02
@@ -475,6 +479,8 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
             sub_tree = _fit_tree(name, rows.X[keep], rows.y[keep],
                                  None if kind is None else kind[keep], rows.w[keep],
                                  max_depth, seed, labels, feature_names)
+            if VALIDATION_POINTS == "pooled":
+                Xv, yv = rows.X[~keep], rows.y[~keep]
             vt = {d: _agree(sub_tree.truncated(d), labels, Xv, yv)
                   for d in range(1, max_depth + 1)}
             if vt[max_depth] > best:
