@@ -161,19 +161,15 @@ def ceiling_of(b: Any, ss: Any, depth: int = 6) -> dict[str, float]:
     """What a depth-``depth`` tree can reach at best on the held-out points: the agreement of
     trees fitted ON those points themselves (an upper bound for any honest fit), per tree and
     joint (following those trees)."""
-    from sklearn.tree import DecisionTreeClassifier
-
     from hibridge.explain import _access
-    from hibridge.explain.paths import GATE, TreeModel
-    from hibridge.explain.surrogates import SurrogateSet, gate_targets, network_heads
+    from hibridge.explain.paths import GATE
+    from hibridge.explain.surrogates import SurrogateSet, _fit_tree, gate_targets, network_heads
 
     Xb = ss.holdout_points["behaviour"]
     heads = network_heads(b, Xb)
     trees, out = {}, {}
-    for head, t in heads.items():
-        sk = DecisionTreeClassifier(max_depth=depth, random_state=0).fit(
-            Xb.astype(np.float32), t.y)
-        trees[head] = TreeModel.from_sklearn(head, sk, [t.labels[int(c)] for c in sk.classes_])
+    for head, t in heads.items():  # the same inputs as the surrogates (raw + derived)
+        trees[head] = _fit_tree(head, Xb, t.y, None, None, depth, 0, t.labels)
         out[head] = float(np.mean(trees[head].predict(Xb)
                                   == np.asarray(t.labels, dtype=object)[t.y]))
     tmp = SurrogateSet(hierarchy=ss.hierarchy, trees=trees, reports={}, max_depth=depth,
@@ -184,9 +180,8 @@ def ceiling_of(b: Any, ss: Any, depth: int = 6) -> dict[str, float]:
     if GATE in ss.trees:
         Xg = ss.holdout_points["gate"]
         yg = gate_targets(b, Xg)
-        sk = DecisionTreeClassifier(max_depth=depth, random_state=0).fit(Xg.astype(np.float32),
-                                                                         yg)
-        out[GATE] = float(sk.score(Xg.astype(np.float32), yg))
+        g = _fit_tree(GATE, Xg, yg, None, None, depth, 0, ("SILENT", "SPEAK"))
+        out[GATE] = float(np.mean(g.predict_index(Xg) == yg))
     return out
 
 

@@ -118,6 +118,35 @@ def test_a_shallow_depth_is_not_kept_when_a_deeper_one_is_clearly_better() -> No
     assert rep.depth == 2 and tree.depth == 2  # ... but depth 2 is kept
 
 
+def test_depth_is_judged_on_validation_seeds_and_what_was_drawn_around_them(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from hibridge.explain import surrogates
+    from hibridge.explain.surrogates import _fit_one, _Rows
+
+    rng = np.random.default_rng(1)
+    real = rng.random((1000, 158)).round(2)
+    syn = rng.random((3000, 158)).round(2)
+    X = np.concatenate([real, syn])
+    y = (X[:, 0] > 0.5).astype(int)
+    flip = np.zeros(len(X), dtype=bool)
+    flip[1000:] = rng.random(3000) < 0.3  # the synthetic points' labels are 30 % noise
+    y[flip] = 1 - y[flip]
+    seeds = np.concatenate([np.arange(1000), rng.integers(0, 1000, 3000)])
+    val = np.arange(200)  # real points 0..199 and the ~600 drawn around them validate
+    rows = _Rows(X, y, np.ones(len(X)), seeds)
+    args = (("no", "yes"), val, (real[val], y[val]), (real[:100], y[:100]), (real, y[:1000]),
+            3, 0.9, 0, None, 3000)
+    monkeypatch.setattr(surrogates, "VALIDATION_POINTS", "real")
+    _, only_real = _fit_one("T", rows, *args)
+    monkeypatch.setattr(surrogates, "VALIDATION_POINTS", "pooled")
+    _, pooled = _fit_one("T", rows, *args)
+    assert only_real.validation_table[1] == 1.0  # one split on x0 is exact on real points
+    pool = ~np.isin(seeds, val)
+    noise = float(np.mean(flip[~pool]))  # the pooled points' share of flipped labels
+    assert 0.15 < noise < 0.3  # (200 clean real points, ~600 drawn around them)
+    assert pooled.validation_table[1] == pytest.approx(1.0 - noise)
+
+
 def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:
     from hibridge.explain.distill import Synthetic
 

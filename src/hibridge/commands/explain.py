@@ -46,7 +46,7 @@ def surrogates_cmd(
     max_depth: int = typer.Option(6, "--max-depth", min=1, max=30,
                                   help="Deepest tree allowed (readability vs fidelity); each "
                                   "tree takes the smallest depth reaching --target (and "
-                                  "within 0.02 of its best depth)."),
+                                  "within 0.005 of its best depth)."),
     target: float = typer.Option(0.90, "--target", min=0.01, max=1.0,
                                  help="Fidelity each tree aims for (on validation points)."),
     synthetic: int = typer.Option(8000, "--synthetic", min=0, max=1_000_000,
@@ -74,8 +74,9 @@ def surrogates_cmd(
     decision points plus synthetic points drawn around them (re-timed conversations,
     re-sampled turns, simulated continuations) labelled by the network; FIDELITY is their
     agreement with the network on the other 25 % (real points only). Each tree takes the
-    smallest depth up to --max-depth that reaches --target on validation points (and is
-    within 0.02 of the best depth there); the
+    smallest depth up to --max-depth that reaches --target on validation points (fitting
+    points held back and the synthetic points drawn around them) and is within 0.005 of the
+    best depth there; the
     depth-vs-fidelity table (depths 1-8) is the curve, also drawn in fidelity_by_depth.png.
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).

@@ -18,8 +18,8 @@ held-out point is used. **Fidelity** is the tree's agreement with the network on
 
 **Depth.** Each tree's depth is the smallest (up to ``max_depth``) whose fidelity reaches the
 ``target`` and is within :data:`DEPTH_TOLERANCE` of the best depth's, judged on a validation
-part of the fitting points (a tree fitted without them and everything drawn around them), so
-the held-out points never choose the depth. The reported
+part of the fitting points and every synthetic point drawn around them (a tree fitted without
+them; :data:`VALIDATION_POINTS`), so the held-out points never choose the depth. The reported
 depth table (held-out fidelity at depths 1..8 of the same greedy tree, cut at each depth) is
 the fidelity-vs-depth curve; ``fidelity_by_depth.png`` draws it per tree. A cut tree drops
 splits whose two sides predict the same class, so every split on a path matters.
@@ -80,10 +80,10 @@ VALIDATION = 0.2
 #: Which points judge the depth: "real" (the validation part of the real fitting points) or
 #: "pooled" (those and every synthetic point drawn around them: the same points a tree fitted
 #: without them never saw, 40x more of them, so the choice is less noisy).
-VALIDATION_POINTS = "real"
+VALIDATION_POINTS = "pooled"
 #: A depth reaching the target is kept only if its validation fidelity is within this of the
 #: best depth's (up to ``max_depth``).
-DEPTH_TOLERANCE = 0.02
+DEPTH_TOLERANCE = 0.005
 #: Weight of a real fitting point relative to a synthetic one.
 REAL_WEIGHT = 1.0
 #: Regression trees on the network's probabilities (True) or classification trees on its
