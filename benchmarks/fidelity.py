@@ -227,6 +227,12 @@ def main() -> None:
                          "VALIDATION_POINTS)")
     ap.add_argument("--tolerance", type=float, default=None,
                     help="hibridge.explain.surrogates.DEPTH_TOLERANCE")
+    ap.add_argument("--markov", choices=("0", "1"), default=None,
+                    help="hibridge.explain.distill.MARKOV (continuations follow the data's "
+                         "turn sequences)")
+    ap.add_argument("--resample", type=float, default=None,
+                    help="hibridge.explain.distill.RESAMPLE_P")
+    ap.add_argument("--sigma", type=float, default=None, help="hibridge.explain.distill.SIGMA")
     ap.add_argument("--n-inputs", type=int, default=None,
                     help="experiment: the trees split only the first N of "
                          "hibridge.explain.inputs.TREE_FEATURES")
@@ -276,6 +282,14 @@ def main() -> None:
             _s.VALIDATION_POINTS = args.validation
         if args.tolerance is not None:
             _s.DEPTH_TOLERANCE = args.tolerance
+    from hibridge.explain import distill as _d
+
+    if args.markov is not None:
+        _d.MARKOV = args.markov == "1"
+    if args.resample is not None:
+        _d.RESAMPLE_P = args.resample
+    if args.sigma is not None:
+        _d.SIGMA = args.sigma
     code = _model_code_sha()
     reports: list[dict[str, Any]] = []
     print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"

@@ -14,7 +14,8 @@ an edited real conversation, encoded by the same feature code as the data):
   already taken part, never the speaker), then the conversation is re-encoded;
 - **continuations**: from a real prefix, one or two more turns (for a hierarchical model's
   trees four continuations of one to three turns) drawn from the data's own turns (speaker
-  role, act, whom they address, duration, pause) are played through
+  role, act, whom they address, duration, pause; with :data:`MARKOV` only turns that
+  followed a turn like the last one) are played through
   :class:`~hibridge.features.ConversationState`, the live robot's incremental state.
 
 Every synthetic point records the real decision point it was drawn around (``seed``), so the
@@ -24,14 +25,15 @@ caller can keep the held-out real points (and everything drawn around them) out 
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from hibridge.data.schema import Conversation, Turn
 from hibridge.features import N_FEATURES, ConversationState, FeatureEncoder
-from hibridge.taxonomy import ALL
+from hibridge.taxonomy import ALL, FINE_TO_LEAF
 
 #: Kinds of synthetic point (``Synthetic.kind``).
 RETIMED, RESAMPLED, CONTINUED = 1, 2, 3
@@ -48,6 +50,14 @@ CONTINUATION_TURNS = 2
 #: tree loses 0.01-0.05 with them, so it keeps the defaults above).
 HIER_CONTINUATIONS = 4
 HIER_CONTINUATION_TURNS = 3
+#: Continuation turns that follow the data's own sequences: each drawn from the turns that
+#: came after a turn like the last one (same speaker kind, act leaf and addressee kind; else
+#: the same speaker kind and act leaf; else any turn). Off by default: measured with
+#: benchmarks/fidelity.py it lowers SPRING's fidelity (5 -> 3 of 6 bundles meeting every bar;
+#: Flat BNN 0.92 -> 0.86) and leaves the simulator's within -0.02..+0.01 (README).
+MARKOV = False
+#: Fewest turns that must have followed a kind of turn for the draw to use them.
+_MIN_FOLLOWERS = 3
 
 
 @dataclass
@@ -72,24 +82,54 @@ class _Template:
     silence: float
 
 
+def _to(t: Turn, conv: Conversation) -> str:
+    if t.addressee is None:
+        return "none"
+    if t.addressee == ALL:
+        return "all"
+    return "robot" if t.addressee == conv.robot else "human"
+
+
+def _key(t: Turn, conv: Conversation) -> tuple[bool, str, str]:
+    """What kind of turn ``t`` is: (the robot speaks, act leaf, addressee kind)."""
+    return t.speaker == conv.robot, FINE_TO_LEAF.get(t.dialogue_act, t.dialogue_act), _to(t, conv)
+
+
 def _templates(convs: Sequence[Conversation]) -> list[_Template]:
+    return _templates_and_followers(convs)[0]
+
+
+def _templates_and_followers(convs: Sequence[Conversation]
+                             ) -> tuple[list[_Template], dict[Any, list[int]]]:
+    """Every turn of the data as a template, and for each kind of turn (:func:`_key`, and its
+    coarser (robot speaks, act leaf) form) the templates of the turns that followed one."""
     out: list[_Template] = []
+    followers: dict[Any, list[int]] = {}
     for c in convs:
         prev_end: float | None = None
+        prev: Turn | None = None
         for t in c.turns:
-            if t.addressee is None:
-                to = "none"
-            elif t.addressee == ALL:
-                to = "all"
-            elif t.addressee == c.robot:
-                to = "robot"
-            else:
-                to = "human"
             sil = 0.0 if prev_end is None else max(0.0, t.start - prev_end)
             prev_end = t.end
-            out.append(_Template(t.speaker == c.robot, to, t.dialogue_act,
+            if prev is not None:
+                k = _key(prev, c)
+                followers.setdefault(k, []).append(len(out))
+                followers.setdefault(k[:2], []).append(len(out))
+            out.append(_Template(t.speaker == c.robot, _to(t, c), t.dialogue_act,
                                  max(0.0, t.duration), sil))
-    return out
+            prev = t
+    return out, followers
+
+
+def _draw(tpls: Sequence[_Template], followers: Mapping[Any, list[int]] | None,
+          last: tuple[bool, str, str] | None, rng: np.random.Generator) -> _Template:
+    """A template for the next turn after a turn of kind ``last`` (any turn without one)."""
+    if followers is not None and last is not None:
+        for k in (last, last[:2]):
+            pool = followers.get(k, ())
+            if len(pool) >= _MIN_FOLLOWERS:
+                return tpls[pool[int(rng.integers(len(pool)))]]
+    return tpls[int(rng.integers(len(tpls)))]
 
 
 def _retime(conv: Conversation, rng: np.random.Generator, sigma: float) -> list[Turn]:
@@ -155,7 +195,8 @@ def _continue_turn(tpl: _Template, conv: Conversation, humans: Sequence[str], n:
 def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.ndarray, *,
                n_target: int, rng: np.random.Generator, sigma: float | None = None,
                resample_p: float | None = None, continuations: int | None = None,
-               continuation_turns: int | None = None) -> Synthetic:
+               continuation_turns: int | None = None,
+               markov: bool | None = None) -> Synthetic:
     """About ``n_target`` synthetic rows drawn around the real decision points ``seeds``.
 
     ``offsets[k]`` is the row of conversation ``k``'s first decision point in the real matrix
@@ -174,7 +215,10 @@ def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.nda
     conv_of = np.searchsorted(offsets, seeds, side="right") - 1
     for k in np.unique(conv_of):
         per_conv[int(k)] = seeds[conv_of == k] - offsets[k]
-    tpls = _templates(convs)
+    markov = MARKOV if markov is None else markov
+    tpls, followers = _templates_and_followers(convs)
+    if not markov:
+        followers = {}
     acts = {True: [tp.act for tp in tpls if tp.robot_speaks],
             False: [tp.act for tp in tpls if not tp.robot_speaks]}
     for key in (True, False):
@@ -213,11 +257,13 @@ def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.nda
                 for _ in range(continuations):
                     s = copy.deepcopy(state)
                     prev_end = conv.turns[t - 1].end if t > 0 else 0.0
+                    last = _key(conv.turns[t - 1], conv) if t > 0 else None
                     for j in range(int(rng.integers(1, turns_max + 1))):
-                        tpl = tpls[int(rng.integers(len(tpls)))]
+                        tpl = _draw(tpls, followers, last, rng)
                         turn = _continue_turn(tpl, conv, humans, t + j, prev_end, rng)
                         s.update(turn)
                         prev_end = turn.end
+                        last = _key(turn, conv)
                         cont_rows.append(s.features())
                         cont_seed.append(base + t)
             if t < len(conv.turns):
