@@ -265,3 +265,19 @@ def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> No
     hypo = condition_phrase(PathStep(0, "group_act_5_Answer", 0.0, 0.5, True, False), False,
                             NAMES)
     assert hypo == "the last turn was an answer"
+
+
+def test_tree_drawings_label_thresholds_in_each_inputs_unit() -> None:
+    from hibridge.explain.drawing import _split_text
+
+    def one_split(feature: str, thr: float) -> TreeModel:
+        return TreeModel("t", ("a", "b"), np.array([1, -1, -1]), np.array([2, -1, -1]),
+                         np.array([TREE_INDEX[feature], -2, -2]), np.array([thr, -2.0, -2.0]),
+                         np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([3, 1, 2]),
+                         np.zeros(3), TREE_FEATURES)
+
+    assert _split_text(one_split("share_spoken_1", 0.25), 0) == "share_spoken_1\n<= 25.00%"
+    assert _split_text(one_split("seq_chunk_duration_5", 1.234), 0) == \
+        "seq_chunk_duration_5\n<= 1.23 s"
+    assert _split_text(one_split("humans_spoken", 1.5), 0) == "humans_spoken\n<= 1.5"
+    assert _split_text(one_split("group_act_5_Answer", 0.5), 0) == "group_act_5_Answer\n= 0 (no)"

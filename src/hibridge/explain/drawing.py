@@ -1,8 +1,9 @@
 """PNG drawings of the surrogates: one tree, and held-out fidelity vs depth for every tree.
 
 Drawn from :class:`~hibridge.explain.trees.TreeModel` itself (not from a scikit-learn object),
-so a stored, cut tree is drawn exactly as it is used. Thresholds are raw: seconds for the
-numeric features, 0/1 flags for the others.
+so a stored, cut tree is drawn exactly as it is used. Thresholds are raw, in each input's unit
+(:func:`hibridge.explain.inputs.format_value`: seconds, percentages, counts); flags read
+``= 0 (no)`` on the left branch.
 """
 
 from __future__ import annotations
@@ -13,10 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from hibridge.explain.inputs import format_value, is_numeric
 from hibridge.explain.trees import TreeModel
-from hibridge.features import NUMERIC_FEATURES
-
-_NUMERIC = frozenset(NUMERIC_FEATURES)
 
 
 def _plt() -> Any:
@@ -35,8 +34,8 @@ def _png(fig: Any, dpi: int = 90) -> bytes:
 def _split_text(tree: TreeModel, node: int) -> str:
     name = tree.feature_names[int(tree.feature[node])]
     thr = float(tree.threshold[node])
-    if name in _NUMERIC:
-        return f"{name}\n<= {thr:.2f} s"
+    if is_numeric(name):
+        return f"{name}\n<= {format_value(name, thr, 2)}"
     return f"{name}\n= 0 (no)"
 
 
