@@ -16,6 +16,9 @@ decision points only (``hibridge surrogates --json``: ``joint_fidelity``, per-tr
 themselves: an upper bound), ``--fresh N`` (mall: trees fitted on N new simulated
 conversations: what unlimited on-manifold data buys), ``--faithful N`` (the faithfulness
 suite's check on N sampled decisions per bundle). ``--json FILE`` also writes every report.
+Experiments (README, "Fidelity, round 3"): ``--participation 0`` (trees on the 158 raw features
+only), ``--target``, ``--validation``/``--tolerance`` (the depth rule), ``--markov``,
+``--resample``, ``--sigma``, ``--continuations N TURNS`` (the synthetic points), ``--n-inputs``.
 """
 
 from __future__ import annotations
@@ -233,6 +236,9 @@ def main() -> None:
     ap.add_argument("--resample", type=float, default=None,
                     help="hibridge.explain.distill.RESAMPLE_P")
     ap.add_argument("--sigma", type=float, default=None, help="hibridge.explain.distill.SIGMA")
+    ap.add_argument("--continuations", type=int, nargs=2, default=None, metavar=("N", "TURNS"),
+                    help="hibridge.explain.distill.HIER_CONTINUATIONS and "
+                         "HIER_CONTINUATION_TURNS (hierarchical models)")
     ap.add_argument("--n-inputs", type=int, default=None,
                     help="experiment: the trees split only the first N of "
                          "hibridge.explain.inputs.TREE_FEATURES")
@@ -290,6 +296,8 @@ def main() -> None:
         _d.RESAMPLE_P = args.resample
     if args.sigma is not None:
         _d.SIGMA = args.sigma
+    if args.continuations is not None:
+        _d.HIER_CONTINUATIONS, _d.HIER_CONTINUATION_TURNS = args.continuations
     code = _model_code_sha()
     reports: list[dict[str, Any]] = []
     print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"
