@@ -306,3 +306,33 @@ def test_user_hierarchy_with_participants_names_the_person() -> None:
 def test_first_turn_phrase() -> None:
     s = step("seq_chunk_silence_5", 0.0)
     assert phrase(s, NAMES, present=[0] * 6) == "nobody had spoken yet"
+
+
+def test_a_one_leaf_tree_for_whom_is_said_as_always() -> None:
+    from dataclasses import replace
+
+    from hibridge.explain.paths import DecisionPath
+
+    e = hand_explanation()
+    act = (step("seq_chunk_speaker_5_part_2", 1.0, decrease=0.15),)
+    d = Decision(0.9, True, "Follow-up|ALL", (("Follow-up|ALL", 0.7), ("Answer|ALL", 0.2)),
+                 1.1, 0.05)
+    # dialogue act first: the act head decides, then whom; that tree is one leaf (ALL)
+    paths = (DecisionPath("SPEAK", "RESPONSIVE", "RESPONSIVE", act, 3, "RESPONSIVE"),
+             DecisionPath("RESPONSIVE", "FOLLOW UP", "Follow-up", (), 2, "FOLLOW UP"),
+             DecisionPath("RESPONSIVE/Follow-up", "ALL", "ALL", (), 0, "ALL"))
+    e2 = replace(e, decision=d, structure="dialogue-act-first", paths=paths,
+                 extras={"head_proba": {"RESPONSIVE/Follow-up": {"ALL": 1.0,
+                                                                 "INDIVIDUAL": 0.0}}})
+    who = TemplateNarrator().narrate(e2).text.split("\n")[0]
+    assert who.endswith("It addresses the group rather than one person: its simplified rules "
+                        "always do so when it asks a follow-up question.")
+    # the root deciding whom with one leaf (addressee first): no act to tie it to
+    e3 = replace(e, paths=(DecisionPath("SPEAK", "ALL", "ALL", (), 0, "ALL"), *e.paths[1:]))
+    who3 = TemplateNarrator().narrate(e3).text.split("\n")[0]
+    assert who3.endswith("It addresses the group rather than one person: its simplified rules "
+                         "always do so.")
+    # a disagreeing one-leaf tree is not "always"
+    e4 = replace(e3, paths=(DecisionPath("SPEAK", "ALL", "ALL", (), -1, "ALL", agrees=False),
+                            *e.paths[1:]))
+    assert "no reason that holds" in TemplateNarrator().narrate(e4).text

@@ -75,6 +75,10 @@ _CHOICE_WORDS = {
 }
 
 _ACT_LABELS = frozenset(LEAVES) | frozenset(LEVEL1)
+#: "... always do so when it {...}" for each dialogue-act leaf.
+_ACT_WHEN = {"Question": "asks a question", "Statement": "makes a statement",
+             "Acknowledgement": "acknowledges what was just said",
+             "Follow-up": "asks a follow-up question", "Answer": "answers a question"}
 
 
 # --------------------------------------------------------------------------------------
@@ -697,8 +701,16 @@ class TemplateNarrator:
         if facts["whom"]:
             who += " " + _cap(_join([f.text for f in facts["whom"]])) + "."
         reasons = _join([f.text for f in facts["who"]])
-        who += (f" {why_group} because {reasons}." if reasons else
-                f" {why_group}; the simplified rules give no reason that holds at this moment.")
+        if reasons:
+            who += f" {why_group} because {reasons}."
+        elif self._always(e):
+            # below an act head (dialogue act first): the choice is always made for that act
+            below = all(p is not e.paths[0] for p in self._who_paths(e))
+            when = _ACT_WHEN.get(act) if below else None
+            who += (f" {why_group}: its simplified rules always do so"
+                    + (f" when it {when}." if when else "."))
+        else:
+            who += f" {why_group}; the simplified rules give no reason that holds at this moment."
         who += self._disagreement(self._who_paths(e), e)
         what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
         reasons = _join([f.text for f in facts["what"]])
@@ -711,6 +723,13 @@ class TemplateNarrator:
             runner, extra = self._runner_up(e, contrast)
             text += f"\n{runner}"
         return text, extra
+
+    def _always(self, e: Explanation) -> bool:
+        """Whether every tree deciding whom is a single leaf that makes the decision's choice
+        (it makes that choice in every situation: there is no split to state)."""
+        paths = self._who_paths(e)
+        return (not e.flat and bool(paths)
+                and all(p.agrees and not p.steps and p.leaf >= 0 for p in paths))
 
     def _runner_up(self, e: Explanation, c: Any | None) -> tuple[str, list[Fact]]:
         names = dict(e.participant_names)
