@@ -1,13 +1,15 @@
-"""What the surrogate trees split on: the 158 raw features and the participation summaries.
+"""What the surrogate trees split on: the 158 raw features and inputs computed from them.
 
 The trees see the raw features (seconds, 0/1 flags) plus the 14 participation summaries the
 default behaviour networks also take (:data:`hibridge.features.PARTICIPATION_FEATURES`: each
 slot's share of the seconds spoken and addressed, the humans' shares sorted, how many humans
 have spoken, the spread between the most and the least active, the seconds spoken in all),
 computed from the raw row by :func:`hibridge.features.participation_features`, in real units
-(fractions, a count, seconds). A decision point is always handed around as its 158 raw
-features; :func:`tree_inputs` appends the summaries wherever a tree, a condition or a path
-reads a value, so a derived value is never stored apart from the raw values it comes from.
+(fractions, a count, seconds), and 15 grouped flags of the last three turns
+(:data:`GROUP_FEATURES`, each the sum of its one-hot columns). A decision point is always
+handed around as its 158 raw features; :func:`tree_inputs` appends the derived inputs wherever
+a tree, a condition or a path reads a value, so a derived value is never stored apart from the
+raw values it comes from.
 
 This module is the one place that knows each input's unit (:func:`unit_of`) and prints values
 (:func:`format_value`); paths, narrators and contrasts go through it.
@@ -59,7 +61,8 @@ _GROUP_IDX = [np.array([FEATURE_INDEX[c] for c in GROUP_COLUMNS[n]]) for n in GR
 TREE_FEATURES: tuple[str, ...] = (*FEATURE_NAMES, *PARTICIPATION_FEATURES, *GROUP_FEATURES)
 N_TREE_FEATURES = len(TREE_FEATURES)
 TREE_INDEX: dict[str, int] = {n: i for i, n in enumerate(TREE_FEATURES)}
-DERIVED: frozenset[str] = frozenset(PARTICIPATION_FEATURES)
+#: The inputs computed from the raw features (every one after the 158th).
+DERIVED: frozenset[str] = frozenset(TREE_FEATURES[N_FEATURES:])
 _SECONDS = frozenset(NUMERIC_FEATURES) | {"seconds_spoken"}
 _SHARES = frozenset(n for n in PARTICIPATION_FEATURES if n.startswith(("share_", "human_share_"))
                     ) | {"human_spread"}
