@@ -135,8 +135,8 @@ def test_a_tree_on_the_summaries_predicts_and_renders_from_raw_rows() -> None:
     ("share_addressed_2", 0.2, 0.3, "Luca has been spoken to for 20.0% of the time anyone "
      "was addressed (at most 30.0%)"),
     ("humans_spoken", 2.0, 1.5, "2 people have spoken so far"),
-    ("human_share_first", 0.6, 0.5, "Chiara, who has spoken most, has had 60.0% of the "
-     "speaking time so far (more than 50.0%)"),
+    ("human_share_first", 0.6, 0.5, "Chiara, the person who has spoken most, has had 60.0% "
+     "of the speaking time so far (more than 50.0%)"),
     ("human_share_third", 0.0, 0.05, "fewer than three people have spoken so far"),
     ("human_spread", 20 / 41, 0.3, "the most and the least active person's speaking times "
      "differ by 48.8% of the people's speaking time (more than 30.0%)"),

@@ -288,7 +288,7 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         rank = _RANKS[args[0]]
         slot = _ranked_slot(x, rank) if x is not None else None
         who = _RANK_WORDS[rank] if slot is None else \
-            f"{person(slot, names)}, {_RANK_WORDS[rank].removeprefix('the person ')},"
+            f"{person(slot, names)}, {_RANK_WORDS[rank]},"
         return f"{who} has had {v} of the speaking time so far ({bound})"
     if fam == "human_spread":
         return (f"the most and the least active person's speaking times differ by {v} of "
