@@ -230,6 +230,9 @@ def main() -> None:
                          "VALIDATION_POINTS)")
     ap.add_argument("--tolerance", type=float, default=None,
                     help="hibridge.explain.surrogates.DEPTH_TOLERANCE")
+    ap.add_argument("--silent-rows", action="store_true",
+                    help="hibridge.explain.surrogates.SILENT_ROWS (behaviour trees also fitted "
+                         "on the fitting part's silent decision points)")
     ap.add_argument("--markov", choices=("0", "1"), default=None,
                     help="hibridge.explain.distill.MARKOV (continuations follow the data's "
                          "turn sequences)")
@@ -281,6 +284,10 @@ def main() -> None:
         from hibridge.explain import inputs, surrogates
 
         surrogates.TREE_FEATURES = inputs.TREE_FEATURES[:args.n_inputs]
+    if args.silent_rows:
+        from hibridge.explain import surrogates as _s0
+
+        _s0.SILENT_ROWS = True
     if args.validation is not None or args.tolerance is not None:
         from hibridge.explain import surrogates as _s
 

@@ -95,6 +95,9 @@ WEIGHTING = "none"
 _MASS_FLOOR = 0.2
 #: Class names of the gate surrogate.
 GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
+#: Experiment: the behaviour trees are also fitted on the fitting part's real decision points
+#: where the robot stays silent (labelled by the network; they are not measured).
+SILENT_ROWS = False
 #: Whether the trees split the participation summaries too (the default; off = version 2).
 PARTICIPATION = True
 _FEATURES_SHA = {_RAW_ONLY_VERSION: hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest(),
@@ -616,6 +619,11 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     Xs = syn.X if syn is not None else np.zeros((0, N_FEATURES))
     seeds_s = syn.seed if syn is not None else np.zeros(0, dtype=np.int64)
     total_syn += len(Xs)
+    if SILENT_ROWS and behaviour_rows == "speak":
+        # the fitting part's real states where the robot stays silent, labelled by the
+        # network like the synthetic points (never a held-out one)
+        silent = tr[~behaviour[tr]]
+        Xs, seeds_s = np.concatenate([Xs, X[silent]]), np.concatenate([seeds_s, silent])
     X_b = np.concatenate([X[b_idx], Xs])
     targets = network_heads(bundle, X_b)
     Xi = tree_inputs(X_b, names)  # the trees' inputs (raw rows stay raw for the network)
