@@ -147,6 +147,22 @@ def test_depth_is_judged_on_validation_seeds_and_what_was_drawn_around_them(
     assert pooled.validation_table[1] == pytest.approx(1.0 - noise)
 
 
+def test_silent_rows_experiment_adds_only_fitting_silent_points(
+        X: np.ndarray, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hibridge.explain import surrogates
+
+    m = StubModel("addressee-first", seed=2)
+    speak = (np.arange(len(X)) % 3 == 0).astype(int)
+    base = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0)
+    monkeypatch.setattr(surrogates, "SILENT_ROWS", True)
+    more = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0)
+    n_silent = int(np.sum(speak == 0))
+    added = more.reports["SPEAK"].n_synthetic - base.reports["SPEAK"].n_synthetic
+    # the silent points of the 75 % fitting part only (none of the held-out 25 %)
+    assert 0.7 * n_silent <= added <= 0.8 * n_silent
+    assert more.reports["SPEAK"].n_holdout == base.reports["SPEAK"].n_holdout
+
+
 def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:
     from hibridge.explain.distill import Synthetic
 
