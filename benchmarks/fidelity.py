@@ -16,6 +16,9 @@ decision points only (``hibridge surrogates --json``: ``joint_fidelity``, per-tr
 themselves: an upper bound), ``--fresh N`` (mall: trees fitted on N new simulated
 conversations: what unlimited on-manifold data buys), ``--faithful N`` (the faithfulness
 suite's check on N sampled decisions per bundle). ``--json FILE`` also writes every report.
+Experiments (README, "Fidelity, round 3"): ``--participation 0`` (trees on the 158 raw features
+only), ``--target``, ``--validation``/``--tolerance`` (the depth rule), ``--markov``,
+``--resample``, ``--sigma``, ``--continuations N TURNS`` (the synthetic points), ``--n-inputs``.
 """
 
 from __future__ import annotations
@@ -161,19 +164,15 @@ def ceiling_of(b: Any, ss: Any, depth: int = 6) -> dict[str, float]:
     """What a depth-``depth`` tree can reach at best on the held-out points: the agreement of
     trees fitted ON those points themselves (an upper bound for any honest fit), per tree and
     joint (following those trees)."""
-    from sklearn.tree import DecisionTreeClassifier
-
     from hibridge.explain import _access
-    from hibridge.explain.paths import GATE, TreeModel
-    from hibridge.explain.surrogates import SurrogateSet, gate_targets, network_heads
+    from hibridge.explain.paths import GATE
+    from hibridge.explain.surrogates import SurrogateSet, _fit_tree, gate_targets, network_heads
 
     Xb = ss.holdout_points["behaviour"]
     heads = network_heads(b, Xb)
     trees, out = {}, {}
-    for head, t in heads.items():
-        sk = DecisionTreeClassifier(max_depth=depth, random_state=0).fit(
-            Xb.astype(np.float32), t.y)
-        trees[head] = TreeModel.from_sklearn(head, sk, [t.labels[int(c)] for c in sk.classes_])
+    for head, t in heads.items():  # the same inputs as the surrogates (raw + derived)
+        trees[head] = _fit_tree(head, Xb, t.y, None, None, depth, 0, t.labels)
         out[head] = float(np.mean(trees[head].predict(Xb)
                                   == np.asarray(t.labels, dtype=object)[t.y]))
     tmp = SurrogateSet(hierarchy=ss.hierarchy, trees=trees, reports={}, max_depth=depth,
@@ -184,9 +183,8 @@ def ceiling_of(b: Any, ss: Any, depth: int = 6) -> dict[str, float]:
     if GATE in ss.trees:
         Xg = ss.holdout_points["gate"]
         yg = gate_targets(b, Xg)
-        sk = DecisionTreeClassifier(max_depth=depth, random_state=0).fit(Xg.astype(np.float32),
-                                                                         yg)
-        out[GATE] = float(sk.score(Xg.astype(np.float32), yg))
+        g = _fit_tree(GATE, Xg, yg, None, None, depth, 0, ("SILENT", "SPEAK"))
+        out[GATE] = float(np.mean(g.predict_index(Xg) == yg))
     return out
 
 
@@ -223,10 +221,37 @@ def main() -> None:
                     help="indices 0-5 of the six models to run (default: all)")
     ap.add_argument("--synthetic", type=int, default=None)
     ap.add_argument("--max-depth", type=int, default=None)
+    ap.add_argument("--target", type=float, default=None,
+                    help="fidelity target that chooses each tree's depth (1.0: always the "
+                         "deepest allowed)")
+    ap.add_argument("--gate-synthetic", type=int, default=None)
+    ap.add_argument("--validation", choices=("real", "pooled"), default=None,
+                    help="points that choose the depth (hibridge.explain.surrogates."
+                         "VALIDATION_POINTS)")
+    ap.add_argument("--tolerance", type=float, default=None,
+                    help="hibridge.explain.surrogates.DEPTH_TOLERANCE")
+    ap.add_argument("--silent-rows", action="store_true",
+                    help="hibridge.explain.surrogates.SILENT_ROWS (behaviour trees also fitted "
+                         "on the fitting part's silent decision points)")
+    ap.add_argument("--markov", choices=("0", "1"), default=None,
+                    help="hibridge.explain.distill.MARKOV (continuations follow the data's "
+                         "turn sequences)")
+    ap.add_argument("--resample", type=float, default=None,
+                    help="hibridge.explain.distill.RESAMPLE_P")
+    ap.add_argument("--sigma", type=float, default=None, help="hibridge.explain.distill.SIGMA")
+    ap.add_argument("--continuations", type=int, nargs=2, default=None, metavar=("N", "TURNS"),
+                    help="hibridge.explain.distill.HIER_CONTINUATIONS and "
+                         "HIER_CONTINUATION_TURNS (hierarchical models)")
+    ap.add_argument("--n-inputs", type=int, default=None,
+                    help="experiment: the trees split only the first N of "
+                         "hibridge.explain.inputs.TREE_FEATURES")
     ap.add_argument("--soft", choices=("0", "1", "auto"), default=None,
                     help="1: regression trees on the network's probabilities, 0: on decisions, "
                          "auto: per tree, the better on validation points")
     ap.add_argument("--weighting", choices=("none", "mass"), default=None)
+    ap.add_argument("--participation", choices=("0", "1"), default=None,
+                    help="1: the trees also split the participation summaries (default), "
+                         "0: the 158 raw features only")
     ap.add_argument("--ceiling", action="store_true",
                     help="also fit depth-6 trees on the held-out points themselves (the "
                          "best any tree of that depth can do there)")
@@ -245,10 +270,41 @@ def main() -> None:
         kwargs["n_synthetic"] = args.synthetic
     if args.max_depth is not None:
         kwargs["max_depth"] = args.max_depth
+    if args.target is not None:
+        kwargs["target"] = args.target
+    if args.gate_synthetic is not None:
+        kwargs["n_gate_synthetic"] = args.gate_synthetic
     if args.soft is not None:
         kwargs["soft"] = "auto" if args.soft == "auto" else args.soft == "1"
     if args.weighting is not None:
         kwargs["weighting"] = args.weighting
+    if args.participation is not None:
+        kwargs["participation"] = args.participation == "1"
+    if args.n_inputs is not None:
+        from hibridge.explain import inputs, surrogates
+
+        surrogates.TREE_FEATURES = inputs.TREE_FEATURES[:args.n_inputs]
+    if args.silent_rows:
+        from hibridge.explain import surrogates as _s0
+
+        _s0.SILENT_ROWS = True
+    if args.validation is not None or args.tolerance is not None:
+        from hibridge.explain import surrogates as _s
+
+        if args.validation is not None:
+            _s.VALIDATION_POINTS = args.validation
+        if args.tolerance is not None:
+            _s.DEPTH_TOLERANCE = args.tolerance
+    from hibridge.explain import distill as _d
+
+    if args.markov is not None:
+        _d.MARKOV = args.markov == "1"
+    if args.resample is not None:
+        _d.RESAMPLE_P = args.resample
+    if args.sigma is not None:
+        _d.SIGMA = args.sigma
+    if args.continuations is not None:
+        _d.HIER_CONTINUATIONS, _d.HIER_CONTINUATION_TURNS = args.continuations
     code = _model_code_sha()
     reports: list[dict[str, Any]] = []
     print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"

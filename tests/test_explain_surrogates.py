@@ -118,6 +118,51 @@ def test_a_shallow_depth_is_not_kept_when_a_deeper_one_is_clearly_better() -> No
     assert rep.depth == 2 and tree.depth == 2  # ... but depth 2 is kept
 
 
+def test_depth_is_judged_on_validation_seeds_and_what_was_drawn_around_them(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from hibridge.explain import surrogates
+    from hibridge.explain.surrogates import _fit_one, _Rows
+
+    rng = np.random.default_rng(1)
+    real = rng.random((1000, 158)).round(2)
+    syn = rng.random((3000, 158)).round(2)
+    X = np.concatenate([real, syn])
+    y = (X[:, 0] > 0.5).astype(int)
+    flip = np.zeros(len(X), dtype=bool)
+    flip[1000:] = rng.random(3000) < 0.3  # the synthetic points' labels are 30 % noise
+    y[flip] = 1 - y[flip]
+    seeds = np.concatenate([np.arange(1000), rng.integers(0, 1000, 3000)])
+    val = np.arange(200)  # real points 0..199 and the ~600 drawn around them validate
+    rows = _Rows(X, y, np.ones(len(X)), seeds)
+    args = (("no", "yes"), val, (real[val], y[val]), (real[:100], y[:100]), (real, y[:1000]),
+            3, 0.9, 0, None, 3000)
+    monkeypatch.setattr(surrogates, "VALIDATION_POINTS", "real")
+    _, only_real = _fit_one("T", rows, *args)
+    monkeypatch.setattr(surrogates, "VALIDATION_POINTS", "pooled")
+    _, pooled = _fit_one("T", rows, *args)
+    assert only_real.validation_table[1] == 1.0  # one split on x0 is exact on real points
+    pool = ~np.isin(seeds, val)
+    noise = float(np.mean(flip[~pool]))  # the pooled points' share of flipped labels
+    assert 0.15 < noise < 0.3  # (200 clean real points, ~600 drawn around them)
+    assert pooled.validation_table[1] == pytest.approx(1.0 - noise)
+
+
+def test_silent_rows_experiment_adds_only_fitting_silent_points(
+        X: np.ndarray, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hibridge.explain import surrogates
+
+    m = StubModel("addressee-first", seed=2)
+    speak = (np.arange(len(X)) % 3 == 0).astype(int)
+    base = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0)
+    monkeypatch.setattr(surrogates, "SILENT_ROWS", True)
+    more = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0)
+    n_silent = int(np.sum(speak == 0))
+    added = more.reports["SPEAK"].n_synthetic - base.reports["SPEAK"].n_synthetic
+    # the silent points of the 75 % fitting part only (none of the held-out 25 %)
+    assert 0.7 * n_silent <= added <= 0.8 * n_silent
+    assert more.reports["SPEAK"].n_holdout == base.reports["SPEAK"].n_holdout
+
+
 def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:
     from hibridge.explain.distill import Synthetic
 
@@ -319,7 +364,8 @@ def test_fidelity_does_not_depend_on_the_children_order(X: np.ndarray, structure
     a = fit_surrogates(X, StubBundle(m), max_depth=4, seed=0)
     b = fit_surrogates(X, _SortedHierarchyBundle(m), max_depth=4, seed=0)
     assert b.joint_fidelity == pytest.approx(a.joint_fidelity)
-    assert a.joint_fidelity > 0.6
+    # (the stand-in's random rows make the participation summaries noise the trees can split)
+    assert a.joint_fidelity > 0.55
     for head in a.trees:
         assert b.reports[head].fidelity == pytest.approx(a.reports[head].fidelity)
         # the same tree, its leaves naming the same children

@@ -28,6 +28,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from hibridge.explain.explanation import WHAT_HEADING, WHO_HEADING, Explanation, Narration
+from hibridge.explain.inputs import format_pair, value_of
 from hibridge.explain.paths import Condition, DecisionPath, Fact, PathStep, _secs
 from hibridge.features import SPEAKER_VALUES, WINDOW
 from hibridge.taxonomy import ALL, INDIVIDUAL, INITIATIVE, LEAVES, LEVEL1, RESPONSIVE
@@ -74,6 +75,10 @@ _CHOICE_WORDS = {
 }
 
 _ACT_LABELS = frozenset(LEAVES) | frozenset(LEVEL1)
+#: "... always do so when it {...}" for each dialogue-act leaf.
+_ACT_WHEN = {"Question": "asks a question", "Statement": "makes a statement",
+             "Acknowledgement": "acknowledges what was just said",
+             "Follow-up": "asks a follow-up question", "Answer": "answers a question"}
 
 
 # --------------------------------------------------------------------------------------
@@ -113,16 +118,32 @@ def _when(k: int) -> str:
     return "in the last turn" if n == 1 else f"{_NUMBER_WORDS[n - 1]} turns ago"
 
 
-def _pair(value: float, threshold: float) -> tuple[str, str]:
-    """Seconds for a value and a threshold, with two decimals when one would make them look
-    equal ("1.6 s (more than 1.6 s)")."""
-    if round(value, 1) == round(threshold, 1) and value != threshold:
-        return f"{value + 0.0:.2f} s", f"{threshold + 0.0:.2f} s"
-    return _secs(value), _secs(threshold)
+def _pair(value: float, threshold: float, feature: str = "seq_chunk_duration_5"
+          ) -> tuple[str, str]:
+    """A value and a threshold in the feature's unit (seconds by default), with more decimals
+    when fewer would make them look equal ("1.62 s (more than 1.64 s)")."""
+    return format_pair(feature, value, threshold)
+
+
+#: The participation summaries' families (hibridge.features.PARTICIPATION_FEATURES).
+_RANKS = {"first": 0, "second": 1, "third": 2}
+_RANK_WORDS = ("the person who has spoken most", "the person who has spoken second most",
+               "the person who has spoken third most")
 
 
 def _parse(feature: str) -> tuple[str, list[str]]:
     """(family, arguments) of a feature name."""
+    for fam in ("share_spoken_", "share_addressed_", "human_share_"):
+        if feature.startswith(fam):
+            return fam.rstrip("_"), [feature[len(fam):]]
+    for fam in ("group_speaker_human_", "group_addressee_human_"):
+        if feature.startswith(fam):
+            return fam.rstrip("_"), [feature[len(fam):]]
+    if feature.startswith("group_act_"):
+        k, _, leaf = feature[len("group_act_"):].partition("_")
+        return "group_act", [k, leaf]
+    if feature in ("humans_spoken", "human_spread", "seconds_spoken"):
+        return feature, []
     for fam in ("seq_chunk_utterance_type_", "seq_chunk_speaker_", "seq_chunk_addressee_"):
         if feature.startswith(fam):
             k, _, rest = feature[len(fam):].partition("_")
@@ -135,8 +156,65 @@ def _parse(feature: str) -> tuple[str, list[str]]:
     return "unknown", [feature]
 
 
-#: Feature families that are about whom people address (used for "who" in a flat model).
-ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree"})
+#: Feature families that are about whom people address or who holds the floor (used for "who"
+#: in a flat model).
+ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree", "share_spoken",
+                                "share_addressed", "human_share", "humans_spoken",
+                                "human_spread", "group_addressee_human"})
+#: The leaves a grouped act flag stands for, in words (hibridge.explain.inputs.GROUP_LEAVES).
+_GROUP_NOUN = {"Question": "a question, an offer or small talk", "Answer": "an answer",
+               "Acknowledgement": "an opinion or a comment"}
+
+
+def _human_at(x: Sequence[float] | None, family_: str, k: int) -> str | None:
+    """The human slot that spoke (``speaker``) / was addressed (``addressee``) at window
+    position ``k`` of the raw point ``x``."""
+    if x is None:
+        return None
+    for s in SPEAKER_VALUES[1:]:
+        if _flag(x, f"seq_chunk_{family_}_{k}_{s}"):
+            return s
+    return None
+
+
+def _people(n: int) -> str:
+    return "nobody" if n == 0 else "1 person" if n == 1 else f"{n} people"
+
+
+def _ranked_slot(x: Sequence[float], rank: int) -> str | None:
+    """The human slot holding rank ``rank`` (0 = most) of the seconds spoken, when exactly one
+    human has that share and it is not 0."""
+    shares = [value_of(x, f"share_spoken_{k}") for k in range(1, len(SPEAKER_VALUES))]
+    r = value_of(x, ("human_share_first", "human_share_second", "human_share_third")[rank])
+    holders = [k for k, v in enumerate(shares, start=1) if v == r]
+    return SPEAKER_VALUES[holders[0]] if r > 0 and len(holders) == 1 else None
+
+
+def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
+              present: Sequence[float] | None = None,
+              x: Sequence[float] | None = None) -> Fact:
+    """A split on the path as one stated fact: its words (:func:`phrase`) and every
+    condition they claim (the split; for the participation summaries also the value stated
+    and, for a rank named after a person, that the person holds it)."""
+    text = phrase(step, names, present, x)
+    conds = [step.condition()]
+    fam, args = _parse(step.feature)
+    if fam == "humans_spoken":
+        conds.append(Condition((step.feature,), "==", float(round(step.value))))
+    if fam in ("group_speaker_human", "group_addressee_human") and not step.went_left:
+        slot = _human_at(x, fam.split("_")[1], int(args[0]))
+        if slot is not None:
+            conds.append(Condition((f"seq_chunk_{fam.split('_')[1]}_{args[0]}_{slot}",), ">",
+                                   0.5))
+    if fam == "human_share" and step.value == 0:
+        conds.append(Condition(("humans_spoken",), "<", float(_RANKS[args[0]] + 1)))
+    elif fam == "human_share" and x is not None:
+        slot = _ranked_slot(x, _RANKS[args[0]])
+        if slot is not None:
+            own = f"share_spoken_{SPEAKER_VALUES.index(slot)}"
+            conds += [Condition((own,), ">=", other=(step.feature,)),
+                      Condition((own,), "<=", other=(step.feature,))]
+    return Fact(text, tuple(conds))
 
 
 def family(feature: str) -> str:
@@ -149,8 +227,9 @@ def family(feature: str) -> str:
 
 
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
-           present: Sequence[float] | None = None) -> str:
-    """Plain words for a split on the path, as it is true of this moment (``step.holds``)."""
+           present: Sequence[float] | None = None, x: Sequence[float] | None = None) -> str:
+    """Plain words for a split on the path, as it is true of this moment (``step.holds``).
+    With the point's raw features ``x``, a rank of the speaking time names its holder."""
     fam, args = _parse(step.feature)
     on = not step.went_left  # one-hot flags split at 0.5: right = the flag is set
     if fam == "speaker":
@@ -170,12 +249,52 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         k, act = int(args[0]), args[1]
         noun = _ACT_NOUN.get(act, "that kind of utterance")
         return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
+    if fam == "group_speaker_human":
+        k = int(args[0])
+        slot = _human_at(x, "speaker", k) if on else None
+        who = person(slot, names) if slot is not None else "one of the people"
+        if not on:
+            return f"{_turn_ref(k)} was not by one of the people"
+        return f"{who} had just spoken" if _turns_ago(k) == 1 else f"{who} spoke {_when(k)}"
+    if fam == "group_addressee_human":
+        k = int(args[0])
+        slot = _human_at(x, "addressee", k) if on else None
+        if not on:
+            return f"{_turn_ref(k)} was not addressed to one of the people alone"
+        to = person(slot, names) if slot is not None else "one of the people"
+        return f"{_turn_ref(k)} was addressed to {to} alone"
+    if fam == "group_act":
+        k, noun = int(args[0]), _GROUP_NOUN.get(args[1], "that kind of utterance")
+        return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
     if fam == "present":
         n = _turns_ago(int(args[0]))
         return (f"the conversation had already had at least {_NUMBER_WORDS[n - 1]} turns"
                 if on else f"the conversation had had fewer than {_NUMBER_WORDS[n - 1]} turns")
-    v, t = _pair(step.value, step.threshold)
+    if fam == "humans_spoken":
+        n = int(round(step.value))
+        return ("nobody has spoken yet" if n == 0 else
+                f"{_people(n)} {'has' if n == 1 else 'have'} spoken so far")
+    v, t = _pair(step.value, step.threshold, step.feature)
     bound = f"at most {t}" if step.went_left else f"more than {t}"
+    if fam == "share_spoken":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return f"{who} has had {v} of the speaking time so far ({bound})"
+    if fam == "share_addressed":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return f"{who} has been spoken to for {v} of the time anyone was addressed ({bound})"
+    if fam == "human_share" and step.value == 0:  # fewer than rank + 1 humans have spoken
+        return f"fewer than {_NUMBER_WORDS[_RANKS[args[0]]]} people have spoken so far"
+    if fam == "human_share":
+        rank = _RANKS[args[0]]
+        slot = _ranked_slot(x, rank) if x is not None else None
+        who = _RANK_WORDS[rank] if slot is None else \
+            f"{person(slot, names)}, {_RANK_WORDS[rank]},"
+        return f"{who} has had {v} of the speaking time so far ({bound})"
+    if fam == "human_spread":
+        return (f"the most and the least active person's speaking times differ by {v} of "
+                f"the people's speaking time ({bound})")
+    if fam == "seconds_spoken":
+        return f"everyone together has spoken for {v} so far ({bound})"
     if fam in ("duration", "silence"):
         k = int(args[0])
         if present is not None and k < len(present) and present[k] < 0.5:
@@ -207,7 +326,27 @@ def condition_phrase(step: PathStep, go_left: bool,
                         go_left, False)
         return phrase(hypo, names)
     bound = "at most" if go_left else "more than"
-    v, t = _pair(step.value, step.threshold)
+    if fam == "humans_spoken":
+        k = int(step.threshold)  # counts split at k + 0.5
+        now = int(round(step.value))
+        need = f"at most {_people(k)}" if go_left else f"at least {_people(k + 1)}"
+        return f"{need} had spoken so far ({_people(now)} {'has' if now == 1 else 'have'})"
+    v, t = _pair(step.value, step.threshold, step.feature)
+    if fam == "share_spoken":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return f"{who} had had {bound} {t} of the speaking time (it is {v})"
+    if fam == "share_addressed":
+        who = person(SPEAKER_VALUES[int(args[0])], names)
+        return (f"{who} had been spoken to for {bound} {t} of the time anyone was addressed "
+                f"(it is {v})")
+    if fam == "human_share":
+        return (f"{_RANK_WORDS[_RANKS[args[0]]]} had had {bound} {t} of the speaking time "
+                f"(it is {v})")
+    if fam == "human_spread":
+        return (f"the most and the least active person's speaking times had differed by "
+                f"{bound} {t} of the people's speaking time (it is {v})")
+    if fam == "seconds_spoken":
+        return f"everyone together had spoken for {bound} {t} (it is {v})"
     if fam == "duration":
         return f"{_turn_ref(int(args[0]))} had lasted {bound} {t} (it lasted {v})"
     if fam == "silence":
@@ -473,7 +612,7 @@ class TemplateNarrator:
     def _reason_facts(self, steps: Sequence[PathStep], e: Explanation) -> list[Fact]:
         names = dict(e.participant_names)
         present = (e.extras or {}).get("present")
-        return [Fact(phrase(s, names, present), (s.condition(),)) for s in steps]
+        return [step_fact(s, names, present, _x(e)) for s in steps]
 
     def _disagreement(self, paths: Sequence[DecisionPath], e: Explanation) -> str:
         bad = [p for p in paths if not p.agrees]
@@ -562,8 +701,16 @@ class TemplateNarrator:
         if facts["whom"]:
             who += " " + _cap(_join([f.text for f in facts["whom"]])) + "."
         reasons = _join([f.text for f in facts["who"]])
-        who += (f" {why_group} because {reasons}." if reasons else
-                f" {why_group}; the simplified rules give no reason that holds at this moment.")
+        if reasons:
+            who += f" {why_group} because {reasons}."
+        elif self._always(e):
+            # below an act head (dialogue act first): the choice is always made for that act
+            below = all(p is not e.paths[0] for p in self._who_paths(e))
+            when = _ACT_WHEN.get(act) if below else None
+            who += (f" {why_group}: its simplified rules always do so"
+                    + (f" when it {when}." if when else "."))
+        else:
+            who += f" {why_group}; the simplified rules give no reason that holds at this moment."
         who += self._disagreement(self._who_paths(e), e)
         what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
         reasons = _join([f.text for f in facts["what"]])
@@ -576,6 +723,13 @@ class TemplateNarrator:
             runner, extra = self._runner_up(e, contrast)
             text += f"\n{runner}"
         return text, extra
+
+    def _always(self, e: Explanation) -> bool:
+        """Whether every tree deciding whom is a single leaf that makes the decision's choice
+        (it makes that choice in every situation: there is no split to state)."""
+        paths = self._who_paths(e)
+        return (not e.flat and bool(paths)
+                and all(p.agrees and not p.steps and p.leaf >= 0 for p in paths))
 
     def _runner_up(self, e: Explanation, c: Any | None) -> tuple[str, list[Fact]]:
         names = dict(e.participant_names)
