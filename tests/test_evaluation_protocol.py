@@ -96,6 +96,23 @@ def test_resume_refuses_different_settings(small, tmp_path):
                                       baselines=("majority",), seed=2), tmp_path)
 
 
+def test_resume_refuses_a_preset_whose_values_changed(small, tmp_path, monkeypatch):
+    """A checkpoint made under an older version of a preset (same name, other values: e.g.
+    before an upgrade) is not resumed: the identity holds every model's resolved params."""
+    from hibridge.errors import RunMismatchError
+    from hibridge.models import params as P
+
+    kw = dict(structures=("flat",), inferences=("deterministic",), baselines=("majority",))
+    run_protocol(small, _settings(**kw), tmp_path)
+    run_protocol(small, _settings(**kw), tmp_path)  # the same values: resumed
+    key = ("behaviour", "deterministic")
+    changed = dict(P._OURS)
+    changed[key] = {**P._OURS[key], "recency": 0.5}
+    monkeypatch.setattr(P, "_OURS", changed)
+    with pytest.raises(RunMismatchError, match=r"different settings \(hyperparameters\)"):
+        run_protocol(small, _settings(**kw), tmp_path)
+
+
 def test_conversation_folds_never_share_a_conversation(small, tmp_path):
     run_protocol(small, _settings(structures=("flat",), inferences=("deterministic",),
                                   baselines=("prior",)), tmp_path)

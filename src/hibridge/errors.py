@@ -42,6 +42,11 @@ class ConfigError(HibridgeError):
     """A bad hyperparameter file, option or setting."""
 
 
+class RunMismatchError(ConfigError):
+    """A results directory holds a run made with other settings (or other hyperparameters):
+    resuming would mix two protocols."""
+
+
 class BundleError(HibridgeError):
     """A model bundle that is missing, tampered with, truncated or foreign."""
 

@@ -6,6 +6,7 @@ offline baselines, statistics) -> report, printing what it did at each step.
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
@@ -39,6 +40,7 @@ def demo(
     """
     from hibridge.commands.evaluate import print_table1
     from hibridge.data.io import read_dataset, validate_file, write_dataset
+    from hibridge.errors import RunMismatchError
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
     from hibridge.features import decision_points, write_feature_table
@@ -86,7 +88,13 @@ def demo(
     for d in settings.deviations_from_paper():
         say(f"   differs from the paper: {d}")
     with progress_bars(enabled=not quiet) as cb:
-        results = run_protocol(dataset, settings, results_dir, progress=cb)
+        try:
+            results = run_protocol(dataset, settings, results_dir, progress=cb)
+        except RunMismatchError:  # an earlier demo with other settings or defaults
+            say(f"   {results_dir} holds an earlier demo run with other settings: starting "
+                "afresh")
+            shutil.rmtree(results_dir, ignore_errors=True)
+            results = run_protocol(dataset, settings, results_dir, progress=cb)
         written = render_report(results_dir)
     say()
     print_table1(results)

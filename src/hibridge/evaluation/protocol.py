@@ -214,6 +214,18 @@ def build_estimator(settings: ProtocolSettings, model: str, fold: int,
     return est
 
 
+def resolved_hyperparameters(settings: ProtocolSettings) -> dict[str, Any]:
+    """Every model's hyperparameters as its fit will resolve them (the preset's values and the
+    params file's), so a checkpoint made under another version of a preset is never resumed."""
+    out: dict[str, Any] = {}
+    for model in settings.models:
+        est = build_estimator(settings, model, 0)
+        resolved = getattr(est, "resolved_params", None)
+        params = resolved() if resolved else est.get_params(deep=False)
+        out[model] = {k: v for k, v in sorted(params.items()) if k not in ("seed", "n_threads")}
+    return out
+
+
 def _tasks_for_fold(dp: DecisionPoints, fold: int, train: np.ndarray, test: np.ndarray,
                     settings: ProtocolSettings, todo: Sequence[str],
                     dataset: Dataset | None = None,
@@ -262,7 +274,8 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
     dp = decision_points(dataset)
     folds = stratified_folds(dp.behaviour, dp.conversation_id, settings.n_folds,
                              settings.seed, settings.unit)  # type: ignore[arg-type]
-    identity = settings.identity() | {"data": dataset_fingerprint(dp)}
+    identity = settings.identity() | {"data": dataset_fingerprint(dp),
+                                      "hyperparameters": resolved_hyperparameters(settings)}
     store = Checkpoints(out, identity)
 
     models = settings.models

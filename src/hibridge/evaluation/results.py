@@ -33,7 +33,7 @@ import numpy as np
 from hibridge import __version__
 from hibridge._atomic import atomic_open, atomic_write_text
 from hibridge._json import jsonable, nan_if_none
-from hibridge.errors import ConfigError, DataError, Problem
+from hibridge.errors import ConfigError, DataError, Problem, RunMismatchError
 from hibridge.taxonomy import JOINT_CLASSES
 
 RESULTS_FORMAT = 1
@@ -406,7 +406,7 @@ class Checkpoints:
             if old != self.settings:
                 changed = sorted(k for k in set(old or {}) | set(self.settings)
                                  if (old or {}).get(k) != self.settings.get(k))
-                raise ConfigError(
+                raise RunMismatchError(
                     f"{self.directory.parent} holds a run with different settings "
                     f"({', '.join(changed) or 'unreadable run.json'}): use another --out "
                     f"directory or delete {self.directory} to start afresh")
