@@ -226,6 +226,17 @@ def family(feature: str) -> str:
 # --------------------------------------------------------------------------------------
 
 
+
+#: Sentences about one participant's numeric input (``who``: the person, ``v``: the value,
+#: ``bound``: the split's side, e.g. "at most 20%").
+_ONE_SLOT: dict[str, str] = {
+    "share_spoken": "{who} has had {v} of the speaking time so far ({bound})",
+    "share_addressed": "{who} has been spoken to for {v} of the time anyone was addressed "
+                       "({bound})",
+    "in_degree": "{who} had been spoken to for {v} in all ({bound})",
+    "out_degree": "{who} had spoken for {v} in all ({bound})",
+}
+
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
            present: Sequence[float] | None = None, x: Sequence[float] | None = None) -> str:
     """Plain words for a split on the path, as it is true of this moment (``step.holds``).
@@ -276,12 +287,9 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
                 f"{_people(n)} {'has' if n == 1 else 'have'} spoken so far")
     v, t = _pair(step.value, step.threshold, step.feature)
     bound = f"at most {t}" if step.went_left else f"more than {t}"
-    if fam == "share_spoken":
+    if fam in _ONE_SLOT:
         who = person(SPEAKER_VALUES[int(args[0])], names)
-        return f"{who} has had {v} of the speaking time so far ({bound})"
-    if fam == "share_addressed":
-        who = person(SPEAKER_VALUES[int(args[0])], names)
-        return f"{who} has been spoken to for {v} of the time anyone was addressed ({bound})"
+        return _ONE_SLOT[fam].format(who=who, v=v, bound=bound)
     if fam == "human_share" and step.value == 0:  # fewer than rank + 1 humans have spoken
         return f"fewer than {_NUMBER_WORDS[_RANKS[args[0]]]} people have spoken so far"
     if fam == "human_share":
@@ -307,12 +315,6 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
     if fam == "time_edge":
         i, j = (SPEAKER_VALUES[int(a)] for a in args)
         return f"{person(i, names)} had spoken to {person(j, names)} for {v} in all ({bound})"
-    if fam == "in_degree":
-        who = person(SPEAKER_VALUES[int(args[0])], names)
-        return f"{who} had been spoken to for {v} in all ({bound})"
-    if fam == "out_degree":
-        who = person(SPEAKER_VALUES[int(args[0])], names)
-        return f"{who} had spoken for {v} in all ({bound})"
     return "of the recent course of the conversation"
 
 
