@@ -72,7 +72,8 @@ def _model_code_sha() -> str:
 
 
 def dataset(name: str, work: Path) -> Path:
-    """The canonical table of ``name`` (spring, mall, ami), made once."""
+    """The canonical table of ``name``, made once: spring, ami, or a simulated scenario (mall,
+    clinic, moderator) of 60 conversations, seed 0 or ``<scenario>@<seed>``."""
     work.mkdir(parents=True, exist_ok=True)
     out = work / f"{name}.csv"
     if out.is_file():
@@ -81,9 +82,10 @@ def dataset(name: str, work: Path) -> Path:
         base = SHARED / "spring-hospital"
         _run(["import", "spring", str(base / "dialogues"), "--acts",
               str(base / "dialogue_acts.csv"), "--out", str(out)])
-    elif name == "mall":
-        _run(["simulate", "--scenario", "mall", "--conversations", "60", "--seed", "0",
-              "--out", str(out)])
+    elif name.split("@")[0] in ("mall", "clinic", "moderator"):
+        scenario, _, seed = name.partition("@")
+        _run(["simulate", "--scenario", scenario, "--conversations", "60", "--seed",
+              seed or "0", "--out", str(out)])
     elif name == "ami":
         _run(["import", "ami", str(SHARED / "ami"), "--robot-role", "PM", "--out", str(out)])
     else:
@@ -216,7 +218,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/hibridge-fidelity"))
     ap.add_argument("--ami", action="store_true", help="also AMI (PM as the robot)")
     ap.add_argument("--data", nargs="*", default=None,
-                    help="datasets to run (spring, mall, ami; default spring mall [ami])")
+                    help="datasets to run (spring, ami, mall, clinic, moderator, "
+                         "<scenario>@<seed>; default spring mall [ami])")
     ap.add_argument("--models", nargs="*", type=int, default=None,
                     help="indices 0-5 of the six models to run (default: all)")
     ap.add_argument("--synthetic", type=int, default=None)
