@@ -54,7 +54,12 @@ _FIXED_BAYES = {"hidden_layers": 1, "hidden_units": 32, "dropout": 0.0, "lr": 1e
                 "prior_mix": True, "prior_std_weight": 1.0, "prior_std_bias": 1.0,
                 "init_scale": 0.05}
 #: Round 1's `ours`: the shipped preset without the later additions.
-_ROUND1 = {"recency": 1.0, "aug_permute": False, "participation": False}
+_ROUND1 = {"recency": 1.0, "aug_permute": False, "participation": False,
+           "log_seconds": False, "last_turn": False}
+_ROUND1_BAYES = _ROUND1 | {"ce_weight": 10.0}
+#: Round 3's `ours`: the shipped preset without round 4's additions.
+_ROUND3 = {"log_seconds": False, "last_turn": False}
+_ROUND3_BAYES = _ROUND3 | {"ce_weight": 10.0, "grad_clip": 50.0}
 CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {"deterministic": {}, "bayesian": {}},
     # the shipped default (hibridge.models.params._OURS), for the final check (--final)
@@ -74,28 +79,45 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # round 2, on top of round 1's `ours` (recency 1): older window turns weighted
     # recency**age
     **{f"ours-rec{r}": {"preset": "ours", "deterministic": _ROUND1 | {"recency": r},
-                        "bayesian": _ROUND1 | {"recency": r}}
+                        "bayesian": _ROUND1_BAYES | {"recency": r}}
        for r in (1.0, 0.5, 0.35, 0.2)},
     # ... and trained on the human slots renumbered at random each epoch
     **{f"ours-rec{r}-perm": {"preset": "ours",
                              "deterministic": _ROUND1 | {"recency": r, "aug_permute": True},
-                             "bayesian": _ROUND1 | {"recency": r, "aug_permute": True}}
+                             "bayesian": _ROUND1_BAYES | {"recency": r,
+                                                          "aug_permute": True}}
        for r in (1.0, 0.5, 0.35, 0.2)},
     # round 3: round 2's winner without / with the participation summaries as inputs
-    "ours-nopart": {"preset": "ours", "deterministic": {"participation": False},
-                    "bayesian": {"participation": False}},
-    "ours-part": {"preset": "ours", "deterministic": {"participation": True},
-                  "bayesian": {"participation": True}},
+    "ours-nopart": {"preset": "ours", "deterministic": _ROUND3 | {"participation": False},
+                    "bayesian": _ROUND3_BAYES | {"participation": False}},
+    "ours-part": {"preset": "ours", "deterministic": _ROUND3 | {"participation": True},
+                  "bayesian": _ROUND3_BAYES | {"participation": True}},
     # ... and round 1's capacity / regularisation / budget re-checked with the new inputs
-    "ours-h64": {"preset": "ours", "deterministic": {"hidden_units": 64},
-                 "bayesian": {"hidden_units": 64}},
-    "ours-weak": {"preset": "ours", "deterministic": {"weight_decay": 0.003},
-                  "bayesian": {"prior_std_weight": 1.0}},
-    "ours-e200": {"preset": "ours", "deterministic": {"max_epochs": 200},
-                  "bayesian": {"max_epochs": 200}},
+    "ours-h64": {"preset": "ours", "deterministic": _ROUND3 | {"hidden_units": 64},
+                 "bayesian": _ROUND3_BAYES | {"hidden_units": 64}},
+    "ours-weak": {"preset": "ours", "deterministic": _ROUND3 | {"weight_decay": 0.003},
+                  "bayesian": _ROUND3_BAYES | {"prior_std_weight": 1.0}},
+    "ours-e200": {"preset": "ours", "deterministic": _ROUND3 | {"max_epochs": 200},
+                  "bayesian": _ROUND3_BAYES | {"max_epochs": 200}},
     # a colder tempered posterior for the Bayesian nets (likelihood x 30, i.e. KL / 30)
-    "ours-cold": {"preset": "ours", "deterministic": {},
-                  "bayesian": {"ce_weight": 30.0, "grad_clip": 150.0}},
+    "ours-cold": {"preset": "ours", "deterministic": dict(_ROUND3),
+                  "bayesian": _ROUND3_BAYES | {"ce_weight": 30.0, "grad_clip": 150.0}},
+    # round 4: round 3 as shipped, then with seconds after a log1p and/or the last turn's
+    # grouped flags as inputs (the Bayesian nets still at likelihood x 10) ...
+    "round3": {"preset": "ours", "deterministic": dict(_ROUND3), "bayesian": dict(_ROUND3_BAYES)},
+    "ours-log": {"preset": "ours", "deterministic": _ROUND3 | {"log_seconds": True},
+                 "bayesian": _ROUND3_BAYES | {"log_seconds": True}},
+    "ours-last": {"preset": "ours", "deterministic": _ROUND3 | {"last_turn": True},
+                  "bayesian": _ROUND3_BAYES | {"last_turn": True}},
+    "ours-log-last": {"preset": "ours", "deterministic": {},
+                      "bayesian": {"ce_weight": 10.0, "grad_clip": 50.0}},
+    # ... then the Bayesian likelihood weight (the shipped `ours`: 3) and the deterministic
+    # nets' L2 and recency re-checked
+    **{f"ours-ce{c:g}": {"preset": "ours", "deterministic": {}, "bayesian": {"ce_weight": c}}
+       for c in (1.0, 2.0, 5.0)},
+    "ours-l2-0.03": {"preset": "ours", "deterministic": {"weight_decay": 0.03}, "bayesian": {}},
+    "ours-r0.2": {"preset": "ours", "deterministic": {"recency": 0.2},
+                  "bayesian": {"recency": 0.2}},
 }
 PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
             "dialogue-act-first-deterministic", "flat-bayesian", "addressee-first-bayesian",

@@ -1,8 +1,9 @@
-"""The speak gate's ``recency`` and ``participation`` for the ``ours`` preset, on top of the
-paper's settings (round 2: recency 1 vs 0.35; round 3: the participation summaries off/on).
+"""The speak gate's input settings for the ``ours`` preset, on top of the paper's settings
+(round 2: recency 1 vs 0.35; round 3: the participation summaries off/on; round 4: seconds
+after a log1p, the last turn's grouped flags).
 
     .venv/bin/python benchmarks/gate_defaults.py [--datasets spring,mall20,moderator20,clinic20,ami]
-                                                 [--recency 1.0,0.35] [--participation off,on]
+        [--recency 1.0,0.35] [--participation off,on] [--log-seconds off,on] [--last-turn off,on]
 
 SPRING and AMI: stratified 5-fold CV grouped by conversation (``benchmarks/defaults.py``'s
 data and folds); ``<scenario><n>``: trained on n simulated conversations (seed 101),
@@ -13,6 +14,7 @@ and ROC-AUC per dataset and setting (README, "Choosing the defaults").
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import warnings
@@ -32,32 +34,38 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", default="spring,mall20,moderator20,clinic20,ami")
     ap.add_argument("--recency", default="1.0,0.35")
-    ap.add_argument("--participation", default="off", help="off, on or off,on")
+    for flag in ("participation", "log-seconds", "last-turn"):
+        ap.add_argument(f"--{flag}", default="off", help="off, on or off,on")
     a = ap.parse_args()
-    values = [(float(r), p == "on") for r in a.recency.split(",")
-              for p in a.participation.split(",")]
+
+    def onoff(v: str) -> list[bool]:
+        return [x == "on" for x in v.split(",")]
+
+    values = list(itertools.product([float(r) for r in a.recency.split(",")],
+                                    onoff(a.participation), onoff(a.log_seconds),
+                                    onoff(a.last_turn)))
     warnings.filterwarnings("ignore", category=UserWarning)
-    print(f"{'dataset':12s} {'recency':>7s} {'part.':>5s} "
+    print(f"{'dataset':12s} {'recency':>7s} {'part.':>5s} {'log':>4s} {'last':>4s} "
           + " ".join(f"{m:>17s}" for m in METRICS))
     for name in a.datasets.split(","):
-        for r, part in values:
+        for r, part, log, last in values:
+            over = {"recency": r, "participation": part, "log_seconds": log, "last_turn": last}
             if name in ("spring", "ami"):
                 X, y, g = gate_frame(real_dataset(name))
                 folds = grouped_folds(y, g, final=False)
-                ms = [fit_and_score(make_estimator("gate", seed=k, recency=r,
-                                                   participation=part),
+                ms = [fit_and_score(make_estimator("gate", seed=k, **over),
                                     X.iloc[tr], y[tr], X.iloc[te], y[te]).metrics
                       for k, (tr, te) in enumerate(folds)]
                 row = {m: float(np.mean([x[m] for x in ms])) for m in METRICS}
             else:
                 train, test, _ = simulated(name, final=False)
                 (X, y, _), (Xt, yt, _) = gate_frame(train), gate_frame(test)
-                met = fit_and_score(make_estimator("gate", seed=0, recency=r,
-                                                   participation=part),
+                met = fit_and_score(make_estimator("gate", seed=0, **over),
                                     X, y, Xt, yt).metrics
                 row = {m: float(met[m]) for m in METRICS}
-            print(f"{name:12s} {r:7.2f} {'on' if part else 'off':>5s} "
-                  + " ".join(f"{row[m]:17.4f}" for m in METRICS), flush=True)
+            print(f"{name:12s} {r:7.2f} " + " ".join(
+                f"{'on' if v else 'off':>{w}s}" for v, w in ((part, 5), (log, 4), (last, 4)))
+                + " " + " ".join(f"{row[m]:17.4f}" for m in METRICS), flush=True)
     sys.stdout.flush()
 
 

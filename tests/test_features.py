@@ -15,6 +15,8 @@ from hibridge.features import (
     FEATURE_INDEX,
     FEATURE_NAMES,
     HUMAN_PERMUTATIONS,
+    LAST_TURN_FEATURES,
+    N_LAST_TURN,
     N_PARTICIPATION,
     NUMERIC_FEATURES,
     PARTICIPATION_FEATURES,
@@ -23,6 +25,7 @@ from hibridge.features import (
     FeatureEncoder,
     Standardizer,
     decision_points,
+    grouped_flags,
     participation_features,
     recency_weights,
 )
@@ -405,3 +408,68 @@ def test_participation_summaries_of_impossible_negative_seconds_stay_finite() ->
     assert (row["share_spoken_0"], row["share_spoken_1"], row["seconds_spoken"]) == (0, 1, 2)
     z = Standardizer(participation=True).fit(np.vstack([x, 2 * np.abs(x)])).transform(x)
     assert np.isfinite(z).all()
+
+
+def test_log_seconds_standardises_log1p_of_present_seconds_only() -> None:
+    X = FeatureEncoder().encode_conversation(SMALL)
+    s = Standardizer(log_seconds=True).fit(X[:4])
+    k = NUMERIC_FEATURES.index("seq_chunk_duration_5")
+    # position 5's durations in rows 1..3 (row 0 is padding): 1.5, 1.0, 2.0 s
+    logs = np.log1p([1.5, 1.0, 2.0])
+    assert (s.mean_[k], s.std_[k]) == pytest.approx((logs.mean(), logs.std()))
+    Z = s.transform(X)
+    c = FEATURE_INDEX["seq_chunk_duration_5"]
+    assert Z[7, c] == pytest.approx((np.log1p(0.5) - logs.mean()) / logs.std(), rel=1e-6)
+    # back in seconds, padding still exactly 0, one-hots untouched
+    assert s.inverse_numeric("seq_chunk_duration_5", float(Z[7, c])) == pytest.approx(0.5)
+    absent = X[:, FEATURE_INDEX["seq_chunk_present_5"]] == 0
+    assert absent.any() and np.all(Z[absent, c] == 0)
+    onehot = [i for i, n in enumerate(FEATURE_NAMES) if n not in NUMERIC_FEATURES]
+    np.testing.assert_array_equal(Z[:, onehot], X[:, onehot].astype(np.float32))
+    # impossible negative seconds (perturbed points) count as 0 instead of giving NaN
+    neg = X[7:8].copy()
+    neg[0, c] = -2.0
+    assert np.isfinite(s.transform(neg)).all()
+    d = json.loads(json.dumps(s.to_dict()))
+    assert (d["version"], d["log_seconds"]) == (4, True)
+    np.testing.assert_array_equal(Standardizer.from_dict(d).transform(X), Z)
+    with pytest.raises(BundleError, match="log_seconds must be true or false"):
+        Standardizer.from_dict(dict(d, log_seconds="yes"))
+
+
+def test_last_turn_flags_by_hand_and_in_the_standardizer() -> None:
+    """SMALL's last turn before row k is turn k - 1: row 1 follows ann's opinion question to
+    bob (a person spoke, one person addressed, a question)."""
+    X = FeatureEncoder().encode_conversation(SMALL)
+    assert LAST_TURN_FEATURES == ("group_speaker_human_5", "group_addressee_human_5",
+                                  "group_act_5_Question", "group_act_5_Answer",
+                                  "group_act_5_Acknowledgement") and N_LAST_TURN == 5
+    G = grouped_flags(X, LAST_TURN_FEATURES)
+    assert G[0].tolist() == [0, 0, 0, 0, 0]          # nothing said yet
+    assert G[1].tolist() == [1, 1, 1, 0, 0]
+    # the flags do not depend on how the humans are numbered
+    np.testing.assert_array_equal(grouped_flags(X[:, HUMAN_PERMUTATIONS[4]], LAST_TURN_FEATURES),
+                                  G)
+    with pytest.raises(ConfigError, match="'group_act_5_Joke' is not a grouped flag"):
+        grouped_flags(X, ["group_act_5_Joke"])
+
+    s = Standardizer(recency=0.5, participation=True, last_turn=True).fit(X)
+    Z = s.transform(X)
+    width = len(FEATURE_NAMES) + N_PARTICIPATION
+    assert Z.shape == (len(X), s.n_outputs) == (len(X), width + N_LAST_TURN)
+    # the participation block as without the flags, then the flags z-scored
+    np.testing.assert_array_equal(
+        Z[:, :width], Standardizer(recency=0.5, participation=True).fit(X).transform(X))
+    sd = np.where(G.std(axis=0) > 0, G.std(axis=0), 1.0)
+    np.testing.assert_allclose(Z[:, width:], (G - G.mean(axis=0)) / sd, atol=1e-6)
+    d = json.loads(json.dumps(s.to_dict()))
+    assert d["version"] == 4 and d["last_turn"]["columns"] == list(LAST_TURN_FEATURES)
+    np.testing.assert_array_equal(Standardizer.from_dict(d).transform(X), Z)
+    bad = dict(d, last_turn=dict(d["last_turn"], mean=[0.0] * 4))
+    with pytest.raises(BundleError, match="last-turn mean/std must be 5 finite"):
+        Standardizer.from_dict(bad)
+    # only the flags: 158 + 5 columns; a reader of version 3 would refuse version 4
+    only = Standardizer(last_turn=True).fit(X)
+    assert only.transform(X).shape == (len(X), len(FEATURE_NAMES) + N_LAST_TURN)
+    with pytest.raises(ConfigError, match="not fitted"):
+        Standardizer(last_turn=True).transform(X)

@@ -110,7 +110,7 @@ def test_search_space_is_the_papers_per_family():
            for m in ("gate", "flat-deterministic", "flat-bayesian")}
     # the paper's keys, and the input choices `ours` makes beyond it (renumbering only for
     # behaviour models: the gate's labels do not ignore who is who)
-    ours = {"recency", "participation"}
+    ours = {"recency", "participation", "log_seconds", "last_turn"}
     assert fam["gate"] == {"hidden_layers", "hidden_units", "dropout", "weight_decay",
                            "aug_copies", "aug_noise"} | ours
     # class_weighted False in the paper: the cap is then not sampled

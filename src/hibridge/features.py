@@ -18,7 +18,7 @@ from hibridge._atomic import atomic_open
 from hibridge.data.schema import DEFAULT_ROBOT, MAX_HUMANS, Conversation, Dataset, Turn
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import ALL, FINE_ACTS, JOINT_CLASSES, behaviour_index
+from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF, JOINT_CLASSES, behaviour_index
 
 #: Window of the most recent turns (position 0 = oldest, WINDOW-1 = most recent).
 WINDOW = 6
@@ -130,6 +130,53 @@ PARTICIPATION_FEATURES: tuple[str, ...] = (
     "humans_spoken", "human_spread", "seconds_spoken",
 )
 N_PARTICIPATION = len(PARTICIPATION_FEATURES)
+
+# --------------------------------------------------------------------------------------
+# Grouped flags (not in the paper): one-hot columns of a window turn OR-ed into what they mean
+# --------------------------------------------------------------------------------------
+
+#: Window positions (the most recent turns) that get grouped flags, and the dialogue-act
+#: leaves that group several fine acts.
+GROUP_POSITIONS: tuple[int, ...] = (WINDOW - 3, WINDOW - 2, WINDOW - 1)
+GROUP_LEAVES: tuple[str, ...] = ("Question", "Answer", "Acknowledgement")
+#: Flags that OR one-hot columns of one window position: a person (any human slot) spoke /
+#: was addressed, the act belongs to a leaf of several fine acts. A network trained with the
+#: humans renumbered sees every slot alike, and a tree on the slot columns needs up to three
+#: splits to follow that; the fine acts of one leaf mostly mean the same for the next turn.
+#: Each is the sum of its raw columns (:data:`GROUP_COLUMNS`).
+GROUP_FEATURES: tuple[str, ...] = tuple(
+    name for k in GROUP_POSITIONS
+    for name in (f"group_speaker_human_{k}", f"group_addressee_human_{k}",
+                 *(f"group_act_{k}_{leaf}" for leaf in GROUP_LEAVES)))
+GROUP_COLUMNS: dict[str, tuple[str, ...]] = {}
+for _k in GROUP_POSITIONS:
+    GROUP_COLUMNS[f"group_speaker_human_{_k}"] = tuple(
+        f"seq_chunk_speaker_{_k}_{s}" for s in SPEAKER_VALUES[1:])
+    GROUP_COLUMNS[f"group_addressee_human_{_k}"] = tuple(
+        f"seq_chunk_addressee_{_k}_{s}" for s in SPEAKER_VALUES[1:])
+    for _leaf in GROUP_LEAVES:
+        GROUP_COLUMNS[f"group_act_{_k}_{_leaf}"] = tuple(
+            f"seq_chunk_utterance_type_{_k}_{a}" for a, lf in FINE_TO_LEAF.items()
+            if lf == _leaf)
+#: The grouped flags of the last turn only: the extra inputs of ``last_turn`` models.
+LAST_TURN_FEATURES: tuple[str, ...] = tuple(
+    n for n in GROUP_FEATURES if n.startswith((f"group_speaker_human_{WINDOW - 1}",
+                                               f"group_addressee_human_{WINDOW - 1}",
+                                               f"group_act_{WINDOW - 1}_")))
+N_LAST_TURN = len(LAST_TURN_FEATURES)
+_GROUP_IDX: dict[str, np.ndarray] = {
+    n: np.array([FEATURE_INDEX[c] for c in GROUP_COLUMNS[n]], dtype=np.int64)
+    for n in GROUP_FEATURES}
+
+
+def grouped_flags(X: np.ndarray, names: Sequence[str] = GROUP_FEATURES) -> np.ndarray:
+    """(n, len(names)) grouped flags (:data:`GROUP_FEATURES`) of raw (n, 158) features."""
+    X = _check_matrix(X)
+    try:
+        return np.stack([X[:, _GROUP_IDX[n]].sum(axis=1) for n in names], axis=1)
+    except KeyError as e:
+        raise ConfigError(f"{e.args[0]!r} is not a grouped flag; expected one of "
+                          f"{', '.join(GROUP_FEATURES)}") from None
 
 
 def participation_features(X: np.ndarray) -> np.ndarray:
@@ -466,7 +513,7 @@ NUMERIC_INDEX: np.ndarray = np.array([FEATURE_INDEX[n] for n in NUMERIC_FEATURES
 _NUMERIC_PRESENT: np.ndarray = np.array(
     [FEATURE_INDEX[f"seq_chunk_present_{n.rsplit('_', 1)[1]}"] if n.startswith("seq_chunk_")
      else -1 for n in NUMERIC_FEATURES], dtype=np.int64)
-_STANDARDIZER_VERSION = 3
+_STANDARDIZER_VERSION = 4
 
 
 def recency_weights(recency: float) -> np.ndarray:
@@ -495,25 +542,34 @@ class Standardizer:
     mean to 0), and missing positions stay exactly 0 after transform, as DESIGN.md requires.
     One-hot / binary columns pass through unchanged. With ``recency`` r < 1 every column of the
     window turn k positions before the last one is then multiplied by r**k (see
-    ``recency_weights``). With ``participation`` the output gets the ``N_PARTICIPATION``
-    participation summaries appended, z-scored too (``seconds_spoken`` after a log1p).
+    ``recency_weights``). With ``log_seconds`` the numeric columns (all seconds, heavy-tailed:
+    a 40 s monologue is not ten times as telling as a 4 s turn) are z-scored after a log1p.
+    With ``participation`` the output gets the ``N_PARTICIPATION`` participation summaries
+    appended, and with ``last_turn`` the ``N_LAST_TURN`` grouped flags of the last turn
+    (:data:`LAST_TURN_FEATURES`), both z-scored too (``seconds_spoken`` after a log1p).
     """
 
-    def __init__(self, recency: float = 1.0, participation: bool = False) -> None:
+    def __init__(self, recency: float = 1.0, participation: bool = False,
+                 log_seconds: bool = False, last_turn: bool = False) -> None:
         if not 0.0 < float(recency) <= 1.0:
             raise ConfigError(f"recency must be in (0, 1], got {recency!r}")
         self.recency = float(recency)
         self.participation = bool(participation)
+        self.log_seconds = bool(log_seconds)
+        self.last_turn = bool(last_turn)
         self._weights = recency_weights(self.recency) if self.recency != 1.0 else None
         self.mean_: np.ndarray | None = None
         self.std_: np.ndarray | None = None
         self.participation_mean_: np.ndarray | None = None
         self.participation_std_: np.ndarray | None = None
+        self.last_turn_mean_: np.ndarray | None = None
+        self.last_turn_std_: np.ndarray | None = None
 
     @property
     def n_outputs(self) -> int:
         """Columns of ``transform``'s output (the model's inputs)."""
-        return N_FEATURES + (N_PARTICIPATION if self.participation else 0)
+        return N_FEATURES + (N_PARTICIPATION if self.participation else 0) \
+            + (N_LAST_TURN if self.last_turn else 0)
 
     @staticmethod
     def _participation_raw(X: np.ndarray) -> np.ndarray:
@@ -521,28 +577,41 @@ class Standardizer:
         B[:, _PARTICIPATION_LOG] = np.log1p(B[:, _PARTICIPATION_LOG])
         return B
 
+    def _numeric_raw(self, X: np.ndarray) -> np.ndarray:
+        V = X[:, NUMERIC_INDEX]
+        # seconds are never negative; perturbed points (explanations' distillation) may be
+        return np.log1p(np.clip(V, 0.0, None)) if self.log_seconds else V
+
+    @staticmethod
+    def _block_stats(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        std = B.std(axis=0)
+        return B.mean(axis=0), np.where((std > 0) & np.isfinite(std), std, 1.0)
+
     def fit(self, X: np.ndarray) -> Standardizer:
         """Learn mean and std (ddof=0; a constant column gets std 1)."""
         X = _check_matrix(X)
+        V = self._numeric_raw(X)
         mean = np.zeros(len(NUMERIC_INDEX))
         std = np.ones(len(NUMERIC_INDEX))
-        for k, (col, pres) in enumerate(zip(NUMERIC_INDEX, _NUMERIC_PRESENT, strict=True)):
-            v = X[:, col] if pres < 0 else X[X[:, pres] > 0.5, col]
+        for k, pres in enumerate(_NUMERIC_PRESENT):
+            v = V[:, k] if pres < 0 else V[X[:, pres] > 0.5, k]
             if v.size:
                 mean[k] = v.mean()
                 s = v.std()
                 std[k] = s if s > 0 and np.isfinite(s) else 1.0
         self.mean_, self.std_ = mean, std
         if self.participation:
-            B = self._participation_raw(X)
-            bstd = B.std(axis=0)
-            self.participation_mean_ = B.mean(axis=0)
-            self.participation_std_ = np.where((bstd > 0) & np.isfinite(bstd), bstd, 1.0)
+            self.participation_mean_, self.participation_std_ = self._block_stats(
+                self._participation_raw(X))
+        if self.last_turn:
+            self.last_turn_mean_, self.last_turn_std_ = self._block_stats(
+                grouped_flags(X, LAST_TURN_FEATURES))
         return self
 
     def _fitted(self) -> tuple[np.ndarray, np.ndarray]:
         if self.mean_ is None or self.std_ is None or (self.participation and (
-                self.participation_mean_ is None or self.participation_std_ is None)):
+                self.participation_mean_ is None or self.participation_std_ is None)) or (
+                self.last_turn and (self.last_turn_mean_ is None or self.last_turn_std_ is None)):
             raise ConfigError("the Standardizer is not fitted; call fit(X_train) first")
         return self.mean_, self.std_
 
@@ -551,17 +620,20 @@ class Standardizer:
         mean, std = self._fitted()
         X = _check_matrix(X)
         out = X.astype(np.float32, copy=True)
-        z = (X[:, NUMERIC_INDEX] - mean) / std
+        z = (self._numeric_raw(X) - mean) / std
         win = _NUMERIC_PRESENT >= 0
         z[:, win] = np.where(X[:, _NUMERIC_PRESENT[win]] > 0.5, z[:, win], 0.0)
         out[:, NUMERIC_INDEX] = z
         if self._weights is not None:
             out *= self._weights[None, :]
+        blocks = [out]
         if self.participation:
-            B = (self._participation_raw(X) - self.participation_mean_) \
-                / self.participation_std_  # type: ignore[operator]
-            out = np.hstack([out, B.astype(np.float32)])
-        return out
+            blocks.append(((self._participation_raw(X) - self.participation_mean_)
+                           / self.participation_std_).astype(np.float32))  # type: ignore[operator]
+        if self.last_turn:
+            blocks.append(((grouped_flags(X, LAST_TURN_FEATURES) - self.last_turn_mean_)
+                           / self.last_turn_std_).astype(np.float32))  # type: ignore[operator]
+        return np.hstack(blocks) if len(blocks) > 1 else out
 
     def fit_transform(self, X: np.ndarray) -> np.ndarray:
         return self.fit(X).transform(X)
@@ -573,7 +645,8 @@ class Standardizer:
             k = NUMERIC_FEATURES.index(name)
         except ValueError:
             raise ConfigError(f"{name!r} is not a numeric feature") from None
-        return float(value) * float(std[k]) + float(mean[k])
+        v = float(value) * float(std[k]) + float(mean[k])
+        return float(np.expm1(v)) if self.log_seconds else v
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe description (floats as Python floats; exact round trip via repr)."""
@@ -581,14 +654,36 @@ class Standardizer:
         d: dict[str, Any] = {"format": "hibridge-standardizer", "version": 1,
                              "columns": list(NUMERIC_FEATURES),
                              "mean": [float(v) for v in mean], "std": [float(v) for v in std]}
-        if self.recency != 1.0:  # version 2 only when it matters: older readers refuse it
+        # the version is the lowest that holds what is on, so older readers refuse only what
+        # they cannot apply: 2 = recency, 3 = participation, 4 = log seconds / last turn
+        if self.recency != 1.0:
             d.update(version=2, recency=self.recency)
-        if self.participation:  # version 3 likewise
-            d.update(version=_STANDARDIZER_VERSION, recency=self.recency, participation={
+        if self.participation:
+            d.update(version=3, recency=self.recency, participation={
                 "columns": list(PARTICIPATION_FEATURES),
                 "mean": [float(v) for v in self.participation_mean_],  # type: ignore[union-attr]
                 "std": [float(v) for v in self.participation_std_]})  # type: ignore[union-attr]
+        if self.log_seconds:
+            d.update(version=4, recency=self.recency, log_seconds=True)
+        if self.last_turn:
+            d.update(version=4, recency=self.recency, last_turn={
+                "columns": list(LAST_TURN_FEATURES),
+                "mean": [float(v) for v in self.last_turn_mean_],  # type: ignore[union-attr]
+                "std": [float(v) for v in self.last_turn_std_]})  # type: ignore[union-attr]
         return d
+
+    @staticmethod
+    def _block_from_dict(part: Mapping[str, Any], columns: tuple[str, ...], what: str
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        if list(part["columns"]) != list(columns):
+            raise BundleError(f"standardizer {what} columns do not match this hibridge's")
+        bmean = np.asarray(part["mean"], dtype=np.float64)
+        bstd = np.asarray(part["std"], dtype=np.float64)
+        if bmean.shape != (len(columns),) or bstd.shape != bmean.shape or \
+                not np.all(np.isfinite(bmean)) or not np.all(bstd > 0):
+            raise BundleError(f"bad standardizer description: {what} mean/std must be "
+                              f"{len(columns)} finite numbers with std > 0")
+        return bmean, bstd
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Standardizer:
@@ -604,17 +699,16 @@ class Standardizer:
             mean = np.asarray(d["mean"], dtype=np.float64)
             std = np.asarray(d["std"], dtype=np.float64)
             recency = float(d.get("recency", 1.0))
-            part = d.get("participation")
-            if part is not None:
-                if list(part["columns"]) != list(PARTICIPATION_FEATURES):
-                    raise BundleError("standardizer participation columns do not match this "
-                                      "hibridge's")
-                pmean = np.asarray(part["mean"], dtype=np.float64)
-                pstd = np.asarray(part["std"], dtype=np.float64)
-                if pmean.shape != (N_PARTICIPATION,) or pstd.shape != pmean.shape or \
-                        not np.all(np.isfinite(pmean)) or not np.all(pstd > 0):
-                    raise BundleError(f"bad standardizer description: participation mean/std "
-                                      f"must be {N_PARTICIPATION} finite numbers with std > 0")
+            log_seconds = d.get("log_seconds", False)
+            if not isinstance(log_seconds, bool):
+                raise BundleError(f"bad standardizer description: log_seconds must be true or "
+                                  f"false, got {log_seconds!r}")
+            part, last = d.get("participation"), d.get("last_turn")
+            blocks = {
+                "participation": None if part is None else cls._block_from_dict(
+                    part, PARTICIPATION_FEATURES, "participation"),
+                "last_turn": None if last is None else cls._block_from_dict(
+                    last, LAST_TURN_FEATURES, "last-turn")}
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise BundleError(f"bad standardizer description: {e}") from e
         if mean.shape != (len(NUMERIC_FEATURES),) or std.shape != mean.shape or \
@@ -624,10 +718,13 @@ class Standardizer:
         if not 0.0 < recency <= 1.0:
             raise BundleError(f"bad standardizer description: recency {recency!r} is not in "
                               "(0, 1]")
-        s = cls(recency, participation=part is not None)
+        s = cls(recency, participation=part is not None, log_seconds=log_seconds,
+                last_turn=last is not None)
         s.mean_, s.std_ = mean, std
-        if part is not None:
-            s.participation_mean_, s.participation_std_ = pmean, pstd
+        if blocks["participation"] is not None:
+            s.participation_mean_, s.participation_std_ = blocks["participation"]
+        if blocks["last_turn"] is not None:
+            s.last_turn_mean_, s.last_turn_std_ = blocks["last_turn"]
         return s
 
 

@@ -211,11 +211,15 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     def _standardizer(self) -> Standardizer:
         """An unfitted standardiser with the parameters' ``recency`` (1 = every window turn
-        weighted alike) and ``participation`` (append the participation summaries)."""
+        weighted alike), ``participation`` (append the participation summaries),
+        ``log_seconds`` (seconds z-scored after a log1p) and ``last_turn`` (append the last
+        turn's grouped flags)."""
         resolved = getattr(self, "resolved_params", None)
         p = resolved() if resolved else {}
         return Standardizer(float(p.get("recency", 1.0)),
-                            participation=bool(p.get("participation", False)))
+                            participation=bool(p.get("participation", False)),
+                            log_seconds=bool(p.get("log_seconds", False)),
+                            last_turn=bool(p.get("last_turn", False)))
 
     def _prior_mix(self) -> bool:
         return False

@@ -6,10 +6,10 @@ slot's share of the seconds spoken and addressed, the humans' shares sorted, how
 have spoken, the spread between the most and the least active, the seconds spoken in all),
 computed from the raw row by :func:`hibridge.features.participation_features`, in real units
 (fractions, a count, seconds), and 15 grouped flags of the last three turns
-(:data:`GROUP_FEATURES`, each the sum of its one-hot columns). A decision point is always
-handed around as its 158 raw features; :func:`tree_inputs` appends the derived inputs wherever
-a tree, a condition or a path reads a value, so a derived value is never stored apart from the
-raw values it comes from.
+(:data:`hibridge.features.GROUP_FEATURES`, each the sum of its one-hot columns). A decision
+point is always handed around as its 158 raw features; :func:`tree_inputs` appends the derived
+inputs wherever a tree, a condition or a path reads a value, so a derived value is never stored
+apart from the raw values it comes from.
 
 This module is the one place that knows each input's unit (:func:`unit_of`) and prints values
 (:func:`format_value`); paths, narrators and contrasts go through it.
@@ -21,41 +21,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hibridge.features import (
-    FEATURE_INDEX,
+from hibridge.features import (  # noqa: F401  (GROUP_* re-exported: where trees look for them)
     FEATURE_NAMES,
+    GROUP_COLUMNS,
+    GROUP_FEATURES,
+    GROUP_LEAVES,
+    GROUP_POSITIONS,
     N_FEATURES,
     NUMERIC_FEATURES,
     PARTICIPATION_FEATURES,
-    SPEAKER_VALUES,
-    WINDOW,
+    grouped_flags,
     participation_features,
 )
-from hibridge.taxonomy import FINE_TO_LEAF
-
-#: Window positions (the most recent turns) that get grouped flags, and the dialogue-act
-#: leaves that group several fine acts.
-GROUP_POSITIONS: tuple[int, ...] = (WINDOW - 3, WINDOW - 2, WINDOW - 1)
-GROUP_LEAVES: tuple[str, ...] = ("Question", "Answer", "Acknowledgement")
-#: Flags that OR one-hot columns of one window position: a person (any human slot) spoke /
-#: was addressed, the act belongs to a leaf of several fine acts. The networks see every slot
-#: alike (their training renumbers the humans), which a tree on the slot columns needs up to
-#: three splits to follow. Each is the sum of its raw columns (:data:`GROUP_COLUMNS`).
-GROUP_FEATURES: tuple[str, ...] = tuple(
-    name for k in GROUP_POSITIONS
-    for name in (f"group_speaker_human_{k}", f"group_addressee_human_{k}",
-                 *(f"group_act_{k}_{leaf}" for leaf in GROUP_LEAVES)))
-GROUP_COLUMNS: dict[str, tuple[str, ...]] = {}
-for _k in GROUP_POSITIONS:
-    GROUP_COLUMNS[f"group_speaker_human_{_k}"] = tuple(
-        f"seq_chunk_speaker_{_k}_{s}" for s in SPEAKER_VALUES[1:])
-    GROUP_COLUMNS[f"group_addressee_human_{_k}"] = tuple(
-        f"seq_chunk_addressee_{_k}_{s}" for s in SPEAKER_VALUES[1:])
-    for _leaf in GROUP_LEAVES:
-        GROUP_COLUMNS[f"group_act_{_k}_{_leaf}"] = tuple(
-            f"seq_chunk_utterance_type_{_k}_{a}" for a, lf in FINE_TO_LEAF.items()
-            if lf == _leaf)
-_GROUP_IDX = [np.array([FEATURE_INDEX[c] for c in GROUP_COLUMNS[n]]) for n in GROUP_FEATURES]
 
 #: Every input a surrogate tree can split on, in column order.
 TREE_FEATURES: tuple[str, ...] = (*FEATURE_NAMES, *PARTICIPATION_FEATURES, *GROUP_FEATURES)
@@ -82,7 +59,7 @@ def tree_inputs(X_raw: np.ndarray, names: Sequence[str] = TREE_FEATURES) -> np.n
     elif X.shape[1] == N_FEATURES and tuple(names) == TREE_FEATURES[:width]:
         cols = [X, participation_features(X)]
         if width > N_FEATURES + len(PARTICIPATION_FEATURES):
-            cols.append(np.stack([X[:, i].sum(axis=1) for i in _GROUP_IDX], axis=1))
+            cols.append(grouped_flags(X))
         out = np.hstack(cols)[:, :width]
     else:
         raise ValueError(f"expected {N_FEATURES} raw features (or {width}), got {X.shape[1]}")

@@ -161,7 +161,7 @@ def _parse(feature: str) -> tuple[str, list[str]]:
 ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree", "share_spoken",
                                 "share_addressed", "human_share", "humans_spoken",
                                 "human_spread", "group_addressee_human"})
-#: The leaves a grouped act flag stands for, in words (hibridge.explain.inputs.GROUP_LEAVES).
+#: The leaves a grouped act flag stands for, in words (hibridge.features.GROUP_LEAVES).
 _GROUP_NOUN = {"Question": "a question, an offer or small talk", "Answer": "an answer",
                "Acknowledgement": "an opinion or a comment"}
 

@@ -40,6 +40,8 @@ n_members                 int    ensemble members, each held out on its own grou
 prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
 recency                   float  input weight recency**k of the window turn k turns before the last
 participation             bool   append participation summaries (speaking-time shares) to the inputs
+log_seconds               bool   z-score the seconds columns after a log1p
+last_turn                 bool   append the last turn's grouped flags (a person spoke, act leaf)
 aug_permute               bool   train on the human slots renumbered at random each epoch
 ========================  =====  ==================================================================
 
@@ -104,6 +106,12 @@ KEYS: dict[str, tuple[type, str]] = {
                             "sorted, how many have spoken, the spread between the most and "
                             "least active (hibridge.features.PARTICIPATION_FEATURES); not in "
                             "the paper: off"),
+    "log_seconds": (bool, "z-score the 32 seconds columns (durations, pauses, graph totals) "
+                          "after a log1p: they are heavy-tailed (not in the paper: off)"),
+    "last_turn": (bool, "append the last turn's grouped flags to the inputs: a person (any "
+                        "slot) spoke / was addressed, its act was a question, an answer or an "
+                        "acknowledgement of any kind (hibridge.features.LAST_TURN_FEATURES); "
+                        "not in the paper: off"),
     "aug_permute": (bool, "each epoch, every training row with its human slots renumbered at "
                           "random (the numbering is arbitrary; same cost per epoch); not in the "
                           "paper: off"),
@@ -122,13 +130,14 @@ _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
     "stop_early": True, "recency": 1.0, "aug_permute": False, "participation": False,
+    "log_seconds": False, "last_turn": False,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
     "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy", "n_members": 1,
     "prior_mix": False, "stop_early": True, "recency": 1.0, "aug_permute": False,
-    "participation": False,
+    "participation": False, "log_seconds": False, "last_turn": False,
 }
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
@@ -390,23 +399,28 @@ DEFAULT_PRESET = "ours"
 #: of HRI corpora stops the paper's nets after ~20 epochs, under-fitted; a fixed budget with an
 #: L2 of logistic regression's size, an ensemble whose members are each held out on their own
 #: grouped fold, and a prior mixture fitted on those held-out predictions generalised better
-#: on SPRING, AMI and the simulator. Bayesian: a tempered ELBO (likelihood x 10, i.e. KL x 0.1)
-#: with a N(0, 0.5^2) prior. Older window turns weighted recency**age (0.35) and the human
+#: on SPRING, AMI and the simulator. Bayesian: a tempered ELBO (likelihood x 3, i.e. KL / 3;
+#: round 1-3: x 10) with a N(0, 0.5^2) prior. Older window turns weighted recency**age (0.35) and the human
 #: slots renumbered at random each epoch (their numbering is arbitrary) helped on every dataset,
-#: and so did the participation summaries (shares of speaking time) as extra inputs.
+#: and so did the participation summaries (shares of speaking time) as extra inputs; then
+#: (round 4) seconds after a log1p, the last turn's grouped flags as inputs, and a less tempered
+#: Bayesian posterior (KL / 3 instead of / 10).
 _OURS_COMMON: dict[str, Any] = {
     "hidden_layers": 1, "hidden_units": 32, "lr": 1e-2, "lr_decay": 1.0, "lambda_h": 0.0,
     "aug_copies": 0, "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
     "prior_mix": True, "recency": 0.35, "aug_permute": True, "participation": True,
+    "log_seconds": True, "last_turn": True,
 }
 _OURS: dict[tuple[str, ...], dict[str, Any]] = {
     # the gate keeps the paper's settings but for the recency prior (ROC-AUC up on SPRING,
     # AMI and mall/moderator/clinic at 20 conversations; balanced accuracy within 0.005 on the
-    # real data, +0.02-0.03 on the simulator)
-    ("gate", "deterministic"): {"recency": 0.35},
+    # real data, +0.02-0.03 on the simulator), and (round 4) seconds after a log1p with the
+    # last turn's grouped flags (mean ROC-AUC +0.010, balanced accuracy +0.006 over the five
+    # datasets; SPRING +0.035 / +0.037, no dataset down by more than 0.007)
+    ("gate", "deterministic"): {"recency": 0.35, "log_seconds": True, "last_turn": True},
     ("behaviour", "deterministic"): {**_OURS_COMMON, "dropout": 0.3, "weight_decay": 0.01,
                                      "ce_weight": 1.0, "class_weighted": False},
-    ("behaviour", "bayesian"): {**_OURS_COMMON, "dropout": 0.0, "ce_weight": 10.0,
+    ("behaviour", "bayesian"): {**_OURS_COMMON, "dropout": 0.0, "ce_weight": 3.0,
                                 "prior_std_weight": 0.5, "prior_std_bias": 0.5,
                                 "init_scale": 0.05, "grad_clip": 50.0,
                                 "class_weighted": False},

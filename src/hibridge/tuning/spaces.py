@@ -13,6 +13,8 @@ gate               aug_copies                      int 0..5                   3
 gate               aug_noise                       0.0..0.1 step 0.01         0.05
 gate               recency (not in the paper)      {1, 0.5, 0.35, 0.2}        1
 gate               participation (not in paper)    {False, True}              False
+gate               log_seconds, last_turn (not     {False, True}              False, False
+                   in the paper)
 deterministic      hidden_layers                   int 1..3                   1
 deterministic      hidden_units                    25..100 step 25            25, 50
 deterministic      dropout                         0.0..0.7 step 0.1          0.6, 0.4
@@ -23,7 +25,8 @@ deterministic      max_class_weight (if weighted)  1.0..5.0 step 0.5          2.
 deterministic      aug_copies                      int 0..5                   3
 deterministic      aug_noise                       0.0..0.1 step 0.01         0.05, 0.02
 deterministic      lambda_h                        0.0..10.0 step 0.5         0
-deterministic      recency, participation          as the gate                1, False
+deterministic      recency, participation,         as the gate                1, False, False,
+                   log_seconds, last_turn                                     False
 deterministic      aug_permute (not in the paper)  {False, True}              False
 bayesian           hidden_layers                   int 1..3                   1, 2
 bayesian           hidden_units                    25..100 step 25            50, 75, 25
@@ -33,9 +36,11 @@ bayesian           prior_std_weight                0.5..6.0 step 0.5          4,
 bayesian           prior_std_bias                  0.5..6.0 step 0.5          2, 5
 bayesian           aug_copies                      int 0..5                   2, 3
 bayesian           aug_noise                       0.0..0.1 step 0.01         0.04
-bayesian           ce_weight                       {0.25, 0.5, 0.75, 1.0}     1.0, 0.5
+bayesian           ce_weight                       {0.25, 0.5, 0.75, 1, 2,    1.0, 0.5
+                                                   3, 5, 10}
 bayesian           lambda_h                        0.0..10.0 step 0.5         4, 8
-bayesian           recency, participation,         as the deterministic nets  1, False, False
+bayesian           recency, participation,         as the deterministic nets  1, False, False,
+                   log_seconds, last_turn,                                    False, False
                    aug_permute
 gillet             batch_size                      {32, 64, 128}              64
 gillet             replications                    int 0..4                   2
@@ -77,6 +82,9 @@ TUNABLE_MODELS: tuple[str, ...] = (
 _UNITS = tuple(range(25, 101, 25))
 _L2 = (1e-5, 1e-4, 1e-3, 1e-2, 1e-1)
 _CE_WEIGHTS = (0.25, 0.5, 0.75, 1.0)
+#: The Bayesian nets' likelihood weight also above 1 (a tempered ELBO: KL / ce_weight), as
+#: ``ours`` uses (not in the paper's range).
+_BAYES_CE_WEIGHTS = (*_CE_WEIGHTS, 2.0, 3.0, 5.0, 10.0)
 _RECENCY = (1.0, 0.5, 0.35, 0.2)
 _MESSAGES = ("8-16", "16-32", "8-16-32")
 _NODES = ("8-16-4", "16-16-4", "8-8-4")
@@ -112,9 +120,12 @@ def _augmentation(trial: optuna.Trial) -> dict[str, Any]:
 
 def _inputs(trial: optuna.Trial, behaviour: bool) -> dict[str, Any]:
     """The input choices beyond the paper (the window's recency prior, the participation
-    summaries and, for behaviour models, training on renumbered human slots)."""
+    summaries, seconds after a log1p, the last turn's grouped flags and, for behaviour models,
+    training on renumbered human slots)."""
     p = {"recency": trial.suggest_categorical("recency", _RECENCY),
-         "participation": trial.suggest_categorical("participation", (False, True))}
+         "participation": trial.suggest_categorical("participation", (False, True)),
+         "log_seconds": trial.suggest_categorical("log_seconds", (False, True)),
+         "last_turn": trial.suggest_categorical("last_turn", (False, True))}
     if behaviour:
         p["aug_permute"] = trial.suggest_categorical("aug_permute", (False, True))
     return p
@@ -161,7 +172,7 @@ def _space_bayesian(trial: optuna.Trial) -> dict[str, Any]:
     p["lr"] = trial.suggest_float("lr", 5e-5, 1e-2, log=True)
     p["prior_std_weight"] = trial.suggest_float("prior_std_weight", 0.5, 6.0, step=0.5)
     p["prior_std_bias"] = trial.suggest_float("prior_std_bias", 0.5, 6.0, step=0.5)
-    p["ce_weight"] = trial.suggest_categorical("ce_weight", _CE_WEIGHTS)
+    p["ce_weight"] = trial.suggest_categorical("ce_weight", _BAYES_CE_WEIGHTS)
     p.update(_augmentation(trial))
     p["lambda_h"] = trial.suggest_float("lambda_h", 0.0, 10.0, step=0.5)
     p.update(_inputs(trial, behaviour=True))
