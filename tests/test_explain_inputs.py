@@ -14,6 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
 
+from hibridge.errors import ConfigError, DataError  # noqa: E402
 from hibridge.explain.inputs import (  # noqa: E402
     N_TREE_FEATURES,
     TREE_FEATURES,
@@ -79,7 +80,7 @@ def test_tree_inputs_are_the_raw_features_then_the_hand_computed_summaries() -> 
     assert Z.shape == (2, 187) and np.array_equal(tree_inputs(Z), Z)  # already inputs: as is
     assert tree_inputs(x, FEATURE_NAMES).shape == (158,)
     assert np.array_equal(tree_inputs(x, TREE_FEATURES[:172]), z[:172])  # a prefix of them
-    with pytest.raises(ValueError, match="expected 158 raw features"):
+    with pytest.raises(DataError, match="expected 158 raw features"):
         tree_inputs(np.zeros(10))
 
 
@@ -101,7 +102,7 @@ def test_conditions_on_summaries_are_checked_against_the_raw_values() -> None:
     assert not Condition(("share_spoken_1",), "<=", 0.5).holds(x)
     assert Condition(("humans_spoken",), "==", 2.0).holds(x)
     assert Condition(("share_spoken_2",), "<=", other=("share_spoken_1",)).holds(x)
-    with pytest.raises(ValueError, match="unknown feature"):
+    with pytest.raises(ConfigError, match="unknown feature"):
         Condition(("share_spoken_9",), ">", 0.5)
     x2 = point(spoken=(10.0, 5.0, 10.0, 0.0))  # the raw values decide, nothing cached
     assert not Condition(("share_spoken_1",), ">", 0.5).holds(x2)

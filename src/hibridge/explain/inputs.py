@@ -21,6 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hibridge.errors import ConfigError, DataError
 from hibridge.features import (  # noqa: F401  (GROUP_* re-exported: where trees look for them)
     FEATURE_NAMES,
     GROUP_COLUMNS,
@@ -62,7 +63,7 @@ def tree_inputs(X_raw: np.ndarray, names: Sequence[str] = TREE_FEATURES) -> np.n
             cols.append(grouped_flags(X))
         out = np.hstack(cols)[:, :width]
     else:
-        raise ValueError(f"expected {N_FEATURES} raw features (or {width}), got {X.shape[1]}")
+        raise DataError(f"expected {N_FEATURES} raw features (or {width}), got {X.shape[1]}")
     return out[0] if one else out
 
 
@@ -71,7 +72,7 @@ def value_of(x_raw: Sequence[float] | np.ndarray, name: str) -> float:
     x = np.asarray(x_raw, dtype=np.float64).reshape(-1)
     i = TREE_INDEX.get(name)
     if i is None:
-        raise ValueError(f"unknown feature {name!r}")
+        raise ConfigError(f"unknown feature {name!r}")
     if i < N_FEATURES:
         return float(x[i])
     return float(tree_inputs(x[:N_FEATURES])[i])

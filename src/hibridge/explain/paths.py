@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from hibridge.errors import ConfigError
 from hibridge.explain.inputs import N_FEATURES, TREE_INDEX, format_pair, format_value, is_numeric
 from hibridge.explain.trees import TreeModel
 from hibridge.taxonomy import LEAVES
@@ -89,10 +90,10 @@ class Condition:
 
     def __post_init__(self) -> None:
         if self.op not in _OPS:
-            raise ValueError(f"unknown comparison {self.op!r}")
+            raise ConfigError(f"unknown comparison {self.op!r}")
         for f in (*self.features, *self.other):
             if f not in TREE_INDEX:
-                raise ValueError(f"unknown feature {f!r}")
+                raise ConfigError(f"unknown feature {f!r}")
 
     @staticmethod
     def _sum(x: np.ndarray, names: Sequence[str]) -> float:

@@ -400,11 +400,10 @@ DEFAULT_PRESET = "ours"
 #: L2 of logistic regression's size, an ensemble whose members are each held out on their own
 #: grouped fold, and a prior mixture fitted on those held-out predictions generalised better
 #: on SPRING, AMI and the simulator. Bayesian: a tempered ELBO (likelihood x 3, i.e. KL / 3;
-#: round 1-3: x 10) with a N(0, 0.5^2) prior. Older window turns weighted recency**age (0.35) and the human
-#: slots renumbered at random each epoch (their numbering is arbitrary) helped on every dataset,
-#: and so did the participation summaries (shares of speaking time) as extra inputs; then
-#: (round 4) seconds after a log1p, the last turn's grouped flags as inputs, and a less tempered
-#: Bayesian posterior (KL / 3 instead of / 10).
+#: round 1-3: x 10) with a N(0, 0.5^2) prior. Older window turns weighted recency**age (0.35)
+#: and the human slots renumbered at random each epoch (their numbering is arbitrary) helped
+#: on every dataset, and so did the participation summaries (shares of speaking time) as extra
+#: inputs; then (round 4) seconds after a log1p and the last turn's grouped flags as inputs.
 _OURS_COMMON: dict[str, Any] = {
     "hidden_layers": 1, "hidden_units": 32, "lr": 1e-2, "lr_decay": 1.0, "lambda_h": 0.0,
     "aug_copies": 0, "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
