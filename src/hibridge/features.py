@@ -172,6 +172,8 @@ _GROUP_IDX: dict[str, np.ndarray] = {
 def grouped_flags(X: np.ndarray, names: Sequence[str] = GROUP_FEATURES) -> np.ndarray:
     """(n, len(names)) grouped flags (:data:`GROUP_FEATURES`) of raw (n, 158) features."""
     X = _check_matrix(X)
+    if not len(names):
+        return np.zeros((len(X), 0))
     try:
         return np.stack([X[:, _GROUP_IDX[n]].sum(axis=1) for n in names], axis=1)
     except KeyError as e:
