@@ -48,9 +48,10 @@ _COUNTS = frozenset({"humans_spoken"})
 
 
 def tree_inputs(X_raw: np.ndarray, names: Sequence[str] = TREE_FEATURES) -> np.ndarray:
-    """The columns ``names`` (a prefix-compatible feature list: the 158 raw features, then
-    optionally the participation summaries) of raw rows ``X_raw`` (n, 158) or (158,); rows that
-    already have ``len(names)`` columns are returned as they are."""
+    """The columns ``names`` (a prefix of :data:`TREE_FEATURES`: the 158 raw features, then
+    optionally the participation summaries and the grouped flags) of raw rows ``X_raw``
+    (n, 158) or (158,); rows that already have ``len(names)`` columns are returned as they
+    are."""
     X = np.asarray(X_raw, dtype=np.float64)
     one = X.ndim == 1
     X = np.atleast_2d(X)
@@ -94,7 +95,8 @@ def is_numeric(name: str) -> bool:
     return unit_of(name) != "flag"
 
 
-def _secs(v: float, digits: int = 1) -> str:
+def format_seconds(v: float, digits: int = 1) -> str:
+    """Seconds with ``digits`` decimals, never ``-0.0``: ``2.4 s``."""
     v = round(float(v), digits) + 0.0
     return f"{v:.{digits}f} s"
 
@@ -103,7 +105,7 @@ def format_value(name: str, v: float, digits: int | None = None) -> str:
     """A value of input ``name`` in its real unit: ``2.4 s``, ``12.5%``, ``3``, ``0``/``1``."""
     u = unit_of(name)
     if u == "seconds":
-        return _secs(v, 1 if digits is None else digits)
+        return format_seconds(v, 1 if digits is None else digits)
     if u == "share":
         d = 1 if digits is None else digits
         return f"{round(100.0 * float(v), d) + 0.0:.{d}f}%"

@@ -28,8 +28,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from hibridge.explain.explanation import WHAT_HEADING, WHO_HEADING, Explanation, Narration
-from hibridge.explain.inputs import format_pair, value_of
-from hibridge.explain.paths import Condition, DecisionPath, Fact, PathStep, _secs
+from hibridge.explain.inputs import format_pair, format_seconds, value_of
+from hibridge.explain.paths import Condition, DecisionPath, Fact, PathStep
 from hibridge.features import SPEAKER_VALUES, WINDOW
 from hibridge.taxonomy import ALL, INDIVIDUAL, INITIATIVE, LEAVES, LEVEL1, RESPONSIVE
 
@@ -118,13 +118,6 @@ def _when(k: int) -> str:
     return "in the last turn" if n == 1 else f"{_NUMBER_WORDS[n - 1]} turns ago"
 
 
-def _pair(value: float, threshold: float, feature: str = "seq_chunk_duration_5"
-          ) -> tuple[str, str]:
-    """A value and a threshold in the feature's unit (seconds by default), with more decimals
-    when fewer would make them look equal ("1.62 s (more than 1.64 s)")."""
-    return format_pair(feature, value, threshold)
-
-
 #: The participation summaries' families (hibridge.features.PARTICIPATION_FEATURES).
 _RANKS = {"first": 0, "second": 1, "third": 2}
 _RANK_WORDS = ("the person who has spoken most", "the person who has spoken second most",
@@ -133,10 +126,8 @@ _RANK_WORDS = ("the person who has spoken most", "the person who has spoken seco
 
 def _parse(feature: str) -> tuple[str, list[str]]:
     """(family, arguments) of a feature name."""
-    for fam in ("share_spoken_", "share_addressed_", "human_share_"):
-        if feature.startswith(fam):
-            return fam.rstrip("_"), [feature[len(fam):]]
-    for fam in ("group_speaker_human_", "group_addressee_human_"):
+    for fam in ("share_spoken_", "share_addressed_", "human_share_", "group_speaker_human_",
+                "group_addressee_human_"):
         if feature.startswith(fam):
             return fam.rstrip("_"), [feature[len(fam):]]
     if feature.startswith("group_act_"):
@@ -225,17 +216,23 @@ def family(feature: str) -> str:
 # Feature phrases (every phrase states a condition that holds at the point)
 # --------------------------------------------------------------------------------------
 
-
-
-#: Sentences about one participant's numeric input (``who``: the person, ``v``: the value,
-#: ``bound``: the split's side, e.g. "at most 20%").
-_ONE_SLOT: dict[str, str] = {
-    "share_spoken": "{who} has had {v} of the speaking time so far ({bound})",
-    "share_addressed": "{who} has been spoken to for {v} of the time anyone was addressed "
-                       "({bound})",
-    "in_degree": "{who} had been spoken to for {v} in all ({bound})",
-    "out_degree": "{who} had spoken for {v} in all ({bound})",
+#: Sentences about one participant's numeric input, as it is (:func:`phrase`; ``bound``: the
+#: split's side, e.g. "at most 20%") and as it would have had to be
+#: (:func:`condition_phrase`; ``bound``: "at most" / "more than", ``t`` the threshold), with
+#: ``who`` the person and ``v`` the value.
+_ONE_SLOT: dict[str, tuple[str, str]] = {
+    "share_spoken": ("{who} has had {v} of the speaking time so far ({bound})",
+                     "{who} had had {bound} {t} of the speaking time (it is {v})"),
+    "share_addressed": ("{who} has been spoken to for {v} of the time anyone was addressed "
+                        "({bound})",
+                        "{who} had been spoken to for {bound} {t} of the time anyone was "
+                        "addressed (it is {v})"),
+    "in_degree": ("{who} had been spoken to for {v} in all ({bound})",
+                  "{who} had been spoken to for {bound} {t} in all (it was {v})"),
+    "out_degree": ("{who} had spoken for {v} in all ({bound})",
+                   "{who} had spoken for {bound} {t} in all (it was {v})"),
 }
+
 
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
            present: Sequence[float] | None = None, x: Sequence[float] | None = None) -> str:
@@ -262,16 +259,16 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
     if fam == "group_speaker_human":
         k = int(args[0])
-        slot = _human_at(x, "speaker", k) if on else None
-        who = person(slot, names) if slot is not None else "one of the people"
         if not on:
             return f"{_turn_ref(k)} was not by one of the people"
+        slot = _human_at(x, "speaker", k)
+        who = person(slot, names) if slot is not None else "one of the people"
         return f"{who} had just spoken" if _turns_ago(k) == 1 else f"{who} spoke {_when(k)}"
     if fam == "group_addressee_human":
         k = int(args[0])
-        slot = _human_at(x, "addressee", k) if on else None
         if not on:
             return f"{_turn_ref(k)} was not addressed to one of the people alone"
+        slot = _human_at(x, "addressee", k)
         to = person(slot, names) if slot is not None else "one of the people"
         return f"{_turn_ref(k)} was addressed to {to} alone"
     if fam == "group_act":
@@ -285,11 +282,11 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         n = int(round(step.value))
         return ("nobody has spoken yet" if n == 0 else
                 f"{_people(n)} {'has' if n == 1 else 'have'} spoken so far")
-    v, t = _pair(step.value, step.threshold, step.feature)
+    v, t = format_pair(step.feature, step.value, step.threshold)
     bound = f"at most {t}" if step.went_left else f"more than {t}"
     if fam in _ONE_SLOT:
         who = person(SPEAKER_VALUES[int(args[0])], names)
-        return _ONE_SLOT[fam].format(who=who, v=v, bound=bound)
+        return _ONE_SLOT[fam][0].format(who=who, v=v, bound=bound)
     if fam == "human_share" and step.value == 0:  # fewer than rank + 1 humans have spoken
         return f"fewer than {_NUMBER_WORDS[_RANKS[args[0]]]} people have spoken so far"
     if fam == "human_share":
@@ -333,14 +330,10 @@ def condition_phrase(step: PathStep, go_left: bool,
         now = int(round(step.value))
         need = f"at most {_people(k)}" if go_left else f"at least {_people(k + 1)}"
         return f"{need} had spoken so far ({_people(now)} {'has' if now == 1 else 'have'})"
-    v, t = _pair(step.value, step.threshold, step.feature)
-    if fam == "share_spoken":
+    v, t = format_pair(step.feature, step.value, step.threshold)
+    if fam in _ONE_SLOT:
         who = person(SPEAKER_VALUES[int(args[0])], names)
-        return f"{who} had had {bound} {t} of the speaking time (it is {v})"
-    if fam == "share_addressed":
-        who = person(SPEAKER_VALUES[int(args[0])], names)
-        return (f"{who} had been spoken to for {bound} {t} of the time anyone was addressed "
-                f"(it is {v})")
+        return _ONE_SLOT[fam][1].format(who=who, bound=bound, t=t, v=v)
     if fam == "human_share":
         return (f"{_RANK_WORDS[_RANKS[args[0]]]} had had {bound} {t} of the speaking time "
                 f"(it is {v})")
@@ -356,12 +349,6 @@ def condition_phrase(step: PathStep, go_left: bool,
     if fam == "time_edge":
         i, j = (person(SPEAKER_VALUES[int(a)], names) for a in args)
         return f"{i} had spoken to {j} for {bound} {t} in all (it was {v})"
-    if fam == "in_degree":
-        return (f"{person(SPEAKER_VALUES[int(args[0])], names)} had been spoken to for "
-                f"{bound} {t} in all (it was {v})")
-    if fam == "out_degree":
-        return (f"{person(SPEAKER_VALUES[int(args[0])], names)} had spoken for {bound} {t} "
-                f"in all (it was {v})")
     return f"the conversation had been different ({bound} {t})"
 
 
@@ -497,12 +484,12 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
         for o in others:
             o_col = f"global_out_degree_{SPEAKER_VALUES.index(o)}"
             conds.append(Condition((out_col,), "<=", other=(o_col,)))
-            parts.append(f"{_secs(_value(x, o_col))} for {person(o, names)}")
+            parts.append(f"{format_seconds(_value(x, o_col))} for {person(o, names)}")
         if mine_s == 0.0:
             text = f"nobody has spoken to the robot recently and {who} has not spoken yet"
         else:
             text = (f"nobody has spoken to the robot recently and {who} has spoken least so far "
-                    f"({_secs(mine_s)}")
+                    f"({format_seconds(mine_s)}")
             text += (", against " + _join(parts) + ")") if parts else ")"
         facts.append(Fact(text, tuple(conds), "whom"))
     if last is not None:
@@ -533,7 +520,7 @@ def _since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
     if not cols:
         return [], ""
     ago = sum(_value(x, c) for c in cols)
-    return [Condition(cols, "==", round(ago, 1))], f", {_secs(ago)} ago"
+    return [Condition(cols, "==", round(ago, 1))], f", {format_seconds(ago)} ago"
 
 
 # --------------------------------------------------------------------------------------

@@ -35,7 +35,13 @@ from typing import Any
 import numpy as np
 
 from hibridge.errors import ConfigError
-from hibridge.explain.inputs import N_FEATURES, TREE_INDEX, format_pair, format_value, is_numeric
+from hibridge.explain.inputs import (
+    TREE_INDEX,
+    format_pair,
+    format_value,
+    is_numeric,
+    value_of,
+)
 from hibridge.explain.trees import TreeModel
 from hibridge.taxonomy import LEAVES
 
@@ -49,13 +55,7 @@ _MOVED = frozenset({"Decision", "Explanation", "Narration", "Narrator", "WHO_HEA
 DASHES = "-" * 40
 #: Name of the surrogate of the speak gate (the behaviour root keeps the paper's name ``SPEAK``).
 GATE = "GATE"
-#: numeric window column -> column of its position's ``present`` flag
 _LEAF_UPPER = {leaf: leaf.upper().replace("-", " ") for leaf in LEAVES}
-
-
-def _secs(v: float) -> str:
-    """Seconds with one decimal, never ``-0.0``."""
-    return f"{v + 0.0:.1f} s" if round(v, 1) != 0 else "0.0 s"
 
 
 def display_label(label: str) -> str:
@@ -97,11 +97,7 @@ class Condition:
 
     @staticmethod
     def _sum(x: np.ndarray, names: Sequence[str]) -> float:
-        from hibridge.explain.inputs import value_of
-
-        x = np.asarray(x, dtype=np.float64).reshape(-1)
-        return float(sum(float(np.float32(x[TREE_INDEX[f]] if TREE_INDEX[f] < N_FEATURES
-                                          else value_of(x, f))) for f in names))
+        return float(sum(float(np.float32(value_of(x, f))) for f in names))
 
     def lhs(self, x: np.ndarray) -> float:
         return self._sum(x, self.features)
@@ -146,11 +142,6 @@ class Fact:
 # --------------------------------------------------------------------------------------
 # Paths
 # --------------------------------------------------------------------------------------
-
-
-def _fmt(name: str, v: float) -> str:
-    """A raw value as a person reads it: seconds, percentages, counts, 0/1 for flags."""
-    return format_value(name, v)
 
 
 @dataclass(frozen=True)
@@ -200,7 +191,7 @@ class PathStep:
             return f"{self.value:.3f}", f"{self.threshold:.3f}"
         if self.numeric:
             return format_pair(self.feature, self.value, self.threshold)
-        return _fmt(self.feature, self.value), f"{self.threshold:.1f}"
+        return format_value(self.feature, self.value), f"{self.threshold:.1f}"
 
     def render(self, units: bool = True) -> str:
         """``Node 3: seq_chunk_duration_4 = 2.4 s <= 3.1 s -> go left`` (paper format, raw
