@@ -414,8 +414,7 @@ _OURS: dict[tuple[str, ...], dict[str, Any]] = {
     # the gate keeps the paper's settings but for the recency prior (ROC-AUC up on SPRING,
     # AMI and mall/moderator/clinic at 20 conversations; balanced accuracy within 0.005 on the
     # real data, +0.02-0.03 on the simulator), and (round 4) seconds after a log1p with the
-    # last turn's grouped flags (mean ROC-AUC +0.010, balanced accuracy +0.006 over the five
-    # datasets; SPRING +0.035 / +0.037, no dataset down by more than 0.007)
+    # last turn's grouped flags (README, "Choosing the defaults")
     ("gate", "deterministic"): {"recency": 0.35, "log_seconds": True, "last_turn": True},
     ("behaviour", "deterministic"): {**_OURS_COMMON, "dropout": 0.3, "weight_decay": 0.01,
                                      "ce_weight": 1.0, "class_weighted": False},

@@ -23,8 +23,6 @@ from hibridge.features import (
     FEATURE_INDEX,
     FEATURE_NAMES,
     N_FEATURES,
-    N_LAST_TURN,
-    N_PARTICIPATION,
     NUMERIC_FEATURES,
 )
 from hibridge.progress import ProgressCallback
@@ -84,15 +82,13 @@ def _threadpools() -> Any:
 
 def noise_mask(X: np.ndarray) -> np.ndarray:
     """(n, d) mask of the cells augmentation may perturb: numeric columns, and for window
-    columns only where that position is present (padding must stay exactly 0). For a matrix
-    that is neither the 158-feature layout nor it followed by the standardiser's appended
-    blocks (participation summaries, last-turn flags: z-scored, so numeric) every column is
-    numeric."""
+    columns only where that position is present (padding must stay exactly 0). Columns after
+    the 158 are the standardiser's appended blocks (participation summaries, last-turn flags:
+    z-scored, so numeric); a matrix narrower than the 158-feature layout is all numeric."""
     X = np.asarray(X)
     if X.ndim != 2:
         raise DataError(f"expected a 2-D feature matrix, got shape {X.shape}")
-    if X.shape[1] not in (N_FEATURES + k for k in (0, N_PARTICIPATION, N_LAST_TURN,
-                                                   N_PARTICIPATION + N_LAST_TURN)):
+    if X.shape[1] < N_FEATURES:
         return np.ones(X.shape, dtype=bool)
     mask = np.ones(X.shape, dtype=bool)
     mask[:, :N_FEATURES] = NUMERIC_MASK

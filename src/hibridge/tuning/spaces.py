@@ -54,12 +54,12 @@ gillet             {addressee,act}_dropout         0.0..0.6 step 0.1          0.
 gillet             {addressee,act}_lr              log 1e-4..1e-2             4e-4 / 8e-4
 =================  ==============================  =========================  ==================
 
-The three input keys that are not in the paper (``hibridge.models.params``; ``ours`` uses
-recency 0.35, renumbering and the participation summaries) are searched too, so a study can
-confirm or overturn that choice on its own data. The deterministic learning rate is not tuned
-(the paper does not list it); Gillet's loss (cross-entropy) and "use decision threshold"
-(False) are fixed, as in the paper's best settings and our implementation. Unlisted keys keep
-their defaults (``hibridge.models.params``).
+The input keys that are not in the paper (``hibridge.models.params``: recency, participation,
+log_seconds, last_turn, aug_permute; ``ours`` uses recency 0.35 and turns the others on) are
+searched too, so a study can confirm or overturn that choice on its own data. The
+deterministic learning rate is not tuned (the paper does not list it); Gillet's loss
+(cross-entropy) and "use decision threshold" (False) are fixed, as in the paper's best settings
+and our implementation. Unlisted keys keep their defaults (``hibridge.models.params``).
 """
 
 from __future__ import annotations
