@@ -283,31 +283,25 @@ def main() -> None:
         kwargs["weighting"] = args.weighting
     if args.participation is not None:
         kwargs["participation"] = args.participation == "1"
-    if args.n_inputs is not None:
-        from hibridge.explain import inputs, surrogates
+    # the experiment switches are module settings of hibridge.explain (README, "Fidelity")
+    from hibridge.explain import distill, inputs, surrogates
 
+    if args.n_inputs is not None:
         surrogates.TREE_FEATURES = inputs.TREE_FEATURES[:args.n_inputs]
     if args.silent_rows:
-        from hibridge.explain import surrogates as _s0
-
-        _s0.SILENT_ROWS = True
-    if args.validation is not None or args.tolerance is not None:
-        from hibridge.explain import surrogates as _s
-
-        if args.validation is not None:
-            _s.VALIDATION_POINTS = args.validation
-        if args.tolerance is not None:
-            _s.DEPTH_TOLERANCE = args.tolerance
-    from hibridge.explain import distill as _d
-
+        surrogates.SILENT_ROWS = True
+    if args.validation is not None:
+        surrogates.VALIDATION_POINTS = args.validation
+    if args.tolerance is not None:
+        surrogates.DEPTH_TOLERANCE = args.tolerance
     if args.markov is not None:
-        _d.MARKOV = args.markov == "1"
+        distill.MARKOV = args.markov == "1"
     if args.resample is not None:
-        _d.RESAMPLE_P = args.resample
+        distill.RESAMPLE_P = args.resample
     if args.sigma is not None:
-        _d.SIGMA = args.sigma
+        distill.SIGMA = args.sigma
     if args.continuations is not None:
-        _d.HIER_CONTINUATIONS, _d.HIER_CONTINUATION_TURNS = args.continuations
+        distill.HIER_CONTINUATIONS, distill.HIER_CONTINUATION_TURNS = args.continuations
     code = _model_code_sha()
     reports: list[dict[str, Any]] = []
     print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"
