@@ -210,5 +210,9 @@ def test_presets_set_the_recency_prior_of_gate_and_models(spring_frames):
         # the participation summaries are model inputs of `ours` behaviour models only
         assert ours.standardizer_.participation is (name != "gate")
         assert paper.resolved_params()["participation"] is False
+        # seconds after a log1p and the last turn's flags: `ours` gate and models alike
+        assert ours.standardizer_.log_seconds and ours.standardizer_.last_turn
+        assert ours.standardizer_.to_dict()["version"] == 4
+        assert not (paper.resolved_params()["log_seconds"] or paper.resolved_params()["last_turn"])
     paper_gate = make_estimator("gate", preset="paper", max_epochs=1).fit(Xg, yg)
     assert paper_gate.standardizer_.to_dict()["version"] == 1
