@@ -2,7 +2,7 @@
 (and AMI with ``--ami``): the numbers issue 12's done-when asks for.
 
 Run: .venv/bin/python benchmarks/fidelity.py [--ami] [--ceiling] [--fresh 600] [--faithful 200]
-     [--work /tmp/hibridge-fidelity] [--json FILE]
+     [--seed S] [--single-split] [--work /tmp/hibridge-fidelity] [--json FILE]
 
 For each dataset it imports / simulates the data (cached under ``--work``), trains the six
 default bundles with the CLI exactly as a user would (``hibridge train DATA --structure S
@@ -11,8 +11,10 @@ source file changes), fits the surrogates with the same function ``hibridge surr
 (defaults unless overridden with ``--synthetic`` / ``--max-depth``) and prints one row per
 bundle: joint fidelity, worst head (name and fidelity), mean head fidelity, gate fidelity,
 the chosen depths and the fit seconds. Fidelity is always measured on the held-out REAL
-decision points only (``hibridge surrogates --json``: ``joint_fidelity``, per-tree
-``fidelity``). Diagnostics: ``--ceiling`` (depth-6 trees fitted on the held-out points
+decision points only, by cross-fitting as ``hibridge surrogates`` does (every real point
+judged once by trees fitted without it; the worst head's per-fold range is printed beside it;
+``--single-split``: one held-out quarter) (``hibridge surrogates --json``: ``joint_fidelity``,
+per-tree ``fidelity``). Diagnostics: ``--ceiling`` (depth-6 trees fitted on the held-out points
 themselves: an upper bound), ``--fresh N`` (mall: trees fitted on N new simulated
 conversations: what unlimited on-manifold data buys), ``--faithful N`` (the faithfulness
 suite's check on N sampled decisions per bundle). ``--json FILE`` also writes every report.
@@ -209,7 +211,8 @@ def row(man: dict[str, Any]) -> dict[str, Any]:
             "depths": ",".join(str(heads[n]["depth"]) for n in heads),
             "gate_depth": trees["GATE"]["depth"] if "GATE" in trees else None,
             "fit_s": man["fit_seconds"], "met": ok,
-            "n_holdout": heads[worst]["n_holdout"]}
+            "n_holdout": heads[worst]["n_holdout"],
+            "worst_folds": [f for f in heads[worst].get("fold_fidelity", []) if f is not None]}
 
 
 def main() -> None:
@@ -223,6 +226,12 @@ def main() -> None:
     ap.add_argument("--models", nargs="*", type=int, default=None,
                     help="indices 0-5 of the six models to run (default: all)")
     ap.add_argument("--synthetic", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=None,
+                    help="seed of the folds / split and the trees (default 0, as hibridge "
+                         "surrogates)")
+    ap.add_argument("--single-split", action="store_true",
+                    help="one held-out quarter instead of cross-fitting (hibridge surrogates "
+                         "--single-split)")
     ap.add_argument("--max-depth", type=int, default=None)
     ap.add_argument("--target", type=float, default=None,
                     help="fidelity target that chooses each tree's depth (1.0: always the "
@@ -271,6 +280,10 @@ def main() -> None:
     kwargs: dict[str, Any] = {}
     if args.synthetic is not None:
         kwargs["n_synthetic"] = args.synthetic
+    if args.seed is not None:
+        kwargs["seed"] = args.seed
+    if args.single_split:
+        kwargs["cross_fit"] = False
     if args.max_depth is not None:
         kwargs["max_depth"] = args.max_depth
     if args.target is not None:
@@ -319,7 +332,10 @@ def main() -> None:
             reports.append({"data": name, "model": label, "bundle": str(bdir), **r,
                             "manifest": man})
             cw = _worst(man["ceiling"]) if args.ceiling else 0.0
+            folds = (f" (folds {min(r['worst_folds']):.2f}-{max(r['worst_folds']):.2f})"
+                     if r["worst_folds"] else "")
             print(f"| {name} | {label} | {r['joint']:.2f} | {r['worst']} {r['worst_fid']:.2f}"
+                  f"{folds}"
                   f" | {r['mean']:.2f} | {r['gate']:.2f} | {r['depths']} ({r['gate_depth']}) "
                   f"| {r['fit_s']:.0f} | {'yes' if r['met'] else 'no'} |"
                   + (f" ceiling: joint {man['ceiling']['joint']:.2f}, worst head "

@@ -58,9 +58,10 @@ def test_surrogates_command_reports_held_out_fidelity(world: dict[str, Path], st
                                                       ) -> None:
     bundle = world[structure]
     code, out, _ = run(["surrogates", str(bundle), str(world["data"]), "--max-depth", "3",
-                        "--no-plots"], capsys)
+                        "--no-plots", "--single-split"], capsys)
     assert code == 0, out
     assert "surrogate fidelity" in out and "held-out fidelity by tree depth" in out
+    assert "on the held-out 25% of the real points" in " ".join(out.split())
     assert re.search(r"wrote .*surrogates \(\d+ trees\)", out)
     ss = load_surrogates(bundle, load_bundle(bundle).hierarchy)
     heads = ["SPEAK"] if structure == "flat" else list(load_bundle(bundle).hierarchy
@@ -89,6 +90,33 @@ def test_surrogates_command_reports_held_out_fidelity(world: dict[str, Path], st
         else:
             assert r.depth_table[r.depth] == pytest.approx(r.fidelity)
         assert r.depth <= 3 and r.n_synthetic > 0
+
+
+def test_surrogates_command_cross_fits_by_default(world: dict[str, Path],
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    bundle = world["addressee-first"]
+    code, out, _ = run(["surrogates", str(bundle), str(world["data"]), "--max-depth", "3",
+                        "--no-plots", "--json"], capsys)
+    assert code == 0, out
+    doc = json.loads(out)
+    assert doc["folds"] == 4
+    ss = load_surrogates(bundle, load_bundle(bundle).hierarchy)
+    assert ss.folds == 4
+    robot = ss.reports["SPEAK"].n_holdout
+    for rep in ss.reports.values():
+        # every real point judged once, by the trees of the fold fitted without it; the
+        # trees kept are fitted on all of them
+        n = ss.n_points if rep.name == "GATE" else robot
+        assert rep.n_holdout == rep.n_train == n == sum(rep.fold_n_holdout)
+        assert len(rep.fold_n_holdout) == 4
+        assert max(rep.fold_n_holdout) - min(rep.fold_n_holdout) <= 0.1 * n
+        assert rep.fidelity == pytest.approx(
+            sum(f * k for f, k in zip(rep.fold_fidelity, rep.fold_n_holdout, strict=True)) / n)
+    code, out, _ = run(["surrogates", str(bundle), str(world["data"]), "--max-depth", "3",
+                        "--no-plots"], capsys)
+    assert code == 0
+    assert "every real point, each judged by the trees of the 4 folds fitted without it" in \
+        " ".join(out.split())
 
 
 @pytest.mark.parametrize("structure", ["flat", "addressee-first"])
@@ -221,7 +249,8 @@ def test_real_spring_dialogues_end_to_end(datasets_dir: Path, tmp_path: Path,
     write_dataset(ds, data)
     b = train_bundle(ds, "addressee-first", "deterministic", PARAMS, seed=0)
     b.save(tmp_path / "b")
-    code, out, err = run(["surrogates", str(tmp_path / "b"), str(data), "--no-plots"], capsys)
+    code, out, err = run(["surrogates", str(tmp_path / "b"), str(data), "--no-plots",
+                          "--single-split"], capsys)
     assert code == 0, err
     ss = load_surrogates(tmp_path / "b")
     assert ss.reports["SPEAK"].n_train + ss.reports["SPEAK"].n_holdout == \

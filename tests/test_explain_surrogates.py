@@ -35,7 +35,8 @@ def X() -> np.ndarray:
 @pytest.fixture(scope="module")
 def hier(X: np.ndarray) -> tuple[StubModel, SurrogateSet]:
     m = StubModel("addressee-first", seed=2)
-    return m, fit_surrogates(X, StubBundle(m, StubGate()), max_depth=4, target=1.0, seed=0)
+    return m, fit_surrogates(X, StubBundle(m, StubGate()), max_depth=4, target=1.0, seed=0,
+                             cross_fit=False)
 
 
 def test_one_tree_per_head_plus_gate(hier: tuple[StubModel, SurrogateSet]) -> None:
@@ -153,9 +154,9 @@ def test_silent_rows_experiment_adds_only_fitting_silent_points(
 
     m = StubModel("addressee-first", seed=2)
     speak = (np.arange(len(X)) % 3 == 0).astype(int)
-    base = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0)
+    base = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0, cross_fit=False)
     monkeypatch.setattr(surrogates, "SILENT_ROWS", True)
-    more = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0)
+    more = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, seed=0, cross_fit=False)
     n_silent = int(np.sum(speak == 0))
     added = more.reports["SPEAK"].n_synthetic - base.reports["SPEAK"].n_synthetic
     # the silent points of the 75 % fitting part only (none of the held-out 25 %)
@@ -176,7 +177,7 @@ def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) ->
         return Synthetic(Xs, pick, np.ones(n, dtype=np.int8))
 
     ss = fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
-                        n_synthetic=800, n_gate_synthetic=300)
+                        n_synthetic=800, n_gate_synthetic=300, cross_fit=False)
     joint = np.argmax(m.predict_proba(X), axis=1)
     _, ho = _split(joint, 0.25, 0)
     assert len(asked) == 2 and all(not set(a) & set(ho) for a in asked)
@@ -189,10 +190,11 @@ def test_behaviour_rows_follow_speak(X: np.ndarray) -> None:
     m = StubModel("addressee-first", seed=2)
     speak = np.zeros(len(X), dtype=int)
     speak[:200] = 1
-    ss = fit_surrogates(X, StubBundle(m, StubGate()), speak=speak, max_depth=3)
+    ss = fit_surrogates(X, StubBundle(m, StubGate()), speak=speak, max_depth=3, cross_fit=False)
     assert ss.reports["SPEAK"].n_train + ss.reports["SPEAK"].n_holdout == 200
     assert ss.reports[GATE].n_train + ss.reports[GATE].n_holdout == len(X)
-    ss_all = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, behaviour_rows="all")
+    ss_all = fit_surrogates(X, StubBundle(m), speak=speak, max_depth=3, behaviour_rows="all",
+                            cross_fit=False)
     assert ss_all.reports["SPEAK"].n_train + ss_all.reports["SPEAK"].n_holdout == len(X)
 
 
@@ -361,8 +363,10 @@ def test_head_probabilities_follow_the_reported_hierarchy(X: np.ndarray, structu
 @pytest.mark.parametrize("structure", ["addressee-first", "flat"])
 def test_fidelity_does_not_depend_on_the_children_order(X: np.ndarray, structure: str) -> None:
     m = StubModel(structure, seed=2)
-    a = fit_surrogates(X, StubBundle(m), max_depth=4, seed=0)
-    b = fit_surrogates(X, _SortedHierarchyBundle(m), max_depth=4, seed=0)
+    # one split: five cross-fitted fits give the trees' float ties more chances to break
+    # differently when the classes are numbered differently (one point in 125 of one fold)
+    a = fit_surrogates(X, StubBundle(m), max_depth=4, seed=0, cross_fit=False)
+    b = fit_surrogates(X, _SortedHierarchyBundle(m), max_depth=4, seed=0, cross_fit=False)
     assert b.joint_fidelity == pytest.approx(a.joint_fidelity)
     # (the stand-in's random rows make the participation summaries noise the trees can split)
     assert a.joint_fidelity > 0.55
@@ -402,8 +406,9 @@ def test_head_targets_follow_the_networks_decision_path() -> None:
 def test_soft_trees_fit_probabilities_and_round_trip(tmp_path: Path, X: np.ndarray) -> None:
     m = StubModel("addressee-first", seed=2)
     b = StubBundle(m, StubGate())
-    ss = fit_surrogates(X, b, max_depth=4, seed=0, soft=True, weighting="mass")
-    hard = fit_surrogates(X, b, max_depth=4, seed=0)
+    ss = fit_surrogates(X, b, max_depth=4, seed=0, soft=True, weighting="mass",
+                        cross_fit=False)
+    hard = fit_surrogates(X, b, max_depth=4, seed=0, cross_fit=False)
     for head in m.hierarchy.internal_nodes:
         t = ss.trees[head]
         # a regression tree's leaves hold mean probabilities over all the head's children
@@ -430,3 +435,46 @@ def test_soft_trees_fit_probabilities_and_round_trip(tmp_path: Path, X: np.ndarr
         assert list(back.trees[name].predict(X)) == list(ss.trees[name].predict(X))
     with pytest.raises(ConfigError, match="weighting"):
         fit_surrogates(X, b, weighting="path")
+
+
+def test_cross_fitting_judges_every_point_once_by_trees_that_never_saw_it(
+        tmp_path: Path, X: np.ndarray) -> None:
+    from hibridge.explain.distill import Synthetic
+
+    m = StubModel("addressee-first", seed=2)
+    asked: list[np.ndarray] = []
+
+    def synth(seeds: np.ndarray, n: int, rng: np.random.Generator) -> Synthetic:
+        asked.append(np.asarray(seeds))
+        pick = rng.choice(seeds, size=n)
+        Xs = X[pick] + rng.normal(scale=0.05, size=(n, X.shape[1])).astype(np.float32)
+        return Synthetic(Xs, pick, np.ones(n, dtype=np.int8))
+
+    ss = fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
+                        n_synthetic=400, n_gate_synthetic=200, seed=0)
+    assert ss.folds == 4
+    # 4 folds x (behaviour, gate) draws, then the kept trees' draws around every point
+    assert len(asked) == 10
+    everyone = set(range(len(X)))
+    held = [everyone - set(a.tolist()) for a in asked[0:8:2]]
+    assert [len(h) for h in held] == [125] * 4
+    assert set().union(*held) == everyone and sum(len(h) for h in held) == len(X)
+    for k in range(4):  # the gate's draws of a fold avoid the same held-out part
+        assert set(asked[2 * k + 1].tolist()) == everyone - held[k]
+    assert set(asked[8].tolist()) == set(asked[9].tolist()) == everyone
+    assert len({r.tobytes() for r in ss.holdout_points["behaviour"]}) == len(X)
+    for rep in ss.reports.values():
+        assert rep.n_holdout == rep.n_train == len(X)
+        assert rep.fold_n_holdout == (125, 125, 125, 125)
+        assert rep.fidelity == pytest.approx(float(np.mean(rep.fold_fidelity)))
+    # the kept trees are fitted on every real point: at least as faithful on them as the
+    # folds' trees were on the points they never saw
+    assert ss.reports[GATE].train_fidelity >= ss.reports[GATE].fidelity - 0.02
+    ss.save(tmp_path / "b", plots=False)
+    back = load_surrogates(tmp_path / "b", m.hierarchy)
+    assert back.folds == 4
+    for name, rep in ss.reports.items():
+        assert back.reports[name].fold_fidelity == pytest.approx(rep.fold_fidelity)
+        assert back.reports[name].fold_n_holdout == rep.fold_n_holdout
+    single = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=4, cross_fit=False)
+    assert single.folds == 1 and single.reports["SPEAK"].fold_fidelity == ()

@@ -54,9 +54,13 @@ def surrogates_cmd(
                                   "trees (distillation; 0 = real points only)."),
     out: Path | None = typer.Option(None, "--out", help="Bundle directory to write "
                                     "surrogates/ into (default: BUNDLE)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the 75/25 split and the trees."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the folds and the trees."),
     holdout: float = typer.Option(0.25, "--holdout", min=0.05, max=0.5,
-                                  help="Fraction of decision points held out for fidelity."),
+                                  help="Fraction of the decision points each fit holds out "
+                                  "for fidelity (0.25: 4 folds)."),
+    single_split: bool = typer.Option(False, "--single-split", help="Measure fidelity on one "
+                                      "held-out part (--holdout) and keep the trees fitted "
+                                      "without it, instead of cross-fitting."),
     all_points: bool = typer.Option(False, "--all-points", help="Fit the behaviour trees on "
                                     "every decision point, not only where the robot speaks."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw each tree as a PNG."),
@@ -70,10 +74,13 @@ def surrogates_cmd(
     One tree per head of the behaviour model (named by its decision node: SPEAK, ALL,
     INDIVIDUAL/RESPONSIVE, ...; a flat model has one) plus GATE for the speak gate, on the raw
     features and the participation summaries computed from them (thresholds in seconds,
-    shares of the speaking time, counts). Distillation: the trees are fitted on 75 % of the
-    decision points plus synthetic points drawn around them (re-timed conversations,
-    re-sampled turns, simulated continuations) labelled by the network; FIDELITY is their
-    agreement with the network on the other 25 % (real points only). Each tree takes the
+    shares of the speaking time, counts). Distillation: the trees are fitted on real decision
+    points plus synthetic points drawn around them (re-timed conversations, re-sampled turns,
+    simulated continuations) labelled by the network. FIDELITY is the agreement with the
+    network on real points the trees never saw, by cross-fitting: the points are split into 4
+    folds, trees fitted without each fold (and anything drawn around it) are judged on it, so
+    every real point is held out once; the trees stored are then fitted on all points by the
+    same rule (--single-split: on 75 %, judged on the other 25 %). Each tree takes the
     smallest depth up to --max-depth that reaches --target on validation points (fitting
     points held back and the synthetic points drawn around them) and is within 0.005 of the
     best depth there; the
@@ -96,7 +103,8 @@ def surrogates_cmd(
     ds = _read(data, robot, b)
     with progress_bars(not as_json) as cb:
         ss = fit_bundle_surrogates(b, ds, max_depth=max_depth, target=target, seed=seed,
-                                   holdout=holdout, n_synthetic=synthetic,
+                                   holdout=holdout, cross_fit=not single_split,
+                                   n_synthetic=synthetic,
                                    n_gate_synthetic=(0 if synthetic == 0
                                                      else DEFAULT_GATE_SYNTHETIC),
                                    behaviour_rows="all" if all_points else "speak", progress=cb)
@@ -107,8 +115,10 @@ def surrogates_cmd(
         doc["directory"] = str(where)
         console.print_json(json.dumps(doc))
         return
-    t = Table(title=f"surrogate fidelity (agreement with the network on the held-out "
-                    f"{holdout:.0%} of the real points; {ss.n_synthetic} synthetic points)")
+    held = (f"every real point, each judged by the trees of the {ss.folds} folds fitted "
+            f"without it" if ss.folds > 1 else f"the held-out {holdout:.0%} of the real points")
+    t = Table(title=f"surrogate fidelity (agreement with the network on {held}; "
+                    f"{ss.n_synthetic} synthetic points)")
     for col in ("tree", "depth", "leaves", "held-out", "on path", "train", "fit/held"):
         t.add_column(col, justify="left" if col == "tree" else "right", no_wrap=True)
     for name, r in ss.reports.items():

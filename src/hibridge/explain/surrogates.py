@@ -75,6 +75,9 @@ DEFAULT_TARGET = 0.90
 #: Default number of synthetic points for the behaviour trees and for the gate tree.
 DEFAULT_SYNTHETIC = 8000
 DEFAULT_GATE_SYNTHETIC = 10000
+#: Whether fidelity is measured by cross-fitting (every real point held out once; see
+#: :func:`fit_surrogates`) rather than on one held-out part.
+CROSS_FIT = True
 #: Fraction of the fitting points that choose the depth (validation).
 VALIDATION = 0.2
 #: Which points judge the depth: "real" (the validation part of the real fitting points) or
@@ -189,7 +192,11 @@ class TreeReport:
     real rows it was fitted on; ``routed_fidelity`` on held-out rows whose predicted hierarchy
     path passes through this head (the rows where its path is shown; NaN when there are none
     or for the gate). ``depth_table`` = held-out fidelity per depth (the curve);
-    ``validation_table`` = the validation fidelity that chose ``depth``."""
+    ``validation_table`` = the validation fidelity that chose ``depth``. Cross-fitted
+    (:func:`fit_surrogates`): ``fidelity``, ``routed_fidelity`` and ``depth_table`` pool the
+    folds' held-out rows, ``fold_fidelity`` / ``fold_n_holdout`` give each fold's own (the
+    spread one held-out part would show), and the rest describes the tree kept (fitted on
+    every real row)."""
 
     name: str
     classes: tuple[str, ...]
@@ -207,6 +214,8 @@ class TreeReport:
     validation_table: dict[int, float] = field(default_factory=dict)
     target: float = DEFAULT_TARGET
     reached: bool = False
+    fold_fidelity: tuple[float, ...] = ()
+    fold_n_holdout: tuple[int, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "classes": list(self.classes), "depth": self.depth,
@@ -219,6 +228,8 @@ class TreeReport:
                 "depth_table": {str(k): _num(v) for k, v in self.depth_table.items()},
                 "validation_table": {str(k): _num(v)
                                      for k, v in self.validation_table.items()},
+                "fold_fidelity": [_num(v) for v in self.fold_fidelity],
+                "fold_n_holdout": list(self.fold_n_holdout),
                 "png": self.png}
 
     @classmethod
@@ -233,7 +244,9 @@ class TreeReport:
                    validation_table={int(k): _flt(v)
                                      for k, v in d.get("validation_table", {}).items()},
                    target=float(d.get("target", DEFAULT_TARGET)),
-                   reached=bool(d.get("target_reached_on_validation", False)))
+                   reached=bool(d.get("target_reached_on_validation", False)),
+                   fold_fidelity=tuple(_flt(v) for v in d.get("fold_fidelity", [])),
+                   fold_n_holdout=tuple(int(v) for v in d.get("fold_n_holdout", [])))
 
 
 def _num(v: float | None) -> float | None:
@@ -254,7 +267,8 @@ class SurrogateSet:
     """The surrogate trees of one bundle: ``trees`` keyed by name (``GATE`` first, then the
     heads in the hierarchy's breadth-first order), their fidelity reports, and how they were
     fitted. ``joint_fidelity`` = how often following the head trees from the root reaches the
-    network's argmax joint class on held-out real rows."""
+    network's argmax joint class on held-out real rows (pooled over the ``folds`` of the
+    cross-fitting when ``folds`` > 1)."""
 
     hierarchy: Hierarchy
     trees: dict[str, TreeModel]
@@ -269,6 +283,9 @@ class SurrogateSet:
     target: float = DEFAULT_TARGET
     n_synthetic: int = 0
     fit_seconds: float | None = None
+    #: Folds of the cross-fitting that measured the fidelities (1: one held-out part, and
+    #: the trees kept are the ones measured).
+    folds: int = 1
     #: The held-out real rows of the last fit (behaviour, gate), for diagnostics; not saved.
     holdout_points: dict[str, np.ndarray] | None = field(default=None, repr=False)
 
@@ -320,7 +337,8 @@ class SurrogateSet:
             "hierarchy": self.hierarchy.to_dict(),
             "feature_names_sha256": _FEATURES_SHA[v], "n_features": len(_FEATURE_LISTS[v]),
             "max_depth": self.max_depth, "target": self.target, "seed": self.seed,
-            "holdout": self.holdout, "behaviour_rows": self.behaviour_rows,
+            "holdout": self.holdout, "folds": self.folds,
+            "behaviour_rows": self.behaviour_rows,
             "n_points": self.n_points, "n_synthetic": self.n_synthetic,
             "joint_fidelity": _num(self.joint_fidelity),
             "fit_seconds": self.fit_seconds,
@@ -528,9 +546,194 @@ def _check_args(max_depth: int, holdout: float, behaviour_rows: str, target: flo
         raise ConfigError(f"--target must be a fidelity in (0, 1], got {target}")
 
 
+@dataclass
+class _Prep:
+    """What every fit of one :func:`fit_surrogates` call shares: the real rows, the network's
+    decisions on them, and the settings."""
+
+    X: np.ndarray
+    bundle: Any
+    hierarchy: Hierarchy
+    behaviour: np.ndarray      # (n,) bool: the behaviour trees' rows
+    b_idx: np.ndarray          # their indices
+    joint: np.ndarray          # network's joint class per behaviour row (hierarchy order)
+    gate: bool
+    pg_real: np.ndarray
+    yg_real: np.ndarray
+    synthesizer: Any | None
+    names: tuple[str, ...]
+    max_depth: int
+    target: float
+    seed: int
+    behaviour_rows: str
+    n_synthetic: int
+    n_gate_synthetic: int
+    soft: bool
+    soft_auto: bool
+    weighting: str
+
+
+@dataclass
+class _Part:
+    """One fit: its trees, their reports, and its held-out rows with the agreement of each
+    tree (and of following the head trees) on them."""
+
+    trees: dict[str, TreeModel]
+    reports: dict[str, TreeReport]
+    n_synthetic: int
+    ho_behaviour: np.ndarray   # held-out behaviour rows (raw)
+    ho_gate: np.ndarray        # held-out gate rows (raw)
+    joint_hits: int
+    joint_n: int
+
+
+def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator,
+              tick: Any) -> _Part:
+    """Trees fitted on the real rows ``tr`` (and synthetic points drawn around them only),
+    judged on the real rows ``ho``."""
+    X, h, names = c.X, c.hierarchy, c.names
+    n = len(X)
+    tr_set = np.zeros(n, dtype=bool)
+    tr_set[tr] = True
+    val = rng.permutation(tr)[: max(1, int(round(VALIDATION * len(tr))))]
+    val_mask = np.zeros(n, dtype=bool)
+    val_mask[val] = True
+    trees: dict[str, TreeModel] = {}
+    reports: dict[str, TreeReport] = {}
+    total_syn = 0
+
+    # -- behaviour heads ------------------------------------------------------------------
+    b_idx = c.b_idx
+    b_tr = b_idx[tr_set[b_idx]]
+    syn = (c.synthesizer(b_tr, c.n_synthetic, rng)
+           if c.synthesizer is not None and c.n_synthetic > 0 else None)
+    tick("drawing synthetic points")
+    Xs = syn.X if syn is not None else np.zeros((0, N_FEATURES))
+    seeds_s = syn.seed if syn is not None else np.zeros(0, dtype=np.int64)
+    total_syn += len(Xs)
+    if SILENT_ROWS and c.behaviour_rows == "speak":
+        # the fitting part's real states where the robot stays silent, labelled by the
+        # network like the synthetic points (never a held-out one)
+        silent = tr[~c.behaviour[tr]]
+        Xs, seeds_s = np.concatenate([Xs, X[silent]]), np.concatenate([seeds_s, silent])
+    X_b = np.concatenate([X[b_idx], Xs])
+    targets = network_heads(c.bundle, X_b)
+    Xi = tree_inputs(X_b, names)  # the trees' inputs (raw rows stay raw for the network)
+    pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
+    fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
+    ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
+    val_rows = np.array([pos[int(r)] for r in b_tr if val_mask[r]], dtype=np.int64)
+    syn_rows = np.arange(len(b_idx), len(X_b))
+    rows_idx = np.concatenate([fit_rows, syn_rows])
+    w = np.concatenate([np.full(len(fit_rows), REAL_WEIGHT), np.ones(len(syn_rows))])
+    seed_of = np.concatenate([b_tr, seeds_s])
+    joint_ho = c.joint[ho_rows]
+    through = {head: np.zeros(len(ho_rows), dtype=bool) for head in h.internal_nodes}
+    for ci, cname in enumerate(h.classes):
+        m = joint_ho == ci
+        for head, _ in h.decisions(cname):
+            through[head] |= m
+    for head in h.internal_nodes:
+        tg = targets[head]
+        y, labels = tg.y, tg.labels
+        wh = w * _MASS_FLOOR + w * (1 - _MASS_FLOOR) * tg.mass[rows_idx] \
+            if c.weighting == "mass" else w
+        rows = _Rows(Xi[rows_idx], y[rows_idx], wh, seed_of,
+                     _soft_target(tg.proba, y)[rows_idx] if c.soft else None)
+        trees[head], reports[head] = _fit_one(
+            head, rows, labels, val, (Xi[val_rows], y[val_rows]),
+            (Xi[ho_rows], y[ho_rows]), (Xi[fit_rows], y[fit_rows]), c.max_depth, c.target,
+            c.seed, (Xi[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows),
+            auto=c.soft_auto, feature_names=names)
+        tick()
+
+    # -- the gate -------------------------------------------------------------------------
+    if c.gate:
+        gsyn = (c.synthesizer(tr, c.n_gate_synthetic, rng)
+                if c.synthesizer is not None and c.n_gate_synthetic > 0 else None)
+        gX = gsyn.X if gsyn is not None else np.zeros((0, N_FEATURES))
+        g_seed = gsyn.seed if gsyn is not None else np.zeros(0, dtype=np.int64)
+        total_syn += len(gX)
+        pg_syn = (_access.gate_probabilities(c.bundle, gX) if len(gX)
+                  else np.zeros(0, dtype=np.float64))
+        pg = np.concatenate([c.pg_real[tr], pg_syn])
+        thr = _access.gate_threshold(c.bundle)
+        # soft: the regression on p(speak) with a constant threshold column, so a leaf says
+        # SPEAK exactly when its mean p(speak) reaches the gate's threshold
+        Xg = tree_inputs(X, names)
+        rows = _Rows(np.concatenate([Xg[tr], tree_inputs(gX, names)]),
+                     (pg >= thr).astype(np.int64),
+                     np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(gX))]),
+                     np.concatenate([tr, g_seed]),
+                     np.stack([np.full(len(pg), thr), pg], axis=1) if c.soft else None)
+        yg = c.yg_real
+        trees[GATE], reports[GATE] = _fit_one(
+            GATE, rows, GATE_CLASSES, val, (Xg[val], yg[val]), (Xg[ho], yg[ho]),
+            (Xg[tr], yg[tr]), c.max_depth, c.target, c.seed, None, len(gX),
+            auto=c.soft_auto, feature_names=names)
+        trees = {GATE: trees.pop(GATE), **trees}
+        reports = {GATE: reports.pop(GATE), **reports}
+    tick()
+    part = _Part(trees=trees, reports=reports, n_synthetic=total_syn,
+                 ho_behaviour=X_b[ho_rows], ho_gate=X[ho], joint_hits=0, joint_n=len(ho_rows))
+    if len(ho_rows):
+        tmp = SurrogateSet(hierarchy=h, trees=trees, reports=reports, max_depth=c.max_depth,
+                           seed=c.seed, holdout=0.0, behaviour_rows=c.behaviour_rows,
+                           joint_fidelity=float("nan"), n_points=n)
+        part.joint_hits = int(np.sum(tmp.follow(X_b[ho_rows]) == joint_ho))
+    return part
+
+
+def _pooled(final: TreeReport, parts: Sequence[TreeReport]) -> TreeReport:
+    """The report of a tree refitted on every real row, with the held-out figures of the
+    cross-fitted trees pooled over their folds (each real row judged once, by trees that
+    never saw it or anything drawn around it)."""
+
+    def pool(value: Any, count: Any) -> tuple[float, int]:
+        vals = [(float(value(p)), int(count(p))) for p in parts]
+        vals = [(v, k) for v, k in vals if k > 0 and np.isfinite(v)]
+        total = sum(k for _, k in vals)
+        return (sum(v * k for v, k in vals) / total if total else float("nan")), total
+
+    fid, n_ho = pool(lambda p: p.fidelity, lambda p: p.n_holdout)
+    routed, n_routed = pool(lambda p: p.routed_fidelity, lambda p: p.n_routed)
+    table = {d: pool(lambda p, d=d: p.depth_table.get(d, float("nan")),
+                     lambda p: p.n_holdout)[0] for d in TABLE_DEPTHS}
+    return TreeReport(name=final.name, classes=final.classes, depth=final.depth,
+                      n_leaves=final.n_leaves, fidelity=fid,
+                      train_fidelity=final.train_fidelity, routed_fidelity=routed,
+                      n_train=final.n_train, n_holdout=n_ho, n_routed=n_routed,
+                      depth_table=table, n_synthetic=final.n_synthetic,
+                      validation_table=final.validation_table, target=final.target,
+                      reached=final.reached,
+                      fold_fidelity=tuple(p.fidelity for p in parts),
+                      fold_n_holdout=tuple(p.n_holdout for p in parts))
+
+
+def _folds(strata: np.ndarray, k: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Seeded stratified k-fold (fit, held-out) indices; strata too rare to spread over the
+    folds are pooled."""
+    import warnings
+
+    from sklearn.model_selection import KFold, StratifiedKFold
+
+    idx = np.arange(len(strata))
+    s = np.asarray(strata).copy()
+    values, counts = np.unique(s, return_counts=True)
+    s[np.isin(s, values[counts < k])] = -99
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            folds = list(StratifiedKFold(k, shuffle=True, random_state=seed).split(idx, s))
+        except ValueError:
+            folds = list(KFold(k, shuffle=True, random_state=seed).split(idx))
+    return [(np.sort(a), np.sort(b)) for a, b in folds]
+
+
 def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None = None,
                    synthesizer: Any | None = None, max_depth: int = DEFAULT_MAX_DEPTH,
                    target: float = DEFAULT_TARGET, seed: int = 0, holdout: float = 0.25,
+                   cross_fit: bool | None = None,
                    behaviour_rows: str = "speak", n_synthetic: int = DEFAULT_SYNTHETIC,
                    n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                    soft: bool | str | None = None,
@@ -538,6 +741,15 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                    progress: ProgressCallback | None = None) -> SurrogateSet:
     """Fit the surrogate trees of ``bundle`` (its behaviour model and, when it has one, its
     gate) on raw decision points ``X_raw``.
+
+    ``cross_fit`` (default :data:`CROSS_FIT`): the real points are split into
+    ``round(1 / holdout)`` stratified folds; for each fold the trees are fitted without it
+    (and without anything drawn around it) and judged on it, so every real point measures
+    fidelity once, and the reported fidelities pool the folds. The trees kept are then
+    fitted on every real point by the same rule. Off: one split, ``holdout`` of the real
+    points held out, and the trees kept are the ones measured. Why: with a few hundred
+    decisions one held-out quarter is ~70 points, and a head's fidelity moves by +-0.04 from
+    one split to the next.
 
     ``participation`` (default :data:`PARTICIPATION`): the trees also split the participation
     summaries of each raw row (:mod:`hibridge.explain.inputs`); off, the 158 raw features
@@ -562,12 +774,11 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     soft_auto = soft == "auto"
     if soft not in (True, False, "auto"):
         raise ConfigError(f"soft must be True, False or 'auto', got {soft!r}")
-    soft = bool(soft)
     weighting = WEIGHTING if weighting is None else weighting
     if weighting not in ("none", "mass"):
         raise ConfigError(f"weighting must be 'none' or 'mass', got {weighting!r}")
     participation = PARTICIPATION if participation is None else bool(participation)
-    names = TREE_FEATURES if participation else FEATURE_NAMES
+    cross_fit = CROSS_FIT if cross_fit is None else bool(cross_fit)
     X = np.asarray(X_raw, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != N_FEATURES:
         raise DataError(f"expected raw features of shape (n, {N_FEATURES}), got {X.shape}")
@@ -581,8 +792,30 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                         "least 8); use more conversations")
     h: Hierarchy = _access.hierarchy(bundle)
     gate = _access.has_gate(bundle)
-    rng = np.random.default_rng(seed)
-    n_jobs = 2 + len(h.internal_nodes) + int(gate)
+    joint = np.argmax(_access.in_hierarchy_order(
+        bundle, _access.joint_probabilities(bundle, X[b_idx])), axis=1)
+    pg_real = _access.gate_probabilities(bundle, X) if gate else np.zeros(n)
+    yg_real = ((pg_real >= _access.gate_threshold(bundle)).astype(np.int64) if gate
+               else np.zeros(n, dtype=np.int64))
+    prep = _Prep(X=X, bundle=bundle, hierarchy=h, behaviour=behaviour, b_idx=b_idx,
+                 joint=joint, gate=gate, pg_real=pg_real, yg_real=yg_real,
+                 synthesizer=synthesizer,
+                 names=tuple(TREE_FEATURES if participation else FEATURE_NAMES),
+                 max_depth=max_depth, target=target, seed=seed,
+                 behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
+                 n_gate_synthetic=n_gate_synthetic, soft=bool(soft), soft_auto=soft_auto,
+                 weighting=weighting)
+    # the real points' strata: behaviour rows by the network's joint class (numbered by
+    # name, so the folds do not depend on the order of a hierarchy's children), the others
+    # by the gate's decision
+    by_name = np.argsort(np.argsort(np.asarray(h.classes, dtype=object)))
+    strata = np.full(n, -1, dtype=np.int64)
+    strata[b_idx] = by_name[joint] if cross_fit else joint
+    strata[~behaviour] = -2 - yg_real[~behaviour]
+    k = max(2, int(round(1.0 / holdout))) if cross_fit else 1
+    splits = _folds(strata, k, seed) if cross_fit else [_split(strata, holdout, seed)]
+    n_fits = len(splits) + int(cross_fit)
+    n_jobs = n_fits * (2 + len(h.internal_nodes) + int(gate))
     done = 0
 
     def tick(what: str = "fitting surrogates") -> None:
@@ -591,103 +824,25 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         if progress is not None:
             progress(what, done, n_jobs)
 
-    # one split of the real points: behaviour rows stratified by the network's joint class
-    joint = np.argmax(_access.in_hierarchy_order(
-        bundle, _access.joint_probabilities(bundle, X[b_idx])), axis=1)
-    strata = np.full(n, -1, dtype=np.int64)
-    strata[b_idx] = joint
-    pg_real = _access.gate_probabilities(bundle, X) if gate else np.zeros(n)
-    yg_real = ((pg_real >= _access.gate_threshold(bundle)).astype(np.int64) if gate
-               else np.zeros(n, dtype=np.int64))
-    strata[~behaviour] = -2 - yg_real[~behaviour]
-    tr, ho = _split(strata, holdout, seed)
-    tr_set = np.zeros(n, dtype=bool)
-    tr_set[tr] = True
-    val = rng.permutation(tr)[: max(1, int(round(VALIDATION * len(tr))))]
-    val_mask = np.zeros(n, dtype=bool)
-    val_mask[val] = True
-
-    trees: dict[str, TreeModel] = {}
-    reports: dict[str, TreeReport] = {}
-    total_syn = 0
-
-    # -- behaviour heads ------------------------------------------------------------------
-    b_tr = b_idx[tr_set[b_idx]]
-    syn = (synthesizer(b_tr, n_synthetic, rng) if synthesizer is not None and n_synthetic > 0
-           else None)
-    tick("drawing synthetic points")
-    Xs = syn.X if syn is not None else np.zeros((0, N_FEATURES))
-    seeds_s = syn.seed if syn is not None else np.zeros(0, dtype=np.int64)
-    total_syn += len(Xs)
-    if SILENT_ROWS and behaviour_rows == "speak":
-        # the fitting part's real states where the robot stays silent, labelled by the
-        # network like the synthetic points (never a held-out one)
-        silent = tr[~behaviour[tr]]
-        Xs, seeds_s = np.concatenate([Xs, X[silent]]), np.concatenate([seeds_s, silent])
-    X_b = np.concatenate([X[b_idx], Xs])
-    targets = network_heads(bundle, X_b)
-    Xi = tree_inputs(X_b, names)  # the trees' inputs (raw rows stay raw for the network)
-    pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
-    fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
-    ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
-    val_rows = np.array([pos[int(r)] for r in b_tr if val_mask[r]], dtype=np.int64)
-    syn_rows = np.arange(len(b_idx), len(X_b))
-    rows_idx = np.concatenate([fit_rows, syn_rows])
-    w = np.concatenate([np.full(len(fit_rows), REAL_WEIGHT), np.ones(len(syn_rows))])
-    seed_of = np.concatenate([b_tr, seeds_s])
-    joint_ho = joint[ho_rows]
-    through = {head: np.zeros(len(ho_rows), dtype=bool) for head in h.internal_nodes}
-    for ci, cname in enumerate(h.classes):
-        m = joint_ho == ci
-        for head, _ in h.decisions(cname):
-            through[head] |= m
-    for head in h.internal_nodes:
-        tg = targets[head]
-        y, labels = tg.y, tg.labels
-        wh = w * _MASS_FLOOR + w * (1 - _MASS_FLOOR) * tg.mass[rows_idx] \
-            if weighting == "mass" else w
-        rows = _Rows(Xi[rows_idx], y[rows_idx], wh, seed_of,
-                     _soft_target(tg.proba, y)[rows_idx] if soft else None)
-        trees[head], reports[head] = _fit_one(
-            head, rows, labels, val, (Xi[val_rows], y[val_rows]),
-            (Xi[ho_rows], y[ho_rows]), (Xi[fit_rows], y[fit_rows]), max_depth, target,
-            seed, (Xi[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows),
-            auto=soft_auto, feature_names=names)
-        tick()
-
-    # -- the gate -------------------------------------------------------------------------
-    if gate:
-        gsyn = (synthesizer(tr, n_gate_synthetic, rng)
-                if synthesizer is not None and n_gate_synthetic > 0 else None)
-        gX = gsyn.X if gsyn is not None else np.zeros((0, N_FEATURES))
-        g_seed = gsyn.seed if gsyn is not None else np.zeros(0, dtype=np.int64)
-        total_syn += len(gX)
-        pg_syn = (_access.gate_probabilities(bundle, gX) if len(gX)
-                  else np.zeros(0, dtype=np.float64))
-        pg = np.concatenate([pg_real[tr], pg_syn])
-        thr = _access.gate_threshold(bundle)
-        # soft: the regression on p(speak) with a constant threshold column, so a leaf says
-        # SPEAK exactly when its mean p(speak) reaches the gate's threshold
-        Xg = tree_inputs(X, names)
-        rows = _Rows(np.concatenate([Xg[tr], tree_inputs(gX, names)]),
-                     (pg >= thr).astype(np.int64),
-                     np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(gX))]),
-                     np.concatenate([tr, g_seed]),
-                     np.stack([np.full(len(pg), thr), pg], axis=1) if soft else None)
-        trees[GATE], reports[GATE] = _fit_one(
-            GATE, rows, GATE_CLASSES, val, (Xg[val], yg_real[val]), (Xg[ho], yg_real[ho]),
-            (Xg[tr], yg_real[tr]), max_depth, target, seed, None, len(gX), auto=soft_auto,
-            feature_names=names)
-        trees = {GATE: trees.pop(GATE), **trees}
-        reports = {GATE: reports.pop(GATE), **reports}
-    tick()
+    rng = np.random.default_rng(seed)
+    parts = [_fit_part(prep, tr, ho, rng, tick) for tr, ho in splits]
+    if cross_fit:
+        final = _fit_part(prep, np.arange(n), np.zeros(0, dtype=np.int64), rng, tick)
+        reports = {name: _pooled(rep, [p.reports[name] for p in parts])
+                   for name, rep in final.reports.items()}
+        trees, total_syn = final.trees, final.n_synthetic
+    else:
+        final = parts[0]
+        trees, reports, total_syn = final.trees, final.reports, final.n_synthetic
+    joint_n = sum(p.joint_n for p in parts)
     out = SurrogateSet(hierarchy=h, trees=trees, reports=reports, max_depth=max_depth,
                        seed=seed, holdout=holdout, behaviour_rows=behaviour_rows,
-                       joint_fidelity=float("nan"), n_points=n, target=target,
-                       n_synthetic=total_syn)
-    if len(ho_rows):
-        out.joint_fidelity = float(np.mean(out.follow(X_b[ho_rows]) == joint_ho))
-    out.holdout_points = {"behaviour": X_b[ho_rows], "gate": X[ho]}
+                       joint_fidelity=(sum(p.joint_hits for p in parts) / joint_n
+                                       if joint_n else float("nan")),
+                       n_points=n, target=target, n_synthetic=total_syn,
+                       folds=k if cross_fit else 1)
+    out.holdout_points = {"behaviour": np.concatenate([p.ho_behaviour for p in parts]),
+                          "gate": np.concatenate([p.ho_gate for p in parts])}
     out.fit_seconds = round(time.perf_counter() - t0, 2)
     return out
 
@@ -740,7 +895,8 @@ def dataset_synthesizer(dataset: Any, hierarchy: Hierarchy | None = None) -> tup
 
 def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT_MAX_DEPTH,
                           target: float = DEFAULT_TARGET, seed: int = 0,
-                          holdout: float = 0.25, behaviour_rows: str = "speak",
+                          holdout: float = 0.25, cross_fit: bool | None = None,
+                          behaviour_rows: str = "speak",
                           n_synthetic: int = DEFAULT_SYNTHETIC,
                           n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                           soft: bool | str | None = None, weighting: str | None = None,
@@ -752,7 +908,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
     if len(dp) == 0:
         raise DataError("the dataset has no decision points")
     out = fit_surrogates(dp.X, bundle, speak=dp.speak, synthesizer=synth, max_depth=max_depth,
-                         target=target, seed=seed, holdout=holdout,
+                         target=target, seed=seed, holdout=holdout, cross_fit=cross_fit,
                          behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
                          n_gate_synthetic=n_gate_synthetic, soft=soft, weighting=weighting,
                          participation=participation, progress=progress)
@@ -834,7 +990,8 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
                             bundle_fingerprint=man.get("bundle_fingerprint"),
                             target=float(man.get("target", DEFAULT_TARGET)),
                             n_synthetic=int(man.get("n_synthetic", 0)),
-                            fit_seconds=man.get("fit_seconds"))
+                            fit_seconds=man.get("fit_seconds"),
+                            folds=int(man.get("folds", 1)))
     except (KeyError, TypeError, ValueError, SafetensorError) as e:
         raise BundleError(f"{man_path}: damaged surrogate description ({e}); run hibridge "
                           "surrogates again") from None
