@@ -59,13 +59,14 @@ def step(feature: str, value: float, thr: float) -> PathStep:
 
 
 def test_tree_inputs_are_the_raw_features_then_the_hand_computed_summaries() -> None:
-    from hibridge.explain.inputs import GROUP_FEATURES
+    from hibridge.explain.inputs import GROUP_FEATURES, TIMING_FEATURES
 
-    assert TREE_FEATURES == (*FEATURE_NAMES, *PARTICIPATION_FEATURES, *GROUP_FEATURES)
-    assert N_TREE_FEATURES == 187
+    assert TREE_FEATURES == (*FEATURE_NAMES, *PARTICIPATION_FEATURES, *GROUP_FEATURES,
+                             *TIMING_FEATURES)
+    assert N_TREE_FEATURES == 189
     x = point()
     z = tree_inputs(x)
-    assert z.shape == (187,) and np.array_equal(z[:158], x)
+    assert z.shape == (189,) and np.array_equal(z[:158], x)
     # 50 s spoken: robot 10, Chiara 30, Luca 10, Anna 0; 50 s addressed: 20, 20, 10, 0
     want = {"share_spoken_0": 0.2, "share_spoken_1": 0.6, "share_spoken_2": 0.2,
             "share_spoken_3": 0.0, "share_addressed_0": 0.4, "share_addressed_1": 0.4,
@@ -77,9 +78,10 @@ def test_tree_inputs_are_the_raw_features_then_the_hand_computed_summaries() -> 
         assert value_of(x, name) == pytest.approx(v)
     assert value_of(x, "global_out_degree_1") == 30.0
     Z = tree_inputs(np.stack([x, x]))
-    assert Z.shape == (2, 187) and np.array_equal(tree_inputs(Z), Z)  # already inputs: as is
+    assert Z.shape == (2, 189) and np.array_equal(tree_inputs(Z), Z)  # already inputs: as is
     assert tree_inputs(x, FEATURE_NAMES).shape == (158,)
     assert np.array_equal(tree_inputs(x, TREE_FEATURES[:172]), z[:172])  # a prefix of them
+    assert np.array_equal(tree_inputs(x, TREE_FEATURES[:187]), z[:187])  # version-3 trees
     with pytest.raises(DataError, match="expected 158 raw features"):
         tree_inputs(np.zeros(10))
 
@@ -200,7 +202,7 @@ def test_version_3_files_split_summaries_and_version_2_files_still_load(tmp_path
                          participation=False)
     assert all(t.feature_names == TREE_FEATURES for t in new.trees.values())
     assert all(t.feature_names == FEATURE_NAMES for t in old.trees.values())
-    for ss, folder, version, width in ((new, tmp_path / "new", 3, 187),
+    for ss, folder, version, width in ((new, tmp_path / "new", 4, 189),
                                        (old, tmp_path / "old", 2, 158)):
         ss.save(folder, plots=False)
         doc = json.loads((folder / SURROGATE_DIR / "manifest.json").read_text())
@@ -282,3 +284,58 @@ def test_tree_drawings_label_thresholds_in_each_inputs_unit() -> None:
         "seq_chunk_duration_5\n<= 1.23 s"
     assert _split_text(one_split("humans_spoken", 1.5), 0) == "humans_spoken\n<= 1.5"
     assert _split_text(one_split("group_act_5_Answer", 0.5), 0) == "group_act_5_Answer\n= 0 (no)"
+
+
+def test_timing_summaries_are_hand_computed_from_the_window() -> None:
+    from hibridge.explain.inputs import timing_features
+
+    x = point()  # 50 s spoken in all
+    for k, (present, dur) in enumerate([(0, 0.0), (0, 0.0), (1, 2.0), (1, 4.0), (1, 6.0),
+                                        (1, 8.0)]):
+        x[FEATURE_INDEX[f"seq_chunk_present_{k}"]] = present
+        x[FEATURE_INDEX[f"seq_chunk_duration_{k}"]] = dur
+    # last turn 8 s of 50 s; the window's 4 turns average 5 s
+    assert value_of(x, "last_turn_share") == pytest.approx(8.0 / 50.0)
+    assert value_of(x, "last_turn_vs_recent") == pytest.approx(8.0 / 5.0)
+    assert unit_of("last_turn_share") == "share" and unit_of("last_turn_vs_recent") == "ratio"
+    assert format_value("last_turn_vs_recent", 1.6) == "1.6 times"
+    assert format_pair("last_turn_vs_recent", 1.612, 1.648) == ("1.61 times", "1.65 times")
+    before = np.zeros(158)  # nobody has spoken: both 0, never a division by zero
+    assert timing_features(before).tolist() == [[0.0, 0.0]]
+    assert Condition(("last_turn_vs_recent",), ">", 1.5).holds(x)
+    assert not Condition(("last_turn_share",), ">", 0.2).holds(x)
+    assert phrase(step("last_turn_vs_recent", 1.6, 1.3), NAMES) == (
+        "the last turn lasted 1.6 times as long as the recent turns on average (more than "
+        "1.3 times)")
+    assert phrase(step("last_turn_share", 0.16, 0.25), NAMES) == \
+        "the last turn took 16.0% of all the speaking time so far (at most 25.0%)"
+    assert condition_phrase(step("last_turn_share", 0.16, 0.25), False, NAMES) == \
+        ("the last turn had taken more than 25.0% of all the speaking time so far (it took "
+         "16.0%)")
+    assert phrase(step("last_turn_share", 0.0, 0.25), NAMES, present=[0.0] * 6) == \
+        "nobody had spoken yet"
+    assert condition_phrase(step("last_turn_vs_recent", 1.6, 1.3), True, NAMES) == (
+        "the last turn had lasted at most 1.3 times as long as the recent turns on average "
+        "(it lasted 1.6 times)")
+    for t in (phrase(step("last_turn_vs_recent", 1.6, 1.3), NAMES),
+              condition_phrase(step("last_turn_vs_recent", 1.6, 1.3), True, NAMES)):
+        assert not IDENTIFIER.search(t) and "last_turn" not in t
+
+
+def test_version_3_files_without_the_timing_summaries_still_load(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hibridge.explain import surrogates
+
+    X = synthetic_X(300, seed=4)
+    m = StubModel("addressee-first", seed=2)
+    monkeypatch.setattr(surrogates, "TREE_FEATURES", TREE_FEATURES[:187])  # as fitted before
+    old = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=3, seed=0, cross_fit=False)
+    monkeypatch.undo()
+    assert old.version == 3
+    old.save(tmp_path / "v3", plots=False)
+    doc = json.loads((tmp_path / "v3" / SURROGATE_DIR / "manifest.json").read_text())
+    assert (doc["version"], doc["n_features"]) == (3, 187)
+    back = load_surrogates(tmp_path / "v3", m.hierarchy)
+    for name, tree in back.trees.items():
+        assert tree.feature_names == TREE_FEATURES[:187]
+        assert list(tree.predict(X)) == list(old.trees[name].predict(X))

@@ -6,7 +6,11 @@ slot's share of the seconds spoken and addressed, the humans' shares sorted, how
 have spoken, the spread between the most and the least active, the seconds spoken in all),
 computed from the raw row by :func:`hibridge.features.participation_features`, in real units
 (fractions, a count, seconds), and 15 grouped flags of the last three turns
-(:data:`hibridge.features.GROUP_FEATURES`, each the sum of its one-hot columns). A decision
+(:data:`hibridge.features.GROUP_FEATURES`, each the sum of its one-hot columns), and 2 timing
+summaries of the last turn (:data:`TIMING_FEATURES`: its share of all the seconds spoken so
+far, and its length against the mean length of the window's turns; the networks weigh the last
+turn's length against the conversation's seconds, a comparison one split on a raw column
+cannot state). A decision
 point is always handed around as its 158 raw features; :func:`tree_inputs` appends the derived
 inputs wherever a tree, a condition or a path reads a value, so a derived value is never stored
 apart from the raw values it comes from.
@@ -23,6 +27,7 @@ import numpy as np
 
 from hibridge.errors import ConfigError, DataError
 from hibridge.features import (  # noqa: F401  (GROUP_* re-exported: where trees look for them)
+    FEATURE_INDEX,
     FEATURE_NAMES,
     GROUP_COLUMNS,
     GROUP_FEATURES,
@@ -31,27 +36,51 @@ from hibridge.features import (  # noqa: F401  (GROUP_* re-exported: where trees
     N_FEATURES,
     NUMERIC_FEATURES,
     PARTICIPATION_FEATURES,
+    WINDOW,
     grouped_flags,
     participation_features,
 )
 
+#: The last turn's length against the conversation (:func:`timing_features`).
+TIMING_FEATURES: tuple[str, ...] = ("last_turn_share", "last_turn_vs_recent")
 #: Every input a surrogate tree can split on, in column order.
-TREE_FEATURES: tuple[str, ...] = (*FEATURE_NAMES, *PARTICIPATION_FEATURES, *GROUP_FEATURES)
+TREE_FEATURES: tuple[str, ...] = (*FEATURE_NAMES, *PARTICIPATION_FEATURES, *GROUP_FEATURES,
+                                  *TIMING_FEATURES)
 N_TREE_FEATURES = len(TREE_FEATURES)
 TREE_INDEX: dict[str, int] = {n: i for i, n in enumerate(TREE_FEATURES)}
 #: The inputs computed from the raw features (every one after the 158th).
 DERIVED: frozenset[str] = frozenset(TREE_FEATURES[N_FEATURES:])
 _SECONDS = frozenset(NUMERIC_FEATURES) | {"seconds_spoken"}
 _SHARES = frozenset(n for n in PARTICIPATION_FEATURES if n.startswith(("share_", "human_share_"))
-                    ) | {"human_spread"}
+                    ) | {"human_spread", "last_turn_share"}
 _COUNTS = frozenset({"humans_spoken"})
+_RATIOS = frozenset({"last_turn_vs_recent"})
+_LAST = WINDOW - 1
+_C_DURATION = np.array([FEATURE_INDEX[f"seq_chunk_duration_{k}"] for k in range(WINDOW)])
+_C_PRESENT = np.array([FEATURE_INDEX[f"seq_chunk_present_{k}"] for k in range(WINDOW)])
+
+
+def timing_features(X_raw: np.ndarray) -> np.ndarray:
+    """(n, 2) :data:`TIMING_FEATURES` of raw rows: the last turn's seconds over all the seconds
+    spoken so far (0 before anyone spoke), and over the mean length of the window's turns (the
+    last one included; 0 before anyone spoke)."""
+    X = np.atleast_2d(np.asarray(X_raw, dtype=np.float64))
+    dur = np.clip(X[:, _C_DURATION], 0.0, None)  # perturbed points may dip below 0
+    present = X[:, _C_PRESENT] > 0.5
+    last = np.where(present[:, _LAST], dur[:, _LAST], 0.0)
+    total = participation_features(X)[:, PARTICIPATION_FEATURES.index("seconds_spoken")]
+    n = present.sum(axis=1)
+    mean = np.divide((dur * present).sum(axis=1), n, out=np.zeros(len(X)), where=n > 0)
+    share = np.divide(last, total, out=np.zeros(len(X)), where=total > 0)
+    ratio = np.divide(last, mean, out=np.zeros(len(X)), where=mean > 0)
+    return np.stack([np.clip(share, 0.0, 1.0), ratio], axis=1)
 
 
 def tree_inputs(X_raw: np.ndarray, names: Sequence[str] = TREE_FEATURES) -> np.ndarray:
     """The columns ``names`` (a prefix of :data:`TREE_FEATURES`: the 158 raw features, then
-    optionally the participation summaries and the grouped flags) of raw rows ``X_raw``
-    (n, 158) or (158,); rows that already have ``len(names)`` columns are returned as they
-    are."""
+    optionally the participation summaries, the grouped flags and the timing summaries) of raw
+    rows ``X_raw`` (n, 158) or (158,); rows that already have ``len(names)`` columns are
+    returned as they are."""
     X = np.asarray(X_raw, dtype=np.float64)
     one = X.ndim == 1
     X = np.atleast_2d(X)
@@ -62,6 +91,8 @@ def tree_inputs(X_raw: np.ndarray, names: Sequence[str] = TREE_FEATURES) -> np.n
         cols = [X, participation_features(X)]
         if width > N_FEATURES + len(PARTICIPATION_FEATURES):
             cols.append(grouped_flags(X))
+        if width > N_FEATURES + len(PARTICIPATION_FEATURES) + len(GROUP_FEATURES):
+            cols.append(timing_features(X))
         out = np.hstack(cols)[:, :width]
     else:
         raise DataError(f"expected {N_FEATURES} raw features (or {width}), got {X.shape[1]}")
@@ -80,11 +111,14 @@ def value_of(x_raw: Sequence[float] | np.ndarray, name: str) -> float:
 
 
 def unit_of(name: str) -> str:
-    """``seconds``, ``share`` (a fraction, printed as a percentage), ``count`` or ``flag``."""
+    """``seconds``, ``share`` (a fraction, printed as a percentage), ``ratio`` (printed as
+    ``1.8 times``), ``count`` or ``flag``."""
     if name in _SECONDS:
         return "seconds"
     if name in _SHARES:
         return "share"
+    if name in _RATIOS:
+        return "ratio"
     if name in _COUNTS:
         return "count"
     return "flag"
@@ -102,13 +136,17 @@ def format_seconds(v: float, digits: int = 1) -> str:
 
 
 def format_value(name: str, v: float, digits: int | None = None) -> str:
-    """A value of input ``name`` in its real unit: ``2.4 s``, ``12.5%``, ``3``, ``0``/``1``."""
+    """A value of input ``name`` in its real unit: ``2.4 s``, ``12.5%``, ``1.8 times``, ``3``,
+    ``0``/``1``."""
     u = unit_of(name)
     if u == "seconds":
         return format_seconds(v, 1 if digits is None else digits)
     if u == "share":
         d = 1 if digits is None else digits
         return f"{round(100.0 * float(v), d) + 0.0:.{d}f}%"
+    if u == "ratio":
+        d = 1 if digits is None else digits
+        return f"{round(float(v), d) + 0.0:.{d}f} times"
     if u == "count":
         return f"{float(v):.0f}" if float(v).is_integer() else f"{float(v):.1f}"
     return f"{v:.0f}" if v in (0.0, 1.0) else f"{v:.3f}"
@@ -118,7 +156,7 @@ def format_pair(name: str, value: float, threshold: float) -> tuple[str, str]:
     """(value, threshold) in real units, with one more decimal when the shorter form would make
     two different numbers look equal (``1.62 s`` vs ``1.64 s``, ``15.12%`` vs ``15.18%``)."""
     v, t = format_value(name, value), format_value(name, threshold)
-    if v == t and value != threshold and unit_of(name) in ("seconds", "share"):
+    if v == t and value != threshold and unit_of(name) in ("seconds", "share", "ratio"):
         d = 2
         while d < 5 and format_value(name, value, d) == format_value(name, threshold, d):
             d += 1

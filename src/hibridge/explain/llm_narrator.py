@@ -170,7 +170,8 @@ _FORBIDDEN = re.compile(
     r"\b(?:SPEAK|INITIATIVE|RESPONSIVE|INDIVIDUAL|ALL-INDIVIDUAL)\b"
     r"|\b(?:seq_chunk|global_(?:time_edge|in_degree|out_degree)|token_last)_\w*"
     r"|\b(?:share_(?:spoken|addressed)_\d|human_share_\w+|humans_spoken|human_spread"
-    r"|seconds_spoken)\b")
+    r"|seconds_spoken|group_(?:act|speaker_human|addressee_human)_\w+"
+    r"|last_turn_(?:share|vs_recent))\b")
 
 
 def _heading_kind(line: str) -> str | None:

@@ -133,7 +133,8 @@ def _parse(feature: str) -> tuple[str, list[str]]:
     if feature.startswith("group_act_"):
         k, _, leaf = feature[len("group_act_"):].partition("_")
         return "group_act", [k, leaf]
-    if feature in ("humans_spoken", "human_spread", "seconds_spoken"):
+    if feature in ("humans_spoken", "human_spread", "seconds_spoken", "last_turn_share",
+                   "last_turn_vs_recent"):
         return feature, []
     for fam in ("seq_chunk_utterance_type_", "seq_chunk_speaker_", "seq_chunk_addressee_"):
         if feature.startswith(fam):
@@ -300,6 +301,13 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
                 f"the people's speaking time ({bound})")
     if fam == "seconds_spoken":
         return f"everyone together has spoken for {v} so far ({bound})"
+    if fam in ("last_turn_share", "last_turn_vs_recent") and present is not None \
+            and present[-1] < 0.5:
+        return "nobody had spoken yet"
+    if fam == "last_turn_share":
+        return f"the last turn took {v} of all the speaking time so far ({bound})"
+    if fam == "last_turn_vs_recent":
+        return f"the last turn lasted {v} as long as the recent turns on average ({bound})"
     if fam in ("duration", "silence"):
         k = int(args[0])
         if present is not None and k < len(present) and present[k] < 0.5:
@@ -342,6 +350,12 @@ def condition_phrase(step: PathStep, go_left: bool,
                 f"{bound} {t} of the people's speaking time (it is {v})")
     if fam == "seconds_spoken":
         return f"everyone together had spoken for {bound} {t} (it is {v})"
+    if fam == "last_turn_share":
+        return (f"the last turn had taken {bound} {t} of all the speaking time so far (it "
+                f"took {v})")
+    if fam == "last_turn_vs_recent":
+        return (f"the last turn had lasted {bound} {t} as long as the recent turns on average "
+                f"(it lasted {v})")
     if fam == "duration":
         return f"{_turn_ref(int(args[0]))} had lasted {bound} {t} (it lasted {v})"
     if fam == "silence":

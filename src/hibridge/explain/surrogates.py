@@ -50,7 +50,7 @@ from hibridge._atomic import atomic_directory, atomic_write_bytes, atomic_write_
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.explain import _access
 from hibridge.explain.distill import Synthetic, synthesize
-from hibridge.explain.inputs import TREE_FEATURES, tree_inputs
+from hibridge.explain.inputs import TIMING_FEATURES, TREE_FEATURES, tree_inputs
 from hibridge.explain.paths import GATE
 from hibridge.explain.trees import TreeModel
 from hibridge.features import FEATURE_NAMES, N_FEATURES
@@ -62,11 +62,14 @@ MANIFEST = "manifest.json"
 TENSORS = "trees.safetensors"
 CURVE_PNG = "fidelity_by_depth.png"
 FORMAT = "hibridge-surrogates"
-#: 3 = the trees split the raw features and the participation summaries; 2 = the raw 158
-#: features only (still read: those trees predict on the 158 raw columns); version 1 trees
-#: split standardised values (refused).
-VERSION = 3
+#: 4 = the trees split the raw features, the participation summaries, the grouped flags and
+#: the timing summaries (:data:`~hibridge.explain.inputs.TREE_FEATURES`); 3 = the same without
+#: the timing summaries; 2 = the raw 158 features only (3 and 2 are still read: their trees
+#: predict on a prefix of the same columns); version 1 trees split standardised values
+#: (refused).
+VERSION = 4
 _RAW_ONLY_VERSION = 2
+_NO_TIMING_VERSION = 3
 #: Depths of the depth-vs-fidelity table.
 TABLE_DEPTHS: tuple[int, ...] = tuple(range(1, 9))
 #: Default deepest tree and fidelity target (issue 12: depth <= 6, fidelity >= 0.90).
@@ -103,9 +106,12 @@ GATE_CLASSES: tuple[str, str] = ("SILENT", "SPEAK")
 SILENT_ROWS = False
 #: Whether the trees split the participation summaries too (the default; off = version 2).
 PARTICIPATION = True
-_FEATURES_SHA = {_RAW_ONLY_VERSION: hashlib.sha256("\n".join(FEATURE_NAMES).encode()).hexdigest(),
-                 VERSION: hashlib.sha256("\n".join(TREE_FEATURES).encode()).hexdigest()}
-_FEATURE_LISTS = {_RAW_ONLY_VERSION: FEATURE_NAMES, VERSION: TREE_FEATURES}
+_FEATURE_LISTS: dict[int, tuple[str, ...]] = {
+    _RAW_ONLY_VERSION: FEATURE_NAMES,
+    _NO_TIMING_VERSION: TREE_FEATURES[:len(TREE_FEATURES) - len(TIMING_FEATURES)],
+    VERSION: TREE_FEATURES}
+_FEATURES_SHA = {v: hashlib.sha256("\n".join(names).encode()).hexdigest()
+                 for v, names in _FEATURE_LISTS.items()}
 
 
 def _sha256(data: bytes) -> str:
@@ -325,15 +331,20 @@ class SurrogateSet:
 
     @property
     def version(self) -> int:
-        """Format version of these trees: 2 when they split the 158 raw features only."""
+        """Format version of these trees: the oldest whose feature list holds every input
+        they were fitted on (2: the 158 raw features only)."""
         names = {t.feature_names for t in self.trees.values()}
-        return _RAW_ONLY_VERSION if names <= {FEATURE_NAMES} else VERSION
+        for v in sorted(_FEATURE_LISTS):
+            if names <= {_FEATURE_LISTS[v]}:
+                return v
+        return VERSION
 
     def manifest(self, tensor_sha: str) -> dict[str, Any]:
         v = self.version
         return {
             "format": FORMAT, "version": v,
-            "features": "raw" if v == _RAW_ONLY_VERSION else "raw+participation",
+            "features": {_RAW_ONLY_VERSION: "raw", _NO_TIMING_VERSION: "raw+participation"}
+            .get(v, "raw+participation+timing"),
             "hierarchy": self.hierarchy.to_dict(),
             "feature_names_sha256": _FEATURES_SHA[v], "n_features": len(_FEATURE_LISTS[v]),
             "max_depth": self.max_depth, "target": self.target, "seed": self.seed,
@@ -944,7 +955,7 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
     version = man.get("version")
     if version not in _FEATURES_SHA:
         raise BundleError(f"{man_path}: unsupported surrogate format version "
-                          f"{version!r} (this hibridge reads {_RAW_ONLY_VERSION} and {VERSION})")
+                          f"{version!r} (this hibridge reads {sorted(_FEATURE_LISTS)})")
     feature_names = _FEATURE_LISTS[version]
     if man.get("feature_names_sha256") != _FEATURES_SHA[version]:
         raise BundleError(f"{man_path}: the surrogates were fitted on different features; run "
