@@ -252,8 +252,9 @@ def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> No
              ("group_speaker_human_4", 0.0, "the turn two turns ago was not by one of the "
               "people"),
              ("group_addressee_human_5", 1.0, "the last turn was addressed to Chiara alone"),
-             ("group_act_5_Question", 1.0, "the last turn was a question, an offer or small "
-              "talk"),
+             # a follow-up question is its own leaf: the words must not call it "not a question"
+             ("group_act_5_Question", 1.0, "the last turn was a question (other than a follow-up), "
+              "an offer or small talk"),
              ("group_act_5_Answer", 0.0, "the last turn was not an answer")]
     for feature, v, expected in cases:
         s = PathStep(node=0, feature=feature, value=v, threshold=0.5, went_left=v <= 0.5,

@@ -154,7 +154,8 @@ ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree", "share_sp
                                 "share_addressed", "human_share", "humans_spoken",
                                 "human_spread", "group_addressee_human"})
 #: The leaves a grouped act flag stands for, in words (hibridge.features.GROUP_LEAVES).
-_GROUP_NOUN = {"Question": "a question, an offer or small talk", "Answer": "an answer",
+_GROUP_NOUN = {"Question": "a question (other than a follow-up), an offer or small talk",
+               "Answer": "an answer",
                "Acknowledgement": "an opinion or a comment"}
 
 
