@@ -478,3 +478,15 @@ def test_cross_fitting_judges_every_point_once_by_trees_that_never_saw_it(
         assert back.reports[name].fold_n_holdout == rep.fold_n_holdout
     single = fit_surrogates(X, StubBundle(m, StubGate()), max_depth=4, cross_fit=False)
     assert single.folds == 1 and single.reports["SPEAK"].fold_fidelity == ()
+
+
+@pytest.mark.parametrize("cross_fit", [True, False])
+def test_progress_counts_up_to_its_total(X: np.ndarray, cross_fit: bool) -> None:
+    calls: list[tuple[str, int, int]] = []
+    m = StubModel("addressee-first", seed=2)
+    fit_surrogates(X, StubBundle(m, StubGate()), max_depth=2, cross_fit=cross_fit,
+                   progress=lambda what, done, total: calls.append((what, done, total)))
+    totals = {t for _, _, t in calls}
+    assert len(totals) == 1
+    assert [d for _, d, _ in calls] == list(range(1, len(calls) + 1))
+    assert calls[-1][1] == calls[-1][2]  # ends at 100 %, never beyond

@@ -826,7 +826,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     k = max(2, int(round(1.0 / holdout))) if cross_fit else 1
     splits = _folds(strata, k, seed) if cross_fit else [_split(strata, holdout, seed)]
     n_fits = len(splits) + int(cross_fit)
-    n_jobs = n_fits * (2 + len(h.internal_nodes) + int(gate))
+    n_jobs = n_fits * (2 + len(h.internal_nodes))  # per fit: draws, each head, gate + end
     done = 0
 
     def tick(what: str = "fitting surrogates") -> None:
