@@ -119,11 +119,15 @@ def surrogates_cmd(
             f"without it" if ss.folds > 1 else f"the held-out {holdout:.0%} of the real points")
     t = Table(title=f"surrogate fidelity (agreement with the network on {held}; "
                     f"{ss.n_synthetic} synthetic points)")
-    for col in ("tree", "depth", "leaves", "held-out", "on path", "train", "fit/held"):
+    last = "folds" if ss.folds > 1 else "fit/held"
+    for col in ("tree", "depth", "leaves", "held-out", "on path", "train", last):
         t.add_column(col, justify="left" if col == "tree" else "right", no_wrap=True)
     for name, r in ss.reports.items():
+        # cross-fitted: the spread of the folds' fidelities (what one held-out part would show)
+        spread = (f"{_pct(min(r.fold_fidelity), 0)}-{_pct(max(r.fold_fidelity), 0)}"
+                  if ss.folds > 1 and r.fold_fidelity else f"{r.n_train}/{r.n_holdout}")
         t.add_row(escape(name), str(r.depth), str(r.n_leaves), _pct(r.fidelity),
-                  _pct(r.routed_fidelity), _pct(r.train_fidelity), f"{r.n_train}/{r.n_holdout}")
+                  _pct(r.routed_fidelity), _pct(r.train_fidelity), spread)
     console.print(t)
     if len(ss.heads) > 1:
         console.print(f"joint fidelity (following the head trees from the root reaches the "

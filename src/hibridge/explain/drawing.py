@@ -92,8 +92,9 @@ def draw_tree(tree: TreeModel, title: str) -> bytes:
 
 
 def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
-               joint: float | None = None) -> bytes:
-    """Held-out fidelity vs depth, one line per tree, the stored depth marked with a dot."""
+               joint: float | None = None, folds: int = 1) -> bytes:
+    """Held-out fidelity vs depth, one line per tree, the stored depth marked with a circle
+    (``folds`` > 1: cross-fitted, every real point held out once)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     try:
@@ -105,9 +106,11 @@ def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
                     color=line.get_color())
         ax.axhline(target, color="0.3", ls="--", lw=0.8, label=f"target {target:.0%}")
         ax.axvline(max_depth, color="0.6", ls=":", lw=0.8, label=f"max depth {max_depth}")
-        title = "surrogate fidelity on held-out real decision points"
+        notes = [] if folds <= 1 else [f"{folds} folds: each real point held out once"]
         if joint is not None and np.isfinite(joint):
-            title += f" (joint {joint:.0%})"
+            notes.append(f"joint {joint:.0%}")
+        title = ("surrogate fidelity on held-out real decision points"
+                 + (f" ({'; '.join(notes)})" if notes else ""))
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("tree depth")
         ax.set_ylabel("agreement with the network")

@@ -402,7 +402,8 @@ class SurrogateSet:
         from hibridge.explain.drawing import draw_curve
 
         return draw_curve(self.reports, self.target, self.max_depth,
-                          joint=self.joint_fidelity if len(self.heads) > 1 else None)
+                          joint=self.joint_fidelity if len(self.heads) > 1 else None,
+                          folds=self.folds)
 
 
 # --------------------------------------------------------------------------------------
