@@ -14,7 +14,9 @@ and a held-out part (25 %). The trees are fitted on the fitting part *plus* many
 points drawn around it and labelled by the network (:mod:`hibridge.explain.distill`: re-timed
 conversations, re-sampled window turns, simulated continuations); nothing drawn around a
 held-out point is used. **Fidelity** is the tree's agreement with the network on the held-out
-*real* points only.
+*real* points only. By default this runs once per fold of a 4-fold split (cross-fitting, so
+every real point is held out once and the fidelities pool the folds), and the trees kept are
+fitted the same way on every real point (:func:`fit_surrogates`).
 
 **Depth.** Each tree's depth is the smallest (up to ``max_depth``) whose fidelity reaches the
 ``target`` and is within :data:`DEPTH_TOLERANCE` of the best depth's, judged on a validation
