@@ -73,14 +73,15 @@ def surrogates_cmd(
 
     One tree per head of the behaviour model (named by its decision node: SPEAK, ALL,
     INDIVIDUAL/RESPONSIVE, ...; a flat model has one) plus GATE for the speak gate, on the raw
-    features and the participation summaries computed from them (thresholds in seconds,
-    shares of the speaking time, counts). Distillation: the trees are fitted on real decision
-    points plus synthetic points drawn around them (re-timed conversations, re-sampled turns,
-    simulated continuations) labelled by the network. FIDELITY is the agreement with the
+    features and inputs computed from them: participation summaries, grouped act flags and the
+    last turn's timing (thresholds in seconds, shares of the speaking time, ratios, counts).
+    Distillation: the trees are fitted on real decision points plus synthetic points drawn
+    around them (re-timed conversations, re-sampled turns, simulated continuations) labelled
+    by the network. FIDELITY is the agreement with the
     network on real points the trees never saw, by cross-fitting: the points are split into 4
     folds, trees fitted without each fold (and anything drawn around it) are judged on it, so
     every real point is held out once; the trees stored are then fitted on all points by the
-    same rule (--single-split: on 75 %, judged on the other 25 %). Each tree takes the
+    same rule (--single-split: on 75%, judged on the other 25%). Each tree takes the
     smallest depth up to --max-depth that reaches --target on validation points (fitting
     points held back and the synthetic points drawn around them) and is within 0.005 of the
     best depth there; the
