@@ -574,6 +574,9 @@ class _Prep:
     gate: bool
     pg_real: np.ndarray
     yg_real: np.ndarray
+    real_targets: dict[str, HeadTarget]   # the network at each head, per behaviour row
+    Xi_real: np.ndarray        # the trees' inputs of the behaviour rows
+    Xg_real: np.ndarray        # the trees' inputs of every row (the gate's)
     synthesizer: Any | None
     names: tuple[str, ...]
     max_depth: int
@@ -631,8 +634,10 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator
         silent = tr[~c.behaviour[tr]]
         Xs, seeds_s = np.concatenate([Xs, X[silent]]), np.concatenate([seeds_s, silent])
     X_b = np.concatenate([X[b_idx], Xs])
-    targets = network_heads(c.bundle, X_b)
-    Xi = tree_inputs(X_b, names)  # the trees' inputs (raw rows stay raw for the network)
+    # the real rows' network decisions and tree inputs are the same in every fold: only the
+    # synthetic rows are new (raw rows stay raw for the network)
+    targets = _with_rows(c.real_targets, network_heads(c.bundle, Xs) if len(Xs) else None)
+    Xi = np.concatenate([c.Xi_real, tree_inputs(Xs, names)]) if len(Xs) else c.Xi_real
     pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
     fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
     ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
@@ -674,7 +679,7 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator
         thr = _access.gate_threshold(c.bundle)
         # soft: the regression on p(speak) with a constant threshold column, so a leaf says
         # SPEAK exactly when its mean p(speak) reaches the gate's threshold
-        Xg = tree_inputs(X, names)
+        Xg = c.Xg_real
         rows = _Rows(np.concatenate([Xg[tr], tree_inputs(gX, names)]),
                      (pg >= thr).astype(np.int64),
                      np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(gX))]),
@@ -696,6 +701,17 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator
                            joint_fidelity=float("nan"), n_points=n)
         part.joint_hits = int(np.sum(tmp.follow(X_b[ho_rows]) == joint_ho))
     return part
+
+
+def _with_rows(real: dict[str, HeadTarget], more: dict[str, HeadTarget] | None
+               ) -> dict[str, HeadTarget]:
+    """Head targets of the real rows followed by those of more rows (every field is
+    per row)."""
+    if more is None:
+        return real
+    return {h: HeadTarget(np.concatenate([t.y, more[h].y]), t.labels,
+                          np.concatenate([t.proba, more[h].proba]),
+                          np.concatenate([t.mass, more[h].mass])) for h, t in real.items()}
 
 
 def _pooled(final: TreeReport, parts: Sequence[TreeReport]) -> TreeReport:
@@ -811,10 +827,12 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     pg_real = _access.gate_probabilities(bundle, X) if gate else np.zeros(n)
     yg_real = ((pg_real >= _access.gate_threshold(bundle)).astype(np.int64) if gate
                else np.zeros(n, dtype=np.int64))
+    names = tuple(TREE_FEATURES if participation else FEATURE_NAMES)
+    Xg_real = tree_inputs(X, names)
     prep = _Prep(X=X, bundle=bundle, hierarchy=h, behaviour=behaviour, b_idx=b_idx,
                  joint=joint, gate=gate, pg_real=pg_real, yg_real=yg_real,
-                 synthesizer=synthesizer,
-                 names=tuple(TREE_FEATURES if participation else FEATURE_NAMES),
+                 real_targets=network_heads(bundle, X[b_idx]), Xi_real=Xg_real[b_idx],
+                 Xg_real=Xg_real, synthesizer=synthesizer, names=names,
                  max_depth=max_depth, target=target, seed=seed,
                  behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
                  n_gate_synthetic=n_gate_synthetic, soft=bool(soft), soft_auto=soft_auto,
