@@ -58,17 +58,20 @@ _RATIOS = frozenset({"last_turn_vs_recent"})
 _LAST = WINDOW - 1
 _C_DURATION = np.array([FEATURE_INDEX[f"seq_chunk_duration_{k}"] for k in range(WINDOW)])
 _C_PRESENT = np.array([FEATURE_INDEX[f"seq_chunk_present_{k}"] for k in range(WINDOW)])
+_SPOKEN = PARTICIPATION_FEATURES.index("seconds_spoken")
 
 
-def timing_features(X_raw: np.ndarray) -> np.ndarray:
+def timing_features(X_raw: np.ndarray, seconds_spoken: np.ndarray | None = None) -> np.ndarray:
     """(n, 2) :data:`TIMING_FEATURES` of raw rows: the last turn's seconds over all the seconds
     spoken so far (0 before anyone spoke), and over the mean length of the window's turns (the
-    last one included; 0 before anyone spoke)."""
+    last one included; 0 before anyone spoke). ``seconds_spoken``: that participation summary
+    of the rows when the caller has it already."""
     X = np.atleast_2d(np.asarray(X_raw, dtype=np.float64))
     dur = np.clip(X[:, _C_DURATION], 0.0, None)  # perturbed points may dip below 0
     present = X[:, _C_PRESENT] > 0.5
     last = np.where(present[:, _LAST], dur[:, _LAST], 0.0)
-    total = participation_features(X)[:, PARTICIPATION_FEATURES.index("seconds_spoken")]
+    total = (participation_features(X)[:, _SPOKEN] if seconds_spoken is None
+             else np.asarray(seconds_spoken, dtype=np.float64))
     n = present.sum(axis=1)
     mean = np.divide((dur * present).sum(axis=1), n, out=np.zeros(len(X)), where=n > 0)
     share = np.divide(last, total, out=np.zeros(len(X)), where=total > 0)
@@ -88,11 +91,12 @@ def tree_inputs(X_raw: np.ndarray, names: Sequence[str] = TREE_FEATURES) -> np.n
     if X.shape[1] == width:
         out = X
     elif X.shape[1] == N_FEATURES and tuple(names) == TREE_FEATURES[:width]:
-        cols = [X, participation_features(X)]
+        part = participation_features(X)
+        cols = [X, part]
         if width > N_FEATURES + len(PARTICIPATION_FEATURES):
             cols.append(grouped_flags(X))
         if width > N_FEATURES + len(PARTICIPATION_FEATURES) + len(GROUP_FEATURES):
-            cols.append(timing_features(X))
+            cols.append(timing_features(X, part[:, _SPOKEN]))
         out = np.hstack(cols)[:, :width]
     else:
         raise DataError(f"expected {N_FEATURES} raw features (or {width}), got {X.shape[1]}")
