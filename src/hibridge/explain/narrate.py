@@ -133,8 +133,7 @@ def _parse(feature: str) -> tuple[str, list[str]]:
     if feature.startswith("group_act_"):
         k, _, leaf = feature[len("group_act_"):].partition("_")
         return "group_act", [k, leaf]
-    if feature in ("humans_spoken", "human_spread", "seconds_spoken", "last_turn_share",
-                   "last_turn_vs_recent"):
+    if feature == "humans_spoken" or feature in _WHOLE:
         return feature, []
     for fam in ("seq_chunk_utterance_type_", "seq_chunk_speaker_", "seq_chunk_addressee_"):
         if feature.startswith(fam):
@@ -234,6 +233,22 @@ _ONE_SLOT: dict[str, tuple[str, str]] = {
     "out_degree": ("{who} had spoken for {v} in all ({bound})",
                    "{who} had spoken for {bound} {t} in all (it was {v})"),
 }
+#: The same for the inputs about the whole conversation (no person), in both tenses.
+_WHOLE: dict[str, tuple[str, str]] = {
+    "human_spread": ("the most and the least active person's speaking times differ by {v} of "
+                     "the people's speaking time ({bound})",
+                     "the most and the least active person's speaking times had differed by "
+                     "{bound} {t} of the people's speaking time (it is {v})"),
+    "seconds_spoken": ("everyone together has spoken for {v} so far ({bound})",
+                       "everyone together had spoken for {bound} {t} (it is {v})"),
+    "last_turn_share": ("the last turn took {v} of all the speaking time so far ({bound})",
+                        "the last turn had taken {bound} {t} of all the speaking time so far "
+                        "(it took {v})"),
+    "last_turn_vs_recent": ("the last turn lasted {v} as long as the recent turns on average "
+                            "({bound})",
+                            "the last turn had lasted {bound} {t} as long as the recent turns "
+                            "on average (it lasted {v})"),
+}
 
 
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
@@ -297,18 +312,10 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         who = _RANK_WORDS[rank] if slot is None else \
             f"{person(slot, names)}, {_RANK_WORDS[rank]},"
         return f"{who} has had {v} of the speaking time so far ({bound})"
-    if fam == "human_spread":
-        return (f"the most and the least active person's speaking times differ by {v} of "
-                f"the people's speaking time ({bound})")
-    if fam == "seconds_spoken":
-        return f"everyone together has spoken for {v} so far ({bound})"
-    if fam in ("last_turn_share", "last_turn_vs_recent") and present is not None \
-            and present[-1] < 0.5:
+    if fam.startswith("last_turn_") and present is not None and present[-1] < 0.5:
         return "nobody had spoken yet"
-    if fam == "last_turn_share":
-        return f"the last turn took {v} of all the speaking time so far ({bound})"
-    if fam == "last_turn_vs_recent":
-        return f"the last turn lasted {v} as long as the recent turns on average ({bound})"
+    if fam in _WHOLE:
+        return _WHOLE[fam][0].format(v=v, bound=bound)
     if fam in ("duration", "silence"):
         k = int(args[0])
         if present is not None and k < len(present) and present[k] < 0.5:
@@ -346,17 +353,8 @@ def condition_phrase(step: PathStep, go_left: bool,
     if fam == "human_share":
         return (f"{_RANK_WORDS[_RANKS[args[0]]]} had had {bound} {t} of the speaking time "
                 f"(it is {v})")
-    if fam == "human_spread":
-        return (f"the most and the least active person's speaking times had differed by "
-                f"{bound} {t} of the people's speaking time (it is {v})")
-    if fam == "seconds_spoken":
-        return f"everyone together had spoken for {bound} {t} (it is {v})"
-    if fam == "last_turn_share":
-        return (f"the last turn had taken {bound} {t} of all the speaking time so far (it "
-                f"took {v})")
-    if fam == "last_turn_vs_recent":
-        return (f"the last turn had lasted {bound} {t} as long as the recent turns on average "
-                f"(it lasted {v})")
+    if fam in _WHOLE:
+        return _WHOLE[fam][1].format(bound=bound, t=t, v=v)
     if fam == "duration":
         return f"{_turn_ref(int(args[0]))} had lasted {bound} {t} (it lasted {v})"
     if fam == "silence":
