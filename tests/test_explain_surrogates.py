@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -164,17 +165,23 @@ def test_silent_rows_experiment_adds_only_fitting_silent_points(
     assert more.reports["SPEAK"].n_holdout == base.reports["SPEAK"].n_holdout
 
 
-def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:
+def _recording_synthesizer(X: np.ndarray, asked: list[np.ndarray]) -> Any:
+    """A synthesizer that jitters the real rows it is asked to draw around and records them."""
     from hibridge.explain.distill import Synthetic
-
-    m = StubModel("addressee-first", seed=2)
-    asked: list[np.ndarray] = []
 
     def synth(seeds: np.ndarray, n: int, rng: np.random.Generator) -> Synthetic:
         asked.append(np.asarray(seeds))
         pick = rng.choice(seeds, size=n)
         Xs = X[pick] + rng.normal(scale=0.05, size=(n, X.shape[1])).astype(np.float32)
         return Synthetic(Xs, pick, np.ones(n, dtype=np.int8))
+
+    return synth
+
+
+def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:
+    m = StubModel("addressee-first", seed=2)
+    asked: list[np.ndarray] = []
+    synth = _recording_synthesizer(X, asked)
 
     ss = fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
                         n_synthetic=800, n_gate_synthetic=300, cross_fit=False)
@@ -439,16 +446,9 @@ def test_soft_trees_fit_probabilities_and_round_trip(tmp_path: Path, X: np.ndarr
 
 def test_cross_fitting_judges_every_point_once_by_trees_that_never_saw_it(
         tmp_path: Path, X: np.ndarray) -> None:
-    from hibridge.explain.distill import Synthetic
-
     m = StubModel("addressee-first", seed=2)
     asked: list[np.ndarray] = []
-
-    def synth(seeds: np.ndarray, n: int, rng: np.random.Generator) -> Synthetic:
-        asked.append(np.asarray(seeds))
-        pick = rng.choice(seeds, size=n)
-        Xs = X[pick] + rng.normal(scale=0.05, size=(n, X.shape[1])).astype(np.float32)
-        return Synthetic(Xs, pick, np.ones(n, dtype=np.int8))
+    synth = _recording_synthesizer(X, asked)
 
     ss = fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
                         n_synthetic=400, n_gate_synthetic=200, seed=0)
