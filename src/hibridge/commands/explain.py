@@ -77,14 +77,13 @@ def surrogates_cmd(
     last turn's timing (thresholds in seconds, shares of the speaking time, ratios, counts).
     Distillation: the trees are fitted on real decision points plus synthetic points drawn
     around them (re-timed conversations, re-sampled turns, simulated continuations) labelled
-    by the network. FIDELITY is the agreement with the
-    network on real points the trees never saw, by cross-fitting: the points are split into 4
-    folds, trees fitted without each fold (and anything drawn around it) are judged on it, so
-    every real point is held out once; the trees stored are then fitted on all points by the
-    same rule (--single-split: on 75%, judged on the other 25%). Each tree takes the
-    smallest depth up to --max-depth that reaches --target on validation points (fitting
-    points held back and the synthetic points drawn around them) and is within 0.005 of the
-    best depth there; the
+    by the network. FIDELITY is the agreement with the network on real points the trees never
+    saw, by cross-fitting: the points are split into folds (4 at --holdout 0.25), trees fitted
+    without each fold (and anything drawn around it) are judged on it, so every real point is
+    held out once; the trees stored are then fitted on all points by the same rule
+    (--single-split: on 75%, judged on the other 25%). Each tree takes the smallest depth up
+    to --max-depth that reaches --target on validation points (fitting points held back and
+    the synthetic points drawn around them) and is within 0.005 of the best depth there; the
     depth-vs-fidelity table (depths 1-8) is the curve, also drawn in fidelity_by_depth.png.
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).
