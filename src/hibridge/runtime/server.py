@@ -895,9 +895,12 @@ class _InlineWorker:
         return self._q
 
     async def _loop(self, q: asyncio.Queue[Any]) -> None:
+        # runs while there is work and then ends (``_start`` starts a new one on the next
+        # request): an idle task would be left pending when its event loop closes (the
+        # server's at shutdown, a test client's after each request)
         loop = asyncio.get_running_loop()
-        while True:
-            items = [await q.get()]
+        while not q.empty():
+            items = [q.get_nowait()]
             # linger while requests are still on their way in (read, parsed, validated) so
             # that turns arriving together are decided in one model pass and one commit;
             # alone, this costs one loop iteration
