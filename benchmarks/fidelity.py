@@ -264,6 +264,9 @@ def main() -> None:
     ap.add_argument("--participation", choices=("0", "1"), default=None,
                     help="1: the trees also split the participation summaries (default), "
                          "0: the 158 raw features only")
+    ap.add_argument("--root-candidates", type=int, default=None, metavar="K",
+                    help="root splits each tree chooses among by inner CV on the real points "
+                         "(hibridge.explain.surrogates.ROOT_CANDIDATES; 1 = greedy CART)")
     ap.add_argument("--ceiling", action="store_true",
                     help="also fit depth-6 trees on the held-out points themselves (the "
                          "best any tree of that depth can do there)")
@@ -296,6 +299,8 @@ def main() -> None:
         kwargs["weighting"] = args.weighting
     if args.participation is not None:
         kwargs["participation"] = args.participation == "1"
+    if args.root_candidates is not None:
+        kwargs["root_candidates"] = args.root_candidates
     # the experiment switches are module settings of hibridge.explain (README, "Fidelity")
     from hibridge.explain import distill, inputs, surrogates
 

@@ -178,16 +178,43 @@ def _recording_synthesizer(X: np.ndarray, asked: list[np.ndarray]) -> Any:
     return synth
 
 
-def test_synthetic_points_are_drawn_around_fitting_points_only(X: np.ndarray) -> None:
+def _recording_fits(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Record every tree fit: (tree, its real fitting rows, the rows its synthetic points
+    were drawn around)."""
+    from hibridge.explain import surrogates
+
+    fits: list[tuple[str, np.ndarray, np.ndarray]] = []
+    orig = surrogates._fit_one
+
+    def spy(name: str, rows: Any, labels: Any, val_seeds: Any, real_val: Any, holdout: Any,
+            real_fit: Any, *a: Any, **k: Any) -> Any:
+        n_real = len(real_fit[1])
+        fits.append((name, rows.seed[:n_real].copy(), rows.seed[n_real:].copy()))
+        return orig(name, rows, labels, val_seeds, real_val, holdout, real_fit, *a, **k)
+
+    monkeypatch.setattr(surrogates, "_fit_one", spy)
+    return fits
+
+
+def test_synthetic_points_are_drawn_around_fitting_points_only(
+        X: np.ndarray, monkeypatch: pytest.MonkeyPatch) -> None:
     m = StubModel("addressee-first", seed=2)
     asked: list[np.ndarray] = []
     synth = _recording_synthesizer(X, asked)
+    fits = _recording_fits(monkeypatch)
 
     ss = fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
                         n_synthetic=800, n_gate_synthetic=300, cross_fit=False)
     joint = np.argmax(m.predict_proba(X), axis=1)
     _, ho = _split(joint, 0.25, 0)
-    assert len(asked) == 2 and all(not set(a) & set(ho) for a in asked)
+    # one pool each for the behaviour trees and the gate, labelled once, drawn around every
+    # point; each tree takes only the points drawn around its fitting rows
+    assert len(asked) == 2 and all(len(a) == len(X) for a in asked)
+    assert len(fits) == len(ss.trees)
+    for name, real, drawn in fits:
+        assert not set(real.tolist()) & set(ho.tolist())
+        assert set(drawn.tolist()) <= set(real.tolist()), name
+        assert len(drawn) == (300 if name == GATE else 800)
     assert ss.n_synthetic == 1100
     assert ss.reports["SPEAK"].n_synthetic == 800 and ss.reports[GATE].n_synthetic == 300
     assert ss.reports["SPEAK"].n_holdout == 125  # fidelity on real held-out rows only
@@ -445,23 +472,32 @@ def test_soft_trees_fit_probabilities_and_round_trip(tmp_path: Path, X: np.ndarr
 
 
 def test_cross_fitting_judges_every_point_once_by_trees_that_never_saw_it(
-        tmp_path: Path, X: np.ndarray) -> None:
+        tmp_path: Path, X: np.ndarray, monkeypatch: pytest.MonkeyPatch) -> None:
     m = StubModel("addressee-first", seed=2)
     asked: list[np.ndarray] = []
     synth = _recording_synthesizer(X, asked)
+    fits = _recording_fits(monkeypatch)
 
     ss = fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
                         n_synthetic=400, n_gate_synthetic=200, seed=0)
     assert ss.folds == 4
-    # 4 folds x (behaviour, gate) draws, then the kept trees' draws around every point
-    assert len(asked) == 10
+    # the two pools (behaviour, gate) are drawn once, around every point
+    assert len(asked) == 2 and all(len(a) == len(X) for a in asked)
+    # 4 folds, then the kept trees, each fitting every tree once
+    n_trees = len(ss.trees)
+    assert len(fits) == 5 * n_trees
     everyone = set(range(len(X)))
-    held = [everyone - set(a.tolist()) for a in asked[0:8:2]]
-    assert [len(h) for h in held] == [125] * 4
-    assert set().union(*held) == everyone and sum(len(h) for h in held) == len(X)
-    for k in range(4):  # the gate's draws of a fold avoid the same held-out part
-        assert set(asked[2 * k + 1].tolist()) == everyone - held[k]
-    assert set(asked[8].tolist()) == set(asked[9].tolist()) == everyone
+    held = []
+    for k in range(5):
+        part = fits[k * n_trees:(k + 1) * n_trees]
+        used = {frozenset(real.tolist()) for _, real, _ in part}
+        assert len(used) == 1  # the gate's fitting rows are the heads' (one fold)
+        held.append(everyone - set(next(iter(used))))
+        for name, real, drawn in part:  # nothing drawn around a held-out point
+            assert set(drawn.tolist()) <= set(real.tolist()), name
+            assert len(drawn) == (200 if name == GATE else 400)
+    assert [len(h) for h in held[:4]] == [125] * 4 and held[4] == set()
+    assert set().union(*held[:4]) == everyone and sum(len(h) for h in held) == len(X)
     assert len({r.tobytes() for r in ss.holdout_points["behaviour"]}) == len(X)
     for rep in ss.reports.values():
         assert rep.n_holdout == rep.n_train == len(X)
@@ -490,3 +526,64 @@ def test_progress_counts_up_to_its_total(X: np.ndarray, cross_fit: bool) -> None
     assert len(totals) == 1
     assert [d for _, d, _ in calls] == list(range(1, len(calls) + 1))
     assert calls[-1][1] == calls[-1][2]  # ends at 100 %, never beyond
+
+
+def _xor_rows(n: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """y = x0 XOR x1, and x2 = y with 10% of it flipped: CART's greedy root is x2 (the split
+    with the largest immediate gain), though a root on x0 makes y exact at depth 2."""
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, 2, n)
+    b = (rng.random(n) < np.where(a == 1, 0.8, 0.5)).astype(np.int64)
+    y = a ^ b
+    x2 = np.where(rng.random(n) < 0.1, 1 - y, y)
+    X = np.stack([a, b, x2], axis=1).astype(np.float64)
+    return X, y.astype(np.int64)
+
+
+def test_a_forced_root_routes_to_two_greedy_halves() -> None:
+    from sklearn.tree import DecisionTreeClassifier
+
+    from hibridge.explain.surrogates import _rooted_tree
+
+    X, y = _xor_rows()
+    names = ("a", "b", "c")
+    tree = _rooted_tree("t", X.astype(np.float32), y, None, 3, 0, ["no", "yes"], names,
+                        (0, 0.5))
+    assert tree.feature[0] == 0 and tree.threshold[0] == 0.5 and tree.depth <= 3
+    assert tree.n_node_samples[0] == len(y)
+    left = X[:, 0] <= 0.5
+    want = np.empty(len(y), dtype=object)
+    for side in (left, ~left):
+        sk = DecisionTreeClassifier(max_depth=2, random_state=0).fit(
+            X[side].astype(np.float32), y[side])
+        want[side] = np.array(["no", "yes"], dtype=object)[sk.predict(X[side].astype(np.float32))]
+    assert list(tree.predict(X)) == list(want)
+    # the root's class fractions are the whole sample's
+    assert tree.value[0] == pytest.approx(np.bincount(y) / len(y))
+
+
+def test_root_lookahead_finds_the_root_greedy_cart_misses() -> None:
+    from sklearn.tree import DecisionTreeClassifier
+
+    from hibridge.explain.surrogates import _choose_root, _rooted_tree, _Rows
+
+    X, y = _xor_rows(600, seed=1)
+    greedy = DecisionTreeClassifier(max_depth=2, random_state=0).fit(X, y)
+    assert greedy.tree_.feature[0] == 2  # the trap
+    rows = _Rows(X, y, np.ones(len(y)), np.arange(len(y)))
+    root = _choose_root(rows, len(y), 2, 0, 3)
+    assert root is not None and root[0] in (0, 1)
+    Xt, yt = _xor_rows(300, seed=2)
+    tree = _rooted_tree("t", X.astype(np.float32), y, None, 2, 0, ["0", "1"], ("a", "b", "c"),
+                        root)
+    assert np.mean(tree.predict(Xt).astype(int) == yt) == 1.0
+    assert np.mean(greedy.predict(Xt) == yt) < 0.95
+    # one candidate is greedy CART; so is a tie (here: a problem with no trap)
+    assert _choose_root(rows, len(y), 2, 0, 1) is None
+    easy = _Rows(X, (X[:, 2] > 0.5).astype(np.int64), np.ones(len(y)), np.arange(len(y)))
+    assert _choose_root(easy, len(y), 2, 0, 3) is None
+
+
+def test_root_candidates_must_be_positive(X: np.ndarray) -> None:
+    with pytest.raises(ConfigError, match="root_candidates must be at least 1"):
+        fit_surrogates(X, StubBundle(StubModel("flat", seed=0)), root_candidates=0)

@@ -50,8 +50,9 @@ def surrogates_cmd(
     target: float = typer.Option(0.90, "--target", min=0.01, max=1.0,
                                  help="Fidelity each tree aims for (on validation points)."),
     synthetic: int = typer.Option(8000, "--synthetic", min=0, max=1_000_000,
-                                  help="Synthetic points the network labels for the behaviour "
-                                  "trees (distillation; 0 = real points only)."),
+                                  help="Synthetic points each behaviour tree is fitted with "
+                                  "(distillation: drawn and labelled by the network once, "
+                                  "for all folds; 0 = real points only)."),
     out: Path | None = typer.Option(None, "--out", help="Bundle directory to write "
                                     "surrogates/ into (default: BUNDLE)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the folds and the trees."),

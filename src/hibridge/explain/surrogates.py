@@ -16,7 +16,9 @@ conversations, re-sampled window turns, simulated continuations); nothing drawn 
 held-out point is used. **Fidelity** is the tree's agreement with the network on the held-out
 *real* points only. By default this runs once per fold of a 4-fold split (cross-fitting, so
 every real point is held out once and the fidelities pool the folds), and the trees kept are
-fitted the same way on every real point (:func:`fit_surrogates`).
+fitted the same way on every real point (:func:`fit_surrogates`). The synthetic points of all
+these fits come from one pool drawn around every real point and labelled by the network once;
+each fit takes its share drawn around its own fitting points.
 
 **Depth.** Each tree's depth is the smallest (up to ``max_depth``) whose fidelity reaches the
 ``target`` and is within :data:`DEPTH_TOLERANCE` of the best depth's, judged on a validation
@@ -92,6 +94,12 @@ VALIDATION_POINTS = "pooled"
 #: A depth reaching the target is kept only if its validation fidelity is within this of the
 #: best depth's (up to ``max_depth``).
 DEPTH_TOLERANCE = 0.005
+#: Experiment (README, "Explanations"; off): the root split of a classification tree chosen
+#: among the greedy root and the best single splits on ``ROOT_CANDIDATES - 1`` other inputs,
+#: by inner cross-validation on the real fitting points (``ROOT_FOLDS`` groups; a group's
+#: synthetic points are left out with it), the rest grown greedily. 1 = greedy CART.
+ROOT_CANDIDATES = 1
+ROOT_FOLDS = 4
 #: Weight of a real fitting point relative to a synthetic one.
 REAL_WEIGHT = 1.0
 #: Regression trees on the network's probabilities (True) or classification trees on its
@@ -432,21 +440,22 @@ def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
 
 def _fit_tree(name: str, X: np.ndarray, y: np.ndarray, soft: np.ndarray | None,
               w: np.ndarray | None, depth: int, seed: int, labels: Sequence[str],
-              feature_names: Sequence[str] | None = None) -> TreeModel:
+              feature_names: Sequence[str] | None = None,
+              root: tuple[int, float] | None = None) -> TreeModel:
     """A greedy tree on the rows ``X`` (raw 158 columns, or already one column per input of
     ``feature_names``, default :data:`TREE_FEATURES`; the raw ones get the participation
     summaries appended): a classification tree on the decisions ``y``, or, with
     ``soft`` (n, len(labels)) probabilities, a multi-output regression tree on them (each
     leaf predicts its mean probability vector's argmax): a split is then chosen by how much it
     explains of the network's probabilities, not only of its argmax, which spends the depth
-    on the boundaries the network actually draws."""
+    on the boundaries the network actually draws. ``root`` = (input, threshold) forces the
+    root split of a classification tree (see :func:`_choose_root`)."""
     names = tuple(TREE_FEATURES if feature_names is None else feature_names)
     Xf = tree_inputs(X, names).astype(np.float32)
+    if root is not None and soft is None and depth >= 2:
+        return _rooted_tree(name, Xf, y, w, depth, seed, labels, names, root)
     if soft is None:
-        from sklearn.tree import DecisionTreeClassifier
-
-        sk = DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(
-            Xf, y, sample_weight=w)
+        sk = _classifier(Xf, y, w, depth, seed)
         return TreeModel.from_sklearn(name, sk, [labels[int(c)] for c in sk.classes_],
                                       feature_names=names)
     from sklearn.tree import DecisionTreeRegressor
@@ -463,6 +472,109 @@ def _fit_tree(name: str, X: np.ndarray, y: np.ndarray, soft: np.ndarray | None,
                                                             dtype=np.int64).copy(),
                      impurity=np.asarray(t.impurity, dtype=np.float64).copy(),
                      feature_names=names)
+
+
+def _classifier(Xf: np.ndarray, y: np.ndarray, w: np.ndarray | None, depth: int,
+                seed: int) -> Any:
+    from sklearn.tree import DecisionTreeClassifier
+
+    return DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(Xf, y, sample_weight=w)
+
+
+def _rooted_tree(name: str, Xf: np.ndarray, y: np.ndarray, w: np.ndarray | None, depth: int,
+                 seed: int, labels: Sequence[str], names: tuple[str, ...],
+                 root: tuple[int, float]) -> TreeModel:
+    """A classification tree whose root splits on ``root``, each side grown greedily to
+    ``depth - 1``; the arrays are laid out as scikit-learn's (root 0, then the left subtree,
+    then the right one)."""
+    f, t = int(root[0]), float(root[1])
+    ww = np.ones(len(y)) if w is None else np.asarray(w, dtype=np.float64)
+    present = np.unique(y)
+    col = {int(c): i for i, c in enumerate(present)}
+    go_left = Xf[:, f].astype(np.float64) <= t
+    if go_left.all() or not go_left.any():
+        sk = _classifier(Xf, y, w, depth, seed)
+        return TreeModel.from_sklearn(name, sk, [labels[int(c)] for c in sk.classes_],
+                                      feature_names=names)
+    frac = np.bincount(np.searchsorted(present, y), weights=ww, minlength=len(present))
+    frac = frac / frac.sum()
+    arrays: dict[str, list[np.ndarray]] = {
+        "children_left": [np.zeros(1, np.int64)], "children_right": [np.zeros(1, np.int64)],
+        "feature": [np.array([f], np.int64)], "threshold": [np.array([t])],
+        "value": [frac[None, :]], "n_node_samples": [np.array([len(y)], np.int64)],
+        "impurity": [np.array([1.0 - float(np.sum(frac ** 2))])]}
+    offset = 1
+    for k, side in enumerate((go_left, ~go_left)):
+        sk = _classifier(Xf[side], y[side], ww[side], depth - 1, seed).tree_
+        value = np.zeros((sk.node_count, len(present)))
+        value[:, [col[int(c)] for c in np.unique(y[side])]] = \
+            np.asarray(sk.value, dtype=np.float64)[:, 0, :]
+        (arrays["children_left"] if k == 0 else arrays["children_right"])[0][0] = offset
+        for key in ("children_left", "children_right"):
+            a = np.asarray(getattr(sk, key), dtype=np.int64)
+            arrays[key].append(np.where(a >= 0, a + offset, a))
+        arrays["feature"].append(np.asarray(sk.feature, dtype=np.int64))
+        arrays["threshold"].append(np.asarray(sk.threshold, dtype=np.float64))
+        arrays["value"].append(value)
+        arrays["n_node_samples"].append(np.asarray(sk.n_node_samples, dtype=np.int64))
+        arrays["impurity"].append(np.asarray(sk.impurity, dtype=np.float64))
+        offset += sk.node_count
+    return TreeModel(name=name, classes=tuple(labels[int(c)] for c in present),
+                     feature_names=names,
+                     **{key: np.concatenate(parts) for key, parts in arrays.items()})
+
+
+def _choose_root(rows: _Rows, n_real: int, depth: int, seed: int,
+                 n_candidates: int) -> tuple[int, float] | None:
+    """The root of a classification tree (None: the greedy one): the greedy root or the best
+    single split on one of ``n_candidates - 1`` other inputs, whichever makes the depth-``depth``
+    tree most faithful on real fitting points it did not see (``ROOT_FOLDS`` groups of real
+    points, each left out with the synthetic points drawn around it). The greedy choice of
+    CART is a split's immediate purity; a different first question can leave two halves that
+    the remaining depth separates better, and the real points are what fidelity is judged on.
+    Ties keep the greedy root."""
+    X, y, w = rows.X.astype(np.float32), rows.y, rows.w
+    real_seeds = np.unique(rows.seed[:n_real])
+    if n_candidates <= 1 or depth < 2 or len(real_seeds) < ROOT_FOLDS or \
+            len(np.unique(y)) < 2:
+        return None
+    cands: list[tuple[int, float] | None] = [None]
+    Xb = X.copy()
+    for k in range(n_candidates):
+        stump = _classifier(Xb, y, w, 1, seed).tree_
+        if stump.feature[0] < 0:
+            break
+        f = int(stump.feature[0])
+        if k:  # the first stump is the greedy root itself
+            cands.append((f, float(stump.threshold[0])))
+        Xb[:, f] = 0.0  # constant: never split again
+    if len(cands) == 1:
+        return None
+
+    def predict(fit: np.ndarray, cand: tuple[int, float] | None, Xe: np.ndarray) -> np.ndarray:
+        if cand is None:
+            return _classifier(X[fit], y[fit], w[fit], depth, seed).predict(Xe)
+        f, t = cand
+        out = np.empty(len(Xe), dtype=y.dtype)
+        side_fit = X[:, f].astype(np.float64) <= t
+        side_e = Xe[:, f].astype(np.float64) <= t
+        for sf, se in ((side_fit, side_e), (~side_fit, ~side_e)):
+            m = fit & sf
+            if se.any():
+                out[se] = (_classifier(X[m], y[m], w[m], depth - 1, seed).predict(Xe[se])
+                           if m.any() else np.bincount(y[fit]).argmax())
+        return out
+
+    groups = np.array_split(np.random.default_rng(seed).permutation(real_seeds), ROOT_FOLDS)
+    hits = np.zeros(len(cands))
+    for g in groups:
+        fit = ~np.isin(rows.seed, g)
+        ev = np.isin(rows.seed[:n_real], g)
+        Xe, ye = X[:n_real][ev], y[:n_real][ev]
+        for i, cand in enumerate(cands):
+            hits[i] += np.sum(predict(fit, cand, Xe) == ye)
+    best = int(np.argmax(hits))  # the first maximum: the greedy root on a tie
+    return cands[best]
 
 
 def _soft_target(proba: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -500,9 +612,13 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
              real_fit: tuple[np.ndarray, np.ndarray], max_depth: int, target: float,
              seed: int, routed: tuple[np.ndarray, np.ndarray] | None,
              n_synthetic: int, auto: bool = False,
-             feature_names: Sequence[str] = TREE_FEATURES) -> tuple[TreeModel, TreeReport]:
+             feature_names: Sequence[str] = TREE_FEATURES,
+             root_candidates: int = 1) -> tuple[TreeModel, TreeReport]:
     top = max(max(TABLE_DEPTHS), max_depth)
     keep = ~np.isin(rows.seed, val_seeds)
+    # a forced root applies to classification trees only (a soft tree stays greedy)
+    root = _choose_root(rows, len(real_fit[1]), max_depth, seed, root_candidates) \
+        if root_candidates > 1 and (rows.soft is None or auto) else None
     val_table: dict[int, float] = {}
     Xv, yv = real_val
     soft = rows.soft
@@ -513,7 +629,7 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
         for kind in kinds:
             sub_tree = _fit_tree(name, rows.X[keep], rows.y[keep],
                                  None if kind is None else kind[keep], rows.w[keep],
-                                 max_depth, seed, labels, feature_names)
+                                 max_depth, seed, labels, feature_names, root=root)
             if VALIDATION_POINTS == "pooled":
                 Xv, yv = rows.X[~keep], rows.y[~keep]
             vt = {d: _agree(sub_tree.truncated(d), labels, Xv, yv)
@@ -522,7 +638,8 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
                 best, val_table, soft = vt[max_depth], vt, kind
     elif auto:
         soft = None
-    full_tree = _fit_tree(name, rows.X, rows.y, soft, rows.w, top, seed, labels, feature_names)
+    full_tree = _fit_tree(name, rows.X, rows.y, soft, rows.w, top, seed, labels, feature_names,
+                          root=root)
     table = {d: _agree(full_tree.truncated(d), labels, *holdout) for d in TABLE_DEPTHS}
     reached = [d for d, v in val_table.items() if v >= target]
     # the smallest depth reaching the target and within DEPTH_TOLERANCE of the best validation
@@ -588,6 +705,39 @@ class _Prep:
     soft: bool
     soft_auto: bool
     weighting: str
+    root_candidates: int
+    # the synthetic points of every fit, drawn and labelled once (see _pool): behaviour
+    # points with the network's head targets and tree inputs; gate points with p(speak)
+    syn_b: Any | None = None
+    syn_b_targets: dict[str, HeadTarget] | None = None
+    syn_b_inputs: np.ndarray | None = None
+    syn_g: Any | None = None
+    syn_g_p: np.ndarray | None = None
+    syn_g_inputs: np.ndarray | None = None
+
+
+def _pool_size(n_per_fit: int, seeds: np.ndarray,
+               fitting: Sequence[np.ndarray]) -> int:
+    """How many points to draw around all of ``seeds`` once so that each fit, which may use
+    only those drawn around its own fitting seeds (``fitting``), still has ``n_per_fit``
+    (10 % spare: how many land around a given set of seeds varies a little)."""
+    fewest = min(int(np.isin(seeds, f).sum()) for f in fitting)
+    return int(np.ceil(1.1 * n_per_fit * len(seeds) / max(1, fewest)))
+
+
+def _pick(seed_of: np.ndarray, fitting: np.ndarray, cap: int,
+          rng: np.random.Generator) -> np.ndarray:
+    """Rows of a synthetic pool drawn around the real rows ``fitting`` (bool per real row),
+    at most ``cap`` of them (a random subset, kept in pool order)."""
+    rows = np.nonzero(fitting[seed_of])[0]
+    if len(rows) > cap:
+        rows = np.sort(rng.choice(rows, size=cap, replace=False))
+    return rows
+
+
+def _subset(targets: dict[str, HeadTarget], rows: np.ndarray) -> dict[str, HeadTarget]:
+    return {h: HeadTarget(t.y[rows], t.labels, t.proba[rows], t.mass[rows])
+            for h, t in targets.items()}
 
 
 @dataclass
@@ -622,22 +772,29 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator
     # -- behaviour heads ------------------------------------------------------------------
     b_idx = c.b_idx
     b_tr = b_idx[tr_set[b_idx]]
-    syn = (c.synthesizer(b_tr, c.n_synthetic, rng)
-           if c.synthesizer is not None and c.n_synthetic > 0 else None)
-    tick("drawing synthetic points")
-    Xs = syn.X if syn is not None else np.zeros((0, N_FEATURES))
-    seeds_s = syn.seed if syn is not None else np.zeros(0, dtype=np.int64)
+    # the synthetic points drawn around this part's fitting rows (never a held-out one)
+    if c.syn_b is not None and c.syn_b_targets is not None and c.syn_b_inputs is not None:
+        pick = _pick(c.syn_b.seed, tr_set, c.n_synthetic, rng)
+        Xs, seeds_s = c.syn_b.X[pick], c.syn_b.seed[pick]
+        syn_targets: dict[str, HeadTarget] | None = _subset(c.syn_b_targets, pick)
+        Xi_s = c.syn_b_inputs[pick]
+    else:
+        Xs, seeds_s = np.zeros((0, N_FEATURES)), np.zeros(0, dtype=np.int64)
+        syn_targets, Xi_s = None, np.zeros((0, c.Xi_real.shape[1]))
     total_syn += len(Xs)
     if SILENT_ROWS and c.behaviour_rows == "speak":
         # the fitting part's real states where the robot stays silent, labelled by the
         # network like the synthetic points (never a held-out one)
         silent = tr[~c.behaviour[tr]]
         Xs, seeds_s = np.concatenate([Xs, X[silent]]), np.concatenate([seeds_s, silent])
+        syn_targets = _with_rows(syn_targets, network_heads(c.bundle, X[silent])) \
+            if syn_targets is not None else network_heads(c.bundle, X[silent])
+        Xi_s = np.concatenate([Xi_s, c.Xg_real[silent]])
     X_b = np.concatenate([X[b_idx], Xs])
-    # the real rows' network decisions and tree inputs are the same in every fold: only the
-    # synthetic rows are new (raw rows stay raw for the network)
-    targets = _with_rows(c.real_targets, network_heads(c.bundle, Xs) if len(Xs) else None)
-    Xi = np.concatenate([c.Xi_real, tree_inputs(Xs, names)]) if len(Xs) else c.Xi_real
+    # the real rows' network decisions and tree inputs are the same in every fit, and so are
+    # the synthetic ones' (labelled once, raw rows stay raw for the network)
+    targets = _with_rows(c.real_targets, syn_targets if len(Xs) else None)
+    Xi = np.concatenate([c.Xi_real, Xi_s]) if len(Xs) else c.Xi_real
     pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
     fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
     ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
@@ -663,33 +820,33 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator
             head, rows, labels, val, (Xi[val_rows], y[val_rows]),
             (Xi[ho_rows], y[ho_rows]), (Xi[fit_rows], y[fit_rows]), c.max_depth, c.target,
             c.seed, (Xi[ho_rows][through[head]], y[ho_rows][through[head]]), len(syn_rows),
-            auto=c.soft_auto, feature_names=names)
+            auto=c.soft_auto, feature_names=names, root_candidates=c.root_candidates)
         tick()
 
     # -- the gate -------------------------------------------------------------------------
     if c.gate:
-        gsyn = (c.synthesizer(tr, c.n_gate_synthetic, rng)
-                if c.synthesizer is not None and c.n_gate_synthetic > 0 else None)
-        gX = gsyn.X if gsyn is not None else np.zeros((0, N_FEATURES))
-        g_seed = gsyn.seed if gsyn is not None else np.zeros(0, dtype=np.int64)
-        total_syn += len(gX)
-        pg_syn = (_access.gate_probabilities(c.bundle, gX) if len(gX)
-                  else np.zeros(0, dtype=np.float64))
+        if c.syn_g is not None and c.syn_g_p is not None and c.syn_g_inputs is not None:
+            gpick = _pick(c.syn_g.seed, tr_set, c.n_gate_synthetic, rng)
+            g_seed, pg_syn, gXi = c.syn_g.seed[gpick], c.syn_g_p[gpick], c.syn_g_inputs[gpick]
+        else:
+            g_seed, pg_syn = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float64)
+            gXi = np.zeros((0, c.Xg_real.shape[1]))
+        total_syn += len(g_seed)
         pg = np.concatenate([c.pg_real[tr], pg_syn])
         thr = _access.gate_threshold(c.bundle)
         # soft: the regression on p(speak) with a constant threshold column, so a leaf says
         # SPEAK exactly when its mean p(speak) reaches the gate's threshold
         Xg = c.Xg_real
-        rows = _Rows(np.concatenate([Xg[tr], tree_inputs(gX, names)]),
+        rows = _Rows(np.concatenate([Xg[tr], gXi]),
                      (pg >= thr).astype(np.int64),
-                     np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(gX))]),
+                     np.concatenate([np.full(len(tr), REAL_WEIGHT), np.ones(len(g_seed))]),
                      np.concatenate([tr, g_seed]),
                      np.stack([np.full(len(pg), thr), pg], axis=1) if c.soft else None)
         yg = c.yg_real
         trees[GATE], reports[GATE] = _fit_one(
             GATE, rows, GATE_CLASSES, val, (Xg[val], yg[val]), (Xg[ho], yg[ho]),
-            (Xg[tr], yg[tr]), c.max_depth, c.target, c.seed, None, len(gX),
-            auto=c.soft_auto, feature_names=names)
+            (Xg[tr], yg[tr]), c.max_depth, c.target, c.seed, None, len(g_seed),
+            auto=c.soft_auto, feature_names=names, root_candidates=c.root_candidates)
         trees = {GATE: trees.pop(GATE), **trees}
         reports = {GATE: reports.pop(GATE), **reports}
     tick()
@@ -768,6 +925,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                    n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                    soft: bool | str | None = None,
                    weighting: str | None = None, participation: bool | None = None,
+                   root_candidates: int | None = None,
                    progress: ProgressCallback | None = None) -> SurrogateSet:
     """Fit the surrogate trees of ``bundle`` (its behaviour model and, when it has one, its
     gate) on raw decision points ``X_raw``.
@@ -791,10 +949,17 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     head's tree by the network's probability of reaching that head (default
     :data:`WEIGHTING`).
 
+    ``root_candidates`` (default :data:`ROOT_CANDIDATES`): the number of root splits each
+    classification tree chooses among by inner cross-validation on the real fitting points
+    (:func:`_choose_root`); 1 = greedy CART.
+
     ``speak`` (0/1 per row, whether the robot spoke next) selects the behaviour rows when
     ``behaviour_rows="speak"``; without it every row is used. ``synthesizer(seeds, n, rng)``
     returns :class:`~hibridge.explain.distill.Synthetic` points drawn around the real rows
-    ``seeds`` (without one, the trees are fitted on the real rows only).
+    ``seeds`` (without one, the trees are fitted on the real rows only). It is called once for
+    the behaviour trees and once for the gate, around every real row, with enough points that
+    each fit gets ``n_synthetic`` (``n_gate_synthetic``) of those drawn around its own fitting
+    rows; the network labels the pool once, which is most of the cost of a Bayesian bundle.
     """
     import time
 
@@ -809,6 +974,9 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         raise ConfigError(f"weighting must be 'none' or 'mass', got {weighting!r}")
     participation = PARTICIPATION if participation is None else bool(participation)
     cross_fit = CROSS_FIT if cross_fit is None else bool(cross_fit)
+    root_candidates = ROOT_CANDIDATES if root_candidates is None else int(root_candidates)
+    if root_candidates < 1:
+        raise ConfigError(f"root_candidates must be at least 1, got {root_candidates}")
     X = np.asarray(X_raw, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != N_FEATURES:
         raise DataError(f"expected raw features of shape (n, {N_FEATURES}), got {X.shape}")
@@ -836,7 +1004,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                  max_depth=max_depth, target=target, seed=seed,
                  behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
                  n_gate_synthetic=n_gate_synthetic, soft=bool(soft), soft_auto=soft_auto,
-                 weighting=weighting)
+                 weighting=weighting, root_candidates=root_candidates)
     # the real points' strata: behaviour rows by the network's joint class (numbered by
     # name, so the folds do not depend on the order of a hierarchy's children), the others
     # by the gate's decision
@@ -847,7 +1015,8 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     k = max(2, int(round(1.0 / holdout))) if cross_fit else 1
     splits = _folds(strata, k, seed) if cross_fit else [_split(strata, holdout, seed)]
     n_fits = len(splits) + int(cross_fit)
-    n_jobs = n_fits * (2 + len(h.internal_nodes))  # per fit: draws, each head, gate + end
+    # the pool draws (behaviour, gate), then per fit: each head, gate + end
+    n_jobs = 2 + n_fits * (1 + len(h.internal_nodes))
     done = 0
 
     def tick(what: str = "fitting surrogates") -> None:
@@ -857,6 +1026,24 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
             progress(what, done, n_jobs)
 
     rng = np.random.default_rng(seed)
+    # every fit's synthetic points come from one pool, drawn around all real rows and labelled
+    # by the network once (the network is what costs: a Bayesian net's thousands of
+    # predictive passes); a fit takes up to n of those drawn around its own fitting rows only,
+    # so a fold's trees still never see anything drawn around the fold
+    fitting = [tr for tr, _ in splits] + ([np.arange(n)] if cross_fit else [])
+    if synthesizer is not None and n_synthetic > 0:
+        pool = synthesizer(b_idx, _pool_size(n_synthetic, b_idx, fitting), rng)
+        if len(pool):
+            prep.syn_b, prep.syn_b_targets = pool, network_heads(bundle, pool.X)
+            prep.syn_b_inputs = tree_inputs(pool.X, names)
+    tick("labelling synthetic points")
+    if synthesizer is not None and n_gate_synthetic > 0 and gate:
+        pool = synthesizer(np.arange(n), _pool_size(n_gate_synthetic, np.arange(n), fitting),
+                           rng)
+        if len(pool):
+            prep.syn_g, prep.syn_g_p = pool, _access.gate_probabilities(bundle, pool.X)
+            prep.syn_g_inputs = tree_inputs(pool.X, names)
+    tick("labelling synthetic points")
     parts = [_fit_part(prep, tr, ho, rng, tick) for tr, ho in splits]
     if cross_fit:
         final = _fit_part(prep, np.arange(n), np.zeros(0, dtype=np.int64), rng, tick)
@@ -933,6 +1120,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                           n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                           soft: bool | str | None = None, weighting: str | None = None,
                           participation: bool | None = None,
+                          root_candidates: int | None = None,
                           progress: ProgressCallback | None = None) -> SurrogateSet:
     """Surrogates of a loaded bundle on a dataset, by distillation (module docstring)."""
     _check_args(max_depth, holdout, behaviour_rows, target)
@@ -943,7 +1131,8 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                          target=target, seed=seed, holdout=holdout, cross_fit=cross_fit,
                          behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
                          n_gate_synthetic=n_gate_synthetic, soft=soft, weighting=weighting,
-                         participation=participation, progress=progress)
+                         participation=participation, root_candidates=root_candidates,
+                         progress=progress)
     directory = getattr(bundle, "directory", None)
     if directory is not None:
         out.bundle_fingerprint = bundle_fingerprint(directory)
