@@ -706,7 +706,7 @@ class _Prep:
     soft_auto: bool
     weighting: str
     root_candidates: int
-    # the synthetic points of every fit, drawn and labelled once (see _pool): behaviour
+    # the synthetic points of every fit, drawn and labelled once (fit_surrogates): behaviour
     # points with the network's head targets and tree inputs; gate points with p(speak)
     syn_b: Any | None = None
     syn_b_targets: dict[str, HeadTarget] | None = None
