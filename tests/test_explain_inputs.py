@@ -20,6 +20,7 @@ from hibridge.explain.inputs import (  # noqa: E402
     TREE_FEATURES,
     TREE_INDEX,
     format_pair,
+    format_seconds,
     format_value,
     tree_inputs,
     unit_of,
@@ -108,6 +109,23 @@ def test_conditions_on_summaries_are_checked_against_the_raw_values() -> None:
         Condition(("share_spoken_9",), ">", 0.5)
     x2 = point(spoken=(10.0, 5.0, 10.0, 0.0))  # the raw values decide, nothing cached
     assert not Condition(("share_spoken_1",), ">", 0.5).holds(x2)
+
+
+def test_a_value_printed_rounded_down_holds_after_the_float32_cast() -> None:
+    """AMI IS1003d after turn 57: D had spoken 14.849999999999994 s, printed "14.8 s"; as
+    float32 (how the trees and the check read the data) it is 14.85000038, a hair more than
+    0.05 from 14.8."""
+    from hibridge.features import FEATURE_INDEX, N_FEATURES
+
+    x = np.zeros(N_FEATURES)
+    x[FEATURE_INDEX["global_out_degree_2"]] = 14.849999999999994
+    assert format_seconds(x[FEATURE_INDEX["global_out_degree_2"]]) == "14.8 s"
+    assert Condition(("global_out_degree_2",), "==", 14.8).holds(x)
+    assert Condition(("global_out_degree_2",), "==", 14.9).holds(x)
+    assert not Condition(("global_out_degree_2",), "==", 14.7).holds(x)
+    x[FEATURE_INDEX["global_out_degree_2"]] = 1276.75  # large values keep a small slack
+    assert Condition(("global_out_degree_2",), "==", 1276.7).holds(x)
+    assert not Condition(("global_out_degree_2",), "==", 1276.6).holds(x)
 
 
 def test_a_tree_on_the_summaries_predicts_and_renders_from_raw_rows() -> None:

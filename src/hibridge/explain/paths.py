@@ -71,7 +71,10 @@ def display_label(label: str) -> str:
 
 _OPS: dict[str, Callable[[float, float], bool]] = {
     "<=": lambda a, b: a <= b, ">": lambda a, b: a > b, "<": lambda a, b: a < b,
-    ">=": lambda a, b: a >= b, "==": lambda a, b: abs(a - b) <= 0.05,
+    ">=": lambda a, b: a >= b,
+    # printed with one decimal; the data are compared as float32 (as the trees see them),
+    # which can move a value that rounds down (14.849999 s -> "14.8 s") just past 0.05
+    "==": lambda a, b: abs(a - b) <= 0.05 + 1e-6 * max(1.0, abs(a)),
 }
 
 
