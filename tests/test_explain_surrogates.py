@@ -587,3 +587,24 @@ def test_root_lookahead_finds_the_root_greedy_cart_misses() -> None:
 def test_root_candidates_must_be_positive(X: np.ndarray) -> None:
     with pytest.raises(ConfigError, match="root_candidates must be at least 1"):
         fit_surrogates(X, StubBundle(StubModel("flat", seed=0)), root_candidates=0)
+
+
+def test_fits_in_threads_give_the_serial_trees(X: np.ndarray) -> None:
+    m = StubModel("addressee-first", seed=2)
+    synth = _recording_synthesizer(X, [])
+    calls: list[int] = []
+    runs = [fit_surrogates(X, StubBundle(m, StubGate()), synthesizer=synth, max_depth=4,
+                           n_synthetic=400, n_gate_synthetic=200, seed=3, workers=w,
+                           progress=lambda what, done, total: calls.append(done))
+            for w in (1, 3)]
+    a, b = runs
+    assert list(a.trees) == list(b.trees)
+    for name, tree in a.trees.items():
+        for key, arr in tree.arrays().items():
+            assert np.array_equal(arr, b.trees[name].arrays()[key]), (name, key)
+        assert b.reports[name].fold_fidelity == a.reports[name].fold_fidelity
+    assert b.joint_fidelity == a.joint_fidelity
+    half = len(calls) // 2  # each run counts 1, 2, ... to its total, threads or not
+    assert calls[:half] == calls[half:] == list(range(1, half + 1))
+    with pytest.raises(ConfigError, match="--workers must be at least 1"):
+        fit_surrogates(X, StubBundle(m), workers=0)

@@ -65,6 +65,8 @@ def surrogates_cmd(
     all_points: bool = typer.Option(False, "--all-points", help="Fit the behaviour trees on "
                                     "every decision point, not only where the robot speaks."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw each tree as a PNG."),
+    workers: int = typer.Option(2, "--workers", min=1, max=64, help="Threads fitting the "
+                                "folds side by side (the trees are the same for any number)."),
     robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the fidelity report as JSON."),
     force: bool = typer.Option(False, "--force", help="Write into an --out that is not a "
@@ -108,7 +110,8 @@ def surrogates_cmd(
                                    n_synthetic=synthetic,
                                    n_gate_synthetic=(0 if synthetic == 0
                                                      else DEFAULT_GATE_SYNTHETIC),
-                                   behaviour_rows="all" if all_points else "speak", progress=cb)
+                                   behaviour_rows="all" if all_points else "speak",
+                                   workers=workers, progress=cb)
         where = ss.save(out or bundle, plots=plots, progress=cb)
     if as_json:
         doc = ss.manifest(tensor_sha="")

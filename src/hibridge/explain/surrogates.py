@@ -43,6 +43,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -754,15 +755,35 @@ class _Part:
     joint_n: int
 
 
-def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator,
-              tick: Any) -> _Part:
+@dataclass
+class _Draws:
+    """The random choices of one fit, made before any fit runs (in the order of the fits), so
+    fits running side by side in threads give the trees a serial run gives."""
+
+    val: np.ndarray                    # the validation part of the fitting rows
+    pick_b: np.ndarray | None = None   # its rows of the behaviour pool
+    pick_g: np.ndarray | None = None   # its rows of the gate pool
+
+
+def _draws(c: _Prep, tr: np.ndarray, rng: np.random.Generator) -> _Draws:
+    tr_set = np.zeros(len(c.X), dtype=bool)
+    tr_set[tr] = True
+    d = _Draws(val=rng.permutation(tr)[: max(1, int(round(VALIDATION * len(tr))))])
+    if c.syn_b is not None:
+        d.pick_b = _pick(c.syn_b.seed, tr_set, c.n_synthetic, rng)
+    if c.gate and c.syn_g is not None:
+        d.pick_g = _pick(c.syn_g.seed, tr_set, c.n_gate_synthetic, rng)
+    return d
+
+
+def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, draws: _Draws, tick: Any) -> _Part:
     """Trees fitted on the real rows ``tr`` (and synthetic points drawn around them only),
     judged on the real rows ``ho``."""
     X, h, names = c.X, c.hierarchy, c.names
     n = len(X)
     tr_set = np.zeros(n, dtype=bool)
     tr_set[tr] = True
-    val = rng.permutation(tr)[: max(1, int(round(VALIDATION * len(tr))))]
+    val = draws.val
     val_mask = np.zeros(n, dtype=bool)
     val_mask[val] = True
     trees: dict[str, TreeModel] = {}
@@ -773,8 +794,9 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator
     b_idx = c.b_idx
     b_tr = b_idx[tr_set[b_idx]]
     # the synthetic points drawn around this part's fitting rows (never a held-out one)
-    if c.syn_b is not None and c.syn_b_targets is not None and c.syn_b_inputs is not None:
-        pick = _pick(c.syn_b.seed, tr_set, c.n_synthetic, rng)
+    if c.syn_b is not None and c.syn_b_targets is not None and c.syn_b_inputs is not None \
+            and draws.pick_b is not None:
+        pick = draws.pick_b
         Xs, seeds_s = c.syn_b.X[pick], c.syn_b.seed[pick]
         syn_targets: dict[str, HeadTarget] | None = _subset(c.syn_b_targets, pick)
         Xi_s = c.syn_b_inputs[pick]
@@ -825,8 +847,9 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, rng: np.random.Generator
 
     # -- the gate -------------------------------------------------------------------------
     if c.gate:
-        if c.syn_g is not None and c.syn_g_p is not None and c.syn_g_inputs is not None:
-            gpick = _pick(c.syn_g.seed, tr_set, c.n_gate_synthetic, rng)
+        if c.syn_g is not None and c.syn_g_p is not None and c.syn_g_inputs is not None \
+                and draws.pick_g is not None:
+            gpick = draws.pick_g
             g_seed, pg_syn, gXi = c.syn_g.seed[gpick], c.syn_g_p[gpick], c.syn_g_inputs[gpick]
         else:
             g_seed, pg_syn = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float64)
@@ -925,7 +948,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
                    n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                    soft: bool | str | None = None,
                    weighting: str | None = None, participation: bool | None = None,
-                   root_candidates: int | None = None,
+                   root_candidates: int | None = None, workers: int = 1,
                    progress: ProgressCallback | None = None) -> SurrogateSet:
     """Fit the surrogate trees of ``bundle`` (its behaviour model and, when it has one, its
     gate) on raw decision points ``X_raw``.
@@ -953,6 +976,9 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     classification tree chooses among by inner cross-validation on the real fitting points
     (:func:`_choose_root`); 1 = greedy CART.
 
+    ``workers``: threads running the fits (the folds and the kept trees) side by side; the
+    trees are the same whatever the number.
+
     ``speak`` (0/1 per row, whether the robot spoke next) selects the behaviour rows when
     ``behaviour_rows="speak"``; without it every row is used. ``synthesizer(seeds, n, rng)``
     returns :class:`~hibridge.explain.distill.Synthetic` points drawn around the real rows
@@ -977,6 +1003,9 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     root_candidates = ROOT_CANDIDATES if root_candidates is None else int(root_candidates)
     if root_candidates < 1:
         raise ConfigError(f"root_candidates must be at least 1, got {root_candidates}")
+    if int(workers) < 1:
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
+    workers = int(workers)
     X = np.asarray(X_raw, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != N_FEATURES:
         raise DataError(f"expected raw features of shape (n, {N_FEATURES}), got {X.shape}")
@@ -1019,11 +1048,14 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     n_jobs = 2 + n_fits * (1 + len(h.internal_nodes))
     done = 0
 
+    lock = threading.Lock()
+
     def tick(what: str = "fitting surrogates") -> None:
         nonlocal done
-        done += 1
-        if progress is not None:
-            progress(what, done, n_jobs)
+        with lock:  # fits may run in threads
+            done += 1
+            if progress is not None:
+                progress(what, done, n_jobs)
 
     rng = np.random.default_rng(seed)
     # every fit's synthetic points come from one pool, drawn around all real rows and labelled
@@ -1044,9 +1076,23 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
             prep.syn_g, prep.syn_g_p = pool, _access.gate_probabilities(bundle, pool.X)
             prep.syn_g_inputs = tree_inputs(pool.X, names)
     tick("labelling synthetic points")
-    parts = [_fit_part(prep, tr, ho, rng, tick) for tr, ho in splits]
+    jobs = list(splits)
     if cross_fit:
-        final = _fit_part(prep, np.arange(n), np.zeros(0, dtype=np.int64), rng, tick)
+        jobs.append((np.arange(n), np.zeros(0, dtype=np.int64)))
+    draws = [_draws(prep, tr, rng) for tr, _ in jobs]
+    if workers > 1 and len(jobs) > 1:
+        # scikit-learn grows a tree without the GIL, so the fits share the cores in threads
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=min(workers, len(jobs))) as pool_:
+            fitted = list(pool_.map(lambda j: _fit_part(prep, *jobs[j], draws[j], tick),
+                                    range(len(jobs))))
+    else:
+        fitted = [_fit_part(prep, tr, ho, d, tick) for (tr, ho), d in zip(jobs, draws,
+                                                                            strict=True)]
+    parts = fitted[:len(splits)]
+    if cross_fit:
+        final = fitted[-1]
         reports = {name: _pooled(rep, [p.reports[name] for p in parts])
                    for name, rep in final.reports.items()}
         trees, total_syn = final.trees, final.n_synthetic
@@ -1120,7 +1166,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                           n_gate_synthetic: int = DEFAULT_GATE_SYNTHETIC,
                           soft: bool | str | None = None, weighting: str | None = None,
                           participation: bool | None = None,
-                          root_candidates: int | None = None,
+                          root_candidates: int | None = None, workers: int = 1,
                           progress: ProgressCallback | None = None) -> SurrogateSet:
     """Surrogates of a loaded bundle on a dataset, by distillation (module docstring)."""
     _check_args(max_depth, holdout, behaviour_rows, target)
@@ -1132,7 +1178,7 @@ def fit_bundle_surrogates(bundle: Any, dataset: Any, *, max_depth: int = DEFAULT
                          behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
                          n_gate_synthetic=n_gate_synthetic, soft=soft, weighting=weighting,
                          participation=participation, root_candidates=root_candidates,
-                         progress=progress)
+                         workers=workers, progress=progress)
     directory = getattr(bundle, "directory", None)
     if directory is not None:
         out.bundle_fingerprint = bundle_fingerprint(directory)
