@@ -524,7 +524,8 @@ def test_progress_counts_up_to_its_total(X: np.ndarray, cross_fit: bool) -> None
                    progress=lambda what, done, total: calls.append((what, done, total)))
     totals = {t for _, _, t in calls}
     assert len(totals) == 1
-    assert [d for _, d, _ in calls] == list(range(1, len(calls) + 1))
+    assert calls[0][:2] == ("labelling synthetic points", 0)  # shown before the first wait
+    assert [d for _, d, _ in calls] == list(range(len(calls)))
     assert calls[-1][1] == calls[-1][2]  # ends at 100 %, never beyond
 
 
@@ -604,7 +605,7 @@ def test_fits_in_threads_give_the_serial_trees(X: np.ndarray) -> None:
             assert np.array_equal(arr, b.trees[name].arrays()[key]), (name, key)
         assert b.reports[name].fold_fidelity == a.reports[name].fold_fidelity
     assert b.joint_fidelity == a.joint_fidelity
-    half = len(calls) // 2  # each run counts 1, 2, ... to its total, threads or not
-    assert calls[:half] == calls[half:] == list(range(1, half + 1))
+    half = len(calls) // 2  # each run counts 0, 1, ... to its total, threads or not
+    assert calls[:half] == calls[half:] == list(range(half))
     with pytest.raises(ConfigError, match="--workers must be at least 1"):
         fit_surrogates(X, StubBundle(m), workers=0)

@@ -1063,6 +1063,8 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     # predictive passes); a fit takes up to n of those drawn around its own fitting rows only,
     # so a fold's trees still never see anything drawn around the fold
     fitting = [tr for tr, _ in splits] + ([np.arange(n)] if cross_fit else [])
+    if progress is not None:  # the labelling can take a while (a Bayesian net): say so first
+        progress("labelling synthetic points", 0, n_jobs)
     if synthesizer is not None and n_synthetic > 0:
         pool = synthesizer(b_idx, _pool_size(n_synthetic, b_idx, fitting), rng)
         if len(pool):
