@@ -264,6 +264,9 @@ def main() -> None:
     ap.add_argument("--participation", choices=("0", "1"), default=None,
                     help="1: the trees also split the participation summaries (default), "
                          "0: the 158 raw features only")
+    ap.add_argument("--workers", type=int, default=1, metavar="N",
+                    help="threads fitting a bundle's folds side by side (the same trees; the "
+                         "'fit s' column shrinks)")
     ap.add_argument("--root-candidates", type=int, default=None, metavar="K",
                     help="root splits each tree chooses among by inner CV on the real points "
                          "(hibridge.explain.surrogates.ROOT_CANDIDATES; 1 = greedy CART)")
@@ -301,6 +304,8 @@ def main() -> None:
         kwargs["participation"] = args.participation == "1"
     if args.root_candidates is not None:
         kwargs["root_candidates"] = args.root_candidates
+    if args.workers != 1:
+        kwargs["workers"] = args.workers
     # the experiment switches are module settings of hibridge.explain (README, "Fidelity")
     from hibridge.explain import distill, inputs, surrogates
 
