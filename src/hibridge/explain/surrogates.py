@@ -679,6 +679,18 @@ def _check_args(max_depth: int, holdout: float, behaviour_rows: str, target: flo
 
 
 @dataclass
+class _Pool:
+    """Synthetic points drawn once around every real row and labelled by the network once:
+    the real row each was drawn around, the trees' inputs, and the labels (the head targets
+    for the behaviour trees, p(speak) for the gate)."""
+
+    seed: np.ndarray
+    inputs: np.ndarray
+    targets: dict[str, HeadTarget] = field(default_factory=dict)
+    p_speak: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+@dataclass
 class _Prep:
     """What every fit of one :func:`fit_surrogates` call shares: the real rows, the network's
     decisions on them, and the settings."""
@@ -695,7 +707,6 @@ class _Prep:
     real_targets: dict[str, HeadTarget]   # the network at each head, per behaviour row
     Xi_real: np.ndarray        # the trees' inputs of the behaviour rows
     Xg_real: np.ndarray        # the trees' inputs of every row (the gate's)
-    synthesizer: Any | None
     names: tuple[str, ...]
     max_depth: int
     target: float
@@ -707,14 +718,8 @@ class _Prep:
     soft_auto: bool
     weighting: str
     root_candidates: int
-    # the synthetic points of every fit, drawn and labelled once (fit_surrogates): behaviour
-    # points with the network's head targets and tree inputs; gate points with p(speak)
-    syn_b: Any | None = None
-    syn_b_targets: dict[str, HeadTarget] | None = None
-    syn_b_inputs: np.ndarray | None = None
-    syn_g: Any | None = None
-    syn_g_p: np.ndarray | None = None
-    syn_g_inputs: np.ndarray | None = None
+    pool_b: _Pool | None = None   # the behaviour trees' synthetic points (fit_surrogates)
+    pool_g: _Pool | None = None   # the gate tree's
 
 
 def _pool_size(n_per_fit: int, seeds: np.ndarray,
@@ -769,10 +774,10 @@ def _draws(c: _Prep, tr: np.ndarray, rng: np.random.Generator) -> _Draws:
     tr_set = np.zeros(len(c.X), dtype=bool)
     tr_set[tr] = True
     d = _Draws(val=rng.permutation(tr)[: max(1, int(round(VALIDATION * len(tr))))])
-    if c.syn_b is not None:
-        d.pick_b = _pick(c.syn_b.seed, tr_set, c.n_synthetic, rng)
-    if c.gate and c.syn_g is not None:
-        d.pick_g = _pick(c.syn_g.seed, tr_set, c.n_gate_synthetic, rng)
+    if c.pool_b is not None:
+        d.pick_b = _pick(c.pool_b.seed, tr_set, c.n_synthetic, rng)
+    if c.gate and c.pool_g is not None:
+        d.pick_g = _pick(c.pool_g.seed, tr_set, c.n_gate_synthetic, rng)
     return d
 
 
@@ -794,34 +799,30 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, draws: _Draws, tick: Any
     b_idx = c.b_idx
     b_tr = b_idx[tr_set[b_idx]]
     # the synthetic points drawn around this part's fitting rows (never a held-out one)
-    if c.syn_b is not None and c.syn_b_targets is not None and c.syn_b_inputs is not None \
-            and draws.pick_b is not None:
-        pick = draws.pick_b
-        Xs, seeds_s = c.syn_b.X[pick], c.syn_b.seed[pick]
-        syn_targets: dict[str, HeadTarget] | None = _subset(c.syn_b_targets, pick)
-        Xi_s = c.syn_b_inputs[pick]
+    if c.pool_b is not None and draws.pick_b is not None:
+        seeds_s, Xi_s = c.pool_b.seed[draws.pick_b], c.pool_b.inputs[draws.pick_b]
+        syn_targets: dict[str, HeadTarget] | None = _subset(c.pool_b.targets, draws.pick_b)
     else:
-        Xs, seeds_s = np.zeros((0, N_FEATURES)), np.zeros(0, dtype=np.int64)
-        syn_targets, Xi_s = None, np.zeros((0, c.Xi_real.shape[1]))
-    total_syn += len(Xs)
+        seeds_s, Xi_s = np.zeros(0, dtype=np.int64), np.zeros((0, c.Xi_real.shape[1]))
+        syn_targets = None
+    total_syn += len(seeds_s)
     if SILENT_ROWS and c.behaviour_rows == "speak":
         # the fitting part's real states where the robot stays silent, labelled by the
         # network like the synthetic points (never a held-out one)
         silent = tr[~c.behaviour[tr]]
-        Xs, seeds_s = np.concatenate([Xs, X[silent]]), np.concatenate([seeds_s, silent])
+        seeds_s = np.concatenate([seeds_s, silent])
         syn_targets = _with_rows(syn_targets, network_heads(c.bundle, X[silent])) \
             if syn_targets is not None else network_heads(c.bundle, X[silent])
         Xi_s = np.concatenate([Xi_s, c.Xg_real[silent]])
-    X_b = np.concatenate([X[b_idx], Xs])
     # the real rows' network decisions and tree inputs are the same in every fit, and so are
-    # the synthetic ones' (labelled once, raw rows stay raw for the network)
-    targets = _with_rows(c.real_targets, syn_targets if len(Xs) else None)
-    Xi = np.concatenate([c.Xi_real, Xi_s]) if len(Xs) else c.Xi_real
-    pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> row of X_b
+    # the synthetic ones' (labelled once): a fit only picks its rows
+    targets = _with_rows(c.real_targets, syn_targets if len(seeds_s) else None)
+    Xi = np.concatenate([c.Xi_real, Xi_s]) if len(seeds_s) else c.Xi_real
+    pos = {int(r): i for i, r in enumerate(b_idx)}  # real row -> its row of Xi
     fit_rows = np.array([pos[int(r)] for r in b_tr], dtype=np.int64)
     ho_rows = np.array([pos[int(r)] for r in b_idx if not tr_set[r]], dtype=np.int64)
     val_rows = np.array([pos[int(r)] for r in b_tr if val_mask[r]], dtype=np.int64)
-    syn_rows = np.arange(len(b_idx), len(X_b))
+    syn_rows = np.arange(len(b_idx), len(b_idx) + len(seeds_s))
     rows_idx = np.concatenate([fit_rows, syn_rows])
     w = np.concatenate([np.full(len(fit_rows), REAL_WEIGHT), np.ones(len(syn_rows))])
     seed_of = np.concatenate([b_tr, seeds_s])
@@ -847,10 +848,10 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, draws: _Draws, tick: Any
 
     # -- the gate -------------------------------------------------------------------------
     if c.gate:
-        if c.syn_g is not None and c.syn_g_p is not None and c.syn_g_inputs is not None \
-                and draws.pick_g is not None:
+        if c.pool_g is not None and draws.pick_g is not None:
             gpick = draws.pick_g
-            g_seed, pg_syn, gXi = c.syn_g.seed[gpick], c.syn_g_p[gpick], c.syn_g_inputs[gpick]
+            g_seed, pg_syn, gXi = (c.pool_g.seed[gpick], c.pool_g.p_speak[gpick],
+                                   c.pool_g.inputs[gpick])
         else:
             g_seed, pg_syn = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float64)
             gXi = np.zeros((0, c.Xg_real.shape[1]))
@@ -873,13 +874,14 @@ def _fit_part(c: _Prep, tr: np.ndarray, ho: np.ndarray, draws: _Draws, tick: Any
         trees = {GATE: trees.pop(GATE), **trees}
         reports = {GATE: reports.pop(GATE), **reports}
     tick()
+    ho_b = X[b_idx[ho_rows]]  # the held-out behaviour rows, raw
     part = _Part(trees=trees, reports=reports, n_synthetic=total_syn,
-                 ho_behaviour=X_b[ho_rows], ho_gate=X[ho], joint_hits=0, joint_n=len(ho_rows))
+                 ho_behaviour=ho_b, ho_gate=X[ho], joint_hits=0, joint_n=len(ho_rows))
     if len(ho_rows):
         tmp = SurrogateSet(hierarchy=h, trees=trees, reports=reports, max_depth=c.max_depth,
                            seed=c.seed, holdout=0.0, behaviour_rows=c.behaviour_rows,
                            joint_fidelity=float("nan"), n_points=n)
-        part.joint_hits = int(np.sum(tmp.follow(X_b[ho_rows]) == joint_ho))
+        part.joint_hits = int(np.sum(tmp.follow(ho_b) == joint_ho))
     return part
 
 
@@ -1029,7 +1031,7 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     prep = _Prep(X=X, bundle=bundle, hierarchy=h, behaviour=behaviour, b_idx=b_idx,
                  joint=joint, gate=gate, pg_real=pg_real, yg_real=yg_real,
                  real_targets=network_heads(bundle, X[b_idx]), Xi_real=Xg_real[b_idx],
-                 Xg_real=Xg_real, synthesizer=synthesizer, names=names,
+                 Xg_real=Xg_real, names=names,
                  max_depth=max_depth, target=target, seed=seed,
                  behaviour_rows=behaviour_rows, n_synthetic=n_synthetic,
                  n_gate_synthetic=n_gate_synthetic, soft=bool(soft), soft_auto=soft_auto,
@@ -1066,17 +1068,17 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
     if progress is not None:  # the labelling can take a while (a Bayesian net): say so first
         progress("labelling synthetic points", 0, n_jobs)
     if synthesizer is not None and n_synthetic > 0:
-        pool = synthesizer(b_idx, _pool_size(n_synthetic, b_idx, fitting), rng)
-        if len(pool):
-            prep.syn_b, prep.syn_b_targets = pool, network_heads(bundle, pool.X)
-            prep.syn_b_inputs = tree_inputs(pool.X, names)
+        syn = synthesizer(b_idx, _pool_size(n_synthetic, b_idx, fitting), rng)
+        if len(syn):
+            prep.pool_b = _Pool(syn.seed, tree_inputs(syn.X, names),
+                                targets=network_heads(bundle, syn.X))
     tick("labelling synthetic points")
     if synthesizer is not None and n_gate_synthetic > 0 and gate:
-        pool = synthesizer(np.arange(n), _pool_size(n_gate_synthetic, np.arange(n), fitting),
-                           rng)
-        if len(pool):
-            prep.syn_g, prep.syn_g_p = pool, _access.gate_probabilities(bundle, pool.X)
-            prep.syn_g_inputs = tree_inputs(pool.X, names)
+        syn = synthesizer(np.arange(n), _pool_size(n_gate_synthetic, np.arange(n), fitting),
+                          rng)
+        if len(syn):
+            prep.pool_g = _Pool(syn.seed, tree_inputs(syn.X, names),
+                                p_speak=_access.gate_probabilities(bundle, syn.X))
     tick("labelling synthetic points")
     jobs = list(splits)
     if cross_fit:
@@ -1086,8 +1088,8 @@ def fit_surrogates(X_raw: np.ndarray, bundle: Any, *, speak: np.ndarray | None =
         # scikit-learn grows a tree without the GIL, so the fits share the cores in threads
         from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(max_workers=min(workers, len(jobs))) as pool_:
-            fitted = list(pool_.map(lambda j: _fit_part(prep, *jobs[j], draws[j], tick),
+        with ThreadPoolExecutor(max_workers=min(workers, len(jobs))) as threads:
+            fitted = list(threads.map(lambda j: _fit_part(prep, *jobs[j], draws[j], tick),
                                     range(len(jobs))))
     else:
         fitted = [_fit_part(prep, tr, ho, d, tick) for (tr, ho), d in zip(jobs, draws,
