@@ -552,19 +552,14 @@ def _choose_root(rows: _Rows, n_real: int, depth: int, seed: int,
     if len(cands) == 1:
         return None
 
+    # the rows are already the trees' inputs, so any names of their width pass through
+    names = tuple(f"x{i}" for i in range(X.shape[1]))
+    labels = [str(c) for c in range(int(y.max()) + 1)]
+
     def predict(fit: np.ndarray, cand: tuple[int, float] | None, Xe: np.ndarray) -> np.ndarray:
-        if cand is None:
-            return _classifier(X[fit], y[fit], w[fit], depth, seed).predict(Xe)
-        f, t = cand
-        out = np.empty(len(Xe), dtype=y.dtype)
-        side_fit = X[:, f].astype(np.float64) <= t
-        side_e = Xe[:, f].astype(np.float64) <= t
-        for sf, se in ((side_fit, side_e), (~side_fit, ~side_e)):
-            m = fit & sf
-            if se.any():
-                out[se] = (_classifier(X[m], y[m], w[m], depth - 1, seed).predict(Xe[se])
-                           if m.any() else np.bincount(y[fit]).argmax())
-        return out
+        tree = _fit_tree("root", X[fit], y[fit], None, w[fit], depth, seed, labels, names,
+                         root=cand)
+        return np.array([int(c) for c in tree.classes])[tree.predict_index(Xe)]
 
     groups = np.array_split(np.random.default_rng(seed).permutation(real_seeds), ROOT_FOLDS)
     hits = np.zeros(len(cands))
