@@ -101,7 +101,7 @@ def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
         for name, rep in reports.items():
             ds = sorted(rep.depth_table)
             line, = ax.plot(ds, [rep.depth_table[d] for d in ds], marker=".", lw=1.2,
-                            label=f"{name} (depth {rep.depth}: {rep.fidelity:.0%})")
+                            label=f"{name} (depth {rep.depth}: {rep.fidelity:.1%})")
             ax.plot([rep.depth], [rep.fidelity], "o", ms=8, mfc="none",
                     color=line.get_color())
         ax.axhline(target, color="0.3", ls="--", lw=0.8, label=f"target {target:.0%}")
