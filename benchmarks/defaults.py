@@ -118,6 +118,15 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     "ours-l2-0.03": {"preset": "ours", "deterministic": {"weight_decay": 0.03}, "bayesian": {}},
     "ours-r0.2": {"preset": "ours", "deterministic": {"recency": 0.2},
                   "bayesian": {"recency": 0.2}},
+    # round 7: round 6 as shipped (no turn encoder), then each window turn read through one
+    # shared encoder of N units (the shipped `ours`: 8 for the flat Bayesian net only), and
+    # ten ensemble members instead of five
+    "round6": {"preset": "ours", "deterministic": {"turn_units": 0},
+               "bayesian": {"turn_units": 0}},
+    **{f"ours-tu{u}": {"preset": "ours", "deterministic": {"turn_units": u},
+                       "bayesian": {"turn_units": u}} for u in (8, 16, 32)},
+    "ours-m10": {"preset": "ours", "deterministic": {"n_members": 10, "turn_units": 0},
+                 "bayesian": {"n_members": 10, "turn_units": 0}},
 }
 PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
             "dialogue-act-first-deterministic", "flat-bayesian", "addressee-first-bayesian",

@@ -227,7 +227,8 @@ class DeterministicModel(BehaviourModel):
         data = prepare_data(X, y, X_val, y_val, self.params, self.seed, views=views)
         p = self.params
         spec = NetSpec.from_hierarchy(self.hierarchy, X.shape[1], int(p["hidden_layers"]),
-                                      int(p["hidden_units"]), float(p["dropout"]))
+                                      int(p["hidden_units"]), float(p["dropout"]),
+                                      int(p["turn_units"]))
         self.weights_, self.net_, self.history_ = train_functional(
             spec, data, self._loss_fn(data.y_train.numpy()), p, self.seed, progress,
             f"train {self.name}")

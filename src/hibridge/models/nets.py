@@ -12,7 +12,11 @@ path serve three uses:
 Architecture (paper Sec. 4.3): per hierarchy level ``k`` an embedding block
 ``h_k = f_k([x; h_{k-1}])`` made of hidden layers ``Linear -> ReLU -> dropout -> batch norm``,
 and one linear head per internal node of that level over the node's children. The flat model is
-the one-level case; the speak gate is a one-level net with a single logit. Batch norm has no
+the one-level case; the speak gate is a one-level net with a single logit. With
+``turn_units`` > 0 (not in the paper) the six window turns are first read by one shared
+``Linear -> ReLU`` turn encoder (the same weights for every turn, so what a question or an
+address to the robot means is learnt once, not six times) and enter the first level as six
+encodings in window order, beside the other inputs. Batch norm has no
 affine parameters (the following linear layer absorbs scale and shift), so every weight and bias
 of the model is a Linear weight or bias, and so gets a prior in the Bayesian version.
 """
@@ -28,7 +32,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hibridge.errors import ConfigError
+from hibridge.features import POSITION_WIDTH as TURN_WIDTH
+from hibridge.features import WINDOW
 from hibridge.taxonomy import Hierarchy
+
+#: The window's columns, first in every input row: ``WINDOW`` turns of ``TURN_WIDTH``.
+WINDOW_COLUMNS = WINDOW * TURN_WIDTH
 
 #: Head id of the speak gate's single logit.
 GATE_HEAD = "GATE"
@@ -48,22 +57,29 @@ class NetSpec:
     hidden_layers: int = 1
     hidden_units: int = 50
     dropout: float = 0.2
+    turn_units: int = 0
 
     def __post_init__(self) -> None:
         if self.hidden_layers < 1 or self.hidden_units < 1:
             raise ConfigError("hidden_layers and hidden_units must be >= 1")
+        if self.turn_units < 0:
+            raise ConfigError(f"turn_units must be >= 0, got {self.turn_units}")
+        if self.turn_units and self.n_inputs < WINDOW_COLUMNS:
+            raise ConfigError(f"a turn encoder needs the {WINDOW_COLUMNS} window columns first, "
+                              f"got {self.n_inputs} inputs")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
 
     @classmethod
     def from_hierarchy(cls, hierarchy: Hierarchy, n_inputs: int, hidden_layers: int = 1,
-                       hidden_units: int = 50, dropout: float = 0.2) -> NetSpec:
+                       hidden_units: int = 50, dropout: float = 0.2,
+                       turn_units: int = 0) -> NetSpec:
         """One embedding level per hierarchy depth, one head per internal node."""
         heads = tuple(
             tuple((node, len(hierarchy.nodes[node].children)) for node in level)
             for level in hierarchy.levels
         )
-        return cls(n_inputs, heads, hidden_layers, hidden_units, dropout)
+        return cls(n_inputs, heads, hidden_layers, hidden_units, dropout, turn_units)
 
     @classmethod
     def gate(cls, n_inputs: int, hidden_layers: int = 1, hidden_units: int = 75,
@@ -75,13 +91,23 @@ class NetSpec:
     def n_levels(self) -> int:
         return len(self.heads)
 
+    @property
+    def encoded_inputs(self) -> int:
+        """Width of the inputs after the turn encoder (the inputs themselves without one)."""
+        if not self.turn_units:
+            return self.n_inputs
+        return self.n_inputs - WINDOW_COLUMNS + WINDOW * self.turn_units
+
     def level_input(self, level: int) -> int:
-        return self.n_inputs + (self.hidden_units if level > 0 else 0)
+        return self.encoded_inputs + (self.hidden_units if level > 0 else 0)
 
     def param_shapes(self) -> dict[str, tuple[int, ...]]:
         """Every parameter's name and shape, in a fixed order. Names end in ``.weight`` or
         ``.bias``; the Bayesian model uses that suffix to pick the prior's scale."""
         shapes: dict[str, tuple[int, ...]] = {}
+        if self.turn_units:
+            shapes["turn.weight"] = (self.turn_units, TURN_WIDTH)
+            shapes["turn.bias"] = (self.turn_units,)
         for k, level_heads in enumerate(self.heads):
             fan_in = self.level_input(k)
             for layer in range(self.hidden_layers):
@@ -103,7 +129,8 @@ class NetSpec:
         try:
             heads = tuple(tuple((str(h), int(n)) for h, n in level) for level in d["heads"])
             return cls(int(d["n_inputs"]), heads, int(d["hidden_layers"]),
-                       int(d["hidden_units"]), float(d["dropout"]))
+                       int(d["hidden_units"]), float(d["dropout"]),
+                       int(d.get("turn_units", 0)))
         except (KeyError, TypeError, ValueError) as e:
             raise ConfigError(f"bad network description: {e}") from e
 
@@ -132,6 +159,23 @@ def _linear(h: Tensor, w: Tensor, b: Tensor) -> Tensor:
     return torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
 
 
+def encode_turns(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
+    """The window's six turn blocks (the first ``WINDOW_COLUMNS`` inputs, ``TURN_WIDTH`` each)
+    through one shared ``Linear -> ReLU``, concatenated in window order, then the other inputs.
+    ``x`` (n, d) or (S, n, d); ``w`` (u, TURN_WIDTH) or sampled (S, u, TURN_WIDTH)."""
+    turns = x[..., :WINDOW_COLUMNS].reshape(*x.shape[:-1], WINDOW, TURN_WIDTH)
+    if w.dim() == 2:
+        e = torch.relu(turns @ w.T + b)
+    elif x.dim() == 2:  # shared input, sampled weights
+        e = torch.relu(torch.einsum("npi,sui->snpu", turns, w) + b[:, None, None, :])
+    else:
+        e = torch.relu(torch.einsum("snpi,sui->snpu", turns, w) + b[:, None, None, :])
+    rest = x[..., WINDOW_COLUMNS:]
+    if rest.dim() < e.dim() - 1:
+        rest = rest.unsqueeze(0).expand(e.shape[0], -1, -1)
+    return torch.cat([e.flatten(-2), rest], dim=-1)
+
+
 class FunctionalNet(nn.Module):
     """Evaluates a ``NetSpec`` from external parameters. Holds only batch-norm running
     statistics (buffers), so ``state_dict`` is exactly those."""
@@ -152,6 +196,8 @@ class FunctionalNet(nn.Module):
         spec = self.spec
         out: dict[str, Tensor] = {}
         prev: Tensor | None = None
+        if spec.turn_units:
+            x = encode_turns(x, params["turn.weight"], params["turn.bias"])
         for k, level_heads in enumerate(spec.heads):
             h = x
             if prev is not None:

@@ -13,6 +13,7 @@ key                       type   meaning
 ========================  =====  ==================================================================
 hidden_layers             int    hidden layers per embedding block
 hidden_units              int    neurons per hidden layer
+turn_units                int    units of a turn encoder shared by the 6 window turns (0 = none)
 dropout                   float  dropout rate after each hidden activation
 lr                        float  Adam learning rate
 weight_decay              float  L2 strength (Adam's coupled weight decay); deterministic only
@@ -69,6 +70,9 @@ KINDS: tuple[str, ...] = ("gate", "behaviour")
 KEYS: dict[str, tuple[type, str]] = {
     "hidden_layers": (int, "hidden layers per embedding block"),
     "hidden_units": (int, "neurons per hidden layer"),
+    "turn_units": (int, "units of a turn encoder shared by the six window turns (Linear -> "
+                        "ReLU on each turn's 23 columns, concatenated); 0 = off, the window's "
+                        "columns go to the first layer as they are (not in the paper: 0)"),
     "dropout": (float, "dropout rate in [0, 1)"),
     "lr": (float, "Adam learning rate (deterministic: not in the paper, 1e-3)"),
     "weight_decay": (float, "L2 regularisation strength"),
@@ -139,6 +143,8 @@ _BAYES_TRAINING: dict[str, Any] = {
     "prior_mix": False, "stop_early": True, "recency": 1.0, "aug_permute": False,
     "participation": False, "log_seconds": False, "last_turn": False,
 }
+#: Behaviour models only (the gate has no turn encoder).
+_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0}
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
 GATE_DEFAULTS: dict[str, Any] = {
@@ -196,8 +202,8 @@ def default_params(kind: str, structure: str | None = None,
             f"unknown inference {inference!r}; choose one of {', '.join(INFERENCES)}")
     key = structure if structure in STRUCTURES else _CUSTOM_STRUCTURE
     if inference == "deterministic":
-        return {**_DET_TABLE[key], **_DET_TRAINING}
-    return {**_BAYES_TABLE[key], **_BAYES_EXTRA, **_BAYES_TRAINING}
+        return {**_DET_TABLE[key], **_DET_TRAINING, **_BEHAVIOUR_ONLY}
+    return {**_BAYES_TABLE[key], **_BAYES_EXTRA, **_BAYES_TRAINING, **_BEHAVIOUR_ONLY}
 
 
 def _coerce(key: str, value: Any, where: str) -> Any:
@@ -234,6 +240,7 @@ def _coerce(key: str, value: Any, where: str) -> Any:
 MAX_SIZES: dict[str, int] = {
     "hidden_layers": 64, "hidden_units": 65_536, "batch_size": 1_000_000, "aug_copies": 1_000,
     "predictive_samples": 100_000, "max_epochs": 1_000_000, "patience": 1_000_000,
+    "turn_units": 65_536,
 }
 
 
@@ -254,7 +261,7 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key in ("lr_decay", "recency") and not 0.0 < value <= 1.0:
         bad = "in (0, 1]"
     elif key in ("weight_decay", "aug_copies", "aug_noise", "lambda_h", "grad_clip",
-                 "ce_weight", "sample_seed") and value < 0:
+                 "ce_weight", "sample_seed", "turn_units") and value < 0:
         bad = ">= 0"
     elif key in CHOICES and value not in CHOICES[key]:
         bad = f"one of {', '.join(CHOICES[key])}"
@@ -422,6 +429,10 @@ _OURS: dict[tuple[str, ...], dict[str, Any]] = {
                                 "prior_std_weight": 0.5, "prior_std_bias": 0.5,
                                 "init_scale": 0.05, "grad_clip": 50.0,
                                 "class_weighted": False},
+    # round 7: the flat Bayesian net reads each window turn through one shared 8-unit
+    # encoder (better on 8 of 10 selection datasets; neutral or worse for the hierarchies and
+    # the deterministic nets, which keep the plain first layer; README, "Choosing the defaults")
+    ("behaviour", "bayesian", "flat"): {"turn_units": 8},
 }
 
 

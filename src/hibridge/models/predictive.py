@@ -90,7 +90,7 @@ class PosteriorPredictive:
             self.scale_ = {k: F.softplus(v.detach()) for k, v in self.rho_.items()}
             loc = {k: v.detach() for k, v in self.loc_.items()}
             var = {k: s.square() for k, s in self.scale_.items()}
-            d = spec.n_inputs
+            d = spec.encoded_inputs
             levels = []
             for k, level_heads in enumerate(spec.heads):
                 layers = []
@@ -175,6 +175,13 @@ class PosteriorPredictive:
     def _choose(self, sampler: str, n: int) -> str:
         if sampler not in SAMPLERS:
             raise ConfigError(f"unknown sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
+        if self.spec_.turn_units:
+            # the turn encoder's output differs per weight sample, so the first layer's input
+            # is not shared and the local reparameterisation does not apply
+            if sampler == "local":
+                raise ConfigError("the local sampler does not apply to a net with a turn "
+                                  "encoder; use weights")
+            return "weights"
         if sampler != "auto":
             return sampler
         return "local" if n * self._n_units < self._n_weights else "weights"
