@@ -108,17 +108,19 @@ def test_paper_best_values_lie_in_the_search_space(model):
 def test_search_space_is_the_papers_per_family():
     fam = {m: set(suggest_params(optuna.trial.FixedTrial(_paper_values(m)), m))
            for m in ("gate", "flat-deterministic", "flat-bayesian")}
-    # the paper's keys, and the input choices `ours` makes beyond it (renumbering only for
-    # behaviour models: the gate's labels do not ignore who is who)
+    # the paper's keys, and the input choices `ours` makes beyond it (renumbering and the
+    # turn encoder only for behaviour models: the gate's labels do not ignore who is who, and
+    # the gate has no turn encoder)
     ours = {"recency", "participation", "log_seconds", "last_turn"}
     assert fam["gate"] == {"hidden_layers", "hidden_units", "dropout", "weight_decay",
                            "aug_copies", "aug_noise"} | ours
     # class_weighted False in the paper: the cap is then not sampled
     assert fam["flat-deterministic"] == fam["gate"] | {"class_weighted", "ce_weight", "lambda_h",
-                                                       "aug_permute"}
+                                                       "aug_permute", "turn_units"}
     assert fam["flat-bayesian"] == {"hidden_layers", "hidden_units", "dropout", "lr",
                                     "prior_std_weight", "prior_std_bias", "aug_copies",
-                                    "aug_noise", "ce_weight", "lambda_h", "aug_permute"} | ours
+                                    "aug_noise", "ce_weight", "lambda_h", "aug_permute",
+                                    "turn_units"} | ours
 
 
 def test_study_best_file_is_read_by_load_params_and_matches_evaluate(sim, tmp_path):

@@ -28,6 +28,7 @@ deterministic      lambda_h                        0.0..10.0 step 0.5         0
 deterministic      recency, participation,         as the gate                1, False, False,
                    log_seconds, last_turn                                     False
 deterministic      aug_permute (not in the paper)  {False, True}              False
+deterministic      turn_units (not in the paper)   {0, 8, 16}                 0
 bayesian           hidden_layers                   int 1..3                   1, 2
 bayesian           hidden_units                    25..100 step 25            50, 75, 25
 bayesian           dropout                         0.0..0.7 step 0.1          0.6, 0.2, 0.4
@@ -40,8 +41,8 @@ bayesian           ce_weight                       {0.25, 0.5, 0.75, 1, 2,    1.
                                                    3, 5, 10}
 bayesian           lambda_h                        0.0..10.0 step 0.5         4, 8
 bayesian           recency, participation,         as the deterministic nets  1, False, False,
-                   log_seconds, last_turn,                                    False, False
-                   aug_permute
+                   log_seconds, last_turn,                                    False, False, 0
+                   aug_permute, turn_units
 gillet             batch_size                      {32, 64, 128}              64
 gillet             replications                    int 0..4                   2
 gillet             noise                           0.0..0.6 step 0.1          0.4
@@ -55,7 +56,8 @@ gillet             {addressee,act}_lr              log 1e-4..1e-2             4e
 =================  ==============================  =========================  ==================
 
 The input keys that are not in the paper (``hibridge.models.params``: recency, participation,
-log_seconds, last_turn, aug_permute; ``ours`` uses recency 0.35 and turns the others on) are
+log_seconds, last_turn, aug_permute, turn_units; ``ours`` uses recency 0.35, turns the others
+on and gives the flat Bayesian net a turn encoder of 8 units) are
 searched too, so a study can confirm or overturn that choice on its own data. The
 deterministic learning rate is not tuned (the paper does not list it); Gillet's loss
 (cross-entropy) and "use decision threshold" (False) are fixed, as in the paper's best settings
@@ -86,6 +88,7 @@ _CE_WEIGHTS = (0.25, 0.5, 0.75, 1.0)
 #: ``ours`` uses (not in the paper's range).
 _BAYES_CE_WEIGHTS = (*_CE_WEIGHTS, 2.0, 3.0, 5.0, 10.0)
 _RECENCY = (1.0, 0.5, 0.35, 0.2)
+_TURN_UNITS = (0, 8, 16)
 _MESSAGES = ("8-16", "16-32", "8-16-32")
 _NODES = ("8-16-4", "16-16-4", "8-8-4")
 _MESSAGES2 = ("8-16", "16-32")
@@ -128,6 +131,7 @@ def _inputs(trial: optuna.Trial, behaviour: bool) -> dict[str, Any]:
          "last_turn": trial.suggest_categorical("last_turn", (False, True))}
     if behaviour:
         p["aug_permute"] = trial.suggest_categorical("aug_permute", (False, True))
+        p["turn_units"] = trial.suggest_categorical("turn_units", _TURN_UNITS)
     return p
 
 
