@@ -122,6 +122,24 @@ def test_predictions_reproducible_per_seed_and_weights_sampler_batch_invariant(f
     assert model._choose("auto", 100_000) == "weights"
 
 
+def test_weight_draws_are_reused_only_for_the_same_seed_and_sample_count(fitted, toy):
+    """The weight sampler draws a call's weights once per (S, seed): a repeated call gives
+    what a fresh draw from that seed gives, another seed or S draws anew, and going back to
+    the first seed gives its first result again."""
+    model = fitted["flat"]
+    X = toy[0][:10]
+    first = model.predict_proba(X, sampler="weights")
+    fresh = model._sample_weights(model.params["predictive_samples"], torch.Generator()
+                                  .manual_seed(model.params["sample_seed"]))
+    by_hand = model._path.log_proba(model.net_(fresh, torch.as_tensor(X))).exp().mean(0)
+    by_hand = (by_hand / by_hand.sum(1, keepdim=True)).double().numpy()
+    np.testing.assert_allclose(first, by_hand, rtol=1e-6, atol=1e-7)
+    other = model.predict_proba(X, sampler="weights", seed=7)
+    fewer = model.predict_proba(X, sampler="weights", n_samples=20)
+    assert np.abs(first - other).max() > 0 and np.abs(first - fewer).max() > 0
+    np.testing.assert_array_equal(model.predict_proba(X, sampler="weights"), first)
+
+
 def test_uncertainty_higher_out_of_distribution():
     """Mutual information and predictive entropy are much higher when the numeric features
     (durations, silences, interaction graph) lie 20 sd outside the training range.

@@ -115,6 +115,9 @@ class PosteriorPredictive:
                 sizes = [n for _, n in level_heads]
                 levels.append((layers, hw, hwv, hb, hbv, heads, sizes))
             self._fast = levels
+        # the weight draws of the last (S, seed): every call with the model's own seed draws
+        # the same weights, so they are drawn once (a live decision then costs one forward pass)
+        self._drawn: tuple[int, int, dict[str, Tensor]] | None = None
         self._n_weights = sum(v.numel() for v in self.loc_.values())
         self._n_units = spec.n_levels * spec.hidden_layers * spec.hidden_units + sum(
             n for level in spec.heads for _, n in level)
@@ -125,6 +128,18 @@ class PosteriorPredictive:
             eps = torch.randn((S, *loc.shape), generator=gen)
             out[name] = torch.addcmul(loc.detach(), self.scale_[name], eps)
         return out
+
+    def _weights_for(self, S: int, seed: int | None) -> dict[str, Tensor]:
+        """The S weight draws of a call seeded with ``seed`` (default: ``sample_seed``): the
+        first draws of that generator, as a call always drew them; cached for the last
+        (S, seed)."""
+        key = int(self.params["sample_seed"] if seed is None else seed)
+        drawn = getattr(self, "_drawn", None)
+        if drawn is not None and drawn[0] == S and drawn[1] == key:
+            return drawn[2]
+        weights = self._sample_weights(S, torch.Generator().manual_seed(key))
+        self._drawn = (S, key, weights)
+        return weights
 
     def _logits_weights(self, X: Tensor, S: int, gen: torch.Generator) -> dict[str, Tensor]:
         return self.net_(self._sample_weights(S, gen), X, train=False)
@@ -203,7 +218,7 @@ class PosteriorPredictive:
         rows = max(1, CHUNK_ELEMENTS // (S * width))
         out = []
         with torch.inference_mode():
-            weights = self._sample_weights(S, gen) if self._choose(sampler, n) == "weights" \
+            weights = self._weights_for(S, seed) if self._choose(sampler, n) == "weights" \
                 else None
             for start in range(0, max(n, 1), rows):
                 xc = Xt[start:start + rows]
