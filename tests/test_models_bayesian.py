@@ -291,3 +291,20 @@ def test_class_weighted_likelihood_scales_rare_classes(toy):
     rare, common = np.argmin(np.where(present, counts, 10**9)), np.argmax(counts)
     assert w[rare] > w[common]
     assert BayesianModel("flat", TINY).fit(X, y)._class_weights is None
+
+
+def test_row_noise_of_equal_rows_is_drawn_once_and_equals_each_rows_own_draws():
+    """The local sampler's per-row noise: equal rows share one generator (drawn once), and
+    every row gets exactly the draws it gets alone."""
+    from hibridge.models.predictive import _RowNoise
+
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 158)).astype(np.float32)
+    X = torch.as_tensor(np.stack([a, b, a, a, b]))
+    noise = _RowNoise(X, 7, torch.Generator().manual_seed(3))
+    assert len(noise.gens) == 2
+    draws = [noise(5), noise(4)]
+    for i, row in enumerate(X):
+        alone = _RowNoise(row[None], 7, torch.Generator().manual_seed(3))
+        for d, k in zip(draws, (5, 4), strict=True):
+            torch.testing.assert_close(d[:, i], alone(k)[:, 0], rtol=0, atol=0)

@@ -44,18 +44,25 @@ class _RowNoise:
     """Standard-normal draws of the local sampler, (S, n, k) per call, with row i's draws
     from its own generator seeded by the call's generator and the row's bytes: a row's
     prediction is then the same alone or in any batch (the live service batches the turns of
-    many sessions into one pass and must decide each as if alone)."""
+    many sessions into one pass and must decide each as if alone). Equal rows have equal
+    generators, so their draws are made once (the live session pads a lone decision to 16
+    copies of its row)."""
 
     def __init__(self, X: Tensor, S: int, gen: torch.Generator):
         base = int(torch.randint(0, 2**62, (1,), generator=gen))
         rows = np.ascontiguousarray(X.detach().cpu().numpy())
         self.S = S
-        self.gens = [torch.Generator().manual_seed(
-            (base ^ int.from_bytes(hashlib.blake2b(r.tobytes(), digest_size=8).digest(),
-                                   "little")) % 2**63) for r in rows]
+        seeds = [(base ^ int.from_bytes(hashlib.blake2b(r.tobytes(), digest_size=8).digest(),
+                                        "little")) % 2**63 for r in rows]
+        unique = list(dict.fromkeys(seeds))
+        self.gens = [torch.Generator().manual_seed(s) for s in unique]
+        position = {s: i for i, s in enumerate(unique)}
+        self.rows = None if len(unique) == len(seeds) else \
+            torch.tensor([position[s] for s in seeds], dtype=torch.long)
 
     def __call__(self, k: int) -> Tensor:
-        return torch.stack([torch.randn((self.S, k), generator=g) for g in self.gens], dim=1)
+        draws = torch.stack([torch.randn((self.S, k), generator=g) for g in self.gens], dim=1)
+        return draws if self.rows is None else draws[:, self.rows]
 #: Floats of one chunk's largest activation (S x rows x units): bounds prediction memory.
 CHUNK_ELEMENTS = 1 << 22
 
