@@ -10,17 +10,26 @@ import torch
 from _helpers_models import synthetic
 
 from hibridge.errors import ConfigError
-from hibridge.features import POSITION_WIDTH, WINDOW
+from hibridge.features import POSITION_WIDTH, WINDOW, WINDOW_WIDTH
 from hibridge.models import load_model, make_model
-from hibridge.models.nets import WINDOW_COLUMNS, NetSpec, encode_turns, init_params
+from hibridge.models.nets import NetSpec, encode_turns, init_params
 from hibridge.taxonomy import builtin_hierarchy
 
 QUICK = {"hidden_units": 8, "max_epochs": 3, "patience": 3, "batch_size": 64,
          "turn_units": 3}
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    """Small nets are fastest on one thread; the caller's setting comes back afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def test_window_layout_is_six_turns_of_23_columns():
-    assert (WINDOW, POSITION_WIDTH, WINDOW_COLUMNS) == (6, 23, 138)
+    assert (WINDOW, POSITION_WIDTH, WINDOW_WIDTH) == (6, 23, 138)
 
 
 def test_encoder_applies_one_map_to_every_turn_in_window_order():
@@ -67,7 +76,6 @@ def test_spec_counts_encoded_inputs_and_round_trips():
 
 @pytest.mark.parametrize("inference", ["deterministic", "bayesian"])
 def test_model_with_encoder_learns_predicts_and_round_trips(inference, tmp_path):
-    torch.set_num_threads(1)
     X, y = synthetic(240)
     m = make_model("flat", inference, QUICK, seed=0).fit(X, y)
     p = m.predict_proba(X[:20])
@@ -79,7 +87,6 @@ def test_model_with_encoder_learns_predicts_and_round_trips(inference, tmp_path)
 
 
 def test_bayesian_encoder_refuses_the_local_sampler():
-    torch.set_num_threads(1)
     X, y = synthetic(120)
     m = make_model("flat", "bayesian", QUICK, seed=0).fit(X, y)
     with pytest.raises(ConfigError, match="local sampler does not apply"):

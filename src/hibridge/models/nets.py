@@ -32,12 +32,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hibridge.errors import ConfigError
-from hibridge.features import POSITION_WIDTH as TURN_WIDTH
-from hibridge.features import WINDOW
+from hibridge.features import POSITION_WIDTH, WINDOW, WINDOW_WIDTH
 from hibridge.taxonomy import Hierarchy
-
-#: The window's columns, first in every input row: ``WINDOW`` turns of ``TURN_WIDTH``.
-WINDOW_COLUMNS = WINDOW * TURN_WIDTH
 
 #: Head id of the speak gate's single logit.
 GATE_HEAD = "GATE"
@@ -64,8 +60,8 @@ class NetSpec:
             raise ConfigError("hidden_layers and hidden_units must be >= 1")
         if self.turn_units < 0:
             raise ConfigError(f"turn_units must be >= 0, got {self.turn_units}")
-        if self.turn_units and self.n_inputs < WINDOW_COLUMNS:
-            raise ConfigError(f"a turn encoder needs the {WINDOW_COLUMNS} window columns first, "
+        if self.turn_units and self.n_inputs < WINDOW_WIDTH:
+            raise ConfigError(f"a turn encoder needs the {WINDOW_WIDTH} window columns first, "
                               f"got {self.n_inputs} inputs")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
@@ -94,9 +90,7 @@ class NetSpec:
     @property
     def encoded_inputs(self) -> int:
         """Width of the inputs after the turn encoder (the inputs themselves without one)."""
-        if not self.turn_units:
-            return self.n_inputs
-        return self.n_inputs - WINDOW_COLUMNS + WINDOW * self.turn_units
+        return encoded_width(self.n_inputs, self.turn_units)
 
     def level_input(self, level: int) -> int:
         return self.encoded_inputs + (self.hidden_units if level > 0 else 0)
@@ -106,7 +100,7 @@ class NetSpec:
         ``.bias``; the Bayesian model uses that suffix to pick the prior's scale."""
         shapes: dict[str, tuple[int, ...]] = {}
         if self.turn_units:
-            shapes["turn.weight"] = (self.turn_units, TURN_WIDTH)
+            shapes["turn.weight"] = (self.turn_units, POSITION_WIDTH)
             shapes["turn.bias"] = (self.turn_units,)
         for k, level_heads in enumerate(self.heads):
             fan_in = self.level_input(k)
@@ -135,6 +129,14 @@ class NetSpec:
             raise ConfigError(f"bad network description: {e}") from e
 
 
+def encoded_width(n_inputs: int, turn_units: int) -> int:
+    """Inputs of the first layer: the window's ``WINDOW_WIDTH`` columns become ``WINDOW`` turn
+    encodings of ``turn_units`` each (0 = no encoder: the inputs as they are)."""
+    if not turn_units:
+        return n_inputs
+    return max(n_inputs - WINDOW_WIDTH, 0) + WINDOW * turn_units
+
+
 def init_params(spec: NetSpec, generator: torch.Generator | None = None) -> dict[str, Tensor]:
     """PyTorch's default ``nn.Linear`` initialisation (Kaiming-uniform), reproducible from
     ``generator``."""
@@ -160,17 +162,18 @@ def _linear(h: Tensor, w: Tensor, b: Tensor) -> Tensor:
 
 
 def encode_turns(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
-    """The window's six turn blocks (the first ``WINDOW_COLUMNS`` inputs, ``TURN_WIDTH`` each)
-    through one shared ``Linear -> ReLU``, concatenated in window order, then the other inputs.
-    ``x`` (n, d) or (S, n, d); ``w`` (u, TURN_WIDTH) or sampled (S, u, TURN_WIDTH)."""
-    turns = x[..., :WINDOW_COLUMNS].reshape(*x.shape[:-1], WINDOW, TURN_WIDTH)
+    """The window's six turn blocks (the first ``WINDOW_WIDTH`` inputs, ``POSITION_WIDTH``
+    each) through one shared ``Linear -> ReLU``, concatenated in window order, then the other
+    inputs. ``x`` (n, d) or (S, n, d); ``w`` (u, POSITION_WIDTH) or sampled (S, u,
+    POSITION_WIDTH)."""
+    turns = x[..., :WINDOW_WIDTH].reshape(*x.shape[:-1], WINDOW, POSITION_WIDTH)
     if w.dim() == 2:
         e = torch.relu(turns @ w.T + b)
     elif x.dim() == 2:  # shared input, sampled weights
         e = torch.relu(torch.einsum("npi,sui->snpu", turns, w) + b[:, None, None, :])
     else:
         e = torch.relu(torch.einsum("snpi,sui->snpu", turns, w) + b[:, None, None, :])
-    rest = x[..., WINDOW_COLUMNS:]
+    rest = x[..., WINDOW_WIDTH:]
     if rest.dim() < e.dim() - 1:
         rest = rest.unsqueeze(0).expand(e.shape[0], -1, -1)
     return torch.cat([e.flatten(-2), rest], dim=-1)

@@ -26,7 +26,7 @@ from torch import Tensor
 from hibridge._atomic import atomic_directory as _atomic_directory
 from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError
-from hibridge.features import POSITION_WIDTH, WINDOW
+from hibridge.models.nets import encoded_width
 
 FORMAT_NAME = "hibridge-model"
 FORMAT_VERSION = 1
@@ -178,9 +178,8 @@ def check_architecture(config: Mapping[str, Any], total_elements: int, where: st
         hu = int(spec.get("hidden_units", 0) or 0)
         hl = int(spec.get("hidden_layers", 0) or 0)
         n_in = int(spec.get("n_inputs", 0) or 0)
-        tu = int(spec.get("turn_units", 0) or 0)
-        if tu:  # the window's turns go through the shared encoder first
-            n_in = max(n_in - WINDOW * POSITION_WIDTH, 0) + WINDOW * tu
+        # the window's turns go through the shared encoder first
+        n_in = encoded_width(n_in, int(spec.get("turn_units", 0) or 0))
         if hl > 0 and hu > 0:
             smallest = n_in * hu + (hl - 1) * hu * hu
             if smallest > total_elements:

@@ -97,9 +97,10 @@ class PosteriorPredictive:
             self.scale_ = {k: F.softplus(v.detach()) for k, v in self.rho_.items()}
             loc = {k: v.detach() for k, v in self.loc_.items()}
             var = {k: s.square() for k, s in self.scale_.items()}
-            d = spec.encoded_inputs
+            d = spec.n_inputs
             levels = []
-            for k, level_heads in enumerate(spec.heads):
+            # a net with a turn encoder never uses the local sampler (see _choose)
+            for k, level_heads in enumerate(() if spec.turn_units else spec.heads):
                 layers = []
                 for layer in range(spec.hidden_layers):
                     pre = f"level{k}.layer{layer}"
@@ -141,7 +142,7 @@ class PosteriorPredictive:
         first draws of that generator, as a call always drew them; cached for the last
         (S, seed)."""
         key = int(self.params["sample_seed"] if seed is None else seed)
-        drawn = getattr(self, "_drawn", None)
+        drawn = self._drawn
         if drawn is not None and drawn[0] == S and drawn[1] == key:
             return drawn[2]
         weights = self._sample_weights(S, torch.Generator().manual_seed(key))
