@@ -1,11 +1,14 @@
 """Baselines on simulated data: Hit@1/3/5 of every offline baseline and its fit time.
 
     .venv/bin/python benchmarks/baselines.py [--conversations 150] [--scenario mall]
-        [--baselines majority,prior,logreg,boosting,gillet] [--gillet-epochs 1000] [--seed 0]
+        [--baselines majority,prior,logreg,sparse-logreg,boosting,gillet] [--gillet-epochs 1000]
+        [--seed 0]
 
 Trains on ``--conversations`` simulated conversations (seed S) and tests on half as many fresh
-ones (seed S+1); the standardiser is fitted on the training rows only. Gillet gets the exact
-addressed participants (``addressee_slots``) unless ``--gillet-heuristic``.
+ones (seed S+1); each baseline gets the inputs its estimator gives it (the 158 features
+standardised; ``sparse-logreg``: the nets' own inputs), fitted on the training rows only.
+Gillet gets the exact addressed participants (``addressee_slots``) unless
+``--gillet-heuristic``.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import time
 import numpy as np
 
 from hibridge.baselines import BASELINES, addressee_slots, make_baseline
-from hibridge.features import Standardizer, decision_points
+from hibridge.estimators import make_estimator
+from hibridge.features import decision_points
 from hibridge.simulation import simulate
 
 
@@ -41,13 +45,13 @@ def main() -> None:
     tr = tr.subset(tr.behaviour_mask)
     te = decision_points(test_ds)
     te = te.subset(te.behaviour_mask)
-    std = Standardizer().fit(tr.X)
-    X, Xt = std.transform(tr.X), std.transform(te.X)
     print(f"{a.scenario}: {a.conversations} training conversations ({len(tr)} labelled points), "
           f"{len(te)} test points")
-    print(f"{'baseline':<10} {'hit@1':>6} {'hit@3':>6} {'hit@5':>6} {'fit s':>8}  notes")
+    print(f"{'baseline':<13} {'hit@1':>6} {'hit@3':>6} {'hit@5':>6} {'fit s':>8}  notes")
     for name in a.baselines.split(","):
         params = {"max_epochs": a.gillet_epochs} if name == "gillet" else None
+        std = make_estimator(name)._standardizer().fit(tr.X)  # the estimator's own inputs
+        X, Xt = std.transform(tr.X), std.transform(te.X)
         model = make_baseline(name, seed=a.seed, standardizer=std, params=params)
         kw = {}
         if name == "gillet" and not a.gillet_heuristic:
@@ -60,7 +64,7 @@ def main() -> None:
         notes = ""
         if name == "gillet":
             notes = "epochs " + ", ".join(f"{k} {len(v)}" for k, v in model.history_.items())
-        print(f"{name:<10} {h[0]:6.3f} {h[1]:6.3f} {h[2]:6.3f} {dt:8.1f}  {notes}", flush=True)
+        print(f"{name:<13} {h[0]:6.3f} {h[1]:6.3f} {h[2]:6.3f} {dt:8.1f}  {notes}", flush=True)
 
 
 if __name__ == "__main__":

@@ -131,7 +131,9 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
 PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
             "dialogue-act-first-deterministic", "flat-bayesian", "addressee-first-bayesian",
             "dialogue-act-first-bayesian")
-BASELINES = ("prior", "logreg", "boosting")
+#: The class prior (for the Hit@5 check) and the trained baselines; ``sparse-logreg`` is the
+#: L1 logistic regression on the nets' own inputs (the ablation "no network").
+BASELINES = ("prior", "logreg", "sparse-logreg", "boosting")
 SIM = tuple(f"{s}{n}" for s in ("mall", "clinic", "moderator") for n in (20, 200))
 DATASETS = ("spring", "ami", *SIM)
 

@@ -14,6 +14,7 @@ from hibridge.baselines import (
     LogRegBaseline,
     MajorityBaseline,
     PriorBaseline,
+    SparseLogRegBaseline,
     load_baseline,
     make_baseline,
 )
@@ -96,6 +97,32 @@ def test_logreg_equals_sklearn():
     np.testing.assert_allclose(p[:, ref.classes_], ref.predict_proba(X), atol=1e-10)
 
 
+def test_sparse_logreg_equals_sklearn_l1_and_is_sparse():
+    from sklearn.linear_model import LogisticRegression
+
+    X, y = _learnable()
+    X = X.astype(np.float64)
+    ref = LogisticRegression(l1_ratio=1.0, solver="saga", C=0.3, max_iter=3000,
+                             random_state=4).fit(X, y)
+    m = SparseLogRegBaseline(seed=4).fit(X, y)
+    np.testing.assert_allclose(m.predict_proba(X)[:, ref.classes_], ref.predict_proba(X),
+                               atol=1e-10)
+    # the L1 penalty zeroes the 150 all-zero columns and most of the 8 noise-only ones
+    assert (np.abs(m.coef_).sum(axis=0) > 0).sum() <= 8
+    assert np.abs(m.coef_[:, 0]).sum() > 0          # the informative column is kept
+
+
+def test_sparse_logreg_takes_any_width_but_predicts_only_its_own():
+    X, y = _learnable(n=120)
+    wide = np.hstack([X, X[:, :5]]).astype(np.float64)  # 163 columns, as the estimator gives
+    m = SparseLogRegBaseline().fit(wide, y)
+    assert m.predict_proba(wide).shape == (120, 10)
+    with pytest.raises(DataError, match=r"must have shape \(n, 163\); got \(120, 158\)"):
+        m.predict_proba(X)
+    with pytest.raises(DataError, match=r"must have shape \(n, 158\)"):
+        LogRegBaseline().fit(wide, y)
+
+
 def test_boosting_tree_traversal_equals_sklearn():
     """The saved node tables reproduce scikit-learn's predict_proba (no pickle needed)."""
     from sklearn.ensemble import HistGradientBoostingClassifier
@@ -119,7 +146,7 @@ def test_boosting_tree_traversal_equals_sklearn():
     np.testing.assert_allclose(p[:, ref.classes_], ref.predict_proba(X), atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["majority", "prior", "logreg", "boosting"])
+@pytest.mark.parametrize("name", ["majority", "prior", "logreg", "sparse-logreg", "boosting"])
 def test_save_load_round_trip_without_pickle(tmp_path, name):
     X, y = _learnable(n=200)
     m = make_baseline(name, seed=2).fit(X, y)
@@ -152,7 +179,7 @@ def test_load_errors(tmp_path):
 
 
 def test_factory_and_params():
-    assert BASELINES == ("majority", "prior", "logreg", "boosting", "gillet")
+    assert BASELINES == ("majority", "prior", "logreg", "sparse-logreg", "boosting", "gillet")
     for name in BASELINES:
         m = make_baseline(name)
         assert isinstance(m, BehaviourModel)
@@ -186,3 +213,27 @@ def test_bad_input_is_a_clear_error():
         m.fit(np.zeros((2, N_FEATURES)), np.array([0, -1]))
     with pytest.raises(DataError, match="zero labelled decision points"):
         m.fit(np.zeros((0, N_FEATURES)), np.zeros(0, dtype=int))
+
+
+def test_sparse_logreg_estimator_sees_the_ours_nets_inputs():
+    """The ablation baseline's standardiser is the `ours` behaviour nets' own (recency prior,
+    participation summaries, last-turn flags, log seconds): only the model differs."""
+    from hibridge.estimators import behaviour_frame, make_estimator
+    from hibridge.features import Standardizer
+    from hibridge.models.params import preset_params
+    from hibridge.simulation import simulate
+
+    X, y, _ = behaviour_frame(simulate("mall", 6, seed=3)[0])
+    est = make_estimator("sparse-logreg", seed=1).fit(X, y)
+    net = make_estimator("flat-deterministic").resolved_params()
+    ours = preset_params("ours", "behaviour", "flat", "deterministic")
+    assert {k: ours[k] for k in ("recency", "participation", "log_seconds", "last_turn")} == \
+        {k: net[k] for k in ("recency", "participation", "log_seconds", "last_turn")}
+    std = est.standardizer_
+    assert (std.recency, std.participation, std.log_seconds, std.last_turn) == \
+        (ours["recency"], True, True, True)
+    ref = Standardizer(ours["recency"], participation=True, log_seconds=True, last_turn=True)
+    raw = est._check_input(X).X
+    Xs = ref.fit(raw).transform(raw)
+    np.testing.assert_allclose(est.engine_.predict_proba(Xs), est.predict_proba(X), atol=1e-12)
+    assert est.engine_.coef_.shape[1] == ref.n_outputs > N_FEATURES

@@ -19,6 +19,7 @@ from hibridge.baselines.classic import (
     LogRegBaseline,
     MajorityBaseline,
     PriorBaseline,
+    SparseLogRegBaseline,
 )
 from hibridge.baselines.gillet import GilletGNN, addressee_slots
 from hibridge.errors import BundleError, ConfigError
@@ -27,8 +28,8 @@ from hibridge.features import Standardizer
 
 #: engine name -> class (what ``load_baseline`` dispatches on).
 ENGINES: dict[str, type[FlatBaseline]] = {
-    c.name: c for c in (MajorityBaseline, PriorBaseline, LogRegBaseline, BoostingBaseline,
-                        GilletGNN)
+    c.name: c for c in (MajorityBaseline, PriorBaseline, LogRegBaseline, SparseLogRegBaseline,
+                        BoostingBaseline, GilletGNN)
 }
 
 
@@ -64,5 +65,6 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "BASELINES", "ENGINES", "BoostingBaseline", "FlatBaseline", "GilletGNN", "LogRegBaseline",
-    "MajorityBaseline", "PriorBaseline", "addressee_slots", "load_baseline", "make_baseline",
+    "MajorityBaseline", "PriorBaseline", "SparseLogRegBaseline", "addressee_slots",
+    "load_baseline", "make_baseline",
 ]

@@ -32,11 +32,13 @@ TENSORS_FILE = "tensors.safetensors"
 VAL_FRACTION = 0.2
 
 
-def check_X(X: Any, name: str = "X") -> np.ndarray:
-    """Validate a feature matrix at the boundary: 2-D, 158 columns, finite."""
+def check_X(X: Any, name: str = "X", width: int | None = N_FEATURES) -> np.ndarray:
+    """Validate a feature matrix at the boundary: 2-D, ``width`` columns (158; None = any),
+    finite."""
     X = np.asarray(X, dtype=np.float64)
-    if X.ndim != 2 or X.shape[1] != N_FEATURES:
-        raise DataError(f"{name} must have shape (n, {N_FEATURES}); got {X.shape}")
+    if X.ndim != 2 or (width is not None and X.shape[1] != width):
+        raise DataError(f"{name} must have shape (n, {width if width is not None else 'd'}); "
+                        f"got {X.shape}")
     if not np.isfinite(X).all():
         raise DataError(f"{name} contains NaN or infinite values; standardise the features first")
     return X
@@ -70,6 +72,11 @@ class FlatBaseline(BehaviourModel):
     persistence hooks ``_state``/``_set_state``."""
 
     name: ClassVar[str] = ""
+
+    def _input_width(self) -> int | None:
+        """Columns ``predict_proba`` accepts: the 158 features (a baseline fitted on more
+        inputs says how many it was fitted on)."""
+        return N_FEATURES
 
     def __init__(self, *, seed: int = 0, params: dict[str, Any] | None = None):
         self.seed = int(seed)
@@ -115,7 +122,7 @@ class FlatBaseline(BehaviourModel):
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(n, 10) probabilities over the joint classes; rows sum to 1."""
         self._check_fitted()
-        X = check_X(X)
+        X = check_X(X, width=self._input_width())
         p = np.asarray(self._proba(X), dtype=np.float64)
         p = np.clip(p, 0.0, None)
         return p / p.sum(axis=1, keepdims=True)

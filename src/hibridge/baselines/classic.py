@@ -1,5 +1,6 @@
 """Classic baselines on the same 158 features: majority class, class prior, logistic regression
-and histogram gradient boosting (paper Sec. 5.2 / DESIGN.md "Baselines").
+and histogram gradient boosting (paper Sec. 5.2 / DESIGN.md "Baselines"), plus a sparse (L1)
+logistic regression that is given the proposed nets' own inputs instead.
 
 They answer "is the proposed model better than something simple?". All score the 10 joint
 classes even when a training fold lacks some (missing classes get probability 0). Learned state is
@@ -22,6 +23,7 @@ from hibridge.baselines._base import (
     expand_columns,
 )
 from hibridge.errors import BundleError, DataError
+from hibridge.features import N_FEATURES
 from hibridge.models.training import stratified_split
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import JOINT_CLASSES
@@ -116,15 +118,26 @@ class LogRegBaseline(FlatBaseline):
 
     name: ClassVar[str] = "logreg"
     defaults: ClassVar[dict[str, Any]] = {"C": 1.0, "max_iter": 2000, "n_threads": 1}
+    #: Columns it is fitted on: the 158 features (None: any, as the estimator gives them).
+    n_inputs: ClassVar[int | None] = N_FEATURES
+
+    def _input_width(self) -> int | None:
+        return int(self.coef_.shape[1]) if getattr(self, "fitted_", False) else self.n_inputs
+
+    def _classifier(self) -> Any:
+        from sklearn.linear_model import LogisticRegression
+
+        return LogisticRegression(C=float(self.params["C"]),
+                                  max_iter=int(self.params["max_iter"]),
+                                  random_state=self.seed)
 
     def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
             y_val: np.ndarray | None = None, progress: ProgressCallback | None = None) -> Self:
         import warnings
 
         from sklearn.exceptions import ConvergenceWarning
-        from sklearn.linear_model import LogisticRegression
 
-        X = check_X(X)
+        X = check_X(X, width=self.n_inputs)
         y = check_y(y, len(X))
         _require_rows(y, self.name)
         present = np.unique(y)
@@ -133,15 +146,15 @@ class LogRegBaseline(FlatBaseline):
             self.coef_ = np.zeros((1, X.shape[1]))
             self.intercept_ = np.zeros(1)
         else:
-            clf = LogisticRegression(C=float(self.params["C"]),
-                                     max_iter=int(self.params["max_iter"]),
-                                     random_state=self.seed)
+            clf = self._classifier()
             with warnings.catch_warnings(), _threads(self.params["n_threads"]):
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 clf.fit(X, y)
             self.present_ = clf.classes_.astype(np.int64)
-            self.coef_ = clf.coef_.astype(np.float64)
-            self.intercept_ = clf.intercept_.astype(np.float64)
+            # C order, as a loaded model has it (saga returns Fortran order; the product's
+            # rounding depends on the layout, and a round trip must predict bit for bit)
+            self.coef_ = np.ascontiguousarray(clf.coef_, dtype=np.float64)
+            self.intercept_ = np.ascontiguousarray(clf.intercept_, dtype=np.float64)
         self.fitted_ = True
         if progress:
             progress(f"baseline {self.name}", 1, 1)
@@ -165,6 +178,25 @@ class LogRegBaseline(FlatBaseline):
         self.present_ = arrays["present"].astype(np.int64)
         self.coef_ = arrays["coef"].astype(np.float64)
         self.intercept_ = arrays["intercept"].astype(np.float64)
+
+
+class SparseLogRegBaseline(LogRegBaseline):
+    """Multinomial logistic regression with an L1 penalty (saga) on whatever inputs the
+    estimator gives it: ``sparse-logreg`` sees the ``ours`` nets' own inputs (recency prior,
+    participation summaries, last-turn flags, log seconds), so it answers "what do the
+    networks add over a linear model of the same inputs?". Params: ``C`` (inverse L1
+    strength, default 0.3), ``max_iter`` (3000), ``n_threads`` (1)."""
+
+    name: ClassVar[str] = "sparse-logreg"
+    defaults: ClassVar[dict[str, Any]] = {"C": 0.3, "max_iter": 3000, "n_threads": 1}
+    n_inputs: ClassVar[int | None] = None
+
+    def _classifier(self) -> Any:
+        from sklearn.linear_model import LogisticRegression
+
+        return LogisticRegression(l1_ratio=1.0, solver="saga", C=float(self.params["C"]),
+                                  max_iter=int(self.params["max_iter"]),
+                                  random_state=self.seed)
 
 
 #: Node table columns kept from scikit-learn's TreePredictor (numeric splits only).

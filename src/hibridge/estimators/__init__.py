@@ -38,6 +38,7 @@ from hibridge.estimators.baselines import (
     LogRegClassifier,
     MajorityClassifier,
     PriorClassifier,
+    SparseLogRegClassifier,
 )
 from hibridge.estimators.frames import (
     DecisionBatch,
@@ -73,13 +74,14 @@ REGISTRY: dict[str, EstimatorFactory] = {
     "majority": MajorityClassifier,
     "prior": PriorClassifier,
     "logreg": LogRegClassifier,
+    "sparse-logreg": SparseLogRegClassifier,
     "boosting": BoostingClassifier,
     "gillet": GilletClassifier,
     "llm": LLMClassifier,
 }
 _CLASSES: dict[str, type[HibridgeEstimator]] = {c.__name__: c for c in (
     SpeakGateNet, BehaviourNet, MajorityClassifier, PriorClassifier, LogRegClassifier,
-    BoostingClassifier, GilletClassifier, LLMClassifier)}
+    SparseLogRegClassifier, BoostingClassifier, GilletClassifier, LLMClassifier)}
 
 
 def estimator_names() -> tuple[str, ...]:

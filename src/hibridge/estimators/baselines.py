@@ -1,5 +1,6 @@
-"""The baselines as estimators: majority, class prior, logistic regression, gradient boosting,
-Gillet et al.'s GNN and the LLM prompt baseline (paper Sec. 5.2).
+"""The baselines as estimators: majority, class prior, logistic regression (and its sparse twin
+on the nets' own inputs), gradient boosting, Gillet et al.'s GNN and the LLM prompt baseline
+(paper Sec. 5.2).
 
 Each wraps the engine of ``hibridge.baselines`` (which works on standardised rows and class
 indices); its hyperparameters are the engine's ``defaults``, as constructor arguments.
@@ -16,10 +17,12 @@ from hibridge.baselines.classic import (
     LogRegBaseline,
     MajorityBaseline,
     PriorBaseline,
+    SparseLogRegBaseline,
 )
 from hibridge.baselines.gillet import GilletGNN
 from hibridge.estimators.base import HibridgeEstimator, Tags, with_parameters
 from hibridge.estimators.frames import DecisionBatch
+from hibridge.features import Standardizer
 from hibridge.models.base import Prediction
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import JOINT_CLASSES
@@ -73,6 +76,20 @@ class PriorClassifier(BaselineEstimator):
 @_baseline(LogRegBaseline)
 class LogRegClassifier(BaselineEstimator):
     """Multinomial logistic regression on the standardised features."""
+
+
+@_baseline(SparseLogRegBaseline)
+class SparseLogRegClassifier(BaselineEstimator):
+    """L1 logistic regression on the inputs of the ``ours`` behaviour nets: the same
+    standardiser (recency prior, participation summaries, last-turn flags, log seconds), so
+    the only difference from the nets is the model (the ablation "no network")."""
+
+    def _standardizer(self) -> Standardizer:
+        from hibridge.models.params import preset_params
+
+        p = preset_params("ours", "behaviour", "flat", "deterministic")
+        return Standardizer(float(p["recency"]), participation=bool(p["participation"]),
+                            log_seconds=bool(p["log_seconds"]), last_turn=bool(p["last_turn"]))
 
 
 @_baseline(BoostingBaseline)

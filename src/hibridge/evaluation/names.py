@@ -11,7 +11,8 @@ from hibridge.taxonomy import GATE, INFERENCES, model_name, split_model_name
 __all__ = ["GATE", "INFERENCES"]
 
 #: Baselines that need no external service (the default set), in report order.
-OFFLINE_BASELINES: tuple[str, ...] = ("majority", "prior", "logreg", "boosting", "gillet")
+OFFLINE_BASELINES: tuple[str, ...] = ("majority", "prior", "logreg", "sparse-logreg", "boosting",
+                                       "gillet")
 #: Baselines in report order (offline ones first); any other non-proposed name is a baseline too.
 BASELINES: tuple[str, ...] = (*OFFLINE_BASELINES, "llm")
 #: The paper's Table 1 order of structures (flat, dialogue-act-first, addressee-first).
@@ -35,6 +36,7 @@ _DISPLAY_BASELINE = {
     "majority": "Majority class",
     "prior": "Class prior",
     "logreg": "Logistic regression",
+    "sparse-logreg": "Sparse logistic regression (our inputs)",
     "boosting": "Gradient boosting",
     "gillet": "Gillet et al.",
     "llm": "LLM prompt",
