@@ -105,6 +105,17 @@ def with_parameters(params: Mapping[str, Any]) -> Any:
     return decorate
 
 
+def standardizer_for(params: Mapping[str, Any]) -> Standardizer:
+    """An unfitted standardiser for the input keys of ``params``: ``recency`` (1 = every
+    window turn weighted alike), ``participation`` (append the participation summaries),
+    ``log_seconds`` (seconds z-scored after a log1p) and ``last_turn`` (append the last turn's
+    grouped flags); a missing key is the paper's plain input."""
+    return Standardizer(float(params.get("recency", 1.0)),
+                        participation=bool(params.get("participation", False)),
+                        log_seconds=bool(params.get("log_seconds", False)),
+                        last_turn=bool(params.get("last_turn", False)))
+
+
 class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     """Base of every estimator (module docstring). Subclasses set ``classes`` / ``tags`` and
     implement ``_make_engine`` (and, for an unusual engine, the ``_engine_*`` hooks)."""
@@ -210,16 +221,10 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         return 1
 
     def _standardizer(self) -> Standardizer:
-        """An unfitted standardiser with the parameters' ``recency`` (1 = every window turn
-        weighted alike), ``participation`` (append the participation summaries),
-        ``log_seconds`` (seconds z-scored after a log1p) and ``last_turn`` (append the last
-        turn's grouped flags)."""
+        """An unfitted standardiser with the inputs of this estimator's parameters
+        (:func:`standardizer_for`)."""
         resolved = getattr(self, "resolved_params", None)
-        p = resolved() if resolved else {}
-        return Standardizer(float(p.get("recency", 1.0)),
-                            participation=bool(p.get("participation", False)),
-                            log_seconds=bool(p.get("log_seconds", False)),
-                            last_turn=bool(p.get("last_turn", False)))
+        return standardizer_for(resolved() if resolved else {})
 
     def _prior_mix(self) -> bool:
         return False

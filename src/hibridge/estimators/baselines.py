@@ -20,7 +20,7 @@ from hibridge.baselines.classic import (
     SparseLogRegBaseline,
 )
 from hibridge.baselines.gillet import GilletGNN
-from hibridge.estimators.base import HibridgeEstimator, Tags, with_parameters
+from hibridge.estimators.base import HibridgeEstimator, Tags, standardizer_for, with_parameters
 from hibridge.estimators.frames import DecisionBatch
 from hibridge.features import Standardizer
 from hibridge.models.base import Prediction
@@ -87,9 +87,7 @@ class SparseLogRegClassifier(BaselineEstimator):
     def _standardizer(self) -> Standardizer:
         from hibridge.models.params import preset_params
 
-        p = preset_params("ours", "behaviour", "flat", "deterministic")
-        return Standardizer(float(p["recency"]), participation=bool(p["participation"]),
-                            log_seconds=bool(p["log_seconds"]), last_turn=bool(p["last_turn"]))
+        return standardizer_for(preset_params("ours", "behaviour", "flat", "deterministic"))
 
 
 @_baseline(BoostingBaseline)
