@@ -120,6 +120,8 @@ class LogRegBaseline(FlatBaseline):
     defaults: ClassVar[dict[str, Any]] = {"C": 1.0, "max_iter": 2000, "n_threads": 1}
     #: Columns it is fitted on: the 158 features (None: any, as the estimator gives them).
     n_inputs: ClassVar[int | None] = N_FEATURES
+    #: scikit-learn's penalty and solver (default: L2, lbfgs).
+    penalty: ClassVar[dict[str, Any]] = {}
 
     def _input_width(self) -> int | None:
         return int(self.coef_.shape[1]) if getattr(self, "fitted_", False) else self.n_inputs
@@ -129,7 +131,7 @@ class LogRegBaseline(FlatBaseline):
 
         return LogisticRegression(C=float(self.params["C"]),
                                   max_iter=int(self.params["max_iter"]),
-                                  random_state=self.seed)
+                                  random_state=self.seed, **self.penalty)
 
     def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
             y_val: np.ndarray | None = None, progress: ProgressCallback | None = None) -> Self:
@@ -190,13 +192,7 @@ class SparseLogRegBaseline(LogRegBaseline):
     name: ClassVar[str] = "sparse-logreg"
     defaults: ClassVar[dict[str, Any]] = {"C": 0.3, "max_iter": 3000, "n_threads": 1}
     n_inputs: ClassVar[int | None] = None
-
-    def _classifier(self) -> Any:
-        from sklearn.linear_model import LogisticRegression
-
-        return LogisticRegression(l1_ratio=1.0, solver="saga", C=float(self.params["C"]),
-                                  max_iter=int(self.params["max_iter"]),
-                                  random_state=self.seed)
+    penalty: ClassVar[dict[str, Any]] = {"l1_ratio": 1.0, "solver": "saga"}
 
 
 #: Node table columns kept from scikit-learn's TreePredictor (numeric splits only).
