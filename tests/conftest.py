@@ -9,6 +9,18 @@ import pytest
 DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():  # noqa: ANN201 - a generator fixture
+    """Torch on one thread for a module of small nets (fastest, and least disturbed by a busy
+    machine); the caller's setting comes back afterwards."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def datasets_dir() -> Path:
     """The real datasets beside the repository (``../shared/datasets``); skip when absent."""

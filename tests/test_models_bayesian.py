@@ -21,13 +21,7 @@ from hibridge.taxonomy import JOINT_CLASSES, builtin_hierarchy, participant_hier
 TINY = {"hidden_units": 12, "max_epochs": 4, "patience": 4, "batch_size": 64}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Small nets are fastest (and least disturbed by a busy machine) on one thread."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _toy(n: int = 240, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

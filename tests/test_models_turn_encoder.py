@@ -19,13 +19,7 @@ QUICK = {"hidden_units": 8, "max_epochs": 3, "patience": 3, "batch_size": 64,
          "turn_units": 3}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Small nets are fastest on one thread; the caller's setting comes back afterwards."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_window_layout_is_six_turns_of_23_columns():
