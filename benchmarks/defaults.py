@@ -125,6 +125,9 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
                "bayesian": {"turn_units": 0}},
     **{f"ours-tu{u}": {"preset": "ours", "deterministic": {"turn_units": u},
                        "bayesian": {"turn_units": u}} for u in (8, 16, 32)},
+    # round 9: without the paper's batch norm after each hidden layer's dropout
+    "ours-nobn": {"preset": "ours", "deterministic": {"batch_norm": False},
+                  "bayesian": {"batch_norm": False}},
     "ours-m10": {"preset": "ours", "deterministic": {"n_members": 10, "turn_units": 0},
                  "bayesian": {"n_members": 10, "turn_units": 0}},
 }

@@ -1,9 +1,10 @@
 """The speak gate's input settings for the ``ours`` preset, on top of the paper's settings
 (round 2: recency 1 vs 0.35; round 3: the participation summaries off/on; round 4: seconds
-after a log1p, the last turn's grouped flags).
+after a log1p, the last turn's grouped flags; round 9: the paper's batch norm on/off).
 
     .venv/bin/python benchmarks/gate_defaults.py [--datasets spring,mall20,moderator20,clinic20,ami]
         [--recency 1.0,0.35] [--participation off,on] [--log-seconds off,on] [--last-turn off,on]
+        [--batch-norm on,off]
 
 SPRING and AMI: stratified 5-fold CV grouped by conversation (``benchmarks/defaults.py``'s
 data and folds); ``<scenario><n>``: trained on n simulated conversations (seed 101),
@@ -36,6 +37,7 @@ def main() -> None:
     ap.add_argument("--recency", default="1.0,0.35")
     for flag in ("participation", "log-seconds", "last-turn"):
         ap.add_argument(f"--{flag}", default="off", help="off, on or off,on")
+    ap.add_argument("--batch-norm", default="on", help="on, off or on,off")
     a = ap.parse_args()
 
     def onoff(v: str) -> list[bool]:
@@ -43,13 +45,14 @@ def main() -> None:
 
     values = list(itertools.product([float(r) for r in a.recency.split(",")],
                                     onoff(a.participation), onoff(a.log_seconds),
-                                    onoff(a.last_turn)))
+                                    onoff(a.last_turn), onoff(a.batch_norm)))
     warnings.filterwarnings("ignore", category=UserWarning)
-    print(f"{'dataset':12s} {'recency':>7s} {'part.':>5s} {'log':>4s} {'last':>4s} "
+    print(f"{'dataset':12s} {'recency':>7s} {'part.':>5s} {'log':>4s} {'last':>4s} {'bn':>4s} "
           + " ".join(f"{m:>17s}" for m in METRICS))
     for name in a.datasets.split(","):
-        for r, part, log, last in values:
-            over = {"recency": r, "participation": part, "log_seconds": log, "last_turn": last}
+        for r, part, log, last, bn in values:
+            over = {"recency": r, "participation": part, "log_seconds": log, "last_turn": last,
+                    "batch_norm": bn}
             if name in ("spring", "ami"):
                 X, y, g = gate_frame(real_dataset(name))
                 folds = grouped_folds(y, g, final=False)
@@ -64,7 +67,8 @@ def main() -> None:
                                     X, y, Xt, yt).metrics
                 row = {m: float(met[m]) for m in METRICS}
             print(f"{name:12s} {r:7.2f} " + " ".join(
-                f"{'on' if v else 'off':>{w}s}" for v, w in ((part, 5), (log, 4), (last, 4)))
+                f"{'on' if v else 'off':>{w}s}" for v, w in ((part, 5), (log, 4), (last, 4),
+                                                            (bn, 4)))
                 + " " + " ".join(f"{row[m]:17.4f}" for m in METRICS), flush=True)
     sys.stdout.flush()
 

@@ -193,7 +193,8 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
     def _build(self, n_inputs: int) -> None:
         p = self.params
         self.spec_ = NetSpec.from_hierarchy(self.hierarchy, n_inputs, p["hidden_layers"],
-                                            p["hidden_units"], p["dropout"], p["turn_units"])
+                                            p["hidden_units"], p["dropout"], p["turn_units"],
+                                            bool(p["batch_norm"]))
         self.net_ = FunctionalNet(self.spec_)
         self._shapes = self.spec_.param_shapes()
         self._priors = {}

@@ -228,7 +228,7 @@ class DeterministicModel(BehaviourModel):
         p = self.params
         spec = NetSpec.from_hierarchy(self.hierarchy, X.shape[1], int(p["hidden_layers"]),
                                       int(p["hidden_units"]), float(p["dropout"]),
-                                      int(p["turn_units"]))
+                                      int(p["turn_units"]), bool(p["batch_norm"]))
         self.weights_, self.net_, self.history_ = train_functional(
             spec, data, self._loss_fn(data.y_train.numpy()), p, self.seed, progress,
             f"train {self.name}")

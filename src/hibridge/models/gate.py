@@ -61,7 +61,7 @@ class SpeakGate:
         data = prepare_data(X, s, X_val, s_val, self.params, self.seed)
         p = self.params
         spec = NetSpec.gate(X.shape[1], int(p["hidden_layers"]), int(p["hidden_units"]),
-                            float(p["dropout"]))
+                            float(p["dropout"]), bool(p["batch_norm"]))
 
         def loss(logits: dict[str, Tensor], y: Tensor) -> Tensor:
             return F.binary_cross_entropy_with_logits(logits[GATE_HEAD][..., 0], y.float())

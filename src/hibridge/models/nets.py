@@ -54,6 +54,7 @@ class NetSpec:
     hidden_units: int = 50
     dropout: float = 0.2
     turn_units: int = 0
+    batch_norm: bool = True
 
     def __post_init__(self) -> None:
         if self.hidden_layers < 1 or self.hidden_units < 1:
@@ -69,19 +70,21 @@ class NetSpec:
     @classmethod
     def from_hierarchy(cls, hierarchy: Hierarchy, n_inputs: int, hidden_layers: int = 1,
                        hidden_units: int = 50, dropout: float = 0.2,
-                       turn_units: int = 0) -> NetSpec:
+                       turn_units: int = 0, batch_norm: bool = True) -> NetSpec:
         """One embedding level per hierarchy depth, one head per internal node."""
         heads = tuple(
             tuple((node, len(hierarchy.nodes[node].children)) for node in level)
             for level in hierarchy.levels
         )
-        return cls(n_inputs, heads, hidden_layers, hidden_units, dropout, turn_units)
+        return cls(n_inputs, heads, hidden_layers, hidden_units, dropout, turn_units,
+                   batch_norm)
 
     @classmethod
     def gate(cls, n_inputs: int, hidden_layers: int = 1, hidden_units: int = 75,
-             dropout: float = 0.2) -> NetSpec:
+             dropout: float = 0.2, batch_norm: bool = True) -> NetSpec:
         """The speak-or-silence gate: one level, one logit."""
-        return cls(n_inputs, (((GATE_HEAD, 1),),), hidden_layers, hidden_units, dropout)
+        return cls(n_inputs, (((GATE_HEAD, 1),),), hidden_layers, hidden_units, dropout,
+                   batch_norm=batch_norm)
 
     @property
     def n_levels(self) -> int:
@@ -124,7 +127,7 @@ class NetSpec:
             heads = tuple(tuple((str(h), int(n)) for h, n in level) for level in d["heads"])
             return cls(int(d["n_inputs"]), heads, int(d["hidden_layers"]),
                        int(d["hidden_units"]), float(d["dropout"]),
-                       int(d.get("turn_units", 0)))
+                       int(d.get("turn_units", 0)), bool(d.get("batch_norm", True)))
         except (KeyError, TypeError, ValueError) as e:
             raise ConfigError(f"bad network description: {e}") from e
 
@@ -212,6 +215,8 @@ class FunctionalNet(nn.Module):
                 h = _linear(h, params[pre + ".weight"], params[pre + ".bias"])
                 h = torch.relu(h)
                 h = F.dropout(h, spec.dropout, training=train)
+                if not spec.batch_norm:
+                    continue
                 rm = getattr(self, f"rm_{k}_{layer}")
                 rv = getattr(self, f"rv_{k}_{layer}")
                 if train and h.dim() == 2 and h.shape[0] > 1:

@@ -15,6 +15,7 @@ hidden_layers             int    hidden layers per embedding block
 hidden_units              int    neurons per hidden layer
 turn_units                int    units of a turn encoder shared by the 6 window turns (0 = none)
 dropout                   float  dropout rate after each hidden activation
+batch_norm                bool   batch normalisation after each hidden layer (the paper's: on)
 lr                        float  Adam learning rate
 weight_decay              float  L2 strength (Adam's coupled weight decay); deterministic only
 class_weighted            bool   inverse-frequency class weights in the cross-entropy
@@ -74,6 +75,8 @@ KEYS: dict[str, tuple[type, str]] = {
                         "ReLU on each turn's 23 columns, concatenated); 0 = off, the window's "
                         "columns go to the first layer as they are (not in the paper: 0)"),
     "dropout": (float, "dropout rate in [0, 1)"),
+    "batch_norm": (bool, "batch normalisation after each hidden layer's dropout, as in the "
+                         "paper's architecture; off = the hidden activations as they are"),
     "lr": (float, "Adam learning rate (deterministic: not in the paper, 1e-3)"),
     "weight_decay": (float, "L2 regularisation strength"),
     "class_weighted": (bool, "class-weighted cross-entropy"),
@@ -134,14 +137,14 @@ _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
     "stop_early": True, "recency": 1.0, "aug_permute": False, "participation": False,
-    "log_seconds": False, "last_turn": False,
+    "log_seconds": False, "last_turn": False, "batch_norm": True,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
     "grad_clip": 5.0, "val_fraction": 0.2, "predictive_samples": 100, "sample_seed": 0,
     "init_scale": 0.03, "svi": "fused", "early_stopping": "accuracy", "n_members": 1,
     "prior_mix": False, "stop_early": True, "recency": 1.0, "aug_permute": False,
-    "participation": False, "log_seconds": False, "last_turn": False,
+    "participation": False, "log_seconds": False, "last_turn": False, "batch_norm": True,
 }
 #: Behaviour models only (the gate has no turn encoder).
 _BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0}

@@ -107,14 +107,17 @@ class PosteriorPredictive:
                     w, wv = loc[pre + ".weight"], var[pre + ".weight"]
                     split = d if layer == 0 else 0
                     rv = getattr(self.net_, f"rv_{k}_{layer}")
-                    inv = torch.rsqrt(rv + BN_EPS)
+                    # without batch norm the affine map is the identity
+                    inv = torch.rsqrt(rv + BN_EPS) if spec.batch_norm else torch.ones_like(rv)
+                    rm = getattr(self.net_, f"rm_{k}_{layer}") if spec.batch_norm \
+                        else torch.zeros_like(rv)
                     layers.append((
                         w[:, :split].T.contiguous() if split else None,   # x part, mean
                         wv[:, :split].T.contiguous() if split else None,  # x part, variance
                         w[:, split:].T.contiguous() if w.shape[1] > split else None,
                         wv[:, split:].T.contiguous() if w.shape[1] > split else None,
                         loc[pre + ".bias"], var[pre + ".bias"],
-                        getattr(self.net_, f"rm_{k}_{layer}") * inv, inv))
+                        rm * inv, inv))
                 heads = [h for h, _ in level_heads]
                 hw = torch.cat([loc[f"head.{h}.weight"] for h in heads]).T.contiguous()
                 hwv = torch.cat([var[f"head.{h}.weight"] for h in heads]).T.contiguous()
