@@ -10,8 +10,8 @@ Every candidate is a set of hyperparameters applied on top of the paper's tables
 conversation inside the training part). Datasets:
 
 * ``spring``, ``ami``: grouped (by conversation) stratified 5-fold CV of the real data;
-* ``<scenario><n>`` (mall/clinic/moderator at 20 and 200 training conversations): train on one
-  simulated dataset and test on another of 60 conversations simulated with a different seed.
+* ``<scenario><n>`` (by default mall/clinic/moderator at 20 and 200 training conversations; any
+  scenario and size, e.g. ``tutor60``): train on one simulated dataset and test on another of 60 conversations simulated with a different seed.
   The score is the *expected* Hit@1 under the simulator's true policy (the true probability of
   the class the model ranks first, averaged over the test behaviour points) divided by the
   Bayes-optimal expected Hit@1, which is far less noisy than the sampled labels.
@@ -118,6 +118,10 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     "ours-l2-0.03": {"preset": "ours", "deterministic": {"weight_decay": 0.03}, "bayesian": {}},
     "ours-r0.2": {"preset": "ours", "deterministic": {"recency": 0.2},
                   "bayesian": {"recency": 0.2}},
+    # round 9: the recency prior re-checked on the tutor scenario, whose policy reads turns
+    # two and three back
+    **{f"ours-r{r}": {"preset": "ours", "deterministic": {"recency": r},
+                      "bayesian": {"recency": r}} for r in (0.6, 1.0)},
     # round 7: round 6 as shipped (no turn encoder), then each window turn read through one
     # shared encoder of N units (the shipped `ours`: 8 for the flat Bayesian net only), and
     # ten ensemble members instead of five

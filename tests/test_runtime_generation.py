@@ -189,3 +189,13 @@ def test_llm_generation_falls_back_to_templates(reply: object) -> None:
     assert out.text == "Yes, that is right, Alice."  # nothing was asked
     assert out.fallback_reason is not None and out.fallback_reason.startswith(
         "LLM generation failed")
+
+
+def test_the_service_accepts_exactly_the_generators_scenarios() -> None:
+    import typing
+
+    from hibridge.runtime.server import NewSessionIn
+
+    ann = NewSessionIn.model_fields["scenario"].annotation
+    literal = next(a for a in typing.get_args(ann) if typing.get_origin(a) is typing.Literal)
+    assert set(typing.get_args(literal)) == set(SCENARIOS)

@@ -194,3 +194,65 @@ def test_progress_callback() -> None:
     calls: list[tuple[str, int, int]] = []
     simulate("clinic", 3, seed=0, progress=lambda *a: calls.append(a))
     assert calls == [("simulate", 1, 3), ("simulate", 2, 3), ("simulate", 3, 3)]
+
+
+def _state_after(turns: list[tuple[str, str, str]]) -> np.ndarray:
+    """Raw features after (speaker, addressee, act) turns of 1.5 s each, 0.5 s apart."""
+    from hibridge.data.schema import Turn
+    from hibridge.features import ConversationState
+
+    state = ConversationState("robot", ["Ann", "Ben"])
+    for k, (who, to, act) in enumerate(turns):
+        state.update(Turn(k, who, to, act, 2.0 * k, 2.0 * k + 1.5))
+    return state.features()
+
+
+def test_tutor_interaction_features_by_hand() -> None:
+    from hibridge.simulation import INTERACTION_FEATURES
+    from hibridge.simulation.policy import interaction_features
+
+    col = {n: i for i, n in enumerate(INTERACTION_FEATURES)}
+    # the robot asks the group; Ann answers the group, Ben comments to Ann: nobody answered it
+    X = np.stack([
+        _state_after([("Ann", "ALL", "Statement"), ("robot", "ALL", "Factual Question"),
+                      ("Ann", "ALL", "Other Answer"), ("Ben", "Ann", "Comment")]),
+        # ... but here Ben replies to the robot: answered
+        _state_after([("Ann", "ALL", "Statement"), ("robot", "ALL", "Factual Question"),
+                      ("Ann", "ALL", "Other Answer"), ("Ben", "robot", "Comment")]),
+        # Ann asks the robot; before that the robot had addressed Ben alone
+        _state_after([("robot", "Ben", "Opinion Question"), ("Ben", "robot", "Opinion"),
+                      ("Ann", "robot", "Factual Question")]),
+        # the robot asked Ben; Ben answers it
+        _state_after([("Ann", "ALL", "Small Talk"), ("robot", "Ben", "Factual Question"),
+                      ("Ben", "robot", "Positive Answer")]),
+        # Ann asks Ben
+        _state_after([("Ann", "Ben", "Factual Question")]),
+    ])
+    F = interaction_features(X)
+    assert F[0, col["unanswered"]] == 1.0 and F[1, col["unanswered"]] == 0.0
+    assert F[2, col["asked_robot"]] == 1.0 and F[2, col["asked_peer"]] == 0.0
+    assert F[2, col["robot_named"]] == 1.0 and F[0, col["robot_named"]] == 0.0
+    assert F[3, col["answered_robot"]] == 1.0 and F[2, col["answered_robot"]] == 0.0
+    assert F[3, col["robot_named"]] == 1.0  # the robot's question two turns ago was Ben's
+    assert F[4, col["asked_peer"]] == 1.0 and F[4, col["asked_robot"]] == 0.0
+    # 1.5 s answer: long_answer = min(1.5, 10) / 10
+    assert F[3, col["long_answer"]] == pytest.approx(0.15)
+
+
+def test_tutor_policy_row_equals_vectorised_and_is_varied() -> None:
+    from hibridge.simulation import POLICIES
+
+    ds, truth = simulate("tutor", 150, seed=3)
+    dp = decision_points(ds)
+    policy = POLICIES["tutor"]
+    assert policy.interactions and policy.class_w.shape == (10, 26)
+    ps, pc = policy_probabilities("tutor", dp.X)
+    np.testing.assert_allclose(ps, [r.p_speak for r in truth], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pc, [r.p_behaviour for r in truth], rtol=0, atol=1e-12)
+    counts = np.bincount(dp.behaviour[dp.behaviour_mask], minlength=10)
+    assert counts.min() > 0 and counts.max() / counts.sum() < 0.36
+    hits = bayes_optimal_hits(truth, ds)
+    assert 0.5 <= hits["hit@1"] <= 0.75
+    # the other scenarios' policies read the 19 simple inputs only
+    assert all(not POLICIES[s].interactions and POLICIES[s].class_w.shape == (10, 19)
+               for s in ("mall", "clinic", "moderator"))

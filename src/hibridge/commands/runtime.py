@@ -75,7 +75,7 @@ def serve_cmd(
     perception: str = typer.Option("rules", "--perception", help="rules | llm."),
     generation: str = typer.Option("templates", "--generation", help="templates | llm."),
     scenario: str = typer.Option("generic", "--scenario",
-                                 help="mall | clinic | moderator | generic."),
+                                 help="mall | clinic | moderator | tutor | generic."),
     llm_config: Path | None = typer.Option(None, "--llm-config", help="LLM endpoint file."),
     robot_url: str | None = typer.Option(None, "--robot-url", help="Drive a real robot: its "
                                          "REST base URL (e.g. http://192.168.1.20 for Misty)."),

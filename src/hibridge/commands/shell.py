@@ -171,7 +171,7 @@ def shell_cmd(
     generation: str = typer.Option("templates", "--generation", help="How the robot's "
                                    "utterance is written: templates | llm."),
     scenario: str = typer.Option("generic", "--scenario", help="Template / prompt context: "
-                                 "mall | clinic | moderator | generic."),
+                                 "mall | clinic | moderator | tutor | generic."),
     llm_config: Path | None = typer.Option(None, "--llm-config", help="YAML/JSON LLM endpoint "
                                            "file (else HIBRIDGE_LLM_* variables)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object per decision "

@@ -14,8 +14,10 @@ def simulate_cmd(
     scenario: str = typer.Option(
         "mall", "--scenario",
         help="mall (entertainer: quizzes, jokes, directions, small talk; 2-3 people), clinic "
-        "(information robot, mostly answering; 2 people) or moderator (group negotiation: "
-        "initiative, balancing participation; 2-3 people)."),
+        "(information robot, mostly answering; 2 people), moderator (group negotiation: "
+        "initiative, balancing participation; 2-3 people) or tutor (a study group of 2-3; "
+        "its policy combines features: whom a question was put to, what the robot did two "
+        "or three turns ago)."),
     conversations: int = typer.Option(100, "--conversations", min=1,
                                       help="Number of conversations to generate."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives identical "

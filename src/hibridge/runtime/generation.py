@@ -26,7 +26,7 @@ from hibridge.errors import ConfigError, HibridgeError
 from hibridge.llm import ChatBackend
 from hibridge.taxonomy import ALL, FINE_TO_LEAF, INDIVIDUAL, LEAVES
 
-SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator", "generic")
+SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator", "tutor", "generic")
 
 _T = tuple[tuple[str, str], ...]  # (fine act, template)
 
@@ -79,6 +79,20 @@ _TEMPLATES: dict[str, dict[str, _T]] = {
                       ("Follow Up", "What would you offer instead, {v}?")),
         "Answer": (("Positive Answer", "Yes, we agreed on that, {v}."),
                    ("Other Answer", "I am not sure, {v}; let us check the notes together.")),
+    },
+    "tutor": {
+        "Question": (("Factual Question", "{V}, what comes after the first step?"),
+                     ("Opinion Question", "What did you find hardest about this, {v}?"),
+                     ("Offer", "Would you like a hint, {v}?")),
+        "Statement": (("Statement", "Let me explain that step again, {v}."),
+                      ("Statement", "{V}, remember to check your answer by working "
+                                    "backwards.")),
+        "Acknowledgement": (("Opinion", "Good thinking, {v}."),
+                            ("Comment", "I see, thank you, {v}.")),
+        "Follow-up": (("Follow Up", "How did you get that, {v}?"),
+                      ("Follow Up", "Can you say why, {v}?")),
+        "Answer": (("Positive Answer", "Yes, exactly, {v}."),
+                   ("Other Answer", "It depends on the numbers, {v}; let us try one.")),
     },
     "generic": {
         "Question": (("Opinion Question", "What do you think, {v}?"),

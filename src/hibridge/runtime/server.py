@@ -179,7 +179,7 @@ class NewSessionIn(_In):
     """A new session; without participants, the server's ``--names``."""
 
     participants: list[Name] = Field(default_factory=list, max_length=MAX_HUMANS)
-    scenario: Literal["mall", "clinic", "moderator", "generic"] | None = None
+    scenario: Literal["mall", "clinic", "moderator", "tutor", "generic"] | None = None
 
     @model_validator(mode="after")
     def _distinct(self) -> NewSessionIn:

@@ -2,13 +2,14 @@
 
 It sits above ``hibridge.features`` (the robot's policy reads the 158 features of the
 conversation so far, computed with ``ConversationState``) and below the models. One module a
-concern: ``scenarios`` (the content of the three scenarios), ``policy`` (the feature-only robot
+concern: ``scenarios`` (the content of the four scenarios), ``policy`` (the feature-only robot
 policy), ``generator`` (``simulate``: humans with hidden state, the robot sampling its policy)
 and ``truth`` (the exact policy at every decision point and the Bayes-optimal Hit@k).
 """
 
 from hibridge.simulation.generator import simulate
 from hibridge.simulation.policy import (
+    INTERACTION_FEATURES,
     POLICIES,
     POLICY_FEATURES,
     Policy,
@@ -20,7 +21,7 @@ from hibridge.simulation.scenarios import LEAF_ACT, SCENARIOS
 from hibridge.simulation.truth import TruthRow, bayes_optimal_hits, read_truth, write_truth
 
 __all__ = [
-    "LEAF_ACT", "POLICIES", "POLICY_FEATURES", "SCENARIOS", "Policy", "TruthRow",
-    "bayes_optimal_hits", "policy_features", "policy_probabilities", "read_truth",
+    "INTERACTION_FEATURES", "LEAF_ACT", "POLICIES", "POLICY_FEATURES", "SCENARIOS", "Policy",
+    "TruthRow", "bayes_optimal_hits", "policy_features", "policy_probabilities", "read_truth",
     "scenario_policy", "simulate", "write_truth",
 ]

@@ -4,6 +4,12 @@
 weights on interpretable functions of ``x`` (``policy_features``), one weight set per scenario.
 Because the policy reads nothing but the features, the exact probabilities at every decision
 point are known (the *truth*, see ``hibridge.simulation.truth``).
+
+The ``mall``, ``clinic`` and ``moderator`` policies weigh only those 19 simple functions, which
+are (nearly) linear in the inputs the default networks take, so a linear model of those inputs
+is close to their true model. The ``tutor`` policy also weighs
+``INTERACTION_FEATURES``: products of what the last turn was and whom it addressed, and what
+the robot did two or three turns ago. A model must combine features to follow it.
 """
 
 from __future__ import annotations
@@ -63,6 +69,23 @@ POLICY_FEATURES: tuple[str, ...] = (
 )
 _PF = {n: i for i, n in enumerate(POLICY_FEATURES)}
 
+#: Inputs of the ``tutor`` policy beyond ``POLICY_FEATURES`` (appended after them): products
+#: of features and facts about older window turns.
+INTERACTION_FEATURES: tuple[str, ...] = (
+    "asked_robot",     # question x to_robot: a person asked the robot
+    "asked_peer",      # question x to_human: a person asked another person
+    "answered_robot",  # robot_asked x answer: the reply to the robot's question is an answer
+    "unanswered",      # the robot asked a question three turns ago; the two turns since were
+                       # humans' and neither addressed the robot
+    "robot_named",     # the robot addressed one person two or three turns ago
+    "quiet_warm",      # imbalance x elapsed: one person quiet once the talk has warmed up
+    "long_answer",     # answer x long_turn
+)
+_PF.update({n: len(POLICY_FEATURES) + i for i, n in enumerate(INTERACTION_FEATURES)})
+_C_Q3 = _cols(*(f"seq_chunk_utterance_type_3_{a}" for a in _QUESTION_ACTS))
+_C_TO_HUMAN = {k: _cols(*(f"seq_chunk_addressee_{k}_part_{j}" for j in (1, 2, 3)))
+               for k in (3, 4)}
+
 
 def policy_features(X: np.ndarray) -> np.ndarray:
     """(n, len(POLICY_FEATURES)) interpretable inputs of the robot policy from raw (n, 158)."""
@@ -99,6 +122,22 @@ def policy_features(X: np.ndarray) -> np.ndarray:
     return out
 
 
+def interaction_features(X: np.ndarray, phi: np.ndarray | None = None) -> np.ndarray:
+    """(n, len(INTERACTION_FEATURES)) from raw (n, 158) and their ``policy_features``."""
+    X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+    phi = policy_features(X) if phi is None else phi
+    f = {n: phi[:, i] for n, i in _PF.items() if i < len(POLICY_FEATURES)}
+    robot = {k: X[:, _I[f"seq_chunk_speaker_{k}_ROBOT"]] for k in (3, 4, 5)}
+    human = {k: X[:, _I[f"seq_chunk_present_{k}"]] * (1.0 - robot[k]) for k in (4, 5)}
+    unanswered = (robot[3] * X[:, _C_Q3].sum(axis=1) * human[4] * human[5]
+                  * (1.0 - X[:, _I["seq_chunk_addressee_4_ROBOT"]]) * (1.0 - f["to_robot"]))
+    named = np.maximum(robot[3] * X[:, _C_TO_HUMAN[3]].sum(axis=1),
+                       robot[4] * X[:, _C_TO_HUMAN[4]].sum(axis=1))
+    return np.stack([f["question"] * f["to_robot"], f["question"] * f["to_human"],
+                     f["robot_asked"] * f["answer"], unanswered, named,
+                     f["imbalance"] * f["elapsed"], f["answer"] * f["long_turn"]], axis=1)
+
+
 _R = {k: int(v) for k, v in FEATURE_INDEX.items()}
 _RQ5, _RQ4 = _C_Q5.tolist(), _C_Q4.tolist()
 _RANS5, _RACK5, _RTOH5 = _C_ANS5.tolist(), _C_ACK5.tolist(), _C_TO_HUMAN5.tolist()
@@ -129,17 +168,47 @@ def _policy_features_row(x: np.ndarray) -> list[float]:
             min(total / 120.0, 1.0)]
 
 
+_RQ3 = _C_Q3.tolist()
+_RTOH = {k: c.tolist() for k, c in _C_TO_HUMAN.items()}
+_RROBOT_AT = {k: _R[f"seq_chunk_speaker_{k}_ROBOT"] for k in (3, 4, 5)}
+_RPRES_AT = {k: _R[f"seq_chunk_present_{k}"] for k in (4, 5)}
+_RTO_ROBOT4 = _R["seq_chunk_addressee_4_ROBOT"]
+
+
+def _interaction_row(x: np.ndarray, phi: list[float]) -> list[float]:
+    """``interaction_features`` of ONE raw state in plain Python (tested against it)."""
+    v = x.tolist()
+    q, to_robot, answer = phi[_PF["question"]], phi[_PF["to_robot"]], phi[_PF["answer"]]
+    robot = {k: v[i] for k, i in _RROBOT_AT.items()}
+    human = {k: v[i] * (1.0 - robot[k]) for k, i in _RPRES_AT.items()}
+    unanswered = (robot[3] * sum(v[i] for i in _RQ3) * human[4] * human[5]
+                  * (1.0 - v[_RTO_ROBOT4]) * (1.0 - to_robot))
+    named = max(robot[3] * sum(v[i] for i in _RTOH[3]), robot[4] * sum(v[i] for i in _RTOH[4]))
+    return [q * to_robot, q * phi[_PF["to_human"]], phi[_PF["robot_asked"]] * answer,
+            unanswered, named, phi[_PF["imbalance"]] * phi[_PF["elapsed"]],
+            answer * phi[_PF["long_turn"]]]
+
+
 @dataclass(frozen=True)
 class Policy:
-    """Hand-set logistic speak gate and softmax over the 10 joint classes."""
+    """Hand-set logistic speak gate and softmax over the 10 joint classes. With
+    ``interactions`` the weights also cover ``INTERACTION_FEATURES`` (after the others)."""
 
     speak_w: np.ndarray      # (F,)
     class_w: np.ndarray      # (10, F)
     sharpness: float = 1.0   # multiplies the class logits (tunes the Bayes-optimal Hit@1)
+    interactions: bool = False
+
+    def features(self, X: np.ndarray) -> np.ndarray:
+        """The inputs the weights apply to, (n, F), for raw states X."""
+        phi = policy_features(X)
+        if self.interactions:
+            phi = np.hstack([phi, interaction_features(X, phi)])
+        return phi
 
     def probabilities(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact ``p(speak | x)`` (n,) and ``p(joint class | x)`` (n, 10) for raw states X."""
-        phi = policy_features(X)
+        phi = self.features(X)
         p_speak = 1.0 / (1.0 + np.exp(-(phi @ self.speak_w)))
         logits = self.sharpness * (phi @ self.class_w.T)
         logits -= logits.max(axis=1, keepdims=True)
@@ -148,24 +217,29 @@ class Policy:
 
     def row(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``probabilities`` of one raw state, fast (the simulator calls it every turn)."""
-        phi = np.array(_policy_features_row(x))
+        row = _policy_features_row(x)
+        if self.interactions:
+            row += _interaction_row(x, row)
+        phi = np.array(row)
         p_speak = 1.0 / (1.0 + float(np.exp(-(phi @ self.speak_w))))
         logits = self.sharpness * (self.class_w @ phi)
         e = np.exp(logits - logits.max())
         return p_speak, e / e.sum()
 
 
-def _vec(weights: Mapping[str, float]) -> np.ndarray:
-    v = np.zeros(len(POLICY_FEATURES))
+def _vec(weights: Mapping[str, float], interactions: bool = False) -> np.ndarray:
+    v = np.zeros(len(POLICY_FEATURES) + (len(INTERACTION_FEATURES) if interactions else 0))
     for k, w in weights.items():
         v[_PF[k]] = w
     return v
 
 
 def _policy(speak: Mapping[str, float], classes: Mapping[str, Mapping[str, float]],
-            sharpness: float) -> Policy:
+            sharpness: float, interactions: bool = False) -> Policy:
     assert set(classes) == set(JOINT_CLASSES)
-    return Policy(_vec(speak), np.stack([_vec(classes[c]) for c in JOINT_CLASSES]), sharpness)
+    return Policy(_vec(speak, interactions),
+                  np.stack([_vec(classes[c], interactions) for c in JOINT_CLASSES]), sharpness,
+                  interactions)
 
 
 _MALL = _policy(
@@ -237,7 +311,34 @@ _MODERATOR = _policy(
     sharpness=1.5,
 )
 
-POLICIES: dict[str, Policy] = {"mall": _MALL, "clinic": _CLINIC, "moderator": _MODERATOR}
+# A tutor with a study group: it answers a question put to it (and not one the students put
+# to each other), acknowledges a short answer to its own question and follows up a long one,
+# explains when its question got no reply, invites a quiet student once the session has
+# warmed up, and does not single out one student twice in a row.
+_TUTOR = _policy(
+    speak={"bias": -1.2, "start": 3.0, "to_robot": 1.6, "asked_robot": 1.2, "to_all": 0.4,
+           "to_human": -0.6, "asked_peer": -1.2, "by_robot": -2.4, "unanswered": 1.8,
+           "pause": 1.2, "robot_share": -1.5, "quiet_warm": 1.5},
+    classes={
+        "Question|ALL": {"bias": 0.3, "start": 1.5, "robot_named": 1.4, "ack": 0.4,
+                         "question": -1.2},
+        "Question|INDIVIDUAL": {"bias": -0.4, "quiet_warm": 4.0, "robot_named": -1.6,
+                                "answered_robot": 0.4},
+        "Statement|ALL": {"bias": -0.2, "start": 1.0, "unanswered": 2.6, "elapsed": 0.4,
+                          "question": -1.0},
+        "Statement|INDIVIDUAL": {"bias": -1.2, "asked_peer": 1.8, "followup": 0.6},
+        "Acknowledgement|ALL": {"bias": -1.0, "to_all": 0.8, "ack": 0.6},
+        "Acknowledgement|INDIVIDUAL": {"bias": -0.8, "answered_robot": 2.6, "long_answer": -2.0},
+        "Follow-up|ALL": {"bias": -1.2, "unanswered": 1.2, "ack": 0.5},
+        "Follow-up|INDIVIDUAL": {"bias": -1.4, "answered_robot": 0.6, "long_answer": 2.6},
+        "Answer|ALL": {"bias": -2.0, "question": 0.8, "to_all": 0.6, "asked_robot": 0.4},
+        "Answer|INDIVIDUAL": {"bias": -1.8, "question": 0.4, "asked_robot": 3.2},
+    },
+    sharpness=1.5, interactions=True,
+)
+
+POLICIES: dict[str, Policy] = {"mall": _MALL, "clinic": _CLINIC, "moderator": _MODERATOR,
+                               "tutor": _TUTOR}
 
 
 def scenario_policy(name: str) -> Policy:

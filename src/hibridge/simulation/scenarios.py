@@ -4,6 +4,8 @@ Three scenarios modelled on the paper's datasets (Sec. 5.1): ``mall`` (an entert
 shopping mall: quizzes, jokes, directions, small talk; 2-3 people), ``clinic`` (an information
 robot in a memory clinic, mostly answering; 2 people) and ``moderator`` (a robot moderating a
 group negotiation about subletting rooms: initiative, balancing participation; 2-3 people).
+A fourth, ``tutor`` (a robot tutoring a study group of 2-3 students), has a policy that combines
+features (``hibridge.simulation.policy.INTERACTION_FEATURES``), which the other three do not.
 This module is data only; the robot's policy is in ``policy`` and the sampling in ``generator``.
 """
 
@@ -13,7 +15,7 @@ from dataclasses import dataclass
 
 from hibridge.taxonomy import LEAVES
 
-SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator")
+SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator", "tutor")
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,46 @@ _MOD_TEMPLATES: dict[str, tuple[str, ...]] = {
     "human:Other Answer": ("Maybe {price} euros.", "I am not sure yet."),
 }
 
+_TUTOR_FILLS = {
+    "topic": ("fractions", "photosynthesis", "the water cycle", "prime numbers",
+              "the solar system", "electric circuits"),
+    "number": ("7", "12", "36", "48", "100"),
+    "step": ("the first step", "the second step", "the last step", "this part"),
+}
+_TUTOR_TEMPLATES: dict[str, tuple[str, ...]] = {
+    "robot:Factual Question": ("What is {number} divided by 4?",
+                               "Who can tell me what {topic} is about?",
+                               "What comes after {step}?"),
+    "robot:Opinion Question": ("What did you find hardest about {topic}?",
+                               "Which way of solving it do you prefer?"),
+    "robot:Offer": ("Shall I show you another example?", "Would you like a hint?"),
+    "robot:Small Talk": ("Hello everyone, ready to study?", "Good to see you all again."),
+    "robot:Statement": ("Let me explain {step} again.", "Today we are working on {topic}.",
+                        "Remember: check your answer by working backwards."),
+    "robot:Opinion": ("Good thinking!", "That is a nice way to put it."),
+    "robot:Comment": ("Okay.", "I see.", "Thank you."),
+    "robot:Follow Up": ("Can you say why?", "How did you get that?",
+                        "And what would happen with {number}?"),
+    "robot:Positive Answer": ("Yes, exactly.", "Yes, that is right."),
+    "robot:Negative Answer": ("No, not quite.", "No, that step is missing."),
+    "robot:Other Answer": ("It is {number}.", "{step} is where you divide.",
+                           "It depends on {topic}."),
+    "human:Factual Question": ("How do we do {step}?", "Is the answer {number}?",
+                               "What does {topic} mean?"),
+    "human:Opinion Question": ("Do you think this is right?", "Should we start again?"),
+    "human:Offer": ("Shall I write it down?", "Do you want to try the next one?"),
+    "human:Small Talk": ("Hi.", "Hello robot.", "This is hard today."),
+    "human:Statement": ("I did {step} already.", "We learned {topic} last week.",
+                        "I think I have it."),
+    "human:Opinion": ("That makes sense.", "I find {topic} confusing."),
+    "human:Comment": ("Okay.", "Hmm.", "Right."),
+    "human:Follow Up": ("And then?", "Why {number}?", "Can you explain {step} again?"),
+    "human:Positive Answer": ("Yes.", "Yes, I think so."),
+    "human:Negative Answer": ("No.", "No, I do not think so."),
+    "human:Other Answer": ("It is {number}.", "I think it is {number}, because we divide.",
+                           "Maybe {topic}?", "I do not know."),
+}
+
 _NAMES = ("Alice", "Bruno", "Chiara", "Daniel", "Elena", "Farid", "Greta", "Hugo", "Ines",
           "Jonas", "Kai", "Lucia", "Marco", "Nadia", "Omar", "Paula", "Quentin", "Rosa",
           "Sven", "Tariq")
@@ -188,6 +230,14 @@ SCENARIO_CONTENT: dict[str, Scenario] = {
                     "Answer": {"Positive Answer": 0.35, "Negative Answer": 0.25,
                                "Other Answer": 0.4}},
         templates=_MOD_TEMPLATES, fills=_MOD_FILLS, human_to_robot=0.3, least_active=0.75),
+    "tutor": Scenario(
+        _NAMES, (2, 3), (30, 60),
+        robot_acts={"Question": {"Factual Question": 0.5, "Opinion Question": 0.3,
+                                 "Offer": 0.1, "Small Talk": 0.1},
+                    "Acknowledgement": {"Opinion": 0.4, "Comment": 0.6},
+                    "Answer": {"Positive Answer": 0.3, "Negative Answer": 0.2,
+                               "Other Answer": 0.5}},
+        templates=_TUTOR_TEMPLATES, fills=_TUTOR_FILLS, human_to_robot=0.55, least_active=0.7),
 }
 
 #: Human act distributions by context (what the last turn was), per scenario.
@@ -224,6 +274,18 @@ HUMAN_ACTS: dict[str, dict[str, dict[str, float]]] = {
         "robot_other": {"Statement": 0.4, "Opinion": 0.4, "Offer": 0.2},
         "human": {"Opinion": 0.25, "Statement": 0.25, "Offer": 0.15, "Opinion Question": 0.1,
                   "Positive Answer": 0.1, "Negative Answer": 0.1, "Comment": 0.05},
+    },
+    "tutor": {
+        "start": {"Small Talk": 0.5, "Factual Question": 0.3, "Statement": 0.2},
+        "asked": {"Other Answer": 0.45, "Positive Answer": 0.15, "Negative Answer": 0.1,
+                  "Opinion": 0.15, "Factual Question": 0.15},
+        "robot_statement": {"Comment": 0.3, "Factual Question": 0.3, "Follow Up": 0.2,
+                            "Opinion": 0.2},
+        "robot_answer": {"Comment": 0.4, "Follow Up": 0.3, "Factual Question": 0.3},
+        "robot_other": {"Other Answer": 0.3, "Comment": 0.3, "Opinion": 0.2,
+                        "Factual Question": 0.2},
+        "human": {"Factual Question": 0.3, "Other Answer": 0.2, "Comment": 0.2, "Opinion": 0.15,
+                  "Statement": 0.15},
     },
 }
 
