@@ -11,7 +11,8 @@ conversation inside the training part). Datasets:
 
 * ``spring``, ``ami``: grouped (by conversation) stratified 5-fold CV of the real data;
 * ``<scenario><n>`` (by default mall/clinic/moderator at 20 and 200 training conversations; any
-  scenario and size, e.g. ``tutor60``): train on one simulated dataset and test on another of 60 conversations simulated with a different seed.
+  scenario and size, e.g. ``tutor60``): train on one simulated dataset and test on another of
+  60 conversations simulated with a different seed.
   The score is the *expected* Hit@1 under the simulator's true policy (the true probability of
   the class the model ranks first, averaged over the test behaviour points) divided by the
   Bayes-optimal expected Hit@1, which is far less noisy than the sampled labels.

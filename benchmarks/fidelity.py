@@ -37,8 +37,10 @@ from typing import Any
 
 import numpy as np
 
+from hibridge.simulation import SCENARIOS
+
 ROOT = Path(__file__).resolve().parent.parent
-SHARED = Path("/work/shared/datasets")
+SHARED = ROOT.parent / "shared" / "datasets"
 MODELS = [("flat", False, "Flat NN"), ("addressee-first", False, "Hier. NN (ADDR→DACT)"),
           ("dialogue-act-first", False, "Hier. NN (DACT→ADDR)"), ("flat", True, "Flat BNN"),
           ("addressee-first", True, "Hier. BNN (ADDR→DACT)"),
@@ -75,7 +77,7 @@ def _model_code_sha() -> str:
 
 def dataset(name: str, work: Path) -> Path:
     """The canonical table of ``name``, made once: spring, ami, or a simulated scenario (mall,
-    clinic, moderator) of 60 conversations, seed 0 or ``<scenario>@<seed>``."""
+    clinic, moderator, tutor) of 60 conversations, seed 0 or ``<scenario>@<seed>``."""
     work.mkdir(parents=True, exist_ok=True)
     out = work / f"{name}.csv"
     if out.is_file():
@@ -84,7 +86,7 @@ def dataset(name: str, work: Path) -> Path:
         base = SHARED / "spring-hospital"
         _run(["import", "spring", str(base / "dialogues"), "--acts",
               str(base / "dialogue_acts.csv"), "--out", str(out)])
-    elif name.split("@")[0] in ("mall", "clinic", "moderator"):
+    elif name.split("@")[0] in SCENARIOS:
         scenario, _, seed = name.partition("@")
         _run(["simulate", "--scenario", scenario, "--conversations", "60", "--seed",
               seed or "0", "--out", str(out)])
@@ -221,7 +223,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/hibridge-fidelity"))
     ap.add_argument("--ami", action="store_true", help="also AMI (PM as the robot)")
     ap.add_argument("--data", nargs="*", default=None,
-                    help="datasets to run (spring, ami, mall, clinic, moderator, "
+                    help="datasets to run (spring, ami, mall, clinic, moderator, tutor, "
                          "<scenario>@<seed>; default spring mall [ami])")
     ap.add_argument("--models", nargs="*", type=int, default=None,
                     help="indices 0-5 of the six models to run (default: all)")
