@@ -32,28 +32,32 @@ def _spec(batch_norm: bool) -> NetSpec:
                                   batch_norm=batch_norm)
 
 
-def test_without_batch_norm_the_forward_pass_is_the_plain_mlp():
-    spec = _spec(False)
-    net = FunctionalNet(spec)
+def _net(batch_norm: bool, n: int
+         ) -> tuple[FunctionalNet, dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+    """A one-layer flat net, its weights, n input rows and their hidden ReLU activations."""
+    spec = _spec(batch_norm)
     w = init_params(spec, torch.Generator().manual_seed(0))
-    x = torch.randn(9, 158, generator=torch.Generator().manual_seed(1))
-    h = torch.relu(x @ w["level0.layer0.weight"].T + w["level0.layer0.bias"])
-    expected = h @ w["head.SPEAK.weight"].T + w["head.SPEAK.bias"]
+    x = torch.randn(n, 158, generator=torch.Generator().manual_seed(1))
+    return FunctionalNet(spec), w, x, torch.relu(x @ w["level0.layer0.weight"].T
+                                                 + w["level0.layer0.bias"])
+
+
+def _head(w: dict[str, torch.Tensor], h: torch.Tensor) -> torch.Tensor:
+    return h @ w["head.SPEAK.weight"].T + w["head.SPEAK.bias"]
+
+
+def test_without_batch_norm_the_forward_pass_is_the_plain_mlp():
+    net, w, x, h = _net(False, 9)
     for train in (False, True):  # dropout 0: training and evaluation are the same map
-        torch.testing.assert_close(net(w, x, train=train)["SPEAK"], expected)
+        torch.testing.assert_close(net(w, x, train=train)["SPEAK"], _head(w, h))
     # the running statistics are never touched
     assert float(net.rm_0_0.abs().max()) == 0.0 and float((net.rv_0_0 - 1).abs().max()) == 0.0
 
 
 def test_with_batch_norm_training_normalises_each_hidden_unit_over_the_batch():
-    spec = _spec(True)
-    net = FunctionalNet(spec)
-    w = init_params(spec, torch.Generator().manual_seed(0))
-    x = torch.randn(64, 158, generator=torch.Generator().manual_seed(1))
-    h = torch.relu(x @ w["level0.layer0.weight"].T + w["level0.layer0.bias"])
+    net, w, x, h = _net(True, 64)
     hn = (h - h.mean(0)) / torch.sqrt(h.var(0, unbiased=False) + 1e-5)
-    torch.testing.assert_close(net(w, x, train=True)["SPEAK"],
-                               hn @ w["head.SPEAK.weight"].T + w["head.SPEAK.bias"],
+    torch.testing.assert_close(net(w, x, train=True)["SPEAK"], _head(w, hn),
                                rtol=1e-4, atol=1e-4)
     assert float(net.rm_0_0.abs().max()) > 0.0  # and updates the running mean
 
