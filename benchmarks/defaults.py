@@ -123,6 +123,10 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # two and three back
     **{f"ours-r{r}": {"preset": "ours", "deterministic": {"recency": r},
                       "bayesian": {"recency": r}} for r in (0.6, 1.0)},
+    # ... and the deterministic nets' L2, which does not weaken with more data (a mean loss
+    # plus a fixed weight decay), at 200 conversations
+    **{f"ours-wd{w}": {"preset": "ours", "deterministic": {"weight_decay": w}, "bayesian": {}}
+       for w in (0.003, 0.001)},
     # round 7: round 6 as shipped (no turn encoder), then each window turn read through one
     # shared encoder of N units (the shipped `ours`: 8 for the flat Bayesian net only), and
     # ten ensemble members instead of five
