@@ -123,3 +123,15 @@ def test_baseline_sections_pass_through_to_the_baseline(tmp_path):
                           ).get_params()["max_epochs"] == 7
     with pytest.raises(ConfigError):
         make_estimator("gillet", no_such_key=1)
+
+
+def test_train_help_names_every_hyperparameter_key():
+    """`hibridge train --help` lists the keys --set accepts; none may be missing."""
+    import re
+
+    from hibridge.commands.models import train_cmd
+    from hibridge.models.params import KEYS
+
+    doc = train_cmd.__doc__ or ""
+    listed = set(re.findall(r"[a-z_]+", doc[doc.index("Hyperparameter keys:"):]))
+    assert set(KEYS) <= listed, sorted(set(KEYS) - listed)
