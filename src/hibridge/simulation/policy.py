@@ -197,7 +197,11 @@ class Policy:
     speak_w: np.ndarray      # (F,)
     class_w: np.ndarray      # (10, F)
     sharpness: float = 1.0   # multiplies the class logits (tunes the Bayes-optimal Hit@1)
-    interactions: bool = False
+
+    @property
+    def interactions(self) -> bool:
+        """Whether the weights cover ``INTERACTION_FEATURES`` too (F = 19 + 7, else 19)."""
+        return self.speak_w.shape[0] > len(POLICY_FEATURES)
 
     def features(self, X: np.ndarray) -> np.ndarray:
         """The inputs the weights apply to, (n, F), for raw states X."""
@@ -238,8 +242,7 @@ def _policy(speak: Mapping[str, float], classes: Mapping[str, Mapping[str, float
             sharpness: float, interactions: bool = False) -> Policy:
     assert set(classes) == set(JOINT_CLASSES)
     return Policy(_vec(speak, interactions),
-                  np.stack([_vec(classes[c], interactions) for c in JOINT_CLASSES]), sharpness,
-                  interactions)
+                  np.stack([_vec(classes[c], interactions) for c in JOINT_CLASSES]), sharpness)
 
 
 _MALL = _policy(
