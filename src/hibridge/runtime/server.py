@@ -175,11 +175,15 @@ class _In(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=False)
 
 
+#: The generator's scenarios as the schema's choices (one list: ``generation.SCENARIOS``).
+ScenarioName = Literal[SCENARIOS]  # type: ignore[valid-type]
+
+
 class NewSessionIn(_In):
     """A new session; without participants, the server's ``--names``."""
 
     participants: list[Name] = Field(default_factory=list, max_length=MAX_HUMANS)
-    scenario: Literal["mall", "clinic", "moderator", "tutor", "generic"] | None = None
+    scenario: ScenarioName | None = None
 
     @model_validator(mode="after")
     def _distinct(self) -> NewSessionIn:
