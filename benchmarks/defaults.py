@@ -1,6 +1,7 @@
 """Choose the ``ours`` preset: candidates x datasets, on held-out conversations only.
 
-    .venv/bin/python benchmarks/defaults.py [--candidates a,b] [--models flat-deterministic,...]
+    .venv/bin/python benchmarks/defaults.py [--candidates a,b|none]
+                                            [--models flat-deterministic,...]
                                             [--datasets spring,ami,mall20,...] [--final]
                                             [--workers 2] [--json out.json]
 
@@ -145,7 +146,7 @@ PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
             "dialogue-act-first-bayesian")
 #: The class prior (for the Hit@5 check) and the trained baselines; ``sparse-logreg`` is the
 #: L1 logistic regression on the nets' own inputs (the ablation "no network").
-BASELINES = ("prior", "logreg", "sparse-logreg", "boosting")
+BASELINES = ("prior", "logreg", "sparse-logreg", "boosting", "mlp-ensemble")
 SIM = tuple(f"{s}{n}" for s in ("mall", "clinic", "moderator") for n in (20, 200))
 DATASETS = ("spring", "ami", *SIM)
 
@@ -246,14 +247,16 @@ def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--candidates", default=",".join(CANDIDATES))
+    ap.add_argument("--candidates", default=",".join(CANDIDATES),
+                    help="comma-separated candidate names, or 'none' for the baselines only")
     ap.add_argument("--models", default=",".join(PROPOSED))
     ap.add_argument("--datasets", default=",".join(DATASETS))
     ap.add_argument("--final", action="store_true", help="the held-out seeds (final check)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None, help="also write every row here")
     a = ap.parse_args()
-    cands, models = a.candidates.split(","), a.models.split(",")
+    cands = [] if a.candidates == "none" else a.candidates.split(",")
+    models = a.models.split(",")
     dsets = a.datasets.split(",")
     jobs = [(d, c, m, a.final) for d in dsets for c in cands for m in models]
     jobs += [(d, "-", b, a.final) for d in dsets for b in BASELINES]
@@ -295,6 +298,13 @@ def _table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
             vals.append(_score(best))
         means[c] = float(np.mean(vals))
         print(f"{'baselines' if c == '-' else c:14s} " + " ".join(cells) + f"  {means[c]:.3f}")
+    print("\nper baseline (Hit@1 / ratio per dataset):")
+    for m in BASELINES[1:]:
+        print(f"  {m:14s} " + " ".join(
+            f"{_score(by[(d, '-', m)]):10.3f}" if (d, "-", m) in by else f"{'-':>10s}"
+            for d in dsets))
+    if not cands:
+        return
     print("\nper model (mean over datasets of Hit@1 / ratio):")
     for c in cands:
         print(f"  {c}: " + ", ".join(

@@ -1,5 +1,6 @@
-"""Majority, prior, logistic regression and boosting baselines: exact numbers on hand data,
-probabilities over all 10 classes when training lacks some, persistence, the factory."""
+"""Majority, prior, logistic regression, boosting and MLP-ensemble baselines: exact numbers on
+hand data, probabilities over all 10 classes when training lacks some, persistence, the
+factory."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from hibridge.baselines import (
     BoostingBaseline,
     LogRegBaseline,
     MajorityBaseline,
+    MLPEnsembleBaseline,
     PriorBaseline,
     SparseLogRegBaseline,
     load_baseline,
@@ -64,7 +66,7 @@ def _learnable(n=300, seed=0, classes=(0, 2, 5)):
     return X, y
 
 
-@pytest.mark.parametrize("cls", [LogRegBaseline, BoostingBaseline])
+@pytest.mark.parametrize("cls", [LogRegBaseline, BoostingBaseline, MLPEnsembleBaseline])
 def test_learners_score_all_ten_classes_when_training_lacks_some(cls):
     X, y = _learnable()
     m = cls(seed=0).fit(X, y)
@@ -76,7 +78,7 @@ def test_learners_score_all_ten_classes_when_training_lacks_some(cls):
     assert (p.argmax(axis=1) == y).mean() > 0.85  # the rule on column 0 is learnt
 
 
-@pytest.mark.parametrize("cls", [LogRegBaseline, BoostingBaseline])
+@pytest.mark.parametrize("cls", [LogRegBaseline, BoostingBaseline, MLPEnsembleBaseline])
 def test_learners_binary_and_single_class(cls):
     X, y = _learnable(classes=(4, 4, 9))
     p = cls().fit(X, y).predict_proba(X)
@@ -95,6 +97,30 @@ def test_logreg_equals_sklearn():
     ref = LogisticRegression(C=0.5, max_iter=2000, random_state=0).fit(X, y)
     p = LogRegBaseline(params={"C": 0.5}).fit(X, y).predict_proba(X)
     np.testing.assert_allclose(p[:, ref.classes_], ref.predict_proba(X), atol=1e-10)
+
+
+def test_mlp_ensemble_is_the_average_of_sklearn_mlps_with_their_seeds():
+    """The issue's "plain MLP ensemble": five MLPClassifier((50,)) fits with scikit-learn's
+    defaults and different seeds, averaged; the NumPy forward pass equals predict_proba."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.neural_network import MLPClassifier
+
+    X, y = _learnable(n=200)
+    X = X.astype(np.float64)
+    m = MLPEnsembleBaseline(seed=2, params={"max_iter": 50}).fit(X, y)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        refs = [MLPClassifier((50,), max_iter=50, random_state=2000 + k).fit(X, y)
+                for k in range(5)]
+    ref = np.mean([r.predict_proba(X) for r in refs], axis=0)
+    p = m.predict_proba(X)
+    np.testing.assert_allclose(p[:, refs[0].classes_], ref, atol=1e-12)
+    # the members differ (different seeds), so the average is not any one of them
+    assert min(np.abs(r.predict_proba(X) - ref).max() for r in refs) > 1e-3
+    with pytest.raises(ConfigError, match="members and hidden must be >= 1"):
+        MLPEnsembleBaseline(params={"members": 0}).fit(X, y)
 
 
 def test_sparse_logreg_equals_sklearn_l1_and_is_sparse():
@@ -146,7 +172,8 @@ def test_boosting_tree_traversal_equals_sklearn():
     np.testing.assert_allclose(p[:, ref.classes_], ref.predict_proba(X), atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["majority", "prior", "logreg", "sparse-logreg", "boosting"])
+@pytest.mark.parametrize("name", ["majority", "prior", "logreg", "sparse-logreg", "boosting",
+                                  "mlp-ensemble"])
 def test_save_load_round_trip_without_pickle(tmp_path, name):
     X, y = _learnable(n=200)
     m = make_baseline(name, seed=2).fit(X, y)
@@ -179,7 +206,8 @@ def test_load_errors(tmp_path):
 
 
 def test_factory_and_params():
-    assert BASELINES == ("majority", "prior", "logreg", "sparse-logreg", "boosting", "gillet")
+    assert BASELINES == ("majority", "prior", "logreg", "sparse-logreg", "boosting",
+                         "mlp-ensemble", "gillet")
     for name in BASELINES:
         m = make_baseline(name)
         assert isinstance(m, BehaviourModel)

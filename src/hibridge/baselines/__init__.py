@@ -18,6 +18,7 @@ from hibridge.baselines.classic import (
     BoostingBaseline,
     LogRegBaseline,
     MajorityBaseline,
+    MLPEnsembleBaseline,
     PriorBaseline,
     SparseLogRegBaseline,
 )
@@ -29,7 +30,7 @@ from hibridge.features import Standardizer
 #: engine name -> class (what ``load_baseline`` dispatches on).
 ENGINES: dict[str, type[FlatBaseline]] = {
     c.name: c for c in (MajorityBaseline, PriorBaseline, LogRegBaseline, SparseLogRegBaseline,
-                        BoostingBaseline, GilletGNN)
+                        BoostingBaseline, MLPEnsembleBaseline, GilletGNN)
 }
 
 
@@ -65,6 +66,7 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "BASELINES", "ENGINES", "BoostingBaseline", "FlatBaseline", "GilletGNN", "LogRegBaseline",
-    "MajorityBaseline", "PriorBaseline", "SparseLogRegBaseline", "addressee_slots",
+    "MLPEnsembleBaseline", "MajorityBaseline", "PriorBaseline", "SparseLogRegBaseline",
+    "addressee_slots",
     "load_baseline", "make_baseline",
 ]

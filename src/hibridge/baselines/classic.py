@@ -1,6 +1,7 @@
 """Classic baselines on the same 158 features: majority class, class prior, logistic regression
-and histogram gradient boosting (paper Sec. 5.2 / DESIGN.md "Baselines"), plus a sparse (L1)
-logistic regression that is given the proposed nets' own inputs instead.
+and histogram gradient boosting (paper Sec. 5.2 / DESIGN.md "Baselines"), a plain ensemble of
+scikit-learn MLPs, plus a sparse (L1) logistic regression that is given the proposed nets' own
+inputs instead.
 
 They answer "is the proposed model better than something simple?". All score the 10 joint
 classes even when a training fold lacks some (missing classes get probability 0). Learned state is
@@ -22,7 +23,7 @@ from hibridge.baselines._base import (
     check_y,
     expand_columns,
 )
-from hibridge.errors import BundleError, DataError
+from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import N_FEATURES
 from hibridge.models.training import stratified_split
 from hibridge.progress import ProgressCallback
@@ -193,6 +194,91 @@ class SparseLogRegBaseline(LogRegBaseline):
     defaults: ClassVar[dict[str, Any]] = {"C": 0.3, "max_iter": 3000, "n_threads": 1}
     n_inputs: ClassVar[int | None] = None
     penalty: ClassVar[dict[str, Any]] = {"l1_ratio": 1.0, "solver": "saga"}
+
+
+class MLPEnsembleBaseline(FlatBaseline):
+    """The average of ``members`` scikit-learn ``MLPClassifier((hidden,))`` fits with different
+    seeds, on the 158 standardised features: the "plain MLP ensemble" issue 9 compares the
+    proposed nets with (no recency prior, no summaries, no hierarchy, no Bayesian weights).
+
+    Params: ``hidden`` (units of the one ReLU layer, 50), ``members`` (5), ``alpha``
+    (scikit-learn's L2 term, its default 1e-4), ``max_iter`` (Adam epochs, its default 200),
+    ``n_threads`` (1; see :func:`_threads`). Validation data is ignored: scikit-learn's
+    defaults (no early stopping) are what the comparison is about. Saved as each member's
+    weight matrices; prediction is a NumPy forward pass equal to scikit-learn's
+    ``predict_proba`` (tested)."""
+
+    name: ClassVar[str] = "mlp-ensemble"
+    defaults: ClassVar[dict[str, Any]] = {"hidden": 50, "members": 5, "alpha": 1e-4,
+                                          "max_iter": 200, "n_threads": 1}
+
+    def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
+            y_val: np.ndarray | None = None, progress: ProgressCallback | None = None) -> Self:
+        import warnings
+
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.neural_network import MLPClassifier
+
+        X = check_X(X)
+        y = check_y(y, len(X))
+        _require_rows(y, self.name)
+        k = int(self.params["members"])
+        if k < 1 or int(self.params["hidden"]) < 1:
+            raise ConfigError(f"baseline {self.name!r}: members and hidden must be >= 1")
+        self.present_ = np.unique(y).astype(np.int64)
+        self.layers_: list[list[tuple[np.ndarray, np.ndarray]]] = []
+        for m in range(k):
+            if len(self.present_) == 1:  # sklearn refuses one class; the answer is certain
+                self.layers_.append([])
+            else:
+                clf = MLPClassifier((int(self.params["hidden"]),),
+                                    alpha=float(self.params["alpha"]),
+                                    max_iter=int(self.params["max_iter"]),
+                                    random_state=self.seed * 1000 + m)
+                with warnings.catch_warnings(), _threads(self.params["n_threads"]):
+                    warnings.simplefilter("ignore", ConvergenceWarning)
+                    clf.fit(X, y)
+                self.layers_.append([(np.ascontiguousarray(w, dtype=np.float64),
+                                      np.ascontiguousarray(b, dtype=np.float64))
+                                     for w, b in zip(clf.coefs_, clf.intercepts_, strict=True)])
+            if progress:
+                progress(f"baseline {self.name}", m + 1, k)
+        self.fitted_ = True
+        return self
+
+    def _member_proba(self, layers: list[tuple[np.ndarray, np.ndarray]],
+                      X: np.ndarray) -> np.ndarray:
+        if not layers:
+            return np.ones((len(X), 1))
+        h = X
+        for w, b in layers[:-1]:
+            h = np.maximum(h @ w + b, 0.0)
+        w, b = layers[-1]
+        z = h @ w + b
+        if z.shape[1] == 1:  # two classes: sklearn's logistic output unit
+            p1 = 1.0 / (1.0 + np.exp(-z[:, 0]))
+            return np.stack([1.0 - p1, p1], axis=1)
+        return _softmax(z)
+
+    def _proba(self, X: np.ndarray) -> np.ndarray:
+        p = np.mean([self._member_proba(layers, X) for layers in self.layers_], axis=0)
+        return expand_columns(p, self.present_, N_CLASSES)
+
+    def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        arrays: dict[str, np.ndarray] = {"present": self.present_}
+        for m, layers in enumerate(self.layers_):
+            for i, (w, b) in enumerate(layers):
+                arrays[f"m{m}_w{i}"], arrays[f"m{m}_b{i}"] = w, b
+        return {"n_layers": [len(layers) for layers in self.layers_]}, arrays
+
+    def _set_state(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        self.present_ = arrays["present"].astype(np.int64)
+        try:
+            self.layers_ = [[(arrays[f"m{m}_w{i}"].astype(np.float64),
+                              arrays[f"m{m}_b{i}"].astype(np.float64)) for i in range(int(n))]
+                            for m, n in enumerate(meta["n_layers"])]
+        except (KeyError, TypeError, ValueError) as e:
+            raise BundleError(f"baseline {self.name!r}: saved state is incomplete ({e})") from e
 
 
 #: Node table columns kept from scikit-learn's TreePredictor (numeric splits only).

@@ -95,8 +95,9 @@ def evaluate(
     split: str = typer.Option("conversation", help="Split unit: 'conversation' (grouped, no "
                               "conversation in two folds) or 'turn' (the paper's)."),
     baselines: str = typer.Option(
-        "offline", help="Baselines: majority, prior, logreg, sparse-logreg, boosting, gillet, llm "
-        "(comma-separated), 'offline' (all but llm), 'all' or 'none'. llm needs an endpoint "
+        "offline", help="Baselines: majority, prior, logreg, sparse-logreg, boosting, "
+        "mlp-ensemble, gillet, llm (comma-separated), 'offline' (all but llm), 'all' or "
+        "'none'. llm needs an endpoint "
         "(HIBRIDGE_LLM_BASE_URL, HIBRIDGE_LLM_MODEL, HIBRIDGE_LLM_API_KEY)."),
     params: Path | None = typer.Option(None, "--params", help="JSON/YAML hyperparameters: "
                                        "sections gate, behaviour, or a model name such as "

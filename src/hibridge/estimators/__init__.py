@@ -37,6 +37,7 @@ from hibridge.estimators.baselines import (
     LLMClassifier,
     LogRegClassifier,
     MajorityClassifier,
+    MLPEnsembleClassifier,
     PriorClassifier,
     SparseLogRegClassifier,
 )
@@ -76,12 +77,14 @@ REGISTRY: dict[str, EstimatorFactory] = {
     "logreg": LogRegClassifier,
     "sparse-logreg": SparseLogRegClassifier,
     "boosting": BoostingClassifier,
+    "mlp-ensemble": MLPEnsembleClassifier,
     "gillet": GilletClassifier,
     "llm": LLMClassifier,
 }
 _CLASSES: dict[str, type[HibridgeEstimator]] = {c.__name__: c for c in (
     SpeakGateNet, BehaviourNet, MajorityClassifier, PriorClassifier, LogRegClassifier,
-    SparseLogRegClassifier, BoostingClassifier, GilletClassifier, LLMClassifier)}
+    SparseLogRegClassifier, BoostingClassifier, MLPEnsembleClassifier, GilletClassifier,
+    LLMClassifier)}
 
 
 def estimator_names() -> tuple[str, ...]:
@@ -226,7 +229,8 @@ def fit_and_score(estimator: HibridgeEstimator, X_train: Any, y_train: Any,
 __all__ = [
     "OFFLINE_BASELINES", "PROPOSED", "REGISTRY", "BehaviourNet", "BoostingClassifier",
     "DecisionBatch", "FitResult", "GilletClassifier", "HibridgeEstimator", "LLMClassifier",
-    "LogRegClassifier", "MajorityClassifier", "NotFittedError", "PriorClassifier",
+    "LogRegClassifier", "MLPEnsembleClassifier", "MajorityClassifier", "NotFittedError",
+    "PriorClassifier",
     "SpeakGateNet", "Tags", "as_batch", "baseline_names", "behaviour_frame", "bounded_threads",
     "decision_batch", "estimator_names", "fit_and_score", "gate_frame", "hyperparameters_for",
     "load_estimator",

@@ -1,6 +1,6 @@
 """The baselines as estimators: majority, class prior, logistic regression (and its sparse twin
-on the nets' own inputs), gradient boosting, Gillet et al.'s GNN and the LLM prompt baseline
-(paper Sec. 5.2).
+on the nets' own inputs), gradient boosting, a plain scikit-learn MLP ensemble, Gillet et al.'s
+GNN and the LLM prompt baseline (paper Sec. 5.2).
 
 Each wraps the engine of ``hibridge.baselines`` (which works on standardised rows and class
 indices); its hyperparameters are the engine's ``defaults``, as constructor arguments.
@@ -16,6 +16,7 @@ from hibridge.baselines.classic import (
     BoostingBaseline,
     LogRegBaseline,
     MajorityBaseline,
+    MLPEnsembleBaseline,
     PriorBaseline,
     SparseLogRegBaseline,
 )
@@ -93,6 +94,12 @@ class SparseLogRegClassifier(BaselineEstimator):
 @_baseline(BoostingBaseline)
 class BoostingClassifier(BaselineEstimator):
     """Histogram gradient boosting with early stopping on the grouped validation split."""
+
+
+@_baseline(MLPEnsembleBaseline)
+class MLPEnsembleClassifier(BaselineEstimator):
+    """The average of five scikit-learn MLPs (one hidden layer of 50) on the standardised
+    features: a plain network ensemble without the proposed models' inputs or structure."""
 
 
 @_baseline(GilletGNN)

@@ -12,7 +12,7 @@ __all__ = ["GATE", "INFERENCES"]
 
 #: Baselines that need no external service (the default set), in report order.
 OFFLINE_BASELINES: tuple[str, ...] = ("majority", "prior", "logreg", "sparse-logreg", "boosting",
-                                       "gillet")
+                                       "mlp-ensemble", "gillet")
 #: Baselines in report order (offline ones first); any other non-proposed name is a baseline too.
 BASELINES: tuple[str, ...] = (*OFFLINE_BASELINES, "llm")
 #: The paper's Table 1 order of structures (flat, dialogue-act-first, addressee-first).
@@ -38,6 +38,7 @@ _DISPLAY_BASELINE = {
     "logreg": "Logistic regression",
     "sparse-logreg": "Sparse logistic regression (our inputs)",
     "boosting": "Gradient boosting",
+    "mlp-ensemble": "MLP ensemble (5 x 50)",
     "gillet": "Gillet et al.",
     "llm": "LLM prompt",
     GATE: "Speak gate",
