@@ -109,8 +109,54 @@ def test_resume_refuses_a_preset_whose_values_changed(small, tmp_path, monkeypat
     changed = dict(P._OURS)
     changed[key] = {**P._OURS[key], "recency": 0.5}
     monkeypatch.setattr(P, "_OURS", changed)
-    with pytest.raises(RunMismatchError, match=r"different settings \(hyperparameters\)"):
+    run_json = (tmp_path / "checkpoints" / "run.json").read_bytes()
+    with pytest.raises(RunMismatchError, match=r"different settings \(hyperparameters of "
+                                               r"flat-deterministic\)"):
         run_protocol(small, _settings(**kw), tmp_path)
+    assert (tmp_path / "checkpoints" / "run.json").read_bytes() == run_json  # refused: unchanged
+
+
+def test_a_finished_run_grows_by_a_baseline_computing_only_its_folds(small, tmp_path):
+    """Adding a baseline (or a model) to a finished run fits only the new model's folds, and
+    the grown run's numbers equal a fresh run's with both; leaving it out again reuses it."""
+    kw = dict(structures=("flat",), inferences=("deterministic",), gate=False)
+    grown, fresh = tmp_path / "grown", tmp_path / "fresh"
+    run_protocol(small, _settings(baselines=("majority",), **kw), grown)
+    before = {p.name: p.stat().st_mtime_ns for p in (grown / "checkpoints").glob("fold*")}
+    seen: list[tuple[int, int]] = []
+    run_protocol(small, _settings(baselines=("majority", "prior"), **kw), grown,
+                 progress=lambda t, d, n: seen.append((d, n)) if t == "protocol" else None)
+    assert seen[0] == (6, 9)  # 3 folds x 2 models were done; only prior's 3 folds ran
+    after = {p.name: p.stat().st_mtime_ns for p in (grown / "checkpoints").glob("fold*")}
+    assert {k: after[k] for k in before} == before  # the old checkpoints were not rewritten
+    assert sorted(set(after) - set(before)) == [f"fold{f:02d}__prior.json" for f in range(3)]
+    run_protocol(small, _settings(baselines=("majority", "prior"), **kw), fresh)
+    assert _rows(grown) == _rows(fresh)
+    # a smaller run of the same directory reports only its models and keeps the others
+    run_protocol(small, _settings(baselines=("prior",), **kw), grown)
+    assert {r[0] for r in _rows(grown)} == {"flat-deterministic", "prior"}
+    assert (grown / "checkpoints" / "fold00__majority.json").exists()
+
+
+def test_a_run_json_from_before_runs_could_grow_is_resumed(small, tmp_path):
+    """A run.json whose settings hold the model lists and the hyperparameters (round 9 and
+    earlier) resumes as before and is rewritten in today's layout."""
+    import json
+
+    kw = dict(structures=("flat",), inferences=("deterministic",), baselines=("majority",))
+    run_protocol(small, _settings(**kw), tmp_path)
+    run = tmp_path / "checkpoints" / "run.json"
+    d = json.loads(run.read_text())
+    legacy = {**d["settings"], "hyperparameters": d.pop("models")}
+    legacy.update(structures=["flat"], inferences=["deterministic"], baselines=["majority"],
+                  gate=True)
+    run.write_text(json.dumps({"format": d["format"], "settings": legacy}))
+    seen: list[int] = []
+    run_protocol(small, _settings(**kw), tmp_path,
+                 progress=lambda t, done, n: seen.append(done) if t == "protocol" else None)
+    assert seen[0] == 9  # nothing to redo
+    assert json.loads(run.read_text())["models"].keys() == {"gate", "flat-deterministic",
+                                                            "majority"}
 
 
 def test_conversation_folds_never_share_a_conversation(small, tmp_path):

@@ -124,7 +124,8 @@ def evaluate(
 
     Inside every fold an 80/20 train/validation split (early stopping) and a standardiser fitted
     on the fold's training rows only. Finished (fold, model) pairs are checkpointed: run the
-    same command again to resume an interrupted run.
+    same command again to resume an interrupted run, or with one more model or baseline
+    (e.g. --baselines offline after --baselines logreg) to compute only the new one's folds.
     """
     from hibridge.commands._bundles import check_results_out
     from hibridge.data.io import read_dataset

@@ -8,7 +8,8 @@ default, by turn to reproduce the paper), and inside it an 80/20 train/validatio
 3. every proposed model (structure x inference) and every baseline is trained on the training
    points that carry a behaviour label and scored on the test points that do;
 4. each finished (fold, model) is checkpointed at once, so a crashed or interrupted run
-   resumes from its finished work (``Checkpoints`` refuses to mix different settings).
+   resumes from its finished work (``Checkpoints`` refuses to mix different settings); a
+   finished run asked for one more model or baseline computes only that model's folds.
 
 Then the per-fold numbers, the end-to-end figure (gate + model), the statistics of Sec. 5.4
 and the report are computed from the checkpoints. Work runs in a pool of worker processes
@@ -34,6 +35,7 @@ from hibridge.estimators.frames import DecisionBatch
 from hibridge.evaluation import metrics as M
 from hibridge.evaluation.names import GATE, INFERENCES, OFFLINE_BASELINES, proposed_name
 from hibridge.evaluation.results import (
+    MODEL_SET_SETTINGS,
     CheckpointEntry,
     Checkpoints,
     Predictions,
@@ -274,9 +276,9 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
     dp = decision_points(dataset)
     folds = stratified_folds(dp.behaviour, dp.conversation_id, settings.n_folds,
                              settings.seed, settings.unit)  # type: ignore[arg-type]
-    identity = settings.identity() | {"data": dataset_fingerprint(dp),
-                                      "hyperparameters": resolved_hyperparameters(settings)}
-    store = Checkpoints(out, identity)
+    shared = {k: v for k, v in settings.identity().items() if k not in MODEL_SET_SETTINGS}
+    store = Checkpoints(out, shared | {"data": dataset_fingerprint(dp)},
+                        models=resolved_hyperparameters(settings))
 
     models = settings.models
     total = len(folds) * len(models)

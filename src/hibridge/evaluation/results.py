@@ -386,23 +386,36 @@ class CheckpointEntry:
                    dict(d.get("info", {})))
 
 
+#: Protocol settings that only say which models run. They are not part of a run's shared
+#: settings (each model has its own identity), so a run can grow; a run.json written before
+#: runs could grow held them, and every model's hyperparameters, among its settings.
+MODEL_SET_SETTINGS = ("structures", "inferences", "baselines", "gate")
+
+
 class Checkpoints:
     """Per-(fold, model) checkpoints under ``<results dir>/checkpoints``.
 
-    ``run.json`` stores the run's settings; opening the store with different settings raises
-    ``ConfigError`` (resuming must not mix two protocols). An unreadable checkpoint counts as
-    not done, so that piece of work is simply redone.
+    ``run.json`` stores the run's shared ``settings`` (folds, seed, data, preset, ...) and each
+    model's own identity in ``models`` (its resolved hyperparameters). Opening the store with
+    other shared settings, or with another identity for a model it already holds, raises
+    ``RunMismatchError``: resuming must not mix two protocols. A model it does not hold yet is
+    added, so a finished run can grow by a model or a baseline and compute only that model's
+    folds; a model left out of a run keeps its checkpoints for a later run that asks for it
+    again. An unreadable checkpoint counts as not done, so that piece of work is redone.
     """
 
-    def __init__(self, results_dir: str | Path, settings: Mapping[str, Any]):
+    def __init__(self, results_dir: str | Path, settings: Mapping[str, Any],
+                 models: Mapping[str, Any] | None = None):
         self.directory = Path(results_dir) / CHECKPOINT_DIR
         self.settings = jsonable(dict(settings))
+        mine = jsonable(dict(models or {}))
         run = self.directory / "run.json"
         if run.exists():
             try:
-                old = json.loads(run.read_text(encoding="utf-8")).get("settings")
-            except (ValueError, OSError, AttributeError):
-                old = None
+                stored = json.loads(run.read_text(encoding="utf-8"))
+                old, old_models = self._read_run(stored, mine)
+            except (ValueError, OSError, AttributeError, TypeError):
+                old, old_models = None, {}
             if old != self.settings:
                 changed = sorted(k for k in set(old or {}) | set(self.settings)
                                  if (old or {}).get(k) != self.settings.get(k))
@@ -410,8 +423,36 @@ class Checkpoints:
                     f"{self.directory.parent} holds a run with different settings "
                     f"({', '.join(changed) or 'unreadable run.json'}): use another --out "
                     f"directory or delete {self.directory} to start afresh")
+            differ = sorted(m for m in mine if m in old_models and old_models[m] != mine[m])
+            if differ:
+                raise RunMismatchError(
+                    f"{self.directory.parent} holds a run with different settings "
+                    f"(hyperparameters of {', '.join(differ)}): use another --out directory, "
+                    f"or delete {self.directory} to start afresh")
+            self.models = {**old_models, **mine}
+            if self.models != old_models or "models" not in stored:
+                self._write(run)
         else:
-            atomic_write_text(run, _dump({"format": RESULTS_FORMAT, "settings": self.settings}))
+            self.models = mine
+            self._write(run)
+
+    def _write(self, run: Path) -> None:
+        atomic_write_text(run, _dump({"format": RESULTS_FORMAT, "settings": self.settings,
+                                      "models": self.models}))
+
+    @staticmethod
+    def _read_run(stored: Mapping[str, Any], mine: Mapping[str, Any]
+                  ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """(shared settings, models) of a run.json; a legacy one (no ``models``) is read as
+        its shared settings and the hyperparameters of the models it ran."""
+        old = dict(stored["settings"])
+        if "models" in stored:
+            return old, dict(stored["models"])
+        if not mine:  # a store without model identities: the settings are everything
+            return old, {}
+        for k in MODEL_SET_SETTINGS:
+            old.pop(k, None)
+        return old, dict(old.pop("hyperparameters", None) or {})
 
     def path(self, fold: int, model: str) -> Path:
         if not _KEY.match(model):
