@@ -138,6 +138,9 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # round 9: without the paper's batch norm after each hidden layer's dropout
     "ours-nobn": {"preset": "ours", "deterministic": {"batch_norm": False},
                   "bayesian": {"batch_norm": False}},
+    # round 10: the ensemble mixed with an L1 logistic regression of the same inputs
+    "ours-lin": {"preset": "ours", "deterministic": {"linear_mix": True},
+                 "bayesian": {"linear_mix": True}},
     "ours-m10": {"preset": "ours", "deterministic": {"n_members": 10, "turn_units": 0},
                  "bayesian": {"n_members": 10, "turn_units": 0}},
 }

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import inspect
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -229,13 +229,16 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _prior_mix(self) -> bool:
         return False
 
+    def _linear_mix(self) -> bool:
+        return False
+
     def _fit_engines(self, Xs: np.ndarray, yi: np.ndarray, batch: DecisionBatch,
                      progress: ProgressCallback | None
                      ) -> tuple[Any, np.ndarray, np.ndarray | None]:
         """(engine, validation positions, their out-of-sample probabilities). One engine on
         one grouped split, or an ensemble of ``_n_members()`` engines each validated on its
         own fold (``hibridge.estimators.ensemble``)."""
-        from hibridge.estimators.ensemble import EnsembleEngine, fit_prior_mix, member_splits
+        from hibridge.estimators.ensemble import EnsembleEngine, fit_mixture, member_splits, mix
 
         seed = int(getattr(self, "seed", 0))
         k = self._n_members()
@@ -261,16 +264,40 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                 oof.append(self._engine_predict(engine, Xs[va], batch[va]).proba)
         val = np.concatenate(val_rows) if val_rows else np.zeros(0, dtype=np.int64)
         proba = np.concatenate(oof) if oof else None
-        if k <= 1 and not self._prior_mix():
+        if k <= 1 and not self._prior_mix() and not self._linear_mix():
             return members[0], val, proba
+        linear, lin_oof = self._fit_linear(Xs, yi, splits, seeds, progress)
         prior = np.bincount(yi, minlength=len(self.classes)).astype(np.float64)
         prior /= prior.sum()
-        mix = fit_prior_mix(proba, yi[val], prior) if self._prior_mix() and proba is not None \
-            else 0.0
-        ens = EnsembleEngine(members, prior, mix)
-        if proba is not None and mix > 0:
-            proba = (1 - mix) * proba + mix * prior[None, :]
+        b, a = fit_mixture(proba, yi[val], prior if self._prior_mix() else None, lin_oof) \
+            if proba is not None else (0.0, 0.0)
+        ens = EnsembleEngine(members, prior, a, linear if b > 0 else (), b)
+        if proba is not None:
+            proba = mix(proba, prior, a, lin_oof, b)
         return ens, val, proba
+
+    def _fit_linear(self, Xs: np.ndarray, yi: np.ndarray,
+                    splits: Sequence[tuple[np.ndarray, np.ndarray]], seeds: Sequence[int],
+                    progress: ProgressCallback | None
+                    ) -> tuple[list[Any], np.ndarray | None]:
+        """``linear_mix``: an L1 logistic regression beside each member, fitted on the member's
+        training part; (the fits, their predictions on the members' validation rows)."""
+        if not self._linear_mix():
+            return [], None
+        from hibridge.baselines.classic import SparseLogRegBaseline
+
+        n = len(self.classes)
+        if n > 10:  # the linear engine scores at most the 10 joint classes
+            raise ConfigError(f"{self.name}: linear_mix needs at most 10 classes, not {n}")
+        fits, oof = [], []
+        for i, ((tr, va), s) in enumerate(zip(splits, seeds, strict=True)):
+            fit = SparseLogRegBaseline(seed=s).fit(Xs[tr], yi[tr])
+            fits.append(fit)
+            if len(va):
+                oof.append(fit.predict_proba(Xs[va])[:, :n])
+            if progress:
+                progress(f"{self.name} linear expert", i + 1, len(splits))
+        return fits, (np.concatenate(oof) if oof else None)
 
     def _validation_metric(self, proba: np.ndarray | None, yv: np.ndarray) -> dict[str, float]:
         """The early-stopping rows' score, for people (out-of-sample for every member):

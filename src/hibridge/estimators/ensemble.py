@@ -10,7 +10,12 @@ uncertainty — between members as well as within each posterior.
 The members' out-of-sample predictions on their own validation rows are then used once more:
 ``prior_mix`` fits the weight ``a`` of a mixture ``(1 - a) p + a prior`` with the training class
 frequencies (by validation NLL over a grid), so the ranking of unlikely classes falls back to
-their frequencies instead of a network's noise (the tail that Hit@5 reads).
+their frequencies instead of a network's noise (the tail that Hit@5 reads). ``linear_mix``
+adds a second, different expert before that: an L1 logistic regression of the same inputs,
+one fitted beside each member on the member's training part, so its held-out predictions are
+as honest as the members'; ``(1 - b) p + b linear`` with ``b`` fitted jointly with ``a``. A
+linear model and a network err on different rows, and the weight follows the data: large
+where the linear model is nearly right, small where the network's interactions matter.
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ from hibridge.models.base import Prediction, entropy
 ENSEMBLE_FILE = "ensemble.json"
 #: Mixture weights tried for the class prior.
 MIX_GRID: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
+#: Mixture weights tried for the linear expert.
+LINEAR_GRID: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 
 def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed: int
@@ -57,26 +64,50 @@ def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed
     return [out[k % len(out)] for k in range(int(n_members))]
 
 
-def fit_prior_mix(proba: np.ndarray, y: np.ndarray, prior: np.ndarray) -> float:
-    """The grid weight minimising the NLL of ``(1 - a) proba + a prior`` on (y)."""
-    best_a, best = 0.0, np.inf
+def fit_mixture(proba: np.ndarray, y: np.ndarray, prior: np.ndarray | None,
+                linear: np.ndarray | None = None) -> tuple[float, float]:
+    """(b, a): the grid weights minimising the NLL on (y) of
+    ``(1 - a) ((1 - b) proba + b linear) + a prior`` (``b`` = 0 without ``linear``, ``a`` = 0
+    without ``prior``); ties keep the smaller weights."""
+    best_b, best_a, best = 0.0, 0.0, np.inf
     rows = np.arange(len(y))
-    for a in MIX_GRID:
-        p = (1 - a) * proba[rows, y] + a * prior[y]
-        nll = float(-np.log(np.clip(p, 1e-12, None)).mean())
-        if nll < best - 1e-9:
-            best_a, best = a, nll
-    return best_a
+    for b in LINEAR_GRID if linear is not None else (0.0,):
+        q = proba[rows, y] if b == 0 else (1 - b) * proba[rows, y] + b * linear[rows, y]
+        for a in MIX_GRID if prior is not None else (0.0,):
+            p = q if a == 0 else (1 - a) * q + a * prior[y]
+            nll = float(-np.log(np.clip(p, 1e-12, None)).mean())
+            if nll < best - 1e-9:
+                best_b, best_a, best = b, a, nll
+    return best_b, best_a
+
+
+def mix(proba: np.ndarray, prior: np.ndarray | None, a: float,
+        linear: np.ndarray | None = None, b: float = 0.0) -> np.ndarray:
+    """``(1 - a) ((1 - b) proba + b linear) + a prior``, the weights :func:`fit_mixture` fits."""
+    if linear is not None and b > 0:
+        proba = (1.0 - b) * proba + b * linear
+    if prior is not None and a > 0:
+        proba = (1.0 - a) * proba + a * prior[None, :]
+    return proba
 
 
 class EnsembleEngine:
-    """K fitted engines (same class) + the prior mixture; predicts like one engine."""
+    """K fitted engines (same class) + optionally K linear experts + the prior mixture;
+    predicts like one engine."""
 
     def __init__(self, members: Sequence[Any], prior: np.ndarray | None = None,
-                 mix: float = 0.0):
+                 mix: float = 0.0, linear: Sequence[Any] = (), linear_mix: float = 0.0):
         self.members = list(members)
         self.prior = None if prior is None else np.asarray(prior, dtype=np.float64)
         self.mix = float(mix)
+        self.linear = list(linear)
+        self.linear_mix = float(linear_mix)
+
+    def linear_proba(self, X: np.ndarray, n_classes: int) -> np.ndarray | None:
+        """The linear experts' mean probabilities (None without them)."""
+        if not self.linear or self.linear_mix <= 0:
+            return None
+        return np.mean([m.predict_proba(X)[:, :n_classes] for m in self.linear], axis=0)
 
     @property
     def params(self) -> dict[str, Any]:
@@ -96,8 +127,8 @@ class EnsembleEngine:
         # E over all weight samples of H[p_s]: per member H[mean_k] - MI_k
         expected_h = np.mean([p.entropy - p.mutual_information for p in preds], axis=0)
         mi = np.clip(entropy(proba) - expected_h, 0.0, None)
-        if self.prior is not None and self.mix > 0:
-            proba = (1.0 - self.mix) * proba + self.mix * self.prior[None, :]
+        proba = mix(proba, self.prior, self.mix, self.linear_proba(X, proba.shape[1]),
+                    self.linear_mix)
         proba = proba / proba.sum(axis=1, keepdims=True)
         # heads implied by the final joint (so they agree with it); their MI from the members
         heads = joint_head_proba(proba, self.members[0].hierarchy)
@@ -120,10 +151,15 @@ class EnsembleEngine:
         d.mkdir(parents=True, exist_ok=True)
         for k, m in enumerate(self.members):
             m.save(d / f"member{k}")
-        atomic_write_text(d / ENSEMBLE_FILE, json.dumps({
+        for k, m in enumerate(self.linear):
+            m.save(d / f"linear{k}")
+        doc: dict[str, Any] = {
             "format": "hibridge-ensemble/1", "members": len(self.members),
             "prior": None if self.prior is None else [float(v) for v in self.prior],
-            "mix": self.mix}, indent=1, sort_keys=True) + "\n")
+            "mix": self.mix}
+        if self.linear:  # older readers never see the keys of a model without experts
+            doc.update(linear=len(self.linear), linear_mix=self.linear_mix)
+        atomic_write_text(d / ENSEMBLE_FILE, json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
     @classmethod
     def load(cls, directory: str | Path, load_member: Callable[[Path], Any]) -> EnsembleEngine:
@@ -135,9 +171,17 @@ class EnsembleEngine:
                 raise ValueError(f"format {doc.get('format')!r}, {n} members")
             prior = doc.get("prior")
             mix = float(doc.get("mix", 0.0))
-            if not 0.0 <= mix <= 1.0:
-                raise ValueError(f"mixture weight {mix}")
+            n_linear = int(doc.get("linear", 0))
+            linear_mix = float(doc.get("linear_mix", 0.0))
+            if not 0.0 <= mix <= 1.0 or not 0.0 <= linear_mix <= 1.0:
+                raise ValueError(f"mixture weights {mix}, {linear_mix}")
+            if not 0 <= n_linear <= 64:
+                raise ValueError(f"{n_linear} linear experts")
         except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
             raise BundleError(f"{d / ENSEMBLE_FILE} is damaged: {e}") from e
+        from hibridge.baselines.classic import SparseLogRegBaseline
+
         members = [load_member(d / f"member{k}") for k in range(n)]
-        return cls(members, None if prior is None else np.asarray(prior), mix)
+        linear = [SparseLogRegBaseline.load(d / f"linear{k}") for k in range(n_linear)]
+        return cls(members, None if prior is None else np.asarray(prior), mix, linear,
+                   linear_mix)

@@ -111,6 +111,9 @@ class BehaviourNet(HibridgeEstimator):
     def _prior_mix(self) -> bool:
         return bool(self.resolved_params()["prior_mix"])
 
+    def _linear_mix(self) -> bool:
+        return bool(self.resolved_params().get("linear_mix", False))
+
 
 @with_parameters({"threshold": 0.5, **_COMMON, **{k: None for k in GATE_DEFAULTS}})
 class SpeakGateNet(HibridgeEstimator):

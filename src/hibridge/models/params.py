@@ -40,6 +40,7 @@ early_stopping            str    Bayesian stopping criterion: "accuracy" (defaul
 stop_early                bool   early stopping (off = a fixed budget of max_epochs)
 n_members                 int    ensemble members, each held out on its own grouped fold
 prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
+linear_mix                bool   mix with an L1 logistic regression of the same inputs (ditto)
 recency                   float  input weight recency**k of the window turn k turns before the last
 participation             bool   append participation summaries (speaking-time shares) to the inputs
 log_seconds               bool   z-score the seconds columns after a log1p
@@ -105,6 +106,10 @@ KEYS: dict[str, tuple[type, str]] = {
                        "and averaged (not in the paper: 1)"),
     "prior_mix": (bool, "mix the prediction with the class prior, weight fitted on the "
                         "members' held-out validation predictions (not in the paper: off)"),
+    "linear_mix": (bool, "mix the prediction with an L1 logistic regression (C = 0.3) of the "
+                         "same inputs, one fitted beside each ensemble member on its training "
+                         "part; its weight fitted with the prior's on the members' held-out "
+                         "predictions; behaviour models only (not in the paper: off)"),
     "recency": (float, "input weight of a window turn k turns older than the last one is "
                        "recency**k (after standardisation; a prior that older turns matter "
                        "less); 1 = all turns alike (not in the paper: 1)"),
@@ -147,7 +152,7 @@ _BAYES_TRAINING: dict[str, Any] = {
     "participation": False, "log_seconds": False, "last_turn": False, "batch_norm": True,
 }
 #: Behaviour models only (the gate has no turn encoder).
-_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0}
+_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0, "linear_mix": False}
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
 GATE_DEFAULTS: dict[str, Any] = {
