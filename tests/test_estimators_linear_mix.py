@@ -81,6 +81,7 @@ def test_the_model_is_its_parts_mixed_and_each_expert_saw_only_its_members_rows(
     # the heads follow the mixed joint, and the round trip predicts bit for bit
     est.save(tmp_path / "m")
     doc = json.loads((tmp_path / "m" / "engine" / "ensemble.json").read_text())
+    assert doc["format"] == "hibridge-ensemble/2"  # an older reader refuses, never ignores
     assert doc["linear"] == 3 and doc["linear_mix"] == eng.linear_mix
     back = load_estimator(tmp_path / "m")
     np.testing.assert_array_equal(back.predict_proba(X), est.predict_proba(X))
@@ -92,7 +93,8 @@ def test_without_the_key_nothing_changes_and_older_ensembles_load(spring_frames,
     assert off.engine_.linear == [] and off.engine_.linear_mix == 0.0
     off.save(tmp_path / "m")
     doc = json.loads((tmp_path / "m" / "engine" / "ensemble.json").read_text())
-    assert "linear" not in doc and "linear_mix" not in doc  # the older layout, unchanged
+    assert doc["format"] == "hibridge-ensemble/1"  # the older layout, unchanged
+    assert "linear" not in doc and "linear_mix" not in doc
     np.testing.assert_array_equal(load_estimator(tmp_path / "m").predict_proba(X),
                                   off.predict_proba(X))
 

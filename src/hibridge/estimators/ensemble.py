@@ -34,6 +34,8 @@ from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.models.base import Prediction, entropy
 
 ENSEMBLE_FILE = "ensemble.json"
+#: Formats read: 1 (members + prior mixture), 2 (and linear experts; written only with them).
+ENSEMBLE_FORMATS: tuple[str, ...] = ("hibridge-ensemble/1", "hibridge-ensemble/2")
 #: Mixture weights tried for the class prior.
 MIX_GRID: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 #: Mixture weights tried for the linear expert.
@@ -157,8 +159,9 @@ class EnsembleEngine:
             "format": "hibridge-ensemble/1", "members": len(self.members),
             "prior": None if self.prior is None else [float(v) for v in self.prior],
             "mix": self.mix}
-        if self.linear:  # older readers never see the keys of a model without experts
-            doc.update(linear=len(self.linear), linear_mix=self.linear_mix)
+        if self.linear:  # version 2: a reader that ignored the experts would predict wrongly
+            doc.update(format="hibridge-ensemble/2", linear=len(self.linear),
+                       linear_mix=self.linear_mix)
         atomic_write_text(d / ENSEMBLE_FILE, json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
     @classmethod
@@ -167,11 +170,11 @@ class EnsembleEngine:
         try:
             doc = json.loads((d / ENSEMBLE_FILE).read_text("utf-8"))
             n = int(doc["members"])
-            if doc.get("format") != "hibridge-ensemble/1" or not 1 <= n <= 64:
+            if doc.get("format") not in ENSEMBLE_FORMATS or not 1 <= n <= 64:
                 raise ValueError(f"format {doc.get('format')!r}, {n} members")
             prior = doc.get("prior")
             mix = float(doc.get("mix", 0.0))
-            n_linear = int(doc.get("linear", 0))
+            n_linear = int(doc.get("linear", 0)) if doc["format"] != ENSEMBLE_FORMATS[0] else 0
             linear_mix = float(doc.get("linear_mix", 0.0))
             if not 0.0 <= mix <= 1.0 or not 0.0 <= linear_mix <= 1.0:
                 raise ValueError(f"mixture weights {mix}, {linear_mix}")
