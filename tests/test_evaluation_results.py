@@ -143,6 +143,12 @@ def test_checkpoints_resume_and_settings_guard(tmp_path):
     assert not again.done(1, "gate")
     with pytest.raises(ConfigError, match="different settings \\(seed\\)"):
         Checkpoints(tmp_path, {"folds": 2, "seed": 1})
+    run = tmp_path / "checkpoints" / "run.json"
+    kept = run.read_bytes()
+    run.write_text('{"format": "x"}')  # no settings at all: refused, not a traceback
+    with pytest.raises(ConfigError, match="unreadable run.json"):
+        Checkpoints(tmp_path, settings)
+    run.write_bytes(kept)
     with pytest.raises(ConfigError, match="model name"):
         again.path(0, "bad/name")
 

@@ -414,11 +414,11 @@ class Checkpoints:
             try:
                 stored = json.loads(run.read_text(encoding="utf-8"))
                 old, old_models = self._read_run(stored, mine)
-            except (ValueError, OSError, AttributeError, TypeError):
+            except (ValueError, OSError, AttributeError, TypeError, KeyError):
                 old, old_models = None, {}
             if old != self.settings:
-                changed = sorted(k for k in set(old or {}) | set(self.settings)
-                                 if (old or {}).get(k) != self.settings.get(k))
+                changed = [] if old is None else sorted(
+                    k for k in set(old) | set(self.settings) if old.get(k) != self.settings.get(k))
                 raise RunMismatchError(
                     f"{self.directory.parent} holds a run with different settings "
                     f"({', '.join(changed) or 'unreadable run.json'}): use another --out "
