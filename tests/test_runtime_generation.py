@@ -199,3 +199,10 @@ def test_the_service_accepts_exactly_the_generators_scenarios() -> None:
     ann = NewSessionIn.model_fields["scenario"].annotation
     literal = next(a for a in typing.get_args(ann) if typing.get_origin(a) is typing.Literal)
     assert set(typing.get_args(literal)) == set(SCENARIOS)
+
+
+def test_the_cli_offers_the_generators_scenarios():
+    """The ``--scenario`` help of shell and serve is built from the same list."""
+    from hibridge.commands.runtime import SCENARIO_CHOICES
+
+    assert SCENARIO_CHOICES == " | ".join(SCENARIOS)

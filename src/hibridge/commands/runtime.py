@@ -11,6 +11,11 @@ from rich.markup import escape
 
 from hibridge.commands._console import err_console
 from hibridge.errors import ConfigError
+from hibridge.simulation.scenarios import SCENARIOS as SIMULATED_SCENARIOS
+
+#: ``--scenario`` choices as the help shows them (``hibridge.runtime.generation.SCENARIOS``,
+#: built the same way without importing the runtime at start-up).
+SCENARIO_CHOICES = " | ".join((*SIMULATED_SCENARIOS, "generic"))
 
 _GENERATIONS = ("templates", "llm")
 
@@ -75,7 +80,7 @@ def serve_cmd(
     perception: str = typer.Option("rules", "--perception", help="rules | llm."),
     generation: str = typer.Option("templates", "--generation", help="templates | llm."),
     scenario: str = typer.Option("generic", "--scenario",
-                                 help="mall | clinic | moderator | tutor | generic."),
+                                 help=f"{SCENARIO_CHOICES}."),
     llm_config: Path | None = typer.Option(None, "--llm-config", help="LLM endpoint file."),
     robot_url: str | None = typer.Option(None, "--robot-url", help="Drive a real robot: its "
                                          "REST base URL (e.g. http://192.168.1.20 for Misty)."),

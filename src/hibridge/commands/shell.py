@@ -14,6 +14,7 @@ import typer
 from rich.markup import escape
 
 from hibridge.commands._console import console, err_console
+from hibridge.commands.runtime import SCENARIO_CHOICES
 from hibridge.errors import HibridgeError
 
 HELP = """\
@@ -171,7 +172,7 @@ def shell_cmd(
     generation: str = typer.Option("templates", "--generation", help="How the robot's "
                                    "utterance is written: templates | llm."),
     scenario: str = typer.Option("generic", "--scenario", help="Template / prompt context: "
-                                 "mall | clinic | moderator | tutor | generic."),
+                                 f"{SCENARIO_CHOICES}."),
     llm_config: Path | None = typer.Option(None, "--llm-config", help="YAML/JSON LLM endpoint "
                                            "file (else HIBRIDGE_LLM_* variables)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object per decision "

@@ -24,9 +24,11 @@ from typing import Any, Protocol, runtime_checkable
 from hibridge.data.schema import Turn
 from hibridge.errors import ConfigError, HibridgeError
 from hibridge.llm import ChatBackend
+from hibridge.simulation.scenarios import SCENARIOS as SIMULATED_SCENARIOS
 from hibridge.taxonomy import ALL, FINE_TO_LEAF, INDIVIDUAL, LEAVES
 
-SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator", "tutor", "generic")
+#: The simulator's scenarios and a generic one (one list: ``hibridge.simulation.scenarios``).
+SCENARIOS: tuple[str, ...] = (*SIMULATED_SCENARIOS, "generic")
 
 _T = tuple[tuple[str, str], ...]  # (fine act, template)
 
