@@ -151,3 +151,17 @@ def test_bayesian_bundle_round_trip(tmp_path):
     np.testing.assert_array_equal(before.proba, after.proba)
     np.testing.assert_array_equal(before.mutual_information, after.mutual_information)
     assert (after.mutual_information > 0).all()
+
+
+def test_reloaded_tensors_sit_in_aligned_memory(trained):
+    """safetensors returns tensors at their file offsets; the loader copies them so the BLAS
+    kernels take the same path as for the trained model (a reloaded gate differed in the 8th
+    digit on an AMD EPYC before)."""
+    from hibridge.models.persistence import load_model_dir
+
+    _, _, d = trained
+    model_dirs = sorted(p.parent for p in d.rglob("weights.safetensors"))
+    assert model_dirs
+    for m in model_dirs:
+        _, _, tensors = load_model_dir(m, ("deterministic", "gate", "bayesian"))
+        assert all(t.data_ptr() % 64 == 0 for t in tensors.values()), m

@@ -297,11 +297,19 @@ def load_model_dir(directory: str | Path, expected_kind: str | tuple[str, ...] |
     header = read_safetensors_header(d / WEIGHTS_FILE)
     check_architecture(config, int(header["__total_elements__"]), str(d))
     try:
-        tensors = load_file(str(d / WEIGHTS_FILE))
+        tensors = aligned(load_file(str(d / WEIGHTS_FILE)))
     except Exception as e:  # safetensors raises its own error types
         raise BundleError(f"{d / WEIGHTS_FILE} cannot be read: {e}") from e
     check_finite(tensors, str(d))
     return kind, config, tensors
+
+
+def aligned(tensors: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    """Each tensor copied into its own torch allocation. safetensors hands back tensors at
+    whatever offset they have in the file; on some CPUs the BLAS kernels then take another
+    path for the last rows of a batch, and a reloaded model differed from the one saved in
+    the 8th digit (AMD EPYC, torch 2.13). Aligned copies predict bit for bit the same."""
+    return {k: v.clone(memory_format=torch.contiguous_format) for k, v in tensors.items()}
 
 
 def check_tensors(tensors: Mapping[str, Tensor], shapes: Mapping[str, tuple[int, ...]],
