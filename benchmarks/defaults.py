@@ -22,8 +22,10 @@ Selection seeds are 101/102 (train/test) for the simulator and stratified groupe
 real data; ``--final`` uses seeds 201/202 and another (random, grouped) partition of the
 conversations, kept aside for the final check of the winner
 (README, "Choosing the defaults"). The table prints mean Hit@1 (or the ratio) per dataset and
-the candidates' mean over datasets; the winner is the candidate with the best mean whose every
-model's Hit@5 is at least the class prior's on every dataset.
+the candidates' mean over datasets, then each model's tail (Hit@5 and NLL on the real data; on
+the simulator the expected Hit@5 and the cross-entropy under the true policy). The winner is
+the candidate with the best mean whose every model's Hit@5 is at least the class prior's on
+every dataset; if none is, the best mean, then the fewest (model, dataset) pairs below it.
 """
 
 from __future__ import annotations
@@ -141,6 +143,9 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # round 10: the ensemble mixed with an L1 logistic regression of the same inputs
     "ours-lin": {"preset": "ours", "deterministic": {"linear_mix": True},
                  "bayesian": {"linear_mix": True}},
+    # round 11: below the top 3, the tail re-ranked towards the class frequencies
+    "ours-tail3": {"preset": "ours", "deterministic": {"tail_keep": 3},
+                   "bayesian": {"tail_keep": 3}},
     "ours-m10": {"preset": "ours", "deterministic": {"n_members": 10, "turn_units": 0},
                  "bayesian": {"n_members": 10, "turn_units": 0}},
 }
@@ -232,7 +237,7 @@ def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
         ms = [fit_and_score(_estimator(model, candidate, k), d["X"].iloc[tr], d["y"][tr],
                             d["X"].iloc[te], d["y"][te]).metrics
               for k, (tr, te) in enumerate(d["folds"])]
-        out = {k: float(np.mean([m[k] for m in ms])) for k in ("hit@1", "hit@3", "hit@5")}
+        out = {k: float(np.mean([m[k] for m in ms])) for k in ("hit@1", "hit@3", "hit@5", "nll")}
     else:
         res = fit_and_score(_estimator(model, candidate, 0), d["X"], d["y"], d["Xt"], d["yt"])
         out = dict(res.metrics)
@@ -242,7 +247,13 @@ def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
         expected = d["P"][np.arange(len(proba)), np.asarray(order)[proba.argmax(1)]] \
             if classes != list(JOINT_CLASSES) else d["P"][np.arange(len(proba)), proba.argmax(1)]
         out["ratio"] = float(expected.mean() / d["P"].max(axis=1).mean())
-        out = {k: out[k] for k in ("hit@1", "hit@3", "hit@5", "ratio")}
+        # the tail, under the true policy: P(true class in the top 5), cross-entropy
+        q = proba[:, np.asarray(order)] if classes != list(JOINT_CLASSES) else proba
+        top5 = np.argsort(-q, axis=1, kind="stable")[:, :5]
+        out["exp_hit@5"] = float(np.take_along_axis(d["P"], top5, axis=1).sum(axis=1).mean())
+        out["xent"] = float(-(d["P"] * np.log(np.clip(q, 1e-12, None))).sum(axis=1).mean())
+        out = {k: out[k] for k in ("hit@1", "hit@3", "hit@5", "nll", "ratio", "exp_hit@5",
+                                   "xent")}
     out.update(dataset=dname, candidate=candidate, model=model,
                seconds=round(time.perf_counter() - t0, 1))
     return out
@@ -288,15 +299,18 @@ def _table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
     print("\nHit@1 (simulator: fraction of the Bayes-optimal expected Hit@1), best model per "
           "candidate; '!' = some model's Hit@5 below the class prior's")
     print(f"{'candidate':14s} " + " ".join(f"{d:>10s}" for d in dsets) + "      mean")
-    means = {}
+    means: dict[str, float] = {}
+    below: dict[str, int] = {}
     for c in ["-", *cands]:
         cells, vals = [], []
         for d in dsets:
             ms = BASELINES[1:] if c == "-" else models
             best = max((by[(d, c, m)] for m in ms if (d, c, m) in by), key=_score)
             prior = by.get((d, "-", "prior"))
-            low = c != "-" and prior is not None and any(
+            n_low = 0 if c == "-" or prior is None else sum(
                 by[(d, c, m)]["hit@5"] < prior["hit@5"] - 1e-9 for m in ms if (d, c, m) in by)
+            below[c] = below.get(c, 0) + n_low
+            low = n_low > 0
             cells.append(f"{_score(best):9.3f}{'!' if low else ' '}")
             vals.append(_score(best))
         means[c] = float(np.mean(vals))
@@ -312,9 +326,24 @@ def _table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
     for c in cands:
         print(f"  {c}: " + ", ".join(
             f"{m} {np.mean([_score(by[(d, c, m)]) for d in dsets]):.3f}" for m in models))
-    winner = max(cands, key=lambda c: means[c])
-    print(f"\nwinner: {winner} (mean {means[winner]:.3f}; best baseline per dataset, mean "
-          f"{means['-']:.3f})")
+    print("\nper model, the tail (mean over datasets): Hit@5 / NLL on the real data, expected "
+          "Hit@5 / cross-entropy with the true policy on the simulator:")
+    real = [d for d in dsets if "ratio" not in next(
+        (r for r in rows if r["dataset"] == d), {"ratio": 0})]
+    sim = [d for d in dsets if d not in real]
+    for c in cands:
+        for m in models:
+            parts = []
+            for keys, ds_ in ((("hit@5", "nll"), real), (("exp_hit@5", "xent"), sim)):
+                got = [by[(d, c, m)] for d in ds_ if (d, c, m) in by]
+                if got:
+                    parts.append(" / ".join(f"{np.mean([r[k] for r in got]):.4f}" for k in keys))
+            print(f"  {c:12s} {m:34s} " + "   ".join(parts))
+    winner = max(cands, key=lambda c: (below[c] == 0, means[c], -below[c]))
+    print("\n(model, dataset) pairs with Hit@5 below the class prior's: " + ", ".join(
+        f"{c} {below[c]}" for c in cands))
+    print(f"\nwinner: {winner} (mean {means[winner]:.3f}, {below[winner]} pairs below the "
+          f"prior's Hit@5; best baseline per dataset, mean {means['-']:.3f})")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from hibridge.errors import ConfigError
 from hibridge.estimators import behaviour_frame, load_estimator, make_estimator
 from hibridge.estimators.ensemble import LINEAR_GRID, MIX_GRID, fit_mixture, mix
 
-FAST = {"max_epochs": 2, "aug_copies": 0}
+FAST = {"max_epochs": 2, "aug_copies": 0, "tail_keep": 0}  # the mixture alone
 
 
 def test_fit_mixture_picks_the_weights_of_least_nll_by_hand():

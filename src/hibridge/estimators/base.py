@@ -232,13 +232,24 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _linear_mix(self) -> bool:
         return False
 
+    def _tail_keep(self) -> int:
+        return 0
+
     def _fit_engines(self, Xs: np.ndarray, yi: np.ndarray, batch: DecisionBatch,
                      progress: ProgressCallback | None
                      ) -> tuple[Any, np.ndarray, np.ndarray | None]:
         """(engine, validation positions, their out-of-sample probabilities). One engine on
         one grouped split, or an ensemble of ``_n_members()`` engines each validated on its
         own fold (``hibridge.estimators.ensemble``)."""
-        from hibridge.estimators.ensemble import EnsembleEngine, fit_mixture, member_splits, mix
+        from hibridge.estimators.ensemble import (
+            EnsembleEngine,
+            fit_mixture,
+            fit_tail,
+            member_splits,
+            mix,
+            smoothed_prior,
+            tail,
+        )
 
         seed = int(getattr(self, "seed", 0))
         k = self._n_members()
@@ -264,16 +275,23 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                 oof.append(self._engine_predict(engine, Xs[va], batch[va]).proba)
         val = np.concatenate(val_rows) if val_rows else np.zeros(0, dtype=np.int64)
         proba = np.concatenate(oof) if oof else None
-        if k <= 1 and not self._prior_mix() and not self._linear_mix():
+        keep = self._tail_keep()
+        if k <= 1 and not self._prior_mix() and not self._linear_mix() and keep <= 0:
             return members[0], val, proba
         linear, lin_oof = self._fit_linear(Xs, yi, splits, seeds, progress)
         prior = np.bincount(yi, minlength=len(self.classes)).astype(np.float64)
         prior /= prior.sum()
         b, a = fit_mixture(proba, yi[val], prior if self._prior_mix() else None, lin_oof) \
             if proba is not None else (0.0, 0.0)
-        ens = EnsembleEngine(members, prior, a, linear if b > 0 else (), b)
+        t, tail_prior = 0.0, smoothed_prior(yi, len(self.classes))
         if proba is not None:
             proba = mix(proba, prior, a, lin_oof, b)
+            proba = proba / proba.sum(axis=1, keepdims=True)
+            if keep > 0:
+                t = fit_tail(proba, yi[val], tail_prior, keep)
+                proba = tail(proba, tail_prior, keep, t)
+        ens = EnsembleEngine(members, prior, a, linear if b > 0 else (), b,
+                             keep if t > 0 else 0, t, tail_prior if t > 0 else None)
         return ens, val, proba
 
     def _fit_linear(self, Xs: np.ndarray, yi: np.ndarray,

@@ -16,6 +16,14 @@ one fitted beside each member on the member's training part, so its held-out pre
 as honest as the members'; ``(1 - b) p + b linear`` with ``b`` fitted jointly with ``a``. A
 linear model and a network err on different rows, and the weight follows the data: large
 where the linear model is nearly right, small where the network's interactions matter.
+
+``tail_keep`` m re-ranks what lies below a row's top m classes: their probabilities and order
+stay, and the tail's mass is shared out as ``p^(1 - t) prior^t`` (``prior`` the training
+frequencies smoothed by half a count), ``t`` fitted on the same held-out rows. A network's 4th
+and 5th choices rest on a handful of training turns, the frequencies on all of them; the top m
+(and so Hit@1 .. Hit@m) cannot change. A hierarchy's heads are read from the final joint, so a
+head off the chosen path (what the robot would say were it to address the group) moves with
+the tail too.
 """
 
 from __future__ import annotations
@@ -34,12 +42,17 @@ from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.models.base import Prediction, entropy
 
 ENSEMBLE_FILE = "ensemble.json"
-#: Formats read: 1 (members + prior mixture), 2 (and linear experts; written only with them).
-ENSEMBLE_FORMATS: tuple[str, ...] = ("hibridge-ensemble/1", "hibridge-ensemble/2")
+#: Formats read: 1 (members + prior mixture), 2 (and linear experts; written only with them),
+#: 3 (and a re-ranked tail; written only with one). A reader that ignored either would predict
+#: differently, so each is written under a format older readers refuse.
+ENSEMBLE_FORMATS: tuple[str, ...] = ("hibridge-ensemble/1", "hibridge-ensemble/2",
+                                     "hibridge-ensemble/3")
 #: Mixture weights tried for the class prior.
 MIX_GRID: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 #: Mixture weights tried for the linear expert.
 LINEAR_GRID: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+#: Exponents tried for the class frequencies in the re-ranked tail.
+TAIL_GRID: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed: int
@@ -93,17 +106,73 @@ def mix(proba: np.ndarray, prior: np.ndarray | None, a: float,
     return proba
 
 
+def smoothed_prior(y: np.ndarray, n_classes: int) -> np.ndarray:
+    """Training class frequencies with half a count added to each class (a class never seen
+    keeps some mass in the tail instead of none)."""
+    counts = np.bincount(np.asarray(y, dtype=np.int64), minlength=n_classes)[:n_classes]
+    return (counts + 0.5) / (counts.sum() + 0.5 * n_classes)
+
+
+def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float) -> np.ndarray:
+    """Rows of ``proba`` with every class ranked below the top ``keep`` given a share
+    ``p^(1 - t) prior^t`` of the mass those classes held (none above the ``keep``-th class),
+    renormalised. ``t`` = 0 or ``keep`` >= the number of classes leaves ``proba`` as it is."""
+    proba = np.asarray(proba, dtype=np.float64)
+    n, c = proba.shape
+    if t <= 0 or keep >= c or keep < 1 or n == 0:
+        return proba
+    order = np.argsort(-proba, axis=1, kind="stable")
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(c)[None, :].repeat(n, 0), axis=1)
+    in_tail = rank >= keep
+    mass = np.where(in_tail, proba, 0.0).sum(axis=1, keepdims=True)
+    q = np.where(in_tail, proba ** (1.0 - t) * prior[None, :] ** t, 0.0)
+    total = q.sum(axis=1, keepdims=True)
+    q = np.divide(q * mass, total, out=np.zeros_like(q), where=total > 0)
+    # the keep-th class stays above every tail class (ties would let a tail class climb)
+    floor = np.take_along_axis(proba, order[:, keep - 1:keep], axis=1)
+    q = np.minimum(q, floor * (1.0 - 1e-9))
+    out = np.where(in_tail, q, proba)
+    return out / out.sum(axis=1, keepdims=True)
+
+
+def fit_tail(proba: np.ndarray, y: np.ndarray, prior: np.ndarray, keep: int) -> float:
+    """The :data:`TAIL_GRID` exponent minimising the NLL of :func:`tail` on (y); ties keep the
+    smaller."""
+    rows = np.arange(len(y))
+    best_t, best = 0.0, np.inf
+    for t in TAIL_GRID:
+        p = tail(proba, prior, keep, t)[rows, y]
+        nll = float(-np.log(np.clip(p, 1e-12, None)).mean())
+        if nll < best - 1e-9:
+            best_t, best = t, nll
+    return best_t
+
+
 class EnsembleEngine:
-    """K fitted engines (same class) + optionally K linear experts + the prior mixture;
-    predicts like one engine."""
+    """K fitted engines (same class) + optionally K linear experts + the prior mixture + a
+    re-ranked tail; predicts like one engine."""
 
     def __init__(self, members: Sequence[Any], prior: np.ndarray | None = None,
-                 mix: float = 0.0, linear: Sequence[Any] = (), linear_mix: float = 0.0):
+                 mix: float = 0.0, linear: Sequence[Any] = (), linear_mix: float = 0.0,
+                 tail_keep: int = 0, tail_power: float = 0.0,
+                 tail_prior: np.ndarray | None = None):
         self.members = list(members)
         self.prior = None if prior is None else np.asarray(prior, dtype=np.float64)
         self.mix = float(mix)
         self.linear = list(linear)
         self.linear_mix = float(linear_mix)
+        self.tail_keep = int(tail_keep)
+        self.tail_power = float(tail_power)
+        self.tail_prior = None if tail_prior is None else np.asarray(tail_prior, np.float64)
+        if self.tail_power > 0 and (self.tail_prior is None or self.tail_keep < 1):
+            raise ValueError("a re-ranked tail needs tail_keep >= 1 and its prior")
+
+    def finish(self, proba: np.ndarray) -> np.ndarray:
+        """The members' mean probabilities (rows of ``proba``) after the re-ranked tail."""
+        if self.tail_power <= 0 or self.tail_prior is None:
+            return proba
+        return tail(proba, self.tail_prior, self.tail_keep, self.tail_power)
 
     def linear_proba(self, X: np.ndarray, n_classes: int) -> np.ndarray | None:
         """The linear experts' mean probabilities (None without them)."""
@@ -131,8 +200,9 @@ class EnsembleEngine:
         mi = np.clip(entropy(proba) - expected_h, 0.0, None)
         proba = mix(proba, self.prior, self.mix, self.linear_proba(X, proba.shape[1]),
                     self.linear_mix)
-        proba = proba / proba.sum(axis=1, keepdims=True)
-        # heads implied by the final joint (so they agree with it); their MI from the members
+        proba = self.finish(proba / proba.sum(axis=1, keepdims=True))
+        # heads implied by the final joint (so they agree with it, as the explanations and the
+        # runtime read them); their MI from the members
         heads = joint_head_proba(proba, self.members[0].hierarchy)
         head_h = {h: entropy(p) for h, p in heads.items()}
         head_mi = {}
@@ -162,6 +232,10 @@ class EnsembleEngine:
         if self.linear:  # version 2: a reader that ignored the experts would predict wrongly
             doc.update(format="hibridge-ensemble/2", linear=len(self.linear),
                        linear_mix=self.linear_mix)
+        if self.tail_power > 0 and self.tail_prior is not None:  # version 3: ditto the tail
+            doc.update(format="hibridge-ensemble/3", tail_keep=self.tail_keep,
+                       tail_power=self.tail_power,
+                       tail_prior=[float(v) for v in self.tail_prior])
         atomic_write_text(d / ENSEMBLE_FILE, json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
     @classmethod
@@ -180,6 +254,15 @@ class EnsembleEngine:
                 raise ValueError(f"mixture weights {mix}, {linear_mix}")
             if not 0 <= n_linear <= 64:
                 raise ValueError(f"{n_linear} linear experts")
+            tail_keep = int(doc.get("tail_keep", 0))
+            tail_power = float(doc.get("tail_power", 0.0))
+            tail_prior = doc.get("tail_prior")
+            if doc["format"] != ENSEMBLE_FORMATS[2]:
+                tail_keep, tail_power, tail_prior = 0, 0.0, None
+            elif not (tail_keep >= 1 and 0.0 < tail_power <= 1.0 and tail_prior is not None
+                      and all(float(v) > 0 for v in tail_prior)
+                      and (prior is None or len(tail_prior) == len(prior))):
+                raise ValueError(f"tail keep {tail_keep}, power {tail_power}")
         except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
             raise BundleError(f"{d / ENSEMBLE_FILE} is damaged: {e}") from e
         from hibridge.baselines.classic import SparseLogRegBaseline
@@ -187,4 +270,5 @@ class EnsembleEngine:
         members = [load_member(d / f"member{k}") for k in range(n)]
         linear = [SparseLogRegBaseline.load(d / f"linear{k}") for k in range(n_linear)]
         return cls(members, None if prior is None else np.asarray(prior), mix, linear,
-                   linear_mix)
+                   linear_mix, tail_keep, tail_power,
+                   None if tail_prior is None else np.asarray(tail_prior, dtype=np.float64))

@@ -114,6 +114,9 @@ class BehaviourNet(HibridgeEstimator):
     def _linear_mix(self) -> bool:
         return bool(self.resolved_params().get("linear_mix", False))
 
+    def _tail_keep(self) -> int:
+        return int(self.resolved_params().get("tail_keep", 0))
+
 
 @with_parameters({"threshold": 0.5, **_COMMON, **{k: None for k in GATE_DEFAULTS}})
 class SpeakGateNet(HibridgeEstimator):

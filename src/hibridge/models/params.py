@@ -41,6 +41,7 @@ stop_early                bool   early stopping (off = a fixed budget of max_epo
 n_members                 int    ensemble members, each held out on its own grouped fold
 prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
 linear_mix                bool   mix with an L1 logistic regression of the same inputs (ditto)
+tail_keep                 int    re-rank below the top N classes towards the class frequencies
 recency                   float  input weight recency**k of the window turn k turns before the last
 participation             bool   append participation summaries (speaking-time shares) to the inputs
 log_seconds               bool   z-score the seconds columns after a log1p
@@ -110,6 +111,11 @@ KEYS: dict[str, tuple[type, str]] = {
                          "same inputs, one fitted beside each ensemble member on its training "
                          "part; its weight fitted with the prior's on the members' held-out "
                          "predictions; behaviour models only (not in the paper: off)"),
+    "tail_keep": (int, "keep the top N classes of every prediction as they are and share the "
+                       "mass of the rest as p^(1-t) x the smoothed class frequencies^t, t "
+                       "fitted on the members' held-out predictions, so a 4th or 5th choice "
+                       "is not ranked on a network's noise; 0 = off; behaviour models only "
+                       "(not in the paper: 0)"),
     "recency": (float, "input weight of a window turn k turns older than the last one is "
                        "recency**k (after standardisation; a prior that older turns matter "
                        "less); 1 = all turns alike (not in the paper: 1)"),
@@ -152,7 +158,7 @@ _BAYES_TRAINING: dict[str, Any] = {
     "participation": False, "log_seconds": False, "last_turn": False, "batch_norm": True,
 }
 #: Behaviour models only (the gate has no turn encoder).
-_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0, "linear_mix": False}
+_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0, "linear_mix": False, "tail_keep": 0}
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
 GATE_DEFAULTS: dict[str, Any] = {
@@ -248,7 +254,7 @@ def _coerce(key: str, value: Any, where: str) -> Any:
 MAX_SIZES: dict[str, int] = {
     "hidden_layers": 64, "hidden_units": 65_536, "batch_size": 1_000_000, "aug_copies": 1_000,
     "predictive_samples": 100_000, "max_epochs": 1_000_000, "patience": 1_000_000,
-    "turn_units": 65_536,
+    "turn_units": 65_536, "tail_keep": 1_000,
 }
 
 
@@ -269,7 +275,7 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key in ("lr_decay", "recency") and not 0.0 < value <= 1.0:
         bad = "in (0, 1]"
     elif key in ("weight_decay", "aug_copies", "aug_noise", "lambda_h", "grad_clip",
-                 "ce_weight", "sample_seed", "turn_units") and value < 0:
+                 "ce_weight", "sample_seed", "turn_units", "tail_keep") and value < 0:
         bad = ">= 0"
     elif key in CHOICES and value not in CHOICES[key]:
         bad = f"one of {', '.join(CHOICES[key])}"
@@ -424,6 +430,10 @@ _OURS_COMMON: dict[str, Any] = {
     "aug_copies": 0, "batch_size": 64, "max_epochs": 100, "stop_early": False, "n_members": 5,
     "prior_mix": True, "recency": 0.35, "aug_permute": True, "participation": True,
     "log_seconds": True, "last_turn": True,
+    # round 11: below the top 3 the tail re-ranked towards the class frequencies, its
+    # exponent fitted on the members' held-out rows (Hit@1-3 unchanged by construction;
+    # fewer models below the prior's Hit@5; docs/decisions.md, round 11)
+    "tail_keep": 3,
 }
 _OURS: dict[tuple[str, ...], dict[str, Any]] = {
     # the gate keeps the paper's settings but for the recency prior (ROC-AUC up on SPRING,

@@ -1,0 +1,171 @@
+"""``tail_keep``: below a prediction's top N classes, the tail re-ranked towards the class
+frequencies.
+
+Hand-computed tails, the invariants that make it safe (the top N, and so Hit@1..Hit@N, never
+change; rows stay distributions; no tail class climbs above the N-th), the exponent fitted by
+held-out NLL, the fitted model equal to its parts, the round trip and a damaged file. Real
+SPRING data.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hibridge.errors import BundleError, ConfigError
+from hibridge.estimators import behaviour_frame, load_estimator, make_estimator
+from hibridge.estimators.ensemble import (
+    TAIL_GRID,
+    EnsembleEngine,
+    fit_tail,
+    mix,
+    smoothed_prior,
+    tail,
+)
+
+FAST = {"max_epochs": 30, "aug_copies": 0}
+
+
+def test_the_tail_shares_its_mass_by_hand():
+    p = np.array([[0.5, 0.3, 0.15, 0.05]])
+    prior = np.array([0.1, 0.1, 0.1, 0.7])
+    # t = 1: the tail's 0.2 split 1 : 7 by the frequencies; the top two untouched
+    np.testing.assert_allclose(tail(p, prior, 2, 1.0), [[0.5, 0.3, 0.025, 0.175]])
+    # t = 0.5: in proportion to sqrt(p prior) = sqrt(0.015) : sqrt(0.035)
+    w = np.sqrt([0.015, 0.035])
+    np.testing.assert_allclose(tail(p, prior, 2, 0.5), [[0.5, 0.3, *(0.2 * w / w.sum())]])
+    # t = 0, or nothing below the top N: the prediction as it was
+    np.testing.assert_array_equal(tail(p, prior, 2, 0.0), p)
+    np.testing.assert_array_equal(tail(p, prior, 4, 1.0), p)
+
+
+def test_no_tail_class_climbs_above_the_kept_ones():
+    p = np.array([[0.7, 0.1, 0.1, 0.1]])
+    prior = np.array([0.01, 0.01, 0.01, 0.97])
+    # class 3 would get 0.2 x 0.97 / 0.98 = 0.198 > 0.1: it is held just below class 1
+    out = tail(p, prior, 2, 1.0)
+    assert list(np.argsort(-out[0], kind="stable")) == [0, 1, 3, 2]
+    assert out[0, 3] < out[0, 1]
+    np.testing.assert_allclose(out.sum(), 1.0)
+    np.testing.assert_allclose(out[0, 0] / out[0, 1], 7.0)  # the top two keep their ratio
+
+
+def test_the_top_n_never_change_on_random_rows():
+    rng = np.random.default_rng(0)
+    p = rng.dirichlet(np.full(10, 0.3), size=500)
+    prior = smoothed_prior(rng.integers(0, 10, 300), 10)
+    for keep in (1, 3, 5):
+        for t in TAIL_GRID:
+            out = tail(p, prior, keep, t)
+            np.testing.assert_allclose(out.sum(1), 1.0)
+            assert (out > 0).all() or t == 0
+            top_in = np.argsort(-p, axis=1, kind="stable")[:, :keep]
+            top_out = np.argsort(-out, axis=1, kind="stable")[:, :keep]
+            np.testing.assert_array_equal(top_in, top_out)
+            # their probabilities keep their ratios (only the renormalisation can scale them)
+            kept_in = np.take_along_axis(p, top_in, 1)
+            kept_out = np.take_along_axis(out, top_out, 1)
+            np.testing.assert_allclose(kept_out / kept_out[:, :1], kept_in / kept_in[:, :1])
+
+
+def test_smoothed_prior_gives_unseen_classes_half_a_count():
+    np.testing.assert_allclose(smoothed_prior(np.array([0, 0, 1]), 3),
+                               [2.5 / 4.5, 1.5 / 4.5, 0.5 / 4.5])
+
+
+def test_fit_tail_follows_the_held_out_labels():
+    # the tail's labels always the frequent class 3, which the net ranks last: t = 1 wins
+    p = np.tile([0.5, 0.3, 0.15, 0.05], (8, 1))
+    prior = np.array([0.1, 0.1, 0.1, 0.7])
+    y = np.array([0, 1, 0, 3, 3, 0, 1, 3])
+    assert fit_tail(p, y, prior, 2) == 1.0
+    # ... the rare class 2, which the net ranks third: the tail stays off
+    assert fit_tail(p, np.array([0, 1, 0, 2, 2, 0, 1, 2]), prior, 2) == 0.0
+
+
+@pytest.fixture(scope="module")
+def spring_frames(spring_dataset):
+    return behaviour_frame(spring_dataset)
+
+
+@pytest.fixture(scope="module")
+def fitted(spring_frames):
+    X, y, _ = spring_frames
+    on = make_estimator("flat-deterministic", seed=2, n_members=3, tail_keep=3,
+                        **FAST).fit(X, y)
+    off = make_estimator("flat-deterministic", seed=2, n_members=3, tail_keep=0,
+                         **FAST).fit(X, y)
+    return on, off
+
+
+def test_the_model_is_its_parts_and_its_top_three_are_the_untailed_models(
+        spring_frames, fitted):
+    X, _, _ = spring_frames
+    on, off = fitted
+    eng = on.engine_
+    assert eng.tail_keep == 3 and eng.tail_power in TAIL_GRID[1:]  # SPRING's tail is noise
+    Xs = on.standardizer_.transform(X.to_numpy(dtype=np.float64))
+    nets = mix(np.mean([m.predict(Xs).proba for m in eng.members], axis=0), eng.prior,
+               eng.mix)
+    want = tail(nets / nets.sum(1, keepdims=True), eng.tail_prior, 3, eng.tail_power)
+    got = on.predict_proba(X)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    # the same members as the model without the key: the top 3 of every row are its top 3
+    ref = off.predict_proba(X)
+    np.testing.assert_array_equal(np.argsort(-got, 1, kind="stable")[:, :3],
+                                  np.argsort(-ref, 1, kind="stable")[:, :3])
+    assert not np.allclose(got, ref)  # and the tail did change
+
+
+def test_the_round_trip_and_a_damaged_tail(fitted, spring_frames, tmp_path):
+    X, _, _ = spring_frames
+    on, off = fitted
+    on.save(tmp_path / "m")
+    path = tmp_path / "m" / "engine" / "ensemble.json"
+    doc = json.loads(path.read_text())
+    assert doc["format"] == "hibridge-ensemble/3"  # an older reader refuses, never ignores
+    assert doc["tail_keep"] == 3 and len(doc["tail_prior"]) == len(on.classes_)
+    np.testing.assert_array_equal(load_estimator(tmp_path / "m").predict_proba(X),
+                                  on.predict_proba(X))
+    off.save(tmp_path / "o")  # without the tail: the older layout, unchanged
+    assert json.loads((tmp_path / "o" / "engine" / "ensemble.json").read_text())[
+        "format"] == "hibridge-ensemble/1"
+    doc["tail_power"] = 2.0  # (the saved model's checksums refuse any edit; the engine's
+    path.write_text(json.dumps(doc))  # own reader checks the values too)
+    with pytest.raises(BundleError, match="ensemble.json is damaged: tail keep 3, power 2.0"):
+        EnsembleEngine.load(path.parent, lambda d: None)
+
+
+def test_ours_keeps_the_top_three_and_the_paper_preset_none():
+    assert make_estimator("flat-bayesian").resolved_params()["tail_keep"] == 3
+    assert make_estimator("flat-bayesian", preset="paper").resolved_params()["tail_keep"] == 0
+
+
+def test_bad_values_are_refused():
+    with pytest.raises(ConfigError, match="tail_keep must be >= 0"):
+        make_estimator("flat-deterministic", tail_keep=-1).resolved_params()
+    with pytest.raises(ConfigError, match="tail_keep"):
+        make_estimator("gate", tail_keep=3).resolved_params()
+
+
+def test_a_hierarchys_heads_follow_the_final_joint(spring_frames):
+    """The heads are the final joint's conditionals, as the explanations and the runtime read
+    them; the joint's top choice is the untailed model's."""
+    from hibridge.evaluation.metrics import joint_head_proba
+
+    X, y, _ = spring_frames
+    on = make_estimator("addressee-first-deterministic", seed=4, n_members=2, tail_keep=3,
+                        **FAST).fit(X, y)
+    off = make_estimator("addressee-first-deterministic", seed=4, n_members=2, tail_keep=0,
+                         **FAST).fit(X, y)
+    assert on.engine_.tail_power > 0
+    Xs = on.standardizer_.transform(X.to_numpy(dtype=np.float64))
+    a, b = on.engine_.predict(Xs), off.engine_.predict(Xs)
+    want = joint_head_proba(a.proba, on.engine_.members[0].hierarchy)
+    assert set(a.head_proba) == set(want)
+    for head in want:
+        np.testing.assert_allclose(a.head_proba[head], want[head], atol=1e-12)
+    np.testing.assert_array_equal(a.proba.argmax(1), b.proba.argmax(1))
+    assert not np.allclose(a.proba, b.proba)
