@@ -55,7 +55,7 @@ def test_no_tail_class_climbs_above_the_kept_ones():
 def test_the_top_n_never_change_on_random_rows():
     rng = np.random.default_rng(0)
     p = rng.dirichlet(np.full(10, 0.3), size=500)
-    prior = smoothed_prior(rng.integers(0, 10, 300), 10)
+    prior = smoothed_prior(np.bincount(rng.integers(0, 10, 300), minlength=10))
     for keep in (1, 3, 5):
         for t in TAIL_GRID:
             out = tail(p, prior, keep, t)
@@ -71,7 +71,7 @@ def test_the_top_n_never_change_on_random_rows():
 
 
 def test_smoothed_prior_gives_unseen_classes_half_a_count():
-    np.testing.assert_allclose(smoothed_prior(np.array([0, 0, 1]), 3),
+    np.testing.assert_allclose(smoothed_prior(np.array([2, 1, 0])),
                                [2.5 / 4.5, 1.5 / 4.5, 0.5 / 4.5])
 
 

@@ -279,15 +279,15 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         if k <= 1 and not self._prior_mix() and not self._linear_mix() and keep <= 0:
             return members[0], val, proba
         linear, lin_oof = self._fit_linear(Xs, yi, splits, seeds, progress)
-        prior = np.bincount(yi, minlength=len(self.classes)).astype(np.float64)
-        prior /= prior.sum()
+        counts = np.bincount(yi, minlength=len(self.classes)).astype(np.float64)
+        prior = counts / counts.sum()
         b, a = fit_mixture(proba, yi[val], prior if self._prior_mix() else None, lin_oof) \
             if proba is not None else (0.0, 0.0)
-        t, tail_prior = 0.0, smoothed_prior(yi, len(self.classes))
+        t, tail_prior = 0.0, smoothed_prior(counts)
         if proba is not None:
             proba = mix(proba, prior, a, lin_oof, b)
-            proba = proba / proba.sum(axis=1, keepdims=True)
             if keep > 0:
+                proba = proba / proba.sum(axis=1, keepdims=True)
                 t = fit_tail(proba, yi[val], tail_prior, keep)
                 proba = tail(proba, tail_prior, keep, t)
         ens = EnsembleEngine(members, prior, a, linear if b > 0 else (), b,

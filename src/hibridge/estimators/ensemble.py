@@ -106,11 +106,11 @@ def mix(proba: np.ndarray, prior: np.ndarray | None, a: float,
     return proba
 
 
-def smoothed_prior(y: np.ndarray, n_classes: int) -> np.ndarray:
-    """Training class frequencies with half a count added to each class (a class never seen
-    keeps some mass in the tail instead of none)."""
-    counts = np.bincount(np.asarray(y, dtype=np.int64), minlength=n_classes)[:n_classes]
-    return (counts + 0.5) / (counts.sum() + 0.5 * n_classes)
+def smoothed_prior(counts: np.ndarray) -> np.ndarray:
+    """Training class frequencies from per-class ``counts``, with half a count added to each
+    class (a class never seen keeps some mass in the tail instead of none)."""
+    counts = np.asarray(counts, dtype=np.float64)
+    return (counts + 0.5) / (counts.sum() + 0.5 * len(counts))
 
 
 def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float) -> np.ndarray:
