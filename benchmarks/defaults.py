@@ -146,9 +146,6 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # round 11: below the top 3, the tail re-ranked towards the class frequencies
     "ours-tail3": {"preset": "ours", "deterministic": {"tail_keep": 3},
                    "bayesian": {"tail_keep": 3}},
-    # round 12: the tail's exponent fitted by held-out rank (Hit@4 + Hit@5) instead of NLL
-    "ours-rank": {"preset": "ours", "deterministic": {"tail_fit": "rank"},
-                  "bayesian": {"tail_fit": "rank"}},
     "ours-m10": {"preset": "ours", "deterministic": {"n_members": 10, "turn_units": 0},
                  "bayesian": {"n_members": 10, "turn_units": 0}},
 }

@@ -83,25 +83,6 @@ def test_fit_tail_follows_the_held_out_labels():
     assert fit_tail(p, y, prior, 2) == 1.0
     # ... the rare class 2, which the net ranks third: the tail stays off
     assert fit_tail(p, np.array([0, 1, 0, 2, 2, 0, 1, 2]), prior, 2) == 0.0
-    # by rank: the same (several exponents rank alike there, and NLL breaks the tie)
-    assert fit_tail(p, y, prior, 2, "rank") == 1.0
-    assert fit_tail(p, np.array([0, 1, 0, 2, 2, 0, 1, 2]), prior, 2, "rank") == 0.0
-
-
-def test_fit_tail_by_rank_keeps_both_rows_in_the_top_three():
-    """Row A's truth is class 3, row B's class 2; each net ranks its truth 3rd or 4th.
-    Class 3 overtakes class 2 in row A once (1 - t) ln(1/3) + t ln(5/3) > 0, i.e. t > ln 3 /
-    ln 5 = 0.683, and in row B once t > ln 19 / (ln 19 + ln(5/3)) = 0.852. Only t = 0.75
-    ranks both truths among the first 3; NLL prefers a compromise that loses row A's."""
-    prior = np.array([0.1, 0.1, 0.3, 0.5])
-    p = np.array([[0.5, 0.3, 0.15, 0.05], [0.5, 0.3, 0.19, 0.01]])
-    y = np.array([3, 2])
-    assert fit_tail(p, y, prior, 2, "rank") == 0.75
-    assert fit_tail(p, y, prior, 2, "nll") == 0.5
-    ranks = np.argsort(np.argsort(-tail(p, prior, 2, 0.75), axis=1), axis=1)
-    assert list(ranks[[0, 1], y]) == [2, 2]
-    with pytest.raises(ValueError, match="nll, rank"):
-        fit_tail(p, y, prior, 2, "hit")
 
 
 @pytest.fixture(scope="module")
@@ -167,10 +148,6 @@ def test_bad_values_are_refused():
         make_estimator("flat-deterministic", tail_keep=-1).resolved_params()
     with pytest.raises(ConfigError, match="tail_keep"):
         make_estimator("gate", tail_keep=3).resolved_params()
-    with pytest.raises(ConfigError, match="tail_fit must be one of nll, rank"):
-        make_estimator("flat-deterministic", tail_fit="hit5").resolved_params()
-    with pytest.raises(ConfigError, match="tail_fit"):
-        make_estimator("gate", tail_fit="rank").resolved_params()
 
 
 def test_a_hierarchys_heads_follow_the_final_joint(spring_frames):

@@ -235,9 +235,6 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _tail_keep(self) -> int:
         return 0
 
-    def _tail_fit(self) -> str:
-        return "nll"
-
     def _fit_engines(self, Xs: np.ndarray, yi: np.ndarray, batch: DecisionBatch,
                      progress: ProgressCallback | None
                      ) -> tuple[Any, np.ndarray, np.ndarray | None]:
@@ -291,7 +288,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             proba = mix(proba, prior, a, lin_oof, b)
             if keep > 0:
                 proba = proba / proba.sum(axis=1, keepdims=True)
-                t = fit_tail(proba, yi[val], tail_prior, keep, self._tail_fit())
+                t = fit_tail(proba, yi[val], tail_prior, keep)
                 proba = tail(proba, tail_prior, keep, t)
         ens = EnsembleEngine(members, prior, a, linear if b > 0 else (), b,
                              keep if t > 0 else 0, t, tail_prior if t > 0 else None)

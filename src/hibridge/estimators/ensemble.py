@@ -53,8 +53,6 @@ MIX_GRID: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 
 LINEAR_GRID: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 #: Exponents tried for the class frequencies in the re-ranked tail.
 TAIL_GRID: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
-#: What the tail's exponent is fitted by (``tail_fit``; :func:`fit_tail`).
-TAIL_FITS: tuple[str, ...] = ("nll", "rank")
 
 
 def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed: int
@@ -138,26 +136,16 @@ def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float) -> np.ndarra
     return out / out.sum(axis=1, keepdims=True)
 
 
-def fit_tail(proba: np.ndarray, y: np.ndarray, prior: np.ndarray, keep: int,
-             by: str = "nll") -> float:
-    """The :data:`TAIL_GRID` exponent of :func:`tail` that fits (y) best: by NLL, or (``by``
-    = "rank") by how often y is ranked among the first 5 (summed over the ranks ``keep`` + 1
-    to 5, the only ones the tail moves), NLL breaking ties; remaining ties keep the smaller."""
-    if by not in TAIL_FITS:
-        raise ValueError(f"the tail is fitted by one of {', '.join(TAIL_FITS)}, not {by!r}")
+def fit_tail(proba: np.ndarray, y: np.ndarray, prior: np.ndarray, keep: int) -> float:
+    """The :data:`TAIL_GRID` exponent minimising the NLL of :func:`tail` on (y); ties keep the
+    smaller."""
     rows = np.arange(len(y))
-    ks = range(keep + 1, min(5, proba.shape[1]) + 1) if by == "rank" else range(0)
-    best_t, best = 0.0, (np.inf, np.inf)
+    best_t, best = 0.0, np.inf
     for t in TAIL_GRID:
-        p = tail(proba, prior, keep, t)
-        nll = float(-np.log(np.clip(p[rows, y], 1e-12, None)).mean())
-        # the rank of y: how many classes are strictly more probable
-        rank = (p > p[rows, y][:, None]).sum(axis=1)
-        miss = float(sum(np.mean(rank >= k) for k in ks))
-        score = (miss, nll)
-        if score[0] < best[0] - 1e-9 or (abs(score[0] - best[0]) <= 1e-9
-                                         and nll < best[1] - 1e-9):
-            best_t, best = t, score
+        p = tail(proba, prior, keep, t)[rows, y]
+        nll = float(-np.log(np.clip(p, 1e-12, None)).mean())
+        if nll < best - 1e-9:
+            best_t, best = t, nll
     return best_t
 
 

@@ -117,9 +117,6 @@ class BehaviourNet(HibridgeEstimator):
     def _tail_keep(self) -> int:
         return int(self.resolved_params().get("tail_keep", 0))
 
-    def _tail_fit(self) -> str:
-        return str(self.resolved_params().get("tail_fit", "nll"))
-
 
 @with_parameters({"threshold": 0.5, **_COMMON, **{k: None for k in GATE_DEFAULTS}})
 class SpeakGateNet(HibridgeEstimator):

@@ -42,7 +42,6 @@ n_members                 int    ensemble members, each held out on its own grou
 prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
 linear_mix                bool   mix with an L1 logistic regression of the same inputs (ditto)
 tail_keep                 int    re-rank below the top N classes towards the class frequencies
-tail_fit                  str    the tail's exponent fitted by "nll" or by "rank" (Hit@N+1..5)
 recency                   float  input weight recency**k of the window turn k turns before the last
 participation             bool   append participation summaries (speaking-time shares) to the inputs
 log_seconds               bool   z-score the seconds columns after a log1p
@@ -117,9 +116,6 @@ KEYS: dict[str, tuple[type, str]] = {
                        "fitted on the members' held-out predictions, so a 4th or 5th choice "
                        "is not ranked on a network's noise; 0 = off; behaviour models only "
                        "(not in the paper: 0)"),
-    "tail_fit": (str, "what the tail's exponent t is fitted by on the members' held-out "
-                      "predictions: nll, or rank (how often the true class is among the "
-                      "first 5, NLL breaking ties); behaviour models only"),
     "recency": (float, "input weight of a window turn k turns older than the last one is "
                        "recency**k (after standardisation; a prior that older turns matter "
                        "less); 1 = all turns alike (not in the paper: 1)"),
@@ -145,8 +141,7 @@ KEYS: dict[str, tuple[type, str]] = {
 
 #: Allowed values of the string-valued keys.
 CHOICES: dict[str, tuple[str, ...]] = {"svi": ("fused", "pyro"),
-                                        "early_stopping": ("accuracy", "nll"),
-                                        "tail_fit": ("nll", "rank")}
+                                        "early_stopping": ("accuracy", "nll")}
 
 # Shared training defaults that the paper does not state (documented above).
 _DET_TRAINING: dict[str, Any] = {
@@ -163,8 +158,7 @@ _BAYES_TRAINING: dict[str, Any] = {
     "participation": False, "log_seconds": False, "last_turn": False, "batch_norm": True,
 }
 #: Behaviour models only (the gate has no turn encoder).
-_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0, "linear_mix": False, "tail_keep": 0,
-                                   "tail_fit": "nll"}
+_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0, "linear_mix": False, "tail_keep": 0}
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
 GATE_DEFAULTS: dict[str, Any] = {
