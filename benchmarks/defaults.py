@@ -156,7 +156,9 @@ PROPOSED = ("flat-deterministic", "addressee-first-deterministic",
 #: L1 logistic regression on the nets' own inputs (the ablation "no network").
 BASELINES = ("prior", "logreg", "sparse-logreg", "boosting", "mlp-ensemble")
 SIM = tuple(f"{s}{n}" for s in ("mall", "clinic", "moderator") for n in (20, 200))
-DATASETS = ("spring", "ami", *SIM)
+#: The real datasets (grouped CV); every other name is a simulated scenario and size.
+REAL = ("spring", "ami")
+DATASETS = (*REAL, *SIM)
 
 
 def real_dataset(name: str) -> Any:
@@ -202,7 +204,7 @@ def _load(name: str, final: bool) -> dict[str, Any]:
     """Frames of one dataset: ``folds`` (real data) or ``test`` + true policy (simulator)."""
     from hibridge.estimators import behaviour_frame
 
-    if name in ("spring", "ami"):
+    if name in REAL:
         X, y, g = behaviour_frame(real_dataset(name))
         return {"X": X, "y": y, "folds": grouped_folds(y, g, final)}
     ds, test, truth = simulated(name, final)
@@ -328,8 +330,7 @@ def _table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
             f"{m} {np.mean([_score(by[(d, c, m)]) for d in dsets]):.3f}" for m in models))
     print("\nper model, the tail (mean over datasets): Hit@5 / NLL on the real data, expected "
           "Hit@5 / cross-entropy with the true policy on the simulator:")
-    real = [d for d in dsets if "ratio" not in next(
-        (r for r in rows if r["dataset"] == d), {"ratio": 0})]
+    real = [d for d in dsets if d in REAL]
     sim = [d for d in dsets if d not in real]
     for c in cands:
         for m in models:
