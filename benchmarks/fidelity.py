@@ -2,22 +2,26 @@
 (and AMI with ``--ami``): the numbers issue 12's done-when asks for.
 
 Run: .venv/bin/python benchmarks/fidelity.py [--ami] [--ceiling] [--fresh 600] [--faithful 200]
-     [--seed S] [--single-split] [--work /tmp/hibridge-fidelity] [--json FILE]
+     [--seed S] [--train-seeds 0 1 2] [--single-split] [--work /tmp/hibridge-fidelity]
+     [--json FILE]
 
 For each dataset it imports / simulates the data (cached under ``--work``), trains the six
 default bundles with the CLI exactly as a user would (``hibridge train DATA --structure S
 [--bayesian]``, default preset; cached and retrained when any model / estimator / feature
 source file changes), fits the surrogates with the same function ``hibridge surrogates`` calls
 (defaults unless overridden with ``--synthetic`` / ``--max-depth``) and prints one row per
-bundle: joint fidelity, worst head (name and fidelity), mean head fidelity, gate fidelity,
-the chosen depths and the fit seconds. Fidelity is always measured on the held-out REAL
-decision points only, by cross-fitting as ``hibridge surrogates`` does (every real point
-judged once by trees fitted without it; the worst head's per-fold range is printed beside it;
-``--single-split``: one held-out quarter) (``hibridge surrogates --json``: ``joint_fidelity``,
-per-tree ``fidelity``). Diagnostics: ``--ceiling`` (depth-6 trees fitted on the held-out points
-themselves: an upper bound), ``--fresh N`` (mall: trees fitted on N new simulated
-conversations: what unlimited on-manifold data buys), ``--faithful N`` (the faithfulness
-suite's check on N sampled decisions per bundle). ``--json FILE`` also writes every report.
+bundle: joint fidelity, worst head (name and fidelity), mean head fidelity, gate fidelity, the
+chosen depths and the fit seconds. ``--train-seeds``: each bundle trained at every seed given,
+one row each, and a closing summary of how many of the seeds meet every bar (whether a bundle
+passes depends on the draw of its network as well as on the surrogates). Fidelity is always
+measured on the held-out REAL decision points only, by cross-fitting as ``hibridge surrogates``
+does (every real point judged once by trees fitted without it; the worst head's per-fold range
+is printed beside it; ``--single-split``: one held-out quarter) (``hibridge surrogates
+--json``: ``joint_fidelity``, per-tree ``fidelity``). Diagnostics: ``--ceiling`` (depth-6 trees
+fitted on the held-out points themselves: an upper bound), ``--fresh N`` (mall: trees fitted on
+N new simulated conversations: what unlimited on-manifold data buys), ``--faithful N`` (the
+faithfulness suite's check on N sampled decisions per bundle). ``--json FILE`` also writes
+every report.
 Experiments (README, "Fidelity, round 3"): ``--participation 0`` (trees on the 158 raw features
 only), ``--target``, ``--validation``/``--tolerance`` (the depth rule), ``--markov``,
 ``--resample``, ``--sigma``, ``--continuations N TURNS`` (the synthetic points), ``--n-inputs``.
@@ -97,19 +101,23 @@ def dataset(name: str, work: Path) -> Path:
     return out
 
 
-def bundle(data: Path, structure: str, bayesian: bool, work: Path, code: str) -> Path:
-    """The default bundle of (structure, inference) trained on ``data``, cached per code sha."""
+def bundle(data: Path, structure: str, bayesian: bool, work: Path, code: str,
+           seed: int = 0) -> Path:
+    """The default bundle of (structure, inference) trained on ``data`` with ``hibridge train
+    --seed seed``, cached per code sha."""
     inf = "bayesian" if bayesian else "deterministic"
-    out = work / f"bundles-{code}" / data.stem / f"{structure}-{inf}"
+    out = work / f"bundles-{code}" / data.stem / (f"{structure}-{inf}" if seed == 0
+                                                   else f"{structure}-{inf}-seed{seed}")
     if (out / "bundle.json").is_file():
         return out
-    args = ["train", str(data), "--structure", structure, "--out", str(out), "--force"]
+    args = ["train", str(data), "--structure", structure, "--out", str(out), "--force",
+            "--seed", str(seed)]
     if bayesian:
         args.append("--bayesian")
     t0 = time.perf_counter()
     _run(args)
-    print(f"  trained {data.stem} {structure} {inf} in {time.perf_counter() - t0:.0f} s",
-          file=sys.stderr, flush=True)
+    print(f"  trained {data.stem} {structure} {inf} (seed {seed}) in "
+          f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     return out
 
 
@@ -227,6 +235,9 @@ def main() -> None:
                          "<scenario>@<seed>; default spring mall [ami])")
     ap.add_argument("--models", nargs="*", type=int, default=None,
                     help="indices 0-5 of the six models to run (default: all)")
+    ap.add_argument("--train-seeds", type=int, nargs="+", default=[0], metavar="S",
+                    help="train each bundle at these seeds (hibridge train --seed) and say at "
+                         "how many of them it meets every bar (default: 0)")
     ap.add_argument("--synthetic", type=int, default=None)
     ap.add_argument("--seed", type=int, default=None,
                     help="seed of the folds / split and the trees (default 0, as hibridge "
@@ -329,38 +340,62 @@ def main() -> None:
         distill.HIER_CONTINUATIONS, distill.HIER_CONTINUATION_TURNS = args.continuations
     code = _model_code_sha()
     reports: list[dict[str, Any]] = []
-    print("| data | model | joint | worst head | mean head | gate | depths (gate) | fit s |"
-          " met |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    seeds = list(dict.fromkeys(args.train_seeds))
+    many = len(seeds) > 1
+    print("| data | model |" + (" seed |" if many else "") + " joint | worst head | mean head |"
+          " gate | depths (gate) | fit s | met |")
+    print("|---|---|" + ("---|" if many else "") + "---|---|---|---|---|---|---|")
     for name in names:
         data = dataset(name, args.work)
         for i, (structure, bayes, label) in enumerate(MODELS):
             if args.models is not None and i not in args.models:
                 continue
-            bdir = bundle(data, structure, bayes, args.work, code)
-            man = measure(bdir, data, ceiling=args.ceiling, fresh=args.fresh,
-                          faithful=args.faithful, **kwargs)
-            r = row(man)
-            reports.append({"data": name, "model": label, "bundle": str(bdir), **r,
-                            "manifest": man})
-            cw = _worst(man["ceiling"]) if args.ceiling else 0.0
-            folds = (f" (folds {min(r['worst_folds']):.2f}-{max(r['worst_folds']):.2f})"
-                     if r["worst_folds"] else "")
-            print(f"| {name} | {label} | {r['joint']:.2f} | {r['worst']} {r['worst_fid']:.2f}"
-                  f"{folds}"
-                  f" | {r['mean']:.2f} | {r['gate']:.2f} | {r['depths']} ({r['gate_depth']}) "
-                  f"| {r['fit_s']:.0f} | {'yes' if r['met'] else 'no'} |"
-                  + (f" ceiling: joint {man['ceiling']['joint']:.2f}, worst head "
-                     f"{cw:.2f}"
-                     f", gate {man['ceiling'].get('GATE', float('nan')):.2f}"
-                     if args.ceiling else "")
-                  + (f" fresh: joint {man['fresh']['joint']:.2f}, worst head "
-                     f"{_worst(man['fresh']):.2f}"
-                     f" ({man['fresh']['n_points']:.0f} points)" if "fresh" in man else "")
-                  + (f" faithful: {man['faithful']}" if "faithful" in man else ""),
-                  flush=True)
+            for seed in seeds:
+                _one(name, data, structure, bayes, label, seed, many, args, code, kwargs,
+                     reports)
+    if many:
+        print("\nper bundle over the training seeds " + ", ".join(map(str, seeds))
+              + " (met = every tree >= 0.90 and joint >= 0.85 at depth <= 6):")
+        for name in names:
+            for _, _, label in MODELS:
+                got = [r for r in reports if r["data"] == name and r["model"] == label]
+                if got:
+                    print(f"  {name:8s} {label:24s} met at {sum(r['met'] for r in got)} of "
+                          f"{len(got)}; joint {min(r['joint'] for r in got):.2f}-"
+                          f"{max(r['joint'] for r in got):.2f}, worst head "
+                          f"{min(r['worst_fid'] for r in got):.2f}-"
+                          f"{max(r['worst_fid'] for r in got):.2f}")
     if args.json is not None:
         args.json.write_text(json.dumps(reports, indent=1, default=str) + "\n")
+
+
+def _one(name: str, data: Path, structure: str, bayes: bool, label: str, seed: int,
+         many: bool, args: argparse.Namespace, code: str, kwargs: dict[str, Any],
+         reports: list[dict[str, Any]]) -> None:
+    """Train (or reuse) one bundle, fit its surrogates and print its row."""
+    bdir = bundle(data, structure, bayes, args.work, code, seed)
+    man = measure(bdir, data, ceiling=args.ceiling, fresh=args.fresh,
+                  faithful=args.faithful, **kwargs)
+    r = row(man)
+    reports.append({"data": name, "model": label, "seed": seed, "bundle": str(bdir),
+                    **r, "manifest": man})
+    cw = _worst(man["ceiling"]) if args.ceiling else 0.0
+    folds = (f" (folds {min(r['worst_folds']):.2f}-{max(r['worst_folds']):.2f})"
+             if r["worst_folds"] else "")
+    print(f"| {name} | {label} |" + (f" {seed} |" if many else "")
+          + f" {r['joint']:.2f} | {r['worst']} {r['worst_fid']:.2f}"
+          f"{folds}"
+          f" | {r['mean']:.2f} | {r['gate']:.2f} | {r['depths']} ({r['gate_depth']}) "
+          f"| {r['fit_s']:.0f} | {'yes' if r['met'] else 'no'} |"
+          + (f" ceiling: joint {man['ceiling']['joint']:.2f}, worst head "
+             f"{cw:.2f}"
+             f", gate {man['ceiling'].get('GATE', float('nan')):.2f}"
+             if args.ceiling else "")
+          + (f" fresh: joint {man['fresh']['joint']:.2f}, worst head "
+             f"{_worst(man['fresh']):.2f}"
+             f" ({man['fresh']['n_points']:.0f} points)" if "fresh" in man else "")
+          + (f" faithful: {man['faithful']}" if "faithful" in man else ""),
+          flush=True)
 
 
 if __name__ == "__main__":
