@@ -120,7 +120,13 @@ def test_shell_slash_commands_and_record(bundle: Any, tmp_path: Path,
                                          monkeypatch: pytest.MonkeyPatch,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     rec = tmp_path / "rec.csv"
-    exp = tmp_path / "exp.jsonl"
+    # a path longer than a terminal's line: the messages print it whole (the terminal wraps
+    # it on screen, a copy of it stays one path), as on an 80-column terminal
+    from hibridge.commands._console import console
+
+    monkeypatch.setattr(console, "width", 80)
+    (tmp_path / ("a-long-directory-name-" * 4)).mkdir()
+    exp = tmp_path / ("a-long-directory-name-" * 4) / "exp.jsonl"
     script = ("/help\nalice: Hello robot!\nbob: Where is the cafeteria?\n/why\n/undo\n"
               f"bob: Where are the toilets?\n/export {exp}\n/quit\n")
     rc, out, err = run(monkeypatch, capsys, script, "shell", str(bundle.directory),
@@ -128,7 +134,7 @@ def test_shell_slash_commands_and_record(bundle: Any, tmp_path: Path,
     assert rc == 0 and err == ""
     assert "/undo" in out and "/export FILE" in out  # the help
     assert "Most likely behaviours" in out  # /why
-    assert "undone;" in out and f"wrote {exp}" in out
+    assert "undone;" in out and f"wrote {exp}" in out and str(decisions_path(exp)) in out
     table = read_dataset(rec).conversations[0]
     texts = [t.text for t in table.turns if t.speaker != "robot"]
     assert texts == ["Hello robot!", "Where are the toilets?"]  # the undone turn is gone

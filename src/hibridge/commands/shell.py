@@ -229,11 +229,13 @@ def shell_cmd(
             sys.stdout.write(json.dumps({"message": text}) + "\n")
             sys.stdout.flush()
         else:
-            console.print(escape(text), highlight=False)
+            # never broken at the console's width: messages carry file paths
+            console.print(escape(text), highlight=False, soft_wrap=True)
 
     def fail(lineno: int, message: str) -> None:
         nonlocal n_errors
-        err_console.print(f"[red]line {lineno}:[/] {escape(message)}", highlight=False)
+        err_console.print(f"[red]line {lineno}:[/] {escape(message)}", highlight=False,
+                          soft_wrap=True)
         n_errors += 1
 
     for lineno, raw in enumerate(_lines(interactive), start=1):
