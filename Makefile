@@ -19,8 +19,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/hibridge demo
 
+# One pytest-xdist worker per core (at most 4), whole test files per worker so a module's
+# fixtures are built once. The schemathesis fuzz runs in its own process afterwards: its seven
+# cases share one node id, which xdist would run once instead of seven times.
+FUZZ := tests/test_service_fuzz.py
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile --ignore=$(FUZZ)
+	$(PY) -m pytest -q $(FUZZ)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
