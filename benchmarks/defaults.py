@@ -230,7 +230,7 @@ def _estimator(model: str, candidate: str, seed: int) -> Any:
 def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
     """One (dataset, candidate, model): mean metrics over folds (or the simulated test)."""
     from hibridge.estimators import fit_and_score
-    from hibridge.taxonomy import JOINT_CLASSES
+    from hibridge.taxonomy import JOINT_CLASSES, ranking
 
     dname, candidate, model, final = job
     d = _load(dname, final)
@@ -245,13 +245,13 @@ def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
         out = dict(res.metrics)
         proba = res.arrays["proba"]
         classes = list(res.estimator.classes_)
-        order = [classes.index(c) for c in JOINT_CLASSES]
-        expected = d["P"][np.arange(len(proba)), np.asarray(order)[proba.argmax(1)]] \
-            if classes != list(JOINT_CLASSES) else d["P"][np.arange(len(proba)), proba.argmax(1)]
+        # the model's probabilities in the true policy's column order (JOINT_CLASSES)
+        q = proba[:, [classes.index(c) for c in JOINT_CLASSES]]
+        rank = ranking(q)
+        expected = d["P"][np.arange(len(q)), rank[:, 0]]
         out["ratio"] = float(expected.mean() / d["P"].max(axis=1).mean())
         # the tail, under the true policy: P(true class in the top 5), cross-entropy
-        q = proba[:, np.asarray(order)] if classes != list(JOINT_CLASSES) else proba
-        top5 = np.argsort(-q, axis=1, kind="stable")[:, :5]
+        top5 = rank[:, :5]
         out["exp_hit@5"] = float(np.take_along_axis(d["P"], top5, axis=1).sum(axis=1).mean())
         out["xent"] = float(-(d["P"] * np.log(np.clip(q, 1e-12, None))).sum(axis=1).mean())
         out = {k: out[k] for k in ("hit@1", "hit@3", "hit@5", "nll", "ratio", "exp_hit@5",
