@@ -40,6 +40,7 @@ from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError
 from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.models.base import Prediction, entropy
+from hibridge.taxonomy import ranking
 
 ENSEMBLE_FILE = "ensemble.json"
 #: Formats read: 1 (members + prior mixture), 2 (and linear experts; written only with them),
@@ -121,7 +122,7 @@ def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float) -> np.ndarra
     n, c = proba.shape
     if t <= 0 or keep >= c or keep < 1 or n == 0:
         return proba
-    order = np.argsort(-proba, axis=1, kind="stable")
+    order = ranking(proba)
     rank = np.empty_like(order)
     np.put_along_axis(rank, order, np.arange(c)[None, :].repeat(n, 0), axis=1)
     in_tail = rank >= keep
@@ -168,9 +169,14 @@ class EnsembleEngine:
         if self.tail_power > 0 and (self.tail_prior is None or self.tail_keep < 1):
             raise ValueError("a re-ranked tail needs tail_keep >= 1 and its prior")
 
+    @property
+    def has_tail(self) -> bool:
+        """Whether predictions go through a re-ranked tail."""
+        return self.tail_power > 0 and self.tail_prior is not None
+
     def finish(self, proba: np.ndarray) -> np.ndarray:
         """The members' mean probabilities (rows of ``proba``) after the re-ranked tail."""
-        if self.tail_power <= 0 or self.tail_prior is None:
+        if not self.has_tail:
             return proba
         return tail(proba, self.tail_prior, self.tail_keep, self.tail_power)
 
@@ -232,7 +238,7 @@ class EnsembleEngine:
         if self.linear:  # version 2: a reader that ignored the experts would predict wrongly
             doc.update(format="hibridge-ensemble/2", linear=len(self.linear),
                        linear_mix=self.linear_mix)
-        if self.tail_power > 0 and self.tail_prior is not None:  # version 3: ditto the tail
+        if self.has_tail:  # version 3: ditto the tail
             doc.update(format="hibridge-ensemble/3", tail_keep=self.tail_keep,
                        tail_power=self.tail_power,
                        tail_prior=[float(v) for v in self.tail_prior])
