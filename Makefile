@@ -21,7 +21,8 @@ demo: $(STAMP)
 
 # One pytest-xdist worker per core (at most 4), whole test files per worker so a module's
 # fixtures are built once. The schemathesis fuzz runs in its own process afterwards: its seven
-# cases share one node id, which xdist would run once instead of seven times.
+# cases share one node id, which xdist would run once instead of seven times (pytest 9.2 builds
+# an item's id from its callspec, and schemathesis 4.32's items have none; their names differ).
 FUZZ := tests/test_service_fuzz.py
 test: $(STAMP)
 	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile --ignore=$(FUZZ)

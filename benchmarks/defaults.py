@@ -127,9 +127,14 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     **{f"ours-r{r}": {"preset": "ours", "deterministic": {"recency": r},
                       "bayesian": {"recency": r}} for r in (0.6, 1.0)},
     # ... and the deterministic nets' L2, which does not weaken with more data (a mean loss
-    # plus a fixed weight decay), at 200 conversations
+    # plus a fixed weight decay), at 200 conversations; round 13: a stronger one (0.1), whose
+    # smoother nets the surrogate trees imitate better (ours-l2-0.03 is the step between)
     **{f"ours-wd{w}": {"preset": "ours", "deterministic": {"weight_decay": w}, "bayesian": {}}
-       for w in (0.003, 0.001)},
+       for w in (0.003, 0.001, 0.1)},
+    # ... and one that weakens with the data, as a prior's does: weight_decay = c / the rows a
+    # member trains on (SPRING's ~185 rows: c = 20 gives 0.11; mall60's ~650: 0.03)
+    **{f"ours-wdn{c:g}": {"preset": "ours", "deterministic": {"weight_decay_rows": c},
+                          "bayesian": {}} for c in (6.0, 12.0, 20.0)},
     # round 7: round 6 as shipped (no turn encoder), then each window turn read through one
     # shared encoder of N units (the shipped `ours`: 8 for the flat Bayesian net only), and
     # ten ensemble members instead of five

@@ -155,3 +155,47 @@ def test_learns_simulator_policy(structure):
     assert expected > d.bayes["hit@1"] - 0.14, (expected, d.bayes)
     assert hit1 > d.bayes["hit@1"] - 0.14, (hit1, d.bayes)
     assert P.shape[1] == len(JOINT_CLASSES)
+
+
+def test_weight_decay_rows_divides_by_the_training_rows(monkeypatch):
+    from hibridge.models import deterministic
+
+    assert deterministic.weight_decay_of({"weight_decay": 0.01}, 200) == 0.01
+    assert deterministic.weight_decay_of({"weight_decay": 0.01, "weight_decay_rows": 0.0},
+                                         200) == 0.01
+    assert deterministic.weight_decay_of({"weight_decay": 0.01, "weight_decay_rows": 20.0},
+                                         200) == pytest.approx(0.1)
+    seen: list[float] = []
+    real = deterministic.make_optimizer
+
+    def spy(parameters, lr, weight_decay=0.0):
+        seen.append(weight_decay)
+        return real(parameters, lr, weight_decay)
+
+    monkeypatch.setattr(deterministic, "make_optimizer", spy)
+    X, y = synthetic(250)
+    params = {**QUICK, "weight_decay": 0.0, "weight_decay_rows": 16.0, "stop_early": False,
+              "max_epochs": 2}
+    make_model("flat", "deterministic", params).fit(X, y)
+    assert seen == [pytest.approx(16.0 / 200)]  # the stratified validation fifth does not train
+
+
+def test_weight_decay_rows_is_validated():
+    from hibridge.errors import ConfigError
+    from hibridge.models.params import validate_params
+
+    assert validate_params({"weight_decay_rows": "20"}, ["weight_decay_rows"]) == \
+        {"weight_decay_rows": 20.0}
+    with pytest.raises(ConfigError, match="weight_decay_rows must be >= 0"):
+        validate_params({"weight_decay_rows": -1}, ["weight_decay_rows"])
+    # the one replaces the other, so both set is refused, saying what to do
+    with pytest.raises(ConfigError, match=r"weight_decay 0.1 and weight_decay_rows 16 are both "
+                       r"set.*set weight_decay_rows=0 to use weight_decay"):
+        make_model("flat", "deterministic", {**QUICK, "weight_decay_rows": 16.0})
+    from hibridge.estimators import make_estimator
+
+    est = make_estimator("flat-deterministic", weight_decay=0.05)  # the ours preset: rows 12
+    with pytest.raises(ConfigError, match="weight_decay_rows=0"):
+        est.resolved_params()
+    assert make_estimator("flat-deterministic", weight_decay=0.05,
+                          weight_decay_rows=0.0).resolved_params()["weight_decay"] == 0.05

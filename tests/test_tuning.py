@@ -112,8 +112,13 @@ def test_search_space_is_the_papers_per_family():
     # turn encoder only for behaviour models: the gate's labels do not ignore who is who, and
     # the gate has no turn encoder)
     ours = {"recency", "participation", "log_seconds", "last_turn"}
+    # weight_decay_rows is pinned to 0, not searched: under `ours` (12 for the deterministic
+    # behaviour nets) it would replace the weight_decay the trial samples
     assert fam["gate"] == {"hidden_layers", "hidden_units", "dropout", "weight_decay",
-                           "aug_copies", "aug_noise"} | ours
+                           "weight_decay_rows", "aug_copies", "aug_noise"} | ours
+    for m in ("gate", "flat-deterministic"):
+        assert suggest_params(optuna.trial.FixedTrial(_paper_values(m)),
+                              m)["weight_decay_rows"] == 0.0
     # class_weighted False in the paper: the cap is then not sampled
     assert fam["flat-deterministic"] == fam["gate"] | {"class_weighted", "ce_weight", "lambda_h",
                                                        "aug_permute", "turn_units"}

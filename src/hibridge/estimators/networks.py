@@ -23,6 +23,7 @@ from hibridge.models.params import (
     DEFAULT_PRESET,
     GATE_DEFAULTS,
     KEYS,
+    check_consistent,
     preset_params,
     validate_params,
 )
@@ -84,6 +85,7 @@ class BehaviourNet(HibridgeEstimator):
         params = preset_params(self.preset, "behaviour", structure, self.inference)
         params.update(validate_params(_overrides(self, KEYS), params,
                                       f"hyperparameters of {self.name}"))
+        check_consistent(params, f"hyperparameters of {self.name}")
         return params
 
     def _fraction(self) -> float:
@@ -134,6 +136,7 @@ class SpeakGateNet(HibridgeEstimator):
         params = preset_params(self.preset, "gate")
         params.update(validate_params(_overrides(self, GATE_DEFAULTS), params,
                                       "hyperparameters of the speak gate"))
+        check_consistent(params, "hyperparameters of the speak gate")
         return params
 
     def _fraction(self) -> float:

@@ -100,6 +100,16 @@ def forward_chunks(net: FunctionalNet, weights: Mapping[str, Tensor],
     return {h: torch.cat([p[h] for p in parts]) for h in parts[0]}
 
 
+def weight_decay_of(params: Mapping[str, Any], n_rows: int) -> float:
+    """The L2 strength a net trains with: ``weight_decay_rows / n_rows`` when that is set (the
+    penalty of a mean loss then weakens with more data, as a prior's does), else
+    ``weight_decay``."""
+    per_row = float(params.get("weight_decay_rows", 0.0))
+    if per_row > 0:
+        return per_row / max(int(n_rows), 1)
+    return float(params.get("weight_decay", 0.0))
+
+
 def _train(spec: NetSpec, data: PreparedData,
            loss_fn: Callable[[dict[str, Tensor], Tensor], Tensor],
            params: Mapping[str, Any], generator: torch.Generator,
@@ -108,7 +118,7 @@ def _train(spec: NetSpec, data: PreparedData,
     net = FunctionalNet(spec)
     weights = {k: nn.Parameter(v) for k, v in init_params(spec, generator).items()}
     opt = make_optimizer(list(weights.values()), float(params["lr"]),
-                         float(params.get("weight_decay", 0.0)))
+                         weight_decay_of(params, data.n_train_original))
     sched = make_scheduler(opt, float(params["lr_decay"]))
     clip = float(params["grad_clip"])
     bs = int(params["batch_size"])

@@ -18,6 +18,7 @@ dropout                   float  dropout rate after each hidden activation
 batch_norm                bool   batch normalisation after each hidden layer (the paper's: on)
 lr                        float  Adam learning rate
 weight_decay              float  L2 strength (Adam's coupled weight decay); deterministic only
+weight_decay_rows         float  L2 strength x training rows (> 0: weight_decay = this / rows)
 class_weighted            bool   inverse-frequency class weights in the cross-entropy
 ce_weight                 float  weight of the cross-entropy term of the loss
 max_class_weight          float  cap of a class weight when class_weighted
@@ -81,6 +82,10 @@ KEYS: dict[str, tuple[type, str]] = {
                          "paper's architecture; off = the hidden activations as they are"),
     "lr": (float, "Adam learning rate (deterministic: not in the paper, 1e-3)"),
     "weight_decay": (float, "L2 regularisation strength"),
+    "weight_decay_rows": (float, "L2 strength times the training rows: > 0 sets weight_decay "
+                                 "to this / the rows a net trains on, so the penalty weakens "
+                                 "as data grows, as a Gaussian prior's does; 0 = weight_decay "
+                                 "as given; deterministic only (not in the paper: 0)"),
     "class_weighted": (bool, "class-weighted cross-entropy"),
     "ce_weight": (float, "weight of the cross-entropy term"),
     "max_class_weight": (float, "cap of the class weights"),
@@ -148,7 +153,7 @@ _DET_TRAINING: dict[str, Any] = {
     "lr": 1e-3, "batch_size": 128, "max_epochs": 1000, "patience": 15, "lr_decay": 0.99,
     "grad_clip": 5.0, "val_fraction": 0.2, "n_members": 1, "prior_mix": False,
     "stop_early": True, "recency": 1.0, "aug_permute": False, "participation": False,
-    "log_seconds": False, "last_turn": False, "batch_norm": True,
+    "log_seconds": False, "last_turn": False, "batch_norm": True, "weight_decay_rows": 0.0,
 }
 _BAYES_TRAINING: dict[str, Any] = {
     "batch_size": 64, "max_epochs": 1000, "patience": 100, "lr_decay": 0.999,
@@ -274,13 +279,25 @@ def _check_range(key: str, value: Any, where: str) -> None:
         bad = "> 0"
     elif key in ("lr_decay", "recency") and not 0.0 < value <= 1.0:
         bad = "in (0, 1]"
-    elif key in ("weight_decay", "aug_copies", "aug_noise", "lambda_h", "grad_clip",
-                 "ce_weight", "sample_seed", "turn_units", "tail_keep") and value < 0:
+    elif key in ("weight_decay", "weight_decay_rows", "aug_copies", "aug_noise", "lambda_h",
+                 "grad_clip", "ce_weight", "sample_seed", "turn_units", "tail_keep") and value < 0:
         bad = ">= 0"
     elif key in CHOICES and value not in CHOICES[key]:
         bad = f"one of {', '.join(CHOICES[key])}"
     if bad:
         raise ConfigError(f"{where}: {key} must be {bad}, got {value!r}")
+
+
+def check_consistent(params: Mapping[str, Any], where: str = "params") -> None:
+    """Refuse settings that contradict each other: ``weight_decay_rows`` replaces
+    ``weight_decay``, so both above 0 would silently ignore one of them."""
+    if float(params.get("weight_decay", 0.0)) > 0 and \
+            float(params.get("weight_decay_rows", 0.0)) > 0:
+        raise ConfigError(
+            f"{where}: weight_decay {params['weight_decay']:g} and weight_decay_rows "
+            f"{params['weight_decay_rows']:g} are both set, and weight_decay_rows replaces "
+            "weight_decay; set weight_decay_rows=0 to use weight_decay (the ours preset "
+            "sets weight_decay_rows for the deterministic behaviour nets), or weight_decay=0")
 
 
 def validate_params(values: Mapping[str, Any], allowed: Iterable[str],
@@ -384,6 +401,7 @@ def resolve_params(kind: str, structure: str | None = None, inference: str = "de
     label = "gate" if kind == "gate" else model_name(structure or "custom", inference)
     for values in chosen:
         params.update(validate_params(values, params, f"params for {label}"))
+    check_consistent(params, f"params for {label}")
     return params
 
 
@@ -441,8 +459,12 @@ _OURS: dict[tuple[str, ...], dict[str, Any]] = {
     # real data, +0.02-0.03 on the simulator), and (round 4) seconds after a log1p with the
     # last turn's grouped flags (README, "Choosing the defaults")
     ("gate", "deterministic"): {"recency": 0.35, "log_seconds": True, "last_turn": True},
-    ("behaviour", "deterministic"): {**_OURS_COMMON, "dropout": 0.3, "weight_decay": 0.01,
-                                     "ce_weight": 1.0, "class_weighted": False},
+    # round 13: the L2 weakens with the data, weight_decay = 12 / the rows a member trains on
+    # (SPRING ~0.05, mall60 ~0.02; round 1-12: a fixed 0.01): the best mean of the selection,
+    # fewer nets below the prior's Hit@5, smoother nets the surrogate trees imitate better
+    ("behaviour", "deterministic"): {**_OURS_COMMON, "dropout": 0.3, "weight_decay": 0.0,
+                                     "weight_decay_rows": 12.0, "ce_weight": 1.0,
+                                     "class_weighted": False},
     ("behaviour", "bayesian"): {**_OURS_COMMON, "dropout": 0.0, "ce_weight": 3.0,
                                 "prior_std_weight": 0.5, "prior_std_bias": 0.5,
                                 "init_scale": 0.05, "grad_clip": 50.0,

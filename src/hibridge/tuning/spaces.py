@@ -138,7 +138,7 @@ def _inputs(trial: optuna.Trial, behaviour: bool) -> dict[str, Any]:
 def _space_gate(trial: optuna.Trial) -> dict[str, Any]:
     return {**_common(trial), **_inputs(trial, behaviour=False),
             "weight_decay": trial.suggest_categorical("weight_decay", _L2),
-            **_augmentation(trial)}
+            "weight_decay_rows": 0.0, **_augmentation(trial)}
 
 
 def _space_gillet(trial: optuna.Trial) -> dict[str, Any]:
@@ -161,6 +161,7 @@ def _space_gillet(trial: optuna.Trial) -> dict[str, Any]:
 def _space_deterministic(trial: optuna.Trial) -> dict[str, Any]:
     p = _common(trial)
     p["weight_decay"] = trial.suggest_categorical("weight_decay", _L2)
+    p["weight_decay_rows"] = 0.0  # the paper's plain L2 is what is searched
     p["class_weighted"] = trial.suggest_categorical("class_weighted", (False, True))
     p["ce_weight"] = trial.suggest_categorical("ce_weight", _CE_WEIGHTS)
     if p["class_weighted"]:

@@ -292,5 +292,6 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
     return TuneResult(settings=settings, study_name=name, storage=where,
                       best_value=float(best.value),  # type: ignore[arg-type]
                       best_number=best.number,
-                      best_params=to_model_params(settings.model, best.params), trials=rows,
+                      best_params=suggest_params(optuna.trial.FixedTrial(best.params),
+                                                 settings.model), trials=rows,
                       added=_finished(study) - before, seconds=seconds)
