@@ -64,6 +64,9 @@ _ROUND1_BAYES = _ROUND1 | {"ce_weight": 10.0}
 #: Round 3's `ours`: the shipped preset without round 4's additions.
 _ROUND3 = {"log_seconds": False, "last_turn": False}
 _ROUND3_BAYES = _ROUND3 | {"ce_weight": 10.0, "grad_clip": 50.0}
+#: Candidates on the `ours` preset get today's `ours` for every key they do not set: the older
+#: rounds' rows (round3, round6, ...) therefore train the deterministic nets with round 13's
+#: row-scaled L2 unless they set `weight_decay` (then the plain L2 of rounds 1-12).
 CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {"deterministic": {}, "bayesian": {}},
     # the shipped default (hibridge.models.params._OURS), for the final check (--final)
@@ -228,7 +231,9 @@ def _estimator(model: str, candidate: str, seed: int) -> Any:
     if candidate in ("ours", "paper"):  # the presets as shipped
         return make_estimator(model, preset=candidate, seed=seed)
     cand = CANDIDATES[candidate]
-    over = cand["bayesian" if model.endswith("bayesian") else "deterministic"]
+    over = dict(cand["bayesian" if model.endswith("bayesian") else "deterministic"])
+    if "weight_decay" in over:  # a plain L2 (rounds 1-12), not `ours`' row-scaled one
+        over.setdefault("weight_decay_rows", 0.0)
     return make_estimator(model, preset=cand.get("preset", "paper"), seed=seed, **over)
 
 
