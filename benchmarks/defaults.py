@@ -154,6 +154,9 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # round 11: below the top 3, the tail re-ranked towards the class frequencies
     "ours-tail3": {"preset": "ours", "deterministic": {"tail_keep": 3},
                    "bayesian": {"tail_keep": 3}},
+    # round 13: a tighter prior on the Bayesian nets' weights (its fidelity lead: the
+    # ADDR→DACT BNN's surrogate trees)
+    "ours-ps0.3": {"preset": "ours", "deterministic": {}, "bayesian": {"prior_std_weight": 0.3}},
     "ours-m10": {"preset": "ours", "deterministic": {"n_members": 10, "turn_units": 0},
                  "bayesian": {"n_members": 10, "turn_units": 0}},
 }
