@@ -154,6 +154,10 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # round 11: below the top 3, the tail re-ranked towards the class frequencies
     "ours-tail3": {"preset": "ours", "deterministic": {"tail_keep": 3},
                    "bayesian": {"tail_keep": 3}},
+    # round 14: the tail re-ranked below the top 2 instead of the top 3 (a rare class the net
+    # rates as low as the frequent ones no longer holds 3rd place against them)
+    "ours-tail2": {"preset": "ours", "deterministic": {"tail_keep": 2},
+                   "bayesian": {"tail_keep": 2}},
     # round 13: a tighter prior on the Bayesian nets' weights (its fidelity lead: the
     # ADDR→DACT BNN's surrogate trees)
     "ours-ps0.3": {"preset": "ours", "deterministic": {}, "bayesian": {"prior_std_weight": 0.3}},

@@ -52,6 +52,20 @@ def test_no_tail_class_climbs_above_the_kept_ones():
     np.testing.assert_allclose(out[0, 0] / out[0, 1], 7.0)  # the top two keep their ratio
 
 
+def test_the_tail_keeps_its_own_order_under_the_cap():
+    # the tail's 0.15 shared 0.02 : 0.46 : 0.5 gives classes 3 and 4 0.070 and 0.077, both above
+    # the kept class 1's 0.05: both are held below it, and the more frequent class 4 stays
+    # ahead of class 3 (a common cap would tie them and the class index would put 3 first)
+    p = np.array([[0.8, 0.05, 0.05, 0.05, 0.05]])
+    prior = np.array([0.01, 0.01, 0.02, 0.46, 0.5])
+    out = tail(p, prior, 2, 1.0)
+    assert list(np.argsort(-out[0], kind="stable")) == [0, 1, 4, 3, 2]
+    assert out[0, 1] > out[0, 4] > out[0, 3] > out[0, 2]
+    np.testing.assert_allclose(out[0, 3:] / out[0, 1], 1.0, atol=1e-8)  # a hair below
+    np.testing.assert_allclose(out[0, 2] / out[0, 1], 0.15 * 0.02 / 0.98 / 0.05, rtol=1e-6)
+    np.testing.assert_allclose(out.sum(), 1.0)
+
+
 def test_the_top_n_never_change_on_random_rows():
     rng = np.random.default_rng(0)
     p = rng.dirichlet(np.full(10, 0.3), size=500)

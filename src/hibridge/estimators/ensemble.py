@@ -130,9 +130,15 @@ def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float) -> np.ndarra
     q = np.where(in_tail, proba ** (1.0 - t) * prior[None, :] ** t, 0.0)
     total = q.sum(axis=1, keepdims=True)
     q = np.divide(q * mass, total, out=np.zeros_like(q), where=total > 0)
-    # the keep-th class stays above every tail class (ties would let a tail class climb)
+    # the keep-th class stays above every tail class (ties would let a tail class climb), and
+    # the tail keeps its own order under that cap: walked from its most probable class down,
+    # each is held a hair below the one before (a common cap would tie them, and a tie is
+    # broken by the class index, not by the frequencies the tail was re-ranked towards)
     floor = np.take_along_axis(proba, order[:, keep - 1:keep], axis=1)
-    q = np.minimum(q, floor * (1.0 - 1e-9))
+    by_q = np.argsort(-np.where(in_tail, q, -1.0), axis=1, kind="stable")
+    caps = floor * (1.0 - 1e-9) ** np.arange(1, c + 1)[None, :]
+    capped = np.minimum(np.take_along_axis(q, by_q, axis=1), caps)
+    np.put_along_axis(q, by_q, capped, axis=1)
     out = np.where(in_tail, q, proba)
     return out / out.sum(axis=1, keepdims=True)
 
