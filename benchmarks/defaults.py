@@ -362,6 +362,10 @@ def _table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
         f"{c} {below[c]}" for c in cands))
     print(f"\nwinner: {winner} (mean {means[winner]:.3f}, {below[winner]} pairs below the "
           f"prior's Hit@5; best baseline per dataset, mean {means['-']:.3f})")
+    tied = [c for c in cands if c != winner and round(means[c], 3) == round(means[winner], 3)]
+    if tied:  # e.g. candidates that change only the tail: their Hit@1 is equal by construction
+        print(f"(a tie on the mean with {', '.join(tied)}: the pairs below the prior decide, and "
+              "one pair can be one held-out behaviour; compare the tail figures above)")
 
 
 if __name__ == "__main__":
