@@ -30,7 +30,6 @@ only), ``--target``, ``--validation``/``--tolerance`` (the depth rule), ``--mark
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import subprocess
@@ -67,16 +66,11 @@ def _run(args: list[str]) -> None:
 
 def _model_code_sha() -> str:
     """Identity of the code that trains a default bundle (everything but explanations and the
-    CLI's rendering): a retrained model follows any change of the lead's defaults."""
-    h = hashlib.sha256()
-    src = ROOT / "src" / "hibridge"
-    for p in sorted(src.rglob("*.py")):
-        rel = p.relative_to(src)
-        if rel.parts[0] in ("explain", "commands", "runtime", "service"):
-            continue
-        h.update(str(rel).encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()[:12]
+    CLI's rendering): a retrained model follows any change of the lead's defaults. The same
+    hash keys ``hibridge evaluate``'s checkpoints."""
+    from hibridge.evaluation.protocol import code_fingerprint
+
+    return code_fingerprint()
 
 
 def dataset(name: str, work: Path) -> Path:

@@ -116,6 +116,26 @@ def test_resume_refuses_a_preset_whose_values_changed(small, tmp_path, monkeypat
     assert (tmp_path / "checkpoints" / "run.json").read_bytes() == run_json  # refused: unchanged
 
 
+def test_a_run_made_by_other_code_is_not_resumed(small, tmp_path, monkeypatch):
+    """Checkpoints made by another version of the model code (an upgrade, a local change to a
+    model) are refused, named as such, and the run directory is left as it was; the same code
+    resumes."""
+    from hibridge.errors import RunMismatchError
+    from hibridge.evaluation import protocol
+
+    kw = dict(structures=("flat",), inferences=("deterministic",), baselines=("majority",))
+    run_protocol(small, _settings(**kw), tmp_path)
+    fp = protocol.code_fingerprint()
+    assert len(fp) == 12 and fp == protocol.code_fingerprint()  # stable within a version
+    run_json = (tmp_path / "checkpoints" / "run.json").read_bytes()
+    assert fp.encode() in run_json
+    monkeypatch.setattr(protocol, "code_fingerprint", lambda: "0123456789ab")
+    with pytest.raises(RunMismatchError, match=r"different settings \(the code: another "
+                                               r"hibridge version or a local change"):
+        run_protocol(small, _settings(**kw), tmp_path)
+    assert (tmp_path / "checkpoints" / "run.json").read_bytes() == run_json
+
+
 def test_a_finished_run_grows_by_a_baseline_computing_only_its_folds(small, tmp_path):
     """Adding a baseline (or a model) to a finished run fits only the new model's folds, and
     the grown run's numbers equal a fresh run's with both; leaving it out again reuses it."""

@@ -36,7 +36,7 @@ def demo(
     """Run the whole offline pipeline on simulated data and print the paper's Table 1.
 
     Needs no downloads. A crashed or interrupted demo resumes from its finished folds when run
-    again with the same options.
+    again with the same options and the same hibridge code (results of other code are redone).
     """
     from hibridge.commands.evaluate import print_table1
     from hibridge.data.io import read_dataset, validate_file, write_dataset

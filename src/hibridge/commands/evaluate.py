@@ -86,7 +86,7 @@ def _csv_option(value: str, allowed: tuple[str, ...], what: str) -> tuple[str, .
 def evaluate(
     data: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
     out: Path = typer.Option(..., "--out", help="Results directory (created; an existing run "
-                             "with the same settings is resumed)."),
+                             "with the same settings, data and model code is resumed)."),
     structures: str = typer.Option("all", help="Structures: flat, addressee-first, "
                                    "dialogue-act-first (comma-separated) or 'all'."),
     inference: str = typer.Option("deterministic,bayesian", help="Inferences: deterministic, "

@@ -153,6 +153,26 @@ def dataset_fingerprint(dp: DecisionPoints) -> str:
     return h.hexdigest()[:16]
 
 
+#: Packages whose code does not change what a model predicts (explanations, the CLI's
+#: rendering, the live loop), left out of :func:`code_fingerprint`.
+_NOT_MODEL_CODE = ("explain", "commands", "runtime", "service")
+
+
+def code_fingerprint() -> str:
+    """Hash of the code that trains and scores a model (every hibridge source file but
+    :data:`_NOT_MODEL_CODE`), so a resume after an upgrade or a local change to a model, a
+    feature or a metric is refused instead of mixing folds computed by two versions."""
+    h = hashlib.sha256()
+    src = Path(__file__).resolve().parents[1]
+    for p in sorted(src.rglob("*.py")):
+        rel = p.relative_to(src)
+        if rel.parts[0] in _NOT_MODEL_CODE:
+            continue
+        h.update(str(rel).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
 # -- one unit of work --------------------------------------------------------------------------
 
 
@@ -277,7 +297,7 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
     folds = stratified_folds(dp.behaviour, dp.conversation_id, settings.n_folds,
                              settings.seed, settings.unit)  # type: ignore[arg-type]
     shared = {k: v for k, v in settings.identity().items() if k not in MODEL_SET_SETTINGS}
-    store = Checkpoints(out, shared | {"data": dataset_fingerprint(dp)},
+    store = Checkpoints(out, shared | {"data": dataset_fingerprint(dp), "code": code_fingerprint()},
                         models=resolved_hyperparameters(settings))
 
     models = settings.models

@@ -392,6 +392,11 @@ class CheckpointEntry:
 MODEL_SET_SETTINGS = ("structures", "inferences", "baselines", "gate")
 
 
+#: How a changed shared setting is named in the refusal (by its key otherwise).
+_SETTING_NAMES = {"code": "the code: another hibridge version or a local change to a model",
+                  "data": "the data"}
+
+
 class Checkpoints:
     """Per-(fold, model) checkpoints under ``<results dir>/checkpoints``.
 
@@ -419,6 +424,7 @@ class Checkpoints:
             if old != self.settings:
                 changed = [] if old is None else sorted(
                     k for k in set(old) | set(self.settings) if old.get(k) != self.settings.get(k))
+                changed = [_SETTING_NAMES.get(k, k) for k in changed]
                 raise RunMismatchError(
                     f"{self.directory.parent} holds a run with different settings "
                     f"({', '.join(changed) or 'unreadable run.json'}): use another --out "
