@@ -204,7 +204,7 @@ def test_storage_checks():
     assert check_storage("postgresql://u:p@db/hb", join=True) == "postgresql://u:p@db/hb"
 
 
-def test_join_rules(sim, tmp_path):
+def test_join_rules(sim, tmp_path, monkeypatch):
     _, dp = sim
     spec = f"journal:{tmp_path / 'study.log'}"
     with pytest.raises(ConfigError, match="no study 'hibridge-gate'"):
@@ -217,6 +217,14 @@ def test_join_rules(sim, tmp_path):
     other = decision_points(simulate("mall", 20, 1)[0])
     with pytest.raises(ConfigError, match="started on different data"):
         run_study(other, TuneSettings("gate", **FAST), 1, storage=spec, join=True)
+    from hibridge.evaluation import protocol
+
+    mine = protocol.code_fingerprint()
+    monkeypatch.setattr(protocol, "code_fingerprint", lambda: "0123456789ab")  # another version
+    with pytest.raises(ConfigError, match=r"started by other hibridge model code \("
+                                          + mine + " vs yours 0123456789ab"):
+        run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec, join=True)
+    monkeypatch.undo()
     joined = run_study(dp, TuneSettings("gate", **FAST), 2, storage=spec, join=True)
     assert len(joined.trials) == 3 and joined.added == 2
     # a joining process draws other configurations than the first one did

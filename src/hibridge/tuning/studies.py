@@ -114,11 +114,14 @@ def make_pruner() -> optuna.pruners.MedianPruner:
 
 _IDENTITY_ATTR = "hibridge_settings"
 _DATA_ATTR = "hibridge_data"
+_CODE_ATTR = "hibridge_code"
 
 
 def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage | None,
                     study_name: str, join: bool, fingerprint: str, sampler_seed: int,
                     where: str) -> optuna.Study:
+    from hibridge.evaluation.protocol import code_fingerprint
+
     sampler, pruner = make_sampler(sampler_seed), make_pruner()
     if join:
         try:
@@ -138,6 +141,11 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
         if study.user_attrs.get(_DATA_ATTR) not in (None, fingerprint):
             raise ConfigError(f"--join: study {study_name!r} was started on different data; "
                               "every worker must tune on the same file")
+        code = study.user_attrs.get(_CODE_ATTR)
+        if code not in (None, code_fingerprint()):  # trials scored by two versions of a model
+            raise ConfigError(f"--join: study {study_name!r} was started by other hibridge "
+                              f"model code ({code} vs yours {code_fingerprint()}): install the "
+                              "same version on every machine, or start another --study-name")
         return study
     try:
         study = optuna.create_study(study_name=study_name, storage=storage, sampler=sampler,
@@ -147,6 +155,7 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
                           "trials to it, or choose another --study-name") from None
     study.set_user_attr(_IDENTITY_ATTR, settings.identity())
     study.set_user_attr(_DATA_ATTR, fingerprint)
+    study.set_user_attr(_CODE_ATTR, code_fingerprint())
     return study
 
 
