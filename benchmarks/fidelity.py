@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from hibridge.evaluation.protocol import code_fingerprint
 from hibridge.simulation import SCENARIOS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -62,15 +63,6 @@ def _run(args: list[str]) -> None:
     r = subprocess.run(_hibridge() + args, env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"hibridge {' '.join(args)} failed:\n{r.stdout}\n{r.stderr}")
-
-
-def _model_code_sha() -> str:
-    """Identity of the code that trains a default bundle (everything but explanations and the
-    CLI's rendering): a retrained model follows any change of the lead's defaults. The same
-    hash keys ``hibridge evaluate``'s checkpoints."""
-    from hibridge.evaluation.protocol import code_fingerprint
-
-    return code_fingerprint()
 
 
 def dataset(name: str, work: Path) -> Path:
@@ -332,7 +324,7 @@ def main() -> None:
         distill.SIGMA = args.sigma
     if args.continuations is not None:
         distill.HIER_CONTINUATIONS, distill.HIER_CONTINUATION_TURNS = args.continuations
-    code = _model_code_sha()
+    code = code_fingerprint()  # the code that trains a bundle: retrained when it changes
     reports: list[dict[str, Any]] = []
     seeds = list(dict.fromkeys(args.train_seeds))
     many = len(seeds) > 1

@@ -135,7 +135,7 @@ def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float) -> np.ndarra
     # each is held a hair below the one before (a common cap would tie them, and a tie is
     # broken by the class index, not by the frequencies the tail was re-ranked towards)
     floor = np.take_along_axis(proba, order[:, keep - 1:keep], axis=1)
-    by_q = np.argsort(-np.where(in_tail, q, -1.0), axis=1, kind="stable")
+    by_q = ranking(np.where(in_tail, q, -1.0))
     caps = floor * (1.0 - 1e-9) ** np.arange(1, c + 1)[None, :]
     capped = np.minimum(np.take_along_axis(q, by_q, axis=1), caps)
     np.put_along_axis(q, by_q, capped, axis=1)

@@ -18,6 +18,7 @@ and the report are computed from the checkpoints. Work runs in a pool of worker 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import time
 from collections.abc import Mapping, Sequence
@@ -154,14 +155,16 @@ def dataset_fingerprint(dp: DecisionPoints) -> str:
 
 
 #: Packages whose code does not change what a model predicts (explanations, the CLI's
-#: rendering, the live loop), left out of :func:`code_fingerprint`.
-_NOT_MODEL_CODE = ("explain", "commands", "runtime", "service")
+#: rendering, the live loop and its service), left out of :func:`code_fingerprint`.
+_NOT_MODEL_CODE = ("explain", "commands", "runtime")
 
 
+@functools.cache
 def code_fingerprint() -> str:
     """Hash of the code that trains and scores a model (every hibridge source file but
     :data:`_NOT_MODEL_CODE`), so a resume after an upgrade or a local change to a model, a
-    feature or a metric is refused instead of mixing folds computed by two versions."""
+    feature or a metric is refused instead of mixing folds computed by two versions. Computed
+    once per process: the code a process runs is the code it loaded."""
     h = hashlib.sha256()
     src = Path(__file__).resolve().parents[1]
     for p in sorted(src.rglob("*.py")):

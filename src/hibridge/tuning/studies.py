@@ -141,11 +141,11 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
         if study.user_attrs.get(_DATA_ATTR) not in (None, fingerprint):
             raise ConfigError(f"--join: study {study_name!r} was started on different data; "
                               "every worker must tune on the same file")
-        code = study.user_attrs.get(_CODE_ATTR)
-        if code not in (None, code_fingerprint()):  # trials scored by two versions of a model
+        code, mine_code = study.user_attrs.get(_CODE_ATTR), code_fingerprint()
+        if code not in (None, mine_code):  # trials scored by two versions of a model would mix
             raise ConfigError(f"--join: study {study_name!r} was started by other hibridge "
-                              f"model code ({code} vs yours {code_fingerprint()}): install the "
-                              "same version on every machine, or start another --study-name")
+                              f"model code ({code} vs yours {mine_code}): install the same "
+                              "version on every machine, or start another --study-name")
         return study
     try:
         study = optuna.create_study(study_name=study_name, storage=storage, sampler=sampler,
