@@ -158,10 +158,6 @@ CANDIDATES: dict[str, dict[str, dict[str, Any]]] = {
     # rates as low as the frequent ones no longer holds 3rd place against them)
     "ours-tail2": {"preset": "ours", "deterministic": {"tail_keep": 2},
                    "bayesian": {"tail_keep": 2}},
-    # round 15: the top 3 kept, but held only below the top 2: a frequent tail class whose
-    # share beats the 3rd class's probability ranks above it
-    "ours-hold2": {"preset": "ours", "deterministic": {"tail_hold": 2},
-                   "bayesian": {"tail_hold": 2}},
     # round 13: a tighter prior on the Bayesian nets' weights (its fidelity lead: the
     # ADDR→DACT BNN's surrogate trees)
     "ours-ps0.3": {"preset": "ours", "deterministic": {}, "bayesian": {"prior_std_weight": 0.3}},

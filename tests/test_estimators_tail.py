@@ -66,26 +66,6 @@ def test_the_tail_keeps_its_own_order_under_the_cap():
     np.testing.assert_allclose(out.sum(), 1.0)
 
 
-def test_a_held_tail_climbs_above_a_kept_class_below_the_hold():
-    # keep 3, t = 1: the tail's 0.14 shared 0.3 : 0.2 : 0.09 gives classes 3, 4 and 5 0.0712,
-    # 0.0475 and 0.0214. Held below the top 3 (the default), class 3 is capped under class 2's
-    # 0.06; held below the top 2, it keeps its share and ranks above class 2, which keeps its
-    # own probability (no cap bites, so the row needs no renormalising)
-    p = np.array([[0.6, 0.2, 0.06, 0.05, 0.05, 0.04]])
-    prior = np.array([0.2, 0.2, 0.01, 0.3, 0.2, 0.09])
-    shares = 0.14 * np.array([0.3, 0.2, 0.09]) / 0.59
-    held3 = tail(p, prior, 3, 1.0)
-    assert list(np.argsort(-held3[0], kind="stable")) == [0, 1, 2, 3, 4, 5]
-    held2 = tail(p, prior, 3, 1.0, hold=2)
-    assert list(np.argsort(-held2[0], kind="stable")) == [0, 1, 3, 2, 4, 5]
-    np.testing.assert_allclose(held2, [[0.6, 0.2, 0.06, *shares]])
-    np.testing.assert_array_equal(tail(p, prior, 3, 1.0, hold=3), held3)  # hold = keep
-    # but never above the hold-th: with a tail of 0.5 class 3 would get 0.25 > 0.2
-    q = np.array([[0.4, 0.1, 0.05, 0.2, 0.15, 0.1]])
-    out = tail(q, prior, 2, 1.0, hold=1)
-    assert np.argmax(out[0]) == 0 and out[0, 3] < out[0, 0]
-
-
 def test_the_top_n_never_change_on_random_rows():
     rng = np.random.default_rng(0)
     p = rng.dirichlet(np.full(10, 0.3), size=500)
@@ -168,29 +148,7 @@ def test_the_round_trip_and_a_damaged_tail(fitted, spring_frames, tmp_path):
         "format"] == "hibridge-ensemble/1"
     doc["tail_power"] = 2.0  # (the saved model's checksums refuse any edit; the engine's
     path.write_text(json.dumps(doc))  # own reader checks the values too)
-    with pytest.raises(BundleError,
-                       match="ensemble.json is damaged: tail keep 3, hold 0, power 2.0"):
-        EnsembleEngine.load(path.parent, lambda d: None)
-
-
-def test_a_held_tail_round_trips_and_keeps_the_top_two(fitted, spring_frames, tmp_path):
-    X, y, _ = spring_frames
-    _, off = fitted
-    held = make_estimator("flat-deterministic", seed=2, n_members=3, tail_keep=3,
-                          tail_hold=2, **FAST).fit(X, y)
-    eng = held.engine_
-    assert (eng.tail_keep, eng.tail_hold) == (3, 2) and eng.tail_power in TAIL_GRID[1:]
-    got, ref = held.predict_proba(X), off.predict_proba(X)
-    np.testing.assert_array_equal(np.argsort(-got, 1, kind="stable")[:, :2],
-                                  np.argsort(-ref, 1, kind="stable")[:, :2])
-    held.save(tmp_path / "h")
-    path = tmp_path / "h" / "engine" / "ensemble.json"
-    doc = json.loads(path.read_text())
-    assert doc["format"] == "hibridge-ensemble/4" and doc["tail_hold"] == 2
-    np.testing.assert_array_equal(load_estimator(tmp_path / "h").predict_proba(X), got)
-    doc["tail_hold"] = 3  # format 4 holds below fewer classes than it keeps, or it is damaged
-    path.write_text(json.dumps(doc))
-    with pytest.raises(BundleError, match="damaged: tail keep 3, hold 3, power"):
+    with pytest.raises(BundleError, match="ensemble.json is damaged: tail keep 3, power 2.0"):
         EnsembleEngine.load(path.parent, lambda d: None)
 
 
@@ -204,8 +162,6 @@ def test_bad_values_are_refused():
         make_estimator("flat-deterministic", tail_keep=-1).resolved_params()
     with pytest.raises(ConfigError, match="tail_keep"):
         make_estimator("gate", tail_keep=3).resolved_params()
-    with pytest.raises(ConfigError, match="tail_hold 3 is above tail_keep 2; .* at most 2"):
-        make_estimator("flat-deterministic", tail_keep=2, tail_hold=3).resolved_params()
 
 
 def test_a_hierarchys_heads_follow_the_final_joint(spring_frames):

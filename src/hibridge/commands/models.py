@@ -56,7 +56,7 @@ def train_cmd(
     weight_decay, weight_decay_rows, class_weighted, ce_weight, max_class_weight, aug_copies,
     aug_noise, lambda_h, prior_std_weight, prior_std_bias, batch_size, max_epochs, patience,
     lr_decay, grad_clip, val_fraction, predictive_samples, sample_seed, init_scale, svi,
-    stop_early, early_stopping, n_members, prior_mix, linear_mix, tail_keep, tail_hold, recency,
+    stop_early, early_stopping, n_members, prior_mix, linear_mix, tail_keep, recency,
     participation, log_seconds, last_turn, aug_permute (each model accepts those it uses;
     hibridge.models.params documents them and their defaults).
     """

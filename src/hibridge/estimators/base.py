@@ -235,9 +235,6 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _tail_keep(self) -> int:
         return 0
 
-    def _tail_hold(self) -> int:
-        return 0
-
     def _fit_engines(self, Xs: np.ndarray, yi: np.ndarray, batch: DecisionBatch,
                      progress: ProgressCallback | None
                      ) -> tuple[Any, np.ndarray, np.ndarray | None]:
@@ -278,7 +275,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                 oof.append(self._engine_predict(engine, Xs[va], batch[va]).proba)
         val = np.concatenate(val_rows) if val_rows else np.zeros(0, dtype=np.int64)
         proba = np.concatenate(oof) if oof else None
-        keep, hold = self._tail_keep(), self._tail_hold()
+        keep = self._tail_keep()
         if k <= 1 and not self._prior_mix() and not self._linear_mix() and keep <= 0:
             return members[0], val, proba
         linear, lin_oof = self._fit_linear(Xs, yi, splits, seeds, progress)
@@ -291,11 +288,10 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             proba = mix(proba, prior, a, lin_oof, b)
             if keep > 0:
                 proba = proba / proba.sum(axis=1, keepdims=True)
-                t = fit_tail(proba, yi[val], tail_prior, keep, hold)
-                proba = tail(proba, tail_prior, keep, t, hold)
+                t = fit_tail(proba, yi[val], tail_prior, keep)
+                proba = tail(proba, tail_prior, keep, t)
         ens = EnsembleEngine(members, prior, a, linear if b > 0 else (), b,
-                             keep if t > 0 else 0, t, tail_prior if t > 0 else None,
-                             hold if t > 0 else 0)
+                             keep if t > 0 else 0, t, tail_prior if t > 0 else None)
         return ens, val, proba
 
     def _fit_linear(self, Xs: np.ndarray, yi: np.ndarray,

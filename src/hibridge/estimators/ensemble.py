@@ -21,10 +21,7 @@ where the linear model is nearly right, small where the network's interactions m
 stay, and the tail's mass is shared out as ``p^(1 - t) prior^t`` (``prior`` the training
 frequencies smoothed by half a count), ``t`` fitted on the same held-out rows. A network's 4th
 and 5th choices rest on a handful of training turns, the frequencies on all of them; the top m
-(and so Hit@1 .. Hit@m) cannot change. ``tail_hold`` h < m lets a tail class whose share is
-larger than a kept class's probability rank above it, below the top h (Hit@1 .. Hit@h cannot
-change): a rare class the network rates no higher than frequent ones then does not hold a
-place in the top m against them. A hierarchy's heads are read from the final joint, so a
+(and so Hit@1 .. Hit@m) cannot change. A hierarchy's heads are read from the final joint, so a
 head off the chosen path (what the robot would say were it to address the group) moves with
 the tail too.
 """
@@ -47,11 +44,10 @@ from hibridge.taxonomy import ranking
 
 ENSEMBLE_FILE = "ensemble.json"
 #: Formats read: 1 (members + prior mixture), 2 (and linear experts; written only with them),
-#: 3 (and a re-ranked tail; written only with one), 4 (and a tail held below fewer classes
-#: than it keeps). A reader that ignored any would predict differently, so each is written
-#: under a format older readers refuse.
+#: 3 (and a re-ranked tail; written only with one). A reader that ignored either would predict
+#: differently, so each is written under a format older readers refuse.
 ENSEMBLE_FORMATS: tuple[str, ...] = ("hibridge-ensemble/1", "hibridge-ensemble/2",
-                                     "hibridge-ensemble/3", "hibridge-ensemble/4")
+                                     "hibridge-ensemble/3")
 #: Mixture weights tried for the class prior.
 MIX_GRID: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 #: Mixture weights tried for the linear expert.
@@ -118,18 +114,14 @@ def smoothed_prior(counts: np.ndarray) -> np.ndarray:
     return (counts + 0.5) / (counts.sum() + 0.5 * len(counts))
 
 
-def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float, hold: int = 0
-         ) -> np.ndarray:
+def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float) -> np.ndarray:
     """Rows of ``proba`` with every class ranked below the top ``keep`` given a share
-    ``p^(1 - t) prior^t`` of the mass those classes held, renormalised. No tail class climbs
-    above the ``hold``-th class (0: the ``keep``-th); between the two, a kept class keeps its
-    probability and a tail class whose share is larger ranks above it. ``t`` = 0 or ``keep``
-    >= the number of classes leaves ``proba`` as it is."""
+    ``p^(1 - t) prior^t`` of the mass those classes held (none above the ``keep``-th class),
+    renormalised. ``t`` = 0 or ``keep`` >= the number of classes leaves ``proba`` as it is."""
     proba = np.asarray(proba, dtype=np.float64)
     n, c = proba.shape
     if t <= 0 or keep >= c or keep < 1 or n == 0:
         return proba
-    hold = keep if hold <= 0 else min(hold, keep)
     order = ranking(proba)
     rank = np.empty_like(order)
     np.put_along_axis(rank, order, np.arange(c)[None, :].repeat(n, 0), axis=1)
@@ -138,11 +130,11 @@ def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float, hold: int = 
     q = np.where(in_tail, proba ** (1.0 - t) * prior[None, :] ** t, 0.0)
     total = q.sum(axis=1, keepdims=True)
     q = np.divide(q * mass, total, out=np.zeros_like(q), where=total > 0)
-    # the hold-th class stays above every tail class (ties would let a tail class climb), and
+    # the keep-th class stays above every tail class (ties would let a tail class climb), and
     # the tail keeps its own order under that cap: walked from its most probable class down,
     # each is held a hair below the one before (a common cap would tie them, and a tie is
     # broken by the class index, not by the frequencies the tail was re-ranked towards)
-    floor = np.take_along_axis(proba, order[:, hold - 1:hold], axis=1)
+    floor = np.take_along_axis(proba, order[:, keep - 1:keep], axis=1)
     by_q = ranking(np.where(in_tail, q, -1.0))
     caps = floor * (1.0 - 1e-9) ** np.arange(1, c + 1)[None, :]
     capped = np.minimum(np.take_along_axis(q, by_q, axis=1), caps)
@@ -151,14 +143,13 @@ def tail(proba: np.ndarray, prior: np.ndarray, keep: int, t: float, hold: int = 
     return out / out.sum(axis=1, keepdims=True)
 
 
-def fit_tail(proba: np.ndarray, y: np.ndarray, prior: np.ndarray, keep: int,
-             hold: int = 0) -> float:
+def fit_tail(proba: np.ndarray, y: np.ndarray, prior: np.ndarray, keep: int) -> float:
     """The :data:`TAIL_GRID` exponent minimising the NLL of :func:`tail` on (y); ties keep the
     smaller."""
     rows = np.arange(len(y))
     best_t, best = 0.0, np.inf
     for t in TAIL_GRID:
-        p = tail(proba, prior, keep, t, hold)[rows, y]
+        p = tail(proba, prior, keep, t)[rows, y]
         nll = float(-np.log(np.clip(p, 1e-12, None)).mean())
         if nll < best - 1e-9:
             best_t, best = t, nll
@@ -172,7 +163,7 @@ class EnsembleEngine:
     def __init__(self, members: Sequence[Any], prior: np.ndarray | None = None,
                  mix: float = 0.0, linear: Sequence[Any] = (), linear_mix: float = 0.0,
                  tail_keep: int = 0, tail_power: float = 0.0,
-                 tail_prior: np.ndarray | None = None, tail_hold: int = 0):
+                 tail_prior: np.ndarray | None = None):
         self.members = list(members)
         self.prior = None if prior is None else np.asarray(prior, dtype=np.float64)
         self.mix = float(mix)
@@ -181,12 +172,8 @@ class EnsembleEngine:
         self.tail_keep = int(tail_keep)
         self.tail_power = float(tail_power)
         self.tail_prior = None if tail_prior is None else np.asarray(tail_prior, np.float64)
-        # 0 or tail_keep: no tail class climbs above the kept ones (formats 3 and older)
-        self.tail_hold = 0 if int(tail_hold) >= self.tail_keep else int(tail_hold)
         if self.tail_power > 0 and (self.tail_prior is None or self.tail_keep < 1):
             raise ValueError("a re-ranked tail needs tail_keep >= 1 and its prior")
-        if self.tail_hold < 0:
-            raise ValueError(f"tail hold {tail_hold}")
 
     @property
     def has_tail(self) -> bool:
@@ -197,7 +184,7 @@ class EnsembleEngine:
         """The members' mean probabilities (rows of ``proba``) after the re-ranked tail."""
         if not self.has_tail:
             return proba
-        return tail(proba, self.tail_prior, self.tail_keep, self.tail_power, self.tail_hold)
+        return tail(proba, self.tail_prior, self.tail_keep, self.tail_power)
 
     def linear_proba(self, X: np.ndarray, n_classes: int) -> np.ndarray | None:
         """The linear experts' mean probabilities (None without them)."""
@@ -261,8 +248,6 @@ class EnsembleEngine:
             doc.update(format="hibridge-ensemble/3", tail_keep=self.tail_keep,
                        tail_power=self.tail_power,
                        tail_prior=[float(v) for v in self.tail_prior])
-            if self.tail_hold:  # version 4: ditto a tail held below fewer classes
-                doc.update(format="hibridge-ensemble/4", tail_hold=self.tail_hold)
         atomic_write_text(d / ENSEMBLE_FILE, json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
     @classmethod
@@ -284,15 +269,12 @@ class EnsembleEngine:
             tail_keep = int(doc.get("tail_keep", 0))
             tail_power = float(doc.get("tail_power", 0.0))
             tail_prior = doc.get("tail_prior")
-            tail_hold = int(doc.get("tail_hold", 0)) if doc["format"] == ENSEMBLE_FORMATS[3] \
-                else 0
-            if doc["format"] not in ENSEMBLE_FORMATS[2:]:
+            if doc["format"] != ENSEMBLE_FORMATS[2]:
                 tail_keep, tail_power, tail_prior = 0, 0.0, None
             elif not (tail_keep >= 1 and 0.0 < tail_power <= 1.0 and tail_prior is not None
                       and all(float(v) > 0 for v in tail_prior)
-                      and (prior is None or len(tail_prior) == len(prior))
-                      and (doc["format"] != ENSEMBLE_FORMATS[3] or 1 <= tail_hold < tail_keep)):
-                raise ValueError(f"tail keep {tail_keep}, hold {tail_hold}, power {tail_power}")
+                      and (prior is None or len(tail_prior) == len(prior))):
+                raise ValueError(f"tail keep {tail_keep}, power {tail_power}")
         except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
             raise BundleError(f"{d / ENSEMBLE_FILE} is damaged: {e}") from e
         from hibridge.baselines.classic import SparseLogRegBaseline
@@ -301,5 +283,4 @@ class EnsembleEngine:
         linear = [SparseLogRegBaseline.load(d / f"linear{k}") for k in range(n_linear)]
         return cls(members, None if prior is None else np.asarray(prior), mix, linear,
                    linear_mix, tail_keep, tail_power,
-                   None if tail_prior is None else np.asarray(tail_prior, dtype=np.float64),
-                   tail_hold)
+                   None if tail_prior is None else np.asarray(tail_prior, dtype=np.float64))

@@ -119,9 +119,6 @@ class BehaviourNet(HibridgeEstimator):
     def _tail_keep(self) -> int:
         return int(self.resolved_params().get("tail_keep", 0))
 
-    def _tail_hold(self) -> int:
-        return int(self.resolved_params().get("tail_hold", 0))
-
 
 @with_parameters({"threshold": 0.5, **_COMMON, **{k: None for k in GATE_DEFAULTS}})
 class SpeakGateNet(HibridgeEstimator):

@@ -43,7 +43,6 @@ n_members                 int    ensemble members, each held out on its own grou
 prior_mix                 bool   mix with the class prior (weight fitted on held-out rows)
 linear_mix                bool   mix with an L1 logistic regression of the same inputs (ditto)
 tail_keep                 int    re-rank below the top N classes towards the class frequencies
-tail_hold                 int    no re-ranked class climbs above the top N (0 = tail_keep's N)
 recency                   float  input weight recency**k of the window turn k turns before the last
 participation             bool   append participation summaries (speaking-time shares) to the inputs
 log_seconds               bool   z-score the seconds columns after a log1p
@@ -122,10 +121,6 @@ KEYS: dict[str, tuple[type, str]] = {
                        "fitted on the members' held-out predictions, so a 4th or 5th choice "
                        "is not ranked on a network's noise; 0 = off; behaviour models only "
                        "(not in the paper: 0)"),
-    "tail_hold": (int, "no re-ranked tail class climbs above the top N; below them, a kept "
-                       "class keeps its probability and a tail class with a larger share "
-                       "ranks above it; 0 = tail_keep's N; behaviour models only (not in the "
-                       "paper: 0)"),
     "recency": (float, "input weight of a window turn k turns older than the last one is "
                        "recency**k (after standardisation; a prior that older turns matter "
                        "less); 1 = all turns alike (not in the paper: 1)"),
@@ -168,8 +163,7 @@ _BAYES_TRAINING: dict[str, Any] = {
     "participation": False, "log_seconds": False, "last_turn": False, "batch_norm": True,
 }
 #: Behaviour models only (the gate has no turn encoder).
-_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0, "linear_mix": False, "tail_keep": 0,
-                                   "tail_hold": 0}
+_BEHAVIOUR_ONLY: dict[str, Any] = {"turn_units": 0, "linear_mix": False, "tail_keep": 0}
 
 #: Speak/no-speak gate (tab:hparams-det, first column).
 GATE_DEFAULTS: dict[str, Any] = {
@@ -265,7 +259,7 @@ def _coerce(key: str, value: Any, where: str) -> Any:
 MAX_SIZES: dict[str, int] = {
     "hidden_layers": 64, "hidden_units": 65_536, "batch_size": 1_000_000, "aug_copies": 1_000,
     "predictive_samples": 100_000, "max_epochs": 1_000_000, "patience": 1_000_000,
-    "turn_units": 65_536, "tail_keep": 1_000, "tail_hold": 1_000,
+    "turn_units": 65_536, "tail_keep": 1_000,
 }
 
 
@@ -286,8 +280,7 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key in ("lr_decay", "recency") and not 0.0 < value <= 1.0:
         bad = "in (0, 1]"
     elif key in ("weight_decay", "weight_decay_rows", "aug_copies", "aug_noise", "lambda_h",
-                 "grad_clip", "ce_weight", "sample_seed", "turn_units", "tail_keep",
-                 "tail_hold") and value < 0:
+                 "grad_clip", "ce_weight", "sample_seed", "turn_units", "tail_keep") and value < 0:
         bad = ">= 0"
     elif key in CHOICES and value not in CHOICES[key]:
         bad = f"one of {', '.join(CHOICES[key])}"
@@ -297,14 +290,7 @@ def _check_range(key: str, value: Any, where: str) -> None:
 
 def check_consistent(params: Mapping[str, Any], where: str = "params") -> None:
     """Refuse settings that contradict each other: ``weight_decay_rows`` replaces
-    ``weight_decay``, so both above 0 would silently ignore one of them; a ``tail_hold`` above
-    ``tail_keep`` would hold classes the tail does not keep."""
-    hold, keep = int(params.get("tail_hold", 0)), int(params.get("tail_keep", 0))
-    if hold > keep:
-        raise ConfigError(
-            f"{where}: tail_hold {hold} is above tail_keep {keep}; no tail class can climb "
-            f"above a class the tail does not keep, so set tail_hold to at most {keep} "
-            "(0 = tail_keep's)")
+    ``weight_decay``, so both above 0 would silently ignore one of them."""
     if float(params.get("weight_decay", 0.0)) > 0 and \
             float(params.get("weight_decay_rows", 0.0)) > 0:
         raise ConfigError(
