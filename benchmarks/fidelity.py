@@ -231,6 +231,10 @@ def main() -> None:
     ap.add_argument("--single-split", action="store_true",
                     help="one held-out quarter instead of cross-fitting (hibridge surrogates "
                          "--single-split)")
+    ap.add_argument("--holdout", type=float, default=None,
+                    help="held-out fraction: round(1 / it) cross-fitting folds, or the "
+                         "quarter of --single-split (hibridge surrogates --holdout; default "
+                         "0.25)")
     ap.add_argument("--max-depth", type=int, default=None)
     ap.add_argument("--target", type=float, default=None,
                     help="fidelity target that chooses each tree's depth (1.0: always the "
@@ -289,6 +293,8 @@ def main() -> None:
         kwargs["seed"] = args.seed
     if args.single_split:
         kwargs["cross_fit"] = False
+    if args.holdout is not None:
+        kwargs["holdout"] = args.holdout
     if args.max_depth is not None:
         kwargs["max_depth"] = args.max_depth
     if args.target is not None:
