@@ -236,3 +236,37 @@ def test_pairwise_summary_beside_the_full_table(results_dir):
     sig = sum(t["p_adjusted"] < 0.05 for t in tests)
     assert row.split("|")[2].strip().startswith(f"{sig}/{len(tests)} (max p ")
     assert "| A | B | Metric |" in full
+
+
+def test_hit_panels_start_below_the_quartiles_they_compare():
+    """Each Hit@k panel's axis starts a step below the lowest lower quartile (floored to 0.05,
+    less 0.05; 0 when that is below 0.1) and ends a step above the highest value (ceiled to
+    0.05, plus 0.05; at most 1): SPRING's Hit@5 boxes at 0.96-0.99 on a 0-1 axis were one
+    tenth of the panel, AMI's Hit@1 at 0.1-0.4 a third."""
+    from hibridge.evaluation.report import _panel_range
+
+    # lower quartiles 0.9675 and 0.9325: floor(0.9325 x 20) / 20 = 0.90, less 0.05
+    assert _panel_range([np.array([0.96, 0.97, 0.98, 0.99]),
+                         np.array([0.92, 0.93, 0.97, 0.99])]) == pytest.approx((0.85, 1.0))
+    # top 0.71 -> 0.75 + 0.05; a baseline's 0.82 (not compared) widens it to 0.90
+    assert _panel_range([np.array([0.62, 0.70, 0.71])]) == pytest.approx((0.60, 0.80))
+    assert _panel_range([np.array([0.62, 0.70, 0.71])],
+                        [np.array([0.3, 0.82])]) == pytest.approx((0.60, 0.90))
+    # AMI's Hit@1: 0.05 would be below 0.1, so from 0; up to 0.40 + 0.05
+    assert _panel_range([np.array([0.12, 0.2, 0.3, 0.4])]) == pytest.approx((0.0, 0.45))
+    assert _panel_range([np.array([])]) == (0.0, 1.0)
+
+
+def test_the_hit_plot_draws_the_prior_and_marks_clipped_folds(tmp_path):
+    """The class prior's mean is drawn in every panel and named in the legend; a fold below a
+    panel's axis is drawn on its edge and the legend says so (the fabricated majority class
+    lies far below our models' Hit@3 and Hit@5)."""
+    from hibridge.evaluation.report import plot_hit_boxplots
+
+    r = _fabricated()
+    for f in range(10):
+        r.add("prior", f, {"hit@1": 0.30, "hit@3": 0.72, "hit@5": 0.85})
+    png = plot_hit_boxplots(r, tmp_path / "box.png")
+    svg = (tmp_path / "box.svg").read_text()
+    assert png is not None and png.is_file()
+    assert "class prior's mean" in svg and "fold below the axis" in svg

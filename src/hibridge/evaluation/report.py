@@ -363,24 +363,46 @@ def _horizontal_box_kwargs(ax: Any, labels: list[str]) -> dict[str, Any]:
 
 
 @_styled
+def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] = ()
+                 ) -> tuple[float, float]:
+    """x-limits of one Hit@k panel: from the lowest lower quartile in ``refs`` (floored to a
+    multiple of 0.05, less 0.05; 0 when that is below 0.1) to the highest value in ``refs``
+    and ``everything`` (ceiled to a multiple of 0.05, plus 0.05; at most 1)."""
+    q1 = [float(np.quantile(v, 0.25)) for v in refs if v.size]
+    top = [float(np.max(v)) for v in (*refs, *everything) if v.size]
+    if not q1:
+        return 0.0, 1.0
+    lo = np.floor(min(q1) * 20.0 + 1e-9) / 20.0 - 0.05
+    hi = min(1.0, np.ceil(max(top) * 20.0 - 1e-9) / 20.0 + 0.05)
+    return (0.0 if lo < 0.1 else float(lo)), float(hi)
+
+
 def plot_hit_boxplots(results: Results, path: Path,
                       metrics: Sequence[str] = N.HIT_METRICS) -> Path | None:
     """One panel per Hit@k, one box (per-fold values, every fold drawn as a dot) per model;
-    baselines grey, our models blue, the best mean per panel marked."""
+    baselines grey, our models blue, the best mean per panel marked, the class prior's mean
+    as a dotted line (issue 9's Hit@5 bar). Each panel's axis starts just below the lower
+    quartiles of our models and the class prior (:func:`_panel_range`): Hit@3 and Hit@5 of
+    every useful model sit in the top tenth of [0, 1], where a common 0-1 axis hid their
+    differences. Fold values below the axis are drawn on its edge as open triangles."""
     models = [m for m in _behaviour_models(results) if any(k in results.metrics(m)
                                                            for k in metrics)]
     if not models:
         return None
-    fig = _figure(2.35 * len(metrics) + 1.9, 0.27 * len(models) + 0.9)
+    fig = _figure(2.35 * len(metrics) + 1.9, 0.27 * len(models) + 1.25)
     axes = fig.subplots(1, len(metrics), sharey=True, squeeze=False)[0]
     labels = [N.display_name(m) for m in models]
     ys = np.arange(1, len(models) + 1)
     summ = results.summary()
+    handles: dict[str, Any] = {}
     for i, (ax, k) in enumerate(zip(axes, metrics, strict=True)):
         data = []
         for m in models:
             v = results.values(m, k)
             data.append(v[np.isfinite(v)])
+        refs = [v for m, v in zip(models, data, strict=True)
+                if N.is_proposed(m) or m == "prior"]
+        lo, hi = _panel_range(refs or data, data)
         bp = ax.boxplot(data, positions=ys, widths=0.6, patch_artist=True, showfliers=False,
                         **_horizontal_box_kwargs(ax, labels))
         for box, m in zip(bp["boxes"], models, strict=True):
@@ -392,16 +414,31 @@ def plot_hit_boxplots(results: Results, path: Path,
         for line in bp["medians"]:
             line.set(color="black", linewidth=1.1)
         rng = np.random.default_rng(0)
+        margin = 0.012 * (hi - lo)
         for y, v in zip(ys, data, strict=True):
-            ax.scatter(v, y + rng.uniform(-0.12, 0.12, v.size), s=6, color="black",
-                       alpha=0.55, linewidths=0, zorder=3)
+            jitter = y + rng.uniform(-0.12, 0.12, v.size)
+            inside = v >= lo
+            ax.scatter(v[inside], jitter[inside], s=6, color="black", alpha=0.55,
+                       linewidths=0, zorder=3)
+            if (~inside).any():
+                handles["clipped"] = ax.scatter(
+                    np.full(int((~inside).sum()), lo + margin), jitter[~inside], s=14,
+                    marker="<", facecolors="none", edgecolors="black", linewidths=0.6,
+                    zorder=3, clip_on=False, label="fold below the axis")
         means = [summ.get(m, {}).get(k, {}).get("mean", np.nan) for m in models]
+        if "prior" in models and np.isfinite(means[models.index("prior")]):
+            handles["prior"] = ax.axvline(means[models.index("prior")], color=_GREY,
+                                          linewidth=0.9, linestyle=(0, (2, 2)), zorder=1,
+                                          label="class prior's mean")
         if np.isfinite(means).any():
             best = int(np.nanargmax(means))
-            ax.scatter([means[best]], [ys[best]], marker="D", s=18, color=_ORANGE, zorder=4,
-                       label="best mean")
+            handles["best"] = ax.scatter([means[best]], [ys[best]], marker="D", s=18,
+                                         color=_ORANGE, zorder=4)
+            ax.annotate(f"{means[best]:.3f}", (means[best], ys[best]), xytext=(0, 5),
+                        textcoords="offset points", ha="center", va="bottom", fontsize=6.5,
+                        color=_ORANGE, zorder=5)
         ax.set_title(k.replace("hit@", "Hit@"))
-        ax.set_xlim(0.0, 1.0)
+        ax.set_xlim(lo, hi + margin)  # a fold at the top drawn whole, not cut by the frame
         ax.set_xlabel("per-fold value")
         ax.grid(axis="y", visible=False)
         if i == 0:
@@ -412,6 +449,15 @@ def plot_hit_boxplots(results: Results, path: Path,
     if 0 < n_base < len(models):
         for ax in axes:
             ax.axhline(n_base + 0.5, color="#bbbbbb", linewidth=0.7, linestyle=":")
+    legend = [handles[key] for key in ("prior", "clipped") if key in handles]
+    if "best" in handles:
+        from matplotlib.lines import Line2D
+
+        legend.insert(0, Line2D([], [], marker="D", linestyle="none", color=_ORANGE,
+                                markersize=4, label="best mean in the panel"))
+    if legend:
+        fig.legend(handles=legend, loc="outside lower center", ncols=len(legend),
+                   frameon=False, fontsize=7.5)
     return _save(fig, path)
 
 
@@ -637,7 +683,8 @@ def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float =
 #: Figure stem -> caption in report.md.
 FIGURE_CAPTIONS: dict[str, str] = {
     "hit_at_k_boxplot": "Hit@k per fold (box = quartiles, dots = folds, diamond = best mean; "
-                        "grey = baselines, blue = our models)",
+                        "grey = baselines, blue = our models; dotted line = the class "
+                        "prior's mean; each panel's axis starts where its boxes do)",
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
                         "predictions): accuracy per confidence bin, gap to the diagonal in red, "
                         "share of points per bin as grey steps",
