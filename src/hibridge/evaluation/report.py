@@ -362,7 +362,6 @@ def _horizontal_box_kwargs(ax: Any, labels: list[str]) -> dict[str, Any]:
     return kw
 
 
-@_styled
 def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] = ()
                  ) -> tuple[float, float]:
     """x-limits of one Hit@k panel: from the lowest lower quartile in ``refs`` (floored to a
@@ -377,6 +376,7 @@ def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] = 
     return (0.0 if lo < 0.1 else float(lo)), float(hi)
 
 
+@_styled
 def plot_hit_boxplots(results: Results, path: Path,
                       metrics: Sequence[str] = N.HIT_METRICS) -> Path | None:
     """One panel per Hit@k, one box (per-fold values, every fold drawn as a dot) per model;
@@ -395,6 +395,7 @@ def plot_hit_boxplots(results: Results, path: Path,
     ys = np.arange(1, len(models) + 1)
     summ = results.summary()
     handles: dict[str, Any] = {}
+    marked_best = False
     for i, (ax, k) in enumerate(zip(axes, metrics, strict=True)):
         data = []
         for m in models:
@@ -432,8 +433,8 @@ def plot_hit_boxplots(results: Results, path: Path,
                                           label="class prior's mean")
         if np.isfinite(means).any():
             best = int(np.nanargmax(means))
-            handles["best"] = ax.scatter([means[best]], [ys[best]], marker="D", s=18,
-                                         color=_ORANGE, zorder=4)
+            ax.scatter([means[best]], [ys[best]], marker="D", s=18, color=_ORANGE, zorder=4)
+            marked_best = True
             ax.annotate(f"{means[best]:.3f}", (means[best], ys[best]), xytext=(0, 5),
                         textcoords="offset points", ha="center", va="bottom", fontsize=6.5,
                         color=_ORANGE, zorder=5)
@@ -450,7 +451,7 @@ def plot_hit_boxplots(results: Results, path: Path,
         for ax in axes:
             ax.axhline(n_base + 0.5, color="#bbbbbb", linewidth=0.7, linestyle=":")
     legend = [handles[key] for key in ("prior", "clipped") if key in handles]
-    if "best" in handles:
+    if marked_best:
         from matplotlib.lines import Line2D
 
         legend.insert(0, Line2D([], [], marker="D", linestyle="none", color=_ORANGE,
