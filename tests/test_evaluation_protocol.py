@@ -136,6 +136,32 @@ def test_a_run_made_by_other_code_is_not_resumed(small, tmp_path, monkeypatch):
     assert (tmp_path / "checkpoints" / "run.json").read_bytes() == run_json
 
 
+def test_the_code_fingerprint_covers_model_code_and_not_rendering(tmp_path):
+    """A change to a model, a feature or a metric changes the fingerprint; a change to the
+    report's rendering, the explanations, the CLI or the live loop does not (a copy of the
+    package tree, edited file by file)."""
+    import shutil
+
+    from hibridge.evaluation import protocol
+
+    src = Path(protocol.__file__).resolve().parents[1]
+    tree = tmp_path / "hibridge"
+    shutil.copytree(src, tree, ignore=shutil.ignore_patterns("__pycache__"))
+    base = protocol.source_fingerprint(tree)
+    assert base == protocol.code_fingerprint()  # the copy hashes as the installed code
+    for rel in ("evaluation/report.py", "explain/narrate.py", "commands/models.py",
+                "runtime/session.py"):
+        with (tree / rel).open("a") as f:
+            f.write("\n# an edit\n")
+        assert protocol.source_fingerprint(tree) == base, rel
+    for rel in ("estimators/ensemble.py", "features.py", "evaluation/metrics.py"):
+        original = (tree / rel).read_bytes()
+        (tree / rel).write_bytes(original + b"\n# an edit\n")
+        assert protocol.source_fingerprint(tree) != base, rel
+        (tree / rel).write_bytes(original)
+    assert protocol.source_fingerprint(tree) == base
+
+
 def test_a_finished_run_grows_by_a_baseline_computing_only_its_folds(small, tmp_path):
     """Adding a baseline (or a model) to a finished run fits only the new model's folds, and
     the grown run's numbers equal a fresh run's with both; leaving it out again reuses it."""

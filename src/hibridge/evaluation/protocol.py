@@ -157,19 +157,27 @@ def dataset_fingerprint(dp: DecisionPoints) -> str:
 #: Packages whose code does not change what a model predicts (explanations, the CLI's
 #: rendering, the live loop and its service), left out of :func:`code_fingerprint`.
 _NOT_MODEL_CODE = ("explain", "commands", "runtime")
+#: Single files likewise left out: the report renders stored results (``hibridge report``
+#: redraws them without retraining), so a new plot must not make a resume start afresh.
+_NOT_MODEL_FILES = ("evaluation/report.py",)
 
 
 @functools.cache
 def code_fingerprint() -> str:
     """Hash of the code that trains and scores a model (every hibridge source file but
-    :data:`_NOT_MODEL_CODE`), so a resume after an upgrade or a local change to a model, a
-    feature or a metric is refused instead of mixing folds computed by two versions. Computed
-    once per process: the code a process runs is the code it loaded."""
+    :data:`_NOT_MODEL_CODE` and :data:`_NOT_MODEL_FILES`), so a resume after an upgrade or a
+    local change to a model, a feature or a metric is refused instead of mixing folds
+    computed by two versions. Computed once per process: the code a process runs is the code
+    it loaded."""
+    return source_fingerprint(Path(__file__).resolve().parents[1])
+
+
+def source_fingerprint(src: Path) -> str:
+    """:func:`code_fingerprint` of the package tree at ``src`` (12 hex digits)."""
     h = hashlib.sha256()
-    src = Path(__file__).resolve().parents[1]
     for p in sorted(src.rglob("*.py")):
         rel = p.relative_to(src)
-        if rel.parts[0] in _NOT_MODEL_CODE:
+        if rel.parts[0] in _NOT_MODEL_CODE or rel.as_posix() in _NOT_MODEL_FILES:
             continue
         h.update(str(rel).encode())
         h.update(p.read_bytes())
