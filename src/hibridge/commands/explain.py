@@ -139,7 +139,10 @@ def surrogates_cmd(
     rows = depth_table(ss)
     dt = Table(title=f"held-out fidelity by tree depth (* = the stored depth: the smallest "
                      f"reaching {target:.0%} on validation points and near the best there, at "
-                     f"most {max_depth})")
+                     f"most {max_depth})",
+               caption="each column: every tree cut at that depth"
+               + (". The fidelity above pools each fold's trees at the depth that fold chose, "
+                  "so it can differ from the starred column" if ss.folds > 1 else ""))
     dt.add_column("tree", no_wrap=True)
     for d, _ in rows:
         dt.add_column(str(d), justify="right", no_wrap=True)
