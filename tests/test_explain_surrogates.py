@@ -609,3 +609,14 @@ def test_fits_in_threads_give_the_serial_trees(X: np.ndarray) -> None:
     assert calls[:half] == calls[half:] == list(range(half))
     with pytest.raises(ConfigError, match="--workers must be at least 1"):
         fit_surrogates(X, StubBundle(m), workers=0)
+
+
+def test_the_fidelity_curve_starts_a_step_below_its_lowest_value():
+    """The curve's y-axis: the lowest value floored to 0.05, less 0.05 (0.781 -> 0.70), never
+    below 0; NaN (a head without held-out points) is ignored."""
+    from hibridge.explain.drawing import curve_floor
+
+    assert curve_floor([0.9, 0.781, 0.99, float("nan")]) == pytest.approx(0.70)
+    assert curve_floor([0.9, 0.95]) == pytest.approx(0.85)
+    assert curve_floor([0.03]) == 0.0
+    assert curve_floor([float("nan")]) == 0.0

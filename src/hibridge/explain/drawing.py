@@ -9,7 +9,7 @@ so a stored, cut tree is drawn exactly as it is used. Thresholds are raw, in eac
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -91,13 +91,28 @@ def draw_tree(tree: TreeModel, title: str) -> bytes:
         plt.close(fig)
 
 
+def curve_floor(values: Sequence[float]) -> float:
+    """Lower y-limit of the fidelity curve: the lowest finite value floored to a multiple of
+    0.05, less 0.05, at least 0 (a fixed 0.5 left the top fifth of the plot for every tree
+    that matters)."""
+    finite = [v for v in values if np.isfinite(v)]
+    if not finite:
+        return 0.0
+    return max(0.0, float(np.floor(min(finite) * 20.0 + 1e-9) / 20.0) - 0.05)
+
+
 def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
                joint: float | None = None, folds: int = 1) -> bytes:
     """Held-out fidelity vs depth, one line per tree, the stored depth marked with a circle
-    (``folds`` > 1: cross-fitted, every real point held out once)."""
+    (``folds`` > 1: cross-fitted, every real point held out once; the circle is then the
+    pooled fidelity of each fold's trees at the depth that fold chose, which can lie off the
+    line). The y-axis starts a step below the lowest value or the target (see
+    :func:`curve_floor`)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     try:
+        values = [target] + [float(v) for rep in reports.values()
+                             for v in (*rep.depth_table.values(), rep.fidelity)]
         for name, rep in reports.items():
             ds = sorted(rep.depth_table)
             line, = ax.plot(ds, [rep.depth_table[d] for d in ds], marker=".", lw=1.2,
@@ -114,7 +129,10 @@ def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("tree depth")
         ax.set_ylabel("agreement with the network")
-        ax.set_ylim(min(0.5, ax.get_ylim()[0]), 1.0)
+        ax.set_ylim(curve_floor(values), 1.005)
+        if folds > 1:
+            ax.plot([], [], "o", ms=8, mfc="none", color="0.3",
+                    label="stored depth (pooled over the folds' own depths)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         return _png(fig, dpi=110)
