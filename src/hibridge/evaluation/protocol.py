@@ -157,9 +157,10 @@ def dataset_fingerprint(dp: DecisionPoints) -> str:
 #: Packages whose code does not change what a model predicts (explanations, the CLI's
 #: rendering, the live loop and its service), left out of :func:`code_fingerprint`.
 _NOT_MODEL_CODE = ("explain", "commands", "runtime")
-#: Single files likewise left out: the report renders stored results (``hibridge report``
-#: redraws them without retraining), so a new plot must not make a resume start afresh.
-_NOT_MODEL_FILES = ("evaluation/report.py",)
+#: Single files likewise left out: the report and the axis limits it shares with the
+#: explanations' plots render stored results (``hibridge report`` redraws them without
+#: retraining), so a new plot must not make a resume start afresh.
+_NOT_MODEL_FILES = ("evaluation/report.py", "_plotting.py")
 
 
 @functools.cache

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from hibridge._atomic import atomic_write_bytes, atomic_write_text
+from hibridge._plotting import step_above, step_below
 from hibridge.evaluation import names as N
 from hibridge.evaluation.metrics import ECE_BINS, reliability_curve
 from hibridge.evaluation.results import Predictions, Results, load_predictions, load_results
@@ -362,18 +363,17 @@ def _horizontal_box_kwargs(ax: Any, labels: list[str]) -> dict[str, Any]:
     return kw
 
 
-def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] = ()
+def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] | None = None
                  ) -> tuple[float, float]:
-    """x-limits of one Hit@k panel: from the lowest lower quartile in ``refs`` (floored to a
-    multiple of 0.05, less 0.05; 0 when that is below 0.1) to the highest value in ``refs``
-    and ``everything`` (ceiled to a multiple of 0.05, plus 0.05; at most 1)."""
+    """x-limits of one Hit@k panel: a grid step below the lowest lower quartile in ``refs``
+    (0 when that is 0.1 or less) to a step above the highest value in ``everything`` (default
+    ``refs``; at most 1); see :mod:`hibridge._plotting`."""
     q1 = [float(np.quantile(v, 0.25)) for v in refs if v.size]
-    top = [float(np.max(v)) for v in (*refs, *everything) if v.size]
+    top = [float(np.max(v)) for v in (refs if everything is None else everything) if v.size]
     if not q1:
         return 0.0, 1.0
-    lo = np.floor(min(q1) * 20.0 + 1e-9) / 20.0 - 0.05
-    hi = min(1.0, np.ceil(max(top) * 20.0 - 1e-9) / 20.0 + 0.05)
-    return (0.0 if lo < 0.1 else float(lo)), float(hi)
+    lo = step_below(min(q1))
+    return (0.0 if lo <= 0.1 else lo), min(1.0, step_above(max(top)))
 
 
 @_styled
@@ -403,7 +403,7 @@ def plot_hit_boxplots(results: Results, path: Path,
             data.append(v[np.isfinite(v)])
         refs = [v for m, v in zip(models, data, strict=True)
                 if N.is_proposed(m) or m == "prior"]
-        lo, hi = _panel_range(refs or data, data)
+        lo, hi = _panel_range(refs or data, data)  # data holds refs too
         bp = ax.boxplot(data, positions=ys, widths=0.6, patch_artist=True, showfliers=False,
                         **_horizontal_box_kwargs(ax, labels))
         for box, m in zip(bp["boxes"], models, strict=True):

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from hibridge._plotting import step_below
 from hibridge.explain.inputs import format_value, is_numeric
 from hibridge.explain.trees import TreeModel
 
@@ -92,13 +93,11 @@ def draw_tree(tree: TreeModel, title: str) -> bytes:
 
 
 def curve_floor(values: Sequence[float]) -> float:
-    """Lower y-limit of the fidelity curve: the lowest finite value floored to a multiple of
-    0.05, less 0.05, at least 0 (a fixed 0.5 left the top fifth of the plot for every tree
-    that matters)."""
+    """Lower y-limit of the fidelity curve: a grid step below the lowest finite value, at
+    least 0 (:func:`hibridge._plotting.step_below`; a fixed 0.5 left the top fifth of the
+    plot for every tree that matters)."""
     finite = [v for v in values if np.isfinite(v)]
-    if not finite:
-        return 0.0
-    return max(0.0, float(np.floor(min(finite) * 20.0 + 1e-9) / 20.0) - 0.05)
+    return max(0.0, step_below(min(finite))) if finite else 0.0
 
 
 def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
