@@ -35,7 +35,10 @@ global.document = {
   getElementById: (id) => (ids[id] = ids[id] || El("div#" + id)),
   createElement: (tag) => El(tag),
 };
-global.location = {protocol: "http:", host: "127.0.0.1:5005", search: ""};
+global.location = {protocol: "http:", host: "127.0.0.1:5005", search: "", hash: "",
+                   pathname: "/"};
+const urls = [];
+global.history = {replaceState: (s, t, url) => urls.push(url)};
 const posted = [];
 global.fetch = async (path, opts) => {
   posted.push([opts.method, path, opts.body ? JSON.parse(opts.body) : null]);
@@ -62,7 +65,7 @@ setTimeout(async () => {
     speakers: ids["people-list"].children.map((o) => o.value), speaker: ids["speaker"].value,
     history: ids["history"].children.map(text),
     decision: text(ids["decision"]), bars, explanation: text(ids["explanation"]),
-    light: ids["light"].className, posted}));
+    light: ids["light"].className, posted, urls}));
 }, 20);
 """
 
@@ -105,5 +108,6 @@ def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
     assert "No explanation for this bundle" in page["explanation"]
     assert page["light"] == "light speaking"
     assert page["posted"][1] == ["POST", "/sessions", {}]  # the server's --names
+    assert page["urls"] == ["/#session=abc"]  # a reload resumes this session
     assert page["posted"][-1] == ["POST", "/sessions/abc/utterances",
                                   {"speaker": "right", "text": "where is the bank?"}]

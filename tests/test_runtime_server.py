@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 from _helpers_runtime import trained_bundle
 from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 
 from hibridge import __version__
-from hibridge.runtime.server import MAX_TEXT_CHARS, create_app
+from hibridge.runtime.server import MAX_TEXT_CHARS, create_app, loopback_hosts
 from hibridge.runtime.store import SessionDB
+from hibridge.runtime.turn_taking import ONSET_HOLD
 
 
 @pytest.fixture(scope="session")
@@ -259,6 +261,7 @@ def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
         for bad, message in [('{"type": "hello"}', "send {\"type\": \"utterance\""),
                              ("not json", "not valid JSON"),
                              ("[" * 50_000, "nested too deeply"),
+                             ("[" * 100_000, "larger than 65536 bytes"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x\\ud800"}',
                               "not valid unicode"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x", '
@@ -335,7 +338,9 @@ def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
     assert r["next_deadline"] == pytest.approx(out["robot"]["end"] + 3.0)
     assert [c["kind"] for c in r["commands"]][-1] == "light"
     r = ev(event="onset", speaker="right", t=out["robot"]["end"] + 1.0)
-    assert r["state"] == "human_turn" and r["next_deadline"] is None
+    # the onset holds the floor until right's utterance comes, or for ONSET_HOLD s at most
+    assert r["state"] == "human_turn"
+    assert r["next_deadline"] == pytest.approx(out["robot"]["end"] + 1.0 + ONSET_HOLD)
     before = client.get(f"/sessions/{sid}").json()
     for raw, msg in [(b'{"event": "dance"}', "unknown event 'dance'"),
                      (b'{"event": "tick"}', "'now' must be a number of seconds"),
@@ -366,6 +371,43 @@ def test_a_fourth_person_in_the_live_stream_is_refused_at_once(client: TestClien
         == ["c"]
 
 
+def test_onsets_are_checked_like_utterances_and_a_lost_one_expires(client: TestClient) -> None:
+    """A voice onset from a 4th person or out of time order is refused before anything
+    changes; an onset whose utterance never comes releases the floor after ONSET_HOLD s."""
+    sid = client.post("/sessions", json={"participants": ["a", "b", "c"]}).json()["id"]
+
+    def ev(body: dict[str, Any]) -> Any:
+        return client.post(f"/sessions/{sid}/events", json=body)
+
+    assert ev({"event": "utterance", "speaker": "a", "text": "Where is the pharmacy?",
+               "start": 30, "end": 32}).status_code == 200
+    before = client.get(f"/sessions/{sid}").json()
+    r = ev({"event": "onset", "speaker": "d", "t": 32.5})
+    assert r.status_code == 400 and "d would make more than 3 people" in r.json()["error"]
+    r = ev({"event": "onset", "speaker": "b", "t": 0.5})
+    assert r.status_code == 400 and "the voice onset is at 0.5 s, before" in r.json()["error"]
+    r = ev({"event": "onset", "speaker": "robot", "t": 33})
+    assert r.status_code == 400 and "robot's name" in r.json()["error"]
+    assert client.get(f"/sessions/{sid}").json() == before
+    r = ev({"event": "onset", "speaker": "b", "t": 32.5}).json()  # b's words never arrive
+    assert r["state"] == "human_turn" and r["next_deadline"] == 32.5 + ONSET_HOLD
+    assert ev({"event": "tick", "now": 40}).json()["outcomes"] == []  # still held
+    r = ev({"event": "tick", "now": 32.5 + ONSET_HOLD + 5}).json()
+    (out,) = r["outcomes"]
+    assert out["human"]["speaker"] == "a" and out["decision"] is not None
+
+
+def test_one_person_has_one_spelling(client: TestClient) -> None:
+    """Names are NFC-normalised: "Zoe" + a combining diaeresis (speech-to-text may send it) is
+    the same person as the precomposed "Zoë", not a new one taking a slot."""
+    sid = client.post("/sessions", json={"participants": ["Zo\u00eb", "left"]}).json()["id"]
+    r = client.post(f"/sessions/{sid}/utterances", json={"speaker": "Zoe\u0308", "text": "hi"})
+    assert r.status_code == 200 and r.json()["human"]["speaker"] == "Zo\u00eb"
+    assert client.get(f"/sessions/{sid}").json()["participants"] == ["Zo\u00eb", "left"]
+    r = client.post("/sessions", json={"participants": ["Zoe\u0308", "Zo\u00eb"]})
+    assert r.status_code == 400 and "distinct" in r.json()["error"]
+
+
 # -- safety ---------------------------------------------------------------------------------
 
 
@@ -380,9 +422,10 @@ def test_token_guards_every_request_and_socket(speaking_bundle: Any) -> None:
     auth = {"Authorization": "Bearer s3cret-token"}
     sid = c.post("/sessions", headers=auth).json()["id"]
     assert c.get("/?token=s3cret-token").status_code == 200
-    with pytest.raises(Exception):  # noqa: B017 - the handshake is refused
-        with c.websocket_connect(f"/sessions/{sid}/ws") as ws:
+    with c.websocket_connect(f"/sessions/{sid}/ws") as ws:  # refused with a code and why
+        with pytest.raises(WebSocketDisconnect) as refused:
             ws.receive_json()
+    assert refused.value.code == 4401 and "token" in refused.value.reason
     with c.websocket_connect(f"/sessions/{sid}/ws?token=s3cret-token") as ws:
         assert ws.receive_json()["type"] == "snapshot"
     out = c.post(f"/sessions/{sid}/utterances", headers=auth,
@@ -396,9 +439,14 @@ def test_origin_content_type_and_size_limits(client: TestClient) -> None:
     assert r.status_code == 403 and "cross-origin" in r.json()["error"]
     assert client.get("/health", headers={"Origin": "http://testserver"}).status_code == 200
     sid = client.post("/sessions").json()["id"]
-    with pytest.raises(Exception):  # noqa: B017
-        with client.websocket_connect(f"/sessions/{sid}/ws", headers=evil) as ws:
+    with client.websocket_connect(f"/sessions/{sid}/ws", headers=evil) as ws:
+        with pytest.raises(WebSocketDisconnect) as refused:
             ws.receive_json()
+    assert refused.value.code == 4403 and "cross-origin" in refused.value.reason
+    with client.websocket_connect("/sessions/no-such-session/ws") as ws:
+        with pytest.raises(WebSocketDisconnect) as gone:
+            ws.receive_json()
+    assert gone.value.code == 4404 and "no-such-session" in gone.value.reason
     with client.websocket_connect(f"/sessions/{sid}/ws",
                                   headers={"Origin": "http://testserver"}) as ws:
         assert ws.receive_json()["type"] == "snapshot"
@@ -417,16 +465,70 @@ def test_allowed_origins(speaking_bundle: Any) -> None:
     assert c.get("/health", headers={"Origin": "https://lab.example.evil"}).status_code == 403
 
 
+def test_an_allowed_origin_can_call_the_http_api_from_a_browser(speaking_bundle: Any) -> None:
+    """CORS: the preflight (which carries no token) is answered, and replies name the origin,
+    so a page served from an --allow-origin can fetch, not only open sockets."""
+    lab = "https://lab.example"
+    c = TestClient(create_app(speaking_bundle, names=["left"], allow_origins=[lab + "/"],
+                              token="t0ken"))
+    pre = c.options("/sessions", headers={"Origin": lab, "Access-Control-Request-Method":
+                                          "POST", "Access-Control-Request-Headers":
+                                          "authorization,content-type"})
+    assert pre.status_code == 200 and pre.headers["access-control-allow-origin"] == lab
+    assert "authorization" in pre.headers["access-control-allow-headers"].lower()
+    r = c.post("/sessions", headers={"Origin": lab, "Authorization": "Bearer t0ken"}, json={})
+    assert r.status_code == 201 and r.headers["access-control-allow-origin"] == lab
+    r = c.post("/sessions", headers={"Origin": lab}, json={})  # the token is still required
+    assert r.status_code == 401 and r.headers["access-control-allow-origin"] == lab
+    evil = c.options("/sessions", headers={"Origin": "https://evil.example",
+                                           "Access-Control-Request-Method": "POST"})
+    assert evil.status_code == 400 and "access-control-allow-origin" not in evil.headers
+
+
+def test_without_a_token_only_this_machines_names_reach_the_server(speaking_bundle: Any
+                                                                   ) -> None:
+    """DNS rebinding: a page on attacker.example whose name resolves to 127.0.0.1 sends an
+    Origin equal to its Host, so the Origin check alone lets it in; the Host check does not."""
+    hosts = loopback_hosts("127.0.0.1", ["https://lab.example"])
+    assert hosts == ["127.0.0.1", "::1", "lab.example", "localhost"]
+    app = create_app(speaking_bundle, names=["left"], hosts=hosts)
+    c = TestClient(app, base_url="http://127.0.0.1:5005")
+    sid = c.post("/sessions", json={}).json()["id"]
+    before = c.get(f"/sessions/{sid}").json()
+    rebound = {"Host": "attacker.example:5005", "Origin": "http://attacker.example:5005"}
+    for r in (c.post("/sessions", headers=rebound, json={}), c.get(f"/sessions/{sid}",
+              headers={"Host": "attacker.example:5005"}),
+              c.post(f"/sessions/{sid}/utterances", headers=rebound,
+                     json={"speaker": "left", "text": "hi"})):
+        assert r.status_code == 403 and "Host header 'attacker.example:5005'" in \
+            r.json()["error"] and "--token" in r.json()["error"]
+    with c.websocket_connect(f"/sessions/{sid}/ws", headers=rebound) as ws:
+        with pytest.raises(WebSocketDisconnect) as refused:
+            ws.receive_json()
+    assert refused.value.code == 4403 and "Host header" in refused.value.reason
+    assert c.get(f"/sessions/{sid}").json() == before
+    for host in ("localhost:5005", "127.0.0.1", "[::1]:5005", "lab.example"):
+        assert c.get("/health", headers={"Host": host}).status_code == 200, host
+
+
 def test_socket_quota_per_client(speaking_bundle: Any) -> None:
     c = TestClient(create_app(speaking_bundle, names=["left"], max_sockets_per_client=1))
     sid = c.post("/sessions").json()["id"]
     with c.websocket_connect(f"/sessions/{sid}/ws") as first:
         assert first.receive_json()["type"] == "snapshot"
-        with pytest.raises(Exception):  # noqa: B017 - closed with 4429 before accept
-            with c.websocket_connect(f"/sessions/{sid}/ws") as second:
+        with c.websocket_connect(f"/sessions/{sid}/ws") as second:
+            with pytest.raises(WebSocketDisconnect) as refused:
                 second.receive_json()
+        assert refused.value.code == 4429 and "too many open sockets" in refused.value.reason
     with c.websocket_connect(f"/sessions/{sid}/ws") as again:  # the slot was given back
         assert again.receive_json()["type"] == "snapshot"
+
+
+def test_an_empty_session_has_nothing_to_export(client: TestClient) -> None:
+    sid = client.post("/sessions", json={}).json()["id"]
+    for fmt in ("csv", "jsonl"):
+        r = client.get(f"/sessions/{sid}/export", params={"format": fmt})
+        assert r.status_code == 409 and "no turns yet" in r.json()["error"]
 
 
 def test_export_is_a_canonical_table(client: TestClient, tmp_path: Path) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from hibridge.errors import ConfigError, DataError
-from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
+from hibridge.runtime.turn_taking import ONSET_HOLD, FloorOpen, TurnEnded, TurnTaker, Utterance
 
 
 def test_turn_ends_after_two_seconds_of_silence() -> None:
@@ -48,7 +48,7 @@ def test_voice_onset_holds_the_timer() -> None:
     tt = TurnTaker()
     tt.hear(Utterance("left", "so", 0.0, 1.0))
     tt.speech_started("left", 2.0)
-    assert tt.tick(5.0) == [] and tt.next_deadline() is None
+    assert tt.tick(5.0) == [] and tt.next_deadline() == 2.0 + ONSET_HOLD
     tt.hear(Utterance("left", "what now?", 2.0, 6.0))
     (e,) = tt.tick(8.0)
     assert e.utterance.text == "so what now?"
@@ -113,3 +113,28 @@ def test_end_turn_closes_at_once() -> None:
     tt.hear(Utterance("a", "typed line", 0.0, 1.0))
     (e,) = tt.end_turn(1.0)
     assert e.decide and e.at == 1.0 and tt.state == "idle"
+
+
+def test_an_onset_without_its_utterance_holds_the_floor_for_onset_hold_seconds() -> None:
+    """A voice onset whose speech never becomes text (a cough, a lost STT result) releases
+    the open turn ONSET_HOLD s after it began, with the turn ending at that moment."""
+    tt = TurnTaker(onset_hold=10.0)
+    tt.hear(Utterance("a", "where is the bank?", 0.0, 1.0))
+    assert tt.speech_started("b", 1.5) == []
+    assert tt.next_deadline() == 11.5 and tt.state == "human_turn"
+    assert tt.tick(11.4) == []
+    (ended,) = tt.tick(40.0)
+    assert isinstance(ended, TurnEnded) and ended.decide and ended.at == 11.5
+    assert ended.utterance.speaker == "a" and tt.state == "idle" and tt.talking == {}
+
+
+def test_a_second_onset_of_the_same_speaker_restarts_its_hold() -> None:
+    tt = TurnTaker(onset_hold=10.0)
+    tt.hear(Utterance("a", "hi", 0.0, 1.0))
+    tt.speech_started("b", 2.0)
+    tt.speech_started("b", 9.0)
+    assert tt.tick(15.0) == [] and tt.next_deadline() == 19.0
+    (ended,) = tt.tick(19.0)
+    assert ended.at == 19.0
+    with pytest.raises(ConfigError, match="onset_hold"):
+        TurnTaker(onset_hold=-1)

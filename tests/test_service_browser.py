@@ -102,3 +102,43 @@ def test_conversation_in_chromium(served: Served, tmp_path: Path) -> None:
     with served.client() as c:  # what the page showed is what the service stored
         sessions = c.get("/health").json()["sessions"]
         assert sessions >= 1
+
+
+def test_the_page_resumes_its_session_and_survives_a_restart(tmp_path: Path) -> None:
+    """The session id is in the URL's fragment, so a reload shows the same conversation; when
+    the server dies the page says so and reconnects by itself when it is back."""
+    bundle = bundle_with_surrogates(str(tmp_path.parent / "runtime_bundles"))
+    db = tmp_path / "sessions.sqlite"
+    args = ("--names", "Ana,Ben", "--db", str(db), "--scenario", "mall")
+    first = Served(bundle, *args)
+    port = first.port
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        page = browser.new_page()
+        try:
+            page.goto(f"{first.base}/")
+            page.wait_for_function("document.getElementById('sid').textContent.length > 2")
+            sid = page.inner_text("#sid").strip("()")
+            assert page.url.endswith(f"#session={sid}")
+            page.fill("#speaker", "Ana")
+            page.fill("#text", "Hello robot, where is the pharmacy?")
+            page.click("#say button")
+            page.wait_for_function("document.querySelectorAll('#history li').length >= 1")
+            page.reload()
+            page.wait_for_function("document.querySelectorAll('#history li').length >= 1")
+            assert page.inner_text("#sid").strip("()") == sid
+            assert "where is the pharmacy?" in page.inner_text("#transcript")
+            first.kill()
+            page.wait_for_function("document.getElementById('conn').textContent"
+                                   ".includes('reconnecting')", timeout=15_000)
+            with Served(bundle, *args, port=port):
+                page.wait_for_function("document.getElementById('conn').textContent === ''",
+                                       timeout=30_000)
+                page.fill("#text", "And is there a cafe near it?")
+                page.click("#say button")
+                page.wait_for_function("document.querySelectorAll('#history li').length >= 2")
+                assert "is there a cafe" in page.inner_text("#transcript")
+                assert page.inner_text("#sid").strip("()") == sid
+        finally:
+            first.kill()
+            browser.close()

@@ -4,6 +4,7 @@ unsafe or impossible settings before it claims to serve, and the token stays sec
 from __future__ import annotations
 
 import copy
+import json
 import socket
 import subprocess
 import sys
@@ -147,6 +148,31 @@ def test_token_from_the_environment_never_appears(det_bundle: Any, tmp_path: Pat
         s.kill()
     assert all(secret not in b for b in bodies) and secret not in s.output
     assert "?token=…" in s.output
+
+
+def test_served_without_a_token_answers_only_to_this_machines_names(det_bundle: Any,
+                                                                   tmp_path: Path) -> None:
+    """The real server: a rebound name is refused (HTTP and socket); a frame past the body
+    limit gets an error frame and the socket keeps working (uvicorn's own limit is higher)."""
+    from websockets.sync.client import connect
+
+    with Served(det_bundle.directory, "--db", str(tmp_path / "s.sqlite")) as s, \
+            s.client() as c:
+        sid = c.post("/sessions", json={"participants": ["a"]}).json()["id"]
+        r = c.get(f"/sessions/{sid}", headers={"Host": f"rebound.example:{s.port}"})
+        assert r.status_code == 403 and "Host header" in r.json()["error"]
+        url = f"ws://127.0.0.1:{s.port}/sessions/{sid}/ws"
+        rebound = socket.create_connection(("127.0.0.1", s.port))  # a name for 127.0.0.1
+        with connect(f"ws://rebound.example:{s.port}/sessions/{sid}/ws", sock=rebound) as ws:
+            with pytest.raises(Exception) as closed:  # noqa: B017 - websockets' own type
+                ws.recv(timeout=10)
+        assert closed.value.rcvd.code == 4403  # type: ignore[attr-defined]
+        with connect(url, max_size=None) as ws:
+            assert json.loads(ws.recv(timeout=10))["type"] == "snapshot"
+            ws.send("[" * 100_000)
+            assert "larger than 65536 bytes" in json.loads(ws.recv(timeout=10))["error"]
+            ws.send(json.dumps({"type": "utterance", "speaker": "a", "text": "hello"}))
+            assert json.loads(ws.recv(timeout=20))["type"] == "outcome"
 
 
 def test_a_rebuilt_session_has_the_live_state_features_and_decisions(det_bundle: Any,

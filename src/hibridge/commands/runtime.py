@@ -124,7 +124,7 @@ def serve_cmd(
     from hibridge.commands._bundles import resolve_bundle
     from hibridge.models.bundle import load_bundle
     from hibridge.runtime.robots import HTTPRobot
-    from hibridge.runtime.server import bind, check_exposure, create_app, serve
+    from hibridge.runtime.server import bind, check_exposure, create_app, loopback_hosts, serve
     from hibridge.runtime.store import SessionDB, database_url
 
     bundle = resolve_bundle(bundle)
@@ -151,12 +151,13 @@ def serve_cmd(
                              participants=participants)
 
     check_exposure(host, token)
+    origins = [o.strip() for o in (allow_origin or "").split(",") if o.strip()]
     session_db = SessionDB(database_url(db, bundle), sqlite_sync=db_sync)
     app = create_app(b, names=_names(names), scenario=scenario, perception=make_perception,
                      generator=make_generator, robot=robot_factory, db=session_db,
-                     token=token or None,
-                     allow_origins=[o.strip() for o in (allow_origin or "").split(",")
-                                    if o.strip()],
+                     token=token or None, allow_origins=origins,
+                     # without a token, only this machine's names reach it (DNS rebinding)
+                     hosts=None if token else loopback_hosts(host, origins),
                      max_sessions=max_sessions, max_sessions_per_client=max_sessions_per_client,
                      session_ttl=session_ttl,
                      # the steps run on one FIFO thread unless LLM / robot calls block on I/O

@@ -57,6 +57,7 @@ import math
 import sys
 import threading
 import time
+import unicodedata
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -81,6 +82,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
@@ -107,6 +109,9 @@ SESSION_TTL = 3600.0
 MAX_SOCKETS_PER_CLIENT = 64
 #: Request bodies and WebSocket messages (bytes).
 MAX_BODY_BYTES = 64 * 1024
+#: Largest WebSocket frame the server reads at all (uvicorn closes the socket with 1009 above
+#: it); a frame between MAX_BODY_BYTES and this gets an error frame, like HTTP's 413.
+WS_MAX_FRAME = 16 * MAX_BODY_BYTES
 #: One utterance (characters) and one name.
 MAX_TEXT_CHARS = 2000
 MAX_NAME_CHARS = 64
@@ -156,8 +161,11 @@ def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
         if len(v) > limit:
             raise PydanticCustomError("too_long" if status_413 else "name_too_long",
                                       "is longer than {limit} characters", {"limit": limit})
-        if kind == "a name" and (any(ord(c) < 32 for c in v) or v == ALL):
-            raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
+        if kind == "a name":
+            if any(ord(c) < 32 for c in v) or v == ALL:
+                raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
+            # one spelling per person: speech-to-text may send "Zoe" + U+0308 for "Zoë"
+            v = unicodedata.normalize("NFC", v)
         return v
     return check
 
@@ -463,7 +471,8 @@ def _tt_state(m: DialogueManager) -> dict[str, Any]:
     tt = m.turn_taking
     p = tt.pending
     out: dict[str, Any] = {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
-                           "floor_until": tt.floor_until, "talking": sorted(tt._talking)}
+                           "floor_until": tt.floor_until,
+                           "talking": sorted([sp, t] for sp, t in tt.talking.items())}
     state = getattr(m.generator, "state", None)
     if callable(state):
         out["generator"] = state()
@@ -476,7 +485,10 @@ def _tt_restore(m: DialogueManager, st: dict[str, Any]) -> None:
     tt.pending = None if p is None else Utterance(str(p[0]), str(p[1]), float(p[2]),
                                                   float(p[3]))
     tt.floor_until = st.get("floor_until")
-    tt._talking = set(st.get("talking") or ())
+    # [speaker, onset time] pairs; before round 16, bare names (their onset time unknown: 0,
+    # so a session that an unanswered onset had silenced is released at its next tick)
+    tt.talking = dict((str(t), 0.0) if isinstance(t, str) else (str(t[0]), float(t[1]))
+                      for t in (st.get("talking") or ()))
     restore = getattr(m.generator, "restore", None)
     if callable(restore):
         restore(st.get("generator"))
@@ -1112,12 +1124,13 @@ def _admit(session: Session, speakers: Sequence[str]) -> None:
                             f"of at most {MAX_HUMANS} people plus the robot")
 
 
-def _in_order(session: Session, start: float, pending: Utterance | None = None) -> None:
+def _in_order(session: Session, start: float, pending: Utterance | None = None,
+              what: str = "the turn starts") -> None:
     prev = session.transcript[-1].start if session.transcript else None
     if pending is not None:
         prev = pending.start if prev is None else max(prev, pending.start)
     if prev is not None and start < prev:
-        raise ApiError(400, f"the turn starts at {start:g} s, before the previous turn's "
+        raise ApiError(400, f"{what} at {start:g} s, before the previous turn's "
                             f"start {prev:g} s; turns must arrive in time order")
 
 
@@ -1173,8 +1186,9 @@ def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
             _in_order(s, body.start, pending)
             outs = yield from m.hear_steps(body.speaker, body.text, body.start, body.end)
         elif isinstance(body, OnsetEvent):
-            if body.speaker == s.robot:
-                raise ApiError(400, f"{body.speaker!r} is the robot's name")
+            pending = m.turn_taking.pending
+            _admit(s, [body.speaker] + ([pending.speaker] if pending else []))
+            _in_order(s, body.t, pending, "the voice onset is")
             outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
             outs = yield from m.tick_steps(body.now)
@@ -1197,6 +1211,14 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+def loopback_hosts(host: str, origins: Sequence[str] = ()) -> list[str]:
+    """The Host names a server without a token answers to: the loopback names, the host it
+    listens on and the hosts of the allowed origins."""
+    names = ["127.0.0.1", "localhost", "::1", host.strip("[]")]
+    names += [urlsplit(o).hostname or "" for o in origins]
+    return sorted({n.lower() for n in names if n})
+
+
 def check_exposure(host: str, token: str | None) -> None:
     """Refuse to listen beyond loopback without a token (anyone on the network could drive the
     robot and read every conversation)."""
@@ -1210,17 +1232,23 @@ class _Guard:
     """ASGI middleware run before routing, for HTTP and WebSocket alike."""
 
     def __init__(self, app: ASGIApp, token: str | None, origins: Sequence[str],
-                 max_body: int, arrivals: _Arrivals | None = None):
+                 max_body: int, arrivals: _Arrivals | None = None,
+                 hosts: Sequence[str] | None = None):
         self.app = app
         self.arrivals = arrivals
         self.token = token.encode() if token else None
         self.origins = {o.rstrip("/").lower() for o in origins}
         self.max_body = max_body
+        self.hosts = None if hosts is None else {h.lower().strip("[]") for h in hosts}
 
     async def _reject(self, scope: Scope, send: Send, status: int, message: str,
                       ws_code: int) -> None:
         if scope["type"] == "websocket":
-            await send({"type": "websocket.close", "code": ws_code, "reason": message[:100]})
+            # accepted, then closed with the code and the reason: a refused handshake is a
+            # bare HTTP 403 to the client, whatever the cause
+            await send({"type": "websocket.accept"})
+            reason = message.encode()[:123].decode("utf-8", "ignore")  # a close frame's limit
+            await send({"type": "websocket.close", "code": ws_code, "reason": reason})
             return
         body = json.dumps({"error": message}).encode()
         headers = [(b"content-type", b"application/json"),
@@ -1240,6 +1268,19 @@ class _Guard:
         return any(hmac.compare_digest(t.encode("utf-8", "replace"), self.token)
                    for t in query.get("token", []))
 
+    def _host_ok(self, headers: dict[bytes, bytes]) -> bool:
+        """The Host header names this server (without a token: a loopback name or an allowed
+        origin's host). Otherwise a page on any site could reach a loopback server through a
+        name of its own that resolves to 127.0.0.1 (DNS rebinding), and since its Origin then
+        matches its Host, the Origin check alone does not stop it."""
+        if self.hosts is None:
+            return True
+        host = headers.get(b"host")
+        if host is None:
+            return True  # HTTP/1.0 without Host: not a browser
+        name = urlsplit("//" + host.decode("latin-1")).hostname or ""
+        return name in self.hosts
+
     def _origin_ok(self, headers: dict[bytes, bytes]) -> bool:
         origin = headers.get(b"origin")
         if origin is None:
@@ -1249,6 +1290,23 @@ class _Guard:
             return True
         host = headers.get(b"host", b"").decode("latin-1").lower()
         return bool(host) and urlsplit(o).netloc == host
+
+    def _refusal(self, scope: Scope, headers: dict[bytes, bytes]
+                 ) -> tuple[int, str, int] | None:
+        """(HTTP status, message, WebSocket close code) of a request refused before routing."""
+        if not self._host_ok(headers):
+            host = headers.get(b"host", b"").decode("latin-1")[:64]
+            return (403, f"the Host header {host!r} is not this server's name: without a "
+                         f"token the service answers only to 127.0.0.1, localhost and the "
+                         f"hosts of --allow-origin (start it with --token to allow others)",
+                    4403)
+        if not self._authorised(scope, headers):
+            return (401, "missing or wrong token: send 'Authorization: Bearer TOKEN' (or "
+                         "?token= for the page)", 4401)
+        if not self._origin_ok(headers):
+            return (403, "cross-origin request refused (the Origin is not this server's; "
+                         "see --allow-origin)", 4403)
+        return None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and self.arrivals is not None and \
@@ -1267,22 +1325,18 @@ class _Guard:
             await self.app(scope, receive, send)
             return
         headers = dict(scope.get("headers") or [])
+        refused = self._refusal(scope, headers)
         if scope["type"] == "websocket":
             # the handshake must be read before closing, or the client sees a reset
-            if not self._authorised(scope, headers) or not self._origin_ok(headers):
+            if refused is not None:
                 msg = await receive()
                 if msg["type"] == "websocket.connect":
-                    await self._reject(scope, send, 403, "forbidden", 4403)
+                    await self._reject(scope, send, *refused)
                 return
             await self.app(scope, receive, send)
             return
-        if not self._authorised(scope, headers):
-            await self._reject(scope, send, 401, "missing or wrong token: send "
-                               "'Authorization: Bearer TOKEN' (or ?token= for the page)", 4401)
-            return
-        if not self._origin_ok(headers):
-            await self._reject(scope, send, 403, "cross-origin request refused (the Origin "
-                               "is not this server's; see --allow-origin)", 4403)
+        if refused is not None:
+            await self._reject(scope, send, *refused)
             return
         length = headers.get(b"content-length")
         try:
@@ -1360,14 +1414,18 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                allow_origins: Sequence[str] = (), max_body: int = MAX_BODY_BYTES,
                max_sockets_per_client: int = MAX_SOCKETS_PER_CLIENT,
                clock: Callable[[], float] = time.time, workers: int | None = None,
-               poll_interval: float = REMOTE_POLL_S) -> FastAPI:
+               poll_interval: float = REMOTE_POLL_S,
+               hosts: Sequence[str] | None = None) -> FastAPI:
     """The FastAPI app serving ``bundle``. Factories build per-session adapters (defaults:
     rule-based perception, templates, a RecordingRobot whose commands are returned). ``db``: a
     :class:`SessionDB` or SQLAlchemy URL (default: a private in-memory SQLite database, so
     nothing survives the process). ``workers``: threads that run the sessions' steps (default 1
     with the local adapters, 8 when a factory is given: LLM or robot calls block).
     ``poll_interval``: seconds between two looks at the database for steps that other
-    replicas made in sessions with sockets here (0: never; one database)."""
+    replicas made in sessions with sockets here (0: never; one database). ``hosts``: the
+    Host header names accepted (None: any; ``hibridge serve`` without a token passes
+    :func:`loopback_hosts`). ``allow_origins`` also get CORS headers, so a page served
+    elsewhere can call the HTTP API, not only open sockets."""
     if scenario not in SCENARIOS:
         raise HibridgeError(f"unknown scenario {scenario!r}; choose one of "
                             f"{', '.join(SCENARIOS)}")
@@ -1400,7 +1458,11 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         _Workers(store, n_workers)
     app.state.bundle = bundle
     app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body,
-                       arrivals=arrivals)
+                       arrivals=arrivals, hosts=hosts)
+    if allow_origins:  # outside the guard: a CORS preflight carries no token
+        app.add_middleware(CORSMiddleware, allow_origins=[o.rstrip("/") for o in allow_origins],
+                           allow_methods=["GET", "POST"],
+                           allow_headers=["authorization", "content-type"], max_age=600)
     sockets_by_client: dict[str, int] = {}
     hub = _Hub(store, worker, poll_interval)
 
@@ -1474,6 +1536,9 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         from hibridge.runtime.export import session_export
 
         entry = store.get(sid)
+        if not entry.manager.session.transcript:
+            raise ApiError(409, "the session has no turns yet; there is nothing to export "
+                                "(a table needs at least one turn)")
         out = session_export(entry.manager, sid)
         if not out.decisions:  # a session rebuilt from the database keeps its decisions there
             out = dataclasses.replace(out, decisions=[{"conversation_id": sid, **d}
@@ -1505,12 +1570,17 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     @app.websocket("/sessions/{sid}/ws")
     async def stream(websocket: WebSocket, sid: str) -> None:
         client = _client(websocket)
+        # refusals accept first, so that the client gets the close code and the reason
+        # (a handshake closed before accept is a bare HTTP 403 whatever the cause)
         try:
             snapshot, version = await worker.call(store.snapshot_at, sid)
-        except ApiError:
-            await websocket.close(code=4404)
+        except ApiError as e:
+            await websocket.accept()
+            await websocket.close(code=4404, reason=e.message.encode()[:123].decode(
+                "utf-8", "ignore"))
             return
         if sockets_by_client.get(client, 0) >= max_sockets_per_client:
+            await websocket.accept()
             await websocket.close(code=4429, reason="too many open sockets from this client")
             return
         await websocket.accept()
@@ -1597,7 +1667,7 @@ def serve(app: FastAPI, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
     sys.setswitchinterval(0.0005)
 
     config = uvicorn.Config(app, host=host, port=port, log_level=log_level,
-                            ws=ws_protocol(), access_log=False, ws_max_size=MAX_BODY_BYTES,
+                            ws=ws_protocol(), access_log=False, ws_max_size=WS_MAX_FRAME,
                             timeout_graceful_shutdown=2, timeout_keep_alive=75,
                             backlog=2048)
     server = uvicorn.Server(config)

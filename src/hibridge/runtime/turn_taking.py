@@ -6,6 +6,9 @@
   has the floor).
 - After the robot's own turn, a ``robot_floor`` window (default 3 s) lets a human take the
   floor; if nobody speaks in it, the robot may decide again (``FloorOpen``).
+- A voice onset holds the end-of-turn timer until that speaker's utterance arrives, but for at
+  most ``onset_hold`` seconds (default 30 s): an onset whose speech never becomes text (a
+  cough, a dropped speech-to-text result) must not silence the robot for good.
 
 Pure logic driven by timestamps (seconds on any monotonic clock), so it is tested without
 sleeping: the caller feeds finalised speech-to-text utterances (``hear``), optional voice
@@ -24,6 +27,8 @@ from hibridge.errors import ConfigError, DataError
 #: The paper's windows (seconds).
 END_OF_TURN_SILENCE = 2.0
 ROBOT_FLOOR_WINDOW = 3.0
+#: How long a voice onset without an utterance holds the floor (not in the paper).
+ONSET_HOLD = 30.0
 
 
 @dataclass(frozen=True)
@@ -69,21 +74,24 @@ class TurnTaker:
     ``DialogueManager`` serialises calls."""
 
     def __init__(self, end_of_turn: float = END_OF_TURN_SILENCE,
-                 robot_floor: float = ROBOT_FLOOR_WINDOW):
-        for name, v in (("end_of_turn", end_of_turn), ("robot_floor", robot_floor)):
+                 robot_floor: float = ROBOT_FLOOR_WINDOW, onset_hold: float = ONSET_HOLD):
+        for name, v in (("end_of_turn", end_of_turn), ("robot_floor", robot_floor),
+                        ("onset_hold", onset_hold)):
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be a number of seconds >= 0, got {v!r}")
         self.end_of_turn = float(end_of_turn)
         self.robot_floor = float(robot_floor)
+        self.onset_hold = float(onset_hold)
         self.pending: Utterance | None = None
         self.floor_until: float | None = None
-        self._talking: set[str] = set()
+        #: speakers whose voice onset has not been followed by their utterance -> onset time
+        self.talking: dict[str, float] = {}
 
     @property
     def state(self) -> str:
         """``human_turn`` (a turn is open), ``robot_floor`` (window after the robot spoke) or
         ``idle``."""
-        if self.pending is not None or self._talking:
+        if self.pending is not None or self.talking:
             return "human_turn"
         if self.floor_until is not None:
             return "robot_floor"
@@ -92,9 +100,11 @@ class TurnTaker:
     def next_deadline(self) -> float | None:
         """The time at which ``tick`` may next produce an event (None: only new input can)."""
         times: list[float] = []
-        if self.pending is not None and not self._talking:
+        if self.talking:
+            times.append(min(self.talking.values()) + self.onset_hold)
+        elif self.pending is not None:
             times.append(self.pending.end + self.end_of_turn)
-        if self.floor_until is not None and self.pending is None and not self._talking:
+        elif self.floor_until is not None:
             times.append(self.floor_until)
         return min(times) if times else None
 
@@ -102,7 +112,7 @@ class TurnTaker:
         """A voice onset (VAD): holds the end-of-turn timer; inside the robot's window it means
         a human takes the floor."""
         events = self._close_if_silent(t)
-        self._talking.add(speaker)
+        self.talking[speaker] = float(t)
         if self.floor_until is not None and t <= self.floor_until:
             self.floor_until = None
         return events
@@ -131,16 +141,21 @@ class TurnTaker:
         else:
             text = f"{p.text} {u.text}".strip() if u.text else p.text
             self.pending = replace(p, text=text, end=max(p.end, u.end))
-        self._talking.discard(u.speaker)
+        self.talking.pop(u.speaker, None)
         return events
 
     def _close_if_silent(self, now: float) -> list[Event]:
         events: list[Event] = []
+        # an onset whose utterance never came stops holding the floor onset_hold s after it
+        released = [t0 + self.onset_hold for t0 in self.talking.values()
+                    if now - t0 >= self.onset_hold]
+        self.talking = {sp: t0 for sp, t0 in self.talking.items()
+                        if now - t0 < self.onset_hold}
         p = self.pending
-        if p is not None and not self._talking and now - p.end >= self.end_of_turn:
-            events.append(TurnEnded(p, True, p.end + self.end_of_turn))
+        if p is not None and not self.talking and now - p.end >= self.end_of_turn:
+            events.append(TurnEnded(p, True, max([p.end + self.end_of_turn, *released])))
             self.pending = None
-        if self.pending is None and not self._talking and self.floor_until is not None \
+        if self.pending is None and not self.talking and self.floor_until is not None \
                 and now >= self.floor_until:
             events.append(FloorOpen(self.floor_until))
             self.floor_until = None
@@ -157,7 +172,7 @@ class TurnTaker:
         if self.pending is not None:
             events.append(TurnEnded(self.pending, True, now))
             self.pending = None
-        self._talking.clear()
+        self.talking.clear()
         self.floor_until = None
         return events
 

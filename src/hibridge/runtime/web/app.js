@@ -127,19 +127,71 @@ function onMessage(msg) {
   }
 }
 
+// The session id lives in the URL's fragment (#session=ID; never sent to the server), so a
+// reload resumes the same durable session instead of starting a new one.
+function sessionInUrl() {
+  return new URLSearchParams((location.hash || "").slice(1)).get("session");
+}
+
+let retry = 0, retryTimer = null;
+
+function connect() {
+  if (retryTimer) { clearTimeout(retryTimer); retryTimer = null; }
+  if (ws) { ws.onclose = null; ws.close(); ws = null; }
+  const proto = location.protocol === "https:" ? "wss://" : "ws://";
+  const q = TOKEN ? "?token=" + encodeURIComponent(TOKEN) : "";
+  const mine = sid;
+  const sock = new WebSocket(proto + location.host + "/sessions/" + encodeURIComponent(mine) +
+                             "/ws" + q);
+  ws = sock;
+  sock.onopen = () => { retry = 0; $("conn").textContent = ""; };
+  sock.onmessage = (ev) => onMessage(JSON.parse(ev.data));
+  sock.onclose = (ev) => {
+    if (ws !== sock || sid !== mine) return;
+    ws = null;
+    if (ev.code === 4404 || ev.code === 4410) {  // the session is gone (expired or evicted)
+      $("conn").textContent = "This session has ended (" + (ev.reason || "not found") +
+          "). Start a new one below.";
+      return;
+    }
+    if (ev.code === 4401 || ev.code === 4403) {
+      $("conn").textContent = "The server refused the live connection: " +
+          (ev.reason || "forbidden") + ".";
+      return;
+    }
+    const wait = Math.min(10000, 1000 * 2 ** retry++);
+    $("conn").textContent = "Disconnected from the server; reconnecting in " +
+        Math.round(wait / 1000) + " s…";
+    retryTimer = setTimeout(connect, wait);
+  };
+}
+
+function show(s) {
+  sid = s.id;
+  $("sid").textContent = "(" + sid + ")";
+  history.replaceState(null, "", location.pathname + location.search +
+                       "#session=" + encodeURIComponent(sid));
+  onMessage({type: "snapshot", ...s});
+  connect();
+}
+
 async function newSession(names) {
   showError("");
   const s = await api("POST", "/sessions", names.length ? {participants: names} : {});
-  sid = s.id;
-  $("sid").textContent = "(" + sid + ")";
   $("speaker").value = "";
-  if (ws) { ws.onclose = null; ws.close(); }
-  onMessage({type: "snapshot", ...s});
-  const proto = location.protocol === "https:" ? "wss://" : "ws://";
-  const q = TOKEN ? "?token=" + encodeURIComponent(TOKEN) : "";
-  ws = new WebSocket(proto + location.host + "/sessions/" + sid + "/ws" + q);
-  ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
-  ws.onclose = () => { ws = null; };
+  $("conn").textContent = "";
+  show(s);
+}
+
+async function resume(id) {
+  try {
+    show(await api("GET", "/sessions/" + encodeURIComponent(id)));
+    return true;
+  } catch (e) {
+    $("conn").textContent = "Session " + id + " is no longer on the server (" + e.message +
+        "); started a new one.";
+    return false;
+  }
 }
 
 $("say").addEventListener("submit", async (ev) => {
@@ -165,6 +217,7 @@ $("people").addEventListener("submit", async (ev) => {
     $("model").textContent = "hibridge " + v.version + " · " + (v.model.model_name || "model");
     explains = !!v.explanations; explainReason = v.explain_reason || null;
     $("names").value = (v.participants || []).join(",");
-    await newSession(v.participants || []);
+    const id = sessionInUrl();
+    if (!(id && await resume(id))) await newSession(v.participants || []);
   } catch (e) { showError(e.message); }
 })();
