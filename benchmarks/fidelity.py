@@ -22,8 +22,8 @@ fitted on the held-out points themselves: an upper bound), ``--fresh N`` (mall: 
 N new simulated conversations: what unlimited on-manifold data buys), ``--faithful N`` (the
 faithfulness suite's check on N sampled decisions per bundle). ``--json FILE`` also writes
 every report.
-Experiments (README, "Fidelity, round 3"): ``--participation 0`` (trees on the 158 raw features
-only), ``--target``, ``--validation``/``--tolerance`` (the depth rule), ``--markov``,
+Experiments (docs/decisions.md, "Fidelity, round 3"): ``--participation 0`` (trees on the 158
+raw features only), ``--target``, ``--validation``/``--tolerance`` (the depth rule), ``--markov``,
 ``--resample``, ``--sigma``, ``--continuations N TURNS`` (the synthetic points), ``--n-inputs``.
 """
 
@@ -311,7 +311,7 @@ def main() -> None:
         kwargs["root_candidates"] = args.root_candidates
     if args.workers != 1:
         kwargs["workers"] = args.workers
-    # the experiment switches are module settings of hibridge.explain (README, "Fidelity")
+    # the experiment switches are module settings of hibridge.explain (docs/decisions.md)
     from hibridge.explain import distill, inputs, surrogates
 
     if args.n_inputs is not None:

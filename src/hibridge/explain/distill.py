@@ -39,7 +39,7 @@ from hibridge.taxonomy import ALL, FINE_TO_LEAF
 RETIMED, RESAMPLED, CONTINUED = 1, 2, 3
 #: Spread of the log-normal re-timing factors, share of re-sampled turns, continuations per
 #: point and the longest continuation (each has 1..that many turns) (measured on SPRING and
-#: simulated data; see the README's explanation section).
+#: simulated data; docs/decisions.md, "Surrogate fidelity").
 SIGMA = 0.4
 RESAMPLE_P = 0.15
 CONTINUATIONS = 1
@@ -54,7 +54,7 @@ HIER_CONTINUATION_TURNS = 3
 #: came after a turn like the last one (same speaker kind, act leaf and addressee kind; else
 #: the same speaker kind and act leaf; else any turn). Off by default: measured with
 #: benchmarks/fidelity.py it lowers SPRING's fidelity (5 -> 3 of 6 bundles meeting every bar;
-#: Flat BNN 0.92 -> 0.86) and leaves the simulator's within -0.02..+0.01 (README).
+#: Flat BNN 0.92 -> 0.86) and leaves the simulator's within -0.02..+0.01 (docs/decisions.md).
 MARKOV = False
 #: Fewest turns that must have followed a kind of turn for the draw to use them.
 _MIN_FOLLOWERS = 3

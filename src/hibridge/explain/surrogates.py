@@ -95,10 +95,11 @@ VALIDATION_POINTS = "pooled"
 #: A depth reaching the target is kept only if its validation fidelity is within this of the
 #: best depth's (up to ``max_depth``).
 DEPTH_TOLERANCE = 0.005
-#: Experiment (README, "Explanations"; off): the root split of a classification tree chosen
-#: among the greedy root and the best single splits on ``ROOT_CANDIDATES - 1`` other inputs,
-#: by inner cross-validation on the real fitting points (``ROOT_FOLDS`` groups; a group's
-#: synthetic points are left out with it), the rest grown greedily. 1 = greedy CART.
+#: Experiment (docs/history.md, "Explanations": a root lookahead; off): the root split of a
+#: classification tree chosen among the greedy root and the best single splits on
+#: ``ROOT_CANDIDATES - 1`` other inputs, by inner cross-validation on the real fitting points
+#: (``ROOT_FOLDS`` groups; a group's synthetic points are left out with it), the rest grown
+#: greedily. 1 = greedy CART.
 ROOT_CANDIDATES = 1
 ROOT_FOLDS = 4
 #: Weight of a real fitting point relative to a synthetic one.
@@ -106,7 +107,7 @@ REAL_WEIGHT = 1.0
 #: Regression trees on the network's probabilities (True) or classification trees on its
 #: decisions (False); and how a head's rows are weighted ("none", or "mass": by the
 #: probability of reaching the head, floored at ``_MASS_FLOOR``). Measured with
-#: ``benchmarks/fidelity.py`` (README, "Explanations").
+#: ``benchmarks/fidelity.py`` (docs/decisions.md, "Surrogate fidelity").
 SOFT = False
 WEIGHTING = "none"
 _MASS_FLOOR = 0.2
