@@ -618,3 +618,235 @@ def test_serve_reports_a_taken_port_before_announcing(bundle_dir: Path,
     assert "serving" not in err
     assert f"cannot listen on 127.0.0.1:{port}: Address already in use" in \
         _one_error_line(err)
+
+
+# ------------------------------------------------------------------------------------------
+# audit: outputs that would destroy inputs, outputs checked before the work, counts, messages
+# ------------------------------------------------------------------------------------------
+
+
+def _digest(*paths: Path) -> dict[str, str]:
+    return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in paths if p.exists()}
+
+
+def test_features_out_equal_to_input_is_refused(sim_csv: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "d.csv"
+    data.write_bytes(sim_csv.read_bytes())
+    before = _digest(data)
+    assert main(["features", str(data), "--out", str(tmp_path / "." / "d.csv")]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert "--out is the input FILE" in line and _digest(data) == before
+
+
+def test_features_out_must_be_csv(sim_csv: Path, tmp_path: Path,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["features", str(sim_csv), "--out", str(tmp_path / "f.jsonl")]) == 1
+    assert "unsupported type '.jsonl' for the feature table; use .csv" in _one_error_line(
+        capsys.readouterr().err)
+    assert not (tmp_path / "f.jsonl").exists()
+
+
+def test_import_spring_out_equal_to_acts_is_refused(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    ddir, acts = _spring(tmp_path)
+    before = _digest(acts)
+    assert main(["import", "spring", str(ddir), "--acts", str(acts), "--out", str(acts)]) == 1
+    assert "--out is the input --acts" in _one_error_line(capsys.readouterr().err)
+    assert _digest(acts) == before
+
+
+def test_simulate_out_equal_to_truth_is_refused(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    s = tmp_path / "s.jsonl"
+    s.write_text("precious\n")
+    assert main(["simulate", "--conversations", "2", "--out", str(s), "--truth", str(s)]) == 1
+    assert "--truth is also the output --out" in _one_error_line(capsys.readouterr().err)
+    assert s.read_text() == "precious\n" and sorted(tmp_path.iterdir()) == [s]
+
+
+def test_predict_and_replay_out_equal_to_data_are_refused(
+        sim_csv: Path, bundle_dir: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "d.csv"
+    data.write_bytes(sim_csv.read_bytes())
+    before = _digest(data)
+    for cmd in ("predict", "replay"):
+        assert main([cmd, str(bundle_dir), str(data), "--out", str(data)]) == 1
+        assert "--out is the input DATA" in _one_error_line(capsys.readouterr().err)
+        assert _digest(data) == before
+
+
+@pytest.mark.parametrize("case", ["is-dir", "under-file"])
+def test_replay_bad_out_is_refused_before_replaying(
+        sim_csv: Path, bundle_dir: Path, tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import hibridge.runtime.replay as rp
+
+    (tmp_path / "plain").write_text("x")
+    out = tmp_path if case == "is-dir" else tmp_path / "plain" / "r.csv"
+
+    def never(*a: object, **k: object) -> None:
+        raise AssertionError("replayed before checking --out")
+
+    monkeypatch.setattr(rp, "replay", never)
+    assert main(["replay", str(bundle_dir), str(sim_csv), "--out", str(out)]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"error: {out}: ")
+
+
+def test_train_tagger_out_is_checked_before_training(
+        sim_csv: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import hibridge.runtime.tagger as tg
+
+    def never(*a: object, **k: object) -> None:
+        raise AssertionError("trained before checking --out")
+
+    monkeypatch.setattr(tg, "train_tagger", never)
+    monkeypatch.setattr(tg, "cross_validate", never)
+    (tmp_path / "plain").write_text("x")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    tagger = tmp_path / "tagger"
+    tagger.mkdir()
+    (tagger / "tagger.json").write_text("{}")
+    cases = [(tmp_path / "plain" / "t", "is a file, not a directory"),
+             (other, "is not empty and is not a hibridge tagger directory"),
+             (tagger, "already holds a trained tagger; training would replace it: add --force")]
+    for out, message in cases:
+        before = _digest(*[p for p in tmp_path.rglob("*") if p.is_file()])
+        assert main(["train-tagger", str(sim_csv), "--out", str(out)]) == 1
+        assert message in _one_error_line(capsys.readouterr().err)
+        assert _digest(*[p for p in tmp_path.rglob("*") if p.is_file()]) == before
+
+
+def test_shell_record_refuses_a_table_it_did_not_write(
+        sim_csv: Path, bundle_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import io
+
+    table = tmp_path / "table.csv"
+    table.write_bytes(sim_csv.read_bytes())
+    before = _digest(table)
+    monkeypatch.setattr("sys.stdin", io.StringIO("alice: hello robot\n"))
+    assert main(["shell", str(bundle_dir), "--record", str(table)]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert "already exists and is not a session recorded by `hibridge shell`" in line
+    assert "add --force" in line and _digest(table) == before
+    assert not (tmp_path / "table.decisions.jsonl").exists()
+    # a session it wrote may be recorded over; --force replaces anything
+    rec = tmp_path / "s.csv"
+    for extra in ([], [], ["--force"]):
+        monkeypatch.setattr("sys.stdin", io.StringIO("alice: hello robot\n"))
+        assert main(["shell", str(bundle_dir), "--record", str(rec), *extra]) == 0
+    monkeypatch.setattr("sys.stdin", io.StringIO("alice: hello robot\n"))
+    assert main(["shell", str(bundle_dir), "--record", str(table), "--force"]) == 0
+    assert read_dataset(table).conversations[0].conversation_id == "live-session"
+
+
+def test_shell_record_under_a_file_fails_before_the_first_line(
+        bundle_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import io
+
+    (tmp_path / "plain").write_text("x")
+    monkeypatch.setattr("sys.stdin", io.StringIO("alice: hello robot\n"))
+    out = tmp_path / "plain" / "s.csv"
+    assert main(["shell", str(bundle_dir), "--record", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert _one_error_line(captured.err).startswith(f"error: {out}: ")
+    assert "p(speak)" not in captured.out  # no turn was handled
+
+
+def test_import_spring_empty_dialogue_is_not_counted(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    ddir, acts = _spring(tmp_path)
+    (ddir / "dialogue_03.txt").write_text("")
+    out = tmp_path / "spc.csv"
+    assert main(["import", "spring", str(ddir), "--acts", str(acts), "--out", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert f"wrote {out}: 2 conversations" in stdout
+    assert "empty dialogue files (no turns; dropped: dialogue_03.txt)" in stdout
+    assert len(read_dataset(out)) == 2
+
+
+def test_train_on_one_conversation_reports_the_turn_split(
+        sim_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from dataclasses import replace
+
+    from hibridge.data.io import write_dataset
+    from hibridge.data.schema import Conversation, Dataset
+
+    ds = read_dataset(sim_csv)
+    turns, offset = [], 0.0
+    for conv in ds.conversations[:4]:  # four conversations laid end to end: one long one
+        names = {h: f"p{i}" for i, h in enumerate(conv.humans)}  # at most 3 people
+        for t in conv.turns:
+            turns.append(replace(t, turn=len(turns) + 1, start=t.start + offset,
+                                 end=t.end + offset, speaker=names.get(t.speaker, t.speaker),
+                                 addressee=names.get(t.addressee or "", t.addressee)))
+        offset = max(t.end for t in turns) + 1.0
+    data = tmp_path / "one.csv"
+    write_dataset(Dataset([Conversation("only", turns)]), data)
+    assert main(["train", str(data), "--out", str(tmp_path / "b"), *FAST]) == 0
+    out = capsys.readouterr().out
+    assert "conversation-grouped" not in out
+    assert out.count("turn split: too few conversations to hold whole ones out") == 2
+
+
+def test_evaluate_bad_split_is_refused_before_the_header(
+        sim_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["evaluate", str(sim_csv), "--out", str(tmp_path / "r"), "--split",
+                 "word"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "unknown --split 'word'; choose conversation or turn" in _one_error_line(
+        captured.err)
+    assert not (tmp_path / "r").exists()
+
+
+def test_predict_help_does_not_claim_zero_mi_for_ensembles(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["predict", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "0 for deterministic models" not in text
+    assert "5-member ensemble" in text
+
+
+def test_report_with_damaged_predictions_says_how_to_recompute(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import hibridge.evaluation.report as rep
+    from hibridge.evaluation.results import Predictions
+
+    bad = tmp_path / "predictions.npz"
+    bad.write_bytes(b"\x80\x04garbage" * 10)
+
+    def render(directory: Path, progress: object = None) -> list[Path]:
+        Predictions.load(Path(directory) / "predictions.npz")
+        return []
+
+    monkeypatch.setattr(rep, "render_report", render)
+    assert main(["report", str(tmp_path)]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"error: {bad}: is damaged")
+    assert "allow_pickle" not in line and "hibridge evaluate" in line
+
+
+def test_ensemble_members_report_progress_as_their_own_tasks(
+        sim_csv: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import functools
+
+    import hibridge.commands._progress as pl
+
+    monkeypatch.setattr(pl, "ProgressLines", functools.partial(pl.ProgressLines, interval=0.0))
+    assert main(["train", str(sim_csv), "--out", str(tmp_path / "b"), *FAST]) == 0
+    err = capsys.readouterr().err
+    name = "addressee-first-deterministic"
+    for m in range(1, 6):
+        assert f"train {name} member {m}/5: 2/2 (100%)" in err, err
+        assert re.search(rf"train {name} member {m}/5: 2/2 .* - done", err), err
+    assert not re.search(rf"train {name}: \d", err)  # no shared task that finishes early

@@ -208,3 +208,87 @@ def test_real_ami(datasets_dir: Path, tmp_path: Path) -> None:
     assert back.conversations == ds.conversations
     first: Turn = ds.by_id("ES2008a").turns[1]
     assert first.speaker == "robot" and first.start == 32.58  # the PM's 'Okay.' at 32.58 s
+
+
+# ---------------------------------------------------------------- audit: bad inputs, counts
+
+
+def test_spring_acts_unclosed_quote_is_one_short_error(tmp_path: Path) -> None:
+    from _helpers_data import SPRING_ACTS
+
+    acts = list(SPRING_ACTS)
+    acts[3] = '01,03,ARI,Pat,"Positive Answer'
+    ddir, acts_csv = build_spring(tmp_path, acts=acts)
+    with pytest.raises(DataError) as ei:
+        import_spring(ddir, acts_csv)
+    first = ei.value.problems[0]
+    assert str(first).startswith(f"{acts_csv}:4: unterminated quoted field")
+    assert all(len(str(p)) < 300 for p in ei.value.problems)
+
+
+def test_spring_acts_superscript_turn_is_a_line_error(tmp_path: Path) -> None:
+    from _helpers_data import SPRING_ACTS
+
+    acts = [*SPRING_ACTS, "02,\u00b9,ARI,Com,Comment"]
+    ddir, acts_csv = build_spring(tmp_path, acts=acts)
+    with pytest.raises(DataError) as ei:
+        import_spring(ddir, acts_csv)
+    assert [str(p) for p in ei.value.problems] == [
+        f"{acts_csv}:9: bad dialogue/turn number '02'/'\u00b9'"]
+
+
+def test_spring_bad_utf8_dialogue_gives_line_and_no_follow_on_errors(tmp_path: Path) -> None:
+    ddir, acts_csv = build_spring(tmp_path)
+    f = ddir / "dialogue_01.txt"
+    lines = f.read_bytes().split(b"\n")
+    lines[2] = lines[2].replace(b"ground", b"gr\xf6und")
+    f.write_bytes(b"\n".join(lines))
+    with pytest.raises(DataError) as ei:
+        import_spring(ddir, acts_csv)
+    got = [str(p) for p in ei.value.problems]
+    assert len(got) == 1, got
+    assert got[0].startswith(f"{f}:3: not valid UTF-8: byte 0xf6")
+
+
+def test_spring_empty_dialogue_is_dropped_and_named(tmp_path: Path) -> None:
+    from _helpers_data import SPRING_DIALOGUES
+
+    from hibridge.data.importers import ImportSummary
+
+    ddir, acts_csv = build_spring(tmp_path, dialogues={**SPRING_DIALOGUES, "dialogue_03": []})
+    (ddir / "dialogue_03.txt").write_text("")
+    summary = ImportSummary()
+    ds = import_spring(ddir, acts_csv, summary=summary)
+    assert [c.conversation_id for c in ds] == ["dialogue_01", "dialogue_02"]
+    assert "1 empty dialogue files (no turns; dropped: dialogue_03.txt)" in summary.line()
+
+
+def test_ami_meeting_with_every_act_dropped_is_left_out(tmp_path: Path) -> None:
+    from hibridge.data.importers import ImportSummary
+
+    root = build_ami(tmp_path / "a")
+    other = build_ami(tmp_path / "b", meeting="XX0002a", pairs=[],
+                      acts=[("A", "a1", "stl", None, [("uh", 0.0, 1.0)]),
+                            ("B", "b1", "fra", None, [("I", 1.0, 2.0)])])
+    for sub in ("words", "dialogueActs"):
+        for f in (other / sub).iterdir():
+            (root / sub / f.name).write_bytes(f.read_bytes())
+    meetings = root / "corpusResources" / "meetings.xml"
+    text = meetings.read_text(encoding="latin-1")
+    second = (other / "corpusResources" / "meetings.xml").read_text(encoding="latin-1")
+    block = second[second.index("<meeting "):second.index("</meetings>")]
+    meetings.write_text(text.replace("</meetings>", block + "</meetings>"), encoding="latin-1")
+    summary = ImportSummary()
+    ds = import_ami(root, summary=summary)
+    assert [c.conversation_id for c in ds] == ["XX0001a"]
+    assert "meetings whose acts were all dropped (no turns; left out: XX0002a)" in summary.line()
+
+
+def test_ami_unknown_xml_encoding_is_a_file_error(tmp_path: Path) -> None:
+    root = build_ami(tmp_path)
+    f = root / "ontologies" / "da-types.xml"
+    f.write_text(f.read_text(encoding="latin-1").replace("ISO-8859-1", "x-nope"),
+                 encoding="latin-1")
+    with pytest.raises(DataError) as ei:
+        import_ami(root)
+    assert str(ei.value).startswith(f"{f}:1: the XML declaration names an unknown encoding")

@@ -182,6 +182,21 @@ BAD_CSV: list[tuple[str, list[str], int | None, str]] = [
     ("empty file", [], 1, "empty file: expected a header line with the columns "
      "conversation_id, turn, speaker, addressee, dialogue_act, start, end, text"),
     ("header only", [H], 1, "no turns: the file has a header but no rows"),
+    ("unterminated quote", [H, ROBOT_ROW, 'c,2,Ann,robot,Comment,1,2,"Where is it',
+                            "c,3,robot,Ann,Comment,2,3,x", "c,4,Ann,robot,Comment,3,4,y"],
+     3, "unterminated quoted field: the '\"' opened on this line is never closed, so the rest "
+        "of the file would be read as one field; close the quote, or double a '\"' that is "
+        "part of the text (\"\")"),
+    ("stray quote", [H, ROBOT_ROW, 'c,2,Ann,robot,Comment,1,2,"Where" is it',
+                     "c,3,robot,Ann,Comment,2,3,x"],
+     3, "stray '\"' after a closed quoted field; a '\"' inside a quoted field must be doubled "
+        "(\"\"), and a field with quotes must be quoted as a whole"),
+    ("robot misspelt in one conversation", [H, ROBOT_ROW, "d,1,Robot,ALL,Offer,0,1,hi",
+                                            "d,2,Ann,Robot,Comment,1,2,x"],
+     3, "conversation 'd' (from this line on) has no turn involving the robot 'robot' but "
+        "one involving 'Robot'; spell the robot's name as in the other conversations (names "
+        "are case-sensitive)"),
+
     ("no robot", [H, "c,1,Ann,Bob,Comment,0,1,x"], None,
      "no turn involves the robot 'robot' as speaker or addressee; give the robot's name as it "
      "appears in the file (--robot NAME)"),
@@ -197,6 +212,12 @@ def test_bad_csv_gives_exactly_its_message(tmp_path: Path, case: str, lines: lis
     with pytest.raises(DataError) as ei:
         read_dataset(p)
     assert str(ei.value) == f"{where}: {message}"
+
+
+def test_a_conversation_without_the_robot_is_data_not_a_mistake(tmp_path: Path) -> None:
+    p = write(tmp_path, [H, ROBOT_ROW, "e,1,Ann,Bob,Comment,0,1,x", "e,2,Bob,Ann,Comment,1,2,y"])
+    assert problems(p) == []
+    assert [c.conversation_id for c in read_dataset(p)] == ["c", "e"]
 
 
 def test_every_problem_is_reported_in_line_order(tmp_path: Path) -> None:

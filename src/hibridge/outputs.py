@@ -13,7 +13,7 @@ import contextlib
 import errno
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from hibridge.errors import DataError, HibridgeError, Problem
@@ -125,3 +125,33 @@ def input_file(path: str | os.PathLike[str]) -> Iterator[None]:
         fixed = [Problem(str(path), p.line, p.message) if p.file == "<input>" else p
                  for p in e.problems]
         raise DataError(fixed) from None
+
+
+def same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """Whether ``a`` and ``b`` name the same file: ``os.path.samefile`` when both exist (hard
+    links, symlinks, ``./x`` vs ``x``), else the resolved paths."""
+    pa, pb = Path(a), Path(b)
+    if pa.exists() and pb.exists():
+        try:
+            return os.path.samefile(pa, pb)
+        except OSError:
+            pass
+    return pa.resolve() == pb.resolve()
+
+
+def check_distinct(outputs: Sequence[tuple[str, str | os.PathLike[str] | None]],
+                   inputs: Sequence[tuple[str, str | os.PathLike[str] | None]] = ()) -> None:
+    """Refuse (``OutputError``) an output that is one of the command's inputs or another of
+    its outputs: writing it would destroy the input (or one output would overwrite the other)
+    without a word. Items are ``(option or argument name, path)``; ``None`` paths are skipped."""
+    seen: list[tuple[str, str | os.PathLike[str]]] = [(n, p) for n, p in inputs if p is not None]
+    n_inputs = len(seen)
+    for name, path in outputs:
+        if path is None:
+            continue
+        for i, (other_name, other) in enumerate(seen):
+            if same_path(path, other):
+                kind = "the input" if i < n_inputs else "also the output"
+                raise OutputError(f"{path}: {name} is {kind} {other_name}; writing it would "
+                                  f"destroy {other_name}: give {name} another path")
+        seen.append((name, path))

@@ -116,9 +116,11 @@ def import_spring_cmd(
     """
     from hibridge.data.importers import ImportSummary
     from hibridge.data.importers.spring import import_spring
-    from hibridge.outputs import check_output_file
+    from hibridge.data.io import meta_path
+    from hibridge.outputs import check_distinct, check_output_file
 
     check_output_file(out, "output table", suffixes=(".csv", ".jsonl"))
+    check_distinct([("--out", out), ("--out's notes", meta_path(out))], [("--acts", acts)])
     summary = ImportSummary()
     with progress_bars() as cb:
         ds = import_spring(dialogue_dir, acts, robot=robot, words_per_second=words_per_second,

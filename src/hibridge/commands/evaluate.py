@@ -6,6 +6,7 @@ command (e.g. ``evaluate``, the protocol runner) is one function plus one entry 
 
 from __future__ import annotations
 
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,7 @@ from typing import Any
 import typer
 
 from hibridge.commands._console import console, help_text, progress_bars
+from hibridge.errors import ConfigError, DataError, Problem
 
 
 def print_table1(results: Any, title: str = "Behaviour prediction (Table 1 layout)") -> None:
@@ -44,6 +46,26 @@ def print_table1(results: Any, title: str = "Behaviour prediction (Table 1 layou
             console.print(f"  - {d}", highlight=False, markup=False, soft_wrap=True)
 
 
+def _damaged_predictions(directory: Path, e: Exception) -> DataError | None:
+    """A damaged ``predictions.npz`` as what it is, with how to get it back; numpy's own
+    words ("contains pickled (object) data ... allow_pickle") suggest loading it unsafely.
+    None when ``e`` is about something else."""
+    from hibridge.evaluation.results import PREDICTIONS_NPZ
+
+    path = directory / PREDICTIONS_NPZ
+    if isinstance(e, DataError):
+        if not any(Path(p.file).name == PREDICTIONS_NPZ
+                   and p.message.startswith("not a readable predictions file")
+                   for p in e.problems):
+            return None
+    return DataError(Problem(
+        str(path), None,
+        "is damaged (not a predictions file hibridge wrote, or truncated); recompute it by "
+        "running the same `hibridge evaluate ... --out DIR` again (finished folds are read "
+        "from DIR's checkpoints, nothing is retrained), or delete it to render the report "
+        "without the reliability diagrams and the gate ROC"))
+
+
 def report(
     directory: Path = typer.Argument(
         ..., help="Results directory written by `hibridge evaluate` (holds results.json and, "
@@ -61,7 +83,13 @@ def report(
 
     check_output_dir(directory, "results directory")
     with progress_bars(enabled=not quiet) as cb:
-        written = render_report(directory, progress=cb)
+        try:
+            written = render_report(directory, progress=cb)
+        except (DataError, zipfile.BadZipFile, EOFError) as e:
+            damaged = _damaged_predictions(directory, e)
+            if damaged is None:
+                raise
+            raise damaged from None
     print_table1(load_results(directory))
     console.print(f"\nreport: {written[0]}", highlight=False, soft_wrap=True)
     for p in written[1:]:
@@ -69,8 +97,6 @@ def report(
 
 
 def _csv_option(value: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
-    from hibridge.errors import ConfigError
-
     if value.strip().lower() == "all":
         return allowed
     if value.strip().lower() in ("", "none"):
@@ -132,10 +158,13 @@ def evaluate(
     from hibridge.evaluation.names import BASELINES, INFERENCES, OFFLINE_BASELINES
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
+    from hibridge.evaluation.splits import SPLIT_UNITS
     from hibridge.models.params import load_params
     from hibridge.outputs import check_output_dir
     from hibridge.taxonomy import STRUCTURES
 
+    if split not in SPLIT_UNITS:  # up front, like --structures: before the run header
+        raise ConfigError(f"unknown --split {split!r}; choose {' or '.join(SPLIT_UNITS)}")
     check_output_dir(out, "results directory")
     check_results_out(out, force)
     chosen_baselines = (OFFLINE_BASELINES if baselines.strip().lower() == "offline"
@@ -147,7 +176,6 @@ def evaluate(
         params=load_params(params) if params else {}, workers=workers, preset=preset,
         tune=tune)
     if "llm" in settings.baselines:
-        from hibridge.errors import ConfigError
         from hibridge.llm import LLMConfig
 
         if LLMConfig.from_env() is None:

@@ -13,7 +13,8 @@ from hibridge.data.schema import DEFAULT_ROBOT
 
 def features_cmd(
     file: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
-    out: Path = typer.Option(..., "--out", help="Output feature table (.csv)."),
+    out: Path = typer.Option(..., "--out", help="Output feature table; always CSV, so the "
+                             "name must end in .csv."),
     raw: bool = typer.Option(False, "--raw", help="Write the features before "
                              "standardisation (durations, silences and graph in seconds)."),
     robot: str = typer.Option(DEFAULT_ROBOT, "--robot",
@@ -30,9 +31,10 @@ def features_cmd(
     """
     from hibridge.data.io import read_dataset
     from hibridge.features import Standardizer, decision_points, write_feature_table
-    from hibridge.outputs import check_output_file
+    from hibridge.outputs import check_distinct, check_output_file
 
-    check_output_file(out, "feature table")
+    check_output_file(out, "feature table", suffixes=(".csv",))
+    check_distinct([("--out", out)], [("FILE", file)])
     ds = read_dataset(file, robot=robot)
     with progress_bars() as cb:
         dp = decision_points(ds, progress=cb)

@@ -20,6 +20,12 @@ if TYPE_CHECKING:
     from hibridge.models.bundle import Bundle
 
 
+def _split_name(unit: str) -> str:
+    """How the validation split was made, as ``train`` reports it."""
+    return ("conversation-grouped split" if unit == "conversation"
+            else "turn split: too few conversations to hold whole ones out")
+
+
 def train_cmd(
     data: Path = typer.Argument(..., help="Canonical conversation table (.csv or .jsonl)."),
     structure: str = typer.Option("addressee-first", "--structure", "-s",
@@ -94,12 +100,12 @@ def train_cmd(
     console.print(f"  gate:  {gh.get('epochs_run', '?')} epochs (best {gh.get('best_epoch', '?')})"
                   f", balanced accuracy {val['gate'].get('balanced_accuracy', float('nan')):.3f}"
                   f" at threshold {val['gate']['threshold']:.2f} on {val['gate']['rows']} "
-                  f"validation points ({val['gate']['unit']}-grouped split)",
+                  f"validation points ({_split_name(val['gate']['unit'])})",
                   highlight=False, soft_wrap=True)
     console.print(f"  model: {mh.get('epochs_run', '?')} epochs (best "
                   f"{mh.get('best_epoch', '?')}), Hit@1 "
                   f"{val['model'].get('hit@1', float('nan')):.3f} on {val['model']['rows']} "
-                  f"validation points ({val['model']['unit']}-grouped split)",
+                  f"validation points ({_split_name(val['model']['unit'])})",
                   highlight=False, soft_wrap=True)
     console.print(f"saved bundle to {out}", highlight=False, soft_wrap=True)
 
@@ -135,8 +141,10 @@ def predict_cmd(
                                  "point (the --out columns) instead of a table."),
 ) -> None:
     """Predict every decision point of DATA with a bundle: p(speak), the joint behaviour
-    distribution over the classes, its entropy and mutual information (epistemic uncertainty,
-    0 for deterministic models).
+    distribution over the classes, its entropy and mutual information (epistemic uncertainty:
+    the disagreement of a Bayesian model's weight samples or of an ensemble's members - a
+    deterministic model of the 'ours' preset is a 5-member ensemble - and 0 only for a single
+    deterministic network).
 
     With --out the CSV columns are conversation_id, after_turn, speak, behaviour (the true
     labels, as `hibridge features` writes them), p_speak, p_<class> for every class in order,
@@ -156,7 +164,10 @@ def predict_cmd(
 
     bundle_dir, data = resolve_bundle_and_data(bundle_dir, data)
     if out is not None:
+        from hibridge.outputs import check_distinct
+
         check_output_file(out, "predictions table")
+        check_distinct([("--out", out)], [("DATA", data)])
     bundle = load_bundle(bundle_dir)
     robot = robot or bundle.config.get("training_data", {}).get("robot") or DEFAULT_ROBOT
     ds = read_dataset(data, robot=robot)

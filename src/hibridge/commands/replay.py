@@ -68,8 +68,12 @@ def replay_cmd(
     from hibridge.data.io import read_dataset
     from hibridge.data.schema import DEFAULT_ROBOT
     from hibridge.models.bundle import load_bundle
+    from hibridge.outputs import check_distinct, check_output_file
     from hibridge.runtime.replay import replay
 
+    if out is not None:  # before the replay, not after it
+        check_output_file(out, "replay table")
+        check_distinct([("--out", out)], [("DATA", data)])
     b = load_bundle(bundle_dir)
     robot = robot or (b.config.get("training_data") or {}).get("robot") or DEFAULT_ROBOT
     ds = read_dataset(data, robot=robot)
@@ -106,6 +110,25 @@ def replay_cmd(
                       f"with a known addressee)", highlight=False, soft_wrap=True)
 
 
+def check_tagger_out(out: Path, data: Path, force: bool) -> None:
+    """Refuse, before training, an --out whose replacement would lose something: a folder
+    hibridge did not write, the DATA inside it, or (without ``--force``) a trained tagger."""
+    from hibridge.outputs import same_path
+    from hibridge.runtime.tagger import is_tagger_dir
+
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not is_tagger_dir(out):
+        raise ConfigError(f"{out}: is not empty and is not a hibridge tagger directory; choose "
+                          "another --out (hibridge never replaces a folder it did not write)")
+    if any(same_path(p, data) for p in out.rglob("*")):
+        raise ConfigError(f"{out}: holds DATA ({data}); replacing the tagger directory would "
+                          "delete it: move DATA or choose another --out")
+    if not force:
+        raise ConfigError(f"{out}: already holds a trained tagger; training would replace it: "
+                          "add --force, or choose another --out")
+
+
 def train_tagger_cmd(
     data: Path = typer.Argument(..., help="Canonical conversation table with a text column."),
     out: Path = typer.Option(..., "--out", "-o", help="Output tagger directory."),
@@ -118,6 +141,8 @@ def train_tagger_cmd(
                                        "labels as features."),
     robot: str = typer.Option("robot", "--robot", help="Name of the robot in DATA."),
     seed: int = typer.Option(0, "--seed", help="Seed of the fold assignment."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing tagger in --out "
+                               "(the trained tagger there is lost)."),
 ) -> None:
     """Train a text classifier for the 11 dialogue acts and the addressee of human turns
     (TF-IDF word and character n-grams + context + logistic regression), usable as
@@ -130,9 +155,12 @@ def train_tagger_cmd(
     tagger's report. The tagger is saved without pickle (JSON vocabularies + safetensors).
     """
     from hibridge.data.io import read_dataset
+    from hibridge.outputs import check_output_dir
     from hibridge.runtime.perception import RuleBasedPerception
     from hibridge.runtime.tagger import TaggerConfig, cross_validate, train_tagger
 
+    check_output_dir(out, "tagger directory")
+    check_tagger_out(out, data, force)
     if folds < 0 or folds == 1:
         raise ConfigError("--folds must be 0 (no cross-validation) or >= 2")
     if not (c > 0 and math.isfinite(c)):

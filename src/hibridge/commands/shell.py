@@ -15,7 +15,7 @@ from rich.markup import escape
 
 from hibridge.commands._console import console, err_console
 from hibridge.commands.runtime import SCENARIO_CHOICES
-from hibridge.errors import HibridgeError
+from hibridge.errors import ConfigError, HibridgeError
 
 HELP = """\
 Type one finished turn per line as `name: text`, e.g. `alice: where is the cafeteria?`.
@@ -160,6 +160,50 @@ def _lines(interactive: bool) -> Iterator[str]:
                 pass
 
 
+#: The conversation id of a session table written by ``export_session``.
+SESSION_ID = "live-session"
+
+
+def is_session_record(table: Path) -> bool:
+    """Whether ``table`` is a session recorded by ``shell --record`` (or ``/export``): its
+    decisions file is beside it and every row belongs to the live session."""
+    import csv
+
+    from hibridge.runtime.export import decisions_path
+
+    if not (table.is_file() and decisions_path(table).is_file()):
+        return False
+    try:
+        with table.open(encoding="utf-8", newline="") as fh:
+            if table.suffix.lower() == ".csv":
+                ids = {row.get("conversation_id") for row in csv.DictReader(fh)}
+            else:
+                ids = {json.loads(ln).get("conversation_id") for ln in fh if ln.strip()}
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError, csv.Error):
+        return False
+    return ids == {SESSION_ID}
+
+
+def check_record_out(record: Path, force: bool) -> None:
+    """``--record FILE``: writable, a table type, and not replacing a file the shell did not
+    write (unless ``--force``); all checked before the first turn."""
+    from hibridge.outputs import check_distinct, check_output_file
+    from hibridge.runtime.export import decisions_path
+
+    if record.suffix.lower() not in (".csv", ".jsonl"):
+        raise ConfigError(f"--record {record}: use a .csv or .jsonl file name")
+    check_output_file(record, "session record")
+    check_output_file(decisions_path(record), "decisions file")
+    check_distinct([("--record", record), ("--record's decisions", decisions_path(record))])
+    if force or is_session_record(record):
+        return
+    for p in (record, decisions_path(record)):
+        if p.exists():
+            raise ConfigError(f"{p}: already exists and is not a session recorded by "
+                              "`hibridge shell`; recording would replace it: add --force, "
+                              "or choose another --record")
+
+
 def shell_cmd(
     bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
                                          help="Trained bundle directory (hibridge train; "
@@ -182,6 +226,8 @@ def shell_cmd(
     record: Path | None = typer.Option(None, "--record", help="Keep the session in this "
                                        "canonical table (.csv or .jsonl, rewritten after every "
                                        "turn) + FILE-stem.decisions.jsonl, for training."),
+    force: bool = typer.Option(False, "--force", help="Let --record replace an existing file "
+                               "that is not a session recorded by hibridge shell."),
 ) -> None:
     """Talk to a bundle: type lines as `name: text`, e.g. `left: where is the pharmacy?`.
 
@@ -201,6 +247,8 @@ def shell_cmd(
     from hibridge.runtime.robots import RecordingRobot
     from hibridge.runtime.session import Session
 
+    if record is not None:  # before the session starts, not after its first line
+        check_record_out(record, force)
     b = load_bundle(resolve_bundle(bundle))
     announced: set[str] = set()
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
@@ -209,11 +257,6 @@ def shell_cmd(
     manager = DialogueManager(session, perception=make_perception(),
                               generator=make_generator(scenario), robot=RecordingRobot(),
                               scenario=scenario)
-    if record is not None:
-        from hibridge.data.io import FORMATS
-
-        if record.suffix.lower() not in FORMATS:
-            raise HibridgeError(f"--record {record}: use a .csv or .jsonl file name")
     interactive = sys.stdin.isatty() and not as_json
     if interactive:
         people = ", ".join(session.humans) or "anyone (up to 3 people)"

@@ -36,13 +36,14 @@ def simulate_cmd(
     stochastic and depends ONLY on the 158 features of the conversation so far, so p(speak) and
     p(joint class) are known exactly at every decision point (--truth).
     """
-    from hibridge.data.io import write_dataset
-    from hibridge.outputs import check_output_file
+    from hibridge.data.io import meta_path, write_dataset
+    from hibridge.outputs import check_distinct, check_output_file
     from hibridge.simulation import simulate, write_truth
 
     check_output_file(out, "output table", suffixes=(".csv", ".jsonl"))
     if truth is not None:
         check_output_file(truth, "truth file")
+    check_distinct([("--out", out), ("--out's notes", meta_path(out)), ("--truth", truth)])
     with progress_bars() as cb:
         ds, rows = simulate(scenario, conversations, seed, progress=cb)
     write_dataset(ds, out)

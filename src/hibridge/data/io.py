@@ -17,8 +17,12 @@ Decisions (documented here because they are part of the format):
   (``schema.estimate_timings``) and ``Conversation.timing = "estimated"``.
 - Extra columns/keys are ignored (a file may carry its own annotations); duplicate header names
   are an error. A UTF-8 byte-order mark is accepted; blank lines are skipped.
-- At least one turn of the file must involve the robot (as speaker or addressee): otherwise the
-  robot name is almost certainly wrong (``--robot``).
+- At least one turn of the file must involve the robot (as speaker or addressee), and no
+  conversation may name a look-alike of it instead: otherwise the robot name is almost
+  certainly wrong (``--robot``, or a
+  misspelling in one conversation).
+- CSV quoting is strict: an unclosed ``"`` (which would swallow the rest of the file) or a stray
+  ``"`` after a closed quoted field is an error on the line where the field starts.
 
 The writer always writes explicit ``start``/``end`` (``repr`` of floats, so values round-trip
 exactly). Facts the table cannot hold — the dataset's notes (e.g. how timings were estimated) and
@@ -262,7 +266,27 @@ def _fast_csv(names: list[str]):
     return parse
 
 
-def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
+def csv_error_message(e: csv.Error) -> tuple[str, bool]:
+    """(message, whether reading can go on at the next line) for a ``csv.Error``.
+
+    An unclosed quote makes the reader consume the rest of the file as one field, so nothing
+    after it can be read; a stray quote after a closed one spoils only its own line."""
+    text = str(e)
+    if "unexpected end of data" in text:
+        return ("unterminated quoted field: the '\"' opened on this line is never closed, so "
+                "the rest of the file would be read as one field; close the quote, or double "
+                "a '\"' that is part of the text (\"\")"), False
+    if "expected after '\"'" in text:
+        return ("stray '\"' after a closed quoted field; a '\"' inside a quoted field must be "
+                "doubled (\"\"), and a field with quotes must be quoted as a whole"), True
+    return f"malformed CSV: {e}", False
+
+
+def _csv_rows(text: str, file: str, problems: list[Problem],
+              complete: list[bool] | None = None) -> list[_Row]:
+    """The rows of a CSV table; ``complete[0]`` is set False when a structural error stopped
+    reading before the end (later checks then must not judge the unread rest)."""
+    complete = [True] if complete is None else complete
     if "\r" in text and "\n" not in text:
         problems.append(Problem(
             file, 1, "line endings are bare CR (old Mac style); save the file with LF or CRLF "
@@ -270,7 +294,9 @@ def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
         return []
     # newline="\n": physical lines end at LF only, so a CR inside a quoted field survives and
     # line numbers agree with the encoding check and with editors.
-    reader = csv.reader(io.StringIO(text, newline="\n"))
+    # strict=True: a stray or unclosed quote is an error, not a field that silently swallows
+    # the rest of the file.
+    reader = csv.reader(io.StringIO(text, newline="\n"), strict=True)
     try:
         header = next(reader)
     except StopIteration:
@@ -278,7 +304,10 @@ def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
             file, 1, f"empty file: expected a header line with the columns {', '.join(COLUMNS)}"))
         return []
     except csv.Error as e:
-        problems.append(Problem(file, 1, f"malformed CSV header: {e}"))
+        message, _ = csv_error_message(e)
+        problems.append(Problem(file, 1, message if message.startswith(("unterminated",
+                                                                         "stray"))
+                                else f"malformed CSV header: {e}"))
         return []
     names = [h.strip().lower() for h in header]
     if not any(names):
@@ -298,8 +327,14 @@ def _csv_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
         except StopIteration:
             break
         except csv.Error as e:
-            problems.append(Problem(file, last + 1, f"malformed CSV: {e}"))
-            break
+            n_records += 1
+            message, recoverable = csv_error_message(e)
+            problems.append(Problem(file, last + 1, message))
+            if not recoverable:
+                complete[0] = False
+                break
+            last = reader.line_num
+            continue
         line, last = last + 1, reader.line_num
         if not fields or (len(fields) == 1 and not fields[0].strip()):
             continue
@@ -351,9 +386,11 @@ def _jsonl_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
     return rows
 
 
-def _group(rows: list[_Row], robot: str, file: str,
-           problems: list[Problem]) -> list[Conversation]:
-    """Rows -> conversations: duplicates, timing consistency, estimation, shared checks."""
+def _group(rows: list[_Row], robot: str, file: str, problems: list[Problem],
+           check_robot: bool = True) -> list[Conversation]:
+    """Rows -> conversations: duplicates, timing consistency, estimation, shared checks.
+    ``check_robot`` False skips the robot-involvement checks (the file was not read to its
+    end, so a conversation's robot turns may be in the unread part)."""
     groups: dict[str, list[_Row]] = {}
     for r in rows:
         groups.setdefault(r.cid, []).append(r)
@@ -393,11 +430,28 @@ def _group(rows: list[_Row], robot: str, file: str,
         conv = Conversation(cid, turns, robot=robot, timing=timing)
         problems.extend(check_conversation(conv, file, [r.line for r in kept]))
         conversations.append(conv)
-    if rows and not any(r.speaker == robot or r.addressee == robot for r in rows):
+    if not check_robot or not rows:
+        return conversations
+    if not any(r.speaker == robot or r.addressee == robot for r in rows):
         problems.append(Problem(
             file, None,
             f"no turn involves the robot {robot!r} as speaker or addressee; "
             f"give the robot's name as it appears in the file (--robot NAME)"))
+        return conversations
+    # Per conversation too: a robot name misspelt in one conversation ('Robot') would
+    # otherwise silently turn the robot into a human there. Only a look-alike of the robot's
+    # name is refused: a conversation the robot took no part in is legitimate data.
+    for cid, grp in groups.items():
+        if any(r.speaker == robot or r.addressee == robot for r in grp):
+            continue
+        alike = next((n for r in grp for n in (r.speaker, r.addressee)
+                      if n and n != robot and n.strip().casefold() == robot.casefold()), None)
+        if alike is not None:
+            problems.append(Problem(
+                file, grp[0].line,
+                f"conversation {cid!r} (from this line on) has no turn involving the robot "
+                f"{robot!r} but one involving {alike!r}; spell the robot's name as in the "
+                f"other conversations (names are case-sensitive)"))
     return conversations
 
 
@@ -411,8 +465,10 @@ def _read(path: Path, robot: str) -> tuple[Dataset | None, list[Problem]]:
     data = path.read_bytes()
     problems: list[Problem] = []
     text = _decode(data, file, problems)
-    rows = _csv_rows(text, file, problems) if fmt == "csv" else _jsonl_rows(text, file, problems)
-    conversations = _group(rows, robot, file, problems)
+    complete = [True]
+    rows = (_csv_rows(text, file, problems, complete) if fmt == "csv"
+            else _jsonl_rows(text, file, problems))
+    conversations = _group(rows, robot, file, problems, check_robot=complete[0])
     if problems:
         problems.sort(key=lambda p: (p.line is None, p.line or 0))
         return None, problems

@@ -32,7 +32,7 @@ from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
-from hibridge.evaluation.splits import train_validation_split
+from hibridge.evaluation.splits import train_validation_split, validation_unit
 from hibridge.features import N_FEATURES, Standardizer
 from hibridge.models.base import Prediction, entropy
 from hibridge.models.training import bounded_threads
@@ -114,6 +114,24 @@ def standardizer_for(params: Mapping[str, Any]) -> Standardizer:
                         participation=bool(params.get("participation", False)),
                         log_seconds=bool(params.get("log_seconds", False)),
                         last_turn=bool(params.get("last_turn", False)))
+
+
+class MemberProgress:
+    """The progress of one ensemble member under its own task name (``<task> member 2/5``):
+    with one shared name, progress would read "done" after the first member and then stay
+    silent while the others train."""
+
+    def __init__(self, progress: ProgressCallback, member: int, n_members: int):
+        self.progress = progress
+        self.suffix = f" member {member}/{n_members}"
+
+    def __call__(self, task: str, done: int, total: int) -> None:
+        self.progress(task + self.suffix, done, total)
+
+    def detail(self, task: str, text: str) -> None:
+        detail = getattr(self.progress, "detail", None)
+        if detail is not None:
+            detail(task + self.suffix, text)
 
 
 class HibridgeEstimator(ClassifierMixin, BaseEstimator):
@@ -211,9 +229,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             self.validation_ = {"rows": int(len(val)), "members": members,
                                 "train_rows": int(len(yi) - len(val) if members <= 1
                                                   else len(yi)),
-                                "unit": "conversation" if batch.groups is not None
-                                and getattr(self, "val_unit", "conversation") == "conversation"
-                                else "turn",
+                                # the unit actually used: a split falls back to turns
+                                # when there are too few conversations (member folds: one
+                                # conversation per fold, max(members, 5) folds)
+                                "unit": validation_unit(
+                                    batch.groups if getattr(self, "val_unit", "conversation")
+                                    == "conversation" else None,
+                                    2 if members <= 1 else max(members, 5)),
                                 **self._validation_metric(oof, yi[val])}
         return self
 
@@ -264,11 +286,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             splits = member_splits(yi, batch.groups if grouped else None, k, seed)
             seeds = [seed + 7919 * m for m in range(k)]
         members, val_rows, oof = [], [], []
-        for (tr, va), s in zip(splits, seeds, strict=True):
+        for m, ((tr, va), s) in enumerate(zip(splits, seeds, strict=True)):
             engine = self._make_engine(s)
             self._bind_engine(engine)
+            member_progress = (progress if progress is None or k <= 1
+                               else MemberProgress(progress, m + 1, k))
             self._engine_fit(engine, Xs[tr], yi[tr], Xs[va] if len(va) else None,
-                             yi[va] if len(va) else None, batch[tr], progress)
+                             yi[va] if len(va) else None, batch[tr], member_progress)
             members.append(engine)
             if len(va) and not self.tags.needs_text:
                 val_rows.append(va)

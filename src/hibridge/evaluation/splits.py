@@ -120,6 +120,17 @@ def stratified_folds(
     return folds
 
 
+def validation_unit(groups: Sequence[object] | np.ndarray | None,
+                    min_groups: int = 2) -> SplitUnit:
+    """The unit a validation split really uses, for reports: ``"conversation"`` only when
+    there are groups and at least ``min_groups`` of them (2 for
+    :func:`train_validation_split`, whose single-conversation fallback is the turn split;
+    an ensemble's member folds need as many conversations as folds)."""
+    if groups is None:
+        return "turn"
+    return "conversation" if len({str(g) for g in np.asarray(groups)}) >= min_groups else "turn"
+
+
 def train_validation_split(
     labels: Sequence[int] | np.ndarray,
     groups: Sequence[object] | np.ndarray | None = None,

@@ -27,8 +27,9 @@ class Prediction:
     """A behaviour prediction with its uncertainty.
 
     ``entropy`` is the predictive entropy of the (posterior-predictive) joint distribution;
-    ``mutual_information`` its epistemic part, H[E p] - E H[p] over weight samples (0 for a
-    deterministic model). Per-head values are keyed by head node id."""
+    ``mutual_information`` its epistemic part, H[E p] - E H[p] over weight samples (over the
+    members of a deterministic ensemble; 0 for a single deterministic net). Per-head values
+    are keyed by head node id."""
 
     proba: np.ndarray
     entropy: np.ndarray

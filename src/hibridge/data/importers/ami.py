@@ -28,8 +28,9 @@ type -> Other Answer). When several such pairs target one act, the first in file
 speaker; *minor* acts of others in between (``MINOR_ACTS`` = bck, stl, fra, plus every act mapped
 to nothing) are ignored, so a speaker's turn is not broken by someone's "mm-hmm". A turn's act is
 its last mapped act; a turn with only dropped acts is not a turn (a standalone backchannel, mapped
-to Comment, is). Its addressee is the last labelled addressee among its acts: the speaker
-removed from the set, one agent -> that agent (the robot's agent -> the robot), two or three
+to Comment, is), and a meeting left without turns is not a conversation (it is named in the
+summary of what was dropped). Its addressee is the last labelled addressee among its acts: the
+speaker removed from the set, one agent -> that agent (the robot's agent -> the robot), two or three
 agents (a subgroup or "all three others") -> ``ALL``, none -> unknown. Start = its first act's
 start, end = the latest end of its acts; turns may overlap (silence is then 0). Turn numbers
 are 1..n in time order.
@@ -122,6 +123,10 @@ def _parse(path: Path) -> ET.Element:
     except ET.ParseError as e:
         line = e.position[0] if e.position else None
         raise DataError(Problem(str(path), line, f"malformed XML: {e}")) from None
+    except LookupError as e:  # <?xml ... encoding="..."?> names a codec Python does not know
+        raise DataError(Problem(
+            str(path), 1, f"the XML declaration names an unknown encoding ({e}); AMI files "
+            "are ISO-8859-1: fix or remove the encoding attribute")) from None
 
 
 def _href(href: str) -> tuple[str, list[str]]:
@@ -358,6 +363,8 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
             tgt.fine = answer_map.get(ap_type, answer_map.get("*", "Other Answer"))
             answered.add(tgt.id)
     turns = _turns(list(acts.values()), agent_name, summary)
+    if not turns:
+        return None  # every act dropped: not a conversation (the caller names it)
     conv = Conversation(meeting, turns, robot=robot, timing="recorded")
     problems.extend(check_conversation(conv, f"{meeting} (constructed turns)"))
     return conv
@@ -396,19 +403,30 @@ def import_ami(annotation_dir: str | os.PathLike[str], *, robot_role: str = "PM"
         raise DataError(Problem(str(root / "dialogueActs"), None, "no *.dialog-act.xml files"))
     problems: list[Problem] = []
     conversations: list[Conversation] = []
+    no_turns: list[str] = []
     for n, meeting in enumerate(meetings):
         if meeting not in roles:
             problems.append(Problem(str(root / "corpusResources" / "meetings.xml"), None,
                                     f"meeting {meeting} is not listed"))
             continue
+        n_problems = len(problems)
         conv = _meeting(root, meeting, roles[meeting], robot_role, robot, da_types, ap_types,
                         act_map, answer_map, problems, summary)
         if conv is not None:
             conversations.append(conv)
+        elif len(problems) == n_problems:
+            no_turns.append(meeting)
         if progress is not None:
             progress("import ami", n + 1, len(meetings))
+    if no_turns:
+        summary.add(f"meetings whose acts were all dropped (no turns; left out: "
+                    f"{', '.join(no_turns)})", len(no_turns))
     if problems:
         raise DataError(problems)
+    if not conversations:
+        raise DataError(Problem(str(root / "dialogueActs"), None,
+                                f"no meeting has a turn after the act mapping (all acts of "
+                                f"{', '.join(no_turns)} were dropped)"))
     note = (f"AMI meetings: the {robot_role} plays the robot ({robot!r}); other speakers keep "
             f"their agent letter; times from the word alignments; turns = consecutive acts of "
             f"one speaker (minor acts of others ignored), act = last mapped act, addressee = "

@@ -13,7 +13,8 @@ Raw format, one line per turn: ``NN Speaker->Addressee: utterance @goal$``.
   dialogue line: a turn without a row, a row that contradicts its line, a duplicate row, an
   unknown label, or a row for a turn missing from a dialogue that was imported are errors naming
   file and line. Rows for dialogues that are not in the directory are ignored (a directory may
-  hold a subset of the corpus).
+  hold a subset of the corpus). An empty dialogue file is not a conversation: it is left out
+  and named in the summary of what was dropped.
 - **The corpus is untimed.** Each turn's duration is estimated as
   ``max(min_duration, words / words_per_second)`` seconds (words = whitespace-separated tokens of
   the utterance without its goal tag; defaults 0.3 s and 2.5 words/s) and the silence before each
@@ -24,12 +25,14 @@ Raw format, one line per turn: ``NN Speaker->Addressee: utterance @goal$``.
 from __future__ import annotations
 
 import csv
+import io
 import os
 import re
 from dataclasses import replace
 from pathlib import Path
 
 from hibridge.data.importers import ImportSummary, round_time
+from hibridge.data.io import csv_error_message
 from hibridge.data.schema import (
     DEFAULT_ROBOT,
     MIN_DURATION,
@@ -53,7 +56,7 @@ _ACT_COLUMNS = ("dialogue", "turn", "speaker", "addressee", "dialogue_act")
 
 
 def _dialogue_number(stem: str) -> str | None:
-    m = re.search(r"(\d+)$", stem)
+    m = re.search(r"(\d+)$", stem, re.ASCII)
     return None if m is None else str(int(m.group(1)))
 
 
@@ -63,21 +66,35 @@ def _name(raw: str, robot: str) -> str:
     return robot if raw == SPRING_ROBOT else raw
 
 
+def _read_utf8(path: Path, encoding: str = "utf-8") -> str:
+    """The text of ``path``; a byte that is not UTF-8 is one ``file:line`` error (the line
+    is counted up to the bad byte), so nothing is checked against a half-decoded file."""
+    data = path.read_bytes()
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        col = e.start - (data.rfind(b"\n", 0, e.start) + 1) + 1
+        raise DataError(Problem(
+            str(path), line,
+            f"not valid UTF-8: byte 0x{data[e.start]:02x} at byte {e.start} of the file "
+            f"(column {col} of the line); save the file as UTF-8")) from None
+
+
 def _read_acts(acts_csv: Path, problems: list[Problem]
                ) -> dict[tuple[str, int], tuple[int, str, str, str]]:
     """(dialogue number, turn) -> (csv line, speaker, addressee, canonical act)."""
     file = str(acts_csv)
     if not acts_csv.is_file():
         raise DataError(Problem(file, None, "dialogue-act CSV not found"))
-    try:
-        text = acts_csv.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DataError(Problem(file, None, f"not valid UTF-8 (byte {e.start})")) from None
-    reader = csv.reader(text.splitlines())
+    text = _read_utf8(acts_csv, "utf-8-sig")
+    # strict=True and physical lines: an unclosed quote is one error on its own line instead
+    # of a field (and an error message) holding the rest of the file.
+    reader = csv.reader(io.StringIO(text, newline="\n"), strict=True)
     try:
         header = [h.strip().lower() for h in next(reader, [])]
     except csv.Error as e:
-        raise DataError(Problem(file, 1, f"malformed CSV header: {e}")) from None
+        raise DataError(Problem(file, 1, csv_error_message(e)[0])) from None
     missing = [c for c in _ACT_COLUMNS if c not in header]
     if missing:
         raise DataError(Problem(
@@ -85,16 +102,20 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
             f"(expected {','.join(_ACT_COLUMNS)})"))
     idx = {c: header.index(c) for c in _ACT_COLUMNS}
     out: dict[tuple[str, int], tuple[int, str, str, str]] = {}
-    line = 1
+    last = reader.line_num
     while True:
-        line += 1
         try:
             row = next(reader)
         except StopIteration:
             break
         except csv.Error as e:  # e.g. a field over the csv module's 131,072-character limit
-            problems.append(Problem(file, line, f"malformed CSV: {e}"))
+            message, _ = csv_error_message(e)
+            problems.append(Problem(file, last + 1, message))
+            if message.startswith("unterminated"):
+                break  # the reader consumed the rest of the file
+            last = reader.line_num
             continue
+        line, last = last + 1, reader.line_num
         if not row or not any(f.strip() for f in row):
             continue
         if len(row) != len(header):
@@ -102,7 +123,8 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
             continue
         f = {c: row[i].strip() for c, i in idx.items()}
         dnum = _dialogue_number(f["dialogue"])
-        if dnum is None or not f["turn"].isdigit():
+        # isascii: str.isdigit() accepts '¹' or '²', which int() refuses
+        if dnum is None or not (f["turn"].isascii() and f["turn"].isdigit()):
             problems.append(Problem(
                 file, line, f"bad dialogue/turn number {f['dialogue']!r}/{f['turn']!r}"))
             continue
@@ -146,6 +168,8 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
     acts = _read_acts(Path(acts_csv), problems)
     used: set[tuple[str, int]] = set()
     imported: set[str] = set()
+    unreadable: set[str] = set()
+    empty: list[str] = []
     conversations: list[Conversation] = []
     for n, path in enumerate(files):
         file = str(path)
@@ -156,9 +180,11 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
             continue
         imported.add(dnum)
         try:
-            lines = path.read_text(encoding="utf-8").splitlines()
-        except UnicodeDecodeError as e:
-            problems.append(Problem(file, None, f"not valid UTF-8 (byte {e.start})"))
+            lines = _read_utf8(path).splitlines()
+        except DataError as e:
+            # one error for the file: its act rows are not checked against lines never read
+            problems.extend(e.problems)
+            unreadable.add(dnum)
             continue
         turns: list[Turn] = []
         src_lines: list[int] = []
@@ -191,14 +217,21 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
                 continue
             turns.append(Turn(tno, _name(spk, robot), _name(adr, robot), act, 0.0, 0.0, text))
             src_lines.append(lineno)
-        turns = [replace(t, start=round_time(t.start), end=round_time(t.end))
-                 for t in estimate_timings(turns, words_per_second, min_duration)]
-        conv = Conversation(path.stem, turns, robot=robot, timing="estimated")
-        problems.extend(check_conversation(conv, file, src_lines))
-        conversations.append(conv)
+        if not turns and not any(raw.strip() for raw in lines):
+            empty.append(path.name)  # an empty file is not a conversation
+        elif turns:
+            turns = [replace(t, start=round_time(t.start), end=round_time(t.end))
+                     for t in estimate_timings(turns, words_per_second, min_duration)]
+            conv = Conversation(path.stem, turns, robot=robot, timing="estimated")
+            problems.extend(check_conversation(conv, file, src_lines))
+            conversations.append(conv)
         if progress is not None:
             progress("import spring", n + 1, len(files))
+    if empty:
+        summary.add(f"empty dialogue files (no turns; dropped: {', '.join(empty)})", len(empty))
     for key, (csv_line, *_rest) in acts.items():
+        if key[0] in unreadable:
+            continue
         if key[0] not in imported:
             summary.add("dialogue-act rows of dialogues not in the directory (ignored)")
         elif key not in used:
@@ -207,6 +240,8 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
                 f"row for dialogue {key[0]} turn {key[1]} matches no line of that dialogue"))
     if problems:
         raise DataError(problems)
+    if not conversations:
+        raise DataError(Problem(str(ddir), None, "no dialogue file has any turn"))
     note = (f"SPRING hospital corpus: untimed. Durations estimated as max({min_duration}, "
             f"words / {words_per_second}) s (words = whitespace-separated tokens of the "
             f"utterance), silence before each turn 0 s. Robot ARI -> {robot!r}, "
