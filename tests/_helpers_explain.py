@@ -150,7 +150,9 @@ def check_faithful(bundle, dataset, surrogates, points, names=None) -> dict[str,
     Checked: the stated decision is the network's argmax joint class and the gate's decision;
     an INDIVIDUAL explanation names the person a live ``Session`` replaying the same turns
     addresses, in its Who paragraph; every stated fact's conditions hold on the point's raw
-    features; no shown path ends in another class than the network's choice at its head."""
+    features; no shown path ends in another class than the network's choice at its head; the
+    contrast with the runner-up is consistent over the whole hierarchy
+    (:func:`check_contrast`)."""
     from hibridge.explain import TemplateNarrator, contrast, explain_point
     from hibridge.features import ConversationState
     from hibridge.runtime.session import Session
@@ -169,6 +171,8 @@ def check_faithful(bundle, dataset, surrogates, points, names=None) -> dict[str,
         best = bundle.model.classes[int(np.argmax(out.behaviour.proba[0]))]
         e = explain_point(bundle, dataset, cid, t, surrogates=surrogates, names=names)
         c = contrast(e, surrogates)
+        kind = check_contrast(c, e, surrogates)
+        counts[kind] = counts.get(kind, 0) + 1
         session = Session(bundle, conv.humans, robot=conv.robot, explain=False)
         for turn in conv.turns[:t]:
             session.observe(turn)
@@ -199,6 +203,64 @@ def check_faithful(bundle, dataset, surrogates, points, names=None) -> dict[str,
             counts["individual"] += 1
             counts["named"] += 1
     return counts
+
+
+def just_past(threshold: float, left: bool) -> float:
+    """The float32 value nearest ``threshold`` on the ``left`` (<=) or right (>) side of it:
+    a stated condition applied with the smallest change (the trees compare float32 values)."""
+    t = np.float32(threshold)
+    if left:
+        return float(t if float(t) <= threshold else np.nextafter(t, np.float32(-np.inf)))
+    return float(t if float(t) > threshold else np.nextafter(t, np.float32(np.inf)))
+
+
+def apply_contrast(c, surrogates, x: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """The point's row of tree inputs with each of the contrast's conditions applied (the
+    value moved just past the threshold in the needed direction)."""
+    tree = surrogates.tree(surrogates.heads[0])
+    xi = np.array(tree.inputs(np.asarray(x, dtype=np.float64)), dtype=np.float64)
+    for s in c.splits:
+        xi[tree.feature_names.index(s.step.feature)] = just_past(s.step.threshold,
+                                                                 s.needed == "left")
+    return xi
+
+
+def check_contrast(c, e, surrogates) -> str:  # noqa: ANN001
+    """Check one contrast against the trees and return its kind (``contrast_changes``,
+    ``contrast_already``, ``contrast_unreachable``): applying the stated conditions to the
+    point's tree inputs and following all head trees from the root reaches exactly the
+    alternative, with at most one condition per feature, each one the point fails now and
+    each at a node of a head on the alternative's path; a contrast without a way there states
+    no conditions and says so (its own text, the person text's runner-up paragraph)."""
+    from hibridge.explain import TemplateNarrator
+
+    h = surrogates.hierarchy
+    x = np.asarray(e.extras["x"], dtype=np.float64)
+    where = f"{e.conversation_id} after turn {e.after_turn}: {c.render_text()}"
+    path_heads = [head for head, _ in h.decisions(c.alternative)]
+    if c.target_leaf is None:
+        assert not c.splits and not c.target_leaves, where
+        text = TemplateNarrator().narrate(e, c).text
+        runner = text[text.index("Why not the runner-up?"):] if "Why not the runner-up?" in \
+            text else ""
+        assert "would have chosen" not in runner, where
+        if c.alternative == e.decision.top[1][0]:
+            assert "No change of the situation" in runner, where
+        said = c.narrate(e.participant_names)
+        assert "would have chosen" not in said and "No change of the situation" in said, where
+        return "contrast_unreachable"
+    assert [hd for hd, _ in c.target_leaves] == path_heads, where
+    features = [s.step.feature for s in c.splits]
+    assert len(features) == len(set(features)), where
+    for s in c.splits:
+        assert s.head in path_heads, where
+        assert s.step.went_left != (s.needed == "left"), where  # the point fails it now
+    xi = apply_contrast(c, surrogates, x)
+    reached = h.classes[int(surrogates.follow(xi[None, :])[0])]
+    assert reached == c.alternative, (reached, where)
+    for head, leaf in c.target_leaves:
+        assert surrogates.tree(head).node_path(xi)[-1] == leaf, where
+    return "contrast_changes" if c.splits else "contrast_already"
 
 
 def sample_points(dataset, n: int, seed: int = 0) -> list[tuple[str, int]]:  # noqa: ANN001

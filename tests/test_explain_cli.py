@@ -161,13 +161,23 @@ def test_default_text_is_for_a_person(world: dict[str, Path],
                               "mall-00002", "--after-turn", str(turn)], capsys)
         assert code == 0, err
         lines = out.splitlines()
-        assert lines[0] == f"conversation mall-00002, after turn {turn}"
+        # a simulated table numbers its turns from 0: the header says which one is last
+        assert lines[0] == (f"conversation mall-00002, after turn {turn} (the last of them is "
+                            f"turn {turn - 1} in the file)")
         assert lines[1].startswith("recent speakers (oldest first): ")
         assert not lines[1].rstrip().endswith(",")
         assert [ln.split("?")[0] for ln in lines[3:]] == ["Who", "What",
                                                           "Why not the runner-up"]
         assert not re.search(r"seq_chunk|global_|part_\d|\bROBOT\b|INDIVIDUAL|RESPONSIVE|"
                              r"INITIATIVE|Predicted class", out)
+    code, out, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
+                          "mall-00002", "--after-turn", "3", "--gate-path"], capsys)
+    assert code == 0, err
+    paras = out.splitlines()[3:]
+    assert [ln.split("?")[0] for ln in paras] == ["Who", "Why now", "What",
+                                                  "Why not the runner-up"]
+    assert paras[1].startswith(("Why now? The robot speaks now", "Why now? The robot stays "
+                                                                 "silent now"))
 
 
 def test_explain_refuses_a_looping_surrogate_tree(world: dict[str, Path], tmp_path: Path,
@@ -235,6 +245,24 @@ def test_explain_errors(world: dict[str, Path], capsys: pytest.CaptureFixture[st
     code, _, err = run(["explain", str(bundle), str(world["data"]), *args], capsys)
     assert code == 1
     assert message in " ".join(err.split())
+
+
+def test_a_name_too_many_is_refused(world: dict[str, Path],
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """Three names for two people would have the text address someone who is not there."""
+    from hibridge.data.io import read_dataset
+
+    two = next(c for c in read_dataset(world["data"]) if len(c.humans) == 2)
+    bundle = world["addressee-first"]
+    if not (bundle / SURROGATE_DIR).exists():
+        assert main(["surrogates", str(bundle), str(world["data"]), "--no-plots"]) == 0
+        capsys.readouterr()
+    code, _, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
+                        two.conversation_id, "--after-turn", "2", "--names",
+                        "left,middle,right"], capsys)
+    assert code == 1
+    assert (f"conversation {two.conversation_id!r} has 2 people" in " ".join(err.split())
+            and "--names gives 3; give one name per person" in " ".join(err.split()))
 
 
 def test_real_spring_dialogues_end_to_end(datasets_dir: Path, tmp_path: Path,

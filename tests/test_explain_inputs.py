@@ -160,7 +160,7 @@ def test_a_tree_on_the_summaries_predicts_and_renders_from_raw_rows() -> None:
      "of the speaking time so far (more than 50.0%)"),
     ("human_share_third", 0.0, 0.05, "fewer than three people have spoken so far"),
     ("human_spread", 20 / 41, 0.3, "the most and the least active person's speaking times "
-     "differ by 48.8% of the people's speaking time (more than 30.0%)"),
+     "differ by 48.8% of the people's speaking time plus one second (more than 30.0%)"),
     ("seconds_spoken", 50.0, 42.25, "everyone together has spoken for 50.0 s so far (more "
      "than 42.2 s)"),
 ])
@@ -298,11 +298,11 @@ def test_tree_drawings_label_thresholds_in_each_inputs_unit() -> None:
                          np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([3, 1, 2]),
                          np.zeros(3), TREE_FEATURES)
 
-    assert _split_text(one_split("share_spoken_1", 0.25), 0) == "share_spoken_1\n<= 25.00%"
+    assert _split_text(one_split("share_spoken_1", 0.25), 0) == "share_spoken_1\n<= 25.0%"
     assert _split_text(one_split("seq_chunk_duration_5", 1.234), 0) == \
-        "seq_chunk_duration_5\n<= 1.23 s"
+        "seq_chunk_duration_5\n<= 1.2 s"  # the precision the text prints
     assert _split_text(one_split("humans_spoken", 1.5), 0) == "humans_spoken\n<= 1.5"
-    assert _split_text(one_split("group_act_5_Answer", 0.5), 0) == "group_act_5_Answer\n= 0 (no)"
+    assert _split_text(one_split("group_act_5_Answer", 0.5), 0) == "group_act_5_Answer\nis not set"
 
 
 def test_timing_summaries_are_hand_computed_from_the_window() -> None:

@@ -30,6 +30,7 @@ from hibridge.explain import (  # noqa: E402
 )
 from hibridge.explain.inputs import TREE_INDEX  # noqa: E402
 from hibridge.explain.narrate import phrase  # noqa: E402
+from hibridge.explain.paths import Condition  # noqa: E402
 from hibridge.features import FEATURE_INDEX, FEATURE_NAMES  # noqa: E402
 
 NAMES = {"ROBOT": "robot", "part_1": "left", "part_2": "right"}
@@ -141,7 +142,8 @@ def test_paper_text_hand_checked() -> None:
 def test_person_text_hand_checked() -> None:
     n = TemplateNarrator().narrate(hand_explanation())
     assert n.text.splitlines() == [
-        "Who? The robot speaks now (its model gives 90% for speaking; it speaks from 50%). The "
+        "Who? The robot speaks now (its model gives 90% for speaking; it speaks at 50% or more). "
+        "The "
         "robot speaks to everyone (the left participant and the right participant). It "
         "addresses the group rather than one person because the right participant had been "
         "spoken to for 41.0 s in all (more than 30.5 s) and the turn four turns ago was "
@@ -150,7 +152,7 @@ def test_person_text_hand_checked() -> None:
         "chose this because the robot had been spoken to for 80.0 s in all (more than 12.2 s) "
         "and the right participant had just spoken.",
         "Why not the runner-up? The next most likely choice, at 20% against 60%, was to address "
-        "both participants and respond by answering the question.",
+        "both participants and respond with an answer.",
     ]
     assert not FORBIDDEN.search(n.text)
 
@@ -162,21 +164,30 @@ def test_flat_text_splits_addressee_features_to_who() -> None:
 
 
 def test_disagreeing_head_is_said_plainly_and_unmet_steps_are_not_reasons() -> None:
+    """Where a head's tree disagrees with the model, the steps of the nearest agreeing path
+    that hold are no reason (they lead the point to the other choice); the text says what that
+    path needs that does not hold, as a counterfactual fact that is false here."""
     e = hand_explanation()
     from dataclasses import replace
-    unmet = replace(e.paths[0].steps[1], holds=False)  # the in-degree step is not met here
+    # the right participant was spoken to for 20 s: the agreeing path needs more than 30.5 s
+    unmet = replace(e.paths[0].steps[1], value=20.0, holds=False)
     bad = replace(e.paths[0], agrees=False, steps=(e.paths[0].steps[0], unmet,
                                                    e.paths[0].steps[2]))
     e = replace(e, paths=(bad, *e.paths[1:]))
+    need = ("On whether to address the group or one person, its simplified rules disagree "
+            "with its model here: they would make its choice only if the right participant had "
+            "been spoken to for more than 30.5 s in all (it was 20.0 s).")
     for style in ("person", "paper"):
         n = TemplateNarrator(style=style).narrate(e)
-        who = [ln for ln in n.text.splitlines() if "because" in ln][0]
-        assert ("On whether to address the group or one person, the simplified rules disagree "
-                "with the robot's model at this moment") in who
-        assert "41.0 s" not in n.text  # the unmet condition is never given as a reason
+        who = [ln for ln in n.text.splitlines()
+               if ln.startswith(("Who?", "The robot decided to address"))][0]
+        assert need in who, who
+        assert "whole group" not in who  # a holding step of the disagreeing path: no reason
         what = [ln for ln in n.text.splitlines() if "follow-up question because" in ln
                 or "follow-up question. Its" in ln][0]
         assert "disagree" not in what
+        (cf,) = [f for f in n.facts if f.kind == "counterfactual"]
+        assert cf.conditions == (Condition(("global_in_degree_2",), "<=", 30.5),)
 
 
 @pytest.mark.parametrize("structure", ["flat", "addressee-first", "dialogue-act-first"])
@@ -199,6 +210,7 @@ def test_narrator_states_only_holding_path_conditions_and_no_labels(structure: s
         assert not FORBIDDEN.search(n.text), n.text
         for f in n.facts:
             assert f.text in n.text
+            # a counterfactual ("only if ... (it is 20.0 s)") states the point's own side
             assert all(c.holds(X[i]) for c in f.conditions), f
         for f in FEATURE_NAMES:
             assert f not in n.text
@@ -298,7 +310,10 @@ def test_user_hierarchy_with_participants_names_the_person() -> None:
         who_line = TemplateNarrator(style="paper").narrate(e).text.splitlines()[1]
         expected = {"ALL": "address both participants", "part_1": "address the left participant",
                     "part_2": "address the right participant"}[addr]
-        assert who_line.startswith(f"The robot decided to {expected} because ")
+        assert who_line.startswith(f"The robot decided to {expected}")
+        # a reason, or (where the tree disagrees) what its nearest agreeing rule needs
+        assert who_line.startswith(f"The robot decided to {expected} because ") or \
+            "its simplified rules disagree with its model here" in who_line, who_line
         assert not FORBIDDEN.search(who_line)
     assert len(seen) >= 2
 
@@ -335,4 +350,56 @@ def test_a_one_leaf_tree_for_whom_is_said_as_always() -> None:
     # a disagreeing one-leaf tree is not "always"
     e4 = replace(e3, paths=(DecisionPath("SPEAK", "ALL", "ALL", (), -1, "ALL", agrees=False),
                             *e.paths[1:]))
-    assert "no reason that holds" in TemplateNarrator().narrate(e4).text
+    assert "its simplified rules disagree with its model here: none of them makes the " \
+        "model's choice." in TemplateNarrator().narrate(e4).text
+
+
+def test_turns_and_amounts_that_have_not_happened_are_said_so() -> None:
+    """A split on a window turn the conversation has not had, or on an amount that is 0 because
+    nothing happened yet, is said as such ("nobody had spoken yet"), not as "the last turn was
+    not a comment" or "0.0 s in all"; its fact also states the absence."""
+    from hibridge.explain.narrate import step_fact
+
+    one_turn = [0, 0, 0, 0, 0, 1]
+    s = step("seq_chunk_utterance_type_4_Comment", 0.0)
+    assert phrase(s, NAMES, present=one_turn) == "there had not been two turns yet"
+    fact = step_fact(s, NAMES, one_turn)
+    assert [c.features for c in fact.conditions] == [("seq_chunk_utterance_type_4_Comment",),
+                                                     ("seq_chunk_present_4",)]
+    assert phrase(step("seq_chunk_addressee_5_ROBOT", 0.0), NAMES, present=[0] * 6) == \
+        "nobody had spoken yet"
+    assert phrase(step("global_out_degree_0", 0.0, 0.5), NAMES) == "the robot had not spoken yet"
+    assert phrase(step("global_time_edge_1_2", 0.0, 0.2), NAMES) == \
+        "the left participant had not spoken to the right participant yet"
+    x = np.zeros(len(FEATURE_NAMES))
+    x[FEATURE_INDEX["global_out_degree_1"]] = 3.08  # only the left participant has spoken
+    spread = step("human_spread", 0.0, 0.3)
+    assert phrase(spread, NAMES, x=x) == "only one person has spoken so far"
+    assert step_fact(spread, NAMES, None, x).conditions[-1].holds(x)
+    shared = step("share_addressed_1", 0.0, 0.9)
+    assert phrase(shared, NAMES, x=x) == "nobody had been spoken to yet"
+    assert all(c.holds(x) for c in step_fact(shared, NAMES, None, x).conditions)
+
+
+def test_reasons_about_one_turn_share_its_subject_and_names_keep_their_case() -> None:
+    from hibridge.explain.narrate import _cap, _merge_subjects
+    from hibridge.explain.paths import Fact
+
+    a = Fact("the last turn was not a comment", ())
+    b = Fact("the last turn was addressed to the robot", ())
+    c = Fact("everyone together has spoken for 9.0 s so far (more than 3.6 s)", ())
+    (ab, c2) = _merge_subjects([a, b, c])
+    assert ab.text == "the last turn was not a comment and was addressed to the robot"
+    assert c2 == c
+    assert _cap("a was the last person to speak") == "a was the last person to speak"
+    assert _cap("the left participant spoke") == "The left participant spoke"
+
+
+def test_a_silent_decision_is_said_in_the_conditional() -> None:
+    e = hand_explanation()
+    from dataclasses import replace
+    silent = replace(e, decision=replace(e.decision, p_speak=0.2, speak=False))
+    who = TemplateNarrator().narrate(silent).text.splitlines()[0]
+    assert who.startswith("Who? The robot stays silent now (its model gives 20% for speaking; "
+                          "it speaks at 50% or more). If it spoke, the robot would speak to")
+    assert "It would address the group rather than one person because" in who

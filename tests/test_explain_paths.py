@@ -89,7 +89,8 @@ def test_disagreeing_surrogate_shows_the_nearest_agreeing_path() -> None:
     assert lines[1] == "Predicted class: INDIVIDUAL"
     assert lines[2].startswith("Note: the surrogate tree disagrees with the network here "
                                "(its own leaf 45 predicts ALL)")
-    assert lines[-2] == ("Node 37: global_in_degree_2 = 12.3 s <= 12.1 s -> go left"
+    # never a false inequality: the unmet step says what it would need
+    assert lines[-2] == ("Node 37: global_in_degree_2 = 12.3 s, would need <= 12.1 s -> go left"
                          "  (not met here)")
     assert lines[-1] == "=> Leaf node 6: predict class INDIVIDUAL"
     assert [s.holds for s in path.steps] == [True, True, True, True, False]

@@ -121,9 +121,14 @@ def surrogates_cmd(
         return
     held = (f"every real point, each judged by the trees of the {ss.folds} folds fitted "
             f"without it" if ss.folds > 1 else f"the held-out {holdout:.0%} of the real points")
-    t = Table(title=f"surrogate fidelity (agreement with the network on {held}; "
-                    f"{ss.n_synthetic} synthetic points)")
     last = "folds" if ss.folds > 1 else "fit/held"
+    t = Table(title=f"surrogate fidelity (agreement with the network on {held}; "
+                    f"{ss.n_synthetic} synthetic points)",
+              caption="held-out: the points the trees never saw; on path: of those, the "
+                      "ones whose decision goes through the tree's head; train: the real "
+                      "points the trees were fitted on; "
+                      + ("folds: the lowest and highest fold" if ss.folds > 1 else
+                         "fit/held: real points fitted / held out"))
     for col in ("tree", "depth", "leaves", "held-out", "on path", "train", last):
         t.add_column(col, justify="left" if col == "tree" else "right", no_wrap=True)
     for name, r in ss.reports.items():
@@ -165,7 +170,9 @@ def explain_cmd(
     narrator: str = typer.Option("template", "--narrator", help="template (offline) or llm "
                                  "(HIBRIDGE_LLM_* endpoint; falls back to template)."),
     contrastive: bool = typer.Option(False, "--contrastive",
-                                     help="Also explain why not the runner-up behaviour."),
+                                     help="Paper format: also show the splits that separate "
+                                     "the runner-up (the default text always says why not "
+                                     "the runner-up)."),
     names: str | None = typer.Option(None, "--names", help="How to call the people, in order "
                                      "of first appearance, e.g. left,right."),
     fmt: str = typer.Option("person", "--format", help="person (plain paragraphs: Who? What? "
@@ -173,8 +180,9 @@ def explain_cmd(
                             "paths and the two-part text)."),
     units: bool = typer.Option(True, "--units/--no-units", help="Paper format: values in "
                                "seconds (else plain numbers)."),
-    gate_path: bool = typer.Option(False, "--gate-path", help="Also show the speak gate's "
-                                   "surrogate path."),
+    gate_path: bool = typer.Option(False, "--gate-path", help="Also explain when to speak: "
+                                   "the speak gate's surrogate path (paper format) or a "
+                                   "\"Why now?\" paragraph (the default text)."),
     top_k: int = typer.Option(3, "--top-k", min=2, max=10, help="Behaviours listed."),
     robot: str | None = typer.Option(None, "--robot", help=_ROBOT_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print everything as one JSON object."),
@@ -225,14 +233,18 @@ def explain_cmd(
     if n.fallback_reason:
         err_console.print(f"[yellow]note:[/] {escape(n.fallback_reason)}; using the template "
                           "narrator", highlight=False)
-    console.print(f"[bold]conversation {escape(conversation)}, after turn {after_turn}[/]",
+    console.print(f"[bold]conversation {escape(conversation)}, after turn {after_turn}[/]"
+                  f"{escape(_file_turn(ds, conversation, after_turn))}",
                   highlight=False, soft_wrap=True)
     console.print(f"recent speakers (oldest first): "
                   f"{escape(', '.join(e.speaker_list) or 'nobody yet')}",
                   highlight=False, soft_wrap=True)
     if fmt == "person":
         console.print()
-        for para in n.text.split("\n"):
+        paras = n.text.split("\n")
+        if gate_path:
+            paras.insert(1, TemplateNarrator(style=fmt).why_now(e).text)
+        for para in paras:
             console.print(escape(para), highlight=False, soft_wrap=True)
         return
     say = "speak" if d.speak else "stay silent"
@@ -259,6 +271,16 @@ def explain_cmd(
         console.print()
         console.print(escape(c.render_text(units=units)), highlight=False, soft_wrap=True)
         console.print(escape(c.narrate(e.participant_names)), highlight=False, soft_wrap=True)
+
+
+def _file_turn(ds: Any, conversation: str, after_turn: int) -> str:
+    """" (the last of them is turn 14 in the file)" when the file numbers its turns otherwise
+    than 1..n (a simulated table counts from 0), so "after turn 15" can be found in it."""
+    conv = next((c for c in ds if c.conversation_id == conversation), None)
+    if conv is None or after_turn < 1:
+        return ""
+    last = conv.turns[after_turn - 1].turn
+    return "" if last == after_turn else f" (the last of them is turn {last} in the file)"
 
 
 def register(app: typer.Typer) -> None:

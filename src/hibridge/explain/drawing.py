@@ -2,8 +2,8 @@
 
 Drawn from :class:`~hibridge.explain.trees.TreeModel` itself (not from a scikit-learn object),
 so a stored, cut tree is drawn exactly as it is used. Thresholds are raw, in each input's unit
-(:func:`hibridge.explain.inputs.format_value`: seconds, percentages, counts); flags read
-``= 0 (no)`` on the left branch.
+(:func:`hibridge.explain.inputs.format_value`: seconds, percentages, counts, with the
+precision the text prints); a flag's left branch reads ``is not set``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def _plt() -> Any:
     return plt
 
 
-def _png(fig: Any, dpi: int = 90) -> bytes:
+def _png(fig: Any, dpi: int = 150) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     return buf.getvalue()
@@ -36,8 +36,15 @@ def _split_text(tree: TreeModel, node: int) -> str:
     name = tree.feature_names[int(tree.feature[node])]
     thr = float(tree.threshold[node])
     if is_numeric(name):
-        return f"{name}\n<= {format_value(name, thr, 2)}"
-    return f"{name}\n= 0 (no)"
+        return f"{name}\n<= {format_value(name, thr)}"
+    return f"{name}\nis not set"
+
+
+#: How to read the inputs' names, under every tree.
+_KEY = ("left branch: the condition holds (yes). Slots: 0 / ROBOT = the robot, 1-3 / part_1-3 = "
+        "the people in order of first appearance. Window turns: _5_ = the last turn, _4_ = the "
+        "one before, ... _0_ = six turns ago. Points: real and synthetic points the tree was "
+        "fitted on.")
 
 
 def draw_tree(tree: TreeModel, title: str) -> bytes:
@@ -76,17 +83,20 @@ def draw_tree(tree: TreeModel, title: str) -> bytes:
         for node, (x, d) in pos.items():
             if tree.is_leaf(node):
                 k = int(np.argmax(tree.value[node]))
-                text = f"{tree.classes[k]}\nn={int(tree.n_node_samples[node])}"
+                # n counts the synthetic points too (the tree is fitted on both)
+                text = f"{tree.classes[k]}\n{int(tree.n_node_samples[node])} points"
                 face = colours(k % 10)
             else:
                 text = _split_text(tree, node)
                 face = "white"
-            ax.text(x, -d, text, fontsize=6, ha="center", va="center", zorder=2,
+            ax.text(x, -d, text, fontsize=7, ha="center", va="center", zorder=2,
                     bbox={"boxstyle": "round", "fc": face, "alpha": 0.35 if face != "white"
                           else 1.0, "ec": "0.5"})
         ax.set_xlim(-0.7, n_leaves - 0.3)
         ax.set_ylim(-depth - 0.6, 0.6)
         ax.set_title(title, fontsize=9)
+        ax.text(0.0, -0.02, _KEY, transform=ax.transAxes, fontsize=7, color="0.3",
+                ha="left", va="top")
         return _png(fig)
     finally:
         plt.close(fig)

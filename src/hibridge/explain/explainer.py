@@ -34,7 +34,7 @@ def participant_names(conversation: Any, names: Sequence[str] | None = None) -> 
                               "e.g. left,right")
         if len(set(names)) != len(names):
             raise ConfigError(f"--names repeats a name: {','.join(names)}")
-        if len(names) < len(humans):
+        if len(names) != len(humans):  # a name too many would invent a person
             raise ConfigError(
                 f"conversation {conversation.conversation_id!r} has {len(humans)} people "
                 f"({', '.join(humans)}, in order of first appearance) but --names gives "

@@ -20,7 +20,8 @@ class Decision:
 
     ``behaviour`` is the model's argmax joint class (e.g. ``Follow-up|ALL``); ``top`` the
     top-k classes with probabilities; ``entropy`` / ``mutual_information`` in nats
-    (mutual information 0 for deterministic models).
+    (mutual information: the epistemic part; for a deterministic ensemble its members'
+    disagreement, 0 for a single net).
     """
 
     p_speak: float

@@ -59,7 +59,7 @@ ACT_PHRASE = {
     "Statement": "start a new topic by making a statement",
     "Acknowledgement": "respond to what was just said without changing the topic",
     "Follow-up": "continue the current topic by asking a follow-up question",
-    "Answer": "respond by answering the question",
+    "Answer": "respond with an answer",
     INITIATIVE: "start a new topic",
     RESPONSIVE: "continue the current topic",
 }
@@ -78,7 +78,7 @@ _ACT_LABELS = frozenset(LEAVES) | frozenset(LEVEL1)
 #: "... always do so when it {...}" for each dialogue-act leaf.
 _ACT_WHEN = {"Question": "asks a question", "Statement": "makes a statement",
              "Acknowledgement": "acknowledges what was just said",
-             "Follow-up": "asks a follow-up question", "Answer": "answers a question"}
+             "Follow-up": "asks a follow-up question", "Answer": "gives an answer"}
 
 
 # --------------------------------------------------------------------------------------
@@ -99,8 +99,12 @@ def person(slot: str, names: Mapping[str, str] | None) -> str:
     return name
 
 
+#: Sentence starts that _cap capitalises (a participant's name is left as it was given).
+_GENERIC_STARTS = ("the ", "nobody", "it ", "everyone", "fewer", "only ", "there ")
+
+
 def _cap(s: str) -> str:
-    return s[:1].upper() + s[1:]
+    return s[:1].upper() + s[1:] if s.startswith(_GENERIC_STARTS) else s
 
 
 def _turns_ago(k: int) -> int:
@@ -191,6 +195,15 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
     text = phrase(step, names, present, x)
     conds = [step.condition()]
     fam, args = _parse(step.feature)
+    if _absent(step, present) is not None:
+        conds.append(Condition((f"seq_chunk_present_{_window_k(fam, args)}",), "<=", 0.5))
+    elif step.value == 0 and fam in _NONE_YET:
+        conds.append(Condition((step.feature,), "==", 0.0))
+        if text == "nobody had been spoken to yet":
+            conds.append(Condition(tuple(f"global_in_degree_{i}"
+                                         for i in range(len(SPEAKER_VALUES))), "==", 0.0))
+    elif fam == "human_spread" and text.startswith(("nobody", "only one")):
+        conds.append(Condition(("humans_spoken",), "<", 2.0))
     if fam == "humans_spoken":
         conds.append(Condition((step.feature,), "==", float(round(step.value))))
     if fam in ("group_speaker_human", "group_addressee_human") and not step.went_left:
@@ -199,7 +212,12 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
             conds.append(Condition((f"seq_chunk_{fam.split('_')[1]}_{args[0]}_{slot}",), ">",
                                    0.5))
     if fam == "human_share" and step.value == 0:
-        conds.append(Condition(("humans_spoken",), "<", float(_RANKS[args[0]] + 1)))
+        spoken = text.startswith(("nobody", "only one"))
+        conds.append(Condition(("humans_spoken",), "<",
+                               float(min(2, _RANKS[args[0]] + 1) if spoken else
+                                     _RANKS[args[0]] + 1)))
+        if text.startswith("nobody"):
+            conds.append(Condition(("humans_spoken",), "==", 0.0))
     elif fam == "human_share" and x is not None:
         slot = _ranked_slot(x, _RANKS[args[0]])
         if slot is not None:
@@ -235,10 +253,11 @@ _ONE_SLOT: dict[str, tuple[str, str]] = {
 }
 #: The same for the inputs about the whole conversation (no person), in both tenses.
 _WHOLE: dict[str, tuple[str, str]] = {
+    # participation_features: (most - least of those who spoke) / (their seconds + 1 s)
     "human_spread": ("the most and the least active person's speaking times differ by {v} of "
-                     "the people's speaking time ({bound})",
+                     "the people's speaking time plus one second ({bound})",
                      "the most and the least active person's speaking times had differed by "
-                     "{bound} {t} of the people's speaking time (it is {v})"),
+                     "{bound} {t} of the people's speaking time plus one second (it is {v})"),
     "seconds_spoken": ("everyone together has spoken for {v} so far ({bound})",
                        "everyone together had spoken for {bound} {t} (it is {v})"),
     "last_turn_share": ("the last turn took {v} of all the speaking time so far ({bound})",
@@ -251,12 +270,61 @@ _WHOLE: dict[str, tuple[str, str]] = {
 }
 
 
+#: Families whose one-hot flags describe the turn at a window position (absent turns too).
+_TURN_FAMILIES = frozenset({"speaker", "addressee", "utterance_type", "group_speaker_human",
+                            "group_addressee_human", "group_act"})
+#: Families whose value 0 means "not yet" (said so, not as "0.0 s in all").
+_NONE_YET = frozenset({"in_degree", "out_degree", "time_edge", "share_spoken",
+                       "share_addressed", "seconds_spoken"})
+
+
+def _window_k(fam: str, args: Sequence[str]) -> int | None:
+    if fam in _TURN_FAMILIES or fam in ("duration", "silence"):
+        return int(args[0])
+    return None
+
+
+def _absent(step: PathStep, present: Sequence[float] | None) -> str | None:
+    """Words for a split on a window turn the conversation has not had yet (its flags are 0,
+    so "the last turn was not a comment" is true but says nothing)."""
+    fam, args = _parse(step.feature)
+    k = _window_k(fam, args)
+    if k is None or present is None or k >= len(present) or present[k] >= 0.5:
+        return None
+    n = _turns_ago(k)
+    return ("nobody had spoken yet" if n == 1
+            else f"there had not been {_NUMBER_WORDS[n - 1]} turns yet")
+
+
+def _none_yet(fam: str, args: Sequence[str], names: Mapping[str, str] | None,
+              x: Sequence[float] | None) -> str:
+    """An amount that is 0 because it has not happened yet, in words."""
+    if fam == "humans_spoken":
+        n = int(round(value_of(x, "humans_spoken"))) if x is not None else 0
+        return "nobody has spoken yet" if n == 0 else "only one person has spoken so far"
+    if fam == "seconds_spoken":
+        return "nobody has spoken yet"
+    if fam == "time_edge":
+        i, j = (person(SPEAKER_VALUES[int(a)], names) for a in args)
+        return f"{i} had not spoken to {j} yet"
+    who = person(SPEAKER_VALUES[int(args[0])], names)
+    if fam == "share_addressed" and x is not None and sum(
+            value_of(x, f"global_in_degree_{i}") for i in range(len(SPEAKER_VALUES))) == 0:
+        return "nobody had been spoken to yet"
+    if fam in ("in_degree", "share_addressed"):
+        return f"nobody had spoken to {who} yet"
+    return f"{who} had not spoken yet"
+
+
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
            present: Sequence[float] | None = None, x: Sequence[float] | None = None) -> str:
     """Plain words for a split on the path, as it is true of this moment (``step.holds``).
     With the point's raw features ``x``, a rank of the speaking time names its holder."""
     fam, args = _parse(step.feature)
     on = not step.went_left  # one-hot flags split at 0.5: right = the flag is set
+    absent = _absent(step, present)
+    if absent is not None:
+        return absent
     if fam == "speaker":
         k, slot = int(args[0]), args[1]
         who = person(slot, names)
@@ -299,12 +367,16 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         n = int(round(step.value))
         return ("nobody has spoken yet" if n == 0 else
                 f"{_people(n)} {'has' if n == 1 else 'have'} spoken so far")
+    if step.value == 0 and fam in _NONE_YET:  # "0.0 s in all" / "0.0% of the time"
+        return _none_yet(fam, args, names, x)
     v, t = format_pair(step.feature, step.value, step.threshold)
     bound = f"at most {t}" if step.went_left else f"more than {t}"
     if fam in _ONE_SLOT:
         who = person(SPEAKER_VALUES[int(args[0])], names)
         return _ONE_SLOT[fam][0].format(who=who, v=v, bound=bound)
     if fam == "human_share" and step.value == 0:  # fewer than rank + 1 humans have spoken
+        if x is not None and value_of(x, "humans_spoken") < 2:
+            return _none_yet("humans_spoken", [], names, x)
         return f"fewer than {_NUMBER_WORDS[_RANKS[args[0]]]} people have spoken so far"
     if fam == "human_share":
         rank = _RANKS[args[0]]
@@ -314,6 +386,8 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         return f"{who} has had {v} of the speaking time so far ({bound})"
     if fam.startswith("last_turn_") and present is not None and present[-1] < 0.5:
         return "nobody had spoken yet"
+    if fam == "human_spread" and x is not None and value_of(x, "humans_spoken") < 2:
+        return _none_yet("humans_spoken", [], names, x)
     if fam in _WHOLE:
         return _WHOLE[fam][0].format(v=v, bound=bound)
     if fam in ("duration", "silence"):
@@ -419,6 +493,8 @@ def choice_words(path: DecisionPath, explanation: Explanation) -> str:
     """What a head decides, in words ("whether to address the group or one person")."""
     head_p = explanation.extras.get("head_proba", {}) if explanation.extras else {}
     labels = frozenset(head_p.get(path.head, {})) or frozenset({path.choice})
+    if path.choice in ("SPEAK", "SILENT") and path.head == "GATE":
+        return "whether to speak now"
     if "|" in path.choice:
         return "whom to address and what to say"
     return _CHOICE_WORDS.get(labels, "its choice here")
@@ -566,6 +642,27 @@ def _join(parts: Sequence[str]) -> str:
     return ", ".join(parts[:-1]) + " and " + parts[-1]
 
 
+#: Subjects a run of reasons may share ("the last turn was X and was Y", not "... and the
+#: last turn was Y").
+_SUBJECTS = tuple(f"the turn {w} turns ago " for w in _NUMBER_WORDS[1:]) + ("the last turn ",)
+
+
+def _merge_subjects(facts: Sequence[Fact]) -> list[Fact]:
+    """Consecutive reasons about the same turn as one fact: "the last turn was X and was Y",
+    not "the last turn was X and the last turn was Y" (their conditions together)."""
+    out: list[Fact] = []
+    prev = None
+    for f in facts:
+        subject = next((sub for sub in _SUBJECTS if f.text.startswith(sub)), None)
+        if out and subject is not None and subject == prev:
+            last = out.pop()
+            f = Fact(f"{last.text} and {f.text[len(subject):]}",
+                     (*last.conditions, *f.conditions), last.kind)
+        out.append(f)
+        prev = subject
+    return out
+
+
 class TemplateNarrator:
     """Offline narrator (the default): deterministic, instant, no network.
 
@@ -593,10 +690,12 @@ class TemplateNarrator:
         return [p for p in e.paths if not is_addressee_head(p, e)]
 
     def select(self, e: Explanation) -> tuple[list[PathStep], list[PathStep]]:
-        """The splits the two parts will mention (who, what): only steps that hold here."""
+        """The splits the two parts will mention (who, what): only steps that hold here, of
+        paths whose surrogate agrees with the model (on a disagreeing path the steps that
+        hold lead the point to the other choice: they are no reason for this one)."""
         k = self.max_features
         if e.flat:
-            steps = [s for s in e.paths[0].steps if s.holds]
+            steps = [s for s in e.paths[0].steps if s.holds and e.paths[0].agrees]
             who = _top([s for s in steps if family(s.feature) in ADDRESSEE_FAMILIES], k)
             if len(who) < k:
                 who += _top([s for s in steps if s not in who], k - len(who),
@@ -606,31 +705,47 @@ class TemplateNarrator:
             if len(what) < k:
                 what += _top(steps, k - len(what), {s.feature for s in who + what})
             return who, what
-        who_steps = [s for p in self._who_paths(e) for s in p.steps]
-        what_steps = [s for p in self._what_paths(e) for s in p.steps]
+        who_steps = [s for p in self._who_paths(e) if p.agrees for s in p.steps]
+        what_steps = [s for p in self._what_paths(e) if p.agrees for s in p.steps]
         who = _top(who_steps, k)
         return who, _top(what_steps, k, {s.feature for s in who})
 
     def _reason_facts(self, steps: Sequence[PathStep], e: Explanation) -> list[Fact]:
         names = dict(e.participant_names)
         present = (e.extras or {}).get("present")
-        return [step_fact(s, names, present, _x(e)) for s in steps]
+        return _merge_subjects([step_fact(s, names, present, _x(e)) for s in steps])
 
-    def _disagreement(self, paths: Sequence[DecisionPath], e: Explanation) -> str:
-        bad = [p for p in paths if not p.agrees]
-        if not bad:
-            return ""
-        what = _join([choice_words(p, e) for p in bad])
-        return (f" On {what}, the simplified rules disagree with the robot's model at this "
-                f"moment, so the reasons given come from the closest rule that agrees with the "
-                f"model (only the parts of it that hold here).")
+    def _disagreement(self, paths: Sequence[DecisionPath], e: Explanation) -> tuple[str,
+                                                                                 list[Fact]]:
+        """For each head whose surrogate disagrees with the model: says so, and what the
+        nearest rule that makes the model's choice needs that does not hold here."""
+        names = dict(e.participant_names)
+        text, facts = "", []
+        for p in paths:
+            if p.agrees:
+                continue
+            lead = f" On {choice_words(p, e)}, its simplified rules disagree with its model here"
+            if p.leaf < 0:
+                text += lead + ": none of them makes the model's choice."
+                continue
+            unmet = [s for s in p.steps if not s.holds]
+            conds = [condition_phrase(s, s.went_left, names) for s in unmet]
+            # as the contrast's facts: the conditions checked are the point's own side of each
+            # split ("(it is 0.0%)"), which is what makes the hypothetical a hypothetical
+            facts += [Fact(c, (Condition((s.feature,), ">" if s.went_left else "<=",
+                                         float(s.threshold)),), "counterfactual")
+                      for c, s in zip(conds, unmet, strict=True)]
+            text += lead + (f": they would make its choice only if {_join(conds)}."
+                            if conds else ".")
+        return text, facts
 
     def facts(self, e: Explanation) -> dict[str, list[Fact]]:
         """The facts of each part: ``whom`` (the addressed person), ``who`` and ``what``
         (reasons from the shown paths)."""
         who_steps, what_steps = self.select(e)
         return {"whom": whom_facts(e), "who": self._reason_facts(who_steps, e),
-                "what": self._reason_facts(what_steps, e)}
+                "what": self._reason_facts(what_steps, e),
+                "disagree": self._disagreement(e.paths, e)[1]}
 
     def stated(self, e: Explanation) -> dict[str, Any]:
         """The decision the narration states (always the model's)."""
@@ -649,7 +764,8 @@ class TemplateNarrator:
             extra: list[Fact] = []
         else:
             text, extra = self._person(e, facts, contrast)
-        all_facts = (*facts["whom"], *facts["who"], *facts["what"], *extra)
+        all_facts = (*facts["whom"], *facts["who"], *facts["what"], *facts["disagree"],
+                     *extra)
         return Narration(text=text, source=self.source, facts=tuple(all_facts),
                          stated=self.stated(e))
 
@@ -663,13 +779,18 @@ class TemplateNarrator:
         lead = "The robot decided to" if spoke else "Had it spoken, the robot would have decided to"
 
         def sentence(decision: str, fs: Sequence[Fact], paths: Sequence[DecisionPath]) -> str:
-            because = _join([f.text for f in fs]) or \
-                "this is its usual choice in situations like this"
-            return f"{lead} {decision} because {because}.{self._disagreement(paths, e)}"
+            because = _join([f.text for f in fs])
+            said = (f"{lead} {decision} because {because}." if because else
+                    f"{lead} {decision}; its simplified rules give no condition for this that "
+                    f"holds here.")
+            return said + self._disagreement(paths, e)[0]
 
+        who_paths = self._who_paths(e)
+        # a flat model's one tree decides both: its disagreement is said once
+        what_paths = [] if e.flat else self._what_paths(e)
         who = sentence(addressee_phrase(addr, names, e.addressee_slot),
-                       [*facts["whom"], *facts["who"]], self._who_paths(e))
-        what = sentence(act_phrase(act), facts["what"], self._what_paths(e))
+                       [*facts["whom"], *facts["who"]], who_paths)
+        what = sentence(act_phrase(act), facts["what"], what_paths)
         return f"{WHO_HEADING}\n{who}\n\n{WHAT_HEADING}\n{what}"
 
     # -- for a person ---------------------------------------------------------------------
@@ -682,23 +803,24 @@ class TemplateNarrator:
         no_gate = d.p_speak != d.p_speak
         if no_gate or d.speak:
             opening = "" if no_gate else (f"The robot speaks now (its model gives "
-                                          f"{d.p_speak:.0%} for speaking; it speaks from "
-                                          f"{d.threshold:.0%}). ")
+                                          f"{d.p_speak:.0%} for speaking; it speaks at "
+                                          f"{d.threshold:.0%} or more). ")
             subject, would = "The robot speaks to", False
         else:
             opening = (f"The robot stays silent now (its model gives {d.p_speak:.0%} for "
-                       f"speaking; it speaks from {d.threshold:.0%}). ")
+                       f"speaking; it speaks at {d.threshold:.0%} or more). ")
             subject, would = "If it spoke, the robot would speak to", True
+        verb = "would address" if would else "addresses"
         if addr == ALL:
             humans = [person(s, names) for s in _humans(names)]
             whom = "everyone" + (f" ({_join(humans)})" if humans else "")
-            why_group = "It addresses the group rather than one person"
+            why_group = f"It {verb} the group rather than one person"
         elif addr == INDIVIDUAL and e.addressee_slot is not None:
             whom = f"{person(e.addressee_slot, names)} on their own"
-            why_group = "It addresses one person rather than the group"
+            why_group = f"It {verb} one person rather than the group"
         else:
             whom = "one person on their own"
-            why_group = "It addresses one person rather than the group"
+            why_group = f"It {verb} one person rather than the group"
         who = f"Who? {opening}{subject} {whom}."
         if facts["whom"]:
             who += " " + _cap(_join([f.text for f in facts["whom"]])) + "."
@@ -711,20 +833,44 @@ class TemplateNarrator:
             when = _ACT_WHEN.get(act) if below else None
             who += (f" {why_group}: its simplified rules always do so"
                     + (f" when it {when}." if when else "."))
-        else:
+        elif all(p.agrees for p in self._who_paths(e)):
             who += f" {why_group}; the simplified rules give no reason that holds at this moment."
-        who += self._disagreement(self._who_paths(e), e)
+        else:
+            who += f" {why_group}."
+        who += self._disagreement(self._who_paths(e), e)[0]
         what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
         reasons = _join([f.text for f in facts["what"]])
-        what += (f" Its model chose this because {reasons}." if reasons else
-                 " The simplified rules give no reason that holds at this moment.")
-        what += self._disagreement(self._what_paths(e), e)
+        what_paths = [] if e.flat else self._what_paths(e)  # a flat tree: said under Who?
+        if reasons:
+            what += f" Its model chose this because {reasons}."
+        elif all(p.agrees for p in what_paths) and (not e.flat or e.paths[0].agrees):
+            what += " The simplified rules give no reason that holds at this moment."
+        what += self._disagreement(what_paths, e)[0]
         text = f"{who}\n{what}"
         extra: list[Fact] = []
         if len(d.top) >= 2:
             runner, extra = self._runner_up(e, contrast)
             text += f"\n{runner}"
         return text, extra
+
+    def why_now(self, e: Explanation) -> Narration:
+        """"Why now?": the speak gate's surrogate path in words (``hibridge explain
+        --gate-path``), the reasons it gives for speaking or staying silent at this moment."""
+        gp, d = e.gate_path, e.decision
+        verb = "speaks" if d.speak else "stays silent"
+        facts: list[Fact] = []
+        if gp is None:
+            text = "Why now? This bundle's surrogates have no tree for when to speak."
+        elif not gp.agrees:
+            text, facts = self._disagreement([gp], e)
+            text = f"Why now? The robot {verb} now.{text}"
+        else:
+            facts = self._reason_facts(_top(gp.steps, self.max_features), e)
+            text = (f"Why now? The robot {verb} now because {_join([f.text for f in facts])}."
+                    if facts else f"Why now? The robot {verb} now; its simplified rules give "
+                                  f"no reason that holds at this moment.")
+        return Narration(text=text, source=self.source, facts=tuple(facts),
+                         stated=self.stated(e))
 
     def _always(self, e: Explanation) -> bool:
         """Whether every tree deciding whom is a single leaf that makes the decision's choice
@@ -745,10 +891,11 @@ class TemplateNarrator:
         facts: list[Fact] = []
         if c is not None and c.alternative == alt:
             if c.target_leaf is None:
-                text += " The simplified rules never make that choice."
+                # no combination of the head trees' leaves reaches it (contrastive.py)
+                text += " No change of the situation makes the robot's simplified rules choose it."
             elif c.splits:
                 conds = [condition_phrase(s.step, s.needed == "left", names) for s in c.splits]
-                text += f" The robot would have chosen it if {_join(conds)}."
+                text += f" Its simplified rules would have chosen it if {_join(conds)}."
                 facts = [Fact(condition_phrase(s.step, s.needed == "left", names),
                               (s.step.condition(),), "counterfactual") for s in c.splits]
             else:

@@ -198,10 +198,13 @@ class PathStep:
 
     def render(self, units: bool = True) -> str:
         """``Node 3: seq_chunk_duration_4 = 2.4 s <= 3.1 s -> go left`` (paper format, raw
-        values); a step the point does not satisfy is marked ``(not met here)``."""
+        values); a step the point does not satisfy says what it would need, marked ``(not met
+        here)``: ``Node 21: share_addressed_0 = 0.0%, would need > 27.0% -> go right``."""
         v, t = self.shown(units)
-        mark = "" if self.holds else "  (not met here)"
-        return f"Node {self.node}: {self.feature} = {v} {self.op} {t} -> go {self.direction}{mark}"
+        if self.holds:
+            return f"Node {self.node}: {self.feature} = {v} {self.op} {t} -> go {self.direction}"
+        return (f"Node {self.node}: {self.feature} = {v}, would need {self.op} {t} -> go "
+                f"{self.direction}  (not met here)")
 
     def to_dict(self) -> dict[str, Any]:
         return {
