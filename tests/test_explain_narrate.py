@@ -403,3 +403,14 @@ def test_a_silent_decision_is_said_in_the_conditional() -> None:
     assert who.startswith("Who? The robot stays silent now (its model gives 20% for speaking; "
                           "it speaks at 50% or more). If it spoke, the robot would speak to")
     assert "It would address the group rather than one person because" in who
+
+
+def test_a_turn_not_by_a_person_is_the_robots() -> None:
+    from hibridge.explain.narrate import step_fact
+
+    s = step("group_speaker_human_5", 0.0)
+    assert phrase(s, NAMES, present=[1] * 6) == "the robot itself had just spoken"
+    assert phrase(step("group_speaker_human_3", 0.0), NAMES, present=[1] * 6) == \
+        "the robot itself spoke three turns ago"
+    assert [c.features for c in step_fact(s, NAMES, [1] * 6).conditions] == [
+        ("group_speaker_human_5",), ("seq_chunk_present_5",)]

@@ -206,6 +206,8 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
         conds.append(Condition(("humans_spoken",), "<", 2.0))
     if fam == "humans_spoken":
         conds.append(Condition((step.feature,), "==", float(round(step.value))))
+    if fam == "group_speaker_human" and step.went_left and text.startswith("the robot itself"):
+        conds.append(Condition((f"seq_chunk_present_{args[0]}",), ">", 0.5))
     if fam in ("group_speaker_human", "group_addressee_human") and not step.went_left:
         slot = _human_at(x, fam.split("_")[1], int(args[0]))
         if slot is not None:
@@ -344,6 +346,9 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
     if fam == "group_speaker_human":
         k = int(args[0])
+        if not on and present is not None and k < len(present):  # a turn, not by a person
+            return ("the robot itself had just spoken" if _turns_ago(k) == 1
+                    else f"the robot itself spoke {_when(k)}")
         if not on:
             return f"{_turn_ref(k)} was not by one of the people"
         slot = _human_at(x, "speaker", k)
