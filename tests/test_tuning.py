@@ -292,6 +292,14 @@ def test_cli_errors_write_nothing(sim_file, tmp_path, capsys):
     assert rc == 1
     assert "cannot fill 30 conversation-grouped folds" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+    # a journal that is the data file would have the study append to (and ruin) the data
+    before = sim_file.read_bytes()
+    rc = main(["tune", str(sim_file), "--model", "gate", "--trials", "2", "--folds", "2",
+               "--storage", f"journal:{sim_file}", "--out", str(out)])
+    assert rc == 1
+    err = " ".join(capsys.readouterr().err.split())
+    assert f"{sim_file}: --storage's journal is the input DATA" in err
+    assert sim_file.read_bytes() == before and list(tmp_path.iterdir()) == []
 
 
 def test_gillet_best_params_build_the_baseline(sim, tmp_path):

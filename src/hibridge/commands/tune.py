@@ -83,13 +83,17 @@ def tune_cmd(
 
     settings = TuneSettings(model=model, n_folds=folds, unit=split, seed=seed,
                             max_epochs=max_epochs)
-    from hibridge.outputs import check_output_file
+    from hibridge.outputs import check_distinct, check_output_file
 
     out = check_out(out)
     check_output_file(out, "params file")
-    check_output_file(out.with_name(out.stem + ".trials.csv"), "trials table")
+    trials_csv = out.with_name(out.stem + ".trials.csv")
+    check_output_file(trials_csv, "trials table")
     if workers > 1 and not storage:
         storage = f"journal:{out.with_name(out.stem + '.journal')}"
+    journal = storage[len("journal:"):] if storage and storage.startswith("journal:") else None
+    check_distinct([("--out", out), ("--out's trials table", trials_csv),
+                    ("--storage's journal", journal)], [("DATA", data)])
     check_storage(storage, workers, join)
     ds = read_dataset(data, robot=robot)
     console.print(f"{data}: {len(ds)} conversations; tuning {model}: {trials} trials x "
