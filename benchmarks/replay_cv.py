@@ -1,8 +1,8 @@
 """What perception costs the live decisions, measured on held-out conversations.
 
 For each of k folds grouped by conversation: train a bundle (the default model,
-addressee-first deterministic, the paper's hyperparameters) and a tagger on the training
-conversations, then replay the held-out conversations through the live Session with gold
+addressee-first deterministic, preset ``ours``, as ``hibridge train`` makes it) and a tagger
+on the training conversations, then replay the held-out conversations through the live Session with gold
 labels, the rules and the tagger. Prints mean (SD) over folds of the gate's balanced
 accuracy, Hit@1/3/5, end-to-end accuracy and the perception's accuracy on the human turns.
 

@@ -193,9 +193,13 @@ BAD_CSV: list[tuple[str, list[str], int | None, str]] = [
         "(\"\"), and a field with quotes must be quoted as a whole"),
     ("robot misspelt in one conversation", [H, ROBOT_ROW, "d,1,Robot,ALL,Offer,0,1,hi",
                                             "d,2,Ann,Robot,Comment,1,2,x"],
-     3, "conversation 'd' (from this line on) has no turn involving the robot 'robot' but "
-        "one involving 'Robot'; spell the robot's name as in the other conversations (names "
-        "are case-sensitive)"),
+     3, "conversation 'd' names 'Robot', a look-alike of the robot 'robot'; spell the robot's "
+        "name as in the rest of the file (names are case-sensitive)"),
+    # one turn misspelt in a conversation that has the robot too: a fourth "human" otherwise
+    ("one robot turn misspelt", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,1,2,x",
+                                 "c,3,Robot,Ann,Comment,2,3,y"],
+     4, "conversation 'c' names 'Robot', a look-alike of the robot 'robot'; spell the robot's "
+        "name as in the rest of the file (names are case-sensitive)"),
 
     ("no robot", [H, "c,1,Ann,Bob,Comment,0,1,x"], None,
      "no turn involves the robot 'robot' as speaker or addressee; give the robot's name as it "

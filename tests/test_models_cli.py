@@ -68,3 +68,13 @@ def test_cli_errors(data_file, tmp_path, capsys):
     assert not (tmp_path / "b").exists()
     assert main(["predict", str(tmp_path), str(csv_path)]) == 1
     assert "is not a hibridge bundle directory" in capsys.readouterr().err
+
+
+def test_the_training_summary_numbers_epochs_from_one_and_says_what_was_kept() -> None:
+    from hibridge.commands.models import _epochs
+
+    assert _epochs({"epochs_run": 100, "best_epoch": 61, "stopped_early": False}) == \
+        "100 epochs (validation loss lowest at epoch 62)"
+    assert _epochs({"epochs_run": 27, "best_epoch": 6, "stopped_early": True}) == \
+        "27 epochs (validation loss lowest at epoch 7, stopped early and kept that epoch)"
+    assert _epochs({}) == "? epochs"

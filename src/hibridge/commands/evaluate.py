@@ -148,10 +148,12 @@ def evaluate(
     baselines; Hit@1/3/5, head accuracies, calibration, gate metrics, end-to-end; the paper's
     statistics; report.md, table.tex and plots in OUT.
 
-    Inside every fold an 80/20 train/validation split (early stopping) and a standardiser fitted
-    on the fold's training rows only. Finished (fold, model) pairs are checkpointed: run the
-    same command again to resume an interrupted run, or with one more model or baseline
-    (e.g. --baselines offline after --baselines logreg) to compute only the new one's folds.
+    Inside every fold each model holds out validation rows of the fold's training part (early
+    stopping with --preset paper; the members' held-out rows with ours) and fits its
+    standardiser on the fold's training rows only. Finished (fold, model) pairs are
+    checkpointed: run the same command again to resume an interrupted run, or with one more
+    model or baseline (e.g. --baselines offline after --baselines logreg) to compute only the
+    new one's folds.
     """
     from hibridge.commands._bundles import check_results_out
     from hibridge.data.io import read_dataset

@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 import io
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 
@@ -54,9 +54,11 @@ def train_cmd(
     """Train the speak gate and one behaviour model on ALL of DATA and save one bundle
     directory (bundle.json, gate/, model/).
 
-    Defaults come from --preset (ours, or the paper's best hyperparameters); early stopping uses
-    a validation split of DATA grouped by conversation (stratified by class), as `hibridge
-    evaluate` does. Each model standardises the numeric features with its own training rows.
+    Defaults come from --preset (ours, or the paper's best hyperparameters). Validation rows
+    are held out grouped by conversation (stratified by class), as `hibridge evaluate` does:
+    for early stopping with --preset paper; with ours (a fixed budget of 100 epochs, 5
+    members) each member's held-out rows fit the class-prior mixture and the tail. Each model
+    standardises the numeric features with its own training rows.
 
     Hyperparameter keys: hidden_layers, hidden_units, turn_units, dropout, batch_norm, lr,
     weight_decay, weight_decay_rows, class_weighted, ce_weight, max_class_weight, aug_copies,
@@ -97,17 +99,29 @@ def train_cmd(
                   f"{td['conversations']} conversations, {td['decision_points']} decision "
                   f"points, {td['speak_points']} robot turns, {td['behaviour_points']} with a "
                   "behaviour label", highlight=False, soft_wrap=True)
-    console.print(f"  gate:  {gh.get('epochs_run', '?')} epochs (best {gh.get('best_epoch', '?')})"
+    console.print(f"  gate:  {_epochs(gh)}"
                   f", balanced accuracy {val['gate'].get('balanced_accuracy', float('nan')):.3f}"
                   f" at threshold {val['gate']['threshold']:.2f} on {val['gate']['rows']} "
                   f"validation points ({_split_name(val['gate']['unit'])})",
                   highlight=False, soft_wrap=True)
-    console.print(f"  model: {mh.get('epochs_run', '?')} epochs (best "
-                  f"{mh.get('best_epoch', '?')}), Hit@1 "
+    console.print(f"  model: {_epochs(mh)}, Hit@1 "
                   f"{val['model'].get('hit@1', float('nan')):.3f} on {val['model']['rows']} "
                   f"validation points ({_split_name(val['model']['unit'])})",
                   highlight=False, soft_wrap=True)
     console.print(f"saved bundle to {out}", highlight=False, soft_wrap=True)
+
+
+def _epochs(history: dict[str, Any]) -> str:
+    """"100 epochs (validation loss lowest at epoch 62)": the epoch numbered from 1, and
+    whether training stopped early (a fixed budget keeps the last epoch's weights, so "best"
+    alone read as if that epoch were the one kept)."""
+    n, best = history.get("epochs_run"), history.get("best_epoch")
+    if n is None:
+        return "? epochs"
+    if best is None or best < 0:
+        return f"{n} epochs"
+    early = ", stopped early and kept that epoch" if history.get("stopped_early") else ""
+    return f"{n} epochs (validation loss lowest at epoch {best + 1}{early})"
 
 
 def predict_rows(bundle: Bundle, dp: DecisionPoints) -> tuple[list[str], list[list[str]]]:

@@ -77,7 +77,8 @@ def serve_cmd(
     port: int = typer.Option(5005, "--port", min=1, max=65535, help="TCP port."),
     names: str | None = typer.Option(None, "--names", help="Default participants of new "
                                      "sessions, e.g. left,right."),
-    perception: str = typer.Option("rules", "--perception", help="rules | llm."),
+    perception: str = typer.Option("rules", "--perception", help="rules | llm | TAGGER_DIR "
+                                   "(hibridge train-tagger)."),
     generation: str = typer.Option("templates", "--generation", help="templates | llm."),
     scenario: str = typer.Option("generic", "--scenario",
                                  help=f"{SCENARIO_CHOICES}."),
@@ -93,8 +94,8 @@ def serve_cmd(
                                   "working directory) or postgresql://user:pass@host/db, which "
                                   "several replicas can share."),
     db_sync: str = typer.Option("normal", "--db-sync", help="SQLite only: normal (a commit "
-                                "survives a killed process) or full (also a power cut: an "
-                                "fsync per turn)."),
+                                "survives a killed process) or full (also a power cut: one "
+                                "fsync per batch of turns)."),
     token: str | None = typer.Option(None, "--token", envvar="HIBRIDGE_TOKEN",
                                      show_envvar=True, help="Require 'Authorization: Bearer "
                                      "TOKEN' on every request (needed beyond loopback). The "

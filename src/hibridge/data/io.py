@@ -438,20 +438,19 @@ def _group(rows: list[_Row], robot: str, file: str, problems: list[Problem],
             f"no turn involves the robot {robot!r} as speaker or addressee; "
             f"give the robot's name as it appears in the file (--robot NAME)"))
         return conversations
-    # Per conversation too: a robot name misspelt in one conversation ('Robot') would
-    # otherwise silently turn the robot into a human there. Only a look-alike of the robot's
-    # name is refused: a conversation the robot took no part in is legitimate data.
+    # Per conversation too: the robot's name misspelt ('Robot') would silently turn the robot
+    # into a human there. Only a look-alike of the robot's name is refused: a conversation
+    # the robot took no part in is legitimate data.
     for cid, grp in groups.items():
-        if any(r.speaker == robot or r.addressee == robot for r in grp):
-            continue
-        alike = next((n for r in grp for n in (r.speaker, r.addressee)
-                      if n and n != robot and n.strip().casefold() == robot.casefold()), None)
-        if alike is not None:
+        hit = next(((r, n) for r in grp for n in (r.speaker, r.addressee)
+                    if n and n != robot and n.strip().casefold() == robot.casefold()), None)
+        if hit is not None:
+            row, alike = hit
             problems.append(Problem(
-                file, grp[0].line,
-                f"conversation {cid!r} (from this line on) has no turn involving the robot "
-                f"{robot!r} but one involving {alike!r}; spell the robot's name as in the "
-                f"other conversations (names are case-sensitive)"))
+                file, row.line,
+                f"conversation {cid!r} names {alike!r}, a look-alike of the robot {robot!r}; "
+                f"spell the robot's name as in the rest of the file (names are "
+                f"case-sensitive)"))
     return conversations
 
 
