@@ -2,9 +2,10 @@
 
 For each of k folds grouped by conversation: train a bundle (the default model,
 addressee-first deterministic, preset ``ours``, as ``hibridge train`` makes it) and a tagger
-on the training conversations, then replay the held-out conversations through the live Session with gold
-labels, the rules and the tagger. Prints mean (SD) over folds of the gate's balanced
-accuracy, Hit@1/3/5, end-to-end accuracy and the perception's accuracy on the human turns.
+on the training conversations, then replay the held-out conversations through the live
+Session with gold labels, the rules and the tagger. Prints mean (SD) over folds of the gate's
+balanced accuracy, Hit@1/3/5, end-to-end accuracy and the perception's accuracy on the human
+turns.
 
     python benchmarks/replay_cv.py spring.csv [--folds 5] [--seed 0]
 """

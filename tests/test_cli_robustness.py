@@ -850,3 +850,34 @@ def test_ensemble_members_report_progress_as_their_own_tasks(
         assert f"train {name} member {m}/5: 2/2 (100%)" in err, err
         assert re.search(rf"train {name} member {m}/5: 2/2 .* - done", err), err
     assert not re.search(rf"train {name}: \d", err)  # no shared task that finishes early
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_a_parallel_evaluate_is_one_line_and_leaves_no_worker(sim_csv: Path,
+                                                                          tmp_path: Path) -> None:
+    """SIGINT while two worker processes train: one line on stderr, exit 130, no traceback
+    from the workers, and the same command then finishes the run."""
+    import signal
+    import subprocess
+    import sys
+
+    params = tmp_path / "p.yaml"
+    params.write_text("behaviour:\n  max_epochs: 300\ngate:\n  max_epochs: 100\n")
+    cmd = [sys.executable, "-m", "hibridge.cli", "evaluate", str(sim_csv), "--out",
+           str(tmp_path / "r"), "--structures", "flat", "--inference", "all", "--baselines",
+           "prior", "--folds", "2", "--params", str(params), "--workers", "2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=env)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "r").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(3)  # the workers are training
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1].startswith("error: interrupted. Outputs are written")
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert again.returncode == 0, again.stderr  # resumed from the checkpointed folds

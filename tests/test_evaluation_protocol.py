@@ -243,9 +243,10 @@ def test_evaluate_cli_end_to_end(small, tmp_path, capsys):
     assert not (tmp_path / "bad").exists()
 
 
-def test_tuning_inside_each_training_fold(tmp_path):
+def test_tuning_inside_each_training_fold(tmp_path, monkeypatch):
     """--tune N: an inner study per (fold, model) on the fold's training part only; the best
     values are used for that fold and reported."""
+    import hibridge.evaluation.protocol as protocol
     from hibridge.data.simulate import simulate
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
@@ -255,7 +256,18 @@ def test_tuning_inside_each_training_fold(tmp_path):
                                 baselines=("prior",), n_folds=2, gate=False, tune=2,
                                 tune_folds=2,
                                 params={"behaviour": {"max_epochs": 2, "n_members": 1}})
+    trained: list[dict] = []
+    run_task = protocol._run_task
+
+    def spy(task):  # every fit, outer and inner: the run's params file applies to all
+        if task.model == "flat-deterministic":
+            trained.append(task.estimator.get_params(deep=False))
+        return run_task(task)
+
+    monkeypatch.setattr(protocol, "_run_task", spy)
     results = run_protocol(ds, settings, tmp_path / "r")
+    assert len(trained) > 2  # the inner trials' fits and the two outer folds
+    assert {(p["max_epochs"], p["n_members"]) for p in trained} == {(2, 1)}
     tuned = results.tuned["flat-deterministic"]
     assert sorted(tuned) == ["0", "1"]
     for t in tuned.values():
@@ -266,3 +278,17 @@ def test_tuning_inside_each_training_fold(tmp_path):
     report = (render_report(tmp_path / "r")[0]).read_text()
     assert "## Hyperparameters tuned inside each training fold" in report
     assert "| flat-deterministic | 1 |" in report
+
+
+def test_tuning_refuses_too_few_conversations_for_its_inner_folds_before_writing(tmp_path):
+    from hibridge.data.simulate import simulate
+    from hibridge.errors import DataError
+    from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
+
+    ds, _ = simulate("mall", 4, seed=3)
+    settings = ProtocolSettings(structures=("flat",), inferences=("deterministic",),
+                                baselines=("prior",), n_folds=2, gate=False, tune=1)
+    with pytest.raises(DataError, match="--tune: the training part of outer fold 1 cannot hold "
+                                        "the inner study's 3 conversation-grouped folds"):
+        run_protocol(ds, settings, tmp_path / "r")
+    assert not (tmp_path / "r").exists()

@@ -136,7 +136,9 @@ def test_study_best_file_is_read_by_load_params_and_matches_evaluate(sim, tmp_pa
     best, table = write_outputs(result, tmp_path / "best.yaml")
     assert table == tmp_path / "best.trials.csv" == trials_path(best)
     sections = load_params(best)
-    assert sections == {"flat-deterministic": result.best_params}
+    # the file: the tuned values, and the epoch cap they were measured under
+    assert sections == {"flat-deterministic": {**result.best_params,
+                                               "max_epochs": settings.max_epochs}}
     assert "max_epochs" not in result.best_params  # the cap is not a tuned value
     assert result.best_value == max(t.value for t in result.trials)
 
@@ -152,8 +154,7 @@ def test_study_best_file_is_read_by_load_params_and_matches_evaluate(sim, tmp_pa
 
     proto = ProtocolSettings(structures=("flat",), inferences=("deterministic",), baselines=(),
                              n_folds=2, gate=False,
-                             params={"flat-deterministic": {**sections["flat-deterministic"],
-                                                            "max_epochs": 3}})
+                             params={"flat-deterministic": sections["flat-deterministic"]})
     res = run_protocol(ds, proto, tmp_path / "eval")
     hits = res.scores()["flat-deterministic"]["hit@1"]
     assert np.mean(hits) == pytest.approx(result.best_value, abs=1e-12)
@@ -263,6 +264,8 @@ def test_cli_end_to_end_and_train_accepts_the_file(sim_file, tmp_path, capsys):
     assert best.read_text().startswith("# hibridge tune: best of 2 trials")
     assert (tmp_path / "BEST.trials.csv").is_file()
     assert set(load_params(best)) == {"flat-bayesian"}
+    # the epoch cap the best score was measured under is part of the file
+    assert load_params(best)["flat-bayesian"]["max_epochs"] == 2
 
     bundle = tmp_path / "bundle"
     rc = main(["train", str(sim_file), "--structure", "flat", "--bayesian", "--params",
@@ -272,7 +275,8 @@ def test_cli_end_to_end_and_train_accepts_the_file(sim_file, tmp_path, capsys):
 
     saved = load_bundle(bundle).model.params_
     for k, v in load_params(best)["flat-bayesian"].items():
-        assert saved[k] == pytest.approx(v), k
+        if k != "max_epochs":  # --set max_epochs=1 overrides the file's cap
+            assert saved[k] == pytest.approx(v), k
 
 
 def test_cli_errors_write_nothing(sim_file, tmp_path, capsys):

@@ -65,6 +65,11 @@ def _error(message: str) -> None:
                       soft_wrap=True)
 
 
+def _interrupted() -> None:
+    _error("interrupted. Outputs are written whole or not at all; `evaluate` resumes from its "
+           "finished folds and `tune --join` from its finished trials when run again")
+
+
 def _save_traceback(exc: BaseException) -> Path | None:
     """Write the traceback of an unexpected exception to a file in the temp dir."""
     import tempfile
@@ -98,9 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except typer.Exit as e:
         return int(e.exit_code or 0)
-    except typer.Abort:
-        return 130
-    except KeyboardInterrupt:
+    except (typer.Abort, KeyboardInterrupt):  # click turns Ctrl-C into Abort
+        _interrupted()
         return 130
     except OSError as e:
         _error(os_error_message(e))
@@ -118,7 +122,10 @@ def main(argv: list[str] | None = None) -> int:
         where = f"; the traceback is in {saved}" if saved else ""
         _error(f"unexpected {type(e).__name__}: {first}{where} (please report it)")
         return 1
-    # In non-standalone mode an explicit ``typer.Exit(code)`` comes back as the return value.
+    # In non-standalone mode an explicit ``typer.Exit(code)`` comes back as the return value,
+    # and so does Ctrl-C (typer turns it into 130 before it reaches the handler above)
+    if rv == 130:
+        _interrupted()
     return rv if isinstance(rv, int) else 0
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import multiprocessing
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -31,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from hibridge.data.schema import Dataset
-from hibridge.errors import ConfigError
+from hibridge.errors import ConfigError, DataError
 from hibridge.estimators.frames import DecisionBatch
 from hibridge.evaluation import metrics as M
 from hibridge.evaluation.names import GATE, INFERENCES, OFFLINE_BASELINES, proposed_name
@@ -280,14 +281,20 @@ def _tasks_for_fold(dp: DecisionPoints, fold: int, train: np.ndarray, test: np.n
                                 dtype=object)
         tune: dict[str, Any] = {}
         if settings.tune > 0:
+            from hibridge.estimators import hyperparameters_for
             from hibridge.tuning import SEARCH_SPACES, TuneSettings
 
             if model in SEARCH_SPACES:
+                # the inner trials train the model this run scores (its params file's
+                # section), only the searched keys replaced
+                base = tuple(sorted(dict(hyperparameters_for(model, settings.params)
+                                         if params is None else params).items()))
                 tune = {"tune_points": dp.subset(train), "tune_trials": settings.tune,
                         "tune_settings": TuneSettings(model, n_folds=settings.tune_folds,
                                                       unit=settings.unit,
                                                       seed=settings.seed * 1000 + fold,
-                                                      preset=settings.preset)}
+                                                      val_fraction=settings.val_fraction,
+                                                      preset=settings.preset, base=base)}
         out.append(_Task(fold=fold, model=model, estimator=est, **tune,
                          X_train=DecisionBatch(dp.X[tr], dp.conversation_id[tr],
                                                dp.after_turn[tr], ds),
@@ -296,6 +303,21 @@ def _tasks_for_fold(dp: DecisionPoints, fold: int, train: np.ndarray, test: np.n
                                               dp.after_turn[te], ds),
                          y_test=labels[te], test_rows=te))
     return out
+
+
+def _check_inner_folds(dp: DecisionPoints, folds: Sequence[tuple[np.ndarray, np.ndarray]],
+                       settings: ProtocolSettings) -> None:
+    """Refuse ``--tune`` before anything is written when an outer fold's training part cannot
+    fill the inner study's folds (their number is ``tune_folds``, not ``--folds``)."""
+    for k, (train, _) in enumerate(folds):
+        try:
+            stratified_folds(dp.behaviour[train], dp.conversation_id[train],
+                             settings.tune_folds, settings.seed,
+                             settings.unit)  # type: ignore[arg-type]
+        except DataError as e:
+            raise DataError(f"--tune: the training part of outer fold {k + 1} cannot hold the "
+                            f"inner study's {settings.tune_folds} {settings.unit}-grouped folds "
+                            f"({e}); tune on more conversations, or use --split turn") from None
 
 
 def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Path, *,
@@ -308,6 +330,8 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
     dp = decision_points(dataset)
     folds = stratified_folds(dp.behaviour, dp.conversation_id, settings.n_folds,
                              settings.seed, settings.unit)  # type: ignore[arg-type]
+    if settings.tune > 0:
+        _check_inner_folds(dp, folds, settings)
     shared = {k: v for k, v in settings.identity().items() if k not in MODEL_SET_SETTINGS}
     store = Checkpoints(out, shared | {"data": dataset_fingerprint(dp), "code": code_fingerprint()},
                         models=resolved_hyperparameters(settings))
@@ -320,8 +344,11 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
 
     use_pool = settings.workers > 1 and len(pending) > 1
     if use_pool:
+        from hibridge.tuning.studies import quiet_interrupt
+
         ctx = get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=settings.workers, mp_context=ctx)
+        pool = ProcessPoolExecutor(max_workers=settings.workers, mp_context=ctx,
+                                   initializer=quiet_interrupt)
     try:
         running: set[Future] = set()
         for fold, (train, test) in enumerate(folds):
@@ -347,6 +374,13 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
             store.save(fut.result())
             done_count += 1
             report("protocol", done_count, total)
+    except KeyboardInterrupt:  # the finished (fold, model) pairs are checkpointed already
+        if use_pool:
+            for proc in multiprocessing.active_children():
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            use_pool = False
+        raise
     finally:
         if use_pool:
             pool.shutdown(wait=True, cancel_futures=True)

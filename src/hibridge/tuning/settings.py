@@ -38,6 +38,10 @@ class TuneSettings:
     val_fraction: float = 0.2
     #: the defaults the searched values are applied on (``ours`` or ``paper``)
     preset: str = "ours"
+    #: the run's own hyperparameters (a params file's section, e.g. inside ``evaluate --tune``),
+    #: under the searched values: a trial trains the model the run scores, only the searched
+    #: keys changed
+    base: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         check_model(self.model)
@@ -50,9 +54,12 @@ class TuneSettings:
             raise ConfigError(f"max_epochs must be >= 1, got {self.max_epochs}")
 
     def identity(self) -> dict[str, Any]:
-        return {"model": self.model, "n_folds": self.n_folds, "unit": self.unit,
-                "seed": self.seed, "max_epochs": self.max_epochs,
-                "val_fraction": self.val_fraction, "preset": self.preset}
+        out = {"model": self.model, "n_folds": self.n_folds, "unit": self.unit,
+               "seed": self.seed, "max_epochs": self.max_epochs,
+               "val_fraction": self.val_fraction, "preset": self.preset}
+        if self.base:  # absent when empty: studies made before it existed still join
+            out["base"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.base}
+        return out
 
     def deviations_from_paper(self) -> list[str]:
         out = []

@@ -4,6 +4,8 @@ the Optuna studies that run it, in one process or several sharing a storage."""
 from __future__ import annotations
 
 import math
+import os
+import signal
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -55,7 +57,7 @@ def fold_score(data: TuningData, settings: TuneSettings, fold: int, params: Mapp
     does and return its validation metric (Hit@1, or balanced accuracy for the gate)."""
     from hibridge.evaluation.protocol import ProtocolSettings, _run_task, _tasks_for_fold
 
-    params = dict(params)
+    params = {**dict(settings.base), **dict(params)}
     if settings.max_epochs is not None:
         params["max_epochs"] = settings.max_epochs
     model = settings.model
@@ -159,9 +161,16 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
     return study
 
 
+def quiet_interrupt() -> None:
+    """In a worker process: Ctrl-C ends it at once and without a traceback (the parent
+    reports the interruption once; every result already stored is kept)."""
+    signal.signal(signal.SIGINT, lambda *_: os._exit(130))
+
+
 def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: str,
             n_trials: int, sampler_seed: int) -> None:
     """One local worker process: join the shared study and run its share of trials."""
+    quiet_interrupt()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     data = tuning_data(dp, settings)
     study = _create_or_load(settings, open_storage(spec), study_name, True, data.fingerprint,
@@ -199,7 +208,11 @@ class TuneResult:
 
     def sections(self) -> dict[str, dict[str, Any]]:
         """BEST.yaml content: ``{section: params}`` in the ``load_params`` format."""
-        return {section_of(self.settings.model): dict(self.best_params)}
+        # the epoch cap the scores were measured under travels with them, or train and
+        # evaluate would fit another model than the trial that reached the stated score
+        cap = {} if self.settings.max_epochs is None else {"max_epochs":
+                                                             self.settings.max_epochs}
+        return {section_of(self.settings.model): {**cap, **dict(self.best_params)}}
 
     def top(self, n: int = 10) -> list[TrialRow]:
         done = [t for t in self.trials if t.state == "COMPLETE" and t.value is not None]
@@ -211,8 +224,12 @@ def _rows(study: optuna.Study, model: str) -> list[TrialRow]:
     for t in study.get_trials(deepcopy=False):
         secs = (t.datetime_complete - t.datetime_start).total_seconds() \
             if t.datetime_complete and t.datetime_start else None
+        # a pruned trial's last report is its value; a running one's is a partial mean
+        # (folds still to come), so it has none yet
+        pruned = t.state == optuna.trial.TrialState.PRUNED
         value = t.value if t.value is not None else (
-            t.intermediate_values[max(t.intermediate_values)] if t.intermediate_values else None)
+            t.intermediate_values[max(t.intermediate_values)]
+            if pruned and t.intermediate_values else None)
         out.append(TrialRow(t.number, t.state.name, value, secs,
                             to_model_params(model, t.params),
                             list(t.user_attrs.get("fold_scores", []))))
@@ -282,6 +299,10 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
             while any(p.is_alive() for p in procs):
                 report("trials", min(n_trials, _finished(probe) - before), n_trials)
                 time.sleep(0.5)
+        except KeyboardInterrupt:  # the workers stop too: their finished trials are stored
+            for p in procs:
+                p.terminate()
+            raise
         finally:
             for p in procs:
                 p.join()
