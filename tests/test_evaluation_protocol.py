@@ -278,6 +278,7 @@ def test_tuning_inside_each_training_fold(tmp_path, monkeypatch):
     report = (render_report(tmp_path / "r")[0]).read_text()
     assert "## Hyperparameters tuned inside each training fold" in report
     assert "| flat-deterministic | 1 |" in report
+    assert "the speak gate was not run (--no-gate)" in report  # gate=False, not "no classes"
 
 
 def test_tuning_refuses_too_few_conversations_for_its_inner_folds_before_writing(tmp_path):

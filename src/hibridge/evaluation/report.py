@@ -685,7 +685,8 @@ def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float =
 FIGURE_CAPTIONS: dict[str, str] = {
     "hit_at_k_boxplot": "Hit@k per fold (box = quartiles, dots = folds, diamond = best mean; "
                         "grey = baselines, blue = our models; dotted line = the class "
-                        "prior's mean; each panel's axis starts where its boxes do)",
+                        "prior's mean; each panel's axis starts just below our models' and the "
+                        "prior's boxes, and folds below it are open triangles on its edge)",
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
                         "predictions): accuracy per confidence bin, gap to the diagonal in red, "
                         "share of points per bin as grey steps",
@@ -733,7 +734,8 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
     cal = [m for m in models if any(k in results.metrics(m) for k in N.CALIBRATION_METRICS)]
     if cal:
         out += ["", "## Calibration", "", "Top-label ECE (15 bins), multi-class Brier score and "
-                "NLL; lower is better.", "",
+                "NLL, mean (SD) over folds; lower is better. The reliability plots pool every "
+                "fold's predictions, so the ECE they print is the pooled one and differs.", "",
                 metric_table_markdown(results, cal, list(N.CALIBRATION_METRICS),
                                       ["ECE", "Brier", "NLL"])]
     heads = []
@@ -796,7 +798,9 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
         if roc is not None:
             figures.append(roc)
         else:
-            missing.append("gate ROC: no gate predictions with both classes")
+            missing.append("gate ROC: the speak gate was not run (--no-gate)"
+                           if N.GATE not in results.models() else
+                           "gate ROC: no gate predictions with both classes")
     tick()
     tex = d / "table.tex"
     atomic_write_text(tex, table1_latex(results, stats))

@@ -135,8 +135,9 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
         theirs = study.user_attrs.get(_IDENTITY_ATTR)
         mine = settings.identity()
         if theirs is not None and theirs != mine:
-            diff = ", ".join(f"{k}: study {theirs.get(k)!r} vs yours {v!r}"
-                             for k, v in mine.items() if theirs.get(k) != v)
+            diff = ", ".join(f"{k}: study {theirs.get(k)!r} vs yours {mine.get(k)!r}"
+                             for k in sorted(set(mine) | set(theirs))
+                             if theirs.get(k) != mine.get(k))
             raise ConfigError(f"--join: study {study_name!r} was started with other settings "
                               f"({diff}); use the same --model/--folds/--split/--seed/"
                               "--max-epochs or another --study-name")
