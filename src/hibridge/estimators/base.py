@@ -32,7 +32,7 @@ from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
-from hibridge.evaluation.splits import train_validation_split, validation_unit
+from hibridge.evaluation.splits import split_unit, train_validation_split
 from hibridge.features import N_FEATURES, Standardizer
 from hibridge.models.base import Prediction, entropy
 from hibridge.models.training import bounded_threads
@@ -221,7 +221,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             std = self._standardizer().fit(batch.X)
             Xs = std.transform(batch.X)
             self.standardizer_ = std
-            engine, val, oof = self._fit_engines(Xs, yi, batch, progress)
+            engine, val, oof, unit = self._fit_engines(Xs, yi, batch, progress)
             self.engine_ = engine
             self.classes_ = np.asarray(self.classes, dtype=object)
             self.n_features_in_ = batch.X.shape[1]
@@ -229,13 +229,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             self.validation_ = {"rows": int(len(val)), "members": members,
                                 "train_rows": int(len(yi) - len(val) if members <= 1
                                                   else len(yi)),
-                                # the unit actually used: a split falls back to turns
-                                # when there are too few conversations (member folds: one
-                                # conversation per fold, max(members, 5) folds)
-                                "unit": validation_unit(
-                                    batch.groups if getattr(self, "val_unit", "conversation")
-                                    == "conversation" else None,
-                                    2 if members <= 1 else max(members, 5)),
+                                "unit": unit,  # the one the splits really have
                                 **self._validation_metric(oof, yi[val])}
         return self
 
@@ -259,10 +253,11 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     def _fit_engines(self, Xs: np.ndarray, yi: np.ndarray, batch: DecisionBatch,
                      progress: ProgressCallback | None
-                     ) -> tuple[Any, np.ndarray, np.ndarray | None]:
-        """(engine, validation positions, their out-of-sample probabilities). One engine on
-        one grouped split, or an ensemble of ``_n_members()`` engines each validated on its
-        own fold (``hibridge.estimators.ensemble``)."""
+                     ) -> tuple[Any, np.ndarray, np.ndarray | None, str]:
+        """(engine, validation positions, their out-of-sample probabilities, the validation
+        unit the splits have). One engine on one grouped split, or an ensemble of
+        ``_n_members()`` engines each validated on its own fold
+        (``hibridge.estimators.ensemble``)."""
         from hibridge.estimators.ensemble import (
             EnsembleEngine,
             fit_mixture,
@@ -299,9 +294,10 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                 oof.append(self._engine_predict(engine, Xs[va], batch[va]).proba)
         val = np.concatenate(val_rows) if val_rows else np.zeros(0, dtype=np.int64)
         proba = np.concatenate(oof) if oof else None
+        unit = split_unit(batch.groups, splits)
         keep = self._tail_keep()
         if k <= 1 and not self._prior_mix() and not self._linear_mix() and keep <= 0:
-            return members[0], val, proba
+            return members[0], val, proba, unit
         linear, lin_oof = self._fit_linear(Xs, yi, splits, seeds, progress)
         counts = np.bincount(yi, minlength=len(self.classes)).astype(np.float64)
         prior = counts / counts.sum()
@@ -316,7 +312,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                 proba = tail(proba, tail_prior, keep, t)
         ens = EnsembleEngine(members, prior, a, linear if b > 0 else (), b,
                              keep if t > 0 else 0, t, tail_prior if t > 0 else None)
-        return ens, val, proba
+        return ens, val, proba, unit
 
     def _fit_linear(self, Xs: np.ndarray, yi: np.ndarray,
                     splits: Sequence[tuple[np.ndarray, np.ndarray]], seeds: Sequence[int],

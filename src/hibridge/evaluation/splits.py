@@ -120,15 +120,18 @@ def stratified_folds(
     return folds
 
 
-def validation_unit(groups: Sequence[object] | np.ndarray | None,
-                    min_groups: int = 2) -> SplitUnit:
-    """The unit a validation split really uses, for reports: ``"conversation"`` only when
-    there are groups and at least ``min_groups`` of them (2 for
-    :func:`train_validation_split`, whose single-conversation fallback is the turn split;
-    an ensemble's member folds need as many conversations as folds)."""
+def split_unit(groups: Sequence[object] | np.ndarray | None,
+               splits: Sequence[tuple[np.ndarray, np.ndarray]]) -> SplitUnit:
+    """The unit the validation ``splits`` really have, for reports: ``"conversation"`` when
+    no group has rows on both sides of any split (read from the splits made, so a fallback to
+    turns, e.g. one conversation, shows without restating the splitters' rules)."""
     if groups is None:
         return "turn"
-    return "conversation" if len({str(g) for g in np.asarray(groups)}) >= min_groups else "turn"
+    g = np.asarray([str(v) for v in np.asarray(groups)], dtype=object)
+    for tr, va in splits:
+        if len(va) and set(g[tr]) & set(g[va]):
+            return "turn"
+    return "conversation"
 
 
 def train_validation_split(
