@@ -344,7 +344,7 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
 
     use_pool = settings.workers > 1 and len(pending) > 1
     if use_pool:
-        from hibridge.tuning.studies import quiet_interrupt
+        from hibridge._processes import quiet_interrupt
 
         ctx = get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=settings.workers, mp_context=ctx,

@@ -4,8 +4,6 @@ the Optuna studies that run it, in one process or several sharing a storage."""
 from __future__ import annotations
 
 import math
-import os
-import signal
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -15,6 +13,7 @@ from typing import Any
 import numpy as np
 import optuna
 
+from hibridge._processes import quiet_interrupt
 from hibridge.data.schema import Dataset
 from hibridge.errors import ConfigError, DataError
 from hibridge.evaluation.splits import stratified_folds
@@ -160,12 +159,6 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
     study.set_user_attr(_DATA_ATTR, fingerprint)
     study.set_user_attr(_CODE_ATTR, code_fingerprint())
     return study
-
-
-def quiet_interrupt() -> None:
-    """In a worker process: Ctrl-C ends it at once and without a traceback (the parent
-    reports the interruption once; every result already stored is kept)."""
-    signal.signal(signal.SIGINT, lambda *_: os._exit(130))
 
 
 def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: str,
