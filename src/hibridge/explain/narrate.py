@@ -214,12 +214,12 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
             conds.append(Condition((f"seq_chunk_{fam.split('_')[1]}_{args[0]}_{slot}",), ">",
                                    0.5))
     if fam == "human_share" and step.value == 0:
-        spoken = text.startswith(("nobody", "only one"))
-        conds.append(Condition(("humans_spoken",), "<",
-                               float(min(2, _RANKS[args[0]] + 1) if spoken else
-                                     _RANKS[args[0]] + 1)))
-        if text.startswith("nobody"):
-            conds.append(Condition(("humans_spoken",), "==", 0.0))
+        # "fewer than k people", or (below two) "nobody" / "only one person": that count
+        said = 1 if text.startswith("nobody") else 2 if text.startswith("only one") else \
+            _RANKS[args[0]] + 1
+        conds.append(Condition(("humans_spoken",), "<", float(said)))
+        if said == 2:
+            conds.append(Condition(("humans_spoken",), ">=", 1.0))
     elif fam == "human_share" and x is not None:
         slot = _ranked_slot(x, _RANKS[args[0]])
         if slot is not None:
@@ -395,12 +395,8 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         return _none_yet("humans_spoken", [], names, x)
     if fam in _WHOLE:
         return _WHOLE[fam][0].format(v=v, bound=bound)
-    if fam in ("duration", "silence"):
+    if fam in ("duration", "silence"):  # an absent turn was said above (_absent)
         k = int(args[0])
-        if present is not None and k < len(present) and present[k] < 0.5:
-            n = _turns_ago(k)
-            return ("nobody had spoken yet" if n == 1
-                    else f"there had not been {_NUMBER_WORDS[n - 1]} turns yet")
         if fam == "duration":
             return f"{_turn_ref(k)} lasted {v} ({bound})"
         return f"the pause before {_turn_ref(k)} was {v} ({bound})"

@@ -1279,7 +1279,7 @@ class _Guard:
         if host is None:
             return True  # HTTP/1.0 without Host: not a browser
         name = urlsplit("//" + host.decode("latin-1")).hostname or ""
-        return name in self.hosts
+        return _is_loopback(name) or name in self.hosts
 
     def _origin_ok(self, headers: dict[bytes, bytes]) -> bool:
         origin = headers.get(b"origin")
