@@ -102,7 +102,7 @@ class _Row:
     text: str
 
 
-def _decode(data: bytes, file: str, problems: list[Problem]) -> str:
+def decode_utf8(data: bytes, file: str, problems: list[Problem]) -> str:
     """Decode UTF-8, reporting every undecodable line (with the byte's offset) and going on
     with replacement characters so the rest of the file is still checked."""
     if data.startswith(b"\xef\xbb\xbf"):
@@ -463,7 +463,7 @@ def _read(path: Path, robot: str) -> tuple[Dataset | None, list[Problem]]:
     fmt = _format_of(path)
     data = path.read_bytes()
     problems: list[Problem] = []
-    text = _decode(data, file, problems)
+    text = decode_utf8(data, file, problems)
     complete = [True]
     rows = (_csv_rows(text, file, problems, complete) if fmt == "csv"
             else _jsonl_rows(text, file, problems))

@@ -32,7 +32,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from hibridge.data.importers import ImportSummary, round_time
-from hibridge.data.io import csv_error_message
+from hibridge.data.io import csv_error_message, decode_utf8
 from hibridge.data.schema import (
     DEFAULT_ROBOT,
     MIN_DURATION,
@@ -66,19 +66,15 @@ def _name(raw: str, robot: str) -> str:
     return robot if raw == SPRING_ROBOT else raw
 
 
-def _read_utf8(path: Path, encoding: str = "utf-8") -> str:
-    """The text of ``path``; a byte that is not UTF-8 is one ``file:line`` error (the line
-    is counted up to the bad byte), so nothing is checked against a half-decoded file."""
-    data = path.read_bytes()
-    try:
-        return data.decode(encoding)
-    except UnicodeDecodeError as e:
-        line = data[:e.start].count(b"\n") + 1
-        col = e.start - (data.rfind(b"\n", 0, e.start) + 1) + 1
-        raise DataError(Problem(
-            str(path), line,
-            f"not valid UTF-8: byte 0x{data[e.start]:02x} at byte {e.start} of the file "
-            f"(column {col} of the line); save the file as UTF-8")) from None
+def _read_utf8(path: Path) -> str:
+    """The text of ``path`` (a BOM dropped); bytes that are not UTF-8 are ``file:line``
+    errors (:func:`hibridge.data.io.decode_utf8`), raised before anything is checked against
+    a half-decoded file."""
+    problems: list[Problem] = []
+    text = decode_utf8(path.read_bytes(), str(path), problems)
+    if problems:
+        raise DataError(problems)
+    return text
 
 
 def _read_acts(acts_csv: Path, problems: list[Problem]
@@ -87,7 +83,7 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
     file = str(acts_csv)
     if not acts_csv.is_file():
         raise DataError(Problem(file, None, "dialogue-act CSV not found"))
-    text = _read_utf8(acts_csv, "utf-8-sig")
+    text = _read_utf8(acts_csv)
     # strict=True and physical lines: an unclosed quote is one error on its own line instead
     # of a field (and an error message) holding the rest of the file.
     reader = csv.reader(io.StringIO(text, newline="\n"), strict=True)
