@@ -110,25 +110,6 @@ def replay_cmd(
                       f"with a known addressee)", highlight=False, soft_wrap=True)
 
 
-def check_tagger_out(out: Path, data: Path, force: bool) -> None:
-    """Refuse, before training, an --out whose replacement would lose something: a folder
-    hibridge did not write, the DATA inside it, or (without ``--force``) a trained tagger."""
-    from hibridge.outputs import same_path
-    from hibridge.runtime.tagger import is_tagger_dir
-
-    if not out.is_dir() or not any(out.iterdir()):
-        return
-    if not is_tagger_dir(out):
-        raise ConfigError(f"{out}: is not empty and is not a hibridge tagger directory; choose "
-                          "another --out (hibridge never replaces a folder it did not write)")
-    if any(same_path(p, data) for p in out.rglob("*")):
-        raise ConfigError(f"{out}: holds DATA ({data}); replacing the tagger directory would "
-                          "delete it: move DATA or choose another --out")
-    if not force:
-        raise ConfigError(f"{out}: already holds a trained tagger; training would replace it: "
-                          "add --force, or choose another --out")
-
-
 def train_tagger_cmd(
     data: Path = typer.Argument(..., help="Canonical conversation table with a text column."),
     out: Path = typer.Option(..., "--out", "-o", help="Output tagger directory."),
@@ -154,6 +135,7 @@ def train_tagger_cmd(
     (fine act, leaf act, addressee accuracy); the figures are printed and stored in the
     tagger's report. The tagger is saved without pickle (JSON vocabularies + safetensors).
     """
+    from hibridge.commands._bundles import check_tagger_out
     from hibridge.data.io import read_dataset
     from hibridge.outputs import check_output_dir
     from hibridge.runtime.perception import RuleBasedPerception
