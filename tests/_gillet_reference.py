@@ -6,10 +6,27 @@ imports it.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
+
 import torch
 
 from hibridge.baselines.gillet_graph import EDGES
 from hibridge.baselines.gillet_nets import GraphLayer
+
+
+def _drop_generated_source(cls: type) -> None:
+    """Delete the module file ``torch_geometric`` rendered for ``cls`` into the temp dir: it
+    is imported already and cached in ``sys.modules`` for the process, and each run left
+    another one behind in /tmp (``torch_geometric.template.module_from_template`` writes it
+    with ``delete=False``)."""
+    module = sys.modules.get(f"{cls.__module__}_{cls.__name__}_propagate")
+    path = getattr(module, "__file__", None)
+    if path and os.path.dirname(os.path.abspath(path)) == os.path.abspath(tempfile.gettempdir()):
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(path)
 
 
 class PygGraphLayer:
@@ -35,6 +52,7 @@ class PygGraphLayer:
 
         self.layer = layer
         self.conv = _Conv()
+        _drop_generated_source(_Conv)
 
     def __call__(self, x: torch.Tensor, e: torch.Tensor, u: torch.Tensor,
                  mask: torch.Tensor) -> torch.Tensor:
