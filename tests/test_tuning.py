@@ -279,6 +279,53 @@ def test_cli_end_to_end_and_train_accepts_the_file(sim_file, tmp_path, capsys):
             assert saved[k] == pytest.approx(v), k
 
 
+def test_cli_params_and_set_are_the_base_of_every_trial_and_go_into_the_file(
+        sim_file, tmp_path, capsys, monkeypatch):
+    from hibridge.evaluation import protocol
+
+    base = tmp_path / "base.yaml"
+    # batch_size is not searched (kept); hidden_units is (every trial replaces it)
+    base.write_text("flat-deterministic:\n  batch_size: 16\n  hidden_units: 7\n")
+    trained: list[dict] = []
+    run_task = protocol._run_task
+
+    def spy(task):
+        trained.append(task.estimator.get_params(deep=False))
+        return run_task(task)
+
+    monkeypatch.setattr(protocol, "_run_task", spy)
+    best = tmp_path / "best.yaml"
+    rc = main(["tune", str(sim_file), "--model", "flat-deterministic", "--trials", "2",
+               "--folds", "2", "--max-epochs", "2", "--quiet", "--params", str(base),
+               "--set", "n_members=1", "--out", str(best)])
+    text = " ".join(capsys.readouterr().out.split())
+    assert rc == 0, text
+    assert "every trial starts from: batch_size=16, hidden_units=7, n_members=1" in text
+    assert len(trained) == 4  # 2 trials x 2 folds
+    assert {(p["batch_size"], p["n_members"], p["max_epochs"]) for p in trained} == {(16, 1, 2)}
+    assert all(p["hidden_units"] != 7 for p in trained)  # searched: the trial's own value
+    saved = load_params(best)["flat-deterministic"]
+    assert saved["batch_size"] == 16 and saved["n_members"] == 1 and saved["max_epochs"] == 2
+    assert saved["hidden_units"] == trained[0]["hidden_units"] or \
+        saved["hidden_units"] == trained[2]["hidden_units"]  # the best trial's, not 7
+    assert "# trained on top of: batch_size=16, hidden_units=7, n_members=1" in best.read_text()
+
+    # refused before any work: a key the model does not take, a bad value, an unknown preset
+    for args, msg in [(["--set", "bogus=1"], "unexpected hyperparameter(s) bogus; allowed:"),
+                      (["--set", "replications=2"],  # Gillet's key, not this model's
+                       "unexpected hyperparameter(s) replications; allowed:"),
+                      (["--set", "n_members=0"], "n_members must be >= 1, got 0"),
+                      (["--preset", "mine"], "unknown preset 'mine'; choose one of ours, paper")]:
+        out = tmp_path / "refused" / "b.yaml"
+        out.parent.mkdir(exist_ok=True)
+        trained.clear()
+        rc = main(["tune", str(sim_file), "--model", "flat-deterministic", "--trials", "1",
+                   "--folds", "2", "--quiet", "--out", str(out), *args])
+        err = " ".join(capsys.readouterr().err.split())
+        assert rc == 1 and msg in err, err
+        assert trained == [] and list(out.parent.iterdir()) == []
+
+
 def test_cli_errors_write_nothing(sim_file, tmp_path, capsys):
     out = tmp_path / "best.yaml"
     rc = main(["tune", str(sim_file), "--model", "gate", "--trials", "2", "--folds", "2",

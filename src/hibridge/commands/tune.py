@@ -49,6 +49,15 @@ def tune_cmd(
     max_epochs: int | None = typer.Option(None, "--max-epochs", min=1, help="Cap training "
                                           "epochs per fold to bound a trial's cost (differs "
                                           "from the paper's 1000 with early stopping)."),
+    preset: str = typer.Option("ours", "--preset", help="Defaults the searched values are "
+                               "applied on: 'ours' or 'paper' (as `hibridge train --preset`)."),
+    params: Path | None = typer.Option(None, "--params", help="JSON or YAML hyperparameters "
+                                       "every trial starts from (the model's section, as "
+                                       "`hibridge train --params` reads it); the searched keys "
+                                       "replace theirs. They go into OUT with the best values."),
+    set_: list[str] = typer.Option([], "--set", metavar="KEY=VALUE", help="One more fixed "
+                                   "hyperparameter every trial starts from, e.g. --set "
+                                   "n_members=2 (repeatable; over --params)."),
     robot: str = typer.Option("robot", "--robot", help="The robot's name in DATA."),
     top: int = typer.Option(10, "--top", min=0, help="Rows of the top-trials table."),
     out: Path = typer.Option(..., "--out", "-o", help="Best params file (.yaml or .json), "
@@ -72,8 +81,11 @@ def tune_cmd(
     from rich.table import Table
 
     from hibridge.data.io import read_dataset
+    from hibridge.estimators import hyperparameters_for
+    from hibridge.models.params import load_params, parse_set
     from hibridge.tuning import (
         TuneSettings,
+        base_params,
         check_out,
         check_storage,
         metric_name,
@@ -81,8 +93,11 @@ def tune_cmd(
         write_outputs,
     )
 
+    sections = load_params(params) if params else {}
+    base = base_params(model, hyperparameters_for(model, sections),
+                       parse_set(set_, check=False))  # checked for this model there
     settings = TuneSettings(model=model, n_folds=folds, unit=split, seed=seed,
-                            max_epochs=max_epochs)
+                            max_epochs=max_epochs, preset=preset, base=base)
     from hibridge.outputs import check_distinct, check_output_file
 
     out = check_out(out)
@@ -102,6 +117,10 @@ def tune_cmd(
                   soft_wrap=True)
     for d in settings.deviations_from_paper():
         console.print(f"  differs from the paper: {d}", highlight=False, soft_wrap=True)
+    if base:
+        console.print("  every trial starts from: " + ", ".join(f"{k}={_value(v)}"
+                                                              for k, v in base),
+                      highlight=False, soft_wrap=True)
     with progress_bars(enabled=not quiet) as cb:
         result = run_study(ds, settings, trials, storage=storage, study_name=study_name,
                            join=join, workers=workers, progress=cb)

@@ -282,13 +282,13 @@ def _tasks_for_fold(dp: DecisionPoints, fold: int, train: np.ndarray, test: np.n
         tune: dict[str, Any] = {}
         if settings.tune > 0:
             from hibridge.estimators import hyperparameters_for
-            from hibridge.tuning import SEARCH_SPACES, TuneSettings
+            from hibridge.tuning import SEARCH_SPACES, TuneSettings, base_params
 
             if model in SEARCH_SPACES:
                 # the inner trials train the model this run scores (its params file's
                 # section), only the searched keys replaced
-                base = tuple(sorted(dict(hyperparameters_for(model, settings.params)
-                                         if params is None else params).items()))
+                base = base_params(model, hyperparameters_for(model, settings.params)
+                                   if params is None else params, {})
                 tune = {"tune_points": dp.subset(train), "tune_trials": settings.tune,
                         "tune_settings": TuneSettings(model, n_folds=settings.tune_folds,
                                                       unit=settings.unit,

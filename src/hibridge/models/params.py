@@ -405,9 +405,10 @@ def resolve_params(kind: str, structure: str | None = None, inference: str = "de
     return params
 
 
-def parse_set(items: Iterable[str]) -> dict[str, Any]:
+def parse_set(items: Iterable[str], check: bool = True) -> dict[str, Any]:
     """CLI ``--set key=value`` pairs; values are parsed as YAML scalars (``64``, ``0.1``,
-    ``true``)."""
+    ``true``) and, with ``check``, checked against the proposed models' and the gate's keys
+    (a baseline's keys are its own: the caller checks those)."""
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
@@ -418,6 +419,9 @@ def parse_set(items: Iterable[str]) -> dict[str, Any]:
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
             value = raw
+        if not check:
+            out[key] = value
+            continue
         if key not in KEYS:
             raise ConfigError(f"--set: unknown hyperparameter {key!r}; allowed: "
                               f"{', '.join(KEYS)}")

@@ -21,6 +21,7 @@ from hibridge.tuning.settings import (
     PAPER_FOLDS,
     PAPER_TRIALS,
     TuneSettings,
+    base_params,
     check_storage,
     default_study_name,
     is_parallel,
@@ -50,7 +51,8 @@ from hibridge.tuning.studies import (
 
 __all__ = [
     "PAPER_FOLDS", "PAPER_TRIALS", "SEARCH_SPACES", "TUNABLE_MODELS", "TrialRow", "TuneResult",
-    "TuneSettings", "TuningData", "best_text", "check_model", "check_out", "check_storage",
+    "TuneSettings", "TuningData", "base_params", "best_text", "check_model", "check_out",
+    "check_storage",
     "default_study_name", "fold_score", "is_parallel", "make_objective", "make_pruner",
     "make_sampler", "metric_key", "metric_name", "open_storage", "run_study", "section_of",
     "suggest_params", "to_model_params", "trials_csv", "trials_path", "tuning_data",

@@ -31,7 +31,11 @@ def best_text(result: TuneResult, suffix: str = ".yaml") -> str:
             f"{result.study_name!r} (trial {result.best_number}), mean {metric_name(s.model)} "
             f"{result.best_value:.4f} over {s.n_folds} folds (split by {s.unit}, seed {s.seed})"]
     head += [f"# deviation from the paper: {d}" for d in s.deviations_from_paper()]
-    head.append("# pass to: hibridge train --params FILE / hibridge evaluate --params FILE")
+    if s.base:
+        head.append("# trained on top of: " + ", ".join(f"{k}={v}" for k, v in s.base))
+    preset = "" if s.preset == "ours" else f" --preset {s.preset}"
+    head.append(f"# pass to: hibridge train --params FILE{preset} / hibridge evaluate "
+                f"--params FILE{preset}")
     return "\n".join(head) + "\n" + yaml.safe_dump(sections, sort_keys=True)
 
 

@@ -10,6 +10,7 @@ SQLite is refused for parallel workers: concurrent writers lock the file and tri
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import optuna
 
 from hibridge.errors import ConfigError
 from hibridge.evaluation.splits import SPLIT_UNITS
+from hibridge.models.params import PRESETS
 from hibridge.tuning.spaces import check_model
 
 #: The paper's budget (Sec. 5.3).
@@ -50,6 +52,9 @@ class TuneSettings:
         if self.unit not in SPLIT_UNITS:
             raise ConfigError(f"unknown split unit {self.unit!r}; choose 'conversation' or "
                               "'turn'")
+        if self.preset not in PRESETS:
+            raise ConfigError(f"unknown preset {self.preset!r}; choose one of "
+                              f"{', '.join(PRESETS)}")
         if self.max_epochs is not None and self.max_epochs < 1:
             raise ConfigError(f"max_epochs must be >= 1, got {self.max_epochs}")
 
@@ -71,6 +76,24 @@ class TuneSettings:
         if self.unit == "conversation":
             out.append("folds grouped by conversation (the paper split by turn)")
         return out
+
+
+def base_params(model: str, section: Mapping[str, Any], overrides: Mapping[str, Any]
+                ) -> tuple[tuple[str, Any], ...]:
+    """The fixed values every trial of ``model`` starts from (``tune --params/--set``),
+    checked before any work: a key the model does not take, or a bad value, is refused here
+    instead of failing every trial."""
+    from hibridge.estimators import make_estimator
+    from hibridge.models.params import KEYS, validate_params
+
+    values = {**section, **overrides}
+    if not values:
+        return ()
+    where = f"--params/--set for {model}"
+    known = {k: v for k, v in values.items() if k in KEYS}
+    values.update(validate_params(known, KEYS, where))
+    make_estimator(model, **values)  # a key this model does not take names the allowed ones
+    return tuple(sorted(values.items()))
 
 
 def is_parallel(workers: int, join: bool) -> bool:

@@ -204,9 +204,11 @@ class TuneResult:
         """BEST.yaml content: ``{section: params}`` in the ``load_params`` format."""
         # the epoch cap the scores were measured under travels with them, or train and
         # evaluate would fit another model than the trial that reached the stated score
+        # and so do the base values the trials were trained with (``tune --params/--set``)
         cap = {} if self.settings.max_epochs is None else {"max_epochs":
                                                              self.settings.max_epochs}
-        return {section_of(self.settings.model): {**cap, **dict(self.best_params)}}
+        return {section_of(self.settings.model): {**dict(self.settings.base), **cap,
+                                                  **dict(self.best_params)}}
 
     def top(self, n: int = 10) -> list[TrialRow]:
         done = [t for t in self.trials if t.state == "COMPLETE" and t.value is not None]
