@@ -281,6 +281,25 @@ def test_tuning_inside_each_training_fold(tmp_path, monkeypatch):
     assert "the speak gate was not run (--no-gate)" in report  # gate=False, not "no classes"
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_inner_studies_report_each_trial_also_from_worker_processes(tmp_path, workers):
+    from hibridge.data.simulate import simulate
+    from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
+
+    ds, _ = simulate("mall", 12, seed=3)
+    settings = ProtocolSettings(structures=("flat",), inferences=("deterministic",),
+                                baselines=("prior",), n_folds=2, gate=False, tune=2,
+                                tune_folds=2, workers=workers,
+                                params={"behaviour": {"max_epochs": 2, "n_members": 1}})
+    events: list[tuple[str, int, int]] = []
+    run_protocol(ds, settings, tmp_path / "r", progress=lambda *e: events.append(e))
+    for fold in (1, 2):  # every trial of both folds' inner studies, passed on to the caller
+        label = f"fold {fold} flat-deterministic: tuning trials"
+        assert [(d, n) for t, d, n in events if t == label] == [(0, 2), (1, 2), (2, 2)]
+    assert events[-1] == ("protocol", 4, 4)
+    assert not any(t.startswith("fold") and "prior: tuning" in t for t, _, _ in events)
+
+
 def test_tuning_refuses_too_few_conversations_for_its_inner_folds_before_writing(tmp_path):
     from hibridge.data.simulate import simulate
     from hibridge.errors import DataError

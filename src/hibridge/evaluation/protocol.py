@@ -18,6 +18,7 @@ and the report are computed from the checkpoints. Work runs in a pool of worker 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import multiprocessing
@@ -205,6 +206,30 @@ class _Task:
     tune_points: DecisionPoints | None = None
     tune_settings: Any = None
     tune_trials: int = 0
+    #: where the inner study reports its trials: the run's callback (in process) or a queue
+    #: the parent drains (a worker process); None reports nothing
+    progress: Any = None
+
+
+def _inner_progress(task: _Task) -> ProgressCallback | None:
+    sink = task.progress
+    if sink is None:
+        return None
+    label = f"fold {task.fold + 1} {task.model}: tuning trials"
+    if hasattr(sink, "put"):
+        return lambda _task, done, total: sink.put((label, done, total))
+    return lambda _task, done, total: sink(label, done, total)
+
+
+def _drain(queue: Any, report: ProgressCallback) -> None:
+    """Pass the workers' queued progress events on to the run's callback."""
+    import queue as queues
+
+    while queue is not None:
+        try:
+            report(*queue.get_nowait())
+        except queues.Empty:
+            return
 
 
 def _tune(task: _Task) -> dict[str, Any]:
@@ -212,7 +237,8 @@ def _tune(task: _Task) -> dict[str, Any]:
     parameters are set on the task's estimator."""
     from hibridge.tuning import run_study
 
-    res = run_study(task.tune_points, task.tune_settings, task.tune_trials)
+    res = run_study(task.tune_points, task.tune_settings, task.tune_trials,
+                    progress=_inner_progress(task))
     task.estimator.set_params(**res.best_params)
     return {"params": res.best_params, "value": res.best_value, "trials": res.added}
 
@@ -343,12 +369,30 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
     report("protocol", done_count, total)
 
     use_pool = settings.workers > 1 and len(pending) > 1
+    manager, events = None, None
     if use_pool:
         from hibridge._processes import quiet_interrupt
 
         ctx = get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=settings.workers, mp_context=ctx,
                                    initializer=quiet_interrupt)
+        if settings.tune > 0 and progress is not None:  # inner studies report through it
+            manager = ctx.Manager()
+            events = manager.Queue()
+
+    def finish(running: set[Future], until: int) -> set[Future]:
+        """Save finished tasks until at most ``until`` run, passing progress on meanwhile."""
+        nonlocal done_count
+        while len(running) > until:
+            finished, running = wait(running, timeout=0.5 if events is not None else None,
+                                     return_when=FIRST_COMPLETED)
+            _drain(events, report)
+            for fut in finished:
+                store.save(fut.result())
+                done_count += 1
+                report("protocol", done_count, total)
+        return running
+
     try:
         running: set[Future] = set()
         for fold, (train, test) in enumerate(folds):
@@ -356,13 +400,10 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
             if not todo:
                 continue
             for task in _tasks_for_fold(dp, fold, train, test, settings, todo, dataset):
+                if task.tune_trials > 0 and progress is not None:
+                    task.progress = events if use_pool else report
                 if use_pool:
-                    while len(running) >= 2 * settings.workers:
-                        finished, running = wait(running, return_when=FIRST_COMPLETED)
-                        for fut in finished:
-                            store.save(fut.result())
-                            done_count += 1
-                            report("protocol", done_count, total)
+                    running = finish(running, 2 * settings.workers - 1)
                     running.add(pool.submit(_run_task, task))
                 else:
                     report(f"fold {fold + 1}/{len(folds)} {task.model}", 0, 1)
@@ -370,10 +411,7 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
                     report(f"fold {fold + 1}/{len(folds)} {task.model}", 1, 1)
                     done_count += 1
                     report("protocol", done_count, total)
-        for fut in running:
-            store.save(fut.result())
-            done_count += 1
-            report("protocol", done_count, total)
+        running = finish(running, 0)
     except KeyboardInterrupt:  # the finished (fold, model) pairs are checkpointed already
         if use_pool:
             for proc in multiprocessing.active_children():
@@ -384,6 +422,9 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
     finally:
         if use_pool:
             pool.shutdown(wait=True, cancel_futures=True)
+        if manager is not None:
+            with contextlib.suppress(OSError, EOFError):  # ended with the pool on Ctrl-C
+                manager.shutdown()
 
     results = collect(dataset, dp, folds, settings, store)
     results.timings["run_seconds"] = round(time.perf_counter() - t_start, 2)
