@@ -175,6 +175,10 @@ BAD_CSV: list[tuple[str, list[str], int | None, str]] = [
      3, "empty conversation_id"),
     ("empty speaker", [H, ROBOT_ROW, "c,2,,robot,Comment,1,2,x"], 3, "empty speaker"),
     ("speaker ALL", [H, ROBOT_ROW, "c,2,ALL,robot,Comment,1,2,x"], 3, "speaker cannot be ALL"),
+    # 'All' would otherwise become a person of the group, with a slot and edges of its own
+    ("ALL misspelt", [H, ROBOT_ROW, "c,2,Ann,All,Comment,1,2,x"],
+     3, "'All' is a look-alike of ALL (the whole group); write ALL to address the group (names "
+        "are case-sensitive)"),
     ("self-address", [H, ROBOT_ROW, "c,2,Ann,Ann,Comment,1,2,x"], 3, "'Ann' addresses themself"),
     ("robot self-address", [H, "c,1,robot,robot,Offer,0,1,hi"], 2, "'robot' addresses themself"),
     ("wrong field count", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,1,2,x,y"],

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hibridge.data.schema import Conversation, Turn
+from hibridge.data.schema import Conversation, Dataset, Turn
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import (
     FEATURE_INDEX,
@@ -121,6 +121,52 @@ def test_hand_computed_rows_incremental() -> None:
     np.testing.assert_allclose(rows[7], ROW7, rtol=0, atol=1e-12)
     assert state.n_turns == 8
     assert [state.slot_of(n) for n in ("robot", "ann", "bob", "cat")] == [0, 1, 2, 3]
+
+
+def test_silence_counts_from_when_the_floor_was_last_free() -> None:
+    """A short turn inside a long one does not free the floor: the next turn's silence runs
+    from the long turn's end (AMI ES2008a has 151 such turns; the gap to the previous turn's
+    end alone overstated them by up to 12.7 s)."""
+    conv = Conversation("nested", [
+        _t(0, "ann", ALL, "Statement", 0.0, 10.0),        # ann holds the floor 0-10 s
+        _t(1, "robot", "ann", "Comment", 3.0, 4.0),       # a backchannel inside it
+        _t(2, "bob", ALL, "Opinion", 9.0, 11.0),          # starts while ann still speaks
+        _t(3, "ann", "bob", "Small Talk", 13.5, 14.0),    # 2.5 s after bob (the latest end)
+    ])
+    col = [FEATURE_INDEX["seq_chunk_silence_5"]]
+    X = FeatureEncoder().encode_conversation(conv)
+    # row k holds the turns before turn k: turn k-1's silence is at the last position
+    assert X[1:, col].ravel().tolist() == [0.0, 0.0, 0.0]
+    last = ConversationState("robot", conv.humans)
+    for t in conv:
+        last.update(t)
+    assert last.features()[col].tolist() == [2.5]
+    assert last.floor_free_at == 14.0
+    np.testing.assert_array_equal(_incremental(conv), X)
+    # the silences before turns 1-3 by hand: 0 (overlap), 0 (ann speaks till 10), 2.5
+    from hibridge.features import silences
+
+    assert silences([0.0, 3.0, 9.0, 13.5], [10.0, 4.0, 11.0, 14.0]).tolist() == \
+        [0.0, 0.0, 0.0, 2.5]
+    assert silences([], []).tolist() == [] and silences([2.0], [3.0]).tolist() == [0.0]
+
+
+def test_a_refused_update_leaves_the_state_as_it_was() -> None:
+    state = ConversationState("robot")
+    for i, name in enumerate(["a", "b"]):
+        state.update(_t(i, name, "robot", "Statement", i, i + 0.5))
+    before = (state.features(), state.humans, state.n_turns, state.floor_free_at)
+    bad = [_t(2, "c", "d", "Statement", 2, 2.5),       # a 4th human as the addressee
+           _t(2, "x", "y", "Not An Act", 2, 2.5),      # a bad act from two new people
+           _t(2, ALL, "a", "Statement", 2, 2.5)]       # ALL as a speaker
+    for turn in bad:
+        with pytest.raises(DataError):
+            state.update(turn)
+        np.testing.assert_array_equal(state.features(), before[0])
+        assert (state.humans, state.n_turns, state.floor_free_at) == before[1:]
+    state.update(_t(2, "c", ALL, "Statement", 2, 2.5))  # and it goes on as if nothing happened
+    assert state.humans == ("a", "b", "c")
+    assert state.features()[FEATURE_INDEX["global_time_edge_3_1"]] == 0.5
 
 
 def test_all_feeds_only_known_participants_when_none_given() -> None:
@@ -336,6 +382,21 @@ def test_unknown_act_is_a_data_error() -> None:
     with pytest.raises(DataError, match="turn 4: unknown dialogue act 'Joke'"):
         state.update(_t(4, "ann", "robot", "Joke", 0, 1))
     assert state.n_turns == 0
+
+
+def test_feature_table_with_a_standardizer_that_adds_inputs(tmp_path) -> None:
+    import csv
+
+    from hibridge.features import write_feature_table
+
+    dp = decision_points(Dataset([SMALL]))
+    std = Standardizer(participation=True, last_turn=True).fit(dp.X)
+    write_feature_table(dp, tmp_path / "f.csv", std)
+    rows = list(csv.reader((tmp_path / "f.csv").open()))
+    assert rows[0][4:] == list(std.output_names)
+    assert len(std.output_names) == std.n_outputs == 158 + N_PARTICIPATION + N_LAST_TURN
+    np.testing.assert_allclose(np.array(rows[1:], dtype=object)[:, 4:].astype(float),
+                               std.transform(dp.X), rtol=1e-6, atol=1e-6)
 
 
 def test_features_cli_bad_input_writes_nothing(tmp_path, capsys) -> None:

@@ -126,6 +126,21 @@ def test_bayes_optimal_hits_by_hand() -> None:
         bayes_optimal_hits([TruthRow("c", 0, 0.5, p2, -1, -1)])
 
 
+def test_a_truth_of_another_simulation_is_refused() -> None:
+    """Seeds 1 and 2 share conversation ids and turn numbers; before, seed 2's truth scored
+    seed 1's data (Bayes-optimal Hit@1 0.48 where the truth gives 0.62)."""
+    ds1, truth1 = simulate("mall", 3, seed=1)
+    _, truth2 = simulate("mall", 3, seed=2)
+    assert bayes_optimal_hits(truth1, ds1)["hit@1"] > 0
+    with pytest.raises(DataError, match=r"the truth disagrees with the dataset at \d+ of "
+                       r"\d+ decision points .*was it written for this dataset"):
+        bayes_optimal_hits(truth2, ds1)
+    # rows without sampled labels cannot be checked, and are used as before
+    bare = [TruthRow(r.conversation_id, r.after_turn, r.p_speak, r.p_behaviour, -1, -1)
+            for r in truth1]
+    assert bayes_optimal_hits(bare, ds1) == bayes_optimal_hits(truth1, ds1)
+
+
 def test_truth_file_round_trip_and_errors(tmp_path: Path) -> None:
     _, truth = simulate("clinic", 3, seed=2)
     path = tmp_path / "t.jsonl"

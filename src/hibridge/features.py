@@ -260,6 +260,12 @@ class ConversationState:
         return len(self._humans)
 
     @property
+    def floor_free_at(self) -> float | None:
+        """The latest end of any turn so far (when the floor became free); None before the
+        first turn."""
+        return self._prev_end
+
+    @property
     def humans(self) -> tuple[str, ...]:
         """Known humans in slot order."""
         return tuple(self._humans)
@@ -274,12 +280,20 @@ class ConversationState:
     # -- updates ------------------------------------------------------------------------
 
     def update(self, turn: Turn) -> None:
-        """Add one finished turn to the state. Raises DataError on a 4th human or bad act."""
+        """Add one finished turn to the state. Raises DataError on a 4th human or bad act,
+        and then the state is as it was."""
         slots = self._slots
+        act = _act_index(turn.dialogue_act, f"turn {turn.turn}")
+        addr = turn.addressee
+        new = [n for n in dict.fromkeys((turn.speaker, addr))
+               if n is not None and n != ALL and n not in slots]
+        if turn.speaker == ALL:
+            raise DataError("ALL cannot be a participant name")
+        if len(self._humans) + len(new) > MAX_HUMANS:
+            raise _too_many_humans([*self._humans, *new], "the conversation")
         s = slots.get(turn.speaker)
         if s is None:
             s = self._add_human(turn.speaker)
-        addr = turn.addressee
         if addr is None:
             a = -1
         elif addr == ALL:
@@ -288,12 +302,13 @@ class ConversationState:
             a = slots.get(addr)
             if a is None:
                 a = self._add_human(addr)
-        act = _act_index(turn.dialogue_act, f"turn {turn.turn}")
         start, end = turn.start, turn.end
         duration = end - start
         prev = self._prev_end
+        # the silence before a turn: since the floor was last free, i.e. since the latest end
+        # of any earlier turn (a short turn inside a long one does not free the floor)
         silence = 0.0 if prev is None else max(0.0, start - prev)
-        self._prev_end = end
+        self._prev_end = end if prev is None else max(prev, end)
 
         x = self._x
         last = WINDOW_WIDTH - POSITION_WIDTH
@@ -358,10 +373,20 @@ def _columns(conv: Conversation) -> _Columns:
     start = np.fromiter((t.start for t in turns), dtype=np.float64, count=len(turns))
     end = np.fromiter((t.end for t in turns), dtype=np.float64, count=len(turns))
     duration = end - start
-    silence = np.zeros(len(turns))
-    if len(turns) > 1:
-        silence[1:] = np.maximum(0.0, start[1:] - end[:-1])
-    return _Columns(speaker, addressee, act, duration, silence, len(humans) + 1)
+    return _Columns(speaker, addressee, act, duration, silences(start, end), len(humans) + 1)
+
+
+def silences(start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """The silence before each turn: ``max(0, start - the latest end of every earlier
+    turn)``, 0 for the first. With overlapping speech (a short turn inside a long one) the
+    floor is free only once the long turn ends, so the gap to the previous turn's end alone
+    would count seconds in which someone was still speaking."""
+    start = np.asarray(start, dtype=np.float64)
+    out = np.zeros(len(start))
+    if len(start) > 1:
+        out[1:] = np.maximum(0.0, start[1:] - np.maximum.accumulate(
+            np.asarray(end, dtype=np.float64))[:-1])
+    return out
 
 
 class FeatureEncoder:
@@ -573,6 +598,12 @@ class Standardizer:
         return N_FEATURES + (N_PARTICIPATION if self.participation else 0) \
             + (N_LAST_TURN if self.last_turn else 0)
 
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """Names of ``transform``'s output columns, in order."""
+        return (*FEATURE_NAMES, *(PARTICIPATION_FEATURES if self.participation else ()),
+                *(LAST_TURN_FEATURES if self.last_turn else ()))
+
     @staticmethod
     def _participation_raw(X: np.ndarray) -> np.ndarray:
         B = participation_features(X)
@@ -741,7 +772,8 @@ TABLE_KEY_COLUMNS: tuple[str, ...] = ("conversation_id", "after_turn", "speak", 
 def write_feature_table(dp: DecisionPoints, path: str | os.PathLike[str],
                         standardizer: Standardizer | None = None,
                         progress: ProgressCallback | None = None) -> None:
-    """Write one CSV row per decision point: ``TABLE_KEY_COLUMNS`` then the 158 features.
+    """Write one CSV row per decision point: ``TABLE_KEY_COLUMNS`` then the 158 features
+    (then the inputs a ``standardizer`` adds, by its ``output_names``).
 
     Raw values (``standardizer=None``) are written as the shortest exact float repr; standardised
     float32 values with 9 significant digits (an exact float32 round trip). Atomic: a failure
@@ -749,11 +781,12 @@ def write_feature_table(dp: DecisionPoints, path: str | os.PathLike[str],
     """
     X = dp.X if standardizer is None else standardizer.transform(dp.X)
     n = len(dp)
-    fmt = ",".join(["%.9g"] * N_FEATURES)
+    names = FEATURE_NAMES if standardizer is None else standardizer.output_names
+    fmt = ",".join(["%.9g"] * len(names))
     step = max(1, n // 100)
     with atomic_open(path, "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow((*TABLE_KEY_COLUMNS, *FEATURE_NAMES))
+        w.writerow((*TABLE_KEY_COLUMNS, *names))
         for i in range(n):
             row = X[i]
             values = ",".join(map(repr, row.tolist())) if standardizer is None \

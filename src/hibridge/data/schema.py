@@ -178,6 +178,12 @@ def check_conversation(conv: Conversation, file: str = "<memory>",
                 f"turns of a conversation must be in time order"))
         if t.speaker == ALL:
             problems.append(Problem(file, at(i), "speaker cannot be ALL"))
+        for name in (t.speaker, t.addressee):
+            if name and name != ALL and name.strip().casefold() == ALL.casefold():
+                # it would become a person of the group, with a slot and edges of its own
+                problems.append(Problem(
+                    file, at(i), f"{name!r} is a look-alike of {ALL} (the whole group); write "
+                    f"{ALL} to address the group (names are case-sensitive)"))
         if t.addressee is not None and t.addressee == t.speaker:
             problems.append(Problem(file, at(i), f"{t.speaker!r} addresses themself"))
         for name in (t.speaker, t.addressee):

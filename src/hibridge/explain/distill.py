@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from hibridge.data.schema import Conversation, Turn
-from hibridge.features import N_FEATURES, ConversationState, FeatureEncoder
+from hibridge.features import N_FEATURES, ConversationState, FeatureEncoder, silences
 from hibridge.taxonomy import ALL, FINE_TO_LEAF
 
 #: Kinds of synthetic point (``Synthetic.kind``).
@@ -106,19 +106,23 @@ def _templates_and_followers(convs: Sequence[Conversation]
     out: list[_Template] = []
     followers: dict[Any, list[int]] = {}
     for c in convs:
-        prev_end: float | None = None
         prev: Turn | None = None
-        for t in c.turns:
-            sil = 0.0 if prev_end is None else max(0.0, t.start - prev_end)
-            prev_end = t.end
+        gaps = _gaps(c.turns)
+        for t, sil in zip(c.turns, gaps, strict=True):
             if prev is not None:
                 k = _key(prev, c)
                 followers.setdefault(k, []).append(len(out))
                 followers.setdefault(k[:2], []).append(len(out))
             out.append(_Template(t.speaker == c.robot, _to(t, c), t.dialogue_act,
-                                 max(0.0, t.duration), sil))
+                                 max(0.0, t.duration), float(sil)))
             prev = t
     return out, followers
+
+
+def _gaps(turns: Sequence[Turn]) -> np.ndarray:
+    """The silence before each turn, as the features measure it."""
+    return silences(np.fromiter((t.start for t in turns), np.float64, len(turns)),
+                    np.fromiter((t.end for t in turns), np.float64, len(turns)))
 
 
 def _draw(tpls: Sequence[_Template], followers: Mapping[Any, list[int]] | None,
@@ -139,13 +143,10 @@ def _retime(conv: Conversation, rng: np.random.Generator, sigma: float) -> list[
     fd = rng.lognormal(0.0, sigma, n)
     fs = rng.lognormal(0.0, sigma, n)
     out: list[Turn] = []
-    prev_end = None
     clock = turns[0].start if n else 0.0
-    for i, t in enumerate(turns):
-        gap = 0.0 if prev_end is None else max(0.0, t.start - prev_end)
+    for i, (t, gap) in enumerate(zip(turns, _gaps(turns), strict=True)):
         start = clock + gap * fs[i]
         end = start + max(0.0, t.duration) * fd[i]
-        prev_end = t.end
         clock = end
         out.append(replace(t, start=float(start), end=float(end)))
     return out
@@ -256,13 +257,12 @@ def synthesize(convs: Sequence[Conversation], offsets: np.ndarray, seeds: np.nda
             if t in want:
                 for _ in range(continuations):
                     s = copy.deepcopy(state)
-                    prev_end = conv.turns[t - 1].end if t > 0 else 0.0
                     last = _key(conv.turns[t - 1], conv) if t > 0 else None
                     for j in range(int(rng.integers(1, turns_max + 1))):
                         tpl = _draw(tpls, followers, last, rng)
-                        turn = _continue_turn(tpl, conv, humans, t + j, prev_end, rng)
+                        turn = _continue_turn(tpl, conv, humans, t + j,
+                                              s.floor_free_at or 0.0, rng)
                         s.update(turn)
-                        prev_end = turn.end
                         last = _key(turn, conv)
                         cont_rows.append(s.features())
                         cont_seed.append(base + t)

@@ -108,6 +108,7 @@ def bayes_optimal_hits(truth: str | os.PathLike[str] | Sequence[TruthRow],
             raise DataError(f"the truth has no row for decision point {e.args[0]}; "
                             "was it written for this dataset?") from None
         P, speak, behaviour = P[pick], dp.speak, dp.behaviour
+        _check_labels(rows, pick, dp)
     else:
         speak = np.array([r.speak for r in rows])
         behaviour = np.array([r.behaviour for r in rows])
@@ -128,3 +129,22 @@ def bayes_optimal_hits(truth: str | os.PathLike[str] | Sequence[TruthRow],
             out[f"empirical_hit@{k}"] = float(
                 (order[:, :k] == labels[:, None]).any(axis=1).mean())
     return out
+
+
+def _check_labels(rows: Sequence[TruthRow], pick: np.ndarray, dp: Any) -> None:
+    """Truth rows that carry the labels sampled with them must agree with the dataset's: a
+    truth file of another simulation (another seed) has the same conversation ids and turn
+    numbers, and would otherwise be scored against the wrong policy."""
+    have = np.array([rows[i].speak >= 0 for i in pick], dtype=bool)
+    if not have.any():
+        return
+    speak = np.array([rows[i].speak for i in pick])
+    behaviour = np.array([rows[i].behaviour for i in pick])
+    wrong = have & ((speak != dp.speak) | ((speak == 1) & (behaviour != dp.behaviour)))
+    if wrong.any():
+        first = int(np.flatnonzero(wrong)[0])
+        raise DataError(f"the truth disagrees with the dataset at {int(wrong.sum())} of "
+                        f"{int(have.sum())} decision points (first: conversation "
+                        f"{dp.conversation_id[first]!r} after turn {int(dp.after_turn[first])}:"
+                        " what the robot did there differs); was it written for this dataset "
+                        "(the same --seed and --conversations of hibridge simulate)?")
