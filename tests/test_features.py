@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -247,8 +248,10 @@ def conversations(draw: st.DrawFn) -> Conversation:
     return Conversation("h", turns)
 
 
-def _incremental(conv: Conversation, given: bool = True) -> np.ndarray:
-    state = ConversationState(conv.robot, conv.humans if given else None)
+def _incremental(conv: Conversation, given: bool = True,
+                 declared: list[str] | None = None) -> np.ndarray:
+    state = ConversationState(conv.robot, declared if declared is not None
+                              else conv.humans if given else None)
     rows = []
     for t in conv:
         rows.append(state.features())
@@ -260,6 +263,47 @@ def _incremental(conv: Conversation, given: bool = True) -> np.ndarray:
 @given(conversations())
 def test_incremental_equals_batch(conv: Conversation) -> None:
     np.testing.assert_array_equal(_incremental(conv), FeatureEncoder().encode_conversation(conv))
+
+
+@settings(max_examples=150, deadline=None)
+@given(conversations(), st.randoms(use_true_random=False))
+def test_incremental_equals_batch_whatever_the_declared_order(conv: Conversation,
+                                                              rnd: Any) -> None:
+    """People known in advance in any order: slots still go by first appearance."""
+    declared = list(conv.humans)
+    rnd.shuffle(declared)
+    np.testing.assert_array_equal(_incremental(conv, declared=declared),
+                                  FeatureEncoder().encode_conversation(conv))
+
+
+def test_declared_order_is_renumbered_by_first_appearance() -> None:
+    state = ConversationState("robot", ["cat", "bob", "ann"])
+    assert state.humans == ("cat", "bob", "ann") and state.slot_of("ann") == 3
+    rows = []
+    for turn in SMALL.turns:
+        rows.append(state.features())
+        state.update(turn)
+        if turn.turn == 0:  # ann spoke to bob: ann is part_1, bob part_2, cat still waits
+            assert state.humans == ("ann", "bob", "cat") and state.slot_of("ann") == 1
+    np.testing.assert_allclose(rows[3], ROW3, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows[7], ROW7, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(rows, FeatureEncoder().encode_conversation(SMALL))
+
+
+def test_a_newcomer_moves_ahead_of_a_person_not_seen_yet() -> None:
+    """zed is known in advance and gets the robot's turn to ALL; amy, who was not, speaks
+    first and so takes part_1: zed's edge moves to part_2 with zed."""
+    state = ConversationState("robot", ["zed"])
+    state.update(_t(0, "robot", ALL, "Statement", 0.0, 2.0))
+    f = FEATURE_INDEX
+    assert state.features()[f["global_time_edge_0_1"]] == 2.0
+    state.update(_t(1, "amy", "robot", "Comment", 2.0, 3.0))
+    x = state.features()
+    assert state.humans == ("amy", "zed") and state.slot_of("zed") == 2
+    assert (x[f["global_time_edge_0_1"]], x[f["global_time_edge_0_2"]]) == (0.0, 2.0)
+    assert (x[f["global_in_degree_1"]], x[f["global_in_degree_2"]]) == (0.0, 2.0)
+    assert (x[f["global_out_degree_1"]], x[f["global_time_edge_1_0"]]) == (1.0, 1.0)
+    assert x[f["seq_chunk_speaker_5_part_1"]] == 1.0 and x[f["seq_chunk_speaker_5_part_2"]] == 0
 
 
 @settings(max_examples=30, deadline=None)

@@ -209,3 +209,64 @@ def test_heads_of_a_loaded_bundle_name_the_right_children(tmp_path: Path, struct
             mass = sum(probs[c] for c in h.classes if head in h.path(c))
             assert p == pytest.approx(sum(probs[c] for c in below) / mass, abs=1e-9), \
                 (head, label)
+
+
+# -- slots by first appearance, whatever the order the participants were given in -----------
+
+
+def test_live_features_equal_offline_whatever_the_declared_order(det_bundle: Any) -> None:
+    conv = simulated().conversations[0]  # Jonas, Farid, Lucia by first appearance
+    X = decision_points([conv]).X
+    offline = det_bundle.predict(X)
+    s = Session(det_bundle, list(reversed(conv.humans)), robot=conv.robot, explain=False)
+    assert s.humans == ("Lucia", "Farid", "Jonas")
+    for i, turn in enumerate(conv.turns):
+        np.testing.assert_array_equal(s.decision_row()[0], X[i])
+        assert s.decide().p_speak == pytest.approx(float(offline.p_speak[i]), abs=1e-6)
+        s.observe(turn)
+    assert s.humans == conv.humans
+    assert s.participant_names() == {"ROBOT": "robot", "part_1": "Jonas", "part_2": "Farid",
+                                     "part_3": "Lucia"}
+
+
+def test_second_named_speaks_first(det_bundle: Any) -> None:
+    """The shell's ``--names marie,jean`` with jean speaking first: jean is part_1, as in the
+    recorded table, and a stored session replays into the same slots."""
+    from hibridge.data.schema import Conversation
+
+    s = Session(det_bundle, ["marie", "jean"], explain=False)
+    s.observe(t(0, "jean", "robot", "Statement", 0.0, 1.0, "Hello."))
+    assert s.humans == ("jean", "marie")
+    s.robot_said("Hello both of you.", "Statement", "ALL", 3.0, 4.0)
+    s.observe(t(2, "marie", "robot", "Factual Question", 5.0, 6.5, "Where are the toilets?"))
+    X = decision_points([Conversation("c", list(s.transcript))]).X
+    rows = []
+    for declared in (["marie", "jean"], s.to_dict()["participants"]):
+        again = Session(det_bundle, declared, explain=False)
+        for turn in s.transcript:
+            rows.append(again.decision_row()[0])
+            again.observe(turn)
+        assert again.humans == s.humans == ("jean", "marie")
+        np.testing.assert_array_equal(again.state.features(), s.state.features())
+    np.testing.assert_array_equal(np.array(rows[:3]), X)
+    np.testing.assert_array_equal(np.array(rows[3:]), X)
+    assert s.participant_names() == {"ROBOT": "robot", "part_1": "jean", "part_2": "marie"}
+
+
+def test_a_stored_session_reloads_with_the_same_slots(det_bundle: Any, tmp_path: Path) -> None:
+    from fastapi.testclient import TestClient
+
+    from hibridge.runtime.server import create_app
+
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    first = TestClient(create_app(det_bundle, names=["marie", "jean"], db=url))
+    sid = first.post("/sessions").json()["id"]
+    first.post(f"/sessions/{sid}/utterances",
+               json={"speaker": "jean", "text": "Hello.", "start": 0.0, "end": 1.0})
+    before = first.get(f"/sessions/{sid}").json()
+    assert before["participants"] == ["jean", "marie"]
+    second = TestClient(create_app(det_bundle, names=["somebody"], db=url))
+    assert second.get(f"/sessions/{sid}").json() == before
+    feats = [c.app.state.store.get(sid).manager.session.state.features()  # type: ignore
+             for c in (first, second)]
+    np.testing.assert_array_equal(feats[0], feats[1])

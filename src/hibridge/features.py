@@ -104,12 +104,15 @@ def _human_permutation(order: Sequence[int]) -> np.ndarray:
     return idx
 
 
+_HUMAN_ORDERS: tuple[tuple[int, int, int], ...] = (
+    (1, 2, 3), (1, 3, 2), (2, 1, 3), (2, 3, 1), (3, 1, 2), (3, 2, 1))
 #: The 6 relabellings of the three human slots (the identity first), as column index arrays:
 #: ``X[:, HUMAN_PERMUTATIONS[k]]`` is the same situation with the humans renumbered. The joint
 #: behaviour labels (act x group/individual) do not depend on the numbering.
-HUMAN_PERMUTATIONS: tuple[np.ndarray, ...] = tuple(
-    _human_permutation(o) for o in ((1, 2, 3), (1, 3, 2), (2, 1, 3), (2, 3, 1), (3, 1, 2),
-                                    (3, 2, 1)))
+HUMAN_PERMUTATIONS: tuple[np.ndarray, ...] = tuple(_human_permutation(o) for o in _HUMAN_ORDERS)
+#: The same arrays by relabelling: ``order[s - 1]`` is the new slot of human slot s.
+_RELABEL: dict[tuple[int, ...], np.ndarray] = dict(zip(_HUMAN_ORDERS, HUMAN_PERMUTATIONS,
+                                                       strict=True))
 
 
 # --------------------------------------------------------------------------------------
@@ -233,6 +236,14 @@ class ConversationState:
     Constant work per turn: the window is shifted in place inside one preallocated vector
     and the interaction graph is kept as running totals, so a live robot (and the simulator)
     never re-scans the history. ``features()`` returns the RAW (unstandardised) vector.
+
+    ``participants``: humans known in advance, in any order. They are in the conversation
+    from the start (a turn to ALL feeds edges towards them before they speak, as the batch
+    encoder does for everyone of a conversation), but slots are numbered as offline, by first
+    appearance (speaker before addressee): the people seen so far hold slots 1.. in that
+    order and the ones not seen yet follow in the given order. A person who appears out of
+    that order takes the next slot, and the state is relabelled (``HUMAN_PERMUTATIONS``), so
+    the rows equal ``FeatureEncoder``'s whatever order the participants were given in.
     """
 
     def __init__(self, robot: str = DEFAULT_ROBOT,
@@ -241,6 +252,8 @@ class ConversationState:
         self.n_turns = 0
         self._slots: dict[str, int] = {robot: 0}
         self._humans: list[str] = []
+        #: humans who have appeared in a turn: they hold slots 1.._seen
+        self._seen = 0
         for name in participants or ():
             self._add_human(name)
         self._x = np.zeros(N_FEATURES, dtype=np.float64)
@@ -259,6 +272,28 @@ class ConversationState:
         self._slots[name] = len(self._humans)
         return len(self._humans)
 
+    def _appear(self, name: str) -> int:
+        """The slot of ``name`` in the turn being added: a human's first appearance takes
+        the next slot by first appearance, relabelling the state when ``name`` held a later
+        one (known in advance, or just added)."""
+        slot = self._slots.get(name)
+        if slot is None:
+            slot = self._add_human(name)
+        if slot <= self._seen:  # the robot (0) or a human seen before
+            return slot
+        target = self._seen + 1
+        if slot != target:
+            # ``name`` moves to ``target``, the unseen humans in between one slot up: their
+            # columns (edges from turns to ALL only) are then where the batch encoder has them
+            order = tuple(target if k == slot else k + 1 if target <= k < slot else k
+                          for k in range(1, N_SLOTS))
+            self._x[:] = self._x[_RELABEL[order]]
+            self._humans.insert(target - 1, self._humans.pop(slot - 1))
+            for k, h in enumerate(self._humans, start=1):
+                self._slots[h] = k
+        self._seen = target
+        return target
+
     @property
     def floor_free_at(self) -> float | None:
         """The latest end of any turn so far (when the floor became free); None before the
@@ -267,11 +302,13 @@ class ConversationState:
 
     @property
     def humans(self) -> tuple[str, ...]:
-        """Known humans in slot order."""
+        """Known humans in slot order: the ones seen so far by first appearance, then the
+        ones known in advance who have not appeared yet (their slots may still change)."""
         return tuple(self._humans)
 
     def slot_of(self, name: str) -> int:
-        """Participant slot of ``name`` (0 = robot, 1..3 = humans by first appearance)."""
+        """Participant slot of ``name`` (0 = robot, 1..3 = humans by first appearance; a
+        person known in advance who has not appeared yet holds a provisional later slot)."""
         try:
             return self._slots[name]
         except KeyError:
@@ -291,17 +328,13 @@ class ConversationState:
             raise DataError("ALL cannot be a participant name")
         if len(self._humans) + len(new) > MAX_HUMANS:
             raise _too_many_humans([*self._humans, *new], "the conversation")
-        s = slots.get(turn.speaker)
-        if s is None:
-            s = self._add_human(turn.speaker)
+        s = self._appear(turn.speaker)
         if addr is None:
             a = -1
         elif addr == ALL:
             a = _ADDR_ALL
         else:
-            a = slots.get(addr)
-            if a is None:
-                a = self._add_human(addr)
+            a = self._appear(addr)
         start, end = turn.start, turn.end
         duration = end - start
         prev = self._prev_end

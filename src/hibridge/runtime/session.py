@@ -20,7 +20,10 @@ An LLM generator may still re-resolve the individual from the list of speakers (
 Give the ``participants`` up front when they are known (the people in front of the robot): a
 turn addressed to ALL adds its duration to the edges towards everyone in the conversation, so
 a person who has not spoken yet must already be known for the live features to equal the
-offline ones (which see the whole conversation).
+offline ones (which see the whole conversation). Their order does not matter: slots are
+numbered by first appearance as offline (``ConversationState``), so ``humans``, the slot
+names of explanations (``participant_names``) and the least-active tie-break follow whoever
+actually spoke first.
 """
 
 from __future__ import annotations
@@ -291,8 +294,9 @@ class _Activity:
 class Session:
     """One live conversation with one bundle (see the module docstring).
 
-    ``participants``: human names known in advance, in slot order (others join as they speak,
-    up to 3). ``clock``: seconds (monotonic) for latencies and default timestamps.
+    ``participants``: human names known in advance, in any order (others join as they speak,
+    up to 3; slots go by first appearance). ``clock``: seconds (monotonic) for latencies and
+    default timestamps.
     ``explain``: ``"auto"`` (explain when the bundle has fresh surrogates), True (require them)
     or False. ``started_at``: the clock reading at which the conversation started (default:
     now), so that a session rebuilt after a restart keeps its conversation clock."""
