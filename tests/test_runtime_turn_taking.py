@@ -138,3 +138,33 @@ def test_a_second_onset_of_the_same_speaker_restarts_its_hold() -> None:
     assert ended.at == 19.0
     with pytest.raises(ConfigError, match="onset_hold"):
         TurnTaker(onset_hold=-1)
+
+
+def test_an_onset_in_the_window_whose_utterance_never_comes_releases_the_floor() -> None:
+    """A cough in the robot's window holds it; when the hold ends without an utterance the
+    floor is free again (as for a stray onset in a human's turn)."""
+    tt = TurnTaker(onset_hold=10.0)
+    tt.robot_spoke(0.0, 2.0)                           # window until 5.0
+    assert tt.speech_started("alice", 3.0) == []
+    assert tt.state == "human_turn" and tt.next_deadline() == 13.0
+    assert tt.tick(5.0) == [] and tt.tick(12.9) == []
+    assert tt.tick(20.0) == [FloorOpen(13.0)]
+    assert tt.state == "idle" and tt.next_deadline() is None and tt.tick(60.0) == []
+    # a hold shorter than the window: the floor opens when the window ends
+    short = TurnTaker(onset_hold=1.0)
+    short.robot_spoke(0.0, 2.0)
+    short.speech_started("alice", 3.0)
+    assert short.tick(4.5) == [] and short.tick(6.0) == [FloorOpen(5.0)]
+
+
+def test_an_onset_in_the_window_then_its_utterance_takes_the_floor() -> None:
+    """The utterance of an onset heard in the window took the floor at the onset, even when
+    speech-to-text dates its start after the window."""
+    tt = TurnTaker()
+    tt.robot_spoke(0.0, 2.0)
+    tt.speech_started("alice", 4.5)
+    assert tt.hear(Utterance("alice", "hi", 5.5, 6.0)) == []
+    assert tt.floor_until is None
+    assert tt.tick(8.0) == [TurnEnded(Utterance("alice", "hi", 5.5, 6.0), True, 8.0)]
+    assert tt.tick(60.0) == []
+

@@ -8,7 +8,9 @@
   floor; if nobody speaks in it, the robot may decide again (``FloorOpen``).
 - A voice onset holds the end-of-turn timer until that speaker's utterance arrives, but for at
   most ``onset_hold`` seconds (default 30 s): an onset whose speech never becomes text (a
-  cough, a dropped speech-to-text result) must not silence the robot for good.
+  cough, a dropped speech-to-text result) must not silence the robot for good. An onset in
+  the robot's window holds the window the same way: if its utterance never comes, the floor
+  opens when the hold ends (``FloorOpen``).
 
 Pure logic driven by timestamps (seconds on any monotonic clock), so it is tested without
 sleeping: the caller feeds finalised speech-to-text utterances (``hear``), optional voice
@@ -110,11 +112,11 @@ class TurnTaker:
 
     def speech_started(self, speaker: str, t: float) -> list[Event]:
         """A voice onset (VAD): holds the end-of-turn timer; inside the robot's window it means
-        a human takes the floor."""
+        a human takes the floor once the utterance arrives, and until then (at most
+        ``onset_hold`` seconds) the window stays open behind the hold: an onset whose
+        utterance never comes then releases the floor to the robot (``FloorOpen``)."""
         events = self._close_if_silent(t)
         self.talking[speaker] = float(t)
-        if self.floor_until is not None and t <= self.floor_until:
-            self.floor_until = None
         return events
 
     def hear(self, utterance: Utterance) -> list[Event]:
@@ -131,7 +133,10 @@ class TurnTaker:
                 events.append(TurnEnded(p, False, u.start))
                 p = None
         if self.floor_until is not None:
-            if u.start <= self.floor_until:
+            # a human took the floor when they began to speak: the utterance's start, or the
+            # onset held in the window before it
+            taken = min([u.start, *self.talking.values()])
+            if taken <= self.floor_until:
                 self.floor_until = None  # a human took the floor
             elif not events:
                 events.append(FloorOpen(self.floor_until))
@@ -157,7 +162,8 @@ class TurnTaker:
             self.pending = None
         if self.pending is None and not self.talking and self.floor_until is not None \
                 and now >= self.floor_until:
-            events.append(FloorOpen(self.floor_until))
+            # the floor is free once the window is over and every onset held in it released
+            events.append(FloorOpen(max([self.floor_until, *released])))
             self.floor_until = None
         return events
 
