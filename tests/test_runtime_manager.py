@@ -141,6 +141,51 @@ def test_an_utterance_after_a_silence_is_kept_when_the_robot_answers_the_turn_be
     assert m2.turn_taking.pending is None
 
 
+def test_a_complete_turn_after_a_heard_utterance_keeps_it(det_bundle: Any) -> None:
+    never = with_threshold(det_bundle, 1.01)
+    m = manager(never, ("Pat", "Com"))
+    assert m.hear("Pat", "Where are the toilets?", 0.0, 1.5) == []
+    out = m.handle_utterance("Com", "Thank you.", 2.0, 3.0)
+    assert [(t.speaker, t.text) for t in m.session.transcript] == [
+        ("Pat", "Where are the toilets?"), ("Com", "Thank you.")]
+    first = m.outcomes[0]  # Com took the floor 0.5 s later: no decision in between
+    assert first.human == m.session.transcript[0] and first.decision is None
+    assert out.decision is not None and out.decision.after_turn == 2
+    assert m.turn_taking.pending is None and len(m.outcomes) == 2
+    # after a silence of 2 s the floor was free: the robot decided on the heard turn first
+    m2 = manager(never, ("Pat", "Com"))
+    m2.hear("Pat", "Hello.", 0.0, 1.0)
+    m2.handle_utterance("Com", "Hi.", 5.0, 6.0)
+    assert [o.decision.after_turn for o in m2.outcomes if o.decision] == [1, 2]
+    # the same speaker less than 2 s later: one turn
+    m3 = manager(never, ("Pat", "Com"))
+    m3.hear("Pat", "Where are", 0.0, 1.0)
+    m3.handle_utterance("Pat", "the toilets?", 1.5, 2.5)
+    assert [(t.text, t.start, t.end) for t in m3.session.transcript] == [
+        ("Where are the toilets?", 0.0, 2.5)]
+    # a turn dated before the heard one is refused, and nothing changed
+    m4 = manager(never, ("Pat", "Com"))
+    m4.hear("Pat", "Hello.", 5.0, 6.0)
+    with pytest.raises(DataError, match="before the heard utterance's start 5 s"):
+        m4.handle_utterance("Com", "Hi.", 4.0, 4.5)
+    assert m4.session.transcript == [] and m4.turn_taking.pending is not None
+
+
+def test_a_stray_onset_in_the_robot_window_lets_the_robot_decide_again(det_bundle: Any
+                                                                       ) -> None:
+    from hibridge.runtime.turn_taking import ONSET_HOLD
+
+    m = manager(with_threshold(det_bundle, 0.0))
+    o1 = m.handle_utterance("left", "Where is the pharmacy?", 0.0, 1.5)
+    assert o1.robot is not None
+    end = o1.robot.turn.end
+    assert m.speech_started("right", end + 1.0) == []   # a cough inside the 3 s window
+    assert m.tick(end + 1.0 + ONSET_HOLD - 0.1) == []
+    (o2,) = m.tick(end + 1.0 + ONSET_HOLD)
+    assert o2.human is None and o2.decision is not None and o2.decision.after_turn == 2
+    assert o2.robot is not None and o2.robot.turn.start == end + 1.0 + ONSET_HOLD
+
+
 def test_llm_adapters_and_their_fallbacks_flow_through(det_bundle: Any) -> None:
     chat = FakeChat("Factual Question | robot", "ADDRESSEE: ALL\nUTTERANCE: Hello you two!",
                     "garbage", "garbage")

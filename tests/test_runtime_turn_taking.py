@@ -168,3 +168,19 @@ def test_an_onset_in_the_window_then_its_utterance_takes_the_floor() -> None:
     assert tt.tick(8.0) == [TurnEnded(Utterance("alice", "hi", 5.5, 6.0), True, 8.0)]
     assert tt.tick(60.0) == []
 
+
+def test_a_complete_turn_closes_the_open_utterance_as_hear_would() -> None:
+    tt = TurnTaker()
+    tt.hear(Utterance("Pat", "Where are the toilets?", 0.0, 1.5))
+    events, u = tt.complete(Utterance("Com", "Thank you.", 2.0, 3.0))
+    assert events == [TurnEnded(Utterance("Pat", "Where are the toilets?", 0.0, 1.5), False,
+                                2.0)]
+    assert u == Utterance("Com", "Thank you.", 2.0, 3.0) and tt.pending is None
+    tt.hear(Utterance("Pat", "Hello.", 10.0, 11.0))
+    events, u = tt.complete(Utterance("Com", "Hi.", 13.0, 14.0))  # after 2 s: decided
+    assert events == [TurnEnded(Utterance("Pat", "Hello.", 10.0, 11.0), True, 13.0)]
+    tt.hear(Utterance("Pat", "Where are", 20.0, 21.0))
+    assert tt.complete(Utterance("Pat", "the toilets?", 21.5, 23.0)) == (
+        [], Utterance("Pat", "Where are the toilets?", 20.0, 23.0))
+    assert tt.complete(Utterance("Com", "ok", 30.0, 31.0)) == (
+        [], Utterance("Com", "ok", 30.0, 31.0))

@@ -131,14 +131,18 @@ class DialogueManager:
 
     # -- the steps ----------------------------------------------------------------------
 
-    def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
-        s = self.session
-        text = u.text.strip()
-        if not text:
+    def _check_human(self, u: Utterance) -> None:
+        """Refuse an utterance that cannot become a human turn (before anything changes)."""
+        if not u.text.strip():
             raise DataError(f"{u.speaker}: empty utterance")
-        if u.speaker == s.robot:
+        if u.speaker == self.session.robot:
             raise DataError(f"{u.speaker!r} is the robot's name; a human turn needs a human "
                             f"speaker")
+
+    def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
+        s = self.session
+        self._check_human(u)
+        text = u.text.strip()
         participants = [s.robot, *s.humans]
         if u.speaker not in participants:
             participants.append(u.speaker)
@@ -212,11 +216,25 @@ class DialogueManager:
             if end is None:
                 end = start + estimated_duration(text)
             u = Utterance(speaker, text, float(start), float(end))
-            turn, perceived = self._perceive(u)
-            self.turn_taking.end_turn(u.end)
+            self._check_human(u)
+            tt = self.turn_taking
+            p = tt.pending
+            if p is not None:
+                # checked before anything changes: the heard utterance is observed first
+                self._check_human(p)
+                if u.start < p.start:
+                    raise DataError(f"the turn starts at {u.start:g} s, before the heard "
+                                    f"utterance's start {p.start:g} s; turns must arrive in "
+                                    f"time order")
+            # a live utterance still open (heard, its silence not over) is a turn of its own
+            # before this one, or the start of this one (same speaker): never dropped
+            events, whole = tt.complete(u)
+            yield from self._handle(events)
+            turn, perceived = self._perceive(whole)
+            tt.end_turn(whole.end)
             s.observe(turn)
             return (yield from self._decide_and_act(turn, perceived,
-                                                    u.end + self.turn_taking.end_of_turn))
+                                                    whole.end + tt.end_of_turn))
 
     def _handle(self, events: list[Any]) -> Steps[list[Outcome]]:
         """Act on the turn taker's events; returns every outcome emitted, in order (a turn the

@@ -171,6 +171,29 @@ class TurnTaker:
         """Advance the clock to ``now``; returns the turn ends / open floors that happened."""
         return self._close_if_silent(now)
 
+    def complete(self, utterance: Utterance) -> tuple[list[Event], Utterance]:
+        """A complete turn arrives (a typed line, an HTTP request) while a live utterance may
+        be open: that one ends as :meth:`hear` would end it — with a decision after a silence
+        of ``end_of_turn`` (the floor was free), without one when another person took the
+        floor — or, the same speaker's less than ``end_of_turn`` before, it becomes the start
+        of this turn. Returns those events and the turn (merged), which the caller closes with
+        :meth:`end_turn` once it has acted on the events. The robot's floor window is left to
+        :meth:`end_turn` (the person took the floor)."""
+        u = utterance
+        events: list[Event] = []
+        p = self.pending
+        if p is not None:
+            gap = u.start - p.end
+            if gap >= self.end_of_turn:
+                events.append(TurnEnded(p, True, p.end + self.end_of_turn))
+            elif u.speaker != p.speaker:
+                events.append(TurnEnded(p, False, u.start))
+            else:
+                text = f"{p.text} {u.text}".strip() if u.text else p.text
+                u = replace(p, text=text, end=max(p.end, u.end))
+            self.pending = None
+        return events, u
+
     def end_turn(self, now: float) -> list[Event]:
         """Close the open turn now, as if the silence window had passed (typed input, where a
         line is a complete turn)."""
