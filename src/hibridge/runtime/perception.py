@@ -7,7 +7,8 @@ Addressee
   1. group words ("everyone", "everybody", "you all", "all of you", "both of you", "you guys",
      "guys", "folks") -> ``ALL``;
   2. a vocative name: the robot's name (or the word "robot") -> the robot; one other
-     participant's name -> that person; two or more other names -> ``ALL``;
+     participant's name -> that person; two or more other names -> ``ALL``. Names shorter
+     than ``MIN_NAME_LENGTH`` (AMI's "A", "B") are not looked for: they are words;
   3. the previous turn, by someone else, addressed this speaker or the group -> its speaker
      (a reply goes back to whoever spoke);
   4. the previous turn was the robot's -> the robot;
@@ -65,6 +66,9 @@ from hibridge.errors import HibridgeError
 from hibridge.llm import ChatBackend
 from hibridge.taxonomy import ALL, FINE_ACTS, canonical_act
 
+#: Names shorter than this are not searched for in the text (AMI's "A", "B" are words); the
+#: rules and the tagger (``hibridge.runtime.tagger``) share it.
+MIN_NAME_LENGTH = 3
 QUESTIONS = frozenset({"Factual Question", "Opinion Question", "Offer", "Small Talk",
                        "Follow Up"})
 
@@ -138,7 +142,10 @@ def _is_question(t: str) -> bool:
 
 
 def _mentions(t: str, name: str) -> bool:
-    return re.search(rf"\b{re.escape(name.lower())}\b", t) is not None
+    """Whether the normalised text ``t`` names ``name`` (never a name shorter than
+    ``MIN_NAME_LENGTH``: the article "a" is not participant "A")."""
+    return len(name) >= MIN_NAME_LENGTH and \
+        re.search(rf"\b{re.escape(name.lower())}\b", t) is not None
 
 
 class RuleBasedPerception:

@@ -41,7 +41,12 @@ import numpy as np
 
 from hibridge.data.schema import Conversation, Dataset, Turn
 from hibridge.errors import BundleError, ConfigError, DataError
-from hibridge.runtime.perception import Perceived, Perception, RuleBasedPerception
+from hibridge.runtime.perception import (
+    MIN_NAME_LENGTH,
+    Perceived,
+    Perception,
+    RuleBasedPerception,
+)
 from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF
 
 TAGGER_FORMAT_NAME = "hibridge-tagger"
@@ -52,8 +57,6 @@ TAGGER_WEIGHTS = "weights.safetensors"
 #: Relative addressee roles (see the module docstring).
 ROBOT_ROLE, ALL_ROLE, LAST_ROLE, OTHER_ROLE = "ROBOT", "ALL", "LAST", "OTHER"
 ADDRESSEE_ROLES: tuple[str, ...] = (ROBOT_ROLE, ALL_ROLE, LAST_ROLE, OTHER_ROLE)
-#: Names shorter than this are not searched for in the text (AMI's "A", "B" are words).
-MIN_NAME_LENGTH = 3
 
 
 @dataclass(frozen=True)
