@@ -414,3 +414,56 @@ def test_a_turn_not_by_a_person_is_the_robots() -> None:
         "the robot itself spoke three turns ago"
     assert [c.features for c in step_fact(s, NAMES, [1] * 6).conditions] == [
         ("group_speaker_human_5",), ("seq_chunk_present_5",)]
+
+
+def test_whom_an_answer_goes_to_is_the_person_who_asked() -> None:
+    """The runtime's Answer rule: the explanation names the asker and their question, and
+    every condition of the fact holds on the decision's features."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import whom_facts
+    from hibridge.features import ConversationState
+    from hibridge.runtime.addressee import ANSWERED
+
+    state = ConversationState("robot", ["left", "right"])
+    state.update(Turn(0, "left", "robot", "Factual Question", 0.0, 1.5))
+    state.update(Turn(1, "right", "robot", "Comment", 1.6, 2.0))
+    x = state.features()
+    top = (("Answer|INDIVIDUAL", 0.8), ("Answer|ALL", 0.2))
+    e = Explanation(Decision(0.9, True, "Answer|INDIVIDUAL", top, 0.5, 0.0), "addressee-first",
+                    (), ("left", "right"), NAMES, extras={"x": [float(v) for v in x]},
+                    addressee_slot="part_1", addressee_rule=ANSWERED)
+    (fact,) = whom_facts(e)
+    # it ended 0.1 s of silence + right's 0.4 s turn ago
+    assert fact.text == ("the left participant asked the question the robot answers, two "
+                         "turns ago (a factual question), 0.5 s ago")
+    assert all(c.holds(x) for c in fact.conditions)
+
+
+class _AnswerStub(StubModel):
+    """The stand-in, always answering one person."""
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        p = np.full((len(X), len(self.hierarchy.classes)), 1e-3)
+        p[:, self.hierarchy.classes.index("Answer|INDIVIDUAL")] = 1.0
+        return p / p.sum(axis=1, keepdims=True)
+
+
+def test_an_offline_explanation_names_the_asker_of_the_answered_question() -> None:
+    """explain_point resolves the person as the live session does once it knows the act."""
+    from hibridge.data.schema import Conversation, Turn
+    from hibridge.explain import explain_point
+    from hibridge.runtime.addressee import ADDRESSED_ROBOT, ANSWERED
+
+    b = StubBundle(_AnswerStub(), StubGate())
+    ss = fit_surrogates(synthetic_X(300), b, max_depth=3)
+    conv = Conversation("c", [
+        Turn(0, "alice", "robot", "Factual Question", 0.0, 1.5, "Where are the toilets?"),
+        Turn(1, "bob", "robot", "Comment", 1.6, 2.0, "Okay."),
+        Turn(2, "robot", "alice", "Positive Answer", 2.5, 5.0, "Alice, the toilets are ...")])
+    e = explain_point(b, [conv], "c", 2, surrogates=ss)
+    assert e.decision.behaviour == "Answer|INDIVIDUAL"
+    assert (e.addressee_slot, e.addressee_rule) == ("part_1", ANSWERED)
+    assert e.extras["individual_slot"] == "part_1"
+    # answered already: bob spoke to the robot last
+    e3 = explain_point(b, [conv], "c", 3, surrogates=ss)
+    assert (e3.addressee_slot, e3.addressee_rule) == ("part_2", ADDRESSED_ROBOT)

@@ -9,6 +9,7 @@ import json
 import threading
 from typing import Any
 
+import numpy as np
 import pytest
 from _helpers_runtime import FakeChat, trained_bundle
 
@@ -184,6 +185,45 @@ def test_a_stray_onset_in_the_robot_window_lets_the_robot_decide_again(det_bundl
     (o2,) = m.tick(end + 1.0 + ONSET_HOLD)
     assert o2.human is None and o2.decision is not None and o2.decision.after_turn == 2
     assert o2.robot is not None and o2.robot.turn.start == end + 1.0 + ONSET_HOLD
+
+
+class _Always:
+    """The bundle's behaviour model with all probability on one class."""
+
+    def __init__(self, model: Any, behaviour: str):
+        self._model, self._k = model, list(model.classes_).index(behaviour)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._model, name)
+
+    def predict_uncertainty(self, X: Any) -> Any:
+        p = self._model.predict_uncertainty(X)
+        proba = np.zeros_like(p.proba)
+        proba[:, self._k] = 1.0
+        return dataclasses.replace(p, proba=proba)
+
+
+def test_an_answer_goes_to_the_person_who_asked(det_bundle: Any) -> None:
+    """alice asks, bob says "Okay." to the robot: the robot's answer is alice's, and it says
+    it to her (not "Bob, the toilets are ...")."""
+    from hibridge.runtime.addressee import ANSWERED
+
+    b = with_threshold(det_bundle, 0.0)
+    b = dataclasses.replace(b, model=_Always(b.model, "Answer|INDIVIDUAL"))
+    m = DialogueManager(Session(b, ["alice", "bob"], explain=False), robot=RecordingRobot(),
+                        generator=TemplateGenerator("clinic"), scenario="clinic")
+    m.hear("alice", "Where are the toilets?", 0.0, 1.5)
+    m.hear("bob", "Okay.", 1.6, 2.0)
+    (out,) = m.tick(4.0)
+    assert out.human is not None and out.human.speaker == "bob"
+    assert out.human.addressee == "robot"
+    assert out.decision is not None and out.robot is not None
+    assert (out.decision.addressee, out.decision.addressee_reason) == ("alice", ANSWERED)
+    assert out.robot.turn.addressee == "alice"
+    assert out.robot.turn.text.startswith("Alice, the toilets are")
+    assert m.robot.commands[2].args["target"] == "alice"  # the robot looks at her too
 
 
 def test_llm_adapters_and_their_fallbacks_flow_through(det_bundle: Any) -> None:

@@ -89,6 +89,25 @@ def test_addressee_rule(det_bundle: Any) -> None:
     assert s.resolve_addressee() == ("Alice", "last human who addressed the robot")
 
 
+def test_an_answer_is_addressed_to_the_asker_the_generator_answers(det_bundle: Any) -> None:
+    from hibridge.runtime.addressee import ADDRESSED_ROBOT, ANSWERED
+    from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
+
+    s = Session(det_bundle, ["alice", "bob"], explain=False)
+    s.observe(t(0, "alice", "robot", "Factual Question", 0.0, 1.5, "Where are the toilets?"))
+    s.observe(t(1, "bob", "robot", "Comment", 1.6, 2.0, "Okay."))
+    assert s.resolve_addressee("Answer") == ("alice", ANSWERED)
+    # the other acts still go to whoever spoke to the robot last
+    assert s.resolve_addressee("Acknowledgement") == ("bob", ADDRESSED_ROBOT)
+    assert s.resolve_addressee() == ("bob", ADDRESSED_ROBOT)
+    g = TemplateGenerator("clinic").generate(GenerationRequest(
+        "Answer", "INDIVIDUAL", "alice", s.humans, tuple(s.transcript), "robot", "clinic"))
+    assert g.addressee == "alice" and g.text.startswith("Alice, the toilets are")
+    s.robot_said(g.text, g.dialogue_act, g.addressee, 2.5, 6.0)
+    # answered: nothing is pending any more
+    assert s.resolve_addressee("Answer") == ("bob", ADDRESSED_ROBOT)
+
+
 def test_robot_said_and_make_turn(det_bundle: Any) -> None:
     clock = iter([100.0, 101.0, 102.0, 103.0, 104.0]).__next__
     s = Session(det_bundle, ["left"], clock=clock)  # t0 = 100

@@ -7,6 +7,7 @@ that path (root first), combined into one explanation.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -112,14 +113,17 @@ def explain_features(x_raw: np.ndarray, bundle: Any, surrogates: SurrogateSet, *
                        addressee_rule=addressee_rule if individual else None)
 
 
-def resolve_point(conv: Any, after_turn: int) -> tuple[str, str, str]:
+def resolve_point(conv: Any, after_turn: int, leaf: str | None = None
+                  ) -> tuple[str, str, str]:
     """(name, feature slot, rule) of the person an INDIVIDUAL decision after ``after_turn``
-    turns of ``conv`` addresses, by the live session's rule."""
+    turns of ``conv`` addresses when the robot performs ``leaf``, by the live session's
+    rule."""
     from hibridge.runtime.addressee import activity, resolve_individual
 
     turns = conv.turns[:after_turn]
     seconds, last = activity(turns, conv.robot)
-    name, rule = resolve_individual(turns[-WINDOW:], conv.humans, conv.robot, seconds, last)
+    name, rule = resolve_individual(turns[-WINDOW:], conv.humans, conv.robot, seconds, last,
+                                    leaf)
     return name, SPEAKER_VALUES[conv.slot_of(name)], rule
 
 
@@ -163,6 +167,15 @@ def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: i
     slot = rule = None
     if conv.humans:
         _, slot, rule = resolve_point(conv, after_turn)
-    return explain_features(state.features(), bundle, surrogates, k=k, speaker_list=speakers,
+    expl = explain_features(state.features(), bundle, surrogates, k=k, speaker_list=speakers,
                             names=pnames, conversation_id=conversation_id,
                             after_turn=after_turn, addressee_slot=slot, addressee_rule=rule)
+    leaf, _, addressed = expl.decision.behaviour.partition("|")
+    if conv.humans and addressed == INDIVIDUAL:
+        # the person depends on what the robot says (an Answer goes to the asker), known
+        # only now: as the live session resolves it
+        _, slot_now, rule_now = resolve_point(conv, after_turn, leaf)
+        if (slot_now, rule_now) != (slot, rule):
+            expl = dataclasses.replace(expl, addressee_slot=slot_now, addressee_rule=rule_now,
+                                       extras={**expl.extras, "individual_slot": slot_now})
+    return expl

@@ -543,19 +543,27 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
     x = _x(explanation)
     if slot is None or x is None:
         return []
-    from hibridge.runtime.addressee import ADDRESSED_ROBOT
+    from hibridge.runtime.addressee import ADDRESSED_ROBOT, ANSWERED
+    from hibridge.runtime.generation import QUESTION_ACTS
 
     names = dict(explanation.participant_names)
     who = person(slot, names)
     facts: list[Fact] = []
     mine = [k for k in range(WINDOW) if _flag(x, f"seq_chunk_speaker_{k}_{slot}")]
     last = max(mine) if mine else None
-    if rule == ADDRESSED_ROBOT:
-        k = max(k for k in mine if _flag(x, f"seq_chunk_addressee_{k}_ROBOT"))
+    if rule == ADDRESSED_ROBOT or (rule == ANSWERED and mine):
+        if rule == ANSWERED:
+            # the question answered: their latest question in the window (a turn ending in
+            # "?" counts too, which the features do not show: then their latest turn)
+            k = max([j for j in mine if _act_at(x, j) in QUESTION_ACTS] or mine)
+            conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5)]
+            text = f"{who} asked the question the robot answers, {_when(k)}"
+        else:
+            k = max(k for k in mine if _flag(x, f"seq_chunk_addressee_{k}_ROBOT"))
+            conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5),
+                     Condition((f"seq_chunk_addressee_{k}_ROBOT",), ">", 0.5)]
+            text = f"{who} was the last person to speak to the robot, {_when(k)}"
         act = _act_at(x, k)
-        conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5),
-                 Condition((f"seq_chunk_addressee_{k}_ROBOT",), ">", 0.5)]
-        text = f"{who} was the last person to speak to the robot, {_when(k)}"
         if act is not None:
             conds.append(Condition((f"seq_chunk_utterance_type_{k}_{act}",), ">", 0.5))
             text += f" ({_ACT_NOUN.get(act, 'a turn')})"

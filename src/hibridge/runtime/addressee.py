@@ -3,8 +3,12 @@
 One rule, used by the live :class:`~hibridge.runtime.session.Session` and by the explanations
 (so an explanation names the person the robot actually addresses):
 
+0. an Answer goes to the person whose question it answers: the speaker of the pending question
+   (:func:`hibridge.runtime.generation.pending_question`, the one the template generator
+   answers), so the robot does not tell one person the answer to another's question;
 1. the most recent human in the last ``WINDOW`` turns who addressed the robot (someone who
-   talks to the robot gets the reply); for responsive acts this is the person being answered;
+   talks to the robot gets the reply); for the other responsive acts (Acknowledgement,
+   Follow-up) this is the person being answered;
 2. otherwise the least-active human: fewest seconds spoken so far; ties go to the one who spoke
    least recently (never-spoken first), then slot order, which balances participation.
 """
@@ -17,22 +21,31 @@ from hibridge.data.schema import Turn
 from hibridge.errors import DataError
 from hibridge.features import WINDOW
 
+ANSWERED = "the person whose question the robot answers"
 ADDRESSED_ROBOT = "last human who addressed the robot"
 LEAST_ACTIVE = "least-active participant"
 
 
 def resolve_individual(recent: Sequence[Turn], humans: Sequence[str], robot: str,
-                       seconds: Mapping[str, float], last_turn: Mapping[str, int]
-                       ) -> tuple[str, str]:
+                       seconds: Mapping[str, float], last_turn: Mapping[str, int],
+                       leaf: str | None = None) -> tuple[str, str]:
     """(name, rule) of the individual the robot addresses.
 
     ``recent``: the turns so far (only the last ``WINDOW`` are looked at); ``humans`` in slot
     order; ``seconds[h]`` = seconds ``h`` has spoken so far, ``last_turn[h]`` = index of their
-    last turn (-1 = never spoke)."""
+    last turn (-1 = never spoke); ``leaf``: the dialogue act the robot performs (None:
+    unknown; an ``Answer`` goes to the asker of the pending question, rule 0)."""
     if not humans:
         raise DataError("no human has joined the conversation yet, so the robot cannot "
                         "address an individual; give participant names")
-    for t in reversed(list(recent)[-WINDOW:]):
+    recent = list(recent)[-WINDOW:]
+    if leaf == "Answer":
+        from hibridge.runtime.generation import pending_question
+
+        q = pending_question(recent, robot, window=WINDOW)
+        if q is not None and q.speaker in humans:
+            return q.speaker, ANSWERED
+    for t in reversed(recent):
         if t.speaker != robot and t.addressee == robot:
             return t.speaker, ADDRESSED_ROBOT
     order = list(humans)

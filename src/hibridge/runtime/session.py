@@ -8,9 +8,11 @@ the conversation. It uses exactly the encoder, standardiser and models of traini
 Addressee resolution for an INDIVIDUAL decision (the model decides *whether* to address one
 person; the session says *whom*):
 
+0. for an Answer, the person whose question it answers (the asker of the pending question,
+   the one the generator answers);
 1. the most recent human in the last 6 turns who addressed the robot (someone who talks to the
-   robot gets the reply) — for responsive acts (Acknowledgement, Follow-up, Answer) this is the
-   person being answered;
+   robot gets the reply) — for the other responsive acts (Acknowledgement, Follow-up) this is
+   the person being answered;
 2. otherwise the least-active human: fewest seconds spoken so far; ties go to the one who
    spoke least recently (never-spoken first), then slot order — which balances participation,
    as a moderator would.
@@ -451,14 +453,15 @@ class Session:
 
     # -- decisions ----------------------------------------------------------------------
 
-    def resolve_addressee(self) -> tuple[str, str]:
-        """(name, rule) of the individual the robot addresses (module docstring)."""
+    def resolve_addressee(self, leaf: str | None = None) -> tuple[str, str]:
+        """(name, rule) of the individual the robot addresses when it performs ``leaf``
+        (module docstring; None: the act is not known)."""
         from hibridge.runtime.addressee import resolve_individual
 
         act = self._activity
         return resolve_individual(self.transcript[-WINDOW:], self.state.humans, self.robot,
                                   {h: a.seconds for h, a in act.items()},
-                                  {h: a.last_turn for h, a in act.items()})
+                                  {h: a.last_turn for h, a in act.items()}, leaf)
 
     def decision_row(self) -> np.ndarray:
         """The (1, 158) raw feature row of the current decision point (what :meth:`decide`
@@ -492,7 +495,7 @@ class Session:
             if addr_class == ALL:
                 addressee, reason = ALL, "the model chose the whole group"
             elif addr_class == INDIVIDUAL and self.state.humans:
-                addressee, reason = self.resolve_addressee()
+                addressee, reason = self.resolve_addressee(leaf)
             elif addr_class == INDIVIDUAL:
                 addressee, reason = ALL, "nobody has joined yet, so the robot addresses everyone"
             else:  # a user hierarchy whose classes name participant slots (Leaf|part_2)
