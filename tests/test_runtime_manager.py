@@ -255,6 +255,26 @@ def test_bad_utterances(det_bundle: Any) -> None:
     assert m3.session.transcript == []
 
 
+def test_a_look_alike_of_the_robot_is_refused_when_heard(det_bundle: Any) -> None:
+    """Live input is refused when it comes, not when its turn ends (in another call)."""
+    m = manager(det_bundle)
+    for step in (lambda: m.hear("Robot", "hello", 0.0, 1.0),
+                 lambda: m.speech_started("All", 0.0),
+                 lambda: m.handle_utterance("Robot", "hello", 0.0, 1.0)):
+        with pytest.raises(DataError, match="is a look-alike of"):
+            step()
+        assert m.turn_taking.pending is None and m.turn_taking.talking == {}
+        assert m.session.transcript == [] and m.outcomes == []
+    # a heard utterance of a third person and a complete turn of a fourth: refused first
+    m3 = manager(det_bundle, ("a", "b"))
+    m3.hear("c", "hello", 0.0, 1.0)
+    with pytest.raises(DataError, match="more than 3 people"):
+        m3.handle_utterance("d", "hi", 1.5, 2.0)
+    with pytest.raises(DataError, match="more than 3 people"):
+        m3.hear("d", "hi", 1.5, 2.0)
+    assert m3.turn_taking.pending is not None and m3.session.transcript == []
+
+
 def test_concurrent_utterances_are_serialised(det_bundle: Any) -> None:
     m = manager(det_bundle, ("a", "b", "c"))
     errors: list[BaseException] = []

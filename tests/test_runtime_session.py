@@ -289,3 +289,48 @@ def test_a_stored_session_reloads_with_the_same_slots(det_bundle: Any, tmp_path:
     feats = [c.app.state.store.get(sid).manager.session.state.features()  # type: ignore
              for c in (first, second)]
     np.testing.assert_array_equal(feats[0], feats[1])
+
+
+# -- look-alikes of the robot and of ALL ----------------------------------------------------
+
+
+def test_look_alikes_of_the_robot_and_of_all_are_refused_and_change_nothing(
+        det_bundle: Any, tmp_path: Path) -> None:
+    """"Robot" beside the robot "robot" would be a person of its own, and the recorded table
+    one that `hibridge validate` refuses: the session refuses it as the table reader does."""
+    import re
+
+    from hibridge.data.io import read_dataset
+    from hibridge.data.schema import Conversation, check_conversation
+
+    robot_msg = ("'Robot' is a look-alike of the robot 'robot'; spell the robot's name as "
+                 "'robot', or call the person otherwise (names are case-sensitive)")
+    all_msg = ("'All' is a look-alike of ALL (the whole group); write ALL to address the "
+               "group (names are case-sensitive)")
+    s = Session(det_bundle, ["alice"], explain=False)
+    s.observe(t(0, "alice", "robot", "Statement", 0.0, 1.0, "Hello."))
+    before = (s.state.features(), s.humans, list(s.transcript), dict(s._activity))
+    for bad, msg in ((t(1, "Robot", "alice", "Statement", 2.0, 3.0), robot_msg),
+                     (t(1, "alice", "Robot", "Statement", 2.0, 3.0), robot_msg),
+                     (t(1, "All", "robot", "Statement", 2.0, 3.0), all_msg),
+                     (t(1, "alice", "All", "Statement", 2.0, 3.0), all_msg)):
+        with pytest.raises(DataError, match=re.escape(msg)):
+            s.observe(bad)
+        np.testing.assert_array_equal(s.state.features(), before[0])
+        assert (s.humans, s.transcript, s._activity) == before[1:]
+    for names in (["Robot"], ["bob", " ROBOT"], ["all"]):
+        with pytest.raises(DataError, match="is a look-alike of"):
+            Session(det_bundle, names)
+    with pytest.raises(DataError, match=re.escape(robot_msg)):
+        s.admit(["bob", "Robot"])
+    s.admit(["alice", "bob"])  # fine: checks only
+    assert s.humans == ("alice",)
+    # the offline checks say the same
+    assert check_conversation(Conversation("c", [t(0, "All", "robot", "Statement", 0, 1)]))[
+        0].message == all_msg
+    table = tmp_path / "t.csv"
+    table.write_text("conversation_id,turn,speaker,addressee,dialogue_act,start,end,text\n"
+                     "c,0,Robot,robot,Statement,0,1,hi\n")
+    with pytest.raises(DataError, match=r"'Robot', a look-alike of the robot 'robot'.*"
+                                        r"\(names are case-sensitive\)"):
+        read_dataset(table)

@@ -139,6 +139,12 @@ class DialogueManager:
             raise DataError(f"{u.speaker!r} is the robot's name; a human turn needs a human "
                             f"speaker")
 
+    def _admit(self, speaker: str) -> None:
+        """A live utterance or onset is refused when it comes (its turn ends later, in
+        another call): a name the session cannot take, with the open utterance's speaker."""
+        p = self.turn_taking.pending
+        self.session.admit([speaker] + ([p.speaker] if p is not None else []))
+
     def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
         s = self.session
         self._check_human(u)
@@ -219,6 +225,7 @@ class DialogueManager:
             self._check_human(u)
             tt = self.turn_taking
             p = tt.pending
+            self._admit(u.speaker)
             if p is not None:
                 # checked before anything changes: the heard utterance is observed first
                 self._check_human(p)
@@ -259,6 +266,7 @@ class DialogueManager:
     def hear_steps(self, speaker: str, text: str, start: float, end: float
                    ) -> Steps[list[Outcome]]:
         with self._lock:
+            self._admit(speaker)
             return (yield from self._handle(
                 self.turn_taking.hear(Utterance(speaker, text, start, end))))
 
@@ -268,6 +276,7 @@ class DialogueManager:
 
     def speech_started_steps(self, speaker: str, t: float) -> Steps[list[Outcome]]:
         with self._lock:
+            self._admit(speaker)
             return (yield from self._handle(self.turn_taking.speech_started(speaker, t)))
 
     def tick(self, now: float) -> list[Outcome]:

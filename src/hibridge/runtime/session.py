@@ -324,6 +324,8 @@ class Session:
         if self.robot in names or ALL in names:
             raise DataError(f"participant names cannot include the robot ({self.robot!r}) "
                             f"or ALL")
+        for n in names:
+            self._refuse_lookalike(n)
         self.state = ConversationState(self.robot, names)
         self._activity: dict[str, _Activity] = {h: _Activity() for h in self.state.humans}
         self._lock = threading.RLock()
@@ -397,6 +399,43 @@ class Session:
 
     # -- updates ------------------------------------------------------------------------
 
+    def _refuse_lookalike(self, name: str) -> None:
+        """A name that differs from the robot's or ALL only by case or spaces would be a
+        person of its own (a slot, edges), and the recorded table one that the table reader
+        (``hibridge validate``) refuses: refused here as there."""
+        key = name.strip().casefold()
+        if name != self.robot and key == self.robot.strip().casefold():
+            raise DataError(f"{name!r} is a look-alike of the robot {self.robot!r}; spell the "
+                            f"robot's name as {self.robot!r}, or call the person otherwise "
+                            f"(names are case-sensitive)")
+        if name != ALL and key == ALL.casefold():
+            raise DataError(f"{name!r} is a look-alike of {ALL} (the whole group); write "
+                            f"{ALL} to address the group (names are case-sensitive)")
+
+    def _check_room(self, new: Sequence[str]) -> None:
+        if len(self.state.humans) + len(new) > MAX_HUMANS:
+            raise DataError(
+                f"{', '.join(sorted(new))} would make more than {MAX_HUMANS} people "
+                f"(already {', '.join(self.state.humans)}); hibridge models groups of at "
+                f"most {MAX_HUMANS} people plus the robot")
+
+    def admit(self, speakers: Sequence[str]) -> None:
+        """Refuse human ``speakers`` the session cannot take, before anything changes (a live
+        utterance is checked when it is heard, not when its turn ends): the robot's name, ALL
+        or a look-alike of either, or more than ``MAX_HUMANS`` people in all."""
+        with self._lock:
+            new: list[str] = []
+            for sp in speakers:
+                if sp == self.robot:
+                    raise DataError(f"{sp!r} is the robot's name; a human turn needs a human "
+                                    f"speaker")
+                if sp == ALL:
+                    raise DataError("speaker cannot be ALL")
+                if sp not in self.state.humans and sp not in new:
+                    self._refuse_lookalike(sp)
+                    new.append(sp)
+            self._check_room(new)
+
     def observe(self, turn: Turn) -> None:
         """Add a finished turn (human or robot) to the state; constant work per turn."""
         if turn.dialogue_act not in FINE_ACTS:
@@ -414,11 +453,9 @@ class Session:
         with self._lock:
             known = set(self.state.humans) | {self.robot, ALL}
             new = {n for n in (turn.speaker, turn.addressee) if n is not None and n not in known}
-            if len(self.state.humans) + len(new) > MAX_HUMANS:
-                raise DataError(
-                    f"{', '.join(sorted(new))} would make more than {MAX_HUMANS} people "
-                    f"(already {', '.join(self.state.humans)}); hibridge models groups of at "
-                    f"most {MAX_HUMANS} people plus the robot")
+            for n in sorted(new):
+                self._refuse_lookalike(n)
+            self._check_room(sorted(new))
             self.state.update(turn)
             n = self.state.n_turns - 1
             if turn.speaker != self.robot:
