@@ -9,6 +9,7 @@ import json
 import threading
 from typing import Any
 
+import numpy as np
 import pytest
 from _helpers_runtime import FakeChat, trained_bundle
 
@@ -141,6 +142,90 @@ def test_an_utterance_after_a_silence_is_kept_when_the_robot_answers_the_turn_be
     assert m2.turn_taking.pending is None
 
 
+def test_a_complete_turn_after_a_heard_utterance_keeps_it(det_bundle: Any) -> None:
+    never = with_threshold(det_bundle, 1.01)
+    m = manager(never, ("Pat", "Com"))
+    assert m.hear("Pat", "Where are the toilets?", 0.0, 1.5) == []
+    out = m.handle_utterance("Com", "Thank you.", 2.0, 3.0)
+    assert [(t.speaker, t.text) for t in m.session.transcript] == [
+        ("Pat", "Where are the toilets?"), ("Com", "Thank you.")]
+    first = m.outcomes[0]  # Com took the floor 0.5 s later: no decision in between
+    assert first.human == m.session.transcript[0] and first.decision is None
+    assert out.decision is not None and out.decision.after_turn == 2
+    assert m.turn_taking.pending is None and len(m.outcomes) == 2
+    # after a silence of 2 s the floor was free: the robot decided on the heard turn first
+    m2 = manager(never, ("Pat", "Com"))
+    m2.hear("Pat", "Hello.", 0.0, 1.0)
+    m2.handle_utterance("Com", "Hi.", 5.0, 6.0)
+    assert [o.decision.after_turn for o in m2.outcomes if o.decision] == [1, 2]
+    # the same speaker less than 2 s later: one turn
+    m3 = manager(never, ("Pat", "Com"))
+    m3.hear("Pat", "Where are", 0.0, 1.0)
+    m3.handle_utterance("Pat", "the toilets?", 1.5, 2.5)
+    assert [(t.text, t.start, t.end) for t in m3.session.transcript] == [
+        ("Where are the toilets?", 0.0, 2.5)]
+    # a turn dated before the heard one is refused, and nothing changed
+    m4 = manager(never, ("Pat", "Com"))
+    m4.hear("Pat", "Hello.", 5.0, 6.0)
+    with pytest.raises(DataError, match="before the heard utterance's start 5 s"):
+        m4.handle_utterance("Com", "Hi.", 4.0, 4.5)
+    assert m4.session.transcript == [] and m4.turn_taking.pending is not None
+
+
+def test_a_stray_onset_in_the_robot_window_lets_the_robot_decide_again(det_bundle: Any
+                                                                       ) -> None:
+    from hibridge.runtime.turn_taking import ONSET_HOLD
+
+    m = manager(with_threshold(det_bundle, 0.0))
+    o1 = m.handle_utterance("left", "Where is the pharmacy?", 0.0, 1.5)
+    assert o1.robot is not None
+    end = o1.robot.turn.end
+    assert m.speech_started("right", end + 1.0) == []   # a cough inside the 3 s window
+    assert m.tick(end + 1.0 + ONSET_HOLD - 0.1) == []
+    (o2,) = m.tick(end + 1.0 + ONSET_HOLD)
+    assert o2.human is None and o2.decision is not None and o2.decision.after_turn == 2
+    assert o2.robot is not None and o2.robot.turn.start == end + 1.0 + ONSET_HOLD
+
+
+class _Always:
+    """The bundle's behaviour model with all probability on one class."""
+
+    def __init__(self, model: Any, behaviour: str):
+        self._model, self._k = model, list(model.classes_).index(behaviour)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._model, name)
+
+    def predict_uncertainty(self, X: Any) -> Any:
+        p = self._model.predict_uncertainty(X)
+        proba = np.zeros_like(p.proba)
+        proba[:, self._k] = 1.0
+        return dataclasses.replace(p, proba=proba)
+
+
+def test_an_answer_goes_to_the_person_who_asked(det_bundle: Any) -> None:
+    """alice asks, bob says "Okay." to the robot: the robot's answer is alice's, and it says
+    it to her (not "Bob, the toilets are ...")."""
+    from hibridge.runtime.addressee import ANSWERED
+
+    b = with_threshold(det_bundle, 0.0)
+    b = dataclasses.replace(b, model=_Always(b.model, "Answer|INDIVIDUAL"))
+    m = DialogueManager(Session(b, ["alice", "bob"], explain=False), robot=RecordingRobot(),
+                        generator=TemplateGenerator("clinic"), scenario="clinic")
+    m.hear("alice", "Where are the toilets?", 0.0, 1.5)
+    m.hear("bob", "Okay.", 1.6, 2.0)
+    (out,) = m.tick(4.0)
+    assert out.human is not None and out.human.speaker == "bob"
+    assert out.human.addressee == "robot"
+    assert out.decision is not None and out.robot is not None
+    assert (out.decision.addressee, out.decision.addressee_reason) == ("alice", ANSWERED)
+    assert out.robot.turn.addressee == "alice"
+    assert out.robot.turn.text.startswith("Alice, the toilets are")
+    assert m.robot.commands[2].args["target"] == "alice"  # the robot looks at her too
+
+
 def test_llm_adapters_and_their_fallbacks_flow_through(det_bundle: Any) -> None:
     chat = FakeChat("Factual Question | robot", "ADDRESSEE: ALL\nUTTERANCE: Hello you two!",
                     "garbage", "garbage")
@@ -168,6 +253,26 @@ def test_bad_utterances(det_bundle: Any) -> None:
     with pytest.raises(DataError, match="more than 3 people"):
         m3.handle_utterance("d", "hello")
     assert m3.session.transcript == []
+
+
+def test_a_look_alike_of_the_robot_is_refused_when_heard(det_bundle: Any) -> None:
+    """Live input is refused when it comes, not when its turn ends (in another call)."""
+    m = manager(det_bundle)
+    for step in (lambda: m.hear("Robot", "hello", 0.0, 1.0),
+                 lambda: m.speech_started("All", 0.0),
+                 lambda: m.handle_utterance("Robot", "hello", 0.0, 1.0)):
+        with pytest.raises(DataError, match="is a look-alike of"):
+            step()
+        assert m.turn_taking.pending is None and m.turn_taking.talking == {}
+        assert m.session.transcript == [] and m.outcomes == []
+    # a heard utterance of a third person and a complete turn of a fourth: refused first
+    m3 = manager(det_bundle, ("a", "b"))
+    m3.hear("c", "hello", 0.0, 1.0)
+    with pytest.raises(DataError, match="more than 3 people"):
+        m3.handle_utterance("d", "hi", 1.5, 2.0)
+    with pytest.raises(DataError, match="more than 3 people"):
+        m3.hear("d", "hi", 1.5, 2.0)
+    assert m3.turn_taking.pending is not None and m3.session.transcript == []
 
 
 def test_concurrent_utterances_are_serialised(det_bundle: Any) -> None:

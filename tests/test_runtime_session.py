@@ -89,6 +89,25 @@ def test_addressee_rule(det_bundle: Any) -> None:
     assert s.resolve_addressee() == ("Alice", "last human who addressed the robot")
 
 
+def test_an_answer_is_addressed_to_the_asker_the_generator_answers(det_bundle: Any) -> None:
+    from hibridge.runtime.addressee import ADDRESSED_ROBOT, ANSWERED
+    from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
+
+    s = Session(det_bundle, ["alice", "bob"], explain=False)
+    s.observe(t(0, "alice", "robot", "Factual Question", 0.0, 1.5, "Where are the toilets?"))
+    s.observe(t(1, "bob", "robot", "Comment", 1.6, 2.0, "Okay."))
+    assert s.resolve_addressee("Answer") == ("alice", ANSWERED)
+    # the other acts still go to whoever spoke to the robot last
+    assert s.resolve_addressee("Acknowledgement") == ("bob", ADDRESSED_ROBOT)
+    assert s.resolve_addressee() == ("bob", ADDRESSED_ROBOT)
+    g = TemplateGenerator("clinic").generate(GenerationRequest(
+        "Answer", "INDIVIDUAL", "alice", s.humans, tuple(s.transcript), "robot", "clinic"))
+    assert g.addressee == "alice" and g.text.startswith("Alice, the toilets are")
+    s.robot_said(g.text, g.dialogue_act, g.addressee, 2.5, 6.0)
+    # answered: nothing is pending any more
+    assert s.resolve_addressee("Answer") == ("bob", ADDRESSED_ROBOT)
+
+
 def test_robot_said_and_make_turn(det_bundle: Any) -> None:
     clock = iter([100.0, 101.0, 102.0, 103.0, 104.0]).__next__
     s = Session(det_bundle, ["left"], clock=clock)  # t0 = 100
@@ -209,3 +228,109 @@ def test_heads_of_a_loaded_bundle_name_the_right_children(tmp_path: Path, struct
             mass = sum(probs[c] for c in h.classes if head in h.path(c))
             assert p == pytest.approx(sum(probs[c] for c in below) / mass, abs=1e-9), \
                 (head, label)
+
+
+# -- slots by first appearance, whatever the order the participants were given in -----------
+
+
+def test_live_features_equal_offline_whatever_the_declared_order(det_bundle: Any) -> None:
+    conv = simulated().conversations[0]  # Jonas, Farid, Lucia by first appearance
+    X = decision_points([conv]).X
+    offline = det_bundle.predict(X)
+    s = Session(det_bundle, list(reversed(conv.humans)), robot=conv.robot, explain=False)
+    assert s.humans == ("Lucia", "Farid", "Jonas")
+    for i, turn in enumerate(conv.turns):
+        np.testing.assert_array_equal(s.decision_row()[0], X[i])
+        assert s.decide().p_speak == pytest.approx(float(offline.p_speak[i]), abs=1e-6)
+        s.observe(turn)
+    assert s.humans == conv.humans
+    assert s.participant_names() == {"ROBOT": "robot", "part_1": "Jonas", "part_2": "Farid",
+                                     "part_3": "Lucia"}
+
+
+def test_second_named_speaks_first(det_bundle: Any) -> None:
+    """The shell's ``--names marie,jean`` with jean speaking first: jean is part_1, as in the
+    recorded table, and a stored session replays into the same slots."""
+    from hibridge.data.schema import Conversation
+
+    s = Session(det_bundle, ["marie", "jean"], explain=False)
+    s.observe(t(0, "jean", "robot", "Statement", 0.0, 1.0, "Hello."))
+    assert s.humans == ("jean", "marie")
+    s.robot_said("Hello both of you.", "Statement", "ALL", 3.0, 4.0)
+    s.observe(t(2, "marie", "robot", "Factual Question", 5.0, 6.5, "Where are the toilets?"))
+    X = decision_points([Conversation("c", list(s.transcript))]).X
+    rows = []
+    for declared in (["marie", "jean"], s.to_dict()["participants"]):
+        again = Session(det_bundle, declared, explain=False)
+        for turn in s.transcript:
+            rows.append(again.decision_row()[0])
+            again.observe(turn)
+        assert again.humans == s.humans == ("jean", "marie")
+        np.testing.assert_array_equal(again.state.features(), s.state.features())
+    np.testing.assert_array_equal(np.array(rows[:3]), X)
+    np.testing.assert_array_equal(np.array(rows[3:]), X)
+    assert s.participant_names() == {"ROBOT": "robot", "part_1": "jean", "part_2": "marie"}
+
+
+def test_a_stored_session_reloads_with_the_same_slots(det_bundle: Any, tmp_path: Path) -> None:
+    from fastapi.testclient import TestClient
+
+    from hibridge.runtime.server import create_app
+
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    first = TestClient(create_app(det_bundle, names=["marie", "jean"], db=url))
+    sid = first.post("/sessions").json()["id"]
+    first.post(f"/sessions/{sid}/utterances",
+               json={"speaker": "jean", "text": "Hello.", "start": 0.0, "end": 1.0})
+    before = first.get(f"/sessions/{sid}").json()
+    assert before["participants"] == ["jean", "marie"]
+    second = TestClient(create_app(det_bundle, names=["somebody"], db=url))
+    assert second.get(f"/sessions/{sid}").json() == before
+    feats = [c.app.state.store.get(sid).manager.session.state.features()  # type: ignore
+             for c in (first, second)]
+    np.testing.assert_array_equal(feats[0], feats[1])
+
+
+# -- look-alikes of the robot and of ALL ----------------------------------------------------
+
+
+def test_look_alikes_of_the_robot_and_of_all_are_refused_and_change_nothing(
+        det_bundle: Any, tmp_path: Path) -> None:
+    """"Robot" beside the robot "robot" would be a person of its own, and the recorded table
+    one that `hibridge validate` refuses: the session refuses it as the table reader does."""
+    import re
+
+    from hibridge.data.io import read_dataset
+    from hibridge.data.schema import Conversation, check_conversation
+
+    robot_msg = ("'Robot' is a look-alike of the robot 'robot'; spell the robot's name as "
+                 "'robot', or call the person otherwise (names are case-sensitive)")
+    all_msg = ("'All' is a look-alike of ALL (the whole group); write ALL to address the "
+               "group (names are case-sensitive)")
+    s = Session(det_bundle, ["alice"], explain=False)
+    s.observe(t(0, "alice", "robot", "Statement", 0.0, 1.0, "Hello."))
+    before = (s.state.features(), s.humans, list(s.transcript), dict(s._activity))
+    for bad, msg in ((t(1, "Robot", "alice", "Statement", 2.0, 3.0), robot_msg),
+                     (t(1, "alice", "Robot", "Statement", 2.0, 3.0), robot_msg),
+                     (t(1, "All", "robot", "Statement", 2.0, 3.0), all_msg),
+                     (t(1, "alice", "All", "Statement", 2.0, 3.0), all_msg)):
+        with pytest.raises(DataError, match=re.escape(msg)):
+            s.observe(bad)
+        np.testing.assert_array_equal(s.state.features(), before[0])
+        assert (s.humans, s.transcript, s._activity) == before[1:]
+    for names in (["Robot"], ["bob", " ROBOT"], ["all"]):
+        with pytest.raises(DataError, match="is a look-alike of"):
+            Session(det_bundle, names)
+    with pytest.raises(DataError, match=re.escape(robot_msg)):
+        s.admit(["bob", "Robot"])
+    s.admit(["alice", "bob"])  # fine: checks only
+    assert s.humans == ("alice",)
+    # the offline checks say the same
+    assert check_conversation(Conversation("c", [t(0, "All", "robot", "Statement", 0, 1)]))[
+        0].message == all_msg
+    table = tmp_path / "t.csv"
+    table.write_text("conversation_id,turn,speaker,addressee,dialogue_act,start,end,text\n"
+                     "c,0,Robot,robot,Statement,0,1,hi\n")
+    with pytest.raises(DataError, match=r"'Robot', a look-alike of the robot 'robot'.*"
+                                        r"\(names are case-sensitive\)"):
+        read_dataset(table)

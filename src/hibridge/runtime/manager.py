@@ -131,14 +131,24 @@ class DialogueManager:
 
     # -- the steps ----------------------------------------------------------------------
 
-    def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
-        s = self.session
-        text = u.text.strip()
-        if not text:
+    def _check_human(self, u: Utterance) -> None:
+        """Refuse an utterance that cannot become a human turn (before anything changes)."""
+        if not u.text.strip():
             raise DataError(f"{u.speaker}: empty utterance")
-        if u.speaker == s.robot:
+        if u.speaker == self.session.robot:
             raise DataError(f"{u.speaker!r} is the robot's name; a human turn needs a human "
                             f"speaker")
+
+    def _admit(self, speaker: str) -> None:
+        """A live utterance or onset is refused when it comes (its turn ends later, in
+        another call): a name the session cannot take, with the open utterance's speaker."""
+        p = self.turn_taking.pending
+        self.session.admit([speaker] + ([p.speaker] if p is not None else []))
+
+    def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
+        s = self.session
+        self._check_human(u)
+        text = u.text.strip()
         participants = [s.robot, *s.humans]
         if u.speaker not in participants:
             participants.append(u.speaker)
@@ -212,11 +222,26 @@ class DialogueManager:
             if end is None:
                 end = start + estimated_duration(text)
             u = Utterance(speaker, text, float(start), float(end))
-            turn, perceived = self._perceive(u)
-            self.turn_taking.end_turn(u.end)
+            self._check_human(u)
+            tt = self.turn_taking
+            p = tt.pending
+            self._admit(u.speaker)
+            if p is not None:
+                # checked before anything changes: the heard utterance is observed first
+                self._check_human(p)
+                if u.start < p.start:
+                    raise DataError(f"the turn starts at {u.start:g} s, before the heard "
+                                    f"utterance's start {p.start:g} s; turns must arrive in "
+                                    f"time order")
+            # a live utterance still open (heard, its silence not over) is a turn of its own
+            # before this one, or the start of this one (same speaker): never dropped
+            events, whole = tt.complete(u)
+            yield from self._handle(events)
+            turn, perceived = self._perceive(whole)
+            tt.end_turn(whole.end)
             s.observe(turn)
             return (yield from self._decide_and_act(turn, perceived,
-                                                    u.end + self.turn_taking.end_of_turn))
+                                                    whole.end + tt.end_of_turn))
 
     def _handle(self, events: list[Any]) -> Steps[list[Outcome]]:
         """Act on the turn taker's events; returns every outcome emitted, in order (a turn the
@@ -241,6 +266,7 @@ class DialogueManager:
     def hear_steps(self, speaker: str, text: str, start: float, end: float
                    ) -> Steps[list[Outcome]]:
         with self._lock:
+            self._admit(speaker)
             return (yield from self._handle(
                 self.turn_taking.hear(Utterance(speaker, text, start, end))))
 
@@ -250,6 +276,7 @@ class DialogueManager:
 
     def speech_started_steps(self, speaker: str, t: float) -> Steps[list[Outcome]]:
         with self._lock:
+            self._admit(speaker)
             return (yield from self._handle(self.turn_taking.speech_started(speaker, t)))
 
     def tick(self, now: float) -> list[Outcome]:

@@ -8,9 +8,11 @@ the conversation. It uses exactly the encoder, standardiser and models of traini
 Addressee resolution for an INDIVIDUAL decision (the model decides *whether* to address one
 person; the session says *whom*):
 
+0. for an Answer, the person whose question it answers (the asker of the pending question,
+   the one the generator answers);
 1. the most recent human in the last 6 turns who addressed the robot (someone who talks to the
-   robot gets the reply) — for responsive acts (Acknowledgement, Follow-up, Answer) this is the
-   person being answered;
+   robot gets the reply) — for the other responsive acts (Acknowledgement, Follow-up) this is
+   the person being answered;
 2. otherwise the least-active human: fewest seconds spoken so far; ties go to the one who
    spoke least recently (never-spoken first), then slot order — which balances participation,
    as a moderator would.
@@ -20,7 +22,10 @@ An LLM generator may still re-resolve the individual from the list of speakers (
 Give the ``participants`` up front when they are known (the people in front of the robot): a
 turn addressed to ALL adds its duration to the edges towards everyone in the conversation, so
 a person who has not spoken yet must already be known for the live features to equal the
-offline ones (which see the whole conversation).
+offline ones (which see the whole conversation). Their order does not matter: slots are
+numbered by first appearance as offline (``ConversationState``), so ``humans``, the slot
+names of explanations (``participant_names``) and the least-active tie-break follow whoever
+actually spoke first.
 """
 
 from __future__ import annotations
@@ -291,8 +296,9 @@ class _Activity:
 class Session:
     """One live conversation with one bundle (see the module docstring).
 
-    ``participants``: human names known in advance, in slot order (others join as they speak,
-    up to 3). ``clock``: seconds (monotonic) for latencies and default timestamps.
+    ``participants``: human names known in advance, in any order (others join as they speak,
+    up to 3; slots go by first appearance). ``clock``: seconds (monotonic) for latencies and
+    default timestamps.
     ``explain``: ``"auto"`` (explain when the bundle has fresh surrogates), True (require them)
     or False. ``started_at``: the clock reading at which the conversation started (default:
     now), so that a session rebuilt after a restart keeps its conversation clock."""
@@ -318,6 +324,8 @@ class Session:
         if self.robot in names or ALL in names:
             raise DataError(f"participant names cannot include the robot ({self.robot!r}) "
                             f"or ALL")
+        for n in names:
+            self._refuse_lookalike(n)
         self.state = ConversationState(self.robot, names)
         self._activity: dict[str, _Activity] = {h: _Activity() for h in self.state.humans}
         self._lock = threading.RLock()
@@ -391,6 +399,43 @@ class Session:
 
     # -- updates ------------------------------------------------------------------------
 
+    def _refuse_lookalike(self, name: str) -> None:
+        """A name that differs from the robot's or ALL only by case or spaces would be a
+        person of its own (a slot, edges), and the recorded table one that the table reader
+        (``hibridge validate``) refuses: refused here as there."""
+        key = name.strip().casefold()
+        if name != self.robot and key == self.robot.strip().casefold():
+            raise DataError(f"{name!r} is a look-alike of the robot {self.robot!r}; spell the "
+                            f"robot's name as {self.robot!r}, or call the person otherwise "
+                            f"(names are case-sensitive)")
+        if name != ALL and key == ALL.casefold():
+            raise DataError(f"{name!r} is a look-alike of {ALL} (the whole group); write "
+                            f"{ALL} to address the group (names are case-sensitive)")
+
+    def _check_room(self, new: Sequence[str]) -> None:
+        if len(self.state.humans) + len(new) > MAX_HUMANS:
+            raise DataError(
+                f"{', '.join(sorted(new))} would make more than {MAX_HUMANS} people "
+                f"(already {', '.join(self.state.humans)}); hibridge models groups of at "
+                f"most {MAX_HUMANS} people plus the robot")
+
+    def admit(self, speakers: Sequence[str]) -> None:
+        """Refuse human ``speakers`` the session cannot take, before anything changes (a live
+        utterance is checked when it is heard, not when its turn ends): the robot's name, ALL
+        or a look-alike of either, or more than ``MAX_HUMANS`` people in all."""
+        with self._lock:
+            new: list[str] = []
+            for sp in speakers:
+                if sp == self.robot:
+                    raise DataError(f"{sp!r} is the robot's name; a human turn needs a human "
+                                    f"speaker")
+                if sp == ALL:
+                    raise DataError("speaker cannot be ALL")
+                if sp not in self.state.humans and sp not in new:
+                    self._refuse_lookalike(sp)
+                    new.append(sp)
+            self._check_room(new)
+
     def observe(self, turn: Turn) -> None:
         """Add a finished turn (human or robot) to the state; constant work per turn."""
         if turn.dialogue_act not in FINE_ACTS:
@@ -408,11 +453,9 @@ class Session:
         with self._lock:
             known = set(self.state.humans) | {self.robot, ALL}
             new = {n for n in (turn.speaker, turn.addressee) if n is not None and n not in known}
-            if len(self.state.humans) + len(new) > MAX_HUMANS:
-                raise DataError(
-                    f"{', '.join(sorted(new))} would make more than {MAX_HUMANS} people "
-                    f"(already {', '.join(self.state.humans)}); hibridge models groups of at "
-                    f"most {MAX_HUMANS} people plus the robot")
+            for n in sorted(new):
+                self._refuse_lookalike(n)
+            self._check_room(sorted(new))
             self.state.update(turn)
             n = self.state.n_turns - 1
             if turn.speaker != self.robot:
@@ -447,14 +490,15 @@ class Session:
 
     # -- decisions ----------------------------------------------------------------------
 
-    def resolve_addressee(self) -> tuple[str, str]:
-        """(name, rule) of the individual the robot addresses (module docstring)."""
+    def resolve_addressee(self, leaf: str | None = None) -> tuple[str, str]:
+        """(name, rule) of the individual the robot addresses when it performs ``leaf``
+        (module docstring; None: the act is not known)."""
         from hibridge.runtime.addressee import resolve_individual
 
         act = self._activity
         return resolve_individual(self.transcript[-WINDOW:], self.state.humans, self.robot,
                                   {h: a.seconds for h, a in act.items()},
-                                  {h: a.last_turn for h, a in act.items()})
+                                  {h: a.last_turn for h, a in act.items()}, leaf)
 
     def decision_row(self) -> np.ndarray:
         """The (1, 158) raw feature row of the current decision point (what :meth:`decide`
@@ -488,7 +532,7 @@ class Session:
             if addr_class == ALL:
                 addressee, reason = ALL, "the model chose the whole group"
             elif addr_class == INDIVIDUAL and self.state.humans:
-                addressee, reason = self.resolve_addressee()
+                addressee, reason = self.resolve_addressee(leaf)
             elif addr_class == INDIVIDUAL:
                 addressee, reason = ALL, "nobody has joined yet, so the robot addresses everyone"
             else:  # a user hierarchy whose classes name participant slots (Leaf|part_2)
