@@ -146,3 +146,26 @@ def test_shell_with_llm_perception_and_generation(det_bundle: Any, tmp_path: Any
     spoken = [d["robot"] for d in docs if d["robot"] is not None]
     assert spoken and all(r["text"] == "What do you both like best here?"
                           and r["source"] == "llm" for r in spoken)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--robot-url", "http://robot.local", "--positions", "Pat=nan,Com=-30"],
+     "error: --positions 'Pat=nan,Com=-30': 'Pat=nan' is not a finite number of degrees, "
+     "e.g. left=30,right=-30"),
+    (["--robot-url", "http://robot.local", "--positions", "Pat=inf"],
+     "error: --positions 'Pat=inf': 'Pat=inf' is not a finite number of degrees, "
+     "e.g. left=30,right=-30"),
+    (["--robot-url", "http://[::1"],
+     "error: robot URL 'http://[::1' is not a valid URL (Invalid port: ':1'); give e.g. "
+     "http://192.168.1.20"),
+    (["--robot-url", "http://"],
+     "error: robot URL 'http://' has no host name or address after http://; give e.g. "
+     "http://192.168.1.20"),
+])
+def test_serve_refuses_bad_robot_options_before_serving(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Any, args: list[str], message: str) -> None:
+    rc, out, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory),
+                       "--db", str(tmp_path / "s.sqlite"), "--port", str(_free_port()), *args)
+    assert rc == 1 and out == "" and err.strip() == message
+

@@ -131,3 +131,45 @@ def test_http_robot_hibridge_dialect_and_errors(robot_server: ThreadingHTTPServe
     dead = HTTPRobot("http://127.0.0.1:9", timeout=0.5)
     with pytest.raises(ServiceError, match="is unreachable"):
         dead.set_light("listening")
+
+
+@pytest.mark.parametrize(("url", "message"), [
+    ("http://[::1", "robot URL 'http://[::1' is not a valid URL (Invalid port: ':1'); give "
+                    "e.g. http://192.168.1.20"),
+    ("http://", "robot URL 'http://' has no host name or address after http://; give e.g. "
+                "http://192.168.1.20"),
+    ("ftp://robot", "robot URL 'ftp://robot' must start with http:// or https://, e.g. "
+                    "http://192.168.1.20"),
+    ("http://robot:99999", "robot URL 'http://robot:99999' has port 99999; a port is 1 to "
+                           "65535"),
+    ("http://robot/?x=1", "robot URL 'http://robot/?x=1' has a query or a fragment; give the "
+                          "robot's base URL, e.g. http://192.168.1.20"),
+])
+def test_http_robot_url_is_checked_by_httpx_at_once(url: str, message: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        HTTPRobot(url)
+    assert str(e.value) == message
+    assert HTTPRobot("http://[::1]:8080/").base_url == "http://[::1]:8080"
+
+
+@pytest.mark.parametrize("yaw", [float("nan"), float("inf"), "left"])
+def test_http_robot_refuses_non_finite_positions(yaw: Any) -> None:
+    with pytest.raises(ConfigError, match=r"position of 'Pat': .* is not a finite number of "
+                                          r"degrees"):
+        HTTPRobot("http://robot.local", positions={"Pat": yaw, "Com": -30})
+
+
+def test_any_httpx_error_is_a_robot_error() -> None:
+    """httpx.InvalidURL and StreamError are not httpx.HTTPErrors: still the adapter's error."""
+    import httpx
+
+    from hibridge.errors import RobotError
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        raise httpx.InvalidURL("the bridge rejected the URL")
+
+    r = HTTPRobot("http://robot.local", transport=httpx.MockTransport(handler))
+    with pytest.raises(RobotError, match=r"robot at http://robot\.local/api/led is unreachable "
+                                         r"\(InvalidURL: the bridge rejected the URL\)"):
+        r.set_light("listening")
+    assert issubclass(RobotError, ServiceError)

@@ -551,3 +551,43 @@ def test_export_is_a_canonical_table(client: TestClient, tmp_path: Path) -> None
     assert client.get(f"/sessions/{sid}/export?format=jsonl").json()["table"].startswith("{")
     assert client.get(f"/sessions/{sid}/export?format=xml").status_code in (400, 422)
     assert client.get("/sessions/nope/export").status_code == 404
+
+
+def _failing_robot(state: dict[str, Any]) -> Any:
+    """An HTTPRobot whose speech endpoint answers 500 while ``state["down"]``."""
+    import httpx
+
+    from hibridge.runtime.robots import HTTPRobot
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        if state["down"] and req.url.path == "/api/tts/speak":
+            return httpx.Response(500, text="tts fault")
+        return httpx.Response(200, json={})
+
+    return lambda people: HTTPRobot("http://robot.local", participants=people,
+                                    transport=httpx.MockTransport(handler))
+
+
+def test_a_robot_that_is_down_is_a_502_and_the_turn_is_not_taken(
+        speaking_bundle: Any) -> None:
+    state = {"down": True}
+    app = create_app(speaking_bundle, names=["left", "right"], explain=False,
+                     robot=_failing_robot(state), workers=1)
+    with TestClient(app) as c:
+        sid = c.post("/sessions", json={}).json()["id"]
+        body = {"speaker": "left", "text": "Hello, where are the toilets?"}
+        r = c.post(f"/sessions/{sid}/utterances", json=body)
+        assert r.status_code == 502 and r.json()["error"].startswith("the robot failed, so "
+                                                                     "nothing was changed")
+        assert c.get(f"/sessions/{sid}").json()["turns"] == []
+        with c.websocket_connect(f"/sessions/{sid}/ws") as ws:
+            assert ws.receive_json()["type"] == "snapshot"
+            ws.send_json({"type": "utterance", **body})
+            err = ws.receive_json()
+            assert err["type"] == "error" and err["error"].startswith("the robot failed")
+        state["down"] = False
+        assert c.post(f"/sessions/{sid}/utterances", json=body).status_code == 200
+        turns = c.get(f"/sessions/{sid}").json()["turns"]
+        assert [t["speaker"] for t in turns] == ["left", "robot"]
+    spec = app.openapi()
+    assert "502" in spec["paths"]["/sessions/{sid}/utterances"]["post"]["responses"]

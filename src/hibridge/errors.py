@@ -53,3 +53,7 @@ class BundleError(HibridgeError):
 
 class ServiceError(HibridgeError):
     """An external service (LLM endpoint, robot) failed or is not configured."""
+
+
+class RobotError(ServiceError):
+    """The robot (its REST API) failed or could not be reached: not the caller's fault."""

@@ -65,6 +65,28 @@ def _adapters(perception: str, generation: str, scenario: str,
     return make_perception, make_generator
 
 
+def _positions(positions: str | None) -> dict[str, float]:
+    """``--positions left=30,right=-30`` as name -> finite yaw in degrees."""
+    import math
+
+    yaw: dict[str, float] = {}
+    for item in (positions or "").split(","):
+        if not item.strip():
+            continue
+        name, sep, value = item.partition("=")
+        try:
+            yaw[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ConfigError(f"--positions {positions!r}: expected name=degrees pairs, "
+                              f"e.g. left=30,right=-30")
+        if not math.isfinite(yaw[name.strip()]):
+            raise ConfigError(f"--positions {positions!r}: {item.strip()!r} is not a finite "
+                              f"number of degrees, e.g. left=30,right=-30")
+    return yaw
+
+
 def _robot_name(bundle: Any) -> str:
     return str((bundle.config.get("training_data") or {}).get("robot") or "robot")
 
@@ -131,21 +153,11 @@ def serve_cmd(
     bundle = resolve_bundle(bundle)
     b = load_bundle(bundle)
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
-    yaw: dict[str, float] = {}
-    for item in (positions or "").split(","):
-        if not item.strip():
-            continue
-        name, sep, value = item.partition("=")
-        try:
-            yaw[name.strip()] = float(value)
-        except ValueError:
-            sep = ""
-        if not sep or not name.strip():
-            raise ConfigError(f"--positions {positions!r}: expected name=degrees pairs, "
-                              f"e.g. left=30,right=-30")
+    yaw = _positions(positions)
     robot_factory = None
     if robot_url:
-        HTTPRobot(robot_url, dialect=robot_dialect).close()  # validate the options now
+        # validate the options now, not at the first robot turn
+        HTTPRobot(robot_url, dialect=robot_dialect, positions=yaw).close()
 
         def robot_factory(participants: Any) -> Any:
             return HTTPRobot(robot_url, dialect=robot_dialect, positions=yaw,

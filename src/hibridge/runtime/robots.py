@@ -33,6 +33,7 @@ layout ``{"left": 30, "right": -30}``); a participant without a position gets ya
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -40,7 +41,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import httpx
 
-from hibridge.errors import ConfigError, ServiceError
+from hibridge.errors import ConfigError, RobotError
 from hibridge.taxonomy import ALL, LEAVES
 
 #: Gaze target meaning "the midpoint between the participants" (group address).
@@ -186,26 +187,66 @@ class ConsoleRobot:
 DIALECTS: tuple[str, ...] = ("misty", "hibridge")
 
 
+def check_robot_url(base_url: str) -> str:
+    """``base_url`` without its trailing slash, checked with httpx's own parser (what every
+    request will parse), so that a bad URL is refused at start-up, not at the first turn."""
+    raw = str(base_url).strip()
+    what = f"robot URL {base_url!r}"
+    try:
+        parsed = httpx.URL(raw)
+        port = parsed.port
+    except (httpx.InvalidURL, TypeError, ValueError) as e:
+        raise ConfigError(f"{what} is not a valid URL ({e}); give e.g. "
+                          f"http://192.168.1.20") from None
+    if parsed.scheme not in ("http", "https") or "://" not in raw:
+        raise ConfigError(f"{what} must start with http:// or https://, e.g. "
+                          f"http://192.168.1.20")
+    if not parsed.host:
+        raise ConfigError(f"{what} has no host name or address after {parsed.scheme}://; "
+                          f"give e.g. {parsed.scheme}://192.168.1.20")
+    if port is not None and not 0 < port < 65536:
+        raise ConfigError(f"{what} has port {port}; a port is 1 to 65535")
+    if parsed.query or parsed.fragment:
+        raise ConfigError(f"{what} has a query or a fragment; give the robot's base URL, "
+                          f"e.g. http://192.168.1.20")
+    return raw.rstrip("/")
+
+
+def check_positions(positions: Mapping[str, Any]) -> dict[str, float]:
+    """Participant name -> head yaw in degrees, each a finite number (NaN or infinity would
+    fail every robot turn in the JSON encoder)."""
+    out: dict[str, float] = {}
+    for name, value in positions.items():
+        try:
+            yaw = float(value)
+        except (TypeError, ValueError):
+            yaw = math.nan
+        if not math.isfinite(yaw):
+            raise ConfigError(f"position of {name!r}: {value!r} is not a finite number of "
+                              f"degrees")
+        out[str(name)] = yaw
+    return out
+
+
 class HTTPRobot:
     """Posts JSON commands to a robot's REST endpoint (payloads in the module docstring).
 
-    ``positions`` maps participant names to head yaw (degrees) for the gaze rule. A failed
-    request raises ``ServiceError`` naming the URL and status, so a live run shows what broke.
+    ``positions`` maps participant names to head yaw (degrees, finite) for the gaze rule. The
+    URL is checked at once (``check_robot_url``); a failed request raises ``RobotError`` (a
+    ``ServiceError``) naming the URL and status, so a live run shows what broke.
     """
 
     def __init__(self, base_url: str, *, dialect: str = "misty",
                  positions: Mapping[str, float] | None = None,
                  participants: Sequence[str] = (), timeout: float = 5.0,
                  transport: httpx.BaseTransport | None = None):
-        url = str(base_url).strip().rstrip("/")
-        if not url.startswith(("http://", "https://")):
-            raise ConfigError(f"robot URL {base_url!r} must start with http:// or https://")
+        url = check_robot_url(base_url)
         if dialect not in DIALECTS:
             raise ConfigError(f"unknown robot dialect {dialect!r}; choose one of "
                               f"{', '.join(DIALECTS)}")
         self.base_url = url
         self.dialect = dialect
-        self.positions = {str(k): float(v) for k, v in (positions or {}).items()}
+        self.positions = check_positions(positions or {})
         self.participants = list(participants) or list(self.positions)
         self._http = httpx.Client(timeout=timeout, transport=transport)
         self._n_utterances = 0
@@ -218,12 +259,14 @@ class HTTPRobot:
         url = f"{self.base_url}{path}"
         try:
             r = self._http.post(url, json=payload)
-        except httpx.HTTPError as e:
-            raise ServiceError(f"robot at {url} is unreachable ({type(e).__name__}: {e}); "
-                               f"check the robot URL and that the robot is on") from e
+        # InvalidURL and StreamError are not HTTPErrors; a payload that JSON cannot encode
+        # (ValueError) cannot come from the checked positions, but must not be a crash either
+        except (httpx.HTTPError, httpx.InvalidURL, httpx.StreamError, ValueError) as e:
+            raise RobotError(f"robot at {url} is unreachable ({type(e).__name__}: {e}); "
+                             f"check the robot URL and that the robot is on") from e
         if r.status_code >= 400:
-            raise ServiceError(f"robot at {url} answered HTTP {r.status_code}: "
-                               f"{r.text[:200]}")
+            raise RobotError(f"robot at {url} answered HTTP {r.status_code}: "
+                             f"{r.text[:200]}")
 
     def yaw_of(self, target: str) -> float | None:
         if target == GROUP:

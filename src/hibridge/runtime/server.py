@@ -2,7 +2,7 @@
 
 Endpoints (JSON; every body and response is a pydantic model, so ``/openapi.json`` and
 ``/docs`` document them; errors are ``{"error": "..."}`` with 400 / 401 / 403 / 404 / 413 /
-415 / 429 / 503):
+415 / 429 / 503, and 502 when the robot failed: the step is not applied):
 
 ==========================================  =====================================================
 ``GET  /``                                  the browser page (HTML, script inlined)
@@ -87,7 +87,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
-from hibridge.errors import ConfigError, HibridgeError
+from hibridge.errors import ConfigError, HibridgeError, RobotError, ServiceError
 from hibridge.runtime.generation import SCENARIOS, Generator, TemplateGenerator
 from hibridge.runtime.manager import DialogueManager, Outcome, Steps
 from hibridge.runtime.perception import Perception, RuleBasedPerception
@@ -368,7 +368,7 @@ class VersionOut(BaseModel):
 
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorOut} for code in (400, 401, 403, 404, 413, 415, 429, 503)}
+    code: {"model": ErrorOut} for code in (400, 401, 403, 404, 413, 415, 429, 502, 503)}
 
 
 # -- validation messages --------------------------------------------------------------------
@@ -426,6 +426,13 @@ def _messages(errors: Sequence[dict[str, Any]]) -> tuple[int, str]:
         if m not in seen:
             seen.append(m)
     return status, "; ".join(seen)
+
+
+def _service_failed(exc: ServiceError) -> str:
+    """The message of a step refused because the robot (or another service) failed: the
+    session is as it was before the request, so the client may send it again."""
+    who = "the robot" if isinstance(exc, RobotError) else "a service the server uses"
+    return f"{who} failed, so nothing was changed (send the request again later): {exc}"
 
 
 def _shown(value: Any) -> str:
@@ -1472,6 +1479,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.exception_handler(HibridgeError)
     async def _lib_error(request: Request, exc: HibridgeError) -> JSONResponse:
+        if isinstance(exc, ServiceError):  # the robot failed, not the client: 502
+            return JSONResponse({"error": _service_failed(exc)}, status_code=502)
         return JSONResponse({"error": str(exc)}, status_code=400)
 
     @app.exception_handler(RequestValidationError)
@@ -1614,6 +1623,9 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                     except ValidationError as e:
                         raise ApiError(*_messages(e.errors())) from None
                     _, reply, version = await worker.step(sid, _utterance_step(msg_in))
+                except ServiceError as e:
+                    await error(_service_failed(e))
+                    continue
                 except (ApiError, HibridgeError) as e:
                     await error(getattr(e, "message", str(e)))
                     continue
