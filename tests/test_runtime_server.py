@@ -568,6 +568,46 @@ def _failing_robot(state: dict[str, Any]) -> Any:
                                     transport=httpx.MockTransport(handler))
 
 
+def test_a_robot_failure_at_an_open_floor_restores_the_whole_session(
+        speaking_bundle: Any) -> None:
+    """The robot fails while speaking at a FloorOpen decision (no human turn in the step):
+    the floor window, the rotation and the last decision in memory stay the database's, so
+    the retry decides and speaks."""
+    from hibridge.runtime.checkpoint import manager_state
+
+    state = {"down": False}
+    app = create_app(speaking_bundle, names=["left", "right"], explain=False,
+                     robot=_failing_robot(state), workers=1)
+    store = app.state.store
+    with TestClient(app) as c:
+        sid = c.post("/sessions", json={}).json()["id"]
+
+        def ev(**kw: Any) -> Any:
+            return c.post(f"/sessions/{sid}/events", json=kw)
+
+        ev(event="utterance", speaker="left", text="Hello there.", start=0.0, end=1.0)
+        r = ev(event="tick", now=3.5).json()
+        assert r["state"] == "robot_floor"
+        deadline = r["next_deadline"]
+        before = manager_state(store.get(sid).manager)
+        last = store.get(sid).manager.session.last_decision
+        state["down"] = True
+        r = ev(event="tick", now=deadline + 0.1)
+        m = store.get(sid).manager
+        stored = store.db.load(sid)
+        assert manager_state(m) == stored.turn_taking == before
+        assert m.turn_taking.floor_until == deadline
+        assert m.session.last_decision == last
+        assert r.status_code == 502
+        assert r.json()["error"] == (
+            "the robot failed, so nothing was changed (send the request again later): robot "
+            "at http://robot.local/api/tts/speak answered HTTP 500: tts fault")
+        state["down"] = False
+        r = ev(event="tick", now=deadline + 0.2).json()
+        assert [o["robot"] is not None for o in r["outcomes"]] == [True]
+        assert r["state"] == "robot_floor"
+
+
 def test_a_robot_that_is_down_is_a_502_and_the_turn_is_not_taken(
         speaking_bundle: Any) -> None:
     state = {"down": True}

@@ -88,6 +88,12 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from hibridge import __version__
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import ConfigError, HibridgeError, RobotError, ServiceError
+from hibridge.runtime.checkpoint import (
+    changed_since,
+    checkpoint,
+    manager_state,
+    restore_manager_state,
+)
 from hibridge.runtime.generation import SCENARIOS, Generator, TemplateGenerator
 from hibridge.runtime.manager import DialogueManager, Outcome, Steps
 from hibridge.runtime.perception import Perception, RuleBasedPerception
@@ -471,36 +477,6 @@ class _Entry:
     pending: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _tt_state(m: DialogueManager) -> dict[str, Any]:
-    """The manager's state that the transcript does not determine (JSON-safe): the turn
-    taker's open turn, floor window and talkers, and the generator's template rotation (the
-    robot's next sentence, hence its duration and the features after it, depends on it)."""
-    tt = m.turn_taking
-    p = tt.pending
-    out: dict[str, Any] = {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
-                           "floor_until": tt.floor_until,
-                           "talking": sorted([sp, t] for sp, t in tt.talking.items())}
-    state = getattr(m.generator, "state", None)
-    if callable(state):
-        out["generator"] = state()
-    return out
-
-
-def _tt_restore(m: DialogueManager, st: dict[str, Any]) -> None:
-    tt = m.turn_taking
-    p = st.get("pending")
-    tt.pending = None if p is None else Utterance(str(p[0]), str(p[1]), float(p[2]),
-                                                  float(p[3]))
-    tt.floor_until = st.get("floor_until")
-    # [speaker, onset time] pairs; before round 16, bare names (their onset time unknown: 0,
-    # so a session that an unanswered onset had silenced is released at its next tick)
-    tt.talking = dict((str(t), 0.0) if isinstance(t, str) else (str(t[0]), float(t[1]))
-                      for t in (st.get("talking") or ()))
-    restore = getattr(m.generator, "restore", None)
-    if callable(restore):
-        restore(st.get("generator"))
-
-
 class SessionStore:
     """Sessions by id: the database is the truth, memory a cache of rebuilt managers."""
 
@@ -540,7 +516,7 @@ class SessionStore:
         manager = self._make(participants, scenario, now)
         sid = uuid.uuid4().hex[:16]
         config = {"participants": list(manager.session.humans), "scenario": manager.scenario}
-        evicted = self.db.create(sid, client, now, config, _tt_state(manager),
+        evicted = self.db.create(sid, client, now, config, manager_state(manager),
                                  cap=self.max_sessions, per_client=self.max_per_client,
                                  ttl=self.ttl)
         for e in evicted:
@@ -556,7 +532,7 @@ class SessionStore:
                        stored.created)
         last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
         m.session.replay(stored.turns, last)
-        _tt_restore(m, stored.turn_taking)
+        restore_manager_state(m, stored.turn_taking)
         return _Entry(stored.id, stored.client, m, stored.version, stored.decisions)
 
     def get(self, sid: str, head: Any = _NO_HEAD) -> _Entry:
@@ -763,13 +739,15 @@ class SessionStore:
 
 class _Job:
     """One step in flight on one session: its generator (``StepFn``), the decision row it
-    waits on, and what the session held before it (so its write is what it added)."""
+    waits on, and what the session held before it (so its write is what it added, and a
+    failed step is known to have changed it)."""
 
     def __init__(self, entry: _Entry, fn: StepFn, version: int):
         m = entry.manager
         self.entry, self.version = entry, version
         self.predictor = m.session.predictor
-        self.n_turns, self.n_out = len(m.session.transcript), len(m.outcomes)
+        self.before = checkpoint(m)
+        self.n_turns, self.n_out = self.before.n_turns, self.before.n_outcomes
         self.n_dec = len(entry.decisions) + len(entry.pending)
         self._fn: StepFn | None = fn
         self._steps: Any = None
@@ -807,8 +785,10 @@ class _Job:
             self._steps.close()
 
     def changed(self) -> bool:
-        m = self.entry.manager
-        return len(m.session.transcript) != self.n_turns or len(m.outcomes) != self.n_out
+        """Whether the session differs from what it was before the step in anything: its
+        turns and outcomes, its last decision, the turn taker (a FloorOpen decision closes
+        the floor window before the robot speaks) or the generator's rotation."""
+        return changed_since(self.entry.manager, self.before)
 
     def write(self, now: float) -> tuple[Any, ...]:
         """The database write of what the step added (``SessionDB.append``'s arguments)."""
@@ -818,7 +798,7 @@ class _Job:
                          if o.decision is not None]
         seqs = list(enumerate(new_decisions, start=self.n_dec))
         msgs = self.result.broadcast if isinstance(self.result, _Reply) else []
-        return (self.entry.sid, self.version, now, new_turns, seqs, _tt_state(m), msgs)
+        return (self.entry.sid, self.version, now, new_turns, seqs, manager_state(m), msgs)
 
 
 class _Worker:

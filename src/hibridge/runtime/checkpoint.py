@@ -1,0 +1,99 @@
+"""A dialogue manager's whole state, saved and restored: what a refused step must give back,
+what ``/undo`` in the shell returns to, and what the service stores beside the transcript.
+
+The transcript determines the conversation state (features, activity), but not the rest:
+the turn taker's open turn, floor window and talkers, and the generator's template rotation
+(the robot's next sentence, hence its duration and the features after it, depends on it).
+``manager_state`` serialises that rest (JSON-safe); a :class:`Checkpoint` adds the counts of
+turns and outcomes and the last decision, and :func:`rollback` rebuilds the manager exactly as
+it was at the checkpoint (same clock origin, same rotation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from hibridge.runtime.manager import DialogueManager
+from hibridge.runtime.session import Decision, Session
+from hibridge.runtime.turn_taking import Utterance
+
+
+def manager_state(m: DialogueManager) -> dict[str, Any]:
+    """The manager's state that the transcript does not determine (JSON-safe): the turn
+    taker's open turn, floor window and talkers, and the generator's template rotation."""
+    tt = m.turn_taking
+    p = tt.pending
+    out: dict[str, Any] = {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
+                           "floor_until": tt.floor_until,
+                           "talking": sorted([sp, t] for sp, t in tt.talking.items())}
+    state = getattr(m.generator, "state", None)
+    if callable(state):
+        out["generator"] = state()
+    return out
+
+
+def restore_manager_state(m: DialogueManager, st: dict[str, Any]) -> None:
+    """Set what :func:`manager_state` saved."""
+    tt = m.turn_taking
+    p = st.get("pending")
+    tt.pending = None if p is None else Utterance(str(p[0]), str(p[1]), float(p[2]),
+                                                  float(p[3]))
+    tt.floor_until = st.get("floor_until")
+    # [speaker, onset time] pairs; before round 16, bare names (their onset time unknown: 0,
+    # so a session that an unanswered onset had silenced is released at its next tick)
+    tt.talking = dict((str(t), 0.0) if isinstance(t, str) else (str(t[0]), float(t[1]))
+                      for t in (st.get("talking") or ()))
+    restore = getattr(m.generator, "restore", None)
+    if callable(restore):
+        restore(st.get("generator"))
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A manager's state at one moment: its first ``n_turns`` turns and ``n_outcomes``
+    outcomes, its last decision, and :func:`manager_state`."""
+
+    n_turns: int
+    n_outcomes: int
+    last_decision: Decision | None
+    state: dict[str, Any]
+
+
+def checkpoint(m: DialogueManager) -> Checkpoint:
+    """The manager's state now (cheap: counts, a reference and a small dict)."""
+    s = m.session
+    return Checkpoint(len(s.transcript), len(m.outcomes), s.last_decision, manager_state(m))
+
+
+def changed_since(m: DialogueManager, cp: Checkpoint) -> bool:
+    """Whether anything of the manager's state differs from ``cp`` (a step that failed
+    half-way may have moved only the turn taker, the rotation or the last decision)."""
+    s = m.session
+    return (len(s.transcript) != cp.n_turns or len(m.outcomes) != cp.n_outcomes
+            or s.last_decision is not cp.last_decision or manager_state(m) != cp.state)
+
+
+def session_origin(s: Session) -> float:
+    """The clock reading at which ``s`` started (its ``started_at``, else derived from the
+    clock), so that a rebuilt session keeps the conversation clock running."""
+    if s.started_at is not None:
+        return float(s.started_at)
+    return s.clock() - s.now()
+
+
+def rollback(m: DialogueManager, cp: Checkpoint) -> DialogueManager:
+    """A manager exactly as ``m`` was at ``cp``: the session rebuilt from the turns it had
+    then (same participants, robot, clock origin and explanations), the outcomes up to then,
+    the turn taker and the generator's rotation as saved. Perception, generator, robot and
+    turn taker objects are ``m``'s own (their state is reset to the checkpoint)."""
+    old = m.session
+    turns = list(old.transcript[:cp.n_turns])
+    session = Session(old.bundle, list(old.participants or ()), robot=old.robot,
+                      clock=old.clock, explain=old.explain, started_at=session_origin(old))
+    session.replay(turns, cp.last_decision)
+    new = DialogueManager(session, perception=m.perception, generator=m.generator,
+                          robot=m.robot, turn_taking=m.turn_taking, scenario=m.scenario)
+    new.outcomes = list(m.outcomes[:cp.n_outcomes])
+    restore_manager_state(new, cp.state)
+    return new
