@@ -169,3 +169,29 @@ def test_serve_refuses_bad_robot_options_before_serving(
                        "--db", str(tmp_path / "s.sqlite"), "--port", str(_free_port()), *args)
     assert rc == 1 and out == "" and err.strip() == message
 
+
+def _bytes_stdin(monkeypatch: pytest.MonkeyPatch, data: bytes) -> None:
+    """stdin as a real (strict UTF-8) text stream over bytes, like a pipe."""
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(data), encoding="utf-8"))
+
+
+def test_shell_refuses_a_line_that_is_not_utf8_and_goes_on(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Any) -> None:
+    from hibridge.data.io import read_dataset
+
+    rec = tmp_path / "bad-rec.csv"
+    _bytes_stdin(monkeypatch, b"Pat: caf\xe9 au lait?\n\xffPat: hi\nPat: caf\xc3\xa9?\n")
+    rc = main(["shell", str(det_bundle.directory), "--json", "--record", str(rec)])
+    out, err = capsys.readouterr()
+    assert rc == 1
+    assert err.splitlines() == [
+        "line 1: byte 0xe9 at character 9 is not UTF-8; the line was ignored (type it again "
+        "as UTF-8 text)",
+        "line 2: byte 0xff at character 1 is not UTF-8; the line was ignored (type it again "
+        "as UTF-8 text)"]
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert [(d["human"]["speaker"], d["human"]["text"]) for d in docs] == [("Pat", "café?")]
+    conv = read_dataset(rec).conversations[0]
+    assert [t.speaker for t in conv.turns if t.speaker != "robot"] == ["Pat"]
+

@@ -13,6 +13,7 @@ from typing import Any
 import typer
 from rich.markup import escape
 
+from hibridge._text import unicode_problem
 from hibridge.commands._console import console, err_console
 from hibridge.commands.runtime import SCENARIO_CHOICES
 from hibridge.errors import ConfigError, HibridgeError
@@ -142,13 +143,23 @@ def _setup_readline() -> Any:
 def _lines(interactive: bool) -> Iterator[str]:
     """Typed lines (readline-edited, with a prompt) on a terminal, else stdin as it comes."""
     if not interactive:
-        yield from sys.stdin
+        # bytes that are not text in the input's encoding must not end the session: each line
+        # is decoded on its own, keeping such bytes as surrogates for the line to be refused
+        stream = getattr(sys.stdin, "buffer", None)
+        if stream is None:  # a text stream (tests, an embedding program)
+            yield from sys.stdin
+            return
+        encoding = getattr(sys.stdin, "encoding", None) or "utf-8"
+        for raw in stream:
+            yield raw.decode(encoding, "surrogateescape")
         return
     rl = _setup_readline()
     try:
         while True:
             try:
                 yield input("> ")
+            except UnicodeDecodeError as e:  # the terminal sent bytes of another encoding
+                yield bytes(e.object).decode(e.encoding, "surrogateescape")
             except (EOFError, KeyboardInterrupt):
                 console.print()
                 return
@@ -283,6 +294,10 @@ def shell_cmd(
 
     for lineno, raw in enumerate(_lines(interactive), start=1):
         line = raw.strip()
+        problem = unicode_problem(line)
+        if problem is not None:  # echoing it would fail too: say where, not what
+            fail(lineno, f"{problem}; the line was ignored (type it again as UTF-8 text)")
+            continue
         if not line or line.startswith("#"):
             continue
         if line.startswith("/"):

@@ -86,6 +86,7 @@ from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
+from hibridge._text import unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import ConfigError, HibridgeError, RobotError, ServiceError
 from hibridge.runtime.checkpoint import (
@@ -159,11 +160,9 @@ def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
         if not v:
             raise PydanticCustomError("empty", "must be a non-empty string ({what})",
                                       {"what": kind})
-        try:
-            v.encode("utf-8")
-        except UnicodeEncodeError:
+        if unicode_problem(v) is not None:
             raise PydanticCustomError("unicode", "is not valid unicode (a lone surrogate "
-                                      "such as \\ud800)") from None
+                                      "such as \\ud800)")
         if len(v) > limit:
             raise PydanticCustomError("too_long" if status_413 else "name_too_long",
                                       "is longer than {limit} characters", {"limit": limit})

@@ -1,0 +1,20 @@
+"""Text that cannot be written as UTF-8: lone surrogates, which is how Python hands over the
+bytes of input that was not UTF-8 (``surrogateescape``), or what a JSON ``\\ud800`` escape
+decodes to. Such a string breaks every later write (tables, JSON, the terminal), so it is
+refused where it comes in. Neutral (no hibridge imports), so every layer can use it."""
+
+from __future__ import annotations
+
+
+def unicode_problem(text: str) -> str | None:
+    """None when ``text`` is valid unicode (encodable as UTF-8), else what is wrong with it,
+    for a message: the first byte that was not UTF-8, or the first lone surrogate."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as e:
+        c = text[e.start]
+        at = f"at character {e.start + 1}"
+        if 0xDC80 <= ord(c) <= 0xDCFF:  # an undecodable byte kept by surrogateescape
+            return f"byte 0x{ord(c) - 0xDC00:02x} {at} is not UTF-8"
+        return f"lone surrogate \\u{ord(c):04x} {at} is not valid unicode"
+    return None
