@@ -154,3 +154,47 @@ def test_shell_command_errors(bundle: Any, tmp_path: Path, monkeypatch: pytest.M
     rc, _, err = run(monkeypatch, capsys, "", "shell", str(bundle.directory), "--record",
                      str(tmp_path / "r.txt"))
     assert rc == 1 and "use a .csv or .jsonl file name" in err
+
+
+@pytest.fixture(scope="module")
+def speaking(bundle: Any) -> Any:
+    import copy
+    import dataclasses
+
+    gate = copy.copy(bundle.gate)
+    gate.threshold = 0.0  # the robot always speaks
+    return dataclasses.replace(bundle, gate=gate)
+
+
+class _Readdressing:
+    """LLM-like generation that addresses someone else than the decision did."""
+
+    def __init__(self) -> None:
+        self.inner = TemplateGenerator("generic")
+
+    def generate(self, request: Any) -> Any:
+        import dataclasses
+
+        g = self.inner.generate(request)
+        other = next(h for h in request.speakers if h != request.addressee)
+        return dataclasses.replace(g, addressee=other, source="llm")
+
+
+def test_the_shell_shows_whom_the_robot_addressed(speaking: Any) -> None:
+    from rich.console import Console
+
+    from hibridge.commands.shell import _render
+
+    s = Session(speaking, ["alice", "bob"], explain=False)
+    m = DialogueManager(s, generator=_Readdressing())
+    out = m.handle_utterance("alice", "Hello robot, where is the cafeteria?")
+    d, r = out.decision, out.robot
+    assert d is not None and r is not None and r.turn.addressee != d.addressee
+    buf = io.StringIO()
+    _render(out, Console(file=buf, width=300, color_system=None))
+    lines = buf.getvalue().splitlines()
+    robot_line = next(x for x in lines if x.startswith("  robot -> "))
+    assert robot_line.startswith(f"  robot -> {r.turn.addressee} [")
+    assert f"    addressee {r.turn.addressee}: chosen by the llm generation (the decision's " \
+        f"rule gave {d.addressee}: {d.addressee_reason})" in lines
+    assert f"It addressed {r.turn.addressee}: chosen by the llm generation" in why_text(m)

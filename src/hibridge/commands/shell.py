@@ -66,14 +66,23 @@ def _render(out: Any, console_: Any, announced: set[str] | None = None) -> None:
         r = out.robot
         console_.print(f"  [bold red]{escape(r.turn.speaker)}[/] -> {escape(r.turn.addressee)}"
                        f" [{escape(d.leaf)}]: {escape(r.turn.text)}")
-        if d.addressee_class == "INDIVIDUAL":
-            console_.print(f"    [dim]addressee {escape(d.addressee)}: "
-                           f"{escape(d.addressee_reason)}[/]")
+        if d.addressee_class == "INDIVIDUAL" or r.turn.addressee != d.addressee:
+            console_.print(f"    [dim]addressee {escape(_addressed(d, r))}[/]")
         if r.fallback_reason:
             note = escape(_once(r.fallback_reason, "generation", announced))
             console_.print(f"    [yellow]{note}[/]")
     if d.explanation:
         console_.print("  [dim]" + escape(d.explanation["text"]).replace("\n", "\n  ") + "[/]")
+
+
+def _addressed(d: Any, r: Any) -> str:
+    """Whom the robot addressed and why: the decision's rule, or the generator's choice when
+    it re-addressed (LLM generation may pick another listener, paper Step 7)."""
+    used = r.turn.addressee
+    if used == d.addressee:
+        return f"{used}: {d.addressee_reason}"
+    return (f"{used}: chosen by the {r.source} generation (the decision's rule gave "
+            f"{d.addressee}: {d.addressee_reason})")
 
 
 def why_text(manager: Any) -> str:
@@ -89,7 +98,10 @@ def why_text(manager: Any) -> str:
                  + f" (entropy {d.entropy:.2f} nats, mutual information "
                  f"{d.mutual_information:.3f}).")
     if d.speak:
-        lines.append(f"It addressed {d.addressee}: {d.addressee_reason}.")
+        robot = next((o.robot for o in reversed(manager.outcomes) if o.decision is d), None)
+        addressed = (f"{d.addressee}: {d.addressee_reason}" if robot is None
+                     else _addressed(d, robot))
+        lines.append(f"It addressed {addressed}.")
     if d.explanation:
         lines.append(d.explanation["text"])
         if d.explanation.get("paths"):
