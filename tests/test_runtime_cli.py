@@ -195,3 +195,27 @@ def test_shell_refuses_a_line_that_is_not_utf8_and_goes_on(
     conv = read_dataset(rec).conversations[0]
     assert [t.speaker for t in conv.turns if t.speaker != "robot"] == ["Pat"]
 
+
+def test_shell_state_under_json_is_one_line(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out, err = run(monkeypatch, capsys, "left: Hello robot!\n/state\n", "shell",
+                       str(det_bundle.directory), "--names", "left,right", "--json")
+    assert rc == 0 and err == ""
+    lines = out.splitlines()
+    assert len(lines) == 2
+    state = json.loads(lines[1])
+    assert [t["speaker"] for t in state["turns"]][0] == "left"
+    assert state["participants"] == ["left", "right"]
+
+
+def test_a_file_given_for_a_bundle_is_called_a_file(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Any) -> None:
+    table = tmp_path / "sim.csv"
+    table.write_text("conversation_id,turn,speaker,addressee,dialogue_act\n")
+    rc, _, err = run(monkeypatch, capsys, "", "replay", str(table), str(table))
+    assert rc == 1
+    assert err.strip() == (f"error: {table} is a file, not a hibridge bundle directory; give "
+                           "the directory written by `hibridge train`")
+    rc, _, err = run(monkeypatch, capsys, "", "shell", str(tmp_path / "missing"))
+    assert rc == 1 and "is not a hibridge bundle directory (it does not exist)" in err

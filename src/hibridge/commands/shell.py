@@ -320,7 +320,11 @@ def shell_cmd(
             if cmd == "/help":
                 say(HELP)
             elif cmd == "/state":
-                console.print_json(json.dumps(manager.to_dict()))
+                if as_json:  # one object per line, like every other --json output
+                    sys.stdout.write(json.dumps(manager.to_dict()) + "\n")
+                    sys.stdout.flush()
+                else:
+                    console.print_json(json.dumps(manager.to_dict()))
             elif cmd == "/why":
                 say(why_text(manager))
             elif cmd == "/undo":

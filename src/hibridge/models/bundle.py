@@ -228,6 +228,9 @@ def load_bundle(directory: str | Path) -> Bundle:
     from hibridge.estimators import load_estimator
 
     d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise BundleError(f"{d} is a file, not a hibridge bundle directory; give the directory "
+                          "written by `hibridge train`")
     if not d.is_dir():
         raise BundleError(f"{d} is not a hibridge bundle directory (it does not exist)")
     if not (d / BUNDLE_FILE).exists() and ((d / CONFIG_FILE).exists()
