@@ -152,3 +152,32 @@ def test_replay_cli(bundle: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     assert rc == 1 and "--perception 'nonsense'" in err
     rc = main(["replay", str(bundle.directory), str(data), "--conversation", "zzz"])
     assert rc == 1 and "no conversation 'zzz'" in capsys.readouterr().err
+
+
+def test_perceived_replay_of_a_table_without_text_is_refused(
+        bundle: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Perception reads text: a table without it is refused (as train-tagger refuses it),
+    not scored on empty strings; gold perception needs no text."""
+    conv = simulated().conversations[0]
+    bare = Dataset([replace(conv, turns=[replace(t, text="") for t in conv.turns])])
+    with pytest.raises(DataError) as e:
+        replay(bundle, bare, RuleBasedPerception(), perception_name="rules")
+    assert str(e.value) == ("<input>: no text in its human turns; perception rules reads the "
+                            "text of each turn: replay it with gold perception (--perception "
+                            "gold, the data's own labels)")
+    assert len(replay(bundle, bare).points) == len(conv.turns)
+    data = tmp_path / "notext.csv"
+    with data.open("w", newline="") as fh:  # no text column at all
+        w = csv.writer(fh)
+        w.writerow(["conversation_id", "turn", "speaker", "addressee", "dialogue_act", "start",
+                    "end"])
+        for t in conv.turns:
+            w.writerow([conv.conversation_id, t.turn, t.speaker, t.addressee or "",
+                        t.dialogue_act, t.start, t.end])
+    assert main(["replay", str(bundle.directory), str(data), "--perception", "rules"]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == (f"error: {data}: no text in its human turns; perception rules "
+                           "reads the text of each turn: replay it with gold perception "
+                           "(--perception gold, the data's own labels)")
+    assert main(["replay", str(bundle.directory), str(data)]) == 0
+    assert "perception gold" in capsys.readouterr().out

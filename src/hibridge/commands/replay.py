@@ -68,7 +68,7 @@ def replay_cmd(
     from hibridge.data.io import read_dataset
     from hibridge.data.schema import DEFAULT_ROBOT
     from hibridge.models.bundle import load_bundle
-    from hibridge.outputs import check_distinct, check_output_file
+    from hibridge.outputs import check_distinct, check_output_file, input_file
     from hibridge.runtime.replay import replay
 
     if out is not None:  # before the replay, not after it
@@ -78,7 +78,7 @@ def replay_cmd(
     robot = robot or (b.config.get("training_data") or {}).get("robot") or DEFAULT_ROBOT
     ds = read_dataset(data, robot=robot)
     perc, name = _perception(perception, llm_config)
-    with progress_bars() as cb:
+    with progress_bars() as cb, input_file(data):
         res = replay(b, ds, perc, conversation=conversation, perception_name=name,
                      progress=cb)
     if out is not None:

@@ -271,6 +271,12 @@ def replay(bundle: Any, data: Dataset | Sequence[Conversation],
         raise DataError("the data has no conversations to replay")
     name = perception_name or ("gold" if perception is None
                                else str(getattr(perception, "source", type(perception).__name__)))
+    if perception is not None and not any(t.text.strip() for c in convs for t in c.turns
+                                          if t.speaker != c.robot):
+        # perceiving empty strings would score a perception that never saw anything
+        raise DataError(f"no text in its human turns; perception {name} reads the text of "
+                        f"each turn: replay it with gold perception (--perception gold, the "
+                        f"data's own labels)")
     result = ReplayResult([], tuple(bundle.classes), float(bundle.gate.threshold), name)
     for k, conv in enumerate(convs):
         replay_conversation(bundle, conv, perception, result, explain)
