@@ -166,6 +166,90 @@ def speaking(bundle: Any) -> Any:
     return dataclasses.replace(bundle, gate=gate)
 
 
+def test_export_writes_the_table_and_its_decisions_or_neither(
+        bundle: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    import hibridge._atomic as atomic
+    from hibridge.outputs import OutputError
+
+    m = _manager(bundle)
+    m.handle_utterance("alice", "Hello robot!")
+    half = tmp_path / "half.csv"
+    decisions_path(half).mkdir()
+    with pytest.raises(OutputError, match="half.decisions.jsonl: is a directory"):
+        export_session(m, half)
+    assert not half.exists()
+    # the second rename fails: the first file gets its old contents back
+    table = tmp_path / "s.csv"
+    export_session(m, table)
+    old = (table.read_bytes(), decisions_path(table).read_bytes())
+    m.handle_utterance("bob", "Where is the cafeteria?")
+    real = os.replace
+
+    def replace(src: Any, dst: Any) -> None:
+        if Path(dst) == decisions_path(table) and str(src).endswith(".tmp"):
+            raise OSError(28, "No space left on device")  # the new file, not the rollback
+        real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", replace)
+    with pytest.raises(OutputError) as e:
+        export_session(m, table)
+    assert str(e.value) == (f"{table}: cannot write the export (no space left on the "
+                            f"device); nothing was written")
+    monkeypatch.setattr(atomic.os, "replace", real)
+    assert (table.read_bytes(), decisions_path(table).read_bytes()) == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["half.decisions.jsonl", "s.csv",
+                                                           "s.decisions.jsonl"]
+    export_session(m, table)
+    assert len(read_dataset(table).conversations[0].turns) == m.session.n_turns
+
+
+def test_shell_export_refuses_in_one_line_and_the_session_goes_on(
+        bundle: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import hibridge._atomic as atomic
+
+    data = tmp_path / "data.csv"
+    data.write_text("precious\n")
+    rec, new, full = tmp_path / "rec.csv", tmp_path / "new.csv", tmp_path / "full.csv"
+    real = atomic.atomic_write_texts
+
+    def write(files: Any) -> None:
+        if any(Path(p).name == "full.csv" for p, _ in files):
+            raise OSError(28, "No space left on device")
+        real(files)
+
+    monkeypatch.setattr(atomic, "atomic_write_texts", write)
+    script = (f"alice: Hello robot!\n/export /sys/x.csv\n/export {data}\n/export {rec}\n"
+              f"/export {decisions_path(rec)}\n/export {new}\n/export {new}\n"
+              f"/export {new} --force\n/export --force\n/export {full}\n"
+              "bob: Where is the cafeteria?\n/quit\n")
+    rc, out, err = run(monkeypatch, capsys, script, "shell", str(bundle.directory),
+                       "--names", "alice,bob", "--record", str(rec))
+    assert rc == 1
+    assert err.splitlines() == [
+        "line 2: /sys/x.csv: /sys is a system directory; write the session table elsewhere",
+        f"line 3: {data}: already exists; /export would replace it: add --force (/export "
+        f"{data} --force) or choose another file",
+        f"line 4: {rec}: /export would write over the --record files ({rec} and "
+        f"{decisions_path(rec)}), which already hold this session; export to another file",
+        f"line 5: {decisions_path(rec)}: /export would write over the --record files ({rec} "
+        f"and {decisions_path(rec)}), which already hold this session; export to another "
+        f"file",
+        f"line 7: {new}: already exists; /export would replace it: add --force (/export "
+        f"{new} --force) or choose another file",
+        "line 9: /export needs a file name, e.g. /export session.csv",
+        f"line 10: {full}: cannot write the export (no space left on the device); nothing "
+        f"was written"]
+    assert data.read_text() == "precious\n"
+    assert out.count(f"wrote {new} (") == 2  # line 6, and line 8 with --force
+    assert not full.exists() and not decisions_path(full).exists()
+    # the line after the errors was read and recorded
+    assert [t.text for t in read_dataset(rec).conversations[0].turns
+            if t.speaker != "robot"] == ["Hello robot!", "Where is the cafeteria?"]
+
+
 class _Readdressing:
     """LLM-like generation that addresses someone else than the decision did."""
 

@@ -9,7 +9,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -46,6 +46,58 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` to ``path`` atomically (UTF-8)."""
     with atomic_open(path, "w") as fh:
         fh.write(text)
+
+
+def atomic_write_texts(files: Sequence[tuple[str | os.PathLike[str], str]]) -> None:
+    """Write several files all-or-nothing (UTF-8): every temporary file is written and
+    synced first, then each replaces its target; if any step fails, the targets already
+    replaced get their old contents back (or are removed if they did not exist) and the error
+    is raised. For files that only make sense together (a table and its decisions)."""
+    temps: list[tuple[Path, str]] = []
+    moved: list[tuple[Path, str | None]] = []  # (target, its old file moved aside, or None)
+    umask = os.umask(0)
+    os.umask(umask)
+    try:
+        for path, text in files:
+            target = Path(path)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
+                                       dir=target.parent)
+            temps.append((target, tmp))
+            os.chmod(tmp, 0o666 & ~umask)
+            with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+        for target, tmp in temps:
+            old: str | None = None
+            if target.is_file():
+                fd, old = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".old",
+                                           dir=target.parent)
+                os.close(fd)
+                try:
+                    os.replace(target, old)
+                except BaseException:
+                    with contextlib.suppress(OSError):
+                        os.unlink(old)
+                    raise
+            moved.append((target, old))
+            os.replace(tmp, target)
+    except BaseException:
+        for target, old in reversed(moved):
+            with contextlib.suppress(OSError):
+                if old is not None:
+                    os.replace(old, target)
+                elif target.is_file():
+                    os.unlink(target)
+        for _, tmp in temps:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        raise
+    for _, old in moved:
+        if old is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(old)
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:

@@ -26,6 +26,7 @@ Slash commands:
   /undo           take back the last human turn (and the robot's reply to it)
   /state          the transcript and the last decision as JSON
   /export FILE    write the session as a canonical table FILE (.csv or .jsonl) + decisions
+                  (an existing file is replaced only with /export FILE --force)
   /quit, /exit    end the session (Ctrl+D too)
 Up/down arrows recall earlier lines; the history is kept in ~/.hibridge_history."""
 
@@ -227,6 +228,48 @@ def check_record_out(record: Path, force: bool) -> None:
                               "or choose another --record")
 
 
+def export_target(arg: str) -> tuple[Path, bool]:
+    """``/export FILE [--force]`` (``--force`` before or after the file name) as (file,
+    force)."""
+    import re
+
+    m = re.fullmatch(r"\s*(--force(?:\s+|$))?(.*?)((?:^|\s+)--force)?\s*", arg)
+    force, arg = (bool(m.group(1) or m.group(3)), m.group(2)) if m else (False, arg.strip())
+    if not arg:
+        raise ConfigError("/export needs a file name, e.g. /export session.csv")
+    if arg.startswith("-"):
+        raise ConfigError(f"/export: unknown option {arg.split()[0]!r}; the only one is "
+                          "--force (/export FILE --force)")
+    return Path(arg), force
+
+
+def check_export_out(path: Path, force: bool, record: Path | None,
+                     llm_config: Path | None = None) -> None:
+    """``/export FILE``: never the --record pair or an input of the shell, and no existing
+    file replaced unless the command says ``--force``; checked before anything is written."""
+    from hibridge.outputs import check_output_file, same_path
+    from hibridge.runtime.export import decisions_path
+
+    ours = [path, decisions_path(path)]
+    check_output_file(path, "session table")
+    check_output_file(ours[1], "decisions file")
+    if record is not None:
+        kept = [record, decisions_path(record)]
+        if any(same_path(a, b) for a in ours for b in kept):
+            raise ConfigError(f"{path}: /export would write over the --record files "
+                              f"({record} and {decisions_path(record)}), which already hold "
+                              f"this session; export to another file")
+    if llm_config is not None and any(same_path(a, llm_config) for a in ours):
+        raise ConfigError(f"{path}: is the --llm-config file; writing it would destroy it: "
+                          f"export to another file")
+    if force:
+        return
+    for p in ours:
+        if p.exists():
+            raise ConfigError(f"{p}: already exists; /export would replace it: add --force "
+                              f"(/export {path} --force) or choose another file")
+
+
 def shell_cmd(
     bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
                                          help="Trained bundle directory (hibridge train; "
@@ -260,11 +303,12 @@ def shell_cmd(
     (`printf 'left: hello\\n' | hibridge shell BUNDLE --json`). On a terminal the line can
     be edited and earlier lines recalled with the arrow keys. Slash commands: /help, /why
     (explain the last decision), /undo (take back the last turn), /state (JSON),
-    /export FILE (the session as a canonical table + decisions), /quit.
+    /export FILE [--force] (the session as a canonical table + decisions), /quit.
     """
     from hibridge.commands._bundles import resolve_bundle
     from hibridge.commands.runtime import _adapters, _names, _robot_name
     from hibridge.models.bundle import load_bundle
+    from hibridge.outputs import os_error_message
     from hibridge.runtime.export import decisions_path, export_session
     from hibridge.runtime.manager import DialogueManager
     from hibridge.runtime.robots import RecordingRobot
@@ -304,6 +348,25 @@ def shell_cmd(
                           soft_wrap=True)
         n_errors += 1
 
+    def keep_record(lineno: int) -> None:
+        """Rewrite the --record pair after a change (a failure is one line; the session goes
+        on)."""
+        if record is None or not manager.session.n_turns:
+            return
+        try:
+            export_session(manager, record)
+        except HibridgeError as e:
+            fail(lineno, f"--record not updated: {e}")
+        except OSError as e:
+            fail(lineno, f"--record not updated: {os_error_message(e)}")
+
+    def export(arg: str) -> None:
+        path, force_it = export_target(arg)
+        check_export_out(path, force_it, record, llm_config)
+        exp = export_session(manager, path)
+        say(f"wrote {path} ({len(exp.dataset.conversations[0].turns)} turns) and "
+            f"{decisions_path(path)} ({len(exp.decisions)} decisions)")
+
     for lineno, raw in enumerate(_lines(interactive), start=1):
         line = raw.strip()
         problem = unicode_problem(line)
@@ -334,19 +397,14 @@ def shell_cmd(
                     fail(lineno, str(e))
                     continue
                 say(f"undone; {manager.session.n_turns} turns remain")
-                if record is not None and manager.session.n_turns:
-                    export_session(manager, record)
+                keep_record(lineno)
             elif cmd == "/export":
-                if not arg:
-                    fail(lineno, "/export needs a file name, e.g. /export session.csv")
-                    continue
                 try:
-                    exp = export_session(manager, Path(arg))
+                    export(arg)
                 except HibridgeError as e:
                     fail(lineno, str(e))
-                    continue
-                say(f"wrote {arg} ({len(exp.dataset.conversations[0].turns)} turns) and "
-                    f"{decisions_path(arg)} ({len(exp.decisions)} decisions)")
+                except OSError as e:  # a refused export never ends the session
+                    fail(lineno, os_error_message(e))
             else:
                 fail(lineno, f"unknown command {cmd!r}; /help lists the commands")
             continue
@@ -364,8 +422,7 @@ def shell_cmd(
             sys.stdout.flush()
         else:
             _render(out, console, announced)
-        if record is not None:
-            export_session(manager, record)
+        keep_record(lineno)
     if n_errors and not interactive:
         raise typer.Exit(1)
 

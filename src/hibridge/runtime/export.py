@@ -40,7 +40,8 @@ class SessionExport:
         with tempfile.TemporaryDirectory() as d:
             p = Path(d) / f"session.{fmt}"
             write_dataset(self.dataset, p)
-            return p.read_text(encoding="utf-8")
+            # bytes, not read_text: universal newlines would turn a CR inside a text into LF
+            return p.read_bytes().decode("utf-8")
 
     def decisions_jsonl(self) -> str:
         buf = io.StringIO()
@@ -112,14 +113,33 @@ def decisions_path(path: str | Path) -> Path:
 def export_session(source: Any, path: str | Path, conversation_id: str = "live-session"
                    ) -> SessionExport:
     """Write the session as a canonical table at ``path`` (.csv or .jsonl) and its decisions
-    at ``decisions_path(path)``; both atomically (nothing is written if the table is
-    invalid). Returns what was written."""
-    from hibridge._atomic import atomic_write_text
-    from hibridge.data.io import write_dataset
+    at ``decisions_path(path)``, all-or-nothing: both files are written, or neither changes
+    (a table without its decisions would be a different export). The paths are checked
+    first; an OS error while writing is an ``OutputError`` naming the file. Returns what was
+    written. Whether an existing file may be replaced is the caller's decision."""
+    from hibridge._atomic import atomic_write_texts
+    from hibridge.data.io import _format_of, meta_path
+    from hibridge.outputs import OutputError, check_distinct, check_output_file, os_error_message
 
+    table, decisions = Path(path), decisions_path(path)
     exp = session_export(source, conversation_id)
     if not exp.dataset.conversations[0].turns:
         raise DataError("the session has no turns yet; nothing to export")
-    write_dataset(exp.dataset, path)
-    atomic_write_text(decisions_path(path), exp.decisions_jsonl())
+    fmt = _format_of(table)
+    check_output_file(table, "session table")
+    check_output_file(decisions, "decisions file")
+    check_distinct([("the table", table), ("its decisions", decisions)])
+    text, lines = exp.table(fmt), exp.decisions_jsonl()  # both valid before either is written
+    try:
+        atomic_write_texts([(table, text), (decisions, lines)])
+    except OSError as e:
+        reason = os_error_message(OSError(e.errno, e.strerror)) if e.errno else str(e)
+        raise OutputError(f"{table}: cannot write the export ({reason}); nothing was "
+                          f"written") from None
+    stale = meta_path(table)  # the notes of an older table there do not describe this one
+    try:
+        stale.unlink(missing_ok=True)
+    except OSError as e:
+        raise OutputError(f"{stale}: wrote {table} and {decisions} but cannot remove this "
+                          f"stale sidecar of an older table ({e.strerror}); remove it") from None
     return exp
