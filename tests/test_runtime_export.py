@@ -16,8 +16,9 @@ from _helpers_runtime import SMALL_PARAMS, trained_bundle
 from hibridge.cli import main
 from hibridge.commands.shell import undo, why_text
 from hibridge.data.io import read_dataset, validate_file
-from hibridge.errors import DataError
+from hibridge.errors import DataError, HibridgeError
 from hibridge.models.bundle import train_bundle
+from hibridge.runtime.checkpoint import checkpoint, manager_state
 from hibridge.runtime.export import decisions_path, export_session, session_export
 from hibridge.runtime.generation import TemplateGenerator
 from hibridge.runtime.manager import DialogueManager
@@ -95,8 +96,10 @@ def test_undo_and_why(bundle: Any) -> None:
     before = [t.text for t in m.session.transcript]
     x_before = m.session.state.features()
     n_out = len(m.outcomes)
+    history = [checkpoint(m)]
     m.handle_utterance("bob", "Thank you.")
-    m2 = undo(m)
+    m2 = undo(m, history)
+    assert history == []
     assert [t.text for t in m2.session.transcript] == before
     assert len(m2.outcomes) == n_out
     # the rebuilt state is exactly the state of those turns
@@ -104,8 +107,8 @@ def test_undo_and_why(bundle: Any) -> None:
     w = why_text(m2)
     assert "p(speak) =" in w and "threshold" in w and "Most likely behaviours" in w
     empty = _manager(bundle)
-    with pytest.raises(Exception, match="nothing to undo"):
-        undo(empty)
+    with pytest.raises(HibridgeError, match="nothing to undo"):
+        undo(empty, [])
 
 
 def run(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], stdin: str,
@@ -164,6 +167,54 @@ def speaking(bundle: Any) -> Any:
     gate = copy.copy(bundle.gate)
     gate.threshold = 0.0  # the robot always speaks
     return dataclasses.replace(bundle, gate=gate)
+
+
+def test_undo_restores_the_rotation_and_the_clock(speaking: Any) -> None:
+    """Redoing the undone line gives exactly the same reply: same sentence (the template
+    rotation is back), same times (the session clock keeps its origin), same state after."""
+    import dataclasses
+
+    now = [100.0]
+    for started_at in (100.0, None):
+        s = Session(speaking, ["alice", "bob"], explain=False, clock=lambda: now[0],
+                    started_at=started_at)
+        m = DialogueManager(s, generator=TemplateGenerator("generic"), scenario="generic")
+        for speaker, text in LINES[:3]:
+            now[0] += 5.0
+            m.handle_utterance(speaker, text)
+        now[0] += 5.0
+        cp = checkpoint(m)
+        history = [cp]
+        first = m.handle_utterance("bob", "What do you think?")
+        transcript, after = list(m.session.transcript), manager_state(m)
+        m = undo(m, history)
+        assert manager_state(m) == cp.state and m.session.n_turns == cp.n_turns
+        assert m.session.last_decision is cp.last_decision
+        again = m.handle_utterance("bob", "What do you think?")
+        assert again.robot is not None and first.robot is not None
+        assert again.human == first.human and again.robot.turn == first.robot.turn
+        assert again.decision == dataclasses.replace(first.decision,
+                                                     latency_ms=again.decision.latency_ms)
+        assert list(m.session.transcript) == transcript and manager_state(m) == after
+
+
+def test_shell_undo_of_every_turn_removes_the_record(bundle: Any, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    rec = tmp_path / "rec.csv"
+    script = "alice: Hello robot!\nbob: Where is the cafeteria?\n/undo\n"
+    rc, out, err = run(monkeypatch, capsys, script, "shell", str(bundle.directory),
+                       "--names", "alice,bob", "--record", str(rec))
+    assert rc == 0 and err == ""
+    assert [t.text for t in read_dataset(rec).conversations[0].turns
+            if t.speaker != "robot"] == ["Hello robot!"]
+    rc, out, err = run(monkeypatch, capsys, "/undo\n", "shell", str(bundle.directory),
+                       "--names", "alice,bob", "--record", str(rec))
+    assert rc == 1 and "nothing to undo" in err  # this shell's session: no line yet
+    rc, out, err = run(monkeypatch, capsys, "alice: Hello robot!\n/undo\n", "shell",
+                       str(bundle.directory), "--names", "alice,bob", "--record", str(rec))
+    assert rc == 0 and err == "" and "undone; 0 turns remain" in out
+    assert not rec.exists() and not decisions_path(rec).exists()  # equal to the session
 
 
 def test_export_writes_the_table_and_its_decisions_or_neither(

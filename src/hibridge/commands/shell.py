@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -112,31 +113,15 @@ def why_text(manager: Any) -> str:
     return "\n".join(lines)
 
 
-def undo(manager: Any) -> Any:
-    """A manager whose session holds the transcript without the last human turn and what
-    followed it (the robot's reply); perception, generator and robot are kept."""
-    from hibridge.runtime.manager import DialogueManager
-    from hibridge.runtime.session import Session
+def undo(manager: Any, history: list[Any]) -> Any:
+    """The manager exactly as it was before the last human line (``history``: the
+    ``Checkpoint`` taken before each line still in the session; the last one is popped):
+    its turns, outcomes, turn taker, generator rotation and conversation clock."""
+    from hibridge.runtime.checkpoint import rollback
 
-    old = manager.session
-    turns = list(old.transcript)
-    idx = next((i for i in range(len(turns) - 1, -1, -1) if turns[i].speaker != old.robot),
-               None)
-    if idx is None:
+    if not history:
         raise HibridgeError("nothing to undo: no human turn yet")
-    session = Session(old.bundle, list(old.participants or ()), robot=old.robot,
-                      clock=old.clock, explain=old.explain)
-    for t in turns[:idx]:
-        session.observe(t)
-    new = DialogueManager(session, perception=manager.perception,
-                          generator=manager.generator, robot=manager.robot,
-                          turn_taking=manager.turn_taking, scenario=manager.scenario)
-    new.outcomes = [o for o in manager.outcomes
-                    if o.decision is not None and o.decision.after_turn <= idx
-                    and (o.robot is None or o.robot.turn.turn < idx)]
-    if new.outcomes and new.outcomes[-1].decision is not None:
-        session.last_decision = new.outcomes[-1].decision
-    return new
+    return rollback(manager, history.pop())
 
 
 def _setup_readline() -> Any:
@@ -309,6 +294,7 @@ def shell_cmd(
     from hibridge.commands.runtime import _adapters, _names, _robot_name
     from hibridge.models.bundle import load_bundle
     from hibridge.outputs import os_error_message
+    from hibridge.runtime.checkpoint import Checkpoint, changed_since, checkpoint, rollback
     from hibridge.runtime.export import decisions_path, export_session
     from hibridge.runtime.manager import DialogueManager
     from hibridge.runtime.robots import RecordingRobot
@@ -319,11 +305,14 @@ def shell_cmd(
     b = load_bundle(resolve_bundle(bundle))
     announced: set[str] = set()
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
+    clock = time.perf_counter  # the session's clock; its origin survives /undo
     session = Session(b, _names(names), robot=_robot_name(b), explain="auto" if explain
-                      else False)
+                      else False, clock=clock, started_at=clock())
     manager = DialogueManager(session, perception=make_perception(),
                               generator=make_generator(scenario), robot=RecordingRobot(),
                               scenario=scenario)
+    #: the manager's state before each human line still in the session (for /undo)
+    history: list[Checkpoint] = []
     interactive = sys.stdin.isatty() and not as_json
     if interactive:
         people = ", ".join(session.humans) or "anyone (up to 3 people)"
@@ -349,12 +338,15 @@ def shell_cmd(
         n_errors += 1
 
     def keep_record(lineno: int) -> None:
-        """Rewrite the --record pair after a change (a failure is one line; the session goes
-        on)."""
-        if record is None or not manager.session.n_turns:
+        """Rewrite the --record pair to equal the session (removed when it has no turns)."""
+        if record is None:
             return
         try:
-            export_session(manager, record)
+            if manager.session.n_turns:
+                export_session(manager, record)
+            else:
+                for p in (record, decisions_path(record)):
+                    p.unlink(missing_ok=True)
         except HibridgeError as e:
             fail(lineno, f"--record not updated: {e}")
         except OSError as e:
@@ -392,7 +384,7 @@ def shell_cmd(
                 say(why_text(manager))
             elif cmd == "/undo":
                 try:
-                    manager = undo(manager)
+                    manager = undo(manager, history)
                 except HibridgeError as e:
                     fail(lineno, str(e))
                     continue
@@ -412,11 +404,15 @@ def shell_cmd(
         if not sep or not speaker.strip() or not text.strip():
             fail(lineno, f"expected `name: text`, got {line!r} (/help lists the commands)")
             continue
+        before = checkpoint(manager)
         try:
             out = manager.handle_utterance(speaker.strip(), text.strip())
         except HibridgeError as e:
+            if changed_since(manager, before):  # a refused line leaves the session as it was
+                manager = rollback(manager, before)
             fail(lineno, str(e))
             continue
+        history.append(before)
         if as_json:
             sys.stdout.write(json.dumps(out.to_dict()) + "\n")
             sys.stdout.flush()
