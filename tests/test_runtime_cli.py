@@ -146,3 +146,76 @@ def test_shell_with_llm_perception_and_generation(det_bundle: Any, tmp_path: Any
     spoken = [d["robot"] for d in docs if d["robot"] is not None]
     assert spoken and all(r["text"] == "What do you both like best here?"
                           and r["source"] == "llm" for r in spoken)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--robot-url", "http://robot.local", "--positions", "Pat=nan,Com=-30"],
+     "error: --positions 'Pat=nan,Com=-30': 'Pat=nan' is not a finite number of degrees, "
+     "e.g. left=30,right=-30"),
+    (["--robot-url", "http://robot.local", "--positions", "Pat=inf"],
+     "error: --positions 'Pat=inf': 'Pat=inf' is not a finite number of degrees, "
+     "e.g. left=30,right=-30"),
+    (["--robot-url", "http://[::1"],
+     "error: robot URL 'http://[::1' is not a valid URL (Invalid port: ':1'); give e.g. "
+     "http://192.168.1.20"),
+    (["--robot-url", "http://"],
+     "error: robot URL 'http://' has no host name or address after http://; give e.g. "
+     "http://192.168.1.20"),
+])
+def test_serve_refuses_bad_robot_options_before_serving(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Any, args: list[str], message: str) -> None:
+    rc, out, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory),
+                       "--db", str(tmp_path / "s.sqlite"), "--port", str(_free_port()), *args)
+    assert rc == 1 and out == "" and err.strip() == message
+
+
+def _bytes_stdin(monkeypatch: pytest.MonkeyPatch, data: bytes) -> None:
+    """stdin as a real (strict UTF-8) text stream over bytes, like a pipe."""
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(data), encoding="utf-8"))
+
+
+def test_shell_refuses_a_line_that_is_not_utf8_and_goes_on(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Any) -> None:
+    from hibridge.data.io import read_dataset
+
+    rec = tmp_path / "bad-rec.csv"
+    _bytes_stdin(monkeypatch, b"Pat: caf\xe9 au lait?\n\xffPat: hi\nPat: caf\xc3\xa9?\n")
+    rc = main(["shell", str(det_bundle.directory), "--json", "--record", str(rec)])
+    out, err = capsys.readouterr()
+    assert rc == 1
+    assert err.splitlines() == [
+        "line 1: byte 0xe9 at character 9 is not UTF-8; the line was ignored (type it again "
+        "as UTF-8 text)",
+        "line 2: byte 0xff at character 1 is not UTF-8; the line was ignored (type it again "
+        "as UTF-8 text)"]
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert [(d["human"]["speaker"], d["human"]["text"]) for d in docs] == [("Pat", "café?")]
+    conv = read_dataset(rec).conversations[0]
+    assert [t.speaker for t in conv.turns if t.speaker != "robot"] == ["Pat"]
+
+
+def test_shell_state_under_json_is_one_line(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out, err = run(monkeypatch, capsys, "left: Hello robot!\n/state\n", "shell",
+                       str(det_bundle.directory), "--names", "left,right", "--json")
+    assert rc == 0 and err == ""
+    lines = out.splitlines()
+    assert len(lines) == 2
+    state = json.loads(lines[1])
+    assert [t["speaker"] for t in state["turns"]][0] == "left"
+    assert state["participants"] == ["left", "right"]
+
+
+def test_a_file_given_for_a_bundle_is_called_a_file(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Any) -> None:
+    table = tmp_path / "sim.csv"
+    table.write_text("conversation_id,turn,speaker,addressee,dialogue_act\n")
+    rc, _, err = run(monkeypatch, capsys, "", "replay", str(table), str(table))
+    assert rc == 1
+    assert err.strip() == (f"error: {table} is a file, not a hibridge bundle directory; give "
+                           "the directory written by `hibridge train`")
+    rc, _, err = run(monkeypatch, capsys, "", "shell", str(tmp_path / "missing"))
+    assert rc == 1 and "is not a hibridge bundle directory (it does not exist)" in err

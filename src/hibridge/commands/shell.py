@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,7 @@ from typing import Any
 import typer
 from rich.markup import escape
 
+from hibridge._text import unicode_problem
 from hibridge.commands._console import console, err_console
 from hibridge.commands.runtime import SCENARIO_CHOICES
 from hibridge.errors import ConfigError, HibridgeError
@@ -25,6 +27,7 @@ Slash commands:
   /undo           take back the last human turn (and the robot's reply to it)
   /state          the transcript and the last decision as JSON
   /export FILE    write the session as a canonical table FILE (.csv or .jsonl) + decisions
+                  (an existing file is replaced only with /export FILE --force)
   /quit, /exit    end the session (Ctrl+D too)
 Up/down arrows recall earlier lines; the history is kept in ~/.hibridge_history."""
 
@@ -65,14 +68,23 @@ def _render(out: Any, console_: Any, announced: set[str] | None = None) -> None:
         r = out.robot
         console_.print(f"  [bold red]{escape(r.turn.speaker)}[/] -> {escape(r.turn.addressee)}"
                        f" [{escape(d.leaf)}]: {escape(r.turn.text)}")
-        if d.addressee_class == "INDIVIDUAL":
-            console_.print(f"    [dim]addressee {escape(d.addressee)}: "
-                           f"{escape(d.addressee_reason)}[/]")
+        if d.addressee_class == "INDIVIDUAL" or r.turn.addressee != d.addressee:
+            console_.print(f"    [dim]addressee {escape(_addressed(d, r))}[/]")
         if r.fallback_reason:
             note = escape(_once(r.fallback_reason, "generation", announced))
             console_.print(f"    [yellow]{note}[/]")
     if d.explanation:
         console_.print("  [dim]" + escape(d.explanation["text"]).replace("\n", "\n  ") + "[/]")
+
+
+def _addressed(d: Any, r: Any) -> str:
+    """Whom the robot addressed and why: the decision's rule, or the generator's choice when
+    it re-addressed (LLM generation may pick another listener, paper Step 7)."""
+    used = r.turn.addressee
+    if used == d.addressee:
+        return f"{used}: {d.addressee_reason}"
+    return (f"{used}: chosen by the {r.source} generation (the decision's rule gave "
+            f"{d.addressee}: {d.addressee_reason})")
 
 
 def why_text(manager: Any) -> str:
@@ -88,7 +100,10 @@ def why_text(manager: Any) -> str:
                  + f" (entropy {d.entropy:.2f} nats, mutual information "
                  f"{d.mutual_information:.3f}).")
     if d.speak:
-        lines.append(f"It addressed {d.addressee}: {d.addressee_reason}.")
+        robot = next((o.robot for o in reversed(manager.outcomes) if o.decision is d), None)
+        addressed = (f"{d.addressee}: {d.addressee_reason}" if robot is None
+                     else _addressed(d, robot))
+        lines.append(f"It addressed {addressed}.")
     if d.explanation:
         lines.append(d.explanation["text"])
         if d.explanation.get("paths"):
@@ -98,31 +113,15 @@ def why_text(manager: Any) -> str:
     return "\n".join(lines)
 
 
-def undo(manager: Any) -> Any:
-    """A manager whose session holds the transcript without the last human turn and what
-    followed it (the robot's reply); perception, generator and robot are kept."""
-    from hibridge.runtime.manager import DialogueManager
-    from hibridge.runtime.session import Session
+def undo(manager: Any, history: list[Any]) -> Any:
+    """The manager exactly as it was before the last human line (``history``: the
+    ``Checkpoint`` taken before each line still in the session; the last one is popped):
+    its turns, outcomes, turn taker, generator rotation and conversation clock."""
+    from hibridge.runtime.checkpoint import rollback
 
-    old = manager.session
-    turns = list(old.transcript)
-    idx = next((i for i in range(len(turns) - 1, -1, -1) if turns[i].speaker != old.robot),
-               None)
-    if idx is None:
+    if not history:
         raise HibridgeError("nothing to undo: no human turn yet")
-    session = Session(old.bundle, list(old.participants or ()), robot=old.robot,
-                      clock=old.clock, explain=old.explain)
-    for t in turns[:idx]:
-        session.observe(t)
-    new = DialogueManager(session, perception=manager.perception,
-                          generator=manager.generator, robot=manager.robot,
-                          turn_taking=manager.turn_taking, scenario=manager.scenario)
-    new.outcomes = [o for o in manager.outcomes
-                    if o.decision is not None and o.decision.after_turn <= idx
-                    and (o.robot is None or o.robot.turn.turn < idx)]
-    if new.outcomes and new.outcomes[-1].decision is not None:
-        session.last_decision = new.outcomes[-1].decision
-    return new
+    return rollback(manager, history.pop())
 
 
 def _setup_readline() -> Any:
@@ -142,13 +141,23 @@ def _setup_readline() -> Any:
 def _lines(interactive: bool) -> Iterator[str]:
     """Typed lines (readline-edited, with a prompt) on a terminal, else stdin as it comes."""
     if not interactive:
-        yield from sys.stdin
+        # bytes that are not text in the input's encoding must not end the session: each line
+        # is decoded on its own, keeping such bytes as surrogates for the line to be refused
+        stream = getattr(sys.stdin, "buffer", None)
+        if stream is None:  # a text stream (tests, an embedding program)
+            yield from sys.stdin
+            return
+        encoding = getattr(sys.stdin, "encoding", None) or "utf-8"
+        for raw in stream:
+            yield raw.decode(encoding, "surrogateescape")
         return
     rl = _setup_readline()
     try:
         while True:
             try:
                 yield input("> ")
+            except UnicodeDecodeError as e:  # the terminal sent bytes of another encoding
+                yield bytes(e.object).decode(e.encoding, "surrogateescape")
             except (EOFError, KeyboardInterrupt):
                 console.print()
                 return
@@ -204,6 +213,48 @@ def check_record_out(record: Path, force: bool) -> None:
                               "or choose another --record")
 
 
+def export_target(arg: str) -> tuple[Path, bool]:
+    """``/export FILE [--force]`` (``--force`` before or after the file name) as (file,
+    force)."""
+    import re
+
+    m = re.fullmatch(r"\s*(--force(?:\s+|$))?(.*?)((?:^|\s+)--force)?\s*", arg)
+    force, arg = (bool(m.group(1) or m.group(3)), m.group(2)) if m else (False, arg.strip())
+    if not arg:
+        raise ConfigError("/export needs a file name, e.g. /export session.csv")
+    if arg.startswith("-"):
+        raise ConfigError(f"/export: unknown option {arg.split()[0]!r}; the only one is "
+                          "--force (/export FILE --force)")
+    return Path(arg), force
+
+
+def check_export_out(path: Path, force: bool, record: Path | None,
+                     llm_config: Path | None = None) -> None:
+    """``/export FILE``: never the --record pair or an input of the shell, and no existing
+    file replaced unless the command says ``--force``; checked before anything is written."""
+    from hibridge.outputs import check_output_file, same_path
+    from hibridge.runtime.export import decisions_path
+
+    ours = [path, decisions_path(path)]
+    check_output_file(path, "session table")
+    check_output_file(ours[1], "decisions file")
+    if record is not None:
+        kept = [record, decisions_path(record)]
+        if any(same_path(a, b) for a in ours for b in kept):
+            raise ConfigError(f"{path}: /export would write over the --record files "
+                              f"({record} and {decisions_path(record)}), which already hold "
+                              f"this session; export to another file")
+    if llm_config is not None and any(same_path(a, llm_config) for a in ours):
+        raise ConfigError(f"{path}: is the --llm-config file; writing it would destroy it: "
+                          f"export to another file")
+    if force:
+        return
+    for p in ours:
+        if p.exists():
+            raise ConfigError(f"{p}: already exists; /export would replace it: add --force "
+                              f"(/export {path} --force) or choose another file")
+
+
 def shell_cmd(
     bundle: Path | None = typer.Argument(None, metavar="BUNDLE", show_default=False,
                                          help="Trained bundle directory (hibridge train; "
@@ -237,11 +288,13 @@ def shell_cmd(
     (`printf 'left: hello\\n' | hibridge shell BUNDLE --json`). On a terminal the line can
     be edited and earlier lines recalled with the arrow keys. Slash commands: /help, /why
     (explain the last decision), /undo (take back the last turn), /state (JSON),
-    /export FILE (the session as a canonical table + decisions), /quit.
+    /export FILE [--force] (the session as a canonical table + decisions), /quit.
     """
     from hibridge.commands._bundles import resolve_bundle
     from hibridge.commands.runtime import _adapters, _names, _robot_name
     from hibridge.models.bundle import load_bundle
+    from hibridge.outputs import os_error_message
+    from hibridge.runtime.checkpoint import Checkpoint, changed_since, checkpoint, rollback
     from hibridge.runtime.export import decisions_path, export_session
     from hibridge.runtime.manager import DialogueManager
     from hibridge.runtime.robots import RecordingRobot
@@ -252,11 +305,14 @@ def shell_cmd(
     b = load_bundle(resolve_bundle(bundle))
     announced: set[str] = set()
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
+    clock = time.perf_counter  # the session's clock; its origin survives /undo
     session = Session(b, _names(names), robot=_robot_name(b), explain="auto" if explain
-                      else False)
+                      else False, clock=clock, started_at=clock())
     manager = DialogueManager(session, perception=make_perception(),
                               generator=make_generator(scenario), robot=RecordingRobot(),
                               scenario=scenario)
+    #: the manager's state before each human line still in the session (for /undo)
+    history: list[Checkpoint] = []
     interactive = sys.stdin.isatty() and not as_json
     if interactive:
         people = ", ".join(session.humans) or "anyone (up to 3 people)"
@@ -281,8 +337,34 @@ def shell_cmd(
                           soft_wrap=True)
         n_errors += 1
 
+    def keep_record(lineno: int) -> None:
+        """Rewrite the --record pair to equal the session (removed when it has no turns)."""
+        if record is None:
+            return
+        try:
+            if manager.session.n_turns:
+                export_session(manager, record)
+            else:
+                for p in (record, decisions_path(record)):
+                    p.unlink(missing_ok=True)
+        except HibridgeError as e:
+            fail(lineno, f"--record not updated: {e}")
+        except OSError as e:
+            fail(lineno, f"--record not updated: {os_error_message(e)}")
+
+    def export(arg: str) -> None:
+        path, force_it = export_target(arg)
+        check_export_out(path, force_it, record, llm_config)
+        exp = export_session(manager, path)
+        say(f"wrote {path} ({len(exp.dataset.conversations[0].turns)} turns) and "
+            f"{decisions_path(path)} ({len(exp.decisions)} decisions)")
+
     for lineno, raw in enumerate(_lines(interactive), start=1):
         line = raw.strip()
+        problem = unicode_problem(line)
+        if problem is not None:  # echoing it would fail too: say where, not what
+            fail(lineno, f"{problem}; the line was ignored (type it again as UTF-8 text)")
+            continue
         if not line or line.startswith("#"):
             continue
         if line.startswith("/"):
@@ -293,29 +375,28 @@ def shell_cmd(
             if cmd == "/help":
                 say(HELP)
             elif cmd == "/state":
-                console.print_json(json.dumps(manager.to_dict()))
+                if as_json:  # one object per line, like every other --json output
+                    sys.stdout.write(json.dumps(manager.to_dict()) + "\n")
+                    sys.stdout.flush()
+                else:
+                    console.print_json(json.dumps(manager.to_dict()))
             elif cmd == "/why":
                 say(why_text(manager))
             elif cmd == "/undo":
                 try:
-                    manager = undo(manager)
+                    manager = undo(manager, history)
                 except HibridgeError as e:
                     fail(lineno, str(e))
                     continue
                 say(f"undone; {manager.session.n_turns} turns remain")
-                if record is not None and manager.session.n_turns:
-                    export_session(manager, record)
+                keep_record(lineno)
             elif cmd == "/export":
-                if not arg:
-                    fail(lineno, "/export needs a file name, e.g. /export session.csv")
-                    continue
                 try:
-                    exp = export_session(manager, Path(arg))
+                    export(arg)
                 except HibridgeError as e:
                     fail(lineno, str(e))
-                    continue
-                say(f"wrote {arg} ({len(exp.dataset.conversations[0].turns)} turns) and "
-                    f"{decisions_path(arg)} ({len(exp.decisions)} decisions)")
+                except OSError as e:  # a refused export never ends the session
+                    fail(lineno, os_error_message(e))
             else:
                 fail(lineno, f"unknown command {cmd!r}; /help lists the commands")
             continue
@@ -323,18 +404,21 @@ def shell_cmd(
         if not sep or not speaker.strip() or not text.strip():
             fail(lineno, f"expected `name: text`, got {line!r} (/help lists the commands)")
             continue
+        before = checkpoint(manager)
         try:
             out = manager.handle_utterance(speaker.strip(), text.strip())
         except HibridgeError as e:
+            if changed_since(manager, before):  # a refused line leaves the session as it was
+                manager = rollback(manager, before)
             fail(lineno, str(e))
             continue
+        history.append(before)
         if as_json:
             sys.stdout.write(json.dumps(out.to_dict()) + "\n")
             sys.stdout.flush()
         else:
             _render(out, console, announced)
-        if record is not None:
-            export_session(manager, record)
+        keep_record(lineno)
     if n_errors and not interactive:
         raise typer.Exit(1)
 
