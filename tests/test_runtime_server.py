@@ -317,6 +317,34 @@ def test_a_socket_gets_the_steps_another_app_made_on_the_same_database(
         assert ws.receive_json()["human"]["text"] == "third"
 
 
+def test_a_complete_turn_after_a_heard_utterance_replies_with_both(client: TestClient) -> None:
+    """A heard utterance still open when a complete turn arrives is closed first: its
+    outcome reaches the HTTP reply ("earlier") and the sockets, and its text the transcript."""
+    sid = client.post("/sessions").json()["id"]
+    r = client.post(f"/sessions/{sid}/events", json={
+        "event": "utterance", "speaker": "left", "text": "where are the toilets?",
+        "start": 0.0, "end": 1.5})
+    assert r.status_code == 200 and r.json()["outcomes"] == []
+    with client.websocket_connect(f"/sessions/{sid}/ws") as ws:
+        assert ws.receive_json()["type"] == "snapshot"
+        r = client.post(f"/sessions/{sid}/utterances", json={
+            "speaker": "right", "text": "and the lifts?", "start": 5.0, "end": 6.0})
+        assert r.status_code == 200, r.text
+        body = r.json()
+        (earlier,) = body["earlier"]
+        assert earlier["human"]["text"] == "where are the toilets?"
+        assert body["human"]["text"] == "and the lifts?"
+        got = [ws.receive_json(), ws.receive_json()]
+    assert [m["human"]["text"] for m in got] == ["where are the toilets?", "and the lifts?"]
+    texts = [t["text"] for t in client.get(f"/sessions/{sid}").json()["turns"]]
+    assert texts[0] == "where are the toilets?" and "and the lifts?" in texts
+    # the robot's name, ALL and their look-alikes are refused with the session's words
+    for who, msg in [("Robot", "a look-alike of the robot 'robot'"),
+                     ("All", "a look-alike of ALL")]:
+        r = client.post(f"/sessions/{sid}/utterances", json={"speaker": who, "text": "hi"})
+        assert r.status_code == 400 and msg in r.json()["error"], r.text
+
+
 def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
     sid = client.post("/sessions").json()["id"]
 

@@ -48,7 +48,7 @@ _TEMPLATES: dict[str, dict[str, _T]] = {
         "Acknowledgement": (("Comment", "I see, thank you, {v}."),
                             ("Opinion", "That sounds like a great idea, {v}.")),
         "Follow-up": (("Follow Up", "Can you tell me more about that, {v}?"),
-                      ("Follow Up", "And what about you, {v}?")),
+                      ("Follow Up", "And what do you think, {v}?")),
         "Answer": (("Positive Answer", "Yes, that is right, {v}."),
                    ("Other Answer", "I am not sure about that, {v}, but I can find out.")),
     },

@@ -88,7 +88,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from hibridge import __version__
 from hibridge._text import unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
-from hibridge.errors import ConfigError, HibridgeError, RobotError, ServiceError
+from hibridge.errors import ConfigError, DataError, HibridgeError, RobotError, ServiceError
 from hibridge.runtime.checkpoint import (
     changed_since,
     checkpoint,
@@ -1097,17 +1097,12 @@ def outcome_message(out: Outcome, commands: list[dict[str, Any]] | None = None) 
 
 
 def _admit(session: Session, speakers: Sequence[str]) -> None:
-    """Refuse speakers the session cannot take, before anything changes."""
-    for sp in speakers:
-        if sp == session.robot:
-            raise ApiError(400, f"{sp!r} is the robot's name; a human turn needs a human "
-                                f"speaker")
-    humans = set(session.humans)
-    new = sorted({s for s in speakers if s not in humans})
-    if len(humans) + len(new) > MAX_HUMANS:
-        raise ApiError(400, f"{', '.join(new)} would make more than {MAX_HUMANS} people "
-                            f"(already {', '.join(session.humans)}); hibridge models groups "
-                            f"of at most {MAX_HUMANS} people plus the robot")
+    """Refuse speakers the session cannot take, before anything changes (the session's own
+    check: the robot's name, ALL or a look-alike of either, too many people)."""
+    try:
+        session.admit(speakers)
+    except DataError as e:
+        raise ApiError(400, str(e)) from None
 
 
 def _in_order(session: Session, start: float, pending: Utterance | None = None,
@@ -1156,9 +1151,14 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
             raise ApiError(400, f"'end' must be a number of seconds between 0 and "
                                 f"{MAX_TIME:g}")
         _in_order(s, start)
+        n = len(m.outcomes)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
+        # a heard utterance this turn closed comes first (with its own decision, if any)
+        earlier = [outcome_message(o) for o in m.outcomes[n:] if o is not out]
         msg = outcome_message(out, _take(m))
-        return _Reply.of(msg, [msg])
+        if not earlier:
+            return _Reply.of(msg, [msg])
+        return _Reply.of({**msg, "earlier": earlier}, [*earlier, msg])
     return run
 
 
