@@ -270,3 +270,73 @@ def test_the_hit_plot_draws_the_prior_and_marks_clipped_folds(tmp_path):
     svg = (tmp_path / "box.svg").read_text()
     assert png is not None and png.is_file()
     assert "class prior's mean" in svg and "fold below the axis" in svg
+
+
+def _capture_figure(monkeypatch):
+    """Keep the figure a plot function saves (to inspect its artists); nothing is written."""
+    from hibridge.evaluation import report
+
+    figs = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figs.append(fig) or path)
+    return figs
+
+
+_GRID_MODELS = ("majority", "gillet", "logreg", "flat-deterministic", "flat-bayesian",
+                "addressee-first-bayesian")
+
+
+def _grid_figure(monkeypatch, tmp_path):
+    from hibridge.evaluation.report import plot_reliability_grid
+
+    pred = _predictions()
+    rng = np.random.default_rng(2)
+    for m in _GRID_MODELS:
+        pred.set_proba(m, np.arange(len(pred.fold)), rng.dirichlet(np.ones(10), len(pred.fold)))
+    figs = _capture_figure(monkeypatch)
+    assert plot_reliability_grid(pred, list(_GRID_MODELS), tmp_path / "grid.png") is not None
+    fig = figs[0]
+    fig.canvas.draw()
+    return fig, [ax for ax in fig.axes if ax.get_visible()]
+
+
+def test_every_column_of_the_reliability_grid_has_x_tick_labels(monkeypatch, tmp_path):
+    """Six panels on a 4-column grid: the bottom row's columns 3 and 4 are empty (hidden), so
+    the panels above them are their columns' lowest and must show the x tick labels."""
+    fig, axes = _grid_figure(monkeypatch, tmp_path)
+    assert len(axes) == 6
+    for col in range(4):
+        in_col = [ax for ax in axes if ax.get_subplotspec().colspan.start == col]
+        lowest = max(in_col, key=lambda ax: ax.get_subplotspec().rowspan.start)
+        labels = [t.get_text() for t in lowest.get_xticklabels() if t.get_visible()]
+        assert labels and all(labels), (col, labels)
+
+
+def test_reliability_legend_matches_the_bars_and_the_gap(monkeypatch, tmp_path):
+    """Bars = accuracy in one colour per family, each family in the legend with that colour;
+    the gap is an unfilled hatched red outline (a bar under it keeps its colour) and its
+    legend swatch is the same; the ECE is in the title, not in a box over the bars."""
+    from matplotlib.colors import to_rgba
+
+    from hibridge.evaluation.report import _BLUE, _GREY, _RED
+
+    fig, axes = _grid_figure(monkeypatch, tmp_path)
+    legend = fig.legends[0]
+    entries = {t.get_text(): h for t, h in zip(legend.get_texts(), legend.legend_handles,
+                                              strict=True)}
+    assert list(entries) == ["accuracy: baselines", "accuracy: our models",
+                             "gap: accuracy to mean confidence", "share of points",
+                             "perfect calibration"]
+    for label, colour, ax in (("accuracy: baselines", _GREY, axes[0]),
+                              ("accuracy: our models", _BLUE, axes[-1])):
+        bar = ax.patches[0]  # the first bars drawn are the accuracy bars
+        assert bar.get_facecolor() == pytest.approx(to_rgba(colour, 0.75))
+        assert entries[label].get_facecolor() == pytest.approx(bar.get_facecolor())
+    gap = entries["gap: accuracy to mean confidence"]
+    assert gap.get_facecolor()[3] == 0 and gap.get_hatch()
+    assert gap.get_edgecolor()[:3] == pytest.approx(to_rgba(_RED)[:3])
+    for ax in axes:
+        hatched = [p for p in ax.patches if p.get_hatch()]
+        assert hatched and all(p.get_facecolor()[3] == 0 for p in hatched)
+        assert all(p.get_hatch() == gap.get_hatch() for p in hatched)
+        assert not [t for t in ax.texts if "ECE" in t.get_text()]
+        assert "ECE " in ax.get_title() and ", n = " in ax.get_title()

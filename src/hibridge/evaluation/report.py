@@ -494,12 +494,25 @@ def plot_reliability(pred: Predictions, model: str, path: Path, bins: int = ECE_
     return _save(fig, path)
 
 
+#: How the reliability grid draws the gap between a bin's accuracy and its mean confidence:
+#: an outline with a hatch and no fill, so a bar keeps its colour where the gap overlaps it
+#: (accuracy above confidence) and the legend's swatch is the same artist style.
+_GAP_STYLE: dict[str, Any] = {"facecolor": "none", "edgecolor": _RED, "hatch": "////",
+                              "linewidth": 0.6}
+#: Bar colour of each family in the reliability grid and its legend label.
+_FAMILY = {True: (_BLUE, "accuracy: our models"), False: (_GREY, "accuracy: baselines")}
+
+
 @_styled
 def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
                           bins: int = ECE_BINS) -> Path | None:
     """Reliability diagrams of every behaviour model in ONE figure (a panel per model, shared
-    axes): accuracy per confidence bin (bars), the gap to the diagonal (red), the share of
-    points per bin (grey steps) and the ECE."""
+    axes): accuracy per confidence bin (bars; grey = baselines, blue = our models), the gap
+    between a bin's accuracy and its mean confidence (red outline, hatched, no fill: a bar
+    keeps its colour under it), the share of points per bin (dark steps), the diagonal, and
+    the pooled ECE and n in the panel's title (a box inside the panel hid bars). The legend
+    is built from the drawn artists, one accuracy entry per family present. The bottom-most
+    panel of every column carries its x tick labels, also when the last row is not full."""
     panels = []
     for m in models:
         proba = pred.proba.get(m)
@@ -512,9 +525,10 @@ def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
         return None
     ncols = min(4, len(panels))
     nrows = -(-len(panels) // ncols)
-    fig = _figure(1.9 * ncols + 0.5, 2.1 * nrows + 0.7)
+    fig = _figure(1.9 * ncols + 0.5, 2.35 * nrows + 0.8)
     axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
     width = 1.0 / bins
+    handles: dict[str, Any] = {}
     for idx, ax in enumerate(axes.flat):
         if idx >= len(panels):
             ax.set_visible(False)
@@ -525,31 +539,39 @@ def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
         ece = float((curve.count[used] * np.abs(curve.accuracy[used] - curve.confidence[used])
                      ).sum() / n)
         left = curve.edges[:-1]
-        ax.bar(left[used], curve.accuracy[used], width=width, align="edge",
-               color=_BLUE if N.is_proposed(m) else _GREY, alpha=0.75, edgecolor="white",
-               linewidth=0.4, label="accuracy")
+        colour, label = _FAMILY[N.is_proposed(m)]
+        bars = ax.bar(left[used], curve.accuracy[used], width=width, align="edge",
+                      color=colour, alpha=0.75, edgecolor="white", linewidth=0.4, zorder=1)
+        handles.setdefault(label, bars)
         gap_lo = np.minimum(curve.accuracy[used], curve.confidence[used])
         gap = np.abs(curve.accuracy[used] - curve.confidence[used])
-        ax.bar(left[used], gap, bottom=gap_lo, width=width, align="edge", color=_RED,
-               alpha=0.3, linewidth=0, label="gap to calibration")
+        gaps = ax.bar(left[used], gap, bottom=gap_lo, width=width, align="edge", zorder=2,
+                      **_GAP_STYLE)
+        handles.setdefault("gap", gaps)
         share = curve.count / n
-        ax.step(curve.edges, np.r_[share, share[-1]], where="post", color="#444444",
-                linewidth=0.7, alpha=0.7, label="share of points")
-        ax.plot([0, 1], [0, 1], "--", color="black", linewidth=0.7, label="perfect")
+        handles["share"], = ax.step(curve.edges, np.r_[share, share[-1]], where="post",
+                                    color="#444444", linewidth=0.7, alpha=0.7, zorder=3)
+        handles["perfect"], = ax.plot([0, 1], [0, 1], "--", color="black", linewidth=0.7,
+                                      zorder=3)
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
+        ticks = np.linspace(0, 1, 6)  # as on the y axis (the locator chose 0.25 steps)
+        ax.set_xticks(ticks)
+        ax.set_yticks(ticks)
         ax.set_aspect("equal")
-        ax.set_title(N.display_name(m).replace(" (", "\n("), fontsize=8)
-        ax.text(0.04, 0.95, f"ECE {ece:.3f}\nn = {int(n)}", transform=ax.transAxes,
-                va="top", ha="left", fontsize=7,
-                bbox={"boxstyle": "round,pad=0.25", "facecolor": "white", "alpha": 0.8,
-                      "linewidth": 0})
+        ax.set_title(N.display_name(m).replace(" (", "\n(") + f"\nECE {ece:.3f}, n = {int(n)}",
+                     fontsize=8)
         ax.grid(False)
+    for col in range(ncols):  # the last filled row: its columns' labels were on hidden axes
+        bottom = max(r for r in range(nrows) if r * ncols + col < len(panels))
+        axes[bottom, col].tick_params(axis="x", labelbottom=True)
     fig.supxlabel("confidence (top-1 probability)", fontsize=9)
     fig.supylabel("accuracy", fontsize=9)
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncols=4, frameon=False,
-               fontsize=7.5)
+    legend = [(handles[lab], lab) for _, lab in (_FAMILY[False], _FAMILY[True]) if lab in handles]
+    legend += [(handles["gap"], "gap: accuracy to mean confidence"),
+               (handles["share"], "share of points"), (handles["perfect"], "perfect calibration")]
+    fig.legend([h for h, _ in legend], [lab for _, lab in legend], loc="outside upper center",
+               ncols=3, frameon=False, fontsize=7.5)
     return _save(fig, path)
 
 
@@ -688,8 +710,10 @@ FIGURE_CAPTIONS: dict[str, str] = {
                         "prior's mean; each panel's axis starts just below our models' and the "
                         "prior's boxes, and folds below it are open triangles on its edge)",
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
-                        "predictions): accuracy per confidence bin, gap to the diagonal in red, "
-                        "share of points per bin as grey steps",
+                        "predictions): accuracy per confidence bin as bars (grey = baselines, "
+                        "blue = our models), the gap from a bin's accuracy to its mean "
+                        "confidence as a red hatched outline, share of points per bin as dark "
+                        "steps, the pooled ECE and n under each panel's name",
     "gate_roc": "ROC of the speak gate (pooled out-of-fold p(speak))",
 }
 
