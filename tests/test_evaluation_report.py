@@ -340,3 +340,43 @@ def test_reliability_legend_matches_the_bars_and_the_gap(monkeypatch, tmp_path):
         assert all(p.get_hatch() == gap.get_hatch() for p in hatched)
         assert not [t for t in ax.texts if "ECE" in t.get_text()]
         assert "ECE " in ax.get_title() and ", n = " in ax.get_title()
+
+
+def test_hit_plot_lines_match_caption_and_legend_and_no_row_is_blank(monkeypatch, tmp_path):
+    """The class prior's mean is dashed in the panels, the legend and the caption; the line
+    parting baselines from our models is solid (it was the dotted one); a row whose folds all
+    lie below a panel's axis (the fabricated majority class: Hit@5 = 0.60) prints its mean."""
+    from hibridge.evaluation.names import order_models
+    from hibridge.evaluation.report import FIGURE_CAPTIONS, plot_hit_boxplots
+
+    r = _fabricated()
+    for f in range(10):
+        r.add("prior", f, {"hit@1": 0.30, "hit@3": 0.72, "hit@5": 0.85})
+    figs = _capture_figure(monkeypatch)
+    plot_hit_boxplots(r, tmp_path / "box.png")
+    fig = figs[0]
+    legend = fig.legends[0]
+    entries = {t.get_text(): h for t, h in zip(legend.get_texts(), legend.legend_handles,
+                                              strict=True)}
+    prior = entries["class prior's mean"]
+    assert prior.get_linestyle() == "--"
+    caption = FIGURE_CAPTIONS["hit_at_k_boxplot"]
+    assert "dashed line = the class prior's mean" in caption and "dotted" not in caption
+    for ax in fig.axes:
+        # axvline / axhline span the axis: y (or x) data [0, 1] in axes coordinates
+        vertical = [ln for ln in ax.get_lines() if list(ln.get_ydata()) == [0, 1]]
+        prior_mean = r.summary()["prior"][ax.get_title().replace("Hit@", "hit@")]["mean"]
+        assert [ln.get_xdata()[0] for ln in vertical] == [pytest.approx(prior_mean)]
+        assert [ln.get_linestyle() for ln in vertical] == ["--"]
+        separator = [ln for ln in ax.get_lines() if list(ln.get_xdata()) == [0, 1]]
+        assert [ln.get_ydata()[0] for ln in separator] == [3.5]  # 3 baselines | ours
+        assert [ln.get_linestyle() for ln in separator] == ["-"]
+        # exactly the rows with every fold below the axis print their mean (y = row)
+        k = ax.get_title().replace("Hit@", "hit@")
+        below = {i + 1: f"mean {r.summary()[m][k]['mean']:.3f}"
+                 for i, m in enumerate(order_models([m for m in r.models() if m != "gate"]))
+                 if (r.values(m, k) < ax.get_xlim()[0]).all()}
+        assert {round(t.xy[1]): t.get_text() for t in ax.texts
+                if t.get_text().startswith("mean ")} == below
+    hit5 = next(ax for ax in fig.axes if ax.get_title() == "Hit@5")
+    assert "mean 0.600" in [t.get_text() for t in hit5.texts]  # the majority class

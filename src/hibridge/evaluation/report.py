@@ -376,15 +376,21 @@ def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] | 
     return (0.0 if lo <= 0.1 else lo), min(1.0, step_above(max(top)))
 
 
+#: The class prior's mean in the Hit@k panels: dashed (the caption and legend say so).
+_PRIOR_DASH = (0, (4, 2))
+
+
 @_styled
 def plot_hit_boxplots(results: Results, path: Path,
                       metrics: Sequence[str] = N.HIT_METRICS) -> Path | None:
     """One panel per Hit@k, one box (per-fold values, every fold drawn as a dot) per model;
     baselines grey, our models blue, the best mean per panel marked, the class prior's mean
-    as a dotted line (issue 9's Hit@5 bar). Each panel's axis starts just below the lower
+    as a dashed line (issue 9's Hit@5 bar; the baselines and our models are parted by a thin
+    solid line). Each panel's axis starts just below the lower
     quartiles of our models and the class prior (:func:`_panel_range`): Hit@3 and Hit@5 of
     every useful model sit in the top tenth of [0, 1], where a common 0-1 axis hid their
-    differences. Fold values below the axis are drawn on its edge as open triangles."""
+    differences. Fold values below the axis are drawn on its edge as open triangles; a row
+    whose folds all lie below it prints its mean beside them (it has no box to read)."""
     models = [m for m in _behaviour_models(results) if any(k in results.metrics(m)
                                                            for k in metrics)]
     if not models:
@@ -427,9 +433,14 @@ def plot_hit_boxplots(results: Results, path: Path,
                     marker="<", facecolors="none", edgecolors="black", linewidths=0.6,
                     zorder=3, clip_on=False, label="fold below the axis")
         means = [summ.get(m, {}).get(k, {}).get("mean", np.nan) for m in models]
+        for y, v, mean in zip(ys, data, means, strict=True):
+            if v.size and (v < lo).all() and np.isfinite(mean):
+                ax.annotate(f"mean {mean:.3f}", (lo + margin, y), xytext=(5, 0),
+                            textcoords="offset points", ha="left", va="center", fontsize=6.5,
+                            color="#333333", zorder=5)
         if "prior" in models and np.isfinite(means[models.index("prior")]):
             handles["prior"] = ax.axvline(means[models.index("prior")], color=_GREY,
-                                          linewidth=0.9, linestyle=(0, (2, 2)), zorder=1,
+                                          linewidth=0.9, linestyle=_PRIOR_DASH, zorder=1,
                                           label="class prior's mean")
         if np.isfinite(means).any():
             best = int(np.nanargmax(means))
@@ -449,7 +460,8 @@ def plot_hit_boxplots(results: Results, path: Path,
     n_base = sum(not N.is_proposed(m) for m in models)
     if 0 < n_base < len(models):
         for ax in axes:
-            ax.axhline(n_base + 0.5, color="#bbbbbb", linewidth=0.7, linestyle=":")
+            ax.axhline(n_base + 0.5, color="#bbbbbb", linewidth=0.7, linestyle="-",
+                       zorder=0)
     legend = [handles[key] for key in ("prior", "clipped") if key in handles]
     if marked_best:
         from matplotlib.lines import Line2D
@@ -706,9 +718,11 @@ def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float =
 #: Figure stem -> caption in report.md.
 FIGURE_CAPTIONS: dict[str, str] = {
     "hit_at_k_boxplot": "Hit@k per fold (box = quartiles, dots = folds, diamond = best mean; "
-                        "grey = baselines, blue = our models; dotted line = the class "
-                        "prior's mean; each panel's axis starts just below our models' and the "
-                        "prior's boxes, and folds below it are open triangles on its edge)",
+                        "grey = baselines, blue = our models, parted by a thin solid line; "
+                        "dashed line = the class prior's mean; each panel's axis starts just "
+                        "below our models' and the prior's boxes, folds below it are open "
+                        "triangles on its edge, and a row with every fold below it prints its "
+                        "mean there)",
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
                         "predictions): accuracy per confidence bin as bars (grey = baselines, "
                         "blue = our models), the gap from a bin's accuracy to its mean "
