@@ -32,12 +32,121 @@ def _png(fig: Any, dpi: int = 150) -> bytes:
     return buf.getvalue()
 
 
+#: A name longer than ``WRAP + 2`` characters is wrapped (after a ``_``, ``|`` or space) into
+#: lines of about ``WRAP``.
+WRAP = 20
+#: Text size of the boxes (points); a wide tree is drawn smaller, down to :data:`MIN_FONT`,
+#: to stay within :data:`MAX_WIDTH` inches (150 dpi: 14-15 px letters at 7 pt, 11 at 5.5).
+FONT, MIN_FONT = 7.0, 5.5
+MAX_WIDTH = 26.0
+#: Space between two boxes on one level, and between levels (inches).
+_GAP, _LEVEL_GAP = 0.12, 0.42
+
+
+def _wrap(text: str, width: int = WRAP) -> str:
+    """Break a long name after ``_``, ``|`` or a space into lines of about ``width``
+    characters (``seq_chunk_utterance_type_5_Opinion`` -> ``seq_chunk_utterance_`` /
+    ``type_5_Opinion``); one of up to ``width + 2`` is kept whole (``group_speaker_human_4``
+    is not cut before its ``4``)."""
+    import re
+
+    if len(text) <= width + 2:
+        return text
+    lines: list[str] = []
+    cur = ""
+    for part in re.split(r"(?<=[_| ])", text):
+        if cur and len(cur) + len(part) > width:
+            lines.append(cur.rstrip(" "))
+            cur = part
+        else:
+            cur += part
+    lines.append(cur)
+    return "\n".join(lines)
+
+
 def _split_text(tree: TreeModel, node: int) -> str:
     name = tree.feature_names[int(tree.feature[node])]
     thr = float(tree.threshold[node])
     if is_numeric(name):
-        return f"{name}\n<= {format_value(name, thr)}"
-    return f"{name}\nis not set"
+        return f"{_wrap(name)}\n<= {format_value(name, thr)}"
+    return f"{_wrap(name)}\nis not set"
+
+
+def _leaf_text(tree: TreeModel, node: int) -> str:
+    """A leaf's class and the points it holds (real and synthetic: the tree is fitted on
+    both), ``1 point`` / ``n points``."""
+    k = int(np.argmax(tree.value[node]))
+    n = int(tree.n_node_samples[node])
+    return f"{_wrap(tree.classes[k])}\n{n} point{'' if n == 1 else 's'}"
+
+
+def _box_size(text: str, font: float) -> tuple[float, float]:
+    """Width and height (inches) of a rounded text box: DejaVu Sans averages about 0.6 em a
+    character; the box pads 0.3 em on every side."""
+    lines = text.split("\n")
+    return ((max(len(line) for line in lines) * 0.6 + 0.9) * font / 72,
+            (len(lines) * 1.2 + 0.9) * font / 72)
+
+
+def tree_layout(tree: TreeModel, widths: Mapping[int, float], gap: float = _GAP
+                ) -> dict[int, tuple[float, int]]:
+    """x (inches, leftmost box edge at 0) and depth of every node: a tidy layout (each parent
+    centred over its two children, a subtree moved only as far right as its boxes need on
+    every level it shares with its left sibling), so a leaf high up sits under the gaps of
+    deeper neighbours instead of taking a column of its own (a depth-6 tree was 7005 px
+    wide with one column per leaf)."""
+    offset: dict[int, float] = {}  # node -> x relative to its parent
+    depth_of: dict[int, int] = {}
+
+    def build(node: int, depth: int) -> list[tuple[float, float]]:
+        """Contour of the subtree: (leftmost, rightmost) box edge per level, relative to the
+        node's own x."""
+        depth_of[node] = depth
+        half = widths[node] / 2
+        if tree.is_leaf(node):
+            return [(-half, half)]
+        left, right = int(tree.children_left[node]), int(tree.children_right[node])
+        cl, cr = build(left, depth + 1), build(right, depth + 1)
+        shift = max(a[1] - b[0] for a, b in zip(cl, cr, strict=False)) + gap
+        offset[left], offset[right] = -shift / 2, shift / 2
+        below = []
+        for i in range(max(len(cl), len(cr))):
+            sides = ([(cl[i][0] - shift / 2, cl[i][1] - shift / 2)] if i < len(cl) else []) + \
+                    ([(cr[i][0] + shift / 2, cr[i][1] + shift / 2)] if i < len(cr) else [])
+            below.append((min(a for a, _ in sides), max(b for _, b in sides)))
+        return [(-half, half), *below]
+
+    contour = build(0, 0)
+    pos: dict[int, tuple[float, int]] = {}
+
+    def place(node: int, x: float) -> None:
+        pos[node] = (x, depth_of[node])
+        if not tree.is_leaf(node):
+            for child in (int(tree.children_left[node]), int(tree.children_right[node])):
+                place(child, x + offset[child])
+
+    place(0, -min(a for a, _ in contour))
+    return pos
+
+
+def _texts(tree: TreeModel) -> dict[int, str]:
+    out: dict[int, str] = {}
+    stack = [0]
+    while stack:
+        node = stack.pop()
+        if tree.is_leaf(node):
+            out[node] = _leaf_text(tree, node)
+        else:
+            out[node] = _split_text(tree, node)
+            stack += [int(tree.children_left[node]), int(tree.children_right[node])]
+    return out
+
+
+def _tint(colour: Any, amount: float = 0.35) -> tuple[float, float, float]:
+    """``colour`` at ``amount`` over white, opaque (a translucent box let edges show through
+    its text)."""
+    r, g, b = colour[:3]
+    return (1 - amount * (1 - r), 1 - amount * (1 - g), 1 - amount * (1 - b))
 
 
 #: How to read the inputs' names, under every tree.
@@ -47,56 +156,67 @@ _KEY = ("left branch: the condition holds (yes). Slots: 0 / ROBOT = the robot, 1
         "fitted on.")
 
 
+def tree_font(tree: TreeModel, texts: Mapping[int, str] | None = None) -> float:
+    """The box text size: :data:`FONT`, smaller (to :data:`MIN_FONT`) when the tidy layout
+    at that size would be wider than :data:`MAX_WIDTH`."""
+    texts = texts or _texts(tree)
+    font = FONT
+    while True:
+        widths = {n: _box_size(t, font)[0] for n, t in texts.items()}
+        pos = tree_layout(tree, widths, _GAP * font / FONT)
+        width = max(x + widths[n] / 2 for n, (x, _) in pos.items())
+        if width <= MAX_WIDTH or font <= MIN_FONT:
+            return font
+        font = max(MIN_FONT, round(font * max(0.85, MAX_WIDTH / width), 2))
+
+
 def draw_tree(tree: TreeModel, title: str) -> bytes:
-    """One tree, root on top, left branch = condition true."""
+    """One tree, root on top, left branch = condition true, laid out tidily
+    (:func:`tree_layout`) in inches, so a box is drawn at its size whatever the tree's width;
+    boxes are opaque and drawn over the edges."""
+    import textwrap
+
     plt = _plt()
-    pos: dict[int, tuple[float, int]] = {}
-    order = [0]
-
-    def place(node: int, depth: int) -> float:
-        if tree.is_leaf(node):
-            x = float(order[0])
-            order[0] += 1
-        else:
-            xl = place(int(tree.children_left[node]), depth + 1)
-            xr = place(int(tree.children_right[node]), depth + 1)
-            x = (xl + xr) / 2
-        pos[node] = (x, depth)
-        return x
-
-    place(0, 0)
-    n_leaves = order[0]
+    texts = _texts(tree)
+    font = tree_font(tree, texts)
+    sizes = {n: _box_size(t, font) for n, t in texts.items()}
+    widths = {n: w for n, (w, _) in sizes.items()}
+    pos = tree_layout(tree, widths, _GAP * font / FONT)
     depth = max(d for _, d in pos.values())
-    fig, ax = plt.subplots(figsize=(min(60.0, max(6.0, 1.9 * n_leaves)),
-                                    min(30.0, max(3.0, 1.6 * (depth + 1)))))
+    level = max(h for _, h in sizes.values()) + _LEVEL_GAP
+    width = max(x + widths[n] / 2 for n, (x, _) in pos.items())
+    margin = 0.1
+    fig_w = width + 2 * margin
+    fig_h = depth * level + max(h for _, h in sizes.values()) + 2 * margin
+    fig = plt.figure(figsize=(fig_w, fig_h))
     try:
+        ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
         ax.set_axis_off()
+        ax.set_xlim(-margin, width + margin)  # one data unit = one inch
+        top = max(h for _, h in sizes.values()) / 2 + margin
+        ax.set_ylim(-depth * level - top, top)
         colours = plt.get_cmap("tab10")
         for node, (x, d) in pos.items():
-            if not tree.is_leaf(node):
-                for child, lab in ((int(tree.children_left[node]), "yes"),
-                                   (int(tree.children_right[node]), "no")):
-                    cx, cd = pos[child]
-                    ax.plot([x, cx], [-d, -cd], color="0.6", lw=0.8, zorder=1)
-                    ax.text((x + cx) / 2, -(d + cd) / 2, lab, fontsize=6, color="0.4",
-                            ha="center", va="center")
+            if tree.is_leaf(node):
+                continue
+            for child, lab in ((int(tree.children_left[node]), "yes"),
+                               (int(tree.children_right[node]), "no")):
+                cx, cd = pos[child]
+                ax.plot([x, cx], [-d * level, -cd * level], color="0.6", lw=0.8, zorder=1)
+                ax.text((x + cx) / 2, -(d + cd) * level / 2, lab, fontsize=font - 1,
+                        color="0.4", ha="center", va="center", zorder=2,
+                        bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none"})
         for node, (x, d) in pos.items():
             if tree.is_leaf(node):
-                k = int(np.argmax(tree.value[node]))
-                # n counts the synthetic points too (the tree is fitted on both)
-                text = f"{tree.classes[k]}\n{int(tree.n_node_samples[node])} points"
-                face = colours(k % 10)
+                face = _tint(colours(int(np.argmax(tree.value[node])) % 10))
             else:
-                text = _split_text(tree, node)
-                face = "white"
-            ax.text(x, -d, text, fontsize=7, ha="center", va="center", zorder=2,
-                    bbox={"boxstyle": "round", "fc": face, "alpha": 0.35 if face != "white"
-                          else 1.0, "ec": "0.5"})
-        ax.set_xlim(-0.7, n_leaves - 0.3)
-        ax.set_ylim(-depth - 0.6, 0.6)
-        ax.set_title(title, fontsize=9)
-        ax.text(0.0, -0.02, _KEY, transform=ax.transAxes, fontsize=7, color="0.3",
-                ha="left", va="top")
+                face = (1.0, 1.0, 1.0)
+            ax.text(x, -d * level, texts[node], fontsize=font, ha="center", va="center",
+                    zorder=3, bbox={"boxstyle": "round", "fc": face, "ec": "0.5"})
+        chars = max(40, int(fig_w * 72 / (0.55 * 7)))
+        ax.set_title("\n".join(textwrap.wrap(title, chars)), fontsize=9)
+        ax.text(0.0, -0.01, "\n".join(textwrap.wrap(_KEY, chars)), transform=ax.transAxes,
+                fontsize=7, color="0.3", ha="left", va="top")
         return _png(fig)
     finally:
         plt.close(fig)

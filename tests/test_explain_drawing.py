@@ -1,0 +1,137 @@
+"""Tree drawings: the tidy layout (no two boxes of a level overlap, a shallow leaf takes no
+column of its own), leaf texts, the text size of a wide tree, and a PNG of the size it says."""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hibridge.explain import drawing
+from hibridge.explain.drawing import (
+    FONT,
+    MAX_WIDTH,
+    MIN_FONT,
+    _box_size,
+    _leaf_text,
+    _texts,
+    _wrap,
+    draw_tree,
+    tree_font,
+    tree_layout,
+)
+from hibridge.explain.trees import TreeModel
+
+
+def _tree(spec: Any, classes: tuple[str, ...] = ("Question", "Statement")) -> TreeModel:
+    """A tree from nested tuples: ``(feature, left, right)`` is a split, ``(class, n)`` a
+    leaf holding ``n`` points."""
+    left: list[int] = []
+    right: list[int] = []
+    feature: list[int] = []
+    value: list[list[float]] = []
+    count: list[int] = []
+
+    def add(node: Any) -> int:
+        i = len(left)
+        left.append(-1)
+        right.append(-1)
+        if len(node) == 2:
+            feature.append(-2)
+            value.append([1.0 if c == node[0] else 0.0 for c in classes])
+            count.append(int(node[1]))
+            return i
+        feature.append(int(node[0]))
+        value.append([0.5] * len(classes))
+        count.append(0)
+        left[i] = add(node[1])
+        right[i] = add(node[2])
+        count[i] = count[left[i]] + count[right[i]]
+        return i
+
+    add(spec)
+    n = len(left)
+    return TreeModel("T", classes, np.array(left), np.array(right), np.array(feature),
+                     np.full(n, 0.5), np.array(value), np.array(count), np.zeros(n))
+
+
+def _full(depth: int, n: int = 3) -> Any:
+    if depth == 0:
+        return ("Question" if n % 2 else "Statement", n)
+    return (depth, _full(depth - 1, 2 * n), _full(depth - 1, 2 * n + 1))
+
+
+def _check_no_overlap(tree: TreeModel, font: float = FONT) -> dict[int, tuple[float, int]]:
+    texts = _texts(tree)
+    widths = {k: _box_size(t, font)[0] for k, t in texts.items()}
+    pos = tree_layout(tree, widths)
+    by_level: dict[int, list[tuple[float, float]]] = {}
+    for k, (x, d) in pos.items():
+        by_level.setdefault(d, []).append((x - widths[k] / 2, x + widths[k] / 2))
+    for boxes in by_level.values():
+        boxes.sort()
+        for (_, a_right), (b_left, _) in zip(boxes, boxes[1:], strict=False):
+            assert b_left >= a_right + 0.1  # the gap between boxes
+    assert min(lo for boxes in by_level.values() for lo, _ in boxes) == pytest.approx(0.0)
+    for k, (x, _) in pos.items():  # every parent centred over its children
+        if not tree.is_leaf(k):
+            xl, xr = pos[int(tree.children_left[k])][0], pos[int(tree.children_right[k])][0]
+            assert x == pytest.approx((xl + xr) / 2) and xl < xr
+    return pos
+
+
+def test_a_leaf_says_1_point_and_n_points() -> None:
+    t = _tree((0, ("Question", 1), ("Statement", 2)))
+    assert _leaf_text(t, 1) == "Question\n1 point"
+    assert _leaf_text(t, 2) == "Statement\n2 points"
+
+
+def test_long_names_wrap_after_a_separator() -> None:
+    assert _wrap("seq_chunk_utterance_type_5_Opinion") == "seq_chunk_utterance_\ntype_5_Opinion"
+    assert _wrap("group_speaker_human_4") == "group_speaker_human_4"  # 21: kept whole
+    assert _wrap("Acknowledgement|INDIVIDUAL") == "Acknowledgement|\nINDIVIDUAL"
+
+
+def test_the_layout_tucks_a_shallow_leaf_under_its_neighbours_gaps() -> None:
+    """A leaf at depth 1 beside a depth-3 subtree: the subtree's 8 leaves set the width, the
+    lone leaf adds one box, not a column per level."""
+    t = _tree((0, ("Question", 5), _full(3)))
+    pos = _check_no_overlap(t)
+    texts = _texts(t)
+    widths = {k: _box_size(s, FONT)[0] for k, s in texts.items()}
+    width = max(x + widths[k] / 2 for k, (x, _) in pos.items())
+    leaves = [k for k in pos if t.is_leaf(k)]
+    assert width < sum(widths[k] + 0.12 for k in leaves) - 0.5  # narrower than a column each
+    _check_no_overlap(_tree(_full(5)))
+    _check_no_overlap(_tree((3, _full(2), (4, ("Question", 1), _full(4)))))
+
+
+def test_a_wide_tree_is_drawn_smaller_down_to_the_minimum() -> None:
+    small = _tree(_full(3))
+    assert tree_font(small) == FONT
+    wide = _tree(_full(6))  # 64 leaves: too wide at 7 pt
+    font = tree_font(wide)
+    assert MIN_FONT <= font < FONT
+
+
+def test_the_png_is_as_wide_as_the_layout(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A depth-6 tree of 33 leaves (as INDIVIDUAL/INITIATIVE on the simulator, drawn 7005 px
+    wide with a 1.9-inch column per leaf) fits the width cap at 150 dpi; edges lie under
+    opaque boxes."""
+    t = _tree((7, _full(4), (8, ("Statement", 1), (9, _full(3), _full(3)))))
+    assert sum(t.is_leaf(k) for k in range(t.n_nodes)) == 33 and t.depth == 6
+    png = draw_tree(t, "title")
+    width, height = struct.unpack(">II", png[16:24])
+    assert width <= (MAX_WIDTH + 1) * 150 and height < 12 * 150
+    figs: list[Any] = []
+    monkeypatch.setattr(drawing, "_png", lambda fig, dpi=150: figs.append(fig) or b"")
+    draw_tree(t, "title")
+    ax = figs[0].axes[0]
+    boxes = [x for x in ax.texts if x.get_bbox_patch() is not None
+             and x.get_text() not in ("yes", "no")]
+    assert len(boxes) == t.n_nodes
+    assert all(b.get_bbox_patch().get_facecolor()[3] == 1 for b in boxes)  # opaque
+    assert max(ln.get_zorder() for ln in ax.get_lines()) < min(b.get_zorder() for b in boxes)
+    assert "1 point" in {b.get_text().split("\n")[-1] for b in boxes}
