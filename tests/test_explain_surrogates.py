@@ -620,3 +620,27 @@ def test_the_fidelity_curve_starts_a_step_below_its_lowest_value():
     assert curve_floor([0.9, 0.95]) == pytest.approx(0.85)
     assert curve_floor([0.03]) == 0.0
     assert curve_floor([float("nan")]) == 0.0
+
+
+def test_a_flat_models_behaviour_tree_is_titled_as_the_10_class_tree(
+        tmp_path: Path, X: np.ndarray, hier: tuple[StubModel, SurrogateSet],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A flat model's one tree has the head id SPEAK, as the hierarchical models' first head;
+    beside the GATE tree (leaves SPEAK / SILENT) its drawing must say it picks the behaviour
+    among the 10 classes. Hierarchical heads keep their ids."""
+    from hibridge.explain import drawing
+
+    flat = fit_surrogates(X, StubBundle(StubModel("flat", seed=0), StubGate()), max_depth=2)
+    rep = flat.reports["SPEAK"]
+    assert flat.tree_title("SPEAK") == (
+        f"behaviour (10 classes): surrogate of the flat model (depth {rep.depth}, held-out "
+        f"fidelity {rep.fidelity:.1%})")
+    assert flat.tree_title(GATE).startswith("surrogate 'GATE' (depth ")
+    _, ss = hier
+    assert ss.tree_title("SPEAK").startswith("surrogate 'SPEAK' (depth ")
+    assert ss.tree_title("ALL/RESPONSIVE").startswith("surrogate 'ALL/RESPONSIVE' (depth ")
+    titles: list[str] = []
+    monkeypatch.setattr(drawing, "draw_tree", lambda tree, title: titles.append(title) or b"")
+    flat.save(tmp_path)
+    assert titles == [flat.tree_title(GATE), flat.tree_title("SPEAK")]
+    assert "10 classes" in titles[1]

@@ -402,12 +402,24 @@ class SurrogateSet:
                               json.dumps(self.manifest(_sha256(data)), indent=2) + "\n")
         return target
 
+    def tree_title(self, name: str) -> str:
+        """The title of a tree's drawing. A flat model's one behaviour tree is named by what
+        it decides - "behaviour (10 classes): surrogate of the flat model" - not by its head
+        id ``SPEAK``, which beside the GATE tree (leaves SPEAK / SILENT) read as a speak
+        decision; a hierarchical head keeps its id (``surrogate 'ALL/RESPONSIVE'``)."""
+        rep = self.reports[name]
+        h = self.hierarchy
+        kids = h.nodes[name].children if name in h.nodes else ()
+        if name == h.root and kids and all(h.nodes[c].is_leaf for c in kids):
+            what = f"behaviour ({len(kids)} classes): surrogate of the flat model"
+        else:
+            what = f"surrogate '{name}'"
+        return f"{what} (depth {rep.depth}, held-out fidelity {rep.fidelity:.1%})"
+
     def _draw(self, name: str) -> bytes:
         from hibridge.explain.drawing import draw_tree
 
-        rep = self.reports[name]
-        return draw_tree(self.trees[name], f"surrogate '{name}' (depth {rep.depth}, held-out "
-                                           f"fidelity {rep.fidelity:.1%})")
+        return draw_tree(self.trees[name], self.tree_title(name))
 
     def draw_curve(self) -> bytes:
         """PNG of held-out fidelity vs depth, one line per tree, chosen depths marked."""
