@@ -81,11 +81,16 @@ def _leaf_text(tree: TreeModel, node: int) -> str:
 
 
 def _box_size(text: str, font: float) -> tuple[float, float]:
-    """Width and height (inches) of a rounded text box: DejaVu Sans averages about 0.6 em a
-    character; the box pads 0.3 em on every side."""
+    """Width and height (inches) of a rounded text box of ``text`` at ``font`` points: the
+    widest line as the default font renders it, 0.3 em of padding on every side."""
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.textpath import TextToPath
+
+    props = FontProperties(size=font)
     lines = text.split("\n")
-    return ((max(len(line) for line in lines) * 0.6 + 0.9) * font / 72,
-            (len(lines) * 1.2 + 0.9) * font / 72)
+    wide = max(TextToPath().get_text_width_height_descent(line, props, ismath=False)[0]
+               for line in lines)
+    return (wide + 0.9 * font) / 72, (len(lines) * 1.2 + 0.9) * font / 72
 
 
 def tree_layout(tree: TreeModel, widths: Mapping[int, float], gap: float = _GAP
