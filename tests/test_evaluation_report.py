@@ -270,3 +270,113 @@ def test_the_hit_plot_draws_the_prior_and_marks_clipped_folds(tmp_path):
     svg = (tmp_path / "box.svg").read_text()
     assert png is not None and png.is_file()
     assert "class prior's mean" in svg and "fold below the axis" in svg
+
+
+def _capture_figure(monkeypatch):
+    """Keep the figure a plot function saves (to inspect its artists); nothing is written."""
+    from hibridge.evaluation import report
+
+    figs = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figs.append(fig) or path)
+    return figs
+
+
+_GRID_MODELS = ("majority", "gillet", "logreg", "flat-deterministic", "flat-bayesian",
+                "addressee-first-bayesian")
+
+
+def _grid_figure(monkeypatch, tmp_path):
+    from hibridge.evaluation.report import plot_reliability_grid
+
+    pred = _predictions()
+    rng = np.random.default_rng(2)
+    for m in _GRID_MODELS:
+        pred.set_proba(m, np.arange(len(pred.fold)), rng.dirichlet(np.ones(10), len(pred.fold)))
+    figs = _capture_figure(monkeypatch)
+    assert plot_reliability_grid(pred, list(_GRID_MODELS), tmp_path / "grid.png") is not None
+    fig = figs[0]
+    fig.canvas.draw()
+    return fig, [ax for ax in fig.axes if ax.get_visible()]
+
+
+def test_every_column_of_the_reliability_grid_has_x_tick_labels(monkeypatch, tmp_path):
+    """Six panels on a 4-column grid: the bottom row's columns 3 and 4 are empty (hidden), so
+    the panels above them are their columns' lowest and must show the x tick labels."""
+    fig, axes = _grid_figure(monkeypatch, tmp_path)
+    assert len(axes) == 6
+    for col in range(4):
+        in_col = [ax for ax in axes if ax.get_subplotspec().colspan.start == col]
+        lowest = max(in_col, key=lambda ax: ax.get_subplotspec().rowspan.start)
+        labels = [t.get_text() for t in lowest.get_xticklabels() if t.get_visible()]
+        assert labels and all(labels), (col, labels)
+
+
+def test_reliability_legend_matches_the_bars_and_the_gap(monkeypatch, tmp_path):
+    """Bars = accuracy in one colour per family, each family in the legend with that colour;
+    the gap is an unfilled hatched red outline (a bar under it keeps its colour) and its
+    legend swatch is the same; the ECE is in the title, not in a box over the bars."""
+    from matplotlib.colors import to_rgba
+
+    from hibridge.evaluation.report import _BLUE, _GREY, _RED
+
+    fig, axes = _grid_figure(monkeypatch, tmp_path)
+    legend = fig.legends[0]
+    entries = {t.get_text(): h for t, h in zip(legend.get_texts(), legend.legend_handles,
+                                              strict=True)}
+    assert list(entries) == ["accuracy: baselines", "accuracy: our models",
+                             "gap: accuracy to mean confidence", "share of points",
+                             "perfect calibration"]
+    for label, colour, ax in (("accuracy: baselines", _GREY, axes[0]),
+                              ("accuracy: our models", _BLUE, axes[-1])):
+        bar = ax.patches[0]  # the first bars drawn are the accuracy bars
+        assert bar.get_facecolor() == pytest.approx(to_rgba(colour, 0.75))
+        assert entries[label].get_facecolor() == pytest.approx(bar.get_facecolor())
+    gap = entries["gap: accuracy to mean confidence"]
+    assert gap.get_facecolor()[3] == 0 and gap.get_hatch()
+    assert gap.get_edgecolor()[:3] == pytest.approx(to_rgba(_RED)[:3])
+    for ax in axes:
+        hatched = [p for p in ax.patches if p.get_hatch()]
+        assert hatched and all(p.get_facecolor()[3] == 0 for p in hatched)
+        assert all(p.get_hatch() == gap.get_hatch() for p in hatched)
+        assert not [t for t in ax.texts if "ECE" in t.get_text()]
+        assert "ECE " in ax.get_title() and ", n = " in ax.get_title()
+
+
+def test_hit_plot_lines_match_caption_and_legend_and_no_row_is_blank(monkeypatch, tmp_path):
+    """The class prior's mean is dashed in the panels, the legend and the caption; the line
+    parting baselines from our models is solid (it was the dotted one); a row whose folds all
+    lie below a panel's axis (the fabricated majority class: Hit@5 = 0.60) prints its mean."""
+    from hibridge.evaluation.names import order_models
+    from hibridge.evaluation.report import FIGURE_CAPTIONS, plot_hit_boxplots
+
+    r = _fabricated()
+    for f in range(10):
+        r.add("prior", f, {"hit@1": 0.30, "hit@3": 0.72, "hit@5": 0.85})
+    figs = _capture_figure(monkeypatch)
+    plot_hit_boxplots(r, tmp_path / "box.png")
+    fig = figs[0]
+    legend = fig.legends[0]
+    entries = {t.get_text(): h for t, h in zip(legend.get_texts(), legend.legend_handles,
+                                              strict=True)}
+    prior = entries["class prior's mean"]
+    assert prior.get_linestyle() == "--"
+    caption = FIGURE_CAPTIONS["hit_at_k_boxplot"]
+    assert "dashed line = the class prior's mean" in caption and "dotted" not in caption
+    for ax in fig.axes:
+        # axvline / axhline span the axis: y (or x) data [0, 1] in axes coordinates
+        vertical = [ln for ln in ax.get_lines() if list(ln.get_ydata()) == [0, 1]]
+        prior_mean = r.summary()["prior"][ax.get_title().replace("Hit@", "hit@")]["mean"]
+        assert [ln.get_xdata()[0] for ln in vertical] == [pytest.approx(prior_mean)]
+        assert [ln.get_linestyle() for ln in vertical] == ["--"]
+        separator = [ln for ln in ax.get_lines() if list(ln.get_xdata()) == [0, 1]]
+        assert [ln.get_ydata()[0] for ln in separator] == [3.5]  # 3 baselines | ours
+        assert [ln.get_linestyle() for ln in separator] == ["-"]
+        # exactly the rows with every fold below the axis print their mean (y = row)
+        k = ax.get_title().replace("Hit@", "hit@")
+        below = {i + 1: f"mean {r.summary()[m][k]['mean']:.3f}"
+                 for i, m in enumerate(order_models([m for m in r.models() if m != "gate"]))
+                 if (r.values(m, k) < ax.get_xlim()[0]).all()}
+        assert {round(t.xy[1]): t.get_text() for t in ax.texts
+                if t.get_text().startswith("mean ")} == below
+    hit5 = next(ax for ax in fig.axes if ax.get_title() == "Hit@5")
+    assert "mean 0.600" in [t.get_text() for t in hit5.texts]  # the majority class
