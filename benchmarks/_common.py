@@ -148,7 +148,7 @@ def csv_of(choices: Sequence[str] | None = None, item: Callable[[str], Any] = st
                     f"unknown {what} {p!r}; choose from {', '.join(choices)}")
             try:
                 out.append(item(p))
-            except (ValueError, argparse.ArgumentTypeError) as e:
+            except ValueError as e:
                 raise argparse.ArgumentTypeError(f"bad {what} {p!r}: {e}") from None
         return out
 
@@ -210,7 +210,12 @@ class Progress(ProgressLines):
         self.t0 = time.monotonic()
 
     def note(self, text: str) -> None:
+        """One line, stamped with the seconds since the start."""
         self._out.write(f"[{time.monotonic() - self.t0:6.1f} s] {text}\n")
+
+    def say(self, text: str) -> None:
+        """One line as it is."""
+        self._out.write(text + "\n")
 
     @contextlib.contextmanager
     def step(self, task: str, detail: Callable[[], str] | None = None) -> Iterator[None]:

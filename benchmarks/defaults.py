@@ -26,6 +26,9 @@ the candidates' mean over datasets, then each model's tail (Hit@5 and NLL on the
 the simulator the expected Hit@5 and the cross-entropy under the true policy). The winner is
 the candidate with the best mean whose every model's Hit@5 is at least the class prior's on
 every dataset; if none is, the best mean, then the fewest (model, dataset) pairs below it.
+Last, a markdown table of every model and baseline per dataset, "Hit@1 / Hit@5" (simulator:
+the fraction of the Bayes-optimal / the sampled Hit@5; the class prior: its Hit@5), the best
+Hit@1 of each dataset in bold (README, "Final check").
 """
 
 from __future__ import annotations
@@ -33,19 +36,15 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import _common
 import numpy as np
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "datasets"
+DATA = _common.SHARED
 
 #: Candidate hyperparameters (on top of the paper's tables). "paper" is the reference.
 _FIXED_DET = {"hidden_layers": 1, "hidden_units": 32, "dropout": 0.3, "lr": 1e-2,
@@ -278,34 +277,129 @@ def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
     return out
 
 
+def _dataset_name(text: str) -> str:
+    """``spring``, ``ami`` or ``<scenario><n>`` (a simulator scenario, n >= 2 conversations)."""
+    from hibridge.simulation import SCENARIOS
+
+    if text in REAL:
+        return text
+    scenario = text.rstrip("0123456789")
+    digits = text[len(scenario):]
+    if scenario not in SCENARIOS or not digits or int(digits) < 2:
+        raise argparse.ArgumentTypeError(
+            f"unknown dataset {text!r}; choose {' or '.join(REAL)} or <scenario><n> with a "
+            f"scenario among {', '.join(SCENARIOS)} and n >= 2 training conversations (e.g. "
+            "mall60)")
+    return text
+
+
+def _candidates(text: str) -> list[str]:
+    return [] if text == "none" else _common.csv_of(CANDIDATES, what="candidate")(text)
+
+
+def _json_path(text: str) -> Path:
+    p = Path(text)
+    if not p.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"no such directory: {p.parent}")
+    return p
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--candidates", default=",".join(CANDIDATES),
-                    help="comma-separated candidate names, or 'none' for the baselines only")
-    ap.add_argument("--models", default=",".join(PROPOSED))
-    ap.add_argument("--datasets", default=",".join(DATASETS))
+    ap = _common.parser(__doc__)
+    ap.add_argument("--candidates", type=_candidates, default=list(CANDIDATES),
+                    metavar="A,B,...|none",
+                    help="comma-separated candidate names (default: all of them: "
+                         f"{', '.join(CANDIDATES)}), or 'none' for the baselines only")
+    ap.add_argument("--models", type=_common.csv_of(PROPOSED, what="model"),
+                    default=list(PROPOSED), metavar="A,B,...",
+                    help=f"comma-separated proposed models among {', '.join(PROPOSED)} "
+                         "(default: all six); the baselines always run")
+    ap.add_argument("--datasets", type=_common.csv_of(item=_dataset_name, what="dataset"),
+                    default=list(DATASETS), metavar="A,B,...",
+                    help="comma-separated datasets: spring, ami (grouped 5-fold CV) or "
+                         "<scenario><n> (n simulated training conversations, e.g. mall60; "
+                         f"default: {','.join(DATASETS)})")
     ap.add_argument("--final", action="store_true", help="the held-out seeds (final check)")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--json", type=Path, default=None, help="also write every row here")
+    ap.add_argument("--workers", type=_common.int_at_least(1), default=2, metavar="N",
+                    help="worker processes, one thread each (default: %(default)s)")
+    ap.add_argument("--json", type=_json_path, default=None, metavar="FILE",
+                    help="also write every row here (rewritten as each row is known)")
     a = ap.parse_args()
-    cands = [] if a.candidates == "none" else a.candidates.split(",")
-    models = a.models.split(",")
-    dsets = a.datasets.split(",")
+    _common.limit_threads()
+    progress = _common.Progress()
+    cands, models, dsets = a.candidates, a.models, a.datasets
+    for d in dsets:
+        if d in REAL and not (DATA / ("spring-hospital" if d == "spring" else "ami")).is_dir():
+            _common.fail(f"{d}: data not found under {DATA}")
     jobs = [(d, c, m, a.final) for d in dsets for c in cands for m in models]
     jobs += [(d, "-", b, a.final) for d in dsets for b in BASELINES]
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+    with ProcessPoolExecutor(max_workers=a.workers) as pool, \
+            progress.step("defaults", lambda: f"{len(rows)}/{len(jobs)} fits done"):
         for r in pool.map(_run, jobs):
             rows.append(r)
             if a.json:  # every row as soon as it is known (a long run can be read early)
                 a.json.write_text(json.dumps(rows, indent=1) + "\n")
-            print(f"[{time.perf_counter() - t0:6.0f} s] {r['dataset']:12s} {r['candidate']:12s} "
-                  f"{r['model']:34s} hit@1 {r['hit@1']:.3f} hit@3 {r['hit@3']:.3f} "
-                  f"hit@5 {r['hit@5']:.3f}" + (f" ratio {r['ratio']:.3f}" if "ratio" in r
-                                               else "") + f" ({r['seconds']} s)",
-                  file=sys.stderr, flush=True)
+            progress.say(f"[{time.perf_counter() - t0:6.0f} s] {r['dataset']:12s} "
+                         f"{r['candidate']:12s} {r['model']:34s} hit@1 {r['hit@1']:.3f} "
+                         f"hit@3 {r['hit@3']:.3f} hit@5 {r['hit@5']:.3f}"
+                         + (f" ratio {r['ratio']:.3f}" if "ratio" in r else "")
+                         + f" ({r['seconds']} s)")
     _table(rows, cands, models, dsets)
+    _hits_table(rows, cands, models, dsets)
+
+
+#: Row labels of the final-check table (README, "Final check"), baselines in its order.
+_LABELS = {
+    "prior": "class prior (Hit@5)",
+    "logreg": "logistic regression (158 features)",
+    "boosting": "gradient boosting",
+    "mlp-ensemble": "MLP ensemble (five `MLPClassifier((50,))`)",
+    "sparse-logreg": "`sparse-logreg` (L1 logistic regression on our inputs)",
+    "flat-deterministic": "flat NN",
+    "addressee-first-deterministic": "hier. NN (ADDR→DACT)",
+    "dialogue-act-first-deterministic": "hier. NN (DACT→ADDR)",
+    "flat-bayesian": "flat BNN",
+    "addressee-first-bayesian": "hier. BNN (ADDR→DACT)",
+    "dialogue-act-first-bayesian": "hier. BNN (DACT→ADDR)",
+}
+_TABLE_BASELINES = ("prior", "logreg", "boosting", "mlp-ensemble", "sparse-logreg")
+
+
+def _hits_table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
+                dsets: list[str]) -> None:
+    """The markdown table of the README's final check: a row per baseline and per (candidate,
+    model), a column per dataset, "Hit@1 / Hit@5" (simulator: the fraction of the Bayes-optimal
+    expected Hit@1 / the Hit@5 of the sampled labels; the class prior: Hit@5 alone), the best
+    Hit@1 of each column in bold."""
+    by = {(r["dataset"], r["candidate"], r["model"]): r for r in rows}
+    lines = [("-", b) for b in _TABLE_BASELINES if b in BASELINES]
+    lines += [(c, m) for c in cands for m in models]
+    best = {}
+    for d in dsets:
+        got = [round(_score(by[(d, c, m)]), 3) for c, m in lines
+               if m != "prior" and (d, c, m) in by]
+        best[d] = max(got) if got else None
+    print("\nHit@1 / Hit@5 per dataset (SPRING, AMI: Hit@1; simulator: the fraction of the "
+          "Bayes-optimal expected Hit@1), best Hit@1 in bold:\n")
+    print("| | " + " | ".join(dsets) + " |")
+    print("|---|" + "---|" * len(dsets))
+    for c, m in lines:
+        label = _LABELS.get(m, m) if c == "-" or len(cands) < 2 else f"{c}: {_LABELS.get(m, m)}"
+        cells = []
+        for d in dsets:
+            r = by.get((d, c, m))
+            if r is None:
+                cells.append("-")
+            elif m == "prior":
+                cells.append(f"{r['hit@5']:.3f}")
+            else:
+                h1 = f"{_score(r):.3f}"
+                if best[d] is not None and round(_score(r), 3) == best[d]:
+                    h1 = f"**{h1}**"
+                cells.append(f"{h1} / {r['hit@5']:.3f}")
+        print(f"| {label} | " + " | ".join(cells) + " |")
 
 
 def _score(r: dict[str, Any]) -> float:
@@ -369,4 +463,4 @@ def _table(rows: list[dict[str, Any]], cands: list[str], models: list[str],
 
 
 if __name__ == "__main__":
-    main()
+    _common.run(main)
