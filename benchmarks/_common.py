@@ -157,7 +157,7 @@ def csv_of(choices: Sequence[str] | None = None, item: Callable[[str], Any] = st
 
 
 #: ``on``, ``off`` or both (``off,on``) as a list of booleans; anything else is refused.
-onoff = csv_of(("on", "off"), item=lambda v: v == "on", what="switch (on or off)")
+onoff = csv_of(("on", "off"), item=lambda v: v == "on", what="switch")
 
 
 def existing_dir(text: str) -> Path:

@@ -277,7 +277,7 @@ def _run(job: tuple[str, str, str, bool]) -> dict[str, Any]:
     return out
 
 
-def _dataset_name(text: str) -> str:
+def dataset_name(text: str) -> str:
     """``spring``, ``ami`` or ``<scenario><n>`` (a simulator scenario, n >= 2 conversations)."""
     from hibridge.simulation import SCENARIOS
 
@@ -314,7 +314,7 @@ def main() -> None:
                     default=list(PROPOSED), metavar="A,B,...",
                     help=f"comma-separated proposed models among {', '.join(PROPOSED)} "
                          "(default: all six); the baselines always run")
-    ap.add_argument("--datasets", type=_common.csv_of(item=_dataset_name, what="dataset"),
+    ap.add_argument("--datasets", type=_common.csv_of(item=dataset_name, what="dataset"),
                     default=list(DATASETS), metavar="A,B,...",
                     help="comma-separated datasets: spring, ami (grouped 5-fold CV) or "
                          "<scenario><n> (n simulated training conversations, e.g. mall60; "

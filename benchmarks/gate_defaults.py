@@ -14,64 +14,79 @@ and ROC-AUC per dataset and setting (README, "Choosing the defaults").
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import os
-import sys
 import warnings
 
+import _common
 import numpy as np
-
-os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 METRICS = ("balanced_accuracy", "f1", "roc_auc")
 
 
 def main() -> None:
-    from defaults import grouped_folds, real_dataset, simulated  # benchmarks/defaults.py
+    from defaults import (  # benchmarks/defaults.py
+        DATA,
+        REAL,
+        dataset_name,
+        grouped_folds,
+        real_dataset,
+        simulated,
+    )
 
     from hibridge.estimators import fit_and_score, gate_frame, make_estimator
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--datasets", default="spring,mall20,moderator20,clinic20,ami")
-    ap.add_argument("--recency", default="1.0,0.35")
-    for flag in ("participation", "log-seconds", "last-turn"):
-        ap.add_argument(f"--{flag}", default="off", help="off, on or off,on")
-    ap.add_argument("--batch-norm", default="on", help="on, off or on,off")
+    ap = _common.parser(__doc__)
+    ap.add_argument("--datasets", type=_common.csv_of(item=dataset_name, what="dataset"),
+                    default="spring,mall20,moderator20,clinic20,ami", metavar="A,B,...",
+                    help="comma-separated datasets: spring, ami or <scenario><n> "
+                         "(default: %(default)s)")
+    ap.add_argument("--recency", type=_common.csv_of(item=float, what="recency"),
+                    default="1.0,0.35", metavar="R,...",
+                    help="recency priors to compare (default: %(default)s)")
+    for flag, what in (("participation", "the participation summaries as inputs"),
+                       ("log-seconds", "seconds after a log1p"),
+                       ("last-turn", "the last turn's grouped flags as inputs")):
+        ap.add_argument(f"--{flag}", type=_common.onoff, default="off", metavar="on|off|off,on",
+                        help=f"{what}: on, off or both (default: %(default)s)")
+    ap.add_argument("--batch-norm", type=_common.onoff, default="on", metavar="on|off|on,off",
+                    help="the paper's batch norm: on, off or both (default: %(default)s)")
     a = ap.parse_args()
+    _common.limit_threads()
+    progress = _common.Progress()
+    for d in a.datasets:
+        if d in REAL and not (DATA / ("spring-hospital" if d == "spring" else "ami")).is_dir():
+            _common.fail(f"{d}: data not found under {DATA}")
 
-    def onoff(v: str) -> list[bool]:
-        return [x == "on" for x in v.split(",")]
-
-    values = list(itertools.product([float(r) for r in a.recency.split(",")],
-                                    onoff(a.participation), onoff(a.log_seconds),
-                                    onoff(a.last_turn), onoff(a.batch_norm)))
+    values = list(itertools.product(a.recency, a.participation, a.log_seconds, a.last_turn,
+                                    a.batch_norm))
     warnings.filterwarnings("ignore", category=UserWarning)
     print(f"{'dataset':12s} {'recency':>7s} {'part.':>5s} {'log':>4s} {'last':>4s} {'bn':>4s} "
           + " ".join(f"{m:>17s}" for m in METRICS))
-    for name in a.datasets.split(","):
-        for r, part, log, last, bn in values:
-            over = {"recency": r, "participation": part, "log_seconds": log, "last_turn": last,
-                    "batch_norm": bn}
-            if name in ("spring", "ami"):
-                X, y, g = gate_frame(real_dataset(name))
-                folds = grouped_folds(y, g, final=False)
-                ms = [fit_and_score(make_estimator("gate", seed=k, **over),
-                                    X.iloc[tr], y[tr], X.iloc[te], y[te]).metrics
-                      for k, (tr, te) in enumerate(folds)]
-                row = {m: float(np.mean([x[m] for x in ms])) for m in METRICS}
-            else:
-                train, test, _ = simulated(name, final=False)
-                (X, y, _), (Xt, yt, _) = gate_frame(train), gate_frame(test)
-                met = fit_and_score(make_estimator("gate", seed=0, **over),
-                                    X, y, Xt, yt).metrics
-                row = {m: float(met[m]) for m in METRICS}
-            print(f"{name:12s} {r:7.2f} " + " ".join(
-                f"{'on' if v else 'off':>{w}s}" for v, w in ((part, 5), (log, 4), (last, 4),
-                                                            (bn, 4)))
-                + " " + " ".join(f"{row[m]:17.4f}" for m in METRICS), flush=True)
-    sys.stdout.flush()
+    done, total = 0, len(a.datasets) * len(values)
+    with progress.step("gate settings", lambda: f"{done}/{total} done"):
+        for name in a.datasets:
+            for r, part, log, last, bn in values:
+                over = {"recency": r, "participation": part, "log_seconds": log,
+                        "last_turn": last, "batch_norm": bn}
+                if name in REAL:
+                    X, y, g = gate_frame(real_dataset(name))
+                    folds = grouped_folds(y, g, final=False)
+                    ms = [fit_and_score(make_estimator("gate", seed=k, **over),
+                                        X.iloc[tr], y[tr], X.iloc[te], y[te]).metrics
+                          for k, (tr, te) in enumerate(folds)]
+                    row = {m: float(np.mean([x[m] for x in ms])) for m in METRICS}
+                else:
+                    train, test, _ = simulated(name, final=False)
+                    (X, y, _), (Xt, yt, _) = gate_frame(train), gate_frame(test)
+                    met = fit_and_score(make_estimator("gate", seed=0, **over),
+                                        X, y, Xt, yt).metrics
+                    row = {m: float(met[m]) for m in METRICS}
+                print(f"{name:12s} {r:7.2f} " + " ".join(
+                    f"{'on' if v else 'off':>{w}s}" for v, w in ((part, 5), (log, 4),
+                                                                (last, 4), (bn, 4)))
+                    + " " + " ".join(f"{row[m]:17.4f}" for m in METRICS), flush=True)
+                done += 1
 
 
 if __name__ == "__main__":
-    main()
+    _common.run(main)
