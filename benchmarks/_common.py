@@ -209,6 +209,12 @@ class Progress(ProgressLines):
         super().__init__(self._out, interval)  # type: ignore[arg-type]
         self.t0 = time.monotonic()
 
+    def __call__(self, task: str, done: int, total: int) -> None:
+        super().__call__(task, done, total)
+        if total > 0 and done >= total:  # a later task of the same name starts afresh
+            for d in (self._start, self._last, self._details):
+                d.pop(task, None)
+
     def note(self, text: str) -> None:
         """One line, stamped with the seconds since the start."""
         self._out.write(f"[{time.monotonic() - self.t0:6.1f} s] {text}\n")
