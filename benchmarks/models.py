@@ -2,49 +2,49 @@
 live decision with the Bayesian hierarchical model (S = 100) against the straightforward Pyro
 ``Predictive`` way.
 
-Run: ``.venv/bin/python benchmarks/models.py`` (all figures, the paper's epoch budget), or e.g.
-``.venv/bin/python benchmarks/models.py --max-epochs 30 --decisions 2000`` for a quicker run (the
-table then also shows seconds per epoch, so full-budget times can be extrapolated).
+    .venv/bin/python benchmarks/models.py [--max-epochs N] [--decisions 5000]
+        [--sim-points 20000] [--structure addressee-first] [--skip-sim-training] [--threads 1]
+
+All figures use the paper's epoch budget (``hibridge.models``' defaults: early stopping), or
+e.g. ``--max-epochs 30 --decisions 2000`` for a quicker run (the table also shows seconds per
+epoch, so full-budget times can be extrapolated).
 
 Training data: SPRING hospital dialogues (``../shared/datasets/spring-hospital``, all 25) and a
-simulated ``mall`` set of about 20,000 decision points. Timings are wall-clock on this machine
-with torch on its default thread count for training and ONE thread for the live decision.
+simulated ``mall`` set of about 20,000 decision points. Timings are wall-clock on this machine.
+The gate and the deterministic nets always train on one thread (``hibridge.models`` bounds
+them itself); the Bayesian nets train on ``--threads`` torch threads (default 1); BLAS runs on
+one thread, and the live decision on one.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
-import sys
 import time
-from pathlib import Path
 
+import _common
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
+from hibridge.data.importers.spring import import_spring
+from hibridge.features import ConversationState, Standardizer, decision_points
+from hibridge.models import SpeakGate, make_model
+from hibridge.models.params import INFERENCES
+from hibridge.simulation import simulate
+from hibridge.taxonomy import STRUCTURES
 
-from hibridge.data.importers.spring import import_spring  # noqa: E402
-from hibridge.features import ConversationState, Standardizer, decision_points  # noqa: E402
-from hibridge.models import SpeakGate, make_model  # noqa: E402
-from hibridge.models.params import INFERENCES  # noqa: E402
-from hibridge.simulation import simulate  # noqa: E402
-from hibridge.taxonomy import STRUCTURES  # noqa: E402
-
-SPRING = ROOT.parent / "shared" / "datasets" / "spring-hospital"
+SPRING = _common.SPRING
 
 
-def load_sets(sim_points: int) -> dict[str, object]:
+def load_sets(sim_points: int, progress: _common.Progress) -> dict[str, object]:
     sets: dict[str, object] = {}
     if SPRING.is_dir():
         sets["spring"] = import_spring(SPRING / "dialogues", SPRING / "dialogue_acts.csv")
     else:
-        print(f"(SPRING data not found at {SPRING}: skipped)")
-    n_conv, ds = 50, None
+        progress.say(f"(SPRING data not found at {SPRING}: skipped)")
+    n_conv, ds = min(50, sim_points), None
     while True:  # grow the simulation until it has ~sim_points decision points
-        ds, _ = simulate("mall", n_conv, seed=0)
+        ds, _ = simulate("mall", n_conv, seed=0, progress=progress)
         n = len(decision_points(ds))
         if n >= sim_points:
             break
@@ -53,7 +53,8 @@ def load_sets(sim_points: int) -> dict[str, object]:
     return sets
 
 
-def train_all(name: str, ds, max_epochs: int | None) -> tuple[list[tuple], dict]:
+def train_all(name: str, ds, max_epochs: int | None, progress: _common.Progress
+              ) -> tuple[list[tuple], dict]:
     dp = decision_points(ds)
     st = Standardizer().fit(dp.X)
     X = st.transform(dp.X)
@@ -63,7 +64,7 @@ def train_all(name: str, ds, max_epochs: int | None) -> tuple[list[tuple], dict]
     rows = []
     trained: dict = {"standardizer": st}
     t = time.perf_counter()
-    gate = SpeakGate(cap, seed=0).fit(X, dp.speak)
+    gate = SpeakGate(cap, seed=0).fit(X, dp.speak, progress=progress)
     rows.append((name, "speak gate", len(X), time.perf_counter() - t,
                  gate.history_.epochs_run))
     trained["gate"] = gate
@@ -71,12 +72,11 @@ def train_all(name: str, ds, max_epochs: int | None) -> tuple[list[tuple], dict]
         for structure in STRUCTURES:
             model = make_model(structure, inference, cap, seed=0)
             t = time.perf_counter()
-            model.fit(Xb, yb)
+            model.fit(Xb, yb, progress=progress)
             rows.append((name, f"{structure}-{inference}", len(Xb), time.perf_counter() - t,
                          model.history_.epochs_run))
             trained[f"{structure}-{inference}"] = model
-            print(f"  {name:22s} {structure}-{inference:14s} {rows[-1][3]:8.1f} s",
-                  flush=True)
+            progress.note(f"trained {name} {structure}-{inference} in {rows[-1][3]:.1f} s")
     return rows, trained
 
 
@@ -137,30 +137,37 @@ def live_latency(trained: dict, ds, n_decisions: int, structure: str) -> dict[st
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--max-epochs", type=int, default=None,
+    ap = _common.parser(__doc__)
+    ap.add_argument("--max-epochs", type=_common.int_at_least(1), default=None, metavar="N",
                     help="cap every model's epochs (default: the paper's 1000 + early stopping)")
-    ap.add_argument("--sim-points", type=int, default=20_000,
-                    help="decision points of the simulated set")
-    ap.add_argument("--decisions", type=int, default=5_000, help="live decisions to time")
+    ap.add_argument("--sim-points", type=_common.int_at_least(1), default=20_000, metavar="N",
+                    help="decision points of the simulated set, about (default: %(default)s)")
+    ap.add_argument("--decisions", type=_common.int_at_least(1), default=5_000, metavar="N",
+                    help="live decisions to time (default: %(default)s)")
     ap.add_argument("--structure", default="addressee-first", choices=STRUCTURES[1:],
-                    help="hierarchical Bayesian model used for the live decision")
+                    help="hierarchical Bayesian model used for the live decision (default: "
+                         "%(default)s)")
     ap.add_argument("--skip-sim-training", action="store_true",
                     help="train only on SPRING (the live benchmark uses the SPRING models)")
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads for training (small nets: 1 is fastest)")
+    ap.add_argument("--threads", type=_common.int_at_least(1), default=1, metavar="N",
+                    help="torch threads for the Bayesian nets' training (the gate and the "
+                         "deterministic nets always train on one; small nets: 1 is fastest; "
+                         "default: %(default)s)")
     args = ap.parse_args()
+    _common.limit_threads()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} training threads, "
-          f"load average {os.getloadavg()[0]:.1f}, max_epochs={args.max_epochs or 'paper'}")
-    sets = load_sets(args.sim_points)
+    progress = _common.Progress()
+    print(f"torch {torch.__version__}; training threads: Bayesian nets {torch.get_num_threads()}, "
+          f"gate and deterministic nets 1; load average {os.getloadavg()[0]:.1f}, "
+          f"max_epochs={args.max_epochs or 'paper'}")
+    sets = load_sets(args.sim_points, progress)
     rows: list[tuple] = []
     trained_first = None
     first_ds = None
     for name, ds in sets.items():
         if args.skip_sim_training and name != "spring" and trained_first is not None:
             continue
-        r, trained = train_all(name, ds, args.max_epochs)
+        r, trained = train_all(name, ds, args.max_epochs, progress)
         rows += r
         if trained_first is None:
             trained_first, first_ds = trained, ds
@@ -171,7 +178,8 @@ def main() -> None:
         print(f"{name:24s} {model:30s} {n:7d} {epochs:7d} {secs:9.1f} "
               f"{secs / max(epochs, 1):8.2f}")
     assert trained_first is not None
-    res = live_latency(trained_first, first_ds, args.decisions, args.structure)
+    with progress.step("timing live decisions"):
+        res = live_latency(trained_first, first_ds, args.decisions, args.structure)
     print()
     print(f"live decision, {args.structure}-bayesian S=100, one thread "
           f"({args.decisions} decisions):")
@@ -184,4 +192,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    _common.run(main)
