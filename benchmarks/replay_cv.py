@@ -7,14 +7,15 @@ Session with gold labels, the rules and the tagger. Prints mean (SD) over folds 
 balanced accuracy, Hit@1/3/5, end-to-end accuracy and the perception's accuracy on the human
 turns.
 
-    python benchmarks/replay_cv.py spring.csv [--folds 5] [--seed 0]
+    .venv/bin/python benchmarks/replay_cv.py spring.csv [--folds 5] [--seed 0]
+
+Every fit and replay runs on one torch / BLAS thread. A dataset with fewer conversations than
+``--folds`` gets one fold per conversation.
 """
 
 from __future__ import annotations
 
-import argparse
-import time
-
+import _common
 import numpy as np
 
 from hibridge.data.io import read_dataset
@@ -28,28 +29,38 @@ METRICS = ("gate_balanced_accuracy", "hit@1", "hit@3", "hit@5", "end_to_end",
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("data")
-    ap.add_argument("--folds", type=int, default=5)
-    ap.add_argument("--seed", type=int, default=0)
+    ap = _common.parser(__doc__)
+    ap.add_argument("data", type=_common.existing_file,
+                    help="canonical dataset (CSV or JSONL, as hibridge import / simulate write)")
+    ap.add_argument("--folds", type=_common.int_at_least(2), default=5, metavar="K",
+                    help="folds grouped by conversation (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the assignment of conversations to folds (default: "
+                         "%(default)s)")
     args = ap.parse_args()
+    _common.limit_threads()
+    progress = _common.Progress()
     ds = read_dataset(args.data)
     convs = list(ds)
+    if len(convs) < 2:
+        _common.fail(f"{args.data}: {len(convs)} conversation(s); folds grouped by "
+                     "conversation need at least 2")
     order = np.random.default_rng(args.seed).permutation(len(convs))
     k = min(args.folds, len(convs))
     rows: dict[str, list[dict[str, float]]] = {"gold": [], "rules": [], "tagger": []}
-    t0 = time.perf_counter()
     for f in range(k):
         test_idx = set(int(i) for i in order[f::k])
         train = [c for i, c in enumerate(convs) if i not in test_idx]
         test = [convs[i] for i in sorted(test_idx)]
-        bundle = train_bundle(type(ds)(train), "addressee-first", "deterministic", {}, seed=0)
-        tagger = train_tagger(train)
-        for name, perc in (("gold", None), ("rules", RuleBasedPerception()),
-                           ("tagger", tagger)):
-            rows[name].append(replay(bundle, test, perc).summary())
-        print(f"fold {f + 1}/{k} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-    print(f"\n{args.data}: {k} folds grouped by conversation, mean (SD) over folds")
+        with progress.step(f"fold {f + 1}/{k}"):
+            bundle = train_bundle(type(ds)(train), "addressee-first", "deterministic", {},
+                                  seed=0, progress=progress)
+            tagger = train_tagger(train)
+            for name, perc in (("gold", None), ("rules", RuleBasedPerception()),
+                               ("tagger", tagger)):
+                rows[name].append(replay(bundle, test, perc, progress=progress).summary())
+        progress.note(f"fold {f + 1}/{k} done")
+    print(f"{args.data}: {k} folds grouped by conversation, mean (SD) over folds")
     print("| perception | " + " | ".join(METRICS) + " |")
     print("|---" * (len(METRICS) + 1) + "|")
     for name, rs in rows.items():
@@ -62,4 +73,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    _common.run(main)

@@ -5,14 +5,15 @@ through a real uvicorn server).
     .venv/bin/python benchmarks/runtime.py [--decisions 400] [--requests 200]
         [--bundle-det DIR] [--bundle-bayes DIR]
 
-Without bundle directories it trains small ones on simulated mall conversations with the
-paper's architectures (the default hyperparameters) but only a few epochs: latency depends on
-the network's size, not on how long it was trained.
+Without bundle directories it trains an addressee-first deterministic and an addressee-first
+Bayesian bundle on 20 simulated mall conversations with the default preset ``ours`` (the
+behaviour model a 5-member ensemble, as ``hibridge train`` makes it) but only 3 epochs: latency
+depends on the network's size, not on how long it was trained. Everything runs on one torch /
+BLAS thread.
 """
 
 from __future__ import annotations
 
-import argparse
 import socket
 import statistics
 import tempfile
@@ -21,23 +22,25 @@ import time
 from pathlib import Path
 from typing import Any
 
+import _common
 import numpy as np
-import torch
 
 
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
-def _bundle(directory: str | None, inference: str, tmp: Path) -> Any:
+def _bundle(directory: Path | None, inference: str, tmp: Path, progress: _common.Progress
+            ) -> Any:
     from hibridge.models.bundle import load_bundle, train_bundle
     from hibridge.simulation import simulate
 
     if directory:
         return load_bundle(directory)
+    progress.note(f"training a small addressee-first {inference} bundle")
     ds, _ = simulate("mall", 20, 0)
     params = {"gate": {"max_epochs": 3}, "behaviour": {"max_epochs": 3}}
-    b = train_bundle(ds, "addressee-first", inference, params, seed=0)
+    b = train_bundle(ds, "addressee-first", inference, params, seed=0, progress=progress)
     b.save(tmp / inference)
     return load_bundle(tmp / inference)
 
@@ -113,28 +116,38 @@ def http_latency(bundle: Any, n: int) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--decisions", type=int, default=400)
-    ap.add_argument("--requests", type=int, default=200)
-    ap.add_argument("--bundle-det")
-    ap.add_argument("--bundle-bayes")
+    ap = _common.parser(__doc__)
+    ap.add_argument("--decisions", type=_common.int_at_least(1), default=400, metavar="N",
+                    help="observe + decide calls timed per bundle (default: %(default)s)")
+    ap.add_argument("--requests", type=_common.int_at_least(1), default=200, metavar="N",
+                    help="HTTP utterance round trips timed (default: %(default)s)")
+    ap.add_argument("--bundle-det", type=_common.existing_dir, default=None, metavar="DIR",
+                    help="a deterministic bundle to time (default: train a small one)")
+    ap.add_argument("--bundle-bayes", type=_common.existing_dir, default=None, metavar="DIR",
+                    help="a Bayesian bundle to time (default: train a small one)")
     args = ap.parse_args()
+    _common.limit_threads()
+    import torch
+
     torch.set_num_threads(1)
+    progress = _common.Progress()
     with tempfile.TemporaryDirectory() as tmp:
-        det = _bundle(args.bundle_det, "deterministic", Path(tmp))
-        bayes = _bundle(args.bundle_bayes, "bayesian", Path(tmp))
+        det = _bundle(args.bundle_det, "deterministic", Path(tmp), progress)
+        bayes = _bundle(args.bundle_bayes, "bayesian", Path(tmp), progress)
         print("one core (torch.set_num_threads(1)); milliseconds")
         print(f"{'what':<46} {'n':>5} {'p50':>8} {'p99':>8} {'mean':>8}")
         for b in (det, bayes):
-            r = decision_latency(b, args.decisions)
+            with progress.step(f"timing {b.config['model_name']}"):
+                r = decision_latency(b, args.decisions)
             s = (getattr(b.model, "params_", None) or {}).get("predictive_samples")
             label = f"observe+decide {b.config['model_name']}" + (f" (S={s})" if s else "")
             print(f"{label:<46} {r['n']:>5} {r['p50']:>8.2f} {r['p99']:>8.2f} "
                   f"{r['mean']:>8.2f}")
-        r = http_latency(det, args.requests)
+        with progress.step("timing HTTP round trips"):
+            r = http_latency(det, args.requests)
         print(f"{'HTTP POST utterance (deterministic, loopback)':<46} {r['n']:>5} "
               f"{r['p50']:>8.2f} {r['p99']:>8.2f} {r['mean']:>8.2f}")
 
 
 if __name__ == "__main__":
-    main()
+    _common.run(main)

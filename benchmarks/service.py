@@ -16,6 +16,7 @@ For each database (SQLite WAL file; PostgreSQL: ``--postgres URL``, else
 Prints errors, requests/s, p50/p99, whether every turn is in every transcript, and the load
 p99 as a multiple of the single-client p99 (the goal: under 10x). Without ``--bundle`` it
 trains a small deterministic bundle (latency depends on the network's size, not training).
+Exit status 1 when a run had errors or incomplete transcripts.
 """
 
 from __future__ import annotations
@@ -30,20 +31,25 @@ import time
 from pathlib import Path
 from typing import Any
 
+import _common
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = _common.ROOT
 
 
-def _bundle(directory: str | None, tmp: Path) -> Path:
+def _bundle(directory: Path | None, tmp: Path, progress: _common.Progress) -> Path:
     if directory:
-        return Path(directory)
+        if not (directory / "bundle.json").is_file():
+            _common.fail(f"{directory}: not a bundle (no bundle.json)")
+        return directory
     from hibridge.data.simulate import simulate
     from hibridge.models.bundle import train_bundle
 
+    progress.note("training a small bundle (20 mall conversations, 3 epochs)")
     ds, _ = simulate("mall", 20, 0)
     b = train_bundle(ds, "addressee-first", "deterministic",
-                     {"gate": {"max_epochs": 3}, "behaviour": {"max_epochs": 3}}, seed=0)
+                     {"gate": {"max_epochs": 3}, "behaviour": {"max_epochs": 3}}, seed=0,
+                     progress=progress)
     b.save(tmp / "bundle")
     return tmp / "bundle"
 
@@ -152,18 +158,27 @@ async def _load(base: str, sessions: int, turns: int, think: float) -> dict[str,
             "rps": n_requests / wall}
 
 
-def _serve(bundle: Path, db: str) -> Any:
+def _serve(name: str, bundle: Path, db: str) -> Any:
     sys.path.insert(0, str(ROOT / "tests"))
     from _helpers_service import Served
 
-    return Served(bundle, "--db", db, "--max-sessions", "1000", "--max-sessions-per-client",
-                  "500")
+    try:
+        return Served(bundle, "--db", db, "--max-sessions", "1000",
+                      "--max-sessions-per-client", "500")
+    except RuntimeError as e:  # serve exited (e.g. a database it cannot reach) or hung
+        said = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        why = next((ln for ln in reversed(said) if "error" in ln.lower()), said[-1] if said
+                   else "")
+        _common.fail(f"hibridge serve on {name} did not start: {why}")
 
 
-def run(name: str, bundle: Path, db: str, args: argparse.Namespace) -> dict[str, Any]:
-    with _serve(bundle, db) as s:
-        single = asyncio.run(_single(s.base, args.single))
-        load = asyncio.run(_load(s.base, args.sessions, args.turns, args.think))
+def run(name: str, bundle: Path, db: str, args: argparse.Namespace,
+        progress: _common.Progress) -> dict[str, Any]:
+    with _serve(name, bundle, db) as s:
+        with progress.step(f"{name}: one client, {args.single} utterances"):
+            single = asyncio.run(_single(s.base, args.single))
+        with progress.step(f"{name}: {args.sessions} sessions x {args.turns} turns"):
+            load = asyncio.run(_load(s.base, args.sessions, args.turns, args.think))
     lat = load["latencies"]
     res = {"db": name, "single_p50": _pct(single, 50), "single_p99": _pct(single, 99),
            "p50": _pct(lat, 50), "p99": _pct(lat, 99), "rps": load["rps"],
@@ -179,21 +194,32 @@ def run(name: str, bundle: Path, db: str, args: argparse.Namespace) -> dict[str,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sessions", type=int, default=50)
-    ap.add_argument("--turns", type=int, default=20)
-    ap.add_argument("--single", type=int, default=200)
-    ap.add_argument("--think", type=float, default=0.0)
-    ap.add_argument("--bundle")
-    ap.add_argument("--postgres")
-    ap.add_argument("--no-postgres", action="store_true")
+    ap = _common.parser(__doc__)
+    ap.add_argument("--sessions", type=_common.int_at_least(1), default=50, metavar="N",
+                    help="concurrent clients, one session each (default: %(default)s)")
+    ap.add_argument("--turns", type=_common.int_at_least(1), default=20, metavar="M",
+                    help="turns each client sends (default: %(default)s)")
+    ap.add_argument("--single", type=_common.int_at_least(1), default=200, metavar="N",
+                    help="sequential utterances of the single client, after 10 of warm-up "
+                         "(default: %(default)s)")
+    ap.add_argument("--think", type=_common.float_at_least(0.0), default=0.0, metavar="T",
+                    help="seconds a conversation pauses between turns, on average (U(0.5 T, "
+                         "1.5 T)); 0 = back to back (default: %(default)s)")
+    ap.add_argument("--bundle", type=_common.existing_dir, default=None, metavar="DIR",
+                    help="bundle to serve (default: train a small deterministic one)")
+    db = ap.add_mutually_exclusive_group()
+    db.add_argument("--postgres", default=None, metavar="URL",
+                    help="PostgreSQL database to also measure (default: "
+                         "HIBRIDGE_TEST_POSTGRES_URL, else a throwaway cluster)")
+    db.add_argument("--no-postgres", action="store_true", help="SQLite only")
     args = ap.parse_args()
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _common.limit_threads()
+    progress = _common.Progress()
     with tempfile.TemporaryDirectory() as tmp:
-        bundle = _bundle(args.bundle, Path(tmp))
+        bundle = _bundle(args.bundle, Path(tmp), progress)
         print(f"hibridge serve over loopback, bundle {bundle.name}; {os.cpu_count()} CPUs, "
               f"load average {os.getloadavg()[0]:.2f} (other jobs share them)", flush=True)
-        results = [run("sqlite", bundle, str(Path(tmp) / "bench.sqlite"), args)]
+        results = [run("sqlite", bundle, str(Path(tmp) / "bench.sqlite"), args, progress)]
         if not args.no_postgres:
             url, cluster = args.postgres or os.environ.get("HIBRIDGE_TEST_POSTGRES_URL"), None
             if not url:
@@ -208,13 +234,14 @@ def main() -> None:
                     url = cluster.database()
             if url:
                 try:
-                    results.append(run("postgresql", bundle, url, args))
+                    results.append(run("postgresql", bundle, url, args, progress))
                 finally:
                     if cluster is not None:
                         cluster.stop()
-    ok = all(r["errors"] == 0 and r["complete"] == args.sessions for r in results)
-    sys.exit(0 if ok else 1)
+    bad = [r["db"] for r in results if r["errors"] or r["complete"] != args.sessions]
+    if bad:
+        _common.fail(f"{', '.join(bad)}: errors or incomplete transcripts (see above)")
 
 
 if __name__ == "__main__":
-    main()
+    _common.run(main)
