@@ -38,19 +38,32 @@ import time
 from pathlib import Path
 from typing import Any
 
+import _common
 import numpy as np
 
 from hibridge.evaluation.protocol import code_fingerprint
 from hibridge.simulation import SCENARIOS
 
-ROOT = Path(__file__).resolve().parent.parent
-SHARED = ROOT.parent / "shared" / "datasets"
+ROOT = _common.ROOT
+SHARED = _common.SHARED
 MODELS = [("flat", False, "Flat NN"), ("addressee-first", False, "Hier. NN (ADDR→DACT)"),
           ("dialogue-act-first", False, "Hier. NN (DACT→ADDR)"), ("flat", True, "Flat BNN"),
           ("addressee-first", True, "Hier. BNN (ADDR→DACT)"),
           ("dialogue-act-first", True, "Hier. BNN (DACT→ADDR)")]
 #: Targets of issue 12 (depth <= 6).
 HEAD_TARGET, JOINT_TARGET = 0.90, 0.85
+#: Progress lines on stderr.
+_PROGRESS = _common.Progress()
+
+
+def _data_name(text: str) -> str:
+    """spring, ami, a scenario, or <scenario>@<seed>."""
+    scenario, at, seed = text.partition("@")
+    if text in ("spring", "ami") or (scenario in SCENARIOS and (not at or seed.isdigit())):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"unknown dataset {text!r}; choose spring, ami, a scenario ({', '.join(SCENARIOS)}) or "
+        "<scenario>@<seed>")
 
 
 def _hibridge() -> list[str]:
@@ -60,9 +73,13 @@ def _hibridge() -> list[str]:
 
 def _run(args: list[str]) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    r = subprocess.run(_hibridge() + args, env=env, capture_output=True, text=True)
+    with _PROGRESS.step(f"hibridge {args[0]}"):
+        r = subprocess.run(_hibridge() + args, env=env, capture_output=True, text=True)
     if r.returncode != 0:
-        raise SystemExit(f"hibridge {' '.join(args)} failed:\n{r.stdout}\n{r.stderr}")
+        said = [ln.strip() for ln in (r.stderr or r.stdout).splitlines() if ln.strip()]
+        why = next((ln for ln in reversed(said) if "error" in ln.lower()),
+                   said[-1] if said else f"exit status {r.returncode}")
+        _common.fail(f"hibridge {' '.join(args)} failed: {why}")
 
 
 def dataset(name: str, work: Path) -> Path:
@@ -83,7 +100,7 @@ def dataset(name: str, work: Path) -> Path:
     elif name == "ami":
         _run(["import", "ami", str(SHARED / "ami"), "--robot-role", "PM", "--out", str(out)])
     else:
-        raise SystemExit(f"unknown dataset {name!r}")
+        _common.fail(f"unknown dataset {name!r}")
     return out
 
 
@@ -102,8 +119,8 @@ def bundle(data: Path, structure: str, bayesian: bool, work: Path, code: str,
         args.append("--bayesian")
     t0 = time.perf_counter()
     _run(args)
-    print(f"  trained {data.stem} {structure} {inf} (seed {seed}) in "
-          f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    _PROGRESS.note(f"trained {data.stem} {structure} {inf} (seed {seed}) in "
+                   f"{time.perf_counter() - t0:.0f} s")
     return out
 
 
@@ -118,7 +135,7 @@ def measure(bundle_dir: Path, data: Path, **kwargs: Any) -> dict[str, Any]:
     faithful = kwargs.pop("faithful", 0)
     b = load_bundle(bundle_dir)
     ds = read_dataset(data, robot="robot")
-    ss = fit_bundle_surrogates(b, ds, **kwargs)
+    ss = fit_bundle_surrogates(b, ds, progress=_PROGRESS, **kwargs)
     man = ss.manifest("")
     if faithful:
         # the faithfulness suite's own check (tests/_helpers_explain.py), on this bundle
@@ -212,19 +229,24 @@ def row(man: dict[str, Any]) -> dict[str, Any]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=Path("/tmp/hibridge-fidelity"))
+    ap = _common.parser(__doc__)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/hibridge-fidelity"), metavar="DIR",
+                    help="cache of the data tables and bundles (default: %(default)s)")
     ap.add_argument("--ami", action="store_true", help="also AMI (PM as the robot)")
-    ap.add_argument("--data", nargs="*", default=None,
+    ap.add_argument("--data", nargs="*", type=_data_name, default=None, metavar="NAME",
                     help="datasets to run (spring, ami, mall, clinic, moderator, tutor, "
                          "<scenario>@<seed>; default spring mall [ami])")
-    ap.add_argument("--models", nargs="*", type=int, default=None,
-                    help="indices 0-5 of the six models to run (default: all)")
+    ap.add_argument("--models", nargs="*", type=int, choices=range(len(MODELS)), default=None,
+                    metavar="I",
+                    help="indices of the six models to run: " + ", ".join(
+                        f"{i} {label}" for i, (_, _, label) in enumerate(MODELS))
+                    + " (default: all)")
     ap.add_argument("--train-seeds", type=int, nargs="+", default=[0], metavar="S",
                     help="train each bundle at these seeds (hibridge train --seed) and say at "
                          "how many of them it meets every bar (default: 0)")
-    ap.add_argument("--synthetic", type=int, default=None)
+    ap.add_argument("--synthetic", type=_common.int_at_least(1), default=None, metavar="N",
+                    help="synthetic points of the distillation (hibridge surrogates "
+                         "--synthetic)")
     ap.add_argument("--seed", type=int, default=None,
                     help="seed of the folds / split and the trees (default 0, as hibridge "
                          "surrogates)")
@@ -235,11 +257,13 @@ def main() -> None:
                     help="held-out fraction: round(1 / it) cross-fitting folds, or the "
                          "quarter of --single-split (hibridge surrogates --holdout; default "
                          "0.25)")
-    ap.add_argument("--max-depth", type=int, default=None)
+    ap.add_argument("--max-depth", type=_common.int_at_least(1), default=None, metavar="D",
+                    help="deepest tree allowed (hibridge surrogates --max-depth)")
     ap.add_argument("--target", type=float, default=None,
                     help="fidelity target that chooses each tree's depth (1.0: always the "
                          "deepest allowed)")
-    ap.add_argument("--gate-synthetic", type=int, default=None)
+    ap.add_argument("--gate-synthetic", type=_common.int_at_least(1), default=None,
+                    metavar="N", help="synthetic points of the gate's tree")
     ap.add_argument("--validation", choices=("real", "pooled"), default=None,
                     help="points that choose the depth (hibridge.explain.surrogates."
                          "VALIDATION_POINTS)")
@@ -263,7 +287,10 @@ def main() -> None:
     ap.add_argument("--soft", choices=("0", "1", "auto"), default=None,
                     help="1: regression trees on the network's probabilities, 0: on decisions, "
                          "auto: per tree, the better on validation points")
-    ap.add_argument("--weighting", choices=("none", "mass"), default=None)
+    ap.add_argument("--weighting", choices=("none", "mass"), default=None,
+                    help="mass: each row of a head's tree weighted by the network's "
+                         "probability of reaching that head (hibridge.explain.surrogates."
+                         "WEIGHTING)")
     ap.add_argument("--participation", choices=("0", "1"), default=None,
                     help="1: the trees also split the participation summaries (default), "
                          "0: the 158 raw features only")
@@ -283,8 +310,10 @@ def main() -> None:
                     help="also run the faithfulness check of tests/test_explain_faithfulness.py "
                          "on N sampled robot decisions per bundle (raises on the first "
                          "unfaithful explanation)")
-    ap.add_argument("--json", type=Path, default=None, help="write every report here")
+    ap.add_argument("--json", type=Path, default=None, metavar="FILE",
+                    help="write every report here")
     args = ap.parse_args()
+    _common.limit_threads()
     names = args.data or (["spring", "mall"] + (["ami"] if args.ami else []))
     kwargs: dict[str, Any] = {}
     if args.synthetic is not None:
@@ -391,4 +420,4 @@ def _one(name: str, data: Path, structure: str, bayes: bool, label: str, seed: i
 
 
 if __name__ == "__main__":
-    main()
+    _common.run(main)
