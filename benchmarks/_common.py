@@ -11,6 +11,11 @@ whether or not stderr is a terminal.
 from __future__ import annotations
 
 import os
+import sys
+
+#: A benchmark writes nothing into the repository: no bytecode caches of the modules it
+#: imports after this one (``hibridge``'s, ``defaults.py``); outputs go where its options say.
+sys.dont_write_bytecode = True
 
 #: Every benchmark runs its torch / BLAS / OpenMP work on this many threads per process (the
 #: networks are tiny: more threads only contend on the shared 2-core machine).
@@ -20,7 +25,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
-import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable, Iterator, Sequence  # noqa: E402
