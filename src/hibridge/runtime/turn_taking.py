@@ -122,16 +122,7 @@ class TurnTaker:
     def hear(self, utterance: Utterance) -> list[Event]:
         """A finalised utterance; returns the events it causes (a previous turn ending)."""
         u = utterance
-        events: list[Event] = []
-        p = self.pending
-        if p is not None:
-            gap = u.start - p.end
-            if gap >= self.end_of_turn:
-                events.append(TurnEnded(p, True, p.end + self.end_of_turn))
-                p = None
-            elif u.speaker != p.speaker:
-                events.append(TurnEnded(p, False, u.start))
-                p = None
+        events, turn = self._follow(u)
         if self.floor_until is not None:
             # a human took the floor when they began to speak: the utterance's start, or the
             # onset held in the window before it
@@ -141,13 +132,24 @@ class TurnTaker:
             elif not events:
                 events.append(FloorOpen(self.floor_until))
                 self.floor_until = None
-        if p is None:
-            self.pending = u
-        else:
-            text = f"{p.text} {u.text}".strip() if u.text else p.text
-            self.pending = replace(p, text=text, end=max(p.end, u.end))
+        self.pending = turn
         self.talking.pop(u.speaker, None)
         return events
+
+    def _follow(self, u: Utterance) -> tuple[list[Event], Utterance]:
+        """What ``u`` arriving does to the open utterance: after a silence of
+        ``end_of_turn`` it ended with a decision (the floor was free), another person's words
+        end it without one, and the same speaker resuming sooner continues it. Returns those
+        events and the turn ``u`` belongs to (the open one extended, or ``u``)."""
+        p = self.pending
+        if p is None:
+            return [], u
+        if u.start - p.end >= self.end_of_turn:
+            return [TurnEnded(p, True, p.end + self.end_of_turn)], u
+        if u.speaker != p.speaker:
+            return [TurnEnded(p, False, u.start)], u
+        text = f"{p.text} {u.text}".strip() if u.text else p.text
+        return [], replace(p, text=text, end=max(p.end, u.end))
 
     def _close_if_silent(self, now: float) -> list[Event]:
         events: list[Event] = []
@@ -179,20 +181,9 @@ class TurnTaker:
         of this turn. Returns those events and the turn (merged), which the caller closes with
         :meth:`end_turn` once it has acted on the events. The robot's floor window is left to
         :meth:`end_turn` (the person took the floor)."""
-        u = utterance
-        events: list[Event] = []
-        p = self.pending
-        if p is not None:
-            gap = u.start - p.end
-            if gap >= self.end_of_turn:
-                events.append(TurnEnded(p, True, p.end + self.end_of_turn))
-            elif u.speaker != p.speaker:
-                events.append(TurnEnded(p, False, u.start))
-            else:
-                text = f"{p.text} {u.text}".strip() if u.text else p.text
-                u = replace(p, text=text, end=max(p.end, u.end))
-            self.pending = None
-        return events, u
+        events, turn = self._follow(utterance)
+        self.pending = None
+        return events, turn
 
     def end_turn(self, now: float) -> list[Event]:
         """Close the open turn now, as if the silence window had passed (typed input, where a
