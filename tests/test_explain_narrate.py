@@ -439,6 +439,37 @@ def test_whom_an_answer_goes_to_is_the_person_who_asked() -> None:
     assert all(c.holds(x) for c in fact.conditions)
 
 
+def test_how_long_ago_is_about_when_a_pause_of_zero_may_hide_an_overlap() -> None:
+    """A 0 s pause may be a turn inside another one (its end is not in the features), so
+    the sum of the later pauses and turns is then only "about" the elapsed time."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import _since
+    from hibridge.features import ConversationState
+    from hibridge.taxonomy import ALL
+
+    def since(turns: list[Turn], k: int) -> str:
+        state = ConversationState("robot", ["a", "b", "c"])
+        for t in turns:
+            state.update(t)
+        return _since(state.features(), k)[1]
+
+    gaps = [Turn(0, "a", ALL, "Statement", 0.0, 1.0), Turn(1, "b", ALL, "Comment", 1.5, 2.0),
+            Turn(2, "c", ALL, "Comment", 2.5, 3.0)]
+    # b's turn (position 4) ended 0.5 s of pause + c's 0.5 s turn ago, and both pauses > 0
+    assert since(gaps, 4) == ", 1.0 s ago"
+    # the first turn of a conversation has no pause before it, and needs none
+    assert since(gaps, 3) == ", 2.0 s ago"
+    # b's turn inside a's long one: the later pause runs from a's end, so the sum (2.0 s)
+    # understates the 9 s since b ended; said as "about"
+    nested = [Turn(0, "a", ALL, "Statement", 0.0, 10.0), Turn(1, "b", ALL, "Comment", 2.0, 3.0),
+              Turn(2, "c", ALL, "Comment", 11.0, 12.0)]
+    assert since(nested, 4) == ", about 2.0 s ago"
+    # SPRING's estimated timings lay turns end to end (every pause 0): "about" too
+    ends = [Turn(0, "a", ALL, "Statement", 0.0, 1.0), Turn(1, "b", ALL, "Comment", 1.0, 2.0),
+            Turn(2, "c", ALL, "Comment", 2.0, 3.0)]
+    assert since(ends, 4) == ", about 1.0 s ago"
+
+
 class _AnswerStub(StubModel):
     """The stand-in, always answering one person."""
 

@@ -612,13 +612,22 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
 
 
 def _since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
-    """How long ago the turn at window position ``k`` ended: the pauses and turns after it."""
+    """How long ago the turn at window position ``k`` ended: the pauses and turns after it.
+
+    That sum is the elapsed time only if the floor was free before each of those turns and
+    before turn ``k`` itself (a pause above 0). A pause of 0 may be an overlap (a turn inside
+    another one, whose end the features do not keep) or turns laid end to end (SPRING's
+    estimated timings), so the time is then given as "about"."""
     cols = tuple(c for j in range(k + 1, WINDOW)
                  for c in (f"seq_chunk_silence_{j}", f"seq_chunk_duration_{j}"))
     if not cols:
         return [], ""
     ago = sum(_value(x, c) for c in cols)
-    return [Condition(cols, "==", round(ago, 1))], f", {format_seconds(ago)} ago"
+    pauses = [f"seq_chunk_silence_{j}" for j in range(k + 1, WINDOW)]
+    if k == 0 or _value(x, f"seq_chunk_present_{k - 1}") > 0.5:  # not the first turn
+        pauses.append(f"seq_chunk_silence_{k}")
+    about = "" if all(_value(x, c) > 0 for c in pauses) else "about "
+    return [Condition(cols, "==", round(ago, 1))], f", {about}{format_seconds(ago)} ago"
 
 
 # --------------------------------------------------------------------------------------
