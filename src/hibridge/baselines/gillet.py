@@ -64,6 +64,7 @@ torch-geometric is a test extra, not a dependency.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, ClassVar, Self
 
@@ -173,6 +174,26 @@ class GilletGNN(FlatBaseline):
             self.params[k] = int(self.params[k])
             if self.params[k] < (0 if k == "replications" else 1):
                 raise ConfigError(f"gillet parameter {k!r} must be a positive integer")
+        for k, lo, hi in (("noise", 0.0, None), ("addressee_dropout", 0.0, 1.0),
+                          ("act_dropout", 0.0, 1.0), ("addressee_lr", 0.0, None),
+                          ("act_lr", 0.0, None)):
+            v = self.params[k]
+            if isinstance(v, str):  # YAML 1.1 reads "1e-3" as a string
+                try:
+                    v = self.params[k] = float(v)
+                except ValueError:
+                    pass
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) \
+                and v >= lo and (hi is None or v < hi) and (k not in ("addressee_lr", "act_lr")
+                                                             or v > 0)
+            if not ok:
+                bound = f"in [{lo:g}, {hi:g})" if hi is not None else (
+                    "> 0" if k.endswith("_lr") else f">= {lo:g}")
+                raise ConfigError(f"gillet parameter {k!r} must be a number {bound}; got {v!r}")
+        for k in ("addressee_second_layer", "act_second_layer", "node_identity"):
+            if not isinstance(self.params[k], bool):
+                raise ConfigError(f"gillet parameter {k!r} must be true or false; got "
+                                  f"{self.params[k]!r}")
         if self.params["p_all"] not in P_ALL_RULES:
             raise ConfigError(f"gillet parameter 'p_all' must be one of "
                               f"{', '.join(P_ALL_RULES)}; got {self.params['p_all']!r}")

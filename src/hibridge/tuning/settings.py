@@ -93,6 +93,10 @@ def base_params(model: str, section: Mapping[str, Any], overrides: Mapping[str, 
     known = {k: v for k, v in values.items() if k in KEYS}
     values.update(validate_params(known, KEYS, where))
     make_estimator(model, **values)  # a key this model does not take names the allowed ones
+    if model == "gillet":  # its values are checked by the network it builds
+        from hibridge.baselines.gillet import GilletGNN
+
+        GilletGNN(params=dict(values))
     return tuple(sorted(values.items()))
 
 
