@@ -297,3 +297,21 @@ def test_concurrent_utterances_are_serialised(det_bundle: Any) -> None:
     assert all(x.start <= y.start for x, y in zip(tr, tr[1:], strict=False))
     assert sum(1 for t in tr if t.speaker != "robot") == 15 and len(m.outcomes) == 15
     assert m.session.n_turns == len(tr)
+
+
+def test_onsets_waiting_for_their_words_count_towards_the_group_and_blank_words_are_refused(
+        det_bundle: Any) -> None:
+    """Two people declared, then onsets from carol and dave: dave's would make a fourth
+    person and is refused before anything changes (it held carol's turn for 30 s before); a
+    blank utterance is refused when heard, not when its turn ends."""
+    from hibridge.errors import DataError
+
+    m = manager(det_bundle)
+    m.speech_started("carol", 1.0)
+    before = (dict(m.turn_taking.talking), m.turn_taking.pending)
+    with pytest.raises(DataError, match="would make more than 3 people"):
+        m.speech_started("dave", 1.5)
+    assert (dict(m.turn_taking.talking), m.turn_taking.pending) == before
+    with pytest.raises(DataError, match="empty utterance"):
+        m.hear("left", "   ", 2.0, 2.5)
+    assert (dict(m.turn_taking.talking), m.turn_taking.pending) == before

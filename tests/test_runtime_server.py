@@ -588,12 +588,29 @@ def _failing_robot(state: dict[str, Any]) -> Any:
     from hibridge.runtime.robots import HTTPRobot
 
     def handler(req: httpx.Request) -> httpx.Response:
-        if state["down"] and req.url.path == "/api/tts/speak":
+        if state["down"] and (req.url.path == "/api/tts/speak" or state.get("all")):
             return httpx.Response(500, text="tts fault")
         return httpx.Response(200, json={})
 
     return lambda people: HTTPRobot("http://robot.local", participants=people,
                                     transport=httpx.MockTransport(handler))
+
+
+def test_reading_a_session_needs_no_robot(speaking_bundle: Any) -> None:
+    """A failed step drops the session from memory; rebuilding it to read it from the
+    database sends the robot nothing, so a robot that is down does not make a read a 502."""
+    state = {"down": False}
+    app = create_app(speaking_bundle, names=["left", "right"], explain=False,
+                     robot=_failing_robot(state), workers=1)
+    with TestClient(app) as c:
+        sid = c.post("/sessions", json={}).json()["id"]
+        state.update(down=True, all=True)  # every command fails: the light too
+        body = {"speaker": "left", "text": "Hello, where are the toilets?"}
+        assert c.post(f"/sessions/{sid}/utterances", json=body).status_code == 502
+        r = c.get(f"/sessions/{sid}")
+        assert r.status_code == 200 and r.json()["turns"] == [], r.text
+        state.update(down=False, all=False)
+        assert c.post(f"/sessions/{sid}/utterances", json=body).status_code == 200
 
 
 def test_a_robot_failure_at_an_open_floor_restores_the_whole_session(

@@ -291,6 +291,34 @@ def test_a_stored_session_reloads_with_the_same_slots(det_bundle: Any, tmp_path:
     np.testing.assert_array_equal(feats[0], feats[1])
 
 
+def test_a_session_stored_before_the_look_alike_check_still_loads(
+        det_bundle: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Round 16's code stored turns by a person called 'All'; today's session refuses the
+    name, but a stored session is rebuilt as it was (readable, exportable, going on), and
+    only new look-alikes are refused."""
+    from fastapi.testclient import TestClient
+
+    from hibridge.runtime.server import create_app
+
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    with monkeypatch.context() as m:  # the old code: no look-alike check
+        m.setattr(Session, "_refuse_lookalike", lambda self, name: None)
+        old = TestClient(create_app(det_bundle, names=["All", "jean"], db=url))
+        sid = old.post("/sessions").json()["id"]
+        r = old.post(f"/sessions/{sid}/utterances",
+                     json={"speaker": "All", "text": "Hello.", "start": 0.0, "end": 1.0})
+        assert r.status_code == 200, r.text
+    new = TestClient(create_app(det_bundle, names=["somebody"], db=url))
+    got = new.get(f"/sessions/{sid}")
+    assert got.status_code == 200, got.text
+    assert got.json()["participants"] == ["All", "jean"]
+    r = new.post(f"/sessions/{sid}/utterances", json={"speaker": "All", "text": "Bye."})
+    assert r.status_code == 200, r.text
+    r = new.post(f"/sessions/{sid}/utterances", json={"speaker": "Robot", "text": "Hi."})
+    assert r.status_code == 400
+    assert r.json()["error"].startswith("'Robot' is a look-alike of the robot")  # no <input>
+
+
 # -- look-alikes of the robot and of ALL ----------------------------------------------------
 
 
@@ -334,3 +362,18 @@ def test_look_alikes_of_the_robot_and_of_all_are_refused_and_change_nothing(
     with pytest.raises(DataError, match=r"'Robot', a look-alike of the robot 'robot'.*"
                                         r"\(names are case-sensitive\)"):
         read_dataset(table)
+
+
+def test_an_answer_goes_to_the_person_who_asked_the_robot_not_another_person() -> None:
+    """bob asks the robot; then alice asks bob something: the robot's Answer is bob's, and
+    the question put to bob is not the robot's to answer."""
+    from hibridge.runtime.addressee import ANSWERED, resolve_individual
+    from hibridge.runtime.generation import pending_question
+
+    recent = [t(0, "bob", "robot", "Factual Question", 0.0, 1.0, "Where is the pharmacy?"),
+              t(1, "alice", "bob", "Factual Question", 1.5, 2.5, "Bob, did you bring the keys?")]
+    assert pending_question(recent, "robot") is recent[0]
+    name, rule = resolve_individual(recent, ("bob", "alice"), "robot",
+                                    {"bob": 1.0, "alice": 1.0}, {"bob": 0, "alice": 1},
+                                    "Answer")
+    assert (name, rule) == ("bob", ANSWERED)

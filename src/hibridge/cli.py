@@ -91,15 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     Every failure is ONE line on stderr: a library error (``HibridgeError``) or an OS error
     (``error: <file>: <problem>``) as it is; anything unexpected as a one-line summary plus the
     path of a file holding the traceback (no user ever sees a raw traceback)."""
+    from hibridge.errors import error_message
     from hibridge.outputs import os_error_message
 
     try:
         rv = app(args=argv, standalone_mode=False)
     except HibridgeError as e:
-        msg = str(e)
-        if msg.startswith("<input>: "):  # no file known: the placeholder says nothing
-            msg = msg[len("<input>: "):]
-        _error(msg)
+        _error(error_message(e))
         return 1
     except typer.Exit as e:
         return int(e.exit_code or 0)

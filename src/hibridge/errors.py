@@ -22,6 +22,13 @@ class Problem:
         return f"{where}: {self.message}"
 
 
+def error_message(e: BaseException) -> str:
+    """The text a user sees for ``e``: a problem that names no file (``<input>``, a
+    ``DataError`` made from a string) is shown without that placeholder."""
+    text = str(e)
+    return text[len("<input>: "):] if text.startswith("<input>: ") else text
+
+
 class DataError(HibridgeError):
     """Invalid input data; carries every problem found, not just the first."""
 

@@ -17,7 +17,7 @@ from rich.markup import escape
 from hibridge._text import unicode_problem
 from hibridge.commands._console import console, err_console
 from hibridge.commands.runtime import SCENARIO_CHOICES
-from hibridge.errors import ConfigError, HibridgeError
+from hibridge.errors import ConfigError, HibridgeError, error_message
 
 HELP = """\
 Type one finished turn per line as `name: text`, e.g. `alice: where is the cafeteria?`.
@@ -348,7 +348,7 @@ def shell_cmd(
                 for p in (record, decisions_path(record)):
                     p.unlink(missing_ok=True)
         except HibridgeError as e:
-            fail(lineno, f"--record not updated: {e}")
+            fail(lineno, f"--record not updated: {error_message(e)}")
         except OSError as e:
             fail(lineno, f"--record not updated: {os_error_message(e)}")
 
@@ -386,7 +386,7 @@ def shell_cmd(
                 try:
                     manager = undo(manager, history)
                 except HibridgeError as e:
-                    fail(lineno, str(e))
+                    fail(lineno, error_message(e))
                     continue
                 say(f"undone; {manager.session.n_turns} turns remain")
                 keep_record(lineno)
@@ -394,7 +394,7 @@ def shell_cmd(
                 try:
                     export(arg)
                 except HibridgeError as e:
-                    fail(lineno, str(e))
+                    fail(lineno, error_message(e))
                 except OSError as e:  # a refused export never ends the session
                     fail(lineno, os_error_message(e))
             else:
@@ -410,7 +410,7 @@ def shell_cmd(
         except HibridgeError as e:
             if changed_since(manager, before):  # a refused line leaves the session as it was
                 manager = rollback(manager, before)
-            fail(lineno, str(e))
+            fail(lineno, error_message(e))
             continue
         history.append(before)
         if as_json:

@@ -242,13 +242,17 @@ def find_fact(text: str, facts: Sequence[Fact]) -> Fact | None:
 
 def pending_question(history: Sequence[Turn], robot: str, addressee: str | None = None,
                      window: int = 6) -> Turn | None:
-    """The most recent human question in the last ``window`` turns that the robot has not
-    answered yet (a question by ``addressee`` is preferred when given)."""
+    """The most recent human question to the robot in the last ``window`` turns that the
+    robot has not answered yet (a question by ``addressee`` is preferred when given). A
+    question to the robot is one addressed to it, to the group or to nobody known; one put
+    to another person is theirs to answer."""
     found: list[Turn] = []
     for t in reversed(history[-window:]):
         if t.speaker == robot:
             if FINE_TO_LEAF.get(t.dialogue_act) == "Answer":
                 break  # everything before was answered
+            continue
+        if t.addressee not in (robot, ALL, None):
             continue
         if t.dialogue_act in QUESTION_ACTS or t.text.rstrip().endswith("?"):
             found.append(t)

@@ -108,12 +108,16 @@ class DialogueManager:
     robot: Robot = field(default_factory=RecordingRobot)
     turn_taking: TurnTaker = field(default_factory=TurnTaker)
     scenario: str = "generic"
+    #: set the robot's light to listening at the start; False when a stored session is
+    #: rebuilt (reading it must not need the robot)
+    announce: bool = True
 
     def __post_init__(self) -> None:
         self._lock = threading.RLock()
         self._listeners: list[Listener] = []
         self.outcomes: list[Outcome] = []
-        self._light(LISTENING)
+        if self.announce:
+            self._light(LISTENING)
 
     def subscribe(self, listener: Listener) -> Callable[[], None]:
         """Call ``listener(outcome)`` after each decision; returns an unsubscribe function."""
@@ -142,8 +146,13 @@ class DialogueManager:
     def _admit(self, speaker: str) -> None:
         """A live utterance or onset is refused when it comes (its turn ends later, in
         another call): a name the session cannot take, with the open utterance's speaker."""
+        self.session.admit([speaker, *self.waiting()])
+
+    def waiting(self) -> list[str]:
+        """The people the turn taker is waiting for: the open utterance's speaker and those
+        whose voice onset has not become an utterance yet (they count towards the group)."""
         p = self.turn_taking.pending
-        self.session.admit([speaker] + ([p.speaker] if p is not None else []))
+        return [*([p.speaker] if p is not None else []), *self.turn_taking.talking]
 
     def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
         s = self.session
@@ -266,9 +275,10 @@ class DialogueManager:
     def hear_steps(self, speaker: str, text: str, start: float, end: float
                    ) -> Steps[list[Outcome]]:
         with self._lock:
+            u = Utterance(speaker, text, start, end)
+            self._check_human(u)  # a blank one is refused now, not when its turn ends
             self._admit(speaker)
-            return (yield from self._handle(
-                self.turn_taking.hear(Utterance(speaker, text, start, end))))
+            return (yield from self._handle(self.turn_taking.hear(u)))
 
     def speech_started(self, speaker: str, t: float) -> list[Outcome]:
         """A voice onset (live mode): holds the end-of-turn timer."""

@@ -88,7 +88,14 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from hibridge import __version__
 from hibridge._text import unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
-from hibridge.errors import ConfigError, DataError, HibridgeError, RobotError, ServiceError
+from hibridge.errors import (
+    ConfigError,
+    DataError,
+    HibridgeError,
+    RobotError,
+    ServiceError,
+    error_message,
+)
 from hibridge.runtime.checkpoint import (
     changed_since,
     checkpoint,
@@ -479,7 +486,7 @@ class _Entry:
 class SessionStore:
     """Sessions by id: the database is the truth, memory a cache of rebuilt managers."""
 
-    def __init__(self, make: Callable[[list[str], str | None, float], DialogueManager],
+    def __init__(self, make: Callable[..., DialogueManager],
                  db: SessionDB, *, max_sessions: int = MAX_SESSIONS,
                  max_per_client: int = MAX_SESSIONS_PER_CLIENT, ttl: float = SESSION_TTL,
                  clock: Callable[[], float] = time.time):
@@ -528,7 +535,7 @@ class SessionStore:
     def _rebuild(self, stored: StoredSession) -> _Entry:
         cfg = stored.config
         m = self._make(list(cfg.get("participants") or []), cfg.get("scenario"),
-                       stored.created)
+                       stored.created, restored=True)
         last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
         m.session.replay(stored.turns, last)
         restore_manager_state(m, stored.turn_taking)
@@ -1102,7 +1109,7 @@ def _admit(session: Session, speakers: Sequence[str]) -> None:
     try:
         session.admit(speakers)
     except DataError as e:
-        raise ApiError(400, str(e)) from None
+        raise ApiError(400, error_message(e)) from None
 
 
 def _in_order(session: Session, start: float, pending: Utterance | None = None,
@@ -1168,12 +1175,12 @@ def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
         s = m.session
         if isinstance(body, UtteranceEvent):
             pending = m.turn_taking.pending
-            _admit(s, [body.speaker] + ([pending.speaker] if pending else []))
+            _admit(s, [body.speaker, *m.waiting()])
             _in_order(s, body.start, pending)
             outs = yield from m.hear_steps(body.speaker, body.text, body.start, body.end)
         elif isinstance(body, OnsetEvent):
             pending = m.turn_taking.pending
-            _admit(s, [body.speaker] + ([pending.speaker] if pending else []))
+            _admit(s, [body.speaker, *m.waiting()])
             _in_order(s, body.t, pending, "the voice onset is")
             outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
@@ -1419,16 +1426,20 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     robot_name = str((bundle.config.get("training_data") or {}).get("robot") or "robot")
     probe = Session(bundle, default_names, robot=robot_name, explain=explain)  # check names
 
-    def make(participants: list[str], scn: str | None, started: float) -> DialogueManager:
+    def make(participants: list[str], scn: str | None, started: float,
+             restored: bool = False) -> DialogueManager:
+        # a stored session is rebuilt as it was, names the look-alike check (newer than
+        # some stored sessions) would refuse included, and without a command to the robot
         session = Session(bundle, participants or default_names, robot=robot_name,
-                          explain=explain, clock=clock, started_at=started)
+                          explain=explain, clock=clock, started_at=started,
+                          check_names=not restored)
         s = scn or scenario
         return DialogueManager(
             session,
             perception=perception() if perception else RuleBasedPerception(),
             generator=generator(s) if generator else TemplateGenerator(s),
             robot=robot(session.humans) if robot else RecordingRobot(),
-            scenario=s)
+            scenario=s, announce=not restored)
 
     database = db if isinstance(db, SessionDB) else SessionDB(db or "sqlite://")
     store = SessionStore(make, database, max_sessions=max_sessions,

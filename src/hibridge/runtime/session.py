@@ -309,6 +309,10 @@ class Session:
     clock: Callable[[], float] = time.perf_counter
     explain: bool | str = "auto"
     started_at: float | None = None
+    #: refuse look-alikes of the robot's name and of ALL among the participants and in the
+    #: turns observed; False only to rebuild a session stored before that check (its names
+    #: as they were; new speakers still pass ``admit``)
+    check_names: bool = True
     state: ConversationState = field(init=False)
     transcript: list[Turn] = field(init=False, default_factory=list)
     last_decision: Decision | None = field(init=False, default=None)
@@ -324,7 +328,7 @@ class Session:
         if self.robot in names or ALL in names:
             raise DataError(f"participant names cannot include the robot ({self.robot!r}) "
                             f"or ALL")
-        for n in names:
+        for n in names if self.check_names else ():
             self._refuse_lookalike(n)
         self.state = ConversationState(self.robot, names)
         self._activity: dict[str, _Activity] = {h: _Activity() for h in self.state.humans}
@@ -453,7 +457,7 @@ class Session:
         with self._lock:
             known = set(self.state.humans) | {self.robot, ALL}
             new = {n for n in (turn.speaker, turn.addressee) if n is not None and n not in known}
-            for n in sorted(new):
+            for n in sorted(new) if self.check_names else ():
                 self._refuse_lookalike(n)
             self._check_room(sorted(new))
             self.state.update(turn)
