@@ -12,6 +12,9 @@ from hibridge.features import FEATURE_INDEX, N_FEATURES
 from hibridge.models.base import BehaviourModel, Prediction, entropy
 from hibridge.taxonomy import Hierarchy, builtin_hierarchy
 
+#: The slot names of the stand-in conversations (the robot and two people).
+NAMES = {"ROBOT": "robot", "part_1": "left", "part_2": "right"}
+
 #: The features the stand-in heads look at (one-hots and numerics).
 USED = ("seq_chunk_speaker_5_part_1", "seq_chunk_addressee_5_ROBOT",
         "seq_chunk_utterance_type_5_Factual Question", "global_in_degree_0",

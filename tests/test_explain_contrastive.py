@@ -16,6 +16,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _helpers_explain import (  # noqa: E402
+    NAMES,
     StubBundle,
     StubModel,
     apply_contrast,
@@ -41,7 +42,6 @@ from hibridge.explain.surrogates import SurrogateSet  # noqa: E402
 from hibridge.features import FEATURE_INDEX, FEATURE_NAMES  # noqa: E402
 from hibridge.taxonomy import Hierarchy  # noqa: E402
 
-NAMES = {"ROBOT": "robot", "part_1": "left", "part_2": "right"}
 DUR, DEG = "seq_chunk_duration_5", "global_in_degree_0"
 CHOSEN, RUNNER_UP, THIRD = "Answer|ALL", "Follow-up|INDIVIDUAL", "Answer|INDIVIDUAL"
 HIER = Hierarchy.from_spec("toy", {"SPEAK": {"ALL": CHOSEN, "INDIVIDUAL": {

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
+from _helpers_explain import NAMES, StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
 from test_explain_paths import appendix_c_point, appendix_c_tree  # noqa: E402
 
 from hibridge.errors import DataError  # noqa: E402
@@ -33,7 +33,6 @@ from hibridge.explain.narrate import phrase  # noqa: E402
 from hibridge.explain.paths import Condition  # noqa: E402
 from hibridge.features import FEATURE_INDEX, FEATURE_NAMES  # noqa: E402
 
-NAMES = {"ROBOT": "robot", "part_1": "left", "part_2": "right"}
 #: Words the text must never show (model labels, feature names, slots).
 FORBIDDEN = re.compile(r"\b(SPEAK|INITIATIVE|RESPONSIVE|INDIVIDUAL|ALL|ROBOT|part_\d|"
                        r"seq_chunk\w*|global_\w*|[A-Z]{2,}/[A-Z]+)\b")

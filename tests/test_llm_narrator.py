@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 import pytest
+from _helpers_explain import NAMES
 from _llm_server import FakeLLMServer, Reply
 
 from hibridge.errors import ConfigError
@@ -92,7 +93,6 @@ HIER_PATHS = (
 
 DECISION = Decision(p_speak=0.9, speak=True, behaviour="Follow-up|ALL",
                     top=(("Follow-up|ALL", 0.6),), entropy=0.5, mutual_information=0.0)
-NAMES = {"ROBOT": "robot", "part_1": "left", "part_2": "right"}
 
 
 def explanation(paths=(FLAT_PATH,), structure="flat") -> Explanation:
