@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except typer.Exit as e:
         return int(e.exit_code or 0)
-    except (typer.Abort, KeyboardInterrupt):  # click turns Ctrl-C into Abort
+    except (typer.Abort, KeyboardInterrupt):  # Ctrl-C (standalone_mode=False lets it through)
         _interrupted()
         return 130
     except OSError as e:

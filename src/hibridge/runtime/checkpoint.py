@@ -74,14 +74,6 @@ def changed_since(m: DialogueManager, cp: Checkpoint) -> bool:
             or s.last_decision is not cp.last_decision or manager_state(m) != cp.state)
 
 
-def session_origin(s: Session) -> float:
-    """The clock reading at which ``s`` started (its ``started_at``, else derived from the
-    clock), so that a rebuilt session keeps the conversation clock running."""
-    if s.started_at is not None:
-        return float(s.started_at)
-    return s.clock() - s.now()
-
-
 def rollback(m: DialogueManager, cp: Checkpoint) -> DialogueManager:
     """A manager exactly as ``m`` was at ``cp``: the session rebuilt from the turns it had
     then (same participants, robot, clock origin and explanations), the outcomes up to then,
@@ -90,10 +82,13 @@ def rollback(m: DialogueManager, cp: Checkpoint) -> DialogueManager:
     old = m.session
     turns = list(old.transcript[:cp.n_turns])
     session = Session(old.bundle, list(old.participants or ()), robot=old.robot,
-                      clock=old.clock, explain=old.explain, started_at=session_origin(old))
+                      clock=old.clock, explain=old.explain, started_at=old.origin,
+                      check_names=old.check_names)
     session.replay(turns, cp.last_decision)
+    # the robot's light is as it was: rebuilding sends it nothing
     new = DialogueManager(session, perception=m.perception, generator=m.generator,
-                          robot=m.robot, turn_taking=m.turn_taking, scenario=m.scenario)
+                          robot=m.robot, turn_taking=m.turn_taking, scenario=m.scenario,
+                          announce=False)
     new.outcomes = list(m.outcomes[:cp.n_outcomes])
     restore_manager_state(new, cp.state)
     return new

@@ -1471,7 +1471,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     async def _lib_error(request: Request, exc: HibridgeError) -> JSONResponse:
         if isinstance(exc, ServiceError):  # the robot failed, not the client: 502
             return JSONResponse({"error": _service_failed(exc)}, status_code=502)
-        return JSONResponse({"error": str(exc)}, status_code=400)
+        return JSONResponse({"error": error_message(exc)}, status_code=400)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -1617,7 +1617,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                     await error(_service_failed(e))
                     continue
                 except (ApiError, HibridgeError) as e:
-                    await error(getattr(e, "message", str(e)))
+                    await error(e.message if isinstance(e, ApiError) else error_message(e))
                     continue
                 await hub.publish(sid, version, reply.broadcast)
         except (WebSocketDisconnect, RuntimeError):

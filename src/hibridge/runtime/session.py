@@ -380,6 +380,12 @@ class Session:
         return self.clock() - self._t0
 
     @property
+    def origin(self) -> float:
+        """The clock reading at which the conversation started (``started_at``, or the clock
+        when the session was made): a rebuilt session started there keeps its clock."""
+        return self._t0
+
+    @property
     def humans(self) -> tuple[str, ...]:
         return self.state.humans
 
