@@ -541,15 +541,11 @@ def _check_writable(dataset: Dataset) -> None:
         raise DataError(problems)
 
 
-def write_dataset(dataset: Dataset, path: str | os.PathLike[str]) -> None:
-    """Write ``dataset`` atomically as CSV or JSONL (by suffix), acts in canonical spelling.
-
-    Invalid conversations are refused (``DataError``) before anything is written. A sidecar
-    ``<path>.meta.json`` is written when the dataset has notes or estimated timings, and
-    removed otherwise so no stale one is left behind.
-    """
-    p = Path(path)
-    fmt = _format_of(p)
+def dataset_text(dataset: Dataset, fmt: str = "csv") -> str:
+    """The canonical table of ``dataset`` as CSV or JSONL text: what ``write_dataset``
+    writes (invalid conversations refused, acts in canonical spelling)."""
+    if fmt not in ("csv", "jsonl"):
+        raise DataError(f"unknown table format {fmt!r}; expected csv or jsonl")
     _check_writable(dataset)
     buf = io.StringIO(newline="")
     if fmt == "csv":
@@ -570,7 +566,18 @@ def write_dataset(dataset: Dataset, path: str | os.PathLike[str]) -> None:
                    "end": float(t.end), "text": t.text}
             buf.write(json.dumps(rec, ensure_ascii=False))
             buf.write("\n")
-    data = buf.getvalue().encode("utf-8")
+    return buf.getvalue()
+
+
+def write_dataset(dataset: Dataset, path: str | os.PathLike[str]) -> None:
+    """Write ``dataset`` atomically as CSV or JSONL (by suffix), acts in canonical spelling.
+
+    Invalid conversations are refused (``DataError``) before anything is written. A sidecar
+    ``<path>.meta.json`` is written when the dataset has notes or estimated timings, and
+    removed otherwise so no stale one is left behind.
+    """
+    p = Path(path)
+    data = dataset_text(dataset, _format_of(p)).encode("utf-8")
     with atomic_open(p, "wb") as fh:
         fh.write(data)
     estimated = [c.conversation_id for c in dataset.conversations if c.timing == "estimated"]

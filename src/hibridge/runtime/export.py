@@ -31,17 +31,9 @@ class SessionExport:
 
     def table(self, fmt: str = "csv") -> str:
         """The canonical table as CSV or JSONL text (the bytes ``write_dataset`` writes)."""
-        import tempfile
+        from hibridge.data.io import dataset_text
 
-        from hibridge.data.io import write_dataset
-
-        if fmt not in ("csv", "jsonl"):
-            raise DataError(f"unknown table format {fmt!r}; expected csv or jsonl")
-        with tempfile.TemporaryDirectory() as d:
-            p = Path(d) / f"session.{fmt}"
-            write_dataset(self.dataset, p)
-            # bytes, not read_text: universal newlines would turn a CR inside a text into LF
-            return p.read_bytes().decode("utf-8")
+        return dataset_text(self.dataset, fmt)
 
     def decisions_jsonl(self) -> str:
         buf = io.StringIO()
