@@ -6,7 +6,6 @@ command (e.g. ``evaluate``, the protocol runner) is one function plus one entry 
 
 from __future__ import annotations
 
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -14,7 +13,7 @@ from typing import Any
 import typer
 
 from hibridge.commands._console import console, help_text, progress_bars
-from hibridge.errors import ConfigError, DataError, Problem
+from hibridge.errors import ConfigError
 
 
 def print_table1(results: Any, title: str = "Behaviour prediction (Table 1 layout)") -> None:
@@ -46,26 +45,6 @@ def print_table1(results: Any, title: str = "Behaviour prediction (Table 1 layou
             console.print(f"  - {d}", highlight=False, markup=False, soft_wrap=True)
 
 
-def _damaged_predictions(directory: Path, e: Exception) -> DataError | None:
-    """A damaged ``predictions.npz`` as what it is, with how to get it back; numpy's own
-    words ("contains pickled (object) data ... allow_pickle") suggest loading it unsafely.
-    None when ``e`` is about something else."""
-    from hibridge.evaluation.results import PREDICTIONS_NPZ
-
-    path = directory / PREDICTIONS_NPZ
-    if isinstance(e, DataError):
-        if not any(Path(p.file).name == PREDICTIONS_NPZ
-                   and p.message.startswith("not a readable predictions file")
-                   for p in e.problems):
-            return None
-    return DataError(Problem(
-        str(path), None,
-        "is damaged (not a predictions file hibridge wrote, or truncated); recompute it by "
-        "running the same `hibridge evaluate ... --out DIR` again (finished folds are read "
-        "from DIR's checkpoints, nothing is retrained), or delete it to render the report "
-        "without the reliability diagrams and the gate ROC"))
-
-
 def report(
     directory: Path = typer.Argument(
         ..., help="Results directory written by `hibridge evaluate` (holds results.json and, "
@@ -83,13 +62,7 @@ def report(
 
     check_output_dir(directory, "results directory")
     with progress_bars(enabled=not quiet) as cb:
-        try:
-            written = render_report(directory, progress=cb)
-        except (DataError, zipfile.BadZipFile, EOFError) as e:
-            damaged = _damaged_predictions(directory, e)
-            if damaged is None:
-                raise
-            raise damaged from None
+        written = render_report(directory, progress=cb)
     print_table1(load_results(directory))
     console.print(f"\nreport: {written[0]}", highlight=False, soft_wrap=True)
     for p in written[1:]:

@@ -23,6 +23,7 @@ import json
 import math
 import re
 import time
+import zipfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -312,8 +313,16 @@ class Predictions:
                 data = {k: z[k] for k in z.files}
         except FileNotFoundError:
             raise DataError(Problem(str(p), None, "file not found")) from None
-        except (ValueError, OSError) as e:
-            raise DataError(Problem(str(p), None, f"not a readable predictions file: {e}")) from e
+        except (ValueError, OSError, zipfile.BadZipFile, EOFError):
+            # numpy's own words ("contains pickled (object) data ... allow_pickle") would
+            # suggest loading it unsafely; say what it is and how to get it back
+            raise DataError(Problem(
+                str(p), None,
+                "is damaged: not a readable predictions file (not one hibridge wrote, or "
+                "truncated); recompute it by running the same `hibridge evaluate ... --out DIR` "
+                "again (finished folds are read from DIR's checkpoints, nothing is retrained), "
+                "or delete it to render the report without the reliability diagrams and the "
+                "gate ROC")) from None
         if "format" not in data or int(data["format"][0]) != RESULTS_FORMAT:
             raise DataError(Problem(str(p), None, "not a hibridge predictions file"))
         missing = [k for k in ("fold", "speak", "behaviour", "conversation", "p_speak",
