@@ -829,6 +829,7 @@ class TemplateNarrator:
                        f"speaking; it speaks at {d.threshold:.0%} or more). ")
             subject, would = "If it spoke, the robot would speak to", True
         verb = "would address" if would else "addresses"
+        who_paths = self._who_paths(e)
         if addr == ALL:
             humans = [person(s, names) for s in _humans(names)]
             whom = "everyone" + (f" ({_join(humans)})" if humans else "")
@@ -847,15 +848,15 @@ class TemplateNarrator:
             who += f" {why_group} because {reasons}."
         elif self._always(e):
             # below an act head (dialogue act first): the choice is always made for that act
-            below = all(p is not e.paths[0] for p in self._who_paths(e))
+            below = all(p is not e.paths[0] for p in who_paths)
             when = _ACT_WHEN.get(act) if below else None
             who += (f" {why_group}: its simplified rules always do so"
                     + (f" when it {when}." if when else "."))
-        elif all(p.agrees for p in self._who_paths(e)):
+        elif all(p.agrees for p in who_paths):
             who += f" {why_group}; the simplified rules give no reason that holds at this moment."
         else:
             who += f" {why_group}."
-        who += self._disagreement(self._who_paths(e), e)[0]
+        who += self._disagreement(who_paths, e)[0]
         what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
         reasons = _join([f.text for f in facts["what"]])
         what_paths = [] if e.flat else self._what_paths(e)  # a flat tree: said under Who?
