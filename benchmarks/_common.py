@@ -32,7 +32,8 @@ from pathlib import Path  # noqa: E402
 from typing import Any, TextIO  # noqa: E402
 
 from hibridge.commands._progress import INTERVAL, ProgressLines  # noqa: E402
-from hibridge.errors import HibridgeError  # noqa: E402
+from hibridge.errors import HibridgeError, error_message  # noqa: E402
+from hibridge.outputs import os_error_message  # noqa: E402
 
 #: The shared data sets beside the repository (SPRING, AMI).
 ROOT = Path(__file__).resolve().parents[1]
@@ -268,7 +269,10 @@ class Progress(ProgressLines):
 
 
 def _one_line(e: BaseException) -> str:
-    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()] or [type(e).__name__]
+    """The CLI's wording (no ``<input>:`` placeholder, ``file: problem`` for an OS error), on
+    one line."""
+    text = os_error_message(e) if isinstance(e, OSError) else error_message(e)
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()] or [type(e).__name__]
     more = f" (and {len(lines) - 1} more lines)" if len(lines) > 1 else ""
     return lines[0] + more
 

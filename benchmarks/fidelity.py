@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -72,9 +71,8 @@ def _hibridge() -> list[str]:
 
 
 def _run(args: list[str]) -> None:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    with _PROGRESS.step(f"hibridge {args[0]}"):
-        r = subprocess.run(_hibridge() + args, env=env, capture_output=True, text=True)
+    with _PROGRESS.step(f"hibridge {args[0]}"):  # one thread: _common set it for children
+        r = subprocess.run(_hibridge() + args, capture_output=True, text=True)
     if r.returncode != 0:
         said = [ln.strip() for ln in (r.stderr or r.stdout).splitlines() if ln.strip()]
         why = next((ln for ln in reversed(said) if "error" in ln.lower()),

@@ -126,15 +126,12 @@ def main() -> None:
     ap.add_argument("--bundle-bayes", type=_common.existing_dir, default=None, metavar="DIR",
                     help="a Bayesian bundle to time (default: train a small one)")
     args = ap.parse_args()
-    _common.limit_threads()
-    import torch
-
-    torch.set_num_threads(1)
+    _common.limit_threads()  # one core, torch included
     progress = _common.Progress()
     with tempfile.TemporaryDirectory() as tmp:
         det = _bundle(args.bundle_det, "deterministic", Path(tmp), progress)
         bayes = _bundle(args.bundle_bayes, "bayesian", Path(tmp), progress)
-        print("one core (torch.set_num_threads(1)); milliseconds")
+        print("one core (one torch thread); milliseconds")
         print(f"{'what':<46} {'n':>5} {'p50':>8} {'p99':>8} {'mean':>8}")
         for b in (det, bayes):
             with progress.step(f"timing {b.config['model_name']}"):
