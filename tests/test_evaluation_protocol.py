@@ -265,7 +265,9 @@ def test_tuning_inside_each_training_fold(tmp_path, monkeypatch):
         return run_task(task)
 
     monkeypatch.setattr(protocol, "_run_task", spy)
-    results = run_protocol(ds, settings, tmp_path / "r")
+    events: list[tuple[str, int, int]] = []
+    results = run_protocol(ds, settings, tmp_path / "r", progress=lambda *e: events.append(e))
+    _check_inner_progress(events)  # in process: the inner studies report each trial
     assert len(trained) > 2  # the inner trials' fits and the two outer folds
     assert {(p["max_epochs"], p["n_members"]) for p in trained} == {(2, 1)}
     tuned = results.tuned["flat-deterministic"]
@@ -281,23 +283,28 @@ def test_tuning_inside_each_training_fold(tmp_path, monkeypatch):
     assert "the speak gate was not run (--no-gate)" in report  # gate=False, not "no classes"
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_inner_studies_report_each_trial_also_from_worker_processes(tmp_path, workers):
+def _check_inner_progress(events: list[tuple[str, int, int]]) -> None:
+    for fold in (1, 2):  # every trial of both folds' inner studies, passed on to the caller
+        label = f"fold {fold} flat-deterministic: tuning trials"
+        assert [(d, n) for t, d, n in events if t == label] == [(0, 2), (1, 2), (2, 2)]
+    assert events[-1] == ("protocol", 4, 4)
+    assert not any(t.startswith("fold") and "prior: tuning" in t for t, _, _ in events)
+
+
+def test_inner_studies_report_each_trial_also_from_worker_processes(tmp_path):
+    """As the in-process run above (test_tuning_inside_each_training_fold), with 2 worker
+    processes: their studies' trials reach the caller through the parent."""
     from hibridge.data.simulate import simulate
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
 
     ds, _ = simulate("mall", 12, seed=3)
     settings = ProtocolSettings(structures=("flat",), inferences=("deterministic",),
                                 baselines=("prior",), n_folds=2, gate=False, tune=2,
-                                tune_folds=2, workers=workers,
+                                tune_folds=2, workers=2,
                                 params={"behaviour": {"max_epochs": 2, "n_members": 1}})
     events: list[tuple[str, int, int]] = []
     run_protocol(ds, settings, tmp_path / "r", progress=lambda *e: events.append(e))
-    for fold in (1, 2):  # every trial of both folds' inner studies, passed on to the caller
-        label = f"fold {fold} flat-deterministic: tuning trials"
-        assert [(d, n) for t, d, n in events if t == label] == [(0, 2), (1, 2), (2, 2)]
-    assert events[-1] == ("protocol", 4, 4)
-    assert not any(t.startswith("fold") and "prior: tuning" in t for t, _, _ in events)
+    _check_inner_progress(events)
 
 
 def test_tuning_refuses_too_few_conversations_for_its_inner_folds_before_writing(tmp_path):
