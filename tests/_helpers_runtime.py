@@ -49,3 +49,13 @@ class FakeChat:
         if isinstance(r, BaseException):
             raise r
         return r
+
+
+def with_threshold(bundle: Any, threshold: float) -> Any:
+    """The same bundle with a gate that always (0) or never (> 1) speaks."""
+    import copy
+    import dataclasses
+
+    gate = copy.copy(bundle.gate)
+    gate.threshold = threshold
+    return dataclasses.replace(bundle, gate=gate)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _helpers_runtime import SMALL_PARAMS, trained_bundle
+from _helpers_runtime import SMALL_PARAMS, trained_bundle, with_threshold
 
 from hibridge.cli import main
 from hibridge.commands.shell import undo, why_text
@@ -161,12 +161,7 @@ def test_shell_command_errors(bundle: Any, tmp_path: Path, monkeypatch: pytest.M
 
 @pytest.fixture(scope="module")
 def speaking(bundle: Any) -> Any:
-    import copy
-    import dataclasses
-
-    gate = copy.copy(bundle.gate)
-    gate.threshold = 0.0  # the robot always speaks
-    return dataclasses.replace(bundle, gate=gate)
+    return with_threshold(bundle, 0.0)  # the robot always speaks
 
 
 def test_undo_restores_the_rotation_and_the_clock(speaking: Any) -> None:

@@ -3,7 +3,6 @@ thread safety."""
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import threading
@@ -11,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _helpers_runtime import FakeChat, trained_bundle
+from _helpers_runtime import FakeChat, trained_bundle, with_threshold
 
 from hibridge.errors import DataError
 from hibridge.runtime.generation import LLMGenerator, TemplateGenerator
@@ -25,13 +24,6 @@ from hibridge.taxonomy import FINE_TO_LEAF
 @pytest.fixture(scope="session")
 def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
     return trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))
-
-
-def with_threshold(bundle: Any, threshold: float) -> Any:
-    """The same bundle with a gate that always (0) or never (> 1) speaks."""
-    gate = copy.copy(bundle.gate)
-    gate.threshold = threshold
-    return dataclasses.replace(bundle, gate=gate)
 
 
 def manager(bundle: Any, names: tuple[str, ...] = ("left", "right"), **kw: Any) -> \

@@ -3,8 +3,6 @@ real messages of the service, and read what it renders (skipped without node).""
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import json
 import shutil
 import subprocess
@@ -12,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from _helpers_runtime import trained_bundle
+from _helpers_runtime import trained_bundle, with_threshold
 from fastapi.testclient import TestClient
 
 from hibridge.runtime.server import create_app
@@ -77,9 +75,7 @@ def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
 
 @pytest.mark.skipif(NODE is None, reason="node is not installed")
 def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
-    gate = copy.copy(det_bundle.gate)
-    gate.threshold = 0.0
-    client = TestClient(create_app(dataclasses.replace(det_bundle, gate=gate)))
+    client = TestClient(create_app(with_threshold(det_bundle, 0.0)))
     sid = client.post("/sessions", json={"participants": ["left", "right"]}).json()["id"]
     with client.websocket_connect(f"/sessions/{sid}/ws") as ws:
         snapshot = ws.receive_json()

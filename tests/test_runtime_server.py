@@ -4,15 +4,13 @@ Origin and size limits."""
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from _helpers_runtime import trained_bundle
+from _helpers_runtime import trained_bundle, with_threshold
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
@@ -29,9 +27,7 @@ def det_bundle(tmp_path_factory: pytest.TempPathFactory) -> Any:
 
 @pytest.fixture(scope="session")
 def speaking_bundle(det_bundle: Any) -> Any:
-    gate = copy.copy(det_bundle.gate)
-    gate.threshold = 0.0  # always speak, so every response has a robot turn
-    return dataclasses.replace(det_bundle, gate=gate)
+    return with_threshold(det_bundle, 0.0)  # always speak: every response has a robot turn
 
 
 @pytest.fixture

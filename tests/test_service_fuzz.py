@@ -4,12 +4,10 @@ stays readable."""
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 from typing import Any
 
 import pytest
-from _helpers_runtime import trained_bundle
+from _helpers_runtime import trained_bundle, with_threshold
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
 
@@ -26,9 +24,7 @@ from schemathesis.checks import not_a_server_error  # noqa: E402
 # schemathesis needs the schema at collection time, so the app is built on import (a small
 # bundle trained once, a few seconds)
 _bundle = trained_bundle(str(Path(tempfile.gettempdir()) / "hibridge-fuzz-bundles"))
-_gate = copy.copy(_bundle.gate)
-_gate.threshold = 0.0
-APP = create_app(dataclasses.replace(_bundle, gate=_gate), names=["left", "right"],
+APP = create_app(with_threshold(_bundle, 0.0), names=["left", "right"],
                  max_sessions=50)
 CLIENT = TestClient(APP)
 SID = CLIENT.post("/sessions").json()["id"]
