@@ -90,7 +90,6 @@ from hibridge._text import unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import (
     ConfigError,
-    DataError,
     HibridgeError,
     RobotError,
     ServiceError,
@@ -1103,15 +1102,6 @@ def outcome_message(out: Outcome, commands: list[dict[str, Any]] | None = None) 
     return msg
 
 
-def _admit(session: Session, speakers: Sequence[str]) -> None:
-    """Refuse speakers the session cannot take, before anything changes (the session's own
-    check: the robot's name, ALL or a look-alike of either, too many people)."""
-    try:
-        session.admit(speakers)
-    except DataError as e:
-        raise ApiError(400, error_message(e)) from None
-
-
 def _in_order(session: Session, start: float, pending: Utterance | None = None,
               what: str = "the turn starts") -> None:
     prev = session.transcript[-1].start if session.transcript else None
@@ -1147,7 +1137,6 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
     def run(entry: _Entry) -> Steps[_Reply]:
         m = entry.manager
         s = m.session
-        _admit(s, [body.speaker])
         start = body.start
         if start is None:
             start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
@@ -1175,12 +1164,10 @@ def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
         s = m.session
         if isinstance(body, UtteranceEvent):
             pending = m.turn_taking.pending
-            _admit(s, [body.speaker, *m.waiting()])
             _in_order(s, body.start, pending)
             outs = yield from m.hear_steps(body.speaker, body.text, body.start, body.end)
         elif isinstance(body, OnsetEvent):
             pending = m.turn_taking.pending
-            _admit(s, [body.speaker, *m.waiting()])
             _in_order(s, body.t, pending, "the voice onset is")
             outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
