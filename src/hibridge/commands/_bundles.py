@@ -123,7 +123,6 @@ def check_results_out(out: Path, force: bool) -> None:
 def check_tagger_out(out: Path, data: Path, force: bool) -> None:
     """Refuse, before training, an --out whose replacement would lose something: a folder
     hibridge did not write, the DATA inside it, or (without ``--force``) a trained tagger."""
-    from hibridge.outputs import same_path
     from hibridge.runtime.tagger import is_tagger_dir
 
     if not out.is_dir() or not any(out.iterdir()):
@@ -131,7 +130,7 @@ def check_tagger_out(out: Path, data: Path, force: bool) -> None:
     if not is_tagger_dir(out):
         raise ConfigError(f"{out}: is not empty and is not a hibridge tagger directory; choose "
                           "another --out (hibridge never replaces a folder it did not write)")
-    if any(same_path(p, data) for p in out.rglob("*")):
+    if Path(data).resolve().is_relative_to(out.resolve()):  # DATA inside the folder
         raise ConfigError(f"{out}: holds DATA ({data}); replacing the tagger directory would "
                           "delete it: move DATA or choose another --out")
     if not force:
