@@ -105,9 +105,9 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
         except StopIteration:
             break
         except csv.Error as e:  # e.g. a field over the csv module's 131,072-character limit
-            message, _ = csv_error_message(e)
+            message, recoverable = csv_error_message(e)
             problems.append(Problem(file, last + 1, message))
-            if message.startswith("unterminated"):
+            if not recoverable:
                 break  # the reader consumed the rest of the file
             last = reader.line_num
             continue
