@@ -752,7 +752,6 @@ class _Job:
         self.entry, self.version = entry, version
         self.predictor = m.session.predictor
         self.before = checkpoint(m)
-        self.n_turns, self.n_out = self.before.n_turns, self.before.n_outcomes
         self.n_dec = len(entry.decisions) + len(entry.pending)
         self._fn: StepFn | None = fn
         self._steps: Any = None
@@ -798,8 +797,8 @@ class _Job:
     def write(self, now: float) -> tuple[Any, ...]:
         """The database write of what the step added (``SessionDB.append``'s arguments)."""
         m = self.entry.manager
-        new_turns = list(m.session.transcript[self.n_turns:])
-        new_decisions = [o.decision.to_dict() for o in m.outcomes[self.n_out:]
+        new_turns = list(m.session.transcript[self.before.n_turns:])
+        new_decisions = [o.decision.to_dict() for o in m.outcomes[self.before.n_outcomes:]
                          if o.decision is not None]
         seqs = list(enumerate(new_decisions, start=self.n_dec))
         msgs = self.result.broadcast if isinstance(self.result, _Reply) else []
