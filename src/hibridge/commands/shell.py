@@ -18,6 +18,7 @@ from hibridge._text import unicode_problem
 from hibridge.commands._console import console, err_console
 from hibridge.commands.runtime import SCENARIO_CHOICES
 from hibridge.errors import ConfigError, HibridgeError, error_message
+from hibridge.runtime.export import SESSION_ID
 
 HELP = """\
 Type one finished turn per line as `name: text`, e.g. `alice: where is the cafeteria?`.
@@ -169,8 +170,6 @@ def _lines(interactive: bool) -> Iterator[str]:
                 pass
 
 
-#: The conversation id of a session table written by ``export_session``.
-SESSION_ID = "live-session"
 
 
 def is_session_record(table: Path) -> bool:
@@ -343,7 +342,7 @@ def shell_cmd(
             return
         try:
             if manager.session.n_turns:
-                export_session(manager, record)
+                export_session(manager, record, checked=True)  # check_record_out
             else:
                 for p in (record, decisions_path(record)):
                     p.unlink(missing_ok=True)
@@ -355,7 +354,7 @@ def shell_cmd(
     def export(arg: str) -> None:
         path, force_it = export_target(arg)
         check_export_out(path, force_it, record, llm_config)
-        exp = export_session(manager, path)
+        exp = export_session(manager, path, checked=True)  # check_export_out
         say(f"wrote {path} ({len(exp.dataset.conversations[0].turns)} turns) and "
             f"{decisions_path(path)} ({len(exp.decisions)} decisions)")
 

@@ -21,6 +21,9 @@ from typing import Any
 from hibridge.data.schema import Conversation, Dataset
 from hibridge.errors import DataError
 
+#: The conversation id of an exported session (the shell knows its own --record files by it).
+SESSION_ID = "live-session"
+
 
 @dataclass(frozen=True)
 class SessionExport:
@@ -57,7 +60,7 @@ def _parts(source: Any) -> tuple[Any, list[Any]]:
                     f"Session")
 
 
-def session_export(source: Any, conversation_id: str = "live-session") -> SessionExport:
+def session_export(source: Any, conversation_id: str = SESSION_ID) -> SessionExport:
     """The session's transcript as a one-conversation canonical dataset, and its decisions
     (module docstring). Turn numbers are the transcript's; times are the session clock's."""
     cid = str(conversation_id).strip()
@@ -102,13 +105,15 @@ def decisions_path(path: str | Path) -> Path:
     return p.with_name(p.stem + ".decisions.jsonl")
 
 
-def export_session(source: Any, path: str | Path, conversation_id: str = "live-session"
-                   ) -> SessionExport:
+def export_session(source: Any, path: str | Path, conversation_id: str = SESSION_ID,
+                   *, checked: bool = False) -> SessionExport:
     """Write the session as a canonical table at ``path`` (.csv or .jsonl) and its decisions
     at ``decisions_path(path)``, all-or-nothing: both files are written, or neither changes
     (a table without its decisions would be a different export). The paths are checked
     first; an OS error while writing is an ``OutputError`` naming the file. Returns what was
-    written. Whether an existing file may be replaced is the caller's decision."""
+    written. Whether an existing file may be replaced is the caller's decision. ``checked``:
+    the caller checked both paths already (the shell, once for ``--record``, whose file it
+    rewrites after every turn), so they are not probed again."""
     from hibridge._atomic import atomic_write_texts
     from hibridge.data.io import _format_of, meta_path
     from hibridge.outputs import OutputError, check_distinct, check_output_file, os_error_message
@@ -118,9 +123,10 @@ def export_session(source: Any, path: str | Path, conversation_id: str = "live-s
     if not exp.dataset.conversations[0].turns:
         raise DataError("the session has no turns yet; nothing to export")
     fmt = _format_of(table)
-    check_output_file(table, "session table")
-    check_output_file(decisions, "decisions file")
-    check_distinct([("the table", table), ("its decisions", decisions)])
+    if not checked:
+        check_output_file(table, "session table")
+        check_output_file(decisions, "decisions file")
+        check_distinct([("the table", table), ("its decisions", decisions)])
     text, lines = exp.table(fmt), exp.decisions_jsonl()  # both valid before either is written
     try:
         atomic_write_texts([(table, text), (decisions, lines)])
