@@ -21,7 +21,9 @@ conversation inside the training part). Datasets:
 Selection seeds are 101/102 (train/test) for the simulator and stratified grouped folds for the
 real data; ``--final`` uses seeds 201/202 and another (random, grouped) partition of the
 conversations, kept aside for the final check of the winner
-(README, "Choosing the defaults"). The table prints mean Hit@1 (or the ratio) per dataset and
+(README, "Choosing the defaults"). A held-out scenario (``hibridge.simulation.HELD_OUT``: the
+``guide``, whose policy is a decision list) runs with ``--final`` only: no default is chosen
+on it. The table prints mean Hit@1 (or the ratio) per dataset and
 the candidates' mean over datasets, then each model's tail (Hit@5 and NLL on the real data; on
 the simulator the expected Hit@5 and the cross-entropy under the true policy). The winner is
 the candidate with the best mean whose every model's Hit@5 is at least the class prior's on
@@ -328,6 +330,12 @@ def main() -> None:
     _common.limit_threads()
     progress = _common.Progress()
     cands, models, dsets = a.candidates, a.models, a.datasets
+    from hibridge.simulation import HELD_OUT
+
+    held = [d for d in dsets if d.rstrip("0123456789") in HELD_OUT]
+    if held and not a.final:
+        _common.fail(f"{', '.join(held)}: {', '.join(HELD_OUT)} is held out from choosing "
+                     "defaults; run it with --final only")
     for d in dsets:
         if d in REAL and not (DATA / ("spring-hospital" if d == "spring" else "ami")).is_dir():
             _common.fail(f"{d}: data not found under {DATA}")

@@ -79,3 +79,12 @@ def test_data_io_measures_the_size_asked_for(tmp_path: Path) -> None:
     assert r.stdout.splitlines()[0] == "50 turns in 2 conversations"
     assert [ln.split(":")[1].split()[0] for ln in r.stdout.splitlines()[1:]] == ["50", "50"]
     assert list(tmp_path.iterdir()) == []  # writes nothing where it runs
+
+
+def test_defaults_refuses_a_held_out_scenario_outside_the_final_check(tmp_path: Path) -> None:
+    r = _bench("defaults.py", "--datasets", "mall20,guide40", "--candidates", "none",
+               cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert _error_line(r) == ("error: guide40: guide is held out from choosing defaults; run it "
+                              "with --final only")
+    assert r.stdout == "" and not list(tmp_path.iterdir())

@@ -271,3 +271,42 @@ def test_tutor_policy_row_equals_vectorised_and_is_varied() -> None:
     # the other scenarios' policies read the 19 simple inputs only
     assert all(not POLICIES[s].interactions and POLICIES[s].class_w.shape == (10, 19)
                for s in ("mall", "clinic", "moderator"))
+
+
+def test_guide_policy_is_a_decision_list_equal_row_by_row_and_vectorised() -> None:
+    """The held-out ``guide`` scenario: the first rule that holds decides, with every class
+    keeping RULE_FLOOR / 10; the simulator's per-turn path equals the vectorised policy."""
+    from hibridge.simulation import POLICIES
+    from hibridge.simulation.policy import RULE_FLOOR
+
+    policy = POLICIES["guide"]
+    ds, truth = simulate("guide", 40, seed=4)
+    dp = decision_points(ds)
+    ps, pc = policy_probabilities("guide", dp.X)
+    np.testing.assert_allclose(ps, [r.p_speak for r in truth], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pc, [r.p_behaviour for r in truth], rtol=0, atol=1e-12)
+    # the first decision point (no turn yet): rule 1, "start", by hand
+    first = int(np.flatnonzero(dp.after_turn == 0)[0])
+    assert ps[first] == pytest.approx(0.9)
+    by_hand = {c: RULE_FLOOR / 10 for c in JOINT_CLASSES}
+    for c, w in {"Statement|ALL": 5, "Question|ALL": 3, "Question|INDIVIDUAL": 1}.items():
+        by_hand[c] += (1 - RULE_FLOOR) * w / 9
+    np.testing.assert_allclose(pc[first], [by_hand[c] for c in JOINT_CLASSES], atol=1e-12)
+    # piecewise constant: as many distinct rows as rules that fired, each a rule's own
+    fired = {tuple(np.round(row, 12)) for row in pc}
+    assert 8 <= len(fired) <= len(policy.rules)
+    hits = bayes_optimal_hits(truth, ds)
+    assert 0.45 <= hits["hit@1"] <= 0.7
+
+
+def test_rule_policy_refuses_unknown_classes_and_a_list_that_may_not_decide() -> None:
+    from hibridge.simulation import Rule, RulePolicy
+
+    with pytest.raises(ConfigError, match="Question|EVERYONE"):
+        RulePolicy((Rule(lambda f: True, 0.5, {"Question|EVERYONE": 1.0}),))
+    with pytest.raises(ConfigError, match="speak 1.5"):
+        RulePolicy((Rule(lambda f: True, 1.5, {"Question|ALL": 1.0}),))
+    gappy = RulePolicy((Rule(lambda f: f["start"] > 0, 0.5, {"Question|ALL": 1.0}),))
+    ds, _ = simulate("mall", 2, seed=0)
+    with pytest.raises(ConfigError, match="last rule must always hold"):
+        gappy.probabilities(decision_points(ds).X)

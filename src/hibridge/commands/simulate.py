@@ -15,9 +15,10 @@ def simulate_cmd(
         "mall", "--scenario",
         help="mall (entertainer: quizzes, jokes, directions, small talk; 2-3 people), clinic "
         "(information robot, mostly answering; 2 people), moderator (group negotiation: "
-        "initiative, balancing participation; 2-3 people) or tutor (a study group of 2-3; "
+        "initiative, balancing participation; 2-3 people), tutor (a study group of 2-3; "
         "its policy combines features: whom a question was put to, what the robot did two "
-        "or three turns ago)."),
+        "or three turns ago) or guide (a museum guide with a group of 2-3; its policy is a "
+        "decision list, held out from choosing any default)."),
     conversations: int = typer.Option(100, "--conversations", min=1,
                                       help="Number of conversations to generate."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives identical "

@@ -96,6 +96,22 @@ _TEMPLATES: dict[str, dict[str, _T]] = {
         "Answer": (("Positive Answer", "Yes, exactly, {v}."),
                    ("Other Answer", "It depends on the numbers, {v}; let us try one.")),
     },
+    "guide": {
+        "Question": (("Opinion Question", "What do you think of this painting, {v}?"),
+                     ("Factual Question", "{V}, can you guess in which century this vase was "
+                                          "made?"),
+                     ("Offer", "Shall we move on to the next room, {v}?")),
+        "Statement": (("Statement", "This portrait was painted in the sixteenth century, {v}."),
+                      ("Statement", "{V}, in the next room you can see more works like this "
+                                    "one.")),
+        "Acknowledgement": (("Opinion", "I like that way of seeing it, {v}."),
+                            ("Comment", "I see, thank you, {v}.")),
+        "Follow-up": (("Follow Up", "What makes you say that, {v}?"),
+                      ("Follow Up", "And what do you notice in the colours, {v}?")),
+        "Answer": (("Positive Answer", "Yes, exactly, {v}."),
+                   ("Other Answer", "I am not sure about that, {v}, but the guidebook at the "
+                                    "desk will say.")),
+    },
     "generic": {
         "Question": (("Opinion Question", "What do you think, {v}?"),
                      ("Factual Question", "Can you tell me a bit about yourself, {v}?"),

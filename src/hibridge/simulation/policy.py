@@ -10,12 +10,19 @@ are (nearly) linear in the inputs the default networks take, so a linear model o
 is close to their true model. The ``tutor`` policy also weighs
 ``INTERACTION_FEATURES``: products of what the last turn was and whom it addressed, and what
 the robot did two or three turns ago. A model must combine features to follow it.
+
+The ``guide`` policy is of another family, a decision list (:class:`RulePolicy`): the first
+rule whose condition holds sets p(speak) and the class distribution, so the policy is
+piecewise constant, with steps at thresholds of continuous inputs (a pause, a participation
+imbalance), where every other policy is smooth. It is held out: no default was chosen on it
+(``benchmarks/defaults.py`` runs it only for the final check).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -231,6 +238,78 @@ class Policy:
         return p_speak, e / e.sum()
 
 
+#: A rule's condition: the policy's inputs by name (arrays of a batch, or one state's floats)
+#: to whether the rule applies (a boolean array, or a bool).
+Condition = Callable[[Mapping[str, Any]], Any]
+
+
+@dataclass(frozen=True)
+class Rule:
+    """One line of a decision list: where ``when`` holds, the robot speaks with probability
+    ``speak`` and chooses among the joint classes in proportion to ``classes`` (by name)."""
+
+    when: Condition
+    speak: float
+    classes: Mapping[str, float]
+
+
+#: Every class keeps this share of a rule's distribution, spread evenly (no class impossible).
+RULE_FLOOR = 0.04
+
+
+@dataclass(frozen=True)
+class RulePolicy:
+    """A decision list over ``POLICY_FEATURES`` and ``INTERACTION_FEATURES``: the first rule
+    that holds decides (the last must always hold). Same interface as :class:`Policy`."""
+
+    rules: tuple[Rule, ...]
+
+    interactions = True
+
+    def __post_init__(self) -> None:
+        for rule in self.rules:
+            unknown = set(rule.classes) - set(JOINT_CLASSES)
+            if unknown or not 0.0 <= rule.speak <= 1.0:
+                raise ConfigError(f"bad rule: classes {sorted(unknown)}, speak {rule.speak}")
+
+    def _tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """(p_speak (R,), p_class (R, 10)) of each rule."""
+        speak = np.array([r.speak for r in self.rules])
+        w = np.array([[r.classes.get(c, 0.0) for c in JOINT_CLASSES] for r in self.rules])
+        w = w / w.sum(axis=1, keepdims=True)
+        return speak, (1.0 - RULE_FLOOR) * w + RULE_FLOOR / len(JOINT_CLASSES)
+
+    def features(self, X: np.ndarray) -> np.ndarray:
+        """The inputs the rules read, (n, 26), for raw states X."""
+        phi = policy_features(X)
+        return np.hstack([phi, interaction_features(X, phi)])
+
+    def _which(self, named: Mapping[str, Any], n: int) -> np.ndarray:
+        """Index of the first rule that holds, per row."""
+        out = np.full(n, -1)
+        for i, rule in enumerate(self.rules):
+            hold = np.broadcast_to(np.asarray(rule.when(named), dtype=bool), (n,))
+            out[(out < 0) & hold] = i
+        if (out < 0).any():
+            raise ConfigError("the decision list's last rule must always hold")
+        return out
+
+    def probabilities(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ``p(speak | x)`` (n,) and ``p(joint class | x)`` (n, 10) for raw states X."""
+        phi = self.features(X)
+        which = self._which({k: phi[:, i] for k, i in _PF.items()}, phi.shape[0])
+        speak, classes = self._tables()
+        return speak[which], classes[which]
+
+    def row(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``probabilities`` of one raw state (the simulator calls it every turn)."""
+        row = _policy_features_row(x)
+        row += _interaction_row(x, row)
+        which = int(self._which({k: row[i] for k, i in _PF.items()}, 1)[0])
+        speak, classes = self._tables()
+        return float(speak[which]), classes[which]
+
+
 def _vec(weights: Mapping[str, float], interactions: bool = False) -> np.ndarray:
     v = np.zeros(len(POLICY_FEATURES) + (len(INTERACTION_FEATURES) if interactions else 0))
     for k, w in weights.items():
@@ -340,11 +419,48 @@ _TUTOR = _policy(
     sharpness=1.5, interactions=True,
 )
 
-POLICIES: dict[str, Policy] = {"mall": _MALL, "clinic": _CLINIC, "moderator": _MODERATOR,
-                               "tutor": _TUTOR}
+
+# A museum guide with a visiting group, as a decision list: it answers what it is asked,
+# acknowledges (or, after a long reply, follows up) answers to its own questions, explains
+# again when its question got no reply, asks a quiet visitor once the group has talked a while
+# (sooner after a pause), fills a long pause, and otherwise tells the group about the exhibit
+# when it has not spoken for a while. The thresholds make the policy a step function.
+_GUIDE = RulePolicy((
+    Rule(lambda f: f["start"] > 0, 0.9,
+         {"Statement|ALL": 5, "Question|ALL": 3, "Question|INDIVIDUAL": 1}),
+    Rule(lambda f: f["asked_robot"] > 0, 0.92,
+         {"Answer|INDIVIDUAL": 7, "Answer|ALL": 1.5, "Statement|INDIVIDUAL": 1}),
+    Rule(lambda f: (f["question"] > 0) & (f["to_all"] > 0), 0.55,
+         {"Answer|ALL": 6, "Statement|ALL": 2, "Question|ALL": 1}),
+    Rule(lambda f: f["by_robot"] > 0, 0.06,
+         {"Statement|ALL": 4, "Follow-up|ALL": 2, "Question|ALL": 2}),
+    Rule(lambda f: f["asked_peer"] > 0, 0.08, {"Statement|ALL": 3, "Acknowledgement|ALL": 2}),
+    Rule(lambda f: (f["answered_robot"] > 0) & (f["long_turn"] >= 0.25), 0.75,
+         {"Follow-up|INDIVIDUAL": 6, "Acknowledgement|INDIVIDUAL": 3, "Question|INDIVIDUAL": 1}),
+    Rule(lambda f: f["answered_robot"] > 0, 0.8,
+         {"Acknowledgement|INDIVIDUAL": 6, "Acknowledgement|ALL": 2, "Follow-up|INDIVIDUAL": 1.5}),
+    Rule(lambda f: f["unanswered"] > 0, 0.7,
+         {"Statement|ALL": 4, "Question|INDIVIDUAL": 3, "Follow-up|ALL": 2}),
+    Rule(lambda f: (f["imbalance"] > 0.35) & (f["elapsed"] > 0.4) & (f["pause"] > 0.33), 0.65,
+         {"Question|INDIVIDUAL": 7, "Question|ALL": 1, "Statement|INDIVIDUAL": 1}),
+    Rule(lambda f: (f["imbalance"] > 0.35) & (f["elapsed"] > 0.4), 0.3,
+         {"Question|INDIVIDUAL": 7, "Question|ALL": 1, "Statement|INDIVIDUAL": 1}),
+    Rule(lambda f: f["pause"] > 0.5, 0.6,
+         {"Question|ALL": 4, "Statement|ALL": 4, "Follow-up|ALL": 1}),
+    Rule(lambda f: ((f["ack"] > 0) | (f["statement"] > 0)) & (f["to_robot"] > 0), 0.6,
+         {"Acknowledgement|INDIVIDUAL": 3, "Statement|INDIVIDUAL": 3, "Follow-up|INDIVIDUAL": 2}),
+    Rule(lambda f: (f["robot_recent"] < 0.2) & (f["elapsed"] > 0.25), 0.35,
+         {"Statement|ALL": 5, "Question|ALL": 2, "Acknowledgement|ALL": 1}),
+    Rule(lambda f: True, 0.18,
+         {"Acknowledgement|ALL": 3, "Statement|ALL": 3, "Question|ALL": 2, "Follow-up|ALL": 1}),
+))
+
+POLICIES: dict[str, Policy | RulePolicy] = {"mall": _MALL, "clinic": _CLINIC,
+                                            "moderator": _MODERATOR, "tutor": _TUTOR,
+                                            "guide": _GUIDE}
 
 
-def scenario_policy(name: str) -> Policy:
+def scenario_policy(name: str) -> Policy | RulePolicy:
     """The policy of scenario ``name``; a clear ``ConfigError`` for an unknown name."""
     if name not in POLICIES:
         raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")

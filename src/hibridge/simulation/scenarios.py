@@ -6,6 +6,9 @@ robot in a memory clinic, mostly answering; 2 people) and ``moderator`` (a robot
 group negotiation about subletting rooms: initiative, balancing participation; 2-3 people).
 A fourth, ``tutor`` (a robot tutoring a study group of 2-3 students), has a policy that combines
 features (``hibridge.simulation.policy.INTERACTION_FEATURES``), which the other three do not.
+A fifth, ``guide`` (a museum guide with a visiting group of 2-3 who talk among themselves more
+than to the robot), has a decision-list policy (``hibridge.simulation.policy.RulePolicy``) and
+is held out from choosing any default: it is only for the final check.
 This module is data only; the robot's policy is in ``policy`` and the sampling in ``generator``.
 """
 
@@ -15,7 +18,9 @@ from dataclasses import dataclass
 
 from hibridge.taxonomy import LEAVES
 
-SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator", "tutor")
+SCENARIOS: tuple[str, ...] = ("mall", "clinic", "moderator", "tutor", "guide")
+#: Scenarios no default may be chosen on (``benchmarks/defaults.py`` runs them with --final only).
+HELD_OUT: tuple[str, ...] = ("guide",)
 
 
 @dataclass(frozen=True)
@@ -200,6 +205,48 @@ _TUTOR_TEMPLATES: dict[str, tuple[str, ...]] = {
                            "Maybe {topic}?", "I do not know."),
 }
 
+_GUIDE_FILLS = {
+    "work": ("the blue vase", "this portrait", "the old map", "the bronze horse",
+             "the tapestry", "the painting by the window"),
+    "century": ("fifteenth", "sixteenth", "eighteenth", "nineteenth"),
+    "room": ("the next room", "the sculpture hall", "the east wing", "the garden room"),
+    "artist": ("a Flemish painter", "a local potter", "an unknown weaver", "a court painter"),
+}
+_GUIDE_TEMPLATES: dict[str, tuple[str, ...]] = {
+    "robot:Factual Question": ("Who can guess in which century {work} was made?",
+                               "Do you know what {work} is made of?",
+                               "Can anyone spot the signature on {work}?"),
+    "robot:Opinion Question": ("What do you think of {work}?",
+                               "Which do you like more, {work} or {work2}?"),
+    "robot:Offer": ("Shall we move on to {room}?", "Would you like to hear a story about {work}?"),
+    "robot:Small Talk": ("Welcome to the museum!", "Is this your first visit here?"),
+    "robot:Statement": ("{work} was made by {artist} in the {century} century.",
+                        "In {room} you can see more works like this one.",
+                        "This collection was given to the museum a hundred years ago."),
+    "robot:Opinion": ("I like that way of seeing it.", "That is a lovely thought."),
+    "robot:Comment": ("Okay.", "I see.", "Thank you."),
+    "robot:Follow Up": ("What makes you say that?", "And what do you notice in the colours?",
+                        "Can you tell us more?"),
+    "robot:Positive Answer": ("Yes, exactly.", "Yes, it is from the {century} century."),
+    "robot:Negative Answer": ("No, not quite.", "No, it is older than that."),
+    "robot:Other Answer": ("It is in {room}.", "{work} was made by {artist}.",
+                           "It was restored in the {century} century."),
+    "human:Factual Question": ("How old is {work}?", "Who made {work}?",
+                               "Where is {room}?"),
+    "human:Opinion Question": ("Do you like it?", "Isn't {work} beautiful?"),
+    "human:Offer": ("Shall we take a photo?", "Do you want to sit down for a moment?"),
+    "human:Small Talk": ("Hello.", "Hi robot.", "It is busy today."),
+    "human:Statement": ("I saw {work} in a book once.", "My grandmother had a vase like that.",
+                        "The colours are brighter than I thought."),
+    "human:Opinion": ("I love it.", "It is a bit dark for me."),
+    "human:Comment": ("Okay.", "Hmm.", "Right."),
+    "human:Follow Up": ("And then?", "Why is that?", "What happened to {artist}?"),
+    "human:Positive Answer": ("Yes.", "Yes, I think so."),
+    "human:Negative Answer": ("No.", "No, I do not think so."),
+    "human:Other Answer": ("The {century} century?", "Maybe bronze?", "I have no idea.",
+                           "I think it was {artist}."),
+}
+
 _NAMES = ("Alice", "Bruno", "Chiara", "Daniel", "Elena", "Farid", "Greta", "Hugo", "Ines",
           "Jonas", "Kai", "Lucia", "Marco", "Nadia", "Omar", "Paula", "Quentin", "Rosa",
           "Sven", "Tariq")
@@ -238,6 +285,14 @@ SCENARIO_CONTENT: dict[str, Scenario] = {
                     "Answer": {"Positive Answer": 0.3, "Negative Answer": 0.2,
                                "Other Answer": 0.5}},
         templates=_TUTOR_TEMPLATES, fills=_TUTOR_FILLS, human_to_robot=0.55, least_active=0.7),
+    "guide": Scenario(
+        _NAMES, (2, 3), (24, 60),
+        robot_acts={"Question": {"Factual Question": 0.4, "Opinion Question": 0.35,
+                                 "Offer": 0.15, "Small Talk": 0.1},
+                    "Acknowledgement": {"Opinion": 0.5, "Comment": 0.5},
+                    "Answer": {"Positive Answer": 0.2, "Negative Answer": 0.1,
+                               "Other Answer": 0.7}},
+        templates=_GUIDE_TEMPLATES, fills=_GUIDE_FILLS, human_to_robot=0.35, least_active=0.6),
 }
 
 #: Human act distributions by context (what the last turn was), per scenario.
@@ -286,6 +341,18 @@ HUMAN_ACTS: dict[str, dict[str, dict[str, float]]] = {
                         "Factual Question": 0.2},
         "human": {"Factual Question": 0.3, "Other Answer": 0.2, "Comment": 0.2, "Opinion": 0.15,
                   "Statement": 0.15},
+    },
+    "guide": {
+        "start": {"Small Talk": 0.5, "Factual Question": 0.3, "Statement": 0.2},
+        "asked": {"Other Answer": 0.4, "Opinion": 0.25, "Positive Answer": 0.15,
+                  "Negative Answer": 0.1, "Factual Question": 0.1},
+        "robot_statement": {"Comment": 0.25, "Opinion": 0.25, "Factual Question": 0.3,
+                            "Statement": 0.2},
+        "robot_answer": {"Comment": 0.35, "Follow Up": 0.3, "Opinion": 0.2,
+                         "Factual Question": 0.15},
+        "robot_other": {"Opinion": 0.3, "Statement": 0.3, "Other Answer": 0.2, "Comment": 0.2},
+        "human": {"Opinion": 0.25, "Statement": 0.25, "Opinion Question": 0.15,
+                  "Factual Question": 0.15, "Comment": 0.1, "Offer": 0.1},
     },
 }
 
