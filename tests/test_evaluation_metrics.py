@@ -10,22 +10,49 @@ from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score, to
 
 from hibridge.errors import DataError
 from hibridge.evaluation import metrics as M
-from hibridge.taxonomy import JOINT_INDEX, builtin_hierarchy
+from hibridge.taxonomy import JOINT_INDEX, builtin_hierarchy, ranking
 
 
-def test_hit_at_k_hand_computed_with_ties_by_class_order():
+def test_hit_at_k_hand_computed_ties_get_their_expected_credit():
     proba = np.array([
-        [0.1, 0.5, 0.4, 0.0],    # ranking 1, 2, 0, 3
-        [0.25, 0.25, 0.25, 0.25],  # uniform: ties -> 0, 1, 2, 3
-        [0.0, 0.3, 0.3, 0.4],    # ranking 3, 1, 2, 0 (1 before 2 on the tie)
+        [0.1, 0.5, 0.4, 0.0],    # true 0 is 3rd, no tie
+        [0.25, 0.25, 0.25, 0.25],  # uniform: true 2 tied with all 4 -> credit k/4
+        [0.0, 0.3, 0.3, 0.4],    # true 2: one class above, tied with class 1
     ])
     y = np.array([0, 2, 2])
-    assert M.hit_at_k(proba, y, 1) == 0.0
-    assert M.hit_at_k(proba, y, 2) == pytest.approx(0.0)  # row1: {0,1}; row2: {3,1}
-    assert M.hit_at_k(proba, y, 3) == pytest.approx(1.0)
+    assert M.hit_at_k(proba, y, 1) == pytest.approx((0 + 1 / 4 + 0) / 3)
+    assert M.hit_at_k(proba, y, 2) == pytest.approx((0 + 2 / 4 + 1 / 2) / 3)
+    assert M.hit_at_k(proba, y, 3) == pytest.approx((1 + 3 / 4 + 1) / 3)
     assert M.hit_at_k(proba, y, 10) == 1.0
-    assert M.ranking(proba)[1].tolist() == [0, 1, 2, 3]
-    assert M.ranking(proba)[2].tolist() == [3, 1, 2, 0]
+    # the runtime still picks one behaviour by class order
+    assert ranking(proba)[1].tolist() == [0, 1, 2, 3]
+    assert ranking(proba)[2].tolist() == [3, 1, 2, 0]
+
+
+def test_hit_at_k_of_one_hot_and_uniform_predictions_does_not_depend_on_class_order():
+    # a majority baseline is one-hot: its Hit@3 used to add whichever classes come first in
+    # JOINT_CLASSES (here 0.75); the expected credit is 1 hit + 3 rows x 2 of 9 tied places
+    one_hot = np.zeros((4, 10))
+    one_hot[:, 0] = 1.0
+    y = np.array([0, 1, 2, 5])
+    assert M.hit_at_k(one_hot, y, 3) == pytest.approx((1 + 3 * 2 / 9) / 4)
+    moved = np.roll(one_hot, 7, axis=1)  # the same prediction on a class at the end
+    assert M.hit_at_k(moved, (y + 7) % 10, 3) == pytest.approx(M.hit_at_k(one_hot, y, 3))
+    uniform = np.full((10, 10), 0.1)
+    assert M.hit_at_k(uniform, np.zeros(10, dtype=int), 1) == pytest.approx(0.1)
+    assert M.hit_at_k(uniform, np.arange(10), 5) == pytest.approx(0.5)
+    # the reliability curve scores a tied top label the same way
+    assert M.reliability_curve(uniform, np.zeros(10, dtype=int), bins=10).accuracy[0] == \
+        pytest.approx(0.1)
+
+
+def test_hit_at_k_with_permuted_labels():
+    proba = np.array([[0.6, 0.3, 0.1], [0.2, 0.2, 0.6]])
+    # column j holds class labels[j]
+    assert M.hit_at_k(proba, np.array([2, 0]), 1, labels=[2, 0, 1]) == pytest.approx(0.5)
+    assert M.hit_at_k(proba, np.array([2, 1]), 1, labels=[2, 0, 1]) == pytest.approx(1.0)
+    with pytest.raises(DataError, match="permutation"):
+        M.hit_at_k(proba, np.array([0, 1]), 1, labels=[0, 0, 1])
 
 
 def test_hit_at_k_matches_sklearn_when_fold_lacks_classes():
@@ -83,8 +110,8 @@ def test_head_accuracy_addressee_first():
     assert acc["SPEAK"] == pytest.approx(2 / 3)
     assert acc["ALL"] == pytest.approx(0.5)
     assert acc["ALL/INITIATIVE"] == pytest.approx(0.5)
-    # INDIVIDUAL head: row 0 (RESPONSIVE) with a tie -> first child (INITIATIVE) -> wrong
-    assert acc["INDIVIDUAL"] == 0.0
+    # INDIVIDUAL head: row 0 (RESPONSIVE) with a 2-way tie -> half a hit
+    assert acc["INDIVIDUAL"] == pytest.approx(0.5)
     assert math.isnan(acc["ALL/RESPONSIVE"])  # no true path passes there
 
 

@@ -6,9 +6,15 @@ Conventions shared by every function here:
   built-ins) and ``y`` holds integer class indices ``0..C-1``. Because the columns always
   cover every class, a fold that lacks some classes is scored over all of them (the
   "all labels" rule of the paper's Hit@k).
-* **Ties** are broken deterministically by class order: among equal probabilities the class
-  with the lower index ranks first (a stable sort of ``-proba``). So a uniform prediction's
-  top-1 is class 0, and Hit@k never depends on floating-point noise in sorting.
+* **Ties** in the *metrics* get the expected credit of a uniformly random tie-break: a row
+  whose true class has ``g`` classes strictly more probable and shares its probability with
+  ``e`` classes (itself included) scores ``clip((k - g) / e, 0, 1)`` in Hit@k (and the same
+  credit is a head's accuracy and a bin's accuracy in ECE). The paper's "the correct behaviour
+  appears among the top k" does not say what a tie at the k-th place counts; breaking it by
+  class order (what the runtime does to pick *one* behaviour, ``taxonomy.ranking``) would
+  credit a one-hot majority baseline with the classes that happen to come first in
+  ``JOINT_CLASSES`` at Hit@3/5, and a uniform prediction with Hit@1 = share of class 0.
+  Ties are exact equality, so the value never depends on floating-point noise in sorting.
 * Undefined values (e.g. ROC-AUC on a fold with one class) are ``nan``, never an exception:
   the protocol keeps going and the report shows them as "n/a".
 """
@@ -23,7 +29,7 @@ from sklearn.metrics import roc_auc_score
 
 from hibridge._json import finite_or_none
 from hibridge.errors import DataError
-from hibridge.taxonomy import Hierarchy, ranking
+from hibridge.taxonomy import Hierarchy
 
 #: Default cut-offs of Hit@k (paper Table 1).
 HIT_KS: tuple[int, ...] = (1, 3, 5)
@@ -52,13 +58,30 @@ def _check(proba: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def top1(proba: np.ndarray) -> np.ndarray:
-    """Top-1 class per row with the module's tie rule (same as ``np.argmax``)."""
+    """Top-1 class per row as the runtime picks it (ties: lower class index, ``np.argmax``);
+    used where one decision is acted on (end to end), not for Hit@k."""
     return np.argmax(np.asarray(proba, dtype=np.float64), axis=1)
+
+
+def tie_credit(proba: np.ndarray, true_col: np.ndarray, k: int) -> np.ndarray:
+    """Per row, the probability that column ``true_col`` is among the ``k`` most probable when
+    ties are broken uniformly at random: ``clip((k - g) / e, 0, 1)`` with ``g`` columns
+    strictly above it and ``e`` columns equal to it (itself included). Order-free, so a tie
+    never favours the class that happens to come first."""
+    p = np.asarray(proba, dtype=np.float64)
+    c = np.asarray(true_col, dtype=np.int64)
+    if c.size == 0:
+        return np.zeros(0)
+    mine = p[np.arange(c.size), c][:, None]
+    higher = (p > mine).sum(axis=1)
+    tied = (p == mine).sum(axis=1)
+    return np.clip((k - higher) / tied, 0.0, 1.0)
 
 
 def hit_at_k(proba: np.ndarray, y: np.ndarray, k: int,
              labels: Sequence[int] | None = None) -> float:
-    """Share of rows whose true class is among the ``k`` most probable (Hit@k).
+    """Share of rows whose true class is among the ``k`` most probable (Hit@k), a tie at the
+    k-th place counted by its expected credit (:func:`tie_credit`, module docstring).
 
     ``labels`` names the class index of each column (default ``0..C-1``, i.e. all classes);
     it exists so callers whose columns are a permutation can still score against ``y``.
@@ -69,13 +92,17 @@ def hit_at_k(proba: np.ndarray, y: np.ndarray, k: int,
         raise DataError(f"k must be >= 1, got {k}")
     if t.size == 0:
         return float("nan")
-    order = ranking(p)[:, : min(k, p.shape[1])]
+    col = t
     if labels is not None:
         lab = np.asarray(labels, dtype=np.int64)
         if lab.shape != (p.shape[1],):
             raise DataError(f"labels must name all {p.shape[1]} columns, got {lab.size}")
-        order = lab[order]
-    return float((order == t[:, None]).any(axis=1).mean())
+        if sorted(lab.tolist()) != list(range(p.shape[1])):
+            raise DataError(f"labels must be a permutation of 0..{p.shape[1] - 1}")
+        where = np.empty_like(lab)
+        where[lab] = np.arange(lab.size)
+        col = where[t]
+    return float(tie_credit(p, col, k).mean())
 
 
 def head_accuracy(head_proba: Mapping[str, np.ndarray], y: np.ndarray,
@@ -84,7 +111,8 @@ def head_accuracy(head_proba: Mapping[str, np.ndarray], y: np.ndarray,
 
     ``head_proba`` is a model's ``head_proba(X)``: head id -> ``(n, n_children)`` conditional
     probabilities. A head is right on a row when its most probable child (ties: first child)
-    is the child on the true class's path. Heads no true path reaches in this data get ``nan``.
+    is the child on the true class's path (a tie: the expected credit of :func:`tie_credit`).
+    Heads no true path reaches in this data get ``nan``.
     """
     t = np.asarray(y).astype(np.int64)
     out: dict[str, float] = {}
@@ -99,7 +127,7 @@ def head_accuracy(head_proba: Mapping[str, np.ndarray], y: np.ndarray,
                 f"({t.size}, {n_children})")
         target = hierarchy.head_targets[head][t]
         rows = target >= 0
-        out[head] = float((np.argmax(hp[rows], axis=1) == target[rows]).mean()) \
+        out[head] = float(tie_credit(hp[rows], target[rows], 1).mean()) \
             if rows.any() else float("nan")
     return out
 
@@ -159,12 +187,13 @@ class ReliabilityCurve:
 
 def reliability_curve(proba: np.ndarray, y: np.ndarray, bins: int = ECE_BINS) -> ReliabilityCurve:
     """Bin rows by top-label confidence into ``bins`` right-closed intervals
-    ``(i/bins, (i+1)/bins]`` (a confidence of exactly 0 goes to the first bin)."""
+    ``(i/bins, (i+1)/bins]`` (a confidence of exactly 0 goes to the first bin); a row's
+    accuracy is its Hit@1 credit (a tie for the top: :func:`tie_credit`)."""
     p, t = _check(proba, y)
     if bins < 1:
         raise DataError(f"bins must be >= 1, got {bins}")
     conf = p.max(axis=1) if p.size else np.zeros(0)
-    correct = (top1(p) == t) if p.size else np.zeros(0, dtype=bool)
+    correct = tie_credit(p, t, 1) if p.size else np.zeros(0)
     b = np.clip(np.ceil(conf * bins).astype(np.int64) - 1, 0, bins - 1)
     count = np.bincount(b, minlength=bins)
     sum_conf = np.bincount(b, weights=conf, minlength=bins)
