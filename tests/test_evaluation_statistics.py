@@ -46,16 +46,23 @@ def test_mann_whitney_chosen_when_normality_fails():
     assert "Shapiro" in r.reason
 
 
-def test_mann_whitney_chosen_when_levene_rejects_equal_variances():
+def test_welch_kept_when_normal_samples_have_unequal_variances():
+    # Welch's test is the one made for unequal variances: Levene rejecting them must not send
+    # a pair of normal samples to Mann-Whitney (it did, against the paper's Sec. 5.4 rule)
     rng = np.random.default_rng(4)
     wide = np.round(rng.normal(0.5, 0.2, 10), 4)
     narrow = np.round(rng.normal(0.5, 0.01, 10), 4)
     assert stats.shapiro(wide).pvalue > 0.05 and stats.shapiro(narrow).pvalue > 0.05
     assert stats.levene(wide, narrow, center="mean").pvalue <= 0.05
     r = S.compare_samples(wide, narrow, alternative="two-sided")
-    assert r.test == "mann-whitney" and "Levene" in r.reason
-    assert r.p_value == pytest.approx(stats.mannwhitneyu(wide, narrow,
-                                                         alternative="two-sided").pvalue)
+    assert r.test == "welch" and "Levene" not in r.reason
+    assert r.levene_p == pytest.approx(stats.levene(wide, narrow, center="mean").pvalue)
+    # Welch by hand: t = diff / sqrt(s1^2/n1 + s2^2/n2), Welch-Satterthwaite df
+    va, vb = wide.var(ddof=1) / 10, narrow.var(ddof=1) / 10
+    t = (wide.mean() - narrow.mean()) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va ** 2 / 9 + vb ** 2 / 9)
+    assert r.statistic == pytest.approx(t)
+    assert r.p_value == pytest.approx(2 * stats.t.sf(abs(t), df))
 
 
 def test_degenerate_samples_do_not_crash():

@@ -198,8 +198,8 @@ def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
     cap = caption or (
         "Offline evaluation: mean Hit@k (standard deviation in parentheses) over the folds; "
         "bold marks the best result per column. $^{*}p<.05$, $^{**}p<.01$, $^{***}p<.001$ "
-        "(Welch's $t$-test, or Mann--Whitney $U$ where normality/variance assumptions were "
-        "violated; Benjamini--Hochberg corrected): the model significantly outperforms all "
+        "(one-sided Welch's $t$-test, or Mann--Whitney $U$ where normality was rejected; "
+        "Benjamini--Hochberg corrected): the model significantly outperforms all "
         "baselines, reflecting the least significant comparison.")
     lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{cap}}}",
              r"\label{tab:offline_results}", r"\begin{tabular}{l" + "c" * len(metrics) + "}",

@@ -5,12 +5,16 @@ Everything is computed from per-fold scores, ``scores[model][metric] -> sequence
 and returned as plain dataclasses whose ``to_dict()`` is strict JSON (NaN -> null).
 
 **Test choice (two samples).** For each pair the samples' normality is checked with
-Shapiro-Wilk and their variances with Levene's test (``center="mean"``, the classic Levene).
-Welch's t-test is used when *both* samples pass Shapiro-Wilk (p > alpha) *and* Levene does not
-reject equal variances (p > alpha); otherwise the Mann-Whitney U test. This is the rule in the
-caption of the paper's Table 1 ("Mann-Whitney U where normality/variance assumptions were
-violated"). A sample with fewer than 3 values or zero range cannot be checked for normality and
-counts as non-normal. NaN scores (e.g. ROC-AUC of a one-class fold) are dropped first.
+Shapiro-Wilk. Welch's t-test is used when *both* samples pass Shapiro-Wilk (p > alpha);
+otherwise the Mann-Whitney U test: the rule of the paper's Sec. 5.4 ("Welch's t-tests when
+normality assumptions are satisfied, and Mann-Whitney U tests otherwise"). The caption of its
+Table 1 also names "variance assumptions"; we do not let unequal variances send a pair to
+Mann-Whitney: Welch's test is the one built for unequal variances, and Mann-Whitney is the
+worse choice there (it compares whole distributions, and its type I error for a difference in
+location is inflated by unequal spreads). Levene's test (``center="mean"``) is still computed
+and reported for every pair. A sample with fewer than 3 values or zero range cannot be checked
+for normality and counts as non-normal. NaN scores (e.g. ROC-AUC of a one-class fold) are
+dropped first (``n_a`` / ``n_b`` say how many folds were used).
 
 **Direction.** The paper asks whether a proposed model is *better* than a baseline and whether
 the Bayesian variant is *better* than the deterministic one, so those tests are one-sided
@@ -54,8 +58,8 @@ from hibridge.evaluation.names import HIT_METRICS, INFERENCES, is_proposed, pars
 ALPHA = 0.05
 Scores = Mapping[str, Mapping[str, Sequence[float]]]
 
-RULE = ("Welch's t-test when both samples pass Shapiro-Wilk (p > {a}) and Levene's test "
-        "(center=mean) does not reject equal variances (p > {a}); otherwise Mann-Whitney U. "
+RULE = ("Welch's t-test when both samples pass Shapiro-Wilk (p > {a}), otherwise "
+        "Mann-Whitney U (Levene's test is reported, not used: Welch allows unequal variances). "
         "Proposed vs baseline and Bayesian vs deterministic: one-sided (greater); architecture "
         "pairs: two-sided. Benjamini-Hochberg (fdr_bh) over {family}.")
 _FAMILY_TEXT = {"all": "all proposed x baseline x metric comparisons",
@@ -149,22 +153,16 @@ def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str 
     r.shapiro_p_a, r.shapiro_p_b = shapiro_p(x), shapiro_p(y)
     r.levene_p = levene_p(x, y)
     normal = all(p is not None and p > alpha for p in (r.shapiro_p_a, r.shapiro_p_b))
-    equal_var = r.levene_p is not None and r.levene_p > alpha
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        if normal and equal_var:
+        if normal:
             res = stats.ttest_ind(x, y, equal_var=False, alternative=alternative)
             r.test = "welch"
-            r.reason = "both samples normal (Shapiro-Wilk) and equal variances (Levene)"
+            r.reason = "both samples normal (Shapiro-Wilk)"
         else:
             res = stats.mannwhitneyu(x, y, alternative=alternative, method="auto")
             r.test = "mann-whitney"
-            why = []
-            if not normal:
-                why.append("normality rejected or not testable (Shapiro-Wilk)")
-            if not equal_var:
-                why.append("equal variances rejected or not testable (Levene)")
-            r.reason = "; ".join(why)
+            r.reason = "normality rejected or not testable (Shapiro-Wilk)"
     r.statistic, r.p_value = finite_or_none(res.statistic), finite_or_none(res.pvalue)
     r.applicable = r.p_value is not None
     if not r.applicable:
