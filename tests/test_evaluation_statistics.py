@@ -191,6 +191,18 @@ def test_factorial_anova_matches_statsmodels_and_post_hoc():
     ref_t = S.compare_samples(sc["flat-bayesian"]["hit@1"], sc["flat-deterministic"]["hit@1"])
     assert t.b == "flat-deterministic" and t.p_value == pytest.approx(ref_t.p_value)
     assert t.alternative == "greater"
+    # no correction is applied to these, so none is claimed (the report's "p adj. (BH)"
+    # column showed the raw p for them)
+    assert all(t.p_adjusted is None and t.correction == "none" for t in inf_tests)
+    from hibridge.evaluation.report import statistics_markdown
+
+    rep = {"post_hoc": [t.to_dict() for t in inf_tests], "baselines": {"tests": []}}
+    rows = [r for r in statistics_markdown(rep).splitlines() if r.startswith("| Flat Bayesian")]
+    assert len(rows) == 1 and "| unadjusted |" in rows[0]
+    legacy = [dict(t.to_dict(), p_adjusted=t.p_value) for t in inf_tests]
+    for d in legacy:
+        del d["correction"]
+    assert "| unadjusted |" in statistics_markdown({"post_hoc": legacy})
 
 
 def test_structure_post_hoc_three_pairs_bh_within_inference():
@@ -208,6 +220,7 @@ def test_structure_post_hoc_three_pairs_bh_within_inference():
     assert len(det) == 3
     assert np.allclose([t.p_adjusted for t in det],
                        multipletests([t.p_value for t in det], method="fdr_bh")[1])
+    assert all(t.correction == "fdr_bh" for t in ph)
 
 
 def test_srh_used_when_assumptions_fail():

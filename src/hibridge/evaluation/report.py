@@ -235,13 +235,24 @@ def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
 # -- statistics sections --------------------------------------------------------------------
 
 
+def _unadjusted(t: Mapping[str, Any]) -> bool:
+    """A test no multiple-comparison correction applies to. Results written before the
+    ``correction`` field copied p into ``p_adjusted`` for the Bayesian vs deterministic post
+    hoc tests; their family names them."""
+    if "correction" in t:
+        return t["correction"] == "none"
+    return str(t.get("family", "")).startswith("post hoc inference")
+
+
 def _pairwise_rows(tests: Sequence[Mapping[str, Any]]) -> list[list[str]]:
     rows = []
     for t in tests:
         test = {"welch": "Welch t", "mann-whitney": "Mann-Whitney U"}.get(t.get("test") or "",
                                                                          "not applicable")
+        adj = "unadjusted" if _unadjusted(t) and t.get("p_value") is not None else \
+            _p(t.get("p_adjusted"))
         rows.append([N.display_name(t["a"]), N.display_name(t["b"]), t["metric"], test,
-                     _num(t.get("statistic")), _p(t.get("p_value")), _p(t.get("p_adjusted")),
+                     _num(t.get("statistic")), _p(t.get("p_value")), adj,
                      t.get("alternative", ""), t.get("reason", "")])
     return rows
 
@@ -289,6 +300,11 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
         out.append("")
     ph = stats.get("post_hoc", [])
     out += ["### Post hoc comparisons", ""]
+    if ph:
+        out += ["Run for a significant main effect only. Bayesian vs deterministic within each "
+                "structure: one-sided, unadjusted (the paper corrects only the architecture "
+                "comparisons); the three structure pairs within each inference: two-sided, "
+                "BH over the three.", ""]
     out.append(_md_table(_PAIR_HEADER, _pairwise_rows(ph)) if ph else
                "None: no main effect was significant.")
     return "\n".join(out) + "\n"

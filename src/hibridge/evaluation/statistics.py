@@ -110,7 +110,10 @@ class TwoSampleTest:
     test: str | None = None            # "welch" | "mann-whitney" | None (not applicable)
     statistic: float | None = None     # t or U (U of sample a)
     p_value: float | None = None
+    #: BH-adjusted p within ``family``; None for a test no correction applies to
+    #: (``correction == "none"``: the Bayesian vs deterministic post hoc tests, as the paper)
     p_adjusted: float | None = None
+    correction: str = "none"           # "fdr_bh" | "none"
     applicable: bool = False
     reason: str = ""
     n_a: int = 0
@@ -168,7 +171,6 @@ def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str 
     if not r.applicable:
         r.test = None
         r.reason = f"the test returned no p-value ({r.reason})"
-    r.p_adjusted = r.p_value
     return r
 
 
@@ -189,6 +191,7 @@ def bh_adjust(p_values: Sequence[float | None]) -> list[float | None]:
 def _apply_bh(tests: list[TwoSampleTest]) -> None:
     for t, adj in zip(tests, bh_adjust([t.p_value for t in tests]), strict=True):
         t.p_adjusted = adj
+        t.correction = "fdr_bh"
 
 
 # -- proposed vs baselines -------------------------------------------------------------------
