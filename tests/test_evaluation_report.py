@@ -380,3 +380,21 @@ def test_hit_plot_lines_match_caption_and_legend_and_no_row_is_blank(monkeypatch
                 if t.get_text().startswith("mean ")} == below
     hit5 = next(ax for ax in fig.axes if ax.get_title() == "Hit@5")
     assert "mean 0.600" in [t.get_text() for t in hit5.texts]  # the majority class
+
+
+def test_a_mean_over_fewer_folds_says_so(tmp_path):
+    # the gate's ROC-AUC is undefined on a one-class fold, and a model can lack a fold: the
+    # mean over the others was printed like every other cell
+    from hibridge.evaluation.report import metric_table_markdown, table1_latex
+
+    r = _fabricated()
+    r.per_fold["gillet"]["hit@1"][3] = float("nan")
+    r.per_fold["gate"]["roc_auc"][0] = float("nan")
+    vals = np.delete(0.40 + STEP, 3)
+    cell = f"{vals.mean():.4f} ({vals.std(ddof=1):.4f}) [9/10 folds]"
+    assert cell in _row(table1_markdown(r), "Gillet et al.")
+    assert "[9/10 folds]" not in _row(table1_markdown(r), "Flat NN")
+    rows = {m: cells for _, m, cells in table1_rows(r)}
+    assert rows["gillet"][0].plain() == cell
+    assert "[9/10 folds]" in metric_table_markdown(r, ["gate"], ["roc_auc"])
+    assert "[9/10 folds]" in table1_latex(r)

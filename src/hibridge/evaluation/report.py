@@ -96,6 +96,13 @@ def best_models(results: Results, models: Sequence[str], metric: str) -> set[str
     return {m for m, v in vals.items() if v == best}
 
 
+def _folds_note(n: int | None, n_folds: int) -> str:
+    """`` [9/10 folds]`` when a mean is over fewer folds than the run has (a fold where the
+    metric is undefined, e.g. ROC-AUC of a one-class fold, or a fold the model lacks), so it
+    is never read as comparable to its neighbours without saying so; empty otherwise."""
+    return f" [{n}/{n_folds} folds]" if n is not None and n < n_folds else ""
+
+
 def _cell(results: Results, model: str, metric: str, bold: bool, star: str) -> str:
     s = results.summary().get(model, {}).get(metric)
     if s is None or not np.isfinite(s["mean"]):
@@ -103,7 +110,7 @@ def _cell(results: Results, model: str, metric: str, bold: bool, star: str) -> s
     mean = _fmt(s["mean"])
     mean = f"**{mean}**" if bold else mean
     sup = f"<sup>{star}</sup>" if star else ""
-    return f"{mean}{sup} ({_fmt(s['sd'])})"
+    return f"{mean}{sup} ({_fmt(s['sd'])}){_folds_note(int(s['n']), results.n_folds)}"
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -121,18 +128,23 @@ def _behaviour_models(results: Results) -> list[str]:
 
 @dataclass(frozen=True)
 class Table1Cell:
-    """One Table-1 cell: mean and SD (None when the model has no value), stars, best flag."""
+    """One Table-1 cell: mean and SD (None when the model has no value), stars, best flag,
+    and the folds the mean is over (``n`` of the run's ``n_folds``)."""
 
     mean: float | None
     sd: float | None
     stars: str
     best: bool
+    n: int | None = None
+    n_folds: int = 0
 
     def plain(self) -> str:
-        """``0.6450*** (0.0303)`` - for terminals and plain text."""
+        """``0.6450*** (0.0303)`` - for terminals and plain text (`` [9/10 folds]`` after it
+        when some folds have no value)."""
         if self.mean is None:
             return "n/a"
-        return f"{_fmt(self.mean)}{self.stars} ({_fmt(self.sd)})"
+        return (f"{_fmt(self.mean)}{self.stars} ({_fmt(self.sd)})"
+                f"{_folds_note(self.n, self.n_folds)}")
 
 
 def table1_rows(results: Results, statistics: Mapping[str, Any] | None = None,
@@ -153,7 +165,9 @@ def table1_rows(results: Results, statistics: Mapping[str, Any] | None = None,
             ok = s is not None and np.isfinite(s["mean"])
             cells.append(Table1Cell(float(s["mean"]) if ok else None,  # type: ignore[index]
                                     float(s["sd"]) if ok else None,  # type: ignore[index]
-                                    _stars(stats, m, k), m in best[k]))
+                                    _stars(stats, m, k), m in best[k],
+                                    int(s["n"]) if ok else None,  # type: ignore[index]
+                                    results.n_folds))
         out.append(("Ours" if N.is_proposed(m) else "Baselines", m, cells))
     return out
 
@@ -225,7 +239,7 @@ def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
             v = rf"\textbf{{{v}}}" if m in best[k] else v
             st = _stars(stats, m, k)
             means.append(v + (rf"$^{{{st}}}$" if st else ""))
-            sds.append(f"({_fmt(s['sd'])})")
+            sds.append(f"({_fmt(s['sd'])})" + _tex(_folds_note(int(s["n"]), results.n_folds)))
         lines.append(_tex(N.display_name(m)) + " & " + " & ".join(means) + r" \\")
         lines.append(" & " + " & ".join(sds) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
@@ -799,7 +813,8 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
             if k.startswith(N.HEAD_PREFIX):
                 s = summ[m][k]
                 heads.append([N.display_name(m), k[len(N.HEAD_PREFIX):],
-                              f"{_fmt(s['mean'])} ({_fmt(s['sd'])})"])
+                              f"{_fmt(s['mean'])} ({_fmt(s['sd'])})"
+                              f"{_folds_note(int(s['n']), results.n_folds)}"])
     if heads:
         out += ["", "## Accuracy of each hierarchical head", "",
                 "On the decision points whose true path passes through the head.", "",
