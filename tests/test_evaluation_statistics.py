@@ -65,6 +65,26 @@ def test_welch_kept_when_normal_samples_have_unequal_variances():
     assert r.p_value == pytest.approx(2 * stats.t.sf(abs(t), df))
 
 
+def test_mann_whitney_with_ties_in_small_samples_is_exact():
+    # 3 folds each, all tied within a sample: the best split of the 6 values has probability
+    # 1 / C(6, 3) = .05; the normal approximation said .023
+    r = S.compare_samples([0.8, 0.8, 0.8], [0.7, 0.7, 0.7])
+    assert r.test == "mann-whitney" and r.statistic == 9.0
+    assert r.p_value == pytest.approx(1 / math.comb(6, 3))
+    # 5 vs 5 folds with ties, against every split of the pooled values enumerated
+    a = np.array([0.61, 0.64, 0.60, 0.66, 0.63])
+    b = np.array([0.55, 0.55, 0.55, 0.55, 0.60])  # skewed: Shapiro rejects
+    pooled = np.concatenate([a, b])
+    u_obs = stats.mannwhitneyu(a, b).statistic
+    import itertools
+
+    us = [stats.mannwhitneyu(pooled[list(ix)], np.delete(pooled, list(ix))).statistic
+          for ix in itertools.combinations(range(10), 5)]
+    r = S.compare_samples(a, b, alternative="greater")
+    assert stats.shapiro(b).pvalue <= 0.05 and r.test == "mann-whitney"
+    assert r.p_value == pytest.approx(np.mean(np.array(us) >= u_obs))
+
+
 def test_degenerate_samples_do_not_crash():
     same = S.compare_samples([0.5] * 10, [0.5] * 10)
     assert not same.applicable and same.test is None and "identical" in same.reason

@@ -14,7 +14,9 @@ worse choice there (it compares whole distributions, and its type I error for a 
 location is inflated by unequal spreads). Levene's test (``center="mean"``) is still computed
 and reported for every pair. A sample with fewer than 3 values or zero range cannot be checked
 for normality and counts as non-normal. NaN scores (e.g. ROC-AUC of a one-class fold) are
-dropped first (``n_a`` / ``n_b`` say how many folds were used).
+dropped first (``n_a`` / ``n_b`` say how many folds were used). Mann-Whitney p-values are
+scipy's ``auto`` except for small samples with ties, which get the exact permutation p (see
+:func:`_mwu_method`).
 
 **Direction.** The paper asks whether a proposed model is *better* than a baseline and whether
 the Bayesian variant is *better* than the deterministic one, so those tests are one-sided
@@ -131,6 +133,24 @@ class TwoSampleTest:
         return jsonable({k: getattr(self, k) for k in self.__dataclass_fields__})
 
 
+#: Mann-Whitney with ties is exact (every split of the pooled values) up to this many splits.
+MWU_EXACT_MAX_SPLITS = 20_000
+
+
+def _mwu_method(x: np.ndarray, y: np.ndarray) -> Any:
+    """scipy's ``auto`` (exact for small samples without ties, else the normal approximation
+    with tie and continuity corrections, as the paper's p-values are), except for small samples
+    *with* ties: there ``auto`` falls back to the normal approximation, which can give a p below
+    the smallest the data allow (3 vs 3 folds, all tied within each: p = .023 although no
+    arrangement is rarer than 1/20 = .05). Those get the exact permutation p."""
+    from math import comb
+
+    tied = np.unique(np.concatenate([x, y])).size < x.size + y.size
+    if tied and comb(x.size + y.size, x.size) <= MWU_EXACT_MAX_SPLITS:
+        return stats.PermutationMethod(n_resamples=np.inf)
+    return "auto"
+
+
 def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str = "greater",
                     alpha: float = ALPHA, label_a: str = "a", label_b: str = "b",
                     metric: str = "", family: str = "") -> TwoSampleTest:
@@ -163,7 +183,7 @@ def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str 
             r.test = "welch"
             r.reason = "both samples normal (Shapiro-Wilk)"
         else:
-            res = stats.mannwhitneyu(x, y, alternative=alternative, method="auto")
+            res = stats.mannwhitneyu(x, y, alternative=alternative, method=_mwu_method(x, y))
             r.test = "mann-whitney"
             r.reason = "normality rejected or not testable (Shapiro-Wilk)"
     r.statistic, r.p_value = finite_or_none(res.statistic), finite_or_none(res.pvalue)
