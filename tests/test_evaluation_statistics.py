@@ -65,6 +65,43 @@ def test_welch_kept_when_normal_samples_have_unequal_variances():
     assert r.p_value == pytest.approx(2 * stats.t.sf(abs(t), df))
 
 
+def test_effect_sizes_hand_computed():
+    r = S.compare_samples(NORMAL_A, NORMAL_B)
+    d = (NORMAL_A.mean() - NORMAL_B.mean()) / math.sqrt(
+        (NORMAL_A.var(ddof=1) + NORMAL_B.var(ddof=1)) / 2)
+    assert r.test == "welch" and r.effect_size_name == "cohen_d_av"
+    assert r.effect_size == pytest.approx(d)
+    # Mann-Whitney: a beats b in 9 of 9 pairs -> U = 9, rank-biserial 2*9/9 - 1 = 1
+    m = S.compare_samples([0.8, 0.8, 0.8], [0.7, 0.7, 0.7])
+    assert m.effect_size_name == "rank_biserial" and m.effect_size == pytest.approx(1.0)
+    # a wins 4 of 16 pairs (its 0.9), loses 12: U = 4 -> 2*4/16 - 1 = -0.5
+    m = S.compare_samples([0.1, 0.1, 0.1, 0.9], [0.2] * 4, alternative="two-sided")
+    assert m.test == "mann-whitney" and m.statistic == 4.0
+    assert m.effect_size == pytest.approx(-0.5)
+    assert S.compare_samples([0.5] * 4, [0.5] * 4).effect_size is None
+
+
+def test_factorial_eta_squared_hand_computed():
+    rng = np.random.default_rng(7)
+    inf = np.repeat(["bayesian", "deterministic"], 15)
+    st = np.tile(np.repeat(["flat", "addressee-first", "dialogue-act-first"], 5), 2)
+    y = np.round(rng.normal(0.6, 0.03, 30), 4) + np.where(inf == "bayesian", 0.04, 0.0)
+    fr = S.factorial_test(y, inf, st)
+    grand = y.mean()
+    ss_inf = sum(15 * (y[inf == i].mean() - grand) ** 2 for i in set(inf))
+    ss_res = sum(((y[(inf == i) & (st == s)] - y[(inf == i) & (st == s)].mean()) ** 2).sum()
+                 for i in set(inf) for s in set(st))
+    by = {e.name: e for e in fr.anova}
+    assert by["inference"].df_resid == 24
+    assert by["inference"].eta_sq == pytest.approx(ss_inf / (ss_inf + ss_res))
+    ranks = stats.rankdata(y)
+    srh = {e.name: e for e in fr.srh}
+    assert srh["inference"].eta_sq == pytest.approx(srh["inference"].statistic / 29)
+    ss_rank = sum(15 * (ranks[inf == i].mean() - ranks.mean()) ** 2 for i in set(inf))
+    assert srh["inference"].eta_sq == pytest.approx(
+        ss_rank / ((ranks - ranks.mean()) ** 2).sum())
+
+
 def test_mann_whitney_with_ties_in_small_samples_is_exact():
     # 3 folds each, all tied within a sample: the best split of the 6 values has probability
     # 1 / C(6, 3) = .05; the normal approximation said .023

@@ -265,14 +265,20 @@ def _pairwise_rows(tests: Sequence[Mapping[str, Any]]) -> list[list[str]]:
                                                                          "not applicable")
         adj = "unadjusted" if _unadjusted(t) and t.get("p_value") is not None else \
             _p(t.get("p_adjusted"))
+        es = t.get("effect_size")
+        kind = {"cohen_d_av": "d", "rank_biserial": "r"}.get(t.get("effect_size_name") or "")
+        effect = f"{kind} = {_num(es)}" if kind and es is not None else "n/a"
         rows.append([N.display_name(t["a"]), N.display_name(t["b"]), t["metric"], test,
-                     _num(t.get("statistic")), _p(t.get("p_value")), adj,
+                     _num(t.get("statistic")), _p(t.get("p_value")), adj, effect,
                      t.get("alternative", ""), t.get("reason", "")])
     return rows
 
 
-_PAIR_HEADER = ["A", "B", "Metric", "Test", "Statistic", "p", "p adj. (BH)", "Alternative",
-                "Why"]
+_PAIR_HEADER = ["A", "B", "Metric", "Test", "Statistic", "p", "p adj. (BH)", "Effect size",
+                "Alternative", "Why"]
+_EFFECT_NOTE = ("Effect size: d = Cohen's d of a Welch test, (mean A - mean B) / "
+                "sqrt((SD A^2 + SD B^2) / 2); r = rank-biserial correlation of a Mann-Whitney "
+                "test, 2U / (n A n B) - 1 (share of fold pairs A wins minus the share it loses).")
 
 
 def statistics_markdown(stats: Mapping[str, Any]) -> str:
@@ -289,10 +295,15 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
         out += [f"Summary: baselines each model beats significantly (one-sided, BH-adjusted "
                 f"p < {alpha:g}) out of those compared, and the largest adjusted p.", "",
                 pairwise_summary_markdown(tests, alpha), "", "All comparisons:", "",
-                _md_table(_PAIR_HEADER, _pairwise_rows(tests))]
+                _md_table(_PAIR_HEADER, _pairwise_rows(tests)), "", _EFFECT_NOTE]
     else:
         out.append("No comparisons.")
-    out += ["", "### Factorial analysis (inference x structure)", ""]
+    out += ["", "### Factorial analysis (inference x structure)", "",
+            "One observation per (proposed model, fold), so N = models x folds and the residual "
+            "df is N - cells (54 for 6 models x 10 folds, as the paper's F tests); type II sums "
+            "of squares. As in the paper, the folds are treated as "
+            "independent samples although every model is tested on the same folds (the same "
+            "holds for the pairwise tests).", ""]
     for metric, fr in stats.get("factorial", {}).items():
         out.append(f"**{metric}**: ")
         if not fr.get("applicable"):
@@ -308,9 +319,11 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
         srh = {e["name"]: e for e in fr.get("srh", [])}
         for e in fr.get("anova", []):
             h = srh.get(e["name"], {})
-            rows.append([e["name"], _df(e.get("df")), _num(e.get("statistic")),
-                         _p(e.get("p_value")), _num(h.get("statistic")), _p(h.get("p_value"))])
-        out.append(_md_table(["Effect", "df", "F", "p (ANOVA)", "H", "p (SRH)"], rows))
+            rows.append([e["name"], _df(e.get("df")), _df(e.get("df_resid")),
+                         _num(e.get("statistic")), _p(e.get("p_value")), _num(e.get("eta_sq")),
+                         _num(h.get("statistic")), _p(h.get("p_value")), _num(h.get("eta_sq"))])
+        out.append(_md_table(["Effect", "df", "df resid.", "F", "p (ANOVA)", "partial η²",
+                              "H", "p (SRH)", "η² (ranks)"], rows))
         out.append("")
     ph = stats.get("post_hoc", [])
     out += ["### Post hoc comparisons", ""]
@@ -319,7 +332,7 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
                 "structure: one-sided, unadjusted (the paper corrects only the architecture "
                 "comparisons); the three structure pairs within each inference: two-sided, "
                 "BH over the three.", ""]
-    out.append(_md_table(_PAIR_HEADER, _pairwise_rows(ph)) if ph else
+    out.append(_md_table(_PAIR_HEADER, _pairwise_rows(ph)) + "\n\n" + _EFFECT_NOTE if ph else
                "None: no main effect was significant.")
     return "\n".join(out) + "\n"
 

@@ -128,6 +128,12 @@ class TwoSampleTest:
     shapiro_p_b: float | None = None
     levene_p: float | None = None
     family: str = ""
+    #: effect size of the test run: Cohen's d with the average of the two variances
+    #: (``(mean_a - mean_b) / sqrt((sd_a^2 + sd_b^2) / 2)``, no equal-variance assumption, as
+    #: Welch) or the rank-biserial correlation of Mann-Whitney (``2 U_a / (n_a n_b) - 1``,
+    #: -1..1: the share of pairs a wins minus the share it loses)
+    effect_size: float | None = None
+    effect_size_name: str = ""         # "cohen_d_av" | "rank_biserial"
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable({k: getattr(self, k) for k in self.__dataclass_fields__})
@@ -187,6 +193,13 @@ def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str 
             r.test = "mann-whitney"
             r.reason = "normality rejected or not testable (Shapiro-Wilk)"
     r.statistic, r.p_value = finite_or_none(res.statistic), finite_or_none(res.pvalue)
+    if r.test == "welch":
+        r.effect_size_name = "cohen_d_av"
+        r.effect_size = finite_or_none((x.mean() - y.mean())
+                                       / np.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2))
+    elif r.statistic is not None:
+        r.effect_size_name = "rank_biserial"
+        r.effect_size = 2.0 * r.statistic / (x.size * y.size) - 1.0
     r.applicable = r.p_value is not None
     if not r.applicable:
         r.test = None
@@ -286,6 +299,9 @@ class Effect:
     statistic: float | None       # F (ANOVA) or H (Scheirer-Ray-Hare)
     p_value: float | None
     df_resid: float | None = None  # ANOVA only
+    #: ANOVA: partial eta squared ``SS / (SS + SS_resid)``; Scheirer-Ray-Hare: eta squared of
+    #: the ranks ``SS / SS_total = H / (N - 1)``
+    eta_sq: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable({k: getattr(self, k) for k in self.__dataclass_fields__})
@@ -381,8 +397,9 @@ def scheirer_ray_hare(values: Sequence[float], factors: Mapping[str, Sequence[st
         h = float(row["sum_sq"]) / ms_total if ms_total > 0 else float("nan")
         dfe = float(row["df"])
         p = float(stats.chi2.sf(h, dfe)) if np.isfinite(h) else float("nan")
+        eta = float(row["sum_sq"]) / ss_total if ss_total > 0 else float("nan")
         effects.append(Effect(str(name), finite_or_none(row["sum_sq"]), dfe, finite_or_none(h),
-                              finite_or_none(p)))
+                              finite_or_none(p), eta_sq=finite_or_none(eta)))
     return effects, d
 
 
@@ -429,8 +446,10 @@ def factorial_test(values: Sequence[float], inference: Sequence[str], structure:
             continue
         F = finite_or_none(row["F"]) if resid_ok else None
         p = finite_or_none(row["PR(>F)"]) if resid_ok else None
-        res.anova.append(Effect(str(name), finite_or_none(row["sum_sq"]), float(row["df"]), F, p,
-                                float(table.loc["Residual", "df"])))
+        ss, ss_res = float(row["sum_sq"]), float(table.loc["Residual", "sum_sq"])
+        eta = ss / (ss + ss_res) if resid_ok and ss + ss_res > 0 else None
+        res.anova.append(Effect(str(name), finite_or_none(ss), float(row["df"]), F, p,
+                                float(table.loc["Residual", "df"]), finite_or_none(eta)))
     res.shapiro_residuals_p = shapiro_p(resid) if resid_ok else None
     cell_keys = [tuple(v[i] for v in factors.values()) for i in range(y.size)]
     groups = [y[[k == c for k in cell_keys]] for c in sorted(set(cell_keys))]
