@@ -46,16 +46,80 @@ def test_mann_whitney_chosen_when_normality_fails():
     assert "Shapiro" in r.reason
 
 
-def test_mann_whitney_chosen_when_levene_rejects_equal_variances():
+def test_welch_kept_when_normal_samples_have_unequal_variances():
+    # Welch's test is the one made for unequal variances: Levene rejecting them must not send
+    # a pair of normal samples to Mann-Whitney (it did, against the paper's Sec. 5.4 rule)
     rng = np.random.default_rng(4)
     wide = np.round(rng.normal(0.5, 0.2, 10), 4)
     narrow = np.round(rng.normal(0.5, 0.01, 10), 4)
     assert stats.shapiro(wide).pvalue > 0.05 and stats.shapiro(narrow).pvalue > 0.05
     assert stats.levene(wide, narrow, center="mean").pvalue <= 0.05
     r = S.compare_samples(wide, narrow, alternative="two-sided")
-    assert r.test == "mann-whitney" and "Levene" in r.reason
-    assert r.p_value == pytest.approx(stats.mannwhitneyu(wide, narrow,
-                                                         alternative="two-sided").pvalue)
+    assert r.test == "welch" and "Levene" not in r.reason
+    assert r.levene_p == pytest.approx(stats.levene(wide, narrow, center="mean").pvalue)
+    # Welch by hand: t = diff / sqrt(s1^2/n1 + s2^2/n2), Welch-Satterthwaite df
+    va, vb = wide.var(ddof=1) / 10, narrow.var(ddof=1) / 10
+    t = (wide.mean() - narrow.mean()) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va ** 2 / 9 + vb ** 2 / 9)
+    assert r.statistic == pytest.approx(t)
+    assert r.p_value == pytest.approx(2 * stats.t.sf(abs(t), df))
+
+
+def test_effect_sizes_hand_computed():
+    r = S.compare_samples(NORMAL_A, NORMAL_B)
+    d = (NORMAL_A.mean() - NORMAL_B.mean()) / math.sqrt(
+        (NORMAL_A.var(ddof=1) + NORMAL_B.var(ddof=1)) / 2)
+    assert r.test == "welch" and r.effect_size_name == "cohen_d_av"
+    assert r.effect_size == pytest.approx(d)
+    # Mann-Whitney: a beats b in 9 of 9 pairs -> U = 9, rank-biserial 2*9/9 - 1 = 1
+    m = S.compare_samples([0.8, 0.8, 0.8], [0.7, 0.7, 0.7])
+    assert m.effect_size_name == "rank_biserial" and m.effect_size == pytest.approx(1.0)
+    # a wins 4 of 16 pairs (its 0.9), loses 12: U = 4 -> 2*4/16 - 1 = -0.5
+    m = S.compare_samples([0.1, 0.1, 0.1, 0.9], [0.2] * 4, alternative="two-sided")
+    assert m.test == "mann-whitney" and m.statistic == 4.0
+    assert m.effect_size == pytest.approx(-0.5)
+    assert S.compare_samples([0.5] * 4, [0.5] * 4).effect_size is None
+
+
+def test_factorial_eta_squared_hand_computed():
+    rng = np.random.default_rng(7)
+    inf = np.repeat(["bayesian", "deterministic"], 15)
+    st = np.tile(np.repeat(["flat", "addressee-first", "dialogue-act-first"], 5), 2)
+    y = np.round(rng.normal(0.6, 0.03, 30), 4) + np.where(inf == "bayesian", 0.04, 0.0)
+    fr = S.factorial_test(y, inf, st)
+    grand = y.mean()
+    ss_inf = sum(15 * (y[inf == i].mean() - grand) ** 2 for i in set(inf))
+    ss_res = sum(((y[(inf == i) & (st == s)] - y[(inf == i) & (st == s)].mean()) ** 2).sum()
+                 for i in set(inf) for s in set(st))
+    by = {e.name: e for e in fr.anova}
+    assert by["inference"].df_resid == 24
+    assert by["inference"].eta_sq == pytest.approx(ss_inf / (ss_inf + ss_res))
+    ranks = stats.rankdata(y)
+    srh = {e.name: e for e in fr.srh}
+    assert srh["inference"].eta_sq == pytest.approx(srh["inference"].statistic / 29)
+    ss_rank = sum(15 * (ranks[inf == i].mean() - ranks.mean()) ** 2 for i in set(inf))
+    assert srh["inference"].eta_sq == pytest.approx(
+        ss_rank / ((ranks - ranks.mean()) ** 2).sum())
+
+
+def test_mann_whitney_with_ties_in_small_samples_is_exact():
+    # 3 folds each, all tied within a sample: the best split of the 6 values has probability
+    # 1 / C(6, 3) = .05; the normal approximation said .023
+    r = S.compare_samples([0.8, 0.8, 0.8], [0.7, 0.7, 0.7])
+    assert r.test == "mann-whitney" and r.statistic == 9.0
+    assert r.p_value == pytest.approx(1 / math.comb(6, 3))
+    # 5 vs 5 folds with ties, against every split of the pooled values enumerated
+    a = np.array([0.61, 0.64, 0.60, 0.66, 0.63])
+    b = np.array([0.55, 0.55, 0.55, 0.55, 0.60])  # skewed: Shapiro rejects
+    pooled = np.concatenate([a, b])
+    u_obs = stats.mannwhitneyu(a, b).statistic
+    import itertools
+
+    us = [stats.mannwhitneyu(pooled[list(ix)], np.delete(pooled, list(ix))).statistic
+          for ix in itertools.combinations(range(10), 5)]
+    r = S.compare_samples(a, b, alternative="greater")
+    assert stats.shapiro(b).pvalue <= 0.05 and r.test == "mann-whitney"
+    assert r.p_value == pytest.approx(np.mean(np.array(us) >= u_obs))
 
 
 def test_degenerate_samples_do_not_crash():
@@ -184,6 +248,18 @@ def test_factorial_anova_matches_statsmodels_and_post_hoc():
     ref_t = S.compare_samples(sc["flat-bayesian"]["hit@1"], sc["flat-deterministic"]["hit@1"])
     assert t.b == "flat-deterministic" and t.p_value == pytest.approx(ref_t.p_value)
     assert t.alternative == "greater"
+    # no correction is applied to these, so none is claimed (the report's "p adj. (BH)"
+    # column showed the raw p for them)
+    assert all(t.p_adjusted is None and t.correction == "none" for t in inf_tests)
+    from hibridge.evaluation.report import statistics_markdown
+
+    rep = {"post_hoc": [t.to_dict() for t in inf_tests], "baselines": {"tests": []}}
+    rows = [r for r in statistics_markdown(rep).splitlines() if r.startswith("| Flat Bayesian")]
+    assert len(rows) == 1 and "| unadjusted |" in rows[0]
+    legacy = [dict(t.to_dict(), p_adjusted=t.p_value) for t in inf_tests]
+    for d in legacy:
+        del d["correction"]
+    assert "| unadjusted |" in statistics_markdown({"post_hoc": legacy})
 
 
 def test_structure_post_hoc_three_pairs_bh_within_inference():
@@ -201,6 +277,7 @@ def test_structure_post_hoc_three_pairs_bh_within_inference():
     assert len(det) == 3
     assert np.allclose([t.p_adjusted for t in det],
                        multipletests([t.p_value for t in det], method="fdr_bh")[1])
+    assert all(t.correction == "fdr_bh" for t in ph)
 
 
 def test_srh_used_when_assumptions_fail():

@@ -96,6 +96,13 @@ def best_models(results: Results, models: Sequence[str], metric: str) -> set[str
     return {m for m, v in vals.items() if v == best}
 
 
+def _folds_note(n: int | None, n_folds: int) -> str:
+    """`` [9/10 folds]`` when a mean is over fewer folds than the run has (a fold where the
+    metric is undefined, e.g. ROC-AUC of a one-class fold, or a fold the model lacks), so it
+    is never read as comparable to its neighbours without saying so; empty otherwise."""
+    return f" [{n}/{n_folds} folds]" if n is not None and n < n_folds else ""
+
+
 def _cell(results: Results, model: str, metric: str, bold: bool, star: str) -> str:
     s = results.summary().get(model, {}).get(metric)
     if s is None or not np.isfinite(s["mean"]):
@@ -103,7 +110,7 @@ def _cell(results: Results, model: str, metric: str, bold: bool, star: str) -> s
     mean = _fmt(s["mean"])
     mean = f"**{mean}**" if bold else mean
     sup = f"<sup>{star}</sup>" if star else ""
-    return f"{mean}{sup} ({_fmt(s['sd'])})"
+    return f"{mean}{sup} ({_fmt(s['sd'])}){_folds_note(int(s['n']), results.n_folds)}"
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -121,18 +128,23 @@ def _behaviour_models(results: Results) -> list[str]:
 
 @dataclass(frozen=True)
 class Table1Cell:
-    """One Table-1 cell: mean and SD (None when the model has no value), stars, best flag."""
+    """One Table-1 cell: mean and SD (None when the model has no value), stars, best flag,
+    and the folds the mean is over (``n`` of the run's ``n_folds``)."""
 
     mean: float | None
     sd: float | None
     stars: str
     best: bool
+    n: int | None = None
+    n_folds: int = 0
 
     def plain(self) -> str:
-        """``0.6450*** (0.0303)`` - for terminals and plain text."""
+        """``0.6450*** (0.0303)`` - for terminals and plain text (`` [9/10 folds]`` after it
+        when some folds have no value)."""
         if self.mean is None:
             return "n/a"
-        return f"{_fmt(self.mean)}{self.stars} ({_fmt(self.sd)})"
+        return (f"{_fmt(self.mean)}{self.stars} ({_fmt(self.sd)})"
+                f"{_folds_note(self.n, self.n_folds)}")
 
 
 def table1_rows(results: Results, statistics: Mapping[str, Any] | None = None,
@@ -153,7 +165,9 @@ def table1_rows(results: Results, statistics: Mapping[str, Any] | None = None,
             ok = s is not None and np.isfinite(s["mean"])
             cells.append(Table1Cell(float(s["mean"]) if ok else None,  # type: ignore[index]
                                     float(s["sd"]) if ok else None,  # type: ignore[index]
-                                    _stars(stats, m, k), m in best[k]))
+                                    _stars(stats, m, k), m in best[k],
+                                    int(s["n"]) if ok else None,  # type: ignore[index]
+                                    results.n_folds))
         out.append(("Ours" if N.is_proposed(m) else "Baselines", m, cells))
     return out
 
@@ -198,8 +212,8 @@ def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
     cap = caption or (
         "Offline evaluation: mean Hit@k (standard deviation in parentheses) over the folds; "
         "bold marks the best result per column. $^{*}p<.05$, $^{**}p<.01$, $^{***}p<.001$ "
-        "(Welch's $t$-test, or Mann--Whitney $U$ where normality/variance assumptions were "
-        "violated; Benjamini--Hochberg corrected): the model significantly outperforms all "
+        "(one-sided Welch's $t$-test, or Mann--Whitney $U$ where normality was rejected; "
+        "Benjamini--Hochberg corrected): the model significantly outperforms all "
         "baselines, reflecting the least significant comparison.")
     lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{cap}}}",
              r"\label{tab:offline_results}", r"\begin{tabular}{l" + "c" * len(metrics) + "}",
@@ -225,7 +239,7 @@ def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
             v = rf"\textbf{{{v}}}" if m in best[k] else v
             st = _stars(stats, m, k)
             means.append(v + (rf"$^{{{st}}}$" if st else ""))
-            sds.append(f"({_fmt(s['sd'])})")
+            sds.append(f"({_fmt(s['sd'])})" + _tex(_folds_note(int(s["n"]), results.n_folds)))
         lines.append(_tex(N.display_name(m)) + " & " + " & ".join(means) + r" \\")
         lines.append(" & " + " & ".join(sds) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
@@ -235,19 +249,36 @@ def table1_latex(results: Results, statistics: Mapping[str, Any] | None = None,
 # -- statistics sections --------------------------------------------------------------------
 
 
+def _unadjusted(t: Mapping[str, Any]) -> bool:
+    """A test no multiple-comparison correction applies to. Results written before the
+    ``correction`` field copied p into ``p_adjusted`` for the Bayesian vs deterministic post
+    hoc tests; their family names them."""
+    if "correction" in t:
+        return t["correction"] == "none"
+    return str(t.get("family", "")).startswith("post hoc inference")
+
+
 def _pairwise_rows(tests: Sequence[Mapping[str, Any]]) -> list[list[str]]:
     rows = []
     for t in tests:
         test = {"welch": "Welch t", "mann-whitney": "Mann-Whitney U"}.get(t.get("test") or "",
                                                                          "not applicable")
+        adj = "unadjusted" if _unadjusted(t) and t.get("p_value") is not None else \
+            _p(t.get("p_adjusted"))
+        es = t.get("effect_size")
+        kind = {"cohen_d_av": "d", "rank_biserial": "r"}.get(t.get("effect_size_name") or "")
+        effect = f"{kind} = {_num(es)}" if kind and es is not None else "n/a"
         rows.append([N.display_name(t["a"]), N.display_name(t["b"]), t["metric"], test,
-                     _num(t.get("statistic")), _p(t.get("p_value")), _p(t.get("p_adjusted")),
+                     _num(t.get("statistic")), _p(t.get("p_value")), adj, effect,
                      t.get("alternative", ""), t.get("reason", "")])
     return rows
 
 
-_PAIR_HEADER = ["A", "B", "Metric", "Test", "Statistic", "p", "p adj. (BH)", "Alternative",
-                "Why"]
+_PAIR_HEADER = ["A", "B", "Metric", "Test", "Statistic", "p", "p adj. (BH)", "Effect size",
+                "Alternative", "Why"]
+_EFFECT_NOTE = ("Effect size: d = Cohen's d of a Welch test, (mean A - mean B) / "
+                "sqrt((SD A^2 + SD B^2) / 2); r = rank-biserial correlation of a Mann-Whitney "
+                "test, 2U / (n A n B) - 1 (share of fold pairs A wins minus the share it loses).")
 
 
 def statistics_markdown(stats: Mapping[str, Any]) -> str:
@@ -264,10 +295,15 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
         out += [f"Summary: baselines each model beats significantly (one-sided, BH-adjusted "
                 f"p < {alpha:g}) out of those compared, and the largest adjusted p.", "",
                 pairwise_summary_markdown(tests, alpha), "", "All comparisons:", "",
-                _md_table(_PAIR_HEADER, _pairwise_rows(tests))]
+                _md_table(_PAIR_HEADER, _pairwise_rows(tests)), "", _EFFECT_NOTE]
     else:
         out.append("No comparisons.")
-    out += ["", "### Factorial analysis (inference x structure)", ""]
+    out += ["", "### Factorial analysis (inference x structure)", "",
+            "One observation per (proposed model, fold), so N = models x folds and the residual "
+            "df is N - cells (54 for 6 models x 10 folds, as the paper's F tests); type II sums "
+            "of squares. As in the paper, the folds are treated as "
+            "independent samples although every model is tested on the same folds (the same "
+            "holds for the pairwise tests).", ""]
     for metric, fr in stats.get("factorial", {}).items():
         out.append(f"**{metric}**: ")
         if not fr.get("applicable"):
@@ -283,13 +319,20 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
         srh = {e["name"]: e for e in fr.get("srh", [])}
         for e in fr.get("anova", []):
             h = srh.get(e["name"], {})
-            rows.append([e["name"], _df(e.get("df")), _num(e.get("statistic")),
-                         _p(e.get("p_value")), _num(h.get("statistic")), _p(h.get("p_value"))])
-        out.append(_md_table(["Effect", "df", "F", "p (ANOVA)", "H", "p (SRH)"], rows))
+            rows.append([e["name"], _df(e.get("df")), _df(e.get("df_resid")),
+                         _num(e.get("statistic")), _p(e.get("p_value")), _num(e.get("eta_sq")),
+                         _num(h.get("statistic")), _p(h.get("p_value")), _num(h.get("eta_sq"))])
+        out.append(_md_table(["Effect", "df", "df resid.", "F", "p (ANOVA)", "partial η²",
+                              "H", "p (SRH)", "η² (ranks)"], rows))
         out.append("")
     ph = stats.get("post_hoc", [])
     out += ["### Post hoc comparisons", ""]
-    out.append(_md_table(_PAIR_HEADER, _pairwise_rows(ph)) if ph else
+    if ph:
+        out += ["Run for a significant main effect only. Bayesian vs deterministic within each "
+                "structure: one-sided, unadjusted (the paper corrects only the architecture "
+                "comparisons); the three structure pairs within each inference: two-sided, "
+                "BH over the three.", ""]
+    out.append(_md_table(_PAIR_HEADER, _pairwise_rows(ph)) + "\n\n" + _EFFECT_NOTE if ph else
                "None: no main effect was significant.")
     return "\n".join(out) + "\n"
 
@@ -783,7 +826,8 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
             if k.startswith(N.HEAD_PREFIX):
                 s = summ[m][k]
                 heads.append([N.display_name(m), k[len(N.HEAD_PREFIX):],
-                              f"{_fmt(s['mean'])} ({_fmt(s['sd'])})"])
+                              f"{_fmt(s['mean'])} ({_fmt(s['sd'])})"
+                              f"{_folds_note(int(s['n']), results.n_folds)}"])
     if heads:
         out += ["", "## Accuracy of each hierarchical head", "",
                 "On the decision points whose true path passes through the head.", "",

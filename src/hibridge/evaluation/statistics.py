@@ -5,12 +5,18 @@ Everything is computed from per-fold scores, ``scores[model][metric] -> sequence
 and returned as plain dataclasses whose ``to_dict()`` is strict JSON (NaN -> null).
 
 **Test choice (two samples).** For each pair the samples' normality is checked with
-Shapiro-Wilk and their variances with Levene's test (``center="mean"``, the classic Levene).
-Welch's t-test is used when *both* samples pass Shapiro-Wilk (p > alpha) *and* Levene does not
-reject equal variances (p > alpha); otherwise the Mann-Whitney U test. This is the rule in the
-caption of the paper's Table 1 ("Mann-Whitney U where normality/variance assumptions were
-violated"). A sample with fewer than 3 values or zero range cannot be checked for normality and
-counts as non-normal. NaN scores (e.g. ROC-AUC of a one-class fold) are dropped first.
+Shapiro-Wilk. Welch's t-test is used when *both* samples pass Shapiro-Wilk (p > alpha);
+otherwise the Mann-Whitney U test: the rule of the paper's Sec. 5.4 ("Welch's t-tests when
+normality assumptions are satisfied, and Mann-Whitney U tests otherwise"). The caption of its
+Table 1 also names "variance assumptions"; we do not let unequal variances send a pair to
+Mann-Whitney: Welch's test is the one built for unequal variances, and Mann-Whitney is the
+worse choice there (it compares whole distributions, and its type I error for a difference in
+location is inflated by unequal spreads). Levene's test (``center="mean"``) is still computed
+and reported for every pair. A sample with fewer than 3 values or zero range cannot be checked
+for normality and counts as non-normal. NaN scores (e.g. ROC-AUC of a one-class fold) are
+dropped first (``n_a`` / ``n_b`` say how many folds were used). Mann-Whitney p-values are
+scipy's ``auto`` except for small samples with ties, which get the exact permutation p (see
+:func:`_mwu_method`).
 
 **Direction.** The paper asks whether a proposed model is *better* than a baseline and whether
 the Bayesian variant is *better* than the deterministic one, so those tests are one-sided
@@ -54,8 +60,8 @@ from hibridge.evaluation.names import HIT_METRICS, INFERENCES, is_proposed, pars
 ALPHA = 0.05
 Scores = Mapping[str, Mapping[str, Sequence[float]]]
 
-RULE = ("Welch's t-test when both samples pass Shapiro-Wilk (p > {a}) and Levene's test "
-        "(center=mean) does not reject equal variances (p > {a}); otherwise Mann-Whitney U. "
+RULE = ("Welch's t-test when both samples pass Shapiro-Wilk (p > {a}), otherwise "
+        "Mann-Whitney U (Levene's test is reported, not used: Welch allows unequal variances). "
         "Proposed vs baseline and Bayesian vs deterministic: one-sided (greater); architecture "
         "pairs: two-sided. Benjamini-Hochberg (fdr_bh) over {family}.")
 _FAMILY_TEXT = {"all": "all proposed x baseline x metric comparisons",
@@ -106,7 +112,10 @@ class TwoSampleTest:
     test: str | None = None            # "welch" | "mann-whitney" | None (not applicable)
     statistic: float | None = None     # t or U (U of sample a)
     p_value: float | None = None
+    #: BH-adjusted p within ``family``; None for a test no correction applies to
+    #: (``correction == "none"``: the Bayesian vs deterministic post hoc tests, as the paper)
     p_adjusted: float | None = None
+    correction: str = "none"           # "fdr_bh" | "none"
     applicable: bool = False
     reason: str = ""
     n_a: int = 0
@@ -119,9 +128,33 @@ class TwoSampleTest:
     shapiro_p_b: float | None = None
     levene_p: float | None = None
     family: str = ""
+    #: effect size of the test run: Cohen's d with the average of the two variances
+    #: (``(mean_a - mean_b) / sqrt((sd_a^2 + sd_b^2) / 2)``, no equal-variance assumption, as
+    #: Welch) or the rank-biserial correlation of Mann-Whitney (``2 U_a / (n_a n_b) - 1``,
+    #: -1..1: the share of pairs a wins minus the share it loses)
+    effect_size: float | None = None
+    effect_size_name: str = ""         # "cohen_d_av" | "rank_biserial"
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable({k: getattr(self, k) for k in self.__dataclass_fields__})
+
+
+#: Mann-Whitney with ties is exact (every split of the pooled values) up to this many splits.
+MWU_EXACT_MAX_SPLITS = 20_000
+
+
+def _mwu_method(x: np.ndarray, y: np.ndarray) -> Any:
+    """scipy's ``auto`` (exact for small samples without ties, else the normal approximation
+    with tie and continuity corrections, as the paper's p-values are), except for small samples
+    *with* ties: there ``auto`` falls back to the normal approximation, which can give a p below
+    the smallest the data allow (3 vs 3 folds, all tied within each: p = .023 although no
+    arrangement is rarer than 1/20 = .05). Those get the exact permutation p."""
+    from math import comb
+
+    tied = np.unique(np.concatenate([x, y])).size < x.size + y.size
+    if tied and comb(x.size + y.size, x.size) <= MWU_EXACT_MAX_SPLITS:
+        return stats.PermutationMethod(n_resamples=np.inf)
+    return "auto"
 
 
 def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str = "greater",
@@ -149,28 +182,28 @@ def compare_samples(a: Sequence[float], b: Sequence[float], *, alternative: str 
     r.shapiro_p_a, r.shapiro_p_b = shapiro_p(x), shapiro_p(y)
     r.levene_p = levene_p(x, y)
     normal = all(p is not None and p > alpha for p in (r.shapiro_p_a, r.shapiro_p_b))
-    equal_var = r.levene_p is not None and r.levene_p > alpha
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        if normal and equal_var:
+        if normal:
             res = stats.ttest_ind(x, y, equal_var=False, alternative=alternative)
             r.test = "welch"
-            r.reason = "both samples normal (Shapiro-Wilk) and equal variances (Levene)"
+            r.reason = "both samples normal (Shapiro-Wilk)"
         else:
-            res = stats.mannwhitneyu(x, y, alternative=alternative, method="auto")
+            res = stats.mannwhitneyu(x, y, alternative=alternative, method=_mwu_method(x, y))
             r.test = "mann-whitney"
-            why = []
-            if not normal:
-                why.append("normality rejected or not testable (Shapiro-Wilk)")
-            if not equal_var:
-                why.append("equal variances rejected or not testable (Levene)")
-            r.reason = "; ".join(why)
+            r.reason = "normality rejected or not testable (Shapiro-Wilk)"
     r.statistic, r.p_value = finite_or_none(res.statistic), finite_or_none(res.pvalue)
+    if r.test == "welch":
+        r.effect_size_name = "cohen_d_av"
+        r.effect_size = finite_or_none((x.mean() - y.mean())
+                                       / np.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2))
+    elif r.statistic is not None:
+        r.effect_size_name = "rank_biserial"
+        r.effect_size = 2.0 * r.statistic / (x.size * y.size) - 1.0
     r.applicable = r.p_value is not None
     if not r.applicable:
         r.test = None
         r.reason = f"the test returned no p-value ({r.reason})"
-    r.p_adjusted = r.p_value
     return r
 
 
@@ -191,6 +224,7 @@ def bh_adjust(p_values: Sequence[float | None]) -> list[float | None]:
 def _apply_bh(tests: list[TwoSampleTest]) -> None:
     for t, adj in zip(tests, bh_adjust([t.p_value for t in tests]), strict=True):
         t.p_adjusted = adj
+        t.correction = "fdr_bh"
 
 
 # -- proposed vs baselines -------------------------------------------------------------------
@@ -265,6 +299,9 @@ class Effect:
     statistic: float | None       # F (ANOVA) or H (Scheirer-Ray-Hare)
     p_value: float | None
     df_resid: float | None = None  # ANOVA only
+    #: ANOVA: partial eta squared ``SS / (SS + SS_resid)``; Scheirer-Ray-Hare: eta squared of
+    #: the ranks ``SS / SS_total = H / (N - 1)``
+    eta_sq: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable({k: getattr(self, k) for k in self.__dataclass_fields__})
@@ -360,8 +397,9 @@ def scheirer_ray_hare(values: Sequence[float], factors: Mapping[str, Sequence[st
         h = float(row["sum_sq"]) / ms_total if ms_total > 0 else float("nan")
         dfe = float(row["df"])
         p = float(stats.chi2.sf(h, dfe)) if np.isfinite(h) else float("nan")
+        eta = float(row["sum_sq"]) / ss_total if ss_total > 0 else float("nan")
         effects.append(Effect(str(name), finite_or_none(row["sum_sq"]), dfe, finite_or_none(h),
-                              finite_or_none(p)))
+                              finite_or_none(p), eta_sq=finite_or_none(eta)))
     return effects, d
 
 
@@ -408,8 +446,10 @@ def factorial_test(values: Sequence[float], inference: Sequence[str], structure:
             continue
         F = finite_or_none(row["F"]) if resid_ok else None
         p = finite_or_none(row["PR(>F)"]) if resid_ok else None
-        res.anova.append(Effect(str(name), finite_or_none(row["sum_sq"]), float(row["df"]), F, p,
-                                float(table.loc["Residual", "df"])))
+        ss, ss_res = float(row["sum_sq"]), float(table.loc["Residual", "sum_sq"])
+        eta = ss / (ss + ss_res) if resid_ok and ss + ss_res > 0 else None
+        res.anova.append(Effect(str(name), finite_or_none(ss), float(row["df"]), F, p,
+                                float(table.loc["Residual", "df"]), finite_or_none(eta)))
     res.shapiro_residuals_p = shapiro_p(resid) if resid_ok else None
     cell_keys = [tuple(v[i] for v in factors.values()) for i in range(y.size)]
     groups = [y[[k == c for k in cell_keys]] for c in sorted(set(cell_keys))]
