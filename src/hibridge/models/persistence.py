@@ -33,8 +33,10 @@ FORMAT_VERSION = 1
 FORMAT = f"{FORMAT_NAME}/{FORMAT_VERSION}"
 CONFIG_FILE = "model.json"
 WEIGHTS_FILE = "weights.safetensors"
-#: Marker files that identify a directory hibridge may overwrite.
-KNOWN_MARKERS: tuple[str, ...] = (CONFIG_FILE, "bundle.json")
+#: Marker files that identify a directory hibridge may overwrite: a model, a bundle or an
+#: estimator (``hibridge.estimators.base.ESTIMATOR_FILE``; named here, not imported, because
+#: the estimators import this module).
+KNOWN_MARKERS: tuple[str, ...] = (CONFIG_FILE, "bundle.json", "estimator.json")
 
 
 def sha256_file(path: str | Path) -> str:
