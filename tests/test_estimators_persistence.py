@@ -3,12 +3,16 @@ BundleError naming the file, and nothing half-written on failure."""
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 
+from hibridge.errors import BundleError
 from hibridge.estimators import behaviour_frame, load_estimator, make_estimator
 from hibridge.estimators.base import ESTIMATOR_FILE
-from hibridge.models.persistence import KNOWN_MARKERS
+from hibridge.models.persistence import KNOWN_MARKERS, sha256_json
 
 
 @pytest.fixture(scope="module")
@@ -27,3 +31,33 @@ def test_an_estimator_can_be_saved_again_in_its_own_directory(frame, tmp_path):
     assert back.C == 0.01
     np.testing.assert_array_equal(back.predict_proba(X), second.predict_proba(X))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m"]  # no temporary left behind
+
+
+def _forged(saved, tmp_path, change):
+    """A copy of the saved estimator whose config is changed AND re-checksummed (a forged or
+    foreign file, not a corrupted one)."""
+    d = tmp_path / "forged"
+    shutil.copytree(saved, d)
+    doc = json.loads((d / ESTIMATOR_FILE).read_text())
+    change(doc["config"])
+    doc["config_sha256"] = sha256_json(doc["config"])
+    (d / ESTIMATOR_FILE).write_text(json.dumps(doc))
+    return d
+
+
+@pytest.mark.parametrize("change", [
+    lambda c: c.update(params=None),            # was: AttributeError
+    lambda c: c.update(params=[1, 2]),          # was: AttributeError
+    lambda c: c.update(validation=[1, 2]),      # was: TypeError
+    lambda c: c.update(standardizer={"x": 1}),  # was: a BundleError naming no file
+    lambda c: c.update(classes=c["classes"][::-1]),  # was: loaded, columns silently swapped
+    lambda c: c.update(classes=["a", "b"]),
+], ids=["params-none", "params-list", "validation-list", "standardizer", "classes-reordered",
+        "classes-foreign"])
+def test_a_forged_config_is_a_bundle_error_naming_the_file(frame, tmp_path, change):
+    X, y, _ = frame
+    make_estimator("prior").fit(X, y).save(tmp_path / "m")
+    d = _forged(tmp_path / "m", tmp_path, change)
+    with pytest.raises(BundleError, match=f"{d / ESTIMATOR_FILE}: ") as info:
+        load_estimator(d)
+    assert "retrain it" in str(info.value)

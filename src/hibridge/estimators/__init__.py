@@ -21,9 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from hibridge.errors import BundleError, ConfigError
+from hibridge.errors import BundleError, ConfigError, HibridgeError
 from hibridge.estimators.base import (
     ENGINE_DIR,
+    ESTIMATOR_FILE,
     HibridgeEstimator,
     NotFittedError,
     Tags,
@@ -152,11 +153,22 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
     if cls is None:
         raise BundleError(f"{d}: unknown estimator class {cfg.get('class')!r} (written by "
                           "another hibridge version, or an extension that is not registered)")
+    where = d / ESTIMATOR_FILE
+    params, validation = cfg.get("params", {}), cfg.get("validation")
+    if not isinstance(params, Mapping) or not (validation is None
+                                               or isinstance(validation, Mapping)):
+        raise BundleError(f"{where}: damaged estimator config (params or validation is not "
+                          "a mapping); retrain it")
+    # the columns of predict_proba are the class's classes: a file recording other ones was
+    # written for another class order, and its probabilities would land in the wrong columns
+    if cfg.get("classes") != list(cls.classes):
+        raise BundleError(f"{where}: the recorded classes {cfg.get('classes')!r} are not "
+                          f"{cls.__name__}'s ({', '.join(cls.classes)}); retrain it")
     try:
-        est = cls(**_params_from_json(cfg.get("params", {})))
+        est = cls(**_params_from_json(params))
         std = Standardizer.from_dict(cfg["standardizer"])
-    except (TypeError, KeyError, ValueError, ConfigError) as e:
-        raise BundleError(f"{d}: damaged estimator config ({e}); retrain it") from e
+    except (TypeError, KeyError, ValueError, HibridgeError) as e:
+        raise BundleError(f"{where}: damaged estimator config ({e}); retrain it") from e
     kind = str(cfg.get("engine_kind"))
     load_one = load_baseline if kind.endswith("baseline") else load_model
     if kind.startswith("ensemble:"):
@@ -167,7 +179,7 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
         engine = load_one(d / ENGINE_DIR)
     if hasattr(est, "resolved_params"):
         est.params_ = dict(getattr(engine, "params", {}) or est.resolved_params())
-    return restore(est, engine, std, cfg.get("validation"))
+    return restore(est, engine, std, validation)
 
 
 # -- fitting and scoring: the one training path ------------------------------------------------
