@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import split_unit, train_validation_split
-from hibridge.features import N_FEATURES, Standardizer
+from hibridge.features import FEATURE_NAMES, N_FEATURES, Standardizer
 from hibridge.models.base import Prediction, entropy
 from hibridge.models.training import bounded_threads
 from hibridge.progress import ProgressCallback
@@ -208,9 +209,44 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _fraction(self) -> float:
         return 0.2
 
+    def _check_common_params(self) -> None:
+        """The hyperparameters every estimator shares, checked before anything is fitted: a
+        ``seed`` of ``"x"`` would otherwise fail deep in the first split as a ValueError, and
+        ``n_threads=0`` or ``bayesian="no"`` would be silently read as something else."""
+        seed = getattr(self, "seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+            raise ConfigError(f"{self.name}: seed must be an integer, got {seed!r}")
+        threads = getattr(self, "n_threads", 1)
+        if threads is not None and (isinstance(threads, bool)
+                                    or not isinstance(threads, numbers.Integral)
+                                    or threads < 1):
+            raise ConfigError(f"{self.name}: n_threads must be an integer >= 1 or None (no "
+                              f"bound), got {threads!r}")
+        for flag in ("bayesian",):
+            value = getattr(self, flag, False)
+            if not isinstance(value, bool | np.bool_):
+                raise ConfigError(f"{type(self).__name__}: {flag} must be True or False, got "
+                                  f"{value!r}")
+
+    def _forget_fit(self) -> None:
+        """Drop every learned attribute (``*_``) of an earlier fit, so a refit that fails
+        leaves an unfitted estimator (NotFittedError), never the old engine behind the new
+        standardiser."""
+        for k in [k for k in vars(self) if k.endswith("_") and not k.startswith("_")]:
+            delattr(self, k)
+
     def fit(self, X: Any, y: Any, progress: ProgressCallback | None = None
             ) -> HibridgeEstimator:
         """Fit on raw decision points ``X`` and string labels ``y`` (see ``classes``)."""
+        self._forget_fit()
+        try:
+            return self._fit(X, y, progress)
+        except BaseException:
+            self._forget_fit()  # nor the partial state of this one (``params_``, ...)
+            raise
+
+    def _fit(self, X: Any, y: Any, progress: ProgressCallback | None) -> HibridgeEstimator:
+        self._check_common_params()
         batch = self._check_input(X)
         yi = encode_labels(y, self.classes)
         if len(yi) != len(batch):
@@ -225,6 +261,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             self.engine_ = engine
             self.classes_ = np.asarray(self.classes, dtype=object)
             self.n_features_in_ = batch.X.shape[1]
+            self.feature_names_in_ = np.asarray(FEATURE_NAMES, dtype=object)
             members = self._n_members()
             self.validation_ = {"rows": int(len(val)), "members": members,
                                 "train_rows": int(len(yi) - len(val) if members <= 1
@@ -438,6 +475,7 @@ def restore(est: HibridgeEstimator, engine: Any, standardizer: Standardizer,
     est.engine_ = engine
     est.classes_ = np.asarray(est.classes, dtype=object)
     est.n_features_in_ = N_FEATURES
+    est.feature_names_in_ = np.asarray(FEATURE_NAMES, dtype=object)
     if validation is not None:
         est.validation_ = dict(validation)
     return est

@@ -1,0 +1,69 @@
+"""Hyperparameters and refits of the estimators: invalid keys and values are typed errors
+(ConfigError) raised before anything is trained, and a refit never mixes state with the fit
+before it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hibridge.errors import ConfigError
+from hibridge.estimators import NotFittedError, behaviour_frame, make_estimator
+from hibridge.features import FEATURE_NAMES
+
+TINY = {"max_epochs": 1, "aug_copies": 0, "n_members": 1}
+
+
+@pytest.fixture(scope="module")
+def frame(spring_dataset):
+    return behaviour_frame(spring_dataset)
+
+
+def test_a_failed_refit_leaves_an_unfitted_estimator_not_a_mixed_one(frame, monkeypatch):
+    from hibridge.models.deterministic import DeterministicModel
+
+    X, y, _ = frame
+    est = make_estimator("flat-deterministic", **TINY).fit(X, y)
+    assert est.standardizer_.recency == 0.35
+
+    def interrupted(self, *args, **kwargs):
+        raise RuntimeError("interrupted mid-training")
+
+    # the refit fails after its new standardiser (recency 0.5) was made: the old engine used
+    # to stay behind it, silently mispredicting
+    monkeypatch.setattr(DeterministicModel, "fit", interrupted)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        est.set_params(recency=0.5).fit(X, y)
+    assert not hasattr(est, "engine_") and not hasattr(est, "params_")
+    with pytest.raises(NotFittedError):
+        est.predict(X[:2])
+
+
+@pytest.mark.parametrize(("name", "params", "message"), [
+    ("logreg", {"seed": 1.5}, "seed must be an integer, got 1.5"),
+    ("logreg", {"seed": True}, "seed must be an integer, got True"),
+    ("prior", {"n_threads": 0}, r"n_threads must be an integer >= 1 or None .*got 0"),
+    ("flat-deterministic", {"bayesian": "no"}, "bayesian must be True or False, got 'no'"),
+])
+def test_common_hyperparameters_are_checked_before_fitting(frame, name, params, message):
+    X, y, _ = frame
+    est = make_estimator(name).set_params(**params)
+    with pytest.raises(ConfigError, match=message):
+        est.fit(X, y)
+    assert not hasattr(est, "engine_")
+
+
+def test_numpy_integers_and_no_thread_bound_are_accepted(frame):
+    X, y, _ = frame
+    est = make_estimator("prior", seed=np.int64(3), n_threads=None).fit(X, y)
+    np.testing.assert_allclose(est.predict_proba(X[:1]).sum(), 1.0)
+
+
+def test_feature_names_in_after_fit_and_load(frame, tmp_path):
+    from hibridge.estimators import load_estimator
+
+    X, y, _ = frame
+    est = make_estimator("prior").fit(X, y)
+    assert list(est.feature_names_in_) == list(FEATURE_NAMES) and est.n_features_in_ == 158
+    est.save(tmp_path / "m")
+    assert list(load_estimator(tmp_path / "m").feature_names_in_) == list(FEATURE_NAMES)
