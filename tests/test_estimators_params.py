@@ -67,3 +67,16 @@ def test_feature_names_in_after_fit_and_load(frame, tmp_path):
     assert list(est.feature_names_in_) == list(FEATURE_NAMES) and est.n_features_in_ == 158
     est.save(tmp_path / "m")
     assert list(load_estimator(tmp_path / "m").feature_names_in_) == list(FEATURE_NAMES)
+
+
+def test_set_params_with_an_unknown_name_is_a_typed_error():
+    from hibridge.estimators.base import ParameterError
+
+    est = make_estimator("flat-bayesian")
+    with pytest.raises(ParameterError, match=r"BehaviourNet.set_params\(\) got unexpected "
+                                             r"hyperparameter\(s\) hiden_units; allowed: .*"
+                                             r"hidden_units") as info:
+        est.set_params(hiden_units=3)
+    # still what scikit-learn raises (ValueError) and what the CLI renders (ConfigError)
+    assert isinstance(info.value, ValueError) and isinstance(info.value, ConfigError)
+    assert est.set_params(hidden_units=3).hidden_units == 3

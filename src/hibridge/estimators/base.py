@@ -51,9 +51,10 @@ class NotFittedError(_SkNotFitted, ConfigError):
     hibridge error so the CLI renders it as a message)."""
 
 
-class ParameterError(ConfigError, TypeError):
+class ParameterError(ConfigError, TypeError, ValueError):
     """An estimator was given a hyperparameter it does not have (a TypeError, as Python
-    raises for unknown keyword arguments, and a ConfigError the CLI renders)."""
+    raises for unknown keyword arguments, a ValueError, as scikit-learn's ``set_params``
+    raises, and a ConfigError the CLI renders)."""
 
 
 @dataclass(frozen=True)
@@ -146,6 +147,17 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     _parameter_defaults: ClassVar[dict[str, Any]] = {}
 
     # -- scikit-learn plumbing -----------------------------------------------------------
+
+    def set_params(self, **params: Any) -> HibridgeEstimator:
+        """scikit-learn's ``set_params``; an unknown name is a :class:`ParameterError` listing
+        the allowed ones (scikit-learn's own is a bare ValueError the CLI cannot render)."""
+        valid = self.get_params(deep=True)
+        unknown = [k for k in params if k.split("__", 1)[0] not in valid]
+        if unknown:
+            raise ParameterError(f"{type(self).__name__}.set_params() got unexpected "
+                                 f"hyperparameter(s) {', '.join(unknown)}; allowed: "
+                                 f"{', '.join(self.get_params(deep=False))}")
+        return super().set_params(**params)
 
     def __sklearn_tags__(self) -> Any:
         t = super().__sklearn_tags__()
