@@ -80,3 +80,30 @@ def test_set_params_with_an_unknown_name_is_a_typed_error():
     # still what scikit-learn raises (ValueError) and what the CLI renders (ConfigError)
     assert isinstance(info.value, ValueError) and isinstance(info.value, ConfigError)
     assert est.set_params(hidden_units=3).hidden_units == 3
+
+
+@pytest.mark.parametrize(("name", "params", "message"), [
+    ("logreg", {"C": "big"}, "logreg: C must be a non-negative float like its default 1.0, "
+                             "got 'big'"),
+    ("mlp-ensemble", {"hidden": 2.5}, "hidden must be a non-negative int"),
+    ("boosting", {"max_iter": -1}, "max_iter must be a non-negative int"),
+    # ranges only scikit-learn knows: its InvalidParameterError, as a ConfigError
+    ("logreg", {"C": 0.0}, r"logreg: invalid hyperparameter: The 'C' parameter"),
+])
+def test_baseline_hyperparameters_are_config_errors(frame, name, params, message):
+    X, y, _ = frame
+    with pytest.raises(ConfigError, match=message):
+        make_estimator(name, **params).fit(X, y)
+
+
+def test_integers_are_accepted_for_float_hyperparameters(frame):
+    X, y, _ = frame
+    assert make_estimator("logreg", C=1).fit(X, y).score(X, y) > 0
+
+
+def test_baseline_hyperparameters_are_read_as_params_files_are(frame):
+    X, y, _ = frame
+    a = make_estimator("logreg", C="0.5", max_iter=300.0).fit(X, y)   # YAML 1.1 and JSON
+    b = make_estimator("logreg", C=0.5, max_iter=300).fit(X, y)
+    np.testing.assert_array_equal(a.predict_proba(X), b.predict_proba(X))
+    assert a.C == "0.5"  # the constructor argument itself is kept unchanged

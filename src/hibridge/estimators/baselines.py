@@ -8,6 +8,8 @@ indices); its hyperparameters are the engine's ``defaults``, as constructor argu
 
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Any, ClassVar
 
 import numpy as np
@@ -21,6 +23,7 @@ from hibridge.baselines.classic import (
     SparseLogRegBaseline,
 )
 from hibridge.baselines.gillet import GilletGNN
+from hibridge.errors import ConfigError
 from hibridge.estimators.base import HibridgeEstimator, Tags, standardizer_for, with_parameters
 from hibridge.estimators.frames import DecisionBatch
 from hibridge.features import Standardizer
@@ -41,10 +44,50 @@ class BaselineEstimator(HibridgeEstimator):
         return self.baseline_name
 
     def _engine_params(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.engine_class.defaults}
+        """The engine's hyperparameters, each read as its default's kind (as params files are
+        read: ``200.0`` for an int, ``"1e-3"`` for a float, since YAML 1.1 reads it as a
+        string) and not negative (every default is >= 0), so ``C="big"`` or ``max_iter=-1``
+        is a ConfigError naming the estimator, not a scikit-learn error from the engine."""
+        out = {k: getattr(self, k) for k in self.engine_class.defaults}
+        for k, default in self.engine_class.defaults.items():
+            v, read = out[k], None
+            if isinstance(default, bool):
+                read = v if isinstance(v, bool | np.bool_) else None
+            elif isinstance(default, numbers.Integral):
+                if isinstance(v, numbers.Integral) and not isinstance(v, bool | np.bool_):
+                    read = int(v)
+                elif isinstance(v, float) and v.is_integer():
+                    read = int(v)
+            elif isinstance(default, numbers.Real):
+                if isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_):
+                    read = float(v)
+                elif isinstance(v, str):
+                    try:
+                        read = float(v)
+                    except ValueError:
+                        read = None
+            else:
+                continue  # lists and strings: the engine checks them
+            if read is None or (not isinstance(read, bool) and
+                                not (math.isfinite(read) and read >= 0)):
+                raise ConfigError(f"{self.name}: {k} must be a non-negative "
+                                  f"{type(default).__name__} like its default {default!r}, "
+                                  f"got {v!r}")
+            out[k] = read
+        return out
 
     def _make_engine(self, seed: int) -> Any:
         return self.engine_class(seed=int(seed), params=self._engine_params())
+
+    def _engine_fit(self, engine: Any, Xs: np.ndarray, y: np.ndarray, Xv: np.ndarray | None,
+                    yv: np.ndarray | None, batch: DecisionBatch,
+                    progress: ProgressCallback | None) -> None:
+        from sklearn.utils._param_validation import InvalidParameterError
+
+        try:
+            super()._engine_fit(engine, Xs, y, Xv, yv, batch, progress)
+        except InvalidParameterError as e:  # a range scikit-learn knows (C > 0, ...)
+            raise ConfigError(f"{self.name}: invalid hyperparameter: {e}") from e
 
     def _engine_kind(self) -> str:
         return "baseline"
