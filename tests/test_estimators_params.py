@@ -107,3 +107,18 @@ def test_baseline_hyperparameters_are_read_as_params_files_are(frame):
     b = make_estimator("logreg", C=0.5, max_iter=300).fit(X, y)
     np.testing.assert_array_equal(a.predict_proba(X), b.predict_proba(X))
     assert a.C == "0.5"  # the constructor argument itself is kept unchanged
+
+
+def test_a_gate_threshold_set_after_fitting_is_checked(spring_dataset):
+    from hibridge.estimators import gate_frame
+
+    X, y, _ = gate_frame(spring_dataset)
+    gate = make_estimator("gate", **TINY).fit(X, y)
+    p = gate.p_speak(X[:20])
+    assert list(gate.set_params(threshold=0.0).predict(X[:20])) == ["SPEAK"] * 20
+    for bad in (5, "x", None, float("nan")):
+        with pytest.raises(ConfigError, match=r"threshold must be a number in \[0, 1\]"):
+            gate.set_params(threshold=bad).predict(X[:2])
+    gate.set_params(threshold=0.5)
+    np.testing.assert_array_equal(gate.predict(X[:20]),
+                                  np.where(p >= 0.5, "SPEAK", "SILENT"))

@@ -120,6 +120,18 @@ class BehaviourNet(HibridgeEstimator):
         return int(self.resolved_params().get("tail_keep", 0))
 
 
+def _checked_threshold(value: Any) -> float:
+    """``threshold`` as a float in [0, 1]: checked when it is used, because ``set_params``
+    may change it after fitting (``threshold=5`` made every row SILENT without a word)."""
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        t = float("nan")
+    if isinstance(value, bool) or not 0.0 <= t <= 1.0:
+        raise ConfigError(f"threshold must be a number in [0, 1], got {value!r}")
+    return t
+
+
 @with_parameters({"threshold": 0.5, **_COMMON, **{k: None for k in GATE_DEFAULTS}})
 class SpeakGateNet(HibridgeEstimator):
     """p(the robot speaks next): a feed-forward net with a sigmoid output (paper Sec. 4.2).
@@ -148,9 +160,7 @@ class SpeakGateNet(HibridgeEstimator):
     def _make_engine(self, seed: int) -> Any:
         from hibridge.models.gate import SpeakGate
 
-        t = float(self.threshold)
-        if not 0.0 <= t <= 1.0:
-            raise ConfigError(f"threshold must be in [0, 1], got {self.threshold!r}")
+        t = _checked_threshold(self.threshold)
         self.params_ = self.resolved_params()
         return SpeakGate(self.params_, int(seed), t)
 
@@ -168,7 +178,7 @@ class SpeakGateNet(HibridgeEstimator):
         """The decision threshold on p(speak) in use (the ``threshold`` hyperparameter, which
         may be changed after fitting with ``set_params``)."""
         self._check_fitted()
-        return float(self.threshold)
+        return _checked_threshold(self.threshold)
 
     def p_speak(self, X: Any) -> np.ndarray:
         """(n,) p(the robot speaks next)."""
