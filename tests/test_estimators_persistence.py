@@ -61,3 +61,41 @@ def test_a_forged_config_is_a_bundle_error_naming_the_file(frame, tmp_path, chan
     with pytest.raises(BundleError, match=f"{d / ESTIMATOR_FILE}: ") as info:
         load_estimator(d)
     assert "retrain it" in str(info.value)
+
+
+class _PriorEngine:
+    """Stands for an extension's own engine class (neither a hibridge model nor baseline)."""
+
+
+def test_an_extension_wrapping_a_baseline_engine_saves_and_loads(frame, tmp_path, monkeypatch):
+    """README "Extending": subclass HibridgeEstimator around an engine and register it. Its
+    engine (a baseline) used to be saved as a "model", which load_estimator then refused."""
+    import hibridge.estimators as E
+    from hibridge.baselines.classic import PriorBaseline
+    from hibridge.errors import ConfigError
+    from hibridge.estimators import HibridgeEstimator, register_estimator
+    from hibridge.taxonomy import JOINT_CLASSES
+
+    class Mine(HibridgeEstimator):
+        classes = JOINT_CLASSES
+
+        def __init__(self, seed: int = 0):
+            self.seed = seed
+
+        def _make_engine(self, seed: int):
+            return PriorBaseline(seed=seed)
+
+    monkeypatch.setattr(E, "REGISTRY", dict(E.REGISTRY))
+    monkeypatch.setattr(E, "_CLASSES", dict(E._CLASSES))
+    register_estimator("mine", Mine)
+    X, y, _ = frame
+    est = make_estimator("mine").fit(X, y)
+    est.save(tmp_path / "m")
+    back = load_estimator(tmp_path / "m")
+    assert type(back) is Mine
+    np.testing.assert_array_equal(back.predict_proba(X), est.predict_proba(X))
+    # an engine load_estimator could not read back is refused before anything is written
+    est.engine_ = _PriorEngine()
+    with pytest.raises(ConfigError, match="cannot save an engine of type _PriorEngine"):
+        est.save(tmp_path / "other")
+    assert not (tmp_path / "other").exists()

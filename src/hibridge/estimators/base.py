@@ -439,9 +439,26 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         return out
 
     def _engine_kind(self) -> str:
+        """What ``load_estimator`` reads the engine back with, from the engine itself (an
+        extension wrapping a baseline engine was saved as ``model`` and could not be loaded):
+        ``baseline`` or ``model``, ``ensemble:`` before it for an ensemble. An engine neither
+        can read is refused, before anything is written."""
+        from hibridge.baselines import FlatBaseline
         from hibridge.estimators.ensemble import EnsembleEngine
+        from hibridge.models.base import BehaviourModel
+        from hibridge.models.gate import SpeakGate
 
-        return "ensemble:model" if isinstance(self.engine_, EnsembleEngine) else "model"
+        ens = isinstance(self.engine_, EnsembleEngine)
+        one = self.engine_.members[0] if ens else self.engine_
+        if isinstance(one, FlatBaseline):
+            kind = "baseline"
+        elif isinstance(one, BehaviourModel | SpeakGate):
+            kind = "model"
+        else:
+            raise ConfigError(f"{self.name}: cannot save an engine of type "
+                              f"{type(one).__name__}: load_estimator reads back hibridge "
+                              "models and baselines only (hibridge.baselines.FlatBaseline)")
+        return f"ensemble:{kind}" if ens else kind
 
     def save(self, directory: str | Path) -> None:
         """Write the estimator atomically: ``estimator.json`` (format, class, hyperparameters,
@@ -449,6 +466,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         from hibridge.models.persistence import atomic_directory, sha256_file, sha256_json
 
         self._check_fitted()
+        kind = self._engine_kind()
         d = Path(directory)
         with atomic_directory(d) as tmp:
             self.engine_.save(tmp / ENGINE_DIR)
@@ -456,7 +474,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                             for p in sorted((tmp / ENGINE_DIR).rglob("*")) if p.is_file()}
             cfg = {"class": type(self).__name__, "hibridge_version": __version__,
                    "params": self._json_params(), "classes": list(self.classes),
-                   "tags": self.tags.to_dict(), "engine_kind": self._engine_kind(),
+                   "tags": self.tags.to_dict(), "engine_kind": kind,
                    "standardizer": self.standardizer_.to_dict(),
                    "validation": getattr(self, "validation_", None),
                    "engine_files": engine_files}

@@ -89,9 +89,6 @@ class BaselineEstimator(HibridgeEstimator):
         except InvalidParameterError as e:  # a range scikit-learn knows (C > 0, ...)
             raise ConfigError(f"{self.name}: invalid hyperparameter: {e}") from e
 
-    def _engine_kind(self) -> str:
-        return "baseline"
-
 
 def _baseline(engine_class: type, tags: Tags = Tags(), **extra: Any) -> Any:
     """A BaselineEstimator subclass whose hyperparameters are the engine's defaults."""
@@ -188,6 +185,9 @@ class LLMClassifier(BaselineEstimator):
     def _validation_split(self, y: np.ndarray, batch: DecisionBatch, fraction: float,
                           seed: int) -> tuple[np.ndarray, np.ndarray]:
         return np.arange(len(y)), np.zeros(0, dtype=np.int64)   # no early stopping
+
+    def _engine_kind(self) -> str:
+        return "baseline"  # the LLM baseline built at fit time, held by _PendingLLM
 
 
 class _PendingLLM:
