@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import split_unit, train_validation_split
-from hibridge.features import N_FEATURES, Standardizer
+from hibridge.features import FEATURE_NAMES, N_FEATURES, Standardizer
 from hibridge.models.base import Prediction, entropy
 from hibridge.models.training import bounded_threads
 from hibridge.progress import ProgressCallback
@@ -50,9 +51,10 @@ class NotFittedError(_SkNotFitted, ConfigError):
     hibridge error so the CLI renders it as a message)."""
 
 
-class ParameterError(ConfigError, TypeError):
+class ParameterError(ConfigError, TypeError, ValueError):
     """An estimator was given a hyperparameter it does not have (a TypeError, as Python
-    raises for unknown keyword arguments, and a ConfigError the CLI renders)."""
+    raises for unknown keyword arguments, a ValueError, as scikit-learn's ``set_params``
+    raises, and a ConfigError the CLI renders)."""
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,17 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     # -- scikit-learn plumbing -----------------------------------------------------------
 
+    def set_params(self, **params: Any) -> HibridgeEstimator:
+        """scikit-learn's ``set_params``; an unknown name is a :class:`ParameterError` listing
+        the allowed ones (scikit-learn's own is a bare ValueError the CLI cannot render)."""
+        valid = self.get_params(deep=True)
+        unknown = [k for k in params if k.split("__", 1)[0] not in valid]
+        if unknown:
+            raise ParameterError(f"{type(self).__name__}.set_params() got unexpected "
+                                 f"hyperparameter(s) {', '.join(unknown)}; allowed: "
+                                 f"{', '.join(self.get_params(deep=False))}")
+        return super().set_params(**params)
+
     def __sklearn_tags__(self) -> Any:
         t = super().__sklearn_tags__()
         t.input_tags.allow_nan = False
@@ -208,9 +221,44 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _fraction(self) -> float:
         return 0.2
 
+    def _check_common_params(self) -> None:
+        """The hyperparameters every estimator shares, checked before anything is fitted: a
+        ``seed`` of ``"x"`` would otherwise fail deep in the first split as a ValueError, and
+        ``n_threads=0`` or ``bayesian="no"`` would be silently read as something else."""
+        seed = getattr(self, "seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+            raise ConfigError(f"{self.name}: seed must be an integer, got {seed!r}")
+        threads = getattr(self, "n_threads", 1)
+        if threads is not None and (isinstance(threads, bool)
+                                    or not isinstance(threads, numbers.Integral)
+                                    or threads < 1):
+            raise ConfigError(f"{self.name}: n_threads must be an integer >= 1 or None (no "
+                              f"bound), got {threads!r}")
+        for flag in ("bayesian",):
+            value = getattr(self, flag, False)
+            if not isinstance(value, bool | np.bool_):
+                raise ConfigError(f"{type(self).__name__}: {flag} must be True or False, got "
+                                  f"{value!r}")
+
+    def _forget_fit(self) -> None:
+        """Drop every learned attribute (``*_``) of an earlier fit, so a refit that fails
+        leaves an unfitted estimator (NotFittedError), never the old engine behind the new
+        standardiser."""
+        for k in [k for k in vars(self) if k.endswith("_") and not k.startswith("_")]:
+            delattr(self, k)
+
     def fit(self, X: Any, y: Any, progress: ProgressCallback | None = None
             ) -> HibridgeEstimator:
         """Fit on raw decision points ``X`` and string labels ``y`` (see ``classes``)."""
+        self._forget_fit()
+        try:
+            return self._fit(X, y, progress)
+        except BaseException:
+            self._forget_fit()  # nor the partial state of this one (``params_``, ...)
+            raise
+
+    def _fit(self, X: Any, y: Any, progress: ProgressCallback | None) -> HibridgeEstimator:
+        self._check_common_params()
         batch = self._check_input(X)
         yi = encode_labels(y, self.classes)
         if len(yi) != len(batch):
@@ -225,6 +273,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             self.engine_ = engine
             self.classes_ = np.asarray(self.classes, dtype=object)
             self.n_features_in_ = batch.X.shape[1]
+            self.feature_names_in_ = np.asarray(FEATURE_NAMES, dtype=object)
             members = self._n_members()
             self.validation_ = {"rows": int(len(val)), "members": members,
                                 "train_rows": int(len(yi) - len(val) if members <= 1
@@ -390,9 +439,26 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         return out
 
     def _engine_kind(self) -> str:
+        """What ``load_estimator`` reads the engine back with, from the engine itself (an
+        extension wrapping a baseline engine was saved as ``model`` and could not be loaded):
+        ``baseline`` or ``model``, ``ensemble:`` before it for an ensemble. An engine neither
+        can read is refused, before anything is written."""
+        from hibridge.baselines import FlatBaseline
         from hibridge.estimators.ensemble import EnsembleEngine
+        from hibridge.models.base import BehaviourModel
+        from hibridge.models.gate import SpeakGate
 
-        return "ensemble:model" if isinstance(self.engine_, EnsembleEngine) else "model"
+        ens = isinstance(self.engine_, EnsembleEngine)
+        one = self.engine_.members[0] if ens else self.engine_
+        if isinstance(one, FlatBaseline):
+            kind = "baseline"
+        elif isinstance(one, BehaviourModel | SpeakGate):
+            kind = "model"
+        else:
+            raise ConfigError(f"{self.name}: cannot save an engine of type "
+                              f"{type(one).__name__}: load_estimator reads back hibridge "
+                              "models and baselines only (hibridge.baselines.FlatBaseline)")
+        return f"ensemble:{kind}" if ens else kind
 
     def save(self, directory: str | Path) -> None:
         """Write the estimator atomically: ``estimator.json`` (format, class, hyperparameters,
@@ -400,6 +466,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         from hibridge.models.persistence import atomic_directory, sha256_file, sha256_json
 
         self._check_fitted()
+        kind = self._engine_kind()
         d = Path(directory)
         with atomic_directory(d) as tmp:
             self.engine_.save(tmp / ENGINE_DIR)
@@ -407,7 +474,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                             for p in sorted((tmp / ENGINE_DIR).rglob("*")) if p.is_file()}
             cfg = {"class": type(self).__name__, "hibridge_version": __version__,
                    "params": self._json_params(), "classes": list(self.classes),
-                   "tags": self.tags.to_dict(), "engine_kind": self._engine_kind(),
+                   "tags": self.tags.to_dict(), "engine_kind": kind,
                    "standardizer": self.standardizer_.to_dict(),
                    "validation": getattr(self, "validation_", None),
                    "engine_files": engine_files}
@@ -438,6 +505,7 @@ def restore(est: HibridgeEstimator, engine: Any, standardizer: Standardizer,
     est.engine_ = engine
     est.classes_ = np.asarray(est.classes, dtype=object)
     est.n_features_in_ = N_FEATURES
+    est.feature_names_in_ = np.asarray(FEATURE_NAMES, dtype=object)
     if validation is not None:
         est.validation_ = dict(validation)
     return est

@@ -1,0 +1,124 @@
+"""Hyperparameters and refits of the estimators: invalid keys and values are typed errors
+(ConfigError) raised before anything is trained, and a refit never mixes state with the fit
+before it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hibridge.errors import ConfigError
+from hibridge.estimators import NotFittedError, behaviour_frame, make_estimator
+from hibridge.features import FEATURE_NAMES
+
+TINY = {"max_epochs": 1, "aug_copies": 0, "n_members": 1}
+
+
+@pytest.fixture(scope="module")
+def frame(spring_dataset):
+    return behaviour_frame(spring_dataset)
+
+
+def test_a_failed_refit_leaves_an_unfitted_estimator_not_a_mixed_one(frame, monkeypatch):
+    from hibridge.models.deterministic import DeterministicModel
+
+    X, y, _ = frame
+    est = make_estimator("flat-deterministic", **TINY).fit(X, y)
+    assert est.standardizer_.recency == 0.35
+
+    def interrupted(self, *args, **kwargs):
+        raise RuntimeError("interrupted mid-training")
+
+    # the refit fails after its new standardiser (recency 0.5) was made: the old engine used
+    # to stay behind it, silently mispredicting
+    monkeypatch.setattr(DeterministicModel, "fit", interrupted)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        est.set_params(recency=0.5).fit(X, y)
+    assert not hasattr(est, "engine_") and not hasattr(est, "params_")
+    with pytest.raises(NotFittedError):
+        est.predict(X[:2])
+
+
+@pytest.mark.parametrize(("name", "params", "message"), [
+    ("logreg", {"seed": 1.5}, "seed must be an integer, got 1.5"),
+    ("logreg", {"seed": True}, "seed must be an integer, got True"),
+    ("prior", {"n_threads": 0}, r"n_threads must be an integer >= 1 or None .*got 0"),
+    ("flat-deterministic", {"bayesian": "no"}, "bayesian must be True or False, got 'no'"),
+])
+def test_common_hyperparameters_are_checked_before_fitting(frame, name, params, message):
+    X, y, _ = frame
+    est = make_estimator(name).set_params(**params)
+    with pytest.raises(ConfigError, match=message):
+        est.fit(X, y)
+    assert not hasattr(est, "engine_")
+
+
+def test_numpy_integers_and_no_thread_bound_are_accepted(frame):
+    X, y, _ = frame
+    est = make_estimator("prior", seed=np.int64(3), n_threads=None).fit(X, y)
+    np.testing.assert_allclose(est.predict_proba(X[:1]).sum(), 1.0)
+
+
+def test_feature_names_in_after_fit_and_load(frame, tmp_path):
+    from hibridge.estimators import load_estimator
+
+    X, y, _ = frame
+    est = make_estimator("prior").fit(X, y)
+    assert list(est.feature_names_in_) == list(FEATURE_NAMES) and est.n_features_in_ == 158
+    est.save(tmp_path / "m")
+    assert list(load_estimator(tmp_path / "m").feature_names_in_) == list(FEATURE_NAMES)
+
+
+def test_set_params_with_an_unknown_name_is_a_typed_error():
+    from hibridge.estimators.base import ParameterError
+
+    est = make_estimator("flat-bayesian")
+    with pytest.raises(ParameterError, match=r"BehaviourNet.set_params\(\) got unexpected "
+                                             r"hyperparameter\(s\) hiden_units; allowed: .*"
+                                             r"hidden_units") as info:
+        est.set_params(hiden_units=3)
+    # still what scikit-learn raises (ValueError) and what the CLI renders (ConfigError)
+    assert isinstance(info.value, ValueError) and isinstance(info.value, ConfigError)
+    assert est.set_params(hidden_units=3).hidden_units == 3
+
+
+@pytest.mark.parametrize(("name", "params", "message"), [
+    ("logreg", {"C": "big"}, "logreg: C must be a non-negative float like its default 1.0, "
+                             "got 'big'"),
+    ("mlp-ensemble", {"hidden": 2.5}, "hidden must be a non-negative int"),
+    ("boosting", {"max_iter": -1}, "max_iter must be a non-negative int"),
+    # ranges only scikit-learn knows: its InvalidParameterError, as a ConfigError
+    ("logreg", {"C": 0.0}, r"logreg: invalid hyperparameter: The 'C' parameter"),
+])
+def test_baseline_hyperparameters_are_config_errors(frame, name, params, message):
+    X, y, _ = frame
+    with pytest.raises(ConfigError, match=message):
+        make_estimator(name, **params).fit(X, y)
+
+
+def test_integers_are_accepted_for_float_hyperparameters(frame):
+    X, y, _ = frame
+    assert make_estimator("logreg", C=1).fit(X, y).score(X, y) > 0
+
+
+def test_baseline_hyperparameters_are_read_as_params_files_are(frame):
+    X, y, _ = frame
+    a = make_estimator("logreg", C="0.5", max_iter=300.0).fit(X, y)   # YAML 1.1 and JSON
+    b = make_estimator("logreg", C=0.5, max_iter=300).fit(X, y)
+    np.testing.assert_array_equal(a.predict_proba(X), b.predict_proba(X))
+    assert a.C == "0.5"  # the constructor argument itself is kept unchanged
+
+
+def test_a_gate_threshold_set_after_fitting_is_checked(spring_dataset):
+    from hibridge.estimators import gate_frame
+
+    X, y, _ = gate_frame(spring_dataset)
+    gate = make_estimator("gate", **TINY).fit(X, y)
+    p = gate.p_speak(X[:20])
+    assert list(gate.set_params(threshold=0.0).predict(X[:20])) == ["SPEAK"] * 20
+    for bad in (5, "x", None, float("nan")):
+        with pytest.raises(ConfigError, match=r"threshold must be a number in \[0, 1\]"):
+            gate.set_params(threshold=bad).predict(X[:2])
+    gate.set_params(threshold=0.5)
+    np.testing.assert_array_equal(gate.predict(X[:20]),
+                                  np.where(p >= 0.5, "SPEAK", "SILENT"))
