@@ -206,3 +206,31 @@ def test_the_cli_offers_the_generators_scenarios():
     from hibridge.commands.runtime import SCENARIO_CHOICES
 
     assert SCENARIO_CHOICES == " | ".join(SCENARIOS)
+
+
+@pytest.mark.parametrize("reply", [
+    "UTTERANCE: Bruno, the toilets are on the ground floor.\nADDRESSEE: Bruno",
+    "**ADDRESSEE:** Bruno\n**UTTERANCE:** Bruno, the toilets are on the ground floor.",
+    "ADDRESSEE: Bruno.\nUTTERANCE: \"Bruno, the toilets are on the ground floor.\"\n\n"
+    "Note: I chose Bruno because he asked.",
+    "ADDRESSEE: Bruno\nUTTERANCE: Bruno, the toilets are\non the ground floor.\nReason: asked",
+])
+def test_llm_reply_in_any_order_or_markdown_speaks_only_the_utterance(reply: str) -> None:
+    out = LLMGenerator(FakeChat(reply)).generate(req("Answer", "Alice"))
+    assert out.source == "llm" and out.fallback_reason is None
+    assert out.text == "Bruno, the toilets are on the ground floor."
+    assert out.addressee == "Bruno"
+
+
+def test_llm_utterance_to_a_stranger_or_too_long_falls_back_with_the_reason() -> None:
+    out = LLMGenerator(FakeChat("ADDRESSEE: Paul\nUTTERANCE: Hello Paul, how are you?"),
+                       TemplateGenerator("mall")).generate(req("Answer", "Alice"))
+    assert out.source == "templates" and out.text == "Yes, that is right, Alice."
+    assert out.fallback_reason == ("LLM generation failed (the utterance addresses 'Paul', "
+                                   "who is not one of the current speakers (Alice, Bruno)); "
+                                   "used the templates")
+    out = LLMGenerator(FakeChat("ADDRESSEE: Alice\nUTTERANCE: " + "la " * 300),
+                       TemplateGenerator("mall")).generate(req("Answer", "Alice"))
+    assert out.source == "templates"
+    assert out.fallback_reason == ("LLM generation failed (the utterance is 899 characters "
+                                   "long (at most 600)); used the templates")

@@ -511,6 +511,17 @@ _SCENARIO_CONTEXT = {
     "generic": "a group conversation",
 }
 LLM_HISTORY = 10
+#: Longest LLM utterance spoken (about 100 words); a longer reply falls back to the templates.
+MAX_LLM_UTTERANCE_CHARS = 600
+# a labelled line of the reply, markdown allowed: "ADDRESSEE: x", "**UTTERANCE:** y"
+_LABEL = re.compile(r"^[\s*_`#>-]*(ADDRESSEE|UTTERANCE)[\s*_`]*:[\s*_`]*(.*)$", re.I)
+_ANY_LABEL = re.compile(r"^[\s*_`#>-]*[A-Za-z][A-Za-z ]{0,24}[*_`]*:(\s|$)")
+
+
+def _unquote(text: str) -> str:
+    """``text`` without the quotes and markdown a model wraps around a value."""
+    return text.strip().strip("*_`'\"“”").strip()
+
 
 
 class LLMGenerator:
@@ -555,18 +566,40 @@ class LLMGenerator:
         return [{"role": "system", "content": system}, {"role": "user", "content": user}]
 
     def parse(self, reply: str, r: GenerationRequest) -> tuple[str, str]:
-        """(addressee, text) from the model's two-line reply; ValueError if malformed."""
-        m_text = re.search(r"UTTERANCE:\s*(.+)", reply, flags=re.S | re.I)
-        if not m_text or not m_text.group(1).strip():
+        """(addressee, text) from the model's two-line reply; ValueError if malformed.
+
+        The lines may come in either order and in markdown (``**UTTERANCE:** ...``); the
+        utterance ends at the next labelled or blank line, so a trailing note the model adds
+        is not spoken. An individual address to someone who is not a current speaker, whom
+        the utterance names, is refused: the robot would call the person by a wrong name."""
+        lines = reply.splitlines()
+        addr_line = next((m for m in map(_LABEL.match, lines)
+                          if m and m.group(1).upper() == "ADDRESSEE"), None)
+        i = next((k for k, ln in enumerate(lines)
+                  if (m := _LABEL.match(ln)) and m.group(1).upper() == "UTTERANCE"), None)
+        if i is None:
             raise ValueError(f"no UTTERANCE line in {reply.strip()[:80]!r}")
-        text = " ".join(m_text.group(1).split()).strip().strip('"')
-        m_addr = re.search(r"ADDRESSEE:\s*([^\n]+)", reply, flags=re.I)
+        body = [_LABEL.match(lines[i]).group(2)]  # type: ignore[union-attr]
+        for ln in lines[i + 1:]:
+            if not ln.strip() or _ANY_LABEL.match(ln):
+                break
+            body.append(ln)
+        text = _unquote(" ".join(" ".join(body).split()))
+        if not text:
+            raise ValueError(f"no UTTERANCE line in {reply.strip()[:80]!r}")
+        if len(text) > MAX_LLM_UTTERANCE_CHARS:
+            raise ValueError(f"the utterance is {len(text)} characters long (at most "
+                             f"{MAX_LLM_UTTERANCE_CHARS})")
         addressee = r.addressee
-        if r.addressee != ALL and m_addr:
-            name = m_addr.group(1).strip().strip("*`'\".")
+        if r.addressee != ALL and addr_line is not None:
+            name = _unquote(addr_line.group(2)).rstrip(".").strip()
             lookup = {s.lower(): s for s in r.speakers}
             if name.lower() in lookup:
                 addressee = lookup[name.lower()]
+            elif name and name.upper() != ALL and re.search(
+                    rf"\b{re.escape(name.lower())}\b", text.lower()):
+                raise ValueError(f"the utterance addresses {name!r}, who is not one of the "
+                                 f"current speakers ({', '.join(r.speakers) or 'none'})")
         return addressee, text
 
     def generate(self, request: GenerationRequest) -> Generated:
