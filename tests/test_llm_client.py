@@ -114,6 +114,8 @@ def test_404_hints_at_base_url(llm_server):
     ("this is not json", "returned a body that is not JSON (this is not json)"),
     ('{"choices": []}', "returned JSON without choices[0].message.content"),
     ('{"choices": [{"message": {"content": null}}]}', "returned no text"),
+    ('{"choices": [{"message": {"content": null, "refusal": "I can\'t help with\\nthat."}}]}',
+     "refused to answer: \"I can't help with that.\""),
     ("[1, 2]", "returned JSON without choices[0].message.content"),
 ])
 def test_malformed_bodies_raise_service_error(llm_server, body, expected):

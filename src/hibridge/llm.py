@@ -448,6 +448,11 @@ class LLMClient:
                 f"{where} returned JSON without choices[0].message.content"
                 f"{self._snippet(response)}; check that the server speaks the OpenAI "
                 "chat-completions API") from None
+        refusal = data["choices"][0]["message"].get("refusal")
+        if content is None and isinstance(refusal, str) and refusal.strip():
+            # OpenAI's structured refusal: content is null, the reason is in "refusal"
+            raise ServiceError(f"{where} refused to answer: "
+                               f"{self._redact(' '.join(refusal.split())[:200])!r}")
         if not isinstance(content, str):
             raise ServiceError(f"{where} returned no text in choices[0].message.content "
                                f"(got {type(content).__name__})")
