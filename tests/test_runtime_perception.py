@@ -163,3 +163,24 @@ def test_rules_on_the_real_spring_dialogues(datasets_dir: Any) -> None:
             addr += p.addressee == t.addressee
     assert n == 502
     assert fine / n >= 0.70 and leaf / n >= 0.74 and addr / n >= 0.74
+
+
+@pytest.mark.parametrize("reply, expected", [
+    ("ACT | ADDRESSEE\nFactual Question | robot", ("Factual Question", "ari")),  # echoed header
+    ("Follow-up | ALL", ("Follow Up", "ALL")),
+    ("Factual Question | Robot.", ("Factual Question", "ari")),
+    ("**Opinion Question** | **Bruno**", ("Opinion Question", "Bruno")),
+])
+def test_llm_perception_reads_the_replies_models_give(reply: str,
+                                                      expected: tuple[str, str]) -> None:
+    p = LLMPerception(FakeChat(reply)).perceive("Alice", "Where is it?", [],
+                                                ["ari", "Alice", "Bruno"], "ari")
+    assert (p.dialogue_act, p.addressee, p.source, p.fallback_reason) == (*expected, "llm", None)
+
+
+def test_llm_perception_reports_the_first_problem_of_its_lines() -> None:
+    p = LLMPerception(FakeChat("Greeting | robot\nStatement | Zoe")).perceive(
+        "Alice", "Hi", [], PEOPLE, "robot")
+    assert p.source == "rules"
+    assert p.fallback_reason == ("LLM perception failed (unknown dialogue act 'Greeting'); "
+                                 "used the rules")

@@ -274,15 +274,30 @@ class LLMPerception:
 
     def parse(self, reply: str, speaker: str, participants: Sequence[str],
               robot: str) -> tuple[str, str]:
-        """``"Factual Question | robot"`` -> (act, addressee); raises ValueError otherwise."""
-        line = next((ln for ln in reply.strip().splitlines() if "|" in ln), "")
-        if not line:
+        """``"Factual Question | robot"`` -> (act, addressee); raises ValueError otherwise.
+
+        The first line that parses counts (a model may echo the ``ACT | ADDRESSEE`` header
+        first); a leaf's spelling ``Follow-up`` is the act Follow Up, and the word "robot"
+        the robot whatever its name, as in the rules."""
+        lines = [ln for ln in reply.strip().splitlines() if "|" in ln]
+        if not lines:
             raise ValueError(f"no 'ACT | ADDRESSEE' line in {reply.strip()[:80]!r}")
+        problem = ""
+        for line in lines:
+            try:
+                return self._parse_line(line, speaker, participants, robot)
+            except ValueError as e:
+                problem = problem or str(e)
+        raise ValueError(problem)
+
+    @staticmethod
+    def _parse_line(line: str, speaker: str, participants: Sequence[str],
+                    robot: str) -> tuple[str, str]:
         act_s, addr_s = (s.strip().strip("*`'\".") for s in line.split("|", 1))
-        act = canonical_act(act_s)
+        act = canonical_act(act_s.replace("-", " "))
         if act is None:
             raise ValueError(f"unknown dialogue act {act_s!r}")
-        names = {p.lower(): p for p in [robot, *participants]}
+        names = {"robot": robot, **{p.lower(): p for p in [robot, *participants]}}
         if addr_s.upper() == ALL:
             return act, ALL
         addr = names.get(addr_s.lower())
