@@ -173,3 +173,72 @@ def test_any_httpx_error_is_a_robot_error() -> None:
                                          r"\(InvalidURL: the bridge rejected the URL\)"):
         r.set_light("listening")
     assert issubclass(RobotError, ServiceError)
+
+
+def _mock(handler: Any, **kw: Any) -> HTTPRobot:
+    import httpx
+
+    return HTTPRobot("http://robot.local", transport=httpx.MockTransport(handler), **kw)
+
+
+def test_a_misty_reply_that_says_failed_is_a_robot_error() -> None:
+    import httpx
+
+    from hibridge.errors import RobotError
+
+    r = _mock(lambda req: httpx.Response(200, json={"status": "Failed",
+                                                    "error": "Arms are\n busy"}))
+    with pytest.raises(RobotError) as e:
+        r.gesture("Question")
+    assert str(e.value) == ("robot at http://robot.local/api/arms/set refused the command: "
+                            "Arms are busy")
+    _mock(lambda req: httpx.Response(200, json={"status": "Success", "result": True})).say(
+        "Hi", "ALL", "Question")  # a success is one
+    _mock(lambda req: httpx.Response(200, text="ok")).say("Hi", "ALL", "Question")
+
+
+def test_an_html_error_page_is_one_line_in_the_robot_error() -> None:
+    import httpx
+
+    from hibridge.errors import RobotError
+
+    r = _mock(lambda req: httpx.Response(502, text="<html>\n<body>\n  <h1>Bad   gateway</h1>"
+                                                   "\n</body></html>"))
+    with pytest.raises(RobotError) as e:
+        r.set_light("speaking")
+    assert str(e.value) == ("robot at http://robot.local/api/led answered HTTP 502: <html> "
+                            "<body> <h1>Bad gateway</h1> </body></html>")
+
+
+def test_a_robot_that_answers_too_slowly_is_a_timeout_not_unreachable() -> None:
+    """A reply trickling in (each read within httpx's per-read timeout) is cut at the whole
+    command's timeout (a fake clock: one second passes per chunk)."""
+    import httpx
+
+    from hibridge.errors import RobotError
+
+    t = [0.0]
+
+    def clock() -> float:
+        t[0] += 1.0
+        return t[0]
+
+    def trickle(req: httpx.Request) -> httpx.Response:
+        return httpx.Response(200, content=iter([b"{"] * 100))
+
+    r = _mock(trickle, timeout=5.0, clock=clock)
+    with pytest.raises(RobotError) as e:
+        r.say("Hi", "ALL", "Question")
+    late = ("robot at http://robot.local/api/tts/speak did not answer within 5 s; check that "
+            "the robot is on and not busy")
+    assert str(e.value) == late
+
+    def hang(req: httpx.Request) -> httpx.Response:
+        raise httpx.ReadTimeout("timed out", request=req)
+
+    with pytest.raises(RobotError) as e:
+        _mock(hang, timeout=5.0).say("Hi", "ALL", "Question")
+    assert str(e.value) == late
+    with pytest.raises(ConfigError, match="robot timeout must be a positive number of "
+                                          "seconds, got 0"):
+        HTTPRobot("http://robot.local", timeout=0)

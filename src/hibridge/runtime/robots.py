@@ -33,8 +33,10 @@ layout ``{"left": 30, "right": -30}``); a participant without a position gets ya
 
 from __future__ import annotations
 
+import json
 import math
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -185,6 +187,8 @@ class ConsoleRobot:
 
 
 DIALECTS: tuple[str, ...] = ("misty", "hibridge")
+#: Bytes of a robot's reply read (enough for a status and an error message).
+MAX_REPLY_BYTES = 64 << 10
 
 
 def check_robot_url(base_url: str) -> str:
@@ -239,8 +243,12 @@ class HTTPRobot:
     def __init__(self, base_url: str, *, dialect: str = "misty",
                  positions: Mapping[str, float] | None = None,
                  participants: Sequence[str] = (), timeout: float = 5.0,
-                 transport: httpx.BaseTransport | None = None):
+                 transport: httpx.BaseTransport | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         url = check_robot_url(base_url)
+        if not (isinstance(timeout, int | float) and math.isfinite(timeout) and timeout > 0):
+            raise ConfigError(f"robot timeout must be a positive number of seconds, got "
+                              f"{timeout!r}")
         if dialect not in DIALECTS:
             raise ConfigError(f"unknown robot dialect {dialect!r}; choose one of "
                               f"{', '.join(DIALECTS)}")
@@ -248,6 +256,8 @@ class HTTPRobot:
         self.dialect = dialect
         self.positions = check_positions(positions or {})
         self.participants = list(participants) or list(self.positions)
+        self.timeout = float(timeout)
+        self._clock = clock
         self._http = httpx.Client(timeout=timeout, transport=transport)
         self._n_utterances = 0
         self._lock = threading.Lock()
@@ -256,17 +266,45 @@ class HTTPRobot:
         self._http.close()
 
     def _post(self, path: str, payload: dict[str, Any]) -> None:
+        """One command. The whole reply must arrive within ``timeout`` s (httpx's timeout is
+        per read, which a robot sending a byte at a time never trips, and the session waits
+        on every command); a Misty reply ``{"status": "Failed"}`` is a failure too."""
         url = f"{self.base_url}{path}"
+        t_end = self._clock() + self.timeout
+        late = RobotError(f"robot at {url} did not answer within {self.timeout:g} s; check "
+                          f"that the robot is on and not busy")
         try:
-            r = self._http.post(url, json=payload)
+            with self._http.stream("POST", url, json=payload) as r:
+                chunks: list[bytes] = []
+                size = 0
+                for chunk in r.iter_bytes():
+                    if self._clock() > t_end:
+                        raise late
+                    chunks.append(chunk)
+                    size += len(chunk)
+                    if size >= MAX_REPLY_BYTES:
+                        break
+                status = r.status_code
+        except httpx.TimeoutException as e:
+            raise late from e
         # InvalidURL and StreamError are not HTTPErrors; a payload that JSON cannot encode
         # (ValueError) cannot come from the checked positions, but must not be a crash either
         except (httpx.HTTPError, httpx.InvalidURL, httpx.StreamError, ValueError) as e:
             raise RobotError(f"robot at {url} is unreachable ({type(e).__name__}: {e}); "
                              f"check the robot URL and that the robot is on") from e
-        if r.status_code >= 400:
-            raise RobotError(f"robot at {url} answered HTTP {r.status_code}: "
-                             f"{r.text[:200]}")
+        text = b"".join(chunks).decode("utf-8", "replace")
+        snippet = " ".join(text.split())[:200]
+        if status >= 400:
+            raise RobotError(f"robot at {url} answered HTTP {status}: {snippet}")
+        if self.dialect == "misty":
+            try:
+                reply = json.loads(text)
+            except ValueError:
+                return  # not JSON: nothing says it failed
+            if isinstance(reply, dict) and str(reply.get("status", "")).lower() == "failed":
+                why = reply.get("error") or reply.get("errorMessage") or snippet
+                raise RobotError(f"robot at {url} refused the command: "
+                                 f"{' '.join(str(why).split())[:200]}")
 
     def yaw_of(self, target: str) -> float | None:
         if target == GROUP:
