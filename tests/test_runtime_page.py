@@ -107,3 +107,60 @@ def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
     assert page["urls"] == ["/#session=abc"]  # a reload resumes this session
     assert page["posted"][-1] == ["POST", "/sessions/abc/utterances",
                                   {"speaker": "right", "text": "where is the bank?"}]
+
+
+ERRORS_TAIL = r"""
+setTimeout(async () => {
+  const msgs = JSON.parse(fs.readFileSync(msgsPath, "utf8"));
+  for (const m of msgs) sock.onmessage({data: JSON.stringify(m)});
+  const notes = ids["notes"].children.map(text);
+  const errors = [];
+  document.getElementById("text").value = "hi";
+  document.getElementById("speaker").value = "left";
+  global.fetch = async () => { throw new TypeError("Failed to fetch"); };
+  await ids["say"].listeners.submit({preventDefault() {}});
+  errors.push(ids["err"].textContent);
+  global.fetch = async () => ({ok: false, status: 502, statusText: "",
+                               json: async () => { throw new SyntaxError("not JSON"); }});
+  await ids["say"].listeners.submit({preventDefault() {}});
+  errors.push(ids["err"].textContent);
+  console.log(JSON.stringify({notes, errors}));
+}, 20);
+"""
+
+
+@pytest.mark.skipif(NODE is None, reason="node is not installed")
+def test_page_shows_llm_fallbacks_and_server_errors(det_bundle: Any, tmp_path: Path) -> None:
+    """An LLM that was not used is said on the page, and a server that cannot be reached or
+    answers an error page without JSON gives a message that says what happened."""
+    client = TestClient(create_app(with_threshold(det_bundle, 0.0)))
+    sid = client.post("/sessions", json={"participants": ["left", "right"]}).json()["id"]
+    out = client.post(f"/sessions/{sid}/utterances",
+                      json={"speaker": "left", "text": "Hello robot!"}).json()
+    out["type"] = "outcome"
+    out["human"]["perception"] = {"source": "rules", "fallback_reason":
+                                  "LLM perception failed (timed out); used the rules"}
+    out["robot"]["fallback_reason"] = "LLM generation failed (HTTP 500); used the templates"
+    (tmp_path / "version.json").write_text(json.dumps(client.get("/version").json()))
+    (tmp_path / "msgs.json").write_text(json.dumps([out]))
+    (tmp_path / "h.js").write_text(HARNESS.split("setTimeout(async")[0] + ERRORS_TAIL)
+    app_js = Path(__file__).resolve().parents[1] / "src/hibridge/runtime/web/app.js"
+    r = subprocess.run([NODE, str(tmp_path / "h.js"), str(app_js), str(tmp_path / "version.json"),
+                        str(tmp_path / "msgs.json")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    page = json.loads(r.stdout)
+    assert page["notes"] == ["Perception: LLM perception failed (timed out); used the rules",
+                             "Robot's words: LLM generation failed (HTTP 500); used the "
+                             "templates"]
+    assert page["errors"] == ["Could not reach the server (Failed to fetch); is hibridge serve "
+                              "still running?", "HTTP 502"]
+
+
+def test_every_input_of_the_page_has_an_accessible_name() -> None:
+    import re
+
+    html = (Path(__file__).resolve().parents[1] / "src/hibridge/runtime/web/index.html"
+            ).read_text()
+    inputs = re.findall(r"<input\b[^>]*>", html)
+    assert len(inputs) == 3
+    assert [i for i in inputs if "aria-label=" not in i] == []

@@ -18,11 +18,18 @@ function showError(msg) { $("err").textContent = msg || ""; }
 async function api(method, path, body) {
   const headers = {"Content-Type": "application/json"};
   if (TOKEN) headers["Authorization"] = "Bearer " + TOKEN;
-  const r = await fetch(path, {method, headers,
-                              body: body === undefined ? undefined : JSON.stringify(body)});
+  let r;
+  try {
+    r = await fetch(path, {method, headers,
+                           body: body === undefined ? undefined : JSON.stringify(body)});
+  } catch (e) {  // no answer at all: say so, not just the browser's "Failed to fetch"
+    throw new Error("Could not reach the server (" + e.message + "); is hibridge serve " +
+                    "still running?");
+  }
   let data = {};
   try { data = await r.json(); } catch (e) { data = {}; }
-  if (!r.ok) throw new Error(data.error || r.statusText);
+  // a proxy's error page has no {"error"}; HTTP/2 has no statusText: the status says it
+  if (!r.ok) throw new Error(data.error || ("HTTP " + r.status + " " + (r.statusText || "")).trim());
   return data;
 }
 
@@ -96,6 +103,16 @@ function addHistory(d) {
   $("history").prepend(li);
 }
 
+// Why an LLM was not used for this turn (the offline default stood in): shown, not hidden.
+function showNotes(msg) {
+  const notes = $("notes");
+  notes.replaceChildren();
+  const heard = msg.human && msg.human.perception && msg.human.perception.fallback_reason;
+  const said = msg.robot && msg.robot.fallback_reason;
+  if (heard) notes.append(el("p", "", "Perception: " + heard));
+  if (said) notes.append(el("p", "", "Robot's words: " + said));
+}
+
 function setSpeakers(names) {
   people = names.slice();
   const list = $("people-list");
@@ -108,6 +125,7 @@ function onMessage(msg) {
   if (msg.type === "snapshot") {
     $("transcript").replaceChildren();
     $("history").replaceChildren();
+    $("notes").replaceChildren();
     for (const t of (msg.turns || [])) addTurn(t, t.speaker === msg.robot);
     if (typeof msg.explanations === "boolean") {
       explains = msg.explanations; explainReason = msg.explain_reason;
@@ -122,6 +140,7 @@ function onMessage(msg) {
     }
     if (msg.robot) addTurn(msg.robot, true);
     if (msg.decision) { showDecision(msg.decision, msg.robot); addHistory(msg.decision); }
+    showNotes(msg);
   } else if (msg.type === "error") {
     showError(msg.error);
   }
@@ -197,7 +216,8 @@ async function resume(id) {
 $("say").addEventListener("submit", async (ev) => {
   ev.preventDefault();
   const text = $("text").value.trim(), speaker = $("speaker").value.trim();
-  if (!text || !speaker || !sid) return;
+  if (!text || !speaker) return;
+  if (!sid) { showError("There is no session yet: start one with New session."); return; }
   showError("");
   try {
     await api("POST", "/sessions/" + sid + "/utterances", {speaker, text});
