@@ -99,3 +99,17 @@ def test_an_extension_wrapping_a_baseline_engine_saves_and_loads(frame, tmp_path
     with pytest.raises(ConfigError, match="cannot save an engine of type _PriorEngine"):
         est.save(tmp_path / "other")
     assert not (tmp_path / "other").exists()
+
+
+def test_a_listed_file_outside_the_directory_is_refused_before_it_is_read(frame, tmp_path):
+    from hibridge.models.persistence import sha256_file
+
+    X, y, _ = frame
+    make_estimator("prior").fit(X, y).save(tmp_path / "m")
+    outside = tmp_path / "secret.txt"
+    outside.write_text("not the model's")
+    digest = sha256_file(outside)
+    d = _forged(tmp_path / "m", tmp_path,
+                lambda c: c["engine_files"].update({"../../secret.txt": digest}))
+    with pytest.raises(BundleError, match="lists a file outside itself"):
+        load_estimator(d)

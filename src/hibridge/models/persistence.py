@@ -264,11 +264,16 @@ def read_json(path: Path, what: str) -> dict[str, Any]:
 
 
 def verify_files(directory: Path, files: Any) -> None:
-    """Every listed file exists and has its recorded SHA-256."""
+    """Every listed file is inside ``directory``, exists and has its recorded SHA-256 (a
+    forged list naming ``../..`` would otherwise have files elsewhere read and hashed)."""
     if not isinstance(files, Mapping) or not files:
         raise BundleError(f"{directory}: the file checksums are missing from its config")
+    root = directory.resolve()
     for name, digest in files.items():
         p = directory / str(name)
+        if Path(str(name)).is_absolute() or not p.resolve().is_relative_to(root):
+            raise BundleError(f"{directory} lists a file outside itself ({name!r}); it was "
+                              "not written by hibridge")
         if not p.is_file():
             raise BundleError(f"{directory} is incomplete: {name} is missing")
         if sha256_file(p) != digest:
