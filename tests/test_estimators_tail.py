@@ -183,3 +183,38 @@ def test_a_hierarchys_heads_follow_the_final_joint(spring_frames):
         np.testing.assert_allclose(a.head_proba[head], want[head], atol=1e-12)
     np.testing.assert_array_equal(a.proba.argmax(1), b.proba.argmax(1))
     assert not np.allclose(a.proba, b.proba)
+
+
+def test_an_ensembles_head_mi_weights_members_by_how_likely_they_reach_the_head():
+    # two deterministic members over SPEAK -> (A: a1, a2 | b): member 1 reaches A with 0.9 and
+    # picks a1 with 0.8, member 2 reaches A with 0.1 and picks a1 with 0.2. The mean joint's
+    # p(a1 | A) is 0.74, and the head's MI is that of the members weighted 0.9 : 0.1,
+    # H(0.74) - (0.9 H(0.8) + 0.1 H(0.2)); an unweighted mean would give H(0.5) - H(0.8)
+    from hibridge.models.base import Prediction, entropy
+    from hibridge.taxonomy import Hierarchy
+
+    h = Hierarchy("two-level", {"SPEAK": {"A": {"a1": "a1", "a2": "a2"}, "b": "b"}},
+                  ("a1", "a2", "b"))
+
+    class Member:
+        hierarchy = h
+
+        def __init__(self, reach: float, a1: float):
+            self.heads = {"SPEAK": np.array([[reach, 1 - reach]]),
+                          "A": np.array([[a1, 1 - a1]])}
+            self.proba = np.array([[reach * a1, reach * (1 - a1), 1 - reach]])
+
+        def predict(self, X: np.ndarray) -> Prediction:
+            zero = np.zeros(1)
+            return Prediction(self.proba, entropy(self.proba), zero, self.heads,
+                              {k: entropy(v) for k, v in self.heads.items()},
+                              {k: zero for k in self.heads})
+
+    out = EnsembleEngine([Member(0.9, 0.8), Member(0.1, 0.2)]).predict(np.zeros((1, 1)))
+    np.testing.assert_allclose(out.proba, [[0.37, 0.13, 0.5]])
+    np.testing.assert_allclose(out.head_proba["A"], [[0.74, 0.26]])
+    two = entropy(np.array([0.8, 0.2]))
+    np.testing.assert_allclose(out.head_mutual_information["A"],
+                               entropy(np.array([0.74, 0.26])) - two)
+    np.testing.assert_allclose(out.head_mutual_information["SPEAK"],
+                               np.log(2) - entropy(np.array([0.9, 0.1])))

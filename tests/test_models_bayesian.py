@@ -302,3 +302,48 @@ def test_row_noise_of_equal_rows_is_drawn_once_and_equals_each_rows_own_draws():
         alone = _RowNoise(row[None], 7, torch.Generator().manual_seed(3))
         for d, k in zip(draws, (5, 4), strict=True):
             torch.testing.assert_close(d[:, i], alone(k)[:, 0], rtol=0, atol=0)
+
+
+def test_heads_are_the_conditionals_of_the_predictive_joint():
+    # two weight draws of a two-level tree SPEAK -> (A: a1, a2 | b): draw 1 reaches A with 0.9
+    # and then picks a1 with 0.8, draw 2 reaches A with 0.1 and picks a1 with 0.2. The joint
+    # is p(a1) = (0.72 + 0.02) / 2 = 0.37, p(A) = 0.5, so p(a1 | A) = 0.74: the mean of the
+    # conditionals (0.5) is not the joint's; the head's MI is that of the draws weighted by
+    # how likely each reaches A (0.9 : 0.1), H(0.74) - (0.9 H(0.8) + 0.1 H(0.2))
+    from hibridge.evaluation.metrics import joint_head_proba
+    from hibridge.models.base import entropy
+    from hibridge.taxonomy import Hierarchy
+
+    h = Hierarchy("two-level", {"SPEAK": {"A": {"a1": "a1", "a2": "a2"}, "b": "b"}},
+                  ("a1", "a2", "b"))
+    model = BayesianModel(h, {"hidden_units": 4})
+    logit = lambda q: np.log([q, 1 - q])  # noqa: E731
+    logits = {"SPEAK": torch.tensor(np.stack([logit(0.9), logit(0.1)])[:, None, :],
+                                    dtype=torch.float32),
+              "A": torch.tensor(np.stack([logit(0.8), logit(0.2)])[:, None, :],
+                                dtype=torch.float32)}
+    proba, ent, mi, mean, h_mean, mi_heads = model._chunk_stats(logits)
+    np.testing.assert_allclose(proba, [[0.37, 0.13, 0.5]], atol=1e-6)
+    j = model._path.heads.index("A")
+    lo = model._path.offsets["A"]
+    np.testing.assert_allclose(mean[0, lo:lo + 2], [0.74, 0.26], atol=1e-6)
+    np.testing.assert_allclose(mean[0, lo:lo + 2], joint_head_proba(proba, h)["A"][0], atol=1e-6)
+    np.testing.assert_allclose(h_mean[0, j], entropy(np.array([0.74, 0.26])), atol=1e-6)
+    want = entropy(np.array([0.74, 0.26])) - entropy(np.array([0.8, 0.2]))
+    np.testing.assert_allclose(mi_heads[0, j], want, atol=1e-6)
+    # the root is reached by every draw: its head is the plain mean, its MI the usual one
+    r = model._path.heads.index("SPEAK")
+    np.testing.assert_allclose(mean[0, :2], [0.5, 0.5], atol=1e-6)
+    np.testing.assert_allclose(mi_heads[0, r], np.log(2) - entropy(np.array([0.9, 0.1])),
+                               atol=1e-6)
+
+
+def test_fitted_heads_agree_with_the_joint(fitted, toy):
+    from hibridge.evaluation.metrics import joint_head_proba
+
+    model = fitted["addressee-first"]
+    pr = model.predict(toy[0][:40], n_samples=30)
+    want = joint_head_proba(pr.proba, model.hierarchy)
+    for head in model.hierarchy.internal_nodes:
+        np.testing.assert_allclose(pr.head_proba[head], want[head], atol=1e-6)
+        assert np.all(pr.head_mutual_information[head] <= pr.head_entropy[head] + 1e-9)

@@ -40,7 +40,7 @@ from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError
 from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.models.base import Prediction, entropy
-from hibridge.taxonomy import ranking
+from hibridge.taxonomy import Hierarchy, ranking
 
 ENSEMBLE_FILE = "ensemble.json"
 #: Formats read: 1 (members + prior mixture), 2 (and linear experts; written only with them),
@@ -105,6 +105,19 @@ def mix(proba: np.ndarray, prior: np.ndarray | None, a: float,
     if prior is not None and a > 0:
         proba = (1.0 - a) * proba + a * prior[None, :]
     return proba
+
+
+def node_mass(proba: np.ndarray, hierarchy: Hierarchy) -> dict[str, np.ndarray]:
+    """Head id -> (n,) probability of reaching that head's node under the joint ``proba``
+    (columns in ``hierarchy.classes`` order): what weights a member's head when members are
+    pooled."""
+    p = np.asarray(proba, dtype=np.float64)
+    out = {h: np.zeros(len(p)) for h in hierarchy.internal_nodes}
+    for ci, c in enumerate(hierarchy.classes):
+        for node in hierarchy.path(c):
+            if node in out:
+                out[node] = out[node] + p[:, ci]
+    return out
 
 
 def smoothed_prior(counts: np.ndarray) -> np.ndarray:
@@ -214,14 +227,22 @@ class EnsembleEngine:
                     self.linear_mix)
         proba = self.finish(proba / proba.sum(axis=1, keepdims=True))
         # heads implied by the final joint (so they agree with it, as the explanations and the
-        # runtime read them); their MI from the members
-        heads = joint_head_proba(proba, self.members[0].hierarchy)
+        # runtime read them); their MI from the members, each weighted by how likely it
+        # reaches the head's node (as a Bayesian member weights its own draws): the pooled
+        # head is then the members' mean joint's conditional, not a mean of conditionals
+        hierarchy = self.members[0].hierarchy
+        heads = joint_head_proba(proba, hierarchy)
         head_h = {h: entropy(p) for h, p in heads.items()}
+        reach = [node_mass(p.proba, hierarchy) for p in preds]
         head_mi = {}
         for h in heads:
-            eh = np.mean([p.head_entropy[h] - p.head_mutual_information[h] for p in preds],
-                         axis=0)
-            mean_h = entropy(np.mean([p.head_proba[h] for p in preds], axis=0))
+            m = np.stack([r[h] for r in reach])  # (K, n)
+            tot = m.sum(axis=0)
+            w = np.where(tot > 0, m / np.where(tot > 0, tot, 1.0), 1.0 / len(preds))
+            eh = (w * np.stack([p.head_entropy[h] - p.head_mutual_information[h]
+                                for p in preds])).sum(axis=0)
+            mean_h = entropy((w[..., None] * np.stack([p.head_proba[h] for p in preds]))
+                             .sum(axis=0))
             head_mi[h] = np.clip(mean_h - eh, 0.0, None)
         return Prediction(proba=proba, entropy=entropy(proba), mutual_information=mi,
                           head_proba=heads, head_entropy=head_h, head_mutual_information=head_mi)

@@ -248,11 +248,27 @@ class PathIndex:
         for ci, c in enumerate(hierarchy.classes):
             for head, child in hierarchy.decisions(c):
                 incidence[offsets[head] + child, ci] = 1.0
+        # (children x heads): 1 where a head's decision for that child lies on the path from
+        # the root to the node of another head, so ``cat @ reach`` is log p(reach that node)
+        reach = torch.zeros(total, len(self.heads))
+        column = {h: j for j, h in enumerate(self.heads)}
+        for c in hierarchy.classes:
+            path = hierarchy.path(c)
+            for i, (head, child) in enumerate(hierarchy.decisions(c)):
+                for below in path[i + 1:]:
+                    if below in column:
+                        reach[offsets[head] + child, column[below]] = 1.0
         self.offsets = offsets
         self.incidence = incidence
+        self.reach = reach
 
     def head_log_softmax(self, logits: Mapping[str, Tensor]) -> dict[str, Tensor]:
         return {h: torch.log_softmax(logits[h], dim=-1) for h in self.heads}
+
+    def log_reach(self, cat: Tensor) -> Tensor:
+        """(..., n, heads) log probability of reaching each head's node (0 at the root) from
+        the concatenated per-head log-softmaxes ``cat`` (in ``heads`` order)."""
+        return cat @ self.reach.to(cat.dtype)
 
     def log_proba(self, logits: Mapping[str, Tensor]) -> Tensor:
         """(..., n, C) log probabilities of the hierarchy's classes."""

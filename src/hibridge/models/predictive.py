@@ -255,13 +255,17 @@ class PosteriorPredictive:
 
     def head_proba(self, X: np.ndarray, n_samples: int | None = None,
                    seed: int | None = None, sampler: str = "auto") -> dict[str, np.ndarray]:
-        """Posterior-predictive mean of each head's conditional distribution."""
+        """Each head's conditional distribution implied by the posterior-predictive joint,
+        p(child | node) = p(node, child) / p(node) (see ``predict``)."""
         return self.predict(X, n_samples, seed, sampler).head_proba
 
     def predict(self, X: np.ndarray, n_samples: int | None = None,
                 seed: int | None = None, sampler: str = "auto") -> Prediction:
         """Probabilities plus predictive entropy and mutual information (H[E p] - E H[p]),
-        overall and per head, from one set of S weight draws."""
+        overall and per head, from one set of S weight draws. A head's probabilities are the
+        ones the joint implies (the draws weighted by how likely each reaches the head's
+        node), so they agree with ``proba`` as the ensembles' and the explanations' do; its
+        entropy and MI are those of the decision at the node given the node is reached."""
         parts = self._map_chunks(X, n_samples, seed, sampler, self._chunk_stats)
         proba, ent, mi, mean, h_mean, mi_heads = (
             np.concatenate([p[i] for p in parts]) for i in range(6))
@@ -280,11 +284,19 @@ class PosteriorPredictive:
         path = self._path
         cat = torch.cat([torch.log_softmax(logits[h], dim=-1) for h in path.heads], dim=-1)
         proba, ent, mi = _uncertainty(cat @ path.incidence)
-        # all heads at once: the (children x heads) 0/1 matrix sums within each head
-        p = cat.exp()
-        mean = p.mean(0).double()
-        h_each = ((p * cat) @ self._segments).double().mean(0).neg_()
-        h_mean = ((mean * torch.log(mean.clamp_min(1e-300))) @ self._segments.double()).neg_()
+        # Each head as the joint implies it: draw s weighted by its probability of reaching the
+        # head's node, w_s = p_s(node) / sum_s p_s(node) (uniform at the root), so that
+        # sum_s w_s p_s(child | node) = p(node, child) / p(node) of the predictive joint (an
+        # unweighted mean of the conditionals is not: draws that seldom reach a node would
+        # count as much as those that do). The head's MI is then that of its decision given
+        # the node is reached. All heads at once: the (children x heads) 0/1 matrix sums
+        # within each head.
+        w = torch.softmax(path.log_reach(cat).double(), dim=0)  # (S, n, heads)
+        seg = self._segments.double()
+        p = cat.exp().double()
+        mean = (p * (w @ seg.T)).sum(0)
+        h_each = ((p * cat.double()) @ seg).mul_(w).sum(0).neg_()
+        h_mean = ((mean * torch.log(mean.clamp_min(1e-300))) @ seg).neg_()
         mi_heads = (h_mean - h_each).clamp_min_(0.0)
         return proba, ent, mi, mean.numpy(), h_mean.numpy(), mi_heads.numpy()
 
