@@ -218,3 +218,31 @@ def test_an_ensembles_head_mi_weights_members_by_how_likely_they_reach_the_head(
                                entropy(np.array([0.74, 0.26])) - two)
     np.testing.assert_allclose(out.head_mutual_information["SPEAK"],
                                np.log(2) - entropy(np.array([0.9, 0.1])))
+
+
+def test_an_ensembles_mi_never_exceeds_its_entropy_after_the_prior_mixture():
+    # two members certain of opposite classes disagree by log 2 nats; mixed 0.3 with a prior
+    # of [0.9, 0.1] the predictive is [0.62, 0.38], whose entropy (0.664) is all that is left
+    from hibridge.models.base import Prediction, entropy
+    from hibridge.taxonomy import Hierarchy
+
+    flat = Hierarchy("flat", {"ROOT": {"x": "x", "y": "y"}}, ("x", "y"))
+
+    class Member:
+        hierarchy = flat
+
+        def __init__(self, p: list[float]):
+            self.p = np.array([p])
+
+        def predict(self, X: np.ndarray) -> Prediction:
+            zero = np.zeros(1)
+            return Prediction(self.p, entropy(self.p), zero, {"ROOT": self.p},
+                              {"ROOT": entropy(self.p)}, {"ROOT": zero})
+
+    out = EnsembleEngine([Member([1.0, 0.0]), Member([0.0, 1.0])], prior=np.array([0.9, 0.1]),
+                         mix=0.3).predict(np.zeros((1, 1)))
+    np.testing.assert_allclose(out.proba, [[0.62, 0.38]])
+    h = entropy(np.array([0.62, 0.38]))
+    assert float(h) == pytest.approx(0.6641, abs=1e-4) and float(h) < np.log(2)
+    np.testing.assert_allclose(out.mutual_information, h)
+    np.testing.assert_allclose(out.head_mutual_information["ROOT"], h)

@@ -244,8 +244,16 @@ class EnsembleEngine:
             mean_h = entropy((w[..., None] * np.stack([p.head_proba[h] for p in preds]))
                              .sum(axis=0))
             head_mi[h] = np.clip(mean_h - eh, 0.0, None)
-        return Prediction(proba=proba, entropy=entropy(proba), mutual_information=mi,
-                          head_proba=heads, head_entropy=head_h, head_mutual_information=head_mi)
+        # the members' disagreement is measured before the prior mixture and the tail, the
+        # entropy after them; the mixture pulls every member towards one distribution, so the
+        # epistemic part can be larger than what is left in total (members at [1, 0] and
+        # [0, 1] mixed 0.3 with a prior [0.9, 0.1]: MI 0.693, entropy 0.664). It is capped
+        # there: the epistemic part of an uncertainty is never more than the whole of it
+        total = entropy(proba)
+        return Prediction(proba=proba, entropy=total, mutual_information=np.minimum(mi, total),
+                          head_proba=heads, head_entropy=head_h,
+                          head_mutual_information={h: np.minimum(v, head_h[h])
+                                                   for h, v in head_mi.items()})
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """The members' mean ``predict_proba`` (p(speak) for gates; no prior mixture)."""
