@@ -184,3 +184,16 @@ def test_llm_perception_reports_the_first_problem_of_its_lines() -> None:
     assert p.source == "rules"
     assert p.fallback_reason == ("LLM perception failed (unknown dialogue act 'Greeting'); "
                                  "used the rules")
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("Where will the doctor be?", "ari"),            # the verb, not the person: the robot
+    ("Will, where is the doctor?", "Will"),
+    ("Do you know, Will?", "Will"),
+    ("where will the doctor be", "Will"),            # one case: cannot tell, as before
+    ("WILL YOU COME", "Will"),
+    ("Ari, where is the lift?", "ari"),              # declared in lower case, said capitalised
+])
+def test_a_name_that_is_also_a_word_counts_only_capitalised_in_cased_text(text, expected):
+    p = RuleBasedPerception()
+    assert p.addressee("Ana", text, [], ["Ana", "Will"], "ari") == expected

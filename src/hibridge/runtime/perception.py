@@ -8,7 +8,8 @@ Addressee
      "guys", "folks") -> ``ALL``;
   2. a vocative name: the robot's name (or the word "robot") -> the robot; one other
      participant's name -> that person; two or more other names -> ``ALL``. Names shorter
-     than ``MIN_NAME_LENGTH`` (AMI's "A", "B") are not looked for: they are words;
+     than ``MIN_NAME_LENGTH`` (AMI's "A", "B") are not looked for: they are words; in a
+     cased text only a capitalised name counts ("where will we go" does not name Will);
   3. the previous turn, by someone else, addressed this speaker or the group -> its speaker
      (a reply goes back to whoever spoke);
   4. the previous turn was the robot's -> the robot;
@@ -141,11 +142,18 @@ def _is_question(t: str) -> bool:
     return first in _WH or first in _AUX
 
 
-def _mentions(t: str, name: str) -> bool:
+def _mentions(t: str, name: str, raw: str | None = None) -> bool:
     """Whether the normalised text ``t`` names ``name`` (never a name shorter than
-    ``MIN_NAME_LENGTH``: the article "a" is not participant "A")."""
-    return len(name) >= MIN_NAME_LENGTH and \
-        re.search(rf"\b{re.escape(name.lower())}\b", t) is not None
+    ``MIN_NAME_LENGTH``: the article "a" is not participant "A"). When the original text
+    ``raw`` is cased (upper and lower case letters both), only a capitalised mention counts,
+    so "where will the doctor be?" does not address a participant called Will; a transcript
+    in one case cannot tell the two apart and matches either."""
+    if len(name) < MIN_NAME_LENGTH or re.search(rf"\b{re.escape(name.lower())}\b", t) is None:
+        return False
+    if raw is None or raw.lower() == raw or raw.upper() == raw:
+        return True
+    return any(m.group(0)[0].isupper()
+               for m in re.finditer(rf"\b{re.escape(name)}\b", raw, flags=re.IGNORECASE))
 
 
 class RuleBasedPerception:
@@ -160,10 +168,10 @@ class RuleBasedPerception:
         if _GROUP.search(t):
             return ALL
         others = [p for p in participants if p not in (speaker, robot)]
-        named = [p for p in others if _mentions(t, p)]
+        named = [p for p in others if _mentions(t, p, text)]
         if len(named) >= 2:
             return ALL
-        if _mentions(t, robot) or re.search(r"\brobot\b", t):
+        if _mentions(t, robot, text) or re.search(r"\brobot\b", t):
             return robot
         if len(named) == 1:
             return named[0]
