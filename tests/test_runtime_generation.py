@@ -234,3 +234,13 @@ def test_llm_utterance_to_a_stranger_or_too_long_falls_back_with_the_reason() ->
     assert out.source == "templates"
     assert out.fallback_reason == ("LLM generation failed (the utterance is 899 characters "
                                    "long (at most 600)); used the templates")
+
+
+@pytest.mark.parametrize(("scenario", "words"), [("tutor", "study group"),
+                                                 ("guide", "museum"),
+                                                 ("mall", "shopping mall")])
+def test_the_llm_is_told_where_the_robot_is(scenario: str, words: str) -> None:
+    chat = FakeChat("ADDRESSEE: ALL\nUTTERANCE: Hello everyone.")
+    LLMGenerator(chat).generate(GenerationRequest("Statement", "ALL", "ALL", ("Ann", "Bob"),
+                                                  scenario=scenario))
+    assert words in " ".join(m["content"] for m in chat.calls[0])

@@ -524,8 +524,11 @@ _SCENARIO_CONTEXT = {
     "mall": "a shopping mall, where you give directions, quizzes and small talk",
     "clinic": "a memory clinic waiting room, where you answer patients' questions",
     "moderator": "a group discussion you moderate, making sure everyone takes part",
+    "tutor": "a study group you tutor, helping the students work the problems out themselves",
+    "guide": "a museum, where you guide a small group of visitors through the exhibits",
     "generic": "a group conversation",
 }
+assert set(_SCENARIO_CONTEXT) == set(SCENARIOS), "every scenario needs its LLM context line"
 LLM_HISTORY = 10
 #: Longest LLM utterance spoken (about 100 words); a longer reply falls back to the templates.
 MAX_LLM_UTTERANCE_CHARS = 600
