@@ -55,6 +55,10 @@ def _root(
 for _name in COMMAND_MODULES:
     importlib.import_module(f"hibridge.commands.{_name}").register(app)
 
+from hibridge.commands._examples import add_examples  # noqa: E402
+
+add_examples(app)
+
 
 def _error(message: str) -> None:
     from rich.markup import escape

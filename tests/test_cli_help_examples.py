@@ -1,0 +1,52 @@
+"""Every command's --help ends with examples, and every example is a valid command line of
+that command (its options and arguments parse)."""
+
+from __future__ import annotations
+
+import shlex
+from typing import Any
+
+import pytest
+import typer
+
+from hibridge.cli import app, main
+from hibridge.commands._examples import EXAMPLES
+
+
+def _commands() -> dict[str, Any]:
+    """Every command and group of the CLI by its path (``"import spring"``)."""
+    root = typer.main.get_command(app)
+    out: dict[str, Any] = {}
+
+    def walk(cmd: Any, path: str) -> None:
+        if path:
+            out[path] = cmd
+        if hasattr(cmd, "commands"):  # a group (typer may vendor its own click)
+            for name, sub in cmd.commands.items():
+                walk(sub, f"{path} {name}".strip())
+
+    walk(root, "")
+    return out
+
+
+def test_every_command_has_examples() -> None:
+    assert sorted(_commands()) == sorted(EXAMPLES)
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES))
+def test_help_ends_with_parsable_examples(path: str, capsys: pytest.CaptureFixture[str],
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "200")
+    assert main([*path.split(), "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "Examples:" in out
+    for line in EXAMPLES[path]:
+        assert line in out, line
+        args = shlex.split(line)
+        assert args[0] == "hibridge"
+        words = args[1:]
+        cmd: Any = typer.main.get_command(app)
+        while hasattr(cmd, "commands"):  # descend to the command the example runs
+            cmd = cmd.commands[words.pop(0)]
+        # parsing checks every option name, value type and required argument
+        cmd.make_context(path, list(words), resilient_parsing=False)
