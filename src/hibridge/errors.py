@@ -23,9 +23,19 @@ class Problem:
 
 
 def error_message(e: BaseException) -> str:
-    """The text a user sees for ``e``: a problem that names no file (``<input>``, a
-    ``DataError`` made from a string) is shown without that placeholder."""
-    text = str(e)
+    """The ONE line a user sees for ``e``: a problem that names no file (``<input>``, a
+    ``DataError`` made from a string) is shown without that placeholder, and a ``DataError``
+    with several problems as its first one and how many more (``hibridge validate`` lists
+    every problem of a conversation table)."""
+    if isinstance(e, DataError) and len(e.problems) > 1:
+        # one line: the first problem, how many more, and where the full list is
+        first = e.problems[0]
+        more = len(e.problems) - 1
+        where = (f"; `hibridge validate {first.file}` lists them all"
+                 if first.file.endswith((".csv", ".jsonl")) else "")
+        text = f"{first} (and {more} more problem{'s' if more > 1 else ''}{where})"
+    else:
+        text = str(e)
     return text[len("<input>: "):] if text.startswith("<input>: ") else text
 
 

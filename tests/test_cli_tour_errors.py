@@ -1,0 +1,34 @@
+"""Errors met on the README tour: each is one line saying what to do, and a failed command
+writes nothing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hibridge.cli import main
+from hibridge.errors import DataError, Problem, error_message
+
+
+def test_a_table_with_several_problems_is_one_line_naming_validate(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    assert main(["train", str(bad), "--out", str(tmp_path / "b")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err == (f"error: {bad}:1: missing required column 'conversation_id' (required: "
+                   "conversation_id, turn, speaker, addressee, dialogue_act; optional: start, "
+                   f"end, text) (and 4 more problems; `hibridge validate {bad}` lists them "
+                   "all)\n")
+    assert not (tmp_path / "b").exists()
+
+
+def test_error_message_of_several_problems() -> None:
+    two = DataError([Problem("acts.json", None, "bad key 'x'"), Problem("acts.json", None, "y")])
+    assert error_message(two) == "acts.json: bad key 'x' (and 1 more problem)"
+    one = DataError([Problem("d.csv", 3, "bad turn")])
+    assert error_message(one) == "d.csv:3: bad turn"
+    assert error_message(DataError("no conversation 'x'")) == "no conversation 'x'"
+
