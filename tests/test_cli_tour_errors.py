@@ -32,3 +32,21 @@ def test_error_message_of_several_problems() -> None:
     assert error_message(one) == "d.csv:3: bad turn"
     assert error_message(DataError("no conversation 'x'")) == "no conversation 'x'"
 
+
+def test_demo_refuses_an_unknown_scenario_before_writing(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "demo-out"
+    assert main(["demo", "--scenario", "zoo", "--out", str(out)]) == 1
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    assert cap.err == ("error: unknown scenario 'zoo'; choose one of mall, clinic, moderator, "
+                       "tutor, guide\n")
+    assert not out.exists()
+
+
+def test_demo_help_names_every_scenario(capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "250")
+    assert main(["demo", "--help"]) == 0
+    assert "mall, clinic, moderator, tutor or guide" in " ".join(capsys.readouterr().out.split())
+

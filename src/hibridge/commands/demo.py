@@ -24,7 +24,8 @@ def say(msg: str = "", markup: bool = False) -> None:
 def demo(
     out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo "
                              "writes (data, truth, features, results, report)."),
-    scenario: str = typer.Option("mall", help="Simulator scenario: mall, clinic or moderator."),
+    scenario: str = typer.Option("mall", help="Simulator scenario: mall, clinic, moderator, "
+                                 "tutor or guide (see `hibridge simulate --help`)."),
     conversations: int = typer.Option(60, min=10, help="Conversations to simulate."),
     folds: int = typer.Option(5, min=2, help="Cross-validation folds (the paper: 10; 5 keep "
                               "the demo well under 15 minutes on 2 cores with the ensembles of "
@@ -44,8 +45,9 @@ def demo(
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
     from hibridge.features import decision_points, write_feature_table
-    from hibridge.simulation import bayes_optimal_hits, simulate, write_truth
+    from hibridge.simulation import bayes_optimal_hits, scenario_policy, simulate, write_truth
 
+    scenario_policy(scenario)  # an unknown scenario is refused before anything is written
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     data_path, truth_path = out / "data.csv", out / "truth.jsonl"
