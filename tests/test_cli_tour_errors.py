@@ -50,3 +50,14 @@ def test_demo_help_names_every_scenario(capsys: pytest.CaptureFixture[str],
     assert main(["demo", "--help"]) == 0
     assert "mall, clinic, moderator, tutor or guide" in " ".join(capsys.readouterr().out.split())
 
+
+def test_tune_help_describes_the_ours_preset(capsys: pytest.CaptureFixture[str],
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """`tune --help` said every fold trains with an "80/20 early-stopping split", which is the
+    paper preset only; the default `ours` has a fixed budget and held-out members."""
+    monkeypatch.setenv("COLUMNS", "400")
+    assert main(["tune", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())  # the help is wrapped to the terminal
+    assert "80/20 early-stopping split" not in out
+    assert ("early stopping with --preset paper; the ensemble members' held-out rows with "
+            "ours") in out

@@ -68,7 +68,9 @@ def tune_cmd(
     """Tune one model's hyperparameters with Optuna (TPE sampler, median pruning after each
     fold): each trial is scored by the mean validation metric over stratified folds (Hit@1 for
     behaviour models, balanced accuracy for the speak gate), trained exactly as `hibridge
-    evaluate` trains (80/20 early-stopping split and standardiser inside every fold).
+    evaluate` trains: inside every fold its own standardiser and validation rows grouped by
+    conversation (early stopping with --preset paper; the ensemble members' held-out rows with
+    ours).
 
     Writes OUT (e.g. a `flat-bayesian:` section; pass it to `hibridge train --params` or
     `hibridge evaluate --params`) and OUT's stem + .trials.csv (every trial: state, value,
