@@ -61,3 +61,25 @@ def test_tune_help_describes_the_ours_preset(capsys: pytest.CaptureFixture[str],
     assert "80/20 early-stopping split" not in out
     assert ("early stopping with --preset paper; the ensemble members' held-out rows with "
             "ours") in out
+
+
+def test_shell_bars_start_in_one_column() -> None:
+    """'Acknowledgement|INDIVIDUAL' (26 characters) pushed its bar 2 columns right of the
+    others, since the names were padded to 24."""
+    import io
+    from types import SimpleNamespace
+
+    from rich.console import Console
+
+    from hibridge.commands.shell import _render
+
+    decision = SimpleNamespace(p_speak=0.9, threshold=0.5, speak=False, latency_ms=1.0,
+                               entropy=1.0, mutual_information=0.1, explanation=None,
+                               top=[("Question|ALL", 0.4), ("Acknowledgement|INDIVIDUAL", 0.3),
+                                    ("Answer|ALL", 0.2)])
+    buf = io.StringIO()
+    _render(SimpleNamespace(human=None, decision=decision, robot=None),
+            Console(file=buf, width=200))
+    bars = [line for line in buf.getvalue().splitlines() if "█" in line]
+    assert len(bars) == 3
+    assert len({line.index("█") for line in bars}) == 1, bars

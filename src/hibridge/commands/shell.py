@@ -60,9 +60,14 @@ def _render(out: Any, console_: Any, announced: set[str] | None = None) -> None:
     verdict = "[bold green]speak[/]" if d.speak else "[dim]stay silent[/]"
     console_.print(f"  p(speak) = {d.p_speak:.3f} (threshold {d.threshold:.2f}) -> {verdict}"
                    f"   [dim]{d.latency_ms:.1f} ms[/]")
+    from hibridge.taxonomy import JOINT_CLASSES
+
+    # one column for the names (the longest, Acknowledgement|INDIVIDUAL, is 26 characters),
+    # so every bar starts at the same place
+    name_width = max(24, *(len(c) for c in JOINT_CLASSES), *(len(c) for c, _ in d.top))
     for cls, p in d.top:
         width = int(round(p * 30))
-        console_.print(f"    {escape(cls):<24} {'█' * width:<30} {p:6.1%}")
+        console_.print(f"    {escape(cls):<{name_width}} {'█' * width:<30} {p:6.1%}")
     console_.print(f"    [dim]entropy {d.entropy:.3f} nats, mutual information "
                    f"{d.mutual_information:.3f} nats[/]")
     if d.speak and out.robot is not None:
