@@ -83,3 +83,14 @@ def test_shell_bars_start_in_one_column() -> None:
     bars = [line for line in buf.getvalue().splitlines() if "█" in line]
     assert len(bars) == 3
     assert len({line.index("█") for line in bars}) == 1, bars
+
+
+def test_a_usage_error_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """A missing argument printed click's three lines (Usage, Try, Error)."""
+    assert main(["replay", "data.csv"]) == 2
+    assert capsys.readouterr().err == ("error: Missing argument 'DATA'; see `hibridge replay "
+                                       "--help`\n")
+    assert main(["simulate", "--conversations", "x", "--out", "a.csv"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: Invalid value for '--conversations'")
+    assert err.endswith("; see `hibridge simulate --help`\n")

@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     from hibridge.outputs import os_error_message
 
     try:
-        rv = app(args=argv, standalone_mode=False)
+        rv = app(args=argv, standalone_mode=False, prog_name="hibridge")
     except HibridgeError as e:
         _error(error_message(e))
         return 1
@@ -116,8 +116,10 @@ def main(argv: list[str] | None = None) -> int:
             from typer._click.exceptions import ClickException
         except ImportError:
             from click import ClickException
-        if isinstance(e, ClickException):
-            e.show()
+        if isinstance(e, ClickException):  # a usage error: one line too, with where to look
+            ctx = getattr(e, "ctx", None)
+            hint = f"; see `{ctx.command_path} --help`" if ctx is not None else ""
+            _error(f"{e.format_message().rstrip('.')}{hint}")
             return e.exit_code
         saved = _save_traceback(e)
         first = (str(e).strip().splitlines() or [""])[0][:300]
