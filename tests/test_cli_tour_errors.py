@@ -94,3 +94,13 @@ def test_a_usage_error_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("error: Invalid value for '--conversations'")
     assert err.endswith("; see `hibridge simulate --help`\n")
+
+
+def test_import_spring_help_shows_the_acts_columns_whole(
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """At 100 columns the --acts help was cut to 'dialogue_a…' (one unbreakable word)."""
+    monkeypatch.setenv("COLUMNS", "100")
+    assert main(["import", "spring", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "…" not in out
+    assert "dialogue_act)" in out

@@ -96,7 +96,7 @@ def _summary(summary: object) -> None:
 def import_spring_cmd(
     dialogue_dir: Path = typer.Argument(..., help="Folder of dialogue_NN.txt files."),
     acts: Path = typer.Option(..., "--acts", help="dialogue_acts.csv "
-                              "(dialogue,turn,speaker,addressee,dialogue_act)."),
+                              "(columns dialogue, turn, speaker, addressee, dialogue_act)."),
     out: Path = typer.Option(..., "--out", help="Output table (.csv or .jsonl)."),
     words_per_second: float = typer.Option(
         WORDS_PER_SECOND, "--words-per-second", min=0.01,
