@@ -104,3 +104,25 @@ def test_import_spring_help_shows_the_acts_columns_whole(
     out = capsys.readouterr().out
     assert "…" not in out
     assert "dialogue_act)" in out
+
+
+def test_tree_font_ends_when_the_layout_is_a_hair_too_wide(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """`hibridge surrogates` hung for ever drawing the SPRING dialogue-act-first Bayesian
+    bundle's GATE tree: at 6.9 pt its layout was 26.003 in wide (the cap 26), and
+    6.9 x 26/26.003 rounded back to 6.9."""
+    from hibridge.explain import drawing
+
+    calls = []
+
+    def layout(tree: object, widths: dict[int, float], gap: float) -> dict[int, tuple[float, int]]:
+        calls.append(gap)
+        if len(calls) > 500:
+            raise AssertionError("tree_font does not end")
+        return {0: (drawing.MAX_WIDTH + 0.003 - widths[0] / 2, 0)}
+
+    monkeypatch.setattr(drawing, "tree_layout", layout)
+    monkeypatch.setattr(drawing, "_box_size", lambda text, font: (1.0, 1.0))
+    font = drawing.tree_font(object(), {0: "x"})  # type: ignore[arg-type]
+    assert font == drawing.MIN_FONT
+    assert len(calls) < 200

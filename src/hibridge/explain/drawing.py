@@ -172,7 +172,10 @@ def tree_font(tree: TreeModel, texts: Mapping[int, str] | None = None) -> float:
         width = max(x + widths[n] / 2 for n, (x, _) in pos.items())
         if width <= MAX_WIDTH or font <= MIN_FONT:
             return font
-        font = max(MIN_FONT, round(font * max(0.85, MAX_WIDTH / width), 2))
+        # at least 0.01 pt smaller each time: a layout a hair too wide (26.003 in against 26)
+        # rounded back to the same size and looped forever
+        font = max(MIN_FONT, min(round(font - 0.01, 2),
+                                 round(font * max(0.85, MAX_WIDTH / width), 2)))
 
 
 def draw_tree(tree: TreeModel, title: str) -> bytes:
