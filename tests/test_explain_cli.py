@@ -166,14 +166,15 @@ def test_default_text_is_for_a_person(world: dict[str, Path],
                             f"turn {turn - 1} in the file)")
         assert lines[1].startswith("recent speakers (oldest first): ")
         assert not lines[1].rstrip().endswith(",")
-        assert [ln.split("?")[0] for ln in lines[3:]] == ["Who", "What",
-                                                          "Why not the runner-up"]
+        assert [ln.split("?")[0] for ln in lines[3::2]] == ["Who", "What",
+                                                            "Why not the runner-up"]
+        assert lines[4::2] == ["", ""]  # a blank line between the paragraphs
         assert not re.search(r"seq_chunk|global_|part_\d|\bROBOT\b|INDIVIDUAL|RESPONSIVE|"
                              r"INITIATIVE|Predicted class", out)
     code, out, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
                           "mall-00002", "--after-turn", "3", "--gate-path"], capsys)
     assert code == 0, err
-    paras = out.splitlines()[3:]
+    paras = out.splitlines()[3::2]
     assert [ln.split("?")[0] for ln in paras] == ["Who", "Why now", "What",
                                                   "Why not the runner-up"]
     assert paras[1].startswith(("Why now? The robot speaks now", "Why now? The robot stays "

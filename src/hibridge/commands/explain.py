@@ -244,7 +244,9 @@ def explain_cmd(
         paras = n.text.split("\n")
         if gate_path:
             paras.insert(1, TemplateNarrator(style=fmt).why_now(e).text)
-        for para in paras:
+        for i, para in enumerate(paras):  # one paragraph per question, a blank line between
+            if i:
+                console.print()
             console.print(escape(para), highlight=False, soft_wrap=True)
         return
     say = "speak" if d.speak else "stay silent"
