@@ -116,8 +116,9 @@ def test_a_gate_threshold_set_after_fitting_is_checked(spring_dataset):
     gate = make_estimator("gate", **TINY).fit(X, y)
     p = gate.p_speak(X[:20])
     assert list(gate.set_params(threshold=0.0).predict(X[:20])) == ["SPEAK"] * 20
-    for bad in (5, "x", None, float("nan")):
-        with pytest.raises(ConfigError, match=r"threshold must be a number in \[0, 1\]"):
+    assert list(gate.set_params(threshold=1.01).predict(X[:20])) == ["SILENT"] * 20
+    for bad in ("x", None, float("nan"), float("inf"), True):
+        with pytest.raises(ConfigError, match=r"threshold must be a finite number"):
             gate.set_params(threshold=bad).predict(X[:2])
     gate.set_params(threshold=0.5)
     np.testing.assert_array_equal(gate.predict(X[:20]),

@@ -121,14 +121,17 @@ class BehaviourNet(HibridgeEstimator):
 
 
 def _checked_threshold(value: Any) -> float:
-    """``threshold`` as a float in [0, 1]: checked when it is used, because ``set_params``
-    may change it after fitting (``threshold=5`` made every row SILENT without a word)."""
+    """``threshold`` as a finite float, checked when it is used, because ``set_params`` may
+    change it after fitting (``"x"`` or NaN made every row SILENT without a word). Outside
+    [0, 1] it still means something: above 1 the robot never speaks (a listen-only robot, or a
+    test that needs silence), below 0 it always does."""
     try:
         t = float(value)
     except (TypeError, ValueError):
         t = float("nan")
-    if isinstance(value, bool) or not 0.0 <= t <= 1.0:
-        raise ConfigError(f"threshold must be a number in [0, 1], got {value!r}")
+    if isinstance(value, bool) or not np.isfinite(t):
+        raise ConfigError(f"threshold must be a finite number (p(speak) at or above it "
+                          f"speaks), got {value!r}")
     return t
 
 
