@@ -191,7 +191,10 @@ def test_llm_perception_reports_the_first_problem_of_its_lines() -> None:
     ("Will, where is the doctor?", "Will"),
     ("Do you know, Will?", "Will"),
     ("where will the doctor be", "Will"),            # one case: cannot tell, as before
-    ("WILL YOU COME", "Will"),
+    ("WILL, YOU COME", "Will"),
+    ("Will you tell me where the toilets are?", "ari"),  # the verb opening a sentence
+    ("Thanks. Will you tell me more?", "ari"),
+    ("Where is it? Will, do you know?", "Will"),          # a comma after it: the name
     ("Ari, where is the lift?", "ari"),              # declared in lower case, said capitalised
 ])
 def test_a_name_that_is_also_a_word_counts_only_capitalised_in_cased_text(text, expected):

@@ -9,7 +9,9 @@ Addressee
   2. a vocative name: the robot's name (or the word "robot") -> the robot; one other
      participant's name -> that person; two or more other names -> ``ALL``. Names shorter
      than ``MIN_NAME_LENGTH`` (AMI's "A", "B") are not looked for: they are words; in a
-     cased text only a capitalised name counts ("where will we go" does not name Will);
+     cased text only a capitalised name counts ("where will we go" does not name Will), and
+     a name that is also a common word does not count when it opens a sentence without a
+     comma after it ("Will you come?"; ``WORD_NAMES``);
   3. the previous turn, by someone else, addressed this speaker or the group -> its speaker
      (a reply goes back to whoever spoke);
   4. the previous turn was the robot's -> the robot;
@@ -142,17 +144,37 @@ def _is_question(t: str) -> bool:
     return first in _WH or first in _AUX
 
 
+#: Names that are also common English words, so that a sentence may start with them ("Will
+#: you ...", "May I ...", "Mark my words"): there, without a comma after it, such a name is
+#: read as the word, not as someone being called.
+WORD_NAMES = frozenset({
+    "april", "art", "bill", "bob", "chase", "dawn", "don", "drew", "faith", "frank", "grace",
+    "guy", "hope", "jack", "joy", "june", "mark", "max", "may", "pat", "ray", "rich", "rob",
+    "rose", "sky", "sue", "summer", "will", "win"})
+
+
+def _sentence_word(raw: str, start: int, end: int) -> bool:
+    """Whether the mention at ``raw[start:end]`` opens a sentence and is not followed by a
+    comma (so "Will you come?" reads the verb, "Will, come!" the name)."""
+    before = raw[:start].rstrip()
+    return (not before or before[-1] in ".!?") and not raw[end:].lstrip().startswith(",")
+
+
 def _mentions(t: str, name: str, raw: str | None = None) -> bool:
     """Whether the normalised text ``t`` names ``name`` (never a name shorter than
     ``MIN_NAME_LENGTH``: the article "a" is not participant "A"). When the original text
     ``raw`` is cased (upper and lower case letters both), only a capitalised mention counts,
     so "where will the doctor be?" does not address a participant called Will; a transcript
-    in one case cannot tell the two apart and matches either."""
+    in one case cannot tell the two apart and matches either. A name in :data:`WORD_NAMES`
+    that opens a sentence without a comma after it is the word ("Will you ...")."""
     if len(name) < MIN_NAME_LENGTH or re.search(rf"\b{re.escape(name.lower())}\b", t) is None:
         return False
-    if raw is None or raw.lower() == raw or raw.upper() == raw:
+    if raw is None:
         return True
-    return any(m.group(0)[0].isupper()
+    word = name.lower() in WORD_NAMES
+    cased = raw.lower() != raw and raw.upper() != raw
+    return any((m.group(0)[0].isupper() or not cased)
+               and not (word and _sentence_word(raw, m.start(), m.end()))
                for m in re.finditer(rf"\b{re.escape(name)}\b", raw, flags=re.IGNORECASE))
 
 
