@@ -105,36 +105,30 @@ def parser(doc: str | None, **kwargs: Any) -> argparse.ArgumentParser:
 # -- argument types ------------------------------------------------------------------------------
 
 
-def int_at_least(lo: int) -> Callable[[str], int]:
-    """An argparse type: an integer >= ``lo``."""
+def _at_least(kind: Callable[[str], Any], lo: Any, what: str) -> Callable[[str], Any]:
+    """An argparse type: ``kind(text)`` (a ``what``), at least ``lo`` (NaN is not)."""
 
-    def parse(text: str) -> int:
+    def parse(text: str) -> Any:
         try:
-            v = int(text)
+            v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"must be at least {lo}, got {v}")
-        return v
-
-    parse.__name__ = f"integer >= {lo}"
-    return parse
-
-
-def float_at_least(lo: float) -> Callable[[str], float]:
-    """An argparse type: a number >= ``lo``."""
-
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+            raise argparse.ArgumentTypeError(f"not {what}: {text!r}") from None
         if not v >= lo:
             raise argparse.ArgumentTypeError(f"must be at least {lo:g}, got {text}")
         return v
 
-    parse.__name__ = f"number >= {lo:g}"
+    parse.__name__ = f"{what.split()[-1]} >= {lo:g}"
     return parse
+
+
+def int_at_least(lo: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``lo``."""
+    return _at_least(int, lo, "an integer")
+
+
+def float_at_least(lo: float) -> Callable[[str], float]:
+    """An argparse type: a number >= ``lo``."""
+    return _at_least(float, lo, "a number")
 
 
 def csv_of(choices: Sequence[str] | None = None, item: Callable[[str], Any] = str,
