@@ -21,7 +21,7 @@ imbalance), where every other policy is smooth. It is held out: no default was c
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -196,6 +196,12 @@ def _interaction_row(x: np.ndarray, phi: list[float]) -> list[float]:
             answer * phi[_PF["long_turn"]]]
 
 
+def _features(X: np.ndarray, interactions: bool) -> np.ndarray:
+    """``policy_features`` of raw states X, and ``interaction_features`` after them if asked."""
+    phi = policy_features(X)
+    return np.hstack([phi, interaction_features(X, phi)]) if interactions else phi
+
+
 @dataclass(frozen=True)
 class Policy:
     """Hand-set logistic speak gate and softmax over the 10 joint classes. With
@@ -212,10 +218,7 @@ class Policy:
 
     def features(self, X: np.ndarray) -> np.ndarray:
         """The inputs the weights apply to, (n, F), for raw states X."""
-        phi = policy_features(X)
-        if self.interactions:
-            phi = np.hstack([phi, interaction_features(X, phi)])
-        return phi
+        return _features(X, self.interactions)
 
     def probabilities(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact ``p(speak | x)`` (n,) and ``p(joint class | x)`` (n, 10) for raw states X."""
@@ -263,6 +266,9 @@ class RulePolicy:
     that holds decides (the last must always hold). Same interface as :class:`Policy`."""
 
     rules: tuple[Rule, ...]
+    #: p(speak) (R,) and p(joint class) (R, 10) of each rule, made once from ``rules``
+    speak: np.ndarray = field(init=False, repr=False, compare=False)
+    classes: np.ndarray = field(init=False, repr=False, compare=False)
 
     interactions = True
 
@@ -271,43 +277,38 @@ class RulePolicy:
             unknown = set(rule.classes) - set(JOINT_CLASSES)
             if unknown or not 0.0 <= rule.speak <= 1.0:
                 raise ConfigError(f"bad rule: classes {sorted(unknown)}, speak {rule.speak}")
-
-    def _tables(self) -> tuple[np.ndarray, np.ndarray]:
-        """(p_speak (R,), p_class (R, 10)) of each rule."""
-        speak = np.array([r.speak for r in self.rules])
         w = np.array([[r.classes.get(c, 0.0) for c in JOINT_CLASSES] for r in self.rules])
         w = w / w.sum(axis=1, keepdims=True)
-        return speak, (1.0 - RULE_FLOOR) * w + RULE_FLOOR / len(JOINT_CLASSES)
+        object.__setattr__(self, "speak", np.array([r.speak for r in self.rules]))
+        object.__setattr__(self, "classes",
+                           (1.0 - RULE_FLOOR) * w + RULE_FLOOR / len(JOINT_CLASSES))
 
     def features(self, X: np.ndarray) -> np.ndarray:
         """The inputs the rules read, (n, 26), for raw states X."""
-        phi = policy_features(X)
-        return np.hstack([phi, interaction_features(X, phi)])
-
-    def _which(self, named: Mapping[str, Any], n: int) -> np.ndarray:
-        """Index of the first rule that holds, per row."""
-        out = np.full(n, -1)
-        for i, rule in enumerate(self.rules):
-            hold = np.broadcast_to(np.asarray(rule.when(named), dtype=bool), (n,))
-            out[(out < 0) & hold] = i
-        if (out < 0).any():
-            raise ConfigError("the decision list's last rule must always hold")
-        return out
+        return _features(X, interactions=True)
 
     def probabilities(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact ``p(speak | x)`` (n,) and ``p(joint class | x)`` (n, 10) for raw states X."""
         phi = self.features(X)
-        which = self._which({k: phi[:, i] for k, i in _PF.items()}, phi.shape[0])
-        speak, classes = self._tables()
-        return speak[which], classes[which]
+        named = {k: phi[:, i] for k, i in _PF.items()}
+        which = np.full(phi.shape[0], -1)
+        for i, rule in enumerate(self.rules):
+            hold = np.broadcast_to(np.asarray(rule.when(named), dtype=bool), which.shape)
+            which[(which < 0) & hold] = i
+        if (which < 0).any():
+            raise ConfigError("the decision list's last rule must always hold")
+        return self.speak[which], self.classes[which]
 
     def row(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        """``probabilities`` of one raw state (the simulator calls it every turn)."""
+        """``probabilities`` of one raw state (the simulator calls it every turn): the rules
+        are read in order until one holds."""
         row = _policy_features_row(x)
         row += _interaction_row(x, row)
-        which = int(self._which({k: row[i] for k, i in _PF.items()}, 1)[0])
-        speak, classes = self._tables()
-        return float(speak[which]), classes[which]
+        named = {k: row[i] for k, i in _PF.items()}
+        for i, rule in enumerate(self.rules):
+            if rule.when(named):
+                return float(self.speak[i]), self.classes[i]
+        raise ConfigError("the decision list's last rule must always hold")
 
 
 def _vec(weights: Mapping[str, float], interactions: bool = False) -> np.ndarray:
