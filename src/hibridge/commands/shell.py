@@ -18,7 +18,6 @@ from hibridge._text import unicode_problem
 from hibridge.commands._console import console, err_console
 from hibridge.commands.runtime import SCENARIO_CHOICES
 from hibridge.errors import ConfigError, HibridgeError, error_message
-from hibridge.runtime.export import SESSION_ID
 
 HELP = """\
 Type one finished turn per line as `name: text`, e.g. `alice: where is the cafeteria?`.
@@ -182,7 +181,7 @@ def is_session_record(table: Path) -> bool:
     decisions file is beside it and every row belongs to the live session."""
     import csv
 
-    from hibridge.runtime.export import decisions_path
+    from hibridge.runtime.export import SESSION_ID, decisions_path
 
     if not (table.is_file() and decisions_path(table).is_file()):
         return False
