@@ -54,6 +54,7 @@ from hibridge.data.schema import (
     Turn,
     check_conversation,
     estimate_timings,
+    is_lookalike,
 )
 from hibridge.errors import DataError, Problem
 from hibridge.taxonomy import FINE_ACTS, canonical_act
@@ -443,7 +444,7 @@ def _group(rows: list[_Row], robot: str, file: str, problems: list[Problem],
     # the robot took no part in is legitimate data.
     for cid, grp in groups.items():
         hit = next(((r, n) for r in grp for n in (r.speaker, r.addressee)
-                    if n and n != robot and n.strip().casefold() == robot.casefold()), None)
+                    if is_lookalike(n, robot)), None)
         if hit is not None:
             row, alike = hit
             problems.append(Problem(

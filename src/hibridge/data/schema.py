@@ -141,6 +141,19 @@ def estimate_timings(turns: Sequence[Turn], words_per_second: float = WORDS_PER_
     return out
 
 
+
+def is_lookalike(name: str | None, of: str) -> bool:
+    """Whether ``name`` differs from ``of`` (the robot's name, or ALL) only by case or
+    surrounding spaces: it would become a person of its own (a slot, edges), so the table
+    reader and the live session both refuse it."""
+    return bool(name) and name != of and name.strip().casefold() == of.strip().casefold()
+
+
+def all_lookalike_message(name: str) -> str:
+    """What a look-alike of ALL is told, in a file and live alike."""
+    return (f"{name!r} is a look-alike of {ALL} (the whole group); write {ALL} to address the "
+            f"group (names are case-sensitive)")
+
 def check_conversation(conv: Conversation, file: str = "<memory>",
                        lines: Sequence[int] | None = None) -> list[Problem]:
     """Semantic checks shared by every reader and importer: canonical acts, strictly increasing
@@ -179,11 +192,9 @@ def check_conversation(conv: Conversation, file: str = "<memory>",
         if t.speaker == ALL:
             problems.append(Problem(file, at(i), "speaker cannot be ALL"))
         for name in (t.speaker, t.addressee):
-            if name and name != ALL and name.strip().casefold() == ALL.casefold():
+            if is_lookalike(name, ALL):
                 # it would become a person of the group, with a slot and edges of its own
-                problems.append(Problem(
-                    file, at(i), f"{name!r} is a look-alike of {ALL} (the whole group); write "
-                    f"{ALL} to address the group (names are case-sensitive)"))
+                problems.append(Problem(file, at(i), all_lookalike_message(name)))
         if t.addressee is not None and t.addressee == t.speaker:
             problems.append(Problem(file, at(i), f"{t.speaker!r} addresses themself"))
         for name in (t.speaker, t.addressee):

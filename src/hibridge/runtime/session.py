@@ -41,7 +41,14 @@ from typing import Any
 
 import numpy as np
 
-from hibridge.data.schema import DEFAULT_ROBOT, MAX_HUMANS, Turn, estimated_duration
+from hibridge.data.schema import (
+    DEFAULT_ROBOT,
+    MAX_HUMANS,
+    Turn,
+    all_lookalike_message,
+    estimated_duration,
+    is_lookalike,
+)
 from hibridge.errors import BundleError, DataError
 from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.features import N_FEATURES, SPEAKER_VALUES, WINDOW, ConversationState
@@ -413,14 +420,12 @@ class Session:
         """A name that differs from the robot's or ALL only by case or spaces would be a
         person of its own (a slot, edges), and the recorded table one that the table reader
         (``hibridge validate``) refuses: refused here as there."""
-        key = name.strip().casefold()
-        if name != self.robot and key == self.robot.strip().casefold():
+        if is_lookalike(name, self.robot):
             raise DataError(f"{name!r} is a look-alike of the robot {self.robot!r}; spell the "
                             f"robot's name as {self.robot!r}, or call the person otherwise "
                             f"(names are case-sensitive)")
-        if name != ALL and key == ALL.casefold():
-            raise DataError(f"{name!r} is a look-alike of {ALL} (the whole group); write "
-                            f"{ALL} to address the group (names are case-sensitive)")
+        if is_lookalike(name, ALL):
+            raise DataError(all_lookalike_message(name))
 
     def _check_room(self, new: Sequence[str]) -> None:
         if len(self.state.humans) + len(new) > MAX_HUMANS:
