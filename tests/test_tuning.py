@@ -361,3 +361,14 @@ def test_gillet_best_params_build_the_baseline(sim, tmp_path):
     section = json.loads(best.read_text())["gillet"]
     assert isinstance(section["addressee_message"], list)
     assert GilletGNN(params=section).params["addressee_lr"] == section["addressee_lr"]
+
+
+def test_base_params_of_a_baseline_take_the_estimators_keys_and_check_the_engines_values():
+    from hibridge.tuning.settings import base_params
+
+    # the estimator's own keys are fine for every baseline (they were refused for Gillet)
+    assert base_params("gillet", {}, {"n_threads": 1}) == (("n_threads", 1),)
+    assert base_params("logreg", {}, {"C": 0.5}) == (("C", 0.5),)
+    # a bad engine value is refused here, before any trial (it passed for logreg)
+    with pytest.raises(ConfigError, match="logreg: C must be a non-negative float"):
+        base_params("logreg", {}, {"C": "big"})

@@ -92,11 +92,11 @@ def base_params(model: str, section: Mapping[str, Any], overrides: Mapping[str, 
     where = f"--params/--set for {model}"
     known = {k: v for k, v in values.items() if k in KEYS}
     values.update(validate_params(known, KEYS, where))
-    make_estimator(model, **values)  # a key this model does not take names the allowed ones
-    if model == "gillet":  # its values are checked by the network it builds
-        from hibridge.baselines.gillet import GilletGNN
+    est = make_estimator(model, **values)  # a key this model does not take names the others
+    from hibridge.estimators.baselines import BaselineEstimator
 
-        GilletGNN(params=dict(values))
+    if isinstance(est, BaselineEstimator):  # a baseline's engine reads and checks its values
+        est._make_engine(0)
     return tuple(sorted(values.items()))
 
 
