@@ -310,3 +310,20 @@ def test_rule_policy_refuses_unknown_classes_and_a_list_that_may_not_decide() ->
     ds, _ = simulate("mall", 2, seed=0)
     with pytest.raises(ConfigError, match="last rule must always hold"):
         gappy.probabilities(decision_points(ds).X)
+
+
+def test_empirical_bayes_optimal_hits_share_a_tie_as_the_models_metrics_do() -> None:
+    # the guide's rules give every class they do not name the same probability, so a sampled
+    # behaviour is often tied with others at the k-th place: it scores its share, not 0 or 1
+    # by the order of JOINT_CLASSES
+    ds, truth = simulate("guide", 20, seed=5)
+    dp = decision_points(ds)
+    hits = bayes_optimal_hits(truth, ds)
+    P = np.array([r.p_behaviour for r in truth])[dp.speak == 1]
+    y = dp.behaviour[dp.speak == 1]
+    mine = P[np.arange(len(y)), y][:, None]
+    above, level = (P > mine).sum(axis=1), (P == mine).sum(axis=1)
+    for k in (1, 3, 5):
+        assert hits[f"empirical_hit@{k}"] == pytest.approx(
+            np.clip((k - above) / level, 0, 1).mean(), abs=1e-12)
+    assert (level > 1).any()  # ties do occur here

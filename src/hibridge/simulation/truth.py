@@ -124,10 +124,11 @@ def bayes_optimal_hits(truth: str | os.PathLike[str] | Sequence[TruthRow],
     for k in ks:
         out[f"hit@{k}"] = float(sorted_p[:, :k].sum(axis=1).mean())
     if dataset is not None:
+        from hibridge.evaluation.metrics import hit_at_k  # the models' tie rule (credit shared)
+
         labels = behaviour[mask]
         for k in ks:
-            out[f"empirical_hit@{k}"] = float(
-                (order[:, :k] == labels[:, None]).any(axis=1).mean())
+            out[f"empirical_hit@{k}"] = hit_at_k(Ps, labels, k)
     return out
 
 
