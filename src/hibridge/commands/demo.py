@@ -14,6 +14,9 @@ import typer
 from rich.markup import escape
 
 from hibridge.commands._console import console, help_text, progress_bars
+from hibridge.simulation.scenarios import SCENARIOS
+
+_SCENARIOS = ", ".join(SCENARIOS[:-1]) + " or " + SCENARIOS[-1]
 
 
 def say(msg: str = "", markup: bool = False) -> None:
@@ -24,8 +27,8 @@ def say(msg: str = "", markup: bool = False) -> None:
 def demo(
     out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo "
                              "writes (data, truth, features, results, report)."),
-    scenario: str = typer.Option("mall", help="Simulator scenario: mall, clinic, moderator, "
-                                 "tutor or guide (see `hibridge simulate --help`)."),
+    scenario: str = typer.Option("mall", help=f"Simulator scenario: {_SCENARIOS} (see "
+                                 "`hibridge simulate --help`)."),
     conversations: int = typer.Option(60, min=10, help="Conversations to simulate."),
     folds: int = typer.Option(5, min=2, help="Cross-validation folds (the paper: 10; 5 keep "
                               "the demo well under 15 minutes on 2 cores with the ensembles of "
