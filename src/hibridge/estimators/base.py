@@ -224,7 +224,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _check_common_params(self) -> None:
         """The hyperparameters every estimator shares, checked before anything is fitted: a
         ``seed`` of ``"x"`` would otherwise fail deep in the first split as a ValueError, and
-        ``n_threads=0`` or ``bayesian="no"`` would be silently read as something else."""
+        ``n_threads=0`` would be silently read as one thread."""
         seed = getattr(self, "seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
             raise ConfigError(f"{self.name}: seed must be an integer, got {seed!r}")
@@ -234,11 +234,6 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                                     or threads < 1):
             raise ConfigError(f"{self.name}: n_threads must be an integer >= 1 or None (no "
                               f"bound), got {threads!r}")
-        for flag in ("bayesian",):
-            value = getattr(self, flag, False)
-            if not isinstance(value, bool | np.bool_):
-                raise ConfigError(f"{type(self).__name__}: {flag} must be True or False, got "
-                                  f"{value!r}")
 
     def _forget_fit(self) -> None:
         """Drop every learned attribute (``*_``) of an earlier fit, so a refit that fails
@@ -270,10 +265,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             Xs = std.transform(batch.X)
             self.standardizer_ = std
             engine, val, oof, unit = self._fit_engines(Xs, yi, batch, progress)
-            self.engine_ = engine
-            self.classes_ = np.asarray(self.classes, dtype=object)
-            self.n_features_in_ = batch.X.shape[1]
-            self.feature_names_in_ = np.asarray(FEATURE_NAMES, dtype=object)
+            restore(self, engine, std)  # the fitted attributes, as a load sets them
             members = self._n_members()
             self.validation_ = {"rows": int(len(val)), "members": members,
                                 "train_rows": int(len(yi) - len(val) if members <= 1

@@ -75,6 +75,12 @@ class BehaviourNet(HibridgeEstimator):
         return Tags(task="behaviour", bayesian=bool(self.bayesian),
                     has_heads=len(self.hierarchy.internal_nodes) > 1)
 
+    def _check_common_params(self) -> None:
+        super()._check_common_params()
+        if not isinstance(self.bayesian, bool | np.bool_):  # "no" would read as Bayesian
+            raise ConfigError(f"{type(self).__name__}: bayesian must be True or False, got "
+                              f"{self.bayesian!r}")
+
     def resolved_params(self) -> dict[str, Any]:
         """The hyperparameters fit will use: the preset's defaults updated by every argument
         that is not None (checked: unknown or out-of-range values are a ConfigError)."""
