@@ -38,7 +38,7 @@ import numpy as np
 
 from hibridge._atomic import atomic_write_text
 from hibridge.errors import BundleError
-from hibridge.evaluation.metrics import joint_head_proba
+from hibridge.evaluation.metrics import classes_below, joint_head_proba
 from hibridge.models.base import Prediction, entropy
 from hibridge.taxonomy import Hierarchy, ranking
 
@@ -112,12 +112,8 @@ def node_mass(proba: np.ndarray, hierarchy: Hierarchy) -> dict[str, np.ndarray]:
     (columns in ``hierarchy.classes`` order): what weights a member's head when members are
     pooled."""
     p = np.asarray(proba, dtype=np.float64)
-    out = {h: np.zeros(len(p)) for h in hierarchy.internal_nodes}
-    for ci, c in enumerate(hierarchy.classes):
-        for node in hierarchy.path(c):
-            if node in out:
-                out[node] = out[node] + p[:, ci]
-    return out
+    below = classes_below(hierarchy)
+    return {h: p[:, below.get(h, [])].sum(axis=1) for h in hierarchy.internal_nodes}
 
 
 def smoothed_prior(counts: np.ndarray) -> np.ndarray:

@@ -132,6 +132,16 @@ def head_accuracy(head_proba: Mapping[str, np.ndarray], y: np.ndarray,
     return out
 
 
+def classes_below(hierarchy: Hierarchy) -> dict[str, list[int]]:
+    """Node id -> the column indices (``hierarchy.classes`` order) of the classes below it:
+    a node's probability under a joint is the sum of those columns."""
+    below: dict[str, list[int]] = {}
+    for ci, c in enumerate(hierarchy.classes):
+        for node in hierarchy.path(c):
+            below.setdefault(node, []).append(ci)
+    return below
+
+
 def joint_head_proba(proba: np.ndarray, hierarchy: Hierarchy,
                      classes: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """Conditional head probabilities implied by a joint distribution over the classes, each
@@ -151,10 +161,7 @@ def joint_head_proba(proba: np.ndarray, hierarchy: Hierarchy,
             raise DataError(f"classes {list(classes)} are not {hierarchy.name!r}'s classes")
         cols = list(classes)
         p = p[:, [cols.index(c) for c in hierarchy.classes]]
-    below: dict[str, list[int]] = {}
-    for ci, c in enumerate(hierarchy.classes):
-        for node in hierarchy.path(c):
-            below.setdefault(node, []).append(ci)
+    below = classes_below(hierarchy)
     out: dict[str, np.ndarray] = {}
     for head in hierarchy.internal_nodes:
         kids = hierarchy.nodes[head].children
