@@ -328,3 +328,19 @@ def test_the_shell_shows_whom_the_robot_addressed(speaking: Any) -> None:
     assert f"    addressee {r.turn.addressee}: chosen by the llm generation (the decision's " \
         f"rule gave {d.addressee}: {d.addressee_reason})" in lines
     assert f"It addressed {r.turn.addressee}: chosen by the llm generation" in why_text(m)
+
+
+def test_undo_shares_the_loaded_explanations_instead_of_reading_them_again(
+        bundle: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    loads: list[Session] = []
+    real = Session._load_surrogates
+    monkeypatch.setattr(Session, "_load_surrogates", lambda s: loads.append(s) or real(s))
+    m = _manager(bundle)
+    assert len(loads) == 1
+    history = [checkpoint(m)]
+    m.handle_utterance(*LINES[0])
+    sentinel = object()
+    m.session._surrogates, m.session.explain_reason = sentinel, None  # as if loaded
+    m2 = undo(m, history)
+    assert len(loads) == 2 and loads[1].explain is False  # the rebuild read nothing
+    assert m2.session._surrogates is sentinel and m2.session.explain == m.session.explain

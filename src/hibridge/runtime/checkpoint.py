@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hibridge.runtime.manager import DialogueManager
-from hibridge.runtime.session import Decision, Session
+from hibridge.runtime.session import Decision
 from hibridge.runtime.turn_taking import Utterance
 
 
@@ -79,12 +79,7 @@ def rollback(m: DialogueManager, cp: Checkpoint) -> DialogueManager:
     then (same participants, robot, clock origin and explanations), the outcomes up to then,
     the turn taker and the generator's rotation as saved. Perception, generator, robot and
     turn taker objects are ``m``'s own (their state is reset to the checkpoint)."""
-    old = m.session
-    turns = list(old.transcript[:cp.n_turns])
-    session = Session(old.bundle, list(old.participants or ()), robot=old.robot,
-                      clock=old.clock, explain=old.explain, started_at=old.origin,
-                      check_names=old.check_names)
-    session.replay(turns, cp.last_decision)
+    session = m.session.rebuilt(m.session.transcript[:cp.n_turns], cp.last_decision)
     # the robot's light is as it was: rebuilding sends it nothing
     new = DialogueManager(session, perception=m.perception, generator=m.generator,
                           robot=m.robot, turn_taking=m.turn_taking, scenario=m.scenario,

@@ -344,6 +344,7 @@ class Session:
         self._surrogates: Any = None
         self.explain_reason: str | None = None
         self._narrator: Any = None
+        self._person_narrator: Any = None
         self._load_surrogates()
         self.predictor = predictor_for(self.bundle)
 
@@ -480,6 +481,20 @@ class Session:
             for h in self.state.humans:
                 self._activity.setdefault(h, _Activity())
             self.transcript.append(turn)
+
+    def rebuilt(self, turns: Sequence[Turn], last_decision: Decision | None = None
+                ) -> Session:
+        """A new session of the same bundle, participants, robot, clock and origin that has
+        seen ``turns`` (:meth:`replay`), sharing this one's loaded explanations instead of
+        reading and checking the surrogate trees from disk again (an undo, a refused step)."""
+        new = Session(self.bundle, list(self.participants or ()), robot=self.robot,
+                      clock=self.clock, explain=False, started_at=self.origin,
+                      check_names=self.check_names)
+        new.explain, new.explain_reason = self.explain, self.explain_reason
+        new._surrogates, new._narrator = self._surrogates, self._narrator
+        new._person_narrator = self._person_narrator
+        new.replay(turns, last_decision)
+        return new
 
     def replay(self, turns: Sequence[Turn], last_decision: Decision | None = None) -> None:
         """Rebuild from stored turns (in order), e.g. after a restart: the state, and so the
