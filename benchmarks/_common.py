@@ -206,21 +206,7 @@ class Progress(ProgressLines):
     def __init__(self, stream: TextIO | None = None, interval: float = INTERVAL):
         self._out = _Stamped(stream or sys.stderr)
         super().__init__(self._out, interval)  # type: ignore[arg-type]
-        self._seen: dict[str, tuple[int, int]] = {}
         self.t0 = time.monotonic()
-
-    def __call__(self, task: str, done: int, total: int) -> None:
-        seen = self._seen.get(task)
-        if seen is not None and (total != seen[1] or done < seen[0]):
-            self._forget(task)  # a new run of a task of the same name (another fold, model)
-        self._seen[task] = (done, total)
-        super().__call__(task, done, total)
-        if total > 0 and done >= total:  # finished: a later task of the same name starts afresh
-            self._forget(task)
-
-    def _forget(self, task: str) -> None:
-        for d in (self._start, self._last, self._details, self._seen):
-            d.pop(task, None)
 
     def note(self, text: str) -> None:
         """One line, stamped with the seconds since the start."""

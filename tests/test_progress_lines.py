@@ -40,3 +40,23 @@ def test_training_loop_reports_the_validation_metric():
     assert "train m: 2/4 (50%)" in text and "validation 2.0000 (best 2.0000 at epoch 2)" in text
     assert "epoch 4, validation 2.6000 (best 2.0000 at epoch 2)" in text
     assert text.rstrip().endswith("- done")
+
+
+def test_a_second_run_of_a_task_name_reports_again_from_its_own_start():
+    # the library reuses task names (one "features" per fold, one "baseline X" per fit): a
+    # finished task, or one whose count restarts, is a new run, not a finished one ignored
+    t = [0.0]
+    out = io.StringIO()
+    p = ProgressLines(out, interval=2.0, clock=lambda: t[0])
+    for offset in (0.0, 100.0):
+        for i in range(1, 6):
+            t[0] = offset + i
+            p("fold", i, 5)
+    t[0] = 300.0
+    p("fold", 1, 8)     # a third run, of another length
+    t[0] = 303.0
+    p("fold", 2, 8)
+    lines = out.getvalue().splitlines()
+    assert lines == ["fold: 3/5 (60%), 2.0 s", "fold: 5/5 (100%), 4.0 s - done",
+                     "fold: 3/5 (60%), 2.0 s", "fold: 5/5 (100%), 4.0 s - done",
+                     "fold: 2/8 (25%), 3.0 s"]

@@ -26,24 +26,34 @@ class ProgressLines:
         self._start: dict[str, float] = {}
         self._last: dict[str, float] = {}
         self._details: dict[str, str] = {}
+        self._seen: dict[str, tuple[int, int]] = {}
 
     def detail(self, task: str, text: str) -> None:
         self._details[task] = text
 
+    def _forget(self, task: str) -> None:
+        for d in (self._start, self._last, self._details, self._seen):
+            d.pop(task, None)
+
     def __call__(self, task: str, done: int, total: int) -> None:
         now = self.clock()
+        seen = self._seen.get(task)
+        if seen is not None and (total != seen[1] or done < seen[0]):
+            self._forget(task)  # a new run of a task of the same name (another fold, model)
         start = self._start.setdefault(task, now)
         finished = total > 0 and done >= total
-        last = self._last.get(task, start)
-        if last == -1.0:
-            return  # already reported as finished
-        if finished and task not in self._last:
-            return  # finished before its first line was due: nothing to report
-        if not finished and now - last < self.interval:
-            return
-        self._last[task] = -1.0 if finished else now
-        pct = f" ({100.0 * done / total:.0f}%)" if total > 0 else ""
+        last = self._last.get(task)
         extra = self._details.get(task)
+        if finished:
+            self._forget(task)  # reported once; a later call of this name is a new run
+            if last is None:
+                return  # finished before its first line was due: nothing to report
+        else:
+            self._seen[task] = (done, total)
+            if now - (start if last is None else last) < self.interval:
+                return
+            self._last[task] = now
+        pct = f" ({100.0 * done / total:.0f}%)" if total > 0 else ""
         extra = f", {extra}" if extra else ""
         self.stream.write(f"{task}: {done}/{total}{pct}, {now - start:.1f} s{extra}"
                           f"{' - done' if finished else ''}\n")
