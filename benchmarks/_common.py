@@ -39,6 +39,23 @@ from hibridge.outputs import os_error_message  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "datasets"
 SPRING = SHARED / "spring-hospital"
+AMI = SHARED / "ami"
+
+
+def spring_dataset() -> Any:
+    """SPRING dev as the README imports it (the dialogues and the act table)."""
+    from hibridge.data.importers.spring import import_spring
+
+    return import_spring(SPRING / "dialogues", SPRING / "dialogue_acts.csv")
+
+
+def require_real(names: Any) -> None:
+    """Stop with one error line when a real data set among ``names`` is not beside the
+    repository (``spring`` or ``ami``; other names are the simulator's)."""
+    for name in names:
+        where = {"spring": SPRING, "ami": AMI}.get(name)
+        if where is not None and not where.is_dir():
+            fail(f"{name}: data not found under {SHARED}")
 
 
 class BenchError(Exception):

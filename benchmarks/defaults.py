@@ -46,8 +46,6 @@ from typing import Any
 import _common
 import numpy as np
 
-DATA = _common.SHARED
-
 #: Candidate hyperparameters (on top of the paper's tables). "paper" is the reference.
 _FIXED_DET = {"hidden_layers": 1, "hidden_units": 32, "dropout": 0.3, "lr": 1e-2,
               "lr_decay": 1.0, "ce_weight": 1.0, "lambda_h": 0.0, "aug_copies": 0,
@@ -180,12 +178,10 @@ DATASETS = (*REAL, *SIM)
 def real_dataset(name: str) -> Any:
     """SPRING (``spring``) or AMI with the project manager as the robot (``ami``)."""
     from hibridge.data.importers.ami import import_ami
-    from hibridge.data.importers.spring import import_spring
 
     if name == "spring":
-        root = DATA / "spring-hospital"
-        return import_spring(root / "dialogues", root / "dialogue_acts.csv")
-    return import_ami(DATA / "ami", robot_role="PM")
+        return _common.spring_dataset()
+    return import_ami(_common.AMI, robot_role="PM")
 
 
 def grouped_folds(y: np.ndarray, groups: np.ndarray, final: bool
@@ -336,9 +332,7 @@ def main() -> None:
     if held and not a.final:
         _common.fail(f"{', '.join(held)}: {', '.join(HELD_OUT)} is held out from choosing "
                      "defaults; run it with --final only")
-    for d in dsets:
-        if d in REAL and not (DATA / ("spring-hospital" if d == "spring" else "ami")).is_dir():
-            _common.fail(f"{d}: data not found under {DATA}")
+    _common.require_real(dsets)
     jobs = [(d, c, m, a.final) for d in dsets for c in cands for m in models]
     jobs += [(d, "-", b, a.final) for d in dsets for b in BASELINES]
     rows: list[dict[str, Any]] = []

@@ -25,7 +25,6 @@ METRICS = ("balanced_accuracy", "f1", "roc_auc")
 
 def main() -> None:
     from defaults import (  # benchmarks/defaults.py
-        DATA,
         REAL,
         dataset_name,
         grouped_folds,
@@ -53,9 +52,7 @@ def main() -> None:
     a = ap.parse_args()
     _common.limit_threads()
     progress = _common.Progress()
-    for d in a.datasets:
-        if d in REAL and not (DATA / ("spring-hospital" if d == "spring" else "ami")).is_dir():
-            _common.fail(f"{d}: data not found under {DATA}")
+    _common.require_real(a.datasets)
 
     values = list(itertools.product(a.recency, a.participation, a.log_seconds, a.last_turn,
                                     a.batch_norm))

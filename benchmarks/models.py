@@ -26,7 +26,6 @@ import _common
 import numpy as np
 import torch
 
-from hibridge.data.importers.spring import import_spring
 from hibridge.features import ConversationState, Standardizer, decision_points
 from hibridge.models import SpeakGate, make_model
 from hibridge.models.params import INFERENCES
@@ -39,7 +38,7 @@ SPRING = _common.SPRING
 def load_sets(sim_points: int, progress: _common.Progress) -> dict[str, object]:
     sets: dict[str, object] = {}
     if SPRING.is_dir():
-        sets["spring"] = import_spring(SPRING / "dialogues", SPRING / "dialogue_acts.csv")
+        sets["spring"] = _common.spring_dataset()
     else:
         progress.say(f"(SPRING data not found at {SPRING}: skipped)")
     n_conv, ds = min(50, sim_points), None

@@ -17,7 +17,6 @@ import time
 
 import _common
 
-from hibridge.data.importers.spring import import_spring
 from hibridge.evaluation.names import OFFLINE_BASELINES
 from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
 from hibridge.models.params import DEFAULT_PRESET, PRESETS
@@ -41,7 +40,7 @@ def main() -> None:
         _common.fail(f"SPRING data not found at {SPRING}")
     _common.limit_threads()
     progress = _common.Progress()
-    dataset = import_spring(SPRING / "dialogues", SPRING / "dialogue_acts.csv")
+    dataset = _common.spring_dataset()
     settings = ProtocolSettings(n_folds=args.folds, workers=args.workers, preset=args.preset,
                                 baselines=OFFLINE_BASELINES if args.baselines else ())
     with tempfile.TemporaryDirectory() as tmp:

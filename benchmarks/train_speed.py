@@ -54,11 +54,9 @@ def main() -> None:
         _common.fail(f"SPRING data not found at {SPRING}")
     _common.limit_threads()
     progress = _common.Progress()
-    from hibridge.data.importers.spring import import_spring
     from hibridge.estimators import behaviour_frame
 
-    X, y, groups = behaviour_frame(import_spring(SPRING / "dialogues",
-                                                 SPRING / "dialogue_acts.csv"))
+    X, y, groups = behaviour_frame(_common.spring_dataset())
     with progress.step("fitting (idle)"):
         idle_wall, idle_cpu, est = _fit(a.model, X, y)
     stop = mp.Event()

@@ -20,7 +20,6 @@ import time
 
 import _common
 
-from hibridge.data.importers.spring import import_spring
 from hibridge.features import decision_points
 from hibridge.models.params import PRESETS
 from hibridge.simulation import simulate
@@ -55,7 +54,7 @@ def main() -> None:
     _common.limit_threads()
     progress = _common.Progress()
     if SPRING.is_dir():
-        ds = import_spring(SPRING / "dialogues", SPRING / "dialogue_acts.csv")
+        ds = _common.spring_dataset()
         name = f"SPRING ({len(ds)} dialogues)"
     else:
         progress.say(f"(SPRING not found at {SPRING}: using 25 simulated mall conversations)")
