@@ -85,16 +85,16 @@ def test_two_names_address_the_group() -> None:
 def test_single_letter_names_are_not_words_of_the_text() -> None:
     """AMI's agents "A", "B", "C": the article "a" does not address A, nor "a ... c" ALL;
     names that short are not looked for, by the rules as by the tagger."""
-    from hibridge.runtime import tagger
-    from hibridge.runtime.perception import MIN_NAME_LENGTH
+    from hibridge.runtime.tagger import normalise_text
 
-    assert tagger.MIN_NAME_LENGTH is MIN_NAME_LENGTH == 3
     parts = ["robot", "A", "B", "C"]
     rules = RuleBasedPerception()
     for speaker, text in (("B", "Is there a toilet near here?"),
                           ("C", "I think that's a good idea."),
                           ("B", "Shall we take a break, C?")):
         assert rules.addressee(speaker, text, [], parts, "robot") == "robot", text
+        # the tagger's text keeps them as words too
+        assert normalise_text(speaker, text, [], parts, "robot") == text.lower(), text
     # a name of three letters still counts
     assert rules.addressee("Pat", "Com, do you have a pen?", [], ["robot", "Pat", "Com"],
                            "robot") == "Com"

@@ -67,6 +67,23 @@ def test_names_become_role_tokens() -> None:
     assert t == "__last__, ask __other__ or the __robot__, please"
 
 
+def test_words_that_are_names_become_tokens_only_where_the_rules_read_a_name() -> None:
+    """The tagger's text and the rule perception agree on what calls a person: in cased
+    text a lower-case "will" or "left" is the word, "Will you ..." opening a sentence is the
+    verb, "Will?" is the person; a name of two letters is never looked for."""
+    people = ("robot", "Will", "left", "Al")
+    t = normalise_text("Al", "Where will the doctor be? Turn left. Will you come, Will?",
+                       (), people, "robot")
+    assert t == "where will the doctor be? turn left. will you come, __other__?"
+    # a transcript in one case cannot tell the word from the name: every occurrence counts
+    # (but the sentence-opening verb still does not)
+    t = normalise_text("Al", "will you come? ask will or left, al", (), people, "robot")
+    assert t == "will you come? ask __other__ or __other__, al"
+    # the robot is called by its name under the same rule, and as "the robot" in any case
+    t = normalise_text("Al", "Hi ari, ARI and the Robot", (), ("ARI", "Will", "Al"), "ARI")
+    assert t == "hi ari, __robot__ and the __robot__"
+
+
 @pytest.fixture(scope="module")
 def tagger_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("tagger") / "t"

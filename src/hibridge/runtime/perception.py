@@ -160,22 +160,37 @@ def _sentence_word(raw: str, start: int, end: int) -> bool:
     return (not before or before[-1] in ".!?") and not raw[end:].lstrip().startswith(",")
 
 
+def is_cased(text: str) -> bool:
+    """Whether ``text`` has upper and lower case letters both (a transcript in one case cannot
+    tell a name from the same word)."""
+    return text.lower() != text and text.upper() != text
+
+
+def name_spans(raw: str, name: str, cased: bool | None = None) -> list[tuple[int, int]]:
+    """Where ``raw`` calls ``name``: every whole-word occurrence, in any case, except (1) any
+    name shorter than ``MIN_NAME_LENGTH`` (the article "a" is not participant "A"), (2) in
+    cased text (``cased``, by default :func:`is_cased` of ``raw``) one not capitalised, so
+    "where will the doctor be?" does not call a participant called Will, and (3) a name in
+    :data:`WORD_NAMES` that opens a sentence without a comma after it ("Will you ..."). The
+    one rule of what counts as a name for the rules and the tagger alike."""
+    if len(name) < MIN_NAME_LENGTH:
+        return []
+    if cased is None:
+        cased = is_cased(raw)
+    word = name.lower() in WORD_NAMES
+    return [(m.start(), m.end())
+            for m in re.finditer(rf"\b{re.escape(name)}\b", raw, flags=re.IGNORECASE)
+            if (m.group(0)[0].isupper() or not cased)
+            and not (word and _sentence_word(raw, m.start(), m.end()))]
+
+
 def _mentions(t: str, name: str, raw: str | None = None) -> bool:
-    """Whether the normalised text ``t`` names ``name`` (never a name shorter than
-    ``MIN_NAME_LENGTH``: the article "a" is not participant "A"). When the original text
-    ``raw`` is cased (upper and lower case letters both), only a capitalised mention counts,
-    so "where will the doctor be?" does not address a participant called Will; a transcript
-    in one case cannot tell the two apart and matches either. A name in :data:`WORD_NAMES`
-    that opens a sentence without a comma after it is the word ("Will you ...")."""
+    """Whether the normalised text ``t`` names ``name`` (:func:`name_spans` of the original
+    text ``raw`` when it is given; without it, any whole-word occurrence of a name of
+    ``MIN_NAME_LENGTH`` letters or more)."""
     if len(name) < MIN_NAME_LENGTH or re.search(rf"\b{re.escape(name.lower())}\b", t) is None:
         return False
-    if raw is None:
-        return True
-    word = name.lower() in WORD_NAMES
-    cased = raw.lower() != raw and raw.upper() != raw
-    return any((m.group(0)[0].isupper() or not cased)
-               and not (word and _sentence_word(raw, m.start(), m.end()))
-               for m in re.finditer(rf"\b{re.escape(name)}\b", raw, flags=re.IGNORECASE))
+    return raw is None or bool(name_spans(raw, name))
 
 
 class RuleBasedPerception:

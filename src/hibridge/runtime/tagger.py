@@ -42,10 +42,11 @@ import numpy as np
 from hibridge.data.schema import Conversation, Dataset, Turn
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.runtime.perception import (
-    MIN_NAME_LENGTH,
     Perceived,
     Perception,
     RuleBasedPerception,
+    is_cased,
+    name_spans,
 )
 from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF
 
@@ -128,20 +129,20 @@ def role_to_name(role: str, speaker: str, history: Sequence[Turn],
     return others[0] if others else robot
 
 
-def _mention(name: str) -> re.Pattern[str] | None:
-    if len(name) < MIN_NAME_LENGTH:
-        return None
-    return re.compile(rf"\b{re.escape(name.lower())}\b")
+_ROBOT_WORD = re.compile(r"\brobot\b", re.IGNORECASE)
 
 
 def normalise_text(speaker: str, text: str, history: Sequence[Turn],
                    participants: Sequence[str], robot: str) -> str:
-    """Lower-cased text with participant names replaced by their role tokens."""
-    t = " ".join(text.lower().replace("’", "'").split())
+    """Lower-cased text with participant names replaced by their role tokens. A name counts
+    where the rule perception's does (:func:`hibridge.runtime.perception.name_spans`: in
+    cased text only capitalised, never "Will you ..." for Will, never a name of one or two
+    letters), and the robot is also called "robot"."""
+    t = " ".join(text.replace("’", "'").split())
+    cased = is_cased(t)
     last = last_other_human(speaker, history, robot)
     for name in sorted({*participants, robot}, key=len, reverse=True):
-        pat = _mention(name)
-        if pat is None or name == ALL:
+        if name == ALL:
             continue
         if name == robot:
             token = "__robot__"
@@ -151,8 +152,11 @@ def normalise_text(speaker: str, text: str, history: Sequence[Turn],
             token = "__last__"
         else:
             token = "__other__"
-        t = pat.sub(token, t)
-    return t
+        for start, end in reversed(name_spans(t, name, cased)):
+            t = t[:start] + token + t[end:]
+        if name == robot:  # "the robot" calls it whatever its name, as for the rules
+            t = _ROBOT_WORD.sub(token, t)
+    return t.lower()
 
 
 _RULES = RuleBasedPerception()
