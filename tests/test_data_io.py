@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from hibridge.data.io import meta_path, read_dataset, validate_file, write_dataset
 from hibridge.data.schema import COLUMNS, Conversation, Dataset, Turn
-from hibridge.errors import DataError
+from hibridge.errors import DataError, Problem
 from hibridge.taxonomy import FINE_ACTS
 
 H = ",".join(COLUMNS)
@@ -366,3 +366,78 @@ def test_carriage_returns_inside_text_and_bare_cr_files(tmp_path: Path) -> None:
     p.write_bytes((H + "\r" + ROBOT_ROW + "\r").encode())
     assert problems(p) == [f"{p}:1: line endings are bare CR (old Mac style); save the file "
                            f"with LF or CRLF line endings"]
+
+
+# ---------------------------------------------------------------- the one strict CSV reader
+
+UNCLOSED = ("unterminated quoted field: the '\"' opened on this line is never closed, so the "
+            "rest of the file would be read as one field; close the quote, or double a '\"' "
+            "that is part of the text (\"\")")
+STRAY = ("stray '\"' after a closed quoted field; a '\"' inside a quoted field must be doubled "
+         "(\"\"), and a field with quotes must be quoted as a whole")
+TOO_LONG = "malformed CSV: field larger than field limit (131072)"
+BIG = "x" * 140_000
+
+# (case, text, header, records yielded, problems as (line, message), complete, malformed)
+STRICT_CSV: list[tuple[str, str, list[str] | None, list[tuple[int, list[str]]],
+                       list[tuple[int, str]], bool, int]] = [
+    ("blank lines, CRLF, a quoted field over 3 lines",
+     'a,b\r\n\r\n1,"x\ny\nz"\n   \n2,\r\n', ["a", "b"],
+     [(3, ["1", "x\ny\nz"]), (7, ["2", ""])], [], True, 0),
+    ("a CR inside a quoted field survives", 'a,b\n1,"x\ry"\n', ["a", "b"],
+     [(2, ["1", "x\ry"])], [], True, 0),
+    ("NUL bytes are data", "a,b\n1,x\0y\n", ["a", "b"], [(2, ["1", "x\0y"])], [], True, 0),
+    ("fields are not stripped and counts not checked", "a ,B\n 1,2,3\n", ["a ", "B"],
+     [(2, [" 1", "2", "3"])], [], True, 0),
+    ("header only", "a,b\n\n", ["a", "b"], [], [], True, 0),
+    ("stray quote: its line is reported and reading goes on", 'a,b\n1,"x"y\n2,z\n',
+     ["a", "b"], [(3, ["2", "z"])], [(2, STRAY)], True, 1),
+    ("stray quote after a multi-line field: the line the record starts on",
+     'a,b\n1,"x\ny"\n2,"p"q\n3,r\n', ["a", "b"], [(2, ["1", "x\ny"]), (5, ["3", "r"])],
+     [(4, STRAY)], True, 1),
+    ("unclosed quote: reading stops", 'a,b\n1,x\n2,"y\n3,z\n4,w\n', ["a", "b"],
+     [(2, ["1", "x"])], [(3, UNCLOSED)], False, 1),
+    ("a field over the csv module's limit: reading stops", f"a,b\n1,{BIG}\n2,z\n", ["a", "b"],
+     [], [(2, TOO_LONG)], False, 1),
+    ("a CR alone in an unquoted field", "a,b\n1,x\ry\n2,z\n", ["a", "b"], [],
+     [(2, "malformed CSV: new-line character seen in unquoted field - do you need to open the "
+          "file in universal-newline mode?")], False, 1),
+    ("empty text", "", None, [], [(1, "empty file: expected a header line with the columns "
+                                      "a, b")], True, 0),
+    ("blank first line", "\na,b\n1,2\n", None, [],
+     [(1, "empty header line: expected the columns a, b")], False, 0),
+    ("whitespace header", " , \n1,2\n", None, [],
+     [(1, "empty header line: expected the columns a, b")], False, 0),
+    ("bare CR line endings", "a,b\r1,2\r", None, [],
+     [(1, "line endings are bare CR (old Mac style); save the file with LF or CRLF line "
+          "endings")], False, 0),
+    ("stray quote in the header", 'a,"b"c\n1,2\n', None, [], [(1, STRAY)], False, 0),
+    ("unclosed quote in the header", 'a,"b\n1,2\n', None, [], [(1, UNCLOSED)], False, 0),
+    ("a header field over the limit", f"a,{BIG}\n1,2\n", None, [],
+     [(1, "malformed CSV header: field larger than field limit (131072)")], False, 0),
+]
+
+
+@pytest.mark.parametrize(("case", "text", "header", "records", "expected", "complete",
+                          "malformed"), STRICT_CSV, ids=[c[0] for c in STRICT_CSV])
+def test_strict_csv_reader(case: str, text: str, header: list[str] | None,
+                           records: list[tuple[int, list[str]]], expected: list[tuple[int, str]],
+                           complete: bool, malformed: int) -> None:
+    from hibridge.data.io import StrictCsvReader
+
+    found: list[Problem] = []
+    reader = StrictCsvReader(text, "t.csv", found, ("a", "b"))
+    assert reader.header == header
+    assert list(reader) == records
+    assert found == [Problem("t.csv", line, message) for line, message in expected]
+    assert (reader.complete, reader.malformed) == (complete, malformed)
+
+
+def test_strict_csv_reader_after_decoding_reports_both_on_their_lines() -> None:
+    from hibridge.data.io import StrictCsvReader, decode_utf8
+
+    found: list[Problem] = []
+    text = decode_utf8(b'\xef\xbb\xbfa,b\n1,caf\xe9\n2,"x"y\n', "t.csv", found)
+    assert list(StrictCsvReader(text, "t.csv", found, ("a", "b"))) == [(2, ["1", "caf\ufffd"])]
+    assert [(p.line, p.message[:18]) for p in found] == [(2, "not valid UTF-8: b"),
+                                                         (3, "stray '\"' after a ")]

@@ -39,7 +39,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -283,62 +283,104 @@ def csv_error_message(e: csv.Error) -> tuple[str, bool]:
     return f"malformed CSV: {e}", False
 
 
+class StrictCsvReader:
+    """The records of a strict CSV text as ``(line, fields)``, every malformation recorded
+    in ``problems`` as ``file:line: message`` instead of raised.
+
+    Every CSV file hibridge reads (the conversation table, an importer's side table,
+    ``folds.csv``) goes through this one reader, so a stray or unclosed quote, a field over
+    the csv module's limit or bare-CR line endings get the same message on the same line
+    whichever file it is. Lines are physical (LF-terminated, as in editors and in
+    :func:`decode_utf8`'s reports) and a record's line is the one it starts on. Quoting is
+    strict: an unclosed ``"`` would otherwise swallow the rest of the file into one field.
+
+    ``header`` is the first record as read (not normalised), or None when the text has no
+    usable header line (empty text, a blank first line, a malformed one, bare-CR line
+    endings; the problem is recorded and iteration yields nothing). ``columns`` only words
+    those messages. Iterating yields the records after the header, skipping blank lines; a
+    malformed record is recorded and skipped (``malformed`` counts them). After an error the
+    csv module cannot recover from (an unclosed quote, an over-long field) reading stops and
+    ``complete`` is False: checks of the whole file must not judge the unread rest. The
+    records can be iterated once.
+    """
+
+    def __init__(self, text: str, file: str, problems: list[Problem],
+                 columns: Iterable[str]) -> None:
+        self.file = file
+        self.problems = problems
+        self.complete = True
+        self.malformed = 0
+        self.header: list[str] | None = None
+        expected = ", ".join(columns)
+        # newline="\n": physical lines end at LF only, so a CR inside a quoted field survives
+        # and line numbers agree with the encoding check and with editors.
+        self._reader = csv.reader(io.StringIO(text, newline="\n"), strict=True)
+        if "\r" in text and "\n" not in text:
+            self._stop(1, "line endings are bare CR (old Mac style); save the file with LF or "
+                          "CRLF line endings")
+            return
+        try:
+            header = next(self._reader)
+        except StopIteration:  # nothing unread: ``complete`` stays True
+            problems.append(Problem(
+                file, 1, f"empty file: expected a header line with the columns {expected}"))
+            return
+        except csv.Error as e:
+            message, _ = csv_error_message(e)
+            self._stop(1, message if message.startswith(("unterminated", "stray"))
+                       else f"malformed CSV header: {e}")
+            return
+        if not any(h.strip() for h in header):
+            self._stop(1, f"empty header line: expected the columns {expected}")
+            return
+        self.header = header
+
+    def _stop(self, line: int, message: str) -> None:
+        """Record a problem that leaves the rest of the text unread."""
+        self.problems.append(Problem(self.file, line, message))
+        self.complete = False
+
+    def __iter__(self) -> Iterator[tuple[int, list[str]]]:
+        if self.header is None:
+            return
+        reader = self._reader
+        last = reader.line_num
+        while True:
+            try:
+                fields = next(reader)
+            except StopIteration:
+                return
+            except csv.Error as e:
+                self.malformed += 1
+                message, recoverable = csv_error_message(e)
+                self.problems.append(Problem(self.file, last + 1, message))
+                if not recoverable:  # the csv module consumed (or cannot read) the rest
+                    self.complete = False
+                    return
+                last = reader.line_num
+                continue
+            line, last = last + 1, reader.line_num
+            if not fields or (len(fields) == 1 and not fields[0].strip()):
+                continue
+            yield line, fields
+
+
 def _csv_rows(text: str, file: str, problems: list[Problem],
               complete: list[bool] | None = None) -> list[_Row]:
     """The rows of a CSV table; ``complete[0]`` is set False when a structural error stopped
     reading before the end (later checks then must not judge the unread rest)."""
     complete = [True] if complete is None else complete
-    if "\r" in text and "\n" not in text:
-        problems.append(Problem(
-            file, 1, "line endings are bare CR (old Mac style); save the file with LF or CRLF "
-            "line endings"))
+    records = StrictCsvReader(text, file, problems, COLUMNS)
+    if records.header is None:
         return []
-    # newline="\n": physical lines end at LF only, so a CR inside a quoted field survives and
-    # line numbers agree with the encoding check and with editors.
-    # strict=True: a stray or unclosed quote is an error, not a field that silently swallows
-    # the rest of the file.
-    reader = csv.reader(io.StringIO(text, newline="\n"), strict=True)
-    try:
-        header = next(reader)
-    except StopIteration:
-        problems.append(Problem(
-            file, 1, f"empty file: expected a header line with the columns {', '.join(COLUMNS)}"))
-        return []
-    except csv.Error as e:
-        message, _ = csv_error_message(e)
-        problems.append(Problem(file, 1, message if message.startswith(("unterminated",
-                                                                         "stray"))
-                                else f"malformed CSV header: {e}"))
-        return []
-    names = [h.strip().lower() for h in header]
-    if not any(names):
-        problems.append(Problem(
-            file, 1, f"empty header line: expected the columns {', '.join(COLUMNS)}"))
-        return []
+    names = [h.strip().lower() for h in records.header]
     if not _check_header(names, file, problems):
         return []
     width = len(names)
     fast = _fast_csv(names)
     rows: list[_Row] = []
-    last = reader.line_num
     n_records = 0
-    while True:
-        try:
-            fields = next(reader)
-        except StopIteration:
-            break
-        except csv.Error as e:
-            n_records += 1
-            message, recoverable = csv_error_message(e)
-            problems.append(Problem(file, last + 1, message))
-            if not recoverable:
-                complete[0] = False
-                break
-            last = reader.line_num
-            continue
-        line, last = last + 1, reader.line_num
-        if not fields or (len(fields) == 1 and not fields[0].strip()):
-            continue
+    for line, fields in records:
         n_records += 1
         if len(fields) != width:
             problems.append(Problem(
@@ -351,7 +393,8 @@ def _csv_rows(text: str, file: str, problems: list[Problem],
             row = _parse_record(dict(zip(names, fields, strict=True)), file, line, problems)
         if row is not None:
             rows.append(row)
-    if n_records == 0:
+    complete[0] = records.complete
+    if n_records == 0 and records.malformed == 0:
         problems.append(Problem(file, 1, "no turns: the file has a header but no rows"))
     return rows
 
