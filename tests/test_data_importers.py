@@ -292,3 +292,24 @@ def test_ami_unknown_xml_encoding_is_a_file_error(tmp_path: Path) -> None:
     with pytest.raises(DataError) as ei:
         import_ami(root)
     assert str(ei.value).startswith(f"{f}:1: the XML declaration names an unknown encoding")
+
+
+def test_spring_acts_csv_structure_errors_are_the_shared_readers(tmp_path: Path) -> None:
+    """The act table is read by the same strict reader as the conversation table, so its
+    structural problems get the same messages (on the acts file's lines)."""
+    from _helpers_data import SPRING_ACTS
+
+    ddir, acts_csv = build_spring(tmp_path)
+    cases = {
+        b"": "1: empty file: expected a header line with the columns dialogue, turn, speaker, "
+             "addressee, dialogue_act",
+        "\r".join(SPRING_ACTS).encode(): "1: line endings are bare CR (old Mac style); save "
+                                         "the file with LF or CRLF line endings",
+        ("\n".join([*SPRING_ACTS[:2], '01,02,Pat,ARI,"Factual" Question', *SPRING_ACTS[3:]])
+         + "\n").encode(): "3: stray '\"' after a closed quoted field",
+    }
+    for data, expected in cases.items():
+        acts_csv.write_bytes(data)
+        with pytest.raises(DataError) as ei:
+            import_spring(ddir, acts_csv)
+        assert str(ei.value.problems[0]).startswith(f"{acts_csv}:{expected}"), data

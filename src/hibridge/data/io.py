@@ -267,7 +267,7 @@ def _fast_csv(names: list[str]):
     return parse
 
 
-def csv_error_message(e: csv.Error) -> tuple[str, bool]:
+def _csv_error_message(e: csv.Error) -> tuple[str, bool]:
     """(message, whether reading can go on at the next line) for a ``csv.Error``.
 
     An unclosed quote makes the reader consume the rest of the file as one field, so nothing
@@ -326,7 +326,7 @@ class StrictCsvReader:
                 file, 1, f"empty file: expected a header line with the columns {expected}"))
             return
         except csv.Error as e:
-            message, _ = csv_error_message(e)
+            message, _ = _csv_error_message(e)
             self._stop(1, message if message.startswith(("unterminated", "stray"))
                        else f"malformed CSV header: {e}")
             return
@@ -352,7 +352,7 @@ class StrictCsvReader:
                 return
             except csv.Error as e:
                 self.malformed += 1
-                message, recoverable = csv_error_message(e)
+                message, recoverable = _csv_error_message(e)
                 self.problems.append(Problem(self.file, last + 1, message))
                 if not recoverable:  # the csv module consumed (or cannot read) the rest
                     self.complete = False

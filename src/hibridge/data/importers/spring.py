@@ -24,15 +24,13 @@ Raw format, one line per turn: ``NN Speaker->Addressee: utterance @goal$``.
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 import re
 from dataclasses import replace
 from pathlib import Path
 
 from hibridge.data.importers import ImportSummary, round_time
-from hibridge.data.io import csv_error_message, decode_utf8
+from hibridge.data.io import StrictCsvReader, decode_utf8
 from hibridge.data.schema import (
     DEFAULT_ROBOT,
     MIN_DURATION,
@@ -83,14 +81,10 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
     file = str(acts_csv)
     if not acts_csv.is_file():
         raise DataError(Problem(file, None, "dialogue-act CSV not found"))
-    text = _read_utf8(acts_csv)
-    # strict=True and physical lines: an unclosed quote is one error on its own line instead
-    # of a field (and an error message) holding the rest of the file.
-    reader = csv.reader(io.StringIO(text, newline="\n"), strict=True)
-    try:
-        header = [h.strip().lower() for h in next(reader, [])]
-    except csv.Error as e:
-        raise DataError(Problem(file, 1, csv_error_message(e)[0])) from None
+    records = StrictCsvReader(_read_utf8(acts_csv), file, problems, _ACT_COLUMNS)
+    if records.header is None:
+        raise DataError(problems)
+    header = [h.strip().lower() for h in records.header]
     missing = [c for c in _ACT_COLUMNS if c not in header]
     if missing:
         raise DataError(Problem(
@@ -98,21 +92,8 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
             f"(expected {','.join(_ACT_COLUMNS)})"))
     idx = {c: header.index(c) for c in _ACT_COLUMNS}
     out: dict[tuple[str, int], tuple[int, str, str, str]] = {}
-    last = reader.line_num
-    while True:
-        try:
-            row = next(reader)
-        except StopIteration:
-            break
-        except csv.Error as e:  # e.g. a field over the csv module's 131,072-character limit
-            message, recoverable = csv_error_message(e)
-            problems.append(Problem(file, last + 1, message))
-            if not recoverable:
-                break  # the reader consumed the rest of the file
-            last = reader.line_num
-            continue
-        line, last = last + 1, reader.line_num
-        if not row or not any(f.strip() for f in row):
+    for line, row in records:
+        if not any(f.strip() for f in row):  # a row of empty fields (",,,,") is blank too
             continue
         if len(row) != len(header):
             problems.append(Problem(file, line, f"expected {len(header)} fields, got {len(row)}"))
