@@ -77,6 +77,23 @@ def test_folds_csv_errors_name_file_and_line(tmp_path):
     assert folds_csv_text([("m", 0, "hit@1", float("nan"))]).splitlines()[1] == "m,0,hit@1,"
 
 
+def test_folds_csv_is_read_strictly_with_physical_line_numbers(tmp_path):
+    p = tmp_path / "folds.csv"
+    # a quoted model name over two lines: the bad row after it is on line 4, not record 3
+    p.write_text('model,fold,metric,value\n"flat\nbayesian",0,hit@1,0.5\nm,x,hit@1,1\n')
+    with pytest.raises(DataError) as e:
+        read_folds_csv(p)
+    assert [str(x) for x in e.value.problems] == [
+        f"{p}:4: fold must be an integer and value a number, got 'x', '1'"]
+    # over the csv module's field limit: a problem on its line, not a csv.Error
+    p.write_text("model,fold,metric,value\n" + "m" * 140_000 + ",0,hit@1,0.5\n")
+    with pytest.raises(DataError, match=":2: malformed CSV: field larger than field limit"):
+        read_folds_csv(p)
+    p.write_text('model,fold,metric,value\n"m"x,0,hit@1,0.5\n')
+    with pytest.raises(DataError, match=":2: stray '\"' after a closed quoted field"):
+        read_folds_csv(p)
+
+
 def test_load_results_errors(tmp_path):
     with pytest.raises(DataError, match="no such results directory"):
         load_results(tmp_path / "nope")

@@ -34,6 +34,7 @@ import numpy as np
 from hibridge import __version__
 from hibridge._atomic import atomic_open, atomic_write_text
 from hibridge._json import jsonable, nan_if_none
+from hibridge.data.io import StrictCsvReader, decode_utf8
 from hibridge.errors import ConfigError, DataError, Problem, RunMismatchError
 from hibridge.taxonomy import JOINT_CLASSES
 
@@ -184,37 +185,36 @@ def folds_csv_text(rows: Iterable[tuple[str, int, str, float]]) -> str:
 def read_folds_csv(path: str | Path) -> list[tuple[str, int, str, float]]:
     """Read ``folds.csv``; every malformed line is reported as ``file:line: problem``."""
     p = Path(path)
+    file = str(p)
     try:
-        text = p.read_text(encoding="utf-8")
+        data = p.read_bytes()
     except FileNotFoundError:
-        raise DataError(Problem(str(p), None, "file not found")) from None
-    except UnicodeDecodeError as e:
-        raise DataError(Problem(str(p), None, f"not UTF-8 text ({e.reason})")) from None
-    reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
+        raise DataError(Problem(file, None, "file not found")) from None
+    problems: list[Problem] = []
+    records = StrictCsvReader(decode_utf8(data, file, problems), file, problems, FOLDS_COLUMNS)
+    header = records.header
     if header is None:
-        raise DataError(Problem(str(p), None, "empty file"))
-    if tuple(h.strip() for h in header) != FOLDS_COLUMNS:
-        raise DataError(Problem(str(p), 1, f"header must be {','.join(FOLDS_COLUMNS)}, "
-                                           f"got {','.join(header)}"))
-    out, problems = [], []
-    for line, rec in enumerate(reader, start=2):
-        if not rec:
-            continue
+        raise DataError(problems)
+    if tuple(h.strip() for h in header) != FOLDS_COLUMNS:  # rows are not judged against it
+        problems.append(Problem(file, 1, f"header must be {','.join(FOLDS_COLUMNS)}, "
+                                         f"got {','.join(header)}"))
+        raise DataError(problems)
+    out: list[tuple[str, int, str, float]] = []
+    for line, rec in records:
         if len(rec) != 4:
-            problems.append(Problem(str(p), line, f"expected 4 fields, got {len(rec)}"))
+            problems.append(Problem(file, line, f"expected 4 fields, got {len(rec)}"))
             continue
         model, fold, metric, value = rec
         try:
             f = int(fold)
             v = float(value) if value.strip() else float("nan")
         except ValueError:
-            problems.append(Problem(str(p), line, f"fold must be an integer and value a number, "
-                                                  f"got {fold!r}, {value!r}"))
+            problems.append(Problem(file, line, f"fold must be an integer and value a number, "
+                                               f"got {fold!r}, {value!r}"))
             continue
         if not model or not metric or f < 0:
-            problems.append(Problem(str(p), line, "model and metric must be non-empty and "
-                                                  "fold >= 0"))
+            problems.append(Problem(file, line, "model and metric must be non-empty and "
+                                               "fold >= 0"))
             continue
         out.append((model, f, metric, v))
     if problems:
