@@ -50,3 +50,19 @@ def test_help_ends_with_parsable_examples(path: str, capsys: pytest.CaptureFixtu
             cmd = cmd.commands[words.pop(0)]
         # parsing checks every option name, value type and required argument
         cmd.make_context(path, list(words), resilient_parsing=False)
+
+
+def test_python_dash_m_runs_the_same_command_line() -> None:
+    """``python -m hibridge`` (no scripts directory on the PATH) is the ``hibridge`` CLI: its
+    version, and a usage error's exit code and one-line message."""
+    import subprocess
+    import sys
+
+    import hibridge
+
+    ok = subprocess.run([sys.executable, "-m", "hibridge", "--version"], capture_output=True,
+                        text=True, timeout=60)
+    assert (ok.returncode, ok.stdout.strip()) == (0, f"hibridge {hibridge.__version__}")
+    bad = subprocess.run([sys.executable, "-m", "hibridge", "no-such-command"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "no-such-command" in bad.stderr
