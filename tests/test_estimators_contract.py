@@ -216,3 +216,33 @@ def test_presets_set_the_recency_prior_of_gate_and_models(spring_frames):
         assert not (paper.resolved_params()["log_seconds"] or paper.resolved_params()["last_turn"])
     paper_gate = make_estimator("gate", preset="paper", max_epochs=1).fit(Xg, yg)
     assert paper_gate.standardizer_.to_dict()["version"] == 1
+
+
+def _random_frame(n: int = 12):
+    """A small raw feature frame with two behaviour classes (input checks, not learning)."""
+    import pandas as pd
+
+    from hibridge.features import FEATURE_NAMES
+
+    X = pd.DataFrame(np.random.default_rng(0).random((n, len(FEATURE_NAMES))),
+                     columns=list(FEATURE_NAMES))
+    return X, np.array([JOINT_CLASSES[i % 2] for i in range(n)], dtype=object)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bad_input_is_a_value_error(name):
+    """scikit-learn's convention (its check_estimator expects it): bad input to fit or
+    predict_proba raises ValueError. Ours is a DataError, which is one, with our message."""
+    X, y = _random_frame()
+    with pytest.raises(ValueError, match="lacks 1 of the 158 feature columns") as got:
+        make_estimator(name, **SMALL.get(name, {})).fit(X.iloc[:, 1:], y)
+    assert isinstance(got.value, DataError)
+
+
+def test_predict_proba_on_bad_input_is_a_value_error():
+    X, y = _random_frame()
+    est = make_estimator("logreg").fit(X, y)
+    bad = X.copy()
+    bad.iloc[2, 3] = np.inf
+    with pytest.raises(ValueError, match="1 row\\(s\\) of the features contain NaN or infinite"):
+        est.predict_proba(bad)

@@ -39,8 +39,13 @@ def error_message(e: BaseException) -> str:
     return text[len("<input>: "):] if text.startswith("<input>: ") else text
 
 
-class DataError(HibridgeError):
-    """Invalid input data; carries every problem found, not just the first."""
+class DataError(HibridgeError, ValueError):
+    """Invalid input data; carries every problem found, not just the first.
+
+    Also a ``ValueError``: bad input to an estimator raises ``ValueError`` by scikit-learn's
+    conventions (what its ``check_estimator`` and callers that catch ``ValueError`` expect).
+    ``HibridgeError`` comes first in the MRO, so handlers looked up by class (the CLI's, the
+    server's) still treat it as a hibridge error."""
 
     def __init__(self, problems: list[Problem] | Problem | str):
         if isinstance(problems, str):
