@@ -246,3 +246,24 @@ def test_predict_proba_on_bad_input_is_a_value_error():
     bad.iloc[2, 3] = np.inf
     with pytest.raises(ValueError, match="1 row\\(s\\) of the features contain NaN or infinite"):
         est.predict_proba(bad)
+
+
+def test_sparse_input_says_how_to_make_it_dense():
+    """A scipy.sparse matrix (what a scikit-learn pipeline may hand over) is refused by fit,
+    predict and predict_proba with a DataError saying to densify it, not numpy's "setting an
+    array element with a sequence"."""
+    from scipy import sparse
+
+    X, y = _random_frame()
+    est = make_estimator("logreg")
+    for kind in (sparse.csr_matrix, sparse.csr_array):
+        with pytest.raises(DataError, match=r"need a dense feature frame or array, got a "
+                                            r"scipy\.sparse csr_.*X\.toarray\(\)"):
+            est.fit(kind(X.to_numpy()), y)
+    est.fit(X, y)
+    for method in (est.predict, est.predict_proba):
+        with pytest.raises(DataError, match=r"X\.toarray\(\)"):
+            method(sparse.csr_matrix(X.to_numpy()))
+    # the dense array it asks for works
+    np.testing.assert_allclose(est.predict_proba(sparse.csr_matrix(X.to_numpy()).toarray()),
+                               est.predict_proba(X))

@@ -12,6 +12,8 @@ Accepted inputs (``as_batch``):
   as :func:`behaviour_frame` and :func:`gate_frame` return it;
 * a :class:`DecisionBatch` (raw matrix + keys, optionally the dataset for the text);
 * a plain ``(n, 158)`` array (no conversation key: the validation split falls back to turns).
+
+A ``scipy.sparse`` matrix is refused with how to make it dense (``X.toarray()``).
 """
 
 from __future__ import annotations
@@ -115,6 +117,13 @@ def as_batch(X: Any) -> DecisionBatch:
         return _from_frame(X)
     if isinstance(X, DecisionPoints):
         return DecisionBatch(X.X, X.conversation_id, X.after_turn)
+    from scipy import sparse
+
+    if sparse.issparse(X):  # np.asarray fails on it with "setting an array element ..."
+        raise DataError(f"the estimators need a dense feature frame or array, got a "
+                        f"scipy.sparse {type(X).__name__}: pass X.toarray() (158 columns in "
+                        f"hibridge.features.FEATURE_NAMES order), or the frame of "
+                        f"hibridge.behaviour_frame(table) or hibridge.gate_frame(table)")
     try:
         arr = np.asarray(X, dtype=np.float64)
     except (TypeError, ValueError) as e:
