@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 
+import numpy as np
 import pytest
 
 from hibridge.errors import ConfigError
 from hibridge.models.params import (
+    coerce_value,
     default_params,
     load_params,
     parse_set,
@@ -135,3 +138,58 @@ def test_train_help_names_every_hyperparameter_key():
     doc = train_cmd.__doc__ or ""
     listed = set(re.findall(r"[a-z_]+", doc[doc.index("Hyperparameter keys:"):]))
     assert set(KEYS) <= listed, sorted(set(KEYS) - listed)
+
+
+@pytest.mark.parametrize(("value", "typ", "read"), [
+    (300, int, 300), (300.0, int, 300), (np.int64(300), int, 300), (np.float32(8.0), int, 8),
+    (2.5, int, None), (True, int, None), ("300", int, None), (math.inf, int, None),
+    (1, float, 1.0), ("1e-3", float, 1e-3), (np.float32(0.5), float, 0.5),
+    (np.int64(2), float, 2.0), (False, float, None), ("x", float, None), (None, float, None),
+    (True, bool, True), (np.bool_(False), bool, False), (1, bool, None), ("true", bool, None),
+    ("fused", str, "fused"), (1, str, None),
+])
+def test_coerce_value_by_hand(value, typ, read):
+    got = coerce_value(value, typ)
+    assert got == read and (read is None or type(got) is typ)
+
+
+def test_coerce_value_leaves_non_finite_floats_to_the_caller():
+    assert math.isnan(coerce_value("nan", float)) and coerce_value(math.inf, float) == math.inf
+
+
+def test_nets_baselines_and_gillet_read_hyperparameter_types_alike():
+    """The nets' params (KEYS), the baseline estimators (each key as its default's type) and
+    Gillet's baseline read a value the same way: all accept it as the same value, or all
+    refuse it (Gillet used to truncate 2.5 to 2 and the nets refused numpy integers)."""
+    from hibridge.baselines.gillet import GilletGNN
+    from hibridge.estimators import make_estimator
+
+    def net(key):
+        return lambda v: resolve_params("behaviour", "flat", "deterministic", {key: v})[key]
+
+    def baseline(name, key):
+        return lambda v: make_estimator(name, **{key: v})._engine_params()[key]
+
+    def gillet(key):
+        return lambda v: GilletGNN(params={key: v}).params[key]
+
+    readers = {
+        int: (net("max_epochs"), baseline("logreg", "max_iter"), gillet("max_epochs")),
+        float: (net("lr"), baseline("logreg", "C"), gillet("act_lr")),
+        bool: (net("class_weighted"), baseline("gillet", "node_identity"),
+               gillet("node_identity")),
+    }
+    good = {int: [(300, 300), (300.0, 300), (np.int64(300), 300)],
+            float: [("1e-3", 1e-3), (1, 1.0), (np.float32(0.5), 0.5)],
+            bool: [(True, True), (np.bool_(False), False)]}
+    bad = {int: [2.5, True, "300", math.nan], float: ["x", True, math.inf],
+           bool: [1, "true"]}
+    for typ, read in readers.items():
+        for value, expected in good[typ]:
+            for r in read:
+                got = r(value)
+                assert got == expected and type(got) is typ, (typ, value, got)
+        for value in bad[typ]:
+            for r in read:
+                with pytest.raises(ConfigError):
+                    r(value)

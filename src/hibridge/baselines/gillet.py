@@ -84,6 +84,7 @@ from hibridge.baselines.gillet_graph import (
 from hibridge.baselines.gillet_nets import ActNet, AddresseeNet
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import N_SLOTS, SPEAKER_VALUES, Standardizer
+from hibridge.models.params import coerce_value
 from hibridge.models.training import bounded_threads, stratified_split
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class, split_joint
@@ -171,29 +172,28 @@ class GilletGNN(FlatBaseline):
         for k in self._WIDTHS:
             self.params[k] = _to_list(self.params[k], k)
         for k in ("batch_size", "replications", "max_epochs", "patience"):
-            self.params[k] = int(self.params[k])
-            if self.params[k] < (0 if k == "replications" else 1):
+            v = coerce_value(self.params[k], int)
+            if v is None or v < (0 if k == "replications" else 1):
                 raise ConfigError(f"gillet parameter {k!r} must be a positive integer")
+            self.params[k] = v
         for k, lo, hi in (("noise", 0.0, None), ("addressee_dropout", 0.0, 1.0),
                           ("act_dropout", 0.0, 1.0), ("addressee_lr", 0.0, None),
                           ("act_lr", 0.0, None)):
-            v = self.params[k]
-            if isinstance(v, str):  # YAML 1.1 reads "1e-3" as a string
-                try:
-                    v = self.params[k] = float(v)
-                except ValueError:
-                    pass
-            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) \
-                and v >= lo and (hi is None or v < hi) and (k not in ("addressee_lr", "act_lr")
-                                                             or v > 0)
+            v = coerce_value(self.params[k], float)
+            ok = v is not None and math.isfinite(v) and v >= lo and (hi is None or v < hi) \
+                and (k not in ("addressee_lr", "act_lr") or v > 0)
             if not ok:
                 bound = f"in [{lo:g}, {hi:g})" if hi is not None else (
                     "> 0" if k.endswith("_lr") else f">= {lo:g}")
-                raise ConfigError(f"gillet parameter {k!r} must be a number {bound}; got {v!r}")
+                raise ConfigError(f"gillet parameter {k!r} must be a number {bound}; got "
+                                  f"{self.params[k]!r}")
+            self.params[k] = v
         for k in ("addressee_second_layer", "act_second_layer", "node_identity"):
-            if not isinstance(self.params[k], bool):
+            v = coerce_value(self.params[k], bool)
+            if v is None:
                 raise ConfigError(f"gillet parameter {k!r} must be true or false; got "
                                   f"{self.params[k]!r}")
+            self.params[k] = v
         if self.params["p_all"] not in P_ALL_RULES:
             raise ConfigError(f"gillet parameter 'p_all' must be one of "
                               f"{', '.join(P_ALL_RULES)}; got {self.params['p_all']!r}")

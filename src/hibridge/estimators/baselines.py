@@ -28,6 +28,7 @@ from hibridge.estimators.base import HibridgeEstimator, Tags, standardizer_for, 
 from hibridge.estimators.frames import DecisionBatch
 from hibridge.features import Standardizer
 from hibridge.models.base import Prediction
+from hibridge.models.params import coerce_value
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import JOINT_CLASSES
 
@@ -50,26 +51,17 @@ class BaselineEstimator(HibridgeEstimator):
         is a ConfigError naming the estimator, not a scikit-learn error from the engine."""
         out = {k: getattr(self, k) for k in self.engine_class.defaults}
         for k, default in self.engine_class.defaults.items():
-            v, read = out[k], None
             if isinstance(default, bool):
-                read = v if isinstance(v, bool | np.bool_) else None
+                typ: type = bool
             elif isinstance(default, numbers.Integral):
-                if isinstance(v, numbers.Integral) and not isinstance(v, bool | np.bool_):
-                    read = int(v)
-                elif isinstance(v, float) and v.is_integer():
-                    read = int(v)
+                typ = int
             elif isinstance(default, numbers.Real):
-                if isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_):
-                    read = float(v)
-                elif isinstance(v, str):
-                    try:
-                        read = float(v)
-                    except ValueError:
-                        read = None
+                typ = float
             else:
                 continue  # lists and strings: the engine checks them
-            if read is None or (not isinstance(read, bool) and
-                                not (math.isfinite(read) and read >= 0)):
+            v = out[k]
+            read = coerce_value(v, typ)
+            if read is None or (typ is not bool and not (math.isfinite(read) and read >= 0)):
                 raise ConfigError(f"{self.name}: {k} must be a non-negative "
                                   f"{type(default).__name__} like its default {default!r}, "
                                   f"got {v!r}")

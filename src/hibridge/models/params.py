@@ -59,10 +59,12 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from hibridge.errors import ConfigError
@@ -225,33 +227,43 @@ def default_params(kind: str, structure: str | None = None,
     return {**_BAYES_TABLE[key], **_BAYES_EXTRA, **_BAYES_TRAINING, **_BEHAVIOUR_ONLY}
 
 
+def coerce_value(value: Any, typ: type) -> Any:
+    """``value`` read as ``typ`` (bool, int, float or str), or None when it is not one; the
+    ONE reading of a hyperparameter's type, for the nets (``KEYS``) and the baselines (each
+    key as its default's type). A whole float (``200.0``) is an int, an int is a float, the
+    string ``"1e-3"`` is a float (YAML 1.1 reads it as a string), numpy scalars count as the
+    Python kind they stand for, and a bool is never a number. A float may come back NaN or
+    infinite: each caller refuses that in its own words."""
+    if typ is bool:
+        return bool(value) if isinstance(value, bool | np.bool_) else None
+    if typ is str:
+        return value if isinstance(value, str) else None
+    if typ not in (int, float):
+        raise TypeError(f"no reading of hyperparameters of type {typ.__name__}")
+    if isinstance(value, bool | np.bool_):
+        return None
+    if isinstance(value, numbers.Integral):
+        return typ(value)
+    if isinstance(value, float | np.floating):
+        if typ is float:
+            return float(value)
+        return int(value) if float(value).is_integer() else None
+    if typ is float and isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return None
+    return None
+
+
 def _coerce(key: str, value: Any, where: str) -> Any:
     typ = KEYS[key][0]
-    if typ is bool:
-        if isinstance(value, bool):
-            return value
-    elif typ is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-    elif typ is str:
-        if isinstance(value, str):
-            return value
-    elif typ is float:
-        out: float | None = None
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            out = float(value)
-        elif isinstance(value, str):  # YAML 1.1 reads "1e-3" as a string
-            try:
-                out = float(value)
-            except ValueError:
-                pass
-        if out is not None:
-            if not math.isfinite(out):
-                raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}")
-            return out
-    raise ConfigError(f"{where}: {key} must be {typ.__name__}, got {value!r}")
+    out = coerce_value(value, typ)
+    if out is None:
+        raise ConfigError(f"{where}: {key} must be {typ.__name__}, got {value!r}")
+    if typ is float and not math.isfinite(out):
+        raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}")
+    return out
 
 
 #: Upper bounds of the size hyperparameters: far above any sensible setting, low enough that a
