@@ -287,6 +287,39 @@ def test_class_weighted_likelihood_scales_rare_classes(toy):
     assert BayesianModel("flat", TINY).fit(X, y)._class_weights is None
 
 
+@pytest.mark.parametrize("svi", ["fused", "pyro"])
+def test_kl_weight_is_per_original_row_whatever_the_noise_copies(toy, svi, monkeypatch):
+    """Noisy copies (aug_copies) are not new evidence: the training loss per row is the
+    batch's mean NLL + KL / N with N the ORIGINAL training rows, with or without copies.
+    By hand: with ce_weight 1e-30 (Pyro refuses a scale of 0) and no penalty the data term
+    is below float precision, and with lr 1e-12 the guide stays at its start, so an epoch's
+    training loss is the closed-form KL / N."""
+    from pyro.infer import TraceMeanField_ELBO
+
+    from hibridge.models import bayesian
+
+    # Pyro's path with the closed-form KL (its default Trace_ELBO estimates it by sampling)
+    monkeypatch.setattr(bayesian, "ELBO_CLASS", TraceMeanField_ELBO)
+    X, y = toy
+    base = {"hidden_units": 4, "max_epochs": 1, "patience": 1, "batch_size": 32, "lr": 1e-12,
+            "ce_weight": 1e-30, "lambda_h": 0.0, "aug_noise": 0.05, "svi": svi,
+            "prior_std_weight": 2.0, "prior_std_bias": 0.5}
+    per_row = {}
+    for copies in (0, 2):
+        m = BayesianModel("flat", {**base, "aug_copies": copies}, seed=0).fit(X, y)
+        kl = 0.0
+        for name, loc in m.loc_.items():
+            sd_p = 2.0 if name.endswith(".weight") else 0.5
+            sd_q = torch.nn.functional.softplus(m.rho_[name]).double()
+            kl += float((torch.log(sd_p / sd_q) + (sd_q ** 2 + loc.double() ** 2)
+                         / (2 * sd_p ** 2) - 0.5).sum())
+        assert m.n_train_ == 192  # the 80 % of 240 rows the split keeps, copies or not
+        assert m.history_.train_loss[0] == pytest.approx(kl / m.n_train_, rel=1e-4)
+        per_row[copies] = m.history_.train_loss[0]
+    # the same KL weight: the copies do not weaken the prior (it was KL / (3 N) with 2)
+    assert per_row[2] == pytest.approx(per_row[0], rel=1e-4)
+
+
 def test_row_noise_of_equal_rows_is_drawn_once_and_equals_each_rows_own_draws():
     """The local sampler's per-row noise: equal rows share one generator (drawn once), and
     every row gets exactly the draws it gets alone."""

@@ -131,7 +131,9 @@ def test_fused_is_default_reproducible_and_saves_per_tensor(tmp_path):
 
 def test_fused_training_lowers_the_loss():
     X, y = _toy(400)
-    m = BayesianModel("flat", {**TINY, "max_epochs": 15, "patience": 15, "lr": 3e-3},
+    # 25 epochs (was 15): with the paper's 2 noise copies the KL now keeps its weight per
+    # original row (3x what it was), and this slowly falling term dominates the loss
+    m = BayesianModel("flat", {**TINY, "max_epochs": 25, "patience": 25, "lr": 3e-3},
                       seed=0).fit(X, y)
     assert m.history_.train_loss[-1] < 0.8 * m.history_.train_loss[0]
     assert m.history_.val_loss[-1] < m.history_.val_loss[0]

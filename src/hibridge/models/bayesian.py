@@ -14,7 +14,11 @@ heads. Design decisions, and why:
   ``Predictive`` can also draw behaviours), and the hierarchical penalty
   ``lambda_h * E_p[d_H(pred, y)]`` enters as ``pyro.factor(-penalty)``: the ELBO loss grows by
   exactly the penalty. The plate scales both terms by ``N / batch`` so a minibatch is an
-  unbiased estimate of the full-data objective.
+  unbiased estimate of the full-data objective. N is the number of ORIGINAL training rows:
+  the paper's ELBO (Sec. 4.3) is written for the training data, and its noise augmentation
+  (Sec. 5.3) says nothing of the KL, so its noisy copies (``aug_copies``) are treated as
+  draws of the same rows, not as new evidence: the data term averages over a row's copies
+  and the KL keeps the weight it has without them.
 * **Guide.** A hand-written mean-field Normal, not ``AutoNormal``: its ``loc``/``rho`` tensors
   are plain attributes of the model object (never ``pyro.param``), so nothing is ever written to
   Pyro's global parameter store and two models fitted in one process cannot interfere; it is also
@@ -43,7 +47,7 @@ heads. Design decisions, and why:
   likelihood's: the total gradient variance of the two agrees to 4 significant digits).
   The Pyro model and guide stay the definition of the model (equivalence tested in
   ``tests/test_models_bayesian_fused.py``).
-* **Optimisation.** The ELBO loss divided by the training-set size (so
+* **Optimisation.** The ELBO loss divided by N, the original training rows (so
   ``lr`` and ``grad_clip`` mean the same as for the deterministic models), Adam with gradient
   L2-norm clipping and a per-epoch learning-rate decay. Early stopping watches the validation
   NLL of the posterior-predictive mean with a few weight samples drawn with fixed random numbers
@@ -228,7 +232,8 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
         Equals ``TraceMeanField_ELBO().differentiable_loss(self.model, self.guide, X, y, idx,
         size, True)`` when the guide draws ``loc + softplus(rho) * eps`` (tested): the
         minibatch likelihood (x ``ce_weight``, x class weight) and penalty scaled by
-        ``size / batch``, plus the closed-form KL to the prior. ``eps`` defaults to a fresh
+        ``size / batch`` (``size``: the rows of evidence, the original training rows in
+        ``fit``), plus the closed-form KL to the prior. ``eps`` defaults to a fresh
         standard-normal draw from the global RNG."""
         scale = F.softplus(rho)
         if eps is None:
@@ -254,7 +259,8 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
               train: bool = True) -> Tensor:
         """Priors -> network -> path likelihood (+ penalty) for rows ``idx`` of ``X``.
 
-        ``size`` is the full training-set size: the plate rescales the minibatch to it. Without
+        ``size`` is the number of rows of evidence (``fit``: the original training rows, not
+        their noisy copies): the plate rescales the minibatch to it. Without
         ``y`` nothing is observed (posterior predictive use); the path probabilities are
         recorded as the deterministic site ``path_proba``."""
         params = {name: pyro.sample(name, prior) for name, prior in self._priors.items()}
@@ -297,6 +303,11 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
         Xt, yt, Xv, yv = data.X_train, data.y_train, data.X_val, data.y_val
         rows = [Xt]  # this epoch's encoding of the training rows (see epoch_rows)
         n = len(Xt)
+        # The ELBO's data term is a sum over the evidence: the ORIGINAL training rows. Noisy
+        # copies (aug_copies) are draws of the same rows, not new evidence, so a minibatch of
+        # the augmented rows is scaled to the original count and the KL keeps its weight
+        # against the data (dividing by len(Xt) weakened the prior with every copy).
+        evidence = data.n_train_original
         self._class_weights = None
         if p["class_weighted"]:
             self._class_weights = torch.as_tensor(training.class_weights(
@@ -328,16 +339,17 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
 
             def step_loss(idx: Tensor) -> Tensor:
                 if fused:
-                    return self.fused_loss(loc_flat, rho_flat, rows[0], yt, idx, n)
-                return elbo.differentiable_loss(self.model, self.guide, rows[0], yt, idx, n,
-                                                True)
+                    return self.fused_loss(loc_flat, rho_flat, rows[0], yt, idx, evidence)
+                return elbo.differentiable_loss(self.model, self.guide, rows[0], yt, idx,
+                                                evidence, True)
 
             def train_epoch(epoch: int) -> float:
                 total = 0.0
                 rows[0] = data.epoch_rows(gen)
                 for idx in training.minibatches(n, p["batch_size"], gen):
-                    # ELBO loss per training row: lr and grad_clip as for the other models.
-                    loss = step_loss(idx) / n
+                    # ELBO loss per row of evidence: lr and grad_clip as for the other
+                    # models (= the batch's mean NLL + KL / evidence).
+                    loss = step_loss(idx) / evidence
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     training.clip_gradients(leaves, p["grad_clip"])
