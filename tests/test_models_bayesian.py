@@ -291,9 +291,8 @@ def test_class_weighted_likelihood_scales_rare_classes(toy):
 def test_kl_weight_is_per_original_row_whatever_the_noise_copies(toy, svi, monkeypatch):
     """Noisy copies (aug_copies) are not new evidence: the training loss per row is the
     batch's mean NLL + KL / N with N the ORIGINAL training rows, with or without copies.
-    By hand: with ce_weight 1e-30 (Pyro refuses a scale of 0) and no penalty the data term
-    is below float precision, and with lr 1e-12 the guide stays at its start, so an epoch's
-    training loss is the closed-form KL / N."""
+    By hand: with ce_weight 0 and no penalty there is no data term, and with lr 1e-12 the
+    guide stays at its start, so an epoch's training loss is the closed-form KL / N."""
     from pyro.infer import TraceMeanField_ELBO
 
     from hibridge.models import bayesian
@@ -302,7 +301,7 @@ def test_kl_weight_is_per_original_row_whatever_the_noise_copies(toy, svi, monke
     monkeypatch.setattr(bayesian, "ELBO_CLASS", TraceMeanField_ELBO)
     X, y = toy
     base = {"hidden_units": 4, "max_epochs": 1, "patience": 1, "batch_size": 32, "lr": 1e-12,
-            "ce_weight": 1e-30, "lambda_h": 0.0, "aug_noise": 0.05, "svi": svi,
+            "ce_weight": 0.0, "lambda_h": 0.0, "aug_noise": 0.05, "svi": svi,
             "prior_std_weight": 2.0, "prior_std_bias": 0.5}
     per_row = {}
     for copies in (0, 2):

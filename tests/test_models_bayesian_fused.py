@@ -38,10 +38,10 @@ class _FixedNormal(pdist.Normal):
         return self.loc + self.scale * self.queue.pop(0)
 
 
-def _setup(structure: str, class_weighted: bool) -> tuple:
+def _setup(structure: str, class_weighted: bool, extra: dict | None = None) -> tuple:
     X, y = _toy()
     params = {**TINY, "class_weighted": class_weighted, "max_class_weight": 3.0,
-              "init_scale": 0.2, "lambda_h": 2.0}
+              "init_scale": 0.2, "lambda_h": 2.0, **(extra or {})}
     model = BayesianModel(structure, params, seed=0)
     model._build(X.shape[1])
     Xt, yt = torch.from_numpy(X), torch.from_numpy(y)
@@ -58,10 +58,15 @@ def _setup(structure: str, class_weighted: bool) -> tuple:
 
 @pytest.mark.parametrize("structure", ["flat", "addressee-first"])
 @pytest.mark.parametrize("class_weighted", [False, True])
+@pytest.mark.parametrize("ce_weight", [None, 0.0])
 def test_fused_loss_and_gradients_equal_pyro_trace_mean_field(structure, class_weighted,
-                                                               monkeypatch):
-    model, Xt, yt, loc0, rho0 = _setup(structure, class_weighted)
-    assert model.params["lambda_h"] > 0 and model.params["ce_weight"] > 0
+                                                               ce_weight, monkeypatch):
+    """Also with ``ce_weight`` 0 (the penalty alone), which Pyro's scale of 0 had refused."""
+    extra = None if ce_weight is None else {"ce_weight": ce_weight}
+    model, Xt, yt, loc0, rho0 = _setup(structure, class_weighted, extra)
+    assert model.params["lambda_h"] > 0
+    assert model.params["ce_weight"] > 0 if ce_weight is None else \
+        model.params["ce_weight"] == 0
     n = len(Xt)
     idx = torch.randperm(n, generator=torch.Generator().manual_seed(1))[:50]
     eps = torch.randn(loc0.shape, generator=torch.Generator().manual_seed(2))

@@ -272,8 +272,9 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
             scale: float | Tensor = self.params["ce_weight"]
             if target is not None and self._class_weights is not None:
                 scale = scale * self._class_weights[target]   # per-row weights
-            with poutine.scale(scale=scale):
-                pyro.sample("obs", dist.Categorical(logits=log_p), obs=target)
+            if target is None or self.params["ce_weight"] > 0:  # (Pyro refuses a scale of 0)
+                with poutine.scale(scale=scale):
+                    pyro.sample("obs", dist.Categorical(logits=log_p), obs=target)
             if target is not None and self.params["lambda_h"] > 0:
                 penalty = expected_tree_distance(log_p.exp(), target, self._distance)
                 pyro.factor("hier_penalty", -self.params["lambda_h"] * penalty)
