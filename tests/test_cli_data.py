@@ -11,6 +11,7 @@ from _helpers_data import build_ami, build_spring
 from hibridge.cli import main
 from hibridge.data.io import meta_path, read_dataset
 from hibridge.data.schema import COLUMNS
+from hibridge.simulation import bayes_optimal_hits
 
 H = ",".join(COLUMNS)
 TABLE = [H,
@@ -139,6 +140,10 @@ def test_stats_truth_prints_bayes_optimal_hits(tmp_path: Path,
     d = json.loads(capsys.readouterr().out)
     hits = d["bayes_optimal"]
     assert 0 < hits["hit@1"] <= hits["hit@3"] <= hits["hit@5"] <= 1
+    # the numbers of the truth against this table's own labels (its decision points)
+    assert hits == bayes_optimal_hits(truth, dataset=read_dataset(data))
+    assert set(hits) == {"hit@1", "hit@3", "hit@5",
+                         "empirical_hit@1", "empirical_hit@3", "empirical_hit@5"}
     assert main(["stats", str(data), "--truth", str(truth)]) == 0
     out = capsys.readouterr().out
     assert f"bayes-optimal hit@1: {hits['hit@1']:.4f}" in out

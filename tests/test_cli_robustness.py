@@ -4,12 +4,14 @@ clean ``error: <file>: <problem>`` line with exit 1, or the documented behaviour
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import re
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -83,38 +85,67 @@ def test_train_refuses_bad_out_before_training(sim_csv: Path, tmp_path: Path,
         assert line.startswith(f"error: {out}: ")
 
 
-@pytest.mark.parametrize("argv", [
-    ["features", "{data}", "--out", "/sys/f.csv"],
-    ["predict", "{bundle}", "{data}", "--out", "{tmp}"],
-    ["evaluate", "{data}", "--out", "{tmp}/plain"],
-    ["tune", "{data}", "--model", "gate", "--out", "/sys/best.yaml"],
-    ["report", "{tmp}/plain"],
-    ["simulate", "--out", "{tmp}/ok.csv", "--truth", "/proc/truth.jsonl"],
-    ["import", "ami", "{ami}", "--out", "{tmp}/plain/ami.csv"],
-    ["import", "spring", "{spring}", "--acts", "{acts}", "--out", "/sys/spring.csv"],
-    ["import", "spring", "{spring}", "--acts", "{acts}", "--out", "{tmp}/spring.txt"],
+@pytest.mark.parametrize(("argv", "message"), [
+    (["features", "{data}", "--out", "/sys/f.csv"],
+     "/sys/f.csv: /sys is a system directory; write the feature table elsewhere"),
+    (["predict", "{bundle}", "{data}", "--out", "{tmp}"],
+     "{tmp}: is a directory, but the predictions table is a file; give a file name"),
+    (["evaluate", "{data}", "--out", "{tmp}/plain"],
+     "{tmp}/plain: is a file, but the results directory is a directory; give another path"),
+    (["tune", "{data}", "--model", "gate", "--out", "/sys/best.yaml"],
+     "/sys/best.yaml: /sys is a system directory; write the params file elsewhere"),
+    (["report", "{tmp}/plain"],
+     "{tmp}/plain: is a file, but the results directory is a directory; give another path"),
+    (["simulate", "--out", "{tmp}/ok.csv", "--truth", "/proc/truth.jsonl"],
+     "/proc/truth.jsonl: /proc is a system directory; write the truth file elsewhere"),
+    (["import", "ami", "{ami}", "--out", "{tmp}/plain/ami.csv"],
+     "{tmp}/plain/ami.csv: {tmp}/plain is a file, not a directory, so nothing can be created "
+     "under it"),
+    (["import", "spring", "{spring}", "--acts", "{acts}", "--out", "/sys/spring.csv"],
+     "/sys/spring.csv: /sys is a system directory; write the output table elsewhere"),
+    (["import", "spring", "{spring}", "--acts", "{acts}", "--out", "{tmp}/spring.txt"],
+     "{tmp}/spring.txt: unsupported type '.txt' for the output table; use .csv or .jsonl"),
 ])
-def test_every_writer_checks_its_output(argv: list[str], sim_csv: Path, bundle_dir: Path,
-                                        tmp_path: Path,
+def test_every_writer_checks_its_output(argv: list[str], message: str, sim_csv: Path,
+                                        bundle_dir: Path, tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """Each writer refuses its output path itself, before the work, with the check's own
+    words (not a later OS error from the write, which would also be one line)."""
     (tmp_path / "plain").write_text("x")
     spring, acts = build_spring(tmp_path / "spring")
     ami = build_ami(tmp_path / "ami")
     args = [a.format(data=sim_csv, bundle=bundle_dir, tmp=tmp_path, ami=ami, spring=spring,
                      acts=acts) for a in argv]
     assert main(args) == 1
-    _one_error_line(capsys.readouterr().err)
+    line = _one_error_line(capsys.readouterr().err)
+    assert line == "error: " + message.format(tmp=tmp_path)
     assert not (tmp_path / "ok.csv").exists()  # nothing written on failure
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into read-only directories")
-def test_read_only_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_read_only_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Root writes into a read-only directory anyway (this machine and CI run as root), so
+    there the probe's temporary file is refused as the kernel refuses it to anyone else."""
+    import tempfile
+
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
+    if os.geteuid() == 0:
+        real = tempfile.mkstemp
+
+        def refused(*args: Any, **kwargs: Any) -> Any:
+            if kwargs.get("dir") is not None and Path(kwargs["dir"]) == ro:
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(tempfile, "mkstemp", refused)
     try:
         assert main(["simulate", "--conversations", "2", "--out", str(ro / "x.csv")]) == 1
-        assert "cannot write in" in _one_error_line(capsys.readouterr().err)
+        line = _one_error_line(capsys.readouterr().err)
+        assert "cannot write in" in line
+        assert line == f"error: {ro / 'x.csv'}: cannot write in {ro}: Permission denied"
+        assert list(ro.iterdir()) == []
     finally:
         ro.chmod(0o755)
 

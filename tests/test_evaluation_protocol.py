@@ -14,7 +14,7 @@ from hibridge.data.io import write_dataset
 from hibridge.errors import ConfigError
 from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
 from hibridge.evaluation.report import render_report
-from hibridge.evaluation.results import read_folds_csv
+from hibridge.evaluation.results import load_results, read_folds_csv
 from hibridge.simulation import simulate
 
 #: tiny training budgets: the protocol's plumbing is under test here, not the models
@@ -236,6 +236,13 @@ def test_evaluate_cli_end_to_end(small, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "Flat NN" in text and "report:" in text
     assert (out / "report.md").exists()
+    # the options reached the run: these models (the gate too), 3 folds, the params file
+    results = load_results(out)
+    assert sorted(results.models()) == ["flat-deterministic", "gate", "prior"]
+    assert results.n_folds == 3
+    assert {m: s["hit@1"]["n"] for m, s in results.summary().items() if "hit@1" in s} == {
+        "flat-deterministic": 3, "prior": 3}
+    assert any("max_epochs=4" in d for d in results.deviations_from_paper)
     # a bad baseline name is a one-line error, exit 1, nothing written
     code = main(["evaluate", str(data), "--out", str(tmp_path / "bad"), "--baselines", "gnn"])
     assert code == 1

@@ -10,6 +10,7 @@ import pytest
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
 from hibridge.features import decision_points
+from hibridge.models.bundle import load_bundle
 from hibridge.simulation import simulate
 from hibridge.taxonomy import JOINT_CLASSES
 
@@ -51,6 +52,15 @@ def test_train_then_predict(data_file, tmp_path, capsys):
     np.testing.assert_allclose(P.sum(1), 1.0, atol=1e-9)
     # deterministic: the ensemble members' disagreement only (no weight posterior)
     assert all(float(r[16]) >= 0.0 for r in body)
+    # every number is the saved bundle's own prediction of its point (repr: an exact round
+    # trip), each in its own column
+    want = load_bundle(out).predict(dp.X)
+    np.testing.assert_array_equal([float(r[4]) for r in body], want.p_speak)
+    np.testing.assert_array_equal(P, want.behaviour.proba)
+    np.testing.assert_array_equal([float(r[15]) for r in body], want.behaviour.entropy)
+    np.testing.assert_array_equal([float(r[16]) for r in body],
+                                  want.behaviour.mutual_information)
+    assert [r[2] for r in body] == [str(int(s)) for s in dp.speak]
     capsys.readouterr()
 
     assert main(["predict", str(out), str(csv_path), "--limit", "2"]) == 0
