@@ -97,8 +97,15 @@ def test_baseline_hyperparameters_are_config_errors(frame, name, params, message
 
 
 def test_integers_are_accepted_for_float_hyperparameters(frame):
+    """C=2 is C=2.0: the same engine value and the same fit, and not the default C=1.0's."""
     X, y, _ = frame
     assert make_estimator("logreg", C=1).fit(X, y).score(X, y) > 0
+    as_int = make_estimator("logreg", C=2).fit(X, y)
+    engine_c = as_int.engine_.params["C"]
+    assert engine_c == 2.0 and type(engine_c) is float
+    p = as_int.predict_proba(X)
+    np.testing.assert_array_equal(p, make_estimator("logreg", C=2.0).fit(X, y).predict_proba(X))
+    assert not np.array_equal(p, make_estimator("logreg").fit(X, y).predict_proba(X))
 
 
 def test_baseline_hyperparameters_are_read_as_params_files_are(frame):

@@ -10,7 +10,7 @@ import torch
 
 from hibridge.errors import ConfigError
 from hibridge.models import load_model, make_model
-from hibridge.models.nets import FunctionalNet, NetSpec, init_params
+from hibridge.models.nets import BN_EPS, BN_MOMENTUM, FunctionalNet, NetSpec, init_params
 from hibridge.models.params import validate_params
 from hibridge.taxonomy import builtin_hierarchy
 
@@ -60,6 +60,12 @@ def test_with_batch_norm_training_normalises_each_hidden_unit_over_the_batch():
     torch.testing.assert_close(net(w, x, train=True)["SPEAK"], _head(w, hn),
                                rtol=1e-4, atol=1e-4)
     assert float(net.rm_0_0.abs().max()) > 0.0  # and updates the running mean
+    # by one momentum step from (0, 1) towards the batch's mean and unbiased variance
+    torch.testing.assert_close(net.rm_0_0, BN_MOMENTUM * h.mean(0))
+    torch.testing.assert_close(net.rv_0_0, (1 - BN_MOMENTUM) + BN_MOMENTUM * h.var(0))
+    # evaluation normalises with those running statistics, not the batch's
+    torch.testing.assert_close(net(w, x, train=False)["SPEAK"],
+                               _head(w, (h - net.rm_0_0) / torch.sqrt(net.rv_0_0 + BN_EPS)))
 
 
 def test_spec_round_trips_and_older_specs_mean_batch_norm():

@@ -121,7 +121,8 @@ def test_baseline_sections_pass_through_to_the_baseline(tmp_path):
     assert hyperparameters_for("flat-bayesian", sections) == {"max_epochs": 5}
     assert make_estimator("gillet", **hyperparameters_for("gillet", sections)
                           ).get_params()["max_epochs"] == 7
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"^gillet: GilletClassifier\(\) got unexpected "
+                                          r"hyperparameter\(s\) no_such_key; allowed: seed, "):
         make_estimator("gillet", no_such_key=1)
 
 

@@ -361,6 +361,11 @@ def test_gillet_best_params_build_the_baseline(sim, tmp_path):
     section = json.loads(best.read_text())["gillet"]
     assert isinstance(section["addressee_message"], list)
     assert GilletGNN(params=section).params["addressee_lr"] == section["addressee_lr"]
+    # the file holds the best trial's values as written (widths as lists of ints) and the
+    # baseline takes every one of them unchanged
+    assert section == {**result.best_params, "max_epochs": FAST["max_epochs"]}
+    built = GilletGNN(params=section).params
+    assert {k: built[k] for k in section} == section
 
 
 def test_base_params_of_a_baseline_take_the_estimators_keys_and_check_the_engines_values():
