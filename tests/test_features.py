@@ -157,11 +157,14 @@ def test_a_refused_update_leaves_the_state_as_it_was() -> None:
     for i, name in enumerate(["a", "b"]):
         state.update(_t(i, name, "robot", "Statement", i, i + 0.5))
     before = (state.features(), state.humans, state.n_turns, state.floor_free_at)
-    bad = [_t(2, "c", "d", "Statement", 2, 2.5),       # a 4th human as the addressee
-           _t(2, "x", "y", "Not An Act", 2, 2.5),      # a bad act from two new people
-           _t(2, ALL, "a", "Statement", 2, 2.5)]       # ALL as a speaker
-    for turn in bad:
-        with pytest.raises(DataError):
+    bad = [(_t(2, "c", "d", "Statement", 2, 2.5),       # a 4th human as the addressee
+            r"more than 3 humans \(a, b, c, d\)"),
+           (_t(2, "x", "y", "Not An Act", 2, 2.5),      # a bad act from two new people
+            "turn 2: unknown dialogue act 'Not An Act'"),
+           (_t(2, ALL, "a", "Statement", 2, 2.5),       # ALL as a speaker
+            "ALL cannot be a participant name")]
+    for turn, message in bad:
+        with pytest.raises(DataError, match=message):
             state.update(turn)
         np.testing.assert_array_equal(state.features(), before[0])
         assert (state.humans, state.n_turns, state.floor_free_at) == before[1:]

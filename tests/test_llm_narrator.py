@@ -256,8 +256,15 @@ def test_tolerates_markdown_and_the_did_form_of_headings():
 
 
 def test_default_fallback_is_the_template_narrator():
-    narrate = pytest.importorskip("hibridge.explain.narrate")
-    assert isinstance(LLMNarrator(None).fallback, narrate.TemplateNarrator)
+    """Without an endpoint the default narrator says exactly what the offline default says
+    (the person style, two features per part), and why it fell back."""
+    from hibridge.explain.narrate import TemplateNarrator
+
+    assert isinstance(LLMNarrator(None).fallback, TemplateNarrator)
+    for e in (explanation(), explanation(HIER_PATHS, "addressee-first")):
+        out = LLMNarrator(None).narrate(e)
+        assert (out.text, out.source) == (TemplateNarrator().narrate(e).text, "template")
+        assert out.fallback_reason.startswith("no LLM endpoint configured")
 
 
 def test_bad_settings():
