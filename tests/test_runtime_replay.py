@@ -16,7 +16,7 @@ from _helpers_runtime import simulated, trained_bundle
 
 from hibridge.cli import main
 from hibridge.commands.models import predict_rows
-from hibridge.data.io import write_dataset
+from hibridge.data.io import read_dataset, write_dataset
 from hibridge.data.schema import Conversation, Dataset, Turn
 from hibridge.errors import DataError
 from hibridge.evaluation.metrics import end_to_end, hit_at_k
@@ -147,6 +147,11 @@ def test_replay_cli(bundle: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     assert len(rows) == len(ds.conversations[0])
     assert {"top1", "p_top1", "entropy", "mutual_information", "decided_addressee",
             "live_window"} <= set(rows[0])
+    # the table is the library's replay of that file with the rules perceiving (which
+    # misread some turns here: not the gold replay under another name)
+    want = replay(bundle, read_dataset(data), RuleBasedPerception(), perception_name="rules")
+    assert out.read_text() == want.to_csv()
+    assert want.summary()["perception_fine_act"] < 1.0
     rc = main(["replay", str(bundle.directory), str(data), "--perception", "nonsense"])
     err = capsys.readouterr().err
     assert rc == 1 and "--perception 'nonsense'" in err

@@ -572,8 +572,18 @@ def test_export_is_a_canonical_table(client: TestClient, tmp_path: Path) -> None
     turns = client.get(f"/sessions/{sid}").json()["turns"]
     assert [t.speaker for t in ds.conversations[0].turns] == [t["speaker"] for t in turns]
     assert len(doc["decisions"]) >= 2
+    # one row per decision (the gate of this bundle always speaks), pointing at its turns:
+    # human turn 0 -> robot turn 1, human turn 2 -> robot turn 3
+    assert [(d["after_turn"], d["human_turn"], d["robot_turn"], d["robot_text"])
+            for d in doc["decisions"]] == [(1, 0, 1, turns[1]["text"]), (3, 2, 3, turns[3]["text"])]
+    history = client.get(f"/sessions/{sid}").json()["history"]
+    assert [d["decision"] for d in doc["decisions"]] == [
+        {k: v for k, v in h.items() if k != "explanation"} for h in history]
     assert client.get(f"/sessions/{sid}/export?format=jsonl").json()["table"].startswith("{")
     assert client.get(f"/sessions/{sid}/export?format=xml").status_code in (400, 422)
+    bad = client.get(f"/sessions/{sid}/export?format=xml")
+    assert (bad.status_code, bad.json()) == (400, {"error": "'format' Input should be 'csv' or "
+                                                            "'jsonl'"})
     assert client.get("/sessions/nope/export").status_code == 404
 
 

@@ -143,6 +143,16 @@ def test_no_human_yet_individual_falls_back_to_group(det_bundle: Any) -> None:
         s.resolve_addressee()
     d = s.decide()
     assert d.addressee == "ALL" if d.addressee_class == "INDIVIDUAL" else True
+    # the model's own first choice here may be the group: make it one person's
+    pred = s.predictor.predict(s.decision_row())[0]
+    proba = np.full((1, len(det_bundle.classes)), 0.05)
+    proba[0, list(det_bundle.classes).index("Question|INDIVIDUAL")] = 0.55
+    individual = dataclasses.replace(pred, prediction=dataclasses.replace(
+        pred.prediction, behaviour=dataclasses.replace(pred.prediction.behaviour, proba=proba)))
+    d = s.decide(individual)
+    assert (d.behaviour, d.addressee_class, d.addressee) == ("Question|INDIVIDUAL", "INDIVIDUAL",
+                                                             "ALL")
+    assert d.addressee_reason == "nobody has joined yet, so the robot addresses everyone"
 
 
 def test_explanations_from_surrogates(det_bundle: Any, tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from _helpers_service import ROOT, Served, free_port
 from fastapi.testclient import TestClient
 
 from hibridge.cli import main
+from hibridge.errors import ConfigError
 from hibridge.runtime.server import create_app
 
 LINES = [("left", "Hello robot!"), ("right", "Where is the pharmacy?"),
@@ -98,8 +99,10 @@ def test_default_database_lives_beside_the_bundle(tmp_path: Path) -> None:
     assert database_url("postgresql://u:p@h/db") in ("postgresql://u:p@h/db",
                                                       "postgresql+psycopg://u:p@h/db")
     assert database_url("sqlite:///x.db") == "sqlite:///x.db"
-    with pytest.raises(Exception, match="directory .* does not exist"):
+    with pytest.raises(ConfigError, match="directory .* does not exist") as e:
         database_url(str(tmp_path / "nope" / "x.sqlite"))
+    assert str(e.value) == (f"--db {tmp_path / 'nope' / 'x.sqlite'}: directory "
+                            f"{tmp_path / 'nope'} does not exist")
 
 
 def test_serve_refuses_unsafe_settings(det_bundle: Any, capsys: pytest.CaptureFixture[str],
