@@ -59,6 +59,9 @@ def test_shell_human_output_and_line_errors(det_bundle: Any, monkeypatch: pytest
     assert "p(speak) =" in out and "perceived: Factual Question -> robot" in out
     assert "line 2: expected `name: text`, got 'no colon here'" in err
     assert "line 5:" in err and "more than 3 people" in err
+    # a line without text is refused by the manager's check, in its words
+    rc, _, err = run(monkeypatch, capsys, "left:   \n", "shell", str(det_bundle.directory))
+    assert rc == 1 and "line 1: left: empty utterance" in err
 
 
 def test_shell_and_serve_option_errors(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,

@@ -267,6 +267,54 @@ def test_a_look_alike_of_the_robot_is_refused_when_heard(det_bundle: Any) -> Non
     assert m3.turn_taking.pending is not None and m3.session.transcript == []
 
 
+def test_each_arrival_is_checked_once_and_not_again_when_its_turn_ends(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One layer checks what comes in (text, speaker, time order), once per arrival: a heard
+    utterance is checked when heard, not again when the silence closes its turn or when a
+    complete turn closes it."""
+    seen: list[str] = []
+    check = DialogueManager._check_arrival
+
+    def spy(self: DialogueManager, speaker: str, at: float, text: str | None = None,
+            what: str = "the turn starts") -> None:
+        seen.append(speaker)
+        check(self, speaker, at, text, what)
+
+    monkeypatch.setattr(DialogueManager, "_check_arrival", spy)
+    m = manager(with_threshold(det_bundle, 1.01))
+    m.hear("left", "Where is", 0.0, 1.0)
+    m.tick(3.5)  # the silence closes left's turn: no second check
+    assert seen == ["left"] and len(m.session.transcript) == 1
+    m.speech_started("right", 4.0)
+    m.hear("right", "Hello.", 4.0, 5.0)
+    m.handle_utterance("left", "And the bank?", 5.5, 6.5)  # closes right's turn
+    assert seen == ["left", "right", "right", "left"]
+    assert [t.speaker for t in m.session.transcript] == ["left", "right", "left"]
+
+
+def test_live_input_out_of_time_order_is_refused_when_it_comes(det_bundle: Any) -> None:
+    """The time order of heard utterances and onsets is the manager's check (every way in,
+    not only the server's): refused before anything changes."""
+    m = manager(with_threshold(det_bundle, 1.01))
+    m.handle_utterance("left", "Hello.", 10.0, 11.0)
+    for step, msg in [(lambda: m.hear("right", "hi", 1.0, 2.0),
+                       "the turn starts at 1 s, before the previous turn's start 10 s"),
+                      (lambda: m.speech_started("right", 2.0),
+                       "the voice onset is at 2 s, before the previous turn's start 10 s")]:
+        with pytest.raises(DataError, match=msg):
+            step()
+    assert m.turn_taking.pending is None and m.turn_taking.talking == {}
+    m.hear("right", "Where is the bank?", 20.0, 21.0)
+    with pytest.raises(DataError, match="onset is at 15 s, before the heard utterance's "
+                                        "start 20 s"):
+        m.speech_started("left", 15.0)
+    with pytest.raises(DataError, match="the turn starts at 16 s, before the heard"):
+        m.hear("left", "me too", 16.0, 17.0)
+    assert m.turn_taking.pending is not None and m.turn_taking.pending.text == \
+        "Where is the bank?" and m.turn_taking.talking == {}
+    assert len(m.session.transcript) == 1
+
+
 def test_concurrent_utterances_are_serialised(det_bundle: Any) -> None:
     m = manager(det_bundle, ("a", "b", "c"))
     errors: list[BaseException] = []

@@ -404,7 +404,7 @@ def shell_cmd(
                 fail(lineno, f"unknown command {cmd!r}; /help lists the commands")
             continue
         speaker, sep, text = line.partition(":")
-        if not sep or not speaker.strip() or not text.strip():
+        if not sep or not speaker.strip():  # a blank text: the manager's check (all ways in)
             fail(lineno, f"expected `name: text`, got {line!r} (/help lists the commands)")
             continue
         before = checkpoint(manager)

@@ -135,18 +135,25 @@ class DialogueManager:
 
     # -- the steps ----------------------------------------------------------------------
 
-    def _check_human(self, u: Utterance) -> None:
-        """Refuse an utterance that cannot become a human turn (before anything changes)."""
-        if not u.text.strip():
-            raise DataError(f"{u.speaker}: empty utterance")
-        if u.speaker == self.session.robot:
-            raise DataError(f"{u.speaker!r} is the robot's name; a human turn needs a human "
-                            f"speaker")
-
-    def _admit(self, speaker: str) -> None:
-        """A live utterance or onset is refused when it comes (its turn ends later, in
-        another call): a name the session cannot take, with the open utterance's speaker."""
-        self.session.admit([speaker, *self.waiting()])
+    def _check_arrival(self, speaker: str, at: float, text: str | None = None,
+                       what: str = "the turn starts") -> None:
+        """Refuse what cannot come in, before anything changes. Every way in (a typed line, an
+        HTTP request, a heard utterance, a voice onset) passes here, once per arrival: a
+        blank utterance, a speaker the session cannot take (``Session.admit``, counting the
+        people the turn taker waits for) and a start before the previous turn's or the open
+        utterance's. A turn that ends later (in another call) is not checked again."""
+        if text is not None and not text.strip():
+            raise DataError(f"{speaker}: empty utterance")
+        s = self.session
+        s.admit([speaker, *self.waiting()])
+        prev = s.transcript[-1].start if s.transcript else None
+        if prev is not None and at < prev:
+            raise DataError(f"{what} at {at:g} s, before the previous turn's start {prev:g} s; "
+                            f"turns must arrive in time order")
+        p = self.turn_taking.pending
+        if p is not None and at < p.start:
+            raise DataError(f"{what} at {at:g} s, before the heard utterance's start "
+                            f"{p.start:g} s; turns must arrive in time order")
 
     def waiting(self) -> list[str]:
         """The people the turn taker is waiting for: the open utterance's speaker and those
@@ -156,8 +163,7 @@ class DialogueManager:
 
     def _perceive(self, u: Utterance) -> tuple[Turn, Perceived]:
         s = self.session
-        self._check_human(u)
-        text = u.text.strip()
+        text = u.text.strip()  # checked when it arrived (_check_arrival)
         participants = [s.robot, *s.humans]
         if u.speaker not in participants:
             participants.append(u.speaker)
@@ -231,17 +237,8 @@ class DialogueManager:
             if end is None:
                 end = start + estimated_duration(text)
             u = Utterance(speaker, text, float(start), float(end))
-            self._check_human(u)
+            self._check_arrival(u.speaker, u.start, u.text)
             tt = self.turn_taking
-            p = tt.pending
-            self._admit(u.speaker)
-            if p is not None:
-                # checked before anything changes: the heard utterance is observed first
-                self._check_human(p)
-                if u.start < p.start:
-                    raise DataError(f"the turn starts at {u.start:g} s, before the heard "
-                                    f"utterance's start {p.start:g} s; turns must arrive in "
-                                    f"time order")
             # a live utterance still open (heard, its silence not over) is a turn of its own
             # before this one, or the start of this one (same speaker): never dropped
             events, whole = tt.complete(u)
@@ -276,8 +273,7 @@ class DialogueManager:
                    ) -> Steps[list[Outcome]]:
         with self._lock:
             u = Utterance(speaker, text, start, end)
-            self._check_human(u)  # a blank one is refused now, not when its turn ends
-            self._admit(speaker)
+            self._check_arrival(speaker, start, text)  # now, not when its turn ends
             return (yield from self._handle(self.turn_taking.hear(u)))
 
     def speech_started(self, speaker: str, t: float) -> list[Outcome]:
@@ -286,7 +282,7 @@ class DialogueManager:
 
     def speech_started_steps(self, speaker: str, t: float) -> Steps[list[Outcome]]:
         with self._lock:
-            self._admit(speaker)
+            self._check_arrival(speaker, t, what="the voice onset is")
             return (yield from self._handle(self.turn_taking.speech_started(speaker, t)))
 
     def tick(self, now: float) -> list[Outcome]:

@@ -28,9 +28,10 @@ Durability: every acknowledged step (its turns, decisions and the turn taker's s
 committed to the session database (:mod:`hibridge.runtime.store`) *before* the reply; a
 session missing from memory (a restart, another replica wrote it) is rebuilt by replaying its
 stored turns. Validation comes first: a request is checked completely (pydantic models, then
-the checks that need the session: admissible speaker, at most 3 humans, time order) before it
-touches the session; if anything still fails half-way, the in-memory session is dropped and
-rebuilt from the database, so a rejected request leaves the session exactly as it was.
+the dialogue manager's checks of what arrives, which every way in shares: admissible speaker,
+at most 3 humans, time order) before it touches the session; if anything still fails
+half-way, the in-memory session is dropped and rebuilt from the database, so a rejected
+request leaves the session exactly as it was.
 
 Load: the steps that arrive together run side by side and their decisions are predicted in
 one batched model pass (:class:`hibridge.runtime.session.Predictor`; a batched decision is the
@@ -107,7 +108,6 @@ from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
 from hibridge.runtime.session import Decision, Session
 from hibridge.runtime.store import SessionDB, StoredSession
-from hibridge.runtime.turn_taking import Utterance
 from hibridge.taxonomy import ALL
 
 DEFAULT_HOST = "127.0.0.1"
@@ -1101,16 +1101,6 @@ def outcome_message(out: Outcome, commands: list[dict[str, Any]] | None = None) 
     return msg
 
 
-def _in_order(session: Session, start: float, pending: Utterance | None = None,
-              what: str = "the turn starts") -> None:
-    prev = session.transcript[-1].start if session.transcript else None
-    if pending is not None:
-        prev = pending.start if prev is None else max(prev, pending.start)
-    if prev is not None and start < prev:
-        raise ApiError(400, f"{what} at {start:g} s, before the previous turn's "
-                            f"start {prev:g} s; turns must arrive in time order")
-
-
 def _take(m: DialogueManager) -> list[dict[str, Any]] | None:
     take = getattr(m.robot, "take", None)
     return [c.to_dict() for c in take()] if callable(take) else None
@@ -1145,7 +1135,6 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
         if not (math.isfinite(start) and math.isfinite(end)) or end > MAX_TIME:
             raise ApiError(400, f"'end' must be a number of seconds between 0 and "
                                 f"{MAX_TIME:g}")
-        _in_order(s, start)
         n = len(m.outcomes)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
         # a heard utterance this turn closed comes first (with its own decision, if any)
@@ -1160,14 +1149,9 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
 def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
     def run(entry: _Entry) -> Steps[_Reply]:
         m = entry.manager
-        s = m.session
         if isinstance(body, UtteranceEvent):
-            pending = m.turn_taking.pending
-            _in_order(s, body.start, pending)
             outs = yield from m.hear_steps(body.speaker, body.text, body.start, body.end)
         elif isinstance(body, OnsetEvent):
-            pending = m.turn_taking.pending
-            _in_order(s, body.t, pending, "the voice onset is")
             outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
             outs = yield from m.tick_steps(body.now)
