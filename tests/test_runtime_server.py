@@ -649,6 +649,36 @@ def test_a_robot_failure_at_an_open_floor_restores_the_whole_session(
         assert r["state"] == "robot_floor"
 
 
+def test_http_and_the_socket_render_an_error_alike(speaking_bundle: Any) -> None:
+    """One rendering of errors: the same refused utterance gets the same message over HTTP
+    (with its status) and as a WebSocket error frame, whatever refused it (the body's
+    validation, the manager's checks, a robot that is down)."""
+    state = {"down": False}
+    app = create_app(speaking_bundle, names=["a", "b", "c"], explain=False,
+                     robot=_failing_robot(state), workers=1)
+    with TestClient(app) as c:
+        sid = c.post("/sessions", json={}).json()["id"]
+        ok = c.post(f"/sessions/{sid}/utterances",
+                    json={"speaker": "a", "text": "hi", "start": 10, "end": 11})
+        assert ok.status_code == 200, ok.text
+        refused = [({"speaker": "robot", "text": "hi"}, 400),
+                   ({"speaker": "d", "text": "hi"}, 400),
+                   ({"speaker": "b", "text": "hi", "start": 1, "end": 2}, 400),
+                   ({"speaker": "b", "text": "  "}, 400),
+                   ({"speaker": "b", "text": "hi", "mood": "happy"}, 400),
+                   ({"speaker": "b", "text": "Where are the toilets?"}, 502)]
+        with c.websocket_connect(f"/sessions/{sid}/ws") as ws:
+            assert ws.receive_json()["type"] == "snapshot"
+            for body, status in refused:
+                state["down"] = status == 502
+                r = c.post(f"/sessions/{sid}/utterances", json=body)
+                ws.send_json({"type": "utterance", **body})
+                assert r.status_code == status, r.text
+                assert ws.receive_json() == {"type": "error", "error": r.json()["error"]}
+        assert [t["speaker"] for t in c.get(f"/sessions/{sid}").json()["turns"]] == \
+            ["a", "robot"]
+
+
 def test_a_robot_that_is_down_is_a_502_and_the_turn_is_not_taken(
         speaking_bundle: Any) -> None:
     state = {"down": True}

@@ -446,6 +446,27 @@ def _service_failed(exc: ServiceError) -> str:
     return f"{who} failed, so nothing was changed (send the request again later): {exc}"
 
 
+def _error_reply(exc: Exception) -> tuple[int, str]:
+    """(status, message) of the error reply for ``exc``, the one rendering of errors: HTTP
+    sends the status and ``{"error": message}``, a WebSocket an error frame with the message.
+    A refusal (``ApiError``) as it says, a robot or service that failed 502, any other typed
+    error 400, a body that does not validate its pydantic messages."""
+    if isinstance(exc, ApiError):
+        return exc.status, exc.message
+    if isinstance(exc, ServiceError):  # the robot failed, not the client
+        return 502, _service_failed(exc)
+    if isinstance(exc, HibridgeError):
+        return 400, error_message(exc)
+    if isinstance(exc, RequestValidationError | ValidationError):
+        return _messages(exc.errors())
+    if isinstance(exc, StarletteHTTPException):
+        return exc.status_code, ("the body is not valid JSON" if exc.status_code == 400
+                                 else str(exc.detail))
+    if isinstance(exc, RecursionError):
+        return 400, "the body is nested too deeply"
+    raise TypeError(f"no error reply for {type(exc).__name__}") from exc
+
+
 def _shown(value: Any) -> str:
     """A short, always-encodable rendering of a bad value for an error message."""
     text = repr(value)[:40]
@@ -1433,30 +1454,14 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     sockets_by_client: dict[str, int] = {}
     hub = _Hub(store, worker, poll_interval)
 
-    @app.exception_handler(ApiError)
-    async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
-        return JSONResponse({"error": exc.message}, status_code=exc.status)
-
-    @app.exception_handler(HibridgeError)
-    async def _lib_error(request: Request, exc: HibridgeError) -> JSONResponse:
-        if isinstance(exc, ServiceError):  # the robot failed, not the client: 502
-            return JSONResponse({"error": _service_failed(exc)}, status_code=502)
-        return JSONResponse({"error": error_message(exc)}, status_code=400)
-
-    @app.exception_handler(RequestValidationError)
-    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
-        status, msg = _messages(exc.errors())
-        return JSONResponse({"error": msg}, status_code=status)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        msg = "the body is not valid JSON" if exc.status_code == 400 else str(exc.detail)
-        return JSONResponse({"error": msg}, status_code=exc.status_code,
+    async def _error(request: Request, exc: Exception) -> JSONResponse:
+        status, msg = _error_reply(exc)
+        return JSONResponse({"error": msg}, status_code=status,
                             headers=getattr(exc, "headers", None))
 
-    @app.exception_handler(RecursionError)
-    async def _deep(request: Request, exc: RecursionError) -> JSONResponse:
-        return JSONResponse({"error": "the body is nested too deeply"}, status_code=400)
+    for kind in (ApiError, HibridgeError, RequestValidationError, StarletteHTTPException,
+                 RecursionError):
+        app.add_exception_handler(kind, _error)
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def index() -> HTMLResponse:
@@ -1578,16 +1583,10 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                     if not isinstance(data, dict) or data.get("type") != "utterance":
                         raise ApiError(400, "send {\"type\": \"utterance\", \"speaker\": ..., "
                                             "\"text\": ...}")
-                    try:
-                        msg_in = _SOCKET_MESSAGE.validate_python(data)
-                    except ValidationError as e:
-                        raise ApiError(*_messages(e.errors())) from None
+                    msg_in = _SOCKET_MESSAGE.validate_python(data)
                     _, reply, version = await worker.step(sid, _utterance_step(msg_in))
-                except ServiceError as e:
-                    await error(_service_failed(e))
-                    continue
-                except (ApiError, HibridgeError) as e:
-                    await error(e.message if isinstance(e, ApiError) else error_message(e))
+                except (ApiError, HibridgeError, ValidationError) as e:
+                    await error(_error_reply(e)[1])
                     continue
                 await hub.publish(sid, version, reply.broadcast)
         except (WebSocketDisconnect, RuntimeError):
