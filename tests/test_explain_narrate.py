@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -497,3 +498,29 @@ def test_an_offline_explanation_names_the_asker_of_the_answered_question() -> No
     # answered already: bob spoke to the robot last
     e3 = explain_point(b, [conv], "c", 3, surrogates=ss)
     assert (e3.addressee_slot, e3.addressee_rule) == ("part_2", ADDRESSED_ROBOT)
+
+
+def test_an_offline_explanation_resolves_its_person_once(monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    """explain_point resolves the addressed person once, with the decision's act: the
+    person it names and the one resolved for the decision cannot disagree."""
+    import hibridge.runtime.addressee as addressee
+    from hibridge.data.schema import Conversation, Turn
+    from hibridge.explain import explain_point
+
+    calls: list[str | None] = []
+    resolve = addressee.resolve_individual
+
+    def spy(*args: Any, **kw: Any) -> tuple[str, str]:
+        calls.append(args[5] if len(args) > 5 else kw.get("leaf"))
+        return resolve(*args, **kw)
+
+    monkeypatch.setattr(addressee, "resolve_individual", spy)
+    b = StubBundle(_AnswerStub(), StubGate())
+    ss = fit_surrogates(synthetic_X(300), b, max_depth=3)
+    conv = Conversation("c", [
+        Turn(0, "alice", "robot", "Factual Question", 0.0, 1.5, "Where are the toilets?"),
+        Turn(1, "bob", "robot", "Comment", 1.6, 2.0, "Okay.")])
+    e = explain_point(b, [conv], "c", 2, surrogates=ss)
+    assert e.decision.behaviour == "Answer|INDIVIDUAL" and e.addressee_slot == "part_1"
+    assert calls == ["Answer"]

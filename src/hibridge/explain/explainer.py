@@ -96,8 +96,7 @@ def explain_features(x_raw: np.ndarray, bundle: Any, surrogates: SurrogateSet, *
     if _access.has_gate(bundle) and GATE in surrogates.trees:
         gate_path = extract_path(surrogates.trees[GATE], x, head=GATE,
                                  choice="SPEAK" if decision.speak else "SILENT")
-    individual = chosen.partition("|")[2] == INDIVIDUAL
-    return Explanation(decision=decision, structure=h.name, paths=tuple(paths),
+    expl = Explanation(decision=decision, structure=h.name, paths=tuple(paths),
                        speaker_list=tuple(speaker_list),
                        participant_names=dict(names or {SPEAKER_VALUES[0]: "robot"}),
                        gate_path=gate_path, conversation_id=conversation_id,
@@ -107,10 +106,17 @@ def explain_features(x_raw: np.ndarray, bundle: Any, surrogates: SurrogateSet, *
                                                                       strict=True)},
                                "present": [float(x[FEATURE_INDEX[f"seq_chunk_present_{j}"]])
                                            for j in range(WINDOW)],
-                               "x": [float(v) for v in x],
-                               "individual_slot": addressee_slot},
-                       addressee_slot=addressee_slot if individual else None,
-                       addressee_rule=addressee_rule if individual else None)
+                               "x": [float(v) for v in x]})
+    return _with_addressee(expl, addressee_slot, addressee_rule)
+
+
+def _with_addressee(expl: Explanation, slot: str | None, rule: str | None) -> Explanation:
+    """``expl`` naming the person resolved for it: as the addressee when its decision
+    addresses one person, and for a runner-up that does (``individual_slot``)."""
+    individual = expl.decision.behaviour.partition("|")[2] == INDIVIDUAL
+    return dataclasses.replace(expl, extras={**expl.extras, "individual_slot": slot},
+                               addressee_slot=slot if individual else None,
+                               addressee_rule=rule if individual else None)
 
 
 def resolve_point(conv: Any, after_turn: int, leaf: str | None = None
@@ -164,18 +170,13 @@ def explain_point(bundle: Any, dataset: Any, conversation_id: str, after_turn: i
     pnames = participant_names(conv, names)
     recent = conv.turns[max(0, after_turn - WINDOW):after_turn]
     speakers = [pnames.get(SPEAKER_VALUES[conv.slot_of(t.speaker)], t.speaker) for t in recent]
-    slot = rule = None
-    if conv.humans:
-        _, slot, rule = resolve_point(conv, after_turn)
     expl = explain_features(state.features(), bundle, surrogates, k=k, speaker_list=speakers,
                             names=pnames, conversation_id=conversation_id,
-                            after_turn=after_turn, addressee_slot=slot, addressee_rule=rule)
+                            after_turn=after_turn)
+    if not conv.humans:
+        return expl
+    # resolved once, when the decision is known: the person depends on what the robot says
+    # (an Answer goes to the asker), as the live session resolves it
     leaf, _, addressed = expl.decision.behaviour.partition("|")
-    if conv.humans and addressed == INDIVIDUAL:
-        # the person depends on what the robot says (an Answer goes to the asker), known
-        # only now: as the live session resolves it
-        _, slot_now, rule_now = resolve_point(conv, after_turn, leaf)
-        if (slot_now, rule_now) != (slot, rule):
-            expl = dataclasses.replace(expl, addressee_slot=slot_now, addressee_rule=rule_now,
-                                       extras={**expl.extras, "individual_slot": slot_now})
-    return expl
+    _, slot, rule = resolve_point(conv, after_turn, leaf if addressed == INDIVIDUAL else None)
+    return _with_addressee(expl, slot, rule)
