@@ -28,9 +28,10 @@ Durability: every acknowledged step (its turns, decisions and the turn taker's s
 committed to the session database (:mod:`hibridge.runtime.store`) *before* the reply; a
 session missing from memory (a restart, another replica wrote it) is rebuilt by replaying its
 stored turns. Validation comes first: a request is checked completely (pydantic models, then
-the checks that need the session: admissible speaker, at most 3 humans, time order) before it
-touches the session; if anything still fails half-way, the in-memory session is dropped and
-rebuilt from the database, so a rejected request leaves the session exactly as it was.
+the dialogue manager's checks of what arrives, which every way in shares: admissible speaker,
+at most 3 humans, time order) before it touches the session; if anything still fails
+half-way, the in-memory session is dropped and rebuilt from the database, so a rejected
+request leaves the session exactly as it was.
 
 Load: the steps that arrive together run side by side and their decisions are predicted in
 one batched model pass (:class:`hibridge.runtime.session.Predictor`; a batched decision is the
@@ -107,7 +108,6 @@ from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
 from hibridge.runtime.session import Decision, Session
 from hibridge.runtime.store import SessionDB, StoredSession
-from hibridge.runtime.turn_taking import Utterance
 from hibridge.taxonomy import ALL
 
 DEFAULT_HOST = "127.0.0.1"
@@ -444,6 +444,27 @@ def _service_failed(exc: ServiceError) -> str:
     session is as it was before the request, so the client may send it again."""
     who = "the robot" if isinstance(exc, RobotError) else "a service the server uses"
     return f"{who} failed, so nothing was changed (send the request again later): {exc}"
+
+
+def _error_reply(exc: Exception) -> tuple[int, str]:
+    """(status, message) of the error reply for ``exc``, the one rendering of errors: HTTP
+    sends the status and ``{"error": message}``, a WebSocket an error frame with the message.
+    A refusal (``ApiError``) as it says, a robot or service that failed 502, any other typed
+    error 400, a body that does not validate its pydantic messages."""
+    if isinstance(exc, ApiError):
+        return exc.status, exc.message
+    if isinstance(exc, ServiceError):  # the robot failed, not the client
+        return 502, _service_failed(exc)
+    if isinstance(exc, HibridgeError):
+        return 400, error_message(exc)
+    if isinstance(exc, RequestValidationError | ValidationError):
+        return _messages(exc.errors())
+    if isinstance(exc, StarletteHTTPException):
+        return exc.status_code, ("the body is not valid JSON" if exc.status_code == 400
+                                 else str(exc.detail))
+    if isinstance(exc, RecursionError):
+        return 400, "the body is nested too deeply"
+    raise TypeError(f"no error reply for {type(exc).__name__}") from exc
 
 
 def _shown(value: Any) -> str:
@@ -1101,16 +1122,6 @@ def outcome_message(out: Outcome, commands: list[dict[str, Any]] | None = None) 
     return msg
 
 
-def _in_order(session: Session, start: float, pending: Utterance | None = None,
-              what: str = "the turn starts") -> None:
-    prev = session.transcript[-1].start if session.transcript else None
-    if pending is not None:
-        prev = pending.start if prev is None else max(prev, pending.start)
-    if prev is not None and start < prev:
-        raise ApiError(400, f"{what} at {start:g} s, before the previous turn's "
-                            f"start {prev:g} s; turns must arrive in time order")
-
-
 def _take(m: DialogueManager) -> list[dict[str, Any]] | None:
     take = getattr(m.robot, "take", None)
     return [c.to_dict() for c in take()] if callable(take) else None
@@ -1145,7 +1156,6 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
         if not (math.isfinite(start) and math.isfinite(end)) or end > MAX_TIME:
             raise ApiError(400, f"'end' must be a number of seconds between 0 and "
                                 f"{MAX_TIME:g}")
-        _in_order(s, start)
         n = len(m.outcomes)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
         # a heard utterance this turn closed comes first (with its own decision, if any)
@@ -1160,14 +1170,9 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
 def _event_step(body: UtteranceEvent | OnsetEvent | TickEvent) -> StepFn:
     def run(entry: _Entry) -> Steps[_Reply]:
         m = entry.manager
-        s = m.session
         if isinstance(body, UtteranceEvent):
-            pending = m.turn_taking.pending
-            _in_order(s, body.start, pending)
             outs = yield from m.hear_steps(body.speaker, body.text, body.start, body.end)
         elif isinstance(body, OnsetEvent):
-            pending = m.turn_taking.pending
-            _in_order(s, body.t, pending, "the voice onset is")
             outs = yield from m.speech_started_steps(body.speaker, body.t)
         else:
             outs = yield from m.tick_steps(body.now)
@@ -1449,30 +1454,14 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     sockets_by_client: dict[str, int] = {}
     hub = _Hub(store, worker, poll_interval)
 
-    @app.exception_handler(ApiError)
-    async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
-        return JSONResponse({"error": exc.message}, status_code=exc.status)
-
-    @app.exception_handler(HibridgeError)
-    async def _lib_error(request: Request, exc: HibridgeError) -> JSONResponse:
-        if isinstance(exc, ServiceError):  # the robot failed, not the client: 502
-            return JSONResponse({"error": _service_failed(exc)}, status_code=502)
-        return JSONResponse({"error": error_message(exc)}, status_code=400)
-
-    @app.exception_handler(RequestValidationError)
-    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
-        status, msg = _messages(exc.errors())
-        return JSONResponse({"error": msg}, status_code=status)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        msg = "the body is not valid JSON" if exc.status_code == 400 else str(exc.detail)
-        return JSONResponse({"error": msg}, status_code=exc.status_code,
+    async def _error(request: Request, exc: Exception) -> JSONResponse:
+        status, msg = _error_reply(exc)
+        return JSONResponse({"error": msg}, status_code=status,
                             headers=getattr(exc, "headers", None))
 
-    @app.exception_handler(RecursionError)
-    async def _deep(request: Request, exc: RecursionError) -> JSONResponse:
-        return JSONResponse({"error": "the body is nested too deeply"}, status_code=400)
+    for kind in (ApiError, HibridgeError, RequestValidationError, StarletteHTTPException,
+                 RecursionError):
+        app.add_exception_handler(kind, _error)
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def index() -> HTMLResponse:
@@ -1594,16 +1583,10 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                     if not isinstance(data, dict) or data.get("type") != "utterance":
                         raise ApiError(400, "send {\"type\": \"utterance\", \"speaker\": ..., "
                                             "\"text\": ...}")
-                    try:
-                        msg_in = _SOCKET_MESSAGE.validate_python(data)
-                    except ValidationError as e:
-                        raise ApiError(*_messages(e.errors())) from None
+                    msg_in = _SOCKET_MESSAGE.validate_python(data)
                     _, reply, version = await worker.step(sid, _utterance_step(msg_in))
-                except ServiceError as e:
-                    await error(_service_failed(e))
-                    continue
-                except (ApiError, HibridgeError) as e:
-                    await error(e.message if isinstance(e, ApiError) else error_message(e))
+                except (ApiError, HibridgeError, ValidationError) as e:
+                    await error(_error_reply(e)[1])
                     continue
                 await hub.publish(sid, version, reply.broadcast)
         except (WebSocketDisconnect, RuntimeError):
