@@ -1,6 +1,8 @@
 """Runtime latency: per-decision ``Session.observe + decide`` (p50/p99) for a deterministic and a
-Bayesian bundle on one core, and HTTP round trips on loopback (``POST /sessions/{id}/utterances``
-through a real uvicorn server).
+Bayesian bundle on one core, HTTP round trips on loopback (``POST /sessions/{id}/utterances``
+through a real uvicorn server), and what ``hibridge shell --record`` adds to a turn (its whole
+atomic rewrite of the table and decisions, ``export_session``) once the session is 10, 300 and
+1000 turns long.
 
     .venv/bin/python benchmarks/runtime.py [--decisions 400] [--requests 200]
         [--bundle-det DIR] [--bundle-bayes DIR]
@@ -115,6 +117,40 @@ def http_latency(bundle: Any, n: int) -> dict[str, float]:
             "mean": statistics.fmean(times)}
 
 
+def record_latency(bundle: Any, lengths: tuple[int, ...] = (10, 300, 1000), n: int = 15
+                   ) -> list[dict[str, float]]:
+    """ms that keeping the ``--record`` pair up to date adds to each of the ``n`` turns after
+    the session reached each of ``lengths`` turns (typed lines as the shell hands them on; the
+    shell's call, ``export_session(manager, FILE, checked=True)``)."""
+    from hibridge.runtime.export import export_session
+    from hibridge.runtime.generation import TemplateGenerator
+    from hibridge.runtime.manager import DialogueManager
+    from hibridge.runtime.robots import RecordingRobot
+    from hibridge.runtime.session import Session
+
+    lines = ["Where is the pharmacy?", "Thanks, and the toilets?", "Okay.", "I see, great."]
+    out: list[dict[str, float]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        m = DialogueManager(Session(bundle, ["left", "right"], explain=False),
+                            robot=RecordingRobot(), generator=TemplateGenerator("mall"),
+                            scenario="mall")
+        record = Path(tmp) / "record.csv"
+        t, i, times = 0.0, 0, []
+        todo = sorted(lengths)
+        while todo:
+            o = m.handle_utterance("left" if i % 2 == 0 else "right", lines[i % 4], t, t + 1.0)
+            t, i = (o.robot.turn.end if o.robot else t + 1.0) + 2.5, i + 1
+            t0 = time.perf_counter()
+            export_session(m, record, checked=True)
+            if m.session.n_turns >= todo[0]:
+                times.append((time.perf_counter() - t0) * 1000.0)
+                if len(times) == n:
+                    out.append({"turns": todo.pop(0), "n": n, "p50": _pct(times, 50),
+                                "p99": _pct(times, 99), "mean": statistics.fmean(times)})
+                    times = []
+    return out
+
+
 def main() -> None:
     ap = _common.parser(__doc__)
     ap.add_argument("--decisions", type=_common.int_at_least(1), default=400, metavar="N",
@@ -144,6 +180,12 @@ def main() -> None:
             r = http_latency(det, args.requests)
         print(f"{'HTTP POST utterance (deterministic, loopback)':<46} {r['n']:>5} "
               f"{r['p50']:>8.2f} {r['p99']:>8.2f} {r['mean']:>8.2f}")
+        with progress.step("timing shell --record"):
+            rows = record_latency(det)
+        for r in rows:
+            label = f"shell --record turn after {r['turns']:.0f} turns"
+            print(f"{label:<46} {r['n']:>5.0f} {r['p50']:>8.2f} {r['p99']:>8.2f} "
+                  f"{r['mean']:>8.2f}")
 
 
 if __name__ == "__main__":
