@@ -163,6 +163,11 @@ def test_params_are_the_paper_table_and_validated():
     assert isinstance(m.addressee_net_.out, torch.nn.Identity)
     with pytest.raises(ConfigError, match="'act_node' must be a list of layer widths"):
         GilletGNN(params={"act_node": 3})
+    # widths are read as the scalar settings are: 16.0 is 16, 16.7, True and "8" are not
+    assert GilletGNN(params={"act_node": [16.0]}).params["act_node"] == [16]
+    for bad in ([16.7], [True], ["8"], "88"):
+        with pytest.raises(ConfigError, match="'act_node' must be a list of layer widths"):
+            GilletGNN(params={"act_node": bad})
     with pytest.raises(ConfigError, match="unknown parameter 'lr'"):
         GilletGNN(params={"lr": 0.1})
 

@@ -87,6 +87,9 @@ def test_set_params_with_an_unknown_name_is_a_typed_error():
                              "got 'big'"),
     ("mlp-ensemble", {"hidden": 2.5}, "hidden must be a non-negative int"),
     ("boosting", {"max_iter": -1}, "max_iter must be a non-negative int"),
+    # 400 digits: neither a float nor an int any engine takes (was an OverflowError)
+    ("logreg", {"C": 10 ** 400}, "logreg: C must be a non-negative float like its default"),
+    ("boosting", {"max_iter": 10 ** 400}, "max_iter must be a non-negative int"),
     # ranges only scikit-learn knows: its InvalidParameterError, as a ConfigError
     ("logreg", {"C": 0.0}, r"logreg: invalid hyperparameter: The 'C' parameter"),
 ])

@@ -194,3 +194,15 @@ def test_nets_baselines_and_gillet_read_hyperparameter_types_alike():
             for r in read:
                 with pytest.raises(ConfigError):
                     r(value)
+
+
+
+def test_an_integer_too_large_for_a_float_is_refused_in_words_not_a_traceback() -> None:
+    """``--set lr=1000...0`` (400 digits) cannot be a float: the same ConfigError as any other
+    value of the wrong type (it was an OverflowError and a crash report)."""
+    from hibridge.models.params import coerce_value, validate_params
+
+    huge = 10 ** 400
+    assert coerce_value(huge, float) is None and coerce_value(huge, int) == huge
+    with pytest.raises(ConfigError, match=r"--set: lr must be float, got 1000"):
+        validate_params({"lr": huge}, ["lr"], "--set")

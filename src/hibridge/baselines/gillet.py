@@ -127,10 +127,12 @@ def _leaf(y: np.ndarray) -> np.ndarray:
 
 
 def _to_list(v: Any, name: str) -> list[int]:
-    try:
-        out = [int(w) for w in v]
-    except (TypeError, ValueError):
-        raise ConfigError(f"gillet parameter {name!r} must be a list of layer widths") from None
+    """Layer widths read as the scalar settings are (``coerce_value``): 16.0 is 16, but 16.7,
+    True and "16" are refused."""
+    out = [coerce_value(w, int) for w in v] if isinstance(v, list | tuple) else [None]
+    if any(w is None for w in out):
+        raise ConfigError(f"gillet parameter {name!r} must be a list of layer widths, got "
+                          f"{v!r}")
     if not out or min(out) < 1:
         raise ConfigError(f"gillet parameter {name!r} must be non-empty positive widths")
     return out

@@ -32,6 +32,9 @@ from hibridge.models.params import coerce_value
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import JOINT_CLASSES
 
+#: Above any setting a baseline has (an int64; math.isfinite cannot take larger ints).
+_LARGEST = 2**63
+
 
 class BaselineEstimator(HibridgeEstimator):
     """Base of the baseline estimators: ``engine_class`` and its ``defaults``."""
@@ -61,7 +64,8 @@ class BaselineEstimator(HibridgeEstimator):
                 continue  # lists and strings: the engine checks them
             v = out[k]
             read = coerce_value(v, typ)
-            if read is None or (typ is not bool and not (math.isfinite(read) and read >= 0)):
+            if read is None or (typ is not bool and not (0 <= read < _LARGEST
+                                                         and math.isfinite(read))):
                 raise ConfigError(f"{self.name}: {k} must be a non-negative "
                                   f"{type(default).__name__} like its default {default!r}, "
                                   f"got {v!r}")

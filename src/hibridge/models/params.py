@@ -243,7 +243,10 @@ def coerce_value(value: Any, typ: type) -> Any:
     if isinstance(value, bool | np.bool_):
         return None
     if isinstance(value, numbers.Integral):
-        return typ(value)
+        try:
+            return typ(value)
+        except OverflowError:  # an int too large for a float
+            return None
     if isinstance(value, float | np.floating):
         if typ is float:
             return float(value)
