@@ -224,6 +224,9 @@ def test_spring_acts_unclosed_quote_is_one_short_error(tmp_path: Path) -> None:
     first = ei.value.problems[0]
     assert str(first).startswith(f"{acts_csv}:4: unterminated quoted field")
     assert all(len(str(p)) < 300 for p in ei.value.problems)
+    # and it is the only one: the dialogue lines whose act rows lie in the unread rest of the
+    # table are not blamed for missing rows
+    assert len(ei.value.problems) == 1, [str(p) for p in ei.value.problems]
 
 
 def test_spring_acts_superscript_turn_is_a_line_error(tmp_path: Path) -> None:

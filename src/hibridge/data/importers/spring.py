@@ -77,7 +77,8 @@ def _read_utf8(path: Path) -> str:
 
 def _read_acts(acts_csv: Path, problems: list[Problem]
                ) -> dict[tuple[str, int], tuple[int, str, str, str]]:
-    """(dialogue number, turn) -> (csv line, speaker, addressee, canonical act)."""
+    """(dialogue number, turn) -> (csv line, speaker, addressee, canonical act). A table that
+    cannot be read to its end raises its problems before any dialogue is matched to it."""
     file = str(acts_csv)
     if not acts_csv.is_file():
         raise DataError(Problem(file, None, "dialogue-act CSV not found"))
@@ -118,6 +119,10 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
                 f"(first at line {out[key][0]})"))
             continue
         out[key] = (line, f["speaker"], f["addressee"], act)
+    if not records.complete:
+        # the rest of the table was never read (an unclosed quote, an over-long field): every
+        # dialogue line past that point would be blamed for a missing act row
+        raise DataError(problems)
     return out
 
 
