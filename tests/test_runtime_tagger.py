@@ -91,6 +91,24 @@ def tagger_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d
 
 
+def test_a_tagger_of_the_older_name_rule_is_refused_with_how_to_retrain(
+        tagger_dir: Path, tmp_path: Path) -> None:
+    """Format 1 replaced names by their roles under another rule: loaded now, it would see
+    other tokens than it learnt from, so it is refused and the message says what to run."""
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(tagger_dir, old)
+    doc = json.loads((old / "tagger.json").read_text())
+    assert doc["format"] == "hibridge-tagger/2"
+    doc["format"] = "hibridge-tagger/1"
+    (old / "tagger.json").write_text(json.dumps(doc))
+    with pytest.raises(BundleError, match=rf"^{old} is a tagger of an older hibridge "
+                                          rf"\(hibridge-tagger/1\), .* hibridge train-tagger "
+                                          rf"DATA --out {old}$"):
+        load_tagger(old)
+
+
 def test_trained_tagger_is_a_perception_and_round_trips(tagger_dir: Path) -> None:
     ds = simulated(8)
     fresh = train_tagger(ds)

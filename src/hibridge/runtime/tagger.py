@@ -51,7 +51,9 @@ from hibridge.runtime.perception import (
 from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF
 
 TAGGER_FORMAT_NAME = "hibridge-tagger"
-TAGGER_FORMAT_VERSION = 1
+#: 2: names in the text are read by the rule perception's rule (``normalise_text``); a
+#: version-1 tagger learnt from other tokens and is refused, to be retrained.
+TAGGER_FORMAT_VERSION = 2
 TAGGER_FILE = "tagger.json"
 TAGGER_WEIGHTS = "weights.safetensors"
 
@@ -403,6 +405,10 @@ def load_tagger(directory: str | Path) -> Tagger:
     doc = read_json(d / TAGGER_FILE, "hibridge tagger")
     check_format(doc.get("format"), str(d / TAGGER_FILE), TAGGER_FORMAT_NAME,
                  TAGGER_FORMAT_VERSION)
+    if doc["format"] != f"{TAGGER_FORMAT_NAME}/{TAGGER_FORMAT_VERSION}":
+        raise BundleError(f"{d} is a tagger of an older hibridge ({doc['format']}), which read "
+                          f"participants' names in the text differently; train it again with "
+                          f"hibridge train-tagger DATA --out {d}")
     cfg = doc.get("config")
     if not isinstance(cfg, dict) or sha256_json(cfg) != doc.get("config_sha256"):
         raise BundleError(f"{d} was modified: checksum mismatch for the config in "
