@@ -287,8 +287,9 @@ class StrictCsvReader:
     """The records of a strict CSV text as ``(line, fields)``, every malformation recorded
     in ``problems`` as ``file:line: message`` instead of raised.
 
-    Every CSV file hibridge reads (the conversation table, an importer's side table,
-    ``folds.csv``) goes through this one reader, so a stray or unclosed quote, a field over
+    Every CSV file hibridge reads as data (the conversation table, an importer's side table,
+    ``folds.csv``; not the shell's yes/no look at whether a file is its own recording) goes
+    through this one reader, so a stray or unclosed quote, a field over
     the csv module's limit or bare-CR line endings get the same message on the same line
     whichever file it is. Lines are physical (LF-terminated, as in editors and in
     :func:`decode_utf8`'s reports) and a record's line is the one it starts on. Quoting is
