@@ -245,6 +245,16 @@ def test_bad_utterances(det_bundle: Any) -> None:
     with pytest.raises(DataError, match="more than 3 people"):
         m3.handle_utterance("d", "hello")
     assert m3.session.transcript == []
+    # a library caller's text that is not valid unicode (what surrogateescape makes of a
+    # non-UTF-8 byte, or a lone surrogate) is refused on every way in, before anything
+    # changes: it would break the table, the decisions file and the terminal later
+    for call in (lambda: m.handle_utterance("left", "caf\udce9"),
+                 lambda: m.hear("left", "caf\udce9", 0.0, 1.0),
+                 lambda: m.speech_started("l\ud800", 0.0)):
+        with pytest.raises(DataError, match=r"is not valid text: (byte 0xe9 at character 4 is "
+                                            r"not UTF-8|lone surrogate \\ud800 at character 2)"):
+            call()
+    assert m.session.transcript == [] and m.turn_taking.pending is None
 
 
 def test_a_look_alike_of_the_robot_is_refused_when_heard(det_bundle: Any) -> None:

@@ -30,6 +30,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from hibridge._text import unicode_problem
 from hibridge.data.schema import Turn, estimated_duration
 from hibridge.errors import DataError
 from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
@@ -141,7 +142,14 @@ class DialogueManager:
         HTTP request, a heard utterance, a voice onset) passes here, once per arrival: a
         blank utterance, a speaker the session cannot take (``Session.admit``, counting the
         people the turn taker waits for) and a start before the previous turn's or the open
-        utterance's. A turn that ends later (in another call) is not checked again."""
+        utterance's. A turn that ends later (in another call) is not checked again. Text
+        that is not valid unicode (a lone surrogate, an undecodable byte) is refused here too,
+        for a library caller: it would break every later write (the shell and the server
+        refuse it at their own doors, in their own words)."""
+        for value, what_ in ((speaker, "the speaker's name"), (text, "the utterance")):
+            problem = None if value is None else unicode_problem(value)
+            if problem is not None:
+                raise DataError(f"{what_} is not valid text: {problem}")
         if text is not None and not text.strip():
             raise DataError(f"{speaker}: empty utterance")
         s = self.session
