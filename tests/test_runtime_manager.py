@@ -257,6 +257,18 @@ def test_bad_utterances(det_bundle: Any) -> None:
     assert m.session.transcript == [] and m.turn_taking.pending is None
 
 
+def test_one_person_whatever_the_unicode_spelling_of_their_name(det_bundle: Any) -> None:
+    """"Zoe" + U+0308 (as speech-to-text may send it) is "Zoë": one person, one slot, one
+    spelling in the transcript, whether the name comes with the participants or a turn."""
+    composed, decomposed = "Zo\u00eb", "Zoe\u0308"
+    m = manager(det_bundle, (decomposed, "Max"))
+    assert list(m.session.humans) == [composed, "Max"]
+    m.handle_utterance(decomposed, "Hello robot!")
+    m.hear(f" {decomposed} ", "And where is the bank?", 30.0, 31.5)
+    assert {t.speaker for t in m.session.transcript} - {"robot"} == {composed}
+    assert list(m.session.humans) == [composed, "Max"]
+
+
 def test_a_look_alike_of_the_robot_is_refused_when_heard(det_bundle: Any) -> None:
     """Live input is refused when it comes, not when its turn ends (in another call)."""
     m = manager(det_bundle)

@@ -1,9 +1,13 @@
-"""Text that cannot be written as UTF-8: lone surrogates, which is how Python hands over the
-bytes of input that was not UTF-8 (``surrogateescape``), or what a JSON ``\\ud800`` escape
-decodes to. Such a string breaks every later write (tables, JSON, the terminal), so it is
-refused where it comes in. Neutral (no hibridge imports), so every layer can use it."""
+"""Text that comes in from outside: a person's name in one spelling (:func:`canonical_name`),
+and text that cannot be written as UTF-8 (:func:`unicode_problem`): lone surrogates, which is
+how Python hands over the bytes of input that was not UTF-8 (``surrogateescape``), or what a
+JSON ``\\ud800`` escape decodes to. Such a string breaks every later write (tables, JSON, the
+terminal), so it is refused where it comes in. Neutral (no hibridge imports), so every layer
+can use it."""
 
 from __future__ import annotations
+
+import unicodedata
 
 
 def unicode_problem(text: str) -> str | None:
@@ -18,3 +22,10 @@ def unicode_problem(text: str) -> str | None:
             return f"byte 0x{ord(c) - 0xDC00:02x} {at} is not UTF-8"
         return f"lone surrogate \\u{ord(c):04x} {at} is not valid unicode"
     return None
+
+
+def canonical_name(name: str) -> str:
+    """A person's name in the one spelling the session keeps: stripped, and composed (NFC),
+    since speech-to-text or a keyboard may send "Zoe" + U+0308 for "Zoë", and the two must be
+    one person wherever the name comes in (the shell, the server, a library caller)."""
+    return unicodedata.normalize("NFC", name.strip())

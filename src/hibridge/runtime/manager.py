@@ -30,7 +30,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from hibridge._text import unicode_problem
+from hibridge._text import canonical_name, unicode_problem
 from hibridge.data.schema import Turn, estimated_duration
 from hibridge.errors import DataError
 from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
@@ -238,6 +238,7 @@ class DialogueManager:
     def handle_utterance_steps(self, speaker: str, text: str, start: float | None = None,
                                end: float | None = None) -> Steps[Outcome]:
         """:meth:`handle_utterance` as steps (module docstring)."""
+        speaker = canonical_name(speaker)
         with self._lock:
             s = self.session
             if start is None:
@@ -279,6 +280,7 @@ class DialogueManager:
 
     def hear_steps(self, speaker: str, text: str, start: float, end: float
                    ) -> Steps[list[Outcome]]:
+        speaker = canonical_name(speaker)
         with self._lock:
             u = Utterance(speaker, text, start, end)
             self._check_arrival(speaker, start, text)  # now, not when its turn ends
@@ -289,6 +291,7 @@ class DialogueManager:
         return run_steps(self.speech_started_steps(speaker, t), self.session)
 
     def speech_started_steps(self, speaker: str, t: float) -> Steps[list[Outcome]]:
+        speaker = canonical_name(speaker)
         with self._lock:
             self._check_arrival(speaker, t, what="the voice onset is")
             return (yield from self._handle(self.turn_taking.speech_started(speaker, t)))

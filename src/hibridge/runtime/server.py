@@ -58,7 +58,6 @@ import math
 import sys
 import threading
 import time
-import unicodedata
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -87,7 +86,7 @@ from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
-from hibridge._text import unicode_problem
+from hibridge._text import canonical_name, unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import (
     ConfigError,
@@ -175,8 +174,7 @@ def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
         if kind == "a name":
             if any(ord(c) < 32 for c in v) or v == ALL:
                 raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
-            # one spelling per person: speech-to-text may send "Zoe" + U+0308 for "Zoë"
-            v = unicodedata.normalize("NFC", v)
+            v = canonical_name(v)  # one spelling per person
         return v
     return check
 

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from hibridge._text import canonical_name
 from hibridge.data.schema import (
     DEFAULT_ROBOT,
     MAX_HUMANS,
@@ -329,7 +330,7 @@ class Session:
             if not hasattr(self.bundle, attr):
                 raise BundleError(f"{self.bundle!r} is not a hibridge bundle (no .{attr}); "
                                   f"load one with hibridge.models.bundle.load_bundle")
-        names = [str(p).strip() for p in (self.participants or ())]
+        names = [canonical_name(str(p)) for p in (self.participants or ())]
         if any(not n for n in names) or len(set(names)) != len(names):
             raise DataError(f"participant names must be distinct and non-empty: {names}")
         if self.robot in names or ALL in names:
