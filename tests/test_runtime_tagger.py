@@ -105,7 +105,7 @@ def test_a_tagger_of_the_older_name_rule_is_refused_with_how_to_retrain(
     (old / "tagger.json").write_text(json.dumps(doc))
     with pytest.raises(BundleError, match=rf"^{old} is a tagger of an older hibridge "
                                           rf"\(hibridge-tagger/1\), .* hibridge train-tagger "
-                                          rf"DATA --out {old}$"):
+                                          rf"DATA --out {old} --force$"):
         load_tagger(old)
 
 

@@ -408,7 +408,7 @@ def load_tagger(directory: str | Path) -> Tagger:
     if doc["format"] != f"{TAGGER_FORMAT_NAME}/{TAGGER_FORMAT_VERSION}":
         raise BundleError(f"{d} is a tagger of an older hibridge ({doc['format']}), which read "
                           f"participants' names in the text differently; train it again with "
-                          f"hibridge train-tagger DATA --out {d}")
+                          f"hibridge train-tagger DATA --out {d} --force")
     cfg = doc.get("config")
     if not isinstance(cfg, dict) or sha256_json(cfg) != doc.get("config_sha256"):
         raise BundleError(f"{d} was modified: checksum mismatch for the config in "
