@@ -149,6 +149,25 @@ def test_stored_statistics_take_precedence():
     assert rows["flat-bayesian"][0].best and not rows["flat-deterministic"][0].best
 
 
+def test_stored_statistics_of_an_older_hibridge_get_the_paired_tests():
+    """A results file written before the paired tests keeps its stored (paper's) statistics
+    and gets the paired ones computed from its folds; stored paired tests are kept."""
+    from hibridge.evaluation.names import is_proposed
+    from hibridge.evaluation.report import statistics_of
+    from hibridge.evaluation.statistics import compare_paired_with_baselines
+
+    r = _fabricated()
+    r.statistics = {"baselines": {"stars": {"flat-deterministic": {"hit@1": {"stars": "**"}}}}}
+    out = statistics_of(r)
+    assert out["baselines"] == r.statistics["baselines"] and "paired" not in r.statistics
+    names = [m for m in r.models() if m != "gate"]
+    ref = compare_paired_with_baselines(r.scores(), [m for m in names if is_proposed(m)],
+                                        [m for m in names if not is_proposed(m)])
+    assert out["paired"] == [t.to_dict() for t in ref] and len(ref) > 0
+    r.statistics = {**r.statistics, "paired": []}
+    assert statistics_of(r)["paired"] == []
+
+
 def test_report_without_predictions(tmp_path):
     save_results(_fabricated(), tmp_path)
     written = render_report(tmp_path)

@@ -324,3 +324,57 @@ def test_run_statistics_serialises_to_strict_json():
     # no baselines at all: a note, no crash
     only = S.run_statistics({m: v for m, v in sc.items() if S.is_proposed(m)})
     assert only.baselines.tests == [] and any("no baselines" in n for n in only.notes)
+
+
+def test_corrected_paired_t_hand_computed():
+    """Nadeau and Bengio on 4 folds: d = (.1, .1, .03, .1), mean .0825, SD .035 (by hand:
+    squared deviations 3 x .0175^2 + .0525^2 = .003675, / 3 = .001225), k = 4 so
+    n_test/n_train = 1/3: t = .0825 / (.035 sqrt(1/4 + 1/3)) = 3.0862, 3 df."""
+    a, b = [0.6, 0.7, 0.65, 0.8], [0.5, 0.6, 0.62, 0.7]
+    t = S.corrected_paired_test(a, b, test_train_ratio=1 / 3, label_a="m", label_b="base",
+                                metric="hit@1")
+    assert t.applicable and (t.n, t.df) == (4, 3)
+    assert t.mean_diff == pytest.approx(0.0825) and t.sd_diff == pytest.approx(0.035)
+    assert t.statistic == pytest.approx(0.0825 / (0.035 * math.sqrt(7 / 12)))
+    assert t.statistic == pytest.approx(3.0862, abs=1e-4)
+    assert t.p_value == pytest.approx(stats.t.sf(t.statistic, 3))
+    assert 0.026 < t.p_value < 0.028
+    # the correction only widens: the plain paired t-test of the same folds is more confident
+    assert t.p_value > stats.ttest_rel(a, b, alternative="greater").pvalue
+    # a fold without a score for one model is left out of both; unequal fold counts and
+    # differences without spread are not testable, with the reason
+    t = S.corrected_paired_test([0.6, np.nan, 0.65, 0.8, 0.7], [0.5, 0.6, 0.62, 0.7, np.nan],
+                                test_train_ratio=0.25)
+    assert t.n == 3 and t.mean_diff == pytest.approx((0.1 + 0.03 + 0.1) / 3)
+    assert not S.corrected_paired_test([0.1, 0.2], [0.1], test_train_ratio=1).applicable
+    same = S.corrected_paired_test([0.6, 0.7], [0.5, 0.6], test_train_ratio=1)
+    assert not same.applicable and "differs by the same 0.1" in same.reason
+
+
+def test_paired_tests_beside_the_papers_in_the_report():
+    """run_statistics pairs every proposed x baseline x metric on its folds with 1/(k - 1)
+    for k folds, BH over them all, and the report shows them after the paper's tests; a
+    results file of an older hibridge without them gets them computed from its folds."""
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.5, 0.6, 10)
+    sc = {"flat-bayesian": {"hit@1": base + 0.05 + rng.normal(0, 0.01, 10)},
+          "logreg": {"hit@1": base}, "prior": {"hit@1": base - 0.1 + rng.normal(0, 0.05, 10)}}
+    rep = S.run_statistics(sc, metrics=("hit@1",))
+    paired = rep.paired
+    assert [(t.a, t.b) for t in paired] == [("flat-bayesian", "logreg"), ("flat-bayesian", "prior")]
+    assert all(t.test_train_ratio == pytest.approx(1 / 9) for t in paired)
+    ref = [S.corrected_paired_test(sc["flat-bayesian"]["hit@1"], sc[b]["hit@1"],
+                                   test_train_ratio=1 / 9).p_value for b in ("logreg", "prior")]
+    assert [t.p_value for t in paired] == pytest.approx(ref)
+    assert [t.p_adjusted for t in paired] == pytest.approx(
+        list(multipletests(ref, method="fdr_bh")[1]))
+    d = rep.to_dict()
+    assert json.loads(json.dumps(d))["paired"][0]["df"] == 9
+    from hibridge.evaluation.report import statistics_markdown
+
+    md = statistics_markdown(d)
+    head = "### Paired on the same folds, corrected for overlapping training sets"
+    assert md.index(head) > md.index("### Proposed models vs baselines")
+    section = md[md.index(head):].split("\n### ")[0]
+    row = next(r for r in section.splitlines() if r.startswith("| Flat Bayesian NN | Logistic"))
+    assert f"| {paired[0].n} |" in row and "(9)" in row

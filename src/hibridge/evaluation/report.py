@@ -34,7 +34,7 @@ from hibridge._plotting import step_above, step_below
 from hibridge.evaluation import names as N
 from hibridge.evaluation.metrics import ECE_BINS, reliability_curve
 from hibridge.evaluation.results import Predictions, Results, load_predictions, load_results
-from hibridge.evaluation.statistics import run_statistics
+from hibridge.evaluation.statistics import compare_paired_with_baselines, run_statistics
 from hibridge.progress import ProgressCallback, ticker
 
 DECIMALS = 4
@@ -74,10 +74,19 @@ def _stars(stats: Mapping[str, Any], model: str, metric: str) -> str:
 
 def statistics_of(results: Results) -> dict[str, Any]:
     """The stored statistics, or - for a results file without them (assembled by hand) - the
-    statistics computed from its per-fold numbers."""
-    if results.statistics or not any(N.is_proposed(m) for m in results.models()):
+    statistics computed from its per-fold numbers. Stored statistics of an older hibridge
+    without the paired tests get those computed from the per-fold numbers too."""
+    if not any(N.is_proposed(m) for m in results.models()):
         return dict(results.statistics)
-    return run_statistics(results.scores()).to_dict()
+    if not results.statistics:
+        return run_statistics(results.scores()).to_dict()
+    out = dict(results.statistics)
+    if "paired" not in out:
+        names = [m for m in results.models() if m != "gate"]
+        out["paired"] = [t.to_dict() for t in compare_paired_with_baselines(
+            results.scores(), [m for m in names if N.is_proposed(m)],
+            [m for m in names if not N.is_proposed(m)])]
+    return out
 
 
 def best_models(results: Results, models: Sequence[str], metric: str) -> set[str]:
@@ -276,6 +285,30 @@ def _pairwise_rows(tests: Sequence[Mapping[str, Any]]) -> list[list[str]]:
 
 _PAIR_HEADER = ["A", "B", "Metric", "Test", "Statistic", "p", "p adj. (BH)", "Effect size",
                 "Alternative", "Why"]
+_PAIRED_HEADER = ["A", "B", "Metric", "Folds", "Mean A - B", "SD of A - B", "t (df)", "p",
+                  "p adj. (BH)", "Why"]
+_PAIRED_NOTE = ("The tests above treat each model's folds as an independent sample, as the "
+                "paper does, although every model is scored on the same folds and the "
+                "training parts of the folds overlap. Here the same comparisons are paired fold "
+                "by fold, with the variance of the differences corrected for the overlap "
+                "(Nadeau and Bengio's corrected resampled t-test: t = mean(d) / sqrt((1/k + "
+                "1/(k - 1)) var(d)) on k folds, k - 1 df, one-sided, BH over these tests). "
+                "Pairing removes the folds' shared difficulty; the correction makes the test "
+                "more cautious than a plain paired t-test. Reported only: the stars follow the "
+                "paper's tests.")
+
+
+def _paired_rows(tests: Sequence[Mapping[str, Any]]) -> list[list[str]]:
+    rows = []
+    for t in tests:
+        stat = "n/a" if t.get("statistic") is None else f"{_num(t['statistic'])} ({t['df']})"
+        rows.append([N.display_name(t["a"]), N.display_name(t["b"]), t["metric"],
+                     str(t.get("n", 0)), _num(t.get("mean_diff")), _num(t.get("sd_diff")),
+                     stat, _p(t.get("p_value")), _p(t.get("p_adjusted")),
+                     t.get("reason", "")])
+    return rows
+
+
 _EFFECT_NOTE = ("Effect size: d = Cohen's d of a Welch test, (mean A - mean B) / "
                 "sqrt((SD A^2 + SD B^2) / 2); r = rank-biserial correlation of a Mann-Whitney "
                 "test, 2U / (n A n B) - 1 (share of fold pairs A wins minus the share it loses).")
@@ -298,6 +331,15 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
                 _md_table(_PAIR_HEADER, _pairwise_rows(tests)), "", _EFFECT_NOTE]
     else:
         out.append("No comparisons.")
+    paired = stats.get("paired") or []
+    if paired:
+        alpha = float(stats.get("alpha", 0.05) or 0.05)
+        out += ["", "### Paired on the same folds, corrected for overlapping training sets "
+                "(not in the paper)", "", _PAIRED_NOTE, "",
+                f"Summary: baselines each model beats (paired, corrected, BH-adjusted p < "
+                f"{alpha:g}) out of those compared, and the largest adjusted p.", "",
+                pairwise_summary_markdown(paired, alpha), "", "All paired comparisons:", "",
+                _md_table(_PAIRED_HEADER, _paired_rows(paired))]
     out += ["", "### Factorial analysis (inference x structure)", "",
             "One observation per (proposed model, fold), so N = models x folds and the residual "
             "df is N - cells (54 for 6 models x 10 folds, as the paper's F tests); type II sums "

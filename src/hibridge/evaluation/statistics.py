@@ -39,6 +39,16 @@ deterministic within each structure (one-sided, unadjusted: the paper prescribes
 for the architecture comparisons), and the three pairwise structure comparisons within each
 inference (two-sided, BH over the three).
 
+**Paired on the same folds (not in the paper).** The paper's tests treat each model's folds
+as an independent sample, although every model is scored on the same folds, and the training
+parts of k folds overlap, so fold scores are neither independent between models nor within
+one. :func:`compare_paired_with_baselines` adds, beside them, the corrected resampled t-test
+of Nadeau and Bengio (2003): the per-fold differences ``d`` of a proposed model and a baseline,
+``t = mean(d) / sqrt((1/k + n_test/n_train) var(d))`` with ``k - 1`` degrees of freedom and
+``n_test/n_train = 1/(k - 1)`` for k folds (the variance inflation for overlapping training
+sets), one-sided, BH-adjusted over its own family. It is reported only; the stars follow the
+paper's tests.
+
 Degenerate input (identical values, zero variance, missing cells) never raises: the test is
 reported with ``applicable = False`` and a ``reason``.
 """
@@ -286,6 +296,86 @@ def compare_with_baselines(scores: Scores, proposed: Sequence[str], baselines: S
     return BaselineComparison(tests, table, family)
 
 
+@dataclass
+class PairedTest:
+    """``a`` vs ``b`` on ``metric`` over the folds both were scored on, by the corrected
+    resampled t-test (module docstring); one-sided, ``a`` hoped to be better."""
+
+    a: str
+    b: str
+    metric: str
+    n: int = 0                          # folds with a finite score for both
+    mean_diff: float | None = None      # mean of a - b over those folds
+    sd_diff: float | None = None
+    test_train_ratio: float | None = None
+    statistic: float | None = None      # the corrected t
+    df: int = 0
+    p_value: float | None = None
+    p_adjusted: float | None = None
+    correction: str = "fdr_bh"
+    applicable: bool = False
+    reason: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return jsonable({k: getattr(self, k) for k in self.__dataclass_fields__})
+
+
+def corrected_paired_test(a: Sequence[float], b: Sequence[float], *, test_train_ratio: float,
+                          label_a: str = "a", label_b: str = "b",
+                          metric: str = "") -> PairedTest:
+    """Nadeau and Bengio's corrected resampled t-test of ``a`` > ``b``, fold by fold
+    (``a[i]`` and ``b[i]`` scored on fold i; folds where either is NaN are left out)."""
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    r = PairedTest(label_a, label_b, metric, test_train_ratio=float(test_train_ratio))
+    if x.shape != y.shape or x.ndim != 1:
+        r.reason = f"the two models were scored on different folds ({x.size} and {y.size})"
+        return r
+    both = np.isfinite(x) & np.isfinite(y)
+    d = x[both] - y[both]
+    r.n = int(d.size)
+    if r.n:
+        r.mean_diff = float(d.mean())
+    if r.n < 2:
+        r.reason = f"{r.n} fold(s) with both scores: nothing to test"
+        return r
+    r.sd_diff, r.df = float(d.std(ddof=1)), r.n - 1
+    if r.sd_diff == 0:
+        r.reason = f"every fold differs by the same {r.mean_diff:.6g}: no variance to test"
+        return r
+    r.statistic = r.mean_diff / (r.sd_diff * np.sqrt(1.0 / r.n + test_train_ratio))
+    r.p_value = finite_or_none(stats.t.sf(r.statistic, r.df))
+    r.applicable = r.p_value is not None
+    r.reason = "paired folds, variance corrected for overlapping training sets"
+    return r
+
+
+def compare_paired_with_baselines(scores: Scores, proposed: Sequence[str],
+                                  baselines: Sequence[str],
+                                  metrics: Sequence[str] = HIT_METRICS, *,
+                                  family: str = "all") -> list[PairedTest]:
+    """:func:`corrected_paired_test` of every proposed model against every baseline on each
+    metric, with ``n_test/n_train = 1/(k - 1)`` for the k folds, BH-adjusted over all of them
+    (``family="all"``) or per metric, like :func:`compare_with_baselines`."""
+    if family not in ("all", "per-metric"):
+        raise ValueError(f"family must be 'all' or 'per-metric', not {family!r}")
+    tests: list[PairedTest] = []
+    for m in metrics:
+        for p in proposed:
+            for b in baselines:
+                if m not in scores.get(p, {}) or m not in scores.get(b, {}):
+                    continue
+                k = len(scores[p][m])
+                tests.append(corrected_paired_test(
+                    scores[p][m], scores[b][m], test_train_ratio=1.0 / max(k - 1, 1),
+                    label_a=p, label_b=b, metric=m))
+    groups = [tests] if family == "all" else [[t for t in tests if t.metric == m]
+                                              for m in metrics]
+    for group in groups:
+        for t, adj in zip(group, bh_adjust([t.p_value for t in group]), strict=True):
+            t.p_adjusted = adj
+    return tests
+
+
 # -- factorial analysis ----------------------------------------------------------------------
 
 
@@ -526,12 +616,15 @@ class StatisticsReport:
     factorial: dict[str, FactorialResult]
     post_hoc: list[TwoSampleTest]
     notes: list[str] = field(default_factory=list)
+    #: the paired, corrected tests beside the paper's (module docstring)
+    paired: list[PairedTest] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable({
             "alpha": self.alpha, "rule": self.rule, "baselines": self.baselines.to_dict(),
             "factorial": {m: f.to_dict() for m, f in self.factorial.items()},
-            "post_hoc": [t.to_dict() for t in self.post_hoc], "notes": self.notes})
+            "post_hoc": [t.to_dict() for t in self.post_hoc], "notes": self.notes,
+            "paired": [t.to_dict() for t in self.paired]})
 
 
 def run_statistics(scores: Scores, *, proposed: Sequence[str] | None = None,
@@ -554,4 +647,5 @@ def run_statistics(scores: Scores, *, proposed: Sequence[str] | None = None,
     factorial = {m: factorial_from_scores(scores, m, proposed, alpha=alpha) for m in metrics}
     ph = post_hoc({m: scores[m] for m in proposed}, factorial, alpha=alpha)
     rule = RULE.format(a=alpha, family=_FAMILY_TEXT[family])
-    return StatisticsReport(alpha, rule, comparison, factorial, ph, notes)
+    paired = compare_paired_with_baselines(scores, proposed, baselines, metrics, family=family)
+    return StatisticsReport(alpha, rule, comparison, factorial, ph, notes, paired)
