@@ -168,6 +168,10 @@ def test_params_are_the_paper_table_and_validated():
     for bad in ([16.7], [True], ["8"], "88"):
         with pytest.raises(ConfigError, match="'act_node' must be a list of layer widths"):
             GilletGNN(params={"act_node": bad})
+    assert GilletGNN(params={"act_node": np.array([4, 8])}).params["act_node"] == [4, 8]
+    for huge in ([2 ** 63], [10 ** 400]):  # a typo, refused before torch is asked for it
+        with pytest.raises(ConfigError, match="'act_node': a layer width must be <= 65,536"):
+            GilletGNN(params={"act_node": huge})
     with pytest.raises(ConfigError, match="unknown parameter 'lr'"):
         GilletGNN(params={"lr": 0.1})
 

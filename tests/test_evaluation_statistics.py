@@ -349,6 +349,11 @@ def test_corrected_paired_t_hand_computed():
     assert not S.corrected_paired_test([0.1, 0.2], [0.1], test_train_ratio=1).applicable
     same = S.corrected_paired_test([0.6, 0.7], [0.5, 0.6], test_train_ratio=1)
     assert not same.applicable and "differs by the same 0.1" in same.reason
+    # the same up to rounding (an SD of 1e-17, which would give t = 1e16) is the same
+    b10 = np.array([0.51, 0.54, 0.48, 0.56, 0.53, 0.50, 0.55, 0.52, 0.49, 0.57])
+    assert 0 < np.std(NORMAL_A - b10, ddof=1) < 1e-15
+    rounded = S.corrected_paired_test(NORMAL_A, b10, test_train_ratio=1 / 9)
+    assert not rounded.applicable and rounded.p_value is None
 
 
 def test_paired_tests_beside_the_papers_in_the_report():

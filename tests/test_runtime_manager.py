@@ -251,8 +251,9 @@ def test_bad_utterances(det_bundle: Any) -> None:
     for call in (lambda: m.handle_utterance("left", "caf\udce9"),
                  lambda: m.hear("left", "caf\udce9", 0.0, 1.0),
                  lambda: m.speech_started("l\ud800", 0.0)):
-        with pytest.raises(DataError, match=r"is not valid text: (byte 0xe9 at character 4 is "
-                                            r"not UTF-8|lone surrogate \\ud800 at character 2)"):
+        with pytest.raises(DataError, match=r": (the utterance: byte 0xe9 at character 4 is "
+                                            r"not UTF-8|the speaker's name: lone surrogate "
+                                            r"\\ud800 at character 2 is not valid unicode)$"):
             call()
     assert m.session.transcript == [] and m.turn_taking.pending is None
 

@@ -82,6 +82,17 @@ def test_two_names_address_the_group() -> None:
     assert p.addressee == "ALL"
 
 
+def test_a_name_spelt_decomposed_in_the_text_is_still_the_person() -> None:
+    """Speech-to-text may write "Zoe" + U+0308 in the text for the participant the session
+    knows as "Zoë": the rules and the tagger's text read it as that person."""
+    from hibridge.runtime.tagger import normalise_text
+
+    people = ["robot", "Max", "Zo\u00eb"]
+    said = "Zoe\u0308, what do you think?"
+    assert RuleBasedPerception().addressee("Max", said, [], people, "robot") == "Zo\u00eb"
+    assert normalise_text("Max", said, [], people, "robot").startswith("__other__,")
+
+
 def test_single_letter_names_are_not_words_of_the_text() -> None:
     """AMI's agents "A", "B", "C": the article "a" does not address A, nor "a ... c" ALL;
     names that short are not looked for, by the rules as by the tagger."""

@@ -73,6 +73,29 @@ def test_session_features_equal_the_batch_encoder(bundle: Any) -> None:
         s.observe(t)
 
 
+def test_a_name_spelt_decomposed_in_the_table_is_one_person_in_the_replay(bundle: Any) -> None:
+    """A table whose names are not in NFC ("Zoe" + U+0308) replays as the same conversation:
+    the session keeps one spelling of a name for its participants and for every turn it
+    observes, so the person keeps one slot (it had become a fourth person, refused)."""
+    conv = simulated().conversations[0]
+    old = conv.humans[0]
+    zoe = "Zoe\u0308"
+
+    def renamed(name: str | None) -> str | None:
+        return zoe if name == old else name
+
+    odd = replace(conv, turns=[replace(t, speaker=renamed(t.speaker),
+                                       addressee=renamed(t.addressee)) for t in conv.turns])
+    assert len(odd.humans) == 3 and zoe in odd.humans
+    res = replay(bundle, Dataset([odd]))
+    ref = replay(bundle, Dataset([conv]))
+    a, b = res.arrays(), ref.arrays()
+    assert len(res.points) == len(ref.points)
+    np.testing.assert_array_equal(a["p_speak"], b["p_speak"])
+    np.testing.assert_array_equal(a["proba"], b["proba"])
+    assert [p.behaviour for p in res.points] == [p.behaviour for p in ref.points]
+
+
 def test_rules_replay_perceives_human_turns_and_keeps_robot_turns(bundle: Any) -> None:
     ds = simulated()
     gold = replay(bundle, ds)

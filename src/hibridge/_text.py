@@ -28,4 +28,6 @@ def canonical_name(name: str) -> str:
     """A person's name in the one spelling the session keeps: stripped, and composed (NFC),
     since speech-to-text or a keyboard may send "Zoe" + U+0308 for "Zoë", and the two must be
     one person wherever the name comes in (the shell, the server, a library caller)."""
+    if not isinstance(name, str):
+        raise TypeError(f"a person's name must be a string, got {name!r}")
     return unicodedata.normalize("NFC", name.strip())

@@ -126,13 +126,22 @@ def _leaf(y: np.ndarray) -> np.ndarray:
                     dtype=np.int64)
 
 
+#: The widest layer a width may ask for (as the nets' ``hidden_units``): a typo, not a network.
+_MAX_WIDTH = 65_536
+
+
 def _to_list(v: Any, name: str) -> list[int]:
     """Layer widths read as the scalar settings are (``coerce_value``): 16.0 is 16, but 16.7,
     True and "16" are refused."""
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
     out = [coerce_value(w, int) for w in v] if isinstance(v, list | tuple) else [None]
     if any(w is None for w in out):
         raise ConfigError(f"gillet parameter {name!r} must be a list of layer widths, got "
                           f"{v!r}")
+    if any(w > _MAX_WIDTH for w in out):
+        raise ConfigError(f"gillet parameter {name!r}: a layer width must be <= "
+                          f"{_MAX_WIDTH:,}, got {v!r}")
     if not out or min(out) < 1:
         raise ConfigError(f"gillet parameter {name!r} must be non-empty positive widths")
     return out

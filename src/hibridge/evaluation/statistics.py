@@ -339,7 +339,9 @@ def corrected_paired_test(a: Sequence[float], b: Sequence[float], *, test_train_
         r.reason = f"{r.n} fold(s) with both scores: nothing to test"
         return r
     r.sd_diff, r.df = float(d.std(ddof=1)), r.n - 1
-    if r.sd_diff == 0:
+    # "the same difference on every fold" up to rounding (0.7 - 0.6 and 0.8 - 0.7 differ in
+    # the 17th digit): a t of 1e16 would be the rounding's, not the data's
+    if r.sd_diff <= 1e-12 * max(1.0, abs(r.mean_diff)):
         r.reason = f"every fold differs by the same {r.mean_diff:.6g}: no variance to test"
         return r
     r.statistic = r.mean_diff / (r.sd_diff * np.sqrt(1.0 / r.n + test_train_ratio))

@@ -149,7 +149,7 @@ class DialogueManager:
         for value, what_ in ((speaker, "the speaker's name"), (text, "the utterance")):
             problem = None if value is None else unicode_problem(value)
             if problem is not None:
-                raise DataError(f"{what_} is not valid text: {problem}")
+                raise DataError(f"{what_}: {problem}")
         if text is not None and not text.strip():
             raise DataError(f"{speaker}: empty utterance")
         s = self.session

@@ -60,6 +60,7 @@ recording the reason.
 from __future__ import annotations
 
 import re
+import unicodedata
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -134,7 +135,9 @@ class Perception(Protocol):
 
 
 def _normal(text: str) -> str:
-    return " ".join(text.lower().replace("’", "'").split())
+    """Lower case, one spelling of every letter (NFC: speech-to-text may send "Zoe" + U+0308
+    for "Zoë", whom the session knows composed), one kind of apostrophe, single spaces."""
+    return " ".join(unicodedata.normalize("NFC", text).lower().replace("’", "'").split())
 
 
 def _is_question(t: str) -> bool:
@@ -190,7 +193,7 @@ def _mentions(t: str, name: str, raw: str | None = None) -> bool:
     ``MIN_NAME_LENGTH`` letters or more)."""
     if len(name) < MIN_NAME_LENGTH or re.search(rf"\b{re.escape(name.lower())}\b", t) is None:
         return False
-    return raw is None or bool(name_spans(raw, name))
+    return raw is None or bool(name_spans(unicodedata.normalize("NFC", raw), name))
 
 
 class RuleBasedPerception:

@@ -439,10 +439,12 @@ class Session:
     def admit(self, speakers: Sequence[str]) -> None:
         """Refuse human ``speakers`` the session cannot take, before anything changes (a live
         utterance is checked when it is heard, not when its turn ends): the robot's name, ALL
-        or a look-alike of either, or more than ``MAX_HUMANS`` people in all."""
+        or a look-alike of either, or more than ``MAX_HUMANS`` people in all. Names are read
+        in their one spelling (:func:`hibridge._text.canonical_name`), as ``observe`` keeps
+        them."""
         with self._lock:
             new: list[str] = []
-            for sp in speakers:
+            for sp in map(canonical_name, speakers):
                 if sp == self.robot:
                     raise DataError(f"{sp!r} is the robot's name; a human turn needs a human "
                                     f"speaker")
@@ -454,7 +456,14 @@ class Session:
             self._check_room(new)
 
     def observe(self, turn: Turn) -> None:
-        """Add a finished turn (human or robot) to the state; constant work per turn."""
+        """Add a finished turn (human or robot) to the state; constant work per turn. Its
+        speaker and addressee are kept in their one spelling (``canonical_name``: stripped,
+        NFC), as the participants are, so a replayed table or a stored session whose names
+        are spelt otherwise (a decomposed "Zoë") still has one person per name."""
+        speaker = canonical_name(turn.speaker)
+        addressee = None if turn.addressee is None else canonical_name(turn.addressee)
+        if (speaker, addressee) != (turn.speaker, turn.addressee):
+            turn = dataclasses.replace(turn, speaker=speaker, addressee=addressee)
         if turn.dialogue_act not in FINE_ACTS:
             raise DataError(f"unknown dialogue act {turn.dialogue_act!r}; expected one of "
                             f"{', '.join(FINE_ACTS)}")
