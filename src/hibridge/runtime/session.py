@@ -330,6 +330,7 @@ class Session:
             if not hasattr(self.bundle, attr):
                 raise BundleError(f"{self.bundle!r} is not a hibridge bundle (no .{attr}); "
                                   f"load one with hibridge.models.bundle.load_bundle")
+        self.robot = canonical_name(self.robot)  # as every turn's speaker is read (observe)
         names = [canonical_name(str(p)) for p in (self.participants or ())]
         if any(not n for n in names) or len(set(names)) != len(names):
             raise DataError(f"participant names must be distinct and non-empty: {names}")
