@@ -255,26 +255,31 @@ class BaselineComparison:
                          "tests": [t.to_dict() for t in self.tests], "stars": self.stars})
 
 
+def _pairs(scores: Scores, proposed: Sequence[str], baselines: Sequence[str],
+           metrics: Sequence[str], family: str) -> list[tuple[str, str, str]]:
+    """(metric, proposed model, baseline) of every comparison both have scores for, in the
+    report's order; ``family`` checked ("all" or "per-metric")."""
+    if family not in ("all", "per-metric"):
+        raise ValueError(f"family must be 'all' or 'per-metric', not {family!r}")
+    return [(m, p, b) for m in metrics for p in proposed for b in baselines
+            if m in scores.get(p, {}) and m in scores.get(b, {})]
+
+
+def _bh_families(tests: Sequence[Any], metrics: Sequence[str], family: str) -> list[list[Any]]:
+    """The tests grouped as Benjamini-Hochberg corrects them: all at once, or per metric."""
+    return [list(tests)] if family == "all" else [[t for t in tests if t.metric == m]
+                                                  for m in metrics]
+
+
 def compare_with_baselines(scores: Scores, proposed: Sequence[str], baselines: Sequence[str],
                            metrics: Sequence[str] = HIT_METRICS, *, alpha: float = ALPHA,
                            family: str = "all") -> BaselineComparison:
     """Test every proposed model against every baseline on each metric (one-sided greater)."""
-    if family not in ("all", "per-metric"):
-        raise ValueError(f"family must be 'all' or 'per-metric', not {family!r}")
-    tests: list[TwoSampleTest] = []
-    for m in metrics:
-        for p in proposed:
-            for b in baselines:
-                if m not in scores.get(p, {}) or m not in scores.get(b, {}):
-                    continue
-                tests.append(compare_samples(scores[p][m], scores[b][m], alternative="greater",
-                                             alpha=alpha, label_a=p, label_b=b, metric=m,
-                                             family=f"baselines {family}"))
-    if family == "all":
-        _apply_bh(tests)
-    else:
-        for m in metrics:
-            _apply_bh([t for t in tests if t.metric == m])
+    tests = [compare_samples(scores[p][m], scores[b][m], alternative="greater", alpha=alpha,
+                             label_a=p, label_b=b, metric=m, family=f"baselines {family}")
+             for m, p, b in _pairs(scores, proposed, baselines, metrics, family)]
+    for group in _bh_families(tests, metrics, family):
+        _apply_bh(group)
     table: dict[str, dict[str, dict[str, Any]]] = {}
     for p in proposed:
         for m in metrics:
@@ -358,21 +363,11 @@ def compare_paired_with_baselines(scores: Scores, proposed: Sequence[str],
     """:func:`corrected_paired_test` of every proposed model against every baseline on each
     metric, with ``n_test/n_train = 1/(k - 1)`` for the k folds, BH-adjusted over all of them
     (``family="all"``) or per metric, like :func:`compare_with_baselines`."""
-    if family not in ("all", "per-metric"):
-        raise ValueError(f"family must be 'all' or 'per-metric', not {family!r}")
-    tests: list[PairedTest] = []
-    for m in metrics:
-        for p in proposed:
-            for b in baselines:
-                if m not in scores.get(p, {}) or m not in scores.get(b, {}):
-                    continue
-                k = len(scores[p][m])
-                tests.append(corrected_paired_test(
-                    scores[p][m], scores[b][m], test_train_ratio=1.0 / max(k - 1, 1),
-                    label_a=p, label_b=b, metric=m))
-    groups = [tests] if family == "all" else [[t for t in tests if t.metric == m]
-                                              for m in metrics]
-    for group in groups:
+    tests = [corrected_paired_test(scores[p][m], scores[b][m],
+                                   test_train_ratio=1.0 / max(len(scores[p][m]) - 1, 1),
+                                   label_a=p, label_b=b, metric=m)
+             for m, p, b in _pairs(scores, proposed, baselines, metrics, family)]
+    for group in _bh_families(tests, metrics, family):
         for t, adj in zip(group, bh_adjust([t.p_value for t in group]), strict=True):
             t.p_adjusted = adj
     return tests
