@@ -91,6 +91,13 @@ def test_a_name_spelt_decomposed_in_the_text_is_still_the_person() -> None:
     said = "Zoe\u0308, what do you think?"
     assert RuleBasedPerception().addressee("Max", said, [], people, "robot") == "Zo\u00eb"
     assert normalise_text("Max", said, [], people, "robot").startswith("__other__,")
+    # the rules and the tagger look for names in the same text: a curly apostrophe and
+    # doubled spaces as the typed name has them straight and single
+    for said, name in (("O\u2019Neil, where is the cafe?", "O'Neil"),
+                       ("Mary  Ann, where is the cafe?", "Mary Ann")):
+        people = ["robot", "Max", name]
+        assert RuleBasedPerception().addressee("Max", said, [], people, "robot") == name
+        assert normalise_text("Max", said, [], people, "robot").startswith("__other__,")
 
 
 def test_single_letter_names_are_not_words_of_the_text() -> None:

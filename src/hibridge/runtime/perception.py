@@ -134,10 +134,17 @@ class Perception(Protocol):
                  participants: Sequence[str], robot: str) -> Perceived: ...
 
 
+def cased_text(text: str) -> str:
+    """The text as perception reads it, case kept: one spelling of every letter (NFC:
+    speech-to-text may send "Zoe" + U+0308 for "Zoë", whom the session knows composed), one
+    kind of apostrophe, single spaces. Names are looked for in it (:func:`name_spans`), by
+    the rules and the tagger alike."""
+    return " ".join(unicodedata.normalize("NFC", text).replace("’", "'").split())
+
+
 def _normal(text: str) -> str:
-    """Lower case, one spelling of every letter (NFC: speech-to-text may send "Zoe" + U+0308
-    for "Zoë", whom the session knows composed), one kind of apostrophe, single spaces."""
-    return " ".join(unicodedata.normalize("NFC", text).lower().replace("’", "'").split())
+    """:func:`cased_text` in lower case: what the keyword rules read."""
+    return cased_text(text).lower()
 
 
 def _is_question(t: str) -> bool:
@@ -170,7 +177,8 @@ def is_cased(text: str) -> bool:
 
 
 def name_spans(raw: str, name: str, cased: bool | None = None) -> list[tuple[int, int]]:
-    """Where ``raw`` calls ``name``: every whole-word occurrence, in any case, except (1) any
+    """Where ``raw`` (:func:`cased_text` of an utterance) calls ``name``: every whole-word
+    occurrence, in any case, except (1) any
     name shorter than ``MIN_NAME_LENGTH`` (the article "a" is not participant "A"), (2) in
     cased text (``cased``, by default :func:`is_cased` of ``raw``) one not capitalised, so
     "where will the doctor be?" does not call a participant called Will, and (3) a name in
@@ -187,15 +195,6 @@ def name_spans(raw: str, name: str, cased: bool | None = None) -> list[tuple[int
             and not (word and _sentence_word(raw, m.start(), m.end()))]
 
 
-def _mentions(t: str, name: str, raw: str | None = None) -> bool:
-    """Whether the normalised text ``t`` names ``name`` (:func:`name_spans` of the original
-    text ``raw`` when it is given; without it, any whole-word occurrence of a name of
-    ``MIN_NAME_LENGTH`` letters or more)."""
-    if len(name) < MIN_NAME_LENGTH or re.search(rf"\b{re.escape(name.lower())}\b", t) is None:
-        return False
-    return raw is None or bool(name_spans(unicodedata.normalize("NFC", raw), name))
-
-
 class RuleBasedPerception:
     """Keyword / punctuation / turn-order rules (see the module docstring); deterministic,
     instant, offline."""
@@ -204,14 +203,16 @@ class RuleBasedPerception:
 
     def addressee(self, speaker: str, text: str, history: Sequence[Turn],
                   participants: Sequence[str], robot: str) -> str | None:
-        t = _normal(text)
+        raw = cased_text(text)
+        t = raw.lower()
         if _GROUP.search(t):
             return ALL
+        cased = is_cased(raw)
         others = [p for p in participants if p not in (speaker, robot)]
-        named = [p for p in others if _mentions(t, p, text)]
+        named = [p for p in others if name_spans(raw, p, cased)]
         if len(named) >= 2:
             return ALL
-        if _mentions(t, robot, text) or re.search(r"\brobot\b", t):
+        if name_spans(raw, robot, cased) or re.search(r"\brobot\b", t):
             return robot
         if len(named) == 1:
             return named[0]

@@ -32,7 +32,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import unicodedata
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +45,7 @@ from hibridge.runtime.perception import (
     Perceived,
     Perception,
     RuleBasedPerception,
+    cased_text,
     is_cased,
     name_spans,
 )
@@ -141,7 +141,7 @@ def normalise_text(speaker: str, text: str, history: Sequence[Turn],
     where the rule perception's does (:func:`hibridge.runtime.perception.name_spans`: in
     cased text only capitalised, never "Will you ..." for Will, never a name of one or two
     letters), and the robot is also called "robot"."""
-    t = " ".join(unicodedata.normalize("NFC", text).replace("’", "'").split())
+    t = cased_text(text)
     cased = is_cased(t)
     last = last_other_human(speaker, history, robot)
     for name in sorted({*participants, robot}, key=len, reverse=True):
