@@ -87,6 +87,8 @@ def test_set_params_with_an_unknown_name_is_a_typed_error():
                              "got 'big'"),
     ("mlp-ensemble", {"hidden": 2.5}, "hidden must be a non-negative int"),
     ("boosting", {"max_iter": -1}, "max_iter must be a non-negative int"),
+    # the shared settings are the common check's: its messages, and None is "no bound"
+    ("logreg", {"n_threads": 0}, "logreg: n_threads must be an integer >= 1 or None"),
     # 400 digits: neither a float nor an int any engine takes (was an OverflowError)
     ("logreg", {"C": 10 ** 400}, "logreg: C must be a non-negative float like its default"),
     ("boosting", {"max_iter": 10 ** 400}, "max_iter must be a non-negative int"),
@@ -97,6 +99,14 @@ def test_baseline_hyperparameters_are_config_errors(frame, name, params, message
     X, y, _ = frame
     with pytest.raises(ConfigError, match=message):
         make_estimator(name, **params).fit(X, y)
+
+
+def test_n_threads_none_is_no_bound_for_the_baselines_too(frame):
+    """``n_threads=None`` (no cap, as every estimator documents it) fits a baseline whose
+    engine's default is 1 thread; the engine's value loop had read it as an int."""
+    X, y, _ = frame
+    est = make_estimator("logreg", n_threads=None).fit(X, y)
+    assert est.engine_.params["n_threads"] is None
 
 
 def test_integers_are_accepted_for_float_hyperparameters(frame):

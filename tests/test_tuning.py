@@ -377,3 +377,8 @@ def test_base_params_of_a_baseline_take_the_estimators_keys_and_check_the_engine
     # a bad engine value is refused here, before any trial (it passed for logreg)
     with pytest.raises(ConfigError, match="logreg: C must be a non-negative float"):
         base_params("logreg", {}, {"C": "big"})
+    # the shared settings too, for a baseline and a network alike (they failed every trial)
+    with pytest.raises(ConfigError, match="logreg: seed must be an integer, got 'x'"):
+        base_params("logreg", {}, {"seed": "x"})
+    with pytest.raises(ConfigError, match="n_threads must be an integer >= 1 or None"):
+        base_params("flat-bayesian", {}, {"n_threads": 0})

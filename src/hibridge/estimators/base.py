@@ -221,6 +221,15 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _fraction(self) -> float:
         return 0.2
 
+    #: The hyperparameters every estimator shares, checked by :meth:`_check_common_params`
+    #: only (an engine's own value checks leave them alone).
+    COMMON_PARAMS: ClassVar[tuple[str, ...]] = ("seed", "n_threads")
+
+    def check_params(self) -> None:
+        """Refuse bad hyperparameter values now, as ``fit`` would before any work (the tuner
+        checks a study's fixed values so, instead of failing every trial)."""
+        self._check_common_params()
+
     def _check_common_params(self) -> None:
         """The hyperparameters every estimator shares, checked before anything is fitted: a
         ``seed`` of ``"x"`` would otherwise fail deep in the first split as a ValueError, and

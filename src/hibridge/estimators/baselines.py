@@ -32,7 +32,7 @@ from hibridge.models.params import coerce_value
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import JOINT_CLASSES
 
-#: Above any setting a baseline has (an int64; math.isfinite cannot take larger ints).
+#: Above any integer setting a baseline's engine can take (an int64).
 _LARGEST = 2**63
 
 
@@ -54,6 +54,8 @@ class BaselineEstimator(HibridgeEstimator):
         is a ConfigError naming the estimator, not a scikit-learn error from the engine."""
         out = {k: getattr(self, k) for k in self.engine_class.defaults}
         for k, default in self.engine_class.defaults.items():
+            if k in self.COMMON_PARAMS:  # _check_common_params' (n_threads=None: no bound)
+                continue
             if isinstance(default, bool):
                 typ: type = bool
             elif isinstance(default, numbers.Integral):
@@ -64,13 +66,22 @@ class BaselineEstimator(HibridgeEstimator):
                 continue  # lists and strings: the engine checks them
             v = out[k]
             read = coerce_value(v, typ)
-            if read is None or (typ is not bool and not (0 <= read < _LARGEST
-                                                         and math.isfinite(read))):
+            bad = read is None or (typ is float and not (read >= 0 and math.isfinite(read))) \
+                or (typ is int and not 0 <= read < _LARGEST)
+            if bad:
+                bound = " below 2**63" if typ is int else ""
                 raise ConfigError(f"{self.name}: {k} must be a non-negative "
-                                  f"{type(default).__name__} like its default {default!r}, "
-                                  f"got {v!r}")
+                                  f"{type(default).__name__}{bound} like its default "
+                                  f"{default!r}, got {v!r}")
             out[k] = read
         return out
+
+    def check_params(self) -> None:
+        """The common checks and the engine's own: its values are read as
+        :meth:`_engine_params` reads them, and the engine is built (Gillet's checks its
+        widths, dropouts and rates)."""
+        super().check_params()
+        self._make_engine(0)
 
     def _make_engine(self, seed: int) -> Any:
         return self.engine_class(seed=int(seed), params=self._engine_params())

@@ -92,11 +92,8 @@ def base_params(model: str, section: Mapping[str, Any], overrides: Mapping[str, 
     where = f"--params/--set for {model}"
     known = {k: v for k, v in values.items() if k in KEYS}
     values.update(validate_params(known, KEYS, where))
-    est = make_estimator(model, **values)  # a key this model does not take names the others
-    from hibridge.estimators.baselines import BaselineEstimator
-
-    if isinstance(est, BaselineEstimator):  # a baseline's engine reads and checks its values
-        est._make_engine(0)
+    # a key this model does not take names the others; a value is checked as fit checks it
+    make_estimator(model, **values).check_params()
     return tuple(sorted(values.items()))
 
 
