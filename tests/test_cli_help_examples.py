@@ -66,3 +66,16 @@ def test_python_dash_m_runs_the_same_command_line() -> None:
     bad = subprocess.run([sys.executable, "-m", "hibridge", "no-such-command"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "no-such-command" in bad.stderr
+
+
+@pytest.mark.parametrize("argv", [[], ["import"]])
+def test_a_bare_group_prints_its_help_and_no_empty_error(argv: list[str],
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    """``hibridge`` or ``hibridge import`` alone shows the help (as click does, exit 2); the
+    one-line usage error had added "error: ; see `hibridge --help`" below it."""
+    from hibridge.cli import main
+
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert "Usage: hibridge" in out and "error" not in err

@@ -117,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError:
             from click import ClickException
         if isinstance(e, ClickException):  # a usage error: one line too, with where to look
+            if not e.format_message().strip():  # a bare group: its help was printed
+                return e.exit_code
             ctx = getattr(e, "ctx", None)
             hint = f"; see `{ctx.command_path} --help`" if ctx is not None else ""
             _error(f"{e.format_message().rstrip('.')}{hint}")
