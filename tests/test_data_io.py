@@ -441,3 +441,21 @@ def test_strict_csv_reader_after_decoding_reports_both_on_their_lines() -> None:
     assert list(StrictCsvReader(text, "t.csv", found, ("a", "b"))) == [(2, ["1", "caf\ufffd"])]
     assert [(p.line, p.message[:18]) for p in found] == [(2, "not valid UTF-8: b"),
                                                          (3, "stray '\"' after a ")]
+
+
+def test_a_name_is_read_in_one_spelling(tmp_path: Path) -> None:
+    """A table that spells one person's name composed in one row and decomposed ("Zoe" +
+    U+0308) in another reads as one person, as the live session and the replay see her; a
+    decomposed spelling of the robot's name is a look-alike like a padded one."""
+    f = tmp_path / "t.csv"
+    f.write_text("conversation_id,turn,speaker,addressee,dialogue_act,start,end,text\n"
+                 "c,0,Zo\u00eb,robot,Small Talk,0,1,hi\n"
+                 "c,1,robot,Zoe\u0308,Small Talk,1,2,hello\n"
+                 "c,2,Zoe\u0308 ,robot,Comment,2,3,ok\n", encoding="utf-8")
+    conv = read_dataset(f).conversations[0]
+    assert list(conv.humans) == ["Zo\u00eb"]
+    assert {t.speaker for t in conv.turns} == {"Zo\u00eb", "robot"}
+    from hibridge.data.schema import is_lookalike
+
+    assert is_lookalike("Cafe\u0301", "Caf\u00e9") is True
+    assert is_lookalike("Caf\u00e9", "Caf\u00e9") is False

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from hibridge._atomic import atomic_open, atomic_write_text
+from hibridge._text import canonical_name
 from hibridge.data.schema import (
     COLUMNS,
     DEFAULT_ROBOT,
@@ -183,10 +184,10 @@ def _parse_record(rec: dict[str, Any], file: str, line: int,
     if not cid:
         problems.append(Problem(file, line, "empty conversation_id"))
     turn = _integer(rec.get("turn"), file, line, problems)
-    speaker = _text_field(rec.get("speaker")).strip()
+    speaker = canonical_name(_text_field(rec.get("speaker")))
     if not speaker:
         problems.append(Problem(file, line, "empty speaker"))
-    addressee = _text_field(rec.get("addressee")).strip() or None
+    addressee = canonical_name(_text_field(rec.get("addressee"))) or None
     raw_act = _text_field(rec.get("dialogue_act")).strip()
     if not raw_act:
         problems.append(Problem(
@@ -238,7 +239,7 @@ def _fast_csv(names: list[str]):
     isfinite = math.isfinite
 
     def parse(f: list[str], line: int) -> _Row | None:
-        cid, spk = f[i_cid].strip(), f[i_spk].strip()
+        cid, spk = f[i_cid].strip(), canonical_name(f[i_spk])
         raw_act = f[i_act]
         act = acts.get(raw_act)
         if act is None:
@@ -261,7 +262,7 @@ def _fast_csv(names: list[str]):
                 return None
             if not (isfinite(start) and isfinite(end)):
                 return None
-        return _Row(line, cid, turn, spk, f[i_adr].strip() or None, act, start, end,
+        return _Row(line, cid, turn, spk, canonical_name(f[i_adr]) or None, act, start, end,
                     f[i_text] if i_text is not None else "")
 
     return parse

@@ -12,6 +12,7 @@ import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
+from hibridge._text import canonical_name
 from hibridge.errors import DataError, Problem
 from hibridge.taxonomy import ALL, FINE_ACTS
 
@@ -141,18 +142,19 @@ def estimate_timings(turns: Sequence[Turn], words_per_second: float = WORDS_PER_
     return out
 
 
-
 def is_lookalike(name: str | None, of: str) -> bool:
-    """Whether ``name`` differs from ``of`` (the robot's name, or ALL) only by case or
-    surrounding spaces: it would become a person of its own (a slot, edges), so the table
-    reader and the live session both refuse it."""
-    return bool(name) and name != of and name.strip().casefold() == of.strip().casefold()
+    """Whether ``name`` differs from ``of`` (the robot's name, or ALL) only by case,
+    surrounding spaces or its unicode spelling (``canonical_name``): it would become a person
+    of its own (a slot, edges), so the table reader and the live session both refuse it."""
+    return bool(name) and name != of and \
+        canonical_name(name).casefold() == canonical_name(of).casefold()
 
 
 def all_lookalike_message(name: str) -> str:
     """What a look-alike of ALL is told, in a file and live alike."""
     return (f"{name!r} is a look-alike of {ALL} (the whole group); write {ALL} to address the "
             f"group (names are case-sensitive)")
+
 
 def check_conversation(conv: Conversation, file: str = "<memory>",
                        lines: Sequence[int] | None = None) -> list[Problem]:
