@@ -30,4 +30,5 @@ def canonical_name(name: str) -> str:
     one person wherever the name comes in (the shell, the server, a library caller)."""
     if not isinstance(name, str):
         raise TypeError(f"a person's name must be a string, got {name!r}")
-    return unicodedata.normalize("NFC", name.strip())
+    name = name.strip()
+    return name if name.isascii() else unicodedata.normalize("NFC", name)  # (a table's hot path)
