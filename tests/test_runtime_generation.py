@@ -234,6 +234,14 @@ def test_llm_utterance_to_a_stranger_or_too_long_falls_back_with_the_reason() ->
     assert out.source == "templates"
     assert out.fallback_reason == ("LLM generation failed (the utterance is 899 characters "
                                    "long (at most 600)); used the templates")
+    # the utterance names the stranger by the perception's rule: "Will you ..." opening a
+    # sentence is the verb, so a stray ADDRESSEE line "Will" is no reason to fall back
+    out = LLMGenerator(FakeChat("ADDRESSEE: Will\nUTTERANCE: Will you follow me, Alice?"),
+                       TemplateGenerator("mall")).generate(req("Answer", "Alice"))
+    assert (out.source, out.addressee) == ("llm", "Alice")
+    out = LLMGenerator(FakeChat("ADDRESSEE: Will\nUTTERANCE: Come with me, Will."),
+                       TemplateGenerator("mall")).generate(req("Answer", "Alice"))
+    assert out.source == "templates" and "addresses 'Will'" in (out.fallback_reason or "")
 
 
 @pytest.mark.parametrize(("scenario", "words"), [("tutor", "study group"),

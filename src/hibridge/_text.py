@@ -32,3 +32,9 @@ def canonical_name(name: str) -> str:
         raise TypeError(f"a person's name must be a string, got {name!r}")
     name = name.strip()
     return name if name.isascii() else unicodedata.normalize("NFC", name)  # (a table's hot path)
+
+
+def unquote(text: str) -> str:
+    """``text`` without the quotes and markdown a language model wraps around a value
+    (``**Bruno**``, ``"Hello"``, curly quotes), for every reply hibridge parses."""
+    return text.strip().strip("*_`'\"“”").strip()

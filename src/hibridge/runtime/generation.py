@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
+from hibridge._text import unquote
 from hibridge.data.schema import Turn
 from hibridge.errors import ConfigError, HibridgeError
 from hibridge.llm import ChatBackend
@@ -537,12 +538,6 @@ _LABEL = re.compile(r"^[\s*_`#>-]*(ADDRESSEE|UTTERANCE)[\s*_`]*:[\s*_`]*(.*)$", 
 _ANY_LABEL = re.compile(r"^[\s*_`#>-]*[A-Za-z][A-Za-z ]{0,24}[*_`]*:(\s|$)")
 
 
-def _unquote(text: str) -> str:
-    """``text`` without the quotes and markdown a model wraps around a value."""
-    return text.strip().strip("*_`'\"“”").strip()
-
-
-
 class LLMGenerator:
     """Prompts an LLM with the dialogue act, the addressee and the current speakers (paper
     Step 7); falls back to ``TemplateGenerator`` on any failure."""
@@ -603,7 +598,7 @@ class LLMGenerator:
             if not ln.strip() or _ANY_LABEL.match(ln):
                 break
             body.append(ln)
-        text = _unquote(" ".join(" ".join(body).split()))
+        text = unquote(" ".join(" ".join(body).split()))
         if not text:
             raise ValueError(f"no UTTERANCE line in {reply.strip()[:80]!r}")
         if len(text) > MAX_LLM_UTTERANCE_CHARS:
@@ -611,12 +606,13 @@ class LLMGenerator:
                              f"{MAX_LLM_UTTERANCE_CHARS})")
         addressee = r.addressee
         if r.addressee != ALL and addr_line is not None:
-            name = _unquote(addr_line.group(2)).rstrip(".").strip()
+            from hibridge.runtime.perception import cased_text, name_spans
+
+            name = unquote(addr_line.group(2)).rstrip(".").strip()
             lookup = {s.lower(): s for s in r.speakers}
             if name.lower() in lookup:
                 addressee = lookup[name.lower()]
-            elif name and name.upper() != ALL and re.search(
-                    rf"\b{re.escape(name.lower())}\b", text.lower()):
+            elif name and name.upper() != ALL and name_spans(cased_text(text), name):
                 raise ValueError(f"the utterance addresses {name!r}, who is not one of the "
                                  f"current speakers ({', '.join(r.speakers) or 'none'})")
         return addressee, text

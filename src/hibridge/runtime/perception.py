@@ -65,6 +65,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+from hibridge._text import unquote
 from hibridge.data.schema import Turn
 from hibridge.errors import HibridgeError
 from hibridge.llm import ChatBackend
@@ -342,7 +343,7 @@ class LLMPerception:
     @staticmethod
     def _parse_line(line: str, speaker: str, participants: Sequence[str],
                     robot: str) -> tuple[str, str]:
-        act_s, addr_s = (s.strip().strip("*`'\".") for s in line.split("|", 1))
+        act_s, addr_s = (unquote(s).strip(".") for s in line.split("|", 1))
         act = canonical_act(act_s.replace("-", " "))
         if act is None:
             raise ValueError(f"unknown dialogue act {act_s!r}")
