@@ -34,7 +34,7 @@ from hibridge._plotting import step_above, step_below
 from hibridge.evaluation import names as N
 from hibridge.evaluation.metrics import ECE_BINS, reliability_curve
 from hibridge.evaluation.results import Predictions, Results, load_predictions, load_results
-from hibridge.evaluation.statistics import compare_paired_with_baselines, run_statistics
+from hibridge.evaluation.statistics import run_statistics
 from hibridge.progress import ProgressCallback, ticker
 
 DECIMALS = 4
@@ -81,11 +81,13 @@ def statistics_of(results: Results) -> dict[str, Any]:
     if not results.statistics:
         return run_statistics(results.scores()).to_dict()
     out = dict(results.statistics)
-    if "paired" not in out:
-        names = [m for m in results.models() if m != "gate"]
-        out["paired"] = [t.to_dict() for t in compare_paired_with_baselines(
-            results.scores(), [m for m in names if N.is_proposed(m)],
-            [m for m in names if not N.is_proposed(m)])]
+    if "paired" not in out:  # the same comparisons and family as the stored tests
+        stored = out.get("baselines") or {}
+        tests = stored.get("tests") or []
+        out["paired"] = [t.to_dict() for t in run_statistics(
+            results.scores(), proposed=list(dict.fromkeys(t["a"] for t in tests)) or None,
+            baselines=list(dict.fromkeys(t["b"] for t in tests)) or None,
+            family=stored.get("family", "all")).paired]
     return out
 
 
