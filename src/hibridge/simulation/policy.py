@@ -270,6 +270,7 @@ class RulePolicy:
     speak: np.ndarray = field(init=False, repr=False, compare=False)
     classes: np.ndarray = field(init=False, repr=False, compare=False)
 
+    #: the rules read the interaction features too (the same attribute as a Policy's)
     interactions = True
 
     def __post_init__(self) -> None:
@@ -285,7 +286,7 @@ class RulePolicy:
 
     def features(self, X: np.ndarray) -> np.ndarray:
         """The inputs the rules read, (n, 26), for raw states X."""
-        return _features(X, interactions=True)
+        return _features(X, self.interactions)
 
     def probabilities(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact ``p(speak | x)`` (n,) and ``p(joint class | x)`` (n, 10) for raw states X."""
