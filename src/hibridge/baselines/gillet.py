@@ -84,7 +84,7 @@ from hibridge.baselines.gillet_graph import (
 from hibridge.baselines.gillet_nets import ActNet, AddresseeNet
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.features import N_SLOTS, SPEAKER_VALUES, Standardizer
-from hibridge.models.params import coerce_value
+from hibridge.models.params import MAX_SIZES, coerce_value
 from hibridge.models.training import bounded_threads, stratified_split
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class, split_joint
@@ -126,8 +126,9 @@ def _leaf(y: np.ndarray) -> np.ndarray:
                     dtype=np.int64)
 
 
-#: The widest layer a width may ask for (as the nets' ``hidden_units``): a typo, not a network.
-_MAX_WIDTH = 65_536
+#: The widest layer a width may ask for: the nets' ``hidden_units`` bound (a typo, not a
+#: network).
+_MAX_WIDTH = MAX_SIZES["hidden_units"]
 
 
 def _to_list(v: Any, name: str) -> list[int]:
