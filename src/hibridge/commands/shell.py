@@ -18,6 +18,10 @@ from hibridge._text import unicode_problem
 from hibridge.commands._console import console, err_console
 from hibridge.commands.runtime import SCENARIO_CHOICES
 from hibridge.errors import ConfigError, HibridgeError, error_message
+from hibridge.taxonomy import JOINT_CLASSES
+
+#: The widest built-in class name (Acknowledgement|INDIVIDUAL): the bar chart's name column.
+_NAME_WIDTH = max(map(len, JOINT_CLASSES))
 
 HELP = """\
 Type one finished turn per line as `name: text`, e.g. `alice: where is the cafeteria?`.
@@ -59,11 +63,9 @@ def _render(out: Any, console_: Any, announced: set[str] | None = None) -> None:
     verdict = "[bold green]speak[/]" if d.speak else "[dim]stay silent[/]"
     console_.print(f"  p(speak) = {d.p_speak:.3f} (threshold {d.threshold:.2f}) -> {verdict}"
                    f"   [dim]{d.latency_ms:.1f} ms[/]")
-    from hibridge.taxonomy import JOINT_CLASSES
-
-    # one column for the names (the longest, Acknowledgement|INDIVIDUAL, is 26 characters),
-    # so every bar starts at the same place
-    name_width = max(24, *(len(c) for c in JOINT_CLASSES), *(len(c) for c, _ in d.top))
+    # one column for the names, so every bar starts at the same place (a user hierarchy's
+    # classes may be longer than the built-in ones)
+    name_width = max(_NAME_WIDTH, *(len(c) for c, _ in d.top))
     for cls, p in d.top:
         width = int(round(p * 30))
         console_.print(f"    {escape(cls):<{name_width}} {'█' * width:<30} {p:6.1%}")
