@@ -140,9 +140,9 @@ def record_latency(bundle: Any, lengths: tuple[int, ...] = (10, 300, 1000), n: i
         while todo:
             o = m.handle_utterance("left" if i % 2 == 0 else "right", lines[i % 4], t, t + 1.0)
             t, i = (o.robot.turn.end if o.robot else t + 1.0) + 2.5, i + 1
-            t0 = time.perf_counter()
-            export_session(m, record, checked=True)
-            if m.session.n_turns >= todo[0]:
+            if m.session.n_turns >= todo[0]:  # each export is a whole rewrite: only timed ones
+                t0 = time.perf_counter()
+                export_session(m, record, checked=True)
                 times.append((time.perf_counter() - t0) * 1000.0)
                 if len(times) == n:
                     out.append({"turns": todo.pop(0), "n": n, "p50": _pct(times, 50),
