@@ -235,8 +235,10 @@ def save_model_dir(directory: str | Path, kind: str, config: Mapping[str, Any],
 
 
 def check_format(value: Any, where: str, name: str = FORMAT_NAME,
-                 version: int = FORMAT_VERSION) -> None:
-    """Accept ``name/<v>`` with v <= version; explain anything else."""
+                 version: int = FORMAT_VERSION, oldest: int = 1,
+                 too_old: str | None = None) -> int:
+    """Accept ``name/<v>`` with ``oldest`` <= v <= version and return v; explain anything
+    else (``too_old``: what to say of a version below ``oldest``)."""
     if not isinstance(value, str) or "/" not in value or value.split("/", 1)[0] != name:
         raise BundleError(f"{where} is not a {name} file (format {value!r})")
     try:
@@ -248,6 +250,10 @@ def check_format(value: Any, where: str, name: str = FORMAT_NAME,
                           f"reads up to {name}/{version}: upgrade hibridge")
     if v < 1:
         raise BundleError(f"{where}: unsupported format {value!r}")
+    if v < oldest:
+        raise BundleError(too_old or f"{where}: format {value} is older than this hibridge "
+                                     f"reads ({name}/{oldest} and later)")
+    return v
 
 
 def read_json(path: Path, what: str) -> dict[str, Any]:

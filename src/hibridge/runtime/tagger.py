@@ -405,11 +405,10 @@ def load_tagger(directory: str | Path) -> Tagger:
         raise BundleError(f"{d} is not a tagger directory (it does not exist)")
     doc = read_json(d / TAGGER_FILE, "hibridge tagger")
     check_format(doc.get("format"), str(d / TAGGER_FILE), TAGGER_FORMAT_NAME,
-                 TAGGER_FORMAT_VERSION)
-    if doc["format"] != f"{TAGGER_FORMAT_NAME}/{TAGGER_FORMAT_VERSION}":
-        raise BundleError(f"{d} is a tagger of an older hibridge ({doc['format']}), which read "
-                          f"participants' names in the text differently; train it again with "
-                          f"hibridge train-tagger DATA --out {d} --force")
+                 TAGGER_FORMAT_VERSION, oldest=TAGGER_FORMAT_VERSION,
+                 too_old=f"{d} is a tagger of an older hibridge ({doc.get('format')}), which "
+                         f"read participants' names in the text differently; train it again "
+                         f"with hibridge train-tagger DATA --out {d} --force")
     cfg = doc.get("config")
     if not isinstance(cfg, dict) or sha256_json(cfg) != doc.get("config_sha256"):
         raise BundleError(f"{d} was modified: checksum mismatch for the config in "
