@@ -21,8 +21,6 @@ from hibridge.evaluation.names import OFFLINE_BASELINES
 from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
 from hibridge.models.params import DEFAULT_PRESET, PRESETS
 
-SPRING = _common.SPRING
-
 
 def main() -> None:
     ap = _common.parser(__doc__)
@@ -36,8 +34,7 @@ def main() -> None:
     ap.add_argument("--baselines", action="store_true",
                     help=f"also run the offline baselines ({', '.join(OFFLINE_BASELINES)})")
     args = ap.parse_args()
-    if not SPRING.is_dir():
-        _common.fail(f"SPRING data not found at {SPRING}")
+    _common.require_real(["spring"])
     _common.limit_threads()
     progress = _common.Progress()
     dataset = _common.spring_dataset()

@@ -22,8 +22,6 @@ import _common
 
 from hibridge.estimators import PROPOSED
 
-SPRING = _common.SPRING
-
 
 def _spin(stop: mp.Event) -> None:  # type: ignore[valid-type]
     x = 0
@@ -50,8 +48,7 @@ def main() -> None:
                     help="processes spinning on the CPU during the busy run (default: the "
                          "number of cores, %(default)s)")
     a = ap.parse_args()
-    if not SPRING.is_dir():
-        _common.fail(f"SPRING data not found at {SPRING}")
+    _common.require_real(["spring"])
     _common.limit_threads()
     progress = _common.Progress()
     from hibridge.estimators import behaviour_frame
