@@ -11,6 +11,7 @@ from pathlib import Path
 import typer
 
 from hibridge import __version__
+from hibridge.commands._examples import add_examples
 from hibridge.errors import HibridgeError
 
 #: Command modules, each exposing ``register(app: typer.Typer) -> None``.
@@ -54,8 +55,6 @@ def _root(
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"hibridge.commands.{_name}").register(app)
-
-from hibridge.commands._examples import add_examples  # noqa: E402
 
 add_examples(app)
 
