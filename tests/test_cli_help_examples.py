@@ -52,6 +52,19 @@ def test_help_ends_with_parsable_examples(path: str, capsys: pytest.CaptureFixtu
         cmd.make_context(path, list(words), resilient_parsing=False)
 
 
+@pytest.mark.parametrize("path", sorted(EXAMPLES))
+def test_examples_read_whole_in_an_80_column_terminal(path: str,
+                                                     capsys: pytest.CaptureFixture[str],
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each example fits the help panel of an 80-column terminal on one line: wrapped, the
+    second line of one looked like an example of its own."""
+    monkeypatch.setenv("COLUMNS", "80")
+    assert main([*path.split(), "--help"]) == 0
+    out = capsys.readouterr().out
+    for line in EXAMPLES[path]:
+        assert len(line) <= 76 and line in out, line
+
+
 def test_python_dash_m_runs_the_same_command_line() -> None:
     """``python -m hibridge`` (no scripts directory on the PATH) is the ``hibridge`` CLI: its
     version, and a usage error's exit code and one-line message."""
