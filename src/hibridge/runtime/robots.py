@@ -268,7 +268,10 @@ class HTTPRobot:
     def _post(self, path: str, payload: dict[str, Any]) -> None:
         """One command. The whole reply must arrive within ``timeout`` s (httpx's timeout is
         per read, which a robot sending a byte at a time never trips, and the session waits
-        on every command); a Misty reply ``{"status": "Failed"}`` is a failure too."""
+        on every command): a reply still coming after that is refused at its next chunk, so
+        the session waits at most about twice ``timeout`` (the last read's own timeout),
+        where the LLM client, whose replies take seconds, reads in a worker thread to stop
+        exactly at its deadline. A Misty reply ``{"status": "Failed"}`` is a failure too."""
         url = f"{self.base_url}{path}"
         t_end = self._clock() + self.timeout
         late = RobotError(f"robot at {url} did not answer within {self.timeout:g} s; check "
