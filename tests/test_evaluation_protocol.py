@@ -12,7 +12,7 @@ import pytest
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
 from hibridge.errors import ConfigError
-from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
+from hibridge.evaluation.protocol import ProtocolSettings, code_fingerprint, run_protocol
 from hibridge.evaluation.report import render_report
 from hibridge.evaluation.results import load_results, read_folds_csv
 from hibridge.simulation import simulate
@@ -240,6 +240,8 @@ def test_evaluate_cli_end_to_end(small, tmp_path, capsys):
     results = load_results(out)
     assert sorted(results.models()) == ["flat-deterministic", "gate", "prior"]
     assert results.n_folds == 3
+    assert results.code == code_fingerprint()  # the report can tell older numbers
+    assert "computed by hibridge" not in (out / "report.md").read_text()
     assert {m: s["hit@1"]["n"] for m, s in results.summary().items() if "hit@1" in s} == {
         "flat-deterministic": 3, "prior": 3}
     assert any("max_epochs=4" in d for d in results.deviations_from_paper)

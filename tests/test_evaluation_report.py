@@ -417,3 +417,26 @@ def test_a_mean_over_fewer_folds_says_so(tmp_path):
     assert rows["gillet"][0].plain() == cell
     assert "[9/10 folds]" in metric_table_markdown(r, ["gate"], ["roc_auc"])
     assert "[9/10 folds]" in table1_latex(r)
+
+
+def test_report_says_when_another_code_computed_the_numbers(tmp_path, capsys):
+    """The report re-renders stored numbers: results of other model code (or of a file that
+    did not record it) are flagged in report.md and by `hibridge report`; this code's are not."""
+    from hibridge.cli import main
+    from hibridge.evaluation.protocol import code_fingerprint
+
+    mine = code_fingerprint()
+    for code, stale in ((mine, False), ("0123456789ab", True), ("", True)):
+        r = _fabricated()
+        r.code = code
+        save_results(r, tmp_path)
+        assert load_results(tmp_path).code == code  # round trip
+        assert main(["report", str(tmp_path), "--quiet"]) == 0
+        out = capsys.readouterr().out
+        md = (tmp_path / "report.md").read_text()
+        assert ("computed by hibridge" in md) is stale
+        assert ("note: These numbers were computed" in out) is stale
+        if stale:
+            assert f"this is hibridge 0.1.0 (model code {mine})" in md
+            assert ("model code 0123456789ab" in md) is bool(code)
+            assert "did not record" in md or code

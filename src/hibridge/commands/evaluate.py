@@ -56,14 +56,18 @@ def report(
     Uses the stored per-fold numbers, statistics and out-of-fold predictions; nothing is
     retrained. Prints the Table-1 summary and the written files.
     """
-    from hibridge.evaluation.report import render_report
+    from hibridge.evaluation.report import render_report, stale_code_note
     from hibridge.evaluation.results import load_results
     from hibridge.outputs import check_output_dir
 
     check_output_dir(directory, "results directory")
     with progress_bars(enabled=not quiet) as cb:
         written = render_report(directory, progress=cb)
-    print_table1(load_results(directory))
+    results = load_results(directory)
+    print_table1(results)
+    stale = stale_code_note(results)
+    if stale:
+        console.print(f"[yellow]note:[/yellow] {stale}", highlight=False, soft_wrap=True)
     console.print(f"\nreport: {written[0]}", highlight=False, soft_wrap=True)
     for p in written[1:]:
         console.print(f"  wrote {p}", highlight=False, soft_wrap=True)

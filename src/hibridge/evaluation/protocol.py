@@ -443,7 +443,8 @@ def collect(dataset: Dataset, dp: DecisionPoints, folds: Sequence[tuple[np.ndarr
     results = Results(settings=settings.identity() | {"workers": settings.workers},
                       dataset=_dataset_summary(dataset, dp),
                       deviations_from_paper=settings.deviations_from_paper(),
-                      folds=fold_summary(folds, dp.behaviour, dp.conversation_id))
+                      folds=fold_summary(folds, dp.behaviour, dp.conversation_id),
+                      code=str(store.settings.get("code", "")))
     seconds: dict[str, float] = {}
     for entry in store.entries():
         if entry.model not in settings.models or entry.fold >= len(folds):

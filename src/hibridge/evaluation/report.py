@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from hibridge import __version__
 from hibridge._atomic import atomic_write_bytes, atomic_write_text
 from hibridge._plotting import step_above, step_below
 from hibridge.evaluation import names as N
@@ -819,13 +820,34 @@ FIGURE_CAPTIONS: dict[str, str] = {
 }
 
 
+def stale_code_note(results: Results) -> str | None:
+    """Why the stored numbers may not be what this code computes, or None when the results
+    were computed by this model code. The report only re-renders stored numbers, so a file
+    written by another version (or before the code was recorded) says so instead of passing
+    its numbers off as this version's."""
+    from hibridge.evaluation.protocol import code_fingerprint
+
+    mine = code_fingerprint()
+    if results.code == mine:
+        return None
+    made = (f"model code {results.code}" if results.code
+            else "model code it did not record: written before results files stored it")
+    return (f"These numbers were computed by hibridge {results.version or '?'} ({made}); this "
+            f"is hibridge {__version__} (model code {mine}). They are shown as stored; run "
+            "`hibridge evaluate` again into a new --out to recompute them with this code.")
+
+
 def report_markdown(results: Results, statistics: Mapping[str, Any],
                     figures: Sequence[Path], directory: Path,
                     missing_figures: Sequence[str] = ()) -> str:
     """The full ``report.md`` text."""
     models = _behaviour_models(results)
     out = ["# hibridge offline evaluation report", ""]
-    out.append(f"Created {results.created} with hibridge {results.version}.")
+    code = f" (model code {results.code})" if results.code else ""
+    out.append(f"Created {results.created} with hibridge {results.version}{code}.")
+    stale = stale_code_note(results)
+    if stale:
+        out += ["", f"> **Note:** {stale}"]
     if results.dataset:
         out += ["", "## Dataset", "", dataset_markdown(results.dataset)]
     if results.settings:

@@ -75,6 +75,9 @@ class Results:
     created: str = field(default_factory=lambda: time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                time.gmtime()))
     version: str = __version__
+    #: :func:`hibridge.evaluation.protocol.code_fingerprint` of the code that computed the
+    #: numbers ("" in a results file written before it was stored)
+    code: str = ""
 
     # -- building ------------------------------------------------------------------------
 
@@ -140,8 +143,9 @@ class Results:
         per_fold = {m: {k: [fv.get(f, float("nan")) for f in range(n)] for k, fv in by.items()}
                     for m, by in self.per_fold.items()}
         return jsonable({
-            "format": RESULTS_FORMAT, "hibridge": self.version, "created": self.created,
-            "settings": self.settings, "dataset": self.dataset, "folds": self.folds,
+            "format": RESULTS_FORMAT, "hibridge": self.version, "code": self.code,
+            "created": self.created, "settings": self.settings, "dataset": self.dataset,
+            "folds": self.folds,
             "per_fold": per_fold, "summary": self.summary(), "statistics": self.statistics,
             "deviations_from_paper": self.deviations_from_paper, "timings": self.timings,
             "tuned": self.tuned,
@@ -164,7 +168,8 @@ class Results:
                        deviations_from_paper=[str(s) for s in d.get("deviations_from_paper", [])],
                        timings=dict(d.get("timings", {})), folds=list(d.get("folds", [])),
                        tuned={str(k): dict(v) for k, v in (d.get("tuned") or {}).items()},
-                       created=str(d.get("created", "")), version=str(d.get("hibridge", "")))
+                       created=str(d.get("created", "")), version=str(d.get("hibridge", "")),
+                       code=str(d.get("code") or ""))
         except (AttributeError, TypeError, ValueError) as e:
             raise DataError(Problem(source, None, f"malformed results file: {e}")) from e
 
