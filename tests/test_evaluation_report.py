@@ -440,3 +440,20 @@ def test_report_says_when_another_code_computed_the_numbers(tmp_path, capsys):
             assert f"this is hibridge 0.1.0 (model code {mine})" in md
             assert ("model code 0123456789ab" in md) is bool(code)
             assert "did not record" in md or code
+
+
+def test_results_without_code_take_it_from_the_run_checkpoints(tmp_path):
+    """A results.json written before it stored its code reads the code of its run.json (the
+    checkpoints' code, refused on resume if it differs); without one it stays unknown."""
+    from hibridge.evaluation.report import stale_code_note
+
+    save_results(_fabricated(), tmp_path)
+    assert load_results(tmp_path).code == ""
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "run.json").write_text('{"format": 1, "settings": '
+                                                       '{"code": "0123456789ab"}}')
+    r = load_results(tmp_path)
+    assert r.code == "0123456789ab"
+    assert "model code 0123456789ab" in stale_code_note(r)
+    (tmp_path / "checkpoints" / "run.json").write_text("{not json")
+    assert load_results(tmp_path).code == ""

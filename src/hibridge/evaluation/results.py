@@ -538,7 +538,22 @@ def load_results(directory: str | Path) -> Results:
         raise DataError(Problem(str(p), e.lineno, f"invalid JSON: {e.msg}")) from None
     except UnicodeDecodeError as e:
         raise DataError(Problem(str(p), None, f"not UTF-8 text ({e.reason})")) from None
-    return Results.from_dict(data, source=str(p))
+    results = Results.from_dict(data, source=str(p))
+    if not results.code:
+        results.code = _checkpointed_code(d)
+    return results
+
+
+def _checkpointed_code(directory: Path) -> str:
+    """The model code recorded by the run's checkpoints (``run.json``), "" when there is none:
+    a results file written before results files stored the code was collected from
+    checkpoints that did (a resume with other code is refused, so it is every fold's)."""
+    try:
+        stored = json.loads((directory / CHECKPOINT_DIR / "run.json").read_text(encoding="utf-8"))
+        code = stored["settings"]["code"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    return code if isinstance(code, str) else ""
 
 
 def load_predictions(directory: str | Path) -> Predictions | None:
