@@ -267,3 +267,75 @@ def test_sparse_input_says_how_to_make_it_dense():
     # the dense array it asks for works
     np.testing.assert_allclose(est.predict_proba(sparse.csr_matrix(X.to_numpy()).toarray()),
                                est.predict_proba(X))
+
+
+def test_a_hierarchy_listing_its_leaves_in_another_order_trains_the_classes_it_names(
+        spring_frames, tmp_path):
+    """Labels are indices into JOINT_CLASSES; a tree listing its leaves INDIVIDUAL first used
+    to read index 0 (Question|ALL) as its own first leaf (Question|INDIVIDUAL), so
+    p(Question|ALL) came out as the Question|INDIVIDUAL path's probability. Every column must
+    be the product of the head probabilities along the path of the class it names."""
+    from hibridge.estimators import BehaviourNet
+    from hibridge.taxonomy import LEAVES, Hierarchy, joint_class
+
+    (X, y, _), _ = spring_frames
+    spec = {"SPEAK": {a: {leaf: joint_class(leaf, a) for leaf in LEAVES}
+                      for a in ("INDIVIDUAL", "ALL")}}
+    mine = Hierarchy.from_spec("addr2", spec)
+    assert mine.classes[0] == "Question|INDIVIDUAL"
+    est = BehaviourNet(structure=mine, max_epochs=3, aug_copies=0, n_members=1,
+                       prior_mix=False, linear_mix=False, tail_keep=0).fit(X, y)
+    proba, heads = est.predict_proba(X[:40]), est.head_proba(X[:40])
+    assert set(heads) == {"SPEAK", "INDIVIDUAL", "ALL"}
+    for col, c in enumerate(est.classes_):
+        along = np.prod([heads[h][:, k] for h, k in mine.decisions(c)], axis=0)
+        np.testing.assert_allclose(proba[:, col], along, atol=1e-6, err_msg=c)
+    # trained in the order of the columns; the argument itself is kept as given (clone)
+    assert est.hierarchy.classes == JOINT_CLASSES and est.get_params()["structure"] is mine
+    est.save(tmp_path / "m")
+    back = load_estimator(tmp_path / "m")
+    # the children keep their order through the file (it was written with sorted keys, so
+    # the reloaded tree read the SPEAK head's INDIVIDUAL column as ALL)
+    assert back.hierarchy.nodes["SPEAK"].children == ("INDIVIDUAL", "ALL")
+    np.testing.assert_array_equal(back.predict_proba(X[:40]), proba)
+    for h, p in back.head_proba(X[:40]).items():
+        np.testing.assert_array_equal(p, heads[h])
+    unc = back.predict_uncertainty(X[:40])
+    np.testing.assert_array_equal(unc.head_proba["ALL"], heads["ALL"])
+
+
+def test_an_engine_trained_over_another_class_order_is_refused_at_load():
+    from types import SimpleNamespace
+
+    from hibridge.errors import BundleError
+    from hibridge.estimators.base import check_engine_hierarchy
+    from hibridge.taxonomy import builtin_hierarchy
+
+    est = make_estimator("addressee-first-deterministic")
+    h = builtin_hierarchy("addressee-first")
+    check_engine_hierarchy(est, SimpleNamespace(hierarchy=h), "m")  # the order of the columns
+    old = SimpleNamespace(hierarchy=type(h)(h.name, h.to_dict()["spec"]))  # the leaves' order
+    with pytest.raises(BundleError, match=r"^m: its engine's classes \(Question\|ALL, "
+                                          r"Statement\|ALL, .*retrain it$"):
+        check_engine_hierarchy(est, SimpleNamespace(members=[old]), "m")
+    spec = h.to_dict()["spec"]
+    swapped = {"SPEAK": dict(reversed(spec["SPEAK"].items()))}  # INDIVIDUAL before ALL
+    with pytest.raises(BundleError, match="orders its nodes otherwise than the structure"):
+        check_engine_hierarchy(est, SimpleNamespace(
+            hierarchy=type(h)(h.name, swapped, JOINT_CLASSES)), "m")
+
+
+def test_a_hierarchy_without_the_joint_classes_says_which_leaves_it_needs(spring_frames):
+    from hibridge.estimators import BehaviourNet
+    from hibridge.taxonomy import participant_hierarchy
+
+    (X, y, _), _ = spring_frames
+    est = BehaviourNet(structure=participant_hierarchy())
+    assert est.name == "participant-first-deterministic" and est.hibridge_tags().has_heads
+    with pytest.raises(ConfigError, match=(
+            r"^hierarchy 'participant-first' must have the 10 joint classes as leaves, each "
+            r"once, in any tree and any order \(Question\|ALL, Question\|INDIVIDUAL, .*"
+            r"Answer\|INDIVIDUAL\); it lacks Question\|INDIVIDUAL, Statement\|INDIVIDUAL, "
+            r"Acknowledgement\|INDIVIDUAL and 2 more and has Question\|part_1, "
+            r"Statement\|part_1, Acknowledgement\|part_1 and 12 more$")):
+        est.fit(X, y)

@@ -138,6 +138,29 @@ def test_train_bundle_errors():
         train_bundle(ds, participant_hierarchy())
 
 
+def test_a_bundle_over_a_hierarchy_listing_its_leaves_in_another_order(tmp_path):
+    """The bundle records the hierarchy in the order of its model's columns, and each
+    column is the product of the heads along the path of the class it names, reloaded too."""
+    from hibridge.taxonomy import LEAVES, Hierarchy, joint_class
+
+    ds, _ = simulate("mall", 8, seed=5)
+    spec = {"SPEAK": {a: {leaf: joint_class(leaf, a) for leaf in LEAVES}
+                      for a in ("INDIVIDUAL", "ALL")}}
+    params = {"gate": {"max_epochs": 2, "aug_copies": 0},
+              "behaviour": {"max_epochs": 2, "aug_copies": 0, "n_members": 1,
+                            "tail_keep": 0, "prior_mix": False, "linear_mix": False}}
+    b = train_bundle(ds, Hierarchy.from_spec("addr2", spec), params=params, seed=0)
+    assert b.config["hierarchy"]["classes"] == b.config["classes"] == list(JOINT_CLASSES)
+    b.save(tmp_path / "b")
+    back = load_bundle(tmp_path / "b")
+    assert back.hierarchy.classes == JOINT_CLASSES
+    pred = back.predict(decision_points(ds).X[:30]).behaviour
+    for col, c in enumerate(back.classes):
+        along = np.prod([pred.head_proba[h][:, k] for h, k in back.hierarchy.decisions(c)],
+                        axis=0)
+        np.testing.assert_allclose(pred.proba[:, col], along, atol=1e-6, err_msg=c)
+
+
 def test_bayesian_bundle_round_trip(tmp_path):
     ds, _ = simulate("mall", 8, seed=5)
     params = {"gate": {"max_epochs": 2, "aug_copies": 0},

@@ -20,3 +20,26 @@ def test_readme_python_example_runs(spring_dataset, tmp_path, monkeypatch, capsy
     exec(compile(code.replace("max_epochs=50", "max_epochs=3"), "README.md", "exec"), {})
     score = float(capsys.readouterr().out.strip().splitlines()[-1])
     assert 0.0 < score <= 1.0
+
+
+def _extending_blocks() -> list[str]:
+    section = re.search(r"## Extending\n(.*?)\n## ", README.read_text(), re.S)
+    assert section, "the README has no Extending section"
+    return re.findall(r"```python\n(.*?)```", section.group(1), re.S)
+
+
+def test_readme_own_hierarchy_example_trains(spring_dataset, capsys):
+    """The "Your own hierarchy" block trains a tree whose leaves are listed in another order
+    than the columns, on the X, y of the first block; its heads are the tree's."""
+    from hibridge.estimators import behaviour_frame
+
+    blocks = [b for b in _extending_blocks() if "Hierarchy.from_spec" in b]
+    assert len(blocks) == 1, "the README's Extending section has no hierarchy example"
+    X, y, _ = behaviour_frame(spring_dataset)
+    code = blocks[0].replace("max_epochs=50", "max_epochs=2, predictive_samples=4, n_members=2")
+    namespace = {"X": X, "y": y}
+    exec(compile(code, "README.md", "exec"), namespace)
+    heads = namespace["model"].hibridge_tags().has_heads
+    assert heads and capsys.readouterr().out.strip().splitlines()[-1] == str(sorted(
+        ["SPEAK", "INITIATIVE", "RESPONSIVE", "INITIATIVE/ALL", "INITIATIVE/INDIVIDUAL",
+         "RESPONSIVE/ALL", "RESPONSIVE/INDIVIDUAL"]))

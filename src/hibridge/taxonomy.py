@@ -362,6 +362,30 @@ def builtin_hierarchy(structure: str) -> Hierarchy:
     return Hierarchy(structure, specs[structure](), JOINT_CLASSES)
 
 
+def _some(names: Sequence[str], at_most: int = 3) -> str:
+    shown = ", ".join(names[:at_most])
+    return shown + (f" and {len(names) - at_most} more" if len(names) > at_most else "")
+
+
+def in_joint_order(hierarchy: Hierarchy) -> Hierarchy:
+    """``hierarchy`` with its classes in ``JOINT_CLASSES`` order. A behaviour model's labels
+    are indices into that order and its ``predict_proba`` columns follow it, so a tree that
+    lists its leaves in another order must be read in this one (else index i would train the
+    path of the tree's i-th leaf). Leaves that are not the 10 joint classes are a ConfigError
+    saying which are needed."""
+    leaves = hierarchy.classes
+    if tuple(leaves) == JOINT_CLASSES:
+        return hierarchy
+    if sorted(leaves) != sorted(JOINT_CLASSES):
+        missing = [c for c in JOINT_CLASSES if c not in leaves]
+        foreign = [c for c in leaves if c not in JOINT_INDEX]
+        raise ConfigError(
+            f"hierarchy {hierarchy.name!r} must have the 10 joint classes as leaves, each "
+            f"once, in any tree and any order ({', '.join(JOINT_CLASSES)}); it lacks "
+            f"{_some(missing) or 'none'} and has {_some(foreign) or 'no other class'}")
+    return Hierarchy(hierarchy.name, hierarchy.to_dict()["spec"], JOINT_CLASSES)
+
+
 def participant_hierarchy(
     participants: Iterable[str] = ("part_1", "part_2", "part_3"),
 ) -> Hierarchy:

@@ -29,6 +29,7 @@ from hibridge.estimators.base import (
     NotFittedError,
     Tags,
     bounded_threads,
+    check_engine_hierarchy,
     read_estimator_config,
     restore,
 )
@@ -177,6 +178,7 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
         engine: Any = EnsembleEngine.load(d / ENGINE_DIR, load_one)
     else:
         engine = load_one(d / ENGINE_DIR)
+    check_engine_hierarchy(est, engine, where)
     if hasattr(est, "resolved_params"):
         est.params_ = dict(getattr(engine, "params", {}) or est.resolved_params())
     return restore(est, engine, std, validation)

@@ -481,7 +481,9 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                    "engine_files": engine_files}
             doc = {"format": f"{FORMAT_NAME}/{FORMAT_VERSION}", "config": cfg,
                    "config_sha256": sha256_json(cfg)}
-            atomic_write_text(tmp / ESTIMATOR_FILE, json.dumps(doc, indent=2, sort_keys=True,
+            # not sorted: a user hierarchy's children keep their order (that of its heads'
+            # columns); the checksum is of the canonical (sorted) form either way
+            atomic_write_text(tmp / ESTIMATOR_FILE, json.dumps(doc, indent=2,
                                                                allow_nan=True) + "\n")
 
 
@@ -510,6 +512,30 @@ def restore(est: HibridgeEstimator, engine: Any, standardizer: Standardizer,
     if validation is not None:
         est.validation_ = dict(validation)
     return est
+
+
+def check_engine_hierarchy(est: HibridgeEstimator, engine: Any, where: str | Path) -> None:
+    """Refuse a loaded engine whose hierarchy is not the estimator's in order: its classes
+    in the order of the estimator's columns, each head's children in the order of that head's
+    probabilities. Earlier versions trained a tree listing its leaves in another order as if
+    they were in ``classes`` order (its paths stand for other classes than they name), and
+    wrote a user tree's children sorted by name (the heads' columns then named other
+    children)."""
+    member = engine.members[0] if hasattr(engine, "members") else engine
+    trained = getattr(member, "hierarchy", None)
+    if trained is None:
+        return
+    if tuple(trained.classes) != tuple(est.classes):
+        raise BundleError(f"{where}: its engine's classes ({', '.join(trained.classes)}) are "
+                          f"not in the order of {type(est).__name__}'s columns "
+                          f"({', '.join(est.classes)}), so its paths were trained on other "
+                          "classes than they name; retrain it")
+    mine = getattr(est, "hierarchy", trained)
+    heads = [(n, trained.nodes[n].children) for n in trained.internal_nodes]
+    if heads != [(n, mine.nodes[n].children) for n in mine.internal_nodes]:
+        raise BundleError(f"{where}: its engine's hierarchy {trained.name!r} orders its nodes "
+                          f"otherwise than the structure saved with it, so the heads' columns "
+                          "would name other children; retrain it")
 
 
 def flat_prediction(proba: np.ndarray, head: str) -> Prediction:

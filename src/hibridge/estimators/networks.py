@@ -35,6 +35,7 @@ from hibridge.taxonomy import (
     STRUCTURES,
     Hierarchy,
     builtin_hierarchy,
+    in_joint_order,
     model_name,
 )
 
@@ -53,8 +54,8 @@ class BehaviourNet(HibridgeEstimator):
 
     classes = JOINT_CLASSES
 
-    @property
-    def hierarchy(self) -> Hierarchy:
+    def _structure_hierarchy(self) -> Hierarchy:
+        """The ``structure`` argument as a Hierarchy, with its leaves in its own order."""
         s = self.structure
         if isinstance(s, Hierarchy):
             return s
@@ -63,17 +64,24 @@ class BehaviourNet(HibridgeEstimator):
         return builtin_hierarchy(str(s))
 
     @property
+    def hierarchy(self) -> Hierarchy:
+        """The hierarchy trained, its classes in ``classes`` order (the order of the label
+        indices and of the ``predict_proba`` columns), whatever order the structure lists its
+        leaves in; a ConfigError when its leaves are not the 10 joint classes."""
+        return in_joint_order(self._structure_hierarchy())
+
+    @property
     def inference(self) -> str:
         return "bayesian" if self.bayesian else "deterministic"
 
     @property
     def name(self) -> str:
-        return model_name(self.hierarchy.name, self.inference)
+        return model_name(self._structure_hierarchy().name, self.inference)
 
     @property
     def tags(self) -> Tags:  # type: ignore[override]
         return Tags(task="behaviour", bayesian=bool(self.bayesian),
-                    has_heads=len(self.hierarchy.internal_nodes) > 1)
+                    has_heads=len(self._structure_hierarchy().internal_nodes) > 1)
 
     def _check_common_params(self) -> None:
         super()._check_common_params()
@@ -85,8 +93,6 @@ class BehaviourNet(HibridgeEstimator):
         """The hyperparameters fit will use: the preset's defaults updated by every argument
         that is not None (checked: unknown or out-of-range values are a ConfigError)."""
         h = self.hierarchy
-        if sorted(h.classes) != sorted(JOINT_CLASSES):
-            raise ConfigError(f"hierarchy {h.name!r} must have the 10 joint classes as leaves")
         structure = h.name if h.name in STRUCTURES else None
         params = preset_params(self.preset, "behaviour", structure, self.inference)
         params.update(validate_params(_overrides(self, KEYS), params,

@@ -34,7 +34,7 @@ import numpy as np
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge.data.schema import Dataset
-from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.errors import BundleError, DataError
 from hibridge.estimators.base import ESTIMATOR_FILE
 from hibridge.features import FEATURE_NAMES, DecisionPoints, Standardizer, decision_points
 from hibridge.models.base import Prediction
@@ -48,7 +48,13 @@ from hibridge.models.persistence import (
     sha256_json,
 )
 from hibridge.progress import ProgressCallback
-from hibridge.taxonomy import GATE_CLASSES, JOINT_CLASSES, Hierarchy, builtin_hierarchy
+from hibridge.taxonomy import (
+    GATE_CLASSES,
+    JOINT_CLASSES,
+    Hierarchy,
+    builtin_hierarchy,
+    in_joint_order,
+)
 
 BUNDLE_FORMAT_NAME = "hibridge-bundle"
 BUNDLE_FORMAT_VERSION = 2
@@ -114,11 +120,10 @@ class Bundle:
 
 
 def _hierarchy_of(structure: str | Hierarchy) -> Hierarchy:
-    h = structure if isinstance(structure, Hierarchy) else builtin_hierarchy(structure)
-    if sorted(h.classes) != sorted(JOINT_CLASSES):
-        raise ConfigError(f"hierarchy {h.name!r} must have the 10 joint classes as leaves to be "
-                          "trained from a dataset's behaviour labels")
-    return h
+    """The behaviour model's hierarchy in the joint classes' order (checked before the gate
+    is trained)."""
+    return in_joint_order(structure if isinstance(structure, Hierarchy)
+                          else builtin_hierarchy(structure))
 
 
 def _summary(ds: Dataset, dp: DecisionPoints, classes: tuple[str, ...],
@@ -203,7 +208,7 @@ def train_bundle(dataset: Dataset, structure: str | Hierarchy = "addressee-first
 def _load_v1(d: Path, cfg: Mapping[str, Any]) -> tuple[Any, Any]:
     """Gate and model of a format-1 bundle (one shared standardizer.json), as estimators."""
     from hibridge.estimators import BehaviourNet, SpeakGateNet
-    from hibridge.estimators.base import restore
+    from hibridge.estimators.base import check_engine_hierarchy, restore
     from hibridge.models import load_model
     from hibridge.models.gate import SpeakGate
 
@@ -217,8 +222,10 @@ def _load_v1(d: Path, cfg: Mapping[str, Any]) -> tuple[Any, Any]:
         raise BundleError(f"{d}: gate/ and model/ hold the wrong kinds of model")
     gate = restore(SpeakGateNet(threshold=g_engine.threshold, preset="paper"), g_engine, std)
     gate.params_ = dict(g_engine.params)
-    model = restore(BehaviourNet(structure=m_engine.hierarchy, preset="paper",
-                                 bayesian=cfg.get("inference") == "bayesian"), m_engine, std)
+    model = BehaviourNet(structure=m_engine.hierarchy, preset="paper",
+                         bayesian=cfg.get("inference") == "bayesian")
+    check_engine_hierarchy(model, m_engine, d / MODEL_DIR)
+    model = restore(model, m_engine, std)
     model.params_ = dict(m_engine.params)
     return gate, model
 
