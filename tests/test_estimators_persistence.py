@@ -113,3 +113,25 @@ def test_a_listed_file_outside_the_directory_is_refused_before_it_is_read(frame,
                 lambda c: c["engine_files"].update({"../../secret.txt": digest}))
     with pytest.raises(BundleError, match="lists a file outside itself"):
         load_estimator(d)
+
+
+def test_numpy_hyperparameters_from_a_grid_search_save_as_plain_values(frame, tmp_path):
+    """GridSearchCV hands back the grid's NumPy scalars as hyperparameters; saving its best
+    estimator was a raw "Object of type int64 is not JSON serializable"."""
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    X, y, groups = frame
+    search = GridSearchCV(make_estimator("flat-deterministic", max_epochs=2, n_members=2,
+                                         aug_copies=0),
+                          {"hidden_units": np.array([8, 16])}, cv=GroupKFold(2))
+    best = search.fit(X, y, groups=groups).best_estimator_
+    assert isinstance(best.hidden_units, np.integer)
+    best.set_params(dropout=np.float64(0.25), stop_early=np.bool_(False))
+    best.fit(X, y)
+    best.save(tmp_path / "best")
+    params = json.loads((tmp_path / "best" / ESTIMATOR_FILE).read_text())["config"]["params"]
+    assert params["hidden_units"] in (8, 16) and params["dropout"] == 0.25
+    assert params["stop_early"] is False
+    back = load_estimator(tmp_path / "best")
+    assert back.hidden_units == best.hidden_units and type(back.hidden_units) is int
+    np.testing.assert_array_equal(back.predict_proba(X), best.predict_proba(X))

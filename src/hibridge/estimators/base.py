@@ -31,6 +31,7 @@ from sklearn.exceptions import NotFittedError as _SkNotFitted
 
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
+from hibridge._json import jsonable
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import split_unit, train_validation_split
@@ -432,11 +433,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     # -- persistence ---------------------------------------------------------------------
 
     def _json_params(self) -> dict[str, Any]:
+        """The hyperparameters as JSON values: a Hierarchy as its description, NumPy scalars
+        and arrays as plain Python values (what GridSearchCV hands back from its grids)."""
         from hibridge.taxonomy import Hierarchy
 
         out = {}
         for k, v in self.get_params(deep=False).items():
-            out[k] = {"hierarchy": v.to_dict()} if isinstance(v, Hierarchy) else v
+            out[k] = {"hierarchy": v.to_dict()} if isinstance(v, Hierarchy) else jsonable(v)
         return out
 
     def _engine_kind(self) -> str:
