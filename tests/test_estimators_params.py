@@ -44,6 +44,10 @@ def test_a_failed_refit_leaves_an_unfitted_estimator_not_a_mixed_one(frame, monk
     ("logreg", {"seed": True}, "seed must be an integer, got True"),
     ("prior", {"n_threads": 0}, r"n_threads must be an integer >= 1 or None .*got 0"),
     ("flat-deterministic", {"bayesian": "no"}, "bayesian must be True or False, got 'no'"),
+    # an ensemble's member splits took a misspelt unit for turn-level validation
+    ("flat-deterministic", {"val_unit": "xx", "n_members": 2},
+     "flat-deterministic: val_unit must be one of conversation, turn, got 'xx'"),
+    ("logreg", {"val_unit": "by-conversation"}, "val_unit must be one of conversation, turn"),
 ])
 def test_common_hyperparameters_are_checked_before_fitting(frame, name, params, message):
     X, y, _ = frame
@@ -51,6 +55,21 @@ def test_common_hyperparameters_are_checked_before_fitting(frame, name, params, 
     with pytest.raises(ConfigError, match=message):
         est.fit(X, y)
     assert not hasattr(est, "engine_")
+
+
+def test_check_params_refuses_a_misspelt_validation_unit():
+    for name in ("flat-deterministic", "gate", "logreg", "llm"):
+        with pytest.raises(ConfigError, match="val_unit must be one of conversation, turn, "
+                                              "got 'by-conversation'"):
+            make_estimator(name, val_unit="by-conversation").check_params()
+
+
+def test_an_ensemble_validates_by_the_unit_it_is_given(frame):
+    X, y, _ = frame
+    for unit in ("turn", "conversation"):
+        est = make_estimator("flat-deterministic", max_epochs=1, aug_copies=0, n_members=2,
+                             val_unit=unit).fit(X, y)
+        assert est.validation_["unit"] == unit
 
 
 def test_numpy_integers_and_no_thread_bound_are_accepted(frame):

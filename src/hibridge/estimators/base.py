@@ -211,11 +211,8 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     def _validation_split(self, y: np.ndarray, batch: DecisionBatch, fraction: float,
                           seed: int) -> tuple[np.ndarray, np.ndarray]:
-        unit = getattr(self, "val_unit", "conversation")
-        if unit not in VAL_UNITS:
-            raise ConfigError(f"val_unit must be one of {', '.join(VAL_UNITS)}, got {unit!r}")
         groups = batch.groups
-        if unit == "turn" or groups is None:
+        if self._val_unit() == "turn" or groups is None:
             return train_validation_split(y, None, fraction, seed, "turn")
         return train_validation_split(y, groups, fraction, seed, "conversation")
 
@@ -224,7 +221,12 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     #: The hyperparameters every estimator shares, checked by :meth:`_check_common_params`
     #: only (an engine's own value checks leave them alone).
-    COMMON_PARAMS: ClassVar[tuple[str, ...]] = ("seed", "n_threads")
+    COMMON_PARAMS: ClassVar[tuple[str, ...]] = ("seed", "n_threads", "val_unit")
+
+    def _val_unit(self) -> str:
+        """What the validation rows are drawn by (checked by :meth:`_check_common_params`):
+        ``conversation`` (grouped, when the input carries the key) or ``turn``."""
+        return str(getattr(self, "val_unit", "conversation"))
 
     def check_params(self) -> None:
         """Refuse bad hyperparameter values now, as ``fit`` would before any work (the tuner
@@ -244,6 +246,12 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                                     or threads < 1):
             raise ConfigError(f"{self.name}: n_threads must be an integer >= 1 or None (no "
                               f"bound), got {threads!r}")
+        # checked here, not where the single-engine split reads it: an ensemble's member
+        # splits read it too, and took a misspelt unit for turn-level validation
+        unit = getattr(self, "val_unit", "conversation")
+        if unit not in VAL_UNITS:
+            raise ConfigError(f"{self.name}: val_unit must be one of {', '.join(VAL_UNITS)}, "
+                              f"got {unit!r}")
 
     def _forget_fit(self) -> None:
         """Drop every learned attribute (``*_``) of an earlier fit, so a refit that fails
@@ -327,8 +335,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                 tr, va = np.arange(len(yi)), np.zeros(0, dtype=np.int64)
             splits, seeds = [(tr, va)], [seed]
         else:
-            grouped = batch.groups is not None and getattr(self, "val_unit",
-                                                           "conversation") == "conversation"
+            grouped = batch.groups is not None and self._val_unit() == "conversation"
             splits = member_splits(yi, batch.groups if grouped else None, k, seed)
             seeds = [seed + 7919 * m for m in range(k)]
         members, val_rows, oof = [], [], []
