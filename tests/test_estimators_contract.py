@@ -339,3 +339,46 @@ def test_a_hierarchy_without_the_joint_classes_says_which_leaves_it_needs(spring
             r"Acknowledgement\|INDIVIDUAL and 2 more and has Question\|part_1, "
             r"Statement\|part_1, Acknowledgement\|part_1 and 12 more$")):
         est.fit(X, y)
+
+
+def test_integer_labels_say_what_works_instead(spring_frames):
+    """scikit-learn's meta-estimators LabelEncode y before fitting; the integers cannot be
+    mapped back to the class names, so the error says so and names what works."""
+    from sklearn.ensemble import BaggingClassifier, VotingClassifier
+    from sklearn.model_selection import cross_val_predict
+
+    (X, y, groups), _ = spring_frames
+    est, cv = make_estimator("logreg"), GroupKFold(3)
+    says = (r"y\[0\] = \d+ is an integer, but the estimators need the class names "
+            r"\(Question\|ALL, \.\.\.\), which scikit-learn's integer labels cannot give back: "
+            r"cross_val_predict\(\.\.\., method=\"predict\"\) works; for out-of-fold "
+            r"probabilities loop over cv\.split\(X, y, groups\) and call predict_proba "
+            r"\(columns in est\.classes_ order\)$")
+    with pytest.raises(DataError, match=says):
+        cross_val_predict(est, X, y, groups=groups, cv=cv, method="predict_proba")
+    for meta in (VotingClassifier([("a", est), ("b", make_estimator("prior"))], voting="soft"),
+                 BaggingClassifier(est, n_estimators=2)):
+        with pytest.raises(DataError, match=says):
+            meta.fit(X, y)
+    with pytest.raises(DataError, match=says):
+        clone(est).fit(X, np.arange(len(y)) % 10)
+    # what it names works
+    assert set(cross_val_predict(est, X, y, groups=groups, cv=cv)) <= set(JOINT_CLASSES)
+    oof = np.zeros((len(y), len(JOINT_CLASSES)))
+    for tr, te in cv.split(X, y, groups):
+        oof[te] = clone(est).fit(X.iloc[tr], y[tr]).predict_proba(X.iloc[te])
+    np.testing.assert_allclose(oof.sum(axis=1), 1.0)
+
+
+def test_too_few_rows_for_an_ensemble_counts_the_rows_passed(spring_frames):
+    (X, y, _), _ = spring_frames
+    mixed = np.asarray(["Answer|ALL", "Question|ALL", "Answer|ALL"], dtype=object)
+    for n in (2, 3):
+        with pytest.raises(DataError, match=(
+                rf"flat-deterministic: each of its 2 ensemble members holds out rows for "
+                rf"validation, so it needs at least 4 training rows, got {n} "
+                rf"\(n_members=1 trains on all\)$")):
+            make_estimator("flat-deterministic", max_epochs=1, n_members=2).fit(X[:n],
+                                                                                mixed[:n])
+    make_estimator("flat-deterministic", max_epochs=1, n_members=2).fit(X[:4], y[:4])
+    make_estimator("flat-deterministic", max_epochs=1, n_members=1).fit(X[:2], y[:2])

@@ -45,6 +45,9 @@ ENGINE_DIR = "engine"
 FORMAT_NAME = "hibridge-estimator"
 FORMAT_VERSION = 1
 VAL_UNITS: tuple[str, ...] = ("conversation", "turn")
+#: Rows an ensemble always fits on: each member then keeps at least 2 of them to train on
+#: (its held-out fold is at most half of them; with fewer it may work, as the labels fall).
+MIN_ENSEMBLE_ROWS = 4
 
 
 class NotFittedError(_SkNotFitted, ConfigError):
@@ -338,6 +341,10 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             grouped = batch.groups is not None and self._val_unit() == "conversation"
             splits = member_splits(yi, batch.groups if grouped else None, k, seed)
             seeds = [seed + 7919 * m for m in range(k)]
+            if min(len(tr) for tr, _ in splits) < 2:  # else the engine's "got 1" is of a part
+                raise DataError(f"{self.name}: each of its {k} ensemble members holds out rows "
+                                f"for validation, so it needs at least {MIN_ENSEMBLE_ROWS} "
+                                f"training rows, got {len(yi)} (n_members=1 trains on all)")
         members, val_rows, oof = [], [], []
         for m, ((tr, va), s) in enumerate(zip(splits, seeds, strict=True)):
             engine = self._make_engine(s)

@@ -18,6 +18,7 @@ A ``scipy.sparse`` matrix is refused with how to make it dense (``X.toarray()``)
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -175,12 +176,23 @@ def gate_frame(table: Any, *, robot: str | None = None) -> tuple[Any, np.ndarray
 
 
 def encode_labels(y: Any, classes: Sequence[str], what: str = "y") -> np.ndarray:
-    """String labels -> indices into ``classes``; an unknown label is a DataError naming it."""
+    """String labels -> indices into ``classes``; an unknown label is a DataError naming it.
+    Integer labels are refused, saying what works instead: they are what scikit-learn's
+    meta-estimators pass after a LabelEncoder (``cross_val_predict(method="predict_proba")``,
+    ``VotingClassifier``, ``BaggingClassifier``), and the class names cannot be recovered
+    from them."""
     arr = np.asarray(y, dtype=object).reshape(-1)
     index = {c: i for i, c in enumerate(classes)}
     out = np.empty(len(arr), dtype=np.int64)
     for i, v in enumerate(arr):
         j = index.get(v if isinstance(v, str) else str(v))
+        if j is None and isinstance(v, numbers.Integral) and not isinstance(v, bool | np.bool_):
+            raise DataError(f"{what}[{i}] = {v!r} is an integer, but the estimators need the "
+                            f"class names ({classes[0]}, ...), which scikit-learn's integer "
+                            "labels cannot give back: cross_val_predict(..., "
+                            "method=\"predict\") works; for out-of-fold probabilities loop "
+                            "over cv.split(X, y, groups) and call predict_proba (columns in "
+                            "est.classes_ order)")
         if j is None:
             raise DataError(f"{what}[{i}] = {v!r} is not one of the classes "
                             f"{', '.join(classes)}")
