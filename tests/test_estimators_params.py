@@ -157,8 +157,68 @@ def test_a_gate_threshold_set_after_fitting_is_checked(spring_dataset):
     assert list(gate.set_params(threshold=0.0).predict(X[:20])) == ["SPEAK"] * 20
     assert list(gate.set_params(threshold=1.01).predict(X[:20])) == ["SILENT"] * 20
     for bad in ("x", None, float("nan"), float("inf"), True):
-        with pytest.raises(ConfigError, match=r"threshold must be a finite number"):
+        with pytest.raises(ConfigError, match=r"threshold must be a finite number") as info:
             gate.set_params(threshold=bad).predict(X[:2])
+        assert isinstance(info.value, ValueError)  # a bad hyperparameter value
     gate.set_params(threshold=0.5)
     np.testing.assert_array_equal(gate.predict(X[:20]),
                                   np.where(p >= 0.5, "SPEAK", "SILENT"))
+
+
+def test_make_estimator_with_an_unknown_hyperparameter_is_a_parameter_error(monkeypatch):
+    """As set_params raises (README "Extending"); it was a plain ConfigError, which is not
+    the ValueError scikit-learn's callers catch."""
+    import hibridge
+    import hibridge.estimators as E
+    from hibridge.estimators.base import ParameterError
+
+    with pytest.raises(ParameterError, match=r"^flat-deterministic: BehaviourNet\(\) got "
+                                             r"unexpected hyperparameter\(s\) bogus; allowed: "
+                                             r"structure"):
+        hibridge.make_estimator("flat-deterministic", bogus=1)
+    with pytest.raises(ValueError, match="got unexpected hyperparameter"):
+        hibridge.make_estimator("logreg", bogus=1)
+
+    def mine(seed: int = 0):  # a registered factory's own TypeError names the model
+        return E.PriorClassifier(seed=seed)
+
+    monkeypatch.setattr(E, "REGISTRY", dict(E.REGISTRY))
+    E.register_estimator("mine", mine)
+    with pytest.raises(ParameterError, match=r"^mine: .*unexpected keyword argument 'bogus'"):
+        hibridge.make_estimator("mine", bogus=1)
+
+
+@pytest.mark.parametrize(("name", "params", "message"), [
+    ("flat-deterministic", {"max_epochs": -3},
+     r"^hyperparameters of flat-deterministic: max_epochs must be >= 1, got -3$"),
+    ("flat-deterministic", {"lr": float("nan")},
+     r"^hyperparameters of flat-deterministic: lr must be a finite number, got nan$"),
+    ("flat-bayesian", {"hidden_units": "wide"}, r"hidden_units must be int, got 'wide'"),
+    ("flat-deterministic", {"preset": "mine"}, r"^unknown preset 'mine'; choose one of"),
+    ("flat-deterministic", {"weight_decay": 0.1, "weight_decay_rows": 2.0},
+     r"weight_decay 0.1 and weight_decay_rows 2 are both set"),
+    ("logreg", {"seed": "x"}, r"^logreg: seed must be an integer, got 'x'$"),
+    ("logreg", {"C": "big"}, r"^logreg: C must be a non-negative float like its default"),
+    ("logreg", {"C": 0.0}, r"^logreg: invalid hyperparameter: The 'C' parameter"),
+    ("gillet", {"act_dropout": 2.0}, r"gillet parameter 'act_dropout' must be a number in"),
+])
+def test_a_bad_hyperparameter_value_is_a_value_error(frame, name, params, message):
+    """scikit-learn's convention: a bad parameter value at fit is a ValueError. Ours is a
+    HyperparameterError, a ConfigError too (the CLI renders it), with the same message."""
+    from hibridge.errors import HyperparameterError
+
+    X, y, _ = frame
+    with pytest.raises(ValueError, match=message) as info:
+        make_estimator(name, **params).fit(X, y)
+    assert isinstance(info.value, HyperparameterError) and isinstance(info.value, ConfigError)
+
+
+def test_other_settings_stay_plain_config_errors(tmp_path):
+    from hibridge.models.params import load_params
+
+    with pytest.raises(ConfigError, match="params file not found") as info:
+        load_params(tmp_path / "none.yaml")
+    assert not isinstance(info.value, ValueError)
+    (tmp_path / "p.yaml").write_text("dropout: 1.5\n")  # a value in a file: a hyperparameter
+    with pytest.raises(ValueError, match=r"\[behaviour\]: dropout must be in \[0, 1\)"):
+        load_params(tmp_path / "p.yaml")

@@ -64,6 +64,12 @@ class ConfigError(HibridgeError):
     """A bad hyperparameter file, option or setting."""
 
 
+class HyperparameterError(ConfigError, ValueError):
+    """A hyperparameter with a bad value (``max_epochs=-3``, ``lr=nan``, ``seed="x"``). Also a
+    ``ValueError``, as scikit-learn's convention has it for a bad parameter at ``fit``; other
+    settings (options, files) stay plain ConfigErrors."""
+
+
 class RunMismatchError(ConfigError):
     """A results directory holds a run made with other settings (or other hyperparameters):
     resuming would mix two protocols."""

@@ -23,7 +23,7 @@ from hibridge.baselines._base import (
     check_y,
     expand_columns,
 )
-from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.errors import BundleError, DataError, HyperparameterError
 from hibridge.features import N_FEATURES
 from hibridge.models.training import stratified_split
 from hibridge.progress import ProgressCallback
@@ -224,7 +224,7 @@ class MLPEnsembleBaseline(FlatBaseline):
         _require_rows(y, self.name)
         k = int(self.params["members"])
         if k < 1 or int(self.params["hidden"]) < 1:
-            raise ConfigError(f"baseline {self.name!r}: members and hidden must be >= 1")
+            raise HyperparameterError(f"baseline {self.name!r}: members and hidden must be >= 1")
         self.present_ = np.unique(y).astype(np.int64)
         self.layers_: list[list[tuple[np.ndarray, np.ndarray]]] = []
         for m in range(k):

@@ -82,7 +82,7 @@ from hibridge.baselines.gillet_graph import (
     present_humans,
 )
 from hibridge.baselines.gillet_nets import ActNet, AddresseeNet
-from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.errors import BundleError, DataError, HyperparameterError
 from hibridge.features import N_SLOTS, SPEAKER_VALUES, Standardizer
 from hibridge.models.params import MAX_SIZES, coerce_value
 from hibridge.models.training import bounded_threads, stratified_split
@@ -110,7 +110,8 @@ def all_probability(p: np.ndarray, humans: np.ndarray, rule: str = "marginal") -
     if rule == "min":
         return np.where(humans, p, np.inf).min(axis=1)
     if rule != "marginal":
-        raise ConfigError(f"gillet p_all must be one of {', '.join(P_ALL_RULES)}; got {rule!r}")
+        raise HyperparameterError(f"gillet p_all must be one of {', '.join(P_ALL_RULES)}; got "
+                                  f"{rule!r}")
     k = humans.sum(axis=1)
     total = np.where(humans, p, 0.0).sum(axis=1)
     return np.clip((total - 1.0) / np.maximum(k - 1, 1), 0.0, 1.0)
@@ -138,13 +139,13 @@ def _to_list(v: Any, name: str) -> list[int]:
         v = v.tolist()
     out = [coerce_value(w, int) for w in v] if isinstance(v, list | tuple) else [None]
     if any(w is None for w in out):
-        raise ConfigError(f"gillet parameter {name!r} must be a list of layer widths, got "
-                          f"{v!r}")
+        raise HyperparameterError(f"gillet parameter {name!r} must be a list of layer widths, got "
+                                  f"{v!r}")
     if any(w > _MAX_WIDTH for w in out):
-        raise ConfigError(f"gillet parameter {name!r}: a layer width must be <= "
-                          f"{_MAX_WIDTH:,}, got {v!r}")
+        raise HyperparameterError(f"gillet parameter {name!r}: a layer width must be <= "
+                                  f"{_MAX_WIDTH:,}, got {v!r}")
     if not out or min(out) < 1:
-        raise ConfigError(f"gillet parameter {name!r} must be non-empty positive widths")
+        raise HyperparameterError(f"gillet parameter {name!r} must be non-empty positive widths")
     return out
 
 
@@ -186,7 +187,7 @@ class GilletGNN(FlatBaseline):
         for k in ("batch_size", "replications", "max_epochs", "patience"):
             v = coerce_value(self.params[k], int)
             if v is None or v < (0 if k == "replications" else 1):
-                raise ConfigError(f"gillet parameter {k!r} must be a positive integer")
+                raise HyperparameterError(f"gillet parameter {k!r} must be a positive integer")
             self.params[k] = v
         for k, lo, hi in (("noise", 0.0, None), ("addressee_dropout", 0.0, 1.0),
                           ("act_dropout", 0.0, 1.0), ("addressee_lr", 0.0, None),
@@ -197,18 +198,18 @@ class GilletGNN(FlatBaseline):
             if not ok:
                 bound = f"in [{lo:g}, {hi:g})" if hi is not None else (
                     "> 0" if k.endswith("_lr") else f">= {lo:g}")
-                raise ConfigError(f"gillet parameter {k!r} must be a number {bound}; got "
-                                  f"{self.params[k]!r}")
+                raise HyperparameterError(f"gillet parameter {k!r} must be a number {bound}; got "
+                                          f"{self.params[k]!r}")
             self.params[k] = v
         for k in ("addressee_second_layer", "act_second_layer", "node_identity"):
             v = coerce_value(self.params[k], bool)
             if v is None:
-                raise ConfigError(f"gillet parameter {k!r} must be true or false; got "
-                                  f"{self.params[k]!r}")
+                raise HyperparameterError(f"gillet parameter {k!r} must be true or false; got "
+                                          f"{self.params[k]!r}")
             self.params[k] = v
         if self.params["p_all"] not in P_ALL_RULES:
-            raise ConfigError(f"gillet parameter 'p_all' must be one of "
-                              f"{', '.join(P_ALL_RULES)}; got {self.params['p_all']!r}")
+            raise HyperparameterError(f"gillet parameter 'p_all' must be one of "
+                                      f"{', '.join(P_ALL_RULES)}; got {self.params['p_all']!r}")
         self.standardizer = standardizer
         self.addressee_net_ = AddresseeNet(self.params)
         self.act_net_ = ActNet(self.params)

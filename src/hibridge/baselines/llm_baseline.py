@@ -39,7 +39,7 @@ from hibridge.baselines.llm_prompt import (
     user_prompt,
 )
 from hibridge.data.schema import Conversation, Dataset
-from hibridge.errors import BundleError, ConfigError, DataError, ServiceError
+from hibridge.errors import BundleError, ConfigError, DataError, HyperparameterError, ServiceError
 from hibridge.llm import ChatBackend, LLMClient, LLMConfig
 from hibridge.models.base import Prediction, entropy
 from hibridge.progress import ProgressCallback
@@ -116,8 +116,8 @@ class LLMBaseline(FlatBaseline):
                                ("max_failures", 0, 50), ("max_tokens", 1, 4096)):
             v = p[key]
             if not isinstance(v, int) or isinstance(v, bool) or not low <= v <= high:
-                raise ConfigError(f"LLM baseline: {key} must be an integer in {low}..{high}, "
-                                  f"got {v!r}")
+                raise HyperparameterError(f"LLM baseline: {key} must be an integer in "
+                                          f"{low}..{high}, got {v!r}")
         self._cache: dict[str, str] = {}
         self.n_queries_ = self.n_invalid_ = self.n_repeats_ = self.n_cache_hits_ = 0
         self.rankings_: list[list[str]] = []
@@ -127,8 +127,8 @@ class LLMBaseline(FlatBaseline):
         if context in CONTEXTS:
             return CONTEXTS[context]
         if len(context.split()) < 4:
-            raise ConfigError(f"unknown LLM context {context!r}; use auto, "
-                              f"{', '.join(CONTEXTS)} or a sentence describing the setting")
+            raise HyperparameterError(f"unknown LLM context {context!r}; use auto, "
+                                      f"{', '.join(CONTEXTS)} or a sentence describing the setting")
         return context
 
     # -- lookup -------------------------------------------------------------------------

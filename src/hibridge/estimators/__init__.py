@@ -27,6 +27,7 @@ from hibridge.estimators.base import (
     ESTIMATOR_FILE,
     HibridgeEstimator,
     NotFittedError,
+    ParameterError,
     Tags,
     bounded_threads,
     check_engine_hierarchy,
@@ -110,7 +111,8 @@ def register_estimator(name: str, factory: EstimatorFactory) -> None:
 
 def make_estimator(name: str, **hyperparameters: Any) -> HibridgeEstimator:
     """A fresh, unfitted estimator by registry name, e.g.
-    ``make_estimator("flat-bayesian", max_epochs=20)``."""
+    ``make_estimator("flat-bayesian", max_epochs=20)``. An unknown hyperparameter is a
+    :class:`ParameterError` (a ValueError, as ``set_params`` raises)."""
     try:
         factory = REGISTRY[name]
     except KeyError:
@@ -118,8 +120,8 @@ def make_estimator(name: str, **hyperparameters: Any) -> HibridgeEstimator:
                           ) from None
     try:
         return factory(**hyperparameters)
-    except TypeError as e:
-        raise ConfigError(f"{name}: {e}") from None
+    except TypeError as e:  # ours (a ParameterError) or a factory's "unexpected keyword"
+        raise ParameterError(f"{name}: {e}") from None
 
 
 def hyperparameters_for(name: str, sections: Mapping[str, Mapping[str, Any]] | None
@@ -244,7 +246,7 @@ __all__ = [
     "OFFLINE_BASELINES", "PROPOSED", "REGISTRY", "BehaviourNet", "BoostingClassifier",
     "DecisionBatch", "FitResult", "GilletClassifier", "HibridgeEstimator", "LLMClassifier",
     "LogRegClassifier", "MLPEnsembleClassifier", "MajorityClassifier", "NotFittedError",
-    "PriorClassifier",
+    "ParameterError", "PriorClassifier",
     "SpeakGateNet", "Tags", "as_batch", "baseline_names", "behaviour_frame", "bounded_threads",
     "decision_batch", "estimator_names", "fit_and_score", "gate_frame", "hyperparameters_for",
     "load_estimator",

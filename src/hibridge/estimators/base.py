@@ -32,7 +32,7 @@ from sklearn.exceptions import NotFittedError as _SkNotFitted
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge._json import jsonable
-from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.errors import BundleError, ConfigError, DataError, HyperparameterError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import split_unit, train_validation_split
 from hibridge.features import FEATURE_NAMES, N_FEATURES, Standardizer
@@ -242,19 +242,19 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         ``n_threads=0`` would be silently read as one thread."""
         seed = getattr(self, "seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-            raise ConfigError(f"{self.name}: seed must be an integer, got {seed!r}")
+            raise HyperparameterError(f"{self.name}: seed must be an integer, got {seed!r}")
         threads = getattr(self, "n_threads", 1)
         if threads is not None and (isinstance(threads, bool)
                                     or not isinstance(threads, numbers.Integral)
                                     or threads < 1):
-            raise ConfigError(f"{self.name}: n_threads must be an integer >= 1 or None (no "
-                              f"bound), got {threads!r}")
+            raise HyperparameterError(f"{self.name}: n_threads must be an integer >= 1 or "
+                                      f"None (no bound), got {threads!r}")
         # checked here, not where the single-engine split reads it: an ensemble's member
         # splits read it too, and took a misspelt unit for turn-level validation
         unit = getattr(self, "val_unit", "conversation")
         if unit not in VAL_UNITS:
-            raise ConfigError(f"{self.name}: val_unit must be one of {', '.join(VAL_UNITS)}, "
-                              f"got {unit!r}")
+            raise HyperparameterError(f"{self.name}: val_unit must be one of "
+                                      f"{', '.join(VAL_UNITS)}, got {unit!r}")
 
     def _forget_fit(self) -> None:
         """Drop every learned attribute (``*_``) of an earlier fit, so a refit that fails

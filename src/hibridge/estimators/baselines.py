@@ -23,7 +23,7 @@ from hibridge.baselines.classic import (
     SparseLogRegBaseline,
 )
 from hibridge.baselines.gillet import GilletGNN
-from hibridge.errors import ConfigError
+from hibridge.errors import HyperparameterError
 from hibridge.estimators.base import HibridgeEstimator, Tags, standardizer_for, with_parameters
 from hibridge.estimators.frames import DecisionBatch
 from hibridge.features import Standardizer
@@ -51,7 +51,7 @@ class BaselineEstimator(HibridgeEstimator):
         """The engine's hyperparameters, each read as its default's kind (as params files are
         read: ``200.0`` for an int, ``"1e-3"`` for a float, since YAML 1.1 reads it as a
         string) and not negative (every default is >= 0), so ``C="big"`` or ``max_iter=-1``
-        is a ConfigError naming the estimator, not a scikit-learn error from the engine."""
+        is a HyperparameterError naming the estimator, not a scikit-learn error from the engine."""
         out = {k: getattr(self, k) for k in self.engine_class.defaults}
         for k, default in self.engine_class.defaults.items():
             if k in self.COMMON_PARAMS:  # _check_common_params' (n_threads=None: no bound)
@@ -70,9 +70,9 @@ class BaselineEstimator(HibridgeEstimator):
                 or (typ is int and not 0 <= read < _LARGEST)
             if bad:
                 bound = " below 2**63" if typ is int else ""
-                raise ConfigError(f"{self.name}: {k} must be a non-negative "
-                                  f"{type(default).__name__}{bound} like its default "
-                                  f"{default!r}, got {v!r}")
+                raise HyperparameterError(f"{self.name}: {k} must be a non-negative "
+                                          f"{type(default).__name__}{bound} like its default "
+                                          f"{default!r}, got {v!r}")
             out[k] = read
         return out
 
@@ -94,7 +94,7 @@ class BaselineEstimator(HibridgeEstimator):
         try:
             super()._engine_fit(engine, Xs, y, Xv, yv, batch, progress)
         except InvalidParameterError as e:  # a range scikit-learn knows (C > 0, ...)
-            raise ConfigError(f"{self.name}: invalid hyperparameter: {e}") from e
+            raise HyperparameterError(f"{self.name}: invalid hyperparameter: {e}") from e
 
 
 def _baseline(engine_class: type, tags: Tags = Tags(), **extra: Any) -> Any:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hibridge.errors import ConfigError
+from hibridge.errors import HyperparameterError
 from hibridge.estimators.base import HibridgeEstimator, Tags, flat_prediction, with_parameters
 from hibridge.estimators.frames import DecisionBatch
 from hibridge.features import HUMAN_PERMUTATIONS
@@ -86,12 +86,13 @@ class BehaviourNet(HibridgeEstimator):
     def _check_common_params(self) -> None:
         super()._check_common_params()
         if not isinstance(self.bayesian, bool | np.bool_):  # "no" would read as Bayesian
-            raise ConfigError(f"{type(self).__name__}: bayesian must be True or False, got "
+            raise HyperparameterError(f"{type(self).__name__}: bayesian must be True or False, "
+                                      f"got "
                               f"{self.bayesian!r}")
 
     def resolved_params(self) -> dict[str, Any]:
         """The hyperparameters fit will use: the preset's defaults updated by every argument
-        that is not None (checked: unknown or out-of-range values are a ConfigError)."""
+        that is not None (checked: an out-of-range value is a HyperparameterError)."""
         h = self.hierarchy
         structure = h.name if h.name in STRUCTURES else None
         params = preset_params(self.preset, "behaviour", structure, self.inference)
@@ -142,8 +143,8 @@ def _checked_threshold(value: Any) -> float:
     except (TypeError, ValueError):
         t = float("nan")
     if isinstance(value, bool) or not np.isfinite(t):
-        raise ConfigError(f"threshold must be a finite number (p(speak) at or above it "
-                          f"speaks), got {value!r}")
+        raise HyperparameterError(f"threshold must be a finite number (p(speak) at or above "
+                                  f"it speaks), got {value!r}")
     return t
 
 

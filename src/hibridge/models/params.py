@@ -67,7 +67,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hibridge.errors import ConfigError
+from hibridge.errors import ConfigError, HyperparameterError
 from hibridge.taxonomy import INFERENCES, STRUCTURES, model_name
 
 KINDS: tuple[str, ...] = ("gate", "behaviour")
@@ -263,9 +263,9 @@ def _coerce(key: str, value: Any, where: str) -> Any:
     typ = KEYS[key][0]
     out = coerce_value(value, typ)
     if out is None:
-        raise ConfigError(f"{where}: {key} must be {typ.__name__}, got {value!r}")
+        raise HyperparameterError(f"{where}: {key} must be {typ.__name__}, got {value!r}")
     if typ is float and not math.isfinite(out):
-        raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}")
+        raise HyperparameterError(f"{where}: {key} must be a finite number, got {value!r}")
     return out
 
 
@@ -281,7 +281,7 @@ MAX_SIZES: dict[str, int] = {
 def _check_range(key: str, value: Any, where: str) -> None:
     bad = None
     if key in MAX_SIZES and isinstance(value, int) and value > MAX_SIZES[key]:
-        raise ConfigError(f"{where}: {key} must be <= {MAX_SIZES[key]:,}, got {value!r}")
+        raise HyperparameterError(f"{where}: {key} must be <= {MAX_SIZES[key]:,}, got {value!r}")
     if key == "dropout" and not 0.0 <= value < 1.0:
         bad = "in [0, 1)"
     elif key == "val_fraction" and not 0.0 < value < 1.0:
@@ -300,7 +300,7 @@ def _check_range(key: str, value: Any, where: str) -> None:
     elif key in CHOICES and value not in CHOICES[key]:
         bad = f"one of {', '.join(CHOICES[key])}"
     if bad:
-        raise ConfigError(f"{where}: {key} must be {bad}, got {value!r}")
+        raise HyperparameterError(f"{where}: {key} must be {bad}, got {value!r}")
 
 
 def check_consistent(params: Mapping[str, Any], where: str = "params") -> None:
@@ -308,7 +308,7 @@ def check_consistent(params: Mapping[str, Any], where: str = "params") -> None:
     ``weight_decay``, so both above 0 would silently ignore one of them."""
     if float(params.get("weight_decay", 0.0)) > 0 and \
             float(params.get("weight_decay_rows", 0.0)) > 0:
-        raise ConfigError(
+        raise HyperparameterError(
             f"{where}: weight_decay {params['weight_decay']:g} and weight_decay_rows "
             f"{params['weight_decay_rows']:g} are both set, and weight_decay_rows replaces "
             "weight_decay; set weight_decay_rows=0 to use weight_decay (the ours preset "
@@ -499,7 +499,8 @@ def preset_params(preset: str, kind: str, structure: str | None = None,
                   inference: str = "deterministic") -> dict[str, Any]:
     """The defaults of one model under ``preset`` (a fresh dict)."""
     if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        raise HyperparameterError(f"unknown preset {preset!r}; choose one of "
+                                  f"{', '.join(PRESETS)}")
     params = default_params(kind, structure, inference)
     if preset == "ours":
         key = structure if structure in STRUCTURES else _CUSTOM_STRUCTURE
