@@ -382,3 +382,35 @@ def test_too_few_rows_for_an_ensemble_counts_the_rows_passed(spring_frames):
                                                                                 mixed[:n])
     make_estimator("flat-deterministic", max_epochs=1, n_members=2).fit(X[:4], y[:4])
     make_estimator("flat-deterministic", max_epochs=1, n_members=1).fit(X[:2], y[:2])
+
+
+def test_register_estimator_refuses_what_would_fail_later(monkeypatch):
+    """A non-callable factory and a blank name were registered and failed only when used,
+    and a built-in name was silently replaced."""
+    import hibridge.estimators as E
+    from hibridge.estimators import PriorClassifier, register_estimator
+
+    monkeypatch.setattr(E, "REGISTRY", dict(E.REGISTRY))
+    monkeypatch.setattr(E, "_CLASSES", dict(E._CLASSES))
+    with pytest.raises(ConfigError, match=r"register_estimator\('x2'\): the factory must be "
+                                          r"callable .*got int 5"):
+        register_estimator("x2", 5)
+    for blank in ("", "  ", "a,b", "my model", None):
+        with pytest.raises(ConfigError, match="the name must be a non-blank string"):
+            register_estimator(blank, PriorClassifier)
+    with pytest.raises(ConfigError, match=r"'logreg' is a built-in estimator; choose another "
+                                          r"name, or pass replace=True"):
+        register_estimator("logreg", PriorClassifier)
+
+    class LogRegClassifier(PriorClassifier):  # load_estimator tells classes by name
+        pass
+
+    with pytest.raises(ConfigError, match="the class name LogRegClassifier is a built-in"):
+        register_estimator("mine", LogRegClassifier)
+    assert "x2" not in E.REGISTRY and "" not in E.REGISTRY and "mine" not in E.REGISTRY
+    assert E.REGISTRY["logreg"] is E.LogRegClassifier
+    register_estimator("logreg", PriorClassifier, replace=True)  # on purpose
+    assert type(make_estimator("logreg")) is PriorClassifier
+    register_estimator("prior2", PriorClassifier)  # a built-in class under a new name
+    register_estimator("prior2", E.MajorityClassifier)  # an extension's name: replaced
+    assert type(make_estimator("prior2")) is E.MajorityClassifier

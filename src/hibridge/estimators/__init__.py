@@ -100,13 +100,37 @@ def baseline_names() -> tuple[str, ...]:
     return tuple(n for n in REGISTRY if n != GATE and n not in PROPOSED)
 
 
-def register_estimator(name: str, factory: EstimatorFactory) -> None:
-    """Add (or replace) an estimator under ``name``; ``hibridge evaluate --baselines`` and the
-    Python API then accept it. ``factory(**hyperparameters)`` must return a fitted-on-demand
-    estimator following the contract (a :class:`HibridgeEstimator` subclass is simplest)."""
+#: The names and classes hibridge itself defines: an extension replaces one only on purpose.
+BUILTIN_NAMES: frozenset[str] = frozenset(REGISTRY)
+_BUILTIN_CLASSES: frozenset[str] = frozenset(_CLASSES)
+
+
+def register_estimator(name: str, factory: EstimatorFactory, *, replace: bool = False) -> None:
+    """Add an estimator under ``name`` (or replace an extension's); ``hibridge evaluate
+    --baselines`` and the Python API then accept it. ``factory(**hyperparameters)`` must
+    return a fitted-on-demand estimator following the contract (a :class:`HibridgeEstimator`
+    subclass is simplest). Refused with a ConfigError, before anything is registered: a blank
+    name (or one with a comma or a space, which ``--baselines`` could not name), a factory
+    that is not callable, and a built-in name or class name unless ``replace=True``."""
+    if not isinstance(name, str) or not name.strip() or "," in name or \
+            any(c.isspace() for c in name):
+        raise ConfigError(f"register_estimator: the name must be a non-blank string without "
+                          f"commas or spaces (what --baselines lists), got {name!r}")
+    if not callable(factory):
+        raise ConfigError(f"register_estimator({name!r}): the factory must be callable "
+                          f"(factory(**hyperparameters) -> an estimator), got "
+                          f"{type(factory).__name__} {factory!r}")
+    if name in BUILTIN_NAMES and not replace:
+        raise ConfigError(f"register_estimator({name!r}): {name!r} is a built-in estimator; "
+                          "choose another name, or pass replace=True to replace it")
+    cls_name = factory.__name__ if isinstance(factory, type) else None
+    if cls_name in _BUILTIN_CLASSES and _CLASSES[cls_name] is not factory and not replace:
+        raise ConfigError(f"register_estimator({name!r}): the class name {cls_name} is a "
+                          "built-in estimator's, and load_estimator finds a saved estimator's "
+                          "class by its name; rename the class, or pass replace=True")
     REGISTRY[name] = factory
-    if isinstance(factory, type):
-        _CLASSES[factory.__name__] = factory
+    if cls_name is not None:
+        _CLASSES[cls_name] = factory  # type: ignore[assignment]
 
 
 def make_estimator(name: str, **hyperparameters: Any) -> HibridgeEstimator:
