@@ -49,3 +49,68 @@ def postgres():  # noqa: ANN201 - returns tests/_postgres.Cluster
         pytest.skip(cluster)
     yield cluster
     cluster.stop()
+
+
+#: An estimator plugin's module: the class prior of hibridge's own baseline engine, with the
+#: shared hyperparameters the protocol sets (``install_estimator_plugin``).
+PLUGIN_ESTIMATOR = '''
+from hibridge.baselines.classic import PriorBaseline
+from hibridge.estimators import HibridgeEstimator
+from hibridge.taxonomy import JOINT_CLASSES
+
+
+class MineClassifier(HibridgeEstimator):
+    classes = JOINT_CLASSES
+
+    def __init__(self, seed=0, n_threads=1, val_unit="conversation"):
+        self.seed, self.n_threads, self.val_unit = seed, n_threads, val_unit
+
+    @property
+    def name(self):
+        return "mine"
+
+    def _make_engine(self, seed):
+        return PriorBaseline(seed=seed)
+'''
+
+
+@pytest.fixture
+def install_estimator_plugin(tmp_path, monkeypatch):  # noqa: ANN201 - a generator fixture
+    """``install(module, source, {name: "module:object"})``: an installed distribution (a
+    ``*.dist-info`` with METADATA and entry_points.txt, group ``hibridge.estimators``) and its
+    module under ``tmp_path / "site"``, first on sys.path (worker processes get the parent's
+    sys.path). The test gets a registry of the built-ins only, as a fresh process has, and
+    ``install.fresh()`` forgets what was loaded since; the modules go again afterwards."""
+    import sys
+
+    import hibridge.estimators as E
+
+    modules: list[str] = []
+
+    def fresh() -> None:
+        monkeypatch.setattr(E, "REGISTRY", {k: v for k, v in E.REGISTRY.items()
+                                            if k in E.BUILTIN_NAMES})
+        monkeypatch.setattr(E, "_CLASSES", {k: v for k, v in E._CLASSES.items()
+                                            if k in E._BUILTIN_CLASSES})
+        monkeypatch.setattr(E, "_plugins_loaded", False)
+        for m in modules:
+            sys.modules.pop(m, None)
+
+    def install(module: str, source: str, entry_points: dict[str, str]) -> Path:
+        site = tmp_path / "site"
+        info = site / f"{module}-0.1.dist-info"
+        info.mkdir(parents=True)
+        (info / "METADATA").write_text(
+            f"Metadata-Version: 2.1\nName: {module.replace('_', '-')}\nVersion: 0.1\n")
+        (info / "entry_points.txt").write_text("[hibridge.estimators]\n" + "".join(
+            f"{k} = {v}\n" for k, v in entry_points.items()))
+        (site / f"{module}.py").write_text(source)
+        modules.append(module)
+        monkeypatch.syspath_prepend(str(site))
+        fresh()
+        return site
+
+    install.fresh = fresh  # type: ignore[attr-defined]
+    yield install
+    for m in modules:
+        sys.modules.pop(m, None)

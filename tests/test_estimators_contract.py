@@ -414,3 +414,40 @@ def test_register_estimator_refuses_what_would_fail_later(monkeypatch):
     register_estimator("prior2", PriorClassifier)  # a built-in class under a new name
     register_estimator("prior2", E.MajorityClassifier)  # an extension's name: replaced
     assert type(make_estimator("prior2")) is E.MajorityClassifier
+
+
+def test_a_broken_plugin_is_a_config_error_naming_its_entry_point(install_estimator_plugin):
+    import hibridge.estimators as E
+
+    install_estimator_plugin("hibridge_broken_plugin", "import hibridge_missing_dependency\n",
+                             {"broken": "hibridge_broken_plugin:Broken"})
+    assert type(make_estimator("logreg")).__name__ == "LogRegClassifier"  # built-ins: no load
+    with pytest.raises(ConfigError, match=(
+            r"^entry point broken = hibridge_broken_plugin:Broken \(group hibridge\.estimators, "
+            r"from hibridge-broken-plugin\) failed to import \(ModuleNotFoundError: No module "
+            r"named 'hibridge_missing_dependency'\); install what it needs, fix it, or "
+            r"uninstall hibridge-broken-plugin$")):
+        make_estimator("broken")
+    with pytest.raises(ConfigError, match="failed to import"):  # again, not half-loaded
+        E.baseline_names()
+
+
+@pytest.mark.parametrize(("entry", "source", "message"), [
+    ("logreg", "class LogReg:\n    pass\n",
+     r"^entry point logreg = hibridge_odd_plugin:LogReg \(group hibridge\.estimators, from "
+     r"hibridge-odd-plugin\) names the built-in estimator 'logreg', which a plugin may not "
+     r"replace; rename it in that package's pyproject\.toml, or uninstall it$"),
+    ("five", "five = 5\n",
+     r"^entry point five = hibridge_odd_plugin:five .*: register_estimator\('five'\): the "
+     r"factory must be callable"),
+])
+def test_a_plugin_may_not_replace_a_built_in_or_be_no_factory(install_estimator_plugin, entry,
+                                                              source, message):
+    import hibridge.estimators as E
+
+    obj = "LogReg" if entry == "logreg" else entry
+    install_estimator_plugin("hibridge_odd_plugin", source,
+                             {entry: f"hibridge_odd_plugin:{obj}"})
+    with pytest.raises(ConfigError, match=message):
+        E.estimator_names()
+    assert E.REGISTRY["logreg"] is E.LogRegClassifier and "five" not in E.REGISTRY

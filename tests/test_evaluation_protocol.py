@@ -328,3 +328,36 @@ def test_tuning_refuses_too_few_conversations_for_its_inner_folds_before_writing
                                         "the inner study's 3 conversation-grouped folds"):
         run_protocol(ds, settings, tmp_path / "r")
     assert not (tmp_path / "r").exists()
+
+
+def test_evaluate_runs_an_installed_plugins_estimator(small, tmp_path, capsys,
+                                                      install_estimator_plugin):
+    """README "Extending": a package declaring an estimator in the hibridge.estimators
+    entry-point group is found by a process that never called register_estimator (the CLI,
+    and its spawned workers). --baselines checked the fixed built-in names before."""
+    from conftest import PLUGIN_ESTIMATOR
+
+    from hibridge.estimators import baseline_names, load_estimator, make_estimator
+
+    install_estimator_plugin("hibridge_mine_plugin", PLUGIN_ESTIMATOR,
+                             {"mine": "hibridge_mine_plugin:MineClassifier"})
+    data = tmp_path / "data.csv"
+    write_dataset(small, data)
+    out = tmp_path / "res"
+    code = main(["evaluate", str(data), "--out", str(out), "--structures", "none", "--no-gate",
+                 "--baselines", "mine,prior", "--folds", "3", "--workers", "1", "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    results = load_results(out)
+    assert sorted(results.models()) == ["mine", "prior"]
+    assert {m: s["hit@1"]["n"] for m, s in results.summary().items() if "hit@1" in s} == {
+        "mine": 3, "prior": 3}
+    # a saved plugin estimator loads in a process that has not loaded the plugin yet
+    from hibridge.estimators import behaviour_frame
+
+    X, y, _ = behaviour_frame(small)
+    est = make_estimator("mine").fit(X, y)
+    est.save(tmp_path / "m")
+    install_estimator_plugin.fresh()
+    back = load_estimator(tmp_path / "m")
+    assert type(back).__name__ == "MineClassifier" and "mine" in baseline_names()
+    np.testing.assert_array_equal(back.predict_proba(X), est.predict_proba(X))

@@ -99,8 +99,9 @@ def evaluate(
                               "conversation in two folds) or 'turn' (the paper's)."),
     baselines: str = typer.Option(
         "offline", help="Baselines: majority, prior, logreg, sparse-logreg, boosting, "
-        "mlp-ensemble, gillet, llm (comma-separated), 'offline' (all but llm), 'all' or "
-        "'none'. llm needs an endpoint "
+        "mlp-ensemble, gillet, llm or an installed plugin's (entry point group "
+        "hibridge.estimators; comma-separated), 'offline' (the built-ins but llm), 'all' (the "
+        "built-ins) or 'none'. llm needs an endpoint "
         "(HIBRIDGE_LLM_BASE_URL, HIBRIDGE_LLM_MODEL, HIBRIDGE_LLM_API_KEY)."),
     params: Path | None = typer.Option(None, "--params", help="JSON/YAML hyperparameters: "
                                        "sections gate, behaviour, or a model name such as "
@@ -134,6 +135,7 @@ def evaluate(
     """
     from hibridge.commands._bundles import check_results_out
     from hibridge.data.io import read_dataset
+    from hibridge.estimators import baseline_names
     from hibridge.evaluation.names import BASELINES, INFERENCES, OFFLINE_BASELINES
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
@@ -146,8 +148,10 @@ def evaluate(
         raise ConfigError(f"unknown --split {split!r}; choose {' or '.join(SPLIT_UNITS)}")
     check_output_dir(out, "results directory")
     check_results_out(out, force)
-    chosen_baselines = (OFFLINE_BASELINES if baselines.strip().lower() == "offline"
-                        else _csv_option(baselines, BASELINES, "baseline"))
+    # 'offline' and 'all' are the built-ins (a run of the paper's baselines stays one when a
+    # plugin is installed); a list may name any registered one, the installed plugins' too
+    chosen_baselines = {"offline": OFFLINE_BASELINES, "all": BASELINES}.get(
+        baselines.strip().lower()) or _csv_option(baselines, baseline_names(), "baseline")
     settings = ProtocolSettings(
         structures=_csv_option(structures, STRUCTURES, "structure"),
         inferences=_csv_option(inference, INFERENCES, "inference"),

@@ -6,7 +6,8 @@
     >>> model.predict_proba(X[:3])           # columns in model.classes_ order
 
 ``make_estimator(name, **hyperparameters)`` knows every name ``hibridge evaluate`` knows (the
-six models, ``gate`` and the baselines) plus whatever :func:`register_estimator` adds;
+six models, ``gate`` and the baselines) plus whatever :func:`register_estimator` adds, in
+this process or, for every process, through the ``hibridge.estimators`` entry points;
 :func:`load_estimator` reads any saved estimator back. :func:`fit_and_score` is the one way
 ``hibridge train``, the protocol and the tuner fit and score a model.
 """
@@ -91,12 +92,16 @@ _CLASSES: dict[str, type[HibridgeEstimator]] = {c.__name__: c for c in (
 
 
 def estimator_names() -> tuple[str, ...]:
-    """Every registered name (gate, the six, the baselines, then extensions)."""
+    """Every registered name (gate, the six, the baselines, then extensions, the installed
+    plugins' included)."""
+    load_plugins()
     return tuple(REGISTRY)
 
 
 def baseline_names() -> tuple[str, ...]:
-    """Registered names that are neither the gate nor a proposed model."""
+    """Registered names that are neither the gate nor a proposed model (the installed
+    plugins' included)."""
+    load_plugins()
     return tuple(n for n in REGISTRY if n != GATE and n not in PROPOSED)
 
 
@@ -133,15 +138,56 @@ def register_estimator(name: str, factory: EstimatorFactory, *, replace: bool = 
         _CLASSES[cls_name] = factory  # type: ignore[assignment]
 
 
+#: The entry-point group an installed package registers its estimators in, so that every
+#: process finds them (a ``register_estimator`` call lives only in the process that made it,
+#: and ``hibridge evaluate`` and its worker processes import hibridge afresh).
+ENTRY_POINT_GROUP = "hibridge.estimators"
+_plugins_loaded = False
+
+
+def load_plugins() -> None:
+    """Register the estimators of the ``hibridge.estimators`` entry points, once per process
+    (called when a name or class is unknown, and by the name listings). A plugin that fails to
+    import, is not callable or names a built-in estimator is a ConfigError naming the entry
+    point and what to do; a name registered in this process already is left as it is."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        dist = getattr(getattr(ep, "dist", None), "name", None) or "an installed package"
+        where = f"entry point {ep.name} = {ep.value} (group {ENTRY_POINT_GROUP}, from {dist})"
+        if ep.name in BUILTIN_NAMES:
+            raise ConfigError(f"{where} names the built-in estimator {ep.name!r}, which a "
+                              "plugin may not replace; rename it in that package's "
+                              "pyproject.toml, or uninstall it")
+        if ep.name in REGISTRY:
+            continue
+        try:
+            factory = ep.load()
+        except Exception as e:  # any error of a foreign module's import
+            raise ConfigError(f"{where} failed to import ({type(e).__name__}: {e}); install "
+                              f"what it needs, fix it, or uninstall {dist}") from e
+        try:
+            register_estimator(ep.name, factory)
+        except ConfigError as e:
+            raise ConfigError(f"{where}: {e}") from e
+    _plugins_loaded = True
+
+
 def make_estimator(name: str, **hyperparameters: Any) -> HibridgeEstimator:
     """A fresh, unfitted estimator by registry name, e.g.
     ``make_estimator("flat-bayesian", max_epochs=20)``. An unknown hyperparameter is a
     :class:`ParameterError` (a ValueError, as ``set_params`` raises)."""
+    if name not in REGISTRY:
+        load_plugins()
     try:
         factory = REGISTRY[name]
     except KeyError:
-        raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(REGISTRY)}"
-                          ) from None
+        raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(REGISTRY)} (or "
+                          f"register it: register_estimator, or the {ENTRY_POINT_GROUP} entry "
+                          "point)") from None
     try:
         return factory(**hyperparameters)
     except TypeError as e:  # ours (a ParameterError) or a factory's "unexpected keyword"
@@ -176,6 +222,8 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
 
     d = Path(directory)
     cfg = read_estimator_config(d)
+    if str(cfg.get("class")) not in _CLASSES:
+        load_plugins()
     cls = _CLASSES.get(str(cfg.get("class")))
     if cls is None:
         raise BundleError(f"{d}: unknown estimator class {cfg.get('class')!r} (written by "
@@ -267,12 +315,11 @@ def fit_and_score(estimator: HibridgeEstimator, X_train: Any, y_train: Any,
 
 
 __all__ = [
-    "OFFLINE_BASELINES", "PROPOSED", "REGISTRY", "BehaviourNet", "BoostingClassifier",
-    "DecisionBatch", "FitResult", "GilletClassifier", "HibridgeEstimator", "LLMClassifier",
-    "LogRegClassifier", "MLPEnsembleClassifier", "MajorityClassifier", "NotFittedError",
-    "ParameterError", "PriorClassifier",
-    "SpeakGateNet", "Tags", "as_batch", "baseline_names", "behaviour_frame", "bounded_threads",
-    "decision_batch", "estimator_names", "fit_and_score", "gate_frame", "hyperparameters_for",
-    "load_estimator",
+    "ENTRY_POINT_GROUP", "OFFLINE_BASELINES", "PROPOSED", "REGISTRY", "BehaviourNet",
+    "BoostingClassifier", "DecisionBatch", "FitResult", "GilletClassifier", "HibridgeEstimator",
+    "LLMClassifier", "LogRegClassifier", "MLPEnsembleClassifier", "MajorityClassifier",
+    "NotFittedError", "ParameterError", "PriorClassifier", "SpeakGateNet", "Tags", "as_batch",
+    "baseline_names", "behaviour_frame", "bounded_threads", "decision_batch", "estimator_names",
+    "fit_and_score", "gate_frame", "hyperparameters_for", "load_estimator", "load_plugins",
     "make_estimator", "register_estimator", "score",
 ]
