@@ -267,3 +267,187 @@ def test_sparse_input_says_how_to_make_it_dense():
     # the dense array it asks for works
     np.testing.assert_allclose(est.predict_proba(sparse.csr_matrix(X.to_numpy()).toarray()),
                                est.predict_proba(X))
+
+
+def test_a_hierarchy_listing_its_leaves_in_another_order_trains_the_classes_it_names(
+        spring_frames, tmp_path):
+    """Labels are indices into JOINT_CLASSES; a tree listing its leaves INDIVIDUAL first used
+    to read index 0 (Question|ALL) as its own first leaf (Question|INDIVIDUAL), so
+    p(Question|ALL) came out as the Question|INDIVIDUAL path's probability. Every column must
+    be the product of the head probabilities along the path of the class it names."""
+    from hibridge.estimators import BehaviourNet
+    from hibridge.taxonomy import LEAVES, Hierarchy, joint_class
+
+    (X, y, _), _ = spring_frames
+    spec = {"SPEAK": {a: {leaf: joint_class(leaf, a) for leaf in LEAVES}
+                      for a in ("INDIVIDUAL", "ALL")}}
+    mine = Hierarchy.from_spec("addr2", spec)
+    assert mine.classes[0] == "Question|INDIVIDUAL"
+    est = BehaviourNet(structure=mine, max_epochs=3, aug_copies=0, n_members=1,
+                       prior_mix=False, linear_mix=False, tail_keep=0).fit(X, y)
+    proba, heads = est.predict_proba(X[:40]), est.head_proba(X[:40])
+    assert set(heads) == {"SPEAK", "INDIVIDUAL", "ALL"}
+    for col, c in enumerate(est.classes_):
+        along = np.prod([heads[h][:, k] for h, k in mine.decisions(c)], axis=0)
+        np.testing.assert_allclose(proba[:, col], along, atol=1e-6, err_msg=c)
+    # trained in the order of the columns; the argument itself is kept as given (clone)
+    assert est.hierarchy.classes == JOINT_CLASSES and est.get_params()["structure"] is mine
+    est.save(tmp_path / "m")
+    back = load_estimator(tmp_path / "m")
+    # the children keep their order through the file (it was written with sorted keys, so
+    # the reloaded tree read the SPEAK head's INDIVIDUAL column as ALL)
+    assert back.hierarchy.nodes["SPEAK"].children == ("INDIVIDUAL", "ALL")
+    np.testing.assert_array_equal(back.predict_proba(X[:40]), proba)
+    for h, p in back.head_proba(X[:40]).items():
+        np.testing.assert_array_equal(p, heads[h])
+    unc = back.predict_uncertainty(X[:40])
+    np.testing.assert_array_equal(unc.head_proba["ALL"], heads["ALL"])
+
+
+def test_an_engine_trained_over_another_class_order_is_refused_at_load():
+    from types import SimpleNamespace
+
+    from hibridge.errors import BundleError
+    from hibridge.estimators.base import check_engine_hierarchy
+    from hibridge.taxonomy import builtin_hierarchy
+
+    est = make_estimator("addressee-first-deterministic")
+    h = builtin_hierarchy("addressee-first")
+    check_engine_hierarchy(est, SimpleNamespace(hierarchy=h), "m")  # the order of the columns
+    old = SimpleNamespace(hierarchy=type(h)(h.name, h.to_dict()["spec"]))  # the leaves' order
+    with pytest.raises(BundleError, match=r"^m: its engine's classes \(Question\|ALL, "
+                                          r"Statement\|ALL, .*retrain it$"):
+        check_engine_hierarchy(est, SimpleNamespace(members=[old]), "m")
+    spec = h.to_dict()["spec"]
+    swapped = {"SPEAK": dict(reversed(spec["SPEAK"].items()))}  # INDIVIDUAL before ALL
+    with pytest.raises(BundleError, match="orders its nodes otherwise than the structure"):
+        check_engine_hierarchy(est, SimpleNamespace(
+            hierarchy=type(h)(h.name, swapped, JOINT_CLASSES)), "m")
+
+
+def test_a_hierarchy_without_the_joint_classes_says_which_leaves_it_needs(spring_frames):
+    from hibridge.estimators import BehaviourNet
+    from hibridge.taxonomy import participant_hierarchy
+
+    (X, y, _), _ = spring_frames
+    est = BehaviourNet(structure=participant_hierarchy())
+    assert est.name == "participant-first-deterministic" and est.hibridge_tags().has_heads
+    with pytest.raises(ConfigError, match=(
+            r"^hierarchy 'participant-first' must have the 10 joint classes as leaves, each "
+            r"once, in any tree and any order \(Question\|ALL, Question\|INDIVIDUAL, .*"
+            r"Answer\|INDIVIDUAL\); it lacks Question\|INDIVIDUAL, Statement\|INDIVIDUAL, "
+            r"Acknowledgement\|INDIVIDUAL and 2 more and has Question\|part_1, "
+            r"Statement\|part_1, Acknowledgement\|part_1 and 12 more$")):
+        est.fit(X, y)
+
+
+def test_integer_labels_say_what_works_instead(spring_frames):
+    """scikit-learn's meta-estimators LabelEncode y before fitting; the integers cannot be
+    mapped back to the class names, so the error says so and names what works."""
+    from sklearn.ensemble import BaggingClassifier, VotingClassifier
+    from sklearn.model_selection import cross_val_predict
+
+    (X, y, groups), _ = spring_frames
+    est, cv = make_estimator("logreg"), GroupKFold(3)
+    says = (r"y\[0\] = \d+ is an integer, but the estimators need the class names "
+            r"\(Question\|ALL, \.\.\.\), which scikit-learn's integer labels cannot give back: "
+            r"cross_val_predict\(\.\.\., method=\"predict\"\) works; for out-of-fold "
+            r"probabilities loop over cv\.split\(X, y, groups\) and call predict_proba "
+            r"\(columns in est\.classes_ order\)$")
+    with pytest.raises(DataError, match=says):
+        cross_val_predict(est, X, y, groups=groups, cv=cv, method="predict_proba")
+    for meta in (VotingClassifier([("a", est), ("b", make_estimator("prior"))], voting="soft"),
+                 BaggingClassifier(est, n_estimators=2)):
+        with pytest.raises(DataError, match=says):
+            meta.fit(X, y)
+    with pytest.raises(DataError, match=says):
+        clone(est).fit(X, np.arange(len(y)) % 10)
+    # what it names works
+    assert set(cross_val_predict(est, X, y, groups=groups, cv=cv)) <= set(JOINT_CLASSES)
+    oof = np.zeros((len(y), len(JOINT_CLASSES)))
+    for tr, te in cv.split(X, y, groups):
+        oof[te] = clone(est).fit(X.iloc[tr], y[tr]).predict_proba(X.iloc[te])
+    np.testing.assert_allclose(oof.sum(axis=1), 1.0)
+
+
+def test_too_few_rows_for_an_ensemble_counts_the_rows_passed(spring_frames):
+    (X, y, _), _ = spring_frames
+    mixed = np.asarray(["Answer|ALL", "Question|ALL", "Answer|ALL"], dtype=object)
+    for n in (2, 3):
+        with pytest.raises(DataError, match=(
+                rf"flat-deterministic: each of its 2 ensemble members holds out rows for "
+                rf"validation, so it needs at least 4 training rows, got {n} "
+                rf"\(n_members=1 trains on all\)$")):
+            make_estimator("flat-deterministic", max_epochs=1, n_members=2).fit(X[:n],
+                                                                                mixed[:n])
+    make_estimator("flat-deterministic", max_epochs=1, n_members=2).fit(X[:4], y[:4])
+    make_estimator("flat-deterministic", max_epochs=1, n_members=1).fit(X[:2], y[:2])
+
+
+def test_register_estimator_refuses_what_would_fail_later(monkeypatch):
+    """A non-callable factory and a blank name were registered and failed only when used,
+    and a built-in name was silently replaced."""
+    import hibridge.estimators as E
+    from hibridge.estimators import PriorClassifier, register_estimator
+
+    monkeypatch.setattr(E, "REGISTRY", dict(E.REGISTRY))
+    monkeypatch.setattr(E, "_CLASSES", dict(E._CLASSES))
+    with pytest.raises(ConfigError, match=r"register_estimator\('x2'\): the factory must be "
+                                          r"callable .*got int 5"):
+        register_estimator("x2", 5)
+    for blank in ("", "  ", "a,b", "my model", None):
+        with pytest.raises(ConfigError, match="the name must be a non-blank string"):
+            register_estimator(blank, PriorClassifier)
+    with pytest.raises(ConfigError, match=r"'logreg' is a built-in estimator; choose another "
+                                          r"name, or pass replace=True"):
+        register_estimator("logreg", PriorClassifier)
+
+    class LogRegClassifier(PriorClassifier):  # load_estimator tells classes by name
+        pass
+
+    with pytest.raises(ConfigError, match="the class name LogRegClassifier is a built-in"):
+        register_estimator("mine", LogRegClassifier)
+    assert "x2" not in E.REGISTRY and "" not in E.REGISTRY and "mine" not in E.REGISTRY
+    assert E.REGISTRY["logreg"] is E.LogRegClassifier
+    register_estimator("logreg", PriorClassifier, replace=True)  # on purpose
+    assert type(make_estimator("logreg")) is PriorClassifier
+    register_estimator("prior2", PriorClassifier)  # a built-in class under a new name
+    register_estimator("prior2", E.MajorityClassifier)  # an extension's name: replaced
+    assert type(make_estimator("prior2")) is E.MajorityClassifier
+
+
+def test_a_broken_plugin_is_a_config_error_naming_its_entry_point(install_estimator_plugin):
+    import hibridge.estimators as E
+
+    install_estimator_plugin("hibridge_broken_plugin", "import hibridge_missing_dependency\n",
+                             {"broken": "hibridge_broken_plugin:Broken"})
+    assert type(make_estimator("logreg")).__name__ == "LogRegClassifier"  # built-ins: no load
+    with pytest.raises(ConfigError, match=(
+            r"^entry point broken = hibridge_broken_plugin:Broken \(group hibridge\.estimators, "
+            r"from hibridge-broken-plugin\) failed to import \(ModuleNotFoundError: No module "
+            r"named 'hibridge_missing_dependency'\); install what it needs, fix it, or "
+            r"uninstall hibridge-broken-plugin$")):
+        make_estimator("broken")
+    with pytest.raises(ConfigError, match="failed to import"):  # again, not half-loaded
+        E.baseline_names()
+
+
+@pytest.mark.parametrize(("entry", "source", "message"), [
+    ("logreg", "class LogReg:\n    pass\n",
+     r"^entry point logreg = hibridge_odd_plugin:LogReg \(group hibridge\.estimators, from "
+     r"hibridge-odd-plugin\) names the built-in estimator 'logreg', which a plugin may not "
+     r"replace; rename it in that package's pyproject\.toml, or uninstall it$"),
+    ("five", "five = 5\n",
+     r"^entry point five = hibridge_odd_plugin:five .*: register_estimator\('five'\): the "
+     r"factory must be callable"),
+])
+def test_a_plugin_may_not_replace_a_built_in_or_be_no_factory(install_estimator_plugin, entry,
+                                                              source, message):
+    import hibridge.estimators as E
+
+    obj = "LogReg" if entry == "logreg" else entry
+    install_estimator_plugin("hibridge_odd_plugin", source,
+                             {entry: f"hibridge_odd_plugin:{obj}"})
+    with pytest.raises(ConfigError, match=message):
+        E.estimator_names()
+    assert E.REGISTRY["logreg"] is E.LogRegClassifier and "five" not in E.REGISTRY

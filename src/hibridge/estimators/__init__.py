@@ -6,7 +6,8 @@
     >>> model.predict_proba(X[:3])           # columns in model.classes_ order
 
 ``make_estimator(name, **hyperparameters)`` knows every name ``hibridge evaluate`` knows (the
-six models, ``gate`` and the baselines) plus whatever :func:`register_estimator` adds;
+six models, ``gate`` and the baselines) plus whatever :func:`register_estimator` adds, in
+this process or, for every process, through the ``hibridge.estimators`` entry points;
 :func:`load_estimator` reads any saved estimator back. :func:`fit_and_score` is the one way
 ``hibridge train``, the protocol and the tuner fit and score a model.
 """
@@ -27,8 +28,10 @@ from hibridge.estimators.base import (
     ESTIMATOR_FILE,
     HibridgeEstimator,
     NotFittedError,
+    ParameterError,
     Tags,
     bounded_threads,
+    check_engine_hierarchy,
     read_estimator_config,
     restore,
 )
@@ -89,36 +92,106 @@ _CLASSES: dict[str, type[HibridgeEstimator]] = {c.__name__: c for c in (
 
 
 def estimator_names() -> tuple[str, ...]:
-    """Every registered name (gate, the six, the baselines, then extensions)."""
+    """Every registered name (gate, the six, the baselines, then extensions, the installed
+    plugins' included)."""
+    load_plugins()
     return tuple(REGISTRY)
 
 
 def baseline_names() -> tuple[str, ...]:
-    """Registered names that are neither the gate nor a proposed model."""
+    """Registered names that are neither the gate nor a proposed model (the installed
+    plugins' included)."""
+    load_plugins()
     return tuple(n for n in REGISTRY if n != GATE and n not in PROPOSED)
 
 
-def register_estimator(name: str, factory: EstimatorFactory) -> None:
-    """Add (or replace) an estimator under ``name``; ``hibridge evaluate --baselines`` and the
-    Python API then accept it. ``factory(**hyperparameters)`` must return a fitted-on-demand
-    estimator following the contract (a :class:`HibridgeEstimator` subclass is simplest)."""
+#: The names and classes hibridge itself defines: an extension replaces one only on purpose.
+BUILTIN_NAMES: frozenset[str] = frozenset(REGISTRY)
+_BUILTIN_CLASSES: frozenset[str] = frozenset(_CLASSES)
+
+
+def register_estimator(name: str, factory: EstimatorFactory, *, replace: bool = False) -> None:
+    """Add an estimator under ``name`` (or replace an extension's); ``hibridge evaluate
+    --baselines`` and the Python API then accept it. ``factory(**hyperparameters)`` must
+    return a fitted-on-demand estimator following the contract (a :class:`HibridgeEstimator`
+    subclass is simplest). Refused with a ConfigError, before anything is registered: a blank
+    name (or one with a comma or a space, which ``--baselines`` could not name), a factory
+    that is not callable, and a built-in name or class name unless ``replace=True``."""
+    if not isinstance(name, str) or not name.strip() or "," in name or \
+            any(c.isspace() for c in name):
+        raise ConfigError(f"register_estimator: the name must be a non-blank string without "
+                          f"commas or spaces (what --baselines lists), got {name!r}")
+    if not callable(factory):
+        raise ConfigError(f"register_estimator({name!r}): the factory must be callable "
+                          f"(factory(**hyperparameters) -> an estimator), got "
+                          f"{type(factory).__name__} {factory!r}")
+    if name in BUILTIN_NAMES and not replace:
+        raise ConfigError(f"register_estimator({name!r}): {name!r} is a built-in estimator; "
+                          "choose another name, or pass replace=True to replace it")
+    cls_name = factory.__name__ if isinstance(factory, type) else None
+    if cls_name in _BUILTIN_CLASSES and _CLASSES[cls_name] is not factory and not replace:
+        raise ConfigError(f"register_estimator({name!r}): the class name {cls_name} is a "
+                          "built-in estimator's, and load_estimator finds a saved estimator's "
+                          "class by its name; rename the class, or pass replace=True")
     REGISTRY[name] = factory
-    if isinstance(factory, type):
-        _CLASSES[factory.__name__] = factory
+    if cls_name is not None:
+        _CLASSES[cls_name] = factory  # type: ignore[assignment]
+
+
+#: The entry-point group an installed package registers its estimators in, so that every
+#: process finds them (a ``register_estimator`` call lives only in the process that made it,
+#: and ``hibridge evaluate`` and its worker processes import hibridge afresh).
+ENTRY_POINT_GROUP = "hibridge.estimators"
+_plugins_loaded = False
+
+
+def load_plugins() -> None:
+    """Register the estimators of the ``hibridge.estimators`` entry points, once per process
+    (called when a name or class is unknown, and by the name listings). A plugin that fails to
+    import, is not callable or names a built-in estimator is a ConfigError naming the entry
+    point and what to do; a name registered in this process already is left as it is."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        dist = getattr(getattr(ep, "dist", None), "name", None) or "an installed package"
+        where = f"entry point {ep.name} = {ep.value} (group {ENTRY_POINT_GROUP}, from {dist})"
+        if ep.name in BUILTIN_NAMES:
+            raise ConfigError(f"{where} names the built-in estimator {ep.name!r}, which a "
+                              "plugin may not replace; rename it in that package's "
+                              "pyproject.toml, or uninstall it")
+        if ep.name in REGISTRY:
+            continue
+        try:
+            factory = ep.load()
+        except Exception as e:  # any error of a foreign module's import
+            raise ConfigError(f"{where} failed to import ({type(e).__name__}: {e}); install "
+                              f"what it needs, fix it, or uninstall {dist}") from e
+        try:
+            register_estimator(ep.name, factory)
+        except ConfigError as e:
+            raise ConfigError(f"{where}: {e}") from e
+    _plugins_loaded = True
 
 
 def make_estimator(name: str, **hyperparameters: Any) -> HibridgeEstimator:
     """A fresh, unfitted estimator by registry name, e.g.
-    ``make_estimator("flat-bayesian", max_epochs=20)``."""
+    ``make_estimator("flat-bayesian", max_epochs=20)``. An unknown hyperparameter is a
+    :class:`ParameterError` (a ValueError, as ``set_params`` raises)."""
+    if name not in REGISTRY:
+        load_plugins()
     try:
         factory = REGISTRY[name]
     except KeyError:
-        raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(REGISTRY)}"
-                          ) from None
+        raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(REGISTRY)} (or "
+                          f"register it: register_estimator, or the {ENTRY_POINT_GROUP} entry "
+                          "point)") from None
     try:
         return factory(**hyperparameters)
-    except TypeError as e:
-        raise ConfigError(f"{name}: {e}") from None
+    except TypeError as e:  # ours (a ParameterError) or a factory's "unexpected keyword"
+        raise ParameterError(f"{name}: {e}") from None
 
 
 def hyperparameters_for(name: str, sections: Mapping[str, Mapping[str, Any]] | None
@@ -149,6 +222,8 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
 
     d = Path(directory)
     cfg = read_estimator_config(d)
+    if str(cfg.get("class")) not in _CLASSES:
+        load_plugins()
     cls = _CLASSES.get(str(cfg.get("class")))
     if cls is None:
         raise BundleError(f"{d}: unknown estimator class {cfg.get('class')!r} (written by "
@@ -177,6 +252,7 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
         engine: Any = EnsembleEngine.load(d / ENGINE_DIR, load_one)
     else:
         engine = load_one(d / ENGINE_DIR)
+    check_engine_hierarchy(est, engine, where)
     if hasattr(est, "resolved_params"):
         est.params_ = dict(getattr(engine, "params", {}) or est.resolved_params())
     return restore(est, engine, std, validation)
@@ -239,12 +315,11 @@ def fit_and_score(estimator: HibridgeEstimator, X_train: Any, y_train: Any,
 
 
 __all__ = [
-    "OFFLINE_BASELINES", "PROPOSED", "REGISTRY", "BehaviourNet", "BoostingClassifier",
-    "DecisionBatch", "FitResult", "GilletClassifier", "HibridgeEstimator", "LLMClassifier",
-    "LogRegClassifier", "MLPEnsembleClassifier", "MajorityClassifier", "NotFittedError",
-    "PriorClassifier",
-    "SpeakGateNet", "Tags", "as_batch", "baseline_names", "behaviour_frame", "bounded_threads",
-    "decision_batch", "estimator_names", "fit_and_score", "gate_frame", "hyperparameters_for",
-    "load_estimator",
+    "ENTRY_POINT_GROUP", "OFFLINE_BASELINES", "PROPOSED", "REGISTRY", "BehaviourNet",
+    "BoostingClassifier", "DecisionBatch", "FitResult", "GilletClassifier", "HibridgeEstimator",
+    "LLMClassifier", "LogRegClassifier", "MLPEnsembleClassifier", "MajorityClassifier",
+    "NotFittedError", "ParameterError", "PriorClassifier", "SpeakGateNet", "Tags", "as_batch",
+    "baseline_names", "behaviour_frame", "bounded_threads", "decision_batch", "estimator_names",
+    "fit_and_score", "gate_frame", "hyperparameters_for", "load_estimator", "load_plugins",
     "make_estimator", "register_estimator", "score",
 ]

@@ -31,7 +31,8 @@ from sklearn.exceptions import NotFittedError as _SkNotFitted
 
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
-from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge._json import jsonable
+from hibridge.errors import BundleError, ConfigError, DataError, HyperparameterError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import split_unit, train_validation_split
 from hibridge.features import FEATURE_NAMES, N_FEATURES, Standardizer
@@ -44,6 +45,9 @@ ENGINE_DIR = "engine"
 FORMAT_NAME = "hibridge-estimator"
 FORMAT_VERSION = 1
 VAL_UNITS: tuple[str, ...] = ("conversation", "turn")
+#: Rows an ensemble always fits on: each member then keeps at least 2 of them to train on
+#: (its held-out fold is at most half of them; with fewer it may work, as the labels fall).
+MIN_ENSEMBLE_ROWS = 4
 
 
 class NotFittedError(_SkNotFitted, ConfigError):
@@ -210,11 +214,8 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     def _validation_split(self, y: np.ndarray, batch: DecisionBatch, fraction: float,
                           seed: int) -> tuple[np.ndarray, np.ndarray]:
-        unit = getattr(self, "val_unit", "conversation")
-        if unit not in VAL_UNITS:
-            raise ConfigError(f"val_unit must be one of {', '.join(VAL_UNITS)}, got {unit!r}")
         groups = batch.groups
-        if unit == "turn" or groups is None:
+        if self._val_unit() == "turn" or groups is None:
             return train_validation_split(y, None, fraction, seed, "turn")
         return train_validation_split(y, groups, fraction, seed, "conversation")
 
@@ -223,7 +224,12 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     #: The hyperparameters every estimator shares, checked by :meth:`_check_common_params`
     #: only (an engine's own value checks leave them alone).
-    COMMON_PARAMS: ClassVar[tuple[str, ...]] = ("seed", "n_threads")
+    COMMON_PARAMS: ClassVar[tuple[str, ...]] = ("seed", "n_threads", "val_unit")
+
+    def _val_unit(self) -> str:
+        """What the validation rows are drawn by (checked by :meth:`_check_common_params`):
+        ``conversation`` (grouped, when the input carries the key) or ``turn``."""
+        return str(getattr(self, "val_unit", "conversation"))
 
     def check_params(self) -> None:
         """Refuse bad hyperparameter values now, as ``fit`` would before any work (the tuner
@@ -236,13 +242,19 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
         ``n_threads=0`` would be silently read as one thread."""
         seed = getattr(self, "seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-            raise ConfigError(f"{self.name}: seed must be an integer, got {seed!r}")
+            raise HyperparameterError(f"{self.name}: seed must be an integer, got {seed!r}")
         threads = getattr(self, "n_threads", 1)
         if threads is not None and (isinstance(threads, bool)
                                     or not isinstance(threads, numbers.Integral)
                                     or threads < 1):
-            raise ConfigError(f"{self.name}: n_threads must be an integer >= 1 or None (no "
-                              f"bound), got {threads!r}")
+            raise HyperparameterError(f"{self.name}: n_threads must be an integer >= 1 or "
+                                      f"None (no bound), got {threads!r}")
+        # checked here, not where the single-engine split reads it: an ensemble's member
+        # splits read it too, and took a misspelt unit for turn-level validation
+        unit = getattr(self, "val_unit", "conversation")
+        if unit not in VAL_UNITS:
+            raise HyperparameterError(f"{self.name}: val_unit must be one of "
+                                      f"{', '.join(VAL_UNITS)}, got {unit!r}")
 
     def _forget_fit(self) -> None:
         """Drop every learned attribute (``*_``) of an earlier fit, so a refit that fails
@@ -326,10 +338,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                 tr, va = np.arange(len(yi)), np.zeros(0, dtype=np.int64)
             splits, seeds = [(tr, va)], [seed]
         else:
-            grouped = batch.groups is not None and getattr(self, "val_unit",
-                                                           "conversation") == "conversation"
+            grouped = batch.groups is not None and self._val_unit() == "conversation"
             splits = member_splits(yi, batch.groups if grouped else None, k, seed)
             seeds = [seed + 7919 * m for m in range(k)]
+            if min(len(tr) for tr, _ in splits) < 2:  # else the engine's "got 1" is of a part
+                raise DataError(f"{self.name}: each of its {k} ensemble members holds out rows "
+                                f"for validation, so it needs at least {MIN_ENSEMBLE_ROWS} "
+                                f"training rows, got {len(yi)} (n_members=1 trains on all)")
         members, val_rows, oof = [], [], []
         for m, ((tr, va), s) in enumerate(zip(splits, seeds, strict=True)):
             engine = self._make_engine(s)
@@ -432,11 +447,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     # -- persistence ---------------------------------------------------------------------
 
     def _json_params(self) -> dict[str, Any]:
+        """The hyperparameters as JSON values: a Hierarchy as its description, NumPy scalars
+        and arrays as plain Python values (what GridSearchCV hands back from its grids)."""
         from hibridge.taxonomy import Hierarchy
 
         out = {}
         for k, v in self.get_params(deep=False).items():
-            out[k] = {"hierarchy": v.to_dict()} if isinstance(v, Hierarchy) else v
+            out[k] = {"hierarchy": v.to_dict()} if isinstance(v, Hierarchy) else jsonable(v)
         return out
 
     def _engine_kind(self) -> str:
@@ -481,7 +498,9 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
                    "engine_files": engine_files}
             doc = {"format": f"{FORMAT_NAME}/{FORMAT_VERSION}", "config": cfg,
                    "config_sha256": sha256_json(cfg)}
-            atomic_write_text(tmp / ESTIMATOR_FILE, json.dumps(doc, indent=2, sort_keys=True,
+            # not sorted: a user hierarchy's children keep their order (that of its heads'
+            # columns); the checksum is of the canonical (sorted) form either way
+            atomic_write_text(tmp / ESTIMATOR_FILE, json.dumps(doc, indent=2,
                                                                allow_nan=True) + "\n")
 
 
@@ -510,6 +529,30 @@ def restore(est: HibridgeEstimator, engine: Any, standardizer: Standardizer,
     if validation is not None:
         est.validation_ = dict(validation)
     return est
+
+
+def check_engine_hierarchy(est: HibridgeEstimator, engine: Any, where: str | Path) -> None:
+    """Refuse a loaded engine whose hierarchy is not the estimator's in order: its classes
+    in the order of the estimator's columns, each head's children in the order of that head's
+    probabilities. Earlier versions trained a tree listing its leaves in another order as if
+    they were in ``classes`` order (its paths stand for other classes than they name), and
+    wrote a user tree's children sorted by name (the heads' columns then named other
+    children)."""
+    member = engine.members[0] if hasattr(engine, "members") else engine
+    trained = getattr(member, "hierarchy", None)
+    if trained is None:
+        return
+    if tuple(trained.classes) != tuple(est.classes):
+        raise BundleError(f"{where}: its engine's classes ({', '.join(trained.classes)}) are "
+                          f"not in the order of {type(est).__name__}'s columns "
+                          f"({', '.join(est.classes)}), so its paths were trained on other "
+                          "classes than they name; retrain it")
+    mine = getattr(est, "hierarchy", trained)
+    heads = [(n, trained.nodes[n].children) for n in trained.internal_nodes]
+    if heads != [(n, mine.nodes[n].children) for n in mine.internal_nodes]:
+        raise BundleError(f"{where}: its engine's hierarchy {trained.name!r} orders its nodes "
+                          f"otherwise than the structure saved with it, so the heads' columns "
+                          "would name other children; retrain it")
 
 
 def flat_prediction(proba: np.ndarray, head: str) -> Prediction:

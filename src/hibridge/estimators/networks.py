@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from hibridge.errors import ConfigError
+from hibridge.errors import HyperparameterError
 from hibridge.estimators.base import HibridgeEstimator, Tags, flat_prediction, with_parameters
 from hibridge.estimators.frames import DecisionBatch
 from hibridge.features import HUMAN_PERMUTATIONS
@@ -35,6 +35,7 @@ from hibridge.taxonomy import (
     STRUCTURES,
     Hierarchy,
     builtin_hierarchy,
+    in_joint_order,
     model_name,
 )
 
@@ -53,8 +54,8 @@ class BehaviourNet(HibridgeEstimator):
 
     classes = JOINT_CLASSES
 
-    @property
-    def hierarchy(self) -> Hierarchy:
+    def _structure_hierarchy(self) -> Hierarchy:
+        """The ``structure`` argument as a Hierarchy, with its leaves in its own order."""
         s = self.structure
         if isinstance(s, Hierarchy):
             return s
@@ -63,30 +64,36 @@ class BehaviourNet(HibridgeEstimator):
         return builtin_hierarchy(str(s))
 
     @property
+    def hierarchy(self) -> Hierarchy:
+        """The hierarchy trained, its classes in ``classes`` order (the order of the label
+        indices and of the ``predict_proba`` columns), whatever order the structure lists its
+        leaves in; a ConfigError when its leaves are not the 10 joint classes."""
+        return in_joint_order(self._structure_hierarchy())
+
+    @property
     def inference(self) -> str:
         return "bayesian" if self.bayesian else "deterministic"
 
     @property
     def name(self) -> str:
-        return model_name(self.hierarchy.name, self.inference)
+        return model_name(self._structure_hierarchy().name, self.inference)
 
     @property
     def tags(self) -> Tags:  # type: ignore[override]
         return Tags(task="behaviour", bayesian=bool(self.bayesian),
-                    has_heads=len(self.hierarchy.internal_nodes) > 1)
+                    has_heads=len(self._structure_hierarchy().internal_nodes) > 1)
 
     def _check_common_params(self) -> None:
         super()._check_common_params()
         if not isinstance(self.bayesian, bool | np.bool_):  # "no" would read as Bayesian
-            raise ConfigError(f"{type(self).__name__}: bayesian must be True or False, got "
+            raise HyperparameterError(f"{type(self).__name__}: bayesian must be True or False, "
+                                      f"got "
                               f"{self.bayesian!r}")
 
     def resolved_params(self) -> dict[str, Any]:
         """The hyperparameters fit will use: the preset's defaults updated by every argument
-        that is not None (checked: unknown or out-of-range values are a ConfigError)."""
+        that is not None (checked: an out-of-range value is a HyperparameterError)."""
         h = self.hierarchy
-        if sorted(h.classes) != sorted(JOINT_CLASSES):
-            raise ConfigError(f"hierarchy {h.name!r} must have the 10 joint classes as leaves")
         structure = h.name if h.name in STRUCTURES else None
         params = preset_params(self.preset, "behaviour", structure, self.inference)
         params.update(validate_params(_overrides(self, KEYS), params,
@@ -136,8 +143,8 @@ def _checked_threshold(value: Any) -> float:
     except (TypeError, ValueError):
         t = float("nan")
     if isinstance(value, bool) or not np.isfinite(t):
-        raise ConfigError(f"threshold must be a finite number (p(speak) at or above it "
-                          f"speaks), got {value!r}")
+        raise HyperparameterError(f"threshold must be a finite number (p(speak) at or above "
+                                  f"it speaks), got {value!r}")
     return t
 
 
