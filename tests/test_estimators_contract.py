@@ -429,7 +429,12 @@ def test_a_broken_plugin_is_a_config_error_naming_its_entry_point(install_estima
             r"uninstall hibridge-broken-plugin$")):
         make_estimator("broken")
     with pytest.raises(ConfigError, match="failed to import"):  # again, not half-loaded
-        E.baseline_names()
+        make_estimator("broken")
+    # listing names reads the entry points only: a broken plugin fails where it is used,
+    # not every params file or --baselines check (which list the names)
+    assert "broken" in E.baseline_names() and "broken" not in E.REGISTRY
+    with pytest.raises(ConfigError, match="failed to import"):  # loading them all: loud
+        E.load_plugins()
 
 
 @pytest.mark.parametrize(("entry", "source", "message"), [
@@ -449,5 +454,11 @@ def test_a_plugin_may_not_replace_a_built_in_or_be_no_factory(install_estimator_
     install_estimator_plugin("hibridge_odd_plugin", source,
                              {entry: f"hibridge_odd_plugin:{obj}"})
     with pytest.raises(ConfigError, match=message):
-        E.estimator_names()
+        E.load_plugins()
+    if entry == "five":
+        with pytest.raises(ConfigError, match=message):
+            make_estimator("five")
+    else:  # listed once, and the name is the built-in's
+        assert E.estimator_names().count("logreg") == 1
+        assert type(make_estimator("logreg")) is E.LogRegClassifier
     assert E.REGISTRY["logreg"] is E.LogRegClassifier and "five" not in E.REGISTRY

@@ -91,23 +91,21 @@ _CLASSES: dict[str, type[HibridgeEstimator]] = {c.__name__: c for c in (
     LLMClassifier)}
 
 
+#: The names and classes hibridge itself defines: an extension replaces one only on purpose.
+BUILTIN_NAMES: frozenset[str] = frozenset(REGISTRY)
+_BUILTIN_CLASSES: frozenset[str] = frozenset(_CLASSES)
+
+
 def estimator_names() -> tuple[str, ...]:
-    """Every registered name (gate, the six, the baselines, then extensions, the installed
-    plugins' included)."""
-    load_plugins()
-    return tuple(REGISTRY)
+    """Every registered name (gate, the six, the baselines, then extensions and the installed
+    plugins' names, read from their entry points without importing them)."""
+    return (*REGISTRY, *(n for n in _plugin_points() if n not in REGISTRY))
 
 
 def baseline_names() -> tuple[str, ...]:
     """Registered names that are neither the gate nor a proposed model (the installed
-    plugins' included)."""
-    load_plugins()
-    return tuple(n for n in REGISTRY if n != GATE and n not in PROPOSED)
-
-
-#: The names and classes hibridge itself defines: an extension replaces one only on purpose.
-BUILTIN_NAMES: frozenset[str] = frozenset(REGISTRY)
-_BUILTIN_CLASSES: frozenset[str] = frozenset(_CLASSES)
+    plugins' included, listed without importing them)."""
+    return tuple(n for n in estimator_names() if n != GATE and n not in PROPOSED)
 
 
 def register_estimator(name: str, factory: EstimatorFactory, *, replace: bool = False) -> None:
@@ -145,34 +143,50 @@ ENTRY_POINT_GROUP = "hibridge.estimators"
 _plugins_loaded = False
 
 
+def _plugin_points() -> dict[str, Any]:
+    """The ``hibridge.estimators`` entry points by name, a built-in's name left out (a plugin
+    may not replace one; :func:`load_plugins` says so)."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)
+            if ep.name not in BUILTIN_NAMES}
+
+
+def _load_plugin(ep: Any) -> None:
+    """Import one entry point and register its factory (a ConfigError naming the entry point
+    and what to do when it fails to import or is no factory)."""
+    dist = getattr(getattr(ep, "dist", None), "name", None) or "an installed package"
+    where = f"entry point {ep.name} = {ep.value} (group {ENTRY_POINT_GROUP}, from {dist})"
+    if ep.name in BUILTIN_NAMES:
+        raise ConfigError(f"{where} names the built-in estimator {ep.name!r}, which a "
+                          "plugin may not replace; rename it in that package's "
+                          "pyproject.toml, or uninstall it")
+    try:
+        factory = ep.load()
+    except Exception as e:  # any error of a foreign module's import
+        raise ConfigError(f"{where} failed to import ({type(e).__name__}: {e}); install "
+                          f"what it needs, fix it, or uninstall {dist}") from e
+    try:
+        register_estimator(ep.name, factory)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from e
+
+
 def load_plugins() -> None:
-    """Register the estimators of the ``hibridge.estimators`` entry points, once per process
-    (called when a name or class is unknown, and by the name listings). A plugin that fails to
-    import, is not callable or names a built-in estimator is a ConfigError naming the entry
-    point and what to do; a name registered in this process already is left as it is."""
+    """Import and register every estimator of the ``hibridge.estimators`` entry points, once
+    per process (``load_estimator`` does, to find a saved plugin class by its name;
+    ``make_estimator`` imports only the one it is asked for, so a broken plugin fails only
+    where it is used). A plugin that fails to import, is not callable or names a built-in
+    estimator is a ConfigError naming the entry point and what to do; a name registered in
+    this process already is left as it is."""
     global _plugins_loaded
     if _plugins_loaded:
         return
     from importlib.metadata import entry_points
 
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        dist = getattr(getattr(ep, "dist", None), "name", None) or "an installed package"
-        where = f"entry point {ep.name} = {ep.value} (group {ENTRY_POINT_GROUP}, from {dist})"
-        if ep.name in BUILTIN_NAMES:
-            raise ConfigError(f"{where} names the built-in estimator {ep.name!r}, which a "
-                              "plugin may not replace; rename it in that package's "
-                              "pyproject.toml, or uninstall it")
-        if ep.name in REGISTRY:
-            continue
-        try:
-            factory = ep.load()
-        except Exception as e:  # any error of a foreign module's import
-            raise ConfigError(f"{where} failed to import ({type(e).__name__}: {e}); install "
-                              f"what it needs, fix it, or uninstall {dist}") from e
-        try:
-            register_estimator(ep.name, factory)
-        except ConfigError as e:
-            raise ConfigError(f"{where}: {e}") from e
+        if ep.name not in REGISTRY or ep.name in BUILTIN_NAMES:
+            _load_plugin(ep)
     _plugins_loaded = True
 
 
@@ -180,8 +194,8 @@ def make_estimator(name: str, **hyperparameters: Any) -> HibridgeEstimator:
     """A fresh, unfitted estimator by registry name, e.g.
     ``make_estimator("flat-bayesian", max_epochs=20)``. An unknown hyperparameter is a
     :class:`ParameterError` (a ValueError, as ``set_params`` raises)."""
-    if name not in REGISTRY:
-        load_plugins()
+    if name not in REGISTRY and name in (points := _plugin_points()):
+        _load_plugin(points[name])
     try:
         factory = REGISTRY[name]
     except KeyError:
