@@ -298,10 +298,9 @@ def test_each_arrival_is_checked_once_and_not_again_when_its_turn_ends(
     seen: list[str] = []
     check = DialogueManager._check_arrival
 
-    def spy(self: DialogueManager, speaker: str, at: float, text: str | None = None,
-            what: str = "the turn starts") -> None:
+    def spy(self: DialogueManager, speaker: str, *args: Any, **kw: Any) -> str:
         seen.append(speaker)
-        check(self, speaker, at, text, what)
+        return check(self, speaker, *args, **kw)
 
     monkeypatch.setattr(DialogueManager, "_check_arrival", spy)
     m = manager(with_threshold(det_bundle, 1.01))
@@ -336,6 +335,63 @@ def test_live_input_out_of_time_order_is_refused_when_it_comes(det_bundle: Any) 
     assert m.turn_taking.pending is not None and m.turn_taking.pending.text == \
         "Where is the bank?" and m.turn_taking.talking == {}
     assert len(m.session.transcript) == 1
+
+
+def _state(m: DialogueManager) -> Any:
+    tt = m.turn_taking
+    return (list(m.session.transcript), list(m.outcomes), tt.pending, dict(tt.talking),
+            tt.floor_until, m.session.state.features().tolist())
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda m: m.speech_started("right", float("inf")), "'t' must be"),
+    (lambda m: m.speech_started("right", float("nan")), "'t' must be"),
+    (lambda m: m.speech_started("right", -1.0), "'t' must be"),
+    (lambda m: m.speech_started("right", "3"), "'t' must be"),
+    (lambda m: m.tick(float("nan")), "'now' must be"),
+    (lambda m: m.tick(-5), "'now' must be"),
+    (lambda m: m.tick(float("inf")), "'now' must be"),
+    (lambda m: m.tick(True), "'now' must be"),
+    (lambda m: m.hear("left", "hi", 1.0, float("inf")), "'end' must be"),
+    (lambda m: m.hear("left", "hi", float("nan"), 2.0), "'start' must be"),
+    (lambda m: m.handle_utterance("left", "hi", 2e10), "'start' must be"),
+    (lambda m: m.handle_utterance("left", "hi", 1.0, 2e10), "'end' must be"),
+])
+def test_times_are_checked_as_the_service_checks_them(det_bundle: Any, call: Any,
+                                                      message: str) -> None:
+    """A library caller's onset, tick or utterance time that is not a number of seconds in
+    [0, 1e10] is refused in the words of the service's schema, before anything changes (an
+    infinite onset held the floor for good: the robot never decided again)."""
+    m = manager(with_threshold(det_bundle, 1.01))
+    m.hear("left", "Where is the bank?", 0.5, 1.0)
+    before = _state(m)
+    with pytest.raises(DataError, match=f"{message} a number of seconds between 0 and "
+                                        f"1e\\+10$"):
+        call(m)
+    assert _state(m) == before
+    assert len(m.tick(3.0)) == 1  # and the session goes on: the silence closes left's turn
+
+
+@pytest.mark.parametrize("speaker, text, message", [
+    ("left", None, "the utterance must be a string, got NoneType"),
+    ("left", 5, "the utterance must be a string, got int"),
+    (5, "hello", "the speaker's name must be a string, got int"),
+    (None, "hello", "the speaker's name must be a string, got NoneType"),
+])
+def test_a_speaker_or_text_that_is_not_a_string_is_a_data_error(
+        det_bundle: Any, speaker: Any, text: Any, message: str) -> None:
+    """Not an AttributeError or a TypeError from deep inside: the single input check."""
+    m = manager(det_bundle)
+    before = _state(m)
+    for call in (lambda: m.handle_utterance(speaker, text),
+                 lambda: m.hear(speaker, text, 0.0, 1.0)):
+        with pytest.raises(DataError, match=f": {message}$"):
+            call()
+        assert _state(m) == before
+    if text == "hello":
+        with pytest.raises(DataError, match=f": {message}$"):
+            m.speech_started(speaker, 0.0)
+        assert _state(m) == before
 
 
 def test_concurrent_utterances_are_serialised(det_bundle: Any) -> None:

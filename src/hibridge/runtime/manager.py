@@ -23,6 +23,7 @@ steps of many sessions side by side and predicts all their rows in one batched m
 
 from __future__ import annotations
 
+import numbers
 import threading
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
@@ -41,6 +42,26 @@ from hibridge.runtime.session import Decision, Predicted, Session, turn_to_dict
 from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
 
 T = TypeVar("T")
+#: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps), on every way in.
+MAX_TIME = 1e10
+#: ``text`` of an arrival that has none (a voice onset)
+_NO_TEXT: Any = object()
+
+
+def seconds_problem(name: str) -> str:
+    """What a time ``name`` outside [0, MAX_TIME] is told: the service's schema and the
+    library say it in the same words."""
+    return f"'{name}' must be a number of seconds between 0 and {MAX_TIME:g}"
+
+
+def check_seconds(name: str, value: Any) -> float:
+    """``value`` as seconds, or a DataError: NaN, infinity, a negative time or one past
+    ``MAX_TIME`` would hold (or never open) the turn taker's windows for good."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or \
+            not 0 <= value <= MAX_TIME:  # NaN fails the comparison
+        raise DataError(seconds_problem(name))
+    return float(value)
+
 #: A step that yields each decision's (1, 158) feature row, gets its ``Predicted`` back and
 #: finally returns its result.
 Steps = Generator[np.ndarray, Predicted, T]
@@ -136,22 +157,33 @@ class DialogueManager:
 
     # -- the steps ----------------------------------------------------------------------
 
-    def _check_arrival(self, speaker: str, at: float, text: str | None = None,
-                       what: str = "the turn starts") -> None:
-        """Refuse what cannot come in, before anything changes. Every way in (a typed line, an
-        HTTP request, a heard utterance, a voice onset) passes here, once per arrival: a
-        blank utterance, a speaker the session cannot take (``Session.admit``, counting the
-        people the turn taker waits for) and a start before the previous turn's or the open
-        utterance's. A turn that ends later (in another call) is not checked again. Text
-        that is not valid unicode (a lone surrogate, an undecodable byte) is refused here too,
-        for a library caller: it would break every later write (the shell and the server
-        refuse it at their own doors, in their own words)."""
-        for value, what_ in ((speaker, "the speaker's name"), (text, "the utterance")):
-            problem = None if value is None else unicode_problem(value)
+    def _check_arrival(self, speaker: Any, times: dict[str, Any], text: Any = _NO_TEXT,
+                       what: str = "the turn starts") -> str:
+        """Refuse what cannot come in, before anything changes, and return the speaker's name
+        in its one spelling (``canonical_name``). Every way in (a typed line, an HTTP
+        request, a heard utterance, a voice onset) passes here, once per arrival: a speaker
+        or a text that is not a string, a blank utterance, ``times`` (name -> seconds, the
+        first one the arrival's) outside [0, ``MAX_TIME``], a speaker the session cannot
+        take (``Session.admit``, counting the people the turn taker waits for) and a start
+        before the previous turn's or the open utterance's. A turn that ends later (in
+        another call) is not checked again. Text that is not valid unicode (a lone
+        surrogate, an undecodable byte) is refused here too, for a library caller: it would
+        break every later write (the shell and the server refuse it at their own doors, in
+        their own words)."""
+        has_text = text is not _NO_TEXT
+        for value, what_ in ((speaker, "the speaker's name"),
+                             *(((text, "the utterance"),) if has_text else ())):
+            if not isinstance(value, str):
+                raise DataError(f"{what_} must be a string, got {type(value).__name__}")
+            problem = unicode_problem(value)
             if problem is not None:
                 raise DataError(f"{what_}: {problem}")
-        if text is not None and not text.strip():
+        speaker = canonical_name(speaker)
+        if not speaker:
+            raise DataError("an utterance needs a speaker name")
+        if has_text and not text.strip():
             raise DataError(f"{speaker}: empty utterance")
+        at = [check_seconds(name, value) for name, value in times.items()][0]
         s = self.session
         s.admit([speaker, *self.waiting()])
         prev = s.transcript[-1].start if s.transcript else None
@@ -162,6 +194,7 @@ class DialogueManager:
         if p is not None and at < p.start:
             raise DataError(f"{what} at {at:g} s, before the heard utterance's start "
                             f"{p.start:g} s; turns must arrive in time order")
+        return speaker
 
     def waiting(self) -> list[str]:
         """The people the turn taker is waiting for: the open utterance's speaker and those
@@ -238,15 +271,14 @@ class DialogueManager:
     def handle_utterance_steps(self, speaker: str, text: str, start: float | None = None,
                                end: float | None = None) -> Steps[Outcome]:
         """:meth:`handle_utterance` as steps (module docstring)."""
-        speaker = canonical_name(speaker)
         with self._lock:
             s = self.session
             if start is None:
                 start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
-            if end is None:
+            if end is None and isinstance(text, str):  # (a text that is not is refused)
                 end = start + estimated_duration(text)
-            u = Utterance(speaker, text, float(start), float(end))
-            self._check_arrival(u.speaker, u.start, u.text)
+            speaker = self._check_arrival(speaker, {"start": start, "end": end}, text)
+            u = Utterance(speaker, text, float(start), float(end))  # type: ignore[arg-type]
             tt = self.turn_taking
             # a live utterance still open (heard, its silence not over) is a turn of its own
             # before this one, or the start of this one (same speaker): never dropped
@@ -280,10 +312,10 @@ class DialogueManager:
 
     def hear_steps(self, speaker: str, text: str, start: float, end: float
                    ) -> Steps[list[Outcome]]:
-        speaker = canonical_name(speaker)
         with self._lock:
-            u = Utterance(speaker, text, start, end)
-            self._check_arrival(speaker, start, text)  # now, not when its turn ends
+            # checked now, not when its turn ends
+            speaker = self._check_arrival(speaker, {"start": start, "end": end}, text)
+            u = Utterance(speaker, text, float(start), float(end))
             return (yield from self._handle(self.turn_taking.hear(u)))
 
     def speech_started(self, speaker: str, t: float) -> list[Outcome]:
@@ -291,10 +323,10 @@ class DialogueManager:
         return run_steps(self.speech_started_steps(speaker, t), self.session)
 
     def speech_started_steps(self, speaker: str, t: float) -> Steps[list[Outcome]]:
-        speaker = canonical_name(speaker)
         with self._lock:
-            self._check_arrival(speaker, t, what="the voice onset is")
-            return (yield from self._handle(self.turn_taking.speech_started(speaker, t)))
+            speaker = self._check_arrival(speaker, {"t": t}, what="the voice onset is")
+            return (yield from self._handle(self.turn_taking.speech_started(speaker,
+                                                                            float(t))))
 
     def tick(self, now: float) -> list[Outcome]:
         """Advance the clock (live mode): closes turns after the silence window and decides."""
@@ -302,6 +334,7 @@ class DialogueManager:
 
     def tick_steps(self, now: float) -> Steps[list[Outcome]]:
         with self._lock:
+            now = check_seconds("now", now)  # the check of every arrival's times
             return (yield from self._handle(self.turn_taking.tick(now)))
 
     def to_dict(self) -> dict[str, Any]:

@@ -54,7 +54,6 @@ import hmac
 import inspect
 import ipaddress
 import json
-import math
 import sys
 import threading
 import time
@@ -102,7 +101,13 @@ from hibridge.runtime.checkpoint import (
     restore_manager_state,
 )
 from hibridge.runtime.generation import SCENARIOS, Generator, TemplateGenerator
-from hibridge.runtime.manager import DialogueManager, Outcome, Steps
+from hibridge.runtime.manager import (
+    MAX_TIME,
+    DialogueManager,
+    Outcome,
+    Steps,
+    seconds_problem,
+)
 from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
 from hibridge.runtime.session import Decision, Session
@@ -127,8 +132,6 @@ WS_MAX_FRAME = 16 * MAX_BODY_BYTES
 #: One utterance (characters) and one name.
 MAX_TEXT_CHARS = 2000
 MAX_NAME_CHARS = 64
-#: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps).
-MAX_TIME = 1e10
 #: Attempts of a step when other replicas keep writing the same session.
 _RETRIES = 25
 #: Decisions in a snapshot's history.
@@ -404,7 +407,7 @@ def _messages(errors: Sequence[dict[str, Any]]) -> tuple[int, str]:
             msg = f"'{where}' must be a non-empty string ({'who is talking' if where == 'speaker' else 'what they said'})"  # noqa: E501
         elif where in ("start", "end", "t", "now") and kind.startswith(
                 ("float", "finite", "greater", "less", "missing", "int")):
-            msg = (f"'{where}' must be a number of seconds between 0 and {MAX_TIME:g}"
+            msg = (f"{seconds_problem(where)}"
                    f"{' (it is missing)' if kind == 'missing' else ''}")
         elif kind == "union_tag_invalid":
             msg = (f"unknown event {e.get('ctx', {}).get('tag', '?')!r}; expected utterance, "
@@ -1150,10 +1153,8 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
             start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
             if body.end is not None:
                 start = min(start, body.end)
+        # an 'end' past MAX_TIME is refused by the manager's check, as every arrival's times
         end = body.end if body.end is not None else start + estimated_duration(body.text)
-        if not (math.isfinite(start) and math.isfinite(end)) or end > MAX_TIME:
-            raise ApiError(400, f"'end' must be a number of seconds between 0 and "
-                                f"{MAX_TIME:g}")
         n = len(m.outcomes)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
         # a heard utterance this turn closed comes first (with its own decision, if any)
