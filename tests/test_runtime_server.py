@@ -380,6 +380,36 @@ def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
     assert client.get(f"/sessions/{sid}").json() == before
 
 
+def test_a_tick_before_the_last_tick_is_a_400_and_changes_nothing(speaking_bundle: Any,
+                                                                   tmp_path: Path) -> None:
+    """/events tick now=5.5 then now=1.0 was a 200; now a 400 that leaves the session (and its
+    database row) as it was, also after a restart. A late utterance is still taken."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    sid = c.post("/sessions").json()["id"]
+
+    def ev(body: dict[str, Any], app: TestClient = c) -> Any:
+        return app.post(f"/sessions/{sid}/events", json=body)
+
+    assert ev({"event": "utterance", "speaker": "left", "text": "where is", "start": 0,
+               "end": 1}).status_code == 200
+    assert ev({"event": "tick", "now": 2.5}).json()["outcomes"] == []
+    before, stored = c.get(f"/sessions/{sid}").json(), SessionDB(url).load(sid)
+    for app in (c, TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))):
+        r = ev({"event": "tick", "now": 1.0}, app)
+        assert r.status_code == 400 and r.json() == {
+            "error": "a tick at 1 s is before the last tick at 2.5 s; the clock cannot go "
+                     "back"}
+        assert app.get(f"/sessions/{sid}").json() == before
+        after = SessionDB(url).load(sid)
+        assert (after.turn_taking, after.version) == (stored.turn_taking, stored.version)
+    # speech-to-text delivers late: an utterance that started before the last tick is taken
+    assert ev({"event": "utterance", "speaker": "left", "text": "the bank?", "start": 2.0,
+               "end": 2.4}).status_code == 200
+    (out,) = ev({"event": "tick", "now": 4.4}).json()["outcomes"]
+    assert out["human"]["text"] == "where is the bank?"
+
+
 def test_a_fourth_person_in_the_live_stream_is_refused_at_once(client: TestClient) -> None:
     sid = client.post("/sessions", json={"participants": ["a", "b"]}).json()["id"]
 

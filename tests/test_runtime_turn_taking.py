@@ -19,6 +19,23 @@ def test_turn_ends_after_two_seconds_of_silence() -> None:
     assert tt.state == "idle" and tt.tick(10.0) == []
 
 
+def test_a_tick_before_the_last_tick_is_refused_but_late_utterances_are_taken() -> None:
+    """The clock does not go back: the windows a tick closed cannot reopen. Speech-to-text
+    delivers late, so an utterance that started before the last tick is still heard."""
+    tt = TurnTaker()
+    tt.hear(Utterance("left", "where is", 0.0, 1.0))
+    assert tt.tick(2.5) == []
+    before = (tt.pending, tt.floor_until, dict(tt.talking), tt.last_tick)
+    with pytest.raises(DataError, match=r"a tick at 1 s is before the last tick at 2\.5 s; "
+                                        r"the clock cannot go back"):
+        tt.tick(1.0)
+    assert (tt.pending, tt.floor_until, dict(tt.talking), tt.last_tick) == before
+    assert tt.tick(2.5) == []  # the same time again is no step back
+    assert tt.hear(Utterance("left", "the bank?", 2.0, 2.4)) == []  # late, and taken
+    (e,) = tt.tick(4.4)
+    assert e.utterance.text == "where is the bank?" and e.at == 4.4
+
+
 def test_same_speaker_chunks_merge_within_the_window() -> None:
     tt = TurnTaker()
     tt.hear(Utterance("left", "where is", 0.0, 1.0))

@@ -21,12 +21,14 @@ from hibridge.runtime.turn_taking import Utterance
 
 def manager_state(m: DialogueManager) -> dict[str, Any]:
     """The manager's state that the transcript does not determine (JSON-safe): the turn
-    taker's open turn, floor window and talkers, and the generator's template rotation."""
+    taker's open turn, floor window, talkers and last tick, and the generator's template
+    rotation."""
     tt = m.turn_taking
     p = tt.pending
     out: dict[str, Any] = {"pending": None if p is None else [p.speaker, p.text, p.start, p.end],
                            "floor_until": tt.floor_until,
-                           "talking": sorted([sp, t] for sp, t in tt.talking.items())}
+                           "talking": sorted([sp, t] for sp, t in tt.talking.items()),
+                           "last_tick": tt.last_tick}
     state = getattr(m.generator, "state", None)
     if callable(state):
         out["generator"] = state()
@@ -40,6 +42,7 @@ def restore_manager_state(m: DialogueManager, st: dict[str, Any]) -> None:
     tt.pending = None if p is None else Utterance(str(p[0]), str(p[1]), float(p[2]),
                                                   float(p[3]))
     tt.floor_until = st.get("floor_until")
+    tt.last_tick = st.get("last_tick")  # absent before the ticks were kept: None
     # [speaker, onset time] pairs; before round 16, bare names (their onset time unknown: 0,
     # so a session that an unanswered onset had silenced is released at its next tick)
     tt.talking = dict((str(t), 0.0) if isinstance(t, str) else (str(t[0]), float(t[1]))

@@ -88,6 +88,8 @@ class TurnTaker:
         self.floor_until: float | None = None
         #: speakers whose voice onset has not been followed by their utterance -> onset time
         self.talking: dict[str, float] = {}
+        #: the time of the latest tick (None: none yet): the clock does not go back
+        self.last_tick: float | None = None
 
     @property
     def state(self) -> str:
@@ -170,7 +172,14 @@ class TurnTaker:
         return events
 
     def tick(self, now: float) -> list[Event]:
-        """Advance the clock to ``now``; returns the turn ends / open floors that happened."""
+        """Advance the clock to ``now``; returns the turn ends / open floors that happened.
+        A tick before the last one is refused (DataError, nothing changed): the windows it
+        closed cannot be reopened. Utterances and onsets that start before the last tick
+        are still taken (speech-to-text delivers late)."""
+        if self.last_tick is not None and now < self.last_tick:
+            raise DataError(f"a tick at {now:g} s is before the last tick at "
+                            f"{self.last_tick:g} s; the clock cannot go back")
+        self.last_tick = float(now)
         return self._close_if_silent(now)
 
     def complete(self, utterance: Utterance) -> tuple[list[Event], Utterance]:
