@@ -137,6 +137,21 @@ def test_bad_turns_are_refused_without_changing_the_state(det_bundle: Any) -> No
         Session(object())
 
 
+@pytest.mark.parametrize("robot, message", [
+    ("ALL", r"the robot's name cannot be ALL \(participant names cannot include the robot "
+            r"or ALL\)"),
+    (" ALL ", r"the robot's name cannot be ALL"),
+    ("All", r"'All' is a look-alike of ALL \(the whole group\); write ALL to address the "
+            r"group \(names are case-sensitive\)"),
+    ("  ", r"the robot's name must be non-empty"),
+])
+def test_the_robot_cannot_be_named_all(det_bundle: Any, robot: str, message: str) -> None:
+    """Every table reader refuses a robot named ALL or a look-alike of it ("speaker cannot be
+    ALL"): the live session refuses it in the participants' words."""
+    with pytest.raises(DataError, match=message):
+        Session(det_bundle, ["left"], robot=robot)
+
+
 def test_no_human_yet_individual_falls_back_to_group(det_bundle: Any) -> None:
     s = Session(det_bundle)
     with pytest.raises(DataError, match="no human has joined"):

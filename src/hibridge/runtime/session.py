@@ -331,6 +331,15 @@ class Session:
                 raise BundleError(f"{self.bundle!r} is not a hibridge bundle (no .{attr}); "
                                   f"load one with hibridge.models.bundle.load_bundle")
         self.robot = canonical_name(self.robot)  # as every turn's speaker is read (observe)
+        # every table reader refuses a robot named ALL ("speaker cannot be ALL") or a
+        # look-alike of it: refused here as the participants are
+        if not self.robot:
+            raise DataError("the robot's name must be non-empty")
+        if self.robot == ALL:
+            raise DataError("the robot's name cannot be ALL (participant names cannot include "
+                            "the robot or ALL)")
+        if self.check_names and is_lookalike(self.robot, ALL):
+            raise DataError(all_lookalike_message(self.robot))
         names = [canonical_name(str(p)) for p in (self.participants or ())]
         if any(not n for n in names) or len(set(names)) != len(names):
             raise DataError(f"participant names must be distinct and non-empty: {names}")
