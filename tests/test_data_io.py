@@ -459,3 +459,28 @@ def test_a_name_is_read_in_one_spelling(tmp_path: Path) -> None:
 
     assert is_lookalike("Cafe\u0301", "Caf\u00e9") is True
     assert is_lookalike("Caf\u00e9", "Caf\u00e9") is False
+
+
+def test_invisible_and_fullwidth_spellings_are_one_name_or_a_look_alike(tmp_path: Path) -> None:
+    """Format characters (U+FEFF, U+200B) print as nothing: "\ufeffleft" is "left", a name of
+    only such characters is empty, and fullwidth "ｒｏｂｏｔ" or "r\u200bobot" is the robot's
+    name or a look-alike of it, in the table reader as in the live session (one
+    ``canonical_name``)."""
+    from hibridge.data.schema import is_lookalike
+    from hibridge.errors import DataError
+
+    head = "conversation_id,turn,speaker,addressee,dialogue_act,start,end,text\n"
+    f = tmp_path / "t.csv"
+    f.write_text(head + "c,0,\ufeffleft,robot,Small Talk,0,1,hi\n"
+                 "c,1,robot,left\u200b,Small Talk,1,2,hello\n"
+                 "c,2,r\u200bobot,left,Comment,2,3,ok\n", encoding="utf-8")
+    conv = read_dataset(f).conversations[0]
+    assert list(conv.humans) == ["left"] and conv.robot_turns == 2
+    for bad, message in (("\u200b", "empty speaker"),
+                         ("\uff52\uff4f\uff42\uff4f\uff54", "a look-alike of the robot")):
+        f.write_text(head + f"c,0,{bad},robot,Small Talk,0,1,hi\n", encoding="utf-8")
+        with pytest.raises(DataError, match=message):
+            read_dataset(f)
+    assert is_lookalike("\uff52\uff4f\uff42\uff4f\uff54", "robot") is True
+    assert is_lookalike("A\u200bll", "ALL") is True and is_lookalike("\u200b", "robot") is False
+    assert is_lookalike("left", "robot") is False

@@ -239,6 +239,11 @@ def test_bad_utterances(det_bundle: Any) -> None:
     m = manager(det_bundle)
     with pytest.raises(DataError, match="left: empty utterance"):
         m.handle_utterance("left", "   ")
+    for blank in ("\u200b", " \ufeff\u2060 "):  # only format characters: nothing shows
+        with pytest.raises(DataError, match="left: empty utterance"):
+            m.handle_utterance("left", blank)
+    with pytest.raises(DataError, match="an utterance needs a speaker name"):
+        m.hear("\u200b", "hello", 0.0, 1.0)
     with pytest.raises(DataError, match="'robot' is the robot's name"):
         m.handle_utterance("robot", "hello")
     m3 = manager(det_bundle, ("a", "b", "c"))

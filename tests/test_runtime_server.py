@@ -462,6 +462,32 @@ def test_one_person_has_one_spelling(client: TestClient) -> None:
     assert r.status_code == 400 and "distinct" in r.json()["error"]
 
 
+
+def test_invisible_and_look_alike_names_and_blank_texts_are_refused(client: TestClient) -> None:
+    """A name of a zero-width space, "\ufeffleft" beside "left", a fullwidth or zero-width
+    split "robot", and a text of only format characters: each a 400 that creates or changes
+    nothing."""
+    for names, message in (
+            (["\u200b"], "participants must be a list of names"),
+            (["\ufeffleft", "left"], "participant names must be distinct"),
+            (["\uff52\uff4f\uff42\uff4f\uff54"], "is a look-alike of the robot 'robot'"),
+            (["r\u200bobot"], "cannot include the robot ('robot') or ALL"),
+            (["A\u200bLL"], "must be a printable name other than ALL")):
+        r = client.post("/sessions", json={"participants": names})
+        assert r.status_code == 400 and message in r.json()["error"], (names, r.text)
+    assert client.get("/health").json()["sessions"] == 0
+    sid = client.post("/sessions").json()["id"]
+    before = client.get(f"/sessions/{sid}").json()
+    for body, message in (({"speaker": "left", "text": "\u200b"}, "'text' must be a non-empty"),
+                          ({"speaker": "left", "text": " \ufeff "}, "'text' must be a non-empty"),
+                          ({"speaker": "\u200b", "text": "hi"}, "'speaker' must be a non-empty")):
+        r = client.post(f"/sessions/{sid}/utterances", json=body)
+        assert r.status_code == 400 and message in r.json()["error"], (body, r.text)
+    assert client.get(f"/sessions/{sid}").json() == before
+    r = client.post(f"/sessions/{sid}/utterances", json={"speaker": "\ufeffleft", "text": "hi"})
+    assert r.status_code == 200 and r.json()["human"]["speaker"] == "left"
+
+
 # -- safety ---------------------------------------------------------------------------------
 
 

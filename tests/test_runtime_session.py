@@ -137,6 +137,22 @@ def test_bad_turns_are_refused_without_changing_the_state(det_bundle: Any) -> No
         Session(object())
 
 
+@pytest.mark.parametrize("names, message", [
+    (["\u200b"], r"distinct and non-empty: \[''\]"),
+    (["\ufeffleft", "left"], r"distinct and non-empty: \['left', 'left'\]"),
+    (["\uff52\uff4f\uff42\uff4f\uff54"], "is a look-alike of the robot 'robot'"),
+    (["r\u200bobot"], r"cannot include the robot \('robot'\) or ALL"),
+    (["A\u200bLL"], r"cannot include the robot \('robot'\) or ALL"),
+    (["\uff21\uff2c\uff2c"], "is a look-alike of ALL"),
+])
+def test_invisible_and_fullwidth_names_are_not_new_people(det_bundle: Any, names: list[str],
+                                                          message: str) -> None:
+    """A name of only a zero-width space is blank, "\ufeffleft" is "left", and a fullwidth or
+    zero-width-split "robot" is the robot (or its look-alike), not a human who prints like it."""
+    with pytest.raises(DataError, match=message):
+        Session(det_bundle, names)
+
+
 @pytest.mark.parametrize("robot, message", [
     ("ALL", r"the robot's name cannot be ALL \(participant names cannot include the robot "
             r"or ALL\)"),

@@ -1,9 +1,10 @@
-"""Text that comes in from outside: a person's name in one spelling (:func:`canonical_name`),
-and text that cannot be written as UTF-8 (:func:`unicode_problem`): lone surrogates, which is
-how Python hands over the bytes of input that was not UTF-8 (``surrogateescape``), or what a
-JSON ``\\ud800`` escape decodes to. Such a string breaks every later write (tables, JSON, the
-terminal), so it is refused where it comes in. Neutral (no hibridge imports), so every layer
-can use it."""
+"""Text that comes in from outside: a person's name in one spelling (:func:`canonical_name`)
+and the form look-alike names share (:func:`lookalike_key`), text that shows nothing
+(:func:`is_blank`), and text that cannot be written as UTF-8 (:func:`unicode_problem`): lone
+surrogates, which is how Python hands over the bytes of input that was not UTF-8
+(``surrogateescape``), or what a JSON ``\\ud800`` escape decodes to. Such a string breaks
+every later write (tables, JSON, the terminal), so it is refused where it comes in. Neutral
+(no hibridge imports), so every layer can use it."""
 
 from __future__ import annotations
 
@@ -24,14 +25,46 @@ def unicode_problem(text: str) -> str | None:
     return None
 
 
+def _visible(text: str) -> str:
+    """``text`` without its format characters (unicode category Cf: zero-width spaces and
+    joiners, a byte order mark, bidi marks, soft hyphens), which print as nothing."""
+    if text.isprintable():  # (C speed) every Cf character is non-printable
+        return text
+    return "".join(c for c in text if unicodedata.category(c) != "Cf")
+
+
 def canonical_name(name: str) -> str:
-    """A person's name in the one spelling the session keeps: stripped, and composed (NFC),
-    since speech-to-text or a keyboard may send "Zoe" + U+0308 for "Zoë", and the two must be
-    one person wherever the name comes in (the shell, the server, a library caller)."""
+    """A person's name in the one spelling the session keeps: stripped, without format
+    characters (U+200B, U+FEFF ...: they print as nothing, so "\ufeffleft" and "left" would be
+    two people who look the same), and composed (NFC), since speech-to-text or a keyboard may
+    send "Zoe" + U+0308 for "Zoë", and the two must be one person wherever the name comes in
+    (the shell, the server, a table, a library caller). A name of only such characters is
+    blank (""). ASCII names, a table's hot path, are only stripped."""
     if not isinstance(name, str):
         raise TypeError(f"a person's name must be a string, got {name!r}")
     name = name.strip()
-    return name if name.isascii() else unicodedata.normalize("NFC", name)  # (a table's hot path)
+    if name.isascii():  # no format characters, nothing to compose
+        return name
+    return unicodedata.normalize("NFC", _visible(name)).strip()
+
+
+def is_blank(text: str) -> bool:
+    """Whether ``text`` shows nothing: only whitespace and format characters (an utterance
+    of a zero-width space is as empty as one of spaces)."""
+    if text.isascii():
+        return not text.strip()
+    return not _visible(text).strip()
+
+
+def lookalike_key(name: str) -> str:
+    """The form two names that only look alike share: ``canonical_name``, compatibility
+    normalised (NFKC: fullwidth "ｒｏｂｏｔ" is "robot") and case-folded. Homoglyphs of other
+    scripts (a Cyrillic "о" in "rоbot") would need Unicode's confusables table, which no
+    installed library provides: they stay distinct."""
+    name = canonical_name(name)
+    if name.isascii():
+        return name.casefold()
+    return unicodedata.normalize("NFKC", unicodedata.normalize("NFKC", name).casefold())
 
 
 def unquote(text: str) -> str:

@@ -12,7 +12,7 @@ import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
-from hibridge._text import canonical_name
+from hibridge._text import lookalike_key
 from hibridge.errors import DataError, Problem
 from hibridge.taxonomy import ALL, FINE_ACTS
 
@@ -144,10 +144,10 @@ def estimate_timings(turns: Sequence[Turn], words_per_second: float = WORDS_PER_
 
 def is_lookalike(name: str | None, of: str) -> bool:
     """Whether ``name`` differs from ``of`` (the robot's name, or ALL) only by case,
-    surrounding spaces or its unicode spelling (``canonical_name``): it would become a person
-    of its own (a slot, edges), so the table reader and the live session both refuse it."""
-    return bool(name) and name != of and \
-        canonical_name(name).casefold() == canonical_name(of).casefold()
+    surrounding spaces, invisible format characters or its unicode spelling, composed or
+    compatible (fullwidth letters; ``_text.lookalike_key``): it would become a person of its
+    own (a slot, edges), so the table reader and the live session both refuse it."""
+    return bool(name) and name != of and lookalike_key(name) == lookalike_key(of)
 
 
 def all_lookalike_message(name: str) -> str:

@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from hibridge._text import canonical_name, unicode_problem
+from hibridge._text import canonical_name, is_blank, unicode_problem
 from hibridge.data.schema import Turn, estimated_duration
 from hibridge.errors import DataError
 from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
@@ -181,7 +181,7 @@ class DialogueManager:
         speaker = canonical_name(speaker)
         if not speaker:
             raise DataError("an utterance needs a speaker name")
-        if has_text and not text.strip():
+        if has_text and is_blank(text):
             raise DataError(f"{speaker}: empty utterance")
         at = [check_seconds(name, value) for name, value in times.items()][0]
         s = self.session

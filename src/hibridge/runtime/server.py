@@ -85,7 +85,7 @@ from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
-from hibridge._text import canonical_name, unicode_problem
+from hibridge._text import canonical_name, is_blank, unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import (
     ConfigError,
@@ -164,20 +164,20 @@ class ApiError(Exception):
 
 def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
     def check(v: str) -> str:
-        v = v.strip()
-        if not v:
-            raise PydanticCustomError("empty", "must be a non-empty string ({what})",
-                                      {"what": kind})
         if unicode_problem(v) is not None:
             raise PydanticCustomError("unicode", "is not valid unicode (a lone surrogate "
                                       "such as \\ud800)")
+        # a name in its one spelling (no invisible characters); a text that shows nothing
+        # (spaces, a zero-width space) is as empty as ""
+        v = canonical_name(v) if kind == "a name" else v.strip()
+        if is_blank(v):
+            raise PydanticCustomError("empty", "must be a non-empty string ({what})",
+                                      {"what": kind})
         if len(v) > limit:
             raise PydanticCustomError("too_long" if status_413 else "name_too_long",
                                       "is longer than {limit} characters", {"limit": limit})
-        if kind == "a name":
-            if any(ord(c) < 32 for c in v) or v == ALL:
-                raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
-            v = canonical_name(v)  # one spelling per person
+        if kind == "a name" and (any(ord(c) < 32 for c in v) or v == ALL):
+            raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
         return v
     return check
 
