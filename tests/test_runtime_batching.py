@@ -122,7 +122,7 @@ def test_batched_steps_decide_as_each_session_alone(det_bundle: Any) -> None:
     store = app.state.store
     lines = [("left", "Hello robot!"), ("right", "Where is the pharmacy?"),
              ("left", "And a cafe?"), ("right", "Thanks a lot.")]
-    sids = [store.create("c", [], None).sid for _ in range(5)]
+    sids = [store.create("c", None, None).sid for _ in range(5)]
     refs = [DialogueManager(Session(det_bundle, ["left", "right"], clock=lambda: 0.0))
             for _ in sids]
     for j, (sid, ref) in enumerate(zip(sids, refs, strict=True)):  # different histories
@@ -191,7 +191,7 @@ def test_the_inline_worker_batches_requests_that_arrive_together(det_bundle: Any
 
     app = create_app(det_bundle, names=["left", "right"])
     store = app.state.store
-    sids = [store.create("c", [], None).sid for _ in range(4)]
+    sids = [store.create("c", None, None).sid for _ in range(4)]
     sizes: list[int] = []
     real = store.step_many
 
@@ -255,7 +255,7 @@ def test_an_explanation_uses_the_decision_s_own_prediction(
 def test_a_batch_survives_a_failed_read_of_its_versions(det_bundle: Any) -> None:
     app = create_app(det_bundle, names=["left", "right"])
     store = app.state.store
-    sids = [store.create("c", [], None).sid for _ in range(3)]
+    sids = [store.create("c", None, None).sid for _ in range(3)]
 
     def broken(_: Any) -> Any:
         raise OSError("the database went away for a moment")

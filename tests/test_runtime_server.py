@@ -99,6 +99,25 @@ def test_session_utterance_and_transcript(client: TestClient) -> None:
     assert client.get(f"/sessions/{sid}").json()["history"] == [d, out2["decision"]]
 
 
+def test_an_empty_participant_list_declares_nobody(speaking_bundle: Any,
+                                                   tmp_path: Path) -> None:
+    """{"participants": []} is nobody declared in advance, not the --names (a missing field
+    is), and stays so after a restart (the session is rebuilt from the database)."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    empty = c.post("/sessions", json={"participants": []}).json()
+    assert empty["participants"] == []
+    assert c.post("/sessions", json={}).json()["participants"] == ["left", "right"]
+    assert c.post("/sessions").json()["participants"] == ["left", "right"]
+    sid = empty["id"]
+    r = c.post(f"/sessions/{sid}/utterances", json={"speaker": "carol", "text": "hi"})
+    assert r.status_code == 200
+    again = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    assert again.get(f"/sessions/{sid}").json()["participants"] == ["carol"]
+    schema = c.get("/openapi.json").json()["components"]["schemas"]["NewSessionIn"]
+    assert "[] : nobody declared" in schema["properties"]["participants"]["description"]
+
+
 @pytest.mark.parametrize("body, status, message", [
     ({"text": "hi"}, 400, "'speaker' must be a non-empty string"),
     ({"speaker": "left", "text": ""}, 400, "'text' must be a non-empty string"),

@@ -10,7 +10,8 @@ Endpoints (JSON; every body and response is a pydantic model, so ``/openapi.json
 ``GET  /version``                           hibridge version + the bundle's model description
 ``GET  /health``                            sessions, the session cap, quota and idle TTL
 ``POST /sessions``                          new session; body ``{"participants": ["left",
-                                            "right"], "scenario": "mall"}`` (both optional)
+                                            "right"], "scenario": "mall"}`` (both optional;
+                                            no participants: ``--names``; ``[]``: nobody)
 ``GET  /sessions/{id}``                     transcript, last decision, decision history
 ``POST /sessions/{id}/utterances``          a human turn ``{"speaker", "text", "start"?,
                                             "end"?}`` -> the decision and, if the robot speaks,
@@ -200,14 +201,20 @@ ScenarioName = Literal[SCENARIOS]  # type: ignore[valid-type]
 
 
 class NewSessionIn(_In):
-    """A new session; without participants, the server's ``--names``."""
+    """A new session; without ``participants``, the server's ``--names``; ``[]``: nobody
+    declared in advance."""
 
-    participants: list[Name] = Field(default_factory=list, max_length=MAX_HUMANS)
+    participants: list[Name] | None = Field(
+        default=None, max_length=MAX_HUMANS,
+        description="The people in front of the robot, known in advance (at most "
+                    f"{MAX_HUMANS}); others join as they speak. Missing: the server's "
+                    "--names; [] : nobody declared in advance (not the --names).")
     scenario: ScenarioName | None = None
 
     @model_validator(mode="after")
     def _distinct(self) -> NewSessionIn:
-        if len(set(self.participants)) != len(self.participants):
+        if self.participants is not None and \
+                len(set(self.participants)) != len(self.participants):
             raise PydanticCustomError("distinct", "participant names must be distinct")
         return self
 
@@ -537,8 +544,10 @@ class SessionStore:
         with self._lock:
             return self._cache.pop(sid, None)
 
-    def create(self, client: str, participants: list[str], scenario: str | None
+    def create(self, client: str, participants: list[str] | None, scenario: str | None
                ) -> _Entry:
+        """A new session of ``participants`` (None: the server's ``--names``; ``[]``: nobody
+        declared in advance)."""
         now = self.clock()
         manager = self._make(participants, scenario, now)
         sid = uuid.uuid4().hex[:16]
@@ -1416,12 +1425,13 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     robot_name = str((bundle.config.get("training_data") or {}).get("robot") or "robot")
     probe = Session(bundle, default_names, robot=robot_name, explain=explain)  # check names
 
-    def make(participants: list[str], scn: str | None, started: float,
+    def make(participants: list[str] | None, scn: str | None, started: float,
              restored: bool = False) -> DialogueManager:
         # a stored session is rebuilt as it was, names the look-alike check (newer than
-        # some stored sessions) would refuse included, and without a command to the robot
-        session = Session(bundle, participants or default_names, robot=robot_name,
-                          explain=explain, clock=clock, started_at=started,
+        # some stored sessions) would refuse included, and without a command to the robot;
+        # participants None: the --names ([]: nobody, also for a stored session's [])
+        session = Session(bundle, default_names if participants is None else participants,
+                          robot=robot_name, explain=explain, clock=clock, started_at=started,
                           check_names=not restored)
         s = scn or scenario
         return DialogueManager(
