@@ -481,7 +481,6 @@ def test_one_person_has_one_spelling(client: TestClient) -> None:
     assert r.status_code == 400 and "distinct" in r.json()["error"]
 
 
-
 def test_invisible_and_look_alike_names_and_blank_texts_are_refused(client: TestClient) -> None:
     """A name of a zero-width space, "\ufeffleft" beside "left", a fullwidth or zero-width
     split "robot", and a text of only format characters: each a 400 that creates or changes
@@ -530,6 +529,33 @@ def test_token_guards_every_request_and_socket(speaking_bundle: Any) -> None:
     out = c.post(f"/sessions/{sid}/utterances", headers=auth,
                  json={"speaker": "left", "text": "hi"})
     assert out.status_code == 200 and "s3cret" not in out.text
+
+
+def test_the_docs_pages_work_with_the_token(speaking_bundle: Any, client: TestClient) -> None:
+    """/docs?token=T fetched /openapi.json without the token (a 401): the docs pages now ask
+    for the schema with the token they were opened with, and only that one (a page opened
+    with the header, or with a wrong token beside it, never holds the token)."""
+    import re
+
+    c = TestClient(create_app(speaking_bundle, names=["left"], token="s3cr3t"))
+    for path in ("/docs", "/redoc"):
+        assert c.get(path).status_code == 401
+        page = c.get(f"{path}?token=s3cr3t")
+        assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+        assert page.headers["referrer-policy"] == "no-referrer"
+        (url,) = set(re.findall(r"""['"](/openapi\.json[^'"]*)['"]""", page.text))
+        assert url == "/openapi.json?token=s3cr3t"
+        schema = c.get(url)  # what the page's script fetches: no Authorization header
+        assert schema.status_code == 200 and schema.json()["info"]["title"] == "hibridge"
+        for headers, query in (({"Authorization": "Bearer s3cr3t"}, ""),
+                               ({"Authorization": "Bearer s3cr3t"}, "?token=x'%3Cscript%3E")):
+            other = c.get(path + query, headers=headers)
+            assert other.status_code == 200 and "s3cr3t" not in other.text
+            assert "token=" not in other.text  # a wrong token is not echoed into the page
+    # without a token, the pages are as FastAPI's own
+    page = client.get("/docs")
+    assert page.status_code == 200 and "'/openapi.json'" in page.text
+    assert client.get("/openapi.json").status_code == 200
 
 
 def test_origin_content_type_and_size_limits(client: TestClient) -> None:

@@ -64,11 +64,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Annotated, Any, Literal
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, quote, urlsplit
 
 import numpy as np
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import (
     AfterValidator,
@@ -1446,7 +1447,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                          max_per_client=max_sessions_per_client, ttl=session_ttl, clock=clock)
     app = FastAPI(title="hibridge", version=__version__,
                   description="Live group-robot dialogue management (HiBRIDGE). With a token, "
-                              "send `Authorization: Bearer TOKEN` on every request.")
+                              "send `Authorization: Bearer TOKEN` on every request.",
+                  docs_url=None, redoc_url=None)  # served below, with the page's token
     app.state.store = store
     local = perception is None and generator is None and robot is None
     n_workers = workers or (1 if local else 8)
@@ -1478,6 +1480,28 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                                                "<script>\n" + _web_file("app.js") + "</script>")
         return HTMLResponse(html, headers={"Cache-Control": "no-store",
                                            "Referrer-Policy": "no-referrer"})
+
+    def _docs(request: Request, page: Callable[..., HTMLResponse]) -> HTMLResponse:
+        """A docs page whose schema request carries the ``?token=`` this page was opened
+        with (the browser sends no Authorization header for it: FastAPI's own page got a
+        401), and only that one: a page opened without it never holds the token."""
+        given = request.query_params.get("token")
+        url = str(app.openapi_url)
+        if token and given is not None and hmac.compare_digest(given.encode("utf-8", "replace"),
+                                                               token.encode("utf-8")):
+            url += "?token=" + quote(given, safe="")
+        html = page(openapi_url=url, title=f"{app.title} - API")
+        html.headers["Cache-Control"] = "no-store"
+        html.headers["Referrer-Policy"] = "no-referrer"  # its scripts come from a CDN
+        return html
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_docs(request: Request) -> HTMLResponse:
+        return _docs(request, get_swagger_ui_html)
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc_docs(request: Request) -> HTMLResponse:
+        return _docs(request, get_redoc_html)
 
     @app.get("/app.js", include_in_schema=False)
     async def app_js() -> Response:
