@@ -213,6 +213,40 @@ def test_cap_evicts_the_least_recently_used(client: TestClient) -> None:
     assert {client.get(f"/sessions/{x}").status_code for x in (a, d)} == {200}
 
 
+def test_an_evicted_session_is_told_why_it_is_gone(speaking_bundle: Any, tmp_path: Path
+                                                  ) -> None:
+    """An evicted id got the 404 of an id that never existed; it is told why (404, as an
+    expired one), by the cap or the client's quota, and eviction dropped it from the
+    database too."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left"], max_sessions=2, db=url))
+    a = c.post("/sessions").json()["id"]
+    c.post(f"/sessions/{a}/utterances", json={"speaker": "left", "text": "hi"})
+    b, _ = (c.post("/sessions").json()["id"] for _ in range(2))
+    r = c.get(f"/sessions/{a}")
+    assert r.status_code == 404 and r.json() == {
+        "error": f"session {a!r} was evicted to make room: the server keeps at most 2 "
+                 f"sessions (--max-sessions); create a new one with POST /sessions"}
+    assert SessionDB(url).load(a) is None  # its turns and decisions went with it
+    posted = c.post(f"/sessions/{a}/utterances", json={"speaker": "left", "text": "hi"})
+    assert posted.status_code == 404 and posted.json() == r.json()
+    with c.websocket_connect(f"/sessions/{a}/ws") as ws:
+        with pytest.raises(WebSocketDisconnect) as refused:
+            ws.receive_json()
+    assert refused.value.code == 4404 and refused.value.reason.startswith(
+        f"session {a!r} was evicted to make room")
+    never = c.get("/sessions/0123456789abcdef")
+    assert never.json() == {"error": "no session '0123456789abcdef'; create one with "
+                                     "POST /sessions"}
+    q = TestClient(create_app(speaking_bundle, names=["left"], max_sessions=4,
+                              max_sessions_per_client=1))
+    first = q.post("/sessions").json()["id"]
+    q.post("/sessions")
+    assert q.get(f"/sessions/{first}").json()["error"] == (
+        f"session {first!r} was evicted to make room: one client keeps at most 1 sessions "
+        f"(--max-sessions-per-client); create a new one with POST /sessions")
+
+
 def test_one_client_cannot_evict_another(speaking_bundle: Any) -> None:
     app = create_app(speaking_bundle, names=["left"], max_sessions=4,
                      max_sessions_per_client=2)
@@ -234,10 +268,17 @@ def test_idle_sessions_expire(speaking_bundle: Any) -> None:
     now[0] += 50
     assert c.get(f"/sessions/{kept}").status_code == 200  # a read is a use
     now[0] += 20
+    assert c.get("/health").json()["sessions"] == 1  # old expired, not swept yet
     r = c.get(f"/sessions/{old}")
     assert r.status_code == 404 and "expired after 60 s idle" in r.json()["error"]
+    assert c.get(f"/sessions/{old}").json() == r.json()  # also once it is deleted
     assert c.get(f"/sessions/{kept}").status_code == 200
     assert c.get("/health").json()["session_ttl_s"] == 60
+    now[0] += 61  # kept expires too, and a new session sweeps it from the database
+    assert c.get("/health").json()["sessions"] == 0
+    c.post("/sessions")
+    assert c.get(f"/sessions/{kept}").json()["error"] == (
+        f"session {kept!r} expired after 60 s idle; create a new one with POST /sessions")
 
 
 def test_sessions_survive_a_new_app_on_the_same_database(speaking_bundle: Any,

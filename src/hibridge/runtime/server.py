@@ -140,7 +140,8 @@ _RETRIES = 25
 HISTORY = 50
 #: Seconds between two looks for other replicas' steps in sessions with sockets here.
 REMOTE_POLL_S = 0.25
-_EVICTED = "this session was evicted (the session cap); start a new one"
+#: Ids of sessions this server closed (evicted or expired) whose reason it still tells.
+GONE_MEMORY = 4096
 _GONE = "this session is gone (expired, evicted or deleted); start a new one"
 #: Longest wait (s) of a batch for requests still being read (see _InlineWorker).
 BATCH_LINGER = 0.02
@@ -529,10 +530,38 @@ class SessionStore:
         self.clock = clock
         self._cache: OrderedDict[str, _Entry] = OrderedDict()
         self._lock = threading.Lock()
-        self.evicted: list[str] = []  # sessions whose sockets the event loop must close
+        #: (id, why) of sessions whose sockets the event loop must close
+        self.evicted: list[tuple[str, str]] = []
+        #: why the last GONE_MEMORY sessions closed here are gone (id -> message), so that
+        #: an evicted or expired id is not told it never existed
+        self._gone: OrderedDict[str, str] = OrderedDict()
 
     def __len__(self) -> int:
-        return self.db.count()
+        """The live sessions (expired ones are not, even before they are swept)."""
+        return self.db.count(used_since=self.clock() - self.ttl)
+
+    def gone_message(self, sid: str, why: str) -> str:
+        """What a request for the closed session ``sid`` is told (``why``: expired, quota,
+        cap: ``SessionDB.create``)."""
+        if why == "expired":
+            return (f"session {sid!r} expired after {self.ttl:g} s idle; create a new one "
+                    f"with POST /sessions")
+        # a quota as large as the cap (it is cut to it) is the cap
+        quota = why == "quota" and self.max_per_client < self.max_sessions
+        limit = (f"one client keeps at most {self.max_per_client} sessions "
+                 f"(--max-sessions-per-client)" if quota else
+                 f"the server keeps at most {self.max_sessions} sessions (--max-sessions)")
+        return (f"session {sid!r} was evicted to make room: {limit}; create a new one with "
+                f"POST /sessions")
+
+    def _closed(self, sid: str, why: str) -> str:
+        message = self.gone_message(sid, why)
+        with self._lock:
+            self._gone.pop(sid, None)
+            self._gone[sid] = message
+            while len(self._gone) > GONE_MEMORY:
+                self._gone.popitem(last=False)
+        return message
 
     def _remember(self, entry: _Entry) -> None:
         with self._lock:
@@ -556,9 +585,9 @@ class SessionStore:
         evicted = self.db.create(sid, client, now, config, manager_state(manager),
                                  cap=self.max_sessions, per_client=self.max_per_client,
                                  ttl=self.ttl)
-        for e in evicted:
+        for e, why in evicted:
             self._forget(e)
-        self.evicted.extend(evicted)
+            self.evicted.append((e, self._closed(e, why)))
         entry = _Entry(sid, client, manager, 0, [])
         self._remember(entry)
         return entry
@@ -580,13 +609,14 @@ class SessionStore:
             head = self.db.head(sid)
         if head is None:
             self._forget(sid)
-            raise ApiError(404, f"no session {sid!r}; create one with POST /sessions")
+            with self._lock:
+                gone = self._gone.get(sid)
+            raise ApiError(404, gone or f"no session {sid!r}; create one with POST /sessions")
         version, last_used = head
         if self.clock() - last_used > self.ttl:
             self.db.delete(sid)
             self._forget(sid)
-            raise ApiError(404, f"session {sid!r} expired after {self.ttl:g} s idle; create "
-                                f"a new one with POST /sessions")
+            raise ApiError(404, self._closed(sid, "expired"))
         with self._lock:
             entry = self._cache.get(sid)
             if entry is not None:
@@ -1518,14 +1548,14 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.get("/health", response_model=HealthOut)
     async def health() -> dict[str, Any]:
-        n = await worker.call(store.db.count)
+        n = await worker.call(store.__len__)  # the live ones: not those expired since
         return {"status": "ok", "sessions": n, "max_sessions": store.max_sessions,
                 "max_sessions_per_client": store.max_per_client,
                 "session_ttl_s": store.ttl, "database": store.db.dialect}
 
     async def _close_evicted() -> None:
         while store.evicted:
-            await hub.close(store.evicted.pop(), _EVICTED)
+            await hub.close(*store.evicted.pop())
 
     @app.post("/sessions", status_code=201, response_model=SessionOut, responses=_ERRORS)
     async def new_session(request: Request, body: NewSessionIn | None = None) -> Response:

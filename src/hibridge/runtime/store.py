@@ -237,17 +237,19 @@ class SessionDB:
 
     def create(self, sid: str, client: str, now: float, config: dict[str, Any],
                turn_taking: dict[str, Any], *, cap: int, per_client: int,
-               ttl: float) -> list[str]:
+               ttl: float) -> list[tuple[str, str]]:
         """Insert a new session; first drop expired ones, then make room: a client at its
         quota loses its own least recently used session; when the database is full, the
         least recently used session of the client holding the most sessions goes (so one
-        client never pushes another below its share). Returns the evicted ids."""
-        evicted: list[str] = []
+        client never pushes another below its share). Returns the dropped sessions as
+        (id, why): why is ``expired``, ``quota`` or ``cap``; they are deleted with their
+        turns, decisions and messages."""
+        evicted: list[tuple[str, str]] = []
         s = sessions_table
         with self._tx() as conn:
             expired = [r[0] for r in conn.execute(
                 select(s.c.id).where(s.c.last_used < now - ttl))]
-            evicted += expired
+            evicted += [(sid, "expired") for sid in expired]
             self._delete(conn, expired)
             own = conn.execute(select(func.count()).select_from(s).where(
                 s.c.client == client)).scalar_one()
@@ -255,7 +257,7 @@ class SessionDB:
                 victim = conn.execute(select(s.c.id).where(s.c.client == client)
                                       .order_by(s.c.last_used).limit(1)).scalar_one()
                 self._delete(conn, [victim])
-                evicted.append(victim)
+                evicted.append((victim, "quota"))
                 own -= 1
             total = conn.execute(select(func.count()).select_from(s)).scalar_one()
             while total >= cap:
@@ -265,7 +267,7 @@ class SessionDB:
                 victim = conn.execute(select(s.c.id).where(s.c.client == heavy)
                                       .order_by(s.c.last_used).limit(1)).scalar_one()
                 self._delete(conn, [victim])
-                evicted.append(victim)
+                evicted.append((victim, "cap"))
                 total -= 1
             conn.execute(insert(s).values(id=sid, client=client, created=now, last_used=now,
                                           version=0, config=_dumps(config),
@@ -294,10 +296,14 @@ class SessionDB:
             self._delete(conn, ids)
         return ids
 
-    def count(self) -> int:
+    def count(self, used_since: float | None = None) -> int:
+        """Sessions in the database; ``used_since``: only those used at or after it (the
+        live ones: the expired ones stay until something sweeps them)."""
+        q = select(func.count()).select_from(sessions_table)
+        if used_since is not None:
+            q = q.where(sessions_table.c.last_used >= used_since)
         with self._read() as conn:
-            return int(conn.execute(select(func.count()).select_from(sessions_table))
-                       .scalar_one())
+            return int(conn.execute(q).scalar_one())
 
     def head(self, sid: str) -> tuple[int, float] | None:
         """(version, last_used) of a session, None when it does not exist."""
