@@ -242,3 +242,27 @@ def test_a_robot_that_answers_too_slowly_is_a_timeout_not_unreachable() -> None:
     with pytest.raises(ConfigError, match="robot timeout must be a positive number of "
                                           "seconds, got 0"):
         HTTPRobot("http://robot.local", timeout=0)
+
+
+def test_the_utterance_id_is_the_callers_or_the_adapters_own() -> None:
+    """HTTPRobot.say takes the dialogue manager's id (unique in the conversation); alone it
+    counts its own. ``robots.say`` gives the id only to an adapter that takes one."""
+    import httpx
+
+    from hibridge.runtime.robots import say
+
+    ids: list[str] = []
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        ids.append(json.loads(req.content)["UtteranceId"])
+        return httpx.Response(200, json={})
+
+    r = _mock(handler)
+    r.say("Hi", "ALL", "Question")
+    say(r, "Hi", "ALL", "Question", "hibridge-abc-7")
+    r.say("Hi", "ALL", "Question")
+    assert ids == ["hibridge-1", "hibridge-abc-7", "hibridge-2"]
+    rec = RecordingRobot()  # the Robot protocol's say has no id
+    say(rec, "Hello", "left", "Question", "hibridge-abc-8")
+    assert [c.to_dict() for c in rec.take()] == [
+        {"kind": "say", "text": "Hello", "addressee": "left", "act": "Question"}]

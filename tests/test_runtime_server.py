@@ -854,3 +854,62 @@ def test_a_robot_that_is_down_is_a_502_and_the_turn_is_not_taken(
         assert [t["speaker"] for t in turns] == ["left", "robot"]
     spec = app.openapi()
     assert "502" in spec["paths"]["/sessions/{sid}/utterances"]["post"]["responses"]
+
+
+def test_misty_utterance_ids_are_unique_in_a_session_across_rebuilds_and_restarts(
+        speaking_bundle: Any, tmp_path: Path) -> None:
+    """Misty matches its TextToSpeechComplete events by UtteranceId: the id restarted at
+    hibridge-1 with every rebuilt robot (after a 502, a robot timeout, a restart). Now it is
+    the session's id and the robot's utterance number: a refused step sent again reuses the
+    id of the utterance never spoken, and no two spoken utterances share one."""
+    import httpx
+
+    from hibridge.runtime.robots import HTTPRobot
+
+    state: dict[str, Any] = {"fault": None}
+    spoken: list[tuple[str, int]] = []  # (UtteranceId, HTTP status) of each speak request
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        if req.url.path != "/api/tts/speak":
+            return httpx.Response(200, json={"status": "Success"})
+        uid = json.loads(req.content)["UtteranceId"]
+        if state["fault"] == "timeout":
+            spoken.append((uid, 0))
+            raise httpx.ReadTimeout("robot busy", request=req)
+        status = 500 if state["fault"] == "500" else 200
+        spoken.append((uid, status))
+        return httpx.Response(status, json={"status": "Success"})
+
+    def robot(people: Any) -> Any:
+        return HTTPRobot("http://robot.local", participants=people,
+                         transport=httpx.MockTransport(handler))
+
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+
+    def app() -> TestClient:
+        return TestClient(create_app(speaking_bundle, names=["left", "right"], explain=False,
+                                     robot=robot, db=url, workers=1))
+
+    c = app()
+    sid = c.post("/sessions").json()["id"]
+
+    def turn(client: TestClient, k: int) -> int:
+        return client.post(f"/sessions/{sid}/utterances",
+                           json={"speaker": "left", "text": f"Question {k}?",
+                                 "start": 20.0 * k, "end": 20.0 * k + 1}).status_code
+
+    assert turn(c, 0) == 200
+    for k, fault in enumerate(("500", "timeout"), start=1):
+        state["fault"] = fault
+        assert turn(c, k) == 502  # refused: the session is rebuilt, with a new robot
+        state["fault"] = None
+        assert turn(c, k) == 200
+    assert turn(app(), 3) == 200  # a restart: a new app on the same database
+    ids = [f"hibridge-{sid}-{n}" for n in range(1, 5)]
+    assert spoken == [(ids[0], 200), (ids[1], 500), (ids[1], 200), (ids[2], 0),
+                      (ids[2], 200), (ids[3], 200)]
+    ok = [uid for uid, status in spoken if status == 200]
+    assert len(ok) == len(set(ok)) == 4
+    other = c.post("/sessions").json()["id"]
+    c.post(f"/sessions/{other}/utterances", json={"speaker": "left", "text": "Hi?"})
+    assert spoken[-1] == (f"hibridge-{other}-1", 200)

@@ -86,7 +86,7 @@ def rollback(m: DialogueManager, cp: Checkpoint) -> DialogueManager:
     # the robot's light is as it was: rebuilding sends it nothing
     new = DialogueManager(session, perception=m.perception, generator=m.generator,
                           robot=m.robot, turn_taking=m.turn_taking, scenario=m.scenario,
-                          announce=False)
+                          announce=False, conversation_id=m.conversation_id)
     new.outcomes = list(m.outcomes[:cp.n_outcomes])
     restore_manager_state(new, cp.state)
     return new

@@ -37,7 +37,14 @@ from hibridge.errors import DataError
 from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
 from hibridge.runtime.generation import Generator as UtteranceGenerator
 from hibridge.runtime.perception import Perceived, Perception, RuleBasedPerception
-from hibridge.runtime.robots import LISTENING, SPEAKING, RecordingRobot, Robot, gaze_target
+from hibridge.runtime.robots import (
+    LISTENING,
+    SPEAKING,
+    RecordingRobot,
+    Robot,
+    gaze_target,
+    say,
+)
 from hibridge.runtime.session import Decision, Predicted, Session, turn_to_dict
 from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
 
@@ -133,6 +140,9 @@ class DialogueManager:
     #: set the robot's light to listening at the start; False when a stored session is
     #: rebuilt (reading it must not need the robot)
     announce: bool = True
+    #: the id the conversation is kept under (the service's session id): the robot's
+    #: utterance ids derive from it (:meth:`utterance_id`)
+    conversation_id: str = ""
 
     def __post_init__(self) -> None:
         self._lock = threading.RLock()
@@ -154,6 +164,19 @@ class DialogueManager:
 
     def _light(self, state: str) -> None:
         self.robot.set_light(state)
+
+    def utterance_id(self) -> str:
+        """The id of the robot's next utterance, ``hibridge-<conversation id>-<n>`` for its
+        n-th utterance of the conversation (``hibridge-<n>`` without an id): derived from the
+        transcript, so a session rebuilt after a refused step or a restart gives the
+        utterance it never spoke the same id again and never reuses the id of a robot turn
+        of the transcript (Misty matches its TextToSpeechComplete events by id); a step
+        refused after the robot took the speech (a timeout) says it again under its id. An
+        adapter whose ``say`` takes an ``utterance_id`` keyword gets it (``robots.say``)."""
+        s = self.session
+        n = 1 + sum(1 for t in s.transcript if t.speaker == s.robot)
+        return f"hibridge-{self.conversation_id}-{n}" if self.conversation_id \
+            else f"hibridge-{n}"
 
     # -- the steps ----------------------------------------------------------------------
 
@@ -230,7 +253,7 @@ class DialogueManager:
         try:
             self.robot.look_at(gaze)
             self.robot.gesture(d.leaf)
-            self.robot.say(g.text, g.addressee, d.leaf)
+            say(self.robot, g.text, g.addressee, d.leaf, self.utterance_id())
         finally:
             self._light(LISTENING)
         start = at if at is not None else max(s.now(), s.transcript[-1].end

@@ -16,7 +16,13 @@ Adapters: ``RecordingRobot`` (records commands; tests, dry runs, the web service
     POST {base}/api/arms/set   {"LeftArmPosition": <deg>, "RightArmPosition": <deg>,
                                 "LeftArmVelocity": 60, "RightArmVelocity": 60,
                                 "Units": "degrees"}
-    POST {base}/api/tts/speak  {"Text": "...", "Flush": false, "UtteranceId": "hibridge-<n>"}
+    POST {base}/api/tts/speak  {"Text": "...", "Flush": false,
+                                "UtteranceId": "hibridge-<session>-<n>"}
+
+(``<n>``: the robot's n-th utterance of the conversation, ``<session>`` the service's session
+id: unique within a session across rebuilds and restarts, and a step that was refused and is
+sent again reuses the id of the utterance that was not spoken; ``DialogueManager
+.utterance_id``.)
 
 ``dialect="hibridge"`` (a neutral format for any robot bridge; one endpoint per command)::
 
@@ -33,6 +39,7 @@ layout ``{"left": 30, "right": -30}``); a participant without a position gets ya
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import threading
@@ -114,6 +121,20 @@ class Robot(Protocol):
     def gesture(self, act: str) -> None: ...
 
     def set_light(self, state: str) -> None: ...
+
+
+def say(robot: Robot, text: str, addressee: str, act: str, utterance_id: str) -> None:
+    """``robot.say``, with the utterance's id (``DialogueManager.utterance_id``) for an
+    adapter whose ``say`` takes an ``utterance_id`` keyword (``HTTPRobot``: Misty's
+    ``UtteranceId``); the ``Robot`` protocol's ``say`` needs none."""
+    try:
+        takes_id = "utterance_id" in inspect.signature(robot.say).parameters
+    except (TypeError, ValueError):  # a callable without a signature
+        takes_id = False
+    if takes_id:
+        robot.say(text, addressee, act, utterance_id=utterance_id)  # type: ignore[call-arg]
+    else:
+        robot.say(text, addressee, act)
 
 
 def _check_light(state: str) -> None:
@@ -314,13 +335,18 @@ class HTTPRobot:
             return group_yaw(self.positions, self.participants)
         return self.positions.get(target)
 
-    def say(self, text: str, addressee: str, act: str) -> None:
-        with self._lock:
-            self._n_utterances += 1
-            n = self._n_utterances
+    def say(self, text: str, addressee: str, act: str, utterance_id: str | None = None
+            ) -> None:
+        """Speak ``text``. ``utterance_id``: Misty's ``UtteranceId`` (the dialogue manager
+        gives its own, unique in the conversation across rebuilds and restarts); without
+        one, ``hibridge-<n>`` counted by this adapter object."""
+        if utterance_id is None:
+            with self._lock:
+                self._n_utterances += 1
+                utterance_id = f"hibridge-{self._n_utterances}"
         if self.dialect == "misty":
             self._post("/api/tts/speak", {"Text": text, "Flush": False,
-                                          "UtteranceId": f"hibridge-{n}"})
+                                          "UtteranceId": utterance_id})
         else:
             self._post("/say", {"text": text, "addressee": addressee, "act": act})
 

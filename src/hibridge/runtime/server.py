@@ -579,8 +579,8 @@ class SessionStore:
         """A new session of ``participants`` (None: the server's ``--names``; ``[]``: nobody
         declared in advance)."""
         now = self.clock()
-        manager = self._make(participants, scenario, now)
         sid = uuid.uuid4().hex[:16]
+        manager = self._make(participants, scenario, now, sid=sid)
         config = {"participants": list(manager.session.humans), "scenario": manager.scenario}
         evicted = self.db.create(sid, client, now, config, manager_state(manager),
                                  cap=self.max_sessions, per_client=self.max_per_client,
@@ -595,7 +595,7 @@ class SessionStore:
     def _rebuild(self, stored: StoredSession) -> _Entry:
         cfg = stored.config
         m = self._make(list(cfg.get("participants") or []), cfg.get("scenario"),
-                       stored.created, restored=True)
+                       stored.created, restored=True, sid=stored.id)
         last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
         m.session.replay(stored.turns, last)
         restore_manager_state(m, stored.turn_taking)
@@ -1457,7 +1457,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     probe = Session(bundle, default_names, robot=robot_name, explain=explain)  # check names
 
     def make(participants: list[str] | None, scn: str | None, started: float,
-             restored: bool = False) -> DialogueManager:
+             restored: bool = False, sid: str = "") -> DialogueManager:
         # a stored session is rebuilt as it was, names the look-alike check (newer than
         # some stored sessions) would refuse included, and without a command to the robot;
         # participants None: the --names ([]: nobody, also for a stored session's [])
@@ -1470,7 +1470,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
             perception=perception() if perception else RuleBasedPerception(),
             generator=generator(s) if generator else TemplateGenerator(s),
             robot=robot(session.humans) if robot else RecordingRobot(),
-            scenario=s, announce=not restored)
+            scenario=s, announce=not restored, conversation_id=sid)
 
     database = db if isinstance(db, SessionDB) else SessionDB(db or "sqlite://")
     store = SessionStore(make, database, max_sessions=max_sessions,
