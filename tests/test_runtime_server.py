@@ -99,6 +99,25 @@ def test_session_utterance_and_transcript(client: TestClient) -> None:
     assert client.get(f"/sessions/{sid}").json()["history"] == [d, out2["decision"]]
 
 
+def test_an_empty_participant_list_declares_nobody(speaking_bundle: Any,
+                                                   tmp_path: Path) -> None:
+    """{"participants": []} is nobody declared in advance, not the --names (a missing field
+    is), and stays so after a restart (the session is rebuilt from the database)."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    empty = c.post("/sessions", json={"participants": []}).json()
+    assert empty["participants"] == []
+    assert c.post("/sessions", json={}).json()["participants"] == ["left", "right"]
+    assert c.post("/sessions").json()["participants"] == ["left", "right"]
+    sid = empty["id"]
+    r = c.post(f"/sessions/{sid}/utterances", json={"speaker": "carol", "text": "hi"})
+    assert r.status_code == 200
+    again = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    assert again.get(f"/sessions/{sid}").json()["participants"] == ["carol"]
+    schema = c.get("/openapi.json").json()["components"]["schemas"]["NewSessionIn"]
+    assert "[] : nobody declared" in schema["properties"]["participants"]["description"]
+
+
 @pytest.mark.parametrize("body, status, message", [
     ({"text": "hi"}, 400, "'speaker' must be a non-empty string"),
     ({"speaker": "left", "text": ""}, 400, "'text' must be a non-empty string"),
@@ -194,6 +213,40 @@ def test_cap_evicts_the_least_recently_used(client: TestClient) -> None:
     assert {client.get(f"/sessions/{x}").status_code for x in (a, d)} == {200}
 
 
+def test_an_evicted_session_is_told_why_it_is_gone(speaking_bundle: Any, tmp_path: Path
+                                                  ) -> None:
+    """An evicted id got the 404 of an id that never existed; it is told why (404, as an
+    expired one), by the cap or the client's quota, and eviction dropped it from the
+    database too."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left"], max_sessions=2, db=url))
+    a = c.post("/sessions").json()["id"]
+    c.post(f"/sessions/{a}/utterances", json={"speaker": "left", "text": "hi"})
+    b, _ = (c.post("/sessions").json()["id"] for _ in range(2))
+    r = c.get(f"/sessions/{a}")
+    assert r.status_code == 404 and r.json() == {
+        "error": f"session {a!r} was evicted to make room: the server keeps at most 2 "
+                 f"sessions (--max-sessions); create a new one with POST /sessions"}
+    assert SessionDB(url).load(a) is None  # its turns and decisions went with it
+    posted = c.post(f"/sessions/{a}/utterances", json={"speaker": "left", "text": "hi"})
+    assert posted.status_code == 404 and posted.json() == r.json()
+    with c.websocket_connect(f"/sessions/{a}/ws") as ws:
+        with pytest.raises(WebSocketDisconnect) as refused:
+            ws.receive_json()
+    assert refused.value.code == 4404 and refused.value.reason.startswith(
+        f"session {a!r} was evicted to make room")
+    never = c.get("/sessions/0123456789abcdef")
+    assert never.json() == {"error": "no session '0123456789abcdef'; create one with "
+                                     "POST /sessions"}
+    q = TestClient(create_app(speaking_bundle, names=["left"], max_sessions=4,
+                              max_sessions_per_client=1))
+    first = q.post("/sessions").json()["id"]
+    q.post("/sessions")
+    assert q.get(f"/sessions/{first}").json()["error"] == (
+        f"session {first!r} was evicted to make room: one client keeps at most 1 sessions "
+        f"(--max-sessions-per-client); create a new one with POST /sessions")
+
+
 def test_one_client_cannot_evict_another(speaking_bundle: Any) -> None:
     app = create_app(speaking_bundle, names=["left"], max_sessions=4,
                      max_sessions_per_client=2)
@@ -215,10 +268,17 @@ def test_idle_sessions_expire(speaking_bundle: Any) -> None:
     now[0] += 50
     assert c.get(f"/sessions/{kept}").status_code == 200  # a read is a use
     now[0] += 20
+    assert c.get("/health").json()["sessions"] == 1  # old expired, not swept yet
     r = c.get(f"/sessions/{old}")
     assert r.status_code == 404 and "expired after 60 s idle" in r.json()["error"]
+    assert c.get(f"/sessions/{old}").json() == r.json()  # also once it is deleted
     assert c.get(f"/sessions/{kept}").status_code == 200
     assert c.get("/health").json()["session_ttl_s"] == 60
+    now[0] += 61  # kept expires too, and a new session sweeps it from the database
+    assert c.get("/health").json()["sessions"] == 0
+    c.post("/sessions")
+    assert c.get(f"/sessions/{kept}").json()["error"] == (
+        f"session {kept!r} expired after 60 s idle; create a new one with POST /sessions")
 
 
 def test_sessions_survive_a_new_app_on_the_same_database(speaking_bundle: Any,
@@ -380,6 +440,36 @@ def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
     assert client.get(f"/sessions/{sid}").json() == before
 
 
+def test_a_tick_before_the_last_tick_is_a_400_and_changes_nothing(speaking_bundle: Any,
+                                                                   tmp_path: Path) -> None:
+    """/events tick now=5.5 then now=1.0 was a 200; now a 400 that leaves the session (and its
+    database row) as it was, also after a restart. A late utterance is still taken."""
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    sid = c.post("/sessions").json()["id"]
+
+    def ev(body: dict[str, Any], app: TestClient = c) -> Any:
+        return app.post(f"/sessions/{sid}/events", json=body)
+
+    assert ev({"event": "utterance", "speaker": "left", "text": "where is", "start": 0,
+               "end": 1}).status_code == 200
+    assert ev({"event": "tick", "now": 2.5}).json()["outcomes"] == []
+    before, stored = c.get(f"/sessions/{sid}").json(), SessionDB(url).load(sid)
+    for app in (c, TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))):
+        r = ev({"event": "tick", "now": 1.0}, app)
+        assert r.status_code == 400 and r.json() == {
+            "error": "a tick at 1 s is before the last tick at 2.5 s; the clock cannot go "
+                     "back"}
+        assert app.get(f"/sessions/{sid}").json() == before
+        after = SessionDB(url).load(sid)
+        assert (after.turn_taking, after.version) == (stored.turn_taking, stored.version)
+    # speech-to-text delivers late: an utterance that started before the last tick is taken
+    assert ev({"event": "utterance", "speaker": "left", "text": "the bank?", "start": 2.0,
+               "end": 2.4}).status_code == 200
+    (out,) = ev({"event": "tick", "now": 4.4}).json()["outcomes"]
+    assert out["human"]["text"] == "where is the bank?"
+
+
 def test_a_fourth_person_in_the_live_stream_is_refused_at_once(client: TestClient) -> None:
     sid = client.post("/sessions", json={"participants": ["a", "b"]}).json()["id"]
 
@@ -432,6 +522,31 @@ def test_one_person_has_one_spelling(client: TestClient) -> None:
     assert r.status_code == 400 and "distinct" in r.json()["error"]
 
 
+def test_invisible_and_look_alike_names_and_blank_texts_are_refused(client: TestClient) -> None:
+    """A name of a zero-width space, "\ufeffleft" beside "left", a fullwidth or zero-width
+    split "robot", and a text of only format characters: each a 400 that creates or changes
+    nothing."""
+    for names, message in (
+            (["\u200b"], "participants must be a list of names"),
+            (["\ufeffleft", "left"], "participant names must be distinct"),
+            (["\uff52\uff4f\uff42\uff4f\uff54"], "is a look-alike of the robot 'robot'"),
+            (["r\u200bobot"], "cannot include the robot ('robot') or ALL"),
+            (["A\u200bLL"], "must be a printable name other than ALL")):
+        r = client.post("/sessions", json={"participants": names})
+        assert r.status_code == 400 and message in r.json()["error"], (names, r.text)
+    assert client.get("/health").json()["sessions"] == 0
+    sid = client.post("/sessions").json()["id"]
+    before = client.get(f"/sessions/{sid}").json()
+    for body, message in (({"speaker": "left", "text": "\u200b"}, "'text' must be a non-empty"),
+                          ({"speaker": "left", "text": " \ufeff "}, "'text' must be a non-empty"),
+                          ({"speaker": "\u200b", "text": "hi"}, "'speaker' must be a non-empty")):
+        r = client.post(f"/sessions/{sid}/utterances", json=body)
+        assert r.status_code == 400 and message in r.json()["error"], (body, r.text)
+    assert client.get(f"/sessions/{sid}").json() == before
+    r = client.post(f"/sessions/{sid}/utterances", json={"speaker": "\ufeffleft", "text": "hi"})
+    assert r.status_code == 200 and r.json()["human"]["speaker"] == "left"
+
+
 # -- safety ---------------------------------------------------------------------------------
 
 
@@ -455,6 +570,33 @@ def test_token_guards_every_request_and_socket(speaking_bundle: Any) -> None:
     out = c.post(f"/sessions/{sid}/utterances", headers=auth,
                  json={"speaker": "left", "text": "hi"})
     assert out.status_code == 200 and "s3cret" not in out.text
+
+
+def test_the_docs_pages_work_with_the_token(speaking_bundle: Any, client: TestClient) -> None:
+    """/docs?token=T fetched /openapi.json without the token (a 401): the docs pages now ask
+    for the schema with the token they were opened with, and only that one (a page opened
+    with the header, or with a wrong token beside it, never holds the token)."""
+    import re
+
+    c = TestClient(create_app(speaking_bundle, names=["left"], token="s3cr3t"))
+    for path in ("/docs", "/redoc"):
+        assert c.get(path).status_code == 401
+        page = c.get(f"{path}?token=s3cr3t")
+        assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+        assert page.headers["referrer-policy"] == "no-referrer"
+        (url,) = set(re.findall(r"""['"](/openapi\.json[^'"]*)['"]""", page.text))
+        assert url == "/openapi.json?token=s3cr3t"
+        schema = c.get(url)  # what the page's script fetches: no Authorization header
+        assert schema.status_code == 200 and schema.json()["info"]["title"] == "hibridge"
+        for headers, query in (({"Authorization": "Bearer s3cr3t"}, ""),
+                               ({"Authorization": "Bearer s3cr3t"}, "?token=x'%3Cscript%3E")):
+            other = c.get(path + query, headers=headers)
+            assert other.status_code == 200 and "s3cr3t" not in other.text
+            assert "token=" not in other.text  # a wrong token is not echoed into the page
+    # without a token, the pages are as FastAPI's own
+    page = client.get("/docs")
+    assert page.status_code == 200 and "'/openapi.json'" in page.text
+    assert client.get("/openapi.json").status_code == 200
 
 
 def test_origin_content_type_and_size_limits(client: TestClient) -> None:
@@ -712,3 +854,62 @@ def test_a_robot_that_is_down_is_a_502_and_the_turn_is_not_taken(
         assert [t["speaker"] for t in turns] == ["left", "robot"]
     spec = app.openapi()
     assert "502" in spec["paths"]["/sessions/{sid}/utterances"]["post"]["responses"]
+
+
+def test_misty_utterance_ids_are_unique_in_a_session_across_rebuilds_and_restarts(
+        speaking_bundle: Any, tmp_path: Path) -> None:
+    """Misty matches its TextToSpeechComplete events by UtteranceId: the id restarted at
+    hibridge-1 with every rebuilt robot (after a 502, a robot timeout, a restart). Now it is
+    the session's id and the robot's utterance number: a refused step sent again reuses the
+    id of the utterance never spoken, and no two spoken utterances share one."""
+    import httpx
+
+    from hibridge.runtime.robots import HTTPRobot
+
+    state: dict[str, Any] = {"fault": None}
+    spoken: list[tuple[str, int]] = []  # (UtteranceId, HTTP status) of each speak request
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        if req.url.path != "/api/tts/speak":
+            return httpx.Response(200, json={"status": "Success"})
+        uid = json.loads(req.content)["UtteranceId"]
+        if state["fault"] == "timeout":
+            spoken.append((uid, 0))
+            raise httpx.ReadTimeout("robot busy", request=req)
+        status = 500 if state["fault"] == "500" else 200
+        spoken.append((uid, status))
+        return httpx.Response(status, json={"status": "Success"})
+
+    def robot(people: Any) -> Any:
+        return HTTPRobot("http://robot.local", participants=people,
+                         transport=httpx.MockTransport(handler))
+
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+
+    def app() -> TestClient:
+        return TestClient(create_app(speaking_bundle, names=["left", "right"], explain=False,
+                                     robot=robot, db=url, workers=1))
+
+    c = app()
+    sid = c.post("/sessions").json()["id"]
+
+    def turn(client: TestClient, k: int) -> int:
+        return client.post(f"/sessions/{sid}/utterances",
+                           json={"speaker": "left", "text": f"Question {k}?",
+                                 "start": 20.0 * k, "end": 20.0 * k + 1}).status_code
+
+    assert turn(c, 0) == 200
+    for k, fault in enumerate(("500", "timeout"), start=1):
+        state["fault"] = fault
+        assert turn(c, k) == 502  # refused: the session is rebuilt, with a new robot
+        state["fault"] = None
+        assert turn(c, k) == 200
+    assert turn(app(), 3) == 200  # a restart: a new app on the same database
+    ids = [f"hibridge-{sid}-{n}" for n in range(1, 5)]
+    assert spoken == [(ids[0], 200), (ids[1], 500), (ids[1], 200), (ids[2], 0),
+                      (ids[2], 200), (ids[3], 200)]
+    ok = [uid for uid, status in spoken if status == 200]
+    assert len(ok) == len(set(ok)) == 4
+    other = c.post("/sessions").json()["id"]
+    c.post(f"/sessions/{other}/utterances", json={"speaker": "left", "text": "Hi?"})
+    assert spoken[-1] == (f"hibridge-{other}-1", 200)

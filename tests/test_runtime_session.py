@@ -137,6 +137,37 @@ def test_bad_turns_are_refused_without_changing_the_state(det_bundle: Any) -> No
         Session(object())
 
 
+@pytest.mark.parametrize("names, message", [
+    (["\u200b"], r"distinct and non-empty: \[''\]"),
+    (["\ufeffleft", "left"], r"distinct and non-empty: \['left', 'left'\]"),
+    (["\uff52\uff4f\uff42\uff4f\uff54"], "is a look-alike of the robot 'robot'"),
+    (["r\u200bobot"], r"cannot include the robot \('robot'\) or ALL"),
+    (["A\u200bLL"], r"cannot include the robot \('robot'\) or ALL"),
+    (["\uff21\uff2c\uff2c"], "is a look-alike of ALL"),
+])
+def test_invisible_and_fullwidth_names_are_not_new_people(det_bundle: Any, names: list[str],
+                                                          message: str) -> None:
+    """A name of only a zero-width space is blank, "\ufeffleft" is "left", and a fullwidth or
+    zero-width-split "robot" is the robot (or its look-alike), not a human who prints like it."""
+    with pytest.raises(DataError, match=message):
+        Session(det_bundle, names)
+
+
+@pytest.mark.parametrize("robot, message", [
+    ("ALL", r"the robot's name cannot be ALL \(participant names cannot include the robot "
+            r"or ALL\)"),
+    (" ALL ", r"the robot's name cannot be ALL"),
+    ("All", r"'All' is a look-alike of ALL \(the whole group\); write ALL to address the "
+            r"group \(names are case-sensitive\)"),
+    ("  ", r"the robot's name must be non-empty"),
+])
+def test_the_robot_cannot_be_named_all(det_bundle: Any, robot: str, message: str) -> None:
+    """Every table reader refuses a robot named ALL or a look-alike of it ("speaker cannot be
+    ALL"): the live session refuses it in the participants' words."""
+    with pytest.raises(DataError, match=message):
+        Session(det_bundle, ["left"], robot=robot)
+
+
 def test_no_human_yet_individual_falls_back_to_group(det_bundle: Any) -> None:
     s = Session(det_bundle)
     with pytest.raises(DataError, match="no human has joined"):

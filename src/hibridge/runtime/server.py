@@ -10,7 +10,8 @@ Endpoints (JSON; every body and response is a pydantic model, so ``/openapi.json
 ``GET  /version``                           hibridge version + the bundle's model description
 ``GET  /health``                            sessions, the session cap, quota and idle TTL
 ``POST /sessions``                          new session; body ``{"participants": ["left",
-                                            "right"], "scenario": "mall"}`` (both optional)
+                                            "right"], "scenario": "mall"}`` (both optional;
+                                            no participants: ``--names``; ``[]``: nobody)
 ``GET  /sessions/{id}``                     transcript, last decision, decision history
 ``POST /sessions/{id}/utterances``          a human turn ``{"speaker", "text", "start"?,
                                             "end"?}`` -> the decision and, if the robot speaks,
@@ -54,7 +55,6 @@ import hmac
 import inspect
 import ipaddress
 import json
-import math
 import sys
 import threading
 import time
@@ -64,11 +64,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Annotated, Any, Literal
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, quote, urlsplit
 
 import numpy as np
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import (
     AfterValidator,
@@ -86,7 +87,7 @@ from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
-from hibridge._text import canonical_name, unicode_problem
+from hibridge._text import canonical_name, is_blank, unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import (
     ConfigError,
@@ -102,7 +103,13 @@ from hibridge.runtime.checkpoint import (
     restore_manager_state,
 )
 from hibridge.runtime.generation import SCENARIOS, Generator, TemplateGenerator
-from hibridge.runtime.manager import DialogueManager, Outcome, Steps
+from hibridge.runtime.manager import (
+    MAX_TIME,
+    DialogueManager,
+    Outcome,
+    Steps,
+    seconds_problem,
+)
 from hibridge.runtime.perception import Perception, RuleBasedPerception
 from hibridge.runtime.robots import RecordingRobot, Robot
 from hibridge.runtime.session import Decision, Session
@@ -127,15 +134,14 @@ WS_MAX_FRAME = 16 * MAX_BODY_BYTES
 #: One utterance (characters) and one name.
 MAX_TEXT_CHARS = 2000
 MAX_NAME_CHARS = 64
-#: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps).
-MAX_TIME = 1e10
 #: Attempts of a step when other replicas keep writing the same session.
 _RETRIES = 25
 #: Decisions in a snapshot's history.
 HISTORY = 50
 #: Seconds between two looks for other replicas' steps in sessions with sockets here.
 REMOTE_POLL_S = 0.25
-_EVICTED = "this session was evicted (the session cap); start a new one"
+#: Ids of sessions this server closed (evicted or expired) whose reason it still tells.
+GONE_MEMORY = 4096
 _GONE = "this session is gone (expired, evicted or deleted); start a new one"
 #: Longest wait (s) of a batch for requests still being read (see _InlineWorker).
 BATCH_LINGER = 0.02
@@ -161,20 +167,20 @@ class ApiError(Exception):
 
 def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
     def check(v: str) -> str:
-        v = v.strip()
-        if not v:
-            raise PydanticCustomError("empty", "must be a non-empty string ({what})",
-                                      {"what": kind})
         if unicode_problem(v) is not None:
             raise PydanticCustomError("unicode", "is not valid unicode (a lone surrogate "
                                       "such as \\ud800)")
+        # a name in its one spelling (no invisible characters); a text that shows nothing
+        # (spaces, a zero-width space) is as empty as ""
+        v = canonical_name(v) if kind == "a name" else v.strip()
+        if is_blank(v):
+            raise PydanticCustomError("empty", "must be a non-empty string ({what})",
+                                      {"what": kind})
         if len(v) > limit:
             raise PydanticCustomError("too_long" if status_413 else "name_too_long",
                                       "is longer than {limit} characters", {"limit": limit})
-        if kind == "a name":
-            if any(ord(c) < 32 for c in v) or v == ALL:
-                raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
-            v = canonical_name(v)  # one spelling per person
+        if kind == "a name" and (any(ord(c) < 32 for c in v) or v == ALL):
+            raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
         return v
     return check
 
@@ -197,14 +203,20 @@ ScenarioName = Literal[SCENARIOS]  # type: ignore[valid-type]
 
 
 class NewSessionIn(_In):
-    """A new session; without participants, the server's ``--names``."""
+    """A new session; without ``participants``, the server's ``--names``; ``[]``: nobody
+    declared in advance."""
 
-    participants: list[Name] = Field(default_factory=list, max_length=MAX_HUMANS)
+    participants: list[Name] | None = Field(
+        default=None, max_length=MAX_HUMANS,
+        description="The people in front of the robot, known in advance (at most "
+                    f"{MAX_HUMANS}); others join as they speak. Missing: the server's "
+                    "--names; [] : nobody declared in advance (not the --names).")
     scenario: ScenarioName | None = None
 
     @model_validator(mode="after")
     def _distinct(self) -> NewSessionIn:
-        if len(set(self.participants)) != len(self.participants):
+        if self.participants is not None and \
+                len(set(self.participants)) != len(self.participants):
             raise PydanticCustomError("distinct", "participant names must be distinct")
         return self
 
@@ -404,7 +416,7 @@ def _messages(errors: Sequence[dict[str, Any]]) -> tuple[int, str]:
             msg = f"'{where}' must be a non-empty string ({'who is talking' if where == 'speaker' else 'what they said'})"  # noqa: E501
         elif where in ("start", "end", "t", "now") and kind.startswith(
                 ("float", "finite", "greater", "less", "missing", "int")):
-            msg = (f"'{where}' must be a number of seconds between 0 and {MAX_TIME:g}"
+            msg = (f"{seconds_problem(where)}"
                    f"{' (it is missing)' if kind == 'missing' else ''}")
         elif kind == "union_tag_invalid":
             msg = (f"unknown event {e.get('ctx', {}).get('tag', '?')!r}; expected utterance, "
@@ -518,10 +530,38 @@ class SessionStore:
         self.clock = clock
         self._cache: OrderedDict[str, _Entry] = OrderedDict()
         self._lock = threading.Lock()
-        self.evicted: list[str] = []  # sessions whose sockets the event loop must close
+        #: (id, why) of sessions whose sockets the event loop must close
+        self.evicted: list[tuple[str, str]] = []
+        #: why the last GONE_MEMORY sessions closed here are gone (id -> message), so that
+        #: an evicted or expired id is not told it never existed
+        self._gone: OrderedDict[str, str] = OrderedDict()
 
     def __len__(self) -> int:
-        return self.db.count()
+        """The live sessions (expired ones are not, even before they are swept)."""
+        return self.db.count(used_since=self.clock() - self.ttl)
+
+    def gone_message(self, sid: str, why: str) -> str:
+        """What a request for the closed session ``sid`` is told (``why``: expired, quota,
+        cap: ``SessionDB.create``)."""
+        if why == "expired":
+            return (f"session {sid!r} expired after {self.ttl:g} s idle; create a new one "
+                    f"with POST /sessions")
+        # a quota as large as the cap (it is cut to it) is the cap
+        quota = why == "quota" and self.max_per_client < self.max_sessions
+        limit = (f"one client keeps at most {self.max_per_client} sessions "
+                 f"(--max-sessions-per-client)" if quota else
+                 f"the server keeps at most {self.max_sessions} sessions (--max-sessions)")
+        return (f"session {sid!r} was evicted to make room: {limit}; create a new one with "
+                f"POST /sessions")
+
+    def _closed(self, sid: str, why: str) -> str:
+        message = self.gone_message(sid, why)
+        with self._lock:
+            self._gone.pop(sid, None)
+            self._gone[sid] = message
+            while len(self._gone) > GONE_MEMORY:
+                self._gone.popitem(last=False)
+        return message
 
     def _remember(self, entry: _Entry) -> None:
         with self._lock:
@@ -534,18 +574,20 @@ class SessionStore:
         with self._lock:
             return self._cache.pop(sid, None)
 
-    def create(self, client: str, participants: list[str], scenario: str | None
+    def create(self, client: str, participants: list[str] | None, scenario: str | None
                ) -> _Entry:
+        """A new session of ``participants`` (None: the server's ``--names``; ``[]``: nobody
+        declared in advance)."""
         now = self.clock()
-        manager = self._make(participants, scenario, now)
         sid = uuid.uuid4().hex[:16]
+        manager = self._make(participants, scenario, now, sid=sid)
         config = {"participants": list(manager.session.humans), "scenario": manager.scenario}
         evicted = self.db.create(sid, client, now, config, manager_state(manager),
                                  cap=self.max_sessions, per_client=self.max_per_client,
                                  ttl=self.ttl)
-        for e in evicted:
+        for e, why in evicted:
             self._forget(e)
-        self.evicted.extend(evicted)
+            self.evicted.append((e, self._closed(e, why)))
         entry = _Entry(sid, client, manager, 0, [])
         self._remember(entry)
         return entry
@@ -553,7 +595,7 @@ class SessionStore:
     def _rebuild(self, stored: StoredSession) -> _Entry:
         cfg = stored.config
         m = self._make(list(cfg.get("participants") or []), cfg.get("scenario"),
-                       stored.created, restored=True)
+                       stored.created, restored=True, sid=stored.id)
         last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
         m.session.replay(stored.turns, last)
         restore_manager_state(m, stored.turn_taking)
@@ -567,13 +609,14 @@ class SessionStore:
             head = self.db.head(sid)
         if head is None:
             self._forget(sid)
-            raise ApiError(404, f"no session {sid!r}; create one with POST /sessions")
+            with self._lock:
+                gone = self._gone.get(sid)
+            raise ApiError(404, gone or f"no session {sid!r}; create one with POST /sessions")
         version, last_used = head
         if self.clock() - last_used > self.ttl:
             self.db.delete(sid)
             self._forget(sid)
-            raise ApiError(404, f"session {sid!r} expired after {self.ttl:g} s idle; create "
-                                f"a new one with POST /sessions")
+            raise ApiError(404, self._closed(sid, "expired"))
         with self._lock:
             entry = self._cache.get(sid)
             if entry is not None:
@@ -1150,10 +1193,8 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
             start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
             if body.end is not None:
                 start = min(start, body.end)
+        # an 'end' past MAX_TIME is refused by the manager's check, as every arrival's times
         end = body.end if body.end is not None else start + estimated_duration(body.text)
-        if not (math.isfinite(start) and math.isfinite(end)) or end > MAX_TIME:
-            raise ApiError(400, f"'end' must be a number of seconds between 0 and "
-                                f"{MAX_TIME:g}")
         n = len(m.outcomes)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
         # a heard utterance this turn closed comes first (with its own decision, if any)
@@ -1415,12 +1456,13 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     robot_name = str((bundle.config.get("training_data") or {}).get("robot") or "robot")
     probe = Session(bundle, default_names, robot=robot_name, explain=explain)  # check names
 
-    def make(participants: list[str], scn: str | None, started: float,
-             restored: bool = False) -> DialogueManager:
+    def make(participants: list[str] | None, scn: str | None, started: float,
+             restored: bool = False, sid: str = "") -> DialogueManager:
         # a stored session is rebuilt as it was, names the look-alike check (newer than
-        # some stored sessions) would refuse included, and without a command to the robot
-        session = Session(bundle, participants or default_names, robot=robot_name,
-                          explain=explain, clock=clock, started_at=started,
+        # some stored sessions) would refuse included, and without a command to the robot;
+        # participants None: the --names ([]: nobody, also for a stored session's [])
+        session = Session(bundle, default_names if participants is None else participants,
+                          robot=robot_name, explain=explain, clock=clock, started_at=started,
                           check_names=not restored)
         s = scn or scenario
         return DialogueManager(
@@ -1428,14 +1470,15 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
             perception=perception() if perception else RuleBasedPerception(),
             generator=generator(s) if generator else TemplateGenerator(s),
             robot=robot(session.humans) if robot else RecordingRobot(),
-            scenario=s, announce=not restored)
+            scenario=s, announce=not restored, conversation_id=sid)
 
     database = db if isinstance(db, SessionDB) else SessionDB(db or "sqlite://")
     store = SessionStore(make, database, max_sessions=max_sessions,
                          max_per_client=max_sessions_per_client, ttl=session_ttl, clock=clock)
     app = FastAPI(title="hibridge", version=__version__,
                   description="Live group-robot dialogue management (HiBRIDGE). With a token, "
-                              "send `Authorization: Bearer TOKEN` on every request.")
+                              "send `Authorization: Bearer TOKEN` on every request.",
+                  docs_url=None, redoc_url=None)  # served below, with the page's token
     app.state.store = store
     local = perception is None and generator is None and robot is None
     n_workers = workers or (1 if local else 8)
@@ -1468,6 +1511,28 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         return HTMLResponse(html, headers={"Cache-Control": "no-store",
                                            "Referrer-Policy": "no-referrer"})
 
+    def _docs(request: Request, page: Callable[..., HTMLResponse]) -> HTMLResponse:
+        """A docs page whose schema request carries the ``?token=`` this page was opened
+        with (the browser sends no Authorization header for it: FastAPI's own page got a
+        401), and only that one: a page opened without it never holds the token."""
+        given = request.query_params.get("token")
+        url = str(app.openapi_url)
+        if token and given is not None and hmac.compare_digest(given.encode("utf-8", "replace"),
+                                                               token.encode("utf-8")):
+            url += "?token=" + quote(given, safe="")
+        html = page(openapi_url=url, title=f"{app.title} - API")
+        html.headers["Cache-Control"] = "no-store"
+        html.headers["Referrer-Policy"] = "no-referrer"  # its scripts come from a CDN
+        return html
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_docs(request: Request) -> HTMLResponse:
+        return _docs(request, get_swagger_ui_html)
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc_docs(request: Request) -> HTMLResponse:
+        return _docs(request, get_redoc_html)
+
     @app.get("/app.js", include_in_schema=False)
     async def app_js() -> Response:
         return Response(_web_file("app.js"), media_type="text/javascript")
@@ -1483,14 +1548,14 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.get("/health", response_model=HealthOut)
     async def health() -> dict[str, Any]:
-        n = await worker.call(store.db.count)
+        n = await worker.call(store.__len__)  # the live ones: not those expired since
         return {"status": "ok", "sessions": n, "max_sessions": store.max_sessions,
                 "max_sessions_per_client": store.max_per_client,
                 "session_ttl_s": store.ttl, "database": store.db.dialect}
 
     async def _close_evicted() -> None:
         while store.evicted:
-            await hub.close(store.evicted.pop(), _EVICTED)
+            await hub.close(*store.evicted.pop())
 
     @app.post("/sessions", status_code=201, response_model=SessionOut, responses=_ERRORS)
     async def new_session(request: Request, body: NewSessionIn | None = None) -> Response:
