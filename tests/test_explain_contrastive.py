@@ -37,6 +37,7 @@ from hibridge.explain import (  # noqa: E402
     nearest_leaf,
 )
 from hibridge.explain.contrastive import NO_CHANGE, joint_counterfactual  # noqa: E402
+from hibridge.explain.inputs import TREE_FEATURES  # noqa: E402
 from hibridge.explain.paths import leaf_routes  # noqa: E402
 from hibridge.explain.surrogates import SurrogateSet  # noqa: E402
 from hibridge.features import FEATURE_INDEX, FEATURE_NAMES  # noqa: E402
@@ -49,20 +50,22 @@ HIER = Hierarchy.from_spec("toy", {"SPEAK": {"ALL": CHOSEN, "INDIVIDUAL": {
 
 
 def tree(name: str, classes: tuple[str, ...],
-         splits: dict[int, tuple[str, float, int, int]], leaves: dict[int, str]) -> TreeModel:
-    """A tree from {node: (feature, threshold, left, right)} and {leaf: class}."""
+         splits: dict[int, tuple[str, float, int, int]], leaves: dict[int, str],
+         names: tuple[str, ...] = FEATURE_NAMES) -> TreeModel:
+    """A tree from {node: (feature, threshold, left, right)} and {leaf: class}, on the inputs
+    ``names`` (TREE_FEATURES for a tree that splits on a derived input)."""
     n = 1 + max([*splits, *leaves])
     left, right = np.full(n, -1), np.full(n, -1)
     feature, thr = np.full(n, -2), np.full(n, -2.0)
     value = np.zeros((n, len(classes)))
     for node, (f, t, lc, rc) in splits.items():
-        feature[node], thr[node], left[node], right[node] = FEATURE_INDEX[f], t, lc, rc
+        feature[node], thr[node], left[node], right[node] = names.index(f), t, lc, rc
         value[node, 0] = 1.0
     for node, cls in leaves.items():
         value[node, classes.index(cls)] = 1.0
     return TreeModel(name=name, classes=classes, children_left=left, children_right=right,
                      feature=feature, threshold=thr, value=value,
-                     n_node_samples=np.full(n, 10), impurity=np.zeros(n))
+                     n_node_samples=np.full(n, 10), impurity=np.zeros(n), feature_names=names)
 
 
 def surrogates(individual: TreeModel) -> SurrogateSet:
@@ -81,8 +84,17 @@ def individual_tree() -> TreeModel:
                 {2: "Answer", 3: "Follow-up", 4: "Follow-up"})
 
 
-def point(duration: float, degree: float) -> np.ndarray:
+def under_way() -> np.ndarray:
+    """A point of a conversation under way: its last two turns had, 30 s spoken so far (so
+    the counterfactuals below are changes that could hold; tests at the end restrict them)."""
     x = np.zeros(len(FEATURE_NAMES))
+    x[FEATURE_INDEX["seq_chunk_present_4"]] = x[FEATURE_INDEX["seq_chunk_present_5"]] = 1.0
+    x[FEATURE_INDEX["global_out_degree_1"]] = 30.0
+    return x
+
+
+def point(duration: float, degree: float) -> np.ndarray:
+    x = under_way()
     x[FEATURE_INDEX[DUR]], x[FEATURE_INDEX[DEG]] = duration, degree
     return x
 
@@ -247,7 +259,7 @@ def test_the_search_finds_what_enumerating_every_combination_finds() -> None:
             trees[head] = tree(head, classes, splits, leaves)
         ss = SurrogateSet(hierarchy=HIER, trees=trees, reports={}, max_depth=2, seed=0,
                           holdout=0.25, behaviour_rows="speak", joint_fidelity=1.0, n_points=0)
-        x = np.zeros(len(FEATURE_NAMES))
+        x = under_way()
         for f in feats:
             x[FEATURE_INDEX[f]] = float(rng.integers(0, 10))
         for alt in (RUNNER_UP, THIRD):
@@ -279,3 +291,80 @@ def test_fitted_trees_contrasts_reach_the_alternative(structure: str) -> None:
         for alt, _ in e.decision.top[1:]:
             kinds.add(check_contrast(contrast(e, ss, alternative=alt), e, ss))
     assert "contrast_changes" in kinds
+
+
+# --------------------------------------------------------------------------------------
+# Only changes that could hold at that point of the conversation
+# --------------------------------------------------------------------------------------
+
+EDGE_32, EDGE_21 = "global_time_edge_3_2", "global_time_edge_2_1"
+
+
+def _runner_up(ss: SurrogateSet, x: np.ndarray) -> str:
+    e = explanation(ss, x)
+    text = TemplateNarrator().narrate(e, contrast(e, ss)).text
+    return text[text.index("Why not the runner-up?"):]
+
+
+def _always_follow_up() -> TreeModel:
+    return tree("INDIVIDUAL", ("Answer", "Follow-up"), {}, {0: "Follow-up"})
+
+
+def test_no_condition_on_a_participant_who_does_not_exist() -> None:
+    # SPEAK: INDIVIDUAL if the third participant spoke to the second for more than 4.9 s, or
+    # the second to the first for more than 20.5 s; the conversation has two people (NAMES)
+    speak = tree("SPEAK", ("ALL", "INDIVIDUAL"),
+                 {0: (EDGE_32, 4.9, 1, 2), 1: (EDGE_21, 20.5, 3, 4)},
+                 {2: "INDIVIDUAL", 3: "ALL", 4: "INDIVIDUAL"})
+    ss = SurrogateSet(hierarchy=HIER, trees={"SPEAK": speak, "INDIVIDUAL": _always_follow_up()},
+                      reports={}, max_depth=2, seed=0, holdout=0.25, behaviour_rows="speak",
+                      joint_fidelity=1.0, n_points=0)
+    x = under_way()  # 30 s by the first person, 3 s by the second (to the first): 33 s
+    x[FEATURE_INDEX["global_out_degree_2"]] = x[FEATURE_INDEX[EDGE_21]] = 3.0
+    # the nearer change (4.9 s against 17.5 s) is about a third person: not stated
+    assert _runner_up(ss, x) == (
+        "Why not the runner-up? The next most likely choice, at 30% against 50%, was to "
+        "address one participant on their own and continue the current topic by asking a "
+        "follow-up question. Its simplified rules would have chosen it if the right "
+        "participant had spoken to the left participant for more than 20.5 s in all (it was "
+        "3.0 s).")
+    assert [(s.step.feature, s.needed) for s in joint_counterfactual(
+        ss, x, RUNNER_UP, humans=2).splits] == [(EDGE_21, "right")]
+    # seconds are bounded by those spoken so far: 17.5 + 3 = 20.5 s cannot exceed 20.5 s
+    x[FEATURE_INDEX["global_out_degree_1"]] = 17.5
+    assert _runner_up(ss, x).endswith(
+        "question. No change of the situation makes the robot's simplified rules choose it.")
+    x[FEATURE_INDEX["global_out_degree_1"]] = 17.6  # 20.6 s spoken: 20.6 s to the first is
+    assert _runner_up(ss, x).endswith("for more than 20.5 s in all (it was 3.0 s).")
+    # without names, the people are the slots with a trace in the point (here two)
+    assert joint_counterfactual(ss, x, RUNNER_UP).splits[0].step.feature == EDGE_21
+    # the third participant's slot exists with three people: the nearer change is stated
+    assert joint_counterfactual(ss, x, RUNNER_UP, humans=3).splits[0].step.feature == EDGE_32
+
+
+def test_no_condition_at_the_first_decision_on_what_has_not_happened_yet() -> None:
+    # SPEAK: INDIVIDUAL if the second person had been spoken to for more than 146.4 s or the
+    # last turn was addressed to one of the people alone; before anyone spoke, neither can hold
+    speak = tree("SPEAK", ("ALL", "INDIVIDUAL"),
+                 {0: ("global_in_degree_2", 146.4, 1, 2),
+                  1: ("group_addressee_human_5", 0.5, 3, 4)},
+                 {2: "INDIVIDUAL", 3: "ALL", 4: "INDIVIDUAL"}, TREE_FEATURES)
+    ss = SurrogateSet(hierarchy=HIER, trees={"SPEAK": speak, "INDIVIDUAL": _always_follow_up()},
+                      reports={}, max_depth=2, seed=0, holdout=0.25, behaviour_rows="speak",
+                      joint_fidelity=1.0, n_points=0)
+    first = np.zeros(len(FEATURE_NAMES))  # after turn 0
+    assert _runner_up(ss, first).endswith(
+        "question. No change of the situation makes the robot's simplified rules choose it.")
+    e = explanation(ss, first)
+    assert check_contrast(contrast(e, ss), e, ss) == "contrast_unreachable"
+    # one turn of 2.0 s later, by the first person to the robot: "more than 146.4 s" still
+    # cannot hold, the last turn addressed to a person alone can
+    x = np.zeros(len(FEATURE_NAMES))
+    for name, v in (("seq_chunk_present_5", 1.0), ("seq_chunk_speaker_5_part_1", 1.0),
+                    ("seq_chunk_addressee_5_ROBOT", 1.0), ("seq_chunk_duration_5", 2.0),
+                    ("global_out_degree_1", 2.0), ("global_time_edge_1_0", 2.0),
+                    ("global_in_degree_0", 2.0)):
+        x[FEATURE_INDEX[name]] = v
+    assert _runner_up(ss, x).endswith(
+        "question. Its simplified rules would have chosen it if the last turn was addressed "
+        "to one of the people alone.")

@@ -29,6 +29,7 @@ from hibridge.explain import (  # noqa: E402
     fit_surrogates,
     nearest_leaf,
 )
+from hibridge.explain.contrastive import feasible_ranges, joint_counterfactual  # noqa: E402
 from hibridge.explain.inputs import TREE_INDEX  # noqa: E402
 from hibridge.explain.narrate import phrase  # noqa: E402
 from hibridge.explain.paths import Condition  # noqa: E402
@@ -248,8 +249,14 @@ def test_contrast_flips_lead_to_the_runner_up(structure: str) -> None:
             assert c.head == "SPEAK"
         tree = ss.trees[c.head]
         if c.target_leaf is None:
-            assert c.alternative_branch not in {tree.node_class(n) for n in range(tree.n_nodes)
-                                                if tree.is_leaf(n)}
+            # the trees never reach the alternative, or only by a change that cannot hold at
+            # this point (a turn not had yet, more seconds than spoken: feasible_ranges)
+            free = joint_counterfactual(ss, X[i], c.alternative, ranges={})
+            ranges = feasible_ranges(X[i], len(NAMES) - 1)
+            assert not free.found or any(
+                (s.step.threshold < ranges[s.step.feature][0]) if s.needed == "left" else
+                (s.step.threshold >= ranges[s.step.feature][1])
+                for s in free.splits if s.step.feature in ranges), (structure, i)
             continue
         x = tree.inputs(X[i]).copy()  # in the tree's inputs (raw + participation summaries)
         for s in c.splits:  # apply the flips: the point must land in the target leaf

@@ -15,6 +15,12 @@ violated bound: change those features past their thresholds and the surrogate tr
 from the root, choose the alternative. Looking at the parting head alone is not enough: the
 other trees on the path split on the same features and could route the changed point to a
 third behaviour.
+
+Only changes that could hold at that moment of the conversation are searched
+(:func:`feasible_ranges`): the turns it has had are fixed (a turn it has not had has no
+speaker, act or length), a participant slot nobody occupies stays empty, and no cumulative
+second count exceeds the seconds spoken so far. Where no such change reaches the
+alternative, the contrast says so.
 """
 
 from __future__ import annotations
@@ -29,11 +35,23 @@ import numpy as np
 
 from hibridge.errors import DataError
 from hibridge.explain.explanation import Explanation
-from hibridge.explain.inputs import is_numeric
+from hibridge.explain.inputs import TREE_FEATURES, TREE_INDEX, is_numeric, tree_inputs
 from hibridge.explain.narrate import act_phrase, addressee_phrase, condition_phrase, decision_parts
 from hibridge.explain.paths import PathStep, display_label, leaf_routes, nearest_route
 from hibridge.explain.surrogates import SurrogateSet
 from hibridge.explain.trees import TreeModel
+from hibridge.features import (
+    EDGES,
+    FEATURE_INDEX,
+    FEATURE_NAMES,
+    GROUP_COLUMNS,
+    GROUP_FEATURES,
+    N_FEATURES,
+    N_SLOTS,
+    POSITION_WIDTH,
+    SPEAKER_VALUES,
+    WINDOW,
+)
 
 #: What to say when no situation makes the surrogate trees choose the alternative.
 NO_CHANGE = "No change of the situation makes its simplified rules choose the other option."
@@ -275,14 +293,140 @@ def _violations(state: Mapping[str, _Bound], values: Mapping[str, float]
     return out  # type: ignore[return-value]
 
 
-def _search(levels: Sequence[list[_Leaf]], values: Mapping[str, float]
+# --------------------------------------------------------------------------------------
+# What can change at this point of the conversation
+# --------------------------------------------------------------------------------------
+
+
+def _humans_seen(x: np.ndarray) -> int:
+    """The number of human slots with a trace in the raw point (a turn by or to them, or
+    seconds on the graph): humans are numbered by first appearance, so the highest such
+    slot."""
+    seen = 0
+    for s in range(1, N_SLOTS):
+        cols = [f"seq_chunk_{role}_{k}_{SPEAKER_VALUES[s]}" for k in range(WINDOW)
+                for role in ("speaker", "addressee")]
+        cols += [f"global_time_edge_{i}_{j}" for i, j in EDGES if s in (i, j)]
+        cols += [f"global_in_degree_{s}", f"global_out_degree_{s}"]
+        if any(x[FEATURE_INDEX[c]] != 0 for c in cols):
+            seen = s
+    return seen
+
+
+def feasible_ranges(x_raw: np.ndarray, humans: int | None = None
+                    ) -> dict[str, tuple[float, float]]:
+    """The closed range ``[lo, hi]`` each constrained tree input can take at this point of
+    the conversation, for the raw point ``x_raw`` (158,) of a conversation of ``humans``
+    people (default: the human slots with a trace in the point). Inputs not listed are free.
+
+    A counterfactual may change what happened, not when the robot decides, so:
+
+    - the turns the conversation has had are fixed (``seq_chunk_present_*``), and a window
+      position it has not had keeps every column, grouped flag and timing summary at 0;
+    - a slot nobody occupies is never a speaker or addressee and has no seconds;
+    - every second count of the graph, a window turn's length and ``seconds_spoken`` are at
+      most the seconds spoken so far, S = the sum of ``global_out_degree_*``: every turn adds
+      its length to its speaker's out-degree (so a turn, an out-degree and an edge, which
+      counts part of one speaker's turns, are at most S) and an in-degree sums edges from the
+      others, i.e. parts of their out-degrees (at most S too);
+    - before anyone has spoken (S = 0) the shares, ranks, counts and spread are 0; no more
+      humans than there are have spoken, and a rank or spread that needs more people is 0.
+    """
+    x = np.asarray(x_raw, dtype=np.float64).reshape(-1)[:N_FEATURES]
+    row = tree_inputs(x, TREE_FEATURES)
+    n = _humans_seen(x) if humans is None else humans
+    empty = {SPEAKER_VALUES[s] for s in range(n + 1, N_SLOTS)}
+    empty_slots = {s for s in range(n + 1, N_SLOTS)}
+    spoken = float(np.clip(x[[FEATURE_INDEX[f"global_out_degree_{i}"] for i in range(N_SLOTS)]],
+                           0.0, None).sum())
+    out: dict[str, tuple[float, float]] = {}
+
+    def fix(name: str) -> None:
+        v = float(row[TREE_INDEX[name]])
+        out[name] = (v, v)
+
+    def upto(name: str, bound: float) -> None:
+        out[name] = (-_INF, bound)
+
+    for k in range(WINDOW):
+        fix(f"seq_chunk_present_{k}")
+        columns = FEATURE_NAMES[k * POSITION_WIDTH:(k + 1) * POSITION_WIDTH]
+        if x[FEATURE_INDEX[f"seq_chunk_present_{k}"]] <= 0.5:  # a turn not had yet
+            for c in (*columns, *(g for g in GROUP_FEATURES if GROUP_COLUMNS[g][0] in columns)):
+                fix(c)
+            continue
+        for c in columns:
+            if any(c.endswith("_" + slot) for slot in empty):
+                fix(c)
+        upto(f"seq_chunk_duration_{k}", spoken)
+    graph = [(f"global_time_edge_{i}_{j}", {i, j}) for i, j in EDGES]
+    graph += [(f"global_{d}_degree_{i}", {i}) for d in ("in", "out") for i in range(N_SLOTS)]
+    for name, slots in graph:
+        if slots & empty_slots:
+            fix(name)
+        else:
+            upto(name, spoken)
+    upto("seconds_spoken", spoken)
+    for s in range(N_SLOTS):
+        if s in empty_slots or spoken == 0:
+            fix(f"share_spoken_{s}")
+            fix(f"share_addressed_{s}")
+    for r, name in enumerate(("human_share_first", "human_share_second", "human_share_third")):
+        if r >= n or spoken == 0:
+            fix(name)
+    if spoken == 0:
+        fix("humans_spoken")
+    else:
+        upto("humans_spoken", float(n))
+    if n < 2 or spoken == 0:
+        fix("human_spread")
+    if spoken == 0 or x[FEATURE_INDEX[f"seq_chunk_present_{WINDOW - 1}"]] <= 0.5:
+        fix("last_turn_share")
+        fix("last_turn_vs_recent")
+    return out
+
+
+def _float32_below(t: float) -> float:
+    """The largest float32 value strictly below ``t`` (as a float)."""
+    f = np.float32(t)
+    if float(f) >= t:
+        f = np.nextafter(f, np.float32(-np.inf))
+    return float(f)
+
+
+def _base_state(ranges: Mapping[str, tuple[float, float]], values: Mapping[str, float]
+                ) -> dict[str, _Bound]:
+    """The feasible ranges of the inputs the trees read as a search state the point lies in
+    (a range is widened to the point's own value, which holds by definition)."""
+    state: dict[str, _Bound] = {}
+    for name, (lo, hi) in ranges.items():
+        v = values.get(name)
+        if v is None:
+            continue
+        lo, hi = min(lo, v), max(hi, v)
+        if lo == -_INF:
+            state[name] = (-_INF, -_INF, None, hi, None)
+        else:
+            state[name] = (_float32_below(lo), _float32_above(_float32_below(lo)), None, hi,
+                           None)
+    return state
+
+
+def _search(levels: Sequence[list[_Leaf]], values: Mapping[str, float],
+            base: dict[str, _Bound] | None = None
             ) -> tuple[tuple[int, ...], dict[str, _Bound]] | None:
-    """The combination of one leaf per level with a non-empty intersection that minimises
-    (violated features, total distance, leaf ids); None if there is none."""
+    """The combination of one leaf per level with a non-empty intersection (with ``base``,
+    the feasible ranges, too) that minimises (violated features, total distance, leaf ids);
+    None if there is none."""
+    start: dict[str, _Bound] = dict(base or {})
+    levels = [[lf for lf in lv if _merge(start, 0, 0.0, lf.bounds, values) is not None]
+              for lv in levels]
+    if not all(levels):
+        return None
     n = len(levels)
     # a lower bound on the final count: the final box lies inside each chosen leaf's box, so
     # it violates at least as many features as the best leaf of every level on its own
-    alone = [min((_merge({}, 0, 0.0, lf.bounds, values) or ({}, 0, 0.0))[1] for lf in lv)
+    alone = [min((_merge(start, 0, 0.0, lf.bounds, values) or ({}, 0, 0.0))[1] for lf in lv)
              for lv in levels]
     suffix = [0] * (n + 1)
     for i in range(n - 1, -1, -1):
@@ -312,7 +456,7 @@ def _search(levels: Sequence[list[_Leaf]], values: Mapping[str, float]
         return kids
 
     # greedy first: the cheapest leaf at each level in turn gives the bound to beat
-    state: dict[str, _Bound] = {}
+    state: dict[str, _Bound] = start
     count, gap, chosen = 0, 0.0, ()
     for level in range(n):
         kids = children(level, state, count, gap)
@@ -333,7 +477,7 @@ def _search(levels: Sequence[list[_Leaf]], values: Mapping[str, float]
                 break
             dfs(level + 1, st, c, g, (*chosen, leaf))
 
-    dfs(0, {}, 0, 0.0, ())
+    dfs(0, start, 0, 0.0, ())
     if best[0] is None:
         return None
     return best[0][2], best[1]
@@ -399,10 +543,14 @@ def _cached_boxes(tree: TreeModel, level: int, label: str) -> list[_Leaf]:
 
 
 def joint_counterfactual(surrogates: SurrogateSet, x: np.ndarray, alternative: str,
-                         *, _rows: _Rows | None = None) -> Counterfactual:
+                         *, humans: int | None = None,
+                         ranges: Mapping[str, tuple[float, float]] | None = None,
+                         _rows: _Rows | None = None) -> Counterfactual:
     """The fewest feature changes (module docstring) after which following every head tree
     from the root reaches ``alternative``, for one point ``x`` (158 raw features, or a row of
-    the trees' inputs)."""
+    the trees' inputs), among the changes that could hold at that point of a conversation of
+    ``humans`` people (``ranges``, default :func:`feasible_ranges`; ``{}`` lets every input
+    change)."""
     rows = _rows or _Rows(x)
     h = surrogates.hierarchy
     path = h.decisions(alternative)
@@ -423,7 +571,9 @@ def joint_counterfactual(surrogates: SurrogateSet, x: np.ndarray, alternative: s
         if not boxes:
             return Counterfactual((), (), never_head=head)
         levels.append(boxes)
-    found = _search(levels, values)
+    if ranges is None:
+        ranges = feasible_ranges(rows.x, humans)
+    found = _search(levels, values, _base_state(ranges, values))
     if found is None:
         return Counterfactual((), ())
     leaves, state = found
@@ -472,7 +622,9 @@ def contrast(explanation: Explanation, surrogates: SurrogateSet, *,
         targets: tuple[tuple[str, int], ...] = own
         splits: tuple[ContrastSplit, ...] = ()
     else:
-        cf = joint_counterfactual(surrogates, x, alternative, _rows=rows)
+        humans = sum(1 for slot in explanation.participant_names if slot != SPEAKER_VALUES[0])
+        cf = joint_counterfactual(surrogates, x, alternative, humans=humans or None,
+                                  _rows=rows)
         targets, splits, never = cf.leaves, cf.splits, cf.never_head
     target_leaf = dict(targets).get(head)
     return Contrast(chosen=d.behaviour, alternative=alternative,
