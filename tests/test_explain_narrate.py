@@ -388,6 +388,49 @@ def test_turns_and_amounts_that_have_not_happened_are_said_so() -> None:
     assert all(c.holds(x) for c in step_fact(shared, NAMES, None, x).conditions)
 
 
+def test_a_reason_said_in_the_same_words_is_given_once() -> None:
+    """At a first decision, splits on different columns of the turn not had yet (whom it was
+    addressed to, whether it was an answer) are all "nobody had spoken yet": one reason, said
+    once, and the next distinct one takes its place; the What paragraph does not repeat a
+    reason of the Who paragraph. The facts are the reasons said."""
+    from hibridge.explain.paths import DecisionPath
+
+    who = (step("seq_chunk_addressee_5_ROBOT", 0.0, decrease=0.3, depth=0),
+           step("group_act_5_Answer", 0.0, decrease=0.2, depth=1),
+           step("global_in_degree_1", 0.0, decrease=0.1, depth=2))
+    act1 = (step("seq_chunk_utterance_type_5_Comment", 0.0, decrease=0.3, depth=0),
+            step("seq_chunk_speaker_5_part_1", 0.0, decrease=0.25, depth=1),
+            step("global_out_degree_0", 0.0, decrease=0.2, depth=2))
+    act2 = (step("seq_chunk_silence_4", 0.0, decrease=0.1, depth=0),)
+    top = (("Question|ALL", 0.9), ("Statement|ALL", 0.04))
+    d = Decision(0.99, True, "Question|ALL", top, 0.4, 0.01)
+    paths = (DecisionPath("SPEAK", "ALL", "ALL", who, 3, "ALL"),
+             DecisionPath("ALL", "INITIATIVE", "INITIATIVE", act1, 3, "INITIATIVE"),
+             DecisionPath("ALL/INITIATIVE", "QUESTION", "Question", act2, 1, "QUESTION"))
+    e = Explanation(d, "addressee-first", paths, (), NAMES,
+                    extras={"present": [0.0] * 6, "x": [0.0] * len(FEATURE_NAMES),
+                            "head_proba": {"SPEAK": {"ALL": 0.9, "INDIVIDUAL": 0.1},
+                                           "ALL": {"INITIATIVE": 0.95, "RESPONSIVE": 0.05}}})
+    n = TemplateNarrator().narrate(e)
+    assert n.text.splitlines()[:2] == [
+        "Who? The robot speaks now (its model gives 99% for speaking; it speaks at 50% or "
+        "more). The robot speaks to everyone (the left participant and the right "
+        "participant). It addresses the group rather than one person because nobody had "
+        "spoken yet and nobody had spoken to the left participant yet.",
+        "What? It will start a new topic by asking a question. Its model chose this because "
+        "the robot had not spoken yet and there had not been two turns yet."]
+    assert [(f.text, f.conditions[0].features) for f in n.facts] == [
+        ("nobody had spoken yet", ("seq_chunk_addressee_5_ROBOT",)),
+        ("nobody had spoken to the left participant yet", ("global_in_degree_1",)),
+        ("the robot had not spoken yet", ("global_out_degree_0",)),
+        ("there had not been two turns yet", ("seq_chunk_silence_4",))]
+    x = np.zeros(len(FEATURE_NAMES))
+    assert all(c.holds(x) for f in n.facts for c in f.conditions)
+    paper = TemplateNarrator(style="paper").narrate(e).text.splitlines()
+    assert paper[1] == ("The robot decided to address both participants because nobody had "
+                        "spoken yet and nobody had spoken to the left participant yet.")
+
+
 def test_reasons_about_one_turn_share_its_subject_and_names_keep_their_case() -> None:
     from hibridge.explain.narrate import _cap, _merge_subjects
     from hibridge.explain.paths import Fact

@@ -24,7 +24,7 @@ conditions are returned as structured :class:`~hibridge.explain.paths.Fact` obje
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 from hibridge.explain.explanation import WHAT_HEADING, WHO_HEADING, Explanation, Narration
@@ -639,12 +639,23 @@ def _ranked(steps: Iterable[PathStep]) -> list[PathStep]:
     return sorted(steps, key=lambda s: (-s.impurity_decrease, s.depth, s.node))
 
 
-def _top(steps: Iterable[PathStep], k: int, used: set[str] | None = None) -> list[PathStep]:
+def _top(steps: Iterable[PathStep], k: int, used: Sequence[PathStep] = (),
+         words: Callable[[PathStep], str] | None = None) -> list[PathStep]:
+    """The ``k`` most informative steps that hold, none on a feature of ``used`` or of
+    another one chosen, and (with ``words``, how each is said) none said in the same words:
+    splits on different columns of a turn not had yet are all "nobody had spoken yet", which
+    is one reason, not two."""
     out: list[PathStep] = []
-    seen = set(used or ())
+    seen = {s.feature for s in used}
+    said = {words(s) for s in used} if words is not None else set()
     for s in _ranked(steps):
         if s.feature in seen or not s.holds:
             continue
+        if words is not None:
+            text = words(s)
+            if text in said:
+                continue
+            said.add(text)
         seen.add(s.feature)
         out.append(s)
         if len(out) == k:
@@ -712,21 +723,29 @@ class TemplateNarrator:
         paths whose surrogate agrees with the model (on a disagreeing path the steps that
         hold lead the point to the other choice: they are no reason for this one)."""
         k = self.max_features
+        words = self._words(e)
         if e.flat:
             steps = [s for s in e.paths[0].steps if s.holds and e.paths[0].agrees]
-            who = _top([s for s in steps if family(s.feature) in ADDRESSEE_FAMILIES], k)
+            who = _top([s for s in steps if family(s.feature) in ADDRESSEE_FAMILIES], k,
+                       words=words)
             if len(who) < k:
-                who += _top([s for s in steps if s not in who], k - len(who),
-                            {s.feature for s in who})
+                who += _top([s for s in steps if s not in who], k - len(who), who, words)
             what = _top([s for s in steps if family(s.feature) not in ADDRESSEE_FAMILIES], k,
-                        {s.feature for s in who})
+                        who, words)
             if len(what) < k:
-                what += _top(steps, k - len(what), {s.feature for s in who + what})
+                what += _top(steps, k - len(what), who + what, words)
             return who, what
         who_steps = [s for p in self._who_paths(e) if p.agrees for s in p.steps]
         what_steps = [s for p in self._what_paths(e) if p.agrees for s in p.steps]
-        who = _top(who_steps, k)
-        return who, _top(what_steps, k, {s.feature for s in who})
+        who = _top(who_steps, k, words=words)
+        return who, _top(what_steps, k, who, words)
+
+    def _words(self, e: Explanation) -> Callable[[PathStep], str]:
+        """How a reason from a step of ``e`` is said (the text of its :func:`step_fact`)."""
+        names = dict(e.participant_names)
+        present = (e.extras or {}).get("present")
+        x = _x(e)
+        return lambda s: phrase(s, names, present, x)
 
     def _reason_facts(self, steps: Sequence[PathStep], e: Explanation) -> list[Fact]:
         names = dict(e.participant_names)
@@ -884,7 +903,8 @@ class TemplateNarrator:
             text, facts = self._disagreement([gp], e)
             text = f"Why now? The robot {verb} now.{text}"
         else:
-            facts = self._reason_facts(_top(gp.steps, self.max_features), e)
+            facts = self._reason_facts(_top(gp.steps, self.max_features,
+                                            words=self._words(e)), e)
             text = (f"Why now? The robot {verb} now because {_join([f.text for f in facts])}."
                     if facts else f"Why now? The robot {verb} now; its simplified rules give "
                                   f"no reason that holds at this moment.")
