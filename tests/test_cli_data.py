@@ -103,6 +103,26 @@ def test_import_spring_failure_writes_nothing(tmp_path: Path,
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
+def test_import_error_names_no_command_that_cannot_check_the_act_table(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`hibridge validate` checks conversation tables, not SPRING's act table: the one line
+    gives the next problem instead of sending the user there."""
+    from _helpers_data import SPRING_ACTS
+
+    acts = [r.replace("Positive Answer", "Statem") for r in SPRING_ACTS
+            if not r.startswith("01,04")]
+    ddir, acts_csv = build_spring(tmp_path, acts=acts)
+    out = tmp_path / "spring.csv"
+    assert main(["import", "spring", str(ddir), "--acts", str(acts_csv), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err == (f"error: {acts_csv}:4: unknown dialogue act 'Statem'; allowed: Statement, "
+                   "Factual Question, Opinion Question, Offer, Small Talk, Opinion, Comment, "
+                   "Follow Up, Positive Answer, Negative Answer, Other Answer (and 2 more "
+                   f"problems; the next: {ddir / 'dialogue_01.txt'}:3: no dialogue act for "
+                   f"turn 03 in {acts_csv} (dialogue 1))\n")
+    assert not out.exists()
+
+
 def test_import_spring_help_says_untimed(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["import", "spring", "--help"]) == 0
     out = " ".join(capsys.readouterr().out.split())

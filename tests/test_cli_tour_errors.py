@@ -27,7 +27,17 @@ def test_a_table_with_several_problems_is_one_line_naming_validate(
 
 def test_error_message_of_several_problems() -> None:
     two = DataError([Problem("acts.json", None, "bad key 'x'"), Problem("acts.json", None, "y")])
-    assert error_message(two) == "acts.json: bad key 'x' (and 1 more problem)"
+    # no command lists every problem of such a file: the next one is shown
+    assert error_message(two) == "acts.json: bad key 'x' (and 1 more problem; the next: " \
+        "acts.json: y)"
+    # a .csv that is not read as a conversation table does not name `hibridge validate`
+    acts = DataError([Problem("acts.csv", 4, "bad act"), Problem("d.txt", 3, "no act"),
+                      Problem("d.txt", 4, "no act")])
+    assert error_message(acts) == "acts.csv:4: bad act (and 2 more problems; the next: " \
+        "d.txt:3: no act)"
+    table = DataError(acts.problems, listed_by="hibridge validate t.csv")
+    assert error_message(table) == "acts.csv:4: bad act (and 2 more problems; `hibridge " \
+        "validate t.csv` lists them all)"
     one = DataError([Problem("d.csv", 3, "bad turn")])
     assert error_message(one) == "d.csv:3: bad turn"
     assert error_message(DataError("no conversation 'x'")) == "no conversation 'x'"

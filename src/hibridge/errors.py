@@ -25,15 +25,17 @@ class Problem:
 def error_message(e: BaseException) -> str:
     """The ONE line a user sees for ``e``: a problem that names no file (``<input>``, a
     ``DataError`` made from a string) is shown without that placeholder, and a ``DataError``
-    with several problems as its first one and how many more (``hibridge validate`` lists
-    every problem of a conversation table)."""
+    with several problems as its first one and how many more, with the command that lists
+    them all when there is one (``listed_by``: ``hibridge validate`` for a conversation
+    table), else the next problem (no command checks a dialogue-act table or a folds file)."""
     if isinstance(e, DataError) and len(e.problems) > 1:
-        # one line: the first problem, how many more, and where the full list is
         first = e.problems[0]
         more = len(e.problems) - 1
-        where = (f"; `hibridge validate {first.file}` lists them all"
-                 if first.file.endswith((".csv", ".jsonl")) else "")
-        text = f"{first} (and {more} more problem{'s' if more > 1 else ''}{where})"
+        s = "s" if more > 1 else ""
+        if e.listed_by is not None:
+            text = f"{first} (and {more} more problem{s}; `{e.listed_by}` lists them all)"
+        else:
+            text = f"{first} (and {more} more problem{s}; the next: {e.problems[1]})"
     else:
         text = str(e)
     return text[len("<input>: "):] if text.startswith("<input>: ") else text
@@ -45,14 +47,19 @@ class DataError(HibridgeError, ValueError):
     Also a ``ValueError``: bad input to an estimator raises ``ValueError`` by scikit-learn's
     conventions (what its ``check_estimator`` and callers that catch ``ValueError`` expect).
     ``HibridgeError`` comes first in the MRO, so handlers looked up by class (the CLI's, the
-    server's) still treat it as a hibridge error."""
+    server's) still treat it as a hibridge error.
 
-    def __init__(self, problems: list[Problem] | Problem | str):
+    ``listed_by``: the command that lists every problem of the file (``hibridge validate
+    data.csv``), given only by readers whose problems that command reports."""
+
+    def __init__(self, problems: list[Problem] | Problem | str, *,
+                 listed_by: str | None = None):
         if isinstance(problems, str):
             problems = [Problem("<input>", None, problems)]
         elif isinstance(problems, Problem):
             problems = [problems]
         self.problems: list[Problem] = list(problems)
+        self.listed_by = listed_by
         shown = "\n".join(str(p) for p in self.problems[:50])
         more = len(self.problems) - 50
         if more > 0:

@@ -124,7 +124,7 @@ def input_file(path: str | os.PathLike[str]) -> Iterator[None]:
             raise
         fixed = [Problem(str(path), p.line, p.message) if p.file == "<input>" else p
                  for p in e.problems]
-        raise DataError(fixed) from None
+        raise DataError(fixed, listed_by=e.listed_by) from None
 
 
 def same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:

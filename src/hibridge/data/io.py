@@ -558,7 +558,8 @@ def read_dataset(path: str | os.PathLike[str], robot: str = DEFAULT_ROBOT) -> Da
     """Read and validate a canonical CSV/JSONL file; raises ``DataError`` listing every problem."""
     ds, problems = _read(Path(path), robot)
     if problems or ds is None:
-        raise DataError(problems)
+        # validate_file reads with the same _read: `hibridge validate` lists every problem
+        raise DataError(problems, listed_by=f"hibridge validate {path}")
     return ds
 
 
