@@ -100,6 +100,55 @@ def test_wrong_types_and_ranges(tmp_path):
         load_params(tmp_path / "nope.yaml")
 
 
+@pytest.mark.parametrize(("name", "text"), [("p.yaml", ""), ("p.yaml", "# none yet\n"),
+                                          ("p.json", "  \n")])
+def test_an_empty_params_file_is_refused(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_params(p)
+    assert str(e.value) == (f"{p}: params file is empty; give hyperparameters (e.g. "
+                            "'hidden_units: 64') or leave out --params")
+
+
+def test_train_with_an_empty_params_file_fails_and_writes_nothing(tmp_path, capsys):
+    from hibridge.cli import main
+
+    data = tmp_path / "d.csv"
+    data.write_text("conversation_id,turn,speaker,addressee,dialogue_act\n"
+                    "c,1,robot,ALL,Offer\nc,2,Ann,robot,Comment\n")
+    p = tmp_path / "p.yaml"
+    p.write_text("")
+    out = tmp_path / "x"
+    assert main(["train", str(data), "--structure", "flat", "--params", str(p),
+                 "--out", str(out)]) == 1
+    assert capsys.readouterr().err == (f"error: {p}: params file is empty; give "
+                                       "hyperparameters (e.g. 'hidden_units: 64') or leave "
+                                       "out --params\n")
+    assert not out.exists()
+
+
+def test_a_bad_key_is_named_on_its_line(tmp_path):
+    allowed = "allowed: hidden_layers, hidden_units, "
+    cases = [("p2.yaml", "behaviour:\n  lrr: 0.01\n", 2, "[behaviour]: unknown "
+              f"hyperparameter 'lrr'; {allowed}"),
+             ("flat.yaml", "# tuned\nhidden_units: 64\n\nlr: .nan\n", 4,
+              "[behaviour]: lr must be a finite number, got nan"),
+             ("q.json", '{\n  "gate": {"dropout": 0.1},\n  "behaviour": {\n    '
+              '"hidden_units": 10,\n    "lrr": 0.01\n  }\n}\n', 5,
+              f"[behaviour]: unknown hyperparameter 'lrr'; {allowed}"),
+             ("g.json", '{"behaviour": {"lambda_h": 1.0},\n "gate": {"lambda_h": 1.0}}', 2,
+              "[gate]: unknown hyperparameter 'lambda_h'; allowed: hidden_layers, "),
+             ("m.yaml", "gate: {}\nlr: 0.1\n", 2, "mixes sections and plain keys (lr)"),
+             ("s.json", '{\n"gate": 3}', 2, "section 'gate' must be a mapping")]
+    for name, text, line, problem in cases:
+        p = tmp_path / name
+        p.write_text(text)
+        with pytest.raises(ConfigError) as e:
+            load_params(p)
+        assert str(e.value).startswith(f"{p}:{line}: {problem}"), (name, str(e.value))
+
+
 def test_parse_set():
     assert parse_set(["hidden_units=64", "class_weighted=true", "lr=1e-4"]) == {
         "hidden_units": 64, "class_weighted": True, "lr": 1e-4}

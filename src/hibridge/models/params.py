@@ -342,47 +342,120 @@ def load_params(path: str | Path) -> dict[str, dict[str, Any]]:
         raise ConfigError(f"{p}: params file not found") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"{p}: cannot read params file: {e}") from e
+    is_json = p.suffix.lower() == ".json"
     try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            data = yaml.safe_load(text)
+        data = None if not text.strip() else json.loads(text) if is_json else yaml.safe_load(text)
     except json.JSONDecodeError as e:
         raise ConfigError(f"{p}:{e.lineno}: invalid JSON: {e.msg}") from e
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = f":{mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{p}{line}: invalid YAML: {getattr(e, 'problem', e)}") from e
-    if data is None:
-        data = {}
+    if data is None:  # no text, or only comments: a mistake (a wrong or truncated file)
+        raise ConfigError(f"{p}: params file is empty; give hyperparameters (e.g. "
+                          f"'hidden_units: 64') or leave out --params")
     if not isinstance(data, Mapping):
         raise ConfigError(f"{p}: a params file must hold a mapping of hyperparameters")
-    return normalise_sections(data, str(p))
+    return normalise_sections(data, str(p), _json_key_lines(text) if is_json else
+                              _yaml_key_lines(text))
 
 
-def normalise_sections(data: Mapping[str, Any], where: str = "params"
-                       ) -> dict[str, dict[str, Any]]:
-    """Flat mapping -> ``{"behaviour": ...}``; sectioned mapping checked section by section."""
+#: Where each key of a params file is: (key,) or (section, key) -> line (1-based).
+KeyLines = Mapping[tuple[str, ...], int]
+
+
+def _yaml_key_lines(text: str) -> dict[tuple[str, ...], int]:
+    """The line of each top-level key and of each key of a top-level mapping, from the node
+    marks of PyYAML's ``compose`` (a later duplicate wins, as in ``safe_load``)."""
+    out: dict[tuple[str, ...], int] = {}
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError:  # safe_load read it; lines are a courtesy
+        return out
+    if not isinstance(root, yaml.MappingNode):
+        return out
+    for key, value in root.value:
+        out[(str(key.value),)] = key.start_mark.line + 1
+        if isinstance(value, yaml.MappingNode):
+            for k2, _ in value.value:
+                out[(str(key.value), str(k2.value))] = k2.start_mark.line + 1
+    return out
+
+
+def _json_key_lines(text: str) -> dict[tuple[str, ...], int]:
+    """The line of each object key of a JSON text, by its path of enclosing keys (a later
+    duplicate wins, as in ``json.loads``): a scan of the text outside strings."""
+    out: dict[tuple[str, ...], int] = {}
+    stack: list[str | None] = []  # per open object/array: the key it is the value of
+    key: str | None = None
+    line, i, n = 1, 0, len(text)
+    while i < n:
+        c = text[i]
+        if c == "\n":
+            line += 1
+        elif c == '"':
+            j = i + 1
+            while j < n and text[j] != '"':
+                j += 2 if text[j] == "\\" else 1
+            k = j + 1
+            while k < n and text[k] in " \t\r\n":
+                k += 1
+            if k < n and text[k] == ":":
+                try:
+                    key = json.loads(text[i:j + 1])
+                except json.JSONDecodeError:
+                    key = text[i + 1:j]
+                if None not in stack[1:]:  # not inside an array
+                    out[(*(str(k) for k in stack[1:]), key)] = line
+            i = j
+        elif c in "{[":
+            stack.append(key if c == "{" else None)
+            key = None
+        elif c in "}]" and stack:
+            stack.pop()
+        i += 1
+    return out
+
+
+def normalise_sections(data: Mapping[str, Any], where: str = "params",
+                       lines: KeyLines | None = None) -> dict[str, dict[str, Any]]:
+    """Flat mapping -> ``{"behaviour": ...}``; sectioned mapping checked section by section.
+    ``lines``: where each key is in the file ``where`` (:func:`load_params`), so a problem
+    with a key is ``file:line: ...``."""
     if not data:
         return {}
+    lines = lines or {}
+
+    def at(*path: Any) -> str:
+        """``where``, with the line of the key at ``path`` when known (``file:line``)."""
+        line = lines.get(tuple(str(k) for k in path))
+        return where if line is None else f"{where}:{line}"
+
     baselines = _baseline_sections()
     known = (*SECTIONS, *baselines)
     sectioned = [k for k in data if k in known]
     if sectioned and len(sectioned) != len(data):
         odd = [k for k in data if k not in known]
-        raise ConfigError(f"{where}: mixes sections and plain keys ({', '.join(map(str, odd))}); "
-                          f"put every key in a section: {', '.join(known)}")
-    if not sectioned:
+        raise ConfigError(f"{at(odd[0])}: mixes sections and plain keys "
+                          f"({', '.join(map(str, odd))}); put every key in a section: "
+                          f"{', '.join(known)}")
+    flat = not sectioned
+    if flat:
         data = {"behaviour": data}
     out: dict[str, dict[str, Any]] = {}
     for section, values in data.items():
         if not isinstance(values, Mapping):
-            raise ConfigError(f"{where}: section {section!r} must be a mapping")
+            raise ConfigError(f"{at(section)}: section {section!r} must be a mapping")
         if section in baselines:  # checked against the baseline's own defaults when built
             out[section] = dict(values)
             continue
         allowed = GATE_DEFAULTS if section == "gate" else list(KEYS)
-        out[section] = validate_params(values, allowed, f"{where} [{section}]")
+        # key by key, so that a problem names the line of its key
+        out[section] = {}
+        for key, value in values.items():
+            loc = at(*((key,) if flat else (section, key)))
+            label = f"{where} [{section}]" if loc == where else f"{loc}: [{section}]"
+            out[section].update(validate_params({key: value}, allowed, label))
     return out
 
 
