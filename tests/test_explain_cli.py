@@ -119,6 +119,30 @@ def test_surrogates_command_cross_fits_by_default(world: dict[str, Path],
         " ".join(out.split())
 
 
+def test_depth_table_stars_a_tree_kept_at_depth_0() -> None:
+    """A tree that is one leaf is stored at depth 0, which the curve (depths 1..8) does not
+    cut at: the table gets a depth-0 column with its held-out fidelity, starred."""
+    from types import SimpleNamespace
+
+    from hibridge.commands.explain import depth_cells
+    from hibridge.explain.surrogates import TreeReport
+
+    def report(name: str, depth: int, fidelity: float, table: dict[int, float]) -> TreeReport:
+        return TreeReport(name=name, classes=("a", "b"), depth=depth, n_leaves=depth + 1,
+                          fidelity=fidelity, train_fidelity=1.0, routed_fidelity=1.0,
+                          n_train=10, n_holdout=10, n_routed=10, depth_table=table)
+
+    ss = SimpleNamespace(reports={"SPEAK": report("SPEAK", 2, 0.93, {1: 0.9, 2: 0.93}),
+                                  "INDIVIDUAL": report("INDIVIDUAL", 0, 0.99,
+                                                       {1: 0.99, 2: 0.99})})
+    assert depth_cells(ss) == ([0, 1, 2], {"SPEAK": ["-", "90%", "93%*"],
+                                           "INDIVIDUAL": ["99%*", "99%", "99%"]})
+    # no tree at depth 0: no such column
+    ss.reports["INDIVIDUAL"] = report("INDIVIDUAL", 1, 0.99, {1: 0.99, 2: 0.99})
+    assert depth_cells(ss) == ([1, 2], {"SPEAK": ["90%", "93%*"],
+                                        "INDIVIDUAL": ["99%*", "99%"]})
+
+
 @pytest.mark.parametrize("structure", ["flat", "addressee-first"])
 def test_explain_prints_decision_paths_and_narration(world: dict[str, Path], structure: str,
                                                      capsys: pytest.CaptureFixture[str]) -> None:

@@ -23,6 +23,27 @@ def _pct(v: float, digits: int = 1) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}%}"
 
 
+def depth_cells(ss: Any) -> tuple[list[int], dict[str, list[str]]]:
+    """The depth columns of the "fidelity by tree depth" table and each tree's cells, the
+    stored depth starred. The curve cuts every tree at depths 1.. (``depth_table``); a tree
+    stored at a depth it has no column for (one leaf: depth 0, as the PNG marks it) gets that
+    column too, holding its held-out fidelity, so that every row has its ``*``."""
+    from hibridge.explain.surrogates import depth_table
+
+    rows = dict(depth_table(ss))
+    columns = sorted({*rows, *(r.depth for r in ss.reports.values())})
+    cells: dict[str, list[str]] = {}
+    for name, r in ss.reports.items():
+        row = []
+        for d in columns:
+            v = rows.get(d, {}).get(name, math.nan)
+            if d == r.depth and not math.isfinite(v):
+                v = r.fidelity
+            row.append(_pct(v, 0) + ("*" if d == r.depth else ""))
+        cells[name] = row
+    return columns, cells
+
+
 def _read(data: Path, robot: str | None, bundle: Any) -> Any:
     from hibridge.data.io import read_dataset
     if robot is None:
@@ -87,16 +108,13 @@ def surrogates_cmd(
     (--single-split: on 75%, judged on the other 25%). Each tree takes the smallest depth up
     to --max-depth that reaches --target on validation points (fitting points held back and
     the synthetic points drawn around them) and is within 0.005 of the best depth there; the
-    depth-vs-fidelity table (depths 1-8) is the curve, also drawn in fidelity_by_depth.png.
+    depth-vs-fidelity table (depths 1-8; 0 for a tree that is one leaf) is the curve, also
+    drawn in fidelity_by_depth.png.
     Written to BUNDLE/surrogates/ (tree arrays in safetensors + manifest with checksum, no
     pickle; PNG drawings).
     """
     from hibridge.commands._bundles import check_surrogates_out, resolve_bundle_and_data
-    from hibridge.explain.surrogates import (
-        DEFAULT_GATE_SYNTHETIC,
-        depth_table,
-        fit_bundle_surrogates,
-    )
+    from hibridge.explain.surrogates import DEFAULT_GATE_SYNTHETIC, fit_bundle_surrogates
     from hibridge.outputs import check_output_dir
 
     bundle, data = resolve_bundle_and_data(bundle, data)
@@ -141,19 +159,20 @@ def surrogates_cmd(
     if len(ss.heads) > 1:
         console.print(f"joint fidelity (following the head trees from the root reaches the "
                       f"network's behaviour): {_pct(ss.joint_fidelity)}", highlight=False)
-    rows = depth_table(ss)
+    columns, cells = depth_cells(ss)
     dt = Table(title=f"held-out fidelity by tree depth (* = the stored depth: the smallest "
                      f"reaching {target:.0%} on validation points and near the best there, at "
                      f"most {max_depth})",
                caption="each column: every tree cut at that depth"
+               + (" (- = not measured at that depth)" if any(
+                   c.startswith("-") for row in cells.values() for c in row) else "")
                + (". The fidelity above pools each fold's trees at the depth that fold chose, "
                   "so it can differ from the starred column" if ss.folds > 1 else ""))
     dt.add_column("tree", no_wrap=True)
-    for d, _ in rows:
+    for d in columns:
         dt.add_column(str(d), justify="right", no_wrap=True)
-    for name, r in ss.reports.items():
-        dt.add_row(escape(name), *(_pct(row[name], 0) + ("*" if d == r.depth else "")
-                                   for d, row in rows))
+    for name, row in cells.items():
+        dt.add_row(escape(name), *row)
     console.print(dt)
     console.print(f"wrote {where} ({len(ss.trees)} trees)", highlight=False, soft_wrap=True)
 
