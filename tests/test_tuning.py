@@ -353,6 +353,34 @@ def test_cli_errors_write_nothing(sim_file, tmp_path, capsys):
     assert sim_file.read_bytes() == before and list(tmp_path.iterdir()) == []
 
 
+def test_tune_creates_the_directory_of_its_out_as_train_does(sim_file, tmp_path, capsys,
+                                                             monkeypatch):
+    """`--out tune/best.yaml` without tune/ was refused ("directory tune does not exist");
+    the two files are written together, their directory created; a failure leaves none."""
+    out = tmp_path / "tune" / "deep" / "best.yaml"
+    rc = main(["tune", str(sim_file), "--model", "flat-deterministic", "--trials", "1",
+               "--folds", "2", "--max-epochs", "2", "--quiet", "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert sorted(p.name for p in out.parent.iterdir()) == ["best.trials.csv", "best.yaml"]
+    assert set(load_params(out)) == {"flat-deterministic"}
+    # refused before the study, or the write failing: no directory, no file
+    out2 = tmp_path / "later" / "best.yaml"
+    rc = main(["tune", str(sim_file), "--model", "flat-deterministic", "--trials", "1",
+               "--folds", "2", "--quiet", "--set", "n_members=0", "--out", str(out2)])
+    assert rc == 1 and not out2.parent.exists()
+    from hibridge.tuning import outputs
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(out2.with_name("best.trials.csv")))
+
+    monkeypatch.setattr(outputs, "trials_csv", lambda result: "number\n")
+    monkeypatch.setattr("hibridge._atomic.os.fsync", full)
+    rc = main(["tune", str(sim_file), "--model", "flat-deterministic", "--trials", "1",
+               "--folds", "2", "--max-epochs", "2", "--quiet", "--out", str(out2)])
+    assert rc == 1 and "no space left on the device" in capsys.readouterr().err
+    assert not (tmp_path / "later").exists()
+
+
 def test_gillet_best_params_build_the_baseline(sim, tmp_path):
     _, dp = sim
     result = run_study(dp, TuneSettings("gillet", **FAST), 1)

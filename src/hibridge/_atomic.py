@@ -52,14 +52,17 @@ def atomic_write_texts(files: Sequence[tuple[str | os.PathLike[str], str]]) -> N
     """Write several files all-or-nothing (UTF-8): every temporary file is written and
     synced first, then each replaces its target; if any step fails, the targets already
     replaced get their old contents back (or are removed if they did not exist) and the error
-    is raised. For files that only make sense together (a table and its decisions)."""
+    is raised, and the directories it created for them are removed again. For files that
+    only make sense together (a table and its decisions)."""
     temps: list[tuple[Path, str]] = []
     moved: list[tuple[Path, str | None]] = []  # (target, its old file moved aside, or None)
+    made: list[Path] = []  # directories created here
     umask = os.umask(0)
     os.umask(umask)
     try:
         for path, text in files:
             target = Path(path)
+            made += [d for d in (target.parent, *target.parent.parents) if not d.exists()]
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
                                        dir=target.parent)
@@ -93,6 +96,9 @@ def atomic_write_texts(files: Sequence[tuple[str | os.PathLike[str], str]]) -> N
         for _, tmp in temps:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
+        for d in sorted(made, key=lambda d: len(d.parts), reverse=True):
+            with contextlib.suppress(OSError):  # not empty: someone else's file is there now
+                d.rmdir()
         raise
     for _, old in moved:
         if old is not None:

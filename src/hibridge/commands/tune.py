@@ -106,7 +106,8 @@ def tune_cmd(
     check_output_file(out, "params file")
     trials_csv = out.with_name(out.stem + ".trials.csv")
     check_output_file(trials_csv, "trials table")
-    if workers > 1 and not storage:
+    default_journal = workers > 1 and not storage
+    if default_journal:
         storage = f"journal:{out.with_name(out.stem + '.journal')}"
     journal = storage[len("journal:"):] if storage and storage.startswith("journal:") else None
     check_distinct([("--out", out), ("--out's trials table", trials_csv),
@@ -123,6 +124,8 @@ def tune_cmd(
         console.print("  every trial starts from: " + ", ".join(f"{k}={_value(v)}"
                                                               for k, v in base),
                       highlight=False, soft_wrap=True)
+    if default_journal:  # the study's own file beside --out: its directory is ours to make
+        out.parent.mkdir(parents=True, exist_ok=True)
     with progress_bars(enabled=not quiet) as cb:
         result = run_study(ds, settings, trials, storage=storage, study_name=study_name,
                            join=join, workers=workers, progress=cb)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from hibridge._atomic import atomic_write_text
+from hibridge._atomic import atomic_write_texts
 from hibridge.errors import ConfigError
 from hibridge.tuning.studies import TuneResult, metric_name
 
@@ -57,22 +57,19 @@ def trials_csv(result: TuneResult) -> str:
 
 
 def write_outputs(result: TuneResult, out: str | Path) -> tuple[Path, Path]:
-    """Write BEST (YAML, or JSON by suffix) and BEST.trials.csv atomically."""
+    """Write BEST (YAML, or JSON by suffix) and BEST.trials.csv, both or neither, creating
+    missing parent directories (as ``train`` and ``evaluate`` create their outputs')."""
     p = Path(out)
     csv_path = trials_path(p)
-    text = best_text(result, p.suffix)
-    table = trials_csv(result)
-    atomic_write_text(csv_path, table)
-    atomic_write_text(p, text)
+    atomic_write_texts([(csv_path, trials_csv(result)), (p, best_text(result, p.suffix))])
     return p, csv_path
 
 
 def check_out(out: str | Path) -> Path:
-    """Refuse an output path ``load_params`` could not read back (before any work)."""
+    """Refuse an output path ``load_params`` could not read back (before any work); whether
+    it can be written is ``hibridge.outputs.check_output_file``'s check."""
     p = Path(out)
     if p.suffix.lower() not in (".yaml", ".yml", ".json"):
         raise ConfigError(f"--out {p}: use a .yaml, .yml or .json file (hibridge train --params "
                           "reads those)")
-    if not p.parent.is_dir():
-        raise ConfigError(f"--out {p}: directory {p.parent} does not exist")
     return p
