@@ -440,3 +440,27 @@ def test_report_says_when_another_code_computed_the_numbers(tmp_path, capsys):
             assert f"this is hibridge 0.1.0 (model code {mine})" in md
             assert ("model code 0123456789ab" in md) is bool(code)
             assert "did not record" in md or code
+
+
+def test_the_best_mean_is_printed_between_the_title_and_the_frame(monkeypatch, tmp_path):
+    """The orange value beside the best mean's diamond sat on the next row's box or on the
+    baselines | ours line; it is printed in a row of its own under each panel's title."""
+    from hibridge.evaluation.report import plot_hit_boxplots
+
+    figs = _capture_figure(monkeypatch)
+    plot_hit_boxplots(_fabricated(), tmp_path / "box.png")
+    fig = figs[0]
+    renderer = fig.canvas.get_renderer()
+    fig.draw(renderer)
+    said = {}
+    for ax in fig.axes:
+        (label,) = [t for t in ax.texts if t.get_text().startswith("best mean")]
+        said[ax.get_title()] = label.get_text()
+        box, frame = label.get_window_extent(renderer), ax.get_window_extent(renderer)
+        title = ax.title.get_window_extent(renderer)
+        assert frame.y1 <= box.y0 and box.y1 <= title.y0, ax.get_title()
+        assert frame.x0 <= box.x0 and box.x1 <= frame.x1
+    # hit@1: flat-bayesian 0.60..0.69; hit@3: addressee-first-bayesian 0.90..0.99; hit@5: both
+    # 0.90..0.99 ones
+    assert said == {"Hit@1": "best mean 0.645", "Hit@3": "best mean 0.945",
+                    "Hit@5": "best mean 0.945"}

@@ -534,10 +534,12 @@ def plot_hit_boxplots(results: Results, path: Path,
             best = int(np.nanargmax(means))
             ax.scatter([means[best]], [ys[best]], marker="D", s=18, color=_ORANGE, zorder=4)
             marked_best = True
-            ax.annotate(f"{means[best]:.3f}", (means[best], ys[best]), xytext=(0, 5),
-                        textcoords="offset points", ha="center", va="bottom", fontsize=6.5,
-                        color=_ORANGE, zorder=5)
-        ax.set_title(k.replace("hit@", "Hit@"))
+            # in a row of its own between the title and the frame: beside the diamond it sat
+            # on the next row's box or on the baselines | ours line
+            ax.annotate(f"best mean {means[best]:.3f}", (0.5, 1.0), xycoords="axes fraction",
+                        xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
+                        fontsize=6.5, color=_ORANGE, zorder=5)
+        ax.set_title(k.replace("hit@", "Hit@"), pad=14)
         ax.set_xlim(lo, hi + margin)  # a fold at the top drawn whole, not cut by the frame
         ax.set_xlabel("per-fold value")
         ax.grid(axis="y", visible=False)
@@ -805,7 +807,8 @@ def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float =
 
 #: Figure stem -> caption in report.md.
 FIGURE_CAPTIONS: dict[str, str] = {
-    "hit_at_k_boxplot": "Hit@k per fold (box = quartiles, dots = folds, diamond = best mean; "
+    "hit_at_k_boxplot": "Hit@k per fold (box = quartiles, dots = folds, diamond = best mean, "
+                        "its value under the panel's title; "
                         "grey = baselines, blue = our models, parted by a thin solid line; "
                         "dashed line = the class prior's mean; each panel's axis starts just "
                         "below our models' and the prior's boxes, folds below it are open "
