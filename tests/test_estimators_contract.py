@@ -304,25 +304,35 @@ def test_a_hierarchy_listing_its_leaves_in_another_order_trains_the_classes_it_n
     np.testing.assert_array_equal(unc.head_proba["ALL"], heads["ALL"])
 
 
-def test_an_engine_trained_over_another_class_order_is_refused_at_load():
+def test_a_loaded_engine_gives_the_estimator_its_trained_hierarchy():
+    """The engine's hierarchy is the one it was trained with: a structure saved beside it
+    with the same tree's children in another order (files before this version sorted them)
+    is replaced by it; another tree, or classes out of the columns' order, are refused."""
     from types import SimpleNamespace
 
     from hibridge.errors import BundleError
-    from hibridge.estimators.base import check_engine_hierarchy
+    from hibridge.estimators.base import adopt_engine_hierarchy
     from hibridge.taxonomy import builtin_hierarchy
 
-    est = make_estimator("addressee-first-deterministic")
     h = builtin_hierarchy("addressee-first")
-    check_engine_hierarchy(est, SimpleNamespace(hierarchy=h), "m")  # the order of the columns
+    from hibridge.estimators import BehaviourNet
+
+    est = BehaviourNet(structure=h)
+    adopt_engine_hierarchy(est, SimpleNamespace(hierarchy=h), "m")
+    assert est.structure is h
     old = SimpleNamespace(hierarchy=type(h)(h.name, h.to_dict()["spec"]))  # the leaves' order
     with pytest.raises(BundleError, match=r"^m: its engine's classes \(Question\|ALL, "
                                           r"Statement\|ALL, .*retrain it$"):
-        check_engine_hierarchy(est, SimpleNamespace(members=[old]), "m")
+        adopt_engine_hierarchy(est, SimpleNamespace(members=[old]), "m")
     spec = h.to_dict()["spec"]
-    swapped = {"SPEAK": dict(reversed(spec["SPEAK"].items()))}  # INDIVIDUAL before ALL
-    with pytest.raises(BundleError, match="orders its nodes otherwise than the structure"):
-        check_engine_hierarchy(est, SimpleNamespace(
-            hierarchy=type(h)(h.name, swapped, JOINT_CLASSES)), "m")
+    swapped = type(h)(h.name, {"SPEAK": dict(reversed(spec["SPEAK"].items()))}, JOINT_CLASSES)
+    adopt_engine_hierarchy(est, SimpleNamespace(hierarchy=swapped), "m")  # INDIVIDUAL first
+    assert est.structure is swapped and est.hierarchy.nodes["SPEAK"].children == (
+        "INDIVIDUAL", "ALL")
+    other = builtin_hierarchy("dialogue-act-first")
+    with pytest.raises(BundleError, match=r"^m: its engine's hierarchy 'dialogue-act-first' is "
+                                          r"another tree than the structure saved with it"):
+        adopt_engine_hierarchy(est, SimpleNamespace(hierarchy=other), "m")
 
 
 def test_a_hierarchy_without_the_joint_classes_says_which_leaves_it_needs(spring_frames):

@@ -12,7 +12,7 @@ from hibridge.errors import BundleError, ConfigError
 from hibridge.features import FEATURE_NAMES, decision_points
 from hibridge.models.bundle import load_bundle, train_bundle
 from hibridge.simulation import simulate
-from hibridge.taxonomy import JOINT_CLASSES
+from hibridge.taxonomy import JOINT_CLASSES, builtin_hierarchy
 
 QUICK = {"gate": {"max_epochs": 3, "aug_copies": 1},
          "behaviour": {"max_epochs": 3, "aug_copies": 1}}
@@ -159,6 +159,43 @@ def test_a_bundle_over_a_hierarchy_listing_its_leaves_in_another_order(tmp_path)
         along = np.prod([pred.head_proba[h][:, k] for h, k in back.hierarchy.decisions(c)],
                         axis=0)
         np.testing.assert_allclose(pred.proba[:, col], along, atol=1e-6, err_msg=c)
+
+
+def test_a_bundle_saved_with_sorted_keys_loads_and_predicts_the_same(tmp_path):
+    """Bundles before round 20 wrote estimator.json with sorted keys, so the saved structure
+    lists a head's children by name (Acknowledgement, Answer, Follow-up) where the engine
+    was trained with Follow-up before Answer. Such a bundle loads (the checksum is of the
+    sorted form either way) and predicts what the engine was trained to, every head named
+    as trained."""
+    from hibridge.estimators.base import ESTIMATOR_FILE
+    from hibridge.models.persistence import sha256_file
+
+    ds, _ = simulate("mall", 8, seed=5)
+    params = {"gate": {"max_epochs": 2, "aug_copies": 0},
+              "behaviour": {"max_epochs": 2, "aug_copies": 0, "n_members": 1}}
+    b = train_bundle(ds, builtin_hierarchy("addressee-first"), params=params, seed=0)
+    b.save(tmp_path / "b")
+    X = decision_points(ds).X[:30]
+    fresh = load_bundle(tmp_path / "b").predict(X).behaviour
+    f = tmp_path / "b" / "model" / ESTIMATOR_FILE
+    doc = json.loads(f.read_text())
+    f.write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=True) + "\n")
+    manifest = tmp_path / "b" / "bundle.json"  # as that version wrote its file checksum
+    m = json.loads(manifest.read_text())
+    m["files"]["model/estimator.json"] = sha256_file(f)
+    manifest.write_text(json.dumps(m, indent=2, sort_keys=True) + "\n")
+    kids = doc["config"]["params"]["structure"]["hierarchy"]["spec"]["SPEAK"]["ALL"][
+        "RESPONSIVE"]
+    assert list(json.loads(f.read_text())["config"]["params"]["structure"]["hierarchy"][
+        "spec"]["SPEAK"]["ALL"]["RESPONSIVE"]) == sorted(kids) != list(kids)
+    old = load_bundle(tmp_path / "b")
+    assert old.model.hierarchy.nodes["ALL/RESPONSIVE"].children == (
+        "ALL/RESPONSIVE/Acknowledgement", "ALL/RESPONSIVE/Follow-up", "ALL/RESPONSIVE/Answer")
+    pred = old.predict(X).behaviour
+    np.testing.assert_array_equal(pred.proba, fresh.proba)
+    assert pred.head_proba.keys() == fresh.head_proba.keys()
+    for h in fresh.head_proba:
+        np.testing.assert_array_equal(pred.head_proba[h], fresh.head_proba[h])
 
 
 def test_bayesian_bundle_round_trip(tmp_path):

@@ -30,8 +30,8 @@ from hibridge.estimators.base import (
     NotFittedError,
     ParameterError,
     Tags,
+    adopt_engine_hierarchy,
     bounded_threads,
-    check_engine_hierarchy,
     read_estimator_config,
     restore,
 )
@@ -266,7 +266,7 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
         engine: Any = EnsembleEngine.load(d / ENGINE_DIR, load_one)
     else:
         engine = load_one(d / ENGINE_DIR)
-    check_engine_hierarchy(est, engine, where)
+    adopt_engine_hierarchy(est, engine, where)
     if hasattr(est, "resolved_params"):
         est.params_ = dict(getattr(engine, "params", {}) or est.resolved_params())
     return restore(est, engine, std, validation)

@@ -531,28 +531,34 @@ def restore(est: HibridgeEstimator, engine: Any, standardizer: Standardizer,
     return est
 
 
-def check_engine_hierarchy(est: HibridgeEstimator, engine: Any, where: str | Path) -> None:
-    """Refuse a loaded engine whose hierarchy is not the estimator's in order: its classes
-    in the order of the estimator's columns, each head's children in the order of that head's
-    probabilities. Earlier versions trained a tree listing its leaves in another order as if
-    they were in ``classes`` order (its paths stand for other classes than they name), and
-    wrote a user tree's children sorted by name (the heads' columns then named other
-    children)."""
+def adopt_engine_hierarchy(est: HibridgeEstimator, engine: Any, where: str | Path) -> None:
+    """Give a loaded estimator its engine's hierarchy, which is the one the engine was
+    trained with (its heads' columns follow its children's order): the structure saved
+    beside it may list the same tree's children in another order (files written before
+    this version sorted them by name). A tree whose nodes differ is not the same model, and
+    an engine whose classes are not in the estimator's column order was trained by an
+    earlier version over other classes than its paths name (a tree listing its leaves in
+    another order): both are refused."""
     member = engine.members[0] if hasattr(engine, "members") else engine
     trained = getattr(member, "hierarchy", None)
-    if trained is None:
+    if trained is None or not hasattr(est, "hierarchy"):
         return
     if tuple(trained.classes) != tuple(est.classes):
         raise BundleError(f"{where}: its engine's classes ({', '.join(trained.classes)}) are "
                           f"not in the order of {type(est).__name__}'s columns "
                           f"({', '.join(est.classes)}), so its paths were trained on other "
                           "classes than they name; retrain it")
-    mine = getattr(est, "hierarchy", trained)
-    heads = [(n, trained.nodes[n].children) for n in trained.internal_nodes]
-    if heads != [(n, mine.nodes[n].children) for n in mine.internal_nodes]:
-        raise BundleError(f"{where}: its engine's hierarchy {trained.name!r} orders its nodes "
-                          f"otherwise than the structure saved with it, so the heads' columns "
-                          "would name other children; retrain it")
+    mine = est.hierarchy
+
+    def tree(h: Any) -> dict[str, frozenset[str]]:
+        return {n: frozenset(h.nodes[n].children) for n in h.internal_nodes}
+
+    if tree(trained) != tree(mine):
+        raise BundleError(f"{where}: its engine's hierarchy {trained.name!r} is another tree "
+                          f"than the structure saved with it ({mine.name!r}); retrain it")
+    if [(n, trained.nodes[n].children) for n in trained.internal_nodes] != \
+            [(n, mine.nodes[n].children) for n in mine.internal_nodes]:
+        est.structure = trained  # the same tree, in the order its heads' columns follow
 
 
 def flat_prediction(proba: np.ndarray, head: str) -> Prediction:

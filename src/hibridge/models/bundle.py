@@ -208,7 +208,7 @@ def train_bundle(dataset: Dataset, structure: str | Hierarchy = "addressee-first
 def _load_v1(d: Path, cfg: Mapping[str, Any]) -> tuple[Any, Any]:
     """Gate and model of a format-1 bundle (one shared standardizer.json), as estimators."""
     from hibridge.estimators import BehaviourNet, SpeakGateNet
-    from hibridge.estimators.base import check_engine_hierarchy, restore
+    from hibridge.estimators.base import adopt_engine_hierarchy, restore
     from hibridge.models import load_model
     from hibridge.models.gate import SpeakGate
 
@@ -224,7 +224,7 @@ def _load_v1(d: Path, cfg: Mapping[str, Any]) -> tuple[Any, Any]:
     gate.params_ = dict(g_engine.params)
     model = BehaviourNet(structure=m_engine.hierarchy, preset="paper",
                          bayesian=cfg.get("inference") == "bayesian")
-    check_engine_hierarchy(model, m_engine, d / MODEL_DIR)
+    adopt_engine_hierarchy(model, m_engine, d / MODEL_DIR)
     model = restore(model, m_engine, std)
     model.params_ = dict(m_engine.params)
     return gate, model
