@@ -484,3 +484,38 @@ def test_invisible_and_fullwidth_spellings_are_one_name_or_a_look_alike(tmp_path
     assert is_lookalike("\uff52\uff4f\uff42\uff4f\uff54", "robot") is True
     assert is_lookalike("A\u200bll", "ALL") is True and is_lookalike("\u200b", "robot") is False
     assert is_lookalike("left", "robot") is False
+
+
+def test_the_joiners_are_part_of_a_name() -> None:
+    """ZWNJ shapes Persian letters and ZWJ joins an emoji family: dropping them writes
+    another name, so only the invisible marks (ZWSP, BOM, bidi marks) go; a text of only
+    joiners still shows nothing."""
+    from hibridge._text import canonical_name, is_blank
+
+    family, mina = "\U0001F468\u200d\U0001F469\u200d\U0001F467", "\u0645\u06cc\u200c\u0646\u0627"
+    assert canonical_name(family) == family and canonical_name(mina) == mina
+    assert canonical_name(mina) != canonical_name(mina.replace("\u200c", ""))
+    assert canonical_name("\u200fleft\u200e\u00ad") == "left"
+    assert is_blank("\u200d\u200c ") and not is_blank(family)
+
+
+def test_the_validate_hint_runs_as_shown(tmp_path: Path) -> None:
+    """The hint of a table with several problems is a command that lists them: the path
+    quoted for a shell and the robot's name when it is not the default."""
+    import shlex
+
+    from hibridge.errors import DataError, error_message
+
+    d = tmp_path / "my data"
+    d.mkdir()
+    f = d / "c.csv"
+    f.write_text("conversation_id,turn,speaker,addressee,dialogue_act,start,end,text\n"
+                 "c,0,left,Misty,Nonsense,0,1,hi\nc,1,left,Misty,Nonsense,1,2,hi\n",
+                 encoding="utf-8")
+    with pytest.raises(DataError) as e:
+        read_dataset(f, robot="Misty")
+    assert f"`hibridge validate {shlex.quote(str(f))} --robot Misty` lists them all" in \
+        error_message(e.value)
+    with pytest.raises(DataError) as e:
+        read_dataset(f)
+    assert "--robot" not in error_message(e.value)

@@ -405,7 +405,7 @@ def test_register_estimator_refuses_what_would_fail_later(monkeypatch):
     with pytest.raises(ConfigError, match=r"register_estimator\('x2'\): the factory must be "
                                           r"callable .*got int 5"):
         register_estimator("x2", 5)
-    for blank in ("", "  ", "a,b", "my model", None):
+    for blank in ("", "  ", "a,b", "my model", None, "none", "All", "offline"):
         with pytest.raises(ConfigError, match="the name must be a non-blank string"):
             register_estimator(blank, PriorClassifier)
     with pytest.raises(ConfigError, match=r"'logreg' is a built-in estimator; choose another "
@@ -472,3 +472,38 @@ def test_a_plugin_may_not_replace_a_built_in_or_be_no_factory(install_estimator_
         assert E.estimator_names().count("logreg") == 1
         assert type(make_estimator("logreg")) is E.LogRegClassifier
     assert E.REGISTRY["logreg"] is E.LogRegClassifier and "five" not in E.REGISTRY
+
+
+def test_a_saved_plugin_estimator_loads_beside_a_broken_plugin(install_estimator_plugin,
+                                                               spring_frames, tmp_path):
+    """load_estimator imports the entry point of the saved class, not every plugin: another
+    plugin that fails to import does not stop it (README: a broken plugin fails only where
+    it is used)."""
+    from conftest import PLUGIN_ESTIMATOR
+
+    from hibridge.estimators import load_estimator
+
+    (X, y, _), _ = spring_frames
+    install_estimator_plugin("hibridge_mine_plugin", PLUGIN_ESTIMATOR,
+                             {"broken": "hibridge_no_such_module:X",
+                              "mine": "hibridge_mine_plugin:MineClassifier"})
+    est = make_estimator("mine").fit(X[:60], y[:60])
+    est.save(tmp_path / "m")
+    install_estimator_plugin.fresh()
+    back = load_estimator(tmp_path / "m")
+    np.testing.assert_array_equal(back.predict_proba(X[:5]), est.predict_proba(X[:5]))
+    with pytest.raises(ConfigError, match="entry point broken .* failed to import"):
+        make_estimator("broken")
+
+
+def test_a_bad_structure_is_a_value_error():
+    """A bad ``structure`` is a bad hyperparameter value like any other: a ValueError too."""
+    from hibridge.errors import HyperparameterError
+    from hibridge.estimators import BehaviourNet
+    from hibridge.taxonomy import Hierarchy
+
+    with pytest.raises(HyperparameterError, match="unknown structure 'nope'"):
+        BehaviourNet(structure="nope").resolved_params()
+    nine = Hierarchy.from_spec("nine", {"SPEAK": {c: c for c in JOINT_CLASSES[:9]}})
+    with pytest.raises(ValueError, match="must have the 10 joint classes"):
+        BehaviourNet(structure=nine).resolved_params()

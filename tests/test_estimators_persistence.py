@@ -135,3 +135,24 @@ def test_numpy_hyperparameters_from_a_grid_search_save_as_plain_values(frame, tm
     back = load_estimator(tmp_path / "best")
     assert back.hidden_units == best.hidden_units and type(back.hidden_units) is int
     np.testing.assert_array_equal(back.predict_proba(X), best.predict_proba(X))
+
+
+def test_a_non_finite_float_hyperparameter_survives_a_save(frame, tmp_path, monkeypatch):
+    """Only NumPy values are made plain when saving: an extension's ``cap=inf`` comes back
+    as inf (JSON's Infinity), not as None."""
+    import hibridge.estimators as E
+    from hibridge.estimators import PriorClassifier, load_estimator, register_estimator
+
+    monkeypatch.setattr(E, "REGISTRY", dict(E.REGISTRY))
+    monkeypatch.setattr(E, "_CLASSES", dict(E._CLASSES))
+
+    class CappedPrior(PriorClassifier):
+        def __init__(self, cap=float("inf"), seed=0, n_threads=1, val_unit="conversation"):
+            super().__init__(seed=seed, n_threads=n_threads, val_unit=val_unit)
+            self.cap = cap
+
+    register_estimator("capped", CappedPrior)
+    X, y, _ = frame
+    CappedPrior(cap=np.float64(np.inf)).fit(X, y).save(tmp_path / "c")
+    back = load_estimator(tmp_path / "c")
+    assert back.cap == float("inf") and type(back.cap) is float

@@ -25,19 +25,28 @@ def unicode_problem(text: str) -> str | None:
     return None
 
 
+#: Format characters that only hide or steer text and never belong to how a name is written:
+#: the soft hyphen, zero-width space, left-to-right / right-to-left marks and embeddings,
+#: word joiner and invisible operators, bidi isolates, the byte order mark. The zero-width
+#: (non-)joiners U+200C / U+200D are left alone: they shape Persian or Indic letters and join
+#: emoji sequences, so dropping them writes another name.
+_INVISIBLE = frozenset("\u00ad\u200b\u200e\u200f\u202a\u202b\u202c\u202d\u202e"
+                       "\u2060\u2061\u2062\u2063\u2064\u2066\u2067\u2068\u2069\ufeff")
+
+
 def _visible(text: str) -> str:
-    """``text`` without its format characters (unicode category Cf: zero-width spaces and
-    joiners, a byte order mark, bidi marks, soft hyphens), which print as nothing."""
-    if text.isprintable():  # (C speed) every Cf character is non-printable
+    """``text`` without :data:`_INVISIBLE` characters, which print as nothing."""
+    if text.isprintable():  # (C speed) every one of them is non-printable
         return text
-    return "".join(c for c in text if unicodedata.category(c) != "Cf")
+    return "".join(c for c in text if c not in _INVISIBLE)
 
 
 def canonical_name(name: str) -> str:
-    """A person's name in the one spelling the session keeps: stripped, without format
-    characters (U+200B, U+FEFF ...: they print as nothing, so "\ufeffleft" and "left" would be
-    two people who look the same), and composed (NFC), since speech-to-text or a keyboard may
-    send "Zoe" + U+0308 for "Zoë", and the two must be one person wherever the name comes in
+    """A person's name in the one spelling the session keeps: stripped, without invisible
+    format characters (U+200B, U+FEFF, bidi marks ... :data:`_INVISIBLE`: they print as
+    nothing, so "\ufeffleft" and "left" would be two people who look the same), and composed
+    (NFC), since speech-to-text or a keyboard may send "Zoe" + U+0308 for "Zoë", and the two
+    must be one person wherever the name comes in
     (the shell, the server, a table, a library caller). A name of only such characters is
     blank (""). ASCII names, a table's hot path, are only stripped."""
     if not isinstance(name, str):
@@ -49,11 +58,12 @@ def canonical_name(name: str) -> str:
 
 
 def is_blank(text: str) -> bool:
-    """Whether ``text`` shows nothing: only whitespace and format characters (an utterance
-    of a zero-width space is as empty as one of spaces)."""
-    if text.isascii():
+    """Whether ``text`` shows nothing: only whitespace and format characters (unicode
+    category Cf, the joiners included: an utterance of a zero-width space is as empty as one
+    of spaces)."""
+    if text.isascii() or text.isprintable():
         return not text.strip()
-    return not _visible(text).strip()
+    return not "".join(c for c in text if unicodedata.category(c) != "Cf").strip()
 
 
 def lookalike_key(name: str) -> str:

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from hibridge.errors import ConfigError, DataError
+from hibridge.errors import ConfigError, DataError, HyperparameterError
 
 #: The 11 fine dialogue acts, in the feature vocabulary order (paper Table A.2).
 FINE_ACTS: tuple[str, ...] = (
@@ -358,7 +358,8 @@ def builtin_hierarchy(structure: str) -> Hierarchy:
         "dialogue-act-first": _dialogue_act_first_spec,
     }
     if structure not in specs:
-        raise ConfigError(f"unknown structure {structure!r}; choose one of {', '.join(STRUCTURES)}")
+        raise HyperparameterError(f"unknown structure {structure!r}; choose one of "
+                                  f"{', '.join(STRUCTURES)}")
     return Hierarchy(structure, specs[structure](), JOINT_CLASSES)
 
 
@@ -379,7 +380,7 @@ def in_joint_order(hierarchy: Hierarchy) -> Hierarchy:
     if sorted(leaves) != sorted(JOINT_CLASSES):
         missing = [c for c in JOINT_CLASSES if c not in leaves]
         foreign = [c for c in leaves if c not in JOINT_INDEX]
-        raise ConfigError(
+        raise HyperparameterError(
             f"hierarchy {hierarchy.name!r} must have the 10 joint classes as leaves, each "
             f"once, in any tree and any order ({', '.join(JOINT_CLASSES)}); it lacks "
             f"{_some(missing) or 'none'} and has {_some(foreign) or 'no other class'}")

@@ -73,7 +73,8 @@ def report(
         console.print(f"  wrote {p}", highlight=False, soft_wrap=True)
 
 
-def _csv_option(value: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
+def _csv_option(value: str, allowed: tuple[str, ...], what: str,
+                keywords: str = "or 'all'") -> tuple[str, ...]:
     if value.strip().lower() == "all":
         return allowed
     if value.strip().lower() in ("", "none"):
@@ -82,7 +83,7 @@ def _csv_option(value: str, allowed: tuple[str, ...], what: str) -> tuple[str, .
     bad = [v for v in items if v not in allowed]
     if bad:
         raise ConfigError(f"unknown {what} {', '.join(bad)}; choose from {', '.join(allowed)} "
-                          "(comma-separated, or 'all')")
+                          f"(comma-separated, {keywords})")
     return items
 
 
@@ -151,7 +152,9 @@ def evaluate(
     # 'offline' and 'all' are the built-ins (a run of the paper's baselines stays one when a
     # plugin is installed); a list may name any registered one, the installed plugins' too
     chosen_baselines = {"offline": OFFLINE_BASELINES, "all": BASELINES}.get(
-        baselines.strip().lower()) or _csv_option(baselines, baseline_names(), "baseline")
+        baselines.strip().lower()) or _csv_option(
+        baselines, baseline_names(), "baseline",
+        "'offline' or 'all' for the built-in ones, or 'none'")
     settings = ProtocolSettings(
         structures=_csv_option(structures, STRUCTURES, "structure"),
         inferences=_csv_option(inference, INFERENCES, "inference"),

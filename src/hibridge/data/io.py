@@ -39,6 +39,7 @@ import io
 import json
 import math
 import os
+import shlex
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -559,7 +560,9 @@ def read_dataset(path: str | os.PathLike[str], robot: str = DEFAULT_ROBOT) -> Da
     ds, problems = _read(Path(path), robot)
     if problems or ds is None:
         # validate_file reads with the same _read: `hibridge validate` lists every problem
-        raise DataError(problems, listed_by=f"hibridge validate {path}")
+        robot_opt = "" if robot == DEFAULT_ROBOT else f" --robot {shlex.quote(robot)}"
+        raise DataError(problems, listed_by=f"hibridge validate {shlex.quote(str(path))}"
+                                            f"{robot_opt}")
     return ds
 
 

@@ -108,17 +108,25 @@ def baseline_names() -> tuple[str, ...]:
     return tuple(n for n in estimator_names() if n != GATE and n not in PROPOSED)
 
 
+#: Words ``--baselines`` reads as keywords, so no estimator can be named by them.
+_KEYWORDS = frozenset({"all", "none", "offline"})
+
+
 def register_estimator(name: str, factory: EstimatorFactory, *, replace: bool = False) -> None:
-    """Add an estimator under ``name`` (or replace an extension's); ``hibridge evaluate
-    --baselines`` and the Python API then accept it. ``factory(**hyperparameters)`` must
+    """Add an estimator under ``name`` (or replace an extension's), for this process:
+    ``make_estimator``, ``load_estimator`` and ``run_protocol`` then accept it (the
+    ``hibridge`` commands and their worker processes import hibridge afresh: an installed
+    package declares it as a ``hibridge.estimators`` entry point for them). It must
     return a fitted-on-demand estimator following the contract (a :class:`HibridgeEstimator`
     subclass is simplest). Refused with a ConfigError, before anything is registered: a blank
-    name (or one with a comma or a space, which ``--baselines`` could not name), a factory
+    name (or one with a comma or a space, or a keyword of ``--baselines``: all, none,
+    offline; ``--baselines`` could not name it), a factory
     that is not callable, and a built-in name or class name unless ``replace=True``."""
     if not isinstance(name, str) or not name.strip() or "," in name or \
-            any(c.isspace() for c in name):
+            any(c.isspace() for c in name) or name.lower() in _KEYWORDS:
         raise ConfigError(f"register_estimator: the name must be a non-blank string without "
-                          f"commas or spaces (what --baselines lists), got {name!r}")
+                          f"commas or spaces and not all, none or offline (what --baselines "
+                          f"lists), got {name!r}")
     if not callable(factory):
         raise ConfigError(f"register_estimator({name!r}): the factory must be callable "
                           f"(factory(**hyperparameters) -> an estimator), got "
@@ -172,13 +180,37 @@ def _load_plugin(ep: Any) -> None:
         raise ConfigError(f"{where}: {e}") from e
 
 
+def _plugin_class(cls_name: str) -> type[HibridgeEstimator] | None:
+    """The class ``cls_name`` of a saved estimator from the installed plugins: the entry
+    points whose object has that name first (so another plugin that is broken does not stop
+    it), then the others; None when no plugin defines it. A failing import is a ConfigError
+    only when it is the entry point naming that class."""
+    points = list(_plugin_points().values())
+    named = [ep for ep in points if ep.value.rsplit(":", 1)[-1].rsplit(".", 1)[-1] == cls_name]
+    for ep in named:
+        if ep.name not in REGISTRY:
+            _load_plugin(ep)
+        if cls_name in _CLASSES:
+            return _CLASSES[cls_name]
+    for ep in points:
+        if ep.name in REGISTRY or ep in named:
+            continue
+        try:
+            _load_plugin(ep)
+        except ConfigError:  # not the one asked for: it fails where it is used
+            continue
+        if cls_name in _CLASSES:
+            return _CLASSES[cls_name]
+    return None
+
+
 def load_plugins() -> None:
     """Import and register every estimator of the ``hibridge.estimators`` entry points, once
-    per process (``load_estimator`` does, to find a saved plugin class by its name;
-    ``make_estimator`` imports only the one it is asked for, so a broken plugin fails only
-    where it is used). A plugin that fails to import, is not callable or names a built-in
-    estimator is a ConfigError naming the entry point and what to do; a name registered in
-    this process already is left as it is."""
+    per process: a check that every installed plugin loads (``make_estimator`` and
+    ``load_estimator`` import only the one they need, so a broken plugin fails only where it
+    is used). A plugin that fails to import, is not callable or names a built-in estimator is
+    a ConfigError naming the entry point and what to do; a name registered in this process
+    already is left as it is."""
     global _plugins_loaded
     if _plugins_loaded:
         return
@@ -236,9 +268,7 @@ def load_estimator(directory: str | Path) -> HibridgeEstimator:
 
     d = Path(directory)
     cfg = read_estimator_config(d)
-    if str(cfg.get("class")) not in _CLASSES:
-        load_plugins()
-    cls = _CLASSES.get(str(cfg.get("class")))
+    cls = _CLASSES.get(str(cfg.get("class"))) or _plugin_class(str(cfg.get("class")))
     if cls is None:
         raise BundleError(f"{d}: unknown estimator class {cfg.get('class')!r} (written by "
                           "another hibridge version, or an extension that is not registered)")
