@@ -118,6 +118,34 @@ def test_an_empty_participant_list_declares_nobody(speaking_bundle: Any,
     assert "[] : nobody declared" in schema["properties"]["participants"]["description"]
 
 
+def test_a_stored_session_this_version_cannot_take_is_a_409_not_the_clients_fault(
+        speaking_bundle: Any, tmp_path: Path) -> None:
+    """Names an earlier version stored may be one person now (it kept a zero-width space in
+    "\u200bleft"): a GET of that session answers 409 naming the stored session, not a 400
+    blaming the request, and the stored row is left as it was."""
+    import sqlalchemy as sa
+
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    sid = c.post("/sessions").json()["id"]
+    engine = sa.create_engine(url)
+    with engine.begin() as conn:  # as the earlier version stored it
+        cfg = json.loads(conn.execute(sa.text("SELECT config FROM hibridge_sessions WHERE "
+                                              "id = :i"), {"i": sid}).scalar_one())
+        cfg["participants"] = ["left", "\u200bleft"]
+        conn.execute(sa.text("UPDATE hibridge_sessions SET config = :c WHERE id = :i"),
+                     {"c": json.dumps(cfg), "i": sid})
+    again = TestClient(create_app(speaking_bundle, names=["left", "right"], db=url))
+    r = again.get(f"/sessions/{sid}")
+    assert r.status_code == 409
+    assert r.json()["error"].startswith(f"session {sid!r} was stored by an earlier hibridge "
+                                        "with participants this version cannot take")
+    with engine.begin() as conn:
+        kept = conn.execute(sa.text("SELECT config FROM hibridge_sessions WHERE id = :i"),
+                            {"i": sid}).scalar_one()
+    assert json.loads(kept)["participants"] == ["left", "\u200bleft"]
+
+
 @pytest.mark.parametrize("body, status, message", [
     ({"text": "hi"}, 400, "'speaker' must be a non-empty string"),
     ({"speaker": "left", "text": ""}, 400, "'text' must be a non-empty string"),

@@ -91,6 +91,7 @@ from hibridge._text import canonical_name, is_blank, unicode_problem
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import (
     ConfigError,
+    DataError,
     HibridgeError,
     RobotError,
     ServiceError,
@@ -594,8 +595,13 @@ class SessionStore:
 
     def _rebuild(self, stored: StoredSession) -> _Entry:
         cfg = stored.config
-        m = self._make(list(cfg.get("participants") or []), cfg.get("scenario"),
-                       stored.created, restored=True, sid=stored.id)
+        try:
+            m = self._make(list(cfg.get("participants") or []), cfg.get("scenario"),
+                           stored.created, restored=True, sid=stored.id)
+        except DataError as e:  # not the request's fault: what an earlier version stored
+            raise ApiError(409, f"session {stored.id!r} was stored by an earlier hibridge "
+                                f"with participants this version cannot take ({e}); read or "
+                                "export it with that version") from None
         last = Decision.from_dict(stored.decisions[-1]) if stored.decisions else None
         m.session.replay(stored.turns, last)
         restore_manager_state(m, stored.turn_taking)
