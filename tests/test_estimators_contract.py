@@ -137,6 +137,20 @@ def test_early_stopping_split_is_grouped(spring_frames):
     assert ens.validation_["members"] == 5 and ens.validation_["rows"] == len(y)
 
 
+def test_member_splits_of_a_table_too_small_to_stratify():
+    """Six conversations whose every class has fewer rows than the five folds: scikit-learn's
+    stratified group k-fold refuses (a raw ValueError); the folds are then grouped only,
+    each conversation held out by exactly one member."""
+    from hibridge.estimators.ensemble import member_splits
+
+    y = np.array([0, 1, 2, 3, 0, 1, 2, 3, 4, 5, 6, 7])
+    groups = np.repeat([f"c{i}" for i in range(6)], 2)
+    splits = member_splits(y, groups, 5, 0)
+    held = [set(groups[va]) for _, va in splits]
+    assert all(h and not (h & set(groups[tr])) for h, (tr, _) in zip(held, splits, strict=True))
+    assert sorted(c for h in held for c in h) == sorted(set(groups))
+
+
 def test_bad_labels_and_hyperparameters(spring_frames):
     (X, y, _), _ = spring_frames
     with pytest.raises(DataError, match="is not one of the classes"):

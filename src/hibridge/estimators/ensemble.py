@@ -60,7 +60,7 @@ def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed
                   ) -> list[tuple[np.ndarray, np.ndarray]]:
     """(train, validation) positions of each member: fold k of a stratified (group) k-fold
     with ``max(n_members, 5)`` folds (so each validation part is at most a fifth)."""
-    from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
+    from sklearn.model_selection import GroupKFold, StratifiedGroupKFold, StratifiedKFold
 
     n_splits = max(int(n_members), 5)
     idx = np.arange(len(y))
@@ -68,8 +68,11 @@ def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed
         warnings.simplefilter("ignore", UserWarning)
         if groups is not None and len(np.unique(groups)) >= n_splits:
             codes = np.unique(np.asarray(groups).astype(str), return_inverse=True)[1]
-            folds = list(StratifiedGroupKFold(n_splits, shuffle=True, random_state=seed)
-                         .split(idx, y, codes))
+            # stratifying needs a class with a row per fold; with fewer (a tiny table),
+            # the folds are grouped only
+            split = (StratifiedGroupKFold(n_splits, shuffle=True, random_state=seed)
+                     if np.bincount(y).max() >= n_splits else GroupKFold(n_splits))
+            folds = list(split.split(idx, y, codes))
         else:
             k = min(n_splits, max(2, int(np.bincount(y).max())))
             folds = list(StratifiedKFold(k, shuffle=True, random_state=seed).split(idx, y)) \
