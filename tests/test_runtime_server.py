@@ -211,6 +211,29 @@ def test_fourth_person_and_time_order_rejected_before_state(client: TestClient) 
     assert client.get(f"/sessions/{sid}").json() == before
 
 
+def test_a_turn_before_the_robots_reply_says_how_to_avoid_it(speaking_bundle: Any) -> None:
+    """A complete turn that started in the gap before the robot's reply (placed 2 s after the
+    last turn's end) is refused for time order; the message says the onset event avoids it."""
+    c = TestClient(create_app(speaking_bundle, names=["left", "right"], explain=False))
+    sid = c.post("/sessions").json()["id"]
+    r = c.post(f"/sessions/{sid}/utterances",
+               json={"speaker": "left", "text": "Where is the pharmacy?", "start": 0, "end": 2})
+    turns = c.get(f"/sessions/{sid}").json()["turns"]
+    if turns[-1]["speaker"] != "robot":
+        pytest.skip("this bundle stayed silent here")
+    reply = turns[-1]["start"]
+    r = c.post(f"/sessions/{sid}/utterances",
+               json={"speaker": "right", "text": "thanks", "start": reply - 0.5,
+                     "end": reply + 1})
+    assert r.status_code == 400
+    assert r.json()["error"].endswith(
+        f"turns must arrive in time order (that turn is the robot's reply, placed at "
+        f"{reply:g} s: report a voice onset as soon as someone starts to speak, "
+        "speech_started or the service's onset event, and the robot holds its reply while "
+        "they speak)")
+    assert c.get(f"/sessions/{sid}").json()["turns"] == turns
+
+
 def test_errors(client: TestClient) -> None:
     r = client.get("/sessions/nope")
     assert r.status_code == 404

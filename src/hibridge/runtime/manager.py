@@ -211,8 +211,14 @@ class DialogueManager:
         s.admit([speaker, *self.waiting()])
         prev = s.transcript[-1].start if s.transcript else None
         if prev is not None and at < prev:
-            raise DataError(f"{what} at {at:g} s, before the previous turn's start {prev:g} s; "
-                            f"turns must arrive in time order")
+            robot = s.transcript[-1].speaker == s.robot
+            raise DataError(
+                f"{what} at {at:g} s, before the previous turn's start {prev:g} s; turns must "
+                "arrive in time order" + (
+                    f" (that turn is the robot's reply, placed at {prev:g} s: report a voice "
+                    "onset as soon as someone starts to speak, speech_started or the "
+                    "service's onset event, and the robot holds its reply while they speak)"
+                    if robot else ""))
         p = self.turn_taking.pending
         if p is not None and at < p.start:
             raise DataError(f"{what} at {at:g} s, before the heard utterance's start "
