@@ -650,6 +650,33 @@ def test_the_docs_pages_work_with_the_token(speaking_bundle: Any, client: TestCl
     assert client.get("/openapi.json").status_code == 200
 
 
+def test_the_docs_pages_load_nothing_from_the_network(speaking_bundle: Any) -> None:
+    """FastAPI's pages load Swagger UI and ReDoc from a CDN (a blank page where the robot's
+    service has no network): every script, style and icon now comes from this server, with
+    the page's token when it was opened with one."""
+    import re
+
+    c = TestClient(create_app(speaking_bundle, names=["left"], token="s3cr3t"))
+    kinds = {".js": "text/javascript", ".css": "text/css", ".png": "image/png"}
+    for path, n in (("/docs", 3), ("/redoc", 2)):
+        page = c.get(f"{path}?token=s3cr3t").text
+        assert not re.search(r"https?://", page), path  # no CDN, no web fonts
+        urls = set(re.findall(r"""(?:src|href|url)\s*[=:]\s*['"](/docs-assets/[^'"]+)['"]""",
+                              page))
+        assert len(urls) == n, (path, urls)
+        for url in urls:
+            assert url.endswith("?token=s3cr3t")
+            r = c.get(url)
+            ext = url.split("?")[0][url.rindex("."):]
+            assert r.status_code == 200 and r.headers["content-type"].startswith(kinds[ext])
+            assert len(r.content) > 1000
+            assert c.get(url.split("?")[0]).status_code == 401  # the guard covers them
+    r = c.get("/docs-assets/../server.py?token=s3cr3t")
+    assert r.status_code == 404
+    assert c.get("/docs-assets/secret.txt?token=s3cr3t").json()["error"] == (
+        "no docs asset 'secret.txt'")
+
+
 def test_origin_content_type_and_size_limits(client: TestClient) -> None:
     evil = {"Origin": "http://evil.example"}
     r = client.post("/sessions", headers=evil, json={})

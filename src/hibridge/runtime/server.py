@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import functools
 import hmac
 import inspect
 import ipaddress
@@ -63,6 +64,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Annotated, Any, Literal
 from urllib.parse import parse_qs, quote, urlsplit
 
@@ -70,7 +72,7 @@ import numpy as np
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
-from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -143,6 +145,19 @@ HISTORY = 50
 REMOTE_POLL_S = 0.25
 #: Ids of sessions this server closed (evicted or expired) whose reason it still tells.
 GONE_MEMORY = 4096
+#: Where the docs pages' scripts, styles and icon are served from: the copies bundled with
+#: ``fastapi-offline`` (Swagger UI and ReDoc as FastAPI's pages load them from a CDN).
+DOCS_ASSETS_URL = "/docs-assets"
+_DOCS_ASSETS = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css",
+                "redoc.standalone.js": "text/javascript", "favicon.png": "image/png"}
+
+
+def _docs_asset_dir() -> Path:
+    """The directory of ``fastapi-offline``'s copies of the docs assets."""
+    import fastapi_offline
+
+    return Path(fastapi_offline.__file__).resolve().parent / "static"
+
 _GONE = "this session is gone (expired, evicted or deleted); start a new one"
 #: Longest wait (s) of a batch for requests still being read (see _InlineWorker).
 BATCH_LINGER = 0.02
@@ -1517,27 +1532,41 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         return HTMLResponse(html, headers={"Cache-Control": "no-store",
                                            "Referrer-Policy": "no-referrer"})
 
-    def _docs(request: Request, page: Callable[..., HTMLResponse]) -> HTMLResponse:
-        """A docs page whose schema request carries the ``?token=`` this page was opened
-        with (the browser sends no Authorization header for it: FastAPI's own page got a
-        401), and only that one: a page opened without it never holds the token."""
+    def _docs(request: Request, page: Callable[..., HTMLResponse], **assets: str
+              ) -> HTMLResponse:
+        """A docs page whose schema (and script) requests carry the ``?token=`` this page
+        was opened with (the browser sends no Authorization header for them: FastAPI's own
+        page got a 401), and only that one: a page opened without it never holds the token.
+        Its scripts and styles are served by this server (``/docs-assets``), never a CDN:
+        the service runs where there is no network."""
         given = request.query_params.get("token")
-        url = str(app.openapi_url)
+        suffix = ""
         if token and given is not None and hmac.compare_digest(given.encode("utf-8", "replace"),
                                                                token.encode("utf-8")):
-            url += "?token=" + quote(given, safe="")
-        html = page(openapi_url=url, title=f"{app.title} - API")
+            suffix = "?token=" + quote(given, safe="")
+        html = page(openapi_url=str(app.openapi_url) + suffix, title=f"{app.title} - API",
+                    **{k: f"{DOCS_ASSETS_URL}/{name}{suffix}" for k, name in assets.items()})
         html.headers["Cache-Control"] = "no-store"
-        html.headers["Referrer-Policy"] = "no-referrer"  # its scripts come from a CDN
+        html.headers["Referrer-Policy"] = "no-referrer"
         return html
 
     @app.get("/docs", include_in_schema=False)
     async def swagger_docs(request: Request) -> HTMLResponse:
-        return _docs(request, get_swagger_ui_html)
+        return _docs(request, get_swagger_ui_html, swagger_js_url="swagger-ui-bundle.js",
+                     swagger_css_url="swagger-ui.css", swagger_favicon_url="favicon.png")
 
     @app.get("/redoc", include_in_schema=False)
     async def redoc_docs(request: Request) -> HTMLResponse:
-        return _docs(request, get_redoc_html)
+        return _docs(request, functools.partial(get_redoc_html, with_google_fonts=False),
+                     redoc_js_url="redoc.standalone.js", redoc_favicon_url="favicon.png")
+
+    @app.get(DOCS_ASSETS_URL + "/{name}", include_in_schema=False)
+    async def docs_asset(name: str) -> Response:
+        kind = _DOCS_ASSETS.get(name)
+        if kind is None:
+            raise ApiError(404, f"no docs asset {name!r}")
+        return FileResponse(_docs_asset_dir() / name, media_type=kind,
+                            headers={"Cache-Control": "max-age=86400"})
 
     @app.get("/app.js", include_in_schema=False)
     async def app_js() -> Response:
