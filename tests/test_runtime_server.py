@@ -650,6 +650,19 @@ def test_the_docs_pages_work_with_the_token(speaking_bundle: Any, client: TestCl
     assert client.get("/openapi.json").status_code == 200
 
 
+def test_with_a_token_the_schema_declares_the_bearer_scheme(speaking_bundle: Any,
+                                                            client: TestClient) -> None:
+    """Swagger UI's "Try it out" sent no token (a 401): with --token the schema declares the
+    bearer scheme for every operation, so its Authorize button sends it; without, nothing."""
+    c = TestClient(create_app(speaking_bundle, names=["left"], token="s3cr3t"))
+    schema = c.get("/openapi.json", headers={"Authorization": "Bearer s3cr3t"}).json()
+    assert schema["security"] == [{"bearer": []}]
+    assert schema["components"]["securitySchemes"]["bearer"]["scheme"] == "bearer"
+    assert "DecisionOut" in schema["components"]["schemas"]  # the rest is still there
+    plain = client.get("/openapi.json").json()
+    assert "security" not in plain and "securitySchemes" not in plain["components"]
+
+
 def test_the_docs_pages_load_nothing_from_the_network(speaking_bundle: Any) -> None:
     """FastAPI's pages load Swagger UI and ReDoc from a CDN (a blank page where the robot's
     service has no network): every script, style and icon now comes from this server, with

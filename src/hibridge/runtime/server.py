@@ -152,6 +152,25 @@ _DOCS_ASSETS = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "te
                 "redoc.standalone.js": "text/javascript", "favicon.png": "image/png"}
 
 
+def _declare_bearer(app: FastAPI) -> None:
+    """Say in the schema that every operation needs ``Authorization: Bearer TOKEN`` (the
+    guard checks it before routing, so the routes do not declare it themselves): the docs
+    page's "Authorize" button then sends it with every "Try it out"."""
+    plain = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = plain()
+            schema.setdefault("components", {})["securitySchemes"] = {
+                "bearer": {"type": "http", "scheme": "bearer",
+                           "description": "the server's --token (HIBRIDGE_TOKEN)"}}
+            schema["security"] = [{"bearer": []}]
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
 def _docs_asset_dir() -> Path:
     """The directory of ``fastapi-offline``'s copies of the docs assets."""
     import fastapi_offline
@@ -1501,6 +1520,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                               "send `Authorization: Bearer TOKEN` on every request.",
                   docs_url=None, redoc_url=None)  # served below, with the page's token
     app.state.store = store
+    if token:
+        _declare_bearer(app)
     local = perception is None and generator is None and robot is None
     n_workers = workers or (1 if local else 8)
     arrivals = _Arrivals()
