@@ -99,7 +99,8 @@ def test_prediction_shapes_and_uncertainty_identities(fitted, toy):
     assert top[0][0][1] >= top[0][1][1] >= top[0][2][1]
 
 
-def test_predictions_reproducible_per_seed_and_weights_sampler_batch_invariant(fitted, toy):
+def test_predictions_reproducible_per_seed_and_weights_sampler_batch_invariant(fitted, toy,
+                                                                              monkeypatch):
     model = fitted["flat"]
     X = toy[0][:20]
     a = model.predict_proba(X)
@@ -111,9 +112,18 @@ def test_predictions_reproducible_per_seed_and_weights_sampler_batch_invariant(f
     full = model.predict_proba(X, sampler="weights")
     alone = model.predict_proba(X[5:6], sampler="weights")
     np.testing.assert_allclose(full[5:6], alone, rtol=1e-5, atol=1e-7)
-    # "auto" picks the local sampler for one row, the weight sampler for a large batch
-    assert model._choose("auto", 1) == "local"
-    assert model._choose("auto", 100_000) == "weights"
+    # "auto" is the local sampler whatever the batch size: a row predicted alone (the live
+    # session, an explanation) and in a table (hibridge predict) is the same prediction;
+    # the weight sampler for large batches gave a near-tie decision the other way
+    assert model._choose("auto") == "local"
+    from hibridge.models import predictive
+
+    monkeypatch.setattr(predictive, "CHUNK_ELEMENTS", 1 << 16)  # chunks of a few rows
+    big = np.concatenate([X] * 40)  # 800 rows, many chunks
+    table = model.predict_proba(big)
+    for i in (0, 5, 19, 799):
+        np.testing.assert_allclose(table[i], model.predict_proba(big[i:i + 1])[0],
+                                   rtol=1e-5, atol=1e-7)
 
 
 def test_weight_draws_are_reused_only_for_the_same_seed_and_sample_count(fitted, toy):
@@ -327,11 +337,11 @@ def test_row_noise_of_equal_rows_is_drawn_once_and_equals_each_rows_own_draws():
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=(2, 158)).astype(np.float32)
     X = torch.as_tensor(np.stack([a, b, a, a, b]))
-    noise = _RowNoise(X, 7, torch.Generator().manual_seed(3))
+    noise = _RowNoise(X, 7, 12345)
     assert len(noise.gens) == 2
     draws = [noise(5), noise(4)]
     for i, row in enumerate(X):
-        alone = _RowNoise(row[None], 7, torch.Generator().manual_seed(3))
+        alone = _RowNoise(row[None], 7, 12345)
         for d, k in zip(draws, (5, 4), strict=True):
             torch.testing.assert_close(d[:, i], alone(k)[:, 0], rtol=0, atol=0)
 

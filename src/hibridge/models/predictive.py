@@ -14,7 +14,11 @@ batched pass; two exact samplers:
   distribution (hence the same mean, entropy and mutual information) at the cost of
   ``S x units`` instead of ``S x weights`` random numbers: what makes a live decision with
   ``S = 100`` take well under a millisecond.
-- ``"auto"`` (default) picks the cheaper one for the batch size.
+- ``"auto"`` (default): the local sampler wherever it applies (not with a turn encoder,
+  whose first-layer input differs per weight draw: the weight sampler there). Never chosen by
+  the batch size: both samplers are exact but draw different noise, so a row predicted alone
+  (the live session, an explanation) and in a table (``hibridge predict``, the protocol, the
+  surrogates' labels) would differ by Monte-Carlo error, and a near-tie decision with it.
 
 Each call uses its own generator seeded with ``seed`` (default: the ``sample_seed`` given at
 construction) so predictions are reproducible; a live runtime passes a fresh seed per
@@ -42,14 +46,14 @@ SAMPLERS: tuple[str, ...] = ("auto", "weights", "local")
 
 class _RowNoise:
     """Standard-normal draws of the local sampler, (S, n, k) per call, with row i's draws
-    from its own generator seeded by the call's generator and the row's bytes: a row's
-    prediction is then the same alone or in any batch (the live service batches the turns of
-    many sessions into one pass and must decide each as if alone). Equal rows have equal
+    from its own generator seeded by the call's ``base`` (one per call, whatever the chunk)
+    and the row's bytes: a row's prediction is then the same alone or in any batch (the live
+    service batches the turns of many sessions into one pass and must decide each as if
+    alone). Equal rows have equal
     generators, so their draws are made once (the live session pads a lone decision to 16
     copies of its row)."""
 
-    def __init__(self, X: Tensor, S: int, gen: torch.Generator):
-        base = int(torch.randint(0, 2**62, (1,), generator=gen))
+    def __init__(self, X: Tensor, S: int, base: int):
         rows = np.ascontiguousarray(X.detach().cpu().numpy())
         self.S = S
         seeds = [(base ^ int.from_bytes(hashlib.blake2b(r.tobytes(), digest_size=8).digest(),
@@ -129,9 +133,6 @@ class PosteriorPredictive:
         # the weight draws of the last (S, seed): every call with the model's own seed draws
         # the same weights, so they are drawn once (a live decision then costs one forward pass)
         self._drawn: tuple[int, int, dict[str, Tensor]] | None = None
-        self._n_weights = sum(v.numel() for v in self.loc_.values())
-        self._n_units = spec.n_levels * spec.hidden_layers * spec.hidden_units + sum(
-            n for level in spec.heads for _, n in level)
 
     def _sample_weights(self, S: int, gen: torch.Generator) -> dict[str, Tensor]:
         out = {}
@@ -158,14 +159,14 @@ class PosteriorPredictive:
     def _log_path_weights(self, X: Tensor, S: int, gen: torch.Generator) -> Tensor:
         return self._path.log_proba(self._logits_weights(X, S, gen))
 
-    def _logits_local(self, X: Tensor, S: int, gen: torch.Generator) -> dict[str, Tensor]:
+    def _logits_local(self, X: Tensor, S: int, base: int) -> dict[str, Tensor]:
         """Per-head logits (S, n, k) by the local reparameterisation (see module docstring):
         per layer one mean and one variance matrix product and one Normal draw for all S
         samples; the heads of a level are stacked into one product."""
         n = X.shape[0]
         if n == 0:
             return {h: torch.zeros(S, 0, k) for level in self.spec_.heads for h, k in level}
-        noise = _RowNoise(X, S, gen)
+        noise = _RowNoise(X, S, base)
         X2 = X.square()
         out: dict[str, Tensor] = {}
         prev: Tensor | None = None  # (S*n, H) embedding of the parent level
@@ -198,7 +199,7 @@ class PosteriorPredictive:
             prev = h
         return out
 
-    def _choose(self, sampler: str, n: int) -> str:
+    def _choose(self, sampler: str) -> str:
         if sampler not in SAMPLERS:
             raise ConfigError(f"unknown sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
         if self.spec_.turn_units:
@@ -208,9 +209,7 @@ class PosteriorPredictive:
                 raise ConfigError("the local sampler does not apply to a net with a turn "
                                   "encoder; use weights")
             return "weights"
-        if sampler != "auto":
-            return sampler
-        return "local" if n * self._n_units < self._n_weights else "weights"
+        return "local" if sampler == "auto" else sampler
 
     def _map_chunks(self, X: np.ndarray | Tensor, n_samples: int | None, seed: int | None,
                     sampler: str, fn: Callable[[dict[str, Tensor]], Any]) -> list[Any]:
@@ -229,14 +228,15 @@ class PosteriorPredictive:
         rows = max(1, CHUNK_ELEMENTS // (S * width))
         out = []
         with torch.inference_mode():
-            weights = self._weights_for(S, seed) if self._choose(sampler, n) == "weights" \
+            weights = self._weights_for(S, seed) if self._choose(sampler) == "weights" \
                 else None
+            base = int(torch.randint(0, 2**62, (1,), generator=gen))  # one per call
             for start in range(0, max(n, 1), rows):
                 xc = Xt[start:start + rows]
                 if weights is not None:
                     logits = self.net_(weights, xc, train=False)
                 else:
-                    logits = self._logits_local(xc, S, gen)
+                    logits = self._logits_local(xc, S, base)
                 out.append(fn(logits))
         return out
 
