@@ -574,3 +574,27 @@ def test_an_offline_explanation_resolves_its_person_once(monkeypatch: pytest.Mon
     e = explain_point(b, [conv], "c", 2, surrogates=ss)
     assert e.decision.behaviour == "Answer|INDIVIDUAL" and e.addressee_slot == "part_1"
     assert calls == ["Answer"]
+
+
+def test_small_talk_the_robot_answers_is_not_called_a_question() -> None:
+    """The runtime answers small talk and offers too (pending_question), but they ask
+    nothing: the text says the person spoke to the robot and the robot answers that turn."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import whom_facts
+    from hibridge.features import ConversationState
+    from hibridge.runtime.addressee import ANSWERED
+
+    state = ConversationState("robot", ["left", "right"])
+    state.update(Turn(0, "left", "right", "Comment", 0.0, 1.0))
+    state.update(Turn(1, "right", "left", "Comment", 1.2, 1.4))
+    state.update(Turn(2, "left", "robot", "Small Talk", 1.5, 2.5))
+    x = state.features()
+    top = (("Answer|INDIVIDUAL", 0.8), ("Answer|ALL", 0.2))
+    e = Explanation(Decision(0.9, True, "Answer|INDIVIDUAL", top, 0.5, 0.0), "addressee-first",
+                    (), ("left", "right"), NAMES, extras={"x": [float(v) for v in x]},
+                    addressee_slot="part_1", addressee_rule=ANSWERED)
+    (fact,) = whom_facts(e)
+    assert fact.text == ("the left participant spoke to the robot in the last turn (small "
+                         "talk), and the robot answers that turn")
+    assert all(c.holds(x) for c in fact.conditions)
+    assert any(c.features == ("seq_chunk_addressee_5_ROBOT",) for c in fact.conditions)

@@ -536,6 +536,11 @@ def _addressee_at(x: Sequence[float], k: int) -> str | None:
     return None
 
 
+#: The acts said as "asked the question the robot answers" (the runtime also answers small
+#: talk and offers, :data:`hibridge.runtime.generation.QUESTION_ACTS`, which ask nothing).
+_ASKING_ACTS = frozenset({"Factual Question", "Opinion Question", "Follow Up"})
+
+
 def whom_facts(explanation: Explanation) -> list[Fact]:
     """Why this person (INDIVIDUAL decisions): the runtime's rule and the addressed person's
     own features (their last turn, whom they addressed, how long since they spoke)."""
@@ -552,12 +557,23 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
     mine = [k for k in range(WINDOW) if _flag(x, f"seq_chunk_speaker_{k}_{slot}")]
     last = max(mine) if mine else None
     if rule == ADDRESSED_ROBOT or (rule == ANSWERED and mine):
+        answers = ""
         if rule == ANSWERED:
             # the question answered: their latest question in the window (a turn ending in
             # "?" counts too, which the features do not show: then their latest turn)
             k = max([j for j in mine if _act_at(x, j) in QUESTION_ACTS] or mine)
             conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5)]
-            text = f"{who} asked the question the robot answers, {_when(k)}"
+            if _act_at(x, k) in _ASKING_ACTS:
+                text = f"{who} asked the question the robot answers, {_when(k)}"
+            else:
+                # small talk, an offer (or a turn ending in "?"): what the runtime answers
+                # (generation.pending_question) is a turn to the robot, the group or nobody
+                to = _addressee_at(x, k)
+                if to in ("ROBOT", ALL):
+                    conds.append(Condition((f"seq_chunk_addressee_{k}_{to}",), ">", 0.5))
+                target = {"ROBOT": " to the robot", ALL: " to the whole group"}.get(to, "")
+                text = f"{who} spoke{target} {_when(k)}"
+                answers = ", and the robot answers that turn"
         else:
             k = max(k for k in mine if _flag(x, f"seq_chunk_addressee_{k}_ROBOT"))
             conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5),
@@ -572,7 +588,7 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
             text += ago_text
             conds += conds_t
             last = None  # said already
-        facts.append(Fact(text, tuple(conds), "whom"))
+        facts.append(Fact(text + answers, tuple(conds), "whom"))
     else:
         out_col = f"global_out_degree_{SPEAKER_VALUES.index(slot)}"
         mine_s = _value(x, out_col)
