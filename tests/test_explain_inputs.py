@@ -332,7 +332,7 @@ def test_timing_summaries_are_hand_computed_from_the_window() -> None:
         ("the last turn had taken more than 25.0% of all the speaking time so far (it took "
          "16.0%)")
     assert phrase(step("last_turn_share", 0.0, 0.25), NAMES, present=[0.0] * 6) == \
-        "nobody had spoken yet"
+        "nobody has spoken yet"
     assert condition_phrase(step("last_turn_vs_recent", 1.6, 1.3), True, NAMES) == (
         "the last turn had lasted at most 1.3 times as long as the recent turns on average "
         "(it lasted 1.6 times)")

@@ -88,7 +88,7 @@ def test_names_as_the_user_calls_them() -> None:
 
 def test_missing_window_position_is_not_called_usual() -> None:
     s = step("seq_chunk_duration_1", 0.0)
-    assert phrase(s, NAMES, present=[0, 0, 1, 1, 1, 1]) == "there had not been five turns yet"
+    assert phrase(s, NAMES, present=[0, 0, 1, 1, 1, 1]) == "there have not been five turns yet"
 
 
 def hand_explanation(flat: bool = False) -> Explanation:
@@ -327,7 +327,7 @@ def test_user_hierarchy_with_participants_names_the_person() -> None:
 
 def test_first_turn_phrase() -> None:
     s = step("seq_chunk_silence_5", 0.0)
-    assert phrase(s, NAMES, present=[0] * 6) == "nobody had spoken yet"
+    assert phrase(s, NAMES, present=[0] * 6) == "nobody has spoken yet"
 
 
 def test_a_one_leaf_tree_for_whom_is_said_as_always() -> None:
@@ -363,36 +363,37 @@ def test_a_one_leaf_tree_for_whom_is_said_as_always() -> None:
 
 def test_turns_and_amounts_that_have_not_happened_are_said_so() -> None:
     """A split on a window turn the conversation has not had, or on an amount that is 0 because
-    nothing happened yet, is said as such ("nobody had spoken yet"), not as "the last turn was
+    nothing happened yet, is said as such ("nobody has spoken yet"), not as "the last turn was
     not a comment" or "0.0 s in all"; its fact also states the absence."""
     from hibridge.explain.narrate import step_fact
 
     one_turn = [0, 0, 0, 0, 0, 1]
     s = step("seq_chunk_utterance_type_4_Comment", 0.0)
-    assert phrase(s, NAMES, present=one_turn) == "there had not been two turns yet"
+    assert phrase(s, NAMES, present=one_turn) == "there have not been two turns yet"
     fact = step_fact(s, NAMES, one_turn)
     assert [c.features for c in fact.conditions] == [("seq_chunk_utterance_type_4_Comment",),
                                                      ("seq_chunk_present_4",)]
     assert phrase(step("seq_chunk_addressee_5_ROBOT", 0.0), NAMES, present=[0] * 6) == \
-        "nobody had spoken yet"
-    assert phrase(step("global_out_degree_0", 0.0, 0.5), NAMES) == "the robot had not spoken yet"
+        "nobody has spoken yet"
+    assert phrase(step("global_out_degree_0", 0.0, 0.5), NAMES) == "the robot has not spoken yet"
     assert phrase(step("global_time_edge_1_2", 0.0, 0.2), NAMES) == \
-        "the left participant had not spoken to the right participant yet"
+        "the left participant has not spoken to the right participant yet"
     x = np.zeros(len(FEATURE_NAMES))
     x[FEATURE_INDEX["global_out_degree_1"]] = 3.08  # only the left participant has spoken
     spread = step("human_spread", 0.0, 0.3)
     assert phrase(spread, NAMES, x=x) == "only one person has spoken so far"
     assert step_fact(spread, NAMES, None, x).conditions[-1].holds(x)
     shared = step("share_addressed_1", 0.0, 0.9)
-    assert phrase(shared, NAMES, x=x) == "nobody had been spoken to yet"
+    assert phrase(shared, NAMES, x=x) == "nobody has been spoken to yet"
     assert all(c.holds(x) for c in step_fact(shared, NAMES, None, x).conditions)
 
 
 def test_a_reason_said_in_the_same_words_is_given_once() -> None:
     """At a first decision, splits on different columns of the turn not had yet (whom it was
-    addressed to, whether it was an answer) are all "nobody had spoken yet": one reason, said
-    once, and the next distinct one takes its place; the What paragraph does not repeat a
-    reason of the Who paragraph. The facts are the reasons said."""
+    addressed to, whether it was an answer) are all "nobody has spoken yet", and it implies every
+    other "not yet" (nobody spoken to, fewer than two turns): one reason, in one tense, said
+    once ("nobody has spoken yet and nobody had spoken yet" was said before); the What
+    paragraph gives it as the same reason. The facts are the reasons said."""
     from hibridge.explain.paths import DecisionPath
 
     who = (step("seq_chunk_addressee_5_ROBOT", 0.0, decrease=0.3, depth=0),
@@ -415,20 +416,19 @@ def test_a_reason_said_in_the_same_words_is_given_once() -> None:
     assert n.text.splitlines()[:2] == [
         "Who? The robot speaks now (its model gives 99% for speaking; it speaks at 50% or "
         "more). The robot speaks to everyone (the left participant and the right "
-        "participant). It addresses the group rather than one person because nobody had "
-        "spoken yet and nobody had spoken to the left participant yet.",
-        "What? It will start a new topic by asking a question. Its model chose this because "
-        "the robot had not spoken yet and there had not been two turns yet."]
+        "participant). It addresses the group rather than one person because nobody has "
+        "spoken yet.",
+        "What? It will start a new topic by asking a question. Its model chose this for the "
+        "same reason: nobody has spoken yet."]
     assert [(f.text, f.conditions[0].features) for f in n.facts] == [
-        ("nobody had spoken yet", ("seq_chunk_addressee_5_ROBOT",)),
-        ("nobody had spoken to the left participant yet", ("global_in_degree_1",)),
-        ("the robot had not spoken yet", ("global_out_degree_0",)),
-        ("there had not been two turns yet", ("seq_chunk_silence_4",))]
+        ("nobody has spoken yet", ("seq_chunk_addressee_5_ROBOT",))]
     x = np.zeros(len(FEATURE_NAMES))
     assert all(c.holds(x) for f in n.facts for c in f.conditions)
     paper = TemplateNarrator(style="paper").narrate(e).text.splitlines()
-    assert paper[1] == ("The robot decided to address both participants because nobody had "
-                        "spoken yet and nobody had spoken to the left participant yet.")
+    assert paper[1] == ("The robot decided to address both participants because nobody has "
+                        "spoken yet.")
+    assert paper[4] == ("The robot decided to start a new topic by asking a question for the "
+                        "same reason: nobody has spoken yet.")
 
 
 def test_reasons_about_one_turn_share_its_subject_and_names_keep_their_case() -> None:

@@ -195,11 +195,13 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
     text = phrase(step, names, present, x)
     conds = [step.condition()]
     fam, args = _parse(step.feature)
-    if _absent(step, present) is not None:
+    if text == _NOTHING_YET and _no_turn_yet(present):
+        conds.append(Condition((f"seq_chunk_present_{WINDOW - 1}",), "<=", 0.5))
+    elif _absent(step, present) is not None:
         conds.append(Condition((f"seq_chunk_present_{_window_k(fam, args)}",), "<=", 0.5))
     elif step.value == 0 and fam in _NONE_YET:
         conds.append(Condition((step.feature,), "==", 0.0))
-        if text == "nobody had been spoken to yet":
+        if text == "nobody has been spoken to yet":
             conds.append(Condition(tuple(f"global_in_degree_{i}"
                                          for i in range(len(SPEAKER_VALUES))), "==", 0.0))
     elif fam == "human_spread" and text.startswith(("nobody", "only one")):
@@ -294,8 +296,27 @@ def _absent(step: PathStep, present: Sequence[float] | None) -> str | None:
     if k is None or present is None or k >= len(present) or present[k] >= 0.5:
         return None
     n = _turns_ago(k)
-    return ("nobody had spoken yet" if n == 1
-            else f"there had not been {_NUMBER_WORDS[n - 1]} turns yet")
+    return (_NOTHING_YET if n == 1
+            else f"there have not been {_NUMBER_WORDS[n - 1]} turns yet")
+
+
+#: Before the first turn, every amount that is 0 and every turn not had is this one reason.
+_NOTHING_YET = "nobody has spoken yet"
+
+
+def _no_turn_yet(present: Sequence[float] | None) -> bool:
+    """Whether the conversation has had no turn at all (its last window turn is absent)."""
+    return present is not None and len(present) > 0 and present[-1] < 0.5
+
+
+def _zero_yet(step: PathStep) -> bool:
+    """A split whose words at the first decision would be another "not yet" (an amount that
+    is 0, "fewer than three turns"), which "nobody has spoken yet" implies."""
+    fam, _ = _parse(step.feature)
+    if fam == "present" or fam.startswith("last_turn_"):
+        return step.went_left or fam != "present"
+    return step.value == 0 and (fam in _NONE_YET or fam in (
+        "humans_spoken", "human_share", "human_spread"))
 
 
 def _none_yet(fam: str, args: Sequence[str], names: Mapping[str, str] | None,
@@ -308,14 +329,14 @@ def _none_yet(fam: str, args: Sequence[str], names: Mapping[str, str] | None,
         return "nobody has spoken yet"
     if fam == "time_edge":
         i, j = (person(SPEAKER_VALUES[int(a)], names) for a in args)
-        return f"{i} had not spoken to {j} yet"
+        return f"{i} has not spoken to {j} yet"
     who = person(SPEAKER_VALUES[int(args[0])], names)
     if fam == "share_addressed" and x is not None and sum(
             value_of(x, f"global_in_degree_{i}") for i in range(len(SPEAKER_VALUES))) == 0:
-        return "nobody had been spoken to yet"
+        return "nobody has been spoken to yet"
     if fam in ("in_degree", "share_addressed"):
-        return f"nobody had spoken to {who} yet"
-    return f"{who} had not spoken yet"
+        return f"nobody has spoken to {who} yet"
+    return f"{who} has not spoken yet"
 
 
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
@@ -325,6 +346,8 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
     fam, args = _parse(step.feature)
     on = not step.went_left  # one-hot flags split at 0.5: right = the flag is set
     absent = _absent(step, present)
+    if _no_turn_yet(present) and (absent is not None or _zero_yet(step)):
+        return _NOTHING_YET  # implies every other "not yet": said once, in those words
     if absent is not None:
         return absent
     if fam == "speaker":
@@ -390,7 +413,7 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
             f"{person(slot, names)}, {_RANK_WORDS[rank]},"
         return f"{who} has had {v} of the speaking time so far ({bound})"
     if fam.startswith("last_turn_") and present is not None and present[-1] < 0.5:
-        return "nobody had spoken yet"
+        return _NOTHING_YET
     if fam == "human_spread" and x is not None and value_of(x, "humans_spoken") < 2:
         return _none_yet("humans_spoken", [], names, x)
     if fam in _WHOLE:
@@ -659,7 +682,7 @@ def _top(steps: Iterable[PathStep], k: int, used: Sequence[PathStep] = (),
          words: Callable[[PathStep], str] | None = None) -> list[PathStep]:
     """The ``k`` most informative steps that hold, none on a feature of ``used`` or of
     another one chosen, and (with ``words``, how each is said) none said in the same words:
-    splits on different columns of a turn not had yet are all "nobody had spoken yet", which
+    splits on different columns of a turn not had yet are all "nobody has spoken yet", which
     is one reason, not two."""
     out: list[PathStep] = []
     seen = {s.feature for s in used}
@@ -843,7 +866,10 @@ class TemplateNarrator:
         what_paths = [] if e.flat else self._what_paths(e)
         who = sentence(addressee_phrase(addr, names, e.addressee_slot),
                        [*facts["whom"], *facts["who"]], who_paths)
-        what = sentence(act_phrase(act), facts["what"], what_paths)
+        same = self._same_reasons(e)
+        what = (f"{lead} {act_phrase(act)} for the same reason: {_join(same)}."
+                + self._disagreement(what_paths, e)[0] if same and not facts["what"] else
+                sentence(act_phrase(act), facts["what"], what_paths))
         return f"{WHO_HEADING}\n{who}\n\n{WHAT_HEADING}\n{what}"
 
     # -- for a person ---------------------------------------------------------------------
@@ -895,8 +921,11 @@ class TemplateNarrator:
         what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
         reasons = _join([f.text for f in facts["what"]])
         what_paths = [] if e.flat else self._what_paths(e)  # a flat tree: said under Who?
+        same = self._same_reasons(e)
         if reasons:
             what += f" Its model chose this because {reasons}."
+        elif same:
+            what += f" Its model chose this for the same reason: {_join(same)}."
         elif all(p.agrees for p in what_paths) and (not e.flat or e.paths[0].agrees):
             what += " The simplified rules give no reason that holds at this moment."
         what += self._disagreement(what_paths, e)[0]
@@ -926,6 +955,18 @@ class TemplateNarrator:
                                   f"no reason that holds at this moment.")
         return Narration(text=text, source=self.source, facts=tuple(facts),
                          stated=self.stated(e))
+
+    def _same_reasons(self, e: Explanation) -> list[str]:
+        """The reasons of Who? that the (agreeing) paths deciding what to say give too, in the
+        same words ("nobody has spoken yet" at a first decision): said again as "the same
+        reason" rather than "no reason"."""
+        if e.flat:
+            return []
+        who = {f.text for f in self.facts(e)["who"]}
+        words = self._words(e)
+        return list(dict.fromkeys(
+            t for p in self._what_paths(e) if p.agrees for st in p.steps
+            if st.holds and (t := words(st)) in who))
 
     def _always(self, e: Explanation) -> bool:
         """Whether every tree deciding whom is a single leaf that makes the decision's choice
