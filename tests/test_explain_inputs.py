@@ -271,8 +271,8 @@ def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> No
               "people"),
              ("group_addressee_human_5", 1.0, "the last turn was addressed to Chiara alone"),
              # a follow-up question is its own leaf: the words must not call it "not a question"
-             ("group_act_5_Question", 1.0, "the last turn was a question (other than a follow-up), "
-              "an offer or small talk"),
+             ("group_act_5_Question", 1.0, "the last turn was an opening question, offer or "
+              "small talk"),
              ("group_act_5_Answer", 0.0, "the last turn was not an answer")]
     for feature, v, expected in cases:
         s = PathStep(node=0, feature=feature, value=v, threshold=0.5, went_left=v <= 0.5,
@@ -280,6 +280,9 @@ def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> No
         f = step_fact(s, NAMES, None, x)
         assert f.text == expected and not IDENTIFIER.search(f.text)
         assert all(c.holds(x) for c in f.conditions)
+    # negated beside "it was a follow-up question", it must not read "not a question"
+    assert phrase(PathStep(0, "group_act_5_Question", 0.0, 0.5, True, False), NAMES) == \
+        "the last turn was not an opening question, offer or small talk"
     # naming the speaker claims their own flag, which the data must show
     named = step_fact(PathStep(0, "group_speaker_human_5", 1.0, 0.5, False, False), NAMES,
                       None, x)

@@ -157,7 +157,9 @@ ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree", "share_sp
                                 "share_addressed", "human_share", "humans_spoken",
                                 "human_spread", "group_addressee_human"})
 #: The leaves a grouped act flag stands for, in words (hibridge.features.GROUP_LEAVES).
-_GROUP_NOUN = {"Question": "a question (other than a follow-up), an offer or small talk",
+#: "Question" is the leaf that starts a new topic; "not a question (other than a follow-up)"
+#: read as a contradiction beside "it was a follow-up question", so it is named for what it is.
+_GROUP_NOUN = {"Question": "an opening question, offer or small talk",
                "Answer": "an answer",
                "Acknowledgement": "an opinion or a comment"}
 
