@@ -326,8 +326,8 @@ def test_no_condition_on_a_participant_who_does_not_exist() -> None:
         "Why not the runner-up? The next most likely choice, at 30% against 50%, was to "
         "address one participant on their own and continue the current topic by asking a "
         "follow-up question. Its simplified rules would have chosen it if the right "
-        "participant had spoken to the left participant for more than 20.5 s in all (it was "
-        "3.0 s).")
+        "participant had spoken to the left participant, alone or with the group, for more "
+        "than 20.5 s in all (it was 3.0 s).")
     assert [(s.step.feature, s.needed) for s in joint_counterfactual(
         ss, x, RUNNER_UP, humans=2).splits] == [(EDGE_21, "right")]
     # seconds are bounded by those spoken so far: 17.5 + 3 = 20.5 s cannot exceed 20.5 s

@@ -153,8 +153,8 @@ def test_a_tree_on_the_summaries_predicts_and_renders_from_raw_rows() -> None:
      "than 45.0%)"),
     ("share_spoken_0", 0.2, 0.25, "the robot has had 20.0% of the speaking time so far (at "
      "most 25.0%)"),
-    ("share_addressed_2", 0.2, 0.3, "Luca has been spoken to for 20.0% of the time anyone "
-     "was addressed (at most 30.0%)"),
+    ("share_addressed_2", 0.2, 0.3, "Luca has been spoken to, alone or with the group, for "
+     "20.0% of the time anyone was addressed (at most 30.0%)"),
     ("humans_spoken", 2.0, 1.5, "2 people have spoken so far"),
     ("human_share_first", 0.6, 0.5, "Chiara, the person who has spoken most, has had 60.0% "
      "of the speaking time so far (more than 50.0%)"),

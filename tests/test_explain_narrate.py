@@ -65,9 +65,11 @@ def step(feature: str, value: float, thr: float = 0.5, decrease: float = 0.1,
      "0.5 s)"),
     ("seq_chunk_duration_5", 1.6, 1.59, "the last turn lasted 1.60 s (more than 1.59 s)"),
     ("global_time_edge_0_2", 12.0, 20.0,
-     "the robot had spoken to the right participant for 12.0 s in all (at most 20.0 s)"),
+     "the robot had spoken to the right participant, alone or with the group, for 12.0 s in all "
+     "(at most 20.0 s)"),
     ("global_in_degree_0", 80.0, 41.5,
-     "the robot had been spoken to for 80.0 s in all (more than 41.5 s)"),
+     "the robot had been spoken to, alone or with the group, for 80.0 s in all (more than "
+     "41.5 s)"),
     ("global_out_degree_1", 30.0, 30.5,
      "the left participant had spoken for 30.0 s in all (at most 30.5 s)"),
 ])
@@ -123,13 +125,13 @@ def test_paper_text_hand_checked() -> None:
     assert n.text.splitlines() == [
         WHO_HEADING,
         "The robot decided to address both participants because the right participant had "
-        "been spoken to for 41.0 s in all (more than 30.5 s) and the turn four turns ago was "
-        "addressed to the whole group.",
+        "been spoken to, alone or with the group, for 41.0 s in all (more than 30.5 s) and the "
+        "turn four turns ago was addressed to the whole group.",
         "",
         WHAT_HEADING,
         "The robot decided to continue the current topic by asking a follow-up question because "
-        "the robot had been spoken to for 80.0 s in all (more than 12.2 s) and the right "
-        "participant had just spoken.",
+        "the robot had been spoken to, alone or with the group, for 80.0 s in all (more than "
+        "12.2 s) and the right participant had just spoken.",
     ]
     assert WHO_HEADING == "How did the robot decide who to address?"
     assert WHAT_HEADING == "How did the robot decide what to say?"
@@ -147,11 +149,11 @@ def test_person_text_hand_checked() -> None:
         "The "
         "robot speaks to everyone (the left participant and the right participant). It "
         "addresses the group rather than one person because the right participant had been "
-        "spoken to for 41.0 s in all (more than 30.5 s) and the turn four turns ago was "
-        "addressed to the whole group.",
+        "spoken to, alone or with the group, for 41.0 s in all (more than 30.5 s) and the turn "
+        "four turns ago was addressed to the whole group.",
         "What? It will continue the current topic by asking a follow-up question. Its model "
-        "chose this because the robot had been spoken to for 80.0 s in all (more than 12.2 s) "
-        "and the right participant had just spoken.",
+        "chose this because the robot had been spoken to, alone or with the group, for 80.0 s "
+        "in all (more than 12.2 s) and the right participant had just spoken.",
         "Why not the runner-up? The next most likely choice, at 20% against 60%, was to address "
         "both participants and respond with an answer.",
     ]
@@ -177,7 +179,8 @@ def test_disagreeing_head_is_said_plainly_and_unmet_steps_are_not_reasons() -> N
     e = replace(e, paths=(bad, *e.paths[1:]))
     need = ("On whether to address the group or one person, its simplified rules disagree "
             "with its model here: they would make its choice only if the right participant had "
-            "been spoken to for more than 30.5 s in all (it was 20.0 s).")
+            "been spoken to, alone or with the group, for more than 30.5 s in all (it was "
+            "20.0 s).")
     for style in ("person", "paper"):
         n = TemplateNarrator(style=style).narrate(e)
         who = [ln for ln in n.text.splitlines()
@@ -598,3 +601,26 @@ def test_small_talk_the_robot_answers_is_not_called_a_question() -> None:
                          "talk), and the robot answers that turn")
     assert all(c.holds(x) for c in fact.conditions)
     assert any(c.features == ("seq_chunk_addressee_5_ROBOT",) for c in fact.conditions)
+
+
+def test_seconds_spoken_to_a_person_say_that_turns_to_the_group_count() -> None:
+    """A turn to the whole group feeds the edge from its speaker to everyone and everyone's
+    in-degree (hibridge.features): "Lucia had spoken to Greta for 1.86 s" was said of a turn
+    Lucia put to the group (mall-00003 after turn 13)."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import condition_phrase
+    from hibridge.features import ConversationState
+    from hibridge.taxonomy import ALL
+
+    state = ConversationState("robot", ["left", "right"])
+    state.update(Turn(0, "left", ALL, "Follow Up", 1.0, 2.86))
+    state.update(Turn(1, "right", "robot", "Comment", 3.0, 3.5))
+    x = state.features()
+    assert x[FEATURE_INDEX["global_time_edge_1_2"]] == pytest.approx(1.86)  # never to right
+    s = step("global_time_edge_1_2", float(x[FEATURE_INDEX["global_time_edge_1_2"]]), 1.95)
+    assert condition_phrase(s, False, NAMES) == (
+        "the left participant had spoken to the right participant, alone or with the group, "
+        "for more than 1.95 s in all (it was 1.86 s)")
+    s = step("global_in_degree_2", float(x[FEATURE_INDEX["global_in_degree_2"]]), 1.0)
+    assert phrase(s, NAMES) == ("the right participant had been spoken to, alone or with the "
+                                "group, for 1.9 s in all (more than 1.0 s)")

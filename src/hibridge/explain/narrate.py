@@ -241,6 +241,9 @@ def family(feature: str) -> str:
 # Feature phrases (every phrase states a condition that holds at the point)
 # --------------------------------------------------------------------------------------
 
+#: A turn to the whole group counts towards every edge from its speaker and every in-degree
+#: (hibridge.features): "spoken to Greta" alone would claim turns that never addressed her.
+_WITH_GROUP = ", alone or with the group,"
 #: Sentences about one participant's numeric input, as it is (:func:`phrase`; ``bound``: the
 #: split's side, e.g. "at most 20%") and as it would have had to be
 #: (:func:`condition_phrase`; ``bound``: "at most" / "more than", ``t`` the threshold), with
@@ -248,12 +251,15 @@ def family(feature: str) -> str:
 _ONE_SLOT: dict[str, tuple[str, str]] = {
     "share_spoken": ("{who} has had {v} of the speaking time so far ({bound})",
                      "{who} had had {bound} {t} of the speaking time (it is {v})"),
-    "share_addressed": ("{who} has been spoken to for {v} of the time anyone was addressed "
-                        "({bound})",
-                        "{who} had been spoken to for {bound} {t} of the time anyone was "
+    "share_addressed": ("{who} has been spoken to, alone or with the group, for {v} of the "
+                        "time anyone was addressed ({bound})",
+                        "{who} had been spoken to, alone or with the group, for {bound} {t} "
+                        "of the time anyone was "
                         "addressed (it is {v})"),
-    "in_degree": ("{who} had been spoken to for {v} in all ({bound})",
-                  "{who} had been spoken to for {bound} {t} in all (it was {v})"),
+    "in_degree": ("{who} had been spoken to, alone or with the group, for {v} in all "
+                  "({bound})",
+                  "{who} had been spoken to, alone or with the group, for {bound} {t} in all "
+                  "(it was {v})"),
     "out_degree": ("{who} had spoken for {v} in all ({bound})",
                    "{who} had spoken for {bound} {t} in all (it was {v})"),
 }
@@ -427,7 +433,8 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         return f"the pause before {_turn_ref(k)} was {v} ({bound})"
     if fam == "time_edge":
         i, j = (SPEAKER_VALUES[int(a)] for a in args)
-        return f"{person(i, names)} had spoken to {person(j, names)} for {v} in all ({bound})"
+        return (f"{person(i, names)} had spoken to {person(j, names)}{_WITH_GROUP} for {v} in "
+                f"all ({bound})")
     return "of the recent course of the conversation"
 
 
@@ -461,7 +468,7 @@ def condition_phrase(step: PathStep, go_left: bool,
         return f"the pause before {_turn_ref(int(args[0]))} had been {bound} {t} (it was {v})"
     if fam == "time_edge":
         i, j = (person(SPEAKER_VALUES[int(a)], names) for a in args)
-        return f"{i} had spoken to {j} for {bound} {t} in all (it was {v})"
+        return f"{i} had spoken to {j}{_WITH_GROUP} for {bound} {t} in all (it was {v})"
     return f"the conversation had been different ({bound} {t})"
 
 
