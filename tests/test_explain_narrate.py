@@ -624,3 +624,24 @@ def test_seconds_spoken_to_a_person_say_that_turns_to_the_group_count() -> None:
     s = step("global_in_degree_2", float(x[FEATURE_INDEX["global_in_degree_2"]]), 1.0)
     assert phrase(s, NAMES) == ("the right participant had been spoken to, alone or with the "
                                 "group, for 1.9 s in all (more than 1.0 s)")
+
+
+def test_a_flat_tree_whose_reasons_are_under_who_does_not_say_no_reason() -> None:
+    """One tree decides both whom and what in a flat model: when Who? has given all its
+    reasons, What? says so instead of "the simplified rules give no reason" (mall flat,
+    mall-00012 after turn 24)."""
+    from hibridge.explain.paths import DecisionPath
+
+    steps = (step("seq_chunk_addressee_5_ROBOT", 1.0, decrease=0.3, depth=0),
+             step("global_in_degree_0", 30.0, 12.25, decrease=0.2, depth=1))
+    top = (("Answer|INDIVIDUAL", 0.8), ("Statement|INDIVIDUAL", 0.1))
+    d = Decision(0.99, True, "Answer|INDIVIDUAL", top, 0.4, 0.01)
+    p = DecisionPath("SPEAK", "ANSWER/INDIVIDUAL", "Answer|INDIVIDUAL", steps, 9,
+                     "ANSWER/INDIVIDUAL")
+    e = Explanation(d, "flat", (p,), ("left", "right", "robot"), NAMES)
+    same = ("The same simplified rules decide what it says and whom it addresses, for the "
+            "reasons given above.")
+    what = TemplateNarrator().narrate(e).text.splitlines()[1]
+    assert what == f"What? It will respond with an answer. {same}"
+    paper = TemplateNarrator(style="paper").narrate(e).text.splitlines()
+    assert paper[4] == f"The robot decided to respond with an answer. {same}"

@@ -740,6 +740,12 @@ def _merge_subjects(facts: Sequence[Fact]) -> list[Fact]:
     return out
 
 
+#: What? of a flat model when its one tree's reasons were all given under Who? (the same
+#: tree decides both: "no reason that holds" was said right after those reasons).
+_FLAT_BOTH = ("The same simplified rules decide what it says and whom it addresses, for the "
+              "reasons given above")
+
+
 class TemplateNarrator:
     """Offline narrator (the default): deterministic, instant, no network.
 
@@ -878,6 +884,8 @@ class TemplateNarrator:
         same = self._same_reasons(e)
         what = (f"{lead} {act_phrase(act)} for the same reason: {_join(same)}."
                 + self._disagreement(what_paths, e)[0] if same and not facts["what"] else
+                f"{lead} {act_phrase(act)}. {_FLAT_BOTH}."
+                if e.flat and e.paths[0].agrees and facts["who"] and not facts["what"] else
                 sentence(act_phrase(act), facts["what"], what_paths))
         return f"{WHO_HEADING}\n{who}\n\n{WHAT_HEADING}\n{what}"
 
@@ -935,6 +943,8 @@ class TemplateNarrator:
             what += f" Its model chose this because {reasons}."
         elif same:
             what += f" Its model chose this for the same reason: {_join(same)}."
+        elif e.flat and e.paths[0].agrees and facts["who"]:
+            what += f" {_FLAT_BOTH}."
         elif all(p.agrees for p in what_paths) and (not e.flat or e.paths[0].agrees):
             what += " The simplified rules give no reason that holds at this moment."
         what += self._disagreement(what_paths, e)[0]
