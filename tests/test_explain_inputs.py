@@ -188,6 +188,19 @@ def test_rank_is_named_only_when_one_person_holds_it() -> None:
     assert not all(c.holds(point(spoken=(10.0, 5.0, 30.0, 0.0))) for c in f1.conditions[1:])
 
 
+def test_the_most_of_one_person_is_said_as_only_one_person() -> None:
+    """"Com, the person who has spoken most" when only Com (and the robot) had spoken
+    (SPRING dialogue_04 after turn 2): it is "only one person has spoken so far", checked."""
+    x = point(spoken=(30.0, 5.0, 0.0, 0.0))  # the robot and Chiara only
+    s = step("human_share_first", value_of(x, "human_share_first"), 0.028)
+    assert phrase(s, NAMES, x=x) == ("only one person has spoken so far, Chiara, with 14.3% "
+                                     "of the speaking time (more than 2.8%)")
+    f = step_fact(s, NAMES, None, x)
+    assert ("humans_spoken",) in [c.features for c in f.conditions]
+    assert all(c.holds(x) for c in f.conditions)
+    assert not all(c.holds(point(spoken=(30.0, 5.0, 1.0, 0.0))) for c in f.conditions)
+
+
 @pytest.mark.parametrize(("feature", "value", "thr", "left", "expected"), [
     ("share_spoken_1", 0.6, 0.45, True, "Chiara had had at most 45.0% of the speaking time "
      "(it is 60.0%)"),

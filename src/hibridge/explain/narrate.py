@@ -175,6 +175,11 @@ def _human_at(x: Sequence[float] | None, family_: str, k: int) -> str | None:
     return None
 
 
+def _only_one(x: Sequence[float] | None) -> bool:
+    """Whether exactly one human has spoken so far at the raw point ``x``."""
+    return x is not None and value_of(x, "humans_spoken") == 1
+
+
 def _people(n: int) -> str:
     return "nobody" if n == 0 else "1 person" if n == 1 else f"{n} people"
 
@@ -225,6 +230,8 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
         if said == 2:
             conds.append(Condition(("humans_spoken",), ">=", 1.0))
     elif fam == "human_share" and x is not None:
+        if text.startswith("only one person"):
+            conds.append(Condition(("humans_spoken",), "==", 1.0))
         slot = _ranked_slot(x, _RANKS[args[0]])
         if slot is not None:
             own = f"share_spoken_{SPEAKER_VALUES.index(slot)}"
@@ -414,6 +421,10 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         if x is not None and value_of(x, "humans_spoken") < 2:
             return _none_yet("humans_spoken", [], names, x)
         return f"fewer than {_NUMBER_WORDS[_RANKS[args[0]]]} people have spoken so far"
+    if fam == "human_share" and _only_one(x) and _ranked_slot(x, 0) is not None:
+        # "the person who has spoken most" of one person (README: "only one person ...")
+        return (f"only one person has spoken so far, {person(_ranked_slot(x, 0), names)}, "
+                f"with {v} of the speaking time ({bound})")
     if fam == "human_share":
         rank = _RANKS[args[0]]
         slot = _ranked_slot(x, rank) if x is not None else None
