@@ -645,3 +645,21 @@ def test_a_flat_tree_whose_reasons_are_under_who_does_not_say_no_reason() -> Non
     assert what == f"What? It will respond with an answer. {same}"
     paper = TemplateNarrator(style="paper").narrate(e).text.splitlines()
     assert paper[4] == f"The robot decided to respond with an answer. {same}"
+
+
+def test_a_near_tie_is_not_shown_as_equal_percentages() -> None:
+    """0.199 against 0.203 was "at 20% against 20%" (SPRING dialogue_04 after turn 2): a
+    decimal more while they print the same, in the person text and the contrast's words."""
+    from dataclasses import replace
+
+    from hibridge.explain.narrate import percent_pair
+
+    assert percent_pair(0.199, 0.203) == ("19.9%", "20.3%")
+    assert percent_pair(0.2164, 0.2171) == ("21.6%", "21.7%")
+    assert percent_pair(0.2, 0.6) == ("20%", "60%") and percent_pair(0.5, 0.5) == ("50%", "50%")
+    e = hand_explanation()
+    top = (("Follow-up|ALL", 0.203), ("Answer|ALL", 0.199), ("Question|ALL", 0.1))
+    e = replace(e, decision=replace(e.decision, top=top))
+    assert TemplateNarrator().narrate(e).text.splitlines()[2] == (
+        "Why not the runner-up? The next most likely choice, at 19.9% against 20.3%, was to "
+        "address both participants and respond with an answer.")

@@ -36,7 +36,13 @@ import numpy as np
 from hibridge.errors import DataError
 from hibridge.explain.explanation import Explanation
 from hibridge.explain.inputs import TREE_FEATURES, TREE_INDEX, is_numeric, tree_inputs
-from hibridge.explain.narrate import act_phrase, addressee_phrase, condition_phrase, decision_parts
+from hibridge.explain.narrate import (
+    act_phrase,
+    addressee_phrase,
+    condition_phrase,
+    decision_parts,
+    percent_pair,
+)
 from hibridge.explain.paths import PathStep, display_label, leaf_routes, nearest_route
 from hibridge.explain.surrogates import SurrogateSet
 from hibridge.explain.trees import TreeModel
@@ -147,8 +153,9 @@ class Contrast:
             act, addr = decision_parts(behaviour)
             return f"{addressee_phrase(addr, dict(names or {}))} and {act_phrase(act)}"
 
-        base = (f"The robot chose to {what(self.chosen)} ({self.p_chosen:.0%}) rather than to "
-                f"{what(self.alternative)} ({self.p_alternative:.0%})")
+        p_c, p_a = percent_pair(self.p_chosen, self.p_alternative)
+        base = (f"The robot chose to {what(self.chosen)} ({p_c}) rather than to "
+                f"{what(self.alternative)} ({p_a})")
         if self.target_leaf is None:
             return base + ". " + NO_CHANGE
         if not self.splits:

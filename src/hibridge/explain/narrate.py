@@ -180,6 +180,16 @@ def _only_one(x: Sequence[float] | None) -> bool:
     return x is not None and value_of(x, "humans_spoken") == 1
 
 
+def percent_pair(a: float, b: float) -> tuple[str, str]:
+    """Two probabilities as percentages, with a decimal more while different values would
+    print the same ("at 20% against 20%" was 0.199 against 0.203: "19.9% against 20.3%")."""
+    for d in range(4):
+        sa, sb = f"{a:.{d}%}", f"{b:.{d}%}"
+        if sa != sb or a == b:
+            break
+    return sa, sb
+
+
 def _people(n: int) -> str:
     return "nobody" if n == 0 else "1 person" if n == 1 else f"{n} people"
 
@@ -1012,8 +1022,9 @@ class TemplateNarrator:
         act, addr = decision_parts(alt)
         alt_slot = (e.extras or {}).get("individual_slot") if addr == INDIVIDUAL else None
         alt_words = f"{addressee_phrase(addr, names, alt_slot)} and {act_phrase(act)}"
-        text = (f"Why not the runner-up? The next most likely choice, at {p_alt:.0%} against "
-                f"{d.top[0][1]:.0%}, was to {alt_words}.")
+        alt_p, top_p = percent_pair(p_alt, d.top[0][1])
+        text = (f"Why not the runner-up? The next most likely choice, at {alt_p} against "
+                f"{top_p}, was to {alt_words}.")
         facts: list[Fact] = []
         if c is not None and c.alternative == alt:
             if c.target_leaf is None:
