@@ -374,3 +374,19 @@ def test_version_3_files_without_the_timing_summaries_still_load(
     for name, tree in back.trees.items():
         assert tree.feature_names == TREE_FEATURES[:187]
         assert list(tree.predict(X)) == list(old.trees[name].predict(X))
+
+
+def test_a_threshold_that_rounds_to_zero_shows_its_digit() -> None:
+    """"took 22.9% of all the speaking time so far (more than 0.0%)" (SPRING dialogue_04
+    after turn 6) looked met by anything: a threshold under 0.1 of its unit is shown to one
+    significant digit, and stays what the tree compares."""
+    from hibridge.explain.inputs import format_pair
+
+    assert format_pair("last_turn_share", 0.229, 0.0003) == ("22.9%", "0.03%")
+    assert format_pair("last_turn_share", 0.074, 0.0009) == ("7.4%", "0.09%")
+    assert format_pair("seq_chunk_duration_5", 2.0, 0.04) == ("2.0 s", "0.04 s")
+    assert format_pair("seq_chunk_duration_5", 2.0, 0.25) == ("2.0 s", "0.2 s")
+    assert format_pair("last_turn_share", 0.229, 0.0) == ("22.9%", "0.0%")
+    s = step("last_turn_share", 0.229, 0.0003)
+    assert phrase(s, NAMES) == ("the last turn took 22.9% of all the speaking time so far "
+                                "(more than 0.03%)")

@@ -158,8 +158,15 @@ def format_value(name: str, v: float, digits: int | None = None) -> str:
 
 def format_pair(name: str, value: float, threshold: float) -> tuple[str, str]:
     """(value, threshold) in real units, with one more decimal when the shorter form would make
-    two different numbers look equal (``1.62 s`` vs ``1.64 s``, ``15.12%`` vs ``15.18%``)."""
+    two different numbers look equal (``1.62 s`` vs ``1.64 s``, ``15.12%`` vs ``15.18%``), and
+    a threshold under 0.1 of its unit to one significant digit (``0.04%``, not ``0.0%``)."""
     v, t = format_value(name, value), format_value(name, threshold)
+    u = unit_of(name)
+    shown = abs(float(threshold)) * (100.0 if u == "share" else 1.0)
+    if u in ("seconds", "share", "ratio") and 0.0 < shown < 0.1:
+        # "(more than 0.0%)" looks met by anything, and 0.06% is not "0.1%": one significant
+        # digit, as many decimals as that takes
+        t = format_value(name, threshold, min(5, -int(np.floor(np.log10(shown)))))
     if v == t and value != threshold and unit_of(name) in ("seconds", "share", "ratio"):
         d = 2
         while d < 5 and format_value(name, value, d) == format_value(name, threshold, d):
