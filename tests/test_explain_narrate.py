@@ -488,7 +488,7 @@ def test_whom_an_answer_goes_to_is_the_person_who_asked() -> None:
     (fact,) = whom_facts(e)
     # it ended 0.1 s of silence + right's 0.4 s turn ago
     assert fact.text == ("the left participant asked the question the robot answers, two "
-                         "turns ago (a factual question), 0.5 s ago")
+                         "turns (0.5 s) ago (a factual question)")
     assert all(c.holds(x) for c in fact.conditions)
 
 
@@ -663,3 +663,62 @@ def test_a_near_tie_is_not_shown_as_equal_percentages() -> None:
     assert TemplateNarrator().narrate(e).text.splitlines()[2] == (
         "Why not the runner-up? The next most likely choice, at 19.9% against 20.3%, was to "
         "address both participants and respond with an answer.")
+
+
+def test_whom_facts_say_ago_once_and_the_name_once() -> None:
+    """"two turns ago (a statement), 2.7 s ago" and "Greta was the last person to speak to
+    the robot, three turns ago (an opinion) and Greta last spoke in the last turn" (mall-00003
+    after turns 5 and 13): one "ago", and the person's second fact says "they"."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import whom_facts
+    from hibridge.features import ConversationState
+    from hibridge.runtime.addressee import ADDRESSED_ROBOT
+    from hibridge.taxonomy import ALL
+
+    def facts(turns: list[Turn]) -> tuple[list[str], np.ndarray]:
+        state = ConversationState("robot", ["left", "right"])
+        for t in turns:
+            state.update(t)
+        x = state.features()
+        top = (("Acknowledgement|INDIVIDUAL", 0.8), ("Answer|ALL", 0.2))
+        e = Explanation(Decision(0.9, True, "Acknowledgement|INDIVIDUAL", top, 0.5, 0.0),
+                        "addressee-first", (), ("left", "right"), NAMES,
+                        extras={"x": [float(v) for v in x]}, addressee_slot="part_1",
+                        addressee_rule=ADDRESSED_ROBOT)
+        fs = whom_facts(e)
+        assert all(c.holds(x) for f in fs for c in f.conditions)
+        return [f.text for f in fs], x
+
+    texts, _ = facts([Turn(0, "left", "robot", "Statement", 0.0, 1.0),
+                      Turn(1, "right", ALL, "Comment", 1.5, 2.7)])
+    assert texts == ["the left participant was the last person to speak to the robot, two "
+                     "turns (1.7 s) ago (a statement)"]
+    texts, _ = facts([Turn(0, "left", "robot", "Opinion", 0.0, 1.0),
+                      Turn(1, "right", ALL, "Comment", 1.5, 2.7),
+                      Turn(2, "left", ALL, "Comment", 3.0, 4.0)])
+    assert texts == ["the left participant was the last person to speak to the robot, three "
+                     "turns ago (an opinion); they last spoke in the last turn, to the whole "
+                     "group"]
+
+
+def test_not_to_the_group_nor_to_a_person_alone_is_said_as_what_it_was() -> None:
+    """"the last turn was not addressed to the whole group and was not addressed to one of the
+    people alone" (mall-00003 after turns 7 and 13) is what the data tells: to the robot, or
+    to nobody in particular; one fact whose conditions hold."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import _merge_addressees, step_fact
+    from hibridge.features import ConversationState
+
+    for to, words in (("robot", "was addressed to the robot"),
+                      (None, "was addressed to nobody in particular")):
+        state = ConversationState("robot", ["left", "right"])
+        state.update(Turn(0, "left", to, "Comment", 0.0, 1.0))
+        x = state.features()
+        fs = [step_fact(step(f, 0.0), NAMES, [1.0] * 6, x)
+              for f in ("seq_chunk_addressee_5_ALL", "group_addressee_human_5")]
+        assert [f.text for f in fs] == ["the last turn was not addressed to the whole group",
+                                        "the last turn was not addressed to one of the people "
+                                        "alone"]
+        (merged,) = _merge_addressees(fs, x)
+        assert merged.text == f"the last turn {words}"
+        assert all(c.holds(x) for c in merged.conditions)

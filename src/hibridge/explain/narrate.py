@@ -616,8 +616,9 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
             # "?" counts too, which the features do not show: then their latest turn)
             k = max([j for j in mine if _act_at(x, j) in QUESTION_ACTS] or mine)
             conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5)]
+            conds_t, when = _when_since(x, k) if k == last else ([], _when(k))
             if _act_at(x, k) in _ASKING_ACTS:
-                text = f"{who} asked the question the robot answers, {_when(k)}"
+                text = f"{who} asked the question the robot answers, {when}"
             else:
                 # small talk, an offer (or a turn ending in "?"): what the runtime answers
                 # (generation.pending_question) is a turn to the robot, the group or nobody
@@ -625,20 +626,19 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
                 if to in ("ROBOT", ALL):
                     conds.append(Condition((f"seq_chunk_addressee_{k}_{to}",), ">", 0.5))
                 target = {"ROBOT": " to the robot", ALL: " to the whole group"}.get(to, "")
-                text = f"{who} spoke{target} {_when(k)}"
+                text = f"{who} spoke{target} {when}"
                 answers = ", and the robot answers that turn"
         else:
             k = max(k for k in mine if _flag(x, f"seq_chunk_addressee_{k}_ROBOT"))
             conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5),
                      Condition((f"seq_chunk_addressee_{k}_ROBOT",), ">", 0.5)]
-            text = f"{who} was the last person to speak to the robot, {_when(k)}"
+            conds_t, when = _when_since(x, k) if k == last else ([], _when(k))
+            text = f"{who} was the last person to speak to the robot, {when}"
         act = _act_at(x, k)
         if act is not None:
             conds.append(Condition((f"seq_chunk_utterance_type_{k}_{act}",), ">", 0.5))
             text += f" ({_ACT_NOUN.get(act, 'a turn')})"
         if k == last:
-            conds_t, ago_text = _since(x, k)
-            text += ago_text
             conds += conds_t
             last = None  # said already
         facts.append(Fact(text + answers, tuple(conds), "whom"))
@@ -662,21 +662,21 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
     if last is not None:
         k = last
         to = _addressee_at(x, k)
-        conds_t, ago_text = _since(x, k)
+        conds_t, when = _when_since(x, k)
         conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5), *conds_t]
-        text = f"{who} last spoke {_when(k)}{ago_text}"
+        text = f"they last spoke {when}"
         if to is not None:
             conds.append(Condition((f"seq_chunk_addressee_{k}_{to}",), ">", 0.5))
             target = ("the whole group" if to == ALL else "the robot" if to == "ROBOT"
                       else person(to, names))
             text += f", to {target}"
-        facts.append(Fact(text, tuple(conds), "whom"))
+        facts.append(_and_they(facts, text, conds))
     elif not mine and rule != ADDRESSED_ROBOT and _value(
             x, f"global_out_degree_{SPEAKER_VALUES.index(slot)}") > 0:
         conds = tuple(Condition((f"seq_chunk_speaker_{k}_{slot}",), "<=", 0.5)
                       for k in range(WINDOW))
-        facts.append(Fact(f"{who} has not spoken in the last {_NUMBER_WORDS[WINDOW - 1]} turns",
-                          conds, "whom"))
+        facts.append(_and_they(facts, f"they have not spoken in the last "
+                                      f"{_NUMBER_WORDS[WINDOW - 1]} turns", conds))
     return facts
 
 
@@ -697,6 +697,24 @@ def _since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
         pauses.append(f"seq_chunk_silence_{k}")
     about = "" if all(_value(x, c) > 0 for c in pauses) else "about "
     return [Condition(cols, "==", round(ago, 1))], f", {about}{format_seconds(ago)} ago"
+
+
+def _and_they(facts: list[Fact], text: str, conds: Sequence[Condition]) -> Fact:
+    """A second fact about the addressed person, said after the first without their name again
+    ("Greta was the last person to speak to the robot, ...; they last spoke ..."): one fact,
+    both conditions (the first is taken off ``facts``)."""
+    first = facts.pop()
+    return Fact(f"{first.text}; {text}", (*first.conditions, *conds), "whom")
+
+
+def _when_since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
+    """When the turn at window position ``k`` was, in turns and seconds with one "ago": "in
+    the last turn", "two turns (2.7 s) ago", "three turns (about 3.8 s) ago"."""
+    conds, ago = _since(x, k)
+    if not ago:
+        return conds, _when(k)
+    n = _turns_ago(k)
+    return conds, f"{_NUMBER_WORDS[n - 1]} turns ({ago[2:-len(' ago')]}) ago"
 
 
 # --------------------------------------------------------------------------------------
@@ -743,6 +761,41 @@ def _join(parts: Sequence[str]) -> str:
 #: Subjects a run of reasons may share ("the last turn was X and was Y", not "... and the
 #: last turn was Y").
 _SUBJECTS = tuple(f"the turn {w} turns ago " for w in _NUMBER_WORDS[1:]) + ("the last turn ",)
+
+
+def _merge_addressees(facts: Sequence[Fact], x: Sequence[float] | None) -> list[Fact]:
+    """"The last turn was not addressed to the whole group and was not addressed to one of
+    the people alone" as what the turn was (the data tells): "was addressed to the robot" or
+    "was addressed to nobody in particular", one fact with both conditions and that one."""
+    if x is None:
+        return list(facts)
+    out = list(facts)
+    for k in range(WINDOW):
+        pair = (f"seq_chunk_addressee_{k}_{ALL}", f"group_addressee_human_{k}")
+        at = [next((i for i, f in enumerate(out) if f.conditions
+                    and f.conditions[0].features == (col,) and f.conditions[0].op == "<="
+                    and " was not addressed to " in f.text), None) for col in pair]
+        if None in at:
+            continue
+        to = _addressee_at(x, k)
+        if to == "ROBOT":
+            words = "was addressed to the robot"
+            extra: tuple[Condition, ...] = (Condition((f"seq_chunk_addressee_{k}_ROBOT",), ">",
+                                                      0.5),)
+        elif to is None:
+            from hibridge.features import ADDRESSEE_VALUES
+            words = "was addressed to nobody in particular"
+            extra = tuple(Condition((f"seq_chunk_addressee_{k}_{a}",), "<=", 0.5)
+                          for a in ADDRESSEE_VALUES)
+        else:
+            continue
+        first, second = sorted(at)  # type: ignore[type-var]
+        a_f, b_f = out[first], out[second]
+        merged = Fact(f"{_turn_ref(k)} {words}", (*a_f.conditions, *b_f.conditions, *extra),
+                      a_f.kind)
+        out[first] = merged
+        del out[second]
+    return out
 
 
 def _merge_subjects(facts: Sequence[Fact]) -> list[Fact]:
@@ -825,7 +878,8 @@ class TemplateNarrator:
     def _reason_facts(self, steps: Sequence[PathStep], e: Explanation) -> list[Fact]:
         names = dict(e.participant_names)
         present = (e.extras or {}).get("present")
-        return _merge_subjects([step_fact(s, names, present, _x(e)) for s in steps])
+        return _merge_subjects(_merge_addressees(
+            [step_fact(s, names, present, _x(e)) for s in steps], _x(e)))
 
     def _disagreement(self, paths: Sequence[DecisionPath], e: Explanation) -> tuple[str,
                                                                                  list[Fact]]:
