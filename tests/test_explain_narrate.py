@@ -65,13 +65,13 @@ def step(feature: str, value: float, thr: float = 0.5, decrease: float = 0.1,
      "0.5 s)"),
     ("seq_chunk_duration_5", 1.6, 1.59, "the last turn lasted 1.60 s (more than 1.59 s)"),
     ("global_time_edge_0_2", 12.0, 20.0,
-     "the robot had spoken to the right participant, alone or with the group, for 12.0 s in all "
+     "the robot has spoken to the right participant, alone or with the group, for 12.0 s in all "
      "(at most 20.0 s)"),
     ("global_in_degree_0", 80.0, 41.5,
-     "the robot had been spoken to, alone or with the group, for 80.0 s in all (more than "
+     "the robot has been spoken to, alone or with the group, for 80.0 s in all (more than "
      "41.5 s)"),
     ("global_out_degree_1", 30.0, 30.5,
-     "the left participant had spoken for 30.0 s in all (at most 30.5 s)"),
+     "the left participant has spoken for 30.0 s in all (at most 30.5 s)"),
 ])
 def test_phrase_for_every_feature_family(feature: str, value: float, thr: float,
                                          expected: str) -> None:
@@ -124,13 +124,13 @@ def test_paper_text_hand_checked() -> None:
     assert n.source == "template" and n.fallback_reason is None
     assert n.text.splitlines() == [
         WHO_HEADING,
-        "The robot decided to address both participants because the right participant had "
+        "The robot decided to address both participants because the right participant has "
         "been spoken to, alone or with the group, for 41.0 s in all (more than 30.5 s) and the "
         "turn four turns ago was addressed to the whole group.",
         "",
         WHAT_HEADING,
         "The robot decided to continue the current topic by asking a follow-up question because "
-        "the robot had been spoken to, alone or with the group, for 80.0 s in all (more than "
+        "the robot has been spoken to, alone or with the group, for 80.0 s in all (more than "
         "12.2 s) and the right participant had just spoken.",
     ]
     assert WHO_HEADING == "How did the robot decide who to address?"
@@ -148,11 +148,11 @@ def test_person_text_hand_checked() -> None:
         "Who? The robot speaks now (its model gives 90% for speaking; it speaks at 50% or more). "
         "The "
         "robot speaks to everyone (the left participant and the right participant). It "
-        "addresses the group rather than one person because the right participant had been "
+        "addresses the group rather than one person because the right participant has been "
         "spoken to, alone or with the group, for 41.0 s in all (more than 30.5 s) and the turn "
         "four turns ago was addressed to the whole group.",
         "What? It will continue the current topic by asking a follow-up question. Its model "
-        "chose this because the robot had been spoken to, alone or with the group, for 80.0 s "
+        "chose this because the robot has been spoken to, alone or with the group, for 80.0 s "
         "in all (more than 12.2 s) and the right participant had just spoken.",
         "Why not the runner-up? The next most likely choice, at 20% against 60%, was to address "
         "both participants and respond with an answer.",
@@ -622,7 +622,7 @@ def test_seconds_spoken_to_a_person_say_that_turns_to_the_group_count() -> None:
         "the left participant had spoken to the right participant, alone or with the group, "
         "for more than 1.95 s in all (it was 1.86 s)")
     s = step("global_in_degree_2", float(x[FEATURE_INDEX["global_in_degree_2"]]), 1.0)
-    assert phrase(s, NAMES) == ("the right participant had been spoken to, alone or with the "
+    assert phrase(s, NAMES) == ("the right participant has been spoken to, alone or with the "
                                 "group, for 1.9 s in all (more than 1.0 s)")
 
 

@@ -273,11 +273,11 @@ _ONE_SLOT: dict[str, tuple[str, str]] = {
                         "{who} had been spoken to, alone or with the group, for {bound} {t} "
                         "of the time anyone was "
                         "addressed (it is {v})"),
-    "in_degree": ("{who} had been spoken to, alone or with the group, for {v} in all "
+    "in_degree": ("{who} has been spoken to, alone or with the group, for {v} in all "
                   "({bound})",
                   "{who} had been spoken to, alone or with the group, for {bound} {t} in all "
                   "(it was {v})"),
-    "out_degree": ("{who} had spoken for {v} in all ({bound})",
+    "out_degree": ("{who} has spoken for {v} in all ({bound})",
                    "{who} had spoken for {bound} {t} in all (it was {v})"),
 }
 #: The same for the inputs about the whole conversation (no person), in both tenses.
@@ -454,7 +454,7 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         return f"the pause before {_turn_ref(k)} was {v} ({bound})"
     if fam == "time_edge":
         i, j = (SPEAKER_VALUES[int(a)] for a in args)
-        return (f"{person(i, names)} had spoken to {person(j, names)}{_WITH_GROUP} for {v} in "
+        return (f"{person(i, names)} has spoken to {person(j, names)}{_WITH_GROUP} for {v} in "
                 f"all ({bound})")
     return "of the recent course of the conversation"
 
