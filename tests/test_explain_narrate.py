@@ -722,3 +722,15 @@ def test_not_to_the_group_nor_to_a_person_alone_is_said_as_what_it_was() -> None
         (merged,) = _merge_addressees(fs, x)
         assert merged.text == f"the last turn {words}"
         assert all(c.holds(x) for c in merged.conditions)
+
+
+def test_a_speak_probability_at_the_threshold_is_not_shown_equal_to_it() -> None:
+    """p(speak) 0.497 against a 0.50 threshold read "gives 50% for speaking; it speaks at 50%
+    or more" while the robot stays silent: a decimal more, as for the runner-up."""
+    from dataclasses import replace
+
+    e = hand_explanation()
+    silent = replace(e, decision=replace(e.decision, p_speak=0.497, speak=False))
+    assert TemplateNarrator().narrate(silent).text.startswith(
+        "Who? The robot stays silent now (its model gives 49.7% for speaking; it speaks at "
+        "50.0% or more).")

@@ -972,14 +972,15 @@ class TemplateNarrator:
         names = dict(e.participant_names)
         d = e.decision
         no_gate = d.p_speak != d.p_speak
+        p_s, thr = ("", "") if no_gate else percent_pair(d.p_speak, d.threshold)
         if no_gate or d.speak:
             opening = "" if no_gate else (f"The robot speaks now (its model gives "
-                                          f"{d.p_speak:.0%} for speaking; it speaks at "
-                                          f"{d.threshold:.0%} or more). ")
+                                          f"{p_s} for speaking; it speaks at "
+                                          f"{thr} or more). ")
             subject, would = "The robot speaks to", False
         else:
-            opening = (f"The robot stays silent now (its model gives {d.p_speak:.0%} for "
-                       f"speaking; it speaks at {d.threshold:.0%} or more). ")
+            opening = (f"The robot stays silent now (its model gives {p_s} for "
+                       f"speaking; it speaks at {thr} or more). ")
             subject, would = "If it spoke, the robot would speak to", True
         verb = "would address" if would else "addresses"
         who_paths = self._who_paths(e)
