@@ -153,8 +153,8 @@ def test_a_tree_on_the_summaries_predicts_and_renders_from_raw_rows() -> None:
      "than 45.0%)"),
     ("share_spoken_0", 0.2, 0.25, "the robot has had 20.0% of the speaking time so far (at "
      "most 25.0%)"),
-    ("share_addressed_2", 0.2, 0.3, "Luca has been spoken to for 20.0% of the time anyone "
-     "was addressed (at most 30.0%)"),
+    ("share_addressed_2", 0.2, 0.3, "Luca has been spoken to, alone or with the group, for "
+     "20.0% of the time anyone was addressed (at most 30.0%)"),
     ("humans_spoken", 2.0, 1.5, "2 people have spoken so far"),
     ("human_share_first", 0.6, 0.5, "Chiara, the person who has spoken most, has had 60.0% "
      "of the speaking time so far (more than 50.0%)"),
@@ -186,6 +186,19 @@ def test_rank_is_named_only_when_one_person_holds_it() -> None:
     f1 = step_fact(step("human_share_first", 0.6, 0.5), NAMES, None, x1)
     assert [c.features for c in f1.conditions[1:]] == [("share_spoken_1",)] * 2
     assert not all(c.holds(point(spoken=(10.0, 5.0, 30.0, 0.0))) for c in f1.conditions[1:])
+
+
+def test_the_most_of_one_person_is_said_as_only_one_person() -> None:
+    """"Com, the person who has spoken most" when only Com (and the robot) had spoken
+    (SPRING dialogue_04 after turn 2): it is "only one person has spoken so far", checked."""
+    x = point(spoken=(30.0, 5.0, 0.0, 0.0))  # the robot and Chiara only
+    s = step("human_share_first", value_of(x, "human_share_first"), 0.028)
+    assert phrase(s, NAMES, x=x) == ("only one person has spoken so far, Chiara, with 14.3% "
+                                     "of the speaking time (more than 2.8%)")
+    f = step_fact(s, NAMES, None, x)
+    assert ("humans_spoken",) in [c.features for c in f.conditions]
+    assert all(c.holds(x) for c in f.conditions)
+    assert not all(c.holds(point(spoken=(30.0, 5.0, 1.0, 0.0))) for c in f.conditions)
 
 
 @pytest.mark.parametrize(("feature", "value", "thr", "left", "expected"), [
@@ -271,8 +284,8 @@ def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> No
               "people"),
              ("group_addressee_human_5", 1.0, "the last turn was addressed to Chiara alone"),
              # a follow-up question is its own leaf: the words must not call it "not a question"
-             ("group_act_5_Question", 1.0, "the last turn was a question (other than a follow-up), "
-              "an offer or small talk"),
+             ("group_act_5_Question", 1.0, "the last turn was an opening question, offer or "
+              "small talk"),
              ("group_act_5_Answer", 0.0, "the last turn was not an answer")]
     for feature, v, expected in cases:
         s = PathStep(node=0, feature=feature, value=v, threshold=0.5, went_left=v <= 0.5,
@@ -280,6 +293,9 @@ def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> No
         f = step_fact(s, NAMES, None, x)
         assert f.text == expected and not IDENTIFIER.search(f.text)
         assert all(c.holds(x) for c in f.conditions)
+    # negated beside "it was a follow-up question", it must not read "not a question"
+    assert phrase(PathStep(0, "group_act_5_Question", 0.0, 0.5, True, False), NAMES) == \
+        "the last turn was not an opening question, offer or small talk"
     # naming the speaker claims their own flag, which the data must show
     named = step_fact(PathStep(0, "group_speaker_human_5", 1.0, 0.5, False, False), NAMES,
                       None, x)
@@ -332,7 +348,7 @@ def test_timing_summaries_are_hand_computed_from_the_window() -> None:
         ("the last turn had taken more than 25.0% of all the speaking time so far (it took "
          "16.0%)")
     assert phrase(step("last_turn_share", 0.0, 0.25), NAMES, present=[0.0] * 6) == \
-        "nobody had spoken yet"
+        "nobody has spoken yet"
     assert condition_phrase(step("last_turn_vs_recent", 1.6, 1.3), True, NAMES) == (
         "the last turn had lasted at most 1.3 times as long as the recent turns on average "
         "(it lasted 1.6 times)")
@@ -358,3 +374,19 @@ def test_version_3_files_without_the_timing_summaries_still_load(
     for name, tree in back.trees.items():
         assert tree.feature_names == TREE_FEATURES[:187]
         assert list(tree.predict(X)) == list(old.trees[name].predict(X))
+
+
+def test_a_threshold_that_rounds_to_zero_shows_its_digit() -> None:
+    """"took 22.9% of all the speaking time so far (more than 0.0%)" (SPRING dialogue_04
+    after turn 6) looked met by anything: a threshold under 0.1 of its unit is shown to one
+    significant digit, and stays what the tree compares."""
+    from hibridge.explain.inputs import format_pair
+
+    assert format_pair("last_turn_share", 0.229, 0.0003) == ("22.9%", "0.03%")
+    assert format_pair("last_turn_share", 0.074, 0.0009) == ("7.4%", "0.09%")
+    assert format_pair("seq_chunk_duration_5", 2.0, 0.04) == ("2.0 s", "0.04 s")
+    assert format_pair("seq_chunk_duration_5", 2.0, 0.25) == ("2.0 s", "0.2 s")
+    assert format_pair("last_turn_share", 0.229, 0.0) == ("22.9%", "0.0%")
+    s = step("last_turn_share", 0.229, 0.0003)
+    assert phrase(s, NAMES) == ("the last turn took 22.9% of all the speaking time so far "
+                                "(more than 0.03%)")

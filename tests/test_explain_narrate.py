@@ -65,11 +65,13 @@ def step(feature: str, value: float, thr: float = 0.5, decrease: float = 0.1,
      "0.5 s)"),
     ("seq_chunk_duration_5", 1.6, 1.59, "the last turn lasted 1.60 s (more than 1.59 s)"),
     ("global_time_edge_0_2", 12.0, 20.0,
-     "the robot had spoken to the right participant for 12.0 s in all (at most 20.0 s)"),
+     "the robot has spoken to the right participant, alone or with the group, for 12.0 s in all "
+     "(at most 20.0 s)"),
     ("global_in_degree_0", 80.0, 41.5,
-     "the robot had been spoken to for 80.0 s in all (more than 41.5 s)"),
+     "the robot has been spoken to, alone or with the group, for 80.0 s in all (more than "
+     "41.5 s)"),
     ("global_out_degree_1", 30.0, 30.5,
-     "the left participant had spoken for 30.0 s in all (at most 30.5 s)"),
+     "the left participant has spoken for 30.0 s in all (at most 30.5 s)"),
 ])
 def test_phrase_for_every_feature_family(feature: str, value: float, thr: float,
                                          expected: str) -> None:
@@ -88,7 +90,7 @@ def test_names_as_the_user_calls_them() -> None:
 
 def test_missing_window_position_is_not_called_usual() -> None:
     s = step("seq_chunk_duration_1", 0.0)
-    assert phrase(s, NAMES, present=[0, 0, 1, 1, 1, 1]) == "there had not been five turns yet"
+    assert phrase(s, NAMES, present=[0, 0, 1, 1, 1, 1]) == "there have not been five turns yet"
 
 
 def hand_explanation(flat: bool = False) -> Explanation:
@@ -122,14 +124,14 @@ def test_paper_text_hand_checked() -> None:
     assert n.source == "template" and n.fallback_reason is None
     assert n.text.splitlines() == [
         WHO_HEADING,
-        "The robot decided to address both participants because the right participant had "
-        "been spoken to for 41.0 s in all (more than 30.5 s) and the turn four turns ago was "
-        "addressed to the whole group.",
+        "The robot decided to address both participants because the right participant has "
+        "been spoken to, alone or with the group, for 41.0 s in all (more than 30.5 s) and the "
+        "turn four turns ago was addressed to the whole group.",
         "",
         WHAT_HEADING,
         "The robot decided to continue the current topic by asking a follow-up question because "
-        "the robot had been spoken to for 80.0 s in all (more than 12.2 s) and the right "
-        "participant had just spoken.",
+        "the robot has been spoken to, alone or with the group, for 80.0 s in all (more than "
+        "12.2 s) and the right participant had just spoken.",
     ]
     assert WHO_HEADING == "How did the robot decide who to address?"
     assert WHAT_HEADING == "How did the robot decide what to say?"
@@ -146,12 +148,12 @@ def test_person_text_hand_checked() -> None:
         "Who? The robot speaks now (its model gives 90% for speaking; it speaks at 50% or more). "
         "The "
         "robot speaks to everyone (the left participant and the right participant). It "
-        "addresses the group rather than one person because the right participant had been "
-        "spoken to for 41.0 s in all (more than 30.5 s) and the turn four turns ago was "
-        "addressed to the whole group.",
+        "addresses the group rather than one person because the right participant has been "
+        "spoken to, alone or with the group, for 41.0 s in all (more than 30.5 s) and the turn "
+        "four turns ago was addressed to the whole group.",
         "What? It will continue the current topic by asking a follow-up question. Its model "
-        "chose this because the robot had been spoken to for 80.0 s in all (more than 12.2 s) "
-        "and the right participant had just spoken.",
+        "chose this because the robot has been spoken to, alone or with the group, for 80.0 s "
+        "in all (more than 12.2 s) and the right participant had just spoken.",
         "Why not the runner-up? The next most likely choice, at 20% against 60%, was to address "
         "both participants and respond with an answer.",
     ]
@@ -177,7 +179,8 @@ def test_disagreeing_head_is_said_plainly_and_unmet_steps_are_not_reasons() -> N
     e = replace(e, paths=(bad, *e.paths[1:]))
     need = ("On whether to address the group or one person, its simplified rules disagree "
             "with its model here: they would make its choice only if the right participant had "
-            "been spoken to for more than 30.5 s in all (it was 20.0 s).")
+            "been spoken to, alone or with the group, for more than 30.5 s in all (it was "
+            "20.0 s).")
     for style in ("person", "paper"):
         n = TemplateNarrator(style=style).narrate(e)
         who = [ln for ln in n.text.splitlines()
@@ -327,7 +330,7 @@ def test_user_hierarchy_with_participants_names_the_person() -> None:
 
 def test_first_turn_phrase() -> None:
     s = step("seq_chunk_silence_5", 0.0)
-    assert phrase(s, NAMES, present=[0] * 6) == "nobody had spoken yet"
+    assert phrase(s, NAMES, present=[0] * 6) == "nobody has spoken yet"
 
 
 def test_a_one_leaf_tree_for_whom_is_said_as_always() -> None:
@@ -363,36 +366,37 @@ def test_a_one_leaf_tree_for_whom_is_said_as_always() -> None:
 
 def test_turns_and_amounts_that_have_not_happened_are_said_so() -> None:
     """A split on a window turn the conversation has not had, or on an amount that is 0 because
-    nothing happened yet, is said as such ("nobody had spoken yet"), not as "the last turn was
+    nothing happened yet, is said as such ("nobody has spoken yet"), not as "the last turn was
     not a comment" or "0.0 s in all"; its fact also states the absence."""
     from hibridge.explain.narrate import step_fact
 
     one_turn = [0, 0, 0, 0, 0, 1]
     s = step("seq_chunk_utterance_type_4_Comment", 0.0)
-    assert phrase(s, NAMES, present=one_turn) == "there had not been two turns yet"
+    assert phrase(s, NAMES, present=one_turn) == "there have not been two turns yet"
     fact = step_fact(s, NAMES, one_turn)
     assert [c.features for c in fact.conditions] == [("seq_chunk_utterance_type_4_Comment",),
                                                      ("seq_chunk_present_4",)]
     assert phrase(step("seq_chunk_addressee_5_ROBOT", 0.0), NAMES, present=[0] * 6) == \
-        "nobody had spoken yet"
-    assert phrase(step("global_out_degree_0", 0.0, 0.5), NAMES) == "the robot had not spoken yet"
+        "nobody has spoken yet"
+    assert phrase(step("global_out_degree_0", 0.0, 0.5), NAMES) == "the robot has not spoken yet"
     assert phrase(step("global_time_edge_1_2", 0.0, 0.2), NAMES) == \
-        "the left participant had not spoken to the right participant yet"
+        "the left participant has not spoken to the right participant yet"
     x = np.zeros(len(FEATURE_NAMES))
     x[FEATURE_INDEX["global_out_degree_1"]] = 3.08  # only the left participant has spoken
     spread = step("human_spread", 0.0, 0.3)
     assert phrase(spread, NAMES, x=x) == "only one person has spoken so far"
     assert step_fact(spread, NAMES, None, x).conditions[-1].holds(x)
     shared = step("share_addressed_1", 0.0, 0.9)
-    assert phrase(shared, NAMES, x=x) == "nobody had been spoken to yet"
+    assert phrase(shared, NAMES, x=x) == "nobody has been spoken to yet"
     assert all(c.holds(x) for c in step_fact(shared, NAMES, None, x).conditions)
 
 
 def test_a_reason_said_in_the_same_words_is_given_once() -> None:
     """At a first decision, splits on different columns of the turn not had yet (whom it was
-    addressed to, whether it was an answer) are all "nobody had spoken yet": one reason, said
-    once, and the next distinct one takes its place; the What paragraph does not repeat a
-    reason of the Who paragraph. The facts are the reasons said."""
+    addressed to, whether it was an answer) are all "nobody has spoken yet", and it implies every
+    other "not yet" (nobody spoken to, fewer than two turns): one reason, in one tense, said
+    once ("nobody has spoken yet and nobody had spoken yet" was said before); the What
+    paragraph gives it as the same reason. The facts are the reasons said."""
     from hibridge.explain.paths import DecisionPath
 
     who = (step("seq_chunk_addressee_5_ROBOT", 0.0, decrease=0.3, depth=0),
@@ -415,20 +419,19 @@ def test_a_reason_said_in_the_same_words_is_given_once() -> None:
     assert n.text.splitlines()[:2] == [
         "Who? The robot speaks now (its model gives 99% for speaking; it speaks at 50% or "
         "more). The robot speaks to everyone (the left participant and the right "
-        "participant). It addresses the group rather than one person because nobody had "
-        "spoken yet and nobody had spoken to the left participant yet.",
-        "What? It will start a new topic by asking a question. Its model chose this because "
-        "the robot had not spoken yet and there had not been two turns yet."]
+        "participant). It addresses the group rather than one person because nobody has "
+        "spoken yet.",
+        "What? It will start a new topic by asking a question. Its model chose this for the "
+        "same reason: nobody has spoken yet."]
     assert [(f.text, f.conditions[0].features) for f in n.facts] == [
-        ("nobody had spoken yet", ("seq_chunk_addressee_5_ROBOT",)),
-        ("nobody had spoken to the left participant yet", ("global_in_degree_1",)),
-        ("the robot had not spoken yet", ("global_out_degree_0",)),
-        ("there had not been two turns yet", ("seq_chunk_silence_4",))]
+        ("nobody has spoken yet", ("seq_chunk_addressee_5_ROBOT",))]
     x = np.zeros(len(FEATURE_NAMES))
     assert all(c.holds(x) for f in n.facts for c in f.conditions)
     paper = TemplateNarrator(style="paper").narrate(e).text.splitlines()
-    assert paper[1] == ("The robot decided to address both participants because nobody had "
-                        "spoken yet and nobody had spoken to the left participant yet.")
+    assert paper[1] == ("The robot decided to address both participants because nobody has "
+                        "spoken yet.")
+    assert paper[4] == ("The robot decided to start a new topic by asking a question for the "
+                        "same reason: nobody has spoken yet.")
 
 
 def test_reasons_about_one_turn_share_its_subject_and_names_keep_their_case() -> None:
@@ -485,7 +488,7 @@ def test_whom_an_answer_goes_to_is_the_person_who_asked() -> None:
     (fact,) = whom_facts(e)
     # it ended 0.1 s of silence + right's 0.4 s turn ago
     assert fact.text == ("the left participant asked the question the robot answers, two "
-                         "turns ago (a factual question), 0.5 s ago")
+                         "turns (0.5 s) ago (a factual question)")
     assert all(c.holds(x) for c in fact.conditions)
 
 
@@ -574,3 +577,160 @@ def test_an_offline_explanation_resolves_its_person_once(monkeypatch: pytest.Mon
     e = explain_point(b, [conv], "c", 2, surrogates=ss)
     assert e.decision.behaviour == "Answer|INDIVIDUAL" and e.addressee_slot == "part_1"
     assert calls == ["Answer"]
+
+
+def test_small_talk_the_robot_answers_is_not_called_a_question() -> None:
+    """The runtime answers small talk and offers too (pending_question), but they ask
+    nothing: the text says the person spoke to the robot and the robot answers that turn."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import whom_facts
+    from hibridge.features import ConversationState
+    from hibridge.runtime.addressee import ANSWERED
+
+    state = ConversationState("robot", ["left", "right"])
+    state.update(Turn(0, "left", "right", "Comment", 0.0, 1.0))
+    state.update(Turn(1, "right", "left", "Comment", 1.2, 1.4))
+    state.update(Turn(2, "left", "robot", "Small Talk", 1.5, 2.5))
+    x = state.features()
+    top = (("Answer|INDIVIDUAL", 0.8), ("Answer|ALL", 0.2))
+    e = Explanation(Decision(0.9, True, "Answer|INDIVIDUAL", top, 0.5, 0.0), "addressee-first",
+                    (), ("left", "right"), NAMES, extras={"x": [float(v) for v in x]},
+                    addressee_slot="part_1", addressee_rule=ANSWERED)
+    (fact,) = whom_facts(e)
+    assert fact.text == ("the left participant spoke to the robot in the last turn (small "
+                         "talk), and the robot answers that turn")
+    assert all(c.holds(x) for c in fact.conditions)
+    assert any(c.features == ("seq_chunk_addressee_5_ROBOT",) for c in fact.conditions)
+
+
+def test_seconds_spoken_to_a_person_say_that_turns_to_the_group_count() -> None:
+    """A turn to the whole group feeds the edge from its speaker to everyone and everyone's
+    in-degree (hibridge.features): "Lucia had spoken to Greta for 1.86 s" was said of a turn
+    Lucia put to the group (mall-00003 after turn 13)."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import condition_phrase
+    from hibridge.features import ConversationState
+    from hibridge.taxonomy import ALL
+
+    state = ConversationState("robot", ["left", "right"])
+    state.update(Turn(0, "left", ALL, "Follow Up", 1.0, 2.86))
+    state.update(Turn(1, "right", "robot", "Comment", 3.0, 3.5))
+    x = state.features()
+    assert x[FEATURE_INDEX["global_time_edge_1_2"]] == pytest.approx(1.86)  # never to right
+    s = step("global_time_edge_1_2", float(x[FEATURE_INDEX["global_time_edge_1_2"]]), 1.95)
+    assert condition_phrase(s, False, NAMES) == (
+        "the left participant had spoken to the right participant, alone or with the group, "
+        "for more than 1.95 s in all (it was 1.86 s)")
+    s = step("global_in_degree_2", float(x[FEATURE_INDEX["global_in_degree_2"]]), 1.0)
+    assert phrase(s, NAMES) == ("the right participant has been spoken to, alone or with the "
+                                "group, for 1.9 s in all (more than 1.0 s)")
+
+
+def test_a_flat_tree_whose_reasons_are_under_who_does_not_say_no_reason() -> None:
+    """One tree decides both whom and what in a flat model: when Who? has given all its
+    reasons, What? says so instead of "the simplified rules give no reason" (mall flat,
+    mall-00012 after turn 24)."""
+    from hibridge.explain.paths import DecisionPath
+
+    steps = (step("seq_chunk_addressee_5_ROBOT", 1.0, decrease=0.3, depth=0),
+             step("global_in_degree_0", 30.0, 12.25, decrease=0.2, depth=1))
+    top = (("Answer|INDIVIDUAL", 0.8), ("Statement|INDIVIDUAL", 0.1))
+    d = Decision(0.99, True, "Answer|INDIVIDUAL", top, 0.4, 0.01)
+    p = DecisionPath("SPEAK", "ANSWER/INDIVIDUAL", "Answer|INDIVIDUAL", steps, 9,
+                     "ANSWER/INDIVIDUAL")
+    e = Explanation(d, "flat", (p,), ("left", "right", "robot"), NAMES)
+    same = ("The same simplified rules decide what it says and whom it addresses, for the "
+            "reasons given above.")
+    what = TemplateNarrator().narrate(e).text.splitlines()[1]
+    assert what == f"What? It will respond with an answer. {same}"
+    paper = TemplateNarrator(style="paper").narrate(e).text.splitlines()
+    assert paper[4] == f"The robot decided to respond with an answer. {same}"
+
+
+def test_a_near_tie_is_not_shown_as_equal_percentages() -> None:
+    """0.199 against 0.203 was "at 20% against 20%" (SPRING dialogue_04 after turn 2): a
+    decimal more while they print the same, in the person text and the contrast's words."""
+    from dataclasses import replace
+
+    from hibridge.explain.narrate import percent_pair
+
+    assert percent_pair(0.199, 0.203) == ("19.9%", "20.3%")
+    assert percent_pair(0.2164, 0.2171) == ("21.6%", "21.7%")
+    assert percent_pair(0.2, 0.6) == ("20%", "60%") and percent_pair(0.5, 0.5) == ("50%", "50%")
+    e = hand_explanation()
+    top = (("Follow-up|ALL", 0.203), ("Answer|ALL", 0.199), ("Question|ALL", 0.1))
+    e = replace(e, decision=replace(e.decision, top=top))
+    assert TemplateNarrator().narrate(e).text.splitlines()[2] == (
+        "Why not the runner-up? The next most likely choice, at 19.9% against 20.3%, was to "
+        "address both participants and respond with an answer.")
+
+
+def test_whom_facts_say_ago_once_and_the_name_once() -> None:
+    """"two turns ago (a statement), 2.7 s ago" and "Greta was the last person to speak to
+    the robot, three turns ago (an opinion) and Greta last spoke in the last turn" (mall-00003
+    after turns 5 and 13): one "ago", and the person's second fact says "they"."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import whom_facts
+    from hibridge.features import ConversationState
+    from hibridge.runtime.addressee import ADDRESSED_ROBOT
+    from hibridge.taxonomy import ALL
+
+    def facts(turns: list[Turn]) -> tuple[list[str], np.ndarray]:
+        state = ConversationState("robot", ["left", "right"])
+        for t in turns:
+            state.update(t)
+        x = state.features()
+        top = (("Acknowledgement|INDIVIDUAL", 0.8), ("Answer|ALL", 0.2))
+        e = Explanation(Decision(0.9, True, "Acknowledgement|INDIVIDUAL", top, 0.5, 0.0),
+                        "addressee-first", (), ("left", "right"), NAMES,
+                        extras={"x": [float(v) for v in x]}, addressee_slot="part_1",
+                        addressee_rule=ADDRESSED_ROBOT)
+        fs = whom_facts(e)
+        assert all(c.holds(x) for f in fs for c in f.conditions)
+        return [f.text for f in fs], x
+
+    texts, _ = facts([Turn(0, "left", "robot", "Statement", 0.0, 1.0),
+                      Turn(1, "right", ALL, "Comment", 1.5, 2.7)])
+    assert texts == ["the left participant was the last person to speak to the robot, two "
+                     "turns (1.7 s) ago (a statement)"]
+    texts, _ = facts([Turn(0, "left", "robot", "Opinion", 0.0, 1.0),
+                      Turn(1, "right", ALL, "Comment", 1.5, 2.7),
+                      Turn(2, "left", ALL, "Comment", 3.0, 4.0)])
+    assert texts == ["the left participant was the last person to speak to the robot, three "
+                     "turns ago (an opinion); they last spoke in the last turn, to the whole "
+                     "group"]
+
+
+def test_not_to_the_group_nor_to_a_person_alone_is_said_as_what_it_was() -> None:
+    """"the last turn was not addressed to the whole group and was not addressed to one of the
+    people alone" (mall-00003 after turns 7 and 13) is what the data tells: to the robot, or
+    to nobody in particular; one fact whose conditions hold."""
+    from hibridge.data.schema import Turn
+    from hibridge.explain.narrate import _merge_addressees, step_fact
+    from hibridge.features import ConversationState
+
+    for to, words in (("robot", "was addressed to the robot"),
+                      (None, "was addressed to nobody in particular")):
+        state = ConversationState("robot", ["left", "right"])
+        state.update(Turn(0, "left", to, "Comment", 0.0, 1.0))
+        x = state.features()
+        fs = [step_fact(step(f, 0.0), NAMES, [1.0] * 6, x)
+              for f in ("seq_chunk_addressee_5_ALL", "group_addressee_human_5")]
+        assert [f.text for f in fs] == ["the last turn was not addressed to the whole group",
+                                        "the last turn was not addressed to one of the people "
+                                        "alone"]
+        (merged,) = _merge_addressees(fs, x)
+        assert merged.text == f"the last turn {words}"
+        assert all(c.holds(x) for c in merged.conditions)
+
+
+def test_a_speak_probability_at_the_threshold_is_not_shown_equal_to_it() -> None:
+    """p(speak) 0.497 against a 0.50 threshold read "gives 50% for speaking; it speaks at 50%
+    or more" while the robot stays silent: a decimal more, as for the runner-up."""
+    from dataclasses import replace
+
+    e = hand_explanation()
+    silent = replace(e, decision=replace(e.decision, p_speak=0.497, speak=False))
+    assert TemplateNarrator().narrate(silent).text.startswith(
+        "Who? The robot stays silent now (its model gives 49.7% for speaking; it speaks at "
+        "50.0% or more).")

@@ -5,10 +5,10 @@ Two styles, the same facts:
 - ``person`` (the default): names instead of slots, act names in words, seconds, no feature
   identifiers, one short paragraph per question::
 
-      Who? The robot speaks to Chiara on their own. Chiara was the last person to speak to the
-      robot: 2 turns ago they asked it a factual question, and they last spoke 3.1 s ago. ...
-      What? It answers the question. Its model chose this because the last turn was ...
-      Why not the runner-up? The next most likely choice (21 %, against 54 %) was to ...
+      Who? ... The robot speaks to Chiara on their own. Chiara asked the question the robot
+      answers, two turns (3.1 s) ago (a factual question). ...
+      What? It will respond with an answer. Its model chose this because the last turn was ...
+      Why not the runner-up? The next most likely choice, at 21% against 54%, was to ...
 
 - ``paper``: the paper's Appendix C output, under its two headings
   (``How did the robot decide who to address?`` / ``... what to say?``).
@@ -157,7 +157,9 @@ ADDRESSEE_FAMILIES = frozenset({"addressee", "time_edge", "in_degree", "share_sp
                                 "share_addressed", "human_share", "humans_spoken",
                                 "human_spread", "group_addressee_human"})
 #: The leaves a grouped act flag stands for, in words (hibridge.features.GROUP_LEAVES).
-_GROUP_NOUN = {"Question": "a question (other than a follow-up), an offer or small talk",
+#: "Question" is the leaf that starts a new topic; "not a question (other than a follow-up)"
+#: read as a contradiction beside "it was a follow-up question", so it is named for what it is.
+_GROUP_NOUN = {"Question": "an opening question, offer or small talk",
                "Answer": "an answer",
                "Acknowledgement": "an opinion or a comment"}
 
@@ -171,6 +173,21 @@ def _human_at(x: Sequence[float] | None, family_: str, k: int) -> str | None:
         if _flag(x, f"seq_chunk_{family_}_{k}_{s}"):
             return s
     return None
+
+
+def _only_one(x: Sequence[float] | None) -> bool:
+    """Whether exactly one human has spoken so far at the raw point ``x``."""
+    return x is not None and value_of(x, "humans_spoken") == 1
+
+
+def percent_pair(a: float, b: float) -> tuple[str, str]:
+    """Two probabilities as percentages, with a decimal more while different values would
+    print the same ("at 20% against 20%" was 0.199 against 0.203: "19.9% against 20.3%")."""
+    for d in range(4):
+        sa, sb = f"{a:.{d}%}", f"{b:.{d}%}"
+        if sa != sb or a == b:
+            break
+    return sa, sb
 
 
 def _people(n: int) -> str:
@@ -195,11 +212,13 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
     text = phrase(step, names, present, x)
     conds = [step.condition()]
     fam, args = _parse(step.feature)
-    if _absent(step, present) is not None:
+    if text == _NOTHING_YET and _no_turn_yet(present):
+        conds.append(Condition((f"seq_chunk_present_{WINDOW - 1}",), "<=", 0.5))
+    elif _absent(step, present) is not None:
         conds.append(Condition((f"seq_chunk_present_{_window_k(fam, args)}",), "<=", 0.5))
     elif step.value == 0 and fam in _NONE_YET:
         conds.append(Condition((step.feature,), "==", 0.0))
-        if text == "nobody had been spoken to yet":
+        if text == "nobody has been spoken to yet":
             conds.append(Condition(tuple(f"global_in_degree_{i}"
                                          for i in range(len(SPEAKER_VALUES))), "==", 0.0))
     elif fam == "human_spread" and text.startswith(("nobody", "only one")):
@@ -221,6 +240,8 @@ def step_fact(step: PathStep, names: Mapping[str, str] | None = None,
         if said == 2:
             conds.append(Condition(("humans_spoken",), ">=", 1.0))
     elif fam == "human_share" and x is not None:
+        if text.startswith("only one person"):
+            conds.append(Condition(("humans_spoken",), "==", 1.0))
         slot = _ranked_slot(x, _RANKS[args[0]])
         if slot is not None:
             own = f"share_spoken_{SPEAKER_VALUES.index(slot)}"
@@ -237,6 +258,9 @@ def family(feature: str) -> str:
 # Feature phrases (every phrase states a condition that holds at the point)
 # --------------------------------------------------------------------------------------
 
+#: A turn to the whole group counts towards every edge from its speaker and every in-degree
+#: (hibridge.features): "spoken to Greta" alone would claim turns that never addressed her.
+_WITH_GROUP = ", alone or with the group,"
 #: Sentences about one participant's numeric input, as it is (:func:`phrase`; ``bound``: the
 #: split's side, e.g. "at most 20%") and as it would have had to be
 #: (:func:`condition_phrase`; ``bound``: "at most" / "more than", ``t`` the threshold), with
@@ -244,13 +268,16 @@ def family(feature: str) -> str:
 _ONE_SLOT: dict[str, tuple[str, str]] = {
     "share_spoken": ("{who} has had {v} of the speaking time so far ({bound})",
                      "{who} had had {bound} {t} of the speaking time (it is {v})"),
-    "share_addressed": ("{who} has been spoken to for {v} of the time anyone was addressed "
-                        "({bound})",
-                        "{who} had been spoken to for {bound} {t} of the time anyone was "
+    "share_addressed": ("{who} has been spoken to, alone or with the group, for {v} of the "
+                        "time anyone was addressed ({bound})",
+                        "{who} had been spoken to, alone or with the group, for {bound} {t} "
+                        "of the time anyone was "
                         "addressed (it is {v})"),
-    "in_degree": ("{who} had been spoken to for {v} in all ({bound})",
-                  "{who} had been spoken to for {bound} {t} in all (it was {v})"),
-    "out_degree": ("{who} had spoken for {v} in all ({bound})",
+    "in_degree": ("{who} has been spoken to, alone or with the group, for {v} in all "
+                  "({bound})",
+                  "{who} had been spoken to, alone or with the group, for {bound} {t} in all "
+                  "(it was {v})"),
+    "out_degree": ("{who} has spoken for {v} in all ({bound})",
                    "{who} had spoken for {bound} {t} in all (it was {v})"),
 }
 #: The same for the inputs about the whole conversation (no person), in both tenses.
@@ -294,8 +321,27 @@ def _absent(step: PathStep, present: Sequence[float] | None) -> str | None:
     if k is None or present is None or k >= len(present) or present[k] >= 0.5:
         return None
     n = _turns_ago(k)
-    return ("nobody had spoken yet" if n == 1
-            else f"there had not been {_NUMBER_WORDS[n - 1]} turns yet")
+    return (_NOTHING_YET if n == 1
+            else f"there have not been {_NUMBER_WORDS[n - 1]} turns yet")
+
+
+#: Before the first turn, every amount that is 0 and every turn not had is this one reason.
+_NOTHING_YET = "nobody has spoken yet"
+
+
+def _no_turn_yet(present: Sequence[float] | None) -> bool:
+    """Whether the conversation has had no turn at all (its last window turn is absent)."""
+    return present is not None and len(present) > 0 and present[-1] < 0.5
+
+
+def _zero_yet(step: PathStep) -> bool:
+    """A split whose words at the first decision would be another "not yet" (an amount that
+    is 0, "fewer than three turns"), which "nobody has spoken yet" implies."""
+    fam, _ = _parse(step.feature)
+    if fam == "present" or fam.startswith("last_turn_"):
+        return step.went_left or fam != "present"
+    return step.value == 0 and (fam in _NONE_YET or fam in (
+        "humans_spoken", "human_share", "human_spread"))
 
 
 def _none_yet(fam: str, args: Sequence[str], names: Mapping[str, str] | None,
@@ -308,14 +354,14 @@ def _none_yet(fam: str, args: Sequence[str], names: Mapping[str, str] | None,
         return "nobody has spoken yet"
     if fam == "time_edge":
         i, j = (person(SPEAKER_VALUES[int(a)], names) for a in args)
-        return f"{i} had not spoken to {j} yet"
+        return f"{i} has not spoken to {j} yet"
     who = person(SPEAKER_VALUES[int(args[0])], names)
     if fam == "share_addressed" and x is not None and sum(
             value_of(x, f"global_in_degree_{i}") for i in range(len(SPEAKER_VALUES))) == 0:
-        return "nobody had been spoken to yet"
+        return "nobody has been spoken to yet"
     if fam in ("in_degree", "share_addressed"):
-        return f"nobody had spoken to {who} yet"
-    return f"{who} had not spoken yet"
+        return f"nobody has spoken to {who} yet"
+    return f"{who} has not spoken yet"
 
 
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
@@ -325,6 +371,8 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
     fam, args = _parse(step.feature)
     on = not step.went_left  # one-hot flags split at 0.5: right = the flag is set
     absent = _absent(step, present)
+    if _no_turn_yet(present) and (absent is not None or _zero_yet(step)):
+        return _NOTHING_YET  # implies every other "not yet": said once, in those words
     if absent is not None:
         return absent
     if fam == "speaker":
@@ -383,6 +431,10 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         if x is not None and value_of(x, "humans_spoken") < 2:
             return _none_yet("humans_spoken", [], names, x)
         return f"fewer than {_NUMBER_WORDS[_RANKS[args[0]]]} people have spoken so far"
+    if fam == "human_share" and _only_one(x) and _ranked_slot(x, 0) is not None:
+        # "the person who has spoken most" of one person (README: "only one person ...")
+        return (f"only one person has spoken so far, {person(_ranked_slot(x, 0), names)}, "
+                f"with {v} of the speaking time ({bound})")
     if fam == "human_share":
         rank = _RANKS[args[0]]
         slot = _ranked_slot(x, rank) if x is not None else None
@@ -390,7 +442,7 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
             f"{person(slot, names)}, {_RANK_WORDS[rank]},"
         return f"{who} has had {v} of the speaking time so far ({bound})"
     if fam.startswith("last_turn_") and present is not None and present[-1] < 0.5:
-        return "nobody had spoken yet"
+        return _NOTHING_YET
     if fam == "human_spread" and x is not None and value_of(x, "humans_spoken") < 2:
         return _none_yet("humans_spoken", [], names, x)
     if fam in _WHOLE:
@@ -402,7 +454,8 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
         return f"the pause before {_turn_ref(k)} was {v} ({bound})"
     if fam == "time_edge":
         i, j = (SPEAKER_VALUES[int(a)] for a in args)
-        return f"{person(i, names)} had spoken to {person(j, names)} for {v} in all ({bound})"
+        return (f"{person(i, names)} has spoken to {person(j, names)}{_WITH_GROUP} for {v} in "
+                f"all ({bound})")
     return "of the recent course of the conversation"
 
 
@@ -436,7 +489,7 @@ def condition_phrase(step: PathStep, go_left: bool,
         return f"the pause before {_turn_ref(int(args[0]))} had been {bound} {t} (it was {v})"
     if fam == "time_edge":
         i, j = (person(SPEAKER_VALUES[int(a)], names) for a in args)
-        return f"{i} had spoken to {j} for {bound} {t} in all (it was {v})"
+        return f"{i} had spoken to {j}{_WITH_GROUP} for {bound} {t} in all (it was {v})"
     return f"the conversation had been different ({bound} {t})"
 
 
@@ -536,6 +589,11 @@ def _addressee_at(x: Sequence[float], k: int) -> str | None:
     return None
 
 
+#: The acts said as "asked the question the robot answers" (the runtime also answers small
+#: talk and offers, :data:`hibridge.runtime.generation.QUESTION_ACTS`, which ask nothing).
+_ASKING_ACTS = frozenset({"Factual Question", "Opinion Question", "Follow Up"})
+
+
 def whom_facts(explanation: Explanation) -> list[Fact]:
     """Why this person (INDIVIDUAL decisions): the runtime's rule and the addressed person's
     own features (their last turn, whom they addressed, how long since they spoke)."""
@@ -552,27 +610,38 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
     mine = [k for k in range(WINDOW) if _flag(x, f"seq_chunk_speaker_{k}_{slot}")]
     last = max(mine) if mine else None
     if rule == ADDRESSED_ROBOT or (rule == ANSWERED and mine):
+        answers = ""
         if rule == ANSWERED:
             # the question answered: their latest question in the window (a turn ending in
             # "?" counts too, which the features do not show: then their latest turn)
             k = max([j for j in mine if _act_at(x, j) in QUESTION_ACTS] or mine)
             conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5)]
-            text = f"{who} asked the question the robot answers, {_when(k)}"
+            conds_t, when = _when_since(x, k) if k == last else ([], _when(k))
+            if _act_at(x, k) in _ASKING_ACTS:
+                text = f"{who} asked the question the robot answers, {when}"
+            else:
+                # small talk, an offer (or a turn ending in "?"): what the runtime answers
+                # (generation.pending_question) is a turn to the robot, the group or nobody
+                to = _addressee_at(x, k)
+                if to in ("ROBOT", ALL):
+                    conds.append(Condition((f"seq_chunk_addressee_{k}_{to}",), ">", 0.5))
+                target = {"ROBOT": " to the robot", ALL: " to the whole group"}.get(to, "")
+                text = f"{who} spoke{target} {when}"
+                answers = ", and the robot answers that turn"
         else:
             k = max(k for k in mine if _flag(x, f"seq_chunk_addressee_{k}_ROBOT"))
             conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5),
                      Condition((f"seq_chunk_addressee_{k}_ROBOT",), ">", 0.5)]
-            text = f"{who} was the last person to speak to the robot, {_when(k)}"
+            conds_t, when = _when_since(x, k) if k == last else ([], _when(k))
+            text = f"{who} was the last person to speak to the robot, {when}"
         act = _act_at(x, k)
         if act is not None:
             conds.append(Condition((f"seq_chunk_utterance_type_{k}_{act}",), ">", 0.5))
             text += f" ({_ACT_NOUN.get(act, 'a turn')})"
         if k == last:
-            conds_t, ago_text = _since(x, k)
-            text += ago_text
             conds += conds_t
             last = None  # said already
-        facts.append(Fact(text, tuple(conds), "whom"))
+        facts.append(Fact(text + answers, tuple(conds), "whom"))
     else:
         out_col = f"global_out_degree_{SPEAKER_VALUES.index(slot)}"
         mine_s = _value(x, out_col)
@@ -593,21 +662,21 @@ def whom_facts(explanation: Explanation) -> list[Fact]:
     if last is not None:
         k = last
         to = _addressee_at(x, k)
-        conds_t, ago_text = _since(x, k)
+        conds_t, when = _when_since(x, k)
         conds = [Condition((f"seq_chunk_speaker_{k}_{slot}",), ">", 0.5), *conds_t]
-        text = f"{who} last spoke {_when(k)}{ago_text}"
+        text = f"they last spoke {when}"
         if to is not None:
             conds.append(Condition((f"seq_chunk_addressee_{k}_{to}",), ">", 0.5))
             target = ("the whole group" if to == ALL else "the robot" if to == "ROBOT"
                       else person(to, names))
             text += f", to {target}"
-        facts.append(Fact(text, tuple(conds), "whom"))
+        facts.append(_and_they(facts, text, conds))
     elif not mine and rule != ADDRESSED_ROBOT and _value(
             x, f"global_out_degree_{SPEAKER_VALUES.index(slot)}") > 0:
         conds = tuple(Condition((f"seq_chunk_speaker_{k}_{slot}",), "<=", 0.5)
                       for k in range(WINDOW))
-        facts.append(Fact(f"{who} has not spoken in the last {_NUMBER_WORDS[WINDOW - 1]} turns",
-                          conds, "whom"))
+        facts.append(_and_they(facts, f"they have not spoken in the last "
+                                      f"{_NUMBER_WORDS[WINDOW - 1]} turns", conds))
     return facts
 
 
@@ -630,6 +699,24 @@ def _since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
     return [Condition(cols, "==", round(ago, 1))], f", {about}{format_seconds(ago)} ago"
 
 
+def _and_they(facts: list[Fact], text: str, conds: Sequence[Condition]) -> Fact:
+    """A second fact about the addressed person, said after the first without their name again
+    ("Greta was the last person to speak to the robot, ...; they last spoke ..."): one fact,
+    both conditions (the first is taken off ``facts``)."""
+    first = facts.pop()
+    return Fact(f"{first.text}; {text}", (*first.conditions, *conds), "whom")
+
+
+def _when_since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
+    """When the turn at window position ``k`` was, in turns and seconds with one "ago": "in
+    the last turn", "two turns (2.7 s) ago", "three turns (about 3.8 s) ago"."""
+    conds, ago = _since(x, k)
+    if not ago:
+        return conds, _when(k)
+    n = _turns_ago(k)
+    return conds, f"{_NUMBER_WORDS[n - 1]} turns ({ago[2:-len(' ago')]}) ago"
+
+
 # --------------------------------------------------------------------------------------
 # The narrator
 # --------------------------------------------------------------------------------------
@@ -643,7 +730,7 @@ def _top(steps: Iterable[PathStep], k: int, used: Sequence[PathStep] = (),
          words: Callable[[PathStep], str] | None = None) -> list[PathStep]:
     """The ``k`` most informative steps that hold, none on a feature of ``used`` or of
     another one chosen, and (with ``words``, how each is said) none said in the same words:
-    splits on different columns of a turn not had yet are all "nobody had spoken yet", which
+    splits on different columns of a turn not had yet are all "nobody has spoken yet", which
     is one reason, not two."""
     out: list[PathStep] = []
     seen = {s.feature for s in used}
@@ -676,6 +763,41 @@ def _join(parts: Sequence[str]) -> str:
 _SUBJECTS = tuple(f"the turn {w} turns ago " for w in _NUMBER_WORDS[1:]) + ("the last turn ",)
 
 
+def _merge_addressees(facts: Sequence[Fact], x: Sequence[float] | None) -> list[Fact]:
+    """"The last turn was not addressed to the whole group and was not addressed to one of
+    the people alone" as what the turn was (the data tells): "was addressed to the robot" or
+    "was addressed to nobody in particular", one fact with both conditions and that one."""
+    if x is None:
+        return list(facts)
+    out = list(facts)
+    for k in range(WINDOW):
+        pair = (f"seq_chunk_addressee_{k}_{ALL}", f"group_addressee_human_{k}")
+        at = [next((i for i, f in enumerate(out) if f.conditions
+                    and f.conditions[0].features == (col,) and f.conditions[0].op == "<="
+                    and " was not addressed to " in f.text), None) for col in pair]
+        if None in at:
+            continue
+        to = _addressee_at(x, k)
+        if to == "ROBOT":
+            words = "was addressed to the robot"
+            extra: tuple[Condition, ...] = (Condition((f"seq_chunk_addressee_{k}_ROBOT",), ">",
+                                                      0.5),)
+        elif to is None:
+            from hibridge.features import ADDRESSEE_VALUES
+            words = "was addressed to nobody in particular"
+            extra = tuple(Condition((f"seq_chunk_addressee_{k}_{a}",), "<=", 0.5)
+                          for a in ADDRESSEE_VALUES)
+        else:
+            continue
+        first, second = sorted(at)  # type: ignore[type-var]
+        a_f, b_f = out[first], out[second]
+        merged = Fact(f"{_turn_ref(k)} {words}", (*a_f.conditions, *b_f.conditions, *extra),
+                      a_f.kind)
+        out[first] = merged
+        del out[second]
+    return out
+
+
 def _merge_subjects(facts: Sequence[Fact]) -> list[Fact]:
     """Consecutive reasons about the same turn as one fact: "the last turn was X and was Y",
     not "the last turn was X and the last turn was Y" (their conditions together)."""
@@ -690,6 +812,12 @@ def _merge_subjects(facts: Sequence[Fact]) -> list[Fact]:
         out.append(f)
         prev = subject
     return out
+
+
+#: What? of a flat model when its one tree's reasons were all given under Who? (the same
+#: tree decides both: "no reason that holds" was said right after those reasons).
+_FLAT_BOTH = ("The same simplified rules decide what it says and whom it addresses, for the "
+              "reasons given above")
 
 
 class TemplateNarrator:
@@ -750,7 +878,8 @@ class TemplateNarrator:
     def _reason_facts(self, steps: Sequence[PathStep], e: Explanation) -> list[Fact]:
         names = dict(e.participant_names)
         present = (e.extras or {}).get("present")
-        return _merge_subjects([step_fact(s, names, present, _x(e)) for s in steps])
+        return _merge_subjects(_merge_addressees(
+            [step_fact(s, names, present, _x(e)) for s in steps], _x(e)))
 
     def _disagreement(self, paths: Sequence[DecisionPath], e: Explanation) -> tuple[str,
                                                                                  list[Fact]]:
@@ -827,7 +956,12 @@ class TemplateNarrator:
         what_paths = [] if e.flat else self._what_paths(e)
         who = sentence(addressee_phrase(addr, names, e.addressee_slot),
                        [*facts["whom"], *facts["who"]], who_paths)
-        what = sentence(act_phrase(act), facts["what"], what_paths)
+        same = self._same_reasons(e)
+        what = (f"{lead} {act_phrase(act)} for the same reason: {_join(same)}."
+                + self._disagreement(what_paths, e)[0] if same and not facts["what"] else
+                f"{lead} {act_phrase(act)}. {_FLAT_BOTH}."
+                if e.flat and e.paths[0].agrees and facts["who"] and not facts["what"] else
+                sentence(act_phrase(act), facts["what"], what_paths))
         return f"{WHO_HEADING}\n{who}\n\n{WHAT_HEADING}\n{what}"
 
     # -- for a person ---------------------------------------------------------------------
@@ -838,14 +972,15 @@ class TemplateNarrator:
         names = dict(e.participant_names)
         d = e.decision
         no_gate = d.p_speak != d.p_speak
+        p_s, thr = ("", "") if no_gate else percent_pair(d.p_speak, d.threshold)
         if no_gate or d.speak:
             opening = "" if no_gate else (f"The robot speaks now (its model gives "
-                                          f"{d.p_speak:.0%} for speaking; it speaks at "
-                                          f"{d.threshold:.0%} or more). ")
+                                          f"{p_s} for speaking; it speaks at "
+                                          f"{thr} or more). ")
             subject, would = "The robot speaks to", False
         else:
-            opening = (f"The robot stays silent now (its model gives {d.p_speak:.0%} for "
-                       f"speaking; it speaks at {d.threshold:.0%} or more). ")
+            opening = (f"The robot stays silent now (its model gives {p_s} for "
+                       f"speaking; it speaks at {thr} or more). ")
             subject, would = "If it spoke, the robot would speak to", True
         verb = "would address" if would else "addresses"
         who_paths = self._who_paths(e)
@@ -879,8 +1014,13 @@ class TemplateNarrator:
         what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
         reasons = _join([f.text for f in facts["what"]])
         what_paths = [] if e.flat else self._what_paths(e)  # a flat tree: said under Who?
+        same = self._same_reasons(e)
         if reasons:
             what += f" Its model chose this because {reasons}."
+        elif same:
+            what += f" Its model chose this for the same reason: {_join(same)}."
+        elif e.flat and e.paths[0].agrees and facts["who"]:
+            what += f" {_FLAT_BOTH}."
         elif all(p.agrees for p in what_paths) and (not e.flat or e.paths[0].agrees):
             what += " The simplified rules give no reason that holds at this moment."
         what += self._disagreement(what_paths, e)[0]
@@ -911,6 +1051,18 @@ class TemplateNarrator:
         return Narration(text=text, source=self.source, facts=tuple(facts),
                          stated=self.stated(e))
 
+    def _same_reasons(self, e: Explanation) -> list[str]:
+        """The reasons of Who? that the (agreeing) paths deciding what to say give too, in the
+        same words ("nobody has spoken yet" at a first decision): said again as "the same
+        reason" rather than "no reason"."""
+        if e.flat:
+            return []
+        who = {f.text for f in self.facts(e)["who"]}
+        words = self._words(e)
+        return list(dict.fromkeys(
+            t for p in self._what_paths(e) if p.agrees for st in p.steps
+            if st.holds and (t := words(st)) in who))
+
     def _always(self, e: Explanation) -> bool:
         """Whether every tree deciding whom is a single leaf that makes the decision's choice
         (it makes that choice in every situation: there is no split to state)."""
@@ -925,8 +1077,9 @@ class TemplateNarrator:
         act, addr = decision_parts(alt)
         alt_slot = (e.extras or {}).get("individual_slot") if addr == INDIVIDUAL else None
         alt_words = f"{addressee_phrase(addr, names, alt_slot)} and {act_phrase(act)}"
-        text = (f"Why not the runner-up? The next most likely choice, at {p_alt:.0%} against "
-                f"{d.top[0][1]:.0%}, was to {alt_words}.")
+        alt_p, top_p = percent_pair(p_alt, d.top[0][1])
+        text = (f"Why not the runner-up? The next most likely choice, at {alt_p} against "
+                f"{top_p}, was to {alt_words}.")
         facts: list[Fact] = []
         if c is not None and c.alternative == alt:
             if c.target_leaf is None:
