@@ -469,23 +469,32 @@ def test_a_turn_not_by_a_person_is_the_robots() -> None:
         ("group_speaker_human_5",), ("seq_chunk_present_5",)]
 
 
-def test_whom_an_answer_goes_to_is_the_person_who_asked() -> None:
-    """The runtime's Answer rule: the explanation names the asker and their question, and
-    every condition of the fact holds on the decision's features."""
-    from hibridge.data.schema import Turn
+def _answer_to_left(turns: list) -> tuple:
+    """(the one whom-fact, the raw features) of an Answer to the left participant, resolved
+    by the runtime's Answer rule, after ``turns`` of a left/right conversation."""
     from hibridge.explain.narrate import whom_facts
     from hibridge.features import ConversationState
     from hibridge.runtime.addressee import ANSWERED
 
     state = ConversationState("robot", ["left", "right"])
-    state.update(Turn(0, "left", "robot", "Factual Question", 0.0, 1.5))
-    state.update(Turn(1, "right", "robot", "Comment", 1.6, 2.0))
+    for t in turns:
+        state.update(t)
     x = state.features()
     top = (("Answer|INDIVIDUAL", 0.8), ("Answer|ALL", 0.2))
     e = Explanation(Decision(0.9, True, "Answer|INDIVIDUAL", top, 0.5, 0.0), "addressee-first",
                     (), ("left", "right"), NAMES, extras={"x": [float(v) for v in x]},
                     addressee_slot="part_1", addressee_rule=ANSWERED)
     (fact,) = whom_facts(e)
+    return fact, x
+
+
+def test_whom_an_answer_goes_to_is_the_person_who_asked() -> None:
+    """The runtime's Answer rule: the explanation names the asker and their question, and
+    every condition of the fact holds on the decision's features."""
+    from hibridge.data.schema import Turn
+
+    fact, x = _answer_to_left([Turn(0, "left", "robot", "Factual Question", 0.0, 1.5),
+                               Turn(1, "right", "robot", "Comment", 1.6, 2.0)])
     # it ended 0.1 s of silence + right's 0.4 s turn ago
     assert fact.text == ("the left participant asked the question the robot answers, two "
                          "turns (0.5 s) ago (a factual question)")
@@ -583,20 +592,10 @@ def test_small_talk_the_robot_answers_is_not_called_a_question() -> None:
     """The runtime answers small talk and offers too (pending_question), but they ask
     nothing: the text says the person spoke to the robot and the robot answers that turn."""
     from hibridge.data.schema import Turn
-    from hibridge.explain.narrate import whom_facts
-    from hibridge.features import ConversationState
-    from hibridge.runtime.addressee import ANSWERED
 
-    state = ConversationState("robot", ["left", "right"])
-    state.update(Turn(0, "left", "right", "Comment", 0.0, 1.0))
-    state.update(Turn(1, "right", "left", "Comment", 1.2, 1.4))
-    state.update(Turn(2, "left", "robot", "Small Talk", 1.5, 2.5))
-    x = state.features()
-    top = (("Answer|INDIVIDUAL", 0.8), ("Answer|ALL", 0.2))
-    e = Explanation(Decision(0.9, True, "Answer|INDIVIDUAL", top, 0.5, 0.0), "addressee-first",
-                    (), ("left", "right"), NAMES, extras={"x": [float(v) for v in x]},
-                    addressee_slot="part_1", addressee_rule=ANSWERED)
-    (fact,) = whom_facts(e)
+    fact, x = _answer_to_left([Turn(0, "left", "right", "Comment", 0.0, 1.0),
+                               Turn(1, "right", "left", "Comment", 1.2, 1.4),
+                               Turn(2, "left", "robot", "Small Talk", 1.5, 2.5)])
     assert fact.text == ("the left participant spoke to the robot in the last turn (small "
                          "talk), and the robot answers that turn")
     assert all(c.holds(x) for c in fact.conditions)
