@@ -93,6 +93,7 @@ def install_estimator_plugin(tmp_path, monkeypatch):  # noqa: ANN201 - a generat
         monkeypatch.setattr(E, "_CLASSES", {k: v for k, v in E._CLASSES.items()
                                             if k in E._BUILTIN_CLASSES})
         monkeypatch.setattr(E, "_plugins_loaded", False)
+        E._plugin_points.cache_clear()  # the process "starts" with the packages now installed
         for m in modules:
             sys.modules.pop(m, None)
 
@@ -114,3 +115,4 @@ def install_estimator_plugin(tmp_path, monkeypatch):  # noqa: ANN201 - a generat
     yield install
     for m in modules:
         sys.modules.pop(m, None)
+    E._plugin_points.cache_clear()  # the temporary package goes with the test

@@ -14,6 +14,7 @@ this process or, for every process, through the ``hibridge.estimators`` entry po
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -151,9 +152,13 @@ ENTRY_POINT_GROUP = "hibridge.estimators"
 _plugins_loaded = False
 
 
+@functools.cache
 def _plugin_points() -> dict[str, Any]:
     """The ``hibridge.estimators`` entry points by name, a built-in's name left out (a plugin
-    may not replace one; :func:`load_plugins` says so)."""
+    may not replace one; :func:`load_plugins` says so). Read once per process: scanning the
+    installed packages' metadata takes milliseconds, and every model construction that
+    resolves its parameters lists the baseline names (a package installed later is found by
+    the next process, as a worker or a new command is)."""
     from importlib.metadata import entry_points
 
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)

@@ -477,7 +477,8 @@ def resolve_params(kind: str, structure: str | None = None, inference: str = "de
     params = default_params(kind, structure, inference)
     if not overrides:
         return params
-    if all(k in SECTIONS or k in _baseline_sections() for k in overrides):
+    sections = (*SECTIONS, *_baseline_sections())
+    if all(k in sections for k in overrides):
         if kind == "gate":
             chosen = [overrides.get("gate", {})]
         else:
