@@ -35,7 +35,7 @@ from hibridge._plotting import step_above, step_below
 from hibridge.evaluation import names as N
 from hibridge.evaluation.metrics import ECE_BINS, reliability_curve
 from hibridge.evaluation.results import Predictions, Results, load_predictions, load_results
-from hibridge.evaluation.statistics import run_statistics
+from hibridge.evaluation.statistics import compare_paired_with_baselines, run_statistics
 from hibridge.progress import ProgressCallback, ticker
 
 DECIMALS = 4
@@ -85,10 +85,14 @@ def statistics_of(results: Results) -> dict[str, Any]:
     if "paired" not in out:  # the same comparisons and family as the stored tests
         stored = out.get("baselines") or {}
         tests = stored.get("tests") or []
-        out["paired"] = [t.to_dict() for t in run_statistics(
-            results.scores(), proposed=list(dict.fromkeys(t["a"] for t in tests)) or None,
-            baselines=list(dict.fromkeys(t["b"] for t in tests)) or None,
-            family=stored.get("family", "all")).paired]
+        scores = results.scores()
+        names = [m for m in scores if m != N.GATE]  # run_statistics' split, without tests
+        proposed = list(dict.fromkeys(t["a"] for t in tests)) or [
+            m for m in names if N.is_proposed(m)]
+        baselines = list(dict.fromkeys(t["b"] for t in tests)) or [
+            m for m in names if not N.is_proposed(m)]
+        out["paired"] = [t.to_dict() for t in compare_paired_with_baselines(
+            scores, proposed, baselines, family=stored.get("family", "all"))]
     return out
 
 

@@ -231,7 +231,7 @@ def bh_adjust(p_values: Sequence[float | None]) -> list[float | None]:
     return out
 
 
-def _apply_bh(tests: list[TwoSampleTest]) -> None:
+def _apply_bh(tests: Sequence[TwoSampleTest | PairedTest]) -> None:
     for t, adj in zip(tests, bh_adjust([t.p_value for t in tests]), strict=True):
         t.p_adjusted = adj
         t.correction = "fdr_bh"
@@ -368,8 +368,7 @@ def compare_paired_with_baselines(scores: Scores, proposed: Sequence[str],
                                    label_a=p, label_b=b, metric=m)
              for m, p, b in _pairs(scores, proposed, baselines, metrics, family)]
     for group in _bh_families(tests, metrics, family):
-        for t, adj in zip(group, bh_adjust([t.p_value for t in group]), strict=True):
-            t.p_adjusted = adj
+        _apply_bh(group)
     return tests
 
 
