@@ -356,8 +356,9 @@ def load_params(path: str | Path) -> dict[str, dict[str, Any]]:
                           f"'hidden_units: 64') or leave out --params")
     if not isinstance(data, Mapping):
         raise ConfigError(f"{p}: a params file must hold a mapping of hyperparameters")
-    return normalise_sections(data, str(p), _json_key_lines(text) if is_json else
-                              _yaml_key_lines(text))
+    # JSON is YAML (its tabs expanded: JSON has none inside strings), so one finder serves both
+    return normalise_sections(data, str(p),
+                              _yaml_key_lines(text.expandtabs() if is_json else text))
 
 
 #: Where each key of a params file is: (key,) or (section, key) -> line (1-based).
@@ -366,7 +367,8 @@ KeyLines = Mapping[tuple[str, ...], int]
 
 def _yaml_key_lines(text: str) -> dict[tuple[str, ...], int]:
     """The line of each top-level key and of each key of a top-level mapping, from the node
-    marks of PyYAML's ``compose`` (a later duplicate wins, as in ``safe_load``)."""
+    marks of PyYAML's ``compose`` (a later duplicate wins, as in ``safe_load``), of a YAML or
+    a JSON text."""
     out: dict[tuple[str, ...], int] = {}
     try:
         root = yaml.compose(text)
@@ -379,41 +381,6 @@ def _yaml_key_lines(text: str) -> dict[tuple[str, ...], int]:
         if isinstance(value, yaml.MappingNode):
             for k2, _ in value.value:
                 out[(str(key.value), str(k2.value))] = k2.start_mark.line + 1
-    return out
-
-
-def _json_key_lines(text: str) -> dict[tuple[str, ...], int]:
-    """The line of each object key of a JSON text, by its path of enclosing keys (a later
-    duplicate wins, as in ``json.loads``): a scan of the text outside strings."""
-    out: dict[tuple[str, ...], int] = {}
-    stack: list[str | None] = []  # per open object/array: the key it is the value of
-    key: str | None = None
-    line, i, n = 1, 0, len(text)
-    while i < n:
-        c = text[i]
-        if c == "\n":
-            line += 1
-        elif c == '"':
-            j = i + 1
-            while j < n and text[j] != '"':
-                j += 2 if text[j] == "\\" else 1
-            k = j + 1
-            while k < n and text[k] in " \t\r\n":
-                k += 1
-            if k < n and text[k] == ":":
-                try:
-                    key = json.loads(text[i:j + 1])
-                except json.JSONDecodeError:
-                    key = text[i + 1:j]
-                if None not in stack[1:]:  # not inside an array
-                    out[(*(str(k) for k in stack[1:]), key)] = line
-            i = j
-        elif c in "{[":
-            stack.append(key if c == "{" else None)
-            key = None
-        elif c in "}]" and stack:
-            stack.pop()
-        i += 1
     return out
 
 
