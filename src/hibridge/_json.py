@@ -34,6 +34,21 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
+def plain(obj: Any) -> Any:
+    """``obj`` with NumPy scalars and arrays as Python values, mappings (string keys) and
+    sequences (as lists) converted inside; a float stays itself (``json.dumps`` writes inf and
+    NaN as Infinity/NaN and reads them back), unlike :func:`jsonable`."""
+    if isinstance(obj, Mapping):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
 def finite_or_none(v: Any) -> float | None:
     """``v`` as a float, or None when it is missing, not a number, NaN or infinite."""
     try:

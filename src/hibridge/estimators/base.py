@@ -31,6 +31,7 @@ from sklearn.exceptions import NotFittedError as _SkNotFitted
 
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
+from hibridge._json import plain
 from hibridge.errors import BundleError, ConfigError, DataError, HyperparameterError
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import split_unit, train_validation_split
@@ -452,7 +453,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
         out = {}
         for k, v in self.get_params(deep=False).items():
-            out[k] = {"hierarchy": v.to_dict()} if isinstance(v, Hierarchy) else _plain(v)
+            out[k] = {"hierarchy": v.to_dict()} if isinstance(v, Hierarchy) else plain(v)
         return out
 
     def _engine_kind(self) -> str:
@@ -528,18 +529,6 @@ def restore(est: HibridgeEstimator, engine: Any, standardizer: Standardizer,
     if validation is not None:
         est.validation_ = dict(validation)
     return est
-
-
-def _plain(v: Any) -> Any:
-    """``v`` with NumPy scalars and arrays as Python values, inside lists and tuples too; a
-    float stays itself (inf or NaN written as JSON's Infinity/NaN and read back)."""
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, list | tuple):
-        return type(v)(_plain(x) for x in v)
-    return v
 
 
 def adopt_engine_hierarchy(est: HibridgeEstimator, engine: Any, where: str | Path) -> None:

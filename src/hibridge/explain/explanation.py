@@ -9,8 +9,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
-import numpy as np
-
+from hibridge._json import plain
 from hibridge.explain.paths import DecisionPath, Fact
 
 
@@ -97,7 +96,7 @@ class Explanation:
             "gate_path": None if self.gate_path is None else self.gate_path.to_dict(),
             "speaker_list": list(self.speaker_list),
             "participant_names": dict(self.participant_names),
-            "extras": _jsonable(self.extras),
+            "extras": plain(self.extras),
             "addressee_slot": self.addressee_slot, "addressee_rule": self.addressee_rule,
         }
 
@@ -116,18 +115,6 @@ class Explanation:
                    extras=dict(d.get("extras", {})),
                    addressee_slot=d.get("addressee_slot"),
                    addressee_rule=d.get("addressee_rule"))
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
 
 
 # --------------------------------------------------------------------------------------
