@@ -259,10 +259,12 @@ def test_the_utterance_id_is_the_callers_or_the_adapters_own() -> None:
 
     r = _mock(handler)
     r.say("Hi", "ALL", "Question")
-    say(r, "Hi", "ALL", "Question", "hibridge-abc-7")
+    say(r, "Hi", "ALL", "Question", lambda: "hibridge-abc-7")
     r.say("Hi", "ALL", "Question")
     assert ids == ["hibridge-1", "hibridge-abc-7", "hibridge-2"]
     rec = RecordingRobot()  # the Robot protocol's say has no id
-    say(rec, "Hello", "left", "Question", "hibridge-abc-8")
+    asked: list[str] = []
+    say(rec, "Hello", "left", "Question", lambda: asked.append("id") or "hibridge-abc-8")
+    assert asked == []  # an adapter that takes no id never has one computed
     assert [c.to_dict() for c in rec.take()] == [
         {"kind": "say", "text": "Hello", "addressee": "left", "act": "Question"}]

@@ -259,7 +259,7 @@ class DialogueManager:
         try:
             self.robot.look_at(gaze)
             self.robot.gesture(d.leaf)
-            say(self.robot, g.text, g.addressee, d.leaf, self.utterance_id())
+            say(self.robot, g.text, g.addressee, d.leaf, self.utterance_id)
         finally:
             self._light(LISTENING)
         start = at if at is not None else max(s.now(), s.transcript[-1].end

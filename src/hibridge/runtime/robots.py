@@ -39,6 +39,7 @@ layout ``{"left": 30, "right": -30}``); a participant without a position gets ya
 
 from __future__ import annotations
 
+import functools
 import inspect
 import json
 import math
@@ -123,18 +124,26 @@ class Robot(Protocol):
     def set_light(self, state: str) -> None: ...
 
 
-def say(robot: Robot, text: str, addressee: str, act: str, utterance_id: str) -> None:
-    """``robot.say``, with the utterance's id (``DialogueManager.utterance_id``) for an
-    adapter whose ``say`` takes an ``utterance_id`` keyword (``HTTPRobot``: Misty's
-    ``UtteranceId``); the ``Robot`` protocol's ``say`` needs none."""
-    try:
-        takes_id = "utterance_id" in inspect.signature(robot.say).parameters
-    except (TypeError, ValueError):  # a callable without a signature
-        takes_id = False
-    if takes_id:
-        robot.say(text, addressee, act, utterance_id=utterance_id)  # type: ignore[call-arg]
+def say(robot: Robot, text: str, addressee: str, act: str,
+        utterance_id: Callable[[], str]) -> None:
+    """``robot.say``, with the utterance's id (``utterance_id()``: ``DialogueManager
+    .utterance_id``, computed only when used) for an adapter whose ``say`` takes an
+    ``utterance_id`` keyword (``HTTPRobot``: Misty's ``UtteranceId``); the ``Robot``
+    protocol's ``say`` needs none."""
+    if _takes_utterance_id(type(robot)):
+        robot.say(text, addressee, act, utterance_id=utterance_id())  # type: ignore[call-arg]
     else:
         robot.say(text, addressee, act)
+
+
+@functools.cache
+def _takes_utterance_id(kind: type) -> bool:
+    """Whether the ``say`` of robot class ``kind`` takes an ``utterance_id`` keyword (read
+    once per class, not per utterance)."""
+    try:
+        return "utterance_id" in inspect.signature(kind.say).parameters
+    except (AttributeError, TypeError, ValueError):  # no say on the class, or no signature
+        return False
 
 
 def _check_light(state: str) -> None:
