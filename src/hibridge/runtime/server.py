@@ -171,8 +171,9 @@ def _declare_bearer(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]
 
 
+@functools.cache
 def _docs_asset_dir() -> Path:
-    """The directory of ``fastapi-offline``'s copies of the docs assets."""
+    """The directory of ``fastapi-offline``'s copies of the docs assets (found once)."""
     import fastapi_offline
 
     return Path(fastapi_offline.__file__).resolve().parent / "static"

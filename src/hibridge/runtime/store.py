@@ -296,12 +296,11 @@ class SessionDB:
             self._delete(conn, ids)
         return ids
 
-    def count(self, used_since: float | None = None) -> int:
-        """Sessions in the database; ``used_since``: only those used at or after it (the
-        live ones: the expired ones stay until something sweeps them)."""
-        q = select(func.count()).select_from(sessions_table)
-        if used_since is not None:
-            q = q.where(sessions_table.c.last_used >= used_since)
+    def count(self, used_since: float) -> int:
+        """Sessions in the database used at or after ``used_since`` (the live ones: the
+        expired ones stay until something sweeps them)."""
+        q = select(func.count()).select_from(sessions_table).where(
+            sessions_table.c.last_used >= used_since)
         with self._read() as conn:
             return int(conn.execute(q).scalar_one())
 
