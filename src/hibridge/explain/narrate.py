@@ -956,7 +956,7 @@ class TemplateNarrator:
         what_paths = [] if e.flat else self._what_paths(e)
         who = sentence(addressee_phrase(addr, names, e.addressee_slot),
                        [*facts["whom"], *facts["who"]], who_paths)
-        same = self._same_reasons(e)
+        same = [] if facts["what"] else self._same_reasons(e, facts["who"])
         what = (f"{lead} {act_phrase(act)} for the same reason: {_join(same)}."
                 + self._disagreement(what_paths, e)[0] if same and not facts["what"] else
                 f"{lead} {act_phrase(act)}. {_FLAT_BOTH}."
@@ -1014,7 +1014,7 @@ class TemplateNarrator:
         what = f"What? {'It would' if would else 'It will'} {act_phrase(act)}."
         reasons = _join([f.text for f in facts["what"]])
         what_paths = [] if e.flat else self._what_paths(e)  # a flat tree: said under Who?
-        same = self._same_reasons(e)
+        same = [] if reasons else self._same_reasons(e, facts["who"])
         if reasons:
             what += f" Its model chose this because {reasons}."
         elif same:
@@ -1051,13 +1051,13 @@ class TemplateNarrator:
         return Narration(text=text, source=self.source, facts=tuple(facts),
                          stated=self.stated(e))
 
-    def _same_reasons(self, e: Explanation) -> list[str]:
-        """The reasons of Who? that the (agreeing) paths deciding what to say give too, in the
-        same words ("nobody has spoken yet" at a first decision): said again as "the same
-        reason" rather than "no reason"."""
+    def _same_reasons(self, e: Explanation, who_facts: Sequence[Fact]) -> list[str]:
+        """The reasons of Who? (``who_facts``, the narration's own) that the (agreeing) paths
+        deciding what to say give too, in the same words ("nobody has spoken yet" at a first
+        decision): said again as "the same reason" rather than "no reason"."""
         if e.flat:
             return []
-        who = {f.text for f in self.facts(e)["who"]}
+        who = {f.text for f in who_facts}
         words = self._words(e)
         return list(dict.fromkeys(
             t for p in self._what_paths(e) if p.agrees for st in p.steps
