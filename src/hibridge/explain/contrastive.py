@@ -320,8 +320,8 @@ def _humans_seen(x: np.ndarray) -> int:
     return seen
 
 
-def feasible_ranges(x_raw: np.ndarray, humans: int | None = None
-                    ) -> dict[str, tuple[float, float]]:
+def feasible_ranges(x_raw: np.ndarray, humans: int | None = None,
+                    inputs: np.ndarray | None = None) -> dict[str, tuple[float, float]]:
     """The closed range ``[lo, hi]`` each constrained tree input can take at this point of
     the conversation, for the raw point ``x_raw`` (158,) of a conversation of ``humans``
     people (default: the human slots with a trace in the point). Inputs not listed are free.
@@ -338,12 +338,14 @@ def feasible_ranges(x_raw: np.ndarray, humans: int | None = None
       others, i.e. parts of their out-degrees (at most S too);
     - before anyone has spoken (S = 0) the shares, ranks, counts and spread are 0; no more
       humans than there are have spoken, and a rank or spread that needs more people is 0.
+
+    ``inputs``: the point's row of every ``TREE_FEATURES`` input when the caller has it.
     """
     x = np.asarray(x_raw, dtype=np.float64).reshape(-1)[:N_FEATURES]
-    row = tree_inputs(x, TREE_FEATURES)
+    row = tree_inputs(x, TREE_FEATURES) if inputs is None else inputs
     n = _humans_seen(x) if humans is None else humans
-    empty = {SPEAKER_VALUES[s] for s in range(n + 1, N_SLOTS)}
-    empty_slots = {s for s in range(n + 1, N_SLOTS)}
+    empty_slots = set(range(n + 1, N_SLOTS))
+    empty = {SPEAKER_VALUES[s] for s in empty_slots}
     spoken = float(np.clip(x[[FEATURE_INDEX[f"global_out_degree_{i}"] for i in range(N_SLOTS)]],
                            0.0, None).sum())
     out: dict[str, tuple[float, float]] = {}
@@ -515,9 +517,17 @@ class _Rows:
         self._rows: dict[tuple[str, ...], np.ndarray] = {}
 
     def of(self, tree: TreeModel) -> np.ndarray:
-        row = self._rows.get(tree.feature_names)
+        return self.of_names(tree.feature_names)
+
+    def of_names(self, names: tuple[str, ...]) -> np.ndarray:
+        """The row in the input space ``names`` (a prefix of ``TREE_FEATURES``, as every
+        tree's): the columns of the widest space asked for so far when it covers them."""
+        row = self._rows.get(names)
         if row is None:
-            row = self._rows[tree.feature_names] = tree.inputs(self.x)
+            wider = next((r for k, r in self._rows.items() if len(k) >= len(names)
+                          and k[:len(names)] == tuple(names)), None)
+            row = self._rows[names] = (tree_inputs(self.x, names) if wider is None
+                                       else wider[:len(names)])
         return row
 
 
@@ -579,7 +589,7 @@ def joint_counterfactual(surrogates: SurrogateSet, x: np.ndarray, alternative: s
             return Counterfactual((), (), never_head=head)
         levels.append(boxes)
     if ranges is None:
-        ranges = feasible_ranges(rows.x, humans)
+        ranges = feasible_ranges(rows.x, humans, rows.of_names(TREE_FEATURES))
     found = _search(levels, values, _base_state(ranges, values))
     if found is None:
         return Counterfactual((), ())
