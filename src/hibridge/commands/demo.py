@@ -100,7 +100,7 @@ def demo(
                 "afresh")
             shutil.rmtree(results_dir, ignore_errors=True)
             results = run_protocol(dataset, settings, results_dir, progress=cb)
-        written = render_report(results_dir)
+        written = render_report(results_dir, results=results)
     say()
     print_table1(results)
     say()

@@ -61,9 +61,9 @@ def report(
     from hibridge.outputs import check_output_dir
 
     check_output_dir(directory, "results directory")
-    with progress_bars(enabled=not quiet) as cb:
-        written = render_report(directory, progress=cb)
     results = load_results(directory)
+    with progress_bars(enabled=not quiet) as cb:
+        written = render_report(directory, progress=cb, results=results)
     print_table1(results)
     stale = stale_code_note(results)
     if stale:
@@ -175,7 +175,7 @@ def evaluate(
                   highlight=False, soft_wrap=True)
     with progress_bars(enabled=not quiet) as cb:
         results = run_protocol(dataset, settings, out, progress=cb)
-        written = render_report(out)
+        written = render_report(out, results=results)
     print_table1(results)
     console.print(f"\nreport: {written[0]}  (finished in "
                   f"{results.timings.get('run_seconds', 0):.0f} s)", highlight=False,

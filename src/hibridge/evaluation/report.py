@@ -921,13 +921,14 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
     return "\n".join(out) + "\n"
 
 
-def render_report(results_dir: str | Path, *, progress: ProgressCallback | None = None
-                  ) -> list[Path]:
+def render_report(results_dir: str | Path, *, progress: ProgressCallback | None = None,
+                  results: Results | None = None) -> list[Path]:
     """Write ``report.md``, ``table.tex`` and every figure of a results directory; return
     the written paths. Statistics come from ``results.json``; when it has none (a results
-    file assembled by hand) they are computed from the per-fold numbers."""
+    file assembled by hand) they are computed from the per-fold numbers. ``results``: that
+    directory's results when the caller has read them already."""
     d = Path(results_dir)
-    results = load_results(d)
+    results = load_results(d) if results is None else results
     pred = load_predictions(d)
     stats = statistics_of(results)
     plots = d / PLOTS_DIR
