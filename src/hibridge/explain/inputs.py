@@ -21,7 +21,7 @@ This module is the one place that knows each input's unit (:func:`unit_of`) and 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -168,8 +168,15 @@ def format_pair(name: str, value: float, threshold: float) -> tuple[str, str]:
         # digit, as many decimals as that takes
         t = format_value(name, threshold, min(5, -int(np.floor(np.log10(shown)))))
     if v == t and value != threshold and unit_of(name) in ("seconds", "share", "ratio"):
-        d = 2
-        while d < 5 and format_value(name, value, d) == format_value(name, threshold, d):
-            d += 1
-        return format_value(name, value, d), format_value(name, threshold, d)
+        return distinct_pair(lambda x, d: format_value(name, x, d), value, threshold, 2, 5)
     return v, t
+
+
+def distinct_pair(fmt: Callable[[float, int], str], a: float, b: float, digits: int,
+                  most: int) -> tuple[str, str]:
+    """``fmt(a, d)``, ``fmt(b, d)`` at the fewest decimals ``d`` from ``digits`` (up to
+    ``most``) at which two different values do not print the same."""
+    d = digits
+    while d < most and a != b and fmt(a, d) == fmt(b, d):
+        d += 1
+    return fmt(a, d), fmt(b, d)

@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 from hibridge.explain.explanation import WHAT_HEADING, WHO_HEADING, Explanation, Narration
-from hibridge.explain.inputs import format_pair, format_seconds, value_of
+from hibridge.explain.inputs import distinct_pair, format_pair, format_seconds, value_of
 from hibridge.explain.paths import Condition, DecisionPath, Fact, PathStep
 from hibridge.features import SPEAKER_VALUES, WINDOW
 from hibridge.taxonomy import ALL, INDIVIDUAL, INITIATIVE, LEAVES, LEVEL1, RESPONSIVE
@@ -183,11 +183,7 @@ def _only_one(x: Sequence[float] | None) -> bool:
 def percent_pair(a: float, b: float) -> tuple[str, str]:
     """Two probabilities as percentages, with a decimal more while different values would
     print the same ("at 20% against 20%" was 0.199 against 0.203: "19.9% against 20.3%")."""
-    for d in range(4):
-        sa, sb = f"{a:.{d}%}", f"{b:.{d}%}"
-        if sa != sb or a == b:
-            break
-    return sa, sb
+    return distinct_pair(lambda v, d: f"{v:.{d}%}", a, b, 0, 3)
 
 
 def _people(n: int) -> str:
