@@ -24,24 +24,14 @@ def _pct(v: float, digits: int = 1) -> str:
 
 
 def depth_cells(ss: Any) -> tuple[list[int], dict[str, list[str]]]:
-    """The depth columns of the "fidelity by tree depth" table and each tree's cells, the
-    stored depth starred. The curve cuts every tree at depths 1.. (``depth_table``); a tree
-    stored at a depth it has no column for (one leaf: depth 0, as the PNG marks it) gets that
-    column too, holding its held-out fidelity, so that every row has its ``*``."""
+    """The depth columns of the "fidelity by tree depth" table (``depth_table``'s depths) and
+    each tree's cells, the stored depth starred."""
     from hibridge.explain.surrogates import depth_table
 
     rows = dict(depth_table(ss))
-    columns = sorted({*rows, *(r.depth for r in ss.reports.values())})
-    cells: dict[str, list[str]] = {}
-    for name, r in ss.reports.items():
-        row = []
-        for d in columns:
-            v = rows.get(d, {}).get(name, math.nan)
-            if d == r.depth and not math.isfinite(v):
-                v = r.fidelity
-            row.append(_pct(v, 0) + ("*" if d == r.depth else ""))
-        cells[name] = row
-    return columns, cells
+    columns = sorted(rows)
+    return columns, {name: [_pct(rows[d][name], 0) + ("*" if d == r.depth else "")
+                            for d in columns] for name, r in ss.reports.items()}
 
 
 def _read(data: Path, robot: str | None, bundle: Any) -> Any:

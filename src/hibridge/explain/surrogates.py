@@ -1284,7 +1284,14 @@ def check_fresh(surrogates: SurrogateSet, bundle_dir: str | os.PathLike[str]) ->
 
 
 def depth_table(surrogates: SurrogateSet) -> list[tuple[int, dict[str, float]]]:
-    """Rows ``(depth, {tree name: held-out fidelity})`` for every depth in the table."""
-    depths = sorted({d for r in surrogates.reports.values() for d in r.depth_table})
-    return [(d, {n: r.depth_table.get(d, float("nan")) for n, r in surrogates.reports.items()})
-            for d in depths]
+    """Rows ``(depth, {tree name: held-out fidelity})`` for every depth of the curve (each tree
+    cut at depths 1..) and every stored depth: a tree stored at a depth the curve has no
+    point for (one leaf: depth 0) has its held-out fidelity there, the others NaN."""
+    reports = surrogates.reports
+    depths = sorted({d for r in reports.values() for d in (*r.depth_table, r.depth)})
+
+    def at(r: TreeReport, d: int) -> float:
+        v = r.depth_table.get(d, float("nan"))
+        return r.fidelity if d == r.depth and not np.isfinite(v) else v
+
+    return [(d, {n: at(r, d) for n, r in reports.items()}) for d in depths]
