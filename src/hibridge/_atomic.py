@@ -6,6 +6,7 @@ A crash or an error mid-write never leaves a half-written output file behind.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import shutil
 import tempfile
@@ -62,7 +63,8 @@ def atomic_write_texts(files: Sequence[tuple[str | os.PathLike[str], str]]) -> N
     try:
         for path, text in files:
             target = Path(path)
-            made += [d for d in (target.parent, *target.parent.parents) if not d.exists()]
+            made += itertools.takewhile(lambda d: not d.exists(),
+                                        (target.parent, *target.parent.parents))
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
                                        dir=target.parent)
