@@ -61,9 +61,9 @@ def report(
     from hibridge.outputs import check_output_dir
 
     check_output_dir(directory, "results directory")
+    with progress_bars(enabled=not quiet) as cb:  # its errors (a damaged file) come first
+        written = render_report(directory, progress=cb)
     results = load_results(directory)
-    with progress_bars(enabled=not quiet) as cb:
-        written = render_report(directory, progress=cb, results=results)
     print_table1(results)
     stale = stale_code_note(results)
     if stale:
