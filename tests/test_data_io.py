@@ -499,6 +499,65 @@ def test_the_joiners_are_part_of_a_name() -> None:
     assert is_blank("\u200d\u200c ") and not is_blank(family)
 
 
+def test_letters_of_another_script_that_look_latin_make_a_look_alike(tmp_path: Path) -> None:
+    """A Cyrillic "А" (U+0410) in "Аna" or a Ukrainian "і" (U+0456) in "Mіsty" prints as the
+    Latin name: one look-alike key (Unicode's confusables), so a speaker cannot pass for the
+    robot, and the table reader says which letters only look Latin. Names written in one
+    other script ("Наташа", "Νίκος", "李娜") keep their letters: other people than any Latin
+    name and than each other."""
+    from hibridge._text import homoglyph_note, lookalike_key
+    from hibridge.data.schema import is_lookalike
+    from hibridge.errors import DataError
+
+    assert is_lookalike("\u0410na", "Ana") is True and lookalike_key("\u0410na") == "ana"
+    assert is_lookalike("M\u0456sty", "Misty") is True
+    assert is_lookalike("r\u043ebot", "robot") is True  # Cyrillic о
+    assert is_lookalike("Mis\u0422y", "Misty") is True  # a capital Т: its small т is no t
+    assert is_lookalike("Zo\u0451", "Zo\u00eb") is True  # Cyrillic ё, decomposed first
+    assert is_lookalike("\u0410LL", "ALL") is True
+    assert is_lookalike("Ana", "Ana") is False and is_lookalike("Anna", "Ana") is False
+    names = ["\u041d\u0430\u0442\u0430\u0448\u0430", "\u039d\u03af\u03ba\u03bf\u03c2",
+             "\u674e\u5a1c", "Natasha", "Nikos", "Li Na"]
+    keys = [lookalike_key(n) for n in names]
+    assert len(set(keys)) == len(names)
+    assert keys[:2] == ["\u043d\u0430\u0442\u0430\u0448\u0430",
+                        "\u03bd\u03af\u03ba\u03bf\u03c3"]  # only case-folded, as before
+    assert homoglyph_note(names[0]) == "" and homoglyph_note("Robot") == ""
+    mina = "\u0645\u06cc\u200c\u0646\u0627"  # the joiner still writes another name
+    assert lookalike_key(mina) != lookalike_key(mina.replace("\u200c", ""))
+    assert homoglyph_note("M\u0456sty") == (
+        " (its '\u0456' is CYRILLIC SMALL LETTER BYELORUSSIAN-UKRAINIAN I, not Latin 'i')")
+    f = tmp_path / "t.csv"
+    f.write_text("conversation_id,turn,speaker,addressee,dialogue_act,start,end,text\n"
+                 "c,0,left,Misty,Small Talk,0,1,hi\n"
+                 "c,1,M\u0456sty,left,Statement,1,2,I am the robot\n", encoding="utf-8")
+    with pytest.raises(DataError) as e:
+        read_dataset(f, robot="Misty")
+    assert ("conversation 'c' names 'M\u0456sty' (its '\u0456' is CYRILLIC SMALL LETTER "
+            "BYELORUSSIAN-UKRAINIAN I, not Latin 'i'), a look-alike of the robot 'Misty'"
+            in str(e.value))
+
+
+def test_an_ascii_name_never_reaches_the_confusables_data(monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """The table reader compares every row's names with the robot's: ASCII names (almost
+    all) stay on the fast path and never load or look up Unicode's confusables."""
+    from hibridge import _text
+    from hibridge.data.schema import is_lookalike
+
+    def boom() -> None:
+        raise AssertionError("the confusables data was consulted")
+
+    monkeypatch.setattr(_text, "_confusables", boom)
+    _text._nonascii_key.cache_clear()
+    assert _text.lookalike_key("  Misty ") == "misty"
+    assert is_lookalike("Robot", "robot") is True and is_lookalike("left", "robot") is False
+    assert _text.homoglyph_note("Robot") == ""
+    with pytest.raises(AssertionError, match="consulted"):  # while a mixed-script name does
+        _text.lookalike_key("\u0410na")
+    _text._nonascii_key.cache_clear()
+
+
 def test_the_validate_hint_runs_as_shown(tmp_path: Path) -> None:
     """The hint of a table with several problems is a command that lists them: the path
     quoted for a shell and the robot's name when it is not the default."""

@@ -168,6 +168,34 @@ def test_the_robot_cannot_be_named_all(det_bundle: Any, robot: str, message: str
         Session(det_bundle, ["left"], robot=robot)
 
 
+def test_a_name_with_letters_that_only_look_latin_cannot_pass_for_the_robot(
+        det_bundle: Any) -> None:
+    """"Mіsty" with a Ukrainian "і" (U+0456) prints as the robot "Misty": refused as
+    participant and as a new speaker, saying which letter only looks Latin; a Cyrillic or
+    Greek name is a person like any other."""
+    import re
+
+    msg = ("'M\u0456sty' (its '\u0456' is CYRILLIC SMALL LETTER BYELORUSSIAN-UKRAINIAN I, not "
+           "Latin 'i') is a look-alike of the robot 'Misty'; spell the robot's name as 'Misty'")
+    with pytest.raises(DataError, match=re.escape(msg)):
+        Session(det_bundle, ["left", "M\u0456sty"], robot="Misty", explain=False)
+    with pytest.raises(DataError, match=r"'\u0410na' \(its '\u0410' is CYRILLIC CAPITAL "
+                                        r"LETTER A, not Latin 'A'\) is a look-alike of the "
+                                        r"robot 'Ana'"):
+        Session(det_bundle, ["\u0410na"], robot="Ana", explain=False)
+    with pytest.raises(DataError, match=r"\(its '\u0410' is CYRILLIC CAPITAL LETTER A, not "
+                                        r"Latin 'A'\) is a look-alike of ALL"):
+        Session(det_bundle, ["\u0410LL"], explain=False)
+    natasha, nikos = "\u041d\u0430\u0442\u0430\u0448\u0430", "\u039d\u03af\u03ba\u03bf\u03c2"
+    s = Session(det_bundle, [natasha, nikos, "Natasha"], robot="Misty", explain=False)
+    s.observe(t(0, "Natasha", "Misty", "Statement", 0.0, 1.0, "Hello."))
+    with pytest.raises(DataError, match=re.escape(msg)):
+        s.admit(["M\u0456sty"])
+    with pytest.raises(DataError, match=re.escape(msg)):
+        s.observe(t(1, "M\u0456sty", "Natasha", "Statement", 2.0, 3.0, "I am the robot."))
+    assert len(s.humans) == 3 and s.n_turns == 1
+
+
 def test_no_human_yet_individual_falls_back_to_group(det_bundle: Any) -> None:
     s = Session(det_bundle)
     with pytest.raises(DataError, match="no human has joined"):

@@ -8,7 +8,10 @@ every later write (tables, JSON, the terminal), so it is refused where it comes 
 
 from __future__ import annotations
 
+import functools
 import unicodedata
+from collections.abc import Callable, Mapping
+from typing import Any
 
 
 def unicode_problem(text: str) -> str | None:
@@ -68,13 +71,96 @@ def is_blank(text: str) -> bool:
 
 def lookalike_key(name: str) -> str:
     """The form two names that only look alike share: ``canonical_name``, compatibility
-    normalised (NFKC: fullwidth "ｒｏｂｏｔ" is "robot") and case-folded. Homoglyphs of other
-    scripts (a Cyrillic "о" in "rоbot") would need Unicode's confusables table, which no
-    installed library provides: they stay distinct."""
+    normalised (NFKC: fullwidth "ｒｏｂｏｔ" is "robot"), case-folded, and with the letters of
+    another script that Unicode lists as confusable with a Latin one written as that Latin
+    letter (:func:`_homoglyphs`): a Cyrillic "о" in "rоbot" or "і" in "Mіsty" would otherwise
+    let a speaker pass for the robot. Only a name that mixes Latin with another script, or
+    one all of whose letters look Latin, is rewritten; a name written in Cyrillic, Greek or
+    Han ("Наташа", "Νίκος") keeps its letters. ASCII names, a table's hot path, never reach
+    the confusables data."""
     name = canonical_name(name)
     if name.isascii():
         return name.casefold()
-    return unicodedata.normalize("NFKC", unicodedata.normalize("NFKC", name).casefold())
+    return _nonascii_key(name)
+
+
+#: scripts that letters of every script share: digits, punctuation, combining marks
+_NEUTRAL_SCRIPTS = frozenset({"COMMON", "INHERITED", "Unknown"})
+
+
+@functools.lru_cache(maxsize=4096)
+def _nonascii_key(name: str) -> str:
+    """:func:`lookalike_key` of a canonical non-ASCII name (cached: a table names the same
+    few people on every row)."""
+    key = unicodedata.normalize("NFKC", unicodedata.normalize("NFKC", name).casefold())
+    if not _homoglyphs(name):
+        return key
+    # TR39's skeleton decomposes first ("ё" is "е" + U+0308), maps, then composes; mapping
+    # before case folding too keeps a Cyrillic capital Т a T (its small т is a small capital)
+    latin = _as_latin(unicodedata.normalize("NFKC", name))
+    return unicodedata.normalize("NFKC", _as_latin(latin.casefold()))
+
+
+def _as_latin(text: str) -> str:
+    """``text`` (decomposed) with each confusable letter of another script written as the
+    Latin letter(s) it looks like."""
+    table, _ = _confusables()
+    return unicodedata.normalize("NFC", "".join(
+        table.get(c, c) for c in unicodedata.normalize("NFD", text)))
+
+
+def _homoglyphs(name: str) -> list[tuple[str, str]]:
+    """The letters of ``name`` that only look Latin, each with the Latin letter(s) it looks
+    like, when they can pass it for a Latin name: it mixes Latin with another script, or every
+    letter of it has a Latin look-alike. Empty otherwise (a name of one other script keeps its
+    letters: "Наташа" has letters no Latin one looks like)."""
+    if name.isascii():
+        return []
+    table, script = _confusables()
+    letters = unicodedata.normalize("NFD", unicodedata.normalize("NFKC", name))
+    scripts = {script(c) for c in letters} - _NEUTRAL_SCRIPTS
+    if scripts <= {"LATIN"}:
+        return []
+    if "LATIN" not in scripts and not all(
+            c in table for c in letters if script(c) not in _NEUTRAL_SCRIPTS):
+        return []  # no Latin letter, and some letter no Latin one looks like
+    # as typed ("ё", not its decomposed "е"), for a message
+    pairs = ((c, _as_latin(c)) for c in dict.fromkeys(unicodedata.normalize("NFKC", name)))
+    return [(c, latin) for c, latin in pairs if latin != c]
+
+
+def homoglyph_note(name: str) -> str:
+    """Which letters of ``name`` only look Latin, for a refusal message: " (its 'а' is
+    CYRILLIC SMALL LETTER A, not Latin 'a')", or "" when none do, so a name refused for case
+    or spacing alone reads as before."""
+    pairs = _homoglyphs(canonical_name(name)) if isinstance(name, str) else []
+    if not pairs:
+        return ""
+    parts = [f"{c!r} is {unicodedata.name(c, f'U+{ord(c):04X}')}, not Latin {latin!r}"
+             for c, latin in pairs]
+    return f" (its {'; '.join(parts)})"
+
+
+@functools.cache
+def _confusables() -> tuple[Mapping[str, str], Callable[[str], str]]:
+    """Unicode's confusables (TR39 confusables.txt, as the ``confusable-homoglyphs`` package
+    ships it inside its wheel: nothing is fetched) reduced to what a name needs: each
+    non-ASCII, non-Latin character that looks like a Latin letter or letters, and the script
+    of a character. Loaded on the first non-ASCII name (about 0.1 s)."""
+    from confusable_homoglyphs import categories, confusables
+
+    script: Callable[[str], str] = categories.alias
+    table: dict[str, str] = {}
+    data: Mapping[str, Any] = confusables.confusables_data
+    for c, glyphs in data.items():
+        if len(c) != 1 or c.isascii() or script(c) == "LATIN":
+            continue
+        latin = [g["c"] for g in glyphs
+                 if all(script(x) == "LATIN" or x.isascii() for x in g["c"])
+                 and any(script(x) == "LATIN" for x in g["c"])]
+        if latin:  # the ASCII one when there is one ("A" before "ᴀ")
+            table[c] = min(latin, key=lambda g: (not g.isascii(), len(g)))
+    return table, script
 
 
 def unquote(text: str) -> str:

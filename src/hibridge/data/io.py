@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from hibridge._atomic import atomic_open, atomic_write_text
-from hibridge._text import canonical_name
+from hibridge._text import canonical_name, homoglyph_note
 from hibridge.data.schema import (
     COLUMNS,
     DEFAULT_ROBOT,
@@ -495,7 +495,8 @@ def _group(rows: list[_Row], robot: str, file: str, problems: list[Problem],
             row, alike = hit
             problems.append(Problem(
                 file, row.line,
-                f"conversation {cid!r} names {alike!r}, a look-alike of the robot {robot!r}; "
+                f"conversation {cid!r} names {alike!r}{homoglyph_note(alike)}, a look-alike of "
+                f"the robot {robot!r}; "
                 f"spell the robot's name as in the rest of the file (names are "
                 f"case-sensitive)"))
     return conversations

@@ -12,7 +12,7 @@ import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
-from hibridge._text import lookalike_key
+from hibridge._text import homoglyph_note, lookalike_key
 from hibridge.errors import DataError, Problem
 from hibridge.taxonomy import ALL, FINE_ACTS
 
@@ -144,16 +144,18 @@ def estimate_timings(turns: Sequence[Turn], words_per_second: float = WORDS_PER_
 
 def is_lookalike(name: str | None, of: str) -> bool:
     """Whether ``name`` differs from ``of`` (the robot's name, or ALL) only by case,
-    surrounding spaces, invisible format characters or its unicode spelling, composed or
-    compatible (fullwidth letters; ``_text.lookalike_key``): it would become a person of its
-    own (a slot, edges), so the table reader and the live session both refuse it."""
+    surrounding spaces, invisible format characters, its unicode spelling, composed or
+    compatible (fullwidth letters), or letters of another script that look Latin (a Cyrillic
+    "і" in "Mіsty"; ``_text.lookalike_key``): it would become a person of its own (a slot,
+    edges) who prints like the robot, so the table reader and the live session both refuse
+    it."""
     return bool(name) and name != of and lookalike_key(name) == lookalike_key(of)
 
 
 def all_lookalike_message(name: str) -> str:
     """What a look-alike of ALL is told, in a file and live alike."""
-    return (f"{name!r} is a look-alike of {ALL} (the whole group); write {ALL} to address the "
-            f"group (names are case-sensitive)")
+    return (f"{name!r}{homoglyph_note(name)} is a look-alike of {ALL} (the whole group); "
+            f"write {ALL} to address the group (names are case-sensitive)")
 
 
 def check_conversation(conv: Conversation, file: str = "<memory>",

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from hibridge._text import canonical_name
+from hibridge._text import canonical_name, homoglyph_note
 from hibridge.data.schema import (
     DEFAULT_ROBOT,
     MAX_HUMANS,
@@ -429,13 +429,14 @@ class Session:
     # -- updates ------------------------------------------------------------------------
 
     def _refuse_lookalike(self, name: str) -> None:
-        """A name that differs from the robot's or ALL only by case or spaces would be a
-        person of its own (a slot, edges), and the recorded table one that the table reader
-        (``hibridge validate``) refuses: refused here as there."""
+        """A name that differs from the robot's or ALL only by case, spaces or letters of
+        another script that look Latin (its message names them) would be a person of its own
+        (a slot, edges), and the recorded table one that the table reader (``hibridge
+        validate``) refuses: refused here as there."""
         if is_lookalike(name, self.robot):
-            raise DataError(f"{name!r} is a look-alike of the robot {self.robot!r}; spell the "
-                            f"robot's name as {self.robot!r}, or call the person otherwise "
-                            f"(names are case-sensitive)")
+            raise DataError(f"{name!r}{homoglyph_note(name)} is a look-alike of the robot "
+                            f"{self.robot!r}; spell the robot's name as {self.robot!r}, or "
+                            f"call the person otherwise (names are case-sensitive)")
         if is_lookalike(name, ALL):
             raise DataError(all_lookalike_message(name))
 
