@@ -366,5 +366,5 @@ def test_no_condition_at_the_first_decision_on_what_has_not_happened_yet() -> No
                     ("global_in_degree_0", 2.0)):
         x[FEATURE_INDEX[name]] = v
     assert _runner_up(ss, x).endswith(
-        "question. Its simplified rules would have chosen it if the last turn was addressed "
-        "to one of the people alone.")
+        "question. Its simplified rules would have chosen it if the last turn had been "
+        "addressed to one of the people alone.")

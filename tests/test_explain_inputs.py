@@ -302,7 +302,39 @@ def test_grouped_flags_are_sums_of_their_raw_columns_and_name_the_person() -> No
     assert named.conditions[-1].features == ("seq_chunk_speaker_5_part_2",)
     hypo = condition_phrase(PathStep(0, "group_act_5_Answer", 0.0, 0.5, True, False), False,
                             NAMES)
-    assert hypo == "the last turn was an answer"
+    assert hypo == "the last turn had been an answer"  # an if-clause: past perfect
+
+
+@pytest.mark.parametrize("feature, go_left, expected", [
+    # a turn's addressee, act and speaker: "had (not) been" / "had (not) spoken" as the numeric
+    # conditions beside them ("had been spoken to ... for more than 20%"), not the facts' "was"
+    ("seq_chunk_addressee_5_ROBOT", False, "the last turn had been addressed to the robot"),
+    ("seq_chunk_addressee_5_ROBOT", True,
+     "the last turn had not been addressed to the robot"),
+    ("seq_chunk_utterance_type_4_Offer", False, "the turn two turns ago had been an offer"),
+    ("group_act_5_Acknowledgement", True,
+     "the last turn had not been an opinion or a comment"),
+    ("seq_chunk_speaker_4_part_1", False, "Chiara had spoken two turns ago"),
+    ("seq_chunk_speaker_3_part_2", True, "Luca had not spoken three turns ago"),
+    ("group_addressee_human_5", False, "the last turn had been addressed to one of the people "
+                                       "alone"),
+    ("group_speaker_human_4", True, "the turn two turns ago had not been by one of the people"),
+    # already past perfect, and right in an if-clause: as before
+    ("seq_chunk_speaker_5_part_1", False, "Chiara had just spoken"),
+    ("seq_chunk_present_3", False, "the conversation had already had at least three turns"),
+])
+def test_a_counterfactual_flag_is_said_in_the_past_perfect(feature: str, go_left: bool,
+                                                           expected: str) -> None:
+    """"Its simplified rules would have chosen it if the last turn had not been addressed to
+    the robot and the robot had been spoken to ... for at most 28.9%": a flag's condition
+    reads as the hypothetical it is, in the tense of the numeric ones beside it, while the
+    same flag as a reason that holds still says what the turn was."""
+    hypo = PathStep(0, feature, 1.0 if go_left else 0.0, 0.5, not go_left, False)
+    text = condition_phrase(hypo, go_left, NAMES)
+    assert text == expected and not IDENTIFIER.search(text)
+    # the point's own side, as a reason that holds, in the tense it always had
+    fact = phrase(hypo, NAMES)
+    assert fact != text and " had been " not in fact and " had spoken " not in fact
 
 
 def test_tree_drawings_label_thresholds_in_each_inputs_unit() -> None:

@@ -360,12 +360,25 @@ def _none_yet(fam: str, args: Sequence[str], names: Mapping[str, str] | None,
     return f"{who} has not spoken yet"
 
 
+def _was(on: bool, counterfactual: bool) -> str:
+    """The verb of a turn's flag: "was (not)", or in a counterfactual's if-clause "had (not)
+    been" ("would have chosen it if the last turn had been an answer"), as the numeric
+    conditions beside it are said."""
+    if counterfactual:
+        return "had been" if on else "had not been"
+    return "was" if on else "was not"
+
+
 def phrase(step: PathStep, names: Mapping[str, str] | None = None,
-           present: Sequence[float] | None = None, x: Sequence[float] | None = None) -> str:
+           present: Sequence[float] | None = None, x: Sequence[float] | None = None, *,
+           counterfactual: bool = False) -> str:
     """Plain words for a split on the path, as it is true of this moment (``step.holds``).
-    With the point's raw features ``x``, a rank of the speaking time names its holder."""
+    With the point's raw features ``x``, a rank of the speaking time names its holder.
+    ``counterfactual``: the words of a flag for the if-clause of "would have chosen it if ..."
+    (:func:`condition_phrase`), in the past perfect like every other condition there."""
     fam, args = _parse(step.feature)
     on = not step.went_left  # one-hot flags split at 0.5: right = the flag is set
+    was = _was(on, counterfactual)
     absent = _absent(step, present)
     if _no_turn_yet(present) and (absent is not None or _zero_yet(step)):
         return _NOTHING_YET  # implies every other "not yet": said once, in those words
@@ -378,36 +391,39 @@ def phrase(step: PathStep, names: Mapping[str, str] | None = None,
             who = "the robot itself"
         if _turns_ago(k) == 1:
             return f"{who} had just spoken" if on else f"{who} had not just spoken"
+        if counterfactual:
+            return f"{who} had {'' if on else 'not '}spoken {_when(k)}"
         return f"{who} spoke {_when(k)}" if on else f"{who} did not speak {_when(k)}"
     if fam == "addressee":
         k, target = int(args[0]), args[1]
         to = "the whole group" if target == ALL else person(target, names)
-        return (f"{_turn_ref(k)} was addressed to {to}" if on
-                else f"{_turn_ref(k)} was not addressed to {to}")
+        return f"{_turn_ref(k)} {was} addressed to {to}"
     if fam == "utterance_type":
         k, act = int(args[0]), args[1]
         noun = _ACT_NOUN.get(act, "that kind of utterance")
-        return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
+        return f"{_turn_ref(k)} {was} {noun}"
     if fam == "group_speaker_human":
         k = int(args[0])
         if not on and present is not None and k < len(present):  # a turn, not by a person
             return ("the robot itself had just spoken" if _turns_ago(k) == 1
                     else f"the robot itself spoke {_when(k)}")
         if not on:
-            return f"{_turn_ref(k)} was not by one of the people"
+            return f"{_turn_ref(k)} {was} by one of the people"
         slot = _human_at(x, "speaker", k)
         who = person(slot, names) if slot is not None else "one of the people"
-        return f"{who} had just spoken" if _turns_ago(k) == 1 else f"{who} spoke {_when(k)}"
+        if _turns_ago(k) == 1:
+            return f"{who} had just spoken"
+        return f"{who} {'had spoken' if counterfactual else 'spoke'} {_when(k)}"
     if fam == "group_addressee_human":
         k = int(args[0])
         if not on:
-            return f"{_turn_ref(k)} was not addressed to one of the people alone"
+            return f"{_turn_ref(k)} {was} addressed to one of the people alone"
         slot = _human_at(x, "addressee", k)
         to = person(slot, names) if slot is not None else "one of the people"
-        return f"{_turn_ref(k)} was addressed to {to} alone"
+        return f"{_turn_ref(k)} {was} addressed to {to} alone"
     if fam == "group_act":
         k, noun = int(args[0]), _GROUP_NOUN.get(args[1], "that kind of utterance")
-        return f"{_turn_ref(k)} was {noun}" if on else f"{_turn_ref(k)} was not {noun}"
+        return f"{_turn_ref(k)} {was} {noun}"
     if fam == "present":
         n = _turns_ago(int(args[0]))
         return (f"the conversation had already had at least {_NUMBER_WORDS[n - 1]} turns"
@@ -463,7 +479,7 @@ def condition_phrase(step: PathStep, go_left: bool,
     if not step.numeric:
         hypo = PathStep(step.node, step.feature, 0.0 if go_left else 1.0, step.threshold,
                         go_left, False)
-        return phrase(hypo, names)
+        return phrase(hypo, names, counterfactual=True)
     bound = "at most" if go_left else "more than"
     if fam == "humans_spoken":
         k = int(step.threshold)  # counts split at k + 0.5
