@@ -690,6 +690,18 @@ def test_the_docs_pages_load_nothing_from_the_network(speaking_bundle: Any) -> N
         "no docs asset 'secret.txt'")
 
 
+def test_the_docs_scripts_load_nothing_from_the_web(client: TestClient) -> None:
+    """The pages' own HTML had no web URL, but ReDoc's script drew Redocly's logo in its side
+    menu from cdn.redoc.ly: the served copy draws a local 1 px image instead (the browser test
+    records every request the pages make)."""
+    import re
+
+    redoc = client.get("/docs-assets/redoc.standalone.js").content
+    assert b"cdn.redoc.ly" not in redoc
+    assert not re.search(rb'src:"https?://', redoc)  # no image the script draws is remote
+    assert b'src:"data:image/svg+xml,' in redoc and b"API docs by Redocly" in redoc
+
+
 def test_origin_content_type_and_size_limits(client: TestClient) -> None:
     evil = {"Origin": "http://evil.example"}
     r = client.post("/sessions", headers=evil, json={})

@@ -142,3 +142,44 @@ def test_the_page_resumes_its_session_and_survives_a_restart(tmp_path: Path) -> 
         finally:
             first.kill()
             browser.close()
+
+
+def test_the_docs_pages_request_only_this_server(tmp_path: Path) -> None:
+    """Every request /docs and /redoc make goes to this server (ReDoc drew Redocly's logo from
+    its CDN), also when opened by a name that is not loopback (where Swagger UI's standalone
+    layout, not the one FastAPI's page uses, would ask validator.swagger.io for a badge). The
+    name is mapped to 127.0.0.1 inside chromium; any other request is aborted, never sent."""
+    bundle = bundle_with_surrogates(str(tmp_path.parent / "runtime_bundles"))
+    seen: list[str] = []
+    elsewhere: list[str] = []
+    with Served(bundle, env={"HIBRIDGE_TOKEN": "docs-token"}, token="docs-token") as server, \
+            sync_playwright() as pw:
+        name = f"robot-docs.test:{server.port}"  # with a token, the server answers any name
+
+        def only_here(route: Any) -> None:
+            if route.request.url.split("/")[2] == name:
+                route.continue_()
+            else:
+                elsewhere.append(route.request.url)
+                route.abort()
+
+        browser = pw.chromium.launch(
+            executable_path=CHROMIUM, headless=True,
+            args=[*ARGS, "--host-resolver-rules=MAP robot-docs.test 127.0.0.1"])
+        try:
+            page = browser.new_page()
+            page.route("**/*", only_here)
+            page.on("request", lambda r: seen.append(r.url))
+            page.goto(f"http://{name}/docs?token=docs-token")
+            page.wait_for_selector(".swagger-ui .opblock")  # the schema was read
+            page.wait_for_load_state("networkidle")
+            page.goto(f"http://{name}/redoc?token=docs-token")
+            page.wait_for_selector("text=API docs by Redocly")
+            page.wait_for_load_state("networkidle")
+        finally:
+            browser.close()
+    assert elsewhere == []
+    assert all(u.startswith(f"http://{name}/") for u in seen), seen
+    paths = {u.split(name, 1)[1] for u in seen}
+    assert {"/openapi.json?token=docs-token",
+            "/docs-assets/redoc.standalone.js?token=docs-token"} <= paths, paths

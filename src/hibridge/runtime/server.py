@@ -72,7 +72,7 @@ import numpy as np
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -150,6 +150,13 @@ GONE_MEMORY = 4096
 DOCS_ASSETS_URL = "/docs-assets"
 _DOCS_ASSETS = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css",
                 "redoc.standalone.js": "text/javascript", "favicon.png": "image/png"}
+#: What the bundled scripts would load from the web, and what they load instead: ReDoc's
+#: side menu shows Redocly's logo from its CDN (a blank, 1 px image here; the "API docs by
+#: Redocly" link stays, it loads nothing until clicked).
+_DOCS_OFFLINE = {"redoc.standalone.js": (
+    (b'src:"https://cdn.redoc.ly/redoc/logo-mini.svg"',
+     b'src:"data:image/svg+xml,%3Csvg xmlns=\'http://www.w3.org/2000/svg\' width=\'1\' '
+     b'height=\'1\'/%3E"'),)}
 
 
 def _declare_bearer(app: FastAPI) -> None:
@@ -177,6 +184,16 @@ def _docs_asset_dir() -> Path:
     import fastapi_offline
 
     return Path(fastapi_offline.__file__).resolve().parent / "static"
+
+
+@functools.cache
+def _docs_asset(name: str) -> bytes:
+    """A docs asset as this server serves it: ``fastapi-offline``'s copy with the web loads of
+    :data:`_DOCS_OFFLINE` replaced (read once)."""
+    data = (_docs_asset_dir() / name).read_bytes()
+    for online, offline in _DOCS_OFFLINE.get(name, ()):
+        data = data.replace(online, offline)
+    return data
 
 _GONE = "this session is gone (expired, evicted or deleted); start a new one"
 #: Longest wait (s) of a batch for requests still being read (see _InlineWorker).
@@ -1587,8 +1604,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
         kind = _DOCS_ASSETS.get(name)
         if kind is None:
             raise ApiError(404, f"no docs asset {name!r}")
-        return FileResponse(_docs_asset_dir() / name, media_type=kind,
-                            headers={"Cache-Control": "max-age=86400"})
+        return Response(_docs_asset(name), media_type=kind,
+                        headers={"Cache-Control": "max-age=86400"})
 
     @app.get("/app.js", include_in_schema=False)
     async def app_js() -> Response:
