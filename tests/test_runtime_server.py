@@ -298,6 +298,94 @@ def test_an_evicted_session_is_told_why_it_is_gone(speaking_bundle: Any, tmp_pat
         f"(--max-sessions-per-client); create a new one with POST /sessions")
 
 
+def test_a_new_app_on_the_same_database_tells_why_a_session_is_gone(
+        speaking_bundle: Any, tmp_path: Path) -> None:
+    """The reason was remembered per process: after a restart (or on another replica) an
+    evicted or expired id was told "no session". The database keeps it now."""
+    now = [1000.0]
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+
+    def app() -> TestClient:
+        return TestClient(create_app(speaking_bundle, names=["left"], max_sessions=2, db=url,
+                                     session_ttl=60, clock=lambda: now[0]))
+
+    first = app()
+    a, b, c = [], [], []
+    for ids in (a, b, c):  # c evicts a, the least recently used
+        ids.append(first.post("/sessions").json()["id"])
+        now[0] += 1
+    (a,), (b,), (c,) = a, b, c
+    now[0] += 60  # b, then c, idle past the TTL
+    expired = first.get(f"/sessions/{b}")
+    told = {sid: first.get(f"/sessions/{sid}") for sid in (a, b)}
+    assert expired.json() == told[b].json() == {
+        "error": f"session {b!r} expired after 60 s idle; create a new one with POST /sessions"}
+    assert told[a].json() == {
+        "error": f"session {a!r} was evicted to make room: the server keeps at most 2 "
+                 f"sessions (--max-sessions); create a new one with POST /sessions"}
+    again = app()  # a restarted server (or another replica) on the same database
+    for sid, r in told.items():
+        after = again.get(f"/sessions/{sid}")
+        assert (after.status_code, after.json()) == (404, r.json())
+    assert first.get(f"/sessions/{c}").status_code == 404  # expired, told by one app ...
+    assert "expired after 60 s idle" in again.get(f"/sessions/{c}").json()["error"]  # ... both
+
+
+def test_the_reasons_kept_are_the_most_recent(speaking_bundle: Any, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only the last KEEP_GONE closed ids keep their reason (pruned as new ones come); an
+    older one is told what an id that never existed is."""
+    from sqlalchemy import select
+
+    from hibridge.runtime import store
+
+    monkeypatch.setattr(store, "KEEP_GONE", 3)
+    now = [1000.0]
+    url = f"sqlite:///{tmp_path / 's.sqlite'}"
+    c = TestClient(create_app(speaking_bundle, names=["left"], max_sessions=1, db=url,
+                              clock=lambda: now[0]))
+    ids = []
+    for _ in range(6):  # each new session evicts the one before
+        ids.append(c.post("/sessions").json()["id"])
+        now[0] += 1
+    db = SessionDB(url)
+    with db.engine.connect() as conn:
+        kept = [r[0] for r in conn.execute(select(store.gone_table.c.id)
+                                           .order_by(store.gone_table.c.at))]
+    assert kept == ids[2:5]  # ids[5] is live; ids[0] and ids[1] were pruned
+    assert [db.gone(x) for x in ids] == [None, None, "quota", "quota", "quota", None]  # = cap
+    assert c.get(f"/sessions/{ids[1]}").json() == {
+        "error": f"no session {ids[1]!r}; create one with POST /sessions"}
+    assert "evicted to make room" in c.get(f"/sessions/{ids[2]}").json()["error"]
+
+
+def test_a_database_of_an_earlier_version_opens_and_gains_the_gone_table(
+        tmp_path: Path) -> None:
+    """A database made before ``hibridge_gone`` existed keeps its sessions and gets the
+    table (``create_all`` adds missing tables, leaves the others)."""
+    from sqlalchemy import create_engine, insert, inspect
+
+    from hibridge.runtime import store
+
+    url = f"sqlite:///{tmp_path / 'old.sqlite'}"
+    engine = create_engine(url)
+    old = [t for t in store._metadata.sorted_tables if t is not store.gone_table]
+    store._metadata.create_all(engine, tables=old)
+    with engine.begin() as conn:
+        conn.execute(insert(store.sessions_table).values(
+            id="a" * 16, client="c", created=1.0, last_used=2.0, version=0,
+            config='{"participants": ["left"], "scenario": null}', turn_taking="{}"))
+    assert "hibridge_gone" not in inspect(engine).get_table_names()
+    engine.dispose()
+    db = SessionDB(url)
+    assert "hibridge_gone" in inspect(db.engine).get_table_names()
+    loaded = db.load("a" * 16)
+    assert loaded is not None and loaded.config["participants"] == ["left"]
+    assert db.gone("a" * 16) is None
+    db.delete("a" * 16, "expired", 3.0)
+    assert (db.load("a" * 16), db.gone("a" * 16)) == (None, "expired")
+
+
 def test_one_client_cannot_evict_another(speaking_bundle: Any) -> None:
     app = create_app(speaking_bundle, names=["left"], max_sessions=4,
                      max_sessions_per_client=2)

@@ -71,6 +71,28 @@ def test_two_replicas_share_sessions(postgres: Any, det_bundle: Any) -> None:
         assert len(stored.decisions) == 6 + 16
 
 
+def test_every_replica_tells_why_a_session_is_gone(postgres: Any,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """What one replica evicted or expired, another tells too (the reasons are rows of the
+    shared database, the most recent KEEP_GONE of them)."""
+    from hibridge.runtime import store
+
+    monkeypatch.setattr(store, "KEEP_GONE", 2)
+    url = postgres.database()
+    a, b = SessionDB(url), SessionDB(url)
+    made = []
+    for k in range(4):  # a cap of one: each new session evicts the one before
+        sid = f"{k:016d}"
+        evicted = a.create(sid, "c", 10.0 + k, {}, {}, cap=1, per_client=1, ttl=60)
+        assert evicted == ([] if k == 0 else [(made[-1], "quota")])
+        made.append(sid)
+    b.delete(made[-1], "expired", 20.0)
+    assert [b.gone(x) for x in made] == [None, None, "quota", "expired"]  # 0, 1 pruned
+    assert [a.gone(x) for x in made] == [None, None, "quota", "expired"]
+    a.close()
+    b.close()
+
+
 def test_sockets_on_every_replica_get_every_turn(postgres: Any, det_bundle: Any) -> None:
     """Turns made through either replica (HTTP or a socket) reach the sockets of both, once,
     in order, as the same messages the replica that made them sent."""

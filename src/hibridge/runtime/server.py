@@ -143,8 +143,6 @@ _RETRIES = 25
 HISTORY = 50
 #: Seconds between two looks for other replicas' steps in sessions with sockets here.
 REMOTE_POLL_S = 0.25
-#: Ids of sessions this server closed (evicted or expired) whose reason it still tells.
-GONE_MEMORY = 4096
 #: Where the docs pages' scripts, styles and icon are served from: the copies bundled with
 #: ``fastapi-offline`` (Swagger UI and ReDoc as FastAPI's pages load them from a CDN).
 DOCS_ASSETS_URL = "/docs-assets"
@@ -585,9 +583,6 @@ class SessionStore:
         self._lock = threading.Lock()
         #: (id, why) of sessions whose sockets the event loop must close
         self.evicted: list[tuple[str, str]] = []
-        #: why the last GONE_MEMORY sessions closed here are gone (id -> message), so that
-        #: an evicted or expired id is not told it never existed
-        self._gone: OrderedDict[str, str] = OrderedDict()
 
     def __len__(self) -> int:
         """The live sessions (expired ones are not, even before they are swept)."""
@@ -606,15 +601,6 @@ class SessionStore:
                  f"the server keeps at most {self.max_sessions} sessions (--max-sessions)")
         return (f"session {sid!r} was evicted to make room: {limit}; create a new one with "
                 f"POST /sessions")
-
-    def _closed(self, sid: str, why: str) -> str:
-        message = self.gone_message(sid, why)
-        with self._lock:
-            self._gone.pop(sid, None)
-            self._gone[sid] = message
-            while len(self._gone) > GONE_MEMORY:
-                self._gone.popitem(last=False)
-        return message
 
     def _remember(self, entry: _Entry) -> None:
         with self._lock:
@@ -640,7 +626,7 @@ class SessionStore:
                                  ttl=self.ttl)
         for e, why in evicted:
             self._forget(e)
-            self.evicted.append((e, self._closed(e, why)))
+            self.evicted.append((e, self.gone_message(e, why)))
         entry = _Entry(sid, client, manager, 0, [])
         self._remember(entry)
         return entry
@@ -667,14 +653,15 @@ class SessionStore:
             head = self.db.head(sid)
         if head is None:
             self._forget(sid)
-            with self._lock:
-                gone = self._gone.get(sid)
-            raise ApiError(404, gone or f"no session {sid!r}; create one with POST /sessions")
+            why = self.db.gone(sid)  # evicted or expired, here or by another replica
+            raise ApiError(404, self.gone_message(sid, why) if why else
+                           f"no session {sid!r}; create one with POST /sessions")
         version, last_used = head
-        if self.clock() - last_used > self.ttl:
-            self.db.delete(sid)
+        now = self.clock()
+        if now - last_used > self.ttl:
+            self.db.delete(sid, "expired", now)
             self._forget(sid)
-            raise ApiError(404, self._closed(sid, "expired"))
+            raise ApiError(404, self.gone_message(sid, "expired"))
         with self._lock:
             entry = self._cache.get(sid)
             if entry is not None:

@@ -1,6 +1,6 @@
 """Durable sessions for ``hibridge serve``: every acknowledged turn and decision, in SQL.
 
-One database (SQLAlchemy URL) holds three tables:
+One database (SQLAlchemy URL) holds these tables:
 
 - ``hibridge_sessions``: id, owning client, creation and last-use time (seconds since the
   epoch), a version counter (one per acknowledged write), the session's configuration
@@ -10,7 +10,11 @@ One database (SQLAlchemy URL) holds three tables:
 - ``hibridge_decisions``: every decision, as the JSON the service returned;
 - ``hibridge_messages``: per acknowledged step (by the version it made), the messages its
   WebSocket subscribers got, so that every replica forwards them to its own sockets (the
-  last ``KEEP_MESSAGES`` steps of each session).
+  last ``KEEP_MESSAGES`` steps of each session);
+- ``hibridge_gone``: why the last ``KEEP_GONE`` sessions that were evicted or expired are gone
+  (id, ``expired``/``quota``/``cap``, when), written in the transaction that deletes them, so
+  every replica, and a restarted server, tells a request for one why rather than "no session".
+  ``create_all`` adds it to a database made by an earlier version.
 
 A live session is rebuilt by replaying its stored turns through a fresh ``Session`` (the
 features are a function of the turns, so they equal the ones before a restart). Writes are
@@ -93,9 +97,17 @@ messages_table = Table(
     Column("version", Integer, primary_key=True, autoincrement=False),
     Column("data", Text, nullable=False),
 )
+gone_table = Table(
+    "hibridge_gone", _metadata,
+    Column("id", String(32), primary_key=True),
+    Column("why", String(16), nullable=False),
+    Column("at", Double, nullable=False, index=True),
+)
 #: Steps whose socket messages are kept per session (enough for any replica's poll to catch
 #: up; older ones are pruned as new ones come).
 KEEP_MESSAGES = 200
+#: Closed sessions whose reason is kept (the most recent; older ones are pruned on write).
+KEEP_GONE = 4096
 
 
 class StoreError(ConfigError):
@@ -243,7 +255,7 @@ class SessionDB:
         least recently used session of the client holding the most sessions goes (so one
         client never pushes another below its share). Returns the dropped sessions as
         (id, why): why is ``expired``, ``quota`` or ``cap``; they are deleted with their
-        turns, decisions and messages."""
+        turns, decisions and messages, and their ``why`` is kept (:meth:`gone`)."""
         evicted: list[tuple[str, str]] = []
         s = sessions_table
         with self._tx() as conn:
@@ -269,6 +281,7 @@ class SessionDB:
                 self._delete(conn, [victim])
                 evicted.append((victim, "cap"))
                 total -= 1
+            self._bury(conn, evicted, now)
             conn.execute(insert(s).values(id=sid, client=client, created=now, last_used=now,
                                           version=0, config=_dumps(config),
                                           turn_taking=_dumps(turn_taking)))
@@ -284,17 +297,42 @@ class SessionDB:
                        (sessions_table, sessions_table.c.id)):
             conn.execute(delete(t).where(col.in_(list(ids))))
 
-    def delete(self, sid: str) -> None:
+    @staticmethod
+    def _bury(conn: Any, closed: Sequence[tuple[str, str]], now: float) -> None:
+        """Keep why the ``closed`` (id, why) sessions are gone, then prune to the newest
+        ``KEEP_GONE`` (one query each, only when something was closed)."""
+        if not closed:
+            return
+        g = gone_table
+        ids = [sid for sid, _ in closed]
+        conn.execute(delete(g).where(g.c.id.in_(ids)))
+        conn.execute(insert(g), [{"id": sid, "why": why, "at": now} for sid, why in closed])
+        old = select(g.c.id).order_by(g.c.at.desc(), g.c.id.desc()).offset(KEEP_GONE)
+        conn.execute(delete(g).where(g.c.id.in_(old.scalar_subquery())))
+
+    def delete(self, sid: str, why: str | None = None, now: float = 0.0) -> None:
+        """Delete a session; with ``why`` (and the time), keep why it is gone (:meth:`gone`)."""
         with self._tx() as conn:
             self._delete(conn, [sid])
+            if why is not None:
+                self._bury(conn, [(sid, why)], now)
 
     def expire(self, now: float, ttl: float) -> list[str]:
-        """Delete sessions idle for longer than ``ttl`` seconds; returns their ids."""
+        """Delete sessions idle for longer than ``ttl`` seconds (keeping why, as ``expired``);
+        returns their ids."""
         s = sessions_table
         with self._tx() as conn:
             ids = [r[0] for r in conn.execute(select(s.c.id).where(s.c.last_used < now - ttl))]
             self._delete(conn, ids)
+            self._bury(conn, [(sid, "expired") for sid in ids], now)
         return ids
+
+    def gone(self, sid: str) -> str | None:
+        """Why a session that no longer exists was closed (``expired``, ``quota``, ``cap``),
+        None when it was not (or too long ago: only the last ``KEEP_GONE`` are kept)."""
+        g = gone_table
+        with self._read() as conn:
+            return conn.execute(select(g.c.why).where(g.c.id == sid)).scalar_one_or_none()
 
     def count(self, used_since: float) -> int:
         """Sessions in the database used at or after ``used_since`` (the live ones: the
