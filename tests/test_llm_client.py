@@ -127,6 +127,26 @@ def test_malformed_bodies_raise_service_error(llm_server, body, expected):
     assert len(llm_server.requests) == 1     # malformed replies are not retried
 
 
+def test_a_reply_larger_than_the_cap_is_refused(llm_server, monkeypatch):
+    """A reply of exactly MAX_RESPONSE_BYTES is read; one byte more is an error (not
+    retried), whatever its content."""
+    from _llm_server import completion
+
+    from hibridge import llm
+
+    body = json.dumps(completion("ALL | Question"))
+    llm_server.queue(Reply(body=body), Reply(body=body))
+    client, sleeps = make_client(llm_server)
+    monkeypatch.setattr(llm, "MAX_RESPONSE_BYTES", len(body))
+    assert client.chat(MSGS) == "ALL | Question"
+    monkeypatch.setattr(llm, "MAX_RESPONSE_BYTES", len(body) - 1)
+    with pytest.raises(ServiceError) as e:
+        client.chat(MSGS)
+    assert str(e.value) == f"LLM endpoint {llm_server.url}/chat/completions sent more than " \
+                           f"{len(body) - 1} bytes"
+    assert len(llm_server.requests) == 2 and sleeps == []
+
+
 def test_connection_refused_is_a_service_error():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

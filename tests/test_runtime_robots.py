@@ -244,6 +244,57 @@ def test_a_robot_that_answers_too_slowly_is_a_timeout_not_unreachable() -> None:
         HTTPRobot("http://robot.local", timeout=0)
 
 
+def test_read_capped_stops_at_the_cap_and_at_the_deadline() -> None:
+    """The one streamed read of the robot adapter and the LLM client: it takes chunks until
+    at least ``limit`` bytes are in (the rest is never pulled), and the first chunk that
+    arrives after ``t_end`` (one clock reading per chunk) raises Late."""
+    from hibridge._http import Late, read_capped
+
+    pulled: list[int] = []
+
+    def chunks() -> Any:
+        for k in range(5):
+            pulled.append(k)
+            yield b"abcd"
+
+    assert read_capped(chunks(), limit=10, t_end=1e9, clock=lambda: 0.0) == b"abcd" * 3
+    assert pulled == [0, 1, 2]  # 12 >= 10 after the third: no fourth is read
+    assert read_capped(iter([b"ab", b"cd"]), limit=4, t_end=0.0, clock=lambda: 0.0) == b"abcd"
+    assert read_capped(iter([]), limit=4, t_end=0.0, clock=lambda: 1.0) == b""
+    t = [0.0]
+
+    def clock() -> float:
+        t[0] += 1.0
+        return t[0]
+
+    with pytest.raises(Late):  # readings 1, 2, 3 are within t_end=2.5: the third chunk is late
+        read_capped(iter([b"a"] * 5), limit=100, t_end=2.5, clock=clock)
+    assert t[0] == 3.0
+
+
+def test_a_robot_reply_is_read_up_to_the_cap(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only the first MAX_REPLY_BYTES (or the chunk that crosses it) of a reply are read: a
+    robot's status and error message fit, a runaway body is never read to its end."""
+    import httpx
+
+    from hibridge.errors import RobotError
+    from hibridge.runtime import robots
+
+    monkeypatch.setattr(robots, "MAX_REPLY_BYTES", 10)
+    pulled: list[bytes] = []
+
+    def body() -> Any:
+        for part in (b"abcd", b"efgh", b"ijkl", b"mnop"):
+            pulled.append(part)
+            yield part
+
+    r = _mock(lambda req: httpx.Response(500, content=body()))
+    with pytest.raises(RobotError) as e:
+        r.set_light("speaking")
+    assert str(e.value) == "robot at http://robot.local/api/led answered HTTP 500: abcdefghijkl"
+    assert pulled == [b"abcd", b"efgh", b"ijkl"]
+
+
 def test_the_utterance_id_is_the_callers_or_the_adapters_own() -> None:
     """HTTPRobot.say takes the dialogue manager's id (unique in the conversation); alone it
     counts its own. ``robots.say`` gives the id only to an adapter that takes one."""

@@ -44,6 +44,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import httpx
 
+from hibridge._http import Late, read_capped
 from hibridge.errors import ConfigError, ServiceError
 
 ENV_BASE_URL = "HIBRIDGE_LLM_BASE_URL"
@@ -225,10 +226,6 @@ def _read_file(path: Path) -> dict[str, Any]:
     return _coerce({k: v for k, v in data.items() if v is not None}, source=str(path))
 
 
-class _Deadline(Exception):
-    """The whole-call deadline passed while a response was being read."""
-
-
 class LLMClient:
     """Synchronous chat-completions client with timeouts, one deadline per call, retries, a
     circuit breaker and clear errors.
@@ -351,7 +348,7 @@ class LLMClient:
             tries += 1
             try:
                 status, body, headers = self._post(payload, min(per_try, left), t_end - extra)
-            except _Deadline:
+            except Late:
                 last_problem = f"did not answer within the {budget:g} s deadline"
                 slow = True
                 break
@@ -393,17 +390,13 @@ class LLMClient:
                                                    timeout=httpx.Timeout(per_try))
                 response = self._http.send(request, stream=True)
                 try:
-                    chunks: list[bytes] = []
-                    size = 0
-                    for chunk in response.iter_raw():  # decoded once, by _content
-                        chunks.append(chunk)
-                        size += len(chunk)
-                        if self._clock() > t_end:
-                            raise _Deadline()
-                        if size > MAX_RESPONSE_BYTES:
-                            raise ServiceError(f"LLM endpoint {self.config.endpoint} sent more "
-                                               f"than {MAX_RESPONSE_BYTES} bytes")
-                    result["ok"] = (response.status_code, b"".join(chunks), response.headers)
+                    body = read_capped(response.iter_raw(),  # decoded once, by _content
+                                       limit=MAX_RESPONSE_BYTES + 1, t_end=t_end,
+                                       clock=self._clock)
+                    if len(body) > MAX_RESPONSE_BYTES:
+                        raise ServiceError(f"LLM endpoint {self.config.endpoint} sent more "
+                                           f"than {MAX_RESPONSE_BYTES} bytes")
+                    result["ok"] = (response.status_code, body, response.headers)
                 finally:
                     response.close()
             except BaseException as e:  # handed to the caller
@@ -414,7 +407,7 @@ class LLMClient:
         worker = threading.Thread(target=work, name="hibridge-llm", daemon=True)
         worker.start()
         if not done.wait(max(0.0, t_end - self._clock())):
-            raise _Deadline()
+            raise Late()
         if "error" in result:
             raise result["error"]
         return result["ok"]

@@ -51,6 +51,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import httpx
 
+from hibridge._http import Late, read_capped
 from hibridge.errors import ConfigError, RobotError
 from hibridge.taxonomy import ALL, LEAVES
 
@@ -308,16 +309,11 @@ class HTTPRobot:
                           f"that the robot is on and not busy")
         try:
             with self._http.stream("POST", url, json=payload) as r:
-                chunks: list[bytes] = []
-                size = 0
-                for chunk in r.iter_bytes():
-                    if self._clock() > t_end:
-                        raise late
-                    chunks.append(chunk)
-                    size += len(chunk)
-                    if size >= MAX_REPLY_BYTES:
-                        break
+                body = read_capped(r.iter_bytes(), limit=MAX_REPLY_BYTES, t_end=t_end,
+                                   clock=self._clock)  # the first MAX_REPLY_BYTES, or more
                 status = r.status_code
+        except Late:
+            raise late from None
         except httpx.TimeoutException as e:
             raise late from e
         # InvalidURL and StreamError are not HTTPErrors; a payload that JSON cannot encode
@@ -325,7 +321,7 @@ class HTTPRobot:
         except (httpx.HTTPError, httpx.InvalidURL, httpx.StreamError, ValueError) as e:
             raise RobotError(f"robot at {url} is unreachable ({type(e).__name__}: {e}); "
                              f"check the robot URL and that the robot is on") from e
-        text = b"".join(chunks).decode("utf-8", "replace")
+        text = body.decode("utf-8", "replace")
         snippet = " ".join(text.split())[:200]
         if status >= 400:
             raise RobotError(f"robot at {url} answered HTTP {status}: {snippet}")
