@@ -22,7 +22,7 @@ from hibridge.runtime.checkpoint import checkpoint, manager_state
 from hibridge.runtime.export import decisions_path, export_session, session_export
 from hibridge.runtime.generation import TemplateGenerator
 from hibridge.runtime.manager import DialogueManager
-from hibridge.runtime.session import Session
+from hibridge.runtime.session import Explainers, Session
 
 LINES = [("alice", "Hello robot!"), ("bob", "Where is the cafeteria?"),
          ("alice", "And where are the toilets?"), ("bob", "Thank you."),
@@ -340,7 +340,8 @@ def test_undo_shares_the_loaded_explanations_instead_of_reading_them_again(
     history = [checkpoint(m)]
     m.handle_utterance(*LINES[0])
     sentinel = object()
-    m.session._surrogates, m.session.explain_reason = sentinel, None  # as if loaded
+    m.session.explainers = Explainers(sentinel)  # as if loaded
     m2 = undo(m, history)
-    assert len(loads) == 2 and loads[1].explain is False  # the rebuild read nothing
-    assert m2.session._surrogates is sentinel and m2.session.explain == m.session.explain
+    assert len(loads) == 1  # the rebuild read nothing
+    assert m2.session.explainers is m.session.explainers and m2.session.explains
+    assert m2.session.explain == m.session.explain and m2.session.explain_reason is None

@@ -74,6 +74,20 @@ def test_decision_shape_sorting_and_json(det_bundle: Any) -> None:
     assert "no surrogate trees" in (s.explain_reason or "")
 
 
+def test_a_rebuilt_session_keeps_why_it_does_not_explain(det_bundle: Any) -> None:
+    """``rebuilt`` made a session with explanations switched off and copied the original's
+    over it; it now shares them by construction: the same reason, setting and loaded
+    explainers, and the turns replayed."""
+    for explain, reason in (("auto", "no surrogate trees"),
+                            (False, "explanations are switched off")):
+        s = Session(det_bundle, ["Alice", "Bruno"], explain=explain)
+        s.observe(s.make_turn("Alice", "Hello robot", "Small Talk", "robot"))
+        again = s.rebuilt(s.transcript)
+        assert reason in (again.explain_reason or "") and not again.explains
+        assert again.explain == explain and again.explainers is s.explainers
+        assert again.transcript == s.transcript and again.origin == s.origin
+
+
 def test_addressee_rule(det_bundle: Any) -> None:
     s = Session(det_bundle, ["Alice", "Bruno", "Chiara"])
     # nobody addressed the robot: least active (never spoke) first, in slot order

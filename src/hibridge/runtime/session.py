@@ -300,6 +300,19 @@ class _Activity:
     last_turn: int = -1
 
 
+@dataclass(frozen=True)
+class Explainers:
+    """A bundle's explanations as a session loaded them: the surrogate trees and the two
+    narrators (paper and person style), or ``reason`` why there are none. Sessions rebuilt
+    from one (an undo, a refused step) share it instead of reading and checking the trees
+    from disk again."""
+
+    surrogates: Any = None
+    narrator: Any = None
+    person_narrator: Any = None
+    reason: str | None = None
+
+
 @dataclass
 class Session:
     """One live conversation with one bundle (see the module docstring).
@@ -309,7 +322,9 @@ class Session:
     default timestamps.
     ``explain``: ``"auto"`` (explain when the bundle has fresh surrogates), True (require them)
     or False. ``started_at``: the clock reading at which the conversation started (default:
-    now), so that a session rebuilt after a restart keeps its conversation clock."""
+    now), so that a session rebuilt after a restart keeps its conversation clock.
+    ``explainers``: the ``explainers`` of another session of this bundle with the same
+    ``explain``, shared as they are (None: loaded from the bundle; then set)."""
 
     bundle: Any
     participants: Sequence[str] | None = None
@@ -321,6 +336,7 @@ class Session:
     #: turns observed; False only to rebuild a session stored before that check (its names
     #: as they were; new speakers still pass ``admit``)
     check_names: bool = True
+    explainers: Explainers | None = field(default=None, repr=False, compare=False)
     state: ConversationState = field(init=False)
     transcript: list[Turn] = field(init=False, default_factory=list)
     last_decision: Decision | None = field(init=False, default=None)
@@ -352,19 +368,15 @@ class Session:
         self._activity: dict[str, _Activity] = {h: _Activity() for h in self.state.humans}
         self._lock = threading.RLock()
         self._t0 = self.clock() if self.started_at is None else float(self.started_at)
-        self._surrogates: Any = None
-        self.explain_reason: str | None = None
-        self._narrator: Any = None
-        self._person_narrator: Any = None
-        self._load_surrogates()
+        if self.explainers is None:
+            self.explainers = self._load_surrogates()
         self.predictor = predictor_for(self.bundle)
 
     # -- explanations -------------------------------------------------------------------
 
-    def _load_surrogates(self) -> None:
+    def _load_surrogates(self) -> Explainers:
         if self.explain is False:
-            self.explain_reason = "explanations are switched off"
-            return
+            return Explainers(reason="explanations are switched off")
         directory = getattr(self.bundle, "directory", None)
         try:
             from hibridge.explain import TemplateNarrator, load_surrogates
@@ -381,16 +393,23 @@ class Session:
         except BundleError as e:
             if self.explain is True:
                 raise
-            self.explain_reason = str(e)
-            return
-        self._surrogates = sur
-        self._narrator = TemplateNarrator(style="paper")
-        self._person_narrator = TemplateNarrator()
+            return Explainers(reason=str(e))
+        return Explainers(sur, TemplateNarrator(style="paper"), TemplateNarrator())
 
     @property
     def explains(self) -> bool:
         """Whether decisions carry an explanation."""
-        return self._surrogates is not None
+        return self._explainers.surrogates is not None
+
+    @property
+    def explain_reason(self) -> str | None:
+        """Why decisions carry no explanation (None when they do)."""
+        return self._explainers.reason
+
+    @property
+    def _explainers(self) -> Explainers:
+        assert self.explainers is not None  # set by __post_init__
+        return self.explainers
 
     # -- time and participants ----------------------------------------------------------
 
@@ -509,11 +528,8 @@ class Session:
         seen ``turns`` (:meth:`replay`), sharing this one's loaded explanations instead of
         reading and checking the surrogate trees from disk again (an undo, a refused step)."""
         new = Session(self.bundle, list(self.participants or ()), robot=self.robot,
-                      clock=self.clock, explain=False, started_at=self.origin,
-                      check_names=self.check_names)
-        new.explain, new.explain_reason = self.explain, self.explain_reason
-        new._surrogates, new._narrator = self._surrogates, self._narrator
-        new._person_narrator = self._person_narrator
+                      clock=self.clock, explain=self.explain, started_at=self.origin,
+                      check_names=self.check_names, explainers=self.explainers)
         new.replay(turns, last_decision)
         return new
 
@@ -592,7 +608,7 @@ class Session:
                 reason = f"named by the model's class ({addr_class})"
             latency = (self.clock() - t_start) * 1000.0 + given_ms
             explanation, expl_ms = None, None
-            if self._surrogates is not None:
+            if self.explains:
                 t1 = self.clock()
                 explanation = self._explain(x_raw, addressee, reason, out)
                 expl_ms = (self.clock() - t1) * 1000.0
@@ -628,14 +644,15 @@ class Session:
         speakers = [t.speaker for t in self.transcript[-WINDOW:]]
         with _PREDICT_LOCK:
             known = self.bundle if prediction is None else _Known(self.bundle, x_raw, prediction)
-            expl = explain_features(x_raw[0], known, self._surrogates,
+            ex = self._explainers
+            expl = explain_features(x_raw[0], known, ex.surrogates,
                                     speaker_list=speakers, names=names,
                                     after_turn=self.state.n_turns, addressee_slot=slot,
                                     addressee_rule=rule)
-        c = contrast(expl, self._surrogates) if len(expl.decision.top) >= 2 else None
-        narration = self._narrator.narrate(expl, c)
+        c = contrast(expl, ex.surrogates) if len(expl.decision.top) >= 2 else None
+        narration = ex.narrator.narrate(expl, c)
         return {"text": narration.text, "source": narration.source,
-                "person": self._person_narrator.narrate(expl, c).text,
+                "person": ex.person_narrator.narrate(expl, c).text,
                 "paths": expl.render_text(units=True),
                 "gate_path": None if expl.gate_path is None
                 else expl.gate_path.render_text(units=True)}
