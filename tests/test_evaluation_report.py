@@ -304,25 +304,35 @@ _GRID_MODELS = ("majority", "gillet", "logreg", "flat-deterministic", "flat-baye
                 "addressee-first-bayesian")
 
 
-def _grid_figure(monkeypatch, tmp_path):
-    from hibridge.evaluation.report import plot_reliability_grid
+def _grid_figure(monkeypatch, tmp_path, results=None):
+    """The reliability grid's figure and its visible axes: the panels, then the share strips."""
+    from hibridge.evaluation.report import SHARE_STRIP, plot_reliability_grid
 
     pred = _predictions()
     rng = np.random.default_rng(2)
-    for m in _GRID_MODELS:
-        pred.set_proba(m, np.arange(len(pred.fold)), rng.dirichlet(np.ones(10), len(pred.fold)))
+    n = len(pred.fold)
+    for m in _GRID_MODELS:  # near-uniform guesses: over-confident
+        pred.set_proba(m, np.arange(n), rng.dirichlet(np.ones(10), n))
+    # the last one right more often than it says: under-confident
+    onehot = np.eye(10)[np.maximum(pred.behaviour, 0)]
+    pred.set_proba(_GRID_MODELS[-1], np.arange(n),
+                   0.35 * onehot + 0.65 * rng.dirichlet(np.ones(10), n))
     figs = _capture_figure(monkeypatch)
-    assert plot_reliability_grid(pred, list(_GRID_MODELS), tmp_path / "grid.png") is not None
+    assert plot_reliability_grid(pred, list(_GRID_MODELS), tmp_path / "grid.png",
+                                 results=results) is not None
     fig = figs[0]
     fig.canvas.draw()
-    return fig, [ax for ax in fig.axes if ax.get_visible()]
+    visible = [ax for ax in fig.axes if ax.get_visible()]
+    return fig, ([ax for ax in visible if ax.get_label() != SHARE_STRIP]
+                 + [ax for ax in visible if ax.get_label() == SHARE_STRIP])
 
 
 def test_every_column_of_the_reliability_grid_has_x_tick_labels(monkeypatch, tmp_path):
-    """Six panels on a 4-column grid: the bottom row's columns 3 and 4 are empty (hidden), so
-    the panels above them are their columns' lowest and must show the x tick labels."""
+    """Six panels on a 4-column grid: the bottom row's columns 3 and 4 are empty, so the
+    strips under the panels above them are their columns' lowest axes and must show the x
+    tick labels (each panel has a share strip under it: 12 axes)."""
     fig, axes = _grid_figure(monkeypatch, tmp_path)
-    assert len(axes) == 6
+    assert len(axes) == 12
     for col in range(4):
         in_col = [ax for ax in axes if ax.get_subplotspec().colspan.start == col]
         lowest = max(in_col, key=lambda ax: ax.get_subplotspec().rowspan.start)
@@ -332,33 +342,78 @@ def test_every_column_of_the_reliability_grid_has_x_tick_labels(monkeypatch, tmp
 
 def test_reliability_legend_matches_the_bars_and_the_gap(monkeypatch, tmp_path):
     """Bars = accuracy in one colour per family, each family in the legend with that colour;
-    the gap is an unfilled hatched red outline (a bar under it keeps its colour) and its
-    legend swatch is the same; the ECE is in the title, not in a box over the bars."""
+    the gap is an unfilled hatched outline (a bar under it keeps its colour), red //// where
+    the model is over-confident (the gap stands on the bar: confidence above accuracy) and
+    purple \\\\ where under-confident, each with its own legend entry; the ECE is in the
+    title, not in a box over the bars."""
     from matplotlib.colors import to_rgba
 
-    from hibridge.evaluation.report import _BLUE, _GREY, _RED
+    from hibridge.evaluation.report import _BLUE, _GREY, _PURPLE, _RED
 
     fig, axes = _grid_figure(monkeypatch, tmp_path)
+    panels = axes[:6]
     legend = fig.legends[0]
     entries = {t.get_text(): h for t, h in zip(legend.get_texts(), legend.legend_handles,
                                               strict=True)}
-    assert list(entries) == ["accuracy: baselines", "accuracy: our models",
-                             "gap: accuracy to mean confidence", "share of points",
+    over, under = ("over-confident: mean confidence above accuracy",
+                   "under-confident: accuracy above mean confidence")
+    assert list(entries) == ["accuracy: baselines", "accuracy: our models", over, under,
+                             "share of points per bin (strip under each panel)",
                              "perfect calibration"]
-    for label, colour, ax in (("accuracy: baselines", _GREY, axes[0]),
-                              ("accuracy: our models", _BLUE, axes[-1])):
+    for label, colour, ax in (("accuracy: baselines", _GREY, panels[0]),
+                              ("accuracy: our models", _BLUE, panels[-1])):
         bar = ax.patches[0]  # the first bars drawn are the accuracy bars
         assert bar.get_facecolor() == pytest.approx(to_rgba(colour, 0.75))
         assert entries[label].get_facecolor() == pytest.approx(bar.get_facecolor())
-    gap = entries["gap: accuracy to mean confidence"]
-    assert gap.get_facecolor()[3] == 0 and gap.get_hatch()
-    assert gap.get_edgecolor()[:3] == pytest.approx(to_rgba(_RED)[:3])
-    for ax in axes:
+    for label, colour in ((over, _RED), (under, _PURPLE)):
+        gap = entries[label]
+        assert gap.get_facecolor()[3] == 0 and gap.get_hatch()
+        assert gap.get_edgecolor()[:3] == pytest.approx(to_rgba(colour)[:3])
+    assert entries[over].get_hatch() != entries[under].get_hatch()
+    for ax in panels:
         hatched = [p for p in ax.patches if p.get_hatch()]
         assert hatched and all(p.get_facecolor()[3] == 0 for p in hatched)
-        assert all(p.get_hatch() == gap.get_hatch() for p in hatched)
+        for p in hatched:  # the hatch says the direction: over-confident = above the bar
+            bar = next(b for b in ax.patches[:len(ax.patches) - len(hatched)]
+                       if b.get_x() == pytest.approx(p.get_x()))
+            above = p.get_y() >= bar.get_height() - 1e-9
+            assert p.get_hatch() == entries[over if above else under].get_hatch()
         assert not [t for t in ax.texts if "ECE" in t.get_text()]
-        assert "ECE " in ax.get_title() and ", n = " in ax.get_title()
+        assert "pooled ECE " in ax.get_title() and ", n = " in ax.get_title()
+
+
+def test_reliability_titles_give_the_tables_fold_mean_ece(monkeypatch, tmp_path):
+    """The pooled ECE of the bars differs from the Calibration table's fold mean; a panel
+    that prints only one of them reads as a mistake, so with the results both are named."""
+    from hibridge.evaluation.names import display_name
+
+    r = _fabricated()  # ECE 0.10 .. 0.19 in every model: mean 0.145, SD 0.0303
+    fig, axes = _grid_figure(monkeypatch, tmp_path, results=r)
+    stored = {display_name(m).split(" (")[0] for m in r.models()}
+    for ax in axes[:6]:
+        title = ax.get_title()
+        assert "pooled ECE " in title
+        if title.split("\n")[0] in stored:
+            assert title.endswith("\nfold mean 0.145 (SD 0.030)"), title
+        else:  # logreg is not in the fabricated results: no fold mean to print
+            assert "fold mean" not in title
+    fig, axes = _grid_figure(monkeypatch, tmp_path)
+    assert all("fold mean" not in ax.get_title() for ax in axes[:6])
+
+
+def test_the_share_of_points_is_a_strip_not_on_the_accuracy_axis(monkeypatch, tmp_path):
+    """Drawn on the accuracy axis, the share of points (1.0 in one bin for the class prior)
+    read as accuracy; it is a bar strip under each panel on its own scale, summing to 1."""
+    fig, axes = _grid_figure(monkeypatch, tmp_path)
+    panels, strips = axes[:6], axes[6:]
+    assert len(strips) == 6
+    for ax in panels:
+        assert not [ln for ln in ax.get_lines() if ln.get_drawstyle().startswith("steps")]
+    for strip in strips:
+        heights = [p.get_height() for p in strip.patches]
+        assert sum(heights) == pytest.approx(1.0)
+        assert strip.get_ylim()[1] == pytest.approx(max(heights) * 1.05)
+        assert strip.get_yticklabels()[0].get_text() == f"{max(heights):.0%}"
 
 
 def test_hit_plot_lines_match_caption_and_legend_and_no_row_is_blank(monkeypatch, tmp_path):

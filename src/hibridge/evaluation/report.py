@@ -401,6 +401,7 @@ _STYLE: dict[str, Any] = {
     "svg.hashsalt": "hibridge", "svg.fonttype": "none", "pdf.fonttype": 42,
 }
 _BLUE, _ORANGE, _GREY, _RED = "#3b6ea8", "#e08a2c", "#8c8c8c", "#c44e52"
+_PURPLE = "#6a3d9a"
 
 
 def _figure(width: float, height: float) -> Any:
@@ -601,24 +602,48 @@ def plot_reliability(pred: Predictions, model: str, path: Path, bins: int = ECE_
 
 
 #: How the reliability grid draws the gap between a bin's accuracy and its mean confidence:
-#: an outline with a hatch and no fill, so a bar keeps its colour where the gap overlaps it
-#: (accuracy above confidence) and the legend's swatch is the same artist style.
-_GAP_STYLE: dict[str, Any] = {"facecolor": "none", "edgecolor": _RED, "hatch": "////",
-                              "linewidth": 0.6}
+#: an outline with a hatch and no fill, so a bar keeps its colour where the gap overlaps it.
+#: Over-confident bins (mean confidence above accuracy: the gap stands on the bar) are red
+#: with "////", under-confident ones (accuracy above confidence: the gap is the bar's top)
+#: purple with "\\\\", so the legend can say which is which.
+_OVER_STYLE: dict[str, Any] = {"facecolor": "none", "edgecolor": _RED, "hatch": "////",
+                               "linewidth": 0.6}
+_UNDER_STYLE: dict[str, Any] = {"facecolor": "none", "edgecolor": _PURPLE, "hatch": "\\\\\\\\",
+                                "linewidth": 0.6}
+_OVER_LABEL = "over-confident: mean confidence above accuracy"
+_UNDER_LABEL = "under-confident: accuracy above mean confidence"
+_SHARE_LABEL = "share of points per bin (strip under each panel)"
 #: Bar colour of each family in the reliability grid and its legend label.
 _FAMILY = {True: (_BLUE, "accuracy: our models"), False: (_GREY, "accuracy: baselines")}
+#: ``Axes.get_label()`` of the share strips (tests and the layout tell them from the panels).
+SHARE_STRIP = "share strip"
+
+
+def _ece_title(model: str, pooled: float, n: int, results: Results | None) -> str:
+    """A reliability panel's title: the pooled ECE (that of the bars) and, when the results
+    have it, the fold mean (SD) of the report's Calibration table, both named, so the two
+    numbers are not read as one of them being wrong."""
+    title = N.display_name(model).replace(" (", "\n(") + f"\npooled ECE {pooled:.3f}, n = {n}"
+    s = None if results is None else results.summary().get(model, {}).get("ece")
+    if s is not None and np.isfinite(s["mean"]):
+        sd = f" (SD {s['sd']:.3f})" if np.isfinite(s["sd"]) else ""
+        title += f"\nfold mean {s['mean']:.3f}{sd}"
+    return title
 
 
 @_styled
 def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
-                          bins: int = ECE_BINS) -> Path | None:
+                          bins: int = ECE_BINS, results: Results | None = None) -> Path | None:
     """Reliability diagrams of every behaviour model in ONE figure (a panel per model, shared
     axes): accuracy per confidence bin (bars; grey = baselines, blue = our models), the gap
-    between a bin's accuracy and its mean confidence (red outline, hatched, no fill: a bar
-    keeps its colour under it), the share of points per bin (dark steps), the diagonal, and
-    the pooled ECE and n in the panel's title (a box inside the panel hid bars). The legend
-    is built from the drawn artists, one accuracy entry per family present. The bottom-most
-    panel of every column carries its x tick labels, also when the last row is not full."""
+    between a bin's accuracy and its mean confidence (an unfilled hatched outline, red when
+    over-confident, purple when under-confident: a bar keeps its colour under it), the
+    diagonal, and the pooled ECE and n in the panel's title (a box inside the panel hid bars)
+    with the fold mean (SD) of ``results`` beside it, as the Calibration table prints it.
+    The share of points per bin is drawn in a thin strip under each panel, on its own scale:
+    drawn on the accuracy axis it read as accuracy. The legend is built from the drawn
+    artists, one accuracy entry per family present. The bottom-most strip of every column
+    carries its x tick labels, also when the last row is not full."""
     panels = []
     for m in models:
         proba = pred.proba.get(m)
@@ -631,15 +656,19 @@ def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
         return None
     ncols = min(4, len(panels))
     nrows = -(-len(panels) // ncols)
-    fig = _figure(1.9 * ncols + 0.5, 2.35 * nrows + 0.8)
-    axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
+    fig = _figure(1.9 * ncols + 0.5, 2.75 * nrows + 0.9)
+    grid = fig.add_gridspec(2 * nrows, ncols, height_ratios=[1.0, 0.2] * nrows)
     width = 1.0 / bins
+    ticks = np.linspace(0, 1, 6)
     handles: dict[str, Any] = {}
-    for idx, ax in enumerate(axes.flat):
-        if idx >= len(panels):
-            ax.set_visible(False)
-            continue
-        m, curve = panels[idx]
+    first: Any = None
+    bottom = {col: max(r for r in range(nrows) if r * ncols + col < len(panels))
+              for col in range(ncols)}
+    for idx, (m, curve) in enumerate(panels):
+        r, col = divmod(idx, ncols)
+        ax = fig.add_subplot(grid[2 * r, col], sharex=first, sharey=first)
+        strip = fig.add_subplot(grid[2 * r + 1, col], sharex=ax, label=SHARE_STRIP)
+        first = ax if first is None else first
         n = curve.count.sum()
         used = curve.count > 0
         ece = float((curve.count[used] * np.abs(curve.accuracy[used] - curve.confidence[used])
@@ -649,35 +678,43 @@ def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
         bars = ax.bar(left[used], curve.accuracy[used], width=width, align="edge",
                       color=colour, alpha=0.75, edgecolor="white", linewidth=0.4, zorder=1)
         handles.setdefault(label, bars)
-        gap_lo = np.minimum(curve.accuracy[used], curve.confidence[used])
-        gap = np.abs(curve.accuracy[used] - curve.confidence[used])
-        gaps = ax.bar(left[used], gap, bottom=gap_lo, width=width, align="edge", zorder=2,
-                      **_GAP_STYLE)
-        handles.setdefault("gap", gaps)
-        share = curve.count / n
-        handles["share"], = ax.step(curve.edges, np.r_[share, share[-1]], where="post",
-                                    color="#444444", linewidth=0.7, alpha=0.7, zorder=3)
+        acc, conf = curve.accuracy[used], curve.confidence[used]
+        for key, side, style in (("over", conf > acc, _OVER_STYLE),
+                                 ("under", acc > conf, _UNDER_STYLE)):
+            if side.any():
+                lo = np.minimum(acc, conf)[side]
+                handles.setdefault(key, ax.bar(left[used][side], np.abs(acc - conf)[side],
+                                               bottom=lo, width=width, align="edge",
+                                               zorder=2, **style))
         handles["perfect"], = ax.plot([0, 1], [0, 1], "--", color="black", linewidth=0.7,
                                       zorder=3)
+        share = curve.count / n
+        handles["share"] = strip.bar(left, share, width=width, align="edge", color="#555555",
+                                     edgecolor="white", linewidth=0.3)
+        top = float(share.max())
+        strip.set_ylim(0, top * 1.05)
+        strip.set_yticks([top])
+        strip.set_yticklabels([f"{top:.0%}"], fontsize=6.5)
+        strip.tick_params(axis="y", length=2, pad=1)
+        strip.grid(False)
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
-        ticks = np.linspace(0, 1, 6)  # as on the y axis (the locator chose 0.25 steps)
         ax.set_xticks(ticks)
         ax.set_yticks(ticks)
-        ax.set_aspect("equal")
-        ax.set_title(N.display_name(m).replace(" (", "\n(") + f"\nECE {ece:.3f}, n = {int(n)}",
-                     fontsize=8)
+        ax.tick_params(axis="x", labelbottom=False)
+        strip.tick_params(axis="x", labelbottom=r == bottom[col])
+        if col:
+            ax.tick_params(axis="y", labelleft=False)
+        ax.set_title(_ece_title(m, ece, int(n), results), fontsize=8)
         ax.grid(False)
-    for col in range(ncols):  # the last filled row: its columns' labels were on hidden axes
-        bottom = max(r for r in range(nrows) if r * ncols + col < len(panels))
-        axes[bottom, col].tick_params(axis="x", labelbottom=True)
     fig.supxlabel("confidence (top-1 probability)", fontsize=9)
-    fig.supylabel("accuracy", fontsize=9)
+    fig.supylabel("accuracy (panels); share of points (strips)", fontsize=9)
     legend = [(handles[lab], lab) for _, lab in (_FAMILY[False], _FAMILY[True]) if lab in handles]
-    legend += [(handles["gap"], "gap: accuracy to mean confidence"),
-               (handles["share"], "share of points"), (handles["perfect"], "perfect calibration")]
+    legend += [(handles[k], lab) for k, lab in (("over", _OVER_LABEL), ("under", _UNDER_LABEL))
+               if k in handles]
+    legend += [(handles["share"], _SHARE_LABEL), (handles["perfect"], "perfect calibration")]
     fig.legend([h for h, _ in legend], [lab for _, lab in legend], loc="outside upper center",
-               ncols=3, frameon=False, fontsize=7.5)
+               ncols=2, frameon=False, fontsize=7.5)
     return _save(fig, path)
 
 
@@ -821,8 +858,11 @@ FIGURE_CAPTIONS: dict[str, str] = {
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
                         "predictions): accuracy per confidence bin as bars (grey = baselines, "
                         "blue = our models), the gap from a bin's accuracy to its mean "
-                        "confidence as a red hatched outline, share of points per bin as dark "
-                        "steps, the pooled ECE and n under each panel's name",
+                        "confidence as a hatched outline (red //// = over-confident, purple "
+                        "\\\\ = under-confident), the share of points per bin in a thin "
+                        "strip under each panel (its own scale, the largest share printed), "
+                        "and under each panel's name the pooled ECE of its bars with n and the "
+                        "fold mean (SD) ECE of the Calibration table",
     "gate_roc": "ROC of the speak gate (pooled out-of-fold p(speak))",
 }
 
@@ -889,7 +929,9 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
     if cal:
         out += ["", "## Calibration", "", "Top-label ECE (15 bins), multi-class Brier score and "
                 "NLL, mean (SD) over folds; lower is better. The reliability plots pool every "
-                "fold's predictions, so the ECE they print is the pooled one and differs.", "",
+                "fold's predictions, so each panel prints the pooled ECE of its bars and, "
+                "beside it, this table's fold mean (the two differ: a fold's ECE has fewer "
+                "points per bin).", "",
                 metric_table_markdown(results, cal, list(N.CALIBRATION_METRICS),
                                       ["ECE", "Brier", "NLL"])]
     heads = []
@@ -946,7 +988,8 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
         missing.append("reliability diagrams and the gate ROC need predictions.npz "
                        "(not in this results directory)")
     else:
-        grid = plot_reliability_grid(pred, models, plots / "reliability_grid.png")
+        grid = plot_reliability_grid(pred, models, plots / "reliability_grid.png",
+                                     results=results)
         if grid is not None:
             figures.append(grid)
         tick()
