@@ -536,3 +536,44 @@ def test_the_best_mean_is_printed_between_the_title_and_the_frame(monkeypatch, t
     # 0.90..0.99 ones
     assert said == {"Hit@1": "best mean 0.645", "Hit@3": "best mean 0.945",
                     "Hit@5": "best mean 0.945"}
+
+
+def test_hit_plot_draws_folds_and_mean_sd_not_boxes(monkeypatch, tmp_path):
+    """Quartiles of 5-10 folds misled and a box's median disagreed with the table's mean:
+    each row is its folds as dots and the mean with a +-1 SD bar, at the table's numbers; the
+    x axis names the metric; the best mean's value is dark and readable; folds below the axis
+    are drawn inside it; the legend and caption say what DACT / ADDR mean."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import to_rgb
+    from matplotlib.patches import PathPatch
+
+    from hibridge.evaluation.report import FIGURE_CAPTIONS, plot_hit_boxplots
+
+    r = _fabricated()
+    figs = _capture_figure(monkeypatch)
+    plot_hit_boxplots(r, tmp_path / "box.png")
+    fig = figs[0]
+    summ = r.summary()
+    legend = fig.legends[0]
+    assert "DACT\u2192ADDR: dialogue act first, then addressee" in legend.get_title().get_text()
+    assert "mean \u00b1 1 SD of the folds" in [t.get_text() for t in legend.get_texts()]
+    assert "DACT\u2192ADDR: dialogue act first" in FIGURE_CAPTIONS["hit_at_k_boxplot"]
+    assert "box" not in FIGURE_CAPTIONS["hit_at_k_boxplot"]
+    for ax in fig.axes:
+        k = ax.get_title().replace("Hit@", "hit@")
+        assert ax.get_xlabel() == f"{ax.get_title()} (share of robot turns, per fold)"
+        assert not [p for p in ax.patches if isinstance(p, PathPatch)]  # no boxes
+        lo, hi = ax.get_xlim()
+        drawn = [m for m in summ if m != "gate" and (r.values(m, k) >= lo).any()]
+        # one horizontal SD bar per row with a fold on the axis, mean +- SD of the table
+        bars = sorted(tuple(np.round(seg[:, 0], 6)) for c in ax.collections
+                      if isinstance(c, LineCollection) for seg in c.get_segments())
+        want = sorted((round(summ[m][k]["mean"] - summ[m][k]["sd"], 6),
+                       round(summ[m][k]["mean"] + summ[m][k]["sd"], 6)) for m in drawn)
+        assert bars == want
+        (best,) = [t for t in ax.texts if t.get_text().startswith("best mean")]
+        assert best.get_fontsize() >= 7.5 and sum(to_rgb(best.get_color())) < 0.6
+        for c in ax.collections:  # every fold marker inside the axis, triangles included
+            offsets = c.get_offsets()
+            if len(offsets) and not isinstance(c, LineCollection):
+                assert (offsets[:, 0] > lo).all() and (offsets[:, 0] <= hi).all()

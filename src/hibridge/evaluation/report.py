@@ -8,9 +8,10 @@
   (pairwise tests, ANOVA / Scheirer-Ray-Hare, post hoc), settings that differ from the paper,
   timings, and links to the figures;
 * ``table.tex`` - Table 1 as a booktabs LaTeX table;
-* ``plots/hit_at_k_boxplot``, ``plots/reliability_grid`` (one panel per behaviour model) and
-  ``plots/gate_roc`` (the last two need ``predictions.npz``), each as a 300 dpi PNG, a PDF and
-  an SVG (vector, for a paper); PDF and SVG carry no date, so equal results give equal files.
+* ``plots/hit_at_k_boxplot`` (per-fold dots, mean +- SD), ``plots/reliability_grid`` (one
+  panel per behaviour model) and ``plots/gate_roc`` (the last two need ``predictions.npz``),
+  each as a 300 dpi PNG, a PDF and an SVG (vector, for a paper); PDF and SVG carry no date,
+  so equal results give equal files.
   ``report.md`` embeds the PNGs and links the vector files.
 
 "Best" is decided on the values as displayed (4 decimals), so two models that print the same
@@ -20,7 +21,6 @@ directly (no pyplot global state), so rendering works headless and inside a serv
 
 from __future__ import annotations
 
-import inspect
 import io
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -446,16 +446,6 @@ def _styled(fn: Any) -> Any:
     return wrapper
 
 
-def _horizontal_box_kwargs(ax: Any, labels: list[str]) -> dict[str, Any]:
-    """Box plot keywords across matplotlib versions (``orientation`` / ``tick_labels`` are
-    3.10 / 3.9 names; older releases use ``vert`` / ``labels``)."""
-    params = inspect.signature(ax.boxplot).parameters
-    kw: dict[str, Any] = ({"orientation": "horizontal"} if "orientation" in params
-                          else {"vert": False})
-    kw["tick_labels" if "tick_labels" in params else "labels"] = labels
-    return kw
-
-
 def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] | None = None
                  ) -> tuple[float, float]:
     """x-limits of one Hit@k panel: a grid step below the lowest lower quartile in ``refs``
@@ -471,24 +461,39 @@ def _panel_range(refs: Sequence[np.ndarray], everything: Sequence[np.ndarray] | 
 
 #: The class prior's mean in the Hit@k panels: dashed (the caption and legend say so).
 _PRIOR_DASH = (0, (4, 2))
+#: What the structure abbreviations in the model names mean (figure legend and captions).
+#: Offset (in rows) of the mean +-1 SD bar below its row's fold dots.
+_MEAN_DY = 0.16
+STRUCTURE_NOTE = ("DACT\u2192ADDR: dialogue act first, then addressee; "
+                  "ADDR\u2192DACT: addressee first, then dialogue act")
+
+
+def _hit_axis_label(metric: str) -> str:
+    """The x label of a Hit@k panel: what the number is a share of."""
+    return f"{metric.replace('hit@', 'Hit@')} (share of robot turns, per fold)"
 
 
 @_styled
 def plot_hit_boxplots(results: Results, path: Path,
                       metrics: Sequence[str] = N.HIT_METRICS) -> Path | None:
-    """One panel per Hit@k, one box (per-fold values, every fold drawn as a dot) per model;
-    baselines grey, our models blue, the best mean per panel marked, the class prior's mean
-    as a dashed line (issue 9's Hit@5 bar; the baselines and our models are parted by a thin
-    solid line). Each panel's axis starts just below the lower
-    quartiles of our models and the class prior (:func:`_panel_range`): Hit@3 and Hit@5 of
-    every useful model sit in the top tenth of [0, 1], where a common 0-1 axis hid their
-    differences. Fold values below the axis are drawn on its edge as open triangles; a row
-    whose folds all lie below it prints its mean beside them (it has no box to read)."""
+    """One panel per Hit@k, one row per model: every fold as a dot and the mean with a
+    +-1 SD bar (what the tables print as mean (SD); quartiles of 5-10 folds misled, and a
+    box's median disagreed with the table's mean). Baselines grey, our models blue, the best
+    mean per panel an orange diamond with its value between the title and the frame, the
+    class prior's mean as a dashed line (issue 9's Hit@5 bar; the baselines and our models
+    are parted by a thin solid line). Each panel's axis starts just below the lower
+    quartiles of our models' and the class prior's folds (:func:`_panel_range`): Hit@3 and
+    Hit@5 of every useful model sit in the top tenth of [0, 1], where a common 0-1 axis hid
+    their differences. Fold values below the axis are drawn just inside its edge as open
+    triangles; a row whose folds all lie below it prints its mean beside them. The file
+    keeps its old name (``hit_at_k_boxplot``) so links to it stay valid."""
+    from matplotlib.lines import Line2D
+
     models = [m for m in _behaviour_models(results) if any(k in results.metrics(m)
                                                            for k in metrics)]
     if not models:
         return None
-    fig = _figure(2.35 * len(metrics) + 1.9, 0.27 * len(models) + 1.25)
+    fig = _figure(2.35 * len(metrics) + 1.9, 0.27 * len(models) + 1.45)
     axes = fig.subplots(1, len(metrics), sharey=True, squeeze=False)[0]
     labels = [N.display_name(m) for m in models]
     ys = np.arange(1, len(models) + 1)
@@ -503,50 +508,51 @@ def plot_hit_boxplots(results: Results, path: Path,
         refs = [v for m, v in zip(models, data, strict=True)
                 if N.is_proposed(m) or m == "prior"]
         lo, hi = _panel_range(refs or data, data)  # data holds refs too
-        bp = ax.boxplot(data, positions=ys, widths=0.6, patch_artist=True, showfliers=False,
-                        **_horizontal_box_kwargs(ax, labels))
-        for box, m in zip(bp["boxes"], models, strict=True):
-            colour = _BLUE if N.is_proposed(m) else _GREY
-            box.set(facecolor=colour, alpha=0.35, edgecolor=colour, linewidth=0.8)
-        for part in ("whiskers", "caps"):
-            for line in bp[part]:
-                line.set(color="#555555", linewidth=0.8)
-        for line in bp["medians"]:
-            line.set(color="black", linewidth=1.1)
         rng = np.random.default_rng(0)
         margin = 0.012 * (hi - lo)
-        for y, v in zip(ys, data, strict=True):
-            jitter = y + rng.uniform(-0.12, 0.12, v.size)
+        stats = [summ.get(m, {}).get(k, {}) for m in models]
+        means = [s.get("mean", np.nan) for s in stats]
+        best = int(np.nanargmax(means)) if np.isfinite(means).any() else -1
+        for j, (y, v, s, m) in enumerate(zip(ys, data, stats, models, strict=True)):
+            colour = _BLUE if N.is_proposed(m) else _GREY
+            # dots in the upper half of the row, the mean bar in the lower: on one line the
+            # bar hid the dots
+            jitter = y - 0.1 + rng.uniform(-0.09, 0.09, v.size)
             inside = v >= lo
-            ax.scatter(v[inside], jitter[inside], s=6, color="black", alpha=0.55,
-                       linewidths=0, zorder=3)
+            ax.scatter(v[inside], jitter[inside], s=7, color=colour, alpha=0.8,
+                       edgecolors="#333333", linewidths=0.3, zorder=3)
             if (~inside).any():
                 handles["clipped"] = ax.scatter(
-                    np.full(int((~inside).sum()), lo + margin), jitter[~inside], s=14,
+                    np.full(int((~inside).sum()), lo + 3 * margin), jitter[~inside], s=14,
                     marker="<", facecolors="none", edgecolors="black", linewidths=0.6,
-                    zorder=3, clip_on=False, label="fold below the axis")
-        means = [summ.get(m, {}).get(k, {}).get("mean", np.nan) for m in models]
-        for y, v, mean in zip(ys, data, means, strict=True):
+                    zorder=3, label="fold below the axis")
+            mean, sd = s.get("mean", np.nan), s.get("sd", np.nan)
             if v.size and (v < lo).all() and np.isfinite(mean):
-                ax.annotate(f"mean {mean:.3f}", (lo + margin, y), xytext=(5, 0),
+                ax.annotate(f"mean {mean:.3f}", (lo + 3 * margin, y), xytext=(5, 0),
                             textcoords="offset points", ha="left", va="center", fontsize=6.5,
                             color="#333333", zorder=5)
+            elif np.isfinite(mean):
+                ax.errorbar([mean], [y + _MEAN_DY], xerr=[sd] if np.isfinite(sd) else None,
+                            fmt="D" if j == best else "|", color="black",
+                            markerfacecolor=_ORANGE if j == best else "black",
+                            markeredgecolor="black" if j == best else "black",
+                            markersize=5 if j == best else 9, markeredgewidth=0.6
+                            if j == best else 1.6, elinewidth=1.0, capsize=2.5, zorder=4)
         if "prior" in models and np.isfinite(means[models.index("prior")]):
             handles["prior"] = ax.axvline(means[models.index("prior")], color=_GREY,
                                           linewidth=0.9, linestyle=_PRIOR_DASH, zorder=1,
                                           label="class prior's mean")
-        if np.isfinite(means).any():
-            best = int(np.nanargmax(means))
-            ax.scatter([means[best]], [ys[best]], marker="D", s=18, color=_ORANGE, zorder=4)
+        if best >= 0:
             marked_best = True
             # in a row of its own between the title and the frame: beside the diamond it sat
-            # on the next row's box or on the baselines | ours line
+            # on the next row's dots or on the baselines | ours line
             ax.annotate(f"best mean {means[best]:.3f}", (0.5, 1.0), xycoords="axes fraction",
                         xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
-                        fontsize=6.5, color=_ORANGE, zorder=5)
-        ax.set_title(k.replace("hit@", "Hit@"), pad=14)
+                        fontsize=7.5, color="#222222", zorder=5)
+        ax.set_title(k.replace("hit@", "Hit@"), pad=15)
         ax.set_xlim(lo, hi + margin)  # a fold at the top drawn whole, not cut by the frame
-        ax.set_xlabel("per-fold value")
+        ax.set_xlabel(_hit_axis_label(k), fontsize=8)
+        ax.set_yticks(ys, labels)
         ax.grid(axis="y", visible=False)
         if i == 0:
             ax.set_ylim(len(models) + 0.6, 0.4)
@@ -557,15 +563,17 @@ def plot_hit_boxplots(results: Results, path: Path,
         for ax in axes:
             ax.axhline(n_base + 0.5, color="#bbbbbb", linewidth=0.7, linestyle="-",
                        zorder=0)
-    legend = [handles[key] for key in ("prior", "clipped") if key in handles]
+    legend = [Line2D([], [], marker="o", linestyle="none", color=_GREY, markeredgecolor="#333333",
+                     markeredgewidth=0.3, markersize=3.5, label="one fold"),
+              Line2D([], [], marker="|", linestyle="-", color="black", markersize=7,
+                     markeredgewidth=1.6, linewidth=1.0, label="mean \u00b1 1 SD of the folds")]
     if marked_best:
-        from matplotlib.lines import Line2D
-
-        legend.insert(0, Line2D([], [], marker="D", linestyle="none", color=_ORANGE,
-                                markersize=4, label="best mean in the panel"))
-    if legend:
-        fig.legend(handles=legend, loc="outside lower center", ncols=len(legend),
-                   frameon=False, fontsize=7.5)
+        legend.append(Line2D([], [], marker="D", linestyle="none", markerfacecolor=_ORANGE,
+                             markeredgecolor="black", markeredgewidth=0.6, markersize=4,
+                             label="best mean in the panel"))
+    legend += [handles[key] for key in ("prior", "clipped") if key in handles]
+    fig.legend(handles=legend, loc="outside lower center", ncols=len(legend),
+               frameon=False, fontsize=7.5, title=STRUCTURE_NOTE, title_fontsize=7.5)
     return _save(fig, path)
 
 
@@ -848,13 +856,14 @@ def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float =
 
 #: Figure stem -> caption in report.md.
 FIGURE_CAPTIONS: dict[str, str] = {
-    "hit_at_k_boxplot": "Hit@k per fold (box = quartiles, dots = folds, diamond = best mean, "
-                        "its value under the panel's title; "
+    "hit_at_k_boxplot": "Hit@k per fold (dots = folds, bar = mean \u00b1 1 SD of the folds "
+                        "as the tables print mean (SD), orange diamond = best mean, its value "
+                        "under the panel's title; "
                         "grey = baselines, blue = our models, parted by a thin solid line; "
                         "dashed line = the class prior's mean; each panel's axis starts just "
-                        "below our models' and the prior's boxes, folds below it are open "
-                        "triangles on its edge, and a row with every fold below it prints its "
-                        "mean there)",
+                        "below the lower quartile of our models' and the prior's folds, folds "
+                        "below it are open triangles just inside its edge, and a row with "
+                        "every fold below it prints its mean there; " + STRUCTURE_NOTE + ")",
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
                         "predictions): accuracy per confidence bin as bars (grey = baselines, "
                         "blue = our models), the gap from a bin's accuracy to its mean "
