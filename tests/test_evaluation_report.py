@@ -577,3 +577,33 @@ def test_hit_plot_draws_folds_and_mean_sd_not_boxes(monkeypatch, tmp_path):
             offsets = c.get_offsets()
             if len(offsets) and not isinstance(c, LineCollection):
                 assert (offsets[:, 0] > lo).all() and (offsets[:, 0] <= hi).all()
+
+
+def test_gate_roc_names_the_classes_and_both_aucs(monkeypatch, tmp_path):
+    """The ROC's axes name the positive class, the title the class sizes; no shading under
+    the curve; the operating point says its TPR / FPR (worked out here from the
+    predictions); the legend gives the table's fold mean AUC and the pooled one."""
+    from sklearn.metrics import roc_auc_score
+
+    from hibridge.evaluation.report import plot_gate_roc
+
+    pred, r = _predictions(), _fabricated()  # gate roc_auc 0.85 .. 0.94: mean 0.895
+    figs = _capture_figure(monkeypatch)
+    assert plot_gate_roc(pred, tmp_path / "roc.png", results=r) is not None
+    (ax,) = figs[0].axes
+    assert ax.get_xlabel() == "silent turns predicted speak (FPR)"
+    assert ax.get_ylabel() == "speak turns predicted speak (TPR)"
+    n_speak, n_silent = int((pred.speak == 1).sum()), int((pred.speak == 0).sum())
+    assert f"n = {n_speak} speak / {n_silent} silent turns" in ax.get_title()
+    assert not ax.collections  # fill_between made a PolyCollection
+    said = pred.p_speak >= 0.5
+    tpr = (said & (pred.speak == 1)).sum() / n_speak
+    fpr = (said & (pred.speak == 0)).sum() / n_silent
+    assert [t.get_text() for t in ax.texts] == [f"TPR {tpr:.2f}\nFPR {fpr:.2f}"]
+    pooled = roc_auc_score(pred.speak, pred.p_speak)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[0] == f"speak gate: AUC 0.895 \u00b1 0.030 fold mean,\n{pooled:.3f} pooled"
+    figs.clear()
+    plot_gate_roc(pred, tmp_path / "roc.png")
+    assert figs[0].axes[0].get_legend().get_texts()[0].get_text() == (
+        f"speak gate: AUC {pooled:.3f} pooled")

@@ -727,34 +727,50 @@ def plot_reliability_grid(pred: Predictions, models: Sequence[str], path: Path,
 
 
 @_styled
-def plot_gate_roc(pred: Predictions, path: Path) -> Path | None:
-    """ROC curve of the speak gate's pooled out-of-fold ``p(speak)``."""
+def plot_gate_roc(pred: Predictions, path: Path, results: Results | None = None
+                  ) -> Path | None:
+    """ROC curve of the speak gate's pooled out-of-fold ``p(speak)``. The axes name the
+    positive class (speak) and the title the class sizes, so the rates can be read without
+    knowing the convention; the operating point (the folds' median threshold) is labelled
+    with its TPR/FPR; with ``results`` the legend gives the fold mean (SD) AUC of the
+    report's gate table beside the pooled AUC of the curve (the two differ)."""
     from sklearn.metrics import roc_auc_score, roc_curve
 
     rows = np.isfinite(pred.p_speak)
     if not rows.any() or np.unique(pred.speak[rows]).size < 2:
         return None
-    fpr, tpr, _ = roc_curve(pred.speak[rows], pred.p_speak[rows])
-    auc = roc_auc_score(pred.speak[rows], pred.p_speak[rows])
-    fig = _figure(3.3, 3.3)
+    y = pred.speak[rows]
+    fpr, tpr, _ = roc_curve(y, pred.p_speak[rows])
+    auc = roc_auc_score(y, pred.p_speak[rows])
+    n_speak, n_silent = int((y == 1).sum()), int((y == 0).sum())
+    label = f"speak gate: AUC {auc:.3f} pooled"
+    s = None if results is None else results.summary().get(N.GATE, {}).get("roc_auc")
+    if s is not None and np.isfinite(s["mean"]):
+        sd = f" \u00b1 {s['sd']:.3f}" if np.isfinite(s["sd"]) else ""
+        label = f"speak gate: AUC {s['mean']:.3f}{sd} fold mean,\n{auc:.3f} pooled"
+    fig = _figure(3.5, 3.6)
     ax = fig.add_subplot(1, 1, 1)
-    ax.fill_between(fpr, tpr, step="post", color=_BLUE, alpha=0.12, linewidth=0)
-    ax.step(fpr, tpr, where="post", color=_BLUE, linewidth=1.4,
-            label=f"speak gate (AUC = {auc:.3f})")
+    ax.step(fpr, tpr, where="post", color=_BLUE, linewidth=1.4, label=label)
     ax.plot([0, 1], [0, 1], "--", color=_GREY, linewidth=0.8, label="chance")
     thr = float(np.nanmedian(pred.threshold)) if np.isfinite(pred.threshold).any() else None
     if thr is not None:
-        y, s = pred.speak[rows], pred.p_speak[rows] >= thr
-        tp, fp = (s & (y == 1)).sum(), (s & (y == 0)).sum()
-        ax.plot([fp / max(1, (y == 0).sum())], [tp / max(1, (y == 1).sum())], "o",
-                color=_ORANGE, markersize=5, label=f"threshold {thr:.2f} (median of folds)")
+        said = pred.p_speak[rows] >= thr
+        op_tpr = float((said & (y == 1)).sum() / max(1, n_speak))
+        op_fpr = float((said & (y == 0)).sum() / max(1, n_silent))
+        ax.plot([op_fpr], [op_tpr], "o", color=_ORANGE, markersize=5,
+                markeredgecolor="black", markeredgewidth=0.5,
+                label=f"threshold {thr:.2f} (median of folds)")
+        ax.annotate(f"TPR {op_tpr:.2f}\nFPR {op_fpr:.2f}", (op_fpr, op_tpr), xytext=(8, -4),
+                    textcoords="offset points", ha="left", va="top", fontsize=7.5,
+                    color="#222222")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.01)
     ax.set_aspect("equal")
-    ax.set_xlabel("false positive rate")
-    ax.set_ylabel("true positive rate")
-    ax.set_title(f"Speak gate ROC\n(pooled out-of-fold, n = {int(rows.sum())})")
-    ax.legend(loc="lower right")
+    ax.set_xlabel("silent turns predicted speak (FPR)")
+    ax.set_ylabel("speak turns predicted speak (TPR)")
+    ax.set_title(f"Speak gate ROC (pooled out-of-fold)\n"
+                 f"n = {n_speak} speak / {n_silent} silent turns")
+    ax.legend(loc="lower right", fontsize=7)
     return _save(fig, path)
 
 
@@ -872,7 +888,11 @@ FIGURE_CAPTIONS: dict[str, str] = {
                         "strip under each panel (its own scale, the largest share printed), "
                         "and under each panel's name the pooled ECE of its bars with n and the "
                         "fold mean (SD) ECE of the Calibration table",
-    "gate_roc": "ROC of the speak gate (pooled out-of-fold p(speak))",
+    "gate_roc": "ROC of the speak gate (pooled out-of-fold p(speak); positive class = speak: "
+                "TPR = share of speak turns predicted speak, FPR = share of silent turns "
+                "predicted speak; the legend gives the gate table's fold mean \u00b1 SD AUC "
+                "and the pooled AUC of the curve; the orange dot is the folds' median "
+                "threshold, labelled with its TPR and FPR)",
 }
 
 
@@ -1002,7 +1022,7 @@ def render_report(results_dir: str | Path, *, progress: ProgressCallback | None 
         if grid is not None:
             figures.append(grid)
         tick()
-        roc = plot_gate_roc(pred, plots / "gate_roc.png")
+        roc = plot_gate_roc(pred, plots / "gate_roc.png", results=results)
         if roc is not None:
             figures.append(roc)
         else:
