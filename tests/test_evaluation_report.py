@@ -607,3 +607,23 @@ def test_gate_roc_names_the_classes_and_both_aucs(monkeypatch, tmp_path):
     plot_gate_roc(pred, tmp_path / "roc.png")
     assert figs[0].axes[0].get_legend().get_texts()[0].get_text() == (
         f"speak gate: AUC {pooled:.3f} pooled")
+
+
+@pytest.mark.parametrize(("folds", "said"), [
+    (5, "here N = 6 models x 5 folds = 30, residual df 30 - 6 cells = 24"),
+    (10, "here N = 6 models x 10 folds = 60, residual df 60 - 6 cells = 54")])
+def test_the_factorial_text_gives_this_runs_n_and_residual_df(folds, said):
+    """The text had "54 for 6 models x 10 folds" hard-coded: a 5-fold run has N = 30 and a
+    residual df of 24, which its own ANOVA rows print."""
+    from hibridge.evaluation.report import statistics_markdown
+
+    full = _fabricated()
+    r = Results(settings={"folds": folds})
+    for m in full.models():
+        for f in range(folds):
+            r.add(m, f, {k: float(full.values(m, k)[f]) for k in full.metrics(m)})
+    md = statistics_markdown(run_statistics(r.scores()).to_dict())
+    assert said in md
+    assert "54 for 6 models" not in md
+    hit1 = next(line for line in md.splitlines() if line.startswith("| inference |"))
+    assert hit1.split("|")[3].strip() == said.rsplit(" = ", 1)[1]  # the table's df resid.

@@ -321,6 +321,26 @@ _EFFECT_NOTE = ("Effect size: d = Cohen's d of a Welch test, (mean A - mean B) /
                 "test, 2U / (n A n B) - 1 (share of fold pairs A wins minus the share it loses).")
 
 
+def _factorial_sizes(factorial: Mapping[str, Any]) -> str:
+    """This run's N, cells and residual df of the factorial analysis, in words (the text had
+    the paper's 54 = 6 x 10 - 6 hard-coded, wrong for a 5-fold run). From the first metric
+    analysed; a metric with undefined folds has its own N in its line."""
+    for fr in factorial.values():
+        counts = [int(c) for c in (fr.get("cells") or {}).values() if int(c) > 0]
+        n = int(fr.get("n") or 0)
+        if not counts or not n:
+            continue
+        resid = next((e.get("df_resid") for e in fr.get("anova", [])
+                      if e.get("df_resid") is not None), None)
+        folds = (f"{counts[0]} folds" if len(set(counts)) == 1
+                 else f"{min(counts)}-{max(counts)} folds")
+        sizes = f"here N = {len(counts)} models x {folds} = {n}"
+        if resid is not None:
+            sizes += f", residual df {n} - {n - int(resid)} cells = {_df(resid)}"
+        return sizes
+    return "not computed here"
+
+
 def statistics_markdown(stats: Mapping[str, Any]) -> str:
     """The statistics sections of ``report.md`` from ``StatisticsReport.to_dict()``."""
     if not stats:
@@ -349,7 +369,8 @@ def statistics_markdown(stats: Mapping[str, Any]) -> str:
                 _md_table(_PAIRED_HEADER, _paired_rows(paired))]
     out += ["", "### Factorial analysis (inference x structure)", "",
             "One observation per (proposed model, fold), so N = models x folds and the residual "
-            "df is N - cells (54 for 6 models x 10 folds, as the paper's F tests); type II sums "
+            f"df is N - cells ({_factorial_sizes(stats.get('factorial', {}))}; the paper's F "
+            "tests had 54: 6 models x 10 folds - 6); type II sums "
             "of squares. As in the paper, the folds are treated as "
             "independent samples although every model is tested on the same folds (the same "
             "holds for the pairwise tests).", ""]
