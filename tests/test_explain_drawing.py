@@ -135,3 +135,50 @@ def test_the_png_is_as_wide_as_the_layout(monkeypatch: pytest.MonkeyPatch) -> No
     assert all(b.get_bbox_patch().get_facecolor()[3] == 1 for b in boxes)  # opaque
     assert max(ln.get_zorder() for ln in ax.get_lines()) < min(b.get_zorder() for b in boxes)
     assert "1 point" in {b.get_text().split("\n")[-1] for b in boxes}
+
+
+def _report(name: str, depth: int, fidelity: float, table: dict[int, float]) -> Any:
+    from hibridge.explain.surrogates import TreeReport
+
+    return TreeReport(name=name, classes=("a", "b"), depth=depth, n_leaves=2 ** depth,
+                      fidelity=fidelity, train_fidelity=1.0, routed_fidelity=float("nan"),
+                      n_train=10, n_holdout=10, n_routed=0, depth_table=table)
+
+
+def test_the_fidelity_curve_keeps_cross_fitted_values_off_the_lines(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cross-fitted tree's fidelity pools each fold's own depth, so it lies off its line at
+    the stored depth and read as an error: the stored depth is a square ON the line, the
+    cross-fitted value a diamond in a column right of the depths, and the legend says both;
+    depths beyond the max depth are shaded; the y axis is in %; "joint" is defined; 300 dpi."""
+    from matplotlib.patches import Rectangle
+
+    from hibridge.explain.drawing import CURVE_DPI, JOINT_NOTE, draw_curve
+
+    table = {d: 0.80 + 0.02 * d for d in range(1, 9)}
+    reports = {"GATE": _report("GATE", 5, 0.932, table),
+               "ALL": _report("ALL", 2, 0.97, {d: 0.95 for d in range(1, 9)})}
+    figs: list[Any] = []
+    monkeypatch.setattr(drawing, "_png", lambda fig, dpi=150: figs.append((fig, dpi)) or b"")
+    draw_curve(reports, 0.9, 6, joint=0.94, folds=4)
+    (fig, dpi), = figs
+    assert dpi == CURVE_DPI == 300
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "GATE: stored depth 5; cross-fitted fidelity 93.2%" in labels
+    assert "beyond max depth 6 (not stored)" in labels
+    lines = {ln.get_marker(): [] for ln in ax.get_lines()}
+    for ln in ax.get_lines():
+        lines[ln.get_marker()].append((float(ln.get_xdata()[0]), float(ln.get_ydata()[0]))
+                                      if len(ln.get_xdata()) else None)
+    squares = [p for p in lines["s"] if p]
+    assert sorted(squares) == [(2.0, 0.95), (5.0, pytest.approx(0.90))]  # on the lines
+    diamonds = [p for p in lines["D"] if p]
+    assert sorted(y for _, y in diamonds) == [0.932, 0.97]
+    assert all(x > 8.5 for x, _ in diamonds)  # right of every depth, not on a line
+    assert "stored\ntree" in [t.get_text() for t in ax.get_xticklabels()]
+    shade = [p for p in ax.patches if isinstance(p, Rectangle) and p.get_alpha()]
+    assert shade and shade[0].get_x() == pytest.approx(6.5)  # via axvspan: x from 6.5
+    assert ax.yaxis.get_major_formatter()(0.9, 0).startswith("90")
+    assert ax.get_ylabel().endswith("(%)")
+    assert f"joint 94%: {JOINT_NOTE}" in ax.get_title()

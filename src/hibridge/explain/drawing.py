@@ -238,40 +238,76 @@ def curve_floor(values: Sequence[float]) -> float:
     return max(0.0, step_below(min(finite))) if finite else 0.0
 
 
+#: Resolution of the fidelity curve (as the report's figures).
+CURVE_DPI = 300
+#: What "joint" in the curve's title means.
+JOINT_NOTE = "every head on the path agrees with the network"
+
+
 def draw_curve(reports: Mapping[str, Any], target: float, max_depth: int,
                joint: float | None = None, folds: int = 1) -> bytes:
-    """Held-out fidelity vs depth, one line per tree, the stored depth marked with a circle
-    (``folds`` > 1: cross-fitted, every real point held out once; the circle is then the
-    pooled fidelity of each fold's trees at the depth that fold chose, which can lie off the
-    line). The y-axis starts a step below the lowest value or the target (see
-    :func:`curve_floor`)."""
+    """Held-out fidelity vs depth, one line per tree (y in %), each tree's stored depth an
+    open square on its line. ``folds`` > 1 (cross-fitted, every real point held out once):
+    the stored tree's fidelity pools each fold's trees at the depth that fold chose (nested),
+    which can lie off the line, so it is drawn in a column of its own right of the depths
+    (diamonds) and the legend gives both ("stored depth 5; cross-fitted fidelity 93.2 %"):
+    drawn on the line's x it looked like a point the line had missed. Depths beyond
+    ``max_depth`` (the curve goes on to show what more depth would buy) are shaded. The
+    y-axis starts a step below the lowest value or the target (see :func:`curve_floor`)."""
+    from matplotlib.ticker import PercentFormatter
+
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     try:
+        nested = folds > 1
         values = [target] + [float(v) for rep in reports.values()
                              for v in (*rep.depth_table.values(), rep.fidelity)]
-        for name, rep in reports.items():
+        depths = sorted({d for rep in reports.values() for d in (*rep.depth_table, rep.depth)})
+        last = max(depths) if depths else max_depth
+        column = last + 1.2  # the stored trees' column
+        for i, (name, rep) in enumerate(reports.items()):
             ds = sorted(rep.depth_table)
+            on_line = rep.depth_table.get(rep.depth, rep.fidelity)
+            label = (f"{name}: stored depth {rep.depth}; cross-fitted fidelity "
+                     f"{rep.fidelity:.1%}" if nested else
+                     f"{name}: stored depth {rep.depth}; fidelity {rep.fidelity:.1%}")
             line, = ax.plot(ds, [rep.depth_table[d] for d in ds], marker=".", lw=1.2,
-                            label=f"{name} (depth {rep.depth}: {rep.fidelity:.1%})")
-            ax.plot([rep.depth], [rep.fidelity], "o", ms=8, mfc="none",
+                            label=label)
+            ax.plot([rep.depth], [on_line], "s", ms=7, mfc="none", mew=1.2,
                     color=line.get_color())
+            if nested:  # spread a little so equal values stay visible
+                dx = (i - (len(reports) - 1) / 2) * 0.06
+                ax.plot([column + dx], [rep.fidelity], "D", ms=5.5, color=line.get_color(),
+                        mec="black", mew=0.4, clip_on=False)
+        if last > max_depth:
+            ax.axvspan(max_depth + 0.5, last + 0.5, color="0.5", alpha=0.12, lw=0,
+                       label=f"beyond max depth {max_depth} (not stored)")
         ax.axhline(target, color="0.3", ls="--", lw=0.8, label=f"target {target:.0%}")
-        ax.axvline(max_depth, color="0.6", ls=":", lw=0.8, label=f"max depth {max_depth}")
+        ax.plot([], [], "s", ms=7, mfc="none", mew=1.2, color="0.3",
+                label="stored depth on its tree's line")
+        if nested:
+            ax.axvline(last + 0.6, color="0.6", lw=0.8)
+            ax.plot([], [], "D", ms=5.5, color="0.3", mec="black", mew=0.4,
+                    label="stored tree, cross-fitted (each fold at its own depth)")
         notes = [] if folds <= 1 else [f"{folds} folds: each real point held out once"]
         if joint is not None and np.isfinite(joint):
-            notes.append(f"joint {joint:.0%}")
+            notes.append(f"joint {joint:.0%}: {JOINT_NOTE}")
         title = ("surrogate fidelity on held-out real decision points"
-                 + (f" ({'; '.join(notes)})" if notes else ""))
+                 + (f"\n({'; '.join(notes)})" if notes else ""))
         ax.set_title(title, fontsize=10)
+        ticks = [d for d in depths]
+        labels = [str(d) for d in depths]
+        if nested:
+            ticks.append(column)
+            labels.append("stored\ntree")
+        ax.set_xticks(ticks, labels)
+        ax.set_xlim(min(depths, default=0) - 0.4, (column if nested else last) + 0.6)
         ax.set_xlabel("tree depth")
-        ax.set_ylabel("agreement with the network")
+        ax.set_ylabel("agreement with the network (%)")
+        ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
         ax.set_ylim(curve_floor(values), 1.005)
-        if folds > 1:
-            ax.plot([], [], "o", ms=8, mfc="none", color="0.3",
-                    label="stored depth (pooled over the folds' own depths)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-        return _png(fig, dpi=110)
+        return _png(fig, dpi=CURVE_DPI)
     finally:
         plt.close(fig)
