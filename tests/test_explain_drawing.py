@@ -137,6 +137,50 @@ def test_the_png_is_as_wide_as_the_layout(monkeypatch: pytest.MonkeyPatch) -> No
     assert "1 point" in {b.get_text().split("\n")[-1] for b in boxes}
 
 
+def _leaf_faces(monkeypatch: pytest.MonkeyPatch, tree: TreeModel, **kw: Any) -> dict[str, Any]:
+    """Class name -> face colour of its leaf boxes in ``draw_tree``'s figure."""
+    figs: list[Any] = []
+    monkeypatch.setattr(drawing, "_png", lambda fig, dpi=150: figs.append(fig) or b"")
+    draw_tree(tree, "title", **kw)
+    faces: dict[str, Any] = {}
+    for t in figs[0].axes[0].texts:
+        if t.get_bbox_patch() is not None and t.get_text().endswith(("points", "point")):
+            faces.setdefault(t.get_text().split("\n")[0], set()).add(
+                tuple(np.round(t.get_bbox_patch().get_facecolor()[:3], 6)))
+    return faces
+
+
+def test_one_class_has_one_colour_in_every_tree_of_a_bundle(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Leaf colours came from each tree's own class order: "Answer" was the first colour in a
+    tree (Answer, Statement) and the second in one (Acknowledgement, Answer). With the
+    bundle's mapping a class name has one colour everywhere."""
+    from hibridge.explain.drawing import _tint, class_colours
+
+    a = _tree((0, ("Answer", 3), ("Statement", 2)), classes=("Answer", "Statement"))
+    b = _tree((0, ("Acknowledgement", 3), ("Answer", 2)), classes=("Acknowledgement", "Answer"))
+    colours = class_colours([*a.classes, *b.classes])
+    assert len(set(colours.values())) == 3 and list(colours) == [
+        "Answer", "Statement", "Acknowledgement"]
+    fa = _leaf_faces(monkeypatch, a, colours=colours)
+    fb = _leaf_faces(monkeypatch, b, colours=colours)
+    answer = {tuple(np.round(_tint(colours["Answer"]), 6))}
+    assert fa["Answer"] == fb["Answer"] == answer
+    assert fb["Acknowledgement"] != answer
+    # without a mapping each tree is coloured by its own classes (the old, mismatched way)
+    assert _leaf_faces(monkeypatch, b)["Answer"] != answer
+
+
+def test_a_title_is_not_broken_at_the_hyphen_of_held_out() -> None:
+    from hibridge.explain.drawing import wrap_title
+
+    title = "surrogate 'ALL/RESPONSIVE' (depth 0, held-out fidelity 100.0%)"
+    for chars in range(20, 60):
+        lines = wrap_title(title, chars).split("\n")
+        assert not any(line.endswith("held-") for line in lines), chars
+        assert " ".join(lines) == title
+
+
 def _report(name: str, depth: int, fidelity: float, table: dict[int, float]) -> Any:
     from hibridge.explain.surrogates import TreeReport
 

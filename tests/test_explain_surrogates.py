@@ -632,15 +632,57 @@ def test_a_flat_models_behaviour_tree_is_titled_as_the_10_class_tree(
 
     flat = fit_surrogates(X, StubBundle(StubModel("flat", seed=0), StubGate()), max_depth=2)
     rep = flat.reports["SPEAK"]
+    below = ", below the 90% target" if rep.fidelity < 0.9 else ""  # the stub's is below
     assert flat.tree_title("SPEAK") == (
         f"behaviour (10 classes): surrogate of the flat model (depth {rep.depth}, held-out "
-        f"fidelity {rep.fidelity:.1%})")
+        f"fidelity {rep.fidelity:.1%}{below})")
     assert flat.tree_title(GATE).startswith("surrogate 'GATE' (depth ")
     _, ss = hier
     assert ss.tree_title("SPEAK").startswith("surrogate 'SPEAK' (depth ")
     assert ss.tree_title("ALL/RESPONSIVE").startswith("surrogate 'ALL/RESPONSIVE' (depth ")
     titles: list[str] = []
-    monkeypatch.setattr(drawing, "draw_tree", lambda tree, title: titles.append(title) or b"")
+    monkeypatch.setattr(drawing, "draw_tree",
+                        lambda tree, title, **kw: titles.append(title) or b"")
     flat.save(tmp_path)
     assert titles == [flat.tree_title(GATE), flat.tree_title("SPEAK")]
     assert "10 classes" in titles[1]
+
+
+def test_a_tree_title_says_below_target_and_constant(
+        hier: tuple[StubModel, SurrogateSet], monkeypatch: pytest.MonkeyPatch) -> None:
+    """A tree below the fidelity target says so in its title; a one-leaf tree says what it
+    always answers instead of only "fidelity 100.0%"; every tree of the set is drawn with
+    the set's one class -> colour mapping."""
+    import copy
+
+    from hibridge.explain import drawing
+    from hibridge.explain.trees import TreeModel
+
+    _, ss = copy.deepcopy(hier)
+    name = next(n for n in ss.heads if ss.trees[n].n_nodes > 1)
+    rep = ss.reports[name]
+    rep.fidelity, rep.target = 0.889, 0.9
+    assert ss.tree_title(name).endswith("held-out fidelity 88.9%, below the 90% target)")
+    rep.fidelity = 0.95
+    assert "below" not in ss.tree_title(name)
+    t = ss.trees[name]
+    cls = t.classes[1]
+    ss.trees[name] = TreeModel(t.name, t.classes, np.array([-1]), np.array([-1]),
+                               np.array([-2]), np.array([0.0]),
+                               np.array([[0.0, 1.0] + [0.0] * (len(t.classes) - 2)]),
+                               np.array([50]), np.zeros(1))
+    rep.fidelity = 1.0
+    assert ss.tree_title(name).endswith(
+        f": constant, the network always chooses {cls} here (one leaf; held-out fidelity "
+        "100.0%)")
+    rep.fidelity = 0.8
+    assert ss.tree_title(name).endswith(
+        f": constant, always {cls} (one leaf; the network chooses it on 80.0% of the held-out "
+        "points, below the 90% target)")
+    seen: list[Any] = []
+    monkeypatch.setattr(drawing, "draw_tree",
+                        lambda tree, title, colours=None: seen.append(colours) or b"")
+    for n in ss.trees:
+        ss._draw(n)
+    assert all(c == seen[0] for c in seen) and seen[0] == ss.class_colours()
+    assert set(seen[0]) == {c for tr in ss.trees.values() for c in tr.classes}

@@ -178,10 +178,34 @@ def tree_font(tree: TreeModel, texts: Mapping[int, str] | None = None) -> float:
                                  round(font * max(0.85, MAX_WIDTH / width), 2)))
 
 
-def draw_tree(tree: TreeModel, title: str) -> bytes:
+def class_colours(names: Sequence[str]) -> dict[str, tuple[float, float, float]]:
+    """One colour per class name, in the order given (tab10, then tab20's light shades,
+    cycling): the trees of one bundle are drawn with one mapping, so "Answer" has one colour
+    in every tree (by each tree's own class order it was blue in one and orange in another)."""
+    plt = _plt()
+    palette = [tuple(float(v) for v in plt.get_cmap("tab10")(i)[:3]) for i in range(10)]
+    palette += [tuple(float(v) for v in plt.get_cmap("tab20")(i)[:3]) for i in range(1, 20, 2)]
+    out: dict[str, tuple[float, float, float]] = {}
+    for name in names:
+        if name not in out:
+            out[name] = palette[len(out) % len(palette)]
+    return out
+
+
+def wrap_title(title: str, chars: int) -> str:
+    """``title`` in lines of at most ``chars``, never broken at a hyphen ("held-" / "out")."""
+    import textwrap
+
+    return "\n".join(textwrap.wrap(title, chars, break_on_hyphens=False))
+
+
+def draw_tree(tree: TreeModel, title: str,
+              colours: Mapping[str, Any] | None = None) -> bytes:
     """One tree, root on top, left branch = condition true, laid out tidily
     (:func:`tree_layout`) in inches, so a box is drawn at its size whatever the tree's width;
-    boxes are opaque and drawn over the edges."""
+    boxes are opaque and drawn over the edges. A leaf is tinted by its class name's colour in
+    ``colours`` (:func:`class_colours` of the bundle's trees; default: of this tree's
+    classes)."""
     import textwrap
 
     plt = _plt()
@@ -203,7 +227,10 @@ def draw_tree(tree: TreeModel, title: str) -> bytes:
         ax.set_xlim(-margin, width + margin)  # one data unit = one inch
         top = max(h for _, h in sizes.values()) / 2 + margin
         ax.set_ylim(-depth * level - top, top)
-        colours = plt.get_cmap("tab10")
+        colours = dict(colours) if colours is not None else class_colours(tree.classes)
+        missing = [c for c in tree.classes if c not in colours]
+        colours.update({c: v for c, v in class_colours([*colours, *missing]).items()
+                        if c in missing})
         for node, (x, d) in pos.items():
             if tree.is_leaf(node):
                 continue
@@ -216,13 +243,13 @@ def draw_tree(tree: TreeModel, title: str) -> bytes:
                         bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none"})
         for node, (x, d) in pos.items():
             if tree.is_leaf(node):
-                face = _tint(colours(int(np.argmax(tree.value[node])) % 10))
+                face = _tint(colours[tree.classes[int(np.argmax(tree.value[node]))]])
             else:
                 face = (1.0, 1.0, 1.0)
             ax.text(x, -d * level, texts[node], fontsize=font, ha="center", va="center",
                     zorder=3, bbox={"boxstyle": "round", "fc": face, "ec": "0.5"})
         chars = max(40, int(fig_w * 72 / (0.55 * 7)))
-        ax.set_title("\n".join(textwrap.wrap(title, chars)), fontsize=9)
+        ax.set_title(wrap_title(title, chars), fontsize=9)
         ax.text(0.0, -0.01, "\n".join(textwrap.wrap(_KEY, chars)), transform=ax.transAxes,
                 fontsize=7, color="0.3", ha="left", va="top")
         return _png(fig)

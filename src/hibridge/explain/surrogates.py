@@ -414,12 +414,29 @@ class SurrogateSet:
             what = f"behaviour ({len(kids)} classes): surrogate of the flat model"
         else:
             what = f"surrogate '{name}'"
-        return f"{what} (depth {rep.depth}, held-out fidelity {rep.fidelity:.1%})"
+        below = (f", below the {rep.target:.0%} target"
+                 if np.isfinite(rep.fidelity) and rep.fidelity < rep.target else "")
+        tree = self.trees.get(name)
+        if tree is not None and tree.n_nodes == 1:  # one leaf: say what it always says
+            cls = tree.classes[int(np.argmax(tree.value[0]))]
+            if rep.fidelity >= 1.0:
+                return (f"{what}: constant, the network always chooses {cls} here (one leaf; "
+                        f"held-out fidelity {rep.fidelity:.1%})")
+            return (f"{what}: constant, always {cls} (one leaf; the network chooses it on "
+                    f"{rep.fidelity:.1%} of the held-out points{below})")
+        return f"{what} (depth {rep.depth}, held-out fidelity {rep.fidelity:.1%}{below})"
+
+    def class_colours(self) -> dict[str, tuple[float, float, float]]:
+        """One colour per class name for every tree of the set (trees in order, each tree's
+        classes in order), so a class looks the same in every drawing."""
+        from hibridge.explain.drawing import class_colours
+
+        return class_colours([c for t in self.trees.values() for c in t.classes])
 
     def _draw(self, name: str) -> bytes:
         from hibridge.explain.drawing import draw_tree
 
-        return draw_tree(self.trees[name], self.tree_title(name))
+        return draw_tree(self.trees[name], self.tree_title(name), colours=self.class_colours())
 
     def draw_curve(self) -> bytes:
         """PNG of held-out fidelity vs depth, one line per tree, chosen depths marked."""
