@@ -904,8 +904,9 @@ FIGURE_CAPTIONS: dict[str, str] = {
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
                         "predictions): accuracy per confidence bin as bars (grey = baselines, "
                         "blue = our models), the gap from a bin's accuracy to its mean "
-                        "confidence as a hatched outline (red //// = over-confident, purple "
-                        "\\\\ = under-confident), the share of points per bin in a thin "
+                        "confidence as a hatched outline (red, hatched up to the right = "
+                        "over-confident; purple, hatched the other way = under-confident), "
+                        "the share of points per bin in a thin "
                         "strip under each panel (its own scale, the largest share printed), "
                         "and under each panel's name the pooled ECE of its bars with n and the "
                         "fold mean (SD) ECE of the Calibration table",
@@ -980,8 +981,8 @@ def report_markdown(results: Results, statistics: Mapping[str, Any],
         out += ["", "## Calibration", "", "Top-label ECE (15 bins), multi-class Brier score and "
                 "NLL, mean (SD) over folds; lower is better. The reliability plots pool every "
                 "fold's predictions, so each panel prints the pooled ECE of its bars and, "
-                "beside it, this table's fold mean (the two differ: a fold's ECE has fewer "
-                "points per bin).", "",
+                "beside it, this table's fold mean (the two differ: each fold's ECE is "
+                "computed on fewer points per bin).", "",
                 metric_table_markdown(results, cal, list(N.CALIBRATION_METRICS),
                                       ["ECE", "Brier", "NLL"])]
     heads = []
