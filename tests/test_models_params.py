@@ -255,3 +255,24 @@ def test_an_integer_too_large_for_a_float_is_refused_in_words_not_a_traceback() 
     assert coerce_value(huge, float) is None and coerce_value(huge, int) == huge
     with pytest.raises(ConfigError, match=r"--set: lr must be float, got 1000"):
         validate_params({"lr": huge}, ["lr"], "--set")
+
+
+@pytest.mark.parametrize(("name", "text", "message"), [
+    ("p.yaml", "hidden_units: 64\nhidden_units: 32\n",
+     "p.yaml:2: duplicate key 'hidden_units' (first at line 1); keep only one of them"),
+    ("p.json", '{"hidden_units": 64,\n "hidden_units": 16}',
+     "p.json:2: duplicate key 'hidden_units' (first at line 1); keep only one of them"),
+    ("s.yaml", "gate:\n  dropout: 0.1\nbehaviour:\n  lr: 0.1\n  lr: 0.2\n",
+     "s.yaml:5: duplicate key 'lr' in section 'behaviour' (first at line 4)"),
+    ("s.json", '{"behaviour": {"lr": 0.1},\n "gate": {"dropout": 0.1},\n'
+               ' "behaviour": {"lr": 0.2}}',
+     "s.json:3: duplicate key 'behaviour' (first at line 1)"),
+])
+def test_duplicate_keys_are_refused_with_both_lines(tmp_path, name, text, message):
+    """safe_load and json.loads keep the last of two equal keys: a silent override."""
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_params(p)
+    assert str(e.value).startswith(str(tmp_path / message.split(":")[0]) + ":")
+    assert message.split(":", 1)[1] in str(e.value)

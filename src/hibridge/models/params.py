@@ -358,22 +358,24 @@ def load_params(path: str | Path) -> dict[str, dict[str, Any]]:
         raise ConfigError(f"{p}: a params file must hold a mapping of hyperparameters")
     # JSON is YAML (its tabs expanded: JSON has none inside strings), so one finder serves both
     return normalise_sections(data, str(p),
-                              _yaml_key_lines(text.expandtabs() if is_json else text))
+                              _yaml_key_lines(text.expandtabs() if is_json else text, str(p)))
 
 
 #: Where each key of a params file is: (key,) or (section, key) -> line (1-based).
 KeyLines = Mapping[tuple[str, ...], int]
 
 
-def _yaml_key_lines(text: str) -> dict[tuple[str, ...], int]:
+def _yaml_key_lines(text: str, where: str = "params") -> dict[tuple[str, ...], int]:
     """The line of each top-level key and of each key of a top-level mapping, from the node
-    marks of PyYAML's ``compose`` (a later duplicate wins, as in ``safe_load``), of a YAML or
-    a JSON text."""
+    marks of PyYAML's ``compose``, of a YAML or a JSON text. A key given twice in one mapping
+    (at any depth) is a ConfigError ``where:LINE: duplicate key 'k' (first at line N)``:
+    ``safe_load`` and ``json.loads`` would silently keep the last one."""
     out: dict[tuple[str, ...], int] = {}
     try:
         root = yaml.compose(text)
     except yaml.YAMLError:  # safe_load read it; lines are a courtesy
         return out
+    _refuse_duplicate_keys(root, where)
     if not isinstance(root, yaml.MappingNode):
         return out
     for key, value in root.value:
@@ -382,6 +384,25 @@ def _yaml_key_lines(text: str) -> dict[tuple[str, ...], int]:
             for k2, _ in value.value:
                 out[(str(key.value), str(k2.value))] = k2.start_mark.line + 1
     return out
+
+
+def _refuse_duplicate_keys(node: Any, where: str, section: str | None = None) -> None:
+    """Raise a ConfigError at the second occurrence of a key within any mapping of ``node``
+    (a composed YAML/JSON tree), naming the line of the first."""
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[str, int] = {}
+        for key, value in node.value:
+            name = str(key.value)
+            line = key.start_mark.line + 1
+            if isinstance(key, yaml.ScalarNode) and name in seen:
+                inside = f" in section {section!r}" if section is not None else ""
+                raise ConfigError(f"{where}:{line}: duplicate key {name!r}{inside} (first at "
+                                  f"line {seen[name]}); keep only one of them")
+            seen.setdefault(name, line)
+            _refuse_duplicate_keys(value, where, name)
+    elif isinstance(node, yaml.SequenceNode):
+        for item in node.value:
+            _refuse_duplicate_keys(item, where, section)
 
 
 def normalise_sections(data: Mapping[str, Any], where: str = "params",
