@@ -107,6 +107,51 @@ def test_load_results_errors(tmp_path):
         load_results(tmp_path)
 
 
+@pytest.mark.parametrize(("key", "value", "should"), [
+    ("per_fold", "garbage", "'per_fold' must be a mapping of model -> metric -> per-fold "
+                            "numbers, got \"garbage\""),
+    ("per_fold", {"gate": "x"}, "'per_fold.gate' must be a mapping of metric -> per-fold "
+                                "numbers, got \"x\""),
+    ("per_fold", {"gate": {"roc_auc": ["a"]}},
+     "'per_fold.gate.roc_auc' must be a list of numbers (null for a missing fold), got a list"),
+    ("statistics", "garbage", "'statistics' must be a mapping (the statistics report), got "
+                              "\"garbage\""),
+    ("settings", "garbage", "'settings' must be a mapping of setting -> value, got \"garbage\""),
+    ("dataset", 3, "'dataset' must be a mapping of dataset facts, got 3"),
+    ("timings", [1], "'timings' must be a mapping of timings, got a list"),
+    ("tuned", "garbage", "'tuned' must be a mapping of model -> fold -> tuned values, got "
+                         "\"garbage\""),
+    # a string is a sequence: the report listed its letters as the deviations
+    ("deviations_from_paper", "garbage", "'deviations_from_paper' must be a list of strings, "
+                                         "got \"garbage\""),
+])
+def test_a_damaged_results_file_names_the_key_and_what_to_do(tmp_path, key, value, should):
+    save_results(_results(), tmp_path)
+    p = tmp_path / "results.json"
+    d = json.loads(p.read_text())
+    d[key] = value
+    p.write_text(json.dumps(d))
+    with pytest.raises(DataError) as e:
+        load_results(tmp_path)
+    assert str(e.value) == (
+        f"{p}: malformed results file: {should}"
+        f"; recompute it by running the same `hibridge evaluate ... --out {tmp_path}` again "
+          f"(finished folds are read from the checkpoints, nothing is retrained)")
+
+
+def test_a_damaged_summary_or_fold_sizes_change_no_report(tmp_path):
+    """Neither is read back: the summary is recomputed from per_fold, the sizes are notes."""
+    r = _results()
+    save_results(r, tmp_path)
+    p = tmp_path / "results.json"
+    d = json.loads(p.read_text())
+    d["summary"] = d["folds"] = "garbage"
+    p.write_text(json.dumps(d))
+    back = load_results(tmp_path)
+    assert json.dumps(back.summary()) == json.dumps(r.summary())
+    assert back.folds == []
+
+
 def test_predictions_round_trip_without_pickle(tmp_path):
     pred = Predictions.empty([0, 1, 0, 1], [1, 0, 1, 1], [3, -1, 9, -1],
                              np.array(["a", "b", "a", "c"], dtype=object), n_folds=2)

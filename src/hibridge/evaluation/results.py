@@ -158,20 +158,65 @@ class Results:
             raise DataError(Problem(source, None,
                                     f"not a hibridge results file (format {found!r}, "
                                     f"expected {RESULTS_FORMAT})"))
-        try:
-            per_fold = {
-                str(m): {str(k): {f: nan_if_none(v) for f, v in enumerate(vals)}
-                         for k, vals in by.items()}
-                for m, by in d.get("per_fold", {}).items()}
-            return cls(settings=dict(d.get("settings", {})), dataset=dict(d.get("dataset", {})),
-                       per_fold=per_fold, statistics=dict(d.get("statistics") or {}),
-                       deviations_from_paper=[str(s) for s in d.get("deviations_from_paper", [])],
-                       timings=dict(d.get("timings", {})), folds=list(d.get("folds", [])),
-                       tuned={str(k): dict(v) for k, v in (d.get("tuned") or {}).items()},
-                       created=str(d.get("created", "")), version=str(d.get("hibridge", "")),
-                       code=str(d.get("code") or ""))
-        except (AttributeError, TypeError, ValueError) as e:
-            raise DataError(Problem(source, None, f"malformed results file: {e}")) from e
+        def bad(key: str, should: str, got: Any) -> DataError:
+            directory = Path(source).parent if source != RESULTS_JSON else Path("DIR")
+            return DataError(Problem(
+                source, None,
+                f"malformed results file: {key!r} must be {should}, got {_kind_of(got)}; "
+                f"recompute it by running the same `hibridge evaluate ... --out {directory}` "
+                f"again (finished folds are read from the checkpoints, nothing is retrained)"))
+
+        def get(key: str, kind: type, should: str, default: Any) -> Any:
+            value = d.get(key)
+            if value is None:
+                return default
+            if not isinstance(value, kind) or isinstance(value, str):
+                raise bad(key, should, value)
+            return value
+
+        # 'summary' and 'folds' are not read back: the summary is recomputed from 'per_fold'
+        # and the fold sizes are informative only, so a damaged one changes no report
+        raw = get("per_fold", Mapping, "a mapping of model -> metric -> per-fold numbers", {})
+        per_fold: dict[str, dict[str, dict[int, float]]] = {}
+        for m, by in raw.items():
+            if not isinstance(by, Mapping):
+                raise bad(f"per_fold.{m}", "a mapping of metric -> per-fold numbers", by)
+            per_fold[str(m)] = {}
+            for k, vals in by.items():
+                if (not isinstance(vals, list) or not all(
+                        v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+                        for v in vals)):
+                    raise bad(f"per_fold.{m}.{k}", "a list of numbers (null for a missing "
+                                                   "fold)", vals)
+                per_fold[str(m)][str(k)] = {f: nan_if_none(v) for f, v in enumerate(vals)}
+        tuned = get("tuned", Mapping, "a mapping of model -> fold -> tuned values", {})
+        for k, v in tuned.items():
+            if not isinstance(v, Mapping):
+                raise bad(f"tuned.{k}", "a mapping of fold -> tuned values", v)
+        deviations = get("deviations_from_paper", list, "a list of strings", [])
+        if not all(isinstance(s, str) for s in deviations):
+            raise bad("deviations_from_paper", "a list of strings", deviations)
+        return cls(settings=dict(get("settings", Mapping, "a mapping of setting -> value", {})),
+                   dataset=dict(get("dataset", Mapping, "a mapping of dataset facts", {})),
+                   per_fold=per_fold,
+                   statistics=dict(get("statistics", Mapping, "a mapping (the statistics "
+                                                              "report)", {})),
+                   deviations_from_paper=list(deviations),
+                   timings=dict(get("timings", Mapping, "a mapping of timings", {})),
+                   folds=list(d["folds"]) if isinstance(d.get("folds"), list) else [],
+                   tuned={str(k): dict(v) for k, v in tuned.items()},
+                   created=str(d.get("created", "")), version=str(d.get("hibridge", "")),
+                   code=str(d.get("code") or ""))
+
+
+def _kind_of(value: Any) -> str:
+    """How a malformed JSON value is shown: its JSON type, with a short value for scalars."""
+    if isinstance(value, Mapping):
+        return "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    text = json.dumps(value)
+    return f"{text[:40]}..." if len(text) > 40 else text
 
 
 # -- folds.csv --------------------------------------------------------------------------------
