@@ -266,6 +266,25 @@ def test_spring_empty_dialogue_is_dropped_and_named(tmp_path: Path) -> None:
     assert "1 empty dialogue files (no turns; dropped: dialogue_03.txt)" in summary.line()
 
 
+def test_spring_empty_dialogue_with_act_rows_blames_the_dialogue_file(tmp_path: Path) -> None:
+    """A truncated (0-byte) dialogue whose acts are in the CSV: the CSV is not at fault."""
+    ddir, acts_csv = build_spring(tmp_path)
+    f = ddir / "dialogue_02.txt"
+    rows = [n for n, line in enumerate(acts_csv.read_text().splitlines(), start=1)
+            if line.startswith(("2,", "02,", "dialogue_02,"))]
+    assert rows
+    f.write_bytes(b"")
+    with pytest.raises(DataError) as ei:
+        import_spring(ddir, acts_csv)
+    s = "s" if len(rows) > 1 else ""
+    assert [str(p) for p in ei.value.problems] == [
+        f"{f}: the dialogue file is empty, but {acts_csv} has {len(rows)} act row{s} for "
+        f"dialogue 2 (from line {rows[0]}); restore the dialogue's text, or delete the file to "
+        f"import the others"]
+    f.unlink()  # what the message says to do
+    assert [c.conversation_id for c in import_spring(ddir, acts_csv)] == ["dialogue_01"]
+
+
 def test_ami_meeting_with_every_act_dropped_is_left_out(tmp_path: Path) -> None:
     from hibridge.data.importers import ImportSummary
 

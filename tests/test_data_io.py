@@ -169,8 +169,20 @@ BAD_CSV: list[tuple[str, list[str], int | None, str]] = [
         "none"),
     ("more than 3 humans", [H, ROBOT_ROW, "c,2,A,B,Comment,1,2,x", "c,3,C,robot,Comment,2,3,x",
                             "c,4,robot,D,Comment,3,4,x"],
-     5, "conversation 'c' has more than 3 humans (A, B, C, D); hibridge models groups of at "
-        "most 3 people plus the robot"),
+     5, "conversation 'c' has more than 3 humans (A line 3, B line 3 as an addressee only, "
+        "C line 4, D line 5 as an addressee only); hibridge models groups of at most 3 people "
+        "plus the robot"),
+    # the robot named otherwise: 'ari' counts as a human, so the hint comes first
+    ("more than 3 humans, no robot turn", [
+        H, ROBOT_ROW, "d,1,ari,A,Comment,0,1,x", "d,2,A,ari,Comment,1,2,x",
+        "d,3,B,C,Comment,2,3,x"],
+     5, "conversation 'd' has no turn of the robot 'robot': if the robot has another name in "
+        "this file, give it with --robot NAME; as it stands the conversation has more than 3 "
+        "humans (ari line 3, A line 3, B line 5, C line 5 as an addressee only); hibridge models "
+        "groups of at most 3 people plus the robot"),
+    ("semicolon-delimited", [H.replace(",", ";"), ROBOT_ROW.replace(",", ";")],
+     1, "the file seems to use ';' as a delimiter (its header splits into the columns on ';'); "
+        "save it comma-separated"),
     ("empty conversation id", [H, ROBOT_ROW, ",2,Ann,robot,Comment,1,2,x"],
      3, "empty conversation_id"),
     ("empty speaker", [H, ROBOT_ROW, "c,2,,robot,Comment,1,2,x"], 3, "empty speaker"),

@@ -218,6 +218,16 @@ def _check_header(names: list[str], file: str, problems: list[Problem]) -> bool:
             problems.append(Problem(file, 1, f"duplicate column {n!r}"))
             ok = False
         seen.add(n)
+    if any(col not in seen for col in REQUIRED_COLUMNS):
+        joined = ",".join(names)
+        for delimiter, label in ((";", "';'"), ("\t", "tabs")):
+            split = {c.strip() for c in joined.split(delimiter)}
+            if delimiter in joined and all(col in split for col in REQUIRED_COLUMNS):
+                # one problem, not one per column the comma split could not find
+                problems.append(Problem(
+                    file, 1, f"the file seems to use {label} as a delimiter (its header "
+                             f"splits into the columns on {label}); save it comma-separated"))
+                return False
     for col in REQUIRED_COLUMNS:
         if col not in seen:
             problems.append(Problem(

@@ -170,6 +170,7 @@ def check_conversation(conv: Conversation, file: str = "<memory>",
         return None if lines is None else lines[i]
 
     humans: list[str] = []
+    first_seen: dict[str, int] = {}  # each human's first turn (index)
     prev: Turn | None = None
     cid = conv.conversation_id
     for i, t in enumerate(conv.turns):
@@ -204,11 +205,31 @@ def check_conversation(conv: Conversation, file: str = "<memory>",
         for name in (t.speaker, t.addressee):
             if name and name not in (conv.robot, ALL) and name not in humans:
                 humans.append(name)
+                first_seen[name] = i
                 if len(humans) == MAX_HUMANS + 1:
                     problems.append(Problem(
-                        file, at(i),
-                        f"conversation {cid!r} has more than {MAX_HUMANS} humans "
-                        f"({', '.join(humans)}); hibridge models groups of at most "
-                        f"{MAX_HUMANS} people plus the robot"))
+                        file, at(i), _too_many_humans(conv, humans, first_seen, lines)))
         prev = t
     return problems
+
+
+def _too_many_humans(conv: Conversation, humans: Sequence[str], first_seen: dict[str, int],
+                     lines: Sequence[int] | None) -> str:
+    """The message of a conversation's human past the limit: where each human first appears
+    (a typo of an addressee is one who never speaks), and, when the robot takes no part in
+    the conversation, first of all that the robot may go by another name (--robot NAME)."""
+    speakers = {t.speaker for t in conv.turns}
+
+    def where(name: str) -> str:
+        i = first_seen[name]
+        at = f"line {lines[i]}" if lines is not None else f"turn {conv.turns[i].turn}"
+        return f"{name} {at}" + ("" if name in speakers else " as an addressee only")
+
+    listed = ", ".join(where(n) for n in humans)
+    limit = f"hibridge models groups of at most {MAX_HUMANS} people plus the robot"
+    cid = conv.conversation_id
+    if not any(conv.robot in (t.speaker, t.addressee) for t in conv.turns):
+        return (f"conversation {cid!r} has no turn of the robot {conv.robot!r}: if the robot "
+                f"has another name in this file, give it with --robot NAME; as it stands the "
+                f"conversation has more than {MAX_HUMANS} humans ({listed}); {limit}")
+    return f"conversation {cid!r} has more than {MAX_HUMANS} humans ({listed}); {limit}"

@@ -14,7 +14,8 @@ Raw format, one line per turn: ``NN Speaker->Addressee: utterance @goal$``.
   unknown label, or a row for a turn missing from a dialogue that was imported are errors naming
   file and line. Rows for dialogues that are not in the directory are ignored (a directory may
   hold a subset of the corpus). An empty dialogue file is not a conversation: it is left out
-  and named in the summary of what was dropped.
+  and named in the summary of what was dropped, unless the act CSV has rows for it (a
+  truncated copy): then it is one error naming the dialogue file, not one per act row.
 - **The corpus is untimed.** Each turn's duration is estimated as
   ``max(min_duration, words / words_per_second)`` seconds (words = whitespace-separated tokens of
   the utterance without its goal tag; defaults 0.3 s and 2.5 words/s) and the silence before each
@@ -152,6 +153,7 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
     imported: set[str] = set()
     unreadable: set[str] = set()
     empty: list[str] = []
+    empty_files: dict[str, str] = {}  # dialogue number -> its empty file
     conversations: list[Conversation] = []
     for n, path in enumerate(files):
         file = str(path)
@@ -201,6 +203,7 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
             src_lines.append(lineno)
         if not turns and not any(raw.strip() for raw in lines):
             empty.append(path.name)  # an empty file is not a conversation
+            empty_files[dnum] = file
         elif turns:
             turns = [replace(t, start=round_time(t.start), end=round_time(t.end))
                      for t in estimate_timings(turns, words_per_second, min_duration)]
@@ -211,8 +214,17 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
             progress("import spring", n + 1, len(files))
     if empty:
         summary.add(f"empty dialogue files (no turns; dropped: {', '.join(empty)})", len(empty))
+    for dnum, file in empty_files.items():
+        rows = sorted(line for key, (line, *_rest) in acts.items() if key[0] == dnum)
+        if rows:
+            # the acts are not wrong: the dialogue they annotate has lost its text
+            problems.append(Problem(
+                file, None,
+                f"the dialogue file is empty, but {acts_csv} has {len(rows)} act "
+                f"row{'s' if len(rows) > 1 else ''} for dialogue {dnum} (from line {rows[0]}); "
+                f"restore the dialogue's text, or delete the file to import the others"))
     for key, (csv_line, *_rest) in acts.items():
-        if key[0] in unreadable:
+        if key[0] in unreadable or key[0] in empty_files:
             continue
         if key[0] not in imported:
             summary.add("dialogue-act rows of dialogues not in the directory (ignored)")
