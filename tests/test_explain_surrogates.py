@@ -291,6 +291,20 @@ def test_tampered_or_missing_surrogates_are_clear_errors(tmp_path: Path,
         load_surrogates(tmp_path)
 
 
+def test_a_deleted_trees_file_says_which_and_what_to_run(tmp_path: Path,
+                                                        hier: tuple[StubModel, SurrogateSet]
+                                                        ) -> None:
+    m, ss = hier
+    ss.save(tmp_path, plots=False)
+    t = tmp_path / SURROGATE_DIR / "trees.safetensors"
+    t.unlink()
+    with pytest.raises(BundleError) as e:
+        load_surrogates(tmp_path, m.hierarchy)
+    assert str(e.value) == (f"{t}: the surrogate trees file is missing (the manifest "
+                            f"manifest.json names it); run `hibridge surrogates {tmp_path} "
+                            f"DATA` again")
+
+
 def forge(folder: Path, mode: str) -> None:
     """Rewrite one child link of the first behaviour tree deep enough (SPEAK for the stand-in)
     in trees.safetensors and re-sign the manifest, as a crafted (not damaged) file would be."""

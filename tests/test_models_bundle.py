@@ -109,8 +109,13 @@ def test_damaged_bundles_rejected(trained, tmp_path, damage, message):
         (c / "bundle.json").write_text(json.dumps(doc))
     elif damage == "not_json":
         (c / "bundle.json").write_text(json.dumps(doc)[:50])
-    with pytest.raises(BundleError, match=message):
+    with pytest.raises(BundleError, match=message) as e:
         load_bundle(c)
+    if damage in ("edit_bundle", "edit_model_json", "truncate_weights", "missing_estimator"):
+        # a damaged file (also a member's, found by its own checks) says what to do
+        assert str(e.value).endswith(
+            f"; restore the bundle from a copy, or train it again with `hibridge train DATA "
+            f"--out {c} --force` (and the options it was trained with)")
 
 
 def test_foreign_and_model_dirs_rejected(trained, tmp_path):

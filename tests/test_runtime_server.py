@@ -162,7 +162,8 @@ def test_a_stored_session_this_version_cannot_take_is_a_409_not_the_clients_faul
     ({"speaker": "l\ud800", "text": "hi"}, 400, "not valid unicode"),
     ({"speaker": "left", "text": "x" * (MAX_TEXT_CHARS + 1)}, 413, "longer than 2000"),
     ({"speaker": "x" * 65, "text": "hi"}, 400, "longer than 64"),
-    ({"speaker": "carol", "text": "hi", "mood": "happy"}, 400, "unknown field 'mood'"),
+    ({"speaker": "carol", "text": "hi", "mood": "happy"}, 400,
+     "unknown field 'mood'; accepted fields: speaker, text, start, end"),
     ({"speaker": "carol", "text": "hi", "start": True}, 400, "'start' must be a number"),
 ])
 def test_bad_utterances_leave_the_session_as_it_was(client: TestClient, body: Any, status: int,
@@ -248,6 +249,9 @@ def test_errors(client: TestClient) -> None:
     assert r.status_code == 400 and "distinct" in r.json()["error"]
     r = client.post("/sessions", json={"scenario": "zoo"})
     assert r.status_code == 400 and "unknown scenario 'zoo'" in r.json()["error"]
+    r = client.post("/sessions", json={"names": ["a"]})
+    assert r.status_code == 400 and r.json() == {
+        "error": "unknown field 'names'; accepted fields: participants, scenario"}
     assert client.get("/nowhere").json() == {"error": "Not Found"}
     assert client.get("/health").json()["sessions"] == 0
 
@@ -462,7 +466,10 @@ def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x", '
                               '"start": 1' + "0" * 400 + "}", "'start' must be"),
                              ('{"type": "utterance", "speaker": "Carl", "text": "x", '
-                              '"start": 0.1}', "time order")]:
+                              '"start": 0.1}', "time order"),
+                             ('{"type": "utterance", "speaker": "Bruno", "text": "x", "to": 1}',
+                              "unknown field 'to'; accepted fields: speaker, text, start, "
+                              "end")]:
             ws.send_text(bad)
             err = ws.receive_json()
             assert err["type"] == "error" and message in err["error"], (bad[:40], err)
@@ -572,7 +579,9 @@ def test_live_events_follow_the_silence_windows(client: TestClient) -> None:
                      (b'{"event": "onset", "speaker": "x", "t": -Infinity}', "'t' must be"),
                      (b'{"event": "utterance", "speaker": "left", "text": "x", "start": 9}',
                       "'end' must be a number of seconds"),
-                     (b'{"speaker": "left"}', "with an 'event'")]:
+                     (b'{"speaker": "left"}', "with an 'event'"),
+                     (b'{"event": "tick", "now": 1, "at": 2}',
+                      "unknown field 'at'; accepted fields: event, now")]:
         bad = client.post(f"/sessions/{sid}/events", content=raw,
                           headers={"content-type": "application/json"})
         assert bad.status_code == 400 and msg in bad.json()["error"], bad.text

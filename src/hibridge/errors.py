@@ -86,6 +86,11 @@ class BundleError(HibridgeError):
     """A model bundle that is missing, tampered with, truncated or foreign."""
 
 
+class BundleDamagedError(BundleError):
+    """A file of a saved model that is missing or no longer matches its recorded checksum
+    (edited or truncated). ``load_bundle`` adds what to do about it to the message."""
+
+
 class ServiceError(HibridgeError):
     """An external service (LLM endpoint, robot) failed or is not configured."""
 

@@ -32,7 +32,13 @@ from sklearn.exceptions import NotFittedError as _SkNotFitted
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge._json import plain
-from hibridge.errors import BundleError, ConfigError, DataError, HyperparameterError
+from hibridge.errors import (
+    BundleDamagedError,
+    BundleError,
+    ConfigError,
+    DataError,
+    HyperparameterError,
+)
 from hibridge.estimators.frames import DecisionBatch, as_batch, encode_labels
 from hibridge.evaluation.splits import split_unit, train_validation_split
 from hibridge.features import FEATURE_NAMES, N_FEATURES, Standardizer
@@ -512,7 +518,8 @@ def read_estimator_config(directory: Path) -> dict[str, Any]:
     check_format(doc.get("format"), str(directory / ESTIMATOR_FILE), FORMAT_NAME, FORMAT_VERSION)
     cfg = doc.get("config")
     if not isinstance(cfg, dict) or sha256_json(cfg) != doc.get("config_sha256"):
-        raise BundleError(f"{directory} was modified: checksum mismatch for {ESTIMATOR_FILE}")
+        raise BundleDamagedError(f"{directory} was modified: checksum mismatch for "
+                                 f"{ESTIMATOR_FILE}")
     verify_files(directory, cfg.get("engine_files"))
     return cfg
 

@@ -1248,8 +1248,14 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
     tpath = folder / str(man.get("tensors", TENSORS))
     try:
         data = tpath.read_bytes()
+    except FileNotFoundError:
+        raise BundleError(f"{tpath}: the surrogate trees file is missing (the manifest "
+                          f"{man_path.name} names it); run `hibridge surrogates {bundle_dir} "
+                          f"DATA` again") from None
     except OSError as e:
-        raise BundleError(f"{tpath}: cannot read the surrogate trees ({e})") from None
+        raise BundleError(f"{tpath}: cannot read the surrogate trees ({e.strerror or e}); "
+                          f"check the file's permissions, or run `hibridge surrogates "
+                          f"{bundle_dir} DATA` again") from None
     if _sha256(data) != man.get("tensors_sha256"):
         raise BundleError(f"{tpath}: checksum mismatch (file damaged or edited); run hibridge "
                           "surrogates again")

@@ -34,7 +34,7 @@ import numpy as np
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge.data.schema import Dataset
-from hibridge.errors import BundleError, DataError
+from hibridge.errors import BundleDamagedError, BundleError, DataError
 from hibridge.estimators.base import ESTIMATOR_FILE
 from hibridge.features import FEATURE_NAMES, DecisionPoints, Standardizer, decision_points
 from hibridge.models.base import Prediction
@@ -230,6 +230,12 @@ def _load_v1(d: Path, cfg: Mapping[str, Any]) -> tuple[Any, Any]:
     return gate, model
 
 
+def _restore(d: Path) -> str:
+    """What to do about a damaged bundle ``d``."""
+    return (f"restore the bundle from a copy, or train it again with `hibridge train DATA "
+            f"--out {d} --force` (and the options it was trained with)")
+
+
 def load_bundle(directory: str | Path) -> Bundle:
     """Read and verify a bundle written by ``Bundle.save`` (format 2, or format 1)."""
     from hibridge.estimators import load_estimator
@@ -250,7 +256,8 @@ def load_bundle(directory: str | Path) -> Bundle:
     version = int(str(doc["format"]).split("/", 1)[1])
     cfg = {k: v for k, v in doc.items() if k not in ("format", "config_sha256", "files")}
     if sha256_json(cfg) != doc.get("config_sha256"):
-        raise BundleError(f"{d} was modified: checksum mismatch for {BUNDLE_FILE}")
+        raise BundleDamagedError(f"{d} was modified: checksum mismatch for {BUNDLE_FILE}; "
+                                 f"{_restore(d)}")
     expected = ({STANDARDIZER_FILE, f"{GATE_DIR}/{CONFIG_FILE}", f"{MODEL_DIR}/{CONFIG_FILE}"}
                 if version == 1 else
                 {f"{GATE_DIR}/{ESTIMATOR_FILE}", f"{MODEL_DIR}/{ESTIMATOR_FILE}"})
@@ -260,17 +267,21 @@ def load_bundle(directory: str | Path) -> Bundle:
     for name, digest in files.items():
         p = d / name
         if not p.is_file():
-            raise BundleError(f"{d} is incomplete: {name} is missing")
+            raise BundleDamagedError(f"{d} is incomplete: {name} is missing; {_restore(d)}")
         if sha256_file(p) != digest:
-            raise BundleError(f"{d} was modified or truncated: checksum mismatch for {name}")
+            raise BundleDamagedError(f"{d} was modified or truncated: checksum mismatch for "
+                                     f"{name}; {_restore(d)}")
     if cfg.get("feature_names") != list(FEATURE_NAMES):
         raise BundleError(f"{d}: the bundle's feature names differ from this hibridge's; "
                           "retrain it with this version")
-    if version == 1:
-        gate, model = _load_v1(d, cfg)
-    else:
-        gate = load_estimator(d / GATE_DIR)
-        model = load_estimator(d / MODEL_DIR)
+    try:
+        if version == 1:
+            gate, model = _load_v1(d, cfg)
+        else:
+            gate = load_estimator(d / GATE_DIR)
+            model = load_estimator(d / MODEL_DIR)
+    except BundleDamagedError as e:  # a member's file: the bundle is what to restore
+        raise BundleDamagedError(f"{e}; {_restore(d)}") from None
     if gate.hibridge_tags().task != "gate" or model.hibridge_tags().task != "behaviour":
         raise BundleError(f"{d}: gate/ and model/ hold the wrong kinds of model")
     if list(model.classes_) != cfg.get("classes"):

@@ -25,7 +25,7 @@ from torch import Tensor
 
 from hibridge._atomic import atomic_directory as _atomic_directory
 from hibridge._atomic import atomic_write_text
-from hibridge.errors import BundleError
+from hibridge.errors import BundleDamagedError, BundleError
 from hibridge.models.nets import encoded_width
 
 FORMAT_NAME = "hibridge-model"
@@ -281,10 +281,10 @@ def verify_files(directory: Path, files: Any) -> None:
             raise BundleError(f"{directory} lists a file outside itself ({name!r}); it was "
                               "not written by hibridge")
         if not p.is_file():
-            raise BundleError(f"{directory} is incomplete: {name} is missing")
+            raise BundleDamagedError(f"{directory} is incomplete: {name} is missing")
         if sha256_file(p) != digest:
-            raise BundleError(f"{directory} was modified or truncated: checksum mismatch for "
-                              f"{name}")
+            raise BundleDamagedError(f"{directory} was modified or truncated: checksum mismatch "
+                                     f"for {name}")
 
 
 def load_model_dir(directory: str | Path, expected_kind: str | tuple[str, ...] | None = None
@@ -304,8 +304,8 @@ def load_model_dir(directory: str | Path, expected_kind: str | tuple[str, ...] |
         if kind not in allowed:
             raise BundleError(f"{d} holds a {kind!r} model, expected {' or '.join(allowed)}")
     if sha256_json(config) != doc.get("config_sha256"):
-        raise BundleError(f"{d} was modified: checksum mismatch for the config in "
-                          f"{CONFIG_FILE}")
+        raise BundleDamagedError(f"{d} was modified: checksum mismatch for the config in "
+                                 f"{CONFIG_FILE}")
     verify_files(d, doc.get("files"))
     header = read_safetensors_header(d / WEIGHTS_FILE)
     check_architecture(config, int(header["__total_elements__"]), str(d))

@@ -452,8 +452,27 @@ def _where(loc: Sequence[Any]) -> str:
     return parts[-1] if parts else ""
 
 
-def _messages(errors: Sequence[dict[str, Any]]) -> tuple[int, str]:
-    """(status, one readable line) for pydantic errors; never echoes the input."""
+#: The body model of each route that takes one, for the fields an unknown one is told about
+#: (an event's model is chosen by its 'event' tag, which the error's location holds).
+_EVENTS: dict[str, type[BaseModel]] = {
+    "utterance": UtteranceEvent, "onset": OnsetEvent, "tick": TickEvent}
+_BODIES: dict[str, type[BaseModel]] = {
+    "/sessions": NewSessionIn, "/sessions/{sid}/utterances": UtteranceIn}
+
+
+def _accepted(e: dict[str, Any], body: type[BaseModel] | None) -> str:
+    """"; accepted fields: a, b" for an unknown field, from the model it was sent to."""
+    loc = [str(p) for p in e.get("loc", ())]
+    model = next((_EVENTS[p] for p in loc if p in _EVENTS), None) or body
+    if model is None:
+        return ""
+    return f"; accepted fields: {', '.join(model.model_fields)}"
+
+
+def _messages(errors: Sequence[dict[str, Any]],
+              body: type[BaseModel] | None = None) -> tuple[int, str]:
+    """(status, one readable line) for pydantic errors; never echoes the input. ``body``:
+    the model the body was validated against, whose fields an unknown field is told."""
     status, out = 400, []
     for e in errors:
         kind, where = e.get("type", ""), _where(e.get("loc", ()))
@@ -485,7 +504,7 @@ def _messages(errors: Sequence[dict[str, Any]]) -> tuple[int, str]:
             msg = (f"unknown scenario {_shown(e.get('input'))}; choose one of "
                    f"{', '.join(SCENARIOS)}")
         elif kind == "extra_forbidden":
-            msg = f"unknown field {where!r}"
+            msg = f"unknown field {where!r}{_accepted(e, body)}"
         elif kind == "json_invalid":
             msg = "the body is not valid JSON"
         else:
@@ -507,11 +526,12 @@ def _service_failed(exc: ServiceError) -> str:
     return f"{who} failed, so nothing was changed (send the request again later): {exc}"
 
 
-def _error_reply(exc: Exception) -> tuple[int, str]:
+def _error_reply(exc: Exception, body: type[BaseModel] | None = None) -> tuple[int, str]:
     """(status, message) of the error reply for ``exc``, the one rendering of errors: HTTP
     sends the status and ``{"error": message}``, a WebSocket an error frame with the message.
     A refusal (``ApiError``) as it says, a robot or service that failed 502, any other typed
-    error 400, a body that does not validate its pydantic messages."""
+    error 400, a body that does not validate its pydantic messages (``body``: the model it
+    was validated against)."""
     if isinstance(exc, ApiError):
         return exc.status, exc.message
     if isinstance(exc, ServiceError):  # the robot failed, not the client
@@ -519,7 +539,7 @@ def _error_reply(exc: Exception) -> tuple[int, str]:
     if isinstance(exc, HibridgeError):
         return 400, error_message(exc)
     if isinstance(exc, RequestValidationError | ValidationError):
-        return _messages(exc.errors())
+        return _messages(exc.errors(), body)
     if isinstance(exc, StarletteHTTPException):
         return exc.status_code, ("the body is not valid JSON" if exc.status_code == 400
                                  else str(exc.detail))
@@ -1543,7 +1563,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     hub = _Hub(store, worker, poll_interval)
 
     async def _error(request: Request, exc: Exception) -> JSONResponse:
-        status, msg = _error_reply(exc)
+        route = request.scope.get("route")
+        status, msg = _error_reply(exc, _BODIES.get(getattr(route, "path", "")))
         return JSONResponse({"error": msg}, status_code=status,
                             headers=getattr(exc, "headers", None))
 
@@ -1710,7 +1731,9 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                     msg_in = _SOCKET_MESSAGE.validate_python(data)
                     _, reply, version = await worker.step(sid, _utterance_step(msg_in))
                 except (ApiError, HibridgeError, ValidationError) as e:
-                    await error(_error_reply(e)[1])
+                    # the fields of an utterance, as over HTTP (one rendering; the frame's
+                    # "type" was checked above with its own message)
+                    await error(_error_reply(e, UtteranceIn)[1])
                     continue
                 await hub.publish(sid, version, reply.broadcast)
         except (WebSocketDisconnect, RuntimeError):
