@@ -106,6 +106,25 @@ def test_round_trip_keeps_text_with_quotes_newlines_and_unicode(tmp_path: Path) 
         assert back.turns == conv.turns  # floats exact (repr), text unchanged
 
 
+def test_tabs_and_line_breaks_in_text_and_invisible_characters_in_names_stay_accepted(
+        tmp_path: Path) -> None:
+    """Only control characters are refused: a text's tab, newline and CR are kept, and a
+    zero-width space in a name is still dropped (one person, 'Ann')."""
+    p = write(tmp_path, [H, ROBOT_ROW, 'c,2,An\u200bn,robot,Comment,1,2,"a\tb\r\nc"',
+                         "c,3,Ann,robot,Comment,2,3,x"])
+    assert problems(p) == []
+    turns = read_dataset(p).conversations[0].turns
+    assert [t.speaker for t in turns[1:]] == ["Ann", "Ann"] and turns[1].text == "a\tb\r\nc"
+
+
+def test_the_writer_refuses_a_control_character_too(tmp_path: Path) -> None:
+    conv = Conversation("x", [Turn(1, "robot", "ALL", "Statement", 0.0, 1.0, "hi"),
+                              Turn(2, "Zo\x00e", "robot", "Comment", 1.0, 2.0, "")])
+    with pytest.raises(DataError, match=r"speaker 'Zo\\x00e' has the control character U\+0000"):
+        write_dataset(Dataset([conv]), tmp_path / "out.csv")
+    assert not (tmp_path / "out.csv").exists()
+
+
 def test_sidecar_keeps_notes_and_is_ignored_when_stale(tmp_path: Path) -> None:
     ds = read_dataset(write(tmp_path, [H, *GOOD]))
     ds.notes = ["timings estimated from words"]
@@ -183,6 +202,16 @@ BAD_CSV: list[tuple[str, list[str], int | None, str]] = [
     ("semicolon-delimited", [H.replace(",", ";"), ROBOT_ROW.replace(",", ";")],
      1, "the file seems to use ';' as a delimiter (its header splits into the columns on ';'); "
         "save it comma-separated"),
+    # a NUL prints as nothing: 'An\0n' would be a person who looks like 'Ann'
+    ("NUL in a speaker", [H, ROBOT_ROW, "c,2,An\0n,robot,Comment,1,2,x"],
+     3, "speaker 'An\\x00n' has the control character U+0000 at character 3; remove it "
+        "(names must be printable)"),
+    ("escape in an addressee", [H, ROBOT_ROW, "c,2,robot,\x1bAnn,Comment,1,2,x"],
+     3, "addressee '\\x1bAnn' has the control character U+001B at character 1; remove it "
+        "(names must be printable)"),
+    ("C1 control in a text", [H, ROBOT_ROW, "c,2,Ann,robot,Comment,1,2,x\x85y"],
+     3, "text has the control character U+0085 at character 2; remove it (of the control "
+        "characters only tabs and line breaks may be in a text)"),
     ("empty conversation id", [H, ROBOT_ROW, ",2,Ann,robot,Comment,1,2,x"],
      3, "empty conversation_id"),
     ("empty speaker", [H, ROBOT_ROW, "c,2,,robot,Comment,1,2,x"], 3, "empty speaker"),
@@ -275,6 +304,12 @@ BAD_JSONL: list[tuple[str, list[str], int, str]] = [
     ("string start", ['{"conversation_id": "c", "turn": 1, "speaker": "robot", "addressee": '
                       'null, "dialogue_act": "Offer", "start": "x", "end": 1}'],
      1, "start 'x' is not a number (seconds)"),
+    ("NUL in a speaker", ['{"conversation_id": "c", "turn": 1, "speaker": "robot", '
+                          '"addressee": "ALL", "dialogue_act": "Offer"}',
+                          '{"conversation_id": "c", "turn": 2, "speaker": "El\\u0000na", '
+                          '"addressee": "robot", "dialogue_act": "Comment", "text": "a\\tb"}'],
+     2, "speaker 'El\\x00na' has the control character U+0000 at character 3; remove it "
+        "(names must be printable)"),
 ]
 
 
@@ -335,7 +370,9 @@ def test_writer_refuses_invalid_dataset_and_leaves_target_untouched(tmp_path: Pa
 # ---------------------------------------------------------------- property: valid data round-trips
 
 _names = st.sampled_from(["robot", "Ann", "Bob", "Cid"])
-_text = st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=30)
+# valid text: any character but a lone surrogate or a control one (tab and line breaks aside)
+_text = st.text(alphabet=st.characters(exclude_categories=("Cs", "Cc"),
+                                       include_characters="\t\n\r"), max_size=30)
 
 
 @st.composite

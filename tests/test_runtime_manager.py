@@ -263,6 +263,28 @@ def test_bad_utterances(det_bundle: Any) -> None:
     assert m.session.transcript == [] and m.turn_taking.pending is None
 
 
+def test_control_characters_are_refused_on_every_way_in(det_bundle: Any) -> None:
+    """A NUL prints as nothing: "le\\0ft" would be a person of their own who looks like
+    "left". Tabs and line breaks stay allowed in a text; invisible format characters in a
+    name are still dropped (one person, "left")."""
+    m = manager(det_bundle)
+    name = (r"the speaker's name has the control character U\+0000 at character 3; remove "
+            r"it \(names must be printable\)$")
+    text = (r"the utterance has the control character U\+001B at character 3; remove it \(of "
+            r"the control characters only tabs and line breaks may be in a text\)$")
+    for call, message in ((lambda: m.handle_utterance("le\0ft", "hi"), name),
+                          (lambda: m.hear("le\0ft", "hi", 0.0, 1.0), name),
+                          (lambda: m.speech_started("le\0ft", 0.0), name),
+                          (lambda: m.handle_utterance("left", "hi\x1b[2J"), text),
+                          (lambda: m.hear("left", "hi\x1b[2J", 0.0, 1.0), text)):
+        with pytest.raises(DataError, match=message):
+            call()
+    assert m.session.transcript == [] and m.turn_taking.pending is None
+    m.handle_utterance("le\u200bft", "one\ttwo\nthree\r")
+    assert [(t.speaker, t.text) for t in m.session.transcript[:1]] == [
+        ("left", "one\ttwo\nthree")]
+
+
 def test_one_person_whatever_the_unicode_spelling_of_their_name(det_bundle: Any) -> None:
     """"Zoe" + U+0308 (as speech-to-text may send it) is "Zoë": one person, one slot, one
     spelling in the transcript, whether the name comes with the participants or a turn."""

@@ -165,6 +165,14 @@ def test_a_stored_session_this_version_cannot_take_is_a_409_not_the_clients_faul
     ({"speaker": "carol", "text": "hi", "mood": "happy"}, 400,
      "unknown field 'mood'; accepted fields: speaker, text, start, end"),
     ({"speaker": "carol", "text": "hi", "start": True}, 400, "'start' must be a number"),
+    ({"speaker": "le\u0000ft", "text": "hi"}, 400,
+     "'speaker' has the control character U+0000 at character 3; remove it (names must be "
+     "printable)"),
+    ({"speaker": "left", "text": "a\u0000b"}, 400,
+     "'text' has the control character U+0000 at character 2; remove it (of the control "
+     "characters only tabs and line breaks may be in a text)"),
+    ({"speaker": "left", "text": "a\u009bb"}, 400, "the control character U+009B"),
+    ({"speaker": "left", "text": "a\u007fb"}, 400, "the control character U+007F"),
 ])
 def test_bad_utterances_leave_the_session_as_it_was(client: TestClient, body: Any, status: int,
                                                     message: str) -> None:
@@ -249,6 +257,10 @@ def test_errors(client: TestClient) -> None:
     assert r.status_code == 400 and "distinct" in r.json()["error"]
     r = client.post("/sessions", json={"scenario": "zoo"})
     assert r.status_code == 400 and "unknown scenario 'zoo'" in r.json()["error"]
+    r = client.post("/sessions", json={"participants": ["a\u0000b"]})
+    assert r.status_code == 400 and r.json() == {
+        "error": "'participants' has the control character U+0000 at character 2; remove it "
+                 "(names must be printable)"}
     r = client.post("/sessions", json={"names": ["a"]})
     assert r.status_code == 400 and r.json() == {
         "error": "unknown field 'names'; accepted fields: participants, scenario"}

@@ -1,6 +1,7 @@
 """Text that comes in from outside: a person's name in one spelling (:func:`canonical_name`)
 and the form look-alike names share (:func:`lookalike_key`), text that shows nothing
-(:func:`is_blank`), and text that cannot be written as UTF-8 (:func:`unicode_problem`): lone
+(:func:`is_blank`), control characters (:func:`control_problem`), and text that cannot be
+written as UTF-8 (:func:`unicode_problem`): lone
 surrogates, which is how Python hands over the bytes of input that was not UTF-8
 (``surrogateescape``), or what a JSON ``\\ud800`` escape decodes to. Such a string breaks
 every later write (tables, JSON, the terminal), so it is refused where it comes in. Neutral
@@ -25,6 +26,23 @@ def unicode_problem(text: str) -> str | None:
         if 0xDC80 <= ord(c) <= 0xDCFF:  # an undecodable byte kept by surrogateescape
             return f"byte 0x{ord(c) - 0xDC00:02x} {at} is not UTF-8"
         return f"lone surrogate \\u{ord(c):04x} {at} is not valid unicode"
+    return None
+
+
+#: The control characters (unicode category Cc) an utterance may hold: tab and line breaks.
+TEXT_CONTROLS = frozenset("\t\n\r")
+
+
+def control_problem(text: str, allowed: frozenset[str] = frozenset()) -> str | None:
+    """None when ``text`` holds no control character (unicode category Cc: C0, DEL, C1) but
+    those ``allowed``, else the first one and where, for a message: "the control character
+    U+0000 at character 3". A NUL or an escape code prints as nothing or moves the cursor,
+    so "El\\0na" would be a person of its own who prints like "Elna"."""
+    if text.isprintable():  # (C speed) no control character is printable
+        return None
+    for i, c in enumerate(text):
+        if c not in allowed and unicodedata.category(c) == "Cc":
+            return f"the control character U+{ord(c):04X} at character {i + 1}"
     return None
 
 

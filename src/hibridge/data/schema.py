@@ -12,7 +12,7 @@ import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
-from hibridge._text import homoglyph_note, lookalike_key
+from hibridge._text import TEXT_CONTROLS, control_problem, homoglyph_note, lookalike_key
 from hibridge.errors import DataError, Problem
 from hibridge.taxonomy import ALL, FINE_ACTS
 
@@ -162,7 +162,8 @@ def check_conversation(conv: Conversation, file: str = "<memory>",
                        lines: Sequence[int] | None = None) -> list[Problem]:
     """Semantic checks shared by every reader and importer: canonical acts, strictly increasing
     turn numbers, finite non-negative times, end >= start, starts in time order, at most 3
-    humans, no speaker ALL, nobody (robot included) addresses themself.
+    humans, no speaker ALL, nobody (robot included) addresses themself, no control character
+    in a name or (tab and line breaks aside) in a text.
     ``lines`` gives the source line of each turn for messages."""
     problems: list[Problem] = []
 
@@ -196,6 +197,16 @@ def check_conversation(conv: Conversation, file: str = "<memory>",
                 f"turns of a conversation must be in time order"))
         if t.speaker == ALL:
             problems.append(Problem(file, at(i), "speaker cannot be ALL"))
+        for field_, value in (("speaker", t.speaker), ("addressee", t.addressee)):
+            control = control_problem(value) if value else None
+            if control is not None:  # it prints as nothing: a person who looks like another
+                problems.append(Problem(file, at(i), f"{field_} {value!r} has {control}; "
+                                                     f"remove it (names must be printable)"))
+        control = control_problem(t.text, TEXT_CONTROLS)
+        if control is not None:
+            problems.append(Problem(file, at(i), f"text has {control}; remove it (of the "
+                                                 f"control characters only tabs and line "
+                                                 f"breaks may be in a text)"))
         for name in (t.speaker, t.addressee):
             if is_lookalike(name, ALL):
                 # it would become a person of the group, with a slot and edges of its own

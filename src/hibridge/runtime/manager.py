@@ -31,7 +31,13 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from hibridge._text import canonical_name, is_blank, unicode_problem
+from hibridge._text import (
+    TEXT_CONTROLS,
+    canonical_name,
+    control_problem,
+    is_blank,
+    unicode_problem,
+)
 from hibridge.data.schema import Turn, estimated_duration
 from hibridge.errors import DataError
 from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
@@ -201,6 +207,12 @@ class DialogueManager:
             problem = unicode_problem(value)
             if problem is not None:
                 raise DataError(f"{what_}: {problem}")
+            is_text = what_ == "the utterance"
+            control = control_problem(value.strip(), TEXT_CONTROLS if is_text else frozenset())
+            if control is not None:  # it prints as nothing: "a\0b" would look like "ab"
+                raise DataError(f"{what_} has {control}; remove it (" + (
+                    "of the control characters only tabs and line breaks may be in a text)"
+                    if is_text else "names must be printable)"))
         speaker = canonical_name(speaker)
         if not speaker:
             raise DataError("an utterance needs a speaker name")

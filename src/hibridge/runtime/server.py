@@ -89,7 +89,13 @@ from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
-from hibridge._text import canonical_name, is_blank, unicode_problem
+from hibridge._text import (
+    TEXT_CONTROLS,
+    canonical_name,
+    control_problem,
+    is_blank,
+    unicode_problem,
+)
 from hibridge.data.schema import MAX_HUMANS, estimated_duration
 from hibridge.errors import (
     ConfigError,
@@ -230,7 +236,13 @@ def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
         if len(v) > limit:
             raise PydanticCustomError("too_long" if status_413 else "name_too_long",
                                       "is longer than {limit} characters", {"limit": limit})
-        if kind == "a name" and (any(ord(c) < 32 for c in v) or v == ALL):
+        control = control_problem(v, frozenset() if kind == "a name" else TEXT_CONTROLS)
+        if control is not None:  # it prints as nothing: "a\u0000b" would look like "ab"
+            raise PydanticCustomError("control", "has {control}; remove it ({why})", {
+                "control": control,
+                "why": "names must be printable" if kind == "a name" else
+                       "of the control characters only tabs and line breaks may be in a text"})
+        if kind == "a name" and v == ALL:
             raise PydanticCustomError("bad_name", "must be a printable name other than ALL")
         return v
     return check
@@ -495,6 +507,8 @@ def _messages(errors: Sequence[dict[str, Any]],
             msg = "the body must be a JSON object with an 'event' (utterance, onset or tick)"
         elif kind in ("model_attributes_type", "model_type", "dict_type"):
             msg = "the body must be a JSON object"
+        elif kind == "control":  # a name of the participants too: the character, not the list
+            msg = f"'{where}' {e.get('msg', '')}"
         elif where == "participants" and kind == "too_long":
             msg = f"more than {MAX_HUMANS} participants"
         elif where == "participants" or (kind == "list_type"):
