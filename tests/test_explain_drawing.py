@@ -16,13 +16,17 @@ from hibridge.explain.drawing import (
     MIN_FONT,
     _box_size,
     _leaf_text,
+    _split_text,
     _texts,
     _wrap,
+    branches,
     draw_tree,
     tree_font,
     tree_layout,
 )
+from hibridge.explain.inputs import TREE_FEATURES, TREE_INDEX
 from hibridge.explain.trees import TreeModel
+from hibridge.features import FEATURE_INDEX, N_FEATURES
 
 
 def _tree(spec: Any, classes: tuple[str, ...] = ("Question", "Statement")) -> TreeModel:
@@ -75,9 +79,10 @@ def _check_no_overlap(tree: TreeModel, font: float = FONT) -> dict[int, tuple[fl
         for (_, a_right), (b_left, _) in zip(boxes, boxes[1:], strict=False):
             assert b_left >= a_right + 0.1  # the gap between boxes
     assert min(lo for boxes in by_level.values() for lo, _ in boxes) == pytest.approx(0.0)
-    for k, (x, _) in pos.items():  # every parent centred over its children
+    for k, (x, _) in pos.items():  # every parent centred over its children, "yes" left
         if not tree.is_leaf(k):
-            xl, xr = pos[int(tree.children_left[k])][0], pos[int(tree.children_right[k])][0]
+            yes, no = branches(tree, k)
+            xl, xr = pos[yes][0], pos[no][0]
             assert x == pytest.approx((xl + xr) / 2) and xl < xr
     return pos
 
@@ -86,6 +91,94 @@ def test_a_leaf_says_1_point_and_n_points() -> None:
     t = _tree((0, ("Question", 1), ("Statement", 2)))
     assert _leaf_text(t, 1) == "Question\n1 point"
     assert _leaf_text(t, 2) == "Statement\n2 points"
+
+
+def _one_split(name: str, threshold: float, value: Any = ((0.92, 0.08), (0.1, 0.9)),
+               counts: tuple[int, int] = (648, 20)) -> TreeModel:
+    """A stump on tree input ``name`` (left leaf: node 1, right: node 2)."""
+    val = np.array([[0.5, 0.5], *value])
+    return TreeModel("T", ("INITIATIVE", "RESPONSIVE"), np.array([1, -1, -1]),
+                     np.array([2, -1, -1]), np.array([TREE_INDEX[name], -2, -2]),
+                     np.array([threshold, -2.0, -2.0]), val,
+                     np.array([sum(counts), *counts]), np.zeros(3), TREE_FEATURES)
+
+
+@pytest.mark.parametrize(("name", "threshold", "text"), [
+    # a grouped act flag of the last turn (the Acknowledgement leaf: opinions and comments)
+    ("group_act_5_Acknowledgement", 0.5, "last turn: an opinion or\na comment?"),
+    ("seq_chunk_utterance_type_4_Offer", 0.5, "two turns ago: an offer?"),
+    ("group_speaker_human_5", 0.5, "last turn: by one of the\npeople?"),
+    # the duration of a window turn, a slot's share, a time edge between two slots
+    ("seq_chunk_duration_5", 8.7, "length of the last turn\n\u2264 8.7 s"),
+    ("seq_chunk_duration_3", 2.25, "length of the turn three\nturns ago \u2264 2.2 s"),
+    ("share_spoken_0", 0.321, "the robot's share of the\nspeaking time \u2264 32.1%"),
+    ("share_spoken_2", 0.05, "person 2's share of the\nspeaking time \u2264 5.0%"),
+    ("global_time_edge_1_2", 14.6, "time person 1 spoke to\nperson 2 \u2264 14.6 s"),
+    ("global_time_edge_1_0", 3.0, "time person 1 spoke to\nthe robot \u2264 3.0 s"),
+    ("global_out_degree_1", 5.0, "time person 1 spoke in\nall \u2264 5.0 s"),
+    ("last_turn_vs_recent", 0.4,
+     "length of the last turn\nagainst the recent\nturns' mean \u2264 0.4 times"),
+    ("seconds_spoken", 5.8, "time everyone has spoken\nin all \u2264 5.8 s"),
+    ("humans_spoken", 1.5, "people who have spoken\n\u2264 1"),  # a count: whole
+    # a tiny threshold keeps a significant digit ("≤ 0.0%" read as "never")
+    ("last_turn_share", 0.00021, "last turn's share of all\nthe speaking time\n\u2264 0.02%"),
+])
+def test_a_split_reads_in_words(name: str, threshold: float, text: str) -> None:
+    """No identifier, no name cut mid-word, at most three lines; "≤ 8.7 s" never split."""
+    tree = _one_split(name, threshold)
+    assert _split_text(tree, 0) == text
+    assert len(text.split("\n")) <= 3
+    # for experts, the input's name under the words
+    assert _split_text(tree, 0, identifiers=True).startswith(text + "\n[")
+    assert name.replace("_", "") in _split_text(tree, 0, True).replace("_", "").replace(
+        "\n ", "")
+
+
+def _raw(**flags: float) -> np.ndarray:
+    x = np.zeros(N_FEATURES)
+    for k, v in flags.items():
+        x[FEATURE_INDEX[k]] = v
+    return x
+
+
+def _drawn(monkeypatch: pytest.MonkeyPatch, tree: TreeModel) -> Any:
+    figs: list[Any] = []
+    monkeypatch.setattr(drawing, "_png", lambda fig, dpi=150: figs.append(fig) or b"")
+    draw_tree(tree, "title")
+    return figs[0].axes[0]
+
+
+def test_yes_under_a_flag_leads_where_a_point_with_the_flag_set_goes(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A flag reads as a question ("last turn: an opinion or a comment?"); the tree sends a
+    point with the flag set right (1 > 0.5), so the drawing swaps that split's children:
+    its "yes" edge (drawn left) ends at the leaf the tree routes such a point to. A
+    quantity's "yes" (≤) is the tree's left branch."""
+    tree = _one_split("group_act_5_Acknowledgement", 0.5)
+    comment = _raw(seq_chunk_present_5=1.0, seq_chunk_utterance_type_5_Comment=1.0)
+    statement = _raw(seq_chunk_present_5=1.0, seq_chunk_utterance_type_5_Statement=1.0)
+    assert tree.apply(comment[None])[0] == 2 and tree.apply(statement[None])[0] == 1
+    assert branches(tree, 0) == (2, 1)
+    ax = _drawn(monkeypatch, tree)
+    boxes = {t.get_text(): t.get_position() for t in ax.texts if t.get_bbox_patch()}
+    root = boxes["last turn: an opinion or\na comment?"]
+    yes, no = boxes["yes"], boxes["no"]
+    set_leaf = boxes[_leaf_text(tree, 2)]  # where the comment goes
+    unset_leaf = boxes[_leaf_text(tree, 1)]
+    assert yes[0] < root[0] < no[0]
+    assert set_leaf[0] < root[0] < unset_leaf[0]  # "yes" and the flag-set leaf on the left
+    edges = [ln.get_xydata() for ln in ax.get_lines()]
+    yes_edge = [e for e in edges if e[1][0] == pytest.approx(set_leaf[0])]
+    assert yes_edge and min(e[0][0] for e in yes_edge[0:1]) == pytest.approx(root[0])
+    assert yes_edge[0][:, 0].min() <= yes[0] <= yes_edge[0][:, 0].max()
+
+    numeric = _one_split("seq_chunk_duration_5", 8.7)
+    assert branches(numeric, 0) == (1, 2)
+    short = _raw(seq_chunk_present_5=1.0, seq_chunk_duration_5=3.0)
+    assert numeric.apply(short[None])[0] == 1  # 3.0 s <= 8.7 s: yes, drawn left
+    ax = _drawn(monkeypatch, numeric)
+    boxes = {t.get_text(): t.get_position() for t in ax.texts if t.get_bbox_patch()}
+    assert boxes[_leaf_text(numeric, 1)][0] < boxes["yes"][0] < boxes["no"][0]
 
 
 def test_long_names_wrap_after_a_separator() -> None:
@@ -145,7 +238,7 @@ def _leaf_faces(monkeypatch: pytest.MonkeyPatch, tree: TreeModel, **kw: Any) -> 
     faces: dict[str, Any] = {}
     for t in figs[0].axes[0].texts:
         if t.get_bbox_patch() is not None and t.get_text().endswith(("points", "point")):
-            faces.setdefault(t.get_text().split("\n")[0], set()).add(
+            faces.setdefault(t.get_text().split("\n")[0].split("\n")[0], set()).add(
                 tuple(np.round(t.get_bbox_patch().get_facecolor()[:3], 6)))
     return faces
 
@@ -226,3 +319,4 @@ def test_the_fidelity_curve_keeps_cross_fitted_values_off_the_lines(
     assert ax.yaxis.get_major_formatter()(0.9, 0).startswith("90")
     assert ax.get_ylabel().endswith("(%)")
     assert f"joint 94%: {JOINT_NOTE}" in ax.get_title()
+

@@ -346,11 +346,13 @@ def test_tree_drawings_label_thresholds_in_each_inputs_unit() -> None:
                          np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([3, 1, 2]),
                          np.zeros(3), TREE_FEATURES)
 
-    assert _split_text(one_split("share_spoken_1", 0.25), 0) == "share_spoken_1\n<= 25.0%"
+    assert _split_text(one_split("share_spoken_1", 0.25), 0) == \
+        "person 1's share of the\nspeaking time \u2264 25.0%"
     assert _split_text(one_split("seq_chunk_duration_5", 1.234), 0) == \
-        "seq_chunk_duration_5\n<= 1.2 s"  # the precision the text prints
-    assert _split_text(one_split("humans_spoken", 1.5), 0) == "humans_spoken\n<= 1.5"
-    assert _split_text(one_split("group_act_5_Answer", 0.5), 0) == "group_act_5_Answer\nis not set"
+        "length of the last turn\n\u2264 1.2 s"  # the precision the text prints
+    # a count splits at k + 0.5: "at most k"
+    assert _split_text(one_split("humans_spoken", 1.5), 0) == "people who have spoken\n\u2264 1"
+    assert _split_text(one_split("group_act_5_Answer", 0.5), 0) == "last turn: an answer?"
 
 
 def test_timing_summaries_are_hand_computed_from_the_window() -> None:

@@ -3,7 +3,9 @@
 Drawn from :class:`~hibridge.explain.trees.TreeModel` itself (not from a scikit-learn object),
 so a stored, cut tree is drawn exactly as it is used. Thresholds are raw, in each input's unit
 (:func:`hibridge.explain.inputs.format_value`: seconds, percentages, counts, with the
-precision the text prints); a flag's left branch reads ``is not set``.
+precision the text prints), each split in the explanations' words
+(:func:`hibridge.explain.narrate.feature_label`); a flag is a question whose "yes" branch is
+where a point with the flag set goes.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from hibridge._plotting import step_below
-from hibridge.explain.inputs import format_value, is_numeric
+from hibridge.explain.inputs import format_pair, is_numeric, unit_of
 from hibridge.explain.trees import TreeModel
 
 
@@ -64,12 +66,47 @@ def _wrap(text: str, width: int = WRAP) -> str:
     return "\n".join(lines)
 
 
-def _split_text(tree: TreeModel, node: int) -> str:
+#: Characters per line of a split's words (a label of up to three lines).
+LABEL_WRAP = 24
+
+
+def branches(tree: TreeModel, node: int) -> tuple[int, int]:
+    """(yes child, no child) of a split as drawn: "yes" (drawn on the left) is where a point
+    goes when the box's statement holds. A quantity asks "<label> <= <value>?", which holds
+    on the tree's left branch; a flag asks "<label>?" (is it set?), which holds on the right
+    branch (a point with the flag set, 1 > 0.5, goes right), so its children are swapped."""
+    left, right = int(tree.children_left[node]), int(tree.children_right[node])
+    name = tree.feature_names[int(tree.feature[node])]
+    return (left, right) if is_numeric(name) else (right, left)
+
+
+def _split_text(tree: TreeModel, node: int, identifiers: bool = False) -> str:
+    """A split in words (:func:`hibridge.explain.narrate.feature_label`), wrapped at word
+    boundaries: ``length of the last turn ≤ 8.7 s``, a count as a whole number (``people
+    who have spoken ≤ 1``), a flag as a question (``last turn: an offer?``; "yes" = set, see
+    :func:`branches`). ``identifiers``: the input's name under it (for experts)."""
+    import re
+    import textwrap
+
+    from hibridge.explain.narrate import feature_label
+
     name = tree.feature_names[int(tree.feature[node])]
     thr = float(tree.threshold[node])
-    if is_numeric(name):
-        return f"{_wrap(name)}\n<= {format_value(name, thr)}"
-    return f"{_wrap(name)}\nis not set"
+    label = feature_label(name)
+    if not is_numeric(name):
+        text = f"{label}?"
+    else:  # "≤ 8.7 s" kept on one line (no-break spaces, which textwrap does not split at)
+        # a count splits at k + 0.5; a threshold under 0.1 of its unit to one significant
+        # digit (format_pair: "≤ 0.02%", not "≤ 0.0%")
+        value = str(int(np.floor(thr))) if unit_of(name) == "count" else \
+            format_pair(name, thr, thr)[1]
+        text = f"{label} " + f"\u2264 {value}".replace(" ", "\u00a0")
+    text = re.sub(r"person (\d)", "person\u00a0\\1", text)  # "person" / "1?" was a line each
+    lines = [line.replace("\u00a0", " ")
+             for line in textwrap.wrap(text, LABEL_WRAP, break_on_hyphens=False)]
+    if identifiers:
+        lines.append(f"[{_wrap(name)}]".replace("\n", "\n "))
+    return "\n".join(lines)
 
 
 def _leaf_text(tree: TreeModel, node: int) -> str:
@@ -110,7 +147,7 @@ def tree_layout(tree: TreeModel, widths: Mapping[int, float], gap: float = _GAP
         half = widths[node] / 2
         if tree.is_leaf(node):
             return [(-half, half)]
-        left, right = int(tree.children_left[node]), int(tree.children_right[node])
+        left, right = branches(tree, node)  # drawn left to right: yes, no
         cl, cr = build(left, depth + 1), build(right, depth + 1)
         shift = max(a[1] - b[0] for a, b in zip(cl, cr, strict=False)) + gap
         offset[left], offset[right] = -shift / 2, shift / 2
@@ -127,14 +164,14 @@ def tree_layout(tree: TreeModel, widths: Mapping[int, float], gap: float = _GAP
     def place(node: int, x: float) -> None:
         pos[node] = (x, depth_of[node])
         if not tree.is_leaf(node):
-            for child in (int(tree.children_left[node]), int(tree.children_right[node])):
+            for child in branches(tree, node):
                 place(child, x + offset[child])
 
     place(0, -min(a for a, _ in contour))
     return pos
 
 
-def _texts(tree: TreeModel) -> dict[int, str]:
+def _texts(tree: TreeModel, identifiers: bool = False) -> dict[int, str]:
     out: dict[int, str] = {}
     stack = [0]
     while stack:
@@ -142,7 +179,7 @@ def _texts(tree: TreeModel) -> dict[int, str]:
         if tree.is_leaf(node):
             out[node] = _leaf_text(tree, node)
         else:
-            out[node] = _split_text(tree, node)
+            out[node] = _split_text(tree, node, identifiers)
             stack += [int(tree.children_left[node]), int(tree.children_right[node])]
     return out
 
@@ -154,11 +191,10 @@ def _tint(colour: Any, amount: float = 0.35) -> tuple[float, float, float]:
     return (1 - amount * (1 - r), 1 - amount * (1 - g), 1 - amount * (1 - b))
 
 
-#: How to read the inputs' names, under every tree.
-_KEY = ("left branch: the condition holds (yes). Slots: 0 / ROBOT = the robot, 1-3 / part_1-3 = "
-        "the people in order of first appearance. Window turns: _5_ = the last turn, _4_ = the "
-        "one before, ... _0_ = six turns ago. Points: real and synthetic points the tree was "
-        "fitted on.")
+#: How to read a tree, under every drawing.
+_KEY = ("Each split asks a question; \"yes\" is the left branch. Person 1-3: the people in "
+        "order of first appearance. Time spoken to someone counts turns to them alone or with "
+        "the whole group. Points: real and synthetic points the tree was fitted on.")
 
 
 def tree_font(tree: TreeModel, texts: Mapping[int, str] | None = None) -> float:
@@ -200,16 +236,17 @@ def wrap_title(title: str, chars: int) -> str:
 
 
 def draw_tree(tree: TreeModel, title: str,
-              colours: Mapping[str, Any] | None = None) -> bytes:
-    """One tree, root on top, left branch = condition true, laid out tidily
-    (:func:`tree_layout`) in inches, so a box is drawn at its size whatever the tree's width;
-    boxes are opaque and drawn over the edges. A leaf is tinted by its class name's colour in
-    ``colours`` (:func:`class_colours` of the bundle's trees; default: of this tree's
-    classes)."""
+              colours: Mapping[str, Any] | None = None, identifiers: bool = False) -> bytes:
+    """One tree, root on top, splits in words (:func:`_split_text`; ``identifiers``: each
+    input's name under its words, for experts), "yes" on the left (:func:`branches`), laid
+    out tidily (:func:`tree_layout`) in inches, so a box is drawn at its size whatever the
+    tree's width; boxes are opaque and drawn over the edges. A leaf is tinted by its class
+    name's colour in ``colours`` (:func:`class_colours` of the bundle's trees; default: of
+    this tree's classes)."""
     import textwrap
 
     plt = _plt()
-    texts = _texts(tree)
+    texts = _texts(tree, identifiers)
     font = tree_font(tree, texts)
     sizes = {n: _box_size(t, font) for n, t in texts.items()}
     widths = {n: w for n, (w, _) in sizes.items()}
@@ -234,8 +271,7 @@ def draw_tree(tree: TreeModel, title: str,
         for node, (x, d) in pos.items():
             if tree.is_leaf(node):
                 continue
-            for child, lab in ((int(tree.children_left[node]), "yes"),
-                               (int(tree.children_right[node]), "no")):
+            for child, lab in zip(branches(tree, node), ("yes", "no"), strict=True):
                 cx, cd = pos[child]
                 ax.plot([x, cx], [-d * level, -cd * level], color="0.6", lw=0.8, zorder=1)
                 ax.text((x + cx) / 2, -(d + cd) * level / 2, lab, fontsize=font - 1,

@@ -505,6 +505,74 @@ def condition_phrase(step: PathStep, go_left: bool,
     return f"the conversation had been different ({bound} {t})"
 
 
+#: How :func:`feature_label` calls the slots when no names are given: people in order of
+#: first appearance, as the tree drawings' key says.
+SLOT_LABELS: dict[str, str] = {s: f"person {k}" for k, s in enumerate(SPEAKER_VALUES) if k}
+
+
+def _turn_label(k: int) -> str:
+    """Window position ``k`` as a short noun: "last turn", "two turns ago" (:func:`_when`)."""
+    return _when(k).removeprefix("in the ")
+
+
+def feature_label(name: str, names: Mapping[str, str] | None = None) -> str:
+    """A short noun phrase for tree input ``name``, in the words of :func:`phrase`, for a
+    box of a tree drawing: a quantity as what is measured ("length of the last turn", "the
+    robot's share of the speaking time", "time person 1 spoke to the robot"), a 0/1 flag as
+    what it says when set ("last turn: an opinion or a comment", "two turns ago: by person
+    2"). ``names``: slot -> name (default :data:`SLOT_LABELS`: "person 1" ...)."""
+    fam, args = _parse(name)
+    names = SLOT_LABELS if names is None else names
+
+    def who(i: str) -> str:
+        return person(SPEAKER_VALUES[int(i)], names)
+
+    def own(i: str) -> str:  # "the robot's", "person 1's"
+        return f"{who(i)}'s"
+
+    if fam in _TURN_FAMILIES:
+        turn = _turn_label(int(args[0]))
+        if fam == "speaker":
+            return f"{turn}: by {person(args[1], names)}"
+        if fam == "addressee":
+            to = "the whole group" if args[1] == ALL else person(args[1], names)
+            return f"{turn}: to {to}"
+        if fam == "utterance_type":
+            return f"{turn}: {_ACT_NOUN.get(args[1], args[1])}"
+        if fam == "group_act":
+            return f"{turn}: {_GROUP_NOUN.get(args[1], args[1])}"
+        if fam == "group_speaker_human":
+            return f"{turn}: by one of the people"
+        return f"{turn}: to one of the people alone"
+    if fam == "present":
+        n = _turns_ago(int(args[0]))
+        return f"at least {_NUMBER_WORDS[n - 1]} turn{'s' if n > 1 else ''} so far"
+    if fam == "duration":
+        return f"length of {_turn_ref(int(args[0]))}"
+    if fam == "silence":
+        return f"pause before {_turn_ref(int(args[0]))}"
+    if fam == "share_spoken":
+        return f"{own(args[0])} share of the speaking time"
+    if fam == "share_addressed":
+        return f"{own(args[0])} share of the time anyone was spoken to"
+    if fam == "in_degree":
+        return f"time {who(args[0])} was spoken to in all"
+    if fam == "out_degree":
+        return f"time {who(args[0])} spoke in all"
+    if fam == "time_edge":
+        return f"time {who(args[0])} spoke to {who(args[1])}"
+    if fam == "human_share":
+        rank = ("most", "second most", "third most")[_RANKS[args[0]]]
+        return f"share of the speaking time of the person who spoke {rank}"
+    return {
+        "humans_spoken": "people who have spoken",
+        "human_spread": "gap between the most and the least active person",
+        "seconds_spoken": "time everyone has spoken in all",
+        "last_turn_share": "last turn's share of all the speaking time",
+        "last_turn_vs_recent": "length of the last turn against the recent turns' mean",
+    }.get(fam, name)
+
+
 # --------------------------------------------------------------------------------------
 # Decisions
 # --------------------------------------------------------------------------------------
