@@ -89,18 +89,19 @@ def _check_no_overlap(tree: TreeModel, font: float = FONT) -> dict[int, tuple[fl
 
 def test_a_leaf_says_1_point_and_n_points() -> None:
     t = _tree((0, ("Question", 1), ("Statement", 2)))
-    assert _leaf_text(t, 1) == "Question\n1 point"
-    assert _leaf_text(t, 2) == "Statement\n2 points"
+    assert _leaf_text(t, 1) == "Question\n100%\n1 point"
+    assert _leaf_text(t, 2) == "Statement\n100%\n2 points"
 
 
 def _one_split(name: str, threshold: float, value: Any = ((0.92, 0.08), (0.1, 0.9)),
-               counts: tuple[int, int] = (648, 20)) -> TreeModel:
+               counts: tuple[int, int] = (648, 20), real: Any = None) -> TreeModel:
     """A stump on tree input ``name`` (left leaf: node 1, right: node 2)."""
     val = np.array([[0.5, 0.5], *value])
     return TreeModel("T", ("INITIATIVE", "RESPONSIVE"), np.array([1, -1, -1]),
                      np.array([2, -1, -1]), np.array([TREE_INDEX[name], -2, -2]),
                      np.array([threshold, -2.0, -2.0]), val,
-                     np.array([sum(counts), *counts]), np.zeros(3), TREE_FEATURES)
+                     np.array([sum(counts), *counts]), np.zeros(3), TREE_FEATURES,
+                     n_real=None if real is None else np.array([sum(real), *real]))
 
 
 @pytest.mark.parametrize(("name", "threshold", "text"), [
@@ -320,3 +321,36 @@ def test_the_fidelity_curve_keeps_cross_fitted_values_off_the_lines(
     assert ax.get_ylabel().endswith("(%)")
     assert f"joint 94%: {JOINT_NOTE}" in ax.get_title()
 
+
+def test_a_leaf_shows_its_share_and_its_real_and_synthetic_points() -> None:
+    """Nearly every point of a leaf is synthetic (distillation): the real ones are counted
+    apart when the tree knows them, with the share of the leaf's points of its class."""
+    tree = _one_split("seq_chunk_duration_5", 8.7, real=(12, 3))
+    assert _leaf_text(tree, 1) == "INITIATIVE\n92%\n12 real\n636 synthetic"
+    assert _leaf_text(tree, 2) == "RESPONSIVE\n90%\n3 real\n17 synthetic"
+    # a tree stored without the real counts: the share and every point
+    assert _leaf_text(_one_split("seq_chunk_duration_5", 8.7), 1) == \
+        "INITIATIVE\n92%\n648 points"
+    # a share that rounds to 100% but is not all
+    almost = _one_split("seq_chunk_duration_5", 8.7, value=((0.997, 0.003), (0.0, 1.0)))
+    assert _leaf_text(almost, 1).startswith("INITIATIVE\n>99%")
+
+
+def test_real_counts_route_like_the_tree_and_survive_cut_and_storage() -> None:
+    tree = _one_split("seq_chunk_duration_5", 8.7)
+    X = np.stack([_raw(seq_chunk_present_5=1.0, seq_chunk_duration_5=d)
+                  for d in (1.0, 2.0, 9.0)])
+    counted = tree.with_real_counts(X)
+    assert counted.n_real.tolist() == [3, 2, 1]
+    assert counted.truncated(0).n_real.tolist() == [3]
+    arrays = counted.arrays()
+    assert arrays["n_real_samples"].tolist() == [3, 2, 1]
+    back = TreeModel.from_arrays("T", counted.classes, arrays, TREE_FEATURES)
+    assert back.n_real.tolist() == [3, 2, 1]
+    old = {k: v for k, v in arrays.items() if k != "n_real_samples"}
+    assert TreeModel.from_arrays("T", counted.classes, old, TREE_FEATURES).n_real is None
+    from hibridge.errors import BundleError
+
+    with pytest.raises(BundleError, match="n_real_samples"):
+        TreeModel.from_arrays("T", counted.classes, {**arrays, "n_real_samples":
+                                                     np.array([700, 2, 1])}, TREE_FEATURES)

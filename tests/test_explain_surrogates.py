@@ -261,6 +261,12 @@ def test_save_load_round_trip_predicts_like_sklearn(tmp_path: Path, X: np.ndarra
         assert back.reports[name].validation_table == ss.reports[name].validation_table
     assert back.joint_fidelity == pytest.approx(ss.joint_fidelity)
     assert np.array_equal(back.follow(X[:40]), ss.follow(X[:40]))
+    for name, tree in back.trees.items():  # the real fitting points per node, for drawings
+        assert tree.n_real is not None
+        assert np.array_equal(tree.n_real, ss.trees[name].n_real)
+        assert tree.n_real[0] == ss.reports[name].n_train
+        assert np.all(tree.n_real <= tree.n_node_samples)
+        assert tree.n_node_samples[0] - tree.n_real[0] == ss.reports[name].n_synthetic
 
 
 def test_tampered_or_missing_surrogates_are_clear_errors(tmp_path: Path,

@@ -110,11 +110,22 @@ def _split_text(tree: TreeModel, node: int, identifiers: bool = False) -> str:
 
 
 def _leaf_text(tree: TreeModel, node: int) -> str:
-    """A leaf's class and the points it holds (real and synthetic: the tree is fitted on
-    both), ``1 point`` / ``n points``."""
+    """A leaf's class, the share of its fitting points with that class, and its points:
+    ``INITIATIVE`` / ``92%`` / ``12 real`` / ``636 synthetic`` when the tree knows how many of
+    them are real decision points (:attr:`TreeModel.n_real`), else ``648 points`` (real and
+    synthetic: the tree is fitted on both)."""
     k = int(np.argmax(tree.value[node]))
+    total = float(np.sum(tree.value[node]))
+    share = float(tree.value[node][k]) / total if total > 0 else 1.0
     n = int(tree.n_node_samples[node])
-    return f"{_wrap(tree.classes[k])}\n{n} point{'' if n == 1 else 's'}"
+    pct = ">99%" if share < 1.0 and round(share, 2) >= 1.0 else f"{share:.0%}"
+    # the share on a line of its own: "Statement · 100%" on one line made the 48 leaves of a
+    # depth-6 tree 5 inches wider than this
+    head = f"{_wrap(tree.classes[k])}\n{pct}"
+    if tree.n_real is None:
+        return f"{head}\n{n} point{'' if n == 1 else 's'}"
+    real = int(tree.n_real[node])
+    return f"{head}\n{real} real\n{n - real} synthetic"
 
 
 def _box_size(text: str, font: float) -> tuple[float, float]:
@@ -194,7 +205,14 @@ def _tint(colour: Any, amount: float = 0.35) -> tuple[float, float, float]:
 #: How to read a tree, under every drawing.
 _KEY = ("Each split asks a question; \"yes\" is the left branch. Person 1-3: the people in "
         "order of first appearance. Time spoken to someone counts turns to them alone or with "
-        "the whole group. Points: real and synthetic points the tree was fitted on.")
+        "the whole group. A leaf: what the tree chooses there, the share of its fitting points "
+        "with that choice, and how many of those are real decision points and how many "
+        "synthetic ones (drawn around the real ones and labelled by the network).")
+_KEY_TOTAL = _KEY.replace("and how many of those are real decision points and how many "
+                          "synthetic ones (drawn around the real ones and labelled by the "
+                          "network)", "and its fitting points (real decision points and "
+                          "synthetic ones drawn around them; this tree does not store how "
+                          "many are real)")
 
 
 def tree_font(tree: TreeModel, texts: Mapping[int, str] | None = None) -> float:
@@ -286,7 +304,8 @@ def draw_tree(tree: TreeModel, title: str,
                     zorder=3, bbox={"boxstyle": "round", "fc": face, "ec": "0.5"})
         chars = max(40, int(fig_w * 72 / (0.55 * 7)))
         ax.set_title(wrap_title(title, chars), fontsize=9)
-        ax.text(0.0, -0.01, "\n".join(textwrap.wrap(_KEY, chars)), transform=ax.transAxes,
+        key = _KEY if tree.n_real is not None else _KEY_TOTAL
+        ax.text(0.0, -0.01, "\n".join(textwrap.wrap(key, chars)), transform=ax.transAxes,
                 fontsize=7, color="0.3", ha="left", va="top")
         return _png(fig)
     finally:

@@ -32,7 +32,8 @@ Which rows: behaviour heads are fitted on the decision points where the robot sp
 distribution the behaviour model was trained on and whose behaviour we explain; pass
 ``behaviour_rows="all"`` to use every point); the gate tree on every decision point.
 
-Storage (``BUNDLE/surrogates/``, no pickle): ``trees.safetensors`` holds every tree's arrays,
+Storage (``BUNDLE/surrogates/``, no pickle): ``trees.safetensors`` holds every tree's arrays
+(and, per node, how many of its fitting points were real decision points: ``n_real_samples``),
 ``manifest.json`` the names, classes, fidelities, depth tables and the SHA-256 of the tensor
 file, one PNG drawing per tree and the fidelity-vs-depth PNG. Trees load back into
 :class:`~hibridge.explain.trees.TreeModel`, which checks their structure (a tree, no loops).
@@ -675,7 +676,10 @@ def _fit_one(name: str, rows: _Rows, labels: Sequence[str], val_seeds: np.ndarra
     best = max(val_table.values()) if val_table else float("nan")
     good = [d for d in reached if val_table[d] >= best - DEPTH_TOLERANCE]
     depth = min(good) if good else max_depth
-    tree = full_tree.truncated(depth)
+    # the real fitting rows (``real_fit``; first in ``rows``) counted per node for the
+    # drawings; the rest of each node's points are synthetic (with the SILENT_ROWS experiment
+    # the real silent states count among those)
+    tree = full_tree.truncated(depth).with_real_counts(real_fit[0])
     if depth not in table:
         table[depth] = _agree(tree, labels, *holdout)
     if routed is not None:

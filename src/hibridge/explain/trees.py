@@ -7,7 +7,7 @@ child links, loops) so that walking it always ends at a leaf.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -23,7 +23,9 @@ class TreeModel:
     The arrays mirror scikit-learn's ``tree_``: ``feature[i] < 0`` marks a leaf; a sample goes
     left at node ``i`` when ``x[feature[i]] <= threshold[i]`` (compared, as scikit-learn does,
     after casting the features to float32). ``value`` is ``(n_nodes, n_classes)`` class
-    fractions; ``classes`` names the columns of ``value``.
+    fractions; ``classes`` names the columns of ``value``. ``n_node_samples`` counts every
+    fitting point that reached a node (real and synthetic); ``n_real``, when known, the real
+    decision points among them (:meth:`with_real_counts`; None for trees stored without it).
     """
 
     name: str
@@ -36,6 +38,7 @@ class TreeModel:
     n_node_samples: np.ndarray
     impurity: np.ndarray
     feature_names: tuple[str, ...] = FEATURE_NAMES
+    n_real: np.ndarray | None = None
 
     @classmethod
     def from_sklearn(cls, name: str, tree: Any, classes: Sequence[str],
@@ -63,6 +66,10 @@ class TreeModel:
             if len(getattr(self, arr_name)) != n:
                 raise BundleError(f"surrogate tree {self.name!r}: array {arr_name} has the wrong "
                                   f"length ({len(getattr(self, arr_name))} != {n})")
+        if self.n_real is not None and (len(self.n_real) != n or np.any(
+                self.n_real < 0) or np.any(self.n_real > self.n_node_samples)):
+            raise BundleError(f"surrogate tree {self.name!r}: array n_real_samples is not a "
+                              f"count per node of at most its points")
         if self.value.shape != (n, len(self.classes)):
             raise BundleError(f"surrogate tree {self.name!r}: value has shape {self.value.shape}, "
                               f"expected {(n, len(self.classes))}")
@@ -131,7 +138,27 @@ class TreeModel:
                          children_right=np.asarray(cr, dtype=np.int64), feature=feature,
                          threshold=threshold, value=self.value[idx].copy(),
                          n_node_samples=self.n_node_samples[idx].copy(),
-                         impurity=self.impurity[idx].copy(), feature_names=self.feature_names)
+                         impurity=self.impurity[idx].copy(), feature_names=self.feature_names,
+                         n_real=None if self.n_real is None else self.n_real[idx].copy())
+
+    def node_counts(self, X: np.ndarray) -> np.ndarray:
+        """(n_nodes,) how many rows of ``X`` reach each node (routed as :meth:`apply`)."""
+        Xf = self._as_float32(self.inputs(np.atleast_2d(X)))
+        out = np.zeros(self.n_nodes, dtype=np.int64)
+        node = np.zeros(len(Xf), dtype=np.int64)
+        rows = np.arange(len(Xf))
+        while len(rows):
+            np.add.at(out, node[rows], 1)
+            rows = rows[self.feature[node[rows]] >= 0]
+            cur = node[rows]
+            go_left = Xf[rows, self.feature[cur]] <= self.threshold[cur]
+            node[rows] = np.where(go_left, self.children_left[cur], self.children_right[cur])
+        return out
+
+    def with_real_counts(self, X_real: np.ndarray) -> TreeModel:
+        """This tree knowing how many of its fitting points at each node are real: ``X_real``
+        the real rows it was fitted on (the rest of ``n_node_samples`` are synthetic)."""
+        return replace(self, n_real=self.node_counts(X_real))
 
     @property
     def depth(self) -> int:
@@ -211,11 +238,14 @@ class TreeModel:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The tree's arrays (for safetensors); names are prefixed by the caller."""
-        return {
+        out = {
             "children_left": self.children_left, "children_right": self.children_right,
             "feature": self.feature, "threshold": self.threshold, "value": self.value,
             "n_node_samples": self.n_node_samples, "impurity": self.impurity,
         }
+        if self.n_real is not None:
+            out["n_real_samples"] = self.n_real
+        return out
 
     @classmethod
     def from_arrays(cls, name: str, classes: Sequence[str], arrays: Mapping[str, np.ndarray],
@@ -231,6 +261,8 @@ class TreeModel:
                 n_node_samples=np.asarray(arrays["n_node_samples"], dtype=np.int64),
                 impurity=np.asarray(arrays["impurity"], dtype=np.float64),
                 feature_names=tuple(feature_names),
+                n_real=(np.asarray(arrays["n_real_samples"], dtype=np.int64)
+                        if "n_real_samples" in arrays else None),
             )
         except KeyError as e:
             raise BundleError(f"surrogate tree {name!r}: missing array {e}") from None
