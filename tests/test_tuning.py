@@ -410,3 +410,69 @@ def test_base_params_of_a_baseline_take_the_estimators_keys_and_check_the_engine
         base_params("logreg", {}, {"seed": "x"})
     with pytest.raises(ConfigError, match="n_threads must be an integer >= 1 or None"):
         base_params("flat-bayesian", {}, {"n_threads": 0})
+
+
+def _optuna_log():
+    import io
+    import logging
+
+    buf = io.StringIO()
+    handler = logging.StreamHandler(buf)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
+    logging.getLogger("optuna").addHandler(handler)
+    return buf, handler
+
+
+def test_ctrl_c_in_a_trial_logs_no_traceback_but_a_failing_trial_still_does(
+        sim, monkeypatch, capsys):
+    import logging
+
+    from hibridge.tuning import studies
+
+    _, dp = sim
+    buf, handler = _optuna_log()
+    try:
+        def interrupted(*a, **k):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(studies, "fold_score", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            run_study(dp, TuneSettings("gate", **FAST), 3)
+        assert buf.getvalue() == ""  # neither the traceback nor "failed with value None"
+        assert "Traceback" not in capsys.readouterr().err
+
+        def broken(*a, **k):
+            raise RuntimeError("a real bug")
+
+        monkeypatch.setattr(studies, "fold_score", broken)
+        with pytest.raises(RuntimeError, match="a real bug"):
+            run_study(dp, TuneSettings("gate", **FAST), 3)
+        log = buf.getvalue()
+        assert "Trial 0 failed with parameters" in log and "RuntimeError: a real bug" in log
+        assert "Traceback" in log and "Trial 0 failed with value None" in log
+    finally:
+        logging.getLogger("optuna").removeHandler(handler)
+
+
+def test_cli_ctrl_c_during_tune_is_one_clean_line(sim_file, tmp_path, monkeypatch, capfd):
+    from hibridge.tuning import studies
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    import logging
+
+    monkeypatch.setattr(studies, "fold_score", interrupted)
+    out = tmp_path / "best.yaml"
+    buf, handler = _optuna_log()  # Optuna's own handler may hold an earlier sys.stderr
+    try:
+        rc = main(["tune", str(sim_file), "--model", "gate", "--trials", "3", "--folds", "2",
+                   "--storage", f"journal:{tmp_path / 's.log'}", "--quiet", "--out",
+                   str(out)])
+    finally:
+        logging.getLogger("optuna").removeHandler(handler)
+    assert rc == 130
+    err = capfd.readouterr().err + buf.getvalue()
+    assert "Traceback" not in err and "failed with" not in err
+    assert err.startswith("error: interrupted.")
+    assert not out.exists()

@@ -3,7 +3,9 @@ the Optuna studies that run it, in one process or several sharing a storage."""
 
 from __future__ import annotations
 
+import logging
 import math
+import re
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -113,6 +115,49 @@ def make_pruner() -> optuna.pruners.MedianPruner:
 # -- studies -----------------------------------------------------------------------------------
 
 
+class _InterruptedTrialFilter(logging.Filter):
+    """Drops Optuna's report of a trial stopped by Ctrl-C: its "failed with parameters"
+    warning carries the KeyboardInterrupt's traceback, and its "failed with value None" line
+    follows. The interruption is reported once, by the caller (the CLI's ``interrupted``
+    line); a trial failing with an ordinary exception is still logged as Optuna logs it."""
+
+    _FAILED = re.compile(r"Trial (\d+) failed with parameters")
+    _VALUE = re.compile(r"Trial (\d+) failed with value ")
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._interrupted: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = str(record.msg)
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, KeyboardInterrupt):
+            m = self._FAILED.match(message)
+            if m:
+                self._interrupted.add(m.group(1))
+            return False
+        m = self._VALUE.match(message)
+        if m and m.group(1) in self._interrupted:
+            self._interrupted.discard(m.group(1))
+            return False
+        return True
+
+
+#: Optuna's logger that reports finished and failed trials (records are filtered where they
+#: are made, so every handler -- Optuna's own stderr one or a user's -- sees the same).
+_TRIAL_LOGGERS = ("optuna.study._optimize", "optuna")
+
+
+def quiet_optuna() -> None:
+    """Optuna logs warnings only, and not the traceback of a trial interrupted by Ctrl-C."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    for name in _TRIAL_LOGGERS:
+        log = logging.getLogger(name)
+        if not any(isinstance(f, _InterruptedTrialFilter) for f in log.filters):
+            log.addFilter(_InterruptedTrialFilter())
+
+
+
 _IDENTITY_ATTR = "hibridge_settings"
 _DATA_ATTR = "hibridge_data"
 _CODE_ATTR = "hibridge_code"
@@ -165,7 +210,7 @@ def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: s
             n_trials: int, sampler_seed: int) -> None:
     """One local worker process: join the shared study and run its share of trials."""
     quiet_interrupt()
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    quiet_optuna()
     data = tuning_data(dp, settings)
     study = _create_or_load(settings, open_storage(spec), study_name, True, data.fingerprint,
                             sampler_seed, spec)
@@ -254,7 +299,7 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
     spec = check_storage(storage, workers, join)
     name = study_name or default_study_name(settings.model)
     report = progress or (lambda task, done, total: None)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)  # library code never prints
+    quiet_optuna()  # library code never prints
     dp = data if isinstance(data, DecisionPoints) else decision_points(data)
     prepared = tuning_data(dp, settings)
     where = redact(spec) if spec else "memory"
