@@ -767,14 +767,45 @@ def test_shell_record_refuses_a_table_it_did_not_write(
     assert "already exists and is not a session recorded by `hibridge shell`" in line
     assert "add --force" in line and _digest(table) == before
     assert not (tmp_path / "table.decisions.jsonl").exists()
-    # a session it wrote may be recorded over; --force replaces anything
+    # --force replaces anything, an earlier recording included
     rec = tmp_path / "s.csv"
-    for extra in ([], [], ["--force"]):
+    for extra in ([], ["--force"]):
         monkeypatch.setattr("sys.stdin", io.StringIO("alice: hello robot\n"))
         assert main(["shell", str(bundle_dir), "--record", str(rec), *extra]) == 0
     monkeypatch.setattr("sys.stdin", io.StringIO("alice: hello robot\n"))
     assert main(["shell", str(bundle_dir), "--record", str(table), "--force"]) == 0
     assert read_dataset(table).conversations[0].conversation_id == "live-session"
+
+
+def test_shell_record_refuses_an_earlier_recording_without_force(
+        bundle_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import io
+
+    from hibridge.runtime.export import decisions_path
+
+    rec = tmp_path / "rec3.csv"
+    monkeypatch.setattr("sys.stdin", io.StringIO("alice: hello robot\nbob: where is it?\n"))
+    assert main(["shell", str(bundle_dir), "--names", "alice,bob", "--no-explain",
+                 "--record", str(rec)]) == 0
+    turns = len(read_dataset(rec).conversations[0].turns)
+    assert turns >= 2
+    capsys.readouterr()
+    before = _digest(rec, decisions_path(rec))
+    monkeypatch.setattr("sys.stdin", io.StringIO("alice: thanks\n"))
+    assert main(["shell", str(bundle_dir), "--names", "alice,bob", "--no-explain",
+                 "--record", str(rec)]) == 1
+    captured = capsys.readouterr()
+    assert _one_error_line(captured.err) == (
+        f"error: {rec}: already holds a session recorded by hibridge shell ({turns} turns); "
+        "add --force to replace it, or record to another file")
+    assert "p(speak)" not in captured.out  # refused before the first line
+    assert _digest(rec, decisions_path(rec)) == before
+    monkeypatch.setattr("sys.stdin", io.StringIO("alice: thanks\n"))
+    assert main(["shell", str(bundle_dir), "--names", "alice,bob", "--no-explain",
+                 "--record", str(rec), "--force"]) == 0
+    assert [t.text for t in read_dataset(rec).conversations[0].turns
+            if t.speaker != "robot"] == ["thanks"]  # replaced by the new session
 
 
 def test_shell_record_under_a_file_fails_before_the_first_line(

@@ -204,10 +204,11 @@ def test_shell_undo_of_every_turn_removes_the_record(bundle: Any, tmp_path: Path
     assert [t.text for t in read_dataset(rec).conversations[0].turns
             if t.speaker != "robot"] == ["Hello robot!"]
     rc, out, err = run(monkeypatch, capsys, "/undo\n", "shell", str(bundle.directory),
-                       "--names", "alice,bob", "--record", str(rec))
+                       "--names", "alice,bob", "--record", str(rec), "--force")
     assert rc == 1 and "nothing to undo" in err  # this shell's session: no line yet
     rc, out, err = run(monkeypatch, capsys, "alice: Hello robot!\n/undo\n", "shell",
-                       str(bundle.directory), "--names", "alice,bob", "--record", str(rec))
+                       str(bundle.directory), "--names", "alice,bob", "--record", str(rec),
+                       "--force")
     assert rc == 0 and err == "" and "undone; 0 turns remain" in out
     assert not rec.exists() and not decisions_path(rec).exists()  # equal to the session
 

@@ -178,29 +178,30 @@ def _lines(interactive: bool) -> Iterator[str]:
 
 
 
-def is_session_record(table: Path) -> bool:
-    """Whether ``table`` is a session recorded by ``shell --record`` (or ``/export``): its
-    decisions file is beside it and every row belongs to the live session."""
+def recorded_turns(table: Path) -> int | None:
+    """The turns of ``table`` if it is a session recorded by ``shell --record`` (or
+    ``/export``): its decisions file is beside it and every row belongs to the live session;
+    else None."""
     import csv
 
     from hibridge.runtime.export import SESSION_ID, decisions_path
 
     if not (table.is_file() and decisions_path(table).is_file()):
-        return False
+        return None
     try:
         with table.open(encoding="utf-8", newline="") as fh:
             if table.suffix.lower() == ".csv":
-                ids = {row.get("conversation_id") for row in csv.DictReader(fh)}
+                ids = [row.get("conversation_id") for row in csv.DictReader(fh)]
             else:
-                ids = {json.loads(ln).get("conversation_id") for ln in fh if ln.strip()}
+                ids = [json.loads(ln).get("conversation_id") for ln in fh if ln.strip()]
     except (OSError, UnicodeDecodeError, ValueError, AttributeError, csv.Error):
-        return False
-    return ids == {SESSION_ID}
+        return None
+    return len(ids) if set(ids) == {SESSION_ID} else None
 
 
 def check_record_out(record: Path, force: bool) -> None:
-    """``--record FILE``: writable, a table type, and not replacing a file the shell did not
-    write (unless ``--force``); all checked before the first turn."""
+    """``--record FILE``: writable, a table type, and not replacing an existing file -- an
+    earlier recording included -- unless ``--force``; all checked before the first turn."""
     from hibridge.outputs import check_distinct, check_output_file
     from hibridge.runtime.export import decisions_path
 
@@ -209,8 +210,13 @@ def check_record_out(record: Path, force: bool) -> None:
     check_output_file(record, "session record")
     check_output_file(decisions_path(record), "decisions file")
     check_distinct([("--record", record), ("--record's decisions", decisions_path(record))])
-    if force or is_session_record(record):
+    if force:
         return
+    turns = recorded_turns(record)
+    if turns is not None:  # a new session starts empty: recording would drop these turns
+        raise ConfigError(f"{record}: already holds a session recorded by hibridge shell "
+                          f"({turns} turn{'' if turns == 1 else 's'}); add --force to "
+                          "replace it, or record to another file")
     for p in (record, decisions_path(record)):
         if p.exists():
             raise ConfigError(f"{p}: already exists and is not a session recorded by "
@@ -282,8 +288,9 @@ def shell_cmd(
     record: Path | None = typer.Option(None, "--record", help="Keep the session in this "
                                        "canonical table (.csv or .jsonl, rewritten after every "
                                        "turn) + FILE-stem.decisions.jsonl, for training."),
-    force: bool = typer.Option(False, "--force", help="Let --record replace an existing file "
-                               "that is not a session recorded by hibridge shell."),
+    force: bool = typer.Option(False, "--force", help="Let --record replace an existing "
+                               "file, an earlier recording included (a new session starts "
+                               "empty)."),
 ) -> None:
     """Talk to a bundle: type lines as `name: text`, e.g. `left: where is the pharmacy?`.
 
