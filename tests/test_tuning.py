@@ -476,3 +476,49 @@ def test_cli_ctrl_c_during_tune_is_one_clean_line(sim_file, tmp_path, monkeypatc
     assert "Traceback" not in err and "failed with" not in err
     assert err.startswith("error: interrupted.")
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ("postgresql://[::1", "--storage postgresql://[::1: not a database URL (its host, port or "
+                          "name cannot be read); use journal:PATH, sqlite:///PATH or a database "
+                          "URL such as postgresql://user:pass@host/db"),
+    ("nonsense://", "--storage nonsense://: unknown database type 'nonsense'; use journal:PATH, "
+                    "sqlite:///PATH or a database URL such as postgresql://user:pass@host/db"),
+    ("sqlite:////nonexistent/x.db", "sqlite storage /nonexistent/x.db: directory /nonexistent "
+                                    "does not exist"),
+    ("postgresql://u:p@ss@127.0.0.1:1/db", "--storage postgresql://u:***@127.0.0.1:1/db: the "
+                                           "password holds '@'; write it as %40"),
+])
+def test_bad_storage_urls_say_what_is_wrong(spec, message):
+    from hibridge.tuning.settings import open_storage
+
+    with pytest.raises(ConfigError) as e:
+        open_storage(check_storage(spec))
+    assert str(e.value).startswith(message)
+    assert "ss@127" not in str(e.value)  # no part of the password
+
+
+def test_a_database_error_is_its_first_line_without_sqlalchemys_link(tmp_path):
+    from hibridge.tuning.settings import open_storage
+
+    (tmp_path / "d").mkdir()
+    with pytest.raises(ConfigError) as e:
+        open_storage(check_storage(f"sqlite:///{tmp_path / 'd'}"))
+    assert "is a directory; name a database file in it" in str(e.value)
+    with pytest.raises(ConfigError) as e:  # a server that is not there: the driver's words
+        open_storage(check_storage("postgresql://u:secret@127.0.0.1:1/db"))
+    text = str(e.value)
+    assert text.startswith("cannot open storage postgresql://u:***@127.0.0.1:1/db: ")
+    assert "\n" not in text and "sqlalche.me" not in text and "secret" not in text
+
+
+def test_cli_bad_storage_is_one_line_and_writes_nothing(sim_file, tmp_path, capsys):
+    out = tmp_path / "best.yaml"
+    rc = main(["tune", str(sim_file), "--model", "gate", "--trials", "1", "--folds", "2",
+               "--storage", f"sqlite:///{tmp_path / 'no' / 'x.db'}", "--quiet",
+               "--out", str(out)])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1] == (f"error: sqlite storage {tmp_path / 'no' / 'x.db'}: "
+                                            f"directory {tmp_path / 'no'} does not exist")
+    assert list(tmp_path.iterdir()) == []

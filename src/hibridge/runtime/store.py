@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import threading
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
@@ -58,6 +57,7 @@ from sqlalchemy import (
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import ArgumentError, NoSuchModuleError, SQLAlchemyError
 
+from hibridge._urls import db_error, redact
 from hibridge.data.schema import Turn
 from hibridge.errors import ConfigError
 
@@ -127,11 +127,6 @@ class StoredSession:
     turn_taking: dict[str, Any]
     turns: list[Turn] = field(default_factory=list)
     decisions: list[dict[str, Any]] = field(default_factory=list)
-
-
-def redact(url: str) -> str:
-    """``url`` without its password (for messages and logs)."""
-    return re.sub(r"(://[^:/@]*):[^@]*@", r"\1:***@", url)
 
 
 def database_url(db: str | None, bundle_dir: str | Path | None = None) -> str:
@@ -464,6 +459,4 @@ def _finite(x: float) -> float:
     return float(x)
 
 
-def _short(e: BaseException) -> str:
-    text = str(getattr(e, "orig", None) or e).strip().splitlines()
-    return redact(text[0] if text else e.__class__.__name__)
+_short = db_error

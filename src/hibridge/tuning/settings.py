@@ -17,6 +17,7 @@ from typing import Any
 
 import optuna
 
+from hibridge._urls import db_error, redact
 from hibridge.errors import ConfigError
 from hibridge.evaluation.splits import SPLIT_UNITS
 from hibridge.models.params import PRESETS
@@ -25,6 +26,9 @@ from hibridge.tuning.spaces import check_model
 #: The paper's budget (Sec. 5.3).
 PAPER_TRIALS = 75
 PAPER_FOLDS = 10
+#: The storage forms ``--storage`` takes (for messages).
+STORAGE_FORMS = ("journal:PATH, sqlite:///PATH or a database URL such as "
+                 "postgresql://user:pass@host/db")
 
 
 @dataclass
@@ -129,12 +133,15 @@ def check_storage(storage: str | None, workers: int = 1, join: bool = False) -> 
         return spec
     if "://" in spec:
         return spec
-    raise ConfigError(f"unknown storage {storage!r}: use journal:PATH, an RDB URL such as "
-                      "postgresql://user:pass@host/db, or leave it out (in memory)")
+    raise ConfigError(f"unknown storage {redact(str(storage))!r}: use {STORAGE_FORMS}, or "
+                      "leave it out (in memory)")
 
 
 def open_storage(spec: str | None) -> optuna.storages.BaseStorage | None:
-    """An Optuna storage for a spec accepted by :func:`check_storage`."""
+    """An Optuna storage for a spec accepted by :func:`check_storage`. A URL that cannot be
+    read, an unknown database type or a missing directory is refused before any connection
+    is tried, saying what is wrong; a database's own error is its first line, without the
+    password or SQLAlchemy's link."""
     if spec is None:
         return None
     if spec.startswith("journal:"):
@@ -144,26 +151,42 @@ def open_storage(spec: str | None) -> optuna.storages.BaseStorage | None:
         if path.parent and not path.parent.is_dir():
             raise ConfigError(f"journal storage {path}: directory {path.parent} does not exist")
         return JournalStorage(JournalFileBackend(str(path)))
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError, NoSuchModuleError
+
+    shown = redact(spec)
+    try:
+        url = make_url(spec)
+    except (ArgumentError, ValueError):  # ValueError: a port that is not a number
+        raise ConfigError(f"--storage {shown}: not a database URL (its host, port or name "
+                          f"cannot be read); use {STORAGE_FORMS}") from None
+    if url.host and "@" in url.host:  # the driver would print the password's tail as host
+        raise ConfigError(f"--storage {shown}: the password holds '@'; write it as %40 "
+                          "(postgresql://user:p%40ss@host/db)")
+    try:
+        url.get_dialect()
+    except NoSuchModuleError:
+        raise ConfigError(f"--storage {shown}: unknown database type "
+                          f"{url.drivername!r}; use {STORAGE_FORMS}") from None
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:") \
+            and not str(url.database).startswith("file:"):
+        path = Path(str(url.database)).expanduser()
+        if not path.parent.is_dir():
+            raise ConfigError(f"sqlite storage {path}: directory {path.parent} does not exist")
+        if path.is_dir():
+            raise ConfigError(f"sqlite storage {path}: is a directory; name a database file "
+                              f"in it, e.g. sqlite:///{path / 'study.db'}")
     try:
         return optuna.storages.RDBStorage(spec)
-    except ModuleNotFoundError as e:
-        raise ConfigError(f"storage {spec.split('://')[0]}://...: the database driver is not "
-                          f"installed ({e.name}); for PostgreSQL: pip install psycopg2-binary"
-                          ) from e
+    except ImportError as e:  # optuna re-raises a missing driver as a bare ImportError
+        missing = e if isinstance(e, ModuleNotFoundError) else e.__cause__
+        name = getattr(missing, "name", None) or url.drivername
+        hint = "; for PostgreSQL: pip install psycopg2-binary" \
+            if url.get_backend_name() == "postgresql" else ""
+        raise ConfigError(f"--storage {shown}: the database driver is not installed "
+                          f"({name}){hint}") from None
     except Exception as e:  # sqlalchemy / driver errors: unreachable server, bad credentials
-        hint = ""
-        if spec.startswith("postgres") and "import" in str(e).lower():
-            hint = " (the PostgreSQL driver is missing: pip install psycopg2-binary)"
-        raise ConfigError(f"cannot open storage {redact(spec)}: {e}{hint}") from e
-
-
-def redact(url: str) -> str:
-    """The URL without its password (errors must not print credentials)."""
-    if "://" in url and "@" in url:
-        scheme, rest = url.split("://", 1)
-        cred, host = rest.rsplit("@", 1)
-        return f"{scheme}://{cred.split(':', 1)[0]}:***@{host}"
-    return url
+        raise ConfigError(f"cannot open storage {shown}: {db_error(e)}") from None
 
 
 def default_study_name(model: str) -> str:
