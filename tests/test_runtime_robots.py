@@ -319,3 +319,15 @@ def test_the_utterance_id_is_the_callers_or_the_adapters_own() -> None:
     assert asked == []  # an adapter that takes no id never has one computed
     assert [c.to_dict() for c in rec.take()] == [
         {"kind": "say", "text": "Hello", "addressee": "left", "act": "Question"}]
+
+
+def test_a_robot_urls_password_is_never_in_a_message() -> None:
+    with pytest.raises(ConfigError) as e:
+        HTTPRobot("http://misty:secret@192.168.1.2:99999")
+    assert "secret" not in str(e.value) and "misty:***@192.168.1.2" in str(e.value)
+    dead = HTTPRobot("http://misty:secret@127.0.0.1:9", timeout=0.5)
+    with pytest.raises(ServiceError, match="is unreachable") as e:
+        dead.set_light("listening")
+    assert "secret" not in str(e.value)
+    assert "robot at http://misty:***@127.0.0.1:9/" in str(e.value)
+    dead.close()

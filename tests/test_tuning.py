@@ -522,3 +522,13 @@ def test_cli_bad_storage_is_one_line_and_writes_nothing(sim_file, tmp_path, caps
     assert err.strip().splitlines()[-1] == (f"error: sqlite storage {tmp_path / 'no' / 'x.db'}: "
                                             f"directory {tmp_path / 'no'} does not exist")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_never_prints_the_storage_password(sim_file, tmp_path, capsys):
+    rc = main(["tune", str(sim_file), "--model", "gate", "--trials", "1", "--folds", "2",
+               "--storage", "postgresql://u:secret@127.0.0.1:1/db", "--quiet",
+               "--out", str(tmp_path / "best.yaml")])
+    assert rc == 1
+    captured = capsys.readouterr()
+    assert "storage postgresql://u:***@127.0.0.1:1/db" in captured.out  # the header line
+    assert "secret" not in captured.out + captured.err

@@ -82,6 +82,7 @@ def tune_cmd(
     """
     from rich.table import Table
 
+    from hibridge._urls import redact
     from hibridge.data.io import read_dataset
     from hibridge.estimators import hyperparameters_for
     from hibridge.models.params import load_params, parse_set
@@ -115,7 +116,7 @@ def tune_cmd(
     check_storage(storage, workers, join)
     ds = read_dataset(data, robot=robot)
     console.print(f"{data}: {len(ds)} conversations; tuning {model}: {trials} trials x "
-                  f"{folds} folds by {split}, storage {storage or 'memory'}"
+                  f"{folds} folds by {split}, storage {redact(storage) if storage else 'memory'}"
                   + (f", {workers} workers" if workers > 1 else ""), highlight=False,
                   soft_wrap=True)
     for d in settings.deviations_from_paper():

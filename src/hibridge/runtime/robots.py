@@ -52,6 +52,7 @@ from typing import Any, Protocol, runtime_checkable
 import httpx
 
 from hibridge._http import Late, read_capped
+from hibridge._urls import redact
 from hibridge.errors import ConfigError, RobotError
 from hibridge.taxonomy import ALL, LEAVES
 
@@ -226,7 +227,7 @@ def check_robot_url(base_url: str) -> str:
     """``base_url`` without its trailing slash, checked with httpx's own parser (what every
     request will parse), so that a bad URL is refused at start-up, not at the first turn."""
     raw = str(base_url).strip()
-    what = f"robot URL {base_url!r}"
+    what = f"robot URL {redact(str(base_url))!r}"
     try:
         parsed = httpx.URL(raw)
         port = parsed.port
@@ -305,7 +306,8 @@ class HTTPRobot:
         exactly at its deadline. A Misty reply ``{"status": "Failed"}`` is a failure too."""
         url = f"{self.base_url}{path}"
         t_end = self._clock() + self.timeout
-        late = RobotError(f"robot at {url} did not answer within {self.timeout:g} s; check "
+        shown = redact(url)  # a URL's password never goes into a message
+        late = RobotError(f"robot at {shown} did not answer within {self.timeout:g} s; check "
                           f"that the robot is on and not busy")
         try:
             with self._http.stream("POST", url, json=payload) as r:
@@ -319,12 +321,12 @@ class HTTPRobot:
         # InvalidURL and StreamError are not HTTPErrors; a payload that JSON cannot encode
         # (ValueError) cannot come from the checked positions, but must not be a crash either
         except (httpx.HTTPError, httpx.InvalidURL, httpx.StreamError, ValueError) as e:
-            raise RobotError(f"robot at {url} is unreachable ({type(e).__name__}: {e}); "
+            raise RobotError(f"robot at {shown} is unreachable ({type(e).__name__}: {e}); "
                              f"check the robot URL and that the robot is on") from e
         text = body.decode("utf-8", "replace")
         snippet = " ".join(text.split())[:200]
         if status >= 400:
-            raise RobotError(f"robot at {url} answered HTTP {status}: {snippet}")
+            raise RobotError(f"robot at {shown} answered HTTP {status}: {snippet}")
         if self.dialect == "misty":
             try:
                 reply = json.loads(text)
