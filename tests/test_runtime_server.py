@@ -191,11 +191,13 @@ def test_bad_utterances_leave_the_session_as_it_was(client: TestClient, body: An
 
 @pytest.mark.parametrize("raw, message", [
     (b'{"speaker": "left", "text": "x", "start": 1' + b"0" * 400 + b"}", "'start' must be"),
-    (b'{"speaker": "left", "text": "x", "start": 1' + b"0" * 5000 + b"}", "not valid JSON"),
+    (b'{"speaker": "left", "text": "x", "start": 1' + b"0" * 5000 + b"}",
+     "a number in the body has too many digits (at most 4300)"),
     (b"[" * 30_000 + b"]" * 30_000, "not valid JSON"),
     (b'{"speaker": "left", "text": "x", "start": NaN}', "'start' must be"),
     (b'{"speaker": "left", "text": "x", "start": 1e400}', "'start' must be"),
     (b"\xff\xfe{", "not valid JSON"),
+    (b"\xc3(", "the body is not valid JSON: it is not UTF-8 text (byte 1 cannot be read)"),
     (b'{"speaker": "left", "text": "bad \\ud800"}', "not valid unicode"),
 ])
 def test_hostile_bodies_are_400_never_500(client: TestClient, raw: bytes, message: str) -> None:
@@ -477,6 +479,9 @@ def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
                               "not valid unicode"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x", '
                               '"start": 1' + "0" * 400 + "}", "'start' must be"),
+                             ('{"type": "utterance", "speaker": "Bruno", "text": "x", '
+                              '"start": 1' + "0" * 5000 + "}",
+                              "a number in the message has too many digits (at most 4300)"),
                              ('{"type": "utterance", "speaker": "Carl", "text": "x", '
                               '"start": 0.1}', "time order"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x", "to": 1}',
@@ -492,6 +497,23 @@ def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
         assert msg["human"]["speaker"] == "Bruno" and msg["robot"] is not None
     assert [t["speaker"] for t in client.get(f"/sessions/{sid}").json()["turns"]] == \
         ["Alice", "robot", "Bruno", "robot"]
+
+
+def test_a_json_problem_is_in_the_clients_terms_and_never_cut_inside_a_word() -> None:
+    import json
+
+    from hibridge.runtime.server import _json_problem
+
+    try:
+        json.loads('{"start": 1' + "0" * 5000 + "}")
+    except ValueError as e:
+        text = _json_problem(e, "message")
+    assert text == "a number in the message has too many digits (at most 4300)"
+    assert "set_int_max_str_digits" not in text
+    long = ValueError("word " * 60)
+    text = _json_problem(long, "message")
+    assert text.startswith("the message is not valid JSON (word word")
+    assert text.endswith("word ...)") and len(text) < 170
 
 
 def test_an_evicted_session_tells_its_socket_and_closes_it(speaking_bundle: Any) -> None:

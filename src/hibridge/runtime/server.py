@@ -555,8 +555,11 @@ def _error_reply(exc: Exception, body: type[BaseModel] | None = None) -> tuple[i
     if isinstance(exc, RequestValidationError | ValidationError):
         return _messages(exc.errors(), body)
     if isinstance(exc, StarletteHTTPException):
-        return exc.status_code, ("the body is not valid JSON" if exc.status_code == 400
-                                 else str(exc.detail))
+        if exc.status_code != 400:
+            return exc.status_code, str(exc.detail)
+        # FastAPI's "error parsing the body": json.loads failed otherwise than on syntax
+        return 400, _json_problem(exc.__cause__, "body") if exc.__cause__ is not None \
+            else "the body is not valid JSON"
     if isinstance(exc, RecursionError):
         return 400, "the body is nested too deeply"
     raise TypeError(f"no error reply for {type(exc).__name__}") from exc
@@ -568,12 +571,28 @@ def _shown(value: Any) -> str:
     return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
+def _json_problem(e: BaseException, what: str) -> str:
+    """Why ``json.loads`` refused the ``what`` ("message", "body"), in the client's terms:
+    never Python's advice (``sys.set_int_max_str_digits``), never cut inside a word."""
+    if isinstance(e, RecursionError):
+        return f"the {what} is not valid JSON (nested too deeply)"
+    if isinstance(e, UnicodeDecodeError):  # the codec's own words name its internals
+        return (f"the {what} is not valid JSON: it is not UTF-8 text (byte {e.start + 1} "
+                "cannot be read)")
+    text = " ".join(str(e).split())
+    if isinstance(e, ValueError) and "integer string conversion" in text:
+        return (f"a number in the {what} has too many digits (at most "
+                f"{sys.get_int_max_str_digits()})")
+    if len(text) > 120:  # at a word boundary
+        text = text[:120].rsplit(" ", 1)[0].rstrip(",;:") + " ..."
+    return f"the {what} is not valid JSON ({text})" if text else f"the {what} is not valid JSON"
+
+
 def _parse_json(raw: str | bytes) -> Any:
     try:
         return json.loads(raw)
     except (ValueError, RecursionError) as e:  # also int digit limits and deep nesting
-        what = "nested too deeply" if isinstance(e, RecursionError) else str(e)[:120]
-        raise ApiError(400, f"the message is not valid JSON ({what})") from None
+        raise ApiError(400, _json_problem(e, "message")) from None
 
 
 # -- live sessions --------------------------------------------------------------------------
