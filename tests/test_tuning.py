@@ -213,8 +213,14 @@ def test_join_rules(sim, tmp_path, monkeypatch):
     run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec)
     with pytest.raises(ConfigError, match="already exists .* pass --join"):
         run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec)
-    with pytest.raises(ConfigError, match=r"other settings \(n_folds: study 2 vs yours 3\)"):
+    with pytest.raises(ConfigError, match=r"other settings \(--folds: study 2 vs yours 3\); "
+                                          "use the same --folds or another --study-name"):
         run_study(dp, TuneSettings("gate", n_folds=3, max_epochs=3), 1, storage=spec, join=True)
+    with pytest.raises(ConfigError, match=r"other settings \(--params/--set: study none vs "
+                                          r"yours n_members=1\); use the same --params/--set "
+                                          "or another --study-name"):
+        run_study(dp, TuneSettings("gate", base=(("n_members", 1),), **FAST), 1, storage=spec,
+                  join=True)
     other = decision_points(simulate("mall", 20, 1)[0])
     with pytest.raises(ConfigError, match="started on different data"):
         run_study(other, TuneSettings("gate", **FAST), 1, storage=spec, join=True)

@@ -163,6 +163,22 @@ _DATA_ATTR = "hibridge_data"
 _CODE_ATTR = "hibridge_code"
 
 
+#: The ``tune`` option that sets each key of :meth:`TuneSettings.identity`.
+_OPTION = {"model": "--model", "n_folds": "--folds", "unit": "--split", "seed": "--seed",
+           "max_epochs": "--max-epochs", "preset": "--preset", "base": "--params/--set",
+           "val_fraction": "the validation fraction"}
+
+
+def _setting(key: str, value: Any) -> str:
+    """A setting of a study as the user gave it (``--set n_members=1``, no --max-epochs)."""
+    if key == "base":
+        return ", ".join(f"{k}={v}" for k, v in sorted(dict(value).items())) if value \
+            else "none"
+    if key == "max_epochs" and value is None:
+        return "none (the model's default)"
+    return str(value) if isinstance(value, (int, float)) else repr(value)
+
+
 def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage | None,
                     study_name: str, join: bool, fingerprint: str, sampler_seed: int,
                     where: str) -> optuna.Study:
@@ -179,12 +195,12 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
         theirs = study.user_attrs.get(_IDENTITY_ATTR)
         mine = settings.identity()
         if theirs is not None and theirs != mine:
-            diff = ", ".join(f"{k}: study {theirs.get(k)!r} vs yours {mine.get(k)!r}"
-                             for k in sorted(set(mine) | set(theirs))
-                             if theirs.get(k) != mine.get(k))
+            keys = [k for k in sorted(set(mine) | set(theirs)) if theirs.get(k) != mine.get(k)]
+            diff = ", ".join(f"{_OPTION.get(k, k)}: study {_setting(k, theirs.get(k))} vs "
+                             f"yours {_setting(k, mine.get(k))}" for k in keys)
+            options = "/".join(dict.fromkeys(_OPTION.get(k, k) for k in keys))
             raise ConfigError(f"--join: study {study_name!r} was started with other settings "
-                              f"({diff}); use the same --model/--folds/--split/--seed/"
-                              "--max-epochs or another --study-name")
+                              f"({diff}); use the same {options} or another --study-name")
         if study.user_attrs.get(_DATA_ATTR) not in (None, fingerprint):
             raise ConfigError(f"--join: study {study_name!r} was started on different data; "
                               "every worker must tune on the same file")
