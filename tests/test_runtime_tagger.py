@@ -251,3 +251,54 @@ def test_gold_replay_of_spring_equals_predict(datasets_dir: Path,
     np.testing.assert_allclose(got, [float(r[p_col]) for r in rows], atol=2e-6)
     rules = replay(b, ds, RuleBasedPerception()).summary()
     assert rules["perception_leaf_act"] < 1.0
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027])
+def test_every_file_the_tagger_writes_has_the_normal_mode(tmp_path: Path, umask: int) -> None:
+    """0666 minus the umask, as a plain open() makes it (safetensors' own writer made the
+    weights 0600, unreadable to the group that reads tagger.json)."""
+    import os
+    import stat
+
+    old = os.umask(umask)
+    try:
+        d = tmp_path / "t"
+        train_tagger(simulated(8)).save(d)
+    finally:
+        os.umask(old)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in d.iterdir()}
+    from hibridge.runtime.tagger import TAGGER_FILE, TAGGER_WEIGHTS
+
+    assert modes == {TAGGER_FILE: 0o666 & ~umask, TAGGER_WEIGHTS: 0o666 & ~umask}
+    assert stat.S_IMODE(d.stat().st_mode) == 0o777 & ~umask
+
+
+def test_the_shared_atomic_writers_give_the_normal_mode(tmp_path: Path) -> None:
+    import os
+    import stat
+
+    from hibridge._atomic import (
+        atomic_directory,
+        atomic_open,
+        atomic_write_bytes,
+        atomic_write_text,
+        atomic_write_texts,
+    )
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "a")
+        atomic_write_bytes(tmp_path / "b.bin", b"b")
+        atomic_write_texts([(tmp_path / "c.csv", "c"), (tmp_path / "d.jsonl", "d")])
+        with atomic_open(tmp_path / "e.npz", "wb") as fh:
+            fh.write(b"e")
+        with atomic_directory(tmp_path / "bundle") as tmp:
+            (tmp / "model.json").write_text("{}")
+            atomic_write_bytes(tmp / "weights.safetensors", b"w")
+    finally:
+        os.umask(old)
+    files = {p.relative_to(tmp_path).as_posix(): stat.S_IMODE(p.stat().st_mode)
+             for p in tmp_path.rglob("*")}
+    assert files == {"a.txt": 0o644, "b.bin": 0o644, "c.csv": 0o644, "d.jsonl": 0o644,
+                     "e.npz": 0o644, "bundle": 0o755, "bundle/model.json": 0o644,
+                     "bundle/weights.safetensors": 0o644}

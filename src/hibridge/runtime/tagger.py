@@ -351,9 +351,9 @@ class Tagger:
 
     def save(self, directory: str | Path) -> None:
         """Write the tagger directory atomically (module docstring)."""
-        from safetensors.numpy import save_file
+        from safetensors.numpy import save as st_save
 
-        from hibridge._atomic import atomic_directory, atomic_write_text
+        from hibridge._atomic import atomic_directory, atomic_write_bytes, atomic_write_text
         from hibridge.models.persistence import sha256_file, sha256_json
 
         f = self.featuriser
@@ -381,7 +381,8 @@ class Tagger:
             raise BundleError(f"refusing to overwrite {d}: it is not empty and not a hibridge "
                               f"tagger directory; choose another output directory")
         with atomic_directory(d) as tmp:
-            save_file(arrays, str(tmp / TAGGER_WEIGHTS))
+            # the bytes through the shared writer: safetensors' save_file makes 0600 files
+            atomic_write_bytes(tmp / TAGGER_WEIGHTS, st_save(arrays))
             doc = {"format": f"{TAGGER_FORMAT_NAME}/{TAGGER_FORMAT_VERSION}", "config": config,
                    "config_sha256": sha256_json(config),
                    "files": {TAGGER_WEIGHTS: sha256_file(tmp / TAGGER_WEIGHTS)}}
