@@ -194,6 +194,22 @@ def test_train_tagger_cli_and_use_as_perception(tmp_path: Path,
     assert main(["train-tagger", str(data), "--out", str(out), "--folds", "1"]) == 1
 
 
+def test_train_tagger_refuses_more_folds_than_conversations(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]
+                                                            ) -> None:
+    data = tmp_path / "d.csv"
+    write_dataset(simulated(6), data)
+    out = tmp_path / "tg"
+    capsys.readouterr()
+    assert main(["train-tagger", str(data), "--out", str(out), "--folds", "50"]) == 1
+    err = " ".join(capsys.readouterr().err.split())
+    assert err == ("error: 6 conversations cannot fill 50 conversation-grouped folds: use "
+                   "fewer folds (--folds 6), or --folds 0 to train without cross-validation")
+    assert not out.exists()
+    with pytest.raises(DataError, match="cannot fill 7 conversation-grouped folds"):
+        cross_validate(simulated(6), {"rules": lambda tr: RuleBasedPerception()}, folds=7)
+
+
 def test_replay_with_a_tagger(tagger_dir: Path, tmp_path_factory: pytest.TempPathFactory
                               ) -> None:
     bundle: Any = trained_bundle(str(tmp_path_factory.getbasetemp() / "runtime_bundles"))

@@ -114,7 +114,7 @@ def train_tagger_cmd(
     data: Path = typer.Argument(..., help="Canonical conversation table with a text column."),
     out: Path = typer.Option(..., "--out", "-o", help="Output tagger directory."),
     folds: int = typer.Option(5, "--folds", help="Folds of the grouped cross-validation "
-                              "(0 = skip it)."),
+                              "(0 = skip it; at most the conversations in DATA)."),
     c: float = typer.Option(3.0, "--C", help="Inverse L2 regularisation of the logistic "
                             "regressions."),
     rule_features: bool = typer.Option(True, "--rule-features/--no-rule-features",
@@ -162,7 +162,7 @@ def train_tagger_cmd(
     tagger.report["source"] = str(data)
     if cv is not None:
         tagger.report["cross_validation"] = {
-            "folds": min(folds, len(ds)), "grouped_by": "conversation", "seed": seed,
+            "folds": folds, "grouped_by": "conversation", "seed": seed,
             **{name: {k: v for k, v in r.items() if k != "folds"} for name, r in cv.items()}}
     tagger.save(out)
     rep = tagger.report
@@ -170,7 +170,7 @@ def train_tagger_cmd(
                   f"({rep['addressee_turns']} with a known addressee), "
                   f"{rep['conversations']} conversations", highlight=False, soft_wrap=True)
     if cv is not None:
-        table = Table(title=f"grouped {min(folds, len(ds))}-fold cross-validation (mean (SD) "
+        table = Table(title=f"grouped {folds}-fold cross-validation (mean (SD) "
                             f"over folds)")
         for col in ("perception", "fine act", "leaf act", "addressee"):
             table.add_column(col, justify="left" if col == "perception" else "right")

@@ -523,7 +523,11 @@ def cross_validate(data: Dataset | Sequence[Conversation],
         raise ConfigError(f"--folds must be >= 2, got {folds}")
     if len(convs) < 2:
         raise DataError(f"grouped cross-validation needs >= 2 conversations, got {len(convs)}")
-    k = min(folds, len(convs))
+    if folds > len(convs):  # as evaluate and tune refuse it, not fewer folds in silence
+        raise DataError(f"{len(convs)} conversations cannot fill {folds} conversation-grouped "
+                        f"folds: use fewer folds (--folds {len(convs)}), or --folds 0 to "
+                        "train without cross-validation")
+    k = folds
     order = np.random.default_rng(seed).permutation(len(convs))
     parts = [order[i::k] for i in range(k)]
     per: dict[str, list[dict[str, float]]] = {name: [] for name in perceptions}
