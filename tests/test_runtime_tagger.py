@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +14,7 @@ from _helpers_runtime import SMALL_PARAMS, simulated, trained_bundle
 from hibridge.cli import main
 from hibridge.data.io import write_dataset
 from hibridge.data.schema import Turn
-from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.errors import BundleDamagedError, BundleError, ConfigError, DataError
 from hibridge.runtime.perception import Perception, RuleBasedPerception, perception_factory
 from hibridge.runtime.replay import replay
 from hibridge.runtime.tagger import (
@@ -141,7 +142,17 @@ def test_tampered_or_foreign_tagger_is_refused(tagger_dir: Path, tmp_path: Path)
     doc = json.loads((bad / "tagger.json").read_text())
     doc["config"]["act_classes"][0] = "Opinion"
     (bad / "tagger.json").write_text(json.dumps(doc))
-    with pytest.raises(BundleError, match="modified"):
+    remedy = (rf"; restore it from a copy, or train it again with `hibridge train-tagger DATA "
+              rf"--out {re.escape(str(bad))} --force`$")
+    with pytest.raises(BundleDamagedError, match=rf"^{re.escape(str(bad))} was modified: "
+                                                 rf"checksum mismatch for the config in "
+                                                 rf"tagger.json{remedy}"):
+        load_tagger(bad)
+    for f in tagger_dir.iterdir():  # a truncated weights file: the same remedy
+        (bad / f.name).write_bytes(f.read_bytes())
+    (bad / "weights.safetensors").write_bytes((bad / "weights.safetensors").read_bytes()[:-9])
+    with pytest.raises(BundleDamagedError, match=rf"checksum mismatch for "
+                                                 rf"weights.safetensors{remedy}"):
         load_tagger(bad)
     with pytest.raises(BundleError, match="does not exist"):
         load_tagger(tmp_path / "missing")

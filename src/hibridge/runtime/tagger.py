@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from hibridge.data.schema import Conversation, Dataset, Turn
-from hibridge.errors import BundleError, ConfigError, DataError
+from hibridge.errors import BundleDamagedError, BundleError, ConfigError, DataError
 from hibridge.runtime.perception import (
     Perceived,
     Perception,
@@ -395,6 +395,12 @@ def is_tagger_dir(path: str | Path) -> bool:
     return (Path(path) / TAGGER_FILE).is_file()
 
 
+def _retrain(d: Path) -> str:
+    """What to do about a damaged tagger ``d``."""
+    return (f"restore it from a copy, or train it again with `hibridge train-tagger DATA "
+            f"--out {d} --force`")
+
+
 def load_tagger(directory: str | Path) -> Tagger:
     """Load and verify a tagger directory (checksums, format, shapes)."""
     from safetensors.numpy import load_file
@@ -412,9 +418,12 @@ def load_tagger(directory: str | Path) -> Tagger:
                          f"with hibridge train-tagger DATA --out {d} --force")
     cfg = doc.get("config")
     if not isinstance(cfg, dict) or sha256_json(cfg) != doc.get("config_sha256"):
-        raise BundleError(f"{d} was modified: checksum mismatch for the config in "
-                          f"{TAGGER_FILE}")
-    verify_files(d, doc.get("files"))
+        raise BundleDamagedError(f"{d} was modified: checksum mismatch for the config in "
+                                 f"{TAGGER_FILE}; {_retrain(d)}")
+    try:
+        verify_files(d, doc.get("files"))
+    except BundleDamagedError as e:
+        raise BundleDamagedError(f"{e}; {_retrain(d)}") from None
     try:
         arrays = load_file(str(d / TAGGER_WEIGHTS))
         f = _Featuriser(TaggerConfig.from_dict(cfg["tagger"]))
@@ -426,13 +435,14 @@ def load_tagger(directory: str | Path) -> Tagger:
         addr = _Head(tuple(cfg["addressee_classes"]), arrays["addressee_coef"],
                      arrays["addressee_intercept"])
     except (KeyError, TypeError, ValueError) as e:
-        raise BundleError(f"{d} is damaged: {e}") from e
+        raise BundleDamagedError(f"{d} is damaged: {e}; {_retrain(d)}") from e
     width = len(f.word_vocab) + len(f.char_vocab) + len(f.context_vocab)
     if (f.word_idf.shape != (len(f.word_vocab),) or f.char_idf.shape != (len(f.char_vocab),)
             or act.coef.shape[1] != width or addr.coef.shape[1] != width
             or not set(act.classes) <= set(FINE_ACTS)
             or not set(addr.classes) <= set(ADDRESSEE_ROLES)):
-        raise BundleError(f"{d} is damaged: its arrays do not match its vocabularies")
+        raise BundleDamagedError(f"{d} is damaged: its arrays do not match its vocabularies; "
+                                 f"{_retrain(d)}")
     return Tagger(f, act, addr, dict(cfg.get("report") or {}), d)
 
 
