@@ -61,7 +61,10 @@ def test_shell_human_output_and_line_errors(det_bundle: Any, monkeypatch: pytest
     assert "line 5:" in err and "more than 3 people" in err
     # a line without text is refused by the manager's check, in its words
     rc, _, err = run(monkeypatch, capsys, "left:   \n", "shell", str(det_bundle.directory))
-    assert rc == 1 and "line 1: left: empty utterance" in err
+    assert rc == 1 and err.splitlines()[-2:] == [
+        "line 1: left: empty utterance",
+        "1 line of the script failed (line 1); the session went on without it, so the exit "
+        "status is 1"]
 
 
 def test_shell_and_serve_option_errors(det_bundle: Any, monkeypatch: pytest.MonkeyPatch,
@@ -192,7 +195,9 @@ def test_shell_refuses_a_line_that_is_not_utf8_and_goes_on(
         "line 1: byte 0xe9 at character 9 is not UTF-8; the line was ignored (type it again "
         "as UTF-8 text)",
         "line 2: byte 0xff at character 1 is not UTF-8; the line was ignored (type it again "
-        "as UTF-8 text)"]
+        "as UTF-8 text)",
+        "2 lines of the script failed (lines 1, 2); the session went on without them, so the "
+        "exit status is 1"]
     docs = [json.loads(line) for line in out.splitlines()]
     assert [(d["human"]["speaker"], d["human"]["text"]) for d in docs] == [("Pat", "café?")]
     conv = read_dataset(rec).conversations[0]

@@ -288,7 +288,9 @@ def test_shell_export_refuses_in_one_line_and_the_session_goes_on(
         f"{new} --force) or choose another file",
         "line 9: /export needs a file name, e.g. /export session.csv",
         f"line 10: {full}: cannot write the export (no space left on the device); nothing "
-        f"was written"]
+        f"was written",
+        "7 lines of the script failed (lines 2, 3, 4, 5, 7, 9, 10); the session went on "
+        "without them, so the exit status is 1"]
     assert data.read_text() == "precious\n"
     assert out.count(f"wrote {new} (") == 2  # line 6, and line 8 with --force
     assert not full.exists() and not decisions_path(full).exists()

@@ -333,7 +333,7 @@ def shell_cmd(
                       f"commands, /quit to end.")
         if session.explain_reason and explain:
             console.print(f"[dim]{escape(session.explain_reason)}[/]")
-    n_errors = 0
+    error_lines: list[int] = []
 
     def say(text: str) -> None:
         if as_json:
@@ -344,10 +344,10 @@ def shell_cmd(
             console.print(escape(text), highlight=False, soft_wrap=True)
 
     def fail(lineno: int, message: str) -> None:
-        nonlocal n_errors
         err_console.print(f"[red]line {lineno}:[/] {escape(message)}", highlight=False,
                           soft_wrap=True)
-        n_errors += 1
+        if lineno not in error_lines:
+            error_lines.append(lineno)
 
     def keep_record(lineno: int) -> None:
         """Rewrite the --record pair to equal the session (removed when it has no turns)."""
@@ -431,7 +431,12 @@ def shell_cmd(
         else:
             _render(out, console, announced)
         keep_record(lineno)
-    if n_errors and not interactive:
+    if error_lines and not interactive:  # a script's caller learns it from the status too
+        n = len(error_lines)
+        err_console.print(f"{n} line{'s' if n > 1 else ''} of the script failed (line"
+                          f"{'s' if n > 1 else ''} {', '.join(map(str, error_lines))}); the "
+                          f"session went on without {'them' if n > 1 else 'it'}, so the exit "
+                          f"status is 1", highlight=False, soft_wrap=True)
         raise typer.Exit(1)
 
 
