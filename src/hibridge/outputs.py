@@ -77,7 +77,7 @@ def check_output_file(path: str | os.PathLike[str], what: str = "output file",
     ``suffixes`` (lower case, with the dot) restricts the file type."""
     p, shown = _outside_system_dirs(path, what)
     if p.is_dir():
-        raise OutputError(f"{shown}: is a directory, but the {what} is a file; give a "
+        raise OutputError(f"{shown}: is a directory, and the {what} must be a file; give a "
                           "file name")
     if suffixes is not None and p.suffix.lower() not in suffixes:
         kind = p.suffix or "(no suffix)"
@@ -93,8 +93,8 @@ def check_output_dir(path: str | os.PathLike[str], what: str = "output directory
     under a regular file or a system directory, and its parent writable."""
     p, shown = _outside_system_dirs(path, what)
     if p.exists() and not p.is_dir():
-        raise OutputError(f"{shown}: is a file, but the {what} is a directory; give "
-                          "another path")
+        raise OutputError(f"{shown}: is a file, and the {what} must be a directory; give "
+                          "a directory path")
     parent = _nearest_existing(p.parent, shown)
     _probe(parent, shown)
     if p.is_dir():

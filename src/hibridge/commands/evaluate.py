@@ -58,8 +58,12 @@ def report(
     """
     from hibridge.evaluation.report import render_report, stale_code_note
     from hibridge.evaluation.results import load_results
-    from hibridge.outputs import check_output_dir
+    from hibridge.outputs import OutputError, check_output_dir
 
+    if directory.is_file():  # a table given for the results: say which command makes them
+        raise OutputError(f"{directory}: is a file; `hibridge report` re-renders a results "
+                          f"directory written by `hibridge evaluate` (e.g. `hibridge evaluate "
+                          f"{directory} --out results`, then `hibridge report results`)")
     check_output_dir(directory, "results directory")
     with progress_bars(enabled=not quiet) as cb:  # its errors (a damaged file) come first
         written = render_report(directory, progress=cb)
