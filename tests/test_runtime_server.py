@@ -70,6 +70,19 @@ def test_openapi_documents_bodies_and_responses(client: TestClient) -> None:
     assert "413" in post["responses"] and "p_speak" in schemas["DecisionOut"]["properties"]
     ev = spec["paths"]["/sessions/{sid}/events"]["post"]["requestBody"]
     assert "oneOf" in str(ev) or "discriminator" in str(spec["components"])
+    # every operation says what it is for; the socket, which OpenAPI cannot describe, is in
+    # the API's description with the close codes the server really sends
+    ops = {(m, path): op for path, item in spec["paths"].items() for m, op in item.items()}
+    assert len(ops) == 7 and all(len(op.get("description", "")) > 60 for op in ops.values())
+    desc = spec["info"]["description"]
+    assert "/sessions/{sid}/ws" in desc and '"type": "snapshot"' in desc
+    import inspect
+
+    from hibridge.runtime import server
+
+    code = inspect.getsource(server)
+    for close in ("4401", "4404", "4410", "4429"):
+        assert close in desc and code.count(close) >= 2, close
 
 
 def test_session_utterance_and_transcript(client: TestClient) -> None:

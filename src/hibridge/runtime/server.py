@@ -451,6 +451,32 @@ class VersionOut(BaseModel):
     explain_reason: str | None = None
 
 
+#: What ``/docs`` and ``/redoc`` say above the endpoints: how a conversation goes, and the
+#: socket, which OpenAPI cannot describe.
+API_DESCRIPTION = """Live group-robot dialogue management (HiBRIDGE): after every human turn the
+service decides whether the robot speaks, to whom (the group or one person) and with which dialogue
+act, with its uncertainty and, when the bundle has surrogates, an explanation.
+
+**A conversation:** `POST /sessions` (optionally with the participants and a scenario) returns the
+session's `id` (the `sid` below); send each human turn to `POST /sessions/{sid}/utterances` (or the
+timed speech-to-text stream to `POST /sessions/{sid}/events`); every reply holds the decision and,
+when the robot speaks, its utterance. `GET /sessions/{sid}` is the transcript and the decision
+history; `GET /sessions/{sid}/export` the session as a table `hibridge train` learns from. Sessions
+survive a restart of the server.
+
+**Errors** are `{"error": "..."}` with a sentence that says what was wrong; a refused request
+changes nothing in the session.
+
+**WebSocket** `/sessions/{sid}/ws`: first a `{"type": "snapshot", ...}` of the session, then a
+`{"type": "outcome", ...}` for every turn from any client (the body of the utterances reply); send
+`{"type": "utterance", "speaker": "left", "text": "hello"}` to add a turn. Problems arrive as
+`{"type": "error", "error": "..."}`; close codes 4401 (token), 4404 (no such session), 4410 (the
+session was evicted to make room), 4429 (too many sockets from this client).
+
+With a token (`hibridge serve --token`), send `Authorization: Bearer TOKEN` on every request
+(`?token=` for the page and its socket)."""
+
+
 _ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"model": ErrorOut} for code in (400, 401, 403, 404, 413, 415, 429, 502, 503)}
 
@@ -1573,9 +1599,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     database = db if isinstance(db, SessionDB) else SessionDB(db or "sqlite://")
     store = SessionStore(make, database, max_sessions=max_sessions,
                          max_per_client=max_sessions_per_client, ttl=session_ttl, clock=clock)
-    app = FastAPI(title="hibridge", version=__version__,
-                  description="Live group-robot dialogue management (HiBRIDGE). With a token, "
-                              "send `Authorization: Bearer TOKEN` on every request.",
+    app = FastAPI(title="hibridge", version=__version__, description=API_DESCRIPTION,
                   docs_url=None, redoc_url=None)  # served below, with the page's token
     app.state.store = store
     if token:
@@ -1654,6 +1678,9 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.get("/version", response_model=VersionOut)
     async def version() -> dict[str, Any]:
+        """The hibridge version, the bundle's model (name, structure, inference, classes),
+        the speak gate's threshold, the server's default participants, and whether
+        decisions come with explanations (and why not, when they do not)."""
         cfg = bundle.config
         return {"version": __version__, "model": {
             k: cfg.get(k) for k in ("model_name", "structure", "inference", "created",
@@ -1663,6 +1690,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.get("/health", response_model=HealthOut)
     async def health() -> dict[str, Any]:
+        """For a load balancer or a monitor: the live sessions, the session cap, the
+        per-client quota, the idle time after which a session expires, and the database."""
         n = await worker.call(store.__len__)  # the live ones: not those expired since
         return {"status": "ok", "sessions": n, "max_sessions": store.max_sessions,
                 "max_sessions_per_client": store.max_per_client,
@@ -1674,6 +1703,10 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.post("/sessions", status_code=201, response_model=SessionOut, responses=_ERRORS)
     async def new_session(request: Request, body: NewSessionIn | None = None) -> Response:
+        """Start a conversation. Without a body the participants are the server's
+        `--names`; `"participants": []` declares nobody (people join as they speak, up to
+        3); `scenario` picks the offline generator's phrasing. Returns the new session with
+        its `id`."""
         body = body or NewSessionIn()
         entry = await worker.call(store.create, _client(request), body.participants,
                                         body.scenario)
@@ -1682,6 +1715,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.get("/sessions/{sid}", response_model=SessionOut, responses=_ERRORS)
     async def get_session(sid: Annotated[str, Field(max_length=64)]) -> Response:
+        """The session: participants, transcript, the last decision and the decision
+        history. A 404 says whether the id never existed, expired or was evicted."""
         return _json(await worker.call(store.snapshot, sid))
 
     def _export(sid: str, fmt: str) -> dict[str, Any]:
@@ -1707,6 +1742,10 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     @app.post("/sessions/{sid}/utterances", response_model=OutcomeOut,
               response_model_exclude_unset=False, responses=_ERRORS)
     async def utterance(sid: str, body: UtteranceIn, request: Request) -> Response:
+        """One complete human turn (`speaker`, `text`, optional `start`/`end` in seconds).
+        The reply is what the robot does next: the decision (speak or not, to whom, which
+        act, the top choices, uncertainty, explanation) and, if it speaks, its utterance and
+        the robot's commands. The turn is checked first; a refused one changes nothing."""
         arrivals.leave(request.scope.get(_ARRIVAL))
         _, reply, version = await worker.step(sid, _utterance_step(body))
         await hub.publish(sid, version, reply.broadcast)
@@ -1714,6 +1753,10 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
 
     @app.post("/sessions/{sid}/events", response_model=EventsOut, responses=_ERRORS)
     async def events(sid: str, body: EventIn, request: Request) -> Response:
+        """The timed stream of a live speech pipeline: an `utterance` with `start`/`end`,
+        a voice `onset` (someone started speaking: the robot holds back), or a `tick` (the
+        time now, so the robot may take a free floor). The reply lists the outcomes the
+        event caused and `next_deadline`, when to send the next tick."""
         arrivals.leave(request.scope.get(_ARRIVAL))
         _, reply, version = await worker.step(sid, _event_step(body))
         await hub.publish(sid, version, reply.broadcast)
