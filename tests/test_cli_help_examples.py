@@ -92,3 +92,25 @@ def test_a_bare_group_prints_its_help_and_no_empty_error(argv: list[str],
     assert main(argv) == 2
     out, err = capsys.readouterr()
     assert "Usage: hibridge" in out and "error" not in err
+
+
+def test_the_command_list_gives_each_command_one_line(capsys: pytest.CaptureFixture[str],
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """`hibridge --help` lists every top-level command with its one-line summary, one line
+    each in a 100-column terminal (the docstrings' first paragraphs ran to 5 lines), and the
+    command's own --help still has the whole first paragraph."""
+    from hibridge.cli import SUMMARIES
+
+    top = {path for path in _commands() if " " not in path}
+    assert set(SUMMARIES) == top
+    monkeypatch.setenv("COLUMNS", "100")
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    listed = [line for line in out.splitlines() if line.startswith("│ ")
+              and line.split()[1] in top]
+    assert [line.split()[1] for line in listed] == list(SUMMARIES)
+    for line in listed:
+        name = line.split()[1]
+        assert line.strip("│ ").split(None, 1)[1].strip() == SUMMARIES[name]
+    assert main(["predict", "--help"]) == 0
+    assert "0 only for a single deterministic" in " ".join(capsys.readouterr().out.split())

@@ -53,8 +53,33 @@ def _root(
     """hibridge command line."""
 
 
+#: One line per command for `hibridge --help`'s list (each command's own --help has the whole
+#: text): the list is read to find a command, and the docstrings' first paragraphs run to 5
+#: lines.
+SUMMARIES: dict[str, str] = {
+    "validate": "Check a conversation table; list every problem as file:line: message.",
+    "stats": "Count a table's conversations, turns, robot turns, speak ratio and behaviours.",
+    "simulate": "Generate synthetic group-robot conversations from a built-in scenario.",
+    "features": "Write the 158 features of every decision point as a table.",
+    "train": "Train the speak gate and one behaviour model into a bundle directory.",
+    "predict": "Predict p(speak), the behaviour distribution and its uncertainty per point.",
+    "evaluate": "Run the paper's offline protocol (grouped k-fold CV, baselines, statistics).",
+    "report": "Re-render report.md, table.tex and the plots of a results directory.",
+    "surrogates": "Fit decision-tree surrogates to a bundle's decisions, with their fidelity.",
+    "explain": "Explain one decision: whom, what and why, in words (or the paper's format).",
+    "demo": "Run the whole offline pipeline on simulated data and print Table 1.",
+    "serve": "Serve a bundle over HTTP + WebSocket, with a live browser page.",
+    "shell": "Talk to a bundle in the terminal: type lines as `name: text`.",
+    "tune": "Tune one model's hyperparameters with Optuna, on one machine or many.",
+    "replay": "Replay conversations through the live session and compare with the data.",
+    "train-tagger": "Train the dialogue-act and addressee tagger that --perception DIR uses.",
+    "import": "Import a corpus (SPRING, AMI) into the canonical conversation table.",
+}
+
 for _name in COMMAND_MODULES:
     importlib.import_module(f"hibridge.commands.{_name}").register(app)
+for _info in [*app.registered_commands, *app.registered_groups]:
+    _info.short_help = SUMMARIES[str(_info.name)]  # a new command needs its line (tested)
 
 add_examples(app)
 
