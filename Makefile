@@ -25,7 +25,7 @@ demo: $(STAMP)
 # an item's id from its callspec, and schemathesis 4.32's items have none; their names differ).
 FUZZ := tests/test_service_fuzz.py
 test: $(STAMP)
-	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile --ignore=$(FUZZ)
+	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile --no-loadscope-reorder --ignore=$(FUZZ)
 	$(PY) -m pytest -q $(FUZZ)
 
 lint: $(STAMP)

@@ -116,3 +116,29 @@ def install_estimator_plugin(tmp_path, monkeypatch):  # noqa: ANN201 - a generat
     for m in modules:
         sys.modules.pop(m, None)
     E._plugin_points.cache_clear()  # the temporary package goes with the test
+
+
+#: Files that take longest (seconds on 2 busy cores, round 22's `--durations=0`): they start
+#: first, so that no worker is left running one of them alone at the end (xdist's own order,
+#: by the number of tests, sent the README tour and the demo last, one after the other on one
+#: worker: 4 min while the other worker idled). A file not listed keeps xdist's order (more
+#: tests first) after these; a stale figure only costs balance, never a test.
+LONGEST_FILES: dict[str, float] = {
+    "test_readme_tour.py": 139, "test_demo.py": 97, "test_cli_robustness.py": 97,
+    "test_evaluation_report.py": 68, "test_service_postgres.py": 63,
+    "test_evaluation_protocol.py": 60, "test_service_browser.py": 53,
+    "test_estimators_contract.py": 53, "test_explain_cli.py": 50, "test_tuning.py": 50,
+    "test_runtime_tagger.py": 44, "test_service_durable.py": 35,
+}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Longest files first (``LONGEST_FILES``), then by the number of tests, each file's
+    tests in their own order; ``make test`` runs xdist with ``--no-loadscope-reorder`` so
+    that it sends the files in this order. Deterministic, so every worker collects the same
+    list."""
+    by_file: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        by_file.setdefault(item.path.name, []).append(item)
+    order = sorted(by_file, key=lambda f: (-LONGEST_FILES.get(f, 0.0), -len(by_file[f])))
+    items[:] = [item for f in order for item in by_file[f]]
