@@ -927,7 +927,7 @@ def test_ctrl_c_on_a_parallel_evaluate_is_one_line_and_leaves_no_worker(sim_csv:
     import sys
 
     params = tmp_path / "p.yaml"
-    params.write_text("behaviour:\n  max_epochs: 300\ngate:\n  max_epochs: 100\n")
+    params.write_text("behaviour:\n  max_epochs: 100\ngate:\n  max_epochs: 40\n")
     cmd = [sys.executable, "-m", "hibridge.cli", "evaluate", str(sim_csv), "--out",
            str(tmp_path / "r"), "--structures", "flat", "--inference", "all", "--baselines",
            "prior", "--folds", "2", "--params", str(params), "--workers", "2"]
