@@ -136,7 +136,8 @@ def surrogates_cmd(
                       "ones whose decision goes through the tree's head; train: the real "
                       "points the trees were fitted on; "
                       + ("folds: the lowest and highest fold" if ss.folds > 1 else
-                         "fit/held: real points fitted / held out"))
+                         "fit/held: real points fitted / held out"),
+              title_justify="left", caption_justify="left")  # several lines: read, not centred
     for col in ("tree", "depth", "leaves", "held-out", "on path", "train", last):
         t.add_column(col, justify="left" if col == "tree" else "right", no_wrap=True)
     for name, r in ss.reports.items():
@@ -157,7 +158,8 @@ def surrogates_cmd(
                + (" (- = not measured at that depth)" if any(
                    c.startswith("-") for row in cells.values() for c in row) else "")
                + (". The fidelity above pools each fold's trees at the depth that fold chose, "
-                  "so it can differ from the starred column" if ss.folds > 1 else ""))
+                  "so it can differ from the starred column" if ss.folds > 1 else ""),
+               title_justify="left", caption_justify="left")
     dt.add_column("tree", no_wrap=True)
     for d in columns:
         dt.add_column(str(d), justify="right", no_wrap=True)

@@ -211,7 +211,7 @@ def predict_cmd(
         sys.stdout.flush()
         return
     n_cls = len(bundle.classes)
-    table = Table(title=f"{bundle.config['model_name']} on {data}")
+    table = Table(title=f"{bundle.config['model_name']} on {data}", title_justify="left")
     for col, kw in (("conversation", {"overflow": "fold"}), ("t", {"justify": "right"}),
                     ("p(speak)", {"justify": "right"}), ("true next", {"overflow": "fold"}),
                     ("top-3 behaviours", {"no_wrap": True}), ("H", {"justify": "right"}),

@@ -86,7 +86,7 @@ def replay_cmd(
         console.print(f"wrote {out}: {len(res.points)} decision points", highlight=False,
                       soft_wrap=True)
     table = Table(title=f"replay of {data} with {b.config.get('model_name')}, perception "
-                        f"{escape(name)}")
+                        f"{escape(name)}", title_justify="left")
     table.add_column("decision points")
     for col in ("n", "gate bal. acc", "Hit@1", "Hit@3", "Hit@5", "end-to-end"):
         table.add_column(col, justify="right")
@@ -171,7 +171,7 @@ def train_tagger_cmd(
                   f"{rep['conversations']} conversations", highlight=False, soft_wrap=True)
     if cv is not None:
         table = Table(title=f"grouped {folds}-fold cross-validation (mean (SD) "
-                            f"over folds)")
+                            f"over folds)", title_justify="left")
         for col in ("perception", "fine act", "leaf act", "addressee"):
             table.add_column(col, justify="left" if col == "perception" else "right")
         for name, r in cv.items():
