@@ -461,3 +461,19 @@ def test_onsets_waiting_for_their_words_count_towards_the_group_and_blank_words_
     with pytest.raises(DataError, match="empty utterance"):
         m.hear("left", "   ", 2.0, 2.5)
     assert (dict(m.turn_taking.talking), m.turn_taking.pending) == before
+
+
+def test_a_late_utterance_makes_the_robot_speak_at_the_clock_not_in_the_past(
+        det_bundle: Any) -> None:
+    """Speech-to-text delivered an utterance of 10-12 s when the clock was at 20 s: the
+    deadline the service gives is the clock itself (a tick at 14 s would be refused), and the
+    robot's reply starts at 20 s, when it can speak, not at 14 s in the transcript's past."""
+    m = manager(with_threshold(det_bundle, 0.0))
+    assert m.tick(20.0) == []
+    assert m.hear("left", "Where is the pharmacy?", 10.0, 12.0) == []
+    assert m.turn_taking.next_deadline() == 20.0
+    (o,) = m.tick(20.0)
+    assert o.decision is not None and o.robot is not None
+    assert o.robot.turn.start == 20.0 and o.robot.turn.end > 20.0
+    assert m.turn_taking.next_deadline() == o.robot.turn.end + m.turn_taking.robot_floor
+    assert [t.start for t in m.session.transcript] == [10.0, 20.0]

@@ -201,3 +201,22 @@ def test_a_complete_turn_closes_the_open_utterance_as_hear_would() -> None:
         [], Utterance("Pat", "Where are the toilets?", 20.0, 23.0))
     assert tt.complete(Utterance("Com", "ok", 30.0, 31.0)) == (
         [], Utterance("Com", "ok", 30.0, 31.0))
+
+
+def test_a_late_utterance_is_due_at_once_not_in_the_past() -> None:
+    """An utterance heard after the clock passed its silence window (speech-to-text late by
+    8 s): the next deadline is the clock itself, not 14 s, which a tick could no longer be;
+    a tick then closes the turn (its decision point stays the moment the silence ended)."""
+    tt = TurnTaker()
+    assert tt.tick(20.0) == []
+    assert tt.hear(Utterance("a", "where is the pharmacy?", 10.0, 12.0)) == []
+    assert tt.next_deadline() == 20.0  # 12 + 2 = 14 is behind the clock
+    (e,) = tt.tick(20.0)
+    assert isinstance(e, TurnEnded) and e.decide and e.at == 14.0
+    tt.robot_spoke(20.0, 22.0)
+    assert tt.next_deadline() == 25.0
+    # an onset heard late holds only until the clock, not until a time already passed
+    tt2 = TurnTaker()
+    tt2.tick(100.0)
+    tt2.speech_started("b", 50.0)
+    assert tt2.next_deadline() == 100.0

@@ -274,8 +274,11 @@ class DialogueManager:
             say(self.robot, g.text, g.addressee, d.leaf, self.utterance_id)
         finally:
             self._light(LISTENING)
-        start = at if at is not None else max(s.now(), s.transcript[-1].end
-                                              if s.transcript else 0.0)
+        clock = self.turn_taking.last_tick
+        if at is not None:  # the decision point; a late utterance's is behind the clock
+            start = at if clock is None else max(at, clock)  # the robot cannot speak earlier
+        else:
+            start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
         end = start + estimated_duration(g.text)
         # a human turn the robot cut into comes first in the transcript (observed, never
         # dropped); a human utterance heard after this decision point stays open

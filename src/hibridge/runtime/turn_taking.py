@@ -102,7 +102,9 @@ class TurnTaker:
         return "idle"
 
     def next_deadline(self) -> float | None:
-        """The time at which ``tick`` may next produce an event (None: only new input can)."""
+        """The time at which ``tick`` may next produce an event (None: only new input can);
+        never before the last tick: after a late utterance (heard after the clock passed its
+        silence window) that is the clock itself, so the caller ticks at once."""
         times: list[float] = []
         if self.talking:
             times.append(min(self.talking.values()) + self.onset_hold)
@@ -110,7 +112,9 @@ class TurnTaker:
             times.append(self.pending.end + self.end_of_turn)
         elif self.floor_until is not None:
             times.append(self.floor_until)
-        return min(times) if times else None
+        if not times:
+            return None
+        return min(times) if self.last_tick is None else max(min(times), self.last_tick)
 
     def speech_started(self, speaker: str, t: float) -> list[Event]:
         """A voice onset (VAD): holds the end-of-turn timer; inside the robot's window it means
