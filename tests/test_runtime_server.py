@@ -81,8 +81,24 @@ def test_openapi_documents_bodies_and_responses(client: TestClient) -> None:
     from hibridge.runtime import server
 
     code = inspect.getsource(server)
-    for close in ("4401", "4404", "4410", "4429"):
+    for close in ("4401", "4403", "4404", "4410", "4429"):
         assert close in desc and code.count(close) >= 2, close
+    # the status codes are those the server sends: never FastAPI's 422 (a 400 here), and
+    # the export's 409; the limits the server checks are in the schema
+    assert "422" not in json.dumps(spec["paths"]) and "HTTPValidationError" not in schemas
+    exp = spec["paths"]["/sessions/{sid}/export"]["get"]["responses"]
+    assert exp["200"]["content"]["application/json"]["schema"]["$ref"].endswith("/ExportOut")
+    assert "409" in exp and set(schemas["ExportOut"]["properties"]) == {
+        "conversation_id", "format", "table", "decisions"}
+    assert schemas["UtteranceIn"]["properties"]["text"]["maxLength"] == 2000
+    assert schemas["UtteranceIn"]["properties"]["speaker"]["maxLength"] == 64
+    participants = schemas["NewSessionIn"]["properties"]["participants"]
+    assert participants["uniqueItems"] is True  # (it applies to the list of the anyOf)
+    assert participants["anyOf"][0]["maxItems"] == 3
+    sid = client.post("/sessions", json={"participants": ["a"]}).json()["id"]
+    r = client.get(f"/sessions/{sid}/export?format=xml")
+    assert r.status_code == 400 and "'format'" in r.json()["error"]
+    assert client.get(f"/sessions/{sid}/export").status_code == 409
 
 
 def test_session_utterance_and_transcript(client: TestClient) -> None:
@@ -543,6 +559,27 @@ def test_an_evicted_session_tells_its_socket_and_closes_it(speaking_bundle: Any)
             ws.receive_json()
         assert closed.value.code == 4410
     assert c.get(f"/sessions/{sid}").status_code == 404
+
+
+def test_an_expired_session_tells_its_socket_and_closes_it(speaking_bundle: Any) -> None:
+    """A socket listening on a session that then sits idle past the TTL is told, as on
+    eviction, without sending anything first (it used to learn it only when it spoke)."""
+    from starlette.websockets import WebSocketDisconnect
+
+    now = [1000.0]
+    c = TestClient(create_app(speaking_bundle, names=["left"], session_ttl=60,
+                              clock=lambda: now[0], poll_interval=0.05))
+    sid = c.post("/sessions").json()["id"]
+    with c.websocket_connect(f"/sessions/{sid}/ws") as ws:
+        assert ws.receive_json()["type"] == "snapshot"
+        now[0] += 61
+        err = ws.receive_json()
+        assert err == {"type": "error", "error": f"session {sid!r} expired after 60 s idle; "
+                                                 "create a new one with POST /sessions"}
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+        assert closed.value.code == 4410
+    assert c.get(f"/sessions/{sid}").json()["error"] == err["error"]
 
 
 def test_a_socket_gets_the_steps_another_app_made_on_the_same_database(

@@ -1,8 +1,8 @@
 """HTTP + WebSocket service for live dialogue management (``hibridge serve``), Rasa-style.
 
 Endpoints (JSON; every body and response is a pydantic model, so ``/openapi.json`` and
-``/docs`` document them; errors are ``{"error": "..."}`` with 400 / 401 / 403 / 404 / 413 /
-415 / 429 / 503, and 502 when the robot failed: the step is not applied):
+``/docs`` document them; errors are ``{"error": "..."}`` with 400 / 401 / 403 / 404 / 409 /
+413 / 415 / 429 / 503, and 502 when the robot failed: the step is not applied):
 
 ==========================================  =====================================================
 ``GET  /``                                  the browser page (HTML, script inlined)
@@ -163,6 +163,27 @@ _DOCS_OFFLINE = {"redoc.standalone.js": (
      b'height=\'1\'/%3E"'),)}
 
 
+def _without_422(app: FastAPI) -> None:
+    """Leave FastAPI's automatic 422 out of the schema: every invalid request is a 400 (or
+    413) ``ErrorOut`` here, which each operation lists already."""
+    plain = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = plain()
+            for item in schema.get("paths", {}).values():
+                for op in item.values():
+                    op.get("responses", {}).pop("422", None)
+            kept = json.dumps(schema.get("paths", {}))
+            for name in ("HTTPValidationError", "ValidationError"):
+                if f"/{name}\"" not in kept:
+                    schema.get("components", {}).get("schemas", {}).pop(name, None)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
 def _declare_bearer(app: FastAPI) -> None:
     """Say in the schema that every operation needs ``Authorization: Bearer TOKEN`` (the
     guard checks it before routing, so the routes do not declare it themselves): the docs
@@ -249,10 +270,14 @@ def _clean(kind: str, limit: int, status_413: bool) -> Callable[[str], str]:
 
 
 Name = Annotated[str, AfterValidator(_clean("a name", MAX_NAME_CHARS, False)),
-                 Field(description="A participant's name.", examples=["left"])]
+                 Field(description=f"A participant's name (at most {MAX_NAME_CHARS} "
+                                   "characters).", examples=["left"],
+                       json_schema_extra={"maxLength": MAX_NAME_CHARS})]
 Text = Annotated[str, AfterValidator(_clean("what they said", MAX_TEXT_CHARS, True)),
-                 Field(description=f"What was said (at most {MAX_TEXT_CHARS} characters).",
-                       examples=["Where is the pharmacy?"])]
+                 Field(description=f"What was said (at most {MAX_TEXT_CHARS} characters; "
+                                   "longer is a 413).",
+                       examples=["Where is the pharmacy?"],
+                       json_schema_extra={"maxLength": MAX_TEXT_CHARS})]
 Seconds = Annotated[float, Strict(), Field(ge=0, le=MAX_TIME, allow_inf_nan=False,
                                  description="Seconds on the conversation's clock.")]
 
@@ -270,7 +295,7 @@ class NewSessionIn(_In):
     declared in advance."""
 
     participants: list[Name] | None = Field(
-        default=None, max_length=MAX_HUMANS,
+        default=None, max_length=MAX_HUMANS, json_schema_extra={"uniqueItems": True},
         description="The people in front of the robot, known in advance (at most "
                     f"{MAX_HUMANS}); others join as they speak. Missing: the server's "
                     "--names; [] : nobody declared in advance (not the --names).")
@@ -333,6 +358,17 @@ _SOCKET_MESSAGE = TypeAdapter(SocketUtterance)
 
 class ErrorOut(BaseModel):
     error: str
+
+
+class ExportOut(BaseModel):
+    conversation_id: str = Field(description="The session's id, the table's conversation.")
+    format: Literal["csv", "jsonl"]
+    table: str = Field(description="The canonical conversation table as CSV or JSONL text "
+                                   "(`hibridge validate` accepts it, `hibridge train` learns "
+                                   "from it).")
+    decisions: list[dict[str, Any]] = Field(description="The session's decisions, one object "
+                                                        "each, as the decisions file of "
+                                                        "`hibridge shell --record`.")
 
 
 class Ranked(BaseModel):
@@ -464,14 +500,20 @@ when the robot speaks, its utterance. `GET /sessions/{sid}` is the transcript an
 history; `GET /sessions/{sid}/export` the session as a table `hibridge train` learns from. Sessions
 survive a restart of the server.
 
-**Errors** are `{"error": "..."}` with a sentence that says what was wrong; a refused request
-changes nothing in the session.
+**Errors** are `{"error": "..."}` with a sentence that says what was wrong: 400 an invalid
+request, 401 a missing or wrong token, 404 a session that never existed, expired or was
+evicted (the message says which), 409 an export of a session without turns, 413 a body over
+the size limit or a text over 2000 characters, 415 a body that is not JSON, 403 a request from
+another origin or host, 429 a client over its quota, 502 the robot's adapter failed, 503 another
+replica is writing the session (retry). A refused request changes nothing in the session.
 
 **WebSocket** `/sessions/{sid}/ws`: first a `{"type": "snapshot", ...}` of the session, then a
 `{"type": "outcome", ...}` for every turn from any client (the body of the utterances reply); send
 `{"type": "utterance", "speaker": "left", "text": "hello"}` to add a turn. Problems arrive as
-`{"type": "error", "error": "..."}`; close codes 4401 (token), 4404 (no such session), 4410 (the
-session was evicted to make room), 4429 (too many sockets from this client).
+`{"type": "error", "error": "..."}`. Close codes: 4401 (token), 4403 (another origin), 4404 (no
+such session, with the reason: never existed, expired or evicted), 4410 (an open socket's
+session expired or was evicted; an error frame says which first), 4429 (too many sockets from
+this client).
 
 With a token (`hibridge serve --token`), send `Authorization: Bearer TOKEN` on every request
 (`?token=` for the page and its socket)."""
@@ -1251,12 +1293,20 @@ class _Hub:
                 heads = await self.worker.call(self.store.db.heads, sids)
             except Exception:  # noqa: BLE001 - the database is away for now: try again
                 continue
+            now = self.store.clock()
             for sid in sids:
                 sub = self.subs.get(sid)
                 if sub is None:
                     continue
                 if sid not in heads:
                     await self.close(sid, _GONE)
+                elif now - heads[sid][1] > self.store.ttl:  # idle too long: told as evicted
+                    try:  # ones are, not only once it sends something
+                        await self.worker.call(self.store.get, sid, heads[sid])
+                    except ApiError as e:
+                        await self.close(sid, e.message)
+                    except Exception:  # noqa: BLE001 - the database is away for now
+                        continue
                 elif heads[sid][0] > sub.sent:
                     async with sub.lock:
                         try:
@@ -1602,6 +1652,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     app = FastAPI(title="hibridge", version=__version__, description=API_DESCRIPTION,
                   docs_url=None, redoc_url=None)  # served below, with the page's token
     app.state.store = store
+    _without_422(app)
     if token:
         _declare_bearer(app)
     local = perception is None and generator is None and robot is None
@@ -1732,7 +1783,8 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                                                       for d in entry.decisions])
         return out.to_dict(fmt)
 
-    @app.get("/sessions/{sid}/export", responses=_ERRORS)
+    @app.get("/sessions/{sid}/export", response_model=ExportOut,
+             responses={**_ERRORS, 409: {"model": ErrorOut}})
     async def export(sid: Annotated[str, Field(max_length=64)],
                      format: Literal["csv", "jsonl"] = "csv") -> Response:
         """The session as a canonical conversation table (CSV or JSONL text that `hibridge
