@@ -504,6 +504,8 @@ def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
                              ("not json", "not valid JSON"),
                              ("[" * 50_000, "nested too deeply"),
                              ("[" * 100_000, "larger than 65536 bytes"),
+                             # 30,000 characters, 90,000 bytes: the limit is in bytes, as HTTP's
+                             ('"' + "\u20ac" * 30_000 + '"', "larger than 65536 bytes"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x\\ud800"}',
                               "not valid unicode"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x", '
@@ -1197,3 +1199,16 @@ def test_misty_utterance_ids_are_unique_in_a_session_across_rebuilds_and_restart
     other = c.post("/sessions").json()["id"]
     c.post(f"/sessions/{other}/utterances", json={"speaker": "left", "text": "Hi?"})
     assert spoken[-1] == (f"hibridge-{other}-1", 200)
+
+
+def test_a_close_reason_is_cut_at_a_word_within_the_frame_limit() -> None:
+    from hibridge.runtime.server import close_reason
+
+    assert close_reason("too many open sockets") == "too many open sockets"
+    long = ("session 'abc' was evicted to make room: the server keeps at most 2 sessions "
+            "(--max-sessions); create a new one with POST /sessions")
+    cut = close_reason(long)
+    assert len(cut.encode()) <= 123 and cut.endswith("; create a new one with...")
+    assert long.startswith(cut[:-3])
+    word = close_reason("é" * 200)  # no space: cut between characters, never inside one
+    assert word == "é" * 60 + "..." and len(word.encode()) == 123

@@ -163,6 +163,17 @@ _DOCS_OFFLINE = {"redoc.standalone.js": (
      b'height=\'1\'/%3E"'),)}
 
 
+def close_reason(message: str, limit: int = 123) -> str:
+    """``message`` as a WebSocket close reason (at most ``limit`` bytes of UTF-8, the frame's
+    limit): whole when it fits, else cut at a word and ended with "...", never inside a
+    word or a character."""
+    if len(message.encode()) <= limit:
+        return message
+    cut = message.encode()[:limit - 3].decode("utf-8", "ignore")
+    head = cut.rsplit(" ", 1)[0] if " " in cut else cut
+    return head.rstrip(" ,;:(") + "..."
+
+
 def _without_422(app: FastAPI) -> None:
     """Leave FastAPI's automatic 422 out of the schema: every invalid request is a 400 (or
     413) ``ErrorOut`` here, which each operation lists already."""
@@ -1444,7 +1455,7 @@ class _Guard:
             # accepted, then closed with the code and the reason: a refused handshake is a
             # bare HTTP 403 to the client, whatever the cause
             await send({"type": "websocket.accept"})
-            reason = message.encode()[:123].decode("utf-8", "ignore")  # a close frame's limit
+            reason = close_reason(message)
             await send({"type": "websocket.close", "code": ws_code, "reason": reason})
             return
         body = json.dumps({"error": message}).encode()
@@ -1823,8 +1834,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
             snapshot, version = await worker.call(store.snapshot_at, sid)
         except ApiError as e:
             await websocket.accept()
-            await websocket.close(code=4404, reason=e.message.encode()[:123].decode(
-                "utf-8", "ignore"))
+            await websocket.close(code=4404, reason=close_reason(e.message))
             return
         if sockets_by_client.get(client, 0) >= max_sockets_per_client:
             await websocket.accept()
@@ -1848,7 +1858,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                                 "\"text\": \"hello\"}")
                     continue
                 text = frame["text"]
-                if len(text) > max_body:
+                if len(text.encode("utf-8", "surrogatepass")) > max_body:  # bytes, as HTTP
                     await error(f"the message is larger than {max_body} bytes")
                     continue
                 try:
