@@ -108,6 +108,12 @@ def test_train_refuses_bad_out_before_training(sim_csv: Path, tmp_path: Path,
      "/sys/spring.csv: /sys is a system directory; write the output table elsewhere"),
     (["import", "spring", "{spring}", "--acts", "{acts}", "--out", "{tmp}/spring.txt"],
      "{tmp}/spring.txt: unsupported type '.txt' for the output table; use .csv or .jsonl"),
+    (["predict", "{bundle}", "{data}", "--out", "{tmp}/p.json"],
+     "{tmp}/p.json: unsupported type '.json' for the predictions table; use .csv"),
+    (["replay", "{bundle}", "{data}", "--out", "{tmp}/r.xlsx"],
+     "{tmp}/r.xlsx: unsupported type '.xlsx' for the replay table; use .csv"),
+    (["simulate", "--out", "{tmp}/ok.csv", "--truth", "{tmp}/truth.csv"],
+     "{tmp}/truth.csv: unsupported type '.csv' for the truth file; use .jsonl"),
 ])
 def test_every_writer_checks_its_output(argv: list[str], message: str, sim_csv: Path,
                                         bundle_dir: Path, tmp_path: Path,
@@ -946,3 +952,29 @@ def test_ctrl_c_on_a_parallel_evaluate_is_one_line_and_leaves_no_worker(sim_csv:
     assert err.strip().splitlines()[-1].startswith("error: interrupted. Outputs are written")
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert again.returncode == 0, again.stderr  # resumed from the checkpointed folds
+
+
+@pytest.mark.parametrize("command", ["predict", "replay"])
+@pytest.mark.parametrize("inside", ["bundle.json", "model/engine/member0/weights.safetensors",
+                                    "new.csv"])
+def test_an_output_inside_the_bundle_is_refused_and_the_bundle_kept(
+        command: str, inside: str, sim_csv: Path, bundle_dir: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """`predict B D --out B/bundle.json` wrote the predictions over the bundle's own file and
+    the bundle was lost; an output anywhere inside the bundle is refused before the work."""
+    import shutil
+
+    b = tmp_path / "b"
+    shutil.copytree(bundle_dir, b)
+    before = {p.relative_to(b): p.read_bytes() for p in b.rglob("*") if p.is_file()}
+    out = b / inside
+    if not out.name.endswith(".csv"):  # the suffix check comes first: make it pass
+        out = out.with_suffix(".csv")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("precious")
+        before[out.relative_to(b)] = b"precious"
+    assert main([command, str(b), str(sim_csv), "--out", str(out)]) == 1
+    assert _one_error_line(capsys.readouterr().err) == (
+        f"error: {out}: --out is inside the input BUNDLE ({b}); writing it would damage "
+        f"BUNDLE: give --out a path outside it")
+    assert {p.relative_to(b): p.read_bytes() for p in b.rglob("*") if p.is_file()} == before

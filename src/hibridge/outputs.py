@@ -142,13 +142,20 @@ def same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
 def check_distinct(outputs: Sequence[tuple[str, str | os.PathLike[str] | None]],
                    inputs: Sequence[tuple[str, str | os.PathLike[str] | None]] = ()) -> None:
     """Refuse (``OutputError``) an output that is one of the command's inputs or another of
-    its outputs: writing it would destroy the input (or one output would overwrite the other)
-    without a word. Items are ``(option or argument name, path)``; ``None`` paths are skipped."""
+    its outputs, or lies inside an input that is a directory (a bundle): writing it would
+    destroy the input (or one output would overwrite the other) without a word. Items are
+    ``(option or argument name, path)``; ``None`` paths are skipped."""
     seen: list[tuple[str, str | os.PathLike[str]]] = [(n, p) for n, p in inputs if p is not None]
     n_inputs = len(seen)
     for name, path in outputs:
         if path is None:
             continue
+        for other_name, other in seen[:n_inputs]:
+            if Path(other).is_dir() and Path(path).resolve().is_relative_to(
+                    Path(other).resolve()):
+                raise OutputError(f"{path}: {name} is inside the input {other_name} ({other}); "
+                                  f"writing it would damage {other_name}: give {name} a path "
+                                  f"outside it")
         for i, (other_name, other) in enumerate(seen):
             if same_path(path, other):
                 kind = "the input" if i < n_inputs else "also the output"

@@ -180,8 +180,8 @@ def predict_cmd(
     if out is not None:
         from hibridge.outputs import check_distinct
 
-        check_output_file(out, "predictions table")
-        check_distinct([("--out", out)], [("DATA", data)])
+        check_output_file(out, "predictions table", suffixes=(".csv",))
+        check_distinct([("--out", out)], [("DATA", data), ("BUNDLE", bundle_dir)])
     bundle = load_bundle(bundle_dir)
     robot = robot or bundle.config.get("training_data", {}).get("robot") or DEFAULT_ROBOT
     ds = read_dataset(data, robot=robot)

@@ -72,8 +72,8 @@ def replay_cmd(
     from hibridge.runtime.replay import replay
 
     if out is not None:  # before the replay, not after it
-        check_output_file(out, "replay table")
-        check_distinct([("--out", out)], [("DATA", data)])
+        check_output_file(out, "replay table", suffixes=(".csv",))
+        check_distinct([("--out", out)], [("DATA", data), ("BUNDLE", bundle_dir)])
     b = load_bundle(bundle_dir)
     robot = robot or (b.config.get("training_data") or {}).get("robot") or DEFAULT_ROBOT
     ds = read_dataset(data, robot=robot)

@@ -43,7 +43,7 @@ def simulate_cmd(
 
     check_output_file(out, "output table", suffixes=(".csv", ".jsonl"))
     if truth is not None:
-        check_output_file(truth, "truth file")
+        check_output_file(truth, "truth file", suffixes=(".jsonl",))
     check_distinct([("--out", out), ("--out's notes", meta_path(out)), ("--truth", truth)])
     with progress_bars() as cb:
         ds, rows = simulate(scenario, conversations, seed, progress=cb)
