@@ -114,3 +114,13 @@ def test_the_command_list_gives_each_command_one_line(capsys: pytest.CaptureFixt
         assert line.strip("│ ").split(None, 1)[1].strip() == SUMMARIES[name]
     assert main(["predict", "--help"]) == 0
     assert "0 only for a single deterministic" in " ".join(capsys.readouterr().out.split())
+
+
+def test_tune_examples_name_models_tune_accepts() -> None:
+    """Parsing cannot tell: `--model logreg` parsed, then tune refused it ("cannot tune")."""
+    from hibridge.tuning import TUNABLE_MODELS
+
+    for line in EXAMPLES["tune"]:
+        words = shlex.split(line)
+        flag = next(i for i, w in enumerate(words) if w in ("--model", "-m"))
+        assert words[flag + 1] in TUNABLE_MODELS, line

@@ -97,8 +97,7 @@ def test_train_refuses_bad_out_before_training(sim_csv: Path, tmp_path: Path,
      "/sys/best.yaml: /sys is a system directory; write the params file elsewhere"),
     (["report", "{tmp}/plain"],
      "{tmp}/plain: is a file; `hibridge report` re-renders a results directory written by "
-     "`hibridge evaluate` (e.g. `hibridge evaluate {tmp}/plain --out results`, then `hibridge "
-     "report results`)"),
+     "`hibridge evaluate`: give that directory"),
     (["simulate", "--out", "{tmp}/ok.csv", "--truth", "/proc/truth.jsonl"],
      "/proc/truth.jsonl: /proc is a system directory; write the truth file elsewhere"),
     (["import", "ami", "{ami}", "--out", "{tmp}/plain/ami.csv"],

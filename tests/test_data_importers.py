@@ -335,3 +335,15 @@ def test_spring_acts_csv_structure_errors_are_the_shared_readers(tmp_path: Path)
         with pytest.raises(DataError) as ei:
             import_spring(ddir, acts_csv)
         assert str(ei.value.problems[0]).startswith(f"{acts_csv}:{expected}"), data
+
+
+def test_spring_given_one_dialogue_file_names_the_directory_to_give(tmp_path: Path) -> None:
+    """The path exists: "dialogue directory not found" sent the user looking for it."""
+    ddir, acts = build_spring(tmp_path)
+    one = sorted(ddir.glob("*.txt"))[0]
+    with pytest.raises(DataError) as e:
+        import_spring(one, acts)
+    assert str(e.value) == (f"{one}: is a file; give the directory of the dialogue_NN.txt "
+                            f"files (its parent, {ddir}, if this is one of them)")
+    with pytest.raises(DataError, match="dialogue directory not found"):
+        import_spring(tmp_path / "nowhere", acts)

@@ -176,7 +176,7 @@ def test_report_without_predictions(tmp_path):
     assert "need predictions.npz" in (tmp_path / "report.md").read_text()
 
 
-def test_cli_report(results_dir, capsys):
+def test_cli_report(results_dir, capsys, tmp_path):
     from hibridge.cli import main
 
     assert main(["report", str(results_dir), "--quiet"]) == 0
@@ -185,6 +185,15 @@ def test_cli_report(results_dir, capsys):
     assert "folds are grouped by conversation (paper: by turn)" in out
     assert main(["report", str(results_dir / "missing")]) == 1
     assert "no such results directory" in capsys.readouterr().err
+    # a file of the results, or the conversation table: which command is meant
+    assert main(["report", str(results_dir / "report.md")]) == 1
+    assert capsys.readouterr().err.strip().endswith(
+        f"did you mean `hibridge report {results_dir}`?")
+    table = tmp_path / "data.csv"
+    table.write_text("conversation_id\n")
+    assert main(["report", str(table)]) == 1
+    assert f"(e.g. `hibridge evaluate {table} --out results`, then `hibridge report results`)" \
+        in " ".join(capsys.readouterr().err.split())
 
 
 def test_best_models_lower_is_better_and_ties():

@@ -95,8 +95,16 @@ def test_too_small_data_errors_name_the_counts():
     labels = np.array([0, -1, 1, -1] * 3)
     groups = np.repeat(["a", "b", "c"], 4)
     with pytest.raises(DataError, match="3 conversations \\(3 with a robot behaviour label\\) "
-                                        "cannot fill 10 conversation-grouped folds"):
+                                        "cannot fill 10 conversation-grouped folds: use fewer "
+                                        "folds \\(--folds 3\\) or --split turn$"):
         stratified_folds(labels, groups, n_folds=10)
+    # one conversation: no number of folds would do (the least is 2), so none is offered
+    with pytest.raises(DataError, match="1 conversation \\(1 with a robot behaviour label\\) "
+                                        "cannot fill 2 conversation-grouped folds: "
+                                        "conversation-grouped folds need at least 2 "
+                                        "conversations with a robot behaviour: give more "
+                                        "data, or --split turn$"):
+        stratified_folds(labels[:4], groups[:4], n_folds=2)
     with pytest.raises(DataError, match="6 decision points have a behaviour label, fewer than "
                                         "the 10 folds"):
         stratified_folds(labels, n_folds=10, unit="turn")

@@ -43,7 +43,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
               "hibridge shell bundle/ --perception tagger/ --record session.csv"),
     "tune": ("hibridge tune data.csv --model flat-bayesian --trials 75 --out best.yaml",
              "hibridge tune data.csv --model gate --trials 20 --max-epochs 50 --out g.yaml",
-             "hibridge tune data.csv --model logreg --trials 10 --set C=0.3 --out lr.yaml",
+             "hibridge tune d.csv -m flat-deterministic --set n_members=2 --out f.yaml",
              "hibridge tune d.csv -m gate --workers 2 --storage journal:s.log --out b.yaml"),
     "replay": ("hibridge replay bundle/ data.csv --perception rules --out replay.csv",
                "hibridge replay bundle/ data.csv --conversation c1 --perception tagger/"),

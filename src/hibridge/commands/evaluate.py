@@ -60,10 +60,17 @@ def report(
     from hibridge.evaluation.results import load_results
     from hibridge.outputs import OutputError, check_output_dir
 
-    if directory.is_file():  # a table given for the results: say which command makes them
-        raise OutputError(f"{directory}: is a file; `hibridge report` re-renders a results "
-                          f"directory written by `hibridge evaluate` (e.g. `hibridge evaluate "
-                          f"{directory} --out results`, then `hibridge report results`)")
+    if directory.is_file():  # say which directory is meant, or which command makes one
+        what = ("`hibridge report` re-renders a results directory written by `hibridge "
+                "evaluate`")
+        if (directory.parent / "results.json").is_file():
+            hint = f"; did you mean `hibridge report {directory.parent}`?"
+        elif directory.suffix.lower() in (".csv", ".jsonl"):  # a conversation table
+            hint = (f" (e.g. `hibridge evaluate {directory} --out results`, then `hibridge "
+                    f"report results`)")
+        else:
+            hint = ": give that directory"
+        raise OutputError(f"{directory}: is a file; {what}{hint}")
     check_output_dir(directory, "results directory")
     with progress_bars(enabled=not quiet) as cb:  # its errors (a damaged file) come first
         written = render_report(directory, progress=cb)

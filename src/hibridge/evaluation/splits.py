@@ -105,10 +105,14 @@ def stratified_folds(
             n_groups = int(codes.max()) + 1 if n else 0
             labelled_groups = np.unique(codes[s != NO_BEHAVIOUR]).size
             if n_groups < n_folds or labelled_groups < n_folds:
+                fit = min(n_groups, labelled_groups)
+                remedy = (f"use fewer folds (--folds {fit}) or --split turn" if fit >= 2 else
+                          "conversation-grouped folds need at least 2 conversations with a "
+                          "robot behaviour: give more data, or --split turn")
                 raise DataError(
-                    f"{n_groups} conversations ({labelled_groups} with a robot behaviour "
-                    f"label) cannot fill {n_folds} conversation-grouped folds: use fewer folds "
-                    f"(--folds {max(2, min(n_groups, labelled_groups))}) or --split turn")
+                    f"{n_groups} conversation{'' if n_groups == 1 else 's'} "
+                    f"({labelled_groups} with a robot behaviour label) cannot fill {n_folds} "
+                    f"conversation-grouped folds: {remedy}")
             splitter = StratifiedGroupKFold(n_splits=n_folds, shuffle=True, random_state=seed)
             raw = list(splitter.split(idx, s, codes))
     folds = [(np.sort(tr).astype(np.int64), np.sort(te).astype(np.int64)) for tr, te in raw]

@@ -142,6 +142,10 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
     if words_per_second <= 0 or min_duration < 0:
         raise DataError("words_per_second must be > 0 and min_duration >= 0")
     ddir = Path(dialogue_dir)
+    if ddir.is_file():  # one dialogue given for the corpus
+        raise DataError(Problem(str(ddir), None, "is a file; give the directory of the "
+                                                 "dialogue_NN.txt files (its parent, "
+                                                 f"{ddir.parent}, if this is one of them)"))
     if not ddir.is_dir():
         raise DataError(Problem(str(ddir), None, "dialogue directory not found"))
     files = sorted(ddir.glob("*.txt"))
