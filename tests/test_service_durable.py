@@ -113,6 +113,13 @@ def test_serve_refuses_unsafe_settings(det_bundle: Any, capsys: pytest.CaptureFi
     err = " ".join(capsys.readouterr().err.split())
     assert rc == 1 and "--host 0.0.0.0 exposes the service beyond this machine" in err
     assert "serving" not in err
+    # an address that cannot be one is said to be that, not that it lacks a token
+    rc = main(["serve", str(det_bundle.directory), "--host", "999.1.1.1", "--db",
+               str(tmp_path / "s.sqlite")])
+    err = " ".join(capsys.readouterr().err.split())
+    assert rc == 1 and err == ("error: --host 999.1.1.1 is not an IP address; give one of this "
+                               "machine's addresses (127.0.0.1 for this machine only, 0.0.0.0 "
+                               "for every interface) or a host name")
     rc = main(["serve", str(det_bundle.directory), "--db", "mysql+nodriver://x/y"])
     err = " ".join(capsys.readouterr().err.split())
     assert rc == 1 and "--db mysql+nodriver://x/y" in err and "serving" not in err

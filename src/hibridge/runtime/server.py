@@ -56,6 +56,7 @@ import hmac
 import inspect
 import ipaddress
 import json
+import re
 import sys
 import threading
 import time
@@ -1429,7 +1430,16 @@ def loopback_hosts(host: str, origins: Sequence[str] = ()) -> list[str]:
 
 def check_exposure(host: str, token: str | None) -> None:
     """Refuse to listen beyond loopback without a token (anyone on the network could drive the
-    robot and read every conversation)."""
+    robot and read every conversation). An address that cannot be one (``999.1.1.1``,
+    ``1.2.3``) is refused first, for what it is, without a lookup."""
+    bare = host.strip("[]")
+    if re.fullmatch(r"[\d.]+|[\da-fA-F:.]*:[\da-fA-F:.]*", bare):  # written as an address
+        try:
+            ipaddress.ip_address(bare)
+        except ValueError:
+            raise ConfigError(f"--host {host} is not an IP address; give one of this "
+                              f"machine's addresses (127.0.0.1 for this machine only, 0.0.0.0 "
+                              f"for every interface) or a host name") from None
     if not _is_loopback(host) and not token:
         raise ConfigError(f"--host {host} exposes the service beyond this machine; give a "
                           f"token with --token or HIBRIDGE_TOKEN (clients then send "
