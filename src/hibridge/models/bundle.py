@@ -44,6 +44,7 @@ from hibridge.models.persistence import (
     atomic_directory,
     check_format,
     read_json,
+    retrain_remedy,
     sha256_file,
     sha256_json,
 )
@@ -232,8 +233,7 @@ def _load_v1(d: Path, cfg: Mapping[str, Any]) -> tuple[Any, Any]:
 
 def _restore(d: Path) -> str:
     """What to do about a damaged bundle ``d``."""
-    return (f"restore the bundle from a copy, or train it again with `hibridge train DATA "
-            f"--out {d} --force` (and the options it was trained with)")
+    return retrain_remedy(d, "train", "the bundle", " (and the options it was trained with)")
 
 
 def load_bundle(directory: str | Path) -> Bundle:

@@ -269,6 +269,13 @@ def read_json(path: Path, what: str) -> dict[str, Any]:
     return doc
 
 
+def retrain_remedy(directory: Path, command: str, what: str = "it", tail: str = "") -> str:
+    """What to do about a damaged saved model (a bundle, a tagger): restore it, or train it
+    again into the same directory with ``hibridge COMMAND``."""
+    return (f"restore {what} from a copy, or train it again with `hibridge {command} DATA "
+            f"--out {directory} --force`{tail}")
+
+
 def verify_files(directory: Path, files: Any) -> None:
     """Every listed file is inside ``directory``, exists and has its recorded SHA-256 (a
     forged list naming ``../..`` would otherwise have files elsewhere read and hashed)."""

@@ -397,8 +397,9 @@ def is_tagger_dir(path: str | Path) -> bool:
 
 def _retrain(d: Path) -> str:
     """What to do about a damaged tagger ``d``."""
-    return (f"restore it from a copy, or train it again with `hibridge train-tagger DATA "
-            f"--out {d} --force`")
+    from hibridge.models.persistence import retrain_remedy
+
+    return retrain_remedy(d, "train-tagger")
 
 
 def load_tagger(directory: str | Path) -> Tagger:
