@@ -778,6 +778,10 @@ class SessionStore:
         restore_manager_state(m, stored.turn_taking)
         return _Entry(stored.id, stored.client, m, stored.version, stored.decisions)
 
+    def expired(self, last_used: float, now: float | None = None) -> bool:
+        """Whether a session last used at ``last_used`` has been idle longer than the TTL."""
+        return (self.clock() if now is None else now) - last_used > self.ttl
+
     def get(self, sid: str, head: Any = _NO_HEAD) -> _Entry:
         """The live session, rebuilt from the database when memory is stale or empty.
         ``head``: its ``SessionDB.head`` when the caller read it already (None: absent;
@@ -791,7 +795,7 @@ class SessionStore:
                            f"no session {sid!r}; create one with POST /sessions")
         version, last_used = head
         now = self.clock()
-        if now - last_used > self.ttl:
+        if self.expired(last_used, now):
             self.db.delete(sid, "expired", now)
             self._forget(sid)
             raise ApiError(404, self.gone_message(sid, "expired"))
@@ -1305,15 +1309,16 @@ class _Hub:
                 heads = await self.worker.call(self.store.db.heads, sids)
             except Exception:  # noqa: BLE001 - the database is away for now: try again
                 continue
-            now = self.store.clock()
             for sid in sids:
                 sub = self.subs.get(sid)
                 if sub is None:
                     continue
                 if sid not in heads:
                     await self.close(sid, _GONE)
-                elif now - heads[sid][1] > self.store.ttl:  # idle too long: told as evicted
-                    try:  # ones are, not only once it sends something
+                elif self.store.expired(heads[sid][1]):
+                    # told now, as an evicted session's sockets are, not when it next sends:
+                    # get expires it (the database too) and says why
+                    try:
                         await self.worker.call(self.store.get, sid, heads[sid])
                     except ApiError as e:
                         await self.close(sid, e.message)
@@ -1868,7 +1873,10 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
                                 "\"text\": \"hello\"}")
                     continue
                 text = frame["text"]
-                if len(text.encode("utf-8", "surrogatepass")) > max_body:  # bytes, as HTTP
+                # bytes, as HTTP counts them (a character is at most 4 of them: most messages
+                # are not encoded to tell)
+                if len(text) * 4 > max_body and \
+                        len(text.encode("utf-8", "surrogatepass")) > max_body:
                     await error(f"the message is larger than {max_body} bytes")
                     continue
                 try:
