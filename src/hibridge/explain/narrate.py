@@ -547,30 +547,32 @@ def feature_label(name: str, names: Mapping[str, str] | None = None) -> str:
     if fam == "present":
         n = _turns_ago(int(args[0]))
         return f"at least {_NUMBER_WORDS[n - 1]} turn{'s' if n > 1 else ''} so far"
-    if fam == "duration":
-        return f"length of {_turn_ref(int(args[0]))}"
-    if fam == "silence":
-        return f"pause before {_turn_ref(int(args[0]))}"
-    if fam == "share_spoken":
-        return f"{own(args[0])} share of the speaking time"
-    if fam == "share_addressed":
-        return f"{own(args[0])} share of the time anyone was spoken to"
-    if fam == "in_degree":
-        return f"time {who(args[0])} was spoken to in all"
-    if fam == "out_degree":
-        return f"time {who(args[0])} spoke in all"
-    if fam == "time_edge":
-        return f"time {who(args[0])} spoke to {who(args[1])}"
     if fam == "human_share":
         rank = ("most", "second most", "third most")[_RANKS[args[0]]]
         return f"share of the speaking time of the person who spoke {rank}"
-    return {
-        "humans_spoken": "people who have spoken",
-        "human_spread": "gap between the most and the least active person",
-        "seconds_spoken": "time everyone has spoken in all",
-        "last_turn_share": "last turn's share of all the speaking time",
-        "last_turn_vs_recent": "length of the last turn against the recent turns' mean",
-    }.get(fam, name)
+    if fam not in _QUANTITY_LABELS:
+        return name
+    template, roles = _QUANTITY_LABELS[fam]
+    shown = {"turn": lambda a: _turn_ref(int(a)), "who": who, "own": own}
+    return template.format(*(shown[r](a) for r, a in zip(roles, args, strict=False)))
+
+
+#: The label of each quantity family: a template and what each argument of the feature's
+#: name is in it (a window position as "the last turn", a slot as a person, or their own).
+_QUANTITY_LABELS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "duration": ("length of {}", ("turn",)),
+    "silence": ("pause before {}", ("turn",)),
+    "share_spoken": ("{} share of the speaking time", ("own",)),
+    "share_addressed": ("{} share of the time anyone was spoken to", ("own",)),
+    "in_degree": ("time {} was spoken to in all", ("who",)),
+    "out_degree": ("time {} spoke in all", ("who",)),
+    "time_edge": ("time {} spoke to {}", ("who", "who")),
+    "humans_spoken": ("people who have spoken", ()),
+    "human_spread": ("gap between the most and the least active person", ()),
+    "seconds_spoken": ("time everyone has spoken in all", ()),
+    "last_turn_share": ("last turn's share of all the speaking time", ()),
+    "last_turn_vs_recent": ("length of the last turn against the recent turns' mean", ()),
+}
 
 
 # --------------------------------------------------------------------------------------
