@@ -142,18 +142,8 @@ class TreeModel:
                          n_real=None if self.n_real is None else self.n_real[idx].copy())
 
     def node_counts(self, X: np.ndarray) -> np.ndarray:
-        """(n_nodes,) how many rows of ``X`` reach each node (routed as :meth:`apply`)."""
-        Xf = self._as_float32(self.inputs(np.atleast_2d(X)))
-        out = np.zeros(self.n_nodes, dtype=np.int64)
-        node = np.zeros(len(Xf), dtype=np.int64)
-        rows = np.arange(len(Xf))
-        while len(rows):
-            np.add.at(out, node[rows], 1)
-            rows = rows[self.feature[node[rows]] >= 0]
-            cur = node[rows]
-            go_left = Xf[rows, self.feature[cur]] <= self.threshold[cur]
-            node[rows] = np.where(go_left, self.children_left[cur], self.children_right[cur])
-        return out
+        """(n_nodes,) how many rows of ``X`` reach each node (:meth:`decision_path`)."""
+        return self.decision_path(X).sum(axis=0)
 
     def with_real_counts(self, X_real: np.ndarray) -> TreeModel:
         """This tree knowing how many of its fitting points at each node are real: ``X_real``
@@ -227,11 +217,18 @@ class TreeModel:
         return out
 
     def decision_path(self, X: np.ndarray) -> np.ndarray:
-        """Dense (n, n_nodes) 0/1 indicator of visited nodes, like sklearn's ``decision_path``."""
-        X = np.atleast_2d(X)
-        out = np.zeros((len(X), self.n_nodes), dtype=np.int64)
-        for i, row in enumerate(X):
-            out[i, self.node_path(row)] = 1
+        """Dense (n, n_nodes) 0/1 indicator of visited nodes, like sklearn's ``decision_path``
+        (every row routed at once, as :meth:`apply` routes them)."""
+        Xf = self._as_float32(self.inputs(np.atleast_2d(X)))
+        out = np.zeros((len(Xf), self.n_nodes), dtype=np.int64)
+        node = np.zeros(len(Xf), dtype=np.int64)
+        rows = np.arange(len(Xf))
+        while len(rows):
+            out[rows, node[rows]] = 1
+            rows = rows[self.feature[node[rows]] >= 0]
+            cur = node[rows]
+            go_left = Xf[rows, self.feature[cur]] <= self.threshold[cur]
+            node[rows] = np.where(go_left, self.children_left[cur], self.children_right[cur])
         return out
 
     # -- persistence as plain arrays --------------------------------------------------------
