@@ -164,15 +164,20 @@ _DOCS_OFFLINE = {"redoc.standalone.js": (
      b'height=\'1\'/%3E"'),)}
 
 
-def close_reason(message: str, limit: int = 123) -> str:
-    """``message`` as a WebSocket close reason (at most ``limit`` bytes of UTF-8, the frame's
-    limit): whole when it fits, else cut at a word and ended with "...", never inside a
-    word or a character."""
-    if len(message.encode()) <= limit:
-        return message
-    cut = message.encode()[:limit - 3].decode("utf-8", "ignore")
+def cut_at_word(text: str, limit: int, tail: str = "...") -> str:
+    """``text`` in at most ``limit`` bytes of UTF-8: whole when it fits, else cut at a word
+    and ended with ``tail``, never inside a word or a character (a word longer than the
+    limit is cut between characters)."""
+    if len(text.encode()) <= limit:
+        return text
+    cut = text.encode()[:limit - len(tail.encode())].decode("utf-8", "ignore")
     head = cut.rsplit(" ", 1)[0] if " " in cut else cut
-    return head.rstrip(" ,;:(") + "..."
+    return head.rstrip(" ,;:(") + tail
+
+
+def close_reason(message: str) -> str:
+    """``message`` as a WebSocket close reason: at most 123 bytes, a close frame's limit."""
+    return cut_at_word(message, 123)
 
 
 def _without_422(app: FastAPI) -> None:
@@ -663,8 +668,7 @@ def _json_problem(e: BaseException, what: str) -> str:
     if isinstance(e, ValueError) and "integer string conversion" in text:
         return (f"a number in the {what} has too many digits (at most "
                 f"{sys.get_int_max_str_digits()})")
-    if len(text) > 120:  # at a word boundary
-        text = text[:120].rsplit(" ", 1)[0].rstrip(",;:") + " ..."
+    text = cut_at_word(text, 124, " ...")
     return f"the {what} is not valid JSON ({text})" if text else f"the {what} is not valid JSON"
 
 
