@@ -296,6 +296,8 @@ def _check_inner_progress(events: list[tuple[str, int, int]]) -> None:
     for fold in (1, 2):  # every trial of both folds' inner studies, passed on to the caller
         label = f"fold {fold} flat-deterministic: tuning trials"
         assert [(d, n) for t, d, n in events if t == label] == [(0, 2), (1, 2), (2, 2)]
+        label = f"fold {fold} flat-deterministic: tuning folds of this trial"  # 2 inner folds
+        assert [(d, n) for t, d, n in events if t == label] == [(0, 2), (1, 2), (2, 2)] * 2
     assert events[-1] == ("protocol", 4, 4)
     assert not any(t.startswith("fold") and "prior: tuning" in t for t, _, _ in events)
 

@@ -23,6 +23,7 @@ from hibridge.models.params import default_params, load_params, resolve_params
 from hibridge.simulation import simulate
 from hibridge.taxonomy import split_model_name
 from hibridge.tuning import (
+    FOLDS_TASK,
     TUNABLE_MODELS,
     TuneSettings,
     check_storage,
@@ -172,13 +173,17 @@ def test_same_seed_same_trials(sim):
 def test_each_fold_is_reported_and_the_pruner_can_stop_a_trial(sim):
     _, dp = sim
     settings = TuneSettings("gate", n_folds=3, max_epochs=2)
+    events: list[tuple[str, int, int]] = []
     study = optuna.create_study(direction="maximize",
                                 pruner=optuna.pruners.ThresholdPruner(lower=1.5))
-    study.optimize(make_objective(tuning_data(dp, settings), settings), n_trials=1)
-    (t,) = study.trials
-    assert t.state == optuna.trial.TrialState.PRUNED
+    study.optimize(make_objective(tuning_data(dp, settings), settings,
+                                  lambda *e: events.append(e)), n_trials=2)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.PRUNED] * 2
+    t = study.trials[0]
     assert list(t.intermediate_values) == [0]  # stopped after the first fold
     assert t.intermediate_values[0] == t.user_attrs["fold_scores"][0]
+    # the running trial's folds are progress too, starting again at 0 with each trial
+    assert events == [(FOLDS_TASK, 0, 3), (FOLDS_TASK, 1, 3)] * 2
 
     study = optuna.create_study(direction="maximize")
     study.optimize(make_objective(tuning_data(dp, settings), settings), n_trials=1)

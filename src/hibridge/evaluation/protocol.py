@@ -215,10 +215,10 @@ def _inner_progress(task: _Task) -> ProgressCallback | None:
     sink = task.progress
     if sink is None:
         return None
-    label = f"fold {task.fold + 1} {task.model}: tuning trials"
+    prefix = f"fold {task.fold + 1} {task.model}: tuning"  # + "trials" or the trial's folds
     if hasattr(sink, "put"):
-        return lambda _task, done, total: sink.put((label, done, total))
-    return lambda _task, done, total: sink(label, done, total)
+        return lambda inner, done, total: sink.put((f"{prefix} {inner}", done, total))
+    return lambda inner, done, total: sink(f"{prefix} {inner}", done, total)
 
 
 def _drain(queue: Any, report: ProgressCallback) -> None:

@@ -83,15 +83,24 @@ def metric_name(model: str) -> str:
         else "Hit@1"
 
 
-def make_objective(data: TuningData, settings: TuneSettings) -> Callable[[optuna.Trial], float]:
+#: The progress task of the running trial's folds (one trial of 10 folds can take minutes).
+FOLDS_TASK = "folds of this trial"
+
+
+def make_objective(data: TuningData, settings: TuneSettings,
+                   progress: ProgressCallback | None = None) -> Callable[[optuna.Trial], float]:
     """The Optuna objective: mean metric over the folds, reported after each fold so the
-    pruner can stop a trial early."""
+    pruner can stop a trial early (and to ``progress`` as :data:`FOLDS_TASK`, restarting at 0
+    with each trial)."""
+    report = progress or (lambda task, done, total: None)
 
     def objective(trial: optuna.Trial) -> float:
         params = suggest_params(trial, settings.model)
         scores: list[float] = []
+        report(FOLDS_TASK, 0, len(data.folds))
         for k in range(len(data.folds)):
             s = fold_score(data, settings, k, params)
+            report(FOLDS_TASK, k + 1, len(data.folds))
             scores.append(s if math.isfinite(s) else 0.0)
             trial.set_user_attr("fold_scores", scores)
             mean = float(np.mean(scores))
@@ -340,7 +349,7 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
             done[0] += 1
             report("trials", done[0], n_trials)
 
-        study.optimize(make_objective(prepared, settings), n_trials=n_trials,
+        study.optimize(make_objective(prepared, settings, report), n_trials=n_trials,
                        callbacks=[on_trial])
     else:
         assert spec is not None
