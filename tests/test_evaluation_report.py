@@ -636,3 +636,13 @@ def test_the_factorial_text_gives_this_runs_n_and_residual_df(folds, said):
     assert "54 for 6 models" not in md
     hit1 = next(line for line in md.splitlines() if line.startswith("| inference |"))
     assert hit1.split("|")[3].strip() == said.rsplit(" = ", 1)[1]  # the table's df resid.
+
+
+@pytest.mark.parametrize("p, text", [(0.0496, "0.0496"), (0.0504, "0.0504"), (0.05, "0.050"),
+                                     (0.00996, "0.00996"), (0.0012, "0.0012"), (0.0009, "<.001"),
+                                     (0.123, "0.123"), (0.0449, "0.045"), (None, "n/a")])
+def test_a_p_value_beside_a_star_never_rounds_onto_its_cut_off(p, text):
+    """stars(0.0496) is "*" and stars(0.0504) is "": both printed "0.050" before."""
+    from hibridge.evaluation.report import _p
+
+    assert _p(p) == text

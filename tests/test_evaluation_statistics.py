@@ -326,6 +326,18 @@ def test_run_statistics_serialises_to_strict_json():
     assert only.baselines.tests == [] and any("no baselines" in n for n in only.notes)
 
 
+def test_a_listed_model_without_scores_is_left_out_of_every_step():
+    """An interrupted run's results name a model no fold finished: its tests are skipped, as
+    the baseline tests and the factorial analysis already skipped it, not a KeyError."""
+    sc = _scores()
+    missing = "flat-deterministic"
+    del sc[missing]
+    rep = S.run_statistics(sc, proposed=[*(m for m in sc if S.is_proposed(m)), missing])
+    assert missing not in {t["a"] for t in rep.to_dict()["baselines"]["tests"]}
+    assert {t["a"] for t in rep.to_dict()["baselines"]["tests"]} == {
+        m for m in sc if S.is_proposed(m)}
+
+
 def test_corrected_paired_t_hand_computed():
     """Nadeau and Bengio on 4 folds: d = (.1, .1, .03, .1), mean .0825, SD .035 (by hand:
     squared deviations 3 x .0175^2 + .0525^2 = .003675, / 3 = .001225), k = 4 so

@@ -48,10 +48,20 @@ def _fmt(v: float | None, decimals: int = DECIMALS) -> str:
     return f"{v:.{decimals}f}"
 
 
+#: The significance levels the stars stand for (``statistics.stars``): a p printed beside a
+#: star must not round onto or across one of them.
+_CUTS = (0.05, 0.01, 0.001)
+
+
 def _p(v: float | None) -> str:
+    """A p-value at 3 decimals, or 4 significant digits where 3 decimals would round it onto a
+    cut-off (0.0496 is "0.0496", not "0.050" beside a star that says p < .05)."""
     if v is None or not np.isfinite(v):
         return "n/a"
-    return "<.001" if v < 0.001 else f"{v:.3f}"
+    if v < 0.001:
+        return "<.001"
+    text = f"{v:.3f}"
+    return f"{v:.4g}" if float(text) in _CUTS and v != float(text) else text
 
 
 def _num(v: float | None) -> str:

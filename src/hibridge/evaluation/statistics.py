@@ -641,7 +641,7 @@ def run_statistics(scores: Scores, *, proposed: Sequence[str] | None = None,
     comparison = compare_with_baselines(scores, proposed, baselines, metrics, alpha=alpha,
                                         family=family)
     factorial = {m: factorial_from_scores(scores, m, proposed, alpha=alpha) for m in metrics}
-    ph = post_hoc({m: scores[m] for m in proposed}, factorial, alpha=alpha)
+    ph = post_hoc({m: scores[m] for m in proposed if m in scores}, factorial, alpha=alpha)
     rule = RULE.format(a=alpha, family=_FAMILY_TEXT[family])
     paired = compare_paired_with_baselines(scores, proposed, baselines, metrics, family=family)
     return StatisticsReport(alpha, rule, comparison, factorial, ph, notes, paired)
