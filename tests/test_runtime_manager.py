@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import threading
 from typing import Any
 
@@ -477,3 +478,115 @@ def test_a_late_utterance_makes_the_robot_speak_at_the_clock_not_in_the_past(
     assert o.robot.turn.start == 20.0 and o.robot.turn.end > 20.0
     assert m.turn_taking.next_deadline() == o.robot.turn.end + m.turn_taking.robot_floor
     assert [t.start for t in m.session.transcript] == [10.0, 20.0]
+
+
+class _Flaky:
+    """What a user's adapter may do wrong, switched by ``mode``."""
+
+    mode: str = "ok"
+
+
+class FlakyPerception(_Flaky):
+    def __init__(self) -> None:
+        from hibridge.runtime.perception import RuleBasedPerception
+
+        self.rules = RuleBasedPerception()
+
+    def perceive(self, speaker: str, text: str, history: Any, participants: Any,
+                 robot: str) -> Any:
+        from hibridge.runtime.perception import Perceived
+
+        if self.mode == "perception raises":
+            raise RuntimeError("microphone unplugged")
+        if self.mode == "perception returns a tuple":
+            return ("Statement", None)
+        if self.mode == "perception returns an unknown act":
+            return Perceived("Chit-chat", None)
+        if self.mode == "perception makes up an addressee":
+            return Perceived("Statement", "nobody_here")
+        return self.rules.perceive(speaker, text, history, participants, robot)
+
+
+class FlakyGenerator(_Flaky):
+    def __init__(self) -> None:
+        self.templates = TemplateGenerator("mall")
+
+    def generate(self, request: Any) -> Any:
+        g = self.templates.generate(request)
+        if self.mode == "generator raises":
+            raise ValueError("template missing")
+        if self.mode == "generator returns a string":
+            return g.text
+        if self.mode == "generator returns an empty text":
+            return dataclasses.replace(g, text="  ")
+        if self.mode == "generator makes up an addressee":
+            return dataclasses.replace(g, addressee="ghost")
+        return g
+
+
+class FlakyRobot(RecordingRobot, _Flaky):
+    def say(self, text: str, addressee: str, act: str) -> None:
+        if self.mode == "robot raises":
+            raise ConnectionError("speaker offline")
+        super().say(text, addressee, act)
+
+
+_FAILURES = {
+    "perception raises": "the perception test_runtime_manager.FlakyPerception raised "
+                         "RuntimeError: microphone unplugged",
+    "perception returns a tuple": "FlakyPerception returned a tuple, not a "
+                                  "hibridge.runtime.perception.Perceived",
+    "perception returns an unknown act": "returned the dialogue act 'Chit-chat'; expected one of",
+    "perception makes up an addressee": "returned the addressee 'nobody_here', who is not in "
+                                        "the conversation; expected one of robot, left, right",
+    "generator raises": "the generator test_runtime_manager.FlakyGenerator raised ValueError: "
+                        "template missing",
+    "generator returns a string": "returned a str, not a hibridge.runtime.generation.Generated",
+    "generator returns an empty text": "returned an empty text for the robot to say",
+    "generator makes up an addressee": "returned the addressee 'ghost', who is not in the group",
+    "robot raises": "the robot test_runtime_manager.FlakyRobot raised ConnectionError: "
+                    "speaker offline",
+}
+
+
+@pytest.mark.parametrize("failure", sorted(_FAILURES))
+def test_an_adapter_that_fails_leaves_the_manager_as_it_was(det_bundle: Any,
+                                                             failure: str) -> None:
+    """A user's perception, generator or robot that raises, or returns what it may not, is a
+    PluginError naming it and the problem; the human turn, the robot's light, the outcomes
+    and the features are as before the call (before: the turn stayed in the transcript, so
+    sending it again doubled it, and a made-up addressee joined the group as a person)."""
+    from hibridge.errors import PluginError
+
+    p, g, r = FlakyPerception(), FlakyGenerator(), FlakyRobot()
+    m = DialogueManager(Session(with_threshold(det_bundle, 0.0), ["left", "right"]),
+                        perception=p, generator=g, robot=r, scenario="mall")
+    m.handle_utterance("left", "Where is the pharmacy?", 0.0, 1.5)
+    turns, n_out, row = list(m.session.transcript), len(m.outcomes), m.session.decision_row()
+    state, humans = m.turn_taking.state, m.session.humans
+    for a in (p, g, r):
+        a.mode = failure
+    with pytest.raises(PluginError, match=re.escape(_FAILURES[failure])):
+        m.handle_utterance("right", "And where are the toilets?", 10.0, 12.0)
+    assert m.session.transcript == turns and len(m.outcomes) == n_out
+    assert m.session.humans == humans and m.turn_taking.state == state
+    np.testing.assert_array_equal(m.session.decision_row(), row)
+    for a in (p, g, r):
+        a.mode = "ok"
+    m.handle_utterance("right", "And where are the toilets?", 10.0, 12.0)
+    assert [t.speaker for t in m.session.transcript] == ["left", "robot", "right", "robot"]
+
+
+def test_hibridges_own_adapters_errors_are_not_taken_for_a_plugins(det_bundle: Any,
+                                                                   monkeypatch: Any) -> None:
+    """A bug in a built-in adapter keeps its own exception (and so its traceback)."""
+    from hibridge.runtime.perception import RuleBasedPerception
+
+    def broken(*a: Any) -> Any:
+        raise KeyError("bug")
+
+    monkeypatch.setattr(RuleBasedPerception, "perceive", broken)
+    m = manager(det_bundle)
+    with pytest.raises(KeyError):
+        m.handle_utterance("left", "hello", 0.0, 1.0)
+    assert m.session.transcript == []

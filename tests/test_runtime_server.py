@@ -4,6 +4,7 @@ Origin and size limits."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -1212,3 +1213,47 @@ def test_a_close_reason_is_cut_at_a_word_within_the_frame_limit() -> None:
     assert long.startswith(cut[:-3])
     word = close_reason("é" * 200)  # no space: cut between characters, never inside one
     assert word == "é" * 60 + "..." and len(word.encode()) == 123
+
+
+def test_a_users_adapter_that_fails_is_a_502_naming_it_and_nothing_changes(
+        speaking_bundle: Any) -> None:
+    """A perception or generator of the user's own that raises or returns what it may not was
+    a bare 500 (or a 400 blaming the client for the generator's made-up addressee)."""
+    from hibridge.runtime.generation import TemplateGenerator
+    from hibridge.runtime.perception import Perceived, RuleBasedPerception
+
+    mode = {"p": "ok", "g": "ok"}
+
+    class MyPerception:
+        def perceive(self, *args: Any) -> Any:
+            if mode["p"] == "raise":
+                raise RuntimeError("asr down")
+            if mode["p"] == "ghost":
+                return Perceived("Statement", "nobody_here")
+            return RuleBasedPerception().perceive(*args)
+
+    class MyGenerator:
+        def generate(self, request: Any) -> Any:
+            g = TemplateGenerator("mall").generate(request)
+            return dataclasses.replace(g, addressee="ghost") if mode["g"] == "ghost" else g
+
+    app = create_app(speaking_bundle, names=["left", "right"], explain=False, workers=1,
+                     perception=MyPerception, generator=lambda s: MyGenerator())
+    with TestClient(app) as c:
+        sid = c.post("/sessions", json={}).json()["id"]
+        body = {"speaker": "left", "text": "Hello, where are the toilets?"}
+        for key, value, message in (
+                ("p", "raise", "the perception test_runtime_server.MyPerception raised "
+                               "RuntimeError: asr down, so nothing was changed"),
+                ("p", "ghost", "returned the addressee 'nobody_here', who is not in the "
+                               "conversation"),
+                ("g", "ghost", "the generator test_runtime_server.MyGenerator returned the "
+                               "addressee 'ghost', who is not in the group")):
+            mode[key] = value
+            r = c.post(f"/sessions/{sid}/utterances", json=body)
+            assert r.status_code == 502 and message in r.json()["error"], r.text
+            assert c.get(f"/sessions/{sid}").json()["turns"] == []
+            mode[key] = "ok"
+        assert c.post(f"/sessions/{sid}/utterances", json=body).status_code == 200
+        turns = c.get(f"/sessions/{sid}").json()["turns"]
+        assert [t["speaker"] for t in turns] == ["left", "robot"]

@@ -97,3 +97,14 @@ class ServiceError(HibridgeError):
 
 class RobotError(ServiceError):
     """The robot (its REST API) failed or could not be reached: not the caller's fault."""
+
+
+class PluginError(ServiceError):
+    """A perception, generator or robot adapter of the user's own (not hibridge's) raised, or
+    one of any origin returned what it may not (a wrong type, an unknown act, an addressee not
+    in the conversation, an empty robot text): not the caller's fault. ``who`` names it
+    ("the perception my_pkg.MyPerception"); the step it was part of is not applied."""
+
+    def __init__(self, who: str, problem: str):
+        super().__init__(f"{who} {problem}")
+        self.who = who

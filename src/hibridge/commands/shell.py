@@ -306,7 +306,7 @@ def shell_cmd(
     from hibridge.commands.runtime import _adapters, _names, _robot_name
     from hibridge.models.bundle import load_bundle
     from hibridge.outputs import os_error_message
-    from hibridge.runtime.checkpoint import Checkpoint, changed_since, checkpoint, rollback
+    from hibridge.runtime.checkpoint import Checkpoint, checkpoint
     from hibridge.runtime.export import decisions_path, export_session
     from hibridge.runtime.manager import DialogueManager
     from hibridge.runtime.robots import RecordingRobot
@@ -417,11 +417,9 @@ def shell_cmd(
             fail(lineno, f"expected `name: text`, got {line!r} (/help lists the commands)")
             continue
         before = checkpoint(manager)
-        try:
+        try:  # a refused line leaves the session as it was (DialogueManager's promise)
             out = manager.handle_utterance(speaker.strip(), text.strip())
         except HibridgeError as e:
-            if changed_since(manager, before):  # a refused line leaves the session as it was
-                manager = rollback(manager, before)
             fail(lineno, error_message(e))
             continue
         history.append(before)

@@ -5,8 +5,8 @@ The transcript determines the conversation state (features, activity), but not t
 the turn taker's open turn, floor window and talkers, and the generator's template rotation
 (the robot's next sentence, hence its duration and the features after it, depends on it).
 ``manager_state`` serialises that rest (JSON-safe); a :class:`Checkpoint` adds the counts of
-turns and outcomes and the last decision, and :func:`rollback` rebuilds the manager exactly as
-it was at the checkpoint (same clock origin, same rotation).
+turns and outcomes and the last decision, and :func:`restore` puts the manager back exactly as it
+was at the checkpoint (same clock origin, same rotation; :func:`rollback` builds a new one).
 """
 
 from __future__ import annotations
@@ -77,16 +77,23 @@ def changed_since(m: DialogueManager, cp: Checkpoint) -> bool:
             or s.last_decision is not cp.last_decision or manager_state(m) != cp.state)
 
 
+def restore(m: DialogueManager, cp: Checkpoint) -> None:
+    """Put ``m`` back, in place, as it was at ``cp``: its session rebuilt from the turns it
+    had then (same participants, robot, clock origin and explanations), its outcomes up to
+    then, the turn taker and the generator's rotation as saved. The robot is sent nothing."""
+    m.session = m.session.rebuilt(m.session.transcript[:cp.n_turns], cp.last_decision)
+    m.outcomes = list(m.outcomes[:cp.n_outcomes])
+    restore_manager_state(m, cp.state)
+
+
 def rollback(m: DialogueManager, cp: Checkpoint) -> DialogueManager:
-    """A manager exactly as ``m`` was at ``cp``: the session rebuilt from the turns it had
-    then (same participants, robot, clock origin and explanations), the outcomes up to then,
-    the turn taker and the generator's rotation as saved. Perception, generator, robot and
-    turn taker objects are ``m``'s own (their state is reset to the checkpoint)."""
-    session = m.session.rebuilt(m.session.transcript[:cp.n_turns], cp.last_decision)
+    """A new manager exactly as ``m`` was at ``cp`` (:func:`restore`), ``m`` untouched.
+    Perception, generator, robot and turn taker objects are ``m``'s own (their state is reset
+    to the checkpoint)."""
     # the robot's light is as it was: rebuilding sends it nothing
-    new = DialogueManager(session, perception=m.perception, generator=m.generator,
+    new = DialogueManager(m.session, perception=m.perception, generator=m.generator,
                           robot=m.robot, turn_taking=m.turn_taking, scenario=m.scenario,
                           announce=False, conversation_id=m.conversation_id)
-    new.outcomes = list(m.outcomes[:cp.n_outcomes])
-    restore_manager_state(new, cp.state)
+    new.outcomes = list(m.outcomes)
+    restore(new, cp)
     return new

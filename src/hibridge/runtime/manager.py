@@ -12,7 +12,8 @@ Two ways in:
 
 When the robot speaks: chest light red -> gaze (the addressee, or the group midpoint) ->
 the act's gesture -> speech -> light green; the robot's turn is fed back into the session.
-All public methods are thread-safe (one lock per manager).
+All public methods are thread-safe (one lock per manager), and a call that raises (a refused
+turn, a perception, generator or robot that failed) leaves the manager as it was before it.
 
 Each public step also exists as a generator (``handle_utterance_steps``, ``hear_steps``,
 ``speech_started_steps``, ``tick_steps``) that yields the feature row of every decision it
@@ -39,8 +40,8 @@ from hibridge._text import (
     unicode_problem,
 )
 from hibridge.data.schema import Turn, estimated_duration
-from hibridge.errors import DataError
-from hibridge.runtime.generation import GenerationRequest, TemplateGenerator
+from hibridge.errors import DataError, HibridgeError, PluginError
+from hibridge.runtime.generation import Generated, GenerationRequest, TemplateGenerator
 from hibridge.runtime.generation import Generator as UtteranceGenerator
 from hibridge.runtime.perception import Perceived, Perception, RuleBasedPerception
 from hibridge.runtime.robots import (
@@ -53,6 +54,7 @@ from hibridge.runtime.robots import (
 )
 from hibridge.runtime.session import Decision, Predicted, Session, turn_to_dict
 from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
+from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF
 
 T = TypeVar("T")
 #: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps), on every way in.
@@ -90,6 +92,39 @@ def run_steps(steps: Steps[T], session: Session) -> T:
         return done.value  # type: ignore[no-any-return]
     finally:
         steps.close()
+
+
+def adapter_name(kind: str, adapter: Any) -> str:
+    """How an error names an adapter: ``the perception my_pkg.MyPerception``."""
+    cls = type(adapter)
+    name = cls.__name__ if "<locals>" in cls.__qualname__ else cls.__qualname__
+    return f"the {kind} {cls.__module__}.{name}"
+
+
+def call_adapter(kind: str, adapter: Any, fn: Callable[[], T]) -> T:
+    """``fn()``, a call of ``adapter`` (a perception, generator or robot). A user's adapter
+    that raises anything but a hibridge error is a ``PluginError`` naming it (the service
+    answers 502 and applies nothing, the shell prints one line); hibridge's own adapters'
+    errors pass as they are (a bug of ours keeps its traceback)."""
+    try:
+        return fn()
+    except HibridgeError:
+        raise
+    except Exception as e:
+        if type(adapter).__module__.split(".")[0] == "hibridge":
+            raise
+        raise PluginError(adapter_name(kind, adapter),
+                          f"raised {type(e).__name__}: {e}") from e
+
+
+def _text_problem(text: Any) -> str | None:
+    """Why ``text`` cannot be said as the robot's utterance, or None."""
+    if not isinstance(text, str):
+        return f"a text of type {type(text).__name__}"
+    if is_blank(text):
+        return "an empty text"
+    problem = unicode_problem(text) or control_problem(text.strip(), TEXT_CONTROLS)
+    return None if problem is None else f"a text with {problem}"
 
 
 @dataclass(frozen=True)
@@ -169,7 +204,7 @@ class DialogueManager:
         return unsubscribe
 
     def _light(self, state: str) -> None:
-        self.robot.set_light(state)
+        call_adapter("robot", self.robot, lambda: self.robot.set_light(state))
 
     def utterance_id(self) -> str:
         """The id of the robot's next utterance, ``hibridge-<conversation id>-<n>`` for its
@@ -249,13 +284,51 @@ class DialogueManager:
         participants = [s.robot, *s.humans]
         if u.speaker not in participants:
             participants.append(u.speaker)
-        p = self.perception.perceive(u.speaker, text, tuple(s.transcript), participants,
-                                     s.robot)
+        p = call_adapter("perception", self.perception, lambda: self.perception.perceive(
+            u.speaker, text, tuple(s.transcript), participants, s.robot))
+        self._check_perceived(p, participants)
         addressee = p.addressee
         if addressee == u.speaker:
             addressee = None
         turn = s.make_turn(u.speaker, text, p.dialogue_act, addressee, u.start, u.end)
         return turn, p
+
+    def _check_perceived(self, p: Any, participants: list[str]) -> None:
+        """What a perception returned must be a ``Perceived`` with a fine act and nobody, the
+        group or a participant as addressee: a made-up name would join the group as a person
+        of its own (and take a real person's place)."""
+        who = adapter_name("perception", self.perception)
+        if not isinstance(p, Perceived):
+            raise PluginError(who, f"returned a {type(p).__name__}, not a "
+                                   "hibridge.runtime.perception.Perceived")
+        if p.dialogue_act not in FINE_ACTS:
+            raise PluginError(who, f"returned the dialogue act {p.dialogue_act!r}; expected "
+                                   f"one of {', '.join(FINE_ACTS)}")
+        if p.addressee is not None and p.addressee not in (*participants, ALL):
+            raise PluginError(who, f"returned the addressee {p.addressee!r}, who is not in "
+                                   f"the conversation; expected one of "
+                                   f"{', '.join(participants)}, {ALL} or None")
+
+    def _generate(self, request: GenerationRequest) -> Any:
+        """The generator's utterance, checked: a ``Generated`` with a text the robot can
+        say, a fine act (or a leaf) and the group or one of the people as addressee."""
+        g = call_adapter("generator", self.generator,
+                         lambda: self.generator.generate(request))
+        who = adapter_name("generator", self.generator)
+        if not isinstance(g, Generated):
+            raise PluginError(who, f"returned a {type(g).__name__}, not a "
+                                   "hibridge.runtime.generation.Generated")
+        problem = _text_problem(g.text)
+        if problem is not None:
+            raise PluginError(who, f"returned {problem} for the robot to say")
+        if g.dialogue_act not in FINE_ACTS and g.dialogue_act not in FINE_TO_LEAF.values():
+            raise PluginError(who, f"returned the dialogue act {g.dialogue_act!r}; expected "
+                                   f"one of {', '.join(FINE_ACTS)}")
+        if g.addressee != ALL and g.addressee not in request.speakers:
+            raise PluginError(who, f"returned the addressee {g.addressee!r}, who is not in the "
+                                   f"group; expected {ALL} or one of "
+                                   f"{', '.join(request.speakers)}")
+        return g
 
     def _speak(self, d: Decision, at: float | None) -> RobotTurn:
         s = self.session
@@ -263,15 +336,17 @@ class DialogueManager:
                                     addressee=d.addressee, speakers=s.humans,
                                     history=tuple(s.transcript), robot=s.robot,
                                     scenario=self.scenario)
-        g = self.generator.generate(request)
+        g = self._generate(request)
         gaze = gaze_target(g.addressee)
         from hibridge.runtime.robots import gesture_for
 
+        robot = self.robot
         self._light(SPEAKING)
         try:
-            self.robot.look_at(gaze)
-            self.robot.gesture(d.leaf)
-            say(self.robot, g.text, g.addressee, d.leaf, self.utterance_id)
+            call_adapter("robot", robot, lambda: robot.look_at(gaze))
+            call_adapter("robot", robot, lambda: robot.gesture(d.leaf))
+            call_adapter("robot", robot, lambda: say(robot, g.text, g.addressee, d.leaf,
+                                                     self.utterance_id))
         finally:
             self._light(LISTENING)
         clock = self.turn_taking.last_tick
@@ -304,13 +379,28 @@ class DialogueManager:
         for listener in list(self._listeners):
             listener(out)
 
+    def _atomic(self, steps: Steps[T]) -> T:
+        """Run ``steps`` alone (:func:`run_steps`); if they raise (a refused turn, an adapter
+        that failed half-way), the manager is put back as it was before, so the same call can
+        be made again (the service does the same from its database)."""
+        from hibridge.runtime.checkpoint import changed_since, checkpoint, restore
+
+        with self._lock:
+            before = checkpoint(self)
+            try:
+                return run_steps(steps, self.session)
+            except BaseException:
+                if changed_since(self, before):
+                    restore(self, before)
+                raise
+
     # -- public API ---------------------------------------------------------------------
 
     def handle_utterance(self, speaker: str, text: str, start: float | None = None,
                          end: float | None = None) -> Outcome:
         """One complete human turn: perceive, observe, decide, and speak if the gate says so.
         Missing times are the session clock and a text-based duration."""
-        return run_steps(self.handle_utterance_steps(speaker, text, start, end), self.session)
+        return self._atomic(self.handle_utterance_steps(speaker, text, start, end))
 
     def handle_utterance_steps(self, speaker: str, text: str, start: float | None = None,
                                end: float | None = None) -> Steps[Outcome]:
@@ -352,7 +442,7 @@ class DialogueManager:
 
     def hear(self, speaker: str, text: str, start: float, end: float) -> list[Outcome]:
         """A finalised STT utterance (live mode); returns the outcomes it triggered."""
-        return run_steps(self.hear_steps(speaker, text, start, end), self.session)
+        return self._atomic(self.hear_steps(speaker, text, start, end))
 
     def hear_steps(self, speaker: str, text: str, start: float, end: float
                    ) -> Steps[list[Outcome]]:
@@ -364,7 +454,7 @@ class DialogueManager:
 
     def speech_started(self, speaker: str, t: float) -> list[Outcome]:
         """A voice onset (live mode): holds the end-of-turn timer."""
-        return run_steps(self.speech_started_steps(speaker, t), self.session)
+        return self._atomic(self.speech_started_steps(speaker, t))
 
     def speech_started_steps(self, speaker: str, t: float) -> Steps[list[Outcome]]:
         with self._lock:
@@ -374,7 +464,7 @@ class DialogueManager:
 
     def tick(self, now: float) -> list[Outcome]:
         """Advance the clock (live mode): closes turns after the silence window and decides."""
-        return run_steps(self.tick_steps(now), self.session)
+        return self._atomic(self.tick_steps(now))
 
     def tick_steps(self, now: float) -> Steps[list[Outcome]]:
         with self._lock:

@@ -2,7 +2,7 @@
 
 Endpoints (JSON; every body and response is a pydantic model, so ``/openapi.json`` and
 ``/docs`` document them; errors are ``{"error": "..."}`` with 400 / 401 / 403 / 404 / 409 /
-413 / 415 / 429 / 503, and 502 when the robot failed: the step is not applied):
+413 / 415 / 429 / 503, and 502 when the robot or an adapter failed: the step is not applied):
 
 ==========================================  =====================================================
 ``GET  /``                                  the browser page (HTML, script inlined)
@@ -102,6 +102,7 @@ from hibridge.errors import (
     ConfigError,
     DataError,
     HibridgeError,
+    PluginError,
     RobotError,
     ServiceError,
     error_message,
@@ -521,8 +522,9 @@ survive a restart of the server.
 request, 401 a missing or wrong token, 404 a session that never existed, expired or was
 evicted (the message says which), 409 an export of a session without turns, 413 a body over
 the size limit or a text over 2000 characters, 415 a body that is not JSON, 403 a request from
-another origin or host, 429 a client over its quota, 502 the robot's adapter failed, 503 another
-replica is writing the session (retry). A refused request changes nothing in the session.
+another origin or host, 429 a client over its quota, 502 the robot or a perception, generator
+or robot adapter failed, 503 another replica is writing the session (retry). A refused request
+changes nothing in the session.
 
 **WebSocket** `/sessions/{sid}/ws`: first a `{"type": "snapshot", ...}` of the session, then a
 `{"type": "outcome", ...}` for every turn from any client (the body of the utterances reply); send
@@ -621,6 +623,8 @@ def _messages(errors: Sequence[dict[str, Any]],
 def _service_failed(exc: ServiceError) -> str:
     """The message of a step refused because the robot (or another service) failed: the
     session is as it was before the request, so the client may send it again."""
+    if isinstance(exc, PluginError):  # its message names it: "the perception x.Y raised ..."
+        return f"{exc}, so nothing was changed (fix the adapter, then send the request again)"
     who = "the robot" if isinstance(exc, RobotError) else "a service the server uses"
     return f"{who} failed, so nothing was changed (send the request again later): {exc}"
 
