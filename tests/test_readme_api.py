@@ -43,3 +43,25 @@ def test_readme_own_hierarchy_example_trains(spring_dataset, capsys):
     assert heads and capsys.readouterr().out.strip().splitlines()[-1] == str(sorted(
         ["SPEAK", "INITIATIVE", "RESPONSIVE", "INITIATIVE/ALL", "INITIATIVE/INDIVIDUAL",
          "RESPONSIVE/ALL", "RESPONSIVE/INDIVIDUAL"]))
+
+
+def test_readme_own_perception_example_is_what_shell_and_serve_load(tmp_path, monkeypatch):
+    """The "perception of your own" block, saved as the module it names, is loaded by
+    ``--perception my_adapters:QuestionsToRobot`` (the factory shell and serve use) and
+    perceives as the README says."""
+    from hibridge.runtime.perception import perception_factory
+
+    blocks = [b for b in _extending_blocks() if "class QuestionsToRobot" in b]
+    assert len(blocks) == 1, "the README's Extending section has no perception example"
+    assert blocks[0].startswith("# my_adapters.py\n")
+    (tmp_path / "my_adapters.py").write_text(blocks[0])
+    monkeypatch.syspath_prepend(str(tmp_path))
+    line = re.search(r"hibridge shell bundle/ --perception (\S+)", README.read_text())
+    assert line and line.group(1) == "my_adapters:QuestionsToRobot"
+    perception = perception_factory(line.group(1))()
+    asked = perception.perceive("ana", "Ben, is the shop open?", (), ["robot", "ana", "ben"],
+                                "robot")
+    assert (asked.addressee, asked.source) == ("robot", "mine")
+    told = perception.perceive("ana", "Ben, the shop is open.", (), ["robot", "ana", "ben"],
+                               "robot")
+    assert told.addressee == "ben" and told.source == "mine"

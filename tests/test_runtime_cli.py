@@ -227,3 +227,90 @@ def test_a_file_given_for_a_bundle_is_called_a_file(
                            "the directory written by `hibridge train`")
     rc, _, err = run(monkeypatch, capsys, "", "shell", str(tmp_path / "missing"))
     assert rc == 1 and "is not a hibridge bundle directory (it does not exist)" in err
+
+
+_PLUGIN = '''
+from hibridge.runtime.generation import TemplateGenerator
+from hibridge.runtime.perception import Perceived, RuleBasedPerception
+from hibridge.runtime.robots import RecordingRobot
+
+SPOKEN = []
+
+
+class MyPerception:
+    def perceive(self, speaker, text, history, participants, robot):
+        p = RuleBasedPerception().perceive(speaker, text, history, participants, robot)
+        return Perceived(p.dialogue_act, p.addressee, source="mine")
+
+
+class MyGenerator:
+    def __init__(self, scenario):
+        self.templates = TemplateGenerator(scenario)
+
+    def generate(self, request):
+        g = self.templates.generate(request)
+        return type(g)(g.text.upper(), g.dialogue_act, g.addressee, "mine")
+
+
+class MyRobot(RecordingRobot):
+    def __init__(self, participants):
+        super().__init__()
+        self.participants = list(participants)
+
+    def say(self, text, addressee, act):
+        SPOKEN.append((text, addressee, self.participants))
+        super().say(text, addressee, act)
+
+
+def broken(scenario):
+    raise RuntimeError("no voice")
+
+
+NUMBER = 3
+'''
+
+
+def test_shell_takes_adapters_of_ones_own_as_module_colon_class(
+        det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Any) -> None:
+    """--perception/--generation/--robot MODULE:CLASS (README, Extending): the user's classes
+    perceive, write and speak; a spec that cannot be loaded or made fails at start-up with
+    what to do."""
+    from _helpers_runtime import with_threshold
+
+    (tmp_path / "my_adapters.py").write_text(_PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    bundle = with_threshold(det_bundle, 0.0)
+    import hibridge.models.bundle as bundles
+
+    monkeypatch.setattr(bundles, "load_bundle", lambda *a, **k: bundle)  # always speaks
+    rc, out, err = run(monkeypatch, capsys, "left: Where is the pharmacy?\n", "shell",
+                       str(det_bundle.directory), "--names", "left,right", "--json",
+                       "--scenario", "mall", "--perception", "my_adapters:MyPerception",
+                       "--generation", "my_adapters:MyGenerator", "--robot",
+                       "my_adapters:MyRobot")
+    assert rc == 0, err
+    (doc,) = [json.loads(line) for line in out.splitlines()]
+    assert doc["human"]["perception"]["source"] == "mine"
+    assert doc["robot"]["source"] == "mine" and doc["robot"]["text"].isupper()
+    import my_adapters  # type: ignore[import-not-found]
+
+    assert my_adapters.SPOKEN == [(doc["robot"]["text"], doc["robot"]["addressee"],
+                                   ["left", "right"])]
+    for option, spec, message in (
+            ("--perception", "no_such_module:X", "--perception 'no_such_module:X': no module "
+             "named 'no_such_module'; install the package that has it, or add its directory "
+             "to PYTHONPATH"),
+            ("--perception", "my_adapters:Missing", "module 'my_adapters' has no 'Missing'"),
+            ("--generation", "my_adapters:NUMBER", "'NUMBER' is not a class or a factory (it "
+             "is of type int)"),
+            ("--generation", "my_adapters:broken", "--generation 'my_adapters:broken' raised "
+             "RuntimeError when made: no voice"),
+            ("--generation", "my_adapters:MyPerception", "raised TypeError when made"),
+            ("--perception", "my_adapters:MyRobot", "raised TypeError when made")):
+        rc, out, err = run(monkeypatch, capsys, "left: hi\n", "shell",
+                           str(det_bundle.directory), option, spec)
+        assert rc == 1 and out == "" and message in err, err
+    rc, _, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory), "--robot",
+                     "my_adapters:MyRobot", "--robot-url", "http://robot.local")
+    assert rc == 1 and "--robot and --robot-url both say which robot to drive" in err

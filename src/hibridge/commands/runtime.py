@@ -44,12 +44,18 @@ def _adapters(perception: str, generation: str, scenario: str,
               llm_config: Path | None) -> tuple[Any, Any]:
     """(perception factory, generator factory) for the options."""
     from hibridge.runtime.generation import SCENARIOS, LLMGenerator, TemplateGenerator
+    from hibridge.runtime.plugins import is_adapter_spec, load_adapter, make_adapter
 
-    if generation not in _GENERATIONS:
+    own = is_adapter_spec(generation)
+    if generation not in _GENERATIONS and not own:
         raise ConfigError(f"--generation {generation!r}: choose one of "
-                          f"{', '.join(_GENERATIONS)}")
+                          f"{', '.join(_GENERATIONS)} or a generator of your own as "
+                          "module:Class")
     if scenario not in SCENARIOS:
         raise ConfigError(f"--scenario {scenario!r}: choose one of {', '.join(SCENARIOS)}")
+    if own:  # imported and made once now: a typo fails at start-up, not at the first turn
+        factory = load_adapter(generation, "--generation")
+        make_adapter(generation, "--generation", factory, scenario, needs="generate")
     from hibridge.runtime.perception import perception_factory
 
     client = None
@@ -59,10 +65,24 @@ def _adapters(perception: str, generation: str, scenario: str,
     make_perception = perception_factory(perception, lambda: client)
 
     def make_generator(s: str) -> Any:
+        if own:
+            return make_adapter(generation, "--generation", factory, s, needs="generate")
         return LLMGenerator(client, TemplateGenerator(s)) if generation == "llm" \
             else TemplateGenerator(s)
 
     return make_perception, make_generator
+
+
+def _robot_factory(spec: str | None) -> Any:
+    """``--robot module:Class``: a factory of the user's robot adapter, called with each
+    session's participants (None without the option)."""
+    if spec is None:
+        return None
+    from hibridge.runtime.plugins import load_adapter, make_adapter
+
+    factory = load_adapter(spec, "--robot")
+    return lambda participants: make_adapter(spec, "--robot", factory, participants,
+                                             needs="say")
 
 
 def _positions(positions: str | None) -> dict[str, float]:
@@ -100,8 +120,9 @@ def serve_cmd(
     names: str | None = typer.Option(None, "--names", help="Default participants of new "
                                      "sessions, e.g. left,right."),
     perception: str = typer.Option("rules", "--perception", help="rules | llm | TAGGER_DIR "
-                                   "(hibridge train-tagger)."),
-    generation: str = typer.Option("templates", "--generation", help="templates | llm."),
+                                   "(hibridge train-tagger) | MODULE:CLASS (your own)."),
+    generation: str = typer.Option("templates", "--generation", help="templates | llm | "
+                                   "MODULE:CLASS (your own, made with the scenario name)."),
     scenario: str = typer.Option("generic", "--scenario",
                                  help=f"{SCENARIO_CHOICES}."),
     llm_config: Path | None = typer.Option(None, "--llm-config", help="LLM endpoint file."),
@@ -109,6 +130,8 @@ def serve_cmd(
                                          "REST base URL (e.g. http://192.168.1.20 for Misty)."),
     robot_dialect: str = typer.Option("misty", "--robot-dialect",
                                       help="Robot payload format: misty | hibridge."),
+    robot: str | None = typer.Option(None, "--robot", help="A robot adapter of your own, "
+                                     "MODULE:CLASS, made per session with its participants."),
     positions: str | None = typer.Option(None, "--positions", help="Head yaw per participant "
                                          "for gaze, e.g. left=30,right=-30 (degrees)."),
     db: str | None = typer.Option(None, "--db", help="Session database: a SQLite file (default "
@@ -154,7 +177,9 @@ def serve_cmd(
     b = load_bundle(bundle)
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
     yaw = _positions(positions)
-    robot_factory = None
+    if robot and robot_url:
+        raise ConfigError("--robot and --robot-url both say which robot to drive; give one")
+    robot_factory = _robot_factory(robot)
     if robot_url:
         # validate the options now, not at the first robot turn
         HTTPRobot(robot_url, dialect=robot_dialect, positions=yaw).close()
@@ -174,8 +199,8 @@ def serve_cmd(
                      max_sessions=max_sessions, max_sessions_per_client=max_sessions_per_client,
                      session_ttl=session_ttl,
                      # the steps run on one FIFO thread unless LLM / robot calls block on I/O
-                     workers=1 if (perception, generation, robot_url) == ("rules", "templates",
-                                                                         None) else 8)
+                     workers=1 if (perception, generation, robot_url, robot) == (
+                         "rules", "templates", None, None) else 8)
     sock = bind(host, port)  # fails here, before anything claims to be serving
     shown = f"[{host}]" if ":" in host else host
     err_console.print(f"hibridge serving {escape(str(b.config.get('model_name')))} on "

@@ -274,9 +274,14 @@ def shell_cmd(
                                      "left,right (others join as they speak, up to 3)."),
     perception: str = typer.Option("rules", "--perception", help="How dialogue act and "
                                    "addressee of a typed line are inferred: rules | llm | "
-                                   "TAGGER_DIR (hibridge train-tagger)."),
+                                   "TAGGER_DIR (hibridge train-tagger) | MODULE:CLASS (your "
+                                   "own)."),
     generation: str = typer.Option("templates", "--generation", help="How the robot's "
-                                   "utterance is written: templates | llm."),
+                                   "utterance is written: templates | llm | MODULE:CLASS (your "
+                                   "own, made with the scenario name)."),
+    robot: str | None = typer.Option(None, "--robot", help="Drive a robot adapter of your "
+                                     "own, MODULE:CLASS, made with the participants (default: "
+                                     "the robot's commands are only shown)."),
     scenario: str = typer.Option("generic", "--scenario", help="Template / prompt context: "
                                  f"{SCENARIO_CHOICES}."),
     llm_config: Path | None = typer.Option(None, "--llm-config", help="YAML/JSON LLM endpoint "
@@ -303,7 +308,7 @@ def shell_cmd(
     /export FILE [--force] (the session as a canonical table + decisions), /quit.
     """
     from hibridge.commands._bundles import resolve_bundle
-    from hibridge.commands.runtime import _adapters, _names, _robot_name
+    from hibridge.commands.runtime import _adapters, _names, _robot_factory, _robot_name
     from hibridge.models.bundle import load_bundle
     from hibridge.outputs import os_error_message
     from hibridge.runtime.checkpoint import Checkpoint, checkpoint
@@ -320,9 +325,11 @@ def shell_cmd(
     clock = time.perf_counter  # the session's clock; its origin survives /undo
     session = Session(b, _names(names), robot=_robot_name(b), explain="auto" if explain
                       else False, clock=clock, started_at=clock())
+    make_robot = _robot_factory(robot)
     manager = DialogueManager(session, perception=make_perception(),
-                              generator=make_generator(scenario), robot=RecordingRobot(),
-                              scenario=scenario)
+                              generator=make_generator(scenario),
+                              robot=make_robot(session.humans) if make_robot
+                              else RecordingRobot(), scenario=scenario)
     #: the manager's state before each human line still in the session (for /undo)
     history: list[Checkpoint] = []
     interactive = sys.stdin.isatty() and not as_json

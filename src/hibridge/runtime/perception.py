@@ -378,8 +378,10 @@ PERCEPTION_NAMES: tuple[str, ...] = ("rules", "llm")
 def perception_factory(spec: str, llm_client: Callable[[], ChatBackend] | None = None
                        ) -> Callable[[], Perception]:
     """A factory of fresh perceptions for ``--perception SPEC``: ``rules``, ``llm`` (needs
-    ``llm_client``, called once, now) or the directory of a tagger trained by
-    ``hibridge train-tagger`` (loaded and verified once, now)."""
+    ``llm_client``, called once, now), the directory of a tagger trained by
+    ``hibridge train-tagger`` (loaded and verified once, now) or ``module:attribute``, a
+    perception of the user's own (``hibridge.runtime.plugins``; imported and made once, now,
+    to fail at start-up)."""
     from pathlib import Path
 
     from hibridge.errors import ConfigError
@@ -396,5 +398,13 @@ def perception_factory(spec: str, llm_client: Callable[[], ChatBackend] | None =
     if Path(spec).is_dir() and is_tagger_dir(spec):
         tagger = load_tagger(spec)
         return lambda: tagger
-    raise ConfigError(f"--perception {spec!r}: choose one of {', '.join(PERCEPTION_NAMES)} "
-                      f"or the directory of a tagger (hibridge train-tagger DATA --out DIR)")
+    from hibridge.runtime.plugins import is_adapter_spec, load_adapter, make_adapter
+
+    if is_adapter_spec(spec) and not Path(spec).exists():
+        factory = load_adapter(spec, "--perception")
+        make_adapter(spec, "--perception", factory, needs="perceive")
+        return lambda: make_adapter(spec, "--perception", factory,  # type: ignore[no-any-return]
+                                    needs="perceive")
+    raise ConfigError(f"--perception {spec!r}: choose one of {', '.join(PERCEPTION_NAMES)}, "
+                      f"the directory of a tagger (hibridge train-tagger DATA --out DIR) or "
+                      f"a perception of your own as module:Class")
