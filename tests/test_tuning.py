@@ -8,6 +8,7 @@ import csv
 import subprocess
 import sys
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -197,11 +198,13 @@ def test_each_fold_is_reported_and_the_pruner_can_stop_a_trial(sim):
 
 def test_storage_checks():
     msg = "SQLite cannot serve parallel workers"
-    for kw in ({"workers": 2}, {"join": True}):
+    for kw in ({"workers": 2}, {"workers": 2, "join": True}):
         with pytest.raises(ConfigError, match=msg) as e:
             check_storage("sqlite:///study.db", **kw)
         assert "journal:PATH" in str(e.value) and "postgresql://" in str(e.value)
     assert check_storage("sqlite:///study.db") == "sqlite:///study.db"  # one process is fine
+    # and so is one process resuming or extending a study (it was refused as parallel)
+    assert check_storage("sqlite:///study.db", join=True) == "sqlite:///study.db"
     with pytest.raises(ConfigError, match="needs a storage the processes share"):
         check_storage(None, workers=3)
     with pytest.raises(ConfigError, match="unknown storage"):
@@ -241,6 +244,17 @@ def test_join_rules(sim, tmp_path, monkeypatch):
     assert len(joined.trials) == 3 and joined.added == 2
     # a joining process draws other configurations than the first one did
     assert joined.trials[1].params != joined.trials[0].params
+
+
+def test_a_sqlite_study_is_resumed_and_extended_by_join(sim, tmp_path):
+    """One process at a time, --join on SQLite adds to the study (it was refused as if
+    parallel, so a SQLite study could not be extended, nor resumed after Ctrl-C)."""
+    _, dp = sim
+    spec = f"sqlite:///{tmp_path / 'study.db'}"
+    first = run_study(dp, TuneSettings("gate", **FAST), 1, storage=spec)
+    again = run_study(dp, TuneSettings("gate", **FAST), 2, storage=spec, join=True)
+    assert (len(first.trials), len(again.trials), again.added) == (1, 3, 2)
+    assert again.trials[0] == first.trials[0]
 
 
 @pytest.mark.slow
@@ -311,7 +325,8 @@ def test_cli_params_and_set_are_the_base_of_every_trial_and_go_into_the_file(
                "--set", "n_members=1", "--out", str(best)])
     text = " ".join(capsys.readouterr().out.split())
     assert rc == 0, text
-    assert "every trial starts from: batch_size=16, hidden_units=7, n_members=1" in text
+    assert "every trial starts from: batch_size=16, n_members=1" in text
+    assert "searched, so each trial replaces --params': hidden_units=7" in text
     assert len(trained) == 4  # 2 trials x 2 folds
     assert {(p["batch_size"], p["n_members"], p["max_epochs"]) for p in trained} == {(16, 1, 2)}
     assert all(p["hidden_units"] != 7 for p in trained)  # searched: the trial's own value
@@ -319,7 +334,7 @@ def test_cli_params_and_set_are_the_base_of_every_trial_and_go_into_the_file(
     assert saved["batch_size"] == 16 and saved["n_members"] == 1 and saved["max_epochs"] == 2
     assert saved["hidden_units"] == trained[0]["hidden_units"] or \
         saved["hidden_units"] == trained[2]["hidden_units"]  # the best trial's, not 7
-    assert "# trained on top of: batch_size=16, hidden_units=7, n_members=1" in best.read_text()
+    assert "# trained on top of: batch_size=16, n_members=1" in best.read_text()
 
     # refused before any work: a key the model does not take, a bad value, an unknown preset
     for args, msg in [(["--set", "bogus=1"], "unexpected hyperparameter(s) bogus; allowed:"),
@@ -543,3 +558,83 @@ def test_cli_never_prints_the_storage_password(sim_file, tmp_path, capsys):
     captured = capsys.readouterr()
     assert "storage postgresql://u:***@127.0.0.1:1/db" in captured.out  # the header line
     assert "secret" not in captured.out + captured.err
+
+
+def test_a_searched_key_given_by_params_or_set_is_pinned_in_every_trial(sim, monkeypatch):
+    """`tune --set dropout=0.1` said "every trial starts from dropout=0.1" and wrote
+    `dropout: 0.5` into the best file: the trial's draw won. Now a searched key that --set
+    gives is pinned: every trial trains with it, and the table, the best params and the file
+    say so (one from --params is still replaced by each trial: the test above)."""
+    import hibridge.tuning.studies as studies
+    from hibridge.tuning import base_params, searched_keys
+
+    assert {"dropout", "hidden_units", "weight_decay_rows"} <= searched_keys("gate")
+    assert "n_members" not in searched_keys("gate")
+    trained: list[dict] = []
+    real = studies.fold_score
+
+    def spy(data, settings, fold, params):
+        trained.append(dict(params))
+        return real(data, settings, fold, params)
+
+    monkeypatch.setattr(studies, "fold_score", spy)
+    base = base_params("gate", {"dropout": 0.3}, {"dropout": 0.1, "n_members": 1})
+    assert base == (("dropout", 0.1), ("n_members", 1))
+    assert base_params("gate", {"dropout": 0.3, "n_members": 2}, {}) == (("n_members", 2),)
+    settings = TuneSettings("gate", base=base, **FAST)
+    result = run_study(sim[1], settings, 3)
+    assert len(trained) == 6 and {p["dropout"] for p in trained} == {0.1}
+    assert len({p["hidden_units"] for p in trained}) > 1 or \
+        len({p["hidden_layers"] for p in trained}) > 1  # the rest is still searched
+    assert {t.params["dropout"] for t in result.trials} == {0.1}
+    assert result.best_params["dropout"] == 0.1
+    assert result.sections()["gate"]["dropout"] == 0.1
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_parallel_workers_is_one_line_and_leaves_no_trial_running(sim_file,
+                                                                             tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group) while the spawned workers are still
+    importing printed a worker's KeyboardInterrupt traceback; later, their running trials
+    stayed RUNNING in the study for good (the parent killed them)."""
+    import os
+    import signal
+    import time
+
+    journal = tmp_path / "s.log"
+    cmd = [sys.executable, "-m", "hibridge.cli", "tune", str(sim_file), "--model", "gate",
+           "--trials", "40", "--folds", "2", "--max-epochs", "30", "--workers", "2",
+           "--storage", f"journal:{journal}", "--quiet"]
+
+    def states() -> list[str] | None:
+        """The trials' states of the study in the journal (None: no study yet)."""
+        from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+        if not journal.exists():
+            return None
+        storage = JournalStorage(JournalFileBackend(str(journal)))
+        try:
+            study = optuna.load_study(study_name="hibridge-gate", storage=storage)
+        except KeyError:
+            return None
+        return [t.state.name for t in study.get_trials(deepcopy=False)]
+
+    def interrupted(until: Callable[[], bool], wait: float, *extra: str) -> None:
+        proc = subprocess.Popen([*cmd, *extra], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while not until() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(wait)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert err.strip().splitlines()[-1].startswith("error: interrupted."), err
+
+    # the parent has made the study and spawned the workers, which are importing
+    interrupted(lambda: states() is not None, 1.0, "--out", str(tmp_path / "a.yaml"))
+    # a trial is finished and others are running
+    interrupted(lambda: "COMPLETE" in (states() or []), 1.0, "--join", "--out",
+                str(tmp_path / "b.yaml"))
+    assert "RUNNING" not in states() and "COMPLETE" in states()

@@ -95,7 +95,8 @@ def _error(message: str) -> None:
 
 def _interrupted() -> None:
     _error("interrupted. Outputs are written whole or not at all; `evaluate` resumes from its "
-           "finished folds and `tune --join` from its finished trials when run again")
+           "finished folds when run again, and `tune --join` from the finished trials of a "
+           "study kept in --storage (one in memory is gone)")
 
 
 def _save_traceback(exc: BaseException) -> Path | None:

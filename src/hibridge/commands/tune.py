@@ -57,7 +57,8 @@ def tune_cmd(
                                        "replace theirs. They go into OUT with the best values."),
     set_: list[str] = typer.Option([], "--set", metavar="KEY=VALUE", help="One more fixed "
                                    "hyperparameter every trial starts from, e.g. --set "
-                                   "n_members=2 (repeatable; over --params)."),
+                                   "n_members=2 (repeatable; over --params); a searched key "
+                                   "given here is pinned, e.g. --set dropout=0.1."),
     robot: str = typer.Option("robot", "--robot", help="The robot's name in DATA."),
     top: int = typer.Option(10, "--top", min=0, help="Rows of the top-trials table."),
     out: Path = typer.Option(..., "--out", "-o", help="Best params file (.yaml or .json), "
@@ -93,6 +94,7 @@ def tune_cmd(
         check_storage,
         metric_name,
         run_study,
+        searched_keys,
         write_outputs,
     )
 
@@ -121,10 +123,17 @@ def tune_cmd(
                   soft_wrap=True)
     for d in settings.deviations_from_paper():
         console.print(f"  differs from the paper: {d}", highlight=False, soft_wrap=True)
-    if base:
-        console.print("  every trial starts from: " + ", ".join(f"{k}={_value(v)}"
-                                                              for k, v in base),
-                      highlight=False, soft_wrap=True)
+    searched = searched_keys(model)
+    fixed = [(k, v) for k, v in base if k not in searched]
+    pinned = [(k, v) for k, v in base if k in searched]  # from --set (base_params)
+    replaced = sorted((k, v) for k, v in hyperparameters_for(model, sections).items()
+                      if k in searched and k not in dict(base))
+    for label, items in (("every trial starts from", fixed),
+                         ("pinned by --set, not searched", pinned),
+                         ("searched, so each trial replaces --params'", replaced)):
+        if items:
+            console.print(f"  {label}: " + ", ".join(f"{k}={_value(v)}" for k, v in items),
+                          highlight=False, soft_wrap=True)
     if default_journal:  # the study's own file beside --out: its directory is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)
     with progress_bars(enabled=not quiet) as cb:

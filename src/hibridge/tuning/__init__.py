@@ -31,6 +31,8 @@ from hibridge.tuning.spaces import (
     SEARCH_SPACES,
     TUNABLE_MODELS,
     check_model,
+    pin,
+    searched_keys,
     section_of,
     suggest_params,
     to_model_params,
@@ -56,7 +58,8 @@ __all__ = [
     "TuneSettings", "TuningData", "base_params", "best_text", "check_model", "check_out",
     "check_storage",
     "default_study_name", "fold_score", "is_parallel", "make_objective", "make_pruner",
-    "make_sampler", "metric_key", "metric_name", "open_storage", "run_study", "section_of",
+    "make_sampler", "metric_key", "metric_name", "open_storage", "pin", "run_study",
+    "searched_keys", "section_of",
     "suggest_params", "to_model_params", "trials_csv", "trials_path", "tuning_data",
     "write_outputs",
 ]

@@ -86,11 +86,15 @@ def base_params(model: str, section: Mapping[str, Any], overrides: Mapping[str, 
                 ) -> tuple[tuple[str, Any], ...]:
     """The fixed values every trial of ``model`` starts from (``tune --params/--set``),
     checked before any work: a key the model does not take, or a bad value, is refused here
-    instead of failing every trial."""
+    instead of failing every trial. A key the study searches is left out when it comes from
+    the params file (each trial draws its own: a best file of an earlier study can be the
+    start of another) and pinned when ``--set`` gives it (``spaces.pin``)."""
     from hibridge.estimators import make_estimator
     from hibridge.models.params import KEYS, validate_params
+    from hibridge.tuning.spaces import searched_keys
 
-    values = {**section, **overrides}
+    searched = searched_keys(model) if section else frozenset()
+    values = {**{k: v for k, v in section.items() if k not in searched}, **overrides}
     if not values:
         return ()
     where = f"--params/--set for {model}"
@@ -107,7 +111,8 @@ def is_parallel(workers: int, join: bool) -> bool:
 
 def check_storage(storage: str | None, workers: int = 1, join: bool = False) -> str | None:
     """Validate a storage spec before any work: ``None``/``memory`` (one process),
-    ``journal:PATH`` or an RDB URL. SQLite with parallel workers is refused, with why."""
+    ``journal:PATH`` or an RDB URL. SQLite with parallel workers is refused, with why; a
+    ``join`` on SQLite (resuming or extending a study, one process at a time) is not."""
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
     spec = (storage or "").strip()
@@ -124,12 +129,13 @@ def check_storage(storage: str | None, workers: int = 1, join: bool = False) -> 
             raise ConfigError("--storage journal:PATH needs a file path after 'journal:'")
         return spec
     if spec.startswith("sqlite:"):
-        if is_parallel(workers, join):
+        if workers > 1:
             raise ConfigError("SQLite cannot serve parallel workers: concurrent writers lock "
                               "the database file and trials fail with 'database is locked'. "
                               "Use --storage journal:PATH for several processes on one machine "
                               "or an RDB server such as --storage postgresql://user:pass@host/db "
-                              "for many machines")
+                              "for many machines (--join on SQLite resumes or extends a study "
+                              "from one process at a time)")
         return spec
     if "://" in spec:
         return spec

@@ -199,6 +199,27 @@ def suggest_params(trial: optuna.Trial, model: str) -> dict[str, Any]:
     return to_model_params(model, SEARCH_SPACES[check_model(model)](trial))
 
 
+def searched_keys(model: str) -> frozenset[str]:
+    """The hyperparameters a trial of ``model`` sets (the keys of :func:`suggest_params`,
+    over enough random draws to meet every branch of a conditional space)."""
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # not "A new study created"
+    try:
+        study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    finally:
+        optuna.logging.set_verbosity(verbosity)
+    keys: set[str] = set()
+    for _ in range(32):
+        keys |= set(suggest_params(study.ask(), model))
+    return frozenset(keys)
+
+
+def pin(params: Mapping[str, Any], base: Mapping[str, Any]) -> dict[str, Any]:
+    """A trial's ``params`` with the searched keys that ``tune --params/--set`` fixed
+    (``base``) at their fixed value: a key the user gives is pinned, not searched."""
+    return {k: base.get(k, v) for k, v in params.items()}
+
+
 def to_model_params(model: str, values: Mapping[str, Any]) -> dict[str, Any]:
     """Optuna parameter values -> the model's params: Gillet width strings ("8-16") become
     lists, floats on a grid are rounded (0.30000000000000004 -> 0.3)."""

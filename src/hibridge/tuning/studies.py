@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import signal
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -15,7 +16,6 @@ from typing import Any
 import numpy as np
 import optuna
 
-from hibridge._processes import quiet_interrupt
 from hibridge.data.schema import Dataset
 from hibridge.errors import ConfigError, DataError
 from hibridge.evaluation.splits import stratified_folds
@@ -29,7 +29,7 @@ from hibridge.tuning.settings import (
     open_storage,
     redact,
 )
-from hibridge.tuning.spaces import section_of, suggest_params, to_model_params
+from hibridge.tuning.spaces import pin, section_of, suggest_params, to_model_params
 
 
 @dataclass
@@ -95,7 +95,7 @@ def make_objective(data: TuningData, settings: TuneSettings,
     report = progress or (lambda task, done, total: None)
 
     def objective(trial: optuna.Trial) -> float:
-        params = suggest_params(trial, settings.model)
+        params = pin(suggest_params(trial, settings.model), dict(settings.base))
         scores: list[float] = []
         report(FOLDS_TASK, 0, len(data.folds))
         for k in range(len(data.folds)):
@@ -231,15 +231,32 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
     return study
 
 
+def _interrupt(*_: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: str,
-            n_trials: int, sampler_seed: int) -> None:
-    """One local worker process: join the shared study and run its share of trials."""
-    quiet_interrupt()
+            n_trials: int, sampler_seed: int, added: Any) -> None:
+    """One local worker process: join the shared study and run its share of trials, counting
+    each one it finishes in ``added`` (a shared integer). It is deaf to Ctrl-C (the parent
+    started it with SIGINT blocked, so not even an import is interrupted with a traceback);
+    the parent stops it with SIGTERM, which fails its running trial as Ctrl-C
+    fails one in a single process (not left RUNNING in the study for good)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it started with SIGINT blocked)
+    signal.signal(signal.SIGTERM, _interrupt)
     quiet_optuna()
     data = tuning_data(dp, settings)
     study = _create_or_load(settings, open_storage(spec), study_name, True, data.fingerprint,
                             sampler_seed, spec)
-    study.optimize(make_objective(data, settings), n_trials=n_trials)
+
+    def count(_s: optuna.Study, _t: optuna.trial.FrozenTrial) -> None:
+        with added.get_lock():
+            added.value += 1
+
+    try:
+        study.optimize(make_objective(data, settings), n_trials=n_trials, callbacks=[count])
+    except KeyboardInterrupt:
+        return
 
 
 @dataclass
@@ -285,7 +302,7 @@ class TuneResult:
         return sorted(done, key=lambda t: (-float(t.value), t.number))[:n]  # type: ignore[arg-type]
 
 
-def _rows(study: optuna.Study, model: str) -> list[TrialRow]:
+def _rows(study: optuna.Study, model: str, base: Mapping[str, Any]) -> list[TrialRow]:
     out = []
     for t in study.get_trials(deepcopy=False):
         secs = (t.datetime_complete - t.datetime_start).total_seconds() \
@@ -297,15 +314,9 @@ def _rows(study: optuna.Study, model: str) -> list[TrialRow]:
             t.intermediate_values[max(t.intermediate_values)]
             if pruned and t.intermediate_values else None)
         out.append(TrialRow(t.number, t.state.name, value, secs,
-                            to_model_params(model, t.params),
+                            pin(to_model_params(model, t.params), base),
                             list(t.user_attrs.get("fold_scores", []))))
     return out
-
-
-def _finished(study: optuna.Study) -> int:
-    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED,
-              optuna.trial.TrialState.FAIL)
-    return len(study.get_trials(deepcopy=False, states=states))
 
 
 def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: int = PAPER_TRIALS,
@@ -338,7 +349,6 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
                                 settings.seed, where)
     start = len(probe.get_trials(deepcopy=False))
     base_seed = settings.seed + 1000 * start
-    before = _finished(probe)
     report("trials", 0, n_trials)
     if workers == 1:
         study = probe if start == 0 else _create_or_load(
@@ -356,30 +366,41 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
         shares = [n_trials // workers + (1 if i < n_trials % workers else 0)
                   for i in range(workers)]
         ctx = get_context("spawn")
-        procs = [ctx.Process(target=_worker, args=(dp, settings, spec, name, k, base_seed + i),
-                             daemon=False)
+        counter = ctx.Value("i", 0)
+        procs = [ctx.Process(target=_worker, args=(dp, settings, spec, name, k, base_seed + i,
+                                                   counter), daemon=False)
                  for i, k in enumerate(shares) if k > 0]
-        for p in procs:
-            p.start()
+        # the workers start with SIGINT blocked (a signal mask survives exec), so a Ctrl-C
+        # to the terminal's process group cannot interrupt their imports with a traceback;
+        # the parent's own stays pending meanwhile, and it then stops them
+        started: list[Any] = []
         try:
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                for p in procs:
+                    p.start()
+                    started.append(p)
+            finally:  # a Ctrl-C pending since is raised here, and handled below
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
             while any(p.is_alive() for p in procs):
-                report("trials", min(n_trials, _finished(probe) - before), n_trials)
+                report("trials", min(n_trials, counter.value), n_trials)
                 time.sleep(0.5)
         except KeyboardInterrupt:  # the workers stop too: their finished trials are stored
-            for p in procs:
+            for p in started:
                 p.terminate()
             raise
         finally:
-            for p in procs:
+            for p in started:
                 p.join()
         bad = [p.exitcode for p in procs if p.exitcode != 0]
         if bad:
             raise ConfigError(f"{len(bad)} of {len(procs)} tuning workers failed (exit codes "
                               f"{bad}); run with --workers 1 to see the error")
         study = probe
-        report("trials", min(n_trials, _finished(study) - before), n_trials)
+        done = [counter.value]
+        report("trials", min(n_trials, done[0]), n_trials)
     seconds = time.perf_counter() - t0
-    rows = _rows(study, settings.model)
+    rows = _rows(study, settings.model, dict(settings.base))
     complete = [t for t in rows if t.state == "COMPLETE"]
     if not complete:
         raise ConfigError(f"study {name!r} has no completed trial (all pruned or failed); run "
@@ -388,6 +409,6 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
     return TuneResult(settings=settings, study_name=name, storage=where,
                       best_value=float(best.value),  # type: ignore[arg-type]
                       best_number=best.number,
-                      best_params=suggest_params(optuna.trial.FixedTrial(best.params),
-                                                 settings.model), trials=rows,
-                      added=_finished(study) - before, seconds=seconds)
+                      best_params=pin(suggest_params(optuna.trial.FixedTrial(best.params),
+                                                     settings.model), dict(settings.base)),
+                      trials=rows, added=done[0], seconds=seconds)
