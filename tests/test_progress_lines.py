@@ -57,6 +57,28 @@ def test_a_second_run_of_a_task_name_reports_again_from_its_own_start():
     t[0] = 303.0
     p("fold", 2, 8)
     lines = out.getvalue().splitlines()
+    # (a new run after a long silence is reported at once: "fold: 1/5 (20%), 0.0 s")
     assert lines == ["fold: 3/5 (60%), 2.0 s", "fold: 5/5 (100%), 4.0 s - done",
-                     "fold: 3/5 (60%), 2.0 s", "fold: 5/5 (100%), 4.0 s - done",
-                     "fold: 2/8 (25%), 3.0 s"]
+                     "fold: 1/5 (20%), 0.0 s", "fold: 3/5 (60%), 2.0 s",
+                     "fold: 5/5 (100%), 4.0 s - done",
+                     "fold: 1/8 (12%), 0.0 s", "fold: 2/8 (25%), 3.0 s"]
+
+
+def test_many_short_tasks_still_give_a_line_every_few_seconds():
+    """An ensemble of members of 3 s each: no member lives long enough for a line of its
+    own, so `train` wrote nothing for its whole run. Now whatever task reports after a
+    silence of the interval is a line."""
+    t = [0.0]
+    out = io.StringIO()
+    p = ProgressLines(out, interval=5.0, clock=lambda: t[0])
+    for member in range(1, 6):
+        for epoch in range(1, 4):
+            t[0] += 1.0
+            p(f"train gate member {member}/5", epoch, 3)
+    lines = out.getvalue().splitlines()
+    assert lines == ["train gate member 2/5: 3/3 (100%), 2.0 s - done",   # 5 s in
+                     "train gate member 4/5: 2/3 (67%), 1.0 s",          # 5 s later
+                     "train gate member 4/5: 3/3 (100%), 2.0 s - done"]  # (its last line)
+    q = ProgressLines(io.StringIO(), interval=5.0, clock=lambda: 1.0)
+    q("quick", 1, 1)  # a command done within the interval still prints nothing
+    assert q.stream.getvalue() == ""

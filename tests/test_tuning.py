@@ -25,6 +25,7 @@ from hibridge.simulation import simulate
 from hibridge.taxonomy import split_model_name
 from hibridge.tuning import (
     FOLDS_TASK,
+    TRAINING_TASK,
     TUNABLE_MODELS,
     TuneSettings,
     check_storage,
@@ -183,8 +184,13 @@ def test_each_fold_is_reported_and_the_pruner_can_stop_a_trial(sim):
     t = study.trials[0]
     assert list(t.intermediate_values) == [0]  # stopped after the first fold
     assert t.intermediate_values[0] == t.user_attrs["fold_scores"][0]
-    # the running trial's folds are progress too, starting again at 0 with each trial
-    assert events == [(FOLDS_TASK, 0, 3), (FOLDS_TASK, 1, 3)] * 2
+    # the running trial's folds are progress too, starting again at 0 with each trial, and
+    # so is each fold's training (here: the first fold's, 2 epochs, then pruned)
+    folds = [e for e in events if e[0] == FOLDS_TASK]
+    assert folds == [(FOLDS_TASK, 0, 3), (FOLDS_TASK, 1, 3)] * 2
+    training = [e for e in events if e[0] == TRAINING_TASK]
+    assert training and {e[2] for e in training} == {2} and training[-1][1] == 2
+    assert events.index(training[0]) < events.index((FOLDS_TASK, 1, 3))
 
     study = optuna.create_study(direction="maximize")
     study.optimize(make_objective(tuning_data(dp, settings), settings), n_trials=1)
@@ -573,9 +579,9 @@ def test_a_searched_key_given_by_params_or_set_is_pinned_in_every_trial(sim, mon
     trained: list[dict] = []
     real = studies.fold_score
 
-    def spy(data, settings, fold, params):
+    def spy(data, settings, fold, params, progress=None):
         trained.append(dict(params))
-        return real(data, settings, fold, params)
+        return real(data, settings, fold, params, progress)
 
     monkeypatch.setattr(studies, "fold_score", spy)
     base = base_params("gate", {"dropout": 0.3}, {"dropout": 0.1, "n_members": 1})

@@ -1,6 +1,8 @@
 """Progress as plain lines for logs (stderr is not a terminal): a task that runs longer than a
-few seconds gets one line every few seconds and a last line when it finishes, so a long run
-redirected to a file still says what it is doing (and a quick command prints nothing extra)."""
+few seconds gets one line every few seconds and a last line when it finishes, and when no line
+at all has been written for that long, the next report of any task is one (a job of many short
+tasks, an ensemble's members of 4 s each, is not silent for its whole length). So a long run
+redirected to a file still says what it is doing, and a quick command prints nothing extra."""
 
 from __future__ import annotations
 
@@ -27,6 +29,9 @@ class ProgressLines:
         self._last: dict[str, float] = {}
         self._details: dict[str, str] = {}
         self._seen: dict[str, tuple[int, int]] = {}
+        #: when the last line was written (or the first report came): silence is measured
+        #: from it
+        self._quiet_since: float | None = None
 
     def detail(self, task: str, text: str) -> None:
         self._details[task] = text
@@ -44,15 +49,19 @@ class ProgressLines:
         finished = total > 0 and done >= total
         last = self._last.get(task)
         extra = self._details.get(task)
+        if self._quiet_since is None:
+            self._quiet_since = now
+        quiet = now - self._quiet_since >= self.interval  # no line of any task for a while
         if finished:
             self._forget(task)  # reported once; a later call of this name is a new run
-            if last is None:
+            if last is None and not quiet:
                 return  # finished before its first line was due: nothing to report
         else:
             self._seen[task] = (done, total)
-            if now - (start if last is None else last) < self.interval:
+            if now - (start if last is None else last) < self.interval and not quiet:
                 return
             self._last[task] = now
+        self._quiet_since = now
         pct = f" ({100.0 * done / total:.0f}%)" if total > 0 else ""
         extra = f", {extra}" if extra else ""
         self.stream.write(f"{task}: {done}/{total}{pct}, {now - start:.1f} s{extra}"

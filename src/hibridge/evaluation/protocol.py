@@ -209,6 +209,8 @@ class _Task:
     #: where the inner study reports its trials: the run's callback (in process) or a queue
     #: the parent drains (a worker process); None reports nothing
     progress: Any = None
+    #: where the fit reports its epochs (a tuning trial's fold, in process); None: nowhere
+    fit_progress: Any = None
 
 
 def _inner_progress(task: _Task) -> ProgressCallback | None:
@@ -249,7 +251,7 @@ def _run_task(task: _Task) -> CheckpointEntry:
 
     info = {"tuned": _tune(task)} if task.tune_trials > 0 else {}
     result = fit_and_score(task.estimator, task.X_train, task.y_train, task.X_test,
-                           task.y_test)
+                           task.y_test, progress=task.fit_progress)
     return CheckpointEntry(task.model, task.fold, result.metrics, result.seconds,
                            rows=task.test_rows, arrays=result.arrays,
                            threshold=result.threshold, info=info)

@@ -39,6 +39,7 @@ from hibridge.tuning.spaces import (
 )
 from hibridge.tuning.studies import (
     FOLDS_TASK,
+    TRAINING_TASK,
     TrialRow,
     TuneResult,
     TuningData,
@@ -53,8 +54,8 @@ from hibridge.tuning.studies import (
 )
 
 __all__ = [
-    "FOLDS_TASK", "PAPER_FOLDS", "PAPER_TRIALS", "SEARCH_SPACES", "TUNABLE_MODELS", "TrialRow",
-    "TuneResult",
+    "FOLDS_TASK", "PAPER_FOLDS", "PAPER_TRIALS", "SEARCH_SPACES", "TRAINING_TASK",
+    "TUNABLE_MODELS", "TrialRow", "TuneResult",
     "TuneSettings", "TuningData", "base_params", "best_text", "check_model", "check_out",
     "check_storage",
     "default_study_name", "fold_score", "is_parallel", "make_objective", "make_pruner",

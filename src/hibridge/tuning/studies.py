@@ -52,10 +52,11 @@ def tuning_data(dp: DecisionPoints, settings: TuneSettings) -> TuningData:
     return TuningData(dp, folds, dataset_fingerprint(dp))
 
 
-def fold_score(data: TuningData, settings: TuneSettings, fold: int, params: Mapping[str, Any]
-               ) -> float:
+def fold_score(data: TuningData, settings: TuneSettings, fold: int, params: Mapping[str, Any],
+               progress: ProgressCallback | None = None) -> float:
     """Train ``settings.model`` with ``params`` on one fold exactly as ``hibridge evaluate``
-    does and return its validation metric (Hit@1, or balanced accuracy for the gate)."""
+    does and return its validation metric (Hit@1, or balanced accuracy for the gate);
+    ``progress`` gets the fit's epochs as :data:`TRAINING_TASK`."""
     from hibridge.evaluation.protocol import ProtocolSettings, _run_task, _tasks_for_fold
 
     params = {**dict(settings.base), **dict(params)}
@@ -67,6 +68,8 @@ def fold_score(data: TuningData, settings: TuneSettings, fold: int, params: Mapp
                              preset=settings.preset)
     train, test = data.folds[fold]
     (task,) = _tasks_for_fold(data.dp, fold, train, test, proto, [model], params=params)
+    if progress is not None:  # every member's epochs under one name: one bar, not 5 per fold
+        task.fit_progress = lambda _task, done, total: progress(TRAINING_TASK, done, total)
     entry = _run_task(task)
     return float(entry.metrics[metric_key(task.estimator)])
 
@@ -85,6 +88,8 @@ def metric_name(model: str) -> str:
 
 #: The progress task of the running trial's folds (one trial of 10 folds can take minutes).
 FOLDS_TASK = "folds of this trial"
+#: ... and of the running fold's training (each member's epochs in turn).
+TRAINING_TASK = "training this fold"
 
 
 def make_objective(data: TuningData, settings: TuneSettings,
@@ -99,7 +104,7 @@ def make_objective(data: TuningData, settings: TuneSettings,
         scores: list[float] = []
         report(FOLDS_TASK, 0, len(data.folds))
         for k in range(len(data.folds)):
-            s = fold_score(data, settings, k, params)
+            s = fold_score(data, settings, k, params, progress)
             report(FOLDS_TASK, k + 1, len(data.folds))
             scores.append(s if math.isfinite(s) else 0.0)
             trial.set_user_attr("fold_scores", scores)
