@@ -300,10 +300,29 @@ BAD_JSONL: list[tuple[str, list[str], int, str]] = [
         "speaker, addressee, dialogue_act)"),
     ("boolean turn", ['{"conversation_id": "c", "turn": true, "speaker": "robot", '
                       '"addressee": "ALL", "dialogue_act": "Offer"}'],
-     1, "turn True is not an integer"),
+     1, "'turn' must be an integer, got a boolean"),
     ("string start", ['{"conversation_id": "c", "turn": 1, "speaker": "robot", "addressee": '
                       'null, "dialogue_act": "Offer", "start": "x", "end": 1}'],
-     1, "start 'x' is not a number (seconds)"),
+     1, "'start' must be a number of seconds or null, got a string"),
+    ("a start that is a string of digits", [
+        '{"conversation_id": "c", "turn": 1, "speaker": "robot", "addressee": null, '
+        '"dialogue_act": "Offer", "start": "12", "end": 13}'],
+     1, "'start' must be a number of seconds or null, got a string"),
+    ("a speaker that is a number", [
+        '{"conversation_id": "c", "turn": 1, "speaker": 5, "addressee": null, '
+        '"dialogue_act": "Offer"}'], 1, "'speaker' must be a string, got an integer"),
+    ("a text that is an object", [
+        '{"conversation_id": "c", "turn": 1, "speaker": "robot", "addressee": null, '
+        '"dialogue_act": "Offer", "text": {"a": 1}}'],
+     1, "'text' must be a string or null, got an object"),
+    ("a key given twice", [
+        '{"conversation_id": "c", "turn": 4, "turn": 99, "speaker": "robot", "addressee": '
+        'null, "dialogue_act": "Offer"}'], 1, "the key 'turn' is given twice"),
+    ("a number of 5000 digits", [
+        '{"conversation_id": "c", "turn": 1' + "0" * 5000 + ', "speaker": "robot", '
+        '"addressee": null, "dialogue_act": "Offer"}'],
+     1, "malformed JSON: a number has more than 4300 digits"),
+    ("nested too deeply", ["[" * 100000 + "]" * 100000], 1, "malformed JSON: nested too deeply"),
     ("NUL in a speaker", ['{"conversation_id": "c", "turn": 1, "speaker": "robot", '
                           '"addressee": "ALL", "dialogue_act": "Offer"}',
                           '{"conversation_id": "c", "turn": 2, "speaker": "El\\u0000na", '

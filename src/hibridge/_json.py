@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -61,3 +62,12 @@ def finite_or_none(v: Any) -> float | None:
 def nan_if_none(v: Any) -> float:
     """Inverse of the NaN -> None mapping for numbers read back from JSON."""
     return float("nan") if v is None else float(v)
+
+
+def digit_limit_problem(e: BaseException) -> str | None:
+    """"a number has more than N digits" when ``json.loads`` refused a text for Python's
+    limit on the digits of an integer (its own message advises ``sys.set_int_max_str_digits``,
+    which a user of hibridge cannot act on), else None."""
+    if isinstance(e, ValueError) and "integer string conversion" in str(e):
+        return f"a number has more than {sys.get_int_max_str_digits()} digits"
+    return None

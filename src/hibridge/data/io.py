@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from hibridge._atomic import atomic_open, atomic_write_text
+from hibridge._json import digit_limit_problem
 from hibridge._text import canonical_name, homoglyph_note
 from hibridge.data.schema import (
     COLUMNS,
@@ -412,6 +413,48 @@ def _csv_rows(text: str, file: str, problems: list[Problem],
     return rows
 
 
+#: The JSON types each key of a JSONL turn may have (``None``: null). A table read from CSV
+#: has strings only; JSON says what a value is, so a name that is a number or an object, a
+#: time given as a string, is a mistake of the writer, said on its line.
+_JSON_TYPES: dict[str, tuple[tuple[type, ...], str]] = {
+    "conversation_id": ((str, int), "a string (or an integer)"),
+    "turn": ((int, float), "an integer"),
+    "speaker": ((str,), "a string"),
+    "addressee": ((str, type(None)), "a string or null"),
+    "dialogue_act": ((str,), "a string"),
+    "start": ((int, float, type(None)), "a number of seconds or null"),
+    "end": ((int, float, type(None)), "a number of seconds or null"),
+    "text": ((str, type(None)), "a string or null"),
+}
+
+
+def _json_type_problems(rec: dict[str, Any]) -> list[str]:
+    out = []
+    for key, (types, what) in _JSON_TYPES.items():
+        value = rec.get(key)
+        if key in rec and (isinstance(value, bool) or not isinstance(value, types)):
+            kind = "null" if value is None else {
+                dict: "an object", list: "an array", bool: "a boolean", str: "a string",
+                int: "an integer", float: "a number"}.get(type(value), "another value")
+            out.append(f"{key!r} must be {what}, got {kind}")
+    return out
+
+
+def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``json.loads``' object hook: a key given twice is refused (the last one would win
+    silently, and the error would land on a later line)."""
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
 def _jsonl_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
     rows: list[_Row] = []
     n_records = 0
@@ -420,13 +463,24 @@ def _jsonl_rows(text: str, file: str, problems: list[Problem]) -> list[_Row]:
             continue
         n_records += 1
         try:
-            rec = json.loads(raw)
+            rec = json.loads(raw, object_pairs_hook=_no_duplicate_keys)
         except json.JSONDecodeError as e:
             problems.append(Problem(file, line, f"malformed JSON: {e.msg} (column {e.colno})"))
+            continue
+        except _DuplicateKey as e:
+            problems.append(Problem(file, line, f"the key {e.args[0]!r} is given twice"))
+            continue
+        except (ValueError, RecursionError) as e:  # Python's limits: int digits, nesting
+            problem = digit_limit_problem(e) or "nested too deeply"
+            problems.append(Problem(file, line, f"malformed JSON: {problem}"))
             continue
         if not isinstance(rec, dict):
             problems.append(Problem(
                 file, line, f"expected a JSON object per line, got {type(rec).__name__}"))
+            continue
+        wrong = _json_type_problems(rec)
+        if wrong:
+            problems.extend(Problem(file, line, w) for w in wrong)
             continue
         missing = [c for c in REQUIRED_COLUMNS if c not in rec]
         if missing:

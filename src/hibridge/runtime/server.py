@@ -90,6 +90,7 @@ from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hibridge import __version__
+from hibridge._json import digit_limit_problem
 from hibridge._text import (
     TEXT_CONTROLS,
     canonical_name,
@@ -668,10 +669,10 @@ def _json_problem(e: BaseException, what: str) -> str:
     if isinstance(e, UnicodeDecodeError):  # the codec's own words name its internals
         return (f"the {what} is not valid JSON: it is not UTF-8 text (byte {e.start + 1} "
                 "cannot be read)")
-    text = " ".join(str(e).split())
-    if isinstance(e, ValueError) and "integer string conversion" in text:
+    if digit_limit_problem(e) is not None:
         return (f"a number in the {what} has too many digits (at most "
                 f"{sys.get_int_max_str_digits()})")
+    text = " ".join(str(e).split())
     text = cut_at_word(text, 124, " ...")
     return f"the {what} is not valid JSON ({text})" if text else f"the {what} is not valid JSON"
 
