@@ -347,3 +347,66 @@ def test_spring_given_one_dialogue_file_names_the_directory_to_give(tmp_path: Pa
                             f"files (its parent, {ddir}, if this is one of them)")
     with pytest.raises(DataError, match="dialogue directory not found"):
         import_spring(tmp_path / "nowhere", acts)
+
+
+def test_ami_duplicate_ids_and_reversed_word_times_are_refused_by_file(tmp_path: Path) -> None:
+    """A dialogue-act id given twice silently dropped the first act (two turns merged, no
+    note); a word whose endtime is before its starttime surfaced as "XX0001a (constructed
+    turns): end 39.0 < start ..." without a file or a word."""
+    root = build_ami(tmp_path / "acts", acts=ACTS, pairs=PAIRS)
+    f = root / "dialogueActs" / "XX0001a.B.dialog-act.xml"
+    f.write_text(f.read_text(encoding="latin-1").replace(
+        "XX0001a.B.dialog-act.b1", "XX0001a.B.dialog-act.b0"), encoding="latin-1")
+    with pytest.raises(DataError, match=rf"{f}: dialogue act id XX0001a.B.dialog-act.b0 is "
+                                        r"given twice \(first in XX0001a.B.dialog-act.xml\)"):
+        import_ami(root)
+    root = build_ami(tmp_path / "words", acts=ACTS, pairs=PAIRS)
+    w = root / "words" / "XX0001a.A.words.xml"
+    # (the real corpus has words that end before they start: an act is refused only if it
+    # does, naming its file and words)
+    w.write_text(w.read_text(encoding="latin-1").replace(
+        'nite:id="XX0001a.A.words1"', 'nite:id="XX0001a.A.words0"').replace(
+        'starttime="2.1" endtime="2.5"', 'starttime="2.1" endtime="2.2"').replace(
+        'starttime="2.5" endtime="3.0"', 'starttime="1.5" endtime="1.9"').replace(
+        'starttime="3.0" endtime="3.0"', 'starttime="1.9" endtime="1.9"'), encoding="latin-1")
+    with pytest.raises(DataError) as e:
+        import_ami(root)
+    text = str(e.value)
+    assert f"{w}: word id XX0001a.A.words0 is given twice" in text
+    acts = root / "dialogueActs" / "XX0001a.A.dialog-act.xml"
+    assert (f"{acts}: dialogue act XX0001a.A.dialog-act.a2 ends at 1.9 s, before it starts "
+            f"at 2.1 s: check the times of its words XX0001a.A.words3..XX0001a.A.words5 in "
+            f"{w}") in text
+
+
+def test_spring_two_files_of_one_dialogue_number_or_a_directory_are_refused(
+        tmp_path: Path) -> None:
+    """dialogue_02.txt and dialogue_002.txt were both imported, from dialogue 2's act rows:
+    one conversation twice (in two folds of the grouped CV)."""
+    import shutil
+
+    ddir, acts = build_spring(tmp_path)
+    shutil.copy(ddir / "dialogue_02.txt", ddir / "dialogue_002.txt")
+    (ddir / "dialogue_09.txt").mkdir()
+    with pytest.raises(DataError) as ei:
+        import_spring(ddir, acts)
+    got = [str(p) for p in ei.value.problems]
+    assert got == [f"{ddir}/dialogue_02.txt: dialogue 2 again (dialogue_002.txt has that "
+                   "number too); keep one of the two files",
+                   f"{ddir}/dialogue_09.txt: is a directory, not a dialogue file"]
+
+
+def test_a_directory_where_an_importer_expects_a_file_is_said_so(tmp_path: Path) -> None:
+    """It was "file not found" / "dialogue-act CSV not found" for something that exists."""
+    ddir, acts = build_spring(tmp_path / "spring")
+    with pytest.raises(DataError, match=rf"{ddir}: is a directory; --acts takes the "
+                                        "dialogue-act CSV file"):
+        import_spring(ddir, ddir)
+    root = build_ami(tmp_path / "ami", acts=ACTS, pairs=PAIRS)
+    meetings = root / "corpusResources" / "meetings.xml"
+    meetings.unlink()
+    meetings.mkdir()
+    with pytest.raises(DataError, match=rf"{meetings}: is a directory, expected an XML file"):
+        import_ami(root)
+    with pytest.raises(ConfigError, match="is a directory; --act-map takes a JSON file"):
+        load_act_map(tmp_path)

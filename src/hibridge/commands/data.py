@@ -99,9 +99,9 @@ def import_spring_cmd(
                               "(columns dialogue, turn, speaker, addressee, dialogue_act)."),
     out: Path = typer.Option(..., "--out", help="Output table (.csv or .jsonl)."),
     words_per_second: float = typer.Option(
-        WORDS_PER_SECOND, "--words-per-second", min=0.01,
+        WORDS_PER_SECOND, "--words-per-second", min=0.01, max=20.0,
         help="Speaking rate used to estimate durations."),
-    min_duration: float = typer.Option(MIN_DURATION, "--min-duration", min=0.0,
+    min_duration: float = typer.Option(MIN_DURATION, "--min-duration", min=0.0, max=60.0,
                                        help="Shortest estimated duration (s)."),
     robot: str = typer.Option(DEFAULT_ROBOT, "--robot", help="Name written for ARI."),
 ) -> None:

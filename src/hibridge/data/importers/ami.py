@@ -116,6 +116,9 @@ class _Run:
 
 
 def _parse(path: Path) -> ET.Element:
+    if path.is_dir():
+        raise DataError(Problem(str(path), None, "is a directory, expected an XML file of "
+                                                 "the AMI annotations"))
     if not path.is_file():
         raise DataError(Problem(str(path), None, "file not found"))
     try:
@@ -178,6 +181,10 @@ def _words(path: Path, problems: list[Problem]) -> _Words:
     w = _Words({}, [], [], [], [])
     for i, el in enumerate(_parse(path)):
         wid = el.get(f"{NITE}id", "")
+        if wid and wid in w.index:  # an act's span would point to one of the two
+            problems.append(Problem(str(path), None, f"word id {wid} is given twice (the "
+                                    f"{w.index[wid] + 1}th and {i + 1}th element); ids must "
+                                    "be unique"))
         w.index[wid] = i
         w.start.append(_time(el.get("starttime"), "starttime", wid, path, problems))
         w.end.append(_time(el.get("endtime"), "endtime", wid, path, problems))
@@ -209,6 +216,8 @@ def load_act_map(path: str | os.PathLike[str]) -> tuple[dict[str, str | None], d
         raw = json.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{p}: act-map file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory; --act-map takes a JSON file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"{p}: not a valid JSON file ({e})") from None
     if not isinstance(raw, dict):
@@ -294,6 +303,7 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
     agent_name = {a: (robot if a == robots[0] else a) for a in roles}
     da_dir = root / "dialogueActs"
     acts: dict[str, _Act] = {}
+    seen: dict[str, Path] = {}  # every act id of the meeting, kept or not, and its file
     order = 0
     for da_file in sorted(da_dir.glob(f"{meeting}.*.dialog-act.xml")):
         agent = da_file.name.split(".")[1]
@@ -305,6 +315,12 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
         for dact in _parse(da_file).iter("dact"):
             order += 1
             did = dact.get(f"{NITE}id", "")
+            if did and did in seen:  # the second would silently replace the first
+                problems.append(Problem(str(da_file), None, f"dialogue act id {did} is given "
+                                        f"twice (first in {seen[did].name}); ids must be "
+                                        "unique"))
+                continue
+            seen[did] = da_file
             dtype: str | None = None
             type_id: str | None = None
             span: list[str] = []
@@ -324,6 +340,12 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
             ends = [e for e in words.end[a:b + 1] if e is not None]
             if not starts or not ends:
                 summary.add("untimed acts (cannot be placed in time)")
+                continue
+            if ends[-1] < starts[0]:  # (a word of the corpus may end before it starts)
+                problems.append(Problem(str(da_file), None, (
+                    f"dialogue act {did} ends at {ends[-1]:g} s, before it starts at "
+                    f"{starts[0]:g} s: check the times of its words {span[0]}..{span[-1]} "
+                    f"in {root / 'words' / f'{meeting}.{agent}.words.xml'}")))
                 continue
             addressee = _addressee(dact.get("addressee"), agent)
             unknown = sorted((addressee or frozenset()) - set(agent_name))

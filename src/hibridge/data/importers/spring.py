@@ -25,6 +25,7 @@ Raw format, one line per turn: ``NN Speaker->Addressee: utterance @goal$``.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from dataclasses import replace
@@ -81,6 +82,9 @@ def _read_acts(acts_csv: Path, problems: list[Problem]
     """(dialogue number, turn) -> (csv line, speaker, addressee, canonical act). A table that
     cannot be read to its end raises its problems before any dialogue is matched to it."""
     file = str(acts_csv)
+    if acts_csv.is_dir():
+        raise DataError(Problem(file, None, "is a directory; --acts takes the dialogue-act "
+                                            "CSV file (dialogue_acts.csv)"))
     if not acts_csv.is_file():
         raise DataError(Problem(file, None, "dialogue-act CSV not found"))
     records = StrictCsvReader(_read_utf8(acts_csv), file, problems, _ACT_COLUMNS)
@@ -139,8 +143,10 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
     act rows of dialogues not in the directory. Times are rounded to microseconds.
     """
     summary = ImportSummary() if summary is None else summary
-    if words_per_second <= 0 or min_duration < 0:
-        raise DataError("words_per_second must be > 0 and min_duration >= 0")
+    if not (math.isfinite(words_per_second) and words_per_second > 0
+            and math.isfinite(min_duration) and min_duration >= 0):
+        raise DataError(f"words_per_second must be a finite number > 0 and min_duration a "
+                        f"finite number >= 0 (got {words_per_second!r} and {min_duration!r})")
     ddir = Path(dialogue_dir)
     if ddir.is_file():  # one dialogue given for the corpus
         raise DataError(Problem(str(ddir), None, "is a file; give the directory of the "
@@ -159,6 +165,7 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
     empty: list[str] = []
     empty_files: dict[str, str] = {}  # dialogue number -> its empty file
     conversations: list[Conversation] = []
+    file_of: dict[str, Path] = {}  # dialogue number -> the file that has it
     for n, path in enumerate(files):
         file = str(path)
         dnum = _dialogue_number(path.stem)
@@ -166,6 +173,15 @@ def import_spring(dialogue_dir: str | os.PathLike[str], acts_csv: str | os.PathL
             problems.append(Problem(
                 file, None, "file name must end in the dialogue number (dialogue_NN.txt)"))
             continue
+        if path.is_dir():
+            problems.append(Problem(file, None, "is a directory, not a dialogue file"))
+            continue
+        if dnum in file_of:  # both would be built from the same act rows: one conversation
+            problems.append(Problem(  # twice, in two folds
+                file, None, f"dialogue {dnum} again ({file_of[dnum].name} has that number "
+                "too); keep one of the two files"))
+            continue
+        file_of[dnum] = path
         imported.add(dnum)
         try:
             lines = _read_utf8(path).splitlines()
