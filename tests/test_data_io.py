@@ -646,3 +646,28 @@ def test_the_validate_hint_runs_as_shown(tmp_path: Path) -> None:
     with pytest.raises(DataError) as e:
         read_dataset(f)
     assert "--robot" not in error_message(e.value)
+
+
+def test_a_write_that_fails_on_its_descriptor_names_the_file(tmp_path: Path,
+                                                             monkeypatch) -> None:
+    """A file size limit or a full disk fails a write without a file name: the CLI said
+    "error: File too large" without saying which file."""
+    import errno
+    import os
+
+    import hibridge._atomic as atomic
+    from hibridge.outputs import os_error_message
+
+    def too_large(fd: int) -> None:
+        raise OSError(errno.EFBIG, os.strerror(errno.EFBIG))
+
+    monkeypatch.setattr(atomic.os, "fsync", too_large)
+    target = tmp_path / "f.csv"
+    with pytest.raises(OSError) as e:
+        atomic.atomic_write_text(target, "x\n")
+    assert os_error_message(e.value) == f"{target}: File too large"
+    second = tmp_path / "g.jsonl"
+    with pytest.raises(OSError) as e:
+        atomic.atomic_write_texts([(tmp_path / "a.csv", "a"), (second, "b")])
+    assert os_error_message(e.value) == f"{tmp_path / 'a.csv'}: File too large"
+    assert sorted(p.name for p in tmp_path.iterdir()) == []

@@ -37,10 +37,19 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w", encoding: str | N
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        _name_the_file(e, target)
         raise
+
+
+def _name_the_file(e: BaseException, target: Path) -> None:
+    """A write that failed on the temporary file's descriptor (a full disk, a file size
+    limit) raises an OSError without a file name; it is about ``target``, so it says so
+    ("f.csv: File too large", not "File too large")."""
+    if isinstance(e, OSError) and e.filename is None:
+        e.filename = str(target)
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
@@ -60,9 +69,10 @@ def atomic_write_texts(files: Sequence[tuple[str | os.PathLike[str], str]]) -> N
     made: list[Path] = []  # directories created here
     umask = os.umask(0)
     os.umask(umask)
+    current: Path | None = None  # the file being written or put in place
     try:
         for path, text in files:
-            target = Path(path)
+            target = current = Path(path)
             made += itertools.takewhile(lambda d: not d.exists(),
                                         (target.parent, *target.parent.parents))
             target.parent.mkdir(parents=True, exist_ok=True)
@@ -75,6 +85,7 @@ def atomic_write_texts(files: Sequence[tuple[str | os.PathLike[str], str]]) -> N
                 fh.flush()
                 os.fsync(fh.fileno())
         for target, tmp in temps:
+            current = target
             old: str | None = None
             if target.is_file():
                 fd, old = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".old",
@@ -88,7 +99,9 @@ def atomic_write_texts(files: Sequence[tuple[str | os.PathLike[str], str]]) -> N
                     raise
             moved.append((target, old))
             os.replace(tmp, target)
-    except BaseException:
+    except BaseException as e:
+        if current is not None:
+            _name_the_file(e, current)
         for target, old in reversed(moved):
             with contextlib.suppress(OSError):
                 if old is not None:
