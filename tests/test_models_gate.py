@@ -65,3 +65,18 @@ def test_gate_learns_simulator_policy():
     s = d.test.speak
     bacc = 0.5 * (np.mean(pred[s == 1] == 1) + np.mean(pred[s == 0] == 0))
     assert bacc > 0.75, bacc
+
+
+def test_a_gate_given_one_class_only_is_refused_with_what_to_do():
+    """A table of robot turns only trained a gate on SPEAK alone: `hibridge train` ended with
+    "balanced accuracy nan" and a gate that always speaks."""
+    from hibridge.errors import DataError
+    from hibridge.estimators import gate_frame, make_estimator
+    from hibridge.simulation import simulate
+
+    X, y, _ = gate_frame(simulate("mall", 8, seed=0)[0])
+    speaks = np.asarray(y) == "SPEAK"
+    with pytest.raises(DataError, match=r"gate: every one of the \d+ training decision points "
+                                        "is 'SPEAK', so the gate cannot learn when the robot "
+                                        "stays silent"):
+        make_estimator("gate", max_epochs=1).fit(X[speaks], np.asarray(y)[speaks])

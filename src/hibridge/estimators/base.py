@@ -287,6 +287,13 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
             raise DataError(f"{self.name}: X has {len(batch)} rows but y has {len(yi)}")
         if len(yi) < 2:
             raise DataError(f"{self.name}: needs at least 2 training rows, got {len(yi)}")
+        if self.hibridge_tags().task == "gate" and len(np.unique(yi)) < 2:
+            only = self.classes[int(yi[0])]
+            raise DataError(
+                f"{self.name}: every one of the {len(yi)} training decision points is "
+                f"{only!r}, so the gate cannot learn when the robot "
+                f"{'stays silent' if only == 'SPEAK' else 'speaks'}; train on conversations "
+                f"where the robot both speaks and lets a human turn pass")
         with bounded_threads(self.n_threads_):
             std = self._standardizer().fit(batch.X)
             Xs = std.transform(batch.X)
