@@ -150,7 +150,7 @@ def predict_cmd(
                                     "decision point instead of printing a table."),
     robot: str | None = typer.Option(None, "--robot", help="Name of the robot in DATA "
                                      "(default: the one the bundle was trained with)."),
-    limit: int = typer.Option(50, "--limit", help="Rows to print without --out (0 = all)."),
+    limit: int = typer.Option(50, "--limit", min=0, help="Rows to print without --out (0 = all)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object per decision "
                                  "point (the --out columns) instead of a table."),
 ) -> None:
