@@ -240,3 +240,48 @@ def test_split_modules_keep_the_old_import_paths() -> None:
     assert paths.TreeModel is trees.TreeModel
     with pytest.raises(AttributeError, match="no attribute 'Nope'"):
         _ = paths.Nope
+
+
+def test_contributions_decompose_the_leafs_share_and_rank_the_reasons() -> None:
+    """Each step's contribution is what it adds to the share of the path's class (its child's
+    share minus its node's), so they sum to the leaf's share minus the root's
+    (treeinterpreter's decomposition). The narrators state the steps that lead towards the
+    class first: a root split on the path of both outcomes is no reason for either."""
+    from hibridge.explain.narrate import _top
+
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(400, 158)).astype(np.float32)
+    y = (X[:, 7] > 0.2).astype(int) + (X[:, 150] > -0.5)
+    sk = DecisionTreeClassifier(max_depth=4, random_state=0).fit(X, y)
+    tm = TreeModel.from_sklearn("t", sk, ["a", "b", "c"])
+    share = tm.value / tm.value.sum(axis=1, keepdims=True)
+    for i in range(40):
+        path = extract_path(tm, X[i])
+        k = tm.classes.index(path.surrogate_class or path.predicted)
+        total = sum(s.contribution for s in path.steps)
+        assert total == pytest.approx(share[path.leaf, k] - share[0, k], abs=1e-12)
+        chosen = _top(path.steps, 2)
+        toward = sorted((s for s in path.steps if s.contribution > 0),
+                        key=lambda s: -s.contribution)
+        if toward:
+            assert chosen == toward[:2] and all(s.contribution > 0 for s in chosen)
+    # by hand: "b" has 50 % at the root, 80 % at node 1 (+0.3), then 95 % at leaf 4 (+0.15)
+    # or 60 % at leaf 3 (-0.2: that split leads away from "b")
+    left, right = np.array([1, 3, -1, -1, -1]), np.array([2, 4, -1, -1, -1])
+    feature = np.array([FEATURE_INDEX["seq_chunk_present_5"],
+                        FEATURE_INDEX["seq_chunk_present_4"], -2, -2, -2])
+    thr = np.array([0.5, 0.5, -2.0, -2.0, -2.0])
+    value = np.array([[0.5, 0.5], [0.2, 0.8], [0.9, 0.1], [0.4, 0.6], [0.05, 0.95]])
+    hand = TreeModel(name="G", classes=("a", "b"), children_left=left, children_right=right,
+                     feature=feature, threshold=thr, value=value,
+                     n_node_samples=np.array([100, 50, 50, 20, 30]),
+                     impurity=np.array([0.5, 0.32, 0.18, 0.48, 0.095]))
+    x = np.zeros(len(FEATURE_NAMES), dtype=np.float32)
+    x[FEATURE_INDEX["seq_chunk_present_4"]] = 1.0  # node 0 left, node 1 right: leaf 4, "b"
+    steps = extract_path(hand, x).steps
+    assert [round(s.contribution, 6) for s in steps] == [0.3, 0.15]
+    assert [s.node for s in _top(steps, 2)] == [0, 1]
+    y_ = np.zeros(len(FEATURE_NAMES), dtype=np.float32)  # node 0 left, node 1 left: leaf 3
+    steps = extract_path(hand, y_).steps
+    assert [round(s.contribution, 6) for s in steps] == [0.3, -0.2]
+    assert [s.node for s in _top(steps, 2)] == [0]  # the split that leads away is not said

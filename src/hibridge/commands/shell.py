@@ -80,8 +80,9 @@ def _render(out: Any, console_: Any, announced: set[str] | None = None) -> None:
         if r.fallback_reason:
             note = escape(_once(r.fallback_reason, "generation", announced))
             console_.print(f"    [yellow]{note}[/]")
-    if d.explanation:
-        console_.print("  [dim]" + escape(d.explanation["text"]).replace("\n", "\n  ") + "[/]")
+    if d.explanation:  # for a person; /why adds the paper's format and the paths
+        text = d.explanation.get("person") or d.explanation["text"]
+        console_.print("  [dim]" + escape(text).replace("\n", "\n  ") + "[/]")
 
 
 def _addressed(d: Any, r: Any) -> str:
@@ -100,7 +101,8 @@ def why_text(manager: Any) -> str:
     d = manager.session.last_decision
     if d is None:
         return "No decision yet: type a turn first."
-    lines = [f"After {d.after_turn} turns: p(speak) = {d.p_speak:.3f} "
+    turns = f"{d.after_turn} turn{'' if d.after_turn == 1 else 's'}"
+    lines = [f"After {turns}: p(speak) = {d.p_speak:.3f} "
              f"{'>=' if d.speak else '<'} threshold {d.threshold:.2f}, so the robot "
              f"{'spoke' if d.speak else 'stayed silent'}."]
     lines.append("Most likely behaviours: " + ", ".join(f"{c} {p:.0%}" for c, p in d.top)
@@ -111,7 +113,9 @@ def why_text(manager: Any) -> str:
         addressed = (f"{d.addressee}: {d.addressee_reason}" if robot is None
                      else _addressed(d, robot))
         lines.append(f"It addressed {addressed}.")
-    if d.explanation:
+    if d.explanation:  # the person's text was shown with the decision: here the experts'
+        lines.append("In the paper's format (Appendix C), from the simplified rules' decision "
+                     "paths:")
         lines.append(d.explanation["text"])
         if d.explanation.get("paths"):
             lines.append(d.explanation["paths"])

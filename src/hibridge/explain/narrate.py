@@ -180,10 +180,24 @@ def _only_one(x: Sequence[float] | None) -> bool:
     return x is not None and value_of(x, "humans_spoken") == 1
 
 
+def _percent(v: float, d: int) -> str:
+    """``v`` as a percentage at ``d`` decimals, or one or two more where that would round a
+    probability strictly between 0 and 1 to 0% or 100% ("its model gives 100% for speaking"
+    was 0.997: "99.7%")."""
+    text = f"{v:.{d}%}"
+    if 0 < v < 1 and float(text[:-1]) in (0.0, 100.0):
+        for more in (d + 1, d + 2):
+            text = f"{v:.{more}%}"
+            if float(text[:-1]) not in (0.0, 100.0):
+                return text
+        return f">{100 - 10 ** -(d + 2):.{d + 2}f}%" if v > 0.5 else f"<{10 ** -(d + 2):.{d + 2}f}%"
+    return text
+
+
 def percent_pair(a: float, b: float) -> tuple[str, str]:
     """Two probabilities as percentages, with a decimal more while different values would
     print the same ("at 20% against 20%" was 0.199 against 0.203: "19.9% against 20.3%")."""
-    return distinct_pair(lambda v, d: f"{v:.{d}%}", a, b, 0, 3)
+    return distinct_pair(_percent, a, b, 0, 3)
 
 
 def _people(n: int) -> str:
@@ -805,20 +819,30 @@ def _when_since(x: Sequence[float], k: int) -> tuple[list[Condition], str]:
 
 
 def _ranked(steps: Iterable[PathStep]) -> list[PathStep]:
+    """The steps that move the path towards its class most first (``contribution``), then,
+    if none does, by how much they split (a path whose class is less common at its leaf than
+    at the root, the common case of the gate, still has its most telling conditions). A split
+    near the root separates much and decides little: it is on the paths of both outcomes, so
+    "the last turn was addressed to the robot" was given as the reason for speaking and for
+    staying silent alike."""
+    steps = list(steps)
+    toward = [s for s in steps if s.contribution > 0]
+    if toward:
+        return sorted(toward, key=lambda s: (-s.contribution, s.depth, s.node))
     return sorted(steps, key=lambda s: (-s.impurity_decrease, s.depth, s.node))
 
 
 def _top(steps: Iterable[PathStep], k: int, used: Sequence[PathStep] = (),
          words: Callable[[PathStep], str] | None = None) -> list[PathStep]:
-    """The ``k`` most informative steps that hold, none on a feature of ``used`` or of
-    another one chosen, and (with ``words``, how each is said) none said in the same words:
-    splits on different columns of a turn not had yet are all "nobody has spoken yet", which
-    is one reason, not two."""
+    """The ``k`` steps that hold and lead most towards the path's class (:func:`_ranked`),
+    none on a feature of ``used`` or of another one chosen, and (with ``words``, how each is
+    said) none said in the same words: splits on different columns of a turn not had yet are
+    all "nobody has spoken yet", which is one reason, not two."""
     out: list[PathStep] = []
     seen = {s.feature for s in used}
     said = {words(s) for s in used} if words is not None else set()
-    for s in _ranked(steps):
-        if s.feature in seen or not s.holds:
+    for s in _ranked(s for s in steps if s.holds):
+        if s.feature in seen:
             continue
         if words is not None:
             text = words(s)

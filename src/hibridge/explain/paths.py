@@ -167,6 +167,11 @@ class PathStep:
     #: Number of splits above this one (0 = the root).
     depth: int = 0
     holds: bool = True
+    #: How much the split moves the path's class: its share of the fitting points in the
+    #: node the path goes on to, minus its share in this node (the path's decomposition of
+    #: the leaf's share into the root's and one contribution per split, as treeinterpreter
+    #: does). Negative: the condition points away from the class the path ends in.
+    contribution: float = 0.0
 
     @property
     def raw_value(self) -> float:
@@ -211,7 +216,7 @@ class PathStep:
             "node": self.node, "feature": self.feature, "value": self.value,
             "threshold": self.threshold, "direction": self.direction,
             "numeric": self.numeric, "impurity_decrease": self.impurity_decrease,
-            "depth": self.depth, "holds": self.holds,
+            "depth": self.depth, "holds": self.holds, "contribution": self.contribution,
         }
 
     @classmethod
@@ -220,7 +225,8 @@ class PathStep:
                    threshold=float(d["threshold"]), went_left=d["direction"] == "left",
                    numeric=bool(d["numeric"]),
                    impurity_decrease=float(d.get("impurity_decrease", 0.0)),
-                   depth=int(d.get("depth", 0)), holds=bool(d.get("holds", True)))
+                   depth=int(d.get("depth", 0)), holds=bool(d.get("holds", True)),
+                   contribution=float(d.get("contribution", 0.0)))
 
 
 @dataclass(frozen=True)
@@ -329,6 +335,9 @@ def _steps(tree: TreeModel, x: np.ndarray, route: Sequence[tuple[int, bool]]
     x = tree.inputs(np.asarray(x, dtype=np.float64).reshape(-1))
     xf = TreeModel._as_float32(x.reshape(1, -1))[0]
     steps: list[PathStep] = []
+    end = _route_end(tree, route)
+    share = tree.value / np.maximum(tree.value.sum(axis=1, keepdims=True), 1e-12)
+    k = int(np.argmax(tree.value[end]))  # the class the path ends in
     for depth, (node, left_) in enumerate(route):
         f = int(tree.feature[node])
         name = tree.feature_names[f]
@@ -338,10 +347,20 @@ def _steps(tree: TreeModel, x: np.ndarray, route: Sequence[tuple[int, bool]]
         n, nl, nr = (float(tree.n_node_samples[i]) for i in (node, left, right))
         decrease = (n * tree.impurity[node] - nl * tree.impurity[left]
                     - nr * tree.impurity[right]) / total
+        child = left if left_ else right
         steps.append(PathStep(node=node, feature=name, value=v, threshold=thr, went_left=left_,
                               numeric=is_numeric(name), impurity_decrease=float(decrease),
-                              depth=depth, holds=bool((xf[f] <= thr) == left_)))
+                              depth=depth, holds=bool((xf[f] <= thr) == left_),
+                              contribution=float(share[child, k] - share[node, k])))
     return tuple(steps)
+
+
+def _route_end(tree: TreeModel, route: Sequence[tuple[int, bool]]) -> int:
+    """The node a route of (node, went left) steps arrives at (the root for no steps)."""
+    if not route:
+        return 0
+    node, left_ = route[-1]
+    return int(tree.children_left[node] if left_ else tree.children_right[node])
 
 
 def extract_path(tree: TreeModel, x: np.ndarray, *, head: str | None = None,

@@ -81,8 +81,10 @@ function showDecision(d, robot) {
   for (const t of d.top) box.append(bar(t.class, t.probability));
   box.append(el("p", "tag", "addressee " + addressee(d) + ": " + d.addressee_reason));
   if (d.explanation) {
-    ex.append(el("pre", "", d.explanation.text));
-    const det = el("details"); det.append(el("summary", "", "decision paths"));
+    ex.append(el("pre", "", d.explanation.person || d.explanation.text));
+    const det = el("details");
+    det.append(el("summary", "", "for experts: the paper's format and the decision paths"));
+    if (d.explanation.person) det.append(el("pre", "", d.explanation.text));
     det.append(el("pre", "", d.explanation.paths));
     ex.append(det);
   } else {
