@@ -78,6 +78,18 @@ def test_cli_errors(data_file, tmp_path, capsys):
     assert not (tmp_path / "b").exists()
     assert main(["predict", str(tmp_path), str(csv_path)]) == 1
     assert "is not a hibridge bundle directory" in capsys.readouterr().err
+    # a tune file of another model trained the defaults without a word
+    tuned = tmp_path / "best.yaml"
+    tuned.write_text("flat-bayesian:\n  hidden_units: 25\n")
+    assert main(["train", str(csv_path), "--params", str(tuned), "--out",
+                 str(tmp_path / "b")]) == 1
+    assert (f"{tuned}: its section (flat-bayesian) applies to none of what this trains "
+            "(addressee-first-deterministic and the gate)") in capsys.readouterr().err
+    assert main(["evaluate", str(csv_path), "--params", str(tuned), "--inference",
+                 "deterministic", "--out", str(tmp_path / "r")]) == 1
+    assert (f"{tuned}: its section (flat-bayesian) applies to none of the models of this "
+            "run") in capsys.readouterr().err
+    assert not (tmp_path / "b").exists() and not (tmp_path / "r").exists()
 
 
 def test_the_training_summary_numbers_epochs_from_one_and_says_what_was_kept() -> None:

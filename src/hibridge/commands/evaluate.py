@@ -172,6 +172,15 @@ def evaluate(
         baselines=chosen_baselines, n_folds=folds, unit=split, seed=seed, gate=not no_gate,
         params=load_params(params) if params else {}, workers=workers, preset=preset,
         tune=tune)
+    applies = set(settings.models) | ({"behaviour"} if settings.proposed else set())
+    if settings.params and not applies & set(settings.params):
+        given = ", ".join(sorted(settings.params))
+        many = len(settings.params) > 1
+        raise ConfigError(f"{params}: its section{'s' if many else ''} ({given}) "
+                          f"appl{'y' if many else 'ies'} to none of the models of this run; "
+                          f"run them "
+                          f"(--structures/--inference/--baselines) or name a section after "
+                          f"one of: {', '.join(sorted(applies))}")
     if "llm" in settings.baselines:
         from hibridge.llm import LLMConfig
 

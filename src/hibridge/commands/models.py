@@ -82,11 +82,23 @@ def train_cmd(
     check_output_dir(out, "bundle directory")
     check_train_out(out, force)
     sections = load_params(params) if params else {}
+    inference = "bayesian" if bayesian else "deterministic"
+    model = model_name(structure, inference)
+    applies = {"gate", "behaviour", model}
+    if params and sections and not applies & set(sections):
+        # a tune file of another model (`tune --model flat-bayesian` writes a flat-bayesian
+        # section): trained with the defaults, without a word, it was a silent trap
+        given = ", ".join(sorted(sections))
+        many = len(sections) > 1
+        raise ConfigError(f"{params}: its section{'s' if many else ''} ({given}) "
+                          f"appl{'y' if many else 'ies'} to none of what this trains ({model} "
+                          f"and the gate); train "
+                          f"that model (--structure/--bayesian) or name a section {model}, "
+                          f"behaviour or gate")
     overrides = parse_set(set_)
     if overrides:
         sections = {**sections, "behaviour": {**sections.get("behaviour", {}), **overrides}}
         sections = normalise_sections(sections, "--set")
-    inference = "bayesian" if bayesian else "deterministic"
     ds = read_dataset(data, robot=robot)
     with progress_bars() as cb:
         bundle = train_bundle(ds, structure, inference, sections, seed, progress=cb,
