@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -56,6 +57,7 @@ def test_readme_own_perception_example_is_what_shell_and_serve_load(tmp_path, mo
     assert blocks[0].startswith("# my_adapters.py\n")
     (tmp_path / "my_adapters.py").write_text(blocks[0])
     monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "my_adapters", raising=False)  # another test's module
     line = re.search(r"hibridge shell bundle/ --perception (\S+)", README.read_text())
     assert line and line.group(1) == "my_adapters:QuestionsToRobot"
     perception = perception_factory(line.group(1))()

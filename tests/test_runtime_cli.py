@@ -278,7 +278,7 @@ def test_shell_takes_adapters_of_ones_own_as_module_colon_class(
     what to do."""
     from _helpers_runtime import with_threshold
 
-    (tmp_path / "my_adapters.py").write_text(_PLUGIN)
+    (tmp_path / "my_cli_adapters.py").write_text(_PLUGIN)
     monkeypatch.syspath_prepend(str(tmp_path))
     bundle = with_threshold(det_bundle, 0.0)
     import hibridge.models.bundle as bundles
@@ -286,31 +286,32 @@ def test_shell_takes_adapters_of_ones_own_as_module_colon_class(
     monkeypatch.setattr(bundles, "load_bundle", lambda *a, **k: bundle)  # always speaks
     rc, out, err = run(monkeypatch, capsys, "left: Where is the pharmacy?\n", "shell",
                        str(det_bundle.directory), "--names", "left,right", "--json",
-                       "--scenario", "mall", "--perception", "my_adapters:MyPerception",
-                       "--generation", "my_adapters:MyGenerator", "--robot",
-                       "my_adapters:MyRobot")
+                       "--scenario", "mall", "--perception", "my_cli_adapters:MyPerception",
+                       "--generation", "my_cli_adapters:MyGenerator", "--robot",
+                       "my_cli_adapters:MyRobot")
     assert rc == 0, err
     (doc,) = [json.loads(line) for line in out.splitlines()]
     assert doc["human"]["perception"]["source"] == "mine"
     assert doc["robot"]["source"] == "mine" and doc["robot"]["text"].isupper()
-    import my_adapters  # type: ignore[import-not-found]
+    import my_cli_adapters  # type: ignore[import-not-found]
 
-    assert my_adapters.SPOKEN == [(doc["robot"]["text"], doc["robot"]["addressee"],
+    assert my_cli_adapters.SPOKEN == [(doc["robot"]["text"], doc["robot"]["addressee"],
                                    ["left", "right"])]
     for option, spec, message in (
             ("--perception", "no_such_module:X", "--perception 'no_such_module:X': no module "
              "named 'no_such_module'; install the package that has it, or add its directory "
              "to PYTHONPATH"),
-            ("--perception", "my_adapters:Missing", "module 'my_adapters' has no 'Missing'"),
-            ("--generation", "my_adapters:NUMBER", "'NUMBER' is not a class or a factory (it "
+            ("--perception", "my_cli_adapters:Missing",
+             "module 'my_cli_adapters' has no 'Missing'"),
+            ("--generation", "my_cli_adapters:NUMBER", "'NUMBER' is not a class or a factory (it "
              "is of type int)"),
-            ("--generation", "my_adapters:broken", "--generation 'my_adapters:broken' raised "
-             "RuntimeError when made: no voice"),
-            ("--generation", "my_adapters:MyPerception", "raised TypeError when made"),
-            ("--perception", "my_adapters:MyRobot", "raised TypeError when made")):
+            ("--generation", "my_cli_adapters:broken",
+             "--generation 'my_cli_adapters:broken' raised RuntimeError when made: no voice"),
+            ("--generation", "my_cli_adapters:MyPerception", "raised TypeError when made"),
+            ("--perception", "my_cli_adapters:MyRobot", "raised TypeError when made")):
         rc, out, err = run(monkeypatch, capsys, "left: hi\n", "shell",
                            str(det_bundle.directory), option, spec)
         assert rc == 1 and out == "" and message in err, err
     rc, _, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory), "--robot",
-                     "my_adapters:MyRobot", "--robot-url", "http://robot.local")
+                     "my_cli_adapters:MyRobot", "--robot-url", "http://robot.local")
     assert rc == 1 and "--robot and --robot-url both say which robot to drive" in err

@@ -156,7 +156,7 @@ def test_tampered_or_foreign_tagger_is_refused(tagger_dir: Path, tmp_path: Path)
         load_tagger(bad)
     with pytest.raises(BundleError, match="does not exist"):
         load_tagger(tmp_path / "missing")
-    with pytest.raises(ConfigError, match="choose one of rules, llm or the directory of a tagger"):
+    with pytest.raises(ConfigError, match="choose one of rules, llm, the directory of a tagger"):
         perception_factory(str(tmp_path))
     other = tmp_path / "other"
     other.mkdir()

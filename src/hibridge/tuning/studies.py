@@ -249,16 +249,16 @@ def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: s
     fails one in a single process (not left RUNNING in the study for good)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it started with SIGINT blocked)
     signal.signal(signal.SIGTERM, _interrupt)
-    quiet_optuna()
-    data = tuning_data(dp, settings)
-    study = _create_or_load(settings, open_storage(spec), study_name, True, data.fingerprint,
-                            sampler_seed, spec)
 
     def count(_s: optuna.Study, _t: optuna.trial.FrozenTrial) -> None:
         with added.get_lock():
             added.value += 1
 
-    try:
+    try:  # stopped at any point (an import, the study's set-up, a trial): quietly
+        quiet_optuna()
+        data = tuning_data(dp, settings)
+        study = _create_or_load(settings, open_storage(spec), study_name, True,
+                                data.fingerprint, sampler_seed, spec)
         study.optimize(make_objective(data, settings), n_trials=n_trials, callbacks=[count])
     except KeyboardInterrupt:
         return
