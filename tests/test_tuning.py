@@ -566,7 +566,7 @@ def test_cli_never_prints_the_storage_password(sim_file, tmp_path, capsys):
     assert "secret" not in captured.out + captured.err
 
 
-def test_a_searched_key_given_by_params_or_set_is_pinned_in_every_trial(sim, monkeypatch):
+def test_a_searched_key_given_by_set_is_pinned_in_every_trial(sim, monkeypatch):
     """`tune --set dropout=0.1` said "every trial starts from dropout=0.1" and wrote
     `dropout: 0.5` into the best file: the trial's draw won. Now a searched key that --set
     gives is pinned: every trial trains with it, and the table, the best params and the file
@@ -595,6 +595,32 @@ def test_a_searched_key_given_by_params_or_set_is_pinned_in_every_trial(sim, mon
     assert {t.params["dropout"] for t in result.trials} == {0.1}
     assert result.best_params["dropout"] == 0.1
     assert result.sections()["gate"]["dropout"] == 0.1
+
+
+@pytest.mark.parametrize("model, pinned, absent, present", [
+    ("flat-deterministic", {"class_weighted": False}, "max_class_weight", None),
+    ("flat-deterministic", {"class_weighted": True}, None, "max_class_weight"),
+    ("gillet", {"addressee_second_layer": True}, None, "addressee_node2"),
+    ("gillet", {"addressee_message2": [16, 32], "addressee_second_layer": True}, None,
+     "addressee_message2"),
+    ("flat-deterministic", {"weight_decay_rows": 3.0}, None, "weight_decay_rows"),
+])
+def test_a_pinned_key_is_never_drawn_and_sets_the_branch_it_switches(model, pinned, absent,
+                                                                     present):
+    """Pinning after the draw left the draw deciding a conditional space: with
+    class_weighted pinned True, 13 of 20 trials trained without searching max_class_weight;
+    Optuna also stored (and learned from) a value no trial trained with."""
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+    for _ in range(20):
+        trial = study.ask()
+        params = suggest_params(trial, model, pinned=pinned)
+        assert {k: params[k] for k in pinned} == pinned
+        assert not set(pinned) & set(trial.params)  # never drawn
+        if absent:
+            assert absent not in params
+        if present:
+            assert present in params
+        study.tell(trial, 0.5)
 
 
 @pytest.mark.slow

@@ -88,7 +88,7 @@ def base_params(model: str, section: Mapping[str, Any], overrides: Mapping[str, 
     checked before any work: a key the model does not take, or a bad value, is refused here
     instead of failing every trial. A key the study searches is left out when it comes from
     the params file (each trial draws its own: a best file of an earlier study can be the
-    start of another) and pinned when ``--set`` gives it (``spaces.pin``)."""
+    start of another) and pinned when ``--set`` gives it (``suggest_params(pinned=...)``)."""
     from hibridge.estimators import make_estimator
     from hibridge.models.params import KEYS, validate_params
     from hibridge.tuning.spaces import searched_keys

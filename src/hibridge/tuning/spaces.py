@@ -193,10 +193,38 @@ SEARCH_SPACES: dict[str, Callable[[optuna.Trial], dict[str, Any]]] = {
 }
 
 
-def suggest_params(trial: optuna.Trial, model: str) -> dict[str, Any]:
+class _Pinned:
+    """A trial whose ``suggest_*`` give a pinned key its value instead of drawing it: the
+    sampler never sees the key, and a branch it switches (``class_weighted``, Gillet's second
+    layer) is the pinned one."""
+
+    def __init__(self, trial: Any, pinned: Mapping[str, Any]):
+        self._trial, self._pinned = trial, pinned
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._trial, name)
+        if not name.startswith("suggest_"):
+            return attr
+
+        def suggest(param: str, *args: Any, **kwargs: Any) -> Any:
+            if param not in self._pinned:
+                return attr(param, *args, **kwargs)
+            value = self._pinned[param]  # a model value: Gillet's widths as the space's text
+            return "-".join(map(str, value)) if param in _GILLET_WIDTHS and \
+                isinstance(value, list | tuple) else value
+
+        return suggest
+
+
+def suggest_params(trial: optuna.Trial, model: str,
+                   pinned: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Sample one configuration of ``model``'s search space (module docstring) and return it
-    as the model's own hyperparameters."""
-    return to_model_params(model, SEARCH_SPACES[check_model(model)](trial))
+    as the model's own hyperparameters; a key of ``pinned`` (``tune --set``) is not drawn but
+    takes its value, also where the space sets it without drawing (``weight_decay_rows``)."""
+    pinned = dict(pinned or {})
+    space = SEARCH_SPACES[check_model(model)]
+    params = to_model_params(model, space(_Pinned(trial, pinned) if pinned else trial))
+    return {k: pinned.get(k, v) for k, v in params.items()}
 
 
 def searched_keys(model: str) -> frozenset[str]:
@@ -212,12 +240,6 @@ def searched_keys(model: str) -> frozenset[str]:
     for _ in range(32):
         keys |= set(suggest_params(study.ask(), model))
     return frozenset(keys)
-
-
-def pin(params: Mapping[str, Any], base: Mapping[str, Any]) -> dict[str, Any]:
-    """A trial's ``params`` with the searched keys that ``tune --params/--set`` fixed
-    (``base``) at their fixed value: a key the user gives is pinned, not searched."""
-    return {k: base.get(k, v) for k, v in params.items()}
 
 
 def to_model_params(model: str, values: Mapping[str, Any]) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from hibridge.tuning.settings import (
     open_storage,
     redact,
 )
-from hibridge.tuning.spaces import pin, section_of, suggest_params, to_model_params
+from hibridge.tuning.spaces import section_of, suggest_params, to_model_params
 
 
 @dataclass
@@ -100,7 +100,7 @@ def make_objective(data: TuningData, settings: TuneSettings,
     report = progress or (lambda task, done, total: None)
 
     def objective(trial: optuna.Trial) -> float:
-        params = pin(suggest_params(trial, settings.model), dict(settings.base))
+        params = suggest_params(trial, settings.model, pinned=dict(settings.base))
         scores: list[float] = []
         report(FOLDS_TASK, 0, len(data.folds))
         for k in range(len(data.folds)):
@@ -307,6 +307,17 @@ class TuneResult:
         return sorted(done, key=lambda t: (-float(t.value), t.number))[:n]  # type: ignore[arg-type]
 
 
+def _trial_params(model: str, drawn: Mapping[str, Any], base: Mapping[str, Any]
+                  ) -> dict[str, Any]:
+    """What a trial trained with: its drawn values and the keys ``tune --set`` pinned (which
+    Optuna never stored). A trial of a study made by other code, whose draws this space cannot
+    replay, is shown as drawn."""
+    try:
+        return suggest_params(optuna.trial.FixedTrial(dict(drawn)), model, pinned=base)
+    except (ValueError, KeyError):
+        return to_model_params(model, drawn)
+
+
 def _rows(study: optuna.Study, model: str, base: Mapping[str, Any]) -> list[TrialRow]:
     out = []
     for t in study.get_trials(deepcopy=False):
@@ -319,7 +330,7 @@ def _rows(study: optuna.Study, model: str, base: Mapping[str, Any]) -> list[Tria
             t.intermediate_values[max(t.intermediate_values)]
             if pruned and t.intermediate_values else None)
         out.append(TrialRow(t.number, t.state.name, value, secs,
-                            pin(to_model_params(model, t.params), base),
+                            _trial_params(model, t.params, base),
                             list(t.user_attrs.get("fold_scores", []))))
     return out
 
@@ -414,6 +425,6 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
     return TuneResult(settings=settings, study_name=name, storage=where,
                       best_value=float(best.value),  # type: ignore[arg-type]
                       best_number=best.number,
-                      best_params=pin(suggest_params(optuna.trial.FixedTrial(best.params),
-                                                     settings.model), dict(settings.base)),
+                      best_params=_trial_params(settings.model, best.params,
+                                                dict(settings.base)),
                       trials=rows, added=done[0], seconds=seconds)
