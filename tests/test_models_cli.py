@@ -83,12 +83,20 @@ def test_cli_errors(data_file, tmp_path, capsys):
     tuned.write_text("flat-bayesian:\n  hidden_units: 25\n")
     assert main(["train", str(csv_path), "--params", str(tuned), "--out",
                  str(tmp_path / "b")]) == 1
-    assert (f"{tuned}: its section (flat-bayesian) applies to none of what this trains "
-            "(addressee-first-deterministic and the gate)") in capsys.readouterr().err
+    err = " ".join(capsys.readouterr().err.split())
+    assert (f"{tuned}: its section (flat-bayesian) applies to none of what this runs "
+            "(addressee-first-deterministic, gate); flat-bayesian is what `train --structure "
+            "flat --bayesian` trains") in err, err
     assert main(["evaluate", str(csv_path), "--params", str(tuned), "--inference",
                  "deterministic", "--out", str(tmp_path / "r")]) == 1
-    assert (f"{tuned}: its section (flat-bayesian) applies to none of the models of this "
-            "run") in capsys.readouterr().err
+    assert f"{tuned}: its section (flat-bayesian) applies to none of what this runs (" in \
+        capsys.readouterr().err
+    gillet = tmp_path / "gillet.yaml"  # what `tune --model gillet` writes
+    gillet.write_text("gillet:\n  noise: 0.2\n")
+    assert main(["train", str(csv_path), "--params", str(gillet), "--out",
+                 str(tmp_path / "b")]) == 1
+    assert "gillet is a baseline: `evaluate --baselines gillet` runs it" in \
+        " ".join(capsys.readouterr().err.split())
     assert not (tmp_path / "b").exists() and not (tmp_path / "r").exists()
 
 

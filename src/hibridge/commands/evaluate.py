@@ -152,7 +152,7 @@ def evaluate(
     from hibridge.evaluation.protocol import ProtocolSettings, run_protocol
     from hibridge.evaluation.report import render_report
     from hibridge.evaluation.splits import SPLIT_UNITS
-    from hibridge.models.params import load_params
+    from hibridge.models.params import check_sections_apply, load_params
     from hibridge.outputs import check_output_dir
     from hibridge.taxonomy import STRUCTURES
 
@@ -172,15 +172,8 @@ def evaluate(
         baselines=chosen_baselines, n_folds=folds, unit=split, seed=seed, gate=not no_gate,
         params=load_params(params) if params else {}, workers=workers, preset=preset,
         tune=tune)
-    applies = set(settings.models) | ({"behaviour"} if settings.proposed else set())
-    if settings.params and not applies & set(settings.params):
-        given = ", ".join(sorted(settings.params))
-        many = len(settings.params) > 1
-        raise ConfigError(f"{params}: its section{'s' if many else ''} ({given}) "
-                          f"appl{'y' if many else 'ies'} to none of the models of this run; "
-                          f"run them "
-                          f"(--structures/--inference/--baselines) or name a section after "
-                          f"one of: {', '.join(sorted(applies))}")
+    if params:
+        check_sections_apply(params, settings.params, settings.models)
     if "llm" in settings.baselines:
         from hibridge.llm import LLMConfig
 

@@ -71,7 +71,12 @@ def train_cmd(
     from hibridge.commands._bundles import check_train_out, default_bundle_out
     from hibridge.data.io import read_dataset
     from hibridge.models.bundle import train_bundle
-    from hibridge.models.params import load_params, normalise_sections, parse_set
+    from hibridge.models.params import (
+        check_sections_apply,
+        load_params,
+        normalise_sections,
+        parse_set,
+    )
     from hibridge.outputs import check_output_dir
     from hibridge.taxonomy import builtin_hierarchy, model_name
 
@@ -84,17 +89,8 @@ def train_cmd(
     sections = load_params(params) if params else {}
     inference = "bayesian" if bayesian else "deterministic"
     model = model_name(structure, inference)
-    applies = {"gate", "behaviour", model}
-    if params and sections and not applies & set(sections):
-        # a tune file of another model (`tune --model flat-bayesian` writes a flat-bayesian
-        # section): trained with the defaults, without a word, it was a silent trap
-        given = ", ".join(sorted(sections))
-        many = len(sections) > 1
-        raise ConfigError(f"{params}: its section{'s' if many else ''} ({given}) "
-                          f"appl{'y' if many else 'ies'} to none of what this trains ({model} "
-                          f"and the gate); train "
-                          f"that model (--structure/--bayesian) or name a section {model}, "
-                          f"behaviour or gate")
+    if params:  # a tune file of another model was trained with the defaults, silently
+        check_sections_apply(params, sections, [model, "gate"])
     overrides = parse_set(set_)
     if overrides:
         sections = {**sections, "behaviour": {**sections.get("behaviour", {}), **overrides}}

@@ -60,7 +60,7 @@ from __future__ import annotations
 import json
 import math
 import numbers
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -445,6 +445,34 @@ def normalise_sections(data: Mapping[str, Any], where: str = "params",
             label = f"{where} [{section}]" if loc == where else f"{loc}: [{section}]"
             out[section].update(validate_params({key: value}, allowed, label))
     return out
+
+
+def check_sections_apply(path: str | Path, sections: Mapping[str, Any],
+                         runs: Sequence[str]) -> None:
+    """Refuse a params file none of whose sections applies to what a command runs (``runs``:
+    its model names, ``gate`` included when it trains one): ``tune --model flat-bayesian``
+    writes a ``flat-bayesian:`` section, and ``train`` of another model trained the defaults
+    without a word. The message says how to run what the file is for."""
+    applies = set(runs) | ({"behaviour"} if any(r in SECTIONS[2:] for r in runs) else set())
+    if not sections or applies & set(sections):
+        return
+    hints = []
+    for name in sorted(sections):
+        if name == "gate":
+            hints.append("the gate section needs the speak gate (leave out --no-gate)")
+        elif name in SECTIONS[2:]:
+            structure, inference = name.rsplit("-", 1)
+            flag = " --bayesian" if inference == "bayesian" else ""
+            hints.append(f"{name} is what `train --structure {structure}{flag}` trains")
+        elif name == "behaviour":
+            hints.append("the behaviour section is for the six behaviour models")
+        else:
+            hints.append(f"{name} is a baseline: `evaluate --baselines {name}` runs it")
+    given, ran = ", ".join(sorted(sections)), ", ".join(sorted(runs))
+    what = (f"none of its sections ({given}) applies to what this runs ({ran})"
+            if len(sections) > 1 else
+            f"its section ({given}) applies to none of what this runs ({ran})")
+    raise ConfigError(f"{path}: {what}; {'; '.join(hints)}")
 
 
 def _baseline_sections() -> tuple[str, ...]:
