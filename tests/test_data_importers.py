@@ -372,7 +372,7 @@ def test_ami_duplicate_ids_and_reversed_word_times_are_refused_by_file(tmp_path:
     with pytest.raises(DataError) as e:
         import_ami(root)
     text = str(e.value)
-    assert f"{w}: word id XX0001a.A.words0 is given twice" in text
+    assert f"{w}: word id XX0001a.A.words0 is given twice (elements 1 and 2)" in text
     acts = root / "dialogueActs" / "XX0001a.A.dialog-act.xml"
     assert (f"{acts}: dialogue act XX0001a.A.dialog-act.a2 ends at 1.9 s, before it starts "
             f"at 2.1 s: check the times of its words XX0001a.A.words3..XX0001a.A.words5 in "

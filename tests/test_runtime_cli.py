@@ -273,8 +273,8 @@ NUMBER = 3
 def test_shell_takes_adapters_of_ones_own_as_module_colon_class(
         det_bundle: Any, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
         tmp_path: Any) -> None:
-    """--perception/--generation/--robot MODULE:CLASS (README, Extending): the user's classes
-    perceive, write and speak; a spec that cannot be loaded or made fails at start-up with
+    """--perception/--generation/--robot-adapter MODULE:CLASS (README, Extending): the user's
+    classes perceive, write and speak; a spec that cannot be loaded or made fails at start-up with
     what to do."""
     from _helpers_runtime import with_threshold
 
@@ -287,7 +287,7 @@ def test_shell_takes_adapters_of_ones_own_as_module_colon_class(
     rc, out, err = run(monkeypatch, capsys, "left: Where is the pharmacy?\n", "shell",
                        str(det_bundle.directory), "--names", "left,right", "--json",
                        "--scenario", "mall", "--perception", "my_cli_adapters:MyPerception",
-                       "--generation", "my_cli_adapters:MyGenerator", "--robot",
+                       "--generation", "my_cli_adapters:MyGenerator", "--robot-adapter",
                        "my_cli_adapters:MyRobot")
     assert rc == 0, err
     (doc,) = [json.loads(line) for line in out.splitlines()]
@@ -312,6 +312,7 @@ def test_shell_takes_adapters_of_ones_own_as_module_colon_class(
         rc, out, err = run(monkeypatch, capsys, "left: hi\n", "shell",
                            str(det_bundle.directory), option, spec)
         assert rc == 1 and out == "" and message in err, err
-    rc, _, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory), "--robot",
-                     "my_cli_adapters:MyRobot", "--robot-url", "http://robot.local")
-    assert rc == 1 and "--robot and --robot-url both say which robot to drive" in err
+    rc, _, err = run(monkeypatch, capsys, "", "serve", str(det_bundle.directory),
+                     "--robot-adapter", "my_cli_adapters:MyRobot", "--robot-url",
+                     "http://robot.local")
+    assert rc == 1 and "--robot-adapter and --robot-url both say which robot to drive" in err

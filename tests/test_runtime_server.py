@@ -222,7 +222,7 @@ def test_bad_utterances_leave_the_session_as_it_was(client: TestClient, body: An
 @pytest.mark.parametrize("raw, message", [
     (b'{"speaker": "left", "text": "x", "start": 1' + b"0" * 400 + b"}", "'start' must be"),
     (b'{"speaker": "left", "text": "x", "start": 1' + b"0" * 5000 + b"}",
-     "a number in the body has too many digits (at most 4300)"),
+     "the body is not valid JSON (a number has more than 4300 digits)"),
     (b"[" * 30_000 + b"]" * 30_000, "not valid JSON"),
     (b'{"speaker": "left", "text": "x", "start": NaN}', "'start' must be"),
     (b'{"speaker": "left", "text": "x", "start": 1e400}', "'start' must be"),
@@ -513,7 +513,7 @@ def test_websocket_streams_and_survives_bad_frames(client: TestClient) -> None:
                               '"start": 1' + "0" * 400 + "}", "'start' must be"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x", '
                               '"start": 1' + "0" * 5000 + "}",
-                              "a number in the message has too many digits (at most 4300)"),
+                              "the message is not valid JSON (a number has more than 4300 digits)"),
                              ('{"type": "utterance", "speaker": "Carl", "text": "x", '
                               '"start": 0.1}', "time order"),
                              ('{"type": "utterance", "speaker": "Bruno", "text": "x", "to": 1}',
@@ -540,7 +540,7 @@ def test_a_json_problem_is_in_the_clients_terms_and_never_cut_inside_a_word() ->
         json.loads('{"start": 1' + "0" * 5000 + "}")
     except ValueError as e:
         text = _json_problem(e, "message")
-    assert text == "a number in the message has too many digits (at most 4300)"
+    assert text == "the message is not valid JSON (a number has more than 4300 digits)"
     assert "set_int_max_str_digits" not in text
     long = ValueError("word " * 60)
     text = _json_problem(long, "message")

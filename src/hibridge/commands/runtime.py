@@ -74,15 +74,15 @@ def _adapters(perception: str, generation: str, scenario: str,
 
 
 def _robot_factory(spec: str | None) -> Any:
-    """``--robot module:Class``: a factory of the user's robot adapter, called with each
-    session's participants (None without the option)."""
+    """``--robot-adapter module:Class``: a factory of the user's robot adapter, called with
+    each session's participants (None without the option)."""
     if spec is None:
         return None
     from hibridge.runtime.plugins import load_adapter, make_adapter
 
-    factory = load_adapter(spec, "--robot")
-    return lambda participants: make_adapter(spec, "--robot", factory, participants,
-                                             needs="say")
+    factory = load_adapter(spec, "--robot-adapter")
+    return lambda participants: make_adapter(spec, "--robot-adapter", factory, participants,
+                                             needs=("say", "look_at", "gesture", "set_light"))
 
 
 def _positions(positions: str | None) -> dict[str, float]:
@@ -130,8 +130,9 @@ def serve_cmd(
                                          "REST base URL (e.g. http://192.168.1.20 for Misty)."),
     robot_dialect: str = typer.Option("misty", "--robot-dialect",
                                       help="Robot payload format: misty | hibridge."),
-    robot: str | None = typer.Option(None, "--robot", help="A robot adapter of your own, "
-                                     "MODULE:CLASS, made per session with its participants."),
+    robot: str | None = typer.Option(None, "--robot-adapter", help="A robot adapter of "
+                                     "your own, MODULE:CLASS, made per session with its "
+                                     "participants."),
     positions: str | None = typer.Option(None, "--positions", help="Head yaw per participant "
                                          "for gaze, e.g. left=30,right=-30 (degrees)."),
     db: str | None = typer.Option(None, "--db", help="Session database: a SQLite file (default "
@@ -178,7 +179,8 @@ def serve_cmd(
     make_perception, make_generator = _adapters(perception, generation, scenario, llm_config)
     yaw = _positions(positions)
     if robot and robot_url:
-        raise ConfigError("--robot and --robot-url both say which robot to drive; give one")
+        raise ConfigError("--robot-adapter and --robot-url both say which robot to drive; "
+                          "give one")
     robot_factory = _robot_factory(robot)
     if robot_url:
         # validate the options now, not at the first robot turn

@@ -283,9 +283,9 @@ def shell_cmd(
     generation: str = typer.Option("templates", "--generation", help="How the robot's "
                                    "utterance is written: templates | llm | MODULE:CLASS (your "
                                    "own, made with the scenario name)."),
-    robot: str | None = typer.Option(None, "--robot", help="Drive a robot adapter of your "
-                                     "own, MODULE:CLASS, made with the participants (default: "
-                                     "the robot's commands are only shown)."),
+    robot: str | None = typer.Option(None, "--robot-adapter", help="Drive a robot adapter "
+                                     "of your own, MODULE:CLASS, made with the participants "
+                                     "(default: the robot's commands are only shown)."),
     scenario: str = typer.Option("generic", "--scenario", help="Template / prompt context: "
                                  f"{SCENARIO_CHOICES}."),
     llm_config: Path | None = typer.Option(None, "--llm-config", help="YAML/JSON LLM endpoint "

@@ -382,7 +382,8 @@ class DialogueManager:
     def _atomic(self, steps: Steps[T]) -> T:
         """Run ``steps`` alone (:func:`run_steps`); if they raise (a refused turn, an adapter
         that failed half-way), the manager is put back as it was before, so the same call can
-        be made again (the service does the same from its database)."""
+        be made again (the service does the same from its database). Its ``session`` is then
+        a rebuilt object: read it as ``manager.session``, not from a reference kept before."""
         from hibridge.runtime.checkpoint import changed_since, checkpoint, restore
 
         with self._lock:

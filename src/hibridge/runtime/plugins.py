@@ -1,5 +1,5 @@
 """Adapters of the user's own on the command line: ``--perception my_pkg.asr:MyPerception``,
-``--generation my_pkg.nlg:MyGenerator``, ``--robot my_pkg.robot:MyRobot``.
+``--generation my_pkg.nlg:MyGenerator``, ``--robot-adapter my_pkg.robot:MyRobot``.
 
 A spec is ``module:attribute`` (the syntax of a Python entry point), imported when the command
 starts, so a typo fails at once with what to do, not at the first turn. The attribute is a
@@ -60,10 +60,11 @@ def load_adapter(spec: str, option: str) -> Callable[..., Any]:
 
 
 def make_adapter(spec: str, option: str, factory: Callable[..., Any], *args: Any,
-                 needs: str) -> Any:
-    """``factory(*args)``, checked: it must not raise and must give an object with the method
-    ``needs`` (``perceive``, ``generate``, ``say``); else a ``PluginError`` naming it (the CLI
-    prints it as one line at start-up, the service answers 502 when a session needs one)."""
+                 needs: str | tuple[str, ...]) -> Any:
+    """``factory(*args)``, checked: it must not raise and must give an object with the
+    method(s) ``needs`` (``perceive``, ``generate``, the robot's four); else a
+    ``PluginError`` naming it (the CLI prints it as one line at start-up, the service answers
+    502 when a session needs one)."""
     who = f"{option} {spec!r}"
     try:
         adapter = factory(*args)
@@ -71,7 +72,10 @@ def make_adapter(spec: str, option: str, factory: Callable[..., Any], *args: Any
         raise
     except Exception as e:  # noqa: BLE001 - the user's code
         raise PluginError(who, f"raised {type(e).__name__} when made: {e}") from e
-    if not callable(getattr(adapter, needs, None)):
-        raise PluginError(who, f"made a {type(adapter).__name__}, which has no {needs}() "
-                               "method")
+    missing = [n for n in ((needs,) if isinstance(needs, str) else needs)
+               if not callable(getattr(adapter, n, None))]
+    if missing:
+        raise PluginError(who, f"made a {type(adapter).__name__}, which has no "
+                               f"{', '.join(f'{n}()' for n in missing)} method"
+                               f"{'s' if len(missing) > 1 else ''}")
     return adapter

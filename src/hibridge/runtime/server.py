@@ -669,9 +669,9 @@ def _json_problem(e: BaseException, what: str) -> str:
     if isinstance(e, UnicodeDecodeError):  # the codec's own words name its internals
         return (f"the {what} is not valid JSON: it is not UTF-8 text (byte {e.start + 1} "
                 "cannot be read)")
-    if digit_limit_problem(e) is not None:
-        return (f"a number in the {what} has too many digits (at most "
-                f"{sys.get_int_max_str_digits()})")
+    digits = digit_limit_problem(e)
+    if digits is not None:
+        return f"the {what} is not valid JSON ({digits})"
     text = " ".join(str(e).split())
     text = cut_at_word(text, 124, " ...")
     return f"the {what} is not valid JSON ({text})" if text else f"the {what} is not valid JSON"

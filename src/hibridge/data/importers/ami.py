@@ -182,9 +182,9 @@ def _words(path: Path, problems: list[Problem]) -> _Words:
     for i, el in enumerate(_parse(path)):
         wid = el.get(f"{NITE}id", "")
         if wid and wid in w.index:  # an act's span would point to one of the two
-            problems.append(Problem(str(path), None, f"word id {wid} is given twice (the "
-                                    f"{w.index[wid] + 1}th and {i + 1}th element); ids must "
-                                    "be unique"))
+            problems.append(Problem(str(path), None, f"word id {wid} is given twice "
+                                    f"(elements {w.index[wid] + 1} and {i + 1}); ids must be "
+                                    "unique"))
         w.index[wid] = i
         w.start.append(_time(el.get("starttime"), "starttime", wid, path, problems))
         w.end.append(_time(el.get("endtime"), "endtime", wid, path, problems))
