@@ -236,19 +236,15 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
     return study
 
 
-def _interrupt(*_: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: str,
             n_trials: int, sampler_seed: int, added: Any) -> None:
     """One local worker process: join the shared study and run its share of trials, counting
     each one it finishes in ``added`` (a shared integer). It is deaf to Ctrl-C (the parent
     started it with SIGINT blocked, so not even an import is interrupted with a traceback);
-    the parent stops it with SIGTERM, which fails its running trial as Ctrl-C
-    fails one in a single process (not left RUNNING in the study for good)."""
+    the parent stops it with SIGTERM, which ends it at once and silently. (Its running trial
+    stays RUNNING in the study: raising in the worker instead interrupted Optuna's journal
+    lock half-way, a traceback and a lock file left behind.)"""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it started with SIGINT blocked)
-    signal.signal(signal.SIGTERM, _interrupt)
 
     def count(_s: optuna.Study, _t: optuna.trial.FrozenTrial) -> None:
         with added.get_lock():
@@ -389,24 +385,25 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
         # the workers start with SIGINT blocked (a signal mask survives exec), so a Ctrl-C
         # to the terminal's process group cannot interrupt their imports with a traceback;
         # the parent's own stays pending meanwhile, and it then stops them
-        started: list[Any] = []
+        def spawned() -> list[Any]:  # a Ctrl-C may land inside a start (another thread
+            return [p for p in procs if p.pid is not None]  # takes it): a pid, a process
+
         try:
             signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
             try:
                 for p in procs:
                     p.start()
-                    started.append(p)
             finally:  # a Ctrl-C pending since is raised here, and handled below
                 signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
             while any(p.is_alive() for p in procs):
                 report("trials", min(n_trials, counter.value), n_trials)
                 time.sleep(0.5)
         except KeyboardInterrupt:  # the workers stop too: their finished trials are stored
-            for p in started:
+            for p in spawned():  # (and none outlives the shared counter it is reading)
                 p.terminate()
             raise
         finally:
-            for p in started:
+            for p in spawned():
                 p.join()
         bad = [p.exitcode for p in procs if p.exitcode != 0]
         if bad:
