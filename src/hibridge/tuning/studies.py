@@ -8,6 +8,7 @@ import math
 import re
 import signal
 import time
+import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from multiprocessing import get_context
@@ -236,28 +237,43 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
     return study
 
 
+#: The user attribute a worker of one ``run_study`` marks its trials with: the parent counts
+#: what it added from the study itself (a shared counter's semaphore, unpickled by a worker
+#: still starting when Ctrl-C ended the parent, was a traceback).
+_RUN_ATTR = "hibridge_run"
+
+
 def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: str,
-            n_trials: int, sampler_seed: int, added: Any) -> None:
-    """One local worker process: join the shared study and run its share of trials, counting
-    each one it finishes in ``added`` (a shared integer). It is deaf to Ctrl-C (the parent
-    started it with SIGINT blocked, so not even an import is interrupted with a traceback);
-    the parent stops it with SIGTERM, which ends it at once and silently. (Its running trial
-    stays RUNNING in the study: raising in the worker instead interrupted Optuna's journal
-    lock half-way, a traceback and a lock file left behind.)"""
+            n_trials: int, sampler_seed: int, run: str) -> None:
+    """One local worker process: join the shared study and run its share of trials, each
+    marked with ``run``. It is deaf to Ctrl-C (the parent started it with SIGINT blocked, so
+    not even an import is interrupted with a traceback); the parent stops it with SIGTERM,
+    which ends it at once and silently. (Its running trial stays RUNNING in the study:
+    raising in the worker instead interrupted Optuna's journal lock half-way, a traceback and
+    a lock file left behind.)"""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it started with SIGINT blocked)
-
-    def count(_s: optuna.Study, _t: optuna.trial.FrozenTrial) -> None:
-        with added.get_lock():
-            added.value += 1
-
     try:  # stopped at any point (an import, the study's set-up, a trial): quietly
         quiet_optuna()
         data = tuning_data(dp, settings)
         study = _create_or_load(settings, open_storage(spec), study_name, True,
                                 data.fingerprint, sampler_seed, spec)
-        study.optimize(make_objective(data, settings), n_trials=n_trials, callbacks=[count])
+        objective = make_objective(data, settings)
+
+        def marked(trial: optuna.Trial) -> float:
+            trial.set_user_attr(_RUN_ATTR, run)
+            return objective(trial)
+
+        study.optimize(marked, n_trials=n_trials)
     except KeyboardInterrupt:
         return
+
+
+def _added_by(study: optuna.Study, run: str) -> int:
+    """Trials of ``run`` (its workers' mark) that finished, however they ended."""
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED,
+              optuna.trial.TrialState.FAIL)
+    return sum(1 for t in study.get_trials(deepcopy=False, states=states)
+               if t.user_attrs.get(_RUN_ATTR) == run)
 
 
 @dataclass
@@ -378,9 +394,9 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
         shares = [n_trials // workers + (1 if i < n_trials % workers else 0)
                   for i in range(workers)]
         ctx = get_context("spawn")
-        counter = ctx.Value("i", 0)
+        run = uuid.uuid4().hex
         procs = [ctx.Process(target=_worker, args=(dp, settings, spec, name, k, base_seed + i,
-                                                   counter), daemon=False)
+                                                   run), daemon=False)
                  for i, k in enumerate(shares) if k > 0]
         # the workers start with SIGINT blocked (a signal mask survives exec), so a Ctrl-C
         # to the terminal's process group cannot interrupt their imports with a traceback;
@@ -388,6 +404,9 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
         def spawned() -> list[Any]:  # a Ctrl-C may land inside a start (another thread
             return [p for p in procs if p.pid is not None]  # takes it): a pid, a process
 
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()  # started inside a start, it unblocks SIGINT again
         try:
             signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
             try:
@@ -396,10 +415,10 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
             finally:  # a Ctrl-C pending since is raised here, and handled below
                 signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
             while any(p.is_alive() for p in procs):
-                report("trials", min(n_trials, counter.value), n_trials)
+                report("trials", min(n_trials, _added_by(probe, run)), n_trials)
                 time.sleep(0.5)
         except KeyboardInterrupt:  # the workers stop too: their finished trials are stored
-            for p in spawned():  # (and none outlives the shared counter it is reading)
+            for p in spawned():
                 p.terminate()
             raise
         finally:
@@ -410,7 +429,7 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
             raise ConfigError(f"{len(bad)} of {len(procs)} tuning workers failed (exit codes "
                               f"{bad}); run with --workers 1 to see the error")
         study = probe
-        done = [counter.value]
+        done = [_added_by(study, run)]
         report("trials", min(n_trials, done[0]), n_trials)
     seconds = time.perf_counter() - t0
     rows = _rows(study, settings.model, dict(settings.base))
