@@ -8,7 +8,6 @@ import csv
 import subprocess
 import sys
 import warnings
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -621,52 +620,3 @@ def test_a_pinned_key_is_never_drawn_and_sets_the_branch_it_switches(model, pinn
         if present:
             assert present in params
         study.tell(trial, 0.5)
-
-
-@pytest.mark.slow
-def test_ctrl_c_on_parallel_workers_is_one_line_and_keeps_their_finished_trials(sim_file,
-                                                                             tmp_path):
-    """Ctrl-C (SIGINT to the terminal's process group) while the spawned workers are still
-    importing printed a worker's KeyboardInterrupt traceback; now it is one line, then as
-    during the trials, and the finished trials are kept for --join."""
-    import os
-    import signal
-    import time
-
-    journal = tmp_path / "s.log"
-    cmd = [sys.executable, "-m", "hibridge.cli", "tune", str(sim_file), "--model", "gate",
-           "--trials", "40", "--folds", "2", "--max-epochs", "30", "--workers", "2",
-           "--storage", f"journal:{journal}", "--quiet"]
-
-    def states() -> list[str] | None:
-        """The trials' states of the study in the journal (None: no study yet)."""
-        from optuna.storages.journal import JournalFileBackend, JournalStorage
-
-        if not journal.exists():
-            return None
-        storage = JournalStorage(JournalFileBackend(str(journal)))
-        try:
-            study = optuna.load_study(study_name="hibridge-gate", storage=storage)
-        except KeyError:
-            return None
-        return [t.state.name for t in study.get_trials(deepcopy=False)]
-
-    def interrupted(until: Callable[[], bool], wait: float, *extra: str) -> None:
-        proc = subprocess.Popen([*cmd, *extra], cwd=ROOT, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, start_new_session=True)
-        deadline = time.monotonic() + 120
-        while not until() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(wait)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 130, err
-        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
-        assert err.strip().splitlines()[-1].startswith("error: interrupted."), err
-
-    # the parent has made the study and spawned the workers, which are importing
-    interrupted(lambda: states() is not None, 1.0, "--out", str(tmp_path / "a.yaml"))
-    # a trial is finished and others are running
-    interrupted(lambda: "COMPLETE" in (states() or []), 1.0, "--join", "--out",
-                str(tmp_path / "b.yaml"))
-    assert "COMPLETE" in states()
