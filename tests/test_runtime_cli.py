@@ -243,8 +243,12 @@ class MyPerception:
         return Perceived(p.dialogue_act, p.addressee, source="mine")
 
 
+MADE = []
+
+
 class MyGenerator:
     def __init__(self, scenario):
+        MADE.append(scenario)
         self.templates = TemplateGenerator(scenario)
 
     def generate(self, request):
@@ -297,6 +301,8 @@ def test_shell_takes_adapters_of_ones_own_as_module_colon_class(
 
     assert my_cli_adapters.SPOKEN == [(doc["robot"]["text"], doc["robot"]["addressee"],
                                    ["left", "right"])]
+    # the generator made at start-up (to fail there) is the one the session uses: made once
+    assert my_cli_adapters.MADE == ["mall"]
     for option, spec, message in (
             ("--perception", "no_such_module:X", "--perception 'no_such_module:X': no module "
              "named 'no_such_module'; install the package that has it, or add its directory "

@@ -44,7 +44,7 @@ def _adapters(perception: str, generation: str, scenario: str,
               llm_config: Path | None) -> tuple[Any, Any]:
     """(perception factory, generator factory) for the options."""
     from hibridge.runtime.generation import SCENARIOS, LLMGenerator, TemplateGenerator
-    from hibridge.runtime.plugins import is_adapter_spec, load_adapter, make_adapter
+    from hibridge.runtime.plugins import adapter_factory, is_adapter_spec
 
     own = is_adapter_spec(generation)
     if generation not in _GENERATIONS and not own:
@@ -54,8 +54,7 @@ def _adapters(perception: str, generation: str, scenario: str,
     if scenario not in SCENARIOS:
         raise ConfigError(f"--scenario {scenario!r}: choose one of {', '.join(SCENARIOS)}")
     if own:  # imported and made once now: a typo fails at start-up, not at the first turn
-        factory = load_adapter(generation, "--generation")
-        make_adapter(generation, "--generation", factory, scenario, needs="generate")
+        own_generator = adapter_factory(generation, "--generation", "generate", (scenario,))
     from hibridge.runtime.perception import perception_factory
 
     client = None
@@ -66,7 +65,7 @@ def _adapters(perception: str, generation: str, scenario: str,
 
     def make_generator(s: str) -> Any:
         if own:
-            return make_adapter(generation, "--generation", factory, s, needs="generate")
+            return own_generator(s)
         return LLMGenerator(client, TemplateGenerator(s)) if generation == "llm" \
             else TemplateGenerator(s)
 
@@ -78,11 +77,10 @@ def _robot_factory(spec: str | None) -> Any:
     each session's participants (None without the option)."""
     if spec is None:
         return None
-    from hibridge.runtime.plugins import load_adapter, make_adapter
+    from hibridge.runtime.plugins import adapter_factory
 
-    factory = load_adapter(spec, "--robot-adapter")
-    return lambda participants: make_adapter(spec, "--robot-adapter", factory, participants,
-                                             needs=("say", "look_at", "gesture", "set_light"))
+    return adapter_factory(spec, "--robot-adapter", ("say", "look_at", "gesture", "set_light"),
+                           probe=None)
 
 
 def _positions(positions: str | None) -> dict[str, float]:

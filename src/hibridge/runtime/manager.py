@@ -40,10 +40,11 @@ from hibridge._text import (
     unicode_problem,
 )
 from hibridge.data.schema import Turn, estimated_duration
-from hibridge.errors import DataError, HibridgeError, PluginError
+from hibridge.errors import DataError, PluginError
 from hibridge.runtime.generation import Generated, GenerationRequest, TemplateGenerator
 from hibridge.runtime.generation import Generator as UtteranceGenerator
 from hibridge.runtime.perception import Perceived, Perception, RuleBasedPerception
+from hibridge.runtime.plugins import user_call
 from hibridge.runtime.robots import (
     LISTENING,
     SPEAKING,
@@ -106,15 +107,9 @@ def call_adapter(kind: str, adapter: Any, fn: Callable[[], T]) -> T:
     that raises anything but a hibridge error is a ``PluginError`` naming it (the service
     answers 502 and applies nothing, the shell prints one line); hibridge's own adapters'
     errors pass as they are (a bug of ours keeps its traceback)."""
-    try:
+    if type(adapter).__module__.split(".")[0] == "hibridge":
         return fn()
-    except HibridgeError:
-        raise
-    except Exception as e:
-        if type(adapter).__module__.split(".")[0] == "hibridge":
-            raise
-        raise PluginError(adapter_name(kind, adapter),
-                          f"raised {type(e).__name__}: {e}") from e
+    return user_call(adapter_name(kind, adapter), fn)
 
 
 def _text_problem(text: Any) -> str | None:

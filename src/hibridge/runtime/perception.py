@@ -398,13 +398,10 @@ def perception_factory(spec: str, llm_client: Callable[[], ChatBackend] | None =
     if Path(spec).is_dir() and is_tagger_dir(spec):
         tagger = load_tagger(spec)
         return lambda: tagger
-    from hibridge.runtime.plugins import is_adapter_spec, load_adapter, make_adapter
+    from hibridge.runtime.plugins import adapter_factory, is_adapter_spec
 
     if is_adapter_spec(spec) and not Path(spec).exists():
-        factory = load_adapter(spec, "--perception")
-        make_adapter(spec, "--perception", factory, needs="perceive")
-        return lambda: make_adapter(spec, "--perception", factory,  # type: ignore[no-any-return]
-                                    needs="perceive")
+        return adapter_factory(spec, "--perception", "perceive")
     raise ConfigError(f"--perception {spec!r}: choose one of {', '.join(PERCEPTION_NAMES)}, "
                       f"the directory of a tagger (hibridge train-tagger DATA --out DIR) or "
                       f"a perception of your own as module:Class")

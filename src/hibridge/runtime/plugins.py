@@ -13,10 +13,11 @@ from __future__ import annotations
 import importlib
 import re
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from hibridge.errors import ConfigError, HibridgeError, PluginError
 
+T = TypeVar("T")
 _SPEC = re.compile(r"^(?P<module>[\w.]+):(?P<attr>[\w.]+)$")
 
 
@@ -59,6 +60,18 @@ def load_adapter(spec: str, option: str) -> Callable[..., Any]:
     return obj  # type: ignore[no-any-return]
 
 
+def user_call(who: str, fn: Callable[[], T], when: str = "") -> T:
+    """``fn()``, a call into the user's code (``who``: how the error names it): anything but
+    a hibridge error it raises becomes a ``PluginError`` (the CLI prints one line, the
+    service answers 502 and applies nothing)."""
+    try:
+        return fn()
+    except HibridgeError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the user's code
+        raise PluginError(who, f"raised {type(e).__name__}{when}: {e}") from e
+
+
 def make_adapter(spec: str, option: str, factory: Callable[..., Any], *args: Any,
                  needs: str | tuple[str, ...]) -> Any:
     """``factory(*args)``, checked: it must not raise and must give an object with the
@@ -66,12 +79,7 @@ def make_adapter(spec: str, option: str, factory: Callable[..., Any], *args: Any
     ``PluginError`` naming it (the CLI prints it as one line at start-up, the service answers
     502 when a session needs one)."""
     who = f"{option} {spec!r}"
-    try:
-        adapter = factory(*args)
-    except HibridgeError:
-        raise
-    except Exception as e:  # noqa: BLE001 - the user's code
-        raise PluginError(who, f"raised {type(e).__name__} when made: {e}") from e
+    adapter = user_call(who, lambda: factory(*args), " when made")
     missing = [n for n in ((needs,) if isinstance(needs, str) else needs)
                if not callable(getattr(adapter, n, None))]
     if missing:
@@ -79,3 +87,22 @@ def make_adapter(spec: str, option: str, factory: Callable[..., Any], *args: Any
                                f"{', '.join(f'{n}()' for n in missing)} method"
                                f"{'s' if len(missing) > 1 else ''}")
     return adapter
+
+
+def adapter_factory(spec: str, option: str, needs: str | tuple[str, ...],
+                    probe: tuple[Any, ...] | None = ()) -> Callable[..., Any]:
+    """A factory of the user's adapters ``spec`` names (:func:`make_adapter` per call). With
+    ``probe`` (the arguments of the first call, e.g. the scenario name), one is made now, so
+    a typo or a failing constructor stops the command at start-up, and it is the one the
+    first call with those arguments gets (a constructor that loads a model runs once, not
+    twice); ``None`` makes none now (a robot is made when a session has its people)."""
+    factory = load_adapter(spec, option)
+    ready = [] if probe is None else [(probe, make_adapter(spec, option, factory, *probe,
+                                                           needs=needs))]
+
+    def make(*args: Any) -> Any:
+        if ready and ready[0][0] == args:
+            return ready.pop()[1]
+        return make_adapter(spec, option, factory, *args, needs=needs)
+
+    return make
