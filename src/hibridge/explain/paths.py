@@ -335,9 +335,11 @@ def _steps(tree: TreeModel, x: np.ndarray, route: Sequence[tuple[int, bool]]
     x = tree.inputs(np.asarray(x, dtype=np.float64).reshape(-1))
     xf = TreeModel._as_float32(x.reshape(1, -1))[0]
     steps: list[PathStep] = []
-    end = _route_end(tree, route)
-    share = tree.value / np.maximum(tree.value.sum(axis=1, keepdims=True), 1e-12)
-    k = int(np.argmax(tree.value[end]))  # the class the path ends in
+    k = int(np.argmax(tree.value[_route_end(tree, route)]))  # the class the path ends in
+
+    def share(node: int) -> float:  # of class k among the node's fitting points
+        return float(tree.value[node, k] / max(float(tree.value[node].sum()), 1e-12))
+
     for depth, (node, left_) in enumerate(route):
         f = int(tree.feature[node])
         name = tree.feature_names[f]
@@ -351,7 +353,7 @@ def _steps(tree: TreeModel, x: np.ndarray, route: Sequence[tuple[int, bool]]
         steps.append(PathStep(node=node, feature=name, value=v, threshold=thr, went_left=left_,
                               numeric=is_numeric(name), impurity_decrease=float(decrease),
                               depth=depth, holds=bool((xf[f] <= thr) == left_),
-                              contribution=float(share[child, k] - share[node, k])))
+                              contribution=share(child) - share(node)))
     return tuple(steps)
 
 
