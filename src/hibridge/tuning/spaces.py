@@ -66,6 +66,7 @@ and our implementation. Unlisted keys keep their defaults (``hibridge.models.par
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -227,9 +228,11 @@ def suggest_params(trial: optuna.Trial, model: str,
     return {k: pinned.get(k, v) for k, v in params.items()}
 
 
+@functools.cache
 def searched_keys(model: str) -> frozenset[str]:
     """The hyperparameters a trial of ``model`` sets (the keys of :func:`suggest_params`,
-    over enough random draws to meet every branch of a conditional space)."""
+    over enough random draws to meet every branch of a conditional space; once per model
+    and process)."""
     verbosity = optuna.logging.get_verbosity()
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # not "A new study created"
     try:
