@@ -206,8 +206,9 @@ _CUSTOM_STRUCTURE = "addressee-first"
 
 
 #: Section names allowed in a params file.
-SECTIONS: tuple[str, ...] = ("gate", "behaviour") + tuple(
-    model_name(s, i) for s in STRUCTURES for i in INFERENCES)
+#: The sections of the six behaviour models (each also reads ``behaviour``).
+MODEL_SECTIONS: tuple[str, ...] = tuple(model_name(s, i) for s in STRUCTURES for i in INFERENCES)
+SECTIONS: tuple[str, ...] = ("gate", "behaviour", *MODEL_SECTIONS)
 
 
 def default_params(kind: str, structure: str | None = None,
@@ -453,14 +454,14 @@ def check_sections_apply(path: str | Path, sections: Mapping[str, Any],
     its model names, ``gate`` included when it trains one): ``tune --model flat-bayesian``
     writes a ``flat-bayesian:`` section, and ``train`` of another model trained the defaults
     without a word. The message says how to run what the file is for."""
-    applies = set(runs) | ({"behaviour"} if any(r in SECTIONS[2:] for r in runs) else set())
+    applies = set(runs) | ({"behaviour"} if set(runs) & set(MODEL_SECTIONS) else set())
     if not sections or applies & set(sections):
         return
     hints = []
     for name in sorted(sections):
         if name == "gate":
             hints.append("the gate section needs the speak gate (leave out --no-gate)")
-        elif name in SECTIONS[2:]:
+        elif name in MODEL_SECTIONS:
             structure, inference = name.rsplit("-", 1)
             flag = " --bayesian" if inference == "bayesian" else ""
             hints.append(f"{name} is what `train --structure {structure}{flag}` trains")
