@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import optuna
 
+from hibridge._processes import start_deaf_to_ctrl_c
 from hibridge.data.schema import Dataset
 from hibridge.errors import ConfigError, DataError
 from hibridge.evaluation.splits import stratified_folds
@@ -398,22 +399,11 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
         procs = [ctx.Process(target=_worker, args=(dp, settings, spec, name, k, base_seed + i,
                                                    run), daemon=False)
                  for i, k in enumerate(shares) if k > 0]
-        # the workers start with SIGINT blocked (a signal mask survives exec), so a Ctrl-C
-        # to the terminal's process group cannot interrupt their imports with a traceback;
-        # the parent's own stays pending meanwhile, and it then stops them
         def spawned() -> list[Any]:  # a Ctrl-C may land inside a start (another thread
             return [p for p in procs if p.pid is not None]  # takes it): a pid, a process
 
-        from multiprocessing import resource_tracker
-
-        resource_tracker.ensure_running()  # started inside a start, it unblocks SIGINT again
         try:
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            try:
-                for p in procs:
-                    p.start()
-            finally:  # a Ctrl-C pending since is raised here, and handled below
-                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+            start_deaf_to_ctrl_c(procs)  # its Ctrl-C is handled below
             while any(p.is_alive() for p in procs):
                 report("trials", min(n_trials, _added_by(probe, run)), n_trials)
                 time.sleep(0.5)
