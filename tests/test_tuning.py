@@ -620,3 +620,56 @@ def test_a_pinned_key_is_never_drawn_and_sets_the_branch_it_switches(model, pinn
         if present:
             assert present in params
         study.tell(trial, 0.5)
+
+
+def _journal_states(journal: Path, name: str) -> list[str]:
+    """The states of the trials of study ``name`` in a journal file ([] before it exists)."""
+    from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+    if not journal.exists():
+        return []
+    try:
+        study = optuna.load_study(study_name=name,
+                                  storage=JournalStorage(JournalFileBackend(str(journal))))
+    except KeyError:
+        return []
+    return [t.state.name for t in study.get_trials(deepcopy=False)]
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_parallel_workers_fails_their_running_trials_and_keeps_the_study(sim_file,
+                                                                                  tmp_path):
+    """Ctrl-C while both workers are inside a trial: one line, exit 130, and the running
+    trials are recorded as FAIL instead of staying RUNNING for ever (the workers end them at
+    their next epoch); the journal's lock is released and ``--join`` goes on with the study.
+    (Signalled once both workers run a trial, when every spawn is over: a group signal during
+    a spawn is the resource tracker's business, not this test's.)"""
+    import os
+    import signal
+    import time
+
+    journal = tmp_path / "s.log"
+    common = [sys.executable, "-m", "hibridge.cli", "tune", str(sim_file), "--model", "gate",
+              "--folds", "2", "--max-epochs", "400", "--storage", f"journal:{journal}",
+              "--quiet"]
+    proc = subprocess.Popen([*common, "--trials", "40", "--workers", "2", "--out",
+                             str(tmp_path / "a.yaml")], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 240
+    while _journal_states(journal, "hibridge-gate").count("RUNNING") < 2:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1].startswith("error: interrupted."), err
+    states = _journal_states(journal, "hibridge-gate")
+    assert "RUNNING" not in states and "FAIL" in states, states
+    assert not Path(f"{journal}.lock").exists()
+    assert not (tmp_path / "a.yaml").exists()
+    done = subprocess.run([*common, "--trials", "1", "--join", "--out",
+                           str(tmp_path / "b.yaml")], cwd=ROOT, capture_output=True,
+                          text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    assert _journal_states(journal, "hibridge-gate").count("COMPLETE") >= 1

@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
 import signal
+import tempfile
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing import get_context
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -131,11 +134,17 @@ def make_pruner() -> optuna.pruners.MedianPruner:
 # -- studies -----------------------------------------------------------------------------------
 
 
+class _Stopped(Exception):
+    """Raised in a worker's trial once the parent asked it to stop (SIGTERM): Optuna records
+    the trial as FAIL, so it does not stay RUNNING in the study."""
+
+
 class _InterruptedTrialFilter(logging.Filter):
-    """Drops Optuna's report of a trial stopped by Ctrl-C: its "failed with parameters"
-    warning carries the KeyboardInterrupt's traceback, and its "failed with value None" line
-    follows. The interruption is reported once, by the caller (the CLI's ``interrupted``
-    line); a trial failing with an ordinary exception is still logged as Optuna logs it."""
+    """Drops Optuna's report of a trial stopped by Ctrl-C or by the parent stopping its
+    worker: its "failed with parameters" warning carries the exception's traceback, and its
+    "failed with value None" line follows. The interruption is reported once, by the caller
+    (the CLI's ``interrupted`` line); a trial failing with an ordinary exception is still
+    logged as Optuna logs it."""
 
     _FAILED = re.compile(r"Trial (\d+) failed with parameters")
     _VALUE = re.compile(r"Trial (\d+) failed with value ")
@@ -147,7 +156,7 @@ class _InterruptedTrialFilter(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         message = str(record.msg)
         exc = record.exc_info[1] if record.exc_info else None
-        if isinstance(exc, KeyboardInterrupt):
+        if isinstance(exc, (KeyboardInterrupt, _Stopped)):
             m = self._FAILED.match(message)
             if m:
                 self._interrupted.add(m.group(1))
@@ -244,29 +253,90 @@ def _create_or_load(settings: TuneSettings, storage: optuna.storages.BaseStorage
 _RUN_ATTR = "hibridge_run"
 
 
-def _worker(dp: DecisionPoints, settings: TuneSettings, spec: str, study_name: str,
+def _save_points(dp: DecisionPoints, path: Path) -> None:
+    """The decision points a worker reads (:func:`_load_points`). Handing them to
+    ``Process`` instead made each ``start`` wait until that worker had imported hibridge and
+    read them from the pipe, so the workers started one after another and a Ctrl-C waited
+    for the last."""
+    np.savez(path, X=dp.X, speak=dp.speak, behaviour=dp.behaviour,
+             conversation_id=np.asarray(dp.conversation_id, dtype=str),
+             after_turn=dp.after_turn)
+
+
+def _load_points(path: str) -> DecisionPoints:
+    with np.load(path, allow_pickle=False) as z:
+        return DecisionPoints(z["X"], z["speak"], z["behaviour"],
+                              z["conversation_id"].astype(object), z["after_turn"])
+
+
+def _worker(points: str, settings: TuneSettings, spec: str, study_name: str,
             n_trials: int, sampler_seed: int, run: str) -> None:
-    """One local worker process: join the shared study and run its share of trials, each
-    marked with ``run``. It is deaf to Ctrl-C (the parent started it with SIGINT blocked, so
-    not even an import is interrupted with a traceback); the parent stops it with SIGTERM,
-    which ends it at once and silently. (Its running trial stays RUNNING in the study:
-    raising in the worker instead interrupted Optuna's journal lock half-way, a traceback and
-    a lock file left behind.)"""
+    """One local worker process: join the shared study and run its share of trials on the
+    decision points saved at ``points``, each trial marked with ``run``. It is deaf to Ctrl-C
+    (the parent started it with SIGINT blocked, so not even an import is interrupted with a
+    traceback); the parent stops it with SIGTERM. Inside a trial's own code SIGTERM only sets
+    a flag, and the trial raises :class:`_Stopped` at its next epoch or fold, outside any
+    storage call, so Optuna marks it FAIL and the journal's lock is never left half-taken;
+    anywhere else (the study's set-up, between trials) the worker ends at once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it started with SIGINT blocked)
-    try:  # stopped at any point (an import, the study's set-up, a trial): quietly
+    in_trial = [False]
+    stopping = [False]
+
+    def on_term(_signum: int, _frame: Any) -> None:
+        if not in_trial[0]:
+            os._exit(0)
+        stopping[0] = True
+
+    def check(_task: str, _done: int, _total: int) -> None:
+        if stopping[0]:
+            raise _Stopped
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
         quiet_optuna()
-        data = tuning_data(dp, settings)
+        data = tuning_data(_load_points(points), settings)
         study = _create_or_load(settings, open_storage(spec), study_name, True,
                                 data.fingerprint, sampler_seed, spec)
-        objective = make_objective(data, settings)
+        objective = make_objective(data, settings, check)
 
         def marked(trial: optuna.Trial) -> float:
             trial.set_user_attr(_RUN_ATTR, run)
-            return objective(trial)
+            in_trial[0] = True
+            try:
+                check("", 0, 0)
+                return objective(trial)
+            finally:
+                in_trial[0] = False
 
         study.optimize(marked, n_trials=n_trials)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, _Stopped):
         return
+
+
+#: Seconds the parent waits for stopped workers to fail their running trials (one epoch, or
+#: one fold of a model trained without epochs) before it kills them.
+_STOP_WAIT = 15.0
+
+
+def _stop_workers(procs: Sequence[Any], study: optuna.Study, run: str, spec: str) -> None:
+    """Stop ``procs`` (SIGTERM, then SIGKILL after :data:`_STOP_WAIT`) and mark a trial of
+    ``run`` that a killed worker left RUNNING as FAIL, unless a killed worker may hold the
+    journal's lock (its file is there; writing would wait for Optuna's grace period)."""
+    for p in procs:
+        p.terminate()
+    deadline = time.monotonic() + _STOP_WAIT
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    killed = [p for p in procs if p.is_alive()]
+    for p in killed:
+        p.kill()
+        p.join()
+    if not killed or (spec.startswith("journal:") and Path(
+            spec[len("journal:"):] + ".lock").expanduser().exists()):
+        return
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        if t.user_attrs.get(_RUN_ATTR) == run:
+            study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
 
 
 def _added_by(study: optuna.Study, run: str) -> int:
@@ -396,9 +466,13 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
                   for i in range(workers)]
         ctx = get_context("spawn")
         run = uuid.uuid4().hex
-        procs = [ctx.Process(target=_worker, args=(dp, settings, spec, name, k, base_seed + i,
-                                                   run), daemon=False)
+        tmp = tempfile.TemporaryDirectory(prefix="hibridge-tune-")
+        points = Path(tmp.name) / "points.npz"
+        _save_points(dp, points)
+        procs = [ctx.Process(target=_worker, args=(str(points), settings, spec, name, k,
+                                                   base_seed + i, run), daemon=False)
                  for i, k in enumerate(shares) if k > 0]
+
         def spawned() -> list[Any]:  # a Ctrl-C may land inside a start (another thread
             return [p for p in procs if p.pid is not None]  # takes it): a pid, a process
 
@@ -407,13 +481,13 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
             while any(p.is_alive() for p in procs):
                 report("trials", min(n_trials, _added_by(probe, run)), n_trials)
                 time.sleep(0.5)
-        except KeyboardInterrupt:  # the workers stop too: their finished trials are stored
-            for p in spawned():
-                p.terminate()
+        except KeyboardInterrupt:  # the workers stop too: their finished trials are stored,
+            _stop_workers(spawned(), probe, run, spec)  # their running ones FAIL
             raise
         finally:
             for p in spawned():
                 p.join()
+            tmp.cleanup()
         bad = [p.exitcode for p in procs if p.exitcode != 0]
         if bad:
             raise ConfigError(f"{len(bad)} of {len(procs)} tuning workers failed (exit codes "
