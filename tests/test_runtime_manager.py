@@ -400,6 +400,19 @@ def test_times_are_checked_as_the_service_checks_them(det_bundle: Any, call: Any
     assert len(m.tick(3.0)) == 1  # and the session goes on: the silence closes left's turn
 
 
+def test_a_session_at_the_largest_time_stays_usable(det_bundle: Any) -> None:
+    """A turn at 1e10 s (accepted) made the robot's reply end past it, so every later turn,
+    onset or tick was refused ("'start' must be ...", for a start nobody sent) for good. The
+    reply and omitted times are placed at the limit; every stored time stays in range."""
+    m = manager(with_threshold(det_bundle, 0.0))  # the robot always speaks
+    out = m.handle_utterance("left", "Where is the bank?", 1e10, 1e10)
+    assert out.robot is not None
+    assert out.robot.turn.start == out.robot.turn.end == 1e10
+    again = m.handle_utterance("right", "And the pharmacy?")  # no times: the session clock
+    assert again.human is not None and again.human.start == again.human.end == 1e10
+    assert all(0 <= t <= 1e10 for turn in m.session.transcript for t in (turn.start, turn.end))
+
+
 @pytest.mark.parametrize("speaker, text, message", [
     ("left", None, "the utterance must be a string, got NoneType"),
     ("left", 5, "the utterance must be a string, got int"),

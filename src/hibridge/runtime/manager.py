@@ -349,7 +349,10 @@ class DialogueManager:
             start = at if clock is None else max(at, clock)  # the robot cannot speak earlier
         else:
             start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
-        end = start + estimated_duration(g.text)
+        # every time a session stores stays in [0, MAX_TIME], where a client's next one can
+        # follow it: a reply to a turn at the limit is placed at the limit
+        start = min(start, MAX_TIME)
+        end = min(start + estimated_duration(g.text), MAX_TIME)
         # a human turn the robot cut into comes first in the transcript (observed, never
         # dropped); a human utterance heard after this decision point stays open
         for e in self.turn_taking.robot_spoke(start, end):
@@ -403,10 +406,11 @@ class DialogueManager:
         """:meth:`handle_utterance` as steps (module docstring)."""
         with self._lock:
             s = self.session
-            if start is None:
-                start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
+            if start is None:  # (at most MAX_TIME, as every stored time: see _speak)
+                start = min(max(s.now(), s.transcript[-1].end if s.transcript else 0.0),
+                            MAX_TIME)
             if end is None and isinstance(text, str):  # (a text that is not is refused)
-                end = start + estimated_duration(text)
+                end = min(start + estimated_duration(text), MAX_TIME)
             speaker = self._check_arrival(speaker, {"start": start, "end": end}, text)
             u = Utterance(speaker, text, float(start), float(end))  # type: ignore[arg-type]
             tt = self.turn_taking
