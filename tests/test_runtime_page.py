@@ -103,7 +103,8 @@ def test_page_renders_live_messages(det_bundle: Any, tmp_path: Path) -> None:
     assert f"{100 * d['top'][0]['probability']:.1f}%" in page["decision"]
     assert "No explanation for this bundle" in page["explanation"]
     assert page["light"] == "light speaking"
-    assert page["posted"][1] == ["POST", "/sessions", {}]  # the server's --names
+    # the names field as the page filled it: the server's --names (none for this app)
+    assert page["posted"][1] == ["POST", "/sessions", {"participants": []}]
     assert page["urls"] == ["/#session=abc"]  # a reload resumes this session
     assert page["posted"][-1] == ["POST", "/sessions/abc/utterances",
                                   {"speaker": "right", "text": "where is the bank?"}]

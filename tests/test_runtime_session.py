@@ -72,6 +72,9 @@ def test_decision_shape_sorting_and_json(det_bundle: Any) -> None:
     assert doc["top"][0] == {"class": d.top[0][0], "probability": d.top[0][1]}
     assert doc["explanation"] is None and s.last_decision is d
     assert "no surrogate trees" in (s.explain_reason or "")
+    # what a service's clients get names no path of the server's disk; the operator's does
+    assert str(det_bundle.directory) not in (s.explain_reason or "")
+    assert (s.explain_detail or "").startswith(f"{det_bundle.directory}: the bundle has no")
 
 
 def test_a_rebuilt_session_keeps_why_it_does_not_explain(det_bundle: Any) -> None:

@@ -97,6 +97,12 @@ def test_conversation_in_chromium(served: Served, tmp_path: Path) -> None:
         assert clipped == []
         assert page.evaluate("document.documentElement.scrollWidth") <= 421
         page.screenshot(path=str(out / "page-420.png"), full_page=True)
+        # the names field emptied: a session that declares nobody (not the server's --names)
+        first = page.inner_text("#sid")
+        page.fill("#names", "")
+        page.click("#people button")
+        page.wait_for_function(f"document.getElementById('sid').textContent !== {first!r}")
+        page.wait_for_function("document.querySelectorAll('#people-list option').length === 0")
         browser.close()
     assert problems == []
     with served.client() as c:  # what the page showed is what the service stored

@@ -206,6 +206,9 @@ def serve_cmd(
     err_console.print(f"hibridge serving {escape(str(b.config.get('model_name')))} on "
                       f"http://{shown}:{port}/{'?token=…' if token else ''} (Ctrl+C to stop); "
                       f"sessions in {escape(session_db.describe())}", highlight=False)
+    if app.state.explain_detail:
+        err_console.print(f"[dim]no explanations: {escape(app.state.explain_detail)}[/]",
+                          highlight=False)
     try:
         serve(app, host=host, port=port, sock=sock)
     finally:

@@ -119,8 +119,8 @@ def why_text(manager: Any) -> str:
         lines.append(d.explanation["text"])
         if d.explanation.get("paths"):
             lines.append(d.explanation["paths"])
-    elif manager.session.explain_reason:
-        lines.append(f"(No surrogate explanation: {manager.session.explain_reason})")
+    elif manager.session.explain_detail:
+        lines.append(f"(No surrogate explanation: {manager.session.explain_detail})")
     return "\n".join(lines)
 
 
@@ -342,8 +342,8 @@ def shell_cmd(
         console.print(f"[bold]hibridge shell[/] — {escape(str(b.config.get('model_name')))}; "
                       f"participants: {escape(people)}. Type `name: text`; /help for "
                       f"commands, /quit to end.")
-        if session.explain_reason and explain:
-            console.print(f"[dim]{escape(session.explain_reason)}[/]")
+        if session.explain_detail and explain:
+            console.print(f"[dim]{escape(session.explain_detail)}[/]")
     error_lines: list[int] = []
 
     def say(text: str) -> None:

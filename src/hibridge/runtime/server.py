@@ -1696,6 +1696,7 @@ def create_app(bundle: Any, *, names: Sequence[str] = (), scenario: str = "gener
     worker: Any = _InlineWorker(store, arrivals) if n_workers == 1 else \
         _Workers(store, n_workers)
     app.state.bundle = bundle
+    app.state.explain_detail = probe.explain_detail  # for the operator's console, not clients
     app.add_middleware(_Guard, token=token, origins=list(allow_origins), max_body=max_body,
                        arrivals=arrivals, hosts=hosts)
     if allow_origins:  # outside the guard: a CORS preflight carries no token

@@ -310,7 +310,8 @@ class Explainers:
     surrogates: Any = None
     narrator: Any = None
     person_narrator: Any = None
-    reason: str | None = None
+    reason: str | None = None  #: for anyone (a service's clients): no path of the disk
+    detail: str | None = None  #: for the operator: the bundle's path, the file's problem
 
 
 @dataclass
@@ -375,25 +376,31 @@ class Session:
     # -- explanations -------------------------------------------------------------------
 
     def _load_surrogates(self) -> Explainers:
+        """The explainers, or why there are none (``explain=True``: raised)."""
         if self.explain is False:
-            return Explainers(reason="explanations are switched off")
+            return Explainers(reason="explanations are switched off",
+                              detail="explanations are switched off")
         directory = getattr(self.bundle, "directory", None)
-        try:
-            from hibridge.explain import TemplateNarrator, load_surrogates
-            from hibridge.explain.surrogates import check_fresh
+        from hibridge.explain import TemplateNarrator, load_surrogates
+        from hibridge.explain.surrogates import check_fresh
 
+        where = "the bundle" if directory is None else str(directory)
+        try:
             if directory is None or not (Path(directory) / "surrogates").is_dir():
-                raise BundleError(f"the bundle{'' if directory is None else ' ' + str(directory)}"
-                                  f" has no surrogate trees; run `hibridge surrogates BUNDLE "
-                                  f"DATA` to get explanations")
+                problem = ("the bundle has no surrogate trees; run `hibridge surrogates "
+                           "BUNDLE DATA` to get explanations")
+                raise BundleError(f"{where}: {problem}")
             sur = load_surrogates(directory, self.bundle.hierarchy)
             if not check_fresh(sur, directory):
-                raise BundleError(f"{directory}: the surrogate trees are older than the model; "
-                                  f"run `hibridge surrogates` again")
+                problem = ("the bundle's surrogate trees are older than the model; run "
+                           "`hibridge surrogates` again")
+                raise BundleError(f"{where}: {problem}")
         except BundleError as e:
             if self.explain is True:
                 raise
-            return Explainers(reason=str(e))
+            public = problem if "problem" in locals() else (
+                "the bundle's surrogate trees cannot be read; run `hibridge surrogates` again")
+            return Explainers(reason=public, detail=str(e))
         return Explainers(sur, TemplateNarrator(style="paper"), TemplateNarrator())
 
     @property
@@ -403,8 +410,14 @@ class Session:
 
     @property
     def explain_reason(self) -> str | None:
-        """Why decisions carry no explanation (None when they do)."""
+        """Why decisions carry no explanation (None when they do), for anyone: a service
+        sends it to its clients, so it names no path of the server's disk."""
         return self._explainers.reason
+
+    @property
+    def explain_detail(self) -> str | None:
+        """:attr:`explain_reason` for the operator: the bundle's path, the file's problem."""
+        return self._explainers.detail
 
     @property
     def _explainers(self) -> Explainers:

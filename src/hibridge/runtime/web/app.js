@@ -198,7 +198,9 @@ function show(s) {
 
 async function newSession(names) {
   showError("");
-  const s = await api("POST", "/sessions", names.length ? {participants: names} : {});
+  // the field starts with the server's names; emptied, it declares nobody (people join as
+  // they speak), as the API's "participants": [] does
+  const s = await api("POST", "/sessions", {participants: names});
   $("speaker").value = "";
   $("conn").textContent = "";
   show(s);
