@@ -977,3 +977,62 @@ def test_an_output_inside_the_bundle_is_refused_and_the_bundle_kept(
         f"error: {out}: --out is inside the input BUNDLE ({b}); writing it would damage "
         f"BUNDLE: give --out a path outside it")
     assert {p.relative_to(b): p.read_bytes() for p in b.rglob("*") if p.is_file()} == before
+
+
+# ------------------------------------------------------------------------------------------
+# seeds: the range NumPy and scikit-learn take, and the seeds derived from the largest
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", [
+    ["simulate", "--scenario", "mall", "--out", "x.csv"], ["train", "d.csv", "--out", "b"],
+    ["evaluate", "d.csv", "--out", "r"], ["tune", "d.csv", "--out", "t.yaml"],
+    ["surrogates", "b", "d.csv"], ["train-tagger", "d.csv", "--out", "tg"],
+    ["demo", "--out", "dd"]])
+@pytest.mark.parametrize("seed, words", [("-1", "greater than or equal to 0"),
+                                         ("4294967296", "less than or equal to 4294967295")])
+def test_a_seed_out_of_range_is_a_usage_error_before_anything_runs(
+        command: list[str], seed: str, words: str, tmp_path: Path, capsys: Any,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A seed of -1 or 2**32 was "unexpected ValueError ... please report it" from deep inside
+    the first split or the simulator, after `demo` had made its output folder and `tune`
+    printed its header."""
+    monkeypatch.chdir(tmp_path)
+    assert main([*command, "--seed", seed]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert f"Invalid value for '--seed': Input should be {words}" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_largest_seed_trains_and_its_derived_seeds_fold_into_range(sim_csv: Path,
+                                                                         tmp_path: Path) -> None:
+    """Seeds derived from the user's (seed * 1000 + fold, one per member) pass 2**32 - 1;
+    scikit-learn refused them. They are folded back where scikit-learn takes one, and a seed
+    below 2**32 is passed as it is (every figure made with a small seed is unchanged)."""
+    from hibridge._seeds import MAX_SEED, sklearn_seed
+    from hibridge.evaluation.splits import stratified_folds, train_validation_split
+    from hibridge.features import decision_points
+
+    assert sklearn_seed(12345) == 12345 and sklearn_seed(MAX_SEED * 1000 + 3) < 2**32
+    dp = decision_points(read_dataset(sim_csv))
+    big = MAX_SEED * 1000 + 9
+    assert [te.tolist() for _, te in stratified_folds(dp.behaviour, dp.conversation_id, 2, big)] \
+        == [te.tolist() for _, te in stratified_folds(dp.behaviour, dp.conversation_id, 2,
+                                                      sklearn_seed(big))]
+    train_validation_split(dp.behaviour, dp.conversation_id, 0.2, big)
+    assert main(["train", str(sim_csv), "--seed", str(MAX_SEED), "--out", str(tmp_path / "b"),
+                 *FAST]) == 0
+
+
+@pytest.mark.parametrize("seed, words", [(-1, "seed must be 0 or more, got -1"),
+                                         ("3", "seed must be an integer, got '3'")])
+def test_an_estimator_refuses_a_seed_that_is_not_one(sim_csv: Path, seed: Any,
+                                                     words: str) -> None:
+    from hibridge.errors import HyperparameterError
+    from hibridge.estimators import make_estimator
+    from hibridge.features import decision_points
+
+    dp = decision_points(read_dataset(sim_csv))
+    with pytest.raises(HyperparameterError, match=f": {re.escape(words)}$"):
+        make_estimator("logreg", seed=seed).fit(dp.X[dp.behaviour >= 0],
+                                                dp.behaviour[dp.behaviour >= 0])

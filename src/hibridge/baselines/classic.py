@@ -16,6 +16,7 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
+from hibridge._seeds import sklearn_seed
 from hibridge.baselines._base import (
     VAL_FRACTION,
     FlatBaseline,
@@ -132,7 +133,7 @@ class LogRegBaseline(FlatBaseline):
 
         return LogisticRegression(C=float(self.params["C"]),
                                   max_iter=int(self.params["max_iter"]),
-                                  random_state=self.seed, **self.penalty)
+                                  random_state=sklearn_seed(self.seed), **self.penalty)
 
     def fit(self, X: np.ndarray, y: np.ndarray, *, X_val: np.ndarray | None = None,
             y_val: np.ndarray | None = None, progress: ProgressCallback | None = None) -> Self:
@@ -234,7 +235,7 @@ class MLPEnsembleBaseline(FlatBaseline):
                 clf = MLPClassifier((int(self.params["hidden"]),),
                                     alpha=float(self.params["alpha"]),
                                     max_iter=int(self.params["max_iter"]),
-                                    random_state=self.seed * 1000 + m)
+                                    random_state=sklearn_seed(self.seed * 1000 + m))
                 with warnings.catch_warnings(), _threads(self.params["n_threads"]):
                     warnings.simplefilter("ignore", ConvergenceWarning)
                     clf.fit(X, y)
@@ -326,7 +327,7 @@ class BoostingBaseline(FlatBaseline):
                 max_leaf_nodes=int(self.params["max_leaf_nodes"]),
                 l2_regularization=float(self.params["l2_regularization"]),
                 n_iter_no_change=int(self.params["n_iter_no_change"]),
-                early_stopping=use_val, random_state=self.seed)
+                early_stopping=use_val, random_state=sklearn_seed(self.seed))
             with _threads(self.params["n_threads"]):
                 if use_val:
                     clf.fit(X, y, X_val=X_val[keep], y_val=y_val[keep])

@@ -7,10 +7,12 @@ import inspect
 import os
 import sys
 from collections.abc import Iterator
+from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from hibridge._seeds import MAX_SEED
 from hibridge.progress import ProgressCallback
 
 #: Width used when the output is not a terminal (a pipe, a file, a test): wide enough that no
@@ -54,6 +56,14 @@ def progress_bars(enabled: bool = True) -> Iterator[ProgressCallback]:
 
     with bars:
         yield cb
+
+
+def seed_option(help: str) -> Any:
+    """Every command's ``--seed``: 0 by default, in the range NumPy and scikit-learn take
+    (a seed of -1 or 2**32 failed deep inside the first split with a ValueError)."""
+    import typer
+
+    return typer.Option(0, "--seed", min=0, max=MAX_SEED, help=help)
 
 
 def help_text(fn: object) -> str:

@@ -13,7 +13,7 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from hibridge.commands._console import console, help_text, progress_bars
+from hibridge.commands._console import console, help_text, progress_bars, seed_option
 from hibridge.simulation.scenarios import SCENARIOS
 
 _SCENARIOS = ", ".join(SCENARIOS[:-1]) + " or " + SCENARIOS[-1]
@@ -34,7 +34,7 @@ def demo(
                               "the demo well under 15 minutes on 2 cores with the ensembles of "
                               "the 'ours' preset)."),
     workers: int = typer.Option(2, min=1, help="Worker processes for the protocol."),
-    seed: int = typer.Option(0, help="Seed of the simulator and of the protocol."),
+    seed: int = seed_option("Seed of the simulator and of the protocol."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
 ) -> None:
     """Run the whole offline pipeline on simulated data and print the paper's Table 1.
@@ -52,7 +52,6 @@ def demo(
 
     scenario_policy(scenario)  # an unknown scenario is refused before anything is written
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
     data_path, truth_path = out / "data.csv", out / "truth.jsonl"
     features_path, results_dir = out / "features.csv", out / "results"
 
@@ -61,6 +60,7 @@ def demo(
 
     step(f"simulate: {conversations} '{scenario}' conversations (seed {seed})")
     dataset, truth = simulate(scenario, conversations, seed)
+    out.mkdir(parents=True, exist_ok=True)  # (after the first step that can fail)
     write_dataset(dataset, data_path)
     write_truth(truth, truth_path)
     say(f"   wrote {data_path} and {truth_path}")

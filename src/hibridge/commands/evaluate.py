@@ -12,7 +12,7 @@ from typing import Any
 
 import typer
 
-from hibridge.commands._console import console, help_text, progress_bars
+from hibridge.commands._console import console, help_text, progress_bars, seed_option
 from hibridge.errors import ConfigError
 
 
@@ -119,7 +119,7 @@ def evaluate(
                                        "sections gate, behaviour, or a model name such as "
                                        "flat-bayesian (see `hibridge train --help`)."),
     no_gate: bool = typer.Option(False, "--no-gate", help="Skip the speak gate."),
-    seed: int = typer.Option(0, help="Seed of the folds and of every model."),
+    seed: int = seed_option("Seed of the folds and of every model."),
     preset: str = typer.Option("ours", "--preset", help="Default hyperparameters: 'ours' "
                                "(selected across SPRING, AMI and the simulator; README, "
                                "'Choosing the defaults') or 'paper' (the paper's Appendix "

@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from hibridge.commands._console import console, err_console, progress_bars
+from hibridge.commands._console import console, err_console, progress_bars, seed_option
 from hibridge.data.schema import DEFAULT_ROBOT
 
 _ROBOT_HELP = ("Name of the robot in the data's speaker/addressee columns (default: the robot "
@@ -66,7 +66,7 @@ def surrogates_cmd(
                                   "for all folds; 0 = real points only)."),
     out: Path | None = typer.Option(None, "--out", help="Bundle directory to write "
                                     "surrogates/ into (default: BUNDLE)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the folds and the trees."),
+    seed: int = seed_option("Seed of the folds and the trees."),
     holdout: float = typer.Option(0.25, "--holdout", min=0.05, max=0.5,
                                   help="Fraction of the decision points each fit holds out "
                                   "for fidelity (0.25: 4 folds)."),

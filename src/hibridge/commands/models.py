@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from hibridge.commands._console import console, progress_bars
+from hibridge.commands._console import console, progress_bars, seed_option
 from hibridge.commands._console import help_text as _help
 from hibridge.data.schema import DEFAULT_ROBOT
 from hibridge.errors import ConfigError
@@ -38,7 +38,7 @@ def train_cmd(
     set_: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
                                    help="Override one behaviour-model hyperparameter, e.g. "
                                    "--set hidden_units=64 (repeatable)."),
-    seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same model)."),
+    seed: int = seed_option("Random seed (same seed, same model)."),
     preset: str = typer.Option("ours", "--preset", help="Default hyperparameters: 'ours' "
                                "(selected across datasets; README, 'Choosing the defaults') "
                                "or 'paper' (the paper's Appendix tables)."),

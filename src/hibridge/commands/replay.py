@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from hibridge.commands._console import console, progress_bars
+from hibridge.commands._console import console, progress_bars, seed_option
 from hibridge.commands._console import help_text as _help
 from hibridge.errors import ConfigError
 
@@ -121,7 +121,7 @@ def train_tagger_cmd(
                                        help="Give the classifier the rule-based perception's "
                                        "labels as features."),
     robot: str = typer.Option("robot", "--robot", help="Name of the robot in DATA."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the fold assignment."),
+    seed: int = seed_option("Seed of the fold assignment."),
     force: bool = typer.Option(False, "--force", help="Replace an existing tagger in --out "
                                "(the trained tagger there is lost)."),
 ) -> None:

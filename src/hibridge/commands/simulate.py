@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from hibridge.commands._console import console, progress_bars
+from hibridge.commands._console import console, progress_bars, seed_option
 from hibridge.commands._console import help_text as _help
 
 
@@ -21,7 +21,7 @@ def simulate_cmd(
         "decision list, held out from choosing any default)."),
     conversations: int = typer.Option(100, "--conversations", min=1,
                                       help="Number of conversations to generate."),
-    seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives identical "
+    seed: int = seed_option("Random seed; the same seed gives identical "
                              "files."),
     out: Path = typer.Option(..., "--out", help="Output conversation table (.csv or .jsonl)."),
     truth: Path | None = typer.Option(

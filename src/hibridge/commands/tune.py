@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from hibridge.commands._console import console, help_text, progress_bars
+from hibridge.commands._console import console, help_text, progress_bars, seed_option
 
 
 def _value(v: object) -> str:
@@ -44,7 +44,7 @@ def tune_cmd(
                                 "study (needs --storage journal:PATH or an RDB URL; without "
                                 "--storage: journal:OUT-stem.journal beside --out, kept so "
                                 "the study can be extended with --join)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the folds, the models and the TPE "
+    seed: int = seed_option("Seed of the folds, the models and the TPE "
                              "sampler (same seed, same trials in one process)."),
     max_epochs: int | None = typer.Option(None, "--max-epochs", min=1, help="Cap training "
                                           "epochs per fold to bound a trial's cost (differs "

@@ -32,6 +32,7 @@ from sklearn.exceptions import NotFittedError as _SkNotFitted
 from hibridge import __version__
 from hibridge._atomic import atomic_write_text
 from hibridge._json import plain
+from hibridge._seeds import seed_problem
 from hibridge.errors import (
     BundleDamagedError,
     BundleError,
@@ -244,11 +245,12 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
 
     def _check_common_params(self) -> None:
         """The hyperparameters every estimator shares, checked before anything is fitted: a
-        ``seed`` of ``"x"`` would otherwise fail deep in the first split as a ValueError, and
+        ``seed`` of ``"x"`` or -1 would otherwise fail deep in the first split as a ValueError,
+        and
         ``n_threads=0`` would be silently read as one thread."""
-        seed = getattr(self, "seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-            raise HyperparameterError(f"{self.name}: seed must be an integer, got {seed!r}")
+        problem = seed_problem(getattr(self, "seed", 0), maximum=None)
+        if problem is not None:
+            raise HyperparameterError(f"{self.name}: seed {problem}")
         threads = getattr(self, "n_threads", 1)
         if threads is not None and (isinstance(threads, bool)
                                     or not isinstance(threads, numbers.Integral)

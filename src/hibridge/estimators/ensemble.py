@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from hibridge._atomic import atomic_write_text
+from hibridge._seeds import sklearn_seed
 from hibridge.errors import BundleError
 from hibridge.evaluation.metrics import classes_below, joint_head_proba
 from hibridge.models.base import Prediction, entropy
@@ -70,12 +71,13 @@ def member_splits(y: np.ndarray, groups: np.ndarray | None, n_members: int, seed
             codes = np.unique(np.asarray(groups).astype(str), return_inverse=True)[1]
             # stratifying needs a class with a row per fold; with fewer (a tiny table),
             # the folds are grouped only
-            split = (StratifiedGroupKFold(n_splits, shuffle=True, random_state=seed)
+            split = (StratifiedGroupKFold(n_splits, shuffle=True, random_state=sklearn_seed(seed))
                      if np.bincount(y).max() >= n_splits else GroupKFold(n_splits))
             folds = list(split.split(idx, y, codes))
         else:
             k = min(n_splits, max(2, int(np.bincount(y).max())))
-            folds = list(StratifiedKFold(k, shuffle=True, random_state=seed).split(idx, y)) \
+            folds = list(StratifiedKFold(k, shuffle=True,
+                                         random_state=sklearn_seed(seed)).split(idx, y)) \
                 if np.bincount(y).max() >= k else [
                     (np.setdiff1d(idx, v), v) for v in np.array_split(
                         np.random.default_rng(seed).permutation(idx), k)]

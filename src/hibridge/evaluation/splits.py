@@ -24,6 +24,7 @@ from typing import Literal
 import numpy as np
 from sklearn.model_selection import KFold, StratifiedGroupKFold, StratifiedKFold
 
+from hibridge._seeds import check_seed, sklearn_seed
 from hibridge.errors import ConfigError, DataError
 from hibridge.taxonomy import JOINT_CLASSES
 
@@ -83,6 +84,7 @@ def stratified_folds(
     cannot fill ``n_folds`` folds (too few conversations or behaviour labels), naming the counts.
     """
     _check_unit(unit)
+    check_seed(seed)
     if n_folds < 2:
         raise ConfigError(f"n_folds must be at least 2, got {n_folds}")
     s = strata(labels)
@@ -98,7 +100,8 @@ def stratified_folds(
                 raise DataError(
                     f"{n_labelled} decision points have a behaviour label, fewer than the "
                     f"{n_folds} folds asked for: use fewer folds (--folds) or more data")
-            splitter = StratifiedKFold(n_splits=n_folds, shuffle=True, random_state=seed)
+            splitter = StratifiedKFold(n_splits=n_folds, shuffle=True,
+                                       random_state=sklearn_seed(seed))
             raw = list(splitter.split(idx, s))
         else:
             codes = _group_codes(groups, n)
@@ -113,7 +116,8 @@ def stratified_folds(
                     f"{n_groups} conversation{'' if n_groups == 1 else 's'} "
                     f"({labelled_groups} with a robot behaviour label) cannot fill {n_folds} "
                     f"conversation-grouped folds: {remedy}")
-            splitter = StratifiedGroupKFold(n_splits=n_folds, shuffle=True, random_state=seed)
+            splitter = StratifiedGroupKFold(n_splits=n_folds, shuffle=True,
+                                            random_state=sklearn_seed(seed))
             raw = list(splitter.split(idx, s, codes))
     folds = [(np.sort(tr).astype(np.int64), np.sort(te).astype(np.int64)) for tr, te in raw]
     for k, (_, te) in enumerate(folds):
@@ -171,7 +175,8 @@ def train_validation_split(
             codes = _group_codes(groups, n)
             n_groups = int(codes.max()) + 1
             if n_groups >= n_splits:
-                sgk = StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=seed)
+                sgk = StratifiedGroupKFold(n_splits=n_splits, shuffle=True,
+                                           random_state=sklearn_seed(seed))
                 tr, va = next(iter(sgk.split(idx, s, codes)))
                 return np.sort(tr).astype(np.int64), np.sort(va).astype(np.int64)
             if n_groups >= 2:
@@ -181,10 +186,10 @@ def train_validation_split(
                 return idx[~in_val], idx[in_val]
         n_splits = min(n_splits, n)
         if np.bincount(s).max() >= n_splits:
-            skf = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=seed)
+            skf = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=sklearn_seed(seed))
             tr, va = next(iter(skf.split(idx, s)))
         else:
-            kf = KFold(n_splits=n_splits, shuffle=True, random_state=seed)
+            kf = KFold(n_splits=n_splits, shuffle=True, random_state=sklearn_seed(seed))
             tr, va = next(iter(kf.split(idx)))
     return np.sort(tr).astype(np.int64), np.sort(va).astype(np.int64)
 

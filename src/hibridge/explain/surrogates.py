@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from hibridge._atomic import atomic_directory, atomic_write_bytes, atomic_write_text
+from hibridge._seeds import sklearn_seed
 from hibridge.errors import BundleError, ConfigError, DataError
 from hibridge.explain import _access
 from hibridge.explain.distill import Synthetic, synthesize
@@ -464,9 +465,10 @@ def _split(y: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
     if len(rare):
         strata[np.isin(strata, rare)] = -99
     try:
-        tr, ho = train_test_split(idx, test_size=holdout, random_state=seed, stratify=strata)
+        tr, ho = train_test_split(idx, test_size=holdout,
+                                  random_state=sklearn_seed(seed), stratify=strata)
     except ValueError:
-        tr, ho = train_test_split(idx, test_size=holdout, random_state=seed)
+        tr, ho = train_test_split(idx, test_size=holdout, random_state=sklearn_seed(seed))
     return np.sort(tr), np.sort(ho)
 
 
@@ -492,7 +494,8 @@ def _fit_tree(name: str, X: np.ndarray, y: np.ndarray, soft: np.ndarray | None,
                                       feature_names=names)
     from sklearn.tree import DecisionTreeRegressor
 
-    sk = DecisionTreeRegressor(max_depth=depth, random_state=seed).fit(Xf, soft, sample_weight=w)
+    sk = DecisionTreeRegressor(max_depth=depth,
+                               random_state=sklearn_seed(seed)).fit(Xf, soft, sample_weight=w)
     t = sk.tree_
     value = np.asarray(t.value, dtype=np.float64).reshape(t.node_count, -1)
     return TreeModel(name=name, classes=tuple(labels),
@@ -510,7 +513,8 @@ def _classifier(Xf: np.ndarray, y: np.ndarray, w: np.ndarray | None, depth: int,
                 seed: int) -> Any:
     from sklearn.tree import DecisionTreeClassifier
 
-    return DecisionTreeClassifier(max_depth=depth, random_state=seed).fit(Xf, y, sample_weight=w)
+    return DecisionTreeClassifier(max_depth=depth,
+                                  random_state=sklearn_seed(seed)).fit(Xf, y, sample_weight=w)
 
 
 def _rooted_tree(name: str, Xf: np.ndarray, y: np.ndarray, w: np.ndarray | None, depth: int,
@@ -965,9 +969,10 @@ def _folds(strata: np.ndarray, k: int, seed: int) -> list[tuple[np.ndarray, np.n
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         try:
-            folds = list(StratifiedKFold(k, shuffle=True, random_state=seed).split(idx, s))
+            folds = list(StratifiedKFold(k, shuffle=True,
+                                         random_state=sklearn_seed(seed)).split(idx, s))
         except ValueError:
-            folds = list(KFold(k, shuffle=True, random_state=seed).split(idx))
+            folds = list(KFold(k, shuffle=True, random_state=sklearn_seed(seed)).split(idx))
     return [(np.sort(a), np.sort(b)) for a, b in folds]
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hibridge._seeds import check_seed
 from hibridge.data.schema import DEFAULT_ROBOT, Conversation, Dataset, Turn
 from hibridge.errors import ConfigError
 from hibridge.features import ConversationState
@@ -229,7 +230,7 @@ def simulate(scenario: str, n_conversations: int, seed: int = 0,
     scenario_policy(scenario)
     if n_conversations < 1:
         raise ConfigError("--conversations must be at least 1")
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
     convs: list[Conversation] = []
     truth: list[TruthRow] = []
     for i in range(n_conversations):
