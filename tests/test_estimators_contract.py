@@ -521,3 +521,26 @@ def test_a_bad_structure_is_a_value_error():
     nine = Hierarchy.from_spec("nine", {"SPEAK": {c: c for c in JOINT_CLASSES[:9]}})
     with pytest.raises(ValueError, match="must have the 10 joint classes"):
         BehaviourNet(structure=nine).resolved_params()
+
+
+@pytest.mark.parametrize("name", ["gate", "flat-deterministic", "flat-bayesian", "gillet"])
+@pytest.mark.parametrize("n_threads, expected", [(1, 1), (2, 2), (None, 3)])
+def test_n_threads_is_the_thread_count_training_runs_with(name, n_threads, expected,
+                                                          spring_frames):
+    """``n_threads`` is what the epochs run with (the deterministic nets and Gillet's forced
+    one thread whatever was asked; None is no bound: the caller's count), and the caller's
+    count is back afterwards."""
+    import torch
+
+    X, y, _ = _data(name, spring_frames)
+    seen: set[int] = set()
+    before = torch.get_num_threads()
+    torch.set_num_threads(3)
+    try:
+        est = make_estimator(name, **SMALL.get(name, {}), n_members=1, n_threads=n_threads) \
+            if name != "gillet" else make_estimator(name, **SMALL[name], n_threads=n_threads)
+        est.fit(X, y, progress=lambda *_: seen.add(torch.get_num_threads()))
+        assert torch.get_num_threads() == 3
+    finally:
+        torch.set_num_threads(before)
+    assert seen == {expected}

@@ -85,7 +85,7 @@ from hibridge.baselines.gillet_nets import ActNet, AddresseeNet
 from hibridge.errors import BundleError, DataError, HyperparameterError
 from hibridge.features import N_SLOTS, SPEAKER_VALUES, Standardizer
 from hibridge.models.params import MAX_SIZES, coerce_value
-from hibridge.models.training import bounded_threads, stratified_split
+from hibridge.models.training import stratified_split
 from hibridge.progress import ProgressCallback
 from hibridge.taxonomy import ALL, JOINT_CLASSES, LEAVES, joint_class, split_joint
 
@@ -294,7 +294,7 @@ class GilletGNN(FlatBaseline):
             y_val = check_y(y_val, len(X_val), "y_val")
             if addressee_val is not None:
                 addressee_val = np.asarray(addressee_val, dtype=np.int64).reshape(-1)
-        with torch.random.fork_rng(devices=[]), bounded_threads(1):
+        with torch.random.fork_rng(devices=[]):  # (threads: the estimator's n_threads)
             torch.manual_seed(self.seed)
             rng = np.random.default_rng(self.seed)
             self.addressee_net_ = AddresseeNet(self.params)
@@ -421,7 +421,7 @@ class GilletGNN(FlatBaseline):
         return out
 
     def _proba(self, X: np.ndarray) -> np.ndarray:
-        with torch.no_grad(), bounded_threads(1):
+        with torch.no_grad():
             return self._joint(X)
 
     def _joint(self, X: np.ndarray) -> np.ndarray:

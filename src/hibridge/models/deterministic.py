@@ -37,7 +37,6 @@ from hibridge.models.persistence import (
 from hibridge.models.training import (
     PreparedData,
     TrainingHistory,
-    bounded_threads,
     class_weights,
     clip_gradients,
     make_optimizer,
@@ -154,11 +153,11 @@ def _train(spec: NetSpec, data: PreparedData,
         net.load_state_dict({k[len("buffer."):]: v for k, v in state.items()
                              if k.startswith("buffer.")})
 
-    with bounded_threads(1):
-        hist = run_epochs(train_epoch, val_loss, get_state, set_state,
-                          max_epochs=int(params["max_epochs"]),
-                          patience=int(params["patience"]), progress=progress, task=task,
-                          stop_early=bool(params.get("stop_early", True)))
+    # (threads: the estimator's n_threads bounds the whole fit, as for the Bayesian nets)
+    hist = run_epochs(train_epoch, val_loss, get_state, set_state,
+                      max_epochs=int(params["max_epochs"]),
+                      patience=int(params["patience"]), progress=progress, task=task,
+                      stop_early=bool(params.get("stop_early", True)))
     return weights, net, hist
 
 
