@@ -544,3 +544,16 @@ def test_n_threads_is_the_thread_count_training_runs_with(name, n_threads, expec
     finally:
         torch.set_num_threads(before)
     assert seen == {expected}
+
+
+def test_a_frame_with_text_in_a_feature_column_is_refused_naming_the_column_and_row(
+        spring_frames):
+    """It was numpy's bare "could not convert string to float: 'a'"."""
+    X, y, _ = _data("majority", spring_frames)
+    est = make_estimator("majority").fit(X, y)
+    bad = X.astype(object)
+    bad.iloc[3, 7] = "a"
+    row = ", ".join(map(str, X.index[3])) if isinstance(X.index[3], tuple) else str(X.index[3])
+    with pytest.raises(DataError, match=f"feature column '{X.columns[7]}' holds 'a' "
+                                        f"\\(row {row}\\), not a number$"):
+        est.predict(bad)

@@ -96,7 +96,21 @@ def _from_frame(df: Any) -> DecisionBatch:
         raise DataError(f"the feature frame lacks {len(missing)} of the {N_FEATURES} feature "
                         f"columns (first: {missing[0]!r}); build it with "
                         "hibridge.behaviour_frame(table) or hibridge.gate_frame(table)")
-    X = df.loc[:, list(FEATURE_NAMES)].to_numpy(dtype=np.float64)
+    features = df.loc[:, list(FEATURE_NAMES)]
+    try:
+        X = features.to_numpy(dtype=np.float64)
+    except (TypeError, ValueError):
+        import pandas as pd
+
+        for name in FEATURE_NAMES:  # name the column and the row, not "could not convert"
+            numeric = pd.to_numeric(features[name], errors="coerce")
+            bad = numeric.isna() & features[name].notna()
+            if bad.any():
+                row = features.index[int(np.argmax(bad.to_numpy()))]
+                row = ", ".join(map(str, row)) if isinstance(row, tuple) else str(row)
+                raise DataError(f"feature column {name!r} holds {features[name][bad].iloc[0]!r}"
+                                f" (row {row}), not a number") from None
+        raise
     cid = after = None
     names = list(df.index.names or [])
     if "conversation_id" in df.columns:
