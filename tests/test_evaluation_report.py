@@ -266,6 +266,18 @@ def test_pairwise_summary_beside_the_full_table(results_dir):
     assert "| A | B | Metric |" in full
 
 
+def test_the_pairwise_summary_counts_only_the_tests_that_could_run():
+    """A comparison whose folds are all identical has no p: it was counted as a loss
+    ("0/7" for six tests and one that could not run)."""
+    from hibridge.evaluation.report import pairwise_summary_markdown
+
+    tests = [{"a": "flat-bayesian", "metric": "hit@5", "p_adjusted": p}
+             for p in (0.01, 0.2, None, float("nan"))]
+    row = next(x for x in pairwise_summary_markdown(tests).splitlines()
+               if x.startswith("| Flat Bayesian NN |"))
+    assert row.split("|")[2].strip() == "1/2 (max p 0.200), 2 not testable"
+
+
 def test_hit_panels_start_below_the_quartiles_they_compare():
     """Each Hit@k panel's axis starts a step below the lowest lower quartile (floored to 0.05,
     less 0.05; 0 when that is below 0.1) and ends a step above the highest value (ceiled to

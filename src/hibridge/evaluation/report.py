@@ -516,7 +516,7 @@ def plot_hit_boxplots(results: Results, path: Path,
     quartiles of our models' and the class prior's folds (:func:`_panel_range`): Hit@3 and
     Hit@5 of every useful model sit in the top tenth of [0, 1], where a common 0-1 axis hid
     their differences. Fold values below the axis are drawn just inside its edge as open
-    triangles; a row whose folds all lie below it prints its mean beside them. The file
+    triangles; a row whose mean lies below it prints its mean beside them. The file
     keeps its old name (``hit_at_k_boxplot``) so links to it stay valid."""
     from matplotlib.lines import Line2D
 
@@ -525,6 +525,9 @@ def plot_hit_boxplots(results: Results, path: Path,
     if not models:
         return None
     fig = _figure(2.35 * len(metrics) + 1.9, 0.27 * len(models) + 1.45)
+    # room between the panels: each has its own x range, and the last tick label of one ran
+    # into the first of the next ("0.950.80")
+    fig.get_layout_engine().set(wspace=0.08)
     axes = fig.subplots(1, len(metrics), sharey=True, squeeze=False)[0]
     labels = [N.display_name(m) for m in models]
     ys = np.arange(1, len(models) + 1)
@@ -558,8 +561,8 @@ def plot_hit_boxplots(results: Results, path: Path,
                     marker="<", facecolors="none", edgecolors="black", linewidths=0.6,
                     zorder=3, label="fold below the axis")
             mean, sd = s.get("mean", np.nan), s.get("sd", np.nan)
-            if v.size and (v < lo).all() and np.isfinite(mean):
-                ax.annotate(f"mean {mean:.3f}", (lo + 3 * margin, y), xytext=(5, 0),
+            if np.isfinite(mean) and mean < lo:  # its marker would be cut off: say it
+                ax.annotate(f"mean {mean:.3f}", (lo + 3 * margin, y + _MEAN_DY), xytext=(5, 0),
                             textcoords="offset points", ha="left", va="center", fontsize=6.5,
                             color="#333333", zorder=5)
             elif np.isfinite(mean):
@@ -875,8 +878,9 @@ def timings_markdown(timings: Mapping[str, Any]) -> str:
 def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float = 0.05
                               ) -> str:
     """One line per proposed model and metric: against how many baselines it is significantly
-    better (BH-adjusted p < alpha) and the largest adjusted p (the least significant
-    comparison, which decides the stars)."""
+    better (BH-adjusted p < alpha) out of the baselines it could be tested against, and the
+    largest adjusted p (the least significant comparison, which decides the stars); a test
+    that could not run (every fold value identical) is counted apart, not as a loss."""
     cells: dict[str, dict[str, list[float]]] = {}
     metrics: list[str] = []
     for t in tests:
@@ -894,9 +898,12 @@ def pairwise_summary_markdown(tests: Sequence[Mapping[str, Any]], alpha: float =
             if not ps:
                 row.append("-")
                 continue
-            sig = sum(1 for p in ps if np.isfinite(p) and p < alpha)
-            worst = max((p for p in ps if np.isfinite(p)), default=np.nan)
-            row.append(f"{sig}/{len(ps)} (max p {_p(worst)})")
+            tested = [p for p in ps if np.isfinite(p)]  # a test that could not run
+            sig = sum(1 for p in tested if p < alpha)  # (identical folds) compared nothing
+            worst = max(tested, default=np.nan)
+            untested = len(ps) - len(tested)
+            row.append(f"{sig}/{len(tested)} (max p {_p(worst)})" + (
+                f", {untested} not testable" if untested else ""))
         rows.append(row)
     return _md_table(["Model", *(k.replace("hit@", "Hit@") for k in metrics)], rows)
 
@@ -909,8 +916,8 @@ FIGURE_CAPTIONS: dict[str, str] = {
                         "grey = baselines, blue = our models, parted by a thin solid line; "
                         "dashed line = the class prior's mean; each panel's axis starts just "
                         "below the lower quartile of our models' and the prior's folds, folds "
-                        "below it are open triangles just inside its edge, and a row with "
-                        "every fold below it prints its mean there; " + STRUCTURE_NOTE + ")",
+                        "below it are open triangles just inside its edge, and a row whose "
+                        "mean is below it prints its mean there; " + STRUCTURE_NOTE + ")",
     "reliability_grid": "Reliability of every behaviour model (pooled out-of-fold "
                         "predictions): accuracy per confidence bin as bars (grey = baselines, "
                         "blue = our models), the gap from a bin's accuracy to its mean "
