@@ -922,6 +922,25 @@ def test_ensemble_members_report_progress_as_their_own_tasks(
     assert not re.search(rf"train {name}: \d", err)  # no shared task that finishes early
 
 
+def test_a_sequential_evaluate_logs_each_fold_models_epochs(
+        sim_csv: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """With stderr not a terminal, ``--workers 1`` printed a line per finished (fold, model)
+    only, so a long fit was silent; its epochs now go to the log under the fold's name."""
+    import functools
+
+    import hibridge.commands._progress as pl
+
+    monkeypatch.setattr(pl, "ProgressLines", functools.partial(pl.ProgressLines, interval=0.0))
+    assert main(["evaluate", str(sim_csv), "--out", str(tmp_path / "r"), "--structures",
+                 "flat", "--inference", "deterministic", "--baselines", "prior", "--folds",
+                 "2", "--workers", "1", *FAST]) == 0
+    err = capsys.readouterr().err
+    for fold in (1, 2):
+        assert re.search(rf"fold {fold}/2 gate: [^\n]*: 2/2 \(100%\), [^\n]* - done", err), err
+        assert re.search(rf"fold {fold}/2 flat-deterministic: [^\n]*member 5/5: 2/2", err), err
+
+
 @pytest.mark.slow
 def test_ctrl_c_on_a_parallel_evaluate_is_one_line_and_leaves_no_worker(sim_csv: Path,
                                                                           tmp_path: Path) -> None:

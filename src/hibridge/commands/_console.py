@@ -53,6 +53,8 @@ def progress_bars(enabled: bool = True) -> Iterator[ProgressCallback]:
         if task not in ids:
             ids[task] = bars.add_task(task, total=total)
         bars.update(ids[task], completed=done, total=total)
+        if ": " in task and total > 0 and done >= total:  # a part of a task ("fold 2/10
+            bars.remove_task(ids.pop(task))  # gate: train gate"): its bar goes when done
 
     with bars:
         yield cb

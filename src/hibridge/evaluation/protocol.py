@@ -223,6 +223,18 @@ def _inner_progress(task: _Task) -> ProgressCallback | None:
     return lambda inner, done, total: sink(f"{prefix} {inner}", done, total)
 
 
+def _named(report: ProgressCallback, prefix: str) -> ProgressCallback:
+    """``report`` with every task name prefixed (``fold 2/10 gate: train gate``), keeping the
+    callback's ``detail`` (the epoch's validation metric) under the same names."""
+    def named(task: str, done: int, total: int) -> None:
+        report(f"{prefix}: {task}", done, total)
+
+    detail = getattr(report, "detail", None)
+    if detail is not None:
+        named.detail = lambda task, text: detail(f"{prefix}: {task}", text)  # type: ignore[attr-defined]
+    return named
+
+
 def _drain(queue: Any, report: ProgressCallback) -> None:
     """Pass the workers' queued progress events on to the run's callback."""
     import queue as queues
@@ -386,13 +398,16 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
         """Save finished tasks until at most ``until`` run, passing progress on meanwhile."""
         nonlocal done_count
         while len(running) > until:
-            finished, running = wait(running, timeout=0.5 if events is not None else None,
+            finished, running = wait(running, timeout=0.5 if events is not None else 1.0,
                                      return_when=FIRST_COMPLETED)
             _drain(events, report)
             for fut in finished:
                 store.save(fut.result())
                 done_count += 1
-                report("protocol", done_count, total)
+            # also when nothing finished: a log (stderr not a terminal) then gets a line with
+            # the elapsed time every few seconds, not only when a model is done (that could
+            # take minutes)
+            report("protocol", done_count, total)
         return running
 
     try:
@@ -408,7 +423,10 @@ def run_protocol(dataset: Dataset, settings: ProtocolSettings, out_dir: str | Pa
                     running = finish(running, 2 * settings.workers - 1)
                     running.add(pool.submit(_run_task, task))
                 else:
-                    report(f"fold {fold + 1}/{len(folds)} {task.model}", 0, 1)
+                    name = f"fold {fold + 1}/{len(folds)} {task.model}"
+                    report(name, 0, 1)
+                    if progress is not None and task.fit_progress is None:  # its epochs
+                        task.fit_progress = _named(report, name)
                     store.save(_run_task(task))
                     report(f"fold {fold + 1}/{len(folds)} {task.model}", 1, 1)
                     done_count += 1
