@@ -733,3 +733,32 @@ def test_a_speak_probability_at_the_threshold_is_not_shown_equal_to_it() -> None
     assert TemplateNarrator().narrate(silent).text.startswith(
         "Who? The robot stays silent now (its model gives 49.7% for speaking; it speaks at "
         "50.0% or more).")
+
+
+def test_a_count_of_seconds_cannot_fall_below_the_window_turns_it_holds() -> None:
+    """"If Com had spoken to the robot for at most 0.1 s in all" while the last turn was Com's
+    2 s to the robot (SPRING dialogue_05 after turn 10): the runner-up's conditions had upper
+    bounds only. Every graph count and the seconds spoken are now at least what the window's
+    turns put into them, hand-computed here."""
+    from hibridge.data.schema import Turn
+    from hibridge.features import ConversationState
+
+    st = ConversationState("robot", ["Pat", "Com"])
+    for k, (who, to, a, b) in enumerate([("Pat", "robot", 0.0, 3.0), ("robot", "ALL", 3.0, 7.0),
+                                         ("Com", "Pat", 7.0, 8.0), ("Com", "robot", 8.0, 10.0)],
+                                        start=1):
+        st.update(Turn(k, who, to, "Statement", a, b, "x"))
+    r = feasible_ranges(st.features(), 2)
+    # slots: robot 0, Pat 1, Com 2
+    assert r["seconds_spoken"][0] == pytest.approx(10.0)
+    assert r["global_time_edge_2_0"][0] == pytest.approx(2.0)   # Com -> robot
+    assert r["global_time_edge_2_1"][0] == pytest.approx(1.0)   # Com -> Pat
+    assert r["global_time_edge_0_1"][0] == pytest.approx(4.0)   # robot -> ALL: Pat ...
+    assert r["global_time_edge_0_2"][0] == pytest.approx(4.0)   # ... and Com
+    assert r["global_out_degree_2"][0] == pytest.approx(3.0)
+    assert r["global_in_degree_0"][0] == pytest.approx(5.0)     # Pat's 3 s + Com's 2 s
+    assert r["global_in_degree_1"][0] == pytest.approx(5.0)     # robot's 4 s + Com's 1 s
+    assert r["global_time_edge_1_2"][0] == float("-inf")        # nobody: no floor
+    x = st.features()
+    assert all(lo <= x[FEATURE_INDEX[name]] <= hi for name, (lo, hi) in r.items()
+               if name.startswith("global_"))  # the point itself stays feasible

@@ -47,6 +47,7 @@ from hibridge.explain.paths import PathStep, display_label, leaf_routes, nearest
 from hibridge.explain.surrogates import SurrogateSet
 from hibridge.explain.trees import TreeModel
 from hibridge.features import (
+    ADDRESSEE_VALUES,
     EDGES,
     FEATURE_INDEX,
     FEATURE_NAMES,
@@ -336,6 +337,10 @@ def feasible_ranges(x_raw: np.ndarray, humans: int | None = None,
       its length to its speaker's out-degree (so a turn, an out-degree and an edge, which
       counts part of one speaker's turns, are at most S) and an in-degree sums edges from the
       others, i.e. parts of their out-degrees (at most S too);
+    - ... and at least what the window's turns, as they are, put into them
+      (:func:`_window_seconds`): a count cannot drop below the length of a turn it holds
+      ("if Com had spoken to the robot for at most 0.1 s" while the last turn is Com's 2 s to
+      the robot);
     - before anyone has spoken (S = 0) the shares, ranks, counts and spread are 0; no more
       humans than there are have spoken, and a rank or spread that needs more people is 0.
 
@@ -354,8 +359,11 @@ def feasible_ranges(x_raw: np.ndarray, humans: int | None = None,
         v = float(row[TREE_INDEX[name]])
         out[name] = (v, v)
 
+    floor = _window_seconds(x, n)  # ... a window turn to ALL is counted for it anyway)
+
     def upto(name: str, bound: float) -> None:
-        out[name] = (-_INF, bound)
+        low = floor.get(name)  # (never above the point's own value: a slot that joined after
+        out[name] = (-_INF if low is None else min(low, float(row[TREE_INDEX[name]])), bound)
 
     for k in range(WINDOW):
         fix(f"seq_chunk_present_{k}")
@@ -393,6 +401,38 @@ def feasible_ranges(x_raw: np.ndarray, humans: int | None = None,
         fix("last_turn_share")
         fix("last_turn_vs_recent")
     return out
+
+
+def _window_seconds(x: np.ndarray, humans: int) -> dict[str, float]:
+    """The seconds the window's present turns put into each graph count and into
+    ``seconds_spoken``, as the encoder adds them (``ConversationState.update``: a turn's length
+    to its speaker's out-degree, and to the edge and in-degree of its addressee, or of every
+    other participant for a turn to ALL)."""
+    seconds: dict[str, float] = {}
+
+    def add(name: str, d: float) -> None:
+        seconds[name] = seconds.get(name, 0.0) + d
+
+    def slot(prefix: str, values: Sequence[str]) -> int | None:
+        return next((i for i, v in enumerate(values)
+                     if x[FEATURE_INDEX[f"{prefix}_{v}"]] > 0.5), None)
+
+    for k in range(WINDOW):
+        if x[FEATURE_INDEX[f"seq_chunk_present_{k}"]] <= 0.5:
+            continue
+        d = max(0.0, float(x[FEATURE_INDEX[f"seq_chunk_duration_{k}"]]))
+        add("seconds_spoken", d)
+        s = slot(f"seq_chunk_speaker_{k}", SPEAKER_VALUES)
+        if s is None:
+            continue
+        add(f"global_out_degree_{s}", d)
+        a = slot(f"seq_chunk_addressee_{k}", ADDRESSEE_VALUES)
+        to = [j for j in range(humans + 1) if j != s] if a == N_SLOTS else \
+            [a] if a is not None and a != s else []
+        for j in to:
+            add(f"global_time_edge_{s}_{j}", d)
+            add(f"global_in_degree_{j}", d)
+    return seconds
 
 
 def _float32_below(t: float) -> float:
