@@ -119,6 +119,30 @@ def _write(ds, path: Path) -> Path:
     return path
 
 
+def test_ami_turn_times_are_their_mapped_acts_and_a_minor_opening_keeps_the_turn(
+        tmp_path: Path) -> None:
+    """Three importer faults found by hand on the real meetings: a stall before and a
+    fragment (a laugh) after the PM's words set that turn's start and end (ES2008a turn 32
+    lasted 38 s for 5 s of words); "Yeah." - someone's "Mm." - a suggestion of one speaker
+    was split into three turns; a vocal sound ending before its own start ended its act."""
+    acts = [
+        ("A", "a1", "stl", None, [("um", 0.0, 1.0)]),
+        ("A", "a2", "inf", "B,C,D", [("We", 2.0, 2.5), ("start", 2.5, 3.0)]),
+        ("A", "a3", "fra", None, [("haha", 3.0, 8.0)]),
+        ("B", "b1", "bck", None, [("Yeah", 10.0, 10.5)]),
+        ("C", "c1", "bck", None, [("Mm", 10.2, 10.4)]),
+        ("B", "b2", "sug", "A", [("Let's", 10.5, 11.0), ("go", 11.0, 12.0)]),
+        ("D", "d1", "inf", "A", [("Thank", 13.0, 13.5), ("you", 13.5, 14.0),
+                                 ("cough", 14.0, 13.2)]),
+    ]
+    ds = import_ami(build_ami(tmp_path, acts=acts, pairs=[]))
+    assert [t[:6] for t in _turns(ds)] == [
+        (1, "robot", "ALL", "Statement", 2.0, 3.0),
+        (2, "B", "robot", "Statement", 10.0, 12.0),
+        (3, "D", "robot", "Statement", 13.0, 14.0),
+    ]
+
+
 def test_ami_other_robot_role_and_act_map_override(tmp_path: Path) -> None:
     root = build_ami(tmp_path)
     ds = import_ami(root, robot_role="ID")
@@ -200,14 +224,17 @@ def test_real_ami(datasets_dir: Path, tmp_path: Path) -> None:
     assert st.labelled_robot_turns >= 300  # hundreds of PM turns with a behaviour label
     counts = Counter({k: v for k, v in st.class_counts.items() if v})
     assert len(counts) == len(JOINT_CLASSES)  # every joint class occurs
-    assert (st.turns, st.robot_turns, st.labelled_robot_turns) == (3289, 979, 884)
+    assert (st.turns, st.robot_turns, st.labelled_robot_turns) == (3224, 968, 884)
     out = tmp_path / "ami.jsonl"
     write_dataset(ds, out)
     assert validate_file(out) == []
     back = read_dataset(out)
     assert back.conversations == ds.conversations
     first: Turn = ds.by_id("ES2008a").turns[1]
-    assert first.speaker == "robot" and first.start == 32.58  # the PM's 'Okay.' at 32.58 s
+    # the PM's 'Okay.' at 32.58 s is a stall (stl, dropped with its time): the turn starts
+    # with 'Good morning everybody.' at 32.79 s; its words stay in the text
+    assert first.speaker == "robot" and first.start == 32.79
+    assert first.text.startswith("Okay. Good morning everybody.")
 
 
 # ---------------------------------------------------------------- audit: bad inputs, counts

@@ -13,8 +13,9 @@ is an error.
 
 **Acts and times.** An act's words are its ``nite:child`` range in the words file; its start is
 the first timed element's ``starttime`` and its end the last timed element's ``endtime`` in that
-range (the few untimed words are skipped); an act with no timed element at all is dropped. Text =
-the range's ``<w>`` tokens (punctuation attached to the previous token).
+range (the few untimed words are skipped, and so is an element that ends before it starts: a
+cough in IS1001a); an act with no timed element at all is dropped. Text = the range's ``<w>``
+tokens (punctuation attached to the previous token).
 
 **Act mapping** (``AMI_ACT_MAP``, overridable): el.inf -> Factual Question; el.ass, el.sug ->
 Opinion Question; el.und -> Follow Up; off -> Offer; sug -> Statement; inf -> Statement; ass,
@@ -26,13 +27,16 @@ type -> Other Answer). When several such pairs target one act, the first in file
 
 **Turns.** All acts of a meeting are ordered by (start, end). A turn = consecutive acts of one
 speaker; *minor* acts of others in between (``MINOR_ACTS`` = bck, stl, fra, plus every act mapped
-to nothing) are ignored, so a speaker's turn is not broken by someone's "mm-hmm". A turn's act is
+to nothing) are ignored, so a speaker's turn is not broken by someone's "mm-hmm" (also when the
+speaker's own first act is minor: "Yeah." - "Mm." - a suggestion is one turn). A turn's act is
 its last mapped act; a turn with only dropped acts is not a turn (a standalone backchannel, mapped
 to Comment, is), and a meeting left without turns is not a conversation (it is named in the
 summary of what was dropped). Its addressee is the last labelled addressee among its acts: the
 speaker removed from the set, one agent -> that agent (the robot's agent -> the robot), two or three
-agents (a subgroup or "all three others") -> ``ALL``, none -> unknown. Start = its first act's
-start, end = the latest end of its acts; turns may overlap (silence is then 0). Turn numbers
+agents (a subgroup or "all three others") -> ``ALL``, none -> unknown. Its time is its mapped acts':
+start = the first one's start, end = their latest end (a dropped act drops its time too: a
+laugh or a stall before or after the words is not the turn); turns may overlap (silence is
+then 0). Turn numbers
 are 1..n in time order.
 """
 
@@ -261,8 +265,8 @@ def _turns(acts: list[_Act], agent_name: Mapping[str, str],
         if runs and runs[-1].agent == act.agent:
             runs[-1].acts.append(act)
             continue
-        j = len(runs) - 1
-        while j >= 0 and runs[j].minor_only:
+        j = len(runs) - 1  # back over others' minor runs (not the speaker's own: "Yeah."
+        while j >= 0 and runs[j].minor_only and runs[j].agent != act.agent:  # opens a turn)
             j -= 1
         if j >= 0 and runs[j].agent == act.agent:
             if summary is not None:
@@ -283,8 +287,10 @@ def _turns(acts: list[_Act], agent_name: Mapping[str, str],
             last = labelled[-1]
             addr = ALL if len(last) > 1 else agent_name[next(iter(last))]
         text = " ".join(a.text for a in run.acts if a.text)
+        # its time is its mapped acts' ("dropped" acts drop their time too: a laugh or a
+        # stall labelled fra/stl before or after the words made turns 33 s too long)
         turns.append(Turn(len(turns) + 1, agent_name[run.agent], addr, mapped[-1].fine or "",
-                          run.acts[0].start, max(a.end for a in run.acts), text))
+                          mapped[0].start, max(a.end for a in mapped), text))
     return turns
 
 
@@ -336,12 +342,17 @@ def _meeting(root: Path, meeting: str, roles: Mapping[str, str], robot_role: str
                                         f"dialogue act {did} points to unknown words {span}"))
                 continue
             a, b = words.index[span[0]], words.index[span[-1]]
-            starts = [s for s in words.start[a:b + 1] if s is not None]
-            ends = [e for e in words.end[a:b + 1] if e is not None]
+            # an element that ends before it starts (IS1001a's cough after "you" ends 1.1 s
+            # before its own start) gives the act neither its start nor its end
+            timed = [(s, e) for s, e in zip(words.start[a:b + 1], words.end[a:b + 1],
+                                            strict=True)
+                     if not (s is not None and e is not None and e < s)]
+            starts = [s for s, _ in timed if s is not None]
+            ends = [e for _, e in timed if e is not None]
             if not starts or not ends:
                 summary.add("untimed acts (cannot be placed in time)")
                 continue
-            if ends[-1] < starts[0]:  # (a word of the corpus may end before it starts)
+            if ends[-1] < starts[0]:  # (its words out of order)
                 problems.append(Problem(str(da_file), None, (
                     f"dialogue act {did} ends at {ends[-1]:g} s, before it starts at "
                     f"{starts[0]:g} s: check the times of its words {span[0]}..{span[-1]} "
