@@ -276,3 +276,13 @@ def sample_points(dataset, n: int, seed: int = 0) -> list[tuple[str, int]]:  # n
                                           for i in range(len(c.turns) + 1)]
     pick = rng.choice(len(pool), size=min(n, len(pool)), replace=False)
     return [pool[int(i)] for i in sorted(pick)]
+
+
+def resign(doc: dict) -> dict:
+    """An edited manifest with its own checksum made anew (a crafted file, not a damaged
+    one): what the other checks of ``load_surrogates`` are for."""
+    from hibridge.explain.surrogates import MANIFEST_SHA
+    from hibridge.models.persistence import sha256_json
+
+    body = {k: v for k, v in doc.items() if k != MANIFEST_SHA}
+    return {**body, MANIFEST_SHA: sha256_json(body)}

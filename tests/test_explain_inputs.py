@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
+from _helpers_explain import StubBundle, StubGate, StubModel, resign, synthetic_X  # noqa: E402
 
 from hibridge.errors import ConfigError, DataError  # noqa: E402
 from hibridge.explain.inputs import (  # noqa: E402
@@ -247,7 +247,7 @@ def test_version_3_files_split_summaries_and_version_2_files_still_load(tmp_path
     man = tmp_path / "old" / SURROGATE_DIR / "manifest.json"
     doc = json.loads(man.read_text())
     doc["version"] = 3
-    man.write_text(json.dumps(doc))
+    man.write_text(json.dumps(resign(doc)))
     from hibridge.errors import BundleError
 
     with pytest.raises(BundleError, match="fitted on different features"):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _helpers_explain import StubBundle, StubGate, StubModel, synthetic_X  # noqa: E402
+from _helpers_explain import StubBundle, StubGate, StubModel, resign, synthetic_X  # noqa: E402
 
 from hibridge.errors import BundleError, ConfigError, DataError  # noqa: E402
 from hibridge.explain.paths import GATE  # noqa: E402
@@ -288,13 +288,28 @@ def test_tampered_or_missing_surrogates_are_clear_errors(tmp_path: Path,
     man = tmp_path / SURROGATE_DIR / "manifest.json"
     doc = json.loads(man.read_text())
     doc["version"] = 99
-    man.write_text(json.dumps(doc))
+    man.write_text(json.dumps(resign(doc)))
     with pytest.raises(BundleError, match="unsupported surrogate format version 99"):
         load_surrogates(tmp_path)
     doc["version"] = 1
-    man.write_text(json.dumps(doc))
+    man.write_text(json.dumps(resign(doc)))
     with pytest.raises(BundleError, match="fitted by an older hibridge on standardised"):
         load_surrogates(tmp_path)
+
+
+def test_an_edited_manifest_is_refused(tmp_path: Path,
+                                      hier: tuple[StubModel, SurrogateSet]) -> None:
+    """Swapped class lists of two trees (or a fidelity of 1.5) were accepted: every path then
+    read "the surrogate tree disagrees with the network" and the text was built on them."""
+    m, ss = hier
+    ss.save(tmp_path, plots=False)
+    man = tmp_path / SURROGATE_DIR / "manifest.json"
+    doc = json.loads(man.read_text())
+    doc["trees"][0]["fidelity"] = 1.5
+    man.write_text(json.dumps(doc))
+    with pytest.raises(BundleError, match=f"{man}: checksum mismatch \\(file damaged or "
+                                          "edited\\); run `hibridge surrogates"):
+        load_surrogates(tmp_path, m.hierarchy)
 
 
 def test_a_deleted_trees_file_says_which_and_what_to_run(tmp_path: Path,
@@ -343,7 +358,7 @@ def forge(folder: Path, mode: str) -> None:
     man = folder / "manifest.json"
     doc = json.loads(man.read_text())
     doc["tensors_sha256"] = hashlib.sha256(data).hexdigest()
-    man.write_text(json.dumps(doc))
+    man.write_text(json.dumps(resign(doc)))
 
 
 @pytest.mark.parametrize(("mode", "message"), [

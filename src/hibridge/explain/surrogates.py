@@ -128,6 +128,10 @@ _FEATURES_SHA = {v: hashlib.sha256("\n".join(names).encode()).hexdigest()
                  for v, names in _FEATURE_LISTS.items()}
 
 
+#: The manifest's key holding the checksum of its other fields.
+MANIFEST_SHA = "manifest_sha256"
+
+
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -354,6 +358,14 @@ class SurrogateSet:
         return VERSION
 
     def manifest(self, tensor_sha: str) -> dict[str, Any]:
+        """The manifest's fields and their own checksum (``manifest_sha256``), as a bundle's
+        ``bundle.json`` carries its own: an edited class list or fidelity is refused."""
+        from hibridge.models.persistence import sha256_json
+
+        doc = self._manifest_fields(tensor_sha)
+        return {**doc, MANIFEST_SHA: sha256_json(doc)}
+
+    def _manifest_fields(self, tensor_sha: str) -> dict[str, Any]:
         v = self.version
         return {
             "format": FORMAT, "version": v,
@@ -1242,6 +1254,12 @@ def load_surrogates(bundle_dir: str | os.PathLike[str],
                           "surrogates again") from None
     if not isinstance(man, dict) or man.get("format") != FORMAT:
         raise BundleError(f"{man_path}: not a hibridge surrogate manifest")
+    if MANIFEST_SHA in man:  # (a manifest of an older hibridge has none)
+        from hibridge.models.persistence import sha256_json
+
+        if sha256_json({k: v for k, v in man.items() if k != MANIFEST_SHA}) != man[MANIFEST_SHA]:
+            raise BundleError(f"{man_path}: checksum mismatch (file damaged or edited); run "
+                              f"`hibridge surrogates {bundle_dir} DATA` again")
     if man.get("version") == 1:
         raise BundleError(f"{man_path}: these surrogates were fitted by an older hibridge on "
                           f"standardised features; run `hibridge surrogates {bundle_dir} DATA` "
