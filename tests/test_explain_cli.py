@@ -203,6 +203,11 @@ def test_default_text_is_for_a_person(world: dict[str, Path],
                                                   "Why not the runner-up"]
     assert paras[1].startswith(("Why now? The robot speaks now", "Why now? The robot stays "
                                                                  "silent now"))
+    # --json carries the same paragraph (it was left out)
+    code, out, err = run(["explain", str(bundle), str(world["data"]), "--conversation",
+                          "mall-00002", "--after-turn", "3", "--gate-path", "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["why_now"]["text"] == paras[1]
 
 
 def test_explain_refuses_a_looping_surrogate_tree(world: dict[str, Path], tmp_path: Path,

@@ -232,10 +232,14 @@ def explain_cmd(
     else:
         narr = TemplateNarrator(style=fmt)
     n = narr.narrate(e, c)
+    # "Why now?" (the speak gate's path in words) is the template narrator's in every form
+    why = TemplateNarrator(style=fmt).why_now(e) if gate_path and fmt == "person" else None
     if as_json:
         doc = e.to_dict()
         doc["extras"].pop("x", None)
         doc["narration"] = n.to_dict()
+        if why is not None:  # as the text shows it: the second paragraph
+            doc["why_now"] = why.to_dict()
         if c is not None and (contrastive or fmt == "person"):
             doc["contrast"] = {**c.to_dict(), "text": c.narrate(e.participant_names)}
         console.print_json(json.dumps(doc))
@@ -253,8 +257,8 @@ def explain_cmd(
     if fmt == "person":
         console.print()
         paras = n.text.split("\n")
-        if gate_path:
-            paras.insert(1, TemplateNarrator(style=fmt).why_now(e).text)
+        if why is not None:
+            paras.insert(1, why.text)
         for i, para in enumerate(paras):  # one paragraph per question, a blank line between
             if i:
                 console.print()
