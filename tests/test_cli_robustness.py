@@ -972,6 +972,54 @@ def test_ctrl_c_on_a_parallel_evaluate_is_one_line_and_leaves_no_worker(sim_csv:
     assert again.returncode == 0, again.stderr  # resumed from the checkpointed folds
 
 
+@pytest.mark.slow
+def test_sigterm_on_a_parallel_evaluate_stops_its_workers_too(sim_csv: Path,
+                                                              tmp_path: Path) -> None:
+    """``kill PID`` (what ``timeout`` or a batch scheduler sends) ended the parent at once and
+    left its two workers and the resource tracker running, re-parented to init, for minutes.
+    It is now taken as Ctrl-C is: one line, the workers stopped, exit 143."""
+    import signal
+    import subprocess
+    import sys
+
+    params = tmp_path / "p.yaml"
+    params.write_text("behaviour:\n  max_epochs: 300\ngate:\n  max_epochs: 100\n")
+    cmd = [sys.executable, "-m", "hibridge.cli", "evaluate", str(sim_csv), "--out",
+           str(tmp_path / "r"), "--structures", "flat", "--inference", "all", "--baselines",
+           "prior", "--folds", "2", "--params", str(params), "--workers", "2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=env)
+
+    def children() -> set[int]:
+        path = Path(f"/proc/{p.pid}/task/{p.pid}/children")
+        return {int(c) for c in path.read_text().split()} if path.exists() else set()
+
+    deadline = time.monotonic() + 90
+    while len(children()) < 3 and time.monotonic() < deadline:  # 2 workers + the tracker
+        time.sleep(0.2)
+    workers = children()
+    assert len(workers) >= 3, workers
+    time.sleep(2)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    assert "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith("error: stopped (SIGTERM). Outputs are "
+                                                   "written whole or not at all"), err
+    deadline = time.monotonic() + 20
+    while any(Path(f"/proc/{c}").exists() for c in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    def ours(pid: int) -> bool:  # still a worker of that run (a pid is not reused so soon)
+        try:
+            return "multiprocessing" in Path(f"/proc/{pid}/cmdline").read_text(errors="replace")
+        except OSError:
+            return False
+
+    assert [c for c in workers if ours(c)] == []
+
+
 @pytest.mark.parametrize("command", ["predict", "replay"])
 @pytest.mark.parametrize("inside", ["bundle.json", "model/engine/member0/weights.safetensors",
                                     "new.csv"])

@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import typer
@@ -93,10 +95,39 @@ def _error(message: str) -> None:
                       soft_wrap=True)
 
 
-def _interrupted() -> None:
-    _error("interrupted. Outputs are written whole or not at all; `evaluate` resumes from its "
+def _interrupted(signal_name: str | None = None) -> None:
+    what = "interrupted" if signal_name is None else f"stopped ({signal_name})"
+    _error(f"{what}. Outputs are written whole or not at all; `evaluate` resumes from its "
            "finished folds when run again, and `tune --join` from the finished trials of a "
            "study kept in --storage (one in memory is gone)")
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, ``timeout``, a batch scheduler) taken as Ctrl-C is: every command's
+    clean-up runs (evaluate's and tune's worker processes are stopped; killed outright, the
+    parent left them running, re-parented to init)."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt(stopped: list[str]) -> Iterator[None]:
+    """In the main thread: SIGTERM raises :class:`_Terminated` (its name noted in
+    ``stopped``); the handler before is back afterwards."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(_signum: int, _frame: object) -> None:
+        stopped.append("SIGTERM")
+        raise _Terminated
+
+    before = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def _save_traceback(exc: BaseException) -> Path | None:
@@ -123,16 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     from hibridge.errors import error_message
     from hibridge.outputs import os_error_message
 
+    stopped: list[str] = []
     try:
-        rv = app(args=argv, standalone_mode=False, prog_name="hibridge")
+        with _sigterm_as_interrupt(stopped):
+            rv = app(args=argv, standalone_mode=False, prog_name="hibridge")
     except HibridgeError as e:
         _error(error_message(e))
         return 1
     except typer.Exit as e:
         return int(e.exit_code or 0)
     except (typer.Abort, KeyboardInterrupt):  # Ctrl-C (standalone_mode=False lets it through)
-        _interrupted()
-        return 130
+        _interrupted(stopped[0] if stopped else None)
+        return 143 if stopped else 130
     except OSError as e:
         _error(os_error_message(e))
         return 1
@@ -156,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     # In non-standalone mode an explicit ``typer.Exit(code)`` comes back as the return value,
     # and so does Ctrl-C (typer turns it into 130 before it reaches the handler above)
     if rv == 130:
-        _interrupted()
+        _interrupted(stopped[0] if stopped else None)
+        return 143 if stopped else 130
     return rv if isinstance(rv, int) else 0
 
 
