@@ -124,3 +124,21 @@ def test_tune_examples_name_models_tune_accepts() -> None:
         words = shlex.split(line)
         flag = next(i for i, w in enumerate(words) if w in ("--model", "-m"))
         assert words[flag + 1] in TUNABLE_MODELS, line
+
+
+@pytest.mark.parametrize("command", ["serve", "train", "tune", "train-tagger"])
+def test_help_piped_to_a_file_cuts_no_option_name_or_value(command: str) -> None:
+    """Piped or redirected (no terminal, no COLUMNS), rich drew the help 80 columns wide and
+    cut names and values with "…" (``--max-sessions-per-cl…``, ``hibridge-sessions.sqli…``,
+    the list of ``--model`` values)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "TERMINAL_WIDTH")}
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1] / "src")
+    r = subprocess.run([sys.executable, "-m", "hibridge.cli", *command.split(), "--help"],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "Usage: hibridge" in r.stdout and "…" not in r.stdout, r.stdout

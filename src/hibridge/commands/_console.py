@@ -134,3 +134,18 @@ def _fix_help_metavars() -> None:
 
 
 _fix_help_metavars()
+
+
+def _help_width_off_a_terminal() -> None:
+    """``--help`` piped or redirected is drawn 120 columns wide (rich's 80 cut option names
+    and values with "…": ``--max-sessions-per-cl…``); a terminal's own width and an explicit
+    ``TERMINAL_WIDTH`` or ``COLUMNS`` are kept."""
+    try:
+        import typer.rich_utils as ru
+    except ImportError:
+        return
+    if ru.MAX_WIDTH is None and not os.environ.get("COLUMNS") and not sys.stdout.isatty():
+        ru.MAX_WIDTH = 120
+
+
+_help_width_off_a_terminal()
