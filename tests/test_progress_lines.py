@@ -42,6 +42,26 @@ def test_training_loop_reports_the_validation_metric():
     assert text.rstrip().endswith("- done")
 
 
+def test_an_early_stop_says_why_its_count_jumps_to_the_end():
+    """"train gate: 1000/1000 (100%) ... epoch 30": the last line of a fit stopped early now
+    says that it stopped and after which epoch."""
+    out = io.StringIO()
+    t = [0.0]
+
+    def clock() -> float:
+        t[0] += 1.0
+        return t[0]
+
+    p = ProgressLines(out, interval=0.5, clock=clock)
+    losses = iter([3.0, 2.0, 2.5, 2.6, 2.7])
+    run_epochs(lambda e: 1.0, lambda: next(losses), lambda: {}, lambda s: None,
+               max_epochs=1000, patience=2, progress=p, task="train gate")
+    last = out.getvalue().rstrip().splitlines()[-1]
+    assert last.startswith("train gate: 1000/1000 (100%)")
+    assert last.endswith("stopped early after epoch 4 of at most 1000, validation best "
+                         "2.0000 at epoch 2 - done")
+
+
 def test_a_second_run_of_a_task_name_reports_again_from_its_own_start():
     # the library reuses task names (one "features" per fold, one "baseline X" per fit): a
     # finished task, or one whose count restarts, is a new run, not a finished one ignored

@@ -362,7 +362,7 @@ class BayesianModel(PosteriorPredictive, BehaviourModel):
             self.history_ = training.run_epochs(
                 train_epoch, lambda: self._val_criterion(Xv, yv), self._state, self._set_state,
                 max_epochs=p["max_epochs"], patience=p["patience"], progress=progress,
-                task=self.name, stop_early=bool(p.get("stop_early", True)))
+                task=f"train {self.name}", stop_early=bool(p.get("stop_early", True)))
         self.n_train_ = data.n_train_original
         self.fitted_ = True
         return self

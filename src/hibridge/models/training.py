@@ -266,6 +266,10 @@ def run_epochs(train_epoch: Callable[[int], float], val_loss: Callable[[], float
             hist.stopped_early = True
             break
     if progress is not None and hist.epochs_run < max_epochs:
+        if detail is not None:  # the count jumps to its end: say why ("1000/1000, epoch 30")
+            detail(task, f"stopped early after epoch {hist.epochs_run} of at most {max_epochs},"
+                         f" validation best {stopper.best_loss:.4f} at epoch "
+                         f"{stopper.best_epoch + 1}")
         progress(task, max_epochs, max_epochs)
     if stopper.best_state is not None and stop_early:
         set_state(stopper.best_state)
