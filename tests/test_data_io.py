@@ -160,6 +160,8 @@ BAD_CSV: list[tuple[str, list[str], int | None, str]] = [
     ("non-integer turn", [H, ROBOT_ROW, "c,2b,Ann,robot,Comment,1,2,x"],
      3, "turn '2b' is not an integer"),
     ("empty turn", [H, ROBOT_ROW, "c,,Ann,robot,Comment,1,2,x"], 3, "empty turn number"),
+    ("turn beyond int64", [H, ROBOT_ROW, "c,99999999999999999999999,Ann,robot,Comment,1,2,x"],
+     3, "turn 99999999999999999999999 is too large (at most 9223372036854775807)"),
     ("non-increasing turn", [H, "c,5,robot,ALL,Offer,0,1,hi", "c,3,Ann,robot,Comment,1,2,x"],
      3, "turn 3 of conversation 'c' does not increase (previous 5)"),
     ("duplicate turn", [H, ROBOT_ROW, "c,1,Ann,robot,Comment,1,2,x"],

@@ -153,23 +153,32 @@ def _number(value: Any, name: str, file: str, line: int,
     return x
 
 
+#: The largest turn number a table may hold (an int64: numpy arrays and other tools read it).
+_MAX_TURN = 2**63 - 1
+
+
 def _integer(value: Any, file: str, line: int, problems: list[Problem]) -> int | None:
     if isinstance(value, bool):
         problems.append(Problem(file, line, f"turn {value!r} is not an integer"))
         return None
     if isinstance(value, int):
-        return value
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    s = "" if value is None else str(value).strip()
-    if not s:
-        problems.append(Problem(file, line, "empty turn number"))
+        turn = value
+    elif isinstance(value, float) and value.is_integer():
+        turn = int(value)
+    else:
+        s = "" if value is None else str(value).strip()
+        if not s:
+            problems.append(Problem(file, line, "empty turn number"))
+            return None
+        try:
+            turn = int(s)
+        except ValueError:
+            problems.append(Problem(file, line, f"turn {s!r} is not an integer"))
+            return None
+    if not -_MAX_TURN <= turn <= _MAX_TURN:
+        problems.append(Problem(file, line, f"turn {turn} is too large (at most {_MAX_TURN})"))
         return None
-    try:
-        return int(s)
-    except ValueError:
-        problems.append(Problem(file, line, f"turn {s!r} is not an integer"))
-        return None
+    return turn
 
 
 def _text_field(value: Any) -> str:
@@ -261,6 +270,8 @@ def _fast_csv(names: list[str]):
         try:
             turn = int(f[i_turn])
         except ValueError:
+            return None
+        if not -_MAX_TURN <= turn <= _MAX_TURN:
             return None
         s = f[i_start].strip() if i_start is not None else ""
         e = f[i_end].strip() if i_end is not None else ""
