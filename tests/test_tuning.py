@@ -637,11 +637,14 @@ def _journal_states(journal: Path, name: str) -> list[str]:
 
 
 @pytest.mark.slow
-def test_ctrl_c_on_parallel_workers_fails_their_running_trials_and_keeps_the_study(sim_file,
-                                                                                  tmp_path):
-    """Ctrl-C while both workers are inside a trial: one line, exit 130, and the running
-    trials are recorded as FAIL instead of staying RUNNING for ever (the workers end them at
-    their next epoch); the journal's lock is released and ``--join`` goes on with the study.
+@pytest.mark.parametrize("signame, code, words", [("SIGINT", 130, "interrupted."),
+                                                  ("SIGTERM", 143, "stopped (SIGTERM).")])
+def test_ctrl_c_on_parallel_workers_fails_their_running_trials_and_keeps_the_study(
+        sim_file, tmp_path, signame, code, words):
+    """Ctrl-C (or SIGTERM to the group, as a batch scheduler sends it) while both workers are
+    inside a trial: one line, exit 130 (143), and the running trials are recorded as FAIL
+    instead of staying RUNNING for ever (the workers end them at their next epoch); the
+    journal's lock is released and ``--join`` goes on with the study.
     (Signalled once both workers run a trial, when every spawn is over: a group signal during
     a spawn is the resource tracker's business, not this test's.)"""
     import os
@@ -659,11 +662,11 @@ def test_ctrl_c_on_parallel_workers_fails_their_running_trials_and_keeps_the_stu
     while _journal_states(journal, "hibridge-gate").count("RUNNING") < 2:
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
         time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, getattr(signal, signame))  # the terminal's or a scheduler's
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    assert proc.returncode == code, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
-    assert err.strip().splitlines()[-1].startswith("error: interrupted."), err
+    assert err.strip().splitlines()[-1].startswith(f"error: {words}"), err
     states = _journal_states(journal, "hibridge-gate")
     assert "RUNNING" not in states and "FAIL" in states, states
     assert not Path(f"{journal}.lock").exists()
@@ -673,3 +676,16 @@ def test_ctrl_c_on_parallel_workers_fails_their_running_trials_and_keeps_the_stu
                           text=True, timeout=240)
     assert done.returncode == 0, done.stderr
     assert _journal_states(journal, "hibridge-gate").count("COMPLETE") >= 1
+
+
+def test_a_study_joined_at_the_largest_seed_draws_its_sampler_seed_in_range(sim, tmp_path):
+    """A joined study seeds its sampler with seed + 1000 x the trials before: at --seed
+    2**32 - 1 that passed NumPy's range and Optuna's sampler failed ("unexpected ValueError")."""
+    from hibridge._seeds import MAX_SEED
+
+    _, dp = sim
+    settings = TuneSettings(model="gate", seed=MAX_SEED, **FAST)
+    spec = f"journal:{tmp_path / 's.log'}"
+    run_study(dp, settings, n_trials=1, storage=spec)
+    joined = run_study(dp, settings, n_trials=1, storage=spec, join=True)
+    assert joined.added == 1 and len(joined.trials) == 2

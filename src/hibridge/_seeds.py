@@ -3,7 +3,8 @@
 A user's seed is an integer in 0..2**32-1 (NumPy's legacy range, which scikit-learn's
 ``random_state`` requires). hibridge derives further seeds from it (``seed * 1000 + fold``
 for a fold's models, one per ensemble member or tuning worker), which may pass that range;
-:func:`sklearn_seed` folds a derived seed back into it wherever scikit-learn takes one.
+:func:`sklearn_seed` folds a derived seed back into it wherever scikit-learn, NumPy's global
+RNG or Optuna's sampler takes one.
 ``numpy.random.default_rng`` and torch take any non-negative seed as it is.
 """
 

@@ -155,8 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     from hibridge.outputs import os_error_message
 
     stopped: list[str] = []
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    # the live loop stops on SIGTERM as a service should (uvicorn shuts down cleanly and the
+    # process ends of the signal, which systemd counts as a clean stop; the shell ends its
+    # session): no "stopped" error, no exit 143
+    live = bool(words) and words[0] in ("serve", "shell")
     try:
-        with _sigterm_as_interrupt(stopped):
+        with contextlib.nullcontext() if live else _sigterm_as_interrupt(stopped):
             rv = app(args=argv, standalone_mode=False, prog_name="hibridge")
     except HibridgeError as e:
         _error(error_message(e))

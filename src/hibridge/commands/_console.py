@@ -65,7 +65,7 @@ def seed_option(help: str) -> Any:
     (a seed of -1 or 2**32 failed deep inside the first split with a ValueError)."""
     import typer
 
-    return typer.Option(0, "--seed", min=0, max=MAX_SEED, help=help)
+    return typer.Option(0, "--seed", min=0, max=MAX_SEED, metavar="INTEGER", help=help)
 
 
 def help_text(fn: object) -> str:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from hibridge._seeds import sklearn_seed
 from hibridge.errors import ConfigError, DataError
 from hibridge.features import (
     FEATURE_INDEX,
@@ -41,7 +42,7 @@ def seed_everything(seed: int) -> torch.Generator:
     (init, shuffling, dropout runs on the global torch RNG which is seeded here too)."""
     seed = int(seed)
     random.seed(seed)
-    np.random.seed(seed % (2**32))
+    np.random.seed(sklearn_seed(seed))
     torch.manual_seed(seed)
     g = torch.Generator()
     g.manual_seed(seed)

@@ -385,11 +385,12 @@ class Session:
         from hibridge.explain.surrogates import check_fresh
 
         where = "the bundle" if directory is None else str(directory)
+        problem: str | None = None
         try:
             if directory is None or not (Path(directory) / "surrogates").is_dir():
                 problem = ("the bundle has no surrogate trees; run `hibridge surrogates "
                            "BUNDLE DATA` to get explanations")
-                raise BundleError(f"{where}: {problem}")
+                raise BundleError(problem if directory is None else f"{where}: {problem}")
             sur = load_surrogates(directory, self.bundle.hierarchy)
             if not check_fresh(sur, directory):
                 problem = ("the bundle's surrogate trees are older than the model; run "
@@ -398,8 +399,8 @@ class Session:
         except BundleError as e:
             if self.explain is True:
                 raise
-            public = problem if "problem" in locals() else (
-                "the bundle's surrogate trees cannot be read; run `hibridge surrogates` again")
+            public = problem or ("the bundle's surrogate trees cannot be read; run "
+                                 "`hibridge surrogates` again")
             return Explainers(reason=public, detail=str(e))
         return Explainers(sur, TemplateNarrator(style="paper"), TemplateNarrator())
 

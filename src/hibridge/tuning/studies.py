@@ -8,6 +8,7 @@ import math
 import os
 import re
 import signal
+import sys
 import tempfile
 import time
 import uuid
@@ -21,6 +22,7 @@ import numpy as np
 import optuna
 
 from hibridge._processes import start_deaf_to_ctrl_c
+from hibridge._seeds import sklearn_seed
 from hibridge.data.schema import Dataset
 from hibridge.errors import ConfigError, DataError
 from hibridge.evaluation.splits import stratified_folds
@@ -123,7 +125,9 @@ def make_objective(data: TuningData, settings: TuneSettings,
 
 
 def make_sampler(seed: int) -> optuna.samplers.TPESampler:
-    return optuna.samplers.TPESampler(seed=seed)
+    """Seeded TPE; its RandomState takes seeds below 2**32, and a study's are derived (seed +
+    1000 x the trials before + worker, fold seeds in ``evaluate --tune``)."""
+    return optuna.samplers.TPESampler(seed=sklearn_seed(seed))
 
 
 def make_pruner() -> optuna.pruners.MedianPruner:
@@ -274,17 +278,18 @@ def _worker(points: str, settings: TuneSettings, spec: str, study_name: str,
     """One local worker process: join the shared study and run its share of trials on the
     decision points saved at ``points``, each trial marked with ``run``. It is deaf to Ctrl-C
     (the parent started it with SIGINT blocked, so not even an import is interrupted with a
-    traceback); the parent stops it with SIGTERM. Inside a trial's own code SIGTERM only sets
-    a flag, and the trial raises :class:`_Stopped` at its next epoch or fold, outside any
-    storage call, so Optuna marks it FAIL and the journal's lock is never left half-taken;
-    anywhere else (the study's set-up, between trials) the worker ends at once."""
+    traceback); SIGTERM stops it with exit code :data:`_STOPPED_EXIT`. Before it touches the
+    study, that is at once; from then on SIGTERM only sets a flag, never ending the process
+    inside a storage write (the journal's lock would stay taken and the trial RUNNING): the
+    running trial raises :class:`_Stopped` at its next epoch or fold, outside any storage
+    call, so Optuna records it as FAIL, and no trial is started after it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it started with SIGINT blocked)
-    in_trial = [False]
+    may_exit = [True]
     stopping = [False]
 
     def on_term(_signum: int, _frame: Any) -> None:
-        if not in_trial[0]:
-            os._exit(0)
+        if may_exit[0]:
+            os._exit(_STOPPED_EXIT)
         stopping[0] = True
 
     def check(_task: str, _done: int, _total: int) -> None:
@@ -295,48 +300,62 @@ def _worker(points: str, settings: TuneSettings, spec: str, study_name: str,
     try:
         quiet_optuna()
         data = tuning_data(_load_points(points), settings)
+        may_exit[0] = False  # the study's storage from here on
         study = _create_or_load(settings, open_storage(spec), study_name, True,
                                 data.fingerprint, sampler_seed, spec)
+        check("", 0, 0)
         objective = make_objective(data, settings, check)
 
         def marked(trial: optuna.Trial) -> float:
             trial.set_user_attr(_RUN_ATTR, run)
-            in_trial[0] = True
-            try:
-                check("", 0, 0)
-                return objective(trial)
-            finally:
-                in_trial[0] = False
+            check("", 0, 0)
+            return objective(trial)
 
-        study.optimize(marked, n_trials=n_trials)
+        def stop_if_asked(st: optuna.Study, _t: optuna.trial.FrozenTrial) -> None:
+            if stopping[0]:  # (asked while Optuna was storing the trial's result)
+                st.stop()
+
+        study.optimize(marked, n_trials=n_trials, callbacks=[stop_if_asked])
     except (KeyboardInterrupt, _Stopped):
-        return
+        sys.exit(_STOPPED_EXIT)
+    if stopping[0]:
+        sys.exit(_STOPPED_EXIT)
 
 
+#: A tuning worker's exit code when SIGTERM stopped it (128 + SIGTERM, as a shell reports
+#: it): a worker stopped by anyone but its parent is reported as failed.
+_STOPPED_EXIT = 143
 #: Seconds the parent waits for stopped workers to fail their running trials (one epoch, or
 #: one fold of a model trained without epochs) before it kills them.
 _STOP_WAIT = 15.0
 
 
-def _stop_workers(procs: Sequence[Any], study: optuna.Study, run: str, spec: str) -> None:
-    """Stop ``procs`` (SIGTERM, then SIGKILL after :data:`_STOP_WAIT`) and mark a trial of
-    ``run`` that a killed worker left RUNNING as FAIL, unless a killed worker may hold the
-    journal's lock (its file is there; writing would wait for Optuna's grace period)."""
+def _stop_workers(procs: Sequence[Any], study: optuna.Study, run: str, spec: str,
+                  report: ProgressCallback) -> None:
+    """Stop ``procs`` (SIGTERM, then SIGKILL after :data:`_STOP_WAIT`; ``report`` gets them
+    as they end) and mark a trial of ``run`` still RUNNING as FAIL, unless a worker may hold
+    the journal's lock (its file is there; writing would wait for Optuna's grace period)."""
     for p in procs:
         p.terminate()
     deadline = time.monotonic() + _STOP_WAIT
-    for p in procs:
+    report(STOPPING_TASK, 0, len(procs))
+    for k, p in enumerate(procs, start=1):
         p.join(max(0.0, deadline - time.monotonic()))
-    killed = [p for p in procs if p.is_alive()]
-    for p in killed:
-        p.kill()
-        p.join()
-    if not killed or (spec.startswith("journal:") and Path(
-            spec[len("journal:"):] + ".lock").expanduser().exists()):
+        report(STOPPING_TASK, k, len(procs))
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+            p.join()
+    if spec.startswith("journal:") and Path(spec[len("journal:"):] + ".lock").expanduser(
+            ).exists():
         return
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         if t.user_attrs.get(_RUN_ATTR) == run:
             study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
+
+
+#: The progress task of the workers being stopped after Ctrl-C (each ends its trial first).
+STOPPING_TASK = "stopping the tuning workers"
 
 
 def _added_by(study: optuna.Study, run: str) -> int:
@@ -482,7 +501,7 @@ def run_study(data: Dataset | DecisionPoints, settings: TuneSettings, n_trials: 
                 report("trials", min(n_trials, _added_by(probe, run)), n_trials)
                 time.sleep(0.5)
         except KeyboardInterrupt:  # the workers stop too: their finished trials are stored,
-            _stop_workers(spawned(), probe, run, spec)  # their running ones FAIL
+            _stop_workers(spawned(), probe, run, spec, report)  # their running ones FAIL
             raise
         finally:
             for p in spawned():

@@ -36,7 +36,8 @@ speaker removed from the set, one agent -> that agent (the robot's agent -> the 
 agents (a subgroup or "all three others") -> ``ALL``, none -> unknown. Its time is its mapped acts':
 start = the first one's start, end = their latest end (a dropped act drops its time too: a
 laugh or a stall before or after the words is not the turn); turns may overlap (silence is
-then 0). Turn numbers
+then 0). Its text is the words of all its acts, a dropped stall's ("Okay.") too: they were
+said, and nothing the models read comes from the text. Turn numbers
 are 1..n in time order.
 """
 
