@@ -941,6 +941,20 @@ def test_a_sequential_evaluate_logs_each_fold_models_epochs(
         assert re.search(rf"fold {fold}/2 flat-deterministic: [^\n]*member 5/5: 2/2", err), err
 
 
+def _parallel_evaluate(sim_csv: Path, tmp_path: Path, epochs: int,
+                       gate_epochs: int) -> tuple[list[str], dict[str, str]]:
+    """The command and environment of a 2-worker evaluate of the flat nets, to be signalled."""
+    import sys
+
+    params = tmp_path / "p.yaml"
+    params.write_text(f"behaviour:\n  max_epochs: {epochs}\ngate:\n  max_epochs: {gate_epochs}\n")
+    cmd = [sys.executable, "-m", "hibridge.cli", "evaluate", str(sim_csv), "--out",
+           str(tmp_path / "r"), "--structures", "flat", "--inference", "all", "--baselines",
+           "prior", "--folds", "2", "--params", str(params), "--workers", "2"]
+    return cmd, {**os.environ, "OMP_NUM_THREADS": "1",
+                 "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+
+
 @pytest.mark.slow
 def test_ctrl_c_on_a_parallel_evaluate_is_one_line_and_leaves_no_worker(sim_csv: Path,
                                                                           tmp_path: Path) -> None:
@@ -948,15 +962,8 @@ def test_ctrl_c_on_a_parallel_evaluate_is_one_line_and_leaves_no_worker(sim_csv:
     from the workers, and the same command then finishes the run."""
     import signal
     import subprocess
-    import sys
 
-    params = tmp_path / "p.yaml"
-    params.write_text("behaviour:\n  max_epochs: 100\ngate:\n  max_epochs: 40\n")
-    cmd = [sys.executable, "-m", "hibridge.cli", "evaluate", str(sim_csv), "--out",
-           str(tmp_path / "r"), "--structures", "flat", "--inference", "all", "--baselines",
-           "prior", "--folds", "2", "--params", str(params), "--workers", "2"]
-    env = {**os.environ, "OMP_NUM_THREADS": "1",
-           "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    cmd, env = _parallel_evaluate(sim_csv, tmp_path, epochs=100, gate_epochs=40)
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=env)
     deadline = time.monotonic() + 60
@@ -980,15 +987,8 @@ def test_sigterm_on_a_parallel_evaluate_stops_its_workers_too(sim_csv: Path,
     It is now taken as Ctrl-C is: one line, the workers stopped, exit 143."""
     import signal
     import subprocess
-    import sys
 
-    params = tmp_path / "p.yaml"
-    params.write_text("behaviour:\n  max_epochs: 300\ngate:\n  max_epochs: 100\n")
-    cmd = [sys.executable, "-m", "hibridge.cli", "evaluate", str(sim_csv), "--out",
-           str(tmp_path / "r"), "--structures", "flat", "--inference", "all", "--baselines",
-           "prior", "--folds", "2", "--params", str(params), "--workers", "2"]
-    env = {**os.environ, "OMP_NUM_THREADS": "1",
-           "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    cmd, env = _parallel_evaluate(sim_csv, tmp_path, epochs=300, gate_epochs=100)
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=env)
 

@@ -24,7 +24,8 @@ def test_lines_are_rate_limited_and_finish_once():
     assert len(lines) == 3
 
 
-def test_training_loop_reports_the_validation_metric():
+def _lines_ticking_a_second_a_call() -> tuple[io.StringIO, ProgressLines]:
+    """ProgressLines on a clock that advances 1 s at every reading (a line each call)."""
     out = io.StringIO()
     t = [0.0]
 
@@ -32,7 +33,11 @@ def test_training_loop_reports_the_validation_metric():
         t[0] += 1.0
         return t[0]
 
-    p = ProgressLines(out, interval=0.5, clock=clock)
+    return out, ProgressLines(out, interval=0.5, clock=clock)
+
+
+def test_training_loop_reports_the_validation_metric():
+    out, p = _lines_ticking_a_second_a_call()
     losses = iter([3.0, 2.0, 2.5, 2.6])
     run_epochs(lambda e: 1.0, lambda: next(losses), lambda: {}, lambda s: None,
                max_epochs=4, patience=2, progress=p, task="train m")
@@ -45,14 +50,7 @@ def test_training_loop_reports_the_validation_metric():
 def test_an_early_stop_says_why_its_count_jumps_to_the_end():
     """"train gate: 1000/1000 (100%) ... epoch 30": the last line of a fit stopped early now
     says that it stopped and after which epoch."""
-    out = io.StringIO()
-    t = [0.0]
-
-    def clock() -> float:
-        t[0] += 1.0
-        return t[0]
-
-    p = ProgressLines(out, interval=0.5, clock=clock)
+    out, p = _lines_ticking_a_second_a_call()
     losses = iter([3.0, 2.0, 2.5, 2.6, 2.7])
     run_epochs(lambda e: 1.0, lambda: next(losses), lambda: {}, lambda s: None,
                max_epochs=1000, patience=2, progress=p, task="train gate")
