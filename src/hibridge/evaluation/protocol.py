@@ -220,18 +220,19 @@ def _inner_progress(task: _Task) -> ProgressCallback | None:
     prefix = f"fold {task.fold + 1} {task.model}: tuning"  # + "trials" or the trial's folds
     if hasattr(sink, "put"):
         return lambda inner, done, total: sink.put((f"{prefix} {inner}", done, total))
-    return lambda inner, done, total: sink(f"{prefix} {inner}", done, total)
+    return _named(sink, prefix, sep=" ")
 
 
-def _named(report: ProgressCallback, prefix: str) -> ProgressCallback:
+def _named(report: ProgressCallback, prefix: str, sep: str = ": ") -> ProgressCallback:
     """``report`` with every task name prefixed (``fold 2/10 gate: train gate``), keeping the
     callback's ``detail`` (the epoch's validation metric) under the same names."""
     def named(task: str, done: int, total: int) -> None:
-        report(f"{prefix}: {task}", done, total)
+        report(f"{prefix}{sep}{task}", done, total)
 
     detail = getattr(report, "detail", None)
     if detail is not None:
-        named.detail = lambda task, text: detail(f"{prefix}: {task}", text)  # type: ignore[attr-defined]
+        named.detail = (  # type: ignore[attr-defined]
+            lambda task, text: detail(f"{prefix}{sep}{task}", text))
     return named
 
 
