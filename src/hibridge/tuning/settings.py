@@ -143,6 +143,13 @@ def check_storage(storage: str | None, workers: int = 1, join: bool = False) -> 
                       "leave it out (in memory)")
 
 
+def journal_path(spec: str | None) -> Path | None:
+    """The file of a ``journal:PATH`` spec (None for any other storage)."""
+    if spec is None or not spec.startswith("journal:"):
+        return None
+    return Path(spec[len("journal:"):]).expanduser()
+
+
 def open_storage(spec: str | None) -> optuna.storages.BaseStorage | None:
     """An Optuna storage for a spec accepted by :func:`check_storage`. A URL that cannot be
     read, an unknown database type or a missing directory is refused before any connection
@@ -150,10 +157,10 @@ def open_storage(spec: str | None) -> optuna.storages.BaseStorage | None:
     password or SQLAlchemy's link."""
     if spec is None:
         return None
-    if spec.startswith("journal:"):
+    path = journal_path(spec)
+    if path is not None:
         from optuna.storages.journal import JournalFileBackend, JournalStorage
 
-        path = Path(spec[len("journal:"):]).expanduser()
         if path.parent and not path.parent.is_dir():
             raise ConfigError(f"journal storage {path}: directory {path.parent} does not exist")
         return JournalStorage(JournalFileBackend(str(path)))

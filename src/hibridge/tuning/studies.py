@@ -33,6 +33,7 @@ from hibridge.tuning.settings import (
     TuneSettings,
     check_storage,
     default_study_name,
+    journal_path,
     open_storage,
     redact,
 )
@@ -346,8 +347,8 @@ def _stop_workers(procs: Sequence[Any], study: optuna.Study, run: str, spec: str
         if p.is_alive():
             p.kill()
             p.join()
-    if spec.startswith("journal:") and Path(spec[len("journal:"):] + ".lock").expanduser(
-            ).exists():
+    journal = journal_path(spec)
+    if journal is not None and journal.with_name(journal.name + ".lock").exists():
         return
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         if t.user_attrs.get(_RUN_ATTR) == run:
