@@ -95,11 +95,14 @@ def _error(message: str) -> None:
                       soft_wrap=True)
 
 
-def _interrupted(signal_name: str | None = None) -> None:
-    what = "interrupted" if signal_name is None else f"stopped ({signal_name})"
+def _interrupted(stopped: list[str]) -> int:
+    """Say that the command was interrupted (Ctrl-C) or ``stopped`` (the signal noted by
+    :func:`_sigterm_as_interrupt`) and return the exit code a shell gives it (130, 143)."""
+    what = f"stopped ({stopped[0]})" if stopped else "interrupted"
     _error(f"{what}. Outputs are written whole or not at all; `evaluate` resumes from its "
            "finished folds when run again, and `tune --join` from the finished trials of a "
            "study kept in --storage (one in memory is gone)")
+    return 143 if stopped else 130
 
 
 class _Terminated(KeyboardInterrupt):
@@ -169,8 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Exit as e:
         return int(e.exit_code or 0)
     except (typer.Abort, KeyboardInterrupt):  # Ctrl-C (standalone_mode=False lets it through)
-        _interrupted(stopped[0] if stopped else None)
-        return 143 if stopped else 130
+        return _interrupted(stopped)
     except OSError as e:
         _error(os_error_message(e))
         return 1
@@ -194,8 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     # In non-standalone mode an explicit ``typer.Exit(code)`` comes back as the return value,
     # and so does Ctrl-C (typer turns it into 130 before it reaches the handler above)
     if rv == 130:
-        _interrupted(stopped[0] if stopped else None)
-        return 143 if stopped else 130
+        return _interrupted(stopped)
     return rv if isinstance(rv, int) else 0
 
 
