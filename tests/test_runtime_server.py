@@ -1257,3 +1257,17 @@ def test_a_users_adapter_that_fails_is_a_502_naming_it_and_nothing_changes(
         assert c.post(f"/sessions/{sid}/utterances", json=body).status_code == 200
         turns = c.get(f"/sessions/{sid}").json()["turns"]
         assert [t["speaker"] for t in turns] == ["left", "robot"]
+
+
+def test_a_session_at_the_largest_time_takes_turns_without_times(client: TestClient) -> None:
+    """A turn at 1e10 s (accepted) placed the robot's reply past it, and the next utterance
+    without times was refused ("'start' must be ...", a field the client never sent) for
+    good. The service fills in missing times as the library does, at most 1e10 s."""
+    sid = client.post("/sessions", json={}).json()["id"]
+    r = client.post(f"/sessions/{sid}/utterances",
+                    json={"speaker": "left", "text": "a", "start": 1e10, "end": 1e10})
+    assert r.status_code == 200, r.text
+    assert r.json()["robot"]["start"] <= 1e10 and r.json()["robot"]["end"] <= 1e10
+    again = client.post(f"/sessions/{sid}/utterances",
+                        json={"speaker": "right", "text": "hello again"})
+    assert again.status_code == 200, again.text

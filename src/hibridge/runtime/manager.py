@@ -39,7 +39,7 @@ from hibridge._text import (
     is_blank,
     unicode_problem,
 )
-from hibridge.data.schema import Turn, estimated_duration
+from hibridge.data.schema import Turn
 from hibridge.errors import DataError, PluginError
 from hibridge.runtime.generation import Generated, GenerationRequest, TemplateGenerator
 from hibridge.runtime.generation import Generator as UtteranceGenerator
@@ -53,13 +53,17 @@ from hibridge.runtime.robots import (
     gaze_target,
     say,
 )
-from hibridge.runtime.session import Decision, Predicted, Session, turn_to_dict
+from hibridge.runtime.session import (
+    MAX_TIME,
+    Decision,
+    Predicted,
+    Session,
+    turn_to_dict,
+)
 from hibridge.runtime.turn_taking import FloorOpen, TurnEnded, TurnTaker, Utterance
 from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF
 
 T = TypeVar("T")
-#: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps), on every way in.
-MAX_TIME = 1e10
 #: ``text`` of an arrival that has none (a voice onset)
 _NO_TEXT: Any = object()
 
@@ -345,14 +349,10 @@ class DialogueManager:
         finally:
             self._light(LISTENING)
         clock = self.turn_taking.last_tick
-        if at is not None:  # the decision point; a late utterance's is behind the clock
-            start = at if clock is None else max(at, clock)  # the robot cannot speak earlier
-        else:
-            start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
-        # every time a session stores stays in [0, MAX_TIME], where a client's next one can
-        # follow it: a reply to a turn at the limit is placed at the limit
-        start = min(start, MAX_TIME)
-        end = min(start + estimated_duration(g.text), MAX_TIME)
+        start = None  # the decision point; a late utterance's is behind the clock, and the
+        if at is not None:  # robot cannot speak earlier (at most MAX_TIME: Session.times)
+            start = min(at if clock is None else max(at, clock), MAX_TIME)
+        start, end = s.times(g.text, start)
         # a human turn the robot cut into comes first in the transcript (observed, never
         # dropped); a human utterance heard after this decision point stays open
         for e in self.turn_taking.robot_spoke(start, end):
@@ -406,11 +406,8 @@ class DialogueManager:
         """:meth:`handle_utterance` as steps (module docstring)."""
         with self._lock:
             s = self.session
-            if start is None:  # (at most MAX_TIME, as every stored time: see _speak)
-                start = min(max(s.now(), s.transcript[-1].end if s.transcript else 0.0),
-                            MAX_TIME)
-            if end is None and isinstance(text, str):  # (a text that is not is refused)
-                end = min(start + estimated_duration(text), MAX_TIME)
+            if isinstance(text, str):  # (a text that is not is refused)
+                start, end = s.times(text, start, end)
             speaker = self._check_arrival(speaker, {"start": start, "end": end}, text)
             u = Utterance(speaker, text, float(start), float(end))  # type: ignore[arg-type]
             tt = self.turn_taking

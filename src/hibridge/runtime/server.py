@@ -98,7 +98,7 @@ from hibridge._text import (
     is_blank,
     unicode_problem,
 )
-from hibridge.data.schema import MAX_HUMANS, estimated_duration
+from hibridge.data.schema import MAX_HUMANS
 from hibridge.errors import (
     ConfigError,
     DataError,
@@ -1389,12 +1389,11 @@ def _utterance_step(body: UtteranceIn) -> StepFn:
         m = entry.manager
         s = m.session
         start = body.start
-        if start is None:
-            start = max(s.now(), s.transcript[-1].end if s.transcript else 0.0)
-            if body.end is not None:
-                start = min(start, body.end)
-        # an 'end' past MAX_TIME is refused by the manager's check, as every arrival's times
-        end = body.end if body.end is not None else start + estimated_duration(body.text)
+        if start is None and body.end is not None:  # (not after the end it was given)
+            start = min(s.times(body.text)[0], body.end)
+        # missing times as the manager fills them in (at most MAX_TIME, Session.times); an
+        # 'end' past MAX_TIME is refused by the manager's check, as every arrival's times
+        start, end = s.times(body.text, start, body.end)
         n = len(m.outcomes)
         out = yield from m.handle_utterance_steps(body.speaker, body.text, start, end)
         # a heard utterance this turn closed comes first (with its own decision, if any)

@@ -55,6 +55,9 @@ from hibridge.evaluation.metrics import joint_head_proba
 from hibridge.features import N_FEATURES, SPEAKER_VALUES, WINDOW, ConversationState
 from hibridge.taxonomy import ALL, FINE_ACTS, FINE_TO_LEAF, INDIVIDUAL, top_k
 
+#: Times (seconds) must lie in [0, MAX_TIME] (covers epoch timestamps), on every way in.
+MAX_TIME = 1e10
+
 #: Serialises model calls across sessions sharing one bundle (torch / Pyro RNG state).
 _PREDICT_LOCK = threading.RLock()
 TOP_K = 3
@@ -448,16 +451,23 @@ class Session:
     def _last_end(self) -> float:
         return self.transcript[-1].end if self.transcript else 0.0
 
+    def times(self, text: str, start: float | None = None,
+              end: float | None = None) -> tuple[float, float]:
+        """A turn's times with the missing ones filled in: it starts now, never before the
+        previous turn's end, and lasts the text-based estimate; a filled-in time is at most
+        ``MAX_TIME``, as every time a session stores (a reply to a turn at the limit is placed
+        at the limit, where a client's next turn can follow it)."""
+        if start is None:
+            start = min(max(self.now(), self._last_end()), MAX_TIME)
+        if end is None:
+            end = min(start + estimated_duration(text), MAX_TIME)
+        return float(start), float(end)
+
     def make_turn(self, speaker: str, text: str, dialogue_act: str, addressee: str | None,
                   start: float | None = None, end: float | None = None) -> Turn:
-        """A Turn numbered after the transcript; missing times: it starts now (never before
-        the previous turn's end) and lasts the text-based estimate."""
-        if start is None:
-            start = max(self.now(), self._last_end())
-        if end is None:
-            end = start + estimated_duration(text)
-        return Turn(self.n_turns, speaker, addressee, dialogue_act, float(start), float(end),
-                    text)
+        """A Turn numbered after the transcript, its missing times filled in (:meth:`times`)."""
+        start, end = self.times(text, start, end)
+        return Turn(self.n_turns, speaker, addressee, dialogue_act, start, end, text)
 
     # -- updates ------------------------------------------------------------------------
 
