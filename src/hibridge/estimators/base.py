@@ -246,8 +246,7 @@ class HibridgeEstimator(ClassifierMixin, BaseEstimator):
     def _check_common_params(self) -> None:
         """The hyperparameters every estimator shares, checked before anything is fitted: a
         ``seed`` of ``"x"`` or -1 would otherwise fail deep in the first split as a ValueError,
-        and
-        ``n_threads=0`` would be silently read as one thread."""
+        and ``n_threads=0`` would be silently read as one thread."""
         problem = seed_problem(getattr(self, "seed", 0), maximum=None)
         if problem is not None:
             raise HyperparameterError(f"{self.name}: seed {problem}")

@@ -205,9 +205,9 @@ _BAYES_EXTRA: dict[str, Any] = {"class_weighted": False, "max_class_weight": 2.0
 _CUSTOM_STRUCTURE = "addressee-first"
 
 
-#: Section names allowed in a params file.
 #: The sections of the six behaviour models (each also reads ``behaviour``).
 MODEL_SECTIONS: tuple[str, ...] = tuple(model_name(s, i) for s in STRUCTURES for i in INFERENCES)
+#: Section names allowed in a params file.
 SECTIONS: tuple[str, ...] = ("gate", "behaviour", *MODEL_SECTIONS)
 
 

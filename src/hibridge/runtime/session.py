@@ -314,7 +314,7 @@ class Explainers:
     narrator: Any = None
     person_narrator: Any = None
     reason: str | None = None  #: for anyone (a service's clients): no path of the disk
-    detail: str | None = None  #: for the operator: the bundle's path, the file's problem
+    detail: str | None = None  #: for the operator (the bundle's path), when it says more
 
 
 @dataclass
@@ -381,24 +381,22 @@ class Session:
     def _load_surrogates(self) -> Explainers:
         """The explainers, or why there are none (``explain=True``: raised)."""
         if self.explain is False:
-            return Explainers(reason="explanations are switched off",
-                              detail="explanations are switched off")
+            return Explainers(reason="explanations are switched off")
         directory = getattr(self.bundle, "directory", None)
         from hibridge.explain import TemplateNarrator, load_surrogates
         from hibridge.explain.surrogates import check_fresh
 
-        where = "the bundle" if directory is None else str(directory)
         problem: str | None = None
         try:
             if directory is None or not (Path(directory) / "surrogates").is_dir():
                 problem = ("the bundle has no surrogate trees; run `hibridge surrogates "
                            "BUNDLE DATA` to get explanations")
-                raise BundleError(problem if directory is None else f"{where}: {problem}")
+                raise BundleError(problem if directory is None else f"{directory}: {problem}")
             sur = load_surrogates(directory, self.bundle.hierarchy)
             if not check_fresh(sur, directory):
                 problem = ("the bundle's surrogate trees are older than the model; run "
                            "`hibridge surrogates` again")
-                raise BundleError(f"{where}: {problem}")
+                raise BundleError(f"{directory}: {problem}")
         except BundleError as e:
             if self.explain is True:
                 raise
@@ -420,8 +418,9 @@ class Session:
 
     @property
     def explain_detail(self) -> str | None:
-        """:attr:`explain_reason` for the operator: the bundle's path, the file's problem."""
-        return self._explainers.detail
+        """:attr:`explain_reason` for the operator: with the bundle's path and the file's
+        problem where there is one."""
+        return self._explainers.detail or self._explainers.reason
 
     @property
     def _explainers(self) -> Explainers:
